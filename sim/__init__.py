@@ -1,0 +1,1 @@
+"""The built-in multirotor kinematic simulator of mavstealth (see ``sim.runner``)."""
