@@ -88,11 +88,39 @@ class MissionItem:
 
 
 @dataclass(frozen=True)
+class HeldSegment:
+    """A stretch of one UAV's mission in which it holds its slot of one cell's formation.
+
+    ``cell`` indexes ``plan.cells``; ``slot`` indexes that cell's ``offsets_m`` rows.
+    ``entry_seq``/``exit_seq`` are the seq of the NAV_WAYPOINT items where the UAV enters and
+    leaves the held segment (both at the cell's offsets). ``t_entry_s``/``t_exit_s`` are the
+    planned times at those waypoints, measured from the synchronized start (the moment every
+    UAV begins its first formation leg together, see docs/missions.md); they are equal across
+    UAVs for the same cell.
+    """
+
+    cell: int
+    slot: int
+    entry_seq: int
+    exit_seq: int
+    t_entry_s: float
+    t_exit_s: float
+
+    def __post_init__(self):
+        if self.exit_seq < self.entry_seq:
+            raise ValueError(f"exit_seq = {self.exit_seq}: must be >= entry_seq = {self.entry_seq}")
+        if not self.t_exit_s >= self.t_entry_s:
+            raise ValueError(f"t_exit_s = {self.t_exit_s}: must be >= t_entry_s = {self.t_entry_s}")
+
+
+@dataclass(frozen=True)
 class Mission:
     """The mission of one UAV, as uploaded.
 
     ``leg_times_s`` are the planned durations of the legs between consecutive waypoints after
-    the synchronized start; ``slots`` the formation slot the UAV flies in each planned cell.
+    the synchronized start; ``slots`` the formation slot the UAV flies in each planned cell
+    (``slots[k]`` is the slot in ``plan.cells[k]``); ``segments`` the held segments, one per
+    planned cell, with times from the synchronized start.
     """
 
     uav: int  # 0-based UAV index
@@ -105,6 +133,7 @@ class Mission:
     home_alt_m: float = 0.0
     leg_times_s: tuple[float, ...] = ()
     slots: tuple[int, ...] = ()
+    segments: tuple[HeldSegment, ...] = ()
     metadata: dict = field(default_factory=dict, compare=False, hash=False)
 
     def __post_init__(self):
