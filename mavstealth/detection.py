@@ -156,8 +156,9 @@ def albersheim_valid(pd, pfa, pulses=1):
 def pd_albersheim(snr_linear, pfa, pulses=1, low_snr: AlbersheimLowSnr = AlbersheimLowSnr.EXACT):
     """Albersheim's Pd; below ``Pd = 0.1`` either the exact Marcum value (default) or the raw formula.
 
-    The hand-over happens where the raw formula falls below 0.1, where Albersheim's own error
-    against the exact model is still small (< 0.2 dB), so the curve stays monotone in practice.
+    The hand-over happens where the raw formula falls below 0.1. Albersheim overestimates Pd
+    there (at N = 1, Pfa = 1e-6 it is 0.9 dB optimistic at Pd = 0.1), so the curve jumps from
+    0.1 down to the exact value (about 0.05) across the hand-over; it stays monotone in SNR.
     """
     pd = pd_albersheim_raw(snr_linear, pfa, pulses)
     if low_snr is AlbersheimLowSnr.RAW:

@@ -245,9 +245,9 @@ class _Reader:
         value = self._take(name, default, required and default is None)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(name, value, "must be a number")
-        value = float(value)
+        raw, value = value, float(value)
         if not math.isfinite(value):
-            self.fail(name, value, "must be finite")
+            self.fail(name, raw, "must be finite")
         for bound, ok, text in (
             (gt, lambda b: value > b, "> "),
             (ge, lambda b: value >= b, ">= "),
@@ -255,7 +255,7 @@ class _Reader:
             (lt, lambda b: value < b, "< "),
         ):
             if bound is not None and not ok(bound):
-                self.fail(name, _num(value), f"must be {text}{_num(bound)}")
+                self.fail(name, raw, f"must be {text}{_num(bound)}")
         return value
 
     def integer(self, name: str, default: int | None = None, *, ge: int | None = None, le: int | None = None) -> int:
@@ -390,9 +390,9 @@ def _swarm(r: _Reader) -> dict[str, Any]:
         r.fail("box_m", box, "must be [east_m, north_m, up_m], three numbers >= 0")
     values = dict(
         uav_count=r.integer("uav_count", ge=1, le=1000),
-        uav_rcs_m2=r.number("uav_rcs_m2", gt=0),
+        uav_rcs_m2=r.number("uav_rcs_m2", gt=0, le=1e6),
         freq_hz=r.number("freq_hz", ge=1e6, le=1e12),
-        min_separation_m=r.number("min_separation_m", ge=0),
+        min_separation_m=r.number("min_separation_m", ge=0, le=1000),
         box_m=tuple(float(b) for b in box),
         altitude_m=r.number("altitude_m", gt=0, le=20000),
         cruise_speed_m_s=r.number("cruise_speed_m_s", gt=0),
@@ -492,14 +492,14 @@ def _check_cross_fields(s: Scenario) -> None:
     sw = s.swarm
     # The box must be able to hold N points at the minimum separation (sphere packing bound,
     # density <= 0.7405 for spheres of diameter d_min in the box grown by d_min/2 on each side).
-    if sw.uav_count > 1 and sw.min_separation_m > 0:
+    if sw.uav_count > 1 and sw.min_separation_m > 1e-3:
         d = sw.min_separation_m
-        vol = math.prod(b + d for b in sw.box_m)
-        capacity = 0.7405 * vol / (math.pi / 6 * d**3)
+        capacity = 0.7405 * math.prod((b + d) / d for b in sw.box_m) / (math.pi / 6)
         if capacity < sw.uav_count:
             raise ScenarioError(
                 "swarm.box_m", list(sw.box_m),
-                f"is too small to hold {sw.uav_count} UAVs {d:g} m apart (at most ~{int(capacity)})", src,
+                f"is too small to hold {sw.uav_count} UAVs swarm.min_separation_m = {d:g} m apart "
+                f"(at most ~{int(capacity)})", src,
             )
     v = s.vehicle
     if sw.cruise_speed_m_s > v.max_horizontal_speed_m_s:

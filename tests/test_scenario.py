@@ -1,0 +1,132 @@
+"""Scenario parsing: the shipped file loads; every bad input names its field, value and rule."""
+
+import copy
+import tomllib
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mavstealth.errors import ScenarioError
+from mavstealth.scenario import DetectionModel, PlanRcs, Scenario
+
+SHIPPED = Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"
+BASE = tomllib.loads(SHIPPED.read_text())
+
+
+def load(mutate):
+    data = copy.deepcopy(BASE)
+    mutate(data)
+    return Scenario.from_dict(data, source="test.toml")
+
+
+def test_shipped_scenario_loads():
+    s = Scenario.from_file(SHIPPED)
+    assert s.swarm.uav_count == 31
+    assert len(s.radars) == 6
+    assert s.swarm.freq_hz == 1e9 and all(r.bandwidth_hz == 10e6 for r in s.radars)
+    assert s.planner.alpha == s.planner.beta == 0.5
+    assert s.region.width_km == s.region.height_km == 200
+    assert s.swarm.tolerance_m == pytest.approx(0.0299792458)
+    assert s.detection.model is DetectionModel.MARCUM and s.detection.plan_rcs is PlanRcs.IDEAL
+
+
+def set_key(section, key, value, index=None):
+    def mutate(d):
+        target = d[section] if index is None else d[section][index]
+        target[key] = value
+    return mutate
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (set_key("radars", "bandwidth_hz", -1, 2), "test.toml: radars[2].bandwidth_hz = -1: must be > 0"),
+        (set_key("radars", "pfa", 1.5, 0), "radars[0].pfa = 1.5: must be < 1"),
+        (set_key("radars", "pulses", 0, 1), "radars[1].pulses = 0: must be >= 1"),
+        (set_key("radars", "color", "red", 3), "radars[3].color = 'red': unknown key"),
+        (set_key("swarm", "uav_count", 2.5), "swarm.uav_count = 2.5: must be an integer"),
+        (set_key("swarm", "box_m", [30, 30]), "swarm.box_m = [30, 30]: must be [east_m, north_m, up_m]"),
+        (set_key("swarm", "freq_hz", "1 GHz"), "swarm.freq_hz = '1 GHz': must be a number"),
+        (set_key("swarm", "phase_bits", 1), "swarm.phase_bits = 1: must be true or false"),
+        (set_key("detection", "model", "swerling7"), "detection.model = 'swerling7': must be one of 'marcum', 'swerling1', 'albersheim'"),
+        (set_key("planner", "alpha", 0.0), "planner.alpha = 0.0: must be > 0"),
+        (set_key("planner", "beta", 0.4), "planner.beta = 0.4: alpha + beta must equal 1"),
+        (set_key("planner", "beta", -0.5), "planner.beta = -0.5: must be > 0"),
+        (set_key("region", "cell_size_km", 500.0), "region.cell_size_km = 500.0: must not exceed the region"),
+        (set_key("start", "x_km", -3.0), "start.x_km = -3.0: must lie in the region [0, 200] km"),
+        (set_key("goal", "y_km", 250.0), "goal.y_km = 250.0: must lie in the region [0, 200] km"),
+        (lambda d: d["radars"][0].update(x_km=1.0, y_km=4.0), "radars[0] = (1.0, 4.0): must not lie inside the start cell"),
+        (set_key("swarm", "box_m", [3.0, 3.0, 0.0]), "swarm.box_m = [3.0, 3.0, 0.0]: is too small to hold 31 UAVs"),
+        (set_key("swarm", "cruise_speed_m_s", 25.0), "must not exceed vehicle.max_horizontal_speed_m_s = 20"),
+        (set_key("radars", "name", "R1", 1), "radars[1].name = 'R1': must be unique among radars"),
+        (lambda d: d.pop("origin"), "origin = None: is required"),
+        (lambda d: d["swarm"].pop("uav_rcs_m2"), "swarm.uav_rcs_m2 = None: is required"),
+        (lambda d: d.update(extra={"a": 1}), "extra = {'a': 1}: unknown key"),
+        (lambda d: d.update(radars=[]), "radars = []: must be a non-empty array"),
+    ],
+)
+def test_bad_fields_are_named(mutate, message):
+    with pytest.raises(ScenarioError) as info:
+        load(mutate)
+    assert message in str(info.value)
+    assert isinstance(info.value, ValueError)
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ScenarioError, match="cannot read scenario file"):
+        Scenario.from_file(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[region\nwidth_km = 3")
+    with pytest.raises(ScenarioError, match="bad.toml.*not valid TOML"):
+        Scenario.from_file(bad)
+
+
+def test_defaults_fill_optional_sections():
+    def mutate(d):
+        for key in ("vehicle", "detection", "planner", "formation"):
+            d.pop(key)
+    s = load(mutate)
+    assert s.detection.model is DetectionModel.MARCUM
+    assert s.length_unit_km == s.region.cell_size_km
+
+
+NUMERIC_FIELDS = [
+    ("swarm", "uav_rcs_m2"), ("swarm", "freq_hz"), ("swarm", "min_separation_m"), ("swarm", "altitude_m"),
+    ("swarm", "tolerance_wavelengths"), ("region", "cell_size_km"), ("region", "width_km"),
+    ("start", "x_km"), ("goal", "y_km"), ("planner", "alpha"), ("vehicle", "max_accel_m_s2"),
+    ("origin", "lat_deg"),
+]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    field=st.sampled_from(NUMERIC_FIELDS + [("radars", k) for k in ("tx_power_w", "bandwidth_hz", "pfa", "x_km", "gain_db")]),
+    value=st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.integers(-10**6, 10**6),
+        st.text(max_size=5),
+        st.booleans(),
+        st.lists(st.integers(), max_size=2),
+    ),
+)
+def test_any_value_loads_or_raises_scenario_error(field, value):
+    section, key = field
+
+    def mutate(d):
+        target = d[section][0] if section == "radars" else d[section]
+        target[key] = value
+
+    try:
+        s = load(mutate)
+    except ScenarioError as exc:
+        assert key in str(exc) or "region" in str(exc) or "start" in str(exc) or "goal" in str(exc) or "radars" in str(exc)
+    else:
+        assert isinstance(s, Scenario)
+
+
+def test_scenario_is_frozen():
+    s = Scenario.from_file(SHIPPED)
+    with pytest.raises(Exception):
+        s.swarm.uav_count = 3
