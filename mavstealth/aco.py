@@ -1,0 +1,191 @@
+"""Ant colony path search on the grid (the paper's Fig. 2), minimizing eq. (15).
+
+The loop of Fig. 2: initialize pheromone; every iteration each ant walks from the start cell,
+choosing among the 8-connected moves with probability ``tau^a eta^b`` (pheromone ``tau``,
+heuristic ``eta``), never re-entering a cell it has visited; the paths that reach the goal are
+costed with eq. (15); pheromone evaporates by ``rho`` and the best paths deposit ``1/cost``;
+after the last iteration the best path found is returned.
+
+Details the paper leaves open, chosen here:
+
+* pheromone lives on moves (cell, direction), bounded as in the MAX-MIN ant system
+  (``tau_max = 1 / (rho C_best)``, ``tau_min = tau_max / (2 L_best)``, L the best path's moves),
+  which keeps the colony from freezing on an early path;
+* both the iteration's best ant and the best path so far deposit;
+* the heuristic is the inverse reduced cost of a move, ``1 / (w(u, v) + h(v) - h(u) + c)``, with
+  ``h`` the admissible length-only cost-to-go (octile distance) and ``c`` a tenth of the cheapest
+  step: it prefers cheap cells and moves toward the goal, and uses no information beyond the
+  cost of the move itself and the goal's position;
+* ants move in lockstep (vectorized with numpy); an ant that is boxed in by its own path, or
+  exceeds ``max_steps`` moves, dies.
+
+The exact optimum of the same problem is :func:`mavstealth.reference.shortest_path`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .errors import PlanningError
+from .grid import GraphCost
+
+
+@dataclass(frozen=True)
+class ColonyParams:
+    """Ant colony settings (``scenario.planner`` holds the same names)."""
+
+    ants: int = 40
+    iterations: int = 150
+    evaporation: float = 0.1
+    pheromone_weight: float = 1.0
+    heuristic_weight: float = 3.0
+    max_steps: int | None = None  # default: 3 (nx + ny)
+
+    def __post_init__(self):
+        if self.ants < 1:
+            raise ValueError(f"ants = {self.ants}: must be >= 1")
+        if self.iterations < 1:
+            raise ValueError(f"iterations = {self.iterations}: must be >= 1")
+        if not 0.0 < self.evaporation < 1.0:
+            raise ValueError(f"evaporation = {self.evaporation}: must be in (0, 1)")
+        if self.pheromone_weight < 0 or self.heuristic_weight < 0:
+            raise ValueError("pheromone_weight and heuristic_weight must be >= 0")
+
+    @classmethod
+    def from_planner(cls, planner) -> "ColonyParams":
+        return cls(
+            ants=planner.ants,
+            iterations=planner.iterations,
+            evaporation=planner.evaporation,
+            pheromone_weight=planner.pheromone_weight,
+            heuristic_weight=planner.heuristic_weight,
+        )
+
+
+@dataclass(frozen=True)
+class ColonyResult:
+    """Best path (node ids start -> goal), its eq. (15) cost, and the convergence history.
+
+    ``history[i]`` is the best cost found up to iteration ``i`` (inf before any ant arrived);
+    ``arrived[i]`` the fraction of ants that reached the goal in iteration ``i``.
+    """
+
+    path: np.ndarray
+    cost: float
+    history: np.ndarray
+    arrived: np.ndarray
+    seconds: float
+
+
+def run(
+    graph: GraphCost,
+    params: ColonyParams,
+    rng: np.random.Generator,
+    progress: Callable[[int, float], None] | None = None,
+) -> ColonyResult:
+    """Run the colony; ``progress(iteration, best_cost)`` is called after every iteration."""
+    t0 = time.perf_counter()
+    g = graph.grid
+    nbr = graph.nbr
+    edge = graph.edge_cost()
+    valid = nbr >= 0
+    start, goal = g.start_node, g.goal_node
+    max_steps = params.max_steps or 3 * (g.nx + g.ny)
+
+    h = graph.lower_bound_to_goal()
+    finite = np.isfinite(edge)
+    cheapest = float(np.nanmin(np.where(finite, np.nan_to_num(graph.step_cost, nan=np.inf), np.inf)))
+    reduced = np.where(finite, edge + h[np.clip(nbr, 0, None)] - h[:, None], np.inf)
+    eta = np.where(finite, 1.0 / (np.maximum(reduced, 0.0) + 0.1 * cheapest), 0.0)
+    eta_b = eta ** params.heuristic_weight
+
+    rho = params.evaporation
+    tau_max = 1.0 / (rho * max(float(h[start] + graph.node_cost[start]), 1e-12))
+    tau_min = tau_max / (2.0 * max(g.nx, g.ny))
+    tau = np.full(nbr.shape, tau_max)
+
+    best_path: np.ndarray | None = None
+    best_cost = np.inf
+    history = np.empty(params.iterations)
+    arrived = np.empty(params.iterations)
+    ants = params.ants
+    rows = np.arange(ants)
+
+    for it in range(params.iterations):
+        weight = np.where(valid, tau ** params.pheromone_weight * eta_b, 0.0)
+        pos = np.full(ants, start, dtype=np.int64)
+        cost = np.full(ants, float(graph.node_cost[start]))
+        moving = np.ones(ants, dtype=bool)
+        reached = np.zeros(ants, dtype=bool)
+        visited = np.zeros((ants, g.size), dtype=bool)
+        visited[:, start] = True
+        paths = np.full((ants, max_steps + 1), -1, dtype=np.int64)
+        moves = np.full((ants, max_steps), -1, dtype=np.int64)
+        paths[:, 0] = start
+        for step in range(max_steps):
+            a = rows[moving]
+            if a.size == 0:
+                break
+            u = pos[a]
+            cand = nbr[u]
+            free = (cand >= 0) & ~visited[a[:, None], np.clip(cand, 0, None)]
+            w = weight[u] * free
+            total = w.sum(axis=1)
+            stuck = total <= 0.0
+            if stuck.any():
+                moving[a[stuck]] = False
+                a, u, cand, w, total = a[~stuck], u[~stuck], cand[~stuck], w[~stuck], total[~stuck]
+                if a.size == 0:
+                    break
+            r = rng.random(a.size) * total
+            k = np.minimum((np.cumsum(w, axis=1) <= r[:, None]).sum(axis=1), 7)
+            v = cand[np.arange(a.size), k]
+            cost[a] += edge[u, k]
+            pos[a] = v
+            visited[a, v] = True
+            paths[a, step + 1] = v
+            moves[a, step] = k
+            at_goal = v == goal
+            reached[a[at_goal]] = True
+            moving[a[at_goal]] = False
+        arrived[it] = reached.mean()
+
+        if reached.any():
+            costs = np.where(reached, cost, np.inf)
+            i_best = int(np.argmin(costs))
+            it_cost = float(costs[i_best])
+            it_moves = moves[i_best][moves[i_best] >= 0]
+            it_nodes = paths[i_best][: it_moves.size + 1]
+            if it_cost < best_cost:
+                best_cost = it_cost
+                best_path = it_nodes.copy()
+                best_moves = it_moves.copy()
+            tau *= 1.0 - rho
+            for nodes, ks, c in ((it_nodes, it_moves, it_cost), (best_path, best_moves, best_cost)):
+                tau[nodes[:-1], ks] += 1.0 / c
+            tau_max = 1.0 / (rho * best_cost)
+            tau_min = tau_max / (2.0 * max(len(best_moves), 1))
+            np.clip(tau, tau_min, tau_max, out=tau)
+        else:
+            tau *= 1.0 - rho
+            np.clip(tau, tau_min, tau_max, out=tau)
+        history[it] = best_cost
+        if progress is not None:
+            progress(it, best_cost)
+
+    if best_path is None:
+        raise PlanningError(
+            f"no ant reached the goal cell {g.goal} in {params.iterations} iterations of {ants} ants "
+            f"(max_steps {max_steps})"
+        )
+    return ColonyResult(
+        path=best_path,
+        cost=float(best_cost),
+        history=history,
+        arrived=arrived,
+        seconds=time.perf_counter() - t0,
+    )
