@@ -54,3 +54,58 @@ class MissionFileError(MissionError, ValueError):
 
 class LinkError(MavstealthError):
     """A MAVLink exchange failed: timeout, refusal or a mismatched peer."""
+
+
+class FleetError(MavstealthError, ValueError):
+    """A fleet file, endpoint pattern or connection string is wrong (names file, field, value)."""
+
+    def __init__(self, path: str, value: object, allowed: str, source: str | None = None):
+        self.path = path
+        self.value = value
+        self.allowed = allowed
+        self.source = source
+        where = f"{source}: " if source else ""
+        field = f"{path} = {value!r}: " if path else ""
+        super().__init__(f"{where}{field}{allowed}")
+
+
+class MissionTimeout(LinkError):
+    """A vehicle stopped answering during a MAVLink exchange.
+
+    ``phase`` names the exchange (``heartbeat``, ``upload``, ``download``, a command),
+    ``waiting_for`` the message that never came, ``tries`` how often it was asked for.
+    ``all_items_sent`` is True when an upload timed out only waiting for the final MISSION_ACK.
+    """
+
+    def __init__(self, vehicle: str, phase: str, waiting_for: str, tries: int, elapsed_s: float,
+                 all_items_sent: bool = False):
+        self.vehicle = vehicle
+        self.phase = phase
+        self.waiting_for = waiting_for
+        self.tries = tries
+        self.elapsed_s = elapsed_s
+        self.all_items_sent = all_items_sent
+        super().__init__(f"{vehicle}: {phase} timed out waiting for {waiting_for} "
+                         f"({tries} tries over {elapsed_s:.1f} s)")
+
+
+class MissionRejected(LinkError):
+    """The vehicle answered with a MISSION_ACK error (MAV_MISSION_RESULT ``code``)."""
+
+    def __init__(self, vehicle: str, phase: str, code: int, code_name: str, explanation: str):
+        self.vehicle = vehicle
+        self.phase = phase
+        self.code = code
+        self.code_name = code_name
+        self.explanation = explanation
+        super().__init__(f"{vehicle}: {phase} rejected with MISSION_ACK {code_name} ({code}): {explanation}")
+
+
+class MissionMismatch(LinkError):
+    """The mission read back from a vehicle differs from the one uploaded."""
+
+    def __init__(self, vehicle: str, mismatches: list[str]):
+        self.vehicle = vehicle
+        self.mismatches = list(mismatches)
+        shown = "; ".join(self.mismatches[:3]) + (" ..." if len(self.mismatches) > 3 else "")
+        super().__init__(f"{vehicle}: read-back differs in {len(self.mismatches)} place(s): {shown}")
