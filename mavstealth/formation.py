@@ -1,0 +1,899 @@
+"""Formation synthesis: UAV offsets (and phase bits) that null the swarm RCS toward threat sectors.
+
+The paper's section 4.1 (eq. 13-14) sets the wanted pattern to zero inside each threat sector
+and fits the swarm's pattern to it by moving the UAVs. Here the objective is the mean of
+``|AF|^2 / N`` (relative to incoherent) over sample directions of the sectors, weighted by solid
+angle; minimizing it is the paper's eq. (14) with ``Sd = 0`` up to the normalization of ``S``.
+
+Two methods (:class:`~mavstealth.scenario.FormationMethod`):
+
+* ``LBFGS`` (default): multistart L-BFGS-B on the logarithm of the sector mean, with the
+  analytic gradient of ``|AF|^2`` (vectorized over UAVs x directions), the box as simple bounds,
+  and the minimum 3D separation as a smooth penalty tightened by continuation, then checked hard
+  and repaired. With ``phase_bits`` the bits are improved by greedy single-bit flips between
+  position descents. ``warm_start`` runs a short descent from a neighbouring cell's formation.
+* ``GA``: the paper's genetic algorithm (real-coded, tournament selection, blend crossover,
+  Gaussian mutation, elitism; bits as binary genes), kept as the baseline.
+
+The minimum separation is a hard constraint: a result always satisfies it, or
+:class:`~mavstealth.errors.SynthesisError` is raised. Offsets stay in the box centred on the
+swarm reference point. Everything here is numpy/scipy and plain data (picklable for a process
+pool); ``progress`` callbacks are the only way out.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import minimize
+
+from . import scattering
+from .errors import SynthesisError
+from .scenario import FormationMethod
+
+__all__ = [
+    "Sector",
+    "FormationSpec",
+    "FormationResult",
+    "Objective",
+    "synthesize",
+    "evaluate",
+    "sector_directions",
+    "sector_samples",
+    "peak_search",
+    "random_formation",
+    "repair_separation",
+]
+
+# Oversampling of the sector grids relative to the Nyquist step of |AF|^2 (see sector_samples).
+DEFAULT_OVERSAMPLE = 1.5
+# Ball radius keeping the expected sector mean within this many dB of the planned one.
+REQUIRED_TOLERANCE_LOSS_DB = 1.0
+
+ProgressFn = Callable[[int, int], None]
+
+
+class Objective:
+    """Names of the objectives :func:`synthesize` accepts (plain strings, picklable)."""
+
+    MEAN = "mean"  # solid-angle mean of |AF|^2/N over all sectors (the paper's eq. 14, Sd = 0)
+    PEAK = "peak"  # smooth maximum (p-norm, p = 8) of |AF|^2/N over the sector samples
+
+    ALL = (MEAN, PEAK)
+
+
+@dataclass(frozen=True)
+class Sector:
+    """A threat sector: the directions in which a radar is seen from the swarm.
+
+    Azimuth in the ENU frame from +x (east) counter-clockwise; ``az_max_rad`` may exceed
+    ``2 pi`` (or ``az_min_rad`` be negative) to wrap through east. Elevation above the horizon;
+    its sign does not matter since ``|AF(-r)| = |AF(r)|``. A zero span means a single cut.
+    """
+
+    az_min_rad: float
+    az_max_rad: float
+    el_min_rad: float
+    el_max_rad: float
+
+    def __post_init__(self):
+        for name in ("az_min_rad", "az_max_rad", "el_min_rad", "el_max_rad"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+                raise SynthesisError(f"Sector.{name} = {value!r}: must be a number (radians)")
+            if not math.isfinite(value):
+                raise SynthesisError(f"Sector.{name} = {value!r}: must be finite")
+            object.__setattr__(self, name, float(value))
+        if self.az_max_rad < self.az_min_rad:
+            raise SynthesisError(
+                f"Sector.az_max_rad = {self.az_max_rad!r}: must be >= az_min_rad = {self.az_min_rad!r} "
+                "(add 2 pi to wrap through east)"
+            )
+        if self.az_max_rad - self.az_min_rad > 2 * math.pi + 1e-12:
+            raise SynthesisError(
+                f"Sector azimuth span {self.az_max_rad - self.az_min_rad!r} rad: must be at most 2 pi"
+            )
+        if self.el_max_rad < self.el_min_rad:
+            raise SynthesisError(
+                f"Sector.el_max_rad = {self.el_max_rad!r}: must be >= el_min_rad = {self.el_min_rad!r}"
+            )
+        for name in ("el_min_rad", "el_max_rad"):
+            if abs(getattr(self, name)) > math.pi / 2 + 1e-12:
+                raise SynthesisError(f"Sector.{name} = {getattr(self, name)!r}: must lie in [-pi/2, pi/2]")
+
+    @classmethod
+    def from_deg(cls, az_min_deg: float, az_max_deg: float, el_min_deg: float = 0.0,
+                 el_max_deg: float = 0.0) -> "Sector":
+        return cls(math.radians(az_min_deg), math.radians(az_max_deg),
+                   math.radians(el_min_deg), math.radians(el_max_deg))
+
+    @property
+    def solid_angle_sr(self) -> float:
+        """Solid angle of the sector (0 for a cut of zero span)."""
+        return (self.az_max_rad - self.az_min_rad) * abs(math.sin(self.el_max_rad) - math.sin(self.el_min_rad))
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    """What a formation must satisfy.
+
+    ``box_m`` is the extent (east, north, up) of the box centred on the swarm reference point;
+    ``tolerance_m`` the radius of the ball each UAV stays in (the paper's lambda/10).
+    """
+
+    uav_count: int
+    wavelength_m: float
+    box_m: tuple[float, float, float]
+    min_separation_m: float
+    phase_bits: bool = False
+    tolerance_m: float = 0.0
+
+    def __post_init__(self):
+        if isinstance(self.uav_count, bool) or not isinstance(self.uav_count, (int, np.integer)) or self.uav_count < 1:
+            raise SynthesisError(f"FormationSpec.uav_count = {self.uav_count!r}: must be an integer >= 1")
+        object.__setattr__(self, "uav_count", int(self.uav_count))
+        if not (math.isfinite(self.wavelength_m) and self.wavelength_m > 0):
+            raise SynthesisError(f"FormationSpec.wavelength_m = {self.wavelength_m!r}: must be > 0")
+        box = tuple(float(b) for b in self.box_m)
+        if len(box) != 3 or not all(math.isfinite(b) and b >= 0 for b in box):
+            raise SynthesisError(f"FormationSpec.box_m = {self.box_m!r}: must be three extents >= 0 (m)")
+        object.__setattr__(self, "box_m", box)
+        if not (math.isfinite(self.min_separation_m) and self.min_separation_m >= 0):
+            raise SynthesisError(f"FormationSpec.min_separation_m = {self.min_separation_m!r}: must be >= 0")
+        if not (math.isfinite(self.tolerance_m) and self.tolerance_m >= 0):
+            raise SynthesisError(f"FormationSpec.tolerance_m = {self.tolerance_m!r}: must be >= 0")
+        object.__setattr__(self, "phase_bits", bool(self.phase_bits))
+
+    @classmethod
+    def from_swarm(cls, swarm) -> "FormationSpec":
+        """The spec of a scenario's :class:`~mavstealth.scenario.Swarm`."""
+        return cls(
+            uav_count=swarm.uav_count,
+            wavelength_m=swarm.wavelength_m,
+            box_m=tuple(swarm.box_m),
+            min_separation_m=swarm.min_separation_m,
+            phase_bits=swarm.phase_bits,
+            tolerance_m=swarm.tolerance_m,
+        )
+
+    @property
+    def half_box_m(self) -> np.ndarray:
+        return 0.5 * np.asarray(self.box_m, dtype=float)
+
+
+@dataclass(frozen=True)
+class FormationResult:
+    """A synthesized (or evaluated) formation and its figures.
+
+    All ``*_rel_db`` figures are ``|AF|^2 / N`` in dB (0 dB = the incoherent swarm).
+    ``sector_mean_S`` is the paper's ``S = |AF|^2 / max_sphere |AF|^2`` averaged over the
+    sectors; the maximum comes from :func:`peak_search` (a lower bound of the true maximum, so
+    ``S`` errs on the high side). ``expected_rel_db`` is the sector mean under a positioning
+    error uniform in a ball of radius ``tolerance_m`` (line-of-sight std ``tolerance / sqrt 5``,
+    DESIGN.md section 2); ``required_tolerance_m`` the ball radius that keeps the expected
+    sector mean within 1 dB of the planned one (``inf`` when any error is tolerable).
+    """
+
+    offsets_m: np.ndarray
+    phase_bits: np.ndarray
+    sector_mean_rel_db: float
+    sector_mean_S: float
+    per_sector_mean_rel_db: tuple[float, ...]
+    per_sector_peak_rel_db: tuple[float, ...]
+    peak_rel_db: float
+    min_separation_m: float
+    expected_rel_db: float
+    required_tolerance_m: float
+    seconds: float
+    method: str
+    evaluations: int
+    tolerance_m: float = 0.0
+    peak_direction: tuple[float, float] = (0.0, 0.0)  # (az_rad, el_rad) of the found maximum
+
+    def __post_init__(self):
+        offsets = np.array(self.offsets_m, dtype=float)
+        bits = np.array(self.phase_bits, dtype=np.int8)
+        offsets.setflags(write=False)
+        bits.setflags(write=False)
+        object.__setattr__(self, "offsets_m", offsets)
+        object.__setattr__(self, "phase_bits", bits)
+
+    @property
+    def uav_count(self) -> int:
+        return self.offsets_m.shape[0]
+
+    @property
+    def sector_mean_rel(self) -> float:
+        """Sector mean of ``|AF|^2 / N`` (linear)."""
+        return 10.0 ** (self.sector_mean_rel_db / 10.0)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready data (offsets in m, bits, figures)."""
+        return {
+            "offsets_m": self.offsets_m.tolist(),
+            "phase_bits": self.phase_bits.astype(int).tolist(),
+            "sector_mean_rel_db": self.sector_mean_rel_db,
+            "sector_mean_S": self.sector_mean_S,
+            "per_sector_mean_rel_db": list(self.per_sector_mean_rel_db),
+            "per_sector_peak_rel_db": list(self.per_sector_peak_rel_db),
+            "peak_rel_db": self.peak_rel_db,
+            "peak_direction_deg": [math.degrees(a) for a in self.peak_direction],
+            "min_separation_m": self.min_separation_m,
+            "tolerance_m": self.tolerance_m,
+            "expected_rel_db": self.expected_rel_db,
+            "required_tolerance_m": None if math.isinf(self.required_tolerance_m) else self.required_tolerance_m,
+            "seconds": self.seconds,
+            "method": self.method,
+            "evaluations": self.evaluations,
+        }
+
+
+# ---- sector sampling ------------------------------------------------------------------------------
+
+
+def _as_sectors(sectors) -> tuple[Sector, ...]:
+    if isinstance(sectors, Sector):
+        sectors = (sectors,)
+    sectors = tuple(sectors)
+    if not sectors:
+        raise SynthesisError("sectors = (): at least one threat sector is needed")
+    for i, s in enumerate(sectors):
+        if not isinstance(s, Sector):
+            raise SynthesisError(f"sectors[{i}] = {s!r}: must be a Sector")
+    return sectors
+
+
+def sector_samples(sectors, wavelength_m: float, box_m, oversample: float = DEFAULT_OVERSAMPLE):
+    """Sample directions of the sectors with solid-angle weights.
+
+    ``|AF|^2`` is a trigonometric polynomial of the direction whose highest "frequency" along
+    azimuth is ``2k D_h cos(e)`` and along elevation ``2k (D_h |sin e| + D_z |cos e|)`` rad per
+    rad, with ``D_h``, ``D_z`` the horizontal diagonal and height of the box (the largest pair
+    distances). Its Nyquist step is ``pi`` over that; each sector is sampled on a midpoint grid
+    ``oversample`` times finer in both angles (a zero span gives a single row or column).
+    For the paper's Fig. 5 case (30 x 30 x 10 m box, 1 GHz) at ``oversample = 1.5`` that is a
+    0.064 deg azimuth step and 4 elevation rows over 0-1 deg.
+
+    Returns
+    -------
+    dirs : (M, 3) array
+        Unit vectors.
+    weights : (M,) array
+        Solid-angle weights, normalized to sum to 1 within each sector.
+    index : (M,) int array
+        Which sector each sample belongs to.
+    """
+    sectors = _as_sectors(sectors)
+    if not oversample > 0:
+        raise SynthesisError(f"oversample = {oversample!r}: must be > 0")
+    k2 = 4.0 * math.pi / wavelength_m
+    d_h = math.hypot(box_m[0], box_m[1])
+    d_z = float(box_m[2])
+    all_dirs, all_w, all_i = [], [], []
+    for i, s in enumerate(sectors):
+        el_lo, el_hi = sorted((abs(s.el_min_rad), abs(s.el_max_rad))) if s.el_min_rad * s.el_max_rad >= 0 else (0.0, max(abs(s.el_min_rad), abs(s.el_max_rad)))
+        max_cos = math.cos(el_lo)
+        max_sin = math.sin(el_hi)
+        w_az = k2 * d_h * max_cos
+        w_el = k2 * (d_h * max_sin + d_z)
+        az_span = s.az_max_rad - s.az_min_rad
+        el_span = s.el_max_rad - s.el_min_rad
+        n_az = 1 if az_span == 0 or w_az == 0 else max(2, math.ceil(az_span * w_az * oversample / math.pi))
+        n_el = 1 if el_span == 0 or w_el == 0 else max(2, math.ceil(el_span * w_el * oversample / math.pi))
+        az = s.az_min_rad + (np.arange(n_az) + 0.5) * (az_span / n_az) if az_span > 0 else np.array([s.az_min_rad])
+        el = s.el_min_rad + (np.arange(n_el) + 0.5) * (el_span / n_el) if el_span > 0 else np.array([s.el_min_rad])
+        azg, elg = np.meshgrid(az, el, indexing="ij")
+        dirs = scattering.directions(azg, elg).reshape(-1, 3)
+        w = np.cos(elg).reshape(-1)
+        w = w / w.sum()
+        all_dirs.append(dirs)
+        all_w.append(w)
+        all_i.append(np.full(w.shape, i))
+    return np.concatenate(all_dirs), np.concatenate(all_w), np.concatenate(all_i)
+
+
+def sector_directions(sectors, wavelength_m: float, box_m, oversample: float = DEFAULT_OVERSAMPLE) -> np.ndarray:
+    """The (M, 3) sample directions used for the sectors (see :func:`sector_samples`)."""
+    return sector_samples(sectors, wavelength_m, box_m, oversample)[0]
+
+
+def _overall_weights(weights: np.ndarray, index: np.ndarray, sectors) -> np.ndarray:
+    """Weights over all samples: every sector counts by its solid angle (equally if all are cuts)."""
+    omega = np.array([s.solid_angle_sr for s in sectors])
+    if not np.all(omega > 0):
+        span = np.array([max(s.az_max_rad - s.az_min_rad, 0.0) for s in sectors])
+        omega = span if np.all(span > 0) else np.ones(len(sectors))
+    omega = omega / omega.sum()
+    return weights * omega[index]
+
+
+# ---- objective and its gradient -------------------------------------------------------------------
+
+
+class _Problem:
+    """Sector objective ``log(sum_m w_m |AF_m|^2 / N)`` (or a p-norm) with its analytic gradient.
+
+    ``AF_m = sum_n s_n exp(j phi_nm)``, ``phi_nm = 2k b_n . r_m`` (eq. 1-3, two-way),
+    ``s_n = (-1)^C_n`` (eq. 5). With ``A_m = Ar + j Ai``:
+    ``d|A_m|^2 / d phi_nm = 2 s_n (Ai_m cos phi_nm - Ar_m sin phi_nm)`` and
+    ``d phi_nm / d b_n = 2k r_m``.
+    """
+
+    def __init__(self, spec: FormationSpec, dirs: np.ndarray, weights: np.ndarray, objective: str,
+                 p_norm: float = 8.0):
+        self.spec = spec
+        self.n = spec.uav_count
+        self.kdirs = (4.0 * math.pi / spec.wavelength_m) * dirs  # (M, 3)
+        self.kdirs_t = np.ascontiguousarray(self.kdirs.T)
+        self.w = weights
+        self.objective = objective
+        self.p = p_norm
+        self.evaluations = 0
+        self.d_min = spec.min_separation_m
+        iu = np.triu_indices(self.n, 1)
+        self.iu = iu
+
+    def power(self, offsets: np.ndarray, signs: np.ndarray) -> np.ndarray:
+        phase = offsets @ self.kdirs_t
+        ar = signs @ np.cos(phase)
+        ai = signs @ np.sin(phase)
+        return ar * ar + ai * ai
+
+    def value(self, offsets: np.ndarray, signs: np.ndarray) -> float:
+        """Objective value without penalty (log of the weighted mean or p-norm of |AF|^2/N)."""
+        p = self.power(offsets, signs) / self.n
+        self.evaluations += 1
+        if self.objective == Objective.MEAN:
+            return math.log(max(float(self.w @ p), 1e-300))
+        return math.log(max(float(self.w @ p**self.p), 1e-300)) / self.p
+
+    def value_grad(self, offsets: np.ndarray, signs: np.ndarray):
+        phase = offsets @ self.kdirs_t  # (N, M)
+        c = np.cos(phase)
+        s = np.sin(phase)
+        ar = signs @ c
+        ai = signs @ s
+        p = (ar * ar + ai * ai) / self.n
+        self.evaluations += 1
+        if self.objective == Objective.MEAN:
+            mean = max(float(self.w @ p), 1e-300)
+            f = math.log(mean)
+            g_m = self.w / (mean * self.n)  # d f / d |A_m|^2
+        else:
+            pp = p ** (self.p - 1.0)
+            tot = max(float(self.w @ (pp * p)), 1e-300)
+            f = math.log(tot) / self.p
+            g_m = self.w * pp / (tot * self.n)
+        dphi = 2.0 * signs[:, None] * (c * (g_m * ai) - s * (g_m * ar))  # (N, M)
+        grad = dphi @ self.kdirs  # (N, 3)
+        return f, grad
+
+    def penalty(self, offsets: np.ndarray, target_m: float):
+        """Smooth separation penalty ``sum (1 - d^2/t^2)_+^2`` over pairs, and its gradient."""
+        if target_m <= 0 or self.n < 2:
+            return 0.0, np.zeros_like(offsets)
+        diff = offsets[:, None, :] - offsets[None, :, :]
+        d2 = (diff * diff).sum(axis=-1)
+        viol = np.maximum(0.0, 1.0 - d2 / target_m**2)
+        np.fill_diagonal(viol, 0.0)
+        pen = 0.5 * float((viol * viol).sum())  # each pair counted twice
+        coef = -4.0 * viol / target_m**2  # d pen / d offsets_n = sum_m coef_nm (b_n - b_m)
+        grad = (coef[:, :, None] * diff).sum(axis=1)
+        return pen, grad
+
+
+def _min_sep(offsets: np.ndarray) -> float:
+    if offsets.shape[0] < 2:
+        return math.inf
+    return float(scattering.min_separation_m(offsets))
+
+
+def _bounds(spec: FormationSpec):
+    h = spec.half_box_m
+    return [(-h[c], h[c]) for _ in range(spec.uav_count) for c in range(3)]
+
+
+def _check_capacity(spec: FormationSpec) -> None:
+    if spec.uav_count < 2 or spec.min_separation_m == 0:
+        return
+    d = spec.min_separation_m
+    vol = math.prod(b + d for b in spec.box_m)
+    capacity = 0.7405 * vol / (math.pi / 6 * d**3)  # sphere packing bound (Kepler density)
+    if capacity < spec.uav_count:
+        raise SynthesisError(
+            f"box_m = {list(spec.box_m)} cannot hold {spec.uav_count} UAVs {d:g} m apart "
+            f"(at most ~{int(capacity)} by the sphere-packing bound)"
+        )
+
+
+# ---- initial formations and separation repair -----------------------------------------------------
+
+
+def random_formation(spec: FormationSpec, rng: np.random.Generator, scale: float = 1.0,
+                     margin: float = 1.02) -> np.ndarray:
+    """Random offsets (N, 3) inside ``scale`` times the box, pairwise at least ``margin * d_min`` apart.
+
+    Random sequential addition; the sub-box grows by 10 % whenever it runs out of room, up to
+    the full box. Raises :class:`SynthesisError` if even the full box cannot take the swarm.
+    """
+    _check_capacity(spec)
+    n = spec.uav_count
+    d = spec.min_separation_m * margin
+    half_full = spec.half_box_m
+    scale = min(max(scale, 1e-3), 1.0)
+    for _attempt in range(60):
+        half = half_full * scale
+        pts = np.empty((n, 3))
+        count = 0
+        tries = 0
+        while count < n and tries < 400 * n:
+            cand = rng.uniform(-half, half, size=(32, 3))
+            tries += 32
+            for c in cand:
+                if count == 0 or d == 0 or np.min(((pts[:count] - c) ** 2).sum(axis=1)) >= d * d:
+                    pts[count] = c
+                    count += 1
+                    if count == n:
+                        break
+        if count == n:
+            return pts
+        if scale >= 1.0:
+            break
+        scale = min(1.0, scale * 1.1)
+    # a dense box: fall back to a jittered lattice filling the whole box
+    pts = _lattice_formation(spec, rng)
+    if pts is None:
+        raise SynthesisError(
+            f"cannot place {n} UAVs {spec.min_separation_m:g} m apart in box_m = {list(spec.box_m)}"
+        )
+    return pts
+
+
+def _lattice_formation(spec: FormationSpec, rng: np.random.Generator) -> np.ndarray | None:
+    """Points of a cubic lattice of spacing d_min inside the box, a random subset of N (or None)."""
+    d = spec.min_separation_m
+    h = spec.half_box_m
+    axes = [np.arange(-h[c], h[c] + 1e-9, d) if d > 0 and h[c] >= d / 2 else np.array([0.0]) for c in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    if grid.shape[0] < spec.uav_count:
+        return None
+    pick = rng.choice(grid.shape[0], spec.uav_count, replace=False)
+    return grid[pick].copy()
+
+
+def repair_separation(offsets_m: np.ndarray, spec: FormationSpec, margin: float = 1e-6,
+                      max_sweeps: int = 2000) -> np.ndarray:
+    """Move UAVs apart until every pair is at least ``d_min (1 + margin)`` apart, staying in the box.
+
+    Each sweep pushes every violating pair symmetrically apart along its axis (a projection),
+    then clips to the box. Returns a new array; raises :class:`SynthesisError` if it fails.
+    """
+    b = np.array(offsets_m, dtype=float)
+    n = b.shape[0]
+    d = spec.min_separation_m * (1.0 + margin)
+    h = spec.half_box_m
+    b = np.clip(b, -h, h)
+    if n < 2 or d == 0:
+        return b
+    rng = np.random.default_rng(12345)
+    for _sweep in range(max_sweeps):
+        diff = b[:, None, :] - b[None, :, :]
+        dist = np.sqrt((diff * diff).sum(axis=-1))
+        np.fill_diagonal(dist, np.inf)
+        bad = dist < d
+        if not bad.any():
+            return b
+        i, j = np.nonzero(np.triu(bad, 1))
+        for a, c in zip(i, j):
+            v = b[a] - b[c]
+            dd = math.sqrt(float(v @ v))
+            if dd < 1e-12:
+                v = rng.normal(size=3)
+                v[np.asarray(spec.box_m) == 0] = 0.0
+                dd = math.sqrt(float(v @ v)) or 1.0
+                v = v / dd * 1e-9
+                dd = 1e-9
+            push = (d * (1.0 + 1e-9) - dd) / 2.0 * (v / dd)
+            b[a] = np.clip(b[a] + push, -h, h)
+            b[c] = np.clip(b[c] - push, -h, h)
+    raise SynthesisError(
+        f"could not restore the minimum separation {spec.min_separation_m:g} m inside box_m = {list(spec.box_m)}"
+    )
+
+
+# ---- peak search over the sphere ------------------------------------------------------------------
+
+
+def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, grid_budget: int = 40000,
+                refine: int = 24) -> tuple[float, float, float]:
+    """Maximum of ``|AF|^2`` over the sphere: a grid, then local ascent from the best grid points.
+
+    The grid covers the upper hemisphere (``|AF(-r)| = |AF(r)|``) with about ``grid_budget``
+    nearly equal-area cells; the zenith and the horizon are always included, and so are the
+    directions where all phases align for formations flat along an axis. The ``refine`` best grid
+    points (and the special directions) are polished by L-BFGS-B on (az, el) with the analytic
+    gradient. The result is a lower bound of the true maximum that is exact whenever the grid
+    falls into the peak's lobe.
+
+    Returns
+    -------
+    peak : float
+        ``max |AF|^2`` found.
+    az_rad, el_rad : float
+        Its direction.
+    """
+    b = np.asarray(offsets_m, dtype=float)
+    n = b.shape[0]
+    signs = np.ones(n) if phase_bits is None else 1.0 - 2.0 * np.asarray(phase_bits, dtype=float)
+    k2 = 4.0 * math.pi / wavelength_m
+    n_el = max(8, int(math.sqrt(grid_budget / math.pi)))
+    el_rows = (np.arange(n_el) + 0.5) * (math.pi / 2 / n_el)
+    az_list, el_list = [], []
+    for e in el_rows:
+        n_az = max(4, int(round(4 * n_el * math.cos(e))))
+        az_list.append(np.arange(n_az) * (2 * math.pi / n_az))
+        el_list.append(np.full(n_az, e))
+    # special directions: zenith, horizon cuts, axes
+    special_az = np.array([0.0, 0.0, math.pi / 2, math.pi, 3 * math.pi / 2])
+    special_el = np.array([math.pi / 2, 0.0, 0.0, 0.0, 0.0])
+    az = np.concatenate(az_list + [special_az, np.arange(4 * n_el) * (math.pi / (2 * n_el))])
+    el = np.concatenate(el_list + [special_el, np.zeros(4 * n_el)])
+    dirs = scattering.directions(az, el)
+    power = np.empty(az.shape[0])
+    chunk = max(1, 2_000_000 // max(n, 1))
+    for s in range(0, az.shape[0], chunk):
+        ph = b @ (k2 * dirs[s:s + chunk]).T
+        ar = signs @ np.cos(ph)
+        ai = signs @ np.sin(ph)
+        power[s:s + chunk] = ar * ar + ai * ai
+    order = np.argsort(power)[::-1][:refine]
+    cand = set(order.tolist()) | set(range(az.shape[0] - 4 * n_el - 5, az.shape[0] - 4 * n_el))
+    best = (float(power.max()), float(az[np.argmax(power)]), float(el[np.argmax(power)]))
+
+    def neg_power(x):
+        a, e = x
+        ce, se, ca, sa = math.cos(e), math.sin(e), math.cos(a), math.sin(a)
+        r = np.array([ce * ca, ce * sa, se])
+        dr_da = np.array([-ce * sa, ce * ca, 0.0])
+        dr_de = np.array([-se * ca, -se * sa, ce])
+        ph = k2 * (b @ r)
+        c, s = np.cos(ph), np.sin(ph)
+        ar, ai = signs @ c, signs @ s
+        dph = 2.0 * signs * (c * ai - s * ar)  # d|A|^2/d phi_n
+        g = np.array([dph @ (k2 * (b @ dr_da)), dph @ (k2 * (b @ dr_de))])
+        return -(ar * ar + ai * ai), -g
+
+    for i in cand:
+        res = minimize(neg_power, np.array([az[i], el[i]]), jac=True, method="L-BFGS-B",
+                       bounds=[(None, None), (-math.pi / 2, math.pi / 2)], options={"maxiter": 60})
+        if -res.fun > best[0]:
+            best = (float(-res.fun), float(res.x[0] % (2 * math.pi)), float(res.x[1]))
+    return best
+
+
+# ---- evaluation -----------------------------------------------------------------------------------
+
+
+def _db(x: float) -> float:
+    return 10.0 * math.log10(max(x, 1e-30))
+
+
+def evaluate(spec: FormationSpec, offsets_m, phase_bits, sectors, *, oversample: float = DEFAULT_OVERSAMPLE,
+             method: str = "evaluate", seconds: float = 0.0, evaluations: int = 0,
+             peak_budget: int = 40000) -> FormationResult:
+    """Figures of a given formation against the sectors (see :class:`FormationResult`).
+
+    Parameters
+    ----------
+    spec : FormationSpec
+    offsets_m : (N, 3) array
+    phase_bits : (N,) array of {0, 1} or None
+    sectors : Sector or sequence of Sector
+    oversample : float
+        Sampling density of the sectors (:func:`sector_samples`).
+    """
+    sectors = _as_sectors(sectors)
+    offsets = np.asarray(offsets_m, dtype=float)
+    n = spec.uav_count
+    if offsets.shape != (n, 3):
+        raise SynthesisError(f"offsets_m has shape {offsets.shape}: must be ({n}, 3)")
+    bits = np.zeros(n, dtype=np.int8) if phase_bits is None else np.asarray(phase_bits).astype(np.int8)
+    if bits.shape != (n,) or not np.isin(bits, (0, 1)).all():
+        raise SynthesisError(f"phase_bits = {np.asarray(phase_bits).tolist()!r}: must be {n} values in {{0, 1}}")
+    dirs, w, idx = sector_samples(sectors, spec.wavelength_m, spec.box_m, oversample)
+    rel = scattering.relative_to_incoherent(
+        scattering.power_pattern(offsets, dirs, spec.wavelength_m, bits), n)
+    wall = _overall_weights(w, idx, sectors)
+    mean_rel = float(wall @ rel)
+    per_mean = tuple(_db(float(w[idx == i] @ rel[idx == i])) for i in range(len(sectors)))
+    per_peak = tuple(_db(float(rel[idx == i].max())) for i in range(len(sectors)))
+    peak, paz, pel = peak_search(offsets, spec.wavelength_m, bits, grid_budget=peak_budget)
+    peak = max(peak, float(rel.max() * n))
+    los = float(scattering.los_std_from_tolerance(spec.tolerance_m))
+    expected = float(scattering.expected_power(mean_rel * n, n, los, spec.wavelength_m)) / n
+    req_los = float(scattering.los_std_for_loss(mean_rel, spec.wavelength_m, REQUIRED_TOLERANCE_LOSS_DB))
+    req_tol = float(scattering.tolerance_from_los_std(req_los))
+    return FormationResult(
+        offsets_m=offsets.copy(),
+        phase_bits=bits.copy(),
+        sector_mean_rel_db=_db(mean_rel),
+        sector_mean_S=mean_rel * n / peak,
+        per_sector_mean_rel_db=per_mean,
+        per_sector_peak_rel_db=per_peak,
+        peak_rel_db=_db(peak / n),
+        min_separation_m=_min_sep(offsets),
+        expected_rel_db=_db(expected),
+        required_tolerance_m=req_tol,
+        seconds=seconds,
+        method=method,
+        evaluations=evaluations,
+        tolerance_m=spec.tolerance_m,
+        peak_direction=(paz, pel),
+    )
+
+
+# ---- L-BFGS ---------------------------------------------------------------------------------------
+
+# Continuation of the separation penalty: (weight, L-BFGS iteration share) per stage.
+_PENALTY_STAGES = ((3.0, 0.55), (30.0, 0.25), (1000.0, 0.20))
+_SEP_TARGET_MARGIN = 1.003  # the penalty aims a little beyond d_min, so the hard check rarely repairs
+
+
+def _descend(prob: _Problem, x0: np.ndarray, signs: np.ndarray, bounds, iterations: int,
+             stages=_PENALTY_STAGES) -> np.ndarray:
+    """Position descent with penalty continuation; returns offsets (N, 3)."""
+    n = prob.n
+    target = prob.d_min * _SEP_TARGET_MARGIN
+    x = x0.reshape(-1).copy()
+    for weight, share in stages:
+        maxiter = max(2, int(round(iterations * share)))
+
+        def fun(xv, weight=weight):
+            b = xv.reshape(n, 3)
+            f, g = prob.value_grad(b, signs)
+            if target > 0:
+                pen, pg = prob.penalty(b, target)
+                f += weight * pen
+                g = g + weight * pg
+            return f, g.reshape(-1)
+
+        res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": maxiter, "maxcor": 20, "ftol": 1e-12, "gtol": 1e-9})
+        x = res.x
+    return x.reshape(n, 3)
+
+
+def _flip_bits(prob: _Problem, offsets: np.ndarray, signs: np.ndarray, max_flips: int = 200) -> np.ndarray:
+    """Greedy single-bit flips: flip the bit that lowers the objective most, until none does.
+
+    Flipping UAV n changes ``A_m`` to ``A_m - 2 s_n E_nm``; all N candidates are scored at once.
+    """
+    signs = signs.copy()
+    phase = offsets @ prob.kdirs_t
+    e = np.exp(1j * phase)  # (N, M)
+    a = signs @ e
+    cur = prob.value(offsets, signs)
+    for _ in range(max_flips):
+        cand = a[None, :] - 2.0 * signs[:, None] * e  # (N, M)
+        pw = (cand.real**2 + cand.imag**2) / prob.n
+        prob.evaluations += 1
+        if prob.objective == Objective.MEAN:
+            vals = np.log(np.maximum(pw @ prob.w, 1e-300))
+        else:
+            vals = np.log(np.maximum((pw**prob.p) @ prob.w, 1e-300)) / prob.p
+        best = int(np.argmin(vals))
+        if vals[best] >= cur - 1e-12:
+            break
+        a = cand[best]
+        signs[best] = -signs[best]
+        cur = float(vals[best])
+    return signs
+
+
+def _lbfgs_run(prob: _Problem, spec: FormationSpec, x0: np.ndarray, signs0: np.ndarray, iterations: int,
+               stages=_PENALTY_STAGES):
+    """One start: descent, optional bit flips and a second descent, then the hard separation check."""
+    bounds = _bounds(spec)
+    b = _descend(prob, x0, signs0, bounds, iterations, stages)
+    signs = signs0
+    if spec.phase_bits:
+        for _round in range(3):
+            new = _flip_bits(prob, b, signs)
+            if np.array_equal(new, signs):
+                break
+            signs = new
+            b = _descend(prob, b, signs, bounds, max(10, iterations // 3), stages[-2:])
+    if _min_sep(b) < spec.min_separation_m:
+        b = repair_separation(b, spec)
+    return b, signs, prob.value(b, signs)
+
+
+def _start_scales(starts: int, spec: FormationSpec) -> np.ndarray:
+    """Initial sub-box scales: compact formations first (they null sectors best), then the full box."""
+    if starts == 1:
+        return np.array([0.5])
+    return np.geomspace(0.35, 1.0, starts)
+
+
+def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = FormationMethod.LBFGS, starts: int = 8,
+               iterations: int = 200, generations: int = 300, population: int = 60,
+               rng: np.random.Generator, warm_start: np.ndarray | None = None,
+               warm_bits: np.ndarray | None = None, objective: str = Objective.MEAN,
+               oversample: float = DEFAULT_OVERSAMPLE, progress: ProgressFn | None = None,
+               peak_budget: int = 40000) -> FormationResult:
+    """Find offsets (and phase bits) that minimize the swarm's RCS over the threat sectors.
+
+    Parameters
+    ----------
+    spec : FormationSpec
+    sectors : Sector or sequence of Sector
+    method : FormationMethod
+        ``LBFGS`` (multistart gradient descent, default) or ``GA`` (the paper's).
+    starts : int
+        L-BFGS: number of starts (a warm start counts as one).
+    iterations : int
+        L-BFGS: iteration budget per start (shared by the penalty continuation stages).
+    generations, population : int
+        GA only.
+    rng : numpy.random.Generator
+        Source of all randomness.
+    warm_start : (N, 3) array, optional
+        Offsets to start from (e.g. the neighbouring cell's formation); the result is never worse
+        than this start (after repair of its separation, if needed).
+    warm_bits : (N,) array, optional
+        Phase bits of the warm start.
+    objective : {"mean", "peak"}
+        Sector mean of ``|AF|^2/N``, or its smooth maximum (p-norm, p = 8).
+    oversample : float
+        Sector sampling density (:func:`sector_samples`).
+    progress : callable(done, total), optional
+        Called after each start (L-BFGS) or generation (GA).
+
+    Returns
+    -------
+    FormationResult
+        Figures from :func:`evaluate` on the same sector samples.
+    """
+    t0 = time.perf_counter()
+    sectors = _as_sectors(sectors)
+    method = FormationMethod(method)
+    if objective not in Objective.ALL:
+        raise SynthesisError(f"objective = {objective!r}: must be one of {', '.join(Objective.ALL)}")
+    for name, value, lo in (("starts", starts, 1), ("iterations", iterations, 1), ("generations", generations, 1),
+                            ("population", population, 4)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+            raise SynthesisError(f"{name} = {value!r}: must be an integer >= {lo}")
+    if not isinstance(rng, np.random.Generator):
+        raise SynthesisError(f"rng = {rng!r}: must be a numpy.random.Generator")
+    _check_capacity(spec)
+    n = spec.uav_count
+    if warm_start is not None:
+        warm_start = np.array(warm_start, dtype=float)
+        if warm_start.shape != (n, 3) or not np.isfinite(warm_start).all():
+            raise SynthesisError(f"warm_start has shape {warm_start.shape}: must be ({n}, 3) finite offsets")
+    signs_warm = np.ones(n)
+    if warm_bits is not None:
+        wb = np.asarray(warm_bits)
+        if wb.shape != (n,) or not np.isin(wb, (0, 1)).all():
+            raise SynthesisError(f"warm_bits must be {n} values in {{0, 1}}")
+        signs_warm = 1.0 - 2.0 * wb.astype(float)
+    dirs, w, idx = sector_samples(sectors, spec.wavelength_m, spec.box_m, oversample)
+    prob = _Problem(spec, dirs, _overall_weights(w, idx, sectors), objective)
+
+    if method is FormationMethod.GA:
+        b, signs = _ga(prob, spec, rng, generations, population, warm_start, progress)
+        value = prob.value(b, signs)
+    else:
+        candidates = []
+        scales = _start_scales(starts, spec)
+        total = starts
+        done = 0
+        if warm_start is not None:
+            start = warm_start
+            if _min_sep(start) < spec.min_separation_m or np.any(np.abs(start) > spec.half_box_m + 1e-9):
+                start = repair_separation(start, spec)
+            warm_signs = signs_warm if spec.phase_bits else np.ones(n)
+            candidates.append((prob.value(start, warm_signs), start, warm_signs))
+            b, s, v = _lbfgs_run(prob, spec, start, warm_signs, iterations, _PENALTY_STAGES[1:])
+            candidates.append((v, b, s))
+            done += 1
+            if progress:
+                progress(done, total)
+            scales = scales[1:]
+        for scale in scales:
+            x0 = random_formation(spec, rng, scale)
+            b, s, v = _lbfgs_run(prob, spec, x0, np.ones(n), iterations)
+            candidates.append((v, b, s))
+            done += 1
+            if progress:
+                progress(done, total)
+        value, b, signs = min(candidates, key=lambda c: c[0])
+    if _min_sep(b) < spec.min_separation_m:
+        raise SynthesisError("internal: synthesized formation violates the minimum separation")
+    bits = (signs < 0).astype(np.int8)
+    return evaluate(spec, b, bits, sectors, oversample=oversample, method=method.value,
+                    seconds=time.perf_counter() - t0, evaluations=prob.evaluations, peak_budget=peak_budget)
+
+
+# ---- the paper's genetic algorithm ----------------------------------------------------------------
+
+
+def _ga(prob: _Problem, spec: FormationSpec, rng: np.random.Generator, generations: int, population: int,
+        warm_start: np.ndarray | None, progress: ProgressFn | None):
+    """Real-coded GA on offsets (+ binary genes for the bits): the paper's baseline (section 4.1).
+
+    Fitness = objective + separation penalty (weight 30); tournament selection of size 3,
+    blend crossover (BLX-0.3) of positions, uniform crossover of bits, Gaussian mutation of
+    2 % of the genes with a step shrinking from 10 % to 1 % of the box, two elites kept.
+    The best individual is repaired to the hard separation at the end.
+    """
+    n = prob.n
+    h = spec.half_box_m
+    lo, hi = -h, h
+    span = np.maximum(2 * h, 1e-12)
+    target = prob.d_min * _SEP_TARGET_MARGIN
+    pop = np.stack([random_formation(spec, rng, s) for s in np.geomspace(0.35, 1.0, population)])
+    if warm_start is not None:
+        pop[0] = np.clip(warm_start, lo, hi)
+    bits = np.zeros((population, n), dtype=bool)
+    if spec.phase_bits:
+        bits[1:] = rng.random((population - 1, n)) < 0.5
+
+    def fitness(p, bt):
+        signs = 1.0 - 2.0 * bt
+        phase = np.einsum("pnc,mc->pnm", p, prob.kdirs)
+        ar = np.einsum("pn,pnm->pm", signs, np.cos(phase))
+        ai = np.einsum("pn,pnm->pm", signs, np.sin(phase))
+        pw = (ar * ar + ai * ai) / n
+        prob.evaluations += p.shape[0]
+        if prob.objective == Objective.MEAN:
+            f = np.log(np.maximum(pw @ prob.w, 1e-300))
+        else:
+            f = np.log(np.maximum((pw**prob.p) @ prob.w, 1e-300)) / prob.p
+        if target > 0:
+            diff = p[:, :, None, :] - p[:, None, :, :]
+            d2 = (diff * diff).sum(axis=-1)
+            viol = np.maximum(0.0, 1.0 - d2 / target**2)
+            viol[:, np.arange(n), np.arange(n)] = 0.0
+            f = f + 30.0 * 0.5 * (viol * viol).sum(axis=(1, 2))
+        return f
+
+    fit = fitness(pop, bits)
+    elites = 2
+    for g in range(generations):
+        sigma = span * (0.10 * (0.1 ** (g / max(generations - 1, 1))))
+        order = np.argsort(fit)
+        new = np.empty_like(pop)
+        new_bits = np.empty_like(bits)
+        new[:elites] = pop[order[:elites]]
+        new_bits[:elites] = bits[order[:elites]]
+        m = population - elites
+        t1 = rng.integers(0, population, size=(m, 3))
+        t2 = rng.integers(0, population, size=(m, 3))
+        p1 = t1[np.arange(m), np.argmin(fit[t1], axis=1)]
+        p2 = t2[np.arange(m), np.argmin(fit[t2], axis=1)]
+        alpha = rng.uniform(-0.3, 1.3, size=(m, n, 1))
+        child = pop[p1] + alpha * (pop[p2] - pop[p1])
+        mask = rng.random((m, n, 3)) < 0.02
+        child = child + mask * rng.normal(size=(m, n, 3)) * sigma
+        new[elites:] = np.clip(child, lo, hi)
+        if spec.phase_bits:
+            pick = rng.random((m, n)) < 0.5
+            cb = np.where(pick, bits[p1], bits[p2])
+            cb ^= rng.random((m, n)) < 0.02
+            new_bits[elites:] = cb
+        else:
+            new_bits[elites:] = False
+        pop, bits = new, new_bits
+        fit = fitness(pop, bits)
+        if progress:
+            progress(g + 1, generations)
+    best = int(np.argmin(fit))
+    b = pop[best]
+    if _min_sep(b) < spec.min_separation_m:
+        b = repair_separation(b, spec)
+    return b, 1.0 - 2.0 * bits[best].astype(float)
