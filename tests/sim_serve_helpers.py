@@ -1,0 +1,141 @@
+"""Helpers of the sim-serve tests: free loopback ports in 20000-20999, a pymavlink client."""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+
+from mavstealth.mission_item import MavCmd, MissionItem  # noqa: E402
+
+PORT_RANGE = range(20000, 21000)
+
+
+def free_ports(count: int, rng: random.Random | None = None) -> list[int]:
+    """``count`` consecutive UDP ports of 20000-20999 that are free on 127.0.0.1 right now."""
+    rng = rng or random.Random()
+    for _ in range(200):
+        start = rng.randrange(PORT_RANGE.start, PORT_RANGE.stop - count)
+        socks = []
+        try:
+            for port in range(start, start + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return list(range(start, start + count))
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port block in 20000-20999")
+
+
+def square_mission(n: int = 6, lat0_e7: int = 473_977_420, lon0_e7: int = 85_455_940) -> tuple[MissionItem, ...]:
+    """Take-off, a few waypoints 20 m apart, a speed change: a small mission the sim can fly."""
+    items = [MissionItem(seq=0, command=MavCmd.NAV_TAKEOFF, current=1, x=lat0_e7, y=lon0_e7, z=10.0)]
+    items.append(MissionItem(seq=1, command=MavCmd.DO_CHANGE_SPEED, frame=2, param1=1.0, param2=5.0,
+                             param3=-1.0))
+    for k in range(2, n):
+        items.append(MissionItem(seq=k, command=MavCmd.NAV_WAYPOINT, param2=1.0,
+                                 x=lat0_e7 + 1800 * (k - 1), y=lon0_e7 + 900 * (k % 2), z=10.0 + k * 0.25))
+    return tuple(items)
+
+
+class Client:
+    """A ground station over pymavlink (the independent peer of the vehicle)."""
+
+    def __init__(self, port: int, sysid: int = 255, compid: int = 190, key: bytes | None = None,
+                 initial_timestamp: int | None = None, link_id: int = 1):
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
+                                               source_component=compid, dialect="ardupilotmega")
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True, initial_timestamp=initial_timestamp,
+                                    link_id=link_id)
+        self.mav = self.conn.mav
+        self.sysid, self.compid = sysid, compid
+
+    def for_me(self, msg, source: int) -> bool:
+        """From ``source`` and addressed to this client (as every GCS must check: MAVProxy#422)."""
+        return (msg.get_srcSystem() == source and getattr(msg, "target_system", self.sysid) == self.sysid
+                and getattr(msg, "target_component", self.compid) in (0, self.compid))
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def recv(self, types, timeout_s: float = 2.0, where=None):
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            msg = self.conn.recv_match(type=types, blocking=True, timeout=left)
+            if msg is None:
+                return None
+            if where is None or where(msg):
+                return msg
+
+    def wait_heartbeat(self, sysid: int, timeout_s: float = 3.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.mav.heartbeat_send(6, 8, 0, 0, 0)
+            hb = self.recv("HEARTBEAT", 0.3, where=lambda m: m.get_srcSystem() == sysid)
+            if hb is not None:
+                return hb
+        return None
+
+    def send_item(self, target: int, item: MissionItem) -> None:
+        self.mav.mission_item_int_send(target, 1, item.seq, item.frame, item.command, item.current,
+                                       item.autocontinue, item.param1, item.param2, item.param3,
+                                       item.param4, item.x, item.y, item.z, item.mission_type)
+
+    def upload(self, target: int, items, timeout_s: float = 3.0, stop_after: int | None = None,
+               mutate=None):
+        """Upload ``items``; returns the MISSION_ACK (or None). ``stop_after`` sends only that many
+        items and then goes silent (a truncated upload); ``mutate(item)`` alters items on the way."""
+        self.mav.mission_count_send(target, 1, len(items), 0)
+        sent = 0
+        while True:
+            msg = self.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout_s,
+                            where=lambda m: self.for_me(m, target))
+            if msg is None or msg.get_type() == "MISSION_ACK":
+                return msg
+            if stop_after is not None and sent >= stop_after:
+                return None
+            item = items[msg.seq]
+            self.send_item(target, mutate(item) if mutate else item)
+            sent += 1
+
+    def download(self, target: int, timeout_s: float = 2.0, legacy: bool = False):
+        """Download the mission; returns a tuple of MissionItem or None on timeout."""
+        self.mav.mission_request_list_send(target, 1, 0)
+        count = self.recv("MISSION_COUNT", timeout_s, where=lambda m: self.for_me(m, target))
+        if count is None:
+            return None
+        items = []
+        for seq in range(count.count):
+            if legacy:
+                self.mav.mission_request_send(target, 1, seq, 0)
+            else:
+                self.mav.mission_request_int_send(target, 1, seq, 0)
+            msg = self.recv("MISSION_ITEM_INT", timeout_s,
+                            where=lambda m: self.for_me(m, target) and m.seq == seq)
+            if msg is None:
+                return None
+            items.append(MissionItem(seq=msg.seq, command=msg.command, frame=msg.frame, current=msg.current,
+                                     autocontinue=msg.autocontinue, param1=msg.param1, param2=msg.param2,
+                                     param3=msg.param3, param4=msg.param4, x=msg.x, y=msg.y, z=msg.z,
+                                     mission_type=msg.mission_type))
+        self.mav.mission_ack_send(target, 1, 0, 0)
+        return tuple(items)
+
+    def command(self, target: int, command: int, *params: float, timeout_s: float = 2.0):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(target, 1, command, 0, *p)
+        return self.recv("COMMAND_ACK", timeout_s,
+                         where=lambda m: self.for_me(m, target) and m.command == command)
