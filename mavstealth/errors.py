@@ -109,3 +109,7 @@ class MissionMismatch(LinkError):
         self.mismatches = list(mismatches)
         shown = "; ".join(self.mismatches[:3]) + (" ..." if len(self.mismatches) > 3 else "")
         super().__init__(f"{vehicle}: read-back differs in {len(self.mismatches)} place(s): {shown}")
+
+
+class RunLogError(MavstealthError):
+    """A run log (MCAP) cannot be read at all: names the file and what is wrong with it."""
