@@ -59,6 +59,14 @@ class Client:
                                     link_id=link_id)
         self.mav = self.conn.mav
         self.sysid, self.compid = sysid, compid
+        self.sent_frames: list[bytes] = []  # every frame as it left, for replay tests
+        write = self.conn.write
+
+        def recording_write(buf):
+            self.sent_frames.append(bytes(buf))
+            return write(buf)
+
+        self.conn.write = recording_write
 
     def for_me(self, msg, source: int) -> bool:
         """From ``source`` and addressed to this client (as every GCS must check: MAVProxy#422)."""
