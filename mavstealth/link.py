@@ -1,0 +1,400 @@
+"""A pymavlink connection shared by the vehicles behind it, with per-vehicle routing and signing.
+
+:class:`Link` opens one connection string (MAVLink 2 always), sends our ground-station
+heartbeat at 1 Hz, and runs one reader thread that hands every received message to the
+:class:`VehicleChannel` of its source (system, component). Several vehicles behind one router
+each get their own channel, so replies are never mixed up. A channel runs the sans-IO
+transfers of :mod:`mavstealth.mission_protocol` (and :class:`CommandExchange`) to completion.
+
+Signing (MAVLink 2): the key is SHA-256 of a passphrase (as MAVProxy's ``signing setup`` and
+Mission Planner derive it) or 32 bytes from a key file (raw, or 64 hex digits). With a key every
+frame we send is signed, and frames we receive are accepted only when correctly signed with a
+timestamp that moves forward.
+
+Every frame sent or received can be handed to a ``frame_sink`` (:class:`FrameRecord`) for the
+MCAP log.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ["MAVLINK20"] = "1"  # before pymavlink is imported: MAVLink 2 framing and signing
+from pymavlink import mavutil  # noqa: E402
+
+from .errors import LinkError, MissionTimeout  # noqa: E402
+from .fleet import ConnectionString, Transport  # noqa: E402
+from .frame_record import Direction, FrameRecord, FrameSink  # noqa: E402
+from .mission_protocol import Ids, mavlink  # noqa: E402
+
+GCS_SYSID = 255
+GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_INVALID = 8
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_IN_PROGRESS = 5
+
+
+@dataclass(frozen=True)
+class SigningKey:
+    """A 32-byte MAVLink 2 signing secret; ``origin`` says where it came from (never the key)."""
+
+    secret: bytes
+    origin: str = ""
+
+    def __post_init__(self):
+        if len(self.secret) != 32:
+            raise LinkError(f"signing key has {len(self.secret)} bytes; must be 32")
+
+    def __repr__(self) -> str:
+        return f"SigningKey(origin={self.origin!r})"
+
+    @classmethod
+    def from_passphrase(cls, passphrase: str) -> "SigningKey":
+        """SHA-256 of the passphrase's UTF-8 bytes."""
+        if not passphrase:
+            raise LinkError("--signing-key: the passphrase is empty")
+        return cls(hashlib.sha256(passphrase.encode("utf-8")).digest(), "passphrase")
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "SigningKey":
+        """32 raw bytes, or 64 hex digits (surrounding whitespace ignored)."""
+        path = Path(path)
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise LinkError(f"{path}: cannot read the signing key file ({exc.strerror})") from None
+        if len(data) == 32:
+            return cls(data, str(path))
+        text = data.decode("ascii", errors="replace").strip()
+        if len(text) == 64:
+            try:
+                return cls(bytes.fromhex(text), str(path))
+            except ValueError:
+                pass
+        raise LinkError(f"{path}: signing key file holds {len(data)} bytes; must be 32 raw bytes "
+                        "or 64 hex digits")
+
+
+@dataclass(frozen=True)
+class HeartbeatInfo:
+    """What a vehicle's HEARTBEAT says about it; ``time_s`` is our monotonic clock."""
+
+    autopilot: int
+    vehicle_type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    time_s: float
+
+    @property
+    def is_ardupilot(self) -> bool:
+        return self.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    @property
+    def is_px4(self) -> bool:
+        return self.autopilot == MAV_AUTOPILOT_PX4
+
+
+class CommandExchange:
+    """COMMAND_LONG until its COMMAND_ACK, resent with an increasing confirmation (sans-IO)."""
+
+    phase = "command"
+
+    def __init__(self, ids: Ids, vehicle: str, command: int, params=(0, 0, 0, 0, 0, 0, 0),
+                 timeout_s: float = 1.5, retries: int = 5, name: str | None = None):
+        self.ids = ids
+        self.vehicle = vehicle
+        self.command = int(command)
+        self.params = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
+        self.timeout_s = timeout_s
+        self.max_retries = retries
+        self.name = name or _enum_name("MAV_CMD", command)
+        self.phase = self.name
+        self.done = False
+        self.error: Exception | None = None
+        self.deadline_s: float | None = None
+        self.retries = 0
+        self.ignored = 0
+        self.result: int | None = None
+        self._started_s = 0.0
+
+    @property
+    def finished(self) -> bool:
+        return self.done or self.error is not None
+
+    def _msg(self):
+        return mavlink.MAVLink_command_long_message(self.ids.target_system, self.ids.target_component,
+                                                    self.command, self.retries, *self.params)
+
+    def start(self, now_s: float) -> list:
+        self._started_s = now_s
+        self.deadline_s = now_s + self.timeout_s
+        return [self._msg()]
+
+    def handle(self, msg, now_s: float) -> list:
+        if self.finished or msg.get_type() != "COMMAND_ACK" or msg.command != self.command:
+            return []
+        if (msg.get_srcSystem() != self.ids.target_system
+                or getattr(msg, "target_system", 0) not in (0, self.ids.own_system)):
+            self.ignored += 1
+            return []
+        if msg.result == MAV_RESULT_IN_PROGRESS:
+            self.deadline_s = now_s + self.timeout_s
+            return []
+        self.result = msg.result
+        self.deadline_s = None
+        if msg.result == MAV_RESULT_ACCEPTED:
+            self.done = True
+        else:
+            self.error = LinkError(f"{self.vehicle}: {self.name} refused with "
+                                   f"{_enum_name('MAV_RESULT', msg.result)} ({msg.result})")
+        return []
+
+    def poll(self, now_s: float) -> list:
+        if self.finished or self.deadline_s is None or now_s < self.deadline_s:
+            return []
+        if self.retries >= self.max_retries:
+            self.error = MissionTimeout(self.vehicle, self.name, "COMMAND_ACK", self.retries,
+                                        now_s - self._started_s)
+            self.deadline_s = None
+            return []
+        self.retries += 1
+        self.deadline_s = now_s + self.timeout_s
+        return [self._msg()]
+
+
+def _enum_name(enum: str, value: int) -> str:
+    entry = mavlink.enums.get(enum, {}).get(int(value))
+    return entry.name if entry is not None else f"{enum} {value}"
+
+
+class VehicleChannel:
+    """The messages of one vehicle (system, component) on a :class:`Link`."""
+
+    def __init__(self, link: "Link", sysid: int, compid: int, name: str):
+        self.link = link
+        self.sysid = sysid
+        self.compid = compid
+        self.name = name
+        self.ids = Ids(link.gcs_sysid, link.gcs_compid, sysid, compid)
+        self.inbox: queue.Queue = queue.Queue()
+        self.heartbeat: HeartbeatInfo | None = None
+        self.first_heartbeat_s: float | None = None
+        self._heartbeat_event = threading.Event()
+
+    def _deliver(self, msg, now_s: float) -> None:
+        if msg.get_type() == "HEARTBEAT":
+            if msg.type == MAV_TYPE_GCS:
+                return
+            self.heartbeat = HeartbeatInfo(msg.autopilot, msg.type, msg.base_mode, msg.custom_mode,
+                                           msg.system_status, now_s)
+            if self.first_heartbeat_s is None:
+                self.first_heartbeat_s = now_s
+            self._heartbeat_event.set()
+            return
+        self.inbox.put(msg)
+
+    def wait_heartbeat(self, timeout_s: float) -> HeartbeatInfo:
+        """The vehicle's first HEARTBEAT; :class:`MissionTimeout` if none comes in time."""
+        t0 = time.monotonic()
+        if not self._heartbeat_event.wait(timeout_s):
+            hint = ""
+            if self.link.signing_key is not None and self.link.bad_signatures:
+                hint = (f"; {self.link.bad_signatures} frames on this link failed the signature "
+                        "check (is the key the vehicle's?)")
+            elif self.link.unrouted_sources:
+                seen = ", ".join(f"{s}/{c}" for s, c in sorted(self.link.unrouted_sources)[:5])
+                hint = f"; the link hears other systems (sysid/compid {seen}): wrong sysid?"
+            raise MissionTimeout(self.name, f"heartbeat on {self.link.connection}",
+                                 f"HEARTBEAT from sysid {self.sysid} compid {self.compid}{hint}",
+                                 1, time.monotonic() - t0)
+        return self.heartbeat
+
+    def send(self, msg) -> None:
+        self.link.send(msg, self.name)
+
+    def run(self, transfer, on_progress=None):
+        """Drive a sans-IO transfer to its end; returns it, or raises its error."""
+        while True:  # stale replies of an earlier transfer are of no use to this one
+            try:
+                self.inbox.get_nowait()
+            except queue.Empty:
+                break
+        now = time.monotonic()
+        for out in transfer.start(now):
+            self.send(out)
+        while not transfer.finished:
+            wait_s = max(0.0, transfer.deadline_s - time.monotonic()) if transfer.deadline_s else 0.5
+            try:
+                msg = self.inbox.get(timeout=wait_s)
+            except queue.Empty:
+                msg = None
+            now = time.monotonic()
+            outs = transfer.handle(msg, now) if msg is not None else []
+            outs += transfer.poll(now)
+            for out in outs:
+                self.send(out)
+            if on_progress is not None and msg is not None:
+                on_progress(transfer)
+        if transfer.error is not None:
+            raise transfer.error
+        return transfer
+
+    def command(self, command: int, params=(), timeout_s: float = 1.5, retries: int = 5,
+                name: str | None = None) -> CommandExchange:
+        """Send a COMMAND_LONG and wait for its accepted COMMAND_ACK."""
+        return self.run(CommandExchange(self.ids, self.name, command, params, timeout_s, retries, name))
+
+
+class Link:
+    """One MAVLink connection, opened on :meth:`open` (or ``with Link(...) as link``).
+
+    Parameters
+    ----------
+    connection : ConnectionString
+    gcs_sysid, gcs_compid : int
+        Our ids (255/190, a mission planner, by default).
+    signing_key : SigningKey, optional
+        Sign every frame sent; accept only frames signed with this key.
+    frame_sink : callable, optional
+        Called with a :class:`FrameRecord` for every frame sent and received (from the
+        reader thread for received ones).
+    heartbeat_period_s : float
+        Period of our GCS HEARTBEAT (a vehicle behind ``udpout`` learns our address from it).
+    """
+
+    def __init__(self, connection: ConnectionString, *, gcs_sysid: int = GCS_SYSID,
+                 gcs_compid: int = GCS_COMPID, signing_key: SigningKey | None = None,
+                 frame_sink: FrameSink | None = None, heartbeat_period_s: float = 1.0):
+        self.connection = connection
+        self.gcs_sysid = gcs_sysid
+        self.gcs_compid = gcs_compid
+        self.signing_key = signing_key
+        self.frame_sink = frame_sink
+        self.heartbeat_period_s = heartbeat_period_s
+        self.conn = None
+        self.bad_signatures = 0
+        self.bad_frames = 0
+        self.unrouted_sources: set[tuple[int, int]] = set()
+        self.frames_sent = 0
+        self.frames_received = 0
+        self._channels: dict[tuple[int, int], VehicleChannel] = {}
+        self._names_by_sysid: dict[int, str] = {}
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    def channel(self, sysid: int, compid: int = 1, name: str | None = None) -> VehicleChannel:
+        """The channel of the vehicle (sysid, compid); created on first use."""
+        key = (sysid, compid)
+        if key not in self._channels:
+            self._channels[key] = VehicleChannel(self, sysid, compid, name or f"sysid {sysid}")
+            self._names_by_sysid[sysid] = self._channels[key].name
+        return self._channels[key]
+
+    def open(self) -> "Link":
+        c = self.connection
+        try:
+            if c.transport is Transport.SERIAL:
+                conn = mavutil.mavlink_connection(c.device, baud=c.baud, source_system=self.gcs_sysid,
+                                                  source_component=self.gcs_compid, autoreconnect=True)
+            else:
+                conn = mavutil.mavlink_connection(c.pymavlink_device, source_system=self.gcs_sysid,
+                                                  source_component=self.gcs_compid)
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"cannot open {c}: {exc}") from None
+        if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+            conn.close()
+            raise LinkError("pymavlink was imported before MAVLINK20=1 was set: MAVLink 1 cannot "
+                            "carry MISSION_ITEM_INT mission types or signing; import mavstealth.link first")
+        conn.mav.robust_parsing = True
+        if self.signing_key is not None:
+            conn.setup_signing(self.signing_key.secret, sign_outgoing=True, allow_unsigned_callback=None)
+        self.conn = conn
+        for target in (self._read_loop, self._heartbeat_loop):
+            t = threading.Thread(target=target, name=f"link {c} {target.__name__}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+
+    def __enter__(self) -> "Link":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def send(self, msg, vehicle: str = "") -> None:
+        """Pack (sign) and send one message; thread-safe."""
+        if self.conn is None:
+            raise LinkError(f"{self.connection}: link is not open")
+        with self._send_lock:
+            self.conn.mav.send(msg)
+            self.frames_sent += 1
+            raw = bytes(msg.get_msgbuf())
+        if self.frame_sink is not None:
+            if not vehicle:
+                vehicle = self._names_by_sysid.get(getattr(msg, "target_system", -1), str(self.connection))
+            self.frame_sink(FrameRecord(time.time_ns(), Direction.SENT, vehicle, msg.get_type(),
+                                        msg.get_msgId(), self.gcs_sysid, self.gcs_compid, raw,
+                                        msg.to_dict()))
+
+    def _heartbeat_loop(self) -> None:
+        hb = mavlink.MAVLink_heartbeat_message(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+        while not self._stop.is_set():
+            try:
+                self.send(hb, str(self.connection))
+            except (OSError, LinkError):
+                pass
+            self._stop.wait(self.heartbeat_period_s)
+
+    def _read_loop(self) -> None:
+        conn = self.conn
+        while not self._stop.is_set():
+            try:
+                msg = conn.recv_match(blocking=True, timeout=0.1)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    return
+                time.sleep(0.05)
+                continue
+            if msg is None:
+                continue
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                if "signature" in str(getattr(msg, "reason", "")).lower():
+                    self.bad_signatures += 1
+                else:
+                    self.bad_frames += 1
+                continue
+            now = time.monotonic()
+            self.frames_received += 1
+            src = (msg.get_srcSystem(), msg.get_srcComponent())
+            ch = self._channels.get(src) or self._channels.get((src[0], 0))
+            if self.frame_sink is not None:
+                name = ch.name if ch is not None else f"sysid {src[0]}"
+                self.frame_sink(FrameRecord(time.time_ns(), Direction.RECEIVED, name, kind,
+                                            msg.get_msgId(), src[0], src[1], bytes(msg.get_msgbuf()),
+                                            msg.to_dict()))
+            if ch is None:
+                if src != (self.gcs_sysid, self.gcs_compid):
+                    self.unrouted_sources.add(src)
+                continue
+            ch._deliver(msg, now)
