@@ -13,11 +13,15 @@ Details the paper leaves open, chosen here:
   which keeps the colony from freezing on an early path;
 * both the iteration's best ant and the best path so far deposit;
 * the heuristic is the inverse reduced cost of a move, ``1 / (w(u, v) + h(v) - h(u) + c)``, with
-  ``h`` the admissible length-only cost-to-go (octile distance) and ``c`` a tenth of the cheapest
+  ``h`` the admissible length-only cost-to-go (octile distance) and ``c`` the cost of the cheapest
   step: it prefers cheap cells and moves toward the goal, and uses no information beyond the
   cost of the move itself and the goal's position;
 * ants move in lockstep (vectorized with numpy); an ant that is boxed in by its own path, or
-  exceeds ``max_steps`` moves, dies.
+  exceeds ``max_steps`` moves, dies;
+* the iteration's best path is improved by a local search before it deposits (ACO with local
+  search, as in Dorigo and Stuetzle's MMAS): a cell between two path cells is replaced by a
+  cheaper common neighbour, or dropped when its two neighbours are one move apart, until no
+  such change lowers eq. (15). It only looks at three consecutive cells at a time.
 
 The exact optimum of the same problem is :func:`mavstealth.reference.shortest_path`.
 """
@@ -31,7 +35,9 @@ from typing import Callable
 import numpy as np
 
 from .errors import PlanningError
-from .grid import GraphCost
+from .grid import MOVES, GraphCost
+
+HEURISTIC_OFFSET = 1.0  # c in the heuristic, in units of the cheapest step
 
 
 @dataclass(frozen=True)
@@ -100,7 +106,7 @@ def run(
     finite = np.isfinite(edge)
     cheapest = float(np.nanmin(np.where(finite, np.nan_to_num(graph.step_cost, nan=np.inf), np.inf)))
     reduced = np.where(finite, edge + h[np.clip(nbr, 0, None)] - h[:, None], np.inf)
-    eta = np.where(finite, 1.0 / (np.maximum(reduced, 0.0) + 0.1 * cheapest), 0.0)
+    eta = np.where(finite, 1.0 / (np.maximum(reduced, 0.0) + HEURISTIC_OFFSET * cheapest), 0.0)
     eta_b = eta ** params.heuristic_weight
 
     rho = params.evaporation
@@ -158,8 +164,10 @@ def run(
             costs = np.where(reached, cost, np.inf)
             i_best = int(np.argmin(costs))
             it_cost = float(costs[i_best])
-            it_moves = moves[i_best][moves[i_best] >= 0]
-            it_nodes = paths[i_best][: it_moves.size + 1]
+            n_moves = int((moves[i_best] >= 0).sum())
+            it_nodes, it_moves_cost = improve_locally(paths[i_best][: n_moves + 1], edge, nbr, g.nx)
+            it_cost = float(graph.node_cost[start]) + it_moves_cost
+            it_moves = moves_of(it_nodes, g.nx)
             if it_cost < best_cost:
                 best_cost = it_cost
                 best_path = it_nodes.copy()
@@ -189,3 +197,67 @@ def run(
         arrived=arrived,
         seconds=time.perf_counter() - t0,
     )
+
+
+# Move index k of MOVES for (dx + 1, dy + 1).
+_MOVE_INDEX = np.full((3, 3), -1, dtype=np.int64)
+for _k, (_dx, _dy) in enumerate(MOVES):
+    _MOVE_INDEX[_dx + 1, _dy + 1] = _k
+
+
+def moves_of(nodes: np.ndarray, nx: int) -> np.ndarray:
+    """Move indices (len - 1,) of a node path."""
+    x, y = nodes % nx, nodes // nx
+    return _MOVE_INDEX[np.diff(x) + 1, np.diff(y) + 1]
+
+
+def improve_locally(nodes: np.ndarray, edge: np.ndarray, nbr: np.ndarray, nx: int) -> tuple[np.ndarray, float]:
+    """Three-cell local search on a node path (start and goal kept).
+
+    ``edge`` (size, 8) holds the move costs (inf for no move), ``nbr`` the targets, ``nx`` the
+    grid width. Returns the improved path and the sum of its move costs (eq. 15 without the
+    start cell's own term, which no change touches).
+    """
+    path = [int(n) for n in nodes]
+    nx_ = nx
+    lookup = {}
+
+    def cost(a: int, b: int) -> float:
+        key = (a, b)
+        if key not in lookup:
+            dx, dy = b % nx_ - a % nx_, b // nx_ - a // nx_
+            k = _MOVE_INDEX[dx + 1, dy + 1] if abs(dx) <= 1 and abs(dy) <= 1 else -1
+            lookup[key] = float(edge[a, k]) if k >= 0 and nbr[a, k] == b else np.inf
+        return lookup[key]
+
+    improved = True
+    while improved:
+        improved = False
+        on_path = set(path)
+        i = 0
+        while i + 2 < len(path):
+            a, m, b = path[i], path[i + 1], path[i + 2]
+            current = cost(a, m) + cost(m, b)
+            direct = cost(a, b)
+            if direct < current - 1e-12:
+                del path[i + 1]
+                on_path.discard(m)
+                improved = True
+                continue
+            best_m, best = m, current
+            for c in nbr[a]:
+                c = int(c)
+                if c < 0 or c in on_path:
+                    continue
+                alt = cost(a, c) + cost(c, b)
+                if alt < best - 1e-12:
+                    best_m, best = c, alt
+            if best_m != m:
+                path[i + 1] = best_m
+                on_path.discard(m)
+                on_path.add(best_m)
+                improved = True
+            i += 1
+    arr = np.array(path, dtype=np.int64)
+    total = float(sum(cost(u, v) for u, v in zip(path[:-1], path[1:])))
+    return arr, total
