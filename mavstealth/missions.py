@@ -1,0 +1,461 @@
+"""One synchronized, collision-checked MAVLink mission per UAV from a plan.
+
+Timeline (the same for every UAV; docs/missions.md has the full description):
+
+1. ``NAV_TAKEOFF`` from the UAV's launch pad (a square grid, 2 x min separation apart, behind
+   the first cell's centre) to ``vehicle.takeoff_altitude_m``, then ``NAV_WAYPOINT`` over the
+   pad with a hold of ``takeoff_hold_s``: the *synchronized start* ``t = 0`` is the end of
+   that hold (all vehicles are started together by the uploader; with ``start_utc`` a
+   ``NAV_DELAY`` to that UTC time follows the hold and ``t = 0`` is that time);
+2. synchronized climb to the *staging* waypoint = entry of cell 0 with cell 0's formation,
+   held ``staging_hold_s``;
+3. per cell: the held segment (entry -> exit, one straight leg at cruise speed), then the
+   transition to the next cell's formation (one leg, or three for an intermediate formation);
+4. synchronized descent to the landing pads beyond the last cell's centre, then ``NAV_LAND``
+   (or ``NAV_RETURN_TO_LAUNCH``).
+
+Every leg after ``t = 0`` is preceded by ``MAV_CMD_DO_CHANGE_SPEED`` (ground speed) chosen
+so that the leg takes the same time ``T`` for every UAV: ``speed = horizontal distance / T``,
+with the distance measured between the *decoded* (int32 deg*1e7, float32 altitude) positions
+and the speed rounded to float32 as the wire carries it.
+
+The precision budget compares the worst round-trip error of the formation waypoints,
+relative to the swarm (the common shift, which does not change the array factor, removed),
+with the positioning tolerance; a budget that does not fit is refused unless the caller
+lowers the requirement with ``allow_precision_m``.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import enum
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import MissionError
+from .geodesy import (
+    decode_deg_e7,
+    encode_deg_e7,
+    encoding_error_bound_m,
+    local_delta_enu,
+    local_enu_to_geodetic,
+    quantize_altitude_m,
+    reference_to_geodetic,
+)
+from .mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
+from .plan import Plan
+from .scenario import Scenario
+from .separation import SEPARATION_SLACK_M, Resolution, closest_approach, plan_transition
+from .trajectory import held_chords_m, leg_time_s, pad_grid_m, transition_time_s, unit
+
+SPEED_TYPE_GROUND = 1  # MAV_CMD_DO_CHANGE_SPEED param1
+MIN_LEG_S = 1.0  # shortest climb/descent leg, seconds
+MIN_GROUND_SPEED_M_S = 0.05  # below this a commanded ground speed is meaningless
+
+
+class FinalAction(enum.Enum):
+    """What ends every mission."""
+
+    LAND = "land"  # NAV_LAND on the landing pad (default; descent checked for separation)
+    RTL = "rtl"  # NAV_RETURN_TO_LAUNCH: flown by the autopilot, not synchronized by us
+
+
+class StopKind(enum.Enum):
+    PAD = "pad"  # hover over the launch pad (t = 0 at the end of its hold)
+    STAGING = "staging"  # entry of cell 0, held before the first leg
+    ENTRY = "entry"  # entry of a held segment
+    EXIT = "exit"  # exit of a held segment
+    INTERMEDIATE = "intermediate"  # inside a transition (intermediate formation)
+    LANDING = "landing"  # hover over the landing pad
+
+
+@dataclass(frozen=True)
+class TransitionInfo:
+    """How one formation change was flown (for the report)."""
+
+    label: str
+    resolution: Resolution
+    expansion: float
+    largest_move_m: float
+    duration_s: float
+    length_m: float
+    closest_m: float
+
+
+@dataclass(frozen=True)
+class MissionReport:
+    """Missions of all UAVs plus the figures the CLI prints.
+
+    ``leg_times_s`` are the planned leg durations (same for all UAVs), ``leg_spread_s`` per leg
+    the largest minus the smallest realized duration over UAVs (decoded distance / float32
+    speed). Separations are the closest approach over the whole flight after the take-off
+    hover, planned (exact geometry) and decoded (int32 positions). Precision: the worst
+    round-trip error of any waypoint, absolute and relative to the swarm, its bound at this
+    latitude, and the tolerance it was checked against.
+    """
+
+    missions: tuple[Mission, ...]
+    item_counts: tuple[int, ...]
+    leg_times_s: tuple[float, ...]
+    leg_spread_s: tuple[float, ...]
+    min_separation_planned_m: float
+    min_separation_decoded_m: float
+    closest_text: str
+    encoding_error_abs_m: float
+    encoding_error_rel_m: float
+    encoding_bound_m: float
+    tolerance_m: float
+    tolerance_source: str
+    transitions: tuple[TransitionInfo, ...]
+    duration_s: float
+    generation_s: float
+    pad_spacing_m: float
+
+    @property
+    def max_leg_spread_s(self) -> float:
+        return max(self.leg_spread_s) if self.leg_spread_s else 0.0
+
+
+@dataclass
+class _Stop:
+    ref_en: np.ndarray  # (2,) plan plane, metres
+    ref_h: float  # reference height above home, metres
+    offsets: np.ndarray  # (N, 3) in UAV order, local ENU at the reference
+    kind: StopKind
+    cell: int  # plan cell index, -1 for pads
+    hold_s: float = 0.0
+    duration_s: float = 0.0  # leg arriving at this stop
+
+
+def _uav(i: int) -> str:
+    return f"uav-{i + 1:02d}"
+
+
+def _f32(x) -> float:
+    return float(np.float32(x))
+
+
+def _cell_label(plan: Plan, k: int) -> str:
+    c = plan.cells[k]
+    return f"cell {k} ({c.ix}, {c.iy})"
+
+
+def _check_plan(plan: Plan, scenario: Scenario) -> int:
+    n = plan.uav_count
+    if n != scenario.swarm.uav_count:
+        raise MissionError(f"plan has {n} UAV slots per formation, scenario swarm.uav_count = {scenario.swarm.uav_count}")
+    for k, cell in enumerate(plan.cells):
+        if cell.offsets_m.shape[0] != n:
+            raise MissionError(f"{_cell_label(plan, k)}: {cell.offsets_m.shape[0]} slots, cell 0 has {n}")
+        if not np.all(np.isfinite(cell.offsets_m)):
+            raise MissionError(f"{_cell_label(plan, k)}: offsets_m contain non-finite values")
+        c = closest_approach(cell.offsets_m, cell.offsets_m)
+        if c.distance_m < scenario.swarm.min_separation_m - SEPARATION_SLACK_M:
+            raise MissionError(
+                f"separation: {_cell_label(plan, k)}: formation slots {c.i} and {c.j} are {c.distance_m:.4f} m apart "
+                f"(swarm.min_separation_m = {scenario.swarm.min_separation_m:g})"
+            )
+    return n
+
+
+def build_missions(
+    plan: Plan,
+    scenario: Scenario,
+    *,
+    autopilot: Autopilot | str = Autopilot.ARDUPILOT,
+    sysid_base: int = 1,
+    allow_precision_m: float | None = None,
+    final: FinalAction | str = FinalAction.LAND,
+    takeoff_hold_s: float = 5.0,
+    staging_hold_s: float = 5.0,
+    start_utc: dt.time | None = None,
+    max_expansion: float = 3.0,
+) -> MissionReport:
+    """Build one mission per UAV from ``plan`` (see the module docstring for the timeline).
+
+    Parameters
+    ----------
+    plan, scenario : Plan, Scenario
+        The planned cells (centres in the plan plane, formations) and the scenario they come
+        from (origin, swarm altitude and cruise speed, minimum separation, vehicle limits).
+    autopilot : Autopilot or str
+        ``ardupilot`` (item 0 is a home placeholder) or ``px4``.
+    sysid_base : int
+        MAVLink system id of UAV 0; UAV ``i`` gets ``sysid_base + i``.
+    allow_precision_m : float, optional
+        Explicitly accepted encoding error, metres; replaces the swarm tolerance in the
+        precision-budget check.
+    final : FinalAction or str
+        ``land`` (default) or ``rtl``.
+    takeoff_hold_s, staging_hold_s : float
+        Hover holds over the launch pad and at the staging waypoint, seconds.
+    start_utc : datetime.time, optional
+        If given, a ``NAV_DELAY`` until this UTC time follows the take-off hover.
+    max_expansion : float
+        Largest expansion of an intermediate formation used to resolve a conflict.
+
+    Raises
+    ------
+    MissionError
+        Separation cannot be kept, the precision budget does not fit, or the plan does not
+        match the scenario.
+    """
+    t_start = time.perf_counter()
+    autopilot = Autopilot(autopilot)
+    final = FinalAction(final)
+    sw, veh, origin = scenario.swarm, scenario.vehicle, scenario.origin
+    n = _check_plan(plan, scenario)
+    if not (1 <= sysid_base and sysid_base + n - 1 <= 255):
+        raise MissionError(f"sysid_base = {sysid_base}: sysids {sysid_base}..{sysid_base + n - 1} must lie in [1, 255]")
+    if allow_precision_m is not None and not allow_precision_m > 0:
+        raise MissionError(f"allow_precision_m = {allow_precision_m!r}: must be > 0 metres")
+    if veh.takeoff_altitude_m >= sw.altitude_m:
+        raise MissionError(
+            f"vehicle.takeoff_altitude_m = {veh.takeoff_altitude_m:g} must be below swarm.altitude_m = {sw.altitude_m:g}"
+        )
+    v = sw.cruise_speed_m_s
+    d_min = sw.min_separation_m
+    centers = np.array([c.center_m for c in plan.cells], dtype=float)
+    chord_a, chord_b = held_chords_m(centers)
+    dirs = np.array([unit(b - a) for a, b in zip(chord_a, chord_b)])
+    for k, (a, b) in enumerate(zip(chord_a, chord_b)):
+        if np.linalg.norm(b - a) <= 0:
+            raise MissionError(f"{_cell_label(plan, k)}: has the same centre as its neighbour in the path")
+
+    spacing = 2.0 * max(d_min, 1.0)
+    grid = pad_grid_m(n, spacing)
+    r_box = max(float(np.linalg.norm(c.offsets_m, axis=1).max()) for c in plan.cells)
+    r_grid = float(np.linalg.norm(grid, axis=1).max())
+    standoff = 2.0 * (r_box + r_grid) + d_min
+    kw = dict(max_expansion=max_expansion)
+
+    # --- assignments and transition timing (offsets only) ---------------------------------
+    infos: list[TransitionInfo] = []
+    climb = plan_transition(grid, plan.cells[0].offsets_m, d_min, label=f"climb from the launch pads to {_cell_label(plan, 0)}", **kw)
+    slots = [climb.perm]
+    transitions = []
+    current = climb.configurations[-1]
+    for k in range(len(plan.cells) - 1):
+        label = f"transition {_cell_label(plan, k)} -> {_cell_label(plan, k + 1)}"
+        tr = plan_transition(current, plan.cells[k + 1].offsets_m, d_min, label=label, **kw)
+        times = [transition_time_s(b - a, v, veh) for a, b in zip(tr.configurations[:-1], tr.configurations[1:])]
+        turn = transition_time_s(np.zeros((1, 3)), v, veh, turn_dv_m_s=v * float(np.linalg.norm(dirs[k + 1] - dirs[k])))
+        total = sum(times)
+        if total < turn:
+            times = [t * turn / total for t in times]
+            total = turn
+        transitions.append((tr, times))
+        moves = np.linalg.norm(tr.configurations[-1] - tr.configurations[0], axis=1).max()
+        infos.append(TransitionInfo(label, tr.resolution, tr.expansion, float(moves), total, v * total, tr.closest.distance_m))
+        slots.append(tr.perm)  # row i of the new configuration is slot perm[i]
+        current = tr.configurations[-1]
+    descent_perm = np.arange(n) if final is FinalAction.RTL else None
+    descent = plan_transition(
+        current, grid, d_min, label=f"descent from {_cell_label(plan, len(plan.cells) - 1)} to the landing pads",
+        perm=descent_perm, **kw,
+    )
+
+    # --- stops along the reference ---------------------------------------------------------
+    h_alt, h_to = sw.altitude_m, veh.takeoff_altitude_m
+    pad_ref = centers[0] - standoff * dirs[0]
+    land_ref = centers[-1] + standoff * dirs[-1]
+    stops: list[_Stop] = [_Stop(pad_ref, h_to, grid, StopKind.PAD, -1, hold_s=takeoff_hold_s)]
+
+    def add_fixed_legs(configs, ref_from, h_from, ref_to, h_to_, kinds_last, cell_last, hold_last):
+        m = len(configs) - 1
+        for j in range(1, m + 1):
+            f = j / m
+            ref = ref_from + f * (ref_to - ref_from)
+            h = h_from + f * (h_to_ - h_from)
+            prev = stops[-1]
+            step = np.concatenate([ref - prev.ref_en, [h - prev.ref_h]])
+            disp = step[None, :] + (configs[j] - configs[j - 1])
+            t = leg_time_s(disp, configs[j] - configs[j - 1], veh, minimum_s=MIN_LEG_S)
+            last = j == m
+            stops.append(_Stop(ref, h, configs[j], kinds_last if last else StopKind.INTERMEDIATE,
+                               cell_last, hold_s=hold_last if last else 0.0, duration_s=t))
+
+    add_fixed_legs(climb.configurations, pad_ref, h_to, centers[0], h_alt, StopKind.STAGING, 0, staging_hold_s)
+    half = [0.0] + [v * sum(times) / 2 for _, times in transitions] + [0.0]
+    for k in range(len(plan.cells)):
+        entry = chord_a[k] + half[k] * dirs[k] if k > 0 else centers[0]
+        exit_ = chord_b[k] - half[k + 1] * dirs[k] if k < len(plan.cells) - 1 else centers[-1]
+        held = float(np.dot(exit_ - entry, dirs[k]))
+        if held <= 0:
+            raise MissionError(
+                f"{_cell_label(plan, k)}: the transitions ({2 * half[k]:.0f} m and {2 * half[k + 1]:.0f} m) leave "
+                f"no held segment on its {np.linalg.norm(chord_b[k] - chord_a[k]):.0f} m chord"
+            )
+        if k > 0:
+            tr, times = transitions[k - 1]
+            a = stops[-1].ref_en
+            total = sum(times)
+            acc = 0.0
+            for j, t in enumerate(times, start=1):
+                acc += t
+                last = j == len(times)
+                ref = entry if last else a + (acc / total) * (entry - a)
+                stops.append(_Stop(ref, h_alt, tr.configurations[j], StopKind.ENTRY if last else StopKind.INTERMEDIATE,
+                                   k if last else k - 1, duration_s=t))
+        stops.append(_Stop(exit_, h_alt, stops[-1].offsets, StopKind.EXIT, k, duration_s=held / v))
+    add_fixed_legs(descent.configurations, centers[-1], h_alt, land_ref, h_to, StopKind.LANDING, -1, 0.0)
+
+    # --- geodetic positions and their int32 encoding -----------------------------------
+    ref_en = np.array([s.ref_en for s in stops])
+    ref_lat, ref_lon = reference_to_geodetic(ref_en[:, 0], ref_en[:, 1], origin.lat_deg, origin.lon_deg)
+    home_h = origin.alt_m
+    ref_h = home_h + np.array([s.ref_h for s in stops])
+    # Held legs at cruise speed over the reference's length on the ellipsoid (the plan plane
+    # differs from it by up to ~0.1% at 280 km from the origin).
+    ref_step = local_delta_enu(ref_lat[1:], ref_lon[1:], ref_h[1:], ref_lat[:-1], ref_lon[:-1], ref_h[:-1])
+    for j in range(1, len(stops)):
+        if stops[j].kind is StopKind.EXIT:
+            stops[j].duration_s = float(np.linalg.norm(ref_step[j - 1, :2])) / v
+    offs = np.array([s.offsets for s in stops])  # (M, N, 3)
+    lat, lon, h = local_enu_to_geodetic(offs, ref_lat[:, None], ref_lon[:, None], ref_h[:, None])
+    x = encode_deg_e7(lat, "latitude")
+    y = encode_deg_e7(lon, "longitude")
+    z = quantize_altitude_m(h - home_h)
+    lat_q, lon_q, h_q = decode_deg_e7(x), decode_deg_e7(y), home_h + z
+
+    # Precision budget: decoded positions in each stop's local frame vs the planned offsets.
+    dec_local = local_delta_enu(lat_q, lon_q, h_q, ref_lat[:, None], ref_lon[:, None], ref_h[:, None])
+    err = dec_local - offs
+    err_abs = float(np.linalg.norm(err, axis=-1).max())
+    err_rel = float(np.linalg.norm(err - err.mean(axis=1, keepdims=True), axis=-1).max())
+    bound = 2.0 * encoding_error_bound_m(float(np.max(np.abs(lat))) if lat.size else 0.0)
+    if allow_precision_m is None:
+        tol, tol_source = sw.tolerance_m, (
+            f"swarm.tolerance_wavelengths = {sw.tolerance_wavelengths:g} x lambda {1e3 * sw.wavelength_m:.1f} mm"
+        )
+    else:
+        tol, tol_source = float(allow_precision_m), "allow_precision_m (lowered explicitly)"
+    if err_rel > tol:
+        raise MissionError(
+            f"precision budget: int32 deg*1e7 moves waypoints by up to {1e3 * err_rel:.1f} mm relative to the "
+            f"formation (worst over {err.shape[0] * err.shape[1]} waypoints; {1e3 * err_abs:.1f} mm absolute, bound "
+            f"{1e3 * bound:.1f} mm at this latitude), more than the positioning tolerance {1e3 * tol:.1f} mm "
+            f"({tol_source}). The encoding can hold a tolerance of {1e3 * err_rel:.1f} mm or more: lower the "
+            f"requirement explicitly with allow_precision_m >= {err_rel:.4f} (CLI --allow-precision-m)"
+        )
+
+    # --- synchronized speeds from the decoded positions -----------------------------------
+    d_leg = local_delta_enu(lat_q[1:], lon_q[1:], h_q[1:], lat_q[:-1], lon_q[:-1], h_q[:-1])  # (M-1, N, 3)
+    dist_h = np.linalg.norm(d_leg[..., :2], axis=-1)
+    leg_t = np.array([s.duration_s for s in stops[1:]])
+    speed = (dist_h / leg_t[:, None]).astype(np.float32).astype(float)
+    worst = np.unravel_index(np.argmin(speed), speed.shape)
+    if speed[worst] < MIN_GROUND_SPEED_M_S:
+        raise MissionError(f"leg {worst[0]} of {_uav(int(worst[1]))}: ground speed {speed[worst]:.3f} m/s is too small to command")
+    if speed.max() > veh.max_horizontal_speed_m_s * (1 + 1e-6):
+        w = np.unravel_index(np.argmax(speed), speed.shape)
+        raise MissionError(
+            f"leg {w[0]} of {_uav(int(w[1]))}: ground speed {speed[w]:.3f} m/s exceeds "
+            f"vehicle.max_horizontal_speed_m_s = {veh.max_horizontal_speed_m_s:g}"
+        )
+    realized = dist_h / speed
+    spread = realized.max(axis=1) - realized.min(axis=1)
+
+    # --- separation over the whole flight: planned geometry and decoded positions ----------
+    planned_min, planned_where = float("inf"), ""
+    decoded_min = float("inf")
+    start_local = local_delta_enu(lat_q[:-1], lon_q[:-1], h_q[:-1], ref_lat[:-1, None], ref_lon[:-1, None], ref_h[:-1, None])
+    end_local = local_delta_enu(lat_q[1:], lon_q[1:], h_q[1:], ref_lat[:-1, None], ref_lon[:-1, None], ref_h[:-1, None])
+    for j in range(1, len(stops)):
+        c = closest_approach(stops[j - 1].offsets, stops[j].offsets)
+        if c.distance_m < planned_min:
+            planned_min = c.distance_m
+            planned_where = (f"{_uav(c.i)} and {_uav(c.j)} on leg {j - 1} ({stops[j - 1].kind.value} -> "
+                             f"{stops[j].kind.value}, cell {stops[j].cell})")
+        decoded_min = min(decoded_min, closest_approach(start_local[j - 1], end_local[j - 1]).distance_m)
+    ground_min = spacing  # take-off and landing are vertical over pads this far apart
+    if planned_min < d_min - SEPARATION_SLACK_M or decoded_min < d_min - 2 * err_abs - SEPARATION_SLACK_M:
+        raise MissionError(f"separation: {planned_where}: {planned_min:.3f} m planned, {decoded_min:.3f} m decoded, "
+                           f"minimum {d_min:g} m")
+
+    # --- timeline and items ----------------------------------------------------------------
+    arrival = np.zeros(len(stops))
+    departure = np.zeros(len(stops))
+    departure[0] = 0.0  # t = 0: end of the take-off hover hold (the synchronized start)
+    arrival[0] = -stops[0].hold_s
+    for j in range(1, len(stops)):
+        arrival[j] = departure[j - 1] + leg_t[j - 1]
+        departure[j] = arrival[j] + stops[j].hold_s
+
+    missions = []
+    acc_r = float(veh.acceptance_radius_m)
+    for i in range(n):
+        items: list[MissionItem] = []
+
+        def add(**f):
+            items.append(MissionItem(seq=len(items), **f))
+
+        if autopilot is Autopilot.ARDUPILOT:
+            add(command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_INT, x=int(x[0, i]), y=int(y[0, i]), z=_f32(home_h))
+        add(command=MavCmd.NAV_TAKEOFF, current=1, x=int(x[0, i]), y=int(y[0, i]), z=float(z[0, i]))
+        seqs = []
+        add(command=MavCmd.NAV_WAYPOINT, param1=_f32(stops[0].hold_s), param2=_f32(acc_r),
+            x=int(x[0, i]), y=int(y[0, i]), z=float(z[0, i]))
+        seqs.append(items[-1].seq)
+        if start_utc is not None:
+            add(command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=-1.0, param2=float(start_utc.hour),
+                param3=float(start_utc.minute), param4=float(start_utc.second))
+        for j in range(1, len(stops)):
+            add(command=MavCmd.DO_CHANGE_SPEED, frame=MavFrame.MISSION, param1=float(SPEED_TYPE_GROUND),
+                param2=float(speed[j - 1, i]), param3=-1.0)
+            add(command=MavCmd.NAV_WAYPOINT, param1=_f32(stops[j].hold_s), param2=_f32(acc_r),
+                x=int(x[j, i]), y=int(y[j, i]), z=float(z[j, i]))
+            seqs.append(items[-1].seq)
+        if final is FinalAction.LAND:
+            add(command=MavCmd.NAV_LAND, x=int(x[-1, i]), y=int(y[-1, i]), z=0.0)
+        else:
+            add(command=MavCmd.NAV_RETURN_TO_LAUNCH, frame=MavFrame.MISSION)
+        entry_of = {s.cell: j for j, s in enumerate(stops) if s.kind in (StopKind.STAGING, StopKind.ENTRY)}
+        exit_of = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.EXIT}
+        uav_slots = tuple(int(slots[k][i]) for k in range(len(plan.cells)))
+        segments = tuple(
+            HeldSegment(cell=k, slot=uav_slots[k], entry_seq=seqs[entry_of[k]], exit_seq=seqs[exit_of[k]],
+                        t_entry_s=float(arrival[entry_of[k]]), t_exit_s=float(arrival[exit_of[k]]))
+            for k in range(len(plan.cells))
+        )
+        metadata = {
+            "scenario": plan.scenario_name,
+            "start": "t = 0 at the end of the take-off hover hold"
+            + (f", NAV_DELAY until {start_utc.isoformat()} UTC" if start_utc else ", all vehicles started together"),
+            "speed_type": "ground speed (horizontal), m/s",
+            "waypoint_seqs": seqs,
+            "waypoint_kinds": [s.kind.value for s in stops],
+            "waypoint_cells": [s.cell for s in stops],
+            "arrival_s": [float(t) for t in arrival],
+            "departure_s": [float(t) for t in departure],
+            "leg_speeds_m_s": [float(s_) for s_ in speed[:, i]],
+            "final": final.value,
+        }
+        missions.append(Mission(
+            uav=i, sysid=sysid_base + i, autopilot=autopilot, items=tuple(items),
+            home_lat_deg=float(lat_q[0, i]), home_lon_deg=float(lon_q[0, i]), home_alt_m=_f32(home_h),
+            leg_times_s=tuple(float(t) for t in realized[:, i]), slots=uav_slots, segments=segments,
+            metadata=metadata,
+        ))
+    return MissionReport(
+        missions=tuple(missions),
+        item_counts=tuple(len(m.items) for m in missions),
+        leg_times_s=tuple(float(t) for t in leg_t),
+        leg_spread_s=tuple(float(s_) for s_ in spread),
+        min_separation_planned_m=min(planned_min, ground_min),
+        min_separation_decoded_m=min(decoded_min, ground_min),
+        closest_text=planned_where,
+        encoding_error_abs_m=err_abs,
+        encoding_error_rel_m=err_rel,
+        encoding_bound_m=bound,
+        tolerance_m=tol,
+        tolerance_source=tol_source,
+        transitions=tuple(infos),
+        duration_s=float(arrival[-1]),
+        generation_s=time.perf_counter() - t_start,
+        pad_spacing_m=spacing,
+    )
+
+
