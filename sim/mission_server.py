@@ -441,7 +441,6 @@ class MissionServer:
                 self._current_seq = seq
                 break
         self._committed = _Committed(up.peer, up.count, up.mission_type, now_s)
-        self._downloads.clear()
         self.uploads_accepted += 1
         return [self._ack(up.peer, MissionResult.ACCEPTED, up.mission_type),
                 MissionCommitted(self._mission, up.peer), self._current_msg()]
