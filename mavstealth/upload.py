@@ -115,7 +115,7 @@ class VehicleResult:
     uploaded: bool = False
     verified: bool | None = None  # None: not checked
     started: bool | None = None  # None: not asked to
-    retries: int = 0
+    retries: int | None = 0  # None: the backend does not tell (MAVSDK)
     attempts: int = 0
     seconds: float = 0.0
     autopilot: str = ""
@@ -158,7 +158,7 @@ class UploadReport:
             "seconds": round(self.seconds, 3),
             "vehicles_ok": sum(r.ok for r in self.results),
             "vehicles_failed": len(self.failed),
-            "retries": sum(r.retries for r in self.results),
+            "retries": sum(r.retries or 0 for r in self.results),
             "start_requested": self.start_requested,
             "start_spread_s": self.start_spread_s,
             "vehicles": [{**asdict(r), "ok": r.ok, "seconds": round(r.seconds, 3),
