@@ -106,7 +106,10 @@ def _describe(exc: BaseException) -> str:
 def _read_indexed(path: Path, contents: RunLogContents) -> None:
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
-        summary = reader.get_summary()
+        try:
+            summary = reader.get_summary()
+        except Exception as exc:
+            raise McapError(f"no valid footer at the end of the file ({type(exc).__name__})") from exc
         if summary is None:
             raise McapError("the file has a footer but no summary section")
         if not summary.chunk_indexes and summary.statistics and summary.statistics.message_count:
