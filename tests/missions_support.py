@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from mavstealth.plan import Plan, PlannedCell
 from mavstealth.scenario import Scenario
 
-SCENARIO_PATH = "missions/paper-six-radars.toml"
+SCENARIO_PATH = str(Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml")
 
 
 def random_formation(rng: np.random.Generator, n: int, box_m, min_sep_m: float) -> np.ndarray:
@@ -42,4 +44,5 @@ def make_plan(scenario: Scenario, moves: str = "EDNDE", seed: int = 0, formation
             phase_bits=np.zeros(len(offsets), dtype=np.int8), pd_stealth=0.0, pd_stealth_expected=0.0,
             pd_baseline=0.0,
         ))
-    return Plan(scenario_name=scenario.name, scenario_toml="", mode="stealth", cells=tuple(cells))
+    toml = Path(scenario.source).read_text(encoding="utf-8") if scenario.source else ""
+    return Plan(scenario_name=scenario.name, scenario_toml=toml, mode="stealth", cells=tuple(cells))
