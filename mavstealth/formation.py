@@ -49,8 +49,11 @@ __all__ = [
     "repair_separation",
 ]
 
-# Oversampling of the sector grids relative to the Nyquist step of |AF|^2 (see sector_samples).
+# Oversampling of the sector grids relative to the Nyquist step of |AF|^2 (see sector_samples):
+# the optimizer's samples, and the twice denser ones on which every reported figure is measured
+# (so that no figure rewards nulls placed between optimization samples).
 DEFAULT_OVERSAMPLE = 1.5
+EVALUATE_OVERSAMPLE = 3.0
 # Ball radius keeping the expected sector mean within this many dB of the planned one.
 REQUIRED_TOLERANCE_LOSS_DB = 1.0
 
@@ -329,7 +332,12 @@ class _Problem:
         self.n = spec.uav_count
         self.kdirs = (4.0 * math.pi / spec.wavelength_m) * dirs  # (M, 3)
         self.kdirs_t = np.ascontiguousarray(self.kdirs.T)
+        # The trigonometry runs in float32 (numpy's SIMD float32 sin/cos are ~8x faster): phases
+        # of up to ~1e3 rad keep an absolute error ~1e-4 rad, far below any null that matters.
+        self.kdirs32 = self.kdirs.astype(np.float32)
+        self.kdirs_t32 = np.ascontiguousarray(self.kdirs32.T)
         self.w = weights
+        self.w32 = weights.astype(np.float32)
         self.objective = objective
         self.p = p_norm
         self.evaluations = 0
@@ -338,9 +346,10 @@ class _Problem:
         self.iu = iu
 
     def power(self, offsets: np.ndarray, signs: np.ndarray) -> np.ndarray:
-        phase = offsets @ self.kdirs_t
-        ar = signs @ np.cos(phase)
-        ai = signs @ np.sin(phase)
+        c, s = self._trig(offsets)
+        s32 = signs.astype(np.float32)
+        ar = (s32 @ c).astype(float)
+        ai = (s32 @ s).astype(float)
         return ar * ar + ai * ai
 
     def value(self, offsets: np.ndarray, signs: np.ndarray) -> float:
@@ -351,12 +360,15 @@ class _Problem:
             return math.log(max(float(self.w @ p), 1e-300))
         return math.log(max(float(self.w @ p**self.p), 1e-300)) / self.p
 
+    def _trig(self, offsets: np.ndarray):
+        phase = offsets.astype(np.float32) @ self.kdirs_t32  # (N, M), eq. (3) two-way
+        return np.cos(phase), np.sin(phase)
+
     def value_grad(self, offsets: np.ndarray, signs: np.ndarray):
-        phase = offsets @ self.kdirs_t  # (N, M)
-        c = np.cos(phase)
-        s = np.sin(phase)
-        ar = signs @ c
-        ai = signs @ s
+        c, s = self._trig(offsets)
+        s32 = signs.astype(np.float32)
+        ar = (s32 @ c).astype(float)
+        ai = (s32 @ s).astype(float)
         p = (ar * ar + ai * ai) / self.n
         self.evaluations += 1
         if self.objective == Objective.MEAN:
@@ -368,8 +380,10 @@ class _Problem:
             tot = max(float(self.w @ (pp * p)), 1e-300)
             f = math.log(tot) / self.p
             g_m = self.w * pp / (tot * self.n)
-        dphi = 2.0 * signs[:, None] * (c * (g_m * ai) - s * (g_m * ar))  # (N, M)
-        grad = dphi @ self.kdirs  # (N, 3)
+        gi = (g_m * ai).astype(np.float32)
+        gr = (g_m * ar).astype(np.float32)
+        dphi = c * gi - s * gr  # (N, M): d f / d phi_nm / (2 s_n)
+        grad = (2.0 * signs)[:, None] * (dphi @ self.kdirs32).astype(float)  # (N, 3)
         return f, grad
 
     def penalty(self, offsets: np.ndarray, target_m: float):
@@ -414,36 +428,48 @@ def _check_capacity(spec: FormationSpec) -> None:
 
 
 def random_formation(spec: FormationSpec, rng: np.random.Generator, scale: float = 1.0,
-                     margin: float = 1.02) -> np.ndarray:
+                     margin: float = 1.02, z_scale: float | None = None) -> np.ndarray:
     """Random offsets (N, 3) inside ``scale`` times the box, pairwise at least ``margin * d_min`` apart.
 
-    Random sequential addition; the sub-box grows by 10 % whenever it runs out of room, up to
-    the full box. Raises :class:`SynthesisError` if even the full box cannot take the swarm.
+    ``z_scale`` (default ``scale``) scales the vertical extent separately. Random sequential
+    addition; the sub-box grows by 10 % whenever it runs out of room, up to the full box.
+    Raises :class:`SynthesisError` if even the full box cannot take the swarm.
     """
     _check_capacity(spec)
     n = spec.uav_count
     d = spec.min_separation_m * margin
     half_full = spec.half_box_m
     scale = min(max(scale, 1e-3), 1.0)
+    z_scale = scale if z_scale is None else min(max(z_scale, 1e-3), 1.0)
+    z_scale = max(scale, z_scale)
+    if d > 0:
+        # random sequential addition jams near a packing fraction of 0.38: start where 0.25 fits
+        need = n * (math.pi / 6.0 * d**3) / 0.25
+        while scale < 1.0 and math.prod(2 * h * f + d for h, f in zip(half_full, (scale, scale, z_scale))) < need:
+            scale = min(1.0, scale * 1.05)
+            z_scale = max(scale, z_scale)
     for _attempt in range(60):
-        half = half_full * scale
+        half = half_full * np.array([scale, scale, z_scale])
         pts = np.empty((n, 3))
         count = 0
-        tries = 0
-        while count < n and tries < 400 * n:
-            cand = rng.uniform(-half, half, size=(32, 3))
-            tries += 32
-            for c in cand:
-                if count == 0 or d == 0 or np.min(((pts[:count] - c) ** 2).sum(axis=1)) >= d * d:
-                    pts[count] = c
-                    count += 1
-                    if count == n:
-                        break
+        batches = 0
+        while count < n and batches < 40 * n:
+            cand = rng.uniform(-half, half, size=(64, 3))
+            batches += 1
+            if count and d > 0:
+                d2 = ((cand[:, None, :] - pts[None, :count, :]) ** 2).sum(axis=-1)
+                ok = np.nonzero(d2.min(axis=1) >= d * d)[0]
+                if ok.size == 0:
+                    continue
+                cand = cand[ok[:1]]
+            pts[count] = cand[0]
+            count += 1
         if count == n:
             return pts
-        if scale >= 1.0:
+        if scale >= 1.0 and z_scale >= 1.0:
             break
         scale = min(1.0, scale * 1.1)
+        z_scale = min(1.0, max(scale, z_scale * 1.1))
     # a dense box: fall back to a jittered lattice filling the whole box
     pts = _lattice_formation(spec, rng)
     if pts is None:
@@ -466,11 +492,12 @@ def _lattice_formation(spec: FormationSpec, rng: np.random.Generator) -> np.ndar
 
 
 def repair_separation(offsets_m: np.ndarray, spec: FormationSpec, margin: float = 1e-6,
-                      max_sweeps: int = 2000) -> np.ndarray:
+                      max_sweeps: int = 2000, frozen_z: bool = False) -> np.ndarray:
     """Move UAVs apart until every pair is at least ``d_min (1 + margin)`` apart, staying in the box.
 
     Each sweep pushes every violating pair symmetrically apart along its axis (a projection),
-    then clips to the box. Returns a new array; raises :class:`SynthesisError` if it fails.
+    then clips to the box; with ``frozen_z`` only horizontally (the heights stay put). Returns a
+    new array; raises :class:`SynthesisError` if it fails.
     """
     b = np.array(offsets_m, dtype=float)
     n = b.shape[0]
@@ -479,6 +506,9 @@ def repair_separation(offsets_m: np.ndarray, spec: FormationSpec, margin: float 
     b = np.clip(b, -h, h)
     if n < 2 or d == 0:
         return b
+    free = (np.asarray(spec.box_m) > 0).astype(float)
+    if frozen_z:
+        free[2] = 0.0
     rng = np.random.default_rng(12345)
     for _sweep in range(max_sweeps):
         diff = b[:, None, :] - b[None, :, :]
@@ -490,14 +520,18 @@ def repair_separation(offsets_m: np.ndarray, spec: FormationSpec, margin: float 
         i, j = np.nonzero(np.triu(bad, 1))
         for a, c in zip(i, j):
             v = b[a] - b[c]
-            dd = math.sqrt(float(v @ v))
+            fixed2 = float(((1.0 - free) * v) @ v)  # squared distance along frozen axes
+            need = math.sqrt(max(d * d * (1.0 + 1e-9) ** 2 - fixed2, 0.0))
+            vf = v * free
+            dd = math.sqrt(float(vf @ vf))
             if dd < 1e-12:
-                v = rng.normal(size=3)
-                v[np.asarray(spec.box_m) == 0] = 0.0
-                dd = math.sqrt(float(v @ v)) or 1.0
-                v = v / dd * 1e-9
+                vf = rng.normal(size=3) * free
+                dd = math.sqrt(float(vf @ vf))
+                if dd == 0:
+                    break
+                vf = vf / dd * 1e-9
                 dd = 1e-9
-            push = (d * (1.0 + 1e-9) - dd) / 2.0 * (v / dd)
+            push = (need - dd) / 2.0 * (vf / dd)
             b[a] = np.clip(b[a] + push, -h, h)
             b[c] = np.clip(b[c] - push, -h, h)
     raise SynthesisError(
@@ -505,19 +539,79 @@ def repair_separation(offsets_m: np.ndarray, spec: FormationSpec, margin: float 
     )
 
 
+def align_zenith(offsets_m: np.ndarray, phase_bits, wavelength_m: float, box_m) -> np.ndarray:
+    """Snap the heights so that every phase aligns at the zenith, where ``|AF|^2 = N^2``.
+
+    At the zenith the two-way phase of UAV n is ``2k z_n + pi C_n`` (eq. 3, 5); it is equal for
+    all n when ``z_n + C_n lambda/4`` is equal modulo ``lambda/2``. Each height moves by at most
+    ``lambda/4`` (towards the inside of the box when the nearest lattice level lies outside).
+    The swarm's strongest lobe then points straight up, away from every ground radar, and the
+    paper's ``S = |AF|^2 / max |AF|^2`` has the exact maximum ``N^2`` (as in the paper's flat 2D
+    formations). A box thinner than ``lambda/2`` has no room for that: the offsets come back
+    unchanged. Returns new offsets (N, 3).
+    """
+    b = np.array(offsets_m, dtype=float)
+    if box_m[2] < wavelength_m / 2.0:
+        return b
+    n = b.shape[0]
+    bits = np.zeros(n) if phase_bits is None else np.asarray(phase_bits, dtype=float)
+    half = wavelength_m / 2.0
+    shift = bits * (wavelength_m / 4.0)
+    u = b[:, 2] + shift
+    ang = 2.0 * math.pi * u / half
+    ref = math.atan2(float(np.sin(ang).sum()), float(np.cos(ang).sum())) * half / (2.0 * math.pi)
+    m = np.round((u - ref) / half)
+    z = ref + m * half - shift
+    top = box_m[2] / 2.0
+    z = np.where(z > top + 1e-12, z - half, z)
+    z = np.where(z < -top - 1e-12, z + half, z)
+    b[:, 2] = np.clip(z, -top, top)
+    return b
+
+
 # ---- peak search over the sphere ------------------------------------------------------------------
 
 
+def _hemisphere_grid(budget: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nearly equal-area (az, el) grid of about ``budget`` points on the upper hemisphere."""
+    n_el = max(8, int(math.sqrt(budget / math.pi)))
+    el_rows = (np.arange(n_el) + 0.5) * (math.pi / 2 / n_el)
+    az_list, el_list = [], []
+    for e in el_rows:
+        n_az = max(4, int(round(4 * n_el * math.cos(e))))
+        az_list.append(np.arange(n_az) * (2 * math.pi / n_az))
+        el_list.append(np.full(n_az, e))
+    # the zenith and the horizon are always sampled (flat formations peak there)
+    az_list += [np.array([0.0]), np.arange(4 * n_el) * (math.pi / (2 * n_el))]
+    el_list += [np.array([math.pi / 2]), np.zeros(4 * n_el)]
+    return np.concatenate(az_list), np.concatenate(el_list)
+
+
+def _power_grad_angles(b: np.ndarray, signs: np.ndarray, k2: float, az: np.ndarray, el: np.ndarray):
+    """``|AF|^2`` and its gradient in (az, el) at K directions at once: (K,), (K,), (K,)."""
+    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
+    r = np.stack([ce * ca, ce * sa, se], axis=-1)
+    dr_da = np.stack([-ce * sa, ce * ca, np.zeros_like(az)], axis=-1)
+    dr_de = np.stack([-se * ca, -se * sa, ce], axis=-1)
+    ph = k2 * (r @ b.T)  # (K, N)
+    c, s = np.cos(ph), np.sin(ph)
+    ar, ai = c @ signs, s @ signs
+    dph = 2.0 * signs * (c * ai[:, None] - s * ar[:, None])  # d|A|^2 / d phi_kn
+    g_az = (dph * (k2 * (dr_da @ b.T))).sum(axis=1)
+    g_el = (dph * (k2 * (dr_de @ b.T))).sum(axis=1)
+    return ar * ar + ai * ai, g_az, g_el
+
+
 def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, grid_budget: int = 40000,
-                refine: int = 24) -> tuple[float, float, float]:
+                refine: int = 32, steps: int = 60) -> tuple[float, float, float]:
     """Maximum of ``|AF|^2`` over the sphere: a grid, then local ascent from the best grid points.
 
     The grid covers the upper hemisphere (``|AF(-r)| = |AF(r)|``) with about ``grid_budget``
-    nearly equal-area cells; the zenith and the horizon are always included, and so are the
-    directions where all phases align for formations flat along an axis. The ``refine`` best grid
-    points (and the special directions) are polished by L-BFGS-B on (az, el) with the analytic
-    gradient. The result is a lower bound of the true maximum that is exact whenever the grid
-    falls into the peak's lobe.
+    nearly equal-area points, the zenith and the horizon included (flat formations peak there:
+    all phases align at the zenith when every ``z_n + C_n lambda/4`` is equal modulo
+    ``lambda/2``). The ``refine`` best grid points and the zenith are polished together by
+    gradient ascent in (az, el) with an adaptive step per point. The result is a lower bound of
+    the true maximum; it is exact whenever the best lobe holds a grid point among the best ones.
 
     Returns
     -------
@@ -530,49 +624,42 @@ def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, 
     n = b.shape[0]
     signs = np.ones(n) if phase_bits is None else 1.0 - 2.0 * np.asarray(phase_bits, dtype=float)
     k2 = 4.0 * math.pi / wavelength_m
-    n_el = max(8, int(math.sqrt(grid_budget / math.pi)))
-    el_rows = (np.arange(n_el) + 0.5) * (math.pi / 2 / n_el)
-    az_list, el_list = [], []
-    for e in el_rows:
-        n_az = max(4, int(round(4 * n_el * math.cos(e))))
-        az_list.append(np.arange(n_az) * (2 * math.pi / n_az))
-        el_list.append(np.full(n_az, e))
-    # special directions: zenith, horizon cuts, axes
-    special_az = np.array([0.0, 0.0, math.pi / 2, math.pi, 3 * math.pi / 2])
-    special_el = np.array([math.pi / 2, 0.0, 0.0, 0.0, 0.0])
-    az = np.concatenate(az_list + [special_az, np.arange(4 * n_el) * (math.pi / (2 * n_el))])
-    el = np.concatenate(el_list + [special_el, np.zeros(4 * n_el)])
-    dirs = scattering.directions(az, el)
+    az, el = _hemisphere_grid(grid_budget)
+    kdirs = (k2 * scattering.directions(az, el)).astype(np.float32)
+    b32 = b.astype(np.float32)
+    s32 = signs.astype(np.float32)
     power = np.empty(az.shape[0])
-    chunk = max(1, 2_000_000 // max(n, 1))
-    for s in range(0, az.shape[0], chunk):
-        ph = b @ (k2 * dirs[s:s + chunk]).T
-        ar = signs @ np.cos(ph)
-        ai = signs @ np.sin(ph)
-        power[s:s + chunk] = ar * ar + ai * ai
-    order = np.argsort(power)[::-1][:refine]
-    cand = set(order.tolist()) | set(range(az.shape[0] - 4 * n_el - 5, az.shape[0] - 4 * n_el))
-    best = (float(power.max()), float(az[np.argmax(power)]), float(el[np.argmax(power)]))
-
-    def neg_power(x):
-        a, e = x
-        ce, se, ca, sa = math.cos(e), math.sin(e), math.cos(a), math.sin(a)
-        r = np.array([ce * ca, ce * sa, se])
-        dr_da = np.array([-ce * sa, ce * ca, 0.0])
-        dr_de = np.array([-se * ca, -se * sa, ce])
-        ph = k2 * (b @ r)
-        c, s = np.cos(ph), np.sin(ph)
-        ar, ai = signs @ c, signs @ s
-        dph = 2.0 * signs * (c * ai - s * ar)  # d|A|^2/d phi_n
-        g = np.array([dph @ (k2 * (b @ dr_da)), dph @ (k2 * (b @ dr_de))])
-        return -(ar * ar + ai * ai), -g
-
-    for i in cand:
-        res = minimize(neg_power, np.array([az[i], el[i]]), jac=True, method="L-BFGS-B",
-                       bounds=[(None, None), (-math.pi / 2, math.pi / 2)], options={"maxiter": 60})
-        if -res.fun > best[0]:
-            best = (float(-res.fun), float(res.x[0] % (2 * math.pi)), float(res.x[1]))
-    return best
+    chunk = max(1, 1_000_000 // max(n, 1))
+    for i in range(0, az.shape[0], chunk):
+        ph = b32 @ kdirs[i:i + chunk].T
+        ar = s32 @ np.cos(ph)
+        ai = s32 @ np.sin(ph)
+        power[i:i + chunk] = ar.astype(float) ** 2 + ai.astype(float) ** 2
+    top = np.argpartition(power, -refine)[-refine:] if power.shape[0] > refine else np.arange(power.shape[0])
+    a = np.concatenate([az[top], [0.0]])
+    e = np.concatenate([el[top], [math.pi / 2 - 1e-6]])
+    # adaptive gradient ascent, all candidates at once; the step is in radians of direction
+    p, ga, ge = _power_grad_angles(b, signs, k2, a, e)
+    step = np.full(a.shape, 0.2 / (k2 * max(float(np.abs(b).max()), 1e-9)))
+    for _ in range(steps):
+        ce = np.maximum(np.cos(e), 1e-3)
+        ta, te = ga / ce, ge  # the gradient in the sphere's metric ds^2 = cos^2 e da^2 + de^2
+        norm = np.sqrt(ta * ta + te * te) + 1e-300
+        a_new = a + step * ta / norm / ce
+        e_new = np.clip(e + step * te / norm, -math.pi / 2, math.pi / 2)
+        p_new, ga_new, ge_new = _power_grad_angles(b, signs, k2, a_new, e_new)
+        better = p_new > p
+        a = np.where(better, a_new, a)
+        e = np.where(better, e_new, e)
+        p = np.where(better, p_new, p)
+        ga = np.where(better, ga_new, ga)
+        ge = np.where(better, ge_new, ge)
+        step = np.where(better, step * 1.5, step * 0.4)
+    best_grid = int(np.argmax(power))
+    i = int(np.argmax(p))
+    if power[best_grid] > p[i]:
+        return float(power[best_grid]), float(az[best_grid]), float(el[best_grid])
+    return float(p[i]), float(a[i] % (2 * math.pi)), float(e[i])
 
 
 # ---- evaluation -----------------------------------------------------------------------------------
@@ -582,7 +669,7 @@ def _db(x: float) -> float:
     return 10.0 * math.log10(max(x, 1e-30))
 
 
-def evaluate(spec: FormationSpec, offsets_m, phase_bits, sectors, *, oversample: float = DEFAULT_OVERSAMPLE,
+def evaluate(spec: FormationSpec, offsets_m, phase_bits, sectors, *, oversample: float = EVALUATE_OVERSAMPLE,
              method: str = "evaluate", seconds: float = 0.0, evaluations: int = 0,
              peak_budget: int = 40000) -> FormationResult:
     """Figures of a given formation against the sectors (see :class:`FormationResult`).
@@ -649,8 +736,9 @@ def _descend(prob: _Problem, x0: np.ndarray, signs: np.ndarray, bounds, iteratio
     n = prob.n
     target = prob.d_min * _SEP_TARGET_MARGIN
     x = x0.reshape(-1).copy()
+    total_share = sum(share for _, share in stages)
     for weight, share in stages:
-        maxiter = max(2, int(round(iterations * share)))
+        maxiter = max(2, int(round(iterations * share / total_share)))
 
         def fun(xv, weight=weight):
             b = xv.reshape(n, 3)
@@ -694,9 +782,18 @@ def _flip_bits(prob: _Problem, offsets: np.ndarray, signs: np.ndarray, max_flips
     return signs
 
 
+def _bounds_fixed_z(spec: FormationSpec, z: np.ndarray):
+    h = spec.half_box_m
+    out = []
+    for zn in z:
+        out += [(-h[0], h[0]), (-h[1], h[1]), (float(zn), float(zn))]
+    return out
+
+
 def _lbfgs_run(prob: _Problem, spec: FormationSpec, x0: np.ndarray, signs0: np.ndarray, iterations: int,
-               stages=_PENALTY_STAGES):
-    """One start: descent, optional bit flips and a second descent, then the hard separation check."""
+               stages=_PENALTY_STAGES, zenith: bool = False):
+    """One start: descent, optional bit flips and a second descent, the zenith snap and a
+    horizontal polish, then the hard separation check (and repair)."""
     bounds = _bounds(spec)
     b = _descend(prob, x0, signs0, bounds, iterations, stages)
     signs = signs0
@@ -707,24 +804,49 @@ def _lbfgs_run(prob: _Problem, spec: FormationSpec, x0: np.ndarray, signs0: np.n
                 break
             signs = new
             b = _descend(prob, b, signs, bounds, max(10, iterations // 3), stages[-2:])
+    if zenith:
+        b = _zenith_polish(prob, spec, b, signs, max(10, iterations // 4))
     if _min_sep(b) < spec.min_separation_m:
-        b = repair_separation(b, spec)
+        b = repair_separation(b, spec, frozen_z=zenith)
     return b, signs, prob.value(b, signs)
 
 
-def _start_scales(starts: int, spec: FormationSpec) -> np.ndarray:
-    """Initial sub-box scales: compact formations first (they null sectors best), then the full box."""
+def _zenith_polish(prob: _Problem, spec: FormationSpec, b: np.ndarray, signs: np.ndarray, iterations: int):
+    """Snap the heights (:func:`align_zenith`), then re-optimize the horizontal offsets only."""
+    bits = (signs < 0).astype(float)
+    b = align_zenith(b, bits, spec.wavelength_m, spec.box_m)
+    return _descend(prob, b, signs, _bounds_fixed_z(spec, b[:, 2]), iterations, _PENALTY_STAGES[-2:])
+
+
+def _start_scales(starts: int) -> np.ndarray:
+    """Horizontal scales of the random starts (the height spans the box): compact formations
+    null sectors best (fewer lobes fit into a sector), so the scales stay small."""
     if starts == 1:
-        return np.array([0.5])
-    return np.geomspace(0.35, 1.0, starts)
+        return np.array([0.2])
+    return np.linspace(0.15, 0.35, starts)
+
+
+# Sectors reaching above this elevation switch the zenith alignment off (it would aim at them).
+ZENITH_FREE_EL_RAD = math.radians(75.0)
+
+
+def _zenith_allowed(spec: FormationSpec, sectors) -> bool:
+    return spec.box_m[2] >= spec.wavelength_m / 2.0 and all(
+        max(abs(s.el_min_rad), abs(s.el_max_rad)) <= ZENITH_FREE_EL_RAD for s in sectors)
+
+
+def _sampling_box(spec: FormationSpec, offsets: np.ndarray) -> tuple[float, float, float]:
+    """The box whose sampling density suits a formation of these offsets (1.5 x its extent + d_min)."""
+    ext = 1.5 * np.ptp(offsets, axis=0) + spec.min_separation_m
+    return tuple(float(v) for v in np.minimum(np.asarray(spec.box_m), ext))
 
 
 def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = FormationMethod.LBFGS, starts: int = 8,
                iterations: int = 200, generations: int = 300, population: int = 60,
                rng: np.random.Generator, warm_start: np.ndarray | None = None,
                warm_bits: np.ndarray | None = None, objective: str = Objective.MEAN,
-               oversample: float = DEFAULT_OVERSAMPLE, progress: ProgressFn | None = None,
-               peak_budget: int = 40000) -> FormationResult:
+               oversample: float = DEFAULT_OVERSAMPLE, zenith: bool = True, polish_iterations: int | None = None,
+               progress: ProgressFn | None = None, peak_budget: int = 40000) -> FormationResult:
     """Find offsets (and phase bits) that minimize the swarm's RCS over the threat sectors.
 
     Parameters
@@ -749,14 +871,21 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
     objective : {"mean", "peak"}
         Sector mean of ``|AF|^2/N``, or its smooth maximum (p-norm, p = 8).
     oversample : float
-        Sector sampling density (:func:`sector_samples`).
+        Sector sampling density of the final polish and of the reported figures
+        (:func:`sector_samples`); the starts sample for their own extent, which is cheaper.
+    zenith : bool
+        Snap the heights so that the main lobe points to the zenith (:func:`align_zenith`),
+        unless a sector reaches above 75 deg elevation or the box is thinner than lambda/2.
+    polish_iterations : int, optional
+        Iterations of the final polish of the best start at full sampling (default
+        ``iterations``).
     progress : callable(done, total), optional
         Called after each start (L-BFGS) or generation (GA).
 
     Returns
     -------
     FormationResult
-        Figures from :func:`evaluate` on the same sector samples.
+        Figures from :func:`evaluate` on sector samples twice as dense as the optimizer's.
     """
     t0 = time.perf_counter()
     sectors = _as_sectors(sectors)
@@ -780,43 +909,65 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
         wb = np.asarray(warm_bits)
         if wb.shape != (n,) or not np.isin(wb, (0, 1)).all():
             raise SynthesisError(f"warm_bits must be {n} values in {{0, 1}}")
-        signs_warm = 1.0 - 2.0 * wb.astype(float)
-    dirs, w, idx = sector_samples(sectors, spec.wavelength_m, spec.box_m, oversample)
-    prob = _Problem(spec, dirs, _overall_weights(w, idx, sectors), objective)
+        if spec.phase_bits:
+            signs_warm = 1.0 - 2.0 * wb.astype(float)
+    zenith = bool(zenith) and _zenith_allowed(spec, sectors)
+    polish = iterations if polish_iterations is None else int(polish_iterations)
 
+    def problem(box) -> _Problem:
+        dirs, w, idx = sector_samples(sectors, spec.wavelength_m, box, oversample)
+        return _Problem(spec, dirs, _overall_weights(w, idx, sectors), objective)
+
+    final = problem(spec.box_m)
+    evaluations = 0
     if method is FormationMethod.GA:
-        b, signs = _ga(prob, spec, rng, generations, population, warm_start, progress)
-        value = prob.value(b, signs)
+        b, signs = _ga(final, spec, rng, generations, population, warm_start, progress)
+        if zenith:
+            b = align_zenith(b, (signs < 0), spec.wavelength_m, spec.box_m)
+            if _min_sep(b) < spec.min_separation_m:
+                b = repair_separation(b, spec, frozen_z=True)
     else:
-        candidates = []
-        scales = _start_scales(starts, spec)
-        total = starts
+        candidates = []  # (value on the final samples, offsets, signs)
         done = 0
+        scales = list(_start_scales(starts))
         if warm_start is not None:
             start = warm_start
             if _min_sep(start) < spec.min_separation_m or np.any(np.abs(start) > spec.half_box_m + 1e-9):
                 start = repair_separation(start, spec)
-            warm_signs = signs_warm if spec.phase_bits else np.ones(n)
-            candidates.append((prob.value(start, warm_signs), start, warm_signs))
-            b, s, v = _lbfgs_run(prob, spec, start, warm_signs, iterations, _PENALTY_STAGES[1:])
-            candidates.append((v, b, s))
-            done += 1
-            if progress:
-                progress(done, total)
+            candidates.append((final.value(start, signs_warm), start, signs_warm))
             scales = scales[1:]
-        for scale in scales:
-            x0 = random_formation(spec, rng, scale)
-            b, s, v = _lbfgs_run(prob, spec, x0, np.ones(n), iterations)
-            candidates.append((v, b, s))
+            b, sg, _ = _lbfgs_run(final, spec, start, signs_warm, iterations, _PENALTY_STAGES[1:], zenith)
+            candidates.append((final.value(b, sg), b, sg))
             done += 1
             if progress:
-                progress(done, total)
+                progress(done, starts)
+        for scale in scales:
+            x0 = random_formation(spec, rng, scale, z_scale=1.0)
+            prob = problem(_sampling_box(spec, x0))
+            b, sg, _ = _lbfgs_run(prob, spec, x0, np.ones(n), iterations, zenith=zenith)
+            evaluations += prob.evaluations
+            candidates.append((final.value(b, sg), b, sg))
+            done += 1
+            if progress:
+                progress(done, starts)
         value, b, signs = min(candidates, key=lambda c: c[0])
+        if warm_start is None or starts > 1:
+            # polish the best start on the full sampling (its own sampling may have been coarse)
+            if zenith:
+                pb = _descend(final, b, signs, _bounds_fixed_z(spec, b[:, 2]), polish, _PENALTY_STAGES[-2:])
+            else:
+                pb = _descend(final, b, signs, _bounds(spec), polish, _PENALTY_STAGES[-2:])
+            if _min_sep(pb) < spec.min_separation_m:
+                pb = repair_separation(pb, spec, frozen_z=zenith)
+            pv = final.value(pb, signs)
+            if pv < value:
+                value, b = pv, pb
     if _min_sep(b) < spec.min_separation_m:
         raise SynthesisError("internal: synthesized formation violates the minimum separation")
     bits = (signs < 0).astype(np.int8)
-    return evaluate(spec, b, bits, sectors, oversample=oversample, method=method.value,
-                    seconds=time.perf_counter() - t0, evaluations=prob.evaluations, peak_budget=peak_budget)
+    return evaluate(spec, b, bits, sectors, oversample=2.0 * oversample, method=method.value,
+                    seconds=time.perf_counter() - t0, evaluations=evaluations + final.evaluations,
+                    peak_budget=peak_budget)
 
 
 # ---- the paper's genetic algorithm ----------------------------------------------------------------
