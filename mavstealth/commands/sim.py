@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import sys
 import threading
 
 from rich.console import Console
@@ -25,7 +26,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "system id (SYSID_BASE + index, or the mission's sysid with --missions). A ground station "
         "sends to a vehicle's port; the vehicle answers every address it heard from. Stops "
         "cleanly on Ctrl-C or SIGTERM.")
-    s.add_argument("--count", type=int, help="serve COUNT vehicles with empty missions (default 1)")
+    src = s.add_mutually_exclusive_group()
+    src.add_argument("--count", type=int, help="serve COUNT vehicles with empty missions (default 1)")
+    src.add_argument("--missions", metavar="DIR",
+                     help="serve one vehicle per mission of DIR (or DIR/missions), as written by "
+                     "`mavstealth plan`, each preloaded with its mission, sysid and home")
     s.add_argument("--base-port", type=int, default=14550, help="port of the first vehicle (default 14550)")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     s.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle (default 1)")
@@ -47,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--home", metavar="LAT,LON,ALT", default=None,
                    help="home of vehicles without a mission, degrees and metres AMSL (default 0,0,0)")
     s.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    s.add_argument("--log", metavar="FILE.mcap", help="log every MAVLink frame sent or received to this MCAP file")
     s.set_defaults(func=run_serve)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -71,25 +77,53 @@ def _parse_home(text: str | None) -> tuple[float, float, float]:
 
 
 def run_serve(args: argparse.Namespace) -> int:
-    from sim.serve import FleetOptions, build_server
+    from sim.serve import FleetOptions
     from sim.signing import key_from_file, key_from_passphrase
 
     if args.count is not None and args.count < 1:
         raise MavstealthError(f"--count {args.count}: must be >= 1")
     missions = None
+    if args.missions:
+        from ..mission_files import read_mission_dir
+
+        missions = list(read_mission_dir(args.missions))
     key = None
     if args.signing_key is not None:
         key = key_from_passphrase(args.signing_key)
     elif args.signing_key_file is not None:
         key = key_from_file(args.signing_key_file)
-    options = FleetOptions(
-        count=args.count if args.count is not None else (len(missions) if missions else 1),
-        base_port=args.base_port, host=args.host, sysid_base=args.sysid_base,
-        autopilot=Autopilot(args.autopilot) if args.autopilot else None,
-        time_factor=args.time_factor, signing_key=key, telemetry_hz=args.telemetry_hz,
-        gcs_address=_parse_address(args.gcs) if args.gcs else None,
-        request_style=args.request_style, home=_parse_home(args.home))
-    server = build_server(options, missions)
+    try:
+        options = FleetOptions(
+            count=args.count if args.count is not None else (len(missions) if missions else 1),
+            base_port=args.base_port, host=args.host, sysid_base=args.sysid_base,
+            autopilot=Autopilot(args.autopilot) if args.autopilot else None,
+            time_factor=args.time_factor, signing_key=key, telemetry_hz=args.telemetry_hz,
+            gcs_address=_parse_address(args.gcs) if args.gcs else None,
+            request_style=args.request_style, home=_parse_home(args.home))
+    except ValueError as exc:
+        if isinstance(exc, MavstealthError):
+            raise
+        raise MavstealthError(str(exc)) from exc
+    if args.log:
+        from ..runlog import RunLog
+
+        with RunLog(args.log) as log:
+            log.write_run_metadata(command="sim serve", argv=list(sys.argv))
+            log.log_missions(missions or ())
+            status = _serve(args, options, missions, key, log.frame_sink())
+            console = Console()
+            console.print(f"logged {log.frame_count} MAVLink frames to {args.log}")
+            return status
+    return _serve(args, options, missions, key, None)
+
+
+def _serve(args, options, missions, key, frame_sink) -> int:
+    from sim.serve import build_server
+
+    try:
+        server = build_server(options, missions, frame_sink=frame_sink)
+    except ValueError as exc:
+        raise MavstealthError(str(exc)) from exc
     console = Console()
     table = Table(title=f"{len(server.vehicles)} simulated vehicle(s), time factor {args.time_factor:g}"
                   + (", signing required" if key else ""))
@@ -115,6 +149,9 @@ def run_serve(args: argparse.Namespace) -> int:
             timer.cancel()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    console.print(f"stopped after {server.sim_time_s:.1f} s of sim time; "
-                  + ", ".join(f"{v.config.label}: {v.missions.uploads_accepted} upload(s)" for v in server.vehicles))
+    uploads = sum(v.missions.uploads_accepted for v in server.vehicles)
+    failed = sum(v.missions.uploads_failed for v in server.vehicles)
+    rejected = sum(v.stats.frames_rejected for v in server.vehicles)
+    console.print(f"stopped after {server.sim_time_s:.1f} s of sim time: {uploads} upload(s) accepted, "
+                  f"{failed} failed, {rejected} frame(s) rejected by signing")
     return 0
