@@ -319,9 +319,9 @@ class Fleet:
         try:
             doc = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise FleetError("", src, "fleet file not found") from None
+            raise FleetError("", None, "fleet file not found", src) from None
         except tomllib.TOMLDecodeError as exc:
-            raise FleetError("", src, f"not valid TOML: {exc}") from None
+            raise FleetError("", None, f"not valid TOML: {exc}", src) from None
         unknown = set(doc) - {"defaults", "vehicle"}
         if unknown:
             raise FleetError(sorted(unknown)[0], doc[sorted(unknown)[0]],
