@@ -208,7 +208,7 @@ def scenario_to_dict(scenario: Any) -> Any:
 
 
 class Geodetic:
-    """Converts local ENU metres of the scenario origin to latitude, longitude, altitude."""
+    """Converts the scenario's plan-plane metres (east, north, up) to latitude, longitude, altitude."""
 
     def __init__(self, lat_deg: float, lon_deg: float, alt_m: float):
         self.lat0_deg = float(lat_deg)
@@ -221,11 +221,17 @@ class Geodetic:
         return cls(o.lat_deg, o.lon_deg, o.alt_m)
 
     def to_geodetic(self, east_m, north_m, up_m):
-        """``(lat_deg, lon_deg, alt_m)`` arrays for ENU coordinates (broadcast)."""
-        import pymap3d
+        """``(lat_deg, lon_deg, alt_m)`` arrays for plan-plane coordinates (broadcast).
 
-        return pymap3d.enu2geodetic(np.asarray(east_m, float), np.asarray(north_m, float), np.asarray(up_m, float),
-                                    self.lat0_deg, self.lon0_deg, self.alt0_m)
+        As the missions do (:func:`mavstealth.geodesy.reference_to_geodetic`): latitude and
+        longitude of the foot of the ellipsoid normal, altitude = origin altitude + up.
+        """
+        from .geodesy import reference_to_geodetic
+
+        east, north, up = np.broadcast_arrays(np.asarray(east_m, float), np.asarray(north_m, float),
+                                              np.asarray(up_m, float))
+        lat, lon = reference_to_geodetic(east, north, self.lat0_deg, self.lon0_deg)
+        return lat, lon, self.alt0_m + up
 
 
 def _circle_lonlat(geo: Geodetic, center_m: Sequence[float], radius_m: float, points: int = 72) -> list[list[float]]:
@@ -733,7 +739,7 @@ class RunLog:
                     e = w_err[np.isfinite(w_err)]
                     self.write(rs.SIM_FORMATION_ERROR, {
                         "timestamp": stamp, "t_s": float(t[i]),
-                        "cell": int(cells[i]) if cells is not None else -1,
+                        "cell": _window_cell(cells, lo, hi),
                         "error_m": [float(x) if math.isfinite(x) else 0.0 for x in w_err.tolist()],
                         "max_m": float(e.max()), "rms_m": float(np.sqrt(np.mean(e**2))),
                         "tolerance_m": float(tolerance_m), "over_tolerance": int(np.sum(e > tolerance_m)),
@@ -952,6 +958,14 @@ def _find_number(metrics: Mapping[str, Any], keys: Sequence[str], sections: Sequ
             if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
                 return float(v)
     return None
+
+
+def _window_cell(cells: np.ndarray | None, lo: int, hi: int) -> int:
+    """The last held cell (>= 0) among samples ``lo:hi``, -1 when none is held."""
+    if cells is None:
+        return -1
+    held = cells[lo:hi][cells[lo:hi] >= 0]
+    return int(held[-1]) if held.size else -1
 
 
 def _decimate(t: np.ndarray, period_s: float) -> np.ndarray:

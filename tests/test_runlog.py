@@ -1,0 +1,445 @@
+"""The run log: Foxglove schemas, every channel round-tripped through the official mcap reader and
+validated against the schema it registered, crash safety (exception, SIGKILL), thread safety."""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import NonSeekingReader, make_reader
+
+from mavstealth import foxglove
+from mavstealth import runlog_schemas as rs
+from mavstealth.frame_record import Direction, FrameRecord
+from mavstealth.review import read_run_log
+from mavstealth.runlog import RunLog, SimLogRates, dumps, jsonable
+
+sys.path.insert(0, str(Path(__file__).parent))
+import runlog_fixtures as fx  # noqa: E402
+
+# --------------------------------------------------------------------------------------------
+# Foxglove schemas: names, field layout, and the exact text of foxglove/schemas.
+
+# (schema, top-level properties in Foxglove's order, length and sha256 of json.dumps(indent=2) + "\n").
+# LocationFix, FrameTransform, GeoJSON and Log were compared byte for byte with
+# foxglove/schemas schemas/jsonschema/*.json; PosesInFrame and SceneUpdate have the official length.
+FOXGLOVE_TABLE = [
+    ("foxglove.LocationFix", ["timestamp", "frame_id", "latitude", "longitude", "altitude", "position_covariance",
+                              "position_covariance_type"], 1903,
+     "a271cd604a59c40a411b0aacd71756144858f84d41279ed324ab6c9240fbfe37"),
+    ("foxglove.GeoJSON", ["geojson"], 305, "85c254bf1272af613d18a80ebe1e62dbd59de544998db47400b7f88e56618992"),
+    ("foxglove.Log", ["timestamp", "level", "message", "name", "file", "line"], 1417,
+     "646c28f2dda6bdc1a6af6cfb95897ed19cfcf1ac40ca4c8a2a80f58d24257318"),
+    ("foxglove.FrameTransform", ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"], 1784,
+     "d68dfa9cc582f266847eb3f3b72075ce83ca5f12b9a1864a76226aad9526aa77"),
+    ("foxglove.PosesInFrame", ["timestamp", "frame_id", "poses"], 2278,
+     "83c2992f286492cc3ec19239deb969cd6875e8f1cf4060aadb1039b7f31e60b2"),
+    ("foxglove.SceneUpdate", ["deletions", "entities"], 42453,
+     "2455f10bc99a7cb3ef046c4ba4f2b8aeefaba8cfb4be21ba54f96085fdf3f79c"),
+]
+
+
+@pytest.mark.parametrize("name, props, length, sha", FOXGLOVE_TABLE)
+def test_foxglove_schema_text(name, props, length, sha):
+    schema = foxglove.SCHEMA_BUILDERS[name]()
+    assert schema["title"] == name
+    assert list(schema["properties"]) == props
+    text = json.dumps(schema, indent=2) + "\n"
+    assert len(text) == length
+    assert hashlib.sha256(text.encode()).hexdigest() == sha
+    jsonschema.Draft7Validator.check_schema(schema)
+
+
+def test_scene_entity_layout():
+    entity = foxglove.scene_update_schema()["properties"]["entities"]["items"]
+    assert entity["title"] == "foxglove.SceneEntity"
+    assert list(entity["properties"]) == ["timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata",
+                                          "arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
+                                          "models"]
+    sphere = entity["properties"]["spheres"]["items"]
+    assert list(sphere["properties"]) == ["pose", "size", "color"]
+    assert list(sphere["properties"]["pose"]["properties"]["orientation"]["properties"]) == ["x", "y", "z", "w"]
+    assert list(sphere["properties"]["color"]["properties"]) == ["r", "g", "b", "a"]
+    assert entity["properties"]["lifetime"]["title"] == "duration"
+
+
+@pytest.mark.parametrize("time_ns, sec, nsec", [
+    (0, 0, 0), (1, 0, 1), (999_999_999, 0, 999_999_999), (1_000_000_000, 1, 0),
+    (1_765_600_000_123_456_789, 1_765_600_000, 123_456_789),
+])
+def test_timestamp_layout(time_ns, sec, nsec):
+    assert foxglove.timestamp(time_ns) == {"sec": sec, "nsec": nsec}
+
+
+def test_negative_time_refused():
+    with pytest.raises(ValueError, match="time_ns = -1"):
+        foxglove.timestamp(-1)
+
+
+def test_builders_validate():
+    t = 1_765_600_000_500_000_000
+    cases = [
+        ("foxglove.LocationFix", foxglove.location_fix(t, "uav-01", 35.0, -117.0, 800.0)),
+        ("foxglove.GeoJSON", foxglove.geojson({"type": "Point", "coordinates": [-117.0, 35.0]})),
+        ("foxglove.Log", foxglove.log(t, foxglove.LogLevel.WARNING, "hello", file="x.py", line=3)),
+        ("foxglove.FrameTransform", foxglove.frame_transform(t, "world", "swarm", (1.0, 2.0, 3.0))),
+        ("foxglove.PosesInFrame", foxglove.poses_in_frame(t, "world", [(0, 0, 0), (1, 1, 1)])),
+        ("foxglove.SceneUpdate", foxglove.scene_update(
+            [foxglove.scene_entity(t, "world", "e", spheres=[foxglove.sphere((0, 0, 0), 1.0, (1, 0, 0, 1))],
+                                   cubes=[foxglove.cube((0, 0, 0), (1, 2, 3), (0, 1, 0, 1))],
+                                   cylinders=[foxglove.cylinder((0, 0, 0), (1, 1, 1), (0, 0, 1, 1))],
+                                   lines=[foxglove.line_strip([(0, 0, 0), (1, 1, 1)], 2.0, (1, 1, 1, 1))],
+                                   texts=[foxglove.text((0, 0, 1), "R1", 12.0)], metadata={"k": "v"})],
+            [foxglove.scene_deletion(t)])),
+    ]
+    for name, message in cases:
+        jsonschema.validate(message, foxglove.SCHEMA_BUILDERS[name]())
+    bad = foxglove.location_fix(t, "uav-01", 35.0, -117.0, 800.0)
+    bad["timestamp"]["nsec"] = 1_000_000_000
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, foxglove.location_fix_schema())
+
+
+def test_every_topic_has_a_valid_schema():
+    for name in list(rs.MAVSTEALTH_SCHEMAS) + list(foxglove.SCHEMA_BUILDERS):
+        jsonschema.Draft7Validator.check_schema(rs.schema_dict(name))
+    for topic in rs.TOPIC_SCHEMAS:
+        assert rs.schema_for_topic(topic) in rs.MAVSTEALTH_SCHEMAS or rs.schema_for_topic(topic) in foxglove.SCHEMA_BUILDERS
+    with pytest.raises(ValueError, match="not a run log topic"):
+        rs.schema_for_topic("/nope")
+
+
+# --------------------------------------------------------------------------------------------
+# Round trip of every channel through the official reader.
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("runlog") / "run.mcap"
+    written = fx.write_full_run(path)
+    return path, written
+
+
+def _read_official(path: Path):
+    """(schemas by topic, messages by topic as (log_time, decoded), metadata, summary) via mcap.reader."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        by_topic: dict[str, list] = {}
+        schemas: dict[str, object] = {}
+        for schema, channel, message in reader.iter_messages():
+            assert channel.message_encoding == "json"
+            assert schema is not None and schema.encoding == "jsonschema"
+            schemas[channel.topic] = schema
+            by_topic.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data)))
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    return schemas, by_topic, metadata, summary
+
+
+def test_every_message_valid_against_its_registered_schema(full_run):
+    path, _ = full_run
+    schemas, by_topic, _, summary = _read_official(path)
+    validators = {}
+    for topic, msgs in by_topic.items():
+        schema = schemas[topic]
+        assert schema.name == rs.schema_for_topic(topic), topic
+        assert json.loads(schema.data) == rs.schema_dict(schema.name)
+        v = validators.setdefault(schema.name, jsonschema.Draft7Validator(json.loads(schema.data)))
+        for log_time, m in msgs:
+            v.validate(m)
+            if "timestamp" in m:  # the Foxglove time field is the log time
+                assert m["timestamp"]["sec"] * 1_000_000_000 + m["timestamp"]["nsec"] == log_time, topic
+    assert all(c.compression == "zstd" for c in summary.chunk_indexes)
+    assert summary.statistics.message_count == sum(len(v) for v in by_topic.values())
+
+
+def test_topics_present(full_run):
+    path, _ = full_run
+    _, by_topic, _, _ = _read_official(path)
+    expected = set(rs.TOPIC_SCHEMAS)
+    expected |= {rs.MISSIONS_PREFIX + f"uav-{u + 1:02d}" for u in range(fx.N_UAV)}
+    expected |= {rs.SIM_FIX_PREFIX + f"uav-{u + 1:02d}" for u in range(fx.N_UAV)}
+    expected |= {rs.MAVLINK_PREFIX + f"uav-{t + 1:02d}" for t in range(fx.FRAME_THREADS)}
+    assert set(by_topic) == expected
+
+
+def test_metadata_round_trip(full_run):
+    path, written = full_run
+    _, _, metadata, _ = _read_official(path)
+    scen = metadata[rs.META_SCENARIO]
+    assert scen["toml"] == fx.SCENARIO_PATH.read_text(encoding="utf-8")
+    assert json.loads(scen["parsed_json"]) == jsonable(written["scenario"])
+    run = metadata[rs.META_RUN]
+    assert json.loads(run["argv"])[:2] == ["mavstealth", "run"]
+    assert run["seed"] == "5" and run["log_format_version"] == rs.RUNLOG_VERSION
+    versions = metadata[rs.META_VERSIONS]
+    import mcap
+    from importlib.metadata import version
+    assert versions["mcap"] == version("mcap") and versions["numpy"] == np.__version__
+    assert mcap is not None
+    end = metadata[rs.META_END]
+    assert end["status"] == "failed" and end["exit_code"] == "1"
+    assert int(end["mavlink_frames"]) == fx.FRAME_THREADS * fx.FRAMES_PER_THREAD
+
+
+def test_plan_channels_round_trip(full_run):
+    path, written = full_run
+    _, by_topic, _, _ = _read_official(path)
+    plan = written["plan"]
+    cells = [m for _, m in by_topic[rs.PLAN_CELLS]]
+    assert [c["k"] for c in cells] == list(range(fx.N_CELLS))
+    for c, pc in zip(cells, plan.cells):
+        np.testing.assert_allclose(c["offsets_m"], pc.offsets_m, atol=0, rtol=0)
+        assert c["phase_bits"] == pc.phase_bits.tolist()
+        assert c["pd_stealth"] == pc.pd_stealth and c["pd_baseline"] == pc.pd_baseline
+        assert (c["required_tolerance_m"] is None) == (not math.isfinite(pc.required_tolerance_m))
+        assert c["tolerance_sufficient"] == (pc.required_tolerance_m >= written["scenario"].swarm.tolerance_m)
+        assert [s["radar"] for s in c["sectors"]] == list(pc.radars) or not pc.radars
+    summary = by_topic[rs.PLAN_SUMMARY][0][1]
+    assert [p["mode"] for p in summary["paths"]] == ["stealth", "baseline"]
+    assert summary["paths"][1]["cells"][0] == [0, 1]
+    assert summary["metrics"] == plan.metrics
+    maps = {m["mode"]: m for _, m in by_topic[rs.PLAN_DETECTION_MAP]}
+    np.testing.assert_array_equal(np.array(maps["baseline"]["pd"]).reshape(40, 40), written["pd_map"])
+    conv = by_topic[rs.PLAN_CONVERGENCE][0][1]
+    assert conv["best_cost"] == list(plan.convergence)
+    assert conv["gap_percent"] == pytest.approx(0.5, abs=1e-9)
+    geo = json.loads(by_topic[rs.PLAN_TRAJECTORY][0][1]["geojson"])
+    kinds = [f["properties"]["kind"] for f in geo["features"]]
+    assert kinds.count("radar") == 6 and kinds.count("path") == 2 and "start" in kinds and "goal" in kinds
+    fixes = [m for _, m in by_topic[rs.PLAN_PATH_FIX]]
+    assert len(fixes) == fx.N_CELLS
+    # Cell (0, 0) centre at (2.5 km, 2.5 km) of the origin (35 N, 117 W): 1 deg lat ~ 110.9 km.
+    assert fixes[0]["latitude"] == pytest.approx(35.0 + 2500.0 / 110_950.0, abs=2e-4)
+    assert fixes[0]["altitude"] == 700.0 + 100.0  # heights above the origin, as the missions')
+
+
+def test_missions_round_trip_exact(full_run):
+    path, written = full_run
+    _, by_topic, _, _ = _read_official(path)
+    for m in written["missions"]:
+        msg = by_topic[rs.MISSIONS_PREFIX + m.name][0][1]
+        assert msg["sysid"] == m.sysid and msg["autopilot"] == "ardupilot"
+        assert len(msg["items"]) == len(m.items)
+        for got, item in zip(msg["items"], m.items):
+            assert (got["seq"], got["command"], got["frame"], got["x"], got["y"]) == (
+                item.seq, item.command, item.frame, item.x, item.y)
+            for p in ("param1", "param2", "param3", "param4", "z"):
+                want = getattr(item, p)
+                assert got[p] == (None if math.isnan(want) else want)
+        assert [s["t_entry_s"] for s in msg["segments"]] == [s.t_entry_s for s in m.segments]
+
+
+def test_sim_channels_keep_peaks(full_run):
+    path, written = full_run
+    t, pos, err, cell, sep, pair = written["sim"]
+    _, by_topic, _, _ = _read_official(path)
+    errors = [m for _, m in by_topic[rs.SIM_FORMATION_ERROR]]
+    # The spike sits between two logged samples: the window maximum keeps it.
+    assert fx.SPIKE[0] * 0.5 % 2.0 != 0.0
+    assert max(e["error_m"][fx.SPIKE[1]] for e in errors) == pytest.approx(fx.SPIKE[2])
+    assert max(e["max_m"] for e in errors) == pytest.approx(np.nanmax(err))
+    assert all(e["cell"] >= 0 for e in errors)
+    seps = [m for _, m in by_topic[rs.SIM_SEPARATION]]
+    assert min(s["min_m"] for s in seps) == pytest.approx(fx.DIP[1])
+    assert any(not s["ok"] for s in seps)
+    fixes = [m for _, m in by_topic[rs.SIM_FIX_PREFIX + "uav-01"]]
+    assert len(fixes) == written["logged_samples"]
+    tf = [m for _, m in by_topic[rs.SIM_TF]]
+    np.testing.assert_allclose([tf[0]["translation"][a] for a in "xyz"], pos[0].mean(axis=0), atol=1e-9)
+    scenes = [m for _, m in by_topic[rs.SIM_SWARM]]
+    assert len(scenes) >= 6 and len(scenes[0]["entities"][0]["spheres"]) == fx.N_UAV
+    assert scenes[0]["entities"][0]["frame_id"] == rs.SWARM_FRAME
+    viol = [m["kind"] for _, m in by_topic[rs.SIM_VIOLATIONS]]
+    assert viol == ["tolerance", "separation"]
+    cells = [m for _, m in by_topic[rs.SIM_CELLS]]
+    assert [c["tolerance_ok"] for c in cells] == [k != 1 for k in range(fx.N_CELLS)]
+    summary = by_topic[rs.SIM_SUMMARY][0][1]
+    assert summary["passed"] is False and summary["settings"] == {"rate_hz": 2.0, "wind": None}
+
+
+def test_mavlink_frames_round_trip(full_run):
+    path, _ = full_run
+    _, by_topic, _, _ = _read_official(path)
+    for th in range(fx.FRAME_THREADS):
+        frames = [m for _, m in by_topic[rs.MAVLINK_PREFIX + f"uav-{th + 1:02d}"]]
+        assert len(frames) == fx.FRAMES_PER_THREAD
+        seqs = sorted(f["fields"]["seq"] for f in frames)
+        assert seqs == list(range(fx.FRAMES_PER_THREAD))
+        for f in frames:
+            raw = base64.b64decode(f["raw_base64"])
+            assert raw == fx.frame(f["fields"]["seq"], th).raw and f["length"] == len(raw)
+            assert f["fields"]["custom_mode"] is None  # NaN is not JSON
+            assert base64.b64decode(f["fields"]["blob"]) == b"\x00\x01"
+            assert f["direction"] == ("sent" if f["fields"]["seq"] % 2 == 0 else "received")
+
+
+def test_upload_channels(full_run):
+    path, _ = full_run
+    _, by_topic, _, _ = _read_official(path)
+    results = [m for _, m in by_topic[rs.UPLOAD_RESULTS]]
+    assert [r["ok"] for r in results] == [True, False]
+    summary = by_topic[rs.UPLOAD_SUMMARY][0][1]
+    assert (summary["ok"], summary["failed"], summary["frames"]) == (1, 1, fx.FRAME_THREADS * fx.FRAMES_PER_THREAD)
+
+
+# --------------------------------------------------------------------------------------------
+# Crash safety.
+
+
+def test_exception_inside_context_leaves_a_finished_file(tmp_path):
+    path = tmp_path / "run.mcap"
+    with pytest.raises(ZeroDivisionError):
+        with RunLog(path, flush_interval_s=None) as log:
+            log.write_run_metadata(command="run", argv=["x"], scenario=fx.scenario(), scenario_path=fx.SCENARIO_PATH)
+            log.log_missions(fx.make_missions())
+            1 / 0
+    schemas, by_topic, metadata, summary = _read_official(path)
+    assert summary is not None and len(by_topic[rs.MISSIONS_PREFIX + "uav-01"]) == 1
+    assert metadata[rs.META_END]["status"] == "error"
+    assert "ZeroDivisionError" in metadata[rs.META_END]["error"]
+    fatal = [m for _, m in by_topic[rs.LOG] if m["level"] == foxglove.LogLevel.FATAL]
+    assert fatal and "Traceback" in fatal[0]["message"]
+
+
+def test_keyboard_interrupt_is_recorded(tmp_path):
+    path = tmp_path / "run.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        with RunLog(path, flush_interval_s=None) as log:
+            log.log(foxglove.LogLevel.INFO, "before")
+            raise KeyboardInterrupt
+    _, _, metadata, _ = _read_official(path)
+    assert metadata[rs.META_END]["status"] == "interrupted"
+
+
+CHILD = textwrap.dedent("""
+    import sys, time
+    sys.path.insert(0, {tests!r})
+    import runlog_fixtures as fx
+    from mavstealth.runlog import RunLog
+    from mavstealth import foxglove
+    log = RunLog({path!r}, flush_interval_s=0.2).open()
+    log.write_run_metadata(command="run", argv=["child"], scenario=fx.scenario(), scenario_path=fx.SCENARIO_PATH)
+    log.log_missions(fx.make_missions())
+    for i in range({lines}):
+        log.log(foxglove.LogLevel.INFO, "line %d" % i)
+    time.sleep(0.8)  # > flush interval: the chunk is on disk
+    print("flushed", flush=True)
+    time.sleep(60)
+""")
+
+
+def test_sigkill_mid_run_leaves_a_readable_file(tmp_path):
+    path = tmp_path / "run.mcap"
+    code = CHILD.format(tests=str(Path(__file__).parent), path=str(path), lines=300)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "flushed"
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    # The official non-seeking reader gets every message before the missing summary.
+    got = []
+    with open(path, "rb") as f:
+        try:
+            for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                got.append(channel.topic)
+        except Exception:  # the file ends without a footer
+            pass
+    assert got.count(rs.LOG) == 300 and got.count(rs.MISSIONS_PREFIX + "uav-05") == 1
+    contents = read_run_log(path)
+    assert not contents.complete and contents.reader == "stream"
+    assert len(contents.topic(rs.LOG)) == 300
+    assert rs.META_SCENARIO in contents.metadata and rs.META_END not in contents.metadata
+    assert any("no end record" in p for p in contents.problems)
+
+
+# --------------------------------------------------------------------------------------------
+# Thread safety, JSON conversion, decimation.
+
+
+def test_frame_sink_is_thread_safe_and_never_raises(tmp_path):
+    path = tmp_path / "run.mcap"
+    log = RunLog(path, chunk_size_bytes=4096, flush_interval_s=0.01).open()
+    sink = log.frame_sink()
+    barrier = threading.Barrier(8)
+
+    def work(th):
+        barrier.wait()
+        for i in range(150):
+            sink(FrameRecord(time.time_ns(), Direction.RECEIVED, f"sysid {th}", "PING", 4, th, 1, bytes([i % 256]) * 20,
+                             {"seq": i}))
+
+    threads = [threading.Thread(target=work, args=(th,)) for th in range(8)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    log.close()
+    sink(FrameRecord(time.time_ns(), Direction.SENT, "late", "PING", 4, 1, 1, b"x"))  # after close: dropped
+    assert log.dropped_frames == 1
+    _, by_topic, _, summary = _read_official(path)
+    assert sum(len(v) for k, v in by_topic.items() if k.startswith(rs.MAVLINK_PREFIX)) == 8 * 150
+    assert set(by_topic) == {rs.MAVLINK_PREFIX + f"sysid_{th}" for th in range(8)}
+    assert len(summary.chunk_indexes) > 1
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**63, 2**63) | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=8) | st.binary(max_size=8),
+    lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=5), children, max_size=4),
+    max_leaves=20,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(json_values)
+def test_dumps_always_gives_strict_json(value):
+    text = dumps({"v": value}).decode("utf-8")
+    parsed = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert parsed == {"v": jsonable(value)}
+
+
+@pytest.mark.parametrize("times, period, expected", [
+    (np.arange(10.0), 2.0, [0, 2, 4, 6, 8, 9]),
+    (np.arange(10.0), 1.0, list(range(10))),
+    (np.arange(0.0, 5.0, 0.5), 10.0, [0, 9]),
+    (np.array([3.0]), 1.0, [0]),
+])
+def test_decimation(times, period, expected):
+    from mavstealth.runlog import _decimate
+
+    assert _decimate(times, period).tolist() == expected
+
+
+def test_min_separation_matches_brute_force():
+    from mavstealth.runlog import _min_separation
+
+    rng = np.random.default_rng(1)
+    pos = rng.normal(0, 5, (20, 7, 3))
+    sep, pair = _min_separation(pos)
+    for t in range(20):
+        d = {(i, j): np.linalg.norm(pos[t, i] - pos[t, j]) for i in range(7) for j in range(i + 1, 7)}
+        best = min(d, key=d.get)
+        assert sep[t] == pytest.approx(d[best], rel=1e-12) and tuple(pair[t]) == best
+
+
+def test_sim_log_rates_validated():
+    with pytest.raises(ValueError, match="track_period_s = 0"):
+        SimLogRates(track_period_s=0)
