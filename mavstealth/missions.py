@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import datetime as dt
 import enum
+import math
 import time
 from dataclasses import dataclass
 
@@ -52,6 +53,7 @@ from .trajectory import held_chords_m, leg_time_s, pad_grid_m, transition_time_s
 
 SPEED_TYPE_GROUND = 1  # MAV_CMD_DO_CHANGE_SPEED param1
 MIN_LEG_S = 1.0  # shortest climb/descent leg, seconds
+RTL_MAX_EXPANSION = 20.0  # the descent before RTL may spread the swarm out this much
 MIN_GROUND_SPEED_M_S = 0.05  # below this a commanded ground speed is meaningless
 
 
@@ -251,11 +253,16 @@ def build_missions(
         infos.append(TransitionInfo(label, tr.resolution, tr.expansion, float(moves), total, v * total, tr.closest.distance_m))
         slots.append(tr.perm)  # row i of the new configuration is slot perm[i]
         current = tr.configurations[-1]
-    descent_perm = np.arange(n) if final is FinalAction.RTL else None
-    descent = plan_transition(
-        current, grid, d_min, label=f"descent from {_cell_label(plan, len(plan.cells) - 1)} to the landing pads",
-        perm=descent_perm, **kw,
-    )
+    label = f"descent from {_cell_label(plan, len(plan.cells) - 1)} to the landing pads"
+    descent = plan_transition(current, grid, d_min, label=label, **kw)
+    if final is FinalAction.RTL:
+        # RTL flies every UAV from its landing pad to its launch pad (simultaneously, same speed
+        # and altitude if the autopilots are configured alike): relative motion from the
+        # permuted pad grid to the grid, which must keep the separation too.
+        rtl = closest_approach(grid[descent.perm], grid)
+        if rtl.distance_m < d_min - SEPARATION_SLACK_M:
+            descent = plan_transition(current, grid, d_min, label=label + " (RTL: same pad as at launch)",
+                                      perm=np.arange(n), max_expansion=max(max_expansion, RTL_MAX_EXPANSION))
 
     # --- stops along the reference ---------------------------------------------------------
     h_alt, h_to = sw.altitude_m, veh.takeoff_altitude_m
@@ -333,12 +340,13 @@ def build_missions(
     else:
         tol, tol_source = float(allow_precision_m), "allow_precision_m (lowered explicitly)"
     if err_rel > tol:
+        holds_m = math.ceil(err_rel * 1e4) / 1e4  # rounded up to 0.1 mm: a value that passes
         raise MissionError(
             f"precision budget: int32 deg*1e7 moves waypoints by up to {1e3 * err_rel:.1f} mm relative to the "
             f"formation (worst over {err.shape[0] * err.shape[1]} waypoints; {1e3 * err_abs:.1f} mm absolute, bound "
             f"{1e3 * bound:.1f} mm at this latitude), more than the positioning tolerance {1e3 * tol:.1f} mm "
-            f"({tol_source}). The encoding can hold a tolerance of {1e3 * err_rel:.1f} mm or more: lower the "
-            f"requirement explicitly with allow_precision_m >= {err_rel:.4f} (CLI --allow-precision-m)"
+            f"({tol_source}). The encoding can hold a tolerance of {1e3 * holds_m:.1f} mm or more: lower the "
+            f"requirement explicitly with allow_precision_m >= {holds_m:.4f} (CLI --allow-precision-m)"
         )
 
     # --- synchronized speeds from the decoded positions -----------------------------------

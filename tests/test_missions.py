@@ -1,0 +1,207 @@
+"""Per-UAV missions: structure, synchronization, speed limits, held segments, precision budget."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+import numpy as np
+import pytest
+
+from mavstealth.errors import MissionError
+from mavstealth.geodesy import decode_deg_e7, local_delta_enu, local_enu_to_geodetic, reference_to_geodetic
+from mavstealth.mission_item import Autopilot, MavCmd, MavFrame, validate_items
+from mavstealth.missions import FinalAction, build_missions
+from mavstealth.scenario import Scenario
+
+from missions_support import SCENARIO_PATH, make_plan
+
+MOVES = "EDNDEEDN"  # 9 cells: straight, diagonal and 90-degree turns
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return Scenario.from_file(SCENARIO_PATH)
+
+
+@pytest.fixture(scope="module")
+def plan(scenario):
+    return make_plan(scenario, MOVES, seed=5)
+
+
+@pytest.fixture(scope="module")
+def report(plan, scenario):
+    return build_missions(plan, scenario)
+
+
+def _positions(mission):
+    """Decoded (lat, lon, alt above home) of the mission's NAV_WAYPOINTs in order."""
+    wps = [mission.items[s] for s in mission.metadata["waypoint_seqs"]]
+    return np.array([[decode_deg_e7(w.x), decode_deg_e7(w.y), w.z] for w in wps])
+
+
+def test_structure_ardupilot(report, scenario):
+    for i, m in enumerate(report.missions):
+        validate_items(m.items)
+        assert m.sysid == 1 + i and m.uav == i and m.autopilot is Autopilot.ARDUPILOT
+        home = m.items[0]
+        assert home.command == MavCmd.NAV_WAYPOINT and home.frame == MavFrame.GLOBAL_INT and home.current == 0
+        assert home.z == scenario.origin.alt_m
+        assert m.items[1].command == MavCmd.NAV_TAKEOFF and m.items[1].current == 1
+        assert m.items[1].z == pytest.approx(scenario.vehicle.takeoff_altitude_m, abs=1e-3)
+        assert m.items[-1].command == MavCmd.NAV_LAND
+        assert (m.items[-1].x, m.items[-1].y) == (m.items[-2].x, m.items[-2].y)  # lands where it hovers
+        assert {it.mission_type for it in m.items} == {0}
+        # every leg: a ground-speed item, then the waypoint
+        seqs = m.metadata["waypoint_seqs"]
+        for s in seqs[1:]:
+            speed = m.items[s - 1]
+            assert speed.command == MavCmd.DO_CHANGE_SPEED and speed.param1 == 1.0 and speed.param3 == -1.0
+            assert m.items[s].command == MavCmd.NAV_WAYPOINT and m.items[s].frame == MavFrame.GLOBAL_RELATIVE_ALT_INT
+    assert len(set(report.item_counts)) == 1
+
+
+def test_structure_px4_sysid_base_and_rtl(plan, scenario):
+    r = build_missions(plan, scenario, autopilot="px4", sysid_base=101, final=FinalAction.RTL)
+    for i, m in enumerate(r.missions):
+        validate_items(m.items)
+        assert m.sysid == 101 + i
+        assert m.items[0].command == MavCmd.NAV_TAKEOFF and m.items[0].current == 1
+        assert m.items[-1].command == MavCmd.NAV_RETURN_TO_LAUNCH
+    with pytest.raises(MissionError, match="sysid_base = 230"):
+        build_missions(plan, scenario, sysid_base=230)
+
+
+def test_start_utc_inserts_nav_delay(plan, scenario):
+    r = build_missions(plan, scenario, start_utc=dt.time(9, 30, 15))
+    m = r.missions[0]
+    delay = m.items[m.metadata["waypoint_seqs"][0] + 1]
+    assert delay.command == MavCmd.NAV_DELAY and delay.params == (-1.0, 9.0, 30.0, 15.0)
+
+
+def test_legs_take_the_same_time_for_all_uavs(report):
+    times = np.array([m.leg_times_s for m in report.missions])  # (N, legs)
+    planned = np.array(report.leg_times_s)
+    assert np.abs(times - planned).max() <= 1e-3  # float32 speeds: ~1e-7 relative
+    assert (times.max(axis=0) - times.min(axis=0)).max() <= 0.010
+    assert report.max_leg_spread_s <= 0.010
+
+
+def test_leg_times_recomputed_from_decoded_positions(report, scenario):
+    """Independent recomputation: distance between decoded waypoints / commanded speed."""
+    for m in report.missions[:5]:
+        pos = _positions(m)
+        h = scenario.origin.alt_m + pos[:, 2]
+        d = local_delta_enu(pos[1:, 0], pos[1:, 1], h[1:], pos[:-1, 0], pos[:-1, 1], h[:-1])
+        speeds = np.array([m.items[s - 1].param2 for s in m.metadata["waypoint_seqs"][1:]])
+        t = np.hypot(d[:, 0], d[:, 1]) / speeds
+        np.testing.assert_allclose(t, m.leg_times_s, rtol=0, atol=1e-6)
+
+
+def test_speeds_and_climb_rates_within_vehicle_limits(report, scenario):
+    v = scenario.vehicle
+    for m in report.missions:
+        pos = _positions(m)
+        speeds = np.array([m.items[s - 1].param2 for s in m.metadata["waypoint_seqs"][1:]])
+        assert speeds.max() <= v.max_horizontal_speed_m_s and speeds.min() > 0.05
+        climb = np.abs(np.diff(pos[:, 2])) / np.array(m.leg_times_s)
+        assert climb.max() <= v.max_vertical_speed_m_s
+
+
+def test_held_segments_hold_the_formation(report, plan, scenario):
+    """Entry/exit waypoints of every held segment sit at reference + the cell's slot offset."""
+    origin = scenario.origin
+    k_cells = len(plan.cells)
+    for m in report.missions:
+        assert len(m.segments) == k_cells and [s.cell for s in m.segments] == list(range(k_cells))
+        assert tuple(s.slot for s in m.segments) == m.slots
+    for k in range(k_cells):
+        slots = [m.slots[k] for m in report.missions]
+        assert sorted(slots) == list(range(scenario.swarm.uav_count))  # a permutation of the slots
+        t_in = {m.segments[k].t_entry_s for m in report.missions}
+        t_out = {m.segments[k].t_exit_s for m in report.missions}
+        assert len(t_in) == 1 and len(t_out) == 1  # the same times for all UAVs
+        seg0 = report.missions[0].segments[k]
+        assert seg0.t_exit_s - seg0.t_entry_s > 100  # most of a 5 km cell at 15 m/s
+        for which in ("entry_seq", "exit_seq"):
+            pts = []
+            for m in report.missions:
+                it = m.items[getattr(m.segments[k], which)]
+                assert it.command == MavCmd.NAV_WAYPOINT
+                pts.append((decode_deg_e7(it.x), decode_deg_e7(it.y), origin.alt_m + it.z))
+            pts = np.array(pts)
+            # express in the local frame at UAV 0's position minus its offset: the formation shape
+            offsets = np.array([plan.cells[k].offsets_m[m.slots[k]] for m in report.missions])
+            local = local_delta_enu(pts[:, 0], pts[:, 1], pts[:, 2], pts[0, 0], pts[0, 1], pts[0, 2])
+            np.testing.assert_allclose(local - local[0], offsets - offsets[0], atol=0.02)
+
+
+def test_held_segment_is_inside_its_cell_and_on_the_path(report, plan, scenario):
+    cell_m = scenario.region.cell_size_km * 1e3
+    m = report.missions[0]
+    for k, seg in enumerate(m.segments):
+        c = plan.cells[k]
+        off = c.offsets_m[m.slots[k]]
+        for seq in (seg.entry_seq, seg.exit_seq):
+            it = m.items[seq]
+            lat0, lon0 = reference_to_geodetic(np.array(c.center_m[0]), np.array(c.center_m[1]),
+                                               scenario.origin.lat_deg, scenario.origin.lon_deg)
+            d = local_delta_enu(decode_deg_e7(it.x), decode_deg_e7(it.y), 0.0, lat0, lon0, 0.0) - off
+            assert abs(d[0]) <= cell_m / 2 + 1 and abs(d[1]) <= cell_m / 2 + 1
+
+
+def test_transition_lengths_follow_the_limits(report, scenario):
+    v = scenario.swarm.cruise_speed_m_s
+    veh = scenario.vehicle
+    for t in report.transitions:
+        assert t.length_m == pytest.approx(v * t.duration_s)
+        # horizontal-speed bound: v + move/T <= v_max (with the 2 % margin)
+        assert t.duration_s >= t.largest_move_m / (veh.max_horizontal_speed_m_s - v) * 0.999 or t.expansion > 1
+        assert t.duration_s >= 2 * np.sqrt(t.largest_move_m / veh.max_accel_m_s2) * 0.999 or t.expansion > 1
+        assert t.length_m < 1000  # a small part of a 5 km cell
+
+
+def test_precision_budget_at_1ghz(report, scenario):
+    assert report.tolerance_m == pytest.approx(scenario.swarm.tolerance_m)
+    assert 0.003 < report.encoding_error_abs_m < 0.0075  # half a 1e-7 deg step diagonal at 35 deg: 7.1 mm
+    assert report.encoding_error_rel_m <= report.encoding_bound_m
+    assert report.encoding_error_rel_m < report.tolerance_m
+
+
+def test_ten_ghz_refused_with_the_tolerance_the_encoding_holds(scenario):
+    text = open(SCENARIO_PATH, encoding="utf-8").read().replace("freq_hz = 1.0e9", "freq_hz = 1.0e10")
+    sc10 = Scenario.from_toml(text, source="10ghz.toml")
+    plan = make_plan(sc10, "ED", seed=2)
+    with pytest.raises(MissionError) as info:
+        build_missions(plan, sc10)
+    msg = str(info.value)
+    assert "precision budget" in msg and "tolerance 3.0 mm" in msg
+    assert "lambda 30.0 mm" in msg
+    assert "The encoding can hold a tolerance of" in msg and "allow_precision_m >=" in msg
+    held = float(msg.split("allow_precision_m >= ")[1].split()[0])
+    assert 0.003 < held < 0.0143
+    r = build_missions(plan, sc10, allow_precision_m=held)  # lowered explicitly: accepted
+    assert r.tolerance_m == held and "allow_precision_m" in r.tolerance_source
+    with pytest.raises(MissionError, match="precision budget"):
+        build_missions(plan, sc10, allow_precision_m=held / 2)
+
+
+def test_plan_scenario_mismatch_refused(scenario):
+    text = open(SCENARIO_PATH, encoding="utf-8").read().replace("uav_count = 31", "uav_count = 30")
+    sc = Scenario.from_toml(text)
+    with pytest.raises(MissionError, match="31 UAV slots .* swarm.uav_count = 30"):
+        build_missions(make_plan(scenario, "E"), sc)
+
+
+def test_formation_violating_separation_refused(scenario):
+    rng = np.random.default_rng(0)
+    from missions_support import random_formation
+
+    bad = random_formation(rng, 31, scenario.swarm.box_m, 3.0)
+    bad[1] = bad[0] + [0.0, 0.0, 2.5]
+    with pytest.raises(MissionError, match=r"cell 1 \(1, 0\): formation slots 0 and 1 are 2.5000 m apart"):
+        build_missions(make_plan(scenario, "E", formations=[random_formation(rng, 31, scenario.swarm.box_m, 3.0), bad]), scenario)
+
+
+def test_deterministic(plan, scenario, report):
+    again = build_missions(plan, scenario)
+    assert again.missions == report.missions
