@@ -109,7 +109,7 @@ def frame(i: int, thread: int) -> FrameRecord:
 
 
 def write_full_run(path: Path, *, rates: SimLogRates = SimLogRates(track_period_s=2.0, scene_period_s=10.0),
-                   flush_interval_s: float | None = 1.0) -> dict:
+                   flush_interval_s: float | None = 1.0, chunk_size_bytes: int = 1 << 20) -> dict:
     """Write the synthetic run to ``path`` through every channel; returns what was written."""
     sc = scenario()
     plan = make_plan()
@@ -117,7 +117,7 @@ def write_full_run(path: Path, *, rates: SimLogRates = SimLogRates(track_period_
     missions = make_missions()
     t, pos, err, cell, sep, pair = sim_data()
     pd_map = np.random.default_rng(3).uniform(0.0, 1.0, (40, 40))
-    with RunLog(path, flush_interval_s=flush_interval_s) as log:
+    with RunLog(path, flush_interval_s=flush_interval_s, chunk_size_bytes=chunk_size_bytes) as log:
         log.write_run_metadata(command="run", argv=["mavstealth", "run", str(SCENARIO_PATH), "--out", "x"], seed=5,
                                scenario=sc, scenario_path=SCENARIO_PATH)
         log.log(2, "planning")
