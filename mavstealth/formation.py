@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import minimize
 
 from . import scattering
 from .errors import SynthesisError
@@ -749,10 +748,76 @@ def _descend(prob: _Problem, x0: np.ndarray, signs: np.ndarray, bounds, iteratio
                 g = g + weight * pg
             return f, g.reshape(-1)
 
-        res = minimize(fun, x, jac=True, method="L-BFGS-B", bounds=bounds,
-                       options={"maxiter": maxiter, "maxcor": 20, "ftol": 1e-12, "gtol": 1e-9})
-        x = res.x
+        lo = np.array([bd[0] for bd in bounds])
+        hi = np.array([bd[1] for bd in bounds])
+        x = lbfgs_box(fun, x, lo, hi, maxiter)
     return x.reshape(n, 3)
+
+
+def lbfgs_box(fun, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, maxiter: int, memory: int = 12,
+              ftol: float = 1e-10) -> np.ndarray:
+    """Projected L-BFGS for simple bounds ``lo <= x <= hi``; returns the best point found.
+
+    ``fun(x) -> (f, grad)``. The two-loop recursion acts on the free variables (those not held
+    at a bound by their gradient); steps are projected onto the box with Armijo backtracking.
+    Written here, not taken from scipy, because scipy's L-BFGS-B calls a multithreaded BLAS on
+    vectors of ~100 entries, which on a loaded machine costs milliseconds per iteration.
+    """
+    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    f, g = fun(x)
+    s_hist: list[np.ndarray] = []
+    y_hist: list[np.ndarray] = []
+    rho: list[float] = []
+    fixed = hi <= lo
+    stall = 0
+    for _it in range(maxiter):
+        free = ~(fixed | ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+        gf = np.where(free, g, 0.0)
+        if not np.any(gf):
+            break
+        q = gf.copy()
+        alphas = []
+        for si, yi, ri in zip(reversed(s_hist), reversed(y_hist), reversed(rho)):
+            a = ri * float(si @ q)
+            alphas.append(a)
+            q -= a * yi
+        if s_hist:
+            gamma = float(s_hist[-1] @ y_hist[-1]) / float(y_hist[-1] @ y_hist[-1])
+        else:
+            gamma = 1e-3 / max(float(np.abs(gf).max()), 1e-300)  # first step moves ~1 mm
+        q *= gamma
+        for si, yi, ri, a in zip(s_hist, y_hist, rho, reversed(alphas)):
+            b = ri * float(yi @ q)
+            q += (a - b) * si
+        d = np.where(free, -q, 0.0)
+        slope = float(gf @ d)
+        if slope >= 0:  # not a descent direction: reset to steepest descent
+            s_hist.clear(), y_hist.clear(), rho.clear()
+            d = -gf * (1e-3 / max(float(np.abs(gf).max()), 1e-300))
+            slope = float(gf @ d)
+        t = 1.0
+        for _ls in range(30):
+            x_new = np.clip(x + t * d, lo, hi)
+            f_new, g_new = fun(x_new)
+            if f_new <= f + 1e-4 * float(g @ (x_new - x)):
+                break
+            t *= 0.25
+        else:
+            break
+        s_vec = x_new - x
+        y_vec = g_new - g
+        sy = float(s_vec @ y_vec)
+        if sy > 1e-12 * math.sqrt(float(s_vec @ s_vec) * float(y_vec @ y_vec)) and sy > 0:
+            s_hist.append(s_vec)
+            y_hist.append(y_vec)
+            rho.append(1.0 / sy)
+            if len(s_hist) > memory:
+                s_hist.pop(0), y_hist.pop(0), rho.pop(0)
+        stall = stall + 1 if f - f_new <= ftol * max(1.0, abs(f)) else 0
+        x, f, g = x_new, f_new, g_new
+        if stall >= 5:
+            break
+    return x
 
 
 def _flip_bits(prob: _Problem, offsets: np.ndarray, signs: np.ndarray, max_flips: int = 200) -> np.ndarray:
@@ -919,6 +984,10 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
         return _Problem(spec, dirs, _overall_weights(w, idx, sectors), objective)
 
     final = problem(spec.box_m)
+    # candidates are ranked on the reporting samples, so "never worse than the warm start" holds
+    # for the figures returned
+    dirs_r, w_r, idx_r = sector_samples(sectors, spec.wavelength_m, spec.box_m, 2.0 * oversample)
+    report = _Problem(spec, dirs_r, _overall_weights(w_r, idx_r, sectors), objective)
     evaluations = 0
     if method is FormationMethod.GA:
         b, signs = _ga(final, spec, rng, generations, population, warm_start, progress)
@@ -927,17 +996,17 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
             if _min_sep(b) < spec.min_separation_m:
                 b = repair_separation(b, spec, frozen_z=True)
     else:
-        candidates = []  # (value on the final samples, offsets, signs)
+        candidates = []  # (value on the reporting samples, offsets, signs)
         done = 0
         scales = list(_start_scales(starts))
         if warm_start is not None:
             start = warm_start
             if _min_sep(start) < spec.min_separation_m or np.any(np.abs(start) > spec.half_box_m + 1e-9):
                 start = repair_separation(start, spec)
-            candidates.append((final.value(start, signs_warm), start, signs_warm))
+            candidates.append((report.value(start, signs_warm), start, signs_warm))
             scales = scales[1:]
             b, sg, _ = _lbfgs_run(final, spec, start, signs_warm, iterations, _PENALTY_STAGES[1:], zenith)
-            candidates.append((final.value(b, sg), b, sg))
+            candidates.append((report.value(b, sg), b, sg))
             done += 1
             if progress:
                 progress(done, starts)
@@ -946,7 +1015,7 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
             prob = problem(_sampling_box(spec, x0))
             b, sg, _ = _lbfgs_run(prob, spec, x0, np.ones(n), iterations, zenith=zenith)
             evaluations += prob.evaluations
-            candidates.append((final.value(b, sg), b, sg))
+            candidates.append((report.value(b, sg), b, sg))
             done += 1
             if progress:
                 progress(done, starts)
@@ -959,14 +1028,14 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
                 pb = _descend(final, b, signs, _bounds(spec), polish, _PENALTY_STAGES[-2:])
             if _min_sep(pb) < spec.min_separation_m:
                 pb = repair_separation(pb, spec, frozen_z=zenith)
-            pv = final.value(pb, signs)
+            pv = report.value(pb, signs)
             if pv < value:
                 value, b = pv, pb
     if _min_sep(b) < spec.min_separation_m:
         raise SynthesisError("internal: synthesized formation violates the minimum separation")
     bits = (signs < 0).astype(np.int8)
     return evaluate(spec, b, bits, sectors, oversample=2.0 * oversample, method=method.value,
-                    seconds=time.perf_counter() - t0, evaluations=evaluations + final.evaluations,
+                    seconds=time.perf_counter() - t0, evaluations=evaluations + final.evaluations + report.evaluations,
                     peak_budget=peak_budget)
 
 
