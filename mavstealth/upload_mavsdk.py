@@ -1,7 +1,8 @@
 """The MAVSDK backend of ``mavstealth upload``: MAVSDK 4.x ``MissionRawAsync``, in parallel.
 
-One ``Mavsdk`` instance per distinct connection (several vehicles behind one router are told
-apart by system id, which MAVSDK checks itself), one coroutine per vehicle: wait for the
+One ``Mavsdk`` instance holds every connection whose system ids do not collide (vehicles are
+told apart by system id, which MAVSDK checks itself; several behind one router work the same
+way), one coroutine per vehicle: wait for the
 vehicle, ``upload_mission``, ``download_mission``, compare with :mod:`mavstealth.verify`; with
 ``start``: ``ActionAsync.arm`` on all, then ``start_mission`` on all together.
 
@@ -61,22 +62,42 @@ async def _main(pairs, options, progress, t0):
     # MAVSDK's blocking calls run in the default executor: make it wide enough for all vehicles.
     executor = ThreadPoolExecutor(max_workers=max(8, 2 * len(pairs) + 4))
     loop.set_default_executor(executor)
-    instances: dict = {}
+    # One Mavsdk instance for every connection whose system ids do not collide (usually all):
+    # 31 instances side by side made the native library corrupt its heap at process exit.
+    groups: list[dict] = []  # {"sysids": set, "conns": list, "mavsdk": Mavsdk}
+    group_of: dict = {}
+    for _, entry in pairs:
+        if entry.connection in group_of:
+            continue
+        ids = {e.sysid for _, e in pairs if e.connection == entry.connection}
+        k = next((k for k, g in enumerate(groups) if not g["sysids"] & ids), None)
+        if k is None:
+            groups.append({"sysids": set(), "conns": [], "mavsdk": None})
+            k = len(groups) - 1
+        groups[k]["sysids"] |= ids
+        groups[k]["conns"].append(entry.connection)
+        group_of[entry.connection] = k
     try:
-        for mission, entry in pairs:
-            if entry.connection not in instances:
-                config = Configuration.create_manual(options.gcs_sysid, options.gcs_compid, True)
-                m = Mavsdk(config)
-                await m.add_any_connection(entry.connection.mavsdk_url)
-                instances[entry.connection] = m
+        for group in groups:
+            config = Configuration.create_manual(options.gcs_sysid, options.gcs_compid, True)
+            group["mavsdk"] = Mavsdk(config)
+            for conn in group["conns"]:
+                await group["mavsdk"].add_any_connection(conn.mavsdk_url)
+        if progress is not None:
+            from .upload import Phase
+            for mission, _ in pairs:
+                progress(mission.name, Phase.HEARTBEAT, 0, len(mission.items))
+        found = await asyncio.gather(*[_discover(g["mavsdk"], g["sysids"], options.heartbeat_timeout_s)
+                                       for g in groups])
         start_gate = asyncio.Event() if options.start else None
         armed: list = []
-        tasks = [_vehicle(instances[e.connection], m, e, options, progress, t0, start_gate, armed,
-                          len(pairs)) for m, e in pairs]
+        tasks = [_vehicle(found[group_of[e.connection]].get(e.sysid), m, e, options, progress, t0,
+                          start_gate, armed, len(pairs)) for m, e in pairs]
         outcomes = await asyncio.gather(*tasks)
     finally:
-        for m in instances.values():
-            m.destroy()
+        for group in groups:
+            if group["mavsdk"] is not None:
+                group["mavsdk"].destroy()
         executor.shutdown(wait=False)
     results = [r for r, _ in outcomes]
     times = [t for _, t in outcomes if t is not None]
@@ -84,17 +105,25 @@ async def _main(pairs, options, progress, t0):
     return results, spread
 
 
-async def _find_system(mavsdk, sysid: int, timeout_s: float):
+async def _discover(mavsdk, wanted: set[int], timeout_s: float) -> dict:
+    """The connected systems with the wanted ids (one poller per instance: MAVSDK's binding
+    crashed at exit when 31 coroutines polled ``get_systems`` from executor threads at once)."""
+    found: dict = {}
+    seen: list = []  # keep every wrapper alive until the instance is destroyed
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for system in await mavsdk.get_systems():
-            if await system.get_system_id() == sysid and await system.is_connected():
-                return system
-        await asyncio.sleep(0.05)
-    return None
+    while wanted - found.keys() and time.monotonic() < deadline:
+        systems = await mavsdk.get_systems()
+        seen.extend(systems)
+        for system in systems:
+            sysid = await system.get_system_id()
+            if sysid in wanted and sysid not in found and await system.is_connected():
+                found[sysid] = system
+        if wanted - found.keys():
+            await asyncio.sleep(0.05)
+    return found
 
 
-async def _vehicle(mavsdk, mission, entry, options, progress, t0, start_gate, armed, n_total):
+async def _vehicle(system, mission, entry, options, progress, t0, start_gate, armed, n_total):
     from mavsdk.asyncio.autopilot import Autopilot as SdkAutopilot
     from mavsdk.asyncio.plugins import mission_raw as raw
     from mavsdk.asyncio.plugins.action import ActionAsync
@@ -115,8 +144,6 @@ async def _vehicle(mavsdk, mission, entry, options, progress, t0, start_gate, ar
         report(Phase.DONE if res.ok else Phase.FAILED, len(items) if res.ok else 0, len(items))
         return res
 
-    report(Phase.HEARTBEAT, 0, len(items))
-    system = await _find_system(mavsdk, entry.sysid, options.heartbeat_timeout_s)
     if system is None:
         if start_gate is not None:
             start_gate.set()
