@@ -212,7 +212,9 @@ class MavlinkVehicle:
         self.config = config
         self.flight = flight
         self.frame_sink = frame_sink
-        self.missions = MissionServer(config.system_id, config.component_id, config.mission, items)
+        home = (round(config.home_lat_deg * 1e7), round(config.home_lon_deg * 1e7), config.home_alt_m)
+        self.missions = MissionServer(config.system_id, config.component_id, config.mission, items,
+                                      boot_s=time.monotonic(), home=home)
         if flight is not None:
             flight.load_mission(tuple(items))
         self.armed = False
@@ -251,6 +253,7 @@ class MavlinkVehicle:
         sock.setblocking(False)
         self._sock = sock
         self._boot_s = time.monotonic()
+        self.missions.boot_s = self._boot_s
 
     def close(self) -> None:
         if self._sock is not None:

@@ -87,6 +87,12 @@ class MissionServerConfig:
     reply_legacy_with_float : bool
         Answer a download's ``MISSION_REQUEST`` with the float ``MISSION_ITEM`` instead of
         ``MISSION_ITEM_INT``. Off by default: float lat/lon moves waypoints (qgroundcontrol#4172).
+    no_space_after_boot_s : float
+        ArduPilot quirk (DESIGN.md section 4): refuse uploads with ``MAV_MISSION_NO_SPACE`` for
+        this long after boot. 0 (default) = off.
+    replace_home_item : bool
+        ArduPilot quirk: item 0 of a committed upload is replaced by the home position
+        (``MAV_FRAME_GLOBAL``, altitude AMSL), as ArduPilot stores it. Off by default.
     """
 
     request_style: RequestStyle = RequestStyle.INT
@@ -94,6 +100,8 @@ class MissionServerConfig:
     transfer_timeout_s: float = 5.0
     max_items: int = 2000
     reply_legacy_with_float: bool = False
+    no_space_after_boot_s: float = 0.0
+    replace_home_item: bool = False
 
     def __post_init__(self):
         if not self.retry_timeout_s > 0:
@@ -103,6 +111,8 @@ class MissionServerConfig:
                              f"retry_timeout_s = {self.retry_timeout_s}")
         if not 1 <= self.max_items <= 0xFFFF:
             raise ValueError(f"max_items = {self.max_items}: must be in [1, 65535]")
+        if not self.no_space_after_boot_s >= 0:
+            raise ValueError(f"no_space_after_boot_s = {self.no_space_after_boot_s}: must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -275,13 +285,20 @@ class MissionServer:
         Timing and limits.
     items : sequence of MissionItem
         The mission the vehicle starts with (may be empty).
+    boot_s : float
+        Time of boot on the clock of ``handle``/``poll`` (for ``no_space_after_boot_s``).
+    home : (lat deg*1e7, lon deg*1e7, alt m AMSL) or None
+        Home position written into item 0 when ``replace_home_item`` is set.
     """
 
     def __init__(self, system_id: int, component_id: int = 1,
-                 config: MissionServerConfig = MissionServerConfig(), items=()):
+                 config: MissionServerConfig = MissionServerConfig(), items=(), boot_s: float = 0.0,
+                 home: tuple[int, int, float] | None = None):
         self.system_id = system_id
         self.component_id = component_id
         self.config = config
+        self.boot_s = boot_s
+        self.home = home
         self._mission: tuple[MissionItem, ...] = tuple(items)
         self._current_seq = 0
         self._upload: _Upload | None = None
@@ -381,6 +398,8 @@ class MissionServer:
             return [self._ack(peer, MissionResult.UNSUPPORTED, mission_type)]
         if count > self.config.max_items:
             return [self._ack(peer, MissionResult.NO_SPACE, mission_type)]
+        if now_s - self.boot_s < self.config.no_space_after_boot_s:
+            return [self._ack(peer, MissionResult.NO_SPACE, mission_type)]
         if up is not None and up.count == count and up.mission_type == mission_type:
             # The client repeated its MISSION_COUNT: our request was lost. Ask again.
             up.last_rx_s = now_s
@@ -434,7 +453,13 @@ class MissionServer:
 
     def _commit(self, up: _Upload, now_s: float) -> list[Output]:
         self._upload = None
-        self._mission = tuple(up.items)
+        items = list(up.items)
+        if items and self.config.replace_home_item and self.home is not None:
+            lat_e7, lon_e7, alt_m = self.home
+            items[0] = MissionItem(seq=0, command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL,
+                                   current=items[0].current, autocontinue=1, x=lat_e7, y=lon_e7,
+                                   z=alt_m, mission_type=items[0].mission_type)
+        self._mission = tuple(items)
         self._current_seq = 0
         for seq, item in enumerate(self._mission):
             if item.current == 1:

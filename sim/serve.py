@@ -194,6 +194,7 @@ class FleetOptions:
     gcs_address: tuple[str, int] | None = None
     request_style: str = "int"
     home: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    emulate_ardupilot: bool = False
 
     def __post_init__(self):
         if self.count < 1:
@@ -212,7 +213,12 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
                  frame_sink=None) -> SimServer:
     """The vehicles of ``options`` (with ``missions`` preloaded, one vehicle each) in a server."""
     count = len(missions) if missions else options.count
-    mission_config = MissionServerConfig(request_style=RequestStyle(options.request_style))
+    if options.emulate_ardupilot:
+        # what a real ArduCopter's mission store does (DESIGN.md section 4), but still atomic
+        mission_config = MissionServerConfig(request_style=RequestStyle.LEGACY, no_space_after_boot_s=2.0,
+                                             replace_home_item=True)
+    else:
+        mission_config = MissionServerConfig(request_style=RequestStyle(options.request_style))
     vehicles = []
     seen_sysids: dict[int, int] = {}
     for i in range(count):

@@ -255,3 +255,21 @@ def test_download_snapshot():
     (ack,) = server.handle(_msg(gcs, "MISSION_REQUEST_INT", target_system=VEHICLE, target_component=1,
                                 seq=99, mission_type=0), 0.2)
     assert ack.fields["type"] == MissionResult.INVALID_SEQUENCE
+
+
+def test_ardupilot_quirks():
+    """Opt-in ArduPilot behaviours: NO_SPACE right after boot, item 0 replaced by home."""
+    gcs = Wire(GCS, 190)
+    config = MissionServerConfig(no_space_after_boot_s=2.0, replace_home_item=True)
+    home = (-350_000_000, 1_490_000_000, 584.25)
+    server = MissionServer(VEHICLE, 1, config, OLD, boot_s=10.0, home=home)
+    count = _msg(gcs, "MISSION_COUNT", target_system=VEHICLE, target_component=1, count=len(NEW), mission_type=0)
+    (ack,) = server.handle(count, 11.9)
+    assert ack.fields["type"] == MissionResult.NO_SPACE and server.mission == OLD
+    server.handle(count, 12.0)
+    for item in NEW:
+        outs = server.handle(_msg(gcs, "MISSION_ITEM_INT", **item_fields(item)), 12.1)
+    assert outs[0].fields["type"] == MissionResult.ACCEPTED
+    assert server.mission[1:] == NEW[1:]
+    h = server.mission[0]
+    assert (h.frame, h.command, h.x, h.y, h.z, h.current) == (0, 16, home[0], home[1], home[2], NEW[0].current)

@@ -49,6 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--request-style", choices=["int", "legacy"], default="int",
                    help="request upload items with MISSION_REQUEST_INT (int, default) or the older "
                    "MISSION_REQUEST that ArduPilot sends (legacy)")
+    s.add_argument("--emulate-ardupilot", action="store_true",
+                   help="behave like a real ArduCopter's mission store: requests with MISSION_REQUEST, "
+                   "NO_SPACE for 2 s after boot, item 0 replaced by home (uploads stay atomic)")
     s.add_argument("--home", metavar="LAT,LON,ALT", default=None,
                    help="home of vehicles without a mission, degrees and metres AMSL (default 0,0,0)")
     s.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
@@ -99,7 +102,8 @@ def run_serve(args: argparse.Namespace) -> int:
             autopilot=Autopilot(args.autopilot) if args.autopilot else None,
             time_factor=args.time_factor, signing_key=key, telemetry_hz=args.telemetry_hz,
             gcs_address=_parse_address(args.gcs) if args.gcs else None,
-            request_style=args.request_style, home=_parse_home(args.home))
+            request_style=args.request_style, home=_parse_home(args.home),
+            emulate_ardupilot=args.emulate_ardupilot)
     except ValueError as exc:
         if isinstance(exc, MavstealthError):
             raise
