@@ -258,7 +258,7 @@ def sector_samples(sectors, wavelength_m: float, box_m, oversample: float = DEFA
     distances). Its Nyquist step is ``pi`` over that; each sector is sampled on a midpoint grid
     ``oversample`` times finer in both angles (a zero span gives a single row or column).
     For the paper's Fig. 5 case (30 x 30 x 10 m box, 1 GHz) at ``oversample = 1.5`` that is a
-    0.064 deg azimuth step and 4 elevation rows over 0-1 deg.
+    0.067 deg azimuth step (297 + 60 columns) and 4 elevation rows over 0-1 deg.
 
     Returns
     -------
@@ -495,8 +495,9 @@ def repair_separation(offsets_m: np.ndarray, spec: FormationSpec, margin: float 
     """Move UAVs apart until every pair is at least ``d_min (1 + margin)`` apart, staying in the box.
 
     Each sweep pushes every violating pair symmetrically apart along its axis (a projection),
-    then clips to the box; with ``frozen_z`` only horizontally (the heights stay put). Returns a
-    new array; raises :class:`SynthesisError` if it fails.
+    then clips to the box; with ``frozen_z`` only horizontally (the heights stay put). Every 50
+    sweeps without success the offending UAVs get a random kick (a collinear jam cannot be
+    solved along its own line). Returns a new array; raises :class:`SynthesisError` if it fails.
     """
     b = np.array(offsets_m, dtype=float)
     n = b.shape[0]
@@ -517,6 +518,9 @@ def repair_separation(offsets_m: np.ndarray, spec: FormationSpec, margin: float 
         if not bad.any():
             return b
         i, j = np.nonzero(np.triu(bad, 1))
+        if _sweep % 50 == 49:  # stuck (e.g. a collinear jam): shake the offenders off their line
+            for a in np.unique(np.concatenate([i, j])):
+                b[a] = np.clip(b[a] + 0.2 * spec.min_separation_m * rng.normal(size=3) * free, -h, h)
         for a, c in zip(i, j):
             v = b[a] - b[c]
             fixed2 = float(((1.0 - free) * v) @ v)  # squared distance along frozen axes

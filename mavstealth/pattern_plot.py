@@ -2,8 +2,8 @@
 
 Two panels: a polar azimuth cut of the paper's normalized pattern ``S = |AF|^2 / max |AF|^2`` in
 dB at the sectors' lowest and highest elevation, the sectors shaded as wedges; and an
-azimuth-elevation map of ``|AF|^2 / N`` (dB relative to incoherent) over the elevations the
-sectors span, with the sectors outlined. Uses matplotlib's Agg backend; returns PNG bytes (the
+azimuth-elevation map of ``|AF|^2 / N`` (dB relative to incoherent) around the sectors (their
+azimuth hull +-15 deg, the elevations they span and a little more), with the sectors outlined. Uses matplotlib's Agg backend; returns PNG bytes (the
 caller writes them atomically).
 """
 
@@ -51,7 +51,7 @@ def pattern_png(spec: FormationSpec, result: FormationResult, sectors, title: st
     for i, s in enumerate(sectors):
         span = s.az_max_rad - s.az_min_rad
         ax.bar(s.az_min_rad + span / 2, -FLOOR_DB, width=max(span, math.radians(0.3)), bottom=0.0,
-               color="tab:red", alpha=0.18, label="threat sectors" if i == 0 else None)
+               color="tab:red", alpha=0.3, label="threat sectors" if i == 0 else None)
     ticks = np.arange(FLOOR_DB, 0.1, 10.0)
     ax.set_yticks(ticks - FLOOR_DB)
     ax.set_yticklabels([f"{t:.0f}" for t in ticks], fontsize=7)
@@ -62,8 +62,13 @@ def pattern_png(spec: FormationSpec, result: FormationResult, sectors, title: st
     ax2 = fig.add_subplot(1, 2, 2)
     top = max(el_hi + 0.5 * max(el_hi - el_lo, math.radians(0.5)), math.radians(2.0))
     bottom = min(el_lo, 0.0)
-    az = np.linspace(0.0, 2.0 * math.pi, 2400, endpoint=False)
-    el = np.linspace(bottom, top, 60)
+    # azimuths: the hull of the sectors with 15 deg either side (the whole circle if that is wider)
+    a_lo = min(s.az_min_rad for s in sectors) - math.radians(15.0)
+    a_hi = max(s.az_max_rad for s in sectors) + math.radians(15.0)
+    if a_hi - a_lo >= 2 * math.pi:
+        a_lo, a_hi = 0.0, 2 * math.pi
+    az = np.linspace(a_lo, a_hi, 2400)
+    el = np.linspace(bottom, top, 80)
     azg, elg = np.meshgrid(az, el, indexing="xy")
     dirs = scattering.directions(azg, elg).reshape(-1, 3)
     rel = scattering.relative_to_incoherent(
@@ -73,12 +78,12 @@ def pattern_png(spec: FormationSpec, result: FormationResult, sectors, title: st
                           cmap="viridis", vmin=-30, vmax=12, shading="auto")
     fig.colorbar(mesh, ax=ax2, label="|AF|^2 / N (dB rel. incoherent)")
     for s in sectors:
-        for shift in (0.0, -2 * math.pi):
+        for shift in (0.0, -2 * math.pi, 2 * math.pi):
             a0 = math.degrees(s.az_min_rad + shift)
             a1 = math.degrees(s.az_max_rad + shift)
             e0, e1 = math.degrees(s.el_min_rad), math.degrees(s.el_max_rad)
-            ax2.plot([a0, a1, a1, a0, a0], [e0, e0, e1, e1, e0], color="red", lw=1.2)
-    ax2.set_xlim(0, 360)
+            ax2.plot([a0, a1, a1, a0, a0], [e0, e0, e1, e1, e0], color="red", lw=1.5)
+    ax2.set_xlim(math.degrees(a_lo), math.degrees(a_hi))
     ax2.set_ylim(math.degrees(bottom), math.degrees(top))
     ax2.set_xlabel("azimuth (deg, from east counter-clockwise)")
     ax2.set_ylabel("elevation (deg)")
@@ -86,7 +91,7 @@ def pattern_png(spec: FormationSpec, result: FormationResult, sectors, title: st
     fig.suptitle(title or (
         f"{result.uav_count} UAVs, sector mean {result.sector_mean_rel_db:.1f} dB rel. incoherent, "
         f"S = {result.sector_mean_S:.4f}, peak {result.peak_rel_db:.1f} dB, "
-        f"min separation {result.min_separation_m:.2f} m ({result.method})"), fontsize=10)
+        f"min separation {result.min_separation_m:.2f} m ({result.method})"), fontsize=10, y=1.03)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     plt.close(fig)
