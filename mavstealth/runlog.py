@@ -665,7 +665,7 @@ class RunLog:
     def log_sim_track(self, times_s, positions_m, *, tolerance_m: float, required_separation_m: float,
                       formation_error_m=None, cell=None, min_separation_m=None, separation_pair=None,
                       names: Sequence[str] | None = None, epoch_ns: int | None = None,
-                      rates: SimLogRates = SimLogRates()) -> int:
+                      rates: SimLogRates = SimLogRates(), geodetic: Callable[[np.ndarray], Any] | None = None) -> int:
         """The simulated flight over time, decimated to ``rates``.
 
         Parameters
@@ -688,12 +688,15 @@ class RunLog:
             Vehicle names (``uav-01`` ...), default from the UAV index.
         epoch_ns : int, optional
             Wall time of ``t_s = 0`` (default: now).
+        geodetic : callable, optional
+            ENU (..., 3) -> ``(lat_deg, lon_deg, alt_m)`` of the frame ``positions_m`` are in (the
+            sim's own); default: the scenario's plan plane (:class:`Geodetic`).
 
         Returns
         -------
         int : number of logged samples.
         """
-        geo = self._geo()
+        geo = self._geo() if geodetic is None else None
         t = np.asarray(times_s, dtype=float).reshape(-1)
         pos = np.asarray(positions_m, dtype=float)
         if pos.ndim != 3 or pos.shape[0] != t.shape[0] or pos.shape[2] != 3:
@@ -713,7 +716,10 @@ class RunLog:
         # Sample indices at the track period; windows between them for max error / min distance.
         idx = _decimate(t, rates.track_period_s)
         scene_idx = set(_decimate(t, rates.scene_period_s).tolist())
-        lat, lon, alt = geo.to_geodetic(pos[idx, :, 0], pos[idx, :, 1], pos[idx, :, 2])
+        if geodetic is None:
+            lat, lon, alt = geo.to_geodetic(pos[idx, :, 0], pos[idx, :, 1], pos[idx, :, 2])
+        else:
+            lat, lon, alt = geodetic(pos[idx])
         lat, lon, alt = np.asarray(lat), np.asarray(lon), np.asarray(alt)
         start = 0
         for j, i in enumerate(idx.tolist()):

@@ -279,7 +279,9 @@ SEPARATION_SCHEMA = _obj("mavstealth.Separation", "Smallest 3D distance between 
 VIOLATION_SCHEMA = _obj("mavstealth.Violation", "A tolerance or separation violation found by the sim", {
     "timestamp": _time(),
     "t_s": _num("Sim time, s"),
-    "kind": {"type": "string", "enum": ["tolerance", "separation"], "description": "What was violated"},
+    "kind": {"type": "string", "enum": ["tolerance", "window", "separation"],
+             "description": "tolerance: a UAV outside the ball; window: no common held window in a cell; "
+                            "separation: two UAVs too close"},
     "cell": _int("Planned cell, -1 in a transition"),
     "uavs": _ints("UAV indices involved"),
     "value_m": _num("Formation error or distance, m"),
