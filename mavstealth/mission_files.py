@@ -65,6 +65,20 @@ def _num(x: float) -> float | None:
     return None if math.isnan(x) else float(x)
 
 
+def _dumps(doc: dict[str, Any], lists: dict[str, list]) -> str:
+    """JSON of ``doc`` indented, with each list of ``lists`` written one compact item per line.
+
+    ``json`` indents with its pure-Python encoder; items on one line each use the C encoder
+    (about 10 times faster for a few hundred items) and stay readable.
+    """
+    marks = {f"@@{key}@@": value for key, value in lists.items()}
+    text = json.dumps(doc, indent=2, allow_nan=False)
+    for mark, value in marks.items():
+        body = ",\n".join("    " + json.dumps(v, allow_nan=False) for v in value)
+        text = text.replace(json.dumps(mark), "[\n" + body + "\n  ]" if value else "[]")
+    return text + "\n"
+
+
 def _first_item(autopilot: Autopilot) -> int:
     return 1 if autopilot is Autopilot.ARDUPILOT else 0
 
@@ -121,7 +135,10 @@ def plan_file_dict(mission: Mission, cruise_speed_m_s: float = 15.0, hover_speed
 
 
 def plan_file_text(mission: Mission, **kw) -> str:
-    return json.dumps(plan_file_dict(mission, **kw), indent=2) + "\n"
+    doc = plan_file_dict(mission, **kw)
+    items = doc["mission"]["items"]
+    doc["mission"]["items"] = "@@items@@"
+    return _dumps(doc, {"items": items})
 
 
 def _need(cond: bool, path: str, field: str, allowed: str) -> None:
@@ -289,7 +306,10 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
 
 
 def mission_json_text(mission: Mission) -> str:
-    return json.dumps(mission_to_dict(mission), indent=1, allow_nan=False) + "\n"
+    doc = mission_to_dict(mission)
+    items = doc["items"]
+    doc["items"] = "@@items@@"
+    return _dumps(doc, {"items": items})
 
 
 def mission_from_dict(d: Any, path: str = "<mission>") -> Mission:

@@ -224,7 +224,10 @@ def build_missions(
     dirs = np.array([unit(b - a) for a, b in zip(chord_a, chord_b)])
     for k, (a, b) in enumerate(zip(chord_a, chord_b)):
         if np.linalg.norm(b - a) <= 0:
-            raise MissionError(f"{_cell_label(plan, k)}: has the same centre as its neighbour in the path")
+            raise MissionError(
+                f"{_cell_label(plan, k)}: the path enters and leaves it through the same point "
+                f"(a U-turn or a repeated cell): no straight held segment fits"
+            )
 
     spacing = 2.0 * max(d_min, 1.0)
     grid = pad_grid_m(n, spacing)

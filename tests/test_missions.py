@@ -6,6 +6,8 @@ import datetime as dt
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from mavstealth.errors import MissionError
 from mavstealth.geodesy import decode_deg_e7, local_delta_enu, local_enu_to_geodetic, reference_to_geodetic
@@ -205,3 +207,47 @@ def test_formation_violating_separation_refused(scenario):
 def test_deterministic(plan, scenario, report):
     again = build_missions(plan, scenario)
     assert again.missions == report.missions
+
+
+def _ecef_waypoints(report, scenario):
+    """Decoded NAV_WAYPOINT positions of all UAVs in ECEF, shape (waypoints, N, 3)."""
+    import pymap3d
+
+    out = []
+    for m in report.missions:
+        pos = _positions(m)
+        x, y, z = pymap3d.geodetic2ecef(pos[:, 0], pos[:, 1], scenario.origin.alt_m + pos[:, 2])
+        out.append(np.column_stack([x, y, z]))
+    return np.stack(out, axis=1)
+
+
+def test_separation_of_the_emitted_missions_by_fine_sampling(report, scenario):
+    """Independent of the planner's frames: ECEF straight legs sampled 400 times each."""
+    p = _ecef_waypoints(report, scenario)
+    s = np.linspace(0.0, 1.0, 400)[:, None, None]
+    iu, ju = np.triu_indices(p.shape[1], 1)
+    worst = np.inf
+    for j in range(1, p.shape[0]):
+        q = p[j - 1][None] + s * (p[j] - p[j - 1])[None]
+        worst = min(worst, float(np.linalg.norm(q[:, iu] - q[:, ju], axis=-1).min()))
+    d_min = scenario.swarm.min_separation_m
+    assert worst >= d_min - 2 * report.encoding_error_abs_m - 1e-3
+    assert worst == pytest.approx(report.min_separation_decoded_m, abs=2e-3)
+
+
+@given(st.text(alphabet="EDN", min_size=1, max_size=5), st.integers(0, 2**16), st.sampled_from(["ardupilot", "px4"]))
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_random_plans_give_valid_missions(scenario, moves, seed, autopilot):
+    plan = make_plan(scenario, moves, seed=seed)
+    r = build_missions(plan, scenario, autopilot=autopilot)
+    for m in r.missions:
+        validate_items(m.items)
+    assert r.max_leg_spread_s <= 0.010
+    assert r.min_separation_planned_m >= scenario.swarm.min_separation_m - 1e-6
+    speeds = [m.items[s - 1].param2 for m in r.missions for s in m.metadata["waypoint_seqs"][1:]]
+    assert max(speeds) <= scenario.vehicle.max_horizontal_speed_m_s
+
+
+def test_u_turn_refused(scenario):
+    with pytest.raises(MissionError, match=r"cell 1 \(0, 1\): the path enters and leaves it through the same point"):
+        build_missions(make_plan(scenario, "NS"), scenario)
