@@ -134,6 +134,11 @@ def integrate_nonlinear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarra
     a_max = params.max_accel_m_s2
     vh2 = vh_max ** 2 * (1 + _LIMIT_SLACK) ** 2
     da2 = (a_max * tau) ** 2 * (1 + _LIMIT_SLACK) ** 2
+    # Per-step work reduced to what depends on the state: cmd = base_j - K_p p.
+    base = ref_v + kp * (ref_p if noise_m is None else ref_p - noise_m)  # (3, N, K)
+    push = None if accel_m_s2 is None else accel_m_s2 * dt
+    gain = dt / tau
+    vz_lim = vz_max * (1 + _LIMIT_SLACK)
     p = np.empty((3, n, k + 1))
     v = np.empty((3, n, k + 1))
     pos = state.position_m.T.copy()
@@ -142,31 +147,27 @@ def integrate_nonlinear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarra
     v[..., 0] = vel
     last = -1
     for j in range(k):
-        cmd = ref_p[..., j] - pos
-        if noise_m is not None:
-            cmd -= noise_m[..., j]
-        cmd *= kp
-        cmd += ref_v[..., j]  # controller: v_ref + K_p (p_ref - p_measured)
-        sat = False
+        cmd = base[..., j] - kp * pos  # controller: v_ref + K_p (p_ref - p_measured)
         h2 = cmd[0] * cmd[0] + cmd[1] * cmd[1]
-        if (h2 > vh2).any():
+        sat = False
+        if h2.max() > vh2:
             sat = True
             scale = np.minimum(1.0, vh_max / np.sqrt(np.maximum(h2, 1e-300)))
             cmd[0] *= scale
             cmd[1] *= scale
-        if (np.abs(cmd[2]) > vz_max * (1 + _LIMIT_SLACK)).any():
+        if np.abs(cmd[2]).max() > vz_lim:
             sat = True
             np.clip(cmd[2], -vz_max, vz_max, out=cmd[2])
         cmd -= vel  # tau * commanded acceleration
-        d2 = cmd[0] * cmd[0] + cmd[1] * cmd[1] + cmd[2] * cmd[2]
-        if (d2 > da2).any():
+        d2 = (cmd * cmd).sum(axis=0)
+        if d2.max() > da2:
             sat = True
             cmd *= np.minimum(1.0, a_max * tau / np.sqrt(np.maximum(d2, 1e-300)))
         if sat:
             last = j
-        cmd *= dt / tau
-        if accel_m_s2 is not None:
-            cmd += accel_m_s2[..., j] * dt
+        cmd *= gain
+        if push is not None:
+            cmd += push[..., j]
         vel += cmd
         pos += vel * dt
         p[..., j + 1] = pos

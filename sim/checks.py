@@ -195,14 +195,14 @@ class FormationMonitor:
         """Formation error vectors (3, N, m) of positions ``p`` (3, N, m) against cell ``c``."""
         m = p.shape[-1]
         centroid = p.mean(axis=1)  # (3, m)
-        out = np.empty_like(p)
-        for a in range(0, m, CHUNK_STEPS):
-            b = min(m, a + CHUNK_STEPS)
-            mid = centroid[:, (a + b - 1) // 2]
-            lat, lon, _ = self._to_geo(mid)
-            rot = enu_rotation(np.asarray(lat), np.asarray(lon)) @ self._rot0_t  # global ENU -> local ENU
-            rel = p[..., a:b] - centroid[:, None, a:b]
-            out[..., a:b] = np.einsum("xy,ynm->xnm", rot, rel) - self.planned_rel[c][:, :, None]
+        starts = np.arange(0, m, CHUNK_STEPS)
+        mids = np.minimum(starts + CHUNK_STEPS // 2, m - 1)
+        lat, lon, _ = self._to_geo(centroid[:, mids].T)
+        rots = enu_rotation(np.atleast_1d(lat), np.atleast_1d(lon)) @ self._rot0_t  # (chunks, 3, 3)
+        which = np.minimum(np.arange(m) // CHUNK_STEPS, len(starts) - 1)
+        rel = p - centroid[:, None, :]
+        out = np.einsum("mxy,ynm->xnm", rots[which], rel)
+        out -= self.planned_rel[c][:, :, None]
         return out
 
     def _accumulate(self, c: int, t: np.ndarray, p: np.ndarray) -> None:
@@ -363,7 +363,7 @@ class SeparationMonitor:
     def _close(self) -> None:
         t0, t1, tm, d, i, j = self._run
         self._run = None
-        self.violations.append(Violation("separation", -1, i, t0, t1, tm, d, f"UAVs {i} and {j} at {d:.3f} m"))
+        self.violations.append(Violation("separation", -1, i, t0, t1, tm, d, f"UAVs {i + 1} and {j + 1} at {d:.3f} m"))
 
     def finish(self) -> None:
         if self._run is not None:

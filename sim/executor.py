@@ -400,7 +400,7 @@ class FleetExecutor:
                 move(g + height * up, seq)
             final_h = min(p.land_final_altitude_m, max(height, 0.0))
             if height > final_h:
-                move(g + final_h * up, seq, v_speed=p.descent_speed_m_s)
+                move(g + final_h * up, seq, v_speed=p.land_descent_speed_m_s)
             move(g, seq, check=_Check.LANDED, reached=seq, v_speed=p.land_speed_m_s)
 
         k = first
@@ -509,8 +509,11 @@ class FleetExecutor:
         self._offsets = np.concatenate([[0], np.cumsum(self._counts)[:-1]])
         self._f_t0 = np.concatenate([t.t0 for t in tls])
         self._f_t1 = np.concatenate([t.t1 for t in tls])
-        self._f_p0 = np.concatenate([t.p0 for t in tls]).T.copy()  # (3, S)
-        self._f_vel = np.concatenate([t.vel for t in tls]).T.copy()
+        vel = np.concatenate([t.vel for t in tls])
+        p0 = np.concatenate([t.p0 for t in tls])
+        t0 = np.where(np.isfinite(self._f_t0), self._f_t0, 0.0)
+        self._f_vel = vel.T.copy()  # (3, S)
+        self._f_icpt = (p0 - vel * t0[:, None]).T.copy()  # p(t) = icpt + vel t
         self._f_vid = np.repeat(np.arange(self.n), self._counts)
         self._dirty = False
 
@@ -531,11 +534,12 @@ class FleetExecutor:
         keys = self._f_vid * big + np.clip(self._f_t1 - t_block0, -1.0, 2.0 * span)
         t_rel = np.arange(steps) * dt
         query = (np.arange(self.n) * big)[:, None] + t_rel[None, :]
-        idx = np.searchsorted(keys, query.ravel(), side="right").reshape(self.n, steps)
-        tau = (k0 + np.arange(steps)) * dt - self._f_t0[idx]  # (N, steps)
-        vel = self._f_vel[:, idx]  # (3, N, steps)
-        p_ref = self._f_p0[:, idx] + vel * tau
-        return p_ref, vel
+        idx = np.searchsorted(keys, query.ravel(), side="right")
+        t_abs = np.broadcast_to((k0 + np.arange(steps)) * dt, (self.n, steps)).ravel()
+        vel = np.take(self._f_vel, idx, axis=1)  # (3, N*steps)
+        p_ref = np.take(self._f_icpt, idx, axis=1)
+        p_ref += vel * t_abs
+        return p_ref.reshape(3, self.n, steps), vel.reshape(3, self.n, steps)
 
     def _segment_index(self, i: int, t_s: float) -> int:
         tl = self._tl[i]

@@ -37,6 +37,8 @@ class VehicleParams:
     takeoff_speed_m_s : float
         Climb speed of NAV_TAKEOFF (``PILOT_SPEED_UP``), below the airframe limit so that the
         take-off is tracked without saturation and ends on time.
+    land_descent_speed_m_s : float
+        Descent speed of NAV_LAND / RTL above ``land_final_altitude_m`` (``LAND_SPEED_HIGH``).
     land_speed_m_s : float
         Final descent speed below ``land_final_altitude_m`` (``LAND_SPEED``).
     land_final_altitude_m : float
@@ -61,6 +63,7 @@ class VehicleParams:
     climb_speed_m_s: float = 2.5
     descent_speed_m_s: float = 1.5
     takeoff_speed_m_s: float = 2.5
+    land_descent_speed_m_s: float = 1.5
     land_speed_m_s: float = 0.5
     land_final_altitude_m: float = 10.0
     landed_tolerance_m: float = 0.05
@@ -73,7 +76,8 @@ class VehicleParams:
             value = getattr(self, f.name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"VehicleParams.{f.name} = {value!r}: must be a finite number > 0")
-        for name in ("climb_speed_m_s", "descent_speed_m_s", "takeoff_speed_m_s", "land_speed_m_s"):
+        for name in ("climb_speed_m_s", "descent_speed_m_s", "takeoff_speed_m_s", "land_descent_speed_m_s",
+                     "land_speed_m_s"):
             if getattr(self, name) > self.max_vertical_speed_m_s:
                 raise ValueError(
                     f"VehicleParams.{name} = {getattr(self, name):g}: must not exceed "
@@ -91,7 +95,7 @@ class VehicleParams:
 
         The vertical navigation limits are the scenario's ``max_vertical_speed_m_s`` (as
         ``mavstealth.missions`` assumes when it times climbs); take-off climbs at half of it
-        (at most 2.5 m/s); ``overrides`` replace any field.
+        (at most 2.5 m/s) and landing descends at most at half of it; ``overrides`` replace any field.
         """
         v = scenario.vehicle
         d = cls()
@@ -107,6 +111,7 @@ class VehicleParams:
             climb_speed_m_s=vz,
             descent_speed_m_s=vz,
             takeoff_speed_m_s=min(d.takeoff_speed_m_s, 0.5 * vz),
+            land_descent_speed_m_s=min(d.land_descent_speed_m_s, 0.5 * vz),
             land_speed_m_s=min(d.land_speed_m_s, vz),
         )
         values.update(overrides)

@@ -186,7 +186,12 @@ class FleetSim:
             p, v, valid = integrate_linear(self.state, p_ref, v_ref, self.dt_s, self.params, noise_ctrl, accel)
             self.stats["linear_blocks"] += 1
             if valid == 0:
-                self._linear = False
+                # a limit acts right away: integrate a short stretch step by step instead
+                steps = min(steps, NONLINEAR_BLOCK_STEPS)
+                p_ref, v_ref = p_ref[..., :steps], v_ref[..., :steps]
+                accel = None if accel is None else accel[..., :steps]
+                noise_ctrl = None if noise_ctrl is None else noise_ctrl[..., :steps]
+                noise = None if noise is None else noise[..., :steps + 1]
                 p, v, last = integrate_nonlinear(self.state, p_ref, v_ref, self.dt_s, self.params, noise_ctrl, accel)
                 valid = steps
                 self.stats["nonlinear_blocks"] += 1

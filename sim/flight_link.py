@@ -1,0 +1,163 @@
+"""Served vehicles fly with the sim core: one :class:`sim.runner.FleetSim` for all of them.
+
+:class:`FleetFlight` owns the fleet sim (vectorized, N vehicles in lockstep) and hands each
+endpoint a :class:`VehicleFlight`, a view of one vehicle that implements
+:class:`sim.mavlink_vehicle.Flight`. ``sim.serve.SimServer`` advances the fleet once per loop
+pass (``FleetFlight.advance``); the endpoints then read positions and events from their views.
+No flight model lives here: this is only the adapter between MAVLink state (armed, mode,
+current item) and the executor's start/pause/resume.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+
+from mavstealth.errors import MissionError
+from mavstealth.mission_item import Autopilot, MissionItem
+
+from .executor import EventKind, MissionEvent, VehicleMode
+from .mavlink_vehicle import FlightEvent, FlightState
+from .params import VehicleParams
+from .runner import FleetSim
+
+_STARTABLE = (VehicleMode.IDLE, VehicleMode.LANDED, VehicleMode.LOITER)
+_EVENT_KINDS = {EventKind.REACHED: FlightEvent.REACHED, EventKind.LANDED: FlightEvent.LANDED,
+                EventKind.COMPLETE: FlightEvent.COMPLETE}
+
+
+class FleetFlight:
+    """The flight of ``n`` served vehicles.
+
+    Parameters
+    ----------
+    n_vehicles : int
+    params : VehicleParams
+    origin : (lat_deg, lon_deg, alt_m)
+        ENU origin of the fleet sim (e.g. the first vehicle's home).
+    homes : sequence of (lat_deg, lon_deg, alt_m)
+        Home of each vehicle (where it stands until a mission moves it).
+    rate_hz : float
+        Sim rate of the fleet (50 Hz default).
+    **fleet_kwargs
+        Passed to :class:`FleetSim` (``disturbance``, ``rng``, ``epoch_utc``).
+    """
+
+    def __init__(self, n_vehicles: int, params: VehicleParams, origin: tuple[float, float, float],
+                 homes, rate_hz: float = 50.0, **fleet_kwargs):
+        self.sim = FleetSim(n_vehicles, params, origin, rate_hz=rate_hz, **fleet_kwargs)
+        self.homes = [tuple(map(float, h)) for h in homes]
+        if len(self.homes) != n_vehicles:
+            raise ValueError(f"homes: {len(self.homes)} given for {n_vehicles} vehicles")
+        for i, (lat, lon, alt) in enumerate(self.homes):
+            self.sim.set_home(i, lat, lon, alt)
+        self._events: dict[int, list[MissionEvent]] = defaultdict(list)
+        self.views = [VehicleFlight(self, i) for i in range(n_vehicles)]
+
+    @property
+    def step_s(self) -> float:
+        return self.sim.dt_s
+
+    def advance(self, dt_s: float) -> None:
+        """Advance every vehicle by ``dt_s`` of sim time (whole steps) and sort the events."""
+        steps = int(round(dt_s / self.sim.dt_s))
+        if steps <= 0:
+            return
+        for event in self.sim.step(steps):
+            self._events[event.vehicle].append(event)
+
+
+class VehicleFlight:
+    """Vehicle ``index`` of a :class:`FleetFlight` (the ``Flight`` of one endpoint)."""
+
+    def __init__(self, fleet: FleetFlight, index: int):
+        self.fleet = fleet
+        self.index = index
+        self._autopilot = Autopilot.PX4
+        self._first_seq = 0
+        self._heading_deg = 0.0
+        self._finished = False
+        self._has_mission = False
+
+    @property
+    def _sim(self) -> FleetSim:
+        return self.fleet.sim
+
+    def load_mission(self, items: tuple[MissionItem, ...], autopilot: Autopilot) -> None:
+        """Load ``items`` (a vehicle in the air holds position until started again).
+
+        Raises MissionError when the executor cannot fly an item."""
+        self._autopilot = autopilot
+        self._finished = False
+        self._has_mission = bool(items)
+        if not items:
+            # Nothing to fly: an empty item list loads as "no mission" (the vehicle holds).
+            self._sim.executor._missions[self.index] = None
+            return
+        self._sim.load_mission(self.index, tuple(items), autopilot)
+        self._first_seq = self._sim.current_seq(self.index)
+
+    def set_current(self, seq: int) -> None:
+        try:
+            self._sim.set_current(self.index, seq)
+        except MissionError:
+            return
+
+    def set_running(self, running: bool) -> None:
+        """Run the mission (start, resume or restart after completion) or hold position."""
+        if not self._has_mission:
+            return
+        mode = self._sim.mode(self.index)
+        if running:
+            if mode is VehicleMode.PAUSED:
+                self._sim.resume(self.index)
+                if self._sim.mode(self.index) is VehicleMode.PAUSED:  # nothing to resume: start
+                    self._sim.start(self.index)
+            elif mode in _STARTABLE:
+                if self._finished:
+                    self._sim.set_current(self.index, self._first_seq)
+                    self._finished = False
+                self._sim.start(self.index)
+        elif mode is VehicleMode.RUNNING:
+            self._sim.pause(self.index)
+
+    def restart(self, first_seq: int | None) -> None:
+        """MISSION_START: run from ``first_seq`` (or the current item) now."""
+        if not self._has_mission:
+            return
+        self._finished = False
+        self._sim.start(self.index, first_seq=first_seq)
+
+    def pop_events(self) -> list[tuple[FlightEvent, int]]:
+        events = self.fleet._events.pop(self.index, [])
+        out = []
+        for e in events:
+            kind = _EVENT_KINDS.get(e.kind)
+            if kind is FlightEvent.COMPLETE:
+                self._finished = True
+            if kind is not None:
+                out.append((kind, e.seq))
+        return out
+
+    def state(self) -> FlightState:
+        i = self.index
+        lat, lon, alt_rel, _h = self._sim.position_geodetic(i)
+        vn, ve, vd = self._sim.velocity_ned(i)
+        if math.hypot(vn, ve) > 0.3:
+            self._heading_deg = math.degrees(math.atan2(ve, vn)) % 360.0
+        return FlightState(lat_deg=lat, lon_deg=lon, alt_rel_m=alt_rel, vel_ned_m_s=(vn, ve, vd),
+                           heading_deg=self._heading_deg, current_seq=self._sim.current_seq(i),
+                           landed=self._sim.landed(i), finished=self._finished)
+
+
+def default_params() -> VehicleParams:
+    """The sim core's defaults (a served vehicle without a scenario)."""
+    return VehicleParams()
+
+
+def origin_of(homes) -> tuple[float, float, float]:
+    """A common ENU origin: the mean home (vehicles of one swarm stand close together)."""
+    arr = np.asarray(homes, dtype=float).reshape(-1, 3)
+    return (float(arr[:, 0].mean()), float(arr[:, 1].mean()), float(arr[:, 2].mean()))
