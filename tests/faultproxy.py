@@ -32,6 +32,8 @@ class Faults:
 
     ``drop``: lost. ``duplicate``: sent twice. ``reorder``: held back by ``reorder_delay_s`` so
     later datagrams overtake it. ``delay_s``: every datagram delayed uniformly in this range.
+    ``spare_msg_ids``: datagrams whose first MAVLink frame has one of these message ids pass
+    untouched (e.g. ``{0}``: heartbeats get through while everything else is lost).
     """
 
     drop: float = 0.0
@@ -39,6 +41,7 @@ class Faults:
     reorder: float = 0.0
     reorder_delay_s: float = 0.03
     delay_s: tuple[float, float] = (0.0, 0.0)
+    spare_msg_ids: frozenset[int] = frozenset()
 
     def __post_init__(self):
         for name in ("drop", "duplicate", "reorder"):
@@ -51,6 +54,15 @@ class Faults:
 
 
 NO_FAULTS = Faults()
+
+
+def first_msg_id(datagram: bytes) -> int | None:
+    """Message id of the first MAVLink 1 or 2 frame of a datagram."""
+    if len(datagram) >= 10 and datagram[0] == 0xFD:
+        return datagram[7] | datagram[8] << 8 | datagram[9] << 16
+    if len(datagram) >= 6 and datagram[0] == 0xFE:
+        return datagram[5]
+    return None
 
 
 @dataclass(frozen=True)
@@ -173,6 +185,8 @@ class FaultProxy:
                 return
             sock, addrs = state.client_sock, [state.client_addr]
         r = self.rng.random(4)
+        if faults.spare_msg_ids and first_msg_id(data) in faults.spare_msg_ids:
+            r[:] = 1.0  # untouched
         if r[0] < faults.drop:
             stats.dropped += 1
             return

@@ -42,7 +42,7 @@ def make_mission(uav: int, n_waypoints: int = 8, sysid: int | None = None,
 
 
 def sim_vehicles(missions, base_port: int = VEHICLE_PORT_BASE, previous=None, signing_key: bytes | None = None,
-                 autopilot=None, request_style: str = "int"):
+                 autopilot=None, request_style: str = "int", retry_timeout_s: float = 0.25):
     """Served sim vehicles (the sim engineer's ``sim.mavlink_vehicle``), one per mission.
 
     Vehicle k binds ``base_port + k`` with the mission's sysid; ``previous[k]`` (a Mission) is
@@ -56,7 +56,8 @@ def sim_vehicles(missions, base_port: int = VEHICLE_PORT_BASE, previous=None, si
     for k, m in enumerate(missions):
         config = VehicleConfig(system_id=m.sysid, port=base_port + k, component_id=m.compid,
                                autopilot=autopilot or m.autopilot, signing_key=signing_key,
-                               mission=MissionServerConfig(request_style=RequestStyle(request_style)),
+                               mission=MissionServerConfig(request_style=RequestStyle(request_style),
+                                                           retry_timeout_s=retry_timeout_s),
                                home_lat_deg=m.home_lat_deg, home_lon_deg=m.home_lon_deg, name=m.name)
         items = previous[k].items if previous is not None else ()
         vehicles.append(MavlinkVehicle(config, items=items))
