@@ -412,6 +412,16 @@ class RunLog:
             self.message_count += 1
             self._dirty = True
 
+    def write_json_bytes(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        """Add a message already encoded as JSON (hot paths that format their own text)."""
+        with self._lock:
+            if self._writer is None or self._closed:
+                raise RuntimeError(f"run log {self.path} is not open")
+            self._writer.add_message(self._channel(topic), log_time=int(log_time_ns), data=data,
+                                     publish_time=int(log_time_ns))
+            self.message_count += 1
+            self._dirty = True
+
     def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
         """An MCAP metadata record; values are stored as strings (JSON for non-strings)."""
         data = {str(k): v if isinstance(v, str) else dumps(v).decode("utf-8") for k, v in values.items()}
@@ -714,6 +724,9 @@ class RunLog:
                     else np.asarray(separation_pair, dtype=np.int64).reshape(-1, 2))
 
         # Sample indices at the track period; windows between them for max error / min distance.
+        fix_ids = [json.dumps(nm) for nm in names]
+        if not (np.all(np.isfinite(pos))):
+            raise ValueError("positions_m holds NaN or infinite values")
         idx = _decimate(t, rates.track_period_s)
         scene_idx = set(_decimate(t, rates.scene_period_s).tolist())
         if geodetic is None:
@@ -727,12 +740,12 @@ class RunLog:
             stamp = foxglove.timestamp(ti)
             lo, hi = start, i + 1
             start = i + 1
+            sec, nsec = stamp["sec"], stamp["nsec"]
             for u in range(n_uav):
-                self.write(rs.SIM_FIX_PREFIX + names[u], {
-                    "timestamp": stamp, "frame_id": names[u],
-                    "latitude": float(lat[j, u]), "longitude": float(lon[j, u]), "altitude": float(alt[j, u]),
-                    "position_covariance": [0.0] * 9, "position_covariance_type": 0,
-                }, ti)
+                # foxglove.LocationFix, formatted directly (the hot path of a long flight); the
+                # repr of a finite float is valid JSON.
+                self.write_json_bytes(rs.SIM_FIX_PREFIX + names[u], _FIX_FORMAT.format(
+                    sec, nsec, fix_ids[u], float(lat[j, u]), float(lon[j, u]), float(alt[j, u])).encode("ascii"), ti)
             centroid = pos[i].mean(axis=0)
             self.write(rs.SIM_TF, foxglove.frame_transform(ti, rs.WORLD_FRAME, rs.SWARM_FRAME, centroid), ti)
             w_err = None
@@ -877,6 +890,11 @@ class RunLog:
 
 # --------------------------------------------------------------------------------------------
 # Helpers.
+
+
+_FIX_FORMAT = ('{{"timestamp":{{"sec":{},"nsec":{}}},"frame_id":{},"latitude":{!r},"longitude":{!r},'
+               '"altitude":{!r},"position_covariance":[0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0,0.0],'
+               '"position_covariance_type":0}}')
 
 
 def mission_message(m: Any, time_ns: int) -> dict[str, Any]:
