@@ -287,6 +287,19 @@ class FleetExecutor:
             self._pending[i] = None
             self._set_timeline(i, self._hold_timeline(pos, t_s, int(self._cur_seq[i]), final=0))
 
+    def clear_mission(self, i: int, t_s: float = 0.0, position_m=None) -> None:
+        """Remove vehicle ``i``'s mission (MISSION_CLEAR_ALL); a flying vehicle holds its position."""
+        self._missions[i] = None
+        self._cur_seq[i] = 0
+        if self.mode[i] in (VehicleMode.RUNNING, VehicleMode.WAITING, VehicleMode.PAUSED, VehicleMode.LOITER):
+            pos = self.reference_at(i, t_s) if position_m is None else np.asarray(position_m, float)
+            self.mode[i] = VehicleMode.LOITER
+            self._pending[i] = None
+            self._set_timeline(i, self._hold_timeline(pos, t_s, 0, final=0))
+
+    def has_mission(self, i: int) -> bool:
+        return self._missions[i] is not None and bool(self._missions[i].items)
+
     def _first_index(self, i: int) -> int:
         m = self._missions[i]
         if m is None or not m.items:

@@ -90,6 +90,10 @@ class FleetSim:
             self.state.velocity_m_s[i] = 0.0
             self.executor.freeze(i, self.executor.home_enu[i], self.t_s)
 
+    def clear_mission(self, i: int) -> None:
+        """Remove vehicle ``i``'s mission; in the air it holds where it is."""
+        self.executor.clear_mission(i, self.t_s, self.state.position_m[i])
+
     def set_home(self, i: int, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         pos = self.executor.set_home(i, lat_deg, lon_deg, alt_m)
         if self.executor.mode[i] in (VehicleMode.IDLE, VehicleMode.LANDED):
