@@ -80,6 +80,7 @@ class VehicleFlight:
         self._heading_deg = 0.0
         self._finished = False
         self._has_mission = False
+        self._jump = False
 
     @property
     def _sim(self) -> FleetSim:
@@ -93,8 +94,9 @@ class VehicleFlight:
         self._finished = False
         self._has_mission = bool(items)
         if not items:
-            # Nothing to fly: an empty item list loads as "no mission" (the vehicle holds).
-            self._sim.executor._missions[self.index] = None
+            # Nothing to fly: a vehicle in the air holds where it is.
+            if self._sim.mode(self.index) is VehicleMode.RUNNING:
+                self._sim.pause(self.index)
             return
         self._sim.load_mission(self.index, tuple(items), autopilot)
         self._first_seq = self._sim.current_seq(self.index)
@@ -104,30 +106,36 @@ class VehicleFlight:
             self._sim.set_current(self.index, seq)
         except MissionError:
             return
+        self._jump = True  # a paused mission restarts from here instead of resuming
 
     def set_running(self, running: bool) -> None:
-        """Run the mission (start, resume or restart after completion) or hold position."""
+        """Run the mission (start, resume, or restart after completion) or hold position."""
         if not self._has_mission:
             return
         mode = self._sim.mode(self.index)
-        if running:
-            if mode is VehicleMode.PAUSED:
-                self._sim.resume(self.index)
-                if self._sim.mode(self.index) is VehicleMode.PAUSED:  # nothing to resume: start
-                    self._sim.start(self.index)
-            elif mode in _STARTABLE:
-                if self._finished:
-                    self._sim.set_current(self.index, self._first_seq)
-                    self._finished = False
+        if not running:
+            if mode is VehicleMode.RUNNING:
+                self._sim.pause(self.index)
+            return
+        if mode is VehicleMode.PAUSED and not self._jump:
+            self._sim.resume(self.index)
+            if self._sim.mode(self.index) is VehicleMode.PAUSED:  # nothing to resume: start
                 self._sim.start(self.index)
-        elif mode is VehicleMode.RUNNING:
-            self._sim.pause(self.index)
+        elif mode is VehicleMode.PAUSED or mode in _STARTABLE:
+            if self._finished and not self._jump:
+                self._sim.set_current(self.index, self._first_seq)  # a finished mission restarts
+            self._sim.start(self.index)
+        else:
+            return
+        self._finished = False
+        self._jump = False
 
     def restart(self, first_seq: int | None) -> None:
         """MISSION_START: run from ``first_seq`` (or the current item) now."""
         if not self._has_mission:
             return
         self._finished = False
+        self._jump = False
         self._sim.start(self.index, first_seq=first_seq)
 
     def pop_events(self) -> list[tuple[FlightEvent, int]]:

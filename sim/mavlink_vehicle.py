@@ -35,6 +35,7 @@ from typing import Protocol  # noqa: E402
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from mavstealth.errors import LinkError, MissionError  # noqa: E402
 from mavstealth.frame_record import Direction, FrameRecord, FrameSink  # noqa: E402
 from mavstealth.mission_item import Autopilot, MissionItem  # noqa: E402
 
@@ -117,16 +118,30 @@ class FlightState:
     finished: bool = False
 
 
-class Flight(Protocol):
-    """The flight model behind an endpoint (``sim.flight_link.ExecutorFlight`` wraps the sim)."""
+class FlightEvent(enum.Enum):
+    REACHED = "reached"  # a mission item was reached (MISSION_ITEM_REACHED)
+    LANDED = "landed"  # on the ground after a landing: the vehicle disarms
+    COMPLETE = "complete"  # the last item is done
 
-    def load_mission(self, items: tuple[MissionItem, ...]) -> None: ...
+
+class Flight(Protocol):
+    """The flight model behind an endpoint (:class:`sim.flight_link.VehicleFlight`).
+
+    The owner of the model advances time; the endpoint only says what to fly and reads back.
+    """
+
+    def load_mission(self, items: tuple[MissionItem, ...], autopilot: Autopilot) -> None: ...
 
     def set_current(self, seq: int) -> None: ...
 
-    def step(self, dt_s: float, running: bool) -> list[int]:
-        """Advance ``dt_s`` of sim time; ``running`` is False while paused/disarmed. Returns the
-        seqs reached during the step."""
+    def set_running(self, running: bool) -> None:
+        """Fly the mission (armed and in mission mode) or hold position."""
+
+    def restart(self, first_seq: int | None) -> None:
+        """MISSION_START: run from ``first_seq`` (None: the current item)."""
+
+    def pop_events(self) -> list[tuple[FlightEvent, int]]:
+        """(event, seq) since the last call."""
 
     def state(self) -> FlightState: ...
 
@@ -202,9 +217,9 @@ class MavlinkVehicle:
     """A simulated vehicle answering MAVLink on one UDP socket.
 
     The owner drives it: :meth:`open`, then :meth:`on_readable` when the socket is readable,
-    :meth:`tick` periodically (streams and protocol timeouts, wall clock) and
-    :meth:`advance` with sim time for the flight; :meth:`close` at the end. ``sim.serve`` does
-    this for many vehicles in one thread.
+    :meth:`tick` periodically (streams and protocol timeouts, wall clock) and, after it
+    advanced the flight model, :meth:`after_flight_step`; :meth:`close` at the end.
+    ``sim.serve`` does this for many vehicles in one thread.
     """
 
     def __init__(self, config: VehicleConfig, flight: Flight | None = None,
@@ -215,10 +230,11 @@ class MavlinkVehicle:
         home = (round(config.home_lat_deg * 1e7), round(config.home_lon_deg * 1e7), config.home_alt_m)
         self.missions = MissionServer(config.system_id, config.component_id, config.mission, items,
                                       boot_s=time.monotonic(), home=home)
-        if flight is not None:
-            flight.load_mission(tuple(items))
+        self.flight_errors: list[str] = []
         self.armed = False
         self.mode = FlightMode.HOLD
+        if flight is not None:
+            self._load_flight(tuple(items))
         self.stats = VehicleStats()
         self.reached: list[int] = []
         self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
@@ -237,7 +253,6 @@ class MavlinkVehicle:
         self._peers: dict[tuple[str, int], float] = {}
         self._sock: socket.socket | None = None
         self._boot_s = time.monotonic()
-        self._mission_finished_sent = False
 
     # ------------------------------------------------------------------ socket
     def open(self) -> None:
@@ -247,7 +262,6 @@ class MavlinkVehicle:
             sock.bind((self.config.host, self.config.port))
         except OSError as exc:
             sock.close()
-            from mavstealth.errors import LinkError
             raise LinkError(f"{self.config.label}: cannot bind udp {self.config.host}:{self.config.port} "
                             f"({exc.strerror})") from exc
         sock.setblocking(False)
@@ -325,17 +339,28 @@ class MavlinkVehicle:
                 self.send(out.msg_name, **out.fields)
             elif isinstance(out, MissionCommitted):
                 self.reached.clear()
-                self._mission_finished_sent = False
-                if self.flight is not None:
-                    self.flight.load_mission(out.items)
-                    self.missions.current_seq = self.flight.state().current_seq
+                self._load_flight(out.items)
             elif isinstance(out, MissionCleared):
                 self.reached.clear()
-                if self.flight is not None:
-                    self.flight.load_mission(())
+                self._load_flight(())
             elif isinstance(out, CurrentSet):
-                if self.flight is not None:
-                    self.flight.set_current(out.seq)
+                self._set_current(out.seq, announce=False)
+
+    def _load_flight(self, items: tuple[MissionItem, ...]) -> None:
+        if self.flight is None:
+            return
+        try:
+            self.flight.load_mission(items, self.config.autopilot)
+        except MissionError as exc:  # the protocol's checks should have refused it
+            self.flight_errors.append(str(exc))
+            self.flight.load_mission((), self.config.autopilot)
+            return
+        self.missions.current_seq = self.flight.state().current_seq
+        self._sync_flight()
+
+    def _sync_flight(self) -> None:
+        if self.flight is not None:
+            self.flight.set_running(self.mission_running)
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg) -> None:
@@ -359,12 +384,14 @@ class MavlinkVehicle:
         if cmd == MavCommand.COMPONENT_ARM_DISARM:
             if p[0] == 1:
                 self.armed = True
+                self._sync_flight()
                 return MavResult.ACCEPTED
             if p[0] == 0:
                 state = self._state()
                 if not state.landed and int(p[1]) != ARM_FORCE_MAGIC:
                     return MavResult.DENIED
                 self.armed = False
+                self._sync_flight()
                 return MavResult.ACCEPTED
             return MavResult.DENIED
         if cmd == MavCommand.DO_SET_MODE:
@@ -379,7 +406,9 @@ class MavlinkVehicle:
             first = int(p[0])
             if 0 < first < len(self.missions.mission):
                 self._set_current(first)
-            self._set_mode(FlightMode.MISSION)
+            self.mode = FlightMode.MISSION
+            if self.flight is not None and self.armed:
+                self.flight.restart(first if 0 < first < len(self.missions.mission) else None)
             return MavResult.ACCEPTED
         if cmd == MavCommand.DO_SET_MISSION_CURRENT:
             seq = int(p[0])
@@ -409,14 +438,19 @@ class MavlinkVehicle:
             return MavResult.ACCEPTED
         return MavResult.UNSUPPORTED
 
-    def _set_current(self, seq: int) -> None:
+    def _set_current(self, seq: int, announce: bool = True) -> None:
+        """Make ``seq`` the current item; a vehicle flying its mission goes there now."""
         self.missions.current_seq = seq
         if self.flight is not None:
             self.flight.set_current(seq)
-        self._send_mission_current()
+            if self.mission_running:
+                self.flight.restart(seq)
+        if announce:
+            self._send_mission_current()
 
     def _set_mode(self, mode: FlightMode) -> None:
         self.mode = mode
+        self._sync_flight()
 
     def _mode_from_command(self, p) -> FlightMode | None:
         if not int(p[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -452,17 +486,22 @@ class MavlinkVehicle:
     def mission_running(self) -> bool:
         return self.armed and self.mode is FlightMode.MISSION and bool(self.missions.mission)
 
-    def advance(self, dt_s: float) -> None:
-        """Advance the flight by ``dt_s`` of sim time and report reached items."""
+    def after_flight_step(self) -> None:
+        """Report what the flight did since the last call (the owner advanced the model)."""
         if self.flight is None:
             return
-        reached = self.flight.step(dt_s, self.mission_running)
-        for seq in reached:
-            self.reached.append(seq)
-            self.send("MISSION_ITEM_REACHED", seq=seq)
-        state = self.flight.state()
-        if state.current_seq != self.missions.current_seq:
-            self.missions.current_seq = state.current_seq
+        for kind, seq in self.flight.pop_events():
+            if kind is FlightEvent.REACHED:
+                self.reached.append(seq)
+                self.send("MISSION_ITEM_REACHED", seq=seq)
+            elif kind is FlightEvent.LANDED:
+                self.armed = False  # autopilots disarm after landing
+                self._sync_flight()
+            elif kind is FlightEvent.COMPLETE:
+                self._send_mission_current()
+        seq = self.flight.state().current_seq
+        if seq != self.missions.current_seq:
+            self.missions.current_seq = seq
             self._send_mission_current()
 
     def _state(self) -> FlightState:

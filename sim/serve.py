@@ -18,7 +18,9 @@ from dataclasses import dataclass
 
 from mavstealth.mission_item import Autopilot, Mission
 
+from .flight_link import FleetFlight, origin_of
 from .mavlink_vehicle import MavlinkVehicle, VehicleConfig
+from .params import VehicleParams
 from .mission_server import MissionServerConfig, RequestStyle
 
 
@@ -35,11 +37,15 @@ class ServeTiming:
     max_steps_per_tick : int
         Upper bound of flight steps per loop pass, so a slow machine lags instead of freezing
         the protocol.
+    wake_s : float
+        Shortest wall time between two flight advances (the fleet sim integrates whole blocks
+        in closed form, so fewer, longer advances cost less).
     """
 
     time_factor: float = 1.0
     step_s: float = 0.02
-    max_steps_per_tick: int = 500
+    max_steps_per_tick: int = 5000
+    wake_s: float = 0.02
 
     def __post_init__(self):
         if not (math.isfinite(self.time_factor) and self.time_factor > 0):
@@ -48,6 +54,8 @@ class ServeTiming:
             raise ValueError(f"step_s = {self.step_s}: must be > 0")
         if self.max_steps_per_tick < 1:
             raise ValueError(f"max_steps_per_tick = {self.max_steps_per_tick}: must be >= 1")
+        if not self.wake_s > 0:
+            raise ValueError(f"wake_s = {self.wake_s}: must be > 0")
 
 
 class SimServer:
@@ -59,16 +67,16 @@ class SimServer:
         Not yet opened; :meth:`run` opens and closes them.
     timing : ServeTiming
         Time factor and flight step.
-    flight_step : callable or None
-        ``flight_step(dt_s)`` advances all flights at once (a vectorized swarm); when None each
-        vehicle's ``advance(dt_s)`` is called.
+    flight : FleetFlight or None
+        The flight of all vehicles (one vectorized fleet sim), advanced here in sim time; the
+        vehicles hold their views. None: vehicles stand at home.
     """
 
     def __init__(self, vehicles: list[MavlinkVehicle], timing: ServeTiming = ServeTiming(),
-                 flight_step=None):
+                 flight: FleetFlight | None = None):
         self.vehicles = list(vehicles)
         self.timing = timing
-        self.flight_step = flight_step
+        self.flight = flight
         self.sim_time_s = 0.0
         self._stop_r, self._stop_w = os.pipe()
         self._stopping = threading.Event()
@@ -151,28 +159,23 @@ class SimServer:
             if steps:
                 debt_s -= steps * wall_per_step_s
                 debt_s = min(debt_s, wall_per_step_s * timing.max_steps_per_tick)
-                for _ in range(steps):
-                    self._step_flights(timing.step_s)
-            if self._any_flying():
-                wake_s = min(wake_s, now_s + max(wall_per_step_s - debt_s, 0.002))
+                self._step_flights(steps)
+            if self.flight is not None:
+                wake_s = min(wake_s, now_s + max(timing.wake_s, wall_per_step_s - debt_s))
             for key, _ in sel.select(max(0.0, wake_s - time.monotonic())):
                 if key.data is None:
                     return
                 key.data.on_readable(time.monotonic())
                 next_due[id(key.data)] = 0.0  # re-plan its deadlines (an upload may have started)
 
-    def _any_flying(self) -> bool:
-        return any(v.flight is not None for v in self.vehicles)
-
-    def _step_flights(self, dt_s: float) -> None:
+    def _step_flights(self, steps: int) -> None:
+        dt_s = steps * self.timing.step_s
         self.sim_time_s += dt_s
-        if self.flight_step is not None:
-            self.flight_step(dt_s)
-            for vehicle in self.vehicles:
-                vehicle.advance(0.0)
+        if self.flight is None:
             return
+        self.flight.advance(dt_s)
         for vehicle in self.vehicles:
-            vehicle.advance(dt_s)
+            vehicle.after_flight_step()
 
 
 @dataclass(frozen=True)
@@ -210,8 +213,13 @@ class FleetOptions:
 
 
 def build_server(options: FleetOptions, missions: list[Mission] | None = None,
-                 frame_sink=None) -> SimServer:
-    """The vehicles of ``options`` (with ``missions`` preloaded, one vehicle each) in a server."""
+                 frame_sink=None, params: VehicleParams | None = None, fly: bool = True,
+                 rate_hz: float = 50.0) -> SimServer:
+    """The vehicles of ``options`` (with ``missions`` preloaded, one vehicle each) in a server.
+
+    With ``fly`` the vehicles fly their missions in one :class:`FleetFlight` (vehicle
+    parameters ``params``, the sim core's defaults when None) at ``rate_hz``.
+    """
     count = len(missions) if missions else options.count
     if options.emulate_ardupilot:
         # what a real ArduCopter's mission store does (DESIGN.md section 4), but still atomic
@@ -219,7 +227,7 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
                                              replace_home_item=True)
     else:
         mission_config = MissionServerConfig(request_style=RequestStyle(options.request_style))
-    vehicles = []
+    configs = []
     seen_sysids: dict[int, int] = {}
     for i in range(count):
         mission = missions[i] if missions else None
@@ -238,6 +246,13 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
             gcs_address=options.gcs_address, rates_hz=rates, signing_key=options.signing_key,
             mission=mission_config, home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home[2],
             name=mission.name if mission else f"uav-{i + 1:02d}")
-        vehicles.append(MavlinkVehicle(config, items=mission.items if mission else (),
-                                       frame_sink=frame_sink))
-    return SimServer(vehicles, ServeTiming(time_factor=options.time_factor))
+        configs.append(config)
+    flight = None
+    if fly:
+        homes = [(c.home_lat_deg, c.home_lon_deg, c.home_alt_m) for c in configs]
+        flight = FleetFlight(count, params or VehicleParams(), origin_of(homes), homes, rate_hz=rate_hz)
+    vehicles = [MavlinkVehicle(c, flight=flight.views[i] if flight else None,
+                               items=missions[i].items if missions else (), frame_sink=frame_sink)
+                for i, c in enumerate(configs)]
+    timing = ServeTiming(time_factor=options.time_factor, step_s=flight.step_s if flight else 1.0 / rate_hz)
+    return SimServer(vehicles, timing, flight=flight)

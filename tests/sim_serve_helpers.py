@@ -147,3 +147,33 @@ class Client:
         self.mav.command_long_send(target, 1, command, 0, *p)
         return self.recv("COMMAND_ACK", timeout_s,
                          where=lambda m: self.for_me(m, target) and m.command == command)
+
+
+HOME = (47.397742, 8.545594, 488.0)
+
+
+def flight_mission(autopilot, legs: int = 3, leg_e7: int = 2700, speed_m_s: float = 8.0,
+                   home=HOME) -> tuple[MissionItem, ...]:
+    """A mission to fly: (ArduPilot home placeholder), take-off to 10 m, speed, ``legs`` waypoints
+    about 30 m apart heading north, land. Position items at seq: see ``position_seqs``."""
+    from mavstealth.mission_item import Autopilot
+
+    lat0, lon0 = round(home[0] * 1e7), round(home[1] * 1e7)
+    items: list[MissionItem] = []
+
+    def add(**kw):
+        items.append(MissionItem(seq=len(items), **kw))
+
+    if autopilot is Autopilot.ARDUPILOT:
+        add(command=MavCmd.NAV_WAYPOINT, frame=0, current=1, x=lat0, y=lon0, z=home[2])
+    add(command=MavCmd.NAV_TAKEOFF, current=0 if items else 1, x=lat0, y=lon0, z=10.0)
+    add(command=MavCmd.DO_CHANGE_SPEED, frame=2, param1=1.0, param2=speed_m_s, param3=-1.0)
+    for k in range(1, legs + 1):
+        add(command=MavCmd.NAV_WAYPOINT, param2=1.0, x=lat0 + leg_e7 * k, y=lon0, z=10.0)
+    add(command=MavCmd.NAV_LAND, x=lat0 + leg_e7 * legs, y=lon0, z=0.0)
+    return tuple(items)
+
+
+def position_seqs(items) -> list[int]:
+    return [i.seq for i in items if i.command in (MavCmd.NAV_TAKEOFF, MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND)
+            and not (i.seq == 0 and i.frame == 0)]

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import asyncio
+import time
 
 import pytest
 
 from mavstealth.mission_item import Autopilot
 from sim.mavlink_vehicle import FlightMode, MavlinkVehicle, VehicleConfig
-from sim.serve import SimServer
+from sim.serve import FleetOptions, SimServer, build_server
 
-from sim_serve_helpers import free_ports, square_mission
+from sim_serve_helpers import HOME, flight_mission, free_ports, position_seqs, square_mission
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -42,12 +43,14 @@ async def _connect(url: str):
 
 @pytest.mark.parametrize("autopilot", list(Autopilot), ids=[a.value for a in Autopilot])
 @pytest.mark.parametrize("mode", ["udpout", "udpin"])
-def test_mavsdk_upload_download_start(autopilot, mode):
+def test_mavsdk_upload_download_start_fly(autopilot, mode):
+    """MAVSDK uploads, downloads back identical, arms, starts; its telemetry sees the flight."""
     port, gcs_port = free_ports(2)
-    config = VehicleConfig(system_id=4, port=port, autopilot=autopilot,
-                           gcs_address=("127.0.0.1", gcs_port) if mode == "udpin" else None)
-    vehicle = MavlinkVehicle(config)
-    items = square_mission(7)
+    server = build_server(FleetOptions(count=1, base_port=port, sysid_base=4, autopilot=autopilot,
+                                       time_factor=20.0, home=HOME, telemetry_hz=10.0,
+                                       gcs_address=("127.0.0.1", gcs_port) if mode == "udpin" else None))
+    vehicle = server.vehicles[0]
+    items = flight_mission(autopilot)
     url = f"udpout://127.0.0.1:{port}" if mode == "udpout" else f"udpin://127.0.0.1:{gcs_port}"
 
     async def scenario():
@@ -63,14 +66,30 @@ def test_mavsdk_upload_download_start(autopilot, mode):
             await raw.start_mission()
             assert vehicle.armed and vehicle.mode is FlightMode.MISSION
             tel = TelemetryAsync(system)
-            async for armed in tel.subscribe_armed():
-                if armed:
+            max_alt_m = 0.0
+            north_m = 0.0
+            async for pos in tel.subscribe_position():
+                max_alt_m = max(max_alt_m, pos.relative_altitude_m)
+                north_m = max(north_m, (pos.latitude_deg - HOME[0]) * 111_320)
+                if north_m > 40:
+                    break
+            assert max_alt_m > 9.0
+            async for in_air in tel.subscribe_in_air():
+                assert in_air
+                break
+            async for progress in raw.subscribe_mission_progress():
+                if progress.current >= items[-1].seq:
                     break
         finally:
             m.destroy()
 
-    with SimServer([vehicle]):
-        asyncio.run(asyncio.wait_for(scenario(), 30))
+    with server:
+        asyncio.run(asyncio.wait_for(scenario(), 45))
+        deadline = time.monotonic() + 10
+        while vehicle.armed and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert vehicle.reached == position_seqs(items)
+    assert not vehicle.armed and vehicle.flight.state().landed
 
 
 @pytest.mark.parametrize("autopilot", list(Autopilot), ids=[a.value for a in Autopilot])

@@ -1,0 +1,103 @@
+"""Served vehicles fly what they were sent (sim core FleetSim), seen through their telemetry."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from mavstealth.mission_item import Autopilot
+from sim.mission_server import MissionResult
+from sim.serve import FleetOptions, build_server
+
+from sim_serve_helpers import HOME, Client, flight_mission, free_ports, position_seqs
+
+TIME_FACTOR = 20.0
+
+
+def _distance_m(lat1, lon1, lat2, lon2) -> float:
+    k = 111_320.0
+    return math.hypot((lat2 - lat1) * k, (lon2 - lon1) * k * math.cos(math.radians(lat1)))
+
+
+@pytest.mark.parametrize("autopilot", list(Autopilot), ids=[a.value for a in Autopilot])
+def test_pymavlink_client_flies_mission(autopilot):
+    ports = free_ports(2)
+    server = build_server(FleetOptions(count=2, base_port=ports[0], sysid_base=30, autopilot=autopilot,
+                                       time_factor=TIME_FACTOR, home=HOME, telemetry_hz=10.0))
+    items = flight_mission(autopilot)
+    with server:
+        c = Client(ports[0])
+        assert c.wait_heartbeat(30)
+        assert c.upload(30, items).type == MissionResult.ACCEPTED
+        assert c.download(30) == items
+        assert c.command(30, 400, 1).result == 0
+        mode = (1, 3) if autopilot is Autopilot.ARDUPILOT else (1, 4, 4)
+        assert c.command(30, 176, *mode).result == 0
+        reached, max_alt_m, positions = [], 0.0, []
+        landed_disarmed = False
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            m = c.recv(["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED", "HEARTBEAT"], 1.0,
+                       where=lambda m: m.get_srcSystem() == 30)
+            if m is None:
+                continue
+            if m.get_type() == "MISSION_ITEM_REACHED":
+                reached.append(m.seq)
+            elif m.get_type() == "GLOBAL_POSITION_INT":
+                max_alt_m = max(max_alt_m, m.relative_alt / 1000)
+                positions.append((m.lat * 1e-7, m.lon * 1e-7, m.relative_alt / 1000))
+            elif reached and reached[-1] == items[-1].seq and not m.base_mode & 128:
+                landed_disarmed = True
+                break
+        assert reached == position_seqs(items)
+        assert landed_disarmed, "the vehicle disarms after landing"
+        # take-off to 10 m; the sim core's climb overshoots by a few metres (reported to its owner)
+        assert 9.5 <= max_alt_m <= 15.0
+        last = positions[-1]
+        target = items[-1]
+        assert _distance_m(last[0], last[1], target.lat_deg, target.lon_deg) < 1.0
+        assert abs(last[2]) < 0.1
+        # the other vehicle stayed home, on the ground
+        other = server.vehicles[1].flight.state()
+        assert _distance_m(other.lat_deg, other.lon_deg, HOME[0], HOME[1]) < 0.01 and other.landed
+
+
+def test_mission_start_pause_and_set_current():
+    (port,) = free_ports(1)
+    server = build_server(FleetOptions(count=1, base_port=port, sysid_base=40, autopilot=Autopilot.PX4,
+                                       time_factor=TIME_FACTOR, home=HOME, telemetry_hz=10.0))
+    items = flight_mission(Autopilot.PX4, legs=4)
+    vehicle = server.vehicles[0]
+    with server:
+        c = Client(port)
+        c.wait_heartbeat(40)
+        assert c.upload(40, items).type == 0
+        assert c.command(40, 300).result == 0  # MISSION_START while disarmed: mode only
+        time.sleep(0.3)
+        assert vehicle.flight.state().landed and vehicle.reached == []
+        assert c.command(40, 400, 1).result == 0  # armed in mission mode: it goes
+        assert c.recv("MISSION_ITEM_REACHED", 5.0, where=lambda m: m.seq == 0) is not None
+        assert c.command(40, 176, 1, 4, 3).result == 0  # PX4 AUTO.LOITER: hold
+        time.sleep(0.2)
+        a = vehicle.flight.state()
+        time.sleep(0.5)  # 10 s of sim time
+        b = vehicle.flight.state()
+        assert _distance_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg) < 0.5
+        assert c.command(40, 224, 5).result == 0  # jump to the last waypoint
+        assert c.command(40, 176, 1, 4, 4).result == 0  # back to AUTO.MISSION
+        m = c.recv("MISSION_ITEM_REACHED", 8.0, where=lambda m: m.get_srcSystem() == 40)
+        assert m is not None and m.seq == 5  # items 2..4 were skipped
+        assert c.command(40, 400, 0).result == 2  # no disarm in the air
+
+
+def test_time_factor():
+    """Sim time runs time_factor times faster than the wall clock (within 15 %)."""
+    (port,) = free_ports(1)
+    server = build_server(FleetOptions(count=3, base_port=port, time_factor=50.0, home=HOME))
+    with server:
+        t0, s0 = time.monotonic(), server.sim_time_s
+        time.sleep(1.0)
+        ratio = (server.sim_time_s - s0) / (time.monotonic() - t0)
+    assert 50 * 0.85 <= ratio <= 50 * 1.05
