@@ -9,6 +9,7 @@ tolerance or the separation is violated (3 when a mission did not finish).
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import math
 from pathlib import Path
@@ -47,6 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gnss-time-s", type=float, default=2.0, metavar="T", help="sensor error correlation time (default 2 s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the disturbance generator (default 0)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="simulation rate (default 50 Hz)")
+    p.add_argument("--epoch-utc", metavar="ISO", default="2026-01-01T12:00:00+00:00",
+                   help="UTC time of the start, for NAV_DELAY to a time of day (default 2026-01-01T12:00:00Z)")
     p.add_argument("--json", metavar="PATH", help="report path (default DIR/check.json)")
     p.add_argument("--png", metavar="PATH", help="figure path (default DIR/check.png)")
     p.add_argument("--no-png", action="store_true", help="do not draw the figure")
@@ -200,13 +203,20 @@ def run(args: argparse.Namespace) -> int:
         raise MissionFileError(f"--rate-hz = {args.rate_hz}: must be > 0")
     plan, scenario, missions = _read_inputs(directory)
     disturbance = _disturbance(args)
+    try:
+        epoch = dt.datetime.fromisoformat(args.epoch_utc.replace("Z", "+00:00"))
+    except ValueError:
+        raise MissionFileError(f"--epoch-utc = {args.epoch_utc!r}: must be an ISO 8601 time, e.g. 2026-01-01T12:00:00Z") from None
+    if epoch.tzinfo is None:
+        epoch = epoch.replace(tzinfo=dt.timezone.utc)
     console = Console()
     planned = max(max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions)
     with Progress(TextColumn("flying {task.fields[n]} UAVs"), BarColumn(), TextColumn("{task.completed:.0f} s sim"),
                   TimeElapsedColumn(), console=console, transient=True) as bar:
         task = bar.add_task("sim", total=max(planned, 1.0), n=len(missions))
         report, result = run_check(plan, scenario, missions, disturbance=disturbance, seed=args.seed,
-                                   rate_hz=args.rate_hz, progress=lambda t: bar.update(task, completed=t))
+                                   rate_hz=args.rate_hz, epoch_utc=epoch,
+                                   progress=lambda t: bar.update(task, completed=t))
     print_report(report, console, args.max_rows)
     json_path = Path(args.json) if args.json else directory / "check.json"
     atomic_write_text(json_path, json.dumps(report.to_dict(), indent=1) + "\n")

@@ -1,0 +1,196 @@
+"""What the sim checks: formation tolerance (synchronized missions pass, unsynchronized ones are
+caught), separation, achieved stealth against an independent computation, determinism, the
+local-frame formation error far from the origin, and the ``mavstealth check`` command."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+sys.path.insert(0, str(Path(__file__).parent))
+import sim_fixtures as F  # noqa: E402
+
+from mavstealth import detection, scattering  # noqa: E402
+from mavstealth.plan import plan_to_dict  # noqa: E402
+from sim.checks import FormationMonitor, min_pair_distance, run_check  # noqa: E402
+from sim.disturbance import MODERATE  # noqa: E402
+from sim.executor import FleetExecutor  # noqa: E402
+from sim.params import VehicleParams  # noqa: E402
+from sim.runner import ExitStatus  # noqa: E402
+
+SC = F.scenario()
+
+
+@pytest.fixture(scope="module")
+def synced():
+    missions, plan = F.build()
+    report, result = run_check(plan, SC, missions, epoch_utc=F.EPOCH)
+    return missions, plan, report, result
+
+
+def test_synchronized_missions_pass_with_disturbances_off(synced):
+    _, _, report, _ = synced
+    assert report.completed
+    assert report.status == ExitStatus.OK, report.violations[:5]
+    assert report.formation_ok and report.separation_ok
+    # The only formation error left is the int32 deg*1e7 encoding of the waypoints (< 1 cm).
+    assert report.max_error_m < 0.01
+    assert report.min_separation_m >= SC.swarm.min_separation_m
+    for cell in report.cells:
+        assert cell.steps > 2000  # 50 s at 50 Hz, every step checked
+        assert cell.entry_spread_s < 1e-3  # everyone enters together
+        assert cell.settle_s == 0.0
+
+
+@pytest.mark.parametrize("uav,leg,factor", [(2, "held1", 1.01), (1, "transition", 1.03), (3, "held0", 0.995)])
+def test_unsynchronized_speed_is_caught(uav, leg, factor):
+    missions, plan = F.build(speed_factor=(uav, leg, factor))
+    report, _ = run_check(plan, SC, missions, epoch_utc=F.EPOCH)
+    assert report.status == ExitStatus.VIOLATION
+    bad = [v for v in report.violations if v.kind == "formation"]
+    assert bad
+    worst = max(bad, key=lambda v: v.size_m)
+    assert worst.uav == uav
+    assert worst.size_m > SC.swarm.tolerance_m
+    cell = 1 if leg in ("held1", "transition", "settle") else 0
+    first = min(bad, key=lambda v: v.t_start_s)
+    assert first.cell == cell  # a late UAV stays late: later cells fail too
+    assert report.cells[cell].max_error_m[uav] == max(report.cells[cell].max_error_m)
+    for v in bad:
+        c = report.cells[v.cell]
+        assert c.t_open_s <= v.t_start_s <= v.t_max_s <= v.t_end_s <= c.t_close_s
+
+
+def test_the_error_grows_as_the_speed_mismatch_predicts():
+    # 1 % too fast on a 50 s held leg at 10 m/s: 5 m ahead at its end, so the UAV is
+    # 5 m * (1 - 1/N) from its slot relative to the centroid (N = 5).
+    missions, plan = F.build(speed_factor=(2, "held1", 1.01))
+    report, _ = run_check(plan, SC, missions, epoch_utc=F.EPOCH)
+    err = report.cells[1].max_error_m[2]
+    assert err == pytest.approx(0.01 * 500.0 * (1 - 1 / 5), rel=0.02)
+
+
+def test_same_seed_same_flight_other_seed_other_flight():
+    missions, plan = F.build(n=4)
+    sc = F.scenario(4)
+    a, ra = run_check(plan, sc, missions, disturbance=MODERATE, seed=7, epoch_utc=F.EPOCH)
+    b, rb = run_check(plan, sc, missions, disturbance=MODERATE, seed=7, epoch_utc=F.EPOCH)
+    c, rc = run_check(plan, sc, missions, disturbance=MODERATE, seed=8, epoch_utc=F.EPOCH)
+    np.testing.assert_array_equal(ra.recorder.positions_m, rb.recorder.positions_m)
+    da, db, dc = (x.to_dict() for x in (a, b, c))
+    for d in (da, db, dc):
+        d.pop("wall_s"), d.pop("real_time_factor")
+    assert da == db
+    assert da["cells"] != dc["cells"]
+    # the disturbance does move the UAVs off their slots (but a few cm at most)
+    assert 1e-3 < a.max_error_m < 0.2
+
+
+def test_achieved_pd_matches_an_independent_computation(synced):
+    missions, plan, report, result = synced
+    mon = result.extra["formation"]
+    cell = report.cells[0]
+    t = result.recorder.t_s
+    p = result.recorder.positions_m
+    k = int(np.nonzero((t >= cell.t_open_s) & (t < cell.t_close_s))[0][0])
+    q = p[..., k].T  # (N, 3): near the origin the ENU frame is the local frame to 1e-6 rad
+    centroid = q.mean(axis=0)
+    radar = SC.radars[0]
+    los = np.array(radar.position_m) - np.array([centroid[0], centroid[1], centroid[2] + F.ORIGIN[2] - F.ORIGIN[2]])
+    u = los / np.linalg.norm(los)
+    power = scattering.power_pattern(q - centroid, u[None, :], SC.swarm.wavelength_m)[0]
+    pd = detection.pd_radar(radar, SC.swarm.wavelength_m, np.linalg.norm(los), SC.swarm.uav_rcs_m2 * power)
+    # the cell's achieved max over its samples is at least this sample's Pd
+    assert cell.pd_achieved_max >= float(pd) * (1 - 1e-6)
+    assert 0.0 <= cell.pd_achieved_mean <= cell.pd_achieved_max <= 1.0
+    assert mon is not None
+
+
+def test_formation_error_is_measured_in_the_local_level_frame_far_from_the_origin():
+    # A perfect formation 200 km north-east of the origin: in the origin's ENU frame it is tilted
+    # by ~1.8 deg, which is ~1 m over 30 m; in the local frame its error is nil.
+    from mavstealth.geodesy import local_enu_to_geodetic, reference_to_geodetic
+
+    f0, _ = F.formations(8, box=(30.0, 30.0, 10.0))
+    plan = dataclasses.replace(F.build(n=8)[1], cells=(dataclasses.replace(F.build(n=8)[1].cells[0], offsets_m=f0),))
+    missions = F.build(n=8)[0]
+    missions = [dataclasses.replace(m, segments=m.segments[:1]) for m in missions]
+    exe = FleetExecutor(8, VehicleParams(), *F.ORIGIN, 0.02)
+    mon = FormationMonitor(plan, missions, 0.03, exe.enu_to_geodetic, F.ORIGIN)
+    lat, lon = reference_to_geodetic(np.array([141e3]), np.array([141e3]), F.ORIGIN[0], F.ORIGIN[1])
+    la, lo, h = local_enu_to_geodetic(f0[None], lat[:, None], lon[:, None], np.array([[F.ORIGIN[2] + 100.0]]))
+    enu = exe.geodetic_to_enu(la[0], lo[0], h[0])  # (8, 3)
+    err = mon.errors(0, enu.T[:, :, None])
+    assert np.linalg.norm(err, axis=0).max() < 1e-4
+    naive = (enu - enu.mean(axis=0)) - (f0 - f0.mean(axis=0))
+    assert np.linalg.norm(naive, axis=1).max() > 0.1  # what a flat-earth check would have claimed
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(2, 12), st.integers(1, 200), st.integers(0, 2**31))
+def test_min_pair_distance_equals_brute_force(n, m, seed):
+    rng = np.random.default_rng(seed)
+    base = rng.normal(0, 10, (3, n, 1))
+    drift = np.cumsum(rng.normal(0, 0.2, (3, n, m)), axis=-1)
+    p = base + drift + np.linspace(0, 100, m)  # the whole swarm moves too
+    d, i, j, s = min_pair_distance(p)
+    diff = p[:, :, None, :] - p[:, None, :, :]
+    dist = np.sqrt((diff**2).sum(axis=0))
+    dist[np.arange(n), np.arange(n)] = np.inf
+    assert d == pytest.approx(dist.min(), rel=1e-12)
+    assert dist[i, j, s] == pytest.approx(d, rel=1e-12)
+
+
+def _plan_dir(tmp_path: Path, missions, plan) -> Path:
+    from mavstealth.mission_files import write_mission_dir
+
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    plan = dataclasses.replace(plan, scenario_toml=F.SCENARIO_TOML.format(n=len(missions)))
+    (tmp_path / "plan.json").write_text(json.dumps(plan_to_dict(plan)), encoding="utf-8")
+    write_mission_dir(tmp_path, missions)
+    return tmp_path
+
+
+def _cli(*args):
+    import os
+
+    env = dict(os.environ, COLUMNS="200")
+    return subprocess.run([sys.executable, "-m", "mavstealth", "check", *map(str, args)], capture_output=True,
+                          text=True, timeout=120, env=env)
+
+
+def test_cli_check_passes_and_writes_report_and_figure(tmp_path):
+    missions, plan = F.build()
+    d = _plan_dir(tmp_path, missions, plan)
+    r = _cli(d, "--seed", 1)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "PASS" in r.stdout and "max err mm" in r.stdout
+    rep = json.loads((d / "check.json").read_text())
+    assert rep["passed"] and rep["status"] == 0 and rep["completed"]
+    assert rep["max_formation_error_m"] < 0.01
+    assert len(rep["cells"]) == 2 and rep["cells"][0]["steps"] > 2000
+    assert (d / "check.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_check_exits_1_on_violation_and_2_on_bad_input(tmp_path):
+    missions, plan = F.build(speed_factor=(2, "held1", 1.01))
+    d = _plan_dir(tmp_path / "bad", missions, plan)
+    r = _cli(d, "--no-png", "--wind", "speed=3,gust=0.5")
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "FAIL" in r.stdout and "formation" in r.stdout
+    rep = json.loads((d / "check.json").read_text())
+    assert not rep["passed"] and rep["violation_count"] > 0
+    assert rep["disturbance"].startswith("wind 3 m/s")
+    r = _cli(tmp_path / "missing")
+    assert r.returncode == 2 and "error" in r.stderr
+    r = _cli(d, "--wind", "gusts=2")
+    assert r.returncode == 2 and "unknown key 'gusts'" in r.stderr
