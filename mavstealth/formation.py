@@ -389,13 +389,15 @@ class _Problem:
         """Smooth separation penalty ``sum (1 - d^2/t^2)_+^2`` over pairs, and its gradient."""
         if target_m <= 0 or self.n < 2:
             return 0.0, np.zeros_like(offsets)
-        diff = offsets[:, None, :] - offsets[None, :, :]
-        d2 = (diff * diff).sum(axis=-1)
+        sq = np.einsum("nc,nc->n", offsets, offsets)
+        d2 = sq[:, None] + sq[None, :] - 2.0 * np.einsum("nc,mc->nm", offsets, offsets)
         viol = np.maximum(0.0, 1.0 - d2 / target_m**2)
         np.fill_diagonal(viol, 0.0)
-        pen = 0.5 * float((viol * viol).sum())  # each pair counted twice
-        coef = -4.0 * viol / target_m**2  # d pen / d offsets_n = sum_m coef_nm (b_n - b_m)
-        grad = (coef[:, :, None] * diff).sum(axis=1)
+        if not viol.any():
+            return 0.0, np.zeros_like(offsets)
+        pen = 0.5 * float(np.einsum("nm,nm->", viol, viol))  # each pair counted twice
+        coef = (-4.0 / target_m**2) * viol  # d pen / d b_n = sum_m coef_nm (b_n - b_m)
+        grad = coef.sum(axis=1)[:, None] * offsets - np.einsum("nm,mc->nc", coef, offsets)
         return pen, grad
 
 
@@ -476,6 +478,46 @@ def random_formation(spec: FormationSpec, rng: np.random.Generator, scale: float
             f"cannot place {n} UAVs {spec.min_separation_m:g} m apart in box_m = {list(spec.box_m)}"
         )
     return pts
+
+
+def compact_formation(spec: FormationSpec, rng: np.random.Generator, spacing: float = 1.1) -> np.ndarray:
+    """A compact start: the N sites of a randomly rotated and shifted face-centred cubic lattice
+    (nearest neighbours ``spacing * d_min`` apart) closest to the box centre, inside the box.
+
+    Compact formations null sectors best (fewer pattern lobes fall into a sector) and the
+    densest packing is the most compact one. A flat box gets the lattice rotated about the
+    vertical only (its z = 0 plane is a square grid); where no lattice fits,
+    :func:`random_formation` is used.
+    """
+    n = spec.uav_count
+    d = spec.min_separation_m * spacing
+    h = spec.half_box_m
+    if d == 0 or n == 1:
+        return random_formation(spec, rng, 0.2)
+    a = d * math.sqrt(2.0)  # FCC cube edge for nearest neighbours d apart
+    reach = int(math.ceil((n ** (1 / 3) + 2) / math.sqrt(2))) + 1
+    r = np.arange(-reach, reach + 1)
+    cube = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3) * a
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * a
+    sites = (cube[:, None, :] + basis[None]).reshape(-1, 3)
+    for full_rotation in (True, False):
+        if full_rotation:
+            q = rng.normal(size=4)
+            w, x, y, z = q / np.linalg.norm(q)
+            rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+            shift = rng.uniform(-a / 2, a / 2, size=3)
+        else:
+            t = rng.uniform(0, 2 * math.pi)
+            rot = np.array([[math.cos(t), -math.sin(t), 0], [math.sin(t), math.cos(t), 0], [0, 0, 1]])
+            shift = np.array([*rng.uniform(-a / 2, a / 2, size=2), 0.0])
+        pts = sites @ rot.T + shift
+        pts = pts[np.all(np.abs(pts) <= h + 1e-12, axis=1)]
+        if pts.shape[0] >= n:
+            order = np.argsort((pts * pts).sum(axis=1) + 1e-9 * rng.random(pts.shape[0]))
+            return pts[order[:n]].copy()
+    return random_formation(spec, rng, 0.2, z_scale=1.0)
 
 
 def _lattice_formation(spec: FormationSpec, rng: np.random.Generator) -> np.ndarray | None:
@@ -734,8 +776,9 @@ _SEP_TARGET_MARGIN = 1.003  # the penalty aims a little beyond d_min, so the har
 
 
 def _descend(prob: _Problem, x0: np.ndarray, signs: np.ndarray, bounds, iterations: int,
-             stages=_PENALTY_STAGES) -> np.ndarray:
+             stages=None) -> np.ndarray:
     """Position descent with penalty continuation; returns offsets (N, 3)."""
+    stages = _PENALTY_STAGES if stages is None else stages
     n = prob.n
     target = prob.d_min * _SEP_TARGET_MARGIN
     x = x0.reshape(-1).copy()
@@ -758,7 +801,7 @@ def _descend(prob: _Problem, x0: np.ndarray, signs: np.ndarray, bounds, iteratio
     return x.reshape(n, 3)
 
 
-def lbfgs_box(fun, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, maxiter: int, memory: int = 12,
+def lbfgs_box(fun, x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, maxiter: int, memory: int = 8,
               ftol: float = 1e-10) -> np.ndarray:
     """Projected L-BFGS for simple bounds ``lo <= x <= hi``; returns the best point found.
 
@@ -860,9 +903,10 @@ def _bounds_fixed_z(spec: FormationSpec, z: np.ndarray):
 
 
 def _lbfgs_run(prob: _Problem, spec: FormationSpec, x0: np.ndarray, signs0: np.ndarray, iterations: int,
-               stages=_PENALTY_STAGES, zenith: bool = False):
+               stages=None, zenith: bool = False):
     """One start: descent, optional bit flips and a second descent, the zenith snap and a
     horizontal polish, then the hard separation check (and repair)."""
+    stages = _PENALTY_STAGES if stages is None else stages
     bounds = _bounds(spec)
     b = _descend(prob, x0, signs0, bounds, iterations, stages)
     signs = signs0
@@ -885,14 +929,6 @@ def _zenith_polish(prob: _Problem, spec: FormationSpec, b: np.ndarray, signs: np
     bits = (signs < 0).astype(float)
     b = align_zenith(b, bits, spec.wavelength_m, spec.box_m)
     return _descend(prob, b, signs, _bounds_fixed_z(spec, b[:, 2]), iterations, _PENALTY_STAGES[-2:])
-
-
-def _start_scales(starts: int) -> np.ndarray:
-    """Horizontal scales of the random starts (the height spans the box): compact formations
-    null sectors best (fewer lobes fit into a sector), so the scales stay small."""
-    if starts == 1:
-        return np.array([0.2])
-    return np.linspace(0.15, 0.35, starts)
 
 
 # Sectors reaching above this elevation switch the zenith alignment off (it would aim at them).
@@ -1002,20 +1038,20 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
     else:
         candidates = []  # (value on the reporting samples, offsets, signs)
         done = 0
-        scales = list(_start_scales(starts))
+        fresh = starts
         if warm_start is not None:
             start = warm_start
             if _min_sep(start) < spec.min_separation_m or np.any(np.abs(start) > spec.half_box_m + 1e-9):
                 start = repair_separation(start, spec)
             candidates.append((report.value(start, signs_warm), start, signs_warm))
-            scales = scales[1:]
+            fresh -= 1
             b, sg, _ = _lbfgs_run(final, spec, start, signs_warm, iterations, _PENALTY_STAGES[1:], zenith)
             candidates.append((report.value(b, sg), b, sg))
             done += 1
             if progress:
                 progress(done, starts)
-        for scale in scales:
-            x0 = random_formation(spec, rng, scale, z_scale=1.0)
+        for _start in range(fresh):
+            x0 = compact_formation(spec, rng)
             prob = problem(_sampling_box(spec, x0))
             b, sg, _ = _lbfgs_run(prob, spec, x0, np.ones(n), iterations, zenith=zenith)
             evaluations += prob.evaluations
