@@ -94,9 +94,7 @@ class VehicleFlight:
         self._finished = False
         self._has_mission = bool(items)
         if not items:
-            # Nothing to fly: a vehicle in the air holds where it is.
-            if self._sim.mode(self.index) is VehicleMode.RUNNING:
-                self._sim.pause(self.index)
+            self._sim.clear_mission(self.index)  # in the air: holds where it is
             return
         self._sim.load_mission(self.index, tuple(items), autopilot)
         self._first_seq = self._sim.current_seq(self.index)

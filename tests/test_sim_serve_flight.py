@@ -101,3 +101,26 @@ def test_time_factor():
         time.sleep(1.0)
         ratio = (server.sim_time_s - s0) / (time.monotonic() - t0)
     assert 50 * 0.85 <= ratio <= 50 * 1.05
+
+
+def test_clear_in_flight_holds():
+    (port,) = free_ports(1)
+    server = build_server(FleetOptions(count=1, base_port=port, sysid_base=41, autopilot=Autopilot.PX4,
+                                       time_factor=TIME_FACTOR, home=HOME))
+    vehicle = server.vehicles[0]
+    with server:
+        c = Client(port)
+        c.wait_heartbeat(41)
+        assert c.upload(41, flight_mission(Autopilot.PX4, legs=4)).type == 0
+        c.command(41, 400, 1)
+        c.command(41, 300)
+        assert c.recv("MISSION_ITEM_REACHED", 5.0, where=lambda m: m.seq == 2) is not None
+        c.mav.mission_clear_all_send(41, 1, 0)
+        assert c.recv("MISSION_ACK", 2.0).type == 0
+        time.sleep(0.1)
+        a = vehicle.flight.state()
+        time.sleep(0.4)
+        b = vehicle.flight.state()
+        assert not b.landed and b.alt_rel_m > 5
+        assert _distance_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg) < 0.5
+        assert vehicle.missions.mission == ()
