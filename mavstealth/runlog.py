@@ -72,11 +72,12 @@ class SimLogRates:
     one, and each separation sample the minimum, so decimation never hides a peak.
     """
 
-    track_period_s: float = 5.0  # LocationFix per UAV, formation error, separation, frame transform
+    track_period_s: float = 5.0  # formation error, separation, frame transform of the swarm centroid
+    fix_period_s: float = 10.0  # LocationFix per UAV (31 UAVs: the bulk of the messages)
     scene_period_s: float = 30.0  # SceneUpdate of the swarm
 
     def __post_init__(self):
-        for name in ("track_period_s", "scene_period_s"):
+        for name in ("track_period_s", "fix_period_s", "scene_period_s"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name} = {v!r}: must be > 0 s")
@@ -704,7 +705,7 @@ class RunLog:
 
         Returns
         -------
-        int : number of logged samples.
+        int : number of logged track samples (formation error, separation, frame transform).
         """
         geo = self._geo() if geodetic is None else None
         t = np.asarray(times_s, dtype=float).reshape(-1)
@@ -729,23 +730,26 @@ class RunLog:
             raise ValueError("positions_m holds NaN or infinite values")
         idx = _decimate(t, rates.track_period_s)
         scene_idx = set(_decimate(t, rates.scene_period_s).tolist())
+        fix_idx = _decimate(t, rates.fix_period_s)
         if geodetic is None:
-            lat, lon, alt = geo.to_geodetic(pos[idx, :, 0], pos[idx, :, 1], pos[idx, :, 2])
+            lat, lon, alt = geo.to_geodetic(pos[fix_idx, :, 0], pos[fix_idx, :, 1], pos[fix_idx, :, 2])
         else:
-            lat, lon, alt = geodetic(pos[idx])
+            lat, lon, alt = geodetic(pos[fix_idx])
         lat, lon, alt = np.asarray(lat), np.asarray(lon), np.asarray(alt)
-        start = 0
-        for j, i in enumerate(idx.tolist()):
+        for j, i in enumerate(fix_idx.tolist()):
             ti = epoch + int(round(t[i] * 1e9))
-            stamp = foxglove.timestamp(ti)
-            lo, hi = start, i + 1
-            start = i + 1
-            sec, nsec = stamp["sec"], stamp["nsec"]
+            sec, nsec = divmod(ti, foxglove.NS_PER_S)
             for u in range(n_uav):
                 # foxglove.LocationFix, formatted directly (the hot path of a long flight); the
                 # repr of a finite float is valid JSON.
                 self.write_json_bytes(rs.SIM_FIX_PREFIX + names[u], _FIX_FORMAT.format(
                     sec, nsec, fix_ids[u], float(lat[j, u]), float(lon[j, u]), float(alt[j, u])).encode("ascii"), ti)
+        start = 0
+        for i in idx.tolist():
+            ti = epoch + int(round(t[i] * 1e9))
+            stamp = foxglove.timestamp(ti)
+            lo, hi = start, i + 1
+            start = i + 1
             centroid = pos[i].mean(axis=0)
             self.write(rs.SIM_TF, foxglove.frame_transform(ti, rs.WORLD_FRAME, rs.SWARM_FRAME, centroid), ti)
             w_err = None

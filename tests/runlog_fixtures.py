@@ -108,7 +108,8 @@ def frame(i: int, thread: int) -> FrameRecord:
                                                           "custom_mode": float("nan"), "blob": b"\x00\x01"})
 
 
-def write_full_run(path: Path, *, rates: SimLogRates = SimLogRates(track_period_s=2.0, scene_period_s=10.0),
+def write_full_run(path: Path, *, rates: SimLogRates = SimLogRates(track_period_s=2.0, fix_period_s=2.0,
+                                                                  scene_period_s=10.0),
                    flush_interval_s: float | None = 1.0, chunk_size_bytes: int = 1 << 20) -> dict:
     """Write the synthetic run to ``path`` through every channel; returns what was written."""
     sc = scenario()

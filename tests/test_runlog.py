@@ -443,3 +443,22 @@ def test_min_separation_matches_brute_force():
 def test_sim_log_rates_validated():
     with pytest.raises(ValueError, match="track_period_s = 0"):
         SimLogRates(track_period_s=0)
+
+
+def test_track_rates(tmp_path):
+    t = np.arange(0.0, 60.5, 0.5)
+    pos = np.zeros((t.size, 3, 3))
+    pos[:, :, 0] = np.arange(3) * 5.0
+    pos[:, :, 1] = t[:, None]
+    path = tmp_path / "run.mcap"
+    with RunLog(path, flush_interval_s=None) as log:
+        log.write_run_metadata(command="t", argv=[], scenario=fx.scenario())
+        n = log.log_sim_track(t, pos, tolerance_m=0.03, required_separation_m=3.0, epoch_ns=10**18,
+                              rates=SimLogRates(track_period_s=2.0, fix_period_s=6.0, scene_period_s=20.0))
+    _, by_topic, _, _ = _read_official(path)
+    stamps = [(lt - 10**18) / 1e9 for lt, _ in by_topic[rs.SIM_FIX_PREFIX + "uav-02"]]
+    assert stamps == [0.0, 6.0, 12.0, 18.0, 24.0, 30.0, 36.0, 42.0, 48.0, 54.0, 60.0]
+    assert n == len(by_topic[rs.SIM_SEPARATION]) == 31
+    assert [(lt - 10**18) / 1e9 for lt, _ in by_topic[rs.SIM_SWARM]] == [0.0, 20.0, 40.0, 60.0]
+    assert all(m["min_m"] == pytest.approx(5.0) for _, m in by_topic[rs.SIM_SEPARATION])
+    assert rs.SIM_FORMATION_ERROR not in by_topic  # no errors given: none logged

@@ -44,7 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="first UDP port of the vehicles started by --upload sim (default 14550)")
     p.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink", help="upload backend")
     p.add_argument("--log-period-s", type=float, default=5.0,
-                   help="sim samples in the log every this many seconds (peaks kept; default 5)")
+                   help="formation error and separation in the log every this many sim seconds (window peaks kept), "
+                   "UAV tracks every 2x, swarm scene every 6x (default 5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
@@ -90,8 +91,8 @@ def run(args: argparse.Namespace) -> int:
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
                          sim=not args.no_sim, sim_rate_hz=args.sim_rate_hz, wind_m_s=args.wind_m_s,
                          sensor_std_m=args.sensor_std_m, sim_base_port=args.sim_base_port, backend=args.backend,
-                         log_rates=SimLogRates(track_period_s=args.log_period_s,
-                                               scene_period_s=max(args.log_period_s, 6 * args.log_period_s)))
+                         log_rates=SimLogRates(track_period_s=args.log_period_s, fix_period_s=2 * args.log_period_s,
+                                               scene_period_s=6 * args.log_period_s))
     console = Console()
     err_console = Console(stderr=True)
     log_path = out_dir / "run.mcap"
