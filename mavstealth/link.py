@@ -9,7 +9,7 @@ transfers of :mod:`mavstealth.mission_protocol` (and :class:`CommandExchange`) t
 Signing (MAVLink 2): the key is SHA-256 of a passphrase (as MAVProxy's ``signing setup`` and
 Mission Planner derive it) or 32 bytes from a key file (raw, or 64 hex digits). With a key every
 frame we send is signed, and frames we receive are accepted only when correctly signed with a
-timestamp that moves forward.
+timestamp that moves forward per stream (hash checked first: :func:`check_signature_hash_first`).
 
 Every frame sent or received can be handed to a ``frame_sink`` (:class:`FrameRecord`) for the
 MCAP log.
@@ -22,6 +22,7 @@ import os
 import queue
 import threading
 import time
+import types
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -172,6 +173,30 @@ class CommandExchange:
         return [self._msg()]
 
 
+def check_signature_hash_first(mav, msgbuf, src_system: int, src_component: int) -> bool:
+    """pymavlink's ``MAVLink.check_signature`` with the hash checked before the timestamp.
+
+    pymavlink records a stream's timestamp before it checks the signature, so one forged frame
+    with a large timestamp makes every later genuine frame of that stream look replayed. Here a
+    frame must carry a valid signature before its timestamp counts.
+    """
+    timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+    link_id = msgbuf[-13]
+    digest = hashlib.sha256(mav.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+    if digest != bytes(msgbuf[-6:]):
+        return False
+    stream = (link_id, src_system, src_component)
+    last = mav.signing.stream_timestamps.get(stream)
+    if last is not None:
+        if timestamp <= last:
+            return False  # replayed
+    elif timestamp + 6000 * 1000 < mav.signing.timestamp:
+        return False  # a new stream more than a minute behind our clock
+    mav.signing.stream_timestamps[stream] = timestamp
+    mav.signing.timestamp = max(mav.signing.timestamp, timestamp)
+    return True
+
+
 def _enum_name(enum: str, value: int) -> str:
     entry = mavlink.enums.get(enum, {}).get(int(value))
     return entry.name if entry is not None else f"{enum} {value}"
@@ -319,6 +344,7 @@ class Link:
         conn.mav.robust_parsing = True
         if self.signing_key is not None:
             conn.setup_signing(self.signing_key.secret, sign_outgoing=True, allow_unsigned_callback=None)
+            conn.mav.check_signature = types.MethodType(check_signature_hash_first, conn.mav)
         self.conn = conn
         for target in (self._read_loop, self._heartbeat_loop):
             t = threading.Thread(target=target, name=f"link {c} {target.__name__}", daemon=True)

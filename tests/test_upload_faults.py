@@ -16,7 +16,9 @@ from mavstealth.fleet import Fleet
 from mavstealth.mission_protocol import ProtocolTiming
 from mavstealth.upload import Backend, Phase, UploadOptions, upload_fleet
 from mavstealth.verify import compare
-from upload_helpers import PROXY_PORT_BASE, VEHICLE_PORT_BASE, make_mission, sim_vehicles
+from upload_helpers import make_mission, ports, sim_vehicles
+
+VEHICLE_PORT_BASE, PROXY_PORT_BASE = ports(1)
 
 HEARTBEAT = frozenset({0})
 
@@ -37,7 +39,7 @@ def test_30_percent_loss_each_way_every_mission_arrives_and_verifies():
     missions, old, routes, fleet = setup(8)
     faults = Faults(drop=0.3, duplicate=0.05, reorder=0.05, delay_s=(0.0, 0.005))
     timing = ProtocolTiming(ack_timeout_s=0.5, item_timeout_s=0.1, retries=12)
-    with sim_vehicles(missions, previous=old, retry_timeout_s=0.1) as server, \
+    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old, retry_timeout_s=0.1) as server, \
             FaultProxy(routes, up=faults, down=faults, seed=2026) as proxy:
         report = upload_fleet(missions, fleet, UploadOptions(timing=timing, heartbeat_timeout_s=10.0))
         assert report.ok, [r.error for r in report.failed]
@@ -51,7 +53,7 @@ def test_30_percent_loss_on_mavsdk_never_leaves_a_mixed_mission():
     """MAVSDK (0.5 s x 5 per message) often gives up at this loss; what it leaves must be whole."""
     missions, old, routes, fleet = setup(4)
     faults = Faults(drop=0.3, duplicate=0.05, reorder=0.05)
-    with sim_vehicles(missions, previous=old, retry_timeout_s=0.1) as server, \
+    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old, retry_timeout_s=0.1) as server, \
             FaultProxy(routes, up=faults, down=faults, seed=7):
         report = upload_fleet(missions, fleet, UploadOptions(backend=Backend.MAVSDK, attempts=2,
                                                              heartbeat_timeout_s=10.0))
@@ -68,7 +70,7 @@ def test_100_percent_loss_after_the_heartbeat_times_out_per_vehicle_and_keeps_ol
     missions, old, routes, fleet = setup(4)
     dead = Faults(drop=1.0, spare_msg_ids=HEARTBEAT)
     timing = ProtocolTiming(ack_timeout_s=0.2, item_timeout_s=0.1, retries=2)
-    with sim_vehicles(missions, previous=old) as server, FaultProxy(routes, up=dead, down=dead, seed=1):
+    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old) as server, FaultProxy(routes, up=dead, down=dead, seed=1):
         report = upload_fleet(missions, fleet, UploadOptions(backend=backend, timing=timing, attempts=2))
         assert all(holds(v, o) for v, o in zip(server.vehicles, old))
     assert not report.ok and len(report.failed) == 4
@@ -84,7 +86,7 @@ def test_100_percent_loss_after_the_heartbeat_times_out_per_vehicle_and_keeps_ol
 def test_100_percent_loss_from_the_start_is_a_heartbeat_timeout(backend):
     missions, old, routes, fleet = setup(3)
     dead = Faults(drop=1.0)
-    with sim_vehicles(missions, previous=old) as server, FaultProxy(routes, up=dead, down=dead, seed=1):
+    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old) as server, FaultProxy(routes, up=dead, down=dead, seed=1):
         report = upload_fleet(missions, fleet, UploadOptions(backend=backend, heartbeat_timeout_s=1.0))
         assert all(holds(v, o) for v, o in zip(server.vehicles, old))
     for r, m in zip(report.results, missions):
@@ -95,7 +97,7 @@ def test_100_percent_loss_from_the_start_is_a_heartbeat_timeout(backend):
 def test_link_dying_mid_upload_keeps_the_previous_mission():
     missions, old, routes, fleet = setup(1, n_wp=20)
     timing = ProtocolTiming(ack_timeout_s=0.3, item_timeout_s=0.1, retries=2)
-    with sim_vehicles(missions, previous=old, retry_timeout_s=0.1) as server, \
+    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old, retry_timeout_s=0.1) as server, \
             FaultProxy(routes, seed=1) as proxy:
         killed = threading.Event()
 

@@ -16,7 +16,9 @@ from mavstealth.fleet import Fleet
 from mavstealth.mission_item import Autopilot
 from mavstealth.upload import Backend, UploadOptions, upload_fleet
 from mavstealth.verify import VerifyMode, compare
-from upload_helpers import PROXY_PORT_BASE, VEHICLE_PORT_BASE, make_mission, sim_vehicles
+from upload_helpers import make_mission, ports, sim_vehicles
+
+VEHICLE_PORT_BASE, PROXY_PORT_BASE = ports(0)
 
 BACKENDS = [Backend.PYMAVLINK, Backend.MAVSDK]
 
@@ -29,7 +31,7 @@ def holds(vehicle, mission) -> bool:
 def test_31_vehicles_upload_and_verify(backend):
     missions = [make_mission(i, 12) for i in range(31)]
     old = [make_mission(i, 3, salt=9) for i in range(31)]
-    with sim_vehicles(missions, previous=old) as server:
+    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old) as server:
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
         calls = []
         report = upload_fleet(missions, fleet, UploadOptions(backend=backend),
@@ -54,7 +56,7 @@ def test_two_vehicles_behind_one_link_get_their_own_missions(backend, tmp_path):
     fleet_file = tmp_path / "fleet.toml"
     fleet_file.write_text("".join(f'[[vehicle]]\nuav = "{m.name}"\nconnection = "udpout:127.0.0.1:{port}"\n'
                                   for m in missions))
-    with sim_vehicles(missions, previous=old) as server, \
+    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old) as server, \
             FaultProxy([Route(port, (VEHICLE_PORT_BASE, VEHICLE_PORT_BASE + 1))], seed=1):
         fleet = Fleet.from_file(fleet_file, missions)
         assert len(fleet.links()) == 1
@@ -68,7 +70,7 @@ def test_two_vehicles_behind_one_link_get_their_own_missions(backend, tmp_path):
 
 def test_start_arms_and_starts_all_together():
     missions = [make_mission(i, 4) for i in range(6)]
-    with sim_vehicles(missions) as server:
+    with sim_vehicles(VEHICLE_PORT_BASE, missions) as server:
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
         report = upload_fleet(missions, fleet, UploadOptions(start=True))
         assert report.ok and all(r.started for r in report.results)
@@ -79,7 +81,7 @@ def test_start_arms_and_starts_all_together():
 @pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.value)
 def test_start_is_refused_for_all_when_one_vehicle_is_missing(backend):
     missions = [make_mission(i, 4) for i in range(3)]
-    with sim_vehicles(missions[:2]) as server:  # no vehicle for uav-03
+    with sim_vehicles(VEHICLE_PORT_BASE, missions[:2]) as server:  # no vehicle for uav-03
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
         report = upload_fleet(missions, fleet, UploadOptions(backend=backend, start=True,
                                                              heartbeat_timeout_s=1.5))
@@ -92,7 +94,7 @@ def test_start_is_refused_for_all_when_one_vehicle_is_missing(backend):
 def test_ardupilot_flavour_with_legacy_requests():
     """An ArduPilot-like vehicle asking with MISSION_REQUEST gets MISSION_ITEM_INT and verifies."""
     missions = [make_mission(i, 5, autopilot=Autopilot.ARDUPILOT) for i in range(3)]
-    with sim_vehicles(missions, request_style="legacy") as server:
+    with sim_vehicles(VEHICLE_PORT_BASE, missions, request_style="legacy") as server:
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
         report = upload_fleet(missions, fleet, UploadOptions())
         assert report.ok, [r.error for r in report.failed]
@@ -108,7 +110,7 @@ def test_cli_upload_writes_json_and_exit_status(tmp_path, capsys):
     missions = [make_mission(i, 4) for i in range(3)]
     write_mission_dir(tmp_path / "plan", missions)
     out = tmp_path / "result.json"
-    with sim_vehicles(missions):
+    with sim_vehicles(VEHICLE_PORT_BASE, missions):
         rc = cli_main(["upload", str(tmp_path / "plan"), "--endpoint",
                        f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", "--json", str(out), "--no-progress"])
     assert rc == 0
@@ -116,7 +118,7 @@ def test_cli_upload_writes_json_and_exit_status(tmp_path, capsys):
     assert doc["ok"] and [v["vehicle"] for v in doc["vehicles"]] == ["uav-01", "uav-02", "uav-03"]
     text = capsys.readouterr().out
     assert "3/3 vehicles ok" in text and "uav-02" in text
-    with sim_vehicles(missions[:1]):
+    with sim_vehicles(VEHICLE_PORT_BASE, missions[:1]):
         rc = cli_main(["upload", str(tmp_path / "plan"), "--endpoint",
                        f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", "--json", str(out),
                        "--heartbeat-timeout", "1", "--no-progress"])

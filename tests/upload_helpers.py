@@ -1,7 +1,8 @@
 """Shared pieces of the upload tests: missions built directly, in-process sim vehicles, ports.
 
-Ports of the upload tests lie in 21000-21999 (this engineer's range): vehicles from 21000,
-proxies from 21500.
+Ports of the upload tests lie in 21000-21999 (this engineer's range). Each test file has its
+own block (``ports(block)``: vehicles from 21000 + 100 * block, proxies from 21500 + 100 * block)
+so that files may run at the same time.
 """
 
 from __future__ import annotations
@@ -14,6 +15,12 @@ from mavstealth.mission_item import Autopilot, MavCmd, Mission, MissionItem  # n
 
 VEHICLE_PORT_BASE = 21000
 PROXY_PORT_BASE = 21500
+
+
+def ports(block: int) -> tuple[int, int]:
+    """(first vehicle port, first proxy port) of a test file's block 0..4."""
+    assert 0 <= block <= 4
+    return VEHICLE_PORT_BASE + 100 * block, PROXY_PORT_BASE + 100 * block
 
 
 def make_mission(uav: int, n_waypoints: int = 8, sysid: int | None = None,
@@ -41,7 +48,7 @@ def make_mission(uav: int, n_waypoints: int = 8, sysid: int | None = None,
                    items=tuple(items), home_lat_deg=lat0_e7 * 1e-7, home_lon_deg=lon0_e7 * 1e-7)
 
 
-def sim_vehicles(missions, base_port: int = VEHICLE_PORT_BASE, previous=None, signing_key: bytes | None = None,
+def sim_vehicles(base_port: int, missions, previous=None, signing_key: bytes | None = None,
                  autopilot=None, request_style: str = "int", retry_timeout_s: float = 0.25):
     """Served sim vehicles (the sim engineer's ``sim.mavlink_vehicle``), one per mission.
 
