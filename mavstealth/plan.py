@@ -40,6 +40,7 @@ class PlannedCell:
     expected_suppression_db: float = 0.0  # the same under the tolerance (DESIGN.md section 2)
     required_tolerance_m: float = float("inf")  # ball radius that keeps it within 1 dB
     radars: tuple[int, ...] = ()  # indices of the radars synthesized against in this cell
+    peak_suppression_db: float = 0.0  # worst |AF|^2/N over every radar's whole span, dB (what the cost uses)
 
     def __post_init__(self):
         offsets = np.array(self.offsets_m, dtype=float)
@@ -90,6 +91,7 @@ def _cell_to_dict(c: PlannedCell) -> dict[str, Any]:
         "expected_suppression_db": c.expected_suppression_db,
         "required_tolerance_m": c.required_tolerance_m if np.isfinite(c.required_tolerance_m) else None,
         "radars": list(c.radars),
+        "peak_suppression_db": c.peak_suppression_db,
     }
 
 
@@ -109,6 +111,7 @@ def _cell_from_dict(d: dict[str, Any]) -> PlannedCell:
         expected_suppression_db=float(d.get("expected_suppression_db", 0.0)),
         required_tolerance_m=float("inf") if tol is None else float(tol),
         radars=tuple(int(r) for r in d.get("radars", ())),
+        peak_suppression_db=float(d.get("peak_suppression_db", 0.0)),
     )
 
 

@@ -1,0 +1,522 @@
+"""Detection cost of every grid cell: the formation map (stealth) and the incoherent swarm (baseline).
+
+Stealth (paper section 4.1-4.2): each cell gets its own formation, synthesized against the
+sectors (:mod:`mavstealth.threat`) of the radars that matter there. Its RCS toward a radar is
+taken in the WORST direction of that radar's span (``per_sector_peak``), at the cell's
+closest range, and turned into Pd with eq. (6) and the scenario's Pd model; radars combine as
+``1 - prod(1 - P_r)``. ``plan_rcs = "expected"`` uses the expected RCS under the positioning
+tolerance instead, ``E|AF|^2 = q |AF_0|^2 + N (1 - q)``, ``q = exp(-(2k s)^2)``, with LOS std
+``s = tolerance / sqrt(5)`` (DESIGN.md section 2); both figures are always computed.
+
+Baseline (the paper's "non-stealth"): every UAV a constant RCS, the swarm incoherent,
+``sigma = N sigma_e``, seen at the cell's closest range.
+
+Work avoided, in this order:
+
+* blocked cells (radar sites) and cells no radar sees (beyond ``planner.threat_range_km``)
+  are not synthesized;
+* a radar is *relevant* in a cell when even a swarm ``relevance_margin_db`` brighter than the
+  incoherent one would reach ``pd_negligible`` there; cells without a relevant radar, and cells
+  so close to a radar that even ``best_suppression_db`` leaves Pd at 1, keep the map's default
+  formation (formation cannot change their Pd). Every cell is still *evaluated* against every
+  radar that sees it, so its reported Pd is the formation's true one;
+* cells whose relevant sectors, rounded outward to ``quantum_deg``, repeat an earlier cell's are
+  not resynthesized (the formation is reused and evaluated on the exact sectors);
+* synthesis runs in chunks of ``rows_per_chunk`` grid rows, visited as a serpentine, in a
+  process pool over all cores; inside a chunk each cell starts from the previous cell's
+  formation, its neighbour (warm start, one short descent), and only the chunk's first
+  synthesized cell gets a multistart;
+* the whole map is kept in a disk cache (``~/.cache/mavstealth/cellmaps`` or ``cache_dir``)
+  under a SHA-256 of everything that determines it; a warm run only recomputes the Pd.
+"""
+
+from __future__ import annotations
+
+import enum
+import hashlib
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import detection, formation, scattering
+from .formation import FormationSpec, Sector
+from .grid import Grid
+from .scenario import Scenario
+from .threat import ThreatMap
+
+CACHE_FORMAT_VERSION = 1
+
+
+class CellStatus(enum.IntEnum):
+    """Why a cell holds the formation it holds."""
+
+    BLOCKED = 0  # a radar site: never entered
+    UNSEEN = 1  # no radar within the threat range
+    NEGLIGIBLE = 2  # no radar can reach pd_negligible: default formation
+    SATURATED = 3  # Pd stays ~1 whatever the formation: default formation
+    SYNTHESIZED = 4  # formation synthesized for this cell
+    REUSED = 5  # same quantized sectors as an earlier cell: its formation
+
+
+@dataclass(frozen=True)
+class SynthesisSettings:
+    """How the formation map is built (defaults tuned for the 60 s budget of the shipped scenario).
+
+    ``cold_starts`` / ``cold_iterations`` (None: ``scenario.formation.starts`` / ``.iterations``)
+    apply to the first synthesized cell of a row; ``warm_iterations`` to the warm-started rest.
+    """
+
+    objective: str = formation.Objective.PEAK
+    cold_starts: int | None = 2
+    cold_iterations: int | None = 100
+    warm_iterations: int = 40
+    oversample: float = 1.0
+    quantum_deg: float = 0.05
+    pd_negligible: float = 1e-3
+    relevance_margin_db: float = 0.0
+    rows_per_chunk: int = 4
+    best_suppression_db: float = -30.0
+    peak_budget: int = 64
+    workers: int | None = None  # None: os.cpu_count()
+
+
+@dataclass(frozen=True)
+class CellMap:
+    """Formation and detection figures of every cell (node order; R = number of radars).
+
+    ``peak_rel_db`` / ``mean_rel_db`` (C, R): the cell formation's worst / mean ``|AF|^2/N``
+    over each radar's span, dB (nan where the radar does not see the cell). ``pd_*`` (C, R)
+    per radar, 0 where it does not see the cell; blocked cells have Pd 1.
+    """
+
+    offsets_m: np.ndarray  # (C, N, 3)
+    phase_bits: np.ndarray  # (C, N) int8
+    status: np.ndarray  # (C,) CellStatus values
+    visible: np.ndarray  # (C, R) bool
+    synthesized_radars: np.ndarray  # (C, R) bool: the sectors synthesized against
+    peak_rel_db: np.ndarray
+    mean_rel_db: np.ndarray
+    sector_mean_rel_db: np.ndarray  # (C,) mean over all visible sectors
+    expected_sector_mean_rel_db: np.ndarray  # (C,) the same under the tolerance
+    required_tolerance_m: np.ndarray  # (C,) ball radius keeping it within 1 dB
+    pd_ideal: np.ndarray
+    pd_expected: np.ndarray
+    pd_baseline: np.ndarray
+    seconds: float  # wall time spent building the map (synthesis + evaluation)
+    synthesis_seconds: float  # CPU seconds inside synthesize() summed over cells
+    from_cache: bool
+    cache_key: str
+
+    def combined(self, which: str) -> np.ndarray:
+        """Combined Pd (C,) of ``"ideal"``, ``"expected"`` or ``"baseline"``."""
+        pd = {"ideal": self.pd_ideal, "expected": self.pd_expected, "baseline": self.pd_baseline}[which]
+        return detection.combine(pd, axis=1)
+
+    def counts(self) -> dict[str, int]:
+        return {s.name.lower(): int((self.status == s).sum()) for s in CellStatus}
+
+
+# ---- sectors ------------------------------------------------------------------------------------
+
+
+def _sector(threat: ThreatMap, c: int, r: int) -> Sector:
+    return Sector(
+        float(threat.az_min_rad[c, r]),
+        float(threat.az_max_rad[c, r]),
+        float(threat.el_min_rad[c, r]),
+        float(threat.el_max_rad[c, r]),
+    )
+
+
+def _quantized(sector: Sector, quantum_rad: float) -> Sector:
+    """The sector rounded outward to multiples of ``quantum_rad`` (a superset of it)."""
+    half_pi = math.pi / 2
+    az0 = math.floor(sector.az_min_rad / quantum_rad + 1e-9) * quantum_rad
+    az1 = math.ceil(sector.az_max_rad / quantum_rad - 1e-9) * quantum_rad
+    if az1 - az0 > 2 * math.pi:
+        az1 = az0 + 2 * math.pi
+    el0 = max(-half_pi, math.floor(sector.el_min_rad / quantum_rad + 1e-9) * quantum_rad)
+    el1 = min(half_pi, math.ceil(sector.el_max_rad / quantum_rad - 1e-9) * quantum_rad)
+    return Sector(az0, az1, el0, el1)
+
+
+def _sector_key(sectors: list[Sector], quantum_rad: float) -> tuple:
+    return tuple(sorted(
+        (round(s.az_min_rad / quantum_rad), round(s.az_max_rad / quantum_rad),
+         round(s.el_min_rad / quantum_rad), round(s.el_max_rad / quantum_rad)) for s in sectors
+    ))
+
+
+# ---- per radar Pd ---------------------------------------------------------------------------------
+
+
+def pd_per_radar(scenario: Scenario, range_m: np.ndarray, rcs_m2: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Pd (C, R) of every radar against ``rcs_m2`` (C, R) at ``range_m`` (C, R); 0 where not visible."""
+    lam = scenario.swarm.wavelength_m
+    det = scenario.detection
+    out = np.zeros(range_m.shape)
+    for r, radar in enumerate(scenario.radars):
+        v = visible[:, r]
+        if v.any():
+            out[v, r] = detection.pd_radar(radar, lam, range_m[v, r], rcs_m2[v, r], det.model, det.albersheim_low_snr)
+    return out
+
+
+def baseline_pd(scenario: Scenario, threat: ThreatMap) -> np.ndarray:
+    """Baseline Pd (C, R): incoherent swarm ``N sigma_e`` at each cell's closest range."""
+    sw = scenario.swarm
+    rcs = np.full(threat.shape, sw.uav_count * sw.uav_rcs_m2)
+    return pd_per_radar(scenario, threat.range_min_m, rcs, threat.visible)
+
+
+def expected_rel(rel_ideal, uav_count: int, tolerance_m: float, wavelength_m: float) -> np.ndarray:
+    """Expected ``|AF|^2/N`` under the positioning tolerance (LOS std = tolerance / sqrt 5)."""
+    los = scattering.los_std_from_tolerance(tolerance_m)
+    return scattering.expected_power(np.asarray(rel_ideal) * uav_count, uav_count, los, wavelength_m) / uav_count
+
+
+def default_formation(spec: FormationSpec, seed: int) -> np.ndarray:
+    """The formation of cells where formation cannot change Pd: compact random, seeded."""
+    return formation.random_formation(spec, np.random.default_rng([seed, 7]), scale=0.5)
+
+
+# ---- the worker -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _CellJob:
+    cell: int
+    synth_sectors: tuple[Sector, ...]  # quantized; empty: keep the default formation
+    eval_sectors: tuple[Sector, ...]  # exact, every visible radar (empty: nothing to evaluate)
+
+
+@dataclass(frozen=True)
+class _RowJob:
+    row: int  # chunk index (rows_per_chunk grid rows, visited as a serpentine)
+    cells: tuple[_CellJob, ...]
+    spec: FormationSpec
+    method: str
+    cold_starts: int
+    cold_iterations: int
+    warm_iterations: int
+    generations: int
+    population: int
+    objective: str
+    oversample: float
+    peak_budget: int
+    seed: int
+    default_offsets: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class _CellOut:
+    cell: int
+    offsets_m: np.ndarray
+    phase_bits: np.ndarray
+    synthesized: bool
+    peak_rel_db: tuple[float, ...]
+    mean_rel_db: tuple[float, ...]
+    sector_mean_rel_db: float
+    expected_rel_db: float
+    required_tolerance_m: float
+    synthesis_seconds: float
+
+
+def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversample: float):
+    """Per-sector peak and mean ``|AF|^2/N`` (dB), the overall sector mean (dB), its expected
+    value under the tolerance (dB) and the tolerance keeping it within 1 dB (m).
+
+    The same sampling and weights as :func:`mavstealth.formation.evaluate`, without its
+    search of the whole sphere (the cell cost needs the sectors only).
+    """
+    dirs, w, idx = formation.sector_samples(sectors, spec.wavelength_m, spec.box_m, oversample)
+    n = spec.uav_count
+    rel = scattering.power_pattern(offsets_m, dirs, spec.wavelength_m, phase_bits) / n
+    k = len(sectors)
+    peak = np.full(k, -np.inf)
+    np.maximum.at(peak, idx, rel)
+    mean = np.bincount(idx, weights=w * rel, minlength=k)
+    omega = np.array([s.solid_angle_sr for s in sectors])
+    if not np.all(omega > 0):
+        omega = np.ones(k)
+    overall = float(mean @ (omega / omega.sum()))
+    expected = float(expected_rel(overall, n, spec.tolerance_m, spec.wavelength_m))
+    req_los = float(scattering.los_std_for_loss(overall, spec.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
+    to_db = lambda x: 10.0 * np.log10(np.maximum(x, 1e-30))  # noqa: E731
+    return (tuple(float(v) for v in to_db(peak)), tuple(float(v) for v in to_db(mean)), float(to_db(overall)),
+            float(to_db(expected)), float(scattering.tolerance_from_los_std(req_los)))
+
+
+def _evaluate(job: _RowJob, cell: _CellJob, offsets, bits, synthesized, seconds) -> _CellOut:
+    if not cell.eval_sectors:
+        return _CellOut(cell.cell, offsets, bits, synthesized, (), (), math.nan, math.nan, math.inf, seconds)
+    peak, mean, overall, expected, req = sector_figures(job.spec, offsets, bits, cell.eval_sectors, job.oversample)
+    return _CellOut(cell.cell, np.asarray(offsets), np.asarray(bits, dtype=np.int8), synthesized, peak, mean,
+                    overall, expected, req, seconds)
+
+
+def _run_row(job: _RowJob) -> list[_CellOut]:
+    """Synthesize and evaluate a chunk of cells in order, each warm-starting from the last one."""
+    rng = np.random.default_rng([job.seed, job.row])
+    out = []
+    prev: tuple[np.ndarray, np.ndarray] | None = None
+    default_bits = np.zeros(job.spec.uav_count, dtype=np.int8)
+    for cell in job.cells:
+        if not cell.synth_sectors:
+            out.append(_evaluate(job, cell, job.default_offsets, default_bits, False, 0.0))
+            continue
+        warm = prev is not None
+        res = formation.synthesize(
+            job.spec, cell.synth_sectors, method=job.method,
+            starts=1 if warm else job.cold_starts,
+            iterations=job.warm_iterations if warm else job.cold_iterations,
+            generations=job.generations, population=job.population, rng=rng,
+            warm_start=prev[0] if warm else None, warm_bits=prev[1] if warm else None,
+            objective=job.objective, oversample=job.oversample, peak_budget=job.peak_budget,
+        )
+        prev = (res.offsets_m, res.phase_bits)
+        out.append(_evaluate(job, cell, res.offsets_m, res.phase_bits, True, res.seconds))
+    return out
+
+
+# ---- the map -------------------------------------------------------------------------------------
+
+
+def default_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mavstealth" / "cellmaps"
+
+
+def build_cell_map(
+    scenario: Scenario,
+    grid: Grid,
+    threat: ThreatMap,
+    settings: SynthesisSettings = SynthesisSettings(),
+    *,
+    cache_dir: str | Path | None = None,
+    use_cache: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> CellMap:
+    """Formation and Pd of every cell (see the module docstring for what is skipped).
+
+    Parameters
+    ----------
+    cache_dir : path, optional
+        Disk cache directory (default :func:`default_cache_dir`); ``use_cache=False`` disables it.
+    progress : callable(done_cells, total_cells), optional
+        Called as rows finish.
+    """
+    t0 = time.perf_counter()
+    sw = scenario.swarm
+    spec = FormationSpec.from_swarm(sw)
+    n_cells, n_radars = threat.shape
+    blocked = grid.blocked.reshape(-1)
+    base = baseline_pd(scenario, threat)
+    quantum = math.radians(settings.quantum_deg)
+
+    # Which radars matter where (cheap, vectorized): relevance and saturation tests.
+    bright = np.full(threat.shape, sw.uav_count * sw.uav_rcs_m2 * 10 ** (settings.relevance_margin_db / 10))
+    relevant = (pd_per_radar(scenario, threat.range_min_m, bright, threat.visible) >= settings.pd_negligible)
+    dim = np.full(threat.shape, sw.uav_count * sw.uav_rcs_m2 * 10 ** (settings.best_suppression_db / 10))
+    saturated = (pd_per_radar(scenario, threat.range_min_m, dim, threat.visible) >= 1.0 - 1e-9).any(axis=1)
+    relevant &= ~blocked[:, None] & ~saturated[:, None]
+
+    status = np.full(n_cells, int(CellStatus.NEGLIGIBLE), dtype=np.int8)
+    status[~threat.visible.any(axis=1)] = CellStatus.UNSEEN
+    status[saturated] = CellStatus.SATURATED
+    status[blocked] = CellStatus.BLOCKED
+
+    jobs_by_row: dict[int, list[_CellJob]] = {}
+    owner: dict[tuple, int] = {}
+    reuse: dict[int, int] = {}
+    key_material = []
+    for c in range(n_cells):
+        if status[c] == CellStatus.BLOCKED:
+            continue
+        vis = np.flatnonzero(threat.visible[c])
+        # A saturated cell is detected whatever it flies: not worth sampling its huge spans.
+        eval_sectors = () if status[c] == CellStatus.SATURATED else tuple(_sector(threat, c, r) for r in vis)
+        synth: tuple[Sector, ...] = ()
+        rel = np.flatnonzero(relevant[c])
+        if rel.size:
+            synth = tuple(_quantized(_sector(threat, c, r), quantum) for r in rel)
+            key = _sector_key(list(synth), quantum)
+            if key in owner:
+                reuse[c] = owner[key]
+                status[c] = CellStatus.REUSED
+                synth = ()
+            else:
+                owner[key] = c
+                status[c] = CellStatus.SYNTHESIZED
+        key_material.append((c, [[s.az_min_rad, s.az_max_rad, s.el_min_rad, s.el_max_rad] for s in eval_sectors],
+                             [[s.az_min_rad, s.az_max_rad, s.el_min_rad, s.el_max_rad] for s in synth]))
+        if status[c] == CellStatus.REUSED:
+            continue
+        row = c // grid.nx
+        jobs_by_row.setdefault(row // settings.rows_per_chunk, []).append((_serpentine(c, grid.nx), _CellJob(c, synth, eval_sectors)))
+
+    fc = scenario.formation
+    cache_key = _cache_key(spec, fc, settings, key_material, reuse)
+    cache_file = Path(cache_dir or default_cache_dir()) / f"{cache_key}.npz"
+    cached = _load(cache_file, n_cells, n_radars, sw.uav_count) if use_cache else None
+
+    if cached is None:
+        default = default_formation(spec, fc.seed)
+        common = dict(
+            spec=spec, method=fc.method.value,
+            cold_starts=settings.cold_starts or fc.starts,
+            cold_iterations=settings.cold_iterations or fc.iterations,
+            warm_iterations=settings.warm_iterations, generations=fc.generations, population=fc.population,
+            objective=settings.objective, oversample=settings.oversample, peak_budget=settings.peak_budget,
+            seed=fc.seed, default_offsets=default,
+        )
+        jobs = [_RowJob(row=chunk, cells=tuple(job for _, job in sorted(cells, key=lambda x: x[0])), **common)
+                for chunk, cells in sorted(jobs_by_row.items())]
+        outs = _run_jobs(jobs, settings.workers, progress, n_cells)
+        # Reused cells: the owner's formation, evaluated on their own exact sectors.
+        by_cell = {o.cell: o for o in outs}
+        if reuse:
+            for c, o in reuse.items():
+                src = by_cell[o]
+                vis = np.flatnonzero(threat.visible[c])
+                job = jobs[0]
+                by_cell[c] = _evaluate(job, _CellJob(c, (), tuple(_sector(threat, c, r) for r in vis)),
+                                       src.offsets_m, src.phase_bits, False, 0.0)
+        cached = _assemble(by_cell, threat.visible, n_cells, n_radars, spec, default)
+        if use_cache:
+            _save(cache_file, cached)
+        from_cache = False
+    else:
+        from_cache = True
+
+    offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol, synth_s = (
+        cached[k] for k in ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean",
+                            "required_tolerance", "synthesis_seconds")
+    )
+    synthesized_radars = relevant & (status == CellStatus.SYNTHESIZED)[:, None]
+    rel_ideal = np.where(threat.visible, 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
+    sigma = sw.uav_count * sw.uav_rcs_m2
+    pd_i = pd_per_radar(scenario, threat.range_min_m, sigma * rel_ideal, threat.visible)
+    pd_e = pd_per_radar(scenario, threat.range_min_m, sigma * expected_rel(rel_ideal, sw.uav_count, sw.tolerance_m, sw.wavelength_m), threat.visible)
+    for pd in (pd_i, pd_e, base):
+        pd[blocked] = 1.0
+    return CellMap(
+        offsets_m=offsets, phase_bits=bits, status=status, visible=threat.visible,
+        synthesized_radars=synthesized_radars, peak_rel_db=peak_db, mean_rel_db=mean_db,
+        sector_mean_rel_db=sector_mean, expected_sector_mean_rel_db=expected_mean,
+        required_tolerance_m=req_tol, pd_ideal=pd_i, pd_expected=pd_e, pd_baseline=base,
+        seconds=time.perf_counter() - t0, synthesis_seconds=float(np.nansum(synth_s)),
+        from_cache=from_cache, cache_key=cache_key,
+    )
+
+
+def _serpentine(c: int, nx: int) -> int:
+    """Visiting order inside a chunk of rows: left to right, then right to left, ..."""
+    row, col = divmod(c, nx)
+    return row * nx + (col if row % 2 == 0 else nx - 1 - col)
+
+
+def _run_jobs(jobs, workers, progress, n_cells) -> list[_CellOut]:
+    workers = workers or os.cpu_count() or 1
+    done = 0
+    outs: list[_CellOut] = []
+    # Long rows first keeps both cores busy to the end.
+    order = sorted(jobs, key=lambda j: -sum(bool(c.synth_sectors) for c in j.cells))
+    if workers <= 1 or len(jobs) <= 1:
+        for job in order:
+            res = _run_row(job)
+            outs.extend(res)
+            done += len(res)
+            if progress:
+                progress(done, n_cells)
+        return outs
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(_run_row, job) for job in order]
+        for fut in as_completed(futures):
+            res = fut.result()
+            outs.extend(res)
+            done += len(res)
+            if progress:
+                progress(done, n_cells)
+    return outs
+
+
+def _assemble(by_cell: dict[int, _CellOut], visible, n_cells, n_radars, spec, default) -> dict[str, np.ndarray]:
+    n = spec.uav_count
+    offsets = np.broadcast_to(default, (n_cells, n, 3)).copy()
+    bits = np.zeros((n_cells, n), dtype=np.int8)
+    peak = np.full((n_cells, n_radars), np.nan)
+    mean = np.full((n_cells, n_radars), np.nan)
+    sector_mean = np.full(n_cells, np.nan)
+    expected_mean = np.full(n_cells, np.nan)
+    req = np.full(n_cells, np.inf)
+    synth_s = np.zeros(n_cells)
+    for c, o in by_cell.items():
+        offsets[c] = o.offsets_m
+        bits[c] = o.phase_bits
+        vis = np.flatnonzero(visible[c])
+        if len(o.peak_rel_db):
+            peak[c, vis] = o.peak_rel_db
+            mean[c, vis] = o.mean_rel_db
+        sector_mean[c] = o.sector_mean_rel_db
+        expected_mean[c] = o.expected_rel_db
+        req[c] = o.required_tolerance_m
+        synth_s[c] = o.synthesis_seconds
+    return dict(offsets=offsets, bits=bits, peak_db=peak, mean_db=mean, sector_mean=sector_mean,
+                expected_mean=expected_mean, required_tolerance=req, synthesis_seconds=synth_s)
+
+
+# ---- disk cache ------------------------------------------------------------------------------------
+
+
+def _cache_key(spec, fc, settings, key_material, reuse) -> str:
+    h = hashlib.sha256()
+    meta = {
+        "version": CACHE_FORMAT_VERSION,
+        "spec": asdict(spec),
+        "formation": {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in asdict(fc).items()},
+        "settings": {k: v for k, v in asdict(settings).items() if k != "workers"},
+        "reuse": sorted(reuse.items()),
+    }
+    h.update(json.dumps(meta, sort_keys=True, default=str).encode())
+    for c, ev, syn in key_material:
+        h.update(np.asarray([c], dtype=np.int64).tobytes())
+        h.update(np.round(np.asarray(ev, dtype=float), 12).tobytes())
+        h.update(b"|")
+        h.update(np.round(np.asarray(syn, dtype=float), 12).tobytes())
+    return h.hexdigest()[:32]
+
+
+_CACHE_KEYS = ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean", "required_tolerance",
+               "synthesis_seconds")
+
+
+def _load(path: Path, n_cells: int, n_radars: int, n_uav: int) -> dict[str, np.ndarray] | None:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            out = {k: data[k] for k in _CACHE_KEYS}
+    except (OSError, KeyError, ValueError):
+        return None
+    if out["offsets"].shape != (n_cells, n_uav, 3) or out["peak_db"].shape != (n_cells, n_radars):
+        return None
+    return out
+
+
+def _save(path: Path, data: dict[str, np.ndarray]) -> None:
+    import io
+
+    from .atomic import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **data)
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError:
+        pass  # a read-only cache directory only costs the next run its warm start
