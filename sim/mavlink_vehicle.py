@@ -308,13 +308,16 @@ class MavlinkVehicle:
                 self.stats.bad_datagrams += 1
                 continue
             raw = bytes(msg.get_msgbuf())
+            # Like an autopilot's UDP link, the vehicle answers every address that sent a
+            # well-formed frame; signing decides what it *does*, not who hears it (signing
+            # authenticates, it does not hide telemetry).
+            self._peers[addr] = now_s
             if self.verifier is not None and self.config.require_signing:
                 verdict = self.verifier.check(raw, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent())
                 if verdict not in (SignatureCheck.OK, SignatureCheck.UNSIGNED_ALLOWED):
                     self.stats.frames_rejected += 1
                     continue
             self.stats.frames_received += 1
-            self._peers[addr] = now_s
             if self.frame_sink is not None:
                 self._record(Direction.RECEIVED, msg, raw)
             self.handle(msg, now_s)

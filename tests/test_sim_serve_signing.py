@@ -64,6 +64,11 @@ def test_signed_upload_and_download(signed_vehicle):
 def test_rejected_clients_change_nothing(signed_vehicle, key, verdict):
     vehicle, good, old = signed_vehicle
     bad = Client(vehicle.config.port, sysid=250, key=key, link_id=2)
+    if key is None:
+        # like an autopilot's UDP link, the vehicle still talks to it (signing authenticates,
+        # it does not hide): the heartbeat arrives, signed, but nothing it sends is obeyed
+        hb = bad.wait_heartbeat(SYSID)
+        assert hb is not None and hb.get_msgbuf()[2] & 0x01  # incompat flag: signed
     before = vehicle.verifier.counts[verdict]
     assert bad.upload(SYSID, square_mission(7, lat0_e7=1), timeout_s=0.8) is None
     bad.mav.mission_clear_all_send(SYSID, 1, 0)
