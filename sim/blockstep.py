@@ -1,18 +1,23 @@
 """Integrating the closed loop (controller + vehicle) over a block of steps, fast and exactly.
 
 Unsaturated, controller and vehicle form, on each axis of each vehicle, the same linear
-recursion (state ``p, v``; ``tau`` velocity time constant, ``K_p`` position gain)::
+recursion (state ``p, v`` and the controller's integral ``q``; ``tau`` velocity time constant,
+``K_p`` position gain, ``K_i`` integral gain, ``r = p_ref - n`` the reference minus the sensor
+error, ``d`` the wind acceleration)::
 
-    g_k     = (v_ref,k + K_p (p_ref,k - n_k)) / tau + d_k      (n: sensor error, d: wind accel)
-    v_{k+1} = (1 - dt/tau) v_k - (dt K_p / tau) p_k + dt g_k
+    e_k     = r_k - p_k
+    v_cmd,k = v_ref,k + K_p e_k + K_i q_k
+    v_{k+1} = v_k + dt ((v_cmd,k - v_k) / tau + d_k)
     p_{k+1} = p_k + dt v_{k+1}
+    q_{k+1} = q_k + dt e_k
 
-:func:`integrate_linear` runs it as one IIR filter (``scipy.signal.lfilter``) over all
-vehicles and axes and then checks whether any limit would have acted; it reports the first step
-where one did, and the states up to there are exactly those of the step-by-step integration.
-:func:`integrate_nonlinear` is the step-by-step loop over ``sim.vehicle.step`` and
-``sim.controller`` with every limit, used where the linear form does not hold (corners,
-take-off). Both return positions and velocities at steps ``0..K``, axis-major ``(3, N, K+1)``.
+:func:`integrate_linear` runs it as IIR filters (``scipy.signal.lfilter``) over all vehicles
+and axes at once and then checks whether any limit would have acted; it reports the first
+step where one did, and the states up to there are exactly those of the step-by-step loop.
+:func:`integrate_nonlinear` is the step-by-step loop of ``sim.vehicle.step`` driven by
+``sim.controller.PositionController`` with every limit (and the integral frozen while a limit
+acts, the usual anti-windup), used where the linear form does not hold (corners, take-off).
+Block arrays are axis-major, ``(3, N, K)``: axis (east, north, up), vehicle, step.
 """
 
 from __future__ import annotations
@@ -29,27 +34,44 @@ _LIMIT_SLACK = 1e-9  # relative slack of the saturation test (round-off of the c
 
 
 @lru_cache(maxsize=32)
-def _filter(dt: float, tau: float, kp: float):
-    """IIR coefficients (b, a) from g to p, and the map T from the state (p, v) to lfilter's zi."""
-    a_mat = np.array([[1.0 - dt * dt * kp / tau, dt * (1.0 - dt / tau)],
-                      [-dt * kp / tau, 1.0 - dt / tau]])
-    b_mat = np.array([[dt * dt], [dt]])
-    num, den = signal.ss2tf(a_mat, b_mat, np.array([[1.0, 0.0]]), np.array([[0.0]]))
-    b = np.asarray(num[0], dtype=float)
+def _filter(dt: float, tau: float, kp: float, ki: float):
+    """Denominator ``a``, numerators ``b_g`` (input g) and ``b_r`` (input r) of the transfer
+    functions to p, and the map from the state to lfilter's ``zi``.
+
+    ``g = (v_ref + K_p r) / tau + d`` enters the velocity, ``r`` the integral.
+    """
+    a_mat = np.array([
+        [1.0 - dt * dt * kp / tau, dt * (1.0 - dt / tau), dt * dt * ki / tau],
+        [-dt * kp / tau, 1.0 - dt / tau, dt * ki / tau],
+        [-dt, 0.0, 1.0],
+    ])
+    b_mat = np.array([[dt * dt, 0.0], [dt, 0.0], [0.0, dt]])
+    c = np.array([[1.0, 0.0, 0.0]])
+    if ki == 0.0:  # the integral does not act: second order (no pole-zero pair at z = 1)
+        a_mat, b_mat, c = a_mat[:2, :2], b_mat[:2, :1], c[:, :2]
+    num_g, den = signal.ss2tf(a_mat, b_mat, c, np.zeros((1, b_mat.shape[1])), input=0)
+    b_g = np.asarray(num_g[0], dtype=float)
+    if ki == 0.0:
+        b_r = None
+    else:
+        num_r, _ = signal.ss2tf(a_mat, b_mat, c, np.zeros((1, 2)), input=1)
+        b_r = np.asarray(num_r[0], dtype=float)
     a = np.asarray(den, dtype=float)
-    # Direct form II transposed with zero input: y_k = s1_k, s1' = -a1 s1 + s2, s2' = -a2 s1.
-    obs_df = np.array([[1.0, 0.0], [-a[1], 1.0]])
-    obs_phys = np.array([[1.0, 0.0], a_mat[0]])
-    t_map = np.linalg.solve(obs_df, obs_phys)
-    return b, a, t_map
+    m = len(a) - 1
+    # Direct form II transposed with zero input: y = s1, s_i' = -a_i s1 + s_{i+1}.
+    a_c = np.zeros((m, m))
+    a_c[:, 0] = -a[1:]
+    a_c[:-1, 1:] = np.eye(m - 1)
+    obs_df = np.vstack([np.linalg.matrix_power(a_c, j)[0] for j in range(m)])
+    obs_phys = np.vstack([c @ np.linalg.matrix_power(a_mat, j) for j in range(m)])
+    t_map = np.linalg.solve(obs_df, obs_phys)  # (m, m): state -> zi
+    return a, b_g, b_r, t_map
 
 
 def integrate_linear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarray, dt: float,
                      params: VehicleParams, noise_m: np.ndarray | None = None,
-                     accel_m_s2: np.ndarray | None = None):
+                     accel_m_s2: np.ndarray | None = None, integral_m_s: np.ndarray | None = None):
     """Closed-form integration of the unsaturated closed loop over K steps.
-
-    Block arrays are axis-major, ``(3, N, K)``: axis (east, north, up), vehicle, step.
 
     Parameters
     ----------
@@ -64,20 +86,23 @@ def integrate_linear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarray, 
         Position sensor error at steps ``0..K-1``.
     accel_m_s2 : (3, N, K) array, optional
         External acceleration during steps ``0..K-1``.
+    integral_m_s : (N, 3) array, optional
+        The controller's integral of the position error at step 0 (zero when None).
 
     Returns
     -------
-    p, v : (3, N, K+1) arrays
-        Positions and velocities at steps ``0..K``.
+    p, v, q : (3, N, K+1) arrays
+        Positions, velocities and controller integrals at steps ``0..K``.
     valid : int
-        Number of steps whose control stayed within every limit: ``p[..., :valid+1]`` equal the
-        step-by-step integration; ``valid == K`` when no limit acted.
+        Number of steps whose control stayed within every limit: the states ``0..valid`` equal
+        the step-by-step integration; ``valid == K`` when no limit acted.
     """
     _, n, k = ref_p.shape
     tau = params.velocity_time_constant_s
     kp = params.position_gain_per_s
-    b, a, t_map = _filter(float(dt), float(tau), float(kp))
-    origin = state.position_m.T[:, :, None]  # (3, N, 1)
+    ki = params.integral_gain_per_s2
+    a, b_g, b_r, t_map = _filter(float(dt), float(tau), float(kp), float(ki))
+    origin = state.position_m.T[:, :, None]  # (3, N, 1); p and r relative to it (shift invariant)
     r = ref_p - origin
     if noise_m is not None:
         r -= noise_m
@@ -86,35 +111,48 @@ def integrate_linear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarray, 
     g[..., :k] += ref_v * (1.0 / tau)
     if accel_m_s2 is not None:
         g[..., :k] += accel_m_s2
-    g[..., k] = 0.0  # p_K does not depend on g_K
+    g[..., k] = 0.0  # p_K does not depend on the inputs of step K
     v0 = state.velocity_m_s.T  # (3, N)
-    zi = np.stack([t_map[0, 1] * v0, t_map[1, 1] * v0], axis=-1)  # relative p_0 = 0
-    rel, _ = signal.lfilter(b, a, g, axis=-1, zi=zi)
+    q0 = np.zeros((3, n)) if integral_m_s is None else np.asarray(integral_m_s, dtype=float).T
+    x0 = np.stack([np.zeros((3, n)), v0, q0], axis=-1)[..., : t_map.shape[0]]  # relative p_0 = 0
+    zi = x0 @ t_map.T
+    rel, _ = signal.lfilter(b_g, a, g, axis=-1, zi=zi)
+    if b_r is not None:
+        r_full = np.concatenate([r, np.zeros((3, n, 1))], axis=-1)
+        rel += signal.lfilter(b_r, a, r_full, axis=-1)
     v = np.empty_like(rel)
     v[..., 0] = v0
     np.subtract(rel[..., 1:], rel[..., :-1], out=v[..., 1:])
     v[..., 1:] *= 1.0 / dt
+    err = r - rel[..., :k]  # e_k
+    q = np.empty_like(rel)
+    q[..., 0] = q0
+    np.cumsum(err, axis=-1, out=q[..., 1:])
+    q[..., 1:] *= dt
+    q[..., 1:] += q0[..., None]
     # Which limits would have acted? (squared norms: cheaper than hypot)
-    r -= rel[..., :k]
-    r *= kp
-    r += ref_v  # r is now the velocity command
-    vh2 = r[0] * r[0] + r[1] * r[1]
+    cmd = err
+    cmd *= kp
+    cmd += ref_v
+    if ki != 0.0:
+        cmd += ki * q[..., :k]
+    vh2 = cmd[0] * cmd[0] + cmd[1] * cmd[1]
     slack = (1 + _LIMIT_SLACK) ** 2
     bad = vh2 > params.max_horizontal_speed_m_s ** 2 * slack
-    bad |= r[2] * r[2] > params.max_vertical_speed_m_s ** 2 * slack
-    r -= v[..., :k]
-    r *= r
-    acc2 = r[0] + r[1] + r[2]
+    bad |= cmd[2] * cmd[2] > params.max_vertical_speed_m_s ** 2 * slack
+    cmd -= v[..., :k]
+    cmd *= cmd
+    acc2 = cmd[0] + cmd[1] + cmd[2]
     bad |= acc2 > (params.max_accel_m_s2 * tau) ** 2 * slack
     bad_any = bad.any(axis=0)
     valid = int(np.argmax(bad_any)) if bad_any.any() else k
     rel += origin
-    return rel, v, valid
+    return rel, v, q, valid
 
 
 def integrate_nonlinear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarray, dt: float,
                         params: VehicleParams, noise_m: np.ndarray | None = None,
-                        accel_m_s2: np.ndarray | None = None):
+                        accel_m_s2: np.ndarray | None = None, integral_m_s: np.ndarray | None = None):
     """Step-by-step integration with every limit (same arguments as :func:`integrate_linear`).
 
     The loop is ``sim.vehicle.step`` driven by ``sim.controller.PositionController`` written
@@ -122,49 +160,58 @@ def integrate_nonlinear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarra
 
     Returns
     -------
-    p, v : (3, N, K+1) arrays
+    p, v, q : (3, N, K+1) arrays
     last_saturated : int
         Index of the last step whose control hit a limit, -1 if none did.
     """
     _, n, k = ref_p.shape
     kp = params.position_gain_per_s
+    ki = params.integral_gain_per_s2
     tau = params.velocity_time_constant_s
     vh_max = params.max_horizontal_speed_m_s
     vz_max = params.max_vertical_speed_m_s
     a_max = params.max_accel_m_s2
     vh2 = vh_max ** 2 * (1 + _LIMIT_SLACK) ** 2
     da2 = (a_max * tau) ** 2 * (1 + _LIMIT_SLACK) ** 2
-    # Per-step work reduced to what depends on the state: cmd = base_j - K_p p.
-    base = ref_v + kp * (ref_p if noise_m is None else ref_p - noise_m)  # (3, N, K)
+    r_all = ref_p if noise_m is None else ref_p - noise_m
     push = None if accel_m_s2 is None else accel_m_s2 * dt
     gain = dt / tau
     vz_lim = vz_max * (1 + _LIMIT_SLACK)
     p = np.empty((3, n, k + 1))
     v = np.empty((3, n, k + 1))
+    q = np.empty((3, n, k + 1))
     pos = state.position_m.T.copy()
     vel = state.velocity_m_s.T.copy()
+    integ = np.zeros((3, n)) if integral_m_s is None else np.asarray(integral_m_s, dtype=float).T.copy()
     p[..., 0] = pos
     v[..., 0] = vel
+    q[..., 0] = integ
     last = -1
     for j in range(k):
-        cmd = base[..., j] - kp * pos  # controller: v_ref + K_p (p_ref - p_measured)
+        err = r_all[..., j] - pos
+        cmd = ref_v[..., j] + kp * err  # controller: v_ref + K_p e + K_i q
+        if ki != 0.0:
+            cmd += ki * integ
         h2 = cmd[0] * cmd[0] + cmd[1] * cmd[1]
-        sat = False
+        sat = np.zeros(n, dtype=bool)
         if h2.max() > vh2:
-            sat = True
+            over = h2 > vh2
+            sat |= over
             scale = np.minimum(1.0, vh_max / np.sqrt(np.maximum(h2, 1e-300)))
             cmd[0] *= scale
             cmd[1] *= scale
         if np.abs(cmd[2]).max() > vz_lim:
-            sat = True
+            sat |= np.abs(cmd[2]) > vz_lim
             np.clip(cmd[2], -vz_max, vz_max, out=cmd[2])
         cmd -= vel  # tau * commanded acceleration
         d2 = (cmd * cmd).sum(axis=0)
         if d2.max() > da2:
-            sat = True
+            sat |= d2 > da2
             cmd *= np.minimum(1.0, a_max * tau / np.sqrt(np.maximum(d2, 1e-300)))
-        if sat:
+        if sat.any():
             last = j
+            err[:, sat] = 0.0  # anti-windup: no integration while a limit acts
+        integ += dt * err
         cmd *= gain
         if push is not None:
             cmd += push[..., j]
@@ -172,4 +219,5 @@ def integrate_nonlinear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarra
         pos += vel * dt
         p[..., j + 1] = pos
         v[..., j + 1] = vel
-    return p, v, last
+        q[..., j + 1] = integ
+    return p, v, q, last

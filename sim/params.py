@@ -49,6 +49,8 @@ class VehicleParams:
         Minimum height above home of the return leg of NAV_RETURN_TO_LAUNCH (``RTL_ALT``).
     position_gain_per_s : float
         Position error to velocity command gain ``K_p`` of the controller.
+    integral_gain_per_s2 : float
+        Integral gain ``K_i`` (removes the steady offset of a steady wind); >= 0.
     drag_per_s : float
         Linear drag of the airframe: the wind pushes with ``drag_per_s * wind_m_s`` (m/s^2).
     """
@@ -69,11 +71,14 @@ class VehicleParams:
     landed_tolerance_m: float = 0.05
     rtl_altitude_m: float = 15.0
     position_gain_per_s: float = 1.0
+    integral_gain_per_s2: float = 0.1
     drag_per_s: float = 0.3
 
     def __post_init__(self):
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "integral_gain_per_s2" and isinstance(value, (int, float)) and value == 0:
+                continue
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"VehicleParams.{f.name} = {value!r}: must be a finite number > 0")
         for name in ("climb_speed_m_s", "descent_speed_m_s", "takeoff_speed_m_s", "land_descent_speed_m_s",
@@ -83,6 +88,12 @@ class VehicleParams:
                     f"VehicleParams.{name} = {getattr(self, name):g}: must not exceed "
                     f"max_vertical_speed_m_s = {self.max_vertical_speed_m_s:g}"
                 )
+        if self.integral_gain_per_s2 >= self.position_gain_per_s / self.velocity_time_constant_s:
+            raise ValueError(
+                f"VehicleParams.integral_gain_per_s2 = {self.integral_gain_per_s2:g}: must be below "
+                f"position_gain_per_s / velocity_time_constant_s = "
+                f"{self.position_gain_per_s / self.velocity_time_constant_s:g} (stability)"
+            )
         if self.cruise_speed_m_s > self.max_horizontal_speed_m_s:
             raise ValueError(
                 f"VehicleParams.cruise_speed_m_s = {self.cruise_speed_m_s:g}: must not exceed "

@@ -67,6 +67,7 @@ class FleetSim:
         self.dt_s = 1.0 / rate_hz
         self.executor = FleetExecutor(n_vehicles, params, *origin, self.dt_s, epoch_utc)
         self.state = VehicleState.at_rest(np.zeros((n_vehicles, 3)))
+        self.integral_m_s = np.zeros((n_vehicles, 3))  # the controllers' integral of the position error
         self.k = 0  # step counter; t = k * dt
         dist = disturbance or DisturbanceConfig()
         if dist.enabled and rng is None:
@@ -107,6 +108,7 @@ class FleetSim:
         elif isinstance(vehicles, (int, np.integer)):
             vehicles = [int(vehicles)]
         for i in vehicles:
+            self.integral_m_s[i] = 0.0
             self.executor.start(i, self.t_s, self.executor.reference_at(i, self.t_s)
                                 if self.executor.mode[i] is not VehicleMode.IDLE else self.state.position_m[i],
                                 first_seq)
@@ -187,7 +189,8 @@ class FleetSim:
                 accel = accel[..., :steps]
         noise_ctrl = None if noise is None else noise[..., :steps]
         if self._linear:
-            p, v, valid = integrate_linear(self.state, p_ref, v_ref, self.dt_s, self.params, noise_ctrl, accel)
+            p, v, q, valid = integrate_linear(self.state, p_ref, v_ref, self.dt_s, self.params, noise_ctrl, accel,
+                                              self.integral_m_s)
             self.stats["linear_blocks"] += 1
             if valid == 0:
                 # a limit acts right away: integrate a short stretch step by step instead
@@ -196,14 +199,16 @@ class FleetSim:
                 accel = None if accel is None else accel[..., :steps]
                 noise_ctrl = None if noise_ctrl is None else noise_ctrl[..., :steps]
                 noise = None if noise is None else noise[..., :steps + 1]
-                p, v, last = integrate_nonlinear(self.state, p_ref, v_ref, self.dt_s, self.params, noise_ctrl, accel)
+                p, v, q, last = integrate_nonlinear(self.state, p_ref, v_ref, self.dt_s, self.params, noise_ctrl,
+                                                    accel, self.integral_m_s)
                 valid = steps
                 self.stats["nonlinear_blocks"] += 1
                 self._linear = last < steps - 10
             elif valid < steps:
                 self._linear = False
         else:
-            p, v, last = integrate_nonlinear(self.state, p_ref, v_ref, self.dt_s, self.params, noise_ctrl, accel)
+            p, v, q, last = integrate_nonlinear(self.state, p_ref, v_ref, self.dt_s, self.params, noise_ctrl, accel,
+                                                self.integral_m_s)
             valid = steps
             self.stats["nonlinear_blocks"] += 1
             self._linear = last < steps - 10
@@ -211,12 +216,14 @@ class FleetSim:
             still = ~active
             p[:, still, :] = self.state.position_m[still].T[:, :, None]
             v[:, still, :] = 0.0
+            q[:, still, :] = 0.0
         measured = p if noise is None else p + noise
         n_events = len(exe.events)
         n_commit, frozen = exe.resolve(k0, measured, valid)
         for i, k in frozen:
             p[:, i, k:] = p[:, i, k:k + 1]
             v[:, i, k:] = 0.0
+            q[:, i, k:] = 0.0
             exe.freeze(i, p[:, i, k], (k0 + k) * self.dt_s)
         if self._linear:
             self.stats["linear_steps"] += n_commit
@@ -228,6 +235,7 @@ class FleetSim:
             for obs in observers:
                 obs.on_block(k0 + 1, t, p[..., 1:n_commit + 1], block_events)
         self.state = VehicleState(p[..., n_commit].T.copy(), v[..., n_commit].T.copy())
+        self.integral_m_s = q[..., n_commit].T.copy()
         self.k = k0 + n_commit
         return n_commit
 

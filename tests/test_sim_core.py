@@ -20,7 +20,7 @@ from sim.disturbance import Disturbance, DisturbanceConfig, SensorConfig, WindCo
 from sim.executor import EventKind, VehicleMode
 from sim.params import VehicleParams
 from sim.runner import FleetSim
-from sim.vehicle import VehicleState, step
+from sim.vehicle import VehicleState, clip_velocity, step
 
 ORIGIN = (35.0, -117.0, 700.0)
 P = VehicleParams()
@@ -66,17 +66,21 @@ def _ramp(n, k, v=(10.0, 5.0, 0.5), jitter=0.3, seed=0):
 
 
 @pytest.mark.parametrize("with_dist", [False, True])
-def test_closed_form_equals_step_by_step_when_unsaturated(with_dist):
+@pytest.mark.parametrize("ki", [0.0, 0.1])
+def test_closed_form_equals_step_by_step_when_unsaturated(with_dist, ki):
     n, k = 7, 400
+    params = P.with_(integral_gain_per_s2=ki)
     s, ref_p, ref_v = _ramp(n, k)
     rng = np.random.default_rng(2)
     noise = rng.normal(0, 0.01, (3, n, k)) if with_dist else None
     acc = rng.normal(0, 0.05, (3, n, k)) if with_dist else None
-    p1, v1, valid = integrate_linear(s, ref_p, ref_v, 0.02, P, noise, acc)
-    p2, v2, last = integrate_nonlinear(s, ref_p, ref_v, 0.02, P, noise, acc)
+    q0 = rng.normal(0, 0.5, (n, 3))
+    p1, v1, q1, valid = integrate_linear(s, ref_p, ref_v, 0.02, params, noise, acc, q0)
+    p2, v2, q2, last = integrate_nonlinear(s, ref_p, ref_v, 0.02, params, noise, acc, q0)
     assert valid == k and last == -1
     assert np.abs(p1 - p2).max() < 1e-8  # metres, positions of 2e5 m
     assert np.abs(v1 - v2).max() < 1e-8
+    assert np.abs(q1 - q2).max() < 1e-7  # m s: the step-by-step loop sums differences of 2e5 m values
 
 
 def test_step_by_step_loop_equals_contract_functions_with_saturation():
@@ -86,17 +90,43 @@ def test_step_by_step_loop_equals_contract_functions_with_saturation():
     rng = np.random.default_rng(3)
     noise = rng.normal(0, 0.01, (3, n, k))
     acc = rng.normal(0, 0.05, (3, n, k))
-    p, v, last = integrate_nonlinear(s, ref_p, ref_v, 0.02, P, noise, acc)
+    p, v, q, last = integrate_nonlinear(s, ref_p, ref_v, 0.02, P, noise, acc)
     ctrl = PositionController(P)
     st_ = s.copy()
+    integ = np.zeros((n, 3))
     for j in range(k):
-        cmd = ctrl.update(j * 0.02, st_, Reference(ref_p[..., j].T, ref_v[..., j].T), st_.position_m + noise[..., j].T)
+        ref = Reference(ref_p[..., j].T, ref_v[..., j].T)
+        meas = st_.position_m + noise[..., j].T
+        cmd = ctrl.update(j * 0.02, st_, ref, meas, integ)
+        clipped = clip_velocity(cmd, P)
+        acc_cmd = (clipped - st_.velocity_m_s) / P.velocity_time_constant_s
+        saturated = (np.abs(clipped - cmd).max(axis=1) > 0) | (np.linalg.norm(acc_cmd, axis=1) > P.max_accel_m_s2)
+        integ = ctrl.next_integral(integ, ref, meas, saturated, 0.02)
         st_ = step(st_, cmd, 0.02, P, acc[..., j].T)
         np.testing.assert_allclose(p[..., j + 1].T, st_.position_m, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(q[..., j + 1].T, integ, rtol=0, atol=1e-9)
     assert last > 100
-    lin_p, _, valid = integrate_linear(s, ref_p, ref_v, 0.02, P, noise, acc)
+    lin_p, _, _, valid = integrate_linear(s, ref_p, ref_v, 0.02, P, noise, acc)
     assert valid == 100  # the first step whose control saturates
     assert np.abs(lin_p[..., :valid + 1] - p[..., :valid + 1]).max() < 1e-8
+
+
+def test_integral_removes_the_steady_wind_offset():
+    # 5 m/s steady wind (1.5 m/s^2 push): P-only leaves a_w tau / K_p = 0.45 m; with K_i -> 0.
+    sim_p = FleetSim(1, P.with_(integral_gain_per_s2=0.0), ORIGIN, disturbance=DisturbanceConfig(
+        wind=WindConfig(steady_m_s=(5.0, 0.0, 0.0))), rng=np.random.default_rng(0))
+    sim_i = FleetSim(1, P, ORIGIN, disturbance=DisturbanceConfig(
+        wind=WindConfig(steady_m_s=(5.0, 0.0, 0.0))), rng=np.random.default_rng(0))
+    items = (MissionItem(seq=0, command=MavCmd.NAV_TAKEOFF, current=1, z=30.0),)
+    for sim in (sim_p, sim_i):
+        sim.set_home(0, *ORIGIN)
+        sim.load_mission(0, items)
+        sim.start()
+        sim.advance(200.0)
+    off_p = sim_p.position_enu(0)[0] - sim_p.executor.home_enu[0][0]
+    off_i = sim_i.position_enu(0)[0] - sim_i.executor.home_enu[0][0]
+    assert off_p == pytest.approx(P.drag_per_s * 5.0 * P.velocity_time_constant_s / P.position_gain_per_s, rel=1e-3)
+    assert abs(off_i) < 1e-3
 
 
 # --------------------------------------------------------------------------- executor
