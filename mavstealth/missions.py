@@ -53,6 +53,7 @@ from .trajectory import held_chords_m, leg_time_s, pad_grid_m, transition_time_s
 
 SPEED_TYPE_GROUND = 1  # MAV_CMD_DO_CHANGE_SPEED param1
 MIN_LEG_S = 1.0  # shortest climb/descent leg, seconds
+PREROLL_FRACTION = 0.25  # pre-roll after the staging hover and before landing, at this x cruise
 RTL_MAX_EXPANSION = 20.0  # the descent before RTL may spread the swarm out this much
 MIN_GROUND_SPEED_M_S = 0.05  # below this a commanded ground speed is meaningless
 
@@ -66,11 +67,14 @@ class FinalAction(enum.Enum):
 
 class StopKind(enum.Enum):
     PAD = "pad"  # hover over the launch pad (t = 0 at the end of its hold)
-    STAGING = "staging"  # entry of cell 0, held before the first leg
+    STAGING = "staging"  # over the pads at the swarm altitude after the climb, held
     ENTRY = "entry"  # entry of a held segment
     EXIT = "exit"  # exit of a held segment
-    INTERMEDIATE = "intermediate"  # inside a transition (intermediate formation)
-    LANDING = "landing"  # hover over the landing pad
+    INTERMEDIATE = "intermediate"  # inside a transition (intermediate formation) or climb/descent
+    MOVED = "moved"  # a transition's formation change done: settling before the next entry
+    PREROLL = "preroll"  # in the pad grid, accelerating to cruise before forming cell 0
+    FINISH = "finish"  # landing grid formed past the last cell's centre, at cruise
+    LANDING = "landing"  # hover over the landing pads at the swarm altitude, then NAV_LAND
 
 
 @dataclass(frozen=True)
@@ -174,6 +178,9 @@ def build_missions(
     staging_hold_s: float = 5.0,
     start_utc: dt.time | None = None,
     max_expansion: float = 3.0,
+    settle_s: float = 8.0,
+    preroll_s: float = 20.0,
+    separation_margin_m: float | None = None,
 ) -> MissionReport:
     """Build one mission per UAV from ``plan`` (see the module docstring for the timeline).
 
@@ -197,6 +204,16 @@ def build_missions(
         If given, a ``NAV_DELAY`` until this UTC time follows the take-off hover.
     max_expansion : float
         Largest expansion of an intermediate formation used to resolve a conflict.
+    settle_s : float
+        Straight flight in the new formation after each formation change, before the reference
+        turns into the next held segment: the tracking transients of the change decay there.
+    separation_margin_m : float, optional
+        Extra distance kept where two UAVs pass each other inside a move (default: twice the
+        positioning tolerance, both UAVs at the edge of their balls); held formations need
+        only the minimum separation they were synthesized with.
+    preroll_s : float
+        Leg from the staging hover to the entry of cell 0, at a quarter of cruise speed: the
+        held window of cell 0 opens in steady flight, not right after the climb.
 
     Raises
     ------
@@ -231,10 +248,8 @@ def build_missions(
 
     spacing = 2.0 * max(d_min, 1.0)
     grid = pad_grid_m(n, spacing)
-    r_box = max(float(np.linalg.norm(c.offsets_m, axis=1).max()) for c in plan.cells)
-    r_grid = float(np.linalg.norm(grid, axis=1).max())
-    standoff = 2.0 * (r_box + r_grid) + d_min
-    kw = dict(max_expansion=max_expansion)
+    margin = 2.0 * sw.tolerance_m if separation_margin_m is None else float(separation_margin_m)
+    kw = dict(max_expansion=max_expansion, margin_m=margin)
 
     # --- assignments and transition timing (offsets only) ---------------------------------
     infos: list[TransitionInfo] = []
@@ -246,11 +261,7 @@ def build_missions(
         label = f"transition {_cell_label(plan, k)} -> {_cell_label(plan, k + 1)}"
         tr = plan_transition(current, plan.cells[k + 1].offsets_m, d_min, label=label, **kw)
         times = [transition_time_s(b - a, v, veh) for a, b in zip(tr.configurations[:-1], tr.configurations[1:])]
-        turn = transition_time_s(np.zeros((1, 3)), v, veh, turn_dv_m_s=v * float(np.linalg.norm(dirs[k + 1] - dirs[k])))
-        total = sum(times)
-        if total < turn:
-            times = [t * turn / total for t in times]
-            total = turn
+        total = sum(times) + settle_s
         transitions.append((tr, times))
         moves = np.linalg.norm(tr.configurations[-1] - tr.configurations[0], axis=1).max()
         infos.append(TransitionInfo(label, tr.resolution, tr.expansion, float(moves), total, v * total, tr.closest.distance_m))
@@ -265,52 +276,82 @@ def build_missions(
         rtl = closest_approach(grid[descent.perm], grid)
         if rtl.distance_m < d_min - SEPARATION_SLACK_M:
             descent = plan_transition(current, grid, d_min, label=label + " (RTL: same pad as at launch)",
-                                      perm=np.arange(n), max_expansion=max(max_expansion, RTL_MAX_EXPANSION))
+                                      perm=np.arange(n), max_expansion=max(max_expansion, RTL_MAX_EXPANSION), margin_m=margin)
 
     # --- stops along the reference ---------------------------------------------------------
+    # Held segment k: entry_k -> exit_k (exit on the chord, half a transition before m_k).
+    # Transition k: straight on along the held direction (no turn while the formation
+    # changes), the move legs, then ``settle_s`` in the new formation; the reference turns
+    # only at entry_{k+1}, where every UAV flies the same formation (identical commands).
     h_alt, h_to = sw.altitude_m, veh.takeoff_altitude_m
-    pad_ref = centers[0] - standoff * dirs[0]
-    land_ref = centers[-1] + standoff * dirs[-1]
+    cell_m = scenario.region.cell_size_km * 1e3
+    n_cells = len(plan.cells)
+    entries, exits, heads = [centers[0]], [], []
+    for k in range(n_cells):
+        if k < n_cells - 1:
+            exit_ = chord_b[k] - 0.5 * infos[k].length_m * dirs[k]
+        else:
+            exit_ = centers[-1]
+        held = exit_ - entries[k]
+        if float(np.dot(held, dirs[k])) <= 0:
+            raise MissionError(
+                f"{_cell_label(plan, k)}: its transitions leave no held segment on its "
+                f"{np.linalg.norm(chord_b[k] - chord_a[k]):.0f} m chord"
+            )
+        exits.append(exit_)
+        heads.append(unit(held))
+        if k < n_cells - 1:
+            nxt = exit_ + infos[k].length_m * heads[k]
+            c = np.asarray(plan.cells[k + 1].center_m)
+            if np.abs(nxt - c).max() > cell_m / 2:
+                raise MissionError(
+                    f"{_cell_label(plan, k + 1)}: the {infos[k].length_m:.0f} m transition from "
+                    f"{_cell_label(plan, k)} does not end inside it"
+                )
+            entries.append(nxt)
+    # Every phase either keeps one formation (the same command for every UAV: any speed change
+    # or turn is flown identically) or changes the formation at constant cruise velocity in
+    # the linear tracking regime (trajectory.linear_step_m_s).
+    v_pre = PREROLL_FRACTION * v
+    climb_times = [transition_time_s(b - a, v, veh) for a, b in zip(climb.configurations[:-1], climb.configurations[1:])]
+    descent_times = [transition_time_s(b - a, v, veh) for a, b in zip(descent.configurations[:-1], descent.configurations[1:])]
+    t_vert = leg_time_s(np.array([[0.0, 0.0, h_alt - h_to]]), np.zeros((1, 3)), veh, minimum_s=MIN_LEG_S)
+    climb_run_m = v_pre * t_vert  # the climb over the pads also moves forward at pre-roll speed
+    forming_m = v * (sum(climb_times) + settle_s)
+    # run-up at cruise: the speed step from pre-roll (a common lag of ~dv^2/2a) must settle
+    runup_s = settle_s + 2.0 * (v - v_pre) / veh.max_accel_m_s2
+    behind_m = forming_m + v * runup_s + v_pre * preroll_s + climb_run_m
+    u0, u1 = heads[0], heads[-1]
+    pad_ref = centers[0] - behind_m * u0
     stops: list[_Stop] = [_Stop(pad_ref, h_to, grid, StopKind.PAD, -1, hold_s=takeoff_hold_s)]
 
-    def add_fixed_legs(configs, ref_from, h_from, ref_to, h_to_, kinds_last, cell_last, hold_last):
-        m = len(configs) - 1
-        for j in range(1, m + 1):
-            f = j / m
-            ref = ref_from + f * (ref_to - ref_from)
-            h = h_from + f * (h_to_ - h_from)
-            prev = stops[-1]
-            step = np.concatenate([ref - prev.ref_en, [h - prev.ref_h]])
-            disp = step[None, :] + (configs[j] - configs[j - 1])
-            t = leg_time_s(disp, configs[j] - configs[j - 1], veh, minimum_s=MIN_LEG_S)
-            last = j == m
-            stops.append(_Stop(ref, h, configs[j], kinds_last if last else StopKind.INTERMEDIATE,
-                               cell_last, hold_s=hold_last if last else 0.0, duration_s=t))
+    def add(ref, h, offsets, kind, cell, duration_s, hold_s=0.0):
+        stops.append(_Stop(np.asarray(ref, dtype=float), h, offsets, kind, cell, hold_s=hold_s, duration_s=duration_s))
 
-    add_fixed_legs(climb.configurations, pad_ref, h_to, centers[0], h_alt, StopKind.STAGING, 0, staging_hold_s)
-    half = [0.0] + [v * sum(times) / 2 for _, times in transitions] + [0.0]
-    for k in range(len(plan.cells)):
-        entry = chord_a[k] + half[k] * dirs[k] if k > 0 else centers[0]
-        exit_ = chord_b[k] - half[k + 1] * dirs[k] if k < len(plan.cells) - 1 else centers[-1]
-        held = float(np.dot(exit_ - entry, dirs[k]))
-        if held <= 0:
-            raise MissionError(
-                f"{_cell_label(plan, k)}: the transitions ({2 * half[k]:.0f} m and {2 * half[k + 1]:.0f} m) leave "
-                f"no held segment on its {np.linalg.norm(chord_b[k] - chord_a[k]):.0f} m chord"
-            )
-        if k > 0:
-            tr, times = transitions[k - 1]
-            a = stops[-1].ref_en
-            total = sum(times)
-            acc = 0.0
-            for j, t in enumerate(times, start=1):
-                acc += t
-                last = j == len(times)
-                ref = entry if last else a + (acc / total) * (entry - a)
-                stops.append(_Stop(ref, h_alt, tr.configurations[j], StopKind.ENTRY if last else StopKind.INTERMEDIATE,
-                                   k if last else k - 1, duration_s=t))
-        stops.append(_Stop(exit_, h_alt, stops[-1].offsets, StopKind.EXIT, k, duration_s=held / v))
-    add_fixed_legs(descent.configurations, centers[-1], h_alt, land_ref, h_to, StopKind.LANDING, -1, 0.0)
+    def add_change(configs, times, direction, kind_last, cell_last, cell_moving):
+        ref = stops[-1].ref_en
+        for j, t in enumerate(times, start=1):
+            ref = ref + v * t * direction
+            add(ref, h_alt, configs[j], StopKind.MOVED if j == len(times) else StopKind.INTERMEDIATE, cell_moving, t)
+        add(ref + v * settle_s * direction, h_alt, configs[-1], kind_last, cell_last, settle_s)
+
+    # climb over the pads in the pad grid, hover; pre-roll and run-up in the grid; form cell 0
+    add(pad_ref + climb_run_m * u0, h_alt, grid, StopKind.STAGING, -1, t_vert, hold_s=staging_hold_s)
+    add(stops[-1].ref_en + v_pre * preroll_s * u0, h_alt, grid, StopKind.PREROLL, -1, preroll_s)
+    add(stops[-1].ref_en + v * runup_s * u0, h_alt, grid, StopKind.PREROLL, -1, runup_s)
+    add_change(climb.configurations, climb_times, u0, StopKind.ENTRY, 0, -1)
+    stops[-1].ref_en = centers[0].copy()
+    for k in range(n_cells):
+        add(exits[k], h_alt, stops[-1].offsets, StopKind.EXIT, k, 0.0)  # duration from the ellipsoid below
+        if k == n_cells - 1:
+            break
+        tr, times = transitions[k]
+        add_change(tr.configurations, times, heads[k], StopKind.ENTRY, k + 1, k)
+        stops[-1].ref_en = entries[k + 1].copy()
+    # form the landing grid at cruise, slow down in it, hover; NAV_LAND then descends
+    # vertically over pads 2 x d_min apart, safe whether or not the vehicles land in step
+    add_change(descent.configurations, descent_times, u1, StopKind.FINISH, -1, -1)
+    add(stops[-1].ref_en + v_pre * preroll_s * u1, h_alt, stops[-1].offsets, StopKind.LANDING, -1, preroll_s, hold_s=staging_hold_s)
 
     # --- geodetic positions and their int32 encoding -----------------------------------
     ref_en = np.array([s.ref_en for s in stops])

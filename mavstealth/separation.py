@@ -97,12 +97,18 @@ def closest_approach(a_m: np.ndarray, b_m: np.ndarray) -> Closest:
     Closest
         Smallest pairwise distance over the move, the pair and the fraction of the move.
     """
+    if np.asarray(a_m).shape[0] < 2:
+        return Closest(float("inf"), 0, 0, 0.0)
+    dist, s, iu, ju = pair_approaches(a_m, b_m)
+    k = int(np.argmin(dist))
+    return Closest(float(dist[k]), int(iu[k]), int(ju[k]), float(s[k]))
+
+
+def pair_approaches(a_m: np.ndarray, b_m: np.ndarray):
+    """Closest approach of every pair ``i < j``: distances, fractions ``s`` and the indices."""
     a = np.asarray(a_m, dtype=float)
     b = np.asarray(b_m, dtype=float)
-    n = a.shape[0]
-    if n < 2:
-        return Closest(float("inf"), 0, 0, 0.0)
-    iu, ju = _pairs(n)
+    iu, ju = _pairs(a.shape[0])
     r0 = a[iu] - a[ju]
     dr = (b[iu] - b[ju]) - r0
     dd = np.einsum("ij,ij->i", dr, dr)
@@ -110,8 +116,26 @@ def closest_approach(a_m: np.ndarray, b_m: np.ndarray) -> Closest:
         s = np.where(dd > 0, -np.einsum("ij,ij->i", r0, dr) / dd, 0.0)
     s = np.clip(s, 0.0, 1.0)
     dist = np.linalg.norm(r0 + s[:, None] * dr, axis=1)
-    k = int(np.argmin(dist))
-    return Closest(float(dist[k]), int(iu[k]), int(ju[k]), float(s[k]))
+    return dist, s, iu, ju
+
+
+def required_expansion(a_m: np.ndarray, b_m: np.ndarray, min_separation_m: float, margin_m: float = 0.0):
+    """Smallest factor ``k >= 1`` with every pair at least its requirement, and the worst pair.
+
+    A pair whose closest approach lies inside the move must keep ``min_separation_m +
+    margin_m`` (room for tracking errors in flight); one whose closest point is an end of the
+    move (a held formation, synthesized at exactly the minimum) needs ``min_separation_m``.
+    Returns ``(k, Closest)``; ``k = inf`` when a pair collides exactly.
+    """
+    if np.asarray(a_m).shape[0] < 2:
+        return 1.0, Closest(float("inf"), 0, 0, 0.0)
+    dist, s, iu, ju = pair_approaches(a_m, b_m)
+    interior = (s > 1e-9) & (s < 1 - 1e-9)
+    need = np.where(interior, min_separation_m + margin_m, min_separation_m - SEPARATION_SLACK_M)
+    with np.errstate(divide="ignore"):
+        ratio = np.where(dist > 0, need / dist, np.inf)
+    k = int(np.argmax(ratio))
+    return max(1.0, float(ratio[k])), Closest(float(dist[k]), int(iu[k]), int(ju[k]), float(s[k]))
 
 
 def closest_approach_path(configurations) -> tuple[Closest, int]:
@@ -146,6 +170,7 @@ def plan_transition(
     label: str = "transition",
     max_expansion: float = 3.0,
     perm: np.ndarray | None = None,
+    margin_m: float = 0.0,
 ) -> Transition:
     """Assign the UAVs to the next formation's slots and make the change separation-safe.
 
@@ -163,6 +188,9 @@ def plan_transition(
         Largest expansion factor of an intermediate formation (>= 1; 1 disables it).
     perm : ndarray of int, shape (N,), optional
         A fixed assignment (e.g. landing pads for RTL): only step 3 may then change the path.
+    margin_m : float
+        Extra distance for pairs whose closest approach lies inside a move (not at a held
+        formation): room for the tracking errors of flight (:func:`required_expansion`).
 
     Raises
     ------
@@ -187,28 +215,27 @@ def plan_transition(
     for resolution, assign in strategies:
         p = assign(a, b)
         perms[resolution] = p
-        c = closest_approach(a, b[p])
-        if c.distance_m >= need:
-            return Transition(p, (a, b[p]), resolution, c)
-        attempts.append((resolution, c))
+        k, c = required_expansion(a, b[p], min_separation_m, margin_m)
+        if k <= 1.0:
+            return Transition(p, (a, b[p]), resolution, closest_approach(a, b[p]))
+        attempts.append((resolution, c, k))
     # Intermediate formation: expand, move expanded, contract (module docstring, step 3).
     best = None
-    for resolution, c in attempts:
-        if c.distance_m <= 0.0:
-            continue
-        k = (min_separation_m / c.distance_m) * (1 + 1e-3)
-        if best is None or k < best[0]:
-            best = (k, perms[resolution])
+    for resolution, c, k in attempts:
+        if np.isfinite(k) and (best is None or k < best[0]):
+            best = (k * (1 + 1e-3), perms[resolution])
     if best is not None and best[0] <= max_expansion:
         k, p = best
         configurations = (a, k * a, k * b[p], b[p])
-        c, _ = closest_approach_path(configurations)
-        if c.distance_m >= need:
+        worst = max(required_expansion(x, y, min_separation_m, margin_m)[0]
+                    for x, y in zip(configurations[:-1], configurations[1:]))
+        if worst <= 1.0:
+            c, _ = closest_approach_path(configurations)
             return Transition(p, configurations, Resolution.EXPANDED, c, expansion=k)
     text = "; ".join(
         f"{r.value} assignment: {_uav(c.i)} and {_uav(c.j)} come within {c.distance_m:.3f} m "
         f"at {100 * c.s:.0f}% of the move"
-        for r, c in attempts
+        for r, c, _k in attempts
     )
     needed = f"an intermediate formation would need expansion x{best[0]:.2f}" if best else "no expansion can separate them"
     raise MissionError(

@@ -16,16 +16,22 @@ which flies at cruise speed ``v``, with limits ``v_h``, ``v_z``, ``a``:
 
 * horizontal speed: ``v + |d_h|/T <= v_h``  ->  ``T >= |d_h| / (v_h - v)``;
 * vertical speed: ``T >= |d_z| / v_z``;
-  (both with the limits scaled by :data:`SPEED_MARGIN`)
+  (both with the limits scaled by :data:`SPEED_MARGIN`, which leaves the tracking
+  controller headroom to correct errors)
 * acceleration: the relative velocity steps by ``|d|/T`` at both ends of the move; spending at
   most a quarter of the stretch on it, ``|d|/(T a) <= T/4``  ->  ``T >= 2 sqrt(|d|/a)``,
   which is also the least time of an acceleration-limited rest-to-rest move of ``|d|``;
+* linear tracking: that step stays below ``a tau`` (:func:`linear_step_m_s`, with ``tau`` the
+  velocity time constant), so the velocity loop never saturates and every UAV's tracking lag
+  is the same linear response (``T >= |d| / (a tau)``: 0.9 m/s with the shipped limits);
 * progress: the reference covers at least 2.5 ``|d_h|`` so that no UAV's ground track
   degenerates (every UAV keeps a positive ground speed);
 * turn: the reference changes velocity by ``v |u_{k+1} - u_k|`` over the stretch, which the
   acceleration must absorb: ``T >= v |u_{k+1} - u_k| / a``;
 
-and ``L_k = v T`` (the largest of the bounds, never less than :data:`MIN_TRANSITION_S`).
+and ``L_k = v (T + settle)`` (the largest of the bounds, never less than
+:data:`MIN_TRANSITION_S`; ``settle`` is straight flight in the new formation before the next
+held segment, see ``missions``).
 """
 
 from __future__ import annotations
@@ -38,9 +44,9 @@ from .errors import MissionError
 from .scenario import Vehicle
 
 MIN_TRANSITION_S = 2.0  # shortest transition stretch, seconds of cruise
-# Fraction of the speed limits planned with: absorbs the plan-plane-to-ellipsoid scale
-# (< 0.1% over 300 km) and the reference's own slight speed changes in the transitions.
-SPEED_MARGIN = 0.98
+# Fraction of the speed limits planned with: headroom for the tracking controller to correct
+# errors (a leg flown at the limit cannot catch up), and the plan-plane-to-ellipsoid scale.
+SPEED_MARGIN = 0.8
 
 
 def unit(v: np.ndarray) -> np.ndarray:
@@ -65,6 +71,16 @@ def held_chords_m(centers_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     starts = np.vstack([c[:1], m])
     ends = np.vstack([m, c[-1:]])
     return starts, ends
+
+
+def linear_step_m_s(vehicle: Vehicle) -> float:
+    """Largest velocity step the velocity loop follows without saturating the acceleration.
+
+    A first-order velocity loop (time constant ``tau``) asks for ``dv / tau`` at a step of
+    ``dv``; below ``a tau`` the response stays linear, so identical vehicles flying different
+    steps keep the relative geometry the separation check assumes (``separation`` module).
+    """
+    return vehicle.max_accel_m_s2 * vehicle.velocity_time_constant_s
 
 
 def transition_time_s(moves_m: np.ndarray, cruise_m_s: float, vehicle: Vehicle, turn_dv_m_s: float = 0.0) -> float:
@@ -98,6 +114,7 @@ def transition_time_s(moves_m: np.ndarray, cruise_m_s: float, vehicle: Vehicle, 
         )
     bounds = [
         MIN_TRANSITION_S,
+        d_3 / linear_step_m_s(vehicle),
         d_h / margin if d_h > 0 else 0.0,
         d_z / (SPEED_MARGIN * vehicle.max_vertical_speed_m_s),
         2.0 * math.sqrt(d_3 / vehicle.max_accel_m_s2),
@@ -125,6 +142,7 @@ def leg_time_s(displacements_m: np.ndarray, relative_moves_m: np.ndarray, vehicl
     r = np.asarray(relative_moves_m, dtype=float)
     return max(
         minimum_s,
+        float(np.linalg.norm(r, axis=1).max()) / linear_step_m_s(vehicle),
         float(np.linalg.norm(d[:, :2], axis=1).max()) / (SPEED_MARGIN * vehicle.max_horizontal_speed_m_s),
         float(np.abs(d[:, 2]).max()) / (SPEED_MARGIN * vehicle.max_vertical_speed_m_s),
         2.0 * math.sqrt(float(np.linalg.norm(r, axis=1).max()) / vehicle.max_accel_m_s2),
