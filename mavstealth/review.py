@@ -296,7 +296,7 @@ def _plan_section(c: RunLogContents, anomalies: list[str]) -> dict[str, Any]:
     s = summaries[-1]
     conv = (c.topic(rs.PLAN_CONVERGENCE) or [{}])[-1]
     gap = conv.get("gap_percent")
-    if gap is not None and gap > 1.0:
+    if gap is not None and gap > 1.0 + 1e-9:
         anomalies.append(f"the ant colony is {gap:.2f} % above the Dijkstra optimum (target <= 1 %)")
     if gap is not None and gap < -1e-6:
         anomalies.append(f"the ant colony beats the Dijkstra optimum by {-gap:.3g} %: the two costs disagree")
@@ -307,7 +307,8 @@ def _plan_section(c: RunLogContents, anomalies: list[str]) -> dict[str, Any]:
         "tolerance_m": s.get("tolerance_m"),
         "required_tolerance_m": s.get("required_tolerance_m"),
         "metrics": s.get("metrics", {}),
-        "metrics_table": metrics_table(s.get("metrics", {})),
+        "metrics_table": metrics_table(s.get("metrics", {}),
+                                       {p.get("mode"): p.get("metrics") or {} for p in s.get("paths", [])}),
         "paths": [{"mode": p.get("mode"), "length_km": p.get("length_km"), "cells": len(p.get("cells", []))}
                   for p in s.get("paths", [])],
         "convergence": {k: conv.get(k) for k in ("iterations", "aco_cost", "dijkstra_cost", "gap_percent")},
@@ -315,13 +316,21 @@ def _plan_section(c: RunLogContents, anomalies: list[str]) -> dict[str, Any]:
     }
 
 
-def metrics_table(metrics: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Path metrics as ``{metric: {mode: value}}`` for the modes found in ``metrics``.
+def metrics_table(metrics: dict[str, Any], by_mode: dict[str, dict[str, Any]] | None = None) -> dict[str, dict[str, Any]]:
+    """Path metrics as ``{metric: {mode: value}}``.
 
-    Accepts ``{"stealth": {...}, "baseline": {...}}`` sections (any mode-like key holding a
-    dict of numbers) or flat keys ending in ``_stealth`` / ``_baseline``.
+    ``by_mode`` (each planned path's own metrics, as ``mavstealth run`` logs them) gives one
+    column per mode from the numbers at the top of each; without it, ``metrics`` may hold
+    ``{"stealth": {...}, "baseline": {...}}`` sections or flat keys ending in ``_stealth`` /
+    ``_baseline``.
     """
     table: dict[str, dict[str, Any]] = defaultdict(dict)
+    for mode, m in (by_mode or {}).items():
+        for k, v in m.items():
+            if _is_number(v):
+                table[k][mode] = v
+    if table:
+        return dict(table)
     for mode, section in metrics.items():
         if isinstance(section, dict) and any(_is_number(v) for v in section.values()):
             for k, v in section.items():

@@ -48,7 +48,8 @@ class RunOptions:
         ``None``: no upload; ``"sim"``: fresh sim vehicles on loopback from ``sim_base_port``;
         a path to a fleet TOML file; or an endpoint pattern such as ``udpout:HOST:{14550+i}``.
     seed : int or None
-        Seed of the sim disturbances (and of the planner when it takes one).
+        Seed of the ant colony (default: the scenario's ``planner.seed``) and of the sim
+        disturbances.
     autopilot : Autopilot
     sim : bool
         Fly and check the missions in the built-in sim.
@@ -160,10 +161,18 @@ class RunJob:
         out = self.outcome
         t0 = time.perf_counter()
         self.say(LogLevel.INFO, f"plan: {self.scenario.name}")
-        task = self.progress.add("plan (formation per cell, ant colony, Dijkstra)", total=None)
-        result = planner.plan_scenario(self.scenario, progress=lambda done, total: self.progress.update(
-            task, done, total))
-        self.progress.done(task)
+        tasks: dict[str, int] = {}
+
+        def on_progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                for t in tasks.values():
+                    self.progress.done(t)
+                tasks[stage] = self.progress.add(f"plan: {stage}", total=total)
+            self.progress.update(tasks[stage], done, total)
+
+        result = planner.plan_scenario(self.scenario, seed=self.options.seed, progress=on_progress)
+        for t in tasks.values():
+            self.progress.done(t)
         plan, baseline = _plans_of(result)
         out.planning, out.plan, out.baseline = result, plan, baseline
         from .plan import plan_to_dict
@@ -315,40 +324,25 @@ def start_sim_vehicles(missions, base_port: int):
 
 
 def _plans_of(result: Any) -> tuple[Any, Any]:
-    """(the plan to fly, the baseline plan or None) from the planner's result."""
+    """(the plan to fly, the baseline plan) from the planner's ``PlanOutcome``."""
     from .plan import Plan
 
     if isinstance(result, Plan):
         return result, None
-    plan = getattr(result, "plan", None) or getattr(result, "stealth", None)
-    baseline = getattr(result, "baseline", None)
+    plan, baseline = getattr(result, "stealth", None), getattr(result, "baseline", None)
     if not isinstance(plan, Plan):
-        raise PlanningError(f"the planner returned {type(result).__name__} without a plan")
+        raise PlanningError(f"the planner returned {type(result).__name__} without a stealth plan")
     return plan, baseline if isinstance(baseline, Plan) else None
 
 
 def _maps_of(result: Any, scenario: Scenario) -> tuple[dict[str, np.ndarray], Any, Any]:
-    """Per-cell Pd maps by mode, the grid and the threat map, where the planner gives them."""
+    """Per-cell combined Pd maps by mode (node order), the grid and the threat map of the planner."""
+    cell_map = getattr(result, "cell_map", None)
     maps: dict[str, np.ndarray] = {}
-    cell_map = getattr(result, "cell_map", None) or getattr(result, "cells", None)
-    grid = getattr(result, "grid", None)
-    threat = getattr(result, "threat", None)
-    for mode, names in (("stealth", ("pd_stealth", "pd")), ("stealth_expected", ("pd_stealth_expected", "pd_expected")),
-                        ("baseline", ("pd_baseline",))):
-        for source in (result, cell_map):
-            if source is None:
-                continue
-            value = None
-            for name in names:
-                value = getattr(source, name, None)
-                if value is None and isinstance(source, dict):
-                    value = source.get(name)
-                if value is not None:
-                    break
-            if value is not None and np.size(value) > 1:
-                maps[mode] = np.asarray(value, dtype=float)
-                break
-    return maps, grid, threat
+    if cell_map is not None:
+        for mode, which in (("stealth", "ideal"), ("stealth_expected", "expected"), ("baseline", "baseline")):
+            maps[mode] = np.asarray(cell_map.combined(which), dtype=float)
+    return maps, getattr(result, "grid", None), getattr(result, "threat", None)
 
 
 def _track(report: Any, result: Any) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:

@@ -532,6 +532,7 @@ class RunLog:
                 "mode": p.mode,
                 "cells": [[int(c.ix), int(c.iy)] for c in p.cells],
                 "length_km": _path_length_km(p),
+                "metrics": jsonable(p.metrics),
             } for p in paths],
             "start_km": [float(scenario.start.x_km), float(scenario.start.y_km)],
             "goal_km": [float(scenario.goal.x_km), float(scenario.goal.y_km)],
@@ -616,6 +617,7 @@ class RunLog:
                 "pd_baseline": float(c.pd_baseline),
                 "pd_per_radar": [float(p) for p in c.pd_per_radar],
                 "suppression_db": _finite_or_none(c.suppression_db),
+                "peak_suppression_db": _finite_or_none(getattr(c, "peak_suppression_db", None)),
                 "expected_suppression_db": _finite_or_none(c.expected_suppression_db),
                 "required_tolerance_m": req if math.isfinite(req) else None,
                 "tolerance_m": tol,
@@ -626,18 +628,11 @@ class RunLog:
             }, t0)
 
         # Ant colony convergence and its gap to the exact optimum.
-        m = plan.metrics or {}
-        aco = aco_cost if aco_cost is not None else _find_number(m, ("aco_cost", "cost"), ("aco", "ant_colony"))
-        dij = dijkstra_cost if dijkstra_cost is not None else _find_number(
-            m, ("dijkstra_cost", "optimal_cost", "optimum_cost", "cost"), ("dijkstra", "reference", "exact"))
-        if aco is None and plan.convergence:
-            aco = float(plan.convergence[-1])
-        gap = _find_number(m, ("gap_percent", "aco_gap_percent", "optimality_gap_percent"), ())
-        if gap is None:
-            gap_frac = _find_number(m, ("gap", "aco_gap", "optimality_gap"), ("aco",))
-            gap = gap_frac * 100.0 if gap_frac is not None else None
-        if gap is None and aco is not None and dij:
-            gap = (aco - dij) / dij * 100.0
+        aco, dij, gap = convergence_figures(plan.metrics or {}, plan.convergence)
+        aco = aco_cost if aco_cost is not None else aco
+        dij = dijkstra_cost if dijkstra_cost is not None else dij
+        if aco_cost is not None or dijkstra_cost is not None:
+            gap = (aco - dij) / dij * 100.0 if aco is not None and dij else None
         self.write(rs.PLAN_CONVERGENCE, {
             "timestamp": foxglove.timestamp(t0),
             "best_cost": [float(x) for x in plan.convergence],
@@ -975,17 +970,33 @@ def _sectors(cells: Sequence[Any], scenario: Any, nx: int, threat: Any) -> list[
     return out
 
 
-def _find_number(metrics: Mapping[str, Any], keys: Sequence[str], sections: Sequence[str]) -> float | None:
-    """A number under one of ``keys`` at the top of ``metrics`` or inside one of ``sections``."""
-    places = [metrics] + [metrics.get(s) for s in sections if isinstance(metrics.get(s), Mapping)]
-    for place in places:
-        for key in keys:
-            if place is metrics and key == "cost":
-                continue  # a bare "cost" only counts inside a named section
-            v = place.get(key)
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
-                return float(v)
-    return None
+def convergence_figures(metrics: Mapping[str, Any], convergence: Sequence[float]) -> tuple:
+    """``(aco_cost, dijkstra_cost, gap_percent)`` from a plan's metrics (None where absent).
+
+    Reads the planner's ``cost`` / ``optimum_cost`` / ``aco_gap`` (a fraction), or sections
+    ``{"aco": {"cost"}, "dijkstra": {"cost"}}``; the gap is computed from the costs when absent.
+    """
+    def number(v: Any) -> float | None:
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+    def section(name: str) -> Mapping[str, Any]:
+        v = metrics.get(name)
+        return v if isinstance(v, Mapping) else {}
+
+    aco = number(metrics.get("aco_cost", metrics.get("cost")))
+    if aco is None:
+        aco = number(section("aco").get("cost"))
+    if aco is None and convergence:
+        aco = number(convergence[-1])
+    dij = number(metrics.get("dijkstra_cost", metrics.get("optimum_cost")))
+    if dij is None:
+        dij = number(section("dijkstra").get("cost"))
+    gap = number(metrics.get("gap_percent"))
+    if gap is None and number(metrics.get("aco_gap")) is not None:
+        gap = number(metrics.get("aco_gap")) * 100.0
+    if gap is None and aco is not None and dij:
+        gap = (aco - dij) / dij * 100.0
+    return aco, dij, gap
 
 
 def _window_cell(cells: np.ndarray | None, lo: int, hi: int) -> int:

@@ -125,16 +125,19 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
     table = Table(title=f"mavstealth run: {scenario.name}", show_header=False)
     table.add_column("what")
     table.add_column("result")
-    plan = outcome.plan
-    if plan is not None:
+    for plan in (outcome.plan, outcome.baseline):
+        if plan is None:
+            continue
         m = plan.metrics or {}
-        parts = [f"{len(plan.cells)} cells ({plan.mode})"]
-        for mode in ("stealth", "baseline"):
-            sec = m.get(mode)
-            if isinstance(sec, dict):
-                bits = [f"{k} {_short(v)}" for k, v in sec.items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
-                parts.append(f"{mode}: " + ", ".join(bits[:5]))
-        table.add_row("plan", "; ".join(parts) + f"  [{t.plan_s:.1f} s]")
+        figures = [f"{len(plan.cells)} cells"]
+        for key, label, fmt in (("length_km", "", "{:.1f} km"), ("max_pd", "max Pd ", "{:.3g}"),
+                                ("mean_pd", "mean Pd ", "{:.3g}"), ("cumulative_pd", "cumulative Pd ", "{:.3g}"),
+                                ("aco_gap", "colony gap ", "{:.2%}")):
+            v = m.get(key)
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                figures.append(label + fmt.format(v))
+        suffix = f"  [{t.plan_s:.1f} s]" if plan is outcome.plan else ""
+        table.add_row(f"plan ({plan.mode})", ", ".join(figures) + suffix)
     mr = outcome.mission_report
     if mr is not None:
         table.add_row("missions", f"{len(mr.missions)} UAVs, {min(mr.item_counts)}-{max(mr.item_counts)} items, leg "

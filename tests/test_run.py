@@ -1,0 +1,253 @@
+"""`mavstealth run`, the README's main command, end to end on a small fast scenario; a run
+killed or interrupted mid-way leaves a log that `review` reads; bad input fails before any work.
+
+Ports: 22200-22399 (this engineer's range 22000-22999).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+
+from mavstealth import runlog_schemas as rs
+from mavstealth.review import read_run_log
+
+SMALL = """
+[scenario]
+name = "smoke-small"
+description = "4 UAVs, 15 km x 15 km, one radar: the run smoke test"
+
+[origin]
+lat_deg = 35.0
+lon_deg = -117.0
+alt_m = 700.0
+
+[region]
+width_km = 15.0
+height_km = 15.0
+cell_size_km = 5.0
+
+[start]
+x_km = 2.5
+y_km = 2.5
+
+[goal]
+x_km = 12.5
+y_km = 12.5
+
+[swarm]
+uav_count = 4
+uav_rcs_m2 = 0.05
+freq_hz = 1.0e9
+min_separation_m = 3.0
+box_m = [12.0, 12.0, 4.0]
+altitude_m = 100.0
+cruise_speed_m_s = 15.0
+phase_bits = false
+
+[vehicle]
+max_horizontal_speed_m_s = 20.0
+
+[planner]
+ants = 8
+iterations = 10
+
+[formation]
+starts = 2
+iterations = 60
+
+[[radars]]
+name = "R1"
+x_km = 12.0
+y_km = 3.0
+alt_m = 10.0
+tx_power_w = 30.0        # Pd 0.5 at about 7.5 km for the incoherent swarm
+gain_db = 34.0
+bandwidth_hz = 10.0e6
+"""
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def mavstealth(*args: str, timeout: float = 240.0, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mavstealth", *args], capture_output=True, text=True,
+                          timeout=timeout, **kw)
+
+
+@pytest.fixture(scope="module")
+def scenario_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("scenario") / "small.toml"
+    path.write_text(SMALL, encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def main_run(scenario_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "out"
+    proc = mavstealth("run", str(scenario_file), "--out", str(out), "--upload", "sim", "--sim-base-port", "22200",
+                      "--seed", "3", "--no-progress")
+    return out, proc
+
+
+def test_main_command_files_and_exit_status(main_run):
+    out, proc = main_run
+    assert proc.returncode in (0, 1), proc.stderr
+    check = json.loads((out / "check.json").read_text())
+    upload = json.loads((out / "upload.json").read_text())
+    # Exit status: 0 exactly when the sim check passed and every vehicle verified.
+    assert proc.returncode == (0 if check["passed"] and upload["ok"] else 1)
+    assert upload["vehicles_ok"] == 4
+    assert (out / "plan.json").is_file()
+    assert sorted(p.name for p in (out / "missions").glob("*.plan")) == [f"uav-0{i}.plan" for i in range(1, 5)]
+    assert "mavstealth run: smoke-small" in proc.stdout and "run log" in proc.stdout
+
+
+def test_main_command_log_is_complete_and_valid(main_run):
+    out, _ = main_run
+    validators = {}
+    topics = set()
+    with open(out / "run.mcap", "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        assert reader.get_summary() is not None
+        for schema, channel, message in reader.iter_messages():
+            v = validators.setdefault(schema.name, jsonschema.Draft7Validator(json.loads(schema.data)))
+            v.validate(json.loads(message.data))
+            topics.add(channel.topic)
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+    for topic in (rs.PLAN_SUMMARY, rs.PLAN_CELLS, rs.PLAN_TRAJECTORY, rs.PLAN_CONVERGENCE, rs.SIM_SUMMARY,
+                  rs.SIM_CELLS, rs.SIM_FORMATION_ERROR, rs.SIM_SEPARATION, rs.UPLOAD_RESULTS, rs.UPLOAD_SUMMARY,
+                  rs.LOG):
+        assert topic in topics, topic
+    for u in range(1, 5):
+        assert f"{rs.MISSIONS_PREFIX}uav-0{u}" in topics and f"{rs.SIM_FIX_PREFIX}uav-0{u}" in topics
+    assert any(t.startswith(rs.MAVLINK_PREFIX) for t in topics)
+    assert metadata[rs.META_END]["status"] in ("ok", "failed")
+    assert metadata[rs.META_SCENARIO]["toml"] == SMALL
+    assert json.loads(metadata[rs.META_RUN]["argv"])[1:3] == ["run", metadata[rs.META_SCENARIO]["path"]]
+
+
+def test_review_of_the_main_run(main_run, tmp_path):
+    out, proc = main_run
+    plots = tmp_path / "plots"
+    r = mavstealth("review", str(out / "run.mcap"), "--plot", str(plots), "--json", timeout=120)
+    assert r.returncode == 0, r.stderr
+    review = json.loads(r.stdout)
+    assert review["file"]["complete"] is True
+    assert review["scenario"]["name"] == "smoke-small"
+    assert len(review["upload"]["vehicles"]) == 4
+    check = json.loads((out / "check.json").read_text())
+    assert review["verdicts"]["tolerance"] == ("pass" if check["formation_ok"] else "FAIL")
+    assert review["verdicts"]["separation"] == ("pass" if check["separation_ok"] else "FAIL")
+    pngs = sorted(plots.glob("*.png"))
+    assert {p.name for p in pngs} == {"trajectory.png", "formation_error.png", "separation.png",
+                                      "pd_along_path.png", "cell_pattern.png"}
+    for p in pngs:
+        data = p.read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, p.name
+
+
+# --------------------------------------------------------------------------------------------
+# Killed and interrupted runs. The upload goes to UDP ports held by silent sockets of this
+# test, so the run waits for heartbeats there until it is stopped.
+
+
+def _silent_ports(base: int, n: int) -> list[socket.socket]:
+    socks = []
+    for i in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", base + i))
+        socks.append(s)
+    return socks
+
+
+def _start_stuck_run(scenario_file: Path, out: Path, base_port: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "mavstealth", "run", str(scenario_file), "--out", str(out),
+                             "--upload", f"udpout:127.0.0.1:{{{base_port}+i}}", "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_topic(path: Path, topic: str, proc: subprocess.Popen, timeout_s: float = 180.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, f"the run ended early: {proc.communicate()}"
+        if path.exists() and path.stat().st_size > 0:
+            try:
+                if read_run_log(path).messages.get(topic):
+                    return
+            except Exception:
+                pass
+        time.sleep(0.5)
+    raise AssertionError(f"{topic} did not appear in {path} within {timeout_s} s")
+
+
+def test_killed_run_leaves_a_log_review_reads(scenario_file, tmp_path):
+    out = tmp_path / "out"
+    socks = _silent_ports(22300, 4)
+    proc = _start_stuck_run(scenario_file, out, 22300)
+    try:
+        _wait_for_topic(out / "run.mcap", rs.SIM_SUMMARY, proc)
+        time.sleep(0.3)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        for s in socks:
+            s.close()
+    assert proc.returncode == -signal.SIGKILL
+    r = mavstealth("review", str(out / "run.mcap"), "--json", timeout=120)
+    assert r.returncode == 2 and "truncated or damaged" in r.stderr
+    review = json.loads(r.stdout)
+    assert review["file"]["complete"] is False
+    assert review["plan"]["cells"] >= 3 and review["missions"]["vehicles"] == 4
+    assert review["sim"]["summary"] is not None
+    assert any("no end record" in a for a in review["anomalies"])
+
+
+def test_sigterm_finishes_the_log_as_interrupted(scenario_file, tmp_path):
+    out = tmp_path / "out"
+    socks = _silent_ports(22310, 4)
+    proc = _start_stuck_run(scenario_file, out, 22310)
+    try:
+        _wait_for_topic(out / "run.mcap", rs.SIM_SUMMARY, proc)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        for s in socks:
+            s.close()
+    assert proc.returncode == 130
+    contents = read_run_log(out / "run.mcap")
+    assert contents.complete and contents.reader == "indexed"
+    assert contents.metadata[rs.META_END]["status"] == "interrupted"
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input: a clear error before any work.
+
+
+@pytest.mark.parametrize("args, message", [
+    (["run", "nope.toml", "--out", "{out}"], "cannot read scenario file"),
+    (["run", "{scenario}", "--out", "{out}", "--upload", "bogus"], "--upload = 'bogus'"),
+    (["run", "{scenario}", "--out", "{out}", "--sim-rate-hz", "0"], "--sim-rate-hz = 0.0: must be > 0"),
+    (["run", "{scenario}", "--out", "{out}", "--wind-m-s", "-1"], "--wind-m-s = -1.0: must be >= 0"),
+])
+def test_bad_input(scenario_file, tmp_path, args, message):
+    out = tmp_path / "out"
+    r = mavstealth(*[a.format(out=out, scenario=scenario_file) for a in args], timeout=60)
+    assert r.returncode == 2
+    assert message in r.stderr and "error:" in r.stderr
+    assert not out.exists()
