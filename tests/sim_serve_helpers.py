@@ -165,8 +165,8 @@ def flight_mission(autopilot, legs: int = 3, leg_e7: int = 2700, speed_m_s: floa
         items.append(MissionItem(seq=len(items), **kw))
 
     if autopilot is Autopilot.ARDUPILOT:
-        add(command=MavCmd.NAV_WAYPOINT, frame=0, current=1, x=lat0, y=lon0, z=home[2])
-    add(command=MavCmd.NAV_TAKEOFF, current=0 if items else 1, x=lat0, y=lon0, z=10.0)
+        add(command=MavCmd.NAV_WAYPOINT, frame=5, x=lat0, y=lon0, z=home[2])  # home placeholder (AMSL)
+    add(command=MavCmd.NAV_TAKEOFF, current=1, x=lat0, y=lon0, z=10.0)
     add(command=MavCmd.DO_CHANGE_SPEED, frame=2, param1=1.0, param2=speed_m_s, param3=-1.0)
     for k in range(1, legs + 1):
         add(command=MavCmd.NAV_WAYPOINT, param2=1.0, x=lat0 + leg_e7 * k, y=lon0, z=10.0)
@@ -176,4 +176,4 @@ def flight_mission(autopilot, legs: int = 3, leg_e7: int = 2700, speed_m_s: floa
 
 def position_seqs(items) -> list[int]:
     return [i.seq for i in items if i.command in (MavCmd.NAV_TAKEOFF, MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND)
-            and not (i.seq == 0 and i.frame == 0)]
+            and not (i.seq == 0 and i.frame == 5)]

@@ -90,3 +90,30 @@ def test_duration_stops(capsys):
     assert main(["sim", "serve", "--base-port", str(port), "--duration", "0.5", "--time-factor", "10"]) == 0
     assert time.monotonic() - t0 < 5
     assert "stopped after" in capsys.readouterr().out
+
+
+def test_serve_missions_dir(tmp_path):
+    """--missions DIR: one vehicle per mission file, with its sysid, flavour and items preloaded."""
+    from mavstealth.mission_files import write_mission_dir
+    from mavstealth.mission_item import Autopilot, Mission
+
+    from sim_serve_helpers import HOME, flight_mission
+
+    missions = [Mission(uav=i, sysid=50 + i, autopilot=Autopilot.ARDUPILOT,
+                        items=flight_mission(Autopilot.ARDUPILOT, legs=2 + i),
+                        home_lat_deg=HOME[0], home_lon_deg=HOME[1], home_alt_m=HOME[2]) for i in range(2)]
+    write_mission_dir(tmp_path, missions)
+    ports = free_ports(2)
+    proc = _start("--missions", str(tmp_path), "--base-port", str(ports[0]), "--time-factor", "5",
+                  "--scenario", "missions/paper-six-radars.toml")
+    try:
+        for i, port in enumerate(ports):
+            c = Client(port)
+            assert c.wait_heartbeat(50 + i, timeout_s=15.0).autopilot == 3
+            assert c.download(50 + i) == missions[i].items
+            c.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert "uav-01" in out and "uav-02" in out

@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--missions", metavar="DIR",
                      help="serve one vehicle per mission of DIR (or DIR/missions), as written by "
                      "`mavstealth plan`, each preloaded with its mission, sysid and home")
+    s.add_argument("--scenario", metavar="FILE",
+                   help="scenario TOML: vehicle limits of the flight (its [vehicle] table) and the "
+                   "home of vehicles without a mission (its origin)")
     s.add_argument("--base-port", type=int, default=14550, help="port of the first vehicle (default 14550)")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     s.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle (default 1)")
@@ -85,6 +88,11 @@ def run_serve(args: argparse.Namespace) -> int:
 
     if args.count is not None and args.count < 1:
         raise MavstealthError(f"--count {args.count}: must be >= 1")
+    scenario = None
+    if args.scenario:
+        from ..scenario import Scenario
+
+        scenario = Scenario.from_file(args.scenario)
     missions = None
     if args.missions:
         from ..mission_files import read_mission_dir
@@ -102,7 +110,9 @@ def run_serve(args: argparse.Namespace) -> int:
             autopilot=Autopilot(args.autopilot) if args.autopilot else None,
             time_factor=args.time_factor, signing_key=key, telemetry_hz=args.telemetry_hz,
             gcs_address=_parse_address(args.gcs) if args.gcs else None,
-            request_style=args.request_style, home=_parse_home(args.home),
+            request_style=args.request_style,
+            home=_parse_home(args.home) if args.home or scenario is None else
+            (scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m),
             emulate_ardupilot=args.emulate_ardupilot)
     except ValueError as exc:
         if isinstance(exc, MavstealthError):
@@ -114,18 +124,20 @@ def run_serve(args: argparse.Namespace) -> int:
         with RunLog(args.log) as log:
             log.write_run_metadata(command="sim serve", argv=list(sys.argv))
             log.log_missions(missions or ())
-            status = _serve(args, options, missions, key, log.frame_sink())
+            status = _serve(args, options, missions, key, log.frame_sink(), scenario)
             console = Console()
             console.print(f"logged {log.frame_count} MAVLink frames to {args.log}")
             return status
-    return _serve(args, options, missions, key, None)
+    return _serve(args, options, missions, key, None, scenario)
 
 
-def _serve(args, options, missions, key, frame_sink) -> int:
+def _serve(args, options, missions, key, frame_sink, scenario) -> int:
+    from sim.params import VehicleParams
     from sim.serve import build_server
 
     try:
-        server = build_server(options, missions, frame_sink=frame_sink)
+        params = VehicleParams.from_scenario(scenario) if scenario is not None else None
+        server = build_server(options, missions, frame_sink=frame_sink, params=params)
     except ValueError as exc:
         raise MavstealthError(str(exc)) from exc
     console = Console()
