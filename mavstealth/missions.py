@@ -2,27 +2,36 @@
 
 Timeline (the same for every UAV; docs/missions.md has the full description):
 
-1. ``NAV_TAKEOFF`` from the UAV's launch pad (a square grid, 2 x min separation apart, behind
-   the first cell's centre) to ``vehicle.takeoff_altitude_m``, then ``NAV_WAYPOINT`` over the
-   pad with a hold of ``takeoff_hold_s``: the *synchronized start* ``t = 0`` is the end of
-   that hold (all vehicles are started together by the uploader; with ``start_utc`` a
-   ``NAV_DELAY`` to that UTC time follows the hold and ``t = 0`` is that time);
-2. synchronized climb to the *staging* waypoint = entry of cell 0 with cell 0's formation,
-   held ``staging_hold_s``;
+1. ``NAV_TAKEOFF`` from the UAV's launch pad (a square grid 2 x the minimum separation apart)
+   to ``vehicle.takeoff_altitude_m``, then ``NAV_WAYPOINT`` over the pad with a hold of
+   ``takeoff_hold_s``: the *synchronized start* ``t = 0`` is the end of that hold (all
+   vehicles are started together by the uploader; with ``start_utc`` a ``NAV_DELAY`` to that
+   UTC time follows the hold and ``t = 0`` is that time);
+2. in the pad grid: climb to the swarm altitude (moving forward at pre-roll speed), hover
+   ``staging_hold_s``, pre-roll at a quarter of cruise speed, run-up at cruise speed; then the
+   formation change into cell 0's formation, at cruise, and a settle leg;
 3. per cell: the held segment (entry -> exit, one straight leg at cruise speed), then the
-   transition to the next cell's formation (one leg, or three for an intermediate formation);
-4. synchronized descent to the landing pads beyond the last cell's centre, then ``NAV_LAND``
-   (or ``NAV_RETURN_TO_LAUNCH``).
+   transition: straight on, the formation change (one leg, or three for an intermediate
+   formation) and a settle leg in the new formation; the reference turns only at the next
+   entry, where every UAV flies the same formation;
+4. after the last cell: the change into the landing grid at cruise, slowing down to a hover
+   over the landing pads at the swarm altitude, ``NAV_LAND`` (or ``NAV_RETURN_TO_LAUNCH``).
+
+Each phase either keeps one formation (every UAV gets the same command, so speed changes and
+turns are flown identically by identical vehicles) or changes the formation at constant
+cruise velocity slowly enough for the tracking to stay linear (``trajectory``), which is what
+the exact separation check assumes (``separation``).
 
 Every leg after ``t = 0`` is preceded by ``MAV_CMD_DO_CHANGE_SPEED`` (ground speed) chosen
 so that the leg takes the same time ``T`` for every UAV: ``speed = horizontal distance / T``,
-with the distance measured between the *decoded* (int32 deg*1e7, float32 altitude) positions
-and the speed rounded to float32 as the wire carries it.
+with the distance measured between the *decoded* (int32 deg*1e7, float32 altitude) positions,
+the speed rounded to float32 as the wire carries it and aimed at the planned arrival time (so
+rounding never accumulates).
 
-The precision budget compares the worst round-trip error of the formation waypoints,
-relative to the swarm (the common shift, which does not change the array factor, removed),
-with the positioning tolerance; a budget that does not fit is refused unless the caller
-lowers the requirement with ``allow_precision_m``.
+The precision budget compares the worst round-trip error of the waypoints, relative to the
+swarm (the common shift, which does not change the array factor, removed), with the
+positioning tolerance; a budget that does not fit is refused unless the caller lowers the
+requirement with ``allow_precision_m``.
 """
 
 from __future__ import annotations
@@ -48,7 +57,7 @@ from .geodesy import (
 from .mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
 from .plan import Plan
 from .scenario import Scenario
-from .separation import SEPARATION_SLACK_M, Resolution, closest_approach, plan_transition
+from .separation import SEPARATION_SLACK_M, Resolution, closest_approach, pair_approaches, plan_transition
 from .trajectory import held_chords_m, leg_time_s, pad_grid_m, transition_time_s, unit
 
 SPEED_TYPE_GROUND = 1  # MAV_CMD_DO_CHANGE_SPEED param1
@@ -397,7 +406,16 @@ def build_missions(
     d_leg = local_delta_enu(lat_q[1:], lon_q[1:], h_q[1:], lat_q[:-1], lon_q[:-1], h_q[:-1])  # (M-1, N, 3)
     dist_h = np.linalg.norm(d_leg[..., :2], axis=-1)
     leg_t = np.array([s.duration_s for s in stops[1:]])
-    speed = (dist_h / leg_t[:, None]).astype(np.float32).astype(float)
+    # Speeds aim at the planned arrival times, so float32 rounding never accumulates.
+    arrival_plan = np.zeros(len(stops))
+    for j in range(1, len(stops)):
+        arrival_plan[j] = arrival_plan[j - 1] + stops[j - 1].hold_s * (j > 1) + leg_t[j - 1]
+    depart = np.zeros(n)
+    commanded = np.zeros_like(dist_h)
+    for j in range(dist_h.shape[0]):
+        commanded[j] = (dist_h[j] / (arrival_plan[j + 1] - depart)).astype(np.float32).astype(float)
+        depart = depart + dist_h[j] / commanded[j] + stops[j + 1].hold_s
+    speed = commanded
     worst = np.unravel_index(np.argmin(speed), speed.shape)
     if speed[worst] < MIN_GROUND_SPEED_M_S:
         raise MissionError(f"leg {worst[0]} of {_uav(int(worst[1]))}: ground speed {speed[worst]:.3f} m/s is too small to command")
@@ -407,21 +425,19 @@ def build_missions(
             f"leg {w[0]} of {_uav(int(w[1]))}: ground speed {speed[w]:.3f} m/s exceeds "
             f"vehicle.max_horizontal_speed_m_s = {veh.max_horizontal_speed_m_s:g}"
         )
-    realized = dist_h / speed
+    realized = dist_h / commanded
     spread = realized.max(axis=1) - realized.min(axis=1)
 
     # --- separation over the whole flight: planned geometry and decoded positions ----------
-    planned_min, planned_where = float("inf"), ""
-    decoded_min = float("inf")
     start_local = local_delta_enu(lat_q[:-1], lon_q[:-1], h_q[:-1], ref_lat[:-1, None], ref_lon[:-1, None], ref_h[:-1, None])
     end_local = local_delta_enu(lat_q[1:], lon_q[1:], h_q[1:], ref_lat[:-1, None], ref_lon[:-1, None], ref_h[:-1, None])
-    for j in range(1, len(stops)):
-        c = closest_approach(stops[j - 1].offsets, stops[j].offsets)
-        if c.distance_m < planned_min:
-            planned_min = c.distance_m
-            planned_where = (f"{_uav(c.i)} and {_uav(c.j)} on leg {j - 1} ({stops[j - 1].kind.value} -> "
-                             f"{stops[j].kind.value}, cell {stops[j].cell})")
-        decoded_min = min(decoded_min, closest_approach(start_local[j - 1], end_local[j - 1]).distance_m)
+    dist_p, _s, iu, ju = pair_approaches(offs[:-1], offs[1:])  # all legs at once: (M-1, P)
+    dist_d = pair_approaches(start_local, end_local)[0]
+    leg, pair = np.unravel_index(np.argmin(dist_p), dist_p.shape)
+    planned_min = float(dist_p[leg, pair])
+    planned_where = (f"{_uav(int(iu[pair]))} and {_uav(int(ju[pair]))} on leg {leg} ({stops[leg].kind.value} -> "
+                     f"{stops[leg + 1].kind.value}, cell {stops[leg + 1].cell})")
+    decoded_min = float(dist_d.min())
     ground_min = spacing  # take-off and landing are vertical over pads this far apart
     if planned_min < d_min - SEPARATION_SLACK_M or decoded_min < d_min - 2 * err_abs - SEPARATION_SLACK_M:
         raise MissionError(f"separation: {planned_where}: {planned_min:.3f} m planned, {decoded_min:.3f} m decoded, "
@@ -437,7 +453,8 @@ def build_missions(
         departure[j] = arrival[j] + stops[j].hold_s
 
     missions = []
-    acc_r = float(veh.acceptance_radius_m)
+    acc_r = _f32(veh.acceptance_radius_m)
+    holds = [_f32(s_.hold_s) for s_ in stops]
     for i in range(n):
         items: list[MissionItem] = []
 
@@ -454,11 +471,11 @@ def build_missions(
         if start_utc is not None:
             add(command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=-1.0, param2=float(start_utc.hour),
                 param3=float(start_utc.minute), param4=float(start_utc.second))
+        xs, ys, zs, vs = x[:, i].tolist(), y[:, i].tolist(), z[:, i].tolist(), speed[:, i].tolist()
         for j in range(1, len(stops)):
-            add(command=MavCmd.DO_CHANGE_SPEED, frame=MavFrame.MISSION, param1=float(SPEED_TYPE_GROUND),
-                param2=float(speed[j - 1, i]), param3=-1.0)
-            add(command=MavCmd.NAV_WAYPOINT, param1=_f32(stops[j].hold_s), param2=_f32(acc_r),
-                x=int(x[j, i]), y=int(y[j, i]), z=float(z[j, i]))
+            add(command=int(MavCmd.DO_CHANGE_SPEED), frame=int(MavFrame.MISSION), param1=float(SPEED_TYPE_GROUND),
+                param2=vs[j - 1], param3=-1.0)
+            add(command=int(MavCmd.NAV_WAYPOINT), param1=holds[j], param2=acc_r, x=xs[j], y=ys[j], z=zs[j])
             seqs.append(items[-1].seq)
         if final is FinalAction.LAND:
             add(command=MavCmd.NAV_LAND, x=int(x[-1, i]), y=int(y[-1, i]), z=0.0)
@@ -482,7 +499,7 @@ def build_missions(
             "waypoint_cells": [s.cell for s in stops],
             "arrival_s": [float(t) for t in arrival],
             "departure_s": [float(t) for t in departure],
-            "leg_speeds_m_s": [float(s_) for s_ in speed[:, i]],
+            "leg_speeds_m_s": [float(s_) for s_ in commanded[:, i]],
             "final": final.value,
         }
         missions.append(Mission(

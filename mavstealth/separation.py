@@ -105,17 +105,21 @@ def closest_approach(a_m: np.ndarray, b_m: np.ndarray) -> Closest:
 
 
 def pair_approaches(a_m: np.ndarray, b_m: np.ndarray):
-    """Closest approach of every pair ``i < j``: distances, fractions ``s`` and the indices."""
+    """Closest approach of every pair ``i < j``: distances, fractions ``s`` and the indices.
+
+    ``a_m``, ``b_m`` have shape (..., N, 3) (leading axes: several moves at once); the
+    results have shape (..., P) with ``P = N (N - 1) / 2``.
+    """
     a = np.asarray(a_m, dtype=float)
     b = np.asarray(b_m, dtype=float)
-    iu, ju = _pairs(a.shape[0])
-    r0 = a[iu] - a[ju]
-    dr = (b[iu] - b[ju]) - r0
-    dd = np.einsum("ij,ij->i", dr, dr)
+    iu, ju = _pairs(a.shape[-2])
+    r0 = a[..., iu, :] - a[..., ju, :]
+    dr = (b[..., iu, :] - b[..., ju, :]) - r0
+    dd = np.einsum("...j,...j->...", dr, dr)
     with np.errstate(invalid="ignore", divide="ignore"):
-        s = np.where(dd > 0, -np.einsum("ij,ij->i", r0, dr) / dd, 0.0)
+        s = np.where(dd > 0, -np.einsum("...j,...j->...", r0, dr) / dd, 0.0)
     s = np.clip(s, 0.0, 1.0)
-    dist = np.linalg.norm(r0 + s[:, None] * dr, axis=1)
+    dist = np.linalg.norm(r0 + s[..., None] * dr, axis=-1)
     return dist, s, iu, ju
 
 

@@ -3,35 +3,36 @@
 Geometry (plan plane: flat-earth ENU around the scenario origin, metres):
 
 * boundary point ``m_k``: midpoint of the centres of cells ``k`` and ``k+1`` (on their common
-  edge for 4-neighbours, their common corner for diagonal moves);
-* the *held segment* of cell ``k`` lies on the chord from ``m_{k-1}`` to ``m_k`` (from the
-  centre of the first cell, to the centre of the last): entry ``m_{k-1} + L_{k-1}/2 u_k``,
-  exit ``m_k - L_k/2 u_k``; the formation of cell ``k`` is held there exactly, so every held
-  segment is one straight leg flown at cruise speed;
-* the *transition stretch* of length ``L_k`` around ``m_k`` joins exit ``k`` to entry ``k+1``;
-  there the UAVs move from the slots of cell ``k`` to those of cell ``k+1``.
+  edge for 4-neighbours, their common corner for diagonal moves); the *chord* of cell ``k``
+  runs from ``m_{k-1}`` to ``m_k`` (from the centre of the first cell, to the centre of the
+  last);
+* the *held segment* of cell ``k`` is one straight leg from its entry to its exit, which lies
+  on the chord half a transition before ``m_k``; the cell's formation is held there exactly
+  at cruise speed;
+* the *transition stretch* of length ``L_k`` continues straight on from exit ``k`` along the
+  held direction (no turn while the formation changes) and ends at entry ``k+1`` inside cell
+  ``k+1``, where the reference turns: there every UAV flies the same formation, so identical
+  vehicles fly the turn identically and the formation is kept through it.
 
-Transition time (:func:`transition_time_s`) for moves ``d_i`` relative to the reference,
-which flies at cruise speed ``v``, with limits ``v_h``, ``v_z``, ``a``:
+Duration of a formation change (:func:`transition_time_s`) for moves ``d_i`` relative to the
+reference, which flies at cruise speed ``v``, with limits ``v_h``, ``v_z``, ``a`` and the
+velocity time constant ``tau``:
 
 * horizontal speed: ``v + |d_h|/T <= v_h``  ->  ``T >= |d_h| / (v_h - v)``;
-* vertical speed: ``T >= |d_z| / v_z``;
+* vertical speed: ``T >= |d_z| / v_z``
   (both with the limits scaled by :data:`SPEED_MARGIN`, which leaves the tracking
-  controller headroom to correct errors)
+  controller headroom to correct errors);
 * acceleration: the relative velocity steps by ``|d|/T`` at both ends of the move; spending at
   most a quarter of the stretch on it, ``|d|/(T a) <= T/4``  ->  ``T >= 2 sqrt(|d|/a)``,
   which is also the least time of an acceleration-limited rest-to-rest move of ``|d|``;
-* linear tracking: that step stays below ``a tau`` (:func:`linear_step_m_s`, with ``tau`` the
-  velocity time constant), so the velocity loop never saturates and every UAV's tracking lag
-  is the same linear response (``T >= |d| / (a tau)``: 0.9 m/s with the shipped limits);
+* linear tracking: that step stays below ``a tau`` (:func:`linear_step_m_s`), so the velocity
+  loop never saturates and every UAV's tracking lag is the same linear response
+  (``T >= |d| / (a tau)``: 0.9 m/s with the shipped limits); this bound dominates;
 * progress: the reference covers at least 2.5 ``|d_h|`` so that no UAV's ground track
   degenerates (every UAV keeps a positive ground speed);
-* turn: the reference changes velocity by ``v |u_{k+1} - u_k|`` over the stretch, which the
-  acceleration must absorb: ``T >= v |u_{k+1} - u_k| / a``;
 
-and ``L_k = v (T + settle)`` (the largest of the bounds, never less than
-:data:`MIN_TRANSITION_S`; ``settle`` is straight flight in the new formation before the next
-held segment, see ``missions``).
+never less than :data:`MIN_TRANSITION_S`. The stretch adds a settling leg in the new
+formation (``missions``): ``L_k = v (T + settle)``.
 """
 
 from __future__ import annotations
@@ -83,7 +84,7 @@ def linear_step_m_s(vehicle: Vehicle) -> float:
     return vehicle.max_accel_m_s2 * vehicle.velocity_time_constant_s
 
 
-def transition_time_s(moves_m: np.ndarray, cruise_m_s: float, vehicle: Vehicle, turn_dv_m_s: float = 0.0) -> float:
+def transition_time_s(moves_m: np.ndarray, cruise_m_s: float, vehicle: Vehicle) -> float:
     """Duration of a formation change flown while the reference cruises (module docstring).
 
     Parameters
@@ -93,9 +94,7 @@ def transition_time_s(moves_m: np.ndarray, cruise_m_s: float, vehicle: Vehicle, 
     cruise_m_s : float
         Speed of the swarm reference, m/s.
     vehicle : Vehicle
-        Speed and acceleration limits.
-    turn_dv_m_s : float
-        Change of the reference velocity over the stretch, m/s.
+        Speed, acceleration limits and velocity time constant.
 
     Returns
     -------
@@ -119,7 +118,6 @@ def transition_time_s(moves_m: np.ndarray, cruise_m_s: float, vehicle: Vehicle, 
         d_z / (SPEED_MARGIN * vehicle.max_vertical_speed_m_s),
         2.0 * math.sqrt(d_3 / vehicle.max_accel_m_s2),
         2.5 * d_h / cruise_m_s,
-        turn_dv_m_s / vehicle.max_accel_m_s2,
     ]
     return max(bounds)
 

@@ -41,6 +41,19 @@ def _positions(mission):
     return np.array([[decode_deg_e7(w.x), decode_deg_e7(w.y), w.z] for w in wps])
 
 
+def _leg_speeds(mission):
+    """Ground speed in force on each leg after t = 0: the last DO_CHANGE_SPEED before its waypoint."""
+    seqs = mission.metadata["waypoint_seqs"]
+    speeds, current = [], None
+    for a, b in zip(seqs[:-1], seqs[1:]):
+        for it in mission.items[a + 1:b]:
+            if it.command == MavCmd.DO_CHANGE_SPEED:
+                assert it.param1 == 1.0 and it.param3 == -1.0
+                current = it.param2
+        speeds.append(current)
+    return np.array(speeds)
+
+
 def test_structure_ardupilot(report, scenario):
     for i, m in enumerate(report.missions):
         validate_items(m.items)
@@ -53,13 +66,14 @@ def test_structure_ardupilot(report, scenario):
         assert m.items[-1].command == MavCmd.NAV_LAND
         assert (m.items[-1].x, m.items[-1].y) == (m.items[-2].x, m.items[-2].y)  # lands where it hovers
         assert {it.mission_type for it in m.items} == {0}
-        # every leg: a ground-speed item, then the waypoint
+        # after t = 0: waypoints, each leg flown at the ground speed of the last DO_CHANGE_SPEED
         seqs = m.metadata["waypoint_seqs"]
-        for s in seqs[1:]:
-            speed = m.items[s - 1]
-            assert speed.command == MavCmd.DO_CHANGE_SPEED and speed.param1 == 1.0 and speed.param3 == -1.0
+        assert m.items[seqs[0] + 1].command == MavCmd.DO_CHANGE_SPEED  # the first leg sets its speed
+        for s in seqs:
             assert m.items[s].command == MavCmd.NAV_WAYPOINT and m.items[s].frame == MavFrame.GLOBAL_RELATIVE_ALT_INT
-    assert len(set(report.item_counts)) == 1
+        between = {it.command for it in m.items[seqs[0] + 1:seqs[-1]]}
+        assert between == {MavCmd.NAV_WAYPOINT, MavCmd.DO_CHANGE_SPEED}
+        np.testing.assert_array_equal(_leg_speeds(m), m.metadata["leg_speeds_m_s"])
 
 
 def test_structure_px4_sysid_base_and_rtl(plan, scenario):
@@ -83,9 +97,14 @@ def test_start_utc_inserts_nav_delay(plan, scenario):
 def test_legs_take_the_same_time_for_all_uavs(report):
     times = np.array([m.leg_times_s for m in report.missions])  # (N, legs)
     planned = np.array(report.leg_times_s)
-    assert np.abs(times - planned).max() <= 1e-3  # float32 speeds: ~1e-7 relative
+    assert np.abs(times - planned).max() <= 2e-3  # a kept speed is off by < 1 ms, then corrected
     assert (times.max(axis=0) - times.min(axis=0)).max() <= 0.010
     assert report.max_leg_spread_s <= 0.010
+    # arrivals never drift: the cumulative times stay within 1 ms of the plan
+    holds = np.array(report.missions[0].metadata["departure_s"]) - np.array(report.missions[0].metadata["arrival_s"])
+    arrival = np.concatenate([np.zeros((times.shape[0], 1)), np.cumsum(times + holds[None, 1:], axis=1)], axis=1)
+    plan_arrival = np.array(report.missions[0].metadata["arrival_s"]) + holds  # departure times
+    assert np.abs(arrival - plan_arrival[None, :]).max() <= 1e-3
 
 
 def test_leg_times_recomputed_from_decoded_positions(report, scenario):
@@ -94,8 +113,7 @@ def test_leg_times_recomputed_from_decoded_positions(report, scenario):
         pos = _positions(m)
         h = scenario.origin.alt_m + pos[:, 2]
         d = local_delta_enu(pos[1:, 0], pos[1:, 1], h[1:], pos[:-1, 0], pos[:-1, 1], h[:-1])
-        speeds = np.array([m.items[s - 1].param2 for s in m.metadata["waypoint_seqs"][1:]])
-        t = np.hypot(d[:, 0], d[:, 1]) / speeds
+        t = np.hypot(d[:, 0], d[:, 1]) / _leg_speeds(m)
         np.testing.assert_allclose(t, m.leg_times_s, rtol=0, atol=1e-6)
 
 
@@ -103,7 +121,7 @@ def test_speeds_and_climb_rates_within_vehicle_limits(report, scenario):
     v = scenario.vehicle
     for m in report.missions:
         pos = _positions(m)
-        speeds = np.array([m.items[s - 1].param2 for s in m.metadata["waypoint_seqs"][1:]])
+        speeds = _leg_speeds(m)
         assert speeds.max() <= v.max_horizontal_speed_m_s and speeds.min() > 0.05
         climb = np.abs(np.diff(pos[:, 2])) / np.array(m.leg_times_s)
         assert climb.max() <= v.max_vertical_speed_m_s
@@ -154,12 +172,18 @@ def test_held_segment_is_inside_its_cell_and_on_the_path(report, plan, scenario)
 def test_transition_lengths_follow_the_limits(report, scenario):
     v = scenario.swarm.cruise_speed_m_s
     veh = scenario.vehicle
+    linear_m_s = veh.max_accel_m_s2 * veh.velocity_time_constant_s  # 0.9 m/s
     for t in report.transitions:
         assert t.length_m == pytest.approx(v * t.duration_s)
-        # horizontal-speed bound: v + move/T <= v_max (with the 2 % margin)
-        assert t.duration_s >= t.largest_move_m / (veh.max_horizontal_speed_m_s - v) * 0.999 or t.expansion > 1
-        assert t.duration_s >= 2 * np.sqrt(t.largest_move_m / veh.max_accel_m_s2) * 0.999 or t.expansion > 1
-        assert t.length_m < 1000  # a small part of a 5 km cell
+        # linear tracking regime (triangle inequality over the legs of an expanded move) + settling
+        assert t.duration_s >= t.largest_move_m / linear_m_s + 8.0 - 1e-9
+        assert t.length_m < 1500  # a small part of a 5 km cell
+
+
+def test_speeds_keep_headroom_for_the_controller(report, scenario):
+    limit = 0.8 * scenario.vehicle.max_horizontal_speed_m_s * (1 + 1e-3)
+    for m in report.missions:
+        assert max(m.metadata["leg_speeds_m_s"]) <= limit
 
 
 def test_precision_budget_at_1ghz(report, scenario):
@@ -244,8 +268,7 @@ def test_random_plans_give_valid_missions(scenario, moves, seed, autopilot):
         validate_items(m.items)
     assert r.max_leg_spread_s <= 0.010
     assert r.min_separation_planned_m >= scenario.swarm.min_separation_m - 1e-6
-    speeds = [m.items[s - 1].param2 for m in r.missions for s in m.metadata["waypoint_seqs"][1:]]
-    assert max(speeds) <= scenario.vehicle.max_horizontal_speed_m_s
+    assert max(_leg_speeds(m).max() for m in r.missions) <= scenario.vehicle.max_horizontal_speed_m_s
 
 
 def test_u_turn_refused(scenario):
