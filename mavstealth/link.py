@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import queue
 import threading
 import time
 import types
@@ -41,6 +40,7 @@ MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 MAV_AUTOPILOT_INVALID = 8
 MAV_RESULT_ACCEPTED = 0
+MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_IN_PROGRESS = 5
 
 
@@ -211,12 +211,16 @@ class VehicleChannel:
         self.compid = compid
         self.name = name
         self.ids = Ids(link.gcs_sysid, link.gcs_compid, sysid, compid)
-        self.inbox: queue.Queue = queue.Queue()
         self.heartbeat: HeartbeatInfo | None = None
         self.first_heartbeat_s: float | None = None
         self._heartbeat_event = threading.Event()
+        self._lock = threading.Lock()  # guards the active transfer
+        self._active = None
+        self._on_progress = None
+        self._wake = threading.Event()
 
     def _deliver(self, msg, now_s: float) -> None:
+        """Called by the link's reader thread: replies go out from here, with no thread hop."""
         if msg.get_type() == "HEARTBEAT":
             if msg.type == MAV_TYPE_GCS:
                 return
@@ -226,12 +230,38 @@ class VehicleChannel:
                 self.first_heartbeat_s = now_s
             self._heartbeat_event.set()
             return
-        self.inbox.put(msg)
+        with self._lock:
+            transfer = self._active
+            if transfer is None or transfer.finished:
+                return
+            outs = transfer.handle(msg, now_s)
+            for out in outs:
+                self.send(out)
+            finished = transfer.finished
+        if self._on_progress is not None:
+            self._on_progress(transfer)
+        if finished or outs:
+            self._wake.set()  # the driver re-arms its timer or returns
 
-    def wait_heartbeat(self, timeout_s: float) -> HeartbeatInfo:
-        """The vehicle's first HEARTBEAT; :class:`MissionTimeout` if none comes in time."""
+    def wait_heartbeat(self, timeout_s: float, request_period_s: float = 0.5) -> HeartbeatInfo:
+        """The vehicle's first HEARTBEAT; :class:`MissionTimeout` if none comes in time.
+
+        While waiting, a REQUEST_MESSAGE(HEARTBEAT) goes out every ``request_period_s`` so that a
+        vehicle that supports it answers at once instead of at its next 1 Hz beat (one that
+        does not simply refuses the command, which is ignored here).
+        """
         t0 = time.monotonic()
-        if not self._heartbeat_event.wait(timeout_s):
+        request = mavlink.MAVLink_command_long_message(self.sysid, self.compid, MAV_CMD_REQUEST_MESSAGE,
+                                                       0, 0, 0, 0, 0, 0, 0, 0)
+        tries = 0
+        while not self._heartbeat_event.is_set():
+            left = timeout_s - (time.monotonic() - t0)
+            if left <= 0:
+                break
+            self.send(request)
+            tries += 1
+            self._heartbeat_event.wait(min(request_period_s, left))
+        if not self._heartbeat_event.is_set():
             hint = ""
             if self.link.signing_key is not None and self.link.bad_signatures:
                 hint = (f"; {self.link.bad_signatures} frames on this link failed the signature "
@@ -241,35 +271,39 @@ class VehicleChannel:
                 hint = f"; the link hears other systems (sysid/compid {seen}): wrong sysid?"
             raise MissionTimeout(self.name, f"heartbeat on {self.link.connection}",
                                  f"HEARTBEAT from sysid {self.sysid} compid {self.compid}{hint}",
-                                 1, time.monotonic() - t0)
+                                 tries, time.monotonic() - t0)
         return self.heartbeat
 
     def send(self, msg) -> None:
         self.link.send(msg, self.name)
 
     def run(self, transfer, on_progress=None):
-        """Drive a sans-IO transfer to its end; returns it, or raises its error."""
-        while True:  # stale replies of an earlier transfer are of no use to this one
-            try:
-                self.inbox.get_nowait()
-            except queue.Empty:
-                break
-        now = time.monotonic()
-        for out in transfer.start(now):
-            self.send(out)
-        while not transfer.finished:
-            wait_s = max(0.0, transfer.deadline_s - time.monotonic()) if transfer.deadline_s else 0.5
-            try:
-                msg = self.inbox.get(timeout=wait_s)
-            except queue.Empty:
-                msg = None
-            now = time.monotonic()
-            outs = transfer.handle(msg, now) if msg is not None else []
-            outs += transfer.poll(now)
-            for out in outs:
+        """Drive a sans-IO transfer to its end; returns it, or raises its error.
+
+        Replies are handled in the link's reader thread as they arrive (:meth:`_deliver`);
+        this thread only starts the transfer and serves its deadlines.
+        """
+        with self._lock:
+            self._on_progress = on_progress
+            self._wake.clear()
+            for out in transfer.start(time.monotonic()):
                 self.send(out)
-            if on_progress is not None and msg is not None:
-                on_progress(transfer)
+            self._active = transfer
+        try:
+            while True:
+                with self._lock:
+                    for out in transfer.poll(time.monotonic()):
+                        self.send(out)
+                    if transfer.finished:
+                        break
+                    deadline = transfer.deadline_s
+                wait_s = max(0.0, deadline - time.monotonic()) if deadline is not None else 0.5
+                self._wake.wait(wait_s)
+                self._wake.clear()
+        finally:
+            with self._lock:
+                self._active = None
+                self._on_progress = None
         if transfer.error is not None:
             raise transfer.error
         return transfer
