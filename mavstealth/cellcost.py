@@ -63,6 +63,8 @@ class CellStatus(enum.IntEnum):
     SATURATED = 3  # Pd stays ~1 whatever the formation: default formation
     SYNTHESIZED = 4  # formation synthesized for this cell
     REUSED = 5  # same quantized sectors as an earlier cell: its formation
+    PRUNED = 6  # cannot lie on an optimal path whatever its formation: default formation
+    DEFAULT_BETTER = 7  # synthesized, but the default formation has the lower Pd there
 
 
 @dataclass(frozen=True)
@@ -74,14 +76,14 @@ class SynthesisSettings:
     """
 
     objective: str = formation.Objective.PEAK
-    cold_starts: int | None = 2
+    cold_starts: int | None = 1
     cold_iterations: int | None = 100
     warm_iterations: int = 40
     oversample: float = 1.0
     quantum_deg: float = 0.05
     pd_negligible: float = 1e-3
-    relevance_margin_db: float = 0.0
-    rows_per_chunk: int = 4
+    relevance_margin_db: float = 8.0
+    rows_per_chunk: int = 8
     best_suppression_db: float = -30.0
     peak_budget: int = 64
     workers: int | None = None  # None: os.cpu_count()
@@ -294,24 +296,51 @@ def default_cache_dir() -> Path:
     return Path(base) / "mavstealth" / "cellmaps"
 
 
+@dataclass(frozen=True)
+class Pruning:
+    """Synthesize only where a formation can change the optimal path (exact, see :func:`build_cell_map`).
+
+    ``which`` is the stealth Pd the planner costs cells with (``"ideal"`` or ``"expected"``);
+    ``alpha``, ``beta``, ``length_unit_km`` the eq. (15) weights.
+    """
+
+    which: str
+    alpha: float
+    beta: float
+    length_unit_km: float
+
+
 def build_cell_map(
     scenario: Scenario,
     grid: Grid,
     threat: ThreatMap,
     settings: SynthesisSettings = SynthesisSettings(),
     *,
+    pruning: Pruning | None = None,
     cache_dir: str | Path | None = None,
     use_cache: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> CellMap:
     """Formation and Pd of every cell (see the module docstring for what is skipped).
 
+    Every cell a radar sees is first evaluated with the map's default formation. Without
+    ``pruning`` every relevant cell is then synthesized. With ``pruning`` (exact, a lazy
+    shortest-path argument): the cells of the optimal paths on the default map and of the
+    length-only optimum, one cell around them, are synthesized first; with ``C_UB`` the optimum
+    on the map so far and ``f_LB(c)`` the cheapest start -> c -> goal cost when every cell not yet
+    synthesized is given Pd 0 (no formation beats that), only cells with ``f_LB(c) <= C_UB`` can
+    lie on an optimal path, and only those are synthesized next. Cells left out keep the
+    default formation, evaluated: their reported Pd is true. Every cell then flies whichever of
+    its synthesized and the default formation has the lower planned Pd.
+
     Parameters
     ----------
+    pruning : Pruning, optional
+        Enables the corridor pruning above.
     cache_dir : path, optional
         Disk cache directory (default :func:`default_cache_dir`); ``use_cache=False`` disables it.
-    progress : callable(done_cells, total_cells), optional
-        Called as rows finish.
+    progress : callable(done, total), optional
+        Called as chunks finish (total grows when the second pruning phase starts).
     """
     t0 = time.perf_counter()
     sw = scenario.swarm
@@ -320,11 +349,13 @@ def build_cell_map(
     blocked = grid.blocked.reshape(-1)
     base = baseline_pd(scenario, threat)
     quantum = math.radians(settings.quantum_deg)
+    fc = scenario.formation
 
     # Which radars matter where (cheap, vectorized): relevance and saturation tests.
-    bright = np.full(threat.shape, sw.uav_count * sw.uav_rcs_m2 * 10 ** (settings.relevance_margin_db / 10))
-    relevant = (pd_per_radar(scenario, threat.range_min_m, bright, threat.visible) >= settings.pd_negligible)
-    dim = np.full(threat.shape, sw.uav_count * sw.uav_rcs_m2 * 10 ** (settings.best_suppression_db / 10))
+    sigma = sw.uav_count * sw.uav_rcs_m2
+    bright = np.full(threat.shape, sigma * 10 ** (settings.relevance_margin_db / 10))
+    relevant = pd_per_radar(scenario, threat.range_min_m, bright, threat.visible) >= settings.pd_negligible
+    dim = np.full(threat.shape, sigma * 10 ** (settings.best_suppression_db / 10))
     saturated = (pd_per_radar(scenario, threat.range_min_m, dim, threat.visible) >= 1.0 - 1e-9).any(axis=1)
     relevant &= ~blocked[:, None] & ~saturated[:, None]
 
@@ -333,78 +364,77 @@ def build_cell_map(
     status[saturated] = CellStatus.SATURATED
     status[blocked] = CellStatus.BLOCKED
 
-    jobs_by_row: dict[int, list[_CellJob]] = {}
+    eval_sectors: dict[int, tuple[Sector, ...]] = {}
+    synth_sectors: dict[int, tuple[Sector, ...]] = {}
     owner: dict[tuple, int] = {}
     reuse: dict[int, int] = {}
-    key_material = []
     for c in range(n_cells):
-        if status[c] == CellStatus.BLOCKED:
-            continue
+        if status[c] in (CellStatus.BLOCKED, CellStatus.SATURATED):
+            continue  # a saturated cell is detected whatever it flies: not worth sampling
         vis = np.flatnonzero(threat.visible[c])
-        # A saturated cell is detected whatever it flies: not worth sampling its huge spans.
-        eval_sectors = () if status[c] == CellStatus.SATURATED else tuple(_sector(threat, c, r) for r in vis)
-        synth: tuple[Sector, ...] = ()
+        eval_sectors[c] = tuple(_sector(threat, c, r) for r in vis)
         rel = np.flatnonzero(relevant[c])
         if rel.size:
             synth = tuple(_quantized(_sector(threat, c, r), quantum) for r in rel)
             key = _sector_key(list(synth), quantum)
             if key in owner:
                 reuse[c] = owner[key]
-                status[c] = CellStatus.REUSED
-                synth = ()
             else:
                 owner[key] = c
-                status[c] = CellStatus.SYNTHESIZED
-        key_material.append((c, [[s.az_min_rad, s.az_max_rad, s.el_min_rad, s.el_max_rad] for s in eval_sectors],
-                             [[s.az_min_rad, s.az_max_rad, s.el_min_rad, s.el_max_rad] for s in synth]))
-        if status[c] == CellStatus.REUSED:
-            continue
-        row = c // grid.nx
-        jobs_by_row.setdefault(row // settings.rows_per_chunk, []).append((_serpentine(c, grid.nx), _CellJob(c, synth, eval_sectors)))
+                synth_sectors[c] = synth
 
-    fc = scenario.formation
-    cache_key = _cache_key(spec, fc, settings, key_material, reuse)
+    cache_key = _cache_key(spec, fc, settings, pruning, eval_sectors, synth_sectors, reuse)
     cache_file = Path(cache_dir or default_cache_dir()) / f"{cache_key}.npz"
     cached = _load(cache_file, n_cells, n_radars, sw.uav_count) if use_cache else None
-
+    from_cache = cached is not None
     if cached is None:
         default = default_formation(spec, fc.seed)
-        common = dict(
-            spec=spec, method=fc.method.value,
-            cold_starts=settings.cold_starts or fc.starts,
-            cold_iterations=settings.cold_iterations or fc.iterations,
-            warm_iterations=settings.warm_iterations, generations=fc.generations, population=fc.population,
-            objective=settings.objective, oversample=settings.oversample, peak_budget=settings.peak_budget,
-            seed=fc.seed, default_offsets=default,
-        )
-        jobs = [_RowJob(row=chunk, cells=tuple(job for _, job in sorted(cells, key=lambda x: x[0])), **common)
-                for chunk, cells in sorted(jobs_by_row.items())]
-        outs = _run_jobs(jobs, settings.workers, progress, n_cells)
-        # Reused cells: the owner's formation, evaluated on their own exact sectors.
-        by_cell = {o.cell: o for o in outs}
-        if reuse:
-            for c, o in reuse.items():
-                src = by_cell[o]
-                vis = np.flatnonzero(threat.visible[c])
-                job = jobs[0]
-                by_cell[c] = _evaluate(job, _CellJob(c, (), tuple(_sector(threat, c, r) for r in vis)),
-                                       src.offsets_m, src.phase_bits, False, 0.0)
-        cached = _assemble(by_cell, threat.visible, n_cells, n_radars, spec, default)
+        runner = _Runner(scenario, spec, fc, settings, default, grid.nx, progress)
+        # 1. the default formation everywhere a radar looks
+        default_out = runner.run({c: _CellJob(c, (), ev) for c, ev in eval_sectors.items()})
+        arrays = _assemble(default_out, threat.visible, n_cells, n_radars, spec, default)
+        default_pd = _planned_pd(scenario, threat, arrays["peak_db"], pruning.which if pruning else "ideal")
+        synthesized: dict[int, _CellOut] = {}
+
+        def synthesize(cells) -> None:
+            todo = {c: _CellJob(c, synth_sectors[c], eval_sectors[c]) for c in cells
+                    if c in synth_sectors and c not in synthesized}
+            synthesized.update(runner.run(todo))
+            for c, o in reuse.items():  # same quantized sectors: the owner's formation, own sectors
+                if o in synthesized and c not in synthesized:
+                    src = synthesized[o]
+                    synthesized[c] = runner.evaluate(_CellJob(c, (), eval_sectors[c]), src.offsets_m, src.phase_bits)
+
+        candidates = set(synth_sectors) | set(reuse)
+        if pruning is None:
+            synthesize(sorted(candidates))
+        else:
+            first = _first_phase_cells(grid, pruning, default_pd, blocked)
+            synthesize(sorted(candidates & first))
+            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+            lb = np.where(np.isin(np.arange(n_cells), list(synthesized)), current["pd_planned"], 0.0)
+            lb[blocked] = 1.0
+            corridor = _corridor(grid, pruning, current["pd_planned"], lb)
+            synthesize(sorted(candidates & corridor))
+        arrays = _merge(arrays, synthesized, threat, scenario, pruning.which if pruning else "ideal", default_pd)
+        for c in synthesized:
+            status[c] = CellStatus.REUSED if c in reuse else CellStatus.SYNTHESIZED
+            if arrays["chose_default"][c]:
+                status[c] = CellStatus.DEFAULT_BETTER
+        for c in candidates - set(synthesized):
+            status[c] = CellStatus.PRUNED
+        arrays["status"] = status
+        cached = arrays
         if use_cache:
-            _save(cache_file, cached)
-        from_cache = False
-    else:
-        from_cache = True
+            _save(cache_file, {k: v for k, v in arrays.items() if k in _CACHE_KEYS})
+    status = cached["status"].astype(np.int8)
 
     offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol, synth_s = (
         cached[k] for k in ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean",
                             "required_tolerance", "synthesis_seconds")
     )
-    synthesized_radars = relevant & (status == CellStatus.SYNTHESIZED)[:, None]
-    rel_ideal = np.where(threat.visible, 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
-    sigma = sw.uav_count * sw.uav_rcs_m2
-    pd_i = pd_per_radar(scenario, threat.range_min_m, sigma * rel_ideal, threat.visible)
-    pd_e = pd_per_radar(scenario, threat.range_min_m, sigma * expected_rel(rel_ideal, sw.uav_count, sw.tolerance_m, sw.wavelength_m), threat.visible)
+    synthesized_radars = relevant & np.isin(status, (CellStatus.SYNTHESIZED, CellStatus.REUSED))[:, None]
+    pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
     for pd in (pd_i, pd_e, base):
         pd[blocked] = 1.0
     return CellMap(
@@ -417,85 +447,207 @@ def build_cell_map(
     )
 
 
+def _pd_pair(scenario, threat, peak_db):
+    """Per radar Pd (C, R), ideal and expected, of formations with worst-case ``peak_db``."""
+    sw = scenario.swarm
+    sigma = sw.uav_count * sw.uav_rcs_m2
+    rel = np.where(threat.visible, 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
+    pd_i = pd_per_radar(scenario, threat.range_min_m, sigma * rel, threat.visible)
+    rel_e = expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m)
+    pd_e = pd_per_radar(scenario, threat.range_min_m, sigma * rel_e, threat.visible)
+    return pd_i, pd_e
+
+
+def _planned_pd(scenario, threat, peak_db, which: str, cells=None) -> np.ndarray:
+    """Combined planned Pd of the cells (all, or the subset ``cells`` that ``peak_db`` rows hold)."""
+    if cells is not None:
+        threat = _Rows(threat.range_min_m[cells], threat.visible[cells])
+    pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
+    return detection.combine(pd_i if which == "ideal" else pd_e, axis=1)
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """The two ThreatMap fields the Pd needs, for a subset of cells."""
+
+    range_min_m: np.ndarray
+    visible: np.ndarray
+
+
+def _merge(default_arrays, synthesized: dict[int, "_CellOut"], threat, scenario, which, default_pd):
+    """The default map with each synthesized cell's formation where it has the lower planned Pd."""
+    out = {k: v.copy() for k, v in default_arrays.items()}
+    n_cells = threat.shape[0]
+    out["chose_default"] = np.zeros(n_cells, dtype=bool)
+    if synthesized:
+        cand = {k: v.copy() for k, v in default_arrays.items()}
+        _write(cand, synthesized, threat.visible)
+        cells = np.array(sorted(synthesized))
+        cand_pd = _planned_pd(scenario, threat, cand["peak_db"][cells], which, cells)
+        take = cand_pd <= default_pd[cells]
+        chosen = cells[take]
+        for k in _FIGURE_KEYS:
+            out[k][chosen] = cand[k][chosen]
+        out["synthesis_seconds"][cells] = cand["synthesis_seconds"][cells]
+        out["chose_default"][cells[~take]] = True
+    out["pd_planned"] = _planned_pd(scenario, threat, out["peak_db"], which)
+    return out
+
+
+def _first_phase_cells(grid: Grid, pruning: Pruning, default_pd: np.ndarray, blocked: np.ndarray) -> set[int]:
+    """Cells of the optimum on the default map and of the length-only optimum, dilated by one cell."""
+    from .grid import GraphCost
+    from .reference import shortest_path
+
+    cells: set[int] = set()
+    zero = np.where(blocked, 1.0, 0.0)
+    for pd in (default_pd, zero):
+        graph = GraphCost.build(grid, pd, pruning.alpha, pruning.beta, pruning.length_unit_km)
+        path = shortest_path(graph).path
+        cells.update(int(c) for c in path)
+        nbr = graph.nbr[path]
+        cells.update(int(c) for c in nbr[nbr >= 0])
+    return cells
+
+
+def _corridor(grid: Grid, pruning: Pruning, pd_now: np.ndarray, pd_lower: np.ndarray) -> set[int]:
+    """Cells with ``f_LB(c) <= C_UB`` (see :func:`build_cell_map`)."""
+    from .grid import GraphCost
+    from .reference import distances, shortest_path
+
+    upper = shortest_path(GraphCost.build(grid, pd_now, pruning.alpha, pruning.beta, pruning.length_unit_km)).cost
+    lower = GraphCost.build(grid, pd_lower, pruning.alpha, pruning.beta, pruning.length_unit_km)
+    f_lb = distances(lower, from_start=True) + distances(lower, from_start=False)
+    return set(int(c) for c in np.flatnonzero(f_lb <= upper * (1 + 1e-9) + 1e-12))
+
+
+class _Runner:
+    """Runs cell jobs in chunks of rows (serpentine) over a process pool."""
+
+    def __init__(self, scenario, spec, fc, settings: SynthesisSettings, default, nx: int, progress):
+        self.settings = settings
+        self.nx = nx
+        self.progress = progress
+        self.done = 0
+        self.total = 0
+        self.common = dict(
+            spec=spec, method=fc.method.value,
+            cold_starts=settings.cold_starts or fc.starts,
+            cold_iterations=settings.cold_iterations or fc.iterations,
+            warm_iterations=settings.warm_iterations, generations=fc.generations, population=fc.population,
+            objective=settings.objective, oversample=settings.oversample, peak_budget=settings.peak_budget,
+            seed=fc.seed, default_offsets=default,
+        )
+
+    def run(self, jobs: dict[int, "_CellJob"]) -> dict[int, "_CellOut"]:
+        if not jobs:
+            return {}
+        chunks: dict[int, list] = {}
+        for c, job in jobs.items():
+            chunks.setdefault((c // self.nx) // self.settings.rows_per_chunk, []).append((_serpentine(c, self.nx), job))
+        row_jobs = [_RowJob(row=k, cells=tuple(j for _, j in sorted(v, key=lambda x: x[0])), **self.common)
+                    for k, v in sorted(chunks.items())]
+        self.total += len(jobs)
+
+        def tick(n):
+            self.done += n
+            if self.progress:
+                self.progress(self.done, self.total)
+
+        outs = _run_jobs(row_jobs, self.settings.workers, tick)
+        return {o.cell: o for o in outs}
+
+    def evaluate(self, job: "_CellJob", offsets, bits) -> "_CellOut":
+        row = _RowJob(row=0, cells=(job,), **self.common)
+        return _evaluate(row, job, offsets, bits, False, 0.0)
+
+
 def _serpentine(c: int, nx: int) -> int:
     """Visiting order inside a chunk of rows: left to right, then right to left, ..."""
     row, col = divmod(c, nx)
     return row * nx + (col if row % 2 == 0 else nx - 1 - col)
 
 
-def _run_jobs(jobs, workers, progress, n_cells) -> list[_CellOut]:
+def _run_jobs(jobs, workers, tick) -> list[_CellOut]:
     workers = workers or os.cpu_count() or 1
-    done = 0
     outs: list[_CellOut] = []
-    # Long rows first keeps both cores busy to the end.
-    order = sorted(jobs, key=lambda j: -sum(bool(c.synth_sectors) for c in j.cells))
+    # Chunks with the most synthesis first keeps both cores busy to the end.
+    order = sorted(jobs, key=lambda j: -sum(1 + 20 * bool(c.synth_sectors) for c in j.cells))
     if workers <= 1 or len(jobs) <= 1:
         for job in order:
             res = _run_row(job)
             outs.extend(res)
-            done += len(res)
-            if progress:
-                progress(done, n_cells)
+            tick(len(res))
         return outs
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
         futures = [pool.submit(_run_row, job) for job in order]
         for fut in as_completed(futures):
             res = fut.result()
             outs.extend(res)
-            done += len(res)
-            if progress:
-                progress(done, n_cells)
+            tick(len(res))
     return outs
+
+
+_FIGURE_KEYS = ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean", "required_tolerance")
 
 
 def _assemble(by_cell: dict[int, _CellOut], visible, n_cells, n_radars, spec, default) -> dict[str, np.ndarray]:
     n = spec.uav_count
-    offsets = np.broadcast_to(default, (n_cells, n, 3)).copy()
-    bits = np.zeros((n_cells, n), dtype=np.int8)
-    peak = np.full((n_cells, n_radars), np.nan)
-    mean = np.full((n_cells, n_radars), np.nan)
-    sector_mean = np.full(n_cells, np.nan)
-    expected_mean = np.full(n_cells, np.nan)
-    req = np.full(n_cells, np.inf)
-    synth_s = np.zeros(n_cells)
+    arrays = dict(
+        offsets=np.broadcast_to(default, (n_cells, n, 3)).copy(),
+        bits=np.zeros((n_cells, n), dtype=np.int8),
+        peak_db=np.full((n_cells, n_radars), np.nan),
+        mean_db=np.full((n_cells, n_radars), np.nan),
+        sector_mean=np.full(n_cells, np.nan),
+        expected_mean=np.full(n_cells, np.nan),
+        required_tolerance=np.full(n_cells, np.inf),
+        synthesis_seconds=np.zeros(n_cells),
+    )
+    _write(arrays, by_cell, visible)
+    return arrays
+
+
+def _write(arrays: dict[str, np.ndarray], by_cell: dict[int, _CellOut], visible) -> None:
     for c, o in by_cell.items():
-        offsets[c] = o.offsets_m
-        bits[c] = o.phase_bits
+        arrays["offsets"][c] = o.offsets_m
+        arrays["bits"][c] = o.phase_bits
         vis = np.flatnonzero(visible[c])
         if len(o.peak_rel_db):
-            peak[c, vis] = o.peak_rel_db
-            mean[c, vis] = o.mean_rel_db
-        sector_mean[c] = o.sector_mean_rel_db
-        expected_mean[c] = o.expected_rel_db
-        req[c] = o.required_tolerance_m
-        synth_s[c] = o.synthesis_seconds
-    return dict(offsets=offsets, bits=bits, peak_db=peak, mean_db=mean, sector_mean=sector_mean,
-                expected_mean=expected_mean, required_tolerance=req, synthesis_seconds=synth_s)
+            arrays["peak_db"][c, vis] = o.peak_rel_db
+            arrays["mean_db"][c, vis] = o.mean_rel_db
+        arrays["sector_mean"][c] = o.sector_mean_rel_db
+        arrays["expected_mean"][c] = o.expected_rel_db
+        arrays["required_tolerance"][c] = o.required_tolerance_m
+        arrays["synthesis_seconds"][c] = o.synthesis_seconds
 
 
 # ---- disk cache ------------------------------------------------------------------------------------
 
 
-def _cache_key(spec, fc, settings, key_material, reuse) -> str:
+def _cache_key(spec, fc, settings, pruning, eval_sectors, synth_sectors, reuse) -> str:
     h = hashlib.sha256()
     meta = {
         "version": CACHE_FORMAT_VERSION,
         "spec": asdict(spec),
         "formation": {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in asdict(fc).items()},
         "settings": {k: v for k, v in asdict(settings).items() if k != "workers"},
+        "pruning": asdict(pruning) if pruning else None,
         "reuse": sorted(reuse.items()),
     }
     h.update(json.dumps(meta, sort_keys=True, default=str).encode())
-    for c, ev, syn in key_material:
+    for c, ev in sorted(eval_sectors.items()):
         h.update(np.asarray([c], dtype=np.int64).tobytes())
-        h.update(np.round(np.asarray(ev, dtype=float), 12).tobytes())
+        h.update(np.round(np.asarray([[x.az_min_rad, x.az_max_rad, x.el_min_rad, x.el_max_rad] for x in ev],
+                                     dtype=float), 12).tobytes())
+        syn = synth_sectors.get(c, ())
         h.update(b"|")
-        h.update(np.round(np.asarray(syn, dtype=float), 12).tobytes())
+        h.update(np.round(np.asarray([[x.az_min_rad, x.az_max_rad, x.el_min_rad, x.el_max_rad] for x in syn],
+                                     dtype=float), 12).tobytes())
     return h.hexdigest()[:32]
 
 
 _CACHE_KEYS = ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean", "required_tolerance",
-               "synthesis_seconds")
+               "synthesis_seconds", "status")
 
 
 def _load(path: Path, n_cells: int, n_radars: int, n_uav: int) -> dict[str, np.ndarray] | None:

@@ -113,3 +113,7 @@ class MissionMismatch(LinkError):
 
 class RunLogError(MavstealthError):
     """A run log (MCAP) cannot be read at all: names the file and what is wrong with it."""
+
+
+class PlanFileError(MavstealthError, ValueError):
+    """A plan file (``plan.json``) cannot be read: names the file and what is wrong."""

@@ -57,6 +57,7 @@ class Search:
 class PlanOutcome:
     """Both plans and what they were made from."""
 
+    scenario: Scenario
     stealth: Plan
     baseline: Plan
     grid: Grid
@@ -131,6 +132,7 @@ def plan_scenario(
     seed: int | None = None,
     colony: aco.ColonyParams | None = None,
     progress: ProgressFn | None = None,
+    full_map: bool = False,
 ) -> PlanOutcome:
     """Plan the stealth and the baseline trajectory of a scenario.
 
@@ -146,17 +148,22 @@ def plan_scenario(
         Ant colony settings (default from ``scenario.planner``).
     progress : callable(stage, done, total), optional
         Stages ``"formations"``, ``"colony stealth"``, ``"colony baseline"``.
+    full_map : bool
+        Synthesize every cell where a radar matters; by default only the cells that can lie on
+        an optimal path are (exact corridor pruning, :func:`mavstealth.cellcost.build_cell_map`).
     """
     t0 = time.perf_counter()
     grid = validate(scenario)
     threat = threat_map(grid, scenario)
     t_threat = time.perf_counter()
+    planned_with = "expected" if scenario.detection.plan_rcs is PlanRcs.EXPECTED else "ideal"
+    pruning = None if full_map else cellcost.Pruning(
+        planned_with, scenario.planner.alpha, scenario.planner.beta, scenario.length_unit_km)
     cmap = cellcost.build_cell_map(
-        scenario, grid, threat, settings, cache_dir=cache_dir, use_cache=use_cache,
+        scenario, grid, threat, settings, pruning=pruning, cache_dir=cache_dir, use_cache=use_cache,
         progress=(lambda d, n: progress("formations", d, n)) if progress else None,
     )
     t_map = time.perf_counter()
-    planned_with = "expected" if scenario.detection.plan_rcs is PlanRcs.EXPECTED else "ideal"
     colony = colony or aco.ColonyParams.from_planner(scenario.planner)
     seed = scenario.planner.seed if seed is None else seed
     searches = {}
@@ -178,7 +185,7 @@ def plan_scenario(
     baseline = build_plan(scenario, grid, threat, cmap, searches[BASELINE], BASELINE, "baseline", default)
     seconds["total"] = time.perf_counter() - t0
     stealth, baseline = _cross_reference(stealth, baseline, seconds)
-    return PlanOutcome(stealth=stealth, baseline=baseline, grid=grid, threat=threat, cell_map=cmap,
+    return PlanOutcome(scenario=scenario, stealth=stealth, baseline=baseline, grid=grid, threat=threat, cell_map=cmap,
                        searches=searches, seconds=seconds)
 
 

@@ -42,3 +42,19 @@ def shortest_path(graph: GraphCost) -> ShortestPath:
         path.append(int(pred[path[-1]]))
     path = np.array(path[::-1], dtype=np.int64)
     return ShortestPath(path=path, cost=float(dist[goal] + graph.node_cost[g.start_node]))
+
+
+def distances(graph: GraphCost, from_start: bool = True) -> np.ndarray:
+    """Optimal eq. (15) costs (size,) from the start cell to every cell, or from every cell to the goal.
+
+    ``from_start``: the cost of reaching ``c`` including both end cells' own terms.
+    Otherwise: the cost from ``c`` (its own term excluded) to the goal. Their sum is the cheapest
+    start -> c -> goal cost. Unreachable cells get ``inf``.
+    """
+    g = graph.grid
+    edge = graph.edge_cost()
+    rows, ks = np.nonzero(np.isfinite(edge))
+    matrix = csr_matrix((edge[rows, ks], (rows, graph.nbr[rows, ks])), shape=(g.size, g.size))
+    if from_start:
+        return dijkstra(matrix, directed=True, indices=g.start_node) + graph.node_cost[g.start_node]
+    return dijkstra(matrix.T.tocsr(), directed=True, indices=g.goal_node)
