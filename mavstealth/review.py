@@ -364,6 +364,12 @@ def _formation_section(c: RunLogContents, anomalies: list[str]) -> list[dict[str
         rows.append(row)
         if cell.get("radars") and not cell.get("tolerance_sufficient", True):
             insufficient.append(row)
+    worse = [r for r in rows if (r.get("pd_stealth") or 0.0) > (r.get("pd_baseline") or 0.0) + PD_EXCESS_ABS]
+    if worse:
+        w = max(worse, key=lambda r: r["pd_stealth"] - r["pd_baseline"])
+        anomalies.append(f"{len(worse)} planned cell(s) have a formation more visible than the incoherent swarm "
+                         f"(worst cell {w['k']} ({w['ix']}, {w['iy']}): Pd {w['pd_stealth']:.3g} against "
+                         f"{w['pd_baseline']:.3g} baseline)")
     if insufficient:
         worst = min(r["required_tolerance_m"] or math.inf for r in insufficient)
         tol = insufficient[0].get("tolerance_m")
@@ -452,7 +458,8 @@ def _mavlink_section(c: RunLogContents) -> dict[str, Any]:
     for topic, frames in c.topics_with_prefix(rs.MAVLINK_PREFIX).items():
         directions = Counter(f.get("direction") for f in frames)
         names = Counter(f.get("msg_name") for f in frames)
-        out[topic[len(rs.MAVLINK_PREFIX):]] = {
+        label = frames[0].get("vehicle") if frames else None
+        out[label or topic[len(rs.MAVLINK_PREFIX):]] = {
             "sent": directions.get("sent", 0), "received": directions.get("received", 0),
             "messages": dict(names.most_common()),
         }
@@ -580,7 +587,9 @@ def render_review(review: dict[str, Any], console: Any, *, max_cells: int = 40) 
     if mav:
         sent = sum(v["sent"] for v in mav.values())
         recv = sum(v["received"] for v in mav.values())
-        console.print(f"[bold]MAVLink[/bold] {sent} frames sent, {recv} received, {len(mav)} vehicles")
+        links = [k for k in mav if ":" in k]  # frames labelled by connection (e.g. the GCS heartbeat)
+        console.print(f"[bold]MAVLink[/bold] {sent} frames sent, {recv} received; {len(mav) - len(links)} vehicles"
+                      + (f", {len(links)} link-level labels" if links else ""))
 
     v = review.get("verdicts", {})
     console.print("[bold]Verdicts[/bold] " + ", ".join(f"{k}: {_color(val)}" for k, val in v.items()))

@@ -154,14 +154,16 @@ def plot_pd_along_path(c: RunLogContents, path: Path) -> Path:
 
 
 def default_cell(c: RunLogContents) -> int:
-    """The planned cell with the highest planned Pd (the most threatened one)."""
+    """The planned cell the radars threaten most: highest baseline Pd among cells with radars."""
     cells = c.topic(rs.PLAN_CELLS)
     if not cells:
         raise LookupError("no planned cells (/plan/cells) in the log")
-    return int(max(cells, key=lambda x: (x.get("pd_stealth") or 0.0, len(x.get("radars", []))))["k"])
+    threatened = [x for x in cells if x.get("radars")] or cells
+    return int(max(threatened, key=lambda x: (x.get("pd_baseline") or 0.0, x.get("pd_stealth") or 0.0))["k"])
 
 
 def plot_cell_pattern(c: RunLogContents, path: Path, k: int | None = None) -> Path:
+    """Polar pattern over azimuth, a zoom on each threat sector, and the formation from above."""
     from .scattering import directions, power_pattern
 
     cells = c.topic(rs.PLAN_CELLS)
@@ -178,35 +180,61 @@ def plot_cell_pattern(c: RunLogContents, path: Path, k: int | None = None) -> Pa
         raise LookupError("no wavelength (/plan/summary) in the log")
     offsets = np.array(cell["offsets_m"], dtype=float).reshape(-1, 3)
     bits = np.array(cell["phase_bits"], dtype=float)
+    n = len(offsets)
     sectors = cell.get("sectors", [])
-    el = (np.mean([(s["el_min_deg"] + s["el_max_deg"]) / 2.0 for s in sectors]) if sectors else 0.0)
-    az = np.linspace(0.0, 2.0 * np.pi, 3601)
-    power = power_pattern(offsets, directions(az, np.radians(el)), wavelength, bits)
-    rel_db = 10.0 * np.log10(np.maximum(power / len(offsets), 1e-6))
+    el = float(np.mean([(s["el_min_deg"] + s["el_max_deg"]) / 2.0 for s in sectors])) if sectors else 0.0
 
-    fig = Figure(figsize=(12, 5.6))
-    ax = fig.add_subplot(1, 2, 1, projection="polar")
+    def rel_db(az_deg, el_deg):
+        power = power_pattern(offsets, directions(np.radians(az_deg), np.radians(el_deg)), wavelength, bits)
+        return 10.0 * np.log10(np.maximum(power / n, 1e-6))
+
+    az = np.linspace(0.0, 360.0, 3601)
+    full = rel_db(az, el)
+    shown = sectors[:4]
+    fig = Figure(figsize=(5.2 * (2 + len(shown)), 5.2))
+    ax = fig.add_subplot(1, 2 + len(shown), 1, projection="polar")
     floor = -40.0
-    ax.plot(az, np.maximum(rel_db, floor) - floor, lw=0.8)
+    top = float(np.max(full)) - floor + 3.0
+    ax.plot(np.radians(az), np.maximum(full, floor) - floor, lw=0.6)
     for s in sectors:
-        a0, a1 = np.radians(s["az_min_deg"]), np.radians(s["az_max_deg"])
-        ax.fill_between(np.linspace(a0, a1, 50), 0, np.max(rel_db) - floor + 3, color="tab:red", alpha=0.25)
-    ticks = np.arange(floor, np.max(rel_db) + 10, 10.0)
+        a = np.radians(np.linspace(s["az_min_deg"], s["az_max_deg"], 50))
+        ax.fill_between(a, 0, top, color="tab:red", alpha=0.25)
+    ticks = np.arange(floor, np.max(full) + 10, 10.0)
     ax.set_yticks(ticks - floor)
     ax.set_yticklabels([f"{t:.0f}" for t in ticks], fontsize=7)
-    ax.set_title(f"cell {k} ({cell['ix']}, {cell['iy']}): |AF|^2/N in dB at elevation {el:.2f} deg\n"
-                 f"planned {cell.get('suppression_db') or 0:.1f} dB, under tolerance "
-                 f"{cell.get('expected_suppression_db') or 0:.1f} dB; threat sectors shaded", fontsize=9)
-    ax2 = fig.add_subplot(1, 2, 2)
+    ax.set_title(f"cell {k} ({cell['ix']}, {cell['iy']}): |AF|^2/N dB at elevation {el:.2f} deg\n"
+                 f"planned {_db(cell.get('suppression_db'))}, under the tolerance "
+                 f"{_db(cell.get('expected_suppression_db'))}; sectors shaded", fontsize=9)
+    for j, s in enumerate(shown):
+        axz = fig.add_subplot(1, 2 + len(shown), 2 + j)
+        width = max(s["az_max_deg"] - s["az_min_deg"], 0.5)
+        a = np.linspace(s["az_min_deg"] - width, s["az_max_deg"] + width, 1200)
+        for e, style in ((s["el_min_deg"], "-"), (s["el_max_deg"], "--")):
+            axz.plot(a, rel_db(a, e), style, lw=0.9, label=f"elevation {e:.2f} deg")
+        axz.axvspan(s["az_min_deg"], s["az_max_deg"], color="tab:red", alpha=0.15, label="threat sector")
+        inside = np.linspace(s["az_min_deg"], s["az_max_deg"], 400)
+        mean_db = 10.0 * np.log10(np.mean(10.0 ** (rel_db(inside, el) / 10.0)))
+        axz.axhline(mean_db, color="k", lw=0.8, ls=":", label=f"sector mean {mean_db:.1f} dB")
+        axz.axhline(0.0, color="tab:orange", lw=0.8, label="incoherent (0 dB)")
+        axz.set_xlabel("azimuth, deg (from east, counter-clockwise)")
+        axz.set_ylabel("|AF|^2 / N, dB")
+        axz.set_title(f"radar {s['radar']}: {s['range_min_m'] / 1e3:.1f}-{s['range_max_m'] / 1e3:.1f} km", fontsize=9)
+        axz.legend(fontsize=7, loc="lower right")
+        axz.grid(alpha=0.3)
+    ax2 = fig.add_subplot(1, 2 + len(shown), 2 + len(shown))
     sc = ax2.scatter(offsets[:, 0], offsets[:, 1], c=offsets[:, 2], cmap="viridis", s=40,
                      marker="o", edgecolors=np.where(bits > 0, "r", "k"))
     fig.colorbar(sc, ax=ax2, label="up, m")
     ax2.set_aspect("equal")
     ax2.set_xlabel("east, m")
     ax2.set_ylabel("north, m")
-    ax2.set_title(f"formation ({len(offsets)} UAVs; red edge: phase bit 1)", fontsize=9)
+    ax2.set_title(f"formation ({n} UAVs; red edge: phase bit 1)", fontsize=9)
     ax2.grid(alpha=0.3)
     return _save(fig, path)
+
+
+def _db(x) -> str:
+    return "n/a" if x is None else f"{x:.1f} dB"
 
 
 PLOTS = {
