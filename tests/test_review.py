@@ -236,3 +236,20 @@ def test_review_of_an_upload_only_log(tmp_path):
     assert r["missions"]["vehicles"] == 2 and r["upload"]["summary"]["ok"] == 1
     assert r["verdicts"]["upload"] == "pass" and r["verdicts"]["tolerance"] == "unknown"
     assert r["anomalies"] == ["no plan in the log"]
+
+
+@pytest.mark.parametrize("pd_stealth, pd_baseline, flagged", [
+    (0.105, 0.000456, True),  # cell 38 of the shipped scenario: a default formation near a radar
+    (0.02, 0.015, False),  # within PD_EXCESS_ABS
+    (1e-4, 0.3, False),
+])
+def test_formation_more_visible_than_baseline(full, pd_stealth, pd_baseline, flagged):
+    import copy
+
+    c = copy.deepcopy(full)
+    t, cell = c.messages[rs.PLAN_CELLS][1]
+    cell.update(pd_stealth=pd_stealth, pd_baseline=pd_baseline)
+    hit = [a for a in build_review(c)["anomalies"] if "more visible than the incoherent swarm" in a]
+    assert bool(hit) == flagged
+    if flagged:
+        assert f"worst cell 1 (1, 1): Pd {pd_stealth:.3g} against {pd_baseline:.3g} baseline" in hit[0]
