@@ -138,4 +138,8 @@ def run(args: argparse.Namespace) -> int:
     outcome = plan_with_progress(scenario, args, console)
     files = write_outputs(out, outcome, figure=not args.no_png)
     print_summary(console, outcome, files)
+    from ..mission_files import write_missions_for_plan  # per-UAV missions (docs/missions.md)
+    from .missions import print_mission_report
+
+    print_mission_report(write_missions_for_plan(out, outcome.stealth, scenario), out, console)
     return 0
