@@ -14,6 +14,7 @@ import math
 from collections import defaultdict
 
 import numpy as np
+import pymap3d
 
 from mavstealth.errors import MissionError
 from mavstealth.mission_item import Autopilot, MissionItem
@@ -54,6 +55,9 @@ class FleetFlight:
         for i, (lat, lon, alt) in enumerate(self.homes):
             self.sim.set_home(i, lat, lon, alt)
         self._events: dict[int, list[MissionEvent]] = defaultdict(list)
+        self._version = 0  # bumped whenever positions may have changed
+        self._cache_version = -1
+        self._geo = self._vel_ned = None
         self.views = [VehicleFlight(self, i) for i in range(n_vehicles)]
 
     @property
@@ -65,8 +69,34 @@ class FleetFlight:
         steps = int(round(dt_s / self.sim.dt_s))
         if steps <= 0:
             return
+        self._version += 1
+        if not self.sim.executor.active.any():
+            # Everyone idle on the ground: nothing moves, only the clock (NAV_DELAY to UTC) runs.
+            self.sim.k += steps
+            return
         for event in self.sim.step(steps):
             self._events[event.vehicle].append(event)
+
+    def touched(self) -> None:
+        """Positions may have changed outside :meth:`advance` (a mission loaded, a start)."""
+        self._version += 1
+
+    def geodetic(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Latitude, longitude (deg), height above home (m) and NED velocity (N, 3) of every
+        vehicle, computed once per change for the whole fleet (vectorized pymap3d)."""
+        if self._cache_version != self._version:
+            exe = self.sim.executor
+            p = self.sim.state.position_m
+            lat, lon, h = exe.enu_to_geodetic(p)
+            lat, lon, h = np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(h)
+            home_h = np.array([g[2] for g in exe.home_geodetic])
+            v = self.sim.state.velocity_m_s
+            u, vv, w = pymap3d.enu2uvw(v[:, 0], v[:, 1], v[:, 2], exe.origin[0], exe.origin[1])
+            e, n, up = pymap3d.uvw2enu(u, vv, w, lat, lon)
+            self._geo = (lat, lon, h - home_h)
+            self._vel_ned = np.stack([np.atleast_1d(n), np.atleast_1d(e), -np.atleast_1d(up)], axis=1)
+            self._cache_version = self._version
+        return (*self._geo, self._vel_ned)
 
 
 class VehicleFlight:
@@ -97,6 +127,7 @@ class VehicleFlight:
             self._sim.clear_mission(self.index)  # in the air: holds where it is
             return
         self._sim.load_mission(self.index, tuple(items), autopilot)
+        self.fleet.touched()
         self._first_seq = self._sim.current_seq(self.index)
 
     def set_current(self, seq: int) -> None:
@@ -147,10 +178,14 @@ class VehicleFlight:
                 out.append((kind, e.seq))
         return out
 
+    def current_seq(self) -> int:
+        return self._sim.current_seq(self.index)
+
     def state(self) -> FlightState:
         i = self.index
-        lat, lon, alt_rel, _h = self._sim.position_geodetic(i)
-        vn, ve, vd = self._sim.velocity_ned(i)
+        lat_a, lon_a, alt_a, vel = self.fleet.geodetic()
+        lat, lon, alt_rel = float(lat_a[i]), float(lon_a[i]), float(alt_a[i])
+        vn, ve, vd = (float(x) for x in vel[i])
         if math.hypot(vn, ve) > 0.3:
             self._heading_deg = math.degrees(math.atan2(ve, vn)) % 360.0
         return FlightState(lat_deg=lat, lon_deg=lon, alt_rel_m=alt_rel, vel_ned_m_s=(vn, ve, vd),

@@ -143,6 +143,8 @@ class Flight(Protocol):
     def pop_events(self) -> list[tuple[FlightEvent, int]]:
         """(event, seq) since the last call."""
 
+    def current_seq(self) -> int: ...
+
     def state(self) -> FlightState: ...
 
 
@@ -358,7 +360,7 @@ class MavlinkVehicle:
             self.flight_errors.append(str(exc))
             self.flight.load_mission((), self.config.autopilot)
             return
-        self.missions.current_seq = self.flight.state().current_seq
+        self.missions.current_seq = self.flight.current_seq()
         self._sync_flight()
 
     def _sync_flight(self) -> None:
@@ -502,7 +504,7 @@ class MavlinkVehicle:
                 self._sync_flight()
             elif kind is FlightEvent.COMPLETE:
                 self._send_mission_current()
-        seq = self.flight.state().current_seq
+        seq = self.flight.current_seq()
         if seq != self.missions.current_seq:
             self.missions.current_seq = seq
             self._send_mission_current()

@@ -9,6 +9,7 @@ and advances their flights in sim time (``time_factor`` x wall time, fixed step 
 
 from __future__ import annotations
 
+import datetime
 import math
 import os
 import selectors
@@ -45,7 +46,7 @@ class ServeTiming:
     time_factor: float = 1.0
     step_s: float = 0.02
     max_steps_per_tick: int = 5000
-    wake_s: float = 0.02
+    wake_s: float = 0.05
 
     def __post_init__(self):
         if not (math.isfinite(self.time_factor) and self.time_factor > 0):
@@ -78,6 +79,7 @@ class SimServer:
         self.timing = timing
         self.flight = flight
         self.sim_time_s = 0.0
+        self.wall_time_s = 0.0
         self._stop_r, self._stop_w = os.pipe()
         self._stopping = threading.Event()
         self._ready = threading.Event()
@@ -143,11 +145,12 @@ class SimServer:
     def _loop(self, sel) -> None:
         timing = self.timing
         wall_per_step_s = timing.step_s / timing.time_factor
-        last_s = time.monotonic()
+        last_s = start_s = time.monotonic()
         debt_s = 0.0  # wall time not yet turned into flight steps
         next_due = {id(v): 0.0 for v in self.vehicles}
         while not self._stopping.is_set():
             now_s = time.monotonic()
+            self.wall_time_s = now_s - start_s
             wake_s = now_s + 0.5
             for vehicle in self.vehicles:
                 if now_s >= next_due[id(vehicle)]:
@@ -214,11 +217,13 @@ class FleetOptions:
 
 def build_server(options: FleetOptions, missions: list[Mission] | None = None,
                  frame_sink=None, params: VehicleParams | None = None, fly: bool = True,
-                 rate_hz: float = 50.0) -> SimServer:
+                 rate_hz: float = 50.0, epoch_utc: datetime.datetime | None = None) -> SimServer:
     """The vehicles of ``options`` (with ``missions`` preloaded, one vehicle each) in a server.
 
     With ``fly`` the vehicles fly their missions in one :class:`FleetFlight` (vehicle
-    parameters ``params``, the sim core's defaults when None) at ``rate_hz``.
+    parameters ``params``, the sim core's defaults when None) at ``rate_hz``. Sim time 0 is
+    ``epoch_utc`` (default: now), so a ``NAV_DELAY`` to a UTC time of day waits for the wall
+    clock at time factor 1.
     """
     count = len(missions) if missions else options.count
     if options.emulate_ardupilot:
@@ -250,7 +255,8 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
     flight = None
     if fly:
         homes = [(c.home_lat_deg, c.home_lon_deg, c.home_alt_m) for c in configs]
-        flight = FleetFlight(count, params or VehicleParams(), origin_of(homes), homes, rate_hz=rate_hz)
+        flight = FleetFlight(count, params or VehicleParams(), origin_of(homes), homes, rate_hz=rate_hz,
+                             epoch_utc=epoch_utc or datetime.datetime.now(datetime.timezone.utc))
     vehicles = [MavlinkVehicle(c, flight=flight.views[i] if flight else None,
                                items=missions[i].items if missions else (), frame_sink=frame_sink)
                 for i, c in enumerate(configs)]

@@ -168,6 +168,7 @@ def _serve(args, options, missions, key, frame_sink, scenario) -> int:
     uploads = sum(v.missions.uploads_accepted for v in server.vehicles)
     failed = sum(v.missions.uploads_failed for v in server.vehicles)
     rejected = sum(v.stats.frames_rejected for v in server.vehicles)
-    console.print(f"stopped after {server.sim_time_s:.1f} s of sim time: {uploads} upload(s) accepted, "
+    console.print(f"stopped after {server.sim_time_s:.1f} s of sim time in {server.wall_time_s:.1f} s "
+                  f"(x{server.sim_time_s / max(server.wall_time_s, 1e-9):.1f}): {uploads} upload(s) accepted, "
                   f"{failed} failed, {rejected} frame(s) rejected by signing")
     return 0
