@@ -25,17 +25,24 @@ def draw_map(outcome, path: str | Path, title: str | None = None) -> Path:
     cmap = outcome.cell_map
     scenario_radars = _radars(outcome)
     stealth_which = outcome.stealth.metrics.get("planned_with", "ideal")
+    from .cellcost import CellStatus
+
+    stealth_pd = cmap.combined(stealth_which).copy()
+    # Cells the planner proved off every optimal path keep an unsynthesized default formation:
+    # drawn grey rather than with that formation's (high) Pd.
+    stealth_pd[cmap.status == CellStatus.PRUNED] = np.nan
     maps = [
         ("baseline swarm (incoherent)", cmap.combined("baseline")),
-        (f"stealth formations ({stealth_which})", cmap.combined(stealth_which)),
+        (f"stealth formations ({stealth_which}); grey: not synthesized (off every optimal path)", stealth_pd),
     ]
     centers = grid.centers_km()
     extent = (0, grid.nx * grid.cell_size_km, 0, grid.ny * grid.cell_size_km)
     fig, axes = plt.subplots(1, 2, figsize=(13, 6.2), constrained_layout=True)
     norm = LogNorm(vmin=1e-4, vmax=1.0)
     for ax, (label, pd) in zip(axes, maps):
-        img = np.clip(pd.reshape(grid.ny, grid.nx), 1e-4, 1.0)
-        im = ax.imshow(img, origin="lower", extent=extent, norm=norm, cmap="magma_r", interpolation="nearest")
+        img = np.ma.masked_invalid(np.clip(pd.reshape(grid.ny, grid.nx), 1e-4, 1.0))
+        colors = matplotlib.colormaps["magma_r"].with_extremes(bad="0.82")
+        im = ax.imshow(img, origin="lower", extent=extent, norm=norm, cmap=colors, interpolation="nearest")
         for plan, color, style in ((outcome.baseline, "tab:blue", "--"), (outcome.stealth, "tab:green", "-")):
             xy = np.array([c.center_m for c in plan.cells]) / 1e3
             m = plan.metrics
@@ -43,11 +50,12 @@ def draw_map(outcome, path: str | Path, title: str | None = None) -> Path:
                     label=f"{plan.mode}: {m['length_km']:.1f} km, max Pd {m['max_pd']:.3g}")
         for name, x, y in scenario_radars:
             ax.plot(x, y, "^", color="red", ms=9, mec="black")
-            ax.annotate(name, (x, y), xytext=(4, 4), textcoords="offset points", fontsize=9)
+            ax.annotate(name, (x, y), xytext=(5, 5), textcoords="offset points", fontsize=9,
+                        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.8))
         s, g = centers[grid.start_node], centers[grid.goal_node]
         ax.plot(*s, "o", color="white", mec="black", ms=8)
         ax.plot(*g, "*", color="gold", mec="black", ms=14)
-        ax.set_title(f"Pd per cell: {label}")
+        ax.set_title(f"Pd per cell: {label}", fontsize=9)
         ax.set_xlabel("x east (km)")
         ax.set_ylabel("y north (km)")
         ax.set_xlim(extent[0], extent[1])
