@@ -91,8 +91,10 @@ def integrate_linear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarray, 
 
     Returns
     -------
-    p, v, q : (3, N, K+1) arrays
-        Positions, velocities and controller integrals at steps ``0..K``.
+    p, v : (3, N, K+1) arrays
+        Positions and velocities at steps ``0..K``.
+    q_at : callable
+        ``q_at(k)``: the controller integral (3, N) at step ``k`` (0..K).
     valid : int
         Number of steps whose control stayed within every limit: the states ``0..valid`` equal
         the step-by-step integration; ``valid == K`` when no limit acted.
@@ -102,52 +104,54 @@ def integrate_linear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarray, 
     kp = params.position_gain_per_s
     ki = params.integral_gain_per_s2
     a, b_g, b_r, t_map = _filter(float(dt), float(tau), float(kp), float(ki))
-    origin = state.position_m.T[:, :, None]  # (3, N, 1); p and r relative to it (shift invariant)
-    r = ref_p - origin
+    m3 = 3 * n
+    origin = state.position_m.T.reshape(m3, 1)  # p and r relative to the start (shift invariant)
+    r = ref_p.reshape(m3, k) - origin
     if noise_m is not None:
-        r -= noise_m
-    g = np.empty((3, n, k + 1))
-    np.multiply(r, kp / tau, out=g[..., :k])
-    g[..., :k] += ref_v * (1.0 / tau)
+        r -= noise_m.reshape(m3, k)
+    g = r * (kp / tau)
+    g += ref_v.reshape(m3, k) * (1.0 / tau)
     if accel_m_s2 is not None:
-        g[..., :k] += accel_m_s2
-    g[..., k] = 0.0  # p_K does not depend on the inputs of step K
-    v0 = state.velocity_m_s.T  # (3, N)
-    q0 = np.zeros((3, n)) if integral_m_s is None else np.asarray(integral_m_s, dtype=float).T
-    x0 = np.stack([np.zeros((3, n)), v0, q0], axis=-1)[..., : t_map.shape[0]]  # relative p_0 = 0
-    zi = x0 @ t_map.T
-    rel, _ = signal.lfilter(b_g, a, g, axis=-1, zi=zi)
+        g += accel_m_s2.reshape(m3, k)
+    v0 = state.velocity_m_s.T.reshape(m3)
+    q0 = np.zeros(m3) if integral_m_s is None else np.asarray(integral_m_s, dtype=float).T.reshape(m3)
+    x0 = np.stack([np.zeros(m3), v0, q0], axis=-1)[:, : t_map.shape[0]]  # relative p_0 = 0
+    rel = np.empty((m3, k + 1))
+    y, zf = signal.lfilter(b_g, a, g, axis=-1, zi=x0 @ t_map.T)
+    p_last = zf[:, 0].copy()  # y_K = b_0 u_K + z_0 = z_0 (strictly proper)
     if b_r is not None:
-        r_full = np.concatenate([r, np.zeros((3, n, 1))], axis=-1)
-        rel += signal.lfilter(b_r, a, r_full, axis=-1)
-    v = np.empty_like(rel)
-    v[..., 0] = v0
-    np.subtract(rel[..., 1:], rel[..., :-1], out=v[..., 1:])
-    v[..., 1:] *= 1.0 / dt
-    err = r - rel[..., :k]  # e_k
-    q = np.empty_like(rel)
-    q[..., 0] = q0
-    np.cumsum(err, axis=-1, out=q[..., 1:])
-    q[..., 1:] *= dt
-    q[..., 1:] += q0[..., None]
-    # Which limits would have acted? (squared norms: cheaper than hypot)
-    cmd = err
-    cmd *= kp
-    cmd += ref_v
-    if ki != 0.0:
-        cmd += ki * q[..., :k]
-    vh2 = cmd[0] * cmd[0] + cmd[1] * cmd[1]
+        y2, zf2 = signal.lfilter(b_r, a, r, axis=-1, zi=np.zeros((m3, len(a) - 1)))
+        y += y2
+        p_last += zf2[:, 0]
+    rel[:, :k] = y
+    rel[:, k] = p_last
+    v = np.empty((m3, k + 1))
+    v[:, 0] = v0
+    v[:, 1:] = np.diff(rel, axis=-1)
+    v[:, 1:] *= 1.0 / dt
+    # Which limits would have acted? The commanded acceleration and velocity follow from the
+    # velocities: a_cmd,k = (v_{k+1} - v_k) / dt - d_k, v_cmd,k = v_k + tau a_cmd,k.
+    acc = np.diff(v, axis=-1)
+    acc *= 1.0 / dt
+    if accel_m_s2 is not None:
+        acc -= accel_m_s2.reshape(m3, k)
+    acc3 = acc.reshape(3, n, k)
     slack = (1 + _LIMIT_SLACK) ** 2
-    bad = vh2 > params.max_horizontal_speed_m_s ** 2 * slack
-    bad |= cmd[2] * cmd[2] > params.max_vertical_speed_m_s ** 2 * slack
-    cmd -= v[..., :k]
-    cmd *= cmd
-    acc2 = cmd[0] + cmd[1] + cmd[2]
-    bad |= acc2 > (params.max_accel_m_s2 * tau) ** 2 * slack
+    bad = (acc3 * acc3).sum(axis=0) > params.max_accel_m_s2 ** 2 * slack
+    v_cmd = v[:, :k] + tau * acc
+    vc3 = v_cmd.reshape(3, n, k)
+    bad |= vc3[0] * vc3[0] + vc3[1] * vc3[1] > params.max_horizontal_speed_m_s ** 2 * slack
+    bad |= vc3[2] * vc3[2] > params.max_vertical_speed_m_s ** 2 * slack
     bad_any = bad.any(axis=0)
     valid = int(np.argmax(bad_any)) if bad_any.any() else k
+    err = r - y  # e_k = r_k - p_k, k = 0..K-1
+
+    def q_at(step: int) -> np.ndarray:
+        """The controller integral (3, N) at state ``step`` (0..K)."""
+        return (q0 + dt * err[:, :step].sum(axis=-1)).reshape(3, n)
+
     rel += origin
-    return rel, v, q, valid
+    return rel.reshape(3, n, k + 1), v.reshape(3, n, k + 1), q_at, valid
 
 
 def integrate_nonlinear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarray, dt: float,
@@ -160,7 +164,9 @@ def integrate_nonlinear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarra
 
     Returns
     -------
-    p, v, q : (3, N, K+1) arrays
+    p, v : (3, N, K+1) arrays
+    q_at : callable
+        ``q_at(k)``: the controller integral (3, N) at step ``k``.
     last_saturated : int
         Index of the last step whose control hit a limit, -1 if none did.
     """
@@ -220,4 +226,4 @@ def integrate_nonlinear(state: VehicleState, ref_p: np.ndarray, ref_v: np.ndarra
         p[..., j + 1] = pos
         v[..., j + 1] = vel
         q[..., j + 1] = integ
-    return p, v, q, last
+    return p, v, (lambda step: q[..., step]), last

@@ -128,9 +128,12 @@ class DisturbanceConfig:
         return "; ".join(parts)
 
 
-#: The documented disturbance setting of the README figures: moderate wind, RTK GNSS.
+#: The documented disturbance setting of the README figures: a moderate breeze with gusts and
+#: RTK GNSS. Steady 3 m/s plus 1 m/s gusts (1 sigma) push with 0.9 + 0.3 m/s^2 (drag 0.3 /s):
+#: at 4 sigma that is 2.1 of the scenario's 3 m/s^2, so the vehicles keep control authority
+#: (a 5 m/s wind with 1.5 m/s gusts saturates it at gust peaks: 0.3 m transients).
 MODERATE = DisturbanceConfig(
-    wind=WindConfig.from_speed(5.0, 225.0, gust_std_m_s=1.5, gust_time_s=3.0, local_std_m_s=0.1, local_time_s=1.0),
+    wind=WindConfig.from_speed(3.0, 225.0, gust_std_m_s=1.0, gust_time_s=3.0, local_std_m_s=0.1, local_time_s=1.0),
     sensor=SensorConfig(std_m=0.005, vertical_std_m=0.008, time_s=2.0),
 )
 

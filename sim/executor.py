@@ -189,6 +189,7 @@ class FleetExecutor:
         self._dirty = True
         self.events: list[MissionEvent] = []
         self._cur_seq = np.zeros(n_vehicles, dtype=int)
+        self._t_commit = 0.0  # time of the last committed state
 
     # ------------------------------------------------------------------ geometry
     def geodetic_to_enu(self, lat_deg, lon_deg, alt_m) -> np.ndarray:
@@ -546,13 +547,23 @@ class FleetExecutor:
         big = 4.0 * span
         keys = self._f_vid * big + np.clip(self._f_t1 - t_block0, -1.0, 2.0 * span)
         t_rel = np.arange(steps) * dt
-        query = (np.arange(self.n) * big)[:, None] + t_rel[None, :]
-        idx = np.searchsorted(keys, query.ravel(), side="right")
-        t_abs = np.broadcast_to((k0 + np.arange(steps)) * dt, (self.n, steps)).ravel()
-        vel = np.take(self._f_vel, idx, axis=1)  # (3, N*steps)
-        p_ref = np.take(self._f_icpt, idx, axis=1)
-        p_ref += vel * t_abs
-        return p_ref.reshape(3, self.n, steps), vel.reshape(3, self.n, steps)
+        t_abs = (k0 + np.arange(steps)) * dt
+        base = np.arange(self.n) * big
+        j0 = np.searchsorted(keys, base, side="right")
+        j1 = np.searchsorted(keys, base + t_rel[-1], side="right")
+        # Vehicles that stay on one segment through the block: one broadcast.
+        p_ref = self._f_icpt[:, j0][:, :, None] + self._f_vel[:, j0][:, :, None] * t_abs
+        vel = np.broadcast_to(self._f_vel[:, j0][:, :, None], (3, self.n, steps)).copy()
+        cross = np.nonzero(j0 != j1)[0]
+        if cross.size:
+            query = (base[cross, None] + t_rel[None, :]).ravel()
+            idx = np.searchsorted(keys, query, side="right")
+            v_c = np.take(self._f_vel, idx, axis=1).reshape(3, cross.size, steps)
+            p_c = np.take(self._f_icpt, idx, axis=1).reshape(3, cross.size, steps)
+            p_c += v_c * t_abs
+            p_ref[:, cross] = p_c
+            vel[:, cross] = v_c
+        return p_ref, vel
 
     def _segment_index(self, i: int, t_s: float) -> int:
         tl = self._tl[i]
@@ -565,6 +576,9 @@ class FleetExecutor:
 
     def current_seq(self, i: int) -> int:
         """The item vehicle ``i`` is executing (MISSION_CURRENT)."""
+        if self.mode[i] in (VehicleMode.RUNNING, VehicleMode.WAITING):
+            tl = self._tl[i]
+            return int(tl.seq[self._segment_index(i, self._t_commit)])
         return int(self._cur_seq[i])
 
     # ------------------------------------------------------------------ arrivals
@@ -593,7 +607,10 @@ class FleetExecutor:
         t_last = (k0 + valid) * dt
         stop = valid
         decisions = []  # (k, kind, i, j): kind 0 pass, 1 fail, 2 wait ends
-        for i in range(self.n):
+        limit = t_last + _TIME_EPS_S
+        due = [i for i, (tl, nx, mode) in enumerate(zip(self._tl, self._next, self.mode))
+               if mode is VehicleMode.WAITING or (mode is VehicleMode.RUNNING and nx < len(tl) - 1 and tl.t1[nx] <= limit)]
+        for i in due:
             mode = self.mode[i]
             tl = self._tl[i]
             if mode is VehicleMode.WAITING:
@@ -653,12 +670,10 @@ class FleetExecutor:
                 if k < stop:
                     continue
                 self._end_wait(i, t_k, k, frozen)
-        for i in range(self.n):
+        self._t_commit = (k0 + stop) * dt
+        for i in {d[2] for d in decisions}:
             if self.mode[i] in (VehicleMode.RUNNING, VehicleMode.WAITING):
-                tl = self._tl[i]
-                t_end = (k0 + stop) * dt
-                j = self._segment_index(i, t_end)
-                self._cur_seq[i] = tl.seq[j]
+                self._cur_seq[i] = self.current_seq(i)
         return stop, frozen
 
     def _condition(self, check, target, radius, pts, i) -> np.ndarray:
@@ -702,11 +717,13 @@ class FleetExecutor:
     def _finish(self, i: int, t_s: float) -> None:
         self.mode[i] = VehicleMode.LOITER
         tl = self._tl[i]
+        self._cur_seq[i] = int(tl.seq[-1])
         self.events.append(MissionEvent(t_s, i, int(tl.seq[-1]), EventKind.COMPLETE))
 
     def _finish_landed(self, i: int, t_s: float, k: int, frozen) -> None:
         tl = self._tl[i]
         self.mode[i] = VehicleMode.LANDED
+        self._cur_seq[i] = int(tl.seq[-1])
         self.events.append(MissionEvent(t_s, i, int(tl.seq[-1]), EventKind.LANDED))
         self.events.append(MissionEvent(t_s, i, int(tl.seq[-1]), EventKind.COMPLETE))
         frozen.append((i, k))

@@ -216,14 +216,12 @@ class FleetSim:
             still = ~active
             p[:, still, :] = self.state.position_m[still].T[:, :, None]
             v[:, still, :] = 0.0
-            q[:, still, :] = 0.0
         measured = p if noise is None else p + noise
         n_events = len(exe.events)
         n_commit, frozen = exe.resolve(k0, measured, valid)
         for i, k in frozen:
             p[:, i, k:] = p[:, i, k:k + 1]
             v[:, i, k:] = 0.0
-            q[:, i, k:] = 0.0
             exe.freeze(i, p[:, i, k], (k0 + k) * self.dt_s)
         if self._linear:
             self.stats["linear_steps"] += n_commit
@@ -235,7 +233,9 @@ class FleetSim:
             for obs in observers:
                 obs.on_block(k0 + 1, t, p[..., 1:n_commit + 1], block_events)
         self.state = VehicleState(p[..., n_commit].T.copy(), v[..., n_commit].T.copy())
-        self.integral_m_s = q[..., n_commit].T.copy()
+        integral = q(n_commit).T.copy()
+        integral[~exe.active] = 0.0  # on the ground: no integral
+        self.integral_m_s = integral
         self.k = k0 + n_commit
         return n_commit
 

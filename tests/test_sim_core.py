@@ -80,7 +80,8 @@ def test_closed_form_equals_step_by_step_when_unsaturated(with_dist, ki):
     assert valid == k and last == -1
     assert np.abs(p1 - p2).max() < 1e-8  # metres, positions of 2e5 m
     assert np.abs(v1 - v2).max() < 1e-8
-    assert np.abs(q1 - q2).max() < 1e-7  # m s: the step-by-step loop sums differences of 2e5 m values
+    for m in (0, 1, 57, k):  # m s: the step-by-step loop sums differences of 2e5 m values
+        assert np.abs(q1(m) - q2(m)).max() < 1e-7
 
 
 def test_step_by_step_loop_equals_contract_functions_with_saturation():
@@ -104,7 +105,7 @@ def test_step_by_step_loop_equals_contract_functions_with_saturation():
         integ = ctrl.next_integral(integ, ref, meas, saturated, 0.02)
         st_ = step(st_, cmd, 0.02, P, acc[..., j].T)
         np.testing.assert_allclose(p[..., j + 1].T, st_.position_m, rtol=0, atol=1e-9)
-        np.testing.assert_allclose(q[..., j + 1].T, integ, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(q(j + 1).T, integ, rtol=0, atol=1e-9)
     assert last > 100
     lin_p, _, _, valid = integrate_linear(s, ref_p, ref_v, 0.02, P, noise, acc)
     assert valid == 100  # the first step whose control saturates

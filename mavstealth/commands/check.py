@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("dir", metavar="DIR", help="plan directory: plan.json and missions/")
     p.add_argument("--disturbance", choices=["off", "moderate"], default="off",
-                   help="preset: off (default) or moderate (wind 5 m/s, gusts 1.5 m/s common and 0.1 m/s "
+                   help="preset: off (default) or moderate (wind 3 m/s, gusts 1 m/s common and 0.1 m/s "
                         "local, RTK GNSS error 5 mm horizontal / 8 mm vertical); --wind and --gnss-noise-m "
                         "override its parts")
     p.add_argument("--wind", metavar="SPEC",

@@ -83,7 +83,7 @@ def main() -> int:
     console.print(f"{len(missions)} UAVs, {source}")
 
     table = Table(title="built-in sim, 50 Hz")
-    for col in ("run", "sim time h", "wall s", "x real time", "steps", "closed-form / step-by-step steps",
+    for col in ("run", "sim time h", "wall s", "CPU s", "x real time (CPU)", "steps", "closed-form / step-by-step steps",
                 "max err mm", "cells > tol", "min sep m", "status", "max Pd plan", "max Pd plan@track", "max Pd flown"):
         table.add_column(col, justify="right")
 
@@ -91,11 +91,11 @@ def main() -> int:
     for i, m in enumerate(missions):
         sim.load_mission(i, m)
     sim.start()
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     done = sim.run(86400.0)
-    wall = time.perf_counter() - t
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
     st = sim.stats
-    table.add_row("flight only", f"{sim.t_s / 3600:.2f}", f"{wall:.1f}", f"{sim.t_s / wall:.0f}", str(sim.k),
+    table.add_row("flight only", f"{sim.t_s / 3600:.2f}", f"{wall:.1f}", f"{cpu:.1f}", f"{sim.t_s / cpu:.0f}", str(sim.k),
                   f"{st['linear_steps']} / {st['nonlinear_steps']}", "-", "-", "-", "done" if done else "INCOMPLETE",
                   "-", "-", "-")
 
@@ -104,13 +104,13 @@ def main() -> int:
 
     reports = {}
     for name, dist in (("check, disturbance off", DisturbanceConfig()), ("check, moderate", MODERATE)):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         report, _ = run_check(plan, scenario, missions, disturbance=dist, seed=args.seed)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         d = report.to_dict(max_violations=0)
         reports[name] = report
         st = report.stats
-        table.add_row(name, f"{report.t_end_s / 3600:.2f}", f"{wall:.1f}", f"{report.t_end_s / wall:.0f}",
+        table.add_row(name, f"{report.t_end_s / 3600:.2f}", f"{wall:.1f}", f"{cpu:.1f}", f"{report.t_end_s / cpu:.0f}",
                       str(report.steps), f"{st['linear_steps']} / {st['nonlinear_steps']}",
                       f"{1e3 * report.max_error_m:.1f}",
                       f"{sum(1 for c in report.cells if c.max_error_m and c.max_m > report.tolerance_m)}/{len(report.cells)}",
@@ -118,6 +118,7 @@ def main() -> int:
                       fmt(d["max_pd_ideal_track"]), fmt(d["max_pd_achieved"]))
     console.print(table)
     console.print(f"moderate = {MODERATE.describe()}")
+    console.print("x real time = simulated time / process CPU time (one core; the machine is shared)")
     for name, report in reports.items():
         errs = np.array([c.max_m for c in report.cells if c.max_error_m])
         rms = np.array([c.rms_m for c in report.cells if c.rms_error_m])
