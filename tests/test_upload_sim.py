@@ -68,8 +68,9 @@ def test_two_vehicles_behind_one_link_get_their_own_missions(backend, tmp_path):
         assert len(a.missions.mission) == len(missions[0].items) != len(b.missions.mission)
 
 
-def test_start_arms_and_starts_all_together():
-    missions = [make_mission(i, 4) for i in range(6)]
+@pytest.mark.parametrize("autopilot", [Autopilot.PX4, Autopilot.ARDUPILOT], ids=lambda a: a.value)
+def test_start_arms_and_starts_all_together(autopilot):
+    missions = [make_mission(i, 4, autopilot=autopilot) for i in range(6)]
     with sim_vehicles(VEHICLE_PORT_BASE, missions) as server:
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
         report = upload_fleet(missions, fleet, UploadOptions(start=True))

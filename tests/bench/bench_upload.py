@@ -93,7 +93,8 @@ def one_run(missions, backend: Backend, loss: float = 0.0, seed: int = 1):
 def run_cases(cases, missions, args, results):
     rows = []
     for name, backend, n, loss in cases:
-        runs = [one_run(missions[:n], backend, loss, seed=k + 1) for k in range(args.repeat)]
+        repeat = args.loss_repeat if loss else args.repeat
+        runs = [one_run(missions[:n], backend, loss, seed=k + 1) for k in range(repeat)]
         med = statistics.median(r[0] for r in runs)
         retries = [r[1] for r in runs]
         ok = sum(r[2] for r in runs)
@@ -109,13 +110,14 @@ def main(argv=None) -> int:
     p.add_argument("--missions", help="plan directory whose missions are uploaded")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--loss", type=float, default=0.3)
+    p.add_argument("--loss-repeat", type=int, default=1, help="runs of the lossy cases (each takes ~1 min)")
     args = p.parse_args(argv)
     from rich.console import Console
     from rich.table import Table
 
     missions, what = load_missions(args.missions, 31)
     console = Console()
-    console.print(f"missions: {what}; repeat {args.repeat}; median of the runs")
+    console.print(f"missions: {what}; median of {args.repeat} runs ({args.loss_repeat} with loss)")
     rows = []
     cases = [("pymavlink", Backend.PYMAVLINK, 1, 0.0), ("mavsdk", Backend.MAVSDK, 1, 0.0),
              ("pymavlink", Backend.PYMAVLINK, 31, 0.0), ("mavsdk", Backend.MAVSDK, 31, 0.0),
