@@ -485,6 +485,8 @@ def report_summary(report) -> dict[str, Any]:
         "tolerance_m": report.tolerance_m,
         "tolerance_source": report.tolerance_source,
         "pad_spacing_m": report.pad_spacing_m,
+        "formation_min_separation_m": report.formation_min_separation_m,
+        "required_separation_m": report.required_separation_m,
         "transitions": [
             {"label": t.label, "resolution": t.resolution.value, "expansion": t.expansion,
              "largest_move_m": t.largest_move_m, "duration_s": t.duration_s, "length_m": t.length_m,

@@ -127,6 +127,8 @@ class MissionReport:
     duration_s: float
     generation_s: float
     pad_spacing_m: float
+    formation_min_separation_m: float = float("inf")  # closest slot pair of any held formation
+    required_separation_m: float = 0.0  # swarm.min_separation_m
 
     @property
     def max_leg_spread_s(self) -> float:
@@ -157,8 +159,9 @@ def _cell_label(plan: Plan, k: int) -> str:
     return f"cell {k} ({c.ix}, {c.iy})"
 
 
-def _check_plan(plan: Plan, scenario: Scenario) -> int:
+def _check_plan(plan: Plan, scenario: Scenario) -> float:
     n = plan.uav_count
+    closest = float("inf")
     if n != scenario.swarm.uav_count:
         raise MissionError(f"plan has {n} UAV slots per formation, scenario swarm.uav_count = {scenario.swarm.uav_count}")
     for k, cell in enumerate(plan.cells):
@@ -167,12 +170,13 @@ def _check_plan(plan: Plan, scenario: Scenario) -> int:
         if not np.all(np.isfinite(cell.offsets_m)):
             raise MissionError(f"{_cell_label(plan, k)}: offsets_m contain non-finite values")
         c = closest_approach(cell.offsets_m, cell.offsets_m)
+        closest = min(closest, c.distance_m)
         if c.distance_m < scenario.swarm.min_separation_m - SEPARATION_SLACK_M:
             raise MissionError(
                 f"separation: {_cell_label(plan, k)}: formation slots {c.i} and {c.j} are {c.distance_m:.4f} m apart "
                 f"(swarm.min_separation_m = {scenario.swarm.min_separation_m:g})"
             )
-    return n
+    return closest
 
 
 def build_missions(
@@ -234,7 +238,8 @@ def build_missions(
     autopilot = Autopilot(autopilot)
     final = FinalAction(final)
     sw, veh, origin = scenario.swarm, scenario.vehicle, scenario.origin
-    n = _check_plan(plan, scenario)
+    formation_closest = _check_plan(plan, scenario)
+    n = plan.uav_count
     if not (1 <= sysid_base and sysid_base + n - 1 <= 255):
         raise MissionError(f"sysid_base = {sysid_base}: sysids {sysid_base}..{sysid_base + n - 1} must lie in [1, 255]")
     if allow_precision_m is not None and not allow_precision_m > 0:
@@ -525,6 +530,8 @@ def build_missions(
         duration_s=float(arrival[-1]),
         generation_s=time.perf_counter() - t_start,
         pad_spacing_m=spacing,
+        formation_min_separation_m=formation_closest,
+        required_separation_m=d_min,
     )
 
 

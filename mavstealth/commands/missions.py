@@ -79,6 +79,12 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
         f"{report.min_separation_decoded_m:.3f} m after int32 encoding ({report.closest_text}; "
         f"pads {report.pad_spacing_m:g} m apart)"
     )
+    slack_m = report.formation_min_separation_m - report.required_separation_m
+    console.print(
+        f"held formations: closest slot pair {report.formation_min_separation_m:.4f} m, {1e3 * slack_m:.1f} mm above "
+        f"the minimum separation; flight errors within the tolerance ({1e3 * report.tolerance_m:.0f} mm per UAV) "
+        f"can close up to {2e3 * report.tolerance_m:.0f} mm of it"
+    )
     console.print(
         f"precision budget: worst round-trip error {1e3 * report.encoding_error_rel_m:.1f} mm relative to the "
         f"formation ({1e3 * report.encoding_error_abs_m:.1f} mm absolute, bound {1e3 * report.encoding_bound_m:.1f} mm) "
