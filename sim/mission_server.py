@@ -178,13 +178,17 @@ class ItemRejected(Exception):
 def check_item(item: MissionItem) -> None:
     """Raise :class:`ItemRejected` when the sim vehicle cannot fly ``item``.
 
-    Frames: the ones in :class:`MavFrame`; commands: the ones in :class:`MavCmd`; parameters:
+    Frames: the ones in :class:`MavFrame` (position commands: a global one); commands: the ones
+    in :class:`MavCmd` (what the sim executor flies); parameters:
     finite where the command uses them (NaN is allowed for yaw, param4), lat/lon of position
     commands within [-90, 90] / [-180, 180] degrees.
     """
     if item.frame not in SUPPORTED_FRAMES:
         raise ItemRejected(MissionResult.UNSUPPORTED_FRAME,
                            f"item {item.seq}: frame {item.frame} not in {sorted(SUPPORTED_FRAMES)}")
+    if item.command in POSITION_COMMANDS and item.frame == MavFrame.MISSION:
+        raise ItemRejected(MissionResult.UNSUPPORTED_FRAME,
+                           f"item {item.seq}: command {item.command} needs a global frame, not MAV_FRAME_MISSION (2)")
     if item.command not in SUPPORTED_COMMANDS:
         raise ItemRejected(MissionResult.UNSUPPORTED,
                            f"item {item.seq}: command {item.command} not in {sorted(SUPPORTED_COMMANDS)}")
@@ -212,7 +216,7 @@ def check_item(item: MissionItem) -> None:
     elif cmd == MavCmd.NAV_DELAY:
         if p1 < 0 and p1 != -1:
             raise ItemRejected(MissionResult.INVALID_PARAM1, f"item {item.seq}: delay {p1} s must be >= 0 or -1")
-    if cmd in POSITION_COMMANDS and item.frame != MavFrame.MISSION:
+    if cmd in POSITION_COMMANDS:
         if not -900_000_000 <= item.x <= 900_000_000:
             raise ItemRejected(MissionResult.INVALID_PARAM5_X,
                                f"item {item.seq}: latitude {item.x} deg*1e7 outside [-90, 90] deg")

@@ -81,8 +81,11 @@ def test_legacy_request_style():
 
 BAD_ITEMS = [
     # (what, mutation of item 3, expected MISSION_ACK)
-    ("frame 4 (GLOBAL_TERRAIN... not supported)", dict(frame=4), MissionResult.UNSUPPORTED_FRAME),
+    ("frame 4 (MAV_FRAME_LOCAL_ENU: not supported)", dict(frame=4), MissionResult.UNSUPPORTED_FRAME),
+    ("waypoint in MAV_FRAME_MISSION", dict(frame=2), MissionResult.UNSUPPORTED_FRAME),
     ("unknown command 31000", dict(command=31000), MissionResult.UNSUPPORTED),
+    ("current = 2", dict(current=2), MissionResult.INVALID),
+    ("autocontinue = 3", dict(autocontinue=3), MissionResult.INVALID),
     ("negative hold time", dict(param1=-2.0), MissionResult.INVALID_PARAM1),
     ("negative acceptance radius", dict(param2=-1.0), MissionResult.INVALID_PARAM2),
     ("latitude 95 deg", dict(x=950_000_000), MissionResult.INVALID_PARAM5_X),
@@ -248,3 +251,30 @@ def test_set_message_interval_changes_rate(served):
         if client.recv("GLOBAL_POSITION_INT", 0.5) is not None:
             n += 1
     assert 14 <= n <= 26
+
+
+def test_frame_sink_sees_every_frame():
+    """The FrameSink hook gets each frame sent and each accepted frame received, decodable."""
+    from mavstealth.frame_record import Direction
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    records = []
+    (port,) = free_ports(1)
+    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=port, name="uav-07"), frame_sink=records.append)
+    items = square_mission(4)
+    with SimServer([vehicle]):
+        client = Client(port)
+        client.wait_heartbeat(SYSID)
+        assert client.upload(SYSID, items).type == 0
+        client.close()
+    received = [r for r in records if r.direction is Direction.RECEIVED]
+    sent = [r for r in records if r.direction is Direction.SENT]
+    assert [r.fields["seq"] for r in received if r.msg_name == "MISSION_ITEM_INT"] == [0, 1, 2, 3]
+    assert [r.fields["seq"] for r in sent if r.msg_name == "MISSION_REQUEST_INT"] == [0, 1, 2, 3]
+    assert any(r.msg_name == "MISSION_ACK" and r.fields["type"] == 0 for r in sent)
+    parser = mavlink.MAVLink(None)
+    for r in records:
+        assert r.vehicle == "uav-07" and r.time_ns > 0
+        msg = parser.parse_buffer(r.raw)[0]
+        assert msg.get_type() == r.msg_name and msg.get_msgId() == r.msg_id
+        assert (msg.get_srcSystem() == SYSID) == (r.direction is Direction.SENT)
