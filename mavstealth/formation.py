@@ -777,7 +777,10 @@ _SEP_TARGET_MARGIN = 1.003  # the penalty aims a little beyond d_min, so the har
 
 def _descend(prob: _Problem, x0: np.ndarray, signs: np.ndarray, bounds, iterations: int,
              stages=None) -> np.ndarray:
-    """Position descent with penalty continuation; returns offsets (N, 3)."""
+    """Position descent with penalty continuation; returns offsets (N, 3).
+
+    Stage by stage (weight, share of the iterations), the smooth separation penalty weighs more.
+    """
     stages = _PENALTY_STAGES if stages is None else stages
     n = prob.n
     target = prob.d_min * _SEP_TARGET_MARGIN
@@ -904,11 +907,15 @@ def _bounds_fixed_z(spec: FormationSpec, z: np.ndarray):
 
 def _lbfgs_run(prob: _Problem, spec: FormationSpec, x0: np.ndarray, signs0: np.ndarray, iterations: int,
                stages=None, zenith: bool = False):
-    """One start: descent, optional bit flips and a second descent, the zenith snap and a
-    horizontal polish, then the hard separation check (and repair)."""
+    """One start: position descent over the penalty stages, with the phase bits improved by
+    flips after the first stage and, with ``zenith``, the heights snapped to the zenith lattice
+    there too (the later stages then move the UAVs horizontally only); then the hard separation
+    check (and repair)."""
     stages = _PENALTY_STAGES if stages is None else stages
+    total = sum(share for _, share in stages)
+    first = max(2, int(round(iterations * stages[0][1] / total)))
     bounds = _bounds(spec)
-    b = _descend(prob, x0, signs0, bounds, iterations, stages)
+    b = _descend(prob, x0, signs0, bounds, first, stages[:1])
     signs = signs0
     if spec.phase_bits:
         for _round in range(3):
@@ -916,19 +923,15 @@ def _lbfgs_run(prob: _Problem, spec: FormationSpec, x0: np.ndarray, signs0: np.n
             if np.array_equal(new, signs):
                 break
             signs = new
-            b = _descend(prob, b, signs, bounds, max(10, iterations // 3), stages[-2:])
+            b = _descend(prob, b, signs, bounds, max(10, first // 3), stages[:1])
+    rest = stages[1:] or stages[-1:]
     if zenith:
-        b = _zenith_polish(prob, spec, b, signs, max(10, iterations // 4))
+        b = align_zenith(b, (signs < 0).astype(float), spec.wavelength_m, spec.box_m)
+        bounds = _bounds_fixed_z(spec, b[:, 2])
+    b = _descend(prob, b, signs, bounds, max(2, iterations - first), rest)
     if _min_sep(b) < spec.min_separation_m:
         b = repair_separation(b, spec, frozen_z=zenith)
     return b, signs, prob.value(b, signs)
-
-
-def _zenith_polish(prob: _Problem, spec: FormationSpec, b: np.ndarray, signs: np.ndarray, iterations: int):
-    """Snap the heights (:func:`align_zenith`), then re-optimize the horizontal offsets only."""
-    bits = (signs < 0).astype(float)
-    b = align_zenith(b, bits, spec.wavelength_m, spec.box_m)
-    return _descend(prob, b, signs, _bounds_fixed_z(spec, b[:, 2]), iterations, _PENALTY_STAGES[-2:])
 
 
 # Sectors reaching above this elevation switch the zenith alignment off (it would aim at them).
@@ -950,7 +953,7 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
                iterations: int = 200, generations: int = 300, population: int = 60,
                rng: np.random.Generator, warm_start: np.ndarray | None = None,
                warm_bits: np.ndarray | None = None, objective: str = Objective.MEAN,
-               oversample: float = DEFAULT_OVERSAMPLE, zenith: bool = True, polish_iterations: int | None = None,
+               oversample: float = DEFAULT_OVERSAMPLE, zenith: bool = False, polish_iterations: int | None = None,
                progress: ProgressFn | None = None, peak_budget: int = 40000) -> FormationResult:
     """Find offsets (and phase bits) that minimize the swarm's RCS over the threat sectors.
 
@@ -981,6 +984,9 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
     zenith : bool
         Snap the heights so that the main lobe points to the zenith (:func:`align_zenith`),
         unless a sector reaches above 75 deg elevation or the box is thinner than lambda/2.
+        This makes the maximum of the pattern exactly ``N^2`` and so halves the paper's ``S``,
+        but the lattice costs about 0.6 dB of sector suppression on the Fig. 5 case (off by
+        default: the planner's detection cost depends on ``|AF|^2/N``, not on ``S``).
     polish_iterations : int, optional
         Iterations of the final polish of the best start at full sampling (default
         ``iterations``).
@@ -1050,10 +1056,13 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
             done += 1
             if progress:
                 progress(done, starts)
-        for _start in range(fresh):
+        for i_start in range(fresh):
             x0 = compact_formation(spec, rng)
+            signs0 = np.ones(n)
+            if spec.phase_bits and i_start % 2 == 1:  # every other start from random bits
+                signs0 = np.where(rng.random(n) < 0.5, -1.0, 1.0)
             prob = problem(_sampling_box(spec, x0))
-            b, sg, _ = _lbfgs_run(prob, spec, x0, np.ones(n), iterations, zenith=zenith)
+            b, sg, _ = _lbfgs_run(prob, spec, x0, signs0, iterations, zenith=zenith)
             evaluations += prob.evaluations
             candidates.append((report.value(b, sg), b, sg))
             done += 1

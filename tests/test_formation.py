@@ -226,9 +226,26 @@ def test_both_methods_respect_the_constraints_and_beat_random(which, request):
 
 def test_lbfgs_clearly_suppresses_the_small_case(lbfgs_small):
     assert lbfgs_small.sector_mean_rel_db < -10.0
-    # the zenith alignment puts the maximum N^2 straight up, so S = |AF|^2 / N^2 exactly
-    assert lbfgs_small.peak_rel_db == pytest.approx(10 * math.log10(10), abs=1e-6)
-    assert lbfgs_small.sector_mean_S == pytest.approx(lbfgs_small.sector_mean_rel / 10, rel=1e-6)
+    assert lbfgs_small.peak_rel_db < 10 * math.log10(10) - 0.5  # no zenith alignment asked for
+
+
+def test_zenith_alignment_makes_the_peak_n_squared():
+    res = small_result(zenith=True)
+    assert_valid(SMALL, res)
+    assert res.sector_mean_rel_db < -10.0
+    # the maximum N^2 points straight up, so S = |AF|^2 / N^2 exactly
+    assert res.peak_rel_db == pytest.approx(10 * math.log10(10), abs=1e-6)
+    assert math.degrees(res.peak_direction[1]) == pytest.approx(90.0, abs=0.01)
+    assert res.sector_mean_S == pytest.approx(res.sector_mean_rel / 10, rel=1e-6)
+    # a sector near the zenith, or a box thinner than lambda/2, switches it off
+    assert fm._zenith_allowed(SMALL, SMALL_SECTORS)
+    assert not fm._zenith_allowed(SMALL, [Sector.from_deg(0, 30, 80, 85)])
+    flat = FormationSpec(10, LAM, (6.0, 6.0, 0.1), 1.0, False, 0.03)
+    assert not fm._zenith_allowed(flat, SMALL_SECTORS)
+    high = synthesize(SMALL, [Sector.from_deg(0, 30, 80, 85)], starts=1, iterations=20, zenith=True,
+                      rng=np.random.default_rng(0))
+    assert_valid(SMALL, high)
+    assert high.sector_mean_rel_db < -3.0
 
 
 def test_figures_come_from_evaluate(lbfgs_small):

@@ -46,8 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--population", type=int, help="GA population (default: scenario, 60)")
     p.add_argument("--phase-bits", action=argparse.BooleanOptionalAction, default=None,
                    help="optimize the 0/180 deg phase bits too (default: scenario swarm.phase_bits)")
-    p.add_argument("--no-zenith", action="store_true",
-                   help="do not align the main lobe to the zenith (changes S, not the sector RCS)")
+    p.add_argument("--zenith", action="store_true",
+                   help="align the main lobe to the zenith: max |AF|^2 = N^2 exactly, so the paper's S "
+                   "halves, at the cost of ~0.6 dB of sector suppression")
     p.add_argument("--seed", type=int, help="random seed (default: scenario [formation] seed)")
     p.add_argument("--out", default="formation-out", metavar="DIR",
                    help="output directory for formation.json and pattern.png (default formation-out)")
@@ -112,11 +113,12 @@ def run(args: argparse.Namespace) -> int:
         result = synthesize(
             spec, sectors, method=method, starts=starts, iterations=iterations, generations=generations,
             population=population, rng=np.random.default_rng(seed), objective=args.objective,
-            zenith=not args.no_zenith, progress=lambda done, _total: bar.update(task, completed=done),
+            zenith=args.zenith, progress=lambda done, _total: bar.update(task, completed=done),
         )
     console.print(result_table(scenario.name, spec, sectors, result))
     out = Path(args.out)
-    doc = formation_document(scenario, spec, sectors, result, seed=seed, objective=args.objective)
+    doc = formation_document(scenario, spec, sectors, result, seed=seed, objective=args.objective,
+                             zenith=args.zenith)
     atomic_write_text(out / "formation.json", json.dumps(doc, indent=1) + "\n")
     from ..pattern_plot import pattern_png  # matplotlib only when a plot is drawn
 
@@ -152,7 +154,7 @@ def result_table(name: str, spec: FormationSpec, sectors, result: FormationResul
 
 
 def formation_document(scenario: Scenario, spec: FormationSpec, sectors, result: FormationResult, *,
-                       seed: int, objective: str) -> dict:
+                       seed: int, objective: str, zenith: bool = False) -> dict:
     """The ``formation.json`` document (format ``mavstealth-formation`` version 1)."""
     return {
         "format": FORMATION_FORMAT,
@@ -173,5 +175,6 @@ def formation_document(scenario: Scenario, spec: FormationSpec, sectors, result:
         ],
         "seed": seed,
         "objective": objective,
+        "zenith": zenith,
         "result": result.to_dict(),
     }
