@@ -460,6 +460,9 @@ def build_missions(
     missions = []
     acc_r = _f32(veh.acceptance_radius_m)
     holds = [_f32(s_.hold_s) for s_ in stops]
+    speed_cmd, wp_cmd = int(MavCmd.DO_CHANGE_SPEED), int(MavCmd.NAV_WAYPOINT)
+    mission_frame, rel_frame = int(MavFrame.MISSION), int(MavFrame.GLOBAL_RELATIVE_ALT_INT)
+    ground = float(SPEED_TYPE_GROUND)
     for i in range(n):
         items: list[MissionItem] = []
 
@@ -477,11 +480,12 @@ def build_missions(
             add(command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=-1.0, param2=float(start_utc.hour),
                 param3=float(start_utc.minute), param4=float(start_utc.second))
         xs, ys, zs, vs = x[:, i].tolist(), y[:, i].tolist(), z[:, i].tolist(), speed[:, i].tolist()
-        for j in range(1, len(stops)):
-            add(command=int(MavCmd.DO_CHANGE_SPEED), frame=int(MavFrame.MISSION), param1=float(SPEED_TYPE_GROUND),
-                param2=vs[j - 1], param3=-1.0)
-            add(command=int(MavCmd.NAV_WAYPOINT), param1=holds[j], param2=acc_r, x=xs[j], y=ys[j], z=zs[j])
-            seqs.append(items[-1].seq)
+        seq = len(items)
+        for j in range(1, len(stops)):  # positional MissionItem fields: the hot loop of generation
+            items.append(MissionItem(seq, speed_cmd, mission_frame, 0, 1, ground, vs[j - 1], -1.0, 0.0, 0, 0, 0.0))
+            items.append(MissionItem(seq + 1, wp_cmd, rel_frame, 0, 1, holds[j], acc_r, 0.0, 0.0, xs[j], ys[j], zs[j]))
+            seqs.append(seq + 1)
+            seq += 2
         if final is FinalAction.LAND:
             add(command=MavCmd.NAV_LAND, x=int(x[-1, i]), y=int(y[-1, i]), z=0.0)
         else:

@@ -31,6 +31,7 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.distance import pdist
 
 from .assignment import bottleneck_assignment, min_square_assignment
 from .errors import MissionError
@@ -204,12 +205,15 @@ def plan_transition(
     a = np.asarray(current_m, dtype=float)
     b = np.asarray(next_slots_m, dtype=float)
     need = min_separation_m - SEPARATION_SLACK_M
-    for_start = closest_approach(a, a)
-    if for_start.distance_m < need:
-        raise MissionError(
-            f"separation: {label}: {_uav(for_start.i)} and {_uav(for_start.j)} are already "
-            f"{for_start.distance_m:.3f} m apart before the change (minimum {min_separation_m:g} m)"
-        )
+    if len(a) > 1:
+        gaps = pdist(a)
+        k = int(np.argmin(gaps))
+        if gaps[k] < need:
+            iu, ju = _pairs(len(a))
+            raise MissionError(
+                f"separation: {label}: {_uav(int(iu[k]))} and {_uav(int(ju[k]))} are already "
+                f"{gaps[k]:.3f} m apart before the change (minimum {min_separation_m:g} m)"
+            )
     attempts = []
     perms = {}
     if perm is not None:
@@ -222,6 +226,7 @@ def plan_transition(
         k, c = required_expansion(a, b[p], min_separation_m, margin_m)
         if k <= 1.0:
             return Transition(p, (a, b[p]), resolution, closest_approach(a, b[p]))
+
         attempts.append((resolution, c, k))
     # Intermediate formation: expand, move expanded, contract (module docstring, step 3).
     best = None
@@ -231,10 +236,13 @@ def plan_transition(
     if best is not None and best[0] <= max_expansion:
         k, p = best
         configurations = (a, k * a, k * b[p], b[p])
-        worst = max(required_expansion(x, y, min_separation_m, margin_m)[0]
-                    for x, y in zip(configurations[:-1], configurations[1:]))
+        # expanding and contracting only scale pair distances monotonically: their minima are
+        # the valid formations at their ends; only the expanded move needs checking
+        worst, c = required_expansion(k * a, k * b[p], min_separation_m, margin_m)
         if worst <= 1.0:
-            c, _ = closest_approach_path(configurations)
+            ends = min(float(pdist(a).min()), float(pdist(b).min())) if len(a) > 1 else float("inf")
+            if ends < c.distance_m:
+                c = closest_approach(a, a) if pdist(a).min() <= pdist(b).min() else closest_approach(b[p], b[p])
             return Transition(p, configurations, Resolution.EXPANDED, c, expansion=k)
     text = "; ".join(
         f"{r.value} assignment: {_uav(c.i)} and {_uav(c.j)} come within {c.distance_m:.3f} m "

@@ -1,6 +1,7 @@
 """Benchmark: missions for all 31 UAVs of the shipped scenario (python tests/bench/bench_missions.py).
 
-Paths on the shipped scenario's 40 x 40 grid of 5 km cells from the start cell (0, 0) to the
+First the planner's own stealth plan of the shipped scenario (``mavstealth.planner``, with its
+formation cache: the first run synthesizes for ~30 s); then synthetic paths on the shipped scenario's 40 x 40 grid of 5 km cells from the start cell (0, 0) to the
 goal cell (39, 39): the straight diagonal (40 cells) and a detour with straight and diagonal
 moves and turns (62 cells), each cell with a random valid formation of 31 slots in the 30 x 30
 x 10 m box at the 3 m minimum separation (random sequential addition: as tight as synthesized
@@ -41,8 +42,15 @@ def main() -> int:
                 "err rel mm", "bound mm", "transitions"):
         table.add_column(col, justify="right")
     ok = True
-    for name, moves in PATHS.items():
-        plan = make_plan(scenario, moves, seed=1)
+    plans = {}
+    try:
+        from mavstealth.planner import plan_scenario
+
+        plans["planner"] = plan_scenario(scenario).stealth
+    except Exception as exc:  # the benchmark still measures the synthetic paths
+        console.print(f"planner plan unavailable ({exc!r}): synthetic paths only")
+    plans.update({name: make_plan(scenario, moves, seed=1) for name, moves in PATHS.items()})
+    for name, plan in plans.items():
         for autopilot in ("ardupilot", "px4"):
             times = []
             for _ in range(5):
