@@ -194,3 +194,37 @@ def test_cli_check_exits_1_on_violation_and_2_on_bad_input(tmp_path):
     assert r.returncode == 2 and "error" in r.stderr
     r = _cli(d, "--wind", "gusts=2")
     assert r.returncode == 2 and "unknown key 'gusts'" in r.stderr
+
+
+def test_missions_from_mavstealth_missions_pass_with_disturbances_off():
+    # The shipped scenario (31 UAVs, 1 GHz: tolerance 30 mm, 3 m separation) on a small plan
+    # with 45-degree turns: random 3D formations per cell, missions from mavstealth.missions,
+    # flown from take-off to landing.
+    from mavstealth.missions import build_missions
+    from mavstealth.plan import Plan, PlannedCell
+    from mavstealth.scenario import Scenario
+
+    sc = Scenario.from_file(Path(__file__).parents[1] / "missions" / "paper-six-radars.toml")
+    sw = sc.swarm
+    rng = np.random.default_rng(0)
+
+    def formation():
+        pts = []
+        while len(pts) < sw.uav_count:
+            p = rng.uniform(-np.array(sw.box_m) / 2, np.array(sw.box_m) / 2)
+            if all(np.linalg.norm(p - q) >= 1.05 * sw.min_separation_m for q in pts):
+                pts.append(p)
+        return np.array(pts)
+
+    path = [(0, 0), (1, 1), (2, 1), (3, 2)]
+    cells = tuple(PlannedCell(ix=i, iy=j, center_m=((i + 0.5) * 5e3, (j + 0.5) * 5e3), offsets_m=formation(),
+                              phase_bits=np.zeros(sw.uav_count, dtype=np.int8), pd_stealth=0.01,
+                              pd_stealth_expected=0.01, pd_baseline=0.5) for i, j in path)
+    plan = Plan(scenario_name=sc.name, scenario_toml="", mode="stealth", cells=cells)
+    missions = build_missions(plan, sc).missions
+    report, _ = run_check(plan, sc, missions)
+    assert report.completed
+    assert report.status == ExitStatus.OK, report.violations[:5]
+    assert report.max_error_m < sc.swarm.tolerance_m
+    assert report.min_separation_m >= sc.swarm.min_separation_m
+    assert max(c.entry_spread_s for c in report.cells) < 1e-3
