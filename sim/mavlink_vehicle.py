@@ -28,6 +28,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import enum  # noqa: E402
 import errno  # noqa: E402
+import math  # noqa: E402
 import socket  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
@@ -94,6 +95,7 @@ class MavCommand(enum.IntEnum):
 
 
 ARM_FORCE_MAGIC = 21196
+_UNSET = -1e9  # stands for a NaN/inf command parameter
 MSG_ID = {"HEARTBEAT": 0, "SYS_STATUS": 1, "GLOBAL_POSITION_INT": 33, "MISSION_CURRENT": 42,
           "AUTOPILOT_VERSION": 148, "EXTENDED_SYS_STATE": 245, "HOME_POSITION": 242}
 STREAMED = ("HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_CURRENT", "EXTENDED_SYS_STATE")
@@ -213,6 +215,8 @@ class VehicleStats:
     frames_sent: int = 0
     frames_rejected: int = 0
     bad_datagrams: int = 0
+    handler_errors: int = 0
+    last_handler_error: str = ""
 
 
 class MavlinkVehicle:
@@ -240,8 +244,6 @@ class MavlinkVehicle:
         self.stats = VehicleStats()
         self.reached: list[int] = []
         self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
-        self._parser = mavlink.MAVLink(None)
-        self._parser.robust_parsing = True
         self.verifier: SignatureVerifier | None = None
         if config.signing_key is not None:
             self.verifier = SignatureVerifier(config.signing_key)
@@ -298,12 +300,14 @@ class MavlinkVehicle:
             self.receive_datagram(data, addr, now_s)
 
     def receive_datagram(self, data: bytes, addr: tuple[str, int], now_s: float) -> None:
+        """Handle one UDP datagram: whole frames only. A fresh parser per datagram (9 us), so a
+        truncated or garbage datagram from one sender can never swallow the next one's frames."""
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
         try:
-            msgs = self._parser.parse_buffer(data) or []
+            msgs = parser.parse_buffer(data) or []
         except mavlink.MAVError:
             self.stats.bad_datagrams += 1
-            self._parser.buf = bytearray()
-            self._parser.buf_index = 0
             return
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
@@ -322,7 +326,11 @@ class MavlinkVehicle:
             self.stats.frames_received += 1
             if self.frame_sink is not None:
                 self._record(Direction.RECEIVED, msg, raw)
-            self.handle(msg, now_s)
+            try:
+                self.handle(msg, now_s)
+            except Exception as exc:  # one bad frame must not stop the other vehicles
+                self.stats.handler_errors += 1
+                self.stats.last_handler_error = f"{msg.get_type()}: {exc!r}"
 
     # ------------------------------------------------------------------ dispatch
     def handle(self, msg, now_s: float) -> None:
@@ -377,6 +385,8 @@ class MavlinkVehicle:
             p += [msg.x, msg.y, msg.z]
         else:
             p += [msg.param5, msg.param6, msg.param7]
+        # NaN/inf mean "unset" in MAVLink: make them a value no parameter accepts.
+        p = [v if math.isfinite(v) else _UNSET for v in p]
         result = self._command_result(cmd, p, msg)
         self.send("COMMAND_ACK", command=cmd, result=int(result), progress=0, result_param2=0,
                   target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent())

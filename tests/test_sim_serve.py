@@ -278,3 +278,33 @@ def test_frame_sink_sees_every_frame():
         msg = parser.parse_buffer(r.raw)[0]
         assert msg.get_type() == r.msg_name and msg.get_msgId() == r.msg_id
         assert (msg.get_srcSystem() == SYSID) == (r.direction is Direction.SENT)
+
+
+def test_garbage_and_nan_do_not_break_the_vehicle(served):
+    """Random bytes, truncated frames and NaN/inf command parameters: refused, never a crash."""
+    import random
+    import socket
+
+    vehicle, client = served
+    rng = random.Random(5)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    frame = client.mav.mission_count_encode(SYSID, 1, 3, 0).pack(client.mav)
+    for n in range(200):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+        if n % 3 == 0:
+            data = b"\xfd" + data  # looks like a MAVLink 2 start
+        elif n % 3 == 1:
+            data = frame[:rng.randrange(1, len(frame))]
+        raw.sendto(data, ("127.0.0.1", vehicle.config.port))
+    raw.close()
+    nan, inf = math.nan, math.inf
+    table = [((400, (nan,)), 2), ((176, (nan, inf)), 2), ((300, (nan,)), 2), ((224, (inf,)), 2),
+             ((512, (nan,)), 3), ((511, (33, nan)), 2), ((176, (1, nan, nan)), 2),
+             ((400, (1, nan)), 0)]  # last: p2 NaN is "unset", the arm is valid
+    for (command, params), expected in table:
+        ack = client.command(SYSID, command, *params)
+        assert ack is not None and ack.result == expected, (command, params, ack)
+    assert vehicle.stats.handler_errors == 0, vehicle.stats.last_handler_error
+    assert vehicle.stats.bad_datagrams > 0
+    items = square_mission(4)
+    assert client.upload(SYSID, items).type == 0 and client.download(SYSID) == items
