@@ -14,7 +14,7 @@ import os
 import random
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -273,3 +273,63 @@ def test_ardupilot_quirks():
     assert server.mission[1:] == NEW[1:]
     h = server.mission[0]
     assert (h.frame, h.command, h.x, h.y, h.z, h.current) == (0, 16, home[0], home[1], home[2], NEW[0].current)
+
+
+float32s = st.floats(width=32, allow_nan=True, allow_infinity=True)
+int32s = st.integers(-(2**31), 2**31 - 1)
+
+
+small = st.floats(0, 100, width=32)
+valid_items = st.one_of(
+    st.fixed_dictionaries(dict(command=st.sampled_from([16, 21, 22]), frame=st.sampled_from([0, 3, 5, 6]),
+                               current=st.just(0), autocontinue=st.just(1), param1=small, param2=small,
+                               param3=small, param4=float32s, x=st.integers(-900_000_000, 900_000_000),
+                               y=st.integers(-1_800_000_000, 1_800_000_000), z=st.floats(-100, 1000, width=32),
+                               mission_type=st.just(0))),
+    st.fixed_dictionaries(dict(command=st.just(178), frame=st.just(2), current=st.just(0), autocontinue=st.just(1),
+                               param1=st.sampled_from([0.0, 1.0, 2.0, 3.0]), param2=st.floats(0.5, 30, width=32),
+                               param3=st.just(-1.0), param4=st.just(0.0), x=st.just(0), y=st.just(0),
+                               z=st.just(0.0), mission_type=st.just(0))))
+random_items = st.fixed_dictionaries(dict(
+    command=st.sampled_from([16, 20, 21, 22, 93, 178, 177, 31000]), frame=st.sampled_from([0, 2, 3, 4, 5, 6, 10]),
+    current=st.integers(0, 2), autocontinue=st.integers(0, 2), param1=float32s, param2=float32s,
+    param3=float32s, param4=float32s, x=int32s, y=int32s, z=float32s, mission_type=st.sampled_from([0, 1])))
+
+
+@settings(max_examples=150, deadline=None)
+@given(items=st.lists(st.one_of(valid_items, valid_items, valid_items, random_items), min_size=1, max_size=5))
+def test_any_upload_is_all_or_nothing(items):
+    """Arbitrary item fields: the vehicle never crashes; it either takes the whole upload (and
+    gives it back bit for bit, and the sim executor can fly it) or answers one documented
+    refusal and keeps the old mission."""
+    import math as _m
+
+    from mavstealth.mission_item import Autopilot
+    from sim.params import VehicleParams
+    from sim.runner import FleetSim
+
+    gcs = Wire(GCS, 190)
+    server = MissionServer(VEHICLE, 1, MissionServerConfig(), OLD)
+    server.handle(_msg(gcs, "MISSION_COUNT", target_system=VEHICLE, target_component=1, count=len(items),
+                       mission_type=0), 0.0)
+    ack = None
+    for seq, fields in enumerate(items):
+        outs = server.handle(_msg(gcs, "MISSION_ITEM_INT", target_system=VEHICLE, target_component=1, seq=seq,
+                                  **fields), 0.01 * seq)
+        acks = [o for o in outs if isinstance(o, Send) and o.msg_name == "MISSION_ACK"]
+        if acks:
+            ack = acks[0].fields["type"]
+            break
+    assert ack is not None and not server.upload_in_progress
+    event(f"ack {MissionResult(ack).name}")
+    if ack == MissionResult.ACCEPTED:
+        assert len(server.mission) == len(items)
+        for got, sent in zip(server.mission, items):
+            for k, v in sent.items():
+                g = getattr(got, k)
+                assert (_m.isnan(g) and _m.isnan(v)) if isinstance(v, float) and _m.isnan(v) else g == v
+        for autopilot in Autopilot:
+            FleetSim(1, VehicleParams(), (47.0, 8.0, 400.0)).load_mission(0, server.mission, autopilot)
+    else:
+        assert ack in {2, 3, 5, 6, 7, 8, 10, 11, 12}
+        assert server.mission == OLD
