@@ -167,8 +167,9 @@ class VehicleConfig:
     rates_hz : dict
         Stream rates (wall clock) per message name; 0 switches a stream off.
     signing_key : bytes or None
-        32-byte key; when set, the vehicle signs what it sends and
-        ``require_signing`` decides whether unsigned input is dropped.
+        32-byte key; when set, the vehicle signs what it sends and drops wrongly signed,
+        replayed and stale frames; ``require_signing`` decides whether unsigned input is
+        dropped too.
     home_lat_deg, home_lon_deg, home_alt_m : float
         Home position (alt AMSL) used when no flight model is attached.
     """
@@ -318,9 +319,11 @@ class MavlinkVehicle:
             # well-formed frame; signing decides what it *does*, not who hears it (signing
             # authenticates, it does not hide telemetry).
             self._peers[addr] = now_s
-            if self.verifier is not None and self.config.require_signing:
+            if self.verifier is not None:
                 verdict = self.verifier.check(raw, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent())
-                if verdict not in (SignatureCheck.OK, SignatureCheck.UNSIGNED_ALLOWED):
+                accepted = verdict in (SignatureCheck.OK, SignatureCheck.UNSIGNED_ALLOWED) or (
+                    verdict is SignatureCheck.UNSIGNED and not self.config.require_signing)
+                if not accepted:
                     self.stats.frames_rejected += 1
                     continue
             self.stats.frames_received += 1

@@ -157,3 +157,20 @@ def test_verifier_table():
     rows.append((frame(None, 0, msg=radio), SignatureCheck.UNSIGNED_ALLOWED))
     for (raw, msg_id), expected in rows:
         assert v.check(raw, msg_id, 200, 1) == expected
+
+
+def test_signing_optional_still_refuses_bad_signatures():
+    """require_signing=False: unsigned frames are obeyed, but a wrongly signed one never is."""
+    (port,) = free_ports(1)
+    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=port, signing_key=KEY, require_signing=False))
+    with SimServer([vehicle]):
+        unsigned = Client(port, sysid=240)
+        assert unsigned.wait_heartbeat(SYSID) is not None
+        items = square_mission(4)
+        assert unsigned.upload(SYSID, items).type == MissionResult.ACCEPTED
+        wrong = Client(port, sysid=241, key=WRONG, link_id=7)
+        assert wrong.upload(SYSID, square_mission(6), timeout_s=0.8) is None
+        assert vehicle.verifier.counts[SignatureCheck.BAD_SIGNATURE] > 0
+        assert vehicle.missions.mission == items
+        unsigned.close()
+        wrong.close()
