@@ -42,13 +42,16 @@ PD_EXCESS_REL = 2.0
 class RunLogContents:
     """Everything read from a run log.
 
-    ``messages[topic]`` is a list of ``(log_time_ns, message)`` in log-time order; ``schemas``
-    maps topics to schema names; ``metadata`` maps record names to their key/value dicts.
-    ``complete`` is True when the summary was read and nothing was lost.
+    ``raw[topic]`` is a list of ``(log_time_ns, JSON bytes)`` in log-time order;
+    ``messages[topic]`` the same decoded, filled when reading for every topic except the bulk
+    per-UAV tracks (:data:`LAZY_PREFIXES`), which :meth:`topic` decodes on first use.
+    ``schemas`` maps topics to schema names; ``metadata`` maps record names to their key/value
+    dicts. ``complete`` is True when the summary was read and nothing was lost.
     """
 
     path: str
     size_bytes: int
+    raw: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict, repr=False)
     messages: dict[str, list[tuple[int, Any]]] = field(default_factory=dict)
     schemas: dict[str, str] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
@@ -57,16 +60,35 @@ class RunLogContents:
     problems: list[str] = field(default_factory=list)
     undecodable: int = 0
 
+    def timed(self, name: str) -> list[tuple[int, Any]]:
+        """``(log_time_ns, message)`` of one topic, in log-time order (decoded on first use)."""
+        if name not in self.messages and name in self.raw:
+            self.messages[name] = _decode(self, self.raw[name])
+        return self.messages.get(name, [])
+
     def topic(self, name: str) -> list[Any]:
         """Messages of one topic, in log-time order."""
-        return [m for _, m in self.messages.get(name, [])]
+        return [m for _, m in self.timed(name)]
 
     def topics_with_prefix(self, prefix: str) -> dict[str, list[Any]]:
-        return {t: [m for _, m in msgs] for t, msgs in sorted(self.messages.items()) if t.startswith(prefix)}
+        return {t: self.topic(t) for t in sorted(self.raw) if t.startswith(prefix)}
 
     @property
     def message_count(self) -> int:
-        return sum(len(v) for v in self.messages.values())
+        return sum(len(v) for v in self.raw.values())
+
+
+LAZY_PREFIXES = (rs.SIM_FIX_PREFIX,)  # topics decoded only when asked for (the review never reads them)
+
+
+def _decode(contents: "RunLogContents", items: list[tuple[int, bytes]]) -> list[tuple[int, Any]]:
+    out = []
+    for t, data in items:
+        try:
+            out.append((t, json.loads(data)))
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            contents.undecodable += 1
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -192,17 +214,14 @@ def _add_message(contents: RunLogContents, schema: Schema | None, channel: Chann
     if channel.message_encoding != "json":
         contents.undecodable += 1
         return
-    try:
-        data = json.loads(message.data)
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        contents.undecodable += 1
-        return
-    contents.messages.setdefault(channel.topic, []).append((message.log_time, data))
+    contents.raw.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
 
 
 def _finish(contents: RunLogContents) -> RunLogContents:
-    for msgs in contents.messages.values():
-        msgs.sort(key=lambda tm: tm[0])
+    for topic, items in contents.raw.items():
+        items.sort(key=lambda tm: tm[0])
+        if not topic.startswith(LAZY_PREFIXES):
+            contents.messages[topic] = _decode(contents, items)
     if contents.undecodable:
         contents.problems.append(f"{contents.undecodable} message(s) could not be decoded as JSON")
     if rs.META_END not in contents.metadata:
@@ -233,7 +252,7 @@ def build_review(c: RunLogContents) -> dict[str, Any]:
         "file": {
             "path": c.path, "size_bytes": c.size_bytes, "reader": c.reader, "complete": c.complete,
             "messages": c.message_count, "problems": list(c.problems),
-            "topics": {t: {"schema": c.schemas.get(t, ""), "messages": len(m)} for t, m in sorted(c.messages.items())},
+            "topics": {t: {"schema": c.schemas.get(t, ""), "messages": len(m)} for t, m in sorted(c.raw.items())},
         },
         "run": {**run, "end": end},
         "versions": dict(c.metadata.get(rs.META_VERSIONS, {})),
@@ -641,7 +660,7 @@ def review_file(path: str | Path) -> tuple[RunLogContents, dict[str, Any]]:
 
 def iter_messages(contents: RunLogContents, topics: Iterable[str]) -> Iterable[tuple[str, int, Any]]:
     """``(topic, log_time_ns, message)`` of several topics, merged in log-time order."""
-    merged = [(t, topic, m) for topic in topics for t, m in contents.messages.get(topic, [])]
+    merged = [(t, topic, m) for topic in topics for t, m in contents.timed(topic)]
     merged.sort(key=lambda x: x[0])
     for t, topic, m in merged:
         yield topic, t, m

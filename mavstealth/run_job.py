@@ -175,16 +175,11 @@ class RunJob:
             self.progress.done(t)
         plan, baseline = _plans_of(result)
         out.planning, out.plan, out.baseline = result, plan, baseline
-        from .plan import plan_to_dict
+        from .plan_file import BASELINE_PLAN_FILE_NAME, PLAN_FILE_NAME, write_plan
 
-        plan_path = self.options.out_dir / "plan.json"
-        try:
-            from .plan_file import write_plan
-
-            write_plan(plan_path, plan)
-        except ImportError:
-            atomic_write_text(plan_path, json.dumps(plan_to_dict(plan), indent=1, allow_nan=False) + "\n")
-        out.files["plan"] = str(plan_path)
+        out.files["plan"] = str(write_plan(self.options.out_dir / PLAN_FILE_NAME, plan))
+        if baseline is not None:
+            out.files["baseline plan"] = str(write_plan(self.options.out_dir / BASELINE_PLAN_FILE_NAME, baseline))
         maps, grid, threat = _maps_of(result, self.scenario)
         self.log("log_plan", plan, self.scenario, alternatives=[baseline] if baseline is not None else [],
                  detection_maps=maps, grid=grid, threat=threat)

@@ -43,7 +43,10 @@ def test_stream_reader_gives_the_same_messages(run_log, full):
     stream = RunLogContents(path=str(run_log), size_bytes=run_log.stat().st_size, reader="stream")
     _read_stream(run_log, stream)
     _finish(stream)
+    assert stream.raw == full.raw
     assert stream.messages == full.messages
+    fix = rs.SIM_FIX_PREFIX + "uav-01"
+    assert fix not in full.messages and len(full.topic(fix)) == len(full.raw[fix]) > 0  # decoded on demand
     assert stream.metadata == full.metadata
     assert stream.schemas == full.schemas
 
@@ -111,8 +114,8 @@ def test_truncated_file_reviews_what_was_read(run_log, full, tmp_path, fraction)
     c = read_run_log(cut)
     assert c.reader == "stream" and not c.complete and c.problems
     # Every message read is one of the originals, in the same order per topic (a prefix).
-    for topic, msgs in c.messages.items():
-        assert msgs == full.messages[topic][: len(msgs)]
+    for topic, msgs in c.raw.items():
+        assert msgs == full.raw[topic][: len(msgs)]
     assert c.message_count <= full.message_count
     review = build_review(c)
     assert review["verdicts"]["log"] == "INCOMPLETE"

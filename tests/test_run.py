@@ -182,7 +182,7 @@ def _wait_for_topic(path: Path, topic: str, proc: subprocess.Popen, timeout_s: f
         assert proc.poll() is None, f"the run ended early: {proc.communicate()}"
         if path.exists() and path.stat().st_size > 0:
             try:
-                if read_run_log(path).messages.get(topic):
+                if read_run_log(path).topic(topic):
                     return
             except Exception:
                 pass
