@@ -1113,10 +1113,10 @@ def _ga(prob: _Problem, spec: FormationSpec, rng: np.random.Generator, generatio
         bits[1:] = rng.random((population - 1, n)) < 0.5
 
     def fitness(p, bt):
-        signs = 1.0 - 2.0 * bt
-        phase = np.einsum("pnc,mc->pnm", p, prob.kdirs)
-        ar = np.einsum("pn,pnm->pm", signs, np.cos(phase))
-        ai = np.einsum("pn,pnm->pm", signs, np.sin(phase))
+        signs = (1.0 - 2.0 * bt).astype(np.float32)
+        phase = p.astype(np.float32) @ prob.kdirs_t32  # (P, N, M), float32 as in _Problem
+        ar = np.einsum("pn,pnm->pm", signs, np.cos(phase)).astype(float)
+        ai = np.einsum("pn,pnm->pm", signs, np.sin(phase)).astype(float)
         pw = (ar * ar + ai * ai) / n
         prob.evaluations += p.shape[0]
         if prob.objective == Objective.MEAN:

@@ -78,8 +78,8 @@ def case(el_max_deg: float, seeds: int, quick: bool) -> None:
     runs = [
         ("L-BFGS, 8 starts x 200 it. (default)", SPEC,
          lambda: synthesize(SPEC, secs, rng=np.random.default_rng(0))),
-        ("L-BFGS, no zenith alignment", SPEC,
-         lambda: synthesize(SPEC, secs, rng=np.random.default_rng(0), zenith=False)),
+        ("L-BFGS + zenith alignment", SPEC,
+         lambda: synthesize(SPEC, secs, rng=np.random.default_rng(0), zenith=True)),
         ("L-BFGS + phase bits", SPEC_BITS,
          lambda: synthesize(SPEC_BITS, secs, rng=np.random.default_rng(0))),
         ("L-BFGS, peak objective", SPEC,
@@ -96,16 +96,19 @@ def case(el_max_deg: float, seeds: int, quick: bool) -> None:
         res, dense, wall, cpu = measure(spec, secs, fn)
         results[name] = res
         print(row(name, spec, res, dense, wall, cpu), flush=True)
-    # seeds: spread of the default
-    rel, s_vals, cpus = [], [], []
-    for seed in range(1, seeds + 1):
-        res, dense, _wall, cpu = measure(SPEC, secs, lambda seed=seed: synthesize(SPEC, secs, rng=np.random.default_rng(seed)))
-        rel.append(dense.sector_mean_rel_db)
-        s_vals.append(dense.sector_mean_S)
-        cpus.append(cpu)
-    print(f"\nDefault L-BFGS over seeds 1-{seeds} (dense): dB rel. incoherent mean {np.mean(rel):.2f}, best "
-          f"{min(rel):.2f}, worst {max(rel):.2f}; S worst {max(s_vals):.4f}; CPU s mean {np.mean(cpus):.2f}, "
-          f"max {max(cpus):.2f}")
+    # seeds: spread of the default, with and without the zenith alignment
+    print()
+    for zenith in (False, True):
+        rel, s_vals, cpus = [], [], []
+        for seed in range(1, seeds + 1):
+            res, dense, _wall, cpu = measure(
+                SPEC, secs, lambda seed=seed: synthesize(SPEC, secs, rng=np.random.default_rng(seed), zenith=zenith))
+            rel.append(dense.sector_mean_rel_db)
+            s_vals.append(dense.sector_mean_S)
+            cpus.append(cpu)
+        print(f"L-BFGS default{' + zenith' if zenith else ''} over seeds 1-{seeds} (dense): dB rel. incoherent "
+              f"mean {np.mean(rel):.2f}, best {min(rel):.2f}, worst {max(rel):.2f}; S mean {np.mean(s_vals):.4f}, "
+              f"worst {max(s_vals):.4f}; CPU s mean {np.mean(cpus):.2f}, max {max(cpus):.2f}  ")
     # warm starts: the neighbouring cell sees the radars a little rotated
     base = results["L-BFGS, 8 starts x 200 it. (default)"]
     print("\nWarm start from the default result, sectors rotated by d_az (planner neighbour cells):\n")
