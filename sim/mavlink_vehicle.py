@@ -240,8 +240,6 @@ class MavlinkVehicle:
         self.flight_errors: list[str] = []
         self.armed = False
         self.mode = FlightMode.HOLD
-        if flight is not None:
-            self._load_flight(tuple(items))
         self.stats = VehicleStats()
         self.reached: list[int] = []
         self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
@@ -258,6 +256,8 @@ class MavlinkVehicle:
         self._peers: dict[tuple[str, int], float] = {}
         self._sock: socket.socket | None = None
         self._boot_s = time.monotonic()
+        if flight is not None:
+            self._load_flight(tuple(items))
 
     # ------------------------------------------------------------------ socket
     def open(self) -> None:
