@@ -62,6 +62,8 @@ from .trajectory import held_chords_m, leg_time_s, pad_grid_m, transition_time_s
 
 SPEED_TYPE_GROUND = 1  # MAV_CMD_DO_CHANGE_SPEED param1
 MIN_LEG_S = 1.0  # shortest climb/descent leg, seconds
+GENTLE_FRACTION = 0.2  # the last fifth of every formation change ...
+GENTLE_SLOWDOWN = 4.0  # ... is flown this many times slower (less overshoot at its end)
 PREROLL_FRACTION = 0.25  # pre-roll after the staging hover and before landing, at this x cruise
 RTL_MAX_EXPANSION = 20.0  # the descent before RTL may spread the swarm out this much
 MIN_GROUND_SPEED_M_S = 0.05  # below this a commanded ground speed is meaningless
@@ -157,6 +159,25 @@ def _f32(x) -> float:
 def _cell_label(plan: Plan, k: int) -> str:
     c = plan.cells[k]
     return f"cell {k} ({c.ix}, {c.iy})"
+
+
+def _gentle_end(configurations, vehicle, cruise_m_s: float):
+    """Leg durations of a formation change, its last :data:`GENTLE_FRACTION` flown slower.
+
+    A tracking loop with a velocity time constant ``tau`` overshoots the end of a move by about
+    the relative velocity times ``tau``: pairs that approach each other at the end would dip
+    below their final distance. Ending the move :data:`GENTLE_SLOWDOWN` times slower cuts
+    that overshoot as much; the path (and so the exact separation check) is unchanged.
+
+    Returns the configurations with the extra intermediate one, and the leg durations, s.
+    """
+    configs = list(configurations)
+    times = [transition_time_s(b - a, cruise_m_s, vehicle) for a, b in zip(configs[:-1], configs[1:])]
+    a, b = configs[-2], configs[-1]
+    configs.insert(-1, a + (1.0 - GENTLE_FRACTION) * (b - a))
+    last = times.pop()
+    times += [(1.0 - GENTLE_FRACTION) * last, GENTLE_SLOWDOWN * GENTLE_FRACTION * last]
+    return tuple(configs), times
 
 
 def _check_plan(plan: Plan, scenario: Scenario) -> float:
@@ -274,9 +295,9 @@ def build_missions(
     for k in range(len(plan.cells) - 1):
         label = f"transition {_cell_label(plan, k)} -> {_cell_label(plan, k + 1)}"
         tr = plan_transition(current, plan.cells[k + 1].offsets_m, d_min, label=label, **kw)
-        times = [transition_time_s(b - a, v, veh) for a, b in zip(tr.configurations[:-1], tr.configurations[1:])]
+        configs, times = _gentle_end(tr.configurations, veh, v)
         total = sum(times) + settle_s
-        transitions.append((tr, times))
+        transitions.append((configs, times))
         moves = np.linalg.norm(tr.configurations[-1] - tr.configurations[0], axis=1).max()
         infos.append(TransitionInfo(label, tr.resolution, tr.expansion, float(moves), total, v * total, tr.closest.distance_m))
         slots.append(tr.perm)  # row i of the new configuration is slot perm[i]
@@ -327,8 +348,8 @@ def build_missions(
     # or turn is flown identically) or changes the formation at constant cruise velocity in
     # the linear tracking regime (trajectory.linear_step_m_s).
     v_pre = PREROLL_FRACTION * v
-    climb_times = [transition_time_s(b - a, v, veh) for a, b in zip(climb.configurations[:-1], climb.configurations[1:])]
-    descent_times = [transition_time_s(b - a, v, veh) for a, b in zip(descent.configurations[:-1], descent.configurations[1:])]
+    climb_configs, climb_times = _gentle_end(climb.configurations, veh, v)
+    descent_configs, descent_times = _gentle_end(descent.configurations, veh, v)
     t_vert = leg_time_s(np.array([[0.0, 0.0, h_alt - h_to]]), np.zeros((1, 3)), veh, minimum_s=MIN_LEG_S)
     climb_run_m = v_pre * t_vert  # the climb over the pads also moves forward at pre-roll speed
     forming_m = v * (sum(climb_times) + settle_s)
@@ -353,18 +374,18 @@ def build_missions(
     add(pad_ref + climb_run_m * u0, h_alt, grid, StopKind.STAGING, -1, t_vert, hold_s=staging_hold_s)
     add(stops[-1].ref_en + v_pre * preroll_s * u0, h_alt, grid, StopKind.PREROLL, -1, preroll_s)
     add(stops[-1].ref_en + v * runup_s * u0, h_alt, grid, StopKind.PREROLL, -1, runup_s)
-    add_change(climb.configurations, climb_times, u0, StopKind.ENTRY, 0, -1)
+    add_change(climb_configs, climb_times, u0, StopKind.ENTRY, 0, -1)
     stops[-1].ref_en = centers[0].copy()
     for k in range(n_cells):
         add(exits[k], h_alt, stops[-1].offsets, StopKind.EXIT, k, 0.0)  # duration from the ellipsoid below
         if k == n_cells - 1:
             break
-        tr, times = transitions[k]
-        add_change(tr.configurations, times, heads[k], StopKind.ENTRY, k + 1, k)
+        configs, times = transitions[k]
+        add_change(configs, times, heads[k], StopKind.ENTRY, k + 1, k)
         stops[-1].ref_en = entries[k + 1].copy()
     # form the landing grid at cruise, slow down in it, hover; NAV_LAND then descends
     # vertically over pads 2 x d_min apart, safe whether or not the vehicles land in step
-    add_change(descent.configurations, descent_times, u1, StopKind.FINISH, -1, -1)
+    add_change(descent_configs, descent_times, u1, StopKind.FINISH, -1, -1)
     add(stops[-1].ref_en + v_pre * preroll_s * u1, h_alt, stops[-1].offsets, StopKind.LANDING, -1, preroll_s, hold_s=staging_hold_s)
 
     # --- geodetic positions and their int32 encoding -----------------------------------
