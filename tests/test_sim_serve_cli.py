@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -105,7 +106,7 @@ def test_serve_missions_dir(tmp_path):
     write_mission_dir(tmp_path, missions)
     ports = free_ports(2)
     proc = _start("--missions", str(tmp_path), "--base-port", str(ports[0]), "--time-factor", "5",
-                  "--scenario", "missions/paper-six-radars.toml")
+                  "--scenario", str(Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"))
     try:
         for i, port in enumerate(ports):
             c = Client(port)
