@@ -234,6 +234,23 @@ class Geodetic:
         lat, lon = reference_to_geodetic(east, north, self.lat0_deg, self.lon0_deg)
         return lat, lon, self.alt0_m + up
 
+    def from_geodetic(self, lat_deg, lon_deg, alt_m) -> np.ndarray:
+        """Inverse of :meth:`to_geodetic`: plan-plane ``(..., 3)`` east, north, up of geodetic points.
+
+        The foot of the ellipsoid normal is found by fixed-point iteration on its height (the
+        tangent-plane point's ``up`` goes to 0); four iterations reach well under a millimetre
+        at 300 km from the origin.
+        """
+        import pymap3d
+
+        lat = np.asarray(lat_deg, dtype=float)
+        lon = np.asarray(lon_deg, dtype=float)
+        h = np.zeros_like(lat)
+        for _ in range(4):
+            e, n, u = pymap3d.geodetic2enu(lat, lon, h, self.lat0_deg, self.lon0_deg, 0.0)
+            h = h - np.asarray(u)
+        return np.stack([np.asarray(e), np.asarray(n), np.asarray(alt_m, dtype=float) - self.alt0_m], axis=-1)
+
 
 def _circle_lonlat(geo: Geodetic, center_m: Sequence[float], radius_m: float, points: int = 72) -> list[list[float]]:
     a = np.linspace(0.0, 2.0 * np.pi, points + 1)
@@ -702,7 +719,7 @@ class RunLog:
         -------
         int : number of logged track samples (formation error, separation, frame transform).
         """
-        geo = self._geo() if geodetic is None else None
+        geo = self._geo() if geodetic is None else self.geo
         t = np.asarray(times_s, dtype=float).reshape(-1)
         pos = np.asarray(positions_m, dtype=float)
         if pos.ndim != 3 or pos.shape[0] != t.shape[0] or pos.shape[2] != 3:
@@ -739,14 +756,20 @@ class RunLog:
                 # repr of a finite float is valid JSON.
                 self.write_json_bytes(rs.SIM_FIX_PREFIX + names[u], _FIX_FORMAT.format(
                     sec, nsec, fix_ids[u], float(lat[j, u]), float(lon[j, u]), float(alt[j, u])).encode("ascii"), ti)
+        # The swarm frame sits at the centroid in the world frame of /plan/scene (the plan plane);
+        # positions given in another frame (the sim's) are brought there through geodetic.
+        centroids = pos[idx].mean(axis=1)
+        if geodetic is not None and geo is not None:
+            c_lat, c_lon, c_alt = geodetic(centroids)
+            centroids = geo.from_geodetic(c_lat, c_lon, c_alt)
         start = 0
-        for i in idx.tolist():
+        for j, i in enumerate(idx.tolist()):
             ti = epoch + int(round(t[i] * 1e9))
             stamp = foxglove.timestamp(ti)
             lo, hi = start, i + 1
             start = i + 1
             centroid = pos[i].mean(axis=0)
-            self.write(rs.SIM_TF, foxglove.frame_transform(ti, rs.WORLD_FRAME, rs.SWARM_FRAME, centroid), ti)
+            self.write(rs.SIM_TF, foxglove.frame_transform(ti, rs.WORLD_FRAME, rs.SWARM_FRAME, centroids[j]), ti)
             w_err = None
             if err is not None:
                 win = err[lo:hi]

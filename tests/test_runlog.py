@@ -462,3 +462,42 @@ def test_track_rates(tmp_path):
     assert [(lt - 10**18) / 1e9 for lt, _ in by_topic[rs.SIM_SWARM]] == [0.0, 20.0, 40.0, 60.0]
     assert all(m["min_m"] == pytest.approx(5.0) for _, m in by_topic[rs.SIM_SEPARATION])
     assert rs.SIM_FORMATION_ERROR not in by_topic  # no errors given: none logged
+
+
+@pytest.mark.parametrize("east_m, north_m, up_m", [
+    (0.0, 0.0, 0.0), (2500.0, 2500.0, 100.0), (200_000.0, 200_000.0, 100.0), (-50_000.0, 120_000.0, 3000.0),
+])
+def test_plan_plane_round_trip(east_m, north_m, up_m):
+    from mavstealth.runlog import Geodetic
+
+    geo = Geodetic(35.0, -117.0, 700.0)
+    lat, lon, alt = geo.to_geodetic(east_m, north_m, up_m)
+    np.testing.assert_allclose(geo.from_geodetic(lat, lon, alt), [east_m, north_m, up_m], atol=1e-4)
+
+
+def test_track_in_a_foreign_frame_puts_the_swarm_frame_in_the_plan_plane(tmp_path):
+    """Positions in the sim's tangent-plane ENU: the frame transform is in the plan plane."""
+    import pymap3d
+
+    from mavstealth.runlog import Geodetic
+
+    sc = fx.scenario()
+    o = sc.origin
+    geo = Geodetic.of(sc)
+    plane = np.array([[200_000.0, 200_000.0, 100.0]])
+    lat, lon, alt = geo.to_geodetic(*plane[0])
+    tangent = np.array(pymap3d.geodetic2enu(lat, lon, alt, o.lat_deg, o.lon_deg, o.alt_m))  # sim frame
+    assert tangent[2] < -5000.0  # the earth curves away under a tangent plane at 283 km
+    pos = np.tile(tangent, (3, 2, 1)) + np.array([[0.0, 0.0, 0.0], [6.0, 0.0, 0.0]])[None]
+    path = tmp_path / "run.mcap"
+    with RunLog(path, flush_interval_s=None) as log:
+        log.write_run_metadata(command="t", argv=[], scenario=sc)
+        log.log_sim_track(np.array([0.0, 1.0, 2.0]), pos, tolerance_m=0.03, required_separation_m=3.0,
+                          geodetic=lambda p: pymap3d.enu2geodetic(p[..., 0], p[..., 1], p[..., 2],
+                                                                   o.lat_deg, o.lon_deg, o.alt_m))
+    _, by_topic, _, _ = _read_official(path)
+    tf = by_topic[rs.SIM_TF][0][1]["translation"]
+    # (the 6 m step along the tangent plane's east axis climbs 6 m x sin(2.5 deg) / 2 at the centroid)
+    np.testing.assert_allclose([tf["x"], tf["y"], tf["z"]], plane[0] + [3.0, 0.0, 0.13], atol=0.05)
+    fix = by_topic[rs.SIM_FIX_PREFIX + "uav-01"][0][1]
+    assert fix["latitude"] == pytest.approx(float(lat), abs=1e-9) and fix["altitude"] == pytest.approx(800.0, abs=1e-3)
