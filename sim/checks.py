@@ -199,9 +199,11 @@ class FormationMonitor:
         mids = np.minimum(starts + CHUNK_STEPS // 2, m - 1)
         lat, lon, _ = self._to_geo(centroid[:, mids].T)
         rots = enu_rotation(np.atleast_1d(lat), np.atleast_1d(lon)) @ self._rot0_t  # (chunks, 3, 3)
-        which = np.minimum(np.arange(m) // CHUNK_STEPS, len(starts) - 1)
         rel = p - centroid[:, None, :]
-        out = np.einsum("mxy,ynm->xnm", rots[which], rel)
+        out = np.empty_like(rel)
+        for rot, a in zip(rots, starts):
+            b = min(m, a + CHUNK_STEPS)
+            out[..., a:b] = (rot @ rel[..., a:b].reshape(3, -1)).reshape(3, -1, b - a)
         out -= self.planned_rel[c][:, :, None]
         return out
 

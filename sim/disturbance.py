@@ -151,7 +151,9 @@ class _GaussMarkov:
         """Next ``steps`` values, shape ``stds.shape + (steps,)``."""
         shape = self.stds.shape
         flat_std = self.stds.reshape(-1)
-        xi = self.rng.standard_normal((flat_std.size, steps)) * (flat_std * math.sqrt(1 - self.phi**2))[:, None]
+        # float32 draws (twice as fast; a noise sample needs no 16 digits), filtered in float64
+        xi = self.rng.standard_normal((flat_std.size, steps), dtype=np.float32).astype(np.float64)
+        xi *= (flat_std * math.sqrt(1 - self.phi**2))[:, None]
         zi = (self.phi * self.state.reshape(-1))[:, None]
         out, _ = signal.lfilter([1.0], [1.0, -self.phi], xi, axis=-1, zi=zi)
         self.state = out[:, -1].reshape(shape)
