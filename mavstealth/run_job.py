@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -366,17 +367,18 @@ def _violation(v: Any, report: Any) -> Violation:
     kind = {"formation": "tolerance", "window": "window", "separation": "separation"}.get(v.kind, "tolerance")
     limit = report.required_separation_m if kind == "separation" else report.tolerance_m
     uavs: tuple[int, ...] = (v.uav,) if v.uav >= 0 else ()
-    if kind == "separation":
-        words = v.detail.replace("UAVs", " ").replace(" and ", " ").split(" at ")[0].split()
-        uavs = tuple(int(w) for w in words if w.isdigit()) or uavs
+    pair = re.search(r"UAVs (\d+) and (\d+)", v.detail or "") if kind == "separation" else None
+    if pair:  # sim.checks names the pair only in the text
+        uavs = (int(pair.group(1)), int(pair.group(2)))
     value = float(v.size_m) if math.isfinite(v.size_m) else 0.0
     where = f"cell {v.cell}" if v.cell >= 0 else "transition"
-    text = (f"{kind} violation, {where}, UAV(s) {', '.join(str(u) for u in uavs) or '-'}: "
-            f"{value * 1e3:.1f} mm" if kind == "tolerance" else f"{kind} violation, {where}: {v.detail}")
     if kind == "separation":
         text = f"separation violation at t = {v.t_max_s:.1f} s: {v.detail} (required {limit:g} m)"
-    elif kind == "tolerance":
-        text += f" over {v.t_start_s:.1f}-{v.t_end_s:.1f} s (tolerance {limit * 1e3:.1f} mm)"
+    elif kind == "window":
+        text = f"window violation, {where}: {v.detail}"
+    else:
+        text = (f"tolerance violation, {where}, UAV {v.uav}: {value * 1e3:.1f} mm over {v.t_start_s:.1f}-"
+                f"{v.t_end_s:.1f} s (tolerance {limit * 1e3:.1f} mm)")
     return Violation(t_s=float(v.t_max_s), kind=kind, cell=int(v.cell), uavs=uavs, value_m=value,
                      limit_m=float(limit), text=text)
 

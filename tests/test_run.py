@@ -251,3 +251,23 @@ def test_bad_input(scenario_file, tmp_path, args, message):
     assert r.returncode == 2
     assert message in r.stderr and "error:" in r.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("kind, cell, uav, size_m, detail, expected", [
+    ("separation", -1, 16, 2.9, "UAVs 16 and 17 at 2.903 m",
+     ("separation", (16, 17), 2.9, 3.0, "separation violation at t = 1.5 s: UAVs 16 and 17 at 2.903 m (required 3 m)")),
+    ("formation", 3, 4, 0.05, "",
+     ("tolerance", (4,), 0.05, 0.03, "tolerance violation, cell 3, UAV 4: 50.0 mm over 1.0-2.0 s (tolerance 30.0 mm)")),
+    ("window", 3, -1, float("inf"), "no common held window: a UAV left early",
+     ("window", (), 0.0, 0.03, "window violation, cell 3: no common held window: a UAV left early")),
+])
+def test_sim_violations_as_logged(kind, cell, uav, size_m, detail, expected):
+    from types import SimpleNamespace
+
+    from sim.checks import Violation
+
+    from mavstealth.run_job import _violation
+
+    v = _violation(Violation(kind, cell, uav, 1.0, 2.0, 1.5, size_m, detail),
+                   SimpleNamespace(required_separation_m=3.0, tolerance_m=0.03))
+    assert (v.kind, v.uavs, v.value_m, v.limit_m, v.text) == expected and v.cell == cell and v.t_s == 1.5
