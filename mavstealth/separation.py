@@ -7,11 +7,14 @@ is exact, not sampled (:func:`sampled_min_separation_m` is the fine-sampling cro
 in the tests). The swarm reference moves the same for everyone and cancels out, so the check
 runs on the formation offsets.
 
-The same bound holds for the trajectory as actually flown by identical vehicles with linear
-tracking dynamics (e.g. the sim's first-order velocity lag): the flown relative position is
-a weighted average of the planned relative positions in the past, and the planned relative
-path of a pair over held segment -> transition -> held segment is the single straight
-segment checked here, so the average stays on it.
+As flown, identical vehicles with identical tracking loops keep this geometry while every
+UAV gets the same command (a formation held through speed changes and turns). During a
+formation change a real loop lags and, at the end of a move, overshoots the relative
+position by about the relative velocity times the velocity time constant; missions keep the
+loop linear (slow changes), end every change gently, and require ``margin_m`` extra where a
+pair passes inside a move (:func:`required_expansion`). Pairs that end a move at exactly the
+minimum separation (formations synthesized on the constraint) can still dip below it by the
+remaining overshoot, a few millimetres.
 
 Conflicts are resolved, in this order (:func:`plan_transition`):
 
