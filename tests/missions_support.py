@@ -44,5 +44,5 @@ def make_plan(scenario: Scenario, moves: str = "EDNDE", seed: int = 0, formation
             phase_bits=np.zeros(len(offsets), dtype=np.int8), pd_stealth=0.0, pd_stealth_expected=0.0,
             pd_baseline=0.0,
         ))
-    toml = Path(scenario.source).read_text(encoding="utf-8") if scenario.source else ""
+    toml = Path(scenario.source).read_text(encoding="utf-8") if scenario.source and Path(scenario.source).is_file() else ""
     return Plan(scenario_name=scenario.name, scenario_toml=toml, mode="stealth", cells=tuple(cells))
