@@ -535,6 +535,9 @@ class CheckReport:
             "max_pd_planned": max(pd_p) if pd_p else None,
             "max_pd_ideal_track": max(pd_i) if pd_i else None,
             "max_pd_achieved": max(pd_a) if pd_a else None,
+            "mean_pd_achieved": (float(np.mean([c.pd_achieved_mean for c in self.cells
+                                                 if not math.isnan(c.pd_achieved_mean)]))
+                                 if pd_a else None),
             "violation_count": len(self.violations),
             "violations": [asdict(v) for v in self.violations[:max_violations]],
             "cells": cells,

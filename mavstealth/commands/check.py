@@ -144,7 +144,8 @@ def print_report(report, console: Console, max_rows: int = 80) -> None:
     )
     console.print(
         f"max Pd per cell: planned {_fmt_pd(d['max_pd_planned'])}, planned formation on the flown track "
-        f"{_fmt_pd(d['max_pd_ideal_track'])}, flown {_fmt_pd(d['max_pd_achieved'])}"
+        f"{_fmt_pd(d['max_pd_ideal_track'])}, flown {_fmt_pd(d['max_pd_achieved'])} "
+        f"(flown mean over the windows, averaged over cells: {_fmt_pd(d['mean_pd_achieved'])})"
     )
     if report.violations:
         console.print(f"[red]{len(report.violations)} violations[/red] (first 15):")

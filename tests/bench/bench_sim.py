@@ -65,7 +65,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("plan_dir", nargs="?", help="plan directory (plan.json + missions/)")
     ap.add_argument("--quick", action="store_true", help="stand-in plan of 6 cells only")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the moderate run")
     args = ap.parse_args()
     console = Console()
     if args.plan_dir:
@@ -84,7 +84,7 @@ def main() -> int:
 
     table = Table(title="built-in sim, 50 Hz")
     for col in ("run", "sim time h", "wall s", "CPU s", "x real time (CPU)", "steps", "closed-form / step-by-step steps",
-                "max err mm", "cells > tol", "min sep m", "status", "max Pd plan", "max Pd plan@track", "max Pd flown"):
+                "max err mm", "cells > tol", "min sep m", "status", "max Pd plan", "max Pd plan@track", "max Pd flown", "mean Pd flown"):
         table.add_column(col, justify="right")
 
     sim = FleetSim(len(missions), params, origin, 50.0)
@@ -97,7 +97,7 @@ def main() -> int:
     st = sim.stats
     table.add_row("flight only", f"{sim.t_s / 3600:.2f}", f"{wall:.1f}", f"{cpu:.1f}", f"{sim.t_s / cpu:.0f}", str(sim.k),
                   f"{st['linear_steps']} / {st['nonlinear_steps']}", "-", "-", "-", "done" if done else "INCOMPLETE",
-                  "-", "-", "-")
+                  "-", "-", "-", "-")
 
     def fmt(x):
         return "-" if x is None else f"{x:.4f}"
@@ -115,7 +115,7 @@ def main() -> int:
                       f"{1e3 * report.max_error_m:.1f}",
                       f"{sum(1 for c in report.cells if c.max_error_m and c.max_m > report.tolerance_m)}/{len(report.cells)}",
                       f"{report.min_separation_m:.2f}", str(int(report.status)), fmt(d["max_pd_planned"]),
-                      fmt(d["max_pd_ideal_track"]), fmt(d["max_pd_achieved"]))
+                      fmt(d["max_pd_ideal_track"]), fmt(d["max_pd_achieved"]), fmt(d["mean_pd_achieved"]))
     console.print(table)
     console.print(f"moderate = {MODERATE.describe()}")
     console.print("x real time = simulated time / process CPU time (one core; the machine is shared)")
