@@ -7,11 +7,14 @@ angle; minimizing it is the paper's eq. (14) with ``Sd = 0`` up to the normaliza
 
 Two methods (:class:`~mavstealth.scenario.FormationMethod`):
 
-* ``LBFGS`` (default): multistart L-BFGS-B on the logarithm of the sector mean, with the
-  analytic gradient of ``|AF|^2`` (vectorized over UAVs x directions), the box as simple bounds,
-  and the minimum 3D separation as a smooth penalty tightened by continuation, then checked hard
-  and repaired. With ``phase_bits`` the bits are improved by greedy single-bit flips between
-  position descents. ``warm_start`` runs a short descent from a neighbouring cell's formation.
+* ``LBFGS`` (default): multistart projected L-BFGS (:func:`lbfgs_box`) on the logarithm of the
+  sector mean, with the analytic gradient of ``|AF|^2`` (vectorized over UAVs x directions), the
+  box as simple bounds, and the minimum 3D separation as a smooth penalty tightened by
+  continuation, then checked hard and repaired. Starts are compact lattices
+  (:func:`compact_formation`): small formations have few lobes to null in a sector. With
+  ``phase_bits`` the bits are improved by greedy single-bit flips; ``zenith`` aligns the main
+  lobe to the zenith (:func:`align_zenith`); ``warm_start`` runs a short descent from a
+  neighbouring cell's formation.
 * ``GA``: the paper's genetic algorithm (real-coded, tournament selection, blend crossover,
   Gaussian mutation, elitism; bits as binary genes), kept as the baseline.
 
@@ -45,7 +48,10 @@ __all__ = [
     "sector_samples",
     "peak_search",
     "random_formation",
+    "compact_formation",
     "repair_separation",
+    "align_zenith",
+    "lbfgs_box",
 ]
 
 # Oversampling of the sector grids relative to the Nyquist step of |AF|^2 (see sector_samples):
@@ -224,7 +230,7 @@ class FormationResult:
             "per_sector_peak_rel_db": list(self.per_sector_peak_rel_db),
             "peak_rel_db": self.peak_rel_db,
             "peak_direction_deg": [math.degrees(a) for a in self.peak_direction],
-            "min_separation_m": self.min_separation_m,
+            "min_separation_m": None if math.isinf(self.min_separation_m) else self.min_separation_m,
             "tolerance_m": self.tolerance_m,
             "expected_rel_db": self.expected_rel_db,
             "required_tolerance_m": None if math.isinf(self.required_tolerance_m) else self.required_tolerance_m,

@@ -96,19 +96,22 @@ def case(el_max_deg: float, seeds: int, quick: bool) -> None:
         res, dense, wall, cpu = measure(spec, secs, fn)
         results[name] = res
         print(row(name, spec, res, dense, wall, cpu), flush=True)
-    # seeds: spread of the default, with and without the zenith alignment
-    print()
-    for zenith in (False, True):
+    # seeds: the spread of the default, with the zenith alignment, with phase bits
+    print(f"\nOver seeds 1-{seeds} (dense figures):\n")
+    print("| variant | dB mean | dB best | dB worst | S mean | S worst | CPU s mean | CPU s max |\n"
+          "|---|---|---|---|---|---|---|---|")
+    for name, spec, zenith in (("L-BFGS default", SPEC, False), ("L-BFGS + zenith alignment", SPEC, True),
+                               ("L-BFGS + phase bits", SPEC_BITS, False)):
         rel, s_vals, cpus = [], [], []
         for seed in range(1, seeds + 1):
             res, dense, _wall, cpu = measure(
-                SPEC, secs, lambda seed=seed: synthesize(SPEC, secs, rng=np.random.default_rng(seed), zenith=zenith))
+                spec, secs,
+                lambda seed=seed: synthesize(spec, secs, rng=np.random.default_rng(seed), zenith=zenith))
             rel.append(dense.sector_mean_rel_db)
             s_vals.append(dense.sector_mean_S)
             cpus.append(cpu)
-        print(f"L-BFGS default{' + zenith' if zenith else ''} over seeds 1-{seeds} (dense): dB rel. incoherent "
-              f"mean {np.mean(rel):.2f}, best {min(rel):.2f}, worst {max(rel):.2f}; S mean {np.mean(s_vals):.4f}, "
-              f"worst {max(s_vals):.4f}; CPU s mean {np.mean(cpus):.2f}, max {max(cpus):.2f}  ")
+        print(f"| {name} | {np.mean(rel):.2f} | {min(rel):.2f} | {max(rel):.2f} | {np.mean(s_vals):.4f} | "
+              f"{max(s_vals):.4f} | {np.mean(cpus):.2f} | {max(cpus):.2f} |", flush=True)
     # warm starts: the neighbouring cell sees the radars a little rotated
     base = results["L-BFGS, 8 starts x 200 it. (default)"]
     print("\nWarm start from the default result, sectors rotated by d_az (planner neighbour cells):\n")
