@@ -337,3 +337,42 @@ def test_wind_spec_parsing():
 def test_disturbance_needs_a_generator():
     with pytest.raises(ValueError, match="rng"):
         FleetSim(2, P, ORIGIN, disturbance=DisturbanceConfig(sensor=SensorConfig(std_m=0.01)))
+
+
+def test_stepping_one_step_at_a_time_equals_big_blocks():
+    # What `mavstealth sim serve` does (one step per tick) must fly the same as a batch run.
+    body = [_speed(12.0), lambda s: _wp(s, 150.0, 0.0, 30.0), lambda s: _wp(s, 150.0, 120.0, 35.0, hold=2.0),
+            lambda s: _wp(s, 0.0, 0.0, 30.0)]
+    items = _items(body)
+    sims = []
+    for _ in range(2):
+        sim = FleetSim(1, P, ORIGIN)
+        sim.set_home(0, *ORIGIN)
+        sim.load_mission(0, items)
+        sim.start()
+        sims.append(sim)
+    n = int(60.0 / sims[0].dt_s)
+    for _ in range(n):
+        sims[0].step(1)
+    sims[1].step(n)
+    np.testing.assert_allclose(sims[0].position_enu(0), sims[1].position_enu(0), rtol=0, atol=1e-6)
+    ev0 = [(e.seq, e.kind, round(e.t_s, 9)) for e in sims[0].executor.events]
+    ev1 = [(e.seq, e.kind, round(e.t_s, 9)) for e in sims[1].executor.events]
+    assert ev0 == ev1 and len(ev0) >= 3
+    assert sims[0].current_seq(0) == sims[1].current_seq(0)
+
+
+def test_run_missions_exit_status():
+    from sim.runner import ExitStatus, run_missions
+
+    body = [_speed(10.0), lambda s: _wp(s, 100.0, 0.0, 20.0)]
+    mission_items = _items(body)
+    from mavstealth.mission_item import Mission
+
+    m = Mission(uav=0, sysid=1, autopilot=Autopilot.PX4, items=mission_items, home_lat_deg=ORIGIN[0],
+                home_lon_deg=ORIGIN[1], home_alt_m=ORIGIN[2])
+    done = run_missions([m], P, ORIGIN, max_time_s=600.0)
+    assert done.completed and done.status == ExitStatus.OK
+    assert done.recorder.positions_m.shape[:2] == (3, 1)
+    short = run_missions([m], P, ORIGIN, max_time_s=10.0)
+    assert not short.completed and short.status == ExitStatus.INCOMPLETE
