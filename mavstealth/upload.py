@@ -271,6 +271,10 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
             if up.float_requests and attempt == 1:
                 w.notes.append("vehicle requests with MISSION_REQUEST (answered with MISSION_ITEM_INT)")
         ack_lost = isinstance(failure, MissionTimeout) and failure.all_items_sent
+        if failure is not None and hb.is_ardupilot and up.highest_requested >= 0 and not ack_lost:
+            w.notes.append(f"attempt {attempt}: ArduPilot uploads are not atomic (ardupilot#138): after "
+                           f"{up.highest_requested + 1} requested items the vehicle may hold a mix of "
+                           "old and new items until an upload completes")
         if failure is not None and not ack_lost:
             transient = isinstance(failure, MissionTimeout) or failure.code in TRANSIENT_RESULTS
             if transient and attempt < options.attempts:

@@ -75,7 +75,8 @@ def one_run(missions, backend: Backend, loss: float = 0.0, seed: int = 1):
     base = VEH
     if loss:
         f = Faults(drop=loss, duplicate=0.02, reorder=0.02)
-        proxy = FaultProxy([Route(PROXY + i, (VEH + i,)) for i in range(n)], up=f, down=f, seed=seed).start()
+        proxy = FaultProxy([Route(PROXY + i, (VEH + i,)) for i in range(n)], up=f, down=f, seed=seed,
+                           lifetime_s=3600.0).start()
         base = PROXY
     try:
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{base}+i}}", missions)
