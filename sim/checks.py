@@ -24,6 +24,7 @@ the plan's own values.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Sequence
@@ -606,7 +607,15 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     events = {}
     for e in sim.executor.events:
         events[e.kind.value] = events.get(e.kind.value, 0) + 1
-    violations = sorted(formation.violations + separation.violations, key=lambda v: (v.t_start_s, v.cell, v.uav))
+    seps = []
+    for v in separation.violations:  # say where the closest approach happened
+        where = "outside the held windows (take-off, transition, landing)"
+        for c in formation.cells:
+            if c.t_open_s is not None and c.t_close_s is not None and c.t_open_s <= v.t_max_s < c.t_close_s:
+                where = f"in the held window of cell {c.cell}"
+                break
+        seps.append(dataclasses.replace(v, detail=f"{v.detail}, {where}"))
+    violations = sorted(formation.violations + seps, key=lambda v: (v.t_start_s, v.cell, v.uav))
     report = CheckReport(
         scenario=scenario.name, tolerance_m=scenario.swarm.tolerance_m,
         required_separation_m=scenario.swarm.min_separation_m, disturbance=disturbance.describe(), seed=seed,

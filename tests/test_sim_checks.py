@@ -227,3 +227,19 @@ def test_missions_from_mavstealth_missions_pass_with_disturbances_off():
     assert report.max_error_m < sc.swarm.tolerance_m
     assert report.min_separation_m >= sc.swarm.min_separation_m
     assert max(c.entry_spread_s for c in report.cells) < 1e-3
+
+
+def test_separation_below_the_requirement_is_a_violation():
+    # The same synchronized flight against a 4.5 m requirement: the pads and formations are
+    # 3.87 m apart at their closest, so the check must fail on separation alone.
+    missions, plan = F.build()
+    sc = dataclasses.replace(SC, swarm=dataclasses.replace(SC.swarm, min_separation_m=4.5))
+    report, _ = run_check(plan, sc, missions, epoch_utc=F.EPOCH)
+    assert report.formation_ok and not report.separation_ok
+    assert report.status == ExitStatus.VIOLATION
+    seps = [v for v in report.violations if v.kind == "separation"]
+    assert min(v.size_m for v in seps) == pytest.approx(report.min_separation_m)
+    assert report.min_separation_m == pytest.approx(3.875, abs=0.01)
+    closest = min(seps, key=lambda v: v.size_m)
+    assert "UAVs" in closest.detail and ("held window of cell" in closest.detail or "outside the held windows" in closest.detail)
+    assert closest.t_start_s <= report.min_separation_t_s <= closest.t_end_s
