@@ -26,6 +26,9 @@ Work avoided, in this order:
   process pool over all cores; inside a chunk each cell starts from the previous cell's
   formation, its neighbour (warm start, one short descent), and only the chunk's first
   synthesized cell gets a multistart;
+* with :class:`Pruning`, only cells that can lie on an optimal path are synthesized at all
+  (an exact lazy shortest-path bound, see :func:`build_cell_map`); the others keep the default
+  formation, evaluated;
 * the whole map is kept in a disk cache (``~/.cache/mavstealth/cellmaps`` or ``cache_dir``)
   under a SHA-256 of everything that determines it; a warm run only recomputes the Pd.
 """
@@ -39,7 +42,7 @@ import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -84,6 +87,8 @@ class SynthesisSettings:
     pd_negligible: float = 1e-3
     relevance_margin_db: float = 8.0
     rows_per_chunk: int = 8
+    lazy_rounds: int = 60  # pruning: rounds of the lazy search before the corridor bound takes over
+    lazy_dilate: bool = True  # pruning: also synthesize the unknown path cells' neighbours each round
     best_suppression_db: float = -30.0
     peak_budget: int = 64
     workers: int | None = None  # None: os.cpu_count()
@@ -215,6 +220,7 @@ class _RowJob:
     peak_budget: int
     seed: int
     default_offsets: np.ndarray = field(repr=False)
+    warm: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # start of the first cell
 
 
 @dataclass(frozen=True)
@@ -268,7 +274,7 @@ def _run_row(job: _RowJob) -> list[_CellOut]:
     """Synthesize and evaluate a chunk of cells in order, each warm-starting from the last one."""
     rng = np.random.default_rng([job.seed, job.row])
     out = []
-    prev: tuple[np.ndarray, np.ndarray] | None = None
+    prev: tuple[np.ndarray, np.ndarray] | None = job.warm
     default_bits = np.zeros(job.spec.uav_count, dtype=np.int8)
     for cell in job.cells:
         if not cell.synth_sectors:
@@ -325,13 +331,13 @@ def build_cell_map(
 
     Every cell a radar sees is first evaluated with the map's default formation. Without
     ``pruning`` every relevant cell is then synthesized. With ``pruning`` (exact, a lazy
-    shortest-path argument): the cells of the optimal paths on the default map and of the
-    length-only optimum, one cell around them, are synthesized first; with ``C_UB`` the optimum
-    on the map so far and ``f_LB(c)`` the cheapest start -> c -> goal cost when every cell not yet
-    synthesized is given Pd 0 (no formation beats that), only cells with ``f_LB(c) <= C_UB`` can
-    lie on an optimal path, and only those are synthesized next. Cells left out keep the
-    default formation, evaluated: their reported Pd is true. Every cell then flies whichever of
-    its synthesized and the default formation has the lower planned Pd.
+    shortest-path search): every candidate cell not yet synthesized is given Pd 0 (no formation
+    does better), the optimum of that optimistic map is found, its unknown cells and their
+    candidate neighbours are synthesized, and so on until the optimum crosses known cells only;
+    it is then the optimum of the fully synthesized map. After ``settings.lazy_rounds`` rounds
+    the corridor bound finishes instead (cells with ``f_LB(c) <= C_UB``, see :func:`_corridor`).
+    Cells left out keep the default formation, evaluated: their reported Pd is true. Every cell
+    flies whichever of its synthesized and the default formation has the lower planned Pd.
 
     Parameters
     ----------
@@ -397,7 +403,8 @@ def build_cell_map(
         synthesized: dict[int, _CellOut] = {}
 
         def synthesize(cells) -> None:
-            todo = {c: _CellJob(c, synth_sectors[c], eval_sectors[c]) for c in cells
+            cells = {reuse.get(c, c) for c in cells}  # a reused cell needs its owner
+            todo = {c: _CellJob(c, synth_sectors[c], eval_sectors[c]) for c in sorted(cells)
                     if c in synth_sectors and c not in synthesized}
             synthesized.update(runner.run(todo))
             for c, o in reuse.items():  # same quantized sectors: the owner's formation, own sectors
@@ -409,13 +416,38 @@ def build_cell_map(
         if pruning is None:
             synthesize(sorted(candidates))
         else:
-            first = _first_phase_cells(grid, pruning, default_pd, blocked)
-            synthesize(sorted(candidates & first))
-            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
-            lb = np.where(np.isin(np.arange(n_cells), list(synthesized)), current["pd_planned"], 0.0)
-            lb[blocked] = 1.0
-            corridor = _corridor(grid, pruning, current["pd_planned"], lb)
-            synthesize(sorted(candidates & corridor))
+            # Lazy shortest path: give every candidate not yet synthesized Pd 0 (no formation
+            # does better), find the optimum, synthesize its unknown cells (and their candidate
+            # neighbours), repeat. When the optimum crosses known cells only, it is the optimum
+            # of the fully synthesized map.
+            from .grid import GraphCost
+            from .reference import shortest_path
+
+            unknown_mask = np.zeros(n_cells, dtype=bool)
+            unknown_mask[list(candidates)] = True
+            nbr, _ = grid.neighbours()
+            for _ in range(settings.lazy_rounds):
+                current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+                unknown_mask[list(synthesized)] = False
+                lb = np.where(unknown_mask, 0.0, current["pd_planned"])
+                lb[blocked] = 1.0
+                path = shortest_path(GraphCost.build(grid, lb, pruning.alpha, pruning.beta,
+                                                     pruning.length_unit_km)).path
+                open_cells = path[unknown_mask[path]]
+                if open_cells.size == 0:
+                    break
+                batch = set(open_cells.tolist())
+                if settings.lazy_dilate:
+                    around = nbr[open_cells]
+                    batch |= set(around[around >= 0].tolist())
+                synthesize(candidates & batch)
+            else:
+                # Out of rounds: the corridor bound finishes the job (still exact).
+                current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+                unknown_mask[list(synthesized)] = False
+                lb = np.where(unknown_mask, 0.0, current["pd_planned"])
+                lb[blocked] = 1.0
+                synthesize(candidates & _corridor(grid, pruning, current["pd_planned"], lb))
         arrays = _merge(arrays, synthesized, threat, scenario, pruning.which if pruning else "ideal", default_pd)
         for c in synthesized:
             status[c] = CellStatus.REUSED if c in reuse else CellStatus.SYNTHESIZED
@@ -494,22 +526,6 @@ def _merge(default_arrays, synthesized: dict[int, "_CellOut"], threat, scenario,
     return out
 
 
-def _first_phase_cells(grid: Grid, pruning: Pruning, default_pd: np.ndarray, blocked: np.ndarray) -> set[int]:
-    """Cells of the optimum on the default map and of the length-only optimum, dilated by one cell."""
-    from .grid import GraphCost
-    from .reference import shortest_path
-
-    cells: set[int] = set()
-    zero = np.where(blocked, 1.0, 0.0)
-    for pd in (default_pd, zero):
-        graph = GraphCost.build(grid, pd, pruning.alpha, pruning.beta, pruning.length_unit_km)
-        path = shortest_path(graph).path
-        cells.update(int(c) for c in path)
-        nbr = graph.nbr[path]
-        cells.update(int(c) for c in nbr[nbr >= 0])
-    return cells
-
-
 def _corridor(grid: Grid, pruning: Pruning, pd_now: np.ndarray, pd_lower: np.ndarray) -> set[int]:
     """Cells with ``f_LB(c) <= C_UB`` (see :func:`build_cell_map`)."""
     from .grid import GraphCost
@@ -530,6 +546,7 @@ class _Runner:
         self.progress = progress
         self.done = 0
         self.total = 0
+        self.known: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.common = dict(
             spec=spec, method=fc.method.value,
             cold_starts=settings.cold_starts or fc.starts,
@@ -554,8 +571,24 @@ class _Runner:
             if self.progress:
                 self.progress(self.done, self.total)
 
+        row_jobs = [replace(j, warm=self._nearest_known(j.cells[0].cell)) for j in row_jobs]
         outs = _run_jobs(row_jobs, self.settings.workers, tick)
+        for o in outs:
+            if o.synthesized:
+                self.known[o.cell] = (o.offsets_m, o.phase_bits)
         return {o.cell: o for o in outs}
+
+    def _nearest_known(self, cell: int, reach: int = 3):
+        """Formation of the closest synthesized cell within ``reach`` cells (a warm start), or None."""
+        if not self.known:
+            return None
+        x, y = cell % self.nx, cell // self.nx
+        best = None
+        for c, formation_ in self.known.items():
+            d = max(abs(c % self.nx - x), abs(c // self.nx - y))
+            if d <= reach and (best is None or d < best[0]):
+                best = (d, formation_)
+        return best[1] if best else None
 
     def evaluate(self, job: "_CellJob", offsets, bits) -> "_CellOut":
         row = _RowJob(row=0, cells=(job,), **self.common)

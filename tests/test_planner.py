@@ -260,3 +260,17 @@ def test_random_layouts_are_seeded_and_clear_of_start_and_goal():
         for r in radars:
             assert 0 <= r.x_km <= 40 and 0 <= r.y_km <= 40
             assert min(np.hypot(r.x_km - 2.5, r.y_km - 2.5), np.hypot(r.x_km - 37.5, r.y_km - 37.5)) >= 8.0
+
+
+def test_pruned_map_carries_its_optimality_certificate(outcome):
+    """With every pruned cell at Pd 0 (no formation does better) the optimum does not improve."""
+    cm, g = outcome.cell_map, outcome.grid
+    pd = cm.combined("ideal")
+    pruned = cm.status == CellStatus.PRUNED
+    lower = np.where(pruned, 0.0, pd)
+    p = outcome.scenario.planner
+    opt = shortest_path(GraphCost.build(g, pd, p.alpha, p.beta, outcome.scenario.length_unit_km))
+    bound = shortest_path(GraphCost.build(g, lower, p.alpha, p.beta, outcome.scenario.length_unit_km))
+    assert bound.cost == pytest.approx(opt.cost, rel=1e-12)
+    assert opt.cost == pytest.approx(outcome.stealth.metrics["optimum_cost"], rel=1e-12)
+    assert not pruned[opt.path].any()
