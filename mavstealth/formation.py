@@ -991,7 +991,7 @@ def synthesize(spec: FormationSpec, sectors, *, method: FormationMethod = Format
         Snap the heights so that the main lobe points to the zenith (:func:`align_zenith`),
         unless a sector reaches above 75 deg elevation or the box is thinner than lambda/2.
         This makes the maximum of the pattern exactly ``N^2`` and so halves the paper's ``S``,
-        but the lattice costs about 0.6 dB of sector suppression on the Fig. 5 case (off by
+        but the lattice costs about 0.5 dB of sector suppression on the Fig. 5 case (off by
         default: the planner's detection cost depends on ``|AF|^2/N``, not on ``S``).
     polish_iterations : int, optional
         Iterations of the final polish of the best start at full sampling (default

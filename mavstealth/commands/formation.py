@@ -48,7 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="optimize the 0/180 deg phase bits too (default: scenario swarm.phase_bits)")
     p.add_argument("--zenith", action="store_true",
                    help="align the main lobe to the zenith: max |AF|^2 = N^2 exactly, so the paper's S "
-                   "halves, at the cost of ~0.6 dB of sector suppression")
+                   "halves, at the cost of ~0.5 dB of sector suppression")
     p.add_argument("--seed", type=int, help="random seed (default: scenario [formation] seed)")
     p.add_argument("--out", default="formation-out", metavar="DIR",
                    help="output directory for formation.json and pattern.png (default formation-out)")
