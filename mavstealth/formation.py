@@ -144,9 +144,17 @@ class FormationSpec:
         if isinstance(self.uav_count, bool) or not isinstance(self.uav_count, (int, np.integer)) or self.uav_count < 1:
             raise SynthesisError(f"FormationSpec.uav_count = {self.uav_count!r}: must be an integer >= 1")
         object.__setattr__(self, "uav_count", int(self.uav_count))
+        for name in ("wavelength_m", "min_separation_m", "tolerance_m"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+                raise SynthesisError(f"FormationSpec.{name} = {value!r}: must be a number")
+            object.__setattr__(self, name, float(value))
         if not (math.isfinite(self.wavelength_m) and self.wavelength_m > 0):
             raise SynthesisError(f"FormationSpec.wavelength_m = {self.wavelength_m!r}: must be > 0")
-        box = tuple(float(b) for b in self.box_m)
+        try:
+            box = tuple(float(b) for b in self.box_m)
+        except (TypeError, ValueError):
+            box = ()
         if len(box) != 3 or not all(math.isfinite(b) and b >= 0 for b in box):
             raise SynthesisError(f"FormationSpec.box_m = {self.box_m!r}: must be three extents >= 0 (m)")
         object.__setattr__(self, "box_m", box)
@@ -283,7 +291,10 @@ def sector_samples(sectors, wavelength_m: float, box_m, oversample: float = DEFA
     d_z = float(box_m[2])
     all_dirs, all_w, all_i = [], [], []
     for i, s in enumerate(sectors):
-        el_lo, el_hi = sorted((abs(s.el_min_rad), abs(s.el_max_rad))) if s.el_min_rad * s.el_max_rad >= 0 else (0.0, max(abs(s.el_min_rad), abs(s.el_max_rad)))
+        if s.el_min_rad * s.el_max_rad >= 0:  # on one side of the horizon
+            el_lo, el_hi = sorted((abs(s.el_min_rad), abs(s.el_max_rad)))
+        else:  # across it
+            el_lo, el_hi = 0.0, max(abs(s.el_min_rad), abs(s.el_max_rad))
         max_cos = math.cos(el_lo)
         max_sin = math.sin(el_hi)
         w_az = k2 * d_h * max_cos

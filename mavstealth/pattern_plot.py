@@ -3,8 +3,8 @@
 Two panels: a polar azimuth cut of the paper's normalized pattern ``S = |AF|^2 / max |AF|^2`` in
 dB at the sectors' lowest and highest elevation, the sectors shaded as wedges; and an
 azimuth-elevation map of ``|AF|^2 / N`` (dB relative to incoherent) around the sectors (their
-azimuth hull +-15 deg, the elevations they span and a little more), with the sectors outlined. Uses matplotlib's Agg backend; returns PNG bytes (the
-caller writes them atomically).
+azimuth hull +-15 deg, the elevations they span and a little more), with the sectors outlined.
+Uses matplotlib's Agg backend; returns PNG bytes (the caller writes them atomically).
 """
 
 from __future__ import annotations

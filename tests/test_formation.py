@@ -65,6 +65,8 @@ def test_bad_sectors_raise(args, match):
     (dict(box_m=(1.0, -2.0, 1.0)), "box_m"),
     (dict(min_separation_m=-1.0), "min_separation_m"),
     (dict(tolerance_m=float("inf")), "tolerance_m"),
+    (dict(wavelength_m="0.3"), "wavelength_m"),
+    (dict(box_m=None), "box_m"),
 ])
 def test_bad_specs_raise(kw, match):
     base = dict(uav_count=5, wavelength_m=LAM, box_m=(5.0, 5.0, 5.0), min_separation_m=1.0,
