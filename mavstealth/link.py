@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import selectors
 import threading
 import time
 import types
@@ -380,14 +381,18 @@ class Link:
             conn.setup_signing(self.signing_key.secret, sign_outgoing=True, allow_unsigned_callback=None)
             conn.mav.check_signature = types.MethodType(check_signature_hash_first, conn.mav)
         self.conn = conn
-        for target in (self._read_loop, self._heartbeat_loop):
-            t = threading.Thread(target=target, name=f"link {c} {target.__name__}", daemon=True)
-            t.start()
-            self._threads.append(t)
+        if c.transport is not Transport.SERIAL and getattr(conn, "fd", None) is not None:
+            _HUB.add(self)  # one thread reads every network link and sends their heartbeats
+        else:
+            for target in (self._read_loop, self._heartbeat_loop):
+                t = threading.Thread(target=target, name=f"link {c} {target.__name__}", daemon=True)
+                t.start()
+                self._threads.append(t)
         return self
 
     def close(self) -> None:
         self._stop.set()
+        _HUB.remove(self)
         for t in self._threads:
             t.join(timeout=2.0)
         self._threads.clear()
@@ -416,13 +421,16 @@ class Link:
                                         msg.get_msgId(), self.gcs_sysid, self.gcs_compid, raw,
                                         msg.to_dict()))
 
-    def _heartbeat_loop(self) -> None:
+    def _send_heartbeat(self) -> None:
         hb = mavlink.MAVLink_heartbeat_message(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+        try:
+            self.send(hb, str(self.connection))
+        except (OSError, LinkError):
+            pass
+
+    def _heartbeat_loop(self) -> None:
         while not self._stop.is_set():
-            try:
-                self.send(hb, str(self.connection))
-            except (OSError, LinkError):
-                pass
+            self._send_heartbeat()
             self._stop.wait(self.heartbeat_period_s)
 
     def _read_loop(self) -> None:
@@ -435,26 +443,109 @@ class Link:
                     return
                 time.sleep(0.05)
                 continue
+            if msg is not None:
+                self._dispatch(msg)
+
+    def _drain(self) -> None:
+        """Every message the connection has buffered (the hub calls this when readable)."""
+        conn = self.conn
+        while conn is not None and not self._stop.is_set():
+            try:
+                msg = conn.recv_msg()
+            except (OSError, ValueError):
+                return
             if msg is None:
-                continue
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                if "signature" in str(getattr(msg, "reason", "")).lower():
-                    self.bad_signatures += 1
-                else:
-                    self.bad_frames += 1
-                continue
+                return
+            self._dispatch(msg)
+
+    def _dispatch(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            if "signature" in str(getattr(msg, "reason", "")).lower():
+                self.bad_signatures += 1
+            else:
+                self.bad_frames += 1
+            return
+        now = time.monotonic()
+        self.frames_received += 1
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        ch = self._channels.get(src) or self._channels.get((src[0], 0))
+        if self.frame_sink is not None:
+            name = ch.name if ch is not None else f"sysid {src[0]}"
+            self.frame_sink(FrameRecord(time.time_ns(), Direction.RECEIVED, name, kind,
+                                        msg.get_msgId(), src[0], src[1], bytes(msg.get_msgbuf()),
+                                        msg.to_dict()))
+        if ch is None:
+            if src != (self.gcs_sysid, self.gcs_compid):
+                self.unrouted_sources.add(src)
+            return
+        ch._deliver(msg, now)
+
+
+class _Hub:
+    """One daemon thread for every open network :class:`Link`: a selector over their sockets
+    (replies are handled as they arrive, see :meth:`VehicleChannel._deliver`) and their
+    heartbeats. 31 links thus cost one thread instead of 62, and no GIL convoy."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._pending: list[tuple[str, Link, threading.Event]] = []
+        self._links: dict[Link, float] = {}  # link -> next heartbeat time
+        self._thread: threading.Thread | None = None
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+
+    def _request(self, op: str, link: Link) -> None:
+        done = threading.Event()
+        with self._lock:
+            self._pending.append((op, link, done))
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._loop, name="mavstealth link hub", daemon=True)
+                self._thread.start()
+        os.write(self._wake_w, b"x")
+        done.wait(5.0)
+
+    def add(self, link: Link) -> None:
+        self._request("add", link)
+
+    def remove(self, link: Link) -> None:
+        with self._lock:
+            known = link in self._links or any(p[1] is link for p in self._pending)
+        if known:
+            self._request("remove", link)
+
+    def _loop(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self._wake_r, selectors.EVENT_READ, None)
+        while True:
+            with self._lock:
+                pending, self._pending = self._pending, []
+            for op, link, done in pending:
+                if op == "add":
+                    if link.conn is not None:
+                        sel.register(link.conn.fd, selectors.EVENT_READ, link)
+                        self._links[link] = time.monotonic()
+                elif link in self._links:
+                    sel.unregister(link.conn.fd)
+                    del self._links[link]
+                done.set()
             now = time.monotonic()
-            self.frames_received += 1
-            src = (msg.get_srcSystem(), msg.get_srcComponent())
-            ch = self._channels.get(src) or self._channels.get((src[0], 0))
-            if self.frame_sink is not None:
-                name = ch.name if ch is not None else f"sysid {src[0]}"
-                self.frame_sink(FrameRecord(time.time_ns(), Direction.RECEIVED, name, kind,
-                                            msg.get_msgId(), src[0], src[1], bytes(msg.get_msgbuf()),
-                                            msg.to_dict()))
-            if ch is None:
-                if src != (self.gcs_sysid, self.gcs_compid):
-                    self.unrouted_sources.add(src)
-                continue
-            ch._deliver(msg, now)
+            for link, due in list(self._links.items()):
+                if now >= due:
+                    link._send_heartbeat()
+                    self._links[link] = now + link.heartbeat_period_s
+            timeout = max(0.0, min(self._links.values(), default=now + 1.0) - time.monotonic())
+            for key, _ in sel.select(min(timeout, 1.0)):
+                if key.data is None:
+                    try:
+                        os.read(self._wake_r, 4096)
+                    except BlockingIOError:
+                        pass
+                elif key.data in self._links:
+                    try:
+                        key.data._drain()
+                    except Exception:  # a bug in one link's handling must not stop the others
+                        key.data.bad_frames += 1
+
+
+_HUB = _Hub()

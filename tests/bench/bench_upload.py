@@ -67,8 +67,15 @@ def serve(n: int, autopilot: str) -> subprocess.Popen:
     raise SystemExit("sim serve did not come up")
 
 
-def one_run(missions, backend: Backend, loss: float = 0.0, seed: int = 1):
-    """(seconds, retries, ok, failed) of uploading + verifying ``missions`` to the served vehicles."""
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux /proc)."""
+    import os
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def one_run(missions, backend: Backend, loss: float = 0.0, seed: int = 1, sim_pid: int | None = None):
+    """(seconds, retries, ok, failed, our CPU s, sim CPU s) of uploading + verifying ``missions``."""
     n = len(missions)
     timing = ProtocolTiming(retries=12) if loss else ProtocolTiming()
     proxy = None
@@ -80,29 +87,35 @@ def one_run(missions, backend: Backend, loss: float = 0.0, seed: int = 1):
         base = PROXY
     try:
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{base}+i}}", missions)
+        sim0, our0 = (cpu_s(sim_pid) if sim_pid else 0.0), time.process_time()
         t0 = time.perf_counter()
         report = upload_fleet(missions, fleet, UploadOptions(backend=backend, timing=timing,
                                                              heartbeat_timeout_s=15.0))
         seconds = time.perf_counter() - t0
+        our = time.process_time() - our0
+        sim = (cpu_s(sim_pid) - sim0) if sim_pid else float("nan")
     finally:
         if proxy is not None:
             proxy.stop()
     retries = sum(r.retries for r in report.results) if all(r.retries is not None for r in report.results) else None
-    return seconds, retries, report.ok, len(report.failed)
+    return seconds, retries, report.ok, len(report.failed), our, sim
 
 
-def run_cases(cases, missions, args, results):
+def run_cases(cases, missions, args, results, sim_pid):
     rows = []
     for name, backend, n, loss in cases:
         repeat = args.loss_repeat if loss else args.repeat
-        runs = [one_run(missions[:n], backend, loss, seed=k + 1) for k in range(repeat)]
+        runs = [one_run(missions[:n], backend, loss, seed=k + 1, sim_pid=sim_pid) for k in range(repeat)]
         med = statistics.median(r[0] for r in runs)
         retries = [r[1] for r in runs]
         ok = sum(r[2] for r in runs)
         failed = statistics.median(r[3] for r in runs)
         results[(name, n, loss)] = med
+        our = statistics.median(r[4] for r in runs)
+        sim = statistics.median(r[5] for r in runs)
         rows.append((name, n, f"{loss:.0%}", f"{med:.2f}", "-" if None in retries else
-                     f"{statistics.median(retries):.0f}", f"{ok}/{len(runs)}", f"{failed:g}"))
+                     f"{statistics.median(retries):.0f}", f"{ok}/{len(runs)}", f"{failed:g}",
+                     f"{our:.2f}", f"{sim:.2f}"))
     return rows
 
 
@@ -127,13 +140,13 @@ def main(argv=None) -> int:
     flavour = "ardupilot" if missions[0].autopilot is Autopilot.ARDUPILOT else "px4"
     server = serve(31, flavour)
     try:
-        rows = run_cases(cases, missions, args, results)
+        rows = run_cases(cases, missions, args, results, server.pid)
     finally:
         server.terminate()
         server.wait(10)
     t = Table(title="upload + read-back verify, loopback, 31 sim vehicles (mavstealth sim serve)")
     for col in ("backend", "vehicles", "loss each way", "seconds (median)", "retries", "all verified",
-                "vehicles failed"):
+                "vehicles failed", "our CPU s", "sim CPU s"):
         t.add_column(col, justify="right")
     for row in rows:
         t.add_row(*map(str, row))
