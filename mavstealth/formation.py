@@ -166,12 +166,17 @@ class FormationSpec:
 
     @classmethod
     def from_swarm(cls, swarm) -> "FormationSpec":
-        """The spec of a scenario's :class:`~mavstealth.scenario.Swarm`."""
+        """The spec of a scenario's :class:`~mavstealth.scenario.Swarm`.
+
+        Formations are synthesized at the planning separation (``min_separation_m`` plus the
+        swarm's ``separation_margin_m``), so that flying them within the tolerance keeps every
+        pair above ``min_separation_m``.
+        """
         return cls(
             uav_count=swarm.uav_count,
             wavelength_m=swarm.wavelength_m,
             box_m=tuple(swarm.box_m),
-            min_separation_m=swarm.min_separation_m,
+            min_separation_m=swarm.planning_separation_m,
             phase_bits=swarm.phase_bits,
             tolerance_m=swarm.tolerance_m,
         )

@@ -242,9 +242,10 @@ def build_missions(
         Straight flight in the new formation after each formation change, before the reference
         turns into the next held segment: the tracking transients of the change decay there.
     separation_margin_m : float, optional
-        Extra distance kept where two UAVs pass each other inside a move (default: twice the
-        positioning tolerance, both UAVs at the edge of their balls); held formations need
-        only the minimum separation they were synthesized with.
+        Extra distance kept where two UAVs pass each other inside a move (default: the larger
+        of twice the positioning tolerance, both UAVs at the edge of their balls, and the
+        scenario's ``swarm.separation_margin_m``); held formations need only the minimum
+        separation (they are synthesized with the margin already).
     preroll_s : float
         Leg from the staging hover to the entry of cell 0, at a quarter of cruise speed: the
         held window of cell 0 opens in steady flight, not right after the climb.
@@ -283,7 +284,9 @@ def build_missions(
 
     spacing = 2.0 * max(d_min, 1.0)
     grid = pad_grid_m(n, spacing)
-    margin = 2.0 * sw.tolerance_m if separation_margin_m is None else float(separation_margin_m)
+    if separation_margin_m is None:  # both UAVs at the edge of their balls, or the planning buffer
+        separation_margin_m = max(2.0 * sw.tolerance_m, sw.separation_margin_m)
+    margin = float(separation_margin_m)
     kw = dict(max_expansion=max_expansion, margin_m=margin)
 
     # --- assignments and transition timing (offsets only) ---------------------------------

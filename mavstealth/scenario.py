@@ -79,10 +79,19 @@ class Swarm:
     cruise_speed_m_s: float
     phase_bits: bool
     tolerance_wavelengths: float = 0.1
+    # Planning buffer over min_separation_m: formations and formation changes are planned at
+    # min_separation_m + separation_margin_m, so tracking and encoding errors never bring two
+    # UAVs under min_separation_m, which is what the sim enforces.
+    separation_margin_m: float = 0.2
 
     @property
     def wavelength_m(self) -> float:
         return SPEED_OF_LIGHT_M_S / self.freq_hz
+
+    @property
+    def planning_separation_m(self) -> float:
+        """The separation formations and transitions are planned with (min + margin)."""
+        return self.min_separation_m + self.separation_margin_m
 
     @property
     def tolerance_m(self) -> float:
@@ -398,6 +407,7 @@ def _swarm(r: _Reader) -> dict[str, Any]:
         cruise_speed_m_s=r.number("cruise_speed_m_s", gt=0),
         phase_bits=r.boolean("phase_bits", False),
         tolerance_wavelengths=r.number("tolerance_wavelengths", 0.1, gt=0, le=10),
+        separation_margin_m=r.number("separation_margin_m", 0.2, ge=0, le=100),
     )
     return values
 
@@ -492,13 +502,13 @@ def _check_cross_fields(s: Scenario) -> None:
     sw = s.swarm
     # The box must be able to hold N points at the minimum separation (sphere packing bound,
     # density <= 0.7405 for spheres of diameter d_min in the box grown by d_min/2 on each side).
-    if sw.uav_count > 1 and sw.min_separation_m > 1e-3:
-        d = sw.min_separation_m
+    if sw.uav_count > 1 and sw.planning_separation_m > 1e-3:
+        d = sw.planning_separation_m
         capacity = 0.7405 * math.prod((b + d) / d for b in sw.box_m) / (math.pi / 6)
         if capacity < sw.uav_count:
             raise ScenarioError(
                 "swarm.box_m", list(sw.box_m),
-                f"is too small to hold {sw.uav_count} UAVs swarm.min_separation_m = {d:g} m apart "
+                f"is too small to hold {sw.uav_count} UAVs min_separation_m + separation_margin_m = {d:g} m apart "
                 f"(at most ~{int(capacity)})", src,
             )
     v = s.vehicle

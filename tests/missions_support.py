@@ -38,7 +38,7 @@ def make_plan(scenario: Scenario, moves: str = "EDNDE", seed: int = 0, formation
     cell_m = scenario.region.cell_size_km * 1e3
     cells = []
     for k, (ix, iy) in enumerate(path_cells(moves)):
-        offsets = formations[k] if formations is not None else random_formation(rng, sw.uav_count, sw.box_m, sw.min_separation_m)
+        offsets = formations[k] if formations is not None else random_formation(rng, sw.uav_count, sw.box_m, sw.planning_separation_m)
         cells.append(PlannedCell(
             ix=ix, iy=iy, center_m=((ix + 0.5) * cell_m, (iy + 0.5) * cell_m), offsets_m=offsets,
             phase_bits=np.zeros(len(offsets), dtype=np.int8), pd_stealth=0.0, pd_stealth_expected=0.0,

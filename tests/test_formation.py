@@ -102,7 +102,8 @@ def test_a_box_too_small_for_the_swarm_raises():
 
 def test_spec_from_the_shipped_scenario():
     spec = FormationSpec.from_swarm(Scenario.from_file(SHIPPED).swarm)
-    assert (spec.uav_count, spec.box_m, spec.min_separation_m) == (31, (30.0, 30.0, 10.0), 3.0)
+    # synthesized at the planning separation: 3 m plus the 0.2 m planning buffer
+    assert (spec.uav_count, spec.box_m, spec.min_separation_m) == (31, (30.0, 30.0, 10.0), 3.2)
     assert spec.wavelength_m == pytest.approx(LAM)
     assert spec.tolerance_m == pytest.approx(LAM / 10)
 

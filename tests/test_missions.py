@@ -76,15 +76,23 @@ def test_structure_ardupilot(report, scenario):
         np.testing.assert_array_equal(_leg_speeds(m), m.metadata["leg_speeds_m_s"])
 
 
-def test_structure_px4_sysid_base_and_rtl(plan, scenario):
-    r = build_missions(plan, scenario, autopilot="px4", sysid_base=101, final=FinalAction.RTL)
+def test_structure_px4_sysid_base_and_rtl(scenario):
+    # RTL lands every UAV on its own launch pad, a fixed assignment; for some final formations
+    # (seeds 5 and 7 of 12 here) that move cannot be separated and RTL is refused (next test).
+    rtl_plan = make_plan(scenario, MOVES, seed=6)
+    r = build_missions(rtl_plan, scenario, autopilot="px4", sysid_base=101, final=FinalAction.RTL)
     for i, m in enumerate(r.missions):
         validate_items(m.items)
         assert m.sysid == 101 + i
         assert m.items[0].command == MavCmd.NAV_TAKEOFF and m.items[0].current == 1
         assert m.items[-1].command == MavCmd.NAV_RETURN_TO_LAUNCH
     with pytest.raises(MissionError, match="sysid_base = 230"):
-        build_missions(plan, scenario, sysid_base=230)
+        build_missions(rtl_plan, scenario, sysid_base=230)
+
+
+def test_rtl_that_cannot_be_separated_is_refused_with_names(plan, scenario):
+    with pytest.raises(MissionError, match=r"RTL: same pad as at launch.*uav-\d\d and uav-\d\d"):
+        build_missions(plan, scenario, autopilot="px4", final=FinalAction.RTL)
 
 
 def test_start_utc_inserts_nav_delay(plan, scenario):
