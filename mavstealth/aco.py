@@ -16,6 +16,8 @@ Details the paper leaves open, chosen here:
   ``h`` the admissible length-only cost-to-go (octile distance) and ``c`` the cost of the cheapest
   step: it prefers cheap cells and moves toward the goal, and uses no information beyond the
   cost of the move itself and the goal's position;
+* after ``restart_after`` iterations without improvement the pheromone is reset to
+  ``tau_max`` (the MAX-MIN restart), the best path so far being kept;
 * ants move in lockstep (vectorized with numpy); an ant that is boxed in by its own path, or
   exceeds ``max_steps`` moves, dies;
 * the iteration's best path is improved by a local search before it deposits (ACO with local
@@ -50,6 +52,7 @@ class ColonyParams:
     pheromone_weight: float = 1.0
     heuristic_weight: float = 3.0
     max_steps: int | None = None  # default: 3 (nx + ny)
+    restart_after: int | None = 25  # MMAS restart: pheromone back to tau_max after this many idle iterations
 
     def __post_init__(self):
         if self.ants < 1:
@@ -121,7 +124,11 @@ def run(
     ants = params.ants
     rows = np.arange(ants)
 
+    idle = 0
     for it in range(params.iterations):
+        if params.restart_after and idle >= params.restart_after:
+            tau[:] = tau_max  # stagnation: forget the trails, keep the best path (MMAS restart)
+            idle = 0
         weight = np.where(valid, tau ** params.pheromone_weight * eta_b, 0.0)
         pos = np.full(ants, start, dtype=np.int64)
         cost = np.full(ants, float(graph.node_cost[start]))
@@ -168,6 +175,7 @@ def run(
             it_nodes, it_moves_cost = improve_locally(paths[i_best][: n_moves + 1], edge, nbr, g.nx)
             it_cost = float(graph.node_cost[start]) + it_moves_cost
             it_moves = moves_of(it_nodes, g.nx)
+            idle = 0 if it_cost < best_cost - 1e-12 else idle + 1
             if it_cost < best_cost:
                 best_cost = it_cost
                 best_path = it_nodes.copy()
@@ -179,6 +187,7 @@ def run(
             tau_min = tau_max / (2.0 * max(len(best_moves), 1))
             np.clip(tau, tau_min, tau_max, out=tau)
         else:
+            idle += 1
             tau *= 1.0 - rho
             np.clip(tau, tau_min, tau_max, out=tau)
         history[it] = best_cost

@@ -133,7 +133,8 @@ class CellMap:
 # ---- sectors ------------------------------------------------------------------------------------
 
 
-def _sector(threat: ThreatMap, c: int, r: int) -> Sector:
+def sector_of(threat: ThreatMap, c: int, r: int) -> Sector:
+    """The formation sector of radar ``r`` as seen from cell ``c`` (exact span)."""
     return Sector(
         float(threat.az_min_rad[c, r]),
         float(threat.az_max_rad[c, r]),
@@ -378,10 +379,10 @@ def build_cell_map(
         if status[c] in (CellStatus.BLOCKED, CellStatus.SATURATED):
             continue  # a saturated cell is detected whatever it flies: not worth sampling
         vis = np.flatnonzero(threat.visible[c])
-        eval_sectors[c] = tuple(_sector(threat, c, r) for r in vis)
+        eval_sectors[c] = tuple(sector_of(threat, c, r) for r in vis)
         rel = np.flatnonzero(relevant[c])
         if rel.size:
-            synth = tuple(_quantized(_sector(threat, c, r), quantum) for r in rel)
+            synth = tuple(_quantized(sector_of(threat, c, r), quantum) for r in rel)
             key = _sector_key(list(synth), quantum)
             if key in owner:
                 reuse[c] = owner[key]

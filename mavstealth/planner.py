@@ -312,7 +312,7 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: str, 
         "grid": {"nx": grid.nx, "ny": grid.ny, "cell_size_km": grid.cell_size_km},
         "cell_status_on_path": {s.name.lower(): int((statuses == s).sum()) for s in CellStatus},
         "worst_peak_suppression_db": max(c.peak_suppression_db for c in cells),
-        "max_required_tolerance_m": _finite(float(np.nanmin(req))) if mode == STEALTH else None,
+        "tightest_required_tolerance_m": _finite(float(np.nanmin(req))) if mode == STEALTH else None,
         "tolerance_m": sw.tolerance_m,
     }
     return Plan(
@@ -335,7 +335,7 @@ def _fixed_formation_figures(spec, offsets, threat: ThreatMap, path, cmap: CellM
         vis = np.flatnonzero(threat.visible[node])
         if not vis.size or cmap.status[node] == CellStatus.SATURATED:
             continue
-        sectors = tuple(cellcost._sector(threat, int(node), int(k)) for k in vis)
+        sectors = tuple(cellcost.sector_of(threat, int(node), int(k)) for k in vis)
         p, m, _, _, tol = cellcost.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().oversample)
         peak[j, vis] = p
         mean[j, vis] = m
