@@ -274,3 +274,13 @@ def test_pruned_map_carries_its_optimality_certificate(outcome):
     assert bound.cost == pytest.approx(opt.cost, rel=1e-12)
     assert opt.cost == pytest.approx(outcome.stealth.metrics["optimum_cost"], rel=1e-12)
     assert not pruned[opt.path].any()
+
+
+def test_planning_with_the_expected_rcs_reports_both_figures(tmp_path):
+    s, _ = small_scenario(extra='[detection]\nplan_rcs = "expected"\n')
+    o = plan_scenario(s, settings=FAST, cache_dir=tmp_path)
+    m = o.stealth.metrics
+    assert m["planned_with"] == "expected"
+    assert m["max_pd"] == pytest.approx(m["pd"]["expected"]["max_pd"])
+    assert m["max_pd"] == pytest.approx(max(c.pd_stealth_expected for c in o.stealth.cells))
+    assert m["pd"]["ideal"]["max_pd"] == pytest.approx(max(c.pd_stealth for c in o.stealth.cells))
