@@ -343,11 +343,11 @@ def build_cell_map(
     Parameters
     ----------
     pruning : Pruning, optional
-        Enables the corridor pruning above.
+        Enables the lazy pruning above.
     cache_dir : path, optional
         Disk cache directory (default :func:`default_cache_dir`); ``use_cache=False`` disables it.
     progress : callable(done, total), optional
-        Called as chunks finish (total grows when the second pruning phase starts).
+        Called as chunks finish (the total grows with every lazy pruning round).
     """
     t0 = time.perf_counter()
     sw = scenario.swarm
