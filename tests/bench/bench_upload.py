@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     from rich.table import Table
 
     missions, what = load_missions(args.missions, 31)
-    console = Console()
+    console = Console(width=150)
     console.print(f"missions: {what}; median of {args.repeat} runs ({args.loss_repeat} with loss)")
     rows = []
     cases = [("pymavlink", Backend.PYMAVLINK, 1, 0.0), ("mavsdk", Backend.MAVSDK, 1, 0.0),
