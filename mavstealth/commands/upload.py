@@ -164,7 +164,7 @@ def results_table(report):
     t = Table(title=f"mission upload ({report.backend})")
     for col, justify in (("vehicle", "left"), ("sysid", "right"), ("endpoint", "left"), ("items", "right"),
                          ("retries", "right"), ("seconds", "right"), ("verified", "center")):
-        t.add_column(col, justify=justify, overflow="fold")
+        t.add_column(col, justify=justify, no_wrap=col != "endpoint", overflow="fold")
     if report.start_requested:
         t.add_column("started", justify="center")
     for r in report.results:
