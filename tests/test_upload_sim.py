@@ -68,12 +68,13 @@ def test_two_vehicles_behind_one_link_get_their_own_missions(backend, tmp_path):
         assert len(a.missions.mission) == len(missions[0].items) != len(b.missions.mission)
 
 
+@pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.value)
 @pytest.mark.parametrize("autopilot", [Autopilot.PX4, Autopilot.ARDUPILOT], ids=lambda a: a.value)
-def test_start_arms_and_starts_all_together(autopilot):
+def test_start_arms_and_starts_all_together(autopilot, backend):
     missions = [make_mission(i, 4, autopilot=autopilot) for i in range(6)]
     with sim_vehicles(VEHICLE_PORT_BASE, missions) as server:
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
-        report = upload_fleet(missions, fleet, UploadOptions(start=True))
+        report = upload_fleet(missions, fleet, UploadOptions(backend=backend, start=True))
         assert report.ok and all(r.started for r in report.results)
         assert all(v.armed and v.mission_running for v in server.vehicles)
     assert report.start_spread_s is not None and report.start_spread_s < 0.5
