@@ -35,6 +35,7 @@ Work avoided, in this order:
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import hashlib
 import json
@@ -397,69 +398,15 @@ def build_cell_map(
     if cached is None:
         default = default_formation(spec, fc.seed)
         runner = _Runner(scenario, spec, fc, settings, default, grid.nx, progress)
-        # 1. the default formation everywhere a radar looks
-        default_out = runner.run({c: _CellJob(c, (), ev) for c, ev in eval_sectors.items()})
-        arrays = _assemble(default_out, threat.visible, n_cells, n_radars, spec, default)
-        default_pd = _planned_pd(scenario, threat, arrays["peak_db"], pruning.which if pruning else "ideal")
-        synthesized: dict[int, _CellOut] = {}
-
-        def synthesize(cells) -> None:
-            cells = {reuse.get(c, c) for c in cells}  # a reused cell needs its owner
-            todo = {c: _CellJob(c, synth_sectors[c], eval_sectors[c]) for c in sorted(cells)
-                    if c in synth_sectors and c not in synthesized}
-            synthesized.update(runner.run(todo))
-            for c, o in reuse.items():  # same quantized sectors: the owner's formation, own sectors
-                if o in synthesized and c not in synthesized:
-                    src = synthesized[o]
-                    synthesized[c] = runner.evaluate(_CellJob(c, (), eval_sectors[c]), src.offsets_m, src.phase_bits)
-
-        candidates = set(synth_sectors) | set(reuse)
-        if pruning is None:
-            synthesize(sorted(candidates))
-        else:
-            # Lazy shortest path: give every candidate not yet synthesized Pd 0 (no formation
-            # does better), find the optimum, synthesize its unknown cells (and their candidate
-            # neighbours), repeat. When the optimum crosses known cells only, it is the optimum
-            # of the fully synthesized map.
-            from .grid import GraphCost
-            from .reference import shortest_path
-
-            unknown_mask = np.zeros(n_cells, dtype=bool)
-            unknown_mask[list(candidates)] = True
-            nbr, _ = grid.neighbours()
-            for _ in range(settings.lazy_rounds):
-                current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
-                unknown_mask[list(synthesized)] = False
-                lb = np.where(unknown_mask, 0.0, current["pd_planned"])
-                lb[blocked] = 1.0
-                path = shortest_path(GraphCost.build(grid, lb, pruning.alpha, pruning.beta,
-                                                     pruning.length_unit_km)).path
-                open_cells = path[unknown_mask[path]]
-                if open_cells.size == 0:
-                    break
-                batch = set(open_cells.tolist())
-                if settings.lazy_dilate:
-                    around = nbr[open_cells]
-                    batch |= set(around[around >= 0].tolist())
-                synthesize(candidates & batch)
-            else:
-                # Out of rounds: the corridor bound finishes the job (still exact).
-                current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
-                unknown_mask[list(synthesized)] = False
-                lb = np.where(unknown_mask, 0.0, current["pd_planned"])
-                lb[blocked] = 1.0
-                synthesize(candidates & _corridor(grid, pruning, current["pd_planned"], lb))
-        arrays = _merge(arrays, synthesized, threat, scenario, pruning.which if pruning else "ideal", default_pd)
-        for c in synthesized:
-            status[c] = CellStatus.REUSED if c in reuse else CellStatus.SYNTHESIZED
-            if arrays["chose_default"][c]:
-                status[c] = CellStatus.DEFAULT_BETTER
-        for c in candidates - set(synthesized):
-            status[c] = CellStatus.PRUNED
-        arrays["status"] = status
-        cached = arrays
+        workers = settings.workers or os.cpu_count() or 1
+        # One pool for the whole map (every lazy round reuses it).
+        pool_scope = ProcessPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext()
+        with pool_scope as pool:
+            runner.pool = pool
+            cached = _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sectors, synth_sectors,
+                                   reuse, status, spec, default, blocked)
         if use_cache:
-            _save(cache_file, {k: v for k, v in arrays.items() if k in _CACHE_KEYS})
+            _save(cache_file, {k: v for k, v in cached.items() if k in _CACHE_KEYS})
     status = cached["status"].astype(np.int8)
 
     offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol, synth_s = (
@@ -478,6 +425,73 @@ def build_cell_map(
         seconds=time.perf_counter() - t0, synthesis_seconds=float(np.nansum(synth_s)),
         from_cache=from_cache, cache_key=cache_key,
     )
+
+
+def _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sectors, synth_sectors, reuse, status,
+                  spec, default, blocked) -> dict[str, np.ndarray]:
+    """Evaluate the default formation everywhere, synthesize (all candidates, or lazily), merge."""
+    n_cells, n_radars = threat.shape
+    # 1. the default formation everywhere a radar looks
+    default_out = runner.run({c: _CellJob(c, (), ev) for c, ev in eval_sectors.items()})
+    arrays = _assemble(default_out, threat.visible, n_cells, n_radars, spec, default)
+    default_pd = _planned_pd(scenario, threat, arrays["peak_db"], pruning.which if pruning else "ideal")
+    synthesized: dict[int, _CellOut] = {}
+
+    def synthesize(cells) -> None:
+        cells = {reuse.get(c, c) for c in cells}  # a reused cell needs its owner
+        todo = {c: _CellJob(c, synth_sectors[c], eval_sectors[c]) for c in sorted(cells)
+                if c in synth_sectors and c not in synthesized}
+        synthesized.update(runner.run(todo))
+        for c, o in reuse.items():  # same quantized sectors: the owner's formation, own sectors
+            if o in synthesized and c not in synthesized:
+                src = synthesized[o]
+                synthesized[c] = runner.evaluate(_CellJob(c, (), eval_sectors[c]), src.offsets_m, src.phase_bits)
+
+    candidates = set(synth_sectors) | set(reuse)
+    if pruning is None:
+        synthesize(sorted(candidates))
+    else:
+        # Lazy shortest path: give every candidate not yet synthesized Pd 0 (no formation
+        # does better), find the optimum, synthesize its unknown cells (and their candidate
+        # neighbours), repeat. When the optimum crosses known cells only, it is the optimum
+        # of the fully synthesized map.
+        from .grid import GraphCost
+        from .reference import shortest_path
+
+        unknown_mask = np.zeros(n_cells, dtype=bool)
+        unknown_mask[list(candidates)] = True
+        nbr, _ = grid.neighbours()
+        for _ in range(settings.lazy_rounds):
+            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+            unknown_mask[list(synthesized)] = False
+            lb = np.where(unknown_mask, 0.0, current["pd_planned"])
+            lb[blocked] = 1.0
+            path = shortest_path(GraphCost.build(grid, lb, pruning.alpha, pruning.beta,
+                                                 pruning.length_unit_km)).path
+            open_cells = path[unknown_mask[path]]
+            if open_cells.size == 0:
+                break
+            batch = set(open_cells.tolist())
+            if settings.lazy_dilate:
+                around = nbr[open_cells]
+                batch |= set(around[around >= 0].tolist())
+            synthesize(candidates & batch)
+        else:
+            # Out of rounds: the corridor bound finishes the job (still exact).
+            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+            unknown_mask[list(synthesized)] = False
+            lb = np.where(unknown_mask, 0.0, current["pd_planned"])
+            lb[blocked] = 1.0
+            synthesize(candidates & _corridor(grid, pruning, current["pd_planned"], lb))
+    arrays = _merge(arrays, synthesized, threat, scenario, pruning.which if pruning else "ideal", default_pd)
+    for c in synthesized:
+        status[c] = CellStatus.REUSED if c in reuse else CellStatus.SYNTHESIZED
+        if arrays["chose_default"][c]:
+            status[c] = CellStatus.DEFAULT_BETTER
+    for c in candidates - set(synthesized):
+        status[c] = CellStatus.PRUNED
+    arrays["status"] = status
+    return arrays
 
 
 def _pd_pair(scenario, threat, peak_db):
@@ -548,6 +562,7 @@ class _Runner:
         self.done = 0
         self.total = 0
         self.known: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.pool: ProcessPoolExecutor | None = None  # set by build_cell_map for the map's lifetime
         self.common = dict(
             spec=spec, method=fc.method.value,
             cold_starts=settings.cold_starts or fc.starts,
@@ -561,8 +576,10 @@ class _Runner:
         if not jobs:
             return {}
         chunks: dict[int, list] = {}
+        # Evaluation alone needs no warm-start chain: small chunks balance the cores better.
+        rows = self.settings.rows_per_chunk if any(j.synth_sectors for j in jobs.values()) else 2
         for c, job in jobs.items():
-            chunks.setdefault((c // self.nx) // self.settings.rows_per_chunk, []).append((_serpentine(c, self.nx), job))
+            chunks.setdefault((c // self.nx) // rows, []).append((_serpentine(c, self.nx), job))
         row_jobs = [_RowJob(row=k, cells=tuple(j for _, j in sorted(v, key=lambda x: x[0])), **self.common)
                     for k, v in sorted(chunks.items())]
         self.total += len(jobs)
@@ -573,7 +590,7 @@ class _Runner:
                 self.progress(self.done, self.total)
 
         row_jobs = [replace(j, warm=self._nearest_known(j.cells[0].cell)) for j in row_jobs]
-        outs = _run_jobs(row_jobs, self.settings.workers, tick)
+        outs = _run_jobs(row_jobs, self.pool, tick)
         for o in outs:
             if o.synthesized:
                 self.known[o.cell] = (o.offsets_m, o.phase_bits)
@@ -602,23 +619,21 @@ def _serpentine(c: int, nx: int) -> int:
     return row * nx + (col if row % 2 == 0 else nx - 1 - col)
 
 
-def _run_jobs(jobs, workers, tick) -> list[_CellOut]:
-    workers = workers or os.cpu_count() or 1
+def _run_jobs(jobs, pool: ProcessPoolExecutor | None, tick) -> list[_CellOut]:
     outs: list[_CellOut] = []
     # Chunks with the most synthesis first keeps both cores busy to the end.
     order = sorted(jobs, key=lambda j: -sum(1 + 20 * bool(c.synth_sectors) for c in j.cells))
-    if workers <= 1 or len(jobs) <= 1:
+    if pool is None or len(jobs) <= 1:
         for job in order:
             res = _run_row(job)
             outs.extend(res)
             tick(len(res))
         return outs
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        futures = [pool.submit(_run_row, job) for job in order]
-        for fut in as_completed(futures):
-            res = fut.result()
-            outs.extend(res)
-            tick(len(res))
+    futures = [pool.submit(_run_row, job) for job in order]
+    for fut in as_completed(futures):
+        res = fut.result()
+        outs.extend(res)
+        tick(len(res))
     return outs
 
 

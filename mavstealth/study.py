@@ -2,8 +2,10 @@
 
 Table 2 of the paper averages 40 planning runs "with the radar randomly distributed over the
 area", the start and the goal unchanged. :func:`random_layouts` draws such layouts: every radar
-uniform over the region, at least ``clearance_km`` from the start and the goal (a radar on the
-runway sees any swarm, stealthy or not), the scenario's radars' parameters reused in order.
+uniform over the region, at least ``clearance_km`` (50 km, at most a quarter of the start-goal
+distance) from the start and the goal: the paper's non-stealth max Pd of 0.21 on average means
+its take-off and landing areas were not under a radar (the incoherent swarm of the shipped
+scenario is seen with Pd 0.01 at 54 km); the scenario's radars' parameters are reused in order.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ METRIC_KEYS = ("length_km", "max_pd", "mean_pd", "cumulative_pd", "cells", "aco_
 
 
 def random_layouts(scenario: Scenario, count: int, rng: np.random.Generator,
-                   clearance_km: float = 20.0) -> list[tuple[Radar, ...]]:
+                   clearance_km: float = 50.0) -> list[tuple[Radar, ...]]:
     """``count`` random layouts of ``len(scenario.radars)`` radars each (see the module docstring).
 
     Layouts whose blocked radar cells would cut the goal off are redrawn.
@@ -42,14 +44,18 @@ def random_layouts(scenario: Scenario, count: int, rng: np.random.Generator,
     reg = scenario.region
     start = np.array([scenario.start.x_km, scenario.start.y_km])
     goal = np.array([scenario.goal.x_km, scenario.goal.y_km])
+    clearance_km = min(clearance_km, 0.25 * float(np.hypot(*(goal - start))))
     layouts = []
     while len(layouts) < count:
         radars = []
         for i, template in enumerate(scenario.radars):
-            while True:
+            for _ in range(100000):
                 p = rng.uniform([0.0, 0.0], [reg.width_km, reg.height_km])
                 if min(np.hypot(*(p - start)), np.hypot(*(p - goal))) >= clearance_km:
                     break
+            else:
+                raise ScenarioError("region", (reg.width_km, reg.height_km),
+                                    f"leaves no room for radars {clearance_km:g} km from start and goal")
             radars.append(replace(template, name=f"R{i + 1}", x_km=round(float(p[0]), 2), y_km=round(float(p[1]), 2)))
         candidate = scenario.with_radars(tuple(radars))
         try:
