@@ -320,6 +320,10 @@ class Fleet:
             doc = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise FleetError("", None, "fleet file not found", src) from None
+        except OSError as exc:
+            raise FleetError("", None, f"cannot read fleet file: {exc.strerror}", src) from None
+        except UnicodeDecodeError:
+            raise FleetError("", None, "not a fleet TOML file (not UTF-8 text)", src) from None
         except tomllib.TOMLDecodeError as exc:
             raise FleetError("", None, f"not valid TOML: {exc}", src) from None
         unknown = set(doc) - {"defaults", "vehicle"}

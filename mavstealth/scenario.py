@@ -187,7 +187,9 @@ class Scenario:
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
-            raise ScenarioError("", str(path), f"cannot read scenario file: {exc.strerror}") from exc
+            raise ScenarioError("", str(path), f"cannot read scenario file: {exc.strerror}", str(path)) from exc
+        except UnicodeDecodeError:
+            raise ScenarioError("", str(path), "not a scenario TOML file (not UTF-8 text)", str(path)) from None
         return cls.from_toml(text, source=str(path))
 
     @classmethod

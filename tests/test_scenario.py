@@ -83,6 +83,18 @@ def test_bad_files(tmp_path):
         Scenario.from_file(bad)
 
 
+def test_unreadable_files_name_the_file(tmp_path):
+    missing = tmp_path / "missing.toml"
+    with pytest.raises(ScenarioError, match=f"^{missing}: cannot read scenario file"):
+        Scenario.from_file(missing)
+    png = tmp_path / "map.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    with pytest.raises(ScenarioError, match=f"^{png}: not a scenario TOML file"):
+        Scenario.from_file(png)
+    with pytest.raises(ScenarioError, match=f"^{tmp_path}: cannot read scenario file"):
+        Scenario.from_file(tmp_path)
+
+
 def test_defaults_fill_optional_sections():
     def mutate(d):
         for key in ("vehicle", "detection", "planner", "formation"):

@@ -143,3 +143,12 @@ def test_fleet_file_errors_name_file_and_field(tmp_path, body, field, says):
 def test_missing_fleet_file(tmp_path):
     with pytest.raises(FleetError, match="fleet file not found"):
         Fleet.from_file(tmp_path / "nope.toml", MISSIONS)
+
+
+def test_unreadable_fleet_files_name_the_file(tmp_path):
+    png = tmp_path / "fleet.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    with pytest.raises(FleetError, match=f"^{png}: not a fleet TOML file"):
+        Fleet.from_file(png, MISSIONS)
+    with pytest.raises(FleetError, match=f"^{tmp_path}: cannot read fleet file"):
+        Fleet.from_file(tmp_path, MISSIONS)
