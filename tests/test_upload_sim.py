@@ -140,3 +140,16 @@ def test_cli_reports_bad_fleet_file_cleanly(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err
     assert "fleet.toml" in err and "vehicle[0].connection" in err and "HOST:PORT" in err
+
+
+@pytest.mark.parametrize("option, says", [("--endpoint", "--endpoint for uav-01 = '': must be a connection string"),
+                                          ("--fleet", "fleet file")])
+def test_cli_refuses_an_empty_endpoint_or_fleet(tmp_path, capsys, option, says):
+    """An empty --endpoint/--fleet is a bad option (exit 2), not the default sim endpoints."""
+    from mavstealth.mission_files import write_mission_dir
+
+    write_mission_dir(tmp_path / "plan", [make_mission(0, 2)])
+    rc = cli_main(["upload", str(tmp_path / "plan"), option, "", "--no-progress"])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert err.count("error:") == 1 and says in err and "Traceback" not in err

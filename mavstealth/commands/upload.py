@@ -76,10 +76,10 @@ def run(args) -> int:
             raise LinkError(f"--uav {', '.join(unknown)}: no such mission in {args.dir} "
                             f"(have {', '.join(sorted(names))})")
         missions = tuple(m for m in missions if m.name in set(args.uav))
-    if args.fleet:
+    if args.fleet is not None:  # an empty --fleet or --endpoint is an error, not the default
         fleet = Fleet.from_file(args.fleet, missions)
     else:
-        fleet = Fleet.from_pattern(args.endpoint or DEFAULT_ENDPOINT, missions,
+        fleet = Fleet.from_pattern(DEFAULT_ENDPOINT if args.endpoint is None else args.endpoint, missions,
                                    sysid_pattern=args.sysid, compid=args.compid)
     key = None
     if args.signing_key is not None:
