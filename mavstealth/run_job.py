@@ -55,8 +55,8 @@ class RunOptions:
     sim : bool
         Fly and check the missions in the built-in sim.
     sim_rate_hz : float
-    wind_m_s, sensor_std_m : float
-        Steady wind (from 225 deg) and positioning-sensor noise of the sim; 0 = off.
+    disturbance : sim.disturbance.DisturbanceConfig or None
+        Wind and positioning-sensor error of the sim (``mavstealth check``'s options); None: off.
     sim_base_port : int
         First UDP port of the vehicles started by ``--upload sim``.
     backend : str
@@ -70,8 +70,7 @@ class RunOptions:
     autopilot: Autopilot = Autopilot.ARDUPILOT
     sim: bool = True
     sim_rate_hz: float = 50.0
-    wind_m_s: float = 0.0
-    sensor_std_m: float = 0.0
+    disturbance: Any = None  # sim.disturbance.DisturbanceConfig; None: off
     sim_base_port: int = 14550
     backend: str = "pymavlink"
     upload_timeout_s: float = 120.0
@@ -207,22 +206,18 @@ class RunJob:
 
     def stage_sim(self) -> None:
         from sim.checks import run_check
-        from sim.disturbance import DisturbanceConfig, SensorConfig, WindConfig
 
         out = self.outcome
         o = self.options
         t0 = time.perf_counter()
-        disturbance = None
-        if o.wind_m_s > 0 or o.sensor_std_m > 0:
-            disturbance = DisturbanceConfig(
-                wind=WindConfig.from_speed(o.wind_m_s) if o.wind_m_s > 0 else WindConfig(),
-                sensor=SensorConfig(std_m=o.sensor_std_m) if o.sensor_std_m > 0 else SensorConfig())
+        disturbance = o.disturbance
         missions = out.mission_report.missions
         planned_end = max(max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions) or None
         task = self.progress.add("sim (fly every mission, check tolerance and separation)",
                                  total=planned_end)
         epoch_ns = time.time_ns()
-        report, result = run_check(out.plan, self.scenario, missions, disturbance=disturbance, seed=o.seed,
+        report, result = run_check(out.plan, self.scenario, missions, disturbance=disturbance,
+                                   seed=0 if o.seed is None else o.seed,  # check's default: reproducible
                                    rate_hz=o.sim_rate_hz, progress=lambda t_s: self.progress.update(task, t_s, None))
         self.progress.done(task)
         out.check = report
@@ -246,7 +241,6 @@ class RunJob:
                  f"{report.t_end_s:.0f} s flown in {report.wall_s:.1f} s")
 
     def stage_upload(self) -> None:
-        from .fleet import Fleet
         from .upload import Backend, UploadOptions, upload_fleet
 
         out = self.outcome
@@ -254,17 +248,9 @@ class RunJob:
         t0 = time.perf_counter()
         missions = out.mission_report.missions
         server = None
+        fleet, target = upload_fleet_of(o.upload, missions, o.sim_base_port)
         if o.upload == SIM_UPLOAD:
             server = start_sim_vehicles(missions, o.sim_base_port)
-            pattern = f"udpout:127.0.0.1:{{{o.sim_base_port}+i}}"
-            fleet = Fleet.from_pattern(pattern, missions)
-            target = f"sim ({pattern})"
-        elif Path(o.upload).is_file():
-            fleet = Fleet.from_file(o.upload, missions)
-            target = o.upload
-        else:
-            fleet = Fleet.from_pattern(o.upload, missions)
-            target = o.upload
         sink = self._log.frame_sink() if self._log is not None else None
         options = UploadOptions(backend=Backend(o.backend), frame_sink=sink)
         task = self.progress.add(f"upload to {target}", total=len(missions))
@@ -296,14 +282,44 @@ class RunJob:
                  f"upload: {ok}/{len(report.results)} vehicles uploaded and verified in {report.seconds:.2f} s")
 
 
+def upload_fleet_of(upload: str, missions, sim_base_port: int):
+    """The ``(Fleet, target label)`` of ``--upload``: ``sim``, a fleet file or an endpoint pattern.
+
+    Only validates and resolves (no socket is opened); ``missions`` may be stand-ins with
+    ``uav``, ``sysid`` and ``name`` (see :func:`check_upload_target`).
+    """
+    from .fleet import Fleet
+
+    if upload == SIM_UPLOAD:
+        _check_sim_ports(sim_base_port, len(missions))
+        pattern = f"udpout:127.0.0.1:{{{sim_base_port}+i}}"
+        return Fleet.from_pattern(pattern, missions), f"sim ({pattern})"
+    if Path(upload).is_file():
+        return Fleet.from_file(upload, missions), upload
+    return Fleet.from_pattern(upload, missions), upload
+
+
+def check_upload_target(upload: str, uav_count: int, sim_base_port: int) -> None:
+    """Validate ``--upload`` before any work, against stand-ins of the missions the run will
+    write (names ``uav-NN``, sysids ``1 + i``, as ``missions.build_missions`` numbers them)."""
+    from types import SimpleNamespace
+
+    stand_ins = [SimpleNamespace(uav=i, sysid=1 + i, name=f"uav-{i + 1:02d}") for i in range(uav_count)]
+    upload_fleet_of(upload, stand_ins, sim_base_port)
+
+
+def _check_sim_ports(base_port: int, count: int) -> None:
+    if base_port < 1 or base_port + count - 1 > 65535:
+        raise MavstealthError(f"--sim-base-port {base_port}: ports {base_port}..{base_port + count - 1} "
+                              f"must lie in 1..65535")
+
+
 def start_sim_vehicles(missions, base_port: int):
     """Fresh sim vehicles (empty missions) on ``127.0.0.1:base_port + i``, one per mission, running."""
     from sim.mavlink_vehicle import MavlinkVehicle, VehicleConfig
     from sim.serve import SimServer
 
-    if base_port < 1 or base_port + len(missions) - 1 > 65535:
-        raise MavstealthError(f"--sim-base-port {base_port}: ports {base_port}..{base_port + len(missions) - 1} "
-                              f"must lie in 1..65535")
+    _check_sim_ports(base_port, len(missions))
     vehicles = [MavlinkVehicle(VehicleConfig(system_id=m.sysid, port=base_port + i, component_id=m.compid,
                                              autopilot=m.autopilot, home_lat_deg=m.home_lat_deg,
                                              home_lon_deg=m.home_lon_deg, home_alt_m=m.home_alt_m, name=m.name))
@@ -400,8 +416,7 @@ def _sim_summary(r: Any, o: RunOptions) -> SimSummary:
                       duration_s=float(r.t_end_s), pd_planned_max=d.get("max_pd_planned"),
                       pd_achieved_max=d.get("max_pd_achieved"), exit_status=int(r.status),
                       settings={"rate_hz": r.rate_hz, "disturbance": r.disturbance, "seed": r.seed,
-                                "completed": r.completed, "wall_s": r.wall_s, "steps": r.steps,
-                                "wind_m_s": o.wind_m_s, "sensor_std_m": o.sensor_std_m})
+                                "completed": r.completed, "wall_s": r.wall_s, "steps": r.steps})
 
 
 def _rms_over_cells(r: Any) -> float:

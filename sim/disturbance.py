@@ -74,6 +74,10 @@ class WindConfig:
                 keys[k] = float(v)
             except ValueError:
                 raise ValueError(f"--wind {text!r}: {k} = {v!r} must be a number") from None
+            if not math.isfinite(keys[k]):
+                raise ValueError(f"--wind {text!r}: {k} = {v!r} must be a finite number")
+        if keys["speed"] < 0:
+            raise ValueError(f"--wind {text!r}: speed = {keys['speed']:g} must be >= 0 (set the direction with from=DEG)")
         return cls.from_speed(keys["speed"], keys["from"], gust_std_m_s=keys["gust"], gust_time_s=keys["gust_time"],
                               local_std_m_s=keys["local"], local_time_s=keys["local_time"],
                               vertical_ratio=keys["vertical"])

@@ -95,7 +95,7 @@ def scenario_file(tmp_path_factory) -> Path:
 def main_run(scenario_file, tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "out"
     proc = mavstealth("run", str(scenario_file), "--out", str(out), "--upload", "sim", "--sim-base-port", "22200",
-                      "--seed", "3", "--no-progress")
+                      "--seed", "3", "--disturbance", "moderate", "--gnss-noise-m", "0.004", "--no-progress")
     return out, proc
 
 
@@ -107,6 +107,9 @@ def test_main_command_files_and_exit_status(main_run):
     # Exit status: 0 exactly when the sim check passed and every vehicle verified.
     assert proc.returncode == (0 if check["passed"] and upload["ok"] else 1)
     assert upload["vehicles_ok"] == 4
+    # run takes check's disturbance options: the moderate preset with the GNSS error overridden.
+    assert check["disturbance"] == ("wind 3 m/s steady, common gust std 1 m/s (T 3 s), local gust std 0.1 m/s "
+                                    "(T 1 s); GNSS error std 4 mm horizontal, 6 mm vertical (T 2 s)")
     assert (out / "plan.json").is_file()
     assert sorted(p.name for p in (out / "missions").glob("*.plan")) == [f"uav-0{i}.plan" for i in range(1, 5)]
     assert "mavstealth run: smoke-small" in proc.stdout and "run log" in proc.stdout
@@ -243,14 +246,28 @@ def test_sigterm_finishes_the_log_as_interrupted(scenario_file, tmp_path):
     (["run", "nope.toml", "--out", "{out}"], "cannot read scenario file"),
     (["run", "{scenario}", "--out", "{out}", "--upload", "bogus"], "--upload = 'bogus'"),
     (["run", "{scenario}", "--out", "{out}", "--sim-rate-hz", "0"], "--sim-rate-hz = 0.0: must be > 0"),
-    (["run", "{scenario}", "--out", "{out}", "--wind-m-s", "-1"], "--wind-m-s = -1.0: must be >= 0"),
+    (["run", "{scenario}", "--out", "{out}", "--wind", "speed=-1"], "--wind 'speed=-1': speed = -1 must be >= 0"),
+    (["run", "{scenario}", "--out", "{out}", "--gnss-noise-m", "-1"], "--gnss-noise-m = -1.0: must be a finite"),
+    (["run", "{scenario}", "--out", "{out}", "--disturbance", "strong"], "argument --disturbance: invalid choice"),
+    (["run", "{scenario}", "--out", "{out}", "--seed", "-1"], "--seed = -1: must be >= 0"),
+    (["run", "{scenario}", "--out", "{out}", "--upload", ""], "--upload = '': must be 'sim'"),
+    (["run", "{scenario}", "--out", "{out}", "--upload", "sim", "--sim-base-port", "65534"],
+     "--sim-base-port 65534: ports 65534..65537 must lie in 1..65535"),
+    (["run", "{scenario}", "--out", "{out}", "--upload", "udpout:127.0.0.1:{22300+i"], "unbalanced"),
+    (["run", "{scenario}", "--out", "{out}", "--upload", "{fleet}"], "unknown table; allowed"),
 ])
 def test_bad_input(scenario_file, tmp_path, args, message):
+    """Bad options and upload targets fail at once (before planning): one error line, no DIR."""
     out = tmp_path / "out"
-    r = mavstealth(*[a.format(out=out, scenario=scenario_file) for a in args], timeout=60)
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text('[[vehicles]]\nuav = 1\nconnection = "udpout:127.0.0.1:22300"\n')
+    t0 = time.monotonic()
+    r = mavstealth(*[a.replace("{out}", str(out)).replace("{scenario}", str(scenario_file))
+                     .replace("{fleet}", str(fleet)) for a in args], timeout=60)
     assert r.returncode == 2
-    assert message in r.stderr and "error:" in r.stderr
+    assert message in r.stderr and r.stderr.count("error:") == 1 and "Traceback" not in r.stderr
     assert not out.exists()
+    assert time.monotonic() - t0 < 20.0  # no planning or sim before the error
 
 
 @pytest.mark.parametrize("kind, cell, uav, size_m, detail, expected", [

@@ -195,6 +195,46 @@ def test_cli_check_exits_1_on_violation_and_2_on_bad_input(tmp_path):
     assert r.returncode == 2 and "unknown key 'gusts'" in r.stderr
 
 
+@pytest.mark.parametrize("argv, expected", [
+    ([], "off"),
+    (["--disturbance", "moderate"], "wind 3 m/s steady, common gust std 1 m/s (T 3 s), local gust std 0.1 m/s "
+                                    "(T 1 s); GNSS error std 5 mm horizontal, 8 mm vertical (T 2 s)"),
+    (["--disturbance", "moderate", "--wind", "off", "--gnss-time-s", "5"],
+     "GNSS error std 5 mm horizontal, 8 mm vertical (T 5 s)"),
+    (["--gnss-noise-m", "0.002"], "GNSS error std 2 mm horizontal, 3 mm vertical (T 2 s)"),
+    (["--wind", "speed=2", "--gnss-noise-m", "0.002", "--gnss-vertical-m", "0.001"],
+     "wind 2 m/s steady, common gust std 0 m/s (T 3 s), local gust std 0 m/s (T 1 s); "
+     "GNSS error std 2 mm horizontal, 1 mm vertical (T 2 s)"),
+])
+def test_disturbance_options_shared_by_check_and_run(argv, expected):
+    import argparse
+
+    from mavstealth.commands.check import add_disturbance_arguments, disturbance_from_args
+
+    p = argparse.ArgumentParser()
+    add_disturbance_arguments(p)
+    assert disturbance_from_args(p.parse_args(argv)).describe() == expected
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--gnss-noise-m", "-0.1"], "--gnss-noise-m = -0.1: must be a finite number >= 0"),
+    (["--gnss-vertical-m", "nan"], "--gnss-vertical-m = nan: must be a finite number >= 0"),
+    (["--gnss-time-s", "0"], "--gnss-time-s = 0.0: must be a finite number > 0"),
+    (["--wind", "speed=1,gust=-1"], "gust_std_m_s = -1.0: must be >= 0"),
+])
+def test_bad_disturbance_options_name_the_option(argv, says):
+    import argparse
+
+    from mavstealth.commands.check import add_disturbance_arguments, disturbance_from_args
+    from mavstealth.errors import MissionFileError
+
+    p = argparse.ArgumentParser()
+    add_disturbance_arguments(p)
+    with pytest.raises(MissionFileError) as info:
+        disturbance_from_args(p.parse_args(argv))
+    assert says in str(info.value)
+
+
 def test_missions_from_mavstealth_missions_pass_with_disturbances_off():
     # The shipped scenario (31 UAVs, 1 GHz: tolerance 30 mm, 3 m separation) on a small plan
     # with 45-degree turns: random 3D formations per cell, missions from mavstealth.missions,

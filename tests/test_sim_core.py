@@ -332,6 +332,11 @@ def test_wind_spec_parsing():
     assert not WindConfig.parse("off").enabled
     with pytest.raises(ValueError, match="unknown key 'gusts'"):
         WindConfig.parse("gusts=1")
+    with pytest.raises(ValueError, match="speed = -3 must be >= 0"):
+        WindConfig.parse("speed=-3")
+    for bad in ("speed=nan", "from=inf"):
+        with pytest.raises(ValueError, match="must be a finite number"):
+            WindConfig.parse(bad)
 
 
 def test_disturbance_needs_a_generator():

@@ -35,17 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Exit status: 0 pass, 1 tolerance or separation violated, 2 bad input, 3 a mission did not finish.",
     )
     p.add_argument("dir", metavar="DIR", help="plan directory: plan.json and missions/")
-    p.add_argument("--disturbance", choices=["off", "moderate"], default="off",
-                   help="preset: off (default) or moderate (wind 3 m/s, gusts 1 m/s common and 0.1 m/s "
-                        "local, RTK GNSS error 5 mm horizontal / 8 mm vertical); --wind and --gnss-noise-m "
-                        "override its parts")
-    p.add_argument("--wind", metavar="SPEC",
-                   help="'off' or key=value list: speed (m/s), from (deg), gust (std m/s, common), gust_time (s), "
-                        "local (std m/s, per UAV), local_time (s), vertical (ratio); e.g. speed=5,gust=1.5,local=0.1")
-    p.add_argument("--gnss-noise-m", type=float, metavar="STD",
-                   help="positioning-sensor error std per horizontal axis, m (vertical 1.5x unless --gnss-vertical-m)")
-    p.add_argument("--gnss-vertical-m", type=float, metavar="STD", help="vertical sensor error std, m")
-    p.add_argument("--gnss-time-s", type=float, default=2.0, metavar="T", help="sensor error correlation time (default 2 s)")
+    add_disturbance_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the disturbance generator (default 0)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="simulation rate (default 50 Hz)")
     p.add_argument("--epoch-utc", metavar="ISO", default="2026-01-01T12:00:00+00:00",
@@ -57,19 +47,52 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _disturbance(args):
+def add_disturbance_arguments(p: argparse.ArgumentParser) -> None:
+    """The sim disturbance options (``--disturbance``, ``--wind``, ``--gnss-*``), shared by
+    ``check`` and ``run``; read them back with :func:`disturbance_from_args`."""
+    p.add_argument("--disturbance", choices=["off", "moderate"], default="off",
+                   help="preset: off (default) or moderate (wind 3 m/s, gusts 1 m/s common and 0.1 m/s "
+                        "local, RTK GNSS error 5 mm horizontal / 8 mm vertical); --wind and --gnss-* "
+                        "override its parts")
+    p.add_argument("--wind", metavar="SPEC",
+                   help="'off' or key=value list: speed (m/s), from (deg), gust (std m/s, common), gust_time (s), "
+                        "local (std m/s, per UAV), local_time (s), vertical (ratio); e.g. speed=5,gust=1.5,local=0.1")
+    p.add_argument("--gnss-noise-m", type=float, metavar="STD",
+                   help="positioning-sensor error std per horizontal axis, m (vertical 1.5x unless --gnss-vertical-m)")
+    p.add_argument("--gnss-vertical-m", type=float, metavar="STD", help="vertical sensor error std, m")
+    p.add_argument("--gnss-time-s", type=float, metavar="T",
+                   help="sensor error correlation time, s (default 2, the preset's with --disturbance)")
+
+
+def disturbance_from_args(args: argparse.Namespace):
+    """The ``sim.disturbance.DisturbanceConfig`` of :func:`add_disturbance_arguments`' options.
+
+    Raises
+    ------
+    MissionFileError
+        An option out of range, named with its value and what is allowed.
+    """
     from sim.disturbance import MODERATE, DisturbanceConfig, SensorConfig, WindConfig
 
+    for name, positive in (("gnss_noise_m", False), ("gnss_vertical_m", False), ("gnss_time_s", True)):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
+            raise MissionFileError(f"--{name.replace('_', '-')} = {v}: must be a finite number "
+                                   f"{'> 0' if positive else '>= 0'}")
     base = MODERATE if args.disturbance == "moderate" else DisturbanceConfig()
     wind, sensor = base.wind, base.sensor
     try:
         if args.wind is not None:
             wind = WindConfig.parse(args.wind)
-        if args.gnss_noise_m is not None or args.gnss_vertical_m is not None:
-            std = args.gnss_noise_m if args.gnss_noise_m is not None else sensor.std_m
-            sensor = SensorConfig(std_m=std, vertical_std_m=args.gnss_vertical_m, time_s=args.gnss_time_s)
     except ValueError as exc:
         raise MissionFileError(str(exc)) from exc
+    if (args.gnss_noise_m, args.gnss_vertical_m, args.gnss_time_s) != (None, None, None):
+        std = args.gnss_noise_m if args.gnss_noise_m is not None else sensor.std_m
+        vertical = args.gnss_vertical_m
+        if vertical is None and args.gnss_noise_m is None:
+            vertical = sensor.vertical_std_m
+        time_s = args.gnss_time_s if args.gnss_time_s is not None else sensor.time_s
+        sensor = SensorConfig(std_m=std, vertical_std_m=vertical, time_s=time_s)
     return DisturbanceConfig(wind=wind, sensor=sensor)
 
 
@@ -202,8 +225,8 @@ def run(args: argparse.Namespace) -> int:
     directory = Path(args.dir)
     if not args.rate_hz > 0:
         raise MissionFileError(f"--rate-hz = {args.rate_hz}: must be > 0")
+    disturbance = disturbance_from_args(args)  # options first: cheap, before reading the plan
     plan, scenario, missions = _read_inputs(directory)
-    disturbance = _disturbance(args)
     try:
         epoch = dt.datetime.fromisoformat(args.epoch_utc.replace("Z", "+00:00"))
     except ValueError:

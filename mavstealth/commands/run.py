@@ -13,6 +13,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from .check import add_disturbance_arguments, disturbance_from_args
+
 ORDER = 1
 
 
@@ -32,14 +34,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--upload", metavar="FLEET|sim",
                    help="upload the missions: 'sim' (fresh sim vehicles on loopback), a fleet TOML file, or an "
                    "endpoint pattern such as 'udpout:127.0.0.1:{14550+i}'")
-    p.add_argument("--seed", type=int, help="seed of the sim disturbances (default: none, disturbances off)")
+    p.add_argument("--seed", type=int, help="seed of the ant colony (default: the scenario's planner.seed) and of the sim "
+                   "disturbances (default 0, as in `mavstealth check`)")
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="mission flavour (default ardupilot: item 0 is home)")
     p.add_argument("--no-sim", action="store_true", help="skip the sim check")
     p.add_argument("--sim-rate-hz", type=float, default=50.0, help="sim rate (default 50 Hz)")
-    p.add_argument("--wind-m-s", type=float, default=0.0, help="steady wind in the sim, m/s (default 0: off)")
-    p.add_argument("--sensor-std-m", type=float, default=0.0,
-                   help="positioning-sensor noise std in the sim, m (default 0: off)")
+    add_disturbance_arguments(p)  # the same --disturbance, --wind, --gnss-* as `mavstealth check`
     p.add_argument("--sim-base-port", type=int, default=14550,
                    help="first UDP port of the vehicles started by --upload sim (default 14550)")
     p.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink", help="upload backend")
@@ -70,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from ..errors import MavstealthError, ScenarioError
     from ..foxglove import LogLevel
     from ..mission_item import Autopilot
-    from ..run_job import Progress, RichProgress, RunJob, RunOptions
+    from ..run_job import Progress, RichProgress, RunJob, RunOptions, check_upload_target
     from ..runlog import RunLog, RunStatus, SimLogRates
     from ..scenario import Scenario
 
@@ -79,18 +80,19 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             raise ScenarioError(f"--{name.replace('_', '-')}", v, "must be > 0")
-    for name in ("wind_m_s", "sensor_std_m"):
-        v = getattr(args, name)
-        if not (math.isfinite(v) and v >= 0):
-            raise ScenarioError(f"--{name.replace('_', '-')}", v, "must be >= 0")
-    if args.upload and args.upload != "sim" and not Path(args.upload).is_file() and ":" not in args.upload:
+    disturbance = disturbance_from_args(args)
+    if args.seed is not None and args.seed < 0:
+        raise ScenarioError("--seed", args.seed, "must be >= 0")
+    if args.upload is not None and args.upload != "sim" and not Path(args.upload).is_file() and ":" not in args.upload:
         raise ScenarioError("--upload", args.upload, "must be 'sim', an existing fleet TOML file or an endpoint "
                             "pattern like 'udpout:127.0.0.1:{14550+i}'")
+    if args.upload is not None:
+        check_upload_target(args.upload, scenario.swarm.uav_count, args.sim_base_port)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
-                         sim=not args.no_sim, sim_rate_hz=args.sim_rate_hz, wind_m_s=args.wind_m_s,
-                         sensor_std_m=args.sensor_std_m, sim_base_port=args.sim_base_port, backend=args.backend,
+                         sim=not args.no_sim, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
+                         sim_base_port=args.sim_base_port, backend=args.backend,
                          log_rates=SimLogRates(track_period_s=args.log_period_s, fix_period_s=2 * args.log_period_s,
                                                scene_period_s=6 * args.log_period_s))
     console = Console()
