@@ -106,7 +106,7 @@ def spans(x0_km, x1_km, y0_km, y1_km, altitude_m, radar_xyz_m, threat_range_km=n
     hi = angles[0] + rel.max(axis=0)
     az_min = np.mod(lo, TWO_PI)
     az_max = az_min + (hi - lo)
-    over = h_min <= 0.0  # radar over the cell: every azimuth
+    over = h_min <= 1.0  # radar over the cell (or within 1 m of its edge): every azimuth
     az_min = np.where(over, 0.0, az_min)
     az_max = np.where(over, TWO_PI, az_max)
     # Over the cell, h_min = 0 and el_a = +-90 deg already covers straight up or down.
