@@ -27,3 +27,14 @@ def test_detect_bad_input_is_a_clean_error(tmp_path):
     assert out.returncode == 2 and "cannot read scenario file" in out.stderr and "Traceback" not in out.stderr
     out = mavstealth("detect", str(SHIPPED), "--ranges-km", "0:5")
     assert out.returncode == 2 and "--ranges-km" in out.stderr
+
+
+def test_detect_bad_files_and_values_are_one_error_line(tmp_path):
+    png = tmp_path / "map.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n\x00")
+    for args, says in ((["detect", str(png)], f"{png}: not a scenario TOML file"),
+                       (["detect", str(SHIPPED), "--suppression-db", "nan"], "--suppression-db = nan: must be a finite number of dB"),
+                       (["detect", str(SHIPPED), "--suppression-db=-inf"], "--suppression-db = -inf")):
+        out = mavstealth(*args)
+        assert out.returncode == 2 and out.stderr.count("error:") == 1 and says in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr

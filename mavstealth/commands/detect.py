@@ -48,6 +48,8 @@ def parse_ranges_km(text: str) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     scenario = Scenario.from_file(args.scenario)
     ranges_km = parse_ranges_km(args.ranges_km)
+    if not np.isfinite(args.suppression_db):
+        raise ScenarioError("--suppression-db", args.suppression_db, "must be a finite number of dB")
     model = DetectionModel(args.model) if args.model else scenario.detection.model
     low = scenario.detection.albersheim_low_snr
     sw = scenario.swarm

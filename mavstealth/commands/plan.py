@@ -41,10 +41,23 @@ def add_planning_arguments(p: argparse.ArgumentParser,
                            seed_help: str = "ant colony seed (default: the scenario's planner.seed)") -> None:
     """Arguments shared by ``plan`` and ``study``."""
     p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file (e.g. missions/paper-six-radars.toml)")
-    p.add_argument("--seed", type=int, help=seed_help)
+    p.add_argument("--seed", type=_int_at_least(0), help=seed_help)
     p.add_argument("--cache", metavar="DIR", help="formation map cache (default ~/.cache/mavstealth/cellmaps)")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the formation map cache")
-    p.add_argument("--workers", type=int, help="synthesis processes (default: every core)")
+    p.add_argument("--workers", type=_int_at_least(1), help="synthesis processes (default: every core)")
+
+
+def _int_at_least(low: int):
+    """An argparse type: an integer >= ``low`` (argparse names the option in its error)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} must be >= {low}")
+        return value
+    return parse
 
 
 def synthesis_settings(args):
