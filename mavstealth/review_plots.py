@@ -162,18 +162,23 @@ def default_cell(c: RunLogContents) -> int:
     return int(max(threatened, key=lambda x: (x.get("pd_baseline") or 0.0, x.get("pd_stealth") or 0.0))["k"])
 
 
+def _planned_cell(c: RunLogContents, k: int) -> dict:
+    """Planned cell ``k`` of the log's ``/plan/cells``; ``LookupError`` when it has none."""
+    cells = c.topic(rs.PLAN_CELLS)
+    if not cells:
+        raise LookupError("no planned cells (/plan/cells) in the log")
+    by_k = {x["k"]: x for x in cells}
+    if k not in by_k:
+        raise LookupError(f"cell {k} is not on the planned path (cells 0..{len(cells) - 1})")
+    return by_k[k]
+
+
 def plot_cell_pattern(c: RunLogContents, path: Path, k: int | None = None) -> Path:
     """Polar pattern over azimuth, a zoom on each threat sector, and the formation from above."""
     from .scattering import directions, power_pattern
 
-    cells = c.topic(rs.PLAN_CELLS)
-    if not cells:
-        raise LookupError("no planned cells (/plan/cells) in the log")
     k = default_cell(c) if k is None else int(k)
-    by_k = {x["k"]: x for x in cells}
-    if k not in by_k:
-        raise LookupError(f"cell {k} is not on the planned path (cells 0..{len(cells) - 1})")
-    cell = by_k[k]
+    cell = _planned_cell(c, k)
     summary = (c.topic(rs.PLAN_SUMMARY) or [{}])[-1]
     wavelength = summary.get("wavelength_m")
     if not wavelength:
@@ -247,6 +252,8 @@ PLOTS = {
 
 def write_plots(c: RunLogContents, out_dir: str | Path, cell: int | None = None) -> tuple[list[Path], dict[str, str]]:
     """Write every figure the log has data for; returns ``(written, skipped name -> reason)``."""
+    if cell is not None:
+        _planned_cell(c, int(cell))  # a bad requested cell fails before any file is written
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

@@ -199,8 +199,10 @@ def test_cli_plots_write_non_empty_pngs(run_log, tmp_path, capsys):
 
 
 def test_cli_bad_cell(run_log, tmp_path, capsys):
-    assert main(["review", str(run_log), "--plot", str(tmp_path), "--cell", "99"]) == 2
+    plots = tmp_path / "plots"
+    assert main(["review", str(run_log), "--plot", str(plots), "--cell", "99"]) == 2
     assert "cell 99 is not on the planned path" in capsys.readouterr().err
+    assert not plots.exists()  # refused before any figure is written
 
 
 def test_cli_truncated_exit_2_with_review(run_log, tmp_path):
