@@ -63,3 +63,20 @@ def atomic_directory(path: str | Path) -> Iterator[Path]:
     os.replace(tmp, path)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def check_output_dir(path: str | Path, option: str = "--out") -> Path:
+    """``path`` as an output directory, checked before any work: it may be missing (it is
+    created when written) or a directory, not a file.
+
+    Raises
+    ------
+    MavstealthError
+        ``path`` exists and is not a directory (names ``option`` and the path).
+    """
+    from .errors import MavstealthError
+
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise MavstealthError(f"{option} {path}: exists and is not a directory")
+    return path

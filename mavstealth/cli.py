@@ -36,6 +36,12 @@ def main(argv: list[str] | None = None) -> int:
     except MavstealthError as exc:
         print(f"mavstealth {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # e.g. --out names an existing file: one line naming it, not a traceback
+        what = exc.strerror or str(exc)
+        if exc.filename is not None:
+            what = f"{exc.filename}: {what}" + (f" ({exc.filename2})" if exc.filename2 is not None else "")
+        print(f"mavstealth {args.command}: error: {what}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"mavstealth {args.command}: interrupted", file=sys.stderr)
         return 130

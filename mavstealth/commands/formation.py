@@ -12,7 +12,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from ..atomic import atomic_write_bytes, atomic_write_text
+from ..atomic import atomic_write_bytes, atomic_write_text, check_output_dir
 from ..errors import ScenarioError
 from ..formation import FormationResult, FormationSpec, Objective, Sector, synthesize
 from ..scenario import FormationMethod, Scenario
@@ -92,6 +92,7 @@ def _positive(name: str, value: int | None, default: int, lo: int = 1) -> int:
 
 def run(args: argparse.Namespace) -> int:
     scenario = Scenario.from_file(args.scenario)
+    check_output_dir(args.out)  # before the synthesis
     sectors = [parse_sector(t) for t in args.sector]
     cfg = scenario.formation
     method = FormationMethod(args.method) if args.method else cfg.method

@@ -146,8 +146,10 @@ def run(args: argparse.Namespace) -> int:
     from ..scenario import Scenario
 
     console = Console()
+    from ..atomic import check_output_dir
+
     scenario = Scenario.from_file(args.scenario)
-    out = Path(args.out)
+    out = check_output_dir(args.out)  # before any work
     outcome = plan_with_progress(scenario, args, console)
     files = write_outputs(out, outcome, figure=not args.no_png)
     print_summary(console, outcome, files)

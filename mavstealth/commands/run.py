@@ -68,6 +68,7 @@ def _sigterm_as_interrupt():
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..atomic import check_output_dir
     from ..errors import MavstealthError, ScenarioError
     from ..foxglove import LogLevel
     from ..mission_item import Autopilot
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
                             "pattern like 'udpout:127.0.0.1:{14550+i}'")
     if args.upload is not None:
         check_upload_target(args.upload, scenario.swarm.uav_count, args.sim_base_port)
-    out_dir = Path(args.out)
+    out_dir = check_output_dir(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
                          sim=not args.no_sim, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,

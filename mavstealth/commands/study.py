@@ -76,7 +76,7 @@ def table2(study) -> Table:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..atomic import atomic_write_text
+    from ..atomic import atomic_write_text, check_output_dir
     from ..errors import ScenarioError
     from ..scenario import Scenario
     from ..study import run_study
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError("--random-layouts", args.random_layouts, "must be >= 0")
     console = Console()
     scenario = Scenario.from_file(args.scenario)
-    out = Path(args.out or f"study-{scenario.name}")
+    out = check_output_dir(args.out or f"study-{scenario.name}")  # before any work
     layout_seed = args.seed if args.seed is not None else 0
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
