@@ -219,6 +219,7 @@ class VehicleChannel:
         self._active = None
         self._on_progress = None
         self._wake = threading.Event()
+        self._armed_s = 0.0  # when the driver of the active transfer wakes on its own (monotonic)
 
     def _deliver(self, msg, now_s: float) -> None:
         """Called by the link's reader thread: replies go out from here, with no thread hop."""
@@ -238,11 +239,16 @@ class VehicleChannel:
             outs = transfer.handle(msg, now_s)
             for out in outs:
                 self.send(out)
-            finished = transfer.finished
+            # Wake the driver only when it must act before it would wake anyway: the transfer
+            # ended, or its deadline moved earlier than the one the driver sleeps until. A
+            # deadline moved later is served when the driver wakes at the old one and re-arms
+            # (one thread switch per timeout period instead of one per reply).
+            deadline = transfer.deadline_s
+            wake = transfer.finished or (deadline is not None and deadline < self._armed_s)
+            if wake:
+                self._wake.set()
         if self._on_progress is not None:
             self._on_progress(transfer)
-        if finished or outs:
-            self._wake.set()  # the driver re-arms its timer or returns
 
     def wait_heartbeat(self, timeout_s: float, request_period_s: float = 0.5) -> HeartbeatInfo:
         """The vehicle's first HEARTBEAT; :class:`MissionTimeout` if none comes in time.
@@ -293,14 +299,15 @@ class VehicleChannel:
         try:
             while True:
                 with self._lock:
-                    for out in transfer.poll(time.monotonic()):
+                    now = time.monotonic()
+                    for out in transfer.poll(now):
                         self.send(out)
                     if transfer.finished:
                         break
                     deadline = transfer.deadline_s
-                wait_s = max(0.0, deadline - time.monotonic()) if deadline is not None else 0.5
-                self._wake.wait(wait_s)
-                self._wake.clear()
+                    self._armed_s = deadline if deadline is not None else now + 0.5
+                    self._wake.clear()  # under the lock: a later _deliver's set() is never lost
+                self._wake.wait(max(0.0, self._armed_s - time.monotonic()))
         finally:
             with self._lock:
                 self._active = None
@@ -413,7 +420,7 @@ class Link:
         with self._send_lock:
             self.conn.mav.send(msg)
             self.frames_sent += 1
-            raw = bytes(msg.get_msgbuf())
+            raw = bytes(msg.get_msgbuf()) if self.frame_sink is not None else b""
         if self.frame_sink is not None:
             if not vehicle:
                 vehicle = self._names_by_sysid.get(getattr(msg, "target_system", -1), str(self.connection))
@@ -449,6 +456,9 @@ class Link:
     def _drain(self) -> None:
         """Every message the connection has buffered (the hub calls this when readable)."""
         conn = self.conn
+        if isinstance(conn, mavutil.mavudp):
+            self._drain_udp(conn)
+            return
         while conn is not None and not self._stop.is_set():
             try:
                 msg = conn.recv_msg()
@@ -457,6 +467,29 @@ class Link:
             if msg is None:
                 return
             self._dispatch(msg)
+
+    def _drain_udp(self, conn) -> None:
+        """UDP: every datagram waiting, each parsed whole (``parse_buffer``) and dispatched.
+
+        What ``mavudp.recv_msg`` does minus ``post_message`` (pymavlink's per-sysid message cache
+        and loss counters, which nothing here reads): the same parser, signature check and
+        ``BAD_DATA`` frames, without one ``recv_msg`` call and one cache update per message.
+        """
+        while not self._stop.is_set():
+            try:
+                data = conn.recv()
+            except (OSError, ValueError):
+                return
+            if not data:
+                return
+            if conn.first_byte:
+                conn.auto_mavlink_version(data)
+            try:
+                msgs = conn.mav.parse_buffer(data)
+            except (OSError, ValueError):
+                return
+            for msg in msgs or ():
+                self._dispatch(msg)
 
     def _dispatch(self, msg) -> None:
         kind = msg.get_type()

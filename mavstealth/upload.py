@@ -255,6 +255,9 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
         _report(progress, name, Phase.UPLOAD if isinstance(t, MissionUpload) else Phase.VERIFY,
                 done, total)
 
+    if progress is None:  # no per-reply callback at all (it runs in the link's reader thread)
+        on_progress = None
+
     for attempt in range(1, options.attempts + 1):
         w.attempts = attempt
         up = MissionUpload(items, ch.ids, name, timing, no_space_until)
