@@ -30,6 +30,7 @@ sim messages are placed at ``sim_epoch_ns + t_s`` (the sim's time from the synch
 from __future__ import annotations
 
 import base64
+import collections
 import dataclasses
 import enum
 import json
@@ -52,6 +53,7 @@ from . import runlog_schemas as rs
 from .foxglove import LogLevel
 from .frame_record import FrameRecord, FrameSink
 
+FRAME_DRAIN_PERIOD_S = 0.2  # how often the background thread writes queued MAVLink frames
 DEPENDENCIES = ("numpy", "scipy", "pymap3d", "rich", "matplotlib", "pymavlink", "mavsdk", "mcap", "zstandard")
 
 
@@ -299,6 +301,9 @@ class RunLog:
         self._flusher: threading.Thread | None = None
         self._dirty = False
         self._closed = False
+        # MAVLink frames queue here and are written by the background thread: a link's hot
+        # path never waits for the writer's lock (held while a chunk is compressed).
+        self._frames: collections.deque[FrameRecord] = collections.deque()
         self.geo: Geodetic | None = None
         self.start_time_ns: int | None = None
         self.message_count = 0
@@ -349,6 +354,8 @@ class RunLog:
         if self._flusher is not None and self._flusher is not threading.current_thread():
             self._flusher.join(timeout=5.0)
         with self._lock:
+            if not self._closed and self._writer is not None:
+                self._drain_frames()
             if self._closed or self._writer is None:
                 self._closed = True
                 return
@@ -382,18 +389,38 @@ class RunLog:
         self.exit_code = exit_code
 
     def flush(self) -> None:
-        """Write the chunk in progress now (what the background thread does periodically)."""
+        """Write the queued frames and the chunk in progress now (the background thread's job)."""
         with self._lock:
+            if self._writer is not None and not self._closed:
+                self._drain_frames()
             if self._writer is not None and not self._closed and self._dirty:
                 self._writer.flush()
                 self._dirty = False
 
     def _flush_loop(self) -> None:
-        while not self._stop.wait(self._flush_interval_s):
+        period_s = min(self._flush_interval_s, FRAME_DRAIN_PERIOD_S)
+        waited_s = 0.0
+        while not self._stop.wait(period_s):
+            waited_s += period_s
             try:
-                self.flush()
+                if waited_s >= self._flush_interval_s:
+                    waited_s = 0.0
+                    self.flush()
+                else:
+                    with self._lock:
+                        if self._writer is not None and not self._closed:
+                            self._drain_frames()
             except Exception:  # a failing disk shows up in the main thread's writes
                 return
+
+    def _drain_frames(self) -> None:
+        """Write every queued frame (caller holds the lock)."""
+        while self._frames:
+            rec = self._frames.popleft()
+            try:
+                self.log_frame(rec)
+            except Exception:
+                self.dropped_frames += 1
 
     @property
     def closed(self) -> bool:
@@ -880,18 +907,31 @@ class RunLog:
     def frame_sink(self) -> FrameSink:
         """A thread-safe ``FrameSink``: never raises into the link (a closed log drops and counts)."""
 
+        if not self._flush_interval_s:  # no background thread: write in the caller
+
+            def sink(rec: FrameRecord) -> None:
+                try:
+                    self.log_frame(rec)
+                except Exception:
+                    with self._lock:
+                        self.dropped_frames += 1
+
+            return sink
+
         def sink(rec: FrameRecord) -> None:
-            try:
-                self.log_frame(rec)
-            except Exception:
-                with self._lock:
-                    self.dropped_frames += 1
+            if self._closed:
+                self.dropped_frames += 1
+            else:
+                self._frames.append(rec)  # deque.append is atomic
 
         return sink
 
     def log_upload_results(self, results: Iterable[UploadResult], *, target: str, backend: str,
                            seconds: float, time_ns: int | None = None) -> tuple[int, int]:
         """Per-vehicle results and the swarm summary; returns ``(ok, failed)``."""
+        with self._lock:  # count every frame of the upload in the summary
+            if self._writer is not None and not self._closed:
+                self._drain_frames()
         t0 = self._clock_ns() if time_ns is None else int(time_ns)
         ok = failed = 0
         rows = list(results)

@@ -4,10 +4,11 @@ Run by hand (not collected by pytest)::
 
     python tests/bench/bench_runlog.py [SCENARIO] [--upload-sim]
 
-One process runs the same job twice on the shipped scenario: first with the run log (the time
-spent inside every logging call is measured in the run: "log share"), then without it (the
-planner's disk cache is warm by then, so the plan stage is compared separately). Then it
-times `review` (read + build) and `review --plot` on the file written, and prints a table.
+One process runs the same job three times on the shipped scenario: a warm-up without the log
+(fills the planner's disk cache), then with the run log (the time spent inside every logging
+call is measured in the run: "log share"), then without it; the last two, both with a warm
+cache, are compared. Then it times `review` (read + build) and `review --plot` on the file
+written, and prints a table.
 """
 
 from __future__ import annotations
@@ -40,8 +41,10 @@ def main() -> int:
         upload = "sim" if args.upload_sim else None
         opts_log = RunOptions(out_dir=tmp / "with-log", upload=upload, sim_base_port=22900)
         opts_nolog = RunOptions(out_dir=tmp / "without-log", upload=upload, sim_base_port=22950)
-        for o in (opts_log, opts_nolog):
+        opts_warm = RunOptions(out_dir=tmp / "warm-up", upload=None, sim_base_port=22950)
+        for o in (opts_log, opts_nolog, opts_warm):
             o.out_dir.mkdir(parents=True)
+        RunJob(scenario, opts_warm, None).execute()
 
         t0 = time.perf_counter()
         with RunLog(opts_log.out_dir / "run.mcap") as log:
@@ -70,7 +73,7 @@ def main() -> int:
     stages = ("plan_s", "missions_s", "sim_s", "upload_s")
     rows.append(("whole run, with log", f"{total_log:.2f} s", f"log calls {tl.log_s:.2f} s = "
                  f"{100 * tl.log_s / total_log:.1f} % of the run"))
-    rows.append(("whole run, without log", f"{total_nolog:.2f} s", "planner cache warm (plan stage faster)"))
+    rows.append(("whole run, without log", f"{total_nolog:.2f} s", "planner cache warm in both runs"))
     for s in stages:
         rows.append((f"  {s[:-2]} stage", f"{getattr(tl, s):.2f} s / {getattr(tn, s):.2f} s", "with / without log"))
     post_plan_log = sum(getattr(tl, s) for s in stages[1:])
