@@ -29,6 +29,7 @@ from pathlib import Path
 os.environ["MAVLINK20"] = "1"  # before pymavlink is imported: MAVLink 2 framing and signing
 from pymavlink import mavutil  # noqa: E402
 
+from .datagram import parse_datagram  # noqa: E402
 from .errors import LinkError, MissionTimeout  # noqa: E402
 from .fleet import ConnectionString, Transport  # noqa: E402
 from .frame_record import Direction, FrameRecord, FrameSink  # noqa: E402
@@ -469,7 +470,8 @@ class Link:
             self._dispatch(msg)
 
     def _drain_udp(self, conn) -> None:
-        """UDP: every datagram waiting, each parsed whole (``parse_buffer``) and dispatched.
+        """UDP: every datagram waiting, each parsed whole (:func:`~mavstealth.datagram.parse_datagram`)
+        and dispatched.
 
         What ``mavudp.recv_msg`` does minus ``post_message`` (pymavlink's per-sysid message cache
         and loss counters, which nothing here reads): the same parser, signature check and
@@ -485,10 +487,10 @@ class Link:
             if conn.first_byte:
                 conn.auto_mavlink_version(data)
             try:
-                msgs = conn.mav.parse_buffer(data)
+                msgs = parse_datagram(conn.mav, data)
             except (OSError, ValueError):
                 return
-            for msg in msgs or ():
+            for msg in msgs:
                 self._dispatch(msg)
 
     def _dispatch(self, msg) -> None:

@@ -36,6 +36,7 @@ from typing import Protocol  # noqa: E402
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
+from mavstealth.datagram import parse_datagram  # noqa: E402
 from mavstealth.errors import LinkError, MissionError  # noqa: E402
 from mavstealth.frame_record import Direction, FrameRecord, FrameSink  # noqa: E402
 from mavstealth.mission_item import Autopilot, MissionItem  # noqa: E402
@@ -306,7 +307,7 @@ class MavlinkVehicle:
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
         try:
-            msgs = parser.parse_buffer(data) or []
+            msgs = parse_datagram(parser, data)
         except mavlink.MAVError:
             self.stats.bad_datagrams += 1
             return

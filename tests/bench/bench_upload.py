@@ -105,6 +105,8 @@ def run_cases(cases, missions, args, results, sim_pid):
     rows = []
     for name, backend, n, loss in cases:
         repeat = args.loss_repeat if loss else args.repeat
+        if repeat == 0:
+            continue  # e.g. --loss-repeat 0: the lossy cases are skipped
         runs = [one_run(missions[:n], backend, loss, seed=k + 1, sim_pid=sim_pid) for k in range(repeat)]
         med = statistics.median(r[0] for r in runs)
         retries = [r[1] for r in runs]
