@@ -477,6 +477,11 @@ def _formation(r: _Reader) -> dict[str, Any]:
     )
 
 
+#: Largest grid a scenario may ask for (a formation is synthesized per cell: 1e6 is far beyond
+#: any practical run, and it keeps the cell arithmetic finite for absurdly small cell sizes).
+MAX_GRID_CELLS = 1_000_000
+
+
 def _check_cross_fields(s: Scenario) -> None:
     """Checks that need several fields: done before any long work starts."""
     src = s.source
@@ -485,6 +490,12 @@ def _check_cross_fields(s: Scenario) -> None:
         raise ScenarioError(
             "region.cell_size_km", reg.cell_size_km,
             f"must not exceed the region ({reg.width_km:g} km x {reg.height_km:g} km)", src,
+        )
+    if (reg.width_km / reg.cell_size_km) * (reg.height_km / reg.cell_size_km) > MAX_GRID_CELLS:
+        raise ScenarioError(
+            "region.cell_size_km", reg.cell_size_km,
+            f"too fine: the {reg.width_km:g} km x {reg.height_km:g} km region would have more than "
+            f"{MAX_GRID_CELLS:,} grid cells", src,
         )
     for name, p in (("start", s.start), ("goal", s.goal)):
         if not (0 <= p.x_km <= reg.width_km):

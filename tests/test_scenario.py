@@ -83,6 +83,15 @@ def test_bad_files(tmp_path):
         Scenario.from_file(bad)
 
 
+@pytest.mark.parametrize("cell_size_km", [2.2250738585e-313, 1e-3])
+def test_a_too_fine_grid_is_refused(cell_size_km):
+    """Found by hypothesis: a denormal cell size overflowed the cell index arithmetic."""
+    def mutate(d):
+        d["region"]["cell_size_km"] = cell_size_km
+    with pytest.raises(ScenarioError, match="region.cell_size_km = .*too fine.*1,000,000 grid cells"):
+        load(mutate)
+
+
 def test_unreadable_files_name_the_file(tmp_path):
     missing = tmp_path / "missing.toml"
     with pytest.raises(ScenarioError, match=f"^{missing}: cannot read scenario file"):
