@@ -255,6 +255,7 @@ class MavlinkVehicle:
             self._intervals_s.setdefault(name, 0.0)
         self._next_due_s: dict[str, float] = {}
         self._peers: dict[tuple[str, int], float] = {}
+        self._replan = False  # see on_readable
         self._sock: socket.socket | None = None
         self._boot_s = time.monotonic()
         if flight is not None:
@@ -288,13 +289,19 @@ class MavlinkVehicle:
         return (self.config.host, self.config.port)
 
     # ------------------------------------------------------------------ receive
-    def on_readable(self, now_s: float) -> None:
-        """Drain the socket and handle every frame (``now_s``: ``time.monotonic()``)."""
+    def on_readable(self, now_s: float) -> bool:
+        """Drain the socket and handle every frame (``now_s``: ``time.monotonic()``).
+
+        Returns whether :meth:`tick` must run again before the time it last returned: True
+        unless every frame handled was a mid-transfer mission frame (an item or an item
+        request) from a known peer, which moves no stream or protocol deadline earlier.
+        """
+        self._replan = False
         while True:
             try:
                 data, addr = self._sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
-                return
+                return self._replan
             except OSError as exc:
                 if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
                     continue  # ICMP port unreachable from a peer that went away
@@ -319,6 +326,8 @@ class MavlinkVehicle:
             # Like an autopilot's UDP link, the vehicle answers every address that sent a
             # well-formed frame; signing decides what it *does*, not who hears it (signing
             # authenticates, it does not hide telemetry).
+            if addr not in self._peers:
+                self._replan = True  # a new peer gets its streams (HEARTBEAT first) at once
             self._peers[addr] = now_s
             if self.verifier is not None:
                 verdict = self.verifier.check(raw, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent())
@@ -340,6 +349,8 @@ class MavlinkVehicle:
     def handle(self, msg, now_s: float) -> None:
         """Handle one accepted message."""
         name = msg.get_type()
+        if name not in _MID_TRANSFER:
+            self._replan = True
         if name.startswith("MISSION_"):
             self._apply(self.missions.handle(msg, now_s))
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
@@ -656,6 +667,10 @@ class MavlinkVehicle:
                                     msg_name=msg.get_type(), msg_id=msg.get_msgId(),
                                     src_system=header.srcSystem, src_component=header.srcComponent,
                                     raw=bytes(raw), fields=fields))
+
+
+_MID_TRANSFER = frozenset({"MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_INT", "MISSION_REQUEST"})
+"""Frames inside a transfer: they move its deadline later (or it has none), never a tick earlier."""
 
 
 def _clamp16(v: float) -> int:

@@ -168,8 +168,8 @@ class SimServer:
             for key, _ in sel.select(max(0.0, wake_s - time.monotonic())):
                 if key.data is None:
                     return
-                key.data.on_readable(time.monotonic())
-                next_due[id(key.data)] = 0.0  # re-plan its deadlines (an upload may have started)
+                if key.data.on_readable(time.monotonic()):
+                    next_due[id(key.data)] = 0.0  # re-plan its deadlines (an upload may have started)
 
     def _step_flights(self, steps: int) -> None:
         dt_s = steps * self.timing.step_s
