@@ -11,19 +11,19 @@ class MavstealthError(Exception):
     """Base class of every error raised on purpose by mavstealth."""
 
 
-class ScenarioError(MavstealthError, ValueError):
-    """A scenario file or field is wrong.
+class FieldError(MavstealthError, ValueError):
+    """A field of an input file or option is wrong: ``source: path = value: allowed``.
 
     Parameters
     ----------
     path : str
-        Field path inside the scenario, e.g. ``radars[2].bandwidth_hz``; empty for the file.
+        Field path, e.g. ``radars[2].bandwidth_hz``; empty for the whole file.
     value : object
         The offending value.
     allowed : str
         What is allowed, e.g. ``must be > 0``.
     source : str, optional
-        The file the scenario came from.
+        The file the field came from.
     """
 
     def __init__(self, path: str, value: object, allowed: str, source: str | None = None):
@@ -34,6 +34,10 @@ class ScenarioError(MavstealthError, ValueError):
         where = f"{source}: " if source else ""
         field = f"{path} = {value!r}: " if path else ""
         super().__init__(f"{where}{field}{allowed}")
+
+
+class ScenarioError(FieldError):
+    """A scenario file or field is wrong (see :class:`FieldError`)."""
 
 
 class SynthesisError(MavstealthError, ValueError):
@@ -56,17 +60,8 @@ class LinkError(MavstealthError):
     """A MAVLink exchange failed: timeout, refusal or a mismatched peer."""
 
 
-class FleetError(MavstealthError, ValueError):
+class FleetError(FieldError):
     """A fleet file, endpoint pattern or connection string is wrong (names file, field, value)."""
-
-    def __init__(self, path: str, value: object, allowed: str, source: str | None = None):
-        self.path = path
-        self.value = value
-        self.allowed = allowed
-        self.source = source
-        where = f"{source}: " if source else ""
-        field = f"{path} = {value!r}: " if path else ""
-        super().__init__(f"{where}{field}{allowed}")
 
 
 class MissionTimeout(LinkError):

@@ -200,13 +200,18 @@ def parse_plan_text(text: str, path: str = "<plan>") -> tuple[Autopilot, tuple[M
     return autopilot, tuple(items), home_t  # type: ignore[return-value]
 
 
-def read_plan_file(path: str | Path) -> tuple[Autopilot, tuple[MissionItem, ...], tuple[float, float, float]]:
-    path = Path(path)
+def _read_text(path: str | Path) -> str:
+    """A mission file's text; MissionFileError names the file when it cannot be read as UTF-8."""
     try:
-        text = path.read_text(encoding="utf-8")
+        return Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise MissionFileError(f"{path}: cannot read: {exc.strerror}") from exc
-    return parse_plan_text(text, str(path))
+    except UnicodeDecodeError as exc:
+        raise MissionFileError(f"{path}: not a text file (byte {exc.start} is not UTF-8)") from exc
+
+
+def read_plan_file(path: str | Path) -> tuple[Autopilot, tuple[MissionItem, ...], tuple[float, float, float]]:
+    return parse_plan_text(_read_text(path), str(path))
 
 
 # ---- QGC WPL 110 .waypoints ---------------------------------------------------------------
@@ -265,12 +270,7 @@ def parse_waypoints_text(text: str, path: str = "<waypoints>") -> tuple[MissionI
 
 
 def read_waypoints_file(path: str | Path) -> tuple[MissionItem, ...]:
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MissionFileError(f"{path}: cannot read: {exc.strerror}") from exc
-    return parse_waypoints_text(text, str(path))
+    return parse_waypoints_text(_read_text(path), str(path))
 
 
 # ---- JSON mission --------------------------------------------------------------------------
@@ -378,12 +378,7 @@ def parse_mission_json(text: str, path: str = "<mission>") -> Mission:
 
 
 def read_mission_json(path: str | Path) -> Mission:
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MissionFileError(f"{path}: cannot read: {exc.strerror}") from exc
-    return parse_mission_json(text, str(path))
+    return parse_mission_json(_read_text(path), str(path))
 
 
 # ---- mission directories -------------------------------------------------------------------

@@ -307,3 +307,16 @@ def test_cli_refuses_ten_ghz_and_accepts_the_lowered_requirement(tmp_path, capsy
     assert not (tmp_path / "missions").exists()
     assert cli.main(["missions", str(tmp_path), "--allow-precision-m", "0.015"]) == 0
     assert len(read_mission_dir(tmp_path)) == 31
+
+
+def test_binary_mission_file_is_a_clean_error(tmp_path):
+    from mavstealth.errors import MissionFileError
+    from mavstealth.mission_files import read_mission_json, read_plan_file, read_waypoints_file
+
+    blob = tmp_path / "uav-01.json"
+    blob.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    for reader in (read_mission_json, read_plan_file, read_waypoints_file):
+        with pytest.raises(MissionFileError, match=r"uav-01.json: not a text file"):
+            reader(blob)
+    with pytest.raises(MissionFileError, match=r"missing.plan: cannot read"):
+        read_plan_file(tmp_path / "missing.plan")
