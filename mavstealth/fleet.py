@@ -283,19 +283,22 @@ class Fleet:
 
     @classmethod
     def from_pattern(cls, pattern: str, missions: Iterable[Mission], *, sysid_pattern: str = "{sysid}",
-                     compid: int = DEFAULT_COMPID) -> "Fleet":
-        """One entry per mission from ``pattern`` (e.g. ``udpout:127.0.0.1:{14550+i}``)."""
+                     compid: int = DEFAULT_COMPID, option: str = "--endpoint") -> "Fleet":
+        """One entry per mission from ``pattern`` (e.g. ``udpout:127.0.0.1:{14550+i}``).
+
+        ``option`` is the command-line option the pattern came from, for error messages.
+        """
         entries = []
         for m in missions:
             v = pattern_variables(m)
-            conn = ConnectionString.parse(expand_pattern(pattern, v), where=f"--endpoint for {m.name}")
+            conn = ConnectionString.parse(expand_pattern(pattern, v, where=option), where=f"{option} for {m.name}")
             sysid_text = expand_pattern(sysid_pattern, v, where="--sysid")
             try:
                 sysid = int(sysid_text)
             except ValueError:
                 raise FleetError("--sysid", sysid_pattern, "must evaluate to an integer") from None
             entries.append(FleetEntry(m.name, conn, sysid, compid))
-        return cls(tuple(entries), source=f"--endpoint {pattern}")
+        return cls(tuple(entries), source=f"{option} {pattern}")
 
     @classmethod
     def from_file(cls, path: str | Path, missions: Iterable[Mission] | None = None) -> "Fleet":

@@ -296,7 +296,7 @@ def upload_fleet_of(upload: str, missions, sim_base_port: int):
         return Fleet.from_pattern(pattern, missions), f"sim ({pattern})"
     if Path(upload).is_file():
         return Fleet.from_file(upload, missions), upload
-    return Fleet.from_pattern(upload, missions), upload
+    return Fleet.from_pattern(upload, missions, option="--upload"), upload
 
 
 def check_upload_target(upload: str, uav_count: int, sim_base_port: int) -> None:

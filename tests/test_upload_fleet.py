@@ -98,6 +98,15 @@ def test_fleet_from_pattern():
     assert len(shared.links()) == 1 and [e.sysid for e in shared.entries] == [100, 101, 102, 103]
 
 
+
+@pytest.mark.parametrize("option", ["--endpoint", "--upload"])
+def test_pattern_errors_name_the_option_they_came_from(option):
+    with pytest.raises(FleetError, match=rf"^{option} for uav-01 = 'udpout:127.0.0.1:70000': port 70000"):
+        Fleet.from_pattern("udpout:127.0.0.1:{70000+i}", MISSIONS, option=option)
+    with pytest.raises(FleetError, match=rf"^{option}"):
+        Fleet.from_pattern("udpout:127.0.0.1:{14550+j}", MISSIONS, option=option)
+
+
 def test_fleet_file(tmp_path):
     f = tmp_path / "fleet.toml"
     f.write_text('[defaults]\ncompid = 1\n'
