@@ -511,8 +511,13 @@ def _verdicts(review: dict[str, Any]) -> dict[str, str]:
 
 
 def render_review(review: dict[str, Any], console: Any, *, max_cells: int = 40) -> None:
-    """Print a review with rich tables."""
-    from rich.table import Table
+    """Print a review with rich tables (borderless, so the per-cell tables fit 80 columns)."""
+    from functools import partial
+
+    from rich import box
+    from rich.table import Table as RichTable
+
+    Table = partial(RichTable, box=box.SIMPLE_HEAD, padding=(0, 0), pad_edge=False)
 
     f = review["file"]
     run = review.get("run", {})
@@ -639,7 +644,7 @@ def _fmt(x: Any) -> str:
         if not math.isfinite(x):
             return str(x)
         if x != 0 and (abs(x) < 1e-3 or abs(x) >= 1e6):
-            return f"{x:.3e}"
+            return f"{x:.2e}"
         return f"{x:.4g}"
     return str(x)
 
