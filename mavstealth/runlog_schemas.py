@@ -17,6 +17,10 @@ import json
 from typing import Any
 
 from . import foxglove
+from .foxglove import _array as _arr
+from .foxglove import _boolean as _bool
+from .foxglove import _number as _num
+from .foxglove import _string as _str
 
 RUNLOG_PROFILE = ""  # MCAP profile: none of the well-known ones (ros1/ros2) applies
 RUNLOG_VERSION = "1.0"
@@ -68,10 +72,6 @@ def _obj(title: str, description: str, properties: dict[str, Any], optional: tup
     }
 
 
-def _num(description: str) -> dict[str, Any]:
-    return {"type": "number", "description": description}
-
-
 def _num_or_null(description: str) -> dict[str, Any]:
     return {"type": ["number", "null"], "description": description}
 
@@ -81,18 +81,6 @@ def _int(description: str, minimum: int | None = None) -> dict[str, Any]:
     if minimum is not None:
         d["minimum"] = minimum
     return d
-
-
-def _str(description: str) -> dict[str, Any]:
-    return {"type": "string", "description": description}
-
-
-def _bool(description: str) -> dict[str, Any]:
-    return {"type": "boolean", "description": description}
-
-
-def _arr(items: dict[str, Any], description: str) -> dict[str, Any]:
-    return {"type": "array", "items": items, "description": description}
 
 
 def _nums(description: str) -> dict[str, Any]:
