@@ -1,1 +1,1 @@
-"""The built-in multirotor kinematic simulator of mavstealth (see ``sim.runner``)."""
+"""The built-in multirotor kinematic simulator of mavstealth (see ``sim.core.runner``)."""

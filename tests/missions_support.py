@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mavstealth.plan import Plan, PlannedCell
-from mavstealth.scenario import Scenario
+from mavstealth.model.plan import Plan, PlannedCell
+from mavstealth.model.scenario import Scenario
 
 SCENARIO_PATH = str(Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml")
 

@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from mavstealth.frame_record import Direction, FrameRecord
-from mavstealth.mission_item import Autopilot, HeldSegment, MavCmd, Mission, MissionItem
-from mavstealth.plan import Plan, PlannedCell
-from mavstealth.runlog import CellCheck, RunLog, RunStatus, SimLogRates, SimSummary, UploadResult, Violation
-from mavstealth.scenario import Scenario
+from mavstealth.model.frame_record import Direction, FrameRecord
+from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, Mission, MissionItem
+from mavstealth.model.plan import Plan, PlannedCell
+from mavstealth.runlog.writer import CellCheck, RunLog, RunStatus, SimLogRates, SimSummary, UploadResult, Violation
+from mavstealth.model.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_PATH = ROOT / "missions" / "paper-six-radars.toml"

@@ -1,4 +1,4 @@
-"""Hand-built MAVLink missions for the sim tests (independent of mavstealth.missions).
+"""Hand-built MAVLink missions for the sim tests (independent of mavstealth.missions.build).
 
 A small swarm flies east at 100 m: take-off from pads under its first formation, vertical
 climb, a UTC NAV_DELAY that re-synchronizes everyone, a run-in leg, cell 0 held, a transition
@@ -14,8 +14,8 @@ import datetime as dt
 import numpy as np
 import pymap3d
 
-from mavstealth.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
-from mavstealth.plan import Plan, PlannedCell
+from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
+from mavstealth.model.plan import Plan, PlannedCell
 
 ORIGIN = (35.0, -117.0, 700.0)
 EPOCH = dt.datetime(2026, 1, 1, 12, 0, 0, tzinfo=dt.timezone.utc)
@@ -151,6 +151,6 @@ bandwidth_hz = 10.0e6
 
 
 def scenario(n: int = 5):
-    from mavstealth.scenario import Scenario
+    from mavstealth.model.scenario import Scenario
 
     return Scenario.from_toml(SCENARIO_TOML.format(n=n), source="sim_fixtures")

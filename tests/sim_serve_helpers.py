@@ -11,7 +11,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-from mavstealth.mission_item import MavCmd, MissionItem  # noqa: E402
+from mavstealth.model.mission_item import MavCmd, MissionItem  # noqa: E402
 
 PORT_RANGE = range(20000, 21000)
 
@@ -156,7 +156,7 @@ def flight_mission(autopilot, legs: int = 3, leg_e7: int = 2700, speed_m_s: floa
                    home=HOME) -> tuple[MissionItem, ...]:
     """A mission to fly: (ArduPilot home placeholder), take-off to 10 m, speed, ``legs`` waypoints
     about 30 m apart heading north, land. Position items at seq: see ``position_seqs``."""
-    from mavstealth.mission_item import Autopilot
+    from mavstealth.model.mission_item import Autopilot
 
     lat0, lon0 = round(home[0] * 1e7), round(home[1] * 1e7)
     items: list[MissionItem] = []

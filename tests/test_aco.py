@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth.aco import ColonyParams, run
-from mavstealth.errors import PlanningError
-from mavstealth.grid import GraphCost, Grid
-from mavstealth.reference import shortest_path
+from mavstealth.planning.colony import ColonyParams, run
+from mavstealth.model.errors import PlanningError
+from mavstealth.planning.grid import GraphCost, Grid
+from mavstealth.planning.dijkstra import shortest_path
 
 SQ2 = math.sqrt(2.0)
 

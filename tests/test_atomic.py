@@ -5,7 +5,7 @@ import stat
 
 import pytest
 
-from mavstealth.atomic import atomic_directory, atomic_write_text
+from mavstealth.io.atomic import atomic_directory, atomic_write_text
 
 
 def mode(path):

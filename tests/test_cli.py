@@ -1,4 +1,4 @@
-"""The command line's error handling (mavstealth.cli), through the real console entry point."""
+"""The command line's error handling (mavstealth.cli.main), through the real console entry point."""
 
 import subprocess
 import sys

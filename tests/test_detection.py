@@ -7,8 +7,8 @@ import pytest
 from scipy.integrate import quad
 from scipy.optimize import brentq
 
-from mavstealth import detection as d
-from mavstealth.scenario import AlbersheimLowSnr, DetectionModel, Radar
+from mavstealth.physics import detection as d
+from mavstealth.model.scenario import AlbersheimLowSnr, DetectionModel, Radar
 
 RADAR = Radar("R", 0.0, 0.0, 10.0, 24470.0, 34.0, 10e6, 290.0, 3.0, 6.0, 1e-6, 1)
 WAVELENGTH_M = 299_792_458.0 / 1e9

@@ -11,12 +11,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth import formation as fm
-from mavstealth import scattering
-from mavstealth.cli import main as cli_main
-from mavstealth.errors import ScenarioError, SynthesisError
-from mavstealth.formation import FormationSpec, Sector, evaluate, synthesize
-from mavstealth.scenario import FormationMethod, Scenario
+from mavstealth.physics import formation as fm
+from mavstealth.physics import scattering
+from mavstealth.cli.main import main as cli_main
+from mavstealth.model.errors import ScenarioError, SynthesisError
+from mavstealth.physics.formation import FormationSpec, Sector, evaluate, synthesize
+from mavstealth.model.scenario import FormationMethod, Scenario
 
 LAM = 0.299792458
 # A small problem that runs in a fraction of a second: 10 UAVs in a 6 x 6 x 3 m box, 1 m apart.
@@ -358,7 +358,7 @@ def test_cli_writes_json_and_png(tmp_path, capsys):
     ("0:400", "at most 360"),
 ])
 def test_cli_rejects_bad_sectors(text, match, capsys):
-    from mavstealth.commands.formation import parse_sector
+    from mavstealth.cli.commands.formation import parse_sector
 
     with pytest.raises(ScenarioError, match=match):
         parse_sector(text)

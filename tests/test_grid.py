@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth.grid import MOVES, GraphCost, Grid, cells_along, grid_from_scenario
-from mavstealth.reference import shortest_path
-from mavstealth.scenario import Scenario
+from mavstealth.planning.grid import MOVES, GraphCost, Grid, cells_along, grid_from_scenario
+from mavstealth.planning.dijkstra import shortest_path
+from mavstealth.model.scenario import Scenario
 
 SQ2 = math.sqrt(2.0)
 

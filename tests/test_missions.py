@@ -9,11 +9,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mavstealth.errors import MissionError
-from mavstealth.geodesy import decode_deg_e7, local_delta_enu, local_enu_to_geodetic, reference_to_geodetic
-from mavstealth.mission_item import Autopilot, MavCmd, MavFrame, validate_items
-from mavstealth.missions import FinalAction, build_missions
-from mavstealth.scenario import Scenario
+from mavstealth.model.errors import MissionError
+from mavstealth.physics.geodesy import decode_deg_e7, local_delta_enu, local_enu_to_geodetic, reference_to_geodetic
+from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, validate_items
+from mavstealth.missions.build import FinalAction, build_missions
+from mavstealth.model.scenario import Scenario
 
 from missions_support import SCENARIO_PATH, make_plan
 

@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth.assignment import bottleneck_assignment, largest_move_m, min_square_assignment, move_lengths_m
+from mavstealth.missions.assignment import bottleneck_assignment, largest_move_m, min_square_assignment, move_lengths_m
 
 
 def _brute(a, b):

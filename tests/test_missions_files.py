@@ -13,9 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth import cli
-from mavstealth.errors import MissionFileError
-from mavstealth.mission_files import (
+from mavstealth.cli import main as cli
+from mavstealth.model.errors import MissionFileError
+from mavstealth.io.mission_files import (
     FLOAT_TO_INT_FRAME,
     mission_json_text,
     parse_mission_json,
@@ -27,10 +27,10 @@ from mavstealth.mission_files import (
     write_mission_dir,
     write_missions_for_plan,
 )
-from mavstealth.mission_item import Autopilot, MavCmd, MavFrame, Mission, MissionItem
-from mavstealth.missions import build_missions
-from mavstealth.plan import plan_from_dict, plan_to_dict
-from mavstealth.scenario import Scenario
+from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, Mission, MissionItem
+from mavstealth.missions.build import build_missions
+from mavstealth.model.plan import plan_from_dict, plan_to_dict
+from mavstealth.model.scenario import Scenario
 
 from missions_support import SCENARIO_PATH, make_plan
 
@@ -310,8 +310,8 @@ def test_cli_refuses_ten_ghz_and_accepts_the_lowered_requirement(tmp_path, capsy
 
 
 def test_binary_mission_file_is_a_clean_error(tmp_path):
-    from mavstealth.errors import MissionFileError
-    from mavstealth.mission_files import read_mission_json, read_plan_file, read_waypoints_file
+    from mavstealth.model.errors import MissionFileError
+    from mavstealth.io.mission_files import read_mission_json, read_plan_file, read_waypoints_file
 
     blob = tmp_path / "uav-01.json"
     blob.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth import geodesy
-from mavstealth.errors import MissionError
+from mavstealth.physics import geodesy
+from mavstealth.model.errors import MissionError
 
 # (lat_deg, north step m, east step m) of 1e-7 deg on WGS84, from the radii of curvature;
 # reference values computed with pymap3d below (independent path: geodetic2enu of a step).

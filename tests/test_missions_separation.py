@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth.errors import MissionError
-from mavstealth.missions import build_missions
-from mavstealth.scenario import Scenario
-from mavstealth.separation import (
+from mavstealth.model.errors import MissionError
+from mavstealth.missions.build import build_missions
+from mavstealth.model.scenario import Scenario
+from mavstealth.missions.separation import (
     Resolution,
     closest_approach,
     closest_approach_path,
@@ -108,7 +108,7 @@ def test_crafted_plan_transition_resolved_in_missions(scenario):
 
 
 def test_bottleneck_straight_move_would_collide_in_that_plan(scenario):
-    from mavstealth.assignment import bottleneck_assignment
+    from mavstealth.missions.assignment import bottleneck_assignment
 
     rng = np.random.default_rng(11)
     f0 = random_formation(rng, 31, scenario.swarm.box_m, 3.0)

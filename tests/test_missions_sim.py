@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from mavstealth.missions import build_missions
-from mavstealth.scenario import Scenario
+from mavstealth.missions.build import build_missions
+from mavstealth.model.scenario import Scenario
 
 from missions_support import SCENARIO_PATH, make_plan
 
-checks = pytest.importorskip("sim.checks")
+checks = pytest.importorskip("sim.core.checks")
 
 
 @pytest.mark.parametrize("moves, seed", [("ED", 4), ("NDE", 4)])

@@ -9,15 +9,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth import cellcost
-from mavstealth.cellcost import CellStatus, Pruning, SynthesisSettings
-from mavstealth.cli import main
-from mavstealth.errors import PlanFileError, PlanningError, ScenarioError
-from mavstealth.grid import GraphCost, Grid
-from mavstealth.plan_file import read_plan, write_plan
-from mavstealth.planner import plan_scenario, validate
-from mavstealth.reference import shortest_path
-from mavstealth.scenario import Scenario
+from mavstealth.planning import cost_map as cellcost
+from mavstealth.planning.cost_map import CellStatus, Pruning, SynthesisSettings
+from mavstealth.cli.main import main
+from mavstealth.model.errors import PlanFileError, PlanningError, ScenarioError
+from mavstealth.planning.grid import GraphCost, Grid
+from mavstealth.io.plan_file import read_plan, write_plan
+from mavstealth.planning.planner import plan_scenario, validate
+from mavstealth.planning.dijkstra import shortest_path
+from mavstealth.model.scenario import Scenario
 
 RADAR = """
 [[radars]]
@@ -110,7 +110,7 @@ def test_cell_costs_follow_the_detection_model(outcome):
     cm = outcome.cell_map
     th = outcome.threat
     sw = s.swarm
-    from mavstealth import detection
+    from mavstealth.physics import detection
 
     c = int(np.flatnonzero(cm.status == CellStatus.SYNTHESIZED)[0])
     for r, radar in enumerate(s.radars):
@@ -249,7 +249,7 @@ def test_study_command_smoke(tmp_path, capsys):
 
 
 def test_random_layouts_are_seeded_and_clear_of_start_and_goal():
-    from mavstealth.study import random_layouts
+    from mavstealth.planning.study import random_layouts
 
     s, _ = small_scenario()
     a = random_layouts(s, 5, np.random.default_rng(1), clearance_km=8.0)

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from mavstealth import runlog_schemas as rs
-from mavstealth.cli import main
-from mavstealth.errors import RunLogError
-from mavstealth.review import RunLogContents, _finish, _read_stream, build_review, metrics_table, read_run_log
+from mavstealth.runlog import schemas as rs
+from mavstealth.cli.main import main
+from mavstealth.model.errors import RunLogError
+from mavstealth.runlog.review import RunLogContents, _finish, _read_stream, build_review, metrics_table, read_run_log
 
 sys.path.insert(0, str(Path(__file__).parent))
 import runlog_fixtures as fx  # noqa: E402
@@ -225,7 +225,7 @@ def test_cli_not_mcap(tmp_path, capsys):
 
 def test_review_of_an_upload_only_log(tmp_path):
     """`mavstealth upload --log` and `sim serve --log` write logs without plan or sim."""
-    from mavstealth.runlog import RunLog, UploadResult
+    from mavstealth.runlog.writer import RunLog, UploadResult
 
     path = tmp_path / "upload.mcap"
     with RunLog(path, flush_interval_s=None) as log:

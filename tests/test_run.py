@@ -19,8 +19,8 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from mavstealth import runlog_schemas as rs
-from mavstealth.review import read_run_log
+from mavstealth.runlog import schemas as rs
+from mavstealth.runlog.review import read_run_log
 
 SMALL = """
 [scenario]
@@ -281,9 +281,9 @@ def test_bad_input(scenario_file, tmp_path, args, message):
 def test_sim_violations_as_logged(kind, cell, uav, size_m, detail, expected):
     from types import SimpleNamespace
 
-    from sim.checks import Violation
+    from sim.core.checks import Violation
 
-    from mavstealth.run_job import _violation
+    from mavstealth.cli.run_job import _violation
 
     v = _violation(Violation(kind, cell, uav, 1.0, 2.0, 1.5, size_m, detail),
                    SimpleNamespace(required_separation_m=3.0, tolerance_m=0.03))

@@ -23,11 +23,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader, make_reader
 
-from mavstealth import foxglove
-from mavstealth import runlog_schemas as rs
-from mavstealth.frame_record import Direction, FrameRecord
-from mavstealth.review import read_run_log
-from mavstealth.runlog import RunLog, SimLogRates, dumps, jsonable
+from mavstealth.runlog import foxglove
+from mavstealth.runlog import schemas as rs
+from mavstealth.model.frame_record import Direction, FrameRecord
+from mavstealth.runlog.review import read_run_log
+from mavstealth.runlog.writer import RunLog, SimLogRates, dumps, jsonable
 
 sys.path.insert(0, str(Path(__file__).parent))
 import runlog_fixtures as fx  # noqa: E402
@@ -331,7 +331,7 @@ CHILD = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, {tests!r})
     import runlog_fixtures as fx
-    from mavstealth.runlog import RunLog
+    from mavstealth.runlog.writer import RunLog
     from mavstealth import foxglove
     log = RunLog({path!r}, flush_interval_s=0.2).open()
     log.write_run_metadata(command="run", argv=["child"], scenario=fx.scenario(), scenario_path=fx.SCENARIO_PATH)
@@ -423,13 +423,13 @@ def test_dumps_always_gives_strict_json(value):
     (np.array([3.0]), 1.0, [0]),
 ])
 def test_decimation(times, period, expected):
-    from mavstealth.runlog import _decimate
+    from mavstealth.runlog.writer import _decimate
 
     assert _decimate(times, period).tolist() == expected
 
 
 def test_min_separation_matches_brute_force():
-    from mavstealth.runlog import _min_separation
+    from mavstealth.runlog.writer import _min_separation
 
     rng = np.random.default_rng(1)
     pos = rng.normal(0, 5, (20, 7, 3))
@@ -468,7 +468,7 @@ def test_track_rates(tmp_path):
     (0.0, 0.0, 0.0), (2500.0, 2500.0, 100.0), (200_000.0, 200_000.0, 100.0), (-50_000.0, 120_000.0, 3000.0),
 ])
 def test_plan_plane_round_trip(east_m, north_m, up_m):
-    from mavstealth.runlog import Geodetic
+    from mavstealth.runlog.writer import Geodetic
 
     geo = Geodetic(35.0, -117.0, 700.0)
     lat, lon, alt = geo.to_geodetic(east_m, north_m, up_m)
@@ -479,7 +479,7 @@ def test_track_in_a_foreign_frame_puts_the_swarm_frame_in_the_plan_plane(tmp_pat
     """Positions in the sim's tangent-plane ENU: the frame transform is in the plan plane."""
     import pymap3d
 
-    from mavstealth.runlog import Geodetic
+    from mavstealth.runlog.writer import Geodetic
 
     sc = fx.scenario()
     o = sc.origin

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth import scattering
+from mavstealth.physics import scattering
 
 LAM = 0.299792458  # 1 GHz
 K2 = 4 * math.pi / LAM  # two-way wavenumber

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth.errors import ScenarioError
-from mavstealth.scenario import DetectionModel, PlanRcs, Scenario
+from mavstealth.model.errors import ScenarioError
+from mavstealth.model.scenario import DetectionModel, PlanRcs, Scenario
 
 SHIPPED = Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"
 BASE = tomllib.loads(SHIPPED.read_text())

@@ -18,13 +18,13 @@ from hypothesis import strategies as st
 sys.path.insert(0, str(Path(__file__).parent))
 import sim_fixtures as F  # noqa: E402
 
-from mavstealth import detection, scattering  # noqa: E402
-from mavstealth.plan import plan_to_dict  # noqa: E402
-from sim.checks import FormationMonitor, min_pair_distance, run_check  # noqa: E402
-from sim.disturbance import MODERATE  # noqa: E402
-from sim.executor import FleetExecutor  # noqa: E402
-from sim.params import VehicleParams  # noqa: E402
-from sim.runner import ExitStatus  # noqa: E402
+from mavstealth.physics import detection, scattering  # noqa: E402
+from mavstealth.model.plan import plan_to_dict  # noqa: E402
+from sim.core.checks import FormationMonitor, min_pair_distance, run_check  # noqa: E402
+from sim.core.disturbance import MODERATE  # noqa: E402
+from sim.core.executor import FleetExecutor  # noqa: E402
+from sim.core.params import VehicleParams  # noqa: E402
+from sim.core.runner import ExitStatus  # noqa: E402
 
 SC = F.scenario()
 
@@ -117,7 +117,7 @@ def test_achieved_pd_matches_an_independent_computation(synced):
 def test_formation_error_is_measured_in_the_local_level_frame_far_from_the_origin():
     # A perfect formation 200 km north-east of the origin: in the origin's ENU frame it is tilted
     # by ~1.8 deg, which is ~1 m over 30 m; in the local frame its error is nil.
-    from mavstealth.geodesy import local_enu_to_geodetic, reference_to_geodetic
+    from mavstealth.physics.geodesy import local_enu_to_geodetic, reference_to_geodetic
 
     f0, _ = F.formations(8, box=(30.0, 30.0, 10.0))
     plan = dataclasses.replace(F.build(n=8)[1], cells=(dataclasses.replace(F.build(n=8)[1].cells[0], offsets_m=f0),))
@@ -150,7 +150,7 @@ def test_min_pair_distance_equals_brute_force(n, m, seed):
 
 
 def _plan_dir(tmp_path: Path, missions, plan) -> Path:
-    from mavstealth.mission_files import write_mission_dir
+    from mavstealth.io.mission_files import write_mission_dir
 
     tmp_path.mkdir(parents=True, exist_ok=True)
     plan = dataclasses.replace(plan, scenario_toml=F.SCENARIO_TOML.format(n=len(missions)))
@@ -209,7 +209,7 @@ def test_cli_check_exits_1_on_violation_and_2_on_bad_input(tmp_path):
 def test_disturbance_options_shared_by_check_and_run(argv, expected):
     import argparse
 
-    from mavstealth.commands.check import add_disturbance_arguments, disturbance_from_args
+    from mavstealth.cli.commands.check import add_disturbance_arguments, disturbance_from_args
 
     p = argparse.ArgumentParser()
     add_disturbance_arguments(p)
@@ -225,8 +225,8 @@ def test_disturbance_options_shared_by_check_and_run(argv, expected):
 def test_bad_disturbance_options_name_the_option(argv, says):
     import argparse
 
-    from mavstealth.commands.check import add_disturbance_arguments, disturbance_from_args
-    from mavstealth.errors import MissionFileError
+    from mavstealth.cli.commands.check import add_disturbance_arguments, disturbance_from_args
+    from mavstealth.model.errors import MissionFileError
 
     p = argparse.ArgumentParser()
     add_disturbance_arguments(p)
@@ -237,11 +237,11 @@ def test_bad_disturbance_options_name_the_option(argv, says):
 
 def test_missions_from_mavstealth_missions_pass_with_disturbances_off():
     # The shipped scenario (31 UAVs, 1 GHz: tolerance 30 mm, 3 m separation) on a small plan
-    # with 45-degree turns: random 3D formations per cell, missions from mavstealth.missions,
+    # with 45-degree turns: random 3D formations per cell, missions from mavstealth.missions.build,
     # flown from take-off to landing.
-    from mavstealth.missions import build_missions
-    from mavstealth.plan import Plan, PlannedCell
-    from mavstealth.scenario import Scenario
+    from mavstealth.missions.build import build_missions
+    from mavstealth.model.plan import Plan, PlannedCell
+    from mavstealth.model.scenario import Scenario
 
     sc = Scenario.from_file(Path(__file__).parents[1] / "missions" / "paper-six-radars.toml")
     sw = sc.swarm

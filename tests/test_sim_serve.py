@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from mavstealth.mission_item import Autopilot, MavCmd, MissionItem
-from sim.mavlink_vehicle import MavlinkVehicle, VehicleConfig
-from sim.mission_server import MissionResult, MissionServerConfig, RequestStyle
-from sim.serve import SimServer
+from mavstealth.model.mission_item import Autopilot, MavCmd, MissionItem
+from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
+from sim.mavlink.mission_server import MissionResult, MissionServerConfig, RequestStyle
+from sim.mavlink.serve import SimServer
 
 from sim_serve_helpers import Client, free_ports, square_mission
 
@@ -255,7 +255,7 @@ def test_set_message_interval_changes_rate(served):
 
 def test_frame_sink_sees_every_frame():
     """The FrameSink hook gets each frame sent and each accepted frame received, decodable."""
-    from mavstealth.frame_record import Direction
+    from mavstealth.model.frame_record import Direction
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     records = []

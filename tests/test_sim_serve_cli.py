@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from mavstealth.cli import main
-from sim.mission_server import MissionResult
+from mavstealth.cli.main import main
+from sim.mavlink.mission_server import MissionResult
 
 from sim_serve_helpers import Client, free_ports, square_mission
 
@@ -29,7 +29,7 @@ def test_serve_upload_and_stop(sig, tmp_path):
     proc = _start("--count", "3", "--base-port", str(ports[0]), "--sysid-base", "20", "--autopilot", "px4",
                   "--signing-key", "swarm secret", "--log", str(tmp_path / "serve.mcap"))
     try:
-        from sim.signing import key_from_passphrase
+        from sim.mavlink.signing import key_from_passphrase
 
         key = key_from_passphrase("swarm secret")
         clients = [Client(p, key=key, link_id=5) for p in ports]
@@ -95,8 +95,8 @@ def test_duration_stops(capsys):
 
 def test_serve_missions_dir(tmp_path):
     """--missions DIR: one vehicle per mission file, with its sysid, flavour and items preloaded."""
-    from mavstealth.mission_files import write_mission_dir
-    from mavstealth.mission_item import Autopilot, Mission
+    from mavstealth.io.mission_files import write_mission_dir
+    from mavstealth.model.mission_item import Autopilot, Mission
 
     from sim_serve_helpers import HOME, flight_mission
 

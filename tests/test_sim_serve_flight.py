@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from mavstealth.mission_item import Autopilot
-from sim.mission_server import MissionResult
-from sim.serve import FleetOptions, build_server
+from mavstealth.model.mission_item import Autopilot
+from sim.mavlink.mission_server import MissionResult
+from sim.mavlink.serve import FleetOptions, build_server
 
 from sim_serve_helpers import HOME, Client, flight_mission, free_ports, position_seqs
 

@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from mavstealth.mission_item import Autopilot
-from sim.mavlink_vehicle import FlightMode, MavlinkVehicle, VehicleConfig
-from sim.serve import FleetOptions, SimServer, build_server
+from mavstealth.model.mission_item import Autopilot
+from sim.mavlink.endpoint import FlightMode, MavlinkVehicle, VehicleConfig
+from sim.mavlink.serve import FleetOptions, SimServer, build_server
 
 from sim_serve_helpers import HOME, flight_mission, free_ports, position_seqs, square_mission
 

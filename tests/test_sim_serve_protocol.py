@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from sim.mission_server import (  # noqa: E402
+from sim.mavlink.mission_server import (  # noqa: E402
     MissionCommitted, MissionResult, MissionServer, MissionServerConfig, RequestStyle, Send,
     UploadFailed,
 )
@@ -304,9 +304,9 @@ def test_any_upload_is_all_or_nothing(items):
     refusal and keeps the old mission."""
     import math as _m
 
-    from mavstealth.mission_item import Autopilot
-    from sim.params import VehicleParams
-    from sim.runner import FleetSim
+    from mavstealth.model.mission_item import Autopilot
+    from sim.core.params import VehicleParams
+    from sim.core.runner import FleetSim
 
     gcs = Wire(GCS, 190)
     server = MissionServer(VEHICLE, 1, MissionServerConfig(), OLD)

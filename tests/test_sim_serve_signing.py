@@ -8,10 +8,10 @@ import time
 
 import pytest
 
-from sim.mavlink_vehicle import MavlinkVehicle, VehicleConfig
-from sim.mission_server import MissionResult
-from sim.serve import SimServer
-from sim.signing import (SignatureCheck, SignatureVerifier, key_from_file, key_from_passphrase,
+from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
+from sim.mavlink.mission_server import MissionResult
+from sim.mavlink.serve import SimServer
+from sim.mavlink.signing import (SignatureCheck, SignatureVerifier, key_from_file, key_from_passphrase,
                          timestamp_now)
 
 from sim_serve_helpers import Client, free_ports, square_mission
@@ -45,7 +45,7 @@ def test_key_derivation(tmp_path):
     assert key_from_file(raw) == KEY == key_from_file(text)
     bad = tmp_path / "bad.key"
     bad.write_text("too short")
-    from mavstealth.errors import LinkError
+    from mavstealth.model.errors import LinkError
 
     with pytest.raises(LinkError, match="32 raw bytes or 64 hex digits"):
         key_from_file(bad)

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth.threat import spans
+from mavstealth.physics.threat import spans
 
 D = math.degrees
 atan2d = lambda y, x: math.degrees(math.atan2(y, x))  # noqa: E731

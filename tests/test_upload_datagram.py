@@ -21,8 +21,8 @@ from pymavlink.dialects.v10 import ardupilotmega as mavlink1  # noqa: E402
 from pymavlink.dialects.v20 import all as mavlink  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as apm  # noqa: E402
 
-from mavstealth.datagram import parse_datagram  # noqa: E402
-from mavstealth.link import check_signature_hash_first  # noqa: E402
+from mavstealth.mavlink.datagram import parse_datagram  # noqa: E402
+from mavstealth.mavlink.link import check_signature_hash_first  # noqa: E402
 
 KEY = hashlib.sha256(b"datagram test").digest()
 OTHER_KEY = hashlib.sha256(b"someone else").digest()

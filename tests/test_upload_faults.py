@@ -12,10 +12,10 @@ import threading
 import pytest
 
 from faultproxy import FaultProxy, Faults, Route
-from mavstealth.fleet import Fleet
-from mavstealth.mission_protocol import ProtocolTiming
-from mavstealth.upload import Backend, Phase, UploadOptions, upload_fleet
-from mavstealth.verify import compare
+from mavstealth.mavlink.fleet import Fleet
+from mavstealth.mavlink.protocol import ProtocolTiming
+from mavstealth.mavlink.upload.pymavlink_backend import Backend, Phase, UploadOptions, upload_fleet
+from mavstealth.mavlink.verify import compare
 from upload_helpers import make_mission, ports, sim_vehicles
 
 VEHICLE_PORT_BASE, PROXY_PORT_BASE = ports(1)

@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mavstealth.errors import FleetError
-from mavstealth.fleet import ConnectionString, Fleet, Transport, expand_pattern
+from mavstealth.model.errors import FleetError
+from mavstealth.mavlink.fleet import ConnectionString, Fleet, Transport, expand_pattern
 from upload_helpers import make_mission
 
 MISSIONS = [make_mission(i, 1) for i in range(4)]

@@ -2,7 +2,7 @@
 
 Every message crosses pymavlink's own encoder and parser (MAVLink 2 frames), so ids and fields
 are what a real link would deliver. The property tests run the machines against the sim
-engineer's vehicle-side :class:`sim.mission_server.MissionServer` over a seeded lossy,
+engineer's vehicle-side :class:`sim.mavlink.mission_server.MissionServer` over a seeded lossy,
 duplicating, reordering in-memory channel with a simulated clock.
 """
 
@@ -19,11 +19,11 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from pymavlink.dialects.v20 import all as mavlink  # noqa: E402
 
-from mavstealth.errors import LinkError, MissionRejected, MissionTimeout  # noqa: E402
-from mavstealth.mission_protocol import (  # noqa: E402
+from mavstealth.model.errors import LinkError, MissionRejected, MissionTimeout  # noqa: E402
+from mavstealth.mavlink.protocol import (  # noqa: E402
     MISSION_RESULTS, Ids, MissionDownload, MissionUpload, ProtocolTiming, item_to_message,
 )
-from mavstealth.verify import compare  # noqa: E402
+from mavstealth.mavlink.verify import compare  # noqa: E402
 from upload_helpers import make_mission  # noqa: E402
 
 GCS = (255, 190)
@@ -226,7 +226,7 @@ class LossyChannel:
     """Datagrams between the GCS machines and a MissionServer, on a simulated clock."""
 
     def __init__(self, rng, drop, duplicate, reorder):
-        from sim.mission_server import MissionServerConfig, MissionServer
+        from sim.mavlink.mission_server import MissionServerConfig, MissionServer
 
         self.rng = rng
         self.drop, self.duplicate, self.reorder = drop, duplicate, reorder
@@ -246,7 +246,7 @@ class LossyChannel:
             heapq.heappush(self.heap, (now + delay, self.n, to, bytes(buf)))
 
     def vehicle_outputs(self, outs, now):
-        from sim.mission_server import Send
+        from sim.mavlink.mission_server import Send
 
         for out in outs:
             if isinstance(out, Send):

@@ -12,12 +12,12 @@ import time
 import pytest
 
 from faultproxy import FaultProxy, Route
-from mavstealth.errors import LinkError
-from mavstealth.fleet import Fleet
-from mavstealth.link import SigningKey
-from mavstealth.mission_protocol import ProtocolTiming
-from mavstealth.upload import Backend, UploadOptions, upload_fleet
-from mavstealth.verify import compare
+from mavstealth.model.errors import LinkError
+from mavstealth.mavlink.fleet import Fleet
+from mavstealth.mavlink.link import SigningKey
+from mavstealth.mavlink.protocol import ProtocolTiming
+from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet
+from mavstealth.mavlink.verify import compare
 from upload_helpers import make_mission, ports, sim_vehicles
 
 VEHICLE_PORT_BASE, PROXY_PORT_BASE = ports(2)
@@ -36,7 +36,7 @@ def fleet_for(missions, base=VEHICLE_PORT_BASE):
 
 
 def test_key_derivation_matches_the_vehicle_side_and_mavproxy(tmp_path):
-    from sim.signing import key_from_file, key_from_passphrase
+    from sim.mavlink.signing import key_from_file, key_from_passphrase
 
     assert KEY.secret == hashlib.sha256(PASSPHRASE.encode()).digest() == key_from_passphrase(PASSPHRASE)
     raw = tmp_path / "raw.key"
@@ -80,7 +80,7 @@ def test_signed_upload_with_a_key_file(tmp_path):
 
 
 def test_unsigned_upload_is_rejected_and_the_mission_unchanged():
-    from sim.signing import SignatureCheck
+    from sim.mavlink.signing import SignatureCheck
 
     missions = [make_mission(i, 6) for i in range(2)]
     old = [make_mission(i, 2, salt=4) for i in range(2)]
@@ -94,7 +94,7 @@ def test_unsigned_upload_is_rejected_and_the_mission_unchanged():
 
 
 def test_wrong_key_is_rejected_both_ways_and_the_mission_unchanged():
-    from sim.signing import SignatureCheck
+    from sim.mavlink.signing import SignatureCheck
 
     missions = [make_mission(i, 6) for i in range(2)]
     old = [make_mission(i, 2, salt=4) for i in range(2)]
@@ -116,8 +116,8 @@ def test_link_accepts_only_frames_signed_with_its_key():
 
     from pymavlink.dialects.v20 import all as mavlink
 
-    from mavstealth.fleet import ConnectionString
-    from mavstealth.link import Link
+    from mavstealth.mavlink.fleet import ConnectionString
+    from mavstealth.mavlink.link import Link
 
     port = PROXY_PORT_BASE + 70
     with Link(ConnectionString.parse(f"udpin:127.0.0.1:{port}"), signing_key=KEY) as link:
@@ -141,7 +141,7 @@ def test_link_accepts_only_frames_signed_with_its_key():
 
 
 def test_replayed_upload_is_rejected_and_the_mission_unchanged():
-    from sim.signing import SignatureCheck
+    from sim.mavlink.signing import SignatureCheck
 
     a, b = make_mission(0, 6, salt=1), make_mission(0, 9, salt=2)
     port = PROXY_PORT_BASE + 60

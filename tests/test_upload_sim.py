@@ -1,7 +1,7 @@
 """Uploads over real UDP sockets on loopback to the served sim vehicles, on both backends.
 
-The vehicles are the sim engineer's ``sim.mavlink_vehicle.MavlinkVehicle`` in a
-``sim.serve.SimServer`` (one thread); each holds a previous mission before the upload.
+The vehicles are the sim engineer's ``sim.mavlink.endpoint.MavlinkVehicle`` in a
+``sim.mavlink.serve.SimServer`` (one thread); each holds a previous mission before the upload.
 """
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ import json
 import pytest
 
 from faultproxy import FaultProxy, Route
-from mavstealth.cli import main as cli_main
-from mavstealth.fleet import Fleet
-from mavstealth.mission_item import Autopilot
-from mavstealth.upload import Backend, UploadOptions, upload_fleet
-from mavstealth.verify import VerifyMode, compare
+from mavstealth.cli.main import main as cli_main
+from mavstealth.mavlink.fleet import Fleet
+from mavstealth.model.mission_item import Autopilot
+from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet
+from mavstealth.mavlink.verify import VerifyMode, compare
 from upload_helpers import make_mission, ports, sim_vehicles
 
 VEHICLE_PORT_BASE, PROXY_PORT_BASE = ports(0)
@@ -107,7 +107,7 @@ def test_ardupilot_flavour_with_legacy_requests():
 
 
 def test_cli_upload_writes_json_and_exit_status(tmp_path, capsys):
-    from mavstealth.mission_files import write_mission_dir
+    from mavstealth.io.mission_files import write_mission_dir
 
     missions = [make_mission(i, 4) for i in range(3)]
     write_mission_dir(tmp_path / "plan", missions)
@@ -131,7 +131,7 @@ def test_cli_upload_writes_json_and_exit_status(tmp_path, capsys):
 
 
 def test_cli_reports_bad_fleet_file_cleanly(tmp_path, capsys):
-    from mavstealth.mission_files import write_mission_dir
+    from mavstealth.io.mission_files import write_mission_dir
 
     write_mission_dir(tmp_path / "plan", [make_mission(0, 2)])
     bad = tmp_path / "fleet.toml"
@@ -146,7 +146,7 @@ def test_cli_reports_bad_fleet_file_cleanly(tmp_path, capsys):
                                           ("--fleet", "fleet file")])
 def test_cli_refuses_an_empty_endpoint_or_fleet(tmp_path, capsys, option, says):
     """An empty --endpoint/--fleet is a bad option (exit 2), not the default sim endpoints."""
-    from mavstealth.mission_files import write_mission_dir
+    from mavstealth.io.mission_files import write_mission_dir
 
     write_mission_dir(tmp_path / "plan", [make_mission(0, 2)])
     rc = cli_main(["upload", str(tmp_path / "plan"), option, "", "--no-progress"])

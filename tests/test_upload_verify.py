@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mavstealth.mission_item import Autopilot, MissionItem
-from mavstealth.verify import VerifyMode, compare, f32
+from mavstealth.model.mission_item import Autopilot, MissionItem
+from mavstealth.mavlink.verify import VerifyMode, compare, f32
 from upload_helpers import make_mission
 
 PX4 = make_mission(2, 5).items

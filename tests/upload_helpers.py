@@ -11,7 +11,7 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from mavstealth.mission_item import Autopilot, MavCmd, Mission, MissionItem  # noqa: E402
+from mavstealth.model.mission_item import Autopilot, MavCmd, Mission, MissionItem  # noqa: E402
 
 VEHICLE_PORT_BASE = 21000
 PROXY_PORT_BASE = 21500
@@ -50,14 +50,14 @@ def make_mission(uav: int, n_waypoints: int = 8, sysid: int | None = None,
 
 def sim_vehicles(base_port: int, missions, previous=None, signing_key: bytes | None = None,
                  autopilot=None, request_style: str = "int", retry_timeout_s: float = 0.25):
-    """Served sim vehicles (the sim engineer's ``sim.mavlink_vehicle``), one per mission.
+    """Served sim vehicles (the sim engineer's ``sim.mavlink.endpoint``), one per mission.
 
     Vehicle k binds ``base_port + k`` with the mission's sysid; ``previous[k]`` (a Mission) is
     the mission it holds before the upload.
     """
-    from sim.mavlink_vehicle import MavlinkVehicle, VehicleConfig
-    from sim.mission_server import MissionServerConfig, RequestStyle
-    from sim.serve import SimServer
+    from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
+    from sim.mavlink.mission_server import MissionServerConfig, RequestStyle
+    from sim.mavlink.serve import SimServer
 
     vehicles = []
     for k, m in enumerate(missions):

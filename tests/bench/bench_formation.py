@@ -22,9 +22,9 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from mavstealth import formation as fm  # noqa: E402
-from mavstealth.formation import FormationSpec, Sector, evaluate, synthesize  # noqa: E402
-from mavstealth.scenario import FormationMethod  # noqa: E402
+from mavstealth.physics import formation as fm  # noqa: E402
+from mavstealth.physics.formation import FormationSpec, Sector, evaluate, synthesize  # noqa: E402
+from mavstealth.model.scenario import FormationMethod  # noqa: E402
 
 LAM = 299_792_458.0 / 1e9
 SPEC = FormationSpec(uav_count=31, wavelength_m=LAM, box_m=(30.0, 30.0, 10.0), min_separation_m=3.0,

@@ -1,6 +1,6 @@
 """Benchmark: missions for all 31 UAVs of the shipped scenario (python tests/bench/bench_missions.py).
 
-First the planner's own stealth plan of the shipped scenario (``mavstealth.planner``, with its
+First the planner's own stealth plan of the shipped scenario (``mavstealth.planning.planner``, with its
 formation cache: the first run synthesizes for ~30 s); then synthetic paths on the shipped scenario's 40 x 40 grid of 5 km cells from the start cell (0, 0) to the
 goal cell (39, 39): the straight diagonal (40 cells) and a detour with straight and diagonal
 moves and turns (62 cells), each cell with a random valid formation of 31 slots in the 30 x 30
@@ -22,9 +22,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from mavstealth.mission_files import read_mission_dir, report_summary, write_mission_dir  # noqa: E402
-from mavstealth.missions import build_missions  # noqa: E402
-from mavstealth.scenario import Scenario  # noqa: E402
+from mavstealth.io.mission_files import read_mission_dir, report_summary, write_mission_dir  # noqa: E402
+from mavstealth.missions.build import build_missions  # noqa: E402
+from mavstealth.model.scenario import Scenario  # noqa: E402
 from missions_support import SCENARIO_PATH, make_plan  # noqa: E402
 
 PATHS = {
@@ -44,7 +44,7 @@ def main() -> int:
     ok = True
     plans = {}
     try:
-        from mavstealth.planner import plan_scenario
+        from mavstealth.planning.planner import plan_scenario
 
         plans["planner"] = plan_scenario(scenario).stealth
     except Exception as exc:  # the benchmark still measures the synthetic paths

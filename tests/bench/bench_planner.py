@@ -22,10 +22,10 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from mavstealth import aco  # noqa: E402
-from mavstealth.planner import cost_graph, plan_scenario, search  # noqa: E402
-from mavstealth.scenario import Scenario  # noqa: E402
-from mavstealth.study import run_study  # noqa: E402
+from mavstealth.planning import colony as aco  # noqa: E402
+from mavstealth.planning.planner import cost_graph, plan_scenario, search  # noqa: E402
+from mavstealth.model.scenario import Scenario  # noqa: E402
+from mavstealth.planning.study import run_study  # noqa: E402
 
 SHIPPED = ROOT / "missions" / "paper-six-radars.toml"
 

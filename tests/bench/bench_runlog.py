@@ -22,11 +22,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from mavstealth.review import build_review, read_run_log  # noqa: E402
-from mavstealth.review_plots import write_plots  # noqa: E402
-from mavstealth.run_job import RunJob, RunOptions  # noqa: E402
-from mavstealth.runlog import RunLog  # noqa: E402
-from mavstealth.scenario import Scenario  # noqa: E402
+from mavstealth.runlog.review import build_review, read_run_log  # noqa: E402
+from mavstealth.cli.plots.review_plots import write_plots  # noqa: E402
+from mavstealth.cli.run_job import RunJob, RunOptions  # noqa: E402
+from mavstealth.runlog.writer import RunLog  # noqa: E402
+from mavstealth.model.scenario import Scenario  # noqa: E402
 
 
 def main() -> int:

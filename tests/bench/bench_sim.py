@@ -6,9 +6,9 @@ With PLAN_DIR (``plan.json`` + ``missions/`` from ``mavstealth plan``) the real 
 Without it, a stand-in plan is built: the straight diagonal cell path of the shipped scenario
 (40 cells, start (2.5, 2.5) km to goal (197.5, 197.5) km, ~282 km, ~5.3 h at 15 m/s) with a
 random 3D formation per cell (3 m apart in the 30 x 30 x 10 m box, phase bits 0), turned into
-missions by ``mavstealth.missions.build_missions``. Prints one table: raw flight speed
+missions by ``mavstealth.missions.build.build_missions``. Prints one table: raw flight speed
 (no checks), then the full check with disturbances off and with the documented ``moderate``
-setting (``sim.disturbance.MODERATE``), with formation errors, separation and max Pd.
+setting (``sim.core.disturbance.MODERATE``), with formation errors, separation and max Pd.
 """
 
 from __future__ import annotations
@@ -25,12 +25,12 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from mavstealth.plan import Plan, PlannedCell  # noqa: E402
-from mavstealth.scenario import Scenario  # noqa: E402
-from sim.checks import run_check  # noqa: E402
-from sim.disturbance import MODERATE, DisturbanceConfig  # noqa: E402
-from sim.params import VehicleParams  # noqa: E402
-from sim.runner import FleetSim  # noqa: E402
+from mavstealth.model.plan import Plan, PlannedCell  # noqa: E402
+from mavstealth.model.scenario import Scenario  # noqa: E402
+from sim.core.checks import run_check  # noqa: E402
+from sim.core.disturbance import MODERATE, DisturbanceConfig  # noqa: E402
+from sim.core.params import VehicleParams  # noqa: E402
+from sim.core.runner import FleetSim  # noqa: E402
 
 
 def _formation(rng, n, box, d_min):
@@ -43,7 +43,7 @@ def _formation(rng, n, box, d_min):
 
 
 def stand_in(scenario: Scenario, cells: int | None = None):
-    from mavstealth.missions import build_missions
+    from mavstealth.missions.build import build_missions
 
     sw = scenario.swarm
     size = scenario.region.cell_size_km * 1e3
@@ -69,7 +69,7 @@ def main() -> int:
     args = ap.parse_args()
     console = Console()
     if args.plan_dir:
-        from mavstealth.commands.check import _read_inputs
+        from mavstealth.cli.commands.check import _read_inputs
 
         plan, scenario, missions = _read_inputs(Path(args.plan_dir))
         source = args.plan_dir

@@ -26,7 +26,7 @@ from rich.table import Table
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("MAVLINK20", "1")
 
-from mavstealth.mission_item import Autopilot, MavCmd, Mission, MissionItem  # noqa: E402
+from mavstealth.model.mission_item import Autopilot, MavCmd, Mission, MissionItem  # noqa: E402
 from sim_serve_helpers import HOME, Client  # noqa: E402
 
 BASE_PORT = 20800
@@ -87,7 +87,7 @@ def measure(proc, clients, fly: bool, seconds: float = 5.0) -> tuple[float, floa
 
 
 def upload_rate(n_items: int) -> float:
-    from sim.serve import FleetOptions, build_server
+    from sim.mavlink.serve import FleetOptions, build_server
 
     server = build_server(FleetOptions(count=1, base_port=BASE_PORT + 60, home=HOME), fly=False)
     items = tuple(MissionItem(seq=k, command=MavCmd.NAV_WAYPOINT, current=int(k == 0), param2=1.0,
@@ -108,7 +108,7 @@ def upload_rate(n_items: int) -> float:
 def main() -> None:
     import tempfile
 
-    from mavstealth.mission_files import write_mission_dir
+    from mavstealth.io.mission_files import write_mission_dir
 
     console = Console()
     rows = []

@@ -29,11 +29,11 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from faultproxy import FaultProxy, Faults, Route  # noqa: E402
-from mavstealth.fleet import Fleet  # noqa: E402
-from mavstealth.mission_protocol import ProtocolTiming  # noqa: E402
-from mavstealth.upload import Backend, UploadOptions, upload_fleet  # noqa: E402
-from mavstealth.verify import compare  # noqa: E402
-from mavstealth.mission_item import Autopilot  # noqa: E402
+from mavstealth.mavlink.fleet import Fleet  # noqa: E402
+from mavstealth.mavlink.protocol import ProtocolTiming  # noqa: E402
+from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet  # noqa: E402
+from mavstealth.mavlink.verify import compare  # noqa: E402
+from mavstealth.model.mission_item import Autopilot  # noqa: E402
 from upload_helpers import make_mission  # noqa: E402
 
 VEH, PROXY = 21400, 21900
@@ -41,7 +41,7 @@ VEH, PROXY = 21400, 21900
 
 def load_missions(path: str | None, n: int):
     if path:
-        from mavstealth.mission_files import read_mission_dir
+        from mavstealth.io.mission_files import read_mission_dir
         missions = read_mission_dir(path)[:n]
         return missions, f"{path} ({len(missions[0].items)} items per mission)"
     missions = [make_mission(i, 40) for i in range(n)]
@@ -53,8 +53,8 @@ def serve(n: int, autopilot: str) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "mavstealth", "sim", "serve", "--count", str(n),
                              "--base-port", str(VEH), "--autopilot", autopilot],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    from mavstealth.fleet import ConnectionString
-    from mavstealth.link import Link
+    from mavstealth.mavlink.fleet import ConnectionString
+    from mavstealth.mavlink.link import Link
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
         with Link(ConnectionString.parse(f"udpout:127.0.0.1:{VEH + n - 1}")) as link:

@@ -1,0 +1,252 @@
+"""``mavstealth check DIR``: fly every mission in the built-in sim and enforce the tolerance.
+
+Reads ``DIR/plan.json`` and ``DIR/missions``, flies all UAVs together (``sim.core.checks.run_check``),
+prints a per-cell table (formation error against the tolerance, separation, planned vs
+achieved Pd), writes ``DIR/check.json`` and ``DIR/check.png`` and exits 1 when the formation
+tolerance or the separation is violated (3 when a mission did not finish).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import math
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from mavstealth.io.atomic import atomic_write_bytes, atomic_write_text
+from mavstealth.model.errors import MissionFileError
+
+ORDER = 40
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "check",
+        help="fly DIR's missions in the built-in multirotor sim; check tolerance, separation, stealth",
+        description="Fly every mission of DIR/missions in the built-in multirotor sim (all UAVs started "
+        "together), check each UAV's formation error in every held cell segment against the scenario's "
+        "tolerance (lambda/10 by default), the minimum separation at every step, and the Pd achieved "
+        "from the simulated positions next to the planned one. Writes DIR/check.json and DIR/check.png. "
+        "Exit status: 0 pass, 1 tolerance or separation violated, 2 bad input, 3 a mission did not finish.",
+    )
+    p.add_argument("dir", metavar="DIR", help="plan directory: plan.json and missions/")
+    add_disturbance_arguments(p)
+    p.add_argument("--seed", type=int, default=0, help="seed of the disturbance generator (default 0)")
+    p.add_argument("--rate-hz", type=float, default=50.0, help="simulation rate (default 50 Hz)")
+    p.add_argument("--epoch-utc", metavar="ISO", default="2026-01-01T12:00:00+00:00",
+                   help="UTC time of the start, for NAV_DELAY to a time of day (default 2026-01-01T12:00:00Z)")
+    p.add_argument("--json", metavar="PATH", help="report path (default DIR/check.json)")
+    p.add_argument("--png", metavar="PATH", help="figure path (default DIR/check.png)")
+    p.add_argument("--no-png", action="store_true", help="do not draw the figure")
+    p.add_argument("--max-rows", type=int, default=80, help="cells shown in the table (default 80)")
+    p.set_defaults(func=run)
+
+
+def add_disturbance_arguments(p: argparse.ArgumentParser) -> None:
+    """The sim disturbance options (``--disturbance``, ``--wind``, ``--gnss-*``), shared by
+    ``check`` and ``run``; read them back with :func:`disturbance_from_args`."""
+    p.add_argument("--disturbance", choices=["off", "moderate"], default="off",
+                   help="preset: off (default) or moderate (wind 3 m/s, gusts 1 m/s common and 0.1 m/s "
+                        "local, RTK GNSS error 5 mm horizontal / 8 mm vertical); --wind and --gnss-* "
+                        "override its parts")
+    p.add_argument("--wind", metavar="SPEC",
+                   help="'off' or key=value list: speed (m/s), from (deg), gust (std m/s, common), gust_time (s), "
+                        "local (std m/s, per UAV), local_time (s), vertical (ratio); e.g. speed=5,gust=1.5,local=0.1")
+    p.add_argument("--gnss-noise-m", type=float, metavar="STD",
+                   help="positioning-sensor error std per horizontal axis, m (vertical 1.5x unless --gnss-vertical-m)")
+    p.add_argument("--gnss-vertical-m", type=float, metavar="STD", help="vertical sensor error std, m")
+    p.add_argument("--gnss-time-s", type=float, metavar="T",
+                   help="sensor error correlation time, s (default 2, the preset's with --disturbance)")
+
+
+def disturbance_from_args(args: argparse.Namespace):
+    """The ``sim.core.disturbance.DisturbanceConfig`` of :func:`add_disturbance_arguments`' options.
+
+    Raises
+    ------
+    MissionFileError
+        An option out of range, named with its value and what is allowed.
+    """
+    from sim.core.disturbance import MODERATE, DisturbanceConfig, SensorConfig, WindConfig
+
+    for name, positive in (("gnss_noise_m", False), ("gnss_vertical_m", False), ("gnss_time_s", True)):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
+            raise MissionFileError(f"--{name.replace('_', '-')} = {v}: must be a finite number "
+                                   f"{'> 0' if positive else '>= 0'}")
+    base = MODERATE if args.disturbance == "moderate" else DisturbanceConfig()
+    wind, sensor = base.wind, base.sensor
+    try:
+        if args.wind is not None:
+            wind = WindConfig.parse(args.wind)
+    except ValueError as exc:
+        raise MissionFileError(str(exc)) from exc
+    if (args.gnss_noise_m, args.gnss_vertical_m, args.gnss_time_s) != (None, None, None):
+        std = args.gnss_noise_m if args.gnss_noise_m is not None else sensor.std_m
+        vertical = args.gnss_vertical_m
+        if vertical is None and args.gnss_noise_m is None:
+            vertical = sensor.vertical_std_m
+        time_s = args.gnss_time_s if args.gnss_time_s is not None else sensor.time_s
+        sensor = SensorConfig(std_m=std, vertical_std_m=vertical, time_s=time_s)
+    return DisturbanceConfig(wind=wind, sensor=sensor)
+
+
+def _read_inputs(directory: Path):
+    from mavstealth.io.mission_files import read_mission_dir
+    from mavstealth.model.plan import plan_from_dict
+    from mavstealth.model.scenario import Scenario
+
+    path = directory / "plan.json"
+    try:
+        from mavstealth.io.plan_file import read_plan
+    except ImportError:
+        read_plan = None
+    if read_plan is not None:
+        plan = read_plan(path)
+    else:
+        try:
+            plan = plan_from_dict(json.loads(path.read_text(encoding="utf-8")))
+        except OSError as exc:
+            raise MissionFileError(f"{path}: cannot read: {exc.strerror}") from exc
+        except ValueError as exc:
+            raise MissionFileError(f"{path}: {exc}") from exc
+    if not plan.scenario_toml:
+        raise MissionFileError(f"{path}: scenario_toml is empty: the plan does not carry its scenario")
+    scenario = Scenario.from_toml(plan.scenario_toml, source=f"{path}:scenario_toml")
+    missions = read_mission_dir(directory / "missions")
+    missions = tuple(sorted(missions, key=lambda m: m.uav))
+    if len(missions) != plan.uav_count:
+        raise MissionFileError(f"{directory / 'missions'}: {len(missions)} missions for a plan of {plan.uav_count} UAVs")
+    for m in missions:
+        if len(m.segments) != len(plan.cells):
+            raise MissionFileError(f"{directory / 'missions'}: {m.name} has {len(m.segments)} held segments, "
+                                   f"the plan {len(plan.cells)} cells")
+    return plan, scenario, missions
+
+
+def _fmt_pd(x: float) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.4f}"
+
+
+def print_report(report, console: Console, max_rows: int = 80) -> None:
+    tol_mm = 1e3 * report.tolerance_m
+    table = Table(title=f"{report.scenario}: formation tolerance {tol_mm:.1f} mm, disturbance {report.disturbance}")
+    for col in ("cell", "ix,iy", "window s", "entry spread ms", "max err mm", "rms mm", "steps > tol",
+                "settle s", "min sep m", "Pd plan", "Pd plan@track", "Pd flown max", "Pd flown mean"):
+        table.add_column(col, justify="right")
+    for c in report.cells[:max_rows]:
+        bad = c.max_error_m and c.max_m > report.tolerance_m
+        window = "-" if c.t_open_s is None or c.t_close_s is None else f"{c.t_close_s - c.t_open_s:.0f}"
+        max_txt = f"{1e3 * c.max_m:.2f}" if c.max_error_m else "-"
+        table.add_row(
+            str(c.cell), f"{c.ix},{c.iy}", window, f"{1e3 * c.entry_spread_s:.1f}",
+            f"[red]{max_txt}[/red]" if bad else max_txt,
+            f"{1e3 * c.rms_m:.2f}" if c.rms_error_m else "-", str(c.violation_steps), f"{c.settle_s:.1f}",
+            f"{c.min_separation_m:.2f}" if math.isfinite(c.min_separation_m) else "-",
+            _fmt_pd(c.pd_planned), _fmt_pd(c.pd_ideal_track_max), _fmt_pd(c.pd_achieved_max),
+            _fmt_pd(c.pd_achieved_mean),
+        )
+    if len(report.cells) > max_rows:
+        table.caption = f"{len(report.cells) - max_rows} more cells in the JSON report"
+    console.print(table)
+    d = report.to_dict(max_violations=0)
+    console.print(
+        f"flight {report.t_end_s / 3600:.2f} h simulated at {report.rate_hz:g} Hz in {report.wall_s:.1f} s "
+        f"({d['real_time_factor']:.0f}x real time); completed: {report.completed}"
+    )
+    console.print(
+        f"max formation error {1e3 * report.max_error_m:.2f} mm (tolerance {tol_mm:.1f} mm); "
+        f"min separation {report.min_separation_m:.3f} m at t = {report.min_separation_t_s:.1f} s "
+        f"(UAVs {report.min_separation_pair[0] + 1} and {report.min_separation_pair[1] + 1}; required "
+        f"{report.required_separation_m:g} m)"
+    )
+    console.print(
+        f"max Pd per cell: planned {_fmt_pd(d['max_pd_planned'])}, planned formation on the flown track "
+        f"{_fmt_pd(d['max_pd_ideal_track'])}, flown {_fmt_pd(d['max_pd_achieved'])} "
+        f"(flown mean over the windows, averaged over cells: {_fmt_pd(d['mean_pd_achieved'])})"
+    )
+    if report.violations:
+        console.print(f"[red]{len(report.violations)} violations[/red] (first 15):")
+        for v in report.violations[:15]:
+            who = f"UAV {v.uav + 1}" if v.uav >= 0 else "swarm"
+            where = f"cell {v.cell}" if v.cell >= 0 else "flight"
+            size = f"{1e3 * v.size_m:.1f} mm" if v.kind == "formation" else (
+                f"{v.size_m:.3f} m" if math.isfinite(v.size_m) else "")
+            console.print(f"  {v.kind:10s} {where:9s} {who:8s} t {v.t_start_s:9.2f}-{v.t_end_s:9.2f} s "
+                          f"max {size} at {v.t_max_s:.2f} s {v.detail}")
+    verdict = "PASS" if report.status == 0 else "FAIL"
+    console.print(f"[bold]{verdict}[/bold]: formation {'ok' if report.formation_ok else 'violated'}, "
+                  f"separation {'ok' if report.separation_ok else 'violated'}")
+
+
+def plot_report(report, formation, separation, path: Path) -> None:
+    """Formation error (worst UAV) and minimum separation against time, with their limits."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    t, err, _ = formation.series()
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
+    if t.size:
+        ax1.semilogy(t / 60.0, np.maximum(err, 1e-7) * 1e3, ".", ms=1.5, color="tab:blue",
+                     label="worst UAV formation error (held windows)")
+    ax1.axhline(report.tolerance_m * 1e3, color="tab:red", lw=1.2, label=f"tolerance {report.tolerance_m * 1e3:.1f} mm")
+    ax1.set_ylabel("formation error, mm")
+    ax1.legend(loc="upper right", fontsize=8)
+    ax1.grid(True, which="both", alpha=0.3)
+    ax1.set_title(f"{report.scenario}: disturbance {report.disturbance}", fontsize=9)
+    if separation.block_t:
+        ax2.plot(np.array(separation.block_t) / 60.0, separation.block_min, ".", ms=2, color="tab:green",
+                 label="minimum separation per block")
+    ax2.axhline(report.required_separation_m, color="tab:red", lw=1.2, label=f"required {report.required_separation_m:g} m")
+    ax2.set_ylabel("separation, m")
+    ax2.set_xlabel("time, min")
+    ax2.legend(loc="upper right", fontsize=8)
+    ax2.grid(True, alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.core.checks import run_check
+
+    directory = Path(args.dir)
+    if not args.rate_hz > 0:
+        raise MissionFileError(f"--rate-hz = {args.rate_hz}: must be > 0")
+    disturbance = disturbance_from_args(args)  # options first: cheap, before reading the plan
+    plan, scenario, missions = _read_inputs(directory)
+    try:
+        epoch = dt.datetime.fromisoformat(args.epoch_utc.replace("Z", "+00:00"))
+    except ValueError:
+        raise MissionFileError(f"--epoch-utc = {args.epoch_utc!r}: must be an ISO 8601 time, e.g. 2026-01-01T12:00:00Z") from None
+    if epoch.tzinfo is None:
+        epoch = epoch.replace(tzinfo=dt.timezone.utc)
+    console = Console()
+    planned = max(max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions)
+    with Progress(TextColumn("flying {task.fields[n]} UAVs"), BarColumn(), TextColumn("{task.completed:.0f} s sim"),
+                  TimeElapsedColumn(), console=console, transient=True) as bar:
+        task = bar.add_task("sim", total=max(planned, 1.0), n=len(missions))
+        report, result = run_check(plan, scenario, missions, disturbance=disturbance, seed=args.seed,
+                                   rate_hz=args.rate_hz, epoch_utc=epoch,
+                                   progress=lambda t: bar.update(task, completed=t))
+    print_report(report, console, args.max_rows)
+    json_path = Path(args.json) if args.json else directory / "check.json"
+    atomic_write_text(json_path, json.dumps(report.to_dict(), indent=1) + "\n")
+    console.print(f"wrote {json_path}")
+    if not args.no_png:
+        png_path = Path(args.png) if args.png else directory / "check.png"
+        plot_report(report, result.extra["formation"], result.extra["separation"], png_path)
+        console.print(f"wrote {png_path}")
+    return int(report.status)

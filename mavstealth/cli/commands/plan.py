@@ -1,0 +1,160 @@
+"""``mavstealth plan SCENARIO --out DIR``: plan the stealth and the baseline trajectory.
+
+Writes ``DIR/plan.json`` (the stealth plan: cell path, one formation per cell, per-cell Pd in
+both modes, metrics, ant colony gap), ``DIR/plan-baseline.json`` (the baseline plan, same
+format) and ``DIR/map.png`` (Fig. 4-like), then prints a summary table.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+ORDER = 10
+
+PAPER_TABLE1 = {
+    "stealth": {"length_km": 262.4, "max_pd": 0.012, "mean_pd": 0.0008},
+    "baseline": {"length_km": 303.8, "max_pd": 0.23, "mean_pd": 0.0711},
+}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plan",
+        help="plan the swarm trajectory (formation per cell, ant colony, Dijkstra reference)",
+        description="Rasterize the scenario's region, synthesize one formation per grid cell against the "
+        "radars that see it, and plan the stealth and the baseline (incoherent swarm) trajectories with "
+        "the ant colony of the paper's Fig. 2 on eq. (15); Dijkstra gives the exact optimum and the "
+        "colony's gap. Writes DIR/plan.json, DIR/plan-baseline.json and DIR/map.png.",
+    )
+    add_planning_arguments(p)
+    p.add_argument("--out", metavar="DIR", required=True, help="output directory (created; plan.json is replaced)")
+    p.add_argument("--no-png", action="store_true", help="do not draw DIR/map.png")
+    p.set_defaults(func=run)
+
+
+def add_planning_arguments(p: argparse.ArgumentParser,
+                           seed_help: str = "ant colony seed (default: the scenario's planner.seed)") -> None:
+    """Arguments shared by ``plan`` and ``study``."""
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file (e.g. missions/paper-six-radars.toml)")
+    p.add_argument("--seed", type=_int_at_least(0), help=seed_help)
+    p.add_argument("--cache", metavar="DIR", help="formation map cache (default ~/.cache/mavstealth/cellmaps)")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write the formation map cache")
+    p.add_argument("--workers", type=_int_at_least(1), help="synthesis processes (default: every core)")
+
+
+def _int_at_least(low: int):
+    """An argparse type: an integer >= ``low`` (argparse names the option in its error)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} must be >= {low}")
+        return value
+    return parse
+
+
+def synthesis_settings(args):
+    from mavstealth.planning.cost_map import SynthesisSettings
+
+    return SynthesisSettings(workers=args.workers) if args.workers else SynthesisSettings()
+
+
+def plan_with_progress(scenario, args, console: Console, label: str = ""):
+    """Run the planner with rich progress bars; returns the PlanOutcome."""
+    from mavstealth.planning.planner import plan_scenario
+
+    with Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        console=console, transient=False,
+    ) as progress:
+        tasks: dict[str, int] = {}
+
+        def on_progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                tasks[stage] = progress.add_task(f"{label}{stage}", total=total)
+            progress.update(tasks[stage], completed=done, total=total)
+
+        return plan_scenario(
+            scenario, settings=synthesis_settings(args), cache_dir=args.cache, use_cache=not args.no_cache,
+            seed=args.seed, progress=on_progress,
+        )
+
+
+def write_outputs(out: Path, outcome, figure: bool = True) -> dict[str, Path]:
+    """plan.json, plan-baseline.json and map.png in ``out``."""
+    from mavstealth.io.plan_file import BASELINE_PLAN_FILE_NAME, PLAN_FILE_NAME, write_plan
+
+    out.mkdir(parents=True, exist_ok=True)
+    files = {
+        "plan": write_plan(out / PLAN_FILE_NAME, outcome.stealth),
+        "baseline plan": write_plan(out / BASELINE_PLAN_FILE_NAME, outcome.baseline),
+    }
+    if figure:
+        from mavstealth.cli.plots.map_plot import draw_map
+
+        files["map"] = draw_map(outcome, out / "map.png", title=f"{outcome.scenario.name}: planned trajectories")
+    return files
+
+
+def summary_table(outcome) -> Table:
+    """Stealth vs baseline, with the paper's Table 1 beside them."""
+    s, b = outcome.stealth.metrics, outcome.baseline.metrics
+    t = Table(title=f"{outcome.scenario.name}: stealth vs baseline (paper Table 1 beside)")
+    for col, just in (("", "left"), ("stealth", "right"), ("baseline", "right"),
+                      ("paper stealth", "right"), ("paper non-stealth", "right")):
+        t.add_column(col, justify=just)
+    ps, pb = PAPER_TABLE1["stealth"], PAPER_TABLE1["baseline"]
+    t.add_row("length (km)", f"{s['length_km']:.1f}", f"{b['length_km']:.1f}", f"{ps['length_km']}", f"{pb['length_km']}")
+    t.add_row(f"max Pd (planned: {s['planned_with']} / baseline)", f"{s['max_pd']:.4f}", f"{b['max_pd']:.4f}",
+              f"{ps['max_pd']}", f"{pb['max_pd']}")
+    t.add_row("mean Pd", f"{s['mean_pd']:.4f}", f"{b['mean_pd']:.4f}", f"{ps['mean_pd']}", f"{pb['mean_pd']}")
+    t.add_row("cumulative 1-prod(1-P)", f"{s['cumulative_pd']:.4f}", f"{b['cumulative_pd']:.4f}", "", "")
+    other = "expected" if s["planned_with"] == "ideal" else "ideal"
+    t.add_row(f"stealth max / mean Pd ({other})", f"{s['pd'][other]['max_pd']:.4f} / {s['pd'][other]['mean_pd']:.4f}",
+              "", "", "")
+    t.add_row("incoherent swarm on this path: max Pd", f"{s['pd']['baseline']['max_pd']:.4f}",
+              f"{b['pd']['baseline']['max_pd']:.4f}", "", "")
+    t.add_row("cells", str(s["cells"]), str(b["cells"]), "", "")
+    t.add_row("eq. (15) cost: colony / Dijkstra", f"{s['cost']:.4f} / {s['optimum_cost']:.4f}",
+              f"{b['cost']:.4f} / {b['optimum_cost']:.4f}", "", "")
+    t.add_row("colony gap vs optimum", f"{100 * s['aco_gap']:.3f} %", f"{100 * b['aco_gap']:.3f} %", "", "")
+    t.add_row("worst peak |AF|^2/N on path (dB)", f"{s['worst_peak_suppression_db']:+.1f}", "", "", "")
+    return t
+
+
+def print_summary(console: Console, outcome, files: dict[str, Path]) -> None:
+    console.print(summary_table(outcome))
+    cm = outcome.cell_map
+    counts = ", ".join(f"{k} {v}" for k, v in cm.counts().items() if v)
+    sec = outcome.seconds
+    console.print(
+        f"formation map: {counts}; {'from cache' if cm.from_cache else 'synthesized'} in {sec['formations']:.1f} s "
+        f"(synthesis CPU {sec['synthesis_cpu']:.1f} s); search {sec['search']:.1f} s; total {sec['total']:.1f} s"
+    )
+    for name, path in files.items():
+        console.print(f"wrote {name}: {path}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mavstealth.model.scenario import Scenario
+
+    console = Console()
+    from mavstealth.io.atomic import check_output_dir
+
+    scenario = Scenario.from_file(args.scenario)
+    out = check_output_dir(args.out)  # before any work
+    outcome = plan_with_progress(scenario, args, console)
+    files = write_outputs(out, outcome, figure=not args.no_png)
+    print_summary(console, outcome, files)
+    from mavstealth.io.mission_files import write_missions_for_plan  # per-UAV missions (docs/missions.md)
+    from mavstealth.cli.commands.missions import print_mission_report
+
+    print_mission_report(write_missions_for_plan(out, outcome.stealth, scenario), out, console)
+    return 0

@@ -1,0 +1,182 @@
+"""``mavstealth run SCENARIO --out DIR``: the main job, plan -> missions -> sim check -> upload,
+all logged to ``DIR/run.mcap``."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import signal
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from mavstealth.cli.commands.check import add_disturbance_arguments, disturbance_from_args
+
+ORDER = 1
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run",
+        help="the main job: plan, write missions, fly and check them in the sim, optionally upload; log to DIR/run.mcap",
+        description="Plan SCENARIO (a formation per cell, ant colony path checked against Dijkstra), write one "
+        "synchronized MAVLink mission per UAV (DIR/missions/), fly them all in the built-in sim and check "
+        "the lambda/10 tolerance, the separation and the stealth achieved (DIR/check.json), optionally "
+        "upload them (DIR/upload.json); everything is logged to DIR/run.mcap (Foxglove-ready; "
+        "`mavstealth review DIR/run.mcap`). Exit status 0 when every check and upload passed, 1 when "
+        "one failed, 2 on bad input, 130 when interrupted.",
+    )
+    p.add_argument("scenario", help="scenario TOML file (e.g. missions/paper-six-radars.toml)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created)")
+    p.add_argument("--upload", metavar="FLEET|sim",
+                   help="upload the missions: 'sim' (fresh sim vehicles on loopback), a fleet TOML file, or an "
+                   "endpoint pattern such as 'udpout:127.0.0.1:{14550+i}'")
+    p.add_argument("--seed", type=int, help="seed of the ant colony (default: the scenario's planner.seed) and of the sim "
+                   "disturbances (default 0, as in `mavstealth check`)")
+    p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
+                   help="mission flavour (default ardupilot: item 0 is home)")
+    p.add_argument("--no-sim", action="store_true", help="skip the sim check")
+    p.add_argument("--sim-rate-hz", type=float, default=50.0, help="sim rate (default 50 Hz)")
+    add_disturbance_arguments(p)  # the same --disturbance, --wind, --gnss-* as `mavstealth check`
+    p.add_argument("--sim-base-port", type=int, default=14550,
+                   help="first UDP port of the vehicles started by --upload sim (default 14550)")
+    p.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink", help="upload backend")
+    p.add_argument("--log-period-s", type=float, default=5.0,
+                   help="formation error and separation in the log every this many sim seconds (window peaks kept), "
+                   "UAV tracks every 2x, swarm scene every 6x (default 5)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt in the main thread, so the log is finished in ``finally``."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mavstealth.io.atomic import check_output_dir
+    from mavstealth.model.errors import MavstealthError, ScenarioError
+    from mavstealth.runlog.foxglove import LogLevel
+    from mavstealth.model.mission_item import Autopilot
+    from mavstealth.cli.run_job import Progress, RichProgress, RunJob, RunOptions, check_upload_target
+    from mavstealth.runlog.writer import RunLog, RunStatus, SimLogRates
+    from mavstealth.model.scenario import Scenario
+
+    scenario = Scenario.from_file(args.scenario)  # every input error before any work
+    for name in ("sim_rate_hz", "log_period_s"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise ScenarioError(f"--{name.replace('_', '-')}", v, "must be > 0")
+    disturbance = disturbance_from_args(args)
+    if args.seed is not None and args.seed < 0:
+        raise ScenarioError("--seed", args.seed, "must be >= 0")
+    if args.upload is not None and args.upload != "sim" and not Path(args.upload).is_file() and ":" not in args.upload:
+        raise ScenarioError("--upload", args.upload, "must be 'sim', an existing fleet TOML file or an endpoint "
+                            "pattern like 'udpout:127.0.0.1:{14550+i}'")
+    if args.upload is not None:
+        check_upload_target(args.upload, scenario.swarm.uav_count, args.sim_base_port)
+    out_dir = check_output_dir(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
+                         sim=not args.no_sim, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
+                         sim_base_port=args.sim_base_port, backend=args.backend,
+                         log_rates=SimLogRates(track_period_s=args.log_period_s, fix_period_s=2 * args.log_period_s,
+                                               scene_period_s=6 * args.log_period_s))
+    console = Console()
+    err_console = Console(stderr=True)
+    log_path = out_dir / "run.mcap"
+    with _sigterm_as_interrupt(), RunLog(log_path) as log:
+        log.write_run_metadata(command="run", argv=sys.argv, seed=args.seed, scenario=scenario,
+                               scenario_path=args.scenario,
+                               extra={"out": str(out_dir), "upload": args.upload or "", "sim": str(not args.no_sim)})
+        progress = Progress() if args.no_progress else RichProgress(err_console)
+        job = RunJob(scenario, options, log, progress)
+        try:
+            with progress if isinstance(progress, RichProgress) else contextlib.nullcontext():
+                outcome = job.execute()
+        except MavstealthError as exc:
+            log.log(LogLevel.ERROR, f"{type(exc).__name__}: {exc}")
+            log.set_outcome(RunStatus.ERROR, 2)
+            raise
+        except KeyboardInterrupt:
+            log.set_outcome(RunStatus.INTERRUPTED, 130)
+            raise
+        code = outcome.exit_code
+        log.set_outcome(RunStatus.OK if code == 0 else RunStatus.FAILED, code)
+        log.log(LogLevel.INFO if code == 0 else LogLevel.WARNING, f"run finished with exit status {code}")
+    print_summary(console, scenario, outcome, log_path, log)
+    return code
+
+
+def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> None:
+    """The closing summary: what was planned, flown and uploaded, and where the files are."""
+    t = outcome.times
+    table = Table(title=f"mavstealth run: {scenario.name}", show_header=False)
+    table.add_column("what")
+    table.add_column("result")
+    for plan in (outcome.plan, outcome.baseline):
+        if plan is None:
+            continue
+        m = plan.metrics or {}
+        figures = [f"{len(plan.cells)} cells"]
+        for key, label, fmt in (("length_km", "", "{:.1f} km"), ("max_pd", "max Pd ", "{:.3g}"),
+                                ("mean_pd", "mean Pd ", "{:.3g}"), ("cumulative_pd", "cumulative Pd ", "{:.3g}"),
+                                ("aco_gap", "colony gap ", "{:.2%}")):
+            v = m.get(key)
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                figures.append(label + fmt.format(v))
+        suffix = f"  [{t.plan_s:.1f} s]" if plan is outcome.plan else ""
+        table.add_row(f"plan ({plan.mode})", ", ".join(figures) + suffix)
+    mr = outcome.mission_report
+    if mr is not None:
+        table.add_row("missions", f"{len(mr.missions)} UAVs, {min(mr.item_counts)}-{max(mr.item_counts)} items, leg "
+                      f"spread {mr.max_leg_spread_s * 1e3:.2f} ms, min separation {mr.min_separation_decoded_m:.2f} m, "
+                      f"encoding error {mr.encoding_error_rel_m * 1e3:.1f} mm  [{t.missions_s:.1f} s]")
+    c = outcome.check
+    if c is not None:
+        d = c.to_dict(max_violations=0)
+        verdict = "[green]passed[/green]" if d["passed"] else "[red]FAILED[/red]"
+        table.add_row("sim check", (
+            f"{verdict}: max formation error {_mm(d.get('max_formation_error_m'))} (tolerance {_mm(d['tolerance_m'])}), "
+            f"min separation {_short(d.get('min_separation_m'))} m (required {_short(d['required_separation_m'])} m), "
+            f"{d['violation_count']} violations; max Pd planned {_short(d.get('max_pd_planned'))}, achieved "
+            f"{_short(d.get('max_pd_achieved'))}; {_short(d['t_end_s'])} s flown  [{t.sim_s:.1f} s]"))
+    u = outcome.upload
+    if u is not None:
+        ok = sum(r.ok for r in u.results)
+        verdict = "[green]ok[/green]" if u.ok else "[red]FAILED[/red]"
+        table.add_row("upload", f"{verdict}: {ok}/{len(u.results)} vehicles uploaded and verified in "
+                      f"{u.seconds:.2f} s" + (f"; failed: {', '.join(r.vehicle for r in u.failed)}" if u.failed else ""))
+    size = log_path.stat().st_size if log_path.exists() else 0
+    table.add_row("run log", f"{log_path} ({size / 1e6:.2f} MB, {log.message_count} messages, "
+                  f"{log.frame_count} MAVLink frames; logging took {t.log_s:.1f} s)")
+    for name, path in outcome.files.items():
+        table.add_row(name, path)
+    console.print(table)
+    console.print(f"next: mavstealth review {log_path} --plot {log_path.parent / 'plots'}")
+
+
+def _mm(x) -> str:
+    return "n/a" if x is None else f"{x * 1e3:.2f} mm"
+
+
+def _short(x) -> str:
+    if x is None:
+        return "n/a"
+    if isinstance(x, float):
+        return f"{x:.3g}"
+    return str(x)

@@ -1,0 +1,179 @@
+"""``mavstealth upload DIR``: put every UAV's mission on its vehicle, verified by read-back.
+
+The vehicles come from a fleet file (``--fleet``) or an endpoint pattern (``--endpoint``,
+default ``udpout:127.0.0.1:{14550+i}``: the vehicles of ``mavstealth sim serve``).
+Exit status 0 when every vehicle verified (and started, with ``--start``), 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+
+from mavstealth.io.atomic import atomic_write_text
+from mavstealth.model.errors import LinkError
+
+ORDER = 60
+DEFAULT_ENDPOINT = "udpout:127.0.0.1:{14550+i}"
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "upload", help="upload the missions of a plan to MAVLink vehicles, verify by read-back",
+        description="Upload every UAV's mission of a plan directory to its vehicle, all vehicles in "
+                    "parallel, read each back and compare; optionally arm and start them together.")
+    p.add_argument("dir", metavar="DIR", help="plan output directory (its missions/ folder) or a missions folder")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--fleet", metavar="FLEET.toml", help="fleet file: UAV -> connection, sysid, compid")
+    where.add_argument("--endpoint", metavar="PATTERN", default=None,
+                       help="connection per UAV, {..} evaluated with i (0-based), uav (1-based), sysid "
+                            f"(default {DEFAULT_ENDPOINT}, the sim vehicles)")
+    p.add_argument("--sysid", metavar="PATTERN", default="{sysid}",
+                   help="with --endpoint: system id per UAV (default: the mission's sysid)")
+    p.add_argument("--compid", type=int, default=1, help="with --endpoint: component id (default 1)")
+    p.add_argument("--uav", action="append", metavar="NAME", help="upload only this UAV (repeatable), e.g. uav-03")
+    p.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink",
+                   help="protocol implementation (default pymavlink)")
+    p.add_argument("--start", action="store_true",
+                   help="after every vehicle verified: arm all, then MISSION_START to all together")
+    key = p.add_mutually_exclusive_group()
+    key.add_argument("--signing-key", metavar="PASSPHRASE",
+                     help="MAVLink 2 signing with SHA-256(PASSPHRASE) as the key")
+    key.add_argument("--signing-key-file", metavar="FILE", help="signing key file: 32 raw bytes or 64 hex digits")
+    p.add_argument("--verify", choices=["auto", "exact", "ardupilot", "none"], default="auto",
+                   help="read-back comparison: auto (ArduPilot rules for ArduPilot heartbeats, else exact)")
+    p.add_argument("--timeout", type=float, default=1.5, metavar="S", help="reply timeout (default 1.5 s)")
+    p.add_argument("--item-timeout", type=float, default=0.25, metavar="S",
+                   help="per requested item during read-back (default 0.25 s)")
+    p.add_argument("--retries", type=int, default=5, help="resends without progress (default 5)")
+    p.add_argument("--attempts", type=int, default=3, help="whole-transfer attempts per vehicle (default 3)")
+    p.add_argument("--heartbeat-timeout", type=float, default=5.0, metavar="S",
+                   help="wait this long for each vehicle's heartbeat (default 5 s)")
+    p.add_argument("--gcs-sysid", type=int, default=255, help="our system id (default 255)")
+    p.add_argument("--json", metavar="OUT", help="write the machine-readable result here")
+    p.add_argument("--log", metavar="RUN.mcap", help="log every MAVLink frame and the results to this MCAP file")
+    p.add_argument("--no-progress", action="store_true", help="no live progress display")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import json
+
+    from rich.console import Console
+
+    from mavstealth.mavlink.fleet import Fleet
+    from mavstealth.mavlink.link import SigningKey
+    from mavstealth.io.mission_files import read_mission_dir
+    from mavstealth.mavlink.protocol import ProtocolTiming
+    from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet
+    from mavstealth.mavlink.verify import VerifyMode
+
+    missions = read_mission_dir(args.dir)
+    if args.uav:
+        names = {m.name for m in missions}
+        unknown = sorted(set(args.uav) - names)
+        if unknown:
+            raise LinkError(f"--uav {', '.join(unknown)}: no such mission in {args.dir} "
+                            f"(have {', '.join(sorted(names))})")
+        missions = tuple(m for m in missions if m.name in set(args.uav))
+    if args.fleet is not None:  # an empty --fleet or --endpoint is an error, not the default
+        fleet = Fleet.from_file(args.fleet, missions)
+    else:
+        fleet = Fleet.from_pattern(DEFAULT_ENDPOINT if args.endpoint is None else args.endpoint, missions,
+                                   sysid_pattern=args.sysid, compid=args.compid)
+    key = None
+    if args.signing_key is not None:
+        key = SigningKey.from_passphrase(args.signing_key)
+    elif args.signing_key_file:
+        key = SigningKey.from_file(args.signing_key_file)
+    try:
+        timing = ProtocolTiming(ack_timeout_s=args.timeout, item_timeout_s=args.item_timeout,
+                                retries=args.retries)
+    except ValueError as exc:
+        raise LinkError(f"timing option: {exc}") from None
+    verify_mode = {"auto": None, "exact": VerifyMode.EXACT, "ardupilot": VerifyMode.ARDUPILOT,
+                   "none": None}[args.verify]
+    log = None
+    if args.log:
+        from mavstealth.runlog.writer import RunLog
+        log = RunLog(args.log).open()
+        log.write_run_metadata(command="upload", argv=sys.argv)
+        log.log_missions(missions)
+    options = UploadOptions(backend=Backend(args.backend), timing=timing,
+                            heartbeat_timeout_s=args.heartbeat_timeout, attempts=args.attempts,
+                            verify=args.verify != "none", verify_mode=verify_mode, start=args.start,
+                            signing_key=key, frame_sink=log.frame_sink() if log else None,
+                            gcs_sysid=args.gcs_sysid)
+    err = Console(stderr=True)
+    try:
+        report = _run_with_progress(missions, fleet, options, err, show=not args.no_progress)
+    except BaseException as exc:
+        if log is not None:
+            from mavstealth.runlog.writer import RunStatus
+            status = RunStatus.INTERRUPTED if isinstance(exc, KeyboardInterrupt) else RunStatus.ERROR
+            log.close(status, exit_code=130 if status is RunStatus.INTERRUPTED else 2, error=str(exc))
+        raise
+    out = Console()
+    out.print(results_table(report))
+    summary = (f"{sum(r.ok for r in report.results)}/{len(report.results)} vehicles ok in "
+               f"{report.seconds:.2f} s ({args.backend})")
+    if report.start_spread_s is not None:
+        summary += f"; MISSION_START acknowledged within {report.start_spread_s * 1000:.0f} ms of each other"
+    out.print(summary)
+    for r in report.failed:
+        out.print(f"[red]{r.vehicle}[/red]: {r.error}")
+    if args.json:
+        atomic_write_text(args.json, json.dumps(report.to_dict(), indent=1) + "\n")
+    if log is not None:
+        from mavstealth.runlog.writer import RunStatus, UploadResult
+        log.log_upload_results([UploadResult(r.vehicle, r.connection, r.sysid, r.items, r.retries or 0,
+                                             r.seconds, bool(r.verified), r.ok, r.error or "")
+                                for r in report.results],
+                               target=fleet.source, backend=args.backend, seconds=report.seconds)
+        log.close(RunStatus.OK if report.ok else RunStatus.FAILED, exit_code=0 if report.ok else 1)
+    return 0 if report.ok else 1
+
+
+def _run_with_progress(missions, fleet, options, console, show: bool):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from mavstealth.mavlink.upload.pymavlink_backend import upload_fleet
+
+    if not show:
+        return upload_fleet(missions, fleet, options)
+    lock = threading.Lock()
+    with Progress(TextColumn("{task.description:<8}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[phase]}"), TimeElapsedColumn(), console=console,
+                  transient=False) as bar:
+        tasks = {m.name: bar.add_task(m.name, total=len(m.items), phase="waiting") for m in missions}
+
+        def progress(vehicle, phase, done, total):
+            with lock:
+                kw = {"phase": phase.value}
+                if total:
+                    kw.update(completed=done, total=total)
+                bar.update(tasks[vehicle], **kw)
+
+        return upload_fleet(missions, fleet, options, progress)
+
+
+def results_table(report):
+    """The final per-vehicle table (vehicle, endpoint, items, retries, seconds, verified, started)."""
+    from rich.table import Table
+
+    t = Table(title=f"mission upload ({report.backend})")
+    for col, justify in (("vehicle", "left"), ("sysid", "right"), ("endpoint", "left"), ("items", "right"),
+                         ("retries", "right"), ("seconds", "right"), ("verified", "center")):
+        t.add_column(col, justify=justify, no_wrap=col != "endpoint", overflow="fold")
+    if report.start_requested:
+        t.add_column("started", justify="center")
+    for r in report.results:
+        verified = "-" if r.verified is None else ("[green]yes[/green]" if r.verified else "[red]no[/red]")
+        if not r.uploaded and r.verified is None:
+            verified = "[red]no[/red]"
+        row = [r.vehicle, str(r.sysid), r.connection, str(r.items),
+               "?" if r.retries is None else str(r.retries), f"{r.seconds:.2f}", verified]
+        if report.start_requested:
+            row.append("[green]yes[/green]" if r.started else "[red]no[/red]")
+        t.add_row(*row)
+    return t

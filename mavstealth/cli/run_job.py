@@ -1,0 +1,492 @@
+"""The main job: plan, write the missions, fly and check them in the sim, optionally upload;
+everything logged to one run log (``mavstealth run``).
+
+:class:`RunJob` wires the stages in one place, each a call into the module that owns it:
+
+1. plan (``mavstealth.planning.planner``): the stealth plan, the baseline plan, the per-cell maps;
+   written to ``OUT/plan.json``;
+2. missions (``mavstealth.io.mission_files.write_missions_for_plan``): ``OUT/missions/``;
+3. sim (``sim.core.checks.run_check``): every mission flown, tolerance, separation and achieved
+   stealth checked; ``OUT/check.json``;
+4. upload (``mavstealth.mavlink.upload.pymavlink_backend.upload_fleet``), optional: to a fleet file or endpoint pattern,
+   or to freshly started sim vehicles on loopback (``sim``); ``OUT/upload.json``.
+
+The log (:class:`mavstealth.runlog.writer.RunLog`) is optional so the benchmark can time the same job
+without it; the time spent inside logging calls is measured either way (``log_seconds``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from mavstealth.io.atomic import atomic_write_text
+from mavstealth.model.errors import MavstealthError, PlanningError
+from mavstealth.runlog.foxglove import LogLevel
+from mavstealth.model.mission_item import Autopilot
+from mavstealth.runlog.writer import CellCheck, RunLog, SimLogRates, SimSummary, UploadResult, Violation
+from mavstealth.model.scenario import Scenario
+
+SIM_UPLOAD = "sim"  # --upload sim: start fresh sim vehicles and upload to them
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What ``mavstealth run`` does besides planning.
+
+    Parameters
+    ----------
+    out_dir : Path
+    upload : str or None
+        ``None``: no upload; ``"sim"``: fresh sim vehicles on loopback from ``sim_base_port``;
+        a path to a fleet TOML file; or an endpoint pattern such as ``udpout:HOST:{14550+i}``.
+    seed : int or None
+        Seed of the ant colony (default: the scenario's ``planner.seed``) and of the sim
+        disturbances.
+    autopilot : Autopilot
+    sim : bool
+        Fly and check the missions in the built-in sim.
+    sim_rate_hz : float
+    disturbance : sim.core.disturbance.DisturbanceConfig or None
+        Wind and positioning-sensor error of the sim (``mavstealth check``'s options); None: off.
+    sim_base_port : int
+        First UDP port of the vehicles started by ``--upload sim``.
+    backend : str
+        Upload backend (``pymavlink`` or ``mavsdk``).
+    log_rates : SimLogRates
+    """
+
+    out_dir: Path
+    upload: str | None = None
+    seed: int | None = None
+    autopilot: Autopilot = Autopilot.ARDUPILOT
+    sim: bool = True
+    sim_rate_hz: float = 50.0
+    disturbance: Any = None  # sim.core.disturbance.DisturbanceConfig; None: off
+    sim_base_port: int = 14550
+    backend: str = "pymavlink"
+    upload_timeout_s: float = 120.0
+    log_rates: SimLogRates = SimLogRates()
+
+
+@dataclass
+class StageTimes:
+    plan_s: float = 0.0
+    missions_s: float = 0.0
+    sim_s: float = 0.0
+    upload_s: float = 0.0
+    log_s: float = 0.0  # inside run-log calls (already part of the stage times)
+
+
+@dataclass
+class RunOutcome:
+    """What the closing summary and the exit status come from."""
+
+    plan: Any = None
+    baseline: Any = None
+    planning: Any = None  # the planner's full result
+    mission_report: Any = None
+    check: Any = None  # sim.core.checks.CheckReport
+    upload: Any = None  # mavstealth.mavlink.upload.pymavlink_backend.UploadReport
+    times: StageTimes = field(default_factory=StageTimes)
+    files: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        """0 all passed; 1 a check or an upload failed."""
+        if self.check is not None and int(self.check.status) != 0:
+            return 1
+        if self.upload is not None and not self.upload.ok:
+            return 1
+        return 0
+
+
+class _Null:
+    """Stands in for the run log when there is none (benchmark without logging)."""
+
+    def __getattr__(self, name: str) -> Callable[..., None]:
+        return lambda *a, **k: None
+
+
+class RunJob:
+    """Runs the stages of the main job; ``progress`` is a :class:`Progress` display or None."""
+
+    def __init__(self, scenario: Scenario, options: RunOptions, log: RunLog | None = None,
+                 progress: "Progress | None" = None):
+        self.scenario = scenario
+        self.options = options
+        self._log = log
+        self.progress = progress or Progress()
+        self.outcome = RunOutcome()
+
+    # ---- logging through a stopwatch ---------------------------------------------------------
+
+    def log(self, method: str, *args: Any, **kwargs: Any) -> Any:
+        if self._log is None:
+            return None
+        t0 = time.perf_counter()
+        try:
+            return getattr(self._log, method)(*args, **kwargs)
+        finally:
+            self.outcome.times.log_s += time.perf_counter() - t0
+
+    def say(self, level: LogLevel, text: str) -> None:
+        self.log("log", level, text)
+
+    # ---- the stages ----------------------------------------------------------------------------
+
+    def execute(self) -> RunOutcome:
+        self.stage_plan()
+        self.stage_missions()
+        if self.options.sim:
+            self.stage_sim()
+        if self.options.upload:
+            self.stage_upload()
+        return self.outcome
+
+    def stage_plan(self) -> None:
+        try:
+            from mavstealth.planning import planner
+        except ImportError as exc:
+            raise PlanningError(f"the planner (mavstealth.planning.planner) cannot be imported: {exc}") from exc
+
+        out = self.outcome
+        t0 = time.perf_counter()
+        self.say(LogLevel.INFO, f"plan: {self.scenario.name}")
+        tasks: dict[str, int] = {}
+
+        def on_progress(stage: str, done: int, total: int) -> None:
+            if stage not in tasks:
+                for t in tasks.values():
+                    self.progress.done(t)
+                tasks[stage] = self.progress.add(f"plan: {stage}", total=total)
+            self.progress.update(tasks[stage], done, total)
+
+        result = planner.plan_scenario(self.scenario, seed=self.options.seed, progress=on_progress)
+        for t in tasks.values():
+            self.progress.done(t)
+        plan, baseline = _plans_of(result)
+        out.planning, out.plan, out.baseline = result, plan, baseline
+        from mavstealth.io.plan_file import BASELINE_PLAN_FILE_NAME, PLAN_FILE_NAME, write_plan
+
+        out.files["plan"] = str(write_plan(self.options.out_dir / PLAN_FILE_NAME, plan))
+        if baseline is not None:
+            out.files["baseline plan"] = str(write_plan(self.options.out_dir / BASELINE_PLAN_FILE_NAME, baseline))
+        maps, grid, threat = _maps_of(result, self.scenario)
+        self.log("log_plan", plan, self.scenario, alternatives=[baseline] if baseline is not None else [],
+                 detection_maps=maps, grid=grid, threat=threat)
+        out.times.plan_s = time.perf_counter() - t0
+        self.say(LogLevel.INFO, f"plan: {len(plan.cells)} cells in {out.times.plan_s:.1f} s")
+
+    def stage_missions(self) -> None:
+        from mavstealth.io.mission_files import write_missions_for_plan
+
+        out = self.outcome
+        t0 = time.perf_counter()
+        task = self.progress.add("missions (one per UAV, synchronized, collision-checked)", total=None)
+        report = write_missions_for_plan(self.options.out_dir, out.plan, self.scenario, autopilot=self.options.autopilot)
+        self.progress.done(task)
+        out.mission_report = report
+        out.files["missions"] = str(self.options.out_dir / "missions")
+        self.log("log_missions", report.missions)
+        self.say(LogLevel.INFO, (
+            f"missions: {len(report.missions)} UAVs, {min(report.item_counts)}-{max(report.item_counts)} items, "
+            f"leg spread {report.max_leg_spread_s * 1e3:.2f} ms, min separation "
+            f"{report.min_separation_decoded_m:.2f} m, encoding error {report.encoding_error_rel_m * 1e3:.1f} mm "
+            f"(tolerance {report.tolerance_m * 1e3:.1f} mm)"))
+        out.times.missions_s = time.perf_counter() - t0
+
+    def stage_sim(self) -> None:
+        from sim.core.checks import run_check
+
+        out = self.outcome
+        o = self.options
+        t0 = time.perf_counter()
+        disturbance = o.disturbance
+        missions = out.mission_report.missions
+        planned_end = max(max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions) or None
+        task = self.progress.add("sim (fly every mission, check tolerance and separation)",
+                                 total=planned_end)
+        epoch_ns = time.time_ns()
+        report, result = run_check(out.plan, self.scenario, missions, disturbance=disturbance,
+                                   seed=0 if o.seed is None else o.seed,  # check's default: reproducible
+                                   rate_hz=o.sim_rate_hz, progress=lambda t_s: self.progress.update(task, t_s, None))
+        self.progress.done(task)
+        out.check = report
+        check_path = o.out_dir / "check.json"
+        atomic_write_text(check_path, json.dumps(report.to_dict(), indent=1, allow_nan=False) + "\n")
+        out.files["check"] = str(check_path)
+        out.times.sim_s = time.perf_counter() - t0
+        if self._log is not None:
+            t_s, positions, extra = _track(report, result)
+            self.log("log_sim_track", t_s, positions, **extra, tolerance_m=report.tolerance_m,
+                     required_separation_m=report.required_separation_m, epoch_ns=epoch_ns,
+                     rates=o.log_rates, geodetic=result.extra["formation"]._to_geo)
+            self.log("log_violations", [_violation(v, report) for v in report.violations], epoch_ns=epoch_ns)
+            self.log("log_cell_checks", [_cell_check(c, out.plan, report.tolerance_m) for c in report.cells],
+                     epoch_ns=epoch_ns)
+            self.log("log_sim_summary", _sim_summary(report, o))
+        self.say(LogLevel.INFO if report.status == 0 else LogLevel.WARNING,
+                 f"sim: {'passed' if report.status == 0 else 'FAILED'}: max formation error "
+                 f"{report.max_error_m * 1e3:.2f} mm (tolerance {report.tolerance_m * 1e3:.1f} mm), min separation "
+                 f"{report.min_separation_m:.2f} m, {len(report.violations)} violations, "
+                 f"{report.t_end_s:.0f} s flown in {report.wall_s:.1f} s")
+
+    def stage_upload(self) -> None:
+        from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet
+
+        out = self.outcome
+        o = self.options
+        t0 = time.perf_counter()
+        missions = out.mission_report.missions
+        server = None
+        fleet, target = upload_fleet_of(o.upload, missions, o.sim_base_port)
+        if o.upload == SIM_UPLOAD:
+            server = start_sim_vehicles(missions, o.sim_base_port)
+        sink = self._log.frame_sink() if self._log is not None else None
+        options = UploadOptions(backend=Backend(o.backend), frame_sink=sink)
+        task = self.progress.add(f"upload to {target}", total=len(missions))
+        finished: set[str] = set()
+
+        def on_progress(vehicle, phase, done, total):
+            if getattr(phase, "value", str(phase)) in ("done", "failed", "verified"):
+                finished.add(vehicle)
+                self.progress.update(task, len(finished), len(missions))
+
+        try:
+            report = upload_fleet(missions, fleet, options, progress=on_progress)
+        finally:
+            if server is not None:
+                server.stop()
+                server.join()
+        self.progress.done(task)
+        out.upload = report
+        path = o.out_dir / "upload.json"
+        atomic_write_text(path, json.dumps(report.to_dict(), indent=1, default=str) + "\n")
+        out.files["upload"] = str(path)
+        self.log("log_upload_results", [UploadResult(r.vehicle, r.connection, r.sysid, r.items, r.retries or 0,
+                                                     r.seconds, bool(r.verified), r.ok, r.error or "")
+                                        for r in report.results], target=target, backend=o.backend,
+                 seconds=report.seconds)
+        out.times.upload_s = time.perf_counter() - t0
+        ok = sum(r.ok for r in report.results)
+        self.say(LogLevel.INFO if report.ok else LogLevel.ERROR,
+                 f"upload: {ok}/{len(report.results)} vehicles uploaded and verified in {report.seconds:.2f} s")
+
+
+def upload_fleet_of(upload: str, missions, sim_base_port: int):
+    """The ``(Fleet, target label)`` of ``--upload``: ``sim``, a fleet file or an endpoint pattern.
+
+    Only validates and resolves (no socket is opened); ``missions`` may be stand-ins with
+    ``uav``, ``sysid`` and ``name`` (see :func:`check_upload_target`).
+    """
+    from mavstealth.mavlink.fleet import Fleet
+
+    if upload == SIM_UPLOAD:
+        _check_sim_ports(sim_base_port, len(missions))
+        pattern = f"udpout:127.0.0.1:{{{sim_base_port}+i}}"
+        return Fleet.from_pattern(pattern, missions), f"sim ({pattern})"
+    if Path(upload).is_file():
+        return Fleet.from_file(upload, missions), upload
+    return Fleet.from_pattern(upload, missions, option="--upload"), upload
+
+
+def check_upload_target(upload: str, uav_count: int, sim_base_port: int) -> None:
+    """Validate ``--upload`` before any work, against stand-ins of the missions the run will
+    write (names ``uav-NN``, sysids ``1 + i``, as ``missions.build_missions`` numbers them)."""
+    from types import SimpleNamespace
+
+    stand_ins = [SimpleNamespace(uav=i, sysid=1 + i, name=f"uav-{i + 1:02d}") for i in range(uav_count)]
+    upload_fleet_of(upload, stand_ins, sim_base_port)
+
+
+def _check_sim_ports(base_port: int, count: int) -> None:
+    if base_port < 1 or base_port + count - 1 > 65535:
+        raise MavstealthError(f"--sim-base-port {base_port}: ports {base_port}..{base_port + count - 1} "
+                              f"must lie in 1..65535")
+
+
+def start_sim_vehicles(missions, base_port: int):
+    """Fresh sim vehicles (empty missions) on ``127.0.0.1:base_port + i``, one per mission, running."""
+    from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
+    from sim.mavlink.serve import SimServer
+
+    _check_sim_ports(base_port, len(missions))
+    vehicles = [MavlinkVehicle(VehicleConfig(system_id=m.sysid, port=base_port + i, component_id=m.compid,
+                                             autopilot=m.autopilot, home_lat_deg=m.home_lat_deg,
+                                             home_lon_deg=m.home_lon_deg, home_alt_m=m.home_alt_m, name=m.name))
+                for i, m in enumerate(missions)]
+    try:
+        return SimServer(vehicles).start()
+    except OSError as exc:
+        raise MavstealthError(f"--sim-base-port {base_port}: cannot bind the sim vehicles' ports "
+                              f"{base_port}..{base_port + len(missions) - 1}: {exc.strerror or exc}") from exc
+
+
+# --------------------------------------------------------------------------------------------
+# Adapters between the owners' result types and the run log's.
+
+
+def _plans_of(result: Any) -> tuple[Any, Any]:
+    """(the plan to fly, the baseline plan) from the planner's ``PlanOutcome``."""
+    from mavstealth.model.plan import Plan
+
+    if isinstance(result, Plan):
+        return result, None
+    plan, baseline = getattr(result, "stealth", None), getattr(result, "baseline", None)
+    if not isinstance(plan, Plan):
+        raise PlanningError(f"the planner returned {type(result).__name__} without a stealth plan")
+    return plan, baseline if isinstance(baseline, Plan) else None
+
+
+def _maps_of(result: Any, scenario: Scenario) -> tuple[dict[str, np.ndarray], Any, Any]:
+    """Per-cell combined Pd maps by mode (node order), the grid and the threat map of the planner."""
+    cell_map = getattr(result, "cell_map", None)
+    maps: dict[str, np.ndarray] = {}
+    if cell_map is not None:
+        for mode, which in (("stealth", "ideal"), ("stealth_expected", "expected"), ("baseline", "baseline")):
+            maps[mode] = np.asarray(cell_map.combined(which), dtype=float)
+    return maps, getattr(result, "grid", None), getattr(result, "threat", None)
+
+
+def _track(report: Any, result: Any) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """Recorded positions with per-UAV formation errors in the held windows."""
+    rec = result.recorder
+    t = np.asarray(rec.t_s, dtype=float)
+    p = np.asarray(rec.positions_m, dtype=float)  # (3, N, M)
+    monitor = result.extra["formation"]
+    err = np.full((t.size, p.shape[1]), np.nan)
+    cell = np.full(t.size, -1, dtype=np.int64)
+    for c, cc in enumerate(report.cells):
+        if cc.t_open_s is None or cc.t_close_s is None:
+            continue
+        sel = np.nonzero((t >= cc.t_open_s) & (t < cc.t_close_s))[0]
+        if sel.size == 0:
+            continue
+        e = monitor.errors(c, p[..., sel])
+        err[sel] = np.sqrt((e * e).sum(axis=0)).T
+        cell[sel] = c
+    positions = np.transpose(p, (2, 1, 0))  # (M, N, 3)
+    return t, positions, {"formation_error_m": err, "cell": cell}
+
+
+def _violation(v: Any, report: Any) -> Violation:
+    """A ``sim.core.checks.Violation`` as the run log's (kinds: tolerance, window, separation)."""
+    kind = {"formation": "tolerance", "window": "window", "separation": "separation"}.get(v.kind, "tolerance")
+    limit = report.required_separation_m if kind == "separation" else report.tolerance_m
+    uavs: tuple[int, ...] = (v.uav,) if v.uav >= 0 else ()
+    pair = re.search(r"UAVs (\d+) and (\d+)", v.detail or "") if kind == "separation" else None
+    if pair:  # sim.core.checks names the pair only in the text
+        uavs = (int(pair.group(1)), int(pair.group(2)))
+    value = float(v.size_m) if math.isfinite(v.size_m) else 0.0
+    where = f"cell {v.cell}" if v.cell >= 0 else "transition"
+    if kind == "separation":
+        text = f"separation violation at t = {v.t_max_s:.1f} s: {v.detail} (required {limit:g} m)"
+    elif kind == "window":
+        text = f"window violation, {where}: {v.detail}"
+    else:
+        text = (f"tolerance violation, {where}, UAV {v.uav}: {value * 1e3:.1f} mm over {v.t_start_s:.1f}-"
+                f"{v.t_end_s:.1f} s (tolerance {limit * 1e3:.1f} mm)")
+    return Violation(t_s=float(v.t_max_s), kind=kind, cell=int(v.cell), uavs=uavs, value_m=value,
+                     limit_m=float(limit), text=text)
+
+
+def _cell_check(c: Any, plan: Any, tolerance_m: float) -> CellCheck:
+    return CellCheck(k=int(c.cell), ix=int(c.ix), iy=int(c.iy), pd_planned=float(c.pd_planned),
+                     pd_planned_expected=float(c.pd_planned_expected), pd_achieved=float(c.pd_achieved_max),
+                     pd_baseline=float(c.pd_baseline), max_error_m=float(c.max_m), rms_error_m=float(c.rms_m),
+                     tolerance_m=float(tolerance_m), min_separation_m=float(c.min_separation_m),
+                     t_s=float(c.t_close_s) if c.t_close_s is not None and math.isfinite(c.t_close_s) else 0.0)
+
+
+def _sim_summary(r: Any, o: RunOptions) -> SimSummary:
+    d = r.to_dict(max_violations=0)
+    return SimSummary(passed=bool(d["passed"]), tolerance_ok=bool(r.formation_ok), separation_ok=bool(r.separation_ok),
+                      tolerance_m=float(r.tolerance_m), max_error_m=float(r.max_error_m),
+                      rms_error_m=_rms_over_cells(r), required_separation_m=float(r.required_separation_m),
+                      min_separation_m=float(r.min_separation_m), violations=len(r.violations),
+                      duration_s=float(r.t_end_s), pd_planned_max=d.get("max_pd_planned"),
+                      pd_achieved_max=d.get("max_pd_achieved"), exit_status=int(r.status),
+                      settings={"rate_hz": r.rate_hz, "disturbance": r.disturbance, "seed": r.seed,
+                                "completed": r.completed, "wall_s": r.wall_s, "steps": r.steps})
+
+
+def _rms_over_cells(r: Any) -> float:
+    vals = [c.rms_m for c in r.cells if c.rms_error_m and math.isfinite(c.rms_m)]
+    return float(np.sqrt(np.mean(np.square(vals)))) if vals else float("nan")
+
+
+# --------------------------------------------------------------------------------------------
+# Progress display.
+
+
+class Progress:
+    """Stage progress; the base class shows nothing (tests, benchmark); see :class:`RichProgress`."""
+
+    def add(self, description: str, total: float | None) -> int:
+        return 0
+
+    def update(self, task: int, completed: float, total: float | None) -> None:
+        return None
+
+    def done(self, task: int) -> None:
+        return None
+
+
+class RichProgress(Progress):
+    """A rich progress bar per stage (on stderr)."""
+
+    def __init__(self, console):
+        from rich.progress import BarColumn, Progress as _RichProgress, TaskProgressColumn, TextColumn, TimeElapsedColumn
+
+        self._p = _RichProgress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
+                                TimeElapsedColumn(), console=console, transient=False)
+
+    def __enter__(self) -> "RichProgress":
+        self._p.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._p.stop()
+
+    def add(self, description: str, total: float | None) -> int:
+        return self._p.add_task(description, total=total)
+
+    def update(self, task: int, completed: float, total: float | None) -> None:
+        if total is not None:
+            self._p.update(task, completed=completed, total=total)
+        else:
+            task_obj = self._p.tasks[task] if task < len(self._p.tasks) else None
+            if task_obj is not None and task_obj.total is not None:
+                completed = min(completed, task_obj.total)
+            self._p.update(task, completed=completed)
+
+    def done(self, task: int) -> None:
+        t = self._p.tasks[task]
+        total = t.total if t.total is not None else 1.0
+        self._p.update(task, completed=total, total=total)
+
+
+def outcome_summary(outcome: RunOutcome) -> dict[str, Any]:
+    """JSON-ready closing summary of a run."""
+    d: dict[str, Any] = {"files": dict(outcome.files), "times_s": dataclasses.asdict(outcome.times),
+                         "exit_code": outcome.exit_code}
+    if outcome.plan is not None:
+        d["plan"] = {"mode": outcome.plan.mode, "cells": len(outcome.plan.cells), "metrics": outcome.plan.metrics}
+    if outcome.check is not None:
+        c = outcome.check.to_dict(max_violations=0)
+        d["sim"] = {k: c.get(k) for k in ("passed", "formation_ok", "separation_ok", "max_formation_error_m",
+                                          "tolerance_m", "min_separation_m", "required_separation_m",
+                                          "violation_count", "max_pd_planned", "max_pd_achieved", "t_end_s", "wall_s")}
+    if outcome.upload is not None:
+        d["upload"] = {"ok": outcome.upload.ok, "vehicles": len(outcome.upload.results),
+                       "failed": [r.vehicle for r in outcome.upload.failed], "seconds": outcome.upload.seconds}
+    return d

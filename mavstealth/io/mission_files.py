@@ -1,0 +1,510 @@
+"""Mission files: QGroundControl ``.plan``, ``QGC WPL 110`` ``.waypoints`` and a JSON mission.
+
+One set per UAV in ``DIR/missions/``: ``uav-01.plan``, ``uav-01.waypoints``, ``uav-01.json``
+... plus ``index.json`` (the list of UAVs and the generation figures). Formats:
+
+* ``.plan`` (DESIGN.md section 5): JSON ``fileType "Plan"``, ``version 1``, ``mission.version
+  2``, ``firmwareType`` 3 (ArduPilot) or 12 (PX4), ``vehicleType`` 2, ``plannedHomePosition
+  [lat, lon, amsl]``, ``SimpleItem`` items with ``params [p1..p4, lat_deg, lon_deg, alt]``.
+  For ArduPilot the home item (seq 0) is not an item of the file but its planned home
+  position, as QGroundControl does, and readers (ours and MAVSDK's) put it back as seq 0.
+  ``current`` is not stored: it is the first item after home.
+* ``.waypoints``: ``QGC WPL 110`` then one tab-separated line per item ``INDEX CURRENT FRAME
+  COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE``, lat/lon with 8 decimals (exact at
+  deg*1e7; Mission Planner and pymavlink's writer keep 6, about 5 cm), params and altitude
+  with the shortest decimal that reads back exactly.
+* ``.json``: ``format "mavstealth-mission"``, ``version 1``: everything of
+  :class:`~mavstealth.model.mission_item.Mission` (UAV, sysid, slots, per-leg times, held segments,
+  metadata) and the items with their MISSION_ITEM_INT fields.
+
+The two text formats carry lat/lon in decimal degrees and use the frame numbers without
+``_INT`` (6 -> 3, 5 -> 0, 11 -> 10), as QGroundControl and Mission Planner write them; the
+readers map them back, so every format round-trips the exact ``MISSION_ITEM_INT`` items.
+Readers raise :class:`~mavstealth.model.errors.MissionFileError` naming the file and the line or
+field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from mavstealth.io.atomic import atomic_directory
+from mavstealth.model.errors import MissionFileError
+from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem, MissionType
+
+MISSION_FORMAT = "mavstealth-mission"
+MISSION_FORMAT_VERSION = 1
+WPL_HEADER = "QGC WPL 110"
+LATLON_DECIMALS = 8
+FIRMWARE_TYPE = {Autopilot.ARDUPILOT: 3, Autopilot.PX4: 12}  # MAV_AUTOPILOT
+VEHICLE_TYPE_QUADROTOR = 2
+INT_TO_FLOAT_FRAME = {MavFrame.GLOBAL_INT: MavFrame.GLOBAL, MavFrame.GLOBAL_RELATIVE_ALT_INT: MavFrame.GLOBAL_RELATIVE_ALT, 11: 10}
+FLOAT_TO_INT_FRAME = {int(v): int(k) for k, v in INT_TO_FLOAT_FRAME.items()}
+
+
+def _file_frame(frame: int) -> int:
+    return int(INT_TO_FLOAT_FRAME.get(frame, frame))
+
+
+def _item_frame(frame: int) -> int:
+    return FLOAT_TO_INT_FRAME.get(int(frame), int(frame))
+
+
+def _deg(v: int) -> float:
+    return v / 1e7
+
+
+def _e7(deg: float) -> int:
+    return int(round(deg * 1e7))
+
+
+def _num(x: float) -> float | None:
+    return None if math.isnan(x) else float(x)
+
+
+def _dumps(doc: dict[str, Any], lists: dict[str, list]) -> str:
+    """JSON of ``doc`` indented, with each list of ``lists`` written one compact item per line.
+
+    ``json`` indents with its pure-Python encoder; items on one line each use the C encoder
+    (about 10 times faster for a few hundred items) and stay readable.
+    """
+    marks = {f"@@{key}@@": value for key, value in lists.items()}
+    text = json.dumps(doc, indent=2, allow_nan=False)
+    for mark, value in marks.items():
+        body = ",\n".join("    " + json.dumps(v, allow_nan=False) for v in value)
+        text = text.replace(json.dumps(mark), "[\n" + body + "\n  ]" if value else "[]")
+    return text + "\n"
+
+
+def _first_item(autopilot: Autopilot) -> int:
+    return 1 if autopilot is Autopilot.ARDUPILOT else 0
+
+
+def _check_writable(mission: Mission, what: str) -> None:
+    first = _first_item(mission.autopilot)
+    if len(mission.items) <= first:
+        raise MissionFileError(f"{mission.name}: {what} needs at least one item after home")
+    if mission.items[first].current != 1:
+        raise MissionFileError(f"{mission.name}: {what} requires current = 1 on item {first} (the first after home)")
+    if mission.items[0].mission_type != MissionType.MISSION:
+        raise MissionFileError(f"{mission.name}: {what} holds mission items only (mission_type 0)")
+
+
+# ---- QGroundControl .plan ------------------------------------------------------------------
+
+
+def plan_file_dict(mission: Mission, cruise_speed_m_s: float = 15.0, hover_speed_m_s: float = 5.0) -> dict[str, Any]:
+    """The QGroundControl ``.plan`` document of one mission."""
+    _check_writable(mission, ".plan")
+    first = _first_item(mission.autopilot)
+    if mission.autopilot is Autopilot.ARDUPILOT:
+        home = mission.items[0]
+        planned_home = [_deg(home.x), _deg(home.y), float(home.z)]
+    else:
+        planned_home = [mission.home_lat_deg, mission.home_lon_deg, mission.home_alt_m]
+    items = []
+    for item in mission.items[first:]:
+        items.append({
+            "type": "SimpleItem",
+            "command": int(item.command),
+            "frame": _file_frame(item.frame),
+            "params": [_num(item.param1), _num(item.param2), _num(item.param3), _num(item.param4),
+                       _deg(item.x), _deg(item.y), float(item.z)],
+            "autoContinue": bool(item.autocontinue),
+            "doJumpId": item.seq - first + 1,
+        })
+    return {
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": "mavstealth",
+        "mission": {
+            "version": 2,
+            "firmwareType": FIRMWARE_TYPE[mission.autopilot],
+            "vehicleType": VEHICLE_TYPE_QUADROTOR,
+            "cruiseSpeed": float(cruise_speed_m_s),
+            "hoverSpeed": float(hover_speed_m_s),
+            "plannedHomePosition": planned_home,
+            "items": items,
+        },
+        "geoFence": {"version": 2, "circles": [], "polygons": []},
+        "rallyPoints": {"version": 2, "points": []},
+    }
+
+
+def plan_file_text(mission: Mission, **kw) -> str:
+    doc = plan_file_dict(mission, **kw)
+    items = doc["mission"]["items"]
+    doc["mission"]["items"] = "@@items@@"
+    return _dumps(doc, {"items": items})
+
+
+def _need(cond: bool, path: str, field: str, allowed: str) -> None:
+    if not cond:
+        raise MissionFileError(f"{path}: {field}: {allowed}")
+
+
+def _number(v: Any, path: str, field: str, allow_null: bool = False) -> float:
+    if v is None and allow_null:
+        return float("nan")
+    _need(isinstance(v, (int, float)) and not isinstance(v, bool), path, field, f"{v!r} must be a number")
+    return float(v)
+
+
+def parse_plan_text(text: str, path: str = "<plan>") -> tuple[Autopilot, tuple[MissionItem, ...], tuple[float, float, float]]:
+    """Read a ``.plan`` document: (autopilot, MISSION_ITEM_INT items, planned home [lat, lon, amsl])."""
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MissionFileError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from exc
+    _need(isinstance(doc, dict) and doc.get("fileType") == "Plan", path, "fileType", 'must be "Plan"')
+    _need(doc.get("version") == 1, path, "version", f"{doc.get('version')!r}: this reader reads version 1")
+    mission = doc.get("mission")
+    _need(isinstance(mission, dict), path, "mission", "must be an object")
+    _need(mission.get("version") == 2, path, "mission.version", f"{mission.get('version')!r}: must be 2")
+    firmware = mission.get("firmwareType")
+    by_type = {v: k for k, v in FIRMWARE_TYPE.items()}
+    _need(firmware in by_type, path, "mission.firmwareType", f"{firmware!r}: must be 3 (ArduPilot) or 12 (PX4)")
+    autopilot = by_type[firmware]
+    home = mission.get("plannedHomePosition")
+    _need(isinstance(home, list) and len(home) == 3, path, "mission.plannedHomePosition", "must be [lat, lon, amsl]")
+    home_t = tuple(_number(h, path, f"mission.plannedHomePosition[{i}]") for i, h in enumerate(home))
+    raw = mission.get("items")
+    _need(isinstance(raw, list), path, "mission.items", "must be a list")
+    items: list[MissionItem] = []
+    if autopilot is Autopilot.ARDUPILOT:
+        items.append(MissionItem(seq=0, command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_INT,
+                                 x=_e7(home_t[0]), y=_e7(home_t[1]), z=home_t[2]))
+    for k, it in enumerate(raw):
+        where = f"mission.items[{k}]"
+        _need(isinstance(it, dict), path, where, "must be an object")
+        _need(it.get("type") == "SimpleItem", path, f"{where}.type", f"{it.get('type')!r}: only SimpleItem is supported")
+        params = it.get("params")
+        _need(isinstance(params, list) and len(params) == 7, path, f"{where}.params", "must be a list of 7 numbers")
+        p = [_number(v, path, f"{where}.params[{i}]", allow_null=i < 4) for i, v in enumerate(params)]
+        for key in ("command", "frame"):
+            _need(isinstance(it.get(key), int) and not isinstance(it.get(key), bool), path, f"{where}.{key}", "must be an integer")
+        _need(isinstance(it.get("autoContinue"), bool), path, f"{where}.autoContinue", "must be true or false")
+        seq = len(items)
+        try:
+            items.append(MissionItem(
+                seq=seq, command=it["command"], frame=_item_frame(it["frame"]), current=int(seq == _first_item(autopilot)),
+                autocontinue=int(it["autoContinue"]), param1=p[0], param2=p[1], param3=p[2], param4=p[3],
+                x=_e7(p[4]), y=_e7(p[5]), z=p[6],
+            ))
+        except ValueError as exc:
+            raise MissionFileError(f"{path}: {where}: {exc}") from exc
+    _need(len(items) > _first_item(autopilot), path, "mission.items", "must hold at least one item")
+    return autopilot, tuple(items), home_t  # type: ignore[return-value]
+
+
+def _read_text(path: str | Path) -> str:
+    """A mission file's text; MissionFileError names the file when it cannot be read as UTF-8."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MissionFileError(f"{path}: cannot read: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise MissionFileError(f"{path}: not a text file (byte {exc.start} is not UTF-8)") from exc
+
+
+def read_plan_file(path: str | Path) -> tuple[Autopilot, tuple[MissionItem, ...], tuple[float, float, float]]:
+    return parse_plan_text(_read_text(path), str(path))
+
+
+# ---- QGC WPL 110 .waypoints ---------------------------------------------------------------
+
+
+def _short(x: float) -> str:
+    return repr(float(x)) if not math.isnan(x) else "nan"
+
+
+def waypoints_text(mission: Mission) -> str:
+    """The ``QGC WPL 110`` text of one mission (all items, home included for ArduPilot)."""
+    if mission.items[0].mission_type != MissionType.MISSION:
+        raise MissionFileError(f"{mission.name}: .waypoints holds mission items only (mission_type 0)")
+    lines = [WPL_HEADER]
+    for it in mission.items:
+        fields = [
+            str(it.seq), str(it.current), str(_file_frame(it.frame)), str(int(it.command)),
+            _short(it.param1), _short(it.param2), _short(it.param3), _short(it.param4),
+            f"{_deg(it.x):.{LATLON_DECIMALS}f}", f"{_deg(it.y):.{LATLON_DECIMALS}f}", _short(it.z),
+            str(it.autocontinue),
+        ]
+        lines.append("\t".join(fields))
+    return "\n".join(lines) + "\n"
+
+
+def parse_waypoints_text(text: str, path: str = "<waypoints>") -> tuple[MissionItem, ...]:
+    """Read ``QGC WPL 110`` text into MISSION_ITEM_INT items."""
+    lines = text.splitlines()
+    if not lines or lines[0].strip() != WPL_HEADER:
+        raise MissionFileError(f"{path}: line 1: expected the header {WPL_HEADER!r}")
+    items = []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        f = line.split("\t") if "\t" in line else line.split()
+        if len(f) != 12:
+            raise MissionFileError(f"{path}: line {number}: expected 12 tab-separated fields, found {len(f)}")
+        try:
+            seq, current, frame, command = (int(v) for v in f[:4])
+            p = [float(v) for v in f[4:11]]
+            autocontinue = int(f[11])
+        except ValueError as exc:
+            raise MissionFileError(f"{path}: line {number}: {exc}") from exc
+        if seq != len(items):
+            raise MissionFileError(f"{path}: line {number}: INDEX {seq}, expected {len(items)}")
+        try:
+            items.append(MissionItem(
+                seq=seq, command=command, frame=_item_frame(frame), current=current, autocontinue=autocontinue,
+                param1=p[0], param2=p[1], param3=p[2], param4=p[3], x=_e7(p[4]), y=_e7(p[5]), z=p[6],
+            ))
+        except ValueError as exc:
+            raise MissionFileError(f"{path}: line {number}: {exc}") from exc
+    if not items:
+        raise MissionFileError(f"{path}: no mission items")
+    return tuple(items)
+
+
+def read_waypoints_file(path: str | Path) -> tuple[MissionItem, ...]:
+    return parse_waypoints_text(_read_text(path), str(path))
+
+
+# ---- JSON mission --------------------------------------------------------------------------
+
+_ITEM_KEYS = ("seq", "command", "frame", "current", "autocontinue", "params", "x", "y", "z", "mission_type")
+
+
+def mission_to_dict(mission: Mission) -> dict[str, Any]:
+    return {
+        "format": MISSION_FORMAT,
+        "version": MISSION_FORMAT_VERSION,
+        "uav": mission.uav,
+        "name": mission.name,
+        "sysid": mission.sysid,
+        "compid": mission.compid,
+        "autopilot": mission.autopilot.value,
+        "home": {"lat_deg": mission.home_lat_deg, "lon_deg": mission.home_lon_deg, "alt_m": mission.home_alt_m},
+        "slots": list(mission.slots),
+        "leg_times_s": list(mission.leg_times_s),
+        "segments": [
+            {"cell": s.cell, "slot": s.slot, "entry_seq": s.entry_seq, "exit_seq": s.exit_seq,
+             "t_entry_s": s.t_entry_s, "t_exit_s": s.t_exit_s}
+            for s in mission.segments
+        ],
+        "metadata": mission.metadata,
+        "items": [
+            {"seq": it.seq, "command": int(it.command), "frame": int(it.frame), "current": it.current,
+             "autocontinue": it.autocontinue, "params": [_num(p) for p in it.params],
+             "x": it.x, "y": it.y, "z": float(it.z), "mission_type": int(it.mission_type)}
+            for it in mission.items
+        ],
+    }
+
+
+def mission_json_text(mission: Mission) -> str:
+    doc = mission_to_dict(mission)
+    items = doc["items"]
+    doc["items"] = "@@items@@"
+    return _dumps(doc, {"items": items})
+
+
+def mission_from_dict(d: Any, path: str = "<mission>") -> Mission:
+    _need(isinstance(d, dict) and d.get("format") == MISSION_FORMAT, path, "format", f"must be {MISSION_FORMAT!r}")
+    _need(d.get("version") == MISSION_FORMAT_VERSION, path, "version",
+          f"{d.get('version')!r}: this reader reads version {MISSION_FORMAT_VERSION}")
+    try:
+        autopilot = Autopilot(d.get("autopilot"))
+    except ValueError:
+        raise MissionFileError(f"{path}: autopilot: {d.get('autopilot')!r}: must be 'ardupilot' or 'px4'") from None
+    for key in ("uav", "sysid", "compid"):
+        _need(isinstance(d.get(key), int) and not isinstance(d.get(key), bool), path, key, f"{d.get(key)!r} must be an integer")
+    raw = d.get("items")
+    _need(isinstance(raw, list) and raw, path, "items", "must be a non-empty list")
+    items = []
+    for k, it in enumerate(raw):
+        where = f"items[{k}]"
+        _need(isinstance(it, dict) and all(key in it for key in _ITEM_KEYS), path, where, f"must have the keys {', '.join(_ITEM_KEYS)}")
+        params = it["params"]
+        _need(isinstance(params, list) and len(params) == 4, path, f"{where}.params", "must be a list of 4 numbers")
+        p = [_number(v, path, f"{where}.params[{i}]", allow_null=True) for i, v in enumerate(params)]
+        for key in ("seq", "command", "frame", "current", "autocontinue", "x", "y", "mission_type"):
+            _need(isinstance(it[key], int) and not isinstance(it[key], bool), path, f"{where}.{key}", f"{it[key]!r} must be an integer")
+        try:
+            items.append(MissionItem(
+                seq=it["seq"], command=it["command"], frame=it["frame"], current=it["current"],
+                autocontinue=it["autocontinue"], param1=p[0], param2=p[1], param3=p[2], param4=p[3],
+                x=it["x"], y=it["y"], z=_number(it["z"], path, f"{where}.z"), mission_type=it["mission_type"],
+            ))
+        except ValueError as exc:
+            raise MissionFileError(f"{path}: {where}: {exc}") from exc
+    home = d.get("home")
+    _need(isinstance(home, dict), path, "home", "must be an object with lat_deg, lon_deg, alt_m")
+    segments = []
+    for k, s in enumerate(d.get("segments", [])):
+        try:
+            segments.append(HeldSegment(
+                cell=int(s["cell"]), slot=int(s["slot"]), entry_seq=int(s["entry_seq"]), exit_seq=int(s["exit_seq"]),
+                t_entry_s=float(s["t_entry_s"]), t_exit_s=float(s["t_exit_s"]),
+            ))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MissionFileError(f"{path}: segments[{k}]: {exc!r}") from exc
+    metadata = d.get("metadata", {})
+    _need(isinstance(metadata, dict), path, "metadata", "must be an object")
+    try:
+        return Mission(
+            uav=d["uav"], sysid=d["sysid"], autopilot=autopilot, items=tuple(items), compid=d["compid"],
+            home_lat_deg=_number(home.get("lat_deg"), path, "home.lat_deg"),
+            home_lon_deg=_number(home.get("lon_deg"), path, "home.lon_deg"),
+            home_alt_m=_number(home.get("alt_m"), path, "home.alt_m"),
+            leg_times_s=tuple(_number(t, path, f"leg_times_s[{i}]") for i, t in enumerate(d.get("leg_times_s", []))),
+            slots=tuple(int(s) for s in d.get("slots", [])),
+            segments=tuple(segments),
+            metadata=metadata,
+        )
+    except ValueError as exc:
+        raise MissionFileError(f"{path}: {exc}") from exc
+
+
+def parse_mission_json(text: str, path: str = "<mission>") -> Mission:
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MissionFileError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from exc
+    return mission_from_dict(d, path)
+
+
+def read_mission_json(path: str | Path) -> Mission:
+    return parse_mission_json(_read_text(path), str(path))
+
+
+# ---- mission directories -------------------------------------------------------------------
+
+
+def write_mission_dir(out_dir: str | Path, missions, *, summary: dict[str, Any] | None = None,
+                      cruise_speed_m_s: float = 15.0) -> Path:
+    """Write ``OUT_DIR/missions/`` atomically (all files or none); returns that directory.
+
+    Parameters
+    ----------
+    out_dir : path
+        Plan directory; ``missions/`` inside it is replaced as a whole.
+    missions : sequence of Mission
+    summary : dict, optional
+        Figures stored in ``index.json`` next to the list of UAVs (JSON-serializable).
+    cruise_speed_m_s : float
+        ``cruiseSpeed`` of the ``.plan`` files (QGroundControl's default speed).
+    """
+    missions = tuple(missions)
+    if not missions:
+        raise MissionFileError(f"{out_dir}: no missions to write")
+    names = [m.name for m in missions]
+    if len(set(names)) != len(names):
+        raise MissionFileError(f"{out_dir}: duplicate UAV indices {names}")
+    target = Path(out_dir) / "missions"
+    with atomic_directory(target) as tmp:
+        for m in missions:
+            (tmp / f"{m.name}.plan").write_text(plan_file_text(m, cruise_speed_m_s=cruise_speed_m_s), encoding="utf-8")
+            (tmp / f"{m.name}.waypoints").write_text(waypoints_text(m), encoding="utf-8")
+            (tmp / f"{m.name}.json").write_text(mission_json_text(m), encoding="utf-8")
+        index = {
+            "format": "mavstealth-missions",
+            "version": 1,
+            "uavs": [{"uav": m.uav, "name": m.name, "sysid": m.sysid, "items": len(m.items)} for m in missions],
+            "summary": summary or {},
+        }
+        (tmp / "index.json").write_text(json.dumps(index, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    return target
+
+
+def _first_difference(a, b) -> str:
+    if len(a) != len(b):
+        return f"{len(a)} items against {len(b)}"
+    for x, y in zip(a, b):
+        if x != y:
+            return f"item {x.seq}: {y} against {x}"
+    return ""
+
+
+def read_mission_dir(path: str | Path) -> tuple[Mission, ...]:
+    """Read every ``uav-*.json`` of ``PATH/missions`` (or of ``PATH`` itself), ordered by UAV.
+
+    The ``.plan`` and ``.waypoints`` of each UAV are read too and must hold the same items.
+    """
+    path = Path(path)
+    folder = path / "missions" if (path / "missions").is_dir() else path
+    files = sorted(folder.glob("uav-*.json"))
+    if not files:
+        raise MissionFileError(f"{folder}: no uav-*.json mission files")
+    missions = []
+    for f in files:
+        m = read_mission_json(f)
+        if f.stem != m.name:
+            raise MissionFileError(f"{f}: uav = {m.uav} names {m.name}, not the file name")
+        plan_path, wp_path = f.with_suffix(".plan"), f.with_suffix(".waypoints")
+        autopilot, plan_items, _home = read_plan_file(plan_path)
+        if autopilot is not m.autopilot:
+            raise MissionFileError(f"{plan_path}: mission.firmwareType is {autopilot.value}, {f.name} says {m.autopilot.value}")
+        diff = _first_difference(m.items, plan_items)
+        if diff:
+            raise MissionFileError(f"{plan_path}: differs from {f.name}: {diff}")
+        diff = _first_difference(m.items, read_waypoints_file(wp_path))
+        if diff:
+            raise MissionFileError(f"{wp_path}: differs from {f.name}: {diff}")
+        missions.append(m)
+    missions.sort(key=lambda m: m.uav)
+    return tuple(missions)
+
+
+# ---- from a plan to files ------------------------------------------------------------------
+
+
+def report_summary(report) -> dict[str, Any]:
+    """The JSON-serializable figures of a :class:`~mavstealth.missions.build.MissionReport`."""
+    return {
+        "uav_count": len(report.missions),
+        "autopilot": report.missions[0].autopilot.value,
+        "item_counts": list(report.item_counts),
+        "legs": len(report.leg_times_s),
+        "duration_s": report.duration_s,
+        "max_leg_spread_s": report.max_leg_spread_s,
+        "min_separation_planned_m": report.min_separation_planned_m,
+        "min_separation_decoded_m": report.min_separation_decoded_m,
+        "closest": report.closest_text,
+        "encoding_error_abs_m": report.encoding_error_abs_m,
+        "encoding_error_rel_m": report.encoding_error_rel_m,
+        "encoding_bound_m": report.encoding_bound_m,
+        "tolerance_m": report.tolerance_m,
+        "tolerance_source": report.tolerance_source,
+        "pad_spacing_m": report.pad_spacing_m,
+        "formation_min_separation_m": report.formation_min_separation_m,
+        "required_separation_m": report.required_separation_m,
+        "transitions": [
+            {"label": t.label, "resolution": t.resolution.value, "expansion": t.expansion,
+             "largest_move_m": t.largest_move_m, "duration_s": t.duration_s, "length_m": t.length_m,
+             "closest_m": t.closest_m}
+            for t in report.transitions
+        ],
+    }
+
+
+def write_missions_for_plan(out_dir: str | Path, plan, scenario, autopilot: Autopilot | str = Autopilot.ARDUPILOT,
+                            **options):
+    """Build the missions of ``plan`` and write ``OUT_DIR/missions/`` atomically.
+
+    ``options`` go to :func:`mavstealth.missions.build.build_missions` (``sysid_base``,
+    ``allow_precision_m``, ``final``, ...). Nothing is written if generation fails.
+
+    Returns
+    -------
+    MissionReport
+    """
+    from mavstealth.missions.build import build_missions
+
+    report = build_missions(plan, scenario, autopilot=autopilot, **options)
+    write_mission_dir(out_dir, report.missions, summary=report_summary(report),
+                      cruise_speed_m_s=scenario.swarm.cruise_speed_m_s)
+    return report

@@ -1,0 +1,586 @@
+"""A pymavlink connection shared by the vehicles behind it, with per-vehicle routing and signing.
+
+:class:`Link` opens one connection string (MAVLink 2 always), sends our ground-station
+heartbeat at 1 Hz, and runs one reader thread that hands every received message to the
+:class:`VehicleChannel` of its source (system, component). Several vehicles behind one router
+each get their own channel, so replies are never mixed up. A channel runs the sans-IO
+transfers of :mod:`mavstealth.mavlink.protocol` (and :class:`CommandExchange`) to completion.
+
+Signing (MAVLink 2): the key is SHA-256 of a passphrase (as MAVProxy's ``signing setup`` and
+Mission Planner derive it) or 32 bytes from a key file (raw, or 64 hex digits). With a key every
+frame we send is signed, and frames we receive are accepted only when correctly signed with a
+timestamp that moves forward per stream (hash checked first: :func:`check_signature_hash_first`).
+
+Every frame sent or received can be handed to a ``frame_sink`` (:class:`FrameRecord`) for the
+MCAP log.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import selectors
+import threading
+import time
+import types
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ["MAVLINK20"] = "1"  # before pymavlink is imported: MAVLink 2 framing and signing
+from pymavlink import mavutil  # noqa: E402
+
+from mavstealth.mavlink.datagram import parse_datagram  # noqa: E402
+from mavstealth.model.errors import LinkError, MissionTimeout  # noqa: E402
+from mavstealth.mavlink.fleet import ConnectionString, Transport  # noqa: E402
+from mavstealth.model.frame_record import Direction, FrameRecord, FrameSink  # noqa: E402
+from mavstealth.mavlink.protocol import Ids, mavlink  # noqa: E402
+
+GCS_SYSID = 255
+GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_INVALID = 8
+MAV_RESULT_ACCEPTED = 0
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_RESULT_IN_PROGRESS = 5
+
+
+@dataclass(frozen=True)
+class SigningKey:
+    """A 32-byte MAVLink 2 signing secret; ``origin`` says where it came from (never the key)."""
+
+    secret: bytes
+    origin: str = ""
+
+    def __post_init__(self):
+        if len(self.secret) != 32:
+            raise LinkError(f"signing key has {len(self.secret)} bytes; must be 32")
+
+    def __repr__(self) -> str:
+        return f"SigningKey(origin={self.origin!r})"
+
+    @classmethod
+    def from_passphrase(cls, passphrase: str) -> "SigningKey":
+        """SHA-256 of the passphrase's UTF-8 bytes."""
+        if not passphrase:
+            raise LinkError("--signing-key: the passphrase is empty")
+        return cls(hashlib.sha256(passphrase.encode("utf-8")).digest(), "passphrase")
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "SigningKey":
+        """32 raw bytes, or 64 hex digits (surrounding whitespace ignored)."""
+        path = Path(path)
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise LinkError(f"{path}: cannot read the signing key file ({exc.strerror})") from None
+        if len(data) == 32:
+            return cls(data, str(path))
+        text = data.decode("ascii", errors="replace").strip()
+        if len(text) == 64:
+            try:
+                return cls(bytes.fromhex(text), str(path))
+            except ValueError:
+                pass
+        raise LinkError(f"{path}: signing key file holds {len(data)} bytes; must be 32 raw bytes "
+                        "or 64 hex digits")
+
+
+@dataclass(frozen=True)
+class HeartbeatInfo:
+    """What a vehicle's HEARTBEAT says about it; ``time_s`` is our monotonic clock."""
+
+    autopilot: int
+    vehicle_type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    time_s: float
+
+    @property
+    def is_ardupilot(self) -> bool:
+        return self.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    @property
+    def is_px4(self) -> bool:
+        return self.autopilot == MAV_AUTOPILOT_PX4
+
+
+class CommandExchange:
+    """COMMAND_LONG until its COMMAND_ACK, resent with an increasing confirmation (sans-IO)."""
+
+    phase = "command"
+
+    def __init__(self, ids: Ids, vehicle: str, command: int, params=(0, 0, 0, 0, 0, 0, 0),
+                 timeout_s: float = 1.5, retries: int = 5, name: str | None = None):
+        self.ids = ids
+        self.vehicle = vehicle
+        self.command = int(command)
+        self.params = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
+        self.timeout_s = timeout_s
+        self.max_retries = retries
+        self.name = name or _enum_name("MAV_CMD", command)
+        self.phase = self.name
+        self.done = False
+        self.error: Exception | None = None
+        self.deadline_s: float | None = None
+        self.retries = 0
+        self.ignored = 0
+        self.result: int | None = None
+        self._started_s = 0.0
+
+    @property
+    def finished(self) -> bool:
+        return self.done or self.error is not None
+
+    def _msg(self):
+        return mavlink.MAVLink_command_long_message(self.ids.target_system, self.ids.target_component,
+                                                    self.command, self.retries, *self.params)
+
+    def start(self, now_s: float) -> list:
+        self._started_s = now_s
+        self.deadline_s = now_s + self.timeout_s
+        return [self._msg()]
+
+    def handle(self, msg, now_s: float) -> list:
+        if self.finished or msg.get_type() != "COMMAND_ACK" or msg.command != self.command:
+            return []
+        if (msg.get_srcSystem() != self.ids.target_system
+                or getattr(msg, "target_system", 0) not in (0, self.ids.own_system)):
+            self.ignored += 1
+            return []
+        if msg.result == MAV_RESULT_IN_PROGRESS:
+            self.deadline_s = now_s + self.timeout_s
+            return []
+        self.result = msg.result
+        self.deadline_s = None
+        if msg.result == MAV_RESULT_ACCEPTED:
+            self.done = True
+        else:
+            self.error = LinkError(f"{self.vehicle}: {self.name} refused with "
+                                   f"{_enum_name('MAV_RESULT', msg.result)} ({msg.result})")
+        return []
+
+    def poll(self, now_s: float) -> list:
+        if self.finished or self.deadline_s is None or now_s < self.deadline_s:
+            return []
+        if self.retries >= self.max_retries:
+            self.error = MissionTimeout(self.vehicle, self.name, "COMMAND_ACK", self.retries,
+                                        now_s - self._started_s)
+            self.deadline_s = None
+            return []
+        self.retries += 1
+        self.deadline_s = now_s + self.timeout_s
+        return [self._msg()]
+
+
+def check_signature_hash_first(mav, msgbuf, src_system: int, src_component: int) -> bool:
+    """pymavlink's ``MAVLink.check_signature`` with the hash checked before the timestamp.
+
+    pymavlink records a stream's timestamp before it checks the signature, so one forged frame
+    with a large timestamp makes every later genuine frame of that stream look replayed. Here a
+    frame must carry a valid signature before its timestamp counts.
+    """
+    timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+    link_id = msgbuf[-13]
+    digest = hashlib.sha256(mav.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+    if digest != bytes(msgbuf[-6:]):
+        return False
+    stream = (link_id, src_system, src_component)
+    last = mav.signing.stream_timestamps.get(stream)
+    if last is not None:
+        if timestamp <= last:
+            return False  # replayed
+    elif timestamp + 6000 * 1000 < mav.signing.timestamp:
+        return False  # a new stream more than a minute behind our clock
+    mav.signing.stream_timestamps[stream] = timestamp
+    mav.signing.timestamp = max(mav.signing.timestamp, timestamp)
+    return True
+
+
+def _enum_name(enum: str, value: int) -> str:
+    entry = mavlink.enums.get(enum, {}).get(int(value))
+    return entry.name if entry is not None else f"{enum} {value}"
+
+
+class VehicleChannel:
+    """The messages of one vehicle (system, component) on a :class:`Link`."""
+
+    def __init__(self, link: "Link", sysid: int, compid: int, name: str):
+        self.link = link
+        self.sysid = sysid
+        self.compid = compid
+        self.name = name
+        self.ids = Ids(link.gcs_sysid, link.gcs_compid, sysid, compid)
+        self.heartbeat: HeartbeatInfo | None = None
+        self.first_heartbeat_s: float | None = None
+        self._heartbeat_event = threading.Event()
+        self._lock = threading.Lock()  # guards the active transfer
+        self._active = None
+        self._on_progress = None
+        self._wake = threading.Event()
+        self._armed_s = 0.0  # when the driver of the active transfer wakes on its own (monotonic)
+
+    def _deliver(self, msg, now_s: float) -> None:
+        """Called by the link's reader thread: replies go out from here, with no thread hop."""
+        if msg.get_type() == "HEARTBEAT":
+            if msg.type == MAV_TYPE_GCS:
+                return
+            self.heartbeat = HeartbeatInfo(msg.autopilot, msg.type, msg.base_mode, msg.custom_mode,
+                                           msg.system_status, now_s)
+            if self.first_heartbeat_s is None:
+                self.first_heartbeat_s = now_s
+            self._heartbeat_event.set()
+            return
+        with self._lock:
+            transfer = self._active
+            if transfer is None or transfer.finished:
+                return
+            outs = transfer.handle(msg, now_s)
+            for out in outs:
+                self.send(out)
+            # Wake the driver only when it must act before it would wake anyway: the transfer
+            # ended, or its deadline moved earlier than the one the driver sleeps until. A
+            # deadline moved later is served when the driver wakes at the old one and re-arms
+            # (one thread switch per timeout period instead of one per reply).
+            deadline = transfer.deadline_s
+            wake = transfer.finished or (deadline is not None and deadline < self._armed_s)
+            if wake:
+                self._wake.set()
+        if self._on_progress is not None:
+            self._on_progress(transfer)
+
+    def wait_heartbeat(self, timeout_s: float, request_period_s: float = 0.5) -> HeartbeatInfo:
+        """The vehicle's first HEARTBEAT; :class:`MissionTimeout` if none comes in time.
+
+        While waiting, a REQUEST_MESSAGE(HEARTBEAT) goes out every ``request_period_s`` so that a
+        vehicle that supports it answers at once instead of at its next 1 Hz beat (one that
+        does not simply refuses the command, which is ignored here).
+        """
+        t0 = time.monotonic()
+        request = mavlink.MAVLink_command_long_message(self.sysid, self.compid, MAV_CMD_REQUEST_MESSAGE,
+                                                       0, 0, 0, 0, 0, 0, 0, 0)
+        tries = 0
+        while not self._heartbeat_event.is_set():
+            left = timeout_s - (time.monotonic() - t0)
+            if left <= 0:
+                break
+            self.send(request)
+            tries += 1
+            self._heartbeat_event.wait(min(request_period_s, left))
+        if not self._heartbeat_event.is_set():
+            hint = ""
+            if self.link.signing_key is not None and self.link.bad_signatures:
+                hint = (f"; {self.link.bad_signatures} frames on this link failed the signature "
+                        "check (is the key the vehicle's?)")
+            elif self.link.unrouted_sources:
+                seen = ", ".join(f"{s}/{c}" for s, c in sorted(self.link.unrouted_sources)[:5])
+                hint = f"; the link hears other systems (sysid/compid {seen}): wrong sysid?"
+            raise MissionTimeout(self.name, f"heartbeat on {self.link.connection}",
+                                 f"HEARTBEAT from sysid {self.sysid} compid {self.compid}{hint}",
+                                 tries, time.monotonic() - t0)
+        return self.heartbeat
+
+    def send(self, msg) -> None:
+        self.link.send(msg, self.name)
+
+    def run(self, transfer, on_progress=None):
+        """Drive a sans-IO transfer to its end; returns it, or raises its error.
+
+        Replies are handled in the link's reader thread as they arrive (:meth:`_deliver`);
+        this thread only starts the transfer and serves its deadlines.
+        """
+        with self._lock:
+            self._on_progress = on_progress
+            self._wake.clear()
+            for out in transfer.start(time.monotonic()):
+                self.send(out)
+            self._active = transfer
+        try:
+            while True:
+                with self._lock:
+                    now = time.monotonic()
+                    for out in transfer.poll(now):
+                        self.send(out)
+                    if transfer.finished:
+                        break
+                    deadline = transfer.deadline_s
+                    self._armed_s = deadline if deadline is not None else now + 0.5
+                    self._wake.clear()  # under the lock: a later _deliver's set() is never lost
+                self._wake.wait(max(0.0, self._armed_s - time.monotonic()))
+        finally:
+            with self._lock:
+                self._active = None
+                self._on_progress = None
+        if transfer.error is not None:
+            raise transfer.error
+        return transfer
+
+    def command(self, command: int, params=(), timeout_s: float = 1.5, retries: int = 5,
+                name: str | None = None) -> CommandExchange:
+        """Send a COMMAND_LONG and wait for its accepted COMMAND_ACK."""
+        return self.run(CommandExchange(self.ids, self.name, command, params, timeout_s, retries, name))
+
+
+class Link:
+    """One MAVLink connection, opened on :meth:`open` (or ``with Link(...) as link``).
+
+    Parameters
+    ----------
+    connection : ConnectionString
+    gcs_sysid, gcs_compid : int
+        Our ids (255/190, a mission planner, by default).
+    signing_key : SigningKey, optional
+        Sign every frame sent; accept only frames signed with this key.
+    frame_sink : callable, optional
+        Called with a :class:`FrameRecord` for every frame sent and received (from the
+        reader thread for received ones).
+    heartbeat_period_s : float
+        Period of our GCS HEARTBEAT (a vehicle behind ``udpout`` learns our address from it).
+    """
+
+    def __init__(self, connection: ConnectionString, *, gcs_sysid: int = GCS_SYSID,
+                 gcs_compid: int = GCS_COMPID, signing_key: SigningKey | None = None,
+                 frame_sink: FrameSink | None = None, heartbeat_period_s: float = 1.0):
+        self.connection = connection
+        self.gcs_sysid = gcs_sysid
+        self.gcs_compid = gcs_compid
+        self.signing_key = signing_key
+        self.frame_sink = frame_sink
+        self.heartbeat_period_s = heartbeat_period_s
+        self.conn = None
+        self.bad_signatures = 0
+        self.bad_frames = 0
+        self.unrouted_sources: set[tuple[int, int]] = set()
+        self.frames_sent = 0
+        self.frames_received = 0
+        self._channels: dict[tuple[int, int], VehicleChannel] = {}
+        self._names_by_sysid: dict[int, str] = {}
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    def channel(self, sysid: int, compid: int = 1, name: str | None = None) -> VehicleChannel:
+        """The channel of the vehicle (sysid, compid); created on first use."""
+        key = (sysid, compid)
+        if key not in self._channels:
+            self._channels[key] = VehicleChannel(self, sysid, compid, name or f"sysid {sysid}")
+            self._names_by_sysid[sysid] = self._channels[key].name
+        return self._channels[key]
+
+    def open(self) -> "Link":
+        c = self.connection
+        try:
+            if c.transport is Transport.SERIAL:
+                conn = mavutil.mavlink_connection(c.device, baud=c.baud, source_system=self.gcs_sysid,
+                                                  source_component=self.gcs_compid, autoreconnect=True)
+            else:
+                conn = mavutil.mavlink_connection(c.pymavlink_device, source_system=self.gcs_sysid,
+                                                  source_component=self.gcs_compid)
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"cannot open {c}: {exc}") from None
+        if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+            conn.close()
+            raise LinkError("pymavlink was imported before MAVLINK20=1 was set: MAVLink 1 cannot "
+                            "carry MISSION_ITEM_INT mission types or signing; import mavstealth.mavlink.link first")
+        conn.mav.robust_parsing = True
+        if self.signing_key is not None:
+            conn.setup_signing(self.signing_key.secret, sign_outgoing=True, allow_unsigned_callback=None)
+            conn.mav.check_signature = types.MethodType(check_signature_hash_first, conn.mav)
+        self.conn = conn
+        if c.transport is not Transport.SERIAL and getattr(conn, "fd", None) is not None:
+            _HUB.add(self)  # one thread reads every network link and sends their heartbeats
+        else:
+            for target in (self._read_loop, self._heartbeat_loop):
+                t = threading.Thread(target=target, name=f"link {c} {target.__name__}", daemon=True)
+                t.start()
+                self._threads.append(t)
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        _HUB.remove(self)
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+
+    def __enter__(self) -> "Link":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def send(self, msg, vehicle: str = "") -> None:
+        """Pack (sign) and send one message; thread-safe."""
+        if self.conn is None:
+            raise LinkError(f"{self.connection}: link is not open")
+        with self._send_lock:
+            self.conn.mav.send(msg)
+            self.frames_sent += 1
+            raw = bytes(msg.get_msgbuf()) if self.frame_sink is not None else b""
+        if self.frame_sink is not None:
+            if not vehicle:
+                vehicle = self._names_by_sysid.get(getattr(msg, "target_system", -1), str(self.connection))
+            self.frame_sink(FrameRecord(time.time_ns(), Direction.SENT, vehicle, msg.get_type(),
+                                        msg.get_msgId(), self.gcs_sysid, self.gcs_compid, raw,
+                                        msg.to_dict()))
+
+    def _send_heartbeat(self) -> None:
+        hb = mavlink.MAVLink_heartbeat_message(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+        try:
+            self.send(hb, str(self.connection))
+        except (OSError, LinkError):
+            pass
+
+    def _heartbeat_loop(self) -> None:
+        while not self._stop.is_set():
+            self._send_heartbeat()
+            self._stop.wait(self.heartbeat_period_s)
+
+    def _read_loop(self) -> None:
+        conn = self.conn
+        while not self._stop.is_set():
+            try:
+                msg = conn.recv_match(blocking=True, timeout=0.1)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    return
+                time.sleep(0.05)
+                continue
+            if msg is not None:
+                self._dispatch(msg)
+
+    def _drain(self) -> None:
+        """Every message the connection has buffered (the hub calls this when readable)."""
+        conn = self.conn
+        if isinstance(conn, mavutil.mavudp):
+            self._drain_udp(conn)
+            return
+        while conn is not None and not self._stop.is_set():
+            try:
+                msg = conn.recv_msg()
+            except (OSError, ValueError):
+                return
+            if msg is None:
+                return
+            self._dispatch(msg)
+
+    def _drain_udp(self, conn) -> None:
+        """UDP: every datagram waiting, each parsed whole (:func:`~mavstealth.mavlink.datagram.parse_datagram`)
+        and dispatched.
+
+        What ``mavudp.recv_msg`` does minus ``post_message`` (pymavlink's per-sysid message cache
+        and loss counters, which nothing here reads): the same parser, signature check and
+        ``BAD_DATA`` frames, without one ``recv_msg`` call and one cache update per message.
+        """
+        while not self._stop.is_set():
+            try:
+                data = conn.recv()
+            except (OSError, ValueError):
+                return
+            if not data:
+                return
+            if conn.first_byte:
+                conn.auto_mavlink_version(data)
+            try:
+                msgs = parse_datagram(conn.mav, data)
+            except (OSError, ValueError):
+                return
+            for msg in msgs:
+                self._dispatch(msg)
+
+    def _dispatch(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            if "signature" in str(getattr(msg, "reason", "")).lower():
+                self.bad_signatures += 1
+            else:
+                self.bad_frames += 1
+            return
+        now = time.monotonic()
+        self.frames_received += 1
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        ch = self._channels.get(src) or self._channels.get((src[0], 0))
+        if self.frame_sink is not None:
+            name = ch.name if ch is not None else f"sysid {src[0]}"
+            self.frame_sink(FrameRecord(time.time_ns(), Direction.RECEIVED, name, kind,
+                                        msg.get_msgId(), src[0], src[1], bytes(msg.get_msgbuf()),
+                                        msg.to_dict()))
+        if ch is None:
+            if src != (self.gcs_sysid, self.gcs_compid):
+                self.unrouted_sources.add(src)
+            return
+        ch._deliver(msg, now)
+
+
+class _Hub:
+    """One daemon thread for every open network :class:`Link`: a selector over their sockets
+    (replies are handled as they arrive, see :meth:`VehicleChannel._deliver`) and their
+    heartbeats. 31 links thus cost one thread instead of 62, and no GIL convoy."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._pending: list[tuple[str, Link, threading.Event]] = []
+        self._links: dict[Link, float] = {}  # link -> next heartbeat time
+        self._thread: threading.Thread | None = None
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+
+    def _request(self, op: str, link: Link) -> None:
+        done = threading.Event()
+        with self._lock:
+            self._pending.append((op, link, done))
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._loop, name="mavstealth link hub", daemon=True)
+                self._thread.start()
+        os.write(self._wake_w, b"x")
+        done.wait(5.0)
+
+    def add(self, link: Link) -> None:
+        self._request("add", link)
+
+    def remove(self, link: Link) -> None:
+        with self._lock:
+            known = link in self._links or any(p[1] is link for p in self._pending)
+        if known:
+            self._request("remove", link)
+
+    def _loop(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self._wake_r, selectors.EVENT_READ, None)
+        while True:
+            with self._lock:
+                pending, self._pending = self._pending, []
+            for op, link, done in pending:
+                if op == "add":
+                    if link.conn is not None:
+                        sel.register(link.conn.fd, selectors.EVENT_READ, link)
+                        self._links[link] = time.monotonic()
+                elif link in self._links:
+                    sel.unregister(link.conn.fd)
+                    del self._links[link]
+                done.set()
+            now = time.monotonic()
+            for link, due in list(self._links.items()):
+                if now >= due:
+                    link._send_heartbeat()
+                    self._links[link] = now + link.heartbeat_period_s
+            timeout = max(0.0, min(self._links.values(), default=now + 1.0) - time.monotonic())
+            for key, _ in sel.select(min(timeout, 1.0)):
+                if key.data is None:
+                    try:
+                        os.read(self._wake_r, 4096)
+                    except BlockingIOError:
+                        pass
+                elif key.data in self._links:
+                    try:
+                        key.data._drain()
+                    except Exception:  # a bug in one link's handling must not stop the others
+                        key.data.bad_frames += 1
+
+
+_HUB = _Hub()

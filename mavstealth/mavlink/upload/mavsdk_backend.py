@@ -1,0 +1,227 @@
+"""The MAVSDK backend of ``mavstealth upload``: MAVSDK 4.x ``MissionRawAsync``, in parallel.
+
+One ``Mavsdk`` instance holds every connection whose system ids do not collide (vehicles are
+told apart by system id, which MAVSDK checks itself; several behind one router work the same
+way), one coroutine per vehicle: wait for the
+vehicle, ``upload_mission``, ``download_mission``, compare with :mod:`mavstealth.mavlink.verify`; with
+``start``: ``ActionAsync.arm`` on all, then ``start_mission`` on all together.
+
+MAVSDK does its own timeouts and retries (0.5 s x 5 per message) and reports neither the count
+of retries nor frames, so ``retries`` is ``None`` and ``frame_sink`` is not served; the Python
+binding exposes no MAVLink 2 signing, so a signing key is refused with a clear error.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+from mavstealth.model.errors import LinkError
+from mavstealth.model.mission_item import MissionItem
+from mavstealth.mavlink.verify import VerifyMode, compare
+
+
+def _to_mavsdk(item: MissionItem, raw):
+    return raw.MissionItem(item.seq, int(item.frame), int(item.command), item.current, item.autocontinue,
+                           item.param1, item.param2, item.param3, item.param4, item.x, item.y, item.z,
+                           int(item.mission_type))
+
+
+def _from_mavsdk(it) -> MissionItem:
+    return MissionItem(seq=it.seq, command=it.command, frame=it.frame, current=it.current,
+                       autocontinue=it.autocontinue, param1=it.param1, param2=it.param2,
+                       param3=it.param3, param4=it.param4, x=it.x, y=it.y, z=it.z,
+                       mission_type=it.mission_type)
+
+
+# MissionRawResult values worth another attempt (a disturbed link, not a bad mission).
+_TRANSIENT = {"TIMEOUT", "BUSY", "PROTOCOL_ERROR", "TRANSFER_CANCELLED", "ERROR", "INVALID_SEQUENCE"}
+
+
+def upload_fleet_mavsdk(pairs, options, progress=None):
+    """Same contract as :func:`mavstealth.mavlink.upload.pymavlink_backend.upload_fleet` (pairs of mission, fleet entry)."""
+    from mavstealth.mavlink.upload.pymavlink_backend import UploadReport
+
+    if options.signing_key is not None:
+        raise LinkError("the mavsdk backend cannot sign: MAVSDK's Python binding exposes no MAVLink 2 "
+                        "signing; use --backend pymavlink with --signing-key")
+    t0 = time.monotonic()
+    results, spread = asyncio.run(_main(pairs, options, progress, t0))
+    return UploadReport("mavsdk", tuple(results), time.monotonic() - t0, options.start, spread)
+
+
+async def _main(pairs, options, progress, t0):
+    from mavsdk.asyncio import Configuration, Mavsdk
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    # Keep MAVSDK's warnings and errors on stderr; its debug/info lines would bury the progress.
+    log_subscribe(lambda level, message, file, line: level < LogLevel.WARN)
+
+    loop = asyncio.get_running_loop()
+    # MAVSDK's blocking calls run in the default executor: make it wide enough for all vehicles.
+    executor = ThreadPoolExecutor(max_workers=max(8, 2 * len(pairs) + 4))
+    loop.set_default_executor(executor)
+    # One Mavsdk instance for every connection whose system ids do not collide (usually all):
+    # 31 instances side by side made the native library corrupt its heap at process exit.
+    groups: list[dict] = []  # {"sysids": set, "conns": list, "mavsdk": Mavsdk}
+    group_of: dict = {}
+    for _, entry in pairs:
+        if entry.connection in group_of:
+            continue
+        ids = {e.sysid for _, e in pairs if e.connection == entry.connection}
+        k = next((k for k, g in enumerate(groups) if not g["sysids"] & ids), None)
+        if k is None:
+            groups.append({"sysids": set(), "conns": [], "mavsdk": None})
+            k = len(groups) - 1
+        groups[k]["sysids"] |= ids
+        groups[k]["conns"].append(entry.connection)
+        group_of[entry.connection] = k
+    try:
+        for group in groups:
+            config = Configuration.create_manual(options.gcs_sysid, options.gcs_compid, True)
+            group["mavsdk"] = Mavsdk(config)
+            for conn in group["conns"]:
+                await group["mavsdk"].add_any_connection(conn.mavsdk_url)
+        if progress is not None:
+            from mavstealth.mavlink.upload.pymavlink_backend import Phase
+            for mission, _ in pairs:
+                progress(mission.name, Phase.HEARTBEAT, 0, len(mission.items))
+        found = await asyncio.gather(*[_discover(g["mavsdk"], g["sysids"], options.heartbeat_timeout_s)
+                                       for g in groups])
+        start_gate = asyncio.Event() if options.start else None
+        armed: list = []
+        tasks = [_vehicle(found[group_of[e.connection]].get(e.sysid), m, e, options, progress, t0,
+                          start_gate, armed, len(pairs)) for m, e in pairs]
+        outcomes = await asyncio.gather(*tasks)
+    finally:
+        for group in groups:
+            if group["mavsdk"] is not None:
+                group["mavsdk"].destroy()
+        executor.shutdown(wait=False)
+    results = [r for r, _ in outcomes]
+    times = [t for _, t in outcomes if t is not None]
+    spread = (max(times) - min(times)) if options.start and len(times) == len(pairs) else None
+    return results, spread
+
+
+async def _discover(mavsdk, wanted: set[int], timeout_s: float) -> dict:
+    """The connected systems with the wanted ids (one poller per instance: MAVSDK's binding
+    crashed at exit when 31 coroutines polled ``get_systems`` from executor threads at once)."""
+    found: dict = {}
+    seen: list = []  # keep every wrapper alive until the instance is destroyed
+    deadline = time.monotonic() + timeout_s
+    while wanted - found.keys() and time.monotonic() < deadline:
+        systems = await mavsdk.get_systems()
+        seen.extend(systems)
+        for system in systems:
+            sysid = await system.get_system_id()
+            if sysid in wanted and sysid not in found and await system.is_connected():
+                found[sysid] = system
+        if wanted - found.keys():
+            await asyncio.sleep(0.05)
+    return found
+
+
+async def _vehicle(system, mission, entry, options, progress, t0, start_gate, armed, n_total):
+    from mavsdk.asyncio.autopilot import Autopilot as SdkAutopilot
+    from mavsdk.asyncio.plugins import mission_raw as raw
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavstealth.mavlink.upload.pymavlink_backend import Phase, VehicleResult
+
+    name = mission.name
+    items = mission.items
+    notes: list[str] = ["retries are not reported by MAVSDK"]
+    base = dict(vehicle=name, sysid=entry.sysid, compid=entry.compid, connection=str(entry.connection),
+                items=len(items), retries=None)
+
+    def report(phase, done=0, total=0):
+        if progress is not None:
+            progress(name, phase, done, total)
+
+    def finish(**kw):
+        res = VehicleResult(**base, seconds=time.monotonic() - t0, notes=tuple(notes), **kw)
+        report(Phase.DONE if res.ok else Phase.FAILED, len(items) if res.ok else 0, len(items))
+        return res
+
+    if system is None:
+        if start_gate is not None:
+            start_gate.set()
+        return finish(error=f"{name}: MAVSDK found no autopilot with sysid {entry.sysid} on "
+                            f"{entry.connection.mavsdk_url} within {options.heartbeat_timeout_s:g} s",
+                      error_type="MissionTimeout"), None
+    ap = await system.autopilot_type()
+    autopilot = {SdkAutopilot.ARDUPILOT: "ardupilot", SdkAutopilot.PX4: "px4"}.get(ap, str(ap))
+    mode = options.verify_mode or (VerifyMode.ARDUPILOT if ap == SdkAutopilot.ARDUPILOT else VerifyMode.EXACT)
+    base.update(autopilot=autopilot, verify_mode=mode.value if options.verify else "")
+    plugin = raw.MissionRawAsync(system)
+    sdk_items = [_to_mavsdk(it, raw) for it in items]
+    attempts = 0
+    error = None
+    for attempts in range(1, options.attempts + 1):
+        try:
+            report(Phase.UPLOAD, 0, len(items))
+            await plugin.upload_mission(sdk_items)
+            report(Phase.UPLOAD, len(items), len(items))
+            error = None
+            break
+        except raw.MissionRawError as exc:
+            error = exc
+            if exc.result.name not in _TRANSIENT:
+                break
+            notes.append(f"attempt {attempts}: upload {exc.result.name}")
+    if error is not None:
+        if start_gate is not None:
+            start_gate.set()
+        return finish(attempts=attempts, error=f"{name}: MAVSDK upload_mission failed: {error.result.name}",
+                      error_type="MissionRawError"), None
+    verified = None
+    if options.verify:
+        down = None
+        for _ in range(options.attempts):
+            try:
+                report(Phase.VERIFY, 0, len(items))
+                down = await plugin.download_mission()
+                break
+            except raw.MissionRawError as exc:
+                error = exc
+                notes.append(f"download {exc.result.name}")
+        if down is None:
+            if start_gate is not None:
+                start_gate.set()
+            return finish(attempts=attempts, uploaded=True, verified=False,
+                          error=f"{name}: MAVSDK download_mission failed: {error.result.name}",
+                          error_type="MissionRawError"), None
+        mismatches = compare(items, [_from_mavsdk(it) for it in down], mode)
+        if mismatches:
+            if start_gate is not None:
+                start_gate.set()
+            return finish(attempts=attempts, uploaded=True, verified=False,
+                          error=f"{name}: read-back differs in {len(mismatches)} place(s)",
+                          error_type="MissionMismatch",
+                          mismatches=tuple(str(m) for m in mismatches)), None
+        verified = True
+    if start_gate is None:
+        return finish(attempts=attempts, uploaded=True, verified=verified), None
+    try:
+        report(Phase.ARM)
+        await ActionAsync(system).arm()
+    except Exception as exc:  # ActionError carries the result
+        start_gate.set()
+        return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
+                      error=f"{name}: arm failed: {exc}", error_type=type(exc).__name__), None
+    armed.append(name)
+    if len(armed) == n_total:
+        start_gate.set()
+    await start_gate.wait()
+    if len(armed) != n_total:
+        return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
+                      error="not started: another vehicle failed", error_type="StartAborted"), None
+    try:
+        report(Phase.START)
+        await plugin.start_mission()
+    except raw.MissionRawError as exc:
+        return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
+                      error=f"{name}: start_mission failed: {exc.result.name}",
+                      error_type="MissionRawError"), None
+    return finish(attempts=attempts, uploaded=True, verified=verified, started=True), time.monotonic()

@@ -1,0 +1,420 @@
+"""Upload every UAV's mission to its vehicle at once, prove it by read-back, optionally start.
+
+:func:`upload_fleet` opens one :class:`~mavstealth.mavlink.link.Link` per distinct connection, runs one
+worker thread per vehicle (heartbeat, upload, download, compare; then, with ``start``, arm and a
+MISSION_START sent to all vehicles together) and returns an :class:`UploadReport`: one
+:class:`VehicleResult` per vehicle, JSON-ready. :func:`upload_fleet` with
+``backend=Backend.MAVSDK`` does the same through MAVSDK's ``MissionRawAsync``
+(:mod:`mavstealth.mavlink.upload.mavsdk_backend`).
+
+Synchronized start: the missions begin with the first leg after take-off at a common time
+only if every vehicle gets MISSION_START at the same moment. All vehicles are first armed (an
+ArduPilot vehicle in GUIDED, where it may arm); a barrier then releases every worker at once and
+each sends MISSION_START (which switches to the mission mode: ArduCopter AUTO, PX4
+AUTO.MISSION); the spread of the COMMAND_ACK times is reported as ``start_spread_s``. A fleet in
+which any vehicle failed is not started at all: a partial swarm cannot hold a formation.
+"""
+
+from __future__ import annotations
+
+import enum
+import threading
+import time
+from dataclasses import asdict, dataclass, field, replace
+from typing import Callable, Sequence
+
+from mavstealth.model.errors import LinkError, MissionMismatch, MissionRejected, MissionTimeout
+from mavstealth.mavlink.fleet import Fleet, FleetEntry
+from mavstealth.model.frame_record import FrameSink
+from mavstealth.mavlink.link import HeartbeatInfo, Link, SigningKey, VehicleChannel
+from mavstealth.model.mission_item import Mission
+from mavstealth.mavlink.protocol import TRANSIENT_RESULTS, MissionDownload, MissionUpload, ProtocolTiming
+from mavstealth.mavlink.verify import VerifyMode, compare
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_MISSION_START = 300
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+ARDUCOPTER_GUIDED = 4
+
+
+class Backend(enum.Enum):
+    PYMAVLINK = "pymavlink"
+    MAVSDK = "mavsdk"
+
+
+class Phase(enum.Enum):
+    WAITING = "waiting"
+    HEARTBEAT = "heartbeat"
+    UPLOAD = "upload"
+    VERIFY = "verify"
+    ARM = "arm"
+    START = "start"
+    DONE = "done"
+    FAILED = "failed"
+
+
+ProgressCallback = Callable[[str, Phase, int, int], None]
+"""``(vehicle, phase, done, total)``, called from worker threads."""
+
+
+@dataclass(frozen=True)
+class UploadOptions:
+    """How :func:`upload_fleet` talks to the vehicles.
+
+    Parameters
+    ----------
+    backend : Backend
+    timing : ProtocolTiming
+        Timeouts and retries of each exchange.
+    heartbeat_timeout_s : float
+        Wait this long for each vehicle's first HEARTBEAT (required before any upload).
+    attempts : int
+        Whole-transfer attempts per vehicle after a timeout or a transient MISSION_ACK
+        (ERROR, INVALID_SEQUENCE, OPERATION_CANCELLED).
+    verify : bool
+        Read the mission back and compare it.
+    verify_mode : VerifyMode, optional
+        ``None``: ARDUPILOT for vehicles whose heartbeat says ArduPilot, EXACT otherwise.
+    start : bool
+        Arm and start all vehicles together once every one verified.
+    signing_key : SigningKey, optional
+    frame_sink : callable, optional
+        Receives every frame sent/received (pymavlink backend).
+    gcs_sysid, gcs_compid : int
+    """
+
+    backend: Backend = Backend.PYMAVLINK
+    timing: ProtocolTiming = ProtocolTiming()
+    heartbeat_timeout_s: float = 5.0
+    attempts: int = 3
+    verify: bool = True
+    verify_mode: VerifyMode | None = None
+    start: bool = False
+    signing_key: SigningKey | None = None
+    frame_sink: FrameSink | None = None
+    gcs_sysid: int = 255
+    gcs_compid: int = 190
+
+    def __post_init__(self):
+        if self.attempts < 1:
+            raise ValueError(f"attempts = {self.attempts}: must be >= 1")
+        if not self.heartbeat_timeout_s > 0:
+            raise ValueError(f"heartbeat_timeout_s = {self.heartbeat_timeout_s}: must be > 0")
+
+
+@dataclass(frozen=True)
+class VehicleResult:
+    """What happened to one vehicle. ``retries`` counts resent messages over all attempts."""
+
+    vehicle: str
+    sysid: int
+    compid: int
+    connection: str
+    items: int
+    uploaded: bool = False
+    verified: bool | None = None  # None: not checked
+    started: bool | None = None  # None: not asked to
+    retries: int | None = 0  # None: the backend does not tell (MAVSDK)
+    attempts: int = 0
+    seconds: float = 0.0
+    autopilot: str = ""
+    verify_mode: str = ""
+    error: str | None = None
+    error_type: str | None = None
+    ack_code: int | None = None
+    ack_name: str | None = None
+    mismatches: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return (self.error is None and self.uploaded and self.verified is not False
+                and self.started is not False)
+
+
+@dataclass(frozen=True)
+class UploadReport:
+    backend: str
+    results: tuple[VehicleResult, ...]
+    seconds: float
+    start_requested: bool = False
+    start_spread_s: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.results)
+
+    @property
+    def failed(self) -> tuple[VehicleResult, ...]:
+        return tuple(r for r in self.results if not r.ok)
+
+    def to_dict(self) -> dict:
+        return {
+            "format": "mavstealth-upload-result",
+            "version": 1,
+            "backend": self.backend,
+            "ok": self.ok,
+            "seconds": round(self.seconds, 3),
+            "vehicles_ok": sum(r.ok for r in self.results),
+            "vehicles_failed": len(self.failed),
+            "retries": sum(r.retries or 0 for r in self.results),
+            "start_requested": self.start_requested,
+            "start_spread_s": self.start_spread_s,
+            "vehicles": [{**asdict(r), "ok": r.ok, "seconds": round(r.seconds, 3),
+                          "mismatches": list(r.mismatches), "notes": list(r.notes)}
+                         for r in self.results],
+        }
+
+
+def pair_missions(missions: Sequence[Mission], fleet: Fleet) -> list[tuple[Mission, FleetEntry]]:
+    """Each mission with its fleet entry (a clear error when one is missing)."""
+    return [(m, fleet.entry(m)) for m in missions]
+
+
+def upload_fleet(missions: Sequence[Mission], fleet: Fleet, options: UploadOptions = UploadOptions(),
+                 progress: ProgressCallback | None = None) -> UploadReport:
+    """Upload, verify and optionally start every mission on its vehicle, all in parallel."""
+    pairs = pair_missions(missions, fleet)
+    if options.backend is Backend.MAVSDK:
+        from mavstealth.mavlink.upload.mavsdk_backend import upload_fleet_mavsdk
+        return upload_fleet_mavsdk(pairs, options, progress)
+    return _upload_pymavlink(pairs, options, progress)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Work:
+    mission: Mission
+    entry: FleetEntry
+    channel: VehicleChannel | None = None
+    heartbeat: HeartbeatInfo | None = None
+    result: VehicleResult | None = None
+    retries: int = 0
+    attempts: int = 0
+    notes: list[str] = field(default_factory=list)
+    t0: float = 0.0
+    start_ack_s: float | None = None
+
+
+def _report(progress, vehicle, phase, done=0, total=0):
+    if progress is not None:
+        progress(vehicle, phase, done, total)
+
+
+def _verify_mode(options: UploadOptions, hb: HeartbeatInfo | None) -> VerifyMode:
+    if options.verify_mode is not None:
+        return options.verify_mode
+    return VerifyMode.ARDUPILOT if hb is not None and hb.is_ardupilot else VerifyMode.EXACT
+
+
+def _autopilot_name(hb: HeartbeatInfo | None) -> str:
+    if hb is None:
+        return ""
+    return "ardupilot" if hb.is_ardupilot else "px4" if hb.is_px4 else f"autopilot {hb.autopilot}"
+
+
+def _finish(w: _Work, **kw) -> VehicleResult:
+    hb = w.heartbeat
+    base = VehicleResult(vehicle=w.mission.name, sysid=w.entry.sysid, compid=w.entry.compid,
+                         connection=str(w.entry.connection), items=len(w.mission.items),
+                         retries=w.retries, attempts=w.attempts,
+                         seconds=time.monotonic() - w.t0, autopilot=_autopilot_name(hb),
+                         notes=tuple(w.notes))
+    return replace(base, **kw)
+
+
+def _error_fields(exc: Exception) -> dict:
+    out = {"error": str(exc), "error_type": type(exc).__name__}
+    if isinstance(exc, MissionRejected):
+        out.update(ack_code=exc.code, ack_name=exc.code_name)
+    if isinstance(exc, MissionMismatch):
+        out.update(mismatches=tuple(exc.mismatches))
+    return out
+
+
+def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResult:
+    """Heartbeat, upload (with attempts), read-back and compare, for one vehicle."""
+    name = w.mission.name
+    ch = w.channel
+    timing = options.timing
+    items = w.mission.items
+    _report(progress, name, Phase.HEARTBEAT, 0, len(items))
+    try:
+        w.heartbeat = ch.wait_heartbeat(options.heartbeat_timeout_s)
+    except LinkError as exc:
+        return _finish(w, **_error_fields(exc))
+    hb = w.heartbeat
+    mode = _verify_mode(options, hb)
+    no_space_until = (ch.first_heartbeat_s + timing.no_space_window_s) if hb.is_ardupilot else None
+
+    def on_progress(t):
+        done, total = t.progress
+        _report(progress, name, Phase.UPLOAD if isinstance(t, MissionUpload) else Phase.VERIFY,
+                done, total)
+
+    if progress is None:  # no per-reply callback at all (it runs in the link's reader thread)
+        on_progress = None
+
+    for attempt in range(1, options.attempts + 1):
+        w.attempts = attempt
+        up = MissionUpload(items, ch.ids, name, timing, no_space_until)
+        _report(progress, name, Phase.UPLOAD, 0, len(items))
+        failure: LinkError | None = None
+        try:
+            ch.run(up, on_progress)
+        except (MissionTimeout, MissionRejected) as exc:
+            failure = exc
+        finally:
+            w.retries += up.retries
+            if up.no_space_retries:
+                w.notes.append(f"NO_SPACE after boot retried {up.no_space_retries} times")
+            if up.float_requests and attempt == 1:
+                w.notes.append("vehicle requests with MISSION_REQUEST (answered with MISSION_ITEM_INT)")
+        ack_lost = isinstance(failure, MissionTimeout) and failure.all_items_sent
+        if failure is not None and hb.is_ardupilot and up.highest_requested >= 0 and not ack_lost:
+            w.notes.append(f"attempt {attempt}: ArduPilot uploads are not atomic (ardupilot#138): after "
+                           f"{up.highest_requested + 1} requested items the vehicle may hold a mix of "
+                           "old and new items until an upload completes")
+        if failure is not None and not ack_lost:
+            transient = isinstance(failure, MissionTimeout) or failure.code in TRANSIENT_RESULTS
+            if transient and attempt < options.attempts:
+                w.notes.append(f"attempt {attempt}: {failure}")
+                continue
+            return _finish(w, verify_mode=mode.value, **_error_fields(failure))
+        if ack_lost:
+            w.notes.append(f"attempt {attempt}: every item sent but the final MISSION_ACK never "
+                           "came; the read-back decides")
+        if not options.verify:
+            if not ack_lost:
+                return _finish(w, uploaded=True)
+            if attempt < options.attempts:
+                continue
+            return _finish(w, **_error_fields(failure))
+        verdict = _read_back(w, options, mode, on_progress)
+        if verdict is True:
+            return _finish(w, uploaded=True, verified=True, verify_mode=mode.value)
+        if not ack_lost:  # accepted, yet the read-back failed or differs: report, do not retry
+            return _finish(w, uploaded=True, verified=False, verify_mode=mode.value,
+                           **_error_fields(verdict))
+        if attempt == options.attempts:
+            return _finish(w, verified=False, verify_mode=mode.value, **_error_fields(verdict))
+        w.notes.append(f"attempt {attempt}: read-back after the lost ACK: {verdict}")
+    raise AssertionError("unreachable: the attempt loop returns")
+
+
+def _read_back(w: _Work, options: UploadOptions, mode: VerifyMode, on_progress):
+    """True, a MissionMismatch, or the LinkError that stopped every download attempt."""
+    last: Exception | None = None
+    for _ in range(options.attempts):
+        down = MissionDownload(w.channel.ids, w.mission.name, options.timing,
+                               w.mission.items[0].mission_type)
+        try:
+            w.channel.run(down, on_progress)
+        except LinkError as exc:
+            w.retries += down.retries
+            last = exc
+            continue
+        w.retries += down.retries
+        mismatches = compare(w.mission.items, down.items, mode)
+        if mismatches:
+            return MissionMismatch(w.mission.name, [str(m) for m in mismatches])
+        return True
+    return last
+
+
+def _start_vehicle(w: _Work, options: UploadOptions, barrier: threading.Barrier, progress) -> None:
+    """Arm, wait for every vehicle, then MISSION_START (switches to the mission mode)."""
+    ch, name, timing = w.channel, w.mission.name, options.timing
+    try:
+        _report(progress, name, Phase.ARM)
+        if w.heartbeat is not None and w.heartbeat.is_ardupilot:
+            ch.command(MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_GUIDED),
+                       timing.ack_timeout_s, timing.retries, "DO_SET_MODE GUIDED")
+        arm = ch.command(MAV_CMD_COMPONENT_ARM_DISARM, (1,), timing.ack_timeout_s, timing.retries, "ARM")
+        w.retries += arm.retries
+    except LinkError as exc:
+        barrier.abort()
+        w.result = replace(w.result, started=False, **_error_fields(exc))
+        return
+    try:
+        barrier.wait()
+    except threading.BrokenBarrierError:
+        w.result = replace(w.result, started=False,
+                           error="not started: another vehicle failed to arm", error_type="StartAborted")
+        return
+    try:
+        _report(progress, name, Phase.START)
+        start = ch.command(MAV_CMD_MISSION_START, (0, 0), timing.ack_timeout_s, timing.retries,
+                           "MISSION_START")
+        w.start_ack_s = time.monotonic()
+        w.retries += start.retries
+        w.result = replace(w.result, started=True, retries=w.retries,
+                           seconds=time.monotonic() - w.t0)
+    except LinkError as exc:
+        w.result = replace(w.result, started=False, **_error_fields(exc))
+
+
+def _upload_pymavlink(pairs, options: UploadOptions, progress) -> UploadReport:
+    t0 = time.monotonic()
+    works = [_Work(m, e, t0=t0) for m, e in pairs]
+    links: dict = {}
+    try:
+        for w in works:
+            link = links.get(w.entry.connection)
+            if link is None:
+                link = Link(w.entry.connection, gcs_sysid=options.gcs_sysid, gcs_compid=options.gcs_compid,
+                            signing_key=options.signing_key, frame_sink=options.frame_sink)
+                try:
+                    link.open()
+                except LinkError as exc:
+                    w.result = _finish(w, **_error_fields(exc))
+                    continue
+                links[w.entry.connection] = link
+            w.channel = link.channel(w.entry.sysid, w.entry.compid, w.mission.name)
+        todo = [w for w in works if w.result is None]
+
+        def worker(w: _Work):
+            try:
+                w.result = _transfer_vehicle(w, options, progress)
+            except Exception as exc:  # a bug or an OS error must not hang the other vehicles
+                w.result = _finish(w, **_error_fields(exc))
+            _report(progress, w.mission.name, Phase.DONE if w.result.ok else Phase.FAILED,
+                    len(w.mission.items) if w.result.ok else 0, len(w.mission.items))
+
+        _run_threads(todo, worker)
+        spread = None
+        if options.start:
+            spread = _start_all(works, todo, options, progress)
+    finally:
+        for link in links.values():
+            link.close()
+    return UploadReport(Backend.PYMAVLINK.value, tuple(w.result for w in works),
+                        time.monotonic() - t0, options.start, spread)
+
+
+def _start_all(works, todo, options, progress) -> float | None:
+    if not all(w.result.ok for w in works):
+        bad = ", ".join(w.mission.name for w in works if not w.result.ok)
+        for w in works:
+            w.result = replace(w.result, started=False)
+            if w.result.error is None:
+                w.result = replace(w.result, error=f"not started: {bad} failed", error_type="StartAborted")
+        return None
+    barrier = threading.Barrier(len(todo))
+    _run_threads(todo, lambda w: _start_vehicle(w, options, barrier, progress))
+    for w in todo:
+        _report(progress, w.mission.name, Phase.DONE if w.result.ok else Phase.FAILED)
+    times = [w.start_ack_s for w in todo if w.start_ack_s is not None]
+    return (max(times) - min(times)) if len(times) == len(todo) and times else None
+
+
+def _run_threads(works, fn) -> None:
+    threads = [threading.Thread(target=fn, args=(w,), name=f"upload {w.mission.name}", daemon=True)
+               for w in works]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()

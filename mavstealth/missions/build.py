@@ -1,0 +1,565 @@
+"""One synchronized, collision-checked MAVLink mission per UAV from a plan.
+
+Timeline (the same for every UAV; docs/missions.md has the full description):
+
+1. ``NAV_TAKEOFF`` from the UAV's launch pad (a square grid 2 x the minimum separation apart)
+   to ``vehicle.takeoff_altitude_m``, then ``NAV_WAYPOINT`` over the pad with a hold of
+   ``takeoff_hold_s``: the *synchronized start* ``t = 0`` is the end of that hold (all
+   vehicles are started together by the uploader; with ``start_utc`` a ``NAV_DELAY`` to that
+   UTC time follows the hold and ``t = 0`` is that time);
+2. in the pad grid: climb to the swarm altitude (moving forward at pre-roll speed), hover
+   ``staging_hold_s``, pre-roll at a quarter of cruise speed, run-up at cruise speed; then the
+   formation change into cell 0's formation, at cruise, and a settle leg;
+3. per cell: the held segment (entry -> exit, one straight leg at cruise speed), then the
+   transition: straight on, the formation change (one leg, or three for an intermediate
+   formation) and a settle leg in the new formation; the reference turns only at the next
+   entry, where every UAV flies the same formation;
+4. after the last cell: the change into the landing grid at cruise, slowing down to a hover
+   over the landing pads at the swarm altitude, ``NAV_LAND`` (or ``NAV_RETURN_TO_LAUNCH``).
+
+Each phase either keeps one formation (every UAV gets the same command, so speed changes and
+turns are flown identically by identical vehicles) or changes the formation at constant
+cruise velocity slowly enough for the tracking to stay linear (``trajectory``), which is what
+the exact separation check assumes (``separation``).
+
+Every leg after ``t = 0`` is preceded by ``MAV_CMD_DO_CHANGE_SPEED`` (ground speed) chosen
+so that the leg takes the same time ``T`` for every UAV: ``speed = horizontal distance / T``,
+with the distance measured between the *decoded* (int32 deg*1e7, float32 altitude) positions,
+the speed rounded to float32 as the wire carries it and aimed at the planned arrival time (so
+rounding never accumulates).
+
+The precision budget compares the worst round-trip error of the waypoints, relative to the
+swarm (the common shift, which does not change the array factor, removed), with the
+positioning tolerance; a budget that does not fit is refused unless the caller lowers the
+requirement with ``allow_precision_m``.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import enum
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavstealth.model.errors import MissionError
+from mavstealth.physics.geodesy import (
+    decode_deg_e7,
+    encode_deg_e7,
+    encoding_error_bound_m,
+    local_delta_enu,
+    local_enu_to_geodetic,
+    quantize_altitude_m,
+    reference_to_geodetic,
+)
+from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
+from mavstealth.model.plan import Plan
+from mavstealth.model.scenario import Scenario
+from mavstealth.missions.separation import SEPARATION_SLACK_M, Resolution, closest_approach, pair_approaches, plan_transition
+from mavstealth.missions.trajectory import held_chords_m, leg_time_s, pad_grid_m, transition_time_s, unit
+
+SPEED_TYPE_GROUND = 1  # MAV_CMD_DO_CHANGE_SPEED param1
+MIN_LEG_S = 1.0  # shortest climb/descent leg, seconds
+GENTLE_FRACTION = 0.2  # the last fifth of every formation change ...
+GENTLE_SLOWDOWN = 4.0  # ... is flown this many times slower (less overshoot at its end)
+PREROLL_FRACTION = 0.25  # pre-roll after the staging hover and before landing, at this x cruise
+RTL_MAX_EXPANSION = 20.0  # the descent before RTL may spread the swarm out this much
+MIN_GROUND_SPEED_M_S = 0.05  # below this a commanded ground speed is meaningless
+
+
+class FinalAction(enum.Enum):
+    """What ends every mission."""
+
+    LAND = "land"  # NAV_LAND on the landing pad (default; descent checked for separation)
+    RTL = "rtl"  # NAV_RETURN_TO_LAUNCH: flown by the autopilot, not synchronized by us
+
+
+class StopKind(enum.Enum):
+    PAD = "pad"  # hover over the launch pad (t = 0 at the end of its hold)
+    STAGING = "staging"  # over the pads at the swarm altitude after the climb, held
+    ENTRY = "entry"  # entry of a held segment
+    EXIT = "exit"  # exit of a held segment
+    INTERMEDIATE = "intermediate"  # inside a transition (intermediate formation) or climb/descent
+    MOVED = "moved"  # a transition's formation change done: settling before the next entry
+    PREROLL = "preroll"  # in the pad grid, accelerating to cruise before forming cell 0
+    FINISH = "finish"  # landing grid formed past the last cell's centre, at cruise
+    LANDING = "landing"  # hover over the landing pads at the swarm altitude, then NAV_LAND
+
+
+@dataclass(frozen=True)
+class TransitionInfo:
+    """How one formation change was flown (for the report)."""
+
+    label: str
+    resolution: Resolution
+    expansion: float
+    largest_move_m: float
+    duration_s: float
+    length_m: float
+    closest_m: float
+
+
+@dataclass(frozen=True)
+class MissionReport:
+    """Missions of all UAVs plus the figures the CLI prints.
+
+    ``leg_times_s`` are the planned leg durations (same for all UAVs), ``leg_spread_s`` per leg
+    the largest minus the smallest realized duration over UAVs (decoded distance / float32
+    speed). Separations are the closest approach over the whole flight after the take-off
+    hover, planned (exact geometry) and decoded (int32 positions). Precision: the worst
+    round-trip error of any waypoint, absolute and relative to the swarm, its bound at this
+    latitude, and the tolerance it was checked against.
+    """
+
+    missions: tuple[Mission, ...]
+    item_counts: tuple[int, ...]
+    leg_times_s: tuple[float, ...]
+    leg_spread_s: tuple[float, ...]
+    min_separation_planned_m: float
+    min_separation_decoded_m: float
+    closest_text: str
+    encoding_error_abs_m: float
+    encoding_error_rel_m: float
+    encoding_bound_m: float
+    tolerance_m: float
+    tolerance_source: str
+    transitions: tuple[TransitionInfo, ...]
+    duration_s: float
+    generation_s: float
+    pad_spacing_m: float
+    formation_min_separation_m: float = float("inf")  # closest slot pair of any held formation
+    required_separation_m: float = 0.0  # swarm.min_separation_m
+
+    @property
+    def max_leg_spread_s(self) -> float:
+        return max(self.leg_spread_s) if self.leg_spread_s else 0.0
+
+
+@dataclass
+class _Stop:
+    ref_en: np.ndarray  # (2,) plan plane, metres
+    ref_h: float  # reference height above home, metres
+    offsets: np.ndarray  # (N, 3) in UAV order, local ENU at the reference
+    kind: StopKind
+    cell: int  # plan cell index, -1 for pads
+    hold_s: float = 0.0
+    duration_s: float = 0.0  # leg arriving at this stop
+
+
+def _uav(i: int) -> str:
+    return f"uav-{i + 1:02d}"
+
+
+def _f32(x) -> float:
+    return float(np.float32(x))
+
+
+def _cell_label(plan: Plan, k: int) -> str:
+    c = plan.cells[k]
+    return f"cell {k} ({c.ix}, {c.iy})"
+
+
+def _gentle_end(configurations, vehicle, cruise_m_s: float):
+    """Leg durations of a formation change, its last :data:`GENTLE_FRACTION` flown slower.
+
+    A tracking loop with a velocity time constant ``tau`` overshoots the end of a move by about
+    the relative velocity times ``tau``: pairs that approach each other at the end would dip
+    below their final distance. Ending the move :data:`GENTLE_SLOWDOWN` times slower cuts
+    that overshoot as much; the path (and so the exact separation check) is unchanged.
+
+    Returns the configurations with the extra intermediate one, and the leg durations, s.
+    """
+    configs = list(configurations)
+    times = [transition_time_s(b - a, cruise_m_s, vehicle) for a, b in zip(configs[:-1], configs[1:])]
+    a, b = configs[-2], configs[-1]
+    configs.insert(-1, a + (1.0 - GENTLE_FRACTION) * (b - a))
+    last = times.pop()
+    times += [(1.0 - GENTLE_FRACTION) * last, GENTLE_SLOWDOWN * GENTLE_FRACTION * last]
+    return tuple(configs), times
+
+
+def _check_plan(plan: Plan, scenario: Scenario) -> float:
+    n = plan.uav_count
+    closest = float("inf")
+    if n != scenario.swarm.uav_count:
+        raise MissionError(f"plan has {n} UAV slots per formation, scenario swarm.uav_count = {scenario.swarm.uav_count}")
+    for k, cell in enumerate(plan.cells):
+        if cell.offsets_m.shape[0] != n:
+            raise MissionError(f"{_cell_label(plan, k)}: {cell.offsets_m.shape[0]} slots, cell 0 has {n}")
+        if not np.all(np.isfinite(cell.offsets_m)):
+            raise MissionError(f"{_cell_label(plan, k)}: offsets_m contain non-finite values")
+        c = closest_approach(cell.offsets_m, cell.offsets_m)
+        closest = min(closest, c.distance_m)
+        if c.distance_m < scenario.swarm.min_separation_m - SEPARATION_SLACK_M:
+            raise MissionError(
+                f"separation: {_cell_label(plan, k)}: formation slots {c.i} and {c.j} are {c.distance_m:.4f} m apart "
+                f"(swarm.min_separation_m = {scenario.swarm.min_separation_m:g})"
+            )
+    return closest
+
+
+def build_missions(
+    plan: Plan,
+    scenario: Scenario,
+    *,
+    autopilot: Autopilot | str = Autopilot.ARDUPILOT,
+    sysid_base: int = 1,
+    allow_precision_m: float | None = None,
+    final: FinalAction | str = FinalAction.LAND,
+    takeoff_hold_s: float = 5.0,
+    staging_hold_s: float = 5.0,
+    start_utc: dt.time | None = None,
+    max_expansion: float = 3.0,
+    settle_s: float = 8.0,
+    preroll_s: float = 20.0,
+    separation_margin_m: float | None = None,
+) -> MissionReport:
+    """Build one mission per UAV from ``plan`` (see the module docstring for the timeline).
+
+    Parameters
+    ----------
+    plan, scenario : Plan, Scenario
+        The planned cells (centres in the plan plane, formations) and the scenario they come
+        from (origin, swarm altitude and cruise speed, minimum separation, vehicle limits).
+    autopilot : Autopilot or str
+        ``ardupilot`` (item 0 is a home placeholder) or ``px4``.
+    sysid_base : int
+        MAVLink system id of UAV 0; UAV ``i`` gets ``sysid_base + i``.
+    allow_precision_m : float, optional
+        Explicitly accepted encoding error, metres; replaces the swarm tolerance in the
+        precision-budget check.
+    final : FinalAction or str
+        ``land`` (default) or ``rtl``.
+    takeoff_hold_s, staging_hold_s : float
+        Hover holds over the launch pad and at the staging waypoint, seconds.
+    start_utc : datetime.time, optional
+        If given, a ``NAV_DELAY`` until this UTC time follows the take-off hover.
+    max_expansion : float
+        Largest expansion of an intermediate formation used to resolve a conflict.
+    settle_s : float
+        Straight flight in the new formation after each formation change, before the reference
+        turns into the next held segment: the tracking transients of the change decay there.
+    separation_margin_m : float, optional
+        Extra distance kept where two UAVs pass each other inside a move (default: the larger
+        of twice the positioning tolerance, both UAVs at the edge of their balls, and the
+        scenario's ``swarm.separation_margin_m``); held formations need only the minimum
+        separation (they are synthesized with the margin already).
+    preroll_s : float
+        Leg from the staging hover to the entry of cell 0, at a quarter of cruise speed: the
+        held window of cell 0 opens in steady flight, not right after the climb.
+
+    Raises
+    ------
+    MissionError
+        Separation cannot be kept, the precision budget does not fit, or the plan does not
+        match the scenario.
+    """
+    t_start = time.perf_counter()
+    autopilot = Autopilot(autopilot)
+    final = FinalAction(final)
+    sw, veh, origin = scenario.swarm, scenario.vehicle, scenario.origin
+    formation_closest = _check_plan(plan, scenario)
+    n = plan.uav_count
+    if not (1 <= sysid_base and sysid_base + n - 1 <= 255):
+        raise MissionError(f"sysid_base = {sysid_base}: sysids {sysid_base}..{sysid_base + n - 1} must lie in [1, 255]")
+    if allow_precision_m is not None and not allow_precision_m > 0:
+        raise MissionError(f"allow_precision_m = {allow_precision_m!r}: must be > 0 metres")
+    if veh.takeoff_altitude_m >= sw.altitude_m:
+        raise MissionError(
+            f"vehicle.takeoff_altitude_m = {veh.takeoff_altitude_m:g} must be below swarm.altitude_m = {sw.altitude_m:g}"
+        )
+    v = sw.cruise_speed_m_s
+    d_min = sw.min_separation_m
+    centers = np.array([c.center_m for c in plan.cells], dtype=float)
+    chord_a, chord_b = held_chords_m(centers)
+    dirs = np.array([unit(b - a) for a, b in zip(chord_a, chord_b)])
+    for k, (a, b) in enumerate(zip(chord_a, chord_b)):
+        if np.linalg.norm(b - a) <= 0:
+            raise MissionError(
+                f"{_cell_label(plan, k)}: the path enters and leaves it through the same point "
+                f"(a U-turn or a repeated cell): no straight held segment fits"
+            )
+
+    spacing = 2.0 * max(d_min, 1.0)
+    grid = pad_grid_m(n, spacing)
+    if separation_margin_m is None:  # both UAVs at the edge of their balls, or the planning buffer
+        separation_margin_m = max(2.0 * sw.tolerance_m, sw.separation_margin_m)
+    margin = float(separation_margin_m)
+    kw = dict(max_expansion=max_expansion, margin_m=margin)
+
+    # --- assignments and transition timing (offsets only) ---------------------------------
+    infos: list[TransitionInfo] = []
+    climb = plan_transition(grid, plan.cells[0].offsets_m, d_min, label=f"climb from the launch pads to {_cell_label(plan, 0)}", **kw)
+    slots = [climb.perm]
+    transitions = []
+    current = climb.configurations[-1]
+    for k in range(len(plan.cells) - 1):
+        label = f"transition {_cell_label(plan, k)} -> {_cell_label(plan, k + 1)}"
+        tr = plan_transition(current, plan.cells[k + 1].offsets_m, d_min, label=label, **kw)
+        configs, times = _gentle_end(tr.configurations, veh, v)
+        total = sum(times) + settle_s
+        transitions.append((configs, times))
+        moves = np.linalg.norm(tr.configurations[-1] - tr.configurations[0], axis=1).max()
+        infos.append(TransitionInfo(label, tr.resolution, tr.expansion, float(moves), total, v * total, tr.closest.distance_m))
+        slots.append(tr.perm)  # row i of the new configuration is slot perm[i]
+        current = tr.configurations[-1]
+    label = f"descent from {_cell_label(plan, len(plan.cells) - 1)} to the landing pads"
+    descent = plan_transition(current, grid, d_min, label=label, **kw)
+    if final is FinalAction.RTL:
+        # RTL flies every UAV from its landing pad to its launch pad (simultaneously, same speed
+        # and altitude if the autopilots are configured alike): relative motion from the
+        # permuted pad grid to the grid, which must keep the separation too.
+        rtl = closest_approach(grid[descent.perm], grid)
+        if rtl.distance_m < d_min - SEPARATION_SLACK_M:
+            descent = plan_transition(current, grid, d_min, label=label + " (RTL: same pad as at launch)",
+                                      perm=np.arange(n), max_expansion=max(max_expansion, RTL_MAX_EXPANSION), margin_m=margin)
+
+    # --- stops along the reference ---------------------------------------------------------
+    # Held segment k: entry_k -> exit_k (exit on the chord, half a transition before m_k).
+    # Transition k: straight on along the held direction (no turn while the formation
+    # changes), the move legs, then ``settle_s`` in the new formation; the reference turns
+    # only at entry_{k+1}, where every UAV flies the same formation (identical commands).
+    h_alt, h_to = sw.altitude_m, veh.takeoff_altitude_m
+    cell_m = scenario.region.cell_size_km * 1e3
+    n_cells = len(plan.cells)
+    entries, exits, heads = [centers[0]], [], []
+    for k in range(n_cells):
+        if k < n_cells - 1:
+            exit_ = chord_b[k] - 0.5 * infos[k].length_m * dirs[k]
+        else:
+            exit_ = centers[-1]
+        held = exit_ - entries[k]
+        if float(np.dot(held, dirs[k])) <= 0:
+            raise MissionError(
+                f"{_cell_label(plan, k)}: its transitions leave no held segment on its "
+                f"{np.linalg.norm(chord_b[k] - chord_a[k]):.0f} m chord"
+            )
+        exits.append(exit_)
+        heads.append(unit(held))
+        if k < n_cells - 1:
+            nxt = exit_ + infos[k].length_m * heads[k]
+            c = np.asarray(plan.cells[k + 1].center_m)
+            if np.abs(nxt - c).max() > cell_m / 2:
+                raise MissionError(
+                    f"{_cell_label(plan, k + 1)}: the {infos[k].length_m:.0f} m transition from "
+                    f"{_cell_label(plan, k)} does not end inside it"
+                )
+            entries.append(nxt)
+    # Every phase either keeps one formation (the same command for every UAV: any speed change
+    # or turn is flown identically) or changes the formation at constant cruise velocity in
+    # the linear tracking regime (trajectory.linear_step_m_s).
+    v_pre = PREROLL_FRACTION * v
+    climb_configs, climb_times = _gentle_end(climb.configurations, veh, v)
+    descent_configs, descent_times = _gentle_end(descent.configurations, veh, v)
+    t_vert = leg_time_s(np.array([[0.0, 0.0, h_alt - h_to]]), np.zeros((1, 3)), veh, minimum_s=MIN_LEG_S)
+    climb_run_m = v_pre * t_vert  # the climb over the pads also moves forward at pre-roll speed
+    forming_m = v * (sum(climb_times) + settle_s)
+    # run-up at cruise: the speed step from pre-roll (a common lag of ~dv^2/2a) must settle
+    runup_s = settle_s + 2.0 * (v - v_pre) / veh.max_accel_m_s2
+    behind_m = forming_m + v * runup_s + v_pre * preroll_s + climb_run_m
+    u0, u1 = heads[0], heads[-1]
+    pad_ref = centers[0] - behind_m * u0
+    stops: list[_Stop] = [_Stop(pad_ref, h_to, grid, StopKind.PAD, -1, hold_s=takeoff_hold_s)]
+
+    def add(ref, h, offsets, kind, cell, duration_s, hold_s=0.0):
+        stops.append(_Stop(np.asarray(ref, dtype=float), h, offsets, kind, cell, hold_s=hold_s, duration_s=duration_s))
+
+    def add_change(configs, times, direction, kind_last, cell_last, cell_moving):
+        ref = stops[-1].ref_en
+        for j, t in enumerate(times, start=1):
+            ref = ref + v * t * direction
+            add(ref, h_alt, configs[j], StopKind.MOVED if j == len(times) else StopKind.INTERMEDIATE, cell_moving, t)
+        add(ref + v * settle_s * direction, h_alt, configs[-1], kind_last, cell_last, settle_s)
+
+    # climb over the pads in the pad grid, hover; pre-roll and run-up in the grid; form cell 0
+    add(pad_ref + climb_run_m * u0, h_alt, grid, StopKind.STAGING, -1, t_vert, hold_s=staging_hold_s)
+    add(stops[-1].ref_en + v_pre * preroll_s * u0, h_alt, grid, StopKind.PREROLL, -1, preroll_s)
+    add(stops[-1].ref_en + v * runup_s * u0, h_alt, grid, StopKind.PREROLL, -1, runup_s)
+    add_change(climb_configs, climb_times, u0, StopKind.ENTRY, 0, -1)
+    stops[-1].ref_en = centers[0].copy()
+    for k in range(n_cells):
+        add(exits[k], h_alt, stops[-1].offsets, StopKind.EXIT, k, 0.0)  # duration from the ellipsoid below
+        if k == n_cells - 1:
+            break
+        configs, times = transitions[k]
+        add_change(configs, times, heads[k], StopKind.ENTRY, k + 1, k)
+        stops[-1].ref_en = entries[k + 1].copy()
+    # form the landing grid at cruise, slow down in it, hover; NAV_LAND then descends
+    # vertically over pads 2 x d_min apart, safe whether or not the vehicles land in step
+    add_change(descent_configs, descent_times, u1, StopKind.FINISH, -1, -1)
+    add(stops[-1].ref_en + v_pre * preroll_s * u1, h_alt, stops[-1].offsets, StopKind.LANDING, -1, preroll_s, hold_s=staging_hold_s)
+
+    # --- geodetic positions and their int32 encoding -----------------------------------
+    ref_en = np.array([s.ref_en for s in stops])
+    ref_lat, ref_lon = reference_to_geodetic(ref_en[:, 0], ref_en[:, 1], origin.lat_deg, origin.lon_deg)
+    home_h = origin.alt_m
+    ref_h = home_h + np.array([s.ref_h for s in stops])
+    # Held legs at cruise speed over the reference's length on the ellipsoid (the plan plane
+    # differs from it by up to ~0.1% at 280 km from the origin).
+    ref_step = local_delta_enu(ref_lat[1:], ref_lon[1:], ref_h[1:], ref_lat[:-1], ref_lon[:-1], ref_h[:-1])
+    for j in range(1, len(stops)):
+        if stops[j].kind is StopKind.EXIT:
+            stops[j].duration_s = float(np.linalg.norm(ref_step[j - 1, :2])) / v
+    offs = np.array([s.offsets for s in stops])  # (M, N, 3)
+    lat, lon, h = local_enu_to_geodetic(offs, ref_lat[:, None], ref_lon[:, None], ref_h[:, None])
+    x = encode_deg_e7(lat, "latitude")
+    y = encode_deg_e7(lon, "longitude")
+    z = quantize_altitude_m(h - home_h)
+    lat_q, lon_q, h_q = decode_deg_e7(x), decode_deg_e7(y), home_h + z
+
+    # Precision budget: decoded positions in each stop's local frame vs the planned offsets.
+    dec_local = local_delta_enu(lat_q, lon_q, h_q, ref_lat[:, None], ref_lon[:, None], ref_h[:, None])
+    err = dec_local - offs
+    err_abs = float(np.linalg.norm(err, axis=-1).max())
+    err_rel = float(np.linalg.norm(err - err.mean(axis=1, keepdims=True), axis=-1).max())
+    bound = 2.0 * encoding_error_bound_m(float(np.max(np.abs(lat))) if lat.size else 0.0)
+    if allow_precision_m is None:
+        tol, tol_source = sw.tolerance_m, (
+            f"swarm.tolerance_wavelengths = {sw.tolerance_wavelengths:g} x lambda {1e3 * sw.wavelength_m:.1f} mm"
+        )
+    else:
+        tol, tol_source = float(allow_precision_m), "allow_precision_m (lowered explicitly)"
+    if err_rel > tol:
+        holds_m = math.ceil(err_rel * 1e4) / 1e4  # rounded up to 0.1 mm: a value that passes
+        raise MissionError(
+            f"precision budget: int32 deg*1e7 moves waypoints by up to {1e3 * err_rel:.1f} mm relative to the "
+            f"formation (worst over {err.shape[0] * err.shape[1]} waypoints; {1e3 * err_abs:.1f} mm absolute, bound "
+            f"{1e3 * bound:.1f} mm at this latitude), more than the positioning tolerance {1e3 * tol:.1f} mm "
+            f"({tol_source}). The encoding can hold a tolerance of {1e3 * holds_m:.1f} mm or more: lower the "
+            f"requirement explicitly with allow_precision_m >= {holds_m:.4f} (CLI --allow-precision-m)"
+        )
+
+    # --- synchronized speeds from the decoded positions -----------------------------------
+    d_leg = local_delta_enu(lat_q[1:], lon_q[1:], h_q[1:], lat_q[:-1], lon_q[:-1], h_q[:-1])  # (M-1, N, 3)
+    dist_h = np.linalg.norm(d_leg[..., :2], axis=-1)
+    leg_t = np.array([s.duration_s for s in stops[1:]])
+    # Speeds aim at the planned arrival times, so float32 rounding never accumulates.
+    arrival_plan = np.zeros(len(stops))
+    for j in range(1, len(stops)):
+        arrival_plan[j] = arrival_plan[j - 1] + stops[j - 1].hold_s * (j > 1) + leg_t[j - 1]
+    depart = np.zeros(n)
+    commanded = np.zeros_like(dist_h)
+    for j in range(dist_h.shape[0]):
+        commanded[j] = (dist_h[j] / (arrival_plan[j + 1] - depart)).astype(np.float32).astype(float)
+        depart = depart + dist_h[j] / commanded[j] + stops[j + 1].hold_s
+    speed = commanded
+    worst = np.unravel_index(np.argmin(speed), speed.shape)
+    if speed[worst] < MIN_GROUND_SPEED_M_S:
+        raise MissionError(f"leg {worst[0]} of {_uav(int(worst[1]))}: ground speed {speed[worst]:.3f} m/s is too small to command")
+    if speed.max() > veh.max_horizontal_speed_m_s * (1 + 1e-6):
+        w = np.unravel_index(np.argmax(speed), speed.shape)
+        raise MissionError(
+            f"leg {w[0]} of {_uav(int(w[1]))}: ground speed {speed[w]:.3f} m/s exceeds "
+            f"vehicle.max_horizontal_speed_m_s = {veh.max_horizontal_speed_m_s:g}"
+        )
+    realized = dist_h / commanded
+    spread = realized.max(axis=1) - realized.min(axis=1)
+
+    # --- separation over the whole flight: planned geometry and decoded positions ----------
+    start_local = local_delta_enu(lat_q[:-1], lon_q[:-1], h_q[:-1], ref_lat[:-1, None], ref_lon[:-1, None], ref_h[:-1, None])
+    end_local = local_delta_enu(lat_q[1:], lon_q[1:], h_q[1:], ref_lat[:-1, None], ref_lon[:-1, None], ref_h[:-1, None])
+    dist_p, _s, iu, ju = pair_approaches(offs[:-1], offs[1:])  # all legs at once: (M-1, P)
+    dist_d = pair_approaches(start_local, end_local)[0]
+    leg, pair = np.unravel_index(np.argmin(dist_p), dist_p.shape)
+    planned_min = float(dist_p[leg, pair])
+    planned_where = (f"{_uav(int(iu[pair]))} and {_uav(int(ju[pair]))} on leg {leg} ({stops[leg].kind.value} -> "
+                     f"{stops[leg + 1].kind.value}, cell {stops[leg + 1].cell})")
+    decoded_min = float(dist_d.min())
+    ground_min = spacing  # take-off and landing are vertical over pads this far apart
+    if planned_min < d_min - SEPARATION_SLACK_M or decoded_min < d_min - 2 * err_abs - SEPARATION_SLACK_M:
+        raise MissionError(f"separation: {planned_where}: {planned_min:.3f} m planned, {decoded_min:.3f} m decoded, "
+                           f"minimum {d_min:g} m")
+
+    # --- timeline and items ----------------------------------------------------------------
+    arrival = np.zeros(len(stops))
+    departure = np.zeros(len(stops))
+    departure[0] = 0.0  # t = 0: end of the take-off hover hold (the synchronized start)
+    arrival[0] = -stops[0].hold_s
+    for j in range(1, len(stops)):
+        arrival[j] = departure[j - 1] + leg_t[j - 1]
+        departure[j] = arrival[j] + stops[j].hold_s
+
+    missions = []
+    acc_r = _f32(veh.acceptance_radius_m)
+    holds = [_f32(s_.hold_s) for s_ in stops]
+    speed_cmd, wp_cmd = int(MavCmd.DO_CHANGE_SPEED), int(MavCmd.NAV_WAYPOINT)
+    mission_frame, rel_frame = int(MavFrame.MISSION), int(MavFrame.GLOBAL_RELATIVE_ALT_INT)
+    ground = float(SPEED_TYPE_GROUND)
+    for i in range(n):
+        items: list[MissionItem] = []
+
+        def add(**f):
+            items.append(MissionItem(seq=len(items), **f))
+
+        if autopilot is Autopilot.ARDUPILOT:
+            add(command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_INT, x=int(x[0, i]), y=int(y[0, i]), z=_f32(home_h))
+        add(command=MavCmd.NAV_TAKEOFF, current=1, x=int(x[0, i]), y=int(y[0, i]), z=float(z[0, i]))
+        seqs = []
+        add(command=MavCmd.NAV_WAYPOINT, param1=_f32(stops[0].hold_s), param2=_f32(acc_r),
+            x=int(x[0, i]), y=int(y[0, i]), z=float(z[0, i]))
+        seqs.append(items[-1].seq)
+        if start_utc is not None:
+            add(command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=-1.0, param2=float(start_utc.hour),
+                param3=float(start_utc.minute), param4=float(start_utc.second))
+        xs, ys, zs, vs = x[:, i].tolist(), y[:, i].tolist(), z[:, i].tolist(), speed[:, i].tolist()
+        seq = len(items)
+        for j in range(1, len(stops)):  # positional MissionItem fields: the hot loop of generation
+            items.append(MissionItem(seq, speed_cmd, mission_frame, 0, 1, ground, vs[j - 1], -1.0, 0.0, 0, 0, 0.0))
+            items.append(MissionItem(seq + 1, wp_cmd, rel_frame, 0, 1, holds[j], acc_r, 0.0, 0.0, xs[j], ys[j], zs[j]))
+            seqs.append(seq + 1)
+            seq += 2
+        if final is FinalAction.LAND:
+            add(command=MavCmd.NAV_LAND, x=int(x[-1, i]), y=int(y[-1, i]), z=0.0)
+        else:
+            add(command=MavCmd.NAV_RETURN_TO_LAUNCH, frame=MavFrame.MISSION)
+        entry_of = {s.cell: j for j, s in enumerate(stops) if s.kind in (StopKind.STAGING, StopKind.ENTRY)}
+        exit_of = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.EXIT}
+        uav_slots = tuple(int(slots[k][i]) for k in range(len(plan.cells)))
+        segments = tuple(
+            HeldSegment(cell=k, slot=uav_slots[k], entry_seq=seqs[entry_of[k]], exit_seq=seqs[exit_of[k]],
+                        t_entry_s=float(arrival[entry_of[k]]), t_exit_s=float(arrival[exit_of[k]]))
+            for k in range(len(plan.cells))
+        )
+        metadata = {
+            "scenario": plan.scenario_name,
+            "start": "t = 0 at the end of the take-off hover hold"
+            + (f", NAV_DELAY until {start_utc.isoformat()} UTC" if start_utc else ", all vehicles started together"),
+            "speed_type": "ground speed (horizontal), m/s",
+            "waypoint_seqs": seqs,
+            "waypoint_kinds": [s.kind.value for s in stops],
+            "waypoint_cells": [s.cell for s in stops],
+            "arrival_s": [float(t) for t in arrival],
+            "departure_s": [float(t) for t in departure],
+            "leg_speeds_m_s": [float(s_) for s_ in commanded[:, i]],
+            "final": final.value,
+        }
+        missions.append(Mission(
+            uav=i, sysid=sysid_base + i, autopilot=autopilot, items=tuple(items),
+            home_lat_deg=float(lat_q[0, i]), home_lon_deg=float(lon_q[0, i]), home_alt_m=_f32(home_h),
+            leg_times_s=tuple(float(t) for t in realized[:, i]), slots=uav_slots, segments=segments,
+            metadata=metadata,
+        ))
+    return MissionReport(
+        missions=tuple(missions),
+        item_counts=tuple(len(m.items) for m in missions),
+        leg_times_s=tuple(float(t) for t in leg_t),
+        leg_spread_s=tuple(float(s_) for s_ in spread),
+        min_separation_planned_m=min(planned_min, ground_min),
+        min_separation_decoded_m=min(decoded_min, ground_min),
+        closest_text=planned_where,
+        encoding_error_abs_m=err_abs,
+        encoding_error_rel_m=err_rel,
+        encoding_bound_m=bound,
+        tolerance_m=tol,
+        tolerance_source=tol_source,
+        transitions=tuple(infos),
+        duration_s=float(arrival[-1]),
+        generation_s=time.perf_counter() - t_start,
+        pad_spacing_m=spacing,
+        formation_min_separation_m=formation_closest,
+        required_separation_m=d_min,
+    )
+
+

@@ -1,0 +1,723 @@
+"""Detection cost of every grid cell: the formation map (stealth) and the incoherent swarm (baseline).
+
+Stealth (paper section 4.1-4.2): each cell gets its own formation, synthesized against the
+sectors (:mod:`mavstealth.physics.threat`) of the radars that matter there. Its RCS toward a radar is
+taken in the WORST direction of that radar's span (``per_sector_peak``), at the cell's
+closest range, and turned into Pd with eq. (6) and the scenario's Pd model; radars combine as
+``1 - prod(1 - P_r)``. ``plan_rcs = "expected"`` uses the expected RCS under the positioning
+tolerance instead, ``E|AF|^2 = q |AF_0|^2 + N (1 - q)``, ``q = exp(-(2k s)^2)``, with LOS std
+``s = tolerance / sqrt(5)`` (DESIGN.md section 2); both figures are always computed.
+
+Baseline (the paper's "non-stealth"): every UAV a constant RCS, the swarm incoherent,
+``sigma = N sigma_e``, seen at the cell's closest range.
+
+Work avoided, in this order:
+
+* blocked cells (radar sites) and cells no radar sees (beyond ``planner.threat_range_km``)
+  are not synthesized;
+* a radar is *relevant* in a cell when even a swarm ``relevance_margin_db`` brighter than the
+  incoherent one would reach ``pd_negligible`` there; cells without a relevant radar, and cells
+  so close to a radar that even ``best_suppression_db`` leaves Pd at 1, keep the map's default
+  formation (formation cannot change their Pd). Every cell is still *evaluated* against every
+  radar that sees it, so its reported Pd is the formation's true one;
+* cells whose relevant sectors, rounded outward to ``quantum_deg``, repeat an earlier cell's are
+  not resynthesized (the formation is reused and evaluated on the exact sectors);
+* synthesis runs in chunks of ``rows_per_chunk`` grid rows, visited as a serpentine, in a
+  process pool over all cores; inside a chunk each cell starts from the previous cell's
+  formation, its neighbour (warm start, one short descent), and only the chunk's first
+  synthesized cell gets a multistart;
+* with :class:`Pruning`, only cells that can lie on an optimal path are synthesized at all
+  (an exact lazy shortest-path bound, see :func:`build_cell_map`); the others keep the default
+  formation, evaluated;
+* the whole map is kept in a disk cache (``~/.cache/mavstealth/cellmaps`` or ``cache_dir``)
+  under a SHA-256 of everything that determines it; a warm run only recomputes the Pd.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import hashlib
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from mavstealth.physics import detection, formation, scattering
+from mavstealth.physics.formation import FormationSpec, Sector
+from mavstealth.planning.grid import Grid
+from mavstealth.model.scenario import Scenario
+from mavstealth.physics.threat import ThreatMap
+
+CACHE_FORMAT_VERSION = 1
+
+
+class CellStatus(enum.IntEnum):
+    """Why a cell holds the formation it holds."""
+
+    BLOCKED = 0  # a radar site: never entered
+    UNSEEN = 1  # no radar within the threat range
+    NEGLIGIBLE = 2  # no radar can reach pd_negligible: default formation
+    SATURATED = 3  # Pd stays ~1 whatever the formation: default formation
+    SYNTHESIZED = 4  # formation synthesized for this cell
+    REUSED = 5  # same quantized sectors as an earlier cell: its formation
+    PRUNED = 6  # cannot lie on an optimal path whatever its formation: default formation
+    DEFAULT_BETTER = 7  # synthesized, but the default formation has the lower Pd there
+
+
+@dataclass(frozen=True)
+class SynthesisSettings:
+    """How the formation map is built (defaults tuned for the 60 s budget of the shipped scenario).
+
+    ``cold_starts`` / ``cold_iterations`` (None: ``scenario.formation.starts`` / ``.iterations``)
+    apply to the first synthesized cell of a row; ``warm_iterations`` to the warm-started rest.
+    """
+
+    objective: str = formation.Objective.PEAK
+    cold_starts: int | None = 1
+    cold_iterations: int | None = 100
+    warm_iterations: int = 40
+    oversample: float = 1.0
+    quantum_deg: float = 0.05
+    pd_negligible: float = 1e-3
+    relevance_margin_db: float = 8.0
+    rows_per_chunk: int = 8
+    lazy_rounds: int = 60  # pruning: rounds of the lazy search before the corridor bound takes over
+    lazy_dilate: bool = True  # pruning: also synthesize the unknown path cells' neighbours each round
+    best_suppression_db: float = -30.0
+    peak_budget: int = 64
+    workers: int | None = None  # None: os.cpu_count()
+
+
+@dataclass(frozen=True)
+class CellMap:
+    """Formation and detection figures of every cell (node order; R = number of radars).
+
+    ``peak_rel_db`` / ``mean_rel_db`` (C, R): the cell formation's worst / mean ``|AF|^2/N``
+    over each radar's span, dB (nan where the radar does not see the cell). ``pd_*`` (C, R)
+    per radar, 0 where it does not see the cell; blocked cells have Pd 1.
+    """
+
+    offsets_m: np.ndarray  # (C, N, 3)
+    phase_bits: np.ndarray  # (C, N) int8
+    status: np.ndarray  # (C,) CellStatus values
+    visible: np.ndarray  # (C, R) bool
+    synthesized_radars: np.ndarray  # (C, R) bool: the sectors synthesized against
+    peak_rel_db: np.ndarray
+    mean_rel_db: np.ndarray
+    sector_mean_rel_db: np.ndarray  # (C,) mean over all visible sectors
+    expected_sector_mean_rel_db: np.ndarray  # (C,) the same under the tolerance
+    required_tolerance_m: np.ndarray  # (C,) ball radius keeping it within 1 dB
+    pd_ideal: np.ndarray
+    pd_expected: np.ndarray
+    pd_baseline: np.ndarray
+    seconds: float  # wall time spent building the map (synthesis + evaluation)
+    synthesis_seconds: float  # CPU seconds inside synthesize() summed over cells
+    from_cache: bool
+    cache_key: str
+
+    def combined(self, which: str) -> np.ndarray:
+        """Combined Pd (C,) of ``"ideal"``, ``"expected"`` or ``"baseline"``."""
+        pd = {"ideal": self.pd_ideal, "expected": self.pd_expected, "baseline": self.pd_baseline}[which]
+        return detection.combine(pd, axis=1)
+
+    def counts(self) -> dict[str, int]:
+        return {s.name.lower(): int((self.status == s).sum()) for s in CellStatus}
+
+
+# ---- sectors ------------------------------------------------------------------------------------
+
+
+def sector_of(threat: ThreatMap, c: int, r: int) -> Sector:
+    """The formation sector of radar ``r`` as seen from cell ``c`` (exact span)."""
+    return Sector(
+        float(threat.az_min_rad[c, r]),
+        float(threat.az_max_rad[c, r]),
+        float(threat.el_min_rad[c, r]),
+        float(threat.el_max_rad[c, r]),
+    )
+
+
+def _quantized(sector: Sector, quantum_rad: float) -> Sector:
+    """The sector rounded outward to multiples of ``quantum_rad`` (a superset of it)."""
+    half_pi = math.pi / 2
+    az0 = math.floor(sector.az_min_rad / quantum_rad + 1e-9) * quantum_rad
+    az1 = math.ceil(sector.az_max_rad / quantum_rad - 1e-9) * quantum_rad
+    if az1 - az0 > 2 * math.pi:
+        az1 = az0 + 2 * math.pi
+    el0 = max(-half_pi, math.floor(sector.el_min_rad / quantum_rad + 1e-9) * quantum_rad)
+    el1 = min(half_pi, math.ceil(sector.el_max_rad / quantum_rad - 1e-9) * quantum_rad)
+    return Sector(az0, az1, el0, el1)
+
+
+def _sector_key(sectors: list[Sector], quantum_rad: float) -> tuple:
+    return tuple(sorted(
+        (round(s.az_min_rad / quantum_rad), round(s.az_max_rad / quantum_rad),
+         round(s.el_min_rad / quantum_rad), round(s.el_max_rad / quantum_rad)) for s in sectors
+    ))
+
+
+# ---- per radar Pd ---------------------------------------------------------------------------------
+
+
+def pd_per_radar(scenario: Scenario, range_m: np.ndarray, rcs_m2: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Pd (C, R) of every radar against ``rcs_m2`` (C, R) at ``range_m`` (C, R); 0 where not visible."""
+    lam = scenario.swarm.wavelength_m
+    det = scenario.detection
+    out = np.zeros(range_m.shape)
+    for r, radar in enumerate(scenario.radars):
+        v = visible[:, r]
+        if v.any():
+            out[v, r] = detection.pd_radar(radar, lam, range_m[v, r], rcs_m2[v, r], det.model, det.albersheim_low_snr)
+    return out
+
+
+def baseline_pd(scenario: Scenario, threat: ThreatMap) -> np.ndarray:
+    """Baseline Pd (C, R): incoherent swarm ``N sigma_e`` at each cell's closest range."""
+    sw = scenario.swarm
+    rcs = np.full(threat.shape, sw.uav_count * sw.uav_rcs_m2)
+    return pd_per_radar(scenario, threat.range_min_m, rcs, threat.visible)
+
+
+def expected_rel(rel_ideal, uav_count: int, tolerance_m: float, wavelength_m: float) -> np.ndarray:
+    """Expected ``|AF|^2/N`` under the positioning tolerance (LOS std = tolerance / sqrt 5)."""
+    los = scattering.los_std_from_tolerance(tolerance_m)
+    return scattering.expected_power(np.asarray(rel_ideal) * uav_count, uav_count, los, wavelength_m) / uav_count
+
+
+def default_formation(spec: FormationSpec, seed: int) -> np.ndarray:
+    """The formation of cells where formation cannot change Pd: compact random, seeded."""
+    return formation.random_formation(spec, np.random.default_rng([seed, 7]), scale=0.5)
+
+
+# ---- the worker -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _CellJob:
+    cell: int
+    synth_sectors: tuple[Sector, ...]  # quantized; empty: keep the default formation
+    eval_sectors: tuple[Sector, ...]  # exact, every visible radar (empty: nothing to evaluate)
+
+
+@dataclass(frozen=True)
+class _RowJob:
+    row: int  # chunk index (rows_per_chunk grid rows, visited as a serpentine)
+    cells: tuple[_CellJob, ...]
+    spec: FormationSpec
+    method: str
+    cold_starts: int
+    cold_iterations: int
+    warm_iterations: int
+    generations: int
+    population: int
+    objective: str
+    oversample: float
+    peak_budget: int
+    seed: int
+    default_offsets: np.ndarray = field(repr=False)
+    warm: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # start of the first cell
+
+
+@dataclass(frozen=True)
+class _CellOut:
+    cell: int
+    offsets_m: np.ndarray
+    phase_bits: np.ndarray
+    synthesized: bool
+    peak_rel_db: tuple[float, ...]
+    mean_rel_db: tuple[float, ...]
+    sector_mean_rel_db: float
+    expected_rel_db: float
+    required_tolerance_m: float
+    synthesis_seconds: float
+
+
+def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversample: float):
+    """Per-sector peak and mean ``|AF|^2/N`` (dB), the overall sector mean (dB), its expected
+    value under the tolerance (dB) and the tolerance keeping it within 1 dB (m).
+
+    The same sampling and weights as :func:`mavstealth.physics.formation.evaluate`, without its
+    search of the whole sphere (the cell cost needs the sectors only).
+    """
+    dirs, w, idx = formation.sector_samples(sectors, spec.wavelength_m, spec.box_m, oversample)
+    n = spec.uav_count
+    rel = scattering.power_pattern(offsets_m, dirs, spec.wavelength_m, phase_bits) / n
+    k = len(sectors)
+    peak = np.full(k, -np.inf)
+    np.maximum.at(peak, idx, rel)
+    mean = np.bincount(idx, weights=w * rel, minlength=k)
+    omega = np.array([s.solid_angle_sr for s in sectors])
+    if not np.all(omega > 0):
+        omega = np.ones(k)
+    overall = float(mean @ (omega / omega.sum()))
+    expected = float(expected_rel(overall, n, spec.tolerance_m, spec.wavelength_m))
+    req_los = float(scattering.los_std_for_loss(overall, spec.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
+    to_db = lambda x: 10.0 * np.log10(np.maximum(x, 1e-30))  # noqa: E731
+    return (tuple(float(v) for v in to_db(peak)), tuple(float(v) for v in to_db(mean)), float(to_db(overall)),
+            float(to_db(expected)), float(scattering.tolerance_from_los_std(req_los)))
+
+
+def _evaluate(job: _RowJob, cell: _CellJob, offsets, bits, synthesized, seconds) -> _CellOut:
+    if not cell.eval_sectors:
+        return _CellOut(cell.cell, offsets, bits, synthesized, (), (), math.nan, math.nan, math.inf, seconds)
+    peak, mean, overall, expected, req = sector_figures(job.spec, offsets, bits, cell.eval_sectors, job.oversample)
+    return _CellOut(cell.cell, np.asarray(offsets), np.asarray(bits, dtype=np.int8), synthesized, peak, mean,
+                    overall, expected, req, seconds)
+
+
+def _run_row(job: _RowJob) -> list[_CellOut]:
+    """Synthesize and evaluate a chunk of cells in order, each warm-starting from the last one."""
+    rng = np.random.default_rng([job.seed, job.row])
+    out = []
+    prev: tuple[np.ndarray, np.ndarray] | None = job.warm
+    default_bits = np.zeros(job.spec.uav_count, dtype=np.int8)
+    for cell in job.cells:
+        if not cell.synth_sectors:
+            out.append(_evaluate(job, cell, job.default_offsets, default_bits, False, 0.0))
+            continue
+        warm = prev is not None
+        res = formation.synthesize(
+            job.spec, cell.synth_sectors, method=job.method,
+            starts=1 if warm else job.cold_starts,
+            iterations=job.warm_iterations if warm else job.cold_iterations,
+            generations=job.generations, population=job.population, rng=rng,
+            warm_start=prev[0] if warm else None, warm_bits=prev[1] if warm else None,
+            objective=job.objective, oversample=job.oversample, peak_budget=job.peak_budget,
+        )
+        prev = (res.offsets_m, res.phase_bits)
+        out.append(_evaluate(job, cell, res.offsets_m, res.phase_bits, True, res.seconds))
+    return out
+
+
+# ---- the map -------------------------------------------------------------------------------------
+
+
+def default_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mavstealth" / "cellmaps"
+
+
+@dataclass(frozen=True)
+class Pruning:
+    """Synthesize only where a formation can change the optimal path (exact, see :func:`build_cell_map`).
+
+    ``which`` is the stealth Pd the planner costs cells with (``"ideal"`` or ``"expected"``);
+    ``alpha``, ``beta``, ``length_unit_km`` the eq. (15) weights.
+    """
+
+    which: str
+    alpha: float
+    beta: float
+    length_unit_km: float
+
+
+def build_cell_map(
+    scenario: Scenario,
+    grid: Grid,
+    threat: ThreatMap,
+    settings: SynthesisSettings = SynthesisSettings(),
+    *,
+    pruning: Pruning | None = None,
+    cache_dir: str | Path | None = None,
+    use_cache: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> CellMap:
+    """Formation and Pd of every cell (see the module docstring for what is skipped).
+
+    Every cell a radar sees is first evaluated with the map's default formation. Without
+    ``pruning`` every relevant cell is then synthesized. With ``pruning`` (exact, a lazy
+    shortest-path search): every candidate cell not yet synthesized is given Pd 0 (no formation
+    does better), the optimum of that optimistic map is found, its unknown cells and their
+    candidate neighbours are synthesized, and so on until the optimum crosses known cells only;
+    it is then the optimum of the fully synthesized map. After ``settings.lazy_rounds`` rounds
+    the corridor bound finishes instead (cells with ``f_LB(c) <= C_UB``, see :func:`_corridor`).
+    Cells left out keep the default formation, evaluated: their reported Pd is true. Every cell
+    flies whichever of its synthesized and the default formation has the lower planned Pd.
+
+    Parameters
+    ----------
+    pruning : Pruning, optional
+        Enables the lazy pruning above.
+    cache_dir : path, optional
+        Disk cache directory (default :func:`default_cache_dir`); ``use_cache=False`` disables it.
+    progress : callable(done, total), optional
+        Called as chunks finish (the total grows with every lazy pruning round).
+    """
+    t0 = time.perf_counter()
+    sw = scenario.swarm
+    spec = FormationSpec.from_swarm(sw)
+    n_cells, n_radars = threat.shape
+    blocked = grid.blocked.reshape(-1)
+    base = baseline_pd(scenario, threat)
+    quantum = math.radians(settings.quantum_deg)
+    fc = scenario.formation
+
+    # Which radars matter where (cheap, vectorized): relevance and saturation tests.
+    sigma = sw.uav_count * sw.uav_rcs_m2
+    bright = np.full(threat.shape, sigma * 10 ** (settings.relevance_margin_db / 10))
+    relevant = pd_per_radar(scenario, threat.range_min_m, bright, threat.visible) >= settings.pd_negligible
+    dim = np.full(threat.shape, sigma * 10 ** (settings.best_suppression_db / 10))
+    saturated = (pd_per_radar(scenario, threat.range_min_m, dim, threat.visible) >= 1.0 - 1e-9).any(axis=1)
+    relevant &= ~blocked[:, None] & ~saturated[:, None]
+
+    status = np.full(n_cells, int(CellStatus.NEGLIGIBLE), dtype=np.int8)
+    status[~threat.visible.any(axis=1)] = CellStatus.UNSEEN
+    status[saturated] = CellStatus.SATURATED
+    status[blocked] = CellStatus.BLOCKED
+
+    eval_sectors: dict[int, tuple[Sector, ...]] = {}
+    synth_sectors: dict[int, tuple[Sector, ...]] = {}
+    owner: dict[tuple, int] = {}
+    reuse: dict[int, int] = {}
+    for c in range(n_cells):
+        if status[c] in (CellStatus.BLOCKED, CellStatus.SATURATED):
+            continue  # a saturated cell is detected whatever it flies: not worth sampling
+        vis = np.flatnonzero(threat.visible[c])
+        eval_sectors[c] = tuple(sector_of(threat, c, r) for r in vis)
+        rel = np.flatnonzero(relevant[c])
+        if rel.size:
+            synth = tuple(_quantized(sector_of(threat, c, r), quantum) for r in rel)
+            key = _sector_key(list(synth), quantum)
+            if key in owner:
+                reuse[c] = owner[key]
+            else:
+                owner[key] = c
+                synth_sectors[c] = synth
+
+    cache_key = _cache_key(spec, fc, settings, pruning, eval_sectors, synth_sectors, reuse)
+    cache_file = Path(cache_dir or default_cache_dir()) / f"{cache_key}.npz"
+    cached = _load(cache_file, n_cells, n_radars, sw.uav_count) if use_cache else None
+    from_cache = cached is not None
+    if cached is None:
+        default = default_formation(spec, fc.seed)
+        runner = _Runner(scenario, spec, fc, settings, default, grid.nx, progress)
+        workers = settings.workers or os.cpu_count() or 1
+        # One pool for the whole map (every lazy round reuses it).
+        pool_scope = ProcessPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext()
+        with pool_scope as pool:
+            runner.pool = pool
+            cached = _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sectors, synth_sectors,
+                                   reuse, status, spec, default, blocked)
+        if use_cache:
+            _save(cache_file, {k: v for k, v in cached.items() if k in _CACHE_KEYS})
+    status = cached["status"].astype(np.int8)
+
+    offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol, synth_s = (
+        cached[k] for k in ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean",
+                            "required_tolerance", "synthesis_seconds")
+    )
+    synthesized_radars = relevant & np.isin(status, (CellStatus.SYNTHESIZED, CellStatus.REUSED))[:, None]
+    pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
+    for pd in (pd_i, pd_e, base):
+        pd[blocked] = 1.0
+    return CellMap(
+        offsets_m=offsets, phase_bits=bits, status=status, visible=threat.visible,
+        synthesized_radars=synthesized_radars, peak_rel_db=peak_db, mean_rel_db=mean_db,
+        sector_mean_rel_db=sector_mean, expected_sector_mean_rel_db=expected_mean,
+        required_tolerance_m=req_tol, pd_ideal=pd_i, pd_expected=pd_e, pd_baseline=base,
+        seconds=time.perf_counter() - t0, synthesis_seconds=float(np.nansum(synth_s)),
+        from_cache=from_cache, cache_key=cache_key,
+    )
+
+
+def _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sectors, synth_sectors, reuse, status,
+                  spec, default, blocked) -> dict[str, np.ndarray]:
+    """Evaluate the default formation everywhere, synthesize (all candidates, or lazily), merge."""
+    n_cells, n_radars = threat.shape
+    # 1. the default formation everywhere a radar looks
+    default_out = runner.run({c: _CellJob(c, (), ev) for c, ev in eval_sectors.items()})
+    arrays = _assemble(default_out, threat.visible, n_cells, n_radars, spec, default)
+    default_pd = _planned_pd(scenario, threat, arrays["peak_db"], pruning.which if pruning else "ideal")
+    synthesized: dict[int, _CellOut] = {}
+
+    def synthesize(cells) -> None:
+        cells = {reuse.get(c, c) for c in cells}  # a reused cell needs its owner
+        todo = {c: _CellJob(c, synth_sectors[c], eval_sectors[c]) for c in sorted(cells)
+                if c in synth_sectors and c not in synthesized}
+        synthesized.update(runner.run(todo))
+        for c, o in reuse.items():  # same quantized sectors: the owner's formation, own sectors
+            if o in synthesized and c not in synthesized:
+                src = synthesized[o]
+                synthesized[c] = runner.evaluate(_CellJob(c, (), eval_sectors[c]), src.offsets_m, src.phase_bits)
+
+    candidates = set(synth_sectors) | set(reuse)
+    if pruning is None:
+        synthesize(sorted(candidates))
+    else:
+        # Lazy shortest path: give every candidate not yet synthesized Pd 0 (no formation
+        # does better), find the optimum, synthesize its unknown cells (and their candidate
+        # neighbours), repeat. When the optimum crosses known cells only, it is the optimum
+        # of the fully synthesized map.
+        from mavstealth.planning.grid import GraphCost
+        from mavstealth.planning.dijkstra import shortest_path
+
+        unknown_mask = np.zeros(n_cells, dtype=bool)
+        unknown_mask[list(candidates)] = True
+        nbr, _ = grid.neighbours()
+        for _ in range(settings.lazy_rounds):
+            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+            unknown_mask[list(synthesized)] = False
+            lb = np.where(unknown_mask, 0.0, current["pd_planned"])
+            lb[blocked] = 1.0
+            path = shortest_path(GraphCost.build(grid, lb, pruning.alpha, pruning.beta,
+                                                 pruning.length_unit_km)).path
+            open_cells = path[unknown_mask[path]]
+            if open_cells.size == 0:
+                break
+            batch = set(open_cells.tolist())
+            if settings.lazy_dilate:
+                around = nbr[open_cells]
+                batch |= set(around[around >= 0].tolist())
+            synthesize(candidates & batch)
+        else:
+            # Out of rounds: the corridor bound finishes the job (still exact).
+            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+            unknown_mask[list(synthesized)] = False
+            lb = np.where(unknown_mask, 0.0, current["pd_planned"])
+            lb[blocked] = 1.0
+            synthesize(candidates & _corridor(grid, pruning, current["pd_planned"], lb))
+    arrays = _merge(arrays, synthesized, threat, scenario, pruning.which if pruning else "ideal", default_pd)
+    for c in synthesized:
+        status[c] = CellStatus.REUSED if c in reuse else CellStatus.SYNTHESIZED
+        if arrays["chose_default"][c]:
+            status[c] = CellStatus.DEFAULT_BETTER
+    for c in candidates - set(synthesized):
+        status[c] = CellStatus.PRUNED
+    arrays["status"] = status
+    return arrays
+
+
+def _pd_pair(scenario, threat, peak_db):
+    """Per radar Pd (C, R), ideal and expected, of formations with worst-case ``peak_db``."""
+    sw = scenario.swarm
+    sigma = sw.uav_count * sw.uav_rcs_m2
+    rel = np.where(threat.visible, 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
+    pd_i = pd_per_radar(scenario, threat.range_min_m, sigma * rel, threat.visible)
+    rel_e = expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m)
+    pd_e = pd_per_radar(scenario, threat.range_min_m, sigma * rel_e, threat.visible)
+    return pd_i, pd_e
+
+
+def _planned_pd(scenario, threat, peak_db, which: str, cells=None) -> np.ndarray:
+    """Combined planned Pd of the cells (all, or the subset ``cells`` that ``peak_db`` rows hold)."""
+    if cells is not None:
+        threat = _Rows(threat.range_min_m[cells], threat.visible[cells])
+    pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
+    return detection.combine(pd_i if which == "ideal" else pd_e, axis=1)
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """The two ThreatMap fields the Pd needs, for a subset of cells."""
+
+    range_min_m: np.ndarray
+    visible: np.ndarray
+
+
+def _merge(default_arrays, synthesized: dict[int, "_CellOut"], threat, scenario, which, default_pd):
+    """The default map with each synthesized cell's formation where it has the lower planned Pd."""
+    out = {k: v.copy() for k, v in default_arrays.items()}
+    n_cells = threat.shape[0]
+    out["chose_default"] = np.zeros(n_cells, dtype=bool)
+    if synthesized:
+        cand = {k: v.copy() for k, v in default_arrays.items()}
+        _write(cand, synthesized, threat.visible)
+        cells = np.array(sorted(synthesized))
+        cand_pd = _planned_pd(scenario, threat, cand["peak_db"][cells], which, cells)
+        take = cand_pd <= default_pd[cells]
+        chosen = cells[take]
+        for k in _FIGURE_KEYS:
+            out[k][chosen] = cand[k][chosen]
+        out["synthesis_seconds"][cells] = cand["synthesis_seconds"][cells]
+        out["chose_default"][cells[~take]] = True
+    out["pd_planned"] = _planned_pd(scenario, threat, out["peak_db"], which)
+    return out
+
+
+def _corridor(grid: Grid, pruning: Pruning, pd_now: np.ndarray, pd_lower: np.ndarray) -> set[int]:
+    """Cells with ``f_LB(c) <= C_UB`` (see :func:`build_cell_map`)."""
+    from mavstealth.planning.grid import GraphCost
+    from mavstealth.planning.dijkstra import distances, shortest_path
+
+    upper = shortest_path(GraphCost.build(grid, pd_now, pruning.alpha, pruning.beta, pruning.length_unit_km)).cost
+    lower = GraphCost.build(grid, pd_lower, pruning.alpha, pruning.beta, pruning.length_unit_km)
+    f_lb = distances(lower, from_start=True) + distances(lower, from_start=False)
+    return set(int(c) for c in np.flatnonzero(f_lb <= upper * (1 + 1e-9) + 1e-12))
+
+
+class _Runner:
+    """Runs cell jobs in chunks of rows (serpentine) over a process pool."""
+
+    def __init__(self, scenario, spec, fc, settings: SynthesisSettings, default, nx: int, progress):
+        self.settings = settings
+        self.nx = nx
+        self.progress = progress
+        self.done = 0
+        self.total = 0
+        self.known: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.pool: ProcessPoolExecutor | None = None  # set by build_cell_map for the map's lifetime
+        self.common = dict(
+            spec=spec, method=fc.method.value,
+            cold_starts=settings.cold_starts or fc.starts,
+            cold_iterations=settings.cold_iterations or fc.iterations,
+            warm_iterations=settings.warm_iterations, generations=fc.generations, population=fc.population,
+            objective=settings.objective, oversample=settings.oversample, peak_budget=settings.peak_budget,
+            seed=fc.seed, default_offsets=default,
+        )
+
+    def run(self, jobs: dict[int, "_CellJob"]) -> dict[int, "_CellOut"]:
+        if not jobs:
+            return {}
+        chunks: dict[int, list] = {}
+        # Evaluation alone needs no warm-start chain: small chunks balance the cores better.
+        rows = self.settings.rows_per_chunk if any(j.synth_sectors for j in jobs.values()) else 2
+        for c, job in jobs.items():
+            chunks.setdefault((c // self.nx) // rows, []).append((_serpentine(c, self.nx), job))
+        row_jobs = [_RowJob(row=k, cells=tuple(j for _, j in sorted(v, key=lambda x: x[0])), **self.common)
+                    for k, v in sorted(chunks.items())]
+        self.total += len(jobs)
+
+        def tick(n):
+            self.done += n
+            if self.progress:
+                self.progress(self.done, self.total)
+
+        row_jobs = [replace(j, warm=self._nearest_known(j.cells[0].cell)) for j in row_jobs]
+        outs = _run_jobs(row_jobs, self.pool, tick)
+        for o in outs:
+            if o.synthesized:
+                self.known[o.cell] = (o.offsets_m, o.phase_bits)
+        return {o.cell: o for o in outs}
+
+    def _nearest_known(self, cell: int, reach: int = 3):
+        """Formation of the closest synthesized cell within ``reach`` cells (a warm start), or None."""
+        if not self.known:
+            return None
+        x, y = cell % self.nx, cell // self.nx
+        best = None
+        for c, formation_ in self.known.items():
+            d = max(abs(c % self.nx - x), abs(c // self.nx - y))
+            if d <= reach and (best is None or d < best[0]):
+                best = (d, formation_)
+        return best[1] if best else None
+
+    def evaluate(self, job: "_CellJob", offsets, bits) -> "_CellOut":
+        row = _RowJob(row=0, cells=(job,), **self.common)
+        return _evaluate(row, job, offsets, bits, False, 0.0)
+
+
+def _serpentine(c: int, nx: int) -> int:
+    """Visiting order inside a chunk of rows: left to right, then right to left, ..."""
+    row, col = divmod(c, nx)
+    return row * nx + (col if row % 2 == 0 else nx - 1 - col)
+
+
+def _run_jobs(jobs, pool: ProcessPoolExecutor | None, tick) -> list[_CellOut]:
+    outs: list[_CellOut] = []
+    # Chunks with the most synthesis first keeps both cores busy to the end.
+    order = sorted(jobs, key=lambda j: -sum(1 + 20 * bool(c.synth_sectors) for c in j.cells))
+    if pool is None or len(jobs) <= 1:
+        for job in order:
+            res = _run_row(job)
+            outs.extend(res)
+            tick(len(res))
+        return outs
+    futures = [pool.submit(_run_row, job) for job in order]
+    for fut in as_completed(futures):
+        res = fut.result()
+        outs.extend(res)
+        tick(len(res))
+    return outs
+
+
+_FIGURE_KEYS = ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean", "required_tolerance")
+
+
+def _assemble(by_cell: dict[int, _CellOut], visible, n_cells, n_radars, spec, default) -> dict[str, np.ndarray]:
+    n = spec.uav_count
+    arrays = dict(
+        offsets=np.broadcast_to(default, (n_cells, n, 3)).copy(),
+        bits=np.zeros((n_cells, n), dtype=np.int8),
+        peak_db=np.full((n_cells, n_radars), np.nan),
+        mean_db=np.full((n_cells, n_radars), np.nan),
+        sector_mean=np.full(n_cells, np.nan),
+        expected_mean=np.full(n_cells, np.nan),
+        required_tolerance=np.full(n_cells, np.inf),
+        synthesis_seconds=np.zeros(n_cells),
+    )
+    _write(arrays, by_cell, visible)
+    return arrays
+
+
+def _write(arrays: dict[str, np.ndarray], by_cell: dict[int, _CellOut], visible) -> None:
+    for c, o in by_cell.items():
+        arrays["offsets"][c] = o.offsets_m
+        arrays["bits"][c] = o.phase_bits
+        vis = np.flatnonzero(visible[c])
+        if len(o.peak_rel_db):
+            arrays["peak_db"][c, vis] = o.peak_rel_db
+            arrays["mean_db"][c, vis] = o.mean_rel_db
+        arrays["sector_mean"][c] = o.sector_mean_rel_db
+        arrays["expected_mean"][c] = o.expected_rel_db
+        arrays["required_tolerance"][c] = o.required_tolerance_m
+        arrays["synthesis_seconds"][c] = o.synthesis_seconds
+
+
+# ---- disk cache ------------------------------------------------------------------------------------
+
+
+def _cache_key(spec, fc, settings, pruning, eval_sectors, synth_sectors, reuse) -> str:
+    h = hashlib.sha256()
+    meta = {
+        "version": CACHE_FORMAT_VERSION,
+        "spec": asdict(spec),
+        "formation": {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in asdict(fc).items()},
+        "settings": {k: v for k, v in asdict(settings).items() if k != "workers"},
+        "pruning": asdict(pruning) if pruning else None,
+        "reuse": sorted(reuse.items()),
+    }
+    h.update(json.dumps(meta, sort_keys=True, default=str).encode())
+    for c, ev in sorted(eval_sectors.items()):
+        h.update(np.asarray([c], dtype=np.int64).tobytes())
+        h.update(np.round(np.asarray([[x.az_min_rad, x.az_max_rad, x.el_min_rad, x.el_max_rad] for x in ev],
+                                     dtype=float), 12).tobytes())
+        syn = synth_sectors.get(c, ())
+        h.update(b"|")
+        h.update(np.round(np.asarray([[x.az_min_rad, x.az_max_rad, x.el_min_rad, x.el_max_rad] for x in syn],
+                                     dtype=float), 12).tobytes())
+    return h.hexdigest()[:32]
+
+
+_CACHE_KEYS = ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean", "required_tolerance",
+               "synthesis_seconds", "status")
+
+
+def _load(path: Path, n_cells: int, n_radars: int, n_uav: int) -> dict[str, np.ndarray] | None:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            out = {k: data[k] for k in _CACHE_KEYS}
+    except (OSError, KeyError, ValueError):
+        return None
+    if out["offsets"].shape != (n_cells, n_uav, 3) or out["peak_db"].shape != (n_cells, n_radars):
+        return None
+    return out
+
+
+def _save(path: Path, data: dict[str, np.ndarray]) -> None:
+    import io
+
+    from mavstealth.io.atomic import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **data)
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError:
+        pass  # a read-only cache directory only costs the next run its warm start

@@ -1,0 +1,369 @@
+"""Orchestration: scenario -> grid -> threat spans -> cell costs -> ant colony (+ Dijkstra) -> plans.
+
+:func:`plan_scenario` plans the swarm twice on the same grid, the same eq. (15) and the same
+ant colony settings: *stealth* (one synthesized formation per cell, cell Pd from its worst-case
+RCS toward each radar) and *baseline* (the incoherent swarm, the paper's "non-stealth"). Each
+run also solves the problem exactly with Dijkstra and reports the colony's optimality gap.
+
+Everything a user can get wrong is checked by :func:`validate` before any synthesis starts.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from mavstealth.planning import colony as aco, cost_map as cellcost, dijkstra as reference
+from mavstealth.physics import detection
+from mavstealth.planning.cost_map import CellMap, CellStatus, SynthesisSettings
+from mavstealth.model.errors import PlanningError, ScenarioError
+from mavstealth.physics.formation import FormationSpec
+from mavstealth.planning.grid import GraphCost, Grid, cell_of_point, cells_along, grid_from_scenario
+from mavstealth.model.plan import Plan, PlannedCell
+from mavstealth.model.scenario import PlanRcs, Scenario
+from mavstealth.physics.threat import ThreatMap, threat_map
+
+STEALTH = "stealth"
+BASELINE = "baseline"
+
+# The paper's figures (Table 1 and Table 2; straight line from (0, 0) to (200, 200) km).
+PAPER_STRAIGHT_LINE_KM = 282.8
+
+ProgressFn = Callable[[str, int, int], None]  # (stage, done, total)
+
+
+@dataclass(frozen=True)
+class Search:
+    """The colony's path, the exact optimum and the gap between their eq. (15) costs."""
+
+    path: np.ndarray
+    cost: float
+    optimum_path: np.ndarray
+    optimum_cost: float
+    history: np.ndarray
+    aco_seconds: float
+    dijkstra_seconds: float
+
+    @property
+    def gap(self) -> float:
+        """``(C_aco - C_opt) / C_opt`` (>= 0)."""
+        return self.cost / self.optimum_cost - 1.0
+
+
+@dataclass(frozen=True)
+class PlanOutcome:
+    """Both plans and what they were made from."""
+
+    scenario: Scenario
+    stealth: Plan
+    baseline: Plan
+    grid: Grid
+    threat: ThreatMap
+    cell_map: CellMap
+    searches: dict[str, Search]
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+# ---- bad input -----------------------------------------------------------------------------------
+
+
+def validate(scenario: Scenario) -> Grid:
+    """Check everything that would make planning fail, before any long work; return the grid.
+
+    Raises :class:`~mavstealth.model.errors.ScenarioError` naming the field (weights, cell size,
+    start/goal outside the region, a radar in the start or goal cell) or
+    :class:`~mavstealth.model.errors.PlanningError` when the goal cell cannot be reached.
+    """
+    src = scenario.source
+    reg = scenario.region
+    p = scenario.planner
+    for name, value in (("planner.alpha", p.alpha), ("planner.beta", p.beta)):
+        if not (math.isfinite(value) and value > 0):
+            raise ScenarioError(name, value, "must be > 0 (eq. 15 weights)", src)
+    if abs(p.alpha + p.beta - 1.0) > 1e-9:
+        raise ScenarioError("planner.beta", p.beta, f"alpha + beta must equal 1 (eq. 15); alpha = {p.alpha:g}", src)
+    if scenario.length_unit_km <= 0:
+        raise ScenarioError("planner.length_unit_km", scenario.length_unit_km, "must be > 0", src)
+    if not reg.cell_size_km > 0:
+        raise ScenarioError("region.cell_size_km", reg.cell_size_km, "must be > 0", src)
+    if reg.cell_size_km > min(reg.width_km, reg.height_km):
+        raise ScenarioError(
+            "region.cell_size_km", reg.cell_size_km,
+            f"must not exceed the region ({reg.width_km:g} km x {reg.height_km:g} km)", src,
+        )
+    for name, pt in (("start", scenario.start), ("goal", scenario.goal)):
+        if not 0 <= pt.x_km <= reg.width_km:
+            raise ScenarioError(f"{name}.x_km", pt.x_km, f"must lie in the region [0, {reg.width_km:g}] km", src)
+        if not 0 <= pt.y_km <= reg.height_km:
+            raise ScenarioError(f"{name}.y_km", pt.y_km, f"must lie in the region [0, {reg.height_km:g}] km", src)
+    grid = grid_from_scenario(scenario)
+    if grid.start == grid.goal:
+        raise ScenarioError("goal", (scenario.goal.x_km, scenario.goal.y_km), "must lie in another grid cell than start", src)
+    nx, ny = cells_along(reg.width_km, reg.cell_size_km), cells_along(reg.height_km, reg.cell_size_km)
+    for i, radar in enumerate(scenario.radars):
+        cell = cell_of_point(radar.x_km, radar.y_km, reg.cell_size_km, nx, ny)
+        inside = 0 <= radar.x_km <= reg.width_km and 0 <= radar.y_km <= reg.height_km
+        for name, where in (("start", grid.start), ("goal", grid.goal)):
+            if inside and cell == where:
+                raise ScenarioError(
+                    f"radars[{i}]", (radar.x_km, radar.y_km),
+                    f"must not lie inside the {name} cell {where} (radar sites are never entered)", src,
+                )
+    if not grid.reachable()[grid.goal_node]:
+        raise PlanningError(
+            f"{src + ': ' if src else ''}goal = ({scenario.goal.x_km:g}, {scenario.goal.y_km:g}) km cannot be "
+            f"reached from start: the cells of radar sites (blocked) cut it off; move a radar or the goal"
+        )
+    return grid
+
+
+# ---- planning ------------------------------------------------------------------------------------
+
+
+def plan_scenario(
+    scenario: Scenario,
+    *,
+    settings: SynthesisSettings = SynthesisSettings(),
+    cache_dir=None,
+    use_cache: bool = True,
+    seed: int | None = None,
+    colony: aco.ColonyParams | None = None,
+    progress: ProgressFn | None = None,
+    full_map: bool = False,
+) -> PlanOutcome:
+    """Plan the stealth and the baseline trajectory of a scenario.
+
+    Parameters
+    ----------
+    settings : SynthesisSettings
+        How the formation map is built (:mod:`mavstealth.planning.cost_map`).
+    cache_dir, use_cache
+        Disk cache of formation maps.
+    seed : int, optional
+        Ant colony seed (default ``scenario.planner.seed``).
+    colony : ColonyParams, optional
+        Ant colony settings (default from ``scenario.planner``).
+    progress : callable(stage, done, total), optional
+        Stages ``"formations"``, ``"colony stealth"``, ``"colony baseline"``.
+    full_map : bool
+        Synthesize every cell where a radar matters; by default only the cells that can lie on
+        an optimal path are (exact corridor pruning, :func:`mavstealth.planning.cost_map.build_cell_map`).
+    """
+    t0 = time.perf_counter()
+    grid = validate(scenario)
+    threat = threat_map(grid, scenario)
+    t_threat = time.perf_counter()
+    planned_with = "expected" if scenario.detection.plan_rcs is PlanRcs.EXPECTED else "ideal"
+    pruning = None if full_map else cellcost.Pruning(
+        planned_with, scenario.planner.alpha, scenario.planner.beta, scenario.length_unit_km)
+    cmap = cellcost.build_cell_map(
+        scenario, grid, threat, settings, pruning=pruning, cache_dir=cache_dir, use_cache=use_cache,
+        progress=(lambda d, n: progress("formations", d, n)) if progress else None,
+    )
+    t_map = time.perf_counter()
+    colony = colony or aco.ColonyParams.from_planner(scenario.planner)
+    seed = scenario.planner.seed if seed is None else seed
+    searches = {}
+    for mode, which in ((STEALTH, planned_with), (BASELINE, "baseline")):
+        graph = cost_graph(scenario, grid, cmap.combined(which))
+        searches[mode] = search(graph, colony, seed,
+                                (lambda i, c, m=mode: progress(f"colony {m}", i + 1, colony.iterations))
+                                if progress else None)
+    t_search = time.perf_counter()
+    spec = FormationSpec.from_swarm(scenario.swarm)
+    default = cellcost.default_formation(spec, scenario.formation.seed)
+    seconds = {
+        "threat": t_threat - t0,
+        "formations": t_map - t_threat,
+        "search": t_search - t_map,
+        "synthesis_cpu": cmap.synthesis_seconds,
+    }
+    stealth = build_plan(scenario, grid, threat, cmap, searches[STEALTH], STEALTH, planned_with, default)
+    baseline = build_plan(scenario, grid, threat, cmap, searches[BASELINE], BASELINE, "baseline", default)
+    seconds["total"] = time.perf_counter() - t0
+    stealth, baseline = _cross_reference(stealth, baseline, seconds)
+    return PlanOutcome(scenario=scenario, stealth=stealth, baseline=baseline, grid=grid, threat=threat, cell_map=cmap,
+                       searches=searches, seconds=seconds)
+
+
+def cost_graph(scenario: Scenario, grid: Grid, pd_cell: np.ndarray) -> GraphCost:
+    """Eq. (15) on the grid with the scenario's weights and length unit."""
+    p = scenario.planner
+    return GraphCost.build(grid, pd_cell, p.alpha, p.beta, scenario.length_unit_km)
+
+
+def search(graph: GraphCost, colony: aco.ColonyParams, seed: int, progress=None) -> Search:
+    """Ant colony (the plan's path) and Dijkstra (the optimum) on the same graph."""
+    t0 = time.perf_counter()
+    exact = reference.shortest_path(graph)
+    t1 = time.perf_counter()
+    res = aco.run(graph, colony, np.random.default_rng(seed), progress)
+    return Search(path=res.path, cost=res.cost, optimum_path=exact.path, optimum_cost=exact.cost,
+                  history=res.history, aco_seconds=res.seconds, dijkstra_seconds=t1 - t0)
+
+
+# ---- metrics and plans ------------------------------------------------------------------------------
+
+
+def path_pd_figures(pd_cells: np.ndarray) -> dict[str, float]:
+    """Max, mean and cumulative ``1 - prod(1 - P_i)`` of the per-cell Pd along a path."""
+    pd = np.asarray(pd_cells, dtype=float)
+    return {
+        "max_pd": float(pd.max()),
+        "mean_pd": float(pd.mean()),
+        "cumulative_pd": float(detection.combine(pd, axis=0)),
+    }
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: str, planned_with: str,
+               default_offsets: np.ndarray) -> Plan:
+    """The :class:`Plan` of one mode along the colony's path, with its metrics."""
+    path = found.path
+    centers = grid.centers_km()
+    sw = scenario.swarm
+    spec = FormationSpec.from_swarm(sw)
+    names = [r.name for r in scenario.radars]
+
+    if mode == STEALTH:
+        offsets = cmap.offsets_m[path]
+        bits = cmap.phase_bits[path]
+        peak_db = cmap.peak_rel_db[path]
+        mean_db = cmap.mean_rel_db[path]
+        pd_i, pd_e = cmap.pd_ideal[path], cmap.pd_expected[path]
+        req = cmap.required_tolerance_m[path]
+        synth = cmap.synthesized_radars[path]
+    else:
+        # The baseline swarm holds one fixed, unsynthesized formation; its coherent figures are
+        # reported next to the incoherent model it was planned with.
+        offsets = np.broadcast_to(default_offsets, (len(path),) + default_offsets.shape)
+        bits = np.zeros((len(path), sw.uav_count), dtype=np.int8)
+        peak_db, mean_db, req = _fixed_formation_figures(spec, default_offsets, threat, path, cmap)
+        rel = np.where(threat.visible[path], 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
+        sigma = sw.uav_count * sw.uav_rcs_m2
+        rng_m = threat.range_min_m[path]
+        vis = threat.visible[path]
+        pd_i = cellcost.pd_per_radar(scenario, rng_m, sigma * rel, vis)
+        pd_e = cellcost.pd_per_radar(
+            scenario, rng_m, sigma * cellcost.expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m), vis)
+        synth = np.zeros_like(vis)
+    pd_b = cmap.pd_baseline[path]
+    planned = {"ideal": pd_i, "expected": pd_e, "baseline": pd_b}[planned_with]
+
+    cells = []
+    for j, node in enumerate(path):
+        ix, iy = grid.cell(int(node))
+        vis = threat.visible[node]
+        worst_mean = float(np.nanmax(mean_db[j])) if vis.any() and np.isfinite(mean_db[j]).any() else 0.0
+        worst_peak = float(np.nanmax(peak_db[j])) if vis.any() and np.isfinite(peak_db[j]).any() else 0.0
+        expected_mean = 10 * math.log10(float(cellcost.expected_rel(
+            10 ** (worst_mean / 10), sw.uav_count, sw.tolerance_m, sw.wavelength_m)))
+        cells.append(PlannedCell(
+            ix=int(ix), iy=int(iy),
+            center_m=(float(centers[node, 0] * 1e3), float(centers[node, 1] * 1e3)),
+            offsets_m=offsets[j], phase_bits=bits[j],
+            pd_stealth=float(detection.combine(pd_i[j])),
+            pd_stealth_expected=float(detection.combine(pd_e[j])),
+            pd_baseline=float(detection.combine(pd_b[j])),
+            pd_per_radar=tuple(float(x) for x in planned[j]),
+            suppression_db=worst_mean,
+            expected_suppression_db=expected_mean,
+            required_tolerance_m=float(req[j]),
+            radars=tuple(int(r) for r in np.flatnonzero(synth[j])),
+            peak_suppression_db=worst_peak,
+        ))
+
+    cell_pd = {k: detection.combine(v, axis=1) for k, v in (("ideal", pd_i), ("expected", pd_e), ("baseline", pd_b))}
+    figures = path_pd_figures(cell_pd[planned_with])
+    start = np.array([scenario.start.x_km, scenario.start.y_km])
+    goal = np.array([scenario.goal.x_km, scenario.goal.y_km])
+    statuses = cmap.status[path]
+    metrics: dict[str, Any] = {
+        "mode": mode,
+        "planned_with": planned_with,
+        "length_km": grid.path_length_km(path),
+        "straight_line_km": float(np.hypot(*(goal - start))),
+        "cells": int(len(path)),
+        **figures,
+        "pd": {k: path_pd_figures(v) for k, v in cell_pd.items()},
+        "pd_per_radar": {
+            names[r]: {"max_pd": float(planned[:, r].max()), "cumulative_pd": float(detection.combine(planned[:, r]))}
+            for r in range(len(names))
+        },
+        "cost": found.cost,
+        "optimum_cost": found.optimum_cost,
+        "aco_gap": found.gap,
+        "optimum_length_km": grid.path_length_km(found.optimum_path),
+        "optimum_max_pd": float(cmap.combined(planned_with)[found.optimum_path].max()),
+        "aco_seconds": found.aco_seconds,
+        "dijkstra_seconds": found.dijkstra_seconds,
+        "normalization": {
+            "alpha": scenario.planner.alpha,
+            "beta": scenario.planner.beta,
+            "length_unit_km": scenario.length_unit_km,
+            "step_cost": "alpha * P_cell + beta * d_km / length_unit_km",
+        },
+        "grid": {"nx": grid.nx, "ny": grid.ny, "cell_size_km": grid.cell_size_km},
+        "cell_status_on_path": {s.name.lower(): int((statuses == s).sum()) for s in CellStatus},
+        "worst_peak_suppression_db": max(c.peak_suppression_db for c in cells),
+        "tightest_required_tolerance_m": _finite(float(np.nanmin(req))) if mode == STEALTH else None,
+        "tolerance_m": sw.tolerance_m,
+    }
+    return Plan(
+        scenario_name=scenario.name,
+        scenario_toml=_scenario_text(scenario),
+        mode=mode,
+        cells=tuple(cells),
+        metrics=metrics,
+        convergence=tuple(float(x) for x in found.history),
+    )
+
+
+def _fixed_formation_figures(spec, offsets, threat: ThreatMap, path, cmap: CellMap):
+    r = threat.shape[1]
+    peak = np.full((len(path), r), np.nan)
+    mean = np.full((len(path), r), np.nan)
+    req = np.full(len(path), np.inf)
+    bits = np.zeros(spec.uav_count, dtype=np.int8)
+    for j, node in enumerate(path):
+        vis = np.flatnonzero(threat.visible[node])
+        if not vis.size or cmap.status[node] == CellStatus.SATURATED:
+            continue
+        sectors = tuple(cellcost.sector_of(threat, int(node), int(k)) for k in vis)
+        p, m, _, _, tol = cellcost.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().oversample)
+        peak[j, vis] = p
+        mean[j, vis] = m
+        req[j] = tol
+    return peak, mean, req
+
+
+def _scenario_text(scenario: Scenario) -> str:
+    if scenario.source:
+        try:
+            with open(scenario.source, encoding="utf-8") as f:
+                return f.read()
+        except OSError:
+            pass
+    return ""
+
+
+def _cross_reference(stealth: Plan, baseline: Plan, seconds: dict[str, float]) -> tuple[Plan, Plan]:
+    """Each plan's metrics carry a short summary of the other mode and the timings."""
+    def summary(p: Plan) -> dict[str, Any]:
+        m = p.metrics
+        return {k: m[k] for k in ("length_km", "max_pd", "mean_pd", "cumulative_pd", "cells", "aco_gap")}
+
+    out = []
+    for plan, other in ((stealth, baseline), (baseline, stealth)):
+        metrics = dict(plan.metrics)
+        metrics[f"{other.mode}_summary"] = summary(other)
+        metrics["seconds"] = dict(seconds)
+        out.append(Plan(plan.scenario_name, plan.scenario_toml, plan.mode, plan.cells, metrics, plan.convergence))
+    return out[0], out[1]

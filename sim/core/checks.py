@@ -1,0 +1,630 @@
+"""What the sim checks: formation tolerance, separation, and the stealth actually achieved.
+
+Formation tolerance. A cell's *held window* opens when the last UAV reaches its entry waypoint
+and closes when the first UAV reaches its exit waypoint (the ``HeldSegment`` items of each
+mission, from the sim's own MISSION_ITEM_REACHED events). In the window, at every step, UAV
+``i``'s formation error is ``(p_i - centroid) - (planned_i - planned_centroid)``, with the
+simulated relative positions turned into the local level frame at the centroid (the frame in
+which mission generation lays out the offsets) and ``planned_i`` the cell's offset of the
+UAV's slot. Max and RMS per UAV per cell; every stretch above the tolerance is a violation
+(time, cell, UAV, size). A window that never opens (a UAV never reaches the entry before
+another leaves) is a violation of the whole cell.
+
+Separation. The smallest 3D distance between any two UAVs at every step of the flight
+(transitions, take-off and landing included). Pairs are pruned per 64-step chunk with a
+lower bound (distance at the chunk start minus the largest relative moves), so the minimum is
+exact without computing all pairs at every step.
+
+Achieved stealth. From the recorded positions in each window: the swarm RCS toward each radar
+within the planner's threat range (``mavstealth.physics.scattering``, the cell's phase bit of each
+UAV's slot) and the resulting Pd (``mavstealth.physics.detection``, the scenario's model), combined
+over radars; next to the same computation with the planned formation on the flown track, and
+the plan's own values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Sequence
+
+import numpy as np
+import pymap3d
+
+from mavstealth.physics import detection, scattering
+from mavstealth.model.mission_item import Mission
+from mavstealth.model.plan import Plan
+from mavstealth.model.scenario import Scenario
+
+from sim.core.executor import EventKind, MissionEvent
+
+CHUNK_STEPS = 64
+SERIES_HZ = 5.0
+
+
+def enu_rotation(lat_deg, lon_deg) -> np.ndarray:
+    """Rows east, north, up of the local level frame at (lat, lon), in ECEF: (..., 3, 3)."""
+    la = np.radians(lat_deg)
+    lo = np.radians(lon_deg)
+    sl, cl, so, co = np.sin(la), np.cos(la), np.sin(lo), np.cos(lo)
+    z = np.zeros_like(la)
+    return np.stack([
+        np.stack([-so, co, z], axis=-1),
+        np.stack([-sl * co, -sl * so, cl], axis=-1),
+        np.stack([cl * co, cl * so, sl], axis=-1),
+    ], axis=-2)
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One stretch of a UAV outside the tolerance (or a separation breach, or a missing window)."""
+
+    kind: str  # "formation", "separation", "window"
+    cell: int
+    uav: int
+    t_start_s: float
+    t_end_s: float
+    t_max_s: float
+    size_m: float
+    detail: str = ""
+
+
+@dataclass
+class CellCheck:
+    """Per-cell result. Errors in metres, times in seconds from the start of the run."""
+
+    cell: int
+    ix: int
+    iy: int
+    t_open_s: float | None = None
+    t_close_s: float | None = None
+    planned_duration_s: float = 0.0
+    entry_spread_s: float = 0.0
+    max_error_m: list[float] = field(default_factory=list)
+    rms_error_m: list[float] = field(default_factory=list)
+    steps: int = 0
+    violation_steps: int = 0
+    settle_s: float = 0.0  # from the window's opening to its last step above the tolerance
+    min_separation_m: float = math.inf
+    pd_planned: float = float("nan")
+    pd_planned_expected: float = float("nan")
+    pd_baseline: float = float("nan")
+    pd_ideal_track_max: float = float("nan")
+    pd_achieved_max: float = float("nan")
+    pd_achieved_mean: float = float("nan")
+    rel_incoherent_db_max: float = float("nan")  # worst |AF|^2/N over radars and samples, flown
+
+    @property
+    def max_m(self) -> float:
+        return max(self.max_error_m) if self.max_error_m else float("nan")
+
+    @property
+    def rms_m(self) -> float:
+        return float(np.sqrt(np.mean(np.square(self.rms_error_m)))) if self.rms_error_m else float("nan")
+
+
+class FormationMonitor:
+    """Formation error of every UAV in every held window (a ``BlockObserver``).
+
+    Parameters
+    ----------
+    plan : Plan
+    missions : sequence of Mission
+        ``missions[i]`` flown by vehicle ``i``, with ``segments`` (one per plan cell).
+    tolerance_m : float
+    enu_to_geodetic : callable
+        ENU (..., 3) -> (lat, lon, h) of the sim's frame (``FleetExecutor.enu_to_geodetic``).
+    origin : (lat_deg, lon_deg, alt_m)
+    """
+
+    def __init__(self, plan: Plan, missions: Sequence[Mission], tolerance_m: float, enu_to_geodetic,
+                 origin: tuple[float, float, float]):
+        self.plan = plan
+        self.n = len(missions)
+        self.tol = float(tolerance_m)
+        self._to_geo = enu_to_geodetic
+        self._rot0_t = enu_rotation(np.array(origin[0]), np.array(origin[1])).T  # ENU -> ECEF
+        n_cells = len(plan.cells)
+        self.entry = np.full((n_cells, self.n), np.nan)
+        self.exit = np.full((n_cells, self.n), np.nan)
+        self._entry_key: dict[tuple[int, int], list[int]] = {}
+        self._exit_key: dict[tuple[int, int], list[int]] = {}
+        slots = np.zeros((n_cells, self.n), dtype=int)
+        for i, m in enumerate(missions):
+            if len(m.segments) != n_cells:
+                raise ValueError(f"mission of UAV {i} has {len(m.segments)} held segments: the plan has {n_cells} cells")
+            for s in m.segments:
+                self._entry_key.setdefault((i, s.entry_seq), []).append(s.cell)
+                self._exit_key.setdefault((i, s.exit_seq), []).append(s.cell)
+                slots[s.cell, i] = s.slot
+        self.slots = slots
+        self.planned_rel = np.zeros((n_cells, 3, self.n))
+        for c, cell in enumerate(plan.cells):
+            off = cell.offsets_m[slots[c]]  # (N, 3)
+            self.planned_rel[c] = (off - off.mean(axis=0)).T
+        self.cells = [CellCheck(c, cell.ix, cell.iy, pd_planned=cell.pd_stealth,
+                                pd_planned_expected=cell.pd_stealth_expected, pd_baseline=cell.pd_baseline)
+                      for c, cell in enumerate(plan.cells)]
+        for c, cell in enumerate(self.cells):
+            segs = [m.segments[c] for m in missions]
+            cell.planned_duration_s = float(np.median([s.t_exit_s - s.t_entry_s for s in segs]))
+        self._max = np.zeros((n_cells, self.n))
+        self._sumsq = np.zeros((n_cells, self.n))
+        self._count = np.zeros(n_cells, dtype=int)
+        self._last_violation_t = np.full(n_cells, np.nan)
+        self._open_run: dict[tuple[int, int], list] = {}  # (cell, uav) -> [t_start, t_end, t_max, size]
+        self.violations: list[Violation] = []
+        self.series_t: list[np.ndarray] = []
+        self.series_err: list[np.ndarray] = []
+        self.series_cell: list[np.ndarray] = []
+
+    # -------------------------------------------------------------------- events
+    def _events(self, events: Sequence[MissionEvent]) -> None:
+        for e in events:
+            if e.kind is not EventKind.REACHED:
+                continue
+            for c in self._entry_key.get((e.vehicle, e.seq), ()):
+                if np.isnan(self.entry[c, e.vehicle]):
+                    self.entry[c, e.vehicle] = e.t_s
+            for c in self._exit_key.get((e.vehicle, e.seq), ()):
+                if np.isnan(self.exit[c, e.vehicle]):
+                    self.exit[c, e.vehicle] = e.t_s
+
+    def window(self, c: int) -> tuple[float, float]:
+        """(open, close) of cell c so far: open = last entry, close = first exit (nan/inf if unknown)."""
+        ent = self.entry[c]
+        t_open = float(ent.max()) if not np.isnan(ent).any() else math.nan
+        ex = self.exit[c]
+        t_close = float(np.nanmin(ex)) if not np.isnan(ex).all() else math.inf
+        return t_open, t_close
+
+    # -------------------------------------------------------------------- blocks
+    def on_block(self, k_first: int, t_s: np.ndarray, p: np.ndarray, events: Sequence[MissionEvent]) -> None:
+        self._events(events)
+        t_a, t_b = float(t_s[0]), float(t_s[-1])
+        for c in range(len(self.cells)):
+            t_open, t_close = self.window(c)
+            if math.isnan(t_open) or t_open > t_b or t_close <= t_a or t_close <= t_open:
+                continue
+            sel = np.nonzero((t_s >= t_open) & (t_s < t_close))[0]
+            if sel.size == 0:
+                continue
+            self._accumulate(c, t_s[sel[0]:sel[-1] + 1], p[..., sel[0]:sel[-1] + 1])
+
+    def errors(self, c: int, p: np.ndarray) -> np.ndarray:
+        """Formation error vectors (3, N, m) of positions ``p`` (3, N, m) against cell ``c``."""
+        m = p.shape[-1]
+        centroid = p.mean(axis=1)  # (3, m)
+        starts = np.arange(0, m, CHUNK_STEPS)
+        mids = np.minimum(starts + CHUNK_STEPS // 2, m - 1)
+        lat, lon, _ = self._to_geo(centroid[:, mids].T)
+        rots = enu_rotation(np.atleast_1d(lat), np.atleast_1d(lon)) @ self._rot0_t  # (chunks, 3, 3)
+        rel = p - centroid[:, None, :]
+        out = np.empty_like(rel)
+        for rot, a in zip(rots, starts):
+            b = min(m, a + CHUNK_STEPS)
+            out[..., a:b] = (rot @ rel[..., a:b].reshape(3, -1)).reshape(3, -1, b - a)
+        out -= self.planned_rel[c][:, :, None]
+        return out
+
+    def _accumulate(self, c: int, t: np.ndarray, p: np.ndarray) -> None:
+        err = self.errors(c, p)
+        norm = np.sqrt((err * err).sum(axis=0))  # (N, m)
+        self._max[c] = np.maximum(self._max[c], norm.max(axis=1))
+        self._sumsq[c] += (norm * norm).sum(axis=1)
+        self._count[c] += norm.shape[1]
+        worst = norm.max(axis=0)
+        every = max(1, int(round(1.0 / (SERIES_HZ * (t[1] - t[0])))) if len(t) > 1 else 1)
+        # decimated series of the worst UAV (max over each decimation bin)
+        nb = len(t) // every
+        if nb > 0:
+            self.series_t.append(t[:nb * every:every])
+            self.series_err.append(worst[:nb * every].reshape(nb, every).max(axis=1))
+            self.series_cell.append(np.full(nb, c))
+        over = norm > self.tol
+        self.cells[c].violation_steps += int(over.any(axis=0).sum())
+        if not over.any():
+            for key in [k for k in self._open_run if k[0] == c]:
+                self._close_run(key)
+            return
+        self._last_violation_t[c] = float(t[np.nonzero(over.any(axis=0))[0][-1]])
+        for i in range(self.n):
+            key = (c, i)
+            row = over[i]
+            if not row.any():
+                if key in self._open_run:
+                    self._close_run(key)
+                continue
+            # runs of consecutive steps above the tolerance
+            d = np.diff(np.concatenate([[0], row.astype(np.int8), [0]]))
+            starts, ends = np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]
+            for s, e in zip(starts, ends):
+                j = s + int(np.argmax(norm[i, s:e]))
+                run = [float(t[s]), float(t[e - 1]), float(t[j]), float(norm[i, j])]
+                if s == 0 and key in self._open_run:
+                    prev = self._open_run[key]
+                    prev[1] = run[1]
+                    if run[3] > prev[3]:
+                        prev[2], prev[3] = run[2], run[3]
+                else:
+                    if key in self._open_run:
+                        self._close_run(key)
+                    self._open_run[key] = run
+                if e < len(row):
+                    self._close_run(key)
+            if row[-1] == 0 and key in self._open_run:
+                self._close_run(key)
+
+    def _close_run(self, key) -> None:
+        t0, t1, tm, size = self._open_run.pop(key)
+        self.violations.append(Violation("formation", key[0], key[1], t0, t1, tm, size))
+
+    # -------------------------------------------------------------------- result
+    def finish(self) -> list[CellCheck]:
+        for key in list(self._open_run):
+            self._close_run(key)
+        for c, cell in enumerate(self.cells):
+            t_open, t_close = self.window(c)
+            ent = self.entry[c]
+            if not np.isnan(ent).any():
+                cell.entry_spread_s = float(ent.max() - ent.min())
+            cell.t_open_s = None if math.isnan(t_open) else t_open
+            cell.t_close_s = None if not math.isfinite(t_close) else t_close
+            cell.steps = int(self._count[c])
+            if self._count[c] > 0:
+                cell.max_error_m = self._max[c].tolist()
+                cell.rms_error_m = np.sqrt(self._sumsq[c] / self._count[c]).tolist()
+            if not np.isnan(self._last_violation_t[c]) and cell.t_open_s is not None:
+                cell.settle_s = float(self._last_violation_t[c] - cell.t_open_s)
+            if self._count[c] == 0:
+                missing = [int(i) for i in np.nonzero(np.isnan(ent))[0]]
+                why = (f"UAVs {missing[:8]} never reached the entry" if missing
+                       else "a UAV left the cell before the last one entered")
+                self.violations.append(Violation("window", c, -1, float(np.nanmin(ent)) if not np.isnan(ent).all() else 0.0,
+                                                 t_close if math.isfinite(t_close) else 0.0, 0.0, math.inf,
+                                                 f"no common held window: {why}"))
+        self.violations.sort(key=lambda v: (v.t_start_s, v.cell, v.uav))
+        return self.cells
+
+    def series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(t_s, worst formation error m, cell) at about 5 Hz over the held windows."""
+        if not self.series_t:
+            return np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
+        return np.concatenate(self.series_t), np.concatenate(self.series_err), np.concatenate(self.series_cell)
+
+
+def min_pair_distance(p: np.ndarray) -> tuple[float, int, int, int]:
+    """Exact smallest distance between two of N points over m steps, with pruning.
+
+    Parameters
+    ----------
+    p : (3, N, m) array
+
+    Returns
+    -------
+    distance_m, i, j, step
+    """
+    _, n, m = p.shape
+    if n < 2 or m == 0:
+        return math.inf, -1, -1, -1
+    iu, ju = np.triu_indices(n, 1)
+    best = (math.inf, -1, -1, -1)
+    for a in range(0, m, CHUNK_STEPS):
+        b = min(m, a + CHUNK_STEPS)
+        q = p[..., a:b]
+        c = q.mean(axis=1, keepdims=True)
+        rel = q - c
+        drift = np.sqrt(((rel - rel[..., :1]) ** 2).sum(axis=0)).max(axis=1)  # (N,)
+        d0v = q[:, iu, 0] - q[:, ju, 0]
+        d0 = np.sqrt((d0v * d0v).sum(axis=0))
+        lower = d0 - drift[iu] - drift[ju]
+        upper = min(float(d0.min()), best[0])
+        cand = np.nonzero(lower <= upper)[0]
+        if cand.size == 0:
+            continue
+        dv = q[:, iu[cand], :] - q[:, ju[cand], :]
+        dist = np.sqrt((dv * dv).sum(axis=0))  # (pairs, steps)
+        flat = int(np.argmin(dist))
+        pi, s = divmod(flat, dist.shape[1])
+        if dist[pi, s] < best[0]:
+            best = (float(dist[pi, s]), int(iu[cand[pi]]), int(ju[cand[pi]]), a + s)
+    return best
+
+
+class SeparationMonitor:
+    """Minimum 3D distance between any two UAVs at every step (a ``BlockObserver``)."""
+
+    def __init__(self, min_separation_m: float):
+        self.required_m = float(min_separation_m)
+        self.min_m = math.inf
+        self.t_min_s = math.nan
+        self.pair = (-1, -1)
+        self.violations: list[Violation] = []
+        self._run: list | None = None
+        self.block_t: list[float] = []
+        self.block_min: list[float] = []
+
+    def on_block(self, k_first, t_s, p, events) -> None:
+        d, i, j, s = min_pair_distance(p)
+        if not math.isfinite(d):
+            return
+        self.block_t.append(float(t_s[s]))
+        self.block_min.append(d)
+        if d < self.min_m:
+            self.min_m, self.t_min_s, self.pair = d, float(t_s[s]), (i, j)
+        if d < self.required_m:
+            if self._run is None:
+                self._run = [float(t_s[0]), float(t_s[-1]), float(t_s[s]), d, i, j]
+            else:
+                self._run[1] = float(t_s[-1])
+                if d < self._run[3]:
+                    self._run[2:] = [float(t_s[s]), d, i, j]
+        elif self._run is not None:
+            self._close()
+
+    def _close(self) -> None:
+        t0, t1, tm, d, i, j = self._run
+        self._run = None
+        self.violations.append(Violation("separation", -1, i, t0, t1, tm, d, f"UAVs {i + 1} and {j + 1} at {d:.3f} m"))
+
+    def finish(self) -> None:
+        if self._run is not None:
+            self._close()
+
+
+def cell_separation(monitor: FormationMonitor, t_s: np.ndarray, p: np.ndarray) -> None:
+    """Minimum separation inside each cell's window from recorded positions (3, N, M)."""
+    for c, cell in enumerate(monitor.cells):
+        if cell.t_open_s is None or cell.t_close_s is None:
+            continue
+        sel = (t_s >= cell.t_open_s) & (t_s < cell.t_close_s)
+        if sel.any():
+            cell.min_separation_m = min_pair_distance(p[..., sel])[0]
+
+
+def plan_plane(lat_deg, lon_deg, h_m, origin: tuple[float, float, float]) -> np.ndarray:
+    """Geodetic -> the planner's flat plane (east, north of the origin; up = height above it).
+
+    Inverse of ``mavstealth.physics.geodesy.reference_to_geodetic`` (the foot of the ellipsoid normal
+    through a tangent-plane point), by fixed-point iteration on the height.
+    """
+    lat = np.asarray(lat_deg, dtype=float)
+    lon = np.asarray(lon_deg, dtype=float)
+    h = np.zeros_like(lat)
+    for _ in range(4):
+        e, n, u = pymap3d.geodetic2enu(lat, lon, h, origin[0], origin[1], 0.0)
+        h = h - np.asarray(u)
+    return np.stack([np.asarray(e), np.asarray(n), np.asarray(h_m) - origin[2]], axis=-1)
+
+
+def achieved_stealth(monitor: FormationMonitor, scenario: Scenario, t_s: np.ndarray, p: np.ndarray,
+                     enu_to_geodetic, origin) -> None:
+    """Fill the Pd fields of ``monitor.cells`` from recorded positions ``p`` (3, N, M) at ``t_s``."""
+    sw = scenario.swarm
+    lam = sw.wavelength_m
+    radars = scenario.radars
+    radar_pos = np.array([r.position_m for r in radars])  # plan plane
+    model, low = scenario.detection.model, scenario.detection.albersheim_low_snr
+    threat_m = scenario.planner.threat_range_km * 1e3
+    for c, cell in enumerate(monitor.cells):
+        if cell.t_open_s is None or cell.t_close_s is None:
+            continue
+        sel = np.nonzero((t_s >= cell.t_open_s) & (t_s < cell.t_close_s))[0]
+        if sel.size == 0:
+            continue
+        q = p[..., sel]  # (3, N, m)
+        centroid = q.mean(axis=1)  # (3, m)
+        lat, lon, h = enu_to_geodetic(centroid.T)
+        rot = enu_rotation(np.asarray(lat), np.asarray(lon)) @ monitor._rot0_t  # (m, 3, 3)
+        rel = np.einsum("mxy,ynm->mnx", rot, q - centroid[:, None, :])  # (m, N, 3) local frame
+        plane = plan_plane(lat, lon, h, origin)  # (m, 3)
+        plan_cell = monitor.plan.cells[c]
+        bits = plan_cell.phase_bits[monitor.slots[c]]
+        ideal = (monitor.planned_rel[c]).T  # (N, 3)
+        pd_flown = np.zeros((len(radars), sel.size))
+        pd_ideal = np.zeros((len(radars), sel.size))
+        rel_db = -math.inf
+        for r, radar in enumerate(radars):
+            los = radar_pos[r] - plane  # (m, 3)
+            rng = np.sqrt((los * los).sum(axis=1))
+            near = rng <= threat_m
+            if not near.any():
+                continue
+            u = los / rng[:, None]
+            k2 = 4.0 * math.pi / lam
+            sign = 1.0 - 2.0 * bits.astype(float)
+            af = (sign[None, :] * np.exp(1j * k2 * np.einsum("mnx,mx->mn", rel, u))).sum(axis=1)
+            power = af.real**2 + af.imag**2
+            af0 = (sign[None, :] * np.exp(1j * k2 * (u @ ideal.T))).sum(axis=1)
+            power0 = af0.real**2 + af0.imag**2
+            pd_flown[r] = np.where(near, detection.pd_radar(radar, lam, rng, sw.uav_rcs_m2 * power, model, low), 0.0)
+            pd_ideal[r] = np.where(near, detection.pd_radar(radar, lam, rng, sw.uav_rcs_m2 * power0, model, low), 0.0)
+            rel_db = max(rel_db, float(10 * np.log10(scattering.relative_to_incoherent(power[near], sw.uav_count).max())))
+        comb = detection.combine(pd_flown, axis=0)
+        comb0 = detection.combine(pd_ideal, axis=0)
+        cell.pd_achieved_max = float(comb.max())
+        cell.pd_achieved_mean = float(comb.mean())
+        cell.pd_ideal_track_max = float(comb0.max())
+        cell.rel_incoherent_db_max = rel_db
+
+
+@dataclass
+class CheckReport:
+    """Everything ``mavstealth check`` reports (JSON via :meth:`to_dict`)."""
+
+    scenario: str
+    tolerance_m: float
+    required_separation_m: float
+    disturbance: str
+    seed: int | None
+    rate_hz: float
+    completed: bool
+    t_end_s: float
+    wall_s: float
+    steps: int
+    min_separation_m: float
+    min_separation_t_s: float
+    min_separation_pair: tuple[int, int]
+    cells: list[CellCheck]
+    violations: list[Violation]
+    events: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def formation_ok(self) -> bool:
+        return not any(v.kind in ("formation", "window") for v in self.violations)
+
+    @property
+    def separation_ok(self) -> bool:
+        return not any(v.kind == "separation" for v in self.violations)
+
+    @property
+    def max_error_m(self) -> float:
+        vals = [c.max_m for c in self.cells if c.max_error_m]
+        return max(vals) if vals else float("nan")
+
+    @property
+    def status(self) -> int:
+        from sim.core.runner import ExitStatus
+
+        if not self.completed:
+            return ExitStatus.INCOMPLETE
+        return ExitStatus.OK if self.formation_ok and self.separation_ok else ExitStatus.VIOLATION
+
+    def to_dict(self, max_violations: int = 2000) -> dict:
+        def clean(x):
+            if isinstance(x, float) and not math.isfinite(x):
+                return None
+            if isinstance(x, dict):
+                return {k: clean(v) for k, v in x.items()}
+            if isinstance(x, (list, tuple)):
+                return [clean(v) for v in x]
+            return x
+
+        cells = []
+        for c in self.cells:
+            d = asdict(c)
+            d["max_m"] = c.max_m
+            d["rms_m"] = c.rms_m
+            cells.append(d)
+        pd_a = [c.pd_achieved_max for c in self.cells if not math.isnan(c.pd_achieved_max)]
+        pd_p = [c.pd_planned for c in self.cells if not math.isnan(c.pd_planned)]
+        pd_i = [c.pd_ideal_track_max for c in self.cells if not math.isnan(c.pd_ideal_track_max)]
+        return clean({
+            "format": "mavstealth-check",
+            "version": 1,
+            "scenario": self.scenario,
+            "status": int(self.status),
+            "passed": self.status == 0,
+            "formation_ok": self.formation_ok,
+            "separation_ok": self.separation_ok,
+            "completed": self.completed,
+            "tolerance_m": self.tolerance_m,
+            "required_separation_m": self.required_separation_m,
+            "disturbance": self.disturbance,
+            "seed": self.seed,
+            "rate_hz": self.rate_hz,
+            "t_end_s": self.t_end_s,
+            "wall_s": self.wall_s,
+            "steps": self.steps,
+            "real_time_factor": self.t_end_s / self.wall_s if self.wall_s > 0 else None,
+            "max_formation_error_m": self.max_error_m,
+            "min_separation_m": self.min_separation_m,
+            "min_separation_t_s": self.min_separation_t_s,
+            "min_separation_pair": list(self.min_separation_pair),
+            "max_pd_planned": max(pd_p) if pd_p else None,
+            "max_pd_ideal_track": max(pd_i) if pd_i else None,
+            "max_pd_achieved": max(pd_a) if pd_a else None,
+            "mean_pd_achieved": (float(np.mean([c.pd_achieved_mean for c in self.cells
+                                                 if not math.isnan(c.pd_achieved_mean)]))
+                                 if pd_a else None),
+            "violation_count": len(self.violations),
+            "violations": [asdict(v) for v in self.violations[:max_violations]],
+            "cells": cells,
+            "events": self.events,
+            "stats": self.stats,
+        })
+
+
+def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, disturbance=None,
+              seed: int | None = None, rate_hz: float = 50.0, params=None, record_hz: float = 2.0,
+              epoch_utc=None, max_time_s: float | None = None, progress=None) -> tuple[CheckReport, object]:
+    """Fly ``missions`` (one per UAV, all started at t = 0) and check them against ``plan``.
+
+    Parameters
+    ----------
+    plan, scenario : Plan, Scenario
+    missions : sequence of Mission
+        With ``segments`` (held segments per cell).
+    disturbance : sim.core.disturbance.DisturbanceConfig, optional
+        Off when None.
+    seed : int, optional
+        Seed of the disturbance generator (``numpy.random.default_rng(seed)``).
+    rate_hz : float
+        Simulation rate.
+    params : sim.core.params.VehicleParams, optional
+        Default: from the scenario.
+
+    Returns
+    -------
+    report : CheckReport
+    result : sim.core.runner.RunResult
+        The flight itself (recorded positions, events).
+    """
+    from sim.core.disturbance import DisturbanceConfig
+    from sim.core.params import VehicleParams
+    from sim.core.runner import FleetSim, Recorder, RunResult
+
+    import time
+
+    params = params or VehicleParams.from_scenario(scenario)
+    disturbance = disturbance or DisturbanceConfig()
+    rng = np.random.default_rng(seed) if disturbance.enabled else None
+    origin = (scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
+    sim = FleetSim(len(missions), params, origin, rate_hz, disturbance, rng, epoch_utc)
+    for i, m in enumerate(missions):
+        sim.load_mission(i, m)
+    formation = FormationMonitor(plan, missions, scenario.swarm.tolerance_m, sim.core.executor.enu_to_geodetic, origin)
+    separation = SeparationMonitor(scenario.swarm.min_separation_m)
+    recorder = Recorder(rate_hz, record_hz)
+    if max_time_s is None:
+        planned = [max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions]
+        max_time_s = 2.0 * max(planned) + 600.0 if max(planned) > 0 else 86400.0
+    # the state at t = 0 is seen by the observers too
+    p0 = sim.state.position_m.T[:, :, None].copy()
+    for obs in (formation, separation, recorder):
+        obs.on_block(0, np.zeros(1), p0, [])
+    sim.start()
+    t0 = time.perf_counter()
+    completed = sim.run(max_time_s, [recorder, formation, separation], progress)
+    wall = time.perf_counter() - t0
+    formation.finish()
+    separation.finish()
+    t_rec, p_rec = recorder.t_s, recorder.positions_m
+    cell_separation(formation, t_rec, p_rec)
+    achieved_stealth(formation, scenario, t_rec, p_rec, sim.core.executor.enu_to_geodetic, origin)
+    events = {}
+    for e in sim.core.executor.events:
+        events[e.kind.value] = events.get(e.kind.value, 0) + 1
+    seps = []
+    for v in separation.violations:  # say where the closest approach happened
+        where = "outside the held windows (take-off, transition, landing)"
+        for c in formation.cells:
+            if c.t_open_s is not None and c.t_close_s is not None and c.t_open_s <= v.t_max_s < c.t_close_s:
+                where = f"in the held window of cell {c.cell}"
+                break
+        seps.append(dataclasses.replace(v, detail=f"{v.detail}, {where}"))
+    violations = sorted(formation.violations + seps, key=lambda v: (v.t_start_s, v.cell, v.uav))
+    report = CheckReport(
+        scenario=scenario.name, tolerance_m=scenario.swarm.tolerance_m,
+        required_separation_m=scenario.swarm.min_separation_m, disturbance=disturbance.describe(), seed=seed,
+        rate_hz=rate_hz, completed=completed, t_end_s=sim.t_s, wall_s=wall, steps=sim.k,
+        min_separation_m=separation.min_m, min_separation_t_s=separation.t_min_s,
+        min_separation_pair=separation.pair, cells=formation.cells, violations=violations, events=events,
+        stats=dict(sim.stats),
+    )
+    result = RunResult(completed=completed, t_end_s=sim.t_s, events=list(sim.core.executor.events), recorder=recorder,
+                       stats=dict(sim.stats), wall_s=wall, steps=sim.k,
+                       extra={"formation": formation, "separation": separation})
+    return report, result
