@@ -14,7 +14,7 @@ import pytest
 from faultproxy import FaultProxy, Faults, Route
 from mavstealth.mavlink.fleet import Fleet
 from mavstealth.mavlink.protocol import ProtocolTiming
-from mavstealth.mavlink.upload.pymavlink_backend import Backend, Phase, UploadOptions, upload_fleet
+from mavstealth.mavlink.upload import Backend, Phase, UploadOptions, upload_fleet
 from mavstealth.mavlink.verify import compare
 from upload_helpers import make_mission, ports, sim_vehicles
 

@@ -16,7 +16,7 @@ from mavstealth.model.errors import LinkError
 from mavstealth.mavlink.fleet import Fleet
 from mavstealth.mavlink.link import SigningKey
 from mavstealth.mavlink.protocol import ProtocolTiming
-from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet
+from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
 from mavstealth.mavlink.verify import compare
 from upload_helpers import make_mission, ports, sim_vehicles
 

@@ -14,7 +14,7 @@ from faultproxy import FaultProxy, Route
 from mavstealth.cli.main import main as cli_main
 from mavstealth.mavlink.fleet import Fleet
 from mavstealth.model.mission_item import Autopilot
-from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet
+from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
 from mavstealth.mavlink.verify import VerifyMode, compare
 from upload_helpers import make_mission, ports, sim_vehicles
 

@@ -8,7 +8,7 @@ everything logged to one run log (``mavstealth run``).
 2. missions (``mavstealth.io.mission_files.write_missions_for_plan``): ``OUT/missions/``;
 3. sim (``sim.core.checks.run_check``): every mission flown, tolerance, separation and achieved
    stealth checked; ``OUT/check.json``;
-4. upload (``mavstealth.mavlink.upload.pymavlink_backend.upload_fleet``), optional: to a fleet file or endpoint pattern,
+4. upload (``mavstealth.mavlink.upload.upload_fleet``), optional: to a fleet file or endpoint pattern,
    or to freshly started sim vehicles on loopback (``sim``); ``OUT/upload.json``.
 
 The log (:class:`mavstealth.runlog.writer.RunLog`) is optional so the benchmark can time the same job
@@ -95,7 +95,7 @@ class RunOutcome:
     planning: Any = None  # the planner's full result
     mission_report: Any = None
     check: Any = None  # sim.core.checks.CheckReport
-    upload: Any = None  # mavstealth.mavlink.upload.pymavlink_backend.UploadReport
+    upload: Any = None  # mavstealth.mavlink.upload.types.UploadReport
     times: StageTimes = field(default_factory=StageTimes)
     files: dict[str, str] = field(default_factory=dict)
 
@@ -241,7 +241,7 @@ class RunJob:
                  f"{report.t_end_s:.0f} s flown in {report.wall_s:.1f} s")
 
     def stage_upload(self) -> None:
-        from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet
+        from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
 
         out = self.outcome
         o = self.options

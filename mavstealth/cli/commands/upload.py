@@ -65,7 +65,7 @@ def run(args) -> int:
     from mavstealth.mavlink.link import SigningKey
     from mavstealth.io.mission_files import read_mission_dir
     from mavstealth.mavlink.protocol import ProtocolTiming
-    from mavstealth.mavlink.upload.pymavlink_backend import Backend, UploadOptions, upload_fleet
+    from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
     from mavstealth.mavlink.verify import VerifyMode
 
     missions = read_mission_dir(args.dir)
@@ -137,7 +137,7 @@ def run(args) -> int:
 def _run_with_progress(missions, fleet, options, console, show: bool):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from mavstealth.mavlink.upload.pymavlink_backend import upload_fleet
+    from mavstealth.mavlink.upload import upload_fleet
 
     if not show:
         return upload_fleet(missions, fleet, options)

@@ -1,0 +1,28 @@
+"""Upload a fleet's missions: :func:`upload_fleet` with the pymavlink or the MAVSDK backend.
+
+:mod:`.types` holds what both backends share; :mod:`.pymavlink_backend` and
+:mod:`.mavsdk_backend` do the work (MAVSDK is imported only when asked for).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from mavstealth.mavlink.fleet import Fleet
+from mavstealth.mavlink.upload.pymavlink_backend import upload_fleet_pymavlink
+from mavstealth.mavlink.upload.types import (Backend, Phase, ProgressCallback, UploadOptions, UploadReport,
+                                             VehicleResult, pair_missions)
+from mavstealth.model.mission_item import Mission
+
+__all__ = ["Backend", "Phase", "ProgressCallback", "UploadOptions", "UploadReport", "VehicleResult",
+           "pair_missions", "upload_fleet"]
+
+
+def upload_fleet(missions: Sequence[Mission], fleet: Fleet, options: UploadOptions = UploadOptions(),
+                 progress: ProgressCallback | None = None) -> UploadReport:
+    """Upload, verify and optionally start every mission on its vehicle, all in parallel."""
+    pairs = pair_missions(missions, fleet)
+    if options.backend is Backend.MAVSDK:
+        from mavstealth.mavlink.upload.mavsdk_backend import upload_fleet_mavsdk
+        return upload_fleet_mavsdk(pairs, options, progress)
+    return upload_fleet_pymavlink(pairs, options, progress)

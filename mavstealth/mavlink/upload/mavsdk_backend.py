@@ -19,6 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from mavstealth.model.errors import LinkError
 from mavstealth.model.mission_item import MissionItem
+from mavstealth.mavlink.upload.types import Phase, UploadReport, VehicleResult
 from mavstealth.mavlink.verify import VerifyMode, compare
 
 
@@ -40,8 +41,7 @@ _TRANSIENT = {"TIMEOUT", "BUSY", "PROTOCOL_ERROR", "TRANSFER_CANCELLED", "ERROR"
 
 
 def upload_fleet_mavsdk(pairs, options, progress=None):
-    """Same contract as :func:`mavstealth.mavlink.upload.pymavlink_backend.upload_fleet` (pairs of mission, fleet entry)."""
-    from mavstealth.mavlink.upload.pymavlink_backend import UploadReport
+    """Same contract as :func:`mavstealth.mavlink.upload.upload_fleet` (pairs of mission, fleet entry)."""
 
     if options.signing_key is not None:
         raise LinkError("the mavsdk backend cannot sign: MAVSDK's Python binding exposes no MAVLink 2 "
@@ -84,7 +84,6 @@ async def _main(pairs, options, progress, t0):
             for conn in group["conns"]:
                 await group["mavsdk"].add_any_connection(conn.mavsdk_url)
         if progress is not None:
-            from mavstealth.mavlink.upload.pymavlink_backend import Phase
             for mission, _ in pairs:
                 progress(mission.name, Phase.HEARTBEAT, 0, len(mission.items))
         found = await asyncio.gather(*[_discover(g["mavsdk"], g["sysids"], options.heartbeat_timeout_s)
@@ -127,7 +126,6 @@ async def _vehicle(system, mission, entry, options, progress, t0, start_gate, ar
     from mavsdk.asyncio.autopilot import Autopilot as SdkAutopilot
     from mavsdk.asyncio.plugins import mission_raw as raw
     from mavsdk.asyncio.plugins.action import ActionAsync
-    from mavstealth.mavlink.upload.pymavlink_backend import Phase, VehicleResult
 
     name = mission.name
     items = mission.items

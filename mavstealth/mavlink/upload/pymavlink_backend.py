@@ -1,10 +1,11 @@
 """Upload every UAV's mission to its vehicle at once, prove it by read-back, optionally start.
 
-:func:`upload_fleet` opens one :class:`~mavstealth.mavlink.link.Link` per distinct connection, runs one
+:func:`upload_fleet_pymavlink` opens one :class:`~mavstealth.mavlink.link.Link` per distinct connection, runs one
 worker thread per vehicle (heartbeat, upload, download, compare; then, with ``start``, arm and a
 MISSION_START sent to all vehicles together) and returns an :class:`UploadReport`: one
-:class:`VehicleResult` per vehicle, JSON-ready. :func:`upload_fleet` with
-``backend=Backend.MAVSDK`` does the same through MAVSDK's ``MissionRawAsync``
+:class:`VehicleResult` per vehicle, JSON-ready (:mod:`mavstealth.mavlink.upload.types`).
+:func:`mavstealth.mavlink.upload.upload_fleet` dispatches here or, with
+``backend=Backend.MAVSDK``, to MAVSDK's ``MissionRawAsync``
 (:mod:`mavstealth.mavlink.upload.mavsdk_backend`).
 
 Synchronized start: the missions begin with the first leg after take-off at a common time
@@ -17,18 +18,18 @@ which any vehicle failed is not started at all: a partial swarm cannot hold a fo
 
 from __future__ import annotations
 
-import enum
 import threading
 import time
-from dataclasses import asdict, dataclass, field, replace
-from typing import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Sequence
 
 from mavstealth.model.errors import LinkError, MissionMismatch, MissionRejected, MissionTimeout
-from mavstealth.mavlink.fleet import Fleet, FleetEntry
-from mavstealth.model.frame_record import FrameSink
-from mavstealth.mavlink.link import HeartbeatInfo, Link, SigningKey, VehicleChannel
+from mavstealth.mavlink.fleet import FleetEntry
+from mavstealth.mavlink.link import HeartbeatInfo, Link, VehicleChannel
 from mavstealth.model.mission_item import Mission
-from mavstealth.mavlink.protocol import TRANSIENT_RESULTS, MissionDownload, MissionUpload, ProtocolTiming
+from mavstealth.mavlink.protocol import TRANSIENT_RESULTS, MissionDownload, MissionUpload
+from mavstealth.mavlink.upload.types import (Backend, Phase, ProgressCallback, UploadOptions, UploadReport,
+                                             VehicleResult)
 from mavstealth.mavlink.verify import VerifyMode, compare
 
 MAV_CMD_DO_SET_MODE = 176
@@ -36,150 +37,6 @@ MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 ARDUCOPTER_GUIDED = 4
-
-
-class Backend(enum.Enum):
-    PYMAVLINK = "pymavlink"
-    MAVSDK = "mavsdk"
-
-
-class Phase(enum.Enum):
-    WAITING = "waiting"
-    HEARTBEAT = "heartbeat"
-    UPLOAD = "upload"
-    VERIFY = "verify"
-    ARM = "arm"
-    START = "start"
-    DONE = "done"
-    FAILED = "failed"
-
-
-ProgressCallback = Callable[[str, Phase, int, int], None]
-"""``(vehicle, phase, done, total)``, called from worker threads."""
-
-
-@dataclass(frozen=True)
-class UploadOptions:
-    """How :func:`upload_fleet` talks to the vehicles.
-
-    Parameters
-    ----------
-    backend : Backend
-    timing : ProtocolTiming
-        Timeouts and retries of each exchange.
-    heartbeat_timeout_s : float
-        Wait this long for each vehicle's first HEARTBEAT (required before any upload).
-    attempts : int
-        Whole-transfer attempts per vehicle after a timeout or a transient MISSION_ACK
-        (ERROR, INVALID_SEQUENCE, OPERATION_CANCELLED).
-    verify : bool
-        Read the mission back and compare it.
-    verify_mode : VerifyMode, optional
-        ``None``: ARDUPILOT for vehicles whose heartbeat says ArduPilot, EXACT otherwise.
-    start : bool
-        Arm and start all vehicles together once every one verified.
-    signing_key : SigningKey, optional
-    frame_sink : callable, optional
-        Receives every frame sent/received (pymavlink backend).
-    gcs_sysid, gcs_compid : int
-    """
-
-    backend: Backend = Backend.PYMAVLINK
-    timing: ProtocolTiming = ProtocolTiming()
-    heartbeat_timeout_s: float = 5.0
-    attempts: int = 3
-    verify: bool = True
-    verify_mode: VerifyMode | None = None
-    start: bool = False
-    signing_key: SigningKey | None = None
-    frame_sink: FrameSink | None = None
-    gcs_sysid: int = 255
-    gcs_compid: int = 190
-
-    def __post_init__(self):
-        if self.attempts < 1:
-            raise ValueError(f"attempts = {self.attempts}: must be >= 1")
-        if not self.heartbeat_timeout_s > 0:
-            raise ValueError(f"heartbeat_timeout_s = {self.heartbeat_timeout_s}: must be > 0")
-
-
-@dataclass(frozen=True)
-class VehicleResult:
-    """What happened to one vehicle. ``retries`` counts resent messages over all attempts."""
-
-    vehicle: str
-    sysid: int
-    compid: int
-    connection: str
-    items: int
-    uploaded: bool = False
-    verified: bool | None = None  # None: not checked
-    started: bool | None = None  # None: not asked to
-    retries: int | None = 0  # None: the backend does not tell (MAVSDK)
-    attempts: int = 0
-    seconds: float = 0.0
-    autopilot: str = ""
-    verify_mode: str = ""
-    error: str | None = None
-    error_type: str | None = None
-    ack_code: int | None = None
-    ack_name: str | None = None
-    mismatches: tuple[str, ...] = ()
-    notes: tuple[str, ...] = ()
-
-    @property
-    def ok(self) -> bool:
-        return (self.error is None and self.uploaded and self.verified is not False
-                and self.started is not False)
-
-
-@dataclass(frozen=True)
-class UploadReport:
-    backend: str
-    results: tuple[VehicleResult, ...]
-    seconds: float
-    start_requested: bool = False
-    start_spread_s: float | None = None
-
-    @property
-    def ok(self) -> bool:
-        return all(r.ok for r in self.results)
-
-    @property
-    def failed(self) -> tuple[VehicleResult, ...]:
-        return tuple(r for r in self.results if not r.ok)
-
-    def to_dict(self) -> dict:
-        return {
-            "format": "mavstealth-upload-result",
-            "version": 1,
-            "backend": self.backend,
-            "ok": self.ok,
-            "seconds": round(self.seconds, 3),
-            "vehicles_ok": sum(r.ok for r in self.results),
-            "vehicles_failed": len(self.failed),
-            "retries": sum(r.retries or 0 for r in self.results),
-            "start_requested": self.start_requested,
-            "start_spread_s": self.start_spread_s,
-            "vehicles": [{**asdict(r), "ok": r.ok, "seconds": round(r.seconds, 3),
-                          "mismatches": list(r.mismatches), "notes": list(r.notes)}
-                         for r in self.results],
-        }
-
-
-def pair_missions(missions: Sequence[Mission], fleet: Fleet) -> list[tuple[Mission, FleetEntry]]:
-    """Each mission with its fleet entry (a clear error when one is missing)."""
-    return [(m, fleet.entry(m)) for m in missions]
-
-
-def upload_fleet(missions: Sequence[Mission], fleet: Fleet, options: UploadOptions = UploadOptions(),
-                 progress: ProgressCallback | None = None) -> UploadReport:
-    """Upload, verify and optionally start every mission on its vehicle, all in parallel."""
-    pairs = pair_missions(missions, fleet)
-    if options.backend is Backend.MAVSDK:
-        from mavstealth.mavlink.upload.mavsdk_backend import upload_fleet_mavsdk
-        return upload_fleet_mavsdk(pairs, options, progress)
-    return _upload_pymavlink(pairs, options, progress)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -357,7 +214,9 @@ def _start_vehicle(w: _Work, options: UploadOptions, barrier: threading.Barrier,
         w.result = replace(w.result, started=False, **_error_fields(exc))
 
 
-def _upload_pymavlink(pairs, options: UploadOptions, progress) -> UploadReport:
+def upload_fleet_pymavlink(pairs: Sequence[tuple[Mission, FleetEntry]], options: UploadOptions,
+                           progress: ProgressCallback | None = None) -> UploadReport:
+    """Same contract as :func:`mavstealth.mavlink.upload.upload_fleet` (pairs of mission, fleet entry)."""
     t0 = time.monotonic()
     works = [_Work(m, e, t0=t0) for m, e in pairs]
     links: dict = {}

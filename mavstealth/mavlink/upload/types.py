@@ -1,0 +1,153 @@
+"""What both upload backends share: the options, the per-vehicle result and the fleet report.
+
+:func:`mavstealth.mavlink.upload.upload_fleet` takes :class:`UploadOptions` and returns an
+:class:`UploadReport` (one :class:`VehicleResult` per vehicle, JSON-ready), whichever
+:class:`Backend` does the work.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import asdict, dataclass
+from typing import Callable, Sequence
+
+from mavstealth.mavlink.fleet import Fleet, FleetEntry
+from mavstealth.mavlink.link import SigningKey
+from mavstealth.mavlink.protocol import ProtocolTiming
+from mavstealth.mavlink.verify import VerifyMode
+from mavstealth.model.frame_record import FrameSink
+from mavstealth.model.mission_item import Mission
+
+
+class Backend(enum.Enum):
+    PYMAVLINK = "pymavlink"
+    MAVSDK = "mavsdk"
+
+
+class Phase(enum.Enum):
+    WAITING = "waiting"
+    HEARTBEAT = "heartbeat"
+    UPLOAD = "upload"
+    VERIFY = "verify"
+    ARM = "arm"
+    START = "start"
+    DONE = "done"
+    FAILED = "failed"
+
+
+ProgressCallback = Callable[[str, Phase, int, int], None]
+"""``(vehicle, phase, done, total)``, called from worker threads."""
+
+
+@dataclass(frozen=True)
+class UploadOptions:
+    """How :func:`mavstealth.mavlink.upload.upload_fleet` talks to the vehicles.
+
+    Parameters
+    ----------
+    backend : Backend
+    timing : ProtocolTiming
+        Timeouts and retries of each exchange.
+    heartbeat_timeout_s : float
+        Wait this long for each vehicle's first HEARTBEAT (required before any upload).
+    attempts : int
+        Whole-transfer attempts per vehicle after a timeout or a transient MISSION_ACK
+        (ERROR, INVALID_SEQUENCE, OPERATION_CANCELLED).
+    verify : bool
+        Read the mission back and compare it.
+    verify_mode : VerifyMode, optional
+        ``None``: ARDUPILOT for vehicles whose heartbeat says ArduPilot, EXACT otherwise.
+    start : bool
+        Arm and start all vehicles together once every one verified.
+    signing_key : SigningKey, optional
+    frame_sink : callable, optional
+        Receives every frame sent/received (pymavlink backend).
+    gcs_sysid, gcs_compid : int
+    """
+
+    backend: Backend = Backend.PYMAVLINK
+    timing: ProtocolTiming = ProtocolTiming()
+    heartbeat_timeout_s: float = 5.0
+    attempts: int = 3
+    verify: bool = True
+    verify_mode: VerifyMode | None = None
+    start: bool = False
+    signing_key: SigningKey | None = None
+    frame_sink: FrameSink | None = None
+    gcs_sysid: int = 255
+    gcs_compid: int = 190
+
+    def __post_init__(self):
+        if self.attempts < 1:
+            raise ValueError(f"attempts = {self.attempts}: must be >= 1")
+        if not self.heartbeat_timeout_s > 0:
+            raise ValueError(f"heartbeat_timeout_s = {self.heartbeat_timeout_s}: must be > 0")
+
+
+@dataclass(frozen=True)
+class VehicleResult:
+    """What happened to one vehicle. ``retries`` counts resent messages over all attempts."""
+
+    vehicle: str
+    sysid: int
+    compid: int
+    connection: str
+    items: int
+    uploaded: bool = False
+    verified: bool | None = None  # None: not checked
+    started: bool | None = None  # None: not asked to
+    retries: int | None = 0  # None: the backend does not tell (MAVSDK)
+    attempts: int = 0
+    seconds: float = 0.0
+    autopilot: str = ""
+    verify_mode: str = ""
+    error: str | None = None
+    error_type: str | None = None
+    ack_code: int | None = None
+    ack_name: str | None = None
+    mismatches: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return (self.error is None and self.uploaded and self.verified is not False
+                and self.started is not False)
+
+
+@dataclass(frozen=True)
+class UploadReport:
+    backend: str
+    results: tuple[VehicleResult, ...]
+    seconds: float
+    start_requested: bool = False
+    start_spread_s: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        return all(r.ok for r in self.results)
+
+    @property
+    def failed(self) -> tuple[VehicleResult, ...]:
+        return tuple(r for r in self.results if not r.ok)
+
+    def to_dict(self) -> dict:
+        return {
+            "format": "mavstealth-upload-result",
+            "version": 1,
+            "backend": self.backend,
+            "ok": self.ok,
+            "seconds": round(self.seconds, 3),
+            "vehicles_ok": sum(r.ok for r in self.results),
+            "vehicles_failed": len(self.failed),
+            "retries": sum(r.retries or 0 for r in self.results),
+            "start_requested": self.start_requested,
+            "start_spread_s": self.start_spread_s,
+            "vehicles": [{**asdict(r), "ok": r.ok, "seconds": round(r.seconds, 3),
+                          "mismatches": list(r.mismatches), "notes": list(r.notes)}
+                         for r in self.results],
+        }
+
+
+def pair_missions(missions: Sequence[Mission], fleet: Fleet) -> list[tuple[Mission, FleetEntry]]:
+    """Each mission with its fleet entry (a clear error when one is missing)."""
+    return [(m, fleet.entry(m)) for m in missions]
