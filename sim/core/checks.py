@@ -585,7 +585,7 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     sim = FleetSim(len(missions), params, origin, rate_hz, disturbance, rng, epoch_utc)
     for i, m in enumerate(missions):
         sim.load_mission(i, m)
-    formation = FormationMonitor(plan, missions, scenario.swarm.tolerance_m, sim.core.executor.enu_to_geodetic, origin)
+    formation = FormationMonitor(plan, missions, scenario.swarm.tolerance_m, sim.executor.enu_to_geodetic, origin)
     separation = SeparationMonitor(scenario.swarm.min_separation_m)
     recorder = Recorder(rate_hz, record_hz)
     if max_time_s is None:
@@ -603,9 +603,9 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     separation.finish()
     t_rec, p_rec = recorder.t_s, recorder.positions_m
     cell_separation(formation, t_rec, p_rec)
-    achieved_stealth(formation, scenario, t_rec, p_rec, sim.core.executor.enu_to_geodetic, origin)
+    achieved_stealth(formation, scenario, t_rec, p_rec, sim.executor.enu_to_geodetic, origin)
     events = {}
-    for e in sim.core.executor.events:
+    for e in sim.executor.events:
         events[e.kind.value] = events.get(e.kind.value, 0) + 1
     seps = []
     for v in separation.violations:  # say where the closest approach happened
@@ -624,7 +624,7 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
         min_separation_pair=separation.pair, cells=formation.cells, violations=violations, events=events,
         stats=dict(sim.stats),
     )
-    result = RunResult(completed=completed, t_end_s=sim.t_s, events=list(sim.core.executor.events), recorder=recorder,
+    result = RunResult(completed=completed, t_end_s=sim.t_s, events=list(sim.executor.events), recorder=recorder,
                        stats=dict(sim.stats), wall_s=wall, steps=sim.k,
                        extra={"formation": formation, "separation": separation})
     return report, result
