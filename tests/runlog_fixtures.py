@@ -18,6 +18,7 @@ from mavstealth.model.frame_record import Direction, FrameRecord
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, Mission, MissionItem
 from mavstealth.model.plan import Plan, PlannedCell
 from mavstealth.runlog.writer import CellCheck, RunLog, RunStatus, SimLogRates, SimSummary, UploadResult, Violation
+from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,7 +33,7 @@ FRAMES_PER_THREAD = 50
 
 
 def scenario() -> Scenario:
-    return Scenario.from_file(SCENARIO_PATH)
+    return read_scenario(SCENARIO_PATH)
 
 
 def offsets(k: int) -> np.ndarray:

@@ -151,6 +151,6 @@ bandwidth_hz = 10.0e6
 
 
 def scenario(n: int = 5):
-    from mavstealth.model.scenario import Scenario
+    from mavstealth.io.scenario_file import parse_scenario_toml
 
-    return Scenario.from_toml(SCENARIO_TOML.format(n=n), source="sim_fixtures")
+    return parse_scenario_toml(SCENARIO_TOML.format(n=n), source="sim_fixtures")

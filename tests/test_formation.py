@@ -16,7 +16,8 @@ from mavstealth.physics import scattering
 from mavstealth.cli.main import main as cli_main
 from mavstealth.model.errors import ScenarioError, SynthesisError
 from mavstealth.physics.formation import FormationSpec, Sector, evaluate, synthesize
-from mavstealth.model.scenario import FormationMethod, Scenario
+from mavstealth.io.scenario_file import read_scenario
+from mavstealth.model.scenario import FormationMethod
 
 LAM = 0.299792458
 # A small problem that runs in a fraction of a second: 10 UAVs in a 6 x 6 x 3 m box, 1 m apart.
@@ -101,7 +102,7 @@ def test_a_box_too_small_for_the_swarm_raises():
 
 
 def test_spec_from_the_shipped_scenario():
-    spec = FormationSpec.from_swarm(Scenario.from_file(SHIPPED).swarm)
+    spec = FormationSpec.from_swarm(read_scenario(SHIPPED).swarm)
     # synthesized at the planning separation: 3 m plus the 0.2 m planning buffer
     assert (spec.uav_count, spec.box_m, spec.min_separation_m) == (31, (30.0, 30.0, 10.0), 3.2)
     assert spec.wavelength_m == pytest.approx(LAM)

@@ -13,7 +13,7 @@ from mavstealth.model.errors import MissionError
 from mavstealth.physics.geodesy import decode_deg_e7, local_delta_enu, local_enu_to_geodetic, reference_to_geodetic
 from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, validate_items
 from mavstealth.missions.build import FinalAction, build_missions
-from mavstealth.model.scenario import Scenario
+from mavstealth.io.scenario_file import parse_scenario_toml, read_scenario
 
 from missions_support import SCENARIO_PATH, make_plan
 
@@ -22,7 +22,7 @@ MOVES = "EDNDEEDN"  # 9 cells: straight, diagonal and 90-degree turns
 
 @pytest.fixture(scope="module")
 def scenario():
-    return Scenario.from_file(SCENARIO_PATH)
+    return read_scenario(SCENARIO_PATH)
 
 
 @pytest.fixture(scope="module")
@@ -203,7 +203,7 @@ def test_precision_budget_at_1ghz(report, scenario):
 
 def test_ten_ghz_refused_with_the_tolerance_the_encoding_holds(scenario):
     text = open(SCENARIO_PATH, encoding="utf-8").read().replace("freq_hz = 1.0e9", "freq_hz = 1.0e10")
-    sc10 = Scenario.from_toml(text, source="10ghz.toml")
+    sc10 = parse_scenario_toml(text, source="10ghz.toml")
     plan = make_plan(sc10, "ED", seed=2)
     with pytest.raises(MissionError) as info:
         build_missions(plan, sc10)
@@ -221,7 +221,7 @@ def test_ten_ghz_refused_with_the_tolerance_the_encoding_holds(scenario):
 
 def test_plan_scenario_mismatch_refused(scenario):
     text = open(SCENARIO_PATH, encoding="utf-8").read().replace("uav_count = 31", "uav_count = 30")
-    sc = Scenario.from_toml(text)
+    sc = parse_scenario_toml(text)
     with pytest.raises(MissionError, match="31 UAV slots .* swarm.uav_count = 30"):
         build_missions(make_plan(scenario, "E"), sc)
 

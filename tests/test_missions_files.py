@@ -30,14 +30,14 @@ from mavstealth.io.mission_files import (
 from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, Mission, MissionItem
 from mavstealth.missions.build import build_missions
 from mavstealth.model.plan import plan_from_dict, plan_to_dict
-from mavstealth.model.scenario import Scenario
+from mavstealth.io.scenario_file import parse_scenario_toml, read_scenario
 
 from missions_support import SCENARIO_PATH, make_plan
 
 
 @pytest.fixture(scope="module")
 def scenario():
-    return Scenario.from_file(SCENARIO_PATH)
+    return read_scenario(SCENARIO_PATH)
 
 
 @pytest.fixture(scope="module")
@@ -53,8 +53,8 @@ def report(request, plan, scenario):
 @pytest.fixture(scope="module")
 def mission_dir(report, tmp_path_factory):
     d = tmp_path_factory.mktemp(f"plan-{report.missions[0].autopilot.value}")
-    write_missions_for_plan(d, make_plan(Scenario.from_file(SCENARIO_PATH), "EDNE", seed=9),
-                            Scenario.from_file(SCENARIO_PATH), autopilot=report.missions[0].autopilot)
+    write_missions_for_plan(d, make_plan(read_scenario(SCENARIO_PATH), "EDNE", seed=9),
+                            read_scenario(SCENARIO_PATH), autopilot=report.missions[0].autopilot)
     return d
 
 
@@ -296,7 +296,7 @@ def test_cli_missions(tmp_path, plan, scenario, capsys):
 
 def test_cli_refuses_ten_ghz_and_accepts_the_lowered_requirement(tmp_path, capsys):
     text = open(SCENARIO_PATH, encoding="utf-8").read().replace("freq_hz = 1.0e9", "freq_hz = 1.0e10")
-    sc10 = Scenario.from_toml(text)
+    sc10 = parse_scenario_toml(text)
     plan10 = make_plan(sc10, "E", seed=1)
     d = plan_to_dict(plan10)
     d["scenario_toml"] = text

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from mavstealth.model.errors import MissionError
 from mavstealth.missions.build import build_missions
-from mavstealth.model.scenario import Scenario
+from mavstealth.io.scenario_file import read_scenario
 from mavstealth.missions.separation import (
     Resolution,
     closest_approach,
@@ -89,7 +89,7 @@ def test_fixed_assignment_is_kept_or_refused():
 
 @pytest.fixture(scope="module")
 def scenario():
-    return Scenario.from_file(SCENARIO_PATH)
+    return read_scenario(SCENARIO_PATH)
 
 
 def test_crafted_plan_transition_resolved_in_missions(scenario):

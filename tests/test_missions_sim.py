@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from mavstealth.missions.build import build_missions
-from mavstealth.model.scenario import Scenario
+from mavstealth.io.scenario_file import read_scenario
 
 from missions_support import SCENARIO_PATH, make_plan
 
@@ -14,7 +14,7 @@ checks = pytest.importorskip("sim.core.checks")
 
 @pytest.mark.parametrize("moves, seed", [("ED", 4), ("NDE", 4)])
 def test_missions_fly_in_the_sim(moves, seed):
-    scenario = Scenario.from_file(SCENARIO_PATH)
+    scenario = read_scenario(SCENARIO_PATH)
     plan = make_plan(scenario, moves, seed=seed)
     report = build_missions(plan, scenario)
     check, result = checks.run_check(plan, scenario, report.missions, rate_hz=50.0)

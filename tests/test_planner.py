@@ -17,7 +17,7 @@ from mavstealth.planning.grid import GraphCost, Grid
 from mavstealth.io.plan_file import read_plan, write_plan
 from mavstealth.planning.planner import plan_scenario, validate
 from mavstealth.planning.dijkstra import shortest_path
-from mavstealth.model.scenario import Scenario
+from mavstealth.io.scenario_file import parse_scenario_toml
 
 RADAR = """
 [[radars]]
@@ -70,7 +70,7 @@ FAST = SynthesisSettings(cold_iterations=40, warm_iterations=16, workers=1)
 
 def small_scenario(radars=((14.0, 24.0), (26.0, 13.0)), extra=""):
     text = SMALL + extra + "".join(RADAR.format(name=f"R{i + 1}", x=x, y=y) for i, (x, y) in enumerate(radars))
-    return Scenario.from_toml(text, source="small.toml"), text
+    return parse_scenario_toml(text, source="small.toml"), text
 
 
 @pytest.fixture(scope="module")

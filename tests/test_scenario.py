@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavstealth.model.errors import ScenarioError
+from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import DetectionModel, PlanRcs, Scenario
 
 SHIPPED = Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"
@@ -22,7 +23,7 @@ def load(mutate):
 
 
 def test_shipped_scenario_loads():
-    s = Scenario.from_file(SHIPPED)
+    s = read_scenario(SHIPPED)
     assert s.swarm.uav_count == 31
     assert len(s.radars) == 6
     assert s.swarm.freq_hz == 1e9 and all(r.bandwidth_hz == 10e6 for r in s.radars)
@@ -76,11 +77,11 @@ def test_bad_fields_are_named(mutate, message):
 
 def test_bad_files(tmp_path):
     with pytest.raises(ScenarioError, match="cannot read scenario file"):
-        Scenario.from_file(tmp_path / "missing.toml")
+        read_scenario(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[region\nwidth_km = 3")
     with pytest.raises(ScenarioError, match="bad.toml.*not valid TOML"):
-        Scenario.from_file(bad)
+        read_scenario(bad)
 
 
 @pytest.mark.parametrize("cell_size_km", [2.2250738585e-313, 1e-3])
@@ -95,13 +96,13 @@ def test_a_too_fine_grid_is_refused(cell_size_km):
 def test_unreadable_files_name_the_file(tmp_path):
     missing = tmp_path / "missing.toml"
     with pytest.raises(ScenarioError, match=f"^{missing}: cannot read scenario file"):
-        Scenario.from_file(missing)
+        read_scenario(missing)
     png = tmp_path / "map.png"
     png.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
     with pytest.raises(ScenarioError, match=f"^{png}: not a scenario TOML file"):
-        Scenario.from_file(png)
+        read_scenario(png)
     with pytest.raises(ScenarioError, match=f"^{tmp_path}: cannot read scenario file"):
-        Scenario.from_file(tmp_path)
+        read_scenario(tmp_path)
 
 
 def test_defaults_fill_optional_sections():
@@ -148,6 +149,6 @@ def test_any_value_loads_or_raises_scenario_error(field, value):
 
 
 def test_scenario_is_frozen():
-    s = Scenario.from_file(SHIPPED)
+    s = read_scenario(SHIPPED)
     with pytest.raises(Exception):
         s.swarm.uav_count = 3

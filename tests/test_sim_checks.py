@@ -241,9 +241,9 @@ def test_missions_from_mavstealth_missions_pass_with_disturbances_off():
     # flown from take-off to landing.
     from mavstealth.missions.build import build_missions
     from mavstealth.model.plan import Plan, PlannedCell
-    from mavstealth.model.scenario import Scenario
+    from mavstealth.io.scenario_file import read_scenario
 
-    sc = Scenario.from_file(Path(__file__).parents[1] / "missions" / "paper-six-radars.toml")
+    sc = read_scenario(Path(__file__).parents[1] / "missions" / "paper-six-radars.toml")
     sw = sc.swarm
     rng = np.random.default_rng(0)
 

@@ -1,17 +1,16 @@
-"""Scenario files: one TOML file describes a whole problem (region, swarm, radars, models).
+"""Scenarios: one TOML file describes a whole problem (region, swarm, radars, models).
 
-``Scenario.from_file(path)`` parses and validates everything before returning; a bad field
+``Scenario.from_dict(data)`` validates the parsed TOML tables before returning; a bad field
 raises :class:`~mavstealth.model.errors.ScenarioError` naming its path, value and what is allowed,
-and unknown keys are errors. The format is documented in the README ("Scenario format").
+and unknown keys are errors. Reading the file is :mod:`mavstealth.io.scenario_file`. The format
+is documented in the README ("Scenario format").
 """
 
 from __future__ import annotations
 
 import enum
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
-from pathlib import Path
 from typing import Any, Callable
 
 from mavstealth.model.errors import ScenarioError
@@ -179,30 +178,14 @@ class Scenario:
     planner: Planner = field(default_factory=Planner)
     formation: FormationConfig = field(default_factory=FormationConfig)
     source: str | None = None
+    # The verbatim TOML the scenario was read from ("" when built from a dict), written into
+    # plan.json; it takes no part in equality (the fields above say everything it says).
+    source_text: str = field(default="", compare=False, repr=False)
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "Scenario":
-        """Read and validate a scenario TOML file."""
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ScenarioError("", str(path), f"cannot read scenario file: {exc.strerror}", str(path)) from exc
-        except UnicodeDecodeError:
-            raise ScenarioError("", str(path), "not a scenario TOML file (not UTF-8 text)", str(path)) from None
-        return cls.from_toml(text, source=str(path))
-
-    @classmethod
-    def from_toml(cls, text: str, source: str | None = None) -> "Scenario":
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError("", source or "<string>", f"not valid TOML: {exc}", source) from exc
-        return cls.from_dict(data, source=source)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any], source: str | None = None) -> "Scenario":
-        scenario = _Reader(data, "", source).scenario()
+    def from_dict(cls, data: dict[str, Any], source: str | None = None, source_text: str = "") -> "Scenario":
+        """Validate parsed scenario tables; ``source`` names the file in errors."""
+        scenario = _Reader(data, "", source).scenario(source_text)
         _check_cross_fields(scenario)
         return scenario
 
@@ -315,7 +298,7 @@ class _Reader:
 
     # ---- sections ----------------------------------------------------------------------------
 
-    def scenario(self) -> Scenario:
+    def scenario(self, source_text: str = "") -> Scenario:
         meta = self.table("scenario")
         name = meta.string("name")
         description = meta.string("description", "")
@@ -366,6 +349,7 @@ class _Reader:
             planner=planner,
             formation=formation,
             source=self.source,
+            source_text=source_text,
         )
 
     def radars(self) -> tuple[Radar, ...]:

@@ -318,7 +318,7 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: str, 
     }
     return Plan(
         scenario_name=scenario.name,
-        scenario_toml=_scenario_text(scenario),
+        scenario_toml=scenario.source_text,
         mode=mode,
         cells=tuple(cells),
         metrics=metrics,
@@ -342,16 +342,6 @@ def _fixed_formation_figures(spec, offsets, threat: ThreatMap, path, cmap: CellM
         mean[j, vis] = m
         req[j] = tol
     return peak, mean, req
-
-
-def _scenario_text(scenario: Scenario) -> str:
-    if scenario.source:
-        try:
-            with open(scenario.source, encoding="utf-8") as f:
-                return f.read()
-        except OSError:
-            pass
-    return ""
 
 
 def _cross_reference(stealth: Plan, baseline: Plan, seconds: dict[str, float]) -> tuple[Plan, Plan]:

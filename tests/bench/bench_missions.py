@@ -24,7 +24,7 @@ from rich.table import Table  # noqa: E402
 
 from mavstealth.io.mission_files import read_mission_dir, report_summary, write_mission_dir  # noqa: E402
 from mavstealth.missions.build import build_missions  # noqa: E402
-from mavstealth.model.scenario import Scenario  # noqa: E402
+from mavstealth.io.scenario_file import read_scenario  # noqa: E402
 from missions_support import SCENARIO_PATH, make_plan  # noqa: E402
 
 PATHS = {
@@ -34,7 +34,7 @@ PATHS = {
 
 
 def main() -> int:
-    scenario = Scenario.from_file(SCENARIO_PATH)
+    scenario = read_scenario(SCENARIO_PATH)
     console = Console(width=200)
     table = Table(title=f"missions for {scenario.swarm.uav_count} UAVs, {scenario.name}")
     for col in ("path", "autopilot", "cells", "legs", "items/UAV", "generate s", "write s", "read s",

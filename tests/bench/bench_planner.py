@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 
 from mavstealth.planning import colony as aco  # noqa: E402
 from mavstealth.planning.planner import cost_graph, plan_scenario, search  # noqa: E402
-from mavstealth.model.scenario import Scenario  # noqa: E402
+from mavstealth.io.scenario_file import read_scenario  # noqa: E402
 from mavstealth.planning.study import run_study  # noqa: E402
 
 SHIPPED = ROOT / "missions" / "paper-six-radars.toml"
@@ -44,7 +44,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=10)
     args = ap.parse_args()
     console = Console(width=170)
-    scenario = Scenario.from_file(SHIPPED)
+    scenario = read_scenario(SHIPPED)
     console.print(f"cores: {os.cpu_count()}, load average: {os.getloadavg()[0]:.1f}")
 
     if args.only_study:

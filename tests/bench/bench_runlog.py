@@ -26,7 +26,7 @@ from mavstealth.runlog.review import build_review, read_run_log  # noqa: E402
 from mavstealth.cli.plots.review_plots import write_plots  # noqa: E402
 from mavstealth.cli.run_job import RunJob, RunOptions  # noqa: E402
 from mavstealth.runlog.writer import RunLog  # noqa: E402
-from mavstealth.model.scenario import Scenario  # noqa: E402
+from mavstealth.io.scenario_file import read_scenario  # noqa: E402
 
 
 def main() -> int:
@@ -34,7 +34,7 @@ def main() -> int:
     ap.add_argument("scenario", nargs="?", default=str(ROOT / "missions" / "paper-six-radars.toml"))
     ap.add_argument("--upload-sim", action="store_true", help="also upload to fresh sim vehicles (ports 22900+)")
     args = ap.parse_args()
-    scenario = Scenario.from_file(args.scenario)
+    scenario = read_scenario(args.scenario)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

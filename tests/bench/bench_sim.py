@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from mavstealth.model.plan import Plan, PlannedCell  # noqa: E402
+from mavstealth.io.scenario_file import read_scenario  # noqa: E402
 from mavstealth.model.scenario import Scenario  # noqa: E402
 from sim.core.checks import run_check  # noqa: E402
 from sim.core.disturbance import MODERATE, DisturbanceConfig  # noqa: E402
@@ -74,7 +75,7 @@ def main() -> int:
         plan, scenario, missions = _read_inputs(Path(args.plan_dir))
         source = args.plan_dir
     else:
-        scenario = Scenario.from_file(ROOT / "missions" / "paper-six-radars.toml")
+        scenario = read_scenario(ROOT / "missions" / "paper-six-radars.toml")
         t = time.perf_counter()
         plan, missions = stand_in(scenario, 6 if args.quick else None)
         source = f"stand-in diagonal plan, {len(plan.cells)} cells (built in {time.perf_counter() - t:.1f} s)"

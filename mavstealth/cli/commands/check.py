@@ -99,7 +99,7 @@ def disturbance_from_args(args: argparse.Namespace):
 def _read_inputs(directory: Path):
     from mavstealth.io.mission_files import read_mission_dir
     from mavstealth.model.plan import plan_from_dict
-    from mavstealth.model.scenario import Scenario
+    from mavstealth.io.scenario_file import parse_scenario_toml
 
     path = directory / "plan.json"
     try:
@@ -117,7 +117,7 @@ def _read_inputs(directory: Path):
             raise MissionFileError(f"{path}: {exc}") from exc
     if not plan.scenario_toml:
         raise MissionFileError(f"{path}: scenario_toml is empty: the plan does not carry its scenario")
-    scenario = Scenario.from_toml(plan.scenario_toml, source=f"{path}:scenario_toml")
+    scenario = parse_scenario_toml(plan.scenario_toml, source=f"{path}:scenario_toml")
     missions = read_mission_dir(directory / "missions")
     missions = tuple(sorted(missions, key=lambda m: m.uav))
     if len(missions) != plan.uav_count:

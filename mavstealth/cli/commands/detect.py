@@ -12,7 +12,8 @@ from rich.table import Table
 from mavstealth.physics import detection
 from mavstealth.io.atomic import atomic_write_bytes, atomic_write_text
 from mavstealth.model.errors import ScenarioError
-from mavstealth.model.scenario import DetectionModel, Scenario
+from mavstealth.io.scenario_file import read_scenario
+from mavstealth.model.scenario import DetectionModel
 
 ORDER = 10
 
@@ -46,7 +47,7 @@ def parse_ranges_km(text: str) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = Scenario.from_file(args.scenario)
+    scenario = read_scenario(args.scenario)
     ranges_km = parse_ranges_km(args.ranges_km)
     if not np.isfinite(args.suppression_db):
         raise ScenarioError("--suppression-db", args.suppression_db, "must be a finite number of dB")

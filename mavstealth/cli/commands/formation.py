@@ -15,6 +15,7 @@ from rich.table import Table
 from mavstealth.io.atomic import atomic_write_bytes, atomic_write_text, check_output_dir
 from mavstealth.model.errors import ScenarioError
 from mavstealth.physics.formation import FormationResult, FormationSpec, Objective, Sector, synthesize
+from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import FormationMethod, Scenario
 
 ORDER = 20
@@ -91,7 +92,7 @@ def _positive(name: str, value: int | None, default: int, lo: int = 1) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = Scenario.from_file(args.scenario)
+    scenario = read_scenario(args.scenario)
     check_output_dir(args.out)  # before the synthesis
     sectors = [parse_sector(t) for t in args.sector]
     cfg = scenario.formation

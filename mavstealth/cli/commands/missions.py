@@ -96,13 +96,13 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
 
 def run(args: argparse.Namespace) -> int:
     from mavstealth.io.mission_files import write_missions_for_plan
-    from mavstealth.model.scenario import Scenario
+    from mavstealth.io.scenario_file import parse_scenario_toml
 
     plan_dir = Path(args.plan_dir)
     plan = _read_plan(plan_dir)
     if not plan.scenario_toml:
         raise MissionFileError(f"{plan_dir / 'plan.json'}: scenario_toml is empty: the plan does not carry its scenario")
-    scenario = Scenario.from_toml(plan.scenario_toml, source=f"{plan_dir / 'plan.json'}:scenario_toml")
+    scenario = parse_scenario_toml(plan.scenario_toml, source=f"{plan_dir / 'plan.json'}:scenario_toml")
     report = write_missions_for_plan(
         plan_dir, plan, scenario, autopilot=args.autopilot, sysid_base=args.sysid_base,
         allow_precision_m=args.allow_precision_m, final=args.final,

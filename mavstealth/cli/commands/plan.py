@@ -143,12 +143,12 @@ def print_summary(console: Console, outcome, files: dict[str, Path]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mavstealth.model.scenario import Scenario
+    from mavstealth.io.scenario_file import read_scenario
 
     console = Console()
     from mavstealth.io.atomic import check_output_dir
 
-    scenario = Scenario.from_file(args.scenario)
+    scenario = read_scenario(args.scenario)
     out = check_output_dir(args.out)  # before any work
     outcome = plan_with_progress(scenario, args, console)
     files = write_outputs(out, outcome, figure=not args.no_png)

@@ -74,9 +74,9 @@ def run(args: argparse.Namespace) -> int:
     from mavstealth.model.mission_item import Autopilot
     from mavstealth.cli.run_job import Progress, RichProgress, RunJob, RunOptions, check_upload_target
     from mavstealth.runlog.writer import RunLog, RunStatus, SimLogRates
-    from mavstealth.model.scenario import Scenario
+    from mavstealth.io.scenario_file import read_scenario
 
-    scenario = Scenario.from_file(args.scenario)  # every input error before any work
+    scenario = read_scenario(args.scenario)  # every input error before any work
     for name in ("sim_rate_hz", "log_period_s"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):

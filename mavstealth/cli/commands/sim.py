@@ -90,9 +90,9 @@ def run_serve(args: argparse.Namespace) -> int:
         raise MavstealthError(f"--count {args.count}: must be >= 1")
     scenario = None
     if args.scenario:
-        from mavstealth.model.scenario import Scenario
+        from mavstealth.io.scenario_file import read_scenario
 
-        scenario = Scenario.from_file(args.scenario)
+        scenario = read_scenario(args.scenario)
     missions = None
     if args.missions:
         from mavstealth.io.mission_files import read_mission_dir

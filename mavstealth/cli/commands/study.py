@@ -78,13 +78,13 @@ def table2(study) -> Table:
 def run(args: argparse.Namespace) -> int:
     from mavstealth.io.atomic import atomic_write_text, check_output_dir
     from mavstealth.model.errors import ScenarioError
-    from mavstealth.model.scenario import Scenario
+    from mavstealth.io.scenario_file import read_scenario
     from mavstealth.planning.study import run_study
 
     if args.random_layouts < 0:
         raise ScenarioError("--random-layouts", args.random_layouts, "must be >= 0")
     console = Console()
-    scenario = Scenario.from_file(args.scenario)
+    scenario = read_scenario(args.scenario)
     out = check_output_dir(args.out or f"study-{scenario.name}")  # before any work
     layout_seed = args.seed if args.seed is not None else 0
     with Progress(

@@ -1,0 +1,117 @@
+"""``mavstealth sitl serve``: ArduCopter SITL vehicles on loopback TCP, one per mission."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import tempfile
+import threading
+import time
+
+from rich.console import Console
+from rich.table import Table
+
+from mavstealth.model.errors import MavstealthError
+
+ORDER = 61
+DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sitl", help="ArduCopter SITL in the loop: serve real autopilots on loopback",
+                       description="ArduCopter software-in-the-loop vehicles (the binary named by "
+                       "$MAVSTEALTH_ARDUCOPTER_SITL).")
+    sitlsub = p.add_subparsers(dest="sitl_command", metavar="SITL_COMMAND")
+    s = sitlsub.add_parser(
+        "serve", help="start N ArduCopter SITL instances (TCP 5760 + 10 N, loopback)",
+        description="Start ArduCopter SITL instances one at a time, each in its own working directory, "
+        "with the mission's sysid (MAV_SYSID), its pad as home and the parameters the missions need "
+        "(ATC_ANGLE_MAX, WP_SPD, WP_SPD_UP, WP_SPD_DN). Instance N serves MAVLink on "
+        "tcp:127.0.0.1:5760+10N: upload with `mavstealth upload DIR --endpoint "
+        "'tcp:127.0.0.1:{5760+10*i}'`. Stops every instance by PID on Ctrl-C or SIGTERM.")
+    s.add_argument("--count", type=int, help="number of instances (default: one per mission, else 1)")
+    s.add_argument("--missions", metavar="DIR",
+                   help="plan output directory or missions folder: instance N gets the N-th mission's "
+                   "sysid and pad, and every instance the parameters all missions need")
+    s.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1; 5-10 on 2 cores)")
+    s.add_argument("--workdir", metavar="DIR", help="parent of the instances' working directories "
+                   "(inst<N>/: sitl.log, eeprom.bin, logs/*.BIN; default: a new temporary directory)")
+    s.add_argument("--binary", metavar="PATH", help="SITL binary (default $MAVSTEALTH_ARDUCOPTER_SITL)")
+    s.add_argument("--home", metavar="LAT,LON,ALT", help="home of instances without a mission, degrees "
+                   "and metres AMSL (default ArduPilot's CMAC)")
+    s.add_argument("--sysid-base", type=int, default=1, help="sysid of the first instance without a mission")
+    s.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    s.set_defaults(func=run_serve)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def _parse_home(text: str | None) -> tuple[float, float, float]:
+    if text is None:
+        return DEFAULT_HOME
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise MavstealthError(f"--home {text!r}: must be LAT,LON,ALT in degrees and metres") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise MavstealthError(f"--home {text!r}: latitude must be in [-90, 90], longitude in [-180, 180]")
+    return (lat, lon, alt)
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    from sim.sitl.harness import SitlFleet, find_binary, vehicles_for_count, vehicles_for_missions
+    from sim.sitl.params import mission_params
+
+    if args.count is not None and args.count < 1:
+        raise MavstealthError(f"--count {args.count}: must be >= 1")
+    if not args.speedup > 0:
+        raise MavstealthError(f"--speedup {args.speedup}: must be > 0")
+    binary = find_binary(args.binary)  # before any work: a clear error when it is missing
+    params = ()
+    if args.missions:
+        from mavstealth.io.mission_files import read_mission_dir
+
+        missions = read_mission_dir(args.missions)
+        if args.count is not None:
+            if args.count > len(missions):
+                raise MavstealthError(f"--count {args.count}: {args.missions} has only {len(missions)} missions")
+            missions = missions[:args.count]
+        vehicles = vehicles_for_missions(missions)
+        params = mission_params(missions)
+    else:
+        vehicles = vehicles_for_count(args.count or 1, _parse_home(args.home), args.sysid_base)
+    workdir = args.workdir or tempfile.mkdtemp(prefix="mavstealth-sitl-")
+    console = Console()
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    status = 0
+    t0 = time.monotonic()
+    try:
+        fleet = SitlFleet(vehicles, workdir, binary=binary, speedup=args.speedup, params=params)
+        with fleet:
+            table = Table(title=f"{len(vehicles)} ArduCopter SITL instance(s), speedup {args.speedup:g}, in {workdir}")
+            for col in ("vehicle", "sysid", "endpoint (GCS side)", "home", "pid", "boot s"):
+                table.add_column(col)
+            for sp in fleet.running:
+                v = sp.vehicle
+                table.add_row(v.label, str(v.sysid), v.endpoint, v.home_arg, str(sp.pid), f"{sp.boot_s:.1f}")
+            console.print(table)
+            for p in params:
+                console.print(f"  {p.name} = {p.value:g}  ({p.reason})")
+            console.print("Ctrl-C to stop.")
+            deadline = None if args.duration is None else t0 + args.duration
+            while not stop.is_set():
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                dead = [sp for sp in fleet.running if sp.process.poll() is not None]
+                if dead:
+                    for sp in dead:
+                        console.print(f"[red]{sp.vehicle.label} (pid {sp.pid}) exited with status "
+                                      f"{sp.process.returncode}[/red]; last lines of its log:\n{sp.log_tail()}")
+                    status = 1
+                    break
+                stop.wait(0.5)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    console.print(f"stopped {len(vehicles)} instance(s) after {time.monotonic() - t0:.1f} s; logs in {workdir}")
+    return status
