@@ -89,11 +89,11 @@ def run_serve(args: argparse.Namespace) -> int:
         fleet = SitlFleet(vehicles, workdir, binary=binary, speedup=args.speedup, params=params)
         with fleet:
             table = Table(title=f"{len(vehicles)} ArduCopter SITL instance(s), speedup {args.speedup:g}, in {workdir}")
-            for col in ("vehicle", "sysid", "endpoint (GCS side)", "home", "pid", "boot s"):
-                table.add_column(col)
+            for col in ("vehicle", "sysid", "endpoint (GCS side)", "home (pad)", "pid", "boot s"):
+                table.add_column(col, overflow="fold")
             for sp in fleet.running:
                 v = sp.vehicle
-                table.add_row(v.label, str(v.sysid), v.endpoint, v.home_arg, str(sp.pid), f"{sp.boot_s:.1f}")
+                table.add_row(v.label, str(v.sysid), v.endpoint, f"{v.home[0]:.7f}, {v.home[1]:.7f}", str(sp.pid), f"{sp.boot_s:.1f}")
             console.print(table)
             for p in params:
                 console.print(f"  {p.name} = {p.value:g}  ({p.reason})")
