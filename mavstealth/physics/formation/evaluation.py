@@ -1,0 +1,305 @@
+"""Figures of a formation: sector samples, the peak over the sphere, and :func:`evaluate`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavstealth.model.errors import SynthesisError
+from mavstealth.physics import scattering
+from mavstealth.physics.formation.spec import FormationSpec, _as_sectors, _min_sep
+
+# Oversampling of the sector grids relative to the Nyquist step of |AF|^2 (see sector_samples):
+# the optimizer's samples, and the twice denser ones on which every reported figure is measured
+# (so that no figure rewards nulls placed between optimization samples).
+DEFAULT_OVERSAMPLE = 1.5
+EVALUATE_OVERSAMPLE = 3.0
+# Ball radius keeping the expected sector mean within this many dB of the planned one.
+REQUIRED_TOLERANCE_LOSS_DB = 1.0
+
+
+@dataclass(frozen=True)
+class FormationResult:
+    """A synthesized (or evaluated) formation and its figures.
+
+    All ``*_rel_db`` figures are ``|AF|^2 / N`` in dB (0 dB = the incoherent swarm).
+    ``sector_mean_S`` is the paper's ``S = |AF|^2 / max_sphere |AF|^2`` averaged over the
+    sectors; the maximum comes from :func:`peak_search` (a lower bound of the true maximum, so
+    ``S`` errs on the high side). ``expected_rel_db`` is the sector mean under a positioning
+    error uniform in a ball of radius ``tolerance_m`` (line-of-sight std ``tolerance / sqrt 5``,
+    DESIGN.md section 2); ``required_tolerance_m`` the ball radius that keeps the expected
+    sector mean within 1 dB of the planned one (``inf`` when any error is tolerable).
+    """
+
+    offsets_m: np.ndarray
+    phase_bits: np.ndarray
+    sector_mean_rel_db: float
+    sector_mean_S: float
+    per_sector_mean_rel_db: tuple[float, ...]
+    per_sector_peak_rel_db: tuple[float, ...]
+    peak_rel_db: float
+    min_separation_m: float
+    expected_rel_db: float
+    required_tolerance_m: float
+    seconds: float
+    method: str
+    evaluations: int
+    tolerance_m: float = 0.0
+    peak_direction: tuple[float, float] = (0.0, 0.0)  # (az_rad, el_rad) of the found maximum
+
+    def __post_init__(self):
+        offsets = np.array(self.offsets_m, dtype=float)
+        bits = np.array(self.phase_bits, dtype=np.int8)
+        offsets.setflags(write=False)
+        bits.setflags(write=False)
+        object.__setattr__(self, "offsets_m", offsets)
+        object.__setattr__(self, "phase_bits", bits)
+
+    @property
+    def uav_count(self) -> int:
+        return self.offsets_m.shape[0]
+
+    @property
+    def sector_mean_rel(self) -> float:
+        """Sector mean of ``|AF|^2 / N`` (linear)."""
+        return 10.0 ** (self.sector_mean_rel_db / 10.0)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready data (offsets in m, bits, figures)."""
+        return {
+            "offsets_m": self.offsets_m.tolist(),
+            "phase_bits": self.phase_bits.astype(int).tolist(),
+            "sector_mean_rel_db": self.sector_mean_rel_db,
+            "sector_mean_S": self.sector_mean_S,
+            "per_sector_mean_rel_db": list(self.per_sector_mean_rel_db),
+            "per_sector_peak_rel_db": list(self.per_sector_peak_rel_db),
+            "peak_rel_db": self.peak_rel_db,
+            "peak_direction_deg": [math.degrees(a) for a in self.peak_direction],
+            "min_separation_m": None if math.isinf(self.min_separation_m) else self.min_separation_m,
+            "tolerance_m": self.tolerance_m,
+            "expected_rel_db": self.expected_rel_db,
+            "required_tolerance_m": None if math.isinf(self.required_tolerance_m) else self.required_tolerance_m,
+            "seconds": self.seconds,
+            "method": self.method,
+            "evaluations": self.evaluations,
+        }
+
+
+def sector_samples(sectors, wavelength_m: float, box_m, oversample: float = DEFAULT_OVERSAMPLE):
+    """Sample directions of the sectors with solid-angle weights.
+
+    ``|AF|^2`` is a trigonometric polynomial of the direction whose highest "frequency" along
+    azimuth is ``2k D_h cos(e)`` and along elevation ``2k (D_h |sin e| + D_z |cos e|)`` rad per
+    rad, with ``D_h``, ``D_z`` the horizontal diagonal and height of the box (the largest pair
+    distances). Its Nyquist step is ``pi`` over that; each sector is sampled on a midpoint grid
+    ``oversample`` times finer in both angles (a zero span gives a single row or column).
+    For the paper's Fig. 5 case (30 x 30 x 10 m box, 1 GHz) at ``oversample = 1.5`` that is a
+    0.067 deg azimuth step (297 + 60 columns) and 4 elevation rows over 0-1 deg.
+
+    Returns
+    -------
+    dirs : (M, 3) array
+        Unit vectors.
+    weights : (M,) array
+        Solid-angle weights, normalized to sum to 1 within each sector.
+    index : (M,) int array
+        Which sector each sample belongs to.
+    """
+    sectors = _as_sectors(sectors)
+    if not oversample > 0:
+        raise SynthesisError(f"oversample = {oversample!r}: must be > 0")
+    k2 = 4.0 * math.pi / wavelength_m
+    d_h = math.hypot(box_m[0], box_m[1])
+    d_z = float(box_m[2])
+    all_dirs, all_w, all_i = [], [], []
+    for i, s in enumerate(sectors):
+        if s.el_min_rad * s.el_max_rad >= 0:  # on one side of the horizon
+            el_lo, el_hi = sorted((abs(s.el_min_rad), abs(s.el_max_rad)))
+        else:  # across it
+            el_lo, el_hi = 0.0, max(abs(s.el_min_rad), abs(s.el_max_rad))
+        max_cos = math.cos(el_lo)
+        max_sin = math.sin(el_hi)
+        w_az = k2 * d_h * max_cos
+        w_el = k2 * (d_h * max_sin + d_z)
+        az_span = s.az_max_rad - s.az_min_rad
+        el_span = s.el_max_rad - s.el_min_rad
+        n_az = 1 if az_span == 0 or w_az == 0 else max(2, math.ceil(az_span * w_az * oversample / math.pi))
+        n_el = 1 if el_span == 0 or w_el == 0 else max(2, math.ceil(el_span * w_el * oversample / math.pi))
+        az = s.az_min_rad + (np.arange(n_az) + 0.5) * (az_span / n_az) if az_span > 0 else np.array([s.az_min_rad])
+        el = s.el_min_rad + (np.arange(n_el) + 0.5) * (el_span / n_el) if el_span > 0 else np.array([s.el_min_rad])
+        azg, elg = np.meshgrid(az, el, indexing="ij")
+        dirs = scattering.directions(azg, elg).reshape(-1, 3)
+        w = np.cos(elg).reshape(-1)
+        w = w / w.sum()
+        all_dirs.append(dirs)
+        all_w.append(w)
+        all_i.append(np.full(w.shape, i))
+    return np.concatenate(all_dirs), np.concatenate(all_w), np.concatenate(all_i)
+
+
+def sector_directions(sectors, wavelength_m: float, box_m, oversample: float = DEFAULT_OVERSAMPLE) -> np.ndarray:
+    """The (M, 3) sample directions used for the sectors (see :func:`sector_samples`)."""
+    return sector_samples(sectors, wavelength_m, box_m, oversample)[0]
+
+
+def _overall_weights(weights: np.ndarray, index: np.ndarray, sectors) -> np.ndarray:
+    """Weights over all samples: every sector counts by its solid angle (equally if all are cuts)."""
+    omega = np.array([s.solid_angle_sr for s in sectors])
+    if not np.all(omega > 0):
+        span = np.array([max(s.az_max_rad - s.az_min_rad, 0.0) for s in sectors])
+        omega = span if np.all(span > 0) else np.ones(len(sectors))
+    omega = omega / omega.sum()
+    return weights * omega[index]
+
+
+# ---- peak search over the sphere ------------------------------------------------------------------
+
+
+def _hemisphere_grid(budget: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nearly equal-area (az, el) grid of about ``budget`` points on the upper hemisphere."""
+    n_el = max(8, int(math.sqrt(budget / math.pi)))
+    el_rows = (np.arange(n_el) + 0.5) * (math.pi / 2 / n_el)
+    az_list, el_list = [], []
+    for e in el_rows:
+        n_az = max(4, int(round(4 * n_el * math.cos(e))))
+        az_list.append(np.arange(n_az) * (2 * math.pi / n_az))
+        el_list.append(np.full(n_az, e))
+    # the zenith and the horizon are always sampled (flat formations peak there)
+    az_list += [np.array([0.0]), np.arange(4 * n_el) * (math.pi / (2 * n_el))]
+    el_list += [np.array([math.pi / 2]), np.zeros(4 * n_el)]
+    return np.concatenate(az_list), np.concatenate(el_list)
+
+
+def _power_grad_angles(b: np.ndarray, signs: np.ndarray, k2: float, az: np.ndarray, el: np.ndarray):
+    """``|AF|^2`` and its gradient in (az, el) at K directions at once: (K,), (K,), (K,)."""
+    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
+    r = np.stack([ce * ca, ce * sa, se], axis=-1)
+    dr_da = np.stack([-ce * sa, ce * ca, np.zeros_like(az)], axis=-1)
+    dr_de = np.stack([-se * ca, -se * sa, ce], axis=-1)
+    ph = k2 * (r @ b.T)  # (K, N)
+    c, s = np.cos(ph), np.sin(ph)
+    ar, ai = c @ signs, s @ signs
+    dph = 2.0 * signs * (c * ai[:, None] - s * ar[:, None])  # d|A|^2 / d phi_kn
+    g_az = (dph * (k2 * (dr_da @ b.T))).sum(axis=1)
+    g_el = (dph * (k2 * (dr_de @ b.T))).sum(axis=1)
+    return ar * ar + ai * ai, g_az, g_el
+
+
+def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, grid_budget: int = 40000,
+                refine: int = 32, steps: int = 60) -> tuple[float, float, float]:
+    """Maximum of ``|AF|^2`` over the sphere: a grid, then local ascent from the best grid points.
+
+    The grid covers the upper hemisphere (``|AF(-r)| = |AF(r)|``) with about ``grid_budget``
+    nearly equal-area points, the zenith and the horizon included (flat formations peak there:
+    all phases align at the zenith when every ``z_n + C_n lambda/4`` is equal modulo
+    ``lambda/2``). The ``refine`` best grid points and the zenith are polished together by
+    gradient ascent in (az, el) with an adaptive step per point. The result is a lower bound of
+    the true maximum; it is exact whenever the best lobe holds a grid point among the best ones.
+
+    Returns
+    -------
+    peak : float
+        ``max |AF|^2`` found.
+    az_rad, el_rad : float
+        Its direction.
+    """
+    b = np.asarray(offsets_m, dtype=float)
+    n = b.shape[0]
+    signs = np.ones(n) if phase_bits is None else 1.0 - 2.0 * np.asarray(phase_bits, dtype=float)
+    k2 = 4.0 * math.pi / wavelength_m
+    az, el = _hemisphere_grid(grid_budget)
+    kdirs = (k2 * scattering.directions(az, el)).astype(np.float32)
+    b32 = b.astype(np.float32)
+    s32 = signs.astype(np.float32)
+    power = np.empty(az.shape[0])
+    chunk = max(1, 1_000_000 // max(n, 1))
+    for i in range(0, az.shape[0], chunk):
+        ph = b32 @ kdirs[i:i + chunk].T
+        ar = s32 @ np.cos(ph)
+        ai = s32 @ np.sin(ph)
+        power[i:i + chunk] = ar.astype(float) ** 2 + ai.astype(float) ** 2
+    top = np.argpartition(power, -refine)[-refine:] if power.shape[0] > refine else np.arange(power.shape[0])
+    a = np.concatenate([az[top], [0.0]])
+    e = np.concatenate([el[top], [math.pi / 2 - 1e-6]])
+    # adaptive gradient ascent, all candidates at once; the step is in radians of direction
+    p, ga, ge = _power_grad_angles(b, signs, k2, a, e)
+    step = np.full(a.shape, 0.2 / (k2 * max(float(np.abs(b).max()), 1e-9)))
+    for _ in range(steps):
+        ce = np.maximum(np.cos(e), 1e-3)
+        ta, te = ga / ce, ge  # the gradient in the sphere's metric ds^2 = cos^2 e da^2 + de^2
+        norm = np.sqrt(ta * ta + te * te) + 1e-300
+        a_new = a + step * ta / norm / ce
+        e_new = np.clip(e + step * te / norm, -math.pi / 2, math.pi / 2)
+        p_new, ga_new, ge_new = _power_grad_angles(b, signs, k2, a_new, e_new)
+        better = p_new > p
+        a = np.where(better, a_new, a)
+        e = np.where(better, e_new, e)
+        p = np.where(better, p_new, p)
+        ga = np.where(better, ga_new, ga)
+        ge = np.where(better, ge_new, ge)
+        step = np.where(better, step * 1.5, step * 0.4)
+    best_grid = int(np.argmax(power))
+    i = int(np.argmax(p))
+    if power[best_grid] > p[i]:
+        return float(power[best_grid]), float(az[best_grid]), float(el[best_grid])
+    return float(p[i]), float(a[i] % (2 * math.pi)), float(e[i])
+
+
+def _db(x: float) -> float:
+    return 10.0 * math.log10(max(x, 1e-30))
+
+
+def evaluate(spec: FormationSpec, offsets_m, phase_bits, sectors, *, oversample: float = EVALUATE_OVERSAMPLE,
+             method: str = "evaluate", seconds: float = 0.0, evaluations: int = 0,
+             peak_budget: int = 40000) -> FormationResult:
+    """Figures of a given formation against the sectors (see :class:`FormationResult`).
+
+    Parameters
+    ----------
+    spec : FormationSpec
+    offsets_m : (N, 3) array
+    phase_bits : (N,) array of {0, 1} or None
+    sectors : Sector or sequence of Sector
+    oversample : float
+        Sampling density of the sectors (:func:`sector_samples`).
+    """
+    sectors = _as_sectors(sectors)
+    offsets = np.asarray(offsets_m, dtype=float)
+    n = spec.uav_count
+    if offsets.shape != (n, 3):
+        raise SynthesisError(f"offsets_m has shape {offsets.shape}: must be ({n}, 3)")
+    bits = np.zeros(n, dtype=np.int8) if phase_bits is None else np.asarray(phase_bits).astype(np.int8)
+    if bits.shape != (n,) or not np.isin(bits, (0, 1)).all():
+        raise SynthesisError(f"phase_bits = {np.asarray(phase_bits).tolist()!r}: must be {n} values in {{0, 1}}")
+    dirs, w, idx = sector_samples(sectors, spec.wavelength_m, spec.box_m, oversample)
+    rel = scattering.relative_to_incoherent(
+        scattering.power_pattern(offsets, dirs, spec.wavelength_m, bits), n)
+    wall = _overall_weights(w, idx, sectors)
+    mean_rel = float(wall @ rel)
+    per_mean = tuple(_db(float(w[idx == i] @ rel[idx == i])) for i in range(len(sectors)))
+    per_peak = tuple(_db(float(rel[idx == i].max())) for i in range(len(sectors)))
+    peak, paz, pel = peak_search(offsets, spec.wavelength_m, bits, grid_budget=peak_budget)
+    peak = max(peak, float(rel.max() * n))
+    los = float(scattering.los_std_from_tolerance(spec.tolerance_m))
+    expected = float(scattering.expected_power(mean_rel * n, n, los, spec.wavelength_m)) / n
+    req_los = float(scattering.los_std_for_loss(mean_rel, spec.wavelength_m, REQUIRED_TOLERANCE_LOSS_DB))
+    req_tol = float(scattering.tolerance_from_los_std(req_los))
+    return FormationResult(
+        offsets_m=offsets.copy(),
+        phase_bits=bits.copy(),
+        sector_mean_rel_db=_db(mean_rel),
+        sector_mean_S=mean_rel * n / peak,
+        per_sector_mean_rel_db=per_mean,
+        per_sector_peak_rel_db=per_peak,
+        peak_rel_db=_db(peak / n),
+        min_separation_m=_min_sep(offsets),
+        expected_rel_db=_db(expected),
+        required_tolerance_m=req_tol,
+        seconds=seconds,
+        method=method,
+        evaluations=evaluations,
+        tolerance_m=spec.tolerance_m,
+        peak_direction=(paz, pel),
+    )
