@@ -62,7 +62,7 @@ def test_structure_ardupilot(report, scenario):
         assert home.command == MavCmd.NAV_WAYPOINT and home.frame == MavFrame.GLOBAL_INT and home.current == 0
         assert home.z == scenario.origin.alt_m
         assert m.items[1].command == MavCmd.NAV_TAKEOFF and m.items[1].current == 1
-        assert m.items[1].z == pytest.approx(scenario.vehicle.takeoff_altitude_m, abs=1e-3)
+        assert m.items[1].z == pytest.approx(scenario.vehicle.takeoff_altitude_m, abs=6e-3)  # whole cm + 5 mm guard
         assert m.items[-1].command == MavCmd.NAV_LAND
         assert (m.items[-1].x, m.items[-1].y) == (m.items[-2].x, m.items[-2].y)  # lands where it hovers
         assert {it.mission_type for it in m.items} == {0}
@@ -196,7 +196,8 @@ def test_speeds_keep_headroom_for_the_controller(report, scenario):
 
 def test_precision_budget_at_1ghz(report, scenario):
     assert report.tolerance_m == pytest.approx(scenario.swarm.tolerance_m)
-    assert 0.003 < report.encoding_error_abs_m < 0.0075  # half a 1e-7 deg step diagonal at 35 deg: 7.1 mm
+    assert 0.003 < report.encoding_error_abs_m < 0.0088  # 1e-7 deg: 7.1 mm at 35 deg; ArduPilot's whole cm: 5 mm
+    assert 0.0 < report.altitude_error_m <= 0.005 + 1e-6
     assert report.encoding_error_rel_m <= report.encoding_bound_m
     assert report.encoding_error_rel_m < report.tolerance_m
 

@@ -8,8 +8,15 @@ float32 precision they crossed the wire with (NaN equals NaN).
 ``ARDUPILOT`` (what a real ArduCopter does to a mission, DESIGN.md section 4): item 0 is home
 and is overwritten, so only its presence is checked; frames come back as their non-INT numbers
 (6 -> 3, 11 -> 10, 5 -> 0) and non-position commands report frame 0; NAV_WAYPOINT keeps only
-param1 (stored as whole seconds) and returns params 2-4 as 0; autocontinue always comes back 1;
-altitudes are stored in centimetres. Latitude and longitude (deg*1e7) must match exactly.
+param1 (stored as whole seconds) and returns params 2-4 as 0; autocontinue always comes back 1.
+Latitude and longitude (deg*1e7) must match exactly. Altitudes are compared with what
+ArduPilot stores, exactly: ``AP_Mission::mavlink_int_to_mission_cmd`` does
+``cmd.content.location.alt = packet.z * 100.0f``, a float32 product converted to the int32
+centimetres of ``Location::alt`` (truncation toward zero), and reports ``alt * 0.01f`` back
+(older releases ``alt / 100.0f``); :func:`ardupilot_stored_alt_cm` computes the first, and the
+read-back must name the same whole centimetre, or be the float32 sent (a vehicle with an
+ArduPilot heartbeat that keeps floats, as the built-in sim does). A read-back up to 10 mm below
+the sent value is therefore right when it is the truncated one, and a rounded one is wrong.
 """
 
 from __future__ import annotations
@@ -40,7 +47,8 @@ ARDUPILOT_KEPT_PARAMS: dict[int, tuple[int, ...]] = {
     int(MavCmd.DO_CHANGE_SPEED): (1, 2, 3),
     int(MavCmd.NAV_DELAY): (1, 2, 3, 4),
 }
-ARDUPILOT_ALT_TOLERANCE_M = 0.005 + 1e-4  # stored as int32 cm
+F32_HUNDRED = 100.0  # exactly representable: float32(100.0f)
+F32_CENTI = struct.unpack("<f", struct.pack("<f", 0.01))[0]  # 0.01f
 ARDUPILOT_INTEGER_PARAMS = {(int(MavCmd.NAV_WAYPOINT), 1)}  # hold time stored as uint16 s
 
 
@@ -52,14 +60,45 @@ class Mismatch:
     field: str
     sent: object
     received: object
+    expected: str = ""  # what the vehicle should have kept, when it differs from ``sent``
 
     def __str__(self) -> str:
-        return f"item {self.seq} {self.field}: sent {self.sent!r}, read back {self.received!r}"
+        note = f" ({self.expected})" if self.expected else ""
+        return f"item {self.seq} {self.field}: sent {self.sent!r}{note}, read back {self.received!r}"
 
 
 def f32(value: float) -> float:
     """``value`` rounded to float32, as MAVLink carries params and z."""
     return struct.unpack("<f", struct.pack("<f", value))[0]
+
+
+def ardupilot_stored_alt_cm(z_m: float) -> int | None:
+    """The int32 centimetres ArduPilot stores for a mission item's ``z`` (metres).
+
+    ``packet.z * 100.0f``: ``z`` arrives as float32, the product is rounded to float32 (the
+    product of two float32 values is exact in a double, so one rounding gives the float32
+    result), and the conversion to int truncates toward zero. None for a non-finite ``z``
+    (ArduPilot refuses it with INVALID_PARAM7).
+    """
+    z32 = f32(z_m)
+    if not math.isfinite(z32):
+        return None
+    return math.trunc(f32(z32 * F32_HUNDRED))
+
+
+def ardupilot_read_back_cm(z_m: float) -> int | None:
+    """The whole centimetre a read-back ``z`` names, or None when it names none.
+
+    ArduPilot reports ``alt * 0.01f`` (``alt / 100.0f`` before 4.1); either float32 value of a
+    centimetre count is accepted, any other value is not a stored altitude.
+    """
+    z32 = f32(z_m)
+    if not math.isfinite(z32):
+        return None
+    cm = round(z32 * 100.0)
+    if z32 in (f32(f32(float(cm)) * F32_CENTI), f32(float(cm) / F32_HUNDRED)):
+        return cm
+    return None
 
 
 def _same_float(a: float, b: float, tolerance: float = 0.0) -> bool:
@@ -113,8 +152,10 @@ def _compare_ardupilot(a: MissionItem, b: MissionItem) -> list[Mismatch]:
         for name in ("x", "y"):
             if int(getattr(a, name)) != int(getattr(b, name)):
                 out.append(Mismatch(a.seq, name, getattr(a, name), getattr(b, name)))
-        if not _same_float(a.z, b.z, ARDUPILOT_ALT_TOLERANCE_M):
-            out.append(Mismatch(a.seq, "z", a.z, b.z))
+        stored = ardupilot_stored_alt_cm(a.z)
+        kept_float = _same_float(a.z, b.z)  # a vehicle that keeps the float32 (the built-in sim)
+        if stored is None or not (kept_float or ardupilot_read_back_cm(b.z) == stored):
+            out.append(Mismatch(a.seq, "z", a.z, b.z, f"ArduPilot stores {stored} cm"))
     kept = ARDUPILOT_KEPT_PARAMS.get(command, (1, 2, 3, 4))
     for k in kept:
         name = f"param{k}"

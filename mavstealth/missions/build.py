@@ -40,7 +40,7 @@ import datetime as dt
 import enum
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -51,13 +51,21 @@ from mavstealth.physics.geodesy import (
     encoding_error_bound_m,
     local_delta_enu,
     local_enu_to_geodetic,
+    quantize_altitude_cm_m,
     quantize_altitude_m,
     reference_to_geodetic,
 )
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
 from mavstealth.model.plan import Plan
 from mavstealth.model.scenario import Scenario
-from mavstealth.missions.separation import SEPARATION_SLACK_M, Resolution, closest_approach, pair_approaches, plan_transition
+from mavstealth.missions.separation import (
+    SEPARATION_SLACK_M,
+    Resolution,
+    Transition,
+    closest_approach,
+    pair_approaches,
+    plan_transition,
+)
 from mavstealth.missions.trajectory import held_chords_m, leg_time_s, pad_grid_m, transition_time_s, unit
 
 SPEED_TYPE_GROUND = 1  # MAV_CMD_DO_CHANGE_SPEED param1
@@ -110,7 +118,8 @@ class MissionReport:
     speed). Separations are the closest approach over the whole flight after the take-off
     hover, planned (exact geometry) and decoded (int32 positions). Precision: the worst
     round-trip error of any waypoint, absolute and relative to the swarm, its bound at this
-    latitude, and the tolerance it was checked against.
+    latitude (with ArduPilot's whole-centimetre altitudes), the altitude part alone, and the
+    tolerance it was checked against.
     """
 
     missions: tuple[Mission, ...]
@@ -131,6 +140,7 @@ class MissionReport:
     pad_spacing_m: float
     formation_min_separation_m: float = float("inf")  # closest slot pair of any held formation
     required_separation_m: float = 0.0  # swarm.min_separation_m
+    altitude_error_m: float = 0.0  # worst altitude the autopilot keeps minus the planned one (ArduPilot: whole cm)
 
     @property
     def max_leg_spread_s(self) -> float:
@@ -200,29 +210,12 @@ def _check_plan(plan: Plan, scenario: Scenario) -> float:
     return closest
 
 
-def build_missions(
-    plan: Plan,
-    scenario: Scenario,
-    *,
-    autopilot: Autopilot | str = Autopilot.ARDUPILOT,
-    sysid_base: int = 1,
-    allow_precision_m: float | None = None,
-    final: FinalAction | str = FinalAction.LAND,
-    takeoff_hold_s: float = 5.0,
-    staging_hold_s: float = 5.0,
-    start_utc: dt.time | None = None,
-    max_expansion: float = 3.0,
-    settle_s: float = 8.0,
-    preroll_s: float = 20.0,
-    separation_margin_m: float | None = None,
-) -> MissionReport:
-    """Build one mission per UAV from ``plan`` (see the module docstring for the timeline).
+@dataclass(frozen=True)
+class MissionOptions:
+    """Options of :func:`build_missions` (all keyword arguments there too).
 
-    Parameters
+    Attributes
     ----------
-    plan, scenario : Plan, Scenario
-        The planned cells (centres in the plan plane, formations) and the scenario they come
-        from (origin, swarm altitude and cruise speed, minimum separation, vehicle limits).
     autopilot : Autopilot or str
         ``ardupilot`` (item 0 is a home placeholder) or ``px4``.
     sysid_base : int
@@ -241,14 +234,46 @@ def build_missions(
     settle_s : float
         Straight flight in the new formation after each formation change, before the reference
         turns into the next held segment: the tracking transients of the change decay there.
+    preroll_s : float
+        Leg from the staging hover to the entry of cell 0, at a quarter of cruise speed: the
+        held window of cell 0 opens in steady flight, not right after the climb.
     separation_margin_m : float, optional
         Extra distance kept where two UAVs pass each other inside a move (default: the larger
         of twice the positioning tolerance, both UAVs at the edge of their balls, and the
         scenario's ``swarm.separation_margin_m``); held formations need only the minimum
         separation (they are synthesized with the margin already).
-    preroll_s : float
-        Leg from the staging hover to the entry of cell 0, at a quarter of cruise speed: the
-        held window of cell 0 opens in steady flight, not right after the climb.
+    """
+
+    autopilot: Autopilot | str = Autopilot.ARDUPILOT
+    sysid_base: int = 1
+    allow_precision_m: float | None = None
+    final: FinalAction | str = FinalAction.LAND
+    takeoff_hold_s: float = 5.0
+    staging_hold_s: float = 5.0
+    start_utc: dt.time | None = None
+    max_expansion: float = 3.0
+    settle_s: float = 8.0
+    preroll_s: float = 20.0
+    separation_margin_m: float | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "autopilot", Autopilot(self.autopilot))
+        object.__setattr__(self, "final", FinalAction(self.final))
+
+
+def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | None = None, **keywords) -> MissionReport:
+    """Build one mission per UAV from ``plan`` (see the module docstring for the timeline).
+
+    Parameters
+    ----------
+    plan, scenario : Plan, Scenario
+        The planned cells (centres in the plan plane, formations) and the scenario they come
+        from (origin, swarm altitude and cruise speed, minimum separation, vehicle limits).
+    options : MissionOptions, optional
+        Default ``MissionOptions()``.
+    **keywords
+        Fields of :class:`MissionOptions` that replace those of ``options`` (``autopilot``,
+        ``sysid_base``, ``final``, ...).
 
     Raises
     ------
@@ -257,22 +282,72 @@ def build_missions(
         match the scenario.
     """
     t_start = time.perf_counter()
-    autopilot = Autopilot(autopilot)
-    final = FinalAction(final)
-    sw, veh, origin = scenario.swarm, scenario.vehicle, scenario.origin
+    opts = options if options is not None else MissionOptions()
+    if keywords:
+        opts = replace(opts, **keywords)
+    formation_closest = _check_inputs(plan, scenario, opts)
+    sw = scenario.swarm
+    centers = np.array([c.center_m for c in plan.cells], dtype=float)
+    chords = _held_chords(plan, centers)
+    moves = _assign_slots(plan, scenario, opts)
+    held = _held_segments(plan, scenario, centers, chords, moves.infos)
+    stops = _reference_stops(scenario, opts, moves, centers, held)
+    enc = _encode(stops, scenario, sw.cruise_speed_m_s)
+    precision = _precision_budget(enc, sw, opts.allow_precision_m)
+    leg_t, commanded, realized = _synchronized_speeds(stops, enc, scenario.vehicle)
+    spread = realized.max(axis=1) - realized.min(axis=1)
+    planned_min, planned_where, decoded_min = _check_separation(stops, enc, sw.min_separation_m, precision.err_abs_m)
+    arrival, departure = _timeline(stops, leg_t)
+    flight = _Flight(stops, enc, commanded, realized, arrival, departure, moves.slots)
+    missions = [_uav_mission(i, plan, scenario, opts, flight) for i in range(plan.uav_count)]
+    ground_min = moves.spacing_m  # take-off and landing are vertical over pads this far apart
+    return MissionReport(
+        missions=tuple(missions),
+        item_counts=tuple(len(m.items) for m in missions),
+        leg_times_s=tuple(float(t) for t in leg_t),
+        leg_spread_s=tuple(float(s_) for s_ in spread),
+        min_separation_planned_m=min(planned_min, ground_min),
+        min_separation_decoded_m=min(decoded_min, ground_min),
+        closest_text=planned_where,
+        encoding_error_abs_m=precision.err_abs_m,
+        encoding_error_rel_m=precision.err_rel_m,
+        encoding_bound_m=precision.bound_m,
+        tolerance_m=precision.tolerance_m,
+        tolerance_source=precision.tolerance_source,
+        transitions=tuple(moves.infos),
+        duration_s=float(arrival[-1]),
+        generation_s=time.perf_counter() - t_start,
+        pad_spacing_m=moves.spacing_m,
+        formation_min_separation_m=formation_closest,
+        required_separation_m=sw.min_separation_m,
+    )
+
+
+def _check_inputs(plan: Plan, scenario: Scenario, opts: MissionOptions) -> float:
+    """Refuse a plan or options that cannot give missions; the closest slot pair of any formation."""
+    sw, veh = scenario.swarm, scenario.vehicle
     formation_closest = _check_plan(plan, scenario)
     n = plan.uav_count
+    sysid_base = opts.sysid_base
     if not (1 <= sysid_base and sysid_base + n - 1 <= 255):
         raise MissionError(f"sysid_base = {sysid_base}: sysids {sysid_base}..{sysid_base + n - 1} must lie in [1, 255]")
-    if allow_precision_m is not None and not allow_precision_m > 0:
-        raise MissionError(f"allow_precision_m = {allow_precision_m!r}: must be > 0 metres")
+    if opts.allow_precision_m is not None and not opts.allow_precision_m > 0:
+        raise MissionError(f"allow_precision_m = {opts.allow_precision_m!r}: must be > 0 metres")
     if veh.takeoff_altitude_m >= sw.altitude_m:
         raise MissionError(
             f"vehicle.takeoff_altitude_m = {veh.takeoff_altitude_m:g} must be below swarm.altitude_m = {sw.altitude_m:g}"
         )
-    v = sw.cruise_speed_m_s
-    d_min = sw.min_separation_m
-    centers = np.array([c.center_m for c in plan.cells], dtype=float)
+    return formation_closest
+
+
+@dataclass(frozen=True)
+class _Chords:
+    a: np.ndarray  # (K, 2) where the path enters each cell's held chord
+    b: np.ndarray  # (K, 2) where it leaves it
+    dirs: np.ndarray  # (K, 2) unit directions
+
+
+def _held_chords(plan: Plan, centers: np.ndarray) -> _Chords:
     chord_a, chord_b = held_chords_m(centers)
     dirs = np.array([unit(b - a) for a, b in zip(chord_a, chord_b)])
     for k, (a, b) in enumerate(zip(chord_a, chord_b)):
@@ -281,15 +356,36 @@ def build_missions(
                 f"{_cell_label(plan, k)}: the path enters and leaves it through the same point "
                 f"(a U-turn or a repeated cell): no straight held segment fits"
             )
+    return _Chords(chord_a, chord_b, dirs)
 
+
+@dataclass(frozen=True)
+class _Moves:
+    """Slot assignments and formation changes (offsets only, before any position)."""
+
+    grid: np.ndarray  # (N, 3) launch and landing pad grid
+    spacing_m: float
+    climb: Transition
+    descent: Transition
+    transitions: list  # per cell change: (configurations, leg durations s)
+    infos: list  # TransitionInfo per cell change
+    slots: list  # per cell: slots[k][i] is UAV i's slot
+
+
+def _assign_slots(plan: Plan, scenario: Scenario, opts: MissionOptions) -> _Moves:
+    """Assignments and transition timing: pads -> cell 0 -> ... -> last cell -> pads."""
+    sw, veh = scenario.swarm, scenario.vehicle
+    n = plan.uav_count
+    v = sw.cruise_speed_m_s
+    d_min = sw.min_separation_m
     spacing = 2.0 * max(d_min, 1.0)
     grid = pad_grid_m(n, spacing)
-    if separation_margin_m is None:  # both UAVs at the edge of their balls, or the planning buffer
-        separation_margin_m = max(2.0 * sw.tolerance_m, sw.separation_margin_m)
-    margin = float(separation_margin_m)
-    kw = dict(max_expansion=max_expansion, margin_m=margin)
+    margin_m = opts.separation_margin_m
+    if margin_m is None:  # both UAVs at the edge of their balls, or the planning buffer
+        margin_m = max(2.0 * sw.tolerance_m, sw.separation_margin_m)
+    margin = float(margin_m)
+    kw = dict(max_expansion=opts.max_expansion, margin_m=margin)
 
-    # --- assignments and transition timing (offsets only) ---------------------------------
     infos: list[TransitionInfo] = []
     climb = plan_transition(grid, plan.cells[0].offsets_m, d_min, label=f"climb from the launch pads to {_cell_label(plan, 0)}", **kw)
     slots = [climb.perm]
@@ -299,7 +395,7 @@ def build_missions(
         label = f"transition {_cell_label(plan, k)} -> {_cell_label(plan, k + 1)}"
         tr = plan_transition(current, plan.cells[k + 1].offsets_m, d_min, label=label, **kw)
         configs, times = _gentle_end(tr.configurations, veh, v)
-        total = sum(times) + settle_s
+        total = sum(times) + opts.settle_s
         transitions.append((configs, times))
         moves = np.linalg.norm(tr.configurations[-1] - tr.configurations[0], axis=1).max()
         infos.append(TransitionInfo(label, tr.resolution, tr.expansion, float(moves), total, v * total, tr.closest.distance_m))
@@ -307,34 +403,45 @@ def build_missions(
         current = tr.configurations[-1]
     label = f"descent from {_cell_label(plan, len(plan.cells) - 1)} to the landing pads"
     descent = plan_transition(current, grid, d_min, label=label, **kw)
-    if final is FinalAction.RTL:
+    if opts.final is FinalAction.RTL:
         # RTL flies every UAV from its landing pad to its launch pad (simultaneously, same speed
         # and altitude if the autopilots are configured alike): relative motion from the
         # permuted pad grid to the grid, which must keep the separation too.
         rtl = closest_approach(grid[descent.perm], grid)
         if rtl.distance_m < d_min - SEPARATION_SLACK_M:
             descent = plan_transition(current, grid, d_min, label=label + " (RTL: same pad as at launch)",
-                                      perm=np.arange(n), max_expansion=max(max_expansion, RTL_MAX_EXPANSION), margin_m=margin)
+                                      perm=np.arange(n), max_expansion=max(opts.max_expansion, RTL_MAX_EXPANSION),
+                                      margin_m=margin)
+    return _Moves(grid, spacing, climb, descent, transitions, infos, slots)
 
-    # --- stops along the reference ---------------------------------------------------------
-    # Held segment k: entry_k -> exit_k (exit on the chord, half a transition before m_k).
-    # Transition k: straight on along the held direction (no turn while the formation
-    # changes), the move legs, then ``settle_s`` in the new formation; the reference turns
-    # only at entry_{k+1}, where every UAV flies the same formation (identical commands).
-    h_alt, h_to = sw.altitude_m, veh.takeoff_altitude_m
+
+@dataclass(frozen=True)
+class _Held:
+    entries: list  # (2,) per cell: entry of its held segment
+    exits: list  # (2,) per cell: exit
+    heads: list  # (2,) per cell: unit direction entry -> exit
+
+
+def _held_segments(plan: Plan, scenario: Scenario, centers: np.ndarray, chords: _Chords, infos) -> _Held:
+    """Held segment k: entry_k -> exit_k (exit on the chord, half a transition before m_k).
+
+    Transition k runs straight on along the held direction (no turn while the formation
+    changes), the move legs, then ``settle_s`` in the new formation; the reference turns only at
+    entry_{k+1}, where every UAV flies the same formation (identical commands).
+    """
     cell_m = scenario.region.cell_size_km * 1e3
     n_cells = len(plan.cells)
     entries, exits, heads = [centers[0]], [], []
     for k in range(n_cells):
         if k < n_cells - 1:
-            exit_ = chord_b[k] - 0.5 * infos[k].length_m * dirs[k]
+            exit_ = chords.b[k] - 0.5 * infos[k].length_m * chords.dirs[k]
         else:
             exit_ = centers[-1]
         held = exit_ - entries[k]
-        if float(np.dot(held, dirs[k])) <= 0:
+        if float(np.dot(held, chords.dirs[k])) <= 0:
             raise MissionError(
                 f"{_cell_label(plan, k)}: its transitions leave no held segment on its "
-                f"{np.linalg.norm(chord_b[k] - chord_a[k]):.0f} m chord"
+                f"{np.linalg.norm(chords.b[k] - chords.a[k]):.0f} m chord"
             )
         exits.append(exit_)
         heads.append(unit(held))
@@ -347,51 +454,104 @@ def build_missions(
                     f"{_cell_label(plan, k)} does not end inside it"
                 )
             entries.append(nxt)
-    # Every phase either keeps one formation (the same command for every UAV: any speed change
-    # or turn is flown identically) or changes the formation at constant cruise velocity in
-    # the linear tracking regime (trajectory.linear_step_m_s).
+    return _Held(entries, exits, heads)
+
+
+class _Reference:
+    """The stops of the swarm reference, appended leg by leg."""
+
+    def __init__(self, first: _Stop, cruise_m_s: float, altitude_m: float, settle_s: float):
+        self.stops: list[_Stop] = [first]
+        self.v = cruise_m_s
+        self.h_alt = altitude_m
+        self.settle_s = settle_s
+
+    @property
+    def last(self) -> _Stop:
+        return self.stops[-1]
+
+    def leg(self, ref, h, offsets, kind, cell, duration_s, hold_s=0.0) -> None:
+        """A leg to the stop ``ref`` (plan plane) at height ``h`` in formation ``offsets``."""
+        self.stops.append(_Stop(np.asarray(ref, dtype=float), h, offsets, kind, cell, hold_s=hold_s, duration_s=duration_s))
+
+    def change(self, configs, times, direction, kind_last, cell_last, cell_moving) -> None:
+        """A formation change at cruise along ``direction``, then the settle leg."""
+        ref = self.last.ref_en
+        for j, t in enumerate(times, start=1):
+            ref = ref + self.v * t * direction
+            self.leg(ref, self.h_alt, configs[j], StopKind.MOVED if j == len(times) else StopKind.INTERMEDIATE,
+                     cell_moving, t)
+        self.leg(ref + self.v * self.settle_s * direction, self.h_alt, configs[-1], kind_last, cell_last, self.settle_s)
+
+
+def _reference_stops(scenario: Scenario, opts: MissionOptions, moves: _Moves, centers: np.ndarray,
+                     held: _Held) -> list[_Stop]:
+    """Every stop of the reference, take-off hover to landing hover.
+
+    Every phase either keeps one formation (the same command for every UAV: any speed change
+    or turn is flown identically) or changes the formation at constant cruise velocity in the
+    linear tracking regime (trajectory.linear_step_m_s).
+    """
+    sw, veh = scenario.swarm, scenario.vehicle
+    v = sw.cruise_speed_m_s
+    h_alt, h_to = sw.altitude_m, veh.takeoff_altitude_m
+    settle_s, preroll_s, grid = opts.settle_s, opts.preroll_s, moves.grid
+    n_cells = len(centers)
     v_pre = PREROLL_FRACTION * v
-    climb_configs, climb_times = _gentle_end(climb.configurations, veh, v)
-    descent_configs, descent_times = _gentle_end(descent.configurations, veh, v)
+    climb_configs, climb_times = _gentle_end(moves.climb.configurations, veh, v)
+    descent_configs, descent_times = _gentle_end(moves.descent.configurations, veh, v)
     t_vert = leg_time_s(np.array([[0.0, 0.0, h_alt - h_to]]), np.zeros((1, 3)), veh, minimum_s=MIN_LEG_S)
     climb_run_m = v_pre * t_vert  # the climb over the pads also moves forward at pre-roll speed
     forming_m = v * (sum(climb_times) + settle_s)
     # run-up at cruise: the speed step from pre-roll (a common lag of ~dv^2/2a) must settle
     runup_s = settle_s + 2.0 * (v - v_pre) / veh.max_accel_m_s2
     behind_m = forming_m + v * runup_s + v_pre * preroll_s + climb_run_m
-    u0, u1 = heads[0], heads[-1]
+    u0, u1 = held.heads[0], held.heads[-1]
     pad_ref = centers[0] - behind_m * u0
-    stops: list[_Stop] = [_Stop(pad_ref, h_to, grid, StopKind.PAD, -1, hold_s=takeoff_hold_s)]
-
-    def add(ref, h, offsets, kind, cell, duration_s, hold_s=0.0):
-        stops.append(_Stop(np.asarray(ref, dtype=float), h, offsets, kind, cell, hold_s=hold_s, duration_s=duration_s))
-
-    def add_change(configs, times, direction, kind_last, cell_last, cell_moving):
-        ref = stops[-1].ref_en
-        for j, t in enumerate(times, start=1):
-            ref = ref + v * t * direction
-            add(ref, h_alt, configs[j], StopKind.MOVED if j == len(times) else StopKind.INTERMEDIATE, cell_moving, t)
-        add(ref + v * settle_s * direction, h_alt, configs[-1], kind_last, cell_last, settle_s)
+    ref = _Reference(_Stop(pad_ref, h_to, grid, StopKind.PAD, -1, hold_s=opts.takeoff_hold_s), v, h_alt, settle_s)
 
     # climb over the pads in the pad grid, hover; pre-roll and run-up in the grid; form cell 0
-    add(pad_ref + climb_run_m * u0, h_alt, grid, StopKind.STAGING, -1, t_vert, hold_s=staging_hold_s)
-    add(stops[-1].ref_en + v_pre * preroll_s * u0, h_alt, grid, StopKind.PREROLL, -1, preroll_s)
-    add(stops[-1].ref_en + v * runup_s * u0, h_alt, grid, StopKind.PREROLL, -1, runup_s)
-    add_change(climb_configs, climb_times, u0, StopKind.ENTRY, 0, -1)
-    stops[-1].ref_en = centers[0].copy()
+    ref.leg(pad_ref + climb_run_m * u0, h_alt, grid, StopKind.STAGING, -1, t_vert, hold_s=opts.staging_hold_s)
+    ref.leg(ref.last.ref_en + v_pre * preroll_s * u0, h_alt, grid, StopKind.PREROLL, -1, preroll_s)
+    ref.leg(ref.last.ref_en + v * runup_s * u0, h_alt, grid, StopKind.PREROLL, -1, runup_s)
+    ref.change(climb_configs, climb_times, u0, StopKind.ENTRY, 0, -1)
+    ref.last.ref_en = centers[0].copy()
     for k in range(n_cells):
-        add(exits[k], h_alt, stops[-1].offsets, StopKind.EXIT, k, 0.0)  # duration from the ellipsoid below
+        ref.leg(held.exits[k], h_alt, ref.last.offsets, StopKind.EXIT, k, 0.0)  # duration from the ellipsoid (_encode)
         if k == n_cells - 1:
             break
-        configs, times = transitions[k]
-        add_change(configs, times, heads[k], StopKind.ENTRY, k + 1, k)
-        stops[-1].ref_en = entries[k + 1].copy()
+        configs, times = moves.transitions[k]
+        ref.change(configs, times, held.heads[k], StopKind.ENTRY, k + 1, k)
+        ref.last.ref_en = held.entries[k + 1].copy()
     # form the landing grid at cruise, slow down in it, hover; NAV_LAND then descends
     # vertically over pads 2 x d_min apart, safe whether or not the vehicles land in step
-    add_change(descent_configs, descent_times, u1, StopKind.FINISH, -1, -1)
-    add(stops[-1].ref_en + v_pre * preroll_s * u1, h_alt, stops[-1].offsets, StopKind.LANDING, -1, preroll_s, hold_s=staging_hold_s)
+    ref.change(descent_configs, descent_times, u1, StopKind.FINISH, -1, -1)
+    ref.leg(ref.last.ref_en + v_pre * preroll_s * u1, h_alt, ref.last.offsets, StopKind.LANDING, -1, preroll_s,
+            hold_s=opts.staging_hold_s)
+    return ref.stops
 
-    # --- geodetic positions and their int32 encoding -----------------------------------
+
+@dataclass(frozen=True)
+class _Encoded:
+    """Waypoints of every stop (M) and UAV (N): planned, int32/float32-encoded and decoded."""
+
+    offs: np.ndarray  # (M, N, 3) planned offsets, local ENU at each stop's reference
+    lat: np.ndarray  # (M, N) planned latitude, deg
+    x: np.ndarray  # (M, N) int32 deg*1e7 latitude
+    y: np.ndarray  # (M, N) int32 deg*1e7 longitude
+    z: np.ndarray  # (M, N) float32 altitude above home, m
+    lat_q: np.ndarray  # decoded
+    lon_q: np.ndarray
+    h_q: np.ndarray
+    ref_lat: np.ndarray  # (M,) reference of each stop
+    ref_lon: np.ndarray
+    ref_h: np.ndarray
+    home_h: float
+
+
+def _encode(stops: list[_Stop], scenario: Scenario, cruise_m_s: float) -> _Encoded:
+    """Geodetic positions and their int32 encoding; sets the held legs' durations on the ellipsoid."""
+    origin = scenario.origin
     ref_en = np.array([s.ref_en for s in stops])
     ref_lat, ref_lon = reference_to_geodetic(ref_en[:, 0], ref_en[:, 1], origin.lat_deg, origin.lon_deg)
     home_h = origin.alt_m
@@ -401,20 +561,33 @@ def build_missions(
     ref_step = local_delta_enu(ref_lat[1:], ref_lon[1:], ref_h[1:], ref_lat[:-1], ref_lon[:-1], ref_h[:-1])
     for j in range(1, len(stops)):
         if stops[j].kind is StopKind.EXIT:
-            stops[j].duration_s = float(np.linalg.norm(ref_step[j - 1, :2])) / v
+            stops[j].duration_s = float(np.linalg.norm(ref_step[j - 1, :2])) / cruise_m_s
     offs = np.array([s.offsets for s in stops])  # (M, N, 3)
     lat, lon, h = local_enu_to_geodetic(offs, ref_lat[:, None], ref_lon[:, None], ref_h[:, None])
     x = encode_deg_e7(lat, "latitude")
     y = encode_deg_e7(lon, "longitude")
     z = quantize_altitude_m(h - home_h)
     lat_q, lon_q, h_q = decode_deg_e7(x), decode_deg_e7(y), home_h + z
+    return _Encoded(offs, lat, x, y, z, lat_q, lon_q, h_q, ref_lat, ref_lon, ref_h, home_h)
 
-    # Precision budget: decoded positions in each stop's local frame vs the planned offsets.
-    dec_local = local_delta_enu(lat_q, lon_q, h_q, ref_lat[:, None], ref_lon[:, None], ref_h[:, None])
-    err = dec_local - offs
+
+@dataclass(frozen=True)
+class _Precision:
+    err_abs_m: float
+    err_rel_m: float
+    bound_m: float
+    tolerance_m: float
+    tolerance_source: str
+
+
+def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None) -> _Precision:
+    """Decoded positions in each stop's local frame vs the planned offsets, against the tolerance."""
+    dec_local = local_delta_enu(enc.lat_q, enc.lon_q, enc.h_q, enc.ref_lat[:, None], enc.ref_lon[:, None],
+                                enc.ref_h[:, None])
+    err = dec_local - enc.offs
     err_abs = float(np.linalg.norm(err, axis=-1).max())
     err_rel = float(np.linalg.norm(err - err.mean(axis=1, keepdims=True), axis=-1).max())
-    bound = 2.0 * encoding_error_bound_m(float(np.max(np.abs(lat))) if lat.size else 0.0)
+    bound = 2.0 * encoding_error_bound_m(float(np.max(np.abs(enc.lat))) if enc.lat.size else 0.0)
     if allow_precision_m is None:
         tol, tol_source = sw.tolerance_m, (
             f"swarm.tolerance_wavelengths = {sw.tolerance_wavelengths:g} x lambda {1e3 * sw.wavelength_m:.1f} mm"
@@ -430,16 +603,24 @@ def build_missions(
             f"({tol_source}). The encoding can hold a tolerance of {1e3 * holds_m:.1f} mm or more: lower the "
             f"requirement explicitly with allow_precision_m >= {holds_m:.4f} (CLI --allow-precision-m)"
         )
+    return _Precision(err_abs, err_rel, bound, tol, tol_source)
 
-    # --- synchronized speeds from the decoded positions -----------------------------------
-    d_leg = local_delta_enu(lat_q[1:], lon_q[1:], h_q[1:], lat_q[:-1], lon_q[:-1], h_q[:-1])  # (M-1, N, 3)
+
+def _synchronized_speeds(stops: list[_Stop], enc: _Encoded, veh):
+    """Ground speeds from the decoded positions, aimed at the planned arrival times (so float32
+    rounding never accumulates).
+
+    Returns the planned leg durations (M-1,) s, the commanded float32 speeds (M-1, N) m/s and
+    the realized leg durations (M-1, N) s.
+    """
+    d_leg = local_delta_enu(enc.lat_q[1:], enc.lon_q[1:], enc.h_q[1:], enc.lat_q[:-1], enc.lon_q[:-1],
+                            enc.h_q[:-1])  # (M-1, N, 3)
     dist_h = np.linalg.norm(d_leg[..., :2], axis=-1)
     leg_t = np.array([s.duration_s for s in stops[1:]])
-    # Speeds aim at the planned arrival times, so float32 rounding never accumulates.
     arrival_plan = np.zeros(len(stops))
     for j in range(1, len(stops)):
         arrival_plan[j] = arrival_plan[j - 1] + stops[j - 1].hold_s * (j > 1) + leg_t[j - 1]
-    depart = np.zeros(n)
+    depart = np.zeros(dist_h.shape[1])
     commanded = np.zeros_like(dist_h)
     for j in range(dist_h.shape[0]):
         commanded[j] = (dist_h[j] / (arrival_plan[j + 1] - depart)).astype(np.float32).astype(float)
@@ -454,25 +635,32 @@ def build_missions(
             f"leg {w[0]} of {_uav(int(w[1]))}: ground speed {speed[w]:.3f} m/s exceeds "
             f"vehicle.max_horizontal_speed_m_s = {veh.max_horizontal_speed_m_s:g}"
         )
-    realized = dist_h / commanded
-    spread = realized.max(axis=1) - realized.min(axis=1)
+    return leg_t, commanded, dist_h / commanded
 
-    # --- separation over the whole flight: planned geometry and decoded positions ----------
-    start_local = local_delta_enu(lat_q[:-1], lon_q[:-1], h_q[:-1], ref_lat[:-1, None], ref_lon[:-1, None], ref_h[:-1, None])
-    end_local = local_delta_enu(lat_q[1:], lon_q[1:], h_q[1:], ref_lat[:-1, None], ref_lon[:-1, None], ref_h[:-1, None])
-    dist_p, _s, iu, ju = pair_approaches(offs[:-1], offs[1:])  # all legs at once: (M-1, P)
+
+def _check_separation(stops: list[_Stop], enc: _Encoded, d_min: float, err_abs_m: float):
+    """Separation over the whole flight, planned geometry and decoded positions.
+
+    Returns the planned minimum (m), where it is (text) and the decoded minimum (m).
+    """
+    ref_lat, ref_lon, ref_h = enc.ref_lat[:-1, None], enc.ref_lon[:-1, None], enc.ref_h[:-1, None]
+    start_local = local_delta_enu(enc.lat_q[:-1], enc.lon_q[:-1], enc.h_q[:-1], ref_lat, ref_lon, ref_h)
+    end_local = local_delta_enu(enc.lat_q[1:], enc.lon_q[1:], enc.h_q[1:], ref_lat, ref_lon, ref_h)
+    dist_p, _s, iu, ju = pair_approaches(enc.offs[:-1], enc.offs[1:])  # all legs at once: (M-1, P)
     dist_d = pair_approaches(start_local, end_local)[0]
     leg, pair = np.unravel_index(np.argmin(dist_p), dist_p.shape)
     planned_min = float(dist_p[leg, pair])
     planned_where = (f"{_uav(int(iu[pair]))} and {_uav(int(ju[pair]))} on leg {leg} ({stops[leg].kind.value} -> "
                      f"{stops[leg + 1].kind.value}, cell {stops[leg + 1].cell})")
     decoded_min = float(dist_d.min())
-    ground_min = spacing  # take-off and landing are vertical over pads this far apart
-    if planned_min < d_min - SEPARATION_SLACK_M or decoded_min < d_min - 2 * err_abs - SEPARATION_SLACK_M:
+    if planned_min < d_min - SEPARATION_SLACK_M or decoded_min < d_min - 2 * err_abs_m - SEPARATION_SLACK_M:
         raise MissionError(f"separation: {planned_where}: {planned_min:.3f} m planned, {decoded_min:.3f} m decoded, "
                            f"minimum {d_min:g} m")
+    return planned_min, planned_where, decoded_min
 
-    # --- timeline and items ----------------------------------------------------------------
+
+def _timeline(stops: list[_Stop], leg_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Arrival and departure time of every stop, s (t = 0: end of the take-off hover hold)."""
     arrival = np.zeros(len(stops))
     departure = np.zeros(len(stops))
     departure[0] = 0.0  # t = 0: end of the take-off hover hold (the synchronized start)
@@ -480,86 +668,84 @@ def build_missions(
     for j in range(1, len(stops)):
         arrival[j] = departure[j - 1] + leg_t[j - 1]
         departure[j] = arrival[j] + stops[j].hold_s
+    return arrival, departure
 
-    missions = []
-    acc_r = _f32(veh.acceptance_radius_m)
+
+@dataclass(frozen=True)
+class _Flight:
+    """What every UAV's mission is emitted from."""
+
+    stops: list
+    enc: _Encoded
+    commanded: np.ndarray  # (M-1, N) float32 ground speeds, m/s
+    realized: np.ndarray  # (M-1, N) leg durations, s
+    arrival: np.ndarray  # (M,) s
+    departure: np.ndarray  # (M,) s
+    slots: list  # per cell: slots[k][i] is UAV i's slot
+
+
+def _append(items: list[MissionItem], **fields) -> None:
+    items.append(MissionItem(seq=len(items), **fields))
+
+
+def _uav_mission(i: int, plan: Plan, scenario: Scenario, opts: MissionOptions, flight: _Flight) -> Mission:
+    """UAV ``i``'s items: take-off, the synchronized legs, land or RTL; its held segments and metadata."""
+    stops, enc = flight.stops, flight.enc
+    x, y, z = enc.x, enc.y, enc.z
+    acc_r = _f32(scenario.vehicle.acceptance_radius_m)
     holds = [_f32(s_.hold_s) for s_ in stops]
     speed_cmd, wp_cmd = int(MavCmd.DO_CHANGE_SPEED), int(MavCmd.NAV_WAYPOINT)
     mission_frame, rel_frame = int(MavFrame.MISSION), int(MavFrame.GLOBAL_RELATIVE_ALT_INT)
     ground = float(SPEED_TYPE_GROUND)
-    for i in range(n):
-        items: list[MissionItem] = []
-
-        def add(**f):
-            items.append(MissionItem(seq=len(items), **f))
-
-        if autopilot is Autopilot.ARDUPILOT:
-            add(command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_INT, x=int(x[0, i]), y=int(y[0, i]), z=_f32(home_h))
-        add(command=MavCmd.NAV_TAKEOFF, current=1, x=int(x[0, i]), y=int(y[0, i]), z=float(z[0, i]))
-        seqs = []
-        add(command=MavCmd.NAV_WAYPOINT, param1=_f32(stops[0].hold_s), param2=_f32(acc_r),
+    start_utc = opts.start_utc
+    items: list[MissionItem] = []
+    if opts.autopilot is Autopilot.ARDUPILOT:
+        _append(items, command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_INT, x=int(x[0, i]), y=int(y[0, i]),
+                z=_f32(enc.home_h))
+    _append(items, command=MavCmd.NAV_TAKEOFF, current=1, x=int(x[0, i]), y=int(y[0, i]), z=float(z[0, i]))
+    seqs = []
+    _append(items, command=MavCmd.NAV_WAYPOINT, param1=_f32(stops[0].hold_s), param2=_f32(acc_r),
             x=int(x[0, i]), y=int(y[0, i]), z=float(z[0, i]))
-        seqs.append(items[-1].seq)
-        if start_utc is not None:
-            add(command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=-1.0, param2=float(start_utc.hour),
+    seqs.append(items[-1].seq)
+    if start_utc is not None:
+        _append(items, command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=-1.0, param2=float(start_utc.hour),
                 param3=float(start_utc.minute), param4=float(start_utc.second))
-        xs, ys, zs, vs = x[:, i].tolist(), y[:, i].tolist(), z[:, i].tolist(), speed[:, i].tolist()
-        seq = len(items)
-        for j in range(1, len(stops)):  # positional MissionItem fields: the hot loop of generation
-            items.append(MissionItem(seq, speed_cmd, mission_frame, 0, 1, ground, vs[j - 1], -1.0, 0.0, 0, 0, 0.0))
-            items.append(MissionItem(seq + 1, wp_cmd, rel_frame, 0, 1, holds[j], acc_r, 0.0, 0.0, xs[j], ys[j], zs[j]))
-            seqs.append(seq + 1)
-            seq += 2
-        if final is FinalAction.LAND:
-            add(command=MavCmd.NAV_LAND, x=int(x[-1, i]), y=int(y[-1, i]), z=0.0)
-        else:
-            add(command=MavCmd.NAV_RETURN_TO_LAUNCH, frame=MavFrame.MISSION)
-        entry_of = {s.cell: j for j, s in enumerate(stops) if s.kind in (StopKind.STAGING, StopKind.ENTRY)}
-        exit_of = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.EXIT}
-        uav_slots = tuple(int(slots[k][i]) for k in range(len(plan.cells)))
-        segments = tuple(
-            HeldSegment(cell=k, slot=uav_slots[k], entry_seq=seqs[entry_of[k]], exit_seq=seqs[exit_of[k]],
-                        t_entry_s=float(arrival[entry_of[k]]), t_exit_s=float(arrival[exit_of[k]]))
-            for k in range(len(plan.cells))
-        )
-        metadata = {
-            "scenario": plan.scenario_name,
-            "start": "t = 0 at the end of the take-off hover hold"
-            + (f", NAV_DELAY until {start_utc.isoformat()} UTC" if start_utc else ", all vehicles started together"),
-            "speed_type": "ground speed (horizontal), m/s",
-            "waypoint_seqs": seqs,
-            "waypoint_kinds": [s.kind.value for s in stops],
-            "waypoint_cells": [s.cell for s in stops],
-            "arrival_s": [float(t) for t in arrival],
-            "departure_s": [float(t) for t in departure],
-            "leg_speeds_m_s": [float(s_) for s_ in commanded[:, i]],
-            "final": final.value,
-        }
-        missions.append(Mission(
-            uav=i, sysid=sysid_base + i, autopilot=autopilot, items=tuple(items),
-            home_lat_deg=float(lat_q[0, i]), home_lon_deg=float(lon_q[0, i]), home_alt_m=_f32(home_h),
-            leg_times_s=tuple(float(t) for t in realized[:, i]), slots=uav_slots, segments=segments,
-            metadata=metadata,
-        ))
-    return MissionReport(
-        missions=tuple(missions),
-        item_counts=tuple(len(m.items) for m in missions),
-        leg_times_s=tuple(float(t) for t in leg_t),
-        leg_spread_s=tuple(float(s_) for s_ in spread),
-        min_separation_planned_m=min(planned_min, ground_min),
-        min_separation_decoded_m=min(decoded_min, ground_min),
-        closest_text=planned_where,
-        encoding_error_abs_m=err_abs,
-        encoding_error_rel_m=err_rel,
-        encoding_bound_m=bound,
-        tolerance_m=tol,
-        tolerance_source=tol_source,
-        transitions=tuple(infos),
-        duration_s=float(arrival[-1]),
-        generation_s=time.perf_counter() - t_start,
-        pad_spacing_m=spacing,
-        formation_min_separation_m=formation_closest,
-        required_separation_m=d_min,
+    xs, ys, zs, vs = x[:, i].tolist(), y[:, i].tolist(), z[:, i].tolist(), flight.commanded[:, i].tolist()
+    seq = len(items)
+    for j in range(1, len(stops)):  # positional MissionItem fields: the hot loop of generation
+        items.append(MissionItem(seq, speed_cmd, mission_frame, 0, 1, ground, vs[j - 1], -1.0, 0.0, 0, 0, 0.0))
+        items.append(MissionItem(seq + 1, wp_cmd, rel_frame, 0, 1, holds[j], acc_r, 0.0, 0.0, xs[j], ys[j], zs[j]))
+        seqs.append(seq + 1)
+        seq += 2
+    if opts.final is FinalAction.LAND:
+        _append(items, command=MavCmd.NAV_LAND, x=int(x[-1, i]), y=int(y[-1, i]), z=0.0)
+    else:
+        _append(items, command=MavCmd.NAV_RETURN_TO_LAUNCH, frame=MavFrame.MISSION)
+    entry_of = {s.cell: j for j, s in enumerate(stops) if s.kind in (StopKind.STAGING, StopKind.ENTRY)}
+    exit_of = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.EXIT}
+    uav_slots = tuple(int(flight.slots[k][i]) for k in range(len(plan.cells)))
+    arrival = flight.arrival
+    segments = tuple(
+        HeldSegment(cell=k, slot=uav_slots[k], entry_seq=seqs[entry_of[k]], exit_seq=seqs[exit_of[k]],
+                    t_entry_s=float(arrival[entry_of[k]]), t_exit_s=float(arrival[exit_of[k]]))
+        for k in range(len(plan.cells))
     )
-
-
+    metadata = {
+        "scenario": plan.scenario_name,
+        "start": "t = 0 at the end of the take-off hover hold"
+        + (f", NAV_DELAY until {start_utc.isoformat()} UTC" if start_utc else ", all vehicles started together"),
+        "speed_type": "ground speed (horizontal), m/s",
+        "waypoint_seqs": seqs,
+        "waypoint_kinds": [s.kind.value for s in stops],
+        "waypoint_cells": [s.cell for s in stops],
+        "arrival_s": [float(t) for t in arrival],
+        "departure_s": [float(t) for t in flight.departure],
+        "leg_speeds_m_s": [float(s_) for s_ in flight.commanded[:, i]],
+        "final": opts.final.value,
+    }
+    return Mission(
+        uav=i, sysid=opts.sysid_base + i, autopilot=opts.autopilot, items=tuple(items),
+        home_lat_deg=float(enc.lat_q[0, i]), home_lon_deg=float(enc.lon_q[0, i]), home_alt_m=_f32(enc.home_h),
+        leg_times_s=tuple(float(t) for t in flight.realized[:, i]), slots=uav_slots, segments=segments,
+        metadata=metadata,
+    )

@@ -97,6 +97,27 @@ def quantize_altitude_m(z_m) -> np.ndarray:
     return np.asarray(z_m, dtype=float).astype(np.float32).astype(float)
 
 
+def quantize_altitude_cm_m(z_m) -> tuple[np.ndarray, np.ndarray]:
+    """Altitudes for an autopilot that stores whole centimetres, truncated (ArduPilot).
+
+    ArduPilot keeps ``int32(float32(z) * 100.0f)`` centimetres (truncation toward zero), so a
+    float32 of a whole centimetre is stored 1 cm low about one time in twenty. Sent instead:
+    the nearest whole centimetre plus a half-centimetre guard away from zero, as float32; its
+    product with 100 lies 0.5 cm from every integer, so the stored centimetre is known.
+
+    Returns
+    -------
+    wire_m : ndarray
+        The float32 values to send in ``MISSION_ITEM_INT.z``, metres.
+    stored_m : ndarray
+        The altitudes the autopilot keeps and flies (whole centimetres), metres; within 5 mm
+        of ``z_m``.
+    """
+    cm = np.round(np.asarray(z_m, dtype=float) * 100.0)
+    guard = np.where(cm < 0, -0.5, 0.5)
+    return quantize_altitude_m((cm + guard) / 100.0), cm / 100.0
+
+
 def deg_e7_step_m(lat_deg: float) -> tuple[float, float]:
     """Size of one 1e-7 degree step (north, east) in metres at ``lat_deg`` on WGS84."""
     phi = math.radians(lat_deg)
