@@ -1,9 +1,13 @@
-"""Helpers of the sim-serve tests: free loopback ports in 20000-20999, a pymavlink client."""
+"""Helpers of the sim-serve tests: a pymavlink client, small missions.
+
+The vehicles bind port 0 and the tests read the bound ports back (``SimServer.ports``,
+``MavlinkVehicle.address``); only a port that another program must bind by number (MAVSDK's
+``udpin``, the ``sim serve`` subprocess) comes from :func:`unused_ports`.
+"""
 
 from __future__ import annotations
 
 import os
-import random
 import socket
 import time
 
@@ -13,27 +17,41 @@ from pymavlink import mavutil  # noqa: E402
 
 from mavstealth.model.mission_item import MavCmd, MissionItem  # noqa: E402
 
-PORT_RANGE = range(20000, 21000)
+
+def unused_ports(count: int) -> list[int]:
+    """``count`` distinct loopback UDP ports the OS handed out just now (bound to port 0, then
+    released), for a program that must be told a port number before it binds it. Another
+    process may take one in between: callers that can, retry on a bind error."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(count)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
-def free_ports(count: int, rng: random.Random | None = None) -> list[int]:
-    """``count`` consecutive UDP ports of 20000-20999 that are free on 127.0.0.1 right now."""
-    rng = rng or random.Random()
-    for _ in range(200):
-        start = rng.randrange(PORT_RANGE.start, PORT_RANGE.stop - count)
+def unused_port_block(count: int) -> int:
+    """First of ``count`` consecutive loopback UDP ports that were all free just now (for
+    ``sim serve --base-port``, which binds BASE..BASE+count-1); same caveat as :func:`unused_ports`."""
+    for _ in range(100):
+        (first,) = unused_ports(1)
+        if first + count - 1 > 65535:
+            continue
         socks = []
         try:
-            for port in range(start, start + count):
+            for port in range(first, first + count):
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 socks.append(s)
                 s.bind(("127.0.0.1", port))
-            return list(range(start, start + count))
+            return first
         except OSError:
             continue
         finally:
             for s in socks:
                 s.close()
-    raise RuntimeError("no free port block in 20000-20999")
+    raise RuntimeError(f"no {count} consecutive free UDP ports on 127.0.0.1")
 
 
 def square_mission(n: int = 6, lat0_e7: int = 473_977_420, lon0_e7: int = 85_455_940) -> tuple[MissionItem, ...]:
@@ -87,6 +105,20 @@ class Client:
                 return None
             if where is None or where(msg):
                 return msg
+
+    def pending(self, types, source: int) -> list:
+        """Messages of ``types`` from ``source`` to this client already received (no waiting)."""
+        got = []
+        while (msg := self.conn.recv_match(type=types, blocking=False)) is not None:
+            if self.for_me(msg, source):
+                got.append(msg)
+        return got
+
+    def round_trip(self, target: int) -> None:
+        """A command and its COMMAND_ACK: afterwards the vehicle (one socket, frames handled in
+        order, answers sent at once) has handled every frame anyone sent it before, and every
+        answer it gave them is in their sockets."""
+        assert self.command(target, 512, 148) is not None, "REQUEST_MESSAGE got no COMMAND_ACK"
 
     def wait_heartbeat(self, sysid: int, timeout_s: float = 3.0):
         deadline = time.monotonic() + timeout_s

@@ -12,33 +12,32 @@ from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
 from sim.mavlink.mission_server import MissionResult, MissionServerConfig, RequestStyle
 from sim.mavlink.serve import SimServer
 
-from sim_serve_helpers import Client, free_ports, square_mission
+from sim_serve_helpers import Client, square_mission
 
 SYSID = 7
 
 
 @pytest.fixture
 def served(request):
-    """One vehicle (sysid 7) on a free port, a pymavlink client that has heard it."""
+    """One vehicle (sysid 7) on a port the OS picked, a pymavlink client that has heard it."""
     kwargs = getattr(request, "param", {})
-    (port,) = free_ports(1)
-    config = VehicleConfig(system_id=SYSID, port=port, **kwargs)
+    config = VehicleConfig(system_id=SYSID, port=0, **kwargs)
     vehicle = MavlinkVehicle(config)
     with SimServer([vehicle]):
-        client = Client(port)
+        client = Client(vehicle.address[1])
         assert client.wait_heartbeat(SYSID) is not None
         yield vehicle, client
         client.close()
 
 
+@pytest.mark.slow
 def test_heartbeat_flavours():
     """HEARTBEAT: quadrotor, autopilot id per flavour, custom mode enabled; armed flag follows ARM."""
-    ports = free_ports(2)
-    vehicles = [MavlinkVehicle(VehicleConfig(system_id=10 + i, port=p, autopilot=a))
-                for i, (p, a) in enumerate(zip(ports, (Autopilot.ARDUPILOT, Autopilot.PX4)))]
+    vehicles = [MavlinkVehicle(VehicleConfig(system_id=10 + i, port=0, autopilot=a))
+                for i, a in enumerate((Autopilot.ARDUPILOT, Autopilot.PX4))]
     with SimServer(vehicles):
         for vehicle, expected_autopilot in zip(vehicles, (3, 12)):
-            client = Client(vehicle.config.port)
+            client = Client(vehicle.address[1])
             hb = client.wait_heartbeat(vehicle.config.system_id)
             assert (hb.type, hb.autopilot) == (2, expected_autopilot)
             assert hb.base_mode & 1 and not hb.base_mode & 128
@@ -62,12 +61,11 @@ def test_upload_download_identical(served):
 
 def test_legacy_request_style():
     """ArduPilot-style vehicle: upload items are requested with MISSION_REQUEST (id 40)."""
-    (port,) = free_ports(1)
-    config = VehicleConfig(system_id=SYSID, port=port,
+    config = VehicleConfig(system_id=SYSID, port=0,
                            mission=MissionServerConfig(request_style=RequestStyle.LEGACY))
     vehicle = MavlinkVehicle(config)
     with SimServer([vehicle]):
-        client = Client(port)
+        client = Client(vehicle.address[1])
         client.wait_heartbeat(SYSID)
         items = square_mission(4)
         client.mav.mission_count_send(SYSID, 1, len(items), 0)
@@ -140,12 +138,11 @@ class _Raw:
 
 
 def test_truncated_upload_times_out_and_keeps_old_mission():
-    (port,) = free_ports(1)
-    config = VehicleConfig(system_id=SYSID, port=port,
+    config = VehicleConfig(system_id=SYSID, port=0,
                            mission=MissionServerConfig(retry_timeout_s=0.1, transfer_timeout_s=0.6))
     vehicle = MavlinkVehicle(config)
     with SimServer([vehicle]):
-        client = Client(port)
+        client = Client(vehicle.address[1])
         client.wait_heartbeat(SYSID)
         old = square_mission(5)
         assert client.upload(SYSID, old).type == MissionResult.ACCEPTED
@@ -168,7 +165,7 @@ def test_truncated_upload_times_out_and_keeps_old_mission():
 
 def test_other_gcs_denied_during_upload(served):
     vehicle, client = served
-    other = Client(vehicle.config.port, sysid=254, compid=190)
+    other = Client(vehicle.address[1], sysid=254, compid=190)
     items = square_mission(4)
     client.mav.mission_count_send(SYSID, 1, len(items), 0)
     assert client.recv("MISSION_REQUEST_INT", 2.0).seq == 0
@@ -180,13 +177,18 @@ def test_other_gcs_denied_during_upload(served):
 
 
 def test_messages_for_other_vehicles_ignored(served):
-    """Target ids are checked: a MISSION_COUNT for sysid 8 must not start an upload on sysid 7."""
+    """Target ids are checked: a MISSION_COUNT for sysid 8 must not start an upload on sysid 7.
+
+    The vehicle handles a socket's frames in order and answers at once, so the COMMAND_ACK of a
+    command sent after the MISSION_COUNT comes before any answer the count could have caused."""
     vehicle, client = served
-    client.mav.mission_count_send(SYSID + 1, 1, 3, 0)
-    assert client.recv(["MISSION_REQUEST_INT", "MISSION_ACK"], 0.6) is None
-    client.mav.mission_count_send(SYSID, 5, 3, 0)  # wrong component
-    assert client.recv(["MISSION_REQUEST_INT", "MISSION_ACK"], 0.6) is None
-    assert not vehicle.missions.upload_in_progress
+    for target, component in ((SYSID + 1, 1), (SYSID, 5)):  # another vehicle; a wrong component
+        client.mav.mission_count_send(target, component, 3, 0)
+        client.mav.command_long_send(SYSID, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)  # REQUEST_MESSAGE
+        first = client.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "COMMAND_ACK"], 2.0,
+                            where=lambda m: m.get_srcSystem() == SYSID)
+        assert first is not None and first.get_type() == "COMMAND_ACK", (target, component, first)
+        assert not vehicle.missions.upload_in_progress
 
 
 def test_clear_all_and_set_current(served):
@@ -239,6 +241,7 @@ def test_request_message_answers(served):
     assert client.recv("HOME_POSITION", 2.0) is not None
 
 
+@pytest.mark.slow
 def test_set_message_interval_changes_rate(served):
     vehicle, client = served
     import time
@@ -259,11 +262,10 @@ def test_frame_sink_sees_every_frame():
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     records = []
-    (port,) = free_ports(1)
-    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=port, name="uav-07"), frame_sink=records.append)
+    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=0, name="uav-07"), frame_sink=records.append)
     items = square_mission(4)
     with SimServer([vehicle]):
-        client = Client(port)
+        client = Client(vehicle.address[1])
         client.wait_heartbeat(SYSID)
         assert client.upload(SYSID, items).type == 0
         client.close()
@@ -295,7 +297,7 @@ def test_garbage_and_nan_do_not_break_the_vehicle(served):
             data = b"\xfd" + data  # looks like a MAVLink 2 start
         elif n % 3 == 1:
             data = frame[:rng.randrange(1, len(frame))]
-        raw.sendto(data, ("127.0.0.1", vehicle.config.port))
+        raw.sendto(data, ("127.0.0.1", vehicle.address[1]))
     raw.close()
     nan, inf = math.nan, math.inf
     table = [((400, (nan,)), 2), ((176, (nan, inf)), 2), ((300, (nan,)), 2), ((224, (inf,)), 2),

@@ -14,7 +14,9 @@ import pytest
 from mavstealth.cli.main import main
 from sim.mavlink.mission_server import MissionResult
 
-from sim_serve_helpers import Client, free_ports, square_mission
+from sim_serve_helpers import Client, square_mission, unused_port_block
+
+BIND_TRIES = 5
 
 
 def _start(*args: str) -> subprocess.Popen:
@@ -23,24 +25,57 @@ def _start(*args: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
+def _serve(sysids, *args: str, key=None, link_id: int = 1):
+    """``sim serve ARGS`` on a free block of ports, a client per vehicle that heard its heartbeat.
+
+    The command line names its ports, so another process may take one between the probe and the
+    bind; then the server exits with "cannot bind" and it starts again on another block.
+    Returns ``(proc, ports, clients, heartbeats)``.
+    """
+    for _ in range(BIND_TRIES):
+        base = unused_port_block(len(sysids))
+        ports = list(range(base, base + len(sysids)))
+        proc = _start("--base-port", str(base), *args)
+        clients = [Client(p, key=key, link_id=link_id) for p in ports]
+        heartbeats = [_heartbeat(proc, c, sysid) for c, sysid in zip(clients, sysids)]
+        if all(hb is not None for hb in heartbeats):
+            return proc, ports, clients, heartbeats
+        for c in clients:
+            c.close()
+        proc.kill()
+        _, err = proc.communicate(timeout=20)
+        assert "cannot bind" in err, f"no heartbeat and not a port clash: {err}"
+    raise AssertionError(f"sim serve found no free port block in {BIND_TRIES} tries")
+
+
+def _heartbeat(proc: subprocess.Popen, client: Client, sysid: int, timeout_s: float = 15.0):
+    """The vehicle's heartbeat, or None as soon as the server exited."""
+    deadline = time.monotonic() + timeout_s
+    while proc.poll() is None and time.monotonic() < deadline:
+        hb = client.wait_heartbeat(sysid, timeout_s=0.5)
+        if hb is not None:
+            return hb
+    return None
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_serve_upload_and_stop(sig, tmp_path):
-    ports = free_ports(3)
-    proc = _start("--count", "3", "--base-port", str(ports[0]), "--sysid-base", "20", "--autopilot", "px4",
-                  "--signing-key", "swarm secret", "--log", str(tmp_path / "serve.mcap"))
-    try:
-        from sim.mavlink.signing import key_from_passphrase
+    from sim.mavlink.signing import key_from_passphrase
 
-        key = key_from_passphrase("swarm secret")
-        clients = [Client(p, key=key, link_id=5) for p in ports]
-        for i, c in enumerate(clients):
-            hb = c.wait_heartbeat(20 + i, timeout_s=15.0)
-            assert hb is not None and hb.autopilot == 12
+    key = key_from_passphrase("swarm secret")
+    proc, ports, clients, heartbeats = _serve(
+        [20, 21, 22], "--count", "3", "--sysid-base", "20", "--autopilot", "px4",
+        "--signing-key", "swarm secret", "--log", str(tmp_path / "serve.mcap"), key=key, link_id=5)
+    try:
+        assert all(hb.autopilot == 12 for hb in heartbeats)
         items = square_mission(5)
         assert clients[2].upload(22, items).type == MissionResult.ACCEPTED
         assert clients[2].download(22) == items
         unsigned = Client(ports[1])
-        assert unsigned.upload(21, items, timeout_s=0.5) is None
+        unsigned.mav.mission_count_send(21, 1, len(items), 0)
+        clients[1].round_trip(21)  # the vehicle handled the unsigned count (and refused it)
+        assert unsigned.pending(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 21) == []
         for c in clients + [unsigned]:
             c.close()
     finally:
@@ -72,27 +107,24 @@ def test_bad_arguments(capsys, argv, message):
     assert message in capsys.readouterr().err
 
 
-def test_port_in_use(capsys):
-    import socket
-
-    (port,) = free_ports(1)
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", port))
-    try:
-        assert main(["sim", "serve", "--base-port", str(port), "--duration", "0"]) == 2
-        assert f"cannot bind udp 127.0.0.1:{port}" in capsys.readouterr().err
-    finally:
-        s.close()
+def test_port_in_use(udp_socket, capsys):
+    port = udp_socket().getsockname()[1]
+    assert main(["sim", "serve", "--base-port", str(port), "--duration", "0"]) == 2
+    assert f"cannot bind udp 127.0.0.1:{port}" in capsys.readouterr().err
 
 
-def test_duration_stops(capsys):
-    (port,) = free_ports(1)
-    t0 = time.monotonic()
-    assert main(["sim", "serve", "--base-port", str(port), "--duration", "0.5", "--time-factor", "10"]) == 0
+def test_duration_stops(cli):
+    for _ in range(BIND_TRIES):  # the port is named on the command line: see _serve
+        t0 = time.monotonic()
+        r = cli("sim", "serve", "--base-port", unused_port_block(1), "--duration", "0.5", "--time-factor", "10")
+        if not (r.returncode == 2 and "cannot bind" in r.stderr):
+            break
+    assert r.returncode == 0, r.stderr
     assert time.monotonic() - t0 < 5
-    assert "stopped after" in capsys.readouterr().out
+    assert "stopped after" in r.stdout
 
 
+@pytest.mark.slow
 def test_serve_missions_dir(tmp_path):
     """--missions DIR: one vehicle per mission file, with its sysid, flavour and items preloaded."""
     from mavstealth.io.mission_files import write_mission_dir
@@ -104,13 +136,12 @@ def test_serve_missions_dir(tmp_path):
                         items=flight_mission(Autopilot.ARDUPILOT, legs=2 + i),
                         home_lat_deg=HOME[0], home_lon_deg=HOME[1], home_alt_m=HOME[2]) for i in range(2)]
     write_mission_dir(tmp_path, missions)
-    ports = free_ports(2)
-    proc = _start("--missions", str(tmp_path), "--base-port", str(ports[0]), "--time-factor", "5",
-                  "--scenario", str(Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"))
+    proc, ports, clients, heartbeats = _serve(
+        [50, 51], "--missions", str(tmp_path), "--time-factor", "5",
+        "--scenario", str(Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"))
     try:
-        for i, port in enumerate(ports):
-            c = Client(port)
-            assert c.wait_heartbeat(50 + i, timeout_s=15.0).autopilot == 3
+        for i, (c, hb) in enumerate(zip(clients, heartbeats)):
+            assert hb.autopilot == 3
             assert c.download(50 + i) == missions[i].items
             c.close()
     finally:

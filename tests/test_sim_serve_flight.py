@@ -11,7 +11,8 @@ from mavstealth.model.mission_item import Autopilot
 from sim.mavlink.mission_server import MissionResult
 from sim.mavlink.serve import FleetOptions, build_server
 
-from sim_serve_helpers import HOME, Client, flight_mission, free_ports, position_seqs
+from sim_serve_helpers import HOME, Client, flight_mission, position_seqs
+from waits import wait_sim_time
 
 TIME_FACTOR = 20.0
 
@@ -21,14 +22,14 @@ def _distance_m(lat1, lon1, lat2, lon2) -> float:
     return math.hypot((lat2 - lat1) * k, (lon2 - lon1) * k * math.cos(math.radians(lat1)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("autopilot", list(Autopilot), ids=[a.value for a in Autopilot])
 def test_pymavlink_client_flies_mission(autopilot):
-    ports = free_ports(2)
-    server = build_server(FleetOptions(count=2, base_port=ports[0], sysid_base=30, autopilot=autopilot,
-                                       time_factor=TIME_FACTOR, home=HOME, telemetry_hz=10.0))
+    server = build_server(FleetOptions(count=2, sysid_base=30, autopilot=autopilot,
+                                       time_factor=TIME_FACTOR, home=HOME, telemetry_hz=10.0), ports=[0, 0])
     items = flight_mission(autopilot)
     with server:
-        c = Client(ports[0])
+        c = Client(server.ports[0])
         assert c.wait_heartbeat(30)
         assert c.upload(30, items).type == MissionResult.ACCEPTED
         assert c.download(30) == items
@@ -64,25 +65,25 @@ def test_pymavlink_client_flies_mission(autopilot):
         assert _distance_m(other.lat_deg, other.lon_deg, HOME[0], HOME[1]) < 0.01 and other.landed
 
 
+@pytest.mark.slow
 def test_mission_start_pause_and_set_current():
-    (port,) = free_ports(1)
-    server = build_server(FleetOptions(count=1, base_port=port, sysid_base=40, autopilot=Autopilot.PX4,
-                                       time_factor=TIME_FACTOR, home=HOME, telemetry_hz=10.0))
+    server = build_server(FleetOptions(count=1, sysid_base=40, autopilot=Autopilot.PX4,
+                                       time_factor=TIME_FACTOR, home=HOME, telemetry_hz=10.0), ports=[0])
     items = flight_mission(Autopilot.PX4, legs=4)
     vehicle = server.vehicles[0]
     with server:
-        c = Client(port)
+        c = Client(server.ports[0])
         c.wait_heartbeat(40)
         assert c.upload(40, items).type == 0
         assert c.command(40, 300).result == 0  # MISSION_START while disarmed: mode only
-        time.sleep(0.3)
+        wait_sim_time(server, 6.0)
         assert vehicle.flight.state().landed and vehicle.reached == []
         assert c.command(40, 400, 1).result == 0  # armed in mission mode: it goes
         assert c.recv("MISSION_ITEM_REACHED", 5.0, where=lambda m: m.seq == 0) is not None
         assert c.command(40, 176, 1, 4, 3).result == 0  # PX4 AUTO.LOITER: hold
-        time.sleep(0.2)
+        wait_sim_time(server, 4.0)  # braked to a stop
         a = vehicle.flight.state()
-        time.sleep(0.5)  # 10 s of sim time
+        wait_sim_time(server, 10.0)
         b = vehicle.flight.state()
         assert _distance_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg) < 0.5
         assert c.command(40, 224, 5).result == 0  # jump to the last waypoint
@@ -92,24 +93,24 @@ def test_mission_start_pause_and_set_current():
         assert c.command(40, 400, 0).result == 2  # no disarm in the air
 
 
+@pytest.mark.slow
 def test_time_factor():
     """Sim time runs time_factor times faster than the wall clock (within 15 %)."""
-    (port,) = free_ports(1)
-    server = build_server(FleetOptions(count=3, base_port=port, time_factor=50.0, home=HOME))
+    server = build_server(FleetOptions(count=3, time_factor=50.0, home=HOME), ports=[0, 0, 0])
     with server:
         t0, s0 = time.monotonic(), server.sim_time_s
-        time.sleep(1.0)
+        time.sleep(1.0)  # the measurement window (wall clock), not a wait for an event
         ratio = (server.sim_time_s - s0) / (time.monotonic() - t0)
     assert 50 * 0.85 <= ratio <= 50 * 1.05
 
 
+@pytest.mark.slow
 def test_clear_in_flight_holds():
-    (port,) = free_ports(1)
-    server = build_server(FleetOptions(count=1, base_port=port, sysid_base=41, autopilot=Autopilot.PX4,
-                                       time_factor=TIME_FACTOR, home=HOME))
+    server = build_server(FleetOptions(count=1, sysid_base=41, autopilot=Autopilot.PX4,
+                                       time_factor=TIME_FACTOR, home=HOME), ports=[0])
     vehicle = server.vehicles[0]
     with server:
-        c = Client(port)
+        c = Client(server.ports[0])
         c.wait_heartbeat(41)
         assert c.upload(41, flight_mission(Autopilot.PX4, legs=4)).type == 0
         c.command(41, 400, 1)
@@ -117,9 +118,9 @@ def test_clear_in_flight_holds():
         assert c.recv("MISSION_ITEM_REACHED", 5.0, where=lambda m: m.seq == 2) is not None
         c.mav.mission_clear_all_send(41, 1, 0)
         assert c.recv("MISSION_ACK", 2.0).type == 0
-        time.sleep(0.1)
+        wait_sim_time(server, 2.0)  # braked to a stop
         a = vehicle.flight.state()
-        time.sleep(0.4)
+        wait_sim_time(server, 8.0)
         b = vehicle.flight.state()
         assert not b.landed and b.alt_rel_m > 5
         assert _distance_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg) < 0.5

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import time
 
 import pytest
 
@@ -11,7 +10,8 @@ from mavstealth.model.mission_item import Autopilot
 from sim.mavlink.endpoint import FlightMode, MavlinkVehicle, VehicleConfig
 from sim.mavlink.serve import FleetOptions, SimServer, build_server
 
-from sim_serve_helpers import HOME, flight_mission, free_ports, position_seqs, square_mission
+from sim_serve_helpers import HOME, flight_mission, position_seqs, square_mission, unused_ports
+from waits import wait_until
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -41,19 +41,22 @@ async def _connect(url: str):
     return m, system
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("autopilot", list(Autopilot), ids=[a.value for a in Autopilot])
 @pytest.mark.parametrize("mode", ["udpout", "udpin"])
 def test_mavsdk_upload_download_start_fly(autopilot, mode):
     """MAVSDK uploads, downloads back identical, arms, starts; its telemetry sees the flight."""
-    port, gcs_port = free_ports(2)
-    server = build_server(FleetOptions(count=1, base_port=port, sysid_base=4, autopilot=autopilot,
+    # udpin: MAVSDK binds the port the vehicle sends to, so it must be named before it exists
+    (gcs_port,) = unused_ports(1) if mode == "udpin" else (None,)
+    server = build_server(FleetOptions(count=1, sysid_base=4, autopilot=autopilot,
                                        time_factor=20.0, home=HOME, telemetry_hz=10.0,
-                                       gcs_address=("127.0.0.1", gcs_port) if mode == "udpin" else None))
+                                       gcs_address=("127.0.0.1", gcs_port) if mode == "udpin" else None),
+                          ports=[0])
     vehicle = server.vehicles[0]
     items = flight_mission(autopilot)
-    url = f"udpout://127.0.0.1:{port}" if mode == "udpout" else f"udpin://127.0.0.1:{gcs_port}"
 
     async def scenario():
+        url = f"udpout://127.0.0.1:{server.ports[0]}" if mode == "udpout" else f"udpin://127.0.0.1:{gcs_port}"
         m, system = await _connect(url)
         try:
             assert await system.get_system_id() == 4
@@ -85,9 +88,7 @@ def test_mavsdk_upload_download_start_fly(autopilot, mode):
 
     with server:
         asyncio.run(asyncio.wait_for(scenario(), 45))
-        deadline = time.monotonic() + 10
-        while vehicle.armed and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_until(lambda: not vehicle.armed, 10.0, "disarmed after landing")
     assert vehicle.reached == position_seqs(items)
     assert not vehicle.armed and vehicle.flight.state().landed
 
@@ -96,12 +97,11 @@ def test_mavsdk_upload_download_start_fly(autopilot, mode):
 def test_mavsdk_clear_and_set_current(autopilot):
     """PX4: MAVSDK clears with MISSION_CLEAR_ALL. ArduPilot: MAVSDK uploads a lone placeholder
     home item instead (seq 0 is home there), which the vehicle then holds."""
-    (port,) = free_ports(1)
-    vehicle = MavlinkVehicle(VehicleConfig(system_id=5, port=port, autopilot=autopilot))
+    vehicle = MavlinkVehicle(VehicleConfig(system_id=5, port=0, autopilot=autopilot))
     items = square_mission(6)
 
     async def scenario():
-        m, system = await _connect(f"udpout://127.0.0.1:{port}")
+        m, system = await _connect(f"udpout://127.0.0.1:{vehicle.address[1]}")
         try:
             raw = MissionRawAsync(system)
             await raw.upload_mission([to_raw(i) for i in items])

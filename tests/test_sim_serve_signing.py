@@ -4,7 +4,6 @@ stale (old timestamp) frames rejected, the mission unchanged. pymavlink is the s
 from __future__ import annotations
 
 import socket
-import time
 
 import pytest
 
@@ -14,7 +13,10 @@ from sim.mavlink.serve import SimServer
 from sim.mavlink.signing import (SignatureCheck, SignatureVerifier, key_from_file, key_from_passphrase,
                          timestamp_now)
 
-from sim_serve_helpers import Client, free_ports, square_mission
+from sim_serve_helpers import Client, square_mission
+from waits import wait_until
+
+ANSWERS = ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "COMMAND_ACK"]
 
 SYSID = 9
 KEY = key_from_passphrase("correct horse battery staple")
@@ -23,10 +25,9 @@ WRONG = key_from_passphrase("correct horse battery stapler")
 
 @pytest.fixture
 def signed_vehicle():
-    (port,) = free_ports(1)
-    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=port, signing_key=KEY))
+    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=0, signing_key=KEY))
     with SimServer([vehicle]):
-        good = Client(port, key=KEY, link_id=1)
+        good = Client(vehicle.address[1], key=KEY, link_id=1)
         assert good.wait_heartbeat(SYSID) is not None, "signed client hears the signed vehicle"
         old = square_mission(5)
         assert good.upload(SYSID, old).type == MissionResult.ACCEPTED
@@ -63,16 +64,18 @@ def test_signed_upload_and_download(signed_vehicle):
                          ids=["unsigned", "wrong-key"])
 def test_rejected_clients_change_nothing(signed_vehicle, key, verdict):
     vehicle, good, old = signed_vehicle
-    bad = Client(vehicle.config.port, sysid=250, key=key, link_id=2)
+    bad = Client(vehicle.address[1], sysid=250, key=key, link_id=2)
     if key is None:
         # like an autopilot's UDP link, the vehicle still talks to it (signing authenticates,
         # it does not hide): the heartbeat arrives, signed, but nothing it sends is obeyed
         hb = bad.wait_heartbeat(SYSID)
         assert hb is not None and hb.get_msgbuf()[2] & 0x01  # incompat flag: signed
     before = vehicle.verifier.counts[verdict]
-    assert bad.upload(SYSID, square_mission(7, lat0_e7=1), timeout_s=0.8) is None
+    bad.mav.mission_count_send(SYSID, 1, 7, 0)  # an upload
     bad.mav.mission_clear_all_send(SYSID, 1, 0)
-    assert bad.command(SYSID, 400, 1, timeout_s=0.5) is None
+    bad.mav.command_long_send(SYSID, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # ARM
+    good.round_trip(SYSID)
+    assert bad.pending(ANSWERS, SYSID) == []  # no request, ack or command ack: nothing obeyed
     assert vehicle.verifier.counts[verdict] >= before + 3
     assert vehicle.missions.mission == old and not vehicle.armed
     assert good.download(SYSID) == old
@@ -88,10 +91,9 @@ def test_replayed_frames_rejected(signed_vehicle):
     before = vehicle.verifier.counts[SignatureCheck.REPLAYED]
     attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for frame in captured:
-        attacker.sendto(frame, ("127.0.0.1", vehicle.config.port))
-        time.sleep(0.002)
-    time.sleep(0.3)
+        attacker.sendto(frame, vehicle.address)
     attacker.close()
+    good.round_trip(SYSID)  # every replayed frame handled
     assert vehicle.verifier.counts[SignatureCheck.REPLAYED] - before == len(captured)
     assert vehicle.missions.mission == new
     assert good.download(SYSID) == new
@@ -100,12 +102,14 @@ def test_replayed_frames_rejected(signed_vehicle):
 def test_stale_timestamp_rejected(signed_vehicle):
     """A new stream signed with the right key but a timestamp 2 minutes old is refused."""
     vehicle, good, old = signed_vehicle
-    stale = Client(vehicle.config.port, sysid=251, key=KEY, link_id=3,
+    stale = Client(vehicle.address[1], sysid=251, key=KEY, link_id=3,
                    initial_timestamp=timestamp_now() - 120 * 100_000)
-    assert stale.upload(SYSID, square_mission(3), timeout_s=0.8) is None
+    stale.mav.mission_count_send(SYSID, 1, 3, 0)
+    good.round_trip(SYSID)
+    assert stale.pending(ANSWERS, SYSID) == []
     assert vehicle.verifier.counts[SignatureCheck.STALE] >= 1
     assert vehicle.missions.mission == old
-    fresh = Client(vehicle.config.port, sysid=251, key=KEY, link_id=4)
+    fresh = Client(vehicle.address[1], sysid=251, key=KEY, link_id=4)
     assert fresh.upload(SYSID, square_mission(3)).type == MissionResult.ACCEPTED
     stale.close()
     fresh.close()
@@ -115,10 +119,12 @@ def test_forged_future_timestamp_does_not_lock_out_genuine_stream(signed_vehicle
     """pymavlink records a stream's timestamp before checking the hash; the vehicle must not: a
     wrong-key frame with a huge timestamp on the genuine client's stream changes nothing."""
     vehicle, good, old = signed_vehicle
-    forger = Client(vehicle.config.port, sysid=good.sysid, compid=good.compid, key=WRONG,
+    forger = Client(vehicle.address[1], sysid=good.sysid, compid=good.compid, key=WRONG,
                     link_id=good.mav.signing.link_id, initial_timestamp=timestamp_now() + 10**9)
+    before = vehicle.verifier.counts[SignatureCheck.BAD_SIGNATURE]
     forger.mav.heartbeat_send(6, 8, 0, 0, 0)
-    time.sleep(0.2)
+    wait_until(lambda: vehicle.verifier.counts[SignatureCheck.BAD_SIGNATURE] > before, 5.0,
+               "the forged heartbeat handled")
     new = square_mission(4, lat0_e7=-300_000_000)
     assert good.upload(SYSID, new).type == MissionResult.ACCEPTED
     assert vehicle.missions.mission == new
@@ -161,15 +167,17 @@ def test_verifier_table():
 
 def test_signing_optional_still_refuses_bad_signatures():
     """require_signing=False: unsigned frames are obeyed, but a wrongly signed one never is."""
-    (port,) = free_ports(1)
-    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=port, signing_key=KEY, require_signing=False))
+    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=0, signing_key=KEY, require_signing=False))
     with SimServer([vehicle]):
+        port = vehicle.address[1]
         unsigned = Client(port, sysid=240)
         assert unsigned.wait_heartbeat(SYSID) is not None
         items = square_mission(4)
         assert unsigned.upload(SYSID, items).type == MissionResult.ACCEPTED
         wrong = Client(port, sysid=241, key=WRONG, link_id=7)
-        assert wrong.upload(SYSID, square_mission(6), timeout_s=0.8) is None
+        wrong.mav.mission_count_send(SYSID, 1, 6, 0)
+        unsigned.round_trip(SYSID)
+        assert wrong.pending(ANSWERS, SYSID) == []
         assert vehicle.verifier.counts[SignatureCheck.BAD_SIGNATURE] > 0
         assert vehicle.missions.mission == items
         unsigned.close()

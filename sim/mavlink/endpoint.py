@@ -160,7 +160,8 @@ class VehicleConfig:
     system_id, component_id : int
         MAVLink ids of the vehicle (component 1 = autopilot).
     port : int
-        UDP port the vehicle binds on ``host``.
+        UDP port the vehicle binds on ``host``; 0: a free port the OS picks (read it back from
+        :attr:`MavlinkVehicle.address` once open).
     autopilot : Autopilot
         Flavour of the heartbeat, modes and AUTOPILOT_VERSION.
     gcs_address : (host, port) or None
@@ -196,8 +197,8 @@ class VehicleConfig:
     def __post_init__(self):
         if not 1 <= self.system_id <= 255:
             raise ValueError(f"system_id = {self.system_id}: must be in [1, 255]")
-        if not 1 <= self.port <= 65535:
-            raise ValueError(f"port = {self.port}: must be in [1, 65535]")
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port = {self.port}: must be in [0, 65535] (0: any free port)")
         for name, hz in self.rates_hz.items():
             if name not in STREAMED:
                 raise ValueError(f"rates_hz[{name!r}]: not a streamed message; allowed {STREAMED}")
@@ -286,6 +287,9 @@ class MavlinkVehicle:
 
     @property
     def address(self) -> tuple[str, int]:
+        """``(host, port)`` the vehicle listens on: the bound port while open (port 0 resolved)."""
+        if self._sock is not None:
+            return (self.config.host, self._sock.getsockname()[1])
         return (self.config.host, self.config.port)
 
     # ------------------------------------------------------------------ receive

@@ -4,7 +4,9 @@
 their sockets with one selector, runs their streams and protocol timeouts on the wall clock,
 and advances their flights in sim time (``time_factor`` x wall time, fixed step ``step_s``).
 ``run()`` blocks until :meth:`SimServer.stop` (thread-safe, also from a signal handler);
-``start()`` runs it in a background thread (tests); it is a context manager.
+``start()`` runs it in a background thread (tests); it is a context manager. A vehicle given
+port 0 binds a free port the OS picks; :attr:`SimServer.ports` reads the bound ports back once
+``start()`` returned (no guessed or probed ports).
 """
 
 from __future__ import annotations
@@ -85,10 +87,13 @@ class SimServer:
         self._ready = threading.Event()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
+        self._ended = False
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
-        """Ask :meth:`run` to return (thread- and signal-safe)."""
+        """Ask :meth:`run` to return (thread- and signal-safe; a no-op once stopping or ended)."""
+        if self._stopping.is_set() or self._ended:
+            return  # the wake-up pipe may be closed, its descriptor reused
         self._stopping.set()
         try:
             os.write(self._stop_w, b"x")
@@ -103,6 +108,16 @@ class SimServer:
         if self._error is not None:
             raise self._error
         return self
+
+    @property
+    def addresses(self) -> list[tuple[str, int]]:
+        """``(host, port)`` of every vehicle, in order; bound ports once :meth:`start` returned."""
+        return [vehicle.address for vehicle in self.vehicles]
+
+    @property
+    def ports(self) -> list[int]:
+        """UDP port of every vehicle, in order (see :attr:`addresses`)."""
+        return [port for _, port in self.addresses]
 
     def join(self, timeout_s: float | None = 10.0) -> None:
         if self._thread is not None:
@@ -139,6 +154,7 @@ class SimServer:
             sel.close()
             for vehicle in opened:
                 vehicle.close()
+            self._ended = True
             os.close(self._stop_r)
             os.close(self._stop_w)
 
@@ -217,8 +233,12 @@ class FleetOptions:
 
 def build_server(options: FleetOptions, missions: list[Mission] | None = None,
                  frame_sink=None, params: VehicleParams | None = None, fly: bool = True,
-                 rate_hz: float = 50.0, epoch_utc: datetime.datetime | None = None) -> SimServer:
+                 rate_hz: float = 50.0, epoch_utc: datetime.datetime | None = None,
+                 ports: list[int] | None = None) -> SimServer:
     """The vehicles of ``options`` (with ``missions`` preloaded, one vehicle each) in a server.
+
+    ``ports``: the UDP port of each vehicle instead of ``options.base_port + i``; 0 binds a
+    free port the OS picks (read back with :attr:`SimServer.ports` after ``start()``).
 
     With ``fly`` the vehicles fly their missions in one :class:`FleetFlight` (vehicle
     parameters ``params``, the sim core's defaults when None) at ``rate_hz``. Sim time 0 is
@@ -226,6 +246,8 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
     clock at time factor 1.
     """
     count = len(missions) if missions else options.count
+    if ports is not None and len(ports) != count:
+        raise ValueError(f"ports: {len(ports)} given for {count} vehicles")
     if options.emulate_ardupilot:
         # what a real ArduCopter's mission store does (DESIGN.md section 4), but still atomic
         mission_config = MissionServerConfig(request_style=RequestStyle.LEGACY, no_space_after_boot_s=2.0,
@@ -246,7 +268,7 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
         rates = {"HEARTBEAT": 1.0, "GLOBAL_POSITION_INT": options.telemetry_hz,
                  "MISSION_CURRENT": 1.0, "EXTENDED_SYS_STATE": 1.0}
         config = VehicleConfig(
-            system_id=sysid, port=options.base_port + i, host=options.host,
+            system_id=sysid, port=options.base_port + i if ports is None else ports[i], host=options.host,
             component_id=mission.compid if mission else 1, autopilot=autopilot,
             gcs_address=options.gcs_address, rates_hz=rates, signing_key=options.signing_key,
             mission=mission_config, home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home[2],

@@ -1,0 +1,113 @@
+"""Shared fixtures of the test suite.
+
+- ``shipped_scenario_path`` / ``shipped_scenario``: the shipped scenario file and its
+  :class:`~mavstealth.model.scenario.Scenario`, read once per session.
+- ``small_plan``: a 6-cell plan of random valid formations over the shipped scenario
+  (``missions_support.make_plan``), built once per session.
+- ``cli``: runs ``mavstealth.cli.main.main(argv)`` in this process and returns its exit status
+  and captured output, as a subprocess would (argparse's ``SystemExit`` is the exit status).
+- ``udp_socket``: a loopback UDP socket bound to port 0 (a free port the OS picks), closed at
+  the end of the test; ``sock.getsockname()[1]`` is its port.
+- ``sim_server``: starts a :class:`sim.mavlink.serve.SimServer` over the given vehicles (port 0
+  binds read back with ``server.ports``) and stops it at the end of the test.
+
+Marker ``slow`` (declared in pyproject.toml): end-to-end runs, real-time socket flights and
+long loss simulations; ``python -m pytest -m "not slow"`` is the quick loop.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported anywhere
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_SCENARIO = ROOT / "missions" / "paper-six-radars.toml"
+LOOPBACK = "127.0.0.1"
+
+
+@pytest.fixture(scope="session")
+def shipped_scenario_path() -> Path:
+    return SHIPPED_SCENARIO
+
+
+@pytest.fixture(scope="session")
+def shipped_scenario(shipped_scenario_path):
+    from mavstealth.io.scenario_file import read_scenario
+
+    return read_scenario(shipped_scenario_path)
+
+
+@pytest.fixture(scope="session")
+def small_plan(shipped_scenario):
+    from missions_support import make_plan
+
+    return make_plan(shipped_scenario)
+
+
+@dataclass(frozen=True)
+class CliResult:
+    """What ``mavstealth ARGS`` gave: the exit status and its captured output."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+@pytest.fixture
+def cli(capsys, monkeypatch):
+    """``cli(*args, env={...})``: run the command line in-process (``env`` set for the call)."""
+    from mavstealth.cli.main import main
+
+    def run(*args, env: dict[str, str] | None = None) -> CliResult:
+        with monkeypatch.context() as m:
+            for name, value in (env or {}).items():
+                m.setenv(name, value)
+            capsys.readouterr()  # output of earlier calls is not this call's
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as exc:  # argparse: usage errors (2), --help and --version (0)
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+            out, err = capsys.readouterr()
+        return CliResult(code, out, err)
+
+    return run
+
+
+@pytest.fixture
+def udp_socket():
+    """``udp_socket()``: a new UDP socket bound to ``127.0.0.1:0``; all are closed at teardown."""
+    socks: list[socket.socket] = []
+
+    def make() -> socket.socket:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        socks.append(sock)
+        sock.bind((LOOPBACK, 0))
+        return sock
+
+    yield make
+    for sock in socks:
+        sock.close()
+
+
+@pytest.fixture
+def sim_server():
+    """``sim_server(vehicles, **kw)``: a started SimServer (stopped at teardown)."""
+    from sim.mavlink.serve import SimServer
+
+    servers: list[SimServer] = []
+
+    def start(vehicles, **kw) -> SimServer:
+        server = SimServer(list(vehicles), **kw)
+        servers.append(server)
+        return server.start()
+
+    yield start
+    for server in servers:
+        server.stop()
+        server.join()
