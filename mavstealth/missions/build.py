@@ -292,7 +292,7 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
     moves = _assign_slots(plan, scenario, opts)
     held = _held_segments(plan, scenario, centers, chords, moves.infos)
     stops = _reference_stops(scenario, opts, moves, centers, held)
-    enc = _encode(stops, scenario, sw.cruise_speed_m_s)
+    enc = _encode(stops, scenario, sw.cruise_speed_m_s, opts.autopilot)
     precision = _precision_budget(enc, sw, opts.allow_precision_m)
     leg_t, commanded, realized = _synchronized_speeds(stops, enc, scenario.vehicle)
     spread = realized.max(axis=1) - realized.min(axis=1)
@@ -311,6 +311,7 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
         closest_text=planned_where,
         encoding_error_abs_m=precision.err_abs_m,
         encoding_error_rel_m=precision.err_rel_m,
+        altitude_error_m=precision.altitude_error_m,
         encoding_bound_m=precision.bound_m,
         tolerance_m=precision.tolerance_m,
         tolerance_source=precision.tolerance_source,
@@ -539,7 +540,9 @@ class _Encoded:
     lat: np.ndarray  # (M, N) planned latitude, deg
     x: np.ndarray  # (M, N) int32 deg*1e7 latitude
     y: np.ndarray  # (M, N) int32 deg*1e7 longitude
-    z: np.ndarray  # (M, N) float32 altitude above home, m
+    z: np.ndarray  # (M, N) float32 altitude above home as sent, m
+    z_kept: np.ndarray  # (M, N) altitude above home the autopilot keeps (ArduPilot: whole cm), m
+    h: np.ndarray  # (M, N) planned height, m
     lat_q: np.ndarray  # decoded
     lon_q: np.ndarray
     h_q: np.ndarray
@@ -547,9 +550,10 @@ class _Encoded:
     ref_lon: np.ndarray
     ref_h: np.ndarray
     home_h: float
+    alt_half_step_m: float  # half the altitude step the autopilot keeps (0: float32)
 
 
-def _encode(stops: list[_Stop], scenario: Scenario, cruise_m_s: float) -> _Encoded:
+def _encode(stops: list[_Stop], scenario: Scenario, cruise_m_s: float, autopilot: Autopilot) -> _Encoded:
     """Geodetic positions and their int32 encoding; sets the held legs' durations on the ellipsoid."""
     origin = scenario.origin
     ref_en = np.array([s.ref_en for s in stops])
@@ -566,15 +570,20 @@ def _encode(stops: list[_Stop], scenario: Scenario, cruise_m_s: float) -> _Encod
     lat, lon, h = local_enu_to_geodetic(offs, ref_lat[:, None], ref_lon[:, None], ref_h[:, None])
     x = encode_deg_e7(lat, "latitude")
     y = encode_deg_e7(lon, "longitude")
-    z = quantize_altitude_m(h - home_h)
-    lat_q, lon_q, h_q = decode_deg_e7(x), decode_deg_e7(y), home_h + z
-    return _Encoded(offs, lat, x, y, z, lat_q, lon_q, h_q, ref_lat, ref_lon, ref_h, home_h)
+    if autopilot is Autopilot.ARDUPILOT:  # whole centimetres, truncated: sent with a guard, flown as kept
+        z, z_kept = quantize_altitude_cm_m(h - home_h)
+    else:
+        z = z_kept = quantize_altitude_m(h - home_h)
+    lat_q, lon_q, h_q = decode_deg_e7(x), decode_deg_e7(y), home_h + z_kept
+    alt_half_step = 0.005 if autopilot is Autopilot.ARDUPILOT else 0.0
+    return _Encoded(offs, lat, x, y, z, z_kept, h, lat_q, lon_q, h_q, ref_lat, ref_lon, ref_h, home_h, alt_half_step)
 
 
 @dataclass(frozen=True)
 class _Precision:
     err_abs_m: float
     err_rel_m: float
+    altitude_error_m: float
     bound_m: float
     tolerance_m: float
     tolerance_source: str
@@ -587,7 +596,9 @@ def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None) -> _Pr
     err = dec_local - enc.offs
     err_abs = float(np.linalg.norm(err, axis=-1).max())
     err_rel = float(np.linalg.norm(err - err.mean(axis=1, keepdims=True), axis=-1).max())
-    bound = 2.0 * encoding_error_bound_m(float(np.max(np.abs(enc.lat))) if enc.lat.size else 0.0)
+    alt_err = float(np.abs(enc.z_kept - (enc.h - enc.home_h)).max()) if enc.h.size else 0.0  # whole cm: <= 5 mm
+    alt_half_step = enc.alt_half_step_m
+    bound = 2.0 * math.hypot(encoding_error_bound_m(float(np.max(np.abs(enc.lat))) if enc.lat.size else 0.0), alt_half_step)
     if allow_precision_m is None:
         tol, tol_source = sw.tolerance_m, (
             f"swarm.tolerance_wavelengths = {sw.tolerance_wavelengths:g} x lambda {1e3 * sw.wavelength_m:.1f} mm"
@@ -597,13 +608,14 @@ def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None) -> _Pr
     if err_rel > tol:
         holds_m = math.ceil(err_rel * 1e4) / 1e4  # rounded up to 0.1 mm: a value that passes
         raise MissionError(
-            f"precision budget: int32 deg*1e7 moves waypoints by up to {1e3 * err_rel:.1f} mm relative to the "
+            f"precision budget: int32 deg*1e7{' and whole-centimetre altitudes' if alt_half_step else ''} move "
+            f"waypoints by up to {1e3 * err_rel:.1f} mm relative to the "
             f"formation (worst over {err.shape[0] * err.shape[1]} waypoints; {1e3 * err_abs:.1f} mm absolute, bound "
             f"{1e3 * bound:.1f} mm at this latitude), more than the positioning tolerance {1e3 * tol:.1f} mm "
             f"({tol_source}). The encoding can hold a tolerance of {1e3 * holds_m:.1f} mm or more: lower the "
             f"requirement explicitly with allow_precision_m >= {holds_m:.4f} (CLI --allow-precision-m)"
         )
-    return _Precision(err_abs, err_rel, bound, tol, tol_source)
+    return _Precision(err_abs, err_rel, alt_err, bound, tol, tol_source)
 
 
 def _synchronized_speeds(stops: list[_Stop], enc: _Encoded, veh):
