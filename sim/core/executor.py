@@ -58,8 +58,6 @@ from sim.core.params import VehicleParams
 DEFAULT_EPOCH_UTC = _dt.datetime(2026, 1, 1, 12, 0, 0, tzinfo=_dt.timezone.utc)
 _RELATIVE_FRAMES = {MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_RELATIVE_ALT_INT, 10, 11}
 _ABSOLUTE_FRAMES = {MavFrame.GLOBAL, MavFrame.GLOBAL_INT}
-SUPPORTED_COMMANDS = (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF, MavCmd.NAV_LAND, MavCmd.NAV_RETURN_TO_LAUNCH,
-                      MavCmd.NAV_DELAY, MavCmd.DO_CHANGE_SPEED)
 _TIME_EPS_S = 1e-9
 
 
@@ -376,135 +374,23 @@ class FleetExecutor:
         self._dirty = True
 
     def _build(self, i: int, first: int, t_s: float, pos0: np.ndarray) -> _Timeline:
-        """Compile items ``first..`` into reference segments starting at ``t_s`` from ``pos0``."""
-        p = self.params
-        m = self._missions[i]
-        rows: list[tuple] = []  # (dur, p0, p1, seq, reached, check, radius, utc_period, utc_tod)
-        pos = pos0.copy()
-        up = self._up(self.home_geodetic[i][0], self.home_geodetic[i][1])
-        speed = p.cruise_speed_m_s
-        climb, descent = p.climb_speed_m_s, p.descent_speed_m_s
-        final = 0
+        """Compile items ``first..`` into reference segments starting at ``t_s`` from ``pos0``.
 
-        def move(target, seq, check=_Check.NONE, radius=0.0, reached=-1, h_speed=None, v_speed=None):
-            nonlocal pos
-            d = target - pos
-            v_part = float(d @ up)
-            h_part = float(np.linalg.norm(d - v_part * up))
-            vs = v_speed if v_speed is not None else (climb if v_part > 0 else descent)
-            hs = speed if h_speed is None else h_speed
-            dur = max(h_part / hs if h_part > 0 else 0.0, abs(v_part) / vs if v_part != 0 else 0.0)
-            rows.append((dur, pos.copy(), target.copy(), seq, reached, int(check), radius, 0.0, 0.0))
-            pos = target.copy()
-
-        def hold(dur, seq, utc=None):
-            period, tod = (0.0, 0.0) if utc is None else utc
-            rows.append((dur, pos.copy(), pos.copy(), seq, -1, 0, 0.0, period, tod))
-
-        def ground_below(point):
-            """ENU of the ground (home height) under an ENU point."""
-            lat, lon, _ = self.enu_to_geodetic(point)
-            return self.geodetic_to_enu(lat, lon, self.home_geodetic[i][2])
-
-        def land(seq, where=None):
-            target = pos.copy() if where is None else where
-            g = ground_below(target)
-            height = float((pos - ground_below(pos)) @ up)
-            if where is not None and np.linalg.norm((target - pos) - ((target - pos) @ up) * up) > 0.01:
-                move(g + height * up, seq)
-            final_h = min(p.land_final_altitude_m, max(height, 0.0))
-            if height > final_h:
-                move(g + final_h * up, seq, v_speed=p.land_descent_speed_m_s)
-            move(g, seq, check=_Check.LANDED, reached=seq, v_speed=p.land_speed_m_s)
-
+        Each command has its compiler in :data:`_COMPILERS`; a landing (NAV_LAND, RTL) ends the
+        mission.
+        """
+        c = _Compiler(self, i, t_s, pos0)
+        items = self._missions[i].items
         k = first
-        items = m.items
         while k < len(items):
             it = items[k]
-            cmd = it.command
-            seq = it.seq
-            if cmd == MavCmd.DO_CHANGE_SPEED:
-                value = float(it.param2)
-                if value > 0:
-                    kind = int(round(it.param1))
-                    if kind in (0, 1):
-                        limit = p.max_horizontal_speed_m_s
-                        speed = min(value, limit)
-                    elif kind == 2:
-                        limit = p.max_vertical_speed_m_s
-                        climb = min(value, limit)
-                    elif kind == 3:
-                        limit = p.max_vertical_speed_m_s
-                        descent = min(value, limit)
-                    else:
-                        raise MissionError(f"seq {seq}: DO_CHANGE_SPEED speed type {kind} (param1): allowed 0-3")
-                    if value > limit:
-                        self.events.append(MissionEvent(t_s, i, seq, EventKind.SPEED_CLAMPED,
-                                                        f"{value:g} m/s clamped to {limit:g} m/s"))
-            elif cmd == MavCmd.NAV_TAKEOFF:
-                alt = it.z if it.z > 0 else p.takeoff_altitude_m
-                g = ground_below(pos)
-                target = g + alt * up
-                move(target, seq, _Check.RADIUS, p.acceptance_radius_m, seq, v_speed=p.takeoff_speed_m_s)
-            elif cmd == MavCmd.NAV_WAYPOINT:
-                target = self._target(i, k, pos)
-                radius = float(it.param2) if it.param2 > 0 else p.acceptance_radius_m
-                move(target, seq, _Check.RADIUS, radius, seq)
-                if it.param1 > 0:
-                    hold(float(it.param1), seq)
-                if np.all(np.isfinite(m.up[k])):
-                    up = m.up[k]
-            elif cmd == MavCmd.NAV_DELAY:
-                if it.param1 >= 0:
-                    hold(float(it.param1), seq)
-                else:
-                    hh, mm, ss = (int(round(x)) for x in (it.param2, it.param3, it.param4))
-                    ss = max(ss, 0)
-                    if hh >= 0:
-                        utc = (86400.0, hh * 3600.0 + max(mm, 0) * 60.0 + ss)
-                    elif mm >= 0:
-                        utc = (3600.0, mm * 60.0 + ss)
-                    else:
-                        utc = (60.0, float(ss))
-                    hold(0.0, seq, utc)
-            elif cmd == MavCmd.NAV_LAND:
-                where = None
-                if it.x != 0 or it.y != 0:
-                    where = self._target(i, k, pos)
-                land(seq, where)
-                final = 1
+            compile_item = _COMPILERS.get(it.command)
+            if compile_item is None:
+                raise MissionError(f"seq {it.seq}: command {it.command} is not executed by the sim")
+            if compile_item(c, k, it):
                 break
-            elif cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
-                g = ground_below(pos)
-                height = float((pos - g) @ up)
-                if height < p.rtl_altitude_m:
-                    move(g + p.rtl_altitude_m * up, seq)
-                    height = p.rtl_altitude_m
-                home_up = self._up(*self.home_geodetic[i][:2])
-                move(self.home_enu[i] + height * home_up, seq)
-                up = home_up
-                land(seq)
-                final = 1
-                break
-            else:
-                raise MissionError(f"seq {seq}: command {cmd} is not executed by the sim")
             k += 1
-        last_seq = items[min(k, len(items) - 1)].seq
-        n_rows = len(rows) + 1
-        tl = _Timeline(
-            t0=np.zeros(n_rows), t1=np.zeros(n_rows), dur=np.zeros(n_rows),
-            p0=np.zeros((n_rows, 3)), p1=np.zeros((n_rows, 3)), vel=np.zeros((n_rows, 3)),
-            seq=np.zeros(n_rows, dtype=int), reached=np.full(n_rows, -1), check=np.zeros(n_rows, dtype=int),
-            radius=np.zeros(n_rows), utc_period=np.zeros(n_rows), utc_tod=np.zeros(n_rows), final=final,
-        )
-        for j, (dur, a, b, seq, reached, check, radius, period, tod) in enumerate(rows):
-            tl.dur[j], tl.p0[j], tl.p1[j], tl.seq[j], tl.reached[j] = dur, a, b, seq, reached
-            tl.check[j], tl.radius[j], tl.utc_period[j], tl.utc_tod[j] = check, radius, period, tod
-            if dur > 0:
-                tl.vel[j] = (b - a) / dur
-        tl.dur[-1] = math.inf
-        tl.p0[-1] = tl.p1[-1] = pos
-        tl.seq[-1] = last_seq
+        tl = c.timeline(items[min(k, len(items) - 1)].seq)
         tl.retime(0, t_s, self._epoch_tod_s)
         return tl
 
@@ -740,6 +626,181 @@ class FleetExecutor:
     def done(self) -> bool:
         """Every vehicle that was started has finished its mission."""
         return all(m in (VehicleMode.IDLE, VehicleMode.LANDED, VehicleMode.LOITER) for m in self.mode)
+
+
+class _Compiler:
+    """One vehicle's items compiled into reference segments: the state the commands share.
+
+    ``rows`` are the segments so far, ``(dur, p0, p1, seq, reached, check, radius, utc_period,
+    utc_tod)``; ``pos`` is where the reference stands after them, ``up`` the local vertical
+    there; ``speed``, ``climb``, ``descent`` the current navigation speeds (DO_CHANGE_SPEED).
+    """
+
+    def __init__(self, ex: FleetExecutor, i: int, t_s: float, pos0: np.ndarray):
+        p = ex.params
+        self.ex, self.i, self.t_s, self.p = ex, i, t_s, p
+        self.mission = ex._missions[i]
+        self.rows: list[tuple] = []
+        self.pos = pos0.copy()
+        self.up = ex._up(ex.home_geodetic[i][0], ex.home_geodetic[i][1])
+        self.speed = p.cruise_speed_m_s
+        self.climb, self.descent = p.climb_speed_m_s, p.descent_speed_m_s
+        self.final = 0
+
+    def move(self, target, seq, check=_Check.NONE, radius=0.0, reached=-1, h_speed=None, v_speed=None) -> None:
+        """A straight leg to ``target``: ``max(H / v_ground, |V| / v_vertical)`` long."""
+        d = target - self.pos
+        v_part = float(d @ self.up)
+        h_part = float(np.linalg.norm(d - v_part * self.up))
+        vs = v_speed if v_speed is not None else (self.climb if v_part > 0 else self.descent)
+        hs = self.speed if h_speed is None else h_speed
+        dur = max(h_part / hs if h_part > 0 else 0.0, abs(v_part) / vs if v_part != 0 else 0.0)
+        self.rows.append((dur, self.pos.copy(), target.copy(), seq, reached, int(check), radius, 0.0, 0.0))
+        self.pos = target.copy()
+
+    def hold(self, dur, seq, utc=None) -> None:
+        """Stay ``dur`` seconds, or (``utc = (period_s, time_of_day_s)``) until a time of day."""
+        period, tod = (0.0, 0.0) if utc is None else utc
+        self.rows.append((dur, self.pos.copy(), self.pos.copy(), seq, -1, 0, 0.0, period, tod))
+
+    def ground_below(self, point) -> np.ndarray:
+        """ENU of the ground (home height) under an ENU point."""
+        lat, lon, _ = self.ex.enu_to_geodetic(point)
+        return self.ex.geodetic_to_enu(lat, lon, self.ex.home_geodetic[self.i][2])
+
+    def land(self, seq, where=None) -> None:
+        """Fly level to ``where`` (if given), descend, the last part slower; the mission ends landed."""
+        p, up, pos = self.p, self.up, self.pos
+        target = pos.copy() if where is None else where
+        g = self.ground_below(target)
+        height = float((pos - self.ground_below(pos)) @ up)
+        if where is not None and np.linalg.norm((target - pos) - ((target - pos) @ up) * up) > 0.01:
+            self.move(g + height * up, seq)
+        final_h = min(p.land_final_altitude_m, max(height, 0.0))
+        if height > final_h:
+            self.move(g + final_h * up, seq, v_speed=p.land_descent_speed_m_s)
+        self.move(g, seq, check=_Check.LANDED, reached=seq, v_speed=p.land_speed_m_s)
+        self.final = 1
+
+    def timeline(self, last_seq: int) -> _Timeline:
+        """The segments as a :class:`_Timeline` (not yet timed), ending in a hold at ``pos``."""
+        rows = self.rows
+        n_rows = len(rows) + 1
+        tl = _Timeline(
+            t0=np.zeros(n_rows), t1=np.zeros(n_rows), dur=np.zeros(n_rows),
+            p0=np.zeros((n_rows, 3)), p1=np.zeros((n_rows, 3)), vel=np.zeros((n_rows, 3)),
+            seq=np.zeros(n_rows, dtype=int), reached=np.full(n_rows, -1), check=np.zeros(n_rows, dtype=int),
+            radius=np.zeros(n_rows), utc_period=np.zeros(n_rows), utc_tod=np.zeros(n_rows), final=self.final,
+        )
+        for j, (dur, a, b, seq, reached, check, radius, period, tod) in enumerate(rows):
+            tl.dur[j], tl.p0[j], tl.p1[j], tl.seq[j], tl.reached[j] = dur, a, b, seq, reached
+            tl.check[j], tl.radius[j], tl.utc_period[j], tl.utc_tod[j] = check, radius, period, tod
+            if dur > 0:
+                tl.vel[j] = (b - a) / dur
+        tl.dur[-1] = math.inf
+        tl.p0[-1] = tl.p1[-1] = self.pos
+        tl.seq[-1] = last_seq
+        return tl
+
+
+# One compiler per command: ``compile(c, k, item)`` appends the item's segments to ``c`` and
+# returns True where the mission ends (a landing).
+
+
+def _compile_change_speed(c: _Compiler, k: int, it: MissionItem) -> bool:
+    """DO_CHANGE_SPEED: param1 0/1 ground (horizontal), 2 climb, 3 descent; param2 m/s (<= 0: unchanged)."""
+    p = c.p
+    value = float(it.param2)
+    if value > 0:
+        kind = int(round(it.param1))
+        if kind in (0, 1):
+            limit = p.max_horizontal_speed_m_s
+            c.speed = min(value, limit)
+        elif kind == 2:
+            limit = p.max_vertical_speed_m_s
+            c.climb = min(value, limit)
+        elif kind == 3:
+            limit = p.max_vertical_speed_m_s
+            c.descent = min(value, limit)
+        else:
+            raise MissionError(f"seq {it.seq}: DO_CHANGE_SPEED speed type {kind} (param1): allowed 0-3")
+        if value > limit:
+            c.ex.events.append(MissionEvent(c.t_s, c.i, it.seq, EventKind.SPEED_CLAMPED,
+                                            f"{value:g} m/s clamped to {limit:g} m/s"))
+    return False
+
+
+def _compile_takeoff(c: _Compiler, k: int, it: MissionItem) -> bool:
+    """NAV_TAKEOFF: vertical climb to ``z`` (or the default take-off altitude) at the take-off speed."""
+    p = c.p
+    alt = it.z if it.z > 0 else p.takeoff_altitude_m
+    target = c.ground_below(c.pos) + alt * c.up
+    c.move(target, it.seq, _Check.RADIUS, p.acceptance_radius_m, it.seq, v_speed=p.takeoff_speed_m_s)
+    return False
+
+
+def _compile_waypoint(c: _Compiler, k: int, it: MissionItem) -> bool:
+    """NAV_WAYPOINT: straight leg, param1 hold (s), param2 acceptance radius (m, 0: default)."""
+    target = c.ex._target(c.i, k, c.pos)
+    radius = float(it.param2) if it.param2 > 0 else c.p.acceptance_radius_m
+    c.move(target, it.seq, _Check.RADIUS, radius, it.seq)
+    if it.param1 > 0:
+        c.hold(float(it.param1), it.seq)
+    if np.all(np.isfinite(c.mission.up[k])):
+        c.up = c.mission.up[k]
+    return False
+
+
+def _compile_delay(c: _Compiler, k: int, it: MissionItem) -> bool:
+    """NAV_DELAY: param1 seconds, or param1 = -1 and param2..4 UTC hour, minute, second (-1 = any)."""
+    if it.param1 >= 0:
+        c.hold(float(it.param1), it.seq)
+        return False
+    hh, mm, ss = (int(round(x)) for x in (it.param2, it.param3, it.param4))
+    ss = max(ss, 0)
+    if hh >= 0:
+        utc = (86400.0, hh * 3600.0 + max(mm, 0) * 60.0 + ss)
+    elif mm >= 0:
+        utc = (3600.0, mm * 60.0 + ss)
+    else:
+        utc = (60.0, float(ss))
+    c.hold(0.0, it.seq, utc)
+    return False
+
+
+def _compile_land(c: _Compiler, k: int, it: MissionItem) -> bool:
+    """NAV_LAND at the item's position (lat = lon = 0: here)."""
+    where = None
+    if it.x != 0 or it.y != 0:
+        where = c.ex._target(c.i, k, c.pos)
+    c.land(it.seq, where)
+    return True
+
+
+def _compile_rtl(c: _Compiler, k: int, it: MissionItem) -> bool:
+    """NAV_RETURN_TO_LAUNCH: climb to the RTL altitude (if lower), fly home, land."""
+    p, ex, seq = c.p, c.ex, it.seq
+    g = c.ground_below(c.pos)
+    height = float((c.pos - g) @ c.up)
+    if height < p.rtl_altitude_m:
+        c.move(g + p.rtl_altitude_m * c.up, seq)
+        height = p.rtl_altitude_m
+    home_up = ex._up(*ex.home_geodetic[c.i][:2])
+    c.move(ex.home_enu[c.i] + height * home_up, seq)
+    c.up = home_up
+    c.land(seq)
+    return True
+
+
+_COMPILERS = {
+    MavCmd.NAV_WAYPOINT: _compile_waypoint,
+    MavCmd.NAV_TAKEOFF: _compile_takeoff,
+    MavCmd.NAV_LAND: _compile_land,
+    MavCmd.NAV_RETURN_TO_LAUNCH: _compile_rtl,
+    MavCmd.NAV_DELAY: _compile_delay,
+    MavCmd.DO_CHANGE_SPEED: _compile_change_speed,
+}
+SUPPORTED_COMMANDS = tuple(_COMPILERS)  # what the sim executes (load_mission refuses the rest)
 
 
 def _slice_timeline(tl: _Timeline, start: int) -> _Timeline:
