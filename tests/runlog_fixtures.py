@@ -17,9 +17,13 @@ import numpy as np
 from mavstealth.model.frame_record import Direction, FrameRecord
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, Mission, MissionItem
 from mavstealth.model.plan import Plan, PlannedCell
-from mavstealth.runlog.writer import CellCheck, RunLog, RunStatus, SimLogRates, SimSummary, UploadResult, Violation
+from mavstealth.cli.run_job import plan_figures
 from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import Scenario
+from mavstealth.runlog import messages as msg
+from mavstealth.runlog import schemas as rs
+from mavstealth.runlog.messages import CellCheck, Geodetic, SimLogRates, SimSummary, UploadResult, Violation
+from mavstealth.runlog.writer import RunLog, RunStatus
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_PATH = ROOT / "missions" / "paper-six-radars.toml"
@@ -123,27 +127,31 @@ def write_full_run(path: Path, *, rates: SimLogRates = SimLogRates(track_period_
         log.write_run_metadata(command="run", argv=["mavstealth", "run", str(SCENARIO_PATH), "--out", "x"], seed=5,
                                scenario=sc, scenario_path=SCENARIO_PATH)
         log.log(2, "planning")
-        log.log_plan(plan, sc, alternatives=[baseline], detection_maps={"baseline": pd_map, "stealth": pd_map / 10})
-        log.log_missions(missions)
+        geo = Geodetic.of(sc)
+        log.write_messages(msg.plan_messages(plan, sc, plan_figures(plan, sc), geo, log.now_ns(), alternatives=[baseline],
+                                             detection_maps={"baseline": pd_map, "stealth": pd_map / 10}))
+        log.write_messages(msg.mission_messages(missions, log.now_ns()))
         epoch = log.now_ns()
-        logged = log.log_sim_track(t, pos, tolerance_m=sc.swarm.tolerance_m, required_separation_m=3.0,
-                                   formation_error_m=err, cell=cell, min_separation_m=sep, separation_pair=pair,
-                                   epoch_ns=epoch, rates=rates)
-        log.log_violations([
+        track = msg.sim_track_messages(t, pos, tolerance_m=sc.swarm.tolerance_m, required_separation_m=3.0,
+                                       formation_error_m=err, cell=cell, min_separation_m=sep, separation_pair=pair,
+                                       epoch_ns=epoch, geo=geo, rates=rates)
+        log.write_messages(track)
+        logged = sum(m.topic == rs.SIM_TF for m in track)
+        log.write_messages(msg.violation_messages([
             Violation(t_s=float(t[SPIKE[0]]), kind="tolerance", cell=int(cell[SPIKE[0]]), uavs=(SPIKE[1],),
                       value_m=SPIKE[2], limit_m=sc.swarm.tolerance_m),
             Violation(t_s=float(t[DIP[0]]), kind="separation", cell=-1, uavs=(0, 1), value_m=DIP[1], limit_m=3.0),
-        ], epoch_ns=epoch)
-        log.log_cell_checks([CellCheck(k=k, ix=k, iy=k, pd_planned=1e-4 * (k + 1), pd_planned_expected=3e-4 * (k + 1),
+        ], epoch_ns=epoch))
+        log.write_messages(msg.cell_check_messages([CellCheck(k=k, ix=k, iy=k, pd_planned=1e-4 * (k + 1), pd_planned_expected=3e-4 * (k + 1),
                                        pd_achieved=(0.2 if k == 4 else 2e-4 * (k + 1)), pd_baseline=0.05 * (k + 1),
                                        max_error_m=0.05 if k == 1 else 0.01, rms_error_m=0.005,
                                        tolerance_m=sc.swarm.tolerance_m, min_separation_m=3.5, t_s=10.0 * k + 5.0)
-                             for k in range(N_CELLS)], epoch_ns=epoch)
-        log.log_sim_summary(SimSummary(passed=False, tolerance_ok=False, separation_ok=False,
+                             for k in range(N_CELLS)], epoch_ns=epoch))
+        log.write_messages([msg.sim_summary_message(SimSummary(passed=False, tolerance_ok=False, separation_ok=False,
                                        tolerance_m=sc.swarm.tolerance_m, max_error_m=SPIKE[2], rms_error_m=0.006,
                                        required_separation_m=3.0, min_separation_m=DIP[1], violations=2,
                                        duration_s=float(t[-1]), pd_planned_max=6e-4, pd_achieved_max=0.2,
-                                       exit_status=1, settings={"rate_hz": 2.0, "wind": None}))
+                                       exit_status=1, settings={"rate_hz": 2.0, "wind": None}), log.now_ns())])
         sink = log.frame_sink()
         threads = [threading.Thread(target=lambda th=th: [sink(frame(i, th)) for i in range(FRAMES_PER_THREAD)])
                    for th in range(FRAME_THREADS)]
@@ -151,10 +159,11 @@ def write_full_run(path: Path, *, rates: SimLogRates = SimLogRates(track_period_
             th.start()
         for th in threads:
             th.join()
-        log.log_upload_results([
+        frames = log.write_queued_frames()
+        log.write_messages(msg.upload_messages([
             UploadResult("uav-01", "udpout:127.0.0.1:22001", 1, 10, 0, 0.4, True, True),
             UploadResult("uav-02", "udpout:127.0.0.1:22002", 2, 10, 5, 7.5, False, False, "timeout after 5 retries"),
-        ], target="sim", backend="pymavlink", seconds=7.6)
+        ], target="sim", backend="pymavlink", seconds=7.6, frames=frames, time_ns=log.now_ns()))
         log.set_outcome(RunStatus.FAILED, 1)
     return {"plan": plan, "baseline": baseline, "missions": missions, "sim": (t, pos, err, cell, sep, pair),
             "logged_samples": logged, "scenario": sc, "pd_map": pd_map}

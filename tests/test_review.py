@@ -225,17 +225,20 @@ def test_cli_not_mcap(tmp_path, capsys):
 
 def test_review_of_an_upload_only_log(tmp_path):
     """`mavstealth upload --log` and `sim serve --log` write logs without plan or sim."""
-    from mavstealth.runlog.writer import RunLog, UploadResult
+    from mavstealth.runlog.messages import UploadResult, mission_messages, upload_messages
+    from mavstealth.runlog.writer import RunLog
 
     path = tmp_path / "upload.mcap"
     with RunLog(path, flush_interval_s=None) as log:
         log.write_run_metadata(command="upload", argv=["mavstealth", "upload", "d"])
-        log.log_missions(fx.make_missions()[:2])
+        log.write_messages(mission_messages(fx.make_missions()[:2], log.now_ns()))
         sink = log.frame_sink()
         for i in range(10):
             sink(fx.frame(i, 0))
-        log.log_upload_results([UploadResult("uav-01", "udpout:127.0.0.1:22001", 1, 10, 0, 0.4, True, True)],
-                               target="udpout:127.0.0.1:{22001+i}", backend="pymavlink", seconds=0.4)
+        frames = log.write_queued_frames()
+        log.write_messages(upload_messages([UploadResult("uav-01", "udpout:127.0.0.1:22001", 1, 10, 0, 0.4, True, True)],
+                                           target="udpout:127.0.0.1:{22001+i}", backend="pymavlink", seconds=0.4,
+                                           frames=frames, time_ns=log.now_ns()))
     r = build_review(read_run_log(path))
     assert r["plan"] == {} and r["sim"] == {} and r["scenario"] == {}
     assert r["missions"]["vehicles"] == 2 and r["upload"]["summary"]["ok"] == 1

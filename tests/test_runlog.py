@@ -27,7 +27,8 @@ from mavstealth.runlog import foxglove
 from mavstealth.runlog import schemas as rs
 from mavstealth.model.frame_record import Direction, FrameRecord
 from mavstealth.runlog.review import read_run_log
-from mavstealth.runlog.writer import RunLog, SimLogRates, dumps, jsonable
+from mavstealth.runlog.messages import SimLogRates, dumps, jsonable, mission_messages
+from mavstealth.runlog.writer import RunLog
 
 sys.path.insert(0, str(Path(__file__).parent))
 import runlog_fixtures as fx  # noqa: E402
@@ -307,7 +308,7 @@ def test_exception_inside_context_leaves_a_finished_file(tmp_path):
     with pytest.raises(ZeroDivisionError):
         with RunLog(path, flush_interval_s=None) as log:
             log.write_run_metadata(command="run", argv=["x"], scenario=fx.scenario(), scenario_path=fx.SCENARIO_PATH)
-            log.log_missions(fx.make_missions())
+            log.write_messages(mission_messages(fx.make_missions(), log.now_ns()))
             1 / 0
     schemas, by_topic, metadata, summary = _read_official(path)
     assert summary is not None and len(by_topic[rs.MISSIONS_PREFIX + "uav-01"]) == 1
@@ -331,11 +332,12 @@ CHILD = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, {tests!r})
     import runlog_fixtures as fx
+    from mavstealth.runlog.messages import mission_messages
     from mavstealth.runlog.writer import RunLog
-    from mavstealth import foxglove
+    from mavstealth.runlog import foxglove
     log = RunLog({path!r}, flush_interval_s=0.2).open()
     log.write_run_metadata(command="run", argv=["child"], scenario=fx.scenario(), scenario_path=fx.SCENARIO_PATH)
-    log.log_missions(fx.make_missions())
+    log.write_messages(mission_messages(fx.make_missions(), log.now_ns()))
     for i in range({lines}):
         log.log(foxglove.LogLevel.INFO, "line %d" % i)
     time.sleep(0.8)  # > flush interval: the chunk is on disk
@@ -423,17 +425,17 @@ def test_dumps_always_gives_strict_json(value):
     (np.array([3.0]), 1.0, [0]),
 ])
 def test_decimation(times, period, expected):
-    from mavstealth.runlog.writer import _decimate
+    from mavstealth.runlog.messages import _decimate
 
     assert _decimate(times, period).tolist() == expected
 
 
 def test_min_separation_matches_brute_force():
-    from mavstealth.runlog.writer import _min_separation
+    from sim.core.checks import min_separation_per_sample
 
     rng = np.random.default_rng(1)
     pos = rng.normal(0, 5, (20, 7, 3))
-    sep, pair = _min_separation(pos)
+    sep, pair = min_separation_per_sample(pos)
     for t in range(20):
         d = {(i, j): np.linalg.norm(pos[t, i] - pos[t, j]) for i in range(7) for j in range(i + 1, 7)}
         best = min(d, key=d.get)
@@ -451,10 +453,17 @@ def test_track_rates(tmp_path):
     pos[:, :, 0] = np.arange(3) * 5.0
     pos[:, :, 1] = t[:, None]
     path = tmp_path / "run.mcap"
+    from mavstealth.runlog.messages import Geodetic, sim_track_messages
+    from sim.core.checks import min_separation_per_sample
+
+    sep, pair = min_separation_per_sample(pos)
     with RunLog(path, flush_interval_s=None) as log:
         log.write_run_metadata(command="t", argv=[], scenario=fx.scenario())
-        n = log.log_sim_track(t, pos, tolerance_m=0.03, required_separation_m=3.0, epoch_ns=10**18,
-                              rates=SimLogRates(track_period_s=2.0, fix_period_s=6.0, scene_period_s=20.0))
+        track = sim_track_messages(t, pos, tolerance_m=0.03, required_separation_m=3.0, epoch_ns=10**18,
+                                   min_separation_m=sep, separation_pair=pair, geo=Geodetic.of(fx.scenario()),
+                                   rates=SimLogRates(track_period_s=2.0, fix_period_s=6.0, scene_period_s=20.0))
+        log.write_messages(track)
+        n = sum(m.topic == rs.SIM_TF for m in track)
     _, by_topic, _, _ = _read_official(path)
     stamps = [(lt - 10**18) / 1e9 for lt, _ in by_topic[rs.SIM_FIX_PREFIX + "uav-02"]]
     assert stamps == [0.0, 6.0, 12.0, 18.0, 24.0, 30.0, 36.0, 42.0, 48.0, 54.0, 60.0]
@@ -468,7 +477,7 @@ def test_track_rates(tmp_path):
     (0.0, 0.0, 0.0), (2500.0, 2500.0, 100.0), (200_000.0, 200_000.0, 100.0), (-50_000.0, 120_000.0, 3000.0),
 ])
 def test_plan_plane_round_trip(east_m, north_m, up_m):
-    from mavstealth.runlog.writer import Geodetic
+    from mavstealth.runlog.messages import Geodetic
 
     geo = Geodetic(35.0, -117.0, 700.0)
     lat, lon, alt = geo.to_geodetic(east_m, north_m, up_m)
@@ -479,7 +488,8 @@ def test_track_in_a_foreign_frame_puts_the_swarm_frame_in_the_plan_plane(tmp_pat
     """Positions in the sim's tangent-plane ENU: the frame transform is in the plan plane."""
     import pymap3d
 
-    from mavstealth.runlog.writer import Geodetic
+    from mavstealth.runlog.messages import Geodetic, sim_track_messages
+    from sim.core.checks import min_separation_per_sample
 
     sc = fx.scenario()
     o = sc.origin
@@ -492,9 +502,11 @@ def test_track_in_a_foreign_frame_puts_the_swarm_frame_in_the_plan_plane(tmp_pat
     path = tmp_path / "run.mcap"
     with RunLog(path, flush_interval_s=None) as log:
         log.write_run_metadata(command="t", argv=[], scenario=sc)
-        log.log_sim_track(np.array([0.0, 1.0, 2.0]), pos, tolerance_m=0.03, required_separation_m=3.0,
-                          geodetic=lambda p: pymap3d.enu2geodetic(p[..., 0], p[..., 1], p[..., 2],
-                                                                   o.lat_deg, o.lon_deg, o.alt_m))
+        sep, pair = min_separation_per_sample(pos)
+        log.write_messages(sim_track_messages(
+            np.array([0.0, 1.0, 2.0]), pos, tolerance_m=0.03, required_separation_m=3.0, min_separation_m=sep,
+            separation_pair=pair, epoch_ns=log.now_ns(), geo=geo,
+            geodetic=lambda p: pymap3d.enu2geodetic(p[..., 0], p[..., 1], p[..., 2], o.lat_deg, o.lon_deg, o.alt_m)))
     _, by_topic, _, _ = _read_official(path)
     tf = by_topic[rs.SIM_TF][0][1]["translation"]
     # (the 6 m step along the tangent plane's east axis climbs 6 m x sin(2.5 deg) / 2 at the centroid)

@@ -12,7 +12,11 @@ everything logged to one run log (``mavstealth run``).
    or to freshly started sim vehicles on loopback (``sim``); ``OUT/upload.json``.
 
 The log (:class:`mavstealth.runlog.writer.RunLog`) is optional so the benchmark can time the same job
-without it; the time spent inside logging calls is measured either way (``log_seconds``).
+without it; the time spent inside logging calls is measured either way (``log_seconds``). Each
+stage hands its typed results to one logging method here (:meth:`RunJob.log_plan` ...), which
+builds the messages (:mod:`mavstealth.runlog.messages`) from them and from the figures the log
+records but the stage does not return (radar ranges, sectors, per-sample separation), computed
+here with the physics and sim modules that own them.
 """
 
 from __future__ import annotations
@@ -24,16 +28,32 @@ import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from types import SimpleNamespace
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
 from mavstealth.io.atomic import atomic_write_text
+from mavstealth.io.mission_files import write_missions_for_plan
+from mavstealth.io.plan_file import BASELINE_PLAN_FILE_NAME, PLAN_FILE_NAME, write_plan
+from mavstealth.mavlink.fleet import Fleet
+from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
 from mavstealth.model.errors import MavstealthError, PlanningError
-from mavstealth.runlog.foxglove import LogLevel
 from mavstealth.model.mission_item import Autopilot
-from mavstealth.runlog.writer import CellCheck, RunLog, SimLogRates, SimSummary, UploadResult, Violation
+from mavstealth.model.plan import Plan
 from mavstealth.model.scenario import Scenario
+from mavstealth.physics import detection
+from mavstealth.physics import threat as threat_spans
+from mavstealth.physics.scattering import min_separation_m
+from mavstealth.planning import planner
+from mavstealth.runlog import messages as msg
+from mavstealth.runlog.foxglove import LogLevel
+from mavstealth.runlog.messages import (CellCheck, Geodetic, LogMessage, PlanFigures, RadarSpan, SimLogRates,
+                                        SimSummary, UploadResult, Violation)
+from mavstealth.runlog.writer import RunLog
+from sim.core.checks import min_separation_per_sample, run_check
+from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
+from sim.mavlink.serve import SimServer
 
 SIM_UPLOAD = "sim"  # --upload sim: start fresh sim vehicles and upload to them
 
@@ -109,13 +129,6 @@ class RunOutcome:
         return 0
 
 
-class _Null:
-    """Stands in for the run log when there is none (benchmark without logging)."""
-
-    def __getattr__(self, name: str) -> Callable[..., None]:
-        return lambda *a, **k: None
-
-
 class RunJob:
     """Runs the stages of the main job; ``progress`` is a :class:`Progress` display or None."""
 
@@ -126,20 +139,63 @@ class RunJob:
         self._log = log
         self.progress = progress or Progress()
         self.outcome = RunOutcome()
+        self._geo = Geodetic.of(scenario)
 
     # ---- logging through a stopwatch ---------------------------------------------------------
 
-    def log(self, method: str, *args: Any, **kwargs: Any) -> Any:
+    def _record(self, build: Callable[[int], Iterable[LogMessage]]) -> None:
+        """Write the messages ``build(now_ns)`` returns, timed in ``times.log_s``; no log: nothing."""
         if self._log is None:
-            return None
+            return
         t0 = time.perf_counter()
         try:
-            return getattr(self._log, method)(*args, **kwargs)
+            self._log.write_messages(build(self._log.now_ns()))
         finally:
             self.outcome.times.log_s += time.perf_counter() - t0
 
     def say(self, level: LogLevel, text: str) -> None:
-        self.log("log", level, text)
+        self._record(lambda now: [msg.log_line(level, text, now)])
+
+    def log_plan(self, plan: Any, baseline: Any, result: Any) -> None:
+        """The plan, its alternative, the planner's detection maps and the figures of :func:`plan_figures`."""
+        def build(now: int) -> list[LogMessage]:
+            maps, _, threat = _maps_of(result, self.scenario)
+            return msg.plan_messages(plan, self.scenario, plan_figures(plan, self.scenario, threat), self._geo, now,
+                                     alternatives=[baseline] if baseline is not None else [], detection_maps=maps)
+
+        self._record(build)
+
+    def log_missions(self, missions: Sequence[Any]) -> None:
+        self._record(lambda now: msg.mission_messages(missions, now))
+
+    def log_sim(self, report: Any, result: Any, epoch_ns: int) -> None:
+        """The flown track, the violations, planned against achieved per cell, and the sim's verdict."""
+        def build(now: int) -> list[LogMessage]:
+            t_s, positions, err, cell = _track(report, result)
+            sep, pair = min_separation_per_sample(positions)
+            out = msg.sim_track_messages(
+                t_s, positions, tolerance_m=report.tolerance_m, required_separation_m=report.required_separation_m,
+                min_separation_m=sep, separation_pair=pair, epoch_ns=epoch_ns, geo=self._geo,
+                formation_error_m=err, cell=cell, rates=self.options.log_rates,
+                geodetic=result.extra["formation"]._to_geo)
+            out += msg.violation_messages([_violation(v, report) for v in report.violations], epoch_ns=epoch_ns)
+            out += msg.cell_check_messages([_cell_check(c, report.tolerance_m) for c in report.cells],
+                                           epoch_ns=epoch_ns)
+            return out
+
+        self._record(build)
+        self._record(lambda now: [msg.sim_summary_message(_sim_summary(report), now)])
+
+    def log_upload(self, report: Any, target: str) -> None:
+        """Per-vehicle upload results and the summary (with every MAVLink frame of the upload counted)."""
+        def build(now: int) -> list[LogMessage]:
+            frames = self._log.write_queued_frames()
+            results = [UploadResult(r.vehicle, r.connection, r.sysid, r.items, r.retries or 0, r.seconds,
+                                    bool(r.verified), r.ok, r.error or "") for r in report.results]
+            return msg.upload_messages(results, target=target, backend=self.options.backend, seconds=report.seconds,
+                                       frames=frames, time_ns=self._log.now_ns())  # the time after the frames
+
+        self._record(build)
 
     # ---- the stages ----------------------------------------------------------------------------
 
@@ -153,11 +209,6 @@ class RunJob:
         return self.outcome
 
     def stage_plan(self) -> None:
-        try:
-            from mavstealth.planning import planner
-        except ImportError as exc:
-            raise PlanningError(f"the planner (mavstealth.planning.planner) cannot be imported: {exc}") from exc
-
         out = self.outcome
         t0 = time.perf_counter()
         self.say(LogLevel.INFO, f"plan: {self.scenario.name}")
@@ -170,25 +221,24 @@ class RunJob:
                 tasks[stage] = self.progress.add(f"plan: {stage}", total=total)
             self.progress.update(tasks[stage], done, total)
 
-        result = planner.plan_scenario(self.scenario, seed=self.options.seed, progress=on_progress)
+        from mavstealth.cli.process_pool import process_map
+        from mavstealth.io.cellmap_cache import DiskCellMapCache
+
+        with process_map() as parallel_map:
+            result = planner.plan_scenario(self.scenario, seed=self.options.seed, progress=on_progress,
+                                           cache=DiskCellMapCache(), parallel_map=parallel_map)
         for t in tasks.values():
             self.progress.done(t)
         plan, baseline = _plans_of(result)
         out.planning, out.plan, out.baseline = result, plan, baseline
-        from mavstealth.io.plan_file import BASELINE_PLAN_FILE_NAME, PLAN_FILE_NAME, write_plan
-
         out.files["plan"] = str(write_plan(self.options.out_dir / PLAN_FILE_NAME, plan))
         if baseline is not None:
             out.files["baseline plan"] = str(write_plan(self.options.out_dir / BASELINE_PLAN_FILE_NAME, baseline))
-        maps, grid, threat = _maps_of(result, self.scenario)
-        self.log("log_plan", plan, self.scenario, alternatives=[baseline] if baseline is not None else [],
-                 detection_maps=maps, grid=grid, threat=threat)
+        self.log_plan(plan, baseline, result)
         out.times.plan_s = time.perf_counter() - t0
         self.say(LogLevel.INFO, f"plan: {len(plan.cells)} cells in {out.times.plan_s:.1f} s")
 
     def stage_missions(self) -> None:
-        from mavstealth.io.mission_files import write_missions_for_plan
-
         out = self.outcome
         t0 = time.perf_counter()
         task = self.progress.add("missions (one per UAV, synchronized, collision-checked)", total=None)
@@ -196,7 +246,7 @@ class RunJob:
         self.progress.done(task)
         out.mission_report = report
         out.files["missions"] = str(self.options.out_dir / "missions")
-        self.log("log_missions", report.missions)
+        self.log_missions(report.missions)
         self.say(LogLevel.INFO, (
             f"missions: {len(report.missions)} UAVs, {min(report.item_counts)}-{max(report.item_counts)} items, "
             f"leg spread {report.max_leg_spread_s * 1e3:.2f} ms, min separation "
@@ -205,8 +255,6 @@ class RunJob:
         out.times.missions_s = time.perf_counter() - t0
 
     def stage_sim(self) -> None:
-        from sim.core.checks import run_check
-
         out = self.outcome
         o = self.options
         t0 = time.perf_counter()
@@ -225,15 +273,7 @@ class RunJob:
         atomic_write_text(check_path, json.dumps(report.to_dict(), indent=1, allow_nan=False) + "\n")
         out.files["check"] = str(check_path)
         out.times.sim_s = time.perf_counter() - t0
-        if self._log is not None:
-            t_s, positions, extra = _track(report, result)
-            self.log("log_sim_track", t_s, positions, **extra, tolerance_m=report.tolerance_m,
-                     required_separation_m=report.required_separation_m, epoch_ns=epoch_ns,
-                     rates=o.log_rates, geodetic=result.extra["formation"]._to_geo)
-            self.log("log_violations", [_violation(v, report) for v in report.violations], epoch_ns=epoch_ns)
-            self.log("log_cell_checks", [_cell_check(c, out.plan, report.tolerance_m) for c in report.cells],
-                     epoch_ns=epoch_ns)
-            self.log("log_sim_summary", _sim_summary(report, o))
+        self.log_sim(report, result, epoch_ns)
         self.say(LogLevel.INFO if report.status == 0 else LogLevel.WARNING,
                  f"sim: {'passed' if report.status == 0 else 'FAILED'}: max formation error "
                  f"{report.max_error_m * 1e3:.2f} mm (tolerance {report.tolerance_m * 1e3:.1f} mm), min separation "
@@ -241,8 +281,6 @@ class RunJob:
                  f"{report.t_end_s:.0f} s flown in {report.wall_s:.1f} s")
 
     def stage_upload(self) -> None:
-        from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
-
         out = self.outcome
         o = self.options
         t0 = time.perf_counter()
@@ -272,10 +310,7 @@ class RunJob:
         path = o.out_dir / "upload.json"
         atomic_write_text(path, json.dumps(report.to_dict(), indent=1, default=str) + "\n")
         out.files["upload"] = str(path)
-        self.log("log_upload_results", [UploadResult(r.vehicle, r.connection, r.sysid, r.items, r.retries or 0,
-                                                     r.seconds, bool(r.verified), r.ok, r.error or "")
-                                        for r in report.results], target=target, backend=o.backend,
-                 seconds=report.seconds)
+        self.log_upload(report, target)
         out.times.upload_s = time.perf_counter() - t0
         ok = sum(r.ok for r in report.results)
         self.say(LogLevel.INFO if report.ok else LogLevel.ERROR,
@@ -288,8 +323,6 @@ def upload_fleet_of(upload: str, missions, sim_base_port: int):
     Only validates and resolves (no socket is opened); ``missions`` may be stand-ins with
     ``uav``, ``sysid`` and ``name`` (see :func:`check_upload_target`).
     """
-    from mavstealth.mavlink.fleet import Fleet
-
     if upload == SIM_UPLOAD:
         _check_sim_ports(sim_base_port, len(missions))
         pattern = f"udpout:127.0.0.1:{{{sim_base_port}+i}}"
@@ -302,8 +335,6 @@ def upload_fleet_of(upload: str, missions, sim_base_port: int):
 def check_upload_target(upload: str, uav_count: int, sim_base_port: int) -> None:
     """Validate ``--upload`` before any work, against stand-ins of the missions the run will
     write (names ``uav-NN``, sysids ``1 + i``, as ``missions.build_missions`` numbers them)."""
-    from types import SimpleNamespace
-
     stand_ins = [SimpleNamespace(uav=i, sysid=1 + i, name=f"uav-{i + 1:02d}") for i in range(uav_count)]
     upload_fleet_of(upload, stand_ins, sim_base_port)
 
@@ -316,9 +347,6 @@ def _check_sim_ports(base_port: int, count: int) -> None:
 
 def start_sim_vehicles(missions, base_port: int):
     """Fresh sim vehicles (empty missions) on ``127.0.0.1:base_port + i``, one per mission, running."""
-    from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
-    from sim.mavlink.serve import SimServer
-
     _check_sim_ports(base_port, len(missions))
     vehicles = [MavlinkVehicle(VehicleConfig(system_id=m.sysid, port=base_port + i, component_id=m.compid,
                                              autopilot=m.autopilot, home_lat_deg=m.home_lat_deg,
@@ -337,8 +365,6 @@ def start_sim_vehicles(missions, base_port: int):
 
 def _plans_of(result: Any) -> tuple[Any, Any]:
     """(the plan to fly, the baseline plan) from the planner's ``PlanOutcome``."""
-    from mavstealth.model.plan import Plan
-
     if isinstance(result, Plan):
         return result, None
     plan, baseline = getattr(result, "stealth", None), getattr(result, "baseline", None)
@@ -357,8 +383,58 @@ def _maps_of(result: Any, scenario: Scenario) -> tuple[dict[str, np.ndarray], An
     return maps, getattr(result, "grid", None), getattr(result, "threat", None)
 
 
-def _track(report: Any, result: Any) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """Recorded positions with per-UAV formation errors in the held windows."""
+def plan_figures(plan: Any, scenario: Scenario, threat: Any = None) -> PlanFigures:
+    """What the log records about ``plan`` besides the plan: radar ranges, sectors, formation separations.
+
+    ``threat``: the planner's spans of every grid cell (node order,
+    :class:`mavstealth.physics.threat.ThreatMap`); computed for the path cells when absent.
+    """
+    baseline_rcs_m2 = scenario.swarm.uav_count * scenario.swarm.uav_rcs_m2
+    r50: list[float | None] = []
+    for r in scenario.radars:
+        try:
+            r50.append(float(detection.range_for_pd(r, scenario.swarm.wavelength_m, baseline_rcs_m2, 0.5,
+                                                    scenario.detection.model, scenario.detection.albersheim_low_snr)))
+        except ValueError:
+            r50.append(None)
+    seps = tuple(float(min_separation_m(c.offsets_m)) if len(c.offsets_m) > 1 else 0.0 for c in plan.cells)
+    return PlanFigures(radar_range_pd50_m=tuple(r50), sectors=_sectors(list(plan.cells), scenario, threat),
+                       min_separation_m=seps)
+
+
+_SPAN_FIELDS = ("az_min_rad", "az_max_rad", "el_min_rad", "el_max_rad", "range_min_m", "range_max_m", "visible")
+
+
+def _sectors(cells: Sequence[Any], scenario: Scenario, threat: Any) -> tuple[tuple[RadarSpan, ...], ...]:
+    """Per path cell, the spans of the radars it was synthesized against (or every visible one)."""
+    c = float(scenario.region.cell_size_km)
+    nx = int(math.ceil(scenario.region.width_km / c - 1e-9))
+    ix = np.array([cell.ix for cell in cells], dtype=float)
+    iy = np.array([cell.iy for cell in cells], dtype=float)
+    if threat is not None:
+        nodes = (iy * nx + ix).astype(int)
+        pick = {name: np.asarray(getattr(threat, name))[nodes] for name in _SPAN_FIELDS}
+    else:
+        radars = np.array([r.position_m for r in scenario.radars], dtype=float)
+        tm = threat_spans.spans(ix * c, np.minimum((ix + 1) * c, scenario.region.width_km), iy * c,
+                                np.minimum((iy + 1) * c, scenario.region.height_km), scenario.swarm.altitude_m,
+                                radars, scenario.planner.threat_range_km)
+        pick = {name: getattr(tm, name) for name in _SPAN_FIELDS}
+    out = []
+    for k, cell in enumerate(cells):
+        radar_ids = list(cell.radars) if len(cell.radars) else np.flatnonzero(pick["visible"][k]).tolist()
+        out.append(tuple(RadarSpan(
+            radar=int(r),
+            az_min_deg=math.degrees(pick["az_min_rad"][k, r]), az_max_deg=math.degrees(pick["az_max_rad"][k, r]),
+            el_min_deg=math.degrees(pick["el_min_rad"][k, r]), el_max_deg=math.degrees(pick["el_max_rad"][k, r]),
+            range_min_m=float(pick["range_min_m"][k, r]), range_max_m=float(pick["range_max_m"][k, r]),
+        ) for r in radar_ids))
+    return tuple(out)
+
+
+def _track(report: Any, result: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Recorded ``(t_s (T,), positions (T, N, 3), formation error (T, N), held cell (T,))``; the
+    error is NaN and the cell -1 outside the held windows."""
     rec = result.recorder
     t = np.asarray(rec.t_s, dtype=float)
     p = np.asarray(rec.positions_m, dtype=float)  # (3, N, M)
@@ -375,7 +451,7 @@ def _track(report: Any, result: Any) -> tuple[np.ndarray, np.ndarray, dict[str, 
         err[sel] = np.sqrt((e * e).sum(axis=0)).T
         cell[sel] = c
     positions = np.transpose(p, (2, 1, 0))  # (M, N, 3)
-    return t, positions, {"formation_error_m": err, "cell": cell}
+    return t, positions, err, cell
 
 
 def _violation(v: Any, report: Any) -> Violation:
@@ -399,7 +475,7 @@ def _violation(v: Any, report: Any) -> Violation:
                      limit_m=float(limit), text=text)
 
 
-def _cell_check(c: Any, plan: Any, tolerance_m: float) -> CellCheck:
+def _cell_check(c: Any, tolerance_m: float) -> CellCheck:
     return CellCheck(k=int(c.cell), ix=int(c.ix), iy=int(c.iy), pd_planned=float(c.pd_planned),
                      pd_planned_expected=float(c.pd_planned_expected), pd_achieved=float(c.pd_achieved_max),
                      pd_baseline=float(c.pd_baseline), max_error_m=float(c.max_m), rms_error_m=float(c.rms_m),
@@ -407,7 +483,7 @@ def _cell_check(c: Any, plan: Any, tolerance_m: float) -> CellCheck:
                      t_s=float(c.t_close_s) if c.t_close_s is not None and math.isfinite(c.t_close_s) else 0.0)
 
 
-def _sim_summary(r: Any, o: RunOptions) -> SimSummary:
+def _sim_summary(r: Any) -> SimSummary:
     d = r.to_dict(max_violations=0)
     return SimSummary(passed=bool(d["passed"]), tolerance_ok=bool(r.formation_ok), separation_ok=bool(r.separation_ok),
                       tolerance_m=float(r.tolerance_m), max_error_m=float(r.max_error_m),

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     damaged = not contents.complete and any(
         "ends in the middle" in p or "damaged" in p or "indexed read failed" in p for p in contents.problems)
     if args.json:
-        from mavstealth.runlog.writer import jsonable
+        from mavstealth.runlog.messages import jsonable
 
         print(json.dumps(jsonable(review), indent=2, allow_nan=False))
     else:

@@ -13,7 +13,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from mavstealth.cli.commands.check import add_disturbance_arguments, disturbance_from_args
+from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args
 
 ORDER = 1
 
@@ -73,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
     from mavstealth.runlog.foxglove import LogLevel
     from mavstealth.model.mission_item import Autopilot
     from mavstealth.cli.run_job import Progress, RichProgress, RunJob, RunOptions, check_upload_target
-    from mavstealth.runlog.writer import RunLog, RunStatus, SimLogRates
+    from mavstealth.runlog.messages import SimLogRates
+    from mavstealth.runlog.writer import RunLog, RunStatus
     from mavstealth.io.scenario_file import read_scenario
 
     scenario = read_scenario(args.scenario)  # every input error before any work

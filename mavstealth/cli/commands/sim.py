@@ -119,11 +119,12 @@ def run_serve(args: argparse.Namespace) -> int:
             raise
         raise MavstealthError(str(exc)) from exc
     if args.log:
+        from mavstealth.runlog.messages import mission_messages
         from mavstealth.runlog.writer import RunLog
 
         with RunLog(args.log) as log:
             log.write_run_metadata(command="sim serve", argv=list(sys.argv))
-            log.log_missions(missions or ())
+            log.write_messages(mission_messages(missions or (), log.now_ns()))
             status = _serve(args, options, missions, key, log.frame_sink(), scenario)
             console = Console()
             console.print(f"logged {log.frame_count} MAVLink frames to {args.log}")

@@ -95,10 +95,11 @@ def run(args) -> int:
                    "none": None}[args.verify]
     log = None
     if args.log:
+        from mavstealth.runlog.messages import mission_messages
         from mavstealth.runlog.writer import RunLog
         log = RunLog(args.log).open()
         log.write_run_metadata(command="upload", argv=sys.argv)
-        log.log_missions(missions)
+        log.write_messages(mission_messages(missions, log.now_ns()))
     options = UploadOptions(backend=Backend(args.backend), timing=timing,
                             heartbeat_timeout_s=args.heartbeat_timeout, attempts=args.attempts,
                             verify=args.verify != "none", verify_mode=verify_mode, start=args.start,
@@ -125,11 +126,14 @@ def run(args) -> int:
     if args.json:
         atomic_write_text(args.json, json.dumps(report.to_dict(), indent=1) + "\n")
     if log is not None:
-        from mavstealth.runlog.writer import RunStatus, UploadResult
-        log.log_upload_results([UploadResult(r.vehicle, r.connection, r.sysid, r.items, r.retries or 0,
-                                             r.seconds, bool(r.verified), r.ok, r.error or "")
-                                for r in report.results],
-                               target=fleet.source, backend=args.backend, seconds=report.seconds)
+        from mavstealth.runlog.messages import UploadResult, upload_messages
+        from mavstealth.runlog.writer import RunStatus
+        frames = log.write_queued_frames()
+        log.write_messages(upload_messages([UploadResult(r.vehicle, r.connection, r.sysid, r.items, r.retries or 0,
+                                                         r.seconds, bool(r.verified), r.ok, r.error or "")
+                                            for r in report.results],
+                                           target=fleet.source, backend=args.backend, seconds=report.seconds,
+                                           frames=frames, time_ns=log.now_ns()))
         log.close(RunStatus.OK if report.ok else RunStatus.FAILED, exit_code=0 if report.ok else 1)
     return 0 if report.ok else 1
 
