@@ -15,6 +15,7 @@ from mavstealth.cli.main import main
 from mavstealth.model.errors import PlanFileError, PlanningError, ScenarioError
 from mavstealth.planning.grid import GraphCost, Grid
 from mavstealth.io.plan_file import read_plan, write_plan
+from mavstealth.io.cellmap_cache import DiskCellMapCache
 from mavstealth.planning.planner import plan_scenario, validate
 from mavstealth.planning.dijkstra import shortest_path
 from mavstealth.io.scenario_file import parse_scenario_toml
@@ -65,7 +66,7 @@ starts = 2
 iterations = 40
 """
 
-FAST = SynthesisSettings(cold_iterations=40, warm_iterations=16, workers=1)
+FAST = SynthesisSettings(cold_iterations=40, warm_iterations=16)
 
 
 def small_scenario(radars=((14.0, 24.0), (26.0, 13.0)), extra=""):
@@ -76,7 +77,7 @@ def small_scenario(radars=((14.0, 24.0), (26.0, 13.0)), extra=""):
 @pytest.fixture(scope="module")
 def outcome(tmp_path_factory):
     s, _ = small_scenario()
-    return plan_scenario(s, settings=FAST, cache_dir=tmp_path_factory.mktemp("cache"))
+    return plan_scenario(s, settings=FAST, cache=DiskCellMapCache(tmp_path_factory.mktemp("cache")))
 
 
 def test_both_plans_and_their_metrics(outcome):
@@ -127,8 +128,8 @@ def test_cell_costs_follow_the_detection_model(outcome):
 
 def test_warm_cache_gives_the_same_map(tmp_path):
     s, _ = small_scenario()
-    a = plan_scenario(s, settings=FAST, cache_dir=tmp_path)
-    b = plan_scenario(s, settings=FAST, cache_dir=tmp_path)
+    a = plan_scenario(s, settings=FAST, cache=DiskCellMapCache(tmp_path))
+    b = plan_scenario(s, settings=FAST, cache=DiskCellMapCache(tmp_path))
     assert not a.cell_map.from_cache and b.cell_map.from_cache
     np.testing.assert_array_equal(a.cell_map.offsets_m, b.cell_map.offsets_m)
     assert [(c.ix, c.iy) for c in a.stealth.cells] == [(c.ix, c.iy) for c in b.stealth.cells]
@@ -194,7 +195,7 @@ def test_bad_input_is_named_before_long_work(make, error, message):
     scenario = bad(make)
     t0 = time.perf_counter()
     with pytest.raises(error, match=message):
-        plan_scenario(scenario, settings=FAST, use_cache=False)
+        plan_scenario(scenario, settings=FAST)
     assert time.perf_counter() - t0 < 2.0
 
 
@@ -278,7 +279,7 @@ def test_pruned_map_carries_its_optimality_certificate(outcome):
 
 def test_planning_with_the_expected_rcs_reports_both_figures(tmp_path):
     s, _ = small_scenario(extra='[detection]\nplan_rcs = "expected"\n')
-    o = plan_scenario(s, settings=FAST, cache_dir=tmp_path)
+    o = plan_scenario(s, settings=FAST, cache=DiskCellMapCache(tmp_path))
     m = o.stealth.metrics
     assert m["planned_with"] == "expected"
     assert m["max_pd"] == pytest.approx(m["pd"]["expected"]["max_pd"])

@@ -209,7 +209,7 @@ def test_cli_check_exits_1_on_violation_and_2_on_bad_input(tmp_path):
 def test_disturbance_options_shared_by_check_and_run(argv, expected):
     import argparse
 
-    from mavstealth.cli.commands.check import add_disturbance_arguments, disturbance_from_args
+    from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args
 
     p = argparse.ArgumentParser()
     add_disturbance_arguments(p)
@@ -225,7 +225,7 @@ def test_disturbance_options_shared_by_check_and_run(argv, expected):
 def test_bad_disturbance_options_name_the_option(argv, says):
     import argparse
 
-    from mavstealth.cli.commands.check import add_disturbance_arguments, disturbance_from_args
+    from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args
     from mavstealth.model.errors import MissionFileError
 
     p = argparse.ArgumentParser()

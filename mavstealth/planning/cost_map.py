@@ -22,40 +22,33 @@ Work avoided, in this order:
   radar that sees it, so its reported Pd is the formation's true one;
 * cells whose relevant sectors, rounded outward to ``quantum_deg``, repeat an earlier cell's are
   not resynthesized (the formation is reused and evaluated on the exact sectors);
-* synthesis runs in chunks of ``rows_per_chunk`` grid rows, visited as a serpentine, in a
-  process pool over all cores; inside a chunk each cell starts from the previous cell's
+* synthesis runs in chunks of ``rows_per_chunk`` grid rows, visited as a serpentine, through
+  the caller's ``parallel_map`` (a process pool, see :mod:`mavstealth.cli.process_pool`); inside a chunk each cell starts from the previous cell's
   formation, its neighbour (warm start, one short descent), and only the chunk's first
   synthesized cell gets a multistart;
 * with :class:`Pruning`, only cells that can lie on an optimal path are synthesized at all
   (an exact lazy shortest-path bound, see :func:`build_cell_map`); the others keep the default
   formation, evaluated;
-* the whole map is kept in a disk cache (``~/.cache/mavstealth/cellmaps`` or ``cache_dir``)
-  under a SHA-256 of everything that determines it; a warm run only recomputes the Pd.
+* the whole map is kept in the caller's :class:`CellMapCache` (on disk:
+  :mod:`mavstealth.io.cellmap_cache`) under a key of everything that determines it
+  (:class:`MapInputs`); a warm run only recomputes the Pd.
 """
 
 from __future__ import annotations
 
-import contextlib
 import enum
-import hashlib
-import json
 import math
-import os
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
-from typing import Callable
+from dataclasses import dataclass, field, replace
+from typing import Callable, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 
 from mavstealth.physics import detection, formation, scattering
 from mavstealth.physics.formation import FormationSpec, Sector
 from mavstealth.planning.grid import Grid
-from mavstealth.model.scenario import Scenario
+from mavstealth.model.scenario import FormationConfig, Scenario
 from mavstealth.physics.threat import ThreatMap
-
-CACHE_FORMAT_VERSION = 1
 
 
 class CellStatus(enum.IntEnum):
@@ -92,7 +85,6 @@ class SynthesisSettings:
     lazy_dilate: bool = True  # pruning: also synthesize the unknown path cells' neighbours each round
     best_suppression_db: float = -30.0
     peak_budget: int = 64
-    workers: int | None = None  # None: os.cpu_count()
 
 
 @dataclass(frozen=True)
@@ -120,7 +112,7 @@ class CellMap:
     seconds: float  # wall time spent building the map (synthesis + evaluation)
     synthesis_seconds: float  # CPU seconds inside synthesize() summed over cells
     from_cache: bool
-    cache_key: str
+    cache_key: str  # the cache's key of the map ("" without a cache)
 
     def combined(self, which: str) -> np.ndarray:
         """Combined Pd (C,) of ``"ideal"``, ``"expected"`` or ``"baseline"``."""
@@ -299,11 +291,6 @@ def _run_row(job: _RowJob) -> list[_CellOut]:
 # ---- the map -------------------------------------------------------------------------------------
 
 
-def default_cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "mavstealth" / "cellmaps"
-
-
 @dataclass(frozen=True)
 class Pruning:
     """Synthesize only where a formation can change the optimal path (exact, see :func:`build_cell_map`).
@@ -318,6 +305,51 @@ class Pruning:
     length_unit_km: float
 
 
+@dataclass(frozen=True, eq=False)
+class MapInputs:
+    """Everything that decides a formation map: what a :class:`CellMapCache` keys it by.
+
+    ``eval_sectors`` / ``synth_sectors``: per cell, the exact sectors it is evaluated on and
+    the quantized ones it is synthesized against; ``reuse``: cell -> the cell whose formation
+    it reuses.
+    """
+
+    spec: FormationSpec
+    formation: FormationConfig
+    settings: SynthesisSettings
+    pruning: Pruning | None
+    eval_sectors: Mapping[int, tuple[Sector, ...]]
+    synth_sectors: Mapping[int, tuple[Sector, ...]]
+    reuse: Mapping[int, int]
+
+
+#: The arrays of a map a cache stores: ``offsets`` (C, N, 3), ``bits`` (C, N), ``peak_db`` and
+#: ``mean_db`` (C, R), the rest (C,).
+CACHED_ARRAYS = ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean", "required_tolerance",
+                 "synthesis_seconds", "status")
+
+
+class CellMapCache(Protocol):
+    """A store of built formation maps (:class:`mavstealth.io.cellmap_cache.DiskCellMapCache`)."""
+
+    def key(self, inputs: MapInputs) -> str:
+        """The key of the map ``inputs`` decide."""
+        ...
+
+    def get(self, key: str) -> Mapping[str, np.ndarray] | None:
+        """The :data:`CACHED_ARRAYS` stored under ``key``, or None (a miss, or unreadable)."""
+        ...
+
+    def put(self, key: str, arrays: Mapping[str, np.ndarray]) -> None:
+        """Store a map's :data:`CACHED_ARRAYS` (failures are the cache's to swallow)."""
+        ...
+
+
+ParallelMap = Callable[[Callable, Sequence], Iterable]
+"""``parallel_map(fn, jobs)`` yields ``fn(job)`` for every job, in any order (as they finish);
+``fn`` and the jobs are picklable. The caller creates it (:func:`mavstealth.cli.process_pool.process_map`)."""
+
+
 def build_cell_map(
     scenario: Scenario,
     grid: Grid,
@@ -325,8 +357,8 @@ def build_cell_map(
     settings: SynthesisSettings = SynthesisSettings(),
     *,
     pruning: Pruning | None = None,
-    cache_dir: str | Path | None = None,
-    use_cache: bool = True,
+    cache: CellMapCache | None = None,
+    parallel_map: ParallelMap | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> CellMap:
     """Formation and Pd of every cell (see the module docstring for what is skipped).
@@ -345,8 +377,10 @@ def build_cell_map(
     ----------
     pruning : Pruning, optional
         Enables the lazy pruning above.
-    cache_dir : path, optional
-        Disk cache directory (default :func:`default_cache_dir`); ``use_cache=False`` disables it.
+    cache : CellMapCache, optional
+        Where built maps are kept (None: no cache).
+    parallel_map : ParallelMap, optional
+        Runs the chunks of cells, e.g. over a process pool (None: one after the other, here).
     progress : callable(done, total), optional
         Called as chunks finish (the total grows with every lazy pruning round).
     """
@@ -391,22 +425,20 @@ def build_cell_map(
                 owner[key] = c
                 synth_sectors[c] = synth
 
-    cache_key = _cache_key(spec, fc, settings, pruning, eval_sectors, synth_sectors, reuse)
-    cache_file = Path(cache_dir or default_cache_dir()) / f"{cache_key}.npz"
-    cached = _load(cache_file, n_cells, n_radars, sw.uav_count) if use_cache else None
+    cache_key = ""
+    cached = None
+    if cache is not None:
+        cache_key = cache.key(MapInputs(spec, fc, settings, pruning, eval_sectors, synth_sectors, reuse))
+        cached = _fitting(cache.get(cache_key), n_cells, n_radars, sw.uav_count)
     from_cache = cached is not None
     if cached is None:
         default = default_formation(spec, fc.seed)
         runner = _Runner(scenario, spec, fc, settings, default, grid.nx, progress)
-        workers = settings.workers or os.cpu_count() or 1
-        # One pool for the whole map (every lazy round reuses it).
-        pool_scope = ProcessPoolExecutor(max_workers=workers) if workers > 1 else contextlib.nullcontext()
-        with pool_scope as pool:
-            runner.pool = pool
-            cached = _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sectors, synth_sectors,
-                                   reuse, status, spec, default, blocked)
-        if use_cache:
-            _save(cache_file, {k: v for k, v in cached.items() if k in _CACHE_KEYS})
+        runner.parallel_map = parallel_map
+        cached = _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sectors, synth_sectors,
+                               reuse, status, spec, default, blocked)
+        if cache is not None:
+            cache.put(cache_key, {k: v for k, v in cached.items() if k in CACHED_ARRAYS})
     status = cached["status"].astype(np.int8)
 
     offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol, synth_s = (
@@ -562,7 +594,7 @@ class _Runner:
         self.done = 0
         self.total = 0
         self.known: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self.pool: ProcessPoolExecutor | None = None  # set by build_cell_map for the map's lifetime
+        self.parallel_map: ParallelMap | None = None  # set by build_cell_map
         self.common = dict(
             spec=spec, method=fc.method.value,
             cold_starts=settings.cold_starts or fc.starts,
@@ -590,7 +622,7 @@ class _Runner:
                 self.progress(self.done, self.total)
 
         row_jobs = [replace(j, warm=self._nearest_known(j.cells[0].cell)) for j in row_jobs]
-        outs = _run_jobs(row_jobs, self.pool, tick)
+        outs = _run_jobs(row_jobs, self.parallel_map, tick)
         for o in outs:
             if o.synthesized:
                 self.known[o.cell] = (o.offsets_m, o.phase_bits)
@@ -619,19 +651,12 @@ def _serpentine(c: int, nx: int) -> int:
     return row * nx + (col if row % 2 == 0 else nx - 1 - col)
 
 
-def _run_jobs(jobs, pool: ProcessPoolExecutor | None, tick) -> list[_CellOut]:
+def _run_jobs(jobs, parallel_map: ParallelMap | None, tick) -> list[_CellOut]:
     outs: list[_CellOut] = []
     # Chunks with the most synthesis first keeps both cores busy to the end.
     order = sorted(jobs, key=lambda j: -sum(1 + 20 * bool(c.synth_sectors) for c in j.cells))
-    if pool is None or len(jobs) <= 1:
-        for job in order:
-            res = _run_row(job)
-            outs.extend(res)
-            tick(len(res))
-        return outs
-    futures = [pool.submit(_run_row, job) for job in order]
-    for fut in as_completed(futures):
-        res = fut.result()
+    results = map(_run_row, order) if parallel_map is None or len(jobs) <= 1 else parallel_map(_run_row, order)
+    for res in results:
         outs.extend(res)
         tick(len(res))
     return outs
@@ -670,54 +695,15 @@ def _write(arrays: dict[str, np.ndarray], by_cell: dict[int, _CellOut], visible)
         arrays["synthesis_seconds"][c] = o.synthesis_seconds
 
 
-# ---- disk cache ------------------------------------------------------------------------------------
+# ---- cache ---------------------------------------------------------------------------------------
 
 
-def _cache_key(spec, fc, settings, pruning, eval_sectors, synth_sectors, reuse) -> str:
-    h = hashlib.sha256()
-    meta = {
-        "version": CACHE_FORMAT_VERSION,
-        "spec": asdict(spec),
-        "formation": {k: (v.value if isinstance(v, enum.Enum) else v) for k, v in asdict(fc).items()},
-        "settings": {k: v for k, v in asdict(settings).items() if k != "workers"},
-        "pruning": asdict(pruning) if pruning else None,
-        "reuse": sorted(reuse.items()),
-    }
-    h.update(json.dumps(meta, sort_keys=True, default=str).encode())
-    for c, ev in sorted(eval_sectors.items()):
-        h.update(np.asarray([c], dtype=np.int64).tobytes())
-        h.update(np.round(np.asarray([[x.az_min_rad, x.az_max_rad, x.el_min_rad, x.el_max_rad] for x in ev],
-                                     dtype=float), 12).tobytes())
-        syn = synth_sectors.get(c, ())
-        h.update(b"|")
-        h.update(np.round(np.asarray([[x.az_min_rad, x.az_max_rad, x.el_min_rad, x.el_max_rad] for x in syn],
-                                     dtype=float), 12).tobytes())
-    return h.hexdigest()[:32]
-
-
-_CACHE_KEYS = ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean", "required_tolerance",
-               "synthesis_seconds", "status")
-
-
-def _load(path: Path, n_cells: int, n_radars: int, n_uav: int) -> dict[str, np.ndarray] | None:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            out = {k: data[k] for k in _CACHE_KEYS}
-    except (OSError, KeyError, ValueError):
+def _fitting(arrays: Mapping[str, np.ndarray] | None, n_cells: int, n_radars: int,
+             n_uav: int) -> dict[str, np.ndarray] | None:
+    """The cached arrays when every one is there in this map's shapes, else None (a miss)."""
+    if arrays is None or any(k not in arrays for k in CACHED_ARRAYS):
         return None
+    out = {k: arrays[k] for k in CACHED_ARRAYS}
     if out["offsets"].shape != (n_cells, n_uav, 3) or out["peak_db"].shape != (n_cells, n_radars):
         return None
     return out
-
-
-def _save(path: Path, data: dict[str, np.ndarray]) -> None:
-    import io
-
-    from mavstealth.io.atomic import atomic_write_bytes
-
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **data)
-    try:
-        atomic_write_bytes(path, buf.getvalue())
-    except OSError:
-        pass  # a read-only cache directory only costs the next run its warm start

@@ -19,7 +19,7 @@ import numpy as np
 
 from mavstealth.planning import colony as aco, cost_map as cellcost, dijkstra as reference
 from mavstealth.physics import detection
-from mavstealth.planning.cost_map import CellMap, CellStatus, SynthesisSettings
+from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.physics.formation import FormationSpec
 from mavstealth.planning.grid import GraphCost, Grid, cell_of_point, cells_along, grid_from_scenario
@@ -128,8 +128,8 @@ def plan_scenario(
     scenario: Scenario,
     *,
     settings: SynthesisSettings = SynthesisSettings(),
-    cache_dir=None,
-    use_cache: bool = True,
+    cache: CellMapCache | None = None,
+    parallel_map: ParallelMap | None = None,
     seed: int | None = None,
     colony: aco.ColonyParams | None = None,
     progress: ProgressFn | None = None,
@@ -141,8 +141,12 @@ def plan_scenario(
     ----------
     settings : SynthesisSettings
         How the formation map is built (:mod:`mavstealth.planning.cost_map`).
-    cache_dir, use_cache
-        Disk cache of formation maps.
+    cache : CellMapCache, optional
+        Where formation maps are kept (e.g. :class:`mavstealth.io.cellmap_cache.DiskCellMapCache`);
+        None: no cache.
+    parallel_map : ParallelMap, optional
+        Runs the map's chunks of cells (e.g. :func:`mavstealth.cli.process_pool.process_map`);
+        None: one after the other.
     seed : int, optional
         Ant colony seed (default ``scenario.planner.seed``).
     colony : ColonyParams, optional
@@ -161,7 +165,7 @@ def plan_scenario(
     pruning = None if full_map else cellcost.Pruning(
         planned_with, scenario.planner.alpha, scenario.planner.beta, scenario.length_unit_km)
     cmap = cellcost.build_cell_map(
-        scenario, grid, threat, settings, pruning=pruning, cache_dir=cache_dir, use_cache=use_cache,
+        scenario, grid, threat, settings, pruning=pruning, cache=cache, parallel_map=parallel_map,
         progress=(lambda d, n: progress("formations", d, n)) if progress else None,
     )
     t_map = time.perf_counter()

@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from mavstealth.planning.cost_map import SynthesisSettings
+from mavstealth.planning.cost_map import CellMapCache, ParallelMap, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.planning.planner import PlanOutcome, plan_scenario, validate
 from mavstealth.model.scenario import Radar, Scenario
@@ -139,19 +139,20 @@ def run_study(
     random_count: int = 0,
     seed: int | None = None,
     settings: SynthesisSettings = SynthesisSettings(),
-    cache_dir=None,
-    use_cache: bool = True,
+    cache: CellMapCache | None = None,
+    parallel_map: ParallelMap | None = None,
     colony_seed: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
 ) -> Study:
     """Table 1 on the scenario's own layout, then ``random_count`` random layouts (Table 2).
 
+    ``cache`` and ``parallel_map`` go to every :func:`~mavstealth.planning.planner.plan_scenario`;
     ``progress(stage, done, total)`` receives the planner's stages and ``"layouts"``.
     """
     t0 = time.perf_counter()
     if random_count and seed is None:
         seed = 0
-    base = plan_scenario(scenario, settings=settings, cache_dir=cache_dir, use_cache=use_cache,
+    base = plan_scenario(scenario, settings=settings, cache=cache, parallel_map=parallel_map,
                          seed=colony_seed, progress=progress)
     table1 = _row(scenario.name, base, time.perf_counter() - t0)
     rows = []
@@ -163,7 +164,7 @@ def run_study(
         for i, radars in enumerate(layouts):
             t1 = time.perf_counter()
             sc = scenario.with_radars(radars)
-            out = plan_scenario(sc, settings=settings, cache_dir=cache_dir, use_cache=use_cache, seed=colony_seed)
+            out = plan_scenario(sc, settings=settings, cache=cache, parallel_map=parallel_map, seed=colony_seed)
             rows.append(_row(f"layout {i + 1}", out, time.perf_counter() - t1))
             if progress:
                 progress("layouts", i + 1, random_count)

@@ -44,9 +44,12 @@ def main() -> int:
     ok = True
     plans = {}
     try:
+        from mavstealth.cli.process_pool import process_map
+        from mavstealth.io.cellmap_cache import DiskCellMapCache
         from mavstealth.planning.planner import plan_scenario
 
-        plans["planner"] = plan_scenario(scenario).stealth
+        with process_map() as parallel_map:
+            plans["planner"] = plan_scenario(scenario, cache=DiskCellMapCache(), parallel_map=parallel_map).stealth
     except Exception as exc:  # the benchmark still measures the synthetic paths
         console.print(f"planner plan unavailable ({exc!r}): synthetic paths only")
     plans.update({name: make_plan(scenario, moves, seed=1) for name, moves in PATHS.items()})

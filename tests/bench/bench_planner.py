@@ -22,6 +22,8 @@ from rich.table import Table
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from mavstealth.cli.process_pool import process_map  # noqa: E402
+from mavstealth.io.cellmap_cache import DiskCellMapCache  # noqa: E402
 from mavstealth.planning import colony as aco  # noqa: E402
 from mavstealth.planning.planner import cost_graph, plan_scenario, search  # noqa: E402
 from mavstealth.io.scenario_file import read_scenario  # noqa: E402
@@ -32,7 +34,8 @@ SHIPPED = ROOT / "missions" / "paper-six-radars.toml"
 
 def timed_plan(scenario, cache_dir, **kw):
     t0 = time.perf_counter()
-    out = plan_scenario(scenario, cache_dir=cache_dir, **kw)
+    with process_map() as parallel_map:
+        out = plan_scenario(scenario, cache=DiskCellMapCache(cache_dir), parallel_map=parallel_map, **kw)
     return out, time.perf_counter() - t0
 
 
@@ -117,7 +120,9 @@ def study_bench(console, scenario, layouts: int) -> int:
     if layouts:
         with tempfile.TemporaryDirectory() as cache:
             t0 = time.perf_counter()
-            study = run_study(scenario, random_count=layouts, seed=1, cache_dir=cache)
+            with process_map() as parallel_map:
+                study = run_study(scenario, random_count=layouts, seed=1, cache=DiskCellMapCache(cache),
+                                  parallel_map=parallel_map)
             wall = time.perf_counter() - t0
         means = study.table2_means()
         d = study.direction_counts()

@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args
 from mavstealth.io.atomic import atomic_write_bytes, atomic_write_text
 from mavstealth.model.errors import MissionFileError
 
@@ -45,55 +46,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-png", action="store_true", help="do not draw the figure")
     p.add_argument("--max-rows", type=int, default=80, help="cells shown in the table (default 80)")
     p.set_defaults(func=run)
-
-
-def add_disturbance_arguments(p: argparse.ArgumentParser) -> None:
-    """The sim disturbance options (``--disturbance``, ``--wind``, ``--gnss-*``), shared by
-    ``check`` and ``run``; read them back with :func:`disturbance_from_args`."""
-    p.add_argument("--disturbance", choices=["off", "moderate"], default="off",
-                   help="preset: off (default) or moderate (wind 3 m/s, gusts 1 m/s common and 0.1 m/s "
-                        "local, RTK GNSS error 5 mm horizontal / 8 mm vertical); --wind and --gnss-* "
-                        "override its parts")
-    p.add_argument("--wind", metavar="SPEC",
-                   help="'off' or key=value list: speed (m/s), from (deg), gust (std m/s, common), gust_time (s), "
-                        "local (std m/s, per UAV), local_time (s), vertical (ratio); e.g. speed=5,gust=1.5,local=0.1")
-    p.add_argument("--gnss-noise-m", type=float, metavar="STD",
-                   help="positioning-sensor error std per horizontal axis, m (vertical 1.5x unless --gnss-vertical-m)")
-    p.add_argument("--gnss-vertical-m", type=float, metavar="STD", help="vertical sensor error std, m")
-    p.add_argument("--gnss-time-s", type=float, metavar="T",
-                   help="sensor error correlation time, s (default 2, the preset's with --disturbance)")
-
-
-def disturbance_from_args(args: argparse.Namespace):
-    """The ``sim.core.disturbance.DisturbanceConfig`` of :func:`add_disturbance_arguments`' options.
-
-    Raises
-    ------
-    MissionFileError
-        An option out of range, named with its value and what is allowed.
-    """
-    from sim.core.disturbance import MODERATE, DisturbanceConfig, SensorConfig, WindConfig
-
-    for name, positive in (("gnss_noise_m", False), ("gnss_vertical_m", False), ("gnss_time_s", True)):
-        v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
-            raise MissionFileError(f"--{name.replace('_', '-')} = {v}: must be a finite number "
-                                   f"{'> 0' if positive else '>= 0'}")
-    base = MODERATE if args.disturbance == "moderate" else DisturbanceConfig()
-    wind, sensor = base.wind, base.sensor
-    try:
-        if args.wind is not None:
-            wind = WindConfig.parse(args.wind)
-    except ValueError as exc:
-        raise MissionFileError(str(exc)) from exc
-    if (args.gnss_noise_m, args.gnss_vertical_m, args.gnss_time_s) != (None, None, None):
-        std = args.gnss_noise_m if args.gnss_noise_m is not None else sensor.std_m
-        vertical = args.gnss_vertical_m
-        if vertical is None and args.gnss_noise_m is None:
-            vertical = sensor.vertical_std_m
-        time_s = args.gnss_time_s if args.gnss_time_s is not None else sensor.time_s
-        sensor = SensorConfig(std_m=std, vertical_std_m=vertical, time_s=time_s)
-    return DisturbanceConfig(wind=wind, sensor=sensor)
 
 
 def _read_inputs(directory: Path):

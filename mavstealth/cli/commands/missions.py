@@ -6,9 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from rich.console import Console
-from rich.table import Table
-
+from mavstealth.cli.mission_report import print_mission_report
 from mavstealth.model.errors import MissionFileError
 from mavstealth.model.mission_item import Autopilot
 
@@ -48,50 +46,6 @@ def _read_plan(plan_dir: Path):
         except ValueError as exc:
             raise MissionFileError(f"{path}: {exc}") from exc
     return read_plan(path)
-
-
-def print_mission_report(report, out_dir: Path | None = None, console: Console | None = None) -> None:
-    """Print the per-UAV item counts, timing spread, separation and precision budget."""
-    console = console or Console()
-    ms = report.missions
-    table = Table(title=f"{len(ms)} missions ({ms[0].autopilot.value})")
-    for col in ("UAV", "sysid", "items", "legs", "slot changes"):
-        table.add_column(col, justify="right")
-    for m in ms:
-        changes = sum(1 for a, b in zip(m.slots, m.slots[1:]) if a != b)
-        table.add_row(m.name, str(m.sysid), str(len(m.items)), str(len(m.leg_times_s)), str(changes))
-    console.print(table)
-    res: dict[str, int] = {}
-    for t in report.transitions:
-        res[t.resolution.value] = res.get(t.resolution.value, 0) + 1
-    longest = max(report.transitions, key=lambda t: t.length_m) if report.transitions else None
-    console.print(
-        f"flight {report.duration_s / 60:.1f} min after the synchronized start, {len(report.leg_times_s)} legs; "
-        f"leg timing spread across UAVs: max {1e3 * report.max_leg_spread_s:.3f} ms"
-    )
-    if longest is not None:
-        console.print(
-            f"transitions: {len(report.transitions)} ({', '.join(f'{v} {k}' for k, v in sorted(res.items()))}); "
-            f"longest {longest.length_m:.0f} m ({longest.duration_s:.1f} s) at {longest.label}"
-        )
-    console.print(
-        f"min separation over the flight: {report.min_separation_planned_m:.3f} m planned, "
-        f"{report.min_separation_decoded_m:.3f} m after int32 encoding ({report.closest_text}; "
-        f"pads {report.pad_spacing_m:g} m apart)"
-    )
-    slack_m = report.formation_min_separation_m - report.required_separation_m
-    console.print(
-        f"held formations: closest slot pair {report.formation_min_separation_m:.4f} m, {1e3 * slack_m:.1f} mm above "
-        f"the minimum separation; flight errors within the tolerance ({1e3 * report.tolerance_m:.0f} mm per UAV) "
-        f"can close up to {2e3 * report.tolerance_m:.0f} mm of it"
-    )
-    console.print(
-        f"precision budget: worst round-trip error {1e3 * report.encoding_error_rel_m:.1f} mm relative to the "
-        f"formation ({1e3 * report.encoding_error_abs_m:.1f} mm absolute, bound {1e3 * report.encoding_bound_m:.1f} mm) "
-        f"<= tolerance {1e3 * report.tolerance_m:.1f} mm ({report.tolerance_source})"
-    )
-    if out_dir is not None:
-        console.print(f"wrote {out_dir / 'missions'} ({3 * len(ms)} files + index.json) in {report.generation_s:.2f} s")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,6 +14,10 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from mavstealth.cli.mission_report import print_mission_report
+from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
+from mavstealth.cli.process_pool import process_map
+
 ORDER = 10
 
 PAPER_TABLE1 = {
@@ -37,35 +41,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def add_planning_arguments(p: argparse.ArgumentParser,
-                           seed_help: str = "ant colony seed (default: the scenario's planner.seed)") -> None:
-    """Arguments shared by ``plan`` and ``study``."""
-    p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file (e.g. missions/paper-six-radars.toml)")
-    p.add_argument("--seed", type=_int_at_least(0), help=seed_help)
-    p.add_argument("--cache", metavar="DIR", help="formation map cache (default ~/.cache/mavstealth/cellmaps)")
-    p.add_argument("--no-cache", action="store_true", help="neither read nor write the formation map cache")
-    p.add_argument("--workers", type=_int_at_least(1), help="synthesis processes (default: every core)")
-
-
-def _int_at_least(low: int):
-    """An argparse type: an integer >= ``low`` (argparse names the option in its error)."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"{value} must be >= {low}")
-        return value
-    return parse
-
-
-def synthesis_settings(args):
-    from mavstealth.planning.cost_map import SynthesisSettings
-
-    return SynthesisSettings(workers=args.workers) if args.workers else SynthesisSettings()
-
-
 def plan_with_progress(scenario, args, console: Console, label: str = ""):
     """Run the planner with rich progress bars; returns the PlanOutcome."""
     from mavstealth.planning.planner import plan_scenario
@@ -73,7 +48,7 @@ def plan_with_progress(scenario, args, console: Console, label: str = ""):
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         console=console, transient=False,
-    ) as progress:
+    ) as progress, process_map(args.workers) as parallel_map:
         tasks: dict[str, int] = {}
 
         def on_progress(stage: str, done: int, total: int) -> None:
@@ -82,8 +57,8 @@ def plan_with_progress(scenario, args, console: Console, label: str = ""):
             progress.update(tasks[stage], completed=done, total=total)
 
         return plan_scenario(
-            scenario, settings=synthesis_settings(args), cache_dir=args.cache, use_cache=not args.no_cache,
-            seed=args.seed, progress=on_progress,
+            scenario, cache=cellmap_cache_from_args(args), parallel_map=parallel_map, seed=args.seed,
+            progress=on_progress,
         )
 
 
@@ -154,7 +129,6 @@ def run(args: argparse.Namespace) -> int:
     files = write_outputs(out, outcome, figure=not args.no_png)
     print_summary(console, outcome, files)
     from mavstealth.io.mission_files import write_missions_for_plan  # per-UAV missions (docs/missions.md)
-    from mavstealth.cli.commands.missions import print_mission_report
 
     print_mission_report(write_missions_for_plan(out, outcome.stealth, scenario), out, console)
     return 0

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from mavstealth.cli.commands.plan import add_planning_arguments, synthesis_settings
+from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
+from mavstealth.cli.process_pool import process_map
 
 ORDER = 11
 
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         TimeRemainingColumn(), console=console,
-    ) as progress:
+    ) as progress, process_map(args.workers) as parallel_map:
         tasks: dict[str, int] = {}
 
         def on_progress(stage: str, done: int, total: int) -> None:
@@ -99,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
             progress.update(tasks[stage], completed=done, total=total)
 
         study = run_study(
-            scenario, random_count=args.random_layouts, seed=layout_seed, settings=synthesis_settings(args),
-            cache_dir=args.cache, use_cache=not args.no_cache, progress=on_progress,
+            scenario, random_count=args.random_layouts, seed=layout_seed, cache=cellmap_cache_from_args(args),
+            parallel_map=parallel_map, progress=on_progress,
         )
     console.print(table1(study))
     if study.layouts:
