@@ -1,0 +1,179 @@
+"""Benchmark: the independent truth of a plan's stealth (issue 11), python tests/bench/bench_truth.py.
+
+For the shipped scenario and copies of it moved to other latitudes (default 62 N and 45 S):
+plan it (``mavstealth run SCENARIO --out DIR --no-sim``, or take ``--run DIR``), build the
+baseline plan's missions too (``mavstealth missions``), then read back what the vehicles are
+told to fly: every UAV's ``.plan`` file (QGroundControl JSON, lat/lon at deg*1e7, altitudes
+relative to the planned home) and, from the JSON missions, which items begin and end each
+cell's held segment and which slot the UAV flies there. Every held segment then goes through
+:mod:`sim.core.truth` (pymap3d, 4/3-earth refraction, radar horizon, |AF|^2 on a 0.005 deg grid
+over the directions the radar takes along the segment; no planner geometry), and the table
+prints per cell the Pd that plan.json promises next to the true one:
+
+* ``plan``: the cell's combined Pd in plan.json (``pd_stealth`` for the stealth plan,
+  ``pd_baseline`` for the baseline plan, which is priced with the incoherent swarm);
+* ``box``: the true bound over the rectangle of true directions along the segment;
+* ``track``: the true Pd along the flown track (each point toward its own true direction);
+* ``incoh``: the incoherent swarm (N UAV RCS) at the true ranges, horizon included.
+
+and the path maxima. ``--cells all`` prints every cell (default: the 12 with the largest true Pd).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from mavstealth.io.scenario_file import parse_scenario_toml  # noqa: E402
+from mavstealth.physics import detection  # noqa: E402
+from sim.core import truth  # noqa: E402
+
+SCENARIO = ROOT / "missions" / "paper-six-radars.toml"
+
+
+def _mavstealth(*args: str) -> None:
+    cmd = [sys.executable, "-m", "mavstealth", *args]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stdout}\n{done.stderr}")
+
+
+def moved_scenario(text: str, lat_deg: float) -> str:
+    """The scenario text with ``[origin] lat_deg`` replaced (everything else verbatim)."""
+    head, sep, rest = text.partition("[origin]")
+    rest, n = re.subn(r"(?m)^lat_deg\s*=.*$", f"lat_deg = {lat_deg!r}", rest, count=1)
+    if not sep or n != 1:
+        raise SystemExit("scenario has no [origin] lat_deg line to move")
+    name_fixed = re.sub(r'(?m)^name\s*=\s*"([^"]*)"', lambda m: f'name = "{m.group(1)}-lat{lat_deg:g}"', head, count=1)
+    return name_fixed + sep + rest
+
+
+def prepare(run_dir: Path) -> None:
+    """Missions for the baseline plan (DIR/baseline/plan.json), once."""
+    base = run_dir / "baseline"
+    if not (base / "missions").is_dir():
+        base.mkdir(exist_ok=True)
+        shutil.copyfile(run_dir / "plan-baseline.json", base / "plan.json")
+        _mavstealth("missions", str(base))
+
+
+def read_flown(mission_dir: Path):
+    """Per UAV: decoded positions by seq (lat, lon, h) and the held segments (cell, slot, entry, exit)."""
+    uavs = []
+    for plan_file in sorted(mission_dir.glob("uav-*.plan")):
+        doc = json.loads(plan_file.read_text())
+        m = doc["mission"]
+        home_h = float(m["plannedHomePosition"][2])
+        first_seq = 1 if m["firmwareType"] == 3 else 0  # ArduPilot: seq 0 (home) is not in the file
+        pos = {}
+        for i, it in enumerate(m["items"]):
+            lat, lon, alt = it["params"][4:7]
+            if it["frame"] == 3:  # GLOBAL_RELATIVE_ALT: above the planned home
+                pos[i + first_seq] = (float(lat), float(lon), home_h + float(alt))
+        meta = json.loads(plan_file.with_suffix(".json").read_text())
+        for it in meta["items"]:  # the .plan decodes to the same MISSION_ITEM_INT positions
+            if it["seq"] in pos:
+                lat, lon, _ = pos[it["seq"]]
+                assert round(lat * 1e7) == it["x"] and round(lon * 1e7) == it["y"], (plan_file, it["seq"])
+        segs = {s["cell"]: (s["slot"], s["entry_seq"], s["exit_seq"]) for s in meta["segments"]}
+        uavs.append((pos, segs))
+    return uavs
+
+
+def evaluate(run_dir: Path, plan_name: str, grid_deg: float, k_factor: float):
+    plan_dir = run_dir if plan_name == "stealth" else run_dir / "baseline"
+    plan = json.loads((plan_dir / "plan.json").read_text())
+    scenario = parse_scenario_toml(plan["scenario_toml"])
+    radar_llh = truth.radar_geodetic(scenario)
+    uavs = read_flown(plan_dir / "missions")
+    sw = scenario.swarm
+    rows = []
+    for k, cell in enumerate(plan["cells"]):
+        entry = np.array([u[0][u[1][k][1]] for u in uavs])
+        exit_ = np.array([u[0][u[1][k][2]] for u in uavs])
+        bits = np.array([cell["phase_bits"][u[1][k][0]] for u in uavs])
+        t = truth.held_segment(entry, exit_, bits, scenario, radar_llh, k_factor=k_factor, grid_deg=grid_deg)
+        incoh = [float(detection.pd_radar(r, sw.wavelength_m, t.range_min_m[i], sw.uav_count * sw.uav_rcs_m2,
+                                          scenario.detection.model, scenario.detection.albersheim_low_snr))
+                 if t.visible[i] else 0.0 for i, r in enumerate(scenario.radars)]
+        planned = cell["pd_stealth"] if plan_name == "stealth" else cell["pd_baseline"]
+        rows.append(dict(k=k, ix=cell["ix"], iy=cell["iy"], plan=planned, box=t.pd_box_combined,
+                         track=t.pd_track_combined, incoh=float(detection.combine(np.array(incoh))),
+                         worst=int(np.argmax(t.pd_box)) if t.visible.any() else -1,
+                         az=t.az_span_deg, el=t.el_span_deg))
+    return scenario, plan, rows
+
+
+def report(label: str, plan_name: str, scenario, plan, rows, cells: str) -> dict:
+    names = [r.name for r in scenario.radars]
+    show = rows if cells == "all" else sorted(rows, key=lambda r: -r["box"])[:12]
+    print(f"\n{label}: {plan_name} plan, {len(rows)} cells, printed max Pd {plan['metrics']['max_pd']:.4g}")
+    print(f"{'cell':>4} {'ix,iy':>7} {'plan':>9} {'box':>9} {'track':>9} {'incoh':>9}  worst radar (az deg, el deg)")
+    for r in sorted(show, key=lambda r: r["k"]):
+        w = r["worst"]
+        where = (f"{names[w]} ({r['az'][w][0]:.2f}..{r['az'][w][1]:.2f}, {r['el'][w][0]:.3f}..{r['el'][w][1]:.3f})"
+                 if w >= 0 else "-")
+        print(f"{r['k']:>4} {r['ix']:>3},{r['iy']:<3} {r['plan']:>9.4g} {r['box']:>9.4g} {r['track']:>9.4g} "
+              f"{r['incoh']:>9.4g}  {where}")
+    summary = {key: max(r[key] for r in rows) for key in ("plan", "box", "track", "incoh")}
+    print(f"path max: plan {summary['plan']:.4g}, true box {summary['box']:.4g}, true track {summary['track']:.4g}, "
+          f"incoherent {summary['incoh']:.4g}")
+    return summary
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", type=Path, default=SCENARIO)
+    ap.add_argument("--run", type=Path, help="existing run directory of the scenario (plan.json, missions/)")
+    ap.add_argument("--work", type=Path, default=Path("/tmp/bench_truth"), help="where the plans are made")
+    ap.add_argument("--lat", type=float, action="append", help="latitude copies (default 62 and -45)")
+    ap.add_argument("--grid-deg", type=float, default=0.005)
+    ap.add_argument("--k-factor", type=float, default=truth.STANDARD_K)
+    ap.add_argument("--cells", choices=("top", "all"), default="top")
+    args = ap.parse_args()
+    lats = [62.0, -45.0] if args.lat is None else args.lat
+    text = args.scenario.read_text()
+    cases = []
+    run0 = args.run
+    if run0 is None:
+        run0 = args.work / "shipped"
+        if not (run0 / "plan.json").exists():
+            _mavstealth("run", str(args.scenario), "--out", str(run0), "--no-sim")
+    cases.append(("shipped", run0))
+    for lat in lats:
+        d = args.work / f"lat{lat:g}"
+        if not (d / "plan.json").exists():
+            d.mkdir(parents=True, exist_ok=True)
+            toml = d.parent / f"scenario-lat{lat:g}.toml"
+            toml.write_text(moved_scenario(text, lat))
+            _mavstealth("run", str(toml), "--out", str(d), "--no-sim")
+        cases.append((f"origin at {lat:g} deg", d))
+    summaries = []
+    for label, run_dir in cases:
+        prepare(run_dir)
+        for plan_name in ("stealth", "baseline"):
+            t0 = time.perf_counter()
+            scenario, plan, rows = evaluate(run_dir, plan_name, args.grid_deg, args.k_factor)
+            s = report(f"{label} ({scenario.origin.lat_deg:g} N)", plan_name, scenario, plan, rows, args.cells)
+            summaries.append((label, plan_name, s, time.perf_counter() - t0))
+    print(f"\nindependent truth (k = {args.k_factor:g}, grid {args.grid_deg:g} deg): path max Pd")
+    print(f"{'case':>22} {'plan':>9} {'printed':>9} {'true box':>9} {'true track':>10} {'incoh':>9} {'ratio':>7} {'s':>5}")
+    for label, plan_name, s, dt in summaries:
+        print(f"{label:>22} {plan_name:>9} {s['plan']:>9.4g} {s['box']:>9.4g} {s['track']:>10.4g} {s['incoh']:>9.4g} "
+              f"{s['box'] / s['plan'] if s['plan'] > 0 else float('inf'):>7.3g} {dt:>5.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
