@@ -3,8 +3,8 @@
 Loopback only, bounded (pending datagrams, delays, lifetime), seeded (one
 ``numpy.random.Generator`` decides every fault, in arrival order), one thread for all routes.
 
-A :class:`Route` listens on ``127.0.0.1:listen_port`` for the client (the ground station) and
-forwards each datagram to every target port (one target: a plain link; several: a router or
+A :class:`Route` listens on ``127.0.0.1:listen_port`` (0: a free port the OS picks, read back
+from :attr:`FaultProxy.listen_ports`) for the client (the ground station) and forwards each datagram to every target port (one target: a plain link; several: a router or
 radio that every vehicle hears). Datagrams from any target go back to the client that spoke
 last. Faults are drawn per direction: ``up`` (client -> vehicles) and ``down``.
 """
@@ -85,6 +85,7 @@ class _RouteState:
     route: Route
     client_sock: socket.socket
     vehicle_sock: socket.socket
+    listen_port: int
     client_addr: tuple | None = None
     captured: list[bytes] = field(default_factory=list)
 
@@ -124,10 +125,15 @@ class FaultProxy:
             client.bind((LOOPBACK, route.listen_port))
             vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             vehicle.bind((LOOPBACK, 0))
-            state = _RouteState(route, client, vehicle)
+            state = _RouteState(route, client, vehicle, client.getsockname()[1])
             self._routes.append(state)
             self._sel.register(client, selectors.EVENT_READ, (state, "up"))
             self._sel.register(vehicle, selectors.EVENT_READ, (state, "down"))
+
+    @property
+    def listen_ports(self) -> list[int]:
+        """The port each route listens on for the client, in route order (port 0 resolved)."""
+        return [state.listen_port for state in self._routes]
 
     def set_faults(self, up: Faults | None = None, down: Faults | None = None) -> None:
         with self._lock:

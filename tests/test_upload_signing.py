@@ -13,14 +13,13 @@ import pytest
 
 from faultproxy import FaultProxy, Route
 from mavstealth.model.errors import LinkError
-from mavstealth.mavlink.fleet import Fleet
 from mavstealth.mavlink.link import SigningKey
 from mavstealth.mavlink.protocol import ProtocolTiming
 from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
 from mavstealth.mavlink.verify import compare
-from upload_helpers import make_mission, ports, sim_vehicles
-
-VEHICLE_PORT_BASE, PROXY_PORT_BASE = ports(2)
+from sim_serve_helpers import unused_ports
+from upload_helpers import fleet_for, make_mission, sim_vehicles
+from waits import wait_until
 
 PASSPHRASE = "formation-stealth-2026"
 KEY = SigningKey.from_passphrase(PASSPHRASE)
@@ -29,10 +28,6 @@ QUICK = ProtocolTiming(ack_timeout_s=0.25, item_timeout_s=0.1, retries=2)
 
 def holds(vehicle, mission) -> bool:
     return compare(mission.items, vehicle.missions.mission) == []
-
-
-def fleet_for(missions, base=VEHICLE_PORT_BASE):
-    return Fleet.from_pattern(f"udpout:127.0.0.1:{{{base}+i}}", missions)
 
 
 def test_key_derivation_matches_the_vehicle_side_and_mavproxy(tmp_path):
@@ -56,8 +51,8 @@ def test_key_derivation_matches_the_vehicle_side_and_mavproxy(tmp_path):
 def test_signed_upload_succeeds_and_every_frame_is_signed():
     missions = [make_mission(i, 6) for i in range(3)]
     frames = []
-    with sim_vehicles(VEHICLE_PORT_BASE, missions, signing_key=KEY.secret) as server:
-        report = upload_fleet(missions, fleet_for(missions),
+    with sim_vehicles(missions, signing_key=KEY.secret) as server:
+        report = upload_fleet(missions, fleet_for(missions, server.ports),
                               UploadOptions(signing_key=KEY, frame_sink=frames.append))
         assert report.ok, [r.error for r in report.failed]
         assert all(holds(v, m) for v, m in zip(server.vehicles, missions))
@@ -73,8 +68,8 @@ def test_signed_upload_with_a_key_file(tmp_path):
     missions = [make_mission(0, 3)]
     key_file = tmp_path / "swarm.key"
     key_file.write_text(KEY.secret.hex())
-    with sim_vehicles(VEHICLE_PORT_BASE, missions, signing_key=KEY.secret) as server:
-        report = upload_fleet(missions, fleet_for(missions),
+    with sim_vehicles(missions, signing_key=KEY.secret) as server:
+        report = upload_fleet(missions, fleet_for(missions, server.ports),
                               UploadOptions(signing_key=SigningKey.from_file(key_file)))
         assert report.ok and holds(server.vehicles[0], missions[0])
 
@@ -84,8 +79,8 @@ def test_unsigned_upload_is_rejected_and_the_mission_unchanged():
 
     missions = [make_mission(i, 6) for i in range(2)]
     old = [make_mission(i, 2, salt=4) for i in range(2)]
-    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old, signing_key=KEY.secret) as server:
-        report = upload_fleet(missions, fleet_for(missions), UploadOptions(timing=QUICK, attempts=1))
+    with sim_vehicles(missions, previous=old, signing_key=KEY.secret) as server:
+        report = upload_fleet(missions, fleet_for(missions, server.ports), UploadOptions(timing=QUICK, attempts=1))
         assert all(holds(v, o) for v, o in zip(server.vehicles, old))
         assert all(v.verifier.counts[SignatureCheck.UNSIGNED] > 0 for v in server.vehicles)
     for r in report.results:
@@ -99,8 +94,8 @@ def test_wrong_key_is_rejected_both_ways_and_the_mission_unchanged():
     missions = [make_mission(i, 6) for i in range(2)]
     old = [make_mission(i, 2, salt=4) for i in range(2)]
     wrong = SigningKey.from_passphrase(PASSPHRASE + "x")
-    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old, signing_key=KEY.secret) as server:
-        report = upload_fleet(missions, fleet_for(missions),
+    with sim_vehicles(missions, previous=old, signing_key=KEY.secret) as server:
+        report = upload_fleet(missions, fleet_for(missions, server.ports),
                               UploadOptions(signing_key=wrong, timing=QUICK, attempts=1,
                                             heartbeat_timeout_s=1.5))
         assert all(holds(v, o) for v, o in zip(server.vehicles, old))
@@ -119,7 +114,7 @@ def test_link_accepts_only_frames_signed_with_its_key():
     from mavstealth.mavlink.fleet import ConnectionString
     from mavstealth.mavlink.link import Link
 
-    port = PROXY_PORT_BASE + 70
+    (port,) = unused_ports(1)  # a udpin link binds the port its connection string names
     with Link(ConnectionString.parse(f"udpin:127.0.0.1:{port}"), signing_key=KEY) as link:
         ch = link.channel(9, 1, "uav-09")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -132,9 +127,13 @@ def test_link_accepts_only_frames_signed_with_its_key():
                     enc.signing.secret_key, enc.signing.sign_outgoing = key, True
                     enc.signing.link_id, enc.signing.timestamp = 3, stamp
                 hb = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
+                bad_before = link.bad_signatures
                 sock.sendto(hb.pack(enc), ("127.0.0.1", port))
-                got = ch._heartbeat_event.wait(0.5)
-                assert got == expect_heartbeat, key
+                if expect_heartbeat:
+                    assert ch._heartbeat_event.wait(5.0), key
+                else:  # counted as refused, and never delivered
+                    wait_until(lambda: link.bad_signatures > bad_before, 5.0, "the frame refused")
+                    assert not ch._heartbeat_event.is_set(), key
         finally:
             sock.close()
         assert link.bad_signatures == 2
@@ -144,28 +143,26 @@ def test_replayed_upload_is_rejected_and_the_mission_unchanged():
     from sim.mavlink.signing import SignatureCheck
 
     a, b = make_mission(0, 6, salt=1), make_mission(0, 9, salt=2)
-    port = PROXY_PORT_BASE + 60
-    with sim_vehicles(VEHICLE_PORT_BASE, [a], signing_key=KEY.secret) as server, \
-            FaultProxy([Route(port, (VEHICLE_PORT_BASE,))], seed=1, capture=True) as proxy:
-        first = upload_fleet([a], fleet_for([a], port), UploadOptions(signing_key=KEY))
+    with sim_vehicles([a], signing_key=KEY.secret) as server, \
+            FaultProxy([Route(0, tuple(server.ports))], seed=1, capture=True) as proxy:
+        first = upload_fleet([a], fleet_for([a], proxy.listen_ports), UploadOptions(signing_key=KEY))
         assert first.ok and holds(server.vehicles[0], a)
         recorded = proxy.captured(0)
         assert len(recorded) > len(a.items)
-        second = upload_fleet([b], fleet_for([b]), UploadOptions(signing_key=KEY))
+        second = upload_fleet([b], fleet_for([b], server.ports), UploadOptions(signing_key=KEY))
         assert second.ok and holds(server.vehicles[0], b)
         vehicle = server.vehicles[0]
         before = vehicle.verifier.counts[SignatureCheck.REPLAYED]
         for datagram in recorded:  # an attacker replays the recorded upload of mission a
             proxy.inject(0, datagram)
-        deadline = time.monotonic() + 3.0
-        while (vehicle.verifier.counts[SignatureCheck.REPLAYED] - before < len(recorded)
-               and time.monotonic() < deadline):
-            time.sleep(0.05)
+        wait_until(lambda: vehicle.verifier.counts[SignatureCheck.REPLAYED] - before >= len(recorded), 3.0,
+                   "every replayed datagram handled")
         assert vehicle.verifier.counts[SignatureCheck.REPLAYED] - before == len(recorded)
         assert holds(vehicle, b) and not holds(vehicle, a)
 
 
-def test_mavsdk_backend_refuses_signing_clearly():
+def test_mavsdk_backend_refuses_signing_clearly(udp_socket):
     missions = [make_mission(0, 2)]
+    silent = udp_socket().getsockname()[1]  # refused before any link opens; nothing answers there anyway
     with pytest.raises(LinkError, match="mavsdk backend cannot sign"):
-        upload_fleet(missions, fleet_for(missions), UploadOptions(backend=Backend.MAVSDK, signing_key=KEY))
+        upload_fleet(missions, fleet_for(missions, [silent]), UploadOptions(backend=Backend.MAVSDK, signing_key=KEY))

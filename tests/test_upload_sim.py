@@ -16,9 +16,7 @@ from mavstealth.mavlink.fleet import Fleet
 from mavstealth.model.mission_item import Autopilot
 from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
 from mavstealth.mavlink.verify import VerifyMode, compare
-from upload_helpers import make_mission, ports, sim_vehicles
-
-VEHICLE_PORT_BASE, PROXY_PORT_BASE = ports(0)
+from upload_helpers import fleet_for, make_mission, sim_vehicles
 
 BACKENDS = [Backend.PYMAVLINK, Backend.MAVSDK]
 
@@ -31,8 +29,8 @@ def holds(vehicle, mission) -> bool:
 def test_31_vehicles_upload_and_verify(backend):
     missions = [make_mission(i, 12) for i in range(31)]
     old = [make_mission(i, 3, salt=9) for i in range(31)]
-    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old) as server:
-        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
+    with sim_vehicles(missions, previous=old, block=True) as server:
+        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{server.ports[0]}+i}}", missions)
         calls = []
         report = upload_fleet(missions, fleet, UploadOptions(backend=backend),
                               progress=lambda *a: calls.append(a))
@@ -52,12 +50,12 @@ def test_two_vehicles_behind_one_link_get_their_own_missions(backend, tmp_path):
     """One router port that both vehicles hear: every frame reaches both (the MAVProxy#422 setup)."""
     missions = [make_mission(0, 6, sysid=11), make_mission(1, 9, sysid=12)]
     old = [make_mission(0, 2, sysid=11, salt=3), make_mission(1, 2, sysid=12, salt=3)]
-    port = PROXY_PORT_BASE + 40
     fleet_file = tmp_path / "fleet.toml"
-    fleet_file.write_text("".join(f'[[vehicle]]\nuav = "{m.name}"\nconnection = "udpout:127.0.0.1:{port}"\n'
-                                  for m in missions))
-    with sim_vehicles(VEHICLE_PORT_BASE, missions, previous=old) as server, \
-            FaultProxy([Route(port, (VEHICLE_PORT_BASE, VEHICLE_PORT_BASE + 1))], seed=1):
+    with sim_vehicles(missions, previous=old) as server, \
+            FaultProxy([Route(0, tuple(server.ports))], seed=1) as proxy:
+        (port,) = proxy.listen_ports
+        fleet_file.write_text("".join(f'[[vehicle]]\nuav = "{m.name}"\nconnection = "udpout:127.0.0.1:{port}"\n'
+                                      for m in missions))
         fleet = Fleet.from_file(fleet_file, missions)
         assert len(fleet.links()) == 1
         report = upload_fleet(missions, fleet, UploadOptions(backend=backend))
@@ -72,9 +70,8 @@ def test_two_vehicles_behind_one_link_get_their_own_missions(backend, tmp_path):
 @pytest.mark.parametrize("autopilot", [Autopilot.PX4, Autopilot.ARDUPILOT], ids=lambda a: a.value)
 def test_start_arms_and_starts_all_together(autopilot, backend):
     missions = [make_mission(i, 4, autopilot=autopilot) for i in range(6)]
-    with sim_vehicles(VEHICLE_PORT_BASE, missions) as server:
-        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
-        report = upload_fleet(missions, fleet, UploadOptions(backend=backend, start=True))
+    with sim_vehicles(missions) as server:
+        report = upload_fleet(missions, fleet_for(missions, server.ports), UploadOptions(backend=backend, start=True))
         assert report.ok and all(r.started for r in report.results)
         assert all(v.armed and v.mission_running for v in server.vehicles)
     assert report.start_spread_s is not None and report.start_spread_s < 0.5
@@ -83,8 +80,8 @@ def test_start_arms_and_starts_all_together(autopilot, backend):
 @pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.value)
 def test_start_is_refused_for_all_when_one_vehicle_is_missing(backend):
     missions = [make_mission(i, 4) for i in range(3)]
-    with sim_vehicles(VEHICLE_PORT_BASE, missions[:2]) as server:  # no vehicle for uav-03
-        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
+    with sim_vehicles(missions[:2], block=True, silent=1) as server:  # no vehicle for uav-03
+        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{server.ports[0]}+i}}", missions)
         report = upload_fleet(missions, fleet, UploadOptions(backend=backend, start=True,
                                                              heartbeat_timeout_s=1.5))
         assert not report.ok
@@ -96,9 +93,8 @@ def test_start_is_refused_for_all_when_one_vehicle_is_missing(backend):
 def test_ardupilot_flavour_with_legacy_requests():
     """An ArduPilot-like vehicle asking with MISSION_REQUEST gets MISSION_ITEM_INT and verifies."""
     missions = [make_mission(i, 5, autopilot=Autopilot.ARDUPILOT) for i in range(3)]
-    with sim_vehicles(VEHICLE_PORT_BASE, missions, request_style="legacy") as server:
-        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", missions)
-        report = upload_fleet(missions, fleet, UploadOptions())
+    with sim_vehicles(missions, request_style="legacy") as server:
+        report = upload_fleet(missions, fleet_for(missions, server.ports), UploadOptions())
         assert report.ok, [r.error for r in report.failed]
         assert all(holds(v, m) for v, m in zip(server.vehicles, missions))
     assert all(r.autopilot == "ardupilot" and r.verify_mode == VerifyMode.ARDUPILOT.value
@@ -112,17 +108,17 @@ def test_cli_upload_writes_json_and_exit_status(tmp_path, capsys):
     missions = [make_mission(i, 4) for i in range(3)]
     write_mission_dir(tmp_path / "plan", missions)
     out = tmp_path / "result.json"
-    with sim_vehicles(VEHICLE_PORT_BASE, missions):
+    with sim_vehicles(missions, block=True) as server:
         rc = cli_main(["upload", str(tmp_path / "plan"), "--endpoint",
-                       f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", "--json", str(out), "--no-progress"])
+                       f"udpout:127.0.0.1:{{{server.ports[0]}+i}}", "--json", str(out), "--no-progress"])
     assert rc == 0
     doc = json.loads(out.read_text())
     assert doc["ok"] and [v["vehicle"] for v in doc["vehicles"]] == ["uav-01", "uav-02", "uav-03"]
     text = capsys.readouterr().out
     assert "3/3 vehicles ok" in text and "uav-02" in text
-    with sim_vehicles(VEHICLE_PORT_BASE, missions[:1]):
+    with sim_vehicles(missions[:1], block=True, silent=2) as server:
         rc = cli_main(["upload", str(tmp_path / "plan"), "--endpoint",
-                       f"udpout:127.0.0.1:{{{VEHICLE_PORT_BASE}+i}}", "--json", str(out),
+                       f"udpout:127.0.0.1:{{{server.ports[0]}+i}}", "--json", str(out),
                        "--heartbeat-timeout", "1", "--no-progress"])
     assert rc == 1
     doc = json.loads(out.read_text())

@@ -1,26 +1,28 @@
-"""Shared pieces of the upload tests: missions built directly, in-process sim vehicles, ports.
+"""Shared pieces of the upload tests: missions built directly, in-process sim vehicles, fleets.
 
-Ports of the upload tests lie in 21000-21999 (this engineer's range). Each test file has its
-own block (``ports(block)``: vehicles from 21000 + 100 * block, proxies from 21500 + 100 * block)
-so that files may run at the same time.
+Ports: the sim vehicles bind port 0 and the tests read the bound ports back
+(``server.ports``), so test files and test runs never clash; ``fleet_for`` names them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import socket
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from mavstealth.mavlink.fleet import DEFAULT_COMPID, ConnectionString, Fleet, FleetEntry  # noqa: E402
+from mavstealth.model.errors import LinkError  # noqa: E402
 from mavstealth.model.mission_item import Autopilot, MavCmd, Mission, MissionItem  # noqa: E402
 
-VEHICLE_PORT_BASE = 21000
-PROXY_PORT_BASE = 21500
+BLOCK_TRIES = 5
 
 
-def ports(block: int) -> tuple[int, int]:
-    """(first vehicle port, first proxy port) of a test file's block 0..4."""
-    assert 0 <= block <= 4
-    return VEHICLE_PORT_BASE + 100 * block, PROXY_PORT_BASE + 100 * block
+def fleet_for(missions, ports) -> Fleet:
+    """One ``udpout:127.0.0.1:PORT`` entry per mission (its sysid), as ``Fleet.from_pattern`` makes."""
+    return Fleet(tuple(FleetEntry(m.name, ConnectionString.parse(f"udpout:127.0.0.1:{p}"), m.sysid, DEFAULT_COMPID)
+                       for m, p in zip(missions, ports, strict=True)), source="tests")
 
 
 def make_mission(uav: int, n_waypoints: int = 8, sysid: int | None = None,
@@ -48,24 +50,65 @@ def make_mission(uav: int, n_waypoints: int = 8, sysid: int | None = None,
                    items=tuple(items), home_lat_deg=lat0_e7 * 1e-7, home_lon_deg=lon0_e7 * 1e-7)
 
 
-def sim_vehicles(base_port: int, missions, previous=None, signing_key: bytes | None = None,
-                 autopilot=None, request_style: str = "int", retry_timeout_s: float = 0.25):
-    """Served sim vehicles (the sim engineer's ``sim.mavlink.endpoint``), one per mission.
-
-    Vehicle k binds ``base_port + k`` with the mission's sysid; ``previous[k]`` (a Mission) is
-    the mission it holds before the upload.
-    """
+def _vehicles(ports, missions, previous, signing_key, autopilot, request_style, retry_timeout_s):
     from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
     from sim.mavlink.mission_server import MissionServerConfig, RequestStyle
-    from sim.mavlink.serve import SimServer
 
     vehicles = []
-    for k, m in enumerate(missions):
-        config = VehicleConfig(system_id=m.sysid, port=base_port + k, component_id=m.compid,
+    for k, (m, port) in enumerate(zip(missions, ports)):
+        config = VehicleConfig(system_id=m.sysid, port=port, component_id=m.compid,
                                autopilot=autopilot or m.autopilot, signing_key=signing_key,
                                mission=MissionServerConfig(request_style=RequestStyle(request_style),
                                                            retry_timeout_s=retry_timeout_s),
                                home_lat_deg=m.home_lat_deg, home_lon_deg=m.home_lon_deg, name=m.name)
         items = previous[k].items if previous is not None else ()
         vehicles.append(MavlinkVehicle(config, items=items))
-    return SimServer(vehicles)
+    return vehicles
+
+
+@contextlib.contextmanager
+def sim_vehicles(missions, previous=None, signing_key: bytes | None = None, autopilot=None,
+                 request_style: str = "int", retry_timeout_s: float = 0.25, block: bool = False,
+                 silent: int = 0):
+    """Served sim vehicles (the sim engineer's ``sim.mavlink.endpoint``), one per mission, running.
+
+    Vehicle k has the mission's sysid and holds ``previous[k]`` (a Mission) before the upload.
+    Each binds port 0 (``server.ports``), or with ``block`` port ``server.ports[0] + k`` of a
+    block of consecutive ports (for ``{BASE+i}`` patterns), followed by ``silent`` ports held by
+    sockets that never answer (vehicles that are missing); a block another process holds is
+    given up (nothing bound is released) and another tried.
+    """
+    from sim.mavlink.serve import SimServer
+
+    from sim_serve_helpers import unused_port_block
+
+    assert block or not silent
+    for _ in range(BLOCK_TRIES):
+        base = unused_port_block(len(missions) + silent) if block else 0
+        ports = [base + k if block else 0 for k in range(len(missions))]
+        quiet: list[socket.socket] = []
+        server = SimServer(_vehicles(ports, missions, previous, signing_key, autopilot, request_style,
+                                     retry_timeout_s))
+        try:
+            server.start()
+            for port in range(base + len(missions), base + len(missions) + silent):
+                quiet.append(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+                quiet[-1].bind(("127.0.0.1", port))
+        except (LinkError, OSError) as exc:
+            server.stop()
+            server.join()
+            for q in quiet:
+                q.close()
+            if not block:
+                raise
+            error = exc
+            continue
+        try:
+            yield server
+        finally:
+            server.stop()
+            server.join()
+            for q in quiet:
+                q.close()
+        return
+    raise AssertionError(f"no free block of {len(missions) + silent} ports in {BLOCK_TRIES} tries: {error}")
