@@ -17,6 +17,7 @@ MCAP log.
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import os
 import selectors
@@ -221,6 +222,8 @@ class VehicleChannel:
         self._on_progress = None
         self._wake = threading.Event()
         self._armed_s = 0.0  # when the driver of the active transfer wakes on its own (monotonic)
+        self.statustexts: collections.deque = collections.deque(maxlen=64)  # (time_s, severity, text)
+        self.sys_status = None  # the latest SYS_STATUS (pre-arm health), if the vehicle sends one
 
     def _deliver(self, msg, now_s: float) -> None:
         """Called by the link's reader thread: replies go out from here, with no thread hop."""
@@ -233,6 +236,10 @@ class VehicleChannel:
                 self.first_heartbeat_s = now_s
             self._heartbeat_event.set()
             return
+        if msg.get_type() == "STATUSTEXT":  # the vehicle's reasons (e.g. why it refuses to arm)
+            self.statustexts.append((now_s, msg.severity, msg.text))
+        elif msg.get_type() == "SYS_STATUS":
+            self.sys_status = msg
         with self._lock:
             transfer = self._active
             if transfer is None or transfer.finished:

@@ -49,6 +49,9 @@ def register(subparsers) -> None:
     p.add_argument("--attempts", type=int, default=3, help="whole-transfer attempts per vehicle (default 3)")
     p.add_argument("--heartbeat-timeout", type=float, default=5.0, metavar="S",
                    help="wait this long for each vehicle's heartbeat (default 5 s)")
+    p.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
+                   help="with --start: wait this long for each vehicle to pass its pre-arm checks and "
+                        "accept ARM, retrying refusals (default 60 s)")
     p.add_argument("--gcs-sysid", type=int, default=255, help="our system id (default 255)")
     p.add_argument("--json", metavar="OUT", help="write the machine-readable result here")
     p.add_argument("--log", metavar="RUN.mcap", help="log every MAVLink frame and the results to this MCAP file")
@@ -103,6 +106,7 @@ def run(args) -> int:
     options = UploadOptions(backend=Backend(args.backend), timing=timing,
                             heartbeat_timeout_s=args.heartbeat_timeout, attempts=args.attempts,
                             verify=args.verify != "none", verify_mode=verify_mode, start=args.start,
+                            ready_timeout_s=args.ready_timeout,
                             signing_key=key, frame_sink=log.frame_sink() if log else None,
                             gcs_sysid=args.gcs_sysid)
     err = Console(stderr=True)

@@ -9,8 +9,13 @@ MISSION_START sent to all vehicles together) and returns an :class:`UploadReport
 (:mod:`mavstealth.mavlink.upload.mavsdk_backend`).
 
 Synchronized start: the missions begin with the first leg after take-off at a common time
-only if every vehicle gets MISSION_START at the same moment. All vehicles are first armed (an
-ArduPilot vehicle in GUIDED, where it may arm); a barrier then releases every worker at once and
+only if every vehicle gets MISSION_START at the same moment. Every vehicle first waits until it
+is ready to arm (its SYS_STATUS pre-arm health bit: ArduPilot's home, EKF and sensor checks;
+right after boot that takes ArduCopter 30-40 s), up to ``ready_timeout_s``, and none arms before
+all are ready (an armed vehicle left on the ground disarms itself). All vehicles are then
+armed (an ArduPilot vehicle in GUIDED, where it may arm); a refused ARM is retried until the
+timeout and its STATUSTEXT reasons ("PreArm: ...", "Arm: ...") are reported. A barrier then
+releases every worker at once and
 each sends MISSION_START (which switches to the mission mode: ArduCopter AUTO, PX4
 AUTO.MISSION); the spread of the COMMAND_ACK times is reported as ``start_spread_s``. A fleet in
 which any vehicle failed is not started at all: a partial swarm cannot hold a formation.
@@ -37,6 +42,12 @@ MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 ARDUCOPTER_GUIDED = 4
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
+MAV_SEVERITY_WARNING = 4
+READY_POLL_S = 0.2
+REFUSAL_TEXT_WAIT_S = 0.5  # the STATUSTEXT reasons of a refused ARM follow its COMMAND_ACK
+ARM_RETRY_S = 1.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -182,19 +193,90 @@ def _read_back(w: _Work, options: UploadOptions, mode: VerifyMode, on_progress):
     return last
 
 
-def _start_vehicle(w: _Work, options: UploadOptions, barrier: threading.Barrier, progress) -> None:
-    """Arm, wait for every vehicle, then MISSION_START (switches to the mission mode)."""
+def _prearm_ok(ch: VehicleChannel) -> bool | None:
+    """The vehicle's pre-arm health from its latest SYS_STATUS; None when it reports none."""
+    status = ch.sys_status
+    if status is None or not status.onboard_control_sensors_present & MAV_SYS_STATUS_PREARM_CHECK:
+        return None
+    return bool(status.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK)
+
+
+def _wait_ready(ch: VehicleChannel, deadline_s: float) -> bool | None:
+    """Wait until the vehicle reports its pre-arm checks passed, or the deadline.
+
+    True when ready, False at the deadline, None at once for a vehicle that reports no
+    pre-arm state (then ARM itself is the test).
+    """
+    while True:
+        ok = _prearm_ok(ch)
+        if ok is not False:
+            return ok
+        if time.monotonic() >= deadline_s:
+            return False
+        time.sleep(READY_POLL_S)
+
+
+def _vehicle_reasons(ch: VehicleChannel, since_s: float) -> list[str]:
+    """The vehicle's warnings since ``since_s`` (pre-arm and arming failures), each once."""
+    out: list[str] = []
+    for t, severity, text in list(ch.statustexts):
+        if t >= since_s and (severity <= MAV_SEVERITY_WARNING or text.startswith(("PreArm", "Arm"))):
+            if text not in out:
+                out.append(text)
+    return out
+
+
+def _arm(w: _Work, options: UploadOptions, deadline_s: float) -> float:
+    """GUIDED (ArduPilot) and ARM, retried while the vehicle refuses, until the deadline.
+
+    Returns the time of the accepted ARM. Raises the last refusal as a LinkError naming the
+    vehicle's STATUSTEXT reasons; a command without any answer is not retried.
+    """
+    ch, timing = w.channel, options.timing
+    ardupilot = w.heartbeat is not None and w.heartbeat.is_ardupilot
+    reasons: list[str] = []
+    refusals = 0
+    while True:
+        t_try = time.monotonic()
+        try:
+            if ardupilot:
+                ch.command(MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_GUIDED),
+                           timing.ack_timeout_s, timing.retries, "DO_SET_MODE GUIDED")
+            arm = ch.command(MAV_CMD_COMPONENT_ARM_DISARM, (1,), timing.ack_timeout_s, timing.retries, "ARM")
+            w.retries += arm.retries
+            if refusals:
+                w.notes.append(f"armed after {refusals} refusal(s)" + (f" ({'; '.join(reasons)})" if reasons else ""))
+            return time.monotonic()
+        except MissionTimeout:
+            raise
+        except LinkError as exc:
+            refusals += 1
+            time.sleep(REFUSAL_TEXT_WAIT_S)
+            reasons = _vehicle_reasons(ch, t_try - 0.1) or reasons
+            if time.monotonic() + ARM_RETRY_S > deadline_s:
+                said = f"; the vehicle says: {'; '.join(reasons)}" if reasons else ""
+                raise LinkError(f"{exc} after {refusals} attempt(s) within the ready timeout of "
+                                f"{options.ready_timeout_s:g} s{said}") from None
+            time.sleep(ARM_RETRY_S)
+
+
+def _start_vehicle(w: _Work, options: UploadOptions, ready: threading.Barrier,
+                   barrier: threading.Barrier, progress) -> None:
+    """Wait for readiness (all vehicles), arm, wait for every vehicle, then MISSION_START."""
     ch, name, timing = w.channel, w.mission.name, options.timing
+    deadline_s = time.monotonic() + options.ready_timeout_s
+    _report(progress, name, Phase.ARM)
+    if _wait_ready(ch, deadline_s) is False:
+        w.notes.append(f"pre-arm checks still failing after {options.ready_timeout_s:g} s")
     try:
-        _report(progress, name, Phase.ARM)
-        if w.heartbeat is not None and w.heartbeat.is_ardupilot:
-            ch.command(MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_GUIDED),
-                       timing.ack_timeout_s, timing.retries, "DO_SET_MODE GUIDED")
-        arm = ch.command(MAV_CMD_COMPONENT_ARM_DISARM, (1,), timing.ack_timeout_s, timing.retries, "ARM")
-        w.retries += arm.retries
+        ready.wait()
+    except threading.BrokenBarrierError:
+        pass
+    try:
+        armed_s = _arm(w, options, deadline_s)
     except LinkError as exc:
         barrier.abort()
-        w.result = replace(w.result, started=False, **_error_fields(exc))
+        w.result = replace(w.result, started=False, notes=tuple(w.notes), **_error_fields(exc))
         return
     try:
         barrier.wait()
@@ -203,15 +285,19 @@ def _start_vehicle(w: _Work, options: UploadOptions, barrier: threading.Barrier,
                            error="not started: another vehicle failed to arm", error_type="StartAborted")
         return
     try:
+        hb = ch.heartbeat
+        if hb is not None and hb.time_s > armed_s and not hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
+            w.notes.append("disarmed itself while the others armed: armed again")
+            _arm(w, options, time.monotonic() + timing.ack_timeout_s)
         _report(progress, name, Phase.START)
         start = ch.command(MAV_CMD_MISSION_START, (0, 0), timing.ack_timeout_s, timing.retries,
                            "MISSION_START")
         w.start_ack_s = time.monotonic()
         w.retries += start.retries
         w.result = replace(w.result, started=True, retries=w.retries,
-                           seconds=time.monotonic() - w.t0)
+                           seconds=time.monotonic() - w.t0, notes=tuple(w.notes))
     except LinkError as exc:
-        w.result = replace(w.result, started=False, **_error_fields(exc))
+        w.result = replace(w.result, started=False, notes=tuple(w.notes), **_error_fields(exc))
 
 
 def upload_fleet_pymavlink(pairs: Sequence[tuple[Mission, FleetEntry]], options: UploadOptions,
@@ -262,8 +348,8 @@ def _start_all(works, todo, options, progress) -> float | None:
             if w.result.error is None:
                 w.result = replace(w.result, error=f"not started: {bad} failed", error_type="StartAborted")
         return None
-    barrier = threading.Barrier(len(todo))
-    _run_threads(todo, lambda w: _start_vehicle(w, options, barrier, progress))
+    ready, barrier = threading.Barrier(len(todo)), threading.Barrier(len(todo))
+    _run_threads(todo, lambda w: _start_vehicle(w, options, ready, barrier, progress))
     for w in todo:
         _report(progress, w.mission.name, Phase.DONE if w.result.ok else Phase.FAILED)
     times = [w.start_ack_s for w in todo if w.start_ack_s is not None]

@@ -59,6 +59,10 @@ class UploadOptions:
         ``None``: ARDUPILOT for vehicles whose heartbeat says ArduPilot, EXACT otherwise.
     start : bool
         Arm and start all vehicles together once every one verified.
+    ready_timeout_s : float
+        With ``start``: how long each vehicle may take to become ready to arm (its SYS_STATUS
+        pre-arm health: ArduPilot's home, EKF and sensor checks) and to accept ARM; a refused
+        ARM is retried until then, and the vehicle's STATUSTEXT reasons are reported.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -72,6 +76,7 @@ class UploadOptions:
     verify: bool = True
     verify_mode: VerifyMode | None = None
     start: bool = False
+    ready_timeout_s: float = 60.0
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -82,6 +87,8 @@ class UploadOptions:
             raise ValueError(f"attempts = {self.attempts}: must be >= 1")
         if not self.heartbeat_timeout_s > 0:
             raise ValueError(f"heartbeat_timeout_s = {self.heartbeat_timeout_s}: must be > 0")
+        if not self.ready_timeout_s >= 0:
+            raise ValueError(f"ready_timeout_s = {self.ready_timeout_s}: must be >= 0")
 
 
 @dataclass(frozen=True)
