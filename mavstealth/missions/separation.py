@@ -34,10 +34,10 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.distance import pdist
 
 from mavstealth.missions.assignment import bottleneck_assignment, min_square_assignment
 from mavstealth.model.errors import MissionError
+from mavstealth.physics.separation import closest_pairs
 
 # Slack for rounding in the planned geometry: formations synthesized at exactly the minimum
 # separation must pass. The int32 encoding then moves positions by ~1 cm more (reported).
@@ -162,8 +162,7 @@ def sampled_min_separation_m(a_m: np.ndarray, b_m: np.ndarray, samples: int = 20
     b = np.asarray(b_m, dtype=float)
     s = np.linspace(0.0, 1.0, samples)[:, None, None]
     p = a[None] + s * (b - a)[None]  # (S, N, 3)
-    iu, ju = _pairs(a.shape[0])
-    return float(np.linalg.norm(p[:, iu] - p[:, ju], axis=-1).min())
+    return float(closest_pairs(p)[0].min())
 
 
 def _uav(i: int) -> str:
@@ -209,13 +208,11 @@ def plan_transition(
     b = np.asarray(next_slots_m, dtype=float)
     need = min_separation_m - SEPARATION_SLACK_M
     if len(a) > 1:
-        gaps = pdist(a)
-        k = int(np.argmin(gaps))
-        if gaps[k] < need:
-            iu, ju = _pairs(len(a))
+        gap, gi, gj = closest_pairs(a)
+        if gap < need:
             raise MissionError(
-                f"separation: {label}: {_uav(int(iu[k]))} and {_uav(int(ju[k]))} are already "
-                f"{gaps[k]:.3f} m apart before the change (minimum {min_separation_m:g} m)"
+                f"separation: {label}: {_uav(int(gi))} and {_uav(int(gj))} are already "
+                f"{gap:.3f} m apart before the change (minimum {min_separation_m:g} m)"
             )
     attempts = []
     perms = {}
@@ -243,9 +240,10 @@ def plan_transition(
         # the valid formations at their ends; only the expanded move needs checking
         worst, c = required_expansion(k * a, k * b[p], min_separation_m, margin_m)
         if worst <= 1.0:
-            ends = min(float(pdist(a).min()), float(pdist(b).min())) if len(a) > 1 else float("inf")
+            sep_a, sep_b = float(closest_pairs(a)[0]), float(closest_pairs(b)[0])
+            ends = min(sep_a, sep_b) if len(a) > 1 else float("inf")
             if ends < c.distance_m:
-                c = closest_approach(a, a) if pdist(a).min() <= pdist(b).min() else closest_approach(b[p], b[p])
+                c = closest_approach(a, a) if sep_a <= sep_b else closest_approach(b[p], b[p])
             return Transition(p, configurations, Resolution.EXPANDED, c, expansion=k)
     text = "; ".join(
         f"{r.value} assignment: {_uav(c.i)} and {_uav(c.j)} come within {c.distance_m:.3f} m "

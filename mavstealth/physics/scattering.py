@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mavstealth.physics import separation as _separation
+
 
 def directions(az_rad, el_rad):
     """Unit vectors (..., 3) for azimuths and elevations (broadcast)."""
@@ -53,6 +55,64 @@ def array_factor(offsets_m, dirs, wavelength_m, phase_bits=None):
         sign = 1.0 - 2.0 * np.asarray(phase_bits, dtype=float)  # exp(j pi C_n), eq. (5)
         terms = terms * sign[..., :, None]
     return terms.sum(axis=-2)
+
+
+def array_factor_along(offsets_m, dirs, wavelength_m, phase_bits=None):
+    """Complex array factor of each formation toward its own direction.
+
+    Parameters
+    ----------
+    offsets_m : (..., N, 3) array
+        UAV offsets, metres (e.g. one flown formation per time step).
+    dirs : (..., 3) array
+        One unit direction per formation (broadcast against the leading axes of ``offsets_m``).
+    wavelength_m : float
+    phase_bits : (N,) or (..., N) array of {0, 1}, optional
+
+    Returns
+    -------
+    (...) complex array
+    """
+    offsets_m = np.asarray(offsets_m, dtype=float)
+    dirs = np.asarray(dirs, dtype=float)
+    k2 = 4.0 * np.pi / wavelength_m
+    terms = np.exp(1j * (k2 * np.einsum("...nc,...c->...n", offsets_m, dirs)))  # eq. (3), two-way
+    if phase_bits is not None:
+        terms = terms * (1.0 - 2.0 * np.asarray(phase_bits, dtype=float))  # eq. (5)
+    return terms.sum(axis=-1)
+
+
+def array_factor_parts(phase, signs, uav_axis: int = -2):
+    """Real and imaginary parts of ``AF = sum_n s_n exp(j phi_n)`` from given two-way phases.
+
+    The real-arithmetic form of :func:`array_factor` that gradients need (``d|AF|^2/d phi_n =
+    2 s_n (Im AF cos phi_n - Re AF sin phi_n)``). It runs in the dtype of ``phase``: float32
+    phases make the optimizer's sin/cos ~8x faster (SIMD) at an absolute error ~1e-4 rad for
+    phases up to ~1e3 rad; figures that are reported use :func:`array_factor` (float64).
+
+    Parameters
+    ----------
+    phase : (..., N, M) array (``uav_axis = -2``) or (K, N) array (``uav_axis = -1``)
+        ``phi_n = 2k b_n . r + pi C_n``-free phases (eq. 3, two-way), radians.
+    signs : (N,) or (..., N) array
+        ``s_n = (-1)^C_n`` (eq. 5).
+    uav_axis : {-2, -1}
+        Axis of ``phase`` over the UAVs.
+
+    Returns
+    -------
+    re, im : float64 arrays of ``phase``'s shape without the UAV axis
+    cos, sin : arrays like ``phase`` (``cos phi``, ``sin phi``)
+    """
+    c, s = np.cos(phase), np.sin(phase)
+    sg = np.asarray(signs).astype(c.dtype)
+    if uav_axis == -1:
+        re, im = c @ sg, s @ sg
+    elif sg.ndim == 1:
+        re, im = sg @ c, sg @ s
+    else:
+        re, im = np.einsum("...n,...nm->...m", sg, c), np.einsum("...n,...nm->...m", sg, s)
+    return re.astype(float), im.astype(float), c, s
 
 
 def power_pattern(offsets_m, dirs, wavelength_m, phase_bits=None):
@@ -133,10 +193,8 @@ def los_std_for_loss(rel_ideal, wavelength_m, loss_db=1.0):
 
 
 def min_separation_m(offsets_m):
-    """Smallest 3D distance between two UAVs of each formation (..., N, 3) -> (...)."""
-    offsets_m = np.asarray(offsets_m, dtype=float)
-    diff = offsets_m[..., :, None, :] - offsets_m[..., None, :, :]
-    dist = np.sqrt((diff**2).sum(axis=-1))
-    n = offsets_m.shape[-2]
-    dist = dist + np.where(np.eye(n, dtype=bool), np.inf, 0.0)
-    return dist.min(axis=(-1, -2))
+    """Smallest 3D distance between two UAVs of each formation (..., N, 3) -> (...).
+
+    Kept for existing callers: the kernel is :func:`mavstealth.physics.separation.min_separation_m`.
+    """
+    return _separation.min_separation_m(offsets_m)

@@ -178,9 +178,7 @@ def _power_grad_angles(b: np.ndarray, signs: np.ndarray, k2: float, az: np.ndarr
     r = np.stack([ce * ca, ce * sa, se], axis=-1)
     dr_da = np.stack([-ce * sa, ce * ca, np.zeros_like(az)], axis=-1)
     dr_de = np.stack([-se * ca, -se * sa, ce], axis=-1)
-    ph = k2 * (r @ b.T)  # (K, N)
-    c, s = np.cos(ph), np.sin(ph)
-    ar, ai = c @ signs, s @ signs
+    ar, ai, c, s = scattering.array_factor_parts(k2 * (r @ b.T), signs, uav_axis=-1)  # phases (K, N)
     dph = 2.0 * signs * (c * ai[:, None] - s * ar[:, None])  # d|A|^2 / d phi_kn
     g_az = (dph * (k2 * (dr_da @ b.T))).sum(axis=1)
     g_el = (dph * (k2 * (dr_de @ b.T))).sum(axis=1)
@@ -216,10 +214,8 @@ def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, 
     power = np.empty(az.shape[0])
     chunk = max(1, 1_000_000 // max(n, 1))
     for i in range(0, az.shape[0], chunk):
-        ph = b32 @ kdirs[i:i + chunk].T
-        ar = s32 @ np.cos(ph)
-        ai = s32 @ np.sin(ph)
-        power[i:i + chunk] = ar.astype(float) ** 2 + ai.astype(float) ** 2
+        ar, ai, _, _ = scattering.array_factor_parts(b32 @ kdirs[i:i + chunk].T, s32)
+        power[i:i + chunk] = ar**2 + ai**2
     top = np.argpartition(power, -refine)[-refine:] if power.shape[0] > refine else np.arange(power.shape[0])
     a = np.concatenate([az[top], [0.0]])
     e = np.concatenate([el[top], [math.pi / 2 - 1e-6]])

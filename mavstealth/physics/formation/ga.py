@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mavstealth.physics import scattering
 from mavstealth.physics.formation.objective import _SEP_TARGET_MARGIN, Objective, _Problem
 from mavstealth.physics.formation.placement import random_formation, repair_separation
 from mavstealth.physics.formation.spec import FormationSpec, ProgressFn, _min_sep
@@ -31,10 +32,8 @@ def _ga(prob: _Problem, spec: FormationSpec, rng: np.random.Generator, generatio
         bits[1:] = rng.random((population - 1, n)) < 0.5
 
     def fitness(p, bt):
-        signs = (1.0 - 2.0 * bt).astype(np.float32)
         phase = p.astype(np.float32) @ prob.kdirs_t32  # (P, N, M), float32 as in _Problem
-        ar = np.einsum("pn,pnm->pm", signs, np.cos(phase)).astype(float)
-        ai = np.einsum("pn,pnm->pm", signs, np.sin(phase)).astype(float)
+        ar, ai, _, _ = scattering.array_factor_parts(phase, 1.0 - 2.0 * bt)
         pw = (ar * ar + ai * ai) / n
         prob.evaluations += p.shape[0]
         if prob.objective == Objective.MEAN:

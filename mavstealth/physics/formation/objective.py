@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from mavstealth.physics import scattering
 from mavstealth.physics.formation.spec import FormationSpec
 
 _SEP_TARGET_MARGIN = 1.003  # the penalty aims a little beyond d_min, so the hard check rarely repairs
@@ -49,10 +50,7 @@ class _Problem:
         self.iu = iu
 
     def power(self, offsets: np.ndarray, signs: np.ndarray) -> np.ndarray:
-        c, s = self._trig(offsets)
-        s32 = signs.astype(np.float32)
-        ar = (s32 @ c).astype(float)
-        ai = (s32 @ s).astype(float)
+        ar, ai, _, _ = scattering.array_factor_parts(self._phase(offsets), signs)
         return ar * ar + ai * ai
 
     def value(self, offsets: np.ndarray, signs: np.ndarray) -> float:
@@ -63,15 +61,11 @@ class _Problem:
             return math.log(max(float(self.w @ p), 1e-300))
         return math.log(max(float(self.w @ p**self.p), 1e-300)) / self.p
 
-    def _trig(self, offsets: np.ndarray):
-        phase = offsets.astype(np.float32) @ self.kdirs_t32  # (N, M), eq. (3) two-way
-        return np.cos(phase), np.sin(phase)
+    def _phase(self, offsets: np.ndarray) -> np.ndarray:
+        return offsets.astype(np.float32) @ self.kdirs_t32  # (N, M), eq. (3) two-way
 
     def value_grad(self, offsets: np.ndarray, signs: np.ndarray):
-        c, s = self._trig(offsets)
-        s32 = signs.astype(np.float32)
-        ar = (s32 @ c).astype(float)
-        ai = (s32 @ s).astype(float)
+        ar, ai, c, s = scattering.array_factor_parts(self._phase(offsets), signs)
         p = (ar * ar + ai * ai) / self.n
         self.evaluations += 1
         if self.objective == Objective.MEAN:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mavstealth.model.errors import SynthesisError
-from mavstealth.physics import scattering
+from mavstealth.physics import separation
 
 ProgressFn = Callable[[int, int], None]
 
@@ -141,7 +141,7 @@ def _as_sectors(sectors) -> tuple[Sector, ...]:
 def _min_sep(offsets: np.ndarray) -> float:
     if offsets.shape[0] < 2:
         return math.inf
-    return float(scattering.min_separation_m(offsets))
+    return float(separation.min_separation_m(offsets))
 
 
 def _check_capacity(spec: FormationSpec) -> None:

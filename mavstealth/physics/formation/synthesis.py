@@ -10,6 +10,7 @@ import numpy as np
 
 from mavstealth.model.errors import SynthesisError
 from mavstealth.model.scenario import FormationMethod
+from mavstealth.physics import scattering
 from mavstealth.physics.formation.evaluation import DEFAULT_OVERSAMPLE, FormationResult, _overall_weights, evaluate, sector_samples
 from mavstealth.physics.formation.ga import _ga
 from mavstealth.physics.formation.objective import _SEP_TARGET_MARGIN, Objective, _Problem
@@ -121,13 +122,12 @@ def _flip_bits(prob: _Problem, offsets: np.ndarray, signs: np.ndarray, max_flips
     Flipping UAV n changes ``A_m`` to ``A_m - 2 s_n E_nm``; all N candidates are scored at once.
     """
     signs = signs.copy()
-    phase = offsets @ prob.kdirs_t
-    e = np.exp(1j * phase)  # (N, M)
-    a = signs @ e
+    ar, ai, c, s = scattering.array_factor_parts(offsets @ prob.kdirs_t, signs)  # float64, (M,), (N, M)
     cur = prob.value(offsets, signs)
     for _ in range(max_flips):
-        cand = a[None, :] - 2.0 * signs[:, None] * e  # (N, M)
-        pw = (cand.real**2 + cand.imag**2) / prob.n
+        cand_r = ar[None, :] - 2.0 * signs[:, None] * c  # (N, M)
+        cand_i = ai[None, :] - 2.0 * signs[:, None] * s
+        pw = (cand_r**2 + cand_i**2) / prob.n
         prob.evaluations += 1
         if prob.objective == Objective.MEAN:
             vals = np.log(np.maximum(pw @ prob.w, 1e-300))
@@ -136,7 +136,7 @@ def _flip_bits(prob: _Problem, offsets: np.ndarray, signs: np.ndarray, max_flips
         best = int(np.argmin(vals))
         if vals[best] >= cur - 1e-12:
             break
-        a = cand[best]
+        ar, ai = cand_r[best], cand_i[best]
         signs[best] = -signs[best]
         cur = float(vals[best])
     return signs
