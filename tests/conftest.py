@@ -6,6 +6,8 @@
   (``missions_support.make_plan``), built once per session.
 - ``cli``: runs ``mavstealth.cli.main.main(argv)`` in this process and returns its exit status
   and captured output, as a subprocess would (argparse's ``SystemExit`` is the exit status).
+- ``console_script``: the argv prefix of the installed ``mavstealth`` console entry point (for
+  the few end-to-end smoke tests that run it as a user does, in a subprocess).
 - ``udp_socket``: a loopback UDP socket bound to port 0 (a free port the OS picks), closed at
   the end of the test; ``sock.getsockname()[1]`` is its port.
 - ``sim_server``: starts a :class:`sim.mavlink.serve.SimServer` over the given vehicles (port 0
@@ -18,7 +20,9 @@ long loss simulations; ``python -m pytest -m "not slow"`` is the quick loop.
 from __future__ import annotations
 
 import os
+import shutil
 import socket
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,8 +30,8 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported anywhere
 
-ROOT = Path(__file__).resolve().parents[1]
-SHIPPED_SCENARIO = ROOT / "missions" / "paper-six-radars.toml"
+from paths import SHIPPED_SCENARIO  # noqa: E402
+
 LOOPBACK = "127.0.0.1"
 
 
@@ -77,6 +81,15 @@ def cli(capsys, monkeypatch):
         return CliResult(code, out, err)
 
     return run
+
+
+@pytest.fixture(scope="session")
+def console_script() -> list[str]:
+    """``[path of the mavstealth script]``: the one installed next to this interpreter (the venv's)."""
+    path = Path(sys.executable).with_name("mavstealth")
+    found = str(path) if path.is_file() else shutil.which("mavstealth")
+    assert found, "the mavstealth console script is not installed (pip install -e '.[test]')"
+    return [found]
 
 
 @pytest.fixture

@@ -1,12 +1,8 @@
-"""The command line's error handling (mavstealth.cli.main), through the real console entry point."""
-
-import subprocess
-import sys
-from pathlib import Path
+"""The command line's error handling (mavstealth.cli.main), in-process."""
 
 import pytest
 
-SHIPPED = Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"
+from paths import SHIPPED_SCENARIO as SHIPPED
 
 
 @pytest.mark.parametrize("args", [
@@ -16,12 +12,11 @@ SHIPPED = Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.t
     ["formation", str(SHIPPED), "--sector", "0:10", "--out", "{file}"],
     ["detect", str(SHIPPED), "--ranges-km", "30:40:10", "--json", "{file}/d.json"],
 ])
-def test_an_output_path_that_is_a_file_is_one_error_line(tmp_path, args):
+def test_an_output_path_that_is_a_file_is_one_error_line(tmp_path, cli, args):
     """An OSError on an output path (here: a file where a directory must go) is a clean error."""
     blocker = tmp_path / "blocker"
     blocker.write_text("keep me\n")
-    r = subprocess.run([sys.executable, "-m", "mavstealth", *[a.replace("{file}", str(blocker)) for a in args]],
-                       capture_output=True, text=True, timeout=120)
+    r = cli(*[a.replace("{file}", str(blocker)) for a in args])
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("error:") == 1 and str(blocker) in r.stderr and "Traceback" not in r.stderr
     assert blocker.read_text() == "keep me\n"
