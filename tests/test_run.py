@@ -1,7 +1,9 @@
 """`mavstealth run`, the README's main command, end to end on a small fast scenario; a run
 killed or interrupted mid-way leaves a log that `review` reads; bad input fails before any work.
 
-Ports: 22200-22399 (this engineer's range 22000-22999).
+The main run goes through the installed ``mavstealth`` console script, as the README runs it; the
+sim vehicles of ``--upload sim`` get a block of ports the OS handed out (retried on a clash),
+the silent upload targets are sockets bound to port 0; bad input runs in-process.
 """
 
 from __future__ import annotations
@@ -9,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -84,6 +85,9 @@ def mavstealth(*args: str, timeout: float = 240.0, **kw) -> subprocess.Completed
                           timeout=timeout, **kw)
 
 
+BIND_TRIES = 5
+
+
 @pytest.fixture(scope="module")
 def scenario_file(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("scenario") / "small.toml"
@@ -92,13 +96,21 @@ def scenario_file(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def main_run(scenario_file, tmp_path_factory):
-    out = tmp_path_factory.mktemp("run") / "out"
-    proc = mavstealth("run", str(scenario_file), "--out", str(out), "--upload", "sim", "--sim-base-port", "22200",
-                      "--seed", "3", "--disturbance", "moderate", "--gnss-noise-m", "0.004", "--no-progress")
+def main_run(scenario_file, tmp_path_factory, console_script):
+    from sim_serve_helpers import unused_port_block
+
+    for _ in range(BIND_TRIES):  # the sim's ports are named on the command line: retry on a clash
+        out = tmp_path_factory.mktemp("run") / "out"
+        proc = subprocess.run([*console_script, "run", str(scenario_file), "--out", str(out), "--upload", "sim",
+                               "--sim-base-port", str(unused_port_block(4)), "--seed", "3",
+                               "--disturbance", "moderate", "--gnss-noise-m", "0.004", "--no-progress"],
+                              capture_output=True, text=True, timeout=240)
+        if "cannot bind" not in proc.stderr:
+            break
     return out, proc
 
 
+@pytest.mark.slow
 def test_main_command_files_and_exit_status(main_run):
     out, proc = main_run
     assert proc.returncode in (0, 1), proc.stderr
@@ -115,6 +127,7 @@ def test_main_command_files_and_exit_status(main_run):
     assert "mavstealth run: smoke-small" in proc.stdout and "run log" in proc.stdout
 
 
+@pytest.mark.slow
 def test_main_command_log_is_complete_and_valid(main_run):
     out, _ = main_run
     validators = {}
@@ -139,10 +152,11 @@ def test_main_command_log_is_complete_and_valid(main_run):
     assert json.loads(metadata[rs.META_RUN]["argv"])[1:3] == ["run", metadata[rs.META_SCENARIO]["path"]]
 
 
-def test_review_of_the_main_run(main_run, tmp_path):
+@pytest.mark.slow
+def test_review_of_the_main_run(main_run, tmp_path, cli):
     out, proc = main_run
     plots = tmp_path / "plots"
-    r = mavstealth("review", str(out / "run.mcap"), "--plot", str(plots), "--json", timeout=120)
+    r = cli("review", str(out / "run.mcap"), "--plot", str(plots), "--json")
     assert r.returncode == 0, r.stderr
     review = json.loads(r.stdout)
     assert review["file"]["complete"] is True
@@ -164,52 +178,49 @@ def test_review_of_the_main_run(main_run, tmp_path):
 # test, so the run waits for heartbeats there until it is stopped.
 
 
-def _silent_ports(base: int, n: int) -> list[socket.socket]:
-    socks = []
-    for i in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", base + i))
-        socks.append(s)
-    return socks
+def _silent_fleet(udp_socket, path: Path, n: int) -> Path:
+    """A fleet file whose n vehicles are sockets of this test (port 0) that never answer."""
+    ports = [udp_socket().getsockname()[1] for _ in range(n)]
+    path.write_text("".join(f'[[vehicle]]\nuav = "uav-{i + 1:02d}"\nconnection = "udpout:127.0.0.1:{p}"\n'
+                            for i, p in enumerate(ports)))
+    return path
 
 
-def _start_stuck_run(scenario_file: Path, out: Path, base_port: int) -> subprocess.Popen:
+def _start_stuck_run(scenario_file: Path, out: Path, fleet: Path) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "mavstealth", "run", str(scenario_file), "--out", str(out),
-                             "--upload", f"udpout:127.0.0.1:{{{base_port}+i}}", "--no-progress"],
+                             "--upload", str(fleet), "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _wait_for_topic(path: Path, topic: str, proc: subprocess.Popen, timeout_s: float = 180.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    from waits import wait_until
+
+    def written() -> bool:
         assert proc.poll() is None, f"the run ended early: {proc.communicate()}"
         if path.exists() and path.stat().st_size > 0:
             try:
-                if read_run_log(path).topic(topic):
-                    return
-            except Exception:
-                pass
-        time.sleep(0.5)
-    raise AssertionError(f"{topic} did not appear in {path} within {timeout_s} s")
+                return bool(read_run_log(path).topic(topic))
+            except Exception:  # a chunk being written
+                return False
+        return False
+
+    wait_until(written, timeout_s, f"{topic} in {path}", poll_s=0.05)
 
 
-def test_killed_run_leaves_a_log_review_reads(scenario_file, tmp_path):
+@pytest.mark.slow
+def test_killed_run_leaves_a_log_review_reads(scenario_file, tmp_path, udp_socket, cli):
     out = tmp_path / "out"
-    socks = _silent_ports(22300, 4)
-    proc = _start_stuck_run(scenario_file, out, 22300)
+    proc = _start_stuck_run(scenario_file, out, _silent_fleet(udp_socket, tmp_path / "fleet.toml", 4))
     try:
         _wait_for_topic(out / "run.mcap", rs.SIM_SUMMARY, proc)
-        time.sleep(0.3)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
-        for s in socks:
-            s.close()
     assert proc.returncode == -signal.SIGKILL
-    r = mavstealth("review", str(out / "run.mcap"), "--json", timeout=120)
+    r = cli("review", str(out / "run.mcap"), "--json")
     assert r.returncode == 2 and "truncated or damaged" in r.stderr
     review = json.loads(r.stdout)
     assert review["file"]["complete"] is False
@@ -218,10 +229,10 @@ def test_killed_run_leaves_a_log_review_reads(scenario_file, tmp_path):
     assert any("no end record" in a for a in review["anomalies"])
 
 
-def test_sigterm_finishes_the_log_as_interrupted(scenario_file, tmp_path):
+@pytest.mark.slow
+def test_sigterm_finishes_the_log_as_interrupted(scenario_file, tmp_path, udp_socket):
     out = tmp_path / "out"
-    socks = _silent_ports(22310, 4)
-    proc = _start_stuck_run(scenario_file, out, 22310)
+    proc = _start_stuck_run(scenario_file, out, _silent_fleet(udp_socket, tmp_path / "fleet.toml", 4))
     try:
         _wait_for_topic(out / "run.mcap", rs.SIM_SUMMARY, proc)
         proc.send_signal(signal.SIGTERM)
@@ -230,8 +241,6 @@ def test_sigterm_finishes_the_log_as_interrupted(scenario_file, tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
-        for s in socks:
-            s.close()
     assert proc.returncode == 130
     contents = read_run_log(out / "run.mcap")
     assert contents.complete and contents.reader == "indexed"
@@ -256,14 +265,14 @@ def test_sigterm_finishes_the_log_as_interrupted(scenario_file, tmp_path):
     (["run", "{scenario}", "--out", "{out}", "--upload", "udpout:127.0.0.1:{22300+i"], "unbalanced"),
     (["run", "{scenario}", "--out", "{out}", "--upload", "{fleet}"], "unknown table; allowed"),
 ])
-def test_bad_input(scenario_file, tmp_path, args, message):
+def test_bad_input(scenario_file, tmp_path, cli, args, message):
     """Bad options and upload targets fail at once (before planning): one error line, no DIR."""
     out = tmp_path / "out"
     fleet = tmp_path / "fleet.toml"
-    fleet.write_text('[[vehicles]]\nuav = 1\nconnection = "udpout:127.0.0.1:22300"\n')
+    fleet.write_text('[[vehicles]]\nuav = 1\nconnection = "udpout:127.0.0.1:22300"\n')  # never dialled
     t0 = time.monotonic()
-    r = mavstealth(*[a.replace("{out}", str(out)).replace("{scenario}", str(scenario_file))
-                     .replace("{fleet}", str(fleet)) for a in args], timeout=60)
+    r = cli(*[a.replace("{out}", str(out)).replace("{scenario}", str(scenario_file))
+              .replace("{fleet}", str(fleet)) for a in args])
     assert r.returncode == 2
     assert message in r.stderr and r.stderr.count("error:") == 1 and "Traceback" not in r.stderr
     assert not out.exists()

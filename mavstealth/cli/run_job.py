@@ -415,10 +415,8 @@ def _sectors(cells: Sequence[Any], scenario: Scenario, threat: Any) -> tuple[tup
         nodes = (iy * nx + ix).astype(int)
         pick = {name: np.asarray(getattr(threat, name))[nodes] for name in _SPAN_FIELDS}
     else:
-        radars = np.array([r.position_m for r in scenario.radars], dtype=float)
-        tm = threat_spans.spans(ix * c, np.minimum((ix + 1) * c, scenario.region.width_km), iy * c,
-                                np.minimum((iy + 1) * c, scenario.region.height_km), scenario.swarm.altitude_m,
-                                radars, scenario.planner.threat_range_km)
+        tm = threat_spans.scenario_spans(scenario, ix * c, np.minimum((ix + 1) * c, scenario.region.width_km),
+                                         iy * c, np.minimum((iy + 1) * c, scenario.region.height_km))
         pick = {name: getattr(tm, name) for name in _SPAN_FIELDS}
     out = []
     for k, cell in enumerate(cells):

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, Callable
 
 from mavstealth.model.errors import ScenarioError
+from mavstealth.model.propagation import STANDARD_K_FACTOR, Propagation, PropagationModel
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 
@@ -177,6 +178,7 @@ class Scenario:
     detection: Detection = field(default_factory=Detection)
     planner: Planner = field(default_factory=Planner)
     formation: FormationConfig = field(default_factory=FormationConfig)
+    propagation: Propagation = field(default_factory=Propagation)
     source: str | None = None
     # The verbatim TOML the scenario was read from ("" when built from a dict), written into
     # plan.json; it takes no part in equality (the fields above say everything it says).
@@ -334,6 +336,13 @@ class _Reader:
         )
         planner = self.table("planner", required=False).build(Planner, _planner)
         formation = self.table("formation", required=False).build(FormationConfig, _formation)
+        propagation = self.table("propagation", required=False).build(
+            Propagation,
+            lambda r: dict(
+                model=r.choice("model", PropagationModel, PropagationModel.EARTH),
+                k_factor=r.number("k_factor", STANDARD_K_FACTOR, gt=0, le=100),
+            ),
+        )
         self.done()
         return Scenario(
             name=name,
@@ -348,6 +357,7 @@ class _Reader:
             detection=detection,
             planner=planner,
             formation=formation,
+            propagation=propagation,
             source=self.source,
             source_text=source_text,
         )

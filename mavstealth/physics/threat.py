@@ -16,6 +16,18 @@ negative elevation. ``|AF(-r)| = |AF(r)|``, so the opposite convention gives the
 
 Azimuth spans are ``[az_min, az_max]`` with ``0 <= az_min < 2 pi`` and ``az_max`` possibly
 above ``2 pi`` (a span across east wraps).
+
+Two geometries (the scenario's ``[propagation] model``):
+
+* ``earth`` (default): the look directions of :mod:`mavstealth.physics.geometry`, i.e. WGS84,
+  each point of the cell in its own local ENU (where missions lay the formation out when the
+  reference is there), elevations through the 4/3-earth (``k_factor``) refraction, radars
+  below the radar horizon of the whole cell not visible. The spans are the hull over the
+  cell's boundary (``edge_points`` per edge, corners included) and the point of the cell
+  closest to the radar in the plan plane, which covers the held segment wherever the path
+  puts it in the cell; ranges likewise;
+* ``flat_paper``: the paper's flat plane, in closed form as described above (corners and the
+  closest point of the rectangle, no horizon). :func:`spans` without an origin is this one.
 """
 
 from __future__ import annotations
@@ -24,7 +36,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mavstealth.model.propagation import Propagation, PropagationModel
+from mavstealth.physics import geometry
+
 TWO_PI = 2.0 * np.pi
+FLAT_PAPER = Propagation(model=PropagationModel.FLAT_PAPER)
+EDGE_POINTS = 9  # samples per cell edge (corners included) for the earth geometry
 
 
 @dataclass(frozen=True)
@@ -58,24 +75,41 @@ class ThreatMap:
         return np.flatnonzero(self.visible[cell])
 
 
-def spans(x0_km, x1_km, y0_km, y1_km, altitude_m, radar_xyz_m, threat_range_km=np.inf) -> ThreatMap:
+def spans(x0_km, x1_km, y0_km, y1_km, altitude_m, radar_xyz_m, threat_range_km=np.inf, *,
+          origin=None, propagation: Propagation = FLAT_PAPER, edge_points: int = EDGE_POINTS) -> ThreatMap:
     """Threat spans of every cell toward every radar.
 
     Parameters
     ----------
     x0_km, x1_km, y0_km, y1_km : (C,) arrays
-        Cell extents, km.
+        Cell extents in the plan plane around the origin, km.
     altitude_m : float
-        Swarm altitude in the same vertical frame as the radar heights, m.
+        Swarm altitude in the same vertical frame as the radar heights (above the origin), m.
     radar_xyz_m : (R, 3) array
-        Radar positions (east, north, up), m.
+        Radar positions (east, north in the plan plane, up above the origin), m.
     threat_range_km : float
         Radars whose closest range to a cell exceeds this are not visible there.
+    origin : (lat_deg, lon_deg, alt_m), optional
+        The plan plane's geodetic origin (``scenario.origin``); required by the earth model.
+    propagation : Propagation
+        ``FLAT_PAPER`` (default here) or the earth model with its ``k_factor``.
+    edge_points : int
+        Samples per cell edge for the earth model (corners included, >= 2).
 
     Returns
     -------
     ThreatMap with arrays of shape (C, R).
     """
+    if propagation.model is PropagationModel.EARTH:
+        if origin is None:
+            raise ValueError("the earth propagation model needs the plan plane's origin (lat_deg, lon_deg, alt_m)")
+        return _earth_spans(x0_km, x1_km, y0_km, y1_km, altitude_m, radar_xyz_m, threat_range_km,
+                            origin, propagation.k_factor, edge_points)
+    return _flat_spans(x0_km, x1_km, y0_km, y1_km, altitude_m, radar_xyz_m, threat_range_km)
+
+
+def _flat_spans(x0_km, x1_km, y0_km, y1_km, altitude_m, radar_xyz_m, threat_range_km) -> ThreatMap:
+    """The paper's flat plane, in closed form (module docstring)."""
     x0 = np.asarray(x0_km, dtype=float)[:, None] * 1e3
     x1 = np.asarray(x1_km, dtype=float)[:, None] * 1e3
     y0 = np.asarray(y0_km, dtype=float)[:, None] * 1e3
@@ -123,8 +157,61 @@ def spans(x0_km, x1_km, y0_km, y1_km, altitude_m, radar_xyz_m, threat_range_km=n
     )
 
 
+def _earth_spans(x0_km, x1_km, y0_km, y1_km, altitude_m, radar_xyz_m, threat_range_km, origin, k_factor,
+                 edge_points) -> ThreatMap:
+    """WGS84 with refraction and horizon, the hull over the sampled cell (module docstring)."""
+    x0 = np.asarray(x0_km, dtype=float) * 1e3
+    x1 = np.asarray(x1_km, dtype=float) * 1e3
+    y0 = np.asarray(y0_km, dtype=float) * 1e3
+    y1 = np.asarray(y1_km, dtype=float) * 1e3
+    radars = np.asarray(radar_xyz_m, dtype=float).reshape(-1, 3)
+    xr, yr, zr = (radars[:, i][None, :, None] for i in range(3))
+    n = max(int(edge_points), 2)
+    t = np.linspace(0.0, 1.0, n)[:-1]
+    # boundary, counter-clockwise from (x0, y0), each corner once: (C, 4 (n - 1))
+    bx = np.concatenate([x0[:, None] + t * (x1 - x0)[:, None], np.repeat(x1[:, None], n - 1, axis=1),
+                         x1[:, None] - t * (x1 - x0)[:, None], np.repeat(x0[:, None], n - 1, axis=1)], axis=1)
+    by = np.concatenate([np.repeat(y0[:, None], n - 1, axis=1), y0[:, None] + t * (y1 - y0)[:, None],
+                         np.repeat(y1[:, None], n - 1, axis=1), y1[:, None] - t * (y1 - y0)[:, None]], axis=1)
+    # the point of the rectangle closest to each radar in the plan plane: (C, R, 1)
+    cx = np.clip(xr, x0[:, None, None], x1[:, None, None])
+    cy = np.clip(yr, y0[:, None, None], y1[:, None, None])
+    ex = np.concatenate([np.broadcast_to(bx[:, None, :], (len(x0), len(radars), bx.shape[1])), cx], axis=2)
+    ny = np.concatenate([np.broadcast_to(by[:, None, :], ex.shape[:2] + (by.shape[1],)), cy], axis=2)
+    lat0, lon0, h0 = (float(v) for v in origin)
+    look = geometry.look_plan(ex, ny, float(altitude_m), xr, yr, zr, origin_lat_deg=lat0, origin_lon_deg=lon0,
+                              origin_h_m=h0, model=PropagationModel.EARTH, k_factor=k_factor)
+    az = look.az_rad
+    rel = np.angle(np.exp(1j * (az - az[..., :1])))
+    lo = az[..., 0] + rel.min(axis=-1)
+    hi = az[..., 0] + rel.max(axis=-1)
+    az_min = np.mod(lo, TWO_PI)
+    az_max = az_min + (hi - lo)
+    over = np.hypot(cx - xr, cy - yr)[..., 0] <= 1.0  # radar under the cell: every azimuth
+    az_min = np.where(over, 0.0, az_min)
+    az_max = np.where(over, TWO_PI, az_max)
+    range_min = look.range_m.min(axis=-1)
+    visible = look.visible.any(axis=-1) & (range_min <= float(threat_range_km) * 1e3)
+    return ThreatMap(
+        az_min_rad=az_min,
+        az_max_rad=az_max,
+        el_min_rad=look.el_rad.min(axis=-1),
+        el_max_rad=look.el_rad.max(axis=-1),
+        range_min_m=range_min,
+        range_max_m=look.range_m.max(axis=-1),
+        visible=visible,
+    )
+
+
+def scenario_spans(scenario, x0_km, x1_km, y0_km, y1_km) -> ThreatMap:
+    """Spans of the given cells toward every scenario radar, in the scenario's propagation model."""
+    radars = np.array([r.position_m for r in scenario.radars], dtype=float)
+    o = scenario.origin
+    return spans(x0_km, x1_km, y0_km, y1_km, scenario.swarm.altitude_m, radars, scenario.planner.threat_range_km,
+                 origin=(o.lat_deg, o.lon_deg, o.alt_m), propagation=getattr(scenario, "propagation", Propagation()))
+
+
 def threat_map(grid, scenario) -> ThreatMap:
     """Spans of every grid cell toward every scenario radar (threat range from the planner)."""
     x0, x1, y0, y1 = grid.extents_km()
-    radars = np.array([r.position_m for r in scenario.radars], dtype=float)
-    return spans(x0, x1, y0, y1, scenario.swarm.altitude_m, radars, scenario.planner.threat_range_km)
+    return scenario_spans(scenario, x0, x1, y0, y1)
