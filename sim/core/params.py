@@ -1,6 +1,7 @@
 """Every parameter of the built-in multirotor sim, in one place, each with its unit.
 
-:class:`VehicleParams` holds the airframe limits (from the scenario's ``[vehicle]`` table), the
+:class:`VehicleParams` is the scenario's :class:`~mavstealth.model.scenario.Vehicle` (the airframe
+limits of its ``[vehicle]`` table, same fields and defaults, inherited) plus the
 autopilot's navigation defaults the mission items do not set (climb, descent and landing
 speeds, as ArduCopter's ``WPNAV_SPEED_UP``/``WPNAV_SPEED_DN``/``LAND_SPEED``) and the gains of
 the position controller. Build it with :meth:`VehicleParams.from_scenario`.
@@ -11,10 +12,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
+from mavstealth.model.scenario import Vehicle
+
 
 @dataclass(frozen=True)
-class VehicleParams:
+class VehicleParams(Vehicle):
     """Multirotor limits, autopilot defaults and controller gains (SI units).
+
+    The first six fields are :class:`~mavstealth.model.scenario.Vehicle`'s.
 
     Attributes
     ----------
@@ -55,12 +60,6 @@ class VehicleParams:
         Linear drag of the airframe: the wind pushes with ``drag_per_s * wind_m_s`` (m/s^2).
     """
 
-    max_horizontal_speed_m_s: float = 20.0
-    max_vertical_speed_m_s: float = 5.0
-    max_accel_m_s2: float = 3.0
-    velocity_time_constant_s: float = 0.3
-    acceptance_radius_m: float = 1.0
-    takeoff_altitude_m: float = 20.0
     cruise_speed_m_s: float = 10.0
     climb_speed_m_s: float = 2.5
     descent_speed_m_s: float = 1.5
@@ -111,13 +110,8 @@ class VehicleParams:
         v = scenario.vehicle
         d = cls()
         vz = v.max_vertical_speed_m_s
-        values = dict(
-            max_horizontal_speed_m_s=v.max_horizontal_speed_m_s,
-            max_vertical_speed_m_s=vz,
-            max_accel_m_s2=v.max_accel_m_s2,
-            velocity_time_constant_s=v.velocity_time_constant_s,
-            acceptance_radius_m=v.acceptance_radius_m,
-            takeoff_altitude_m=v.takeoff_altitude_m,
+        values = {f.name: getattr(v, f.name) for f in fields(Vehicle)}
+        values.update(
             cruise_speed_m_s=min(scenario.swarm.cruise_speed_m_s, v.max_horizontal_speed_m_s),
             climb_speed_m_s=vz,
             descent_speed_m_s=vz,
