@@ -22,8 +22,9 @@ from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import Scenario
 from mavstealth.runlog import messages as msg
 from mavstealth.runlog import schemas as rs
-from mavstealth.runlog.messages import CellCheck, Geodetic, SimLogRates, SimSummary, UploadResult, Violation
+from mavstealth.runlog.messages import Geodetic, SimLogRates, SimSummary, UploadResult
 from mavstealth.runlog.writer import RunLog, RunStatus
+from sim.core.checks import CellCheck, Violation
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO_PATH = ROOT / "missions" / "paper-six-radars.toml"
@@ -137,16 +138,18 @@ def write_full_run(path: Path, *, rates: SimLogRates = SimLogRates(track_period_
                                        epoch_ns=epoch, geo=geo, rates=rates)
         log.write_messages(track)
         logged = sum(m.topic == rs.SIM_TF for m in track)
+        t_spike, t_dip = float(t[SPIKE[0]]), float(t[DIP[0]])
         log.write_messages(msg.violation_messages([
-            Violation(t_s=float(t[SPIKE[0]]), kind="tolerance", cell=int(cell[SPIKE[0]]), uavs=(SPIKE[1],),
-                      value_m=SPIKE[2], limit_m=sc.swarm.tolerance_m),
-            Violation(t_s=float(t[DIP[0]]), kind="separation", cell=-1, uavs=(0, 1), value_m=DIP[1], limit_m=3.0),
+            Violation("formation", int(cell[SPIKE[0]]), (SPIKE[1],), t_spike, t_spike, t_spike, SPIKE[2],
+                      sc.swarm.tolerance_m),
+            Violation("separation", -1, (0, 1), t_dip, t_dip, t_dip, DIP[1], 3.0, f"UAVs 1 and 2 at {DIP[1]:.3f} m"),
         ], epoch_ns=epoch))
-        log.write_messages(msg.cell_check_messages([CellCheck(k=k, ix=k, iy=k, pd_planned=1e-4 * (k + 1), pd_planned_expected=3e-4 * (k + 1),
-                                       pd_achieved=(0.2 if k == 4 else 2e-4 * (k + 1)), pd_baseline=0.05 * (k + 1),
-                                       max_error_m=0.05 if k == 1 else 0.01, rms_error_m=0.005,
-                                       tolerance_m=sc.swarm.tolerance_m, min_separation_m=3.5, t_s=10.0 * k + 5.0)
-                             for k in range(N_CELLS)], epoch_ns=epoch))
+        log.write_messages(msg.cell_check_messages([
+            CellCheck(cell=k, ix=k, iy=k, t_close_s=10.0 * k + 5.0, max_error_m=(0.05 if k == 1 else 0.01,),
+                      rms_error_m=(0.005,), min_separation_m=3.5, pd_planned=1e-4 * (k + 1),
+                      pd_planned_expected=3e-4 * (k + 1), pd_baseline=0.05 * (k + 1),
+                      pd_achieved_max=(0.2 if k == 4 else 2e-4 * (k + 1)))
+            for k in range(N_CELLS)], tolerance_m=sc.swarm.tolerance_m, epoch_ns=epoch))
         log.write_messages([msg.sim_summary_message(SimSummary(passed=False, tolerance_ok=False, separation_ok=False,
                                        tolerance_m=sc.swarm.tolerance_m, max_error_m=SPIKE[2], rms_error_m=0.006,
                                        required_separation_m=3.0, min_separation_m=DIP[1], violations=2,

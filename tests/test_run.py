@@ -279,21 +279,21 @@ def test_bad_input(scenario_file, tmp_path, cli, args, message):
     assert time.monotonic() - t0 < 20.0  # no planning or sim before the error
 
 
-@pytest.mark.parametrize("kind, cell, uav, size_m, detail, expected", [
-    ("separation", -1, 16, 2.9, "UAVs 16 and 17 at 2.903 m",
+@pytest.mark.parametrize("kind, cell, uavs, size_m, detail, expected", [
+    ("separation", -1, (15, 16), 2.9, "UAVs 16 and 17 at 2.903 m",
      ("separation", (16, 17), 2.9, 3.0, "separation violation at t = 1.5 s: UAVs 16 and 17 at 2.903 m (required 3 m)")),
-    ("formation", 3, 4, 0.05, "",
+    ("formation", 3, (4,), 0.05, "",
      ("tolerance", (4,), 0.05, 0.03, "tolerance violation, cell 3, UAV 4: 50.0 mm over 1.0-2.0 s (tolerance 30.0 mm)")),
-    ("window", 3, -1, float("inf"), "no common held window: a UAV left early",
+    ("window", 3, (), float("inf"), "no common held window: a UAV left early",
      ("window", (), 0.0, 0.03, "window violation, cell 3: no common held window: a UAV left early")),
 ])
-def test_sim_violations_as_logged(kind, cell, uav, size_m, detail, expected):
-    from types import SimpleNamespace
-
+def test_sim_violations_as_logged(kind, cell, uavs, size_m, detail, expected):
     from sim.core.checks import Violation
 
-    from mavstealth.cli.run_job import _violation
+    from mavstealth.runlog.messages import violation_messages
 
-    v = _violation(Violation(kind, cell, uav, 1.0, 2.0, 1.5, size_m, detail),
-                   SimpleNamespace(required_separation_m=3.0, tolerance_m=0.03))
-    assert (v.kind, v.uavs, v.value_m, v.limit_m, v.text) == expected and v.cell == cell and v.t_s == 1.5
+    limit_m = 3.0 if kind == "separation" else 0.03
+    logged = violation_messages([Violation(kind, cell, uavs, 1.0, 2.0, 1.5, size_m, limit_m, detail)], epoch_ns=0)
+    v = logged[0].data
+    assert (v["kind"], tuple(v["uavs"]), v["value_m"], v["limit_m"], v["text"]) == expected
+    assert v["cell"] == cell and v["t_s"] == 1.5

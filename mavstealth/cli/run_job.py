@@ -24,7 +24,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,8 +47,8 @@ from mavstealth.physics.scattering import min_separation_m
 from mavstealth.planning import planner
 from mavstealth.runlog import messages as msg
 from mavstealth.runlog.foxglove import LogLevel
-from mavstealth.runlog.messages import (CellCheck, Geodetic, LogMessage, PlanFigures, RadarSpan, SimLogRates,
-                                        SimSummary, UploadResult, Violation)
+from mavstealth.runlog.messages import (Geodetic, LogMessage, PlanFigures, RadarSpan, SimLogRates, SimSummary,
+                                        UploadResult)
 from mavstealth.runlog.writer import RunLog
 from sim.core.checks import min_separation_per_sample, run_check
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
@@ -178,9 +177,8 @@ class RunJob:
                 min_separation_m=sep, separation_pair=pair, epoch_ns=epoch_ns, geo=self._geo,
                 formation_error_m=err, cell=cell, rates=self.options.log_rates,
                 geodetic=result.extra["formation"]._to_geo)
-            out += msg.violation_messages([_violation(v, report) for v in report.violations], epoch_ns=epoch_ns)
-            out += msg.cell_check_messages([_cell_check(c, report.tolerance_m) for c in report.cells],
-                                           epoch_ns=epoch_ns)
+            out += msg.violation_messages(report.violations, epoch_ns=epoch_ns)
+            out += msg.cell_check_messages(report.cells, tolerance_m=report.tolerance_m, epoch_ns=epoch_ns)
             return out
 
         self._record(build)
@@ -450,35 +448,6 @@ def _track(report: Any, result: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray
         cell[sel] = c
     positions = np.transpose(p, (2, 1, 0))  # (M, N, 3)
     return t, positions, err, cell
-
-
-def _violation(v: Any, report: Any) -> Violation:
-    """A ``sim.core.checks.Violation`` as the run log's (kinds: tolerance, window, separation)."""
-    kind = {"formation": "tolerance", "window": "window", "separation": "separation"}.get(v.kind, "tolerance")
-    limit = report.required_separation_m if kind == "separation" else report.tolerance_m
-    uavs: tuple[int, ...] = (v.uav,) if v.uav >= 0 else ()
-    pair = re.search(r"UAVs (\d+) and (\d+)", v.detail or "") if kind == "separation" else None
-    if pair:  # sim.core.checks names the pair only in the text
-        uavs = (int(pair.group(1)), int(pair.group(2)))
-    value = float(v.size_m) if math.isfinite(v.size_m) else 0.0
-    where = f"cell {v.cell}" if v.cell >= 0 else "transition"
-    if kind == "separation":
-        text = f"separation violation at t = {v.t_max_s:.1f} s: {v.detail} (required {limit:g} m)"
-    elif kind == "window":
-        text = f"window violation, {where}: {v.detail}"
-    else:
-        text = (f"tolerance violation, {where}, UAV {v.uav}: {value * 1e3:.1f} mm over {v.t_start_s:.1f}-"
-                f"{v.t_end_s:.1f} s (tolerance {limit * 1e3:.1f} mm)")
-    return Violation(t_s=float(v.t_max_s), kind=kind, cell=int(v.cell), uavs=uavs, value_m=value,
-                     limit_m=float(limit), text=text)
-
-
-def _cell_check(c: Any, tolerance_m: float) -> CellCheck:
-    return CellCheck(k=int(c.cell), ix=int(c.ix), iy=int(c.iy), pd_planned=float(c.pd_planned),
-                     pd_planned_expected=float(c.pd_planned_expected), pd_achieved=float(c.pd_achieved_max),
-                     pd_baseline=float(c.pd_baseline), max_error_m=float(c.max_m), rms_error_m=float(c.rms_m),
-                     tolerance_m=float(tolerance_m), min_separation_m=float(c.min_separation_m),
-                     t_s=float(c.t_close_s) if c.t_close_s is not None and math.isfinite(c.t_close_s) else 0.0)
 
 
 def _sim_summary(r: Any) -> SimSummary:

@@ -35,7 +35,7 @@ from mavstealth.physics.geodesy import reference_to_geodetic
 from mavstealth.runlog import foxglove
 from mavstealth.runlog import schemas as rs
 from mavstealth.runlog.foxglove import LogLevel
-from sim.core.checks import plan_plane
+from sim.core.checks import CellCheck, Violation, plan_plane
 
 DEPENDENCIES = ("numpy", "scipy", "pymap3d", "rich", "matplotlib", "pymavlink", "mavsdk", "mcap", "zstandard")
 
@@ -78,35 +78,6 @@ class SimLogRates:
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name} = {v!r}: must be > 0 s")
-
-
-@dataclass(frozen=True)
-class CellCheck:
-    """Planned against achieved in one planned cell (what ``/sim/cells`` carries)."""
-
-    k: int
-    ix: int
-    iy: int
-    pd_planned: float
-    pd_planned_expected: float
-    pd_achieved: float
-    pd_baseline: float
-    max_error_m: float
-    rms_error_m: float
-    tolerance_m: float
-    min_separation_m: float | None = None
-    t_s: float = 0.0  # sim time the cell was left (log time of the message)
-
-
-@dataclass(frozen=True)
-class Violation:
-    t_s: float
-    kind: str  # "tolerance" or "separation"
-    cell: int
-    uavs: tuple[int, ...]
-    value_m: float
-    limit_m: float
-    text: str = ""
 
 
 @dataclass(frozen=True)
@@ -745,36 +716,59 @@ def _swarm_scene(ti: int, rel_m: np.ndarray, err: np.ndarray | None, tolerance_m
     ])
 
 
+_LOGGED_KIND = {"formation": "tolerance", "window": "window", "separation": "separation"}
+
+
+def violation_text(v: Violation) -> str:
+    """The line that says what went wrong (``/sim/violations.text`` and the ``/log`` warning)."""
+    where = f"cell {v.cell}" if v.cell >= 0 else "transition"
+    if v.kind == "separation":
+        return f"separation violation at t = {v.t_max_s:.1f} s: {v.detail} (required {v.limit_m:g} m)"
+    if v.kind == "window":
+        return f"window violation, {where}: {v.detail}"
+    value_m = float(v.size_m) if math.isfinite(v.size_m) else 0.0
+    return (f"tolerance violation, {where}, UAV {v.uav}: {value_m * 1e3:.1f} mm over {v.t_start_s:.1f}-"
+            f"{v.t_end_s:.1f} s (tolerance {v.limit_m * 1e3:.1f} mm)")
+
+
 def violation_messages(violations: Iterable[Violation], *, epoch_ns: int, limit: int = 10000) -> list[LogMessage]:
-    """``/sim/violations`` messages (and a warning line on ``/log`` for the first 20)."""
+    """``/sim/violations`` messages at the worst step (and a warning line on ``/log`` for the first 20).
+
+    The logged ``kind`` of a formation violation is ``tolerance``; the logged ``uavs`` of a
+    separation violation are the pair's UAV numbers (1-based, as in its text), those of a
+    formation violation its UAV index (0-based), as the log has always had them.
+    """
     out = []
     for n, v in enumerate(violations):
         if n >= limit:
             break
-        ti = epoch_ns + int(round(v.t_s * 1e9))
-        text_ = v.text or (f"{v.kind} violation at t = {v.t_s:.2f} s, cell {v.cell}, UAV(s) "
-                           f"{', '.join(str(u) for u in v.uavs)}: {v.value_m:.4g} m (limit {v.limit_m:.4g} m)")
+        ti = epoch_ns + int(round(v.t_max_s * 1e9))
+        text = violation_text(v)
+        uavs = [u + 1 for u in v.uavs] if v.kind == "separation" else [int(u) for u in v.uavs]
         out.append(LogMessage(rs.SIM_VIOLATIONS, ti, {
-            "timestamp": foxglove.timestamp(ti), "t_s": float(v.t_s), "kind": v.kind, "cell": int(v.cell),
-            "uavs": [int(u) for u in v.uavs], "value_m": float(v.value_m), "limit_m": float(v.limit_m),
-            "text": text_,
+            "timestamp": foxglove.timestamp(ti), "t_s": float(v.t_max_s), "kind": _LOGGED_KIND.get(v.kind, "tolerance"),
+            "cell": int(v.cell), "uavs": uavs, "value_m": float(v.size_m) if math.isfinite(v.size_m) else 0.0,
+            "limit_m": float(v.limit_m), "text": text,
         }))
         if n < 20:
-            out.append(log_line(LogLevel.WARNING, text_, ti, name="sim"))
+            out.append(log_line(LogLevel.WARNING, text, ti, name="sim"))
     return out
 
 
-def cell_check_messages(checks: Iterable[CellCheck], *, epoch_ns: int) -> list[LogMessage]:
-    """``/sim/cells``: planned against achieved, one message per planned cell at the time it was left."""
+def cell_check_messages(checks: Iterable[CellCheck], *, tolerance_m: float, epoch_ns: int) -> list[LogMessage]:
+    """``/sim/cells``: planned against achieved, one message per plan cell at the time it was left
+    (``epoch_ns`` when its window never closed)."""
     out = []
     for c in checks:
-        ti = epoch_ns + int(round(c.t_s * 1e9))
+        t_s = float(c.t_close_s) if c.t_close_s is not None and math.isfinite(c.t_close_s) else 0.0
+        ti = epoch_ns + int(round(t_s * 1e9))
+        max_m = float(c.max_m)
         out.append(LogMessage(rs.SIM_CELLS, ti, {
-            "timestamp": foxglove.timestamp(ti), "k": int(c.k), "ix": int(c.ix), "iy": int(c.iy),
+            "timestamp": foxglove.timestamp(ti), "k": int(c.cell), "ix": int(c.ix), "iy": int(c.iy),
             "pd_planned": float(c.pd_planned), "pd_planned_expected": float(c.pd_planned_expected),
-            "pd_achieved": float(c.pd_achieved), "pd_baseline": float(c.pd_baseline),
-            "max_error_m": _finite_or_none(c.max_error_m), "rms_error_m": _finite_or_none(c.rms_error_m),
-            "tolerance_m": float(c.tolerance_m), "tolerance_ok": bool(c.max_error_m <= c.tolerance_m),
+            "pd_achieved": float(c.pd_achieved_max), "pd_baseline": float(c.pd_baseline),
+            "max_error_m": _finite_or_none(max_m), "rms_error_m": _finite_or_none(c.rms_m),
+            "tolerance_m": float(tolerance_m), "tolerance_ok": bool(max_m <= tolerance_m),
             "min_separation_m": _finite_or_none(c.min_separation_m),
         }))
     return out

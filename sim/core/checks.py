@@ -58,21 +58,69 @@ def enu_rotation(lat_deg, lon_deg) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Violation:
-    """One stretch of a UAV outside the tolerance (or a separation breach, or a missing window)."""
+    """One stretch of a UAV outside the tolerance, a separation breach, or a cell without a window.
 
-    kind: str  # "formation", "separation", "window"
+    The one violation record of a check: ``check.json``, the ``check`` command and the run log
+    (``/sim/violations``) all read it.
+
+    Parameters
+    ----------
+    kind : str
+        ``"formation"`` (a UAV above the tolerance), ``"separation"`` (two UAVs closer than the
+        required separation) or ``"window"`` (no common held window in a cell).
+    cell : int
+        Plan cell index; -1 for a separation breach (it may happen outside every cell).
+    uavs : tuple of int
+        UAV indices (0-based): ``(i,)`` for formation, the pair ``(i, j)``, ``i < j``, for
+        separation, ``()`` for a window.
+    t_start_s, t_end_s, t_max_s : float
+        The stretch and the time of its worst step, s from the start.
+    size_m : float
+        Worst formation error or smallest distance, m (``inf`` for a window).
+    limit_m : float
+        The tolerance (formation, window) or the required separation, m.
+    detail : str
+    """
+
+    kind: str
     cell: int
-    uav: int
+    uavs: tuple[int, ...]
     t_start_s: float
     t_end_s: float
     t_max_s: float
     size_m: float
+    limit_m: float
     detail: str = ""
 
+    @property
+    def uav(self) -> int:
+        """The (first) UAV involved, -1 for none."""
+        return self.uavs[0] if self.uavs else -1
 
-@dataclass
+    def to_dict(self) -> dict:
+        """The ``check.json`` entry (format version 1)."""
+        return {"kind": self.kind, "cell": self.cell, "uav": self.uav, "t_start_s": self.t_start_s,
+                "t_end_s": self.t_end_s, "t_max_s": self.t_max_s, "size_m": self.size_m, "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class CellStealth:
+    """The stealth achieved in one cell's held window (NaN where the window never opened)."""
+
+    pd_ideal_track_max: float = float("nan")  # the planned formation on the flown track
+    pd_achieved_max: float = float("nan")
+    pd_achieved_mean: float = float("nan")
+    rel_incoherent_db_max: float = float("nan")  # worst |AF|^2/N over radars and samples, flown
+
+
+@dataclass(frozen=True)
 class CellCheck:
-    """Per-cell result. Errors in metres, times in seconds from the start of the run."""
+    """Planned against achieved in one plan cell, built once the flight is over.
+
+    The one per-cell record of a check: ``check.json``, the ``check`` command and the run log
+    (``/sim/cells``) all read it. Errors in metres, times in seconds from the start of the run;
+    ``max_error_m`` and ``rms_error_m`` per UAV, empty when the window never opened.
+    """
 
     cell: int
     ix: int
@@ -81,8 +129,8 @@ class CellCheck:
     t_close_s: float | None = None
     planned_duration_s: float = 0.0
     entry_spread_s: float = 0.0
-    max_error_m: list[float] = field(default_factory=list)
-    rms_error_m: list[float] = field(default_factory=list)
+    max_error_m: tuple[float, ...] = ()
+    rms_error_m: tuple[float, ...] = ()
     steps: int = 0
     violation_steps: int = 0
     settle_s: float = 0.0  # from the window's opening to its last step above the tolerance
@@ -143,12 +191,11 @@ class FormationMonitor:
         for c, cell in enumerate(plan.cells):
             off = cell.offsets_m[slots[c]]  # (N, 3)
             self.planned_rel[c] = (off - off.mean(axis=0)).T
-        self.cells = [CellCheck(c, cell.ix, cell.iy, pd_planned=cell.pd_stealth,
-                                pd_planned_expected=cell.pd_stealth_expected, pd_baseline=cell.pd_baseline)
-                      for c, cell in enumerate(plan.cells)]
-        for c, cell in enumerate(self.cells):
-            segs = [m.segments[c] for m in missions]
-            cell.planned_duration_s = float(np.median([s.t_exit_s - s.t_entry_s for s in segs]))
+        self.n_cells = n_cells
+        self._planned_duration_s = [float(np.median([m.segments[c].t_exit_s - m.segments[c].t_entry_s
+                                                     for m in missions])) for c in range(n_cells)]
+        self._violation_steps = np.zeros(n_cells, dtype=int)
+        self.windows: list[tuple[float | None, float | None]] = []  # per cell (open, close), by finish()
         self._max = np.zeros((n_cells, self.n))
         self._sumsq = np.zeros((n_cells, self.n))
         self._count = np.zeros(n_cells, dtype=int)
@@ -183,7 +230,7 @@ class FormationMonitor:
     def on_block(self, k_first: int, t_s: np.ndarray, p: np.ndarray, events: Sequence[MissionEvent]) -> None:
         self._events(events)
         t_a, t_b = float(t_s[0]), float(t_s[-1])
-        for c in range(len(self.cells)):
+        for c in range(self.n_cells):
             t_open, t_close = self.window(c)
             if math.isnan(t_open) or t_open > t_b or t_close <= t_a or t_close <= t_open:
                 continue
@@ -223,7 +270,7 @@ class FormationMonitor:
             self.series_err.append(worst[:nb * every].reshape(nb, every).max(axis=1))
             self.series_cell.append(np.full(nb, c))
         over = norm > self.tol
-        self.cells[c].violation_steps += int(over.any(axis=0).sum())
+        self._violation_steps[c] += int(over.any(axis=0).sum())
         if not over.any():
             for key in [k for k in self._open_run if k[0] == c]:
                 self._close_run(key)
@@ -258,34 +305,51 @@ class FormationMonitor:
 
     def _close_run(self, key) -> None:
         t0, t1, tm, size = self._open_run.pop(key)
-        self.violations.append(Violation("formation", key[0], key[1], t0, t1, tm, size))
+        self.violations.append(Violation("formation", key[0], (key[1],), t0, t1, tm, size, self.tol))
 
     # -------------------------------------------------------------------- result
-    def finish(self) -> list[CellCheck]:
+    def finish(self) -> None:
+        """End of the flight: close the open runs, fix the held windows (:attr:`windows`), and
+        add a violation for every cell without one."""
         for key in list(self._open_run):
             self._close_run(key)
-        for c, cell in enumerate(self.cells):
+        self.windows = []
+        for c in range(self.n_cells):
             t_open, t_close = self.window(c)
-            ent = self.entry[c]
-            if not np.isnan(ent).any():
-                cell.entry_spread_s = float(ent.max() - ent.min())
-            cell.t_open_s = None if math.isnan(t_open) else t_open
-            cell.t_close_s = None if not math.isfinite(t_close) else t_close
-            cell.steps = int(self._count[c])
-            if self._count[c] > 0:
-                cell.max_error_m = self._max[c].tolist()
-                cell.rms_error_m = np.sqrt(self._sumsq[c] / self._count[c]).tolist()
-            if not np.isnan(self._last_violation_t[c]) and cell.t_open_s is not None:
-                cell.settle_s = float(self._last_violation_t[c] - cell.t_open_s)
+            self.windows.append((None if math.isnan(t_open) else t_open,
+                                 None if not math.isfinite(t_close) else t_close))
             if self._count[c] == 0:
+                ent = self.entry[c]
                 missing = [int(i) for i in np.nonzero(np.isnan(ent))[0]]
                 why = (f"UAVs {missing[:8]} never reached the entry" if missing
                        else "a UAV left the cell before the last one entered")
-                self.violations.append(Violation("window", c, -1, float(np.nanmin(ent)) if not np.isnan(ent).all() else 0.0,
-                                                 t_close if math.isfinite(t_close) else 0.0, 0.0, math.inf,
+                self.violations.append(Violation("window", c, (), float(np.nanmin(ent)) if not np.isnan(ent).all() else 0.0,
+                                                 t_close if math.isfinite(t_close) else 0.0, 0.0, math.inf, self.tol,
                                                  f"no common held window: {why}"))
         self.violations.sort(key=lambda v: (v.t_start_s, v.cell, v.uav))
-        return self.cells
+
+    def cell_checks(self, min_separation_m: Sequence[float], stealth: Sequence[CellStealth]) -> list[CellCheck]:
+        """The per-cell records (after :meth:`finish`), with each cell's minimum separation
+        (:func:`cell_separation`) and achieved stealth (:func:`achieved_stealth`)."""
+        out = []
+        for c, cell in enumerate(self.plan.cells):
+            t_open_s, t_close_s = self.windows[c]
+            ent = self.entry[c]
+            count = int(self._count[c])
+            held = count > 0
+            settled = not np.isnan(self._last_violation_t[c]) and t_open_s is not None
+            out.append(CellCheck(
+                cell=c, ix=cell.ix, iy=cell.iy, t_open_s=t_open_s, t_close_s=t_close_s,
+                planned_duration_s=self._planned_duration_s[c],
+                entry_spread_s=float(ent.max() - ent.min()) if not np.isnan(ent).any() else 0.0,
+                max_error_m=tuple(self._max[c].tolist()) if held else (),
+                rms_error_m=tuple(np.sqrt(self._sumsq[c] / count).tolist()) if held else (),
+                steps=count, violation_steps=int(self._violation_steps[c]),
+                settle_s=float(self._last_violation_t[c] - t_open_s) if settled else 0.0,
+                min_separation_m=min_separation_m[c], pd_planned=cell.pd_stealth,
+                pd_planned_expected=cell.pd_stealth_expected, pd_baseline=cell.pd_baseline,
+                **dataclasses.asdict(stealth[c])))
+        return out
 
     def series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(t_s, worst formation error m, cell) at about 5 Hz over the held windows."""
@@ -397,21 +461,22 @@ class SeparationMonitor:
     def _close(self) -> None:
         t0, t1, tm, d, i, j = self._run
         self._run = None
-        self.violations.append(Violation("separation", -1, i, t0, t1, tm, d, f"UAVs {i + 1} and {j + 1} at {d:.3f} m"))
+        self.violations.append(Violation("separation", -1, (i, j), t0, t1, tm, d, self.required_m,
+                                         f"UAVs {i + 1} and {j + 1} at {d:.3f} m"))
 
     def finish(self) -> None:
         if self._run is not None:
             self._close()
 
 
-def cell_separation(monitor: FormationMonitor, t_s: np.ndarray, p: np.ndarray) -> None:
-    """Minimum separation inside each cell's window from recorded positions (3, N, M)."""
-    for c, cell in enumerate(monitor.cells):
-        if cell.t_open_s is None or cell.t_close_s is None:
-            continue
-        sel = (t_s >= cell.t_open_s) & (t_s < cell.t_close_s)
-        if sel.any():
-            cell.min_separation_m = min_pair_distance(p[..., sel])[0]
+def cell_separation(monitor: FormationMonitor, t_s: np.ndarray, p: np.ndarray) -> list[float]:
+    """Minimum separation inside each cell's window from recorded positions (3, N, M), m
+    (``inf`` where no recorded sample falls in the window)."""
+    out = []
+    for t_open_s, t_close_s in monitor.windows:
+        sel = None if t_open_s is None or t_close_s is None else (t_s >= t_open_s) & (t_s < t_close_s)
+        out.append(min_pair_distance(p[..., sel])[0] if sel is not None and sel.any() else math.inf)
+    return out
 
 
 def plan_plane(lat_deg, lon_deg, h_m, origin: tuple[float, float, float]) -> np.ndarray:
@@ -430,19 +495,20 @@ def plan_plane(lat_deg, lon_deg, h_m, origin: tuple[float, float, float]) -> np.
 
 
 def achieved_stealth(monitor: FormationMonitor, scenario: Scenario, t_s: np.ndarray, p: np.ndarray,
-                     enu_to_geodetic, origin) -> None:
-    """Fill the Pd fields of ``monitor.cells`` from recorded positions ``p`` (3, N, M) at ``t_s``."""
+                     enu_to_geodetic, origin) -> list[CellStealth]:
+    """The stealth achieved in every cell's window, from recorded positions ``p`` (3, N, M) at ``t_s``."""
     sw = scenario.swarm
     lam = sw.wavelength_m
     radars = scenario.radars
     radar_pos = np.array([r.position_m for r in radars])  # plan plane
     model, low = scenario.detection.model, scenario.detection.albersheim_low_snr
     threat_m = scenario.planner.threat_range_km * 1e3
-    for c, cell in enumerate(monitor.cells):
-        if cell.t_open_s is None or cell.t_close_s is None:
-            continue
-        sel = np.nonzero((t_s >= cell.t_open_s) & (t_s < cell.t_close_s))[0]
+    out = []
+    for c, (t_open_s, t_close_s) in enumerate(monitor.windows):
+        sel = (np.zeros(0, dtype=int) if t_open_s is None or t_close_s is None
+               else np.nonzero((t_s >= t_open_s) & (t_s < t_close_s))[0])
         if sel.size == 0:
+            out.append(CellStealth())
             continue
         q = p[..., sel]  # (3, N, m)
         centroid = q.mean(axis=1)  # (3, m)
@@ -474,10 +540,9 @@ def achieved_stealth(monitor: FormationMonitor, scenario: Scenario, t_s: np.ndar
             rel_db = max(rel_db, float(10 * np.log10(scattering.relative_to_incoherent(power[near], sw.uav_count).max())))
         comb = detection.combine(pd_flown, axis=0)
         comb0 = detection.combine(pd_ideal, axis=0)
-        cell.pd_achieved_max = float(comb.max())
-        cell.pd_achieved_mean = float(comb.mean())
-        cell.pd_ideal_track_max = float(comb0.max())
-        cell.rel_incoherent_db_max = rel_db
+        out.append(CellStealth(pd_ideal_track_max=float(comb0.max()), pd_achieved_max=float(comb.max()),
+                               pd_achieved_mean=float(comb.mean()), rel_incoherent_db_max=rel_db))
+    return out
 
 
 @dataclass
@@ -571,7 +636,7 @@ class CheckReport:
                                                  if not math.isnan(c.pd_achieved_mean)]))
                                  if pd_a else None),
             "violation_count": len(self.violations),
-            "violations": [asdict(v) for v in self.violations[:max_violations]],
+            "violations": [v.to_dict() for v in self.violations[:max_violations]],
             "cells": cells,
             "events": self.events,
             "stats": self.stats,
@@ -633,15 +698,16 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     formation.finish()
     separation.finish()
     t_rec, p_rec = recorder.t_s, recorder.positions_m
-    cell_separation(formation, t_rec, p_rec)
-    achieved_stealth(formation, scenario, t_rec, p_rec, sim.executor.enu_to_geodetic, origin)
+    cells = formation.cell_checks(cell_separation(formation, t_rec, p_rec),
+                                  achieved_stealth(formation, scenario, t_rec, p_rec, sim.executor.enu_to_geodetic,
+                                                   origin))
     events = {}
     for e in sim.executor.events:
         events[e.kind.value] = events.get(e.kind.value, 0) + 1
     seps = []
     for v in separation.violations:  # say where the closest approach happened
         where = "outside the held windows (take-off, transition, landing)"
-        for c in formation.cells:
+        for c in cells:
             if c.t_open_s is not None and c.t_close_s is not None and c.t_open_s <= v.t_max_s < c.t_close_s:
                 where = f"in the held window of cell {c.cell}"
                 break
@@ -652,7 +718,7 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
         required_separation_m=scenario.swarm.min_separation_m, disturbance=disturbance.describe(), seed=seed,
         rate_hz=rate_hz, completed=completed, t_end_s=sim.t_s, wall_s=wall, steps=sim.k,
         min_separation_m=separation.min_m, min_separation_t_s=separation.t_min_s,
-        min_separation_pair=separation.pair, cells=formation.cells, violations=violations, events=events,
+        min_separation_pair=separation.pair, cells=cells, violations=violations, events=events,
         stats=dict(sim.stats),
     )
     result = RunResult(completed=completed, t_end_s=sim.t_s, events=list(sim.executor.events), recorder=recorder,
