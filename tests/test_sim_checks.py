@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -159,18 +158,16 @@ def _plan_dir(tmp_path: Path, missions, plan) -> Path:
     return tmp_path
 
 
-def _cli(*args):
-    import os
-
-    env = dict(os.environ, COLUMNS="200")
-    return subprocess.run([sys.executable, "-m", "mavstealth", "check", *map(str, args)], capture_output=True,
-                          text=True, timeout=120, env=env)
+@pytest.fixture
+def check_cli(cli):
+    """``mavstealth check ARGS`` in-process, 200 columns wide."""
+    return lambda *args: cli("check", *args, env={"COLUMNS": "200"})
 
 
-def test_cli_check_passes_and_writes_report_and_figure(tmp_path):
+def test_cli_check_passes_and_writes_report_and_figure(tmp_path, check_cli):
     missions, plan = F.build()
     d = _plan_dir(tmp_path, missions, plan)
-    r = _cli(d, "--seed", 1)
+    r = check_cli(d, "--seed", 1)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "PASS" in r.stdout and "max err mm" in r.stdout
     rep = json.loads((d / "check.json").read_text())
@@ -180,18 +177,18 @@ def test_cli_check_passes_and_writes_report_and_figure(tmp_path):
     assert (d / "check.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_cli_check_exits_1_on_violation_and_2_on_bad_input(tmp_path):
+def test_cli_check_exits_1_on_violation_and_2_on_bad_input(tmp_path, check_cli):
     missions, plan = F.build(speed_factor=(2, "held1", 1.01))
     d = _plan_dir(tmp_path / "bad", missions, plan)
-    r = _cli(d, "--no-png", "--wind", "speed=3,gust=0.5")
+    r = check_cli(d, "--no-png", "--wind", "speed=3,gust=0.5")
     assert r.returncode == 1, r.stdout + r.stderr
     assert "FAIL" in r.stdout and "formation" in r.stdout
     rep = json.loads((d / "check.json").read_text())
     assert not rep["passed"] and rep["violation_count"] > 0
     assert rep["disturbance"].startswith("wind 3 m/s")
-    r = _cli(tmp_path / "missing")
+    r = check_cli(tmp_path / "missing")
     assert r.returncode == 2 and "error" in r.stderr
-    r = _cli(d, "--wind", "gusts=2")
+    r = check_cli(d, "--wind", "gusts=2")
     assert r.returncode == 2 and "unknown key 'gusts'" in r.stderr
 
 
