@@ -1,0 +1,96 @@
+"""The SITL harness without SITL: binary checks, parameters from missions, stop by PID."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from mavstealth.model.mission_item import Autopilot, MavCmd, Mission, MissionItem
+from sim.sitl.harness import ENV_BINARY, SitlError, SitlFleet, SitlVehicle, find_binary, vehicles_for_missions
+from sim.sitl.params import lean_angle_for_speed_deg, mission_params
+
+
+def _fake_sitl(tmp_path, script: str):
+    d = tmp_path / "sitl"
+    d.mkdir()
+    (d / "loopback_bind.so").write_bytes(b"")
+    (d / "copter.parm").write_text("")
+    binary = d / "arducopter"
+    binary.write_text("#!/bin/sh\n" + script)
+    binary.chmod(0o755)
+    return binary
+
+
+@pytest.mark.parametrize("setup, message", [
+    (lambda p: "", "set MAVSTEALTH_ARDUCOPTER_SITL"),
+    (lambda p: str(p / "nope"), "no such file"),
+    (lambda p: (p / "f").write_text("x") and str(p / "f"), "not executable"),
+])
+def test_find_binary_says_what_is_wrong(tmp_path, setup, message):
+    with pytest.raises(SitlError, match=message):
+        find_binary(environ={ENV_BINARY: setup(tmp_path)})
+
+
+def test_find_binary_wants_the_loopback_shim_beside_it(tmp_path):
+    binary = _fake_sitl(tmp_path, "exit 0\n")
+    assert find_binary(environ={ENV_BINARY: str(binary)}) == binary.resolve()
+    (binary.parent / "loopback_bind.so").unlink()
+    with pytest.raises(SitlError, match="loopback_bind.so"):
+        find_binary(binary)
+
+
+@pytest.mark.parametrize("speed, angle", [(5.0, 30), (10.4, 30), (12.7, 38), (15.0, 45), (15.89, 48), (40.0, 70)])
+def test_lean_angle_for_speed(speed, angle):
+    assert lean_angle_for_speed_deg(speed) == angle
+
+
+def _mission(uav, speed_m_s=15.0, climb_m=80.0, leg_s=20.0):
+    items = [MissionItem(0, MavCmd.NAV_WAYPOINT, frame=0, x=350000000, y=-1170000000, z=700.0),
+             MissionItem(1, MavCmd.NAV_TAKEOFF, current=1, x=350000000 + uav, y=-1170000000, z=20.0),
+             MissionItem(2, MavCmd.NAV_WAYPOINT, x=350000000 + uav, y=-1170000000, z=20.0),
+             MissionItem(3, MavCmd.DO_CHANGE_SPEED, frame=2, param1=1.0, param2=speed_m_s, param3=-1.0),
+             MissionItem(4, MavCmd.NAV_WAYPOINT, x=350001000 + uav, y=-1170000000, z=20.0 + climb_m)]
+    return Mission(uav=uav, sysid=uav + 1, autopilot=Autopilot.ARDUPILOT, items=tuple(items),
+                   home_alt_m=700.0, leg_times_s=(leg_s,), metadata={"waypoint_seqs": [2, 4]})
+
+
+def test_mission_params_take_the_fleet_worst_case():
+    params = {p.name: p for p in mission_params([_mission(0), _mission(1, speed_m_s=15.89, climb_m=90.0)])}
+    assert params["ATC_ANGLE_MAX"].value == 48 and params["WP_SPD"].value == 16.0
+    assert params["WP_SPD_UP"].value == 6.0  # 4.5 m/s x 1.25, up to 0.5 m/s
+    assert "uav-02 leg 0" in params["WP_SPD_UP"].reason
+    assert params["WP_SPD_DN"].value == 1.5  # no descent: ArduCopter's default
+    slow = {p.name: p.value for p in mission_params([_mission(0, speed_m_s=5.0, climb_m=10.0)])}
+    assert slow["ATC_ANGLE_MAX"] == 30 and slow["WP_SPD_UP"] == 2.5
+
+
+def test_vehicles_for_missions_use_sysid_and_pad():
+    a, b = vehicles_for_missions([_mission(0), _mission(1)], first_instance=2)
+    assert (a.instance, a.sysid, a.port, a.endpoint) == (2, 1, 5780, "tcp:127.0.0.1:5780")
+    assert b.home == (35.0000001, -117.0, 700.0, 0.0) and b.sysid == 2
+    with pytest.raises(SitlError, match="same sysid"):
+        vehicles_for_missions([_mission(0), _mission(0)])
+
+
+def test_a_vehicle_that_never_answers_is_stopped_by_pid(tmp_path):
+    """SIGTERM ignored: the harness reports the boot timeout with the log and SIGKILLs it."""
+    binary = _fake_sitl(tmp_path, "trap '' TERM\necho booting forever\nexec sleep 30\n")
+    fleet = SitlFleet([SitlVehicle(7, 1, (35.0, -117.0, 700.0, 0.0), "uav-01")], tmp_path / "run",
+                      binary=binary, boot_timeout_s=1.0, stop_timeout_s=0.5)
+    t0 = time.monotonic()
+    with pytest.raises(SitlError, match="(?s)no MAVLink server.*booting forever") as info:
+        fleet.start()
+    assert "pid" in str(info.value) and fleet.running == []
+    assert time.monotonic() - t0 < 5
+    pid = int(str(info.value).split("pid ")[1].split(")")[0])
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
+    assert (tmp_path / "run" / "inst7" / "mavstealth.parm").read_text().splitlines()[1] == "MAV_SYSID 1"
+
+
+def test_a_vehicle_that_exits_is_reported(tmp_path):
+    binary = _fake_sitl(tmp_path, "echo bad option >&2\nexit 3\n")
+    with pytest.raises(SitlError, match="(?s)exited.*bad option"):
+        SitlFleet([SitlVehicle(7, 1, (35.0, -117.0, 700.0, 0.0))], tmp_path / "run", binary=binary).start()
