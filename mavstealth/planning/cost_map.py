@@ -45,7 +45,7 @@ from typing import Callable, Iterable, Mapping, Protocol, Sequence
 import numpy as np
 
 from mavstealth.physics import detection, formation, scattering
-from mavstealth.physics.formation import FormationSpec, Sector
+from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
 from mavstealth.planning.grid import Grid
 from mavstealth.model.scenario import FormationConfig, Scenario
 from mavstealth.physics.threat import ThreatMap
@@ -203,15 +203,8 @@ class _RowJob:
     row: int  # chunk index (rows_per_chunk grid rows, visited as a serpentine)
     cells: tuple[_CellJob, ...]
     spec: FormationSpec
-    method: str
-    cold_starts: int
-    cold_iterations: int
-    warm_iterations: int
-    generations: int
-    population: int
-    objective: str
-    oversample: float
-    peak_budget: int
+    request: SynthesisRequest  # a chunk's first (cold) cell
+    warm_request: SynthesisRequest  # the cells warm-started from the previous one
     seed: int
     default_offsets: np.ndarray = field(repr=False)
     warm: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # start of the first cell
@@ -259,7 +252,7 @@ def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversamp
 def _evaluate(job: _RowJob, cell: _CellJob, offsets, bits, synthesized, seconds) -> _CellOut:
     if not cell.eval_sectors:
         return _CellOut(cell.cell, offsets, bits, synthesized, (), (), math.nan, math.nan, math.inf, seconds)
-    peak, mean, overall, expected, req = sector_figures(job.spec, offsets, bits, cell.eval_sectors, job.oversample)
+    peak, mean, overall, expected, req = sector_figures(job.spec, offsets, bits, cell.eval_sectors, job.request.oversample)
     return _CellOut(cell.cell, np.asarray(offsets), np.asarray(bits, dtype=np.int8), synthesized, peak, mean,
                     overall, expected, req, seconds)
 
@@ -276,12 +269,8 @@ def _run_row(job: _RowJob) -> list[_CellOut]:
             continue
         warm = prev is not None
         res = formation.synthesize(
-            job.spec, cell.synth_sectors, method=job.method,
-            starts=1 if warm else job.cold_starts,
-            iterations=job.warm_iterations if warm else job.cold_iterations,
-            generations=job.generations, population=job.population, rng=rng,
+            job.spec, cell.synth_sectors, job.warm_request if warm else job.request, rng=rng,
             warm_start=prev[0] if warm else None, warm_bits=prev[1] if warm else None,
-            objective=job.objective, oversample=job.oversample, peak_budget=job.peak_budget,
         )
         prev = (res.offsets_m, res.phase_bits)
         out.append(_evaluate(job, cell, res.offsets_m, res.phase_bits, True, res.seconds))
@@ -595,12 +584,14 @@ class _Runner:
         self.total = 0
         self.known: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.parallel_map: ParallelMap | None = None  # set by build_cell_map
+        request = SynthesisRequest(
+            method=fc.method, starts=settings.cold_starts or fc.starts,
+            iterations=settings.cold_iterations or fc.iterations, generations=fc.generations,
+            population=fc.population, objective=settings.objective, oversample=settings.oversample,
+            peak_budget=settings.peak_budget,
+        )
         self.common = dict(
-            spec=spec, method=fc.method.value,
-            cold_starts=settings.cold_starts or fc.starts,
-            cold_iterations=settings.cold_iterations or fc.iterations,
-            warm_iterations=settings.warm_iterations, generations=fc.generations, population=fc.population,
-            objective=settings.objective, oversample=settings.oversample, peak_budget=settings.peak_budget,
+            spec=spec, request=request, warm_request=replace(request, starts=1, iterations=settings.warm_iterations),
             seed=fc.seed, default_offsets=default,
         )
 
