@@ -4,7 +4,6 @@ readers, the indexed and the stream fallback, give the same messages), the CLI a
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -205,11 +204,10 @@ def test_cli_bad_cell(run_log, tmp_path, capsys):
     assert not plots.exists()  # refused before any figure is written
 
 
-def test_cli_truncated_exit_2_with_review(run_log, tmp_path):
+def test_cli_truncated_exit_2_with_review(run_log, tmp_path, cli):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(run_log.read_bytes()[: run_log.stat().st_size // 2])
-    proc = subprocess.run([sys.executable, "-m", "mavstealth", "review", str(cut), "--json"],
-                          capture_output=True, text=True, timeout=60)
+    proc = cli("review", str(cut), "--json")
     assert proc.returncode == 2
     assert "is truncated or damaged" in proc.stderr
     review = json.loads(proc.stdout)

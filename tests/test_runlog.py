@@ -340,9 +340,21 @@ CHILD = textwrap.dedent("""
     log.write_messages(mission_messages(fx.make_missions(), log.now_ns()))
     for i in range({lines}):
         log.log(foxglove.LogLevel.INFO, "line %d" % i)
-    time.sleep(0.8)  # > flush interval: the chunk is on disk
+    from mavstealth.runlog import schemas as rs
+    from mavstealth.runlog.review import read_run_log
+
+    def on_disk():  # the background flush (flush_interval_s) wrote the chunk
+        try:
+            return len(read_run_log({path!r}).topic(rs.LOG)) == {lines}
+        except Exception:
+            return False
+
+    deadline = time.monotonic() + 30.0
+    while not on_disk():
+        assert time.monotonic() < deadline, "the background flush wrote nothing in 30 s"
+        time.sleep(0.02)
     print("flushed", flush=True)
-    time.sleep(60)
+    time.sleep(60)  # until killed
 """)
 
 
