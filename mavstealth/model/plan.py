@@ -7,6 +7,7 @@ documented in the README ("Plan file"); reading and writing files lives in ``pla
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,6 +15,13 @@ import numpy as np
 
 PLAN_FORMAT = "mavstealth-plan"
 PLAN_FORMAT_VERSION = 1
+
+
+class PlanMode(enum.StrEnum):
+    """Which cost a plan's path was planned with (``plan.json``'s ``mode``)."""
+
+    STEALTH = "stealth"  # the formation map's Pd (ideal or expected: metrics["planned_with"])
+    BASELINE = "baseline"  # the incoherent swarm's Pd
 
 
 @dataclass(frozen=True)
@@ -59,17 +67,24 @@ class PlannedCell:
 class Plan:
     """A planned swarm trajectory.
 
-    ``mode`` is ``"stealth"`` or ``"baseline"`` (which cost the path was planned with);
+    ``mode`` (a :class:`PlanMode`, a string is converted) says which cost the path was planned with;
     ``metrics`` holds path metrics in both modes and the ant colony's optimality gap;
     ``scenario_toml`` is the scenario file verbatim, so a plan directory is self-contained.
     """
 
     scenario_name: str
     scenario_toml: str
-    mode: str
+    mode: PlanMode
     cells: tuple[PlannedCell, ...]
     metrics: dict[str, Any] = field(default_factory=dict)
     convergence: tuple[float, ...] = ()  # ant colony best cost per iteration
+
+    def __post_init__(self):
+        try:
+            object.__setattr__(self, "mode", PlanMode(self.mode))
+        except ValueError:
+            allowed = ", ".join(repr(m.value) for m in PlanMode)
+            raise ValueError(f"mode = {self.mode!r}: must be one of {allowed}") from None
 
     @property
     def uav_count(self) -> int:

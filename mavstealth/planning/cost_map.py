@@ -51,6 +51,14 @@ from mavstealth.model.scenario import FormationConfig, Scenario
 from mavstealth.physics.threat import ThreatMap
 
 
+class PdKind(enum.StrEnum):
+    """Which Pd a cell is costed with (``plan.json``'s ``metrics.planned_with``)."""
+
+    IDEAL = "ideal"  # the cell's formation flown perfectly
+    EXPECTED = "expected"  # its expected RCS under the positioning tolerance
+    BASELINE = "baseline"  # the incoherent swarm
+
+
 class CellStatus(enum.IntEnum):
     """Why a cell holds the formation it holds."""
 
@@ -114,9 +122,10 @@ class CellMap:
     from_cache: bool
     cache_key: str  # the cache's key of the map ("" without a cache)
 
-    def combined(self, which: str) -> np.ndarray:
-        """Combined Pd (C,) of ``"ideal"``, ``"expected"`` or ``"baseline"``."""
-        pd = {"ideal": self.pd_ideal, "expected": self.pd_expected, "baseline": self.pd_baseline}[which]
+    def combined(self, which: PdKind | str) -> np.ndarray:
+        """Combined Pd (C,) of a :class:`PdKind` (or its value)."""
+        pd = {PdKind.IDEAL: self.pd_ideal, PdKind.EXPECTED: self.pd_expected,
+              PdKind.BASELINE: self.pd_baseline}[PdKind(which)]
         return detection.combine(pd, axis=1)
 
     def counts(self) -> dict[str, int]:
@@ -284,11 +293,11 @@ def _run_row(job: _RowJob) -> list[_CellOut]:
 class Pruning:
     """Synthesize only where a formation can change the optimal path (exact, see :func:`build_cell_map`).
 
-    ``which`` is the stealth Pd the planner costs cells with (``"ideal"`` or ``"expected"``);
+    ``which`` is the stealth Pd the planner costs cells with (``PdKind.IDEAL`` or ``EXPECTED``);
     ``alpha``, ``beta``, ``length_unit_km`` the eq. (15) weights.
     """
 
-    which: str
+    which: PdKind
     alpha: float
     beta: float
     length_unit_km: float
@@ -455,7 +464,7 @@ def _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sector
     # 1. the default formation everywhere a radar looks
     default_out = runner.run({c: _CellJob(c, (), ev) for c, ev in eval_sectors.items()})
     arrays = _assemble(default_out, threat.visible, n_cells, n_radars, spec, default)
-    default_pd = _planned_pd(scenario, threat, arrays["peak_db"], pruning.which if pruning else "ideal")
+    default_pd = _planned_pd(scenario, threat, arrays["peak_db"], pruning.which if pruning else PdKind.IDEAL)
     synthesized: dict[int, _CellOut] = {}
 
     def synthesize(cells) -> None:
@@ -504,7 +513,7 @@ def _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sector
             lb = np.where(unknown_mask, 0.0, current["pd_planned"])
             lb[blocked] = 1.0
             synthesize(candidates & _corridor(grid, pruning, current["pd_planned"], lb))
-    arrays = _merge(arrays, synthesized, threat, scenario, pruning.which if pruning else "ideal", default_pd)
+    arrays = _merge(arrays, synthesized, threat, scenario, pruning.which if pruning else PdKind.IDEAL, default_pd)
     for c in synthesized:
         status[c] = CellStatus.REUSED if c in reuse else CellStatus.SYNTHESIZED
         if arrays["chose_default"][c]:
@@ -526,12 +535,12 @@ def _pd_pair(scenario, threat, peak_db):
     return pd_i, pd_e
 
 
-def _planned_pd(scenario, threat, peak_db, which: str, cells=None) -> np.ndarray:
+def _planned_pd(scenario, threat, peak_db, which: PdKind, cells=None) -> np.ndarray:
     """Combined planned Pd of the cells (all, or the subset ``cells`` that ``peak_db`` rows hold)."""
     if cells is not None:
         threat = _Rows(threat.range_min_m[cells], threat.visible[cells])
     pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
-    return detection.combine(pd_i if which == "ideal" else pd_e, axis=1)
+    return detection.combine(pd_i if which == PdKind.IDEAL else pd_e, axis=1)
 
 
 @dataclass(frozen=True)

@@ -19,16 +19,16 @@ import numpy as np
 
 from mavstealth.planning import colony as aco, cost_map as cellcost, dijkstra as reference
 from mavstealth.physics import detection
-from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, SynthesisSettings
+from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, PdKind, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.physics.formation import FormationSpec
 from mavstealth.planning.grid import GraphCost, Grid, cell_of_point, cells_along, grid_from_scenario
-from mavstealth.model.plan import Plan, PlannedCell
+from mavstealth.model.plan import Plan, PlanMode, PlannedCell
 from mavstealth.model.scenario import PlanRcs, Scenario
 from mavstealth.physics.threat import ThreatMap, threat_map
 
-STEALTH = "stealth"
-BASELINE = "baseline"
+STEALTH = PlanMode.STEALTH
+BASELINE = PlanMode.BASELINE
 
 # The paper's figures (Table 1 and Table 2; straight line from (0, 0) to (200, 200) km).
 PAPER_STRAIGHT_LINE_KM = 282.8
@@ -161,7 +161,7 @@ def plan_scenario(
     grid = validate(scenario)
     threat = threat_map(grid, scenario)
     t_threat = time.perf_counter()
-    planned_with = "expected" if scenario.detection.plan_rcs is PlanRcs.EXPECTED else "ideal"
+    planned_with = PdKind.EXPECTED if scenario.detection.plan_rcs is PlanRcs.EXPECTED else PdKind.IDEAL
     pruning = None if full_map else cellcost.Pruning(
         planned_with, scenario.planner.alpha, scenario.planner.beta, scenario.length_unit_km)
     cmap = cellcost.build_cell_map(
@@ -172,7 +172,7 @@ def plan_scenario(
     colony = colony or aco.ColonyParams.from_planner(scenario.planner)
     seed = scenario.planner.seed if seed is None else seed
     searches = {}
-    for mode, which in ((STEALTH, planned_with), (BASELINE, "baseline")):
+    for mode, which in ((STEALTH, planned_with), (BASELINE, PdKind.BASELINE)):
         graph = cost_graph(scenario, grid, cmap.combined(which))
         searches[mode] = search(graph, colony, seed,
                                 (lambda i, c, m=mode: progress(f"colony {m}", i + 1, colony.iterations))
@@ -187,7 +187,7 @@ def plan_scenario(
         "synthesis_cpu": cmap.synthesis_seconds,
     }
     stealth = build_plan(scenario, grid, threat, cmap, searches[STEALTH], STEALTH, planned_with, default)
-    baseline = build_plan(scenario, grid, threat, cmap, searches[BASELINE], BASELINE, "baseline", default)
+    baseline = build_plan(scenario, grid, threat, cmap, searches[BASELINE], BASELINE, PdKind.BASELINE, default)
     seconds["total"] = time.perf_counter() - t0
     stealth, baseline = _cross_reference(stealth, baseline, seconds)
     return PlanOutcome(scenario=scenario, stealth=stealth, baseline=baseline, grid=grid, threat=threat, cell_map=cmap,
@@ -227,7 +227,7 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: str, planned_with: str,
+def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanMode, planned_with: PdKind,
                default_offsets: np.ndarray) -> Plan:
     """The :class:`Plan` of one mode along the colony's path, with its metrics."""
     path = found.path
