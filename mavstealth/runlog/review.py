@@ -26,6 +26,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+from rich import box
+from rich.table import Table
 
 from mavstealth.runlog import schemas as rs
 from mavstealth.model.errors import RunLogError
@@ -511,14 +513,18 @@ def _verdicts(review: dict[str, Any]) -> dict[str, str]:
 
 
 def render_review(review: dict[str, Any], console: Any, *, max_cells: int = 40) -> None:
-    """Print a review with rich tables (borderless, so the per-cell tables fit 80 columns)."""
-    from functools import partial
+    """Print a review with rich tables (borderless, so the per-cell tables fit 80 columns), one
+    section after the other; ``max_cells`` rows at most per per-cell table."""
+    for section in (_render_file, _render_scenario, _render_plan, _render_formation, _render_missions,
+                    _render_sim, _render_upload, _render_mavlink, _render_verdicts):
+        section(review, console, max_cells)
 
-    from rich import box
-    from rich.table import Table as RichTable
 
-    Table = partial(RichTable, box=box.SIMPLE_HEAD, padding=(0, 0), pad_edge=False)
+def _table(title: str) -> Table:
+    return Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 0), pad_edge=False)
 
+
+def _render_file(review: dict[str, Any], console: Any, max_cells: int) -> None:
     f = review["file"]
     run = review.get("run", {})
     end = run.get("end", {})
@@ -530,6 +536,8 @@ def render_review(review: dict[str, Any], console: Any, *, max_cells: int = 40) 
                       f"{run.get('start_time_utc', '?')}, status [bold]{end.get('status', 'unknown (no end record)')}"
                       f"[/bold]" + (f", {end.get('duration_s')} s" if end.get("duration_s") else ""))
 
+
+def _render_scenario(review: dict[str, Any], console: Any, max_cells: int) -> None:
     sc = review.get("scenario") or {}
     if sc:
         console.print(f"[bold]Scenario[/bold] {sc.get('name')}: {sc.get('uav_count')} UAVs at "
@@ -538,75 +546,92 @@ def render_review(review: dict[str, Any], console: Any, *, max_cells: int = 40) 
                       f"tolerance {_mm(sc.get('tolerance_m'))} (lambda = {(sc.get('wavelength_m') or 0) * 1e3:.0f} mm), "
                       f"min separation {sc.get('min_separation_m')} m, model {sc.get('detection_model')}")
 
+
+def _render_plan(review: dict[str, Any], console: Any, max_cells: int) -> None:
     plan = review.get("plan") or {}
-    if plan:
-        table = Table(title=f"Path metrics (planned in {plan.get('mode')} mode)")
-        table.add_column("metric")
-        modes = sorted({m for row in plan["metrics_table"].values() for m in row})
-        for m in modes:
-            table.add_column(m, justify="right")
-        for metric, row in plan["metrics_table"].items():
-            table.add_row(metric, *[_fmt(row.get(m)) for m in modes])
-        if modes:
-            console.print(table)
-        for p in plan.get("paths", []):
-            console.print(f"  {p['mode']} path: {p['cells']} cells, {_fmt(p['length_km'])} km through the cell centres")
-        conv = plan.get("convergence", {})
-        console.print(f"  ant colony: {conv.get('iterations')} iterations, cost {_fmt(conv.get('aco_cost'))}, "
-                      f"Dijkstra {_fmt(conv.get('dijkstra_cost'))}, gap {_fmt(conv.get('gap_percent'))} %")
-
-    formation = review.get("formation") or []
-    if formation:
-        table = Table(title="Formation per planned cell")
-        for col in ("k", "cell", "radars", "planned dB", "expected dB", "needs", "Pd stealth", "Pd expected",
-                    "Pd baseline"):
-            table.add_column(col, justify="right")
-        shown = _pick_rows(formation, max_cells)
-        for r in shown:
-            needs = _mm(r.get("required_tolerance_m"))
-            if r.get("radars") and not r.get("tolerance_sufficient"):
-                needs = f"[red]{needs}[/red]"
-            table.add_row(str(r["k"]), f"{r['ix']},{r['iy']}", str(r["radars"]), _fmt(r.get("suppression_db")),
-                          _fmt(r.get("expected_suppression_db")), needs, _fmt(r.get("pd_stealth")),
-                          _fmt(r.get("pd_stealth_expected")), _fmt(r.get("pd_baseline")))
-        if len(shown) < len(formation):
-            table.caption = f"{len(shown)} of {len(formation)} cells shown (the threatened ones first); --json has all"
+    if not plan:
+        return
+    table = _table(f"Path metrics (planned in {plan.get('mode')} mode)")
+    table.add_column("metric")
+    modes = sorted({m for row in plan["metrics_table"].values() for m in row})
+    for m in modes:
+        table.add_column(m, justify="right")
+    for metric, row in plan["metrics_table"].items():
+        table.add_row(metric, *[_fmt(row.get(m)) for m in modes])
+    if modes:
         console.print(table)
+    for p in plan.get("paths", []):
+        console.print(f"  {p['mode']} path: {p['cells']} cells, {_fmt(p['length_km'])} km through the cell centres")
+    conv = plan.get("convergence", {})
+    console.print(f"  ant colony: {conv.get('iterations')} iterations, cost {_fmt(conv.get('aco_cost'))}, "
+                  f"Dijkstra {_fmt(conv.get('dijkstra_cost'))}, gap {_fmt(conv.get('gap_percent'))} %")
 
+
+def _render_formation(review: dict[str, Any], console: Any, max_cells: int) -> None:
+    formation = review.get("formation") or []
+    if not formation:
+        return
+    table = _table("Formation per planned cell")
+    for col in ("k", "cell", "radars", "planned dB", "expected dB", "needs", "Pd stealth", "Pd expected",
+                "Pd baseline"):
+        table.add_column(col, justify="right")
+    shown = _pick_rows(formation, max_cells)
+    for r in shown:
+        needs = _mm(r.get("required_tolerance_m"))
+        if r.get("radars") and not r.get("tolerance_sufficient"):
+            needs = f"[red]{needs}[/red]"
+        table.add_row(str(r["k"]), f"{r['ix']},{r['iy']}", str(r["radars"]), _fmt(r.get("suppression_db")),
+                      _fmt(r.get("expected_suppression_db")), needs, _fmt(r.get("pd_stealth")),
+                      _fmt(r.get("pd_stealth_expected")), _fmt(r.get("pd_baseline")))
+    if len(shown) < len(formation):
+        table.caption = f"{len(shown)} of {len(formation)} cells shown (the threatened ones first); --json has all"
+    console.print(table)
+
+
+def _render_missions(review: dict[str, Any], console: Any, max_cells: int) -> None:
     missions = review.get("missions") or {}
     if missions.get("vehicles"):
         console.print(f"[bold]Missions[/bold] {missions['vehicles']} vehicles, {missions['items_min']}-"
                       f"{missions['items_max']} items each")
 
-    sim = review.get("sim") or {}
-    if sim:
-        s = sim.get("summary") or {}
-        console.print(f"[bold]Sim[/bold] {s.get('duration_s', 0):.0f} s flown; max formation error "
-                      f"{_mm(s.get('max_error_m'))} (tolerance {_mm(s.get('tolerance_m'))}); min separation "
-                      f"{_fmt(s.get('min_separation_m'))} m (required {_fmt(s.get('required_separation_m'))} m); "
-                      f"{s.get('violations', sim.get('violations_logged', 0))} violations; max Pd planned "
-                      f"{_fmt(s.get('pd_planned_max'))}, achieved {_fmt(s.get('pd_achieved_max'))}")
-        for text in sim.get("first_violations", [])[:5]:
-            console.print(f"  [yellow]{text}[/yellow]")
-        if sim.get("cells"):
-            table = Table(title="Planned vs achieved per cell")
-            for col in ("k", "cell", "Pd planned", "Pd expected", "Pd achieved", "Pd baseline", "max err", "tol ok"):
-                table.add_column(col, justify="right")
-            for r in _pick_rows(sim["cells"], max_cells, key="pd_achieved"):
-                table.add_row(str(r["k"]), f"{r['ix']},{r['iy']}", _fmt(r.get("pd_planned")),
-                              _fmt(r.get("pd_planned_expected")), _fmt(r.get("pd_achieved")), _fmt(r.get("pd_baseline")),
-                              _mm(r.get("max_error_m")), "yes" if r.get("tolerance_ok") else "[red]NO[/red]")
-            console.print(table)
 
-    upload = review.get("upload") or {}
-    if upload.get("vehicles"):
-        table = Table(title="Upload")
-        for col in ("vehicle", "endpoint", "sysid", "items", "retries", "s", "verified", "error"):
-            table.add_column(col)
-        for r in upload["vehicles"]:
-            table.add_row(r["vehicle"], r["endpoint"], str(r["sysid"]), str(r["items"]), str(r["retries"]),
-                          f"{r['seconds']:.2f}", "yes" if r["verified"] else "[red]no[/red]", r.get("error", ""))
+def _render_sim(review: dict[str, Any], console: Any, max_cells: int) -> None:
+    sim = review.get("sim") or {}
+    if not sim:
+        return
+    s = sim.get("summary") or {}
+    console.print(f"[bold]Sim[/bold] {s.get('duration_s', 0):.0f} s flown; max formation error "
+                  f"{_mm(s.get('max_error_m'))} (tolerance {_mm(s.get('tolerance_m'))}); min separation "
+                  f"{_fmt(s.get('min_separation_m'))} m (required {_fmt(s.get('required_separation_m'))} m); "
+                  f"{s.get('violations', sim.get('violations_logged', 0))} violations; max Pd planned "
+                  f"{_fmt(s.get('pd_planned_max'))}, achieved {_fmt(s.get('pd_achieved_max'))}")
+    for text in sim.get("first_violations", [])[:5]:
+        console.print(f"  [yellow]{text}[/yellow]")
+    if sim.get("cells"):
+        table = _table("Planned vs achieved per cell")
+        for col in ("k", "cell", "Pd planned", "Pd expected", "Pd achieved", "Pd baseline", "max err", "tol ok"):
+            table.add_column(col, justify="right")
+        for r in _pick_rows(sim["cells"], max_cells, key="pd_achieved"):
+            table.add_row(str(r["k"]), f"{r['ix']},{r['iy']}", _fmt(r.get("pd_planned")),
+                          _fmt(r.get("pd_planned_expected")), _fmt(r.get("pd_achieved")), _fmt(r.get("pd_baseline")),
+                          _mm(r.get("max_error_m")), "yes" if r.get("tolerance_ok") else "[red]NO[/red]")
         console.print(table)
+
+
+def _render_upload(review: dict[str, Any], console: Any, max_cells: int) -> None:
+    upload = review.get("upload") or {}
+    if not upload.get("vehicles"):
+        return
+    table = _table("Upload")
+    for col in ("vehicle", "endpoint", "sysid", "items", "retries", "s", "verified", "error"):
+        table.add_column(col)
+    for r in upload["vehicles"]:
+        table.add_row(r["vehicle"], r["endpoint"], str(r["sysid"]), str(r["items"]), str(r["retries"]),
+                      f"{r['seconds']:.2f}", "yes" if r["verified"] else "[red]no[/red]", r.get("error", ""))
+    console.print(table)
+
+
+def _render_mavlink(review: dict[str, Any], console: Any, max_cells: int) -> None:
     mav = review.get("mavlink") or {}
     if mav:
         sent = sum(v["sent"] for v in mav.values())
@@ -615,6 +640,8 @@ def render_review(review: dict[str, Any], console: Any, *, max_cells: int = 40) 
         console.print(f"[bold]MAVLink[/bold] {sent} frames sent, {recv} received; {len(mav) - len(links)} vehicles"
                       + (f", {len(links)} link-level labels" if links else ""))
 
+
+def _render_verdicts(review: dict[str, Any], console: Any, max_cells: int) -> None:
     v = review.get("verdicts", {})
     console.print("[bold]Verdicts[/bold] " + ", ".join(f"{k}: {_color(val)}" for k, val in v.items()))
     anomalies = review.get("anomalies", [])
