@@ -83,8 +83,10 @@ def test_closed_form_equals_step_by_step_when_unsaturated(with_dist, ki):
     ulp_m = np.spacing(np.abs(p2).max())
     assert np.abs(p1 - p2).max() <= 64 * k * ulp_m  # 7.5e-7 m here; seen 1.8e-8 m
     assert np.abs(v1 - v2).max() <= 64 * k * ulp_m / 0.02
-    for m in (0, 1, 57, k):  # m s: the step-by-step loop sums differences of 2e5 m values
-        assert np.abs(q1(m) - q2(m)).max() < 1e-7
+    for m in (0, 1, 57, k):  # m s: the integrals of the two position errors up to step m
+        # each step adds dt x (the two positions' difference + the rounding of a 2e5 m difference)
+        dp_m = np.abs(p1[..., :m + 1] - p2[..., :m + 1]).max()
+        assert np.abs(q1(m) - q2(m)).max() <= m * 0.02 * (dp_m + 64 * ulp_m)
 
 
 def test_step_by_step_loop_equals_contract_functions_with_saturation():
@@ -112,7 +114,8 @@ def test_step_by_step_loop_equals_contract_functions_with_saturation():
     assert last > 100
     lin_p, _, _, valid = integrate_linear(s, ref_p, ref_v, 0.02, P, noise, acc)
     assert valid == 100  # the first step whose control saturates
-    assert np.abs(lin_p[..., :valid + 1] - p[..., :valid + 1]).max() < 1e-8
+    ulp_m = np.spacing(np.abs(p).max())  # as in test_closed_form_equals_step_by_step_when_unsaturated
+    assert np.abs(lin_p[..., :valid + 1] - p[..., :valid + 1]).max() <= 64 * valid * ulp_m  # seen 1.1e-9 m
 
 
 def test_integral_removes_the_steady_wind_offset():
