@@ -184,7 +184,7 @@ def test_waypoints_reached_within_acceptance_radius_and_landed():
     body = [_speed(8.0)] + [lambda s, q=q: _wp(s, *q) for q in pts]
     items = _items(body)
     sim, t, p = _fly(items)
-    reached = {e.seq: e.t_s for e in sim.core.executor.events if e.kind is EventKind.REACHED}
+    reached = {e.seq: e.t_s for e in sim.executor.events if e.kind is EventKind.REACHED}
     assert set(reached) == {0, 2, 3, 4, 5}
     for seq, q in zip((2, 3, 4), pts):
         k = int(np.argmin(np.abs(t - reached[seq])))
@@ -201,12 +201,12 @@ def test_pass_through_waypoints_lose_no_time():
     body = [_speed(v), lambda s: _wp(s, 0.0, 0.0, 50.0)] + [
         lambda s, e=e: _wp(s, e, 0.0, 50.0) for e in np.arange(600.0, 2601.0, 100.0)]
     sim, t, p = _fly(_items(body))
-    reached = {e.seq: e.t_s for e in sim.core.executor.events if e.kind is EventKind.REACHED}
+    reached = {e.seq: e.t_s for e in sim.executor.events if e.kind is EventKind.REACHED}
     first, last = 3, 3 + 20
-    assert not [e for e in sim.core.executor.events if e.kind is EventKind.WAITING and first <= e.seq <= last]
+    assert not [e for e in sim.executor.events if e.kind is EventKind.WAITING and first <= e.seq <= last]
     # leg times from the int32-decoded waypoints (1e-7 deg moves them by up to ~1 cm)
-    enu = sim.core.executor._missions[0].enu
-    up = sim.core.executor._missions[0].up
+    enu = sim.executor._missions[0].enu
+    up = sim.executor._missions[0].up
     expect = 0.0
     for seq in range(first + 1, last + 1):
         d = enu[seq] - enu[seq - 1]
@@ -222,13 +222,13 @@ def test_pass_through_waypoints_lose_no_time():
 def test_tiny_acceptance_radius_waits_then_reaches():
     body = [_speed(10.0), lambda s: _wp(s, 40.0, 0.0, 20.0, radius=0.001)]  # 4 s leg: still accelerating
     sim, t, p = _fly(_items(body))
-    kinds = [(e.kind, e.seq) for e in sim.core.executor.events]
+    kinds = [(e.kind, e.seq) for e in sim.executor.events]
     assert (EventKind.WAITING, 2) in kinds
-    wait = next(e for e in sim.core.executor.events if e.kind is EventKind.WAITING and e.seq == 2)
-    reach = next(e for e in sim.core.executor.events if e.kind is EventKind.REACHED and e.seq == 2)
+    wait = next(e for e in sim.executor.events if e.kind is EventKind.WAITING and e.seq == 2)
+    reach = next(e for e in sim.executor.events if e.kind is EventKind.REACHED and e.seq == 2)
     assert reach.t_s > wait.t_s
     k = int(np.argmin(np.abs(t - reach.t_s)))
-    assert np.linalg.norm(p[:, k] - sim.core.executor._missions[0].enu[2]) <= 0.001 + 1e-6
+    assert np.linalg.norm(p[:, k] - sim.executor._missions[0].enu[2]) <= 0.001 + 1e-6
 
 
 def test_hold_and_delay_seconds():
@@ -236,7 +236,7 @@ def test_hold_and_delay_seconds():
             lambda s: MissionItem(seq=s, command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=5.0, param2=-1, param3=-1, param4=-1),
             lambda s: _wp(s, 200.0, 0.0, 30.0)]
     sim, _, _ = _fly(_items(body))
-    r = {e.seq: e.t_s for e in sim.core.executor.events if e.kind is EventKind.REACHED}
+    r = {e.seq: e.t_s for e in sim.executor.events if e.kind is EventKind.REACHED}
     assert r[4] - r[2] == pytest.approx(7.0 + 5.0 + 10.0, abs=2e-3)  # 100 m leg, int32-encoded
 
 
@@ -245,18 +245,18 @@ def test_delay_until_utc_time_of_day():
     body = [lambda s: MissionItem(seq=s, command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=-1, param2=10, param3=0, param4=30),
             _speed(10.0), lambda s: _wp(s, 100.0, 0.0, 20.0)]
     sim, _, _ = _fly(_items(body), epoch_utc=epoch)
-    r = {e.seq: e.t_s for e in sim.core.executor.events if e.kind is EventKind.REACHED}
+    r = {e.seq: e.t_s for e in sim.executor.events if e.kind is EventKind.REACHED}
     assert r[3] == pytest.approx(90.0 + 10.0, abs=2e-3)  # 10:00:30 is 90 s after the epoch, then a 10 s leg
 
 
 def test_change_speed_clamped_to_the_airframe_limit():
     body = [_speed(50.0), lambda s: _wp(s, 400.0, 0.0, 20.0)]
     sim, _, _ = _fly(_items(body))
-    assert any(e.kind is EventKind.SPEED_CLAMPED for e in sim.core.executor.events)
-    r = {e.seq: e.t_s for e in sim.core.executor.events if e.kind is EventKind.REACHED}
+    assert any(e.kind is EventKind.SPEED_CLAMPED for e in sim.executor.events)
+    r = {e.seq: e.t_s for e in sim.executor.events if e.kind is EventKind.REACHED}
     # the reference flies the leg at the limit (20 s); the vehicle, at its limit too, lags
     # behind, so the reference waits at the waypoint until it arrives
-    wait = next(e for e in sim.core.executor.events if e.kind is EventKind.WAITING and e.seq == 2)
+    wait = next(e for e in sim.executor.events if e.kind is EventKind.WAITING and e.seq == 2)
     assert wait.t_s - r[0] == pytest.approx(400.0 / P.max_horizontal_speed_m_s, abs=2e-3)
     assert r[2] > wait.t_s
 
@@ -276,7 +276,7 @@ def test_ardupilot_home_item_is_skipped():
              MissionItem(seq=1, command=MavCmd.NAV_TAKEOFF, current=1, x=x0, y=y0, z=10.0),
              MissionItem(seq=2, command=MavCmd.NAV_LAND))
     sim, _, _ = _fly(items, autopilot=Autopilot.ARDUPILOT)
-    assert [e.seq for e in sim.core.executor.events if e.kind is EventKind.REACHED] == [1, 2]
+    assert [e.seq for e in sim.executor.events if e.kind is EventKind.REACHED] == [1, 2]
 
 
 def test_unsupported_command_named():
@@ -300,7 +300,7 @@ def test_pause_and_resume_keep_the_rest_of_the_leg():
     assert np.linalg.norm(sim.position_enu(0) - held) < 2.0
     sim.resume(0)
     sim.advance(200.0)
-    r = {e.seq: e.t_s for e in sim.core.executor.events if e.kind is EventKind.REACHED}
+    r = {e.seq: e.t_s for e in sim.executor.events if e.kind is EventKind.REACHED}
     assert r[2] == pytest.approx(8.0 + 50.0 + 20.0, abs=0.05)  # the leg lasts 50 s, paused 20 s
 
 

@@ -330,5 +330,5 @@ def run_missions(missions: Sequence[Mission], params: VehicleParams, origin: tup
     t0 = time.perf_counter()
     completed = sim.run(max_time_s, [recorder, *observers], progress)
     wall = time.perf_counter() - t0
-    return RunResult(completed=completed, t_end_s=sim.t_s, events=list(sim.core.executor.events), recorder=recorder,
+    return RunResult(completed=completed, t_end_s=sim.t_s, events=list(sim.executor.events), recorder=recorder,
                      stats=dict(sim.stats), wall_s=wall, steps=sim.k)
