@@ -443,11 +443,12 @@ def test_decimation(times, period, expected):
 
 
 def test_min_separation_matches_brute_force():
-    from sim.core.checks import min_separation_per_sample
+    from mavstealth.physics.separation import closest_pairs
 
     rng = np.random.default_rng(1)
     pos = rng.normal(0, 5, (20, 7, 3))
-    sep, pair = min_separation_per_sample(pos)
+    sep, i, j = closest_pairs(pos)
+    pair = np.stack([i, j], axis=-1)
     for t in range(20):
         d = {(i, j): np.linalg.norm(pos[t, i] - pos[t, j]) for i in range(7) for j in range(i + 1, 7)}
         best = min(d, key=d.get)
@@ -466,9 +467,10 @@ def test_track_rates(tmp_path):
     pos[:, :, 1] = t[:, None]
     path = tmp_path / "run.mcap"
     from mavstealth.runlog.messages import Geodetic, sim_track_messages
-    from sim.core.checks import min_separation_per_sample
+    from mavstealth.physics.separation import closest_pairs
 
-    sep, pair = min_separation_per_sample(pos)
+    sep, i, j = closest_pairs(pos)
+    pair = np.stack([i, j], axis=-1)
     with RunLog(path, flush_interval_s=None) as log:
         log.write_run_metadata(command="t", argv=[], scenario=fx.scenario())
         track = sim_track_messages(t, pos, tolerance_m=0.03, required_separation_m=3.0, epoch_ns=10**18,
@@ -500,8 +502,8 @@ def test_track_in_a_foreign_frame_puts_the_swarm_frame_in_the_plan_plane(tmp_pat
     """Positions in the sim's tangent-plane ENU: the frame transform is in the plan plane."""
     import pymap3d
 
+    from mavstealth.physics.separation import closest_pairs
     from mavstealth.runlog.messages import Geodetic, sim_track_messages
-    from sim.core.checks import min_separation_per_sample
 
     sc = fx.scenario()
     o = sc.origin
@@ -514,10 +516,10 @@ def test_track_in_a_foreign_frame_puts_the_swarm_frame_in_the_plan_plane(tmp_pat
     path = tmp_path / "run.mcap"
     with RunLog(path, flush_interval_s=None) as log:
         log.write_run_metadata(command="t", argv=[], scenario=sc)
-        sep, pair = min_separation_per_sample(pos)
+        sep, i, j = closest_pairs(pos)
         log.write_messages(sim_track_messages(
             np.array([0.0, 1.0, 2.0]), pos, tolerance_m=0.03, required_separation_m=3.0, min_separation_m=sep,
-            separation_pair=pair, epoch_ns=log.now_ns(), geo=geo,
+            separation_pair=np.stack([i, j], axis=-1), epoch_ns=log.now_ns(), geo=geo,
             geodetic=lambda p: pymap3d.enu2geodetic(p[..., 0], p[..., 1], p[..., 2], o.lat_deg, o.lon_deg, o.alt_m)))
     _, by_topic, _, _ = _read_official(path)
     tf = by_topic[rs.SIM_TF][0][1]["translation"]

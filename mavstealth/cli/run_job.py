@@ -44,13 +44,14 @@ from mavstealth.model.scenario import Scenario
 from mavstealth.physics import detection
 from mavstealth.physics import threat as threat_spans
 from mavstealth.physics.scattering import min_separation_m
+from mavstealth.physics.separation import closest_pairs
 from mavstealth.planning import planner
 from mavstealth.runlog import messages as msg
 from mavstealth.runlog.foxglove import LogLevel
 from mavstealth.runlog.messages import (Geodetic, LogMessage, PlanFigures, RadarSpan, SimLogRates, SimSummary,
                                         UploadResult)
 from mavstealth.runlog.writer import RunLog
-from sim.core.checks import min_separation_per_sample, run_check
+from sim.core.checks import run_check
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
 from sim.mavlink.serve import SimServer
 
@@ -171,10 +172,10 @@ class RunJob:
         """The flown track, the violations, planned against achieved per cell, and the sim's verdict."""
         def build(now: int) -> list[LogMessage]:
             t_s, positions, err, cell = _track(report, result)
-            sep, pair = min_separation_per_sample(positions)
+            sep, i, j = closest_pairs(positions)
             out = msg.sim_track_messages(
                 t_s, positions, tolerance_m=report.tolerance_m, required_separation_m=report.required_separation_m,
-                min_separation_m=sep, separation_pair=pair, epoch_ns=epoch_ns, geo=self._geo,
+                min_separation_m=sep, separation_pair=np.stack([i, j], axis=-1), epoch_ns=epoch_ns, geo=self._geo,
                 formation_error_m=err, cell=cell, rates=self.options.log_rates,
                 geodetic=result.extra["formation"]._to_geo)
             out += msg.violation_messages(report.violations, epoch_ns=epoch_ns)

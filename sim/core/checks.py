@@ -396,37 +396,6 @@ def min_pair_distance(p: np.ndarray) -> tuple[float, int, int, int]:
     return best
 
 
-def min_separation_per_sample(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest pairwise distance at every sample, and the pair at it.
-
-    Parameters
-    ----------
-    pos : (T, N, 3) array
-        Positions of N UAVs at T samples, m.
-
-    Returns
-    -------
-    distance_m : (T,) array
-        ``inf`` for fewer than two UAVs.
-    pair : (T, 2) int array
-        ``(i, j)``, ``i < j``, of the closest two (the first such pair on ties).
-    """
-    t_n, n = pos.shape[0], pos.shape[1]
-    if n < 2:
-        return np.full(t_n, np.inf), np.zeros((t_n, 2), dtype=np.int64)
-    iu, ju = np.triu_indices(n, 1)
-    sep = np.empty(t_n)
-    pair = np.empty((t_n, 2), dtype=np.int64)
-    step = max(1, 2_000_000 // max(1, len(iu)))
-    for a in range(0, t_n, step):
-        d = np.linalg.norm(pos[a:a + step, iu] - pos[a:a + step, ju], axis=-1)
-        k = np.argmin(d, axis=1)
-        sep[a:a + step] = d[np.arange(d.shape[0]), k]
-        pair[a:a + step, 0] = iu[k]
-        pair[a:a + step, 1] = ju[k]
-    return sep, pair
-
-
 class SeparationMonitor:
     """Minimum 3D distance between any two UAVs at every step (a ``BlockObserver``)."""
 
@@ -529,11 +498,9 @@ def achieved_stealth(monitor: FormationMonitor, scenario: Scenario, t_s: np.ndar
             if not near.any():
                 continue
             u = los / rng[:, None]
-            k2 = 4.0 * math.pi / lam
-            sign = 1.0 - 2.0 * bits.astype(float)
-            af = (sign[None, :] * np.exp(1j * k2 * np.einsum("mnx,mx->mn", rel, u))).sum(axis=1)
+            af = scattering.array_factor_along(rel, u, lam, bits)  # the flown formation, sample by sample
             power = af.real**2 + af.imag**2
-            af0 = (sign[None, :] * np.exp(1j * k2 * (u @ ideal.T))).sum(axis=1)
+            af0 = scattering.array_factor_along(ideal, u, lam, bits)  # the planned one on the flown track
             power0 = af0.real**2 + af0.imag**2
             pd_flown[r] = np.where(near, detection.pd_radar(radar, lam, rng, sw.uav_rcs_m2 * power, model, low), 0.0)
             pd_ideal[r] = np.where(near, detection.pd_radar(radar, lam, rng, sw.uav_rcs_m2 * power0, model, low), 0.0)
