@@ -52,7 +52,7 @@ UPLOAD_SUMMARY = "/upload/summary"
 # Metadata record names.
 META_RUN = "mavstealth.run"  # tool, version, command line, seed, start time, log format version
 META_VERSIONS = "mavstealth.versions"  # python and dependency versions
-META_SCENARIO = "mavstealth.model.scenario"  # file name, the file verbatim, the parsed scenario (JSON)
+META_SCENARIO = "mavstealth.scenario"  # file name, the file verbatim, the parsed scenario (JSON)
 META_END = "mavstealth.end"  # status, exit code, error, end time: written in ``finally``
 
 WORLD_FRAME = "world"  # local ENU frame of the scenario origin, metres
