@@ -132,13 +132,13 @@ def mavsdk_systems():
     for sysid, autopilot in ((1, mav.MAV_AUTOPILOT_ARDUPILOTMEGA), (2, mav.MAV_AUTOPILOT_PX4)):
         link = mav.MAVLink(_Sink(), srcSystem=sysid, srcComponent=1)
         m.pass_received_raw_bytes(bytes(link.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, autopilot, 0, 0, 0).pack(link)))
-    import time
+    from waits import wait_until
 
-    for _ in range(100):
+    def both():
         found = {s.get_system_id(): s for s in m.get_systems()}
-        if len(found) == 2:
-            break
-        time.sleep(0.02)
+        return found if len(found) == 2 else None
+
+    found = wait_until(both, 2.0, "MAVSDK sees both systems")
     systems = {"ardupilot": found[1], "px4": found[2]}
     yield systems
     m.destroy()
