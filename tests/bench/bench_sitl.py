@@ -1,0 +1,292 @@
+"""Benchmark: the shipped missions on ArduCopter SITL beside the built-in sim. Run by hand:
+
+    MAVSTEALTH_ARDUCOPTER_SITL=../shared/ardupilot-sitl/arducopter \\
+        python tests/bench/bench_sitl.py [--missions DIR] [--speedup 5] [--fly-speedup 10] [--cells 3]
+
+1. Upload + verify, and upload + verify + start, of uav-01..03 with the default verify, to
+   three ``mavstealth sim serve`` vehicles (ArduPilot flavour) and to three freshly booted SITL
+   instances (``sim.sitl.harness``, parameters from the missions): wall seconds, verified and
+   started counts. SITL's start includes ``--start``'s wait for readiness (home, EKF, pre-arm).
+2. Unless ``--no-fly``: uav-01 and uav-02 fly on SITL through cells 0..CELLS-1; their
+   dataflash logs (``logs/*.BIN``, ``SIM2`` truth at 400 Hz, ``MISE`` item starts) give the
+   relative position error in every held segment, per cell: mean / 95th percentile / max, and
+   its along-track, cross-track and vertical parts; with the two clocks aligned at each
+   vehicle's own ``t = 0`` (the start of the item after the take-off hover hold) and at each
+   vehicle's switch to AUTO (the synchronized start), and the entry lateness against the plan.
+
+SITL's truth position (``SIM2`` PN/PE/PD, metres from the instance's ``--home``) is turned into
+latitude/longitude with ArduPilot's own flat-earth offset (``Location::offset``: 1e-7 deg =
+0.011131884502145034 m, longitude scaled by the cosine of the mid latitude) and then into WGS84
+ENU with pymap3d, the frame in which the missions were planned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+os.environ.setdefault("MAVLINK20", "1")
+
+from mavstealth.mavlink.fleet import Fleet  # noqa: E402
+from mavstealth.mavlink.upload import UploadOptions, upload_fleet  # noqa: E402
+from mavstealth.mavlink.verify import ardupilot_stored_alt_cm  # noqa: E402
+from sim.sitl.harness import ENV_BINARY, SitlFleet, vehicles_for_missions  # noqa: E402
+from sim.sitl.params import SitlParam, mission_params  # noqa: E402
+
+SIM_PORT = 21600
+LATLON_TO_M = 0.011131884502145034  # ArduPilot LOCATION_SCALING_FACTOR: metres per 1e-7 degree
+LOG_PARAMS = (SitlParam("LOG_BITMASK", 4 + 256, "GPS + CMD (MISE); SIM2 is logged regardless"),)
+ARDUCOPTER_AUTO = 3
+
+
+# --- 1. upload + verify + start ------------------------------------------------------------
+def _summary(report) -> str:
+    rs = report.results
+    started = sum(bool(r.started) for r in rs) if report.start_requested else None
+    text = f"{report.seconds:6.2f} s  verified {sum(r.verified is True for r in rs)}/{len(rs)}"
+    if started is not None:
+        spread = f", start spread {1e3 * report.start_spread_s:.1f} ms" if report.start_spread_s is not None else ""
+        text += f"  started {started}/{len(rs)}{spread}"
+    bad = [f"{r.vehicle}: {r.error}" for r in rs if r.error]
+    return text + ("".join(f"\n      {b[:300]}" for b in bad))
+
+
+def bench_sim(missions) -> list[tuple[str, str]]:
+    proc = subprocess.Popen([sys.executable, "-m", "mavstealth", "sim", "serve", "--count", str(len(missions)),
+                             "--base-port", str(SIM_PORT), "--autopilot", "ardupilot"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{SIM_PORT}+i}}", missions)
+        opts = UploadOptions(heartbeat_timeout_s=30.0)
+        upload_fleet(missions, fleet, opts)  # warm-up: the server is up when this returns
+        rows = [("sim serve: upload + verify", _summary(upload_fleet(missions, fleet, opts))),
+                ("sim serve: upload + verify + start",
+                 _summary(upload_fleet(missions, fleet, UploadOptions(start=True))))]
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    return rows
+
+
+def bench_sitl_upload(missions, workdir: Path, speedup: float) -> list[tuple[str, str]]:
+    fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", missions)
+    t0 = time.monotonic()
+    with SitlFleet(vehicles_for_missions(missions), workdir, speedup=speedup,
+                   params=mission_params(missions)) as sitl:
+        boot = time.monotonic() - t0
+        verify = upload_fleet(missions, fleet_map, UploadOptions())
+        start = upload_fleet(missions, fleet_map, UploadOptions(start=True))
+        notes = sorted({n for r in start.results for n in r.notes if "refusal" in n})
+    rows = [(f"SITL x{speedup:g}: boot {len(missions)} instances one by one", f"{boot:6.2f} s"),
+            ("SITL: upload + verify (right after boot)", _summary(verify)),
+            ("SITL: upload + verify + start (waits for readiness)", _summary(start))]
+    rows += [("  note", n[:200]) for n in notes[:2]]
+    return rows
+
+
+# --- 2. fly two vehicles, read their logs ----------------------------------------------------
+def fly(missions, workdir: Path, speedup: float, cells: int, timeout_s: float):
+    """Upload + start uav-01/02, wait until both left cell CELLS-1's held leg; their BIN logs."""
+    from pymavlink import mavutil
+
+    pair = missions[:2]
+    done_seq = pair[0].segments[cells - 1].exit_seq + 1
+    fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", pair)
+    with SitlFleet(vehicles_for_missions(pair), workdir, speedup=speedup,
+                   params=mission_params(pair) + LOG_PARAMS) as sitl:
+        report = upload_fleet(pair, fleet_map, UploadOptions(start=True))
+        if not report.ok:
+            raise SystemExit(f"fly: start failed: {[r.error for r in report.results]}")
+        t0 = time.monotonic()
+        conns = [mavutil.mavlink_connection(v.endpoint, source_system=254, retries=3) for v in sitl.vehicles]
+        current = [0] * len(conns)
+        try:
+            while min(current) < done_seq and time.monotonic() - t0 < timeout_s:
+                for k, c in enumerate(conns):
+                    while (msg := c.recv_match(type="MISSION_CURRENT", blocking=False)) is not None:
+                        current[k] = max(current[k], msg.seq)
+                time.sleep(0.2)
+        finally:
+            for c in conns:
+                c.close()
+        wall = time.monotonic() - t0
+        logs = [sitl.logs(v)[-1] for v in sitl.vehicles]
+        vehicles = sitl.vehicles
+    return pair, vehicles, logs, wall, current, done_seq, report.start_spread_s
+
+
+def read_log(path: Path):
+    """(SIM2 time s and N/E/D m arrays, MISE {CNum: first start s}, AUTO switch time s)."""
+    from pymavlink import DFReader
+
+    r = DFReader.DFReader_binary(str(path), zero_time_base=False)
+    t, n, e, d = [], [], [], []
+    mise: dict[int, float] = {}
+    auto_s = None
+    while (m := r.recv_match(type=["SIM2", "MISE", "MODE"])) is not None:
+        kind = m.get_type()
+        if kind == "SIM2":
+            t.append(m.TimeUS)
+            n.append(m.PN)
+            e.append(m.PE)
+            d.append(m.PD)
+        elif kind == "MISE":
+            mise.setdefault(int(m.CNum), m.TimeUS * 1e-6)
+        elif kind == "MODE" and int(m.Mode) == ARDUCOPTER_AUTO and auto_s is None:
+            auto_s = m.TimeUS * 1e-6
+    return np.array(t) * 1e-6, np.column_stack([n, e, d]), mise, auto_s
+
+
+def ned_to_geodetic(ned_m, home):
+    """ArduPilot's Location::offset (flat earth, 1e-7 deg = LATLON_TO_M), in double precision."""
+    lat0_e7, lon0_e7 = home[0] * 1e7, home[1] * 1e7
+    dlat_e7 = ned_m[:, 0] / LATLON_TO_M
+    scale = np.maximum(np.cos(np.radians((lat0_e7 + dlat_e7 / 2) * 1e-7)), 0.01)
+    dlon_e7 = ned_m[:, 1] / LATLON_TO_M / scale
+    return (lat0_e7 + dlat_e7) * 1e-7, (lon0_e7 + dlon_e7) * 1e-7, home[2] - ned_m[:, 2]
+
+
+def waypoint_enu(mission, seq, ref):
+    import pymap3d
+
+    it = mission.items[seq]
+    alt = mission.home_alt_m + ardupilot_stored_alt_cm(it.z) / 100.0  # what ArduPilot flies
+    return np.array(pymap3d.geodetic2enu(it.x / 1e7, it.y / 1e7, alt, *ref))
+
+
+def analyse(pair, vehicles, logs, cells: int):
+    import pymap3d
+
+    ref = vehicles[0].home[:3]
+    tracks = []
+    for v, path in zip(vehicles, logs):
+        t, ned, mise, auto_s = read_log(path)
+        lat, lon, h = ned_to_geodetic(ned, v.home)
+        enu = np.column_stack(pymap3d.geodetic2enu(lat, lon, h, *ref))
+        tracks.append((t, enu, mise, auto_s))
+    t_zero_seq = pair[0].metadata["waypoint_seqs"][0] + 1  # the item after the take-off hover hold
+    out = {}
+    for align in ("t=0", "AUTO"):
+        rows = []
+        zero = []
+        for (t, enu, mise, auto_s) in tracks:
+            zero.append(mise.get(t_zero_seq) if align == "t=0" else auto_s)
+        if None in zero:
+            out[align] = None
+            continue
+        for k in range(cells):
+            seg = [m.segments[k] for m in pair]
+            spans = []
+            for (t, enu, mise, _), z, s in zip(tracks, zero, seg):
+                if s.exit_seq not in mise or s.exit_seq + 1 not in mise:
+                    spans.append(None)
+                else:
+                    spans.append((mise[s.exit_seq] - z, mise[s.exit_seq + 1] - z))
+            if None in spans:
+                rows.append((k, None))
+                continue
+            lo, hi = max(a for a, _ in spans), min(b for _, b in spans)
+            t1, e1 = tracks[0][0] - zero[0], tracks[0][1]
+            t2, e2 = tracks[1][0] - zero[1], tracks[1][1]
+            sel = (t1 >= lo) & (t1 <= hi)
+            if sel.sum() < 10:
+                rows.append((k, None))
+                continue
+            tau = t1[sel]
+            p2 = np.column_stack([np.interp(tau, t2, e2[:, a]) for a in range(3)])
+            rel = p2 - e1[sel]
+            d_entry = waypoint_enu(pair[1], seg[1].entry_seq, ref) - waypoint_enu(pair[0], seg[0].entry_seq, ref)
+            d_exit = waypoint_enu(pair[1], seg[1].exit_seq, ref) - waypoint_enu(pair[0], seg[0].exit_seq, ref)
+            err = rel - (d_entry + d_exit) / 2
+            leg = waypoint_enu(pair[0], seg[0].exit_seq, ref) - waypoint_enu(pair[0], seg[0].entry_seq, ref)
+            u = leg / np.linalg.norm(leg)
+            cross = np.cross([0.0, 0.0, 1.0], u)
+            cross /= np.linalg.norm(cross)
+            along_e, cross_e, vert_e = err @ u, err @ cross, err[:, 2]
+            mag = np.linalg.norm(err, axis=1)
+            late = [spans[i][0] - seg[i].t_entry_s for i in range(2)]
+            rows.append((k, dict(n=int(sel.sum()), mean=float(mag.mean()), p95=float(np.percentile(mag, 95)),
+                                 max=float(mag.max()), along=float(np.abs(along_e).max()),
+                                 along_mean=float(along_e.mean()), cross=float(np.abs(cross_e).max()),
+                                 vert=float(np.abs(vert_e).max()), within_30mm=float((mag <= 0.03).mean()),
+                                 late=late, plan_drift=float(np.linalg.norm(d_exit - d_entry)))))
+        out[align] = rows
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--missions", help="plan directory (default: `mavstealth run ... --no-sim` into a temp dir)")
+    ap.add_argument("--speedup", type=float, default=5.0, help="SITL speed-up for the upload part (default 5)")
+    ap.add_argument("--fly-speedup", type=float, default=10.0, help="SITL speed-up of the flight (default 10)")
+    ap.add_argument("--cells", type=int, default=3, help="fly through cells 0..CELLS-1 (default 3)")
+    ap.add_argument("--fly-timeout", type=float, default=420.0, help="wall seconds for the flight (default 420)")
+    ap.add_argument("--no-fly", action="store_true", help="only the upload part")
+    ap.add_argument("--workdir", help="keep the SITL working directories here (default: a temp dir)")
+    args = ap.parse_args(argv)
+    if not os.environ.get(ENV_BINARY):
+        raise SystemExit(f"set {ENV_BINARY} to the ArduCopter SITL binary")
+    from mavstealth.io.mission_files import read_mission_dir
+
+    work = Path(args.workdir or tempfile.mkdtemp(prefix="bench-sitl-"))
+    plan = args.missions
+    if plan is None:
+        from mavstealth.cli.main import main as cli
+
+        plan = str(work / "plan")
+        t = time.monotonic()
+        if cli(["run", str(HERE.parents[1] / "missions" / "paper-six-radars.toml"), "--out", plan,
+                "--no-sim", "--no-progress"]) != 0:
+            raise SystemExit("planning failed")
+        print(f"plan: {time.monotonic() - t:.1f} s")
+    missions = read_mission_dir(plan)[:3]
+    print(f"missions: {', '.join(m.name for m in missions)} ({len(missions[0].items)} items each) from {plan}")
+    for p in mission_params(missions):
+        print(f"  SITL {p.name} = {p.value:g}  ({p.reason})")
+
+    rows = bench_sim(missions) + bench_sitl_upload(missions, work / "upload", args.speedup)
+    width = max(len(a) for a, _ in rows)
+    print("\n1. upload + verify + start, 3 vehicles, default verify")
+    for a, b in rows:
+        print(f"  {a:<{width}}  {b}")
+    if args.no_fly:
+        return 0
+
+    pair, vehicles, logs, wall, current, done_seq, spread = fly(missions, work / "fly", args.fly_speedup,
+                                                                 args.cells, args.fly_timeout)
+    reached = "reached" if min(current) >= done_seq else f"NOT reached (items {current})"
+    print(f"\n2. uav-01 + uav-02 on SITL x{args.fly_speedup:g} through cells 0-{args.cells - 1}: item {done_seq} "
+          f"{reached} in {wall:.0f} s wall; start spread {1e3 * (spread or 0):.1f} ms wall; logs {logs[0].parent.parent.parent}")
+    t = time.monotonic()
+    result = analyse(pair, vehicles, logs, args.cells)
+    print(f"   logs read in {time.monotonic() - t:.0f} s; relative position error in held segments (SIM2, 400 Hz):")
+    for align, rows in result.items():
+        print(f"   clocks aligned at each vehicle's {align}:")
+        if rows is None:
+            print("     (event missing from a log)")
+            continue
+        print("     cell  samples   mean m    p95 m    max m  |along| max  along mean  |cross| max  |vert| max"
+              "  <=30mm   entry late s (uav-01, uav-02)")
+        for k, r in rows:
+            if r is None:
+                print(f"     {k:>4}  (not flown by both)")
+                continue
+            print(f"     {k:>4}  {r['n']:>7}  {r['mean']:7.3f}  {r['p95']:7.3f}  {r['max']:7.3f}  {r['along']:11.3f}"
+                  f"  {r['along_mean']:10.3f}  {r['cross']:11.4f}  {r['vert']:10.4f}  {100 * r['within_30mm']:5.1f}%"
+                  + (f"   {r['late'][0]:+7.1f}, {r['late'][1]:+7.1f}" if align == "t=0" else ""))
+    print(f"   (planned relative vector constant within {max((r['plan_drift'] for _, r in result['t=0'] or [] if r), default=math.nan) * 1e3:.2f} mm per segment)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
