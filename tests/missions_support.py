@@ -9,7 +9,9 @@ import numpy as np
 from mavstealth.model.plan import Plan, PlannedCell
 from mavstealth.model.scenario import Scenario
 
-SCENARIO_PATH = str(Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml")
+from paths import SHIPPED_SCENARIO  # noqa: E402
+
+SCENARIO_PATH = str(SHIPPED_SCENARIO)
 
 
 def random_formation(rng: np.random.Generator, n: int, box_m, min_sep_m: float) -> np.ndarray:

@@ -26,8 +26,8 @@ from mavstealth.runlog.messages import Geodetic, SimLogRates, SimSummary, Upload
 from mavstealth.runlog.writer import RunLog, RunStatus
 from sim.core.checks import CellCheck, Violation
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENARIO_PATH = ROOT / "missions" / "paper-six-radars.toml"
+from paths import SHIPPED_SCENARIO as SCENARIO_PATH
+
 N_UAV = 5
 N_CELLS = 6
 SIM_SAMPLES = 121  # 0..60 s at 0.5 s

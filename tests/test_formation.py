@@ -18,13 +18,14 @@ from mavstealth.model.errors import ScenarioError, SynthesisError
 from mavstealth.physics.formation import FormationSpec, Sector, evaluate, synthesize
 from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import FormationMethod
+from paths import SHIPPED_SCENARIO
 
 LAM = 0.299792458
 # A small problem that runs in a fraction of a second: 10 UAVs in a 6 x 6 x 3 m box, 1 m apart.
 SMALL = FormationSpec(uav_count=10, wavelength_m=LAM, box_m=(6.0, 6.0, 3.0), min_separation_m=1.0,
                       phase_bits=False, tolerance_m=LAM / 10)
 SMALL_SECTORS = (Sector.from_deg(0, 20, 0, 1), Sector.from_deg(63, 67, 0, 1))
-SHIPPED = "missions/paper-six-radars.toml"
+SHIPPED = str(SHIPPED_SCENARIO)  # absolute: the tests run from any directory
 
 
 def small_result(**kw):

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from mavstealth.planning.grid import MOVES, GraphCost, Grid, cells_along, grid_from_scenario
 from mavstealth.planning.dijkstra import shortest_path
 from mavstealth.io.scenario_file import read_scenario
+from paths import SHIPPED_SCENARIO
 
 SQ2 = math.sqrt(2.0)
 
@@ -67,7 +68,7 @@ def test_reachable_respects_a_wall():
 
 
 def test_grid_from_scenario_blocks_radar_cells():
-    s = read_scenario("missions/paper-six-radars.toml")
+    s = read_scenario(SHIPPED_SCENARIO)
     g = grid_from_scenario(s)
     assert (g.nx, g.ny, g.start, g.goal) == (40, 40, (0, 0), (39, 39))
     assert g.blocked.sum() == len(s.radars)

@@ -2,7 +2,6 @@
 
 import copy
 import tomllib
-from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -11,8 +10,9 @@ from hypothesis import strategies as st
 from mavstealth.model.errors import ScenarioError
 from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import DetectionModel, PlanRcs, Scenario
+from paths import SHIPPED_SCENARIO
 
-SHIPPED = Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"
+SHIPPED = SHIPPED_SCENARIO
 BASE = tomllib.loads(SHIPPED.read_text())
 
 

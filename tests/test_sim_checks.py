@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 sys.path.insert(0, str(Path(__file__).parent))
 import sim_fixtures as F  # noqa: E402
+from paths import SHIPPED_SCENARIO  # noqa: E402
 
 from mavstealth.physics import detection, scattering  # noqa: E402
 from mavstealth.model.plan import plan_to_dict  # noqa: E402
@@ -240,7 +241,7 @@ def test_missions_from_mavstealth_missions_pass_with_disturbances_off():
     from mavstealth.model.plan import Plan, PlannedCell
     from mavstealth.io.scenario_file import read_scenario
 
-    sc = read_scenario(Path(__file__).parents[1] / "missions" / "paper-six-radars.toml")
+    sc = read_scenario(SHIPPED_SCENARIO)
     sw = sc.swarm
     rng = np.random.default_rng(0)
 

@@ -7,13 +7,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from mavstealth.cli.main import main
 from sim.mavlink.mission_server import MissionResult
 
+from paths import SHIPPED_SCENARIO
 from sim_serve_helpers import Client, square_mission, unused_port_block
 
 BIND_TRIES = 5
@@ -138,7 +138,7 @@ def test_serve_missions_dir(tmp_path):
     write_mission_dir(tmp_path, missions)
     proc, ports, clients, heartbeats = _serve(
         [50, 51], "--missions", str(tmp_path), "--time-factor", "5",
-        "--scenario", str(Path(__file__).resolve().parents[1] / "missions" / "paper-six-radars.toml"))
+        "--scenario", str(SHIPPED_SCENARIO))
     try:
         for i, (c, hb) in enumerate(zip(clients, heartbeats)):
             assert hb.autopilot == 3

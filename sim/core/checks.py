@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import asdict, dataclass, field
 from typing import Sequence
 
@@ -37,7 +38,10 @@ from mavstealth.model.mission_item import Mission
 from mavstealth.model.plan import Plan
 from mavstealth.model.scenario import Scenario
 
+from sim.core.disturbance import DisturbanceConfig
 from sim.core.executor import EventKind, MissionEvent
+from sim.core.params import VehicleParams
+from sim.core.runner import ExitStatus, FleetSim, Recorder, RunResult
 
 CHUNK_STEPS = 64
 SERIES_HZ = 5.0
@@ -549,8 +553,6 @@ class CheckReport:
 
     @property
     def status(self) -> int:
-        from sim.core.runner import ExitStatus
-
         if not self.completed:
             return ExitStatus.INCOMPLETE
         return ExitStatus.OK if self.formation_ok and self.separation_ok else ExitStatus.VIOLATION
@@ -610,6 +612,19 @@ class CheckReport:
         })
 
 
+def _located(separations: Sequence[Violation], cells: Sequence[CellCheck]) -> list[Violation]:
+    """The separation violations, each saying where its closest approach happened."""
+    out = []
+    for v in separations:
+        where = "outside the held windows (take-off, transition, landing)"
+        for c in cells:
+            if c.t_open_s is not None and c.t_close_s is not None and c.t_open_s <= v.t_max_s < c.t_close_s:
+                where = f"in the held window of cell {c.cell}"
+                break
+        out.append(dataclasses.replace(v, detail=f"{v.detail}, {where}"))
+    return out
+
+
 def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, disturbance=None,
               seed: int | None = None, rate_hz: float = 50.0, params=None, record_hz: float = 2.0,
               epoch_utc=None, max_time_s: float | None = None, progress=None) -> tuple[CheckReport, object]:
@@ -635,12 +650,6 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     result : sim.core.runner.RunResult
         The flight itself (recorded positions, events).
     """
-    from sim.core.disturbance import DisturbanceConfig
-    from sim.core.params import VehicleParams
-    from sim.core.runner import FleetSim, Recorder, RunResult
-
-    import time
-
     params = params or VehicleParams.from_scenario(scenario)
     disturbance = disturbance or DisturbanceConfig()
     rng = np.random.default_rng(seed) if disturbance.enabled else None
@@ -671,15 +680,8 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     events = {}
     for e in sim.executor.events:
         events[e.kind.value] = events.get(e.kind.value, 0) + 1
-    seps = []
-    for v in separation.violations:  # say where the closest approach happened
-        where = "outside the held windows (take-off, transition, landing)"
-        for c in cells:
-            if c.t_open_s is not None and c.t_close_s is not None and c.t_open_s <= v.t_max_s < c.t_close_s:
-                where = f"in the held window of cell {c.cell}"
-                break
-        seps.append(dataclasses.replace(v, detail=f"{v.detail}, {where}"))
-    violations = sorted(formation.violations + seps, key=lambda v: (v.t_start_s, v.cell, v.uav))
+    violations = sorted(formation.violations + _located(separation.violations, cells),
+                        key=lambda v: (v.t_start_s, v.cell, v.uav))
     report = CheckReport(
         scenario=scenario.name, tolerance_m=scenario.swarm.tolerance_m,
         required_separation_m=scenario.swarm.min_separation_m, disturbance=disturbance.describe(), seed=seed,
