@@ -9,9 +9,9 @@ geometry code (DESIGN.md section 2, STYLE.md 14): only pymap3d, the array factor
 * look direction and range: ``pymap3d.geodetic2aer`` from the swarm centroid toward the radar,
   in the local ENU at the centroid (the frame in which missions lay out the offsets; the
   offsets of the UAVs are taken in the same frame with ``pymap3d.ecef2enu``);
-* refraction: the ray is a circular arc of curvature ``(1 - 1/k) / R`` (``R`` the Gaussian
-  mean radius ``sqrt(M N)`` at the centroid), bowed above the chord: its tangent at the swarm
-  lies ``s (1 - 1/k) / (2 R)`` above the chord of length ``s``;
+* refraction: the ray is a circular arc of curvature ``(1 - 1/k) / R`` (``R`` the ellipsoid's
+  radius of curvature along the ray's azimuth at the centroid), bowed above the chord: its
+  tangent at the swarm lies ``s (1 - 1/k) / (2 R)`` above the chord of length ``s``;
 * horizon: the Vincenty ground distance (``pymap3d.vincenty.vdist``) against the textbook
   ``sqrt(2 k R h_s) + sqrt(2 k R h_r)``, heights above the smooth surface at the origin's height.
 
@@ -61,10 +61,13 @@ def radar_geodetic(scenario: Scenario) -> np.ndarray:
     return np.stack([np.asarray(lat, float), np.asarray(lon, float), h], axis=-1)
 
 
-def mean_radius_m(lat_deg) -> np.ndarray:
-    """Gaussian mean radius of curvature ``sqrt(M N)`` of WGS84 at ``lat_deg``."""
+def path_radius_m(lat_deg, compass_rad) -> np.ndarray:
+    """WGS84 radius of curvature along the compass azimuth: ``1/R = cos^2 A / M + sin^2 A / N``."""
     s2 = np.sin(np.radians(np.asarray(lat_deg, dtype=float))) ** 2
-    return WGS84_A_M * math.sqrt(1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s2)
+    w2 = 1.0 - WGS84_E2 * s2
+    meridian = WGS84_A_M * (1.0 - WGS84_E2) / w2**1.5
+    normal = WGS84_A_M / np.sqrt(w2)
+    return 1.0 / (np.cos(compass_rad) ** 2 / meridian + np.sin(compass_rad) ** 2 / normal)
 
 
 @dataclass(frozen=True)
@@ -86,7 +89,7 @@ def sight(lat_deg, lon_deg, h_m, radar_llh, surface_h_m: float, k_factor: float 
     rlat, rlon, rh = rl[None, :, 0], rl[None, :, 1], rl[None, :, 2]
     az_c, el, srange = pymap3d.geodetic2aer(rlat, rlon, rh, lat, lon, h)
     az_c, el, srange = np.radians(az_c), np.radians(el), np.asarray(srange, dtype=float)
-    radius = mean_radius_m(lat) + surface_h_m
+    radius = path_radius_m(lat, az_c) + surface_h_m
     el = el + srange * (1.0 - 1.0 / k_factor) / (2.0 * radius)
     shape = np.broadcast(lat, rlat).shape
     ground, _ = pymap3d.vincenty.vdist(np.broadcast_to(lat, shape).ravel(), np.broadcast_to(lon, shape).ravel(),
@@ -124,6 +127,58 @@ def _frames(ecef_n3: np.ndarray):
     lat, lon, h = (float(v) for v in pymap3d.ecef2geodetic(c[0], c[1], c[2]))
     e, n, u = pymap3d.ecef2enu(ecef_n3[:, 0], ecef_n3[:, 1], ecef_n3[:, 2], lat, lon, h)
     return (lat, lon, h), np.stack([np.asarray(e), np.asarray(n), np.asarray(u)], axis=-1)
+
+
+@dataclass(frozen=True)
+class TrackTruth:
+    """What the radars see of a flown track, arrays (T, R) (``pd_combined`` (T,)).
+
+    ``power`` is ``|AF|^2`` toward each radar's true direction (nan below the horizon),
+    ``pd`` the Pd at the true range (0 below the horizon).
+    """
+
+    power: np.ndarray
+    range_m: np.ndarray
+    visible: np.ndarray
+    pd: np.ndarray
+    pd_combined: np.ndarray
+
+
+def track(positions_llh, phase_bits, scenario: Scenario, radar_llh, *, k_factor: float = STANDARD_K) -> TrackTruth:
+    """The truth along flown (or decoded) positions, for a sim check.
+
+    Parameters
+    ----------
+    positions_llh : (T, N, 3) array
+        Every UAV's latitude, longitude (deg) and ellipsoidal height (m) at T instants.
+    phase_bits : (N,) or (T, N) array of {0, 1}
+        The paper's ``C_n`` of each UAV (of its slot in the cell flown at that instant).
+    scenario : Scenario
+        Swarm, detection model, radars, origin height (the smooth surface).
+    radar_llh : (R, 3) array
+        :func:`radar_geodetic` of the scenario.
+    """
+    p = np.asarray(positions_llh, dtype=float)
+    bits = np.broadcast_to(np.asarray(phase_bits), p.shape[:2])
+    ecef = np.stack([np.asarray(v, dtype=float) for v in pymap3d.geodetic2ecef(p[..., 0], p[..., 1], p[..., 2])], axis=-1)
+    frames = [_frames(e) for e in ecef]
+    llh = np.array([f[0] for f in frames]).reshape(-1, 3)
+    look = sight(llh[:, 0], llh[:, 1], llh[:, 2], radar_llh, scenario.origin.alt_m, k_factor)
+    sw, det = scenario.swarm, scenario.detection
+    power = np.full(look.range_m.shape, np.nan)
+    pd = np.zeros(look.range_m.shape)
+    for i, (_, offsets) in enumerate(frames):
+        vis = np.flatnonzero(look.visible[i])
+        if vis.size:
+            dirs = scattering.directions(look.az_rad[i, vis], look.el_rad[i, vis])
+            power[i, vis] = scattering.power_pattern(offsets, dirs, sw.wavelength_m, bits[i])
+    for r, radar in enumerate(scenario.radars):
+        vis = look.visible[:, r]
+        if vis.any():
+            pd[vis, r] = detection.pd_radar(radar, sw.wavelength_m, look.range_m[vis, r], sw.uav_rcs_m2 * power[vis, r],
+                                            det.model, det.albersheim_low_snr)
+    return TrackTruth(power=power, range_m=look.range_m, visible=look.visible, pd=pd,
+                      pd_combined=detection.combine(pd, axis=1))
 
 
 def _max_power(offsets, az, el, wavelength_m, phase_bits) -> float:

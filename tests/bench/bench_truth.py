@@ -14,7 +14,10 @@ prints per cell the Pd that plan.json promises next to the true one:
   ``pd_baseline`` for the baseline plan, which is priced with the incoherent swarm);
 * ``box``: the true bound over the rectangle of true directions along the segment;
 * ``track``: the true Pd along the flown track (each point toward its own true direction);
-* ``incoh``: the incoherent swarm (N UAV RCS) at the true ranges, horizon included.
+* ``incoh``: the incoherent swarm (N UAV RCS) at the true ranges, horizon included;
+* ``exact``: ``box`` with the plan's offsets laid out exactly (no int32 deg*1e7 rounding) in the
+  local ENU at the decoded centroids of the entry and exit (``pymap3d.enu2geodetic``): what is
+  left of the gap without the waypoint encoding.
 
 and the path maxima. ``--cells all`` prints every cell (default: the 12 with the largest true Pd).
 """
@@ -91,6 +94,16 @@ def read_flown(mission_dir: Path):
     return uavs
 
 
+def exact_layout(decoded_llh: np.ndarray, offsets_m: np.ndarray) -> np.ndarray:
+    """The offsets (centred) laid out in the local ENU at the decoded positions' centroid, (N, 3) llh."""
+    import pymap3d
+
+    ecef = np.stack(pymap3d.geodetic2ecef(*decoded_llh.T), axis=-1).mean(axis=0)
+    lat, lon, h = pymap3d.ecef2geodetic(*ecef)
+    b = offsets_m - offsets_m.mean(axis=0)
+    return np.stack(pymap3d.enu2geodetic(b[:, 0], b[:, 1], b[:, 2], lat, lon, h), axis=-1)
+
+
 def evaluate(run_dir: Path, plan_name: str, grid_deg: float, k_factor: float):
     plan_dir = run_dir if plan_name == "stealth" else run_dir / "baseline"
     plan = json.loads((plan_dir / "plan.json").read_text())
@@ -104,12 +117,16 @@ def evaluate(run_dir: Path, plan_name: str, grid_deg: float, k_factor: float):
         exit_ = np.array([u[0][u[1][k][2]] for u in uavs])
         bits = np.array([cell["phase_bits"][u[1][k][0]] for u in uavs])
         t = truth.held_segment(entry, exit_, bits, scenario, radar_llh, k_factor=k_factor, grid_deg=grid_deg)
+        planned = np.array(cell["offsets_m"])[[u[1][k][0] for u in uavs]]
+        exact = truth.held_segment(exact_layout(entry, planned), exact_layout(exit_, planned), bits, scenario,
+                                   radar_llh, k_factor=k_factor, grid_deg=grid_deg)
         incoh = [float(detection.pd_radar(r, sw.wavelength_m, t.range_min_m[i], sw.uav_count * sw.uav_rcs_m2,
                                           scenario.detection.model, scenario.detection.albersheim_low_snr))
                  if t.visible[i] else 0.0 for i, r in enumerate(scenario.radars)]
         planned = cell["pd_stealth"] if plan_name == "stealth" else cell["pd_baseline"]
         rows.append(dict(k=k, ix=cell["ix"], iy=cell["iy"], plan=planned, box=t.pd_box_combined,
                          track=t.pd_track_combined, incoh=float(detection.combine(np.array(incoh))),
+                         exact=exact.pd_box_combined,
                          worst=int(np.argmax(t.pd_box)) if t.visible.any() else -1,
                          az=t.az_span_deg, el=t.el_span_deg))
     return scenario, plan, rows
@@ -119,16 +136,17 @@ def report(label: str, plan_name: str, scenario, plan, rows, cells: str) -> dict
     names = [r.name for r in scenario.radars]
     show = rows if cells == "all" else sorted(rows, key=lambda r: -r["box"])[:12]
     print(f"\n{label}: {plan_name} plan, {len(rows)} cells, printed max Pd {plan['metrics']['max_pd']:.4g}")
-    print(f"{'cell':>4} {'ix,iy':>7} {'plan':>9} {'box':>9} {'track':>9} {'incoh':>9}  worst radar (az deg, el deg)")
+    print(f"{'cell':>4} {'ix,iy':>7} {'plan':>9} {'box':>9} {'track':>9} {'incoh':>9} {'exact':>9}  "
+          "worst radar (az deg, el deg)")
     for r in sorted(show, key=lambda r: r["k"]):
         w = r["worst"]
         where = (f"{names[w]} ({r['az'][w][0]:.2f}..{r['az'][w][1]:.2f}, {r['el'][w][0]:.3f}..{r['el'][w][1]:.3f})"
                  if w >= 0 else "-")
         print(f"{r['k']:>4} {r['ix']:>3},{r['iy']:<3} {r['plan']:>9.4g} {r['box']:>9.4g} {r['track']:>9.4g} "
-              f"{r['incoh']:>9.4g}  {where}")
-    summary = {key: max(r[key] for r in rows) for key in ("plan", "box", "track", "incoh")}
+              f"{r['incoh']:>9.4g} {r['exact']:>9.4g}  {where}")
+    summary = {key: max(r[key] for r in rows) for key in ("plan", "box", "track", "incoh", "exact")}
     print(f"path max: plan {summary['plan']:.4g}, true box {summary['box']:.4g}, true track {summary['track']:.4g}, "
-          f"incoherent {summary['incoh']:.4g}")
+          f"incoherent {summary['incoh']:.4g}, exact layout {summary['exact']:.4g}")
     return summary
 
 
@@ -168,10 +186,11 @@ def main() -> int:
             s = report(f"{label} ({scenario.origin.lat_deg:g} N)", plan_name, scenario, plan, rows, args.cells)
             summaries.append((label, plan_name, s, time.perf_counter() - t0))
     print(f"\nindependent truth (k = {args.k_factor:g}, grid {args.grid_deg:g} deg): path max Pd")
-    print(f"{'case':>22} {'plan':>9} {'printed':>9} {'true box':>9} {'true track':>10} {'incoh':>9} {'ratio':>7} {'s':>5}")
+    print(f"{'case':>22} {'plan':>9} {'printed':>9} {'true box':>9} {'true track':>10} {'incoh':>9} {'exact':>9} "
+          f"{'ratio':>7} {'s':>5}")
     for label, plan_name, s, dt in summaries:
         print(f"{label:>22} {plan_name:>9} {s['plan']:>9.4g} {s['box']:>9.4g} {s['track']:>10.4g} {s['incoh']:>9.4g} "
-              f"{s['box'] / s['plan'] if s['plan'] > 0 else float('inf'):>7.3g} {dt:>5.1f}")
+              f"{s['exact']:>9.4g} {s['box'] / s['plan'] if s['plan'] > 0 else float('inf'):>7.3g} {dt:>5.1f}")
     return 0
 
 
