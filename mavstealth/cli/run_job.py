@@ -36,13 +36,14 @@ from mavstealth.io.atomic import atomic_write_text
 from mavstealth.io.mission_files import write_missions_for_plan
 from mavstealth.io.plan_file import BASELINE_PLAN_FILE_NAME, PLAN_FILE_NAME, write_plan
 from mavstealth.mavlink.fleet import Fleet
-from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
+from mavstealth.mavlink.upload import Backend, UploadOptions, UploadReport, upload_fleet
 from mavstealth.model.errors import MavstealthError, PlanningError
-from mavstealth.model.mission_item import Autopilot
-from mavstealth.model.plan import Plan
+from mavstealth.model.mission_item import Autopilot, Mission
+from mavstealth.model.plan import Plan, PlannedCell
 from mavstealth.model.scenario import Scenario
 from mavstealth.physics import detection
 from mavstealth.physics import threat as threat_spans
+from mavstealth.physics.threat import ThreatMap
 from mavstealth.physics.scattering import min_separation_m
 from mavstealth.physics.separation import closest_pairs
 from mavstealth.planning import planner
@@ -51,7 +52,8 @@ from mavstealth.runlog.foxglove import LogLevel
 from mavstealth.runlog.messages import (Geodetic, LogMessage, PlanFigures, RadarSpan, SimLogRates, SimSummary,
                                         UploadResult)
 from mavstealth.runlog.writer import RunLog
-from sim.core.checks import run_check
+from sim.core.checks import CheckReport, run_check
+from sim.core.runner import RunResult
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
 from sim.mavlink.serve import SimServer
 
@@ -156,7 +158,7 @@ class RunJob:
     def say(self, level: LogLevel, text: str) -> None:
         self._record(lambda now: [msg.log_line(level, text, now)])
 
-    def log_plan(self, plan: Any, baseline: Any, result: Any) -> None:
+    def log_plan(self, plan: Plan, baseline: Plan | None, result: planner.PlanOutcome) -> None:
         """The plan, its alternative, the planner's detection maps and the figures of :func:`plan_figures`."""
         def build(now: int) -> list[LogMessage]:
             maps, _, threat = _maps_of(result, self.scenario)
@@ -165,10 +167,10 @@ class RunJob:
 
         self._record(build)
 
-    def log_missions(self, missions: Sequence[Any]) -> None:
+    def log_missions(self, missions: Sequence[Mission]) -> None:
         self._record(lambda now: msg.mission_messages(missions, now))
 
-    def log_sim(self, report: Any, result: Any, epoch_ns: int) -> None:
+    def log_sim(self, report: CheckReport, result: RunResult, epoch_ns: int) -> None:
         """The flown track, the violations, planned against achieved per cell, and the sim's verdict."""
         def build(now: int) -> list[LogMessage]:
             t_s, positions, err, cell = _track(report, result)
@@ -185,7 +187,7 @@ class RunJob:
         self._record(build)
         self._record(lambda now: [msg.sim_summary_message(_sim_summary(report), now)])
 
-    def log_upload(self, report: Any, target: str) -> None:
+    def log_upload(self, report: UploadReport, target: str) -> None:
         """Per-vehicle upload results and the summary (with every MAVLink frame of the upload counted)."""
         def build(now: int) -> list[LogMessage]:
             frames = self._log.write_queued_frames()
@@ -382,7 +384,7 @@ def _maps_of(result: Any, scenario: Scenario) -> tuple[dict[str, np.ndarray], An
     return maps, getattr(result, "grid", None), getattr(result, "threat", None)
 
 
-def plan_figures(plan: Any, scenario: Scenario, threat: Any = None) -> PlanFigures:
+def plan_figures(plan: Plan, scenario: Scenario, threat: ThreatMap | None = None) -> PlanFigures:
     """What the log records about ``plan`` besides the plan: radar ranges, sectors, formation separations.
 
     ``threat``: the planner's spans of every grid cell (node order,
@@ -404,7 +406,8 @@ def plan_figures(plan: Any, scenario: Scenario, threat: Any = None) -> PlanFigur
 _SPAN_FIELDS = ("az_min_rad", "az_max_rad", "el_min_rad", "el_max_rad", "range_min_m", "range_max_m", "visible")
 
 
-def _sectors(cells: Sequence[Any], scenario: Scenario, threat: Any) -> tuple[tuple[RadarSpan, ...], ...]:
+def _sectors(cells: Sequence[PlannedCell], scenario: Scenario,
+             threat: ThreatMap | None) -> tuple[tuple[RadarSpan, ...], ...]:
     """Per path cell, the spans of the radars it was synthesized against (or every visible one)."""
     c = float(scenario.region.cell_size_km)
     nx = int(math.ceil(scenario.region.width_km / c - 1e-9))
@@ -429,7 +432,7 @@ def _sectors(cells: Sequence[Any], scenario: Scenario, threat: Any) -> tuple[tup
     return tuple(out)
 
 
-def _track(report: Any, result: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _track(report: CheckReport, result: RunResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Recorded ``(t_s (T,), positions (T, N, 3), formation error (T, N), held cell (T,))``; the
     error is NaN and the cell -1 outside the held windows."""
     rec = result.recorder

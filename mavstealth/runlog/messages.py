@@ -31,6 +31,9 @@ import numpy as np
 
 from mavstealth import __version__
 from mavstealth.model.frame_record import FrameRecord
+from mavstealth.model.mission_item import Mission
+from mavstealth.model.plan import Plan, PlannedCell
+from mavstealth.model.scenario import Scenario
 from mavstealth.physics.geodesy import reference_to_geodetic
 from mavstealth.runlog import foxglove
 from mavstealth.runlog import schemas as rs
@@ -167,7 +170,7 @@ def dependency_versions() -> dict[str, str]:
     return versions
 
 
-def scenario_to_dict(scenario: Any) -> Any:
+def scenario_to_dict(scenario: Scenario) -> Any:
     """The parsed scenario as JSON-ready data (dataclasses expanded, enums as their values)."""
     return jsonable(scenario)
 
@@ -185,7 +188,7 @@ class Geodetic:
         self.alt0_m = float(alt_m)
 
     @classmethod
-    def of(cls, scenario: Any) -> "Geodetic":
+    def of(cls, scenario: Scenario) -> "Geodetic":
         o = scenario.origin
         return cls(o.lat_deg, o.lon_deg, o.alt_m)
 
@@ -219,7 +222,7 @@ def _circle_lonlat(geo: Geodetic, center_m: Sequence[float], radius_m: float, po
 
 
 def run_metadata(*, command: str, argv: Sequence[str], start_time_ns: int, seed: int | None = None,
-                 scenario: Any = None, scenario_path: str | Path | None = None, scenario_text: str | None = None,
+                 scenario: Scenario | None = None, scenario_path: str | Path | None = None, scenario_text: str | None = None,
                  extra: Mapping[str, Any] | None = None) -> list[MetadataRecord]:
     """The run, versions and scenario metadata records (``scenario_text``: the file verbatim)."""
     run = {
@@ -284,8 +287,8 @@ class PlanFigures:
     min_separation_m: tuple[float, ...]
 
 
-def plan_messages(plan: Any, scenario: Any, figures: PlanFigures, geo: Geodetic, time_ns: int, *,
-                  alternatives: Sequence[Any] = (), detection_maps: Mapping[str, np.ndarray] | None = None,
+def plan_messages(plan: Plan, scenario: Scenario, figures: PlanFigures, geo: Geodetic, time_ns: int, *,
+                  alternatives: Sequence[Plan] = (), detection_maps: Mapping[str, np.ndarray] | None = None,
                   cell_times_s: Sequence[float] | None = None, dijkstra_cost: float | None = None,
                   aco_cost: float | None = None) -> list[LogMessage]:
     """Everything about the plan, on the ``/plan/*`` topics.
@@ -334,11 +337,11 @@ def plan_messages(plan: Any, scenario: Any, figures: PlanFigures, geo: Geodetic,
     return out
 
 
-def _centers_m(plan: Any) -> np.ndarray:
+def _centers_m(plan: Plan) -> np.ndarray:
     return np.array([c.center_m for c in plan.cells], dtype=float).reshape(-1, 2)
 
 
-def _plan_summary(plan: Any, paths: Sequence[Any], scenario: Any, time_ns: int) -> dict[str, Any]:
+def _plan_summary(plan: Plan, paths: Sequence[Plan], scenario: Scenario, time_ns: int) -> dict[str, Any]:
     required = [c.required_tolerance_m for c in plan.cells if math.isfinite(c.required_tolerance_m)]
     return {
         "timestamp": foxglove.timestamp(time_ns),
@@ -361,7 +364,7 @@ def _plan_summary(plan: Any, paths: Sequence[Any], scenario: Any, time_ns: int) 
     }
 
 
-def _radar_rows(scenario: Any, figures: PlanFigures, geo: Geodetic) -> list[dict[str, Any]]:
+def _radar_rows(scenario: Scenario, figures: PlanFigures, geo: Geodetic) -> list[dict[str, Any]]:
     """The radars with their geodetic position and the incoherent swarm's Pd = 0.5 range."""
     rows = []
     for i, r in enumerate(scenario.radars):
@@ -376,7 +379,7 @@ def _radar_rows(scenario: Any, figures: PlanFigures, geo: Geodetic) -> list[dict
     return rows
 
 
-def _trajectory(plan: Any, paths: Sequence[Any], scenario: Any, radar_rows: Sequence[Mapping[str, Any]],
+def _trajectory(plan: Plan, paths: Sequence[Plan], scenario: Scenario, radar_rows: Sequence[Mapping[str, Any]],
                 geo: Geodetic) -> dict[str, Any]:
     """The Map panel's GeoJSON: radars with their Pd 0.5 circle, the planned paths, start and goal."""
     features = []
@@ -406,13 +409,13 @@ def _trajectory(plan: Any, paths: Sequence[Any], scenario: Any, radar_rows: Sequ
     return foxglove.geojson({"type": "FeatureCollection", "features": features})
 
 
-def _grid_shape(scenario: Any) -> tuple[int, int]:
+def _grid_shape(scenario: Scenario) -> tuple[int, int]:
     cell_km = float(scenario.region.cell_size_km)
     return (int(math.ceil(scenario.region.width_km / cell_km - 1e-9)),
             int(math.ceil(scenario.region.height_km / cell_km - 1e-9)))
 
 
-def _detection_map_messages(scenario: Any, maps: Mapping[str, np.ndarray], time_ns: int) -> list[LogMessage]:
+def _detection_map_messages(scenario: Scenario, maps: Mapping[str, np.ndarray], time_ns: int) -> list[LogMessage]:
     nx, ny = _grid_shape(scenario)
     out = []
     for mode, pd_map in maps.items():
@@ -426,7 +429,7 @@ def _detection_map_messages(scenario: Any, maps: Mapping[str, np.ndarray], time_
     return out
 
 
-def _planned_cell(k: int, c: Any, scenario: Any, figures: PlanFigures, lat_deg: float, lon_deg: float,
+def _planned_cell(k: int, c: PlannedCell, scenario: Scenario, figures: PlanFigures, lat_deg: float, lon_deg: float,
                   time_ns: int) -> dict[str, Any]:
     """One cell of the path: formation, phase bits, Pd and suppression, the tolerance it needs, sectors."""
     req = c.required_tolerance_m
@@ -454,7 +457,7 @@ def _planned_cell(k: int, c: Any, scenario: Any, figures: PlanFigures, lat_deg: 
     }
 
 
-def _convergence(plan: Any, time_ns: int, aco_cost: float | None, dijkstra_cost: float | None) -> dict[str, Any]:
+def _convergence(plan: Plan, time_ns: int, aco_cost: float | None, dijkstra_cost: float | None) -> dict[str, Any]:
     """Ant colony convergence and its gap to the exact optimum."""
     aco, dij, gap = convergence_figures(plan.metrics or {}, plan.convergence)
     aco = aco_cost if aco_cost is not None else aco
@@ -491,12 +494,12 @@ def _feature(kind: str, coordinates: Any, properties: dict[str, Any]) -> dict[st
     return {"type": "Feature", "geometry": {"type": kind, "coordinates": coordinates}, "properties": properties}
 
 
-def _path_length_km(plan: Any) -> float:
+def _path_length_km(plan: Plan) -> float:
     c = _centers_m(plan)
     return float(np.hypot(*np.diff(c, axis=0).T).sum() / 1e3) if len(c) > 1 else 0.0
 
 
-def _cell_times(plan: Any, scenario: Any) -> list[float]:
+def _cell_times(plan: Plan, scenario: Scenario) -> list[float]:
     """Planned time of each cell centre at cruise speed along the path, s."""
     c = _centers_m(plan)
     if len(c) < 2:
@@ -538,7 +541,7 @@ def convergence_figures(metrics: Mapping[str, Any], convergence: Sequence[float]
 # The missions.
 
 
-def mission_message(m: Any, time_ns: int) -> dict[str, Any]:
+def mission_message(m: Mission, time_ns: int) -> dict[str, Any]:
     """The ``mavstealth.Mission`` message of a :class:`~mavstealth.model.mission_item.Mission`."""
     return {
         "timestamp": foxglove.timestamp(time_ns),
@@ -564,7 +567,7 @@ def mission_message(m: Any, time_ns: int) -> dict[str, Any]:
     }
 
 
-def mission_messages(missions: Iterable[Any], time_ns: int) -> list[LogMessage]:
+def mission_messages(missions: Iterable[Mission], time_ns: int) -> list[LogMessage]:
     """One ``mavstealth.Mission`` message per UAV on ``/missions/<name>``."""
     return [LogMessage(rs.MISSIONS_PREFIX + m.name, time_ns, mission_message(m, time_ns)) for m in missions]
 
@@ -847,8 +850,8 @@ def _topic_safe(name: str) -> str:
 
 
 __all__ = [
-    "CellCheck", "Geodetic", "LogMessage", "MetadataRecord", "PlanFigures", "RadarSpan", "SimLogRates", "SimSummary",
-    "UploadResult", "Violation", "cell_check_messages", "dependency_versions", "dumps", "frame_message", "jsonable",
-    "log_line", "mission_message", "mission_messages", "plan_messages", "run_metadata",
-    "scenario_to_dict", "sim_summary_message", "sim_track_messages", "upload_messages", "violation_messages",
+    "Geodetic", "LogMessage", "MetadataRecord", "PlanFigures", "RadarSpan", "SimLogRates", "SimSummary",
+    "UploadResult", "cell_check_messages", "dependency_versions", "dumps", "frame_message", "jsonable",
+    "log_line", "mission_message", "mission_messages", "plan_messages", "run_metadata", "scenario_to_dict",
+    "sim_summary_message", "sim_track_messages", "upload_messages", "violation_messages", "violation_text",
 ]
