@@ -155,7 +155,7 @@ def test_plan_file_round_trip_and_errors(outcome, tmp_path):
     path = write_plan(tmp_path, outcome.stealth)
     assert path.name == "plan.json"
     back = read_plan(tmp_path)
-    assert back.metrics == json.loads(json.dumps(back.metrics))
+    assert back.metrics.to_dict() == json.loads(json.dumps(back.metrics.to_dict()))
     assert [(c.ix, c.iy) for c in back.cells] == [(c.ix, c.iy) for c in outcome.stealth.cells]
     for a, b in zip(back.cells, outcome.stealth.cells):
         np.testing.assert_allclose(a.offsets_m, b.offsets_m, atol=1e-6)

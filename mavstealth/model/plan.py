@@ -8,7 +8,9 @@ documented in the README ("Plan file"); reading and writing files lives in ``pla
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,6 +24,235 @@ class PlanMode(enum.StrEnum):
 
     STEALTH = "stealth"  # the formation map's Pd (ideal or expected: metrics["planned_with"])
     BASELINE = "baseline"  # the incoherent swarm's Pd
+
+
+class PdKind(enum.StrEnum):
+    """Which Pd a cell is costed with (``metrics.planned_with``, the keys of ``metrics.pd``)."""
+
+    IDEAL = "ideal"  # the cell's formation flown perfectly
+    EXPECTED = "expected"  # its expected RCS under the positioning tolerance
+    BASELINE = "baseline"  # the incoherent swarm
+
+
+def _num(value: Any) -> float:
+    """A figure read back from plan.json (``null`` was a non-finite float: nan)."""
+    return math.nan if value is None else float(value)
+
+
+@dataclass(frozen=True)
+class PathPd:
+    """Max, mean and cumulative ``1 - prod(1 - P_i)`` of the per-cell Pd along a path."""
+
+    max_pd: float
+    mean_pd: float
+    cumulative_pd: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"max_pd": self.max_pd, "mean_pd": self.mean_pd, "cumulative_pd": self.cumulative_pd}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "PathPd":
+        return cls(_num(d["max_pd"]), _num(d["mean_pd"]), _num(d["cumulative_pd"]))
+
+
+@dataclass(frozen=True)
+class RadarPd:
+    """One radar's max and cumulative Pd along a path (the planned mode's Pd)."""
+
+    max_pd: float
+    cumulative_pd: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"max_pd": self.max_pd, "cumulative_pd": self.cumulative_pd}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "RadarPd":
+        return cls(_num(d["max_pd"]), _num(d["cumulative_pd"]))
+
+
+STEP_COST = "alpha * P_cell + beta * d_km / length_unit_km"
+
+
+@dataclass(frozen=True)
+class CostWeights:
+    """The eq. (15) weights the path was costed with."""
+
+    alpha: float
+    beta: float
+    length_unit_km: float
+    step_cost: str = STEP_COST
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"alpha": self.alpha, "beta": self.beta, "length_unit_km": self.length_unit_km,
+                "step_cost": self.step_cost}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "CostWeights":
+        return cls(_num(d["alpha"]), _num(d["beta"]), _num(d["length_unit_km"]), str(d.get("step_cost", STEP_COST)))
+
+
+@dataclass(frozen=True)
+class GridShape:
+    nx: int
+    ny: int
+    cell_size_km: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"nx": self.nx, "ny": self.ny, "cell_size_km": self.cell_size_km}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "GridShape":
+        return cls(int(d["nx"]), int(d["ny"]), _num(d["cell_size_km"]))
+
+
+@dataclass(frozen=True)
+class ModeSummary:
+    """The other mode's headline figures, carried in each plan's metrics."""
+
+    length_km: float
+    max_pd: float
+    mean_pd: float
+    cumulative_pd: float
+    cells: int
+    aco_gap: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"length_km": self.length_km, "max_pd": self.max_pd, "mean_pd": self.mean_pd,
+                "cumulative_pd": self.cumulative_pd, "cells": self.cells, "aco_gap": self.aco_gap}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "ModeSummary":
+        return cls(_num(d["length_km"]), _num(d["max_pd"]), _num(d["mean_pd"]), _num(d["cumulative_pd"]),
+                   int(d["cells"]), _num(d["aco_gap"]))
+
+
+@dataclass(frozen=True)
+class PlanMetrics(Mapping):
+    """A plan's path metrics in every Pd model, its cost against Dijkstra's optimum, and timings.
+
+    ``max_pd`` / ``mean_pd`` / ``cumulative_pd`` are the path's figures in ``planned_with``;
+    ``pd`` has them in every :class:`PdKind`, ``pd_per_radar`` per radar name. ``cost`` is the
+    colony's eq. (15) cost, ``optimum_cost`` Dijkstra's, ``aco_gap`` the fraction between.
+    ``other`` summarizes the other mode's plan (``plan.json``: ``"<other mode>_summary"``);
+    ``seconds`` times the planner's stages. :meth:`to_dict` is the ``plan.json`` object; the
+    metrics also read as that mapping (``metrics["max_pd"]``).
+    """
+
+    mode: PlanMode
+    planned_with: PdKind
+    length_km: float
+    straight_line_km: float
+    cells: int
+    max_pd: float
+    mean_pd: float
+    cumulative_pd: float
+    pd: Mapping[str, PathPd]
+    pd_per_radar: Mapping[str, RadarPd]
+    cost: float
+    optimum_cost: float
+    aco_gap: float
+    optimum_length_km: float
+    optimum_max_pd: float
+    aco_seconds: float
+    dijkstra_seconds: float
+    weights: CostWeights
+    grid: GridShape
+    cell_status_on_path: Mapping[str, int]
+    worst_peak_suppression_db: float
+    tightest_required_tolerance_m: float | None  # None: baseline, or no finite requirement
+    tolerance_m: float
+    other: ModeSummary | None = None
+    seconds: Mapping[str, float] | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "mode", PlanMode(self.mode))
+        object.__setattr__(self, "planned_with", PdKind(self.planned_with))
+
+    @property
+    def other_mode(self) -> PlanMode:
+        return PlanMode.BASELINE if self.mode is PlanMode.STEALTH else PlanMode.STEALTH
+
+    def summary(self) -> ModeSummary:
+        """This plan's headline figures (what the other mode's plan carries as ``other``)."""
+        return ModeSummary(self.length_km, self.max_pd, self.mean_pd, self.cumulative_pd, self.cells, self.aco_gap)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``plan.json`` metrics object (keys in their documented order)."""
+        d: dict[str, Any] = {
+            "mode": self.mode,
+            "planned_with": self.planned_with,
+            "length_km": self.length_km,
+            "straight_line_km": self.straight_line_km,
+            "cells": self.cells,
+            "max_pd": self.max_pd,
+            "mean_pd": self.mean_pd,
+            "cumulative_pd": self.cumulative_pd,
+            "pd": {k: v.to_dict() for k, v in self.pd.items()},
+            "pd_per_radar": {k: v.to_dict() for k, v in self.pd_per_radar.items()},
+            "cost": self.cost,
+            "optimum_cost": self.optimum_cost,
+            "aco_gap": self.aco_gap,
+            "optimum_length_km": self.optimum_length_km,
+            "optimum_max_pd": self.optimum_max_pd,
+            "aco_seconds": self.aco_seconds,
+            "dijkstra_seconds": self.dijkstra_seconds,
+            "normalization": self.weights.to_dict(),
+            "grid": self.grid.to_dict(),
+            "cell_status_on_path": dict(self.cell_status_on_path),
+            "worst_peak_suppression_db": self.worst_peak_suppression_db,
+            "tightest_required_tolerance_m": self.tightest_required_tolerance_m,
+            "tolerance_m": self.tolerance_m,
+        }
+        if self.other is not None:
+            d[f"{self.other_mode}_summary"] = self.other.to_dict()
+        if self.seconds is not None:
+            d["seconds"] = dict(self.seconds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "PlanMetrics":
+        """Inverse of :meth:`to_dict`; raises ``KeyError``/``TypeError``/``ValueError`` on a bad object."""
+        mode = PlanMode(d["mode"])
+        other_mode = PlanMode.BASELINE if mode is PlanMode.STEALTH else PlanMode.STEALTH
+        other = d.get(f"{other_mode}_summary")
+        tightest = d.get("tightest_required_tolerance_m")
+        return cls(
+            mode=mode,
+            planned_with=PdKind(d["planned_with"]),
+            length_km=_num(d["length_km"]),
+            straight_line_km=_num(d["straight_line_km"]),
+            cells=int(d["cells"]),
+            max_pd=_num(d["max_pd"]),
+            mean_pd=_num(d["mean_pd"]),
+            cumulative_pd=_num(d["cumulative_pd"]),
+            pd={str(k): PathPd.from_dict(v) for k, v in d["pd"].items()},
+            pd_per_radar={str(k): RadarPd.from_dict(v) for k, v in d["pd_per_radar"].items()},
+            cost=_num(d["cost"]),
+            optimum_cost=_num(d["optimum_cost"]),
+            aco_gap=_num(d["aco_gap"]),
+            optimum_length_km=_num(d["optimum_length_km"]),
+            optimum_max_pd=_num(d["optimum_max_pd"]),
+            aco_seconds=_num(d["aco_seconds"]),
+            dijkstra_seconds=_num(d["dijkstra_seconds"]),
+            weights=CostWeights.from_dict(d["normalization"]),
+            grid=GridShape.from_dict(d["grid"]),
+            cell_status_on_path={str(k): int(v) for k, v in d["cell_status_on_path"].items()},
+            worst_peak_suppression_db=_num(d["worst_peak_suppression_db"]),
+            tightest_required_tolerance_m=None if tightest is None else float(tightest),
+            tolerance_m=_num(d["tolerance_m"]),
+            other=None if other is None else ModeSummary.from_dict(other),
+            seconds=None if d.get("seconds") is None else {str(k): _num(v) for k, v in d["seconds"].items()},
+        )
+
+    # The plan.json mapping, read-only (for consumers that take metrics as JSON-shaped data).
+    def __getitem__(self, key: str) -> Any:
+        return self.to_dict()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.to_dict())
+
+    def __len__(self) -> int:
+        return len(self.to_dict())
 
 
 @dataclass(frozen=True)
@@ -68,7 +299,8 @@ class Plan:
     """A planned swarm trajectory.
 
     ``mode`` (a :class:`PlanMode`, a string is converted) says which cost the path was planned with;
-    ``metrics`` holds path metrics in both modes and the ant colony's optimality gap;
+    ``metrics`` (:class:`PlanMetrics`; None for a plan not made by the planner) holds the path's
+    figures in every Pd model and the ant colony's optimality gap;
     ``scenario_toml`` is the scenario file verbatim, so a plan directory is self-contained.
     """
 
@@ -76,7 +308,7 @@ class Plan:
     scenario_toml: str
     mode: PlanMode
     cells: tuple[PlannedCell, ...]
-    metrics: dict[str, Any] = field(default_factory=dict)
+    metrics: PlanMetrics | None = None
     convergence: tuple[float, ...] = ()  # ant colony best cost per iteration
 
     def __post_init__(self):
@@ -136,7 +368,7 @@ def plan_to_dict(plan: Plan) -> dict[str, Any]:
         "version": PLAN_FORMAT_VERSION,
         "scenario_name": plan.scenario_name,
         "mode": plan.mode,
-        "metrics": plan.metrics,
+        "metrics": plan.metrics.to_dict() if plan.metrics is not None else {},
         "convergence": list(plan.convergence),
         "cells": [_cell_to_dict(c) for c in plan.cells],
         "scenario_toml": plan.scenario_toml,
@@ -153,12 +385,13 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
         cells = tuple(_cell_from_dict(c) for c in d["cells"])
         if not cells:
             raise ValueError("cells: a plan needs at least one cell")
+        metrics = d.get("metrics") or None
         return Plan(
             scenario_name=str(d["scenario_name"]),
             scenario_toml=str(d["scenario_toml"]),
             mode=str(d["mode"]),
             cells=cells,
-            metrics=dict(d.get("metrics", {})),
+            metrics=None if metrics is None else PlanMetrics.from_dict(metrics),
             convergence=tuple(float(x) for x in d.get("convergence", ())),
         )
     except (KeyError, TypeError, IndexError) as exc:

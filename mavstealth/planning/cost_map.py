@@ -47,16 +47,9 @@ import numpy as np
 from mavstealth.physics import detection, formation, scattering
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
 from mavstealth.planning.grid import Grid
+from mavstealth.model.plan import PdKind
 from mavstealth.model.scenario import FormationConfig, Scenario
 from mavstealth.physics.threat import ThreatMap
-
-
-class PdKind(enum.StrEnum):
-    """Which Pd a cell is costed with (``plan.json``'s ``metrics.planned_with``)."""
-
-    IDEAL = "ideal"  # the cell's formation flown perfectly
-    EXPECTED = "expected"  # its expected RCS under the positioning tolerance
-    BASELINE = "baseline"  # the incoherent swarm
 
 
 class CellStatus(enum.IntEnum):

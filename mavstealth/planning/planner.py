@@ -12,18 +12,19 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Any, Callable
+from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 
 from mavstealth.planning import colony as aco, cost_map as cellcost, dijkstra as reference
 from mavstealth.physics import detection
-from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, PdKind, SynthesisSettings
+from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.physics.formation import FormationSpec
 from mavstealth.planning.grid import GraphCost, Grid, cell_of_point, cells_along, grid_from_scenario
-from mavstealth.model.plan import Plan, PlanMode, PlannedCell
+from mavstealth.model.plan import (CostWeights, GridShape, PathPd, PdKind, Plan, PlanMetrics, PlanMode,
+                                   PlannedCell, RadarPd)
 from mavstealth.model.scenario import PlanRcs, Scenario
 from mavstealth.physics.threat import ThreatMap, threat_map
 
@@ -213,14 +214,10 @@ def search(graph: GraphCost, colony: aco.ColonyParams, seed: int, progress=None)
 # ---- metrics and plans ------------------------------------------------------------------------------
 
 
-def path_pd_figures(pd_cells: np.ndarray) -> dict[str, float]:
+def path_pd_figures(pd_cells: np.ndarray) -> PathPd:
     """Max, mean and cumulative ``1 - prod(1 - P_i)`` of the per-cell Pd along a path."""
     pd = np.asarray(pd_cells, dtype=float)
-    return {
-        "max_pd": float(pd.max()),
-        "mean_pd": float(pd.mean()),
-        "cumulative_pd": float(detection.combine(pd, axis=0)),
-    }
+    return PathPd(float(pd.max()), float(pd.mean()), float(detection.combine(pd, axis=0)))
 
 
 def _finite(x: float) -> float | None:
@@ -289,37 +286,34 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
     start = np.array([scenario.start.x_km, scenario.start.y_km])
     goal = np.array([scenario.goal.x_km, scenario.goal.y_km])
     statuses = cmap.status[path]
-    metrics: dict[str, Any] = {
-        "mode": mode,
-        "planned_with": planned_with,
-        "length_km": grid.path_length_km(path),
-        "straight_line_km": float(np.hypot(*(goal - start))),
-        "cells": int(len(path)),
-        **figures,
-        "pd": {k: path_pd_figures(v) for k, v in cell_pd.items()},
-        "pd_per_radar": {
-            names[r]: {"max_pd": float(planned[:, r].max()), "cumulative_pd": float(detection.combine(planned[:, r]))}
+    metrics = PlanMetrics(
+        mode=mode,
+        planned_with=planned_with,
+        length_km=grid.path_length_km(path),
+        straight_line_km=float(np.hypot(*(goal - start))),
+        cells=int(len(path)),
+        max_pd=figures.max_pd,
+        mean_pd=figures.mean_pd,
+        cumulative_pd=figures.cumulative_pd,
+        pd={k: path_pd_figures(v) for k, v in cell_pd.items()},
+        pd_per_radar={
+            names[r]: RadarPd(float(planned[:, r].max()), float(detection.combine(planned[:, r])))
             for r in range(len(names))
         },
-        "cost": found.cost,
-        "optimum_cost": found.optimum_cost,
-        "aco_gap": found.gap,
-        "optimum_length_km": grid.path_length_km(found.optimum_path),
-        "optimum_max_pd": float(cmap.combined(planned_with)[found.optimum_path].max()),
-        "aco_seconds": found.aco_seconds,
-        "dijkstra_seconds": found.dijkstra_seconds,
-        "normalization": {
-            "alpha": scenario.planner.alpha,
-            "beta": scenario.planner.beta,
-            "length_unit_km": scenario.length_unit_km,
-            "step_cost": "alpha * P_cell + beta * d_km / length_unit_km",
-        },
-        "grid": {"nx": grid.nx, "ny": grid.ny, "cell_size_km": grid.cell_size_km},
-        "cell_status_on_path": {s.name.lower(): int((statuses == s).sum()) for s in CellStatus},
-        "worst_peak_suppression_db": max(c.peak_suppression_db for c in cells),
-        "tightest_required_tolerance_m": _finite(float(np.nanmin(req))) if mode == STEALTH else None,
-        "tolerance_m": sw.tolerance_m,
-    }
+        cost=found.cost,
+        optimum_cost=found.optimum_cost,
+        aco_gap=found.gap,
+        optimum_length_km=grid.path_length_km(found.optimum_path),
+        optimum_max_pd=float(cmap.combined(planned_with)[found.optimum_path].max()),
+        aco_seconds=found.aco_seconds,
+        dijkstra_seconds=found.dijkstra_seconds,
+        weights=CostWeights(scenario.planner.alpha, scenario.planner.beta, scenario.length_unit_km),
+        grid=GridShape(grid.nx, grid.ny, grid.cell_size_km),
+        cell_status_on_path={s.name.lower(): int((statuses == s).sum()) for s in CellStatus},
+        worst_peak_suppression_db=max(c.peak_suppression_db for c in cells),
+        tightest_required_tolerance_m=_finite(float(np.nanmin(req))) if mode == STEALTH else None,
+        tolerance_m=sw.tolerance_m,
+    )
     return Plan(
         scenario_name=scenario.name,
         scenario_toml=scenario.source_text,
@@ -350,14 +344,8 @@ def _fixed_formation_figures(spec, offsets, threat: ThreatMap, path, cmap: CellM
 
 def _cross_reference(stealth: Plan, baseline: Plan, seconds: dict[str, float]) -> tuple[Plan, Plan]:
     """Each plan's metrics carry a short summary of the other mode and the timings."""
-    def summary(p: Plan) -> dict[str, Any]:
-        m = p.metrics
-        return {k: m[k] for k in ("length_km", "max_pd", "mean_pd", "cumulative_pd", "cells", "aco_gap")}
-
     out = []
     for plan, other in ((stealth, baseline), (baseline, stealth)):
-        metrics = dict(plan.metrics)
-        metrics[f"{other.mode}_summary"] = summary(other)
-        metrics["seconds"] = dict(seconds)
-        out.append(Plan(plan.scenario_name, plan.scenario_toml, plan.mode, plan.cells, metrics, plan.convergence))
+        metrics = replace(plan.metrics, other=other.metrics.summary(), seconds=dict(seconds))
+        out.append(replace(plan, metrics=metrics))
     return out[0], out[1]

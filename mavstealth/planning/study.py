@@ -18,6 +18,7 @@ import numpy as np
 
 from mavstealth.planning.cost_map import CellMapCache, ParallelMap, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
+from mavstealth.model.plan import PlanMetrics
 from mavstealth.planning.planner import PlanOutcome, plan_scenario, validate
 from mavstealth.model.scenario import Radar, Scenario
 
@@ -129,7 +130,9 @@ def _row_dict(r: StudyRow) -> dict[str, Any]:
 
 
 def _row(label: str, outcome: PlanOutcome, seconds: float) -> StudyRow:
-    pick = lambda m: {k: m[k] for k in METRIC_KEYS} | {"pd": m["pd"]}  # noqa: E731
+    def pick(m: PlanMetrics) -> dict[str, Any]:
+        return {k: getattr(m, k) for k in METRIC_KEYS} | {"pd": {k: v.to_dict() for k, v in m.pd.items()}}
+
     return StudyRow(label, pick(outcome.stealth.metrics), pick(outcome.baseline.metrics), seconds)
 
 

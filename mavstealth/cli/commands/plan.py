@@ -17,6 +17,7 @@ from rich.table import Table
 from mavstealth.cli.mission_report import print_mission_report
 from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
 from mavstealth.cli.process_pool import process_map
+from mavstealth.model.plan import PdKind
 
 ORDER = 10
 
@@ -86,21 +87,21 @@ def summary_table(outcome) -> Table:
                       ("paper stealth", "right"), ("paper non-stealth", "right")):
         t.add_column(col, justify=just)
     ps, pb = PAPER_TABLE1["stealth"], PAPER_TABLE1["baseline"]
-    t.add_row("length (km)", f"{s['length_km']:.1f}", f"{b['length_km']:.1f}", f"{ps['length_km']}", f"{pb['length_km']}")
-    t.add_row(f"max Pd (planned: {s['planned_with']} / baseline)", f"{s['max_pd']:.4f}", f"{b['max_pd']:.4f}",
+    t.add_row("length (km)", f"{s.length_km:.1f}", f"{b.length_km:.1f}", f"{ps['length_km']}", f"{pb['length_km']}")
+    t.add_row(f"max Pd (planned: {s.planned_with} / baseline)", f"{s.max_pd:.4f}", f"{b.max_pd:.4f}",
               f"{ps['max_pd']}", f"{pb['max_pd']}")
-    t.add_row("mean Pd", f"{s['mean_pd']:.4f}", f"{b['mean_pd']:.4f}", f"{ps['mean_pd']}", f"{pb['mean_pd']}")
-    t.add_row("cumulative 1-prod(1-P)", f"{s['cumulative_pd']:.4f}", f"{b['cumulative_pd']:.4f}", "", "")
-    other = "expected" if s["planned_with"] == "ideal" else "ideal"
-    t.add_row(f"stealth max / mean Pd ({other})", f"{s['pd'][other]['max_pd']:.4f} / {s['pd'][other]['mean_pd']:.4f}",
+    t.add_row("mean Pd", f"{s.mean_pd:.4f}", f"{b.mean_pd:.4f}", f"{ps['mean_pd']}", f"{pb['mean_pd']}")
+    t.add_row("cumulative 1-prod(1-P)", f"{s.cumulative_pd:.4f}", f"{b.cumulative_pd:.4f}", "", "")
+    other = PdKind.EXPECTED if s.planned_with is PdKind.IDEAL else PdKind.IDEAL
+    t.add_row(f"stealth max / mean Pd ({other})", f"{s.pd[other].max_pd:.4f} / {s.pd[other].mean_pd:.4f}",
               "", "", "")
-    t.add_row("incoherent swarm on this path: max Pd", f"{s['pd']['baseline']['max_pd']:.4f}",
-              f"{b['pd']['baseline']['max_pd']:.4f}", "", "")
-    t.add_row("cells", str(s["cells"]), str(b["cells"]), "", "")
-    t.add_row("eq. (15) cost: colony / Dijkstra", f"{s['cost']:.4f} / {s['optimum_cost']:.4f}",
-              f"{b['cost']:.4f} / {b['optimum_cost']:.4f}", "", "")
-    t.add_row("colony gap vs optimum", f"{100 * s['aco_gap']:.3f} %", f"{100 * b['aco_gap']:.3f} %", "", "")
-    t.add_row("worst peak |AF|^2/N on path (dB)", f"{s['worst_peak_suppression_db']:+.1f}", "", "", "")
+    t.add_row("incoherent swarm on this path: max Pd", f"{s.pd[PdKind.BASELINE].max_pd:.4f}",
+              f"{b.pd[PdKind.BASELINE].max_pd:.4f}", "", "")
+    t.add_row("cells", str(s.cells), str(b.cells), "", "")
+    t.add_row("eq. (15) cost: colony / Dijkstra", f"{s.cost:.4f} / {s.optimum_cost:.4f}",
+              f"{b.cost:.4f} / {b.optimum_cost:.4f}", "", "")
+    t.add_row("colony gap vs optimum", f"{100 * s.aco_gap:.3f} %", f"{100 * b.aco_gap:.3f} %", "", "")
+    t.add_row("worst peak |AF|^2/N on path (dB)", f"{s.worst_peak_suppression_db:+.1f}", "", "", "")
     return t
 
 
