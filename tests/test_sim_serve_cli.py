@@ -61,7 +61,7 @@ def _heartbeat(proc: subprocess.Popen, client: Client, sysid: int, timeout_s: fl
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_serve_upload_and_stop(sig, tmp_path):
-    from sim.mavlink.signing import key_from_passphrase
+    from mavstealth.mavlink.signing import key_from_passphrase
 
     key = key_from_passphrase("swarm secret")
     proc, ports, clients, heartbeats = _serve(

@@ -10,8 +10,8 @@ import pytest
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
 from sim.mavlink.mission_server import MissionResult
 from sim.mavlink.serve import SimServer
-from sim.mavlink.signing import (SignatureCheck, SignatureVerifier, key_from_file, key_from_passphrase,
-                         timestamp_now)
+from mavstealth.mavlink.signing import (SignatureCheck, SignatureVerifier, key_from_file, key_from_passphrase,
+                                       timestamp_now)
 
 from sim_serve_helpers import Client, square_mission
 from waits import wait_until

@@ -31,7 +31,7 @@ def holds(vehicle, mission) -> bool:
 
 
 def test_key_derivation_matches_the_vehicle_side_and_mavproxy(tmp_path):
-    from sim.mavlink.signing import key_from_file, key_from_passphrase
+    from mavstealth.mavlink.signing import key_from_file, key_from_passphrase
 
     assert KEY.secret == hashlib.sha256(PASSPHRASE.encode()).digest() == key_from_passphrase(PASSPHRASE)
     raw = tmp_path / "raw.key"
@@ -75,7 +75,7 @@ def test_signed_upload_with_a_key_file(tmp_path):
 
 
 def test_unsigned_upload_is_rejected_and_the_mission_unchanged():
-    from sim.mavlink.signing import SignatureCheck
+    from mavstealth.mavlink.signing import SignatureCheck
 
     missions = [make_mission(i, 6) for i in range(2)]
     old = [make_mission(i, 2, salt=4) for i in range(2)]
@@ -89,7 +89,7 @@ def test_unsigned_upload_is_rejected_and_the_mission_unchanged():
 
 
 def test_wrong_key_is_rejected_both_ways_and_the_mission_unchanged():
-    from sim.mavlink.signing import SignatureCheck
+    from mavstealth.mavlink.signing import SignatureCheck
 
     missions = [make_mission(i, 6) for i in range(2)]
     old = [make_mission(i, 2, salt=4) for i in range(2)]
@@ -140,7 +140,7 @@ def test_link_accepts_only_frames_signed_with_its_key():
 
 
 def test_replayed_upload_is_rejected_and_the_mission_unchanged():
-    from sim.mavlink.signing import SignatureCheck
+    from mavstealth.mavlink.signing import SignatureCheck
 
     a, b = make_mission(0, 6, salt=1), make_mission(0, 9, salt=2)
     with sim_vehicles([a], signing_key=KEY.secret) as server, \

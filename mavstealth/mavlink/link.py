@@ -9,7 +9,8 @@ transfers of :mod:`mavstealth.mavlink.protocol` (and :class:`CommandExchange`) t
 Signing (MAVLink 2): the key is SHA-256 of a passphrase (as MAVProxy's ``signing setup`` and
 Mission Planner derive it) or 32 bytes from a key file (raw, or 64 hex digits). With a key every
 frame we send is signed, and frames we receive are accepted only when correctly signed with a
-timestamp that moves forward per stream (hash checked first: :func:`check_signature_hash_first`).
+timestamp that moves forward per stream (hash checked first: :func:`check_signature_hash_first`,
+the verifier of :mod:`mavstealth.mavlink.signing`).
 
 Every frame sent or received can be handed to a ``frame_sink`` (:class:`FrameRecord`) for the
 MCAP log.
@@ -18,14 +19,12 @@ MCAP log.
 from __future__ import annotations
 
 import collections
-import hashlib
 import os
 import selectors
 import threading
 import time
 import types
 from dataclasses import dataclass
-from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink is imported: MAVLink 2 framing and signing
 from pymavlink import mavutil  # noqa: E402
@@ -35,6 +34,9 @@ from mavstealth.model.errors import LinkError, MissionTimeout  # noqa: E402
 from mavstealth.mavlink.fleet import ConnectionString, Transport  # noqa: E402
 from mavstealth.model.frame_record import Direction, FrameRecord, FrameSink  # noqa: E402
 from mavstealth.mavlink.protocol import Ids, mavlink  # noqa: E402
+from mavstealth.mavlink.signing import (  # noqa: E402,F401  (SigningKey: re-exported for callers)
+    SignatureCheck, SigningKey, check_signed_frame, frame_timestamp,
+)
 
 GCS_SYSID = 255
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
@@ -45,47 +47,6 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_RESULT_ACCEPTED = 0
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_IN_PROGRESS = 5
-
-
-@dataclass(frozen=True)
-class SigningKey:
-    """A 32-byte MAVLink 2 signing secret; ``origin`` says where it came from (never the key)."""
-
-    secret: bytes
-    origin: str = ""
-
-    def __post_init__(self):
-        if len(self.secret) != 32:
-            raise LinkError(f"signing key has {len(self.secret)} bytes; must be 32")
-
-    def __repr__(self) -> str:
-        return f"SigningKey(origin={self.origin!r})"
-
-    @classmethod
-    def from_passphrase(cls, passphrase: str) -> "SigningKey":
-        """SHA-256 of the passphrase's UTF-8 bytes."""
-        if not passphrase:
-            raise LinkError("--signing-key: the passphrase is empty")
-        return cls(hashlib.sha256(passphrase.encode("utf-8")).digest(), "passphrase")
-
-    @classmethod
-    def from_file(cls, path: str | Path) -> "SigningKey":
-        """32 raw bytes, or 64 hex digits (surrounding whitespace ignored)."""
-        path = Path(path)
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise LinkError(f"{path}: cannot read the signing key file ({exc.strerror})") from None
-        if len(data) == 32:
-            return cls(data, str(path))
-        text = data.decode("ascii", errors="replace").strip()
-        if len(text) == 64:
-            try:
-                return cls(bytes.fromhex(text), str(path))
-            except ValueError:
-                pass
-        raise LinkError(f"{path}: signing key file holds {len(data)} bytes; must be 32 raw bytes "
-                        "or 64 hex digits")
 
 
 @dataclass(frozen=True)
@@ -179,24 +140,14 @@ class CommandExchange:
 def check_signature_hash_first(mav, msgbuf, src_system: int, src_component: int) -> bool:
     """pymavlink's ``MAVLink.check_signature`` with the hash checked before the timestamp.
 
-    pymavlink records a stream's timestamp before it checks the signature, so one forged frame
-    with a large timestamp makes every later genuine frame of that stream look replayed. Here a
-    frame must carry a valid signature before its timestamp counts.
+    The verdict is :func:`mavstealth.mavlink.signing.check_signed_frame`'s, on pymavlink's own
+    signing state (``mav.signing.stream_timestamps`` and ``timestamp``).
     """
-    timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
-    link_id = msgbuf[-13]
-    digest = hashlib.sha256(mav.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
-    if digest != bytes(msgbuf[-6:]):
+    verdict = check_signed_frame(mav.signing.secret_key, bytes(msgbuf), src_system, src_component,
+                                 mav.signing.stream_timestamps, mav.signing.timestamp)
+    if verdict is not SignatureCheck.OK:
         return False
-    stream = (link_id, src_system, src_component)
-    last = mav.signing.stream_timestamps.get(stream)
-    if last is not None:
-        if timestamp <= last:
-            return False  # replayed
-    elif timestamp + 6000 * 1000 < mav.signing.timestamp:
-        return False  # a new stream more than a minute behind our clock
-    mav.signing.stream_timestamps[stream] = timestamp
-    mav.signing.timestamp = max(mav.signing.timestamp, timestamp)
+    mav.signing.timestamp = max(mav.signing.timestamp, frame_timestamp(msgbuf))
     return True
 
 

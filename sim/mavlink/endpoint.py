@@ -12,7 +12,7 @@ configured GCS address it pushes to from the start). It speaks MAVLink 2 through
 - COMMAND_LONG / COMMAND_INT: ARM_DISARM (400), DO_SET_MODE (176), MISSION_START (300),
   DO_SET_MISSION_CURRENT (224), REQUEST_MESSAGE (512), SET_MESSAGE_INTERVAL (511),
   REQUEST_AUTOPILOT_CAPABILITIES (520), each answered with COMMAND_ACK; the SET_MODE message;
-- optional required signing (:mod:`sim.mavlink.signing`): unsigned, wrongly signed, replayed and stale
+- optional required signing (:mod:`mavstealth.mavlink.signing`): unsigned, wrongly signed, replayed and stale
   frames are dropped before they reach any handler, and the vehicle signs what it sends.
 
 Every frame sent or accepted can be handed to a :data:`mavstealth.model.frame_record.FrameSink`.
@@ -44,7 +44,7 @@ from mavstealth.model.mission_item import Autopilot, MissionItem  # noqa: E402
 from sim.mavlink.mission_server import (  # noqa: E402
     CurrentSet, MissionCleared, MissionCommitted, MissionServer, MissionServerConfig, Send,
 )
-from sim.mavlink.signing import SignatureCheck, SignatureVerifier  # noqa: E402
+from mavstealth.mavlink.signing import SignatureCheck, SignatureVerifier  # noqa: E402
 
 
 class FlightMode(enum.Enum):

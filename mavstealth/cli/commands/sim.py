@@ -84,7 +84,7 @@ def _parse_home(text: str | None) -> tuple[float, float, float]:
 
 def run_serve(args: argparse.Namespace) -> int:
     from sim.mavlink.serve import FleetOptions
-    from sim.mavlink.signing import key_from_file, key_from_passphrase
+    from mavstealth.mavlink.signing import key_from_file, key_from_passphrase
 
     if args.count is not None and args.count < 1:
         raise MavstealthError(f"--count {args.count}: must be >= 1")
