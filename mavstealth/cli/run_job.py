@@ -37,15 +37,15 @@ from mavstealth.io.mission_files import write_missions_for_plan
 from mavstealth.io.plan_file import BASELINE_PLAN_FILE_NAME, PLAN_FILE_NAME, write_plan
 from mavstealth.mavlink.fleet import Fleet
 from mavstealth.mavlink.upload import Backend, UploadOptions, UploadReport, upload_fleet
+from mavstealth.missions.build import MissionReport
 from mavstealth.model.errors import MavstealthError, PlanningError
 from mavstealth.model.mission_item import Autopilot, Mission
 from mavstealth.model.plan import Plan, PlannedCell
 from mavstealth.model.scenario import Scenario
 from mavstealth.physics import detection
 from mavstealth.physics import threat as threat_spans
+from mavstealth.physics.separation import closest_pairs, min_separation_m
 from mavstealth.physics.threat import ThreatMap
-from mavstealth.physics.scattering import min_separation_m
-from mavstealth.physics.separation import closest_pairs
 from mavstealth.planning import planner
 from mavstealth.runlog import messages as msg
 from mavstealth.runlog.foxglove import LogLevel
@@ -53,6 +53,7 @@ from mavstealth.runlog.messages import (Geodetic, LogMessage, PlanFigures, Radar
                                         UploadResult)
 from mavstealth.runlog.writer import RunLog
 from sim.core.checks import CheckReport, run_check
+from sim.core.disturbance import DisturbanceConfig
 from sim.core.runner import RunResult
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
 from sim.mavlink.serve import SimServer
@@ -92,7 +93,7 @@ class RunOptions:
     autopilot: Autopilot = Autopilot.ARDUPILOT
     sim: bool = True
     sim_rate_hz: float = 50.0
-    disturbance: Any = None  # sim.core.disturbance.DisturbanceConfig; None: off
+    disturbance: DisturbanceConfig | None = None  # None: off
     sim_base_port: int = 14550
     backend: str = "pymavlink"
     upload_timeout_s: float = 120.0
@@ -112,12 +113,12 @@ class StageTimes:
 class RunOutcome:
     """What the closing summary and the exit status come from."""
 
-    plan: Any = None
-    baseline: Any = None
-    planning: Any = None  # the planner's full result
-    mission_report: Any = None
-    check: Any = None  # sim.core.checks.CheckReport
-    upload: Any = None  # mavstealth.mavlink.upload.types.UploadReport
+    plan: Plan | None = None
+    baseline: Plan | None = None
+    planning: planner.PlanOutcome | None = None  # the planner's full result
+    mission_report: MissionReport | None = None
+    check: CheckReport | None = None
+    upload: UploadReport | None = None
     times: StageTimes = field(default_factory=StageTimes)
     files: dict[str, str] = field(default_factory=dict)
 
@@ -158,10 +159,10 @@ class RunJob:
     def say(self, level: LogLevel, text: str) -> None:
         self._record(lambda now: [msg.log_line(level, text, now)])
 
-    def log_plan(self, plan: Plan, baseline: Plan | None, result: planner.PlanOutcome) -> None:
+    def log_plan(self, plan: Plan, baseline: Plan | None, result: planner.PlanOutcome | Plan) -> None:
         """The plan, its alternative, the planner's detection maps and the figures of :func:`plan_figures`."""
         def build(now: int) -> list[LogMessage]:
-            maps, _, threat = _maps_of(result, self.scenario)
+            maps, threat = _maps_of(result)
             return msg.plan_messages(plan, self.scenario, plan_figures(plan, self.scenario, threat), self._geo, now,
                                      alternatives=[baseline] if baseline is not None else [], detection_maps=maps)
 
@@ -364,7 +365,7 @@ def start_sim_vehicles(missions, base_port: int):
 # Adapters between the owners' result types and the run log's.
 
 
-def _plans_of(result: Any) -> tuple[Any, Any]:
+def _plans_of(result: planner.PlanOutcome | Plan) -> tuple[Plan, Plan | None]:
     """(the plan to fly, the baseline plan) from the planner's ``PlanOutcome``."""
     if isinstance(result, Plan):
         return result, None
@@ -374,14 +375,14 @@ def _plans_of(result: Any) -> tuple[Any, Any]:
     return plan, baseline if isinstance(baseline, Plan) else None
 
 
-def _maps_of(result: Any, scenario: Scenario) -> tuple[dict[str, np.ndarray], Any, Any]:
-    """Per-cell combined Pd maps by mode (node order), the grid and the threat map of the planner."""
+def _maps_of(result: planner.PlanOutcome | Plan) -> tuple[dict[str, np.ndarray], ThreatMap | None]:
+    """Per-cell combined Pd maps by mode (node order) and the threat map of the planner."""
     cell_map = getattr(result, "cell_map", None)
     maps: dict[str, np.ndarray] = {}
     if cell_map is not None:
         for mode, which in (("stealth", "ideal"), ("stealth_expected", "expected"), ("baseline", "baseline")):
             maps[mode] = np.asarray(cell_map.combined(which), dtype=float)
-    return maps, getattr(result, "grid", None), getattr(result, "threat", None)
+    return maps, getattr(result, "threat", None)
 
 
 def plan_figures(plan: Plan, scenario: Scenario, threat: ThreatMap | None = None) -> PlanFigures:
@@ -454,7 +455,7 @@ def _track(report: CheckReport, result: RunResult) -> tuple[np.ndarray, np.ndarr
     return t, positions, err, cell
 
 
-def _sim_summary(r: Any) -> SimSummary:
+def _sim_summary(r: CheckReport) -> SimSummary:
     d = r.to_dict(max_violations=0)
     return SimSummary(passed=bool(d["passed"]), tolerance_ok=bool(r.formation_ok), separation_ok=bool(r.separation_ok),
                       tolerance_m=float(r.tolerance_m), max_error_m=float(r.max_error_m),
@@ -466,7 +467,7 @@ def _sim_summary(r: Any) -> SimSummary:
                                 "completed": r.completed, "wall_s": r.wall_s, "steps": r.steps})
 
 
-def _rms_over_cells(r: Any) -> float:
+def _rms_over_cells(r: CheckReport) -> float:
     vals = [c.rms_m for c in r.cells if c.rms_error_m and math.isfinite(c.rms_m)]
     return float(np.sqrt(np.mean(np.square(vals)))) if vals else float("nan")
 
