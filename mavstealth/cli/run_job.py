@@ -32,7 +32,9 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from mavstealth.cli.process_pool import process_map
 from mavstealth.io.atomic import atomic_write_text
+from mavstealth.io.cellmap_cache import DiskCellMapCache
 from mavstealth.io.mission_files import write_missions_for_plan
 from mavstealth.io.plan_file import BASELINE_PLAN_FILE_NAME, PLAN_FILE_NAME, write_plan
 from mavstealth.mavlink.fleet import Fleet
@@ -222,9 +224,6 @@ class RunJob:
                     self.progress.done(t)
                 tasks[stage] = self.progress.add(f"plan: {stage}", total=total)
             self.progress.update(tasks[stage], done, total)
-
-        from mavstealth.cli.process_pool import process_map
-        from mavstealth.io.cellmap_cache import DiskCellMapCache
 
         with process_map() as parallel_map:
             result = planner.plan_scenario(self.scenario, seed=self.options.seed, progress=on_progress,

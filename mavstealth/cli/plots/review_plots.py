@@ -14,6 +14,8 @@ returns the path written, or raises ``LookupError`` naming what the log lacks fo
 
 from __future__ import annotations
 
+import io
+import json
 import math
 from pathlib import Path
 
@@ -21,16 +23,15 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from mavstealth.runlog import schemas as rs
 from mavstealth.io.atomic import atomic_write_bytes
+from mavstealth.physics.scattering import directions, power_pattern
+from mavstealth.runlog import schemas as rs
 from mavstealth.runlog.review import RunLogContents
 
 PD_FLOOR = 1e-6  # drawn floor of the log-scale Pd axes
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    import io
-
     FigureCanvasAgg(fig)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
@@ -78,8 +79,6 @@ def plot_trajectory(c: RunLogContents, path: Path) -> Path:
 
 
 def _cell_km(c: RunLogContents) -> float:
-    import json
-
     parsed = json.loads(c.metadata.get(rs.META_SCENARIO, {}).get("parsed_json", "{}") or "{}")
     return float((parsed.get("region") or {}).get("cell_size_km", 5.0))
 
@@ -175,8 +174,6 @@ def _planned_cell(c: RunLogContents, k: int) -> dict:
 
 def plot_cell_pattern(c: RunLogContents, path: Path, k: int | None = None) -> Path:
     """Polar pattern over azimuth, a zoom on each threat sector, and the formation from above."""
-    from mavstealth.physics.scattering import directions, power_pattern
-
     k = default_cell(c) if k is None else int(k)
     cell = _planned_cell(c, k)
     summary = (c.topic(rs.PLAN_SUMMARY) or [{}])[-1]
