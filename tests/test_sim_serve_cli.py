@@ -66,7 +66,8 @@ def test_serve_upload_and_stop(sig, tmp_path):
     key = key_from_passphrase("swarm secret")
     proc, ports, clients, heartbeats = _serve(
         [20, 21, 22], "--count", "3", "--sysid-base", "20", "--autopilot", "px4",
-        "--signing-key", "swarm secret", "--log", str(tmp_path / "serve.mcap"), key=key, link_id=5)
+        "--signing-key", "swarm secret", "--signing-state", str(tmp_path / "state"),
+        "--log", str(tmp_path / "serve.mcap"), key=key, link_id=5)
     try:
         assert all(hb.autopilot == 12 for hb in heartbeats)
         items = square_mission(5)
@@ -87,6 +88,7 @@ def test_serve_upload_and_stop(sig, tmp_path):
     assert "signing required" in out
     assert "1 upload(s) accepted" in out and "frame(s) rejected by signing" in out
     assert "Traceback" not in err
+    assert sorted(p.name for p in (tmp_path / "state").iterdir()) == [f"vehicle-{i}.json" for i in (20, 21, 22)]
 
     from mcap.reader import make_reader
 

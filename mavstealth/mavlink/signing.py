@@ -108,6 +108,13 @@ def key_id(secret: bytes) -> str:
     return hashlib.sha256(b"mavstealth signing key id\0" + secret).hexdigest()[:16]
 
 
+def default_state_dir(secret: bytes) -> pathlib.Path:
+    """Where ``mavstealth sim serve`` keeps the signing state of a key by default:
+    ``$XDG_STATE_HOME/mavstealth/signing/<key id>`` (``~/.local/state`` without XDG_STATE_HOME)."""
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return pathlib.Path(base) / "mavstealth" / "signing" / key_id(secret)
+
+
 def timestamp_now() -> int:
     """The MAVLink signing timestamp of the wall clock (10 us units since 2015-01-01)."""
     return int((time.time() - EPOCH_2015_S) * TIMESTAMP_UNITS_PER_S)

@@ -44,7 +44,7 @@ from mavstealth.model.mission_item import Autopilot, MissionItem  # noqa: E402
 from sim.mavlink.mission_server import (  # noqa: E402
     CurrentSet, MissionCleared, MissionCommitted, MissionServer, MissionServerConfig, Send,
 )
-from mavstealth.mavlink.signing import SignatureCheck, SignatureVerifier  # noqa: E402
+from mavstealth.mavlink.signing import SignatureCheck, SignatureVerifier, SigningState  # noqa: E402
 
 
 class FlightMode(enum.Enum):
@@ -172,6 +172,11 @@ class VehicleConfig:
         32-byte key; when set, the vehicle signs what it sends and drops wrongly signed,
         replayed and stale frames; ``require_signing`` decides whether unsigned input is
         dropped too.
+    signing_state : path or None
+        File where the signing streams and clock survive a restart
+        (:class:`~mavstealth.mavlink.signing.SigningState`): read at :meth:`MavlinkVehicle.open`,
+        written before the frames that advanced a stream are obeyed and at close, so a frame
+        captured before a restart is refused after it. None: kept in memory only.
     home_lat_deg, home_lon_deg, home_alt_m : float
         Home position (alt AMSL) used when no flight model is attached.
     """
@@ -187,6 +192,7 @@ class VehicleConfig:
     signing_key: bytes | None = None
     require_signing: bool = True
     signing_link_id: int = 0
+    signing_state: str | os.PathLike | None = None
     mission: MissionServerConfig = MissionServerConfig()
     home_lat_deg: float = 0.0
     home_lon_deg: float = 0.0
@@ -219,6 +225,7 @@ class VehicleStats:
     frames_rejected: int = 0
     bad_datagrams: int = 0
     handler_errors: int = 0
+    state_errors: int = 0  # signing state not written: the frames it covered were dropped
     last_handler_error: str = ""
 
 
@@ -247,7 +254,8 @@ class MavlinkVehicle:
         self._mav = mavlink.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self.verifier: SignatureVerifier | None = None
         if config.signing_key is not None:
-            self.verifier = SignatureVerifier(config.signing_key)
+            state = SigningState(config.signing_state, config.signing_key) if config.signing_state else None
+            self.verifier = SignatureVerifier(config.signing_key, state=state)
             self._mav.signing.secret_key = config.signing_key
             self._mav.signing.sign_outgoing = True
             self._mav.signing.link_id = config.signing_link_id
@@ -264,7 +272,10 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ socket
     def open(self) -> None:
-        """Bind the UDP socket (non-blocking)."""
+        """Read the signing state (if any) and bind the UDP socket (non-blocking)."""
+        if self.verifier is not None:
+            self.verifier.load_state()
+            self._mav.signing.timestamp = max(self._mav.signing.timestamp, self.verifier.clock())
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.bind((self.config.host, self.config.port))
@@ -281,6 +292,12 @@ class MavlinkVehicle:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+            if self.verifier is not None:
+                try:
+                    self.verifier.save_state(self._mav.signing.timestamp, force=True)
+                except LinkError as exc:
+                    self.stats.state_errors += 1
+                    self.stats.last_handler_error = str(exc)
 
     def fileno(self) -> int:
         return self._sock.fileno()
@@ -322,6 +339,7 @@ class MavlinkVehicle:
         except mavlink.MAVError:
             self.stats.bad_datagrams += 1
             return
+        accepted = []
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.stats.bad_datagrams += 1
@@ -335,11 +353,20 @@ class MavlinkVehicle:
             self._peers[addr] = now_s
             if self.verifier is not None:
                 verdict = self.verifier.check(raw, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent())
-                accepted = verdict in (SignatureCheck.OK, SignatureCheck.UNSIGNED_ALLOWED) or (
+                ok = verdict in (SignatureCheck.OK, SignatureCheck.UNSIGNED_ALLOWED) or (
                     verdict is SignatureCheck.UNSIGNED and not self.config.require_signing)
-                if not accepted:
+                if not ok:
                     self.stats.frames_rejected += 1
                     continue
+            accepted.append((msg, raw))
+        if accepted and self.verifier is not None:
+            try:  # the streams these frames advanced are on disk before any of them is obeyed
+                self.verifier.save_state(self._mav.signing.timestamp)
+            except LinkError as exc:
+                self.stats.state_errors += 1
+                self.stats.last_handler_error = str(exc)
+                return
+        for msg, raw in accepted:
             self.stats.frames_received += 1
             if self.frame_sink is not None:
                 self._record(Direction.RECEIVED, msg, raw)

@@ -18,6 +18,7 @@ import selectors
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from mavstealth.model.mission_item import Autopilot, Mission
 
@@ -212,6 +213,7 @@ class FleetOptions:
     autopilot: Autopilot | None = None
     time_factor: float = 1.0
     signing_key: bytes | None = None
+    signing_state_dir: str | os.PathLike | None = None  # vehicle-<sysid>.json each; None: in memory
     telemetry_hz: float = 4.0
     gcs_address: tuple[str, int] | None = None
     request_style: str = "int"
@@ -271,6 +273,8 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
             system_id=sysid, port=options.base_port + i if ports is None else ports[i], host=options.host,
             component_id=mission.compid if mission else 1, autopilot=autopilot,
             gcs_address=options.gcs_address, rates_hz=rates, signing_key=options.signing_key,
+            signing_state=(Path(options.signing_state_dir) / f"vehicle-{sysid}.json"
+                           if options.signing_state_dir is not None and options.signing_key else None),
             mission=mission_config, home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home[2],
             name=mission.name if mission else f"uav-{i + 1:02d}")
         configs.append(config)

@@ -45,6 +45,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="require MAVLink 2 signing with the key SHA-256(PASS)")
     key.add_argument("--signing-key-file", metavar="FILE",
                      help="require signing with the key in FILE (32 raw bytes or 64 hex digits)")
+    s.add_argument("--signing-state", metavar="DIR",
+                   help="with a key: keep each vehicle's signing streams and clock in DIR/vehicle-SYSID.json "
+                   "so that a frame captured before a restart is refused after it (default "
+                   "$XDG_STATE_HOME/mavstealth/signing/KEY_ID, ~/.local/state without XDG_STATE_HOME)")
     s.add_argument("--telemetry-hz", type=float, default=4.0,
                    help="GLOBAL_POSITION_INT rate in Hz (default 4; 0 = off)")
     s.add_argument("--gcs", metavar="HOST:PORT", help="also push every vehicle's messages to this address "
@@ -84,7 +88,7 @@ def _parse_home(text: str | None) -> tuple[float, float, float]:
 
 def run_serve(args: argparse.Namespace) -> int:
     from sim.mavlink.serve import FleetOptions
-    from mavstealth.mavlink.signing import key_from_file, key_from_passphrase
+    from mavstealth.mavlink.signing import default_state_dir, key_from_file, key_from_passphrase
 
     if args.count is not None and args.count < 1:
         raise MavstealthError(f"--count {args.count}: must be >= 1")
@@ -109,6 +113,7 @@ def run_serve(args: argparse.Namespace) -> int:
             base_port=args.base_port, host=args.host, sysid_base=args.sysid_base,
             autopilot=Autopilot(args.autopilot) if args.autopilot else None,
             time_factor=args.time_factor, signing_key=key, telemetry_hz=args.telemetry_hz,
+            signing_state_dir=(args.signing_state or default_state_dir(key)) if key else None,
             gcs_address=_parse_address(args.gcs) if args.gcs else None,
             request_style=args.request_style,
             home=_parse_home(args.home) if args.home or scenario is None else
