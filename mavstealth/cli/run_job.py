@@ -182,7 +182,7 @@ class RunJob:
                 t_s, positions, tolerance_m=report.tolerance_m, required_separation_m=report.required_separation_m,
                 min_separation_m=sep, separation_pair=np.stack([i, j], axis=-1), epoch_ns=epoch_ns, geo=self._geo,
                 formation_error_m=err, cell=cell, rates=self.options.log_rates,
-                geodetic=result.extra["formation"]._to_geo)
+                geodetic=result.extra["formation"].enu_to_geodetic)
             out += msg.violation_messages(report.violations, epoch_ns=epoch_ns)
             out += msg.cell_check_messages(report.cells, tolerance_m=report.tolerance_m, epoch_ns=epoch_ns)
             return out

@@ -175,7 +175,7 @@ class FormationMonitor:
         self.plan = plan
         self.n = len(missions)
         self.tol = float(tolerance_m)
-        self._to_geo = enu_to_geodetic
+        self.enu_to_geodetic = enu_to_geodetic
         self._rot0_t = enu_rotation(np.array(origin[0]), np.array(origin[1])).T  # ENU -> ECEF
         n_cells = len(plan.cells)
         self.entry = np.full((n_cells, self.n), np.nan)
@@ -249,7 +249,7 @@ class FormationMonitor:
         centroid = p.mean(axis=1)  # (3, m)
         starts = np.arange(0, m, CHUNK_STEPS)
         mids = np.minimum(starts + CHUNK_STEPS // 2, m - 1)
-        lat, lon, _ = self._to_geo(centroid[:, mids].T)
+        lat, lon, _ = self.enu_to_geodetic(centroid[:, mids].T)
         rots = enu_rotation(np.atleast_1d(lat), np.atleast_1d(lon)) @ self._rot0_t  # (chunks, 3, 3)
         rel = p - centroid[:, None, :]
         out = np.empty_like(rel)
