@@ -88,6 +88,7 @@ def test_dijkstra_equals_brute_force_and_bounds_the_colony(nx, ny, seed, alpha):
     assert np.all(np.diff(res.history) <= 0)
 
 
+@pytest.mark.slow
 def test_colony_within_one_percent_of_dijkstra_median_of_ten_seeds():
     g = grid(24, 24)
     pd = threat_pd(g, [(30, 45), (60, 70), (85, 40), (40, 95), (95, 95)])

@@ -337,6 +337,7 @@ def test_synthesize_is_process_pool_friendly(lbfgs_small):
 # ---- CLI -----------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_writes_json_and_png(tmp_path, capsys):
     out = tmp_path / "f"
     rc = cli_main(["formation", SHIPPED, "--sector", "0:20", "--sector", "63:67:0:1", "--starts", "1",

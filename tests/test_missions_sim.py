@@ -13,6 +13,7 @@ checks = pytest.importorskip("sim.core.checks")
 
 
 @pytest.mark.parametrize("moves, seed", [("ED", 4), ("NDE", 4)])
+@pytest.mark.slow
 def test_missions_fly_in_the_sim(moves, seed):
     scenario = read_scenario(SCENARIO_PATH)
     plan = make_plan(scenario, moves, seed=seed)

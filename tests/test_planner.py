@@ -210,6 +210,7 @@ def test_unreachable_goal_is_reported_before_synthesis():
 # ---- smoke runs of the commands -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_plan_command_smoke(tmp_path, capsys):
     _, text = small_scenario()
     scen = tmp_path / "small.toml"
@@ -232,6 +233,7 @@ def test_plan_command_bad_scenario_exits_2(tmp_path, capsys):
     assert "must not lie inside the goal cell" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_study_command_smoke(tmp_path, capsys):
     _, text = small_scenario()
     scen = tmp_path / "small.toml"

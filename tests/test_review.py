@@ -186,6 +186,7 @@ def test_cli_tables(run_log, capsys):
         assert text in out
 
 
+@pytest.mark.slow
 def test_cli_plots_write_non_empty_pngs(run_log, tmp_path, capsys):
     out_dir = tmp_path / "plots"
     assert main(["review", str(run_log), "--plot", str(out_dir), "--cell", "2"]) == 0

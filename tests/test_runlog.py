@@ -358,6 +358,7 @@ CHILD = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_sigkill_mid_run_leaves_a_readable_file(tmp_path):
     path = tmp_path / "run.mcap"
     code = CHILD.format(tests=str(Path(__file__).parent), path=str(path), lines=300)

@@ -165,6 +165,7 @@ def check_cli(cli):
     return lambda *args: cli("check", *args, env={"COLUMNS": "200"})
 
 
+@pytest.mark.slow
 def test_cli_check_passes_and_writes_report_and_figure(tmp_path, check_cli):
     missions, plan = F.build()
     d = _plan_dir(tmp_path, missions, plan)
@@ -233,6 +234,7 @@ def test_bad_disturbance_options_name_the_option(argv, says):
     assert says in str(info.value)
 
 
+@pytest.mark.slow
 def test_missions_from_mavstealth_missions_pass_with_disturbances_off():
     # The shipped scenario (31 UAVs, 1 GHz: tolerance 30 mm, 3 m separation) on a small plan
     # with 45-degree turns: random 3D formations per cell, missions from mavstealth.missions.build,

@@ -73,6 +73,7 @@ def test_30_percent_loss_on_mavsdk_never_leaves_a_mixed_mission():
 
 
 @pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.value)
+@pytest.mark.slow
 def test_100_percent_loss_after_the_heartbeat_times_out_per_vehicle_and_keeps_old_missions(backend):
     missions, old = setup(4)
     dead = Faults(drop=1.0, spare_msg_ids=HEARTBEAT)
@@ -90,6 +91,7 @@ def test_100_percent_loss_after_the_heartbeat_times_out_per_vehicle_and_keeps_ol
 
 
 @pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.value)
+@pytest.mark.slow
 def test_100_percent_loss_from_the_start_is_a_heartbeat_timeout(backend):
     missions, old = setup(3)
     dead = Faults(drop=1.0)

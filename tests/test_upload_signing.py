@@ -88,6 +88,7 @@ def test_unsigned_upload_is_rejected_and_the_mission_unchanged():
         assert "MISSION_REQUEST after MISSION_COUNT" in r.error
 
 
+@pytest.mark.slow
 def test_wrong_key_is_rejected_both_ways_and_the_mission_unchanged():
     from mavstealth.mavlink.signing import SignatureCheck
 

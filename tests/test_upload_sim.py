@@ -26,6 +26,7 @@ def holds(vehicle, mission) -> bool:
 
 
 @pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.value)
+@pytest.mark.slow
 def test_31_vehicles_upload_and_verify(backend):
     missions = [make_mission(i, 12) for i in range(31)]
     old = [make_mission(i, 3, salt=9) for i in range(31)]
@@ -78,6 +79,7 @@ def test_start_arms_and_starts_all_together(autopilot, backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.value)
+@pytest.mark.slow
 def test_start_is_refused_for_all_when_one_vehicle_is_missing(backend):
     missions = [make_mission(i, 4) for i in range(3)]
     with sim_vehicles(missions[:2], block=True, silent=1) as server:  # no vehicle for uav-03
