@@ -18,16 +18,15 @@ SYSID = 7
 
 
 @pytest.fixture
-def served(request):
+def served(request, sim_server):
     """One vehicle (sysid 7) on a port the OS picked, a pymavlink client that has heard it."""
     kwargs = getattr(request, "param", {})
-    config = VehicleConfig(system_id=SYSID, port=0, **kwargs)
-    vehicle = MavlinkVehicle(config)
-    with SimServer([vehicle]):
-        client = Client(vehicle.address[1])
-        assert client.wait_heartbeat(SYSID) is not None
-        yield vehicle, client
-        client.close()
+    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=0, **kwargs))
+    sim_server([vehicle])
+    client = Client(vehicle.address[1])
+    assert client.wait_heartbeat(SYSID) is not None
+    yield vehicle, client
+    client.close()
 
 
 @pytest.mark.slow

@@ -24,15 +24,15 @@ WRONG = key_from_passphrase("correct horse battery stapler")
 
 
 @pytest.fixture
-def signed_vehicle():
+def signed_vehicle(sim_server):
     vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=0, signing_key=KEY))
-    with SimServer([vehicle]):
-        good = Client(vehicle.address[1], key=KEY, link_id=1)
-        assert good.wait_heartbeat(SYSID) is not None, "signed client hears the signed vehicle"
-        old = square_mission(5)
-        assert good.upload(SYSID, old).type == MissionResult.ACCEPTED
-        yield vehicle, good, old
-        good.close()
+    sim_server([vehicle])
+    good = Client(vehicle.address[1], key=KEY, link_id=1)
+    assert good.wait_heartbeat(SYSID) is not None, "signed client hears the signed vehicle"
+    old = square_mission(5)
+    assert good.upload(SYSID, old).type == MissionResult.ACCEPTED
+    yield vehicle, good, old
+    good.close()
 
 
 def test_key_derivation(tmp_path):
