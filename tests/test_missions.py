@@ -21,8 +21,8 @@ MOVES = "EDNDEEDN"  # 9 cells: straight, diagonal and 90-degree turns
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return read_scenario(SCENARIO_PATH)
+def scenario(shipped_scenario):
+    return shipped_scenario
 
 
 @pytest.fixture(scope="module")

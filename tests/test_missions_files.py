@@ -36,8 +36,8 @@ from missions_support import SCENARIO_PATH, make_plan
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return read_scenario(SCENARIO_PATH)
+def scenario(shipped_scenario):
+    return shipped_scenario
 
 
 @pytest.fixture(scope="module")
@@ -51,10 +51,9 @@ def report(request, plan, scenario):
 
 
 @pytest.fixture(scope="module")
-def mission_dir(report, tmp_path_factory):
+def mission_dir(report, plan, scenario, tmp_path_factory):
     d = tmp_path_factory.mktemp(f"plan-{report.missions[0].autopilot.value}")
-    write_missions_for_plan(d, make_plan(read_scenario(SCENARIO_PATH), "EDNE", seed=9),
-                            read_scenario(SCENARIO_PATH), autopilot=report.missions[0].autopilot)
+    write_missions_for_plan(d, plan, scenario, autopilot=report.missions[0].autopilot)
     return d
 
 

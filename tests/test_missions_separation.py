@@ -88,8 +88,8 @@ def test_fixed_assignment_is_kept_or_refused():
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return read_scenario(SCENARIO_PATH)
+def scenario(shipped_scenario):
+    return shipped_scenario
 
 
 def test_crafted_plan_transition_resolved_in_missions(scenario):
