@@ -13,7 +13,7 @@ from mavstealth.model.errors import MissionError
 from mavstealth.physics.geodesy import decode_deg_e7, local_delta_enu, local_enu_to_geodetic, reference_to_geodetic
 from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, validate_items
 from mavstealth.missions.build import FinalAction, build_missions
-from mavstealth.io.scenario_file import parse_scenario_toml, read_scenario
+from mavstealth.io.scenario_file import parse_scenario_toml
 
 from missions_support import SCENARIO_PATH, make_plan
 

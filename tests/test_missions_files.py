@@ -30,7 +30,7 @@ from mavstealth.io.mission_files import (
 from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, Mission, MissionItem
 from mavstealth.missions.build import build_missions
 from mavstealth.model.plan import plan_from_dict, plan_to_dict
-from mavstealth.io.scenario_file import parse_scenario_toml, read_scenario
+from mavstealth.io.scenario_file import parse_scenario_toml
 
 from missions_support import SCENARIO_PATH, make_plan
 

@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 
 from mavstealth.model.errors import MissionError
 from mavstealth.missions.build import build_missions
-from mavstealth.io.scenario_file import read_scenario
 from mavstealth.missions.separation import (
     Resolution,
     closest_approach,
@@ -18,7 +17,7 @@ from mavstealth.missions.separation import (
     sampled_min_separation_m,
 )
 
-from missions_support import SCENARIO_PATH, make_plan, random_formation
+from missions_support import make_plan, random_formation
 
 PAIR = np.array([[-1.5, 0.0, 0.0], [1.5, 0.0, 0.0]])
 PAIR_ROTATED = np.array([[0.0, -1.5, 0.0], [0.0, 1.5, 0.0]])  # 90 deg: every assignment passes 2.12 m
