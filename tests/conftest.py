@@ -15,6 +15,9 @@
 
 Marker ``slow`` (declared in pyproject.toml): end-to-end runs, real-time socket flights and
 long loss simulations; ``python -m pytest -m "not slow"`` is the quick loop.
+
+Hypothesis profile ``deterministic`` (``--hypothesis-profile=deterministic``): the same examples
+on every run (derandomized, no example database), for bisecting or comparing two runs.
 """
 
 from __future__ import annotations
@@ -27,12 +30,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported anywhere
 
 from paths import SHIPPED_SCENARIO  # noqa: E402
 
 LOOPBACK = "127.0.0.1"
+
+settings.register_profile("deterministic", derandomize=True, database=None)
 
 
 @pytest.fixture(scope="session")
