@@ -65,11 +65,9 @@ def test_signed_upload_and_download(signed_vehicle):
 def test_rejected_clients_change_nothing(signed_vehicle, key, verdict):
     vehicle, good, old = signed_vehicle
     bad = Client(vehicle.address[1], sysid=250, key=key, link_id=2)
-    if key is None:
-        # like an autopilot's UDP link, the vehicle still talks to it (signing authenticates,
-        # it does not hide): the heartbeat arrives, signed, but nothing it sends is obeyed
-        hb = bad.wait_heartbeat(SYSID)
-        assert hb is not None and hb.get_msgbuf()[2] & 0x01  # incompat flag: signed
+    # an address that sent no valid (signed) frame hears nothing, not even a heartbeat
+    # (issue 13, amplification: tests/test_security_amplification.py)
+    assert bad.wait_heartbeat(SYSID, timeout_s=1.5) is None
     before = vehicle.verifier.counts[verdict]
     bad.mav.mission_count_send(SYSID, 1, 7, 0)  # an upload
     bad.mav.mission_clear_all_send(SYSID, 1, 0)

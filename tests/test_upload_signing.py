@@ -80,12 +80,12 @@ def test_unsigned_upload_is_rejected_and_the_mission_unchanged():
     missions = [make_mission(i, 6) for i in range(2)]
     old = [make_mission(i, 2, salt=4) for i in range(2)]
     with sim_vehicles(missions, previous=old, signing_key=KEY.secret) as server:
-        report = upload_fleet(missions, fleet_for(missions, server.ports), UploadOptions(timing=QUICK, attempts=1))
+        report = upload_fleet(missions, fleet_for(missions, server.ports),
+                              UploadOptions(timing=QUICK, attempts=1, heartbeat_timeout_s=1.5))
         assert all(holds(v, o) for v, o in zip(server.vehicles, old))
         assert all(v.verifier.counts[SignatureCheck.UNSIGNED] > 0 for v in server.vehicles)
-    for r in report.results:
-        assert not r.ok and r.error_type == "MissionTimeout"
-        assert "MISSION_REQUEST after MISSION_COUNT" in r.error
+    for r in report.results:  # an unsigned sender is never answered, not even with a heartbeat
+        assert not r.ok and r.error_type == "MissionTimeout" and "HEARTBEAT" in r.error
 
 
 @pytest.mark.slow

@@ -1,13 +1,15 @@
 """One simulated vehicle as a MAVLink 2 endpoint on a UDP socket.
 
 The vehicle binds ``host:port`` (loopback by default); a ground station sends to that port
-and the vehicle answers every address it has heard a valid frame from (and, optionally, a
-configured GCS address it pushes to from the start). It speaks MAVLink 2 through pymavlink
+and the vehicle answers every address it has heard a valid frame from (signed, where signing
+is required; an address that sent nothing valid gets nothing) and, optionally, a configured GCS
+address it pushes to from the start. It speaks MAVLink 2 through pymavlink
 (dialect ardupilotmega, which includes common):
 
 - HEARTBEAT (quadrotor, ArduPilot or PX4 flavour, base/custom mode showing armed and the
   mission mode), EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, MISSION_CURRENT at configurable
-  rates (``SET_MESSAGE_INTERVAL`` changes them), MISSION_ITEM_REACHED when an item is reached;
+  rates (``SET_MESSAGE_INTERVAL`` changes them, clamped to [:data:`MIN_STREAM_RATE_HZ`,
+  :data:`MAX_STREAM_RATE_HZ`]), MISSION_ITEM_REACHED when an item is reached;
 - the mission protocol of :mod:`sim.mavlink.mission_server` (atomic uploads);
 - COMMAND_LONG / COMMAND_INT: ARM_DISARM (400), DO_SET_MODE (176), MISSION_START (300),
   DO_SET_MISSION_CURRENT (224), REQUEST_MESSAGE (512), SET_MESSAGE_INTERVAL (511),
@@ -100,6 +102,8 @@ _UNSET = -1e9  # stands for a NaN/inf command parameter
 MSG_ID = {"HEARTBEAT": 0, "SYS_STATUS": 1, "GLOBAL_POSITION_INT": 33, "MISSION_CURRENT": 42,
           "AUTOPILOT_VERSION": 148, "EXTENDED_SYS_STATE": 245, "HOME_POSITION": 242}
 STREAMED = ("HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_CURRENT", "EXTENDED_SYS_STATE")
+MIN_STREAM_RATE_HZ = 0.01  # SET_MESSAGE_INTERVAL and configured rates are clamped to this range
+MAX_STREAM_RATE_HZ = 50.0  # (ArduPilot's fastest stream rate); 0 still switches a stream off
 MAV_PROTOCOL_CAPABILITY = 4 | 8 | 8192  # MISSION_INT | COMMAND_INT | MAVLINK2
 FLIGHT_SW_VERSION = {Autopilot.ARDUPILOT: (4, 5, 7), Autopilot.PX4: (1, 15, 0)}
 
@@ -167,7 +171,8 @@ class VehicleConfig:
     gcs_address : (host, port) or None
         Also send everything here from the start (a GCS listening with ``udpin``).
     rates_hz : dict
-        Stream rates (wall clock) per message name; 0 switches a stream off.
+        Stream rates (wall clock) per message name; 0 switches a stream off, else in
+        [MIN_STREAM_RATE_HZ, MAX_STREAM_RATE_HZ] (0.01-50 Hz).
     signing_key : bytes or None
         32-byte key; when set, the vehicle signs what it sends and drops wrongly signed,
         replayed and stale frames; ``require_signing`` decides whether unsigned input is
@@ -208,8 +213,9 @@ class VehicleConfig:
         for name, hz in self.rates_hz.items():
             if name not in STREAMED:
                 raise ValueError(f"rates_hz[{name!r}]: not a streamed message; allowed {STREAMED}")
-            if not hz >= 0:
-                raise ValueError(f"rates_hz[{name!r}] = {hz}: must be >= 0")
+            if not (hz == 0 or MIN_STREAM_RATE_HZ <= hz <= MAX_STREAM_RATE_HZ):
+                raise ValueError(f"rates_hz[{name!r}] = {hz}: must be 0 (off) or in "
+                                 f"[{MIN_STREAM_RATE_HZ:g}, {MAX_STREAM_RATE_HZ:g}] Hz")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError(f"signing_key has {len(self.signing_key)} bytes: must be 32")
 
@@ -345,12 +351,6 @@ class MavlinkVehicle:
                 self.stats.bad_datagrams += 1
                 continue
             raw = bytes(msg.get_msgbuf())
-            # Like an autopilot's UDP link, the vehicle answers every address that sent a
-            # well-formed frame; signing decides what it *does*, not who hears it (signing
-            # authenticates, it does not hide telemetry).
-            if addr not in self._peers:
-                self._replan = True  # a new peer gets its streams (HEARTBEAT first) at once
-            self._peers[addr] = now_s
             if self.verifier is not None:
                 verdict = self.verifier.check(raw, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent())
                 ok = verdict in (SignatureCheck.OK, SignatureCheck.UNSIGNED_ALLOWED) or (
@@ -359,6 +359,12 @@ class MavlinkVehicle:
                     self.stats.frames_rejected += 1
                     continue
             accepted.append((msg, raw))
+            # The vehicle sends only to addresses that sent a valid frame (signed, where signing
+            # is required): an unauthenticated sender gets nothing, so it cannot turn the
+            # vehicle's streams on anyone (issue 13: amplification).
+            if addr not in self._peers:
+                self._replan = True  # a new peer gets its streams (HEARTBEAT first) at once
+            self._peers[addr] = now_s
         if accepted and self.verifier is not None:
             try:  # the streams these frames advanced are on disk before any of them is obeyed
                 self.verifier.save_state(self._mav.signing.timestamp)
@@ -491,8 +497,9 @@ class MavlinkVehicle:
                 self._intervals_s[name] = 0.0
             elif interval_us == 0:
                 self._intervals_s[name] = 1.0 / self.config.rates_hz.get(name, 1.0) if self.config.rates_hz.get(name) else 0.0
-            elif interval_us > 0:
-                self._intervals_s[name] = interval_us * 1e-6
+            elif interval_us > 0:  # clamped: 1 us would be a datagram flood (issue 13)
+                self._intervals_s[name] = min(max(interval_us * 1e-6, 1.0 / MAX_STREAM_RATE_HZ),
+                                              1.0 / MIN_STREAM_RATE_HZ)
             else:
                 return MavResult.DENIED
             self._next_due_s.pop(name, None)

@@ -24,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "serve", help="serve N simulated vehicles as MAVLink 2 endpoints (UDP, loopback)",
         description="Serve simulated vehicles, one UDP port each (BASE_PORT + index) with its own "
         "system id (SYSID_BASE + index, or the mission's sysid with --missions). A ground station "
-        "sends to a vehicle's port; the vehicle answers every address it heard from. Stops "
+        "sends to a vehicle's port; the vehicle answers every address it heard a valid (with a key: "
+        "signed) frame from. Stops "
         "cleanly on Ctrl-C or SIGTERM.")
     src = s.add_mutually_exclusive_group()
     src.add_argument("--count", type=int, help="serve COUNT vehicles with empty missions (default 1)")
