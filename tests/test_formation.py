@@ -160,7 +160,8 @@ def test_evaluate_agrees_with_power_pattern():
     assert res.sector_mean_rel_db == pytest.approx(10 * math.log10(want), abs=1e-9)
     for i in range(2):
         assert res.per_sector_mean_rel_db[i] == pytest.approx(10 * math.log10(means[i]), abs=1e-9)
-        assert res.per_sector_peak_rel_db[i] == pytest.approx(10 * math.log10(rel[idx == i].max()), abs=1e-9)
+        # the peak is refined from the grid's best local maxima (tests/test_formation_bound.py): never below them
+        assert res.per_sector_peak_rel_db[i] >= 10 * math.log10(rel[idx == i].max()) - 1e-9
     assert res.min_separation_m == pytest.approx(float(scattering.min_separation_m(b)))
     peak = 10 * 10 ** (res.peak_rel_db / 10)
     assert res.sector_mean_S == pytest.approx(want * 10 / peak, rel=1e-9)

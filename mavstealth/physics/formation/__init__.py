@@ -26,17 +26,21 @@ pool); ``progress`` callbacks are the only way out.
 Modules: :mod:`.spec` (sectors, the formation spec), :mod:`.objective` (the sector objective
 and its analytic gradient), :mod:`.placement` (initial formations, separation repair, zenith
 alignment), :mod:`.synthesis` (multistart L-BFGS, :class:`SynthesisRequest`, :func:`synthesize`),
-:mod:`.ga` (the paper's GA) and :mod:`.evaluation` (sector samples, peak search, :func:`evaluate`).
+:mod:`.ga` (the paper's GA) and :mod:`.evaluation` (sector samples, peak search, sector bounds,
+:func:`evaluate`).
 """
 
 from mavstealth.physics.formation.evaluation import (
     DEFAULT_OVERSAMPLE,
     EVALUATE_OVERSAMPLE,
     REQUIRED_TOLERANCE_LOSS_DB,
+    PEAK_REFINE_STARTS,
     FormationResult,
+    SectorBounds,
     _hemisphere_grid,
     evaluate,
     peak_search,
+    sector_bounds,
     sector_directions,
     sector_samples,
 )
@@ -62,6 +66,8 @@ __all__ = [
     "sector_directions",
     "sector_samples",
     "peak_search",
+    "SectorBounds",
+    "sector_bounds",
     "random_formation",
     "compact_formation",
     "repair_separation",

@@ -1,4 +1,4 @@
-"""Figures of a formation: sector samples, the peak over the sphere, and :func:`evaluate`."""
+"""Figures of a formation: sector samples, the peak over the sphere, sector bounds and :func:`evaluate`."""
 
 from __future__ import annotations
 
@@ -18,6 +18,10 @@ DEFAULT_OVERSAMPLE = 1.5
 EVALUATE_OVERSAMPLE = 3.0
 # Ball radius keeping the expected sector mean within this many dB of the planned one.
 REQUIRED_TOLERANCE_LOSS_DB = 1.0
+# Local peak refinement of the sector maxima (sector_bounds): the best local maxima of the
+# dense grid in each sector are polished by projected gradient ascent inside the sector box.
+PEAK_REFINE_STARTS = 4
+PEAK_REFINE_STEPS = 25
 
 
 @dataclass(frozen=True)
@@ -31,6 +35,8 @@ class FormationResult:
     error uniform in a ball of radius ``tolerance_m`` (line-of-sight std ``tolerance / sqrt 5``,
     DESIGN.md section 2); ``required_tolerance_m`` the ball radius that keeps the expected
     sector mean within 1 dB of the planned one (``inf`` when any error is tolerable).
+    ``per_sector_peak_rel_db`` / ``per_sector_mean_rel_db`` come from :func:`sector_bounds`
+    (a dense grid with local peak refinement, never the optimizer's own samples).
     """
 
     offsets_m: np.ndarray
@@ -108,13 +114,27 @@ def sector_samples(sectors, wavelength_m: float, box_m, oversample: float = DEFA
         Which sector each sample belongs to.
     """
     sectors = _as_sectors(sectors)
+    all_dirs, all_w, all_i = [], [], []
+    for i, (az, el) in enumerate(_sector_axes(sectors, wavelength_m, box_m, oversample)):
+        azg, elg = np.meshgrid(az, el, indexing="ij")
+        dirs = scattering.directions(azg, elg).reshape(-1, 3)
+        w = np.cos(elg).reshape(-1)
+        w = w / w.sum()
+        all_dirs.append(dirs)
+        all_w.append(w)
+        all_i.append(np.full(w.shape, i))
+    return np.concatenate(all_dirs), np.concatenate(all_w), np.concatenate(all_i)
+
+
+def _sector_axes(sectors, wavelength_m: float, box_m, oversample: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per sector, the azimuths (n_az,) and elevations (n_el,) of its midpoint grid, rad."""
     if not oversample > 0:
         raise SynthesisError(f"oversample = {oversample!r}: must be > 0")
     k2 = 4.0 * math.pi / wavelength_m
     d_h = math.hypot(box_m[0], box_m[1])
     d_z = float(box_m[2])
-    all_dirs, all_w, all_i = [], [], []
-    for i, s in enumerate(sectors):
+    out = []
+    for s in sectors:
         if s.el_min_rad * s.el_max_rad >= 0:  # on one side of the horizon
             el_lo, el_hi = sorted((abs(s.el_min_rad), abs(s.el_max_rad)))
         else:  # across it
@@ -129,14 +149,8 @@ def sector_samples(sectors, wavelength_m: float, box_m, oversample: float = DEFA
         n_el = 1 if el_span == 0 or w_el == 0 else max(2, math.ceil(el_span * w_el * oversample / math.pi))
         az = s.az_min_rad + (np.arange(n_az) + 0.5) * (az_span / n_az) if az_span > 0 else np.array([s.az_min_rad])
         el = s.el_min_rad + (np.arange(n_el) + 0.5) * (el_span / n_el) if el_span > 0 else np.array([s.el_min_rad])
-        azg, elg = np.meshgrid(az, el, indexing="ij")
-        dirs = scattering.directions(azg, elg).reshape(-1, 3)
-        w = np.cos(elg).reshape(-1)
-        w = w / w.sum()
-        all_dirs.append(dirs)
-        all_w.append(w)
-        all_i.append(np.full(w.shape, i))
-    return np.concatenate(all_dirs), np.concatenate(all_w), np.concatenate(all_i)
+        out.append((az, el))
+    return out
 
 
 def sector_directions(sectors, wavelength_m: float, box_m, oversample: float = DEFAULT_OVERSAMPLE) -> np.ndarray:
@@ -243,6 +257,133 @@ def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, 
     return float(p[i]), float(a[i] % (2 * math.pi)), float(e[i])
 
 
+# ---- sector bounds: dense grid + local peak refinement ------------------------------------------
+
+
+@dataclass(frozen=True)
+class SectorBounds:
+    """Figures of a formation over each of K sectors, independent of any optimizer's samples.
+
+    ``peak_rel`` (K,) is the maximum of ``|AF|^2 / N`` (linear) over each sector box, closed
+    (its edges and corners included): the best local maxima of a dense midpoint grid, polished
+    by projected gradient ascent inside the box; ``peak_az_rad`` / ``peak_el_rad`` (K,) where it
+    is. It is a lower bound of the true maximum that misses it only when the best lobe holds
+    none of the grid's best local maxima (tests/test_formation_bound.py: never more than 0.1 dB
+    under a brute-force 0.005 deg grid). ``mean_rel`` (K,) is each sector's solid-angle weighted
+    mean on the grid, ``overall_mean_rel`` their mean with every sector counted by its solid
+    angle (:func:`_overall_weights`).
+    """
+
+    peak_rel: np.ndarray
+    peak_az_rad: np.ndarray
+    peak_el_rad: np.ndarray
+    mean_rel: np.ndarray
+    overall_mean_rel: float
+
+
+def _grid_local_maxima(rel: np.ndarray, count: int) -> np.ndarray:
+    """Flat indices of the ``count`` largest local maxima (8 neighbours, ties kept) of a 2D grid."""
+    padded = np.pad(rel, 1, constant_values=-np.inf)
+    centre = padded[1:-1, 1:-1]
+    is_max = np.ones(rel.shape, dtype=bool)
+    for da in (-1, 0, 1):
+        for de in (-1, 0, 1):
+            if da or de:
+                is_max &= centre >= padded[1 + da:padded.shape[0] - 1 + da, 1 + de:padded.shape[1] - 1 + de]
+    cand = np.flatnonzero(is_max)
+    if cand.size > count:
+        cand = cand[np.argpartition(rel.reshape(-1)[cand], -count)[-count:]]
+    return cand
+
+
+def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, steps: int):
+    """Projected adaptive gradient ascent of ``|AF|^2``, every start in its own (az, el) box."""
+    p, ga, ge = _power_grad_angles(b, signs, k2, az, el)
+    for _ in range(steps):
+        ce = np.maximum(np.cos(el), 1e-3)
+        ta, te = ga / ce, ge  # the gradient in the sphere's metric ds^2 = cos^2 e da^2 + de^2
+        # no push through a bound the point sits on
+        ta = np.where(((az >= hi_az) & (ta > 0)) | ((az <= lo_az) & (ta < 0)), 0.0, ta)
+        te = np.where(((el >= hi_el) & (te > 0)) | ((el <= lo_el) & (te < 0)), 0.0, te)
+        norm = np.sqrt(ta * ta + te * te)
+        moving = norm > 0
+        norm = np.where(moving, norm, 1.0)
+        az_new = np.clip(az + step * ta / norm / ce, lo_az, hi_az)
+        el_new = np.clip(el + step * te / norm, lo_el, hi_el)
+        p_new, ga_new, ge_new = _power_grad_angles(b, signs, k2, az_new, el_new)
+        better = moving & (p_new > p)
+        az = np.where(better, az_new, az)
+        el = np.where(better, el_new, el)
+        p = np.where(better, p_new, p)
+        ga = np.where(better, ga_new, ga)
+        ge = np.where(better, ge_new, ge)
+        step = np.where(better, step * 1.5, step * 0.4)
+    return p, az, el
+
+
+def sector_bounds(offsets_m, wavelength_m: float, phase_bits, sectors, box_m, *,
+                  oversample: float = EVALUATE_OVERSAMPLE, refine: int = PEAK_REFINE_STARTS,
+                  steps: int = PEAK_REFINE_STEPS) -> SectorBounds:
+    """Peak and mean ``|AF|^2 / N`` over each sector (see :class:`SectorBounds`).
+
+    Parameters
+    ----------
+    offsets_m : (N, 3) array
+    wavelength_m : float
+    phase_bits : (N,) array of {0, 1} or None
+    sectors : Sector or sequence of Sector
+    box_m : (3,) sequence
+        The formation box the grid's density follows (:func:`sector_samples`).
+    oversample : float
+        Density of the grid relative to the Nyquist step of ``|AF|^2`` (default 3, twice the
+        optimizer's default).
+    refine : int
+        Local maxima of the grid polished per sector (0: the grid's maximum alone).
+    steps : int
+        Ascent steps per start.
+    """
+    sectors = _as_sectors(sectors)
+    b = np.asarray(offsets_m, dtype=float)
+    n = b.shape[0]
+    signs = np.ones(n) if phase_bits is None else 1.0 - 2.0 * np.asarray(phase_bits, dtype=float)
+    k2 = 4.0 * math.pi / wavelength_m
+    axes = _sector_axes(sectors, wavelength_m, box_m, oversample)
+    k = len(sectors)
+    peak = np.empty(k)
+    peak_az = np.empty(k)
+    peak_el = np.empty(k)
+    mean = np.empty(k)
+    starts: list[tuple[int, float, float, float]] = []  # (sector, az, el, step)
+    for i, ((az, el), s) in enumerate(zip(axes, sectors)):
+        azg, elg = np.meshgrid(az, el, indexing="ij")
+        rel = scattering.power_pattern(b, scattering.directions(azg, elg).reshape(-1, 3), wavelength_m,
+                                       phase_bits).reshape(azg.shape) / n
+        w = np.cos(elg)
+        mean[i] = float((w * rel).sum() / w.sum())
+        j = int(np.argmax(rel))
+        peak[i], peak_az[i], peak_el[i] = rel.reshape(-1)[j], azg.reshape(-1)[j], elg.reshape(-1)[j]
+        d_az = (s.az_max_rad - s.az_min_rad) / az.size
+        d_el = (s.el_max_rad - s.el_min_rad) / el.size
+        step = 0.5 * max(d_az * math.cos(float(el.mean())), d_el)
+        if refine > 0 and step > 0:
+            for j in _grid_local_maxima(rel, refine):
+                starts.append((i, float(azg.reshape(-1)[j]), float(elg.reshape(-1)[j]), step))
+    if starts:
+        sec = np.array([t[0] for t in starts])
+        lo_az = np.array([sectors[i].az_min_rad for i in sec])
+        hi_az = np.array([sectors[i].az_max_rad for i in sec])
+        lo_el = np.array([sectors[i].el_min_rad for i in sec])
+        hi_el = np.array([sectors[i].el_max_rad for i in sec])
+        p, a, e = _refine_in_boxes(b, signs, k2, np.array([t[1] for t in starts]), np.array([t[2] for t in starts]),
+                                   lo_az, hi_az, lo_el, hi_el, np.array([t[3] for t in starts]), steps)
+        p = p / n
+        for m in range(sec.size):
+            if p[m] > peak[sec[m]]:
+                peak[sec[m]], peak_az[sec[m]], peak_el[sec[m]] = p[m], a[m], e[m]
+    omega = _overall_weights(np.ones(k), np.arange(k), sectors)
+    return SectorBounds(peak, peak_az, peak_el, mean, float(omega @ mean))
+
+
 def _db(x: float) -> float:
     return 10.0 * math.log10(max(x, 1e-30))
 
@@ -269,15 +410,14 @@ def evaluate(spec: FormationSpec, offsets_m, phase_bits, sectors, *, oversample:
     bits = np.zeros(n, dtype=np.int8) if phase_bits is None else np.asarray(phase_bits).astype(np.int8)
     if bits.shape != (n,) or not np.isin(bits, (0, 1)).all():
         raise SynthesisError(f"phase_bits = {np.asarray(phase_bits).tolist()!r}: must be {n} values in {{0, 1}}")
-    dirs, w, idx = sector_samples(sectors, spec.wavelength_m, spec.box_m, oversample)
-    rel = scattering.relative_to_incoherent(
-        scattering.power_pattern(offsets, dirs, spec.wavelength_m, bits), n)
-    wall = _overall_weights(w, idx, sectors)
-    mean_rel = float(wall @ rel)
-    per_mean = tuple(_db(float(w[idx == i] @ rel[idx == i])) for i in range(len(sectors)))
-    per_peak = tuple(_db(float(rel[idx == i].max())) for i in range(len(sectors)))
+    bounds = sector_bounds(offsets, spec.wavelength_m, bits, sectors, spec.box_m, oversample=oversample)
+    mean_rel = bounds.overall_mean_rel
+    per_mean = tuple(_db(float(x)) for x in bounds.mean_rel)
+    per_peak = tuple(_db(float(x)) for x in bounds.peak_rel)
     peak, paz, pel = peak_search(offsets, spec.wavelength_m, bits, grid_budget=peak_budget)
-    peak = max(peak, float(rel.max() * n))
+    best = int(np.argmax(bounds.peak_rel))
+    if bounds.peak_rel[best] * n > peak:  # a sector holds the highest point found
+        peak, paz, pel = float(bounds.peak_rel[best] * n), float(bounds.peak_az_rad[best]), float(bounds.peak_el_rad[best])
     los = float(scattering.los_std_from_tolerance(spec.tolerance_m))
     expected = float(scattering.expected_power(mean_rel * n, n, los, spec.wavelength_m)) / n
     req_los = float(scattering.los_std_for_loss(mean_rel, spec.wavelength_m, REQUIRED_TOLERANCE_LOSS_DB))
