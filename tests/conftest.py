@@ -2,8 +2,6 @@
 
 - ``shipped_scenario_path`` / ``shipped_scenario``: the shipped scenario file and its
   :class:`~mavstealth.model.scenario.Scenario`, read once per session.
-- ``small_plan``: a 6-cell plan of random valid formations over the shipped scenario
-  (``missions_support.make_plan``), built once per session.
 - ``cli``: runs ``mavstealth.cli.main.main(argv)`` in this process and returns its exit status
   and captured output, as a subprocess would (argparse's ``SystemExit`` is the exit status).
 - ``console_script``: the argv prefix of the installed ``mavstealth`` console entry point (for
@@ -51,13 +49,6 @@ def shipped_scenario(shipped_scenario_path):
     from mavstealth.io.scenario_file import read_scenario
 
     return read_scenario(shipped_scenario_path)
-
-
-@pytest.fixture(scope="session")
-def small_plan(shipped_scenario):
-    from missions_support import make_plan
-
-    return make_plan(shipped_scenario)
 
 
 @dataclass(frozen=True)
