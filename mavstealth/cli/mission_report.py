@@ -32,6 +32,17 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
             f"transitions: {len(report.transitions)} ({', '.join(f'{v} {k}' for k, v in sorted(res.items()))}); "
             f"longest {longest.length_m:.0f} m ({longest.duration_s:.1f} s) at {longest.label}"
         )
+    between = [c for c in report.changes if c.is_cell_change]
+    if between:
+        worst = max(between, key=lambda c: c.pd_ideal)
+        ends = [c for c in report.changes if not c.is_cell_change]
+        console.print(
+            f"formation changes ({report.change_path}): {len(between)} between cells, "
+            f"{sum(c.duration_s for c in between):.0f} s; max Pd {worst.pd_ideal:.4g} ideal / "
+            f"{max(c.pd_expected for c in between):.4g} expected ({worst.label}), "
+            f"{sum(c.pd_ideal > 0.5 for c in between)} above 0.5; forming and landing max Pd "
+            f"{max((c.pd_ideal for c in ends), default=0.0):.4g}"
+        )
     console.print(
         f"min separation over the flight: {report.min_separation_planned_m:.3f} m planned, "
         f"{report.min_separation_decoded_m:.3f} m after int32 encoding ({report.closest_text}; "

@@ -507,4 +507,12 @@ def write_missions_for_plan(out_dir: str | Path, plan, scenario, autopilot: Auto
     report = build_missions(plan, scenario, autopilot=autopilot, **options)
     write_mission_dir(out_dir, report.missions, summary=report_summary(report),
                       cruise_speed_m_s=scenario.swarm.cruise_speed_m_s)
+    if report.changes:  # the plan's figures with the formation changes priced (plan.json "changes")
+        from dataclasses import replace
+
+        from mavstealth.io.plan_file import PLAN_FILE_NAME, write_plan
+        from mavstealth.missions.exposure import plan_changes
+
+        write_plan(Path(out_dir) / PLAN_FILE_NAME,
+                   replace(plan, changes=plan_changes(plan, scenario, report.changes, report.change_path)))
     return report

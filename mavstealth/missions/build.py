@@ -58,6 +58,7 @@ from mavstealth.physics.geodesy import (
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
 from mavstealth.model.plan import Plan
 from mavstealth.model.scenario import Scenario
+from mavstealth.missions.exposure import ChangeExposure, Leg, balanced_configurations, change_exposure, estimate_peak
 from mavstealth.missions.separation import (
     SEPARATION_SLACK_M,
     Resolution,
@@ -82,6 +83,14 @@ class FinalAction(enum.Enum):
 
     LAND = "land"  # NAV_LAND on the landing pad (default; descent checked for separation)
     RTL = "rtl"  # NAV_RETURN_TO_LAUNCH: flown by the autopilot, not synchronized by us
+
+
+class ChangePath(enum.Enum):
+    """How the UAVs move in a formation change (``missions.exposure``)."""
+
+    LINEAR = "linear"  # all at once, straight synchronized moves (separation module)
+    BALANCED = "balanced"  # where the linear change would be seen more than the held cells: a few UAVs
+    # at a time, ordered to keep the array factor toward the radars small (exposure.balanced_configurations)
 
 
 class StopKind(enum.Enum):
@@ -141,10 +150,17 @@ class MissionReport:
     formation_min_separation_m: float = float("inf")  # closest slot pair of any held formation
     required_separation_m: float = 0.0  # swarm.min_separation_m
     altitude_error_m: float = 0.0  # worst altitude the autopilot keeps minus the planned one (ArduPilot: whole cm)
+    changes: tuple[ChangeExposure, ...] = ()  # forming, every cell change, landing (missions.exposure)
+    change_path: str = "linear"  # ChangePath of the changes
 
     @property
     def max_leg_spread_s(self) -> float:
         return max(self.leg_spread_s) if self.leg_spread_s else 0.0
+
+    @property
+    def cell_changes(self) -> tuple[ChangeExposure, ...]:
+        """The changes between two plan cells (without the forming and the landing)."""
+        return tuple(c for c in self.changes if c.is_cell_change)
 
 
 @dataclass
@@ -242,6 +258,16 @@ class MissionOptions:
         of twice the positioning tolerance, both UAVs at the edge of their balls, and the
         scenario's ``swarm.separation_margin_m``); held formations need only the minimum
         separation (they are synthesized with the margin already).
+    evaluate_changes : bool
+        Price every formation change (and the forming and landing) along the moving positions
+        (``missions.exposure``; ``MissionReport.changes``).
+    change_path : ChangePath or str
+        ``linear`` or ``balanced`` (default): see :class:`ChangePath`.
+    change_steps : int
+        Steps of a balanced change (``ceil(N / change_steps)`` UAVs move in each).
+    change_slowdown : float
+        Every formation change flown this many times slower (>= 1; measured by
+        ``tests/bench/bench_transitions.py``: it does not lower the peak).
     """
 
     autopilot: Autopilot | str = Autopilot.ARDUPILOT
@@ -255,9 +281,18 @@ class MissionOptions:
     settle_s: float = 8.0
     preroll_s: float = 20.0
     separation_margin_m: float | None = None
+    evaluate_changes: bool = True
+    change_path: ChangePath | str = ChangePath.BALANCED
+    change_steps: int = 8
+    change_slowdown: float = 1.0
 
     def __post_init__(self):
         object.__setattr__(self, "autopilot", Autopilot(self.autopilot))
+        object.__setattr__(self, "change_path", ChangePath(self.change_path))
+        if not (self.change_slowdown >= 1.0 and math.isfinite(self.change_slowdown)):
+            raise ValueError(f"change_slowdown = {self.change_slowdown!r}: must be a finite number >= 1")
+        if int(self.change_steps) < 1:
+            raise ValueError(f"change_steps = {self.change_steps!r}: must be >= 1")
         object.__setattr__(self, "final", FinalAction(self.final))
 
 
@@ -298,6 +333,7 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
     spread = realized.max(axis=1) - realized.min(axis=1)
     planned_min, planned_where, decoded_min = _check_separation(stops, enc, sw.min_separation_m, precision.err_abs_m)
     arrival, departure = _timeline(stops, leg_t)
+    changes = _change_exposures(plan, scenario, stops, moves.slots) if opts.evaluate_changes else ()
     flight = _Flight(stops, enc, commanded, realized, arrival, departure, moves.slots)
     missions = [_uav_mission(i, plan, scenario, opts, flight) for i in range(plan.uav_count)]
     ground_min = moves.spacing_m  # take-off and landing are vertical over pads this far apart
@@ -321,6 +357,8 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
         pad_spacing_m=moves.spacing_m,
         formation_min_separation_m=formation_closest,
         required_separation_m=sw.min_separation_m,
+        changes=changes,
+        change_path=opts.change_path.value,
     )
 
 
@@ -395,7 +433,11 @@ def _assign_slots(plan: Plan, scenario: Scenario, opts: MissionOptions) -> _Move
     for k in range(len(plan.cells) - 1):
         label = f"transition {_cell_label(plan, k)} -> {_cell_label(plan, k + 1)}"
         tr = plan_transition(current, plan.cells[k + 1].offsets_m, d_min, label=label, **kw)
-        configs, times = _gentle_end(tr.configurations, veh, v)
+        path = tr.configurations
+        if opts.change_path is ChangePath.BALANCED:
+            path = _balanced(plan, scenario, k, path, margin, opts.change_steps)
+        configs, times = _gentle_end(path, veh, v)
+        times = [opts.change_slowdown * t for t in times]
         total = sum(times) + opts.settle_s
         transitions.append((configs, times))
         moves = np.linalg.norm(tr.configurations[-1] - tr.configurations[0], axis=1).max()
@@ -414,6 +456,24 @@ def _assign_slots(plan: Plan, scenario: Scenario, opts: MissionOptions) -> _Move
                                       perm=np.arange(n), max_expansion=max(opts.max_expansion, RTL_MAX_EXPANSION),
                                       margin_m=margin)
     return _Moves(grid, spacing, climb, descent, transitions, infos, slots)
+
+
+def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, steps: int):
+    """Change k's path balanced leg by leg where the linear one would be seen more than the held
+    cells (estimated toward the radars at the boundary of the two cells); else unchanged."""
+    sw = scenario.swarm
+    held_max = max(c.pd_stealth for c in plan.cells)  # ideal, as the estimate
+    boundary = 0.5 * (np.asarray(plan.cells[k].center_m) + np.asarray(plan.cells[k + 1].center_m))
+    est = estimate_peak(path, boundary, scenario)
+    if est.pd <= held_max:
+        return path
+    balanced = [path[0]]
+    for a, b in zip(path[:-1], path[1:]):
+        leg = balanced_configurations(a, b, est.dirs, sw.wavelength_m, sw.min_separation_m, margin_m, steps)
+        if leg is None:
+            return path
+        balanced += leg[1:]
+    return tuple(balanced) if estimate_peak(balanced, boundary, scenario).pd < est.pd else path
 
 
 @dataclass(frozen=True)
@@ -669,6 +729,32 @@ def _check_separation(stops: list[_Stop], enc: _Encoded, d_min: float, err_abs_m
         raise MissionError(f"separation: {planned_where}: {planned_min:.3f} m planned, {decoded_min:.3f} m decoded, "
                            f"minimum {d_min:g} m")
     return planned_min, planned_where, decoded_min
+
+
+def _change_exposures(plan: Plan, scenario: Scenario, stops: list[_Stop], slots: list) -> tuple[ChangeExposure, ...]:
+    """Everything flown outside the held segments, as the radars see it: the forming (start to
+    cell 0's entry), each change (exit of cell k to entry of cell k + 1), the landing."""
+    n = plan.uav_count
+    bits = [np.asarray(c.phase_bits)[np.asarray(slots[k])] for k, c in enumerate(plan.cells)]
+    pads = np.zeros(n, dtype=np.int8)
+    entry = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.ENTRY}
+    exit_ = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.EXIT}
+    last = len(plan.cells) - 1
+
+    def legs(j0: int, j1: int, b0, b1) -> list[Leg]:
+        both = np.stack([b0, b1])
+        return [Leg(np.array([*stops[j - 1].ref_en, stops[j - 1].ref_h]), np.array([*stops[j].ref_en, stops[j].ref_h]),
+                    stops[j - 1].offsets, stops[j].offsets, stops[j].duration_s, both) for j in range(j0 + 1, j1 + 1)]
+
+    out = [change_exposure(legs(0, entry[0], pads, bits[0]), scenario, label=f"forming {_cell_label(plan, 0)}",
+                           from_cell=-1, to_cell=0)]
+    for k in range(last):
+        out.append(change_exposure(legs(exit_[k], entry[k + 1], bits[k], bits[k + 1]), scenario,
+                                   label=f"{_cell_label(plan, k)} -> {_cell_label(plan, k + 1)}", from_cell=k,
+                                   to_cell=k + 1))
+    out.append(change_exposure(legs(exit_[last], len(stops) - 1, bits[last], pads), scenario,
+                               label=f"landing from {_cell_label(plan, last)}", from_cell=last, to_cell=-1))
+    return tuple(out)
 
 
 def _timeline(stops: list[_Stop], leg_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -295,6 +295,60 @@ class PlannedCell:
 
 
 @dataclass(frozen=True)
+class ChangePd:
+    """One formation change between two held segments as the radars see it (``missions.exposure``).
+
+    ``from_cell`` / ``to_cell`` plan cell indices (-1: the pads: forming and landing);
+    ``pd_ideal`` / ``pd_expected`` the radars' largest Pd over the change, combined;
+    ``worst_radar`` the radar's name ("" when none sees the change).
+    """
+
+    from_cell: int
+    to_cell: int
+    duration_s: float
+    pd_ideal: float
+    pd_expected: float
+    worst_radar: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"from_cell": self.from_cell, "to_cell": self.to_cell, "duration_s": self.duration_s,
+                "pd_ideal": self.pd_ideal, "pd_expected": self.pd_expected, "worst_radar": self.worst_radar}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "ChangePd":
+        return cls(int(d["from_cell"]), int(d["to_cell"]), _num(d["duration_s"]), _num(d["pd_ideal"]),
+                   _num(d["pd_expected"]), str(d.get("worst_radar", "")))
+
+
+@dataclass(frozen=True)
+class PlanChanges:
+    """The formation changes of the plan's missions, priced like the held cells.
+
+    ``changes`` in flight order (the forming over the pads first, the landing last); ``path``
+    how the UAVs move in them (``missions.build.ChangePath``). In the plan's Pd kind
+    (``metrics.planned_with``; ideal for a plan without metrics): ``max_pd`` the largest change
+    between two cells, ``held_max_pd`` the largest held cell, ``cumulative_pd``
+    ``1 - prod (1 - P)`` over the held cells and every change. ``plan.json``: the optional
+    ``"changes"`` object (absent in plans written before it, which read back as ``None``).
+    """
+
+    path: str
+    changes: tuple[ChangePd, ...]
+    max_pd: float
+    held_max_pd: float
+    cumulative_pd: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"path": self.path, "max_pd": self.max_pd, "held_max_pd": self.held_max_pd,
+                "cumulative_pd": self.cumulative_pd, "changes": [c.to_dict() for c in self.changes]}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "PlanChanges":
+        return cls(str(d["path"]), tuple(ChangePd.from_dict(c) for c in d["changes"]), _num(d["max_pd"]),
+                   _num(d["held_max_pd"]), _num(d["cumulative_pd"]))
+
+
+@dataclass(frozen=True)
 class Plan:
     """A planned swarm trajectory.
 
@@ -310,6 +364,7 @@ class Plan:
     cells: tuple[PlannedCell, ...]
     metrics: PlanMetrics | None = None
     convergence: tuple[float, ...] = ()  # ant colony best cost per iteration
+    changes: PlanChanges | None = None  # the missions' formation changes, once they are laid out
 
     def __post_init__(self):
         try:
@@ -372,7 +427,7 @@ def plan_to_dict(plan: Plan) -> dict[str, Any]:
         "convergence": list(plan.convergence),
         "cells": [_cell_to_dict(c) for c in plan.cells],
         "scenario_toml": plan.scenario_toml,
-    }
+    } | ({} if plan.changes is None else {"changes": plan.changes.to_dict()})
 
 
 def plan_from_dict(d: dict[str, Any]) -> Plan:
@@ -393,6 +448,7 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
             cells=cells,
             metrics=None if metrics is None else PlanMetrics.from_dict(metrics),
             convergence=tuple(float(x) for x in d.get("convergence", ())),
+            changes=None if d.get("changes") is None else PlanChanges.from_dict(d["changes"]),
         )
     except (KeyError, TypeError, IndexError) as exc:
         raise ValueError(f"malformed plan: {exc!r}") from exc

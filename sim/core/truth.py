@@ -251,3 +251,83 @@ def held_segment(entry_llh, exit_llh, phase_bits, scenario: Scenario, radar_llh,
         power_box=power_box, power_track=power_track, pd_box=pd_box, pd_track=pd_track,
         pd_box_combined=float(detection.combine(pd_box)), pd_track_combined=float(detection.combine(pd_track)),
     )
+
+
+@dataclass(frozen=True)
+class ChangeTruth:
+    """A formation change toward every radar, arrays (R,) (combined figures scalars).
+
+    ``power`` the largest ``|AF|^2`` toward the radar's true direction along the change (nan:
+    never above the horizon), ``pd`` the largest Pd over the samples (each at its own range),
+    ``samples`` how many instants were evaluated.
+    """
+
+    visible: np.ndarray
+    power: np.ndarray
+    pd: np.ndarray
+    pd_combined: float
+    samples: int
+
+
+PHASE_STEP_RAD = 0.1  # largest two-way phase step of a UAV relative to the centroid between samples
+
+
+def transition(waypoints_llh, phase_bits, scenario: Scenario, radar_llh, *, k_factor: float = STANDARD_K,
+               min_samples: int = 16) -> ChangeTruth:
+    """The truth of a formation change flown through decoded waypoints.
+
+    The UAVs fly straight ECEF lines from each waypoint to the next with a common schedule (the
+    missions synchronize every leg); on every leg the instants are spaced so that no UAV's
+    position relative to the centroid moves the two-way phase by more than
+    :data:`PHASE_STEP_RAD`. At each instant the offsets are taken in the local ENU at the
+    centroid (``pymap3d.ecef2enu``), the radars' true directions from :func:`sight`, ``|AF|^2``
+    toward them, the SNR at the true range; Pd per radar from its largest SNR, combined.
+
+    Parameters
+    ----------
+    waypoints_llh : (W, N, 3) array
+        Every UAV's successive decoded waypoints of the change (first: the held segment's exit,
+        last: the next one's entry): latitude, longitude (deg), ellipsoidal height (m).
+    phase_bits : (N,) or (B, N) array of {0, 1}
+        ``C_n`` of each UAV; with several rows (the bits before and after) the larger power counts.
+    """
+    w = np.asarray(waypoints_llh, dtype=float)
+    sw, det = scenario.swarm, scenario.detection
+    lam = sw.wavelength_m
+    k2 = 4.0 * math.pi / lam
+    ecef = np.stack([np.asarray(v, dtype=float) for v in pymap3d.geodetic2ecef(w[..., 0], w[..., 1], w[..., 2])],
+                    axis=-1)  # (W, N, 3)
+    points = []
+    for a, b in zip(ecef[:-1], ecef[1:]):
+        rel = (b - b.mean(axis=0)) - (a - a.mean(axis=0))
+        n_s = max(int(min_samples), math.ceil(k2 * float(np.linalg.norm(rel, axis=1).max()) / PHASE_STEP_RAD) + 1)
+        s = np.linspace(0.0, 1.0, n_s)[:, None, None]
+        points.append(a[None] + s * (b - a)[None])
+    p = np.concatenate(points)  # (T, N, 3)
+    c = p.mean(axis=1)
+    lat, lon, h = (np.asarray(v, dtype=float) for v in pymap3d.ecef2geodetic(c[:, 0], c[:, 1], c[:, 2]))
+    e, n, u = pymap3d.ecef2enu(p[..., 0], p[..., 1], p[..., 2], lat[:, None], lon[:, None], h[:, None])
+    offsets = np.stack([np.asarray(e), np.asarray(n), np.asarray(u)], axis=-1)  # (T, N, 3)
+    look = sight(lat, lon, h, radar_llh, scenario.origin.alt_m, k_factor)  # (T, R)
+    signs = 1.0 - 2.0 * np.atleast_2d(np.asarray(phase_bits, dtype=float))  # (B, N)
+    n_r = len(scenario.radars)
+    visible = look.visible.any(axis=0)
+    power = np.full(n_r, np.nan)
+    pd = np.zeros(n_r)
+    for r in np.flatnonzero(visible):
+        seen = np.flatnonzero(look.visible[:, r])
+        dirs = scattering.directions(look.az_rad[seen, r], look.el_rad[seen, r])  # (S, 3)
+        pw = np.zeros(seen.size)
+        for i in range(0, seen.size, _CHUNK // 8):
+            sl = slice(i, i + _CHUNK // 8)
+            terms = np.exp(1j * k2 * np.einsum("snx,sx->sn", offsets[seen[sl]], dirs[sl]))
+            af = np.einsum("bn,sn->bs", signs, terms)
+            pw[sl] = (af.real**2 + af.imag**2).max(axis=0)
+        radar = scenario.radars[r]
+        snr = detection.snr(radar, lam, look.range_m[seen, r], sw.uav_rcs_m2 * pw)
+        best = int(np.argmax(snr))
+        power[r] = float(pw.max())
+        pd[r] = float(detection.pd_radar(radar, lam, look.range_m[seen[best], r], sw.uav_rcs_m2 * pw[best],
+                                         det.model, det.albersheim_low_snr))
+    return ChangeTruth(visible=visible, power=power, pd=pd, pd_combined=float(detection.combine(pd)),
+                       samples=int(p.shape[0]))

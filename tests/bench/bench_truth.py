@@ -20,6 +20,12 @@ prints per cell the Pd that plan.json promises next to the true one:
   left of the gap without the waypoint encoding.
 
 and the path maxima. ``--cells all`` prints every cell (default: the 12 with the largest true Pd).
+
+Formation changes (issue 11, item 5): every change between two held segments, flown through its
+decoded waypoints (exit of cell k to entry of cell k + 1, the UAVs on straight ECEF lines with a
+common schedule, sampled densely in phase) goes through ``truth.transition``; the table prints,
+per change, the Pd that plan.json's ``changes`` record promises (the planner-side geometry of
+``missions.exposure``) next to the true one, and the path maxima with and without the changes.
 """
 
 from __future__ import annotations
@@ -90,7 +96,7 @@ def read_flown(mission_dir: Path):
                 lat, lon, _ = pos[it["seq"]]
                 assert round(lat * 1e7) == it["x"] and round(lon * 1e7) == it["y"], (plan_file, it["seq"])
         segs = {s["cell"]: (s["slot"], s["entry_seq"], s["exit_seq"]) for s in meta["segments"]}
-        uavs.append((pos, segs))
+        uavs.append((pos, segs, meta["metadata"]["waypoint_seqs"]))
     return uavs
 
 
@@ -129,7 +135,45 @@ def evaluate(run_dir: Path, plan_name: str, grid_deg: float, k_factor: float):
                          exact=exact.pd_box_combined,
                          worst=int(np.argmax(t.pd_box)) if t.visible.any() else -1,
                          az=t.az_span_deg, el=t.el_span_deg))
-    return scenario, plan, rows
+    return scenario, plan, rows, evaluate_changes(plan, scenario, radar_llh, uavs, k_factor)
+
+
+def evaluate_changes(plan: dict, scenario, radar_llh, uavs, k_factor: float) -> list[dict]:
+    """Every change between two cells through its decoded waypoints (``truth.transition``)."""
+    recorded = {(c["from_cell"], c["to_cell"]): c for c in (plan.get("changes") or {}).get("changes", [])}
+    kind = "pd_expected" if plan["metrics"].get("planned_with") == "expected" else "pd_ideal"
+    out = []
+    for k in range(len(plan["cells"]) - 1):
+        seqs = uavs[0][2]
+        first, last = seqs.index(uavs[0][1][k][2]), seqs.index(uavs[0][1][k + 1][1])
+        for u in uavs:  # every mission has the same stops
+            assert u[2].index(u[1][k][2]) == first and u[2].index(u[1][k + 1][1]) == last
+        wps = np.array([[u[0][u[2][j]] for u in uavs] for j in range(first, last + 1)])  # (W, N, 3)
+        bits = np.array([[plan["cells"][c]["phase_bits"][u[1][c][0]] for u in uavs] for c in (k, k + 1)])
+        t = truth.transition(wps, bits, scenario, radar_llh, k_factor=k_factor)
+        rec = recorded.get((k, k + 1))
+        out.append(dict(k=k, plan=rec[kind] if rec else float("nan"), true=t.pd_combined,
+                        worst=int(np.argmax(t.pd)) if t.visible.any() else -1, samples=t.samples,
+                        legs=last - first))
+    return out
+
+
+def report_changes(plan: dict, scenario, rows: list[dict], changes: list[dict]) -> dict:
+    names = [r.name for r in scenario.radars]
+    rec = plan.get("changes") or {}
+    print(f"formation changes ({rec.get('path', 'not recorded')}): {len(changes)}, the 10 with the largest true Pd")
+    print(f"{'change':>8} {'plan':>9} {'true':>9} {'legs':>5} {'samples':>8}  worst radar")
+    for c in sorted(sorted(changes, key=lambda c: -c["true"])[:10], key=lambda c: c["k"]):
+        print(f"{c['k']:>3}->{c['k'] + 1:<4} {c['plan']:>9.4g} {c['true']:>9.4g} {c['legs']:>5} {c['samples']:>8}  "
+              f"{names[c['worst']] if c['worst'] >= 0 else '-'}")
+    held = max(r["box"] for r in rows)
+    worst = max((c["true"] for c in changes), default=0.0)
+    cum = float(detection.combine(np.array([r["box"] for r in rows] + [c["true"] for c in changes])))
+    print(f"changes: true max {worst:.4g} (plan {rec.get('max_pd', float('nan')):.4g}), "
+          f"{sum(c['true'] > held for c in changes)} above the true held max {held:.4g}, "
+          f"{sum(c['true'] > 0.5 for c in changes)} above 0.5; true cumulative with the changes {cum:.4g} "
+          f"(plan {rec.get('cumulative_pd', float('nan')):.4g})")
+    return {"change_plan": rec.get("max_pd", float("nan")), "change_true": worst}
 
 
 def report(label: str, plan_name: str, scenario, plan, rows, cells: str) -> dict:
@@ -182,15 +226,17 @@ def main() -> int:
         prepare(run_dir)
         for plan_name in ("stealth", "baseline"):
             t0 = time.perf_counter()
-            scenario, plan, rows = evaluate(run_dir, plan_name, args.grid_deg, args.k_factor)
+            scenario, plan, rows, changes = evaluate(run_dir, plan_name, args.grid_deg, args.k_factor)
             s = report(f"{label} ({scenario.origin.lat_deg:g} N)", plan_name, scenario, plan, rows, args.cells)
+            s |= report_changes(plan, scenario, rows, changes)
             summaries.append((label, plan_name, s, time.perf_counter() - t0))
     print(f"\nindependent truth (k = {args.k_factor:g}, grid {args.grid_deg:g} deg): path max Pd")
     print(f"{'case':>22} {'plan':>9} {'printed':>9} {'true box':>9} {'true track':>10} {'incoh':>9} {'exact':>9} "
-          f"{'ratio':>7} {'s':>5}")
+          f"{'ratio':>7} {'chg plan':>9} {'chg true':>9} {'s':>5}")
     for label, plan_name, s, dt in summaries:
         print(f"{label:>22} {plan_name:>9} {s['plan']:>9.4g} {s['box']:>9.4g} {s['track']:>10.4g} {s['incoh']:>9.4g} "
-              f"{s['exact']:>9.4g} {s['box'] / s['plan'] if s['plan'] > 0 else float('inf'):>7.3g} {dt:>5.1f}")
+              f"{s['exact']:>9.4g} {s['box'] / s['plan'] if s['plan'] > 0 else float('inf'):>7.3g} "
+              f"{s['change_plan']:>9.4g} {s['change_true']:>9.4g} {dt:>5.1f}")
     return 0
 
 

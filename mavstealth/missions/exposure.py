@@ -1,0 +1,309 @@
+"""What the radars see while the swarm changes formation (issue 11, item 5).
+
+Between two held segments the swarm flies the change legs that :mod:`missions.build` lays out
+(straight on, one or more synchronized moves, a settle leg in the new formation). On a move
+UAV ``i``'s offset is ``a_i + s (b_i - a_i)`` with the same ``s`` for all, the reference flies
+straight at cruise; the array factor toward a radar sweeps through coherent lobes as the
+relative phases ``2k (b_i - a_i) . r`` wind by hundreds of radians.
+
+Evaluated here along the moving positions, in the planner-side true geometry
+(:func:`mavstealth.physics.geometry.look_plan`: WGS84, the scenario's refraction, the radar
+horizon, the planner's threat range): every leg is sampled so that no UAV's relative two-way
+phase toward any radar moves by more than :data:`PHASE_STEP_RAD` between samples (and the
+direction by as much through the reference's own motion), ``|AF|^2`` toward each radar's
+direction at every sample. Per radar, the largest SNR over the change gives its Pd (Pd is
+monotonic in SNR); the radars combine as ``1 - prod (1 - P_r)``, as for a held segment. The
+expected figure puts the positioning tolerance's floor on every sample
+(:func:`mavstealth.physics.scattering.expected_power`).
+
+A change is counted once, like a held cell: the plan's cumulative Pd with the changes is
+``1 - prod_cells (1 - P_cell) prod_changes (1 - P_change)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mavstealth.missions.separation import SEPARATION_SLACK_M, pair_approaches
+from mavstealth.model.plan import ChangePd, Plan, PlanChanges
+from mavstealth.model.scenario import Scenario
+from mavstealth.physics import detection, geometry, scattering
+
+PHASE_STEP_RAD = 0.1  # largest relative two-way phase step of a UAV between samples
+_CHUNK = 2048  # samples per array-factor batch
+
+
+@dataclass(frozen=True)
+class ChangeExposure:
+    """One formation change (or the forming / landing phase) as the radars see it.
+
+    ``from_cell`` / ``to_cell`` are plan cell indices (-1: the pad grid). Pd figures are the
+    radars' largest Pd over the change, combined over radars; ``pd_per_radar`` the ideal one
+    per scenario radar (0: below the horizon or beyond the threat range all along).
+    ``peak_rel_db`` is the largest ``|AF|^2 / N`` toward a visible radar, ``worst_radar`` the
+    radar of the largest Pd (-1: none visible), ``worst_t_s`` when, from the change's start.
+    """
+
+    label: str
+    from_cell: int
+    to_cell: int
+    duration_s: float
+    pd_ideal: float
+    pd_expected: float
+    pd_per_radar: tuple[float, ...]
+    peak_rel_db: float
+    worst_radar: int
+    worst_t_s: float
+    samples: int
+
+    @property
+    def is_cell_change(self) -> bool:
+        """A change between two plan cells (not the forming over the pads or the landing)."""
+        return self.from_cell >= 0 and self.to_cell >= 0
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One synchronized leg of the reference and the offsets, plan plane (see :func:`change_exposure`).
+
+    ``ref_*``: reference at the leg's start and end, east/north in the plan plane and height
+    above the origin (m); ``offsets_*`` (N, 3) local ENU at the reference; ``phase_bits`` (N,)
+    or (2, N) (the bits before and after a change: the larger power counts).
+    """
+
+    ref_start_m: np.ndarray
+    ref_end_m: np.ndarray
+    offsets_start_m: np.ndarray
+    offsets_end_m: np.ndarray
+    duration_s: float
+    phase_bits: np.ndarray
+
+
+def _leg_samples(leg: Leg, k2: float, min_range_m: float) -> int:
+    rel = (leg.offsets_end_m - leg.offsets_start_m)
+    rel = rel - rel.mean(axis=0)
+    move = float(np.linalg.norm(rel, axis=1).max())
+    extent = float(np.linalg.norm(leg.offsets_start_m - leg.offsets_start_m.mean(axis=0), axis=1).max())
+    turn = float(np.linalg.norm(leg.ref_end_m - leg.ref_start_m)) / max(min_range_m, 1.0)
+    return max(2, math.ceil(k2 * (move + 2.0 * extent * turn) / PHASE_STEP_RAD) + 1)
+
+
+def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change", from_cell: int = -1,
+                    to_cell: int = -1) -> ChangeExposure:
+    """Pd of the radars along consecutive legs (see the module docstring).
+
+    Parameters
+    ----------
+    legs : list of Leg
+        The change's legs in flight order.
+    scenario : Scenario
+        Radars, swarm (wavelength, UAV RCS, tolerance), detection model, propagation, origin,
+        the planner's threat range.
+    """
+    sw, det, o = scenario.swarm, scenario.detection, scenario.origin
+    prop = scenario.propagation
+    radars = scenario.radars
+    rxyz = np.array([r.position_m for r in radars], dtype=float)
+    lam = sw.wavelength_m
+    k2 = 4.0 * np.pi / lam
+    los_std = float(scattering.los_std_from_tolerance(sw.tolerance_m))
+    threat_m = scenario.planner.threat_range_km * 1e3
+    n_r = len(radars)
+    snr_ideal = np.zeros(n_r)
+    snr_expected = np.zeros(n_r)
+    t_best = np.zeros(n_r)
+    peak_rel = 0.0
+    t0 = 0.0
+    total = 0
+    constant = np.array([detection.radar_constant(r, lam) for r in radars])
+    for leg in legs:
+        ends = np.stack([leg.ref_start_m, leg.ref_end_m])
+        look_ends = geometry.look_plan(ends[:, None, 0], ends[:, None, 1], ends[:, None, 2], rxyz[:, 0], rxyz[:, 1],
+                                       rxyz[:, 2], origin_lat_deg=o.lat_deg, origin_lon_deg=o.lon_deg,
+                                       origin_h_m=o.alt_m, model=prop.model, k_factor=prop.k_factor)
+        n_s = _leg_samples(leg, k2, float(look_ends.range_m.min()))
+        total += n_s
+        s = np.linspace(0.0, 1.0, n_s)
+        ref = leg.ref_start_m + s[:, None] * (leg.ref_end_m - leg.ref_start_m)  # (S, 3)
+        look = geometry.look_plan(ref[:, None, 0], ref[:, None, 1], ref[:, None, 2], rxyz[:, 0], rxyz[:, 1],
+                                  rxyz[:, 2], origin_lat_deg=o.lat_deg, origin_lon_deg=o.lon_deg, origin_h_m=o.alt_m,
+                                  model=prop.model, k_factor=prop.k_factor)  # (S, R)
+        seen = look.visible & (look.range_m <= threat_m)
+        cols = np.flatnonzero(seen.any(axis=0))
+        if cols.size:
+            bits = np.atleast_2d(np.asarray(leg.phase_bits, dtype=float))
+            signs = 1.0 - 2.0 * bits  # (B, N)
+            dirs = scattering.directions(look.az_rad[:, cols], look.el_rad[:, cols])  # (S, Rv, 3)
+            d_off = leg.offsets_end_m - leg.offsets_start_m
+            power = np.zeros((n_s, cols.size))
+            for i in range(0, n_s, _CHUNK):
+                sl = slice(i, i + _CHUNK)
+                off = leg.offsets_start_m[None] + s[sl, None, None] * d_off[None]  # (C, N, 3)
+                terms = np.exp(1j * k2 * np.einsum("cnx,crx->cnr", off, dirs[sl]))  # (C, N, Rv)
+                af = np.einsum("bn,cnr->bcr", signs, terms)
+                power[sl] = (af.real**2 + af.imag**2).max(axis=0)
+            power = np.where(seen[:, cols], power, 0.0)
+            peak_rel = max(peak_rel, float(power.max()) / sw.uav_count)
+            expected = np.where(seen[:, cols], scattering.expected_power(power, sw.uav_count, los_std, lam), 0.0)
+            with np.errstate(divide="ignore"):
+                r4 = np.where(seen[:, cols], look.range_m[:, cols], np.inf) ** 4
+            snr_i = constant[cols] * sw.uav_rcs_m2 * power / r4
+            snr_e = constant[cols] * sw.uav_rcs_m2 * expected / r4
+            best = snr_i.argmax(axis=0)
+            better = snr_i[best, np.arange(cols.size)] > snr_ideal[cols]
+            t_best[cols[better]] = t0 + s[best[better]] * leg.duration_s
+            snr_ideal[cols] = np.maximum(snr_ideal[cols], snr_i.max(axis=0))
+            snr_expected[cols] = np.maximum(snr_expected[cols], snr_e.max(axis=0))
+        t0 += leg.duration_s
+
+    def pd_of(snr):
+        return np.array([float(detection.pd_model(snr[r], radars[r].pfa, radars[r].pulses, det.model,
+                                                  det.albersheim_low_snr)) if snr[r] > 0 else 0.0
+                         for r in range(n_r)])
+
+    pd_i, pd_e = pd_of(snr_ideal), pd_of(snr_expected)
+    worst = int(np.argmax(pd_i)) if snr_ideal.max() > 0 else -1
+    return ChangeExposure(
+        label=label, from_cell=from_cell, to_cell=to_cell, duration_s=t0,
+        pd_ideal=float(detection.combine(pd_i)) if n_r else 0.0,
+        pd_expected=float(detection.combine(pd_e)) if n_r else 0.0,
+        pd_per_radar=tuple(float(p) for p in pd_i),
+        peak_rel_db=10.0 * math.log10(peak_rel) if peak_rel > 0 else -math.inf,
+        worst_radar=worst, worst_t_s=float(t_best[worst]) if worst >= 0 else 0.0, samples=total,
+    )
+
+
+def cumulative_pd(cell_pd, change_pd) -> float:
+    """``1 - prod (1 - P)`` over the held cells and the changes (each counted once)."""
+    return float(detection.combine(np.concatenate([np.ravel(cell_pd), np.ravel(change_pd)])))
+
+
+def balanced_configurations(current_m: np.ndarray, next_m: np.ndarray, dirs: np.ndarray, wavelength_m: float,
+                            min_separation_m: float, margin_m: float = 0.0, steps: int = 8):
+    """A change in ``steps`` synchronized moves of a few UAVs each, ordered so that the array
+    factor toward the radars stays small: the *balanced* intermediate formations.
+
+    Moving UAV ``i`` from ``a_i`` to ``b_i`` adds ``v_i = e^{j 2k b_i.r} - e^{j 2k a_i.r}``
+    (``|v_i| <= 2``) to the array factor toward direction ``r``; the moves sum to
+    ``AF(b) - AF(a)``, small between two nulled formations. Each step takes, greedily, the UAV
+    whose move keeps the largest partial sum over the directions smallest (a Steinitz
+    ordering), until the step holds ``ceil(N / steps)`` UAVs; a UAV whose move would pass
+    closer than ``min_separation_m + margin_m`` to another (moving or not) waits. During a step
+    ``|AF|`` stays within the partial sums plus the sweep of the few UAVs moving, instead of the
+    coherent lobes that all UAVs moving at once sweep over the radars.
+
+    Parameters
+    ----------
+    current_m, next_m : (N, 3) arrays
+        The offsets before and after (row = UAV, already assigned).
+    dirs : (R, 3) array
+        Unit directions toward the radars that matter.
+
+    Returns
+    -------
+    tuple of (N, 3) arrays or None
+        The configurations, first ``current_m`` and last ``next_m`` (one synchronized leg between
+        consecutive ones); None when no order keeps the separation.
+    """
+    a = np.asarray(current_m, dtype=float)
+    b = np.asarray(next_m, dtype=float)
+    n = len(a)
+    k2 = 4.0 * np.pi / wavelength_m
+    d = np.atleast_2d(np.asarray(dirs, dtype=float))
+    ea, eb = np.exp(1j * k2 * a @ d.T), np.exp(1j * k2 * b @ d.T)  # (N, R)
+    v = eb - ea
+    partial = ea.sum(axis=0)
+    need = min_separation_m + margin_m
+    group_size = max(1, math.ceil(n / max(int(steps), 1)))
+    left = [i for i in range(n) if np.any(b[i] != a[i])]
+    configs = [a]
+    x = a.copy()
+    while left:
+        group: list[int] = []
+        y = x.copy()
+        trial = partial.copy()
+        while left and len(group) < group_size:
+            order = sorted(left, key=lambda i: float(np.abs(trial + v[i]).max()))
+            for i in order:
+                # the pairs of i against every other UAV over this step's move (others: as grouped so far)
+                y_end = y.copy()
+                y_end[i] = b[i]
+                start = np.stack([x[i][None].repeat(n, 0), x], axis=1)
+                end = np.stack([y_end[i][None].repeat(n, 0), y_end], axis=1)
+                dist, s_, _iu, _ju = pair_approaches(start, end)
+                dist, s_ = dist[:, 0], s_[:, 0]
+                # as for every synchronized move (separation.required_expansion): the minimum at
+                # the ends of the move, the minimum plus the flight margin where a pair passes inside it
+                interior = (s_ > 1e-9) & (s_ < 1 - 1e-9)
+                ok = dist >= np.where(interior, need, min_separation_m - SEPARATION_SLACK_M)
+                ok[i] = True
+                if ok.all():
+                    group.append(i)
+                    left.remove(i)
+                    y = y_end
+                    trial = trial + v[i]
+                    break
+            else:
+                break
+        if not group:  # every waiting UAV is blocked: the rest move together, if that keeps the separation
+            dist, s_, iu, ju = pair_approaches(x, b)
+            interior = (s_ > 1e-9) & (s_ < 1 - 1e-9)
+            if np.any(dist < np.where(interior, need, min_separation_m - SEPARATION_SLACK_M)):
+                return None
+            y, left = b.copy(), []
+        configs.append(y)
+        x = y
+        partial = trial
+    configs[-1] = b
+    return tuple(configs)
+
+
+@dataclass(frozen=True)
+class PeakEstimate:
+    """A change's Pd estimated from one point (``pd``, ideal) and the directions (R', 3) of the radars seen there."""
+
+    pd: float
+    dirs: np.ndarray
+
+
+def estimate_peak(configurations, point_m, scenario: Scenario) -> PeakEstimate:
+    """The Pd of a change flown in place at the plan-plane point ``point_m`` (east, north; the
+    swarm altitude), toward the radars seen from there: what a change placed near that point
+    risks, before the missions lay it out.
+
+    ``configurations`` are the change's successive (N, 3) offsets (one synchronized leg between
+    consecutive ones).
+    """
+    sw, o, prop = scenario.swarm, scenario.origin, scenario.propagation
+    rxyz = np.array([r.position_m for r in scenario.radars], dtype=float)
+    look = geometry.look_plan(float(point_m[0]), float(point_m[1]), sw.altitude_m, rxyz[:, 0], rxyz[:, 1], rxyz[:, 2],
+                              origin_lat_deg=o.lat_deg, origin_lon_deg=o.lon_deg, origin_h_m=o.alt_m,
+                              model=prop.model, k_factor=prop.k_factor)
+    seen = np.flatnonzero(look.visible & (look.range_m <= scenario.planner.threat_range_km * 1e3))
+    dirs = scattering.directions(look.az_rad[seen], look.el_rad[seen]).reshape(-1, 3)
+    if not seen.size:
+        return PeakEstimate(0.0, dirs)
+    here = np.array([float(point_m[0]), float(point_m[1]), sw.altitude_m])
+    zero_bits = np.zeros(len(configurations[0]))
+    legs = [Leg(here, here, a, b, 1.0, zero_bits) for a, b in zip(configurations[:-1], configurations[1:])]
+    return PeakEstimate(change_exposure(legs, scenario).pd_ideal, dirs)
+
+
+def plan_changes(plan: Plan, scenario: Scenario, changes, path: str) -> PlanChanges:
+    """The plan.json record of the missions' changes (:class:`~mavstealth.model.plan.PlanChanges`)."""
+    expected = plan.metrics is not None and plan.metrics.planned_with == "expected"
+    radar_names = [r.name for r in scenario.radars]
+    records = tuple(ChangePd(c.from_cell, c.to_cell, c.duration_s, c.pd_ideal, c.pd_expected,
+                             radar_names[c.worst_radar] if 0 <= c.worst_radar < len(radar_names) else "")
+                    for c in changes)
+    held = np.array([c.pd_stealth_expected if expected else c.pd_stealth for c in plan.cells])
+    if plan.mode == "baseline":
+        held = np.array([c.pd_baseline for c in plan.cells])
+    pd = np.array([c.pd_expected if expected else c.pd_ideal for c in changes])
+    between = [p for p, c in zip(pd, changes) if c.is_cell_change]
+    return PlanChanges(path=path, changes=records, max_pd=float(max(between, default=0.0)),
+                       held_max_pd=float(held.max()), cumulative_pd=cumulative_pd(held, pd))
+
