@@ -4,7 +4,11 @@ One ``Mavsdk`` instance holds every connection whose system ids do not collide (
 told apart by system id, which MAVSDK checks itself; several behind one router work the same
 way), one coroutine per vehicle: wait for the
 vehicle, ``upload_mission``, ``download_mission``, compare with :mod:`mavstealth.mavlink.verify`; with
-``start``: ``ActionAsync.arm`` on all, then ``start_mission`` on all together.
+``start``: ``ActionAsync.arm`` on all (refusals retried for up to ``ready_timeout_s``, the
+vehicle's STATUSTEXTs reported), then ``start_mission`` on all together; a vehicle that armed
+before its EKF was ready may refuse the mission mode, and is then armed and started again until
+the timeout (late, so not synchronized: noted). ArduPilot's NO_SPACE right
+after boot (MAVSDK: TOO_MANY_MISSION_ITEMS) is retried after a second.
 
 MAVSDK does its own timeouts and retries (0.5 s x 5 per message) and reports neither the count
 of retries nor frames, so ``retries`` is ``None`` and ``frame_sink`` is not served; the Python
@@ -122,6 +126,53 @@ async def _discover(mavsdk, wanted: set[int], timeout_s: float) -> dict:
     return found
 
 
+REFUSAL_TEXT_WAIT_S = 0.5
+NO_SPACE_RETRY_S = 1.0  # ArduPilot answers NO_SPACE (MAVSDK: TOO_MANY_MISSION_ITEMS) for ~2 s after boot
+ARM_RETRY_S = 1.0
+
+
+async def _arm_when_ready(system, action, options, notes: list[str], deadline_s: float) -> None:
+    """Arm, retrying refusals (a vehicle not yet ready: home, EKF, pre-arm) until ``deadline_s``;
+    the last refusal names the vehicle's STATUSTEXTs. MAVSDK's ``health`` is not waited for: on
+    ArduCopter SITL it stayed "not armable" for a minute after the vehicle armed and flew."""
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    telemetry = TelemetryAsync(system)
+    texts: list[tuple[float, str]] = []
+
+    async def collect():
+        from mavsdk.asyncio.plugins.telemetry import StatusTextType
+
+        quiet = {StatusTextType.DEBUG, StatusTextType.INFO, StatusTextType.NOTICE}
+        async for st in telemetry.subscribe_status_text():
+            if st.type not in quiet or st.text.startswith(("PreArm", "Arm")):
+                texts.append((time.monotonic(), st.text))
+
+    collector = asyncio.create_task(collect())
+    try:
+        refusals = 0
+        reasons: list[str] = []
+        while True:
+            t_try = time.monotonic()
+            try:
+                await action.arm()
+                if refusals:
+                    notes.append(f"armed after {refusals} refusal(s)" + (f" ({'; '.join(reasons)})" if reasons else ""))
+                return
+            except Exception as exc:
+                refusals += 1
+                await asyncio.sleep(REFUSAL_TEXT_WAIT_S)
+                said = list(dict.fromkeys(t for ts, t in texts if ts >= t_try - 0.1))
+                reasons = said or reasons
+                if time.monotonic() + ARM_RETRY_S > deadline_s:
+                    tail = f"; the vehicle says: {'; '.join(reasons)}" if reasons else ""
+                    raise LinkError(f"{exc} after {refusals} attempt(s) within the ready timeout of "
+                                    f"{options.ready_timeout_s:g} s{tail}") from None
+                await asyncio.sleep(ARM_RETRY_S)
+    finally:
+        collector.cancel()
+
+
 async def _vehicle(system, mission, entry, options, progress, t0, start_gate, armed, n_total):
     from mavsdk.asyncio.autopilot import Autopilot as SdkAutopilot
     from mavsdk.asyncio.plugins import mission_raw as raw
@@ -165,9 +216,12 @@ async def _vehicle(system, mission, entry, options, progress, t0, start_gate, ar
             break
         except raw.MissionRawError as exc:
             error = exc
-            if exc.result.name not in _TRANSIENT:
+            no_space = exc.result.name == "TOO_MANY_MISSION_ITEMS" and ap == SdkAutopilot.ARDUPILOT
+            if exc.result.name not in _TRANSIENT and not no_space:
                 break
             notes.append(f"attempt {attempts}: upload {exc.result.name}")
+            if no_space:
+                await asyncio.sleep(NO_SPACE_RETRY_S)
     if error is not None:
         if start_gate is not None:
             start_gate.set()
@@ -203,7 +257,9 @@ async def _vehicle(system, mission, entry, options, progress, t0, start_gate, ar
         return finish(attempts=attempts, uploaded=True, verified=verified), None
     try:
         report(Phase.ARM)
-        await ActionAsync(system).arm()
+        action = ActionAsync(system)
+        deadline_s = time.monotonic() + options.ready_timeout_s
+        await _arm_when_ready(system, action, options, notes, deadline_s)
     except Exception as exc:  # ActionError carries the result
         start_gate.set()
         return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
@@ -215,11 +271,26 @@ async def _vehicle(system, mission, entry, options, progress, t0, start_gate, ar
     if len(armed) != n_total:
         return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
                       error="not started: another vehicle failed", error_type="StartAborted"), None
-    try:
-        report(Phase.START)
-        await plugin.start_mission()
-    except raw.MissionRawError as exc:
-        return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
-                      error=f"{name}: start_mission failed: {exc.result.name}",
-                      error_type="MissionRawError"), None
+    report(Phase.START)
+    refused = 0
+    while True:
+        try:
+            await plugin.start_mission()
+            break
+        except raw.MissionRawError as exc:
+            refused += 1
+            if time.monotonic() + ARM_RETRY_S > deadline_s:
+                return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
+                              error=f"{name}: start_mission failed: {exc.result.name}"
+                              + (f" ({refused} attempts)" if refused > 1 else ""),
+                              error_type="MissionRawError"), None
+        await asyncio.sleep(ARM_RETRY_S)
+        try:
+            await _arm_when_ready(system, action, options, notes, deadline_s)
+        except Exception as exc:
+            return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
+                          error=f"{name}: arm failed: {exc}", error_type=type(exc).__name__), None
+    if refused:
+        notes.append(f"start_mission refused {refused} time(s) (vehicle not ready): started late, "
+                     "not synchronized with the others")
     return finish(attempts=attempts, uploaded=True, verified=verified, started=True), time.monotonic()
