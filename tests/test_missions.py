@@ -270,6 +270,7 @@ def test_separation_of_the_emitted_missions_by_fine_sampling(report, scenario):
 
 @given(st.text(alphabet="EDN", min_size=1, max_size=5), st.integers(0, 2**16), st.sampled_from(["ardupilot", "px4"]))
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@pytest.mark.slow
 def test_random_plans_give_valid_missions(scenario, moves, seed, autopilot):
     plan = make_plan(scenario, moves, seed=seed)
     r = build_missions(plan, scenario, autopilot=autopilot)
