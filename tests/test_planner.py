@@ -126,6 +126,7 @@ def test_cell_costs_follow_the_detection_model(outcome):
     assert np.all(cm.pd_ideal[outcome.grid.blocked.reshape(-1)] == 1.0)
 
 
+@pytest.mark.slow
 def test_warm_cache_gives_the_same_map(tmp_path):
     s, _ = small_scenario()
     a = plan_scenario(s, settings=FAST, cache=DiskCellMapCache(tmp_path))
