@@ -54,6 +54,22 @@ def reference_to_geodetic(east_m, north_m, lat0_deg: float, lon0_deg: float) -> 
     return np.asarray(lat, dtype=float), np.asarray(lon, dtype=float)
 
 
+def geodetic_to_reference(lat_deg, lon_deg, h_m, lat0_deg: float, lon0_deg: float, h0_m: float) -> np.ndarray:
+    """Geodetic points -> the plan plane: east, north of the origin and height above it, (..., 3), metres.
+
+    Inverse of :func:`reference_to_geodetic` (the foot of the ellipsoid normal through a
+    tangent-plane point), by fixed-point iteration on the height of that foot above the
+    tangent plane; the third coordinate is ``h_m - h0_m``, as missions place the swarm.
+    """
+    lat = np.asarray(lat_deg, dtype=float)
+    lon = np.asarray(lon_deg, dtype=float)
+    h = np.zeros(np.broadcast(lat, lon).shape)
+    for _ in range(4):
+        e, n, u = pymap3d.geodetic2enu(lat, lon, h, lat0_deg, lon0_deg, 0.0)
+        h = h - np.asarray(u)
+    return np.stack([np.asarray(e), np.asarray(n), np.asarray(h_m) - h0_m], axis=-1)
+
+
 def local_enu_to_geodetic(enu_m, lat0_deg, lon0_deg, h0_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points given in the local ENU frame at ``(lat0, lon0, h0)`` -> geodetic.
 

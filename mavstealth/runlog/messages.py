@@ -34,11 +34,11 @@ from mavstealth.model.frame_record import FrameRecord
 from mavstealth.model.mission_item import Mission
 from mavstealth.model.plan import Plan, PlannedCell
 from mavstealth.model.scenario import Scenario
-from mavstealth.physics.geodesy import reference_to_geodetic
+from mavstealth.physics.geodesy import geodetic_to_reference, reference_to_geodetic
 from mavstealth.runlog import foxglove
 from mavstealth.runlog import schemas as rs
 from mavstealth.runlog.foxglove import LogLevel
-from sim.core.checks import CellCheck, Violation, plan_plane
+from sim.core.checks import CellCheck, Violation
 
 DEPENDENCIES = ("numpy", "scipy", "pymap3d", "rich", "matplotlib", "pymavlink", "mavsdk", "mcap", "zstandard")
 
@@ -205,8 +205,8 @@ class Geodetic:
 
     def from_geodetic(self, lat_deg, lon_deg, alt_m) -> np.ndarray:
         """Inverse of :meth:`to_geodetic`: plan-plane ``(..., 3)`` east, north, up of geodetic points
-        (:func:`sim.core.checks.plan_plane`)."""
-        return plan_plane(lat_deg, lon_deg, alt_m, (self.lat0_deg, self.lon0_deg, self.alt0_m))
+        (:func:`mavstealth.physics.geodesy.geodetic_to_reference`)."""
+        return geodetic_to_reference(lat_deg, lon_deg, alt_m, self.lat0_deg, self.lon0_deg, self.alt0_m)
 
 
 def _circle_lonlat(geo: Geodetic, center_m: Sequence[float], radius_m: float, points: int = 72) -> list[list[float]]:

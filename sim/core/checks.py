@@ -15,11 +15,13 @@ Separation. The smallest 3D distance between any two UAVs at every step of the f
 lower bound (distance at the chunk start minus the largest relative moves), so the minimum is
 exact without computing all pairs at every step.
 
-Achieved stealth. From the recorded positions in each window: the swarm RCS toward each radar
-within the planner's threat range (``mavstealth.physics.scattering``, the cell's phase bit of each
-UAV's slot) and the resulting Pd (``mavstealth.physics.detection``, the scenario's model), combined
-over radars; next to the same computation with the planned formation on the flown track, and
-the plan's own values.
+Achieved stealth. The truth, not the planner's geometry (:mod:`sim.core.truth`, pymap3d only):
+the recorded positions in each window are converted to WGS84, and every radar that is above
+the horizon is seen at its true direction and range from the flown swarm (4/3-earth or the
+scenario's ``k_factor``); ``|AF|^2`` of the flown formation there (the cell's phase bit of each
+UAV's slot), Pd with the scenario's model, combined over radars; next to the same computation
+with the planned formation on the flown track, and the plan's own values. A planner whose
+frame is off by a degree shows here as achieved Pd far above the planned one.
 """
 
 from __future__ import annotations
@@ -33,11 +35,12 @@ from typing import Sequence
 import numpy as np
 import pymap3d
 
-from mavstealth.physics import detection, scattering
+from mavstealth.physics import scattering
 from mavstealth.model.mission_item import Mission
 from mavstealth.model.plan import Plan
 from mavstealth.model.scenario import Scenario
 
+from sim.core import truth
 from sim.core.disturbance import DisturbanceConfig
 from sim.core.executor import EventKind, MissionEvent
 from sim.core.params import VehicleParams
@@ -452,30 +455,20 @@ def cell_separation(monitor: FormationMonitor, t_s: np.ndarray, p: np.ndarray) -
     return out
 
 
-def plan_plane(lat_deg, lon_deg, h_m, origin: tuple[float, float, float]) -> np.ndarray:
-    """Geodetic -> the planner's flat plane (east, north of the origin; up = height above it).
-
-    Inverse of ``mavstealth.physics.geodesy.reference_to_geodetic`` (the foot of the ellipsoid normal
-    through a tangent-plane point), by fixed-point iteration on the height.
-    """
-    lat = np.asarray(lat_deg, dtype=float)
-    lon = np.asarray(lon_deg, dtype=float)
-    h = np.zeros_like(lat)
-    for _ in range(4):
-        e, n, u = pymap3d.geodetic2enu(lat, lon, h, origin[0], origin[1], 0.0)
-        h = h - np.asarray(u)
-    return np.stack([np.asarray(e), np.asarray(n), np.asarray(h_m) - origin[2]], axis=-1)
-
-
 def achieved_stealth(monitor: FormationMonitor, scenario: Scenario, t_s: np.ndarray, p: np.ndarray,
-                     enu_to_geodetic, origin) -> list[CellStealth]:
-    """The stealth achieved in every cell's window, from recorded positions ``p`` (3, N, M) at ``t_s``."""
-    sw = scenario.swarm
-    lam = sw.wavelength_m
-    radars = scenario.radars
-    radar_pos = np.array([r.position_m for r in radars])  # plan plane
-    model, low = scenario.detection.model, scenario.detection.albersheim_low_snr
-    threat_m = scenario.planner.threat_range_km * 1e3
+                     enu_to_geodetic) -> list[CellStealth]:
+    """The stealth achieved in every cell's window, from recorded positions ``p`` (3, N, M) at ``t_s``.
+
+    The truth of :mod:`sim.core.truth`, not the planner's geometry: the flown positions go to
+    WGS84 through the sim's own frame (``enu_to_geodetic``), the radars to their geodetic
+    positions (:func:`sim.core.truth.radar_geodetic`), and :func:`sim.core.truth.track` takes
+    every radar's direction and range with pymap3d, the scenario's ``[propagation] k_factor``
+    and the radar horizon. ``pd_ideal_track_max`` is the same along the flown track with the
+    cell's planned offsets laid out in the local ENU at each flown centroid.
+    """
+    radar_llh = truth.radar_geodetic(scenario)
+    k_factor = scenario.propagation.k_factor
+    n = scenario.swarm.uav_count
     out = []
     for c, (t_open_s, t_close_s) in enumerate(monitor.windows):
         sel = (np.zeros(0, dtype=int) if t_open_s is None or t_close_s is None
@@ -483,36 +476,22 @@ def achieved_stealth(monitor: FormationMonitor, scenario: Scenario, t_s: np.ndar
         if sel.size == 0:
             out.append(CellStealth())
             continue
-        q = p[..., sel]  # (3, N, m)
-        centroid = q.mean(axis=1)  # (3, m)
-        lat, lon, h = enu_to_geodetic(centroid.T)
-        rot = enu_rotation(np.asarray(lat), np.asarray(lon)) @ monitor._rot0_t  # (m, 3, 3)
-        rel = np.einsum("mxy,ynm->mnx", rot, q - centroid[:, None, :])  # (m, N, 3) local frame
-        plane = plan_plane(lat, lon, h, origin)  # (m, 3)
-        plan_cell = monitor.plan.cells[c]
-        bits = plan_cell.phase_bits[monitor.slots[c]]
-        ideal = (monitor.planned_rel[c]).T  # (N, 3)
-        pd_flown = np.zeros((len(radars), sel.size))
-        pd_ideal = np.zeros((len(radars), sel.size))
-        rel_db = -math.inf
-        for r, radar in enumerate(radars):
-            los = radar_pos[r] - plane  # (m, 3)
-            rng = np.sqrt((los * los).sum(axis=1))
-            near = rng <= threat_m
-            if not near.any():
-                continue
-            u = los / rng[:, None]
-            af = scattering.array_factor_along(rel, u, lam, bits)  # the flown formation, sample by sample
-            power = af.real**2 + af.imag**2
-            af0 = scattering.array_factor_along(ideal, u, lam, bits)  # the planned one on the flown track
-            power0 = af0.real**2 + af0.imag**2
-            pd_flown[r] = np.where(near, detection.pd_radar(radar, lam, rng, sw.uav_rcs_m2 * power, model, low), 0.0)
-            pd_ideal[r] = np.where(near, detection.pd_radar(radar, lam, rng, sw.uav_rcs_m2 * power0, model, low), 0.0)
-            rel_db = max(rel_db, float(10 * np.log10(scattering.relative_to_incoherent(power[near], sw.uav_count).max())))
-        comb = detection.combine(pd_flown, axis=0)
-        comb0 = detection.combine(pd_ideal, axis=0)
-        out.append(CellStealth(pd_ideal_track_max=float(comb0.max()), pd_achieved_max=float(comb.max()),
-                               pd_achieved_mean=float(comb.mean()), rel_incoherent_db_max=rel_db))
+        lat, lon, h = enu_to_geodetic(np.transpose(p[..., sel], (2, 1, 0)))  # (m, N) each
+        flown_llh = np.stack([np.asarray(lat), np.asarray(lon), np.asarray(h)], axis=-1)
+        bits = monitor.plan.cells[c].phase_bits[monitor.slots[c]]
+        flown = truth.track(flown_llh, bits, scenario, radar_llh, k_factor=k_factor)
+        centroid, _ = truth.track_frames(flown_llh)  # (m, 3)
+        ideal = monitor.planned_rel[c]  # (3, N), centred
+        plat, plon, ph = pymap3d.enu2geodetic(ideal[0][None], ideal[1][None], ideal[2][None], centroid[:, :1],
+                                              centroid[:, 1:2], centroid[:, 2:])
+        planned_llh = np.stack([np.asarray(plat), np.asarray(plon), np.asarray(ph)], axis=-1)
+        planned = truth.track(planned_llh, bits, scenario, radar_llh, k_factor=k_factor)
+        seen = flown.power[flown.visible]
+        rel_db = (float(10 * np.log10(scattering.relative_to_incoherent(seen, n).max())) if seen.size
+                  else -math.inf)
+        out.append(CellStealth(pd_ideal_track_max=float(planned.pd_combined.max()),
+                               pd_achieved_max=float(flown.pd_combined.max()),
+                               pd_achieved_mean=float(flown.pd_combined.mean()), rel_incoherent_db_max=rel_db))
     return out
 
 
@@ -675,8 +654,7 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     separation.finish()
     t_rec, p_rec = recorder.t_s, recorder.positions_m
     cells = formation.cell_checks(cell_separation(formation, t_rec, p_rec),
-                                  achieved_stealth(formation, scenario, t_rec, p_rec, sim.executor.enu_to_geodetic,
-                                                   origin))
+                                  achieved_stealth(formation, scenario, t_rec, p_rec, sim.executor.enu_to_geodetic))
     events = {}
     for e in sim.executor.events:
         events[e.kind.value] = events.get(e.kind.value, 0) + 1

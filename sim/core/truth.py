@@ -129,6 +129,30 @@ def _frames(ecef_n3: np.ndarray):
     return (lat, lon, h), np.stack([np.asarray(e), np.asarray(n), np.asarray(u)], axis=-1)
 
 
+def track_frames(positions_llh):
+    """Swarm centroids and the UAV offsets in the local ENU at each centroid, for T instants.
+
+    Parameters
+    ----------
+    positions_llh : (T, N, 3) array
+        Every UAV's latitude, longitude (deg) and ellipsoidal height (m).
+
+    Returns
+    -------
+    centroid_llh : (T, 3) array
+        Geodetic position of the ECEF mean of the UAVs.
+    offsets_m : (T, N, 3) array
+        East, north, up of every UAV in the local ENU at its instant's centroid (``pymap3d.ecef2enu``).
+    """
+    p = np.asarray(positions_llh, dtype=float)
+    ecef = np.stack([np.asarray(v, dtype=float) for v in pymap3d.geodetic2ecef(p[..., 0], p[..., 1], p[..., 2])],
+                    axis=-1)
+    c = ecef.mean(axis=1)  # (T, 3)
+    lat, lon, h = (np.asarray(v, dtype=float) for v in pymap3d.ecef2geodetic(c[:, 0], c[:, 1], c[:, 2]))
+    e, n, u = pymap3d.ecef2enu(ecef[..., 0], ecef[..., 1], ecef[..., 2], lat[:, None], lon[:, None], h[:, None])
+    return np.stack([lat, lon, h], axis=-1), np.stack([np.asarray(e), np.asarray(n), np.asarray(u)], axis=-1)
+
+
 @dataclass(frozen=True)
 class TrackTruth:
     """What the radars see of a flown track, arrays (T, R) (``pd_combined`` (T,)).
@@ -160,18 +184,16 @@ def track(positions_llh, phase_bits, scenario: Scenario, radar_llh, *, k_factor:
     """
     p = np.asarray(positions_llh, dtype=float)
     bits = np.broadcast_to(np.asarray(phase_bits), p.shape[:2])
-    ecef = np.stack([np.asarray(v, dtype=float) for v in pymap3d.geodetic2ecef(p[..., 0], p[..., 1], p[..., 2])], axis=-1)
-    frames = [_frames(e) for e in ecef]
-    llh = np.array([f[0] for f in frames]).reshape(-1, 3)
+    llh, offsets = track_frames(p)
     look = sight(llh[:, 0], llh[:, 1], llh[:, 2], radar_llh, scenario.origin.alt_m, k_factor)
     sw, det = scenario.swarm, scenario.detection
     power = np.full(look.range_m.shape, np.nan)
     pd = np.zeros(look.range_m.shape)
-    for i, (_, offsets) in enumerate(frames):
-        vis = np.flatnonzero(look.visible[i])
-        if vis.size:
-            dirs = scattering.directions(look.az_rad[i, vis], look.el_rad[i, vis])
-            power[i, vis] = scattering.power_pattern(offsets, dirs, sw.wavelength_m, bits[i])
+    seen = np.flatnonzero(look.visible.any(axis=1))
+    if seen.size:
+        dirs = scattering.directions(look.az_rad[seen], look.el_rad[seen])  # (S, R, 3)
+        af = scattering.array_factor_along(offsets[seen][:, None], dirs, sw.wavelength_m, bits[seen][:, None])
+        power[seen] = np.where(look.visible[seen], af.real**2 + af.imag**2, np.nan)
     for r, radar in enumerate(scenario.radars):
         vis = look.visible[:, r]
         if vis.any():
