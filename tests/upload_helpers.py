@@ -75,8 +75,9 @@ def sim_vehicles(missions, previous=None, signing_key: bytes | None = None, auto
     Vehicle k has the mission's sysid and holds ``previous[k]`` (a Mission) before the upload.
     Each binds port 0 (``server.ports``), or with ``block`` port ``server.ports[0] + k`` of a
     block of consecutive ports (for ``{BASE+i}`` patterns), followed by ``silent`` ports held by
-    sockets that never answer (vehicles that are missing); a block another process holds is
-    given up (nothing bound is released) and another tried.
+    sockets that never answer (vehicles that are missing). If another process took a port of
+    the block first, the bind fails and another block is tried; once bound, every port stays
+    held until the end of the ``with``.
     """
     from sim.mavlink.serve import SimServer
 
