@@ -377,19 +377,19 @@ class MavlinkVehicle:
             if self.frame_sink is not None:
                 self._record(Direction.RECEIVED, msg, raw)
             try:
-                self.handle(msg, now_s)
+                self.handle(msg, now_s, addr)
             except Exception as exc:  # one bad frame must not stop the other vehicles
                 self.stats.handler_errors += 1
                 self.stats.last_handler_error = f"{msg.get_type()}: {exc!r}"
 
     # ------------------------------------------------------------------ dispatch
-    def handle(self, msg, now_s: float) -> None:
-        """Handle one accepted message."""
+    def handle(self, msg, now_s: float, addr: tuple[str, int] | None = None) -> None:
+        """Handle one accepted message (sent from ``addr``)."""
         name = msg.get_type()
         if name not in _MID_TRANSFER:
             self._replan = True
         if name.startswith("MISSION_"):
-            self._apply(self.missions.handle(msg, now_s))
+            self._apply(self.missions.handle(msg, now_s, address=addr))
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg)
         elif name == "SET_MODE":
@@ -401,7 +401,10 @@ class MavlinkVehicle:
     def _apply(self, outputs) -> None:
         for out in outputs:
             if isinstance(out, Send):
-                self.send(out.msg_name, **out.fields)
+                # a transfer's reply goes to its client alone (another client with the same
+                # ids must not see, and act on, requests and acks that are not its own)
+                to = out.to.address if out.to is not None else None
+                self._send(out.msg_name, out.fields, None if to is None else [to])
             elif isinstance(out, MissionCommitted):
                 self.reached.clear()
                 self._load_flight(out.items)
@@ -679,6 +682,10 @@ class MavlinkVehicle:
     # ------------------------------------------------------------------ send
     def send(self, msg_name: str, **fields) -> None:
         """Encode ``msg_name`` with ``fields`` and send it to every known peer."""
+        self._send(msg_name, fields)
+
+    def _send(self, msg_name: str, fields, targets: list[tuple[str, int]] | None = None) -> None:
+        """Send to ``targets`` (None: every known peer and the configured GCS address)."""
         msg = getattr(self._mav, msg_name.lower() + "_encode")(**fields)
         if self.verifier is not None:
             self._mav.signing.timestamp = max(self._mav.signing.timestamp + 1, self.verifier.clock())
@@ -688,9 +695,10 @@ class MavlinkVehicle:
             self._record(Direction.SENT, msg, raw)
         if self._sock is None:
             return
-        targets = list(self._peers)
-        if self.config.gcs_address is not None and self.config.gcs_address not in self._peers:
-            targets.append(self.config.gcs_address)
+        if targets is None:
+            targets = list(self._peers)
+            if self.config.gcs_address is not None and self.config.gcs_address not in self._peers:
+                targets.append(self.config.gcs_address)
         for addr in targets:
             try:
                 self._sock.sendto(raw, addr)

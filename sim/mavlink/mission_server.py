@@ -20,8 +20,12 @@ Behaviour (https://mavlink.io/en/services/mission.html, with one deliberate diff
   client downloads a snapshot taken at its ``MISSION_REQUEST_LIST``.
 - ``MISSION_CLEAR_ALL``, ``MISSION_SET_CURRENT`` (answered with ``MISSION_CURRENT``).
 - Only messages addressed to this vehicle (target system equal, target component equal or 0)
-  are handled; an upload in progress is owned by the client that started it, and another
-  client's ``MISSION_COUNT`` is refused with ``MAV_MISSION_DENIED``.
+  are handled; an upload in progress is owned by the client that started it: its ids *and*
+  its address (``handle(..., address=)``, the UDP sender), so a second client with the same
+  ids on another port cannot inject items into it. Another client's ``MISSION_COUNT`` and
+  ``MISSION_CLEAR_ALL`` are refused with ``MAV_MISSION_DENIED`` while it runs, and its
+  ``MISSION_ACK`` cannot cancel it. Replies of a transfer name their client (``Send.to``,
+  address included) so that the endpoint sends them to it alone.
 """
 
 from __future__ import annotations
@@ -117,10 +121,12 @@ class MissionServerConfig:
 
 @dataclass(frozen=True)
 class Peer:
-    """A MAVLink client: its system and component id."""
+    """A MAVLink client: its system and component id, and the address it sends from (None when
+    the transport has none)."""
 
     system: int
     component: int
+    address: tuple[str, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -331,15 +337,16 @@ class MissionServer:
         return self._upload is not None
 
     # ------------------------------------------------------------------ input
-    def handle(self, msg, now_s: float) -> list[Output]:
-        """Process one decoded message received at ``now_s``; return what to send and events."""
+    def handle(self, msg, now_s: float, address: tuple[str, int] | None = None) -> list[Output]:
+        """Process one decoded message received at ``now_s`` from ``address``; return what to
+        send and events."""
         name = msg.get_type()
         handler = self._HANDLERS.get(name)
         if handler is None:
             return []
         if not self._addressed_to_me(msg):
             return []
-        peer = Peer(msg.get_srcSystem(), msg.get_srcComponent())
+        peer = Peer(msg.get_srcSystem(), msg.get_srcComponent(), address)
         return handler(self, msg, peer, now_s)
 
     def poll(self, now_s: float) -> list[Output]:
@@ -522,6 +529,8 @@ class MissionServer:
             return [self._ack(peer, MissionResult.ACCEPTED, mission_type)]  # nothing stored
         out: list[Output] = []
         if self._upload is not None:
+            if self._upload.peer != peer:  # not another client's to cancel (or to clear under it)
+                return [self._ack(peer, MissionResult.DENIED, mission_type)]
             out += self._fail(MissionResult.OPERATION_CANCELLED, "MISSION_CLEAR_ALL during upload")
         self._mission = ()
         self._current_seq = 0
