@@ -309,3 +309,22 @@ def test_garbage_and_nan_do_not_break_the_vehicle(served):
     assert vehicle.stats.bad_datagrams > 0
     items = square_mission(4)
     assert client.upload(SYSID, items).type == 0 and client.download(SYSID) == items
+
+
+def test_port_zero_binds_are_read_back():
+    """Vehicles given port 0 bind free ports the OS picks; the server reports them while running."""
+    from sim.mavlink.serve import FleetOptions, build_server
+
+    with pytest.raises(ValueError, match="ports: 1 given for 2 vehicles"):
+        build_server(FleetOptions(count=2), ports=[0], fly=False)
+    server = build_server(FleetOptions(count=2, sysid_base=60), ports=[0, 0], fly=False)
+    assert server.ports == [0, 0]  # not bound yet
+    with server:
+        ports = server.ports
+        assert len(set(ports)) == 2 and all(p > 0 for p in ports)
+        assert server.addresses == [("127.0.0.1", p) for p in ports] == [v.address for v in server.vehicles]
+        for sysid, port in zip((60, 61), ports):
+            client = Client(port)
+            assert client.wait_heartbeat(sysid) is not None
+            client.close()
+    server.stop()  # after the end: a no-op (the wake-up pipe is closed)
