@@ -88,7 +88,9 @@ def test_both_plans_and_their_metrics(outcome):
         assert m["aco_gap"] >= -1e-12 and m["cost"] >= m["optimum_cost"] - 1e-12
         assert m["cells"] == len(plan.cells)
         assert m["length_km"] >= m["straight_line_km"] - 1e-9
-        pd = np.array([c.pd_stealth if plan.mode == "stealth" else c.pd_baseline for c in plan.cells])
+        # the stealth plan is costed with the expected RCS by default (issue 11), the baseline incoherent
+        pd = np.array([{"ideal": c.pd_stealth, "expected": c.pd_stealth_expected,
+                        "baseline": c.pd_baseline}[m["planned_with"]] for c in plan.cells])
         assert m["max_pd"] == pytest.approx(pd.max()) and m["mean_pd"] == pytest.approx(pd.mean())
         assert m["cumulative_pd"] == pytest.approx(1 - np.prod(1 - pd), rel=1e-9)
         assert set(m["pd_per_radar"]) == {"R1", "R2"}
@@ -269,7 +271,7 @@ def test_random_layouts_are_seeded_and_clear_of_start_and_goal():
 def test_pruned_map_carries_its_optimality_certificate(outcome):
     """With every pruned cell at Pd 0 (no formation does better) the optimum does not improve."""
     cm, g = outcome.cell_map, outcome.grid
-    pd = cm.combined("ideal")
+    pd = cm.combined(outcome.stealth.metrics["planned_with"])  # what the pruning certified
     pruned = cm.status == CellStatus.PRUNED
     lower = np.where(pruned, 0.0, pd)
     p = outcome.scenario.planner
@@ -280,11 +282,46 @@ def test_pruned_map_carries_its_optimality_certificate(outcome):
     assert not pruned[opt.path].any()
 
 
-def test_planning_with_the_expected_rcs_reports_both_figures(tmp_path):
-    s, _ = small_scenario(extra='[detection]\nplan_rcs = "expected"\n')
+@pytest.mark.parametrize("plan_rcs", ["expected", "ideal"])
+def test_planning_with_either_rcs_reports_both_figures(tmp_path, plan_rcs):
+    s, _ = small_scenario(extra=f'[detection]\nplan_rcs = "{plan_rcs}"\n')
     o = plan_scenario(s, settings=FAST, cache=DiskCellMapCache(tmp_path))
     m = o.stealth.metrics
-    assert m["planned_with"] == "expected"
-    assert m["max_pd"] == pytest.approx(m["pd"]["expected"]["max_pd"])
-    assert m["max_pd"] == pytest.approx(max(c.pd_stealth_expected for c in o.stealth.cells))
+    assert m["planned_with"] == plan_rcs
+    assert m["max_pd"] == pytest.approx(m["pd"][plan_rcs]["max_pd"])
+    assert m["pd"]["expected"]["max_pd"] == pytest.approx(max(c.pd_stealth_expected for c in o.stealth.cells))
     assert m["pd"]["ideal"]["max_pd"] == pytest.approx(max(c.pd_stealth for c in o.stealth.cells))
+
+
+def test_expected_rcs_is_taken_under_the_tolerance_and_the_encoding(outcome):
+    """The default plans with E|AF|^2 under the tolerance ball and the int32/centimetre encoding."""
+    from mavstealth.physics import detection, geodesy, scattering
+
+    s, cm, th = outcome.scenario, outcome.cell_map, outcome.threat
+    sw = s.swarm
+    assert outcome.stealth.metrics["planned_with"] == "expected"
+    budget = outcome.stealth.metrics.error_budget
+    dn, de = geodesy.deg_e7_step_m(s.origin.lat_deg)
+    assert budget.encoding_los_std_m == pytest.approx(max(dn, de) / np.sqrt(12), rel=1e-12)  # 3.2 mm
+    assert budget.tolerance_los_std_m == pytest.approx(sw.tolerance_m / np.sqrt(5), rel=1e-12)
+    assert budget.total_los_std_m == pytest.approx(np.hypot(budget.tolerance_los_std_m, budget.encoding_los_std_m))
+    c = int(np.flatnonzero(cm.status == CellStatus.SYNTHESIZED)[0])
+    for r, radar in enumerate(s.radars):
+        if not th.visible[c, r]:
+            continue
+        el = max(abs(th.el_min_rad[c, r]), abs(th.el_max_rad[c, r]))
+        los = np.hypot(budget.tolerance_los_std_m, np.hypot(max(dn, de) * np.cos(el), 0.01 * np.sin(el)) / np.sqrt(12))
+        rel = 10 ** (cm.peak_rel_db[c, r] / 10)
+        power = float(scattering.expected_power(rel * sw.uav_count, sw.uav_count, los, sw.wavelength_m))
+        want = float(detection.pd_radar(radar, sw.wavelength_m, th.range_min_m[c, r], sw.uav_rcs_m2 * power))
+        assert cm.pd_expected[c, r] == pytest.approx(want, rel=1e-9)
+        assert cm.pd_expected[c, r] >= cm.pd_ideal[c, r] - 1e-12 or rel > 1
+    # per cell: the ideal and the expected figures, the tolerance the ideal nulls need and what is left for flight
+    for cell in outcome.stealth.cells:
+        assert cell.expected_peak_suppression_db >= min(cell.peak_suppression_db, 0.0) - 1e-9
+        if np.isfinite(cell.required_tolerance_m):
+            req = cell.required_tolerance_m / np.sqrt(5)
+            left = np.sqrt(max(req**2 - budget.encoding_los_std_m**2, 0.0)) * np.sqrt(5)
+            assert cell.required_flight_tolerance_m == pytest.approx(left, rel=1e-9)
+        else:
+            assert cell.required_flight_tolerance_m == np.inf

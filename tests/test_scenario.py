@@ -111,7 +111,15 @@ def test_defaults_fill_optional_sections():
             d.pop(key)
     s = load(mutate)
     assert s.detection.model is DetectionModel.MARCUM
+    assert s.detection.plan_rcs is PlanRcs.EXPECTED  # the honest error budget by default (issue 11)
     assert s.length_unit_km == s.region.cell_size_km
+
+
+def test_plan_rcs_defaults_to_expected_and_keeps_ideal():
+    s = load(lambda d: d["detection"].pop("plan_rcs"))
+    assert s.detection.plan_rcs is PlanRcs.EXPECTED
+    s = load(set_key("detection", "plan_rcs", "ideal"))
+    assert s.detection.plan_rcs is PlanRcs.IDEAL
 
 
 NUMERIC_FIELDS = [

@@ -106,6 +106,30 @@ class GridShape:
 
 
 @dataclass(frozen=True)
+class ErrorBudget:
+    """The positioning error the expected figures are taken under, as line-of-sight stds (m).
+
+    ``tolerance_los_std_m`` is the tolerance ball's (``tolerance / sqrt 5``), ``encoding_los_std_m``
+    the waypoint encoding's (int32 deg*1e7 and whole-centimetre altitudes toward the horizon),
+    ``total_los_std_m`` both in quadrature: what ``plan_rcs = "expected"`` plans with.
+    """
+
+    tolerance_m: float
+    tolerance_los_std_m: float
+    encoding_los_std_m: float
+    total_los_std_m: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"tolerance_m": self.tolerance_m, "tolerance_los_std_m": self.tolerance_los_std_m,
+                "encoding_los_std_m": self.encoding_los_std_m, "total_los_std_m": self.total_los_std_m}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "ErrorBudget":
+        return cls(_num(d["tolerance_m"]), _num(d["tolerance_los_std_m"]), _num(d["encoding_los_std_m"]),
+                   _num(d["total_los_std_m"]))
+
+
+@dataclass(frozen=True)
 class ModeSummary:
     """The other mode's headline figures, carried in each plan's metrics."""
 
@@ -134,8 +158,9 @@ class PlanMetrics(Mapping):
     ``pd`` has them in every :class:`PdKind`, ``pd_per_radar`` per radar name. ``cost`` is the
     colony's eq. (15) cost, ``optimum_cost`` Dijkstra's, ``aco_gap`` the fraction between.
     ``other`` summarizes the other mode's plan (``plan.json``: ``"<other mode>_summary"``);
-    ``seconds`` times the planner's stages. :meth:`to_dict` is the ``plan.json`` object; the
-    metrics also read as that mapping (``metrics["max_pd"]``).
+    ``seconds`` times the planner's stages, ``error_budget`` the positioning error the expected
+    figures are taken under. :meth:`to_dict` is the ``plan.json`` object; the metrics also read
+    as that mapping (``metrics["max_pd"]``).
     """
 
     mode: PlanMode
@@ -163,6 +188,7 @@ class PlanMetrics(Mapping):
     tolerance_m: float
     other: ModeSummary | None = None
     seconds: Mapping[str, float] | None = None
+    error_budget: ErrorBudget | None = None  # None: a plan written before it was recorded
 
     def __post_init__(self):
         object.__setattr__(self, "mode", PlanMode(self.mode))
@@ -207,6 +233,8 @@ class PlanMetrics(Mapping):
             d[f"{self.other_mode}_summary"] = self.other.to_dict()
         if self.seconds is not None:
             d["seconds"] = dict(self.seconds)
+        if self.error_budget is not None:
+            d["error_budget"] = self.error_budget.to_dict()
         return d
 
     @classmethod
@@ -242,6 +270,7 @@ class PlanMetrics(Mapping):
             tolerance_m=_num(d["tolerance_m"]),
             other=None if other is None else ModeSummary.from_dict(other),
             seconds=None if d.get("seconds") is None else {str(k): _num(v) for k, v in d["seconds"].items()},
+            error_budget=None if d.get("error_budget") is None else ErrorBudget.from_dict(d["error_budget"]),
         )
 
     # The plan.json mapping, read-only (for consumers that take metrics as JSON-shaped data).
@@ -262,8 +291,11 @@ class PlannedCell:
     ``offsets_m`` (N, 3) are ENU offsets of the formation slots from the swarm reference point,
     ``phase_bits`` (N,) the paper's ``C_n`` per slot. Pd values are the cell's combined Pd over
     all radars (``1 - prod(1 - P_r)``): ``pd_stealth`` with the ideal formation,
-    ``pd_stealth_expected`` with its expected RCS under the positioning tolerance,
-    ``pd_baseline`` with the incoherent swarm.
+    ``pd_stealth_expected`` with its expected RCS under the total positioning error (the
+    tolerance and the waypoint encoding, ``metrics.error_budget``), ``pd_baseline`` with the
+    incoherent swarm. ``required_tolerance_m`` is the total error (ball radius) the ideal
+    nulls stand, ``required_flight_tolerance_m`` what it leaves for flight once the encoding
+    is carried (0: the encoding alone is too much).
     """
 
     ix: int
@@ -276,10 +308,12 @@ class PlannedCell:
     pd_baseline: float
     pd_per_radar: tuple[float, ...] = ()  # stealth (planned mode), one per scenario radar
     suppression_db: float = 0.0  # worst sector mean |AF|^2/N over the cell's radars, dB
-    expected_suppression_db: float = 0.0  # the same under the tolerance (DESIGN.md section 2)
+    expected_suppression_db: float = 0.0  # the same under the total positioning error (DESIGN.md section 2)
     required_tolerance_m: float = float("inf")  # ball radius that keeps it within 1 dB
     radars: tuple[int, ...] = ()  # indices of the radars synthesized against in this cell
     peak_suppression_db: float = 0.0  # worst |AF|^2/N over every radar's whole span, dB (what the cost uses)
+    expected_peak_suppression_db: float = math.nan  # the same under the total positioning error
+    required_flight_tolerance_m: float = math.nan  # required_tolerance_m less the encoding (nan: not recorded)
 
     def __post_init__(self):
         offsets = np.array(self.offsets_m, dtype=float)
@@ -394,7 +428,14 @@ def _cell_to_dict(c: PlannedCell) -> dict[str, Any]:
         "required_tolerance_m": c.required_tolerance_m if np.isfinite(c.required_tolerance_m) else None,
         "radars": list(c.radars),
         "peak_suppression_db": c.peak_suppression_db,
-    }
+        "expected_peak_suppression_db": _json_num(c.expected_peak_suppression_db),
+    } | ({} if math.isnan(c.required_flight_tolerance_m) else {  # not recorded: left out
+        "required_flight_tolerance_m": _json_num(c.required_flight_tolerance_m)})  # inf: null
+
+
+def _json_num(x: float) -> float | None:
+    """A figure for plan.json: ``null`` for inf/nan."""
+    return float(x) if math.isfinite(x) else None
 
 
 def _cell_from_dict(d: dict[str, Any]) -> PlannedCell:
@@ -414,7 +455,17 @@ def _cell_from_dict(d: dict[str, Any]) -> PlannedCell:
         required_tolerance_m=float("inf") if tol is None else float(tol),
         radars=tuple(int(r) for r in d.get("radars", ())),
         peak_suppression_db=float(d.get("peak_suppression_db", 0.0)),
+        expected_peak_suppression_db=_num(d.get("expected_peak_suppression_db")),
+        required_flight_tolerance_m=_flight_tol(d),
     )
+
+
+def _flight_tol(d: dict[str, Any]) -> float:
+    """``required_flight_tolerance_m`` read back: null is inf (no requirement), absent nan (not recorded)."""
+    if "required_flight_tolerance_m" not in d:
+        return math.nan
+    value = d["required_flight_tolerance_m"]
+    return math.inf if value is None else float(value)
 
 
 def plan_to_dict(plan: Plan) -> dict[str, Any]:

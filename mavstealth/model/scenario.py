@@ -38,7 +38,7 @@ class PlanRcs(enum.Enum):
     """Which stealth RCS the planner costs a cell with."""
 
     IDEAL = "ideal"  # the synthesized formation flown perfectly (as the paper does)
-    EXPECTED = "expected"  # its expected RCS under the configured positioning tolerance
+    EXPECTED = "expected"  # its expected RCS under the tolerance and the waypoint encoding (default)
 
 
 class FormationMethod(enum.Enum):
@@ -135,7 +135,7 @@ class Radar:
 class Detection:
     model: DetectionModel = DetectionModel.MARCUM
     albersheim_low_snr: AlbersheimLowSnr = AlbersheimLowSnr.EXACT
-    plan_rcs: PlanRcs = PlanRcs.IDEAL
+    plan_rcs: PlanRcs = PlanRcs.EXPECTED
 
 
 @dataclass(frozen=True)
@@ -331,7 +331,7 @@ class _Reader:
             lambda r: dict(
                 model=r.choice("model", DetectionModel, DetectionModel.MARCUM),
                 albersheim_low_snr=r.choice("albersheim_low_snr", AlbersheimLowSnr, AlbersheimLowSnr.EXACT),
-                plan_rcs=r.choice("plan_rcs", PlanRcs, PlanRcs.IDEAL),
+                plan_rcs=r.choice("plan_rcs", PlanRcs, PlanRcs.EXPECTED),
             ),
         )
         planner = self.table("planner", required=False).build(Planner, _planner)

@@ -2,11 +2,15 @@
 
 Stealth (paper section 4.1-4.2): each cell gets its own formation, synthesized against the
 sectors (:mod:`mavstealth.physics.threat`) of the radars that matter there. Its RCS toward a radar is
-taken in the WORST direction of that radar's span (``per_sector_peak``), at the cell's
-closest range, and turned into Pd with eq. (6) and the scenario's Pd model; radars combine as
-``1 - prod(1 - P_r)``. ``plan_rcs = "expected"`` uses the expected RCS under the positioning
-tolerance instead, ``E|AF|^2 = q |AF_0|^2 + N (1 - q)``, ``q = exp(-(2k s)^2)``, with LOS std
-``s = tolerance / sqrt(5)`` (DESIGN.md section 2); both figures are always computed.
+taken in the WORST direction of that radar's span, at the cell's closest range, and turned
+into Pd with eq. (6) and the scenario's Pd model; radars combine as ``1 - prod(1 - P_r)``. The
+worst direction is a bound over the span from a dense evaluation with local peak refinement
+(:func:`mavstealth.physics.formation.sector_bounds`, ``settings.evaluate_oversample``), never
+the optimizer's own samples: a synthesized formation puts its nulls on those.
+``plan_rcs = "expected"`` (the default) uses the expected RCS under the total positioning
+error instead, ``E|AF|^2 = q |AF_0|^2 + N (1 - q)``, ``q = exp(-(2k s)^2)``, with the LOS std
+``s`` of the tolerance ball (``tolerance / sqrt(5)``, DESIGN.md section 2) and of the
+waypoint encoding (:func:`planning_los_std_m`) together; both figures are always computed.
 
 Baseline (the paper's "non-stealth"): every UAV a constant RCS, the swarm incoherent,
 ``sigma = N sigma_e``, seen at the cell's closest range.
@@ -44,7 +48,7 @@ from typing import Callable, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from mavstealth.physics import detection, formation, scattering
+from mavstealth.physics import detection, formation, geodesy, scattering
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
 from mavstealth.planning.grid import Grid
 from mavstealth.model.plan import PdKind
@@ -71,6 +75,9 @@ class SynthesisSettings:
 
     ``cold_starts`` / ``cold_iterations`` (None: ``scenario.formation.starts`` / ``.iterations``)
     apply to the first synthesized cell of a row; ``warm_iterations`` to the warm-started rest.
+    ``oversample`` is the optimizer's sampling; every figure of a cell is measured on the
+    sectors at ``evaluate_oversample`` with ``peak_refine`` local maxima per sector polished
+    (:func:`mavstealth.physics.formation.sector_bounds`).
     """
 
     objective: str = formation.Objective.PEAK
@@ -86,6 +93,8 @@ class SynthesisSettings:
     lazy_dilate: bool = True  # pruning: also synthesize the unknown path cells' neighbours each round
     best_suppression_db: float = -30.0
     peak_budget: int = 64
+    evaluate_oversample: float = formation.EVALUATE_OVERSAMPLE
+    peak_refine: int = formation.PEAK_REFINE_STARTS
 
 
 @dataclass(frozen=True)
@@ -182,7 +191,50 @@ def baseline_pd(scenario: Scenario, threat: ThreatMap) -> np.ndarray:
 def expected_rel(rel_ideal, uav_count: int, tolerance_m: float, wavelength_m: float) -> np.ndarray:
     """Expected ``|AF|^2/N`` under the positioning tolerance (LOS std = tolerance / sqrt 5)."""
     los = scattering.los_std_from_tolerance(tolerance_m)
-    return scattering.expected_power(np.asarray(rel_ideal) * uav_count, uav_count, los, wavelength_m) / uav_count
+    return expected_rel_los(rel_ideal, uav_count, los, wavelength_m)
+
+
+def expected_rel_los(rel_ideal, uav_count: int, los_std_m, wavelength_m: float) -> np.ndarray:
+    """Expected ``|AF|^2/N`` under independent LOS errors of std ``los_std_m`` (broadcast)."""
+    return scattering.expected_power(np.asarray(rel_ideal) * uav_count, uav_count, los_std_m, wavelength_m) / uav_count
+
+
+#: Altitude step the autopilot keeps: ArduPilot's whole centimetres (the coarser autopilot).
+ALTITUDE_STEP_M = 0.01
+
+
+def encoding_los_std_m(lat_deg: float, el_rad=0.0) -> np.ndarray:
+    """LOS std of the waypoint encoding of each UAV, metres (broadcast over ``el_rad``).
+
+    ``MISSION_ITEM_INT`` rounds latitude and longitude to 1e-7 deg and ArduPilot keeps whole
+    centimetres of altitude: each UAV is moved by an error uniform over one step per axis
+    (std ``step / sqrt 12``), independent across UAVs. Along a line of sight at elevation
+    ``e`` that is at most ``hypot(max(step_n, step_e) cos e, 1 cm sin e) / sqrt 12`` (3.2 mm
+    toward the horizon at 35 deg latitude, the larger horizontal step in any azimuth).
+    """
+    dn, de = geodesy.deg_e7_step_m(lat_deg)
+    el = np.asarray(el_rad, dtype=float)
+    return np.hypot(max(dn, de) * np.cos(el), ALTITUDE_STEP_M * np.sin(el)) / math.sqrt(12.0)
+
+
+def planning_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
+    """LOS std of the total positioning error the expected RCS is planned with, metres.
+
+    The tolerance ball (``tolerance / sqrt 5``) and the encoding of the decoded waypoints
+    (:func:`encoding_los_std_m` at the origin's latitude), independent: in quadrature.
+    """
+    tol = float(scattering.los_std_from_tolerance(scenario.swarm.tolerance_m))
+    return np.hypot(tol, encoding_los_std_m(scenario.origin.lat_deg, el_rad))
+
+
+def flight_tolerance_m(required_tolerance_m, scenario: Scenario) -> np.ndarray:
+    """Ball radius left for flight when a total ``required_tolerance_m`` (ball radius) must also
+    carry the waypoint encoding; 0 where the encoding alone exceeds it, inf stays inf."""
+    req = scattering.los_std_from_tolerance(required_tolerance_m)
+    enc = float(encoding_los_std_m(scenario.origin.lat_deg))
+    with np.errstate(invalid="ignore"):
+        left = np.sqrt(np.maximum(req * req - enc * enc, 0.0))
+    return scattering.tolerance_from_los_std(np.where(np.isinf(req), np.inf, left))
 
 
 def default_formation(spec: FormationSpec, seed: int) -> np.ndarray:
@@ -208,6 +260,7 @@ class _RowJob:
     request: SynthesisRequest  # a chunk's first (cold) cell
     warm_request: SynthesisRequest  # the cells warm-started from the previous one
     seed: int
+    evaluation: "_Evaluation"
     default_offsets: np.ndarray = field(repr=False)
     warm: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # start of the first cell
 
@@ -226,35 +279,44 @@ class _CellOut:
     synthesis_seconds: float
 
 
-def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversample: float):
-    """Per-sector peak and mean ``|AF|^2/N`` (dB), the overall sector mean (dB), its expected
-    value under the tolerance (dB) and the tolerance keeping it within 1 dB (m).
+@dataclass(frozen=True)
+class _Evaluation:
+    """How a cell's figures are measured: grid density, refined maxima, the planning LOS std."""
 
-    The same sampling and weights as :func:`mavstealth.physics.formation.evaluate`, without its
-    search of the whole sphere (the cell cost needs the sectors only).
+    oversample: float
+    refine: int
+    los_std_m: float
+
+
+def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversample: float = formation.EVALUATE_OVERSAMPLE,
+                   *, refine: int = formation.PEAK_REFINE_STARTS, los_std_m: float | None = None):
+    """Per-sector peak and mean ``|AF|^2/N`` (dB), the overall sector mean (dB), its expected
+    value under the positioning error (dB) and the total tolerance keeping it within 1 dB (m).
+
+    The peaks are bounds over each sector (:func:`mavstealth.physics.formation.sector_bounds`:
+    a grid ``oversample`` times the Nyquist density, ``refine`` local maxima polished), the
+    same figures as :func:`mavstealth.physics.formation.evaluate` without its search of the
+    whole sphere (the cell cost needs the sectors only). ``los_std_m``: the LOS std the
+    expected figure is taken under (None: the spec's tolerance ball alone).
     """
-    dirs, w, idx = formation.sector_samples(sectors, spec.wavelength_m, spec.box_m, oversample)
     n = spec.uav_count
-    rel = scattering.power_pattern(offsets_m, dirs, spec.wavelength_m, phase_bits) / n
-    k = len(sectors)
-    peak = np.full(k, -np.inf)
-    np.maximum.at(peak, idx, rel)
-    mean = np.bincount(idx, weights=w * rel, minlength=k)
-    omega = np.array([s.solid_angle_sr for s in sectors])
-    if not np.all(omega > 0):
-        omega = np.ones(k)
-    overall = float(mean @ (omega / omega.sum()))
-    expected = float(expected_rel(overall, n, spec.tolerance_m, spec.wavelength_m))
+    bounds = formation.sector_bounds(offsets_m, spec.wavelength_m, phase_bits, sectors, spec.box_m,
+                                     oversample=oversample, refine=refine)
+    overall = bounds.overall_mean_rel
+    los = float(scattering.los_std_from_tolerance(spec.tolerance_m)) if los_std_m is None else float(los_std_m)
+    expected = float(expected_rel_los(overall, n, los, spec.wavelength_m))
     req_los = float(scattering.los_std_for_loss(overall, spec.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
     to_db = lambda x: 10.0 * np.log10(np.maximum(x, 1e-30))  # noqa: E731
-    return (tuple(float(v) for v in to_db(peak)), tuple(float(v) for v in to_db(mean)), float(to_db(overall)),
-            float(to_db(expected)), float(scattering.tolerance_from_los_std(req_los)))
+    return (tuple(float(v) for v in to_db(bounds.peak_rel)), tuple(float(v) for v in to_db(bounds.mean_rel)),
+            float(to_db(overall)), float(to_db(expected)), float(scattering.tolerance_from_los_std(req_los)))
 
 
 def _evaluate(job: _RowJob, cell: _CellJob, offsets, bits, synthesized, seconds) -> _CellOut:
     if not cell.eval_sectors:
         return _CellOut(cell.cell, offsets, bits, synthesized, (), (), math.nan, math.nan, math.inf, seconds)
-    peak, mean, overall, expected, req = sector_figures(job.spec, offsets, bits, cell.eval_sectors, job.request.oversample)
+    ev = job.evaluation
+    peak, mean, overall, expected, req = sector_figures(job.spec, offsets, bits, cell.eval_sectors, ev.oversample,
+                                                        refine=ev.refine, los_std_m=ev.los_std_m)
     return _CellOut(cell.cell, np.asarray(offsets), np.asarray(bits, dtype=np.int8), synthesized, peak, mean,
                     overall, expected, req, seconds)
 
@@ -523,7 +585,8 @@ def _pd_pair(scenario, threat, peak_db):
     sigma = sw.uav_count * sw.uav_rcs_m2
     rel = np.where(threat.visible, 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
     pd_i = pd_per_radar(scenario, threat.range_min_m, sigma * rel, threat.visible)
-    rel_e = expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m)
+    el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad)), np.abs(np.nan_to_num(threat.el_max_rad)))
+    rel_e = expected_rel_los(rel, sw.uav_count, planning_los_std_m(scenario, el), sw.wavelength_m)
     pd_e = pd_per_radar(scenario, threat.range_min_m, sigma * rel_e, threat.visible)
     return pd_i, pd_e
 
@@ -531,17 +594,20 @@ def _pd_pair(scenario, threat, peak_db):
 def _planned_pd(scenario, threat, peak_db, which: PdKind, cells=None) -> np.ndarray:
     """Combined planned Pd of the cells (all, or the subset ``cells`` that ``peak_db`` rows hold)."""
     if cells is not None:
-        threat = _Rows(threat.range_min_m[cells], threat.visible[cells])
+        threat = _Rows(threat.range_min_m[cells], threat.visible[cells], threat.el_min_rad[cells],
+                       threat.el_max_rad[cells])
     pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
     return detection.combine(pd_i if which == PdKind.IDEAL else pd_e, axis=1)
 
 
 @dataclass(frozen=True)
 class _Rows:
-    """The two ThreatMap fields the Pd needs, for a subset of cells."""
+    """The ThreatMap fields the Pd needs, for a subset of cells."""
 
     range_min_m: np.ndarray
     visible: np.ndarray
+    el_min_rad: np.ndarray
+    el_max_rad: np.ndarray
 
 
 def _merge(default_arrays, synthesized: dict[int, "_CellOut"], threat, scenario, which, default_pd):
@@ -595,6 +661,8 @@ class _Runner:
         self.common = dict(
             spec=spec, request=request, warm_request=replace(request, starts=1, iterations=settings.warm_iterations),
             seed=fc.seed, default_offsets=default,
+            evaluation=_Evaluation(settings.evaluate_oversample, settings.peak_refine,
+                                   float(planning_los_std_m(scenario))),
         )
 
     def run(self, jobs: dict[int, "_CellJob"]) -> dict[int, "_CellOut"]:

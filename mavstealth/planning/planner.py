@@ -18,13 +18,13 @@ from typing import Callable
 import numpy as np
 
 from mavstealth.planning import colony as aco, cost_map as cellcost, dijkstra as reference
-from mavstealth.physics import detection
+from mavstealth.physics import detection, scattering
 from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.physics.formation import FormationSpec
 from mavstealth.planning.grid import GraphCost, Grid, cell_of_point, cells_along, grid_from_scenario
-from mavstealth.model.plan import (CostWeights, GridShape, PathPd, PdKind, Plan, PlanMetrics, PlanMode,
-                                   PlannedCell, RadarPd)
+from mavstealth.model.plan import (CostWeights, ErrorBudget, GridShape, PathPd, PdKind, Plan, PlanMetrics,
+                                   PlanMode, PlannedCell, RadarPd)
 from mavstealth.model.scenario import PlanRcs, Scenario
 from mavstealth.physics.threat import ThreatMap, threat_map
 
@@ -246,17 +246,20 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
         # reported next to the incoherent model it was planned with.
         offsets = np.broadcast_to(default_offsets, (len(path),) + default_offsets.shape)
         bits = np.zeros((len(path), sw.uav_count), dtype=np.int8)
-        peak_db, mean_db, req = _fixed_formation_figures(spec, default_offsets, threat, path, cmap)
+        peak_db, mean_db, req = _fixed_formation_figures(scenario, spec, default_offsets, threat, path, cmap)
         rel = np.where(threat.visible[path], 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
         sigma = sw.uav_count * sw.uav_rcs_m2
         rng_m = threat.range_min_m[path]
         vis = threat.visible[path]
         pd_i = cellcost.pd_per_radar(scenario, rng_m, sigma * rel, vis)
-        pd_e = cellcost.pd_per_radar(
-            scenario, rng_m, sigma * cellcost.expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m), vis)
+        el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
+        rel_e = cellcost.expected_rel_los(rel, sw.uav_count, cellcost.planning_los_std_m(scenario, el), sw.wavelength_m)
+        pd_e = cellcost.pd_per_radar(scenario, rng_m, sigma * rel_e, vis)
         synth = np.zeros_like(vis)
     pd_b = cmap.pd_baseline[path]
     planned = {"ideal": pd_i, "expected": pd_e, "baseline": pd_b}[planned_with]
+    los = float(cellcost.planning_los_std_m(scenario))
+    flight_tol = cellcost.flight_tolerance_m(req, scenario)
 
     cells = []
     for j, node in enumerate(path):
@@ -264,8 +267,10 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
         vis = threat.visible[node]
         worst_mean = float(np.nanmax(mean_db[j])) if vis.any() and np.isfinite(mean_db[j]).any() else 0.0
         worst_peak = float(np.nanmax(peak_db[j])) if vis.any() and np.isfinite(peak_db[j]).any() else 0.0
-        expected_mean = 10 * math.log10(float(cellcost.expected_rel(
-            10 ** (worst_mean / 10), sw.uav_count, sw.tolerance_m, sw.wavelength_m)))
+        expected_mean = 10 * math.log10(float(cellcost.expected_rel_los(
+            10 ** (worst_mean / 10), sw.uav_count, los, sw.wavelength_m)))
+        expected_peak = 10 * math.log10(float(cellcost.expected_rel_los(
+            10 ** (worst_peak / 10), sw.uav_count, los, sw.wavelength_m)))
         cells.append(PlannedCell(
             ix=int(ix), iy=int(iy),
             center_m=(float(centers[node, 0] * 1e3), float(centers[node, 1] * 1e3)),
@@ -279,6 +284,8 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
             required_tolerance_m=float(req[j]),
             radars=tuple(int(r) for r in np.flatnonzero(synth[j])),
             peak_suppression_db=worst_peak,
+            expected_peak_suppression_db=expected_peak,
+            required_flight_tolerance_m=float(flight_tol[j]),
         ))
 
     cell_pd = {k: detection.combine(v, axis=1) for k, v in (("ideal", pd_i), ("expected", pd_e), ("baseline", pd_b))}
@@ -313,6 +320,12 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
         worst_peak_suppression_db=max(c.peak_suppression_db for c in cells),
         tightest_required_tolerance_m=_finite(float(np.nanmin(req))) if mode == STEALTH else None,
         tolerance_m=sw.tolerance_m,
+        error_budget=ErrorBudget(
+            tolerance_m=sw.tolerance_m,
+            tolerance_los_std_m=float(scattering.los_std_from_tolerance(sw.tolerance_m)),
+            encoding_los_std_m=float(cellcost.encoding_los_std_m(scenario.origin.lat_deg)),
+            total_los_std_m=los,
+        ),
     )
     return Plan(
         scenario_name=scenario.name,
@@ -324,7 +337,7 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
     )
 
 
-def _fixed_formation_figures(spec, offsets, threat: ThreatMap, path, cmap: CellMap):
+def _fixed_formation_figures(scenario, spec, offsets, threat: ThreatMap, path, cmap: CellMap):
     r = threat.shape[1]
     peak = np.full((len(path), r), np.nan)
     mean = np.full((len(path), r), np.nan)
@@ -335,7 +348,8 @@ def _fixed_formation_figures(spec, offsets, threat: ThreatMap, path, cmap: CellM
         if not vis.size or cmap.status[node] == CellStatus.SATURATED:
             continue
         sectors = tuple(cellcost.sector_of(threat, int(node), int(k)) for k in vis)
-        p, m, _, _, tol = cellcost.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().oversample)
+        p, m, _, _, tol = cellcost.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().evaluate_oversample,
+                                                  los_std_m=float(cellcost.planning_los_std_m(scenario)))
         peak[j, vis] = p
         mean[j, vis] = m
         req[j] = tol

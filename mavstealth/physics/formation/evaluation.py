@@ -20,7 +20,7 @@ EVALUATE_OVERSAMPLE = 3.0
 REQUIRED_TOLERANCE_LOSS_DB = 1.0
 # Local peak refinement of the sector maxima (sector_bounds): the best local maxima of the
 # dense grid in each sector are polished by projected gradient ascent inside the sector box.
-PEAK_REFINE_STARTS = 4
+PEAK_REFINE_STARTS = 12
 PEAK_REFINE_STEPS = 25
 
 
