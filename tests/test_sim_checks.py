@@ -283,3 +283,46 @@ def test_separation_below_the_requirement_is_a_violation():
     closest = min(seps, key=lambda v: v.size_m)
     assert "UAVs" in closest.detail and ("held window of cell" in closest.detail or "outside the held windows" in closest.detail)
     assert closest.t_start_s <= report.min_separation_t_s <= closest.t_end_s
+
+
+# A planner frame rotated by 1 deg (issue 11 item 6): four UAVs in two pairs, each pair's offset
+# (41 lambda/4 east, 4.3 m north) cancelling toward a radar 19.5 km due east (two-way phase
+# 41 pi). Turned by 1 deg about the vertical, the pair's path difference changes by
+# 4.3 m * sin(1 deg) = lambda/4 (pi two-way): the pairs add up instead of cancelling. The plan
+# claims the same Pd for both; the check's truth (pymap3d, the radar's geodetic position) sees
+# the nulls of the true frame hold and those of the rotated one miss.
+_PAIR_EAST_M = 41 * 299792458.0 / 1e9 / 4
+_NULL_TOML = F.SCENARIO_TOML.format(n=4).replace("x_km = 6.0\ny_km = 3.0", "x_km = 19.5\ny_km = 0.0")
+
+
+def _null_formation(rotation_deg: float) -> np.ndarray:
+    f = np.array([[0.0, 0.0, 0.0], [_PAIR_EAST_M, 4.3, 0.0], [0.0, -6.0, 1.0], [_PAIR_EAST_M, -1.7, 1.0]])
+    f -= f.mean(axis=0)
+    a = np.radians(rotation_deg)
+    rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return f @ rot.T
+
+
+@pytest.mark.parametrize("rotation_deg,exceeded", [(0.0, False), (1.0, True), (-1.0, True)])
+def test_a_planner_frame_rotated_by_one_degree_fails_the_achieved_stealth(monkeypatch, rotation_deg, exceeded):
+    from mavstealth.io.scenario_file import parse_scenario_toml
+
+    sc = parse_scenario_toml(_NULL_TOML, source="rotated-frame")
+    f = _null_formation(rotation_deg)
+    monkeypatch.setattr(F, "formations", lambda n, seed=0, **kw: [f, f])
+    missions, plan = F.build(n=4)
+    plan = dataclasses.replace(plan, cells=tuple(dataclasses.replace(c, pd_stealth=0.1, pd_stealth_expected=0.1)
+                                                 for c in plan.cells))
+    report, _ = run_check(plan, sc, missions, epoch_utc=F.EPOCH)
+    assert report.status == ExitStatus.OK  # formation and separation hold either way
+    achieved = [c.pd_achieved_max for c in report.cells]
+    if exceeded:
+        assert min(achieved) > 0.9  # the radar sees the pairs add up
+        assert not report.stealth_ok and report.stealth_exceeded_cells == [0, 1]
+        assert report.to_dict()["stealth_ok"] is False
+    else:
+        # the ideal nulls hold (Pd < 1e-4) on the true track; the flown ones lose depth only to the
+        # int32 deg*1e7 encoding (about 5 mm, -13 dB relative to incoherent at worst)
+        assert max(c.pd_ideal_track_max for c in report.cells) < 1e-4
+        assert max(achieved) < 0.08
+        assert report.stealth_ok and report.to_dict()["stealth_exceeded_cells"] == []

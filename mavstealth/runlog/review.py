@@ -31,13 +31,9 @@ from rich.table import Table
 
 from mavstealth.runlog import schemas as rs
 from mavstealth.model.errors import RunLogError
+from sim.core.checks import PD_EXCESS_ABS, pd_exceeds
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-# A planned Pd is called "exceeded" when the achieved one is this much above it (absolute) and
-# this factor above it (relative): Pd values of 1e-6 vs 2e-6 are not an anomaly.
-PD_EXCESS_ABS = 0.01
-PD_EXCESS_REL = 2.0
 
 
 @dataclass
@@ -444,8 +440,7 @@ def _sim_section(c: RunLogContents, anomalies: list[str]) -> dict[str, Any]:
         "rms_error_m", "tolerance_m", "tolerance_ok", "min_separation_m")} for cell in cells]
     exceeded = [cell for cell in cells
                 if cell.get("pd_achieved") is not None and cell.get("pd_planned") is not None
-                and cell["pd_achieved"] > cell["pd_planned"] + PD_EXCESS_ABS
-                and cell["pd_achieved"] > PD_EXCESS_REL * cell["pd_planned"]]
+                and pd_exceeds(cell["pd_achieved"], cell["pd_planned"])]
     if exceeded:
         worst = max(exceeded, key=lambda x: x["pd_achieved"] - x["pd_planned"])
         anomalies.append(

@@ -48,6 +48,15 @@ from sim.core.runner import ExitStatus, FleetSim, Recorder, RunResult
 
 CHUNK_STEPS = 64
 SERIES_HZ = 5.0
+# A planned Pd is "exceeded" when the achieved one is this much above it (absolute) and this
+# factor above it (relative): Pd values of 1e-6 against 2e-6 are not an anomaly.
+PD_EXCESS_ABS = 0.01
+PD_EXCESS_REL = 2.0
+
+
+def pd_exceeds(achieved, planned) -> bool:
+    """Whether an achieved Pd exceeds the planned one (:data:`PD_EXCESS_ABS`, :data:`PD_EXCESS_REL`)."""
+    return achieved > planned + PD_EXCESS_ABS and achieved > PD_EXCESS_REL * planned
 
 
 def enu_rotation(lat_deg, lon_deg) -> np.ndarray:
@@ -526,6 +535,17 @@ class CheckReport:
         return not any(v.kind == "separation" for v in self.violations)
 
     @property
+    def stealth_exceeded_cells(self) -> list[int]:
+        """Cells whose achieved Pd (the truth along the flown track) exceeds the planned one
+        (:func:`pd_exceeds`); not part of :attr:`status`."""
+        return [c.cell for c in self.cells if not (math.isnan(c.pd_achieved_max) or math.isnan(c.pd_planned))
+                and pd_exceeds(c.pd_achieved_max, c.pd_planned)]
+
+    @property
+    def stealth_ok(self) -> bool:
+        return not self.stealth_exceeded_cells
+
+    @property
     def max_error_m(self) -> float:
         vals = [c.max_m for c in self.cells if c.max_error_m]
         return max(vals) if vals else float("nan")
@@ -583,6 +603,8 @@ class CheckReport:
             "mean_pd_achieved": (float(np.mean([c.pd_achieved_mean for c in self.cells
                                                  if not math.isnan(c.pd_achieved_mean)]))
                                  if pd_a else None),
+            "stealth_ok": self.stealth_ok,
+            "stealth_exceeded_cells": self.stealth_exceeded_cells,
             "violation_count": len(self.violations),
             "violations": [v.to_dict() for v in self.violations[:max_violations]],
             "cells": cells,
