@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, Callable
 
 from mavstealth.model.errors import ScenarioError
-from mavstealth.model.propagation import STANDARD_K_FACTOR, Propagation, PropagationModel
+from mavstealth.model.propagation import DEFAULT_K_FACTOR_RANGE, STANDARD_K_FACTOR, Propagation, PropagationModel
 
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 
@@ -83,6 +83,9 @@ class Swarm:
     # min_separation_m + separation_margin_m, so tracking and encoding errors never bring two
     # UAVs under min_separation_m, which is what the sim enforces.
     separation_margin_m: float = 0.2
+    # Bound on the formation's yaw about the local vertical as flown, against the planned
+    # layout: pads every threat sector's azimuth span (mavstealth/physics/threat.py).
+    heading_error_deg: float = 0.05
 
     @property
     def wavelength_m(self) -> float:
@@ -125,6 +128,10 @@ class Radar:
     losses_db: float
     pfa: float
     pulses: int
+    # How well the site is known: horizontal radius and mast height bound, m (threat sectors
+    # are padded for them, mavstealth/physics/threat.py).
+    position_uncertainty_m: float = 50.0
+    alt_uncertainty_m: float = 5.0
 
     @property
     def position_m(self) -> tuple[float, float, float]:
@@ -336,13 +343,7 @@ class _Reader:
         )
         planner = self.table("planner", required=False).build(Planner, _planner)
         formation = self.table("formation", required=False).build(FormationConfig, _formation)
-        propagation = self.table("propagation", required=False).build(
-            Propagation,
-            lambda r: dict(
-                model=r.choice("model", PropagationModel, PropagationModel.EARTH),
-                k_factor=r.number("k_factor", STANDARD_K_FACTOR, gt=0, le=100),
-            ),
-        )
+        propagation = self.table("propagation", required=False).build(Propagation, _propagation)
         self.done()
         return Scenario(
             name=name,
@@ -404,6 +405,7 @@ def _swarm(r: _Reader) -> dict[str, Any]:
         phase_bits=r.boolean("phase_bits", False),
         tolerance_wavelengths=r.number("tolerance_wavelengths", 0.1, gt=0, le=10),
         separation_margin_m=r.number("separation_margin_m", 0.2, ge=0, le=100),
+        heading_error_deg=r.number("heading_error_deg", 0.05, ge=0, le=10),
     )
     return values
 
@@ -434,6 +436,8 @@ def _radar(r: _Reader, index: int) -> dict[str, Any]:
         losses_db=r.number("losses_db", 0.0, ge=0),
         pfa=r.number("pfa", 1e-6, gt=0, lt=1),
         pulses=r.integer("pulses", 1, ge=1, le=8096),
+        position_uncertainty_m=r.number("position_uncertainty_m", 50.0, ge=0, le=10000),
+        alt_uncertainty_m=r.number("alt_uncertainty_m", 5.0, ge=0, le=1000),
     )
 
 
@@ -457,6 +461,21 @@ def _planner(r: _Reader) -> dict[str, Any]:
     if abs(values["alpha"] + values["beta"] - 1.0) > 1e-9:
         r.fail("beta", values["beta"], f"alpha + beta must equal 1 (eq. 15); alpha = {values['alpha']:g}")
     return values
+
+
+def _propagation(r: _Reader) -> dict[str, Any]:
+    k = r.number("k_factor", STANDARD_K_FACTOR, gt=0, le=100)
+    k_min = r.number("k_factor_min", min(DEFAULT_K_FACTOR_RANGE[0], k), gt=0, le=100)
+    k_max = r.number("k_factor_max", max(DEFAULT_K_FACTOR_RANGE[1], k), gt=0, le=100)
+    if k_min > k:
+        r.fail("k_factor_min", k_min, f"must be <= k_factor = {k:g} (the range must hold the nominal k)")
+    if k_max < k:
+        r.fail("k_factor_max", k_max, f"must be >= k_factor = {k:g} (the range must hold the nominal k)")
+    return dict(
+        model=r.choice("model", PropagationModel, PropagationModel.EARTH),
+        k_factor=k, k_factor_min=k_min, k_factor_max=k_max,
+        ground_reflection=r.boolean("ground_reflection", False),
+    )
 
 
 def _formation(r: _Reader) -> dict[str, Any]:

@@ -59,6 +59,24 @@ while the ground distance is within the sum of the two tangent distances
 
 (54 km for a 10 m mast and a swarm at 100 m). Heights below the surface count as zero.
 
+Ground reflection: the image direction
+--------------------------------------
+Over flat ground or sea a second ray reaches the swarm from the radar, reflected at the
+specular point ``P`` on the (equivalent) surface, where the grazing angles toward both ends
+are equal. With ``psi(x, h)`` the elevation of a point at height ``h`` and ground distance
+``x`` seen from the surface (``equivalent_earth_elevation_rad(x, 0, h, R, k)``), ``P`` lies at
+the ground distance ``d1`` from the swarm that solves
+
+    psi(d1, h_s) = psi(d - d1, h_r)                                 (0 < d1 < d, one root)
+
+(the left side falls and the right side rises with ``d1``; flat earth: ``d1 = d h_s / (h_s + h_r)``).
+The reflected ray arrives from ``P``: the *image direction* (the radar mirrored below the
+tangent plane at ``P``, straight behind it) has the direct ray's azimuth and the elevation of
+``P`` seen from the swarm, ``el_image = equivalent_earth_elevation_rad(d1, h_s, 0, R, k)``,
+about ``-(h_s + h_r) / d - d / (2 k R)``. It is carried onto the WGS84 direct elevation as the
+refraction is: ``el + (el_image - el_k(d))``. No reflected ray where ``P`` lies beyond the
+horizon of either end (``psi <= 0`` at the root) or the radar is not above the surface: ``nan``.
+
 Paper-faithful flat plane
 -------------------------
 ``PropagationModel.FLAT_PAPER``: the plan plane is taken as flat, heights as plane heights,
@@ -90,7 +108,12 @@ class Look:
     ``az_rad`` in ``[0, 2 pi)`` from east counter-clockwise and ``el_rad`` above the local
     horizontal, both in the swarm point's local ENU, toward the radar; ``range_m`` the slant
     range, ``ground_range_m`` the distance along the (effective) earth's surface,
-    ``visible`` False where the radar is below the swarm's horizon.
+    ``visible`` False where the radar is below the swarm's horizon. ``image_el_rad``: elevation
+    of the ground-reflected ray (the radar's image, same azimuth; module docstring), ``nan``
+    where there is none or it was not asked for. ``el_line_rad`` (the straight WGS84 line),
+    ``h_swarm_m``, ``h_radar_m`` (above the smooth surface) and ``radius_m`` (the sphere the
+    refraction is reckoned on) let :func:`elevation_at_k` and :func:`image_elevation_at_k`
+    redo the elevation for another ``k`` without the WGS84 step (nan: not recorded).
     """
 
     az_rad: np.ndarray
@@ -98,9 +121,19 @@ class Look:
     range_m: np.ndarray
     ground_range_m: np.ndarray
     visible: np.ndarray
+    image_el_rad: np.ndarray | None = None
+    el_line_rad: np.ndarray | None = None
+    h_swarm_m: np.ndarray | None = None
+    h_radar_m: np.ndarray | None = None
+    radius_m: np.ndarray | None = None
+
+    _OPTIONAL = ("image_el_rad", "el_line_rad", "h_swarm_m", "h_radar_m", "radius_m")
 
     def __post_init__(self):
-        for name in ("az_rad", "el_rad", "range_m", "ground_range_m", "visible"):
+        for name in self._OPTIONAL:
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, np.full(np.shape(self.el_rad), np.nan))
+        for name in ("az_rad", "el_rad", "range_m", "ground_range_m", "visible") + self._OPTIONAL:
             arr = np.array(getattr(self, name))
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -148,6 +181,64 @@ def equivalent_earth_elevation_rad(ground_range_m, h_from_m, h_to_m, radius_m, k
     return np.arctan2(vertical, r_to * np.sin(g))
 
 
+def specular_ground_range_m(ground_range_m, h_from_m, h_to_m, radius_m, k_factor=STANDARD_K_FACTOR,
+                            iterations: int = 16):
+    """Ground distance ``d1`` from the observer to the specular point (module docstring), m.
+
+    Solves ``psi(d1, h_from) = psi(d - d1, h_to)`` on the equivalent sphere: Kerr's cubic
+    (``h << R``, within ~5e-5 d of the root) brackets it (the whole ``[0, d]`` where that
+    bracket misses the sign change), ``iterations`` halvings and a final secant step narrow it
+    (to well under a millimetre at 150 km). Returns ``(d1_m, grazing_rad)``; ``grazing_rad <= 0``
+    means the specular point is beyond a horizon.
+    """
+    d, h1, h2, radius = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in
+                                              (ground_range_m, h_from_m, h_to_m, radius_m)))
+
+    def f(x):
+        return (equivalent_earth_elevation_rad(x, 0.0, h1, radius, k_factor)
+                - equivalent_earth_elevation_rad(d - x, 0.0, h2, radius, k_factor))
+
+    re = float(k_factor) * radius
+    a, b = np.maximum(h1, 0.0), np.maximum(h2, 0.0)
+    p = 2.0 / np.sqrt(3.0) * np.sqrt(re * (a + b) + 0.25 * d * d)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        phi = np.arccos(np.clip(2.0 * re * (a - b) * d / p**3, -1.0, 1.0))
+    guess = np.nan_to_num(0.5 * d + p * np.cos((phi + np.pi) / 3.0))
+    width = 1e-4 * d + 1.0
+    lo, hi = np.clip(guess - width, 0.0, d), np.clip(guess + width, 0.0, d)
+    wide = ~((f(lo) >= 0) & (f(hi) <= 0))
+    lo, hi = np.where(wide, 0.0, lo), np.where(wide, d, hi)
+    steps = int(iterations) + (48 if wide.any() else 0)
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        pos = f(mid) > 0
+        lo = np.where(pos, mid, lo)
+        hi = np.where(pos, hi, mid)
+    f_lo, f_hi = f(lo), f(hi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d1 = np.where(f_lo > f_hi, lo + f_lo * (hi - lo) / (f_lo - f_hi), 0.5 * (lo + hi))
+    d1 = np.clip(np.nan_to_num(d1), lo, hi)
+    return d1, equivalent_earth_elevation_rad(d1, 0.0, h1, radius, k_factor)
+
+
+def image_elevation_rad(ground_range_m, h_from_m, h_to_m, radius_m, k_factor=STANDARD_K_FACTOR):
+    """Elevation of the ground-reflected ray on the equivalent sphere (the image direction).
+
+    ``equivalent_earth_elevation_rad(d1, h_from, 0, R, k)`` toward the specular point ``d1``
+    (:func:`specular_ground_range_m`); ``nan`` where the specular point is beyond a horizon
+    or either end is not above the surface (only the points within the horizon are solved).
+    """
+    d, h1, h2, radius = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in
+                                              (ground_range_m, h_from_m, h_to_m, radius_m)))
+    out = np.full(d.shape, np.nan)
+    todo = (h1 > 0) & (h2 > 0) & (d <= horizon_ground_range_m(h1, h2, radius, k_factor))
+    if todo.any():
+        d1, grazing = specular_ground_range_m(d[todo], h1[todo], h2[todo], radius[todo], k_factor)
+        el = equivalent_earth_elevation_rad(d1, h1[todo], 0.0, radius[todo], k_factor)
+        out[todo] = np.where(grazing > 0, el, np.nan)
+    return out
+
+
 def horizon_ground_range_m(h1_m, h2_m, radius_m, k_factor=STANDARD_K_FACTOR):
     """Largest ground distance at which points at heights ``h1_m`` and ``h2_m`` see each other.
 
@@ -187,7 +278,7 @@ def ecef_delta_to_enu(dx, dy, dz, lat_deg, lon_deg):
 
 
 def look_geodetic(lat_deg, lon_deg, h_m, radar_lat_deg, radar_lon_deg, radar_h_m, *,
-                  k_factor: float = STANDARD_K_FACTOR, surface_h_m: float = 0.0) -> Look:
+                  k_factor: float = STANDARD_K_FACTOR, surface_h_m: float = 0.0, image: bool = False) -> Look:
     """Radars seen from swarm points given on WGS84 (all arguments broadcast together).
 
     Parameters
@@ -202,6 +293,8 @@ def look_geodetic(lat_deg, lon_deg, h_m, radar_lat_deg, radar_lon_deg, radar_h_m
     surface_h_m : float
         Ellipsoidal height of the smooth earth surface that the refraction and the horizon
         are reckoned from (the scenario origin's height), m.
+    image : bool
+        Also the elevation of the ground-reflected ray (``Look.image_el_rad``).
 
     Returns
     -------
@@ -223,14 +316,41 @@ def look_geodetic(lat_deg, lon_deg, h_m, radar_lat_deg, radar_lon_deg, radar_h_m
     g = np.arctan2(rho, r_s + u)  # central angle on the local sphere
     h_r = np.hypot(rho, r_s + u) - radius
     d = radius * g
-    el = el_line + (equivalent_earth_elevation_rad(d, h_s, h_r, radius, k_factor)
-                    - equivalent_earth_elevation_rad(d, h_s, h_r, radius, 1.0))
+    el_k = equivalent_earth_elevation_rad(d, h_s, h_r, radius, k_factor)
+    el = el_line + (el_k - equivalent_earth_elevation_rad(d, h_s, h_r, radius, 1.0))
     visible = d <= horizon_ground_range_m(h_s, h_r, radius, k_factor)
-    return Look(az_rad=az, el_rad=el, range_m=slant, ground_range_m=d, visible=visible)
+    image_el = None
+    if image:
+        image_el = el + (image_elevation_rad(d, h_s, h_r, radius, k_factor) - el_k)
+    return Look(az_rad=az, el_rad=el, range_m=slant, ground_range_m=d, visible=visible, image_el_rad=image_el,
+                el_line_rad=el_line, h_swarm_m=np.broadcast_to(h_s, d.shape), h_radar_m=h_r, radius_m=radius)
+
+
+def elevation_at_k(look: Look, k_factor: float) -> np.ndarray:
+    """The elevation of ``look`` (from :func:`look_geodetic`) with another ``k_factor``, rad."""
+    d, hs, hr, radius = look.ground_range_m, look.h_swarm_m, look.h_radar_m, look.radius_m
+    return look.el_line_rad + (equivalent_earth_elevation_rad(d, hs, hr, radius, k_factor)
+                               - equivalent_earth_elevation_rad(d, hs, hr, radius, 1.0))
+
+
+def image_elevation_at_k(look: Look, k_factor: float) -> np.ndarray:
+    """The ground-reflected ray's elevation of ``look`` with ``k_factor`` (module docstring), rad."""
+    d, hs, hr, radius = look.ground_range_m, look.h_swarm_m, look.h_radar_m, look.radius_m
+    return elevation_at_k(look, k_factor) + (image_elevation_rad(d, hs, hr, radius, k_factor)
+                                             - equivalent_earth_elevation_rad(d, hs, hr, radius, k_factor))
+
+
+def visible_at(look: Look, k_factor: float, radar_raise_m=0.0) -> np.ndarray:
+    """Whether the radar of ``look``, ``radar_raise_m`` higher, is within the horizon at ``k_factor``."""
+    return look.ground_range_m <= horizon_ground_range_m(look.h_swarm_m, look.h_radar_m + radar_raise_m,
+                                                         look.radius_m, k_factor)
 
 
 def look_flat_paper(east_m, north_m, up_m, radar_east_m, radar_north_m, radar_up_m) -> Look:
-    """The paper's flat plane: straight lines in the plan plane, no horizon (broadcast)."""
+    """The paper's flat plane: straight lines in the plan plane, no horizon (broadcast).
+
+    ``image_el_rad``: the radar mirrored in the plane ``up = 0``, ``atan2(-zr - z, ground)``.
+    """
     dx = np.asarray(radar_east_m, dtype=float) - np.asarray(east_m, dtype=float)
     dy = np.asarray(radar_north_m, dtype=float) - np.asarray(north_m, dtype=float)
     dz = np.asarray(radar_up_m, dtype=float) - np.asarray(up_m, dtype=float)
@@ -242,13 +362,15 @@ def look_flat_paper(east_m, north_m, up_m, radar_east_m, radar_north_m, radar_up
         range_m=np.hypot(ground, dz),
         ground_range_m=ground,
         visible=np.ones(dx.shape, dtype=bool),
+        image_el_rad=np.arctan2(-(np.asarray(radar_up_m, dtype=float) + np.asarray(up_m, dtype=float)) + 0 * dz,
+                                ground),
     )
 
 
 def look_plan(east_m, north_m, up_m, radar_east_m, radar_north_m, radar_up_m, *,
               origin_lat_deg: float, origin_lon_deg: float, origin_h_m: float,
               model: PropagationModel = PropagationModel.EARTH,
-              k_factor: float = STANDARD_K_FACTOR) -> Look:
+              k_factor: float = STANDARD_K_FACTOR, image: bool = False) -> Look:
     """Radars seen from swarm reference points given in the plan plane (broadcast).
 
     Plan-plane points ``(east_m, north_m)`` around the scenario origin and heights ``up_m``
@@ -265,4 +387,4 @@ def look_plan(east_m, north_m, up_m, radar_east_m, radar_north_m, radar_up_m, *,
     rlat, rlon = reference_to_geodetic(radar_east_m, radar_north_m, origin_lat_deg, origin_lon_deg)
     h = float(origin_h_m) + np.asarray(up_m, dtype=float)
     rh = float(origin_h_m) + np.asarray(radar_up_m, dtype=float)
-    return look_geodetic(lat, lon, h, rlat, rlon, rh, k_factor=k_factor, surface_h_m=float(origin_h_m))
+    return look_geodetic(lat, lon, h, rlat, rlon, rh, k_factor=k_factor, surface_h_m=float(origin_h_m), image=image)
