@@ -386,3 +386,46 @@ class MissionDownload(_Transfer):
             return [self._request_list()]
         self.deadline_s = now_s + self.timing.item_timeout_s
         return [self._request(len(self.received))]
+
+
+class MissionClear(_Transfer):
+    """``MISSION_CLEAR_ALL`` until the vehicle's ``MISSION_ACK`` (resent on silence)."""
+
+    phase = "clear"
+
+    def __init__(self, ids: Ids, vehicle: str = "vehicle", timing: ProtocolTiming = ProtocolTiming(),
+                 mission_type: int = MissionType.MISSION):
+        super().__init__(ids, vehicle, timing, mission_type)
+
+    @property
+    def progress(self) -> tuple[int, int]:
+        return (1 if self.done else 0, 1)
+
+    def _clear(self):
+        return mavlink.MAVLink_mission_clear_all_message(self.ids.target_system, self.ids.target_component,
+                                                         self.mission_type)
+
+    def start(self, now_s: float) -> list:
+        self._started_s = now_s
+        self.deadline_s = now_s + self.timing.ack_timeout_s
+        return [self._clear()]
+
+    def handle(self, msg, now_s: float) -> list:
+        if self.finished or msg.get_type() != "MISSION_ACK":
+            return []
+        if not self._is_ours(msg):
+            self.ignored += 1
+            return []
+        if msg.type != ACCEPTED:
+            return self._reject(msg.type)
+        self.done = True
+        self.deadline_s = None
+        return []
+
+    def _on_deadline(self, now_s: float) -> list:
+        if self._tries >= self.timing.retries:
+            return self._timeout(now_s, "MISSION_ACK after MISSION_CLEAR_ALL")
+        self._tries += 1
+        self.retries += 1
+        self.deadline_s = now_s + self.timing.ack_timeout_s
+        return [self._clear()]

@@ -127,6 +127,8 @@ def run(args) -> int:
     out.print(summary)
     for r in report.failed:
         out.print(f"[red]{r.vehicle}[/red]: {r.error}")
+        if r.restored is not None:
+            out.print(f"{r.vehicle}: previous mission " + ("restored" if r.restored else "[red]NOT restored[/red]"))
     if args.json:
         atomic_write_text(args.json, json.dumps(report.to_dict(), indent=1) + "\n")
     if log is not None:

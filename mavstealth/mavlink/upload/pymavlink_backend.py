@@ -1,8 +1,9 @@
 """Upload every UAV's mission to its vehicle at once, prove it by read-back, optionally start.
 
 :func:`upload_fleet_pymavlink` opens one :class:`~mavstealth.mavlink.link.Link` per distinct connection, runs one
-worker thread per vehicle (heartbeat, upload, download, compare; then, with ``start``, arm and a
-MISSION_START sent to all vehicles together) and returns an :class:`UploadReport`: one
+worker thread per vehicle (heartbeat, download of the previous mission, upload, download,
+compare, and after a failed compare the previous mission uploaded again; then, with ``start``,
+arm and a MISSION_START sent to all vehicles together) and returns an :class:`UploadReport`: one
 :class:`VehicleResult` per vehicle, JSON-ready (:mod:`mavstealth.mavlink.upload.types`).
 :func:`mavstealth.mavlink.upload.upload_fleet` dispatches here or, with
 ``backend=Backend.MAVSDK``, to MAVSDK's ``MissionRawAsync``
@@ -32,7 +33,7 @@ from mavstealth.model.errors import LinkError, MissionMismatch, MissionRejected,
 from mavstealth.mavlink.fleet import FleetEntry
 from mavstealth.mavlink.link import HeartbeatInfo, Link, VehicleChannel
 from mavstealth.model.mission_item import Mission
-from mavstealth.mavlink.protocol import TRANSIENT_RESULTS, MissionDownload, MissionUpload
+from mavstealth.mavlink.protocol import TRANSIENT_RESULTS, MissionClear, MissionDownload, MissionUpload
 from mavstealth.mavlink.upload.types import (Backend, Phase, ProgressCallback, UploadOptions, UploadReport,
                                              VehicleResult)
 from mavstealth.mavlink.verify import VerifyMode, compare
@@ -126,6 +127,7 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
     if progress is None:  # no per-reply callback at all (it runs in the link's reader thread)
         on_progress = None
 
+    previous = _backup(w, options, progress)
     for attempt in range(1, options.attempts + 1):
         w.attempts = attempt
         up = MissionUpload(items, ch.ids, name, timing, no_space_until)
@@ -165,12 +167,61 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
         if verdict is True:
             return _finish(w, uploaded=True, verified=True, verify_mode=mode.value)
         if not ack_lost:  # accepted, yet the read-back failed or differs: report, do not retry
+            restored = _restore(w, options, mode, previous, no_space_until, progress)
             return _finish(w, uploaded=True, verified=False, verify_mode=mode.value,
-                           **_error_fields(verdict))
+                           **restored, **_error_fields(verdict))
         if attempt == options.attempts:
-            return _finish(w, verified=False, verify_mode=mode.value, **_error_fields(verdict))
+            restored = _restore(w, options, mode, previous, no_space_until, progress)
+            return _finish(w, verified=False, verify_mode=mode.value, **restored, **_error_fields(verdict))
         w.notes.append(f"attempt {attempt}: read-back after the lost ACK: {verdict}")
     raise AssertionError("unreachable: the attempt loop returns")
+
+
+def _backup(w: _Work, options: UploadOptions, progress):
+    """The vehicle's mission before ours, to restore after a failed verify (None: not wanted,
+    or not read; then nothing can be restored, which a note says)."""
+    if not (options.verify and options.restore_on_failure):
+        return None
+    _report(progress, w.mission.name, Phase.BACKUP)
+    down = MissionDownload(w.channel.ids, w.mission.name, options.timing, w.mission.items[0].mission_type)
+    try:
+        w.channel.run(down)
+    except LinkError as exc:
+        w.notes.append(f"previous mission not read ({exc}): it could not be restored after a failed verify")
+        return None
+    finally:
+        w.retries += down.retries
+    return down.items
+
+
+def _restore(w: _Work, options: UploadOptions, mode: VerifyMode, previous, no_space_until, progress) -> dict:
+    """After a failed verify: upload ``previous`` again (clear the mission when it was empty)
+    and read it back. Returns the result field ``restored`` (nothing when there is no backup)
+    and notes what happened."""
+    if previous is None:
+        return {}
+    ch, name = w.channel, w.mission.name
+    what = f"previous mission ({len(previous)} items)" if previous else "previous mission (empty)"
+    _report(progress, name, Phase.RESTORE, 0, len(previous))
+    mission_type = w.mission.items[0].mission_type
+    try:
+        for transfer in ((MissionUpload(previous, ch.ids, name, options.timing, no_space_until) if previous
+                          else MissionClear(ch.ids, name, options.timing, mission_type)),
+                         MissionDownload(ch.ids, name, options.timing, mission_type)):
+            try:
+                ch.run(transfer)
+            finally:
+                w.retries += transfer.retries
+    except LinkError as exc:
+        w.notes.append(f"{what} NOT restored after the failed verify: {exc}")
+        return {"restored": False}
+    mismatches = compare(previous, transfer.items, mode)
+    if mismatches:
+        w.notes.append(f"{what} NOT restored after the failed verify: its read-back differs "
+                       f"({len(mismatches)} mismatch(es), first: {mismatches[0]})")
+        return {"restored": False}
+    w.notes.append(f"{what} restored after the failed verify (read back equal)")
+    return {"restored": True}
 
 
 def _read_back(w: _Work, options: UploadOptions, mode: VerifyMode, on_progress):

@@ -29,6 +29,8 @@ class Phase(enum.Enum):
     HEARTBEAT = "heartbeat"
     UPLOAD = "upload"
     VERIFY = "verify"
+    BACKUP = "backup"  # reading the vehicle's mission before the upload
+    RESTORE = "restore"  # putting it back after a failed verify
     ARM = "arm"
     START = "start"
     DONE = "done"
@@ -63,6 +65,11 @@ class UploadOptions:
         With ``start``: how long each vehicle may take to become ready to arm (its SYS_STATUS
         pre-arm health: ArduPilot's home, EKF and sensor checks) and to accept ARM; a refused
         ARM is retried until then, and the vehicle's STATUSTEXT reasons are reported.
+    restore_on_failure : bool
+        With ``verify`` (pymavlink backend): read the vehicle's mission before the upload and,
+        when the read-back of ours fails or differs (forged or lost items), upload that
+        previous mission again and read it back; :attr:`VehicleResult.restored` says how
+        that went. One more download per vehicle.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -77,6 +84,7 @@ class UploadOptions:
     verify_mode: VerifyMode | None = None
     start: bool = False
     ready_timeout_s: float = 60.0
+    restore_on_failure: bool = True
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -114,6 +122,7 @@ class VehicleResult:
     ack_name: str | None = None
     mismatches: tuple[str, ...] = ()
     notes: tuple[str, ...] = ()
+    restored: bool | None = None  # after a failed verify: the previous mission put back (None: not tried)
 
     @property
     def ok(self) -> bool:
