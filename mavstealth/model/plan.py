@@ -295,7 +295,9 @@ class PlannedCell:
     tolerance and the waypoint encoding, ``metrics.error_budget``), ``pd_baseline`` with the
     incoherent swarm. ``required_tolerance_m`` is the total error (ball radius) the ideal
     nulls stand, ``required_flight_tolerance_m`` what it leaves for flight once the encoding
-    is carried (0: the encoding alone is too much).
+    is carried (0: the encoding alone is too much). ``margin_az_deg`` / ``margin_el_deg``: the
+    largest angular margin the cell's threat sectors are padded by over the radars that see it
+    (:mod:`mavstealth.physics.threat`, "Robust sectors"; nan: not recorded).
     """
 
     ix: int
@@ -314,6 +316,8 @@ class PlannedCell:
     peak_suppression_db: float = 0.0  # worst |AF|^2/N over every radar's whole span, dB (what the cost uses)
     expected_peak_suppression_db: float = math.nan  # the same under the total positioning error
     required_flight_tolerance_m: float = math.nan  # required_tolerance_m less the encoding (nan: not recorded)
+    margin_az_deg: float = math.nan  # threat sector padding, azimuth (nan: not recorded)
+    margin_el_deg: float = math.nan  # threat sector padding, elevation (nan: not recorded)
 
     def __post_init__(self):
         offsets = np.array(self.offsets_m, dtype=float)
@@ -430,7 +434,9 @@ def _cell_to_dict(c: PlannedCell) -> dict[str, Any]:
         "peak_suppression_db": c.peak_suppression_db,
         "expected_peak_suppression_db": _json_num(c.expected_peak_suppression_db),
     } | ({} if math.isnan(c.required_flight_tolerance_m) else {  # not recorded: left out
-        "required_flight_tolerance_m": _json_num(c.required_flight_tolerance_m)})  # inf: null
+        "required_flight_tolerance_m": _json_num(c.required_flight_tolerance_m)}) | {  # inf: null
+        k: v for k, v in (("margin_az_deg", c.margin_az_deg), ("margin_el_deg", c.margin_el_deg))
+        if not math.isnan(v)}  # not recorded: left out
 
 
 def _json_num(x: float) -> float | None:
@@ -457,6 +463,8 @@ def _cell_from_dict(d: dict[str, Any]) -> PlannedCell:
         peak_suppression_db=float(d.get("peak_suppression_db", 0.0)),
         expected_peak_suppression_db=_num(d.get("expected_peak_suppression_db")),
         required_flight_tolerance_m=_flight_tol(d),
+        margin_az_deg=_num(d.get("margin_az_deg")),
+        margin_el_deg=_num(d.get("margin_el_deg")),
     )
 
 

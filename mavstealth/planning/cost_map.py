@@ -6,7 +6,10 @@ taken in the WORST direction of that radar's span, at the cell's closest range, 
 into Pd with eq. (6) and the scenario's Pd model; radars combine as ``1 - prod(1 - P_r)``. The
 worst direction is a bound over the span from a dense evaluation with local peak refinement
 (:func:`mavstealth.physics.formation.sector_bounds`, ``settings.evaluate_oversample``), never
-the optimizer's own samples: a synthesized formation puts its nulls on those.
+the optimizer's own samples: a synthesized formation puts its nulls on those. The sectors are
+the threat spans padded for what is not known exactly (:mod:`mavstealth.physics.threat`,
+"Robust sectors"); with ground reflection a radar has one sector per elevation band (direct,
+mixed, image: :func:`radar_sectors`), all synthesized against, and its figure is the worst band's.
 ``plan_rcs = "expected"`` (the default) uses the expected RCS under the total positioning
 error instead, ``E|AF|^2 = q |AF_0|^2 + N (1 - q)``, ``q = exp(-(2k s)^2)``, with the LOS std
 ``s`` of the tolerance ball (``tolerance / sqrt(5)``, DESIGN.md section 2) and of the
@@ -147,6 +150,28 @@ def sector_of(threat: ThreatMap, c: int, r: int) -> Sector:
     )
 
 
+def radar_sectors(threat: ThreatMap, c: int, r: int) -> tuple[Sector, ...]:
+    """The formation sectors the nulls toward radar ``r`` must cover from cell ``c``: one per
+    elevation band (:meth:`ThreatMap.elevation_bands`: the direct span alone, or with ground
+    reflection also the mixed and image directions), each over the radar's azimuth span."""
+    az0, az1 = float(threat.az_min_rad[c, r]), float(threat.az_max_rad[c, r])
+    return tuple(Sector(az0, az1, lo, hi) for lo, hi in threat.elevation_bands(c, r))
+
+
+def cell_sectors(threat: ThreatMap, c: int, radars) -> tuple[tuple[Sector, ...], tuple[int, ...]]:
+    """Every sector of ``radars`` seen from cell ``c``, in order, and how many belong to each radar."""
+    per = [radar_sectors(threat, c, int(r)) for r in radars]
+    return tuple(x for p in per for x in p), tuple(len(p) for p in per)
+
+
+def per_radar(values_db, groups: tuple[int, ...]) -> tuple[float, ...]:
+    """The largest of each radar's consecutive sector figures (``groups`` sectors each)."""
+    if not groups or all(g == 1 for g in groups):
+        return tuple(float(v) for v in values_db)
+    edges = np.cumsum((0,) + tuple(groups))
+    return tuple(float(np.max(values_db[a:b])) for a, b in zip(edges[:-1], edges[1:]))
+
+
 def _quantized(sector: Sector, quantum_rad: float) -> Sector:
     """The sector rounded outward to multiples of ``quantum_rad`` (a superset of it)."""
     half_pi = math.pi / 2
@@ -250,6 +275,7 @@ class _CellJob:
     cell: int
     synth_sectors: tuple[Sector, ...]  # quantized; empty: keep the default formation
     eval_sectors: tuple[Sector, ...]  # exact, every visible radar (empty: nothing to evaluate)
+    groups: tuple[int, ...] = ()  # eval sectors per visible radar (empty: one each)
 
 
 @dataclass(frozen=True)
@@ -289,9 +315,12 @@ class _Evaluation:
 
 
 def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversample: float = formation.EVALUATE_OVERSAMPLE,
-                   *, refine: int = formation.PEAK_REFINE_STARTS, los_std_m: float | None = None):
+                   *, refine: int = formation.PEAK_REFINE_STARTS, los_std_m: float | None = None,
+                   groups: tuple[int, ...] = ()):
     """Per-sector peak and mean ``|AF|^2/N`` (dB), the overall sector mean (dB), its expected
     value under the positioning error (dB) and the total tolerance keeping it within 1 dB (m).
+    With ``groups`` (sectors per radar, :func:`cell_sectors`) the peaks and means are per radar,
+    the largest over its sectors.
 
     The peaks are bounds over each sector (:func:`mavstealth.physics.formation.sector_bounds`:
     a grid ``oversample`` times the Nyquist density, ``refine`` local maxima polished), the
@@ -307,7 +336,7 @@ def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversamp
     expected = float(expected_rel_los(overall, n, los, spec.wavelength_m))
     req_los = float(scattering.los_std_for_loss(overall, spec.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
     to_db = lambda x: 10.0 * np.log10(np.maximum(x, 1e-30))  # noqa: E731
-    return (tuple(float(v) for v in to_db(bounds.peak_rel)), tuple(float(v) for v in to_db(bounds.mean_rel)),
+    return (per_radar(to_db(bounds.peak_rel), groups), per_radar(to_db(bounds.mean_rel), groups),
             float(to_db(overall)), float(to_db(expected)), float(scattering.tolerance_from_los_std(req_los)))
 
 
@@ -316,7 +345,7 @@ def _evaluate(job: _RowJob, cell: _CellJob, offsets, bits, synthesized, seconds)
         return _CellOut(cell.cell, offsets, bits, synthesized, (), (), math.nan, math.nan, math.inf, seconds)
     ev = job.evaluation
     peak, mean, overall, expected, req = sector_figures(job.spec, offsets, bits, cell.eval_sectors, ev.oversample,
-                                                        refine=ev.refine, los_std_m=ev.los_std_m)
+                                                        refine=ev.refine, los_std_m=ev.los_std_m, groups=cell.groups)
     return _CellOut(cell.cell, np.asarray(offsets), np.asarray(bits, dtype=np.int8), synthesized, peak, mean,
                     overall, expected, req, seconds)
 
@@ -460,6 +489,7 @@ def build_cell_map(
     status[blocked] = CellStatus.BLOCKED
 
     eval_sectors: dict[int, tuple[Sector, ...]] = {}
+    eval_groups: dict[int, tuple[int, ...]] = {}  # sectors per visible radar (ground reflection: several)
     synth_sectors: dict[int, tuple[Sector, ...]] = {}
     owner: dict[tuple, int] = {}
     reuse: dict[int, int] = {}
@@ -467,10 +497,10 @@ def build_cell_map(
         if status[c] in (CellStatus.BLOCKED, CellStatus.SATURATED):
             continue  # a saturated cell is detected whatever it flies: not worth sampling
         vis = np.flatnonzero(threat.visible[c])
-        eval_sectors[c] = tuple(sector_of(threat, c, r) for r in vis)
+        eval_sectors[c], eval_groups[c] = cell_sectors(threat, c, vis)
         rel = np.flatnonzero(relevant[c])
         if rel.size:
-            synth = tuple(_quantized(sector_of(threat, c, r), quantum) for r in rel)
+            synth = tuple(_quantized(x, quantum) for x in cell_sectors(threat, c, rel)[0])
             key = _sector_key(list(synth), quantum)
             if key in owner:
                 reuse[c] = owner[key]
@@ -488,6 +518,7 @@ def build_cell_map(
         default = default_formation(spec, fc.seed)
         runner = _Runner(scenario, spec, fc, settings, default, grid.nx, progress)
         runner.parallel_map = parallel_map
+        runner.groups = eval_groups
         cached = _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sectors, synth_sectors,
                                reuse, status, spec, default, blocked)
         if cache is not None:
@@ -652,6 +683,7 @@ class _Runner:
         self.total = 0
         self.known: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.parallel_map: ParallelMap | None = None  # set by build_cell_map
+        self.groups: dict[int, tuple[int, ...]] = {}  # eval sectors per radar of each cell (build_cell_map)
         request = SynthesisRequest(
             method=fc.method, starts=settings.cold_starts or fc.starts,
             iterations=settings.cold_iterations or fc.iterations, generations=fc.generations,
@@ -672,6 +704,7 @@ class _Runner:
         # Evaluation alone needs no warm-start chain: small chunks balance the cores better.
         rows = self.settings.rows_per_chunk if any(j.synth_sectors for j in jobs.values()) else 2
         for c, job in jobs.items():
+            job = replace(job, groups=self.groups.get(c, job.groups))
             chunks.setdefault((c // self.nx) // rows, []).append((_serpentine(c, self.nx), job))
         row_jobs = [_RowJob(row=k, cells=tuple(j for _, j in sorted(v, key=lambda x: x[0])), **self.common)
                     for k, v in sorted(chunks.items())]
@@ -702,6 +735,7 @@ class _Runner:
         return best[1] if best else None
 
     def evaluate(self, job: "_CellJob", offsets, bits) -> "_CellOut":
+        job = replace(job, groups=self.groups.get(job.cell, job.groups))
         row = _RowJob(row=0, cells=(job,), **self.common)
         return _evaluate(row, job, offsets, bits, False, 0.0)
 

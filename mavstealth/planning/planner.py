@@ -261,6 +261,7 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
     los = float(cellcost.planning_los_std_m(scenario))
     flight_tol = cellcost.flight_tolerance_m(req, scenario)
 
+    margin_az_deg, margin_el_deg = threat.margins_deg()
     cells = []
     for j, node in enumerate(path):
         ix, iy = grid.cell(int(node))
@@ -286,6 +287,8 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
             peak_suppression_db=worst_peak,
             expected_peak_suppression_db=expected_peak,
             required_flight_tolerance_m=float(flight_tol[j]),
+            margin_az_deg=float(margin_az_deg[node]),
+            margin_el_deg=float(margin_el_deg[node]),
         ))
 
     cell_pd = {k: detection.combine(v, axis=1) for k, v in (("ideal", pd_i), ("expected", pd_e), ("baseline", pd_b))}
@@ -347,9 +350,9 @@ def _fixed_formation_figures(scenario, spec, offsets, threat: ThreatMap, path, c
         vis = np.flatnonzero(threat.visible[node])
         if not vis.size or cmap.status[node] == CellStatus.SATURATED:
             continue
-        sectors = tuple(cellcost.sector_of(threat, int(node), int(k)) for k in vis)
+        sectors, groups = cellcost.cell_sectors(threat, int(node), vis)
         p, m, _, _, tol = cellcost.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().evaluate_oversample,
-                                                  los_std_m=float(cellcost.planning_los_std_m(scenario)))
+                                                  los_std_m=float(cellcost.planning_los_std_m(scenario)), groups=groups)
         peak[j, vis] = p
         mean[j, vis] = m
         req[j] = tol
