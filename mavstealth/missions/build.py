@@ -467,13 +467,22 @@ def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, ste
     est = estimate_peak(path, boundary, scenario)
     if est.pd <= held_max:
         return path
-    balanced = [path[0]]
-    for a, b in zip(path[:-1], path[1:]):
-        leg = balanced_configurations(a, b, est.dirs, sw.wavelength_m, sw.min_separation_m, margin_m, steps)
-        if leg is None:
-            return path
-        balanced += leg[1:]
-    return tuple(balanced) if estimate_peak(balanced, boundary, scenario).pd < est.pd else path
+    best, best_pd = path, est.pd
+    # the straight change (no expanded intermediate: its scaled formations are not nulled), then leg by leg
+    for legs in ((path[0], path[-1]), path):
+        balanced = [legs[0]]
+        for a, b in zip(legs[:-1], legs[1:]):
+            leg = balanced_configurations(a, b, est.dirs, sw.wavelength_m, sw.min_separation_m, margin_m, steps)
+            if leg is None:
+                break
+            balanced += leg[1:]
+        else:
+            pd = estimate_peak(balanced, boundary, scenario).pd
+            if pd < best_pd:
+                best, best_pd = tuple(balanced), pd
+        if best is not path:
+            break
+    return best
 
 
 @dataclass(frozen=True)
