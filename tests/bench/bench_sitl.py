@@ -96,11 +96,11 @@ def bench_sitl_upload(missions, workdir: Path, speedup: float) -> list[tuple[str
 
 # --- 2. fly two vehicles, read their logs ----------------------------------------------------
 def fly(missions, workdir: Path, speedup: float, cells: int, timeout_s: float):
-    """Upload + start uav-01/02, wait until both left cell CELLS-1's held leg; their BIN logs."""
+    """Upload + start uav-01/02, wait until both reached cell CELLS-1's exit; their BIN logs."""
     from pymavlink import mavutil
 
     pair = missions[:2]
-    done_seq = pair[0].segments[cells - 1].exit_seq + 1
+    done_seq = pair[0].segments[cells - 1].exit_seq
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", pair)
     with SitlFleet(vehicles_for_missions(pair), workdir, speedup=speedup,
                    params=mission_params(pair) + LOG_PARAMS) as sitl:
@@ -109,11 +109,11 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timeout_s: float):
             raise SystemExit(f"fly: start failed: {[r.error for r in report.results]}")
         t0 = time.monotonic()
         conns = [mavutil.mavlink_connection(v.endpoint, source_system=254, retries=3) for v in sitl.vehicles]
-        current = [0] * len(conns)
+        current = [0] * len(conns)  # the last MISSION_ITEM_REACHED (sent unasked, unlike MISSION_CURRENT)
         try:
             while min(current) < done_seq and time.monotonic() - t0 < timeout_s:
                 for k, c in enumerate(conns):
-                    while (msg := c.recv_match(type="MISSION_CURRENT", blocking=False)) is not None:
+                    while (msg := c.recv_match(type="MISSION_ITEM_REACHED", blocking=False)) is not None:
                         current[k] = max(current[k], msg.seq)
                 time.sleep(0.2)
         finally:
@@ -205,11 +205,15 @@ def analyse(pair, vehicles, logs, cells: int):
             tau = t1[sel]
             p2 = np.column_stack([np.interp(tau, t2, e2[:, a]) for a in range(3)])
             rel = p2 - e1[sel]
-            d_entry = waypoint_enu(pair[1], seg[1].entry_seq, ref) - waypoint_enu(pair[0], seg[0].entry_seq, ref)
-            d_exit = waypoint_enu(pair[1], seg[1].exit_seq, ref) - waypoint_enu(pair[0], seg[0].exit_seq, ref)
-            err = rel - (d_entry + d_exit) / 2
-            leg = waypoint_enu(pair[0], seg[0].exit_seq, ref) - waypoint_enu(pair[0], seg[0].entry_seq, ref)
+            w_in = [waypoint_enu(m, sg.entry_seq, ref) for m, sg in zip(pair, seg)]
+            w_out = [waypoint_enu(m, sg.exit_seq, ref) for m, sg in zip(pair, seg)]
+            d_entry, d_exit = w_in[1] - w_in[0], w_out[1] - w_out[0]
+            leg = w_out[0] - w_in[0]
             u = leg / np.linalg.norm(leg)
+            # planned relative vector at uav-01's progress along its leg (the local frames of the
+            # waypoints turn by ~1e-4 rad over a 5 km segment: mm over the formation)
+            f = np.clip(((e1[sel] - w_in[0]) @ u) / np.linalg.norm(leg), 0.0, 1.0)[:, None]
+            err = rel - (d_entry + f * (d_exit - d_entry))
             cross = np.cross([0.0, 0.0, 1.0], u)
             cross /= np.linalg.norm(cross)
             along_e, cross_e, vert_e = err @ u, err @ cross, err[:, 2]
@@ -233,6 +237,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fly-timeout", type=float, default=420.0, help="wall seconds for the flight (default 420)")
     ap.add_argument("--no-fly", action="store_true", help="only the upload part")
     ap.add_argument("--workdir", help="keep the SITL working directories here (default: a temp dir)")
+    ap.add_argument("--logs", metavar="DIR", help="only analyse the flight logs of an earlier run (its fly/ "
+                    "directory, with --missions the same plan)")
     args = ap.parse_args(argv)
     if not os.environ.get(ENV_BINARY):
         raise SystemExit(f"set {ENV_BINARY} to the ArduCopter SITL binary")
@@ -254,6 +260,12 @@ def main(argv=None) -> int:
     for p in mission_params(missions):
         print(f"  SITL {p.name} = {p.value:g}  ({p.reason})")
 
+    if args.logs:
+        pair = missions[:2]
+        vehicles = vehicles_for_missions(pair)
+        logs = [sorted((Path(args.logs) / f"inst{v.instance}" / "logs").glob("*.BIN"))[-1] for v in vehicles]
+        report_flight(analyse(pair, vehicles, logs, args.cells))
+        return 0
     rows = bench_sim(missions) + bench_sitl_upload(missions, work / "upload", args.speedup)
     width = max(len(a) for a, _ in rows)
     print("\n1. upload + verify + start, 3 vehicles, default verify")
@@ -269,7 +281,13 @@ def main(argv=None) -> int:
           f"{reached} in {wall:.0f} s wall; start spread {1e3 * (spread or 0):.1f} ms wall; logs {logs[0].parent.parent.parent}")
     t = time.monotonic()
     result = analyse(pair, vehicles, logs, args.cells)
-    print(f"   logs read in {time.monotonic() - t:.0f} s; relative position error in held segments (SIM2, 400 Hz):")
+    print(f"   logs read in {time.monotonic() - t:.0f} s")
+    report_flight(result)
+    return 0
+
+
+def report_flight(result) -> None:
+    print("   relative position error of uav-02 to uav-01 in held segments (SIM2 truth, 400 Hz):")
     for align, rows in result.items():
         print(f"   clocks aligned at each vehicle's {align}:")
         if rows is None:
@@ -284,8 +302,8 @@ def main(argv=None) -> int:
             print(f"     {k:>4}  {r['n']:>7}  {r['mean']:7.3f}  {r['p95']:7.3f}  {r['max']:7.3f}  {r['along']:11.3f}"
                   f"  {r['along_mean']:10.3f}  {r['cross']:11.4f}  {r['vert']:10.4f}  {100 * r['within_30mm']:5.1f}%"
                   + (f"   {r['late'][0]:+7.1f}, {r['late'][1]:+7.1f}" if align == "t=0" else ""))
-    print(f"   (planned relative vector constant within {max((r['plan_drift'] for _, r in result['t=0'] or [] if r), default=math.nan) * 1e3:.2f} mm per segment)")
-    return 0
+    drift = max((r["plan_drift"] for _, r in result["t=0"] or [] if r), default=math.nan)
+    print(f"   (planned relative vector interpolated along each segment; it turns by up to {1e3 * drift:.1f} mm)")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ pytestmark = [
 SPEEDUP = 5.0
 FLY_WALL_S = 25.0  # watch the flight this long: 125 s of sim time, take-off to the formation change
 UAVS = 3
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MISSION_CURRENT_ID = 42
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +95,8 @@ def test_start_waits_for_readiness_and_flies_items_in_order(missions, fleet):
     assert report.ok and all(r.started for r in report.results), [r.error for r in report.results]
     assert report.start_spread_s is not None and report.start_spread_s < 0.1
     conns = [mavutil.mavlink_connection(v.endpoint, source_system=254, retries=3) for v in fleet.vehicles]
+    for c, v in zip(conns, fleet.vehicles):  # MISSION_CURRENT is not streamed unasked: 4 Hz
+        c.mav.command_long_send(v.sysid, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, MISSION_CURRENT_ID, 250_000, 0, 0, 0, 0, 0)
     reached = [[] for _ in conns]
     current = [[] for _ in conns]
     try:
@@ -109,7 +113,7 @@ def test_start_waits_for_readiness_and_flies_items_in_order(missions, fleet):
             c.close()
     staging = missions[0].metadata["waypoint_seqs"][1]
     for k, m in enumerate(missions):
-        assert current[k] == sorted(current[k]), (m.name, current[k])
+        assert current[k] == sorted(current[k]) and len(current[k]) >= 3, (m.name, current[k])
         assert reached[k] == sorted(reached[k]) and len(reached[k]) >= 3, (m.name, reached[k])
         assert max(reached[k]) >= staging, (m.name, reached[k], staging)
     for sp in fleet.running:
