@@ -222,7 +222,12 @@ def test_plan_command_smoke(tmp_path, capsys):
     assert main(["plan", str(scen), "--out", str(out), "--cache", str(tmp_path / "c"), "--workers", "2"]) == 0
     printed = capsys.readouterr().out
     assert "stealth vs baseline" in printed and "colony gap" in printed
+    # per cell the ideal and the expected figures and the tolerance the ideal nulls need; the error budget
+    assert "ideal vs expected under the error budget" in printed and "nulls need" in printed
+    assert "error budget (planned with expected)" in printed and "waypoint encoding (LOS std 3.2 mm)" in printed
     plan = read_plan(out / "plan.json")
+    assert plan.metrics.error_budget.encoding_los_std_m == pytest.approx(0.0032, abs=1e-4)
+    assert all(np.isfinite(c.expected_peak_suppression_db) for c in plan.cells)
     assert plan.mode == "stealth" and plan.scenario_toml == text
     assert read_plan(out / "plan-baseline.json").mode == "baseline"
     assert (out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

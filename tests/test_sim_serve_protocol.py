@@ -296,6 +296,7 @@ random_items = st.fixed_dictionaries(dict(
     param3=float32s, param4=float32s, x=int32s, y=int32s, z=float32s, mission_type=st.sampled_from([0, 1])))
 
 
+@pytest.mark.slow  # 150 uploads
 @settings(max_examples=150, deadline=None)
 @given(items=st.lists(st.one_of(valid_items, valid_items, valid_items, random_items), min_size=1, max_size=5))
 def test_any_upload_is_all_or_nothing(items):

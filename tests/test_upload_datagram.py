@@ -16,6 +16,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import hashlib  # noqa: E402
 import types  # noqa: E402
 
+import pytest  # noqa: E402
+
 from hypothesis import given, settings, strategies as st  # noqa: E402
 from pymavlink.dialects.v10 import ardupilotmega as mavlink1  # noqa: E402
 from pymavlink.dialects.v20 import all as mavlink  # noqa: E402
@@ -100,6 +102,7 @@ def _counters(mav):
             mav.signing.goodsig_count, mav.signing.badsig_count, dict(mav.signing.stream_timestamps))
 
 
+@pytest.mark.slow  # 300 examples
 @settings(max_examples=300, deadline=None)
 @given(datagrams=st.lists(st.lists(st.tuples(st.sampled_from(KINDS), st.integers(0, 50)), min_size=1, max_size=6),
                           min_size=1, max_size=4),

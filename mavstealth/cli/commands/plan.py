@@ -2,7 +2,8 @@
 
 Writes ``DIR/plan.json`` (the stealth plan: cell path, one formation per cell, per-cell Pd in
 both modes, metrics, ant colony gap), ``DIR/plan-baseline.json`` (the baseline plan, same
-format) and ``DIR/map.png`` (Fig. 4-like), then prints a summary table.
+format) and ``DIR/map.png`` (Fig. 4-like), then prints a summary table, the stealth cells
+(ideal and expected Pd, the tolerance the ideal nulls need) and the error budget.
 """
 
 from __future__ import annotations
@@ -105,8 +106,49 @@ def summary_table(outcome) -> Table:
     return t
 
 
+def _mm(x: float) -> str:
+    return "-" if x != x else ("any" if x == float("inf") else f"{1e3 * x:.1f}")
+
+
+def cell_table(outcome) -> Table:
+    """Per cell of the stealth path: ideal and expected Pd and worst |AF|^2/N, the tolerance the ideal nulls need."""
+    plan = outcome.stealth
+    t = Table(title=f"{outcome.scenario.name}: stealth cells, ideal vs expected under the error budget")
+    for col in ("cell", "ix,iy", "Pd ideal", "Pd exp.", "peak dB ideal", "peak dB exp.", "nulls need mm",
+                "flight mm"):
+        t.add_column(col, justify="right")
+    for k, c in enumerate(plan.cells):
+        t.add_row(str(k), f"{c.ix},{c.iy}", f"{max(c.pd_stealth, 0.0):.4f}", f"{max(c.pd_stealth_expected, 0.0):.4f}",
+                  f"{c.peak_suppression_db:+.1f}", f"{c.expected_peak_suppression_db:+.1f}",
+                  _mm(c.required_tolerance_m), _mm(c.required_flight_tolerance_m))
+    t.caption = ("peak: worst |AF|^2/N over the cell's radar spans (bound); nulls need: the total positioning "
+                 "error (ball radius) the ideal nulls stand within 1 dB; flight: what it leaves once the "
+                 "waypoint encoding is carried")
+    return t
+
+
+def error_budget_text(outcome) -> str:
+    """One line: what the expected figures are taken under, and how many cells' ideal nulls need less."""
+    m = outcome.stealth.metrics
+    b = m.error_budget
+    tol = outcome.scenario.swarm.tolerance_m
+    short = [k for k, c in enumerate(outcome.stealth.cells) if c.required_flight_tolerance_m < tol]
+    text = (f"error budget (planned with {m.planned_with}): tolerance {1e3 * b.tolerance_m:.1f} mm "
+            f"(LOS std {1e3 * b.tolerance_los_std_m:.1f} mm) + waypoint encoding (LOS std "
+            f"{1e3 * b.encoding_los_std_m:.1f} mm) = LOS std {1e3 * b.total_los_std_m:.1f} mm; ")
+    if short:
+        worst = min(outcome.stealth.cells[k].required_flight_tolerance_m for k in short)
+        text += (f"the ideal nulls of {len(short)} of {len(outcome.stealth.cells)} cells need a flight tolerance "
+                 f"under {1e3 * tol:.1f} mm (tightest {1e3 * worst:.1f} mm): their expected Pd is what holds")
+    else:
+        text += "every cell's ideal nulls hold within the tolerance"
+    return text
+
+
 def print_summary(console: Console, outcome, files: dict[str, Path]) -> None:
     console.print(summary_table(outcome))
+    console.print(cell_table(outcome))
+    console.print(error_budget_text(outcome))
     cm = outcome.cell_map
     counts = ", ".join(f"{k} {v}" for k, v in cm.counts().items() if v)
     sec = outcome.seconds
