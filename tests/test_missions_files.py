@@ -206,6 +206,7 @@ def random_missions(draw):
                    slots=tuple(draw(st.lists(st.integers(0, 30), max_size=4))))
 
 
+@pytest.mark.slow  # 150 missions through every file format
 @given(random_missions())
 @settings(max_examples=150, deadline=None)
 def test_random_missions_round_trip(m):

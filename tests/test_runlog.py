@@ -423,6 +423,7 @@ json_values = st.recursive(
 )
 
 
+@pytest.mark.slow  # 200 examples
 @settings(max_examples=200, deadline=None)
 @given(json_values)
 def test_dumps_always_gives_strict_json(value):
