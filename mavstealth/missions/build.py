@@ -268,6 +268,10 @@ class MissionOptions:
     change_slowdown : float
         Every formation change flown this many times slower (>= 1; measured by
         ``tests/bench/bench_transitions.py``: it does not lower the peak).
+    change_lead_max_m : float
+        A change may start up to this much earlier along its held segment, where the radars
+        see it least (:func:`_place_changes`; 0, the default: every change half a transition
+        before the boundary; measured by ``tests/bench/bench_transitions.py``).
     """
 
     autopilot: Autopilot | str = Autopilot.ARDUPILOT
@@ -285,6 +289,7 @@ class MissionOptions:
     change_path: ChangePath | str = ChangePath.BALANCED
     change_steps: int = 8
     change_slowdown: float = 1.0
+    change_lead_max_m: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "autopilot", Autopilot(self.autopilot))
@@ -325,7 +330,8 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
     centers = np.array([c.center_m for c in plan.cells], dtype=float)
     chords = _held_chords(plan, centers)
     moves = _assign_slots(plan, scenario, opts)
-    held = _held_segments(plan, scenario, centers, chords, moves.infos)
+    leads = _place_changes(plan, scenario, opts, centers, chords, moves) if opts.change_lead_max_m > 0 else None
+    held = _held_segments(plan, scenario, centers, chords, moves.infos, leads)
     stops = _reference_stops(scenario, opts, moves, centers, held)
     enc = _encode(stops, scenario, sw.cruise_speed_m_s, opts.autopilot)
     precision = _precision_budget(enc, sw, opts.allow_precision_m)
@@ -490,21 +496,26 @@ class _Held:
     entries: list  # (2,) per cell: entry of its held segment
     exits: list  # (2,) per cell: exit
     heads: list  # (2,) per cell: unit direction entry -> exit
+    leads_m: tuple = ()  # per change: how much earlier than half a transition before the boundary it starts
 
 
-def _held_segments(plan: Plan, scenario: Scenario, centers: np.ndarray, chords: _Chords, infos) -> _Held:
-    """Held segment k: entry_k -> exit_k (exit on the chord, half a transition before m_k).
+def _held_segments(plan: Plan, scenario: Scenario, centers: np.ndarray, chords: _Chords, infos,
+                   leads_m=None) -> _Held:
+    """Held segment k: entry_k -> exit_k (exit on the chord, half a transition before m_k, and
+    ``leads_m[k]`` earlier where the change is placed where the radars see it least).
 
     Transition k runs straight on along the held direction (no turn while the formation
-    changes), the move legs, then ``settle_s`` in the new formation; the reference turns only at
-    entry_{k+1}, where every UAV flies the same formation (identical commands).
+    changes), the move legs, then ``settle_s`` (plus the lead's time) in the new formation; the
+    reference turns only at entry_{k+1}, where every UAV flies the same formation (identical
+    commands).
     """
     cell_m = scenario.region.cell_size_km * 1e3
     n_cells = len(plan.cells)
+    leads = tuple(leads_m) if leads_m is not None else (0.0,) * max(n_cells - 1, 0)
     entries, exits, heads = [centers[0]], [], []
     for k in range(n_cells):
         if k < n_cells - 1:
-            exit_ = chords.b[k] - 0.5 * infos[k].length_m * chords.dirs[k]
+            exit_ = chords.b[k] - (0.5 * infos[k].length_m + leads[k]) * chords.dirs[k]
         else:
             exit_ = centers[-1]
         held = exit_ - entries[k]
@@ -516,7 +527,7 @@ def _held_segments(plan: Plan, scenario: Scenario, centers: np.ndarray, chords: 
         exits.append(exit_)
         heads.append(unit(held))
         if k < n_cells - 1:
-            nxt = exit_ + infos[k].length_m * heads[k]
+            nxt = exit_ + (infos[k].length_m + leads[k]) * heads[k]
             c = np.asarray(plan.cells[k + 1].center_m)
             if np.abs(nxt - c).max() > cell_m / 2:
                 raise MissionError(
@@ -524,7 +535,51 @@ def _held_segments(plan: Plan, scenario: Scenario, centers: np.ndarray, chords: 
                     f"{_cell_label(plan, k)} does not end inside it"
                 )
             entries.append(nxt)
-    return _Held(entries, exits, heads)
+    return _Held(entries, exits, heads, leads)
+
+
+PLACE_CANDIDATES = 5  # leads tried per change, 0 ... change_lead_max_m
+PLACE_PHASE_STEP_RAD = 0.5  # sampling of the comparison (the chosen place is then priced at the fine step)
+MIN_HELD_FRACTION = 0.25  # a placed change leaves at least this much of the held segment
+
+
+def _place_changes(plan: Plan, scenario: Scenario, opts: "MissionOptions", centers: np.ndarray, chords: _Chords,
+                   moves: "_Moves") -> tuple[float, ...]:
+    """Per change, the lead (0 ... ``change_lead_max_m``, m) where the radars see it least.
+
+    Each change whose exposure at its default place exceeds the held cells' largest Pd (in the
+    plan's Pd kind) is priced (``exposure.change_exposure``, the legs as laid out: the moves,
+    then the settle leg lengthened by the lead) at evenly spaced earlier starts along its held
+    segment, keeping at least :data:`MIN_HELD_FRACTION` of it; the least seen wins.
+    """
+    sw = scenario.swarm
+    n_changes = len(plan.cells) - 1
+    base = _held_segments(plan, scenario, centers, chords, moves.infos)
+    expected = plan.metrics is not None and plan.metrics.planned_with == "expected"
+    held_max = max((c.pd_stealth_expected if expected else c.pd_stealth) for c in plan.cells)
+    leads = []
+    for k in range(n_changes):
+        configs, times = moves.transitions[k]
+        held_m = float(np.linalg.norm(base.exits[k] - base.entries[k]))
+        top = min(opts.change_lead_max_m, (1.0 - MIN_HELD_FRACTION) * held_m)
+        best_lead, best_pd = 0.0, None
+        for lead in np.linspace(0.0, max(top, 0.0), PLACE_CANDIDATES if top > 0 else 1):
+            start = base.exits[k] - lead * chords.dirs[k]
+            legs, ref = [], start
+            for j, t in enumerate(list(times) + [opts.settle_s + lead / sw.cruise_speed_m_s], start=1):
+                nxt = ref + sw.cruise_speed_m_s * t * base.heads[k]
+                a, b = configs[min(j - 1, len(configs) - 1)], configs[min(j, len(configs) - 1)]
+                legs.append(Leg(np.array([*ref, sw.altitude_m]), np.array([*nxt, sw.altitude_m]), a, b, t,
+                                np.zeros(len(a))))
+                ref = nxt
+            ex = change_exposure(legs, scenario, phase_step_rad=PLACE_PHASE_STEP_RAD)
+            pd = ex.pd_expected if expected else ex.pd_ideal
+            if best_pd is None or pd < best_pd - 1e-12:
+                best_lead, best_pd = float(lead), pd
+            if lead == 0.0 and pd <= 0.1 * held_max:  # far below the held cells: stays where it is
+                break
+        leads.append(best_lead)
+    return tuple(leads)
 
 
 class _Reference:
@@ -544,14 +599,15 @@ class _Reference:
         """A leg to the stop ``ref`` (plan plane) at height ``h`` in formation ``offsets``."""
         self.stops.append(_Stop(np.asarray(ref, dtype=float), h, offsets, kind, cell, hold_s=hold_s, duration_s=duration_s))
 
-    def change(self, configs, times, direction, kind_last, cell_last, cell_moving) -> None:
-        """A formation change at cruise along ``direction``, then the settle leg."""
+    def change(self, configs, times, direction, kind_last, cell_last, cell_moving, extra_settle_s=0.0) -> None:
+        """A formation change at cruise along ``direction``, then the settle leg (``extra_settle_s`` longer)."""
         ref = self.last.ref_en
         for j, t in enumerate(times, start=1):
             ref = ref + self.v * t * direction
             self.leg(ref, self.h_alt, configs[j], StopKind.MOVED if j == len(times) else StopKind.INTERMEDIATE,
                      cell_moving, t)
-        self.leg(ref + self.v * self.settle_s * direction, self.h_alt, configs[-1], kind_last, cell_last, self.settle_s)
+        settle = self.settle_s + extra_settle_s
+        self.leg(ref + self.v * settle * direction, self.h_alt, configs[-1], kind_last, cell_last, settle)
 
 
 def _reference_stops(scenario: Scenario, opts: MissionOptions, moves: _Moves, centers: np.ndarray,
@@ -591,7 +647,8 @@ def _reference_stops(scenario: Scenario, opts: MissionOptions, moves: _Moves, ce
         if k == n_cells - 1:
             break
         configs, times = moves.transitions[k]
-        ref.change(configs, times, held.heads[k], StopKind.ENTRY, k + 1, k)
+        ref.change(configs, times, held.heads[k], StopKind.ENTRY, k + 1, k,
+                   extra_settle_s=held.leads_m[k] / v if held.leads_m else 0.0)
         ref.last.ref_en = held.entries[k + 1].copy()
     # form the landing grid at cruise, slow down in it, hover; NAV_LAND then descends
     # vertically over pads 2 x d_min apart, safe whether or not the vehicles land in step

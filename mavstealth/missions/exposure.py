@@ -82,17 +82,17 @@ class Leg:
     phase_bits: np.ndarray
 
 
-def _leg_samples(leg: Leg, k2: float, min_range_m: float) -> int:
+def _leg_samples(leg: Leg, k2: float, min_range_m: float, phase_step_rad: float = PHASE_STEP_RAD) -> int:
     rel = (leg.offsets_end_m - leg.offsets_start_m)
     rel = rel - rel.mean(axis=0)
     move = float(np.linalg.norm(rel, axis=1).max())
     extent = float(np.linalg.norm(leg.offsets_start_m - leg.offsets_start_m.mean(axis=0), axis=1).max())
     turn = float(np.linalg.norm(leg.ref_end_m - leg.ref_start_m)) / max(min_range_m, 1.0)
-    return max(2, math.ceil(k2 * (move + 2.0 * extent * turn) / PHASE_STEP_RAD) + 1)
+    return max(2, math.ceil(k2 * (move + 2.0 * extent * turn) / phase_step_rad) + 1)
 
 
 def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change", from_cell: int = -1,
-                    to_cell: int = -1) -> ChangeExposure:
+                    to_cell: int = -1, phase_step_rad: float = PHASE_STEP_RAD) -> ChangeExposure:
     """Pd of the radars along consecutive legs (see the module docstring).
 
     Parameters
@@ -102,6 +102,8 @@ def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change
     scenario : Scenario
         Radars, swarm (wavelength, UAV RCS, tolerance), detection model, propagation, origin,
         the planner's threat range.
+    phase_step_rad : float
+        Sampling: the largest relative phase step of a UAV (coarser for a quick comparison).
     """
     sw, det, o = scenario.swarm, scenario.detection, scenario.origin
     prop = scenario.propagation
@@ -124,7 +126,7 @@ def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change
         look_ends = geometry.look_plan(ends[:, None, 0], ends[:, None, 1], ends[:, None, 2], rxyz[:, 0], rxyz[:, 1],
                                        rxyz[:, 2], origin_lat_deg=o.lat_deg, origin_lon_deg=o.lon_deg,
                                        origin_h_m=o.alt_m, model=prop.model, k_factor=prop.k_factor)
-        n_s = _leg_samples(leg, k2, float(look_ends.range_m.min()))
+        n_s = _leg_samples(leg, k2, float(look_ends.range_m.min()), phase_step_rad)
         total += n_s
         s = np.linspace(0.0, 1.0, n_s)
         ref = leg.ref_start_m + s[:, None] * (leg.ref_end_m - leg.ref_start_m)  # (S, 3)
@@ -269,7 +271,7 @@ class PeakEstimate:
     dirs: np.ndarray
 
 
-def estimate_peak(configurations, point_m, scenario: Scenario) -> PeakEstimate:
+def estimate_peak(configurations, point_m, scenario: Scenario, phase_step_rad: float = 0.3) -> PeakEstimate:
     """The Pd of a change flown in place at the plan-plane point ``point_m`` (east, north; the
     swarm altitude), toward the radars seen from there: what a change placed near that point
     risks, before the missions lay it out.
@@ -289,7 +291,7 @@ def estimate_peak(configurations, point_m, scenario: Scenario) -> PeakEstimate:
     here = np.array([float(point_m[0]), float(point_m[1]), sw.altitude_m])
     zero_bits = np.zeros(len(configurations[0]))
     legs = [Leg(here, here, a, b, 1.0, zero_bits) for a, b in zip(configurations[:-1], configurations[1:])]
-    return PeakEstimate(change_exposure(legs, scenario).pd_ideal, dirs)
+    return PeakEstimate(change_exposure(legs, scenario, phase_step_rad=phase_step_rad).pd_ideal, dirs)
 
 
 def plan_changes(plan: Plan, scenario: Scenario, changes, path: str) -> PlanChanges:

@@ -14,7 +14,9 @@ under each strategy, side by side:
 * ``place``: the linear change moved along the path by the best of -3 ... +3 km (what-if: where
   the radars are farthest within a cell either side);
 * ``balanced``: a few UAVs at a time in the order that keeps the array factor toward the radars
-  small (``ChangePath.BALANCED``, the default; built).
+  small (``ChangePath.BALANCED``, the default; built);
+* ``bal+place``: balanced, and each change started up to 2 km earlier along its held segment
+  where it is seen least (``change_lead_max_m = 2000``; built).
 
 Rows: the changes seen by a radar; the last lines give per strategy the largest change, how many
 exceed the plan's largest held cell (ideal), how many exceed 0.5, and the time spent in changes.
@@ -82,7 +84,8 @@ def main() -> int:
     t0 = time.perf_counter()
     built = {}
     for label, kw in (("linear", dict(change_path="linear")), ("slow x3", dict(change_path="linear", change_slowdown=3.0)),
-                      ("balanced", dict(change_path="balanced"))):
+                      ("balanced", dict(change_path="balanced")),
+                      ("bal+place", dict(change_path="balanced", change_lead_max_m=2000.0))):
         t = time.perf_counter()
         rep = build.build_missions(plan, scenario, **kw)
         built[label] = (rep.cell_changes, time.perf_counter() - t)
@@ -102,7 +105,7 @@ def main() -> int:
             best = c if c.pd_ideal < best.pd_ideal else best
         place.append(best)
     columns = {"linear": built["linear"][0], "slow x3": built["slow x3"][0], "expand": expand, "place": place,
-               "balanced": built["balanced"][0]}
+               "balanced": built["balanced"][0], "bal+place": built["bal+place"][0]}
     print(f"{plan.scenario_name}: {len(plan.cells)} cells, held cells max Pd {held_max:.4g} (ideal), "
           f"{len(moves.transitions)} changes; evaluated in {time.perf_counter() - t0:.1f} s")
     print(f"{'change':>8} {'radar':>5} " + " ".join(f"{c:>9}" for c in columns))
