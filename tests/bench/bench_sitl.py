@@ -5,8 +5,8 @@
 
 1. Upload + verify, and upload + verify + start, of uav-01..03 with the default verify, to
    three ``mavstealth sim serve`` vehicles (ArduPilot flavour) and to three freshly booted SITL
-   instances (``sim.sitl.harness``, parameters from the missions): wall seconds, verified and
-   started counts. SITL's start includes ``--start``'s wait for readiness (home, EKF, pre-arm).
+   instances (``sim.sitl.harness``, parameters from the missions), with both backends: wall
+   seconds, verified and started counts. SITL's start includes ``--start``'s wait for readiness (home, EKF, pre-arm).
 2. Unless ``--no-fly``: uav-01 and uav-02 fly on SITL through cells 0..CELLS-1; their
    dataflash logs (``logs/*.BIN``, ``SIM2`` truth at 400 Hz, ``MISE`` item starts) give the
    relative position error in every held segment, per cell: mean / 95th percentile / max, and
@@ -38,7 +38,7 @@ sys.path.insert(0, str(HERE.parent))
 os.environ.setdefault("MAVLINK20", "1")
 
 from mavstealth.mavlink.fleet import Fleet  # noqa: E402
-from mavstealth.mavlink.upload import UploadOptions, upload_fleet  # noqa: E402
+from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet  # noqa: E402
 from mavstealth.mavlink.verify import ardupilot_stored_alt_cm  # noqa: E402
 from sim.sitl.harness import ENV_BINARY, SitlFleet, vehicles_for_missions  # noqa: E402
 from sim.sitl.params import SitlParam, mission_params  # noqa: E402
@@ -50,6 +50,10 @@ ARDUCOPTER_AUTO = 3
 
 
 # --- 1. upload + verify + start ------------------------------------------------------------
+def _say(text: str) -> None:
+    print(f"  ... {text}", file=sys.stderr, flush=True)
+
+
 def _summary(report) -> str:
     rs = report.results
     started = sum(bool(r.started) for r in rs) if report.start_requested else None
@@ -61,36 +65,43 @@ def _summary(report) -> str:
     return text + ("".join(f"\n      {b[:300]}" for b in bad))
 
 
-def bench_sim(missions) -> list[tuple[str, str]]:
+BACKENDS = ("pymavlink", "mavsdk")
+
+
+def bench_sim(missions, backend: str) -> list[tuple[str, str]]:
+    """Fresh ``sim serve`` vehicles per backend (MAVSDK's native library aborted when it uploaded
+    to sim vehicles that pymavlink had just started)."""
     proc = subprocess.Popen([sys.executable, "-m", "mavstealth", "sim", "serve", "--count", str(len(missions)),
                              "--base-port", str(SIM_PORT), "--autopilot", "ardupilot"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
+        _say(f"sim serve, {backend}")
         fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{SIM_PORT}+i}}", missions)
-        opts = UploadOptions(heartbeat_timeout_s=30.0)
-        upload_fleet(missions, fleet, opts)  # warm-up: the server is up when this returns
-        rows = [("sim serve: upload + verify", _summary(upload_fleet(missions, fleet, opts))),
-                ("sim serve: upload + verify + start",
-                 _summary(upload_fleet(missions, fleet, UploadOptions(start=True))))]
+        opts = UploadOptions(backend=Backend(backend))
+        upload_fleet(missions, fleet, UploadOptions(heartbeat_timeout_s=30.0))  # warm-up: the server is up
+        return [(f"sim serve, {backend}: upload + verify", _summary(upload_fleet(missions, fleet, opts))),
+                (f"sim serve, {backend}: upload + verify + start",
+                 _summary(upload_fleet(missions, fleet, UploadOptions(backend=Backend(backend), start=True))))]
     finally:
         proc.terminate()
         proc.wait(10)
-    return rows
 
 
-def bench_sitl_upload(missions, workdir: Path, speedup: float) -> list[tuple[str, str]]:
+def bench_sitl_upload(missions, workdir: Path, speedup: float, backend: str) -> list[tuple[str, str]]:
+    """Fresh instances: upload + verify right after boot, then upload + verify + start."""
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", missions)
     t0 = time.monotonic()
     with SitlFleet(vehicles_for_missions(missions), workdir, speedup=speedup,
                    params=mission_params(missions)) as sitl:
         boot = time.monotonic() - t0
-        verify = upload_fleet(missions, fleet_map, UploadOptions())
-        start = upload_fleet(missions, fleet_map, UploadOptions(start=True))
-        notes = sorted({n for r in start.results for n in r.notes if "refusal" in n})
-    rows = [(f"SITL x{speedup:g}: boot {len(missions)} instances one by one", f"{boot:6.2f} s"),
-            ("SITL: upload + verify (right after boot)", _summary(verify)),
-            ("SITL: upload + verify + start (waits for readiness)", _summary(start))]
-    rows += [("  note", n[:200]) for n in notes[:2]]
+        _say(f"SITL, {backend}")
+        verify = upload_fleet(missions, fleet_map, UploadOptions(backend=Backend(backend)))
+        start = upload_fleet(missions, fleet_map, UploadOptions(backend=Backend(backend), start=True))
+        notes = sorted({n for r in start.results for n in r.notes if "refus" in n})
+    rows = [(f"SITL x{speedup:g}, {backend}: boot {len(missions)} instances one by one", f"{boot:6.2f} s"),
+            (f"SITL, {backend}: upload + verify (right after boot)", _summary(verify)),
+            (f"SITL, {backend}: upload + verify + start (waits for readiness)", _summary(start))]
+    rows += [("    note", n[:160]) for n in notes[:3]]
     return rows
 
 
@@ -266,7 +277,11 @@ def main(argv=None) -> int:
         logs = [sorted((Path(args.logs) / f"inst{v.instance}" / "logs").glob("*.BIN"))[-1] for v in vehicles]
         report_flight(analyse(pair, vehicles, logs, args.cells))
         return 0
-    rows = bench_sim(missions) + bench_sitl_upload(missions, work / "upload", args.speedup)
+    rows = []
+    for b in BACKENDS:
+        rows += bench_sim(missions, b)
+    for b in BACKENDS:
+        rows += bench_sitl_upload(missions, work / f"upload-{b}", args.speedup, b)
     width = max(len(a) for a, _ in rows)
     print("\n1. upload + verify + start, 3 vehicles, default verify")
     for a, b in rows:
