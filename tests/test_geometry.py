@@ -263,3 +263,62 @@ def test_propagation_rejects_bad_k():
             Propagation(k_factor=bad)
         with pytest.raises(ValueError, match="k_factor"):
             geometry.look_geodetic(0.0, 0.0, 100.0, 0.1, 0.0, 0.0, k_factor=bad)
+
+
+# ---- ground reflection: the specular point and the image direction -----------------------------------
+
+
+@pytest.mark.parametrize("d, h_s, h_r, k", [
+    (30e3, 100.0, 10.0, 4 / 3), (5e3, 100.0, 10.0, 4 / 3), (50e3, 300.0, 30.0, 1.0), (20e3, 1000.0, 5.0, 2.0),
+    (1e3, 100.0, 10.0, 4 / 3), (80e3, 2000.0, 50.0, 4 / 3), (10e3, 20.0, 300.0, 4 / 3),
+])
+def test_image_direction_obeys_the_law_of_reflection(d, h_s, h_r, k):
+    """Plane geometry on the equivalent circle, independent of the solver: equal angles at the
+    specular point, and the radar mirrored in its tangent lies straight behind it."""
+    re = k * R_MEAN_M
+    d1, grazing = geometry.specular_ground_range_m(d, h_s, h_r, R_MEAN_M, k)
+    d1 = float(d1)
+    swarm = np.array([0.0, re + h_s])
+    radar = (re + h_r) * np.array([math.sin(d / re), math.cos(d / re)])
+    n = np.array([math.sin(d1 / re), math.cos(d1 / re)])
+    p = re * n
+    to_s, to_r = (swarm - p) / np.linalg.norm(swarm - p), (radar - p) / np.linalg.norm(radar - p)
+    assert math.asin(to_s @ n) == pytest.approx(math.asin(to_r @ n), abs=1e-10)
+    assert float(grazing) == pytest.approx(math.asin(to_s @ n), abs=1e-10)
+    mirrored = radar - 2 * ((radar - p) @ n) * n
+    v = mirrored - swarm  # at the swarm, up is +y and the horizontal toward the radar +x
+    assert float(geometry.image_elevation_rad(d, h_s, h_r, R_MEAN_M, k)) == pytest.approx(
+        math.atan2(v[1], v[0]), abs=1e-10)
+
+
+@pytest.mark.parametrize("d, h_s, h_r", [(30e3, 100.0, 10.0), (2e3, 500.0, 40.0), (100e3, 50.0, 20.0)])
+def test_image_direction_on_a_flat_earth_is_the_mirrored_radar(d, h_s, h_r):
+    el = float(geometry.image_elevation_rad(d, h_s, h_r, 1e15, 1.0))
+    assert el == pytest.approx(math.atan2(-(h_s + h_r), d), abs=1e-9)
+
+
+def test_no_reflected_ray_beyond_the_horizon_or_from_under_the_surface():
+    r = R_MEAN_M
+    far = geometry.horizon_ground_range_m(100.0, 10.0, r, 4 / 3) * 1.01
+    assert np.isnan(geometry.image_elevation_rad(far, 100.0, 10.0, r, 4 / 3))
+    assert np.isnan(geometry.image_elevation_rad(10e3, 100.0, -5.0, r, 4 / 3))
+
+
+def test_look_image_has_the_direct_azimuth_and_lies_below_it():
+    lat, lon = 35.0, -117.0
+    rlat, rlon, _ = _place(lat, lon, 0.0, 60.0, 30e3, 710.0)
+    look = geometry.look_geodetic(lat, lon, 800.0, rlat, rlon, 710.0, surface_h_m=700.0, image=True)
+    plain = geometry.look_geodetic(lat, lon, 800.0, rlat, rlon, 710.0, surface_h_m=700.0)
+    assert np.isnan(plain.image_el_rad) and float(look.el_rad) == float(plain.el_rad)
+    assert 0.85 * 20 / 30e3 < float(look.el_rad - look.image_el_rad) < 20 / 30e3
+
+
+@pytest.mark.parametrize("k", [1.0, 1.2, 1.6])
+def test_elevation_at_another_k_is_the_look_made_with_it(k):
+    lat, lon = 62.0, 25.0
+    rlat, rlon, _ = _place(lat, lon, 0.0, 200.0, 45e3, 30.0)
+    base = geometry.look_geodetic(lat, lon, 300.0, rlat, rlon, 30.0, image=True)
+    other = geometry.look_geodetic(lat, lon, 300.0, rlat, rlon, 30.0, k_factor=k, image=True)
+    assert float(geometry.elevation_at_k(base, k)) == pytest.approx(float(other.el_rad), abs=1e-13)
+    assert float(geometry.image_elevation_at_k(base, k)) == pytest.approx(float(other.image_el_rad), abs=1e-12)
+    assert bool(geometry.visible_at(base, k)) == bool(other.visible)

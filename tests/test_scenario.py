@@ -66,6 +66,17 @@ def set_key(section, key, value, index=None):
         (lambda d: d["swarm"].pop("uav_rcs_m2"), "swarm.uav_rcs_m2 = None: is required"),
         (lambda d: d.update(extra={"a": 1}), "extra = {'a': 1}: unknown key"),
         (lambda d: d.update(radars=[]), "radars = []: must be a non-empty array"),
+        # robust sectors (issue 11 item 2)
+        (set_key("radars", "position_uncertainty_m", -5.0, 1), "radars[1].position_uncertainty_m = -5.0: must be >= 0"),
+        (set_key("radars", "alt_uncertainty_m", 2000, 0), "radars[0].alt_uncertainty_m = 2000: must be <= 1000"),
+        (set_key("swarm", "heading_error_deg", 15.0), "swarm.heading_error_deg = 15.0: must be <= 10"),
+        (lambda d: d.update(propagation={"k_factor_min": 1.5}),
+         "propagation.k_factor_min = 1.5: must be <= k_factor = 1.33333 (the range must hold the nominal k)"),
+        (lambda d: d.update(propagation={"k_factor": 2.0, "k_factor_max": 1.5}),
+         "propagation.k_factor_max = 1.5: must be >= k_factor = 2 (the range must hold the nominal k)"),
+        (lambda d: d.update(propagation={"k_factor_min": 0}), "propagation.k_factor_min = 0: must be > 0"),
+        (lambda d: d.update(propagation={"ground_reflection": "yes"}),
+         "propagation.ground_reflection = 'yes': must be true or false"),
     ],
 )
 def test_bad_fields_are_named(mutate, message):
@@ -115,6 +126,20 @@ def test_defaults_fill_optional_sections():
     assert s.length_unit_km == s.region.cell_size_km
 
 
+def test_robust_sector_fields_default_and_load():
+    s = load(lambda d: None)
+    assert [(r.position_uncertainty_m, r.alt_uncertainty_m) for r in s.radars] == [(50.0, 5.0)] * len(s.radars)
+    assert s.swarm.heading_error_deg == 0.05
+    p = s.propagation
+    assert (p.k_factor_min, p.k_factor_max, p.ground_reflection) == (1.0, pytest.approx(4 / 3), False)
+    s = load(lambda d: d.update(propagation={"k_factor": 2.0}))
+    assert (s.propagation.k_factor_min, s.propagation.k_factor_max) == (1.0, 2.0)  # widened to hold k
+    s = load(lambda d: (d.update(propagation={"k_factor_min": 0.8, "k_factor_max": 1.6, "ground_reflection": True}),
+                        d["radars"][2].update(position_uncertainty_m=0, alt_uncertainty_m=1.5)))
+    assert (s.propagation.k_factor_min, s.propagation.k_factor_max, s.propagation.ground_reflection) == (0.8, 1.6, True)
+    assert (s.radars[2].position_uncertainty_m, s.radars[2].alt_uncertainty_m) == (0.0, 1.5)
+
+
 def test_plan_rcs_defaults_to_expected_and_keeps_ideal():
     s = load(lambda d: d["detection"].pop("plan_rcs"))
     assert s.detection.plan_rcs is PlanRcs.EXPECTED
@@ -132,7 +157,10 @@ NUMERIC_FIELDS = [
 
 @settings(max_examples=200, deadline=None)
 @given(
-    field=st.sampled_from(NUMERIC_FIELDS + [("radars", k) for k in ("tx_power_w", "bandwidth_hz", "pfa", "x_km", "gain_db")]),
+    field=st.sampled_from(NUMERIC_FIELDS + [("radars", k) for k in ("tx_power_w", "bandwidth_hz", "pfa", "x_km", "gain_db",
+                                                                     "position_uncertainty_m", "alt_uncertainty_m")]
+                          + [("swarm", "heading_error_deg"), ("propagation", "k_factor_min"),
+                             ("propagation", "k_factor_max"), ("propagation", "ground_reflection")]),
     value=st.one_of(
         st.floats(allow_nan=True, allow_infinity=True),
         st.integers(-10**6, 10**6),
@@ -145,7 +173,7 @@ def test_any_value_loads_or_raises_scenario_error(field, value):
     section, key = field
 
     def mutate(d):
-        target = d[section][0] if section == "radars" else d[section]
+        target = d[section][0] if section == "radars" else d.setdefault(section, {})
         target[key] = value
 
     try:

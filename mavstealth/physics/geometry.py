@@ -73,7 +73,9 @@ the ground distance ``d1`` from the swarm that solves
 The reflected ray arrives from ``P``: the *image direction* (the radar mirrored below the
 tangent plane at ``P``, straight behind it) has the direct ray's azimuth and the elevation of
 ``P`` seen from the swarm, ``el_image = equivalent_earth_elevation_rad(d1, h_s, 0, R, k)``,
-about ``-(h_s + h_r) / d - d / (2 k R)``. It is carried onto the WGS84 direct elevation as the
+``-(h_s + h_r) / d`` on a flat earth (``2 h_r / d`` below the direct ray; on the curved earth a
+little less, the heights over the tangent plane at ``P`` being lower: 9 % at 30 km for 100 m
+over a 10 m mast). It is carried onto the WGS84 direct elevation as the
 refraction is: ``el + (el_image - el_k(d))``. No reflected ray where ``P`` lies beyond the
 horizon of either end (``psi <= 0`` at the root) or the radar is not above the surface: ``nan``.
 
