@@ -213,7 +213,9 @@ def test_ten_ghz_refused_with_the_tolerance_the_encoding_holds(scenario):
     assert "lambda 30.0 mm" in msg
     assert "The encoding can hold a tolerance of" in msg and "allow_precision_m >=" in msg
     held = float(msg.split("allow_precision_m >= ")[1].split()[0])
-    assert 0.003 < held < 0.0143
+    # the encoding (at most its 14.3 mm bound) plus the tracking error the flight is expected to add (issue 11)
+    tracking = float(msg.split("expected to add ")[1].split(" mm")[0]) / 1e3
+    assert 0.003 < held < 0.0143 + tracking + 1e-4 and tracking > 0
     r = build_missions(plan, sc10, allow_precision_m=held)  # lowered explicitly: accepted
     assert r.tolerance_m == held and "allow_precision_m" in r.tolerance_source
     with pytest.raises(MissionError, match="precision budget"):

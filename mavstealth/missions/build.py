@@ -29,9 +29,11 @@ the speed rounded to float32 as the wire carries it and aimed at the planned arr
 rounding never accumulates).
 
 The precision budget compares the worst round-trip error of the waypoints, relative to the
-swarm (the common shift, which does not change the array factor, removed), with the
-positioning tolerance; a budget that does not fit is refused unless the caller lowers the
-requirement with ``allow_precision_m``.
+swarm (the common shift, which does not change the array factor, removed), plus the tracking
+error the flight is expected to add in the held segments (the linear response of the position
+loop to every UAV's own velocity steps, :func:`tracking_residual_m`), with the positioning
+tolerance; a budget that does not fit is refused unless the caller lowers the requirement with
+``allow_precision_m``.
 """
 
 from __future__ import annotations
@@ -150,6 +152,7 @@ class MissionReport:
     formation_min_separation_m: float = float("inf")  # closest slot pair of any held formation
     required_separation_m: float = 0.0  # swarm.min_separation_m
     altitude_error_m: float = 0.0  # worst altitude the autopilot keeps minus the planned one (ArduPilot: whole cm)
+    tracking_error_m: float = 0.0  # expected tracking error in the held segments (linear loop, precision budget)
     changes: tuple[ChangeExposure, ...] = ()  # forming, every cell change, landing (missions.exposure)
     change_path: str = "linear"  # ChangePath of the changes
 
@@ -237,8 +240,12 @@ class MissionOptions:
     sysid_base : int
         MAVLink system id of UAV 0; UAV ``i`` gets ``sysid_base + i``.
     allow_precision_m : float, optional
-        Explicitly accepted encoding error, metres; replaces the swarm tolerance in the
-        precision-budget check.
+        Explicitly accepted encoding plus tracking error, metres; replaces the swarm tolerance
+        in the precision-budget check.
+    tracking_gains : (float, float)
+        ``K_p`` (1/s) and ``K_i`` (1/s^2) of the position loop the expected tracking error is
+        estimated for (default: the built-in sim's, ``sim.core.params.VehicleParams``); with
+        the scenario's ``vehicle.velocity_time_constant_s``.
     final : FinalAction or str
         ``land`` (default) or ``rtl``.
     takeoff_hold_s, staging_hold_s : float
@@ -277,6 +284,7 @@ class MissionOptions:
     autopilot: Autopilot | str = Autopilot.ARDUPILOT
     sysid_base: int = 1
     allow_precision_m: float | None = None
+    tracking_gains: tuple[float, float] = (1.0, 0.1)
     final: FinalAction | str = FinalAction.LAND
     takeoff_hold_s: float = 5.0
     staging_hold_s: float = 5.0
@@ -334,7 +342,9 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
     held = _held_segments(plan, scenario, centers, chords, moves.infos, leads)
     stops = _reference_stops(scenario, opts, moves, centers, held)
     enc = _encode(stops, scenario, sw.cruise_speed_m_s, opts.autopilot)
-    precision = _precision_budget(enc, sw, opts.allow_precision_m)
+    tracking_m = tracking_residual_m(stops, *_timeline(stops, np.array([s.duration_s for s in stops[1:]])),
+                                     scenario.vehicle.velocity_time_constant_s, *opts.tracking_gains)
+    precision = _precision_budget(enc, sw, opts.allow_precision_m, tracking_m)
     leg_t, commanded, realized = _synchronized_speeds(stops, enc, scenario.vehicle)
     spread = realized.max(axis=1) - realized.min(axis=1)
     planned_min, planned_where, decoded_min = _check_separation(stops, enc, sw.min_separation_m, precision.err_abs_m)
@@ -357,6 +367,7 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
         encoding_bound_m=precision.bound_m,
         tolerance_m=precision.tolerance_m,
         tolerance_source=precision.tolerance_source,
+        tracking_error_m=tracking_m,
         transitions=tuple(moves.infos),
         duration_s=float(arrival[-1]),
         generation_s=time.perf_counter() - t_start,
@@ -715,8 +726,9 @@ class _Precision:
     tolerance_source: str
 
 
-def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None) -> _Precision:
-    """Decoded positions in each stop's local frame vs the planned offsets, against the tolerance."""
+def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None, tracking_m: float = 0.0) -> _Precision:
+    """Decoded positions in each stop's local frame vs the planned offsets, plus the expected
+    tracking error ``tracking_m``, against the tolerance."""
     dec_local = local_delta_enu(enc.lat_q, enc.lon_q, enc.h_q, enc.ref_lat[:, None], enc.ref_lon[:, None],
                                 enc.ref_h[:, None])
     err = dec_local - enc.offs
@@ -731,17 +743,79 @@ def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None) -> _Pr
         )
     else:
         tol, tol_source = float(allow_precision_m), "allow_precision_m (lowered explicitly)"
-    if err_rel > tol:
-        holds_m = math.ceil(err_rel * 1e4) / 1e4  # rounded up to 0.1 mm: a value that passes
+    if err_rel + tracking_m > tol:
+        holds_m = math.ceil((err_rel + tracking_m) * 1e4) / 1e4  # rounded up to 0.1 mm: a value that passes
         raise MissionError(
             f"precision budget: int32 deg*1e7{' and whole-centimetre altitudes' if alt_half_step else ''} move "
             f"waypoints by up to {1e3 * err_rel:.1f} mm relative to the "
             f"formation (worst over {err.shape[0] * err.shape[1]} waypoints; {1e3 * err_abs:.1f} mm absolute, bound "
-            f"{1e3 * bound:.1f} mm at this latitude), more than the positioning tolerance {1e3 * tol:.1f} mm "
-            f"({tol_source}). The encoding can hold a tolerance of {1e3 * holds_m:.1f} mm or more: lower the "
-            f"requirement explicitly with allow_precision_m >= {holds_m:.4f} (CLI --allow-precision-m)"
+            f"{1e3 * bound:.1f} mm at this latitude) and the flight is expected to add {1e3 * tracking_m:.1f} mm of "
+            f"tracking error in the held segments (the position loop's response to the formation changes): "
+            f"{1e3 * (err_rel + tracking_m):.1f} mm, more than the positioning tolerance {1e3 * tol:.1f} mm "
+            f"({tol_source}); the sim check would fail. The encoding can hold a tolerance of {1e3 * holds_m:.1f} mm "
+            f"or more with that tracking: raise swarm.tolerance_wavelengths, settle longer after each change "
+            f"(settle_s), or lower the requirement explicitly with allow_precision_m >= {holds_m:.4f} "
+            f"(CLI --allow-precision-m)"
         )
     return _Precision(err_abs, err_rel, alt_err, bound, tol, tol_source)
+
+
+def velocity_step_response(tau_s: float, kp_per_s: float, ki_per_s2: float):
+    """Tracking error ``e(t)`` (m per m/s) after a unit step of the reference velocity at ``t = 0``.
+
+    The position loop ``v_cmd = v_ref + K_p e + K_i int e`` on a first-order velocity response
+    of time constant ``tau`` (``sim.core.controller``) gives ``tau e'' + e' + K_p e + K_i q = 0``,
+    ``q' = e``, with ``e'(0+) = 1`` after the step. Returns ``g(t)`` for an array of times (0 before
+    the step), from the eigenvalues of that third-order system.
+    """
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-ki_per_s2 / tau_s, -kp_per_s / tau_s, -1.0 / tau_s]])
+    lam, vec = np.linalg.eig(a)
+    weights = vec[1] * np.linalg.solve(vec, np.array([0.0, 0.0, 1.0]))
+
+    def g(t_s):
+        t = np.asarray(t_s, dtype=float)
+        out = np.real(np.exp(np.multiply.outer(np.maximum(t, 0.0), lam)) @ weights)
+        return np.where(t > 0, out, 0.0)
+
+    return g
+
+
+def tracking_residual_m(stops: list[_Stop], arrival: np.ndarray, departure: np.ndarray, tau_s: float,
+                        kp_per_s: float, ki_per_s2: float, horizon_s: float = 40.0, step_s: float = 0.05) -> float:
+    """Worst formation error the tracking adds in a held segment, metres (linear loop, no disturbance).
+
+    Every UAV's reference velocity relative to the formation's centroid steps at each departure
+    and arrival (the common part is flown alike by identical vehicles and cancels); the error is
+    the sum of :func:`velocity_step_response` over those steps. Evaluated every ``step_s`` over
+    the first ``horizon_s`` of every held window (entry to exit), where the changes' transients
+    decay.
+    """
+    if len(stops) < 2:
+        return 0.0
+    g = velocity_step_response(tau_s, kp_per_s, ki_per_s2)
+    offs = np.array([s.offsets for s in stops])  # (M, N, 3)
+    rel = offs - offs.mean(axis=1, keepdims=True)
+    dur = arrival[1:] - departure[:-1]
+    v = (rel[1:] - rel[:-1]) / np.where(dur > 0, dur, np.inf)[:, None, None]  # (M-1, N, 3) on each leg
+    moving = np.abs(v).max(axis=(1, 2)) > 0
+    times = np.concatenate([departure[:-1][moving], arrival[1:][moving]])
+    jumps = np.concatenate([v[moving], -v[moving]])  # (S, N, 3)
+    if not times.size:
+        return 0.0
+    entries = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.ENTRY}
+    exits = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.EXIT}
+    worst = 0.0
+    for cell, a in entries.items():
+        if cell not in exits:
+            continue
+        t0, t1 = arrival[a], arrival[exits[cell]]
+        t = np.arange(t0, min(t1, t0 + horizon_s), step_s)
+        if not t.size:
+            continue
+        before = times < t[-1]
+        e = np.einsum("ts,snk->tnk", g(t[:, None] - times[before][None, :]), jumps[before])
+        worst = max(worst, float(np.linalg.norm(e, axis=-1).max()))
+    return worst
 
 
 def _synchronized_speeds(stops: list[_Stop], enc: _Encoded, veh):
