@@ -228,6 +228,10 @@ def test_plan_command_smoke(tmp_path, capsys):
     plan = read_plan(out / "plan.json")
     assert plan.metrics.error_budget.encoding_los_std_m == pytest.approx(0.0032, abs=1e-4)
     assert all(np.isfinite(c.expected_peak_suppression_db) for c in plan.cells)
+    # the threat sectors' padding (issue 11 item 2): printed, and per cell in plan.json
+    assert "robust sectors: k in [1, 1.33333], radar position 50 m, mast 5 m" in printed
+    assert "margin" in printed  # the cell table's column (wrapped at 80 columns)
+    assert all(c.margin_az_deg >= 0.05 and c.margin_el_deg > 0 for c in plan.cells)
     assert plan.mode == "stealth" and plan.scenario_toml == text
     assert read_plan(out / "plan-baseline.json").mode == "baseline"
     assert (out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -115,16 +115,44 @@ def cell_table(outcome) -> Table:
     plan = outcome.stealth
     t = Table(title=f"{outcome.scenario.name}: stealth cells, ideal vs expected under the error budget")
     for col in ("cell", "ix,iy", "Pd ideal", "Pd exp.", "peak dB ideal", "peak dB exp.", "nulls need mm",
-                "flight mm"):
+                "flight mm", "margin az/el deg"):
         t.add_column(col, justify="right")
     for k, c in enumerate(plan.cells):
         t.add_row(str(k), f"{c.ix},{c.iy}", f"{max(c.pd_stealth, 0.0):.4f}", f"{max(c.pd_stealth_expected, 0.0):.4f}",
                   f"{c.peak_suppression_db:+.1f}", f"{c.expected_peak_suppression_db:+.1f}",
-                  _mm(c.required_tolerance_m), _mm(c.required_flight_tolerance_m))
+                  _mm(c.required_tolerance_m), _mm(c.required_flight_tolerance_m), _margins(c))
     t.caption = ("peak: worst |AF|^2/N over the cell's radar spans (bound); nulls need: the total positioning "
                  "error (ball radius) the ideal nulls stand within 1 dB; flight: what it leaves once the "
-                 "waypoint encoding is carried")
+                 "waypoint encoding is carried; margin: how far the cell's threat sectors are padded for the "
+                 "refraction range, radar position and mast height uncertainty and heading error (largest over "
+                 "its radars)")
     return t
+
+
+def _margins(c) -> str:
+    if c.margin_az_deg != c.margin_az_deg:
+        return "-"
+    return f"{c.margin_az_deg:.3f}/{c.margin_el_deg:.3f}"
+
+
+def margin_text(outcome) -> str:
+    """One line: what the threat sectors are padded for, and the padding along the stealth path."""
+    s = outcome.scenario
+    p = s.propagation
+    cells = outcome.stealth.cells
+    az = [c.margin_az_deg for c in cells if c.margin_az_deg == c.margin_az_deg]
+    el = [c.margin_el_deg for c in cells if c.margin_el_deg == c.margin_el_deg]
+    pos = sorted({r.position_uncertainty_m for r in s.radars})
+    alt = sorted({r.alt_uncertainty_m for r in s.radars})
+    text = (f"robust sectors: k in [{p.k_factor_min:g}, {p.k_factor_max:g}], radar position "
+            f"{'/'.join(f'{v:g}' for v in pos)} m, mast {'/'.join(f'{v:g}' for v in alt)} m, heading "
+            f"{s.swarm.heading_error_deg:g} deg{', ground reflection' if p.ground_reflection else ''}")
+    if p.model.value == "flat_paper":
+        return text + ": not applied (flat_paper is the paper's plane, unpadded)"
+    if az:
+        text += (f"; padding on the stealth path: azimuth {min(az):.3f}-{max(az):.3f} deg, "
+                 f"elevation {min(el):.3f}-{max(el):.3f} deg")
+    return text
 
 
 def error_budget_text(outcome) -> str:
@@ -148,6 +176,7 @@ def error_budget_text(outcome) -> str:
 def print_summary(console: Console, outcome, files: dict[str, Path]) -> None:
     console.print(summary_table(outcome))
     console.print(cell_table(outcome))
+    console.print(margin_text(outcome))
     console.print(error_budget_text(outcome))
     cm = outcome.cell_map
     counts = ", ".join(f"{k} {v}" for k, v in cm.counts().items() if v)
