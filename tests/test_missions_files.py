@@ -305,7 +305,8 @@ def test_cli_refuses_ten_ghz_and_accepts_the_lowered_requirement(tmp_path, capsy
     err = capsys.readouterr().err
     assert "precision budget" in err and "tolerance 3.0 mm" in err and "--allow-precision-m" in err
     assert not (tmp_path / "missions").exists()
-    assert cli.main(["missions", str(tmp_path), "--allow-precision-m", "0.015"]) == 0
+    # the encoding (at most 14.3 mm) and the expected tracking error of the changes (issue 11)
+    assert cli.main(["missions", str(tmp_path), "--allow-precision-m", "0.025"]) == 0
     assert len(read_mission_dir(tmp_path)) == 31
 
 

@@ -57,6 +57,7 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
     console.print(
         f"precision budget: worst round-trip error {1e3 * report.encoding_error_rel_m:.1f} mm relative to the "
         f"formation ({1e3 * report.encoding_error_abs_m:.1f} mm absolute, bound {1e3 * report.encoding_bound_m:.1f} mm) "
+        f"+ expected tracking {1e3 * report.tracking_error_m:.1f} mm "
         f"<= tolerance {1e3 * report.tolerance_m:.1f} mm ({report.tolerance_source})"
     )
     if out_dir is not None:
