@@ -1,33 +1,52 @@
-"""The ``mavstealth`` command line: discovers the subcommands in ``mavstealth.cli.commands``."""
+"""The ``mavstealth`` command line.
+
+The top-level parser lists every command of :data:`mavstealth.cli.commands.COMMANDS`; only the
+command named on the command line is imported and registers its full parser, so ``mavstealth
+--help`` and ``--version`` import no numpy, scipy or pymavlink.
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import pkgutil
 import sys
 
 from mavstealth import __version__
-from mavstealth.cli import commands
+from mavstealth.cli.commands import COMMANDS
 from mavstealth.model.errors import MavstealthError
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen_command(argv: list[str]) -> str | None:
+    """The command named by ``argv`` (the first argument that is not a top-level option)."""
+    for arg in argv:
+        if arg == "--":
+            return None
+        if not arg.startswith("-"):
+            return arg if arg in COMMANDS else None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser for ``argv``: every command listed, the one ``argv`` names (all when ``argv`` is
+    None) registered in full."""
     parser = argparse.ArgumentParser(
         prog="mavstealth",
         description="Stealth-aware MAVLink mission planner for UAV swarms (formation-controlled RCS).",
     )
     parser.add_argument("--version", action="version", version=f"mavstealth {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    modules = [importlib.import_module(f"{commands.__name__}.{m.name}")
-               for m in pkgutil.iter_modules(commands.__path__)]
-    for module in sorted(modules, key=lambda m: getattr(m, "ORDER", 100)):
-        module.register(sub)
+    chosen = _chosen_command(argv) if argv is not None else None
+    for name, help_text in COMMANDS.items():
+        if argv is None or name == chosen:
+            importlib.import_module(f"{__package__}.commands.{name}").register(sub)
+        else:
+            sub.add_parser(name, help=help_text, add_help=False)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -18,17 +18,16 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from mavstealth.cli.commands import COMMANDS
 from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args
 from mavstealth.io.atomic import atomic_write_bytes, atomic_write_text
 from mavstealth.model.errors import MissionFileError
-
-ORDER = 40
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "check",
-        help="fly DIR's missions in the built-in multirotor sim; check tolerance, separation, stealth",
+        help=COMMANDS["check"],
         description="Fly every mission of DIR/missions in the built-in multirotor sim (all UAVs started "
         "together), check each UAV's formation error in every held cell segment against the scenario's "
         "tolerance (lambda/10 by default), the minimum separation at every step, and the Pd achieved "

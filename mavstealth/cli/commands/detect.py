@@ -14,14 +14,13 @@ from mavstealth.io.atomic import atomic_write_bytes, atomic_write_text
 from mavstealth.model.errors import ScenarioError
 from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import DetectionModel
-
-ORDER = 10
+from mavstealth.cli.commands import COMMANDS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "detect",
-        help="print Pd against range for each radar and the swarm",
+        help=COMMANDS["detect"],
         description="Pd against range of every radar of SCENARIO against the incoherent swarm "
         "(N UAVs of constant RCS) and, with --suppression-db, a formation that lowers the swarm "
         "RCS toward the radar. Shows the scenario's model next to the exact Marcum model.",

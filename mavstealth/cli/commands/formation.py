@@ -12,13 +12,13 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from mavstealth.cli.commands import COMMANDS
 from mavstealth.io.atomic import atomic_write_bytes, atomic_write_text, check_output_dir
 from mavstealth.model.errors import ScenarioError
 from mavstealth.physics.formation import FormationResult, FormationSpec, Objective, Sector, synthesize
 from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import FormationMethod, Scenario
 
-ORDER = 20
 FORMATION_FORMAT = "mavstealth-formation"
 FORMATION_FORMAT_VERSION = 1
 DEFAULT_ELEVATION_DEG = (0.0, 1.0)
@@ -27,7 +27,7 @@ DEFAULT_ELEVATION_DEG = (0.0, 1.0)
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "formation",
-        help="synthesize one formation that nulls the swarm RCS toward threat sectors",
+        help=COMMANDS["formation"],
         description="Synthesize UAV offsets (and phase bits, if the scenario uses them) inside the "
         "scenario's formation box that minimize the swarm RCS over the given threat sectors, with the "
         "minimum 3D separation as a hard constraint. Prints the figures, writes DIR/formation.json and "

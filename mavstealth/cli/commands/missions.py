@@ -6,17 +6,16 @@ import argparse
 import json
 from pathlib import Path
 
+from mavstealth.cli.commands import COMMANDS
 from mavstealth.cli.mission_report import print_mission_report
 from mavstealth.model.errors import MissionFileError
 from mavstealth.model.mission_item import Autopilot
-
-ORDER = 30
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "missions",
-        help="write one synchronized MAVLink mission per UAV from PLAN_DIR/plan.json",
+        help=COMMANDS["missions"],
         description="Read PLAN_DIR/plan.json (written by `mavstealth plan`) and write "
         "PLAN_DIR/missions/uav-01.plan, .waypoints, .json ... (QGroundControl plan, QGC WPL 110, "
         "JSON with slots, per-leg times and held segments), atomically. Prints the item counts, "

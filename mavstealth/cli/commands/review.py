@@ -8,13 +8,13 @@ import sys
 
 from rich.console import Console
 
-ORDER = 90
+from mavstealth.cli.commands import COMMANDS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "review",
-        help="review a run log (run.mcap): plan, formations, sim verdicts, uploads, anomalies",
+        help=COMMANDS["review"],
         description="Read RUN.mcap (written by `mavstealth run`) and print the scenario, the path "
         "metrics in both modes, the formation suppression per cell, the tolerance and separation "
         "verdicts, the upload results per vehicle and the anomalies. A truncated or damaged file "

@@ -14,14 +14,13 @@ from rich.console import Console
 from rich.table import Table
 
 from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args
-
-ORDER = 1
+from mavstealth.cli.commands import COMMANDS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run",
-        help="the main job: plan, write missions, fly and check them in the sim, optionally upload; log to DIR/run.mcap",
+        help=COMMANDS["run"],
         description="Plan SCENARIO (a formation per cell, ant colony path checked against Dijkstra), write one "
         "synchronized MAVLink mission per UAV (DIR/missions/), fly them all in the built-in sim and check "
         "the lambda/10 tolerance, the separation and the stealth achieved (DIR/check.json), optionally "

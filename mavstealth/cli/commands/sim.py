@@ -12,12 +12,11 @@ from rich.table import Table
 
 from mavstealth.model.errors import MavstealthError
 from mavstealth.model.mission_item import Autopilot
-
-ORDER = 60
+from mavstealth.cli.commands import COMMANDS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sim", help="built-in multirotor sim: serve vehicles as MAVLink endpoints",
+    p = sub.add_parser("sim", help=COMMANDS["sim"],
                        description="Built-in multirotor simulator.")
     simsub = p.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
     s = simsub.add_parser(

@@ -12,13 +12,13 @@ from rich.console import Console
 from rich.table import Table
 
 from mavstealth.model.errors import MavstealthError
+from mavstealth.cli.commands import COMMANDS
 
-ORDER = 61
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sitl", help="ArduCopter SITL in the loop: serve real autopilots on loopback",
+    p = sub.add_parser("sitl", help=COMMANDS["sitl"],
                        description="ArduCopter software-in-the-loop vehicles (the binary named by "
                        "$MAVSTEALTH_ARDUCOPTER_SITL).")
     sitlsub = p.add_subparsers(dest="sitl_command", metavar="SITL_COMMAND")

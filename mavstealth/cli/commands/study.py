@@ -17,14 +17,13 @@ from rich.table import Table
 
 from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
 from mavstealth.cli.process_pool import process_map
-
-ORDER = 11
+from mavstealth.cli.commands import COMMANDS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "study",
-        help="reproduce the paper's Table 1 (and Table 2 with --random-layouts) and Fig. 4",
+        help=COMMANDS["study"],
         description="Plan stealth and baseline on the scenario's layout (Table 1) and, with "
         "--random-layouts N, on N random layouts of the same radars (Table 2), printing the paper's "
         "figures beside ours. Writes DIR/study.json and DIR/map.png.",

@@ -12,14 +12,14 @@ import threading
 
 from mavstealth.io.atomic import atomic_write_text
 from mavstealth.model.errors import LinkError
+from mavstealth.cli.commands import COMMANDS
 
-ORDER = 60
 DEFAULT_ENDPOINT = "udpout:127.0.0.1:{14550+i}"
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "upload", help="upload the missions of a plan to MAVLink vehicles, verify by read-back",
+        "upload", help=COMMANDS["upload"],
         description="Upload every UAV's mission of a plan directory to its vehicle, all vehicles in "
                     "parallel, read each back and compare; optionally arm and start them together.")
     p.add_argument("dir", metavar="DIR", help="plan output directory (its missions/ folder) or a missions folder")
