@@ -253,3 +253,68 @@ def test_cost_map_synthesizes_and_evaluates_every_band():
     grouped = cost_map.sector_figures(spec, offsets, bits, sectors, groups=groups)
     assert grouped[0] == (max(each[0]),) and grouped[1] == (max(each[1]),)
     assert grouped[2:] == each[2:]
+
+
+SMALL_REFLECTING = """
+[scenario]
+name = "small, over the sea"
+[origin]
+lat_deg = 35.0
+lon_deg = -117.0
+alt_m = 0.0
+[region]
+width_km = 30.0
+height_km = 30.0
+cell_size_km = 5.0
+[start]
+x_km = 2.5
+y_km = 2.5
+[goal]
+x_km = 27.5
+y_km = 27.5
+[swarm]
+uav_count = 8
+uav_rcs_m2 = 0.05
+freq_hz = 1.0e9
+min_separation_m = 2.0
+box_m = [10.0, 10.0, 4.0]
+altitude_m = 100.0
+cruise_speed_m_s = 15.0
+[formation]
+starts = 1
+iterations = 30
+[propagation]
+ground_reflection = true
+[[radars]]
+name = "R1"
+x_km = 14.0
+y_km = 24.0
+alt_m = 60.0
+tx_power_w = 150.0
+gain_db = 34.0
+bandwidth_hz = 10.0e6
+"""
+
+
+def test_cell_map_nulls_every_band_and_reports_the_worst():
+    """A 60 m mast over the sea: the direct, mixed and image bands apart; each radar's figure in
+    the map is the worst band's bound, measured here band by band."""
+    from mavstealth.io.scenario_file import parse_scenario_toml
+    from mavstealth.physics import formation
+    from mavstealth.physics.threat import threat_map
+    from mavstealth.planning.cost_map import SynthesisSettings, build_cell_map, radar_sectors
+    from mavstealth.planning.grid import grid_from_scenario
+
+    s = parse_scenario_toml(SMALL_REFLECTING, source="small.toml")
+    grid = grid_from_scenario(s)
+    threat = threat_map(grid, s)
+    settings_ = SynthesisSettings(cold_iterations=30, warm_iterations=10)
+    cm = build_cell_map(s, grid, threat, settings_)
+    split = [(c, r) for c, r in zip(*np.nonzero(threat.visible)) if len(threat.elevation_bands(c, r)) > 1]
+    assert len(split) >= 5
+    lam = s.swarm.wavelength_m
+    for c, r in split[:6]:
+        sectors = radar_sectors(threat, int(c), int(r))
+        b = formation.sector_bounds(cm.offsets_m[c], lam, cm.phase_bits[c], sectors, s.swarm.box_m,
+                                    oversample=settings_.evaluate_oversample, refine=settings_.peak_refine)
+        assert cm.peak_rel_db[c, r] == pytest.approx(10 * np.log10(b.peak_rel.max()), abs=1e-9)
