@@ -113,3 +113,23 @@ def test_without_signing_a_valid_frame_makes_a_peer():
         client.close()
         assert _received(sock, 1.2) > 0
         sock.close()
+
+
+def test_radio_status_alone_makes_no_peer():
+    """RADIO_STATUS is accepted unsigned (as ArduPilot does), but it authenticates nobody."""
+    vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=0, signing_key=KEY))
+    with SimServer([vehicle]):
+        good = Client(vehicle.address[1], key=KEY)
+        assert good.wait_heartbeat(SYSID) is not None
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        client = Client(vehicle.address[1], sysid=78)
+        sock.sendto(client.mav.radio_status_encode(0, 0, 0, 0, 0, 0, 0).pack(client.mav), vehicle.address)
+        client.close()
+        good.round_trip(SYSID)
+        from mavstealth.mavlink.signing import SignatureCheck
+
+        assert vehicle.verifier.counts[SignatureCheck.UNSIGNED_ALLOWED] == 1
+        assert _received(sock, 1.2) == 0
+        sock.close()
+        good.close()

@@ -346,6 +346,7 @@ class MavlinkVehicle:
             self.stats.bad_datagrams += 1
             return
         accepted = []
+        authenticated = False
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.stats.bad_datagrams += 1
@@ -353,18 +354,15 @@ class MavlinkVehicle:
             raw = bytes(msg.get_msgbuf())
             if self.verifier is not None:
                 verdict = self.verifier.check(raw, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent())
-                ok = verdict in (SignatureCheck.OK, SignatureCheck.UNSIGNED_ALLOWED) or (
+                valid = verdict is SignatureCheck.OK or (
                     verdict is SignatureCheck.UNSIGNED and not self.config.require_signing)
-                if not ok:
+                if not (valid or verdict is SignatureCheck.UNSIGNED_ALLOWED):
                     self.stats.frames_rejected += 1
                     continue
+                authenticated = authenticated or valid
+            else:
+                authenticated = True
             accepted.append((msg, raw))
-            # The vehicle sends only to addresses that sent a valid frame (signed, where signing
-            # is required): an unauthenticated sender gets nothing, so it cannot turn the
-            # vehicle's streams on anyone (issue 13: amplification).
-            if addr not in self._peers:
-                self._replan = True  # a new peer gets its streams (HEARTBEAT first) at once
-            self._peers[addr] = now_s
         if accepted and self.verifier is not None:
             try:  # the streams these frames advanced are on disk before any of them is obeyed
                 self.verifier.save_state(self._mav.signing.timestamp)
@@ -372,6 +370,13 @@ class MavlinkVehicle:
                 self.stats.state_errors += 1
                 self.stats.last_handler_error = str(exc)
                 return
+        if authenticated:
+            # The vehicle sends only to addresses that sent a valid frame (signed, where signing
+            # is required; RADIO_STATUS, accepted unsigned, does not count): an unauthenticated
+            # sender gets nothing, so it cannot turn the vehicle's streams on anyone (issue 13).
+            if addr not in self._peers:
+                self._replan = True  # a new peer gets its streams (HEARTBEAT first) at once
+            self._peers[addr] = now_s
         for msg, raw in accepted:
             self.stats.frames_received += 1
             if self.frame_sink is not None:
