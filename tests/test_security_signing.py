@@ -198,3 +198,9 @@ def test_serve_command_keeps_the_state(cli, tmp_path, explicit):
     result = cli(*args, env={"XDG_STATE_HOME": str(tmp_path / "xdg")})
     assert result.returncode == 0, result.stderr
     assert sorted(p.name for p in where.iterdir()) == ["vehicle-1.json", "vehicle-2.json"]
+
+
+def test_signing_state_without_a_key_is_refused(cli, tmp_path):
+    result = cli("sim", "serve", "--signing-state", tmp_path, "--duration", "0.1")
+    assert result.returncode == 2
+    assert "error: --signing-state: only with --signing-key or --signing-key-file" in result.stderr

@@ -102,6 +102,8 @@ def run_serve(args: argparse.Namespace) -> int:
         from mavstealth.io.mission_files import read_mission_dir
 
         missions = list(read_mission_dir(args.missions))
+    if args.signing_state is not None and args.signing_key is None and args.signing_key_file is None:
+        raise MavstealthError("--signing-state: only with --signing-key or --signing-key-file")
     key = None
     if args.signing_key is not None:
         key = key_from_passphrase(args.signing_key)
