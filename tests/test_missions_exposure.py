@@ -90,3 +90,15 @@ def test_plan_changes_round_trip():
     rec = PlanChanges("balanced", (ChangePd(-1, 0, 80.0, 0.0, 0.0), ChangePd(0, 1, 11.2, 0.25, 0.3, "R1")),
                       max_pd=0.25, held_max_pd=0.01, cumulative_pd=0.3)
     assert PlanChanges.from_dict(rec.to_dict()) == rec
+
+
+def test_plan_json_carries_the_changes_compatibly():
+    from dataclasses import replace
+
+    from mavstealth.model.plan import Plan, PlannedCell, plan_from_dict, plan_to_dict
+
+    cell = PlannedCell(0, 0, (0.0, 0.0), np.zeros((2, 3)) + [[0, 0, 0], [4, 0, 0]], np.zeros(2), 0.01, 0.02, 0.3)
+    plan = Plan("s", "", "stealth", (cell,))
+    assert "changes" not in plan_to_dict(plan) and plan_from_dict(plan_to_dict(plan)).changes is None
+    rec = PlanChanges("linear", (ChangePd(-1, 0, 80.0, 0.0, 0.0),), 0.0, 0.01, 0.01)
+    assert plan_from_dict(plan_to_dict(replace(plan, changes=rec))).changes == rec

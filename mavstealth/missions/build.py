@@ -271,7 +271,9 @@ class MissionOptions:
     change_path : ChangePath or str
         ``linear`` or ``balanced`` (default): see :class:`ChangePath`.
     change_steps : int
-        Steps of a balanced change (``ceil(N / change_steps)`` UAVs move in each).
+        Steps of a balanced change (``ceil(N / change_steps)`` UAVs move in each; shipped
+        scenario: 8 steps leave 7 changes above the held cells' max, 16 leave 6 with 618 items
+        per mission, 31 leave 6 with 864).
     change_slowdown : float
         Every formation change flown this many times slower (>= 1; measured by
         ``tests/bench/bench_transitions.py``: it does not lower the peak).
@@ -295,7 +297,7 @@ class MissionOptions:
     separation_margin_m: float | None = None
     evaluate_changes: bool = True
     change_path: ChangePath | str = ChangePath.BALANCED
-    change_steps: int = 8
+    change_steps: int = 16
     change_slowdown: float = 1.0
     change_lead_max_m: float = 0.0
 

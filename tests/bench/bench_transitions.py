@@ -18,8 +18,10 @@ under each strategy, side by side:
 * ``bal+place``: balanced, and each change started up to 2 km earlier along its held segment
   where it is seen least (``change_lead_max_m = 2000``; built).
 
-Rows: the changes seen by a radar; the last lines give per strategy the largest change, how many
-exceed the plan's largest held cell (ideal), how many exceed 0.5, and the time spent in changes.
+Rows: the changes seen by a radar (ideal Pd); the last lines give per strategy the largest change,
+how many exceed the plan's largest held cell (ideal), how many exceed 0.5, the same two under
+the expected RCS (the tolerance's floor, against the held cells' expected figure), the time
+spent in changes and the missions' build time.
 """
 
 from __future__ import annotations
@@ -118,6 +120,10 @@ def main() -> int:
     print(f"{'max':>14} " + " ".join(f"{max(c.pd_ideal for c in columns[s]):>9.4g}" for s in columns))
     print(f"{'> held max':>14} " + " ".join(f"{sum(c.pd_ideal > held_max for c in columns[s]):>9d}" for s in columns))
     print(f"{'> 0.5':>14} " + " ".join(f"{sum(c.pd_ideal > 0.5 for c in columns[s]):>9d}" for s in columns))
+    held_exp = max(c.pd_stealth_expected for c in plan.cells)
+    print(f"expected RCS (tolerance floor), held cells max {held_exp:.4g}:")
+    print(f"{'max':>14} " + " ".join(f"{max(c.pd_expected for c in columns[s]):>9.4g}" for s in columns))
+    print(f"{'> held max':>14} " + " ".join(f"{sum(c.pd_expected > held_exp for c in columns[s]):>9d}" for s in columns))
     print(f"{'change time s':>14} " + " ".join(f"{sum(c.duration_s for c in columns[s]):>9.0f}" for s in columns))
     print(f"{'build s':>14} " + " ".join(f"{built[s][1] if s in built else float('nan'):>9.2f}" for s in columns))
     return 0
