@@ -326,3 +326,55 @@ def test_a_planner_frame_rotated_by_one_degree_fails_the_achieved_stealth(monkey
         assert max(c.pd_ideal_track_max for c in report.cells) < 1e-4
         assert max(achieved) < 0.08
         assert report.stealth_ok and report.to_dict()["stealth_exceeded_cells"] == []
+
+
+def _pairs_toward(az_rad: float, mirror: float) -> np.ndarray:
+    """The two cancelling pairs of :func:`_null_formation`, nulled toward the ENU azimuth ``az_rad``
+    (``mirror = -1``: the north offsets flipped, the same null, another formation)."""
+    f = _null_formation(0.0) * np.array([1.0, mirror, 1.0])
+    rot = np.array([[np.cos(az_rad), -np.sin(az_rad), 0.0], [np.sin(az_rad), np.cos(az_rad), 0.0], [0.0, 0.0, 1.0]])
+    return f @ rot.T
+
+
+@pytest.mark.parametrize("frame", ["flat_plane", "true"])
+def test_nulls_planned_in_the_flat_plane_at_62_north_fail_the_check(frame):
+    # The paper's planner frame, measured: 55 km east of an origin at 62 N the plan plane's
+    # east is turned by the meridian convergence (dlon sin(lat), 0.93-0.96 deg here) against
+    # the local ENU in which missions lay the offsets out. A radar due east in the plan plane
+    # is therefore at azimuth 0 for a flat-plane planner and at about -0.95 deg in truth
+    # (pymap3d.geodetic2aer). Real missions (mavstealth.missions.build) fly both plans; the
+    # check's truth must refuse the flat-plane nulls and accept the true ones.
+    import pymap3d
+
+    from mavstealth.io.scenario_file import parse_scenario_toml
+    from mavstealth.missions.build import build_missions
+    from mavstealth.model.plan import Plan, PlannedCell
+    from mavstealth.physics.geodesy import reference_to_geodetic
+    from sim.core import truth
+
+    toml = (F.SCENARIO_TOML.format(n=4).replace("lat_deg = 35.0", "lat_deg = 62.0")
+            .replace("width_km = 20.0", "width_km = 100.0").replace("cell_size_km = 5.0", "cell_size_km = 2.0")
+            .replace("x_km = 6.0\ny_km = 3.0", "x_km = 75.0\ny_km = 1.0"))
+    sc = parse_scenario_toml(toml, source="flat-plane-62N")
+    o = sc.origin
+    radar = truth.radar_geodetic(sc)[0]
+    cells = []
+    for ix in (27, 28):
+        centre = ((ix + 0.5) * 2e3, 1e3)
+        lat, lon = reference_to_geodetic(*centre, o.lat_deg, o.lon_deg)
+        compass, _, _ = pymap3d.geodetic2aer(*radar, float(lat), float(lon), o.alt_m + sc.swarm.altitude_m)
+        true_az = np.radians(90.0 - float(compass))
+        assert -1.0 < np.degrees(true_az) < -0.9
+        az = 0.0 if frame == "flat_plane" else true_az
+        cells.append(PlannedCell(ix=ix, iy=0, center_m=centre, offsets_m=_pairs_toward(az, 1.0 if ix % 2 else -1.0),
+                                 phase_bits=np.zeros(4, dtype=np.int8), pd_stealth=0.1, pd_stealth_expected=0.1,
+                                 pd_baseline=0.5))
+    plan = Plan(scenario_name=sc.name, scenario_toml="", mode="stealth", cells=tuple(cells))
+    report, _ = run_check(plan, sc, build_missions(plan, sc).missions)
+    assert report.status == ExitStatus.OK
+    achieved = [c.pd_achieved_max for c in report.cells]
+    if frame == "flat_plane":
+        assert min(achieved) > 0.9 and not report.stealth_ok
+    else:
+        assert max(c.pd_ideal_track_max for c in report.cells) < 1e-4
+        assert max(achieved) < 0.11 and report.stealth_ok
