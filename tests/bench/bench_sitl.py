@@ -10,7 +10,9 @@
 2. Unless ``--no-fly``: uav-01 and uav-02 fly on SITL through cells 0..CELLS-1; their
    dataflash logs (``logs/*.BIN``, ``SIM2`` truth at 400 Hz, ``MISE`` item starts) give the
    relative position error in every held segment, per cell: mean / 95th percentile / max, and
-   its along-track, cross-track and vertical parts; with the two clocks aligned at each
+   its along-track (mean, as a time offset at the held speed, and max - min in the segment),
+   cross-track and vertical parts; with
+   the two clocks aligned at each
    vehicle's own ``t = 0`` (the start of the item after the take-off hover hold) and at each
    vehicle's switch to AUTO (the synchronized start), and the entry lateness against the plan.
 
@@ -232,7 +234,9 @@ def analyse(pair, vehicles, logs, cells: int):
             late = [spans[i][0] - seg[i].t_entry_s for i in range(2)]
             rows.append((k, dict(n=int(sel.sum()), mean=float(mag.mean()), p95=float(np.percentile(mag, 95)),
                                  max=float(mag.max()), along=float(np.abs(along_e).max()),
-                                 along_mean=float(along_e.mean()), cross=float(np.abs(cross_e).max()),
+                                 along_mean=float(along_e.mean()), along_span=float(np.ptp(along_e)),
+                                 lag_ms=float(1e3 * along_e.mean() * (seg[0].t_exit_s - seg[0].t_entry_s) / np.linalg.norm(leg)),
+                                 cross=float(np.abs(cross_e).max()),
                                  vert=float(np.abs(vert_e).max()), within_30mm=float((mag <= 0.03).mean()),
                                  late=late, plan_drift=float(np.linalg.norm(d_exit - d_entry)))))
         out[align] = rows
@@ -308,14 +312,14 @@ def report_flight(result) -> None:
         if rows is None:
             print("     (event missing from a log)")
             continue
-        print("     cell  samples   mean m    p95 m    max m  |along| max  along mean  |cross| max  |vert| max"
-              "  <=30mm   entry late s (uav-01, uav-02)")
+        print("     cell  samples   mean m    p95 m    max m  |along| max  along mean  = ms at v  along span"
+              "  |cross| max  |vert| max  <=30mm" + ("   entry late s (uav-01, uav-02)" if align == "t=0" else ""))
         for k, r in rows:
             if r is None:
                 print(f"     {k:>4}  (not flown by both)")
                 continue
             print(f"     {k:>4}  {r['n']:>7}  {r['mean']:7.3f}  {r['p95']:7.3f}  {r['max']:7.3f}  {r['along']:11.3f}"
-                  f"  {r['along_mean']:10.3f}  {r['cross']:11.4f}  {r['vert']:10.4f}  {100 * r['within_30mm']:5.1f}%"
+                  f"  {r['along_mean']:10.3f}  {r['lag_ms']:+8.1f}  {r['along_span']:10.3f}  {r['cross']:11.4f}  {r['vert']:10.4f}  {100 * r['within_30mm']:5.1f}%"
                   + (f"   {r['late'][0]:+7.1f}, {r['late'][1]:+7.1f}" if align == "t=0" else ""))
     drift = max((r["plan_drift"] for _, r in result["t=0"] or [] if r), default=math.nan)
     print(f"   (planned relative vector interpolated along each segment; it turns by up to {1e3 * drift:.1f} mm)")
