@@ -488,7 +488,16 @@ def report_summary(report) -> dict[str, Any]:
              "closest_m": t.closest_m}
             for t in report.transitions
         ],
-    }
+    } | ({} if not report.changes else {
+        "change_path": report.change_path,
+        "changes": [  # missions.exposure: the forming, every change between two cells, the landing
+            {"label": c.label, "from_cell": c.from_cell, "to_cell": c.to_cell, "duration_s": c.duration_s,
+             "pd_ideal": c.pd_ideal, "pd_expected": c.pd_expected, "pd_per_radar": list(c.pd_per_radar),
+             "peak_rel_db": c.peak_rel_db if math.isfinite(c.peak_rel_db) else None,
+             "worst_radar": c.worst_radar, "worst_t_s": c.worst_t_s}
+            for c in report.changes
+        ],
+    })
 
 
 def write_missions_for_plan(out_dir: str | Path, plan, scenario, autopilot: Autopilot | str = Autopilot.ARDUPILOT,
