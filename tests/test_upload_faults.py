@@ -87,7 +87,9 @@ def test_100_percent_loss_after_the_heartbeat_times_out_per_vehicle_and_keeps_ol
         if backend is Backend.PYMAVLINK:
             assert r.error_type == "MissionTimeout"
             assert "MISSION_REQUEST after MISSION_COUNT" in r.error
-            assert r.attempts == 2 and r.retries == 2 * timing.retries
+            # two upload attempts, and the download of the previous mission (to restore it) before them
+            assert r.attempts == 2 and r.retries == 3 * timing.retries
+            assert any("previous mission not read" in n for n in r.notes)
 
 
 @pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.value)
