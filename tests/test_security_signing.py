@@ -204,3 +204,13 @@ def test_signing_state_without_a_key_is_refused(cli, tmp_path):
     result = cli("sim", "serve", "--signing-state", tmp_path, "--duration", "0.1")
     assert result.returncode == 2
     assert "error: --signing-state: only with --signing-key or --signing-key-file" in result.stderr
+
+
+def test_serve_command_refuses_the_state_of_another_key(cli, tmp_path):
+    from sim_serve_helpers import unused_port_block
+
+    _signing().SigningState(tmp_path / "vehicle-1.json", _key("old key")).save({}, 0)
+    result = cli("sim", "serve", "--signing-key", "new key", "--signing-state", tmp_path, "--duration", "0.1",
+                 "--base-port", unused_port_block(1))
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "vehicle-1.json: signing state of another key" in result.stderr
