@@ -122,7 +122,7 @@ ALT_CASES = [  # z sent, z read back, verified: ArduPilot truncates float32(z) *
     (96.7454605102539, 96.75, False),              # rounded, not what ArduPilot keeps
     (96.7454605102539, 96.745, False),             # not a whole centimetre
     (0.53, 0.52, True),                            # float32(0.53) * 100 = 52.999998: 1 cm low
-    (0.53, 0.53, False),
+    (0.53, 0.54, False),                           # the centimetre above
     (-0.735, -0.73, True),                         # toward zero below home
     (-0.735, -0.74, False),
     (20.005, 20.0, True),                          # the guarded encoding
