@@ -64,6 +64,19 @@ def test_start_before_ready_names_the_vehicles_reasons(missions, tmp_path):
     assert "refused" in r.error and "the vehicle says:" in r.error, r.error
 
 
+def test_sitl_serve_prints_endpoints_and_sysids_and_stops(cli, missions, tmp_path):
+    """The documented command, for a few seconds (before the module's fleet starts: ports 5760..)."""
+    from mavstealth.io.mission_files import write_mission_dir
+
+    write_mission_dir(tmp_path / "m", missions[:2])
+    r = cli("sitl", "serve", "--count", "2", "--missions", tmp_path / "m", "--speedup", SPEEDUP,
+            "--duration", "2", "--workdir", tmp_path / "run")
+    assert r.returncode == 0, r.stderr
+    for port, m in ((5760, missions[0]), (5770, missions[1])):
+        assert f"tcp:127.0.0.1:{port}" in r.stdout and m.name in r.stdout
+    assert "ATC_ANGLE_MAX" in r.stdout and "stopped 2 instance(s)" in r.stdout
+
+
 @pytest.fixture(scope="module")
 def fleet(missions, tmp_path_factory):
     with _fleet(missions, tmp_path_factory.mktemp("sitl")) as f:
@@ -118,3 +131,4 @@ def test_start_waits_for_readiness_and_flies_items_in_order(missions, fleet):
         assert max(reached[k]) >= staging, (m.name, reached[k], staging)
     for sp in fleet.running:
         assert sp.process.poll() is None
+

@@ -94,3 +94,14 @@ def test_a_vehicle_that_exits_is_reported(tmp_path):
     binary = _fake_sitl(tmp_path, "echo bad option >&2\nexit 3\n")
     with pytest.raises(SitlError, match="(?s)exited.*bad option"):
         SitlFleet([SitlVehicle(7, 1, (35.0, -117.0, 700.0, 0.0))], tmp_path / "run", binary=binary).start()
+
+
+def test_sitl_serve_without_a_binary_is_one_clear_error(cli):
+    r = cli("sitl", "serve", "--count", "2", env={ENV_BINARY: ""})
+    assert r.returncode == 2 and "set MAVSTEALTH_ARDUCOPTER_SITL" in r.stderr, r
+
+
+def test_sitl_serve_refuses_bad_counts(cli, tmp_path):
+    binary = _fake_sitl(tmp_path, "exit 0\n")
+    assert "--count 0" in cli("sitl", "serve", "--count", "0", env={ENV_BINARY: str(binary)}).stderr
+    assert "--speedup" in cli("sitl", "serve", "--speedup", "0", env={ENV_BINARY: str(binary)}).stderr
