@@ -170,8 +170,8 @@ def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change
     worst = int(np.argmax(pd_i)) if snr_ideal.max() > 0 else -1
     return ChangeExposure(
         label=label, from_cell=from_cell, to_cell=to_cell, duration_s=t0,
-        pd_ideal=float(detection.combine(pd_i)) if n_r else 0.0,
-        pd_expected=float(detection.combine(pd_e)) if n_r else 0.0,
+        pd_ideal=float(detection.combine(pd_i)) + 0.0 if n_r else 0.0,  # + 0.0: no -0.0 for nothing seen
+        pd_expected=float(detection.combine(pd_e)) + 0.0 if n_r else 0.0,
         pd_per_radar=tuple(float(p) for p in pd_i),
         peak_rel_db=10.0 * math.log10(peak_rel) if peak_rel > 0 else -math.inf,
         worst_radar=worst, worst_t_s=float(t_best[worst]) if worst >= 0 else 0.0, samples=total,
