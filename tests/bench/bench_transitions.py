@@ -22,6 +22,13 @@ Rows: the changes seen by a radar (ideal Pd); the last lines give per strategy t
 how many exceed the plan's largest held cell (ideal), how many exceed 0.5, the same two under
 the expected RCS (the tolerance's floor, against the held cells' expected figure), the time
 spent in changes and the missions' build time.
+
+Measured (shipped scenario, plan of 7fc7780, held cells max Pd 0.0305 ideal / 0.149 expected;
+``python tests/bench/bench_transitions.py --run DIR``), changes above the held max (ideal):
+linear 10, slow x3 10, expand 32, place 6, balanced 6, bal+place 6; above 0.5: 7 / 7 / 31 / 5 /
+4 / 4; time in changes 486 / 833 / 646 / 486 / 735 / 935 s. The target (no change above the
+held max) is not met: the 4 changes that need an expanded intermediate (cells 7->8, 15->16,
+23->24, 31->32) stay at Pd ~1 under every strategy.
 """
 
 from __future__ import annotations
