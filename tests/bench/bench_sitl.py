@@ -177,6 +177,26 @@ def waypoint_enu(mission, seq, ref):
     return np.array(pymap3d.geodetic2enu(it.x / 1e7, it.y / 1e7, alt, *ref))
 
 
+def leg_times(mission, mise: dict[int, float], cells: int):
+    """Per waypoint leg up to cell CELLS-1's exit: (kind of the target, planned s, flown s).
+
+    Flown: from the start of the nav command to waypoint s (MISE s) to the start of the item
+    after it (MISE s+1), less the planned hold at s."""
+    md = mission.metadata
+    seqs, kinds, cells_of = md["waypoint_seqs"], md["waypoint_kinds"], md["waypoint_cells"]
+    arrival, departure = md["arrival_s"], md["departure_s"]
+    last = mission.segments[cells - 1].exit_seq
+    out = []
+    for j in range(1, len(seqs)):
+        s = seqs[j]
+        if s > last:
+            break
+        if s in mise and s + 1 in mise:
+            hold = departure[j] - arrival[j]
+            out.append((kinds[j], cells_of[j], arrival[j] - departure[j - 1], mise[s + 1] - mise[s] - hold))
+    return out
+
+
 def analyse(pair, vehicles, logs, cells: int):
     import pymap3d
 
@@ -188,7 +208,7 @@ def analyse(pair, vehicles, logs, cells: int):
         enu = np.column_stack(pymap3d.geodetic2enu(lat, lon, h, *ref))
         tracks.append((t, enu, mise, auto_s))
     t_zero_seq = pair[0].metadata["waypoint_seqs"][0] + 1  # the item after the take-off hover hold
-    out = {}
+    out = {"legs": [leg_times(m, tr[2], cells) for m, tr in zip(pair, tracks)]}
     for align in ("t=0", "AUTO"):
         rows = []
         zero = []
@@ -306,6 +326,17 @@ def main(argv=None) -> int:
 
 
 def report_flight(result) -> None:
+    legs = result.pop("legs")
+    print("   leg times, planned vs flown (MISE item starts), uav-01 / uav-02, by the kind of waypoint flown to:")
+    print("     kind           legs   planned s        flown s (uav-01)     flown s (uav-02)    flown - planned, total s")
+    kinds = list(dict.fromkeys(k for k, *_ in legs[0]))
+    for kind in kinds:
+        a = [(p, f) for k, _c, p, f in legs[0] if k == kind]
+        b = [f for k, _c, _p, f in legs[1] if k == kind]
+        pl = [p for p, _ in a]
+        fa = [f for _, f in a]
+        print(f"     {kind:<13} {len(a):>5}   {min(pl):6.1f}-{max(pl):6.1f}   {min(fa):7.1f}-{max(fa):7.1f}"
+              f"      {min(b):7.1f}-{max(b):7.1f}      {sum(fa) - sum(pl):+7.1f} / {sum(b) - sum(pl):+7.1f}")
     print("   relative position error of uav-02 to uav-01 in held segments (SIM2 truth, 400 Hz):")
     for align, rows in result.items():
         print(f"   clocks aligned at each vehicle's {align}:")
