@@ -101,6 +101,13 @@ def test_upload_default_verify_passes_on_arducopter(missions, fleet):
     assert report.ok
 
 
+def test_upload_default_verify_passes_on_arducopter_with_mavsdk(missions, fleet):
+    from mavstealth.mavlink.upload import Backend
+
+    report = _upload(missions, fleet, backend=Backend.MAVSDK)
+    assert [r.verified for r in report.results] == [True] * UAVS, [r.error for r in report.results]
+
+
 def test_start_waits_for_readiness_and_flies_items_in_order(missions, fleet):
     from pymavlink import mavutil
 
