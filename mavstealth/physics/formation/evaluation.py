@@ -20,8 +20,9 @@ EVALUATE_OVERSAMPLE = 3.0
 REQUIRED_TOLERANCE_LOSS_DB = 1.0
 # Local peak refinement of the sector maxima (sector_bounds): the best local maxima of the
 # dense grid in each sector are polished by projected gradient ascent inside the sector box.
-PEAK_REFINE_STARTS = 12
-PEAK_REFINE_STEPS = 25
+PEAK_REFINE_STARTS = 24
+PEAK_REFINE_STEPS = 15
+STEP_CONVERGED_RAD = 1e-7  # the ascent stops once every step is this small (0.02 arcsec)
 
 
 @dataclass(frozen=True)
@@ -265,9 +266,9 @@ class SectorBounds:
     """Figures of a formation over each of K sectors, independent of any optimizer's samples.
 
     ``peak_rel`` (K,) is the maximum of ``|AF|^2 / N`` (linear) over each sector box, closed
-    (its edges and corners included): the best local maxima of a dense midpoint grid, polished
-    by projected gradient ascent inside the box; ``peak_az_rad`` / ``peak_el_rad`` (K,) where it
-    is. It is a lower bound of the true maximum that misses it only when the best lobe holds
+    (its edges and corners included): the best local maxima of a dense midpoint grid and of its
+    edges sampled alike, polished by projected gradient ascent inside the box;
+    ``peak_az_rad`` / ``peak_el_rad`` (K,) where it is. It is a lower bound of the true maximum that misses it only when the best lobe holds
     none of the grid's best local maxima (tests/test_formation_bound.py: never more than 0.1 dB
     under a brute-force 0.005 deg grid). ``mean_rel`` (K,) is each sector's solid-angle weighted
     mean on the grid, ``overall_mean_rel`` their mean with every sector counted by its solid
@@ -300,6 +301,8 @@ def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, ste
     """Projected adaptive gradient ascent of ``|AF|^2``, every start in its own (az, el) box."""
     p, ga, ge = _power_grad_angles(b, signs, k2, az, el)
     for _ in range(steps):
+        if not step.max() > STEP_CONVERGED_RAD:
+            break
         ce = np.maximum(np.cos(el), 1e-3)
         ta, te = ga / ce, ge  # the gradient in the sphere's metric ds^2 = cos^2 e da^2 + de^2
         # no push through a bound the point sits on
@@ -319,6 +322,17 @@ def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, ste
         ge = np.where(better, ge_new, ge)
         step = np.where(better, step * 1.5, step * 0.4)
     return p, az, el
+
+
+def _edges(az: np.ndarray, el: np.ndarray, s) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The closed box's edges at the grid's density: (az, el) arrays of each (corners included)."""
+    out = []
+    if s.el_max_rad > s.el_min_rad:
+        ring_az = np.concatenate([[s.az_min_rad], az, [s.az_max_rad]]) if s.az_max_rad > s.az_min_rad else az
+        out += [(ring_az, np.full(ring_az.shape, s.el_min_rad)), (ring_az, np.full(ring_az.shape, s.el_max_rad))]
+    if s.az_max_rad > s.az_min_rad:
+        out += [(np.full(el.shape, s.az_min_rad), el), (np.full(el.shape, s.az_max_rad), el)]
+    return out
 
 
 def sector_bounds(offsets_m, wavelength_m: float, phase_bits, sectors, box_m, *,
@@ -366,8 +380,24 @@ def sector_bounds(offsets_m, wavelength_m: float, phase_bits, sectors, box_m, *,
         d_el = (s.el_max_rad - s.el_min_rad) / el.size
         step = 0.5 * max(d_az * math.cos(float(el.mean())), d_el)
         if refine > 0 and step > 0:
-            for j in _grid_local_maxima(rel, refine):
-                starts.append((i, float(azg.reshape(-1)[j]), float(elg.reshape(-1)[j]), step))
+            # candidates: the grid's local maxima and those along the box's edges (a midpoint
+            # grid stays half a step inside, where a lobe rising out of the sector peaks)
+            cand_a, cand_e, cand_p = [azg.reshape(-1)], [elg.reshape(-1)], [rel.reshape(-1)]
+            keep = [_grid_local_maxima(rel, refine)]
+            for ea, ee in _edges(az, el, s):
+                pe = scattering.power_pattern(b, scattering.directions(ea, ee), wavelength_m, phase_bits) / n
+                keep.append(sum(x.size for x in cand_p) + _grid_local_maxima(pe[:, None], refine))
+                cand_a.append(ea)
+                cand_e.append(ee)
+                cand_p.append(pe)
+            ca, ce_, cp = np.concatenate(cand_a), np.concatenate(cand_e), np.concatenate(cand_p)
+            idx = np.concatenate(keep)
+            idx = idx[np.argsort(-cp[idx], kind="stable")[:refine]]
+            j = int(np.argmax(cp))
+            if cp[j] > peak[i]:
+                peak[i], peak_az[i], peak_el[i] = cp[j], ca[j], ce_[j]
+            for j in idx:
+                starts.append((i, float(ca[j]), float(ce_[j]), step))
     if starts:
         sec = np.array([t[0] for t in starts])
         lo_az = np.array([sectors[i].az_min_rad for i in sec])
