@@ -21,10 +21,15 @@ Semantics (ArduCopter-like; docs/sim.md has the full table):
   the vehicle disarms and is frozen;
 * ``NAV_RETURN_TO_LAUNCH``: climb to ``rtl_altitude_m`` above home (if lower), fly home, land.
 
-Timing. A leg takes ``max(H / v_ground, |V| / v_vertical)``, with ``H`` and ``V`` the horizontal
+Timing (``VehicleParams.navigator``). ``IDEAL`` (default): a leg takes
+``max(H / v_ground, |V| / v_vertical)``, with ``H`` and ``V`` the horizontal
 and vertical parts of the leg in the local level frame. The reference does not stop at a
 waypoint without hold: its time runs on into the next leg (pass-through), so a mission loses
 and gains no time at waypoints and every UAV whose legs last equally long stays in step.
+``ARDUCOPTER``: waypoint legs and take-offs follow ArduCopter's navigator
+(``sim.core.navigator``: S-curve legs, slow-downs and corners at waypoints, lean and climb
+limits, motor spool-up); a fast waypoint is reached at its turn mid-point without a radius
+check, as on ArduCopter. Landings and RTL keep the ideal timing.
 
 Reaching. A position item is *reached* when the reference arrives at it **and** the vehicle is
 within the acceptance radius at that instant (interpolated between steps). If the vehicle is
@@ -53,6 +58,7 @@ import pymap3d
 from mavstealth.model.errors import MissionError
 from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, Mission, MissionItem
 
+from sim.core.navigator import NavLeg, Navigator, chain_trajectory, takeoff_profile
 from sim.core.params import VehicleParams
 
 DEFAULT_EPOCH_UTC = _dt.datetime(2026, 1, 1, 12, 0, 0, tzinfo=_dt.timezone.utc)
@@ -387,9 +393,12 @@ class FleetExecutor:
             compile_item = _COMPILERS.get(it.command)
             if compile_item is None:
                 raise MissionError(f"seq {it.seq}: command {it.command} is not executed by the sim")
+            if it.command not in _CHAIN_COMMANDS:
+                c.flush()  # the navigator stops before any other navigation command
             if compile_item(c, k, it):
                 break
             k += 1
+        c.flush()
         tl = c.timeline(items[min(k, len(items) - 1)].seq)
         tl.retime(0, t_s, self._epoch_tod_s)
         return tl
@@ -646,6 +655,50 @@ class _Compiler:
         self.speed = p.cruise_speed_m_s
         self.climb, self.descent = p.climb_speed_m_s, p.descent_speed_m_s
         self.final = 0
+        self.nav = p.arducopter if p.navigator is Navigator.ARDUCOPTER else None
+        self.chain: list[NavLeg] = []  # fast-waypoint legs not yet turned into segments
+        self.chain_origin = self.pos.copy()
+        if self.nav is not None:
+            self.speed = min(self.nav.wp_speed_m_s, p.max_horizontal_speed_m_s)
+            self.climb = min(self.nav.wp_speed_up_m_s, p.max_vertical_speed_m_s)
+            self.descent = min(self.nav.wp_speed_dn_m_s, p.max_vertical_speed_m_s)
+
+    # ---- the ArduCopter navigator: chains of waypoint legs
+    def nav_leg(self, target, seq, radius) -> None:
+        """A waypoint leg for the navigator; flown when the chain ends (:meth:`flush`)."""
+        if not self.chain:
+            self.chain_origin = self.pos.copy()
+        self.chain.append(NavLeg(target.copy(), seq, self.speed, self.climb, self.descent, radius))
+        self.pos = target.copy()
+
+    def flush(self) -> None:
+        """Turn the pending chain (fast waypoints, a stop at its end) into segments."""
+        if not self.chain:
+            return
+        legs, self.chain = self.chain, []
+        res = chain_trajectory(self.chain_origin, legs, self.nav, self.up)
+        last = legs[-1]
+        self._append_points(res.t_s, res.p_m, res.reached_s, [lg.seq for lg in legs],
+                            max(last.radius_m, self.nav.wp_radius_m))
+        self.pos = res.p_m[-1].copy()
+
+    def _append_points(self, t, pts, reached_s, seqs, radius) -> None:
+        """Segments between timed target points; the item of each is the leg not yet reached,
+        and a segment ends where a leg is reached (the last one checked against ``radius``)."""
+        t = np.asarray(t, float)
+        reached_s = np.asarray(reached_s, float)
+        if t.size < 2:  # nothing to fly: the waypoint is reached at once
+            t = np.array([0.0, 0.0])
+            pts = np.repeat(np.asarray(pts, float)[:1], 2, axis=0)
+        ends = t[1:]
+        leg = np.minimum(np.searchsorted(reached_s, ends - 1e-9, side="left"), len(seqs) - 1)
+        at_reach = np.abs(reached_s[leg] - ends) <= 1e-9
+        seq_arr = np.asarray(seqs)[leg]
+        check = np.zeros(ends.size, dtype=int)
+        check[-1] = int(_Check.RADIUS)
+        at_reach[-1] = True
+        self.rows.append(_Block(np.diff(t), pts[:-1].copy(), pts[1:].copy(), seq_arr,
+                                np.where(at_reach, seq_arr, -1), check, np.where(check > 0, radius, 0.0)))
 
     def move(self, target, seq, check=_Check.NONE, radius=0.0, reached=-1, h_speed=None, v_speed=None) -> None:
         """A straight leg to ``target``: ``max(H / v_ground, |V| / v_vertical)`` long."""
@@ -684,7 +737,12 @@ class _Compiler:
 
     def timeline(self, last_seq: int) -> _Timeline:
         """The segments as a :class:`_Timeline` (not yet timed), ending in a hold at ``pos``."""
-        rows = self.rows
+        rows = []
+        for r in self.rows:
+            if isinstance(r, _Block):
+                rows.extend(r.rows())
+            else:
+                rows.append(r)
         n_rows = len(rows) + 1
         tl = _Timeline(
             t0=np.zeros(n_rows), t1=np.zeros(n_rows), dur=np.zeros(n_rows),
@@ -701,6 +759,24 @@ class _Compiler:
         tl.p0[-1] = tl.p1[-1] = self.pos
         tl.seq[-1] = last_seq
         return tl
+
+
+@dataclass
+class _Block:
+    """Many segments at once (the navigator's): arrays of :class:`_Compiler` row fields."""
+
+    dur: np.ndarray
+    p0: np.ndarray
+    p1: np.ndarray
+    seq: np.ndarray
+    reached: np.ndarray
+    check: np.ndarray
+    radius: np.ndarray
+
+    def rows(self):
+        for j in range(self.dur.size):
+            yield (float(self.dur[j]), self.p0[j], self.p1[j], int(self.seq[j]), int(self.reached[j]),
+                   int(self.check[j]), float(self.radius[j]), 0.0, 0.0)
 
 
 # One compiler per command: ``compile(c, k, item)`` appends the item's segments to ``c`` and
@@ -734,8 +810,18 @@ def _compile_takeoff(c: _Compiler, k: int, it: MissionItem) -> bool:
     """NAV_TAKEOFF: vertical climb to ``z`` (or the default take-off altitude) at the take-off speed."""
     p = c.p
     alt = it.z if it.z > 0 else p.takeoff_altitude_m
-    target = c.ground_below(c.pos) + alt * c.up
-    c.move(target, it.seq, _Check.RADIUS, p.acceptance_radius_m, it.seq, v_speed=p.takeoff_speed_m_s)
+    g = c.ground_below(c.pos)
+    target = g + alt * c.up
+    if c.nav is None:
+        c.move(target, it.seq, _Check.RADIUS, p.acceptance_radius_m, it.seq, v_speed=p.takeoff_speed_m_s)
+        return False
+    if float((c.pos - g) @ c.up) <= p.landed_tolerance_m:
+        c.hold(c.nav.takeoff_delay_s, it.seq)  # arming done: the motors spool up
+    climb = takeoff_profile(float((target - c.pos) @ c.up), c.nav)
+    leg = NavLeg(target, it.seq, c.speed, c.nav.wp_speed_up_m_s, c.nav.wp_speed_dn_m_s)
+    res = chain_trajectory(c.pos, [leg], c.nav, c.up, curves=[climb])
+    c._append_points(res.t_s, res.p_m, res.reached_s, [it.seq], p.acceptance_radius_m)
+    c.pos = target.copy()
     return False
 
 
@@ -743,9 +829,15 @@ def _compile_waypoint(c: _Compiler, k: int, it: MissionItem) -> bool:
     """NAV_WAYPOINT: straight leg, param1 hold (s), param2 acceptance radius (m, 0: default)."""
     target = c.ex._target(c.i, k, c.pos)
     radius = float(it.param2) if it.param2 > 0 else c.p.acceptance_radius_m
-    c.move(target, it.seq, _Check.RADIUS, radius, it.seq)
-    if it.param1 > 0:
-        c.hold(float(it.param1), it.seq)
+    if c.nav is not None:
+        c.nav_leg(target, it.seq, radius)
+        if it.param1 > 0:  # a hold: the navigator stops here
+            c.flush()
+            c.hold(float(it.param1), it.seq)
+    else:
+        c.move(target, it.seq, _Check.RADIUS, radius, it.seq)
+        if it.param1 > 0:
+            c.hold(float(it.param1), it.seq)
     if np.all(np.isfinite(c.mission.up[k])):
         c.up = c.mission.up[k]
     return False
@@ -800,7 +892,8 @@ _COMPILERS = {
     MavCmd.NAV_DELAY: _compile_delay,
     MavCmd.DO_CHANGE_SPEED: _compile_change_speed,
 }
-SUPPORTED_COMMANDS = tuple(_COMPILERS)  # what the sim executes (load_mission refuses the rest)
+SUPPORTED_COMMANDS = tuple(_COMPILERS)
+_CHAIN_COMMANDS = (MavCmd.NAV_WAYPOINT, MavCmd.DO_CHANGE_SPEED)  # a fast-waypoint chain runs through these  # what the sim executes (load_mission refuses the rest)
 
 
 def _slice_timeline(tl: _Timeline, start: int) -> _Timeline:

@@ -14,6 +14,8 @@ from dataclasses import dataclass, fields, replace
 
 from mavstealth.model.scenario import Vehicle
 
+from sim.core.navigator import ArduCopterParams, Navigator
+
 
 @dataclass(frozen=True)
 class VehicleParams(Vehicle):
@@ -58,6 +60,12 @@ class VehicleParams(Vehicle):
         Integral gain ``K_i`` (removes the steady offset of a steady wind); >= 0.
     drag_per_s : float
         Linear drag of the airframe: the wind pushes with ``drag_per_s * wind_m_s`` (m/s^2).
+    navigator : Navigator
+        How mission legs become the reference: ``IDEAL`` (the planned timeline, the default) or
+        ``ARDUCOPTER`` (ArduCopter's S-curve navigator, ``sim.core.navigator``; its speeds and
+        limits are ``arducopter``'s, not ``cruise_speed_m_s`` / ``climb_speed_m_s`` / ...).
+    arducopter : ArduCopterParams
+        The autopilot parameters of the ``ARDUCOPTER`` navigator.
     """
 
     cruise_speed_m_s: float = 10.0
@@ -72,9 +80,21 @@ class VehicleParams(Vehicle):
     position_gain_per_s: float = 1.0
     integral_gain_per_s2: float = 0.1
     drag_per_s: float = 0.3
+    navigator: Navigator = Navigator.IDEAL
+    arducopter: ArduCopterParams = ArduCopterParams()
 
     def __post_init__(self):
+        if not isinstance(self.navigator, Navigator):
+            try:
+                object.__setattr__(self, "navigator", Navigator(self.navigator))
+            except ValueError:
+                raise ValueError(f"VehicleParams.navigator = {self.navigator!r}: allowed "
+                                 f"{', '.join(n.value for n in Navigator)}") from None
+        if not isinstance(self.arducopter, ArduCopterParams):
+            raise ValueError(f"VehicleParams.arducopter = {self.arducopter!r}: must be an ArduCopterParams")
         for f in fields(self):
+            if f.name in ("navigator", "arducopter"):
+                continue
             value = getattr(self, f.name)
             if f.name == "integral_gain_per_s2" and isinstance(value, (int, float)) and value == 0:
                 continue
