@@ -201,6 +201,8 @@ def _gentle_end(configurations, vehicle, cruise_m_s: float):
     Returns the configurations with the extra intermediate one, and the leg durations, s.
     """
     configs = list(configurations)
+    if len(configs) == 1:  # the same formation in both cells: one leg of zero length
+        configs.append(configs[0])
     times = [transition_time_s(b - a, cruise_m_s, vehicle) for a, b in zip(configs[:-1], configs[1:])]
     a, b = configs[-2], configs[-1]
     configs.insert(-1, a + (1.0 - GENTLE_FRACTION) * (b - a))

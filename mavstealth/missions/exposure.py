@@ -193,7 +193,8 @@ def balanced_configurations(current_m: np.ndarray, next_m: np.ndarray, dirs: np.
     ``AF(b) - AF(a)``, small between two nulled formations. Each step takes, greedily, the UAV
     whose move keeps the largest partial sum over the directions smallest (a Steinitz
     ordering), until the step holds ``ceil(N / steps)`` UAVs; a UAV whose move would pass
-    closer than ``min_separation_m + margin_m`` to another (moving or not) waits. During a step
+    closer than ``min_separation_m + margin_m`` to another (moving or not), at any point of the
+    step including its end, waits. During a step
     ``|AF|`` stays within the partial sums plus the sweep of the few UAVs moving, instead of the
     coherent lobes that all UAVs moving at once sweep over the radars.
 
@@ -237,10 +238,11 @@ def balanced_configurations(current_m: np.ndarray, next_m: np.ndarray, dirs: np.
                 end = np.stack([y_end[i][None].repeat(n, 0), y_end], axis=1)
                 dist, s_, _iu, _ju = pair_approaches(start, end)
                 dist, s_ = dist[:, 0], s_[:, 0]
-                # as for every synchronized move (separation.required_expansion): the minimum at
-                # the ends of the move, the minimum plus the flight margin where a pair passes inside it
-                interior = (s_ > 1e-9) & (s_ < 1 - 1e-9)
-                ok = dist >= np.where(interior, need, min_separation_m - SEPARATION_SLACK_M)
+                # the flight margin everywhere, the ends of the step included: a step's end is a
+                # mixed configuration (some UAVs at b, some at a) that no synthesis separated, and
+                # the vehicles lag their references through it (the bare minimum there was flown
+                # 2.95 m apart in the sim)
+                ok = dist >= need - SEPARATION_SLACK_M
                 ok[i] = True
                 if ok.all():
                     group.append(i)
@@ -259,6 +261,8 @@ def balanced_configurations(current_m: np.ndarray, next_m: np.ndarray, dirs: np.
         configs.append(y)
         x = y
         partial = trial
+    if len(configs) == 1:  # nothing moves: one leg of zero length
+        configs.append(b)
     configs[-1] = b
     return tuple(configs)
 
