@@ -668,8 +668,21 @@ class _Compiler:
         """A waypoint leg for the navigator; flown when the chain ends (:meth:`flush`)."""
         if not self.chain:
             self.chain_origin = self.pos.copy()
-        self.chain.append(NavLeg(target.copy(), seq, self.speed, self.climb, self.descent, radius))
+        d = self._autopilot_ned(target) - self._autopilot_ned(self.pos)
+        self.chain.append(NavLeg(target.copy(), seq, self.speed, self.climb, self.descent, radius,
+                                 float(np.linalg.norm(d))))
         self.pos = target.copy()
+
+    def _autopilot_ned(self, point) -> np.ndarray:
+        """Where ArduPilot puts an ENU point: north/east/up metres from home in its flat-earth frame
+        (``Location::get_distance_NE``: 1e-7 deg = 0.011131884502145034 m, east scaled by the
+        cosine of the mean latitude)."""
+        lat, lon, h = self.ex.enu_to_geodetic(point)
+        lat0, lon0, h0 = self.ex.home_geodetic[self.i]
+        scale = 0.011131884502145034e7
+        north = (float(lat) - lat0) * scale
+        east = (float(lon) - lon0) * scale * max(math.cos(math.radians(0.5 * (float(lat) + lat0))), 0.01)
+        return np.array([north, east, float(h) - h0])
 
     def flush(self) -> None:
         """Turn the pending chain (fast waypoints, a stop at its end) into segments."""

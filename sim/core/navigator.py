@@ -29,7 +29,7 @@ What is modelled (parameter names as in ArduCopter 4.8, SI units):
   as reached at that mid-point (the next leg's elapsed time equals this leg's remaining time).
   If it is never admitted, the leg ends at rest and the next one starts from there.
 * **Stops.** A waypoint with a hold, or the last of a chain, is stopped at; the hold starts when
-  the target arrives.
+  the target arrives. A leg that starts from rest starts ``leg_start_delay_s`` late (fitted).
 * **Start sequence.** ``NAV_TAKEOFF`` from the ground: the motors spool up
   (``takeoff_delay_s``), then a vertical S-curve at ``WP_SPD_UP`` / ``WP_ACC_Z``.
 
@@ -52,6 +52,7 @@ import numpy as np
 TICK_S = 0.0025  # ArduCopter's main loop (400 Hz): when the next leg can be admitted
 PROFILE_DT_S = 0.001  # integration step of one S-curve acceleration block
 SAMPLE_DT_S = 0.1  # spacing of the reference points while a target accelerates
+LAG_SPEED_MIN_M_S = 4.0  # below this the start delay (leg_start_delay_s) stands for the lag
 
 
 class Navigator(enum.Enum):
@@ -94,6 +95,15 @@ class ArduCopterParams:
         ``ATC_INPUT_TC``: sets the snap limit with ``WP_JERK``.
     angle_max_deg : float
         ``ATC_ANGLE_MAX``: caps the speed (:func:`lean_limited_speed_m_s`).
+    leg_start_delay_s : float
+        Time lost when a leg starts from rest: the navigator's progress clock (its time scale
+        ``_track_dt_scalar``, slowed while the vehicle lags its target) starts slowly. Fitted to
+        SITL: 0.55 s at each of the first three items of the shipped missions.
+    accel_lag_s : float
+        While the target accelerates, the vehicle lags it and the navigator's clock runs at
+        ``1.05 - accel_lag_s * a / v`` (at most 1; ``a`` along the path, ``v`` the target speed,
+        above 1 m/s): ``_track_dt_scalar`` with the lag written as ``accel_lag_s * a``. Fitted to
+        SITL (0 turns it off).
     takeoff_jerk_m_s3 : float
         ``PSC_JERK_D``: jerk limit of the take-off climb.
     takeoff_delay_s : float
@@ -111,6 +121,8 @@ class ArduCopterParams:
     wp_radius_m: float = 2.0
     input_tc_s: float = 0.15
     angle_max_deg: float = 30.0
+    leg_start_delay_s: float = 0.55
+    accel_lag_s: float = 0.4
     takeoff_jerk_m_s3: float = 5.0
     takeoff_delay_s: float = 2.2
 
@@ -118,10 +130,11 @@ class ArduCopterParams:
         for f in fields(self):
             value = getattr(self, f.name)
             ok = isinstance(value, (int, float)) and math.isfinite(value)
-            ok = ok and (value >= 0 if f.name in ("wp_accel_corner_m_s2", "takeoff_delay_s") else value > 0)
+            zero_ok = f.name in ("wp_accel_corner_m_s2", "takeoff_delay_s", "leg_start_delay_s", "accel_lag_s")
+            ok = ok and (value >= 0 if zero_ok else value > 0)
             if not ok:
                 raise ValueError(f"ArduCopterParams.{f.name} = {value!r}: must be a finite number "
-                                 f"{'>= 0' if f.name in ('wp_accel_corner_m_s2', 'takeoff_delay_s') else '> 0'}")
+                                 f"{'>= 0' if zero_ok else '> 0'}")
         if not 0 < self.angle_max_deg < 80:
             raise ValueError(f"ArduCopterParams.angle_max_deg = {self.angle_max_deg!r}: allowed 0 < angle < 80")
 
@@ -238,17 +251,57 @@ def _jerk_profile(t: np.ndarray, tj: float, j: float, t2: float, t4: float) -> n
     return ramp(t, 1.0) + ramp(t - r - t4, -1.0)
 
 
+def _block(v0: float, dv: float, tj: float, j: float, t2: float, t4: float):
+    """One speed-change block from ``v0`` by ``dv`` (either sign) with the phases of
+    :func:`_accel_phases`: times (from the block's start), distance, speed, acceleration arrays."""
+    t_end = 4.0 * tj + 2.0 * t2 + t4
+    n = max(2, int(math.ceil(t_end / PROFILE_DT_S)) + 1)
+    t = np.linspace(0.0, t_end, n)
+    jk = _jerk_profile(t, tj, j, t2, t4)
+    dt = np.diff(t)
+    acc = np.concatenate([[0.0], np.cumsum(0.5 * (jk[1:] + jk[:-1]) * dt)])
+    vel = np.concatenate([[0.0], np.cumsum(0.5 * (acc[1:] + acc[:-1]) * dt)])
+    pos = np.concatenate([[0.0], np.cumsum(0.5 * (vel[1:] + vel[:-1]) * dt + (acc[:-1] - acc[1:]) * dt * dt / 12)])
+    if vel[-1] > 0:  # integration rounding: the block changes the speed by exactly |dv|
+        k = abs(dv) / vel[-1]
+        acc, vel, pos = acc * k, vel * k, pos * k
+    sign = 1.0 if dv >= 0 else -1.0
+    return t, v0 * t + sign * pos, v0 + sign * vel, sign * acc
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """Part of a profile from ``t0`` to ``t1``: a table (times from ``t0``) or a cruise at ``v``."""
+
+    t0: float
+    t1: float
+    s0: float
+    v: float = 0.0
+    table: tuple | None = None  # (t, s, v, a) of a block, s from the block's start
+
+    def s_end(self) -> float:
+        if self.table is None:
+            return self.s0 + self.v * (self.t1 - self.t0)
+        return self.s0 + float(self.table[1][-1])
+
+    def v_end(self) -> float:
+        return self.v if self.table is None else float(self.table[2][-1])
+
+
 @dataclass(frozen=True)
 class SCurve:
-    """A rest-to-rest S-curve along one straight leg.
+    """An S-curve along one straight leg, at rest at both ends.
 
     Attributes
     ----------
     length_m : float
     t_accel_s : float
-        Duration of the acceleration block (= of the deceleration block).
+        End of the acceleration block (the next leg's admission compares with it).
     t_total_s : float
+    t_decel_start_s : float
+        Start of the deceleration block.
     v_peak_m_s : float
+        Cruise speed (the speed reached by the acceleration block).
     v_limit_m_s, a_limit_m_s2 : float
         The leg's along-track speed and acceleration limits.
     """
@@ -256,66 +309,135 @@ class SCurve:
     length_m: float
     t_accel_s: float
     t_total_s: float
+    t_decel_start_s: float
     v_peak_m_s: float
     v_limit_m_s: float
     a_limit_m_s2: float
-    _t: np.ndarray
-    _s: np.ndarray
-    _v: np.ndarray
-    _a: np.ndarray
+    jerk_m_s3: float
+    snap_m_s4: float
+    pieces: tuple
 
     @classmethod
     def plan(cls, length_m: float, v_max: float, a_max: float, jerk: float, snap: float) -> "SCurve":
+        """Rest to rest over ``length_m``: accelerate over at most half of it, cruise, decelerate."""
         if length_m <= 0:
-            z = np.zeros(1)
-            return cls(0.0, 0.0, 0.0, 0.0, v_max, a_max, z, z, z, z)
+            return cls(0.0, 0.0, 0.0, 0.0, 0.0, v_max, a_max, jerk, snap, ())
         tj, j, t2, t4, a = _accel_phases(v_max, a_max, jerk, snap, 0.5 * length_m)
-        t_acc = 4.0 * tj + 2.0 * t2 + t4
-        n = max(2, int(math.ceil(t_acc / PROFILE_DT_S)) + 1)
-        t = np.linspace(0.0, t_acc, n)
-        jk = _jerk_profile(t, tj, j, t2, t4)
-        dt = np.diff(t)
-        acc = np.concatenate([[0.0], np.cumsum(0.5 * (jk[1:] + jk[:-1]) * dt)])
-        vel = np.concatenate([[0.0], np.cumsum(0.5 * (acc[1:] + acc[:-1]) * dt)])
-        pos = np.concatenate([[0.0], np.cumsum(0.5 * (vel[1:] + vel[:-1]) * dt + (acc[:-1] - acc[1:]) * dt * dt / 12)])
-        v_peak = float(vel[-1])
-        d_acc = float(pos[-1])
-        if d_acc > 0.5 * length_m:  # integration rounding: scale onto the half length
-            scale = 0.5 * length_m / d_acc
-            pos, vel, acc = pos * scale, vel * scale, acc * scale
-            v_peak, d_acc = float(vel[-1]), 0.5 * length_m
-        cruise = (length_m - 2.0 * d_acc) / v_peak if v_peak > 0 else 0.0
-        return cls(length_m, t_acc, 2.0 * t_acc + max(cruise, 0.0), v_peak, v_max, a_max, t, pos, vel, acc)
+        acc = _block(0.0, a * (2 * tj + t2 + t4), tj, j, t2, t4)
+        d_acc = float(acc[1][-1])
+        if d_acc > 0.5 * length_m:  # rounding: scale onto the half length
+            k = 0.5 * length_m / d_acc
+            acc = (acc[0], acc[1] * k, acc[2] * k, acc[3] * k)
+            d_acc = 0.5 * length_m
+        v_peak = float(acc[2][-1])
+        t_acc = float(acc[0][-1])
+        return cls._assemble(length_m, [_Piece(0.0, t_acc, 0.0, table=acc)], v_peak, t_acc, v_max, a_max, jerk, snap)
 
-    @property
-    def t_decel_start_s(self) -> float:
-        return self.t_total_s - self.t_accel_s
+    @classmethod
+    def _assemble(cls, length_m, head, v_cruise, t_accel, v_max, a_max, jerk, snap) -> "SCurve":
+        """``head`` pieces, then a cruise at ``v_cruise`` and the deceleration to rest at ``length_m``."""
+        tj, j, t2, t4, a = _accel_phases(v_cruise, a_max, jerk, snap, math.inf)
+        dec = _block(v_cruise, -v_cruise, tj, j, t2, t4) if v_cruise > 0 else None
+        d_dec = float(dec[1][-1]) if dec is not None else 0.0
+        s_head, t_head = head[-1].s_end(), head[-1].t1
+        cruise = max(0.0, (length_m - s_head - d_dec) / v_cruise) if v_cruise > 0 else 0.0
+        pieces = list(head)
+        if cruise > 0:
+            pieces.append(_Piece(t_head, t_head + cruise, s_head, v=v_cruise))
+        t_dec = t_head + cruise
+        if dec is not None:
+            s_dec0 = length_m - d_dec  # the deceleration ends exactly at the waypoint
+            pieces.append(_Piece(t_dec, t_dec + float(dec[0][-1]), s_dec0, table=dec))
+            t_end = t_dec + float(dec[0][-1])
+        else:
+            t_end = t_dec
+        return cls(length_m, t_accel, t_end, t_dec, v_cruise, v_max, a_max, jerk, snap, tuple(pieces))
+
+    def with_speed(self, elapsed_s: float, v_max: float) -> "SCurve":
+        """The leg after its speed limit changes to ``v_max`` at ``elapsed_s`` (a DO_CHANGE_SPEED at
+        the hand-over to this leg, which the navigator had preloaded at the previous speed).
+
+        Not yet started: planned afresh. Accelerating or cruising: a speed-change block follows
+        the acceleration block (or starts now, in the cruise), if the cruise is long enough for
+        it (ArduPilot's rule: 12 jerk times at the cruise speed), then cruise and deceleration
+        from the new speed. Decelerating: unchanged but for the limit.
+        """
+        if self.length_m <= 0 or abs(v_max - self.v_limit_m_s) < 1e-9:
+            return self
+        if elapsed_s <= 0:
+            return SCurve.plan(self.length_m, v_max, self.a_limit_m_s2, self.jerk_m_s3, self.snap_m_s4)
+        same = SCurve(self.length_m, self.t_accel_s, self.t_total_s, self.t_decel_start_s, self.v_peak_m_s,
+                      v_max, self.a_limit_m_s2, self.jerk_m_s3, self.snap_m_s4, self.pieces)
+        if elapsed_s >= self.t_decel_start_s:
+            return same
+        v0 = self.v_peak_m_s
+        t_s = max(elapsed_s, self.t_accel_s)
+        s_at = float(self.state(np.array([t_s]))[0][0])
+        cruise_m = self.length_m - s_at - (self.length_m - self._s_decel_start())
+        dv = v_max - v0
+        if abs(dv) < 1e-6 or cruise_m <= 0:
+            return same
+        snap, jerk = self.snap_m_s4, self.jerk_m_s3
+        jerk_time = min((abs(dv) * math.pi / (4.0 * snap)) ** (1.0 / 3.0), jerk * math.pi / (2.0 * snap))
+        if dv > 0:
+            if cruise_m / (jerk_time * 12.0) <= v0:
+                return same
+            dv = min(v_max, cruise_m / (jerk_time * 12.0)) - v0
+        remaining = self.length_m - s_at
+        lo, hi = 0.0, abs(dv)
+        best = None
+        for _ in range(30):  # the largest change that still leaves room to stop
+            mag = hi if best is None and lo == 0.0 else 0.5 * (lo + hi)
+            d = math.copysign(mag, dv)
+            tj, j, t2, t4, _a = _accel_phases(abs(d), self.a_limit_m_s2, jerk, snap, math.inf)
+            blk = _block(v0, d, tj, j, t2, t4)
+            v1 = v0 + d
+            tj2, j2, t22, t42, _ = _accel_phases(v1, self.a_limit_m_s2, jerk, snap, math.inf)
+            d_dec = float(_block(v1, -v1, tj2, j2, t22, t42)[1][-1])
+            if float(blk[1][-1]) + d_dec <= remaining:
+                best = (blk, v1)
+                lo = mag
+                if mag == abs(dv):
+                    break
+            else:
+                hi = mag
+        if best is None or best[1] <= 0:
+            return same
+        blk, v1 = best
+        head = [pc for pc in self.pieces if pc.t0 < t_s - 1e-12]
+        if head and head[-1].t1 > t_s:  # cut the cruise at the change
+            pc = head[-1]
+            head[-1] = _Piece(pc.t0, t_s, pc.s0, v=pc.v)
+        head.append(_Piece(t_s, t_s + float(blk[0][-1]), s_at, table=blk))
+        return SCurve._assemble(self.length_m, head, v1, self.t_accel_s, v_max, self.a_limit_m_s2, jerk, snap)
+
+    def _s_decel_start(self) -> float:
+        return self.pieces[-1].s0 if self.pieces and self.pieces[-1].table is not None else self.length_m
 
     def state(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (m), speed (m/s), acceleration (m/s^2) along the leg at times ``t_s`` from its
         start (clipped to ``[0, t_total_s]``)."""
         t = np.clip(np.asarray(t_s, dtype=float), 0.0, self.t_total_s)
+        s = np.zeros_like(t)
+        v = np.zeros_like(t)
+        a = np.zeros_like(t)
         if self.length_m <= 0:
-            z = np.zeros_like(t)
-            return z, z.copy(), z.copy()
-        ta, T = self.t_accel_s, self.t_total_s
-        d_acc = float(self._s[-1])
-        s = np.empty_like(t)
-        v = np.empty_like(t)
-        a = np.empty_like(t)
-        acc = t < ta
-        s[acc] = np.interp(t[acc], self._t, self._s)
-        v[acc] = np.interp(t[acc], self._t, self._v)
-        a[acc] = np.interp(t[acc], self._t, self._a)
-        dec = t > T - ta
-        back = T - t[dec]
-        s[dec] = self.length_m - np.interp(back, self._t, self._s)
-        v[dec] = np.interp(back, self._t, self._v)
-        a[dec] = -np.interp(back, self._t, self._a)
-        mid = ~acc & ~dec
-        s[mid] = d_acc + self.v_peak_m_s * (t[mid] - ta)
-        v[mid] = self.v_peak_m_s
-        a[mid] = 0.0
+            return s, v, a
+        for k, pc in enumerate(self.pieces):
+            last = k == len(self.pieces) - 1
+            sel = (t >= pc.t0) & ((t <= pc.t1) if last else (t < pc.t1))
+            if not sel.any():
+                continue
+            tt = t[sel] - pc.t0
+            if pc.table is None:
+                s[sel] = pc.s0 + pc.v * tt
+                v[sel] = pc.v
+                a[sel] = 0.0
+            else:
+                tb, sb, vb, ab = pc.table
+                s[sel] = pc.s0 + np.interp(tt, tb, sb)
+                v[sel] = np.interp(tt, tb, vb)
+                a[sel] = np.interp(tt, tb, ab)
         return s, v, a
 
 
@@ -333,6 +455,7 @@ class NavLeg:
     climb_m_s: float
     descent_m_s: float
     radius_m: float = 0.0  # the item's acceptance radius (0: WP_RADIUS_M)
+    ap_length_m: float = 0.0  # the leg's length in ArduPilot's flat-earth frame (0: the true length)
 
 
 @dataclass(frozen=True)
@@ -360,21 +483,32 @@ class ChainResult:
 
 
 def plan_leg(origin_m, target_m, speed_m_s: float, climb_m_s: float, descent_m_s: float,
-             ap: ArduCopterParams, up=(0.0, 0.0, 1.0)) -> tuple[SCurve, np.ndarray]:
-    """The S-curve of one leg and its unit direction (ENU); ``up`` is the local vertical."""
+             ap: ArduCopterParams, up=(0.0, 0.0, 1.0), ap_length_m: float = 0.0) -> tuple[SCurve, np.ndarray]:
+    """The S-curve of one leg and its unit direction (ENU); ``up`` is the local vertical.
+
+    ``ap_length_m`` > 0: the length the autopilot plans with (its flat-earth frame), else the
+    true one.
+    """
     d = np.asarray(target_m, float) - np.asarray(origin_m, float)
     length = float(np.linalg.norm(d))
     if length <= 1e-9:
         return SCurve.plan(0.0, 1.0, 1.0, ap.jerk_m_s3, ap.snap_m_s4), np.zeros(3)
     u = d / length
+    if ap_length_m > 0:
+        length = ap_length_m
+    v_max, a_max = _leg_limits(u, speed_m_s, climb_m_s, descent_m_s, ap, up)
+    return SCurve.plan(length, v_max, a_max, ap.jerk_m_s3, ap.snap_m_s4), u
+
+
+def _leg_limits(u, speed_m_s, climb_m_s, descent_m_s, ap: ArduCopterParams, up) -> tuple[float, float]:
+    """Along-track speed and acceleration limits of a leg along unit ``u``."""
     upv = np.asarray(up, float)
-    vert = float(u @ upv)
-    hz = u - vert * upv
+    vert = float(np.asarray(u) @ upv)
+    hz = np.asarray(u) - vert * upv
     local = np.array([float(np.linalg.norm(hz)), 0.0, vert])  # (horizontal, 0, vertical) of the direction
     v_h = min(speed_m_s, ap.speed_cap_m_s)
-    v_max = along_track_limit(local, v_h, climb_m_s, descent_m_s)
-    a_max = along_track_limit(local, ap.wp_accel_m_s2, ap.wp_accel_z_m_s2, ap.wp_accel_z_m_s2)
-    return SCurve.plan(length, v_max, a_max, ap.jerk_m_s3, ap.snap_m_s4), u
+    return (along_track_limit(local, v_h, climb_m_s, descent_m_s),
+            along_track_limit(local, ap.wp_accel_m_s2, ap.wp_accel_z_m_s2, ap.wp_accel_z_m_s2))
 
 
 def _admit(this: SCurve, u1, nxt: SCurve, u2, ap: ArduCopterParams, radius_m: float, up) -> float | None:
@@ -432,13 +566,20 @@ def chain_trajectory(origin_m, legs, ap: ArduCopterParams, up=(0.0, 0.0, 1.0), c
     given = None if curves is None else list(curves)
     curves, dirs = [], []
     for k, lg in enumerate(legs):
-        c, u = plan_leg(pts[k], pts[k + 1], lg.speed_m_s, lg.climb_m_s, lg.descent_m_s, ap, up)
+        # a leg after a fast waypoint is preloaded at the speeds in force on the leg before it;
+        # its own DO_CHANGE_SPEED applies at the hand-over (below)
+        pre = legs[k - 1] if k > 0 else lg
+        c, u = plan_leg(pts[k], pts[k + 1], pre.speed_m_s, pre.climb_m_s, pre.descent_m_s, ap, up, lg.ap_length_m)
         curves.append(c if given is None else given[k])
         dirs.append(u)
     n = len(legs)
     start = np.zeros(n)
     reached = np.zeros(n)
     for k in range(n):
+        if k > 0 and given is None:
+            lg = legs[k]
+            v_max, _ = _leg_limits(dirs[k], lg.speed_m_s, lg.climb_m_s, lg.descent_m_s, ap, up)
+            curves[k] = curves[k].with_speed(reached[k - 1] - start[k], v_max)
         end_k = start[k] + curves[k].t_total_s
         if k + 1 < n:
             radius = legs[k].radius_m if legs[k].radius_m > 0 else ap.wp_radius_m
@@ -463,13 +604,33 @@ def chain_trajectory(origin_m, legs, ap: ArduCopterParams, up=(0.0, 0.0, 1.0), c
     marks.extend(reached)
     t = np.unique(np.clip(np.round(np.asarray(marks, float), 9), 0.0, t_end))
     p = np.repeat(pts[0][None, :], t.size, axis=0)
+    vel = np.zeros_like(p)
+    acc = np.zeros_like(p)
     for k, c in enumerate(curves):
         if c.t_total_s <= 0:
             continue
-        s, _, _ = c.state(t - start[k])
-        p += s[:, None] * dirs[k][None, :]
+        s, v, a = c.state(t - start[k])
+        true_m = float(np.linalg.norm(pts[k + 1] - pts[k]))
+        p += (s * (true_m / c.length_m))[:, None] * dirs[k][None, :]
+        vel += v[:, None] * dirs[k][None, :]
+        acc += a[:, None] * dirs[k][None, :]
     if n:
         p[-1] = pts[-1]  # the chain ends at rest on its last waypoint
+    if ap.accel_lag_s > 0 and given is None and t.size > 1:
+        # the navigator's clock slows while the vehicle lags an accelerating target
+        speed = np.linalg.norm(vel, axis=1)
+        a_along = np.einsum("ij,ij->i", acc, vel) / np.maximum(speed, 1e-9)
+        rate = np.where(speed > LAG_SPEED_MIN_M_S, np.clip(1.05 - ap.accel_lag_s * a_along / np.maximum(speed, 1e-9), 0.2, 1.0), 1.0)
+        inv = 1.0 / rate
+        t_new = np.concatenate([[0.0], np.cumsum(0.5 * (inv[1:] + inv[:-1]) * np.diff(t))])
+        reached = np.interp(reached, t, t_new)
+        start = np.interp(start, t, t_new)
+        t = t_new
+    delay = ap.leg_start_delay_s if given is None else 0.0
+    if delay > 0:  # the chain starts from rest: its clock starts late
+        t = np.concatenate([[0.0], t + delay])
+        p = np.concatenate([p[:1], p])
+        reached, start = reached + delay, start + delay
     return ChainResult(t, p, reached, start, tuple(curves))
 
 
