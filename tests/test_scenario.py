@@ -30,7 +30,7 @@ def test_shipped_scenario_loads():
     assert s.planner.alpha == s.planner.beta == 0.5
     assert s.region.width_km == s.region.height_km == 200
     assert s.swarm.tolerance_m == pytest.approx(0.0299792458)
-    assert s.detection.model is DetectionModel.MARCUM and s.detection.plan_rcs is PlanRcs.IDEAL
+    assert s.detection.model is DetectionModel.MARCUM and s.detection.plan_rcs is PlanRcs.EXPECTED
 
 
 def set_key(section, key, value, index=None):
