@@ -15,12 +15,12 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from mavstealth.cli.commands import COMMANDS
 from mavstealth.cli.mission_report import print_mission_report
 from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
 from mavstealth.cli.process_pool import process_map
 from mavstealth.model.plan import PdKind
 
-ORDER = 10
 
 PAPER_TABLE1 = {
     "stealth": {"length_km": 262.4, "max_pd": 0.012, "mean_pd": 0.0008},
@@ -31,7 +31,7 @@ PAPER_TABLE1 = {
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "plan",
-        help="plan the swarm trajectory (formation per cell, ant colony, Dijkstra reference)",
+        help=COMMANDS["plan"],
         description="Rasterize the scenario's region, synthesize one formation per grid cell against the "
         "radars that see it, and plan the stealth and the baseline (incoherent swarm) trajectories with "
         "the ant colony of the paper's Fig. 2 on eq. (15); Dijkstra gives the exact optimum and the "
