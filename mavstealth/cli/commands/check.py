@@ -19,9 +19,11 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from mavstealth.cli.commands import COMMANDS
-from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args
+from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args, finite_float, int_at_least
 from mavstealth.io.atomic import atomic_write_bytes, atomic_write_text
 from mavstealth.model.errors import MissionFileError
+
+MAX_RATE_HZ = 1000.0  # 1e9 Hz would step for ever
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,13 +39,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dir", metavar="DIR", help="plan directory: plan.json and missions/")
     add_disturbance_arguments(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the disturbance generator (default 0)")
-    p.add_argument("--rate-hz", type=float, default=50.0, help="simulation rate (default 50 Hz)")
+    p.add_argument("--rate-hz", type=finite_float(0.0, MAX_RATE_HZ, low_open=True), default=50.0,
+                   help=f"simulation rate, at most {MAX_RATE_HZ:g} Hz (default 50 Hz)")
     p.add_argument("--epoch-utc", metavar="ISO", default="2026-01-01T12:00:00+00:00",
                    help="UTC time of the start, for NAV_DELAY to a time of day (default 2026-01-01T12:00:00Z)")
+    p.add_argument("--navigator", choices=("ideal", "arducopter"), default="ideal",
+                   help="how the sim flies the legs: ideal (the planned timeline, default) or arducopter "
+                   "(ArduCopter's S-curve waypoint navigator: slow-downs at waypoints, lean and climb limits, "
+                   "take-off; docs/sim.md)")
+    p.add_argument("--autopilot-param", metavar="NAME=VALUE", action="append", default=[],
+                   help="an ArduCopter parameter of the arducopter navigator (WP_SPD, WP_SPD_UP, WP_SPD_DN, "
+                   "WP_ACC, WP_ACC_Z, WP_ACC_CNR, WP_JERK, WP_RADIUS_M, ATC_INPUT_TC, ATC_ANGLE_MAX, PSC_JERK_D); "
+                   "repeatable; others keep ArduCopter 4.8's defaults")
     p.add_argument("--json", metavar="PATH", help="report path (default DIR/check.json)")
     p.add_argument("--png", metavar="PATH", help="figure path (default DIR/check.png)")
     p.add_argument("--no-png", action="store_true", help="do not draw the figure")
-    p.add_argument("--max-rows", type=int, default=80, help="cells shown in the table (default 80)")
+    p.add_argument("--max-rows", type=int_at_least(0), default=80, help="cells shown in the table (default 80)")
     p.set_defaults(func=run)
 
 
@@ -69,6 +80,9 @@ def _read_inputs(directory: Path):
     if not plan.scenario_toml:
         raise MissionFileError(f"{path}: scenario_toml is empty: the plan does not carry its scenario")
     scenario = parse_scenario_toml(plan.scenario_toml, source=f"{path}:scenario_toml")
+    from mavstealth.io.plan_file import check_plan_cells
+
+    check_plan_cells(plan, scenario, path)
     missions = read_mission_dir(directory / "missions")
     missions = tuple(sorted(missions, key=lambda m: m.uav))
     if len(missions) != plan.uav_count:
@@ -170,6 +184,41 @@ def plot_report(report, formation, separation, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def _autopilot_params(args: argparse.Namespace):
+    """The navigator's ArduCopter parameters from ``--autopilot-param`` (None: ideal navigator)."""
+    from sim.core.navigator import ArduCopterParams
+
+    values = {}
+    for text in args.autopilot_param:
+        name, sep, value = text.partition("=")
+        name = name.strip().upper()
+        if not sep or name not in ArduCopterParams.NAMES:
+            raise MissionFileError(f"--autopilot-param {text!r}: expected NAME=VALUE with NAME one of "
+                                   f"{', '.join(ArduCopterParams.NAMES)}")
+        try:
+            values[name] = float(value)
+        except ValueError:
+            raise MissionFileError(f"--autopilot-param {text!r}: {value!r} is not a number") from None
+    if args.navigator != "arducopter":
+        if values:
+            raise MissionFileError("--autopilot-param needs --navigator arducopter")
+        return None
+    try:
+        return ArduCopterParams.from_autopilot(values)
+    except ValueError as exc:
+        raise MissionFileError(f"--autopilot-param: {exc}") from None
+
+
+def _sim_params(scenario, autopilot):
+    """The sim's vehicle parameters: the scenario's, with the arducopter navigator if asked."""
+    if autopilot is None:
+        return None  # run_check's default: VehicleParams.from_scenario
+    from sim.core.navigator import Navigator
+    from sim.core.params import VehicleParams
+
+    return VehicleParams.from_scenario(scenario, navigator=Navigator.ARDUCOPTER, arducopter=autopilot)
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.core.checks import run_check
 
@@ -177,6 +226,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.rate_hz > 0:
         raise MissionFileError(f"--rate-hz = {args.rate_hz}: must be > 0")
     disturbance = disturbance_from_args(args)  # options first: cheap, before reading the plan
+    autopilot = _autopilot_params(args)
+    from mavstealth.io.atomic import check_output_file
+
+    json_path = check_output_file(args.json if args.json else directory / "check.json", "--json")
+    png_path = None if args.no_png else check_output_file(args.png if args.png else directory / "check.png", "--png")
     plan, scenario, missions = _read_inputs(directory)
     try:
         epoch = dt.datetime.fromisoformat(args.epoch_utc.replace("Z", "+00:00"))
@@ -190,14 +244,12 @@ def run(args: argparse.Namespace) -> int:
                   TimeElapsedColumn(), console=console, transient=True) as bar:
         task = bar.add_task("sim", total=max(planned, 1.0), n=len(missions))
         report, result = run_check(plan, scenario, missions, disturbance=disturbance, seed=args.seed,
-                                   rate_hz=args.rate_hz, epoch_utc=epoch,
+                                   rate_hz=args.rate_hz, epoch_utc=epoch, params=_sim_params(scenario, autopilot),
                                    progress=lambda t: bar.update(task, completed=t))
     print_report(report, console, args.max_rows)
-    json_path = Path(args.json) if args.json else directory / "check.json"
     atomic_write_text(json_path, json.dumps(report.to_dict(), indent=1) + "\n")
     console.print(f"wrote {json_path}")
-    if not args.no_png:
-        png_path = Path(args.png) if args.png else directory / "check.png"
+    if png_path is not None:
         plot_report(report, result.extra["formation"], result.extra["separation"], png_path)
         console.print(f"wrote {png_path}")
     return int(report.status)
