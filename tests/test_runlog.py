@@ -34,36 +34,52 @@ sys.path.insert(0, str(Path(__file__).parent))
 import runlog_fixtures as fx  # noqa: E402
 
 # --------------------------------------------------------------------------------------------
-# Foxglove schemas: names, field layout, and the exact text of foxglove/schemas.
+# Foxglove schemas: the official files, vendored (mavstealth/runlog/foxglove_schemas/).
 
-# (schema, top-level properties in Foxglove's order, length and sha256 of json.dumps(indent=2) + "\n").
-# LocationFix, FrameTransform, GeoJSON and Log were compared byte for byte with
-# foxglove/schemas schemas/jsonschema/*.json; PosesInFrame and SceneUpdate have the official length.
+VENDORED = Path(foxglove.__file__).parent / "foxglove_schemas"
+
+# (schema, its vendored file, required top-level fields, length and sha256 of the file): the files of
+# @foxglove/schemas 2.1.0 (generated from github.com/foxglove/foxglove-sdk schemas/jsonschema/*.json;
+# GeoJSON, FrameTransform and SceneUpdate compared byte for byte with the repository's files).
 FOXGLOVE_TABLE = [
-    ("foxglove.LocationFix", ["timestamp", "frame_id", "latitude", "longitude", "altitude", "position_covariance",
-                              "position_covariance_type"], 1903,
-     "a271cd604a59c40a411b0aacd71756144858f84d41279ed324ab6c9240fbfe37"),
-    ("foxglove.GeoJSON", ["geojson"], 305, "85c254bf1272af613d18a80ebe1e62dbd59de544998db47400b7f88e56618992"),
-    ("foxglove.Log", ["timestamp", "level", "message", "name", "file", "line"], 1417,
-     "646c28f2dda6bdc1a6af6cfb95897ed19cfcf1ac40ca4c8a2a80f58d24257318"),
-    ("foxglove.FrameTransform", ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"], 1784,
-     "d68dfa9cc582f266847eb3f3b72075ce83ca5f12b9a1864a76226aad9526aa77"),
-    ("foxglove.PosesInFrame", ["timestamp", "frame_id", "poses"], 2278,
-     "83c2992f286492cc3ec19239deb969cd6875e8f1cf4060aadb1039b7f31e60b2"),
-    ("foxglove.SceneUpdate", ["deletions", "entities"], 42453,
-     "2455f10bc99a7cb3ef046c4ba4f2b8aeefaba8cfb4be21ba54f96085fdf3f79c"),
+    ("foxglove.LocationFix", "LocationFix.json", ["timestamp", "frame_id", "latitude", "longitude", "altitude",
+                                                  "position_covariance", "position_covariance_type"], 4309,
+     "95f0593820c44c7b573c0038ab17670b972a1843ce1e7267cae68fb622e801c2"),
+    ("foxglove.GeoJSON", "GeoJSON.json", ["geojson"], 345,
+     "abb4c1e7ef3a3a656df58e97d61c56aa9c21a821c208efac1bc7bee00950ae1b"),
+    ("foxglove.Log", "Log.json", ["timestamp", "level", "message", "name", "file", "line"], 1790,
+     "9602ec5df10d88c9da8b73b1979f9eeaa32802de744ba1f7887dfc3a09b4d932"),
+    ("foxglove.FrameTransform", "FrameTransform.json", ["timestamp", "parent_frame_id", "child_frame_id",
+                                                        "translation", "rotation"], 2809,
+     "2e69a6dede05bd8f860ac8492cb482c01ced5038281b7e8909648dab2f203c7a"),
+    ("foxglove.PosesInFrame", "PosesInFrame.json", ["timestamp", "frame_id", "poses"], 2617,
+     "84cdef3a262e2d9749c945f85632e5008f4ecc0215a78d9cf3502ae1809a83eb"),
+    ("foxglove.SceneUpdate", "SceneUpdate.json", ["deletions", "entities"], 49990,
+     "bc563208a8b4bb2eaecd17713405ef2d9ba87264ac73ae375ba5ab30368c8991"),
 ]
 
 
-@pytest.mark.parametrize("name, props, length, sha", FOXGLOVE_TABLE)
-def test_foxglove_schema_text(name, props, length, sha):
+@pytest.mark.parametrize("name, file, required, length, sha", FOXGLOVE_TABLE)
+def test_foxglove_schema_is_the_vendored_official_file(name, file, required, length, sha):
+    data = (VENDORED / file).read_bytes()
+    assert len(data) == length and hashlib.sha256(data).hexdigest() == sha
+    assert foxglove.schema_bytes(name) == data  # what the log registers: the file verbatim
     schema = foxglove.SCHEMA_BUILDERS[name]()
-    assert schema["title"] == name
-    assert list(schema["properties"]) == props
-    text = json.dumps(schema, indent=2) + "\n"
-    assert len(text) == length
-    assert hashlib.sha256(text.encode()).hexdigest() == sha
+    assert schema == json.loads(data) and schema["title"] == name and schema["required"] == required
     jsonschema.Draft7Validator.check_schema(schema)
+
+
+def test_location_fix_schema_has_the_official_fields():
+    props = foxglove.location_fix_schema()["properties"]
+    assert {"heading", "velocity", "color", "metadata"} <= set(props)
+    assert props["color"]["required"] == ["r", "g", "b", "a"]
+
+
+def test_vendored_schemas_say_their_version_and_licence():
+    readme = (VENDORED / "README.md").read_text(encoding="utf-8")
+    assert "@foxglove/schemas" in readme and "2.1.0" in readme
+    assert "MIT License" in (VENDORED / "LICENSE").read_text(encoding="utf-8")
+    assert sorted(p.name for p in VENDORED.glob("*.json")) == sorted(row[1] for row in FOXGLOVE_TABLE)
 
 
 def test_scene_entity_layout():
@@ -167,6 +183,26 @@ def test_every_message_valid_against_its_registered_schema(full_run):
                 assert m["timestamp"]["sec"] * 1_000_000_000 + m["timestamp"]["nsec"] == log_time, topic
     assert all(c.compression == "zstd" for c in summary.chunk_indexes)
     assert summary.statistics.message_count == sum(len(v) for v in by_topic.values())
+
+
+def test_foxglove_messages_valid_against_the_vendored_official_schema(full_run):
+    """Every Foxglove-typed channel registers the official file verbatim, and each of its messages
+    validates against that file (not against our own copy of it)."""
+    path, _ = full_run
+    schemas, by_topic, _, _ = _read_official(path)
+    files = {name: (VENDORED / file).read_bytes() for name, file, *_ in FOXGLOVE_TABLE}
+    seen = set()
+    for topic, msgs in by_topic.items():
+        name = schemas[topic].name
+        if not name.startswith("foxglove."):
+            continue
+        assert bytes(schemas[topic].data) == files[name], topic
+        v = jsonschema.Draft7Validator(json.loads(files[name]))
+        for _, m in msgs:
+            v.validate(m)
+        seen.add(name)
+    assert seen == {"foxglove.LocationFix", "foxglove.GeoJSON", "foxglove.Log", "foxglove.FrameTransform",
+                    "foxglove.SceneUpdate"}
 
 
 def test_topics_present(full_run):

@@ -408,5 +408,8 @@ def schema_dict(name: str) -> dict[str, Any]:
 
 
 def schema_bytes(name: str) -> bytes:
-    """UTF-8 JSON of :func:`schema_dict` (the bytes of the MCAP Schema record)."""
+    """The bytes of the MCAP Schema record: a Foxglove schema's official file verbatim, or the
+    compact UTF-8 JSON of a mavstealth schema."""
+    if name in foxglove.SCHEMA_BUILDERS:
+        return foxglove.schema_bytes(name)
     return json.dumps(schema_dict(name), separators=(",", ":")).encode("utf-8")
