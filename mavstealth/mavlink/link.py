@@ -34,6 +34,7 @@ from mavstealth.model.errors import LinkError, MissionTimeout  # noqa: E402
 from mavstealth.mavlink.fleet import ConnectionString, Transport  # noqa: E402
 from mavstealth.model.frame_record import Direction, FrameRecord, FrameSink  # noqa: E402
 from mavstealth.mavlink.protocol import Ids, mavlink  # noqa: E402
+from mavstealth.mavlink.params import ParamRead, ParamSet  # noqa: E402
 from mavstealth.mavlink.signing import (  # noqa: E402,F401  (SigningKey: re-exported for callers)
     SignatureCheck, SigningKey, check_signed_frame, frame_timestamp,
 )
@@ -279,6 +280,14 @@ class VehicleChannel:
                 name: str | None = None) -> CommandExchange:
         """Send a COMMAND_LONG and wait for its accepted COMMAND_ACK."""
         return self.run(CommandExchange(self.ids, self.name, command, params, timeout_s, retries, name))
+
+    def read_params(self, names, timeout_s: float = 1.5, retries: int = 2) -> ParamRead:
+        """PARAM_REQUEST_READ of ``names``: the transfer, with ``values`` and ``missing``."""
+        return self.run(ParamRead(self.ids, self.name, names, timeout_s, retries))
+
+    def set_params(self, values, timeout_s: float = 1.5, retries: int = 5) -> ParamSet:
+        """PARAM_SET of ``values`` (name -> value); each answered with the value the vehicle holds."""
+        return self.run(ParamSet(self.ids, self.name, values, timeout_s, retries))
 
 
 class Link:

@@ -47,6 +47,8 @@ from sim.mavlink.mission_server import (  # noqa: E402
     CurrentSet, MissionCleared, MissionCommitted, MissionServer, MissionServerConfig, Send,
 )
 from mavstealth.mavlink.signing import SignatureCheck, SignatureVerifier, SigningState  # noqa: E402
+from sim.core.params import VehicleParams  # noqa: E402
+from sim.mavlink.param_server import ParamServer, vehicle_parameters  # noqa: E402
 
 
 class FlightMode(enum.Enum):
@@ -184,6 +186,10 @@ class VehicleConfig:
         captured before a restart is refused after it. None: kept in memory only.
     home_lat_deg, home_lon_deg, home_alt_m : float
         Home position (alt AMSL) used when no flight model is attached.
+    parameters : dict
+        ArduCopter parameter values by name, answered to PARAM_REQUEST_READ / PARAM_SET
+        (:mod:`sim.mavlink.param_server`); empty: those of the sim core's default
+        ``VehicleParams``.
     """
 
     system_id: int
@@ -204,6 +210,7 @@ class VehicleConfig:
     home_alt_m: float = 0.0
     peer_timeout_s: float = 30.0
     name: str = ""
+    parameters: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if not 1 <= self.system_id <= 255:
@@ -252,6 +259,8 @@ class MavlinkVehicle:
         home = (round(config.home_lat_deg * 1e7), round(config.home_lon_deg * 1e7), config.home_alt_m)
         self.missions = MissionServer(config.system_id, config.component_id, config.mission, items,
                                       boot_s=time.monotonic(), home=home)
+        self.params = ParamServer(config.system_id, config.component_id,
+                                  config.parameters or vehicle_parameters(VehicleParams(), config.system_id))
         self.flight_errors: list[str] = []
         self.armed = False
         self.mode = FlightMode.HOLD
@@ -397,6 +406,9 @@ class MavlinkVehicle:
             self._apply(self.missions.handle(msg, now_s, address=addr))
         elif name in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg)
+        elif name.startswith("PARAM_"):
+            for reply, fields in self.params.handle(msg):
+                self._send(reply, fields)
         elif name == "SET_MODE":
             if msg.target_system == self.config.system_id:
                 mode = self._mode_from_custom(msg.custom_mode)

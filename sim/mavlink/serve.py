@@ -25,6 +25,7 @@ from mavstealth.model.mission_item import Autopilot, Mission
 from sim.mavlink.flight_link import FleetFlight, origin_of
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
 from sim.core.params import VehicleParams
+from sim.mavlink.param_server import vehicle_parameters
 from sim.mavlink.mission_server import MissionServerConfig, RequestStyle
 
 
@@ -276,7 +277,8 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
             signing_state=(Path(options.signing_state_dir) / f"vehicle-{sysid}.json"
                            if options.signing_state_dir is not None and options.signing_key else None),
             mission=mission_config, home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home[2],
-            name=mission.name if mission else f"uav-{i + 1:02d}")
+            name=mission.name if mission else f"uav-{i + 1:02d}",
+            parameters=vehicle_parameters(params or VehicleParams(), sysid))
         configs.append(config)
     flight = None
     if fly:

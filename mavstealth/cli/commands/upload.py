@@ -42,6 +42,12 @@ def register(subparsers) -> None:
     key.add_argument("--signing-key-file", metavar="FILE", help="signing key file: 32 raw bytes or 64 hex digits")
     p.add_argument("--verify", choices=["auto", "exact", "ardupilot", "none"], default="auto",
                    help="read-back comparison: auto (ArduPilot rules for ArduPilot heartbeats, else exact)")
+    p.add_argument("--param-check", choices=["auto", "off"], default="auto",
+                   help="auto: read each ArduPilot vehicle's flight parameters (ATC_ANGLE_MAX, WP_SPD_UP, "
+                        "WP_SPD_DN, ...) first and refuse a mission its limits cannot fly")
+    p.add_argument("--set-params", action="store_true",
+                   help="write the flight parameters the missions need (PARAM_SET, as `sitl serve` "
+                        "derives them) before the check, verified by read-back")
     p.add_argument("--timeout", type=float, default=1.5, metavar="S", help="reply timeout (default 1.5 s)")
     p.add_argument("--item-timeout", type=float, default=0.25, metavar="S",
                    help="per requested item during read-back (default 0.25 s)")
@@ -68,10 +74,10 @@ def run(args) -> int:
     from mavstealth.mavlink.link import SigningKey
     from mavstealth.io.mission_files import read_mission_dir
     from mavstealth.mavlink.protocol import ProtocolTiming
-    from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
+    from mavstealth.mavlink.upload import Backend, ParamCheck, UploadOptions, upload_fleet
     from mavstealth.mavlink.verify import VerifyMode
 
-    missions = read_mission_dir(args.dir)
+    missions = all_missions = read_mission_dir(args.dir)
     if args.uav:
         names = {m.name for m in missions}
         unknown = sorted(set(args.uav) - names)
@@ -106,7 +112,8 @@ def run(args) -> int:
     options = UploadOptions(backend=Backend(args.backend), timing=timing,
                             heartbeat_timeout_s=args.heartbeat_timeout, attempts=args.attempts,
                             verify=args.verify != "none", verify_mode=verify_mode, start=args.start,
-                            ready_timeout_s=args.ready_timeout,
+                            ready_timeout_s=args.ready_timeout, param_check=ParamCheck(args.param_check),
+                            set_params=_set_params(all_missions) if args.set_params else (),
                             signing_key=key, frame_sink=log.frame_sink() if log else None,
                             gcs_sysid=args.gcs_sysid)
     err = Console(stderr=True)
@@ -142,6 +149,13 @@ def run(args) -> int:
                                            frames=frames, time_ns=log.now_ns()))
         log.close(RunStatus.OK if report.ok else RunStatus.FAILED, exit_code=0 if report.ok else 1)
     return 0 if report.ok else 1
+
+
+def _set_params(missions) -> tuple[tuple[str, float], ...]:
+    """The fleet-wide flight parameters of ``missions`` (:func:`~mavstealth.missions.autopilot_params.mission_params`)."""
+    from mavstealth.missions.autopilot_params import mission_params
+
+    return tuple((p.name, p.value) for p in mission_params(missions))
 
 
 def _run_with_progress(missions, fleet, options, console, show: bool):

@@ -10,11 +10,11 @@ from typing import Sequence
 
 from mavstealth.mavlink.fleet import Fleet
 from mavstealth.mavlink.upload.pymavlink_backend import upload_fleet_pymavlink
-from mavstealth.mavlink.upload.types import (Backend, Phase, ProgressCallback, UploadOptions, UploadReport,
-                                             VehicleResult, pair_missions)
+from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
+                                             UploadReport, VehicleResult, pair_missions)
 from mavstealth.model.mission_item import Mission
 
-__all__ = ["Backend", "Phase", "ProgressCallback", "UploadOptions", "UploadReport", "VehicleResult",
+__all__ = ["Backend", "ParamCheck", "Phase", "ProgressCallback", "UploadOptions", "UploadReport", "VehicleResult",
            "pair_missions", "upload_fleet"]
 
 

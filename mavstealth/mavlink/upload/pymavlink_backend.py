@@ -34,8 +34,10 @@ from mavstealth.mavlink.fleet import FleetEntry
 from mavstealth.mavlink.link import HeartbeatInfo, Link, VehicleChannel
 from mavstealth.model.mission_item import Mission
 from mavstealth.mavlink.protocol import TRANSIENT_RESULTS, MissionClear, MissionDownload, MissionUpload
-from mavstealth.mavlink.upload.types import (Backend, Phase, ProgressCallback, UploadOptions, UploadReport,
-                                             VehicleResult)
+from mavstealth.mavlink.params import same_value
+from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
+                                             UploadReport, VehicleResult)
+from mavstealth.missions.autopilot_params import READ_PARAMS, check_limits, mission_limits
 from mavstealth.mavlink.verify import VerifyMode, compare
 
 MAV_CMD_DO_SET_MODE = 176
@@ -66,6 +68,8 @@ class _Work:
     notes: list[str] = field(default_factory=list)
     t0: float = 0.0
     start_ack_s: float | None = None
+    params: tuple = ()
+    params_set: bool | None = None
 
 
 def _report(progress, vehicle, phase, done=0, total=0):
@@ -91,7 +95,7 @@ def _finish(w: _Work, **kw) -> VehicleResult:
                          connection=str(w.entry.connection), items=len(w.mission.items),
                          retries=w.retries, attempts=w.attempts,
                          seconds=time.monotonic() - w.t0, autopilot=_autopilot_name(hb),
-                         notes=tuple(w.notes))
+                         notes=tuple(w.notes), params=w.params, params_set=w.params_set)
     return replace(base, **kw)
 
 
@@ -127,6 +131,9 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
     if progress is None:  # no per-reply callback at all (it runs in the link's reader thread)
         on_progress = None
 
+    refused = _flight_params(w, options, progress)
+    if refused is not None:
+        return _finish(w, **refused)
     previous = _backup(w, options, progress)
     for attempt in range(1, options.attempts + 1):
         w.attempts = attempt
@@ -175,6 +182,50 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
             return _finish(w, verified=False, verify_mode=mode.value, **restored, **_error_fields(verdict))
         w.notes.append(f"attempt {attempt}: read-back after the lost ACK: {verdict}")
     raise AssertionError("unreachable: the attempt loop returns")
+
+
+def _flight_params(w: _Work, options: UploadOptions, progress) -> dict | None:
+    """Read (with ``set_params``: write, then read back) the flight parameters of an ArduPilot
+    vehicle and check them against its mission. None to go on; else the result's error fields."""
+    if options.param_check is ParamCheck.OFF and not options.set_params:
+        return None
+    if not w.heartbeat.is_ardupilot:
+        if options.set_params:
+            w.notes.append("--set-params: not an ArduPilot vehicle, nothing written")
+        return None
+    ch, timing, name = w.channel, options.timing, w.mission.name
+    _report(progress, name, Phase.PARAMS)
+    try:
+        if options.set_params:
+            wanted = dict(options.set_params)
+            sent = ch.set_params(wanted, timing.ack_timeout_s, timing.retries)
+            w.retries += sent.retries
+            back = ch.read_params(tuple(wanted), timing.ack_timeout_s, timing.retries)
+            w.retries += back.retries
+            wrong = [f"{k} = {v:g} read back as {back.values[k]:g}" if k in back.values else f"{k} = {v:g} not read back"
+                     for k, v in wanted.items() if not (k in back.values and same_value(v, back.values[k]))]
+            if wrong:
+                w.params_set = False
+                return {"error": f"{name}: PARAM_SET not verified: {'; '.join(wrong)}",
+                        "error_type": "ParamsNotSet"}
+            w.params_set = True
+            w.notes.append("set " + ", ".join(f"{k} = {v:g}" for k, v in wanted.items()) + " (read back equal)")
+        if options.param_check is ParamCheck.OFF:
+            return None
+        read = ch.read_params(READ_PARAMS, timing.ack_timeout_s, 1)
+        w.retries += read.retries
+    except LinkError as exc:
+        if options.set_params and w.params_set is None:
+            w.params_set = False
+        return _error_fields(exc)
+    w.params = tuple((k, read.values[k]) for k in READ_PARAMS if k in read.values)
+    if not read.values:
+        w.notes.append(f"flight parameters not checked: no answer to PARAM_REQUEST_READ of {', '.join(READ_PARAMS)}")
+        return None
+    refusals = check_limits(name, read.values, mission_limits([w.mission]))
+    if refusals:
+        return {"error": "; ".join(refusals), "error_type": "VehicleLimits"}
+    return None
 
 
 def _backup(w: _Work, options: UploadOptions, progress):

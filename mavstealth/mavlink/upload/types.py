@@ -24,9 +24,17 @@ class Backend(enum.Enum):
     MAVSDK = "mavsdk"
 
 
+class ParamCheck(enum.Enum):
+    """Whether the upload reads the vehicle's flight parameters and refuses what they cannot fly."""
+
+    AUTO = "auto"  # ArduPilot vehicles: read and check; a vehicle answering none of them is noted
+    OFF = "off"
+
+
 class Phase(enum.Enum):
     WAITING = "waiting"
     HEARTBEAT = "heartbeat"
+    PARAMS = "params"  # reading (and with set_params writing) the flight parameters
     UPLOAD = "upload"
     VERIFY = "verify"
     BACKUP = "backup"  # reading the vehicle's mission before the upload
@@ -70,6 +78,16 @@ class UploadOptions:
         when the read-back of ours fails or differs (forged or lost items), upload that
         previous mission again and read it back; :attr:`VehicleResult.restored` says how
         that went. One more download per vehicle.
+    param_check : ParamCheck
+        ``AUTO`` (pymavlink backend): before the upload, read the flight parameters the missions
+        depend on (:data:`~mavstealth.missions.autopilot_params.READ_PARAMS`) from every
+        ArduPilot vehicle and refuse a mission its limits cannot fly
+        (:func:`~mavstealth.missions.autopilot_params.check_limits`: the parameter, its value
+        and what the mission needs). A vehicle that answers none of them is uploaded unchecked,
+        with a note.
+    set_params : tuple of (name, value), optional
+        Write these (PARAM_SET) before the check and verify them by read-back (pymavlink
+        backend, ArduPilot vehicles); e.g. :func:`~mavstealth.missions.autopilot_params.mission_params`.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -85,6 +103,8 @@ class UploadOptions:
     start: bool = False
     ready_timeout_s: float = 60.0
     restore_on_failure: bool = True
+    param_check: ParamCheck = ParamCheck.AUTO
+    set_params: tuple[tuple[str, float], ...] = ()
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -123,6 +143,8 @@ class VehicleResult:
     mismatches: tuple[str, ...] = ()
     notes: tuple[str, ...] = ()
     restored: bool | None = None  # after a failed verify: the previous mission put back (None: not tried)
+    params: tuple[tuple[str, float], ...] = ()  # the flight parameters read before the upload
+    params_set: bool | None = None  # with set_params: written and read back equal (None: not asked)
 
     @property
     def ok(self) -> bool:
@@ -159,7 +181,8 @@ class UploadReport:
             "start_requested": self.start_requested,
             "start_spread_s": self.start_spread_s,
             "vehicles": [{**asdict(r), "ok": r.ok, "seconds": round(r.seconds, 3),
-                          "mismatches": list(r.mismatches), "notes": list(r.notes)}
+                          "mismatches": list(r.mismatches), "notes": list(r.notes),
+                          "params": dict(r.params)}
                          for r in self.results],
         }
 
