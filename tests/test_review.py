@@ -145,11 +145,109 @@ def test_corrupted_chunk_is_skipped(run_log, full, tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     c = read_run_log(bad)
-    assert c.reader == "stream"
+    assert c.reader == "indexed" and not c.complete  # the summary is intact: read chunk by chunk through it
     assert any("damaged" in p and "skipped" in p for p in c.problems)
     assert 0 < full.message_count - c.message_count  # one chunk lost ...
     assert c.message_count > full.message_count * 0.5  # ... the others read
     assert rs.META_END in c.metadata
+
+
+def _official_count(path: Path) -> int:
+    """The most messages the official ``mcap`` library reads from a damaged file: its reader's
+    ``iter_messages`` until it fails, or every chunk its summary indexes read and broken up as its
+    seeking reader does, skipping those that fail."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    through_reader = 0
+    with open(path, "rb") as f:
+        try:
+            for _ in make_reader(f, validate_crcs=True).iter_messages():
+                through_reader += 1
+        except Exception:
+            pass
+    per_chunk = 0
+    with open(path, "rb") as f:
+        try:
+            summary = make_reader(f).get_summary()
+        except Exception:
+            summary = None
+        for idx in summary.chunk_indexes if summary is not None else ():
+            try:
+                f.seek(idx.chunk_start_offset + 1 + 8)
+                chunk = Chunk.read(ReadDataStream(f))
+                per_chunk += sum(isinstance(r, Message) for r in breakup_chunk(chunk, validate_crc=True))
+            except Exception:
+                continue
+    return max(through_reader, per_chunk)
+
+
+def _layout(path: Path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        footer = reader.get_footer() if hasattr(reader, "get_footer") else None
+    first_chunk = min(c.chunk_start_offset for c in summary.chunk_indexes)
+    data_end = footer.summary_start if footer is not None else max(
+        c.chunk_start_offset + c.chunk_length for c in summary.chunk_indexes)
+    return first_chunk, data_end
+
+
+def _assert_subset_of(c: RunLogContents, full: RunLogContents) -> None:
+    """Every message read is one of the originals (no message invented or garbled)."""
+    for topic, msgs in c.raw.items():
+        original = list(full.raw[topic])
+        for m in msgs:
+            original.remove(m)
+
+
+def test_damaged_head_is_read_through_the_index(run_log, full, tmp_path):
+    """Header and leading metadata zeroed: the summary and chunk indexes at the end are intact."""
+    first_chunk, _ = _layout(run_log)
+    data = bytearray(run_log.read_bytes())
+    data[8:first_chunk] = bytes(first_chunk - 8)
+    bad = tmp_path / "head.mcap"
+    bad.write_bytes(bytes(data))
+    official = _official_count(bad)
+    assert official == full.message_count  # the official reader reads them all through the index
+    c = read_run_log(bad)
+    assert c.message_count >= official
+    assert c.message_count == full.message_count and c.reader == "indexed"
+    _assert_subset_of(c, full)
+    assert not c.complete and any("damaged" in p for p in c.problems)  # the run's metadata records are gone
+    assert rs.META_END in c.metadata  # (written at the end)
+
+
+def test_zeroed_middle_is_read_through_the_index(run_log, full, tmp_path):
+    """A zeroed 64 KiB in the middle of the data section: the chunks after it are read too."""
+    first_chunk, data_end = _layout(run_log)
+    mid = (first_chunk + data_end) // 2
+    lo, hi = mid - 32 * 1024, mid + 32 * 1024
+    assert first_chunk < lo and hi < data_end
+    data = bytearray(run_log.read_bytes())
+    data[lo:hi] = bytes(hi - lo)
+    bad = tmp_path / "middle.mcap"
+    bad.write_bytes(bytes(data))
+    official = _official_count(bad)
+    c = read_run_log(bad)
+    assert c.message_count >= official > 0
+    assert c.message_count < full.message_count
+    _assert_subset_of(c, full)
+    assert not c.complete and any("damaged" in p and "skipped" in p for p in c.problems)
+    assert rs.META_END in c.metadata and rs.META_RUN in c.metadata
+    # the chunks past the hole were read: messages logged after everything before it
+    before = read_run_log(_cut(run_log, tmp_path, lo))
+    assert c.message_count > before.message_count
+
+
+def _cut(path: Path, tmp_path: Path, n: int) -> Path:
+    out = tmp_path / f"cut-{n}.mcap"
+    out.write_bytes(path.read_bytes()[:n])
+    return out
 
 
 @pytest.mark.parametrize("content, message", [

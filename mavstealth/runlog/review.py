@@ -1,11 +1,13 @@
 """Review of a run log: what was planned and flown, from ``run.mcap`` alone.
 
 :func:`read_run_log` reads every message and metadata record with the official ``mcap``
-reader. It first uses the indexed (seeking) reader; when the summary or footer is missing
-(a killed run) or a record is damaged, it falls back to reading the file front to back with
-``mcap``'s stream reader, chunk by chunk, skipping a chunk whose CRC or compression is bad and
-stopping at the first record it cannot frame. Whatever was read is reviewed; every problem is
-listed in ``problems`` (and among the anomalies).
+library. When the summary is intact it reads every chunk and metadata record through the
+summary's indexes, as ``mcap``'s seeking reader does, skipping one whose framing, CRC or
+compression is bad (a damaged head or a hole in the middle costs only the records it hit);
+when the summary or footer is missing (a killed run), it reads the file front to back with
+``mcap``'s stream reader, chunk by chunk, skipping a bad chunk and stopping at the first record
+it cannot frame (and it keeps the front-to-back read when that gets more than the index).
+Whatever was read is reviewed; every problem is listed in ``problems`` (and among the anomalies).
 
 :func:`build_review` turns the contents into a JSON-ready review: scenario summary, path
 metrics in both modes, formation suppression per cell, tolerance and separation verdicts,
@@ -15,6 +17,7 @@ rich.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from collections import Counter, defaultdict
@@ -22,7 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -94,7 +99,12 @@ def _decode(contents: "RunLogContents", items: list[tuple[int, bytes]]) -> list[
 
 
 def read_run_log(path: str | Path) -> RunLogContents:
-    """Read a run log; raises :class:`RunLogError` only when nothing at all can be read."""
+    """Read a run log; raises :class:`RunLogError` only when nothing at all can be read.
+
+    With an intact summary, every chunk and metadata record is read through its index, and a
+    damaged one is skipped (so a damaged head or a hole in the middle costs only what it hit);
+    without one (a killed run), or when the front-to-back read gets more, the stream is used.
+    """
     path = Path(path)
     try:
         size = path.stat().st_size
@@ -109,9 +119,18 @@ def read_run_log(path: str | Path) -> RunLogContents:
     contents = RunLogContents(path=str(path), size_bytes=size)
     try:
         _read_indexed(path, contents)
-        return _finish(contents)
-    except Exception as exc:  # any damage: start again, front to back
+    except Exception as exc:  # no usable summary: start again, front to back
         reason = _describe(exc)
+    else:
+        if contents.complete:
+            return _finish(contents)
+        stream = RunLogContents(path=str(path), size_bytes=size, reader="stream", complete=False)
+        _read_stream(path, stream)
+        if (stream.message_count, len(stream.metadata)) <= (contents.message_count, len(contents.metadata)):
+            return _finish(contents)
+        stream.problems.insert(0, f"the summary's index missed records ({'; '.join(contents.problems)}); "
+                                  f"read the file front to back instead")
+        return _finish(stream)
     contents = RunLogContents(path=str(path), size_bytes=size, reader="stream", complete=False)
     contents.problems.append(f"indexed read failed ({reason}); read the file front to back instead")
     _read_stream(path, contents)
@@ -124,6 +143,9 @@ def _describe(exc: BaseException) -> str:
 
 
 def _read_indexed(path: Path, contents: RunLogContents) -> None:
+    """Every chunk and metadata record through the summary's indexes (as ``mcap``'s seeking
+    reader reads them), skipping a damaged one with a problem noted (``complete`` False then).
+    Raises when the summary itself cannot be used."""
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
         try:
@@ -134,14 +156,52 @@ def _read_indexed(path: Path, contents: RunLogContents) -> None:
             raise McapError("the file has a footer but no summary section")
         if not summary.chunk_indexes and summary.statistics and summary.statistics.message_count:
             raise McapError("the summary lists messages but no chunk index")
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            _add_message(contents, schema, channel, message)
-        for record in reader.iter_metadata():
+        for idx in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                chunk = _record_at(f, idx.chunk_start_offset, Opcode.CHUNK, idx.chunk_length, Chunk)
+                records = breakup_chunk(chunk, validate_crc=True)
+            except Exception as exc:
+                contents.complete = False
+                contents.problems.append(f"chunk at byte {idx.chunk_start_offset} is damaged ({_describe(exc)}): "
+                                         f"its messages were skipped")
+                continue
+            for record in records:
+                if isinstance(record, Message):
+                    channel = summary.channels.get(record.channel_id)
+                    if channel is None:
+                        contents.undecodable += 1
+                        continue
+                    _add_message(contents, summary.schemas.get(channel.schema_id), channel, record)
+        for idx in summary.metadata_indexes:
+            try:
+                record = _record_at(f, idx.offset, Opcode.METADATA, idx.length, Metadata)
+            except Exception as exc:
+                contents.complete = False
+                contents.problems.append(f"metadata record {idx.name!r} at byte {idx.offset} is damaged "
+                                         f"({_describe(exc)}): skipped")
+                continue
             contents.metadata[record.name] = dict(record.metadata)
-        if summary.statistics is not None:
-            expected = summary.statistics.message_count
-            if expected != contents.message_count:
-                raise McapError(f"summary counts {expected} messages, the chunks hold {contents.message_count}")
+        expected = summary.statistics.message_count if summary.statistics is not None else None
+        if contents.complete and expected is not None and expected != contents.message_count:
+            contents.complete = False
+            contents.problems.append(f"the summary counts {expected} messages, the chunks hold "
+                                     f"{contents.message_count}: some are damaged")
+
+
+def _record_at(f, offset: int, opcode: int, length: int, kind: type) -> Any:
+    """The record of type ``kind`` at ``offset`` (its opcode and ``length``, framing included, as
+    the summary's index gives them), read with ``mcap``'s record reader."""
+    f.seek(offset)
+    head = f.read(9)
+    if len(head) < 9 or head[0] != opcode:
+        raise McapError(f"no {kind.__name__} record there (opcode {head[:1].hex() or 'none'})")
+    body_len = int.from_bytes(head[1:9], "little")
+    if body_len != length - 9:
+        raise McapError(f"{kind.__name__} record length {body_len}, the index says {length - 9}")
+    body = f.read(body_len)
+    if len(body) != body_len:
+        raise McapError(f"{kind.__name__} record cut short")
+    return kind.read(ReadDataStream(io.BytesIO(body)))
 
 
 def _read_stream(path: Path, contents: RunLogContents) -> None:
