@@ -1,0 +1,204 @@
+"""The onboard time-keeping script: an ArduPilot Lua script with the UAV's track table inside.
+
+:func:`lua_script` writes one self-contained script per UAV from its
+:class:`~mavstealth.missions.timekeeping.TimekeepingTable`. It goes into the vehicle's
+``scripts/`` directory (SITL: the instance's working directory, ``sim.sitl.harness``; a real
+autopilot: ``APM/scripts/`` on its SD card, uploaded with MAVFTP, e.g. MAVProxy's ``ftp put``)
+and needs ``SCR_ENABLE 1`` and a reboot.
+
+What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/docs.lua``):
+
+- the epoch of the shared clock is the vehicle's first switch to AUTO (the synchronized start,
+  ``MISSION_START`` to every vehicle at once), read from ``micros()`` at 1 kHz;
+- when AUTO starts the settle leg of a held segment (current nav index = entry seq) it
+  switches to GUIDED and sends, at 100 Hz, position and velocity targets
+  (``vehicle:set_target_posvel_NED``) on the straight schedule from the entry waypoint to the
+  exit waypoint (both read from the vehicle's own mission: ``mission:get_item``, converted with
+  ``Location:get_vector_from_origin_NEU_cm`` as AUTO does), plus a quintic blend from the
+  vehicle's state at the take-over to the schedule (along-track error and its rate to zero,
+  smooth in acceleration);
+- at the exit time it switches back to AUTO and sets the current item to the one after the
+  exit; a mode change by anyone else ends the time-keeping;
+- every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
+  2 entry / 3 exit / 4 abort, schedule time s, along-track error m, blend time s).
+
+Lua in ArduPilot has 32-bit integers and floats: times are kept as integer microseconds from the
+epoch (up to 2147 s) and turned into seconds only as differences.
+"""
+
+from __future__ import annotations
+
+from mavstealth.missions.timekeeping import TimekeepingTable
+
+SCRIPT_NAME = "mavstealth_timekeeping.lua"
+MAX_TIME_US = 2**31 - 1
+
+_TEMPLATE = r"""-- mavstealth time-keeping for {name} (sysid {sysid}): generated, do not edit.
+-- Plays the held segments back against the shared clock (see mavstealth/io/timekeeping_files.py).
+local TRACKS = {{
+  -- cell, entry seq, exit seq, resume seq, entry us, exit us (from the epoch: the switch to AUTO)
+{rows}
+}}
+local MODE_AUTO, MODE_GUIDED = 3, 4
+local RATE_MS = {rate_ms}
+local BLEND_MIN_S, ACCEL_MAX = {blend_min_s}, {accel_max}
+
+local epoch_us = nil
+local k = 1
+local active = false
+local p_in, d_unit, speed, dur_s = nil, nil, 0.0, 0.0
+local tau0, blend_s, e0, e1 = 0.0, 0.0, nil, nil
+local entered = false
+
+local function log(cell, ev, tau, err, bl)
+  logger:write("MSTK", "Cell,Ev,Tau,Err,Blend", "bBfff", cell, ev, tau, err, bl)
+end
+
+local function vec(x, y, z)
+  local v = Vector3f()
+  v:x(x) v:y(y) v:z(z)
+  return v
+end
+
+local function item_ned_m(seq)
+  local it = mission:get_item(seq)
+  if it == nil then return nil end
+  local loc = Location()
+  loc:lat(it:x())
+  loc:lng(it:y())
+  loc:alt(math.floor(it:z() * 100.0 + 0.5))
+  loc:relative_alt(true)
+  local neu = loc:get_vector_from_origin_NEU_cm()
+  if neu == nil then return nil end
+  return vec(neu:x() * 0.01, neu:y() * 0.01, -neu:z() * 0.01)
+end
+
+local function now_us()  -- the low 32 bits of micros() as a (wrapping) Lua integer
+  local m = micros()
+  if m.split then
+    local _, lo = m:split()
+    m = lo
+  end
+  return m:toint()
+end
+
+local function now_tau(t)
+  return ((now_us() - epoch_us) - t[5]) * 1e-6
+end
+
+local function schedule(tau)
+  local pos = p_in + d_unit:scale(speed * tau)
+  local vel = d_unit:scale(speed)
+  local r = (tau - tau0) / blend_s
+  if r < 1.0 then
+    local r2, r3 = r * r, r * r * r
+    local h0 = 1.0 - 10.0 * r3 + 15.0 * r3 * r - 6.0 * r3 * r2
+    local h1 = blend_s * (r - 6.0 * r3 + 8.0 * r3 * r - 3.0 * r3 * r2)
+    local g0 = (-30.0 * r2 + 60.0 * r3 - 30.0 * r3 * r) / blend_s
+    local g1 = 1.0 - 18.0 * r2 + 32.0 * r3 - 15.0 * r3 * r
+    pos = pos + e0:scale(h0) + e1:scale(h1)
+    vel = vel + e0:scale(g0) + e1:scale(g1)
+  end
+  return pos, vel
+end
+
+local function take_over(t)
+  local a, b = item_ned_m(t[2]), item_ned_m(t[3])
+  local pos, v = ahrs:get_relative_position_NED_origin(), ahrs:get_velocity_NED()
+  if a == nil or b == nil or pos == nil or v == nil then return false end
+  local d = b - a
+  local len = d:length()
+  dur_s = (t[6] - t[5]) * 1e-6
+  if len < 1.0 or dur_s <= 0.0 then return false end
+  p_in, d_unit, speed = a, d:scale(1.0 / len), len / dur_s
+  tau0 = now_tau(t)
+  local sp, sv = p_in + d_unit:scale(speed * tau0), d_unit:scale(speed)
+  e0, e1 = pos - sp, v - sv
+  local ea, ra = e0:dot(d_unit), e1:dot(d_unit)
+  -- blend time: the along-track error closed at a monotonic speed when it is ahead and slower,
+  -- else within the acceleration limit
+  local bl = math.max(BLEND_MIN_S, math.sqrt(6.0 * math.abs(ea) / ACCEL_MAX), 2.0 * math.abs(ra) / ACCEL_MAX)
+  if ea > 0.0 and ra < 0.0 then bl = math.max(bl, 2.0 * ea / -ra) end
+  blend_s = bl
+  if not vehicle:set_mode(MODE_GUIDED) then return false end
+  log(t[1], 1, tau0, ea, bl)
+  return true
+end
+
+local function hand_back(t, tau)
+  active = false
+  vehicle:set_mode(MODE_AUTO)
+  mission:set_current_cmd(t[4])
+  log(t[1], 3, tau, 0.0, 0.0)
+  k = k + 1
+end
+
+local function update()
+  local mode = vehicle:get_mode()
+  if epoch_us == nil then
+    if mode ~= MODE_AUTO then return update, 1 end
+    epoch_us = now_us()
+    log(-1, 0, 0.0, 0.0, 0.0)
+    gcs:send_text(6, "mavstealth: time-keeping armed, " .. #TRACKS .. " held segments")
+  end
+  local t = TRACKS[k]
+  if t == nil then return end
+  if not active then
+    if mode ~= MODE_AUTO then return update, RATE_MS end
+    local nav = mission:get_current_nav_index()
+    if nav > t[2] then
+      log(t[1], 4, 0.0, 0.0, 0.0)
+      k = k + 1
+    elseif nav == t[2] and take_over(t) then
+      active, entered = true, false
+    end
+    return update, RATE_MS
+  end
+  local tau = now_tau(t)
+  if mode ~= MODE_GUIDED then
+    log(t[1], 4, tau, 0.0, 0.0)
+    gcs:send_text(4, "mavstealth: time-keeping ended by a mode change")
+    return
+  end
+  if tau >= dur_s then
+    hand_back(t, tau)
+    return update, RATE_MS
+  end
+  if tau >= 0.0 and not entered then
+    entered = true
+    local pos = ahrs:get_relative_position_NED_origin()
+    log(t[1], 2, tau, pos and (pos - p_in):dot(d_unit) - speed * tau or 0.0, blend_s)
+  end
+  local pos, vel = schedule(tau)
+  vehicle:set_target_posvel_NED(pos, vel)
+  return update, RATE_MS
+end
+
+return update, 1
+"""
+
+
+def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: float = 4.0,
+               accel_max_m_s2: float = 1.5) -> str:
+    """The Lua script (text) that keeps ``table``'s UAV on its schedule.
+
+    Parameters
+    ----------
+    table : TimekeepingTable
+    rate_hz : float
+        Rate of the position/velocity targets (Hz).
+    blend_min_s : float
+        Shortest blend from the take-over state onto the schedule (s).
+    accel_max_m_s2 : float
+        Along-track acceleration the blend may ask for (m/s^2).
+    """
+    rows = []
+    for t in table.tracks:
+        t_in, t_out = round(t.t_entry_s * 1e6), round(t.t_exit_s * 1e6)
+        if t_out > MAX_TIME_US:
+            raise ValueError(f"{table.name} cell {t.cell}: exit at {t.t_exit_s:.1f} s from the start is beyond "
+                             f"the script's 32-bit microsecond clock ({MAX_TIME_US * 1e-6:.0f} s)")
+        rows.append(f"  {{{t.cell}, {t.entry_seq}, {t.exit_seq}, {t.resume_seq}, {t_in}, {t_out}}},")
+    return _TEMPLATE.format(name=table.name, sysid=table.sysid, rows="\n".join(rows),
+                            rate_ms=max(1, round(1000.0 / rate_hz)), blend_min_s=f"{blend_min_s:g}",
+                            accel_max=f"{accel_max_m_s2:g}")

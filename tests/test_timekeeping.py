@@ -1,0 +1,82 @@
+"""The time-keeping table (missions.timekeeping) and its onboard Lua script (io.timekeeping_files)."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from mavstealth.io.timekeeping_files import MAX_TIME_US, lua_script
+from mavstealth.missions.build import build_missions
+from mavstealth.missions.timekeeping import (HeldTrack, NavigatorDelays, TimekeepingError, track_table)
+from mavstealth.model.mission_item import Autopilot
+
+from missions_support import make_plan
+
+
+@pytest.fixture(scope="module")
+def missions(shipped_scenario):
+    plan = make_plan(shipped_scenario, "EDNE", seed=9)
+    return build_missions(plan, shipped_scenario, autopilot=Autopilot.ARDUPILOT).missions
+
+
+def test_one_track_per_held_segment_same_times_for_every_uav(missions):
+    tables = [track_table(m) for m in missions]
+    for m, t in zip(missions, tables):
+        assert [tr.cell for tr in t.tracks] == [s.cell for s in m.segments]
+        for tr, seg in zip(t.tracks, m.segments):
+            assert (tr.entry_seq, tr.exit_seq) == (seg.entry_seq, seg.exit_seq)
+            assert tr.resume_seq == seg.exit_seq + 1  # the exit's next DO_CHANGE_SPEED
+            assert tr.t_exit_s - tr.t_entry_s == pytest.approx(seg.t_exit_s - seg.t_entry_s, abs=1e-9)
+    for t in tables[1:]:  # a schedule shared by the fleet
+        assert [(a.t_entry_s, a.t_exit_s) for a in t.tracks] == [(b.t_entry_s, b.t_exit_s) for b in tables[0].tracks]
+
+
+@pytest.mark.parametrize("start_s, per_change_s, per_waypoint_s", [(0.0, 0.0, 0.0), (41.5, 3.0, 3.2), (10.0, 1.0, 0.0)])
+def test_delays_add_per_segment_per_change_and_per_waypoint(missions, start_s, per_change_s, per_waypoint_s):
+    m = missions[0]
+    t = track_table(m, NavigatorDelays(start_s, per_change_s, per_waypoint_s))
+    seqs = m.metadata["waypoint_seqs"]
+    t0 = -m.metadata["arrival_s"][0]
+    delay = start_s
+    for k, (tr, seg) in enumerate(zip(t.tracks, m.segments)):
+        if k:
+            between = seqs.index(seg.entry_seq) - 1 - seqs.index(m.segments[k - 1].exit_seq)
+            delay += per_change_s + per_waypoint_s * between
+        assert tr.t_entry_s == pytest.approx(t0 + seg.t_entry_s + delay, abs=1e-9)
+
+
+def test_cells_limits_the_table(missions):
+    assert len(track_table(missions[0], cells=1).tracks) == 1
+
+
+def test_bad_inputs_are_named():
+    with pytest.raises(TimekeepingError, match="start_s"):
+        NavigatorDelays(start_s=float("nan"))
+    with pytest.raises(TimekeepingError, match="must increase"):
+        HeldTrack(cell=0, entry_seq=5, exit_seq=5, resume_seq=6, t_entry_s=1.0, t_exit_s=2.0)
+    with pytest.raises(TimekeepingError, match="entry < exit"):
+        HeldTrack(cell=0, entry_seq=5, exit_seq=7, resume_seq=8, t_entry_s=3.0, t_exit_s=2.0)
+
+
+def test_lua_script_carries_the_table_in_integer_microseconds(missions):
+    table = track_table(missions[1])
+    text = lua_script(table)
+    rows = re.findall(r"^  \{(-?\d+), (\d+), (\d+), (\d+), (\d+), (\d+)\},$", text, re.M)
+    assert len(rows) == len(table.tracks)
+    for row, tr in zip(rows, table.tracks):
+        cell, entry, exit_, resume, t_in, t_out = map(int, row)
+        assert (cell, entry, exit_, resume) == (tr.cell, tr.entry_seq, tr.exit_seq, tr.resume_seq)
+        assert abs(t_in - tr.t_entry_s * 1e6) <= 0.5 and abs(t_out - tr.t_exit_s * 1e6) <= 0.5
+    assert f"sysid {table.sysid}" in text and "set_target_posvel_NED" in text
+    assert text.count("{") - text.count("}") == 0 and text.count("(") == text.count(")")
+    assert "local RATE_MS = 10" in text and "local RATE_MS = 20" in lua_script(table, rate_hz=50)
+
+
+def test_lua_script_refuses_times_beyond_its_clock(missions):
+    import dataclasses
+
+    table = track_table(missions[0])
+    late = dataclasses.replace(table, tracks=(dataclasses.replace(table.tracks[0], t_exit_s=MAX_TIME_US * 1e-6 + 1),))
+    with pytest.raises(ValueError, match="32-bit microsecond clock"):
+        lua_script(late)
