@@ -16,7 +16,7 @@ What is modelled (parameter names as in ArduCopter 4.8, SI units):
   over half its length: a short leg never reaches its commanded speed (a 25 m leg peaks near
   5 m/s with the defaults).
 * **Lean limit.** The airframe cannot exceed the level speed its lean limit ``ATC_ANGLE_MAX``
-  allows (observed on the SITL ``+`` quad: 10.4 m/s at 30 deg, 15.0 m/s at 45 deg, linear
+  allows (observed on the SITL ``+`` quad: 10.36 m/s at 30 deg (held legs, default flight), 15.0 m/s at 45 deg, linear
   between and beyond); the navigator then slows its target to what the vehicle flies, so the
   leg speed is capped there.
 * **Fast waypoints.** A waypoint without hold followed by another waypoint is not stopped at:
@@ -63,7 +63,7 @@ class Navigator(enum.Enum):
 
 
 # (lean limit deg, level speed m/s) observed on the ArduCopter SITL ``+`` quad
-OBSERVED_SPEED_AT_ANGLE = ((30.0, 10.4), (45.0, 15.0))
+OBSERVED_SPEED_AT_ANGLE = ((30.0, 10.36), (45.0, 15.0))
 
 
 def lean_limited_speed_m_s(angle_max_deg: float) -> float:
