@@ -94,9 +94,9 @@ def _up_to(value: float, step: float) -> float:
 def _waypoint_legs(mission: Mission):
     """(vertical change m, leg time s, commanded speed m/s) of each timed waypoint leg."""
     seqs = mission.metadata.get("waypoint_seqs")
-    if not seqs or len(mission.leg_times_s) != len(seqs) - 1:
-        return
     items = mission.items
+    if not seqs or len(mission.leg_times_s) != len(seqs) - 1 or max(seqs) >= len(items):
+        return
     for j, leg_s in enumerate(mission.leg_times_s):
         a, b = items[seqs[j]], items[seqs[j + 1]]
         speed = items[seqs[j + 1] - 1]

@@ -33,7 +33,7 @@ from mavstealth.model.errors import LinkError, MissionMismatch, MissionRejected,
 from mavstealth.mavlink.fleet import FleetEntry
 from mavstealth.mavlink.link import HeartbeatInfo, Link, VehicleChannel
 from mavstealth.model.mission_item import Mission
-from mavstealth.mavlink.protocol import TRANSIENT_RESULTS, MissionClear, MissionDownload, MissionUpload
+from mavstealth.mavlink.protocol import NO_SPACE, TRANSIENT_RESULTS, MissionClear, MissionDownload, MissionUpload
 from mavstealth.mavlink.params import same_value
 from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
                                              UploadReport, VehicleResult)
@@ -160,7 +160,12 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
             if transient and attempt < options.attempts:
                 w.notes.append(f"attempt {attempt}: {failure}")
                 continue
-            return _finish(w, verify_mode=mode.value, **_error_fields(failure))
+            fields = _error_fields(failure)
+            said = [t for ts, _sev, t in list(ch.statustexts)  # ArduPilot: "Only 650 items are supported"
+                    if ts >= w.t0 and t.startswith("Only ") and "items" in t]
+            if getattr(failure, "code", None) == NO_SPACE and said:
+                fields["error"] += f"; the vehicle says: {said[-1]}"
+            return _finish(w, verify_mode=mode.value, **fields)
         if ack_lost:
             w.notes.append(f"attempt {attempt}: every item sent but the final MISSION_ACK never "
                            "came; the read-back decides")
