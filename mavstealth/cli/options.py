@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from mavstealth.io.cellmap_cache import DiskCellMapCache
+from mavstealth.io.atomic import check_output_dir
 from mavstealth.model.errors import MissionFileError
 
 
@@ -37,9 +37,52 @@ def int_at_least(low: int):
     return parse
 
 
-def cellmap_cache_from_args(args: argparse.Namespace) -> DiskCellMapCache | None:
-    """The formation map cache of ``--cache DIR`` / ``--no-cache`` (None: no cache)."""
-    return None if args.no_cache else DiskCellMapCache(args.cache)
+def int_in(low: int, high: int):
+    """An argparse type: an integer in ``[low, high]`` (argparse names the option in its error)."""
+    def parse(text: str) -> int:
+        value = int_at_least(low)(text)
+        if value > high:
+            raise argparse.ArgumentTypeError(f"{value} must be <= {high}")
+        return value
+    return parse
+
+
+def finite_float(low: float | None = None, high: float | None = None, *, low_open: bool = False):
+    """An argparse type: a finite float in ``[low, high]`` (``(low, high]`` with ``low_open``).
+
+    nan and inf are refused (an infinite timeout or rate hangs); argparse names the option.
+    """
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{value} must be a finite number")
+        if low is not None and (value <= low if low_open else value < low):
+            raise argparse.ArgumentTypeError(f"{value:g} must be {'>' if low_open else '>='} {low:g}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"{value:g} must be <= {high:g}")
+        return value
+    return parse
+
+
+def cellmap_cache_from_args(args: argparse.Namespace):
+    """The formation map cache of ``--cache DIR`` / ``--no-cache``: a
+    :class:`~mavstealth.io.cellmap_cache.DiskCellMapCache`, or None (no cache). ``--cache`` naming
+    a file is an error (it was silently ignored)."""
+    from mavstealth.io.cellmap_cache import DiskCellMapCache
+
+    if args.no_cache:
+        return None
+    if args.cache is not None:
+        check_output_dir(args.cache, "--cache")
+    return DiskCellMapCache(args.cache)
+
+
+MAX_WIND_M_S = 100.0  # steady wind, gust and local std: beyond any flight
+MAX_GNSS_STD_M = 100.0
+MAX_TIME_S = 1e6  # correlation times
 
 
 def add_disturbance_arguments(p: argparse.ArgumentParser) -> None:
@@ -69,11 +112,12 @@ def disturbance_from_args(args: argparse.Namespace):
     """
     from sim.core.disturbance import MODERATE, DisturbanceConfig, SensorConfig, WindConfig
 
-    for name, positive in (("gnss_noise_m", False), ("gnss_vertical_m", False), ("gnss_time_s", True)):
+    for name, positive, high in (("gnss_noise_m", False, MAX_GNSS_STD_M), ("gnss_vertical_m", False, MAX_GNSS_STD_M),
+                                 ("gnss_time_s", True, MAX_TIME_S)):
         v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and (v > 0 if positive else v >= 0)):
+        if v is not None and not (math.isfinite(v) and (v > 0 if positive else v >= 0) and v <= high):
             raise MissionFileError(f"--{name.replace('_', '-')} = {v}: must be a finite number "
-                                   f"{'> 0' if positive else '>= 0'}")
+                                   f"{'> 0' if positive else '>= 0'} and <= {high:g}")
     base = MODERATE if args.disturbance == "moderate" else DisturbanceConfig()
     wind, sensor = base.wind, base.sensor
     try:
@@ -81,6 +125,12 @@ def disturbance_from_args(args: argparse.Namespace):
             wind = WindConfig.parse(args.wind)
     except ValueError as exc:
         raise MissionFileError(str(exc)) from exc
+    speed = math.hypot(*wind.steady_m_s)
+    for what, value, high in (("speed", speed, MAX_WIND_M_S), ("gust", wind.gust_std_m_s, MAX_WIND_M_S),
+                              ("local", wind.local_std_m_s, MAX_WIND_M_S), ("vertical", wind.vertical_ratio, 10.0),
+                              ("gust_time", wind.gust_time_s, MAX_TIME_S), ("local_time", wind.local_time_s, MAX_TIME_S)):
+        if not value <= high:  # 1e308 m/s overflows the sim into nan
+            raise MissionFileError(f"--wind {args.wind!r}: {what} = {value:g} must be <= {high:g}")
     if (args.gnss_noise_m, args.gnss_vertical_m, args.gnss_time_s) != (None, None, None):
         std = args.gnss_noise_m if args.gnss_noise_m is not None else sensor.std_m
         vertical = args.gnss_vertical_m

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -48,6 +50,8 @@ def atomic_directory(path: str | Path) -> Iterator[Path]:
     On any exception the temporary directory is removed and ``path`` is left as it was.
     """
     path = Path(path)
+    if path.exists() and not path.is_dir():  # before any work: a file is not replaced by a directory
+        raise NotADirectoryError(errno.ENOTDIR, "exists and is not a directory", str(path))
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     os.chmod(tmp, 0o777 & ~_umask())
@@ -57,12 +61,27 @@ def atomic_directory(path: str | Path) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     old = None
-    if path.exists():
-        old = path.with_name(f".{path.name}.old-{os.getpid()}")
-        os.replace(path, old)
-    os.replace(tmp, path)
+    try:
+        if path.is_symlink() or path.exists():
+            old = path.with_name(f".{path.name}.old-{os.getpid()}")
+            os.replace(path, old)
+        os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old is not None and not path.exists():
+            os.replace(old, path)  # put the previous one back
+        raise
     if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+        _remove(old)
+
+
+def _remove(path: Path) -> None:
+    """Remove a file, a symlink or a directory tree (what a replaced output was)."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
 
 
 def check_output_dir(path: str | Path, option: str = "--out") -> Path:
@@ -76,7 +95,46 @@ def check_output_dir(path: str | Path, option: str = "--out") -> Path:
     """
     from mavstealth.model.errors import MavstealthError
 
+    if not str(path).strip():
+        raise MavstealthError(f"{option} {str(path)!r}: must name a directory")
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise MavstealthError(f"{option} {path}: exists and is not a directory")
     return path
+
+
+def check_output_file(path: str | Path, option: str) -> Path:
+    """``path`` as an output file, checked before any work: not empty, not a directory, and its
+    parent, if it exists, a directory.
+
+    Raises
+    ------
+    MavstealthError
+        Names ``option``, the path and the fault.
+    """
+    from mavstealth.model.errors import MavstealthError
+
+    if not str(path).strip():
+        raise MavstealthError(f"{option} {str(path)!r}: must name a file")
+    path = Path(path)
+    if path.is_dir():
+        raise MavstealthError(f"{option} {path}: is a directory")
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise MavstealthError(f"{option} {path}: {parent} is not a directory")
+    return path
+
+
+def safe_file_name(text: str, fallback: str = "unnamed", max_len: int = 100) -> str:
+    """``text`` as one safe path component: letters, digits, ``.``, ``_`` and ``-`` kept, every
+    other run of characters (``/``, ``\\``, spaces, control characters) replaced by ``_``, no
+    leading dot (``..`` or a hidden file), at most ``max_len`` characters; ``fallback`` when
+    nothing is left.
+
+    Examples
+    --------
+    >>> safe_file_name("a/b/../../../x")
+    'a_b_.._.._.._x'
+    """
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", text).lstrip(".")[:max_len]
+    return name if name.strip("._-") else fallback

@@ -57,11 +57,49 @@ def read_plan(path: str | Path) -> Plan:
         text = target.read_text(encoding="utf-8")
     except OSError as exc:
         raise PlanFileError(f"{target}: cannot read: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise PlanFileError(f"{target}: not a plan file (not UTF-8 text at byte {exc.start})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise PlanFileError(f"{target}: not JSON: {exc}") from exc
+    except RecursionError:
+        raise PlanFileError(f"{target}: not a plan file: JSON nested too deeply") from None
+    if not isinstance(data, dict):
+        raise PlanFileError(f"{target}: not a plan file: the JSON is a {type(data).__name__}, not an object")
     try:
         return plan_from_dict(data)
     except ValueError as exc:
         raise PlanFileError(f"{target}: {exc}") from exc
+    except (TypeError, KeyError, IndexError, AttributeError, RecursionError) as exc:
+        # a damaged file (flipped bits, a list where a table belongs): name the file, not a traceback
+        what = f"missing field {exc}" if isinstance(exc, KeyError) else (str(exc) or type(exc).__name__)
+        raise PlanFileError(f"{target}: not a valid plan: {what}") from None
+
+
+def check_plan_cells(plan: Plan, scenario, source: str | Path) -> None:
+    """Check that every cell of ``plan`` lies in ``scenario``'s grid, with finite numbers.
+
+    ``plan_from_dict`` checks the plan on its own; only its scenario (``plan.scenario_toml``)
+    knows the grid, so a damaged file's ``ix = -5`` is caught here, before missions are built.
+
+    Raises
+    ------
+    PlanFileError
+        Names ``source``, the cell, the field, its value and what is allowed.
+    """
+    import numpy as np
+
+    reg = scenario.region
+    nx = max(1, math.ceil(reg.width_km / reg.cell_size_km - 1e-9))
+    ny = max(1, math.ceil(reg.height_km / reg.cell_size_km - 1e-9))
+    for k, c in enumerate(plan.cells):
+        for name, value, n in (("ix", c.ix, nx), ("iy", c.iy, ny)):
+            if not (isinstance(value, (int, np.integer)) and 0 <= value < n):
+                raise PlanFileError(f"{source}: cells[{k}].{name} = {value!r}: must be an integer in "
+                                    f"[0, {n - 1}] (the scenario's grid is {nx} x {ny} cells)")
+        center = np.asarray(c.center_m, dtype=float)
+        if center.shape != (2,) or not np.isfinite(center).all():
+            raise PlanFileError(f"{source}: cells[{k}].center_m = {c.center_m!r}: must be two finite numbers (m)")
+        if not np.isfinite(c.offsets_m).all():
+            raise PlanFileError(f"{source}: cells[{k}].offsets_m: must be finite numbers (m)")

@@ -35,4 +35,31 @@ def parse_scenario_toml(text: str, source: str | None = None) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", source or "<string>", f"not valid TOML: {exc}", source) from exc
+    except RecursionError:  # tomllib recurses per nested array or inline table
+        raise ScenarioError("", source or "<string>", "not a scenario: arrays or tables nested too deeply",
+                            source) from None
+    depth = _depth(data)
+    if depth > MAX_DEPTH:
+        raise ScenarioError("", source or "<string>", f"not a scenario: values nested {depth} deep "
+                            f"(a scenario nests at most {MAX_DEPTH})", source)
     return Scenario.from_dict(data, source=source, source_text=text)
+
+
+MAX_DEPTH = 8  # tables and arrays within each other: a scenario needs 3 ([[radars]] -> array -> value)
+
+
+def _depth(value, limit: int = MAX_DEPTH + 1) -> int:
+    """How deeply ``value``'s dicts and lists nest (counted up to ``limit``, without recursion)."""
+    deepest = 0
+    stack = [(value, 0)]
+    while stack:
+        v, d = stack.pop()
+        if d > deepest:
+            deepest = d
+            if deepest >= limit:
+                return deepest
+        if isinstance(v, dict):
+            stack.extend((x, d + 1) for x in v.values())
+        elif isinstance(v, list):
+            stack.extend((x, d + 1) for x in v)
+    return deepest

@@ -6,9 +6,13 @@ the system/component id of the vehicle behind it. Several vehicles may share one
 
 Connection strings follow MAVProxy/pymavlink: ``udpin:HOST:PORT`` (listen), ``udpout:HOST:PORT``
 (send to a listening vehicle), ``udp:HOST:PORT`` (= udpin), ``tcp:HOST:PORT`` (connect),
-``tcpin:HOST:PORT`` (listen), and serial devices ``/dev/ttyUSB0``, ``/dev/ttyUSB0,57600``,
-``serial:/dev/ttyUSB0:57600`` or ``COM3``. MAVSDK-style URLs (``udpout://127.0.0.1:14550``)
-are accepted as well and normalized.
+``tcpin:HOST:PORT`` (listen), ``udpbcast:HOST:PORT`` (send to a broadcast address, then to the
+vehicle that answers), ``mcast:``, ``mcast:PORT`` or ``mcast:GROUP:PORT`` (UDP multicast, default group
+239.255.145.50:14550, as pymavlink), and serial devices ``/dev/ttyUSB0``,
+``/dev/ttyUSB0,57600``, ``/dev/ttyUSB0:57600``, ``serial:/dev/ttyUSB0:57600`` or ``COM3``.
+MAVSDK-style URLs (``udpout://127.0.0.1:14550``, ``udp://:14540`` = listen on every interface,
+``serial:///dev/ttyACM0:115200``) are accepted as well and normalized. ``udpbcast`` and
+``mcast`` exist only in pymavlink: the MAVSDK backend refuses them.
 
 An endpoint *pattern* such as ``udpout:127.0.0.1:{14550+i}`` is evaluated per UAV without
 ``eval``: ``{...}`` holds integer arithmetic (``+ - *``, parentheses) over ``i`` (0-based UAV
@@ -20,7 +24,7 @@ from __future__ import annotations
 import enum
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Mapping
 
@@ -36,6 +40,8 @@ class Transport(enum.Enum):
     UDPOUT = "udpout"
     TCP = "tcp"
     TCPIN = "tcpin"
+    UDPBCAST = "udpbcast"
+    MCAST = "mcast"
     SERIAL = "serial"
 
 
@@ -46,10 +52,14 @@ _NET_PREFIXES = {
     "tcp": Transport.TCP,
     "tcpout": Transport.TCP,  # MAVSDK spelling
     "tcpin": Transport.TCPIN,
+    "udpbcast": Transport.UDPBCAST,
 }
+MCAST_DEFAULT = ("239.255.145.50", 14550)  # pymavlink's mavmcast default group
+
 
 _ALLOWED = ("udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
-            "a serial device (/dev/ttyUSB0[,BAUD], serial:/dev/ttyUSB0[:BAUD], COM3)")
+            "udpbcast:HOST:PORT, mcast:[[GROUP:]PORT], udp://[HOST]:PORT, "
+            "a serial device (/dev/ttyUSB0[,BAUD], /dev/ttyUSB0[:BAUD], serial:/dev/ttyUSB0[:BAUD], COM3)")
 
 
 @dataclass(frozen=True)
@@ -75,8 +85,8 @@ class ConnectionString:
         url = re.fullmatch(r"([a-z]+)://(.*)", s)
         if url:  # MAVSDK style
             scheme, rest = url.groups()
-            if scheme == "serial":
-                s = "serial:" + rest
+            if scheme == "udp" and rest.startswith(":"):
+                s = "udpin:0.0.0.0" + rest  # udp://:14540 (PX4 SITL): listen on every interface
             else:
                 s = f"{scheme}:{rest}"
         prefix, _, rest = s.partition(":")
@@ -84,21 +94,20 @@ class ConnectionString:
             host, sep, port_text = rest.rpartition(":")
             if not sep or not host:
                 raise FleetError(where, text, f"needs HOST:PORT after '{prefix}:'; allowed: {_ALLOWED}")
-            try:
-                port = int(port_text)
-            except ValueError:
-                raise FleetError(where, text, f"port {port_text!r} must be an integer in [1, 65535]") from None
-            if not (1 <= port <= 65535):
-                raise FleetError(where, text, f"port {port} must be in [1, 65535]")
-            return cls(_NET_PREFIXES[prefix], host=host, port=port)
+            return cls(_NET_PREFIXES[prefix], host=host, port=_port(port_text, text, where))
+        if prefix == "mcast":
+            if not rest:
+                return cls(Transport.MCAST, host=MCAST_DEFAULT[0], port=MCAST_DEFAULT[1])
+            host, sep, port_text = rest.rpartition(":")
+            host = host if sep else MCAST_DEFAULT[0]  # mcast:PORT
+            if not host:
+                raise FleetError(where, text, "needs nothing, PORT or GROUP:PORT after 'mcast:'")
+            return cls(Transport.MCAST, host=host, port=_port(port_text, text, where))
         if prefix == "serial":
-            device, baud_text = rest, ""
-            if ":" in rest and rest.rsplit(":", 1)[1].isdigit():
-                device, baud_text = rest.rsplit(":", 1)
-            return cls._serial(device, baud_text, text, where)
-        if s.startswith("/") or re.fullmatch(r"COM\d+(,\d+)?", s, flags=re.IGNORECASE):
-            device, _, baud_text = s.partition(",")
-            return cls._serial(device, baud_text, text, where)
+            m = re.fullmatch(r"(.*?):(\d+)", rest)
+            return cls._serial(*((m.group(1), m.group(2)) if m else (rest, "")), text, where)
+        if s.startswith("/") or re.fullmatch(r"COM\d+([,:]\d+)?", s, flags=re.IGNORECASE):
+            return cls._serial(*_device_baud(s), text, where)
         raise FleetError(where, text, f"unknown connection type; allowed: {_ALLOWED}")
 
     @classmethod
@@ -109,8 +118,8 @@ class ConnectionString:
             baud = int(baud_text) if baud_text else DEFAULT_BAUD
         except ValueError:
             raise FleetError(where, text, f"baud rate {baud_text!r} must be an integer") from None
-        if baud <= 0:
-            raise FleetError(where, text, f"baud rate {baud} must be > 0")
+        if not (0 < baud <= 100_000_000):
+            raise FleetError(where, text, f"baud rate {baud} must be in [1, 100000000]")
         return cls(Transport.SERIAL, device=device, baud=baud)
 
     def __str__(self) -> str:
@@ -131,14 +140,39 @@ class ConnectionString:
         if self.transport is Transport.SERIAL:
             return f"serial://{self.device}:{self.baud}"
         scheme = {Transport.UDPIN: "udpin", Transport.UDPOUT: "udpout",
-                  Transport.TCP: "tcpout", Transport.TCPIN: "tcpin"}[self.transport]
+                  Transport.TCP: "tcpout", Transport.TCPIN: "tcpin"}.get(self.transport)
+        if scheme is None:
+            raise FleetError("connection", str(self),
+                             f"{self.transport.value}: is a pymavlink connection type; MAVSDK has no "
+                             "such connection (use --backend pymavlink)")
         return f"{scheme}://{self.host}:{self.port}"
+
+
+def _port(text: str, conn: str, where: str) -> int:
+    if not re.fullmatch(r"\s*[+-]?\d{1,12}\s*", text):
+        raise FleetError(where, conn, f"port {text[:12]!r} must be an integer in [1, 65535]")
+    port = int(text)
+    if not (1 <= port <= 65535):
+        raise FleetError(where, conn, f"port {port} must be in [1, 65535]")
+    return port
+
+
+def _device_baud(text: str) -> tuple[str, str]:
+    """``(device, baud text)`` of ``DEVICE``, ``DEVICE,BAUD`` or ``DEVICE:BAUD`` (digits after ':')."""
+    if "," in text:
+        device, _, baud = text.partition(",")
+        return device, baud
+    m = re.fullmatch(r"(.*?):(\d+)", text)
+    return (m.group(1), m.group(2)) if m else (text, "")
 
 
 # ---------------------------------------------------------------------------------------------
 # Endpoint patterns: {expr} with integer + - * ( ) over named variables, parsed by hand.
 
 _TOKEN = re.compile(r"\s*(?:(\d+)|([A-Za-z_]\w*)|(.))")
+_MAX_DIGITS = 9  # a literal; values stay within +-10**_MAX_VALUE_DIGITS
+_MAX_VALUE_DIGITS = 12
+_MAX_DEPTH = 32  # nested parentheses and unary minus signs
 
 
 class _Expr:
@@ -146,22 +180,26 @@ class _Expr:
 
     def __init__(self, text: str, variables: Mapping[str, int], pattern: str, where: str):
         self.tokens: list[tuple[str, str | int]] = []
+        self.pattern = pattern
+        self.text = text if len(text) <= 60 else text[:57] + "..."
+        self.where = where
+        self.variables = variables
+        self.depth = 0
         for number, name, other in _TOKEN.findall(text):
             if number:
+                if len(number) > _MAX_DIGITS:
+                    raise self.fail(f"integer of {len(number)} digits (at most {_MAX_DIGITS})")
                 self.tokens.append(("int", int(number)))
             elif name:
                 self.tokens.append(("name", name))
             elif other.strip():
                 self.tokens.append(("op", other))
         self.pos = 0
-        self.variables = variables
-        self.pattern = pattern
-        self.text = text
-        self.where = where
 
     def fail(self, why: str) -> FleetError:
         names = ", ".join(sorted(self.variables))
-        return FleetError(self.where, self.pattern,
+        pattern = self.pattern if len(self.pattern) <= 80 else self.pattern[:77] + "..."
+        return FleetError(self.where, pattern,
                           f"bad expression {{{self.text}}}: {why}; allowed: integers, {names}, + - * ( )")
 
     def peek(self):
@@ -185,14 +223,19 @@ class _Expr:
         while self.peek() in (("op", "+"), ("op", "-")):
             op = self.take()[1]
             rhs = self.term()
-            v = v + rhs if op == "+" else v - rhs
+            v = self.bounded(v + rhs if op == "+" else v - rhs)
+        return v
+
+    def bounded(self, v: int) -> int:
+        if abs(v) >= 10 ** _MAX_VALUE_DIGITS:
+            raise self.fail(f"a value beyond +-10**{_MAX_VALUE_DIGITS}")
         return v
 
     def term(self) -> int:
         v = self.factor()
         while self.peek() == ("op", "*"):
             self.take()
-            v *= self.factor()
+            v = self.bounded(v * self.factor())
         return v
 
     def factor(self) -> int:
@@ -203,13 +246,19 @@ class _Expr:
             if tok not in self.variables:
                 raise self.fail(f"unknown name {tok!r}")
             return self.variables[tok]
-        if (kind, tok) == ("op", "-"):
-            return -self.factor()
-        if (kind, tok) == ("op", "("):
-            v = self.expr()
-            if self.take() != ("op", ")"):
-                raise self.fail("missing ')'")
-            return v
+        if (kind, tok) in (("op", "-"), ("op", "(")):
+            self.depth += 1
+            if self.depth > _MAX_DEPTH:
+                raise self.fail(f"nested deeper than {_MAX_DEPTH}")
+            try:
+                if tok == "-":
+                    return -self.factor()
+                v = self.expr()
+                if self.take() != ("op", ")"):
+                    raise self.fail("missing ')'")
+                return v
+            finally:
+                self.depth -= 1
         raise self.fail(f"unexpected {tok!r}" if kind != "end" else "ends too early")
 
 
@@ -250,6 +299,7 @@ class FleetEntry:
     connection: ConnectionString
     sysid: int
     compid: int = DEFAULT_COMPID
+    sysid_auto: bool = False  # sysid/compid: those of the vehicle heartbeat on its connection (sysid = "auto")
 
     def __post_init__(self):
         if not (1 <= self.sysid <= 255):
@@ -273,6 +323,11 @@ class Fleet:
                 raise FleetError(f"vehicle[{k}].uav", e.vehicle,
                                  f"appears twice (also vehicle[{seen[e.vehicle]}])", self.source or None)
             seen[e.vehicle] = k
+            if e.sysid_auto and sum(x.connection == e.connection for x in self.entries) > 1:
+                raise FleetError(f"vehicle[{k}].sysid", "auto",
+                                 f"{e.vehicle}: sysid = \"auto\" needs a connection of its own (one vehicle "
+                                 f"behind {e.connection}); give the vehicles of a shared link their system ids",
+                                 self.source or None)
             key = (e.connection, e.sysid, e.compid)
             if key in ids:
                 raise FleetError(f"vehicle[{k}].sysid", e.sysid,
@@ -311,7 +366,8 @@ class Fleet:
             [[vehicle]]
             uav = "uav-01"        # mission name, or its 1-based number: uav = 1
             connection = "udpout:127.0.0.1:14550"   # may use {..} like --endpoint
-            sysid = 1             # optional: the mission's system id
+            sysid = 1             # optional: the mission's system id, or "auto": the
+                                  # vehicle's own, from the first heartbeat on the connection
             compid = 1            # optional: [defaults].compid, else 1
 
         ``missions`` supplies the default sysids and the pattern variables; without them
@@ -371,17 +427,25 @@ class Fleet:
             except FleetError as exc:
                 raise FleetError(exc.path, exc.value, exc.allowed, src) from None
             sysid = table.get("sysid", mission.sysid if mission else None)
+            auto = sysid == "auto"
+            if auto:  # a placeholder until the heartbeat says
+                sysid = mission.sysid if mission else 1
             if sysid is None:
                 raise FleetError(f"{where}.sysid", None, "required (no mission to take it from)", src)
             compid = table.get("compid", default_compid)
             for key, value, lo in (("sysid", sysid, 1), ("compid", compid, 0)):
                 if not isinstance(value, int) or isinstance(value, bool) or not (lo <= value <= 255):
                     raise FleetError(f"{where}.{key}", value, f"must be an integer in [{lo}, 255]", src)
-            entries.append(FleetEntry(name, conn, sysid, compid))
+            entries.append(FleetEntry(name, conn, sysid, compid, sysid_auto=auto))
         try:
             return cls(tuple(entries), source=src)
         except FleetError as exc:
             raise FleetError(exc.path, exc.value, exc.allowed, src) from None
+
+    def with_sysid_from_heartbeat(self) -> "Fleet":
+        """The same fleet with every vehicle's ids taken from its connection's heartbeat
+        (``--sysid-from-heartbeat``); each vehicle then needs a connection of its own."""
+        return Fleet(tuple(replace(e, sysid_auto=True) for e in self.entries), self.source)
 
     def entry(self, mission: Mission) -> FleetEntry:
         """The entry for ``mission``; a clear error if the fleet lacks it."""

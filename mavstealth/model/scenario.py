@@ -398,7 +398,7 @@ def _swarm(r: _Reader) -> dict[str, Any]:
         uav_count=r.integer("uav_count", ge=1, le=1000),
         uav_rcs_m2=r.number("uav_rcs_m2", gt=0, le=1e6),
         freq_hz=r.number("freq_hz", ge=1e6, le=1e12),
-        min_separation_m=r.number("min_separation_m", ge=0, le=1000),
+        min_separation_m=r.number("min_separation_m", gt=0, le=1000),
         box_m=tuple(float(b) for b in box),
         altitude_m=r.number("altitude_m", gt=0, le=20000),
         cruise_speed_m_s=r.number("cruise_speed_m_s", gt=0),

@@ -17,6 +17,9 @@ from mavstealth.model.scenario import DetectionModel
 from mavstealth.cli.commands import COMMANDS
 
 
+MAX_SUPPRESSION_DB = 300.0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "detect",
@@ -50,6 +53,11 @@ def run(args: argparse.Namespace) -> int:
     ranges_km = parse_ranges_km(args.ranges_km)
     if not np.isfinite(args.suppression_db):
         raise ScenarioError("--suppression-db", args.suppression_db, "must be a finite number of dB")
+    top_db = 10 * np.log10(scenario.swarm.uav_count)
+    if not -MAX_SUPPRESSION_DB <= args.suppression_db <= top_db:
+        raise ScenarioError("--suppression-db", args.suppression_db,
+                            f"must be in [-{MAX_SUPPRESSION_DB:g}, {top_db:.2f}] dB: N = {scenario.swarm.uav_count} "
+                            "UAVs add up coherently to at most N times the incoherent RCS")
     model = DetectionModel(args.model) if args.model else scenario.detection.model
     low = scenario.detection.albersheim_low_snr
     sw = scenario.swarm
@@ -90,8 +98,12 @@ def run(args: argparse.Namespace) -> int:
             table.add_row(*row)
         ranges = {}
         for pd in (0.1, 0.5, 0.9):
-            ranges[str(pd)] = detection.range_for_pd(radar, lam, rcs_m2, pd, model, low) / 1e3
-        table.caption = "range at Pd 0.1 / 0.5 / 0.9: " + " / ".join(f"{v:.1f}" for v in ranges.values()) + " km"
+            try:
+                ranges[str(pd)] = detection.range_for_pd(radar, lam, rcs_m2, pd, model, low) / 1e3
+            except ValueError:  # not reached within the search interval: no range to show
+                ranges[str(pd)] = None
+        table.caption = ("range at Pd 0.1 / 0.5 / 0.9: "
+                         + " / ".join("-" if v is None else f"{v:.1f}" for v in ranges.values()) + " km")
         console.print(table)
         result["radars"].append({"name": names, "snr_db": (10 * np.log10(snr)).tolist(),
                                  "pd": pd_sel.tolist(), "pd_exact": pd_exact.tolist(), "range_km_at_pd": ranges})

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mavstealth.cli.commands import COMMANDS
 from mavstealth.cli.mission_report import print_mission_report
+from mavstealth.cli.options import finite_float, int_in
 from mavstealth.model.errors import MissionFileError
 from mavstealth.model.mission_item import Autopilot
 
@@ -24,8 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("plan_dir", metavar="PLAN_DIR", help="directory holding plan.json")
     p.add_argument("--autopilot", choices=[a.value for a in Autopilot], default=Autopilot.ARDUPILOT.value,
                    help="mission flavour: ardupilot (item 0 is home) or px4 (default ardupilot)")
-    p.add_argument("--sysid-base", type=int, default=1, help="MAVLink system id of UAV 1 (default 1)")
-    p.add_argument("--allow-precision-m", type=float, metavar="M",
+    p.add_argument("--sysid-base", type=int_in(1, 255), default=1, help="MAVLink system id of UAV 1 (default 1)")
+    p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance explicitly)")
     p.add_argument("--final", choices=["land", "rtl"], default="land", help="end of every mission (default land)")
     p.set_defaults(func=run)
@@ -56,6 +57,9 @@ def run(args: argparse.Namespace) -> int:
     if not plan.scenario_toml:
         raise MissionFileError(f"{plan_dir / 'plan.json'}: scenario_toml is empty: the plan does not carry its scenario")
     scenario = parse_scenario_toml(plan.scenario_toml, source=f"{plan_dir / 'plan.json'}:scenario_toml")
+    from mavstealth.io.plan_file import check_plan_cells
+
+    check_plan_cells(plan, scenario, plan_dir / "plan.json")
     report = write_missions_for_plan(
         plan_dir, plan, scenario, autopilot=args.autopilot, sysid_base=args.sysid_base,
         allow_precision_m=args.allow_precision_m, final=args.final,

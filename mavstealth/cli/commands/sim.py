@@ -13,6 +13,11 @@ from rich.table import Table
 from mavstealth.model.errors import MavstealthError
 from mavstealth.model.mission_item import Autopilot
 from mavstealth.cli.commands import COMMANDS
+from mavstealth.cli.options import finite_float, int_in
+
+MAX_TELEMETRY_HZ = 50.0  # GLOBAL_POSITION_INT per vehicle; more floods the GCS
+MAX_TIME_FACTOR = 1000.0  # sim seconds per wall second: beyond it the sim cannot keep up
+_LOOPBACK = ("127.", "::1", "localhost")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,19 +32,25 @@ def register(sub: argparse._SubParsersAction) -> None:
         "signed) frame from. Stops "
         "cleanly on Ctrl-C or SIGTERM.")
     src = s.add_mutually_exclusive_group()
-    src.add_argument("--count", type=int, help="serve COUNT vehicles with empty missions (default 1)")
+    src.add_argument("--count", type=int_in(1, 255), help="serve COUNT vehicles with empty missions (default 1)")
     src.add_argument("--missions", metavar="DIR",
                      help="serve one vehicle per mission of DIR (or DIR/missions), as written by "
                      "`mavstealth plan`, each preloaded with its mission, sysid and home")
     s.add_argument("--scenario", metavar="FILE",
                    help="scenario TOML: vehicle limits of the flight (its [vehicle] table) and the "
                    "home of vehicles without a mission (its origin)")
-    s.add_argument("--base-port", type=int, default=14550, help="port of the first vehicle (default 14550)")
-    s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    s.add_argument("--sysid-base", type=int, default=1, help="system id of the first vehicle (default 1)")
+    s.add_argument("--base-port", type=int_in(1, 65535), default=14550, help="port of the first vehicle (default 14550)")
+    s.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (default 127.0.0.1); an address other than loopback only "
+                   "with --allow-remote")
+    s.add_argument("--allow-remote", action="store_true",
+                   help="allow --host to be an address other than loopback ('' or 0.0.0.0: every "
+                   "interface), which serves the vehicles to the network")
+    s.add_argument("--sysid-base", type=int_in(1, 255), default=1, help="system id of the first vehicle (default 1)")
     s.add_argument("--autopilot", choices=[a.value for a in Autopilot], default=None,
                    help="heartbeat/mode flavour (default: the missions' flavour, else ardupilot)")
-    s.add_argument("--time-factor", type=float, default=1.0, help="sim seconds per wall second (default 1)")
+    s.add_argument("--time-factor", type=finite_float(0.0, MAX_TIME_FACTOR, low_open=True), default=1.0,
+                   help=f"sim seconds per wall second, at most {MAX_TIME_FACTOR:g} (default 1)")
     key = s.add_mutually_exclusive_group()
     key.add_argument("--signing-key", metavar="PASS",
                      help="require MAVLink 2 signing with the key SHA-256(PASS)")
@@ -49,8 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with a key: keep each vehicle's signing streams and clock in DIR/vehicle-SYSID.json "
                    "so that a frame captured before a restart is refused after it (default "
                    "$XDG_STATE_HOME/mavstealth/signing/KEY_ID, ~/.local/state without XDG_STATE_HOME)")
-    s.add_argument("--telemetry-hz", type=float, default=4.0,
-                   help="GLOBAL_POSITION_INT rate in Hz (default 4; 0 = off)")
+    s.add_argument("--telemetry-hz", type=finite_float(0.0, MAX_TELEMETRY_HZ), default=4.0,
+                   help=f"GLOBAL_POSITION_INT rate in Hz, at most {MAX_TELEMETRY_HZ:g} (default 4; 0 = off)")
     s.add_argument("--gcs", metavar="HOST:PORT", help="also push every vehicle's messages to this address "
                    "(for a GCS listening with udpin)")
     s.add_argument("--request-style", choices=["int", "legacy"], default="int",
@@ -61,7 +72,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "NO_SPACE for 2 s after boot, item 0 replaced by home (uploads stay atomic)")
     s.add_argument("--home", metavar="LAT,LON,ALT", default=None,
                    help="home of vehicles without a mission, degrees and metres AMSL (default 0,0,0)")
-    s.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    s.add_argument("--duration", type=finite_float(0.0, low_open=True), default=None,
+                   help="stop after this many wall seconds")
     s.add_argument("--log", metavar="FILE.mcap", help="log every MAVLink frame sent or received to this MCAP file")
     s.set_defaults(func=run_serve)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -81,8 +93,9 @@ def _parse_home(text: str | None) -> tuple[float, float, float]:
         lat, lon, alt = (float(v) for v in text.split(","))
     except ValueError:
         raise MavstealthError(f"--home {text!r}: must be LAT,LON,ALT in degrees and metres") from None
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise MavstealthError(f"--home {text!r}: latitude must be in [-90, 90], longitude in [-180, 180]")
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and -1000 <= alt <= 100_000):  # nan fails too
+        raise MavstealthError(f"--home {text!r}: latitude must be in [-90, 90], longitude in [-180, 180], "
+                              "altitude in [-1000, 100000] m")
     return (lat, lon, alt)
 
 
@@ -90,8 +103,9 @@ def run_serve(args: argparse.Namespace) -> int:
     from sim.mavlink.serve import FleetOptions
     from mavstealth.mavlink.signing import default_state_dir, key_from_file, key_from_passphrase
 
-    if args.count is not None and args.count < 1:
-        raise MavstealthError(f"--count {args.count}: must be >= 1")
+    if not args.allow_remote and not args.host.strip().lower().startswith(_LOOPBACK):
+        raise MavstealthError(f"--host {args.host!r}: not a loopback address; binding it serves the "
+                              "vehicles to the network: add --allow-remote to mean it")
     scenario = None
     if args.scenario:
         from mavstealth.io.scenario_file import read_scenario

@@ -75,7 +75,7 @@ def table2(study) -> Table:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mavstealth.io.atomic import atomic_write_text, check_output_dir
+    from mavstealth.io.atomic import atomic_write_text, check_output_dir, safe_file_name
     from mavstealth.model.errors import ScenarioError
     from mavstealth.io.scenario_file import read_scenario
     from mavstealth.planning.study import run_study
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         raise ScenarioError("--random-layouts", args.random_layouts, "must be >= 0")
     console = Console()
     scenario = read_scenario(args.scenario)
-    out = check_output_dir(args.out or f"study-{scenario.name}")  # before any work
+    out = check_output_dir(args.out or f"study-{safe_file_name(scenario.name, 'scenario')}")  # before any work
     layout_seed = args.seed if args.seed is not None else 0
     with Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

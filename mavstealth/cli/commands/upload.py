@@ -13,8 +13,11 @@ import threading
 from mavstealth.io.atomic import atomic_write_text
 from mavstealth.model.errors import LinkError
 from mavstealth.cli.commands import COMMANDS
+from mavstealth.cli.options import finite_float, int_in
 
 DEFAULT_ENDPOINT = "udpout:127.0.0.1:{14550+i}"
+_MAX_WAIT_S = 86400.0  # a finite bound on every wait: nan and inf are refused, not waited for
+_seconds = finite_float(0.0, _MAX_WAIT_S, low_open=True)
 
 
 def register(subparsers) -> None:
@@ -30,7 +33,10 @@ def register(subparsers) -> None:
                             f"(default {DEFAULT_ENDPOINT}, the sim vehicles)")
     p.add_argument("--sysid", metavar="PATTERN", default="{sysid}",
                    help="with --endpoint: system id per UAV (default: the mission's sysid)")
-    p.add_argument("--compid", type=int, default=1, help="with --endpoint: component id (default 1)")
+    p.add_argument("--compid", type=int_in(0, 255), default=1, help="with --endpoint: component id (default 1)")
+    p.add_argument("--sysid-from-heartbeat", action="store_true",
+                   help="take each vehicle's system id from the heartbeat on its connection (one vehicle "
+                        "per connection: e.g. ArduCopters that all report MAV_SYSID 1 on their own ports)")
     p.add_argument("--uav", action="append", metavar="NAME", help="upload only this UAV (repeatable), e.g. uav-03")
     p.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink",
                    help="protocol implementation (default pymavlink)")
@@ -48,17 +54,17 @@ def register(subparsers) -> None:
     p.add_argument("--set-params", action="store_true",
                    help="write the flight parameters the missions need (PARAM_SET, as `sitl serve` "
                         "derives them) before the check, verified by read-back")
-    p.add_argument("--timeout", type=float, default=1.5, metavar="S", help="reply timeout (default 1.5 s)")
-    p.add_argument("--item-timeout", type=float, default=0.25, metavar="S",
+    p.add_argument("--timeout", type=_seconds, default=1.5, metavar="S", help="reply timeout (default 1.5 s)")
+    p.add_argument("--item-timeout", type=_seconds, default=0.25, metavar="S",
                    help="per requested item during read-back (default 0.25 s)")
-    p.add_argument("--retries", type=int, default=5, help="resends without progress (default 5)")
-    p.add_argument("--attempts", type=int, default=3, help="whole-transfer attempts per vehicle (default 3)")
-    p.add_argument("--heartbeat-timeout", type=float, default=5.0, metavar="S",
+    p.add_argument("--retries", type=int_in(0, 1000), default=5, help="resends without progress (default 5)")
+    p.add_argument("--attempts", type=int_in(1, 1000), default=3, help="whole-transfer attempts per vehicle (default 3)")
+    p.add_argument("--heartbeat-timeout", type=_seconds, default=5.0, metavar="S",
                    help="wait this long for each vehicle's heartbeat (default 5 s)")
-    p.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
+    p.add_argument("--ready-timeout", type=finite_float(0.0, _MAX_WAIT_S), default=60.0, metavar="S",
                    help="with --start: wait this long for each vehicle to pass its pre-arm checks and "
                         "accept ARM, retrying refusals (default 60 s)")
-    p.add_argument("--gcs-sysid", type=int, default=255, help="our system id (default 255)")
+    p.add_argument("--gcs-sysid", type=int_in(1, 255), default=255, help="our system id, 1-255 (default 255)")
     p.add_argument("--json", metavar="OUT", help="write the machine-readable result here")
     p.add_argument("--log", metavar="RUN.mcap", help="log every MAVLink frame and the results to this MCAP file")
     p.add_argument("--no-progress", action="store_true", help="no live progress display")
@@ -90,6 +96,11 @@ def run(args) -> int:
     else:
         fleet = Fleet.from_pattern(DEFAULT_ENDPOINT if args.endpoint is None else args.endpoint, missions,
                                    sysid_pattern=args.sysid, compid=args.compid)
+    if args.sysid_from_heartbeat:
+        fleet = fleet.with_sysid_from_heartbeat()
+    if args.backend == "mavsdk":
+        for entry in fleet.entries:
+            entry.connection.mavsdk_url  # noqa: B018 (a FleetError for pymavlink-only connections, up front)
     key = None
     if args.signing_key is not None:
         key = SigningKey.from_passphrase(args.signing_key)
@@ -124,6 +135,11 @@ def run(args) -> int:
             from mavstealth.runlog.writer import RunStatus
             status = RunStatus.INTERRUPTED if isinstance(exc, KeyboardInterrupt) else RunStatus.ERROR
             log.close(status, exit_code=130 if status is RunStatus.INTERRUPTED else 2, error=str(exc))
+        if args.backend == "mavsdk" and isinstance(exc, Exception):
+            from mavsdk.exceptions import MavsdkError
+
+            if isinstance(exc, MavsdkError):  # e.g. BIND_ERROR: udpin: on a port in use
+                raise LinkError(f"MAVSDK: {exc} ({fleet.source})") from None
         raise
     out = Console()
     out.print(results_table(report))

@@ -1,0 +1,260 @@
+"""Issue 13: every traceback and hang found by a hostile or careless user is one ``error:`` line
+with exit status 2, checked before any work; outputs stay whole and inside their directory.
+
+Each case ran into a traceback, a hang or a silent wrong result before its fix (noted per table).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from paths import SHIPPED_SCENARIO
+
+BIG = "9" * 5000
+NESTED = "(" * 3000 + "1" + ")" * 3000
+
+
+def assert_one_error(result, *needles: str) -> None:
+    """Exit 2, no traceback, exactly one ``error:`` line that holds every needle."""
+    assert result.returncode == 2, (result.returncode, result.stderr[-2000:])
+    assert "Traceback" not in result.stderr + result.stdout
+    errors = [line for line in result.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1, result.stderr[-2000:]
+    for needle in needles:
+        assert needle in errors[0], errors[0][:500]
+
+
+@pytest.fixture(scope="module")
+def plan_dir(tmp_path_factory) -> Path:
+    """A small plan (3 cells) with its missions: plan.json and missions/."""
+    from missions_support import make_plan
+
+    from mavstealth.io.mission_files import write_missions_for_plan
+    from mavstealth.io.plan_file import write_plan
+    from mavstealth.io.scenario_file import read_scenario
+
+    scenario = read_scenario(SHIPPED_SCENARIO)
+    plan = make_plan(scenario, "ED")
+    d = tmp_path_factory.mktemp("plan")
+    write_plan(d / "plan.json", plan)
+    write_missions_for_plan(d, plan, scenario)
+    return d
+
+
+def damaged_copy(plan_dir: Path, tmp_path: Path, mutate) -> Path:
+    d = tmp_path / "damaged"
+    shutil.copytree(plan_dir, d)
+    p = d / "plan.json"
+    p.write_bytes(mutate(p.read_bytes()))
+    return d
+
+
+def _json(edit):
+    def mutate(data: bytes) -> bytes:
+        doc = json.loads(data)
+        edit(doc)
+        return json.dumps(doc).encode()
+    return mutate
+
+
+# ---- upload: options and endpoint patterns (tracebacks; inf waited for ever) ------------------
+
+@pytest.mark.parametrize("args, needle", [
+    (["--attempts", "0"], "--attempts"),
+    (["--attempts", "-3"], "--attempts"),
+    (["--heartbeat-timeout", "0"], "--heartbeat-timeout"),
+    (["--heartbeat-timeout", "-1"], "--heartbeat-timeout"),
+    (["--heartbeat-timeout", "nan"], "--heartbeat-timeout"),
+    (["--heartbeat-timeout", "inf"], "--heartbeat-timeout"),  # hung
+    (["--timeout", "inf"], "--timeout"),
+    (["--ready-timeout", "nan"], "--ready-timeout"),
+    (["--gcs-sysid", "256"], "--gcs-sysid"),
+    (["--gcs-sysid", "-1"], "--gcs-sysid"),
+    (["--gcs-sysid", "0"], "--gcs-sysid"),  # accepted: 0 is no system id
+    (["--endpoint", "udpout:127.0.0.1:{" + BIG + "}"], "digits"),
+    (["--endpoint", "udpout:127.0.0.1:{" + NESTED + "}"], "nested"),
+    (["--endpoint", "udpout:127.0.0.1:{99999999*99999999*99999999*99999999}"], "beyond"),
+    (["--endpoint", "udpbcast:127.255.255.255:14550", "--backend", "mavsdk"], "MAVSDK"),
+])
+def test_upload_bad_options_are_one_error(cli, plan_dir, args, needle):
+    assert_one_error(cli("upload", plan_dir, "--no-progress", *args), needle)
+
+
+def test_upload_mavsdk_udpin_on_a_port_in_use_is_one_error(cli, plan_dir, udp_socket):
+    port = udp_socket().getsockname()[1]
+    r = cli("upload", plan_dir, "--no-progress", "--backend", "mavsdk", "--uav", "uav-01",
+            "--endpoint", f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "1")
+    assert_one_error(r, "MAVSDK", "BIND_ERROR")
+
+
+# ---- check and missions on damaged plans; check's options --------------------------------------
+
+DAMAGES = {
+    "non-utf8": lambda b: b[:100] + b"\xff" + b[100:],
+    "flipped-bits": lambda b: bytes(x ^ (1 << (i % 7)) if i % 97 == 5 else x for i, x in enumerate(b)),
+    "cells-string": _json(lambda d: d.__setitem__("cells", "x")),
+    "cells-list-of-lists": _json(lambda d: d.__setitem__("cells", [[1]])),
+    "deep-nesting": lambda b: b"[" * 100_000 + b"]" * 100_000,
+    "array": lambda b: b"[1, 2]",
+    "ix-negative": _json(lambda d: d["cells"][0].__setitem__("ix", -5)),  # was accepted
+    "iy-outside": _json(lambda d: d["cells"][1].__setitem__("iy", 10_000)),
+    "mode-foo": _json(lambda d: d.__setitem__("mode", "foo")),
+}
+
+
+@pytest.mark.parametrize("command", ["missions", "check"])
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+def test_damaged_plan_is_one_error(cli, plan_dir, tmp_path, command, damage):
+    d = damaged_copy(plan_dir, tmp_path, DAMAGES[damage])
+    extra = ["--no-png"] if command == "check" else []
+    assert_one_error(cli(command, d, *extra), "plan.json")
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--rate-hz", "1e9"], "--rate-hz"),  # hung
+    (["--rate-hz", "nan"], "--rate-hz"),
+    (["--max-rows", "-1"], "--max-rows"),  # was accepted
+    (["--wind", "speed=1e308"], "speed"),  # flew into nan
+    (["--gnss-noise-m", "1e300"], "--gnss-noise-m"),
+])
+def test_check_bad_options_are_one_error(cli, plan_dir, args, needle):
+    assert_one_error(cli("check", plan_dir, "--no-png", *args), needle)
+
+
+def test_check_json_that_is_a_directory_fails_before_the_sim(cli, plan_dir, tmp_path):
+    d = tmp_path / "p"
+    shutil.copytree(plan_dir, d)
+    (d / "check.json").mkdir()
+    r = cli("check", d, "--no-png")
+    assert_one_error(r, "check.json", "directory")
+    assert "flight" not in r.stdout  # refused up front, not after flying
+    assert sorted(p.name for p in d.iterdir()) == ["check.json", "missions", "plan.json"]
+
+
+def test_missions_allow_precision_inf_is_one_error(cli, plan_dir):
+    assert_one_error(cli("missions", plan_dir, "--allow-precision-m=inf"), "--allow-precision-m")
+
+
+# ---- scenarios: deep nesting, min_separation_m = 0 --------------------------------------------
+
+def _scenario(tmp_path: Path, edit) -> Path:
+    p = tmp_path / "s.toml"
+    p.write_text(edit(SHIPPED_SCENARIO.read_text(encoding="utf-8")), encoding="utf-8")
+    return p
+
+
+NESTINGS = {
+    "arrays": "x = " + "[" * 100_000 + "]" * 100_000,
+    "inline-tables": "x = " + "{a=" * 3000 + "1" + "}" * 3000,
+    "arrays-under-the-limit": "x = " + "[" * 500 + "]" * 500,
+}
+
+
+@pytest.mark.parametrize("nesting", sorted(NESTINGS))
+@pytest.mark.parametrize("command", ["detect", "plan", "run"])
+def test_deeply_nested_scenario_is_one_error(cli, tmp_path, command, nesting):
+    s = _scenario(tmp_path, lambda t: t.replace("[scenario]\n", f"[scenario]\n{NESTINGS[nesting]}\n", 1))
+    out = ["--out", tmp_path / "out"] if command in ("plan", "run") else []
+    assert_one_error(cli(command, s, *out), "s.toml")
+    assert not (tmp_path / "out").exists()
+
+
+def test_min_separation_zero_is_refused(cli, tmp_path):
+    s = _scenario(tmp_path, lambda t: t.replace("min_separation_m = 3.0", "min_separation_m = 0"))
+    assert_one_error(cli("detect", s), "swarm.min_separation_m")
+
+
+@pytest.mark.parametrize("value", ["200", "nan", "-1000"])
+def test_detect_suppression_out_of_range_is_one_error(cli, value):
+    assert_one_error(cli("detect", SHIPPED_SCENARIO, f"--suppression-db={value}"), "--suppression-db")
+
+
+def test_detect_pd_never_reached_shows_no_range(cli):
+    r = cli("detect", SHIPPED_SCENARIO, "--suppression-db=-300")
+    assert r.returncode == 0 and "range at Pd 0.1 / 0.5 / 0.9: - / - / - km" in r.stdout
+
+
+# ---- sim serve options --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("args, needle", [
+    (["--telemetry-hz", "1e9"], "--telemetry-hz"),
+    (["--time-factor", "1e12"], "--time-factor"),
+    (["--duration", "nan"], "--duration"),
+    (["--home", "0,0,inf"], "--home"),
+    (["--home", "0,0,nan"], "--home"),
+    (["--host", ""], "--allow-remote"),  # bound every interface
+    (["--host", "0.0.0.0"], "--allow-remote"),
+    (["--count", "0"], "--count"),
+])
+def test_sim_serve_bad_options_are_one_error(cli, args, needle):
+    assert_one_error(cli("sim", "serve", *args), needle)
+
+
+# ---- plan / study: outputs ----------------------------------------------------------------------
+
+def test_plan_out_empty_is_an_error(cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert_one_error(cli("plan", SHIPPED_SCENARIO, "--out", ""), "--out")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cache_that_is_a_file_is_an_error(cli, tmp_path):
+    f = tmp_path / "cache"
+    f.write_text("not a directory")
+    assert_one_error(cli("plan", SHIPPED_SCENARIO, "--out", tmp_path / "out", "--cache", f), "--cache")
+    assert not (tmp_path / "out").exists()
+
+
+def test_scenario_name_becomes_a_safe_directory_name(cli, tmp_path, monkeypatch):
+    from mavstealth.io.atomic import safe_file_name
+
+    assert safe_file_name("a/b/../../../x") == "a_b_.._.._.._x"
+    assert safe_file_name("..") == "unnamed" and safe_file_name("../etc/passwd") == "_etc_passwd"
+    assert safe_file_name("paper-six-radars") == "paper-six-radars"
+    work = tmp_path / "w" / "x" / "y"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    s = _scenario(tmp_path, lambda t: t.replace('name = "paper-six-radars"', 'name = "a/b/../../../x"', 1))
+    # only the output directory matters: stop the study right after it is chosen
+    import mavstealth.planning.study as study
+
+    def stop(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(study, "run_study", stop)
+    from mavstealth.io import atomic
+
+    chosen = []
+    real = atomic.check_output_dir
+    monkeypatch.setattr(atomic, "check_output_dir", lambda p, *a: chosen.append(Path(p)) or real(p, *a))
+    r = cli("study", s, "--no-cache", "--workers", "1")
+    assert r.returncode == 130
+    assert chosen == [Path("study-a_b_.._.._.._x")]
+    assert (work / chosen[0]).resolve().parent == work.resolve()
+
+
+def test_missions_directory_that_is_a_file_is_refused_and_leaves_nothing(cli, plan_dir, tmp_path):
+    d = tmp_path / "p"
+    d.mkdir()
+    shutil.copy(plan_dir / "plan.json", d / "plan.json")
+    (d / "missions").write_text("a file")
+    r = cli("missions", d)
+    assert_one_error(r, "missions")
+    assert sorted(p.name for p in d.iterdir()) == ["missions", "plan.json"]  # no .missions.old-PID
+    assert (d / "missions").read_text() == "a file"
+
+
+def test_atomic_directory_replaces_a_symlink_and_leaves_nothing(tmp_path):
+    from mavstealth.io.atomic import atomic_directory
+
+    (tmp_path / "elsewhere").mkdir()
+    os.symlink(tmp_path / "elsewhere", tmp_path / "out")
+    with atomic_directory(tmp_path / "out") as d:
+        (d / "f").write_text("x")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["elsewhere", "out"]
+    assert not (tmp_path / "out").is_symlink() and (tmp_path / "out" / "f").exists()
