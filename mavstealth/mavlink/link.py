@@ -323,6 +323,8 @@ class Link:
         self.frames_sent = 0
         self.frames_received = 0
         self._channels: dict[tuple[int, int], VehicleChannel] = {}
+        self.vehicles_heard: dict[tuple[int, int], float] = {}  # autopilot heartbeats: (sysid, compid) -> first time
+        self._vehicle_heard = threading.Event()
         self._names_by_sysid: dict[int, str] = {}
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
@@ -335,6 +337,30 @@ class Link:
             self._channels[key] = VehicleChannel(self, sysid, compid, name or f"sysid {sysid}")
             self._names_by_sysid[sysid] = self._channels[key].name
         return self._channels[key]
+
+    def vehicle_ids(self, timeout_s: float, settle_s: float = 0.0) -> tuple[int, int]:
+        """(sysid, compid) of the one autopilot heartbeating on this connection (``sysid = "auto"``).
+
+        Waits up to ``timeout_s`` for the first autopilot HEARTBEAT (one whose autopilot is not
+        MAV_AUTOPILOT_INVALID: not a GCS, gimbal or companion), then ``settle_s`` more for
+        others. Several autopilots with different sysids are a :class:`LinkError`: the ids
+        cannot be guessed on a shared link.
+        """
+        t0 = time.monotonic()
+        if not self._vehicle_heard.wait(timeout_s):
+            hint = (f"; {self.bad_signatures} frames failed the signature check"
+                    if self.signing_key is not None and self.bad_signatures else "")
+            raise MissionTimeout(str(self.connection), "sysid from heartbeat", f"an autopilot HEARTBEAT{hint}",
+                                 0, time.monotonic() - t0)
+        if settle_s > 0:
+            time.sleep(settle_s)
+        heard = sorted(self.vehicles_heard, key=self.vehicles_heard.get)
+        sysids = sorted({s for s, _ in heard})
+        if len(sysids) > 1:
+            raise LinkError(f"{self.connection}: heartbeats of {len(sysids)} autopilots (sysid "
+                            f"{', '.join(map(str, sysids))}): the sysid cannot be taken from the heartbeat "
+                            "on a shared link; name each vehicle's sysid in the fleet file")
+        return heard[0]
 
     def open(self) -> "Link":
         c = self.connection
@@ -471,6 +497,10 @@ class Link:
         now = time.monotonic()
         self.frames_received += 1
         src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "HEARTBEAT" and msg.type != MAV_TYPE_GCS and msg.autopilot != MAV_AUTOPILOT_INVALID:
+            if src not in self.vehicles_heard:
+                self.vehicles_heard[src] = now
+                self._vehicle_heard.set()
         ch = self._channels.get(src) or self._channels.get((src[0], 0))
         if self.frame_sink is not None:
             name = ch.name if ch is not None else f"sysid {src[0]}"

@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Sequence
 
 from mavstealth.mavlink.fleet import Fleet
+from mavstealth.model.errors import FleetError
 from mavstealth.mavlink.upload.pymavlink_backend import upload_fleet_pymavlink
 from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
                                              UploadReport, VehicleResult, pair_missions)
@@ -23,6 +24,10 @@ def upload_fleet(missions: Sequence[Mission], fleet: Fleet, options: UploadOptio
     """Upload, verify and optionally start every mission on its vehicle, all in parallel."""
     pairs = pair_missions(missions, fleet)
     if options.backend is Backend.MAVSDK:
+        auto = [e.vehicle for _, e in pairs if e.sysid_auto]
+        if auto:
+            raise FleetError(f"{auto[0]}.sysid", "auto", "the sysid from the heartbeat needs the pymavlink "
+                             "backend (MAVSDK picks systems by sysid)", fleet.source or None)
         from mavstealth.mavlink.upload.mavsdk_backend import upload_fleet_mavsdk
         return upload_fleet_mavsdk(pairs, options, progress)
     return upload_fleet_pymavlink(pairs, options, progress)

@@ -70,6 +70,7 @@ class _Work:
     start_ack_s: float | None = None
     params: tuple = ()
     params_set: bool | None = None
+    link: Link | None = None  # with sysid = "auto": the channel is made once the heartbeat says the ids
 
 
 def _report(progress, vehicle, phase, done=0, total=0):
@@ -111,10 +112,18 @@ def _error_fields(exc: Exception) -> dict:
 def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResult:
     """Heartbeat, upload (with attempts), read-back and compare, for one vehicle."""
     name = w.mission.name
-    ch = w.channel
     timing = options.timing
     items = w.mission.items
     _report(progress, name, Phase.HEARTBEAT, 0, len(items))
+    if w.channel is None:  # sysid = "auto": the ids of the one autopilot on the connection
+        try:
+            sysid, compid = w.link.vehicle_ids(options.heartbeat_timeout_s)
+        except LinkError as exc:
+            return _finish(w, **_error_fields(exc))
+        w.entry = replace(w.entry, sysid=sysid, compid=compid)
+        w.channel = w.link.channel(sysid, compid, name)
+        w.notes.append(f"sysid {sysid} (compid {compid}) from the heartbeat on {w.entry.connection}")
+    ch = w.channel
     try:
         w.heartbeat = ch.wait_heartbeat(options.heartbeat_timeout_s)
     except LinkError as exc:
@@ -425,7 +434,10 @@ def upload_fleet_pymavlink(pairs: Sequence[tuple[Mission, FleetEntry]], options:
                     w.result = _finish(w, **_error_fields(exc))
                     continue
                 links[w.entry.connection] = link
-            w.channel = link.channel(w.entry.sysid, w.entry.compid, w.mission.name)
+            if w.entry.sysid_auto:
+                w.link = link
+            else:
+                w.channel = link.channel(w.entry.sysid, w.entry.compid, w.mission.name)
         todo = [w for w in works if w.result is None]
 
         def worker(w: _Work):
