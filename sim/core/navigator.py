@@ -598,7 +598,10 @@ def chain_trajectory(origin_m, legs, ap: ArduCopterParams, up=(0.0, 0.0, 1.0), c
     for k, c in enumerate(curves):
         if c.t_total_s <= 0:
             continue
-        for a, b in ((start[k], start[k] + c.t_accel_s), (start[k] + c.t_decel_start_s, start[k] + c.t_total_s)):
+        for pc in c.pieces:  # every speed change (the cruise is straight)
+            if pc.table is None:
+                continue
+            a, b = start[k] + pc.t0, start[k] + pc.t1
             m = max(2, int(math.ceil((b - a) / SAMPLE_DT_S)) + 1)
             marks.extend(np.linspace(a, b, m))
     marks.extend(reached)
