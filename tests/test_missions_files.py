@@ -76,7 +76,7 @@ def test_each_format_round_trips_the_items(report):
     for m in report.missions:
         ap, items, home = parse_plan_text(plan_file_text(m))
         assert ap is m.autopilot and items == m.items
-        assert parse_waypoints_text(waypoints_text(m)) == m.items
+        assert parse_waypoints_text(waypoints_text(m), autopilot=m.autopilot) == m.items
         assert parse_mission_json(mission_json_text(m)) == m
 
 
@@ -168,10 +168,13 @@ def test_mavwploader_loads_every_waypoints_file(report, mission_dir):
     for m in report.missions:
         loader = mavwp.MAVWPLoader()
         count = loader.load(str(mission_dir / "missions" / f"{m.name}.waypoints"))
-        assert count == len(m.items)
+        home = int(m.autopilot is Autopilot.PX4)  # PX4: a home line before the items (line 0 is home)
+        assert count == len(m.items) + home
+        if home:
+            assert loader.wp(0).command == MavCmd.NAV_WAYPOINT and round(loader.wp(0).x * 1e7) == round(m.home_lat_deg * 1e7)
         for ours in m.items:
-            wp = loader.wp(ours.seq)
-            assert (wp.seq, wp.command, wp.current, wp.autocontinue) == (ours.seq, ours.command, ours.current, ours.autocontinue)
+            wp = loader.wp(ours.seq + home)
+            assert (wp.seq - home, wp.command, wp.current, wp.autocontinue) == (ours.seq, ours.command, ours.current, ours.autocontinue)
             assert FLOAT_TO_INT_FRAME.get(wp.frame, wp.frame) == ours.frame
             assert round(wp.x * 1e7) == ours.x and round(wp.y * 1e7) == ours.y
             assert wp.z == ours.z and (wp.param1, wp.param2, wp.param3, wp.param4) == ours.params
@@ -212,7 +215,7 @@ def random_missions(draw):
 def test_random_missions_round_trip(m):
     ap, items, home = parse_plan_text(plan_file_text(m))
     assert ap is m.autopilot and items == m.items
-    assert parse_waypoints_text(waypoints_text(m)) == m.items
+    assert parse_waypoints_text(waypoints_text(m), autopilot=m.autopilot) == m.items
     back = parse_mission_json(mission_json_text(m))
     assert back == m and back.slots == m.slots and back.leg_times_s == m.leg_times_s
 
@@ -223,7 +226,7 @@ def test_nan_params_survive_plan_and_waypoints():
     (item,) = parse_plan_text(plan_file_text(m))[1]
     assert math.isnan(item.param4)
     assert json.loads(plan_file_text(m))["mission"]["items"][0]["params"][3] is None
-    assert math.isnan(parse_waypoints_text(waypoints_text(m))[0].param4)
+    assert math.isnan(parse_waypoints_text(waypoints_text(m), autopilot=m.autopilot)[0].param4)
 
 
 # ---- readers name the file and line/field; writes are atomic ---------------------------------
@@ -260,7 +263,8 @@ def test_reader_detects_files_that_disagree(tmp_path, report):
     fields[8] = f"{float(fields[8]) + 1e-7:.8f}"  # one deg*1e7 step
     lines[5] = "\t".join(fields)
     wp.write_text("\n".join(lines) + "\n")
-    with pytest.raises(MissionFileError, match=r"uav-02.waypoints: differs from uav-02.json: item 4"):
+    item = 4 if report.missions[1].autopilot is Autopilot.ARDUPILOT else 3  # PX4: line 0 is the home line
+    with pytest.raises(MissionFileError, match=rf"uav-02.waypoints: differs from uav-02.json: item {item}"):
         read_mission_dir(tmp_path)
 
 

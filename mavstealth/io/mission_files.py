@@ -10,7 +10,11 @@ One set per UAV in ``DIR/missions/``: ``uav-01.plan``, ``uav-01.waypoints``, ``u
   position, as QGroundControl does, and readers (ours and MAVSDK's) put it back as seq 0.
   ``current`` is not stored: it is the first item after home.
 * ``.waypoints``: ``QGC WPL 110`` then one tab-separated line per item ``INDEX CURRENT FRAME
-  COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE``, lat/lon with 8 decimals (exact at
+  COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE``. Line 0 is home, as QGroundControl and
+  Mission Planner read it: ArduPilot's item 0, and for PX4 (whose items hold no home) a home
+  line ``0 0 0 16 0 0 0 0 LAT LON AMSL 1`` before the items (numbered from 1), which the reader
+  drops again (``autopilot=PX4``); without it those programs took the take-off for home.
+  Lat/lon with 8 decimals (exact at
   deg*1e7; Mission Planner and pymavlink's writer keep 6, about 5 cm), params and altitude
   with the shortest decimal that reads back exactly.
 * ``.json``: ``format "mavstealth-mission"``, ``version 1``: everything of
@@ -26,6 +30,7 @@ field.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -96,8 +101,15 @@ def _check_writable(mission: Mission, what: str) -> None:
 # ---- QGroundControl .plan ------------------------------------------------------------------
 
 
-def plan_file_dict(mission: Mission, cruise_speed_m_s: float = 15.0, hover_speed_m_s: float = 5.0) -> dict[str, Any]:
-    """The QGroundControl ``.plan`` document of one mission."""
+def plan_file_dict(mission: Mission, cruise_speed_m_s: float = 15.0, hover_speed_m_s: float | None = None) -> dict[str, Any]:
+    """The QGroundControl ``.plan`` document of one mission.
+
+    ``cruiseSpeed`` and ``hoverSpeed`` (m/s) are QGroundControl's default speeds for fixed-wing
+    and multirotor vehicles; ``hover_speed_m_s`` defaults to ``cruise_speed_m_s``, the swarm's
+    speed (QGroundControl flies and times a multirotor's mission with ``hoverSpeed``).
+    """
+    if hover_speed_m_s is None:
+        hover_speed_m_s = cruise_speed_m_s
     _check_writable(mission, ".plan")
     first = _first_item(mission.autopilot)
     if mission.autopilot is Autopilot.ARDUPILOT:
@@ -222,13 +234,21 @@ def _short(x: float) -> str:
 
 
 def waypoints_text(mission: Mission) -> str:
-    """The ``QGC WPL 110`` text of one mission (all items, home included for ArduPilot)."""
+    """The ``QGC WPL 110`` text of one mission: line 0 home (ArduPilot's item 0; for PX4 a home
+    line from the mission's home, AMSL, then the items numbered from 1)."""
     if mission.items[0].mission_type != MissionType.MISSION:
         raise MissionFileError(f"{mission.name}: .waypoints holds mission items only (mission_type 0)")
     lines = [WPL_HEADER]
+    shift = 0
+    if mission.autopilot is not Autopilot.ARDUPILOT:
+        shift = 1
+        lines.append("\t".join(["0", "0", str(int(MavFrame.GLOBAL)), str(int(MavCmd.NAV_WAYPOINT)), "0", "0", "0", "0",
+                                f"{_deg(_e7(mission.home_lat_deg)):.{LATLON_DECIMALS}f}",
+                                f"{_deg(_e7(mission.home_lon_deg)):.{LATLON_DECIMALS}f}",
+                                _short(mission.home_alt_m), "1"]))
     for it in mission.items:
         fields = [
-            str(it.seq), str(it.current), str(_file_frame(it.frame)), str(int(it.command)),
+            str(it.seq + shift), str(it.current), str(_file_frame(it.frame)), str(int(it.command)),
             _short(it.param1), _short(it.param2), _short(it.param3), _short(it.param4),
             f"{_deg(it.x):.{LATLON_DECIMALS}f}", f"{_deg(it.y):.{LATLON_DECIMALS}f}", _short(it.z),
             str(it.autocontinue),
@@ -237,8 +257,13 @@ def waypoints_text(mission: Mission) -> str:
     return "\n".join(lines) + "\n"
 
 
-def parse_waypoints_text(text: str, path: str = "<waypoints>") -> tuple[MissionItem, ...]:
-    """Read ``QGC WPL 110`` text into MISSION_ITEM_INT items."""
+def parse_waypoints_text(text: str, path: str = "<waypoints>",
+                         autopilot: Autopilot = Autopilot.ARDUPILOT) -> tuple[MissionItem, ...]:
+    """Read ``QGC WPL 110`` text into MISSION_ITEM_INT items.
+
+    Line 0 is home: ArduPilot's item 0; for ``autopilot=PX4`` it is no mission item and is
+    dropped (a NAV_WAYPOINT line, as :func:`waypoints_text` and Mission Planner write it).
+    """
     lines = text.splitlines()
     if not lines or lines[0].strip() != WPL_HEADER:
         raise MissionFileError(f"{path}: line 1: expected the header {WPL_HEADER!r}")
@@ -264,13 +289,18 @@ def parse_waypoints_text(text: str, path: str = "<waypoints>") -> tuple[MissionI
             ))
         except ValueError as exc:
             raise MissionFileError(f"{path}: line {number}: {exc}") from exc
+    if autopilot is not Autopilot.ARDUPILOT:
+        if not items or items[0].command != MavCmd.NAV_WAYPOINT:
+            raise MissionFileError(f"{path}: line 2: expected the home line (INDEX 0, command 16) of a "
+                                   f"{autopilot.value} mission")
+        items = [dataclasses.replace(it, seq=it.seq - 1) for it in items[1:]]
     if not items:
         raise MissionFileError(f"{path}: no mission items")
     return tuple(items)
 
 
-def read_waypoints_file(path: str | Path) -> tuple[MissionItem, ...]:
-    return parse_waypoints_text(_read_text(path), str(path))
+def read_waypoints_file(path: str | Path, autopilot: Autopilot = Autopilot.ARDUPILOT) -> tuple[MissionItem, ...]:
+    return parse_waypoints_text(_read_text(path), str(path), autopilot)
 
 
 # ---- JSON mission --------------------------------------------------------------------------
@@ -451,7 +481,7 @@ def read_mission_dir(path: str | Path) -> tuple[Mission, ...]:
         diff = _first_difference(m.items, plan_items)
         if diff:
             raise MissionFileError(f"{plan_path}: differs from {f.name}: {diff}")
-        diff = _first_difference(m.items, read_waypoints_file(wp_path))
+        diff = _first_difference(m.items, read_waypoints_file(wp_path, m.autopilot))
         if diff:
             raise MissionFileError(f"{wp_path}: differs from {f.name}: {diff}")
         missions.append(m)
