@@ -421,6 +421,122 @@ def test_sigkill_mid_run_leaves_a_readable_file(tmp_path):
     assert any("no end record" in p for p in contents.problems)
 
 
+MAIN_JOB_CHILD = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from mavstealth.io.scenario_file import read_scenario
+    from mavstealth.cli.run_job import Progress, RunJob, RunOptions
+    from mavstealth.runlog.writer import RunLog
+
+    class SimPace(Progress):  # says how far the sim is, and slows it down so it can be killed mid-flight
+        def update(self, task, completed, total):
+            if total is None:  # the sim stage: completed is the sim time, s
+                print("sim %.3f %d" % (completed, time.monotonic_ns()), flush=True)
+                time.sleep({pace_s})
+
+    out = Path({out!r})
+    scenario = read_scenario({scenario!r})
+    with RunLog(out / "run.mcap") as log:  # the main job's log: background flush every 1 s
+        log.write_run_metadata(command="run", argv=["child"], scenario=scenario, scenario_path={scenario!r})
+        RunJob(scenario, RunOptions(out_dir=out), log, SimPace()).execute()
+""")
+
+
+@pytest.mark.slow
+def test_sigkill_mid_sim_keeps_the_sim_up_to_a_flush_interval_before(tmp_path):
+    """The main job killed in the sim stage: the sim's messages up to about one flush interval
+    (1 s) before the kill are in the file, read by the official reader."""
+    from test_run import SMALL
+
+    scenario = tmp_path / "small.toml"
+    scenario.write_text(SMALL, encoding="utf-8")
+    out = tmp_path / "out"
+    code = MAIN_JOB_CHILD.format(out=str(out), scenario=str(scenario), pace_s=0.2)
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    progress = []  # (monotonic ns, sim time s) as the child reported them
+    try:
+        for line in proc.stdout:
+            if line.startswith("sim "):
+                _, t_s, now_ns = line.split()
+                progress.append((int(now_ns), float(t_s)))
+                if float(t_s) >= 300.0:
+                    break
+        assert progress and progress[-1][1] >= 300.0, "the child ended before the sim got to 300 s"
+        time.sleep(1.5)
+        kill_ns = time.monotonic_ns()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    # The sim time the child had reached 1.3 s (one flush interval and a margin) before the kill.
+    reached_s = max(t for now, t in progress if now <= kill_ns - 1_300_000_000)
+    times: dict[str, list[int]] = {}
+    with open(out / "run.mcap", "rb") as f:
+        try:
+            for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                times.setdefault(channel.topic, []).append(message.log_time)
+        except Exception:  # the file ends without a footer
+            pass
+    assert rs.PLAN_SUMMARY in times and rs.SIM_SUMMARY not in times  # killed in the sim stage
+    fixes = times.get(rs.SIM_FIX_PREFIX + "uav-01", [])
+    assert fixes, f"no sim message in the file: {sorted(times)}"
+    logged_s = (max(fixes) - min(fixes)) / 1e9  # the first fix is at sim time 0
+    # the fixes come every 10 s, a formation error waits for up to 16.5 s of samples
+    assert logged_s >= reached_s - 30.0, (logged_s, reached_s)
+    for topic in (rs.SIM_TF, rs.SIM_SEPARATION, rs.SIM_SWARM, rs.SIM_FORMATION_ERROR):
+        assert topic in times, topic
+    contents = read_run_log(out / "run.mcap")
+    assert len(contents.topic(rs.SIM_FIX_PREFIX + "uav-01")) == len(fixes)
+
+
+@pytest.mark.slow
+def test_streamed_sim_track_equals_the_whole_flight_track(tmp_path):
+    """The main job writes the sim's track as the sim runs: the same topics, log times and
+    messages as the track built from the whole recorded flight afterwards (the former way)."""
+    from test_run import SMALL
+
+    from mavstealth.cli.run_job import RunJob, RunOptions, _track
+    from mavstealth.io.scenario_file import read_scenario
+    from mavstealth.physics.separation import closest_pairs
+    from mavstealth.runlog.messages import Geodetic, sim_track_messages
+    from sim.core.checks import run_check
+
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL, encoding="utf-8")
+    scenario = read_scenario(path)
+    out = tmp_path / "out"
+    options = RunOptions(out_dir=out, log_rates=SimLogRates(track_period_s=2.0, fix_period_s=4.0, scene_period_s=6.0))
+    with RunLog(out / "run.mcap", chunk_size_bytes=64 * 1024) as log:
+        job = RunJob(scenario, options, log)
+        job.stage_plan()
+        job.stage_missions()
+        job.stage_sim()
+    sim_prefixes = (rs.SIM_FIX_PREFIX, rs.SIM_TF, rs.SIM_SWARM, rs.SIM_FORMATION_ERROR, rs.SIM_SEPARATION)
+    _, by_topic, _, _ = _read_official(out / "run.mcap")
+    streamed = sorted((topic, t, json.dumps(m, sort_keys=True)) for topic, msgs in by_topic.items()
+                      if topic.startswith(sim_prefixes) for t, m in msgs)
+    epoch_ns = min(t for topic, t, _ in streamed if topic.startswith(rs.SIM_FIX_PREFIX))
+    # The former way: the same flight (deterministic), its track built from the recorded positions.
+    report, result = run_check(job.outcome.plan, scenario, job.outcome.mission_report.missions, seed=0)
+    t_s, positions, err, cell = _track(report, result)
+    sep, i, j = closest_pairs(positions)
+    whole = sim_track_messages(t_s, positions, tolerance_m=report.tolerance_m,
+                               required_separation_m=report.required_separation_m, min_separation_m=sep,
+                               separation_pair=np.stack([i, j], axis=-1), epoch_ns=epoch_ns, geo=Geodetic.of(scenario),
+                               formation_error_m=err, cell=cell, rates=options.log_rates,
+                               geodetic=result.extra["formation"].enu_to_geodetic)
+    reference = sorted((m.topic, m.log_time_ns, json.dumps(json.loads(m.data if isinstance(m.data, bytes)
+                                                                      else dumps(m.data)), sort_keys=True))
+                       for m in whole)
+    assert len(streamed) == len(reference) > 100
+    assert [r[:2] for r in streamed] == [r[:2] for r in reference]
+    assert streamed == reference
+    assert sum(topic == rs.SIM_FORMATION_ERROR for topic, _, _ in streamed) > 10
+
+
 # --------------------------------------------------------------------------------------------
 # Thread safety, JSON conversion, decimation.
 
@@ -523,6 +639,39 @@ def test_track_rates(tmp_path):
     assert [(lt - 10**18) / 1e9 for lt, _ in by_topic[rs.SIM_SWARM]] == [0.0, 20.0, 40.0, 60.0]
     assert all(m["min_m"] == pytest.approx(5.0) for _, m in by_topic[rs.SIM_SEPARATION])
     assert rs.SIM_FORMATION_ERROR not in by_topic  # no errors given: none logged
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sim_track_stream_gives_the_messages_of_one_call(seed):
+    """Fed in batches of any size as the sim runs, the stream builds exactly the messages of
+    sim_track_messages over the whole flight (same topics, times and bytes)."""
+    from mavstealth.physics.separation import closest_pairs
+    from mavstealth.runlog.messages import Geodetic, SimTrackStream, sim_track_messages
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 97.5, 0.5)
+    pos = rng.normal(0.0, 4.0, (t.size, 4, 3)) + np.arange(4)[None, :, None] * 6.0
+    err = np.where(rng.random((t.size, 4)) < 0.3, np.nan, rng.random((t.size, 4)) * 0.05)
+    err[40:60] = np.nan  # a transition
+    cell = np.where(np.isnan(err).all(axis=1), -1, (t // 20).astype(int))
+    sep, i, j = closest_pairs(pos)
+    pair = np.stack([i, j], axis=-1)
+    kw = dict(tolerance_m=0.03, required_separation_m=3.0, epoch_ns=10**18, geo=Geodetic.of(fx.scenario()),
+              rates=SimLogRates(track_period_s=2.0, fix_period_s=5.0, scene_period_s=7.0))
+    whole = sim_track_messages(t, pos, min_separation_m=sep, separation_pair=pair, formation_error_m=err,
+                               cell=cell, **kw)
+    stream = SimTrackStream(**kw)
+    cuts = np.sort(rng.choice(np.arange(1, t.size), size=12, replace=False))
+    parts = []
+    for a, b in zip([0, *cuts, t.size][:-1], [*cuts, t.size]):
+        parts += stream.add(t[a:b], pos[a:b], sep[a:b], pair[a:b], err[a:b], cell[a:b])
+    parts += stream.finish()
+
+    def key(m):
+        return m.topic, m.log_time_ns, dumps(m.data)
+
+    assert sorted(map(key, parts)) == sorted(map(key, whole))
+    assert {m.topic for m in whole} >= {rs.SIM_TF, rs.SIM_SWARM, rs.SIM_FORMATION_ERROR, rs.SIM_SEPARATION}
 
 
 @pytest.mark.parametrize("east_m, north_m, up_m", [

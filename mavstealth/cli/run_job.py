@@ -54,7 +54,7 @@ from mavstealth.runlog.foxglove import LogLevel
 from mavstealth.runlog.messages import (Geodetic, LogMessage, PlanFigures, RadarSpan, SimLogRates, SimSummary,
                                         UploadResult)
 from mavstealth.runlog.writer import RunLog
-from sim.core.checks import CheckReport, run_check
+from sim.core.checks import CHUNK_STEPS, CheckReport, run_check
 from sim.core.disturbance import DisturbanceConfig
 from sim.core.runner import RunResult
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
@@ -173,16 +173,20 @@ class RunJob:
     def log_missions(self, missions: Sequence[Mission]) -> None:
         self._record(lambda now: msg.mission_messages(missions, now))
 
-    def log_sim(self, report: CheckReport, result: RunResult, epoch_ns: int) -> None:
-        """The flown track, the violations, planned against achieved per cell, and the sim's verdict."""
+    def log_sim(self, report: CheckReport, result: RunResult, epoch_ns: int, *, track: bool = True) -> None:
+        """The violations, planned against achieved per cell, and the sim's verdict; with ``track``,
+        first the flown track from the recorded positions (the main job streams it instead, with
+        :class:`SimLogObserver`, as the sim runs)."""
         def build(now: int) -> list[LogMessage]:
-            t_s, positions, err, cell = _track(report, result)
-            sep, i, j = closest_pairs(positions)
-            out = msg.sim_track_messages(
-                t_s, positions, tolerance_m=report.tolerance_m, required_separation_m=report.required_separation_m,
-                min_separation_m=sep, separation_pair=np.stack([i, j], axis=-1), epoch_ns=epoch_ns, geo=self._geo,
-                formation_error_m=err, cell=cell, rates=self.options.log_rates,
-                geodetic=result.extra["formation"].enu_to_geodetic)
+            out = []
+            if track:
+                t_s, positions, err, cell = _track(report, result)
+                sep, i, j = closest_pairs(positions)
+                out += msg.sim_track_messages(
+                    t_s, positions, tolerance_m=report.tolerance_m, required_separation_m=report.required_separation_m,
+                    min_separation_m=sep, separation_pair=np.stack([i, j], axis=-1), epoch_ns=epoch_ns, geo=self._geo,
+                    formation_error_m=err, cell=cell, rates=self.options.log_rates,
+                    geodetic=result.extra["formation"].enu_to_geodetic)
             out += msg.violation_messages(report.violations, epoch_ns=epoch_ns)
             out += msg.cell_check_messages(report.cells, tolerance_m=report.tolerance_m, epoch_ns=epoch_ns)
             return out
@@ -265,16 +269,25 @@ class RunJob:
         task = self.progress.add("sim (fly every mission, check tolerance and separation)",
                                  total=planned_end)
         epoch_ns = time.time_ns()
+        streams: list[SimLogObserver] = []
+
+        def observe(formation, recorder):  # the track goes into the log as the sim runs
+            streams.append(SimLogObserver(self, formation, recorder.every, epoch_ns))
+            return streams
+
         report, result = run_check(out.plan, self.scenario, missions, disturbance=disturbance,
                                    seed=0 if o.seed is None else o.seed,  # check's default: reproducible
-                                   rate_hz=o.sim_rate_hz, progress=lambda t_s: self.progress.update(task, t_s, None))
+                                   rate_hz=o.sim_rate_hz, progress=lambda t_s: self.progress.update(task, t_s, None),
+                                   observe=observe if self._log is not None else None)
+        for stream in streams:
+            stream.finish()
         self.progress.done(task)
         out.check = report
         check_path = o.out_dir / "check.json"
         atomic_write_text(check_path, json.dumps(report.to_dict(), indent=1, allow_nan=False) + "\n")
         out.files["check"] = str(check_path)
         out.times.sim_s = time.perf_counter() - t0
-        self.log_sim(report, result, epoch_ns)
+        self.log_sim(report, result, epoch_ns, track=not streams)
         self.say(LogLevel.INFO if report.status == 0 else LogLevel.WARNING,
                  f"sim: {'passed' if report.status == 0 else 'FAILED'}: max formation error "
                  f"{report.max_error_m * 1e3:.2f} mm (tolerance {report.tolerance_m * 1e3:.1f} mm), min separation "
@@ -452,6 +465,115 @@ def _track(report: CheckReport, result: RunResult) -> tuple[np.ndarray, np.ndarr
         cell[sel] = c
     positions = np.transpose(p, (2, 1, 0))  # (M, N, 3)
     return t, positions, err, cell
+
+
+class SimLogObserver:
+    """Writes the sim's track into the run log as the sim runs (a ``BlockObserver`` of
+    :func:`sim.core.checks.run_check`), so a killed run keeps the flight up to its last flush.
+
+    It keeps the samples the flight's ``Recorder`` keeps (every ``record_every``-th step), gives
+    each the formation error of the held window it lies in, as :func:`_track` does from the
+    recorded flight (the same windows, from the flight's ``FormationMonitor``, and the same chunks
+    of samples for the local frame), and feeds them to a :class:`~mavstealth.runlog.messages.SimTrackStream`:
+    the log holds the messages :meth:`RunJob.log_sim` builds from the whole flight. A sample waits
+    until its error is settled: at most until its chunk has half its samples (16.5 s of flight at
+    2 Hz). A window the flight never closes (a run that did not finish) keeps the errors already
+    written, where the whole-flight track has none.
+    """
+
+    def __init__(self, job: "RunJob", formation, record_every: int, epoch_ns: int):
+        scenario = job.scenario
+        self._job = job
+        self._formation = formation
+        self._every = int(record_every)
+        self._stream = msg.SimTrackStream(
+            tolerance_m=scenario.swarm.tolerance_m, required_separation_m=scenario.swarm.min_separation_m,
+            epoch_ns=epoch_ns, geo=job._geo, rates=job.options.log_rates, geodetic=formation.enu_to_geodetic)
+        n_cells = formation.n_cells
+        self._n = 0  # samples kept
+        self._t = np.zeros(0)
+        self._p = np.zeros((3, formation.n, 0))  # (3, N, capacity), as the Recorder's positions
+        self._err = np.zeros((0, formation.n))
+        self._cell = np.zeros(0, dtype=np.int64)
+        self._first = np.full(n_cells, -1)  # first sample of each cell's held window
+        self._done = np.full(n_cells, -1)  # samples up to here have their error in that cell
+        self._written = 0  # samples handed to the stream
+
+    def on_block(self, k_first: int, t_s: np.ndarray, p: np.ndarray, events) -> None:
+        sel = ((k_first + np.arange(len(t_s))) % self._every) == 0  # the Recorder's samples
+        if not sel.any():
+            return
+        self._keep(t_s[sel], p[..., sel])
+        self._write(self._settle(final=False))
+
+    def finish(self) -> None:
+        """After the flight (its monitors finished): the remaining samples and the last one."""
+        self._write(self._settle(final=True))
+        self._job._record(lambda now: self._stream.finish())
+
+    def _keep(self, t: np.ndarray, p: np.ndarray) -> None:
+        n, m = self._n, len(t)
+        if n + m > self._t.size:
+            cap = max(2 * self._t.size, n + m, 256)
+            self._t = np.concatenate([self._t[:n], np.zeros(cap - n)])
+            self._p = np.concatenate([self._p[..., :n], np.zeros(self._p.shape[:2] + (cap - n,))], axis=-1)
+            self._err = np.concatenate([self._err[:n], np.full((cap - n, self._err.shape[1]), np.nan)])
+            self._cell = np.concatenate([self._cell[:n], np.full(cap - n, -1, dtype=np.int64)])
+        self._t[n:n + m] = t
+        self._p[..., n:n + m] = p
+        self._n = n + m
+
+    def _settle(self, final: bool) -> int:
+        """Give the kept samples their formation error where it is settled; returns how many
+        samples (from the first) are settled in every cell."""
+        t = self._t[:self._n]
+        ready = self._n
+        for c in range(self._formation.n_cells):
+            t_open, t_close = self._formation.window(c)
+            if math.isnan(t_open) or t_close <= t_open:
+                continue  # not open yet (opens after every kept sample), or empty
+            closed = math.isfinite(t_close)
+            if final and not closed:
+                continue  # never closed: no error logged (as _track)
+            first = int(np.searchsorted(t, t_open, side="left"))
+            end = int(np.searchsorted(t, t_close, side="left")) if closed else self._n
+            if end <= first:
+                continue
+            if self._first[c] < 0:
+                self._first[c] = self._done[c] = first
+            # _track's chunks of CHUNK_STEPS samples from the window's first; a chunk's local frame
+            # is taken at its middle sample, settled once the chunk has it (or the window closed)
+            last_start = first + ((end - 1 - first) // CHUNK_STEPS) * CHUNK_STEPS
+            settled = end if closed or end - last_start > CHUNK_STEPS // 2 else last_start
+            if not closed:
+                ready = min(ready, settled)
+            done = int(self._done[c])
+            for a in range(first + ((done - first) // CHUNK_STEPS) * CHUNK_STEPS, settled, CHUNK_STEPS):
+                b = min(a + CHUNK_STEPS, end)
+                e = self._formation.errors(c, np.ascontiguousarray(self._p[..., a:b]))
+                norm = np.sqrt((e * e).sum(axis=0)).T  # (b - a, N)
+                lo = max(a, done)
+                take = self._cell[lo:b] <= c  # several windows: the last cell's error (as _track)
+                rows = np.arange(lo, b)[take]
+                self._err[rows] = norm[rows - a]
+                self._cell[rows] = c
+            self._done[c] = max(done, settled)
+        return self._n if final else ready
+
+    def _write(self, ready: int) -> None:
+        a = self._written
+        if ready <= a:
+            return
+        self._written = ready
+        t = self._t[a:ready].copy()
+        positions = np.transpose(np.ascontiguousarray(self._p[..., a:ready]), (2, 1, 0))  # (T, N, 3), as _track
+        err, cell = self._err[a:ready].copy(), self._cell[a:ready].copy()
+
+        def build(now: int) -> list[LogMessage]:
+            sep, i, j = closest_pairs(positions)
+            return self._stream.add(t, positions, sep, np.stack([i, j], axis=-1), err, cell)
+
+        self._job._record(build)
 
 
 def _sim_summary(r: CheckReport) -> SimSummary:

@@ -586,7 +586,8 @@ def sim_track_messages(times_s, positions_m, *, tolerance_m: float, required_sep
                        formation_error_m=None, cell=None, names: Sequence[str] | None = None,
                        rates: SimLogRates = SimLogRates(),
                        geodetic: Callable[[np.ndarray], Any] | None = None) -> list[LogMessage]:
-    """The simulated flight over time, decimated to ``rates``.
+    """The simulated flight over time, decimated to ``rates`` (all samples at once; see
+    :class:`SimTrackStream` for the same messages built as the sim runs).
 
     Parameters
     ----------
@@ -616,64 +617,142 @@ def sim_track_messages(times_s, positions_m, *, tolerance_m: float, required_sep
 
     Returns
     -------
-    list of LogMessage : the per-UAV fixes, then per track sample the frame transform, formation
-    error, separation and (at the scene period) the swarm scene.
+    list of LogMessage : the per-UAV fixes, the frame transform, formation error, separation
+    and (at the scene period) the swarm scene of every logged sample.
     """
-    t = np.asarray(times_s, dtype=float).reshape(-1)
-    pos = np.asarray(positions_m, dtype=float)
-    if pos.ndim != 3 or pos.shape[0] != t.shape[0] or pos.shape[2] != 3:
-        raise ValueError(f"positions_m has shape {pos.shape}: must be (T, N, 3) with T = {t.shape[0]}")
-    if geodetic is None and geo is None:
-        raise ValueError("the sim track needs the scenario's plan plane (geo) or the frame's geodetic conversion")
-    n_uav = pos.shape[1]
-    names = list(names) if names is not None else [f"uav-{i + 1:02d}" for i in range(n_uav)]
-    err = None if formation_error_m is None else np.asarray(formation_error_m, dtype=float).reshape(t.shape[0], n_uav)
-    cells = None if cell is None else np.asarray(cell, dtype=np.int64).reshape(-1)
-    sep = np.asarray(min_separation_m, dtype=float).reshape(-1)
-    pair = (np.zeros((t.shape[0], 2), dtype=np.int64) if separation_pair is None
-            else np.asarray(separation_pair, dtype=np.int64).reshape(-1, 2))
-    if not (np.all(np.isfinite(pos))):
-        raise ValueError("positions_m holds NaN or infinite values")
-    out = _fix_messages(t, pos, names, epoch_ns, rates.fix_period_s, geo, geodetic)
-    # The swarm frame sits at the centroid in the world frame of /plan/scene (the plan plane);
-    # positions given in another frame (the sim's) are brought there through geodetic.
-    idx = _decimate(t, rates.track_period_s)
-    scene_idx = set(_decimate(t, rates.scene_period_s).tolist())
-    centroids = pos[idx].mean(axis=1)
-    if geodetic is not None and geo is not None:
-        c_lat, c_lon, c_alt = geodetic(centroids)
-        centroids = geo.from_geodetic(c_lat, c_lon, c_alt)
-    start = 0
-    for j, i in enumerate(idx.tolist()):
-        ti = epoch_ns + int(round(t[i] * 1e9))
-        lo, hi = start, i + 1
-        start = i + 1
-        centroid = pos[i].mean(axis=0)
-        out.append(LogMessage(rs.SIM_TF, ti, foxglove.frame_transform(ti, rs.WORLD_FRAME, rs.SWARM_FRAME,
-                                                                      centroids[j])))
-        w_err = None if err is None else _window_max(err[lo:hi])
-        if w_err is not None and np.any(np.isfinite(w_err)):
-            out.append(LogMessage(rs.SIM_FORMATION_ERROR, ti, _formation_error(
-                ti, float(t[i]), _window_cell(cells, lo, hi), w_err, tolerance_m)))
-        wsep = sep[lo:hi]
-        js = lo + int(np.nanargmin(wsep)) if np.any(np.isfinite(wsep)) else i
-        if math.isfinite(sep[js]):
-            out.append(LogMessage(rs.SIM_SEPARATION, ti, {
-                "timestamp": foxglove.timestamp(ti), "t_s": float(t[i]), "min_m": float(sep[js]),
-                "pair": [int(pair[js, 0]), int(pair[js, 1])], "required_m": float(required_separation_m),
-                "ok": bool(sep[js] >= required_separation_m),
-            }))
-        if i in scene_idx:
-            out.append(LogMessage(rs.SIM_SWARM, ti, _swarm_scene(ti, pos[i] - centroid, w_err, tolerance_m)))
-    return out
+    stream = SimTrackStream(tolerance_m=tolerance_m, required_separation_m=required_separation_m,
+                            epoch_ns=epoch_ns, geo=geo, names=names, rates=rates, geodetic=geodetic)
+    return stream.add(times_s, positions_m, min_separation_m, separation_pair, formation_error_m, cell) + stream.finish()
 
 
-def _fix_messages(t: np.ndarray, pos: np.ndarray, names: Sequence[str], epoch_ns: int, period_s: float,
+class SimTrackStream:
+    """The messages of :func:`sim_track_messages`, built batch by batch as the sim runs.
+
+    Feed the samples in order with :meth:`add` (any split gives the same messages as one call
+    with all of them), then call :meth:`finish`. The last sample fed is held back until the next
+    :meth:`add` or :meth:`finish`, since the decimation always logs the flight's last sample.
+    The parameters are :func:`sim_track_messages`'s; ``names`` default to ``uav-01`` ...
+    """
+
+    def __init__(self, *, tolerance_m: float, required_separation_m: float, epoch_ns: int, geo: Geodetic | None,
+                 names: Sequence[str] | None = None, rates: SimLogRates = SimLogRates(),
+                 geodetic: Callable[[np.ndarray], Any] | None = None):
+        if geodetic is None and geo is None:
+            raise ValueError("the sim track needs the scenario's plan plane (geo) or the frame's geodetic conversion")
+        self.tolerance_m = float(tolerance_m)
+        self.required_separation_m = float(required_separation_m)
+        self.epoch_ns = int(epoch_ns)
+        self.geo = geo
+        self.geodetic = geodetic
+        self.rates = rates
+        self.names = None if names is None else list(names)
+        self._t0: float | None = None
+        self._last_slot: dict[float, int] = {}  # period -> slot of the last sample processed
+        self._held: tuple | None = None  # the last sample fed: (t, pos, sep, pair, err, cell), each with length 1
+        self._window: tuple | None = None  # (sep, pair, err, cells) since the last logged track sample
+        self._finished = False
+
+    def add(self, times_s, positions_m, min_separation_m, separation_pair=None, formation_error_m=None,
+            cell=None) -> list[LogMessage]:
+        """Messages of the samples fed so far, all but the last one; shapes as :func:`sim_track_messages`'s."""
+        if self._finished:
+            raise RuntimeError("SimTrackStream.add after finish")
+        t = np.asarray(times_s, dtype=float).reshape(-1)
+        pos = np.asarray(positions_m, dtype=float)
+        if pos.ndim != 3 or pos.shape[0] != t.shape[0] or pos.shape[2] != 3:
+            raise ValueError(f"positions_m has shape {pos.shape}: must be (T, N, 3) with T = {t.shape[0]}")
+        if not (np.all(np.isfinite(pos))):
+            raise ValueError("positions_m holds NaN or infinite values")
+        if t.size == 0:
+            return []
+        n_uav = pos.shape[1]
+        if self.names is None:
+            self.names = [f"uav-{i + 1:02d}" for i in range(n_uav)]
+        err = None if formation_error_m is None else np.asarray(formation_error_m, dtype=float).reshape(t.shape[0], n_uav)
+        cells = None if cell is None else np.asarray(cell, dtype=np.int64).reshape(-1)
+        sep = np.asarray(min_separation_m, dtype=float).reshape(-1)
+        pair = (np.zeros((t.shape[0], 2), dtype=np.int64) if separation_pair is None
+                else np.asarray(separation_pair, dtype=np.int64).reshape(-1, 2))
+        batch = (t, pos, sep, pair, err, cells)
+        if self._held is not None:
+            batch = tuple(None if a is None else np.concatenate([h, a]) for h, a in zip(self._held, batch))
+        self._held = tuple(None if a is None else a[-1:] for a in batch)
+        return self._process(tuple(None if a is None else a[:-1] for a in batch), final=False)
+
+    def finish(self) -> list[LogMessage]:
+        """The messages of the last sample (always logged); the stream takes no more samples."""
+        if self._finished:
+            return []
+        self._finished = True
+        held, self._held = self._held, None
+        return [] if held is None else self._process(held, final=True)
+
+    def _slots_start(self, t: np.ndarray, period_s: float, final: bool) -> np.ndarray:
+        """Indices of ``t`` that start a decimation slot (as :func:`_decimate` over the whole flight)."""
+        slots = np.floor((t - self._t0) / period_s + 1e-9).astype(np.int64)
+        prev = self._last_slot.get(period_s)
+        first = np.concatenate([[prev is None or slots[0] != prev], slots[1:] != slots[:-1]])
+        self._last_slot[period_s] = int(slots[-1])
+        if final:
+            first[-1] = True
+        return np.flatnonzero(first)
+
+    def _process(self, batch: tuple, final: bool) -> list[LogMessage]:
+        t, pos, sep, pair, err, cells = batch
+        if t.size == 0:
+            return []
+        if self._t0 is None:
+            self._t0 = float(t[0])
+        rates = self.rates
+        out = _fix_messages(t, pos, self._slots_start(t, rates.fix_period_s, final), self.names, self.epoch_ns,
+                            self.geo, self.geodetic)
+        idx = self._slots_start(t, rates.track_period_s, final)
+        scene_idx = set(self._slots_start(t, rates.scene_period_s, final).tolist())
+        # The swarm frame sits at the centroid in the world frame of /plan/scene (the plan plane);
+        # positions given in another frame (the sim's) are brought there through geodetic.
+        centroids = pos[idx].mean(axis=1)
+        if self.geodetic is not None and self.geo is not None and idx.size:
+            c_lat, c_lon, c_alt = self.geodetic(centroids)
+            centroids = self.geo.from_geodetic(c_lat, c_lon, c_alt)
+        # the samples since the last logged one (earlier batches) come first in each window
+        offset = len(self._window[0]) if self._window is not None else 0
+        sep_w, pair_w, err_w, cells_w = (a if self._window is None or a is None else np.concatenate([w, a])
+                                         for w, a in zip(self._window or (None,) * 4, (sep, pair, err, cells)))
+        start = 0
+        for j, i in enumerate(idx.tolist()):
+            ti = self.epoch_ns + int(round(t[i] * 1e9))
+            lo, hi = start, offset + i + 1
+            start = hi
+            centroid = pos[i].mean(axis=0)
+            out.append(LogMessage(rs.SIM_TF, ti, foxglove.frame_transform(ti, rs.WORLD_FRAME, rs.SWARM_FRAME,
+                                                                          centroids[j])))
+            w_err = None if err_w is None else _window_max(err_w[lo:hi])
+            if w_err is not None and np.any(np.isfinite(w_err)):
+                out.append(LogMessage(rs.SIM_FORMATION_ERROR, ti, _formation_error(
+                    ti, float(t[i]), _window_cell(cells_w, lo, hi), w_err, self.tolerance_m)))
+            wsep = sep_w[lo:hi]
+            js = lo + int(np.nanargmin(wsep)) if np.any(np.isfinite(wsep)) else offset + i
+            if math.isfinite(sep_w[js]):
+                out.append(LogMessage(rs.SIM_SEPARATION, ti, {
+                    "timestamp": foxglove.timestamp(ti), "t_s": float(t[i]), "min_m": float(sep_w[js]),
+                    "pair": [int(pair_w[js, 0]), int(pair_w[js, 1])], "required_m": self.required_separation_m,
+                    "ok": bool(sep_w[js] >= self.required_separation_m),
+                }))
+            if i in scene_idx:
+                out.append(LogMessage(rs.SIM_SWARM, ti, _swarm_scene(ti, pos[i] - centroid, w_err, self.tolerance_m)))
+        # the samples after the last logged one open the next window
+        self._window = (None if start >= len(sep_w)
+                        else tuple(None if a is None else a[start:] for a in (sep_w, pair_w, err_w, cells_w)))
+        return out
+
+
+def _fix_messages(t: np.ndarray, pos: np.ndarray, fix_idx: np.ndarray, names: Sequence[str], epoch_ns: int,
                   geo: Geodetic | None, geodetic: Callable[[np.ndarray], Any] | None) -> list[LogMessage]:
-    """A ``foxglove.LocationFix`` per UAV every ``period_s``, formatted directly (the hot path of a
-    long flight; the repr of a finite float is valid JSON)."""
+    """A ``foxglove.LocationFix`` per UAV at the samples ``fix_idx``, formatted directly (the hot
+    path of a long flight; the repr of a finite float is valid JSON)."""
+    if fix_idx.size == 0:
+        return []
     fix_ids = [json.dumps(nm) for nm in names]
-    fix_idx = _decimate(t, period_s)
     if geodetic is None:
         lat, lon, alt = geo.to_geodetic(pos[fix_idx, :, 0], pos[fix_idx, :, 1], pos[fix_idx, :, 2])
     else:
@@ -853,5 +932,5 @@ __all__ = [
     "Geodetic", "LogMessage", "MetadataRecord", "PlanFigures", "RadarSpan", "SimLogRates", "SimSummary",
     "UploadResult", "cell_check_messages", "dependency_versions", "dumps", "frame_message", "jsonable",
     "log_line", "mission_message", "mission_messages", "plan_messages", "run_metadata", "scenario_to_dict",
-    "sim_summary_message", "sim_track_messages", "upload_messages", "violation_messages", "violation_text",
+    "SimTrackStream", "sim_summary_message", "sim_track_messages", "upload_messages", "violation_messages", "violation_text",
 ]

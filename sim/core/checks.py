@@ -628,7 +628,8 @@ def _located(separations: Sequence[Violation], cells: Sequence[CellCheck]) -> li
 
 def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, disturbance=None,
               seed: int | None = None, rate_hz: float = 50.0, params=None, record_hz: float = 2.0,
-              epoch_utc=None, max_time_s: float | None = None, progress=None) -> tuple[CheckReport, object]:
+              epoch_utc=None, max_time_s: float | None = None, progress=None,
+              observe=None) -> tuple[CheckReport, object]:
     """Fly ``missions`` (one per UAV, all started at t = 0) and check them against ``plan``.
 
     Parameters
@@ -644,6 +645,10 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
         Simulation rate.
     params : sim.core.params.VehicleParams, optional
         Default: from the scenario.
+    observe : callable, optional
+        ``observe(formation, recorder)`` with this flight's :class:`FormationMonitor` and
+        ``Recorder``, before it starts, returns more ``BlockObserver``s: they see the state at
+        t = 0 and every committed block, after the monitors (e.g. a log written as the sim runs).
 
     Returns
     -------
@@ -664,13 +669,14 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     if max_time_s is None:
         planned = [max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions]
         max_time_s = 2.0 * max(planned) + 600.0 if max(planned) > 0 else 86400.0
+    extra = list(observe(formation, recorder)) if observe is not None else []
     # the state at t = 0 is seen by the observers too
     p0 = sim.state.position_m.T[:, :, None].copy()
-    for obs in (formation, separation, recorder):
+    for obs in (formation, separation, recorder, *extra):
         obs.on_block(0, np.zeros(1), p0, [])
     sim.start()
     t0 = time.perf_counter()
-    completed = sim.run(max_time_s, [recorder, formation, separation], progress)
+    completed = sim.run(max_time_s, [recorder, formation, separation, *extra], progress)
     wall = time.perf_counter() - t0
     formation.finish()
     separation.finish()
