@@ -1,0 +1,62 @@
+"""A flown log: what each vehicle reported during a real (or SITL) flight, on one clock.
+
+:class:`FlownLog` is what ``mavstealth check DIR --flown RUN.mcap`` checks
+(:func:`sim.core.flown.check_flown`): per vehicle its reported positions (WGS84) at times on the
+recording ground station's clock, and the times its mission items were reached. The readers
+(``mavstealth.runlog.flown``: the run log's MAVLink frames) build it; the check does not know
+where it came from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FlownVehicle:
+    """One vehicle of a flown log.
+
+    Attributes
+    ----------
+    name : str
+        The mission's name (``uav-01`` ...).
+    t_s : ndarray, shape (M,)
+        Sample times (s, the log's clock, increasing).
+    lat_deg, lon_deg, alt_m : ndarray, shape (M,)
+        Reported position; ``alt_m`` is taken as the height of the sim's frame (relative errors
+        do not depend on a common offset).
+    reached : tuple of (t_s, seq)
+        When each mission item was reached (MISSION_ITEM_REACHED), in time order.
+    """
+
+    name: str
+    t_s: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    alt_m: np.ndarray
+    reached: tuple[tuple[float, int], ...] = ()
+
+    def __post_init__(self):
+        n = len(self.t_s)
+        for field in ("lat_deg", "lon_deg", "alt_m"):
+            if len(getattr(self, field)) != n:
+                raise ValueError(f"{self.name}: {field} has {len(getattr(self, field))} samples, t_s {n}")
+        if n > 1 and not np.all(np.diff(self.t_s) > 0):
+            raise ValueError(f"{self.name}: t_s must increase")
+
+
+@dataclass(frozen=True)
+class FlownLog:
+    """The vehicles of one flight and where the log came from (``source``, for reports)."""
+
+    vehicles: tuple[FlownVehicle, ...]
+    source: str = ""
+
+    def vehicle(self, name: str) -> FlownVehicle:
+        for v in self.vehicles:
+            if v.name == name:
+                return v
+        have = ", ".join(v.name for v in self.vehicles) or "none"
+        raise KeyError(f"{self.source or 'flown log'}: no vehicle {name} (has {have})")

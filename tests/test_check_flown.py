@@ -1,0 +1,110 @@
+"""``mavstealth check --flown``: a flown log checked by the sim's own monitors and truth.
+
+The flown log here is synthetic: the built-in sim's recorded positions and reached items,
+written as the run log's MAVLink frames (GLOBAL_POSITION_INT at int32 deg*1e7 / mm, receive
+times with up to 20 ms of link jitter) as `upload --start --log --record` writes them. Read
+back and checked, it must give the sim's own verdict within the telemetry's resolution; a
+50 mm offset of one UAV in one cell must show as that UAV's violation there.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pymap3d
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import sim_fixtures as F  # noqa: E402
+
+from mavstealth.model.frame_record import Direction, FrameRecord  # noqa: E402
+from mavstealth.runlog.flown import flown_from_run_log  # noqa: E402
+from mavstealth.runlog.writer import RunLog, RunStatus  # noqa: E402
+from sim.core.checks import run_check  # noqa: E402
+from sim.core.executor import EventKind  # noqa: E402
+from sim.core.flown import check_flown  # noqa: E402
+
+SC = F.scenario()
+T0_NS = 1_800_000_000 * 10**9
+
+
+@pytest.fixture(scope="module")
+def flight():
+    missions, plan = F.build()
+    report, result = run_check(plan, SC, missions, epoch_utc=F.EPOCH, record_hz=10.0)
+    return missions, plan, report, result
+
+
+def write_flown_log(path, missions, result, offset_m=None, seed=0):
+    """The sim's flight as recorded telemetry (``offset_m``: (uav, t0, t1, (3,) ENU) added)."""
+    rng = np.random.default_rng(seed)
+    t, p = result.recorder.t_s, result.recorder.positions_m.copy()  # (M,), (3, N, M)
+    if offset_m is not None:
+        i, ta, tb, d = offset_m
+        sel = (t >= ta) & (t < tb)
+        p[:, i, sel] += np.asarray(d, dtype=float)[:, None]
+    origin = (SC.origin.lat_deg, SC.origin.lon_deg, SC.origin.alt_m)
+    lat, lon, h = pymap3d.enu2geodetic(p[0], p[1], p[2], *origin)  # (N, M) each
+    with RunLog(path) as log:
+        for i, m in enumerate(missions):
+            for k in range(len(t)):
+                recv_ns = T0_NS + int(t[k] * 1e9) + int(rng.uniform(0, 0.02) * 1e9) + 5_000_000
+                log.log_frame(FrameRecord(recv_ns, Direction.RECEIVED, m.name, "GLOBAL_POSITION_INT", 33, m.sysid, 1,
+                                          b"", {"time_boot_ms": int(round(t[k] * 1000)) + 7000,
+                                                "lat": int(round(lat[i, k] * 1e7)), "lon": int(round(lon[i, k] * 1e7)),
+                                                "alt": int(round(h[i, k] * 1000)), "relative_alt": 0}))
+            for e in result.events:
+                if e.kind is EventKind.REACHED and e.vehicle == i:
+                    log.log_frame(FrameRecord(T0_NS + int(e.t_s * 1e9) + 5_000_000, Direction.RECEIVED, m.name,
+                                              "MISSION_ITEM_REACHED", 46, m.sysid, 1, b"", {"seq": e.seq}))
+        log.set_outcome(RunStatus.OK, 0)
+    return path
+
+
+def test_flown_log_of_the_sim_gives_the_sims_verdict(flight, tmp_path):
+    missions, plan, sim_report, result = flight
+    flown = flown_from_run_log(write_flown_log(tmp_path / "run.mcap", missions, result))
+    assert [v.name for v in flown.vehicles] == [m.name for m in missions]
+    report, formation, _ = check_flown(plan, SC, missions, flown, sample_hz=10.0)
+    assert sim_report.status == 0 and report.status == 0, report.violations[:3]
+    assert report.completed and report.formation_ok and report.separation_ok
+    for a, b in zip(report.cells, sim_report.cells):
+        assert a.t_open_s is not None and a.steps > 100
+        assert a.max_m < sim_report.tolerance_m / 2  # the 1e-7 deg / mm telemetry floor
+        assert abs(a.max_m - b.max_m) < 0.012
+        assert a.min_separation_m == pytest.approx(b.min_separation_m, abs=0.03)
+        assert a.pd_achieved_max == pytest.approx(b.pd_achieved_max, rel=0.05, abs=1e-6)
+        assert abs((a.t_close_s - a.t_open_s) - (b.t_close_s - b.t_open_s)) < 0.1
+    assert report.min_separation_m == pytest.approx(sim_report.min_separation_m, abs=0.03)
+    d = report.to_dict()
+    assert d["disturbance"].startswith("flown: ") and d["passed"]
+
+
+def test_an_offset_in_the_flown_log_is_that_uavs_violation(flight, tmp_path):
+    missions, plan, sim_report, result = flight
+    c = sim_report.cells[0]
+    window = (c.t_open_s + 5.0, c.t_open_s + 15.0)
+    flown = flown_from_run_log(write_flown_log(tmp_path / "run.mcap", missions, result,
+                                               offset_m=(2, *window, (0.0, 0.05, 0.0))))
+    report, _, _ = check_flown(plan, SC, missions, flown)
+    assert report.status == 1 and not report.formation_ok
+    bad = [v for v in report.violations if v.kind == "formation"]
+    assert {v.cell for v in bad} == {0} and 2 in {v.uav for v in bad}
+    assert max(v.size_m for v in bad) == pytest.approx(0.05 * (1 - 1 / len(missions)), abs=0.012)
+
+
+def test_a_partial_flight_is_incomplete(flight, tmp_path):
+    missions, plan, _, result = flight
+    flown = flown_from_run_log(write_flown_log(tmp_path / "run.mcap", missions, result))
+    cut = flown.vehicles[0]
+    t_cut = cut.t_s[len(cut.t_s) // 2]
+    import dataclasses
+
+    short = dataclasses.replace(flown, vehicles=tuple(
+        dataclasses.replace(v, t_s=v.t_s[v.t_s < t_cut], lat_deg=v.lat_deg[v.t_s < t_cut],
+                            lon_deg=v.lon_deg[v.t_s < t_cut], alt_m=v.alt_m[v.t_s < t_cut],
+                            reached=tuple(r for r in v.reached if r[0] < t_cut)) for v in flown.vehicles))
+    report, _, _ = check_flown(plan, SC, missions, short)
+    assert not report.completed and report.status == 3
