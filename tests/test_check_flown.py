@@ -108,3 +108,22 @@ def test_a_partial_flight_is_incomplete(flight, tmp_path):
                             reached=tuple(r for r in v.reached if r[0] < t_cut)) for v in flown.vehicles))
     report, _, _ = check_flown(plan, SC, missions, short)
     assert not report.completed and report.status == 3
+
+
+def test_cli_check_flown(flight, tmp_path, cli):
+    import json
+
+    from test_sim_checks import _plan_dir
+
+    missions, plan, _, result = flight
+    d = _plan_dir(tmp_path / "job", missions, plan)
+    log = write_flown_log(tmp_path / "run.mcap", missions, result)
+    r = cli("check", d, "--flown", log, env={"COLUMNS": "200"})
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "PASS" in r.stdout and "flown log:" in r.stdout and "max err mm" in r.stdout
+    rep = json.loads((d / "check.json").read_text())
+    assert rep["passed"] and rep["disturbance"] == f"flown: {log}" and len(rep["cells"]) == 2
+    assert (d / "check.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = write_flown_log(tmp_path / "bad.mcap", missions[:-1], result)  # a vehicle missing
+    r = cli("check", d, "--flown", bad, "--no-png")
+    assert r.returncode == 2 and "no vehicle uav-05" in r.stderr, r.stderr

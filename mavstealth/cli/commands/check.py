@@ -51,6 +51,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="an ArduCopter parameter of the arducopter navigator (WP_SPD, WP_SPD_UP, WP_SPD_DN, "
                    "WP_ACC, WP_ACC_Z, WP_ACC_CNR, WP_JERK, WP_RADIUS_M, ATC_INPUT_TC, ATC_ANGLE_MAX, PSC_JERK_D); "
                    "repeatable; others keep ArduCopter 4.8's defaults")
+    p.add_argument("--flown", metavar="RUN.mcap",
+                   help="check a flown log instead of flying the sim: the vehicles' positions recorded in "
+                   "the run log (`upload --start --log RUN.mcap --record S`), with the same monitors, truth "
+                   "and report")
+    p.add_argument("--flown-hz", type=finite_float(0.0, MAX_RATE_HZ, low_open=True), default=10.0,
+                   help="with --flown: the common time grid the positions are resampled onto (default 10 Hz)")
     p.add_argument("--json", metavar="PATH", help="report path (default DIR/check.json)")
     p.add_argument("--png", metavar="PATH", help="figure path (default DIR/check.png)")
     p.add_argument("--no-png", action="store_true", help="do not draw the figure")
@@ -120,10 +126,14 @@ def print_report(report, console: Console, max_rows: int = 80) -> None:
         table.caption = f"{len(report.cells) - max_rows} more cells in the JSON report"
     console.print(table)
     d = report.to_dict(max_violations=0)
-    console.print(
-        f"flight {report.t_end_s / 3600:.2f} h simulated at {report.rate_hz:g} Hz in {report.wall_s:.1f} s "
-        f"({d['real_time_factor']:.0f}x real time); completed: {report.completed}"
-    )
+    if report.disturbance.startswith("flown: "):
+        console.print(f"flown log: {report.t_end_s / 3600:.2f} h of positions resampled at {report.rate_hz:g} Hz; "
+                      f"completed: {report.completed}")
+    else:
+        console.print(
+            f"flight {report.t_end_s / 3600:.2f} h simulated at {report.rate_hz:g} Hz in {report.wall_s:.1f} s "
+            f"({d['real_time_factor']:.0f}x real time); completed: {report.completed}"
+        )
     console.print(
         f"max formation error {1e3 * report.max_error_m:.2f} mm (tolerance {tol_mm:.1f} mm); "
         f"min separation {report.min_separation_m:.3f} m at t = {report.min_separation_t_s:.1f} s "
@@ -239,6 +249,8 @@ def run(args: argparse.Namespace) -> int:
     if epoch.tzinfo is None:
         epoch = epoch.replace(tzinfo=dt.timezone.utc)
     console = Console()
+    if args.flown:
+        return _check_flown(args, plan, scenario, missions, console, json_path, png_path)
     planned = max(max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions)
     with Progress(TextColumn("flying {task.fields[n]} UAVs"), BarColumn(), TextColumn("{task.completed:.0f} s sim"),
                   TimeElapsedColumn(), console=console, transient=True) as bar:
@@ -251,5 +263,24 @@ def run(args: argparse.Namespace) -> int:
     console.print(f"wrote {json_path}")
     if png_path is not None:
         plot_report(report, result.extra["formation"], result.extra["separation"], png_path)
+        console.print(f"wrote {png_path}")
+    return int(report.status)
+
+
+def _check_flown(args, plan, scenario, missions, console, json_path, png_path) -> int:
+    """``--flown RUN.mcap``: the recorded flight, checked as the sim's (``sim.core.flown.check_flown``)."""
+    from mavstealth.runlog.flown import flown_from_run_log
+    from sim.core.flown import check_flown
+
+    flown = flown_from_run_log(args.flown)
+    try:
+        report, formation, separation = check_flown(plan, scenario, missions, flown, sample_hz=args.flown_hz)
+    except (KeyError, ValueError) as exc:
+        raise MissionFileError(f"--flown {args.flown}: {exc.args[0] if exc.args else exc}") from None
+    print_report(report, console, args.max_rows)
+    atomic_write_text(json_path, json.dumps(report.to_dict(), indent=1) + "\n")
+    console.print(f"wrote {json_path}")
+    if png_path is not None:
+        plot_report(report, formation, separation, png_path)
         console.print(f"wrote {png_path}")
     return int(report.status)
