@@ -32,7 +32,7 @@ def test_one_track_per_held_segment_same_times_for_every_uav(missions):
         assert [(a.t_entry_s, a.t_exit_s) for a in t.tracks] == [(b.t_entry_s, b.t_exit_s) for b in tables[0].tracks]
 
 
-@pytest.mark.parametrize("start_s, per_change_s, per_waypoint_s", [(0.0, 0.0, 0.0), (41.5, 3.0, 3.2), (10.0, 1.0, 0.0)])
+@pytest.mark.parametrize("start_s, per_change_s, per_waypoint_s", [(0.0, 0.0, 0.0), (45.5, 8.0, 3.2), (10.0, 1.0, 0.0)])
 def test_delays_add_per_segment_per_change_and_per_waypoint(missions, start_s, per_change_s, per_waypoint_s):
     m = missions[0]
     t = track_table(m, NavigatorDelays(start_s, per_change_s, per_waypoint_s))

@@ -46,8 +46,8 @@ class NavigatorDelays:
     shipped plan (docs/sitl.md, "Time-keeping").
     """
 
-    start_s: float = 41.5
-    per_change_s: float = 3.0
+    start_s: float = 45.5
+    per_change_s: float = 8.0
     per_waypoint_s: float = 3.2
 
     def __post_init__(self):

@@ -84,6 +84,32 @@ def takeoff_position(mission: Mission) -> tuple[float, float]:
     return mission.home_lat_deg, mission.home_lon_deg
 
 
+def through_cells(mission: Mission, cells: int) -> Mission:
+    """``mission`` cut after the exit of held segment ``cells - 1``: its items up to the item
+    after that exit, then RETURN_TO_LAUNCH; segments and metadata kept for those cells.
+
+    The shipped missions (758 items) do not fit SITL's mission storage (NO_SPACE); flights of
+    the first cells need only their part.
+    """
+    import dataclasses
+
+    from mavstealth.model.mission_item import MavFrame, MissionItem
+
+    if not 1 <= cells <= len(mission.segments):
+        raise SitlError(f"{mission.name}: cells {cells} must be in [1, {len(mission.segments)}]")
+    last = mission.segments[cells - 1].exit_seq + 1
+    items = mission.items[:last + 1] + (MissionItem(seq=last + 1, command=MavCmd.NAV_RETURN_TO_LAUNCH,
+                                                    frame=MavFrame.MISSION),)
+    md = dict(mission.metadata)
+    seqs = list(md.get("waypoint_seqs") or ())
+    keep = sum(1 for q in seqs if q <= last)
+    for key in ("waypoint_seqs", "waypoint_kinds", "waypoint_cells", "arrival_s", "departure_s", "leg_speeds_m_s"):
+        if isinstance(md.get(key), list) and len(md[key]) == len(seqs):
+            md[key] = md[key][:keep]
+    return dataclasses.replace(mission, items=items, segments=mission.segments[:cells],
+                               leg_times_s=mission.leg_times_s[:max(0, keep - 1)], metadata=md)
+
+
 def vehicles_for_missions(missions, first_instance: int = 0) -> tuple[SitlVehicle, ...]:
     """One vehicle per mission: its sysid, and its pad (the take-off position) as home."""
     out = []
@@ -209,13 +235,17 @@ class SitlFleet:
         SITL frame (``--model``), default ``+``.
     wipe : bool
         ``-w``: start from the defaults, not the instance's saved ``eeprom.bin``.
+    scripts : mapping, optional
+        Lua scripts per instance number: ``{instance: {file name: text}}``, written into the
+        instance's ``scripts/`` directory before it boots, with ``SCR_ENABLE 1`` in its
+        parameter file (the time-keeping of ``mavstealth.io.timekeeping_files``).
 
     Use as a context manager: the instances run inside the ``with`` block.
     """
 
     def __init__(self, vehicles, workdir, *, binary=None, speedup: float = 1.0, params=(),
                  boot_timeout_s: float = 90.0, stop_timeout_s: float = 10.0, model: str = "+",
-                 wipe: bool = True):
+                 wipe: bool = True, scripts=None):
         self.vehicles = tuple(vehicles)
         if not self.vehicles:
             raise SitlError("no vehicles to start")
@@ -232,6 +262,10 @@ class SitlFleet:
         self.stop_timeout_s = float(stop_timeout_s)
         self.model = model
         self.wipe = wipe
+        self.scripts = {int(k): dict(v) for k, v in (scripts or {}).items()}
+        unknown = set(self.scripts) - {v.instance for v in self.vehicles}
+        if unknown:
+            raise SitlError(f"scripts for instances {sorted(unknown)}: no such vehicle")
         self.running: list[SitlProcess] = []
 
     # --- life cycle ------------------------------------------------------------------------
@@ -255,12 +289,20 @@ class SitlFleet:
         lines = [f"# written by mavstealth for {v.label or f'instance {v.instance}'}", f"MAV_SYSID {v.sysid}"]
         for p in self.params:
             lines += [f"# {p.reason}", p.line()]
+        if self.scripts.get(v.instance):
+            lines += ["# Lua scripts in scripts/: " + ", ".join(sorted(self.scripts[v.instance])), "SCR_ENABLE 1"]
         return "\n".join(lines) + "\n"
 
     def _start_one(self, v: SitlVehicle) -> SitlProcess:
         wd = self.workdir / f"inst{v.instance}"
         wd.mkdir(parents=True, exist_ok=True)
         (wd / PARAM_FILE_NAME).write_text(self._param_text(v))
+        if self.scripts.get(v.instance):
+            (wd / "scripts").mkdir(exist_ok=True)
+            for name, text in self.scripts[v.instance].items():
+                if "/" in name or name.startswith("."):
+                    raise SitlError(f"script name {name!r}: must be a plain file name")
+                (wd / "scripts" / name).write_text(text)
         here = self.binary.parent
         argv = [str(self.binary), "--model", self.model, "--speedup", f"{self.speedup:g}",
                 "--defaults", f"{here / DEFAULTS_NAME},{PARAM_FILE_NAME}",

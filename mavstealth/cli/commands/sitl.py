@@ -14,6 +14,9 @@ from rich.table import Table
 from mavstealth.model.errors import MavstealthError
 from mavstealth.cli.commands import COMMANDS
 
+# what the time-keeping achieved on this SITL build (tests/bench/bench_timekeeping.py, docs/sitl.md)
+TIMEKEEPING_NOTE = ("Measured: see docs/sitl.md; the schedule's lateness budget (NavigatorDelays) is "
+                    "calibrated for ArduCopter 4.8.0-dev SITL with the derived parameters.")
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
 
 
@@ -40,6 +43,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--home", metavar="LAT,LON,ALT", help="home of instances without a mission, degrees "
                    "and metres AMSL (default ArduPilot's CMAC)")
     s.add_argument("--sysid-base", type=int, default=1, help="sysid of the first instance without a mission")
+    s.add_argument("--timekeeping", action="store_true",
+                   help="give every instance the onboard time-keeping Lua script of its mission (scripts/, "
+                   "SCR_ENABLE 1): the held segments are flown in GUIDED on the fleet's shared schedule "
+                   "(docs/sitl.md, Time-keeping); needs --missions")
     s.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
     s.set_defaults(func=run_serve)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -67,6 +74,9 @@ def run_serve(args: argparse.Namespace) -> int:
         raise MavstealthError(f"--speedup {args.speedup}: must be > 0")
     binary = find_binary(args.binary)  # before any work: a clear error when it is missing
     params = ()
+    scripts = None
+    if args.timekeeping and not args.missions:
+        raise MavstealthError("--timekeeping needs --missions (the script is generated from each mission)")
     if args.missions:
         from mavstealth.io.mission_files import read_mission_dir
 
@@ -77,6 +87,11 @@ def run_serve(args: argparse.Namespace) -> int:
             missions = missions[:args.count]
         vehicles = vehicles_for_missions(missions)
         params = mission_params(missions)
+        if args.timekeeping:
+            from mavstealth.io.timekeeping_files import SCRIPT_NAME, lua_script
+            from mavstealth.missions.timekeeping import track_table
+
+            scripts = {v.instance: {SCRIPT_NAME: lua_script(track_table(m))} for m, v in zip(missions, vehicles)}
     else:
         vehicles = vehicles_for_count(args.count or 1, _parse_home(args.home), args.sysid_base)
     workdir = args.workdir or tempfile.mkdtemp(prefix="mavstealth-sitl-")
@@ -86,7 +101,8 @@ def run_serve(args: argparse.Namespace) -> int:
     status = 0
     t0 = time.monotonic()
     try:
-        fleet = SitlFleet(vehicles, workdir, binary=binary, speedup=args.speedup, params=params)
+        fleet = SitlFleet(vehicles, workdir, binary=binary, speedup=args.speedup, params=params,
+                           scripts=scripts)
         with fleet:
             table = Table(title=f"{len(vehicles)} ArduCopter SITL instance(s), speedup {args.speedup:g}, in {workdir}")
             for col in ("vehicle", "sysid", "endpoint (GCS side)", "home (pad)", "pid", "boot s"):
@@ -97,6 +113,9 @@ def run_serve(args: argparse.Namespace) -> int:
             console.print(table)
             for p in params:
                 console.print(f"  {p.name} = {p.value:g}  ({p.reason})")
+            if scripts:
+                console.print(f"  time-keeping: scripts/{SCRIPT_NAME} in every instance (SCR_ENABLE 1). "
+                              + TIMEKEEPING_NOTE)
             console.print("Ctrl-C to stop.")
             deadline = None if args.duration is None else t0 + args.duration
             while not stop.is_set():

@@ -1,0 +1,267 @@
+"""Benchmark: the formation in the held segments on ArduCopter SITL, with and without the
+onboard time-keeping (issue 12 item 4). Run by hand (2 or 3 instances, 2-5 min wall each flight):
+
+    MAVSTEALTH_ARDUCOPTER_SITL=../shared/ardupilot-sitl/arducopter \\
+        python tests/bench/bench_timekeeping.py [--missions DIR] [--uavs 2] [--speedup 10] [--cells 3] \\
+            [--mode both|with|without] [--workdir DIR] [--logs DIR]
+
+uav-01..N fly their missions, cut after cell CELLS-1 (``sim.sitl.harness.through_cells``: the
+whole missions do not fit SITL's mission storage), uploaded and started together
+(``upload --start``). With the time-keeping each instance also gets its Lua script
+(``mavstealth.io.timekeeping_files``). Truth is SITL's ``SIM2`` (400 Hz), turned into WGS84 ENU
+as in ``bench_sitl.py``; every vehicle's clock is aligned at its switch to AUTO (the
+synchronized start: SITL instances have no shared clock). The held-segment window of a cell
+is from the last vehicle's entry to the first vehicle's exit: ``MISE`` item starts without the
+time-keeping, the script's ``MSTK`` entry/exit events with it. The error is the relative
+position of uav-k to uav-01 against the planned one (from the waypoints as ArduPilot stores
+them): per cell and pair, mean / 95th percentile / max, and the share of samples <= 30 mm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+os.environ.setdefault("MAVLINK20", "1")
+
+from sim.sitl.params import SitlParam  # noqa: E402
+from bench_sitl import ARDUCOPTER_AUTO, LOG_PARAMS, ned_to_geodetic, waypoint_enu  # noqa: E402
+
+from mavstealth.mavlink.fleet import Fleet  # noqa: E402
+from mavstealth.mavlink.upload import UploadOptions, upload_fleet  # noqa: E402
+from sim.sitl.harness import ENV_BINARY, SitlFleet, through_cells, vehicles_for_missions  # noqa: E402
+
+TOLERANCE_M = 0.03
+EXTRA_PARAMS = tuple(SitlParam(n, float(v), "bench_timekeeping --param") for n, v in
+                     (kv.split("=") for kv in os.environ.get("MAVSTEALTH_TK_PARAMS", "").split(",") if kv))
+EV_EPOCH, EV_TAKEOVER, EV_ENTRY, EV_EXIT, EV_ABORT = 0, 1, 2, 3, 4
+
+
+def timekeeping_scripts(missions, vehicles, cells):
+    from mavstealth.io.timekeeping_files import SCRIPT_NAME, lua_script
+    from mavstealth.missions.timekeeping import track_table
+
+    return {v.instance: {SCRIPT_NAME: lua_script(track_table(m, cells=cells))} for m, v in zip(missions, vehicles)}
+
+
+def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, timeout_s: float):
+    """Upload + start, wait until every vehicle started the item after cell CELLS-1's exit."""
+    from pymavlink import mavutil
+
+    from mavstealth.missions.autopilot_params import mission_params
+
+    vehicles = vehicles_for_missions(missions)
+    scripts = timekeeping_scripts(missions, vehicles, cells) if timekeeping else None
+    done_seq = missions[0].segments[cells - 1].exit_seq
+    fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", missions)
+    with SitlFleet(vehicles, workdir, speedup=speedup, params=tuple(mission_params(missions)) + LOG_PARAMS + EXTRA_PARAMS,
+                   scripts=scripts) as sitl:
+        report = upload_fleet(missions, fleet_map, UploadOptions(start=True))
+        if not report.ok:
+            raise SystemExit(f"fly: start failed: {[r.error for r in report.results]}")
+        t0 = time.monotonic()
+        conns = [mavutil.mavlink_connection(v.endpoint, source_system=254, retries=3) for v in sitl.vehicles]
+        current = [0] * len(conns)
+        texts = set()
+        try:
+            while min(current) < done_seq and time.monotonic() - t0 < timeout_s:
+                for k, c in enumerate(conns):
+                    while (msg := c.recv_match(type=["MISSION_ITEM_REACHED", "STATUSTEXT"], blocking=False)) is not None:
+                        if msg.get_type() == "STATUSTEXT":
+                            if "mavstealth" in msg.text or "Lua" in msg.text or "script" in msg.text.lower():
+                                texts.add(f"{missions[k].name}: {msg.text}")
+                        else:
+                            current[k] = max(current[k], msg.seq)
+                time.sleep(0.2)
+            time.sleep(2.0)  # the exit event is logged at the hand-back
+        finally:
+            for c in conns:
+                c.close()
+        wall = time.monotonic() - t0
+        logs = [sitl.logs(v)[-1] for v in sitl.vehicles]
+    return vehicles, logs, wall, current, done_seq, report.start_spread_s, sorted(texts)
+
+
+def read_log(path: Path):
+    """SIM2 (t s, NED m), MISE {seq: first start s}, AUTO switch s, MSTK [(t s, cell, ev, tau, err, blend)]."""
+    from pymavlink import DFReader
+
+    r = DFReader.DFReader_binary(str(path), zero_time_base=False)
+    t, ned, mise, auto_s, mstk = [], [], {}, None, []
+    while (m := r.recv_match(type=["SIM2", "MISE", "MODE", "MSTK"])) is not None:
+        kind = m.get_type()
+        if kind == "SIM2":
+            t.append(m.TimeUS)
+            ned.append((m.PN, m.PE, m.PD))
+        elif kind == "MISE":
+            mise.setdefault(int(m.CNum), m.TimeUS * 1e-6)
+        elif kind == "MODE" and int(m.Mode) == ARDUCOPTER_AUTO and auto_s is None:
+            auto_s = m.TimeUS * 1e-6
+        elif kind == "MSTK":
+            mstk.append((m.TimeUS * 1e-6, int(m.Cell), int(m.Ev), float(m.Tau), float(m.Err), float(m.Blend)))
+    return np.array(t) * 1e-6, np.array(ned), mise, auto_s, mstk
+
+
+def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str = "auto"):
+    """Per (uav, cell): error statistics of uav-k relative to uav-01; and the script events.
+
+    ``align``: each vehicle's clock starts at its switch to AUTO (``"auto"``, the MODE log
+    message) or at the script's epoch (``"epoch"``, its MSTK event 0: the shared clock the
+    script plays against, read by the script some ms after the switch).
+    """
+    import pymap3d
+
+    ref = vehicles[0].home[:3]
+    tracks = []
+    for v, path in zip(vehicles, logs):
+        t, ned, mise, auto_s, mstk = read_log(path)
+        if auto_s is None:
+            raise SystemExit(f"{path}: no switch to AUTO")
+        epoch = [s for s, _c, e, *_ in mstk if e == EV_EPOCH]
+        switch_s = auto_s
+        if align == "epoch":
+            if not epoch:
+                raise SystemExit(f"{path}: no time-keeping epoch (MSTK event 0)")
+            auto_s = epoch[0]
+        lat, lon, h = ned_to_geodetic(ned, v.home)
+        enu = np.column_stack(pymap3d.geodetic2enu(lat, lon, h, *ref))
+        tracks.append(dict(t=t - auto_s, enu=enu, mise={k: s - auto_s for k, s in mise.items()},
+                           mstk=[(s - auto_s, *rest) for s, *rest in mstk], auto_s=auto_s,
+                           epoch_after_auto_s=(epoch[0] - switch_s) if epoch else None))
+    rows = []
+    for k in range(cells):
+        spans = []
+        for m, tr in zip(missions, tracks):
+            seg = m.segments[k]
+            if timekeeping:
+                ev = {e: s for s, c, e, *_ in tr["mstk"] if c == seg.cell}
+                spans.append((ev[EV_ENTRY], ev[EV_EXIT]) if EV_ENTRY in ev and EV_EXIT in ev else None)
+            else:
+                mi = tr["mise"]
+                spans.append((mi[seg.exit_seq], mi[seg.exit_seq + 1])
+                             if seg.exit_seq in mi and seg.exit_seq + 1 in mi else None)
+        if None in spans:
+            rows.append((k, None))
+            continue
+        lo, hi = max(a for a, _ in spans), min(b for _, b in spans)
+        t1, e1 = tracks[0]["t"], tracks[0]["enu"]
+        sel = (t1 >= lo) & (t1 <= hi)
+        tau, p1 = t1[sel], e1[sel]
+        w_in0 = waypoint_enu(missions[0], missions[0].segments[k].entry_seq, ref)
+        w_out0 = waypoint_enu(missions[0], missions[0].segments[k].exit_seq, ref)
+        leg = w_out0 - w_in0
+        u = leg / np.linalg.norm(leg)
+        f = np.clip(((p1 - w_in0) @ u) / np.linalg.norm(leg), 0.0, 1.0)[:, None]
+        per_uav = []
+        for j in range(1, len(missions)):
+            tr, m = tracks[j], missions[j]
+            pj = np.column_stack([np.interp(tau, tr["t"], tr["enu"][:, a]) for a in range(3)])
+            d_in = waypoint_enu(m, m.segments[k].entry_seq, ref) - w_in0
+            d_out = waypoint_enu(m, m.segments[k].exit_seq, ref) - w_out0
+            err = (pj - p1) - (d_in + f * (d_out - d_in))
+            mag = np.linalg.norm(err, axis=1)
+            per_uav.append(dict(uav=m.name, n=int(sel.sum()), mean=float(mag.mean()),
+                                p95=float(np.percentile(mag, 95)), max=float(mag.max()),
+                                along_mean=float((err @ u).mean()), within=float((mag <= TOLERANCE_M).mean()),
+                                mags=mag))
+        rows.append((k, dict(span=(lo, hi), per_uav=per_uav)))
+    return rows, tracks
+
+
+def report(label, rows, tracks, missions, timekeeping: bool, align: str = "auto") -> float:
+    where = "each vehicle's switch to AUTO" if align == "auto" else "each script's epoch"
+    print(f"\n  {label}: relative error to uav-01 in the held segments (SIM2 truth), clocks aligned at {where}")
+    print("     cell  uav     window s        samples  mean m   p95 m    max m   along mean m  <=30mm")
+    pooled = []
+    for k, r in rows:
+        if r is None:
+            print(f"     {k:>4}  (not flown by every vehicle)")
+            continue
+        for p in r["per_uav"]:
+            pooled.append(p["mags"])
+            print(f"     {k:>4}  {p['uav']}  {r['span'][0]:7.1f}-{r['span'][1]:7.1f}  {p['n']:>7}  {p['mean']:7.4f}"
+                  f"  {p['p95']:7.4f}  {p['max']:7.4f}  {p['along_mean']:+11.4f}  {100 * p['within']:5.1f}%")
+    share = float((np.concatenate(pooled) <= TOLERANCE_M).mean()) if pooled else 0.0
+    print(f"     all held-segment samples within {1e3 * TOLERANCE_M:.0f} mm: {100 * share:.1f}%")
+    if timekeeping:
+        print("     script events (s from AUTO): epoch - AUTO switch ms; take-over tau s, along error m, blend s; "
+              "entry along error m")
+        for m, tr in zip(missions, tracks):
+            ev = tr["mstk"]
+            lag = tr["epoch_after_auto_s"]
+            parts = [f"epoch {1e3 * lag:.1f} ms after AUTO" if lag is not None else "no epoch"]
+            for s, c, e, tau, err, bl in ev:
+                if e == EV_TAKEOVER:
+                    parts.append(f"c{c} take-over tau {tau:+.2f} err {err:+.2f} blend {bl:.1f}")
+                elif e == EV_ENTRY:
+                    parts.append(f"entry err {err:+.3f}")
+                elif e == EV_ABORT:
+                    parts.append(f"c{c} ABORT at tau {tau:+.2f}")
+            print(f"     {m.name}: " + "; ".join(parts))
+    return share
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--missions", help="plan directory (default: `mavstealth run ... --no-sim` into the workdir)")
+    ap.add_argument("--uavs", type=int, default=2, help="uav-01..N (default 2, at most 3)")
+    ap.add_argument("--speedup", type=float, default=10.0, help="SITL speed-up (default 10)")
+    ap.add_argument("--cells", type=int, default=3, help="fly through cells 0..CELLS-1 (default 3)")
+    ap.add_argument("--mode", choices=("both", "with", "without"), default="both")
+    ap.add_argument("--timeout", type=float, default=480.0, help="wall seconds per flight (default 480)")
+    ap.add_argument("--workdir", help="keep the SITL working directories here (default: a temp dir)")
+    ap.add_argument("--logs", metavar="DIR", help="only analyse an earlier run's logs (its with/ or without/ dir)")
+    args = ap.parse_args(argv)
+    if not 2 <= args.uavs <= 3:
+        raise SystemExit("--uavs must be 2 or 3")
+    if not os.environ.get(ENV_BINARY) and not args.logs:
+        raise SystemExit(f"set {ENV_BINARY} to the ArduCopter SITL binary")
+    from mavstealth.io.mission_files import read_mission_dir
+
+    work = Path(args.workdir or tempfile.mkdtemp(prefix="bench-tk-"))
+    plan = args.missions
+    if plan is None:
+        from mavstealth.cli.main import main as cli
+
+        plan = str(work / "plan")
+        if cli(["run", str(HERE.parents[1] / "missions" / "paper-six-radars.toml"), "--out", plan,
+                "--no-sim", "--no-progress"]) != 0:
+            raise SystemExit("planning failed")
+    missions = [through_cells(m, args.cells) for m in read_mission_dir(plan)[:args.uavs]]
+    print(f"missions: {', '.join(m.name for m in missions)} through cells 0-{args.cells - 1} "
+          f"({len(missions[0].items)} items each) from {plan}; SITL x{args.speedup:g}")
+    if args.logs:
+        tk = "without" not in Path(args.logs).name
+        vehicles = vehicles_for_missions(missions)
+        logs = [sorted((Path(args.logs) / f"inst{v.instance}" / "logs").glob("*.BIN"))[-1] for v in vehicles]
+        for align in ("auto", "epoch") if tk else ("auto",):
+            rows, tracks = analyse(missions, vehicles, logs, args.cells, tk, align)
+            report("with time-keeping" if tk else "without time-keeping", rows, tracks, missions, tk, align)
+        return 0
+    modes = {"both": (False, True), "with": (True,), "without": (False,)}[args.mode]
+    for tk in modes:
+        name = "with" if tk else "without"
+        vehicles, logs, wall, current, done_seq, spread, texts = fly(missions, work / name, args.speedup, args.cells,
+                                                                    tk, args.timeout)
+        reached = "reached" if min(current) >= done_seq else f"NOT reached (items {current})"
+        print(f"\n{name} time-keeping: item {done_seq} {reached} in {wall:.0f} s wall; start spread "
+              f"{1e3 * (spread or 0):.1f} ms wall; logs in {work / name}")
+        for t in texts:
+            print(f"     {t}")
+        for align in ("auto", "epoch") if tk else ("auto",):
+            rows, tracks = analyse(missions, vehicles, logs, args.cells, tk, align)
+            report(f"{name} time-keeping", rows, tracks, missions, tk, align)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
