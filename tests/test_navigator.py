@@ -187,14 +187,35 @@ def test_cli_check_navigator_option(tmp_path, cli):
 
 
 @pytest.fixture(scope="module")
-def shipped_pair(tmp_path_factory):
-    """uav-01 and uav-02 of the shipped job (planned here, ~20 s)."""
+def shipped_job(tmp_path_factory):
+    """The shipped job's plan directory (planned here, ~20 s)."""
     from mavstealth.cli.main import main as cli_main
-    from mavstealth.io.mission_files import read_mission_dir
 
     out = tmp_path_factory.mktemp("shipped") / "job"
     assert cli_main(["run", str(SHIPPED_SCENARIO), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return read_mission_dir(out)[:2]
+    return out
+
+
+@pytest.fixture(scope="module")
+def shipped_pair(shipped_job):
+    """uav-01 and uav-02 of the shipped job."""
+    from mavstealth.io.mission_files import read_mission_dir
+
+    return read_mission_dir(shipped_job)[:2]
+
+
+@pytest.mark.slow
+def test_shipped_missions_fail_the_formation_check_with_the_arducopter_navigator(shipped_job):
+    # SITL, defaults: 7.5-9.4 m along-track relative error in the held segments, no sample within
+    # 30 mm (issue 12). uav-01..03 of the shipped job, the whole mission (~1.5 min)
+    from mavstealth.cli.commands.check import _read_inputs
+
+    plan, scenario, missions = _read_inputs(shipped_job)
+    vp = VehicleParams.from_scenario(scenario, navigator=Navigator.ARDUCOPTER)
+    report, _ = run_check(plan, scenario, missions[:3], params=vp)
+    assert report.completed
+    assert not report.formation_ok and report.status == 1
+    assert report.max_error_m > 1.0  # metres, against a 30 mm tolerance
 
 
 @pytest.mark.slow
