@@ -484,8 +484,8 @@ def test_sigkill_mid_sim_keeps_the_sim_up_to_a_flush_interval_before(tmp_path):
     fixes = times.get(rs.SIM_FIX_PREFIX + "uav-01", [])
     assert fixes, f"no sim message in the file: {sorted(times)}"
     logged_s = (max(fixes) - min(fixes)) / 1e9  # the first fix is at sim time 0
-    # the fixes come every 10 s, a formation error waits for up to 16.5 s of samples
-    assert logged_s >= reached_s - 30.0, (logged_s, reached_s)
+    # the fixes come every 10 s, a formation error waits for up to 32 s of samples (a full chunk)
+    assert logged_s >= reached_s - 45.0, (logged_s, reached_s)
     for topic in (rs.SIM_TF, rs.SIM_SEPARATION, rs.SIM_SWARM, rs.SIM_FORMATION_ERROR):
         assert topic in times, topic
     contents = read_run_log(out / "run.mcap")
@@ -505,8 +505,12 @@ def test_streamed_sim_track_equals_the_whole_flight_track(tmp_path):
     from sim.core.checks import run_check
 
     path = tmp_path / "small.toml"
-    path.write_text(SMALL, encoding="utf-8")
+    # 12 UAVs: numpy sums 8 or more terms pairwise, in an order that depends on the memory layout
+    path.write_text(SMALL.replace("uav_count = 4", "uav_count = 12").replace("box_m = [12.0, 12.0, 4.0]",
+                                                                             "box_m = [30.0, 30.0, 8.0]"),
+                    encoding="utf-8")
     scenario = read_scenario(path)
+    assert scenario.swarm.uav_count == 12
     out = tmp_path / "out"
     options = RunOptions(out_dir=out, log_rates=SimLogRates(track_period_s=2.0, fix_period_s=4.0, scene_period_s=6.0))
     with RunLog(out / "run.mcap", chunk_size_bytes=64 * 1024) as log:

@@ -476,9 +476,9 @@ class SimLogObserver:
     recorded flight (the same windows, from the flight's ``FormationMonitor``, and the same chunks
     of samples for the local frame), and feeds them to a :class:`~mavstealth.runlog.messages.SimTrackStream`:
     the log holds the messages :meth:`RunJob.log_sim` builds from the whole flight. A sample waits
-    until its error is settled: at most until its chunk has half its samples (16.5 s of flight at
-    2 Hz). A window the flight never closes (a run that did not finish) keeps the errors already
-    written, where the whole-flight track has none.
+    until its error is settled: at most until its chunk is full (``CHUNK_STEPS`` samples, 32 s of
+    flight at 2 Hz). A window the flight never closes (a run that did not finish) keeps the errors
+    already written, where the whole-flight track has none.
     """
 
     def __init__(self, job: "RunJob", formation, record_every: int, epoch_ns: int):
@@ -497,6 +497,7 @@ class SimLogObserver:
         self._cell = np.zeros(0, dtype=np.int64)
         self._first = np.full(n_cells, -1)  # first sample of each cell's held window
         self._done = np.full(n_cells, -1)  # samples up to here have their error in that cell
+        self._settled = np.zeros(n_cells, dtype=bool)  # closed windows whose samples all have it
         self._written = 0  # samples handed to the stream
 
     def on_block(self, k_first: int, t_s: np.ndarray, p: np.ndarray, events) -> None:
@@ -528,7 +529,7 @@ class SimLogObserver:
         samples (from the first) are settled in every cell."""
         t = self._t[:self._n]
         ready = self._n
-        for c in range(self._formation.n_cells):
+        for c in np.flatnonzero(~self._settled).tolist():
             t_open, t_close = self._formation.window(c)
             if math.isnan(t_open) or t_close <= t_open:
                 continue  # not open yet (opens after every kept sample), or empty
@@ -541,16 +542,22 @@ class SimLogObserver:
                 continue
             if self._first[c] < 0:
                 self._first[c] = self._done[c] = first
-            # _track's chunks of CHUNK_STEPS samples from the window's first; a chunk's local frame
-            # is taken at its middle sample, settled once the chunk has it (or the window closed)
+            # _track's chunks of CHUNK_STEPS samples from the window's first (a chunk's local frame is
+            # taken at its middle sample); a chunk is settled when full or when the window closed,
+            # computed on the same samples as _track computes it (so to the last bit)
             last_start = first + ((end - 1 - first) // CHUNK_STEPS) * CHUNK_STEPS
-            settled = end if closed or end - last_start > CHUNK_STEPS // 2 else last_start
+            settled = end if closed or end - last_start == CHUNK_STEPS else last_start
             if not closed:
                 ready = min(ready, settled)
             done = int(self._done[c])
+            self._settled[c] = closed and settled == end  # nothing more to do for this cell
+            if done >= settled:
+                continue
             for a in range(first + ((done - first) // CHUNK_STEPS) * CHUNK_STEPS, settled, CHUNK_STEPS):
                 b = min(a + CHUNK_STEPS, end)
-                e = self._formation.errors(c, np.ascontiguousarray(self._p[..., a:b]))
+                # (indexed as _track indexes the recorded positions: the same memory layout, so the
+                # same summation order)
+                e = self._formation.errors(c, self._p[..., np.arange(a, b)])
                 norm = np.sqrt((e * e).sum(axis=0)).T  # (b - a, N)
                 lo = max(a, done)
                 take = self._cell[lo:b] <= c  # several windows: the last cell's error (as _track)
