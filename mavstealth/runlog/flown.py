@@ -2,15 +2,22 @@
 
 ``mavstealth upload --start --log RUN.mcap --record S`` logs every MAVLink frame each vehicle
 sent (``/mavlink/<vehicle>``, decoded fields at the ground station's receive time). This module
-picks, per vehicle, the received GLOBAL_POSITION_INT (position) and MISSION_ITEM_REACHED (item
-reached) frames.
+picks, per vehicle, the received GLOBAL_POSITION_INT (position), MISSION_ITEM_REACHED (item
+reached) and SYSTEM_TIME (the vehicle's UTC against its boot clock) frames.
 
-Timing: a position's time is the vehicle's own ``time_boot_ms`` carried onto the ground
-station's clock by the vehicle's smallest seen ``receive - boot`` offset (the least delayed
-frame), so link jitter does not become along-track error (1 ms at 15 m/s is 15 mm); a vehicle
-clock that runs at another rate than the ground station's (SITL at ``--speedup``) is scaled by
-the fitted rate, so every vehicle is on the ground station's clock. A reached item is timed at
-its receive time (the message carries no time of its own). Repeated positions (the same
+Clock. A position is timed by the vehicle's own ``time_boot_ms`` (when the state was valid),
+never by its receive time: link jitter would become along-track error (1 ms at 15 m/s is
+15 mm). The boot clocks go onto one clock for all vehicles:
+
+* when every vehicle sent SYSTEM_TIME with a UTC time (GPS time on a real autopilot; the
+  model's epoch + time in the built-in sim), by each vehicle's median ``utc - boot``;
+* else onto the ground station's clock: a line fitted through (boot, receive) per vehicle
+  (its slope is 1 unless the vehicle's clock runs faster, as SITL's at ``--speedup``) shifted
+  to the least-delayed frame. Independent vehicle clocks are then aligned only to the link's
+  delay spread, which the report's formation error includes.
+
+A reached item carries no time of its own: its receive time goes onto the vehicle's boot clock
+through the fitted line, then onto the common clock. Repeated positions (the same
 ``time_boot_ms``) are dropped.
 """
 
@@ -26,39 +33,50 @@ from mavstealth.runlog import schemas as rs
 from mavstealth.runlog.review import read_run_log
 
 
+def _frames(contents, topic):
+    name = topic[len(rs.MAVLINK_PREFIX):]
+    pos, reached, utc = [], [], []
+    for t_ns, msg in contents.timed(topic):
+        if msg.get("direction") != "received":
+            continue
+        f = msg.get("fields", {})
+        kind = msg.get("msg_name")
+        name = msg.get("vehicle", name)
+        if kind == "GLOBAL_POSITION_INT":
+            pos.append((t_ns * 1e-9, f["time_boot_ms"] * 1e-3, f["lat"] * 1e-7, f["lon"] * 1e-7, f["alt"] * 1e-3))
+        elif kind == "MISSION_ITEM_REACHED":
+            reached.append((t_ns * 1e-9, int(f["seq"])))
+        elif kind == "SYSTEM_TIME" and f.get("time_unix_usec", 0) > 0:
+            utc.append(f["time_unix_usec"] * 1e-6 - f["time_boot_ms"] * 1e-3)
+    return name, np.array(pos).reshape(-1, 5), reached, utc
+
+
 def flown_from_run_log(path: str | Path) -> FlownLog:
     """The vehicles whose positions ``path`` recorded (MAVLink frames received, per vehicle topic)."""
     contents = read_run_log(path)
-    vehicles = []
-    for topic in sorted(t for t in contents.raw if t.startswith(rs.MAVLINK_PREFIX)):
-        recv_s, boot_s, lat, lon, alt, reached = [], [], [], [], [], []
-        name = topic[len(rs.MAVLINK_PREFIX):]
-        for t_ns, msg in contents.timed(topic):
-            if msg.get("direction") != "received":
-                continue
-            f = msg.get("fields", {})
-            kind = msg.get("msg_name")
-            name = msg.get("vehicle", name)
-            if kind == "GLOBAL_POSITION_INT":
-                recv_s.append(t_ns * 1e-9)
-                boot_s.append(f["time_boot_ms"] * 1e-3)
-                lat.append(f["lat"] * 1e-7)
-                lon.append(f["lon"] * 1e-7)
-                alt.append(f["alt"] * 1e-3)
-            elif kind == "MISSION_ITEM_REACHED":
-                reached.append((t_ns * 1e-9, int(f["seq"])))
-        if not recv_s:
-            continue
-        recv, boot = np.array(recv_s), np.array(boot_s)
-        rate = 1.0
-        if len(boot) > 2 and np.ptp(boot) > 0:
-            rate = float(np.polyfit(boot, recv, 1)[0])  # SITL at --speedup K: 1/K wall s per vehicle s
-        t = rate * boot + float(np.min(recv - rate * boot))
-        order = np.argsort(boot, kind="stable")
-        keep = order[np.concatenate([[True], np.diff(boot[order]) > 0])]
-        vehicles.append(FlownVehicle(name, t[keep], np.array(lat)[keep], np.array(lon)[keep], np.array(alt)[keep],
-                                     tuple(sorted(reached))))
-    if not vehicles:
+    found = [_frames(contents, t) for t in sorted(contents.raw) if t.startswith(rs.MAVLINK_PREFIX)]
+    found = [f for f in found if len(f[1])]
+    if not found:
         raise RunLogError(f"{path}: no recorded positions (GLOBAL_POSITION_INT received) in the run log; "
                           "record them with `mavstealth upload --start --log RUN.mcap --record S`")
+    use_utc = all(f[3] for f in found)
+    vehicles = []
+    for name, pos, reached, utc in found:
+        recv, boot = pos[:, 0], pos[:, 1]
+        rate = 1.0
+        if len(boot) > 2 and np.ptp(boot) > 0:
+            rate = float(np.polyfit(boot, recv, 1)[0])  # ground s per vehicle s
+        shift = float(np.min(recv - rate * boot))  # recv = rate * boot + shift for the least-delayed frame
+        if use_utc:
+            offset = float(np.median(utc))
+
+            def to_common(b, offset=offset):
+                return b + offset
+        else:
+            def to_common(b, rate=rate, shift=shift):
+                return rate * b + shift
+        order = np.argsort(boot, kind="stable")
+        keep = order[np.concatenate([[True], np.diff(boot[order]) > 0])]
+        events = tuple(sorted((float(to_common((t - shift) / rate)), seq) for t, seq in reached))
+        vehicles.append(FlownVehicle(name, to_common(boot[keep]), pos[keep, 2], pos[keep, 3], pos[keep, 4], events))
     return FlownLog(tuple(vehicles), source=str(path))

@@ -125,6 +125,8 @@ class FlightState:
     current_seq: int = 0
     landed: bool = True
     finished: bool = False
+    time_s: float | None = None  # the flight model's time of this state (s); None: the wall clock
+    unix_s: float | None = None  # the same as UTC (the model's epoch + time_s), for SYSTEM_TIME
 
 
 class FlightEvent(enum.Enum):
@@ -622,6 +624,11 @@ class MavlinkVehicle:
     def _send_stream(self, name: str) -> None:
         if name == "HEARTBEAT":
             self._send_heartbeat()
+            s = self._state() if self.flight is not None else None
+            if s is not None and s.time_s is not None and s.unix_s is not None:
+                # the model's UTC against its boot clock (what GPS time gives a real autopilot)
+                self.send("SYSTEM_TIME", time_unix_usec=int(round(s.unix_s * 1e6)),
+                          time_boot_ms=int(round(s.time_s * 1000)) & 0xFFFFFFFF)
         elif name == "GLOBAL_POSITION_INT":
             self._send_position()
         elif name == "MISSION_CURRENT":
@@ -670,7 +677,9 @@ class MavlinkVehicle:
     def _send_position(self) -> None:
         s = self._state()
         vn, ve, vd = s.vel_ned_m_s
-        self.send("GLOBAL_POSITION_INT", time_boot_ms=self._boot_ms(), lat=round(s.lat_deg * 1e7),
+        # stamped with the time the state is valid at (the flight model's clock, as SITL's is its sim clock)
+        boot_ms = self._boot_ms() if s.time_s is None else int(round(s.time_s * 1000)) & 0xFFFFFFFF
+        self.send("GLOBAL_POSITION_INT", time_boot_ms=boot_ms, lat=round(s.lat_deg * 1e7),
                   lon=round(s.lon_deg * 1e7), alt=round((self.config.home_alt_m + s.alt_rel_m) * 1000),
                   relative_alt=round(s.alt_rel_m * 1000), vx=_clamp16(vn * 100), vy=_clamp16(ve * 100),
                   vz=_clamp16(vd * 100), hdg=round(s.heading_deg % 360 * 100) % 36000)

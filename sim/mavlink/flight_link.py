@@ -190,7 +190,8 @@ class VehicleFlight:
             self._heading_deg = math.degrees(math.atan2(ve, vn)) % 360.0
         return FlightState(lat_deg=lat, lon_deg=lon, alt_rel_m=alt_rel, vel_ned_m_s=(vn, ve, vd),
                            heading_deg=self._heading_deg, current_seq=self._sim.current_seq(i),
-                           landed=self._sim.landed(i), finished=self._finished)
+                           landed=self._sim.landed(i), finished=self._finished, time_s=self._sim.t_s,
+                           unix_s=self._sim.executor.epoch_utc.timestamp() + self._sim.t_s)
 
 
 def default_params() -> VehicleParams:

@@ -67,6 +67,12 @@ def register(subparsers) -> None:
     p.add_argument("--gcs-sysid", type=int_in(1, 255), default=255, help="our system id, 1-255 (default 255)")
     p.add_argument("--json", metavar="OUT", help="write the machine-readable result here")
     p.add_argument("--log", metavar="RUN.mcap", help="log every MAVLink frame and the results to this MCAP file")
+    p.add_argument("--record", type=finite_float(0.0, _MAX_WAIT_S), default=0.0, metavar="S",
+                   help="with --start and --log: keep recording the vehicles' telemetry (GLOBAL_POSITION_INT, "
+                        "MISSION_ITEM_REACHED) into the log for S seconds after the start, or until all landed; "
+                        "then `mavstealth check DIR --flown RUN.mcap`")
+    p.add_argument("--record-hz", type=finite_float(0.0, 50.0, low_open=True), default=10.0, metavar="HZ",
+                   help="with --record: GLOBAL_POSITION_INT rate asked of each vehicle (default 10 Hz)")
     p.add_argument("--no-progress", action="store_true", help="no live progress display")
     p.set_defaults(func=run)
 
@@ -83,6 +89,8 @@ def run(args) -> int:
     from mavstealth.mavlink.upload import Backend, ParamCheck, UploadOptions, upload_fleet
     from mavstealth.mavlink.verify import VerifyMode
 
+    if args.record and not (args.start and args.log):
+        raise LinkError("--record needs --start and --log RUN.mcap (the telemetry goes into the log)")
     missions = all_missions = read_mission_dir(args.dir)
     if args.uav:
         names = {m.name for m in missions}
@@ -125,6 +133,7 @@ def run(args) -> int:
                             verify=args.verify != "none", verify_mode=verify_mode, start=args.start,
                             ready_timeout_s=args.ready_timeout, param_check=ParamCheck(args.param_check),
                             set_params=_set_params(all_missions) if args.set_params else (),
+                            record_s=args.record, record_hz=args.record_hz,
                             signing_key=key, frame_sink=log.frame_sink() if log else None,
                             gcs_sysid=args.gcs_sysid)
     err = Console(stderr=True)

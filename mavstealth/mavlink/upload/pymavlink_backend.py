@@ -51,6 +51,10 @@ MAV_SEVERITY_WARNING = 4
 READY_POLL_S = 0.2
 REFUSAL_TEXT_WAIT_S = 0.5  # the STATUSTEXT reasons of a refused ARM follow its COMMAND_ACK
 ARM_RETRY_S = 1.0
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+GLOBAL_POSITION_INT_ID = 33
+RECORD_POLL_S = 0.25
+RECORD_MIN_S = 5.0  # a vehicle still disarmed this long after the start is not "landed again"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -452,6 +456,8 @@ def upload_fleet_pymavlink(pairs: Sequence[tuple[Mission, FleetEntry]], options:
         spread = None
         if options.start:
             spread = _start_all(works, todo, options, progress)
+            if options.record_s > 0 and all(w.result.started for w in works):
+                _record(todo, options, progress)
     finally:
         for link in links.values():
             link.close()
@@ -473,6 +479,32 @@ def _start_all(works, todo, options, progress) -> float | None:
         _report(progress, w.mission.name, Phase.DONE if w.result.ok else Phase.FAILED)
     times = [w.start_ack_s for w in todo if w.start_ack_s is not None]
     return (max(times) - min(times)) if len(times) == len(todo) and times else None
+
+
+def _record(works, options: UploadOptions, progress) -> None:
+    """Keep the links open after the start: the flight's frames go to the frame sink (see
+    ``UploadOptions.record_s``). Ends at ``record_s`` or once every vehicle disarmed again."""
+    interval_us = 1e6 / options.record_hz
+    for w in works:
+        _report(progress, w.mission.name, Phase.RECORD)
+        try:
+            w.channel.command(MAV_CMD_SET_MESSAGE_INTERVAL, (GLOBAL_POSITION_INT_ID, interval_us),
+                              options.timing.ack_timeout_s, options.timing.retries, "SET_MESSAGE_INTERVAL")
+        except LinkError as exc:
+            w.notes.append(f"record: GLOBAL_POSITION_INT at {options.record_hz:g} Hz not set ({exc})")
+    t0 = time.monotonic()
+    end = t0 + options.record_s
+    while time.monotonic() < end:
+        time.sleep(RECORD_POLL_S)
+        beats = [w.channel.heartbeat for w in works]
+        if time.monotonic() - t0 > RECORD_MIN_S and all(
+                hb is not None and hb.time_s > t0 and not hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED for hb in beats):
+            break
+    seconds = time.monotonic() - t0
+    for w in works:
+        w.notes.append(f"recorded {seconds:.1f} s of telemetry after the start")
+        w.result = replace(w.result, notes=tuple(w.notes))
+        _report(progress, w.mission.name, Phase.DONE)
 
 
 def _run_threads(works, fn) -> None:

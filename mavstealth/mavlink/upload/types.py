@@ -41,6 +41,7 @@ class Phase(enum.Enum):
     RESTORE = "restore"  # putting it back after a failed verify
     ARM = "arm"
     START = "start"
+    RECORD = "record"  # after the start: the flight's telemetry into the frame log
     DONE = "done"
     FAILED = "failed"
 
@@ -88,6 +89,12 @@ class UploadOptions:
     set_params : tuple of (name, value), optional
         Write these (PARAM_SET) before the check and verify them by read-back (pymavlink
         backend, ArduPilot vehicles); e.g. :func:`~mavstealth.missions.autopilot_params.mission_params`.
+    record_s : float
+        With ``start`` and a ``frame_sink`` (pymavlink backend): after the start keep the links
+        open this long (or until every started vehicle disarmed again, landed), with each
+        vehicle's GLOBAL_POSITION_INT asked for at ``record_hz`` (SET_MESSAGE_INTERVAL), so
+        the flight's telemetry goes into the frame log (``mavstealth check --flown``).
+    record_hz : float
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -105,6 +112,8 @@ class UploadOptions:
     restore_on_failure: bool = True
     param_check: ParamCheck = ParamCheck.AUTO
     set_params: tuple[tuple[str, float], ...] = ()
+    record_s: float = 0.0
+    record_hz: float = 10.0
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -115,6 +124,8 @@ class UploadOptions:
             raise ValueError(f"attempts = {self.attempts}: must be >= 1")
         if not self.heartbeat_timeout_s > 0:
             raise ValueError(f"heartbeat_timeout_s = {self.heartbeat_timeout_s}: must be > 0")
+        if not (self.record_s >= 0 and self.record_hz > 0):
+            raise ValueError(f"record_s = {self.record_s}, record_hz = {self.record_hz}: must be >= 0 and > 0")
         if not self.ready_timeout_s >= 0:
             raise ValueError(f"ready_timeout_s = {self.ready_timeout_s}: must be >= 0")
 
