@@ -258,3 +258,11 @@ def test_atomic_directory_replaces_a_symlink_and_leaves_nothing(tmp_path):
         (d / "f").write_text("x")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["elsewhere", "out"]
     assert not (tmp_path / "out").is_symlink() and (tmp_path / "out" / "f").exists()
+
+
+def test_sim_serve_log_on_a_busy_port_fails_before_the_log(cli, tmp_path, udp_socket):
+    port = udp_socket().getsockname()[1]
+    log = tmp_path / "serve.mcap"
+    r = cli("sim", "serve", "--count", "2", "--base-port", port, "--duration", "0.1", "--log", log)
+    assert_one_error(r, str(port))
+    assert list(tmp_path.iterdir()) == []  # was: a run log of a server that never ran

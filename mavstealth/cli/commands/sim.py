@@ -99,6 +99,24 @@ def _parse_home(text: str | None) -> tuple[float, float, float]:
     return (lat, lon, alt)
 
 
+def _check_ports_free(host: str, base_port: int, count: int) -> None:
+    """Bind and release every vehicle's UDP port up front, so that a busy port fails before
+    anything is written (``--log`` left its file behind)."""
+    import socket
+
+    if base_port + count - 1 > 65535:
+        raise MavstealthError(f"--base-port {base_port}: {count} vehicles need ports up to "
+                              f"{base_port + count - 1}, beyond 65535")
+    for port in range(base_port, base_port + count):
+        try:
+            info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+            with socket.socket(info[0], socket.SOCK_DGRAM) as sock:
+                sock.bind(info[4])
+        except OSError as exc:
+            raise MavstealthError(f"--host {host!r} --base-port {base_port}: cannot bind UDP port {port}: "
+                                  f"{exc.strerror or exc}") from None
+
+
 def run_serve(args: argparse.Namespace) -> int:
     from sim.mavlink.serve import FleetOptions
     from mavstealth.mavlink.signing import default_state_dir, key_from_file, key_from_passphrase
@@ -139,6 +157,7 @@ def run_serve(args: argparse.Namespace) -> int:
         if isinstance(exc, MavstealthError):
             raise
         raise MavstealthError(str(exc)) from exc
+    _check_ports_free(options.host, options.base_port, len(missions) if missions else options.count)
     if args.log:
         from mavstealth.runlog.messages import mission_messages
         from mavstealth.runlog.writer import RunLog
