@@ -266,3 +266,12 @@ def test_sim_serve_log_on_a_busy_port_fails_before_the_log(cli, tmp_path, udp_so
     r = cli("sim", "serve", "--count", "2", "--base-port", port, "--duration", "0.1", "--log", log)
     assert_one_error(r, str(port))
     assert list(tmp_path.iterdir()) == []  # was: a run log of a server that never ran
+
+
+@pytest.mark.parametrize("command, option", [("detect", "--json"), ("detect", "--plot"),
+                                             ("upload", "--json"), ("upload", "--log")])
+def test_output_file_that_is_a_directory_fails_up_front(cli, plan_dir, tmp_path, command, option):
+    where = SHIPPED_SCENARIO if command == "detect" else plan_dir
+    extra = ["--no-progress", "--heartbeat-timeout", "30", "--uav", "uav-01"] if command == "upload" else []
+    r = cli(command, where, option, tmp_path, *extra)  # upload: was a 30 s wait, then the error
+    assert_one_error(r, option, "directory")

@@ -49,6 +49,11 @@ def parse_ranges_km(text: str) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    from mavstealth.io.atomic import check_output_file
+
+    for option, path in (("--json", args.json_out), ("--plot", args.plot)):  # before any work
+        if path is not None:
+            check_output_file(path, option)
     scenario = read_scenario(args.scenario)
     ranges_km = parse_ranges_km(args.ranges_km)
     if not np.isfinite(args.suppression_db):

@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "signed) frame from. Stops "
         "cleanly on Ctrl-C or SIGTERM.")
     src = s.add_mutually_exclusive_group()
-    src.add_argument("--count", type=int_in(1, 255), help="serve COUNT vehicles with empty missions (default 1)")
+    src.add_argument("--count", type=int, help="serve COUNT vehicles with empty missions (default 1)")
     src.add_argument("--missions", metavar="DIR",
                      help="serve one vehicle per mission of DIR (or DIR/missions), as written by "
                      "`mavstealth plan`, each preloaded with its mission, sysid and home")
@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--sysid-base", type=int_in(1, 255), default=1, help="system id of the first vehicle (default 1)")
     s.add_argument("--autopilot", choices=[a.value for a in Autopilot], default=None,
                    help="heartbeat/mode flavour (default: the missions' flavour, else ardupilot)")
-    s.add_argument("--time-factor", type=finite_float(0.0, MAX_TIME_FACTOR, low_open=True), default=1.0,
+    s.add_argument("--time-factor", type=float, default=1.0,
                    help=f"sim seconds per wall second, at most {MAX_TIME_FACTOR:g} (default 1)")
     key = s.add_mutually_exclusive_group()
     key.add_argument("--signing-key", metavar="PASS",
@@ -72,7 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "NO_SPACE for 2 s after boot, item 0 replaced by home (uploads stay atomic)")
     s.add_argument("--home", metavar="LAT,LON,ALT", default=None,
                    help="home of vehicles without a mission, degrees and metres AMSL (default 0,0,0)")
-    s.add_argument("--duration", type=finite_float(0.0, low_open=True), default=None,
+    s.add_argument("--duration", type=finite_float(0.0), default=None,
                    help="stop after this many wall seconds")
     s.add_argument("--log", metavar="FILE.mcap", help="log every MAVLink frame sent or received to this MCAP file")
     s.set_defaults(func=run_serve)
@@ -109,18 +109,22 @@ def _check_ports_free(host: str, base_port: int, count: int) -> None:
                               f"{base_port + count - 1}, beyond 65535")
     for port in range(base_port, base_port + count):
         try:
-            info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+            info = socket.getaddrinfo(host or None, port, type=socket.SOCK_DGRAM, flags=socket.AI_PASSIVE)[0]
             with socket.socket(info[0], socket.SOCK_DGRAM) as sock:
                 sock.bind(info[4])
         except OSError as exc:
-            raise MavstealthError(f"--host {host!r} --base-port {base_port}: cannot bind UDP port {port}: "
-                                  f"{exc.strerror or exc}") from None
+            raise MavstealthError(f"--base-port {base_port}: cannot bind udp {host}:{port} "
+                                  f"({exc.strerror or exc}), before anything was written") from None
 
 
 def run_serve(args: argparse.Namespace) -> int:
     from sim.mavlink.serve import FleetOptions
     from mavstealth.mavlink.signing import default_state_dir, key_from_file, key_from_passphrase
 
+    if args.count is not None and args.count < 1:
+        raise MavstealthError(f"--count {args.count}: must be >= 1")
+    if args.time_factor > MAX_TIME_FACTOR:  # nan, inf and <= 0: FleetOptions
+        raise MavstealthError(f"--time-factor {args.time_factor:g}: must be <= {MAX_TIME_FACTOR:g}")
     if not args.allow_remote and not args.host.strip().lower().startswith(_LOOPBACK):
         raise MavstealthError(f"--host {args.host!r}: not a loopback address; binding it serves the "
                               "vehicles to the network: add --allow-remote to mean it")

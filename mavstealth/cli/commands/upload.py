@@ -91,6 +91,11 @@ def run(args) -> int:
 
     if args.record and not (args.start and args.log):
         raise LinkError("--record needs --start and --log RUN.mcap (the telemetry goes into the log)")
+    from mavstealth.io.atomic import check_output_file
+
+    for option, path in (("--json", args.json), ("--log", args.log)):  # before any upload
+        if path is not None:
+            check_output_file(path, option)
     missions = all_missions = read_mission_dir(args.dir)
     if args.uav:
         names = {m.name for m in missions}
