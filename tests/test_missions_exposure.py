@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from mavstealth.io.scenario_file import parse_scenario_toml
-from mavstealth.missions.exposure import Leg, balanced_configurations, change_exposure, estimate_peak
+from mavstealth.missions.exposure import (Leg, balanced_configurations, change_exposure, estimate_peak,
+                                         lifted_configurations)
 from mavstealth.missions.separation import pair_approaches
 from mavstealth.model.plan import ChangePd, PlanChanges
 from mavstealth.physics import detection, geometry, scattering
@@ -84,6 +85,42 @@ def test_balanced_keeps_separation_and_lowers_the_sweep(scenario):
     legs = [Leg(here, here, x, y, 1.0, np.zeros(n)) for x, y in zip(path[:-1], path[1:])]
     balanced = change_exposure(legs, scenario)
     assert balanced.peak_rel_db <= linear.peak_rel_db + 1e-9
+
+
+def _path_min_m(path) -> float:
+    return min(float(pair_approaches(x, y)[0].min()) for x, y in zip(path[:-1], path[1:]))
+
+
+@pytest.mark.parametrize("n_ring", [0, 6])
+def test_parking_resolves_a_swap(n_ring):
+    """Two UAVs trading places (each flies to where the other is; straight, they collide) among
+    others that stay: without parking no safe order exists, with it one waits in a layer."""
+    d = np.array([[1.0, 0.0, 0.0]])
+    pair = np.array([[0.0, 0.0, 0.0], [3.5, 0.0, 0.0]])
+    ring = np.column_stack([1.75 + 7.0 * np.cos(np.linspace(0, 2 * np.pi, n_ring, endpoint=False)),
+                            7.0 * np.sin(np.linspace(0, 2 * np.pi, n_ring, endpoint=False)), np.zeros(n_ring)])
+    a = np.concatenate([pair, ring])
+    b = np.concatenate([pair[::-1], ring])
+    assert balanced_configurations(a, b, d, 0.3, 3.0, 0.2, steps=len(a)) is None
+    path = balanced_configurations(a, b, d, 0.3, 3.0, 0.2, steps=len(a), park=True)
+    assert path is not None and np.array_equal(path[0], a) and np.array_equal(path[-1], b)
+    assert _path_min_m(path) >= 3.2 - 1e-6
+    assert np.abs(np.concatenate(path)[:, 2]).max() > 3.0  # someone left the plane
+
+
+@pytest.mark.parametrize("up", [True, False])
+def test_lifted_change_ends_with_a_rigid_translation(up):
+    rng = np.random.default_rng(3)  # a sparse grid shuffled (denser ones may find no order: None)
+    a = np.column_stack([_grid(9, 5.0), rng.uniform(-0.5, 0.5, 9)])[:, [0, 1, 3]]
+    b = a[rng.permutation(9)] + rng.normal(0, 0.1, a.shape)
+    d = scattering.directions(np.array([0.3]), np.array([-0.005]))
+    path = lifted_configurations(a, b, d, 0.3, 3.0, 0.2, steps=9, up=up)
+    assert path is not None and np.array_equal(path[0], a) and np.array_equal(path[-1], b)
+    assert _path_min_m(path) >= min(3.2, _path_min_m((a, a)), _path_min_m((b, b))) - 1e-6
+    shift = path[-2] - path[-1]
+    assert np.allclose(shift, shift[0]) and np.allclose(shift[:, :2], 0.0) and (shift[0, 2] > 0) == up
+    af = [abs(np.exp(1j * 4 * np.pi / 0.3 * (c @ d.T)).sum()) for c in path[-2:]]
+    assert af[0] == pytest.approx(af[1], rel=1e-9)
 
 
 def test_plan_changes_round_trip():

@@ -60,7 +60,8 @@ from mavstealth.physics.geodesy import (
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
 from mavstealth.model.plan import Plan
 from mavstealth.model.scenario import Scenario
-from mavstealth.missions.exposure import ChangeExposure, Leg, balanced_configurations, change_exposure, estimate_peak
+from mavstealth.missions.exposure import (ChangeExposure, Leg, balanced_configurations, change_exposure, estimate_peak,
+                                          estimate_track, lifted_configurations)
 from mavstealth.missions.separation import (
     SEPARATION_SLACK_M,
     Resolution,
@@ -279,6 +280,14 @@ class MissionOptions:
     change_slowdown : float
         Every formation change flown this many times slower (>= 1; measured by
         ``tests/bench/bench_transitions.py``: it does not lower the peak).
+    change_detours : bool
+        A balanced change still seen more than the held cells (or blocked) also tries UAVs
+        parked in layers above and below, and the lifted change
+        (``exposure.lifted_configurations``), priced along the track; the least seen is flown.
+        Off by default: on the shipped scenario it lowers two changes (7->8 from 1 to 0.95,
+        23->24 from 0.99 to 0.59) but leaves 6 above the held max and 4 above 0.5, for 1373 s
+        in changes instead of 901 and twice the build time (692 items per mission instead of
+        768; ``tests/bench/bench_transitions.py``).
     change_lead_max_m : float
         A change may start up to this much earlier along its held segment, where the radars
         see it least (:func:`_place_changes`; 0, the default: every change half a transition
@@ -302,6 +311,7 @@ class MissionOptions:
     change_steps: int = 16
     change_slowdown: float = 1.0
     change_lead_max_m: float = 0.0
+    change_detours: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "autopilot", Autopilot(self.autopilot))
@@ -456,7 +466,7 @@ def _assign_slots(plan: Plan, scenario: Scenario, opts: MissionOptions) -> _Move
         tr = plan_transition(current, plan.cells[k + 1].offsets_m, d_min, label=label, **kw)
         path = tr.configurations
         if opts.change_path is ChangePath.BALANCED:
-            path = _balanced(plan, scenario, k, path, margin, opts.change_steps)
+            path = _balanced(plan, scenario, k, path, margin, opts.change_steps, opts.change_detours)
         configs, times = _gentle_end(path, veh, v)
         times = [opts.change_slowdown * t for t in times]
         total = sum(times) + opts.settle_s
@@ -479,7 +489,7 @@ def _assign_slots(plan: Plan, scenario: Scenario, opts: MissionOptions) -> _Move
     return _Moves(grid, spacing, climb, descent, transitions, infos, slots)
 
 
-def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, steps: int):
+def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, steps: int, detours: bool = False):
     """Change k's path balanced leg by leg where the linear one would be seen more than the held
     cells (estimated toward the radars at the boundary of the two cells); else unchanged."""
     sw = scenario.swarm
@@ -503,6 +513,18 @@ def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, ste
                 best, best_pd = tuple(balanced), pd
         if best is not path:
             break
+    if detours and best_pd > held_max:
+        # blocked or still seen: parking layers and the lifted change (exposure.lifted_configurations),
+        # priced along the track (a long change sees the radars move), ordered toward the radars there
+        a, b = path[0], path[-1]
+        head = unit(np.asarray(plan.cells[k + 1].center_m) - np.asarray(plan.cells[k].center_m))
+        best_pd = estimate_track(best, boundary, head, scenario)
+        dirs = np.concatenate([estimate_peak((a, b), boundary + s_m * head, scenario).dirs for s_m in TRACK_DIRS_M])
+        args = (dirs, sw.wavelength_m, sw.min_separation_m, margin_m, steps)
+        for other in (balanced_configurations(a, b, *args, park=True), lifted_configurations(a, b, *args, up=True),
+                      lifted_configurations(a, b, *args, up=False)):
+            if other is not None and (pd := estimate_track(other, boundary, head, scenario)) < best_pd:
+                best, best_pd = other, pd
     return best
 
 
@@ -553,6 +575,7 @@ def _held_segments(plan: Plan, scenario: Scenario, centers: np.ndarray, chords: 
     return _Held(entries, exits, heads, leads)
 
 
+TRACK_DIRS_M = (-1500.0, 0.0, 1500.0)  # a detoured change is ordered toward the radars seen this far along the track
 PLACE_CANDIDATES = 5  # leads tried per change, 0 ... change_lead_max_m
 PLACE_PHASE_STEP_RAD = 0.5  # sampling of the comparison (the chosen place is then priced at the fine step)
 MIN_HELD_FRACTION = 0.25  # a placed change leaves at least this much of the held segment

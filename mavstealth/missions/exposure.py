@@ -28,11 +28,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from mavstealth.missions.separation import SEPARATION_SLACK_M, pair_approaches
+from mavstealth.missions.trajectory import transition_time_s
 from mavstealth.model.plan import ChangePd, Plan, PlanChanges
 from mavstealth.model.scenario import Scenario
 from mavstealth.physics import detection, geometry, scattering
 
 PHASE_STEP_RAD = 0.1  # largest relative two-way phase step of a UAV between samples
+MAX_STEPS_PER_UAV = 2  # a balanced change that needs more steps than this times N gives up
+PARK_LAYERS = 3  # parking layers above and below a balanced change's formations, min separation + margin apart
 _CHUNK = 2048  # samples per array-factor batch
 
 
@@ -184,9 +187,9 @@ def cumulative_pd(cell_pd, change_pd) -> float:
 
 
 def balanced_configurations(current_m: np.ndarray, next_m: np.ndarray, dirs: np.ndarray, wavelength_m: float,
-                            min_separation_m: float, margin_m: float = 0.0, steps: int = 8):
-    """A change in ``steps`` synchronized moves of a few UAVs each, ordered so that the array
-    factor toward the radars stays small: the *balanced* intermediate formations.
+                            min_separation_m: float, margin_m: float = 0.0, steps: int = 8, *, park: bool = False):
+    """A change in synchronized moves of a few UAVs each, ordered so that the array factor
+    toward the radars stays small: the *balanced* intermediate formations.
 
     Moving UAV ``i`` from ``a_i`` to ``b_i`` adds ``v_i = e^{j 2k b_i.r} - e^{j 2k a_i.r}``
     (``|v_i| <= 2``) to the array factor toward direction ``r``; the moves sum to
@@ -198,12 +201,27 @@ def balanced_configurations(current_m: np.ndarray, next_m: np.ndarray, dirs: np.
     ``|AF|`` stays within the partial sums plus the sweep of the few UAVs moving, instead of the
     coherent lobes that all UAVs moving at once sweep over the radars.
 
+    When every waiting UAV is blocked (a UAV in the way, or a cycle of UAVs each flying to
+    another's place), ``park`` lifts one of them (the one in the way of most of the others'
+    moves) straight up or down, or slanted by up to the required distance, to the nearest clear
+    of :data:`PARK_LAYERS` parking layers ``min_separation_m + margin_m`` apart above (below)
+    every slot of both formations; from there it flies to its slot straight, or first to a
+    point over it or beside it. A UAV may then finish only if every slot still to fill, and
+    every UAV still at its start, keeps the vertical way to a parking layer it had (else slots
+    get walled in by finished neighbours at the minimum distance). Vertical offsets are not
+    invisible: ``2k h sin(e)`` is 0.19 rad per metre at 0.26 deg elevation and 1 GHz; the
+    detour's legs enter the same partial sums. The search gives up (None) after
+    :data:`MAX_STEPS_PER_UAV` ``* N`` steps. Without ``park`` (or when no lift is clear), the
+    blocked rest move together if that keeps the separation.
+
     Parameters
     ----------
     current_m, next_m : (N, 3) arrays
         The offsets before and after (row = UAV, already assigned).
     dirs : (R, 3) array
         Unit directions toward the radars that matter.
+    park : bool
+        Resolve blocked moves through the parking layers (above).
 
     Returns
     -------
@@ -216,55 +234,166 @@ def balanced_configurations(current_m: np.ndarray, next_m: np.ndarray, dirs: np.
     n = len(a)
     k2 = 4.0 * np.pi / wavelength_m
     d = np.atleast_2d(np.asarray(dirs, dtype=float))
-    ea, eb = np.exp(1j * k2 * a @ d.T), np.exp(1j * k2 * b @ d.T)  # (N, R)
-    v = eb - ea
-    partial = ea.sum(axis=0)
     need = min_separation_m + margin_m
     group_size = max(1, math.ceil(n / max(int(steps), 1)))
+    top, bottom = max(a[:, 2].max(), b[:, 2].max()), min(a[:, 2].min(), b[:, 2].min())
+    z_layers = tuple(z for m in range(1, PARK_LAYERS + 1) for z in (top + m * need, bottom - m * need))
     left = [i for i in range(n) if np.any(b[i] != a[i])]
+    parked: dict[int, int] = {}  # UAV -> 1: in a parking layer, 2: over (near) its slot in a layer
+
+    def phase(p):
+        return np.exp(1j * k2 * (np.asarray(p) @ d.T))
+
+    phase_b = phase(b)
+
+    def clear(i, p, x, y):
+        """Whether UAV i flying x[i] -> p keeps the separation against this step's moves (x -> y)."""
+        y_end = y.copy()
+        y_end[i] = p
+        start = np.stack([x[i][None].repeat(n, 0), x], axis=1)
+        end = np.stack([y_end[i][None].repeat(n, 0), y_end], axis=1)
+        dist = pair_approaches(start, end)[0][:, 0]
+        # the flight margin everywhere, the ends of the step included: a step's end is a mixed
+        # configuration (some UAVs at b, some at a) that no synthesis separated, and the vehicles
+        # lag their references through it (the bare minimum there was flown 2.95 m apart in the sim)
+        ok = dist >= need - SEPARATION_SLACK_M
+        ok[i] = True
+        return bool(ok.all())
+
+    def targets(i):  # where UAV i may fly next: its slot, or from a parking layer over it
+        if parked.get(i) != 1:
+            return [b[i]]
+        return [b[i]] + [np.array([b[i, 0] + need * dx, b[i, 1] + need * dy, z]) for z in z_layers
+                         for dx, dy in _PARK_SHIFTS[:9]] + list(b[i] + _APPROACHES * need)
+
+    def open_columns(points, done):
+        """(M, 2): whether the vertical path from each point up to (down to) the outermost
+        parking layer keeps the required distance from every UAV in ``done`` (K, 3)."""
+        if not len(done):
+            return np.ones((len(points), 2), dtype=bool)
+        h2 = ((points[:, None, :2] - done[None, :, :2]) ** 2).sum(axis=-1)  # (M, K)
+        dz = done[None, :, 2] - points[:, None, 2]
+        up = h2 + np.where(dz < 0, dz, 0.0) ** 2  # squared distance to the column above
+        down = h2 + np.where(dz > 0, dz, 0.0) ** 2
+        lim = (need - SEPARATION_SLACK_M) ** 2
+        return np.stack([(up >= lim).all(axis=1), (down >= lim).all(axis=1)], axis=1)
+
+    def keeps_columns(j, y, group):
+        """Whether UAV j finishing leaves every slot still to fill, and every UAV still at its
+        start, the vertical way to a parking layer that it has now (finished UAVs stay put)."""
+        rest = [i for i in left if i != j and i not in group]
+        if not rest:
+            return True
+        done_now = np.array([y[i] for i in range(n) if i not in left or (i in group and np.all(y[i] == b[i]))]
+                            ).reshape(-1, 3)
+        points = np.concatenate([b[rest], x[[i for i in rest if i not in parked]]])
+        before = open_columns(points, done_now).any(axis=1)
+        after = open_columns(points, np.concatenate([done_now, b[j][None]])).any(axis=1)
+        return bool(np.all(after | ~before))
+
     configs = [a]
     x = a.copy()
     while left:
+        if len(configs) > MAX_STEPS_PER_UAV * n:
+            return None
         group: list[int] = []
         y = x.copy()
-        trial = partial.copy()
-        while left and len(group) < group_size:
-            order = sorted(left, key=lambda i: float(np.abs(trial + v[i]).max()))
-            for i in order:
-                # the pairs of i against every other UAV over this step's move (others: as grouped so far)
-                y_end = y.copy()
-                y_end[i] = b[i]
-                start = np.stack([x[i][None].repeat(n, 0), x], axis=1)
-                end = np.stack([y_end[i][None].repeat(n, 0), y_end], axis=1)
-                dist, s_, _iu, _ju = pair_approaches(start, end)
-                dist, s_ = dist[:, 0], s_[:, 0]
-                # the flight margin everywhere, the ends of the step included: a step's end is a
-                # mixed configuration (some UAVs at b, some at a) that no synthesis separated, and
-                # the vehicles lag their references through it (the bare minimum there was flown
-                # 2.95 m apart in the sim)
-                ok = dist >= need - SEPARATION_SLACK_M
-                ok[i] = True
-                if ok.all():
+        ey = phase(y)  # (N, R)
+        trial = ey.sum(axis=0)
+        while len(group) < min(group_size, len(left)):
+            moves = [(i, p, q == 0) for i in left if i not in group for q, p in enumerate(targets(i))]
+            rows = np.array([m[0] for m in moves])
+            ends = np.where(np.array([m[2] for m in moves])[:, None], phase_b[rows],
+                            phase(np.array([m[1] for m in moves])))
+            key = np.abs(trial[None] + ends - ey[rows]).max(axis=1)
+            for q in np.argsort(key, kind="stable"):
+                i, p, final = moves[q]
+                if park and final and not keeps_columns(i, y, group):
+                    continue
+                if clear(i, p, x, y):
                     group.append(i)
-                    left.remove(i)
-                    y = y_end
-                    trial = trial + v[i]
+                    trial = trial + ends[q] - ey[i]
+                    ey[i] = ends[q]
+                    y[i] = p
+                    if final:
+                        parked.pop(i, None)
+                    else:
+                        parked[i] = 2
                     break
             else:
                 break
+        if not group and park:
+            lift = _park_one(x, b, left, parked, z_layers, need, lambda i, p: clear(i, p, x, x))
+            if lift is not None:
+                i, p = lift
+                parked[i] = 1
+                group, y = [i], x.copy()
+                y[i] = p
         if not group:  # every waiting UAV is blocked: the rest move together, if that keeps the separation
+            if parked:
+                return None
             dist, s_, iu, ju = pair_approaches(x, b)
             interior = (s_ > 1e-9) & (s_ < 1 - 1e-9)
             if np.any(dist < np.where(interior, need, min_separation_m - SEPARATION_SLACK_M)):
                 return None
-            y, left = b.copy(), []
+            y, group = b.copy(), list(left)
+        left = [i for i in left if np.any(y[i] != b[i])]
         configs.append(y)
         x = y
-        partial = trial
     if len(configs) == 1:  # nothing moves: one leg of zero length
         configs.append(b)
     configs[-1] = b
     return tuple(configs)
+
+
+def _park_one(x: np.ndarray, b: np.ndarray, left: list, parked: dict, z_layers, need_m: float, clear):
+    """The blocked UAV to lift to a parking layer (or, when none can, a parked one to move on in
+    its layer) and where: the one in the way of most of the others' moves to their slots, whose
+    lift is clear (``clear(i, p)``); None if none is."""
+    if not left:
+        return None
+    starts, seg = x[left], b[left] - x[left]
+    length2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-12)
+
+    def blocks(j):  # how many moves to the slots pass within need_m of UAV j where it is
+        s = np.clip(np.einsum("ij,ij->i", x[j] - starts, seg) / length2, 0.0, 1.0)
+        gap = np.linalg.norm(starts + s[:, None] * seg - x[j], axis=1)
+        return int(np.sum(gap < need_m)) - 1  # less its own move
+
+    for j in sorted(left, key=lambda j: (j in parked, -blocks(j))):
+        for z in sorted(z_layers, key=lambda z: abs(z - x[j, 2])):
+            for dx, dy in _PARK_SHIFTS:
+                p = np.array([x[j, 0] + need_m * dx, x[j, 1] + need_m * dy, z])
+                if np.any(p != x[j]) and clear(j, p):
+                    return j, p
+    return None
+
+
+def lifted_configurations(current_m: np.ndarray, next_m: np.ndarray, dirs: np.ndarray, wavelength_m: float,
+                          min_separation_m: float, margin_m: float = 0.0, steps: int = 8, *, up: bool = True):
+    """A balanced change (:func:`balanced_configurations` with parking) to the next formation
+    raised (``up``) or lowered by the height of both formations plus ``min_separation_m +
+    margin_m``, so that the UAVs still to leave and those arrived never meet, then one leg of
+    all UAVs down (up) together: a rigid translation, which leaves ``|AF|`` unchanged.
+
+    Returns the configurations, first ``current_m``, last ``next_m``, or None.
+    """
+    a = np.asarray(current_m, dtype=float)
+    b = np.asarray(next_m, dtype=float)
+    height = max(a[:, 2].max(), b[:, 2].max()) - min(a[:, 2].min(), b[:, 2].min())
+    lift = (1.0 if up else -1.0) * (height + min_separation_m + margin_m)
+    path = balanced_configurations(a, b + np.array([0.0, 0.0, lift]), dirs, wavelength_m, min_separation_m,
+                                   margin_m, steps, park=True)
+    return None if path is None else path + (b,)
+
+
+# where a parked UAV may turn into its slot from any side: 26 directions, 1 and 2 required distances off
+_APPROACHES = np.array([r * (np.array(u) - 1.0) / np.linalg.norm(np.array(u) - 1.0) for r in (1.0, 2.0)
+                        for u in np.ndindex(3, 3, 3) if u != (1, 1, 1)])
+
+# where a lift may end, in units of the required distance about the point straight above (below)
+_PARK_SHIFTS = ((0.0, 0.0),) + tuple((r * math.cos(t), r * math.sin(t)) for r in (0.5, 1.0)
+                                     for t in np.linspace(0.0, 2.0 * math.pi, 8, endpoint=False))
 
 
 @dataclass(frozen=True)
@@ -296,6 +425,24 @@ def estimate_peak(configurations, point_m, scenario: Scenario, phase_step_rad: f
     zero_bits = np.zeros(len(configurations[0]))
     legs = [Leg(here, here, a, b, 1.0, zero_bits) for a, b in zip(configurations[:-1], configurations[1:])]
     return PeakEstimate(change_exposure(legs, scenario, phase_step_rad=phase_step_rad).pd_ideal, dirs)
+
+
+def estimate_track(configurations, boundary_m, heading, scenario: Scenario, phase_step_rad: float = 0.3) -> float:
+    """The ideal Pd of a change flown at cruise along ``heading`` (plan plane, unit (2,)),
+    centred on ``boundary_m``, its legs timed as the missions time them
+    (:func:`~mavstealth.missions.trajectory.transition_time_s`): unlike :func:`estimate_peak`
+    it sees the radars' directions move while a long change is flown."""
+    sw = scenario.swarm
+    times = [transition_time_s(b - a, sw.cruise_speed_m_s, scenario.vehicle)
+             for a, b in zip(configurations[:-1], configurations[1:])]
+    head = np.asarray(heading, dtype=float)
+    ref = np.asarray(boundary_m, dtype=float)[:2] - 0.5 * sw.cruise_speed_m_s * sum(times) * head
+    legs = []
+    for a, b, t in zip(configurations[:-1], configurations[1:], times):
+        nxt = ref + sw.cruise_speed_m_s * t * head
+        legs.append(Leg(np.array([*ref, sw.altitude_m]), np.array([*nxt, sw.altitude_m]), a, b, t, np.zeros(len(a))))
+        ref = nxt
+    return change_exposure(legs, scenario, phase_step_rad=phase_step_rad).pd_ideal
 
 
 def plan_changes(plan: Plan, scenario: Scenario, changes, path: str) -> PlanChanges:

@@ -16,19 +16,38 @@ under each strategy, side by side:
 * ``balanced``: a few UAVs at a time in the order that keeps the array factor toward the radars
   small (``ChangePath.BALANCED``, the default; built);
 * ``bal+place``: balanced, and each change started up to 2 km earlier along its held segment
-  where it is seen least (``change_lead_max_m = 2000``; built).
+  where it is seen least (``change_lead_max_m = 2000``; built);
+* ``park`` (what-if, on the changes ``balanced`` leaves above the held max, toward the radars at
+  the cell boundary): balanced with parking layers (``balanced_configurations(park=True)``: a
+  blocked UAV waits straight above or below the formations, a UAV may finish only where every
+  slot still to fill keeps a vertical way in);
+* ``capt``: the same with the sum-of-squares assignment instead of the bottleneck one (a
+  different slot assignment, so that the next change would start from other rows);
+* ``synth``: through an intermediate synthesized for the boundary radars (``synthesize``, box
+  36 x 36 x 12 m, warm start from the midpoint, bottleneck assignments a -> m -> b), both halves
+  balanced with parking;
+* ``detours`` / ``det+place``: balanced, and where that stays above the held max, parking and
+  the lifted change (balanced to the next formation raised or lowered clear of both, then all
+  together back: a rigid translation, ``|AF|`` unchanged) ordered toward the radars 1.5 km
+  either side and priced along the track; the least seen (``change_detours = True``; built).
 
 Rows: the changes seen by a radar (ideal Pd); the last lines give per strategy the largest change,
 how many exceed the plan's largest held cell (ideal), how many exceed 0.5, the same two under
 the expected RCS (the tolerance's floor, against the held cells' expected figure), the time
-spent in changes and the missions' build time.
+spent in changes, the mission items per UAV and the missions' build time. A what-if that finds
+no separation-safe path keeps the ``balanced`` figure (counted as "no safe path").
 
-Measured (shipped scenario, plan of 7fc7780, held cells max Pd 0.0305 ideal / 0.149 expected;
-``python tests/bench/bench_transitions.py --run DIR``), changes above the held max (ideal):
-linear 10, slow x3 10, expand 32, place 6, balanced 6, bal+place 6; above 0.5: 7 / 7 / 31 / 5 /
-4 / 4; time in changes 486 / 833 / 646 / 486 / 735 / 935 s. The target (no change above the
-held max) is not met: the 4 changes that need an expanded intermediate (cells 7->8, 15->16,
-23->24, 31->32) stay at Pd ~1 under every strategy.
+Measured (shipped scenario, held cells max Pd 0.0305 ideal / 0.149 expected; one run, 2 shared
+cores under load, so the build times are ~3x an idle machine's), changes above the held max
+(ideal): linear 10, slow x3 10, expand 32, place 6, balanced 6, bal+place 6, park 6, capt 6,
+synth 6, detours 6, det+place 6; above 0.5: 7 / 7 / 31 / 5 / 4 / 4 / 4 / 4 / 4 / 4 / 4; time in
+changes 486 / 833 / 646 / 486 / 901 / 1068 / 901 / 901 / 952 / 1373 / 1440 s; items per UAV
+370 (linear) / 768 (balanced) / 692 (detours). No safe path: park 5 of 6, capt 5, synth 5
+(the synthesized intermediates need 9-65x expansion from either end). Per change (balanced ->
+best other): 7->8 1 -> 0.945 (detours), 0.717 (det+place); 8->9 0.084 (park/capt: same;
+synth 0.28); 15->16 1 everywhere; 18->19 0.073 -> 0.036 (park, capt); 23->24 0.991 -> 0.588
+(detours); 31->32 1 everywhere. The target (no change above the held max) is not met: the
+largest change stays at Pd 1 (15->16, 31->32), 6 of 39 above 0.0305.
 """
 
 from __future__ import annotations
@@ -47,12 +66,43 @@ sys.path.insert(0, str(ROOT))
 from mavstealth.io.plan_file import read_plan  # noqa: E402
 from mavstealth.io.scenario_file import parse_scenario_toml  # noqa: E402
 from mavstealth.missions import build  # noqa: E402
-from mavstealth.missions.exposure import Leg, change_exposure  # noqa: E402
+from mavstealth.missions.assignment import bottleneck_assignment, min_square_assignment  # noqa: E402
+from mavstealth.missions.exposure import Leg, balanced_configurations, change_exposure, estimate_peak  # noqa: E402
+from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest, synthesize  # noqa: E402
 from mavstealth.missions.trajectory import transition_time_s  # noqa: E402
 
 SCENARIO = ROOT / "missions" / "paper-six-radars.toml"
 SHIFTS_KM = (-3.0, -2.0, -1.0, 1.0, 2.0, 3.0)
 EXPANSION = 1.3
+STEPS = 16  # balanced steps, as the missions' default
+SYNTH_BOX_M = (36.0, 36.0, 12.0)
+SYNTH_PAD_RAD = np.radians(0.5), np.radians(0.05)  # azimuth, elevation half-widths of the intermediate's sectors
+
+
+def _what_ifs(plan, scenario, k, a, b, margin_m):
+    """Change k (a -> b, assigned) balanced four more ways, on the boundary radars' directions:
+    the configuration paths, None where the ordering finds no separation-safe path."""
+    sw = scenario.swarm
+    boundary = 0.5 * (np.asarray(plan.cells[k].center_m) + np.asarray(plan.cells[k + 1].center_m))
+    dirs = estimate_peak((a, b), boundary, scenario).dirs
+    args = (dirs, sw.wavelength_m, sw.min_separation_m, margin_m, STEPS)
+    out = {"park": balanced_configurations(a, b, *args, park=True)}
+    nxt = plan.cells[k + 1].offsets_m
+    out["capt"] = balanced_configurations(a, nxt[min_square_assignment(a, nxt)], *args, park=True)
+    # a synthesized intermediate nulled toward the boundary radars, in a larger box
+    az, el = np.arctan2(dirs[:, 1], dirs[:, 0]), np.abs(np.arcsin(dirs[:, 2]))
+    sectors = [Sector(float(z - SYNTH_PAD_RAD[0]), float(z + SYNTH_PAD_RAD[0]), float(max(e - SYNTH_PAD_RAD[1], 0.0)),
+                      float(e + SYNTH_PAD_RAD[1])) for z, e in zip(az, el)]
+    spec = FormationSpec.from_swarm(sw)
+    spec = FormationSpec(spec.uav_count, spec.wavelength_m, SYNTH_BOX_M, spec.min_separation_m, spec.phase_bits,
+                         spec.tolerance_m)
+    m = synthesize(spec, sectors, SynthesisRequest(starts=4, iterations=150), rng=np.random.default_rng(k),
+                   warm_start=0.5 * (a + b)).offsets_m
+    m = m[bottleneck_assignment(a, m)]
+    first = balanced_configurations(a, m, *args, park=True)
+    second = balanced_configurations(m, nxt[bottleneck_assignment(m, nxt)], *args, park=True)
+    out["synth"] = None if first is None or second is None else first + second[1:]
+    return out
 
 
 def _track(plan, scenario, opts):
@@ -93,11 +143,13 @@ def main() -> int:
     t0 = time.perf_counter()
     built = {}
     for label, kw in (("linear", dict(change_path="linear")), ("slow x3", dict(change_path="linear", change_slowdown=3.0)),
-                      ("balanced", dict(change_path="balanced")),
-                      ("bal+place", dict(change_path="balanced", change_lead_max_m=2000.0))):
+                      ("balanced", dict(change_path="balanced", change_detours=False)),
+                      ("bal+place", dict(change_path="balanced", change_detours=False, change_lead_max_m=2000.0)),
+                      ("detours", dict(change_path="balanced", change_detours=True)),
+                      ("det+place", dict(change_path="balanced", change_detours=True, change_lead_max_m=2000.0))):
         t = time.perf_counter()
         rep = build.build_missions(plan, scenario, **kw)
-        built[label] = (rep.cell_changes, time.perf_counter() - t)
+        built[label] = (rep.cell_changes, time.perf_counter() - t, rep.item_counts)
     opts = build.MissionOptions(change_path="linear")
     held, moves = _track(plan, scenario, opts)
     expand, place = [], []
@@ -115,6 +167,28 @@ def main() -> int:
         place.append(best)
     columns = {"linear": built["linear"][0], "slow x3": built["slow x3"][0], "expand": expand, "place": place,
                "balanced": built["balanced"][0], "bal+place": built["bal+place"][0]}
+    items = {c: max(built[c][2]) for c in built}
+    # what-ifs on the changes the default (balanced) leaves above the held max, same track as linear
+    sw = scenario.swarm
+    margin_m = max(2.0 * sw.tolerance_m, sw.separation_margin_m)
+    extra = {c: list(columns["balanced"]) for c in ("park", "capt", "synth")}
+    extra["detours"], extra["det+place"] = built["detours"][0], built["det+place"][0]
+    failed = {c: 0 for c in ("park", "capt", "synth")}
+    t_what = time.perf_counter()
+    for k, ex in enumerate(columns["balanced"]):
+        if ex.pd_ideal <= held_max:
+            continue
+        configs = moves.transitions[k][0]
+        for c, path in _what_ifs(plan, scenario, k, configs[0], configs[-1], margin_m).items():
+            if c not in extra:
+                continue
+            if path is None:
+                failed[c] += 1  # the default's figure stays in the column
+                continue
+            extra[c][k] = change_exposure(_legs(path, held.exits[k], held.heads[k], scenario, opts.settle_s), scenario)
+    columns.update(extra)
+    print(f"what-ifs on the balanced changes above the held max: {time.perf_counter() - t_what:.1f} s, no safe path: "
+          + ", ".join(f"{c} {n}" for c, n in failed.items()))
     print(f"{plan.scenario_name}: {len(plan.cells)} cells, held cells max Pd {held_max:.4g} (ideal), "
           f"{len(moves.transitions)} changes; evaluated in {time.perf_counter() - t0:.1f} s")
     print(f"{'change':>8} {'radar':>5} " + " ".join(f"{c:>9}" for c in columns))
@@ -132,6 +206,7 @@ def main() -> int:
     print(f"{'max':>14} " + " ".join(f"{max(c.pd_expected for c in columns[s]):>9.4g}" for s in columns))
     print(f"{'> held max':>14} " + " ".join(f"{sum(c.pd_expected > held_exp for c in columns[s]):>9d}" for s in columns))
     print(f"{'change time s':>14} " + " ".join(f"{sum(c.duration_s for c in columns[s]):>9.0f}" for s in columns))
+    print(f"{'items/UAV':>14} " + " ".join(f"{items[s] if s in items else -1:>9d}" for s in columns))
     print(f"{'build s':>14} " + " ".join(f"{built[s][1] if s in built else float('nan'):>9.2f}" for s in columns))
     return 0
 
