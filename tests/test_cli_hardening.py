@@ -275,3 +275,15 @@ def test_output_file_that_is_a_directory_fails_up_front(cli, plan_dir, tmp_path,
     extra = ["--no-progress", "--heartbeat-timeout", "30", "--uav", "uav-01"] if command == "upload" else []
     r = cli(command, where, option, tmp_path, *extra)  # upload: was a 30 s wait, then the error
     assert_one_error(r, option, "directory")
+
+
+@pytest.mark.parametrize("args", [["--sim-rate-hz", "1e9"], ["--sim-rate-hz", "inf"], ["--wind", "speed=1e308"]])
+def test_run_bad_options_fail_before_planning(cli, tmp_path, monkeypatch, args):
+    import mavstealth.planning.planner as planner
+
+    def no_planning(*_a, **_k):
+        raise AssertionError("planned: the option was not checked up front")
+
+    monkeypatch.setattr(planner, "plan_scenario", no_planning)
+    assert_one_error(cli("run", SHIPPED_SCENARIO, "--out", tmp_path / "out", "--no-progress", *args), args[0])
+    assert not (tmp_path / "out").exists()

@@ -80,6 +80,7 @@ def cellmap_cache_from_args(args: argparse.Namespace):
     return DiskCellMapCache(args.cache)
 
 
+MAX_SIM_RATE_HZ = 1000.0  # the sim's step rate (check --rate-hz, run --sim-rate-hz): 1e9 Hz steps for ever
 MAX_WIND_M_S = 100.0  # steady wind, gust and local std: beyond any flight
 MAX_GNSS_STD_M = 100.0
 MAX_TIME_S = 1e6  # correlation times

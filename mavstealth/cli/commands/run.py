@@ -13,7 +13,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from mavstealth.cli.options import add_disturbance_arguments, disturbance_from_args
+from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args
 from mavstealth.cli.commands import COMMANDS
 
 
@@ -81,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             raise ScenarioError(f"--{name.replace('_', '-')}", v, "must be > 0")
+    if args.sim_rate_hz > MAX_SIM_RATE_HZ:  # would step for ever
+        raise ScenarioError("--sim-rate-hz", args.sim_rate_hz, f"must be <= {MAX_SIM_RATE_HZ:g}")
     disturbance = disturbance_from_args(args)
     if args.seed is not None and args.seed < 0:
         raise ScenarioError("--seed", args.seed, "must be >= 0")
