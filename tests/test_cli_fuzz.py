@@ -204,6 +204,24 @@ def test_fuzz_run(cli, tmp_path, no_heavy_work, data, opts):
     run_clean(cli, "run", s, "--out", fresh_dir(tmp_path) / "out", "--no-progress", *opts)
 
 
+FORMATION = {"--starts": values, "--iterations": values, "--generations": values, "--population": values,
+             "--seed": values, "--method": st.sampled_from(["ga", "lbfgs", "x"]),
+             "--out": st.sampled_from(["", "FILE", "DIR"])}
+SECTORS = st.one_of(st.sampled_from(["0:30", "nan:inf", "0:1e308", "30:0", "0:30:0:5", "0:30:5:0", "-400:0", "", ":"]),
+                    st.text(alphabet="0123456789:.-e", max_size=14))
+
+
+@QUICK
+@given(data=scenario_files, sectors=st.lists(SECTORS, min_size=1, max_size=3), opts=options(FORMATION))
+def test_fuzz_formation(cli, tmp_path, monkeypatch, data, sectors, opts):
+    import mavstealth.cli.commands.formation as formation
+
+    monkeypatch.setattr(formation, "synthesize", _stub)
+    s = write(tmp_path, "s.toml", data)
+    run_clean(cli, "formation", s, *[a for t in sectors for a in (f"--sector={t}",)],
+              *_planning_args(tmp_path, opts))
+
+
 # ---- plan.json entry points: missions, check ---------------------------------------------------
 
 def _damaged_plan(plan_dir: Path, base: Path, data: bytes) -> Path:
