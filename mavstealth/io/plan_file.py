@@ -67,6 +67,9 @@ def read_plan(path: str | Path) -> Plan:
         raise PlanFileError(f"{target}: not a plan file: JSON nested too deeply") from None
     if not isinstance(data, dict):
         raise PlanFileError(f"{target}: not a plan file: the JSON is a {type(data).__name__}, not an object")
+    cells = data.get("cells")
+    if "cells" in data and not (isinstance(cells, list) and all(isinstance(c, dict) for c in cells)):
+        raise PlanFileError(f"{target}: cells = {_short(cells)}: must be a list of cell objects")
     try:
         return plan_from_dict(data)
     except ValueError as exc:
@@ -75,6 +78,11 @@ def read_plan(path: str | Path) -> Plan:
         # a damaged file (flipped bits, a list where a table belongs): name the file, not a traceback
         what = f"missing field {exc}" if isinstance(exc, KeyError) else (str(exc) or type(exc).__name__)
         raise PlanFileError(f"{target}: not a valid plan: {what}") from None
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def check_plan_cells(plan: Plan, scenario, source: str | Path) -> None:
