@@ -287,3 +287,9 @@ def test_run_bad_options_fail_before_planning(cli, tmp_path, monkeypatch, args):
     monkeypatch.setattr(planner, "plan_scenario", no_planning)
     assert_one_error(cli("run", SHIPPED_SCENARIO, "--out", tmp_path / "out", "--no-progress", *args), args[0])
     assert not (tmp_path / "out").exists()
+
+
+def test_fleet_file_nested_too_deeply_is_one_error(cli, plan_dir, tmp_path):
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    assert_one_error(cli("upload", plan_dir, "--no-progress", "--fleet", fleet), "fleet.toml")

@@ -385,6 +385,8 @@ class Fleet:
             raise FleetError("", None, "not a fleet TOML file (not UTF-8 text)", src) from None
         except tomllib.TOMLDecodeError as exc:
             raise FleetError("", None, f"not valid TOML: {exc}", src) from None
+        except RecursionError:
+            raise FleetError("", None, "not a fleet file: arrays or tables nested too deeply", src) from None
         unknown = set(doc) - {"defaults", "vehicle"}
         if unknown:
             raise FleetError(sorted(unknown)[0], doc[sorted(unknown)[0]],
