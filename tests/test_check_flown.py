@@ -124,6 +124,9 @@ def test_cli_check_flown(flight, tmp_path, cli):
     rep = json.loads((d / "check.json").read_text())
     assert rep["passed"] and rep["disturbance"] == f"flown: {log}" and len(rep["cells"]) == 2
     assert (d / "check.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    bad = write_flown_log(tmp_path / "bad.mcap", missions[:-1], result)  # a vehicle missing
-    r = cli("check", d, "--flown", bad, "--no-png")
-    assert r.returncode == 2 and "no vehicle uav-05" in r.stderr, r.stderr
+    some = write_flown_log(tmp_path / "some.mcap", missions[:2], result)  # two of the five vehicles
+    r = cli("check", d, "--flown", some, "--no-png", env={"COLUMNS": "200"})
+    assert r.returncode == 0 and "only uav-01, uav-02 in the log" in r.stdout, r.stdout + r.stderr
+    rep = json.loads((d / "check.json").read_text())
+    assert rep["stats"]["subset"] and rep["stats"]["vehicles"] == ["uav-01", "uav-02"]
+    assert len(rep["cells"][0]["max_error_m"]) == 2

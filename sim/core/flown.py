@@ -14,6 +14,10 @@ heights, so a formation error from it has a ~1 cm floor against the 30 mm tolera
 window opens when the last vehicle reached its entry item and closes at the first exit, as in
 the sim. ``completed`` is False when some vehicle's log does not reach its last held segment's
 exit (a partial flight): the exit status is then 3, and the cells flown are still reported.
+
+A log of some of the vehicles (a pair on SITL) is checked among those: the formation error is
+each one's against the planned offsets of their slots about their own centroid, the separation
+between them, the Pd that of these vehicles alone (``stats["subset"]`` says so).
 """
 
 from __future__ import annotations
@@ -89,6 +93,13 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
         lat, lon, h = pymap3d.enu2geodetic(q[..., 0], q[..., 1], q[..., 2], *origin)
         return np.asarray(lat), np.asarray(lon), np.asarray(h)
 
+    names = {v.name for v in flown.vehicles}
+    flown_missions = [m for m in missions if m.name in names]
+    if not flown_missions:
+        raise ValueError(f"{flown.source}: none of the missions' vehicles ({missions[0].name} ...) is in the log "
+                         f"(has {', '.join(sorted(names))})")
+    subset = len(flown_missions) < len(missions)
+    missions = flown_missions
     t, p, events, _t0 = flown_positions(flown, missions, origin, sample_hz)
     formation = FormationMonitor(plan, missions, scenario.swarm.tolerance_m, enu_to_geodetic, origin)
     separation = SeparationMonitor(scenario.swarm.min_separation_m)
@@ -116,5 +127,7 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
         rate_hz=sample_hz, completed=completed, t_end_s=float(t[-1]) if len(t) else 0.0, wall_s=0.0,
         steps=len(t), min_separation_m=separation.min_m, min_separation_t_s=separation.t_min_s,
         min_separation_pair=separation.pair, cells=cells, violations=violations,
-        events={"reached": len(events)}, stats={"flown_source": flown.source, "samples": len(t)})
+        events={"reached": len(events)},
+        stats={"flown_source": flown.source, "samples": len(t), "vehicles": [m.name for m in missions],
+               "subset": subset})
     return report, formation, separation

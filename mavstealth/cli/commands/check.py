@@ -51,10 +51,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="an ArduCopter parameter of the arducopter navigator (WP_SPD, WP_SPD_UP, WP_SPD_DN, "
                    "WP_ACC, WP_ACC_Z, WP_ACC_CNR, WP_JERK, WP_RADIUS_M, ATC_INPUT_TC, ATC_ANGLE_MAX, PSC_JERK_D); "
                    "repeatable; others keep ArduCopter 4.8's defaults")
-    p.add_argument("--flown", metavar="RUN.mcap",
-                   help="check a flown log instead of flying the sim: the vehicles' positions recorded in "
-                   "the run log (`upload --start --log RUN.mcap --record S`), with the same monitors, truth "
-                   "and report")
+    p.add_argument("--flown", metavar="LOG", action="append",
+                   help="check a flown log instead of flying the sim, with the same monitors, truth and report: "
+                   "a run log RUN.mcap (`upload --start --log RUN.mcap --record S`), or ArduPilot SITL dataflash "
+                   "logs (.BIN, repeatable, or a `sitl serve` working directory: SIM2 truth, vehicles by "
+                   "MAV_SYSID, clocks aligned at the switch to AUTO)")
     p.add_argument("--flown-hz", type=finite_float(0.0, MAX_RATE_HZ, low_open=True), default=10.0,
                    help="with --flown: the common time grid the positions are resampled onto (default 10 Hz)")
     p.add_argument("--json", metavar="PATH", help="report path (default DIR/check.json)")
@@ -129,6 +130,9 @@ def print_report(report, console: Console, max_rows: int = 80) -> None:
     if report.disturbance.startswith("flown: "):
         console.print(f"flown log: {report.t_end_s / 3600:.2f} h of positions resampled at {report.rate_hz:g} Hz; "
                       f"completed: {report.completed}")
+        if report.stats.get("subset"):
+            console.print(f"[yellow]only {', '.join(report.stats['vehicles'])} in the log[/yellow]: formation error, "
+                          "separation and Pd among these vehicles alone")
     else:
         console.print(
             f"flight {report.t_end_s / 3600:.2f} h simulated at {report.rate_hz:g} Hz in {report.wall_s:.1f} s "
@@ -269,10 +273,16 @@ def run(args: argparse.Namespace) -> int:
 
 def _check_flown(args, plan, scenario, missions, console, json_path, png_path) -> int:
     """``--flown RUN.mcap``: the recorded flight, checked as the sim's (``sim.core.flown.check_flown``)."""
-    from mavstealth.runlog.flown import flown_from_run_log
     from sim.core.flown import check_flown
 
-    flown = flown_from_run_log(args.flown)
+    if len(args.flown) == 1 and str(args.flown[0]).endswith(".mcap"):
+        from mavstealth.runlog.flown import flown_from_run_log
+
+        flown = flown_from_run_log(args.flown[0])
+    else:
+        from mavstealth.io.dataflash import find_logs, flown_from_dataflash
+
+        flown = flown_from_dataflash([log for p in args.flown for log in find_logs(p)], missions)
     try:
         report, formation, separation = check_flown(plan, scenario, missions, flown, sample_hz=args.flown_hz)
     except (KeyError, ValueError) as exc:
