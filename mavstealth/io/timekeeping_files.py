@@ -115,10 +115,14 @@ local function take_over(t)
   local sp, sv = p_in + d_unit:scale(speed * tau0), d_unit:scale(speed)
   e0, e1 = pos - sp, v - sv
   local ea, ra = e0:dot(d_unit), e1:dot(d_unit)
-  -- blend time: the along-track error closed at a monotonic speed when it is ahead and slower,
-  -- else within the acceleration limit
-  local bl = math.max(BLEND_MIN_S, math.sqrt(6.0 * math.abs(ea) / ACCEL_MAX), 2.0 * math.abs(ra) / ACCEL_MAX)
-  if ea > 0.0 and ra < 0.0 then bl = math.max(bl, 2.0 * ea / -ra) end
+  -- blend time: ahead and slower, the speed rises monotonically onto the schedule when
+  -- blend = 2 ea / -ra (peak acceleration 1.5 -ra / blend); else within the acceleration limit
+  local bl
+  if ea > 0.0 and ra < 0.0 then
+    bl = math.max(BLEND_MIN_S, 2.0 * ea / -ra, 1.5 * -ra / ACCEL_MAX)
+  else
+    bl = math.max(BLEND_MIN_S, math.sqrt(6.0 * math.abs(ea) / ACCEL_MAX), 2.0 * math.abs(ra) / ACCEL_MAX)
+  end
   blend_s = bl
   if not vehicle:set_mode(MODE_GUIDED) then return false end
   log(t[1], 1, tau0, ea, bl)
@@ -170,7 +174,10 @@ local function update()
     log(t[1], 2, tau, pos and (pos - p_in):dot(d_unit) - speed * tau or 0.0, blend_s)
   end
   local pos, vel = schedule(tau)
-  vehicle:set_target_posvel_NED(pos, vel)
+  -- the target is for the moment it is set: re-read the clock (the scripting thread can be
+  -- preempted between the two, for tens of ms of SITL time on busy cores) and move it on
+  local late = now_tau(t) - tau
+  vehicle:set_target_posvel_NED(pos + vel:scale(late), vel)
   return update, RATE_MS
 end
 

@@ -38,6 +38,18 @@ PARAM_FILE_NAME = "mavstealth.parm"
 MAV_TYPE_GCS = 6
 
 
+# The GPS lag the EKF assumes must be the one SITL simulates (SIM_GPS1_LAG_MS, default 100 ms):
+# the u-blox driver's default differs, and the mismatch times the speed is an along-track error
+# of the EKF's position (measured with the time-keeping: 0.25-0.40 m between two vehicles at
+# 15 m/s with the defaults, 0.06 m with these). A real vehicle needs GPS1_DELAY_MS of its receiver.
+GPS_TIMING_PARAMS = (
+    SitlParam("SIM_GPS1_LAG_MS", 100.0, "the simulated GPS lag, stated (the default)"),
+    SitlParam("GPS1_DELAY_MS", 100.0, "the EKF's GPS lag = the simulated one (the driver's default differs)"),
+    SitlParam("SIM_GPS1_HZ", 10.0, "simulated GPS at 10 Hz (default 5)"),
+    SitlParam("GPS1_RATE_MS", 100.0, "GPS updates at 10 Hz"),
+)
+
+
 class SitlError(MavstealthError):
     """SITL could not be found, started or reached."""
 

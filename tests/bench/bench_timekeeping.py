@@ -38,7 +38,7 @@ from bench_sitl import ARDUCOPTER_AUTO, LOG_PARAMS, ned_to_geodetic, waypoint_en
 
 from mavstealth.mavlink.fleet import Fleet  # noqa: E402
 from mavstealth.mavlink.upload import UploadOptions, upload_fleet  # noqa: E402
-from sim.sitl.harness import ENV_BINARY, SitlFleet, through_cells, vehicles_for_missions  # noqa: E402
+from sim.sitl.harness import ENV_BINARY, GPS_TIMING_PARAMS, SitlFleet, through_cells, vehicles_for_missions  # noqa: E402
 
 TOLERANCE_M = 0.03
 EXTRA_PARAMS = tuple(SitlParam(n, float(v), "bench_timekeeping --param") for n, v in
@@ -63,7 +63,7 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, 
     scripts = timekeeping_scripts(missions, vehicles, cells) if timekeeping else None
     done_seq = missions[0].segments[cells - 1].exit_seq
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", missions)
-    with SitlFleet(vehicles, workdir, speedup=speedup, params=tuple(mission_params(missions)) + LOG_PARAMS + EXTRA_PARAMS,
+    with SitlFleet(vehicles, workdir, speedup=speedup, params=tuple(mission_params(missions)) + LOG_PARAMS + GPS_TIMING_PARAMS + EXTRA_PARAMS,
                    scripts=scripts) as sitl:
         report = upload_fleet(missions, fleet_map, UploadOptions(start=True))
         if not report.ok:

@@ -91,7 +91,10 @@ def run_serve(args: argparse.Namespace) -> int:
             from mavstealth.io.timekeeping_files import SCRIPT_NAME, lua_script
             from mavstealth.missions.timekeeping import track_table
 
+            from sim.sitl.harness import GPS_TIMING_PARAMS
+
             scripts = {v.instance: {SCRIPT_NAME: lua_script(track_table(m))} for m, v in zip(missions, vehicles)}
+            params = tuple(params) + GPS_TIMING_PARAMS
     else:
         vehicles = vehicles_for_count(args.count or 1, _parse_home(args.home), args.sysid_base)
     workdir = args.workdir or tempfile.mkdtemp(prefix="mavstealth-sitl-")

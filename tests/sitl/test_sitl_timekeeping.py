@@ -1,0 +1,57 @@
+"""The onboard time-keeping on ArduCopter SITL: two vehicles through the first held segment.
+
+uav-01 and uav-02 of the shipped main job, cut after cell 0 (``through_cells``), each with its
+Lua script (``mavstealth.io.timekeeping_files``) in its instance's ``scripts/``; truth from the
+``SIM2`` log at 400 Hz, clocks aligned at the switch to AUTO. Skipped unless
+``$MAVSTEALTH_ARDUCOPTER_SITL`` names the binary. Two instances at speedup 10, about 1.5 min.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim.sitl.harness import ENV_BINARY
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.sitl,
+    pytest.mark.skipif(not os.environ.get(ENV_BINARY), reason=f"{ENV_BINARY} is not set (no ArduCopter SITL)"),
+]
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+SPEEDUP = 10.0
+# measured (docs/sitl.md, "Time-keeping"): cell 0 of the pair within 30 mm for >= 99 % of the
+# held-segment samples; without the time-keeping 0 %
+MIN_WITHIN_30MM = 0.95
+MAX_P95_M = 0.03
+
+
+@pytest.fixture(scope="module")
+def missions(tmp_path_factory, shipped_scenario_path):
+    from mavstealth.cli.main import main
+    from mavstealth.io.mission_files import read_mission_dir
+    from sim.sitl.harness import through_cells
+
+    out = tmp_path_factory.mktemp("plan") / "job"
+    assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
+    return [through_cells(m, 1) for m in read_mission_dir(out)[:2]]
+
+
+def test_two_vehicles_hold_the_formation_within_30_mm_in_a_held_segment(missions, tmp_path):
+    sys.path.insert(0, str(BENCH))
+    import bench_timekeeping as bench
+
+    vehicles, logs, wall, current, done_seq, _spread, texts = bench.fly(missions, tmp_path, SPEEDUP, 1, True, 240.0)
+    assert min(current) >= done_seq, (current, done_seq, texts)
+    rows, tracks = bench.analyse(missions, vehicles, logs, 1, True)
+    (k, r), = rows
+    assert r is not None, [t["mstk"] for t in tracks]
+    events = [[e for _s, _c, e, *_ in t["mstk"]] for t in tracks]
+    assert all(ev[:4] == [bench.EV_EPOCH, bench.EV_TAKEOVER, bench.EV_ENTRY, bench.EV_EXIT] for ev in events), events
+    (p,) = r["per_uav"]
+    assert p["n"] > 1000
+    assert p["within"] >= MIN_WITHIN_30MM and p["p95"] <= MAX_P95_M, {a: b for a, b in p.items() if a != "mags"}
