@@ -66,6 +66,8 @@ def test_check_flown_on_sitl_logs(tmp_path, shipped_scenario_path, cli):
     rep = json.loads((tmp_path / "check.json").read_text())
     assert not rep["completed"] and rep["disturbance"].startswith("flown: ")
     cell0 = rep["cells"][0]
+    print(f"cell 0 from SITL logs: window {cell0['t_open_s']:.1f}.. s, {cell0['steps']} samples, max "
+          f"{cell0['max_m']:.3f} m, rms {cell0['rms_m']:.3f} m, min separation {rep['min_separation_m']:.2f} m")
     assert cell0["t_open_s"] is not None and cell0["steps"] > 100, cell0
     assert cell0["max_m"] > rep["tolerance_m"]  # SITL's along-track offset, seen by the check
     assert rep["min_separation_m"] is not None and rep["min_separation_m"] > 1.0

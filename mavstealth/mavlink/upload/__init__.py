@@ -6,10 +6,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
 from mavstealth.mavlink.fleet import Fleet
-from mavstealth.model.errors import FleetError
+from mavstealth.model.errors import FleetError, LinkError
 from mavstealth.mavlink.upload.pymavlink_backend import upload_fleet_pymavlink
 from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
                                              UploadReport, VehicleResult, pair_missions)
@@ -28,6 +29,13 @@ def upload_fleet(missions: Sequence[Mission], fleet: Fleet, options: UploadOptio
         if auto:
             raise FleetError(f"{auto[0]}.sysid", "auto", "the sysid from the heartbeat needs the pymavlink "
                              "backend (MAVSDK picks systems by sysid)", fleet.source or None)
+        if options.set_params or options.record_s:
+            raise LinkError("--set-params and --record need the pymavlink backend")
         from mavstealth.mavlink.upload.mavsdk_backend import upload_fleet_mavsdk
-        return upload_fleet_mavsdk(pairs, options, progress)
+        report = upload_fleet_mavsdk(pairs, options, progress)
+        if options.param_check is ParamCheck.AUTO:  # MAVSDK's raw parameter access is not used here
+            note = "flight parameters not checked (MAVSDK backend; --backend pymavlink checks them)"
+            report = dataclasses.replace(report, results=tuple(
+                dataclasses.replace(r, notes=r.notes + (note,)) for r in report.results))
+        return report
     return upload_fleet_pymavlink(pairs, options, progress)
