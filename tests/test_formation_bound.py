@@ -113,6 +113,7 @@ def test_evaluate_and_the_cell_cost_report_the_bound(case):
         assert res.peak_rel_db >= max(res.per_sector_peak_rel_db) - 1e-9
 
 
+@pytest.mark.slow
 def test_the_planned_cells_report_the_bound():
     """End to end: the cell map's worst direction per radar on a small planned scenario."""
     from test_planner import FAST, small_scenario
