@@ -69,3 +69,30 @@ def test_cli_upload_sysid_from_heartbeat(tmp_path, capsys):
     assert rc == 0, capsys.readouterr()
     doc = json.loads((tmp_path / "r.json").read_text())
     assert [v["sysid"] for v in doc["vehicles"]] == [1, 1]
+
+
+def test_sysid_from_heartbeat_on_a_link_with_two_autopilots_is_refused():
+    """Behind one router port both vehicles heartbeat: the ids cannot be guessed, nothing is uploaded."""
+    from faultproxy import FaultProxy, Route
+
+    from mavstealth.mavlink.fleet import ConnectionString, FleetEntry
+
+    missions = [make_mission(0, 4, sysid=11)]
+    vehicles = [make_mission(0, 4, sysid=11), make_mission(1, 4, sysid=12)]
+    with sim_vehicles(vehicles) as server, FaultProxy([Route(0, tuple(server.ports))], seed=1) as proxy:
+        (port,) = proxy.listen_ports
+        fleet = Fleet((FleetEntry("uav-01", ConnectionString.parse(f"udpout:127.0.0.1:{port}"), 11,
+                                  sysid_auto=True),), source="tests")
+        report = upload_fleet(missions, fleet, UploadOptions(heartbeat_timeout_s=3.0))
+        assert len(server.vehicles[0].missions.mission) == 0
+    (r,) = report.results
+    assert not r.ok and "heartbeats of 2 autopilots (sysid 11, 12)" in r.error, r.error
+
+
+def test_cli_record_needs_start_and_log(tmp_path, capsys):
+    from mavstealth.cli.main import main
+    from mavstealth.io.mission_files import write_mission_dir
+
+    write_mission_dir(tmp_path / "plan", [make_mission(0, 4)])
+    assert main(["upload", str(tmp_path / "plan"), "--record", "10", "--no-progress"]) == 2
+    assert "--record needs --start and --log" in capsys.readouterr().err

@@ -54,6 +54,7 @@ ARM_RETRY_S = 1.0
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID = 33
 RECORD_POLL_S = 0.25
+AUTO_SYSID_SETTLE_S = 1.2  # sysid = "auto": listen one heartbeat period more for a second autopilot
 RECORD_MIN_S = 5.0  # a vehicle still disarmed this long after the start is not "landed again"
 
 
@@ -121,7 +122,7 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
     _report(progress, name, Phase.HEARTBEAT, 0, len(items))
     if w.channel is None:  # sysid = "auto": the ids of the one autopilot on the connection
         try:
-            sysid, compid = w.link.vehicle_ids(options.heartbeat_timeout_s)
+            sysid, compid = w.link.vehicle_ids(options.heartbeat_timeout_s, AUTO_SYSID_SETTLE_S)
         except LinkError as exc:
             return _finish(w, **_error_fields(exc))
         w.entry = replace(w.entry, sysid=sysid, compid=compid)
