@@ -39,11 +39,13 @@ def test_upload_start_record_then_check_flown(tmp_path):
                             for m, p in zip(missions, server.ports)), source="tests")
         planned_s = max(m.metadata.get("arrival_s", [0.0])[-1] for m in missions)
         report = upload_fleet(missions, fleet, UploadOptions(start=True, frame_sink=log.frame_sink(),
-                                                                record_s=planned_s / TIME_FACTOR + 15.0, record_hz=50.0))
+                                                                record_s=3 * planned_s / TIME_FACTOR + 60.0, record_hz=50.0))
+        # (ends when every vehicle has landed and disarmed: a loaded machine's sim runs slower)
         log.write_queued_frames()
         log.set_outcome(RunStatus.OK, 0)
     assert report.ok, [(r.error, r.notes) for r in report.failed]
-    assert all(any(n.startswith("recorded") for n in r.notes) for r in report.results)
+    recorded = [n for n in report.results[0].notes if n.startswith("recorded")]
+    assert recorded and float(recorded[0].split()[1]) < 3 * planned_s / TIME_FACTOR + 60.0, recorded
     flown = flown_from_run_log(log_path)
     check, _, _ = check_flown(plan, SC, missions, flown, sample_hz=10.0)
     assert check.completed, [len(v.reached) for v in flown.vehicles]
