@@ -174,10 +174,7 @@ local function update()
     log(t[1], 2, tau, pos and (pos - p_in):dot(d_unit) - speed * tau or 0.0, blend_s)
   end
   local pos, vel = schedule(tau)
-  -- the target is for the moment it is set: re-read the clock (the scripting thread can be
-  -- preempted between the two, for tens of ms of SITL time on busy cores) and move it on
-  local late = now_tau(t) - tau
-  vehicle:set_target_posvel_NED(pos + vel:scale(late), vel)
+  vehicle:set_target_posvel_NED(pos, vel)
   return update, RATE_MS
 end
 

@@ -41,7 +41,7 @@ MAV_TYPE_GCS = 6
 # The GPS lag the EKF assumes must be the one SITL simulates (SIM_GPS1_LAG_MS, default 100 ms):
 # the u-blox driver's default differs, and the mismatch times the speed is an along-track error
 # of the EKF's position (measured with the time-keeping: 0.25-0.40 m between two vehicles at
-# 15 m/s with the defaults, 0.06 m with these). A real vehicle needs GPS1_DELAY_MS of its receiver.
+# 15 m/s with the defaults, ~0.05 m mean with these). A real vehicle needs GPS1_DELAY_MS of its receiver.
 GPS_TIMING_PARAMS = (
     SitlParam("SIM_GPS1_LAG_MS", 100.0, "the simulated GPS lag, stated (the default)"),
     SitlParam("GPS1_DELAY_MS", 100.0, "the EKF's GPS lag = the simulated one (the driver's default differs)"),
