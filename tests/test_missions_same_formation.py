@@ -44,3 +44,45 @@ def test_balanced_steps_keep_the_flight_margin_at_their_ends():
         d = np.linalg.norm(c[:, None, :] - c[None, :, :], axis=-1)
         np.fill_diagonal(d, np.inf)
         assert d.min() >= 3.2 - 1e-6
+
+
+def test_missions_fit_the_item_budget_by_fewer_change_steps(monkeypatch):
+    # The budget policy alone: a build whose missions grow with the balanced changes' steps.
+    from dataclasses import replace
+
+    import pytest
+
+    from mavstealth.missions import build
+    from mavstealth.model.errors import MissionError
+
+    tried = []
+
+    def fake_build(plan, scenario, opts):
+        tried.append(opts.change_steps)
+        items = 300 + 25 * opts.change_steps if opts.change_path is build.ChangePath.BALANCED else 300
+        return replace(REPORT, item_counts=(items, items), change_steps=opts.change_steps)
+
+    monkeypatch.setattr(build, "_build", fake_build)
+    report = build.build_missions(None, None, max_items=650)
+    assert tried == [16, 12] and report.change_steps == 12 and max(report.item_counts) == 600
+    tried.clear()
+    assert build.build_missions(None, None, max_items=None).change_steps == 16 and tried == [16]
+    tried.clear()
+    with pytest.raises(MissionError, match="more than max_items = 200"):
+        build.build_missions(None, None, max_items=200)
+    assert tried == [16, 12, 9, 6, 4, 3, 2, 1]
+    tried.clear()
+    with pytest.raises(MissionError, match="more than max_items = 200"):
+        build.build_missions(None, None, max_items=200, change_path="linear")
+    assert tried == [16]
+
+
+def _report():
+    from mavstealth.missions.build import MissionReport
+    return MissionReport(missions=(), item_counts=(0,), leg_times_s=(), leg_spread_s=(), min_separation_planned_m=3.2,
+                         min_separation_decoded_m=3.2, closest_text="", encoding_error_abs_m=0.0,
+                         encoding_error_rel_m=0.0, encoding_bound_m=0.0, tolerance_m=0.03, tolerance_source="",
+                         transitions=(), duration_s=0.0, generation_s=0.0, pad_spacing_m=6.0)
+
+
+REPORT = _report()

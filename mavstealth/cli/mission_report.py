@@ -37,7 +37,8 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
         worst = max(between, key=lambda c: c.pd_ideal)
         ends = [c for c in report.changes if not c.is_cell_change]
         console.print(
-            f"formation changes ({report.change_path}): {len(between)} between cells, "
+            f"formation changes ({report.change_path}"
+            f"{f', {report.change_steps} steps' if report.change_steps else ''}): {len(between)} between cells, "
             f"{sum(c.duration_s for c in between):.0f} s; max Pd {worst.pd_ideal:.4g} ideal / "
             f"{max(c.pd_expected for c in between):.4g} expected ({worst.label}), "
             f"{sum(c.pd_ideal > 0.5 for c in between)} above 0.5; forming and landing max Pd "

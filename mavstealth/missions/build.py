@@ -156,6 +156,7 @@ class MissionReport:
     tracking_error_m: float = 0.0  # expected tracking error in the held segments (linear loop, precision budget)
     changes: tuple[ChangeExposure, ...] = ()  # forming, every cell change, landing (missions.exposure)
     change_path: str = "linear"  # ChangePath of the changes
+    change_steps: int = 0  # steps of a balanced change, after fitting max_items
 
     @property
     def max_leg_spread_s(self) -> float:
@@ -232,6 +233,9 @@ def _check_plan(plan: Plan, scenario: Scenario) -> float:
     return closest
 
 
+MAX_ITEMS_DEFAULT = 650  # mission items ArduCopter SITL 4.8 stores ("Only 650 items are supported")
+
+
 @dataclass(frozen=True)
 class MissionOptions:
     """Options of :func:`build_missions` (all keyword arguments there too).
@@ -274,9 +278,9 @@ class MissionOptions:
     change_path : ChangePath or str
         ``linear`` or ``balanced`` (default): see :class:`ChangePath`.
     change_steps : int
-        Steps of a balanced change (``ceil(N / change_steps)`` UAVs move in each; shipped
-        scenario: 8 steps leave 7 changes above the held cells' max, 16 leave 6 with 618 items
-        per mission, 31 leave 6 with 864).
+        Steps of a balanced change (``ceil(N / change_steps)`` UAVs move in each), before
+        ``max_items`` cuts them (the shipped scenario: 16 steps give 768 items per mission, so
+        its missions are built with 12, 636 items).
     change_slowdown : float
         Every formation change flown this many times slower (>= 1; measured by
         ``tests/bench/bench_transitions.py``: it does not lower the peak).
@@ -292,6 +296,11 @@ class MissionOptions:
         A change may start up to this much earlier along its held segment, where the radars
         see it least (:func:`_place_changes`; 0, the default: every change half a transition
         before the boundary; measured by ``tests/bench/bench_transitions.py``).
+    max_items : int or None
+        Most mission items per UAV (:data:`MAX_ITEMS_DEFAULT`: what ArduCopter SITL 4.8 stores,
+        "Only 650 items are supported"; small-FRAM boards hold about as many). Balanced changes
+        cost items: while a mission is longer, the changes are rebuilt with a quarter fewer
+        steps, down to one; a mission still longer is refused. None: no limit.
     """
 
     autopilot: Autopilot | str = Autopilot.ARDUPILOT
@@ -312,6 +321,7 @@ class MissionOptions:
     change_slowdown: float = 1.0
     change_lead_max_m: float = 0.0
     change_detours: bool = False
+    max_items: int | None = MAX_ITEMS_DEFAULT
 
     def __post_init__(self):
         object.__setattr__(self, "autopilot", Autopilot(self.autopilot))
@@ -320,6 +330,8 @@ class MissionOptions:
             raise ValueError(f"change_slowdown = {self.change_slowdown!r}: must be a finite number >= 1")
         if int(self.change_steps) < 1:
             raise ValueError(f"change_steps = {self.change_steps!r}: must be >= 1")
+        if self.max_items is not None and int(self.max_items) < 2:
+            raise ValueError(f"max_items = {self.max_items!r}: must be >= 2 or None")
         object.__setattr__(self, "final", FinalAction(self.final))
 
 
@@ -347,6 +359,22 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
     opts = options if options is not None else MissionOptions()
     if keywords:
         opts = replace(opts, **keywords)
+    shorter = math.inf
+    while True:
+        report = _build(plan, scenario, opts)
+        longest = max(report.item_counts)
+        if opts.max_items is None or longest <= opts.max_items:
+            return replace(report, generation_s=time.perf_counter() - t_start)
+        if opts.change_path is not ChangePath.BALANCED or opts.change_steps <= 1 or longest >= shorter:
+            raise MissionError(f"{longest} mission items per UAV, more than max_items = {opts.max_items} "
+                               f"(the autopilot's mission storage): fewer cells or a coarser grid")
+        shorter = longest  # fewer steps must shorten the missions, or no change is balanced
+        opts = replace(opts, change_steps=max(1, int(opts.change_steps) * 3 // 4))
+
+
+def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionReport:
+    """The missions for ``opts`` (:func:`build_missions` without the item budget)."""
+    t_start = time.perf_counter()
     formation_closest = _check_inputs(plan, scenario, opts)
     sw = scenario.swarm
     centers = np.array([c.center_m for c in plan.cells], dtype=float)
@@ -390,6 +418,7 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
         required_separation_m=sw.min_separation_m,
         changes=changes,
         change_path=opts.change_path.value,
+        change_steps=int(opts.change_steps) if opts.change_path is ChangePath.BALANCED else 0,
     )
 
 
