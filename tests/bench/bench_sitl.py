@@ -42,7 +42,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from mavstealth.mavlink.fleet import Fleet  # noqa: E402
 from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet  # noqa: E402
 from mavstealth.mavlink.verify import ardupilot_stored_alt_cm  # noqa: E402
-from sim.sitl.harness import ENV_BINARY, SitlFleet, vehicles_for_missions  # noqa: E402
+from sim.sitl.harness import ENV_BINARY, SitlFleet, through_cells, vehicles_for_missions  # noqa: E402
 from sim.sitl.params import SitlParam, mission_params  # noqa: E402
 
 SIM_PORT = 21600
@@ -112,7 +112,7 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timeout_s: float):
     """Upload + start uav-01/02, wait until both reached cell CELLS-1's exit; their BIN logs."""
     from pymavlink import mavutil
 
-    pair = missions[:2]
+    pair = [through_cells(m, cells) for m in missions[:2]]  # the whole missions do not fit SITL's storage
     done_seq = pair[0].segments[cells - 1].exit_seq
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", pair)
     with SitlFleet(vehicles_for_missions(pair), workdir, speedup=speedup,

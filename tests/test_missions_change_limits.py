@@ -1,4 +1,4 @@
-"""A formation change of zero length (the same formation in two consecutive cells)."""
+"""Formation changes at their limits: zero length, the flight margin at a step's end, the item budget."""
 
 from __future__ import annotations
 
