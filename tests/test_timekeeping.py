@@ -80,3 +80,19 @@ def test_lua_script_refuses_times_beyond_its_clock(missions):
     late = dataclasses.replace(table, tracks=(dataclasses.replace(table.tracks[0], t_exit_s=MAX_TIME_US * 1e-6 + 1),))
     with pytest.raises(ValueError, match="32-bit microsecond clock"):
         lua_script(late)
+
+
+def test_through_cells_cuts_after_the_last_cell_and_keeps_a_valid_mission(missions):
+    from sim.sitl.harness import SitlError, through_cells
+
+    m = missions[0]
+    cut = through_cells(m, 2)
+    last = m.segments[1].exit_seq + 1
+    assert cut.items[:last + 1] == m.items[:last + 1] and len(cut.items) == last + 2
+    assert int(cut.items[-1].command) == 20  # NAV_RETURN_TO_LAUNCH
+    assert cut.segments == m.segments[:2]
+    seqs = cut.metadata["waypoint_seqs"]
+    assert max(seqs) <= last and len(cut.leg_times_s) == len(seqs) - 1
+    assert track_table(cut).tracks == track_table(m, cells=2).tracks
+    with pytest.raises(SitlError, match="cells 0"):
+        through_cells(m, 0)
