@@ -17,8 +17,9 @@ from mavstealth.cli.commands import COMMANDS
 # what the time-keeping achieved on this SITL build (tests/bench/bench_timekeeping.py, docs/sitl.md)
 TIMEKEEPING_NOTE = ("Measured on this SITL build (x10, cells 0-2, 3 vehicles): relative error mean 0.05 m, "
                     "p95 0.13 m, 31 % of held-segment samples within 30 mm (without: 0.5-0.7 m, 0 %): the "
-                    "lambda/10 target (>= 95 % within 30 mm) is NOT reached; obstacles: no shared clock between "
-                    "SITL instances and the Lua thread's timing on busy cores (docs/sitl.md, Time-keeping). "
+                    "lambda/10 target (>= 95 % within 30 mm) is NOT reached; obstacle: each vehicle's EKF position "
+                    "is biased along track by 0.2-0.5 m at 15 m/s (GPS time-stamping), and SITL instances "
+                    "have no shared clock (docs/sitl.md, Time-keeping). "
                     "The schedule's lateness budget (NavigatorDelays) is calibrated for this build.")
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
 
