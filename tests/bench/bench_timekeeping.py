@@ -92,14 +92,17 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, 
 
 
 def read_log(path: Path):
-    """SIM2 (t s, NED m), MISE {seq: first start s}, AUTO switch s, MSTK [(t s, cell, ev, tau, err, blend)]."""
+    """SIM2 (t s, NED m), MISE {seq: first start s}, AUTO switch s, MSTK [(t s, cell, ev, tau, err, blend)],
+    and POS, the EKF's position (t s, lat deg, lon deg, alt m AMSL; 10 Hz)."""
     from pymavlink import DFReader
 
     r = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    t, ned, mise, auto_s, mstk = [], [], {}, None, []
-    while (m := r.recv_match(type=["SIM2", "MISE", "MODE", "MSTK"])) is not None:
+    t, ned, mise, auto_s, mstk, pos = [], [], {}, None, [], []
+    while (m := r.recv_match(type=["SIM2", "MISE", "MODE", "MSTK", "POS"])) is not None:
         kind = m.get_type()
-        if kind == "SIM2":
+        if kind == "POS":
+            pos.append((m.TimeUS * 1e-6, m.Lat, m.Lng, m.Alt))
+        elif kind == "SIM2":
             t.append(m.TimeUS)
             ned.append((m.PN, m.PE, m.PD))
         elif kind == "MISE":
@@ -108,7 +111,7 @@ def read_log(path: Path):
             auto_s = m.TimeUS * 1e-6
         elif kind == "MSTK":
             mstk.append((m.TimeUS * 1e-6, int(m.Cell), int(m.Ev), float(m.Tau), float(m.Err), float(m.Blend)))
-    return np.array(t) * 1e-6, np.array(ned), mise, auto_s, mstk
+    return np.array(t) * 1e-6, np.array(ned), mise, auto_s, mstk, np.array(pos)
 
 
 def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str = "auto"):
@@ -123,7 +126,7 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
     ref = vehicles[0].home[:3]
     tracks = []
     for v, path in zip(vehicles, logs):
-        t, ned, mise, auto_s, mstk = read_log(path)
+        t, ned, mise, auto_s, mstk, ekf = read_log(path)
         if auto_s is None:
             raise SystemExit(f"{path}: no switch to AUTO")
         epoch = [s for s, _c, e, *_ in mstk if e == EV_EPOCH]
@@ -134,7 +137,9 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
             auto_s = epoch[0]
         lat, lon, h = ned_to_geodetic(ned, v.home)
         enu = np.column_stack(pymap3d.geodetic2enu(lat, lon, h, *ref))
-        tracks.append(dict(t=t - auto_s, enu=enu, mise={k: s - auto_s for k, s in mise.items()},
+        ekf_enu = (np.column_stack(pymap3d.geodetic2enu(ekf[:, 1], ekf[:, 2], ekf[:, 3], *ref)) if len(ekf)
+                   else np.zeros((0, 3)))
+        tracks.append(dict(ekf_t=(ekf[:, 0] - auto_s) if len(ekf) else np.zeros(0), ekf_enu=ekf_enu,t=t - auto_s, enu=enu, mise={k: s - auto_s for k, s in mise.items()},
                            mstk=[(s - auto_s, *rest) for s, *rest in mstk], auto_s=auto_s,
                            epoch_after_auto_s=(epoch[0] - switch_s) if epoch else None))
     rows = []
@@ -173,7 +178,16 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
                                 p95=float(np.percentile(mag, 95)), max=float(mag.max()),
                                 along_mean=float((err @ u).mean()), within=float((mag <= TOLERANCE_M).mean()),
                                 mags=mag))
-        rows.append((k, dict(span=(lo, hi), per_uav=per_uav)))
+        ekf_bias = []  # the EKF's position minus the truth, along track, in the window (mean, std m)
+        for tr in tracks:
+            w = (tr["ekf_t"] >= lo) & (tr["ekf_t"] <= hi)
+            if w.sum() < 10:
+                ekf_bias.append(None)
+                continue
+            truth = np.column_stack([np.interp(tr["ekf_t"][w], tr["t"], tr["enu"][:, a]) for a in range(3)])
+            along = (tr["ekf_enu"][w] - truth) @ u
+            ekf_bias.append((float(along.mean()), float(along.std())))
+        rows.append((k, dict(span=(lo, hi), per_uav=per_uav, ekf_bias=ekf_bias)))
     return rows, tracks
 
 
@@ -190,6 +204,11 @@ def report(label, rows, tracks, missions, timekeeping: bool, align: str = "auto"
             pooled.append(p["mags"])
             print(f"     {k:>4}  {p['uav']}  {r['span'][0]:7.1f}-{r['span'][1]:7.1f}  {p['n']:>7}  {p['mean']:7.4f}"
                   f"  {p['p95']:7.4f}  {p['max']:7.4f}  {p['along_mean']:+11.4f}  {100 * p['within']:5.1f}%")
+    print("     the vehicles' own position (EKF, POS at 10 Hz, 1.1 cm steps) minus the truth, along track, "
+          "mean +- std m per cell: " + "; ".join(
+              f"cell {k}: " + ", ".join(f"{m.name} {b[0]:+.3f} +- {b[1]:.3f}" if b else f"{m.name} -"
+                                        for m, b in zip(missions, r["ekf_bias"]))
+              for k, r in rows if r is not None))
     share = float((np.concatenate(pooled) <= TOLERANCE_M).mean()) if pooled else 0.0
     print(f"     all held-segment samples within {1e3 * TOLERANCE_M:.0f} mm: {100 * share:.1f}%")
     if timekeeping:

@@ -18,7 +18,7 @@ from mavstealth.cli.commands import COMMANDS
 TIMEKEEPING_NOTE = ("Measured on this SITL build (x10, cells 0-2, 3 vehicles): relative error mean 0.05 m, "
                     "p95 0.13 m, 31 % of held-segment samples within 30 mm (without: 0.5-0.7 m, 0 %): the "
                     "lambda/10 target (>= 95 % within 30 mm) is NOT reached; obstacle: each vehicle's EKF position "
-                    "is biased along track by 0.2-0.5 m at 15 m/s (GPS time-stamping), and SITL instances "
+                    "is biased along track by 0.2-0.5 m at 15 m/s (likely GPS time-stamping), and SITL instances "
                     "have no shared clock (docs/sitl.md, Time-keeping). "
                     "The schedule's lateness budget (NavigatorDelays) is calibrated for this build.")
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
