@@ -105,3 +105,23 @@ def test_sitl_serve_refuses_bad_counts(cli, tmp_path):
     binary = _fake_sitl(tmp_path, "exit 0\n")
     assert "--count 0" in cli("sitl", "serve", "--count", "0", env={ENV_BINARY: str(binary)}).stderr
     assert "--speedup" in cli("sitl", "serve", "--speedup", "0", env={ENV_BINARY: str(binary)}).stderr
+
+
+def test_scripts_are_written_into_the_instance_with_scr_enable(tmp_path):
+    binary = _fake_sitl(tmp_path, "echo bad option >&2\nexit 3\n")
+    vehicles = [SitlVehicle(7, 1, (35.0, -117.0, 700.0, 0.0), "uav-01"), SitlVehicle(8, 2, (35.0, -117.0, 700.0, 0.0))]
+    fleet = SitlFleet(vehicles, tmp_path / "run", binary=binary, scripts={7: {"tk.lua": "return\n"}})
+    with pytest.raises(SitlError, match="exited"):
+        fleet.start()
+    assert (tmp_path / "run" / "inst7" / "scripts" / "tk.lua").read_text() == "return\n"
+    assert "SCR_ENABLE 1" in (tmp_path / "run" / "inst7" / "mavstealth.parm").read_text()
+    with pytest.raises(SitlError, match="no such vehicle"):
+        SitlFleet(vehicles, tmp_path / "run", binary=binary, scripts={9: {"tk.lua": ""}})
+    with pytest.raises(SitlError, match="plain file name"):
+        SitlFleet(vehicles, tmp_path / "run2", binary=binary, scripts={7: {"../x.lua": ""}}).start()
+
+
+def test_sitl_serve_timekeeping_needs_missions(cli, tmp_path):
+    binary = _fake_sitl(tmp_path, "exit 0\n")
+    r = cli("sitl", "serve", "--timekeeping", env={ENV_BINARY: str(binary)})
+    assert r.returncode != 0 and "--timekeeping needs --missions" in r.stderr, r
