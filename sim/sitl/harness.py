@@ -100,8 +100,8 @@ def through_cells(mission: Mission, cells: int) -> Mission:
     """``mission`` cut after the exit of held segment ``cells - 1``: its items up to the item
     after that exit, then RETURN_TO_LAUNCH; segments and metadata kept for those cells.
 
-    The shipped missions (758 items) do not fit SITL's mission storage (NO_SPACE); flights of
-    the first cells need only their part.
+    Missions longer than SITL's mission storage (650 items; NO_SPACE) can still be flown
+    through their first cells, and shorter uploads boot faster.
     """
     import dataclasses
 

@@ -112,7 +112,7 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timeout_s: float):
     """Upload + start uav-01/02, wait until both reached cell CELLS-1's exit; their BIN logs."""
     from pymavlink import mavutil
 
-    pair = [through_cells(m, cells) for m in missions[:2]]  # the whole missions do not fit SITL's storage
+    pair = [through_cells(m, cells) for m in missions[:2]]  # a plan's whole missions may exceed SITL's 650 items
     done_seq = pair[0].segments[cells - 1].exit_seq
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", pair)
     with SitlFleet(vehicles_for_missions(pair), workdir, speedup=speedup,

@@ -5,8 +5,7 @@ onboard time-keeping (issue 12 item 4). Run by hand (2 or 3 instances, 2-5 min w
         python tests/bench/bench_timekeeping.py [--missions DIR] [--uavs 2] [--speedup 10] [--cells 3] \\
             [--mode both|with|without] [--workdir DIR] [--logs DIR]
 
-uav-01..N fly their missions, cut after cell CELLS-1 (``sim.sitl.harness.through_cells``: the
-whole missions do not fit SITL's mission storage), uploaded and started together
+uav-01..N fly their missions, cut after cell CELLS-1 (``sim.sitl.harness.through_cells``), uploaded and started together
 (``upload --start``). With the time-keeping each instance also gets its Lua script
 (``mavstealth.io.timekeeping_files``). Truth is SITL's ``SIM2`` (400 Hz), turned into WGS84 ENU
 as in ``bench_sitl.py``; every vehicle's clock is aligned at its switch to AUTO (the
