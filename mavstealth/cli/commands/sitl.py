@@ -79,6 +79,7 @@ def run_serve(args: argparse.Namespace) -> int:
     binary = find_binary(args.binary)  # before any work: a clear error when it is missing
     params = ()
     scripts = None
+    tk_notes: set[str] = set()
     if args.timekeeping and not args.missions:
         raise MavstealthError("--timekeeping needs --missions (the script is generated from each mission)")
     if args.missions:
@@ -92,12 +93,23 @@ def run_serve(args: argparse.Namespace) -> int:
         vehicles = vehicles_for_missions(missions)
         params = mission_params(missions)
         if args.timekeeping:
-            from mavstealth.io.timekeeping_files import SCRIPT_NAME, lua_script
-            from mavstealth.missions.timekeeping import track_table
+            from mavstealth.io.timekeeping_files import MAX_TIME_US, SCRIPT_NAME, lua_script
+            from mavstealth.missions.timekeeping import TimekeepingError, track_table
 
             from sim.sitl.harness import GPS_TIMING_PARAMS
 
-            scripts = {v.instance: {SCRIPT_NAME: lua_script(track_table(m))} for m, v in zip(missions, vehicles)}
+            scripts = {}
+            for m, v in zip(missions, vehicles):
+                try:
+                    table = track_table(m)
+                except TimekeepingError as exc:
+                    raise MavstealthError(f"--timekeeping: {exc}") from None
+                fits = sum(1 for t in table.tracks if t.t_exit_s * 1e6 <= MAX_TIME_US)
+                if fits < len(table.tracks):  # the script's clock is 32-bit microseconds
+                    table = track_table(m, cells=fits)
+                    tk_notes.add(f"time-keeping for the first {fits} held segments only: the script's 32-bit "
+                                 f"microsecond clock ends {MAX_TIME_US * 1e-6:.0f} s after the start")
+                scripts[v.instance] = {SCRIPT_NAME: lua_script(table)}
             params = tuple(params) + GPS_TIMING_PARAMS
     else:
         vehicles = vehicles_for_count(args.count or 1, _parse_home(args.home), args.sysid_base)
@@ -121,8 +133,12 @@ def run_serve(args: argparse.Namespace) -> int:
             for p in params:
                 console.print(f"  {p.name} = {p.value:g}  ({p.reason})")
             if scripts:
+                from mavstealth.io.timekeeping_files import SCRIPT_NAME
+
                 console.print(f"  time-keeping: scripts/{SCRIPT_NAME} in every instance (SCR_ENABLE 1). "
                               + TIMEKEEPING_NOTE)
+                for note in sorted(tk_notes):
+                    console.print(f"  {note}")
             console.print("Ctrl-C to stop.")
             deadline = None if args.duration is None else t0 + args.duration
             while not stop.is_set():
