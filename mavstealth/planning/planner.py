@@ -224,50 +224,95 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+@dataclass(frozen=True)
+class _PathFigures:
+    """Per-cell figures of one mode along a path (first axis: the path's cells)."""
+
+    offsets_m: np.ndarray
+    phase_bits: np.ndarray
+    peak_rel_db: np.ndarray
+    mean_rel_db: np.ndarray
+    pd_ideal: np.ndarray
+    pd_expected: np.ndarray
+    required_tolerance_m: np.ndarray
+    synthesized_radars: np.ndarray
+
+
 def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanMode, planned_with: PdKind,
                default_offsets: np.ndarray) -> Plan:
     """The :class:`Plan` of one mode along the colony's path, with its metrics."""
     path = found.path
-    centers = grid.centers_km()
+    if mode == STEALTH:
+        fig = _stealth_path_figures(cmap, path)
+    else:
+        fig = _baseline_path_figures(scenario, threat, cmap, path, default_offsets)
+    pd_b = cmap.pd_baseline[path]
+    planned = {"ideal": fig.pd_ideal, "expected": fig.pd_expected, "baseline": pd_b}[planned_with]
+    los = float(cellcost.planning_los_std_m(scenario))
+    cells = _planned_cells(scenario, grid, threat, path, fig, pd_b, planned, los)
+    metrics = _plan_metrics(scenario, grid, cmap, found, mode, planned_with, fig, pd_b, planned, cells, los)
+    return Plan(
+        scenario_name=scenario.name,
+        scenario_toml=scenario.source_text,
+        mode=mode,
+        cells=tuple(cells),
+        metrics=metrics,
+        convergence=tuple(float(x) for x in found.history),
+    )
+
+
+def _stealth_path_figures(cmap: CellMap, path) -> _PathFigures:
+    """The synthesized formations' figures, read from the cell map."""
+    return _PathFigures(
+        offsets_m=cmap.offsets_m[path],
+        phase_bits=cmap.phase_bits[path],
+        peak_rel_db=cmap.peak_rel_db[path],
+        mean_rel_db=cmap.mean_rel_db[path],
+        pd_ideal=cmap.pd_ideal[path],
+        pd_expected=cmap.pd_expected[path],
+        required_tolerance_m=cmap.required_tolerance_m[path],
+        synthesized_radars=cmap.synthesized_radars[path],
+    )
+
+
+def _baseline_path_figures(scenario, threat, cmap: CellMap, path, default_offsets: np.ndarray) -> _PathFigures:
+    """The figures of the baseline swarm's one fixed, unsynthesized formation along the path.
+
+    Its coherent figures are reported next to the incoherent model it was planned with.
+    """
     sw = scenario.swarm
     spec = FormationSpec.from_swarm(sw)
-    names = [r.name for r in scenario.radars]
+    offsets = np.broadcast_to(default_offsets, (len(path),) + default_offsets.shape)
+    bits = np.zeros((len(path), sw.uav_count), dtype=np.int8)
+    peak_db, mean_db, req = _fixed_formation_figures(scenario, spec, default_offsets, threat, path, cmap)
+    rel = np.where(threat.visible[path], 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
+    sigma = sw.uav_count * sw.uav_rcs_m2
+    rng_m = threat.range_min_m[path]
+    vis = threat.visible[path]
+    pd_i = cellcost.pd_per_radar(scenario, rng_m, sigma * rel, vis)
+    el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
+    rel_e = cellcost.expected_rel_los(rel, sw.uav_count, cellcost.planning_los_std_m(scenario, el), sw.wavelength_m)
+    pd_e = cellcost.pd_per_radar(scenario, rng_m, sigma * rel_e, vis)
+    return _PathFigures(
+        offsets_m=offsets, phase_bits=bits, peak_rel_db=peak_db, mean_rel_db=mean_db,
+        pd_ideal=pd_i, pd_expected=pd_e, required_tolerance_m=req, synthesized_radars=np.zeros_like(vis),
+    )
 
-    if mode == STEALTH:
-        offsets = cmap.offsets_m[path]
-        bits = cmap.phase_bits[path]
-        peak_db = cmap.peak_rel_db[path]
-        mean_db = cmap.mean_rel_db[path]
-        pd_i, pd_e = cmap.pd_ideal[path], cmap.pd_expected[path]
-        req = cmap.required_tolerance_m[path]
-        synth = cmap.synthesized_radars[path]
-    else:
-        # The baseline swarm holds one fixed, unsynthesized formation; its coherent figures are
-        # reported next to the incoherent model it was planned with.
-        offsets = np.broadcast_to(default_offsets, (len(path),) + default_offsets.shape)
-        bits = np.zeros((len(path), sw.uav_count), dtype=np.int8)
-        peak_db, mean_db, req = _fixed_formation_figures(scenario, spec, default_offsets, threat, path, cmap)
-        rel = np.where(threat.visible[path], 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
-        sigma = sw.uav_count * sw.uav_rcs_m2
-        rng_m = threat.range_min_m[path]
-        vis = threat.visible[path]
-        pd_i = cellcost.pd_per_radar(scenario, rng_m, sigma * rel, vis)
-        el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
-        rel_e = cellcost.expected_rel_los(rel, sw.uav_count, cellcost.planning_los_std_m(scenario, el), sw.wavelength_m)
-        pd_e = cellcost.pd_per_radar(scenario, rng_m, sigma * rel_e, vis)
-        synth = np.zeros_like(vis)
-    pd_b = cmap.pd_baseline[path]
-    planned = {"ideal": pd_i, "expected": pd_e, "baseline": pd_b}[planned_with]
-    los = float(cellcost.planning_los_std_m(scenario))
-    flight_tol = cellcost.flight_tolerance_m(req, scenario)
 
+def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.ndarray, planned: np.ndarray,
+                   los: float) -> list[PlannedCell]:
+    """One :class:`PlannedCell` per cell of the path; ``los`` is the planning LOS std (m)."""
+    centers = grid.centers_km()
+    sw = scenario.swarm
+    flight_tol = cellcost.flight_tolerance_m(fig.required_tolerance_m, scenario)
     margin_az_deg, margin_el_deg = threat.margins_deg()
     cells = []
     for j, node in enumerate(path):
         ix, iy = grid.cell(int(node))
         vis = threat.visible[node]
-        worst_mean = float(np.nanmax(mean_db[j])) if vis.any() and np.isfinite(mean_db[j]).any() else 0.0
-        worst_peak = float(np.nanmax(peak_db[j])) if vis.any() and np.isfinite(peak_db[j]).any() else 0.0
+        mean_db, peak_db = fig.mean_rel_db[j], fig.peak_rel_db[j]
+        worst_mean = float(np.nanmax(mean_db)) if vis.any() and np.isfinite(mean_db).any() else 0.0
+        worst_peak = float(np.nanmax(peak_db)) if vis.any() and np.isfinite(peak_db).any() else 0.0
         expected_mean = 10 * math.log10(float(cellcost.expected_rel_los(
             10 ** (worst_mean / 10), sw.uav_count, los, sw.wavelength_m)))
         expected_peak = 10 * math.log10(float(cellcost.expected_rel_los(
@@ -275,28 +320,38 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
         cells.append(PlannedCell(
             ix=int(ix), iy=int(iy),
             center_m=(float(centers[node, 0] * 1e3), float(centers[node, 1] * 1e3)),
-            offsets_m=offsets[j], phase_bits=bits[j],
-            pd_stealth=float(detection.combine(pd_i[j])),
-            pd_stealth_expected=float(detection.combine(pd_e[j])),
+            offsets_m=fig.offsets_m[j], phase_bits=fig.phase_bits[j],
+            pd_stealth=float(detection.combine(fig.pd_ideal[j])),
+            pd_stealth_expected=float(detection.combine(fig.pd_expected[j])),
             pd_baseline=float(detection.combine(pd_b[j])),
             pd_per_radar=tuple(float(x) for x in planned[j]),
             suppression_db=worst_mean,
             expected_suppression_db=expected_mean,
-            required_tolerance_m=float(req[j]),
-            radars=tuple(int(r) for r in np.flatnonzero(synth[j])),
+            required_tolerance_m=float(fig.required_tolerance_m[j]),
+            radars=tuple(int(r) for r in np.flatnonzero(fig.synthesized_radars[j])),
             peak_suppression_db=worst_peak,
             expected_peak_suppression_db=expected_peak,
             required_flight_tolerance_m=float(flight_tol[j]),
             margin_az_deg=float(margin_az_deg[node]),
             margin_el_deg=float(margin_el_deg[node]),
         ))
+    return cells
 
-    cell_pd = {k: detection.combine(v, axis=1) for k, v in (("ideal", pd_i), ("expected", pd_e), ("baseline", pd_b))}
+
+def _plan_metrics(scenario, grid, cmap: CellMap, found: Search, mode: PlanMode, planned_with: PdKind,
+                  fig: _PathFigures, pd_b: np.ndarray, planned: np.ndarray, cells: list[PlannedCell],
+                  los: float) -> PlanMetrics:
+    """The path's :class:`PlanMetrics`; ``los`` is the planning LOS std (m)."""
+    path = found.path
+    sw = scenario.swarm
+    names = [r.name for r in scenario.radars]
+    cell_pd = {k: detection.combine(v, axis=1)
+               for k, v in (("ideal", fig.pd_ideal), ("expected", fig.pd_expected), ("baseline", pd_b))}
     figures = path_pd_figures(cell_pd[planned_with])
     start = np.array([scenario.start.x_km, scenario.start.y_km])
     goal = np.array([scenario.goal.x_km, scenario.goal.y_km])
     statuses = cmap.status[path]
-    metrics = PlanMetrics(
+    return PlanMetrics(
         mode=mode,
         planned_with=planned_with,
         length_km=grid.path_length_km(path),
@@ -321,7 +376,8 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
         grid=GridShape(grid.nx, grid.ny, grid.cell_size_km),
         cell_status_on_path={s.name.lower(): int((statuses == s).sum()) for s in CellStatus},
         worst_peak_suppression_db=max(c.peak_suppression_db for c in cells),
-        tightest_required_tolerance_m=_finite(float(np.nanmin(req))) if mode == STEALTH else None,
+        tightest_required_tolerance_m=(_finite(float(np.nanmin(fig.required_tolerance_m)))
+                                       if mode == STEALTH else None),
         tolerance_m=sw.tolerance_m,
         error_budget=ErrorBudget(
             tolerance_m=sw.tolerance_m,
@@ -329,14 +385,6 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
             encoding_los_std_m=float(cellcost.encoding_los_std_m(scenario.origin.lat_deg)),
             total_los_std_m=los,
         ),
-    )
-    return Plan(
-        scenario_name=scenario.name,
-        scenario_toml=scenario.source_text,
-        mode=mode,
-        cells=tuple(cells),
-        metrics=metrics,
-        convergence=tuple(float(x) for x in found.history),
     )
 
 
