@@ -469,33 +469,55 @@ def build_cell_map(
         Called as chunks finish (the total grows with every lazy pruning round).
     """
     t0 = time.perf_counter()
-    sw = scenario.swarm
-    spec = FormationSpec.from_swarm(sw)
-    n_cells, n_radars = threat.shape
+    spec = FormationSpec.from_swarm(scenario.swarm)
     blocked = grid.blocked.reshape(-1)
     base = baseline_pd(scenario, threat)
-    quantum = math.radians(settings.quantum_deg)
-    fc = scenario.formation
+    relevant, saturated = _relevance(scenario, threat, settings, blocked)
+    status = _initial_status(threat, saturated, blocked)
+    eval_sectors, eval_groups, synth_sectors, reuse = _map_sectors(threat, status, relevant,
+                                                                   math.radians(settings.quantum_deg))
+    inputs = MapInputs(spec, scenario.formation, settings, pruning, eval_sectors, synth_sectors, reuse)
+    cached, cache_key, from_cache = _cached_or_built(
+        inputs, scenario, grid, threat, status, blocked, eval_groups, cache=cache, parallel_map=parallel_map,
+        progress=progress)
+    return _cell_map(scenario, threat, cached, relevant, base, blocked, t0=t0, from_cache=from_cache,
+                     cache_key=cache_key)
 
-    # Which radars matter where (cheap, vectorized): relevance and saturation tests.
+
+def _relevance(scenario: Scenario, threat: ThreatMap, settings: SynthesisSettings,
+               blocked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which radars matter where (cheap, vectorized): relevance (C, R) and saturation (C,) tests."""
+    sw = scenario.swarm
     sigma = sw.uav_count * sw.uav_rcs_m2
     bright = np.full(threat.shape, sigma * 10 ** (settings.relevance_margin_db / 10))
     relevant = pd_per_radar(scenario, threat.range_min_m, bright, threat.visible) >= settings.pd_negligible
     dim = np.full(threat.shape, sigma * 10 ** (settings.best_suppression_db / 10))
     saturated = (pd_per_radar(scenario, threat.range_min_m, dim, threat.visible) >= 1.0 - 1e-9).any(axis=1)
     relevant &= ~blocked[:, None] & ~saturated[:, None]
+    return relevant, saturated
 
-    status = np.full(n_cells, int(CellStatus.NEGLIGIBLE), dtype=np.int8)
+
+def _initial_status(threat: ThreatMap, saturated: np.ndarray, blocked: np.ndarray) -> np.ndarray:
+    """Every cell's :class:`CellStatus` before any synthesis (C,) int8."""
+    status = np.full(threat.shape[0], int(CellStatus.NEGLIGIBLE), dtype=np.int8)
     status[~threat.visible.any(axis=1)] = CellStatus.UNSEEN
     status[saturated] = CellStatus.SATURATED
     status[blocked] = CellStatus.BLOCKED
+    return status
 
+
+def _map_sectors(threat: ThreatMap, status: np.ndarray, relevant: np.ndarray, quantum: float):
+    """Per cell: the sectors it is evaluated on, their grouping per visible radar, and the quantized
+    sectors it is synthesized against, or the cell whose identical sectors it reuses.
+
+    Returns ``(eval_sectors, eval_groups, synth_sectors, reuse)``; ``quantum`` in radians.
+    """
     eval_sectors: dict[int, tuple[Sector, ...]] = {}
     eval_groups: dict[int, tuple[int, ...]] = {}  # sectors per visible radar (ground reflection: several)
     synth_sectors: dict[int, tuple[Sector, ...]] = {}
     owner: dict[tuple, int] = {}
     reuse: dict[int, int] = {}
-    for c in range(n_cells):
+    for c in range(threat.shape[0]):
         if status[c] in (CellStatus.BLOCKED, CellStatus.SATURATED):
             continue  # a saturated cell is detected whatever it flies: not worth sampling
         vis = np.flatnonzero(threat.visible[c])
@@ -509,24 +531,37 @@ def build_cell_map(
             else:
                 owner[key] = c
                 synth_sectors[c] = synth
+    return eval_sectors, eval_groups, synth_sectors, reuse
 
+
+def _cached_or_built(inputs: MapInputs, scenario: Scenario, grid: Grid, threat: ThreatMap, status: np.ndarray,
+                     blocked: np.ndarray, eval_groups, *, cache: CellMapCache | None,
+                     parallel_map: ParallelMap | None, progress) -> tuple[Mapping[str, np.ndarray], str, bool]:
+    """The map's arrays from ``cache``, or built (and then stored): ``(arrays, cache_key, from_cache)``."""
+    n_cells, n_radars = threat.shape
+    spec, fc, settings = inputs.spec, inputs.formation, inputs.settings
     cache_key = ""
     cached = None
     if cache is not None:
-        cache_key = cache.key(MapInputs(spec, fc, settings, pruning, eval_sectors, synth_sectors, reuse))
-        cached = _fitting(cache.get(cache_key), n_cells, n_radars, sw.uav_count)
+        cache_key = cache.key(inputs)
+        cached = _fitting(cache.get(cache_key), n_cells, n_radars, scenario.swarm.uav_count)
     from_cache = cached is not None
     if cached is None:
         default = default_formation(spec, fc.seed)
         runner = _Runner(scenario, spec, fc, settings, default, grid.nx, progress)
         runner.parallel_map = parallel_map
         runner.groups = eval_groups
-        cached = _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sectors, synth_sectors,
-                               reuse, status, spec, default, blocked)
+        cached = _build_arrays(runner, scenario, grid, threat, inputs.pruning, settings, inputs.eval_sectors,
+                               inputs.synth_sectors, inputs.reuse, status, spec, default, blocked)
         if cache is not None:
             cache.put(cache_key, {k: v for k, v in cached.items() if k in CACHED_ARRAYS})
-    status = cached["status"].astype(np.int8)
+    return cached, cache_key, from_cache
 
+
+def _cell_map(scenario: Scenario, threat: ThreatMap, cached: Mapping[str, np.ndarray], relevant: np.ndarray,
+              base: np.ndarray, blocked: np.ndarray, *, t0: float, from_cache: bool, cache_key: str) -> CellMap:
+    """The :class:`CellMap` of the built (or cached) arrays; ``base`` is changed (blocked cells: Pd 1)."""
+    status = cached["status"].astype(np.int8)
     offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol, synth_s = (
         cached[k] for k in ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean",
                             "required_tolerance", "synthesis_seconds")
