@@ -78,21 +78,24 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    import json
+    missions, all_missions, fleet = _missions_and_fleet(args)
+    key, timing, verify_mode = _link_settings(args)
+    log = _open_log(args, missions)
+    options = _upload_options(args, all_missions, key, timing, verify_mode, log)
+    report = _upload(args, missions, fleet, options, log)
+    _print_report(args, report)
+    _write_outputs(args, report, fleet, log)
+    return 0 if report.ok else 1
 
-    from rich.console import Console
 
-    from mavstealth.mavlink.fleet import Fleet
-    from mavstealth.mavlink.link import SigningKey
+def _missions_and_fleet(args):
+    """The missions to upload, all the directory's missions and the fleet, checked before any upload."""
+    from mavstealth.io.atomic import check_output_file
     from mavstealth.io.mission_files import read_mission_dir
-    from mavstealth.mavlink.protocol import ProtocolTiming
-    from mavstealth.mavlink.upload import Backend, ParamCheck, UploadOptions, upload_fleet
-    from mavstealth.mavlink.verify import VerifyMode
+    from mavstealth.mavlink.fleet import Fleet
 
     if args.record and not (args.start and args.log):
         raise LinkError("--record needs --start and --log RUN.mcap (the telemetry goes into the log)")
-    from mavstealth.io.atomic import check_output_file
-
     for option, path in (("--json", args.json), ("--log", args.log)):  # before any upload
         if path is not None:
             check_output_file(path, option)
@@ -114,6 +117,15 @@ def run(args) -> int:
     if args.backend == "mavsdk":
         for entry in fleet.entries:
             entry.connection.mavsdk_url  # noqa: B018 (a FleetError for pymavlink-only connections, up front)
+    return missions, all_missions, fleet
+
+
+def _link_settings(args):
+    """``(signing key or None, ProtocolTiming, VerifyMode or None)`` of the options."""
+    from mavstealth.mavlink.link import SigningKey
+    from mavstealth.mavlink.protocol import ProtocolTiming
+    from mavstealth.mavlink.verify import VerifyMode
+
     key = None
     if args.signing_key is not None:
         key = SigningKey.from_passphrase(args.signing_key)
@@ -126,24 +138,43 @@ def run(args) -> int:
         raise LinkError(f"timing option: {exc}") from None
     verify_mode = {"auto": None, "exact": VerifyMode.EXACT, "ardupilot": VerifyMode.ARDUPILOT,
                    "none": None}[args.verify]
-    log = None
-    if args.log:
-        from mavstealth.runlog.messages import mission_messages
-        from mavstealth.runlog.writer import RunLog
-        log = RunLog(args.log).open()
-        log.write_run_metadata(command="upload", argv=sys.argv)
-        log.write_messages(mission_messages(missions, log.now_ns()))
-    options = UploadOptions(backend=Backend(args.backend), timing=timing,
-                            heartbeat_timeout_s=args.heartbeat_timeout, attempts=args.attempts,
-                            verify=args.verify != "none", verify_mode=verify_mode, start=args.start,
-                            ready_timeout_s=args.ready_timeout, param_check=ParamCheck(args.param_check),
-                            set_params=_set_params(all_missions) if args.set_params else (),
-                            record_s=args.record, record_hz=args.record_hz,
-                            signing_key=key, frame_sink=log.frame_sink() if log else None,
-                            gcs_sysid=args.gcs_sysid)
+    return key, timing, verify_mode
+
+
+def _open_log(args, missions):
+    """The ``--log`` run log, opened with the run's metadata and missions (None without ``--log``)."""
+    if not args.log:
+        return None
+    from mavstealth.runlog.messages import mission_messages
+    from mavstealth.runlog.writer import RunLog
+
+    log = RunLog(args.log).open()
+    log.write_run_metadata(command="upload", argv=sys.argv)
+    log.write_messages(mission_messages(missions, log.now_ns()))
+    return log
+
+
+def _upload_options(args, all_missions, key, timing, verify_mode, log):
+    """The :class:`UploadOptions` of the command line."""
+    from mavstealth.mavlink.upload import Backend, ParamCheck, UploadOptions
+
+    return UploadOptions(backend=Backend(args.backend), timing=timing,
+                         heartbeat_timeout_s=args.heartbeat_timeout, attempts=args.attempts,
+                         verify=args.verify != "none", verify_mode=verify_mode, start=args.start,
+                         ready_timeout_s=args.ready_timeout, param_check=ParamCheck(args.param_check),
+                         set_params=_set_params(all_missions) if args.set_params else (),
+                         record_s=args.record, record_hz=args.record_hz,
+                         signing_key=key, frame_sink=log.frame_sink() if log else None,
+                         gcs_sysid=args.gcs_sysid)
+
+
+def _upload(args, missions, fleet, options, log):
+    """The fleet's upload report; on an exception the log is closed with its status first."""
+    from rich.console import Console
+
     err = Console(stderr=True)
     try:
-        report = _run_with_progress(missions, fleet, options, err, show=not args.no_progress)
+        return _run_with_progress(missions, fleet, options, err, show=not args.no_progress)
     except BaseException as exc:
         if log is not None:
             from mavstealth.runlog.writer import RunStatus
@@ -155,6 +186,12 @@ def run(args) -> int:
             if isinstance(exc, MavsdkError):  # e.g. BIND_ERROR: udpin: on a port in use
                 raise LinkError(f"MAVSDK: {exc} ({fleet.source})") from None
         raise
+
+
+def _print_report(args, report) -> None:
+    """The results table, the summary line and every failure, on stdout."""
+    from rich.console import Console
+
     out = Console()
     out.print(results_table(report))
     summary = (f"{sum(r.ok for r in report.results)}/{len(report.results)} vehicles ok in "
@@ -166,6 +203,12 @@ def run(args) -> int:
         out.print(f"[red]{r.vehicle}[/red]: {r.error}")
         if r.restored is not None:
             out.print(f"{r.vehicle}: previous mission " + ("restored" if r.restored else "[red]NOT restored[/red]"))
+
+
+def _write_outputs(args, report, fleet, log) -> None:
+    """The ``--json`` report, and the upload's results and frames into the run log, which is closed."""
+    import json
+
     if args.json:
         atomic_write_text(args.json, json.dumps(report.to_dict(), indent=1) + "\n")
     if log is not None:
@@ -178,7 +221,6 @@ def run(args) -> int:
                                            target=fleet.source, backend=args.backend, seconds=report.seconds,
                                            frames=frames, time_ns=log.now_ns()))
         log.close(RunStatus.OK if report.ok else RunStatus.FAILED, exit_code=0 if report.ok else 1)
-    return 0 if report.ok else 1
 
 
 def _set_params(missions) -> tuple[tuple[str, float], ...]:
