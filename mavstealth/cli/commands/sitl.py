@@ -69,7 +69,31 @@ def _parse_home(text: str | None) -> tuple[float, float, float]:
 
 
 def run_serve(args: argparse.Namespace) -> int:
-    from sim.sitl.harness import SitlFleet, find_binary, vehicles_for_count, vehicles_for_missions
+    from sim.sitl.harness import SitlFleet
+
+    binary, vehicles, params, scripts, tk_notes = _serve_inputs(args)
+    workdir = args.workdir or tempfile.mkdtemp(prefix="mavstealth-sitl-")
+    console = Console()
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    status = 0
+    t0 = time.monotonic()
+    try:
+        fleet = SitlFleet(vehicles, workdir, binary=binary, speedup=args.speedup, params=params,
+                           scripts=scripts)
+        with fleet:
+            _print_fleet(console, fleet, vehicles, args, workdir, params, scripts, tk_notes)
+            status = _watch(console, fleet, stop, None if args.duration is None else t0 + args.duration)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    console.print(f"stopped {len(vehicles)} instance(s) after {time.monotonic() - t0:.1f} s; logs in {workdir}")
+    return status
+
+
+def _serve_inputs(args: argparse.Namespace):
+    """``(binary, vehicles, params, scripts or None, time-keeping notes)`` of the options, checked first."""
+    from sim.sitl.harness import find_binary, vehicles_for_count, vehicles_for_missions
     from sim.sitl.params import mission_params
 
     if args.count is not None and args.count < 1:
@@ -93,67 +117,67 @@ def run_serve(args: argparse.Namespace) -> int:
         vehicles = vehicles_for_missions(missions)
         params = mission_params(missions)
         if args.timekeeping:
-            from mavstealth.io.timekeeping_files import MAX_TIME_US, SCRIPT_NAME, lua_script
-            from mavstealth.missions.timekeeping import TimekeepingError, track_table
-
             from sim.sitl.harness import GPS_TIMING_PARAMS
 
-            scripts = {}
-            for m, v in zip(missions, vehicles):
-                try:
-                    table = track_table(m)
-                except TimekeepingError as exc:
-                    raise MavstealthError(f"--timekeeping: {exc}") from None
-                fits = sum(1 for t in table.tracks if t.t_exit_s * 1e6 <= MAX_TIME_US)
-                if fits < len(table.tracks):  # the script's clock is 32-bit microseconds
-                    table = track_table(m, cells=fits)
-                    tk_notes.add(f"time-keeping for the first {fits} held segments only: the script's 32-bit "
-                                 f"microsecond clock ends {MAX_TIME_US * 1e-6:.0f} s after the start")
-                scripts[v.instance] = {SCRIPT_NAME: lua_script(table)}
+            scripts, tk_notes = _timekeeping_scripts(missions, vehicles)
             params = tuple(params) + GPS_TIMING_PARAMS
     else:
         vehicles = vehicles_for_count(args.count or 1, _parse_home(args.home), args.sysid_base)
-    workdir = args.workdir or tempfile.mkdtemp(prefix="mavstealth-sitl-")
-    console = Console()
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    status = 0
-    t0 = time.monotonic()
-    try:
-        fleet = SitlFleet(vehicles, workdir, binary=binary, speedup=args.speedup, params=params,
-                           scripts=scripts)
-        with fleet:
-            table = Table(title=f"{len(vehicles)} ArduCopter SITL instance(s), speedup {args.speedup:g}, in {workdir}")
-            for col in ("vehicle", "sysid", "endpoint (GCS side)", "home (pad)", "pid", "boot s"):
-                table.add_column(col, overflow="fold")
-            for sp in fleet.running:
-                v = sp.vehicle
-                table.add_row(v.label, str(v.sysid), v.endpoint, f"{v.home[0]:.7f}, {v.home[1]:.7f}", str(sp.pid), f"{sp.boot_s:.1f}")
-            console.print(table)
-            for p in params:
-                console.print(f"  {p.name} = {p.value:g}  ({p.reason})")
-            if scripts:
-                from mavstealth.io.timekeeping_files import SCRIPT_NAME
+    return binary, vehicles, params, scripts, tk_notes
 
-                console.print(f"  time-keeping: scripts/{SCRIPT_NAME} in every instance (SCR_ENABLE 1). "
-                              + TIMEKEEPING_NOTE)
-                for note in sorted(tk_notes):
-                    console.print(f"  {note}")
-            console.print("Ctrl-C to stop.")
-            deadline = None if args.duration is None else t0 + args.duration
-            while not stop.is_set():
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-                dead = [sp for sp in fleet.running if sp.process.poll() is not None]
-                if dead:
-                    for sp in dead:
-                        console.print(f"[red]{sp.vehicle.label} (pid {sp.pid}) exited with status "
-                                      f"{sp.process.returncode}[/red]; last lines of its log:\n{sp.log_tail()}")
-                    status = 1
-                    break
-                stop.wait(0.5)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    console.print(f"stopped {len(vehicles)} instance(s) after {time.monotonic() - t0:.1f} s; logs in {workdir}")
-    return status
+
+def _timekeeping_scripts(missions, vehicles) -> tuple[dict, set[str]]:
+    """Per instance, its time-keeping script; and the notes on segments the script's clock cannot reach."""
+    from mavstealth.io.timekeeping_files import MAX_TIME_US, SCRIPT_NAME, lua_script
+    from mavstealth.missions.timekeeping import TimekeepingError, track_table
+
+    scripts = {}
+    tk_notes: set[str] = set()
+    for m, v in zip(missions, vehicles):
+        try:
+            table = track_table(m)
+        except TimekeepingError as exc:
+            raise MavstealthError(f"--timekeeping: {exc}") from None
+        fits = sum(1 for t in table.tracks if t.t_exit_s * 1e6 <= MAX_TIME_US)
+        if fits < len(table.tracks):  # the script's clock is 32-bit microseconds
+            table = track_table(m, cells=fits)
+            tk_notes.add(f"time-keeping for the first {fits} held segments only: the script's 32-bit "
+                         f"microsecond clock ends {MAX_TIME_US * 1e-6:.0f} s after the start")
+        scripts[v.instance] = {SCRIPT_NAME: lua_script(table)}
+    return scripts, tk_notes
+
+
+def _print_fleet(console, fleet, vehicles, args, workdir, params, scripts, tk_notes) -> None:
+    """The running instances' table, their parameters and the time-keeping notes."""
+    table = Table(title=f"{len(vehicles)} ArduCopter SITL instance(s), speedup {args.speedup:g}, in {workdir}")
+    for col in ("vehicle", "sysid", "endpoint (GCS side)", "home (pad)", "pid", "boot s"):
+        table.add_column(col, overflow="fold")
+    for sp in fleet.running:
+        v = sp.vehicle
+        table.add_row(v.label, str(v.sysid), v.endpoint, f"{v.home[0]:.7f}, {v.home[1]:.7f}", str(sp.pid), f"{sp.boot_s:.1f}")
+    console.print(table)
+    for p in params:
+        console.print(f"  {p.name} = {p.value:g}  ({p.reason})")
+    if scripts:
+        from mavstealth.io.timekeeping_files import SCRIPT_NAME
+
+        console.print(f"  time-keeping: scripts/{SCRIPT_NAME} in every instance (SCR_ENABLE 1). "
+                      + TIMEKEEPING_NOTE)
+        for note in sorted(tk_notes):
+            console.print(f"  {note}")
+    console.print("Ctrl-C to stop.")
+
+
+def _watch(console, fleet, stop: threading.Event, deadline: float | None) -> int:
+    """Wait for ``stop``, the ``deadline`` (monotonic s) or an instance's exit; 1 if one died, else 0."""
+    while not stop.is_set():
+        if deadline is not None and time.monotonic() >= deadline:
+            break
+        dead = [sp for sp in fleet.running if sp.process.poll() is not None]
+        if dead:
+            for sp in dead:
+                console.print(f"[red]{sp.vehicle.label} (pid {sp.pid}) exited with status "
+                              f"{sp.process.returncode}[/red]; last lines of its log:\n{sp.log_tail()}")
+            return 1
+        stop.wait(0.5)
+    return 0
