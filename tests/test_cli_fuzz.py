@@ -288,9 +288,14 @@ def test_fuzz_check(cli, tmp_path, plan_dir, data):
 
 # ---- upload, sim serve, review -----------------------------------------------------------------
 
+# waits and counts: the nasty ones, and valid ones that keep a failing upload short (a valid
+# --heartbeat-timeout 256 would wait 256 s for a vehicle that is not there)
+WAITS = st.sampled_from(["0", "-1", "nan", "inf", "-inf", "1e9", "1e308", "86401", "", "abc", "9" * 5000, "0x10",
+                         "\x00", "--", "1e-300", "0.05", "0.01"])
+COUNTS = st.sampled_from(["0", "-3", "1001", "1e3", "", "abc", "9" * 5000, "0x10", "1", "2"])
 EXPR = st.text(alphabet="0123456789+-*() i", max_size=40).map(lambda e: "udpout:127.0.0.1:{" + e + "}")
-UPLOAD = {"--attempts": st.sampled_from(NASTY + ["1"]), "--gcs-sysid": values, "--compid": values,
-          "--timeout": st.sampled_from(NASTY + ["0.05"]), "--retries": st.sampled_from(NASTY + ["0"]),
+UPLOAD = {"--attempts": COUNTS, "--gcs-sysid": values, "--compid": values,
+          "--timeout": WAITS, "--item-timeout": WAITS, "--retries": COUNTS,
           "--endpoint": st.one_of(EXPR, st.sampled_from(["udpout:127.0.0.1:{" + "(" * 3000 + "1" + ")" * 3000 + "}",
                                                          "udpout:127.0.0.1:{" + "9" * 5000 + "}", "", "udp://:",
                                                          "/dev/ttyACM0:x", "udpbcast:", "mcast:1:2:3"])),
@@ -299,7 +304,7 @@ UPLOAD = {"--attempts": st.sampled_from(NASTY + ["1"]), "--gcs-sysid": values, "
 
 
 @QUICK
-@given(opts=options(UPLOAD), heartbeat=st.sampled_from(NASTY + ["0.05"]))
+@given(opts=options(UPLOAD), heartbeat=WAITS)
 def test_fuzz_upload(cli, plan_dir, opts, heartbeat):
     port = free_port()  # nothing listens: a valid upload fails after one short heartbeat wait
     opts = [o.replace("127.0.0.1:{", f"127.0.0.1:{{{port}+0*") if o.startswith("udpout:127.0.0.1:{") else o
@@ -349,6 +354,6 @@ def test_fuzz_missions_more(cli, tmp_path, plan_dir, data):
 
 @pytest.mark.slow
 @BIG
-@given(opts=options(UPLOAD), heartbeat=st.sampled_from(NASTY + ["0.05"]))
+@given(opts=options(UPLOAD), heartbeat=WAITS)
 def test_fuzz_upload_more(cli, plan_dir, opts, heartbeat):
     test_fuzz_upload.hypothesis.inner_test(cli, plan_dir, opts, heartbeat)
