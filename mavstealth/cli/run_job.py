@@ -56,8 +56,10 @@ from mavstealth.runlog.messages import (Geodetic, LogMessage, PlanFigures, Radar
 from mavstealth.runlog.writer import RunLog
 from sim.core.checks import CHUNK_STEPS, CheckReport, run_check
 from sim.core.disturbance import DisturbanceConfig
+from sim.core.params import VehicleParams
 from sim.core.runner import RunResult
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
+from sim.mavlink.param_server import vehicle_parameters
 from sim.mavlink.serve import SimServer
 
 SIM_UPLOAD = "sim"  # --upload sim: start fresh sim vehicles and upload to them
@@ -302,7 +304,7 @@ class RunJob:
         server = None
         fleet, target = upload_fleet_of(o.upload, missions, o.sim_base_port)
         if o.upload == SIM_UPLOAD:
-            server = start_sim_vehicles(missions, o.sim_base_port)
+            server = start_sim_vehicles(missions, o.sim_base_port, VehicleParams.from_scenario(self.scenario))
         sink = self._log.frame_sink() if self._log is not None else None
         options = UploadOptions(backend=Backend(o.backend), frame_sink=sink)
         task = self.progress.add(f"upload to {target}", total=len(missions))
@@ -359,12 +361,15 @@ def _check_sim_ports(base_port: int, count: int) -> None:
                               f"must lie in 1..65535")
 
 
-def start_sim_vehicles(missions, base_port: int):
-    """Fresh sim vehicles (empty missions) on ``127.0.0.1:base_port + i``, one per mission, running."""
+def start_sim_vehicles(missions, base_port: int, params: VehicleParams | None = None):
+    """Fresh sim vehicles (empty missions) on ``127.0.0.1:base_port + i``, one per mission, running;
+    their flight parameters (PARAM_REQUEST_READ) are those of ``params`` (the scenario's vehicle)."""
     _check_sim_ports(base_port, len(missions))
+    params = params if params is not None else VehicleParams()
     vehicles = [MavlinkVehicle(VehicleConfig(system_id=m.sysid, port=base_port + i, component_id=m.compid,
                                              autopilot=m.autopilot, home_lat_deg=m.home_lat_deg,
-                                             home_lon_deg=m.home_lon_deg, home_alt_m=m.home_alt_m, name=m.name))
+                                             home_lon_deg=m.home_lon_deg, home_alt_m=m.home_alt_m, name=m.name,
+                                             parameters=vehicle_parameters(params, m.sysid)))
                 for i, m in enumerate(missions)]
     try:
         return SimServer(vehicles).start()
