@@ -63,6 +63,7 @@ def write_flown_log(path, missions, result, offset_m=None, seed=0):
     return path
 
 
+@pytest.mark.slow
 def test_flown_log_of_the_sim_gives_the_sims_verdict(flight, tmp_path):
     missions, plan, sim_report, result = flight
     flown = flown_from_run_log(write_flown_log(tmp_path / "run.mcap", missions, result))
@@ -110,6 +111,7 @@ def test_a_partial_flight_is_incomplete(flight, tmp_path):
     assert not report.completed and report.status == 3
 
 
+@pytest.mark.slow
 def test_cli_check_flown(flight, tmp_path, cli):
     import json
 

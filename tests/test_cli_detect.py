@@ -17,6 +17,7 @@ def mavstealth(request, cli, console_script):
                                         timeout=120)
 
 
+@pytest.mark.slow
 def test_detect_prints_tables_and_writes_json_and_plot(tmp_path, mavstealth):
     out = mavstealth("detect", str(SHIPPED), "--ranges-km", "30:50:10", "--model", "albersheim",
                      "--json", str(tmp_path / "d.json"), "--plot", str(tmp_path / "pd.png"))

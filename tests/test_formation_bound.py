@@ -76,6 +76,7 @@ def case(request):
     return spec, sectors, forms, brute
 
 
+@pytest.mark.slow
 def test_sector_bounds_are_never_under_the_brute_force_grid(case):
     spec, sectors, forms, brute = case
     for (b, bits), want in zip(forms, brute):

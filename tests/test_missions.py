@@ -76,6 +76,7 @@ def test_structure_ardupilot(report, scenario):
         np.testing.assert_array_equal(_leg_speeds(m), m.metadata["leg_speeds_m_s"])
 
 
+@pytest.mark.slow
 def test_structure_px4_sysid_base_and_rtl(scenario):
     # RTL lands every UAV on its own launch pad, a fixed assignment; for some final formations
     # (seeds 5 and 7 of 12 here) that move cannot be separated and RTL is refused (next test).

@@ -222,6 +222,7 @@ def test_shipped_missions_fail_the_formation_check_with_the_arducopter_navigator
 # the climb to staging (80 m up, 75 m across, 20 s on paper), flown on SITL (bench_navigator,
 # plan of 362 items): 36.7 s with ArduCopter's defaults (WP_SPD_UP 2.5; the issue quotes 41.7 s,
 # measured differently), 26.2 s with the derived parameters (WP_SPD_UP 5, ATC_ANGLE_MAX 48)
+@pytest.mark.slow
 @pytest.mark.parametrize("ap, climb_s", [(DEFAULTS, (34.0, 40.0)), (DERIVED, (24.0, 29.0))])
 def test_shipped_missions_fly_as_on_sitl(shipped_pair, ap, climb_s):
     m = shipped_pair[0]

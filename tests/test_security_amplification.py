@@ -101,6 +101,7 @@ def test_a_signing_vehicle_sends_nothing_to_an_unauthenticated_address(sender):
         good.close()
 
 
+@pytest.mark.slow
 def test_without_signing_a_valid_frame_makes_a_peer():
     vehicle = MavlinkVehicle(VehicleConfig(system_id=SYSID, port=0))
     with SimServer([vehicle]):

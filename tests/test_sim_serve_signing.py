@@ -62,6 +62,7 @@ def test_signed_upload_and_download(signed_vehicle):
 
 @pytest.mark.parametrize("key,verdict", [(None, SignatureCheck.UNSIGNED), (WRONG, SignatureCheck.BAD_SIGNATURE)],
                          ids=["unsigned", "wrong-key"])
+@pytest.mark.slow
 def test_rejected_clients_change_nothing(signed_vehicle, key, verdict):
     vehicle, good, old = signed_vehicle
     bad = Client(vehicle.address[1], sysid=250, key=key, link_id=2)

@@ -74,6 +74,7 @@ def test_signed_upload_with_a_key_file(tmp_path):
         assert report.ok and holds(server.vehicles[0], missions[0])
 
 
+@pytest.mark.slow
 def test_unsigned_upload_is_rejected_and_the_mission_unchanged():
     from mavstealth.mavlink.signing import SignatureCheck
 

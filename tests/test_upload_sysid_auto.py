@@ -24,6 +24,7 @@ def _all_sysid_1(missions):
     return [dataclasses.replace(m, sysid=1) for m in missions]
 
 
+@pytest.mark.slow
 def test_sysid_from_heartbeat_uploads_a_fleet_that_all_says_sysid_1():
     missions = [make_mission(i, 4, autopilot=Autopilot.ARDUPILOT) for i in range(3)]
     assert [m.sysid for m in missions] == [1, 2, 3]
