@@ -48,10 +48,11 @@ def load_missions(path: str | None, n: int):
     return missions, f"synthetic ({len(missions[0].items)} items per mission)"
 
 
-def serve(n: int, autopilot: str) -> subprocess.Popen:
-    """``mavstealth sim serve`` with ``n`` vehicles on VEH.. (sysid 1..n), ready to answer."""
+def serve(n: int, autopilot: str, scenario: str) -> subprocess.Popen:
+    """``mavstealth sim serve`` with ``n`` vehicles on VEH.. (sysid 1..n), ready to answer, with
+    the scenario's vehicle limits (the upload's flight-parameter check reads them)."""
     proc = subprocess.Popen([sys.executable, "-m", "mavstealth", "sim", "serve", "--count", str(n),
-                             "--base-port", str(VEH), "--autopilot", autopilot],
+                             "--base-port", str(VEH), "--autopilot", autopilot, "--scenario", scenario],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     from mavstealth.mavlink.fleet import ConnectionString
     from mavstealth.mavlink.link import Link
@@ -124,6 +125,8 @@ def run_cases(cases, missions, args, results, sim_pid):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--missions", help="plan directory whose missions are uploaded")
+    p.add_argument("--scenario", default=str(HERE.parents[1] / "missions" / "paper-six-radars.toml"),
+                   help="scenario whose vehicle limits the sim vehicles report (default: the shipped one)")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--loss", type=float, default=0.3)
     p.add_argument("--loss-repeat", type=int, default=1, help="runs of the lossy cases (each takes ~1 min)")
@@ -140,7 +143,7 @@ def main(argv=None) -> int:
              ("pymavlink", Backend.PYMAVLINK, 31, args.loss), ("mavsdk", Backend.MAVSDK, 31, args.loss)]
     results = {}
     flavour = "ardupilot" if missions[0].autopilot is Autopilot.ARDUPILOT else "px4"
-    server = serve(31, flavour)
+    server = serve(31, flavour, args.scenario)
     try:
         rows = run_cases(cases, missions, args, results, server.pid)
     finally:
