@@ -59,9 +59,14 @@ class LossyLink:
         self.flight: list[tuple[float, int, bytes]] = []
         self.n = 0
 
+    # A link holds this many frames in flight at most (a socket buffer); more are dropped. Without
+    # a bound, duplicates answered by requests answered by items grow the flight geometrically at
+    # high duplication and one example ran for minutes.
+    MAX_IN_FLIGHT = 64
+
     def put(self, raw: bytes, now_s: float) -> None:
         copies = 0 if self.rng.random() < self.loss else (2 if self.rng.random() < self.dup else 1)
-        for _ in range(copies):
+        for _ in range(min(copies, self.MAX_IN_FLIGHT - len(self.flight))):
             self.n += 1
             heapq.heappush(self.flight, (now_s + self.rng.uniform(0, self.max_delay_s), self.n, raw))
 
