@@ -24,7 +24,7 @@ from sim.core.params import VehicleParams  # noqa: E402
 from sim.mavlink.serve import FleetOptions, build_server  # noqa: E402
 
 SC = F.scenario()
-TIME_FACTOR = 20.0
+TIME_FACTOR = 8.0  # telemetry at 4 Hz model time is 32 Hz wall per vehicle: a loaded CI machine keeps up (at 20x it did not)
 
 
 @pytest.mark.slow
