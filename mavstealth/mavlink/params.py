@@ -72,7 +72,8 @@ class _ParamExchange:
         return len(self.values), len(self.names)
 
     def _requests(self, names) -> list:
-        raise NotImplementedError
+        """The frames that ask for ``names``: the hook :class:`ParamRead` and :class:`ParamSet` define."""
+        raise NotImplementedError(f"{type(self).__name__} defines no parameter requests")
 
     def start(self, now_s: float) -> list:
         self._started_s = now_s
