@@ -293,3 +293,32 @@ def test_fleet_file_nested_too_deeply_is_one_error(cli, plan_dir, tmp_path):
     fleet = tmp_path / "fleet.toml"
     fleet.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
     assert_one_error(cli("upload", plan_dir, "--no-progress", "--fleet", fleet), "fleet.toml")
+
+
+# ---- sitl serve options (nan/inf accepted: a home at infinite altitude, a duration never reached) ----
+
+@pytest.mark.parametrize("args, needle", [
+    (["--home", "0,0,inf"], "--home"),
+    (["--home", "nan,0,100"], "--home"),
+    (["--home", "0,nan,100"], "--home"),
+    (["--home", "91,0,100"], "--home"),
+    (["--home", "0,-181,100"], "--home"),
+    (["--home", "0,0,1e9"], "--home"),
+    (["--home", "0,0"], "--home"),
+    (["--duration", "nan"], "--duration"),
+    (["--duration", "inf"], "--duration"),
+    (["--duration", "-1"], "--duration"),
+    (["--speedup", "inf"], "--speedup"),
+    (["--count", "0"], "--count"),
+    (["--sysid-base", "256"], "--sysid-base"),
+    (["--sysid-base", "250", "--count", "7"], "--sysid-base"),
+])
+def test_sitl_serve_bad_options_are_one_error(cli, monkeypatch, args, needle):
+    import sim.sitl.harness as harness
+
+    def no_fleet(*_a, **_k):
+        raise AssertionError("SITL started: the option was not checked")
+
+    monkeypatch.setattr(harness, "SitlFleet", no_fleet)
+    monkeypatch.delenv("MAVSTEALTH_ARDUCOPTER_SITL", raising=False)  # checked before the binary is looked for
+    assert_one_error(cli("sitl", "serve", *args), needle)

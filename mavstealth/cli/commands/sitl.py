@@ -13,6 +13,7 @@ from rich.table import Table
 
 from mavstealth.model.errors import MavstealthError
 from mavstealth.cli.commands import COMMANDS
+from mavstealth.cli.options import finite_float, int_in
 
 # what the time-keeping achieved on this SITL build (tests/bench/bench_timekeeping.py, docs/sitl.md)
 TIMEKEEPING_NOTE = ("Measured on this SITL build (x10, cells 0-2, 3 vehicles): relative error mean 0.05 m, "
@@ -22,6 +23,9 @@ TIMEKEEPING_NOTE = ("Measured on this SITL build (x10, cells 0-2, 3 vehicles): r
                     "have no shared clock (docs/sitl.md, Time-keeping). "
                     "The schedule's lateness budget (NavigatorDelays) is calibrated for this build.")
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
+HOME_ALT_RANGE_M = (-1000.0, 10000.0)  # AMSL: below the Dead Sea shore to above Everest
+MAX_DURATION_S = 30 * 86400.0  # a finite bound: nan and inf never stopped
+MAX_SPEEDUP = 1000.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,22 +40,24 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(ATC_ANGLE_MAX, WP_SPD, WP_SPD_UP, WP_SPD_DN). Instance N serves MAVLink on "
         "tcp:127.0.0.1:5760+10N: upload with `mavstealth upload DIR --endpoint "
         "'tcp:127.0.0.1:{5760+10*i}'`. Stops every instance by PID on Ctrl-C or SIGTERM.")
-    s.add_argument("--count", type=int, help="number of instances (default: one per mission, else 1)")
+    s.add_argument("--count", type=int_in(1, 255), help="number of instances (default: one per mission, else 1)")
     s.add_argument("--missions", metavar="DIR",
                    help="plan output directory or missions folder: instance N gets the N-th mission's "
                    "sysid and pad, and every instance the parameters all missions need")
-    s.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1; 5-10 on 2 cores)")
+    s.add_argument("--speedup", type=finite_float(0.0, MAX_SPEEDUP, low_open=True), default=1.0,
+                   help="SITL speed-up (default 1; 5-10 on 2 cores)")
     s.add_argument("--workdir", metavar="DIR", help="parent of the instances' working directories "
                    "(inst<N>/: sitl.log, eeprom.bin, logs/*.BIN; default: a new temporary directory)")
     s.add_argument("--binary", metavar="PATH", help="SITL binary (default $MAVSTEALTH_ARDUCOPTER_SITL)")
     s.add_argument("--home", metavar="LAT,LON,ALT", help="home of instances without a mission, degrees "
                    "and metres AMSL (default ArduPilot's CMAC)")
-    s.add_argument("--sysid-base", type=int, default=1, help="sysid of the first instance without a mission")
+    s.add_argument("--sysid-base", type=int_in(1, 255), default=1, help="sysid of the first instance without a mission")
     s.add_argument("--timekeeping", action="store_true",
                    help="give every instance the onboard time-keeping Lua script of its mission (scripts/, "
                    "SCR_ENABLE 1): the held segments are flown in GUIDED on the fleet's shared schedule "
                    "(docs/sitl.md, Time-keeping); needs --missions")
-    s.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    s.add_argument("--duration", type=finite_float(0.0, MAX_DURATION_S, low_open=True), default=None,
+                   help="stop after this many wall seconds")
     s.set_defaults(func=run_serve)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -62,9 +68,11 @@ def _parse_home(text: str | None) -> tuple[float, float, float]:
     try:
         lat, lon, alt = (float(v) for v in text.split(","))
     except ValueError:
-        raise MavstealthError(f"--home {text!r}: must be LAT,LON,ALT in degrees and metres") from None
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise MavstealthError(f"--home {text!r}: latitude must be in [-90, 90], longitude in [-180, 180]")
+        raise MavstealthError(f"--home {text[:80]!r}: must be LAT,LON,ALT in degrees and metres") from None
+    lo, hi = HOME_ALT_RANGE_M
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and lo <= alt <= hi):  # nan fails every comparison
+        raise MavstealthError(f"--home {text[:80]!r}: latitude must be in [-90, 90], longitude in [-180, 180], "
+                              f"altitude in [{lo:g}, {hi:g}] m")
     return (lat, lon, alt)
 
 
@@ -100,6 +108,9 @@ def _serve_inputs(args: argparse.Namespace):
         raise MavstealthError(f"--count {args.count}: must be >= 1")
     if not args.speedup > 0:
         raise MavstealthError(f"--speedup {args.speedup}: must be > 0")
+    home = _parse_home(args.home)  # every option before the binary is looked for
+    if not args.missions and (args.count or 1) + args.sysid_base - 1 > 255:
+        raise MavstealthError(f"--sysid-base {args.sysid_base} with --count {args.count or 1}: sysids beyond 255")
     binary = find_binary(args.binary)  # before any work: a clear error when it is missing
     params = ()
     scripts = None
@@ -122,7 +133,7 @@ def _serve_inputs(args: argparse.Namespace):
             scripts, tk_notes = _timekeeping_scripts(missions, vehicles)
             params = tuple(params) + GPS_TIMING_PARAMS
     else:
-        vehicles = vehicles_for_count(args.count or 1, _parse_home(args.home), args.sysid_base)
+        vehicles = vehicles_for_count(args.count or 1, home, args.sysid_base)
     return binary, vehicles, params, scripts, tk_notes
 
 
