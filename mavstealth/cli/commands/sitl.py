@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(ATC_ANGLE_MAX, WP_SPD, WP_SPD_UP, WP_SPD_DN). Instance N serves MAVLink on "
         "tcp:127.0.0.1:5760+10N: upload with `mavstealth upload DIR --endpoint "
         "'tcp:127.0.0.1:{5760+10*i}'`. Stops every instance by PID on Ctrl-C or SIGTERM.")
-    s.add_argument("--count", type=int_in(1, 255), help="number of instances (default: one per mission, else 1)")
+    s.add_argument("--count", type=int, help="number of instances (default: one per mission, else 1)")
     s.add_argument("--missions", metavar="DIR",
                    help="plan output directory or missions folder: instance N gets the N-th mission's "
                    "sysid and pad, and every instance the parameters all missions need")
@@ -104,8 +104,8 @@ def _serve_inputs(args: argparse.Namespace):
     from sim.sitl.harness import find_binary, vehicles_for_count, vehicles_for_missions
     from sim.sitl.params import mission_params
 
-    if args.count is not None and args.count < 1:
-        raise MavstealthError(f"--count {args.count}: must be >= 1")
+    if args.count is not None and not 1 <= args.count <= 255:
+        raise MavstealthError(f"--count {args.count}: must be >= 1 and <= 255")
     if not args.speedup > 0:
         raise MavstealthError(f"--speedup {args.speedup}: must be > 0")
     home = _parse_home(args.home)  # every option before the binary is looked for
