@@ -322,3 +322,17 @@ def test_sitl_serve_bad_options_are_one_error(cli, monkeypatch, args, needle):
     monkeypatch.setattr(harness, "SitlFleet", no_fleet)
     monkeypatch.delenv("MAVSTEALTH_ARDUCOPTER_SITL", raising=False)  # checked before the binary is looked for
     assert_one_error(cli("sitl", "serve", *args), needle)
+
+
+def test_run_upload_sim_on_a_port_in_use_fails_before_planning(cli, tmp_path, monkeypatch, udp_socket):
+    import mavstealth.planning.planner as planner
+
+    def no_planning(*_a, **_k):
+        raise AssertionError("planned: the sim vehicles' ports were not checked up front")
+
+    monkeypatch.setattr(planner, "plan_scenario", no_planning)
+    port = udp_socket().getsockname()[1]
+    r = cli("run", SHIPPED_SCENARIO, "--out", tmp_path / "out", "--no-progress", "--upload", "sim",
+            "--sim-base-port", port)
+    assert_one_error(r, "--sim-base-port", f"127.0.0.1:{port}")
+    assert not (tmp_path / "out").exists()  # was: plan, missions and check written, then the error

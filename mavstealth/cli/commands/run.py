@@ -91,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
                             "pattern like 'udpout:127.0.0.1:{14550+i}'")
     if args.upload is not None:
         check_upload_target(args.upload, scenario.swarm.uav_count, args.sim_base_port)
+    if args.upload == "sim":  # was found only after planning and the sim
+        check_sim_ports_free(args.sim_base_port, scenario.swarm.uav_count)
     out_dir = check_output_dir(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
@@ -122,6 +124,28 @@ def run(args: argparse.Namespace) -> int:
         log.log(LogLevel.INFO if code == 0 else LogLevel.WARNING, f"run finished with exit status {code}")
     print_summary(console, scenario, outcome, log_path, log)
     return code
+
+
+def check_sim_ports_free(base_port: int, count: int, host: str = "127.0.0.1") -> None:
+    """Refuse ``--upload sim`` up front when one of the sim vehicles' UDP ports is taken.
+
+    Each port is bound and released again (as the vehicles bind them, without SO_REUSEADDR); a
+    port taken between this check and the upload still fails there, with the same message.
+    """
+    import socket
+
+    from mavstealth.model.errors import MavstealthError
+
+    for port in range(base_port, base_port + count):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            raise MavstealthError(f"--sim-base-port {base_port}: cannot bind the sim vehicles' ports "
+                                  f"{base_port}..{base_port + count - 1}: udp {host}:{port}: "
+                                  f"{exc.strerror or exc}") from None
+        finally:
+            sock.close()
 
 
 def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> None:
