@@ -336,3 +336,45 @@ def test_run_upload_sim_on_a_port_in_use_fails_before_planning(cli, tmp_path, mo
             "--sim-base-port", port)
     assert_one_error(r, "--sim-base-port", f"127.0.0.1:{port}")
     assert not (tmp_path / "out").exists()  # was: plan, missions and check written, then the error
+
+
+# ---- ulimit -f (RLIMIT_FSIZE): was a truncated run.mcap and "error: File too large" naming no file ----
+
+def _limited(limit_bytes: int):
+    def preexec() -> None:
+        import resource
+
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+    return preexec
+
+
+def test_run_under_a_file_size_limit_names_the_log_and_leaves_no_truncated_file(tmp_path):
+    import subprocess
+    import sys
+
+    from test_run import SMALL
+
+    scenario = tmp_path / "small.toml"
+    scenario.write_text(SMALL, encoding="utf-8")
+    out = tmp_path / "out"
+    # 60 kB: the plan and missions fit, the run log (about 95 kB) does not
+    proc = subprocess.run([sys.executable, "-m", "mavstealth", "run", str(scenario), "--out", str(out), "--no-sim",
+                           "--no-progress"], capture_output=True, text=True, timeout=240, preexec_fn=_limited(60_000))
+    assert_one_error(proc, str(out / "run.mcap"), "File too large")
+    assert not (out / "run.mcap").exists()  # was: 60000 bytes of a log no reader can finish
+    assert not [p.name for p in out.rglob(".*")]  # no temporary files either
+    assert (out / "plan.json").stat().st_size > 0 and len(list((out / "missions").glob("*.plan"))) == 4
+
+
+def test_atomic_write_under_a_file_size_limit_names_the_file(tmp_path):
+    import subprocess
+    import sys
+
+    target = tmp_path / "big.json"
+    code = ("import sys; from mavstealth.io.atomic import atomic_write_bytes\n"
+            "try:\n    atomic_write_bytes(sys.argv[1], b'x' * 100_000)\n"
+            "except OSError as exc:\n    print(exc.filename, exc.strerror)\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(target)], capture_output=True, text=True, timeout=60,
+                          preexec_fn=_limited(10_000))
+    assert proc.stdout.strip() == f"{target} File too large", proc
+    assert list(tmp_path.iterdir()) == []  # the temporary file removed, nothing at the target

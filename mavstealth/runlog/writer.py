@@ -24,11 +24,18 @@ Crash safety: a background thread finishes the chunk in progress every ``flush_i
 (``Writer.flush``), so a run killed with SIGKILL loses at most that much; used as a context
 manager, the log is finished in ``finally`` (end record, summary, footer) whatever happens.
 A file whose summary is missing is still read by :mod:`mavstealth.runlog.review`.
+
+Write failures: the log is streamed into its own name (so a killed run keeps what was flushed),
+so it cannot be renamed into place at the end. When the file system refuses a write
+(``ulimit -f``: "File too large", a full disk), the log cannot be finished: the truncated file
+is removed, and every later call (and :meth:`RunLog.close`, if nothing saw it yet) raises one
+:class:`~mavstealth.model.errors.RunLogError` that names the file.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import enum
 import os
 import threading
@@ -40,6 +47,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 from mcap.writer import CompressionType, Writer
 
 from mavstealth import __version__
+from mavstealth.model.errors import RunLogError
 from mavstealth.model.frame_record import FrameRecord, FrameSink
 from mavstealth.runlog import schemas as rs
 from mavstealth.runlog.foxglove import LogLevel
@@ -101,6 +109,44 @@ class RunLog:
         self.dropped_frames = 0
         self.status: RunStatus | None = None
         self.exit_code: int | None = None
+        self._failure: RunLogError | None = None  # the file system refused a write
+        self._failure_seen = False  # raised to a caller other than the flush thread
+
+    # ---- write failures --------------------------------------------------------------------
+
+    @property
+    def failed(self) -> bool:
+        """True once a write failed: the log cannot be finished and was removed."""
+        return self._failure is not None
+
+    def _raise_failure(self) -> None:
+        if self._failure is not None:
+            if threading.current_thread() is not self._flusher:
+                self._failure_seen = True
+            raise self._failure
+
+    @contextlib.contextmanager
+    def _writing(self):
+        """Around every write to the file: an ``OSError`` becomes the log's one failure, named."""
+        self._raise_failure()
+        try:
+            yield
+        except OSError as exc:
+            if self._failure is None:
+                self._failure = RunLogError(f"{self.path}: cannot write the run log: {exc.strerror or exc}; "
+                                            "the incomplete log was removed")
+                self._failure.__cause__ = exc
+                self._discard()
+            self._raise_failure()
+
+    def _discard(self) -> None:
+        """Close and remove the file that can no longer be finished."""
+        self._closed = True
+        if self._stream is not None:
+            with contextlib.suppress(OSError):
+                self._stream.close()
+        with contextlib.suppress(OSError):
+            self.path.unlink()
 
     # ---- life cycle ------------------------------------------------------------------------
 
@@ -110,9 +156,10 @@ class RunLog:
                 return self
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._stream = open(self.path, "wb")
-            self._writer = Writer(self._stream, chunk_size=self._chunk_size, compression=self._compression)
-            self._writer.start(profile=rs.RUNLOG_PROFILE, library=f"mavstealth {__version__}")
-            self._stream.flush()
+            with self._writing():
+                self._writer = Writer(self._stream, chunk_size=self._chunk_size, compression=self._compression)
+                self._writer.start(profile=rs.RUNLOG_PROFILE, library=f"mavstealth {__version__}")
+                self._stream.flush()
             self.start_time_ns = self._clock_ns()
         if self._flush_interval_s:
             self._flusher = threading.Thread(target=self._flush_loop, name="runlog-flush", daemon=True)
@@ -144,34 +191,46 @@ class RunLog:
         if self._flusher is not None and self._flusher is not threading.current_thread():
             self._flusher.join(timeout=5.0)
         with self._lock:
+            if self._failure is not None:
+                self._closed = True
+                if not self._failure_seen:  # only the flush thread met it: the caller must hear of it
+                    self._raise_failure()
+                return
             if not self._closed and self._writer is not None:
                 self._drain_frames()
+            if self._failure is not None:
+                self._raise_failure()
             if self._closed or self._writer is None:
                 self._closed = True
                 return
             status = status or self.status or RunStatus.OK
             if exit_code is None:
                 exit_code = self.exit_code if self.exit_code is not None else (0 if status is RunStatus.OK else 1)
+            with self._writing():
+                self._finish(status, exit_code, error)
+
+    def _finish(self, status: RunStatus, exit_code: int, error: str) -> None:
+        """The end record, the summary and the footer; the file closed (caller holds the lock)."""
+        try:
+            end_ns = self._clock_ns()
+            self._writer.add_metadata(rs.META_END, {
+                "status": status.value,
+                "exit_code": str(exit_code),
+                "error": error,
+                "end_time_ns": str(end_ns),
+                "duration_s": f"{(end_ns - (self.start_time_ns or end_ns)) / 1e9:.3f}",
+                "messages": str(self.message_count),
+                "mavlink_frames": str(self.frame_count),
+                "dropped_frames": str(self.dropped_frames),
+            })
+            self._writer.finish()
+        finally:
+            self._closed = True
             try:
-                end_ns = self._clock_ns()
-                self._writer.add_metadata(rs.META_END, {
-                    "status": status.value,
-                    "exit_code": str(exit_code),
-                    "error": error,
-                    "end_time_ns": str(end_ns),
-                    "duration_s": f"{(end_ns - (self.start_time_ns or end_ns)) / 1e9:.3f}",
-                    "messages": str(self.message_count),
-                    "mavlink_frames": str(self.frame_count),
-                    "dropped_frames": str(self.dropped_frames),
-                })
-                self._writer.finish()
+                self._stream.flush()
+                os.fsync(self._stream.fileno())
             finally:
-                self._closed = True
-                try:
-                    self._stream.flush()
-                    os.fsync(self._stream.fileno())
-                finally:
-                    self._stream.close()
+                self._stream.close()
 
     def set_outcome(self, status: RunStatus, exit_code: int) -> None:
         """What ``close`` records when the context ends without an exception."""
@@ -184,7 +243,8 @@ class RunLog:
             if self._writer is not None and not self._closed:
                 self._drain_frames()
             if self._writer is not None and not self._closed and self._dirty:
-                self._writer.flush()
+                with self._writing():
+                    self._writer.flush()
                 self._dirty = False
 
     def _flush_loop(self) -> None:
@@ -239,21 +299,25 @@ class RunLog:
         """Add one JSON message to ``topic`` (its schema from :func:`runlog_schemas.schema_for_topic`)."""
         data = dumps(message)
         with self._lock:
+            self._raise_failure()
             if self._writer is None or self._closed:
                 raise RuntimeError(f"run log {self.path} is not open")
             t = self._clock_ns() if log_time_ns is None else int(log_time_ns)
-            self._writer.add_message(self._channel(topic), log_time=t, data=data,
-                                     publish_time=t if publish_time_ns is None else int(publish_time_ns))
+            with self._writing():
+                self._writer.add_message(self._channel(topic), log_time=t, data=data,
+                                         publish_time=t if publish_time_ns is None else int(publish_time_ns))
             self.message_count += 1
             self._dirty = True
 
     def write_json_bytes(self, topic: str, data: bytes, log_time_ns: int) -> None:
         """Add a message already encoded as JSON (hot paths that format their own text)."""
         with self._lock:
+            self._raise_failure()
             if self._writer is None or self._closed:
                 raise RuntimeError(f"run log {self.path} is not open")
-            self._writer.add_message(self._channel(topic), log_time=int(log_time_ns), data=data,
-                                     publish_time=int(log_time_ns))
+            with self._writing():
+                self._writer.add_message(self._channel(topic), log_time=int(log_time_ns), data=data,
+                                         publish_time=int(log_time_ns))
             self.message_count += 1
             self._dirty = True
 
@@ -261,9 +325,11 @@ class RunLog:
         """An MCAP metadata record; values are stored as strings (JSON for non-strings)."""
         data = {str(k): v if isinstance(v, str) else dumps(v).decode("utf-8") for k, v in values.items()}
         with self._lock:
+            self._raise_failure()
             if self._writer is None or self._closed:
                 raise RuntimeError(f"run log {self.path} is not open")
-            self._writer.add_metadata(name, data)
+            with self._writing():
+                self._writer.add_metadata(name, data)
             self._dirty = True
 
     def write_messages(self, messages: Iterable[LogMessage]) -> int:

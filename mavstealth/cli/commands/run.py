@@ -113,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
             with progress if isinstance(progress, RichProgress) else contextlib.nullcontext():
                 outcome = job.execute()
         except MavstealthError as exc:
-            log.log(LogLevel.ERROR, f"{type(exc).__name__}: {exc}")
+            if not log.failed:  # (a log that cannot be written was removed: the error names it)
+                log.log(LogLevel.ERROR, f"{type(exc).__name__}: {exc}")
             log.set_outcome(RunStatus.ERROR, 2)
             raise
         except KeyboardInterrupt:
