@@ -214,3 +214,81 @@ def test_serve_command_refuses_the_state_of_another_key(cli, tmp_path):
                  "--base-port", unused_port_block(1))
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "vehicle-1.json: signing state of another key" in result.stderr
+
+
+# ------------------------------------------------------------------ the ground station's side across restarts
+def _gcs_link(port, key, state_dir):
+    from mavstealth.mavlink.fleet import ConnectionString
+    from mavstealth.mavlink.link import Link
+    from mavstealth.mavlink.signing import SigningKey
+
+    return Link(ConnectionString.parse(f"udpout:127.0.0.1:{port}"), signing_key=SigningKey(key, "test"),
+                signing_state_dir=state_dir, heartbeat_period_s=3600.0)
+
+
+def _received_stamps(sock, n):
+    """The signing timestamps of the next ``n`` frames on ``sock`` (and the sender's address)."""
+    signing = _signing()
+    stamps, addr = [], None
+    while len(stamps) < n:
+        data, addr = sock.recvfrom(4096)
+        assert signing.is_signed(data)
+        stamps.append(signing.frame_timestamp(data))
+    return stamps, addr
+
+
+def test_gcs_restart_never_reuses_a_signing_timestamp(tmp_path, udp_socket):
+    """MAVLink signing spec: a sender starts from max(its clock, the stored timestamp). A link whose
+    timestamp ran ahead of the wall clock (it follows a vehicle's newer frames, or the clock was
+    stepped back since) must not send timestamps below its earlier ones after a restart: the
+    vehicle would take them as replays (and they are reused signatures)."""
+    key = _key()
+    vehicle = udp_socket()
+    vehicle.settimeout(10.0)
+    port = vehicle.getsockname()[1]
+    link = _gcs_link(port, key, tmp_path / "state").open()
+    try:
+        link.conn.mav.signing.timestamp += 3600 * 100_000  # an hour ahead of the wall clock
+        for _ in range(5):
+            link._send_heartbeat()
+        before, _ = _received_stamps(vehicle, 6)  # (and the heartbeat sent when the link opened)
+    finally:
+        link.close()
+    link = _gcs_link(port, key, tmp_path / "state").open()  # restarted
+    try:
+        for _ in range(3):
+            link._send_heartbeat()
+        after, _ = _received_stamps(vehicle, 4)
+    finally:
+        link.close()
+    assert max(before) > _signing().timestamp_now() + 3000 * 100_000  # the first run was ahead
+    assert min(after) > max(before), (min(after) - max(before))
+    assert after == sorted(set(after))
+
+
+def test_gcs_restart_refuses_a_vehicle_frame_captured_before_it(tmp_path, udp_socket):
+    """The link's received streams survive its restart: a vehicle frame captured before is a replay after."""
+    from waits import wait_until
+
+    signing = _signing()
+    key = _key()
+    vehicle = udp_socket()
+    vehicle.settimeout(10.0)
+    port = vehicle.getsockname()[1]
+    captured = _frame(key, signing.timestamp_now(), link_id=0, sysid=SYSID)
+    link = _gcs_link(port, key, tmp_path / "state").open()
+    try:
+        _, gcs_addr = _received_stamps(vehicle, 1)  # its heartbeat: where it listens
+        vehicle.sendto(captured, gcs_addr)
+        wait_until(lambda: link.frames_received == 1, 10.0, "the genuine frame received")
+    finally:
+        link.close()
+    link = _gcs_link(port, key, tmp_path / "state").open()  # restarted
+    try:
+        _, gcs_addr = _received_stamps(vehicle, 1)
+        vehicle.sendto(captured, gcs_addr)  # replayed by an attacker
+        vehicle.sendto(_frame(key, signing.timestamp_now() + 10, link_id=0, sysid=SYSID), gcs_addr)  # genuine, newer
+        wait_until(lambda: link.frames_received + link.bad_signatures == 2, 10.0, "both frames handled")
+        assert (link.frames_received, link.bad_signatures) == (1, 1)  # was (2, 0): the replay accepted
+    finally:
+        link.close()

@@ -12,6 +12,16 @@ frame we send is signed, and frames we receive are accepted only when correctly 
 timestamp that moves forward per stream (hash checked first: :func:`check_signature_hash_first`,
 the verifier of :mod:`mavstealth.mavlink.signing`).
 
+Signing across restarts (the MAVLink signing spec's timestamp rules, as the vehicles keep
+theirs): a link keeps its signing state in a :class:`~mavstealth.mavlink.signing.SigningState`
+file of its own (:func:`gcs_state_path`: per key, our ids and the connection), read at
+:meth:`Link.open`. We never send a timestamp at or above the persisted one (a lease, renewed
+:data:`SIGNING_LEASE_UNITS` ahead and saved *before* the frame that needs it is sent), and a
+restarted link starts from ``max(wall clock, lease)``: it never reuses a timestamp it sent
+before, even after a kill or a clock stepped back. The streams received are saved with each
+lease and at :meth:`Link.close`, so a vehicle frame captured before a restart is replayed after
+it only if it arrived in the last lease period before a kill.
+
 Every frame sent or received can be handed to a ``frame_sink`` (:class:`FrameRecord`) for the
 MCAP log.
 """
@@ -36,7 +46,8 @@ from mavstealth.model.frame_record import Direction, FrameRecord, FrameSink  # n
 from mavstealth.mavlink.protocol import Ids, mavlink  # noqa: E402
 from mavstealth.mavlink.params import ParamRead, ParamSet  # noqa: E402
 from mavstealth.mavlink.signing import (  # noqa: E402,F401  (SigningKey: re-exported for callers)
-    SignatureCheck, SigningKey, check_signed_frame, frame_timestamp,
+    TIMESTAMP_UNITS_PER_S, SignatureCheck, SigningKey, SigningState, check_signed_frame, default_state_dir,
+    frame_timestamp,
 )
 
 GCS_SYSID = 255
@@ -48,6 +59,20 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_RESULT_ACCEPTED = 0
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_RESULT_IN_PROGRESS = 5
+SIGNING_LEASE_UNITS = TIMESTAMP_UNITS_PER_S  # 1 s of signing timestamps ahead of the last frame sent
+
+
+def gcs_state_path(state_dir, secret: bytes, connection, gcs_sysid: int, gcs_compid: int):
+    """The signing state file of one ground-station link: ``state_dir`` (default
+    :func:`~mavstealth.mavlink.signing.default_state_dir` of the key) /
+    ``gcs-<sysid>-<compid>-<connection id>.json``; one per connection, since vehicles on
+    separate connections may share a sysid (ArduCopters all report MAV_SYSID 1)."""
+    import hashlib
+    import pathlib
+
+    base = pathlib.Path(state_dir) if state_dir is not None else default_state_dir(secret)
+    conn_id = hashlib.sha256(str(connection).encode("utf-8")).hexdigest()[:12]
+    return base / f"gcs-{gcs_sysid}-{gcs_compid}-{conn_id}.json"
 
 
 @dataclass(frozen=True)
@@ -305,12 +330,21 @@ class Link:
         reader thread for received ones).
     heartbeat_period_s : float
         Period of our GCS HEARTBEAT (a vehicle behind ``udpout`` learns our address from it).
+    signing_state_dir : path, optional
+        With ``signing_key``: the directory of the link's signing state file
+        (:func:`gcs_state_path`; default ``$XDG_STATE_HOME/mavstealth/signing/<key id>``).
     """
 
     def __init__(self, connection: ConnectionString, *, gcs_sysid: int = GCS_SYSID,
                  gcs_compid: int = GCS_COMPID, signing_key: SigningKey | None = None,
-                 frame_sink: FrameSink | None = None, heartbeat_period_s: float = 1.0):
+                 frame_sink: FrameSink | None = None, heartbeat_period_s: float = 1.0,
+                 signing_state_dir=None):
         self.connection = connection
+        self.signing_state: SigningState | None = None
+        if signing_key is not None:
+            self.signing_state = SigningState(gcs_state_path(signing_state_dir, signing_key.secret, connection,
+                                                             gcs_sysid, gcs_compid), signing_key.secret)
+        self._signing_lease = 0  # every timestamp sent is below this saved one
         self.gcs_sysid = gcs_sysid
         self.gcs_compid = gcs_compid
         self.signing_key = signing_key
@@ -364,6 +398,7 @@ class Link:
 
     def open(self) -> "Link":
         c = self.connection
+        saved = self.signing_state.load() if self.signing_state is not None else None  # before the socket
         try:
             if c.transport is Transport.SERIAL:
                 conn = mavutil.mavlink_connection(c.device, baud=c.baud, source_system=self.gcs_sysid,
@@ -381,6 +416,12 @@ class Link:
         if self.signing_key is not None:
             conn.setup_signing(self.signing_key.secret, sign_outgoing=True, allow_unsigned_callback=None)
             conn.mav.check_signature = types.MethodType(check_signature_hash_first, conn.mav)
+            streams, lease = saved
+            signing = conn.mav.signing
+            for stream, stamp in streams.items():
+                signing.stream_timestamps[stream] = max(stamp, signing.stream_timestamps.get(stream, 0))
+            signing.timestamp = max(signing.timestamp, lease)  # never below what was sent before
+            self._signing_lease = 0  # renewed (and saved) before the first frame
         self.conn = conn
         if c.transport is not Transport.SERIAL and getattr(conn, "fd", None) is not None:
             _HUB.add(self)  # one thread reads every network link and sends their heartbeats
@@ -398,8 +439,26 @@ class Link:
             t.join(timeout=2.0)
         self._threads.clear()
         if self.conn is not None:
-            self.conn.close()
-            self.conn = None
+            try:
+                if self.signing_state is not None and self._signing_lease:
+                    with self._send_lock:
+                        self._save_signing(self._signing_lease)
+            finally:
+                self.conn.close()
+                self.conn = None
+
+    def _save_signing(self, lease: int) -> None:
+        """Save the received streams and ``lease`` (caller holds the send lock)."""
+        signing = self.conn.mav.signing
+        self.signing_state.save(dict(signing.stream_timestamps), max(lease, signing.timestamp))
+
+    def _renew_signing_lease(self) -> None:
+        """Before a frame is sent: the saved lease must lie above its timestamp (send lock held)."""
+        signing = self.conn.mav.signing
+        if signing.timestamp + 1 >= self._signing_lease:
+            lease = signing.timestamp + 1 + SIGNING_LEASE_UNITS
+            self._save_signing(lease)
+            self._signing_lease = lease
 
     def __enter__(self) -> "Link":
         return self.open()
@@ -412,6 +471,8 @@ class Link:
         if self.conn is None:
             raise LinkError(f"{self.connection}: link is not open")
         with self._send_lock:
+            if self.signing_state is not None:
+                self._renew_signing_lease()
             self.conn.mav.send(msg)
             self.frames_sent += 1
             raw = bytes(msg.get_msgbuf()) if self.frame_sink is not None else b""
