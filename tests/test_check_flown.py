@@ -132,3 +132,76 @@ def test_cli_check_flown(flight, tmp_path, cli):
     rep = json.loads((d / "check.json").read_text())
     assert rep["stats"]["subset"] and rep["stats"]["vehicles"] == ["uav-01", "uav-02"]
     assert len(rep["cells"][0]["max_error_m"]) == 2
+
+
+# ---- `mavstealth review` of a flown log (issue 12 item 5): the same check, reported as the sim's ----
+
+def test_review_of_a_flown_log_reports_it_as_the_sims(flight, tmp_path, cli):
+    """A flown log in its plan's directory (as `run --upload ... --record` leaves it) is reviewed with
+    a ``flown`` section: formation error against the tolerance, separation and achieved Pd, the
+    same figures as `check --flown`, in the sim section's form."""
+    import json
+
+    from test_sim_checks import _plan_dir
+
+    missions, plan, _, result = flight
+    d = _plan_dir(tmp_path / "job", missions, plan)
+    log = write_flown_log(d / "run.mcap", missions, result)
+    r = cli("review", log, "--json")
+    assert r.returncode == 0, r.stderr
+    review = json.loads(r.stdout)
+    flown = review["flown"]  # was: no flown section, the recorded telemetry only counted as frames
+    report, _, _ = check_flown(*_read(d), flown_from_run_log(log), sample_hz=10.0)
+    s = flown["summary"]
+    assert s["passed"] and s["tolerance_ok"] and s["separation_ok"] and s["exit_status"] == 0
+    assert s["max_error_m"] == report.max_error_m and s["min_separation_m"] == report.min_separation_m
+    assert s["tolerance_m"] == SC.swarm.tolerance_m and s["required_separation_m"] == SC.swarm.min_separation_m
+    assert s["pd_achieved_max"] == report.to_dict()["max_pd_achieved"]
+    assert [c["k"] for c in flown["cells"]] == [0, 1] and all(c["tolerance_ok"] for c in flown["cells"])
+    assert [c["pd_achieved"] for c in flown["cells"]] == [c.pd_achieved_max for c in report.cells]
+    assert flown["vehicles"] == [m.name for m in missions] and flown["completed"] and flown["plan_dir"] == str(d)
+    assert review["verdicts"]["flown_tolerance"] == "pass" and review["verdicts"]["flown_separation"] == "pass"
+    assert not [a for a in review["anomalies"] if a.startswith("flown") and "violated" in a]
+    # (the fixture's plan prices its cells at Pd 0.01: the achieved Pd is flagged above it, as the sim's would be)
+    assert any(a.startswith("flown: achieved Pd exceeds the plan in 2 cell(s)") for a in review["anomalies"])
+    r = cli("review", log, env={"COLUMNS": "200"})
+    assert r.returncode == 0 and "Flown" in r.stdout and "Planned vs achieved per cell (flown)" in r.stdout
+
+
+def test_review_of_a_flown_log_names_the_violation(flight, tmp_path, cli):
+    import json
+
+    from test_sim_checks import _plan_dir
+
+    missions, plan, sim_report, result = flight
+    d = _plan_dir(tmp_path / "job", missions, plan)
+    c = sim_report.cells[0]
+    log = write_flown_log(tmp_path / "elsewhere.mcap", missions, result,
+                          offset_m=(2, c.t_open_s + 5.0, c.t_open_s + 15.0, (0.0, 0.05, 0.0)))
+    r = cli("review", log, "--json")  # not in a plan directory: a note says how to check it
+    assert r.returncode == 0 and "flown" not in json.loads(r.stdout)
+    assert any("--plan DIR" in a for a in json.loads(r.stdout)["anomalies"])
+    r = cli("review", log, "--json", "--plan", d)
+    assert r.returncode == 0, r.stderr
+    review = json.loads(r.stdout)
+    assert review["verdicts"]["flown_tolerance"] == "FAIL" and not review["flown"]["summary"]["tolerance_ok"]
+    assert any(a.startswith("flown: formation tolerance violated") for a in review["anomalies"])
+    assert review["flown"]["first_violations"][0].startswith("tolerance violation, cell 0, UAV 2")
+    assert not review["flown"]["cells"][0]["tolerance_ok"] and review["flown"]["cells"][1]["tolerance_ok"]
+
+
+def test_review_plan_without_recorded_positions_is_one_error(tmp_path, cli):
+    from test_sim_checks import _plan_dir
+
+    missions, plan = F.build()
+    d = _plan_dir(tmp_path / "job", missions, plan)
+    with RunLog(d / "run.mcap") as log:
+        log.set_outcome(RunStatus.OK, 0)
+    r = cli("review", d / "run.mcap", "--plan", d)
+    assert r.returncode == 2 and "recorded no vehicle positions" in r.stderr
+
+
+def _read(d):
+    from mavstealth.io.plan_dir import read_plan_dir
+
+    return read_plan_dir(d)

@@ -51,9 +51,19 @@ def _frames(contents, topic):
     return name, np.array(pos).reshape(-1, 5), reached, utc
 
 
+def has_recorded_positions(contents) -> bool:
+    """True when a vehicle's GLOBAL_POSITION_INT was received into the log (a flown log)."""
+    return any(msg.get("direction") == "received" and msg.get("msg_name") == "GLOBAL_POSITION_INT"
+               for t in contents.raw if t.startswith(rs.MAVLINK_PREFIX) for _, msg in contents.timed(t))
+
+
 def flown_from_run_log(path: str | Path) -> FlownLog:
     """The vehicles whose positions ``path`` recorded (MAVLink frames received, per vehicle topic)."""
-    contents = read_run_log(path)
+    return flown_from_contents(read_run_log(path), path)
+
+
+def flown_from_contents(contents, path: str | Path) -> FlownLog:
+    """:func:`flown_from_run_log` of a log already read (``contents`` of :func:`read_run_log`)."""
     found = [_frames(contents, t) for t in sorted(contents.raw) if t.startswith(rs.MAVLINK_PREFIX)]
     found = [f for f in found if len(f[1])]
     if not found:

@@ -856,6 +856,28 @@ def cell_check_messages(checks: Iterable[CellCheck], *, tolerance_m: float, epoc
     return out
 
 
+def check_summary(r: Any) -> SimSummary:
+    """The :class:`SimSummary` of a :class:`~sim.core.checks.CheckReport` (the sim's flight or a flown log's)."""
+    d = r.to_dict(max_violations=0)
+    rms = [c.rms_m for c in r.cells if c.rms_error_m and math.isfinite(c.rms_m)]
+    return SimSummary(passed=bool(d["passed"]), tolerance_ok=bool(r.formation_ok), separation_ok=bool(r.separation_ok),
+                      tolerance_m=float(r.tolerance_m), max_error_m=float(r.max_error_m),
+                      rms_error_m=float(np.sqrt(np.mean(np.square(rms)))) if rms else float("nan"),
+                      required_separation_m=float(r.required_separation_m),
+                      min_separation_m=float(r.min_separation_m), violations=len(r.violations),
+                      duration_s=float(r.t_end_s), pd_planned_max=d.get("max_pd_planned"),
+                      pd_achieved_max=d.get("max_pd_achieved"), exit_status=int(r.status),
+                      settings={"rate_hz": r.rate_hz, "disturbance": r.disturbance, "seed": r.seed,
+                                "completed": r.completed, "wall_s": r.wall_s, "steps": r.steps})
+
+
+def check_messages(r: Any, *, epoch_ns: int, time_ns: int) -> list[LogMessage]:
+    """A check's violations, planned against achieved per cell, and its summary (the sim topics)."""
+    return (violation_messages(r.violations, epoch_ns=epoch_ns)
+            + cell_check_messages(r.cells, tolerance_m=r.tolerance_m, epoch_ns=epoch_ns)
+            + [sim_summary_message(check_summary(r), time_ns)])
+
+
 def sim_summary_message(s: SimSummary, time_ns: int) -> LogMessage:
     return LogMessage(rs.SIM_SUMMARY, time_ns, {
         "timestamp": foxglove.timestamp(time_ns), "passed": bool(s.passed), "tolerance_ok": bool(s.tolerance_ok),

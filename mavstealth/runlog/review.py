@@ -292,8 +292,12 @@ def _finish(contents: RunLogContents) -> RunLogContents:
 # The review.
 
 
-def build_review(c: RunLogContents) -> dict[str, Any]:
-    """A JSON-ready review of a run log (see the module docstring for its sections)."""
+def build_review(c: RunLogContents, *, flown: tuple[Any, str] | None = None) -> dict[str, Any]:
+    """A JSON-ready review of a run log (see the module docstring for its sections).
+
+    ``flown``: ``(CheckReport, plan directory)`` of the log's recorded telemetry
+    (:func:`sim.core.flown.check_flown`), reviewed in a ``flown`` section as the sim's flight is.
+    """
     anomalies: list[str] = list(c.problems)
     run = dict(c.metadata.get(rs.META_RUN, {}))
     if "argv" in run:
@@ -322,6 +326,9 @@ def build_review(c: RunLogContents) -> dict[str, Any]:
         "upload": _upload_section(c, anomalies),
         "mavlink": _mavlink_section(c),
     }
+    if flown is not None:
+        review["flown"], flown_anomalies = flown_section(flown[0], plan_dir=flown[1])
+        anomalies.extend(flown_anomalies)
     review["verdicts"] = _verdicts(review)
     review["anomalies"] = anomalies
     return review
@@ -518,6 +525,31 @@ def _sim_section(c: RunLogContents, anomalies: list[str]) -> dict[str, Any]:
     return out
 
 
+def flown_section(report: Any, *, plan_dir: str) -> tuple[dict[str, Any], list[str]]:
+    """The review's ``flown`` section and its anomalies: a flown log's check
+    (:func:`sim.core.flown.check_flown` on the recorded positions) reported exactly as the sim
+    section reports the sim's flight, from the same messages (:func:`messages.check_messages`)."""
+    from mavstealth.runlog.messages import check_messages, dumps
+
+    c = RunLogContents(path="", size_bytes=0)
+    for m in check_messages(report, epoch_ns=0, time_ns=0):
+        c.raw.setdefault(m.topic, []).append((m.log_time_ns, m.data if isinstance(m.data, bytes) else dumps(m.data)))
+    for topic, items in c.raw.items():
+        c.messages[topic] = _decode(c, items)
+    anomalies: list[str] = []
+    out = _sim_section(c, anomalies)
+    stats = report.stats or {}
+    out.update(source=str(stats.get("flown_source", "")), plan_dir=plan_dir, vehicles=list(stats.get("vehicles", [])),
+               subset=bool(stats.get("subset")), completed=bool(report.completed), samples=int(stats.get("samples", 0)),
+               sample_hz=float(report.rate_hz))
+    if not report.completed:
+        anomalies.append("the flown log ends before every vehicle left its last held segment (a partial flight)")
+    if out["subset"]:
+        anomalies.append(f"only {', '.join(out['vehicles'])} in the flown log: formation error, separation and Pd "
+                         "among these vehicles alone")
+    return out, [f"flown: {a}" for a in anomalies]
+
+
 def _upload_section(c: RunLogContents, anomalies: list[str]) -> dict[str, Any]:
     results = c.topic(rs.UPLOAD_RESULTS)
     summary = (c.topic(rs.UPLOAD_SUMMARY) or [None])[-1]
@@ -552,9 +584,12 @@ def _verdicts(review: dict[str, Any]) -> dict[str, str]:
 
     planned = [r for r in formation if r.get("radars")]
     results = upload.get("vehicles") or []
+    flown = (review.get("flown") or {}).get("summary")
     return {
         "tolerance": verdict(sim.get("tolerance_ok")),
         "separation": verdict(sim.get("separation_ok")),
+        **({"flown_tolerance": verdict(flown.get("tolerance_ok")),
+            "flown_separation": verdict(flown.get("separation_ok"))} if flown else {}),
         "planned_tolerance": "unknown" if not planned else (
             "sufficient" if all(r.get("tolerance_sufficient") for r in planned)
             else f"too loose in {sum(not r.get('tolerance_sufficient') for r in planned)} of {len(planned)} threatened cells"),
@@ -571,7 +606,7 @@ def render_review(review: dict[str, Any], console: Any, *, max_cells: int = 40) 
     """Print a review with rich tables (borderless, so the per-cell tables fit 80 columns), one
     section after the other; ``max_cells`` rows at most per per-cell table."""
     for section in (_render_file, _render_scenario, _render_plan, _render_formation, _render_missions,
-                    _render_sim, _render_upload, _render_mavlink, _render_verdicts):
+                    _render_sim, _render_flown, _render_upload, _render_mavlink, _render_verdicts):
         section(review, console, max_cells)
 
 
@@ -650,12 +685,21 @@ def _render_missions(review: dict[str, Any], console: Any, max_cells: int) -> No
                       f"{missions['items_max']} items each")
 
 
-def _render_sim(review: dict[str, Any], console: Any, max_cells: int) -> None:
-    sim = review.get("sim") or {}
+def _render_flown(review: dict[str, Any], console: Any, max_cells: int) -> None:
+    flown = review.get("flown") or {}
+    if flown:
+        console.print(f"[bold]Flown[/bold] recorded telemetry of {', '.join(flown.get('vehicles', []))} checked "
+                      f"against {flown.get('plan_dir')} (positions resampled at {flown.get('sample_hz', 0):g} Hz; "
+                      f"completed: {flown.get('completed')})")
+        _render_sim(review, console, max_cells, key="flown", label="Flown")
+
+
+def _render_sim(review: dict[str, Any], console: Any, max_cells: int, *, key: str = "sim", label: str = "Sim") -> None:
+    sim = review.get(key) or {}
     if not sim:
         return
     s = sim.get("summary") or {}
-    console.print(f"[bold]Sim[/bold] {s.get('duration_s', 0):.0f} s flown; max formation error "
+    console.print(f"[bold]{label}[/bold] {s.get('duration_s', 0):.0f} s flown; max formation error "
                   f"{_mm(s.get('max_error_m'))} (tolerance {_mm(s.get('tolerance_m'))}); min separation "
                   f"{_fmt(s.get('min_separation_m'))} m (required {_fmt(s.get('required_separation_m'))} m); "
                   f"{s.get('violations', sim.get('violations_logged', 0))} violations; max Pd planned "
@@ -663,7 +707,7 @@ def _render_sim(review: dict[str, Any], console: Any, max_cells: int) -> None:
     for text in sim.get("first_violations", [])[:5]:
         console.print(f"  [yellow]{text}[/yellow]")
     if sim.get("cells"):
-        table = _table("Planned vs achieved per cell")
+        table = _table("Planned vs achieved per cell" + ("" if key == "sim" else f" ({label.lower()})"))
         for col in ("k", "cell", "Pd planned", "Pd expected", "Pd achieved", "Pd baseline", "max err", "tol ok"):
             table.add_column(col, justify="right")
         for r in _pick_rows(sim["cells"], max_cells, key="pd_achieved"):
@@ -753,4 +797,5 @@ def iter_messages(contents: RunLogContents, topics: Iterable[str]) -> Iterable[t
         yield topic, t, m
 
 
-__all__ = ["RunLogContents", "build_review", "metrics_table", "read_run_log", "render_review", "review_file"]
+__all__ = ["RunLogContents", "build_review", "flown_section", "metrics_table", "read_run_log", "render_review",
+           "review_file"]

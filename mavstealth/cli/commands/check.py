@@ -66,39 +66,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _read_inputs(directory: Path):
-    from mavstealth.io.mission_files import read_mission_dir
-    from mavstealth.model.plan import plan_from_dict
-    from mavstealth.io.scenario_file import parse_scenario_toml
+    """``(plan, scenario, missions)`` of a plan directory (:func:`mavstealth.io.plan_dir.read_plan_dir`)."""
+    from mavstealth.io.plan_dir import read_plan_dir
 
-    path = directory / "plan.json"
-    try:
-        from mavstealth.io.plan_file import read_plan
-    except ImportError:
-        read_plan = None
-    if read_plan is not None:
-        plan = read_plan(path)
-    else:
-        try:
-            plan = plan_from_dict(json.loads(path.read_text(encoding="utf-8")))
-        except OSError as exc:
-            raise MissionFileError(f"{path}: cannot read: {exc.strerror}") from exc
-        except ValueError as exc:
-            raise MissionFileError(f"{path}: {exc}") from exc
-    if not plan.scenario_toml:
-        raise MissionFileError(f"{path}: scenario_toml is empty: the plan does not carry its scenario")
-    scenario = parse_scenario_toml(plan.scenario_toml, source=f"{path}:scenario_toml")
-    from mavstealth.io.plan_file import check_plan_cells
-
-    check_plan_cells(plan, scenario, path)
-    missions = read_mission_dir(directory / "missions")
-    missions = tuple(sorted(missions, key=lambda m: m.uav))
-    if len(missions) != plan.uav_count:
-        raise MissionFileError(f"{directory / 'missions'}: {len(missions)} missions for a plan of {plan.uav_count} UAVs")
-    for m in missions:
-        if len(m.segments) != len(plan.cells):
-            raise MissionFileError(f"{directory / 'missions'}: {m.name} has {len(m.segments)} held segments, "
-                                   f"the plan {len(plan.cells)} cells")
-    return plan, scenario, missions
+    return read_plan_dir(directory)
 
 
 def _fmt_pd(x: float) -> str:
