@@ -1,0 +1,63 @@
+"""The Dask client of a study: a loopback ``LocalCluster`` by default, or an existing scheduler.
+
+:func:`study_client` starts ``workers`` single-threaded worker processes on 127.0.0.1 (the
+planner is Python and numpy: processes, not threads, use the cores), no dashboard; with
+``scheduler`` it connects to ``tcp://HOST:PORT`` (``dask scheduler`` / ``dask worker``, a
+Kubernetes or dask-jobqueue cluster) and starts nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import re
+from typing import Iterator
+
+from mavstealth.model.errors import MavstealthError
+
+_ADDRESS = re.compile(r"^(tcp|tls)://[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
+
+
+def check_scheduler_address(address: str) -> str:
+    """``tcp://HOST:PORT`` (or ``tls://``), else a :class:`MavstealthError` naming ``--scheduler``."""
+    if not _ADDRESS.match(address or "") or not 0 < int(address.rsplit(":", 1)[1]) < 65536:
+        raise MavstealthError(f"--scheduler {address!r}: must be tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786)")
+    return address
+
+
+@contextlib.contextmanager
+def study_client(scheduler: str | None = None, workers: int | None = None, *, processes: bool = True,
+                 timeout_s: float = 10.0) -> Iterator["distributed.Client"]:  # noqa: F821
+    """A ``distributed.Client`` for the ``with`` block (the local cluster is closed after it).
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of a running scheduler; None: a ``LocalCluster`` on 127.0.0.1.
+    workers : int, optional
+        Local worker processes (default: every core); ignored with ``scheduler``.
+    processes : bool
+        Local workers as processes (default) or threads of this process (tests).
+    timeout_s : float
+        How long to wait for the scheduler.
+    """
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
+        try:
+            client = Client(scheduler, timeout=timeout_s)
+        except (OSError, TimeoutError) as exc:
+            raise MavstealthError(f"--scheduler {scheduler}: cannot connect ({type(exc).__name__}: {exc})") from None
+        with client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    # Worker processes talk TCP on 127.0.0.1 only; threads of this process use Dask's in-process
+    # transport (no socket at all).
+    where = {"host": "127.0.0.1"} if processes else {}
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, dashboard_address=None,
+                      worker_dashboard_address=None, silence_logs=logging.ERROR, **where) as cluster, \
+            Client(cluster) as client:
+        yield client
