@@ -378,3 +378,22 @@ def test_atomic_write_under_a_file_size_limit_names_the_file(tmp_path):
                           preexec_fn=_limited(10_000))
     assert proc.stdout.strip() == f"{target} File too large", proc
     assert list(tmp_path.iterdir()) == []  # the temporary file removed, nothing at the target
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--start"], "--upload"),
+    (["--upload", "sim", "--start"], "do not fly"),
+    (["--upload", "udpout:127.0.0.1:{14550+i}", "--record", "5"], "--record needs --start"),
+    (["--upload", "udpout:127.0.0.1:{14550+i}", "--start", "--record", "5", "--backend", "mavsdk"],
+     "not supported with --backend mavsdk: use pymavlink"),
+    (["--upload", "udpout:127.0.0.1:{14550+i}", "--start", "--record", "inf"], "--record"),
+])
+def test_run_start_and_record_are_checked_before_planning(cli, tmp_path, monkeypatch, args, needle):
+    import mavstealth.planning.planner as planner
+
+    def no_planning(*_a, **_k):
+        raise AssertionError("planned: the option was not checked up front")
+
+    monkeypatch.setattr(planner, "plan_scenario", no_planning)
+    assert_one_error(cli("run", SHIPPED_SCENARIO, "--out", tmp_path / "out", "--no-progress", *args), needle)
+    assert not (tmp_path / "out").exists()

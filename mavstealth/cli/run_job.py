@@ -100,6 +100,9 @@ class RunOptions:
     disturbance: DisturbanceConfig | None = None  # None: off
     sim_base_port: int = 14550
     backend: str = "pymavlink"
+    start: bool = False  # after the upload: arm and start every vehicle together
+    record_s: float = 0.0  # with start: the vehicles' telemetry into the log for this long (or until landed)
+    record_hz: float = 10.0
     upload_timeout_s: float = 120.0
     log_rates: SimLogRates = SimLogRates()
 
@@ -306,7 +309,8 @@ class RunJob:
         if o.upload == SIM_UPLOAD:
             server = start_sim_vehicles(missions, o.sim_base_port, VehicleParams.from_scenario(self.scenario))
         sink = self._log.frame_sink() if self._log is not None else None
-        options = UploadOptions(backend=Backend(o.backend), frame_sink=sink)
+        options = UploadOptions(backend=Backend(o.backend), frame_sink=sink, start=o.start, record_s=o.record_s,
+                                record_hz=o.record_hz)
         task = self.progress.add(f"upload to {target}", total=len(missions))
         finished: set[str] = set()
 

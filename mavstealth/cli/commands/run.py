@@ -13,8 +13,11 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args
+from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args, finite_float
 from mavstealth.cli.commands import COMMANDS
+
+
+MAX_RECORD_S = 86400.0  # a finite bound on the recording: nan and inf are refused
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -43,6 +46,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sim-base-port", type=int, default=14550,
                    help="first UDP port of the vehicles started by --upload sim (default 14550)")
     p.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink", help="upload backend")
+    p.add_argument("--start", action="store_true",
+                   help="with --upload (vehicles that fly: `sim serve`, SITL, real ones): after every vehicle "
+                   "verified, arm all and MISSION_START them together")
+    p.add_argument("--record", type=finite_float(0.0, MAX_RECORD_S), default=0.0, metavar="S",
+                   help="with --start: record the vehicles' telemetry (GLOBAL_POSITION_INT, MISSION_ITEM_REACHED, "
+                   "SYSTEM_TIME) into DIR/run.mcap for S seconds after the start, or until every vehicle landed; "
+                   "`mavstealth review DIR/run.mcap` then checks the flight against the plan as the sim's "
+                   "(pymavlink backend)")
+    p.add_argument("--record-hz", type=finite_float(0.0, 50.0, low_open=True), default=10.0, metavar="HZ",
+                   help="with --record: GLOBAL_POSITION_INT rate asked of each vehicle (default 10 Hz)")
     p.add_argument("--log-period-s", type=float, default=5.0,
                    help="formation error and separation in the log every this many sim seconds (window peaks kept), "
                    "UAV tracks every 2x, swarm scene every 6x (default 5)")
@@ -89,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
     if args.upload is not None and args.upload != "sim" and not Path(args.upload).is_file() and ":" not in args.upload:
         raise ScenarioError("--upload", args.upload, "must be 'sim', an existing fleet TOML file or an endpoint "
                             "pattern like 'udpout:127.0.0.1:{14550+i}'")
+    _check_start_and_record(args)
     if args.upload is not None:
         check_upload_target(args.upload, scenario.swarm.uav_count, args.sim_base_port)
     if args.upload == "sim":  # was found only after planning and the sim
@@ -97,7 +111,8 @@ def run(args: argparse.Namespace) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
                          sim=not args.no_sim, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
-                         sim_base_port=args.sim_base_port, backend=args.backend,
+                         sim_base_port=args.sim_base_port, backend=args.backend, start=args.start,
+                         record_s=args.record, record_hz=args.record_hz,
                          log_rates=SimLogRates(track_period_s=args.log_period_s, fix_period_s=2 * args.log_period_s,
                                                scene_period_s=6 * args.log_period_s))
     console = Console()
@@ -125,6 +140,22 @@ def run(args: argparse.Namespace) -> int:
         log.log(LogLevel.INFO if code == 0 else LogLevel.WARNING, f"run finished with exit status {code}")
     print_summary(console, scenario, outcome, log_path, log)
     return code
+
+
+def _check_start_and_record(args: argparse.Namespace) -> None:
+    """``--start`` and ``--record`` need an upload to vehicles that fly, and the pymavlink backend."""
+    from mavstealth.model.errors import MavstealthError
+
+    if args.start and args.upload is None:
+        raise MavstealthError("--start needs --upload FLEET|PATTERN (the vehicles to start)")
+    if args.start and args.upload == "sim":
+        raise MavstealthError("--start with --upload sim: the vehicles started for the upload do not fly; serve "
+                              "flying ones with `mavstealth sim serve` and give their endpoints to --upload")
+    if args.record and not args.start:
+        raise MavstealthError("--record needs --start (the telemetry of the started flight goes into the log)")
+    if args.record and args.backend == "mavsdk":
+        raise MavstealthError("--record is not supported with --backend mavsdk: use pymavlink (MAVSDK's binding "
+                              "hands no MAVLink frames to the log)")
 
 
 def check_sim_ports_free(base_port: int, count: int, host: str = "127.0.0.1") -> None:
