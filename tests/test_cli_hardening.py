@@ -397,3 +397,45 @@ def test_run_start_and_record_are_checked_before_planning(cli, tmp_path, monkeyp
     monkeypatch.setattr(planner, "plan_scenario", no_planning)
     assert_one_error(cli("run", SHIPPED_SCENARIO, "--out", tmp_path / "out", "--no-progress", *args), needle)
     assert not (tmp_path / "out").exists()
+
+
+# ---- what only the pymavlink backend does: refused with --backend mavsdk, before any work ----------
+
+@pytest.mark.parametrize("args, option", [
+    (["--set-params"], "--set-params"),  # was refused after the log was opened (a log left behind)
+    (["--start", "--record", "5"], "--record"),
+    (["--param-check", "auto"], "--param-check auto"),  # was skipped with a note
+    (["--sysid-from-heartbeat"], "--sysid-from-heartbeat"),
+    (["--signing-key", "k"], "--signing-key"),
+    (["--timeout", "3"], "--timeout"),  # were silently ignored (MAVSDK keeps its own)
+    (["--item-timeout", "1"], "--item-timeout"),
+    (["--retries", "9"], "--retries"),
+])
+def test_upload_mavsdk_refuses_what_only_pymavlink_does(cli, plan_dir, tmp_path, monkeypatch, udp_socket, args, option):
+    import mavstealth.mavlink.upload.mavsdk_backend as mavsdk_backend
+
+    def no_upload(*_a, **_k):
+        raise AssertionError("uploaded: the option was not refused")
+
+    monkeypatch.setattr(mavsdk_backend, "upload_fleet_mavsdk", no_upload)
+    port = udp_socket().getsockname()[1]
+    log = tmp_path / "upload.mcap"
+    r = cli("upload", plan_dir, "--no-progress", "--backend", "mavsdk", "--uav", "uav-01",
+            "--endpoint", f"udpout:127.0.0.1:{port}", "--log", log, *args)
+    assert_one_error(r, f"{option} is not supported with --backend mavsdk: use pymavlink")
+    assert not log.exists()
+
+
+def test_upload_mavsdk_notes_what_it_did_not_do():
+    from mavstealth.cli.commands.upload import _mavsdk_notes
+    from mavstealth.mavlink.upload import UploadOptions, UploadReport, VehicleResult
+
+    report = UploadReport("mavsdk", (VehicleResult("uav-01", 1, 1, "udpout:127.0.0.1:1", 3, uploaded=True, verified=False),
+                                     VehicleResult("uav-02", 2, 1, "udpout:127.0.0.1:2", 3, uploaded=True, verified=True)),
+                          1.0)
+    noted = _mavsdk_notes(report, UploadOptions(frame_sink=lambda rec: None))
+    first, second = (r.notes for r in noted.results)
+    assert any("flight parameters not checked" in n for n in first + second)
+    assert all(any("MAVLink frames not logged" in n for n in notes) for notes in (first, second))
+    assert any("previous mission not restored" in n for n in first)
+    assert not any("restored" in n for n in second)

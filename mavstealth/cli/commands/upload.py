@@ -48,16 +48,19 @@ def register(subparsers) -> None:
     key.add_argument("--signing-key-file", metavar="FILE", help="signing key file: 32 raw bytes or 64 hex digits")
     p.add_argument("--verify", choices=["auto", "exact", "ardupilot", "none"], default="auto",
                    help="read-back comparison: auto (ArduPilot rules for ArduPilot heartbeats, else exact)")
-    p.add_argument("--param-check", choices=["auto", "off"], default="auto",
+    p.add_argument("--param-check", choices=["auto", "off"], default=None,
                    help="auto: read each ArduPilot vehicle's flight parameters (ATC_ANGLE_MAX, WP_SPD_UP, "
-                        "WP_SPD_DN, ...) first and refuse a mission its limits cannot fly")
+                        "WP_SPD_DN, ...) first and refuse a mission its limits cannot fly (default auto with "
+                        "--backend pymavlink, off with mavsdk, which cannot read them)")
     p.add_argument("--set-params", action="store_true",
                    help="write the flight parameters the missions need (PARAM_SET, as `sitl serve` "
                         "derives them) before the check, verified by read-back")
-    p.add_argument("--timeout", type=_seconds, default=1.5, metavar="S", help="reply timeout (default 1.5 s)")
-    p.add_argument("--item-timeout", type=_seconds, default=0.25, metavar="S",
-                   help="per requested item during read-back (default 0.25 s)")
-    p.add_argument("--retries", type=int_in(0, 1000), default=5, help="resends without progress (default 5)")
+    p.add_argument("--timeout", type=_seconds, default=None, metavar="S",
+                   help="reply timeout (default 1.5 s; pymavlink backend, MAVSDK keeps its own)")
+    p.add_argument("--item-timeout", type=_seconds, default=None, metavar="S",
+                   help="per requested item during read-back (default 0.25 s; pymavlink backend)")
+    p.add_argument("--retries", type=int_in(0, 1000), default=None,
+                   help="resends without progress (default 5; pymavlink backend)")
     p.add_argument("--attempts", type=int_in(1, 1000), default=3, help="whole-transfer attempts per vehicle (default 3)")
     p.add_argument("--heartbeat-timeout", type=_seconds, default=5.0, metavar="S",
                    help="wait this long for each vehicle's heartbeat (default 5 s)")
@@ -115,9 +118,34 @@ def _missions_and_fleet(args):
     if args.sysid_from_heartbeat:
         fleet = fleet.with_sysid_from_heartbeat()
     if args.backend == "mavsdk":
+        _check_mavsdk_options(args)
         for entry in fleet.entries:
             entry.connection.mavsdk_url  # noqa: B018 (a FleetError for pymavlink-only connections, up front)
     return missions, all_missions, fleet
+
+
+# What the pymavlink backend does and the MAVSDK backend cannot: asked for with --backend mavsdk,
+# each is refused before any work instead of being skipped.
+_PYMAVLINK_ONLY = (
+    ("set_params", "--set-params", "MAVSDK's binding writes no parameters here"),
+    ("record", "--record", "MAVSDK's binding hands no MAVLink frames to the log"),
+    ("sysid_from_heartbeat", "--sysid-from-heartbeat", "MAVSDK picks systems by sysid"),
+    ("signing_key", "--signing-key", "MAVSDK's binding exposes no MAVLink 2 signing"),
+    ("signing_key_file", "--signing-key-file", "MAVSDK's binding exposes no MAVLink 2 signing"),
+    ("timeout", "--timeout", "MAVSDK keeps its own timeouts, 0.5 s x 5"),
+    ("item_timeout", "--item-timeout", "MAVSDK keeps its own timeouts, 0.5 s x 5"),
+    ("retries", "--retries", "MAVSDK keeps its own retries, 0.5 s x 5"),
+)
+
+
+def _check_mavsdk_options(args) -> None:
+    """Refuse, up front, what was asked for and only the pymavlink backend does."""
+    if args.param_check == "auto":
+        raise LinkError("--param-check auto is not supported with --backend mavsdk: use pymavlink (MAVSDK's "
+                        "binding reads no flight parameters here)")
+    for attr, option, why in _PYMAVLINK_ONLY:
+        if getattr(args, attr) not in (None, False, 0, 0.0):
+            raise LinkError(f"{option} is not supported with --backend mavsdk: use pymavlink ({why})")
 
 
 def _link_settings(args):
@@ -131,9 +159,11 @@ def _link_settings(args):
         key = SigningKey.from_passphrase(args.signing_key)
     elif args.signing_key_file:
         key = SigningKey.from_file(args.signing_key_file)
+    default = ProtocolTiming()
     try:
-        timing = ProtocolTiming(ack_timeout_s=args.timeout, item_timeout_s=args.item_timeout,
-                                retries=args.retries)
+        timing = ProtocolTiming(ack_timeout_s=default.ack_timeout_s if args.timeout is None else args.timeout,
+                                item_timeout_s=default.item_timeout_s if args.item_timeout is None else args.item_timeout,
+                                retries=default.retries if args.retries is None else args.retries)
     except ValueError as exc:
         raise LinkError(f"timing option: {exc}") from None
     verify_mode = {"auto": None, "exact": VerifyMode.EXACT, "ardupilot": VerifyMode.ARDUPILOT,
@@ -161,7 +191,8 @@ def _upload_options(args, all_missions, key, timing, verify_mode, log):
     return UploadOptions(backend=Backend(args.backend), timing=timing,
                          heartbeat_timeout_s=args.heartbeat_timeout, attempts=args.attempts,
                          verify=args.verify != "none", verify_mode=verify_mode, start=args.start,
-                         ready_timeout_s=args.ready_timeout, param_check=ParamCheck(args.param_check),
+                         ready_timeout_s=args.ready_timeout,
+                         param_check=ParamCheck(args.param_check or ("off" if args.backend == "mavsdk" else "auto")),
                          set_params=_set_params(all_missions) if args.set_params else (),
                          record_s=args.record, record_hz=args.record_hz,
                          signing_key=key, frame_sink=log.frame_sink() if log else None,
@@ -174,7 +205,8 @@ def _upload(args, missions, fleet, options, log):
 
     err = Console(stderr=True)
     try:
-        return _run_with_progress(missions, fleet, options, err, show=not args.no_progress)
+        report = _run_with_progress(missions, fleet, options, err, show=not args.no_progress)
+        return _mavsdk_notes(report, options) if args.backend == "mavsdk" else report
     except BaseException as exc:
         if log is not None:
             from mavstealth.runlog.writer import RunStatus
@@ -186,6 +218,23 @@ def _upload(args, missions, fleet, options, log):
             if isinstance(exc, MavsdkError):  # e.g. BIND_ERROR: udpin: on a port in use
                 raise LinkError(f"MAVSDK: {exc} ({fleet.source})") from None
         raise
+
+
+def _mavsdk_notes(report, options):
+    """What the MAVSDK backend did not do that the pymavlink backend would have, noted per vehicle."""
+    import dataclasses
+
+    def notes(r):
+        extra = ["flight parameters not checked (MAVSDK backend; --backend pymavlink checks them)"]
+        if options.frame_sink is not None:
+            extra.append("MAVLink frames not logged (MAVSDK backend; --backend pymavlink logs them)")
+        if r.verified is False:
+            extra.append("previous mission not restored after the failed verify (MAVSDK backend; --backend "
+                         "pymavlink restores it)")
+        return tuple(n for n in extra if n not in r.notes)
+
+    return dataclasses.replace(report, results=tuple(dataclasses.replace(r, notes=r.notes + notes(r))
+                                                     for r in report.results))
 
 
 def _print_report(args, report) -> None:
