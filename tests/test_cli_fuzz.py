@@ -335,6 +335,33 @@ def test_fuzz_review(cli, tmp_path, run_log, data):
     run_clean(cli, "review", write(tmp_path, "run.mcap", log), "--json", *cell)
 
 
+@QUICK
+@given(data=st.data(), opts=options({"--flown-hz": values, "--cell": values}))
+def test_fuzz_review_flown_options(cli, tmp_path, run_log, plan_dir, data, opts):
+    plan = data.draw(st.sampled_from([[], ["--plan", str(plan_dir)], ["--plan", str(tmp_path / "missing")],
+                                      ["--plan", ""]]))
+    run_clean(cli, "review", run_log, "--json", *plan, *opts)
+
+
+SITL = {"--count": values, "--speedup": values, "--sysid-base": values, "--duration": values,
+        "--home": st.one_of(values, st.sampled_from(["0,0,inf", "nan,0,0", "0,nan,0", "91,0,0", "0,-181,0",
+                                                     "0,0,1e9", "0,0", "1,2,3", "35,-117,700"]))}
+
+
+@pytest.fixture
+def no_sitl(monkeypatch):
+    """The SITL fleet raises ReachedWork instead of starting ArduCopter (an input that gets there was accepted)."""
+    import sim.sitl.harness as harness
+
+    monkeypatch.setattr(harness, "SitlFleet", _stub)
+
+
+@QUICK
+@given(opts=options(SITL))
+def test_fuzz_sitl_serve(cli, no_sitl, opts):
+    run_clean(cli, "sitl", "serve", *opts)
+
+
 # ---- the bigger profile ------------------------------------------------------------------------
 
 @pytest.mark.slow
