@@ -8,6 +8,27 @@ from rich.console import Console
 from rich.table import Table
 
 
+def change_summary(report, plan) -> str:
+    """The formation changes in one line, in the plan's Pd kind: count, largest Pd, how many exceed
+    the held cells' largest Pd, and the flight's largest Pd (held cells and changes together)."""
+    between = [c for c in report.changes if c.is_cell_change]
+    metrics = plan.metrics
+    expected = metrics is not None and str(metrics.planned_with) == "expected"
+    kind = "expected" if expected else "ideal"
+    held = max((c.pd_stealth_expected if expected else c.pd_stealth) for c in plan.cells)
+    pd = [c.pd_expected if expected else c.pd_ideal for c in between]
+    worst = max(pd, default=0.0)
+    text = (f"{len(between)} between cells, max Pd {worst:.3g} {kind} ({max(c.pd_ideal for c in between):.3g} ideal), "
+            f"{sum(p > held for p in pd)} above the held segments' max Pd {held:.3g}; flight max Pd "
+            f"{max(worst, held):.3g} (held and changes)")
+    schedule = getattr(report, "schedule", None)
+    if schedule is not None:
+        kept = sum(s == "planner" for s in schedule.sources)
+        text += (f"; formations: {kept} of {len(schedule.sources)} cells the planner's, the rest its "
+                 f"continuation along the path")
+    return text
+
+
 def print_mission_report(report, out_dir: Path | None = None, console: Console | None = None) -> None:
     """Print the per-UAV item counts, timing spread, separation and precision budget."""
     console = console or Console()

@@ -255,6 +255,8 @@ class RunJob:
         report = write_missions_for_plan(self.options.out_dir, out.plan, self.scenario, autopilot=self.options.autopilot)
         self.progress.done(task)
         out.mission_report = report
+        if report.plan is not None:  # the formations as flown (missions.schedule): what the sim checks
+            out.plan = report.plan
         out.files["missions"] = str(self.options.out_dir / "missions")
         self.log_missions(report.missions)
         self.say(LogLevel.INFO, (

@@ -544,14 +544,15 @@ def write_missions_for_plan(out_dir: str | Path, plan, scenario, autopilot: Auto
     from mavstealth.missions.build import build_missions
 
     report = build_missions(plan, scenario, autopilot=autopilot, **options)
+    plan = report.plan if report.plan is not None else plan  # as flown (missions.schedule)
     write_mission_dir(out_dir, report.missions, summary=report_summary(report),
                       cruise_speed_m_s=scenario.swarm.cruise_speed_m_s)
-    if report.changes:  # the plan's figures with the formation changes priced (plan.json "changes")
+    if report.changes or report.schedule is not None:  # as flown, with the changes priced (plan.json "changes")
         from dataclasses import replace
 
         from mavstealth.io.plan_file import PLAN_FILE_NAME, write_plan
         from mavstealth.missions.exposure import plan_changes
 
-        write_plan(Path(out_dir) / PLAN_FILE_NAME,
-                   replace(plan, changes=plan_changes(plan, scenario, report.changes, report.change_path)))
+        changes = plan_changes(plan, scenario, report.changes, report.change_path) if report.changes else None
+        write_plan(Path(out_dir) / PLAN_FILE_NAME, replace(plan, changes=changes))
     return report

@@ -58,10 +58,12 @@ from mavstealth.physics.geodesy import (
     reference_to_geodetic,
 )
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
-from mavstealth.model.plan import Plan
+from mavstealth.model.plan import PdKind, Plan, PlanMode
 from mavstealth.model.scenario import Scenario
 from mavstealth.missions.exposure import (ChangeExposure, Leg, balanced_configurations, change_exposure, estimate_peak,
                                           estimate_track, lifted_configurations)
+from mavstealth.missions.schedule import ITERATIONS as SCHEDULE_ITERATIONS
+from mavstealth.missions.schedule import Schedule, plan_kind, schedule_formations
 from mavstealth.missions.separation import (
     SEPARATION_SLACK_M,
     Resolution,
@@ -157,6 +159,8 @@ class MissionReport:
     changes: tuple[ChangeExposure, ...] = ()  # forming, every cell change, landing (missions.exposure)
     change_path: str = "linear"  # ChangePath of the changes
     change_steps: int = 0  # steps of a balanced change, after fitting max_items
+    plan: Plan | None = None  # the plan as flown: the formations the schedule chose (None: the given plan)
+    schedule: Schedule | None = None  # how they were chosen (None: the plan's own formations)
 
     @property
     def max_leg_spread_s(self) -> float:
@@ -296,6 +300,14 @@ class MissionOptions:
         A change may start up to this much earlier along its held segment, where the radars
         see it least (:func:`_place_changes`; 0, the default: every change half a transition
         before the boundary; measured by ``tests/bench/bench_transitions.py``).
+    formation_schedule : bool
+        Choose per cell the formation to fly among the planner's and the path's forward and
+        backward continuations, where the held cells and the changes together are seen least
+        (:mod:`mavstealth.missions.schedule`; default on, stealth plans only). The missions,
+        ``MissionReport.plan`` and the plan.json written with them then carry the chosen
+        formations and their figures. Measured by ``tests/bench/bench_transitions.py``.
+    schedule_iterations : int
+        L-BFGS iterations of each continuation cell.
     max_items : int or None
         Most mission items per UAV (:data:`MAX_ITEMS_DEFAULT`: what ArduCopter SITL 4.8 stores,
         "Only 650 items are supported"; small-FRAM boards hold about as many). Balanced changes
@@ -321,6 +333,8 @@ class MissionOptions:
     change_slowdown: float = 1.0
     change_lead_max_m: float = 0.0
     change_detours: bool = False
+    formation_schedule: bool = True
+    schedule_iterations: int = SCHEDULE_ITERATIONS
     max_items: int | None = MAX_ITEMS_DEFAULT
 
     def __post_init__(self):
@@ -359,17 +373,27 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
     opts = options if options is not None else MissionOptions()
     if keywords:
         opts = replace(opts, **keywords)
+    schedule = _schedule(plan, scenario, opts) if opts.formation_schedule else None
+    plan = plan if schedule is None else schedule.plan
     shorter = math.inf
     while True:
         report = _build(plan, scenario, opts)
         longest = max(report.item_counts)
         if opts.max_items is None or longest <= opts.max_items:
-            return replace(report, generation_s=time.perf_counter() - t_start)
+            return replace(report, generation_s=time.perf_counter() - t_start, plan=plan, schedule=schedule)
         if opts.change_path is not ChangePath.BALANCED or opts.change_steps <= 1 or longest >= shorter:
             raise MissionError(f"{longest} mission items per UAV, more than max_items = {opts.max_items} "
                                f"(the autopilot's mission storage): fewer cells or a coarser grid")
         shorter = longest  # fewer steps must shorten the missions, or no change is balanced
         opts = replace(opts, change_steps=max(1, int(opts.change_steps) * 3 // 4))
+
+
+def _schedule(plan: Plan, scenario: Scenario, opts: MissionOptions) -> Schedule | None:
+    """The formation schedule of a stealth plan with synthesized cells (None: nothing to choose)."""
+    if plan is None or plan.mode is not PlanMode.STEALTH or len(plan.cells) < 2 or not any(c.radars for c in plan.cells):
+        return None
+    _check_inputs(plan, scenario, opts)
+    return schedule_formations(plan, scenario, _change_cost(plan, scenario, opts), iterations=opts.schedule_iterations)
 
 
 def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionReport:
@@ -490,12 +514,18 @@ def _assign_slots(plan: Plan, scenario: Scenario, opts: MissionOptions) -> _Move
     slots = [climb.perm]
     transitions = []
     current = climb.configurations[-1]
+    chords = _held_chords(plan, np.array([c.center_m for c in plan.cells], dtype=float))
+    kind = plan_kind(plan)
+    held_max = max((c.pd_stealth_expected if kind is PdKind.EXPECTED else c.pd_stealth) for c in plan.cells)
     for k in range(len(plan.cells) - 1):
         label = f"transition {_cell_label(plan, k)} -> {_cell_label(plan, k + 1)}"
         tr = plan_transition(current, plan.cells[k + 1].offsets_m, d_min, label=label, **kw)
         path = tr.configurations
         if opts.change_path is ChangePath.BALANCED:
-            path = _balanced(plan, scenario, k, path, margin, opts.change_steps, opts.change_detours)
+            bits = np.stack([np.asarray(plan.cells[k].phase_bits)[slots[-1]],
+                             np.asarray(plan.cells[k + 1].phase_bits)[tr.perm]])
+            path = _balanced(plan, scenario, k, path, margin, opts.change_steps, opts.change_detours,
+                             price=_laid_out_price(scenario, opts, chords, k, bits, kind), held_max=held_max)
         configs, times = _gentle_end(path, veh, v)
         times = [opts.change_slowdown * t for t in times]
         total = sum(times) + opts.settle_s
@@ -518,16 +548,89 @@ def _assign_slots(plan: Plan, scenario: Scenario, opts: MissionOptions) -> _Move
     return _Moves(grid, spacing, climb, descent, transitions, infos, slots)
 
 
-def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, steps: int, detours: bool = False):
-    """Change k's path balanced leg by leg where the linear one would be seen more than the held
-    cells (estimated toward the radars at the boundary of the two cells); else unchanged."""
+def _laid_out_legs(scenario: Scenario, opts: "MissionOptions", chord_end_m, head, path, bits) -> list[Leg]:
+    """The legs of a change along the configurations ``path`` as :func:`_reference_stops` lays
+    it out without a lead: the moves (gentle end, ``change_slowdown``), then the settle leg,
+    centred on the end of the held chord (the cell boundary), along ``head``; ``bits`` (2, N)."""
     sw = scenario.swarm
-    held_max = max(c.pd_stealth for c in plan.cells)  # ideal, as the estimate
+    v = sw.cruise_speed_m_s
+    configs, times = _gentle_end(path, scenario.vehicle, v)
+    times = [opts.change_slowdown * t for t in times] + [opts.settle_s]
+    ref = np.asarray(chord_end_m, dtype=float) - 0.5 * v * sum(times) * np.asarray(head, dtype=float)
+    legs = []
+    for j, t in enumerate(times, start=1):
+        nxt = ref + v * t * head
+        a, b = configs[min(j - 1, len(configs) - 1)], configs[min(j, len(configs) - 1)]
+        legs.append(Leg(np.array([*ref, sw.altitude_m]), np.array([*nxt, sw.altitude_m]), a, b, t, bits))
+        ref = nxt
+    return legs
+
+
+CHANGE_PRICE_STEP_RAD = 0.1  # sampling of the laid-out change when paths are compared (the flown one: the fine step)
+
+
+def _laid_out_price(scenario: Scenario, opts: "MissionOptions", chords: "_Chords", k: int, bits, kind: PdKind):
+    """Pd (``kind``) of change k along a configuration path, laid out as flown (:func:`_laid_out_legs`)."""
+    def price(path) -> float:
+        ex = change_exposure(_laid_out_legs(scenario, opts, chords.b[k], chords.dirs[k], path, bits), scenario,
+                             phase_step_rad=CHANGE_PRICE_STEP_RAD)
+        return ex.pd_expected if kind is PdKind.EXPECTED else ex.pd_ideal
+
+    price.point = chords.b[k] - 0.5 * scenario.swarm.cruise_speed_m_s * opts.settle_s * chords.dirs[k]
+    return price
+
+
+def _change_cost(plan: Plan, scenario: Scenario, opts: "MissionOptions"):
+    """The schedule's ``change_cost`` (:func:`mavstealth.missions.schedule.schedule_formations`):
+    the change from formation ``a`` in cell k to ``b`` in cell k + 1 assigned and separated as
+    :func:`_assign_slots` does, balanced when asked (as the missions balance it), laid out and
+    priced as flown; 1 where no separation-safe change exists."""
+    sw = scenario.swarm
+    margin = opts.separation_margin_m
+    margin = float(max(2.0 * sw.tolerance_m, sw.separation_margin_m) if margin is None else margin)
+    chords = _held_chords(plan, np.array([c.center_m for c in plan.cells], dtype=float))
+    kind = plan_kind(plan)
+    n = plan.uav_count
+
+    def cost(k: int, a, a_bits, b, b_bits, balanced: bool, held_max: float) -> float:
+        try:
+            tr = plan_transition(a, b, sw.min_separation_m, max_expansion=opts.max_expansion, margin_m=margin)
+        except MissionError:
+            return 1.0
+        bits = np.zeros((2, n))  # phase bits: the larger power of both counts (missions.exposure)
+        bits[0], bits[1] = a_bits, np.asarray(b_bits)[tr.perm]
+        price = _laid_out_price(scenario, opts, chords, k, bits, kind)
+        if balanced and opts.change_path is ChangePath.BALANCED:
+            path = _balanced(plan, scenario, k, tr.configurations, margin, opts.change_steps, False, price=price,
+                             held_max=held_max)
+            return price(path)
+        return price(tr.configurations)
+
+    return cost
+
+
+def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, steps: int, detours: bool = False, *,
+              price=None, held_max: float | None = None):
+    """Change k's path balanced leg by leg where the linear one would be seen more than the held
+    cells; else unchanged.
+
+    ``price(path)`` prices a configuration path (default: the ideal Pd flown in place at the
+    boundary of the two cells, :func:`~mavstealth.missions.exposure.estimate_peak`; the missions
+    pass :func:`_laid_out_price`, in the plan's Pd kind); ``held_max`` the held cells' largest Pd
+    in the same kind (default: the ideal one). The balanced order is taken toward the radars
+    seen where the move is flown (``price.point``, default the boundary)."""
+    sw = scenario.swarm
     boundary = 0.5 * (np.asarray(plan.cells[k].center_m) + np.asarray(plan.cells[k + 1].center_m))
-    est = estimate_peak(path, boundary, scenario)
-    if est.pd <= held_max:
+    if price is None:
+        def price(p):
+            return estimate_peak(p, boundary, scenario).pd
+    if held_max is None:
+        held_max = max(c.pd_stealth for c in plan.cells)
+    base = price(path)
+    if base <= held_max:
         return path
-    best, best_pd = path, est.pd
+    est = estimate_peak((path[0], path[-1]), getattr(price, "point", boundary), scenario)
+    best, best_pd = path, base
     # the straight change (no expanded intermediate: its scaled formations are not nulled), then leg by leg
     for legs in ((path[0], path[-1]), path):
         balanced = [legs[0]]
@@ -537,7 +640,7 @@ def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, ste
                 break
             balanced += leg[1:]
         else:
-            pd = estimate_peak(balanced, boundary, scenario).pd
+            pd = price(balanced)
             if pd < best_pd:
                 best, best_pd = tuple(balanced), pd
         if best is not path:

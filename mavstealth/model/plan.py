@@ -365,9 +365,10 @@ class PlanChanges:
     ``changes`` in flight order (the forming over the pads first, the landing last); ``path``
     how the UAVs move in them (``missions.build.ChangePath``). In the plan's Pd kind
     (``metrics.planned_with``; ideal for a plan without metrics): ``max_pd`` the largest change
-    between two cells, ``held_max_pd`` the largest held cell, ``cumulative_pd``
-    ``1 - prod (1 - P)`` over the held cells and every change. ``plan.json``: the optional
-    ``"changes"`` object (absent in plans written before it, which read back as ``None``).
+    between two cells, ``held_max_pd`` the largest held cell, :attr:`flight_max_pd` the larger
+    of both (the whole flight's), ``cumulative_pd`` ``1 - prod (1 - P)`` over the held cells and
+    every change. ``plan.json``: the optional ``"changes"`` object (absent in plans written
+    before it, which read back as ``None``).
     """
 
     path: str
@@ -376,9 +377,15 @@ class PlanChanges:
     held_max_pd: float
     cumulative_pd: float
 
+    @property
+    def flight_max_pd(self) -> float:
+        """The largest Pd of the flight: held cells and changes between cells together."""
+        return max(self.max_pd, self.held_max_pd)
+
     def to_dict(self) -> dict[str, Any]:
         return {"path": self.path, "max_pd": self.max_pd, "held_max_pd": self.held_max_pd,
-                "cumulative_pd": self.cumulative_pd, "changes": [c.to_dict() for c in self.changes]}
+                "flight_max_pd": self.flight_max_pd, "cumulative_pd": self.cumulative_pd,
+                "changes": [c.to_dict() for c in self.changes]}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "PlanChanges":

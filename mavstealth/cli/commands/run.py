@@ -204,13 +204,10 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
         table.add_row("missions", f"{len(mr.missions)} UAVs, {min(mr.item_counts)}-{max(mr.item_counts)} items, leg "
                       f"spread {mr.max_leg_spread_s * 1e3:.2f} ms, min separation {mr.min_separation_decoded_m:.2f} m, "
                       f"encoding error {mr.encoding_error_rel_m * 1e3:.1f} mm  [{t.missions_s:.1f} s]")
-        changes = [c for c in mr.changes if c.is_cell_change]
-        if changes:  # what the radars see between the held segments (missions.exposure)
-            held_max = max(c.pd_stealth for c in outcome.plan.cells)
-            above = sum(c.pd_ideal > held_max for c in changes)
-            table.add_row("formation changes", f"{len(changes)} between cells, max Pd {max(c.pd_ideal for c in changes):.3g} "
-                          f"ideal / {max(c.pd_expected for c in changes):.3g} expected; {above} above the held "
-                          f"segments' max Pd {held_max:.3g} (ideal)")
+        if any(c.is_cell_change for c in mr.changes):  # what the radars see between the held segments
+            from mavstealth.cli.mission_report import change_summary
+
+            table.add_row("formation changes", change_summary(mr, outcome.plan))
     c = outcome.check
     if c is not None:
         d = c.to_dict(max_violations=0)

@@ -1,0 +1,129 @@
+"""The formation schedule (missions.schedule; issue 11 item 5): which formation each path cell flies,
+priced as the planner prices a held cell, chosen with the changes between cells."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mavstealth.missions import build, schedule
+from mavstealth.model.plan import ChangePd, Plan, PlanChanges, PlannedCell
+from mavstealth.physics import formation
+from mavstealth.physics.formation import FormationSpec, SynthesisRequest
+from mavstealth.physics.threat import threat_map
+from mavstealth.planning import cost_map, planner
+
+PATH = ((9, 9), (10, 10), (11, 11))  # R1 and R2 see these cells of the shipped scenario
+
+
+def _spans_and_cells(sc):
+    cell_m = sc.region.cell_size_km * 1e3
+    cells = [PlannedCell(ix=ix, iy=iy, center_m=((ix + 0.5) * cell_m, (iy + 0.5) * cell_m),
+                         offsets_m=np.zeros((sc.swarm.uav_count, 3)), phase_bits=np.zeros(sc.swarm.uav_count),
+                         pd_stealth=0.0, pd_stealth_expected=0.0, pd_baseline=0.0) for ix, iy in PATH]
+    plan = Plan("t", "", "stealth", tuple(cells))
+    return schedule.path_spans(plan, sc), plan
+
+
+def _synthesized(sc, spans, k: int, seed: int):
+    """A formation of path cell k synthesized from a cold start (as the planner's chunks begin)."""
+    radars = np.flatnonzero(spans.visible[k])
+    sectors = [schedule._quantized(s, math.radians(schedule.QUANTUM_DEG)) for s in schedule._sectors(spans, k, radars)[0]]
+    res = formation.synthesize(FormationSpec.from_swarm(sc.swarm), sectors,
+                               SynthesisRequest(starts=1, iterations=100, objective=formation.Objective.PEAK),
+                               rng=np.random.default_rng(seed))
+    return res.offsets_m, res.phase_bits, tuple(int(r) for r in radars)
+
+
+def test_held_figures_are_the_planners(shipped_scenario):
+    """A formation is priced in a path cell exactly as the planner prices it in its grid cell."""
+    sc = shipped_scenario
+    spans, plan = _spans_and_cells(sc)
+    grid = planner.validate(sc)
+    full = threat_map(grid, sc)
+    spec = FormationSpec.from_swarm(sc.swarm)
+    settings = cost_map.SynthesisSettings()
+    for k, (ix, iy) in enumerate(PATH):
+        offsets, bits, _ = _synthesized(sc, spans, k, seed=k)
+        node = iy * grid.nx + ix
+        vis = np.flatnonzero(full.visible[node])
+        assert vis.size and np.array_equal(vis, np.flatnonzero(spans.visible[k]))
+        sectors, groups = cost_map.cell_sectors(full, node, vis)
+        peak, mean, _, _, req = cost_map.sector_figures(spec, offsets, bits, sectors, settings.evaluate_oversample,
+                                                        refine=settings.peak_refine,
+                                                        los_std_m=float(cost_map.planning_los_std_m(sc)),
+                                                        groups=groups)
+        peak_db = np.full(full.shape[1], np.nan)
+        peak_db[vis] = peak
+        rows = cost_map._Rows(full.range_min_m[[node]], full.visible[[node]], full.el_min_rad[[node]],
+                              full.el_max_rad[[node]])
+        pd_i, pd_e = cost_map._pd_pair(sc, rows, peak_db[None])
+        fig = schedule.held_figures(sc, spans, k, offsets, bits)
+        tol = 4 * np.spacing(1.0)
+        np.testing.assert_allclose(fig.pd_ideal, pd_i[0], rtol=0, atol=tol)
+        np.testing.assert_allclose(fig.pd_expected, pd_e[0], rtol=0, atol=tol)
+        np.testing.assert_allclose(fig.peak_rel_db[vis], peak, rtol=0, atol=64 * np.spacing(100.0))
+        assert fig.required_tolerance_m == pytest.approx(req, rel=64 * np.spacing(1.0))
+        assert fig.pd_expected.max() > fig.pd_ideal.max() > 0
+
+
+@pytest.fixture(scope="module")
+def unrelated_plan(shipped_scenario):
+    """Three cells near R1/R2, each formation from its own cold start (a chunk boundary at every change)."""
+    sc = shipped_scenario
+    spans, plan = _spans_and_cells(sc)
+    cells = []
+    for k, cell in enumerate(plan.cells):
+        offsets, bits, radars = _synthesized(sc, spans, k, seed=10 + k)
+        fig = schedule.held_figures(sc, spans, k, offsets, bits)
+        cells.append(PlannedCell(ix=cell.ix, iy=cell.iy, center_m=cell.center_m, offsets_m=offsets, phase_bits=bits,
+                                 pd_stealth=fig.pd(schedule.PdKind.IDEAL), pd_stealth_expected=fig.pd(schedule.PdKind.EXPECTED),
+                                 pd_baseline=0.0, pd_per_radar=tuple(fig.pd_ideal), radars=radars))
+    return Plan(sc.name, sc.source_text, "stealth", tuple(cells))
+
+
+@pytest.fixture(scope="module")
+def both_reports(unrelated_plan, shipped_scenario):
+    return (build.build_missions(unrelated_plan, shipped_scenario, formation_schedule=False),
+            build.build_missions(unrelated_plan, shipped_scenario))
+
+
+def test_schedule_keeps_changes_below_the_held_cells(unrelated_plan, both_reports):
+    """Unrelated formations in consecutive cells are seen during the change far more than held;
+    the scheduled flight (ideal figures: the plan has no metrics) is seen ten times less."""
+    without, with_ = both_reports
+    held_before = max(c.pd_stealth for c in unrelated_plan.cells)
+    assert max(c.pd_ideal for c in without.cell_changes) > 10 * held_before
+    flown = with_.plan
+    held_after = max(c.pd_stealth for c in flown.cells)
+    assert with_.schedule is not None and with_.schedule.sources[0] == "planner"
+    assert "forward" in with_.schedule.sources
+    flight_after = max(max(c.pd_ideal for c in with_.cell_changes), held_after)
+    assert flight_after < 0.1 * max(max(c.pd_ideal for c in without.cell_changes), held_before)
+    assert flight_after == pytest.approx(with_.schedule.max_pd, rel=0.5)  # the choice's estimate, laid out as flown
+
+
+def test_flown_cells_are_priced_as_flown(unrelated_plan, both_reports, shipped_scenario):
+    """Every cell of the flown plan carries the figures of the formation it flies, and the
+    missions fly those formations."""
+    sc = shipped_scenario
+    flown = both_reports[1].plan
+    spans = schedule.path_spans(flown, sc)
+    changed = 0
+    for k, (cell, source) in enumerate(zip(flown.cells, both_reports[1].schedule.sources)):
+        fig = schedule.held_figures(sc, spans, k, cell.offsets_m, cell.phase_bits)
+        assert cell.pd_stealth == fig.pd(schedule.PdKind.IDEAL)
+        assert cell.pd_stealth_expected == fig.pd(schedule.PdKind.EXPECTED)
+        same = np.array_equal(cell.offsets_m, unrelated_plan.cells[k].offsets_m)
+        assert same == (source == "planner")
+        changed += not same
+    assert changed >= 1
+
+
+def test_plan_changes_state_the_flight_max():
+    rec = PlanChanges("balanced", (ChangePd(0, 1, 10.0, 0.2, 0.3),), max_pd=0.3, held_max_pd=0.1, cumulative_pd=0.4)
+    assert rec.flight_max_pd == 0.3 and rec.to_dict()["flight_max_pd"] == 0.3
+    low = PlanChanges("balanced", (), max_pd=0.01, held_max_pd=0.1, cumulative_pd=0.2)
+    assert low.to_dict()["flight_max_pd"] == 0.1
