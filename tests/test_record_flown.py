@@ -1,8 +1,9 @@
 """End to end without SITL: fly the missions on `sim serve` vehicles, `upload --start --record` into
 the run log, then `check --flown` on that log gives the built-in sim check's verdict.
 
-The served vehicles fly at time factor 20; their GLOBAL_POSITION_INT is asked for at 50 Hz
-(wall), 2.5 Hz of sim time, which the straight held segments interpolate well.
+The served vehicles fly at time factor 8 (TIME_FACTOR); their GLOBAL_POSITION_INT is asked for at
+50 Hz (wall) and sent at their telemetry rate, 4 Hz of sim time (32 Hz wall), which the straight
+held segments interpolate well.
 """
 
 from __future__ import annotations

@@ -292,3 +292,19 @@ def test_gcs_restart_refuses_a_vehicle_frame_captured_before_it(tmp_path, udp_so
         assert (link.frames_received, link.bad_signatures) == (1, 1)  # was (2, 0): the replay accepted
     finally:
         link.close()
+
+
+def test_gcs_state_is_one_file_per_key_ids_and_connection(monkeypatch, tmp_path):
+    from mavstealth.mavlink.fleet import ConnectionString
+    from mavstealth.mavlink.link import gcs_state_path
+
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    key = _key()
+    a = gcs_state_path(None, key, ConnectionString.parse("udpout:127.0.0.1:14550"), 255, 190)
+    assert a.parent == _signing().default_state_dir(key) and a.parent.parent.parent == tmp_path / "mavstealth"
+    assert a.name.startswith("gcs-255-190-") and a.suffix == ".json"
+    others = {gcs_state_path(None, key, ConnectionString.parse("udpout:127.0.0.1:14551"), 255, 190),
+              gcs_state_path(None, key, ConnectionString.parse("udpout:127.0.0.1:14550"), 254, 190),
+              gcs_state_path(None, _key("other"), ConnectionString.parse("udpout:127.0.0.1:14550"), 255, 190)}
+    assert a not in others and len(others) == 3
+    assert gcs_state_path(tmp_path / "s", key, "x", 1, 2).parent == tmp_path / "s"
