@@ -21,7 +21,10 @@ new-stream minute, any frame captured before it. :class:`SigningState` keeps a v
 streams and clock in a small JSON file, written atomically (temporary file and rename, no
 fsync: it survives a killed or restarted process, not a power cut) before the frames that
 advanced a stream are obeyed, and read back at start: a frame captured before the restart is
-then as replayed as it was before.
+then as replayed as it was before. The ground station's link keeps one too, for both directions
+(:mod:`mavstealth.mavlink.link`): the streams it received, and a lease above every timestamp it
+sent, saved before the frame that needs it, so that a restarted sender starts from
+``max(wall clock, stored timestamp)`` as the spec asks and never reuses a timestamp.
 """
 
 from __future__ import annotations
