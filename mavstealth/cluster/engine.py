@@ -1,7 +1,7 @@
 """The Dask client of a study: a loopback ``LocalCluster`` by default, or an existing scheduler.
 
 :func:`study_client` starts ``workers`` single-threaded worker processes on 127.0.0.1 (the
-planner is Python and numpy: processes, not threads, use the cores), no dashboard; with
+planner is Python and numpy: processes, not threads, use the cores), HTTP on 127.0.0.1 only; with
 ``scheduler`` it connects to ``tcp://HOST:PORT`` (``dask scheduler`` / ``dask worker``, a
 Kubernetes or dask-jobqueue cluster) and starts nothing.
 """
@@ -16,6 +16,7 @@ from typing import Iterator
 
 from mavstealth.model.errors import MavstealthError
 
+LOOPBACK_HTTP = "127.0.0.1:0"
 _ADDRESS = re.compile(r"^(tcp|tls)://[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
 
 
@@ -55,9 +56,10 @@ def study_client(scheduler: str | None = None, workers: int | None = None, *, pr
         return
     n = workers or os.cpu_count() or 1
     # Worker processes talk TCP on 127.0.0.1 only; threads of this process use Dask's in-process
-    # transport (no socket at all).
+    # transport. The scheduler and the workers always serve HTTP (health, metrics; the dashboard
+    # needs bokeh): on 127.0.0.1 at a free port, never the machine's other addresses or 8787.
     where = {"host": "127.0.0.1"} if processes else {}
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, dashboard_address=None,
-                      worker_dashboard_address=None, silence_logs=logging.ERROR, **where) as cluster, \
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, dashboard_address=LOOPBACK_HTTP,
+                      worker_dashboard_address=LOOPBACK_HTTP, silence_logs=logging.ERROR, **where) as cluster, \
             Client(cluster) as client:
         yield client
