@@ -380,6 +380,20 @@ def test_atomic_write_under_a_file_size_limit_names_the_file(tmp_path):
     assert list(tmp_path.iterdir()) == []  # the temporary file removed, nothing at the target
 
 
+def test_atomic_directory_under_a_file_size_limit_names_the_directory(tmp_path):
+    import subprocess
+    import sys
+
+    target = tmp_path / "missions"
+    code = ("import sys; from mavstealth.io.atomic import atomic_directory\n"
+            "try:\n    with atomic_directory(sys.argv[1]) as d:\n        (d / 'uav-01.plan').write_bytes(b'x' * 100_000)\n"
+            "except OSError as exc:\n    print(exc.filename, exc.strerror)\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(target)], capture_output=True, text=True, timeout=60,
+                          preexec_fn=_limited(10_000))
+    assert proc.stdout.strip() == f"{target} File too large", proc  # was: "None File too large"
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--start"], "--upload"),
     (["--upload", "sim", "--start"], "do not fly"),

@@ -59,8 +59,10 @@ def atomic_directory(path: str | Path) -> Iterator[Path]:
     os.chmod(tmp, 0o777 & ~_umask())
     try:
         yield tmp
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError) and exc.filename is None:  # a failed write ("File too large") names no file
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
         raise
     old = None
     try:
