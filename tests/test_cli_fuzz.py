@@ -194,14 +194,16 @@ def test_fuzz_study(cli, tmp_path, no_heavy_work, monkeypatch, data, opts):
 
 RUN = {"--seed": values, "--sim-rate-hz": st.sampled_from(["50", "nan", "-1", "0"]), "--wind": values,
        "--gnss-noise-m": values, "--log-period-s": st.sampled_from(["5", "nan", "-1", "0"]),
-       "--autopilot": st.sampled_from(["px4", "ardupilot", "x"])}
+       "--autopilot": st.sampled_from(["px4", "ardupilot", "x"]), "--record": values, "--record-hz": values,
+       "--upload": st.sampled_from(["sim", "udpout:127.0.0.1:{1+i}", "x"]), "--sim-base-port": values,
+       "--backend": st.sampled_from(["pymavlink", "mavsdk", "x"])}
 
 
 @QUICK
-@given(data=scenario_files, opts=options(RUN))
-def test_fuzz_run(cli, tmp_path, no_heavy_work, data, opts):
+@given(data=scenario_files, opts=options(RUN), start=st.sampled_from([[], ["--start"]]))
+def test_fuzz_run(cli, tmp_path, no_heavy_work, data, opts, start):
     s = write(tmp_path, "s.toml", data)
-    run_clean(cli, "run", s, "--out", fresh_dir(tmp_path) / "out", "--no-progress", *opts)
+    run_clean(cli, "run", s, "--out", fresh_dir(tmp_path) / "out", "--no-progress", *start, *opts)
 
 
 FORMATION = {"--starts": values, "--iterations": values, "--generations": values, "--population": values,
