@@ -36,6 +36,19 @@ from paths import SHIPPED_SCENARIO  # noqa: E402
 
 LOOPBACK = "127.0.0.1"
 
+@pytest.fixture(autouse=True, scope="session")
+def _private_state_home(tmp_path_factory):
+    """The ground station's signing state (one file per key and connection) goes to a temporary
+    ``$XDG_STATE_HOME`` for the whole session, subprocesses included, not to ``~/.local/state``."""
+    previous = os.environ.get("XDG_STATE_HOME")
+    os.environ["XDG_STATE_HOME"] = str(tmp_path_factory.mktemp("state-home"))
+    yield
+    if previous is None:
+        os.environ.pop("XDG_STATE_HOME", None)
+    else:
+        os.environ["XDG_STATE_HOME"] = previous
+
+
 settings.register_profile("deterministic", derandomize=True, database=None)
 
 
