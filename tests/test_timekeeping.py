@@ -59,18 +59,43 @@ def test_bad_inputs_are_named():
         HeldTrack(cell=0, entry_seq=5, exit_seq=7, resume_seq=8, t_entry_s=3.0, t_exit_s=2.0)
 
 
-def test_lua_script_carries_the_table_in_integer_microseconds(missions):
+def test_lua_script_carries_the_table_in_integer_milliseconds_and_microseconds(missions):
     table = track_table(missions[1])
     text = lua_script(table)
-    rows = re.findall(r"^  \{(-?\d+), (\d+), (\d+), (\d+), (\d+), (\d+)\},$", text, re.M)
+    rows = re.findall(r"^  \{(-?\d+), (\d+), (\d+), (\d+), (\d+), (\d+), (\d+), (\d+)\},$", text, re.M)
     assert len(rows) == len(table.tracks)
     for row, tr in zip(rows, table.tracks):
-        cell, entry, exit_, resume, t_in, t_out = map(int, row)
+        cell, entry, exit_, resume, in_ms, in_us, out_ms, out_us = map(int, row)
         assert (cell, entry, exit_, resume) == (tr.cell, tr.entry_seq, tr.exit_seq, tr.resume_seq)
-        assert abs(t_in - tr.t_entry_s * 1e6) <= 0.5 and abs(t_out - tr.t_exit_s * 1e6) <= 0.5
+        assert 0 <= in_us < 1000 and 0 <= out_us < 1000
+        assert abs(in_ms * 1000 + in_us - tr.t_entry_s * 1e6) <= 0.5
+        assert abs(out_ms * 1000 + out_us - tr.t_exit_s * 1e6) <= 0.5
     assert f"sysid {table.sysid}" in text and "set_target_posvel_NED" in text
     assert text.count("{") - text.count("}") == 0 and text.count("(") == text.count(")")
     assert "local RATE_MS = 10" in text and "local RATE_MS = 20" in lua_script(table, rate_hz=50)
+
+
+def test_lua_script_gps_reference_gain_is_stated_and_checked(missions):
+    table = track_table(missions[0])
+    assert "local GPS_GAIN, GPS_MIN_SPEED = 0.3, 3" in lua_script(table)
+    assert "local GPS_GAIN, GPS_MIN_SPEED = 0, 5" in lua_script(table, gps_gain=0.0, gps_min_speed_m_s=5.0)
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="gps_gain"):
+            lua_script(table, gps_gain=bad)
+    with pytest.raises(ValueError, match="gps_min_speed_m_s"):
+        lua_script(table, gps_min_speed_m_s=0.0)
+
+
+def test_lua_script_clock_runs_beyond_the_32_bit_microsecond_range(missions):
+    """The script's clock is 32-bit ms + us: a held segment an hour after the start is fine."""
+    import dataclasses
+
+    table = track_table(missions[0])
+    tr = table.tracks[0]
+    hour = dataclasses.replace(table, tracks=(dataclasses.replace(tr, t_entry_s=3600.25, t_exit_s=3900.0005),))
+    text = lua_script(hour)
+    assert "3600250, 0, 3900000, 500}," in text
+    assert MAX_TIME_US >= (2**31 - 1) * 1000
 
 
 def test_lua_script_refuses_times_beyond_its_clock(missions):
@@ -78,7 +103,7 @@ def test_lua_script_refuses_times_beyond_its_clock(missions):
 
     table = track_table(missions[0])
     late = dataclasses.replace(table, tracks=(dataclasses.replace(table.tracks[0], t_exit_s=MAX_TIME_US * 1e-6 + 1),))
-    with pytest.raises(ValueError, match="32-bit microsecond clock"):
+    with pytest.raises(ValueError, match="32-bit millisecond clock"):
         lua_script(late)
 
 

@@ -20,10 +20,20 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
 - at the exit time it switches back to AUTO and sets the current item to the one after the
   exit; a mode change by anyone else ends the time-keeping;
 - every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
-  2 entry / 3 exit / 4 abort, schedule time s, along-track error m, blend time s).
+  2 entry / 3 exit / 4 abort, schedule time s, along-track error m (at the exit: phi s), blend time s);
+- the GPS reference: the script keeps the EKF's position of the last ~0.6 s and, at every new
+  GPS fix, compares the fix with the EKF's position at the fix's sample time (its
+  ``last_message_time_ms`` less ``GPS1_DELAY_MS``). The difference along the velocity, divided
+  by the speed, is the EKF's time offset ``phi`` (s; low-pass filtered with ``gps_gain`` per
+  fix, above ``gps_min_speed_m_s``), and the targets are the schedule of ``tau - phi``. The
+  EKF fuses each fix at its own 12.5 ms prediction step, not at the fix's time stamp: a
+  constant offset of 0-13 ms per boot that differs between vehicles (0.2 m at 15 m/s), plus
+  its wander (1-5 cm over seconds). Logged as ``MSTG`` (phi s, raw offset s, speed m/s, fixes).
 
-Lua in ArduPilot has 32-bit integers and floats: times are kept as integer microseconds from the
-epoch (up to 2147 s) and turned into seconds only as differences.
+Lua in ArduPilot has 32-bit integers and floats: the shared clock is kept as integer
+milliseconds plus microseconds since the epoch, advanced by the (wrapping) differences of
+``micros()`` between calls, so it runs for 2^31 ms (24.8 days), not the 2147 s of 32-bit
+microseconds; the table's times are integer ms + us, turned into seconds only as differences.
 """
 
 from __future__ import annotations
@@ -31,24 +41,34 @@ from __future__ import annotations
 from mavstealth.missions.timekeeping import TimekeepingTable
 
 SCRIPT_NAME = "mavstealth_timekeeping.lua"
-MAX_TIME_US = 2**31 - 1
+MAX_TIME_MS = 2**31 - 1
+MAX_TIME_US = MAX_TIME_MS * 1000  # the script's clock: 32-bit milliseconds + microseconds
 
 _TEMPLATE = r"""-- mavstealth time-keeping for {name} (sysid {sysid}): generated, do not edit.
 -- Plays the held segments back against the shared clock (see mavstealth/io/timekeeping_files.py).
 local TRACKS = {{
-  -- cell, entry seq, exit seq, resume seq, entry us, exit us (from the epoch: the switch to AUTO)
+  -- cell, entry seq, exit seq, resume seq, entry ms, entry us, exit ms, exit us (from the epoch: the switch to AUTO)
 {rows}
 }}
 local MODE_AUTO, MODE_GUIDED = 3, 4
 local RATE_MS = {rate_ms}
 local BLEND_MIN_S, ACCEL_MAX = {blend_min_s}, {accel_max}
+local GPS_GAIN, GPS_MIN_SPEED = {gps_gain}, {gps_min_speed}
+local HIST_N = 64
 
-local epoch_us = nil
+local epoch = false
 local k = 1
 local active = false
 local p_in, d_unit, speed, dur_s = nil, nil, 0.0, 0.0
 local tau0, blend_s, e0, e1 = 0.0, 0.0, nil, nil
 local entered = false
+-- the shared clock: ms and us since the epoch, advanced by micros() differences (no 32-bit wrap)
+local last_m, clk_ms, clk_us = nil, 0, 0
+-- the GPS reference: the EKF position history and its time offset phi (s) against the GPS fixes
+local hist_ms, hist_us, hist_x, hist_y = {{}}, {{}}, {{}}, {{}}
+local hist_k, hist_len = 0, 0
+local last_fix, phi, n_fix = nil, 0.0, 0
+local delay_us = math.floor((param:get("GPS1_DELAY_MS") or param:get("GPS_DELAY_MS") or 0) * 1000 + 0.5)
 
 local function log(cell, ev, tau, err, bl)
   logger:write("MSTK", "Cell,Ev,Tau,Err,Blend", "bBfff", cell, ev, tau, err, bl)
@@ -73,17 +93,78 @@ local function item_ned_m(seq)
   return vec(neu:x() * 0.01, neu:y() * 0.01, -neu:z() * 0.01)
 end
 
-local function now_us()  -- the low 32 bits of micros() as a (wrapping) Lua integer
+local function micros32()  -- micros() as a uint32 (wrapping) userdata
   local m = micros()
   if m.split then
     local _, lo = m:split()
     m = lo
   end
-  return m:toint()
+  return m
+end
+
+local function tick()  -- advance the shared clock; returns the raw micros()
+  local m = micros32()
+  if last_m ~= nil then
+    clk_us = clk_us + (m - last_m):toint()
+    if clk_us >= 1000 then
+      local q = clk_us // 1000
+      clk_ms, clk_us = clk_ms + q, clk_us - q * 1000
+    end
+  end
+  last_m = m
+  return m
+end
+
+local function since(ms, us)  -- seconds of the shared clock since (ms, us)
+  return (clk_ms - ms) * 1e-3 + (clk_us - us) * 1e-6
 end
 
 local function now_tau(t)
-  return ((now_us() - epoch_us) - t[5]) * 1e-6
+  return since(t[5], t[6])
+end
+
+local function gps_reference(m)
+  -- the EKF position of now into the history; at each new GPS fix, the EKF's position error
+  -- along its velocity at the fix's sample time (its fix time less GPS1_DELAY_MS), as a
+  -- time offset phi, low-pass filtered with GPS_GAIN per fix
+  local pos, v = ahrs:get_relative_position_NED_origin(), ahrs:get_velocity_NED()
+  if pos == nil or v == nil then return end
+  hist_k = hist_k % HIST_N + 1
+  hist_ms[hist_k], hist_us[hist_k], hist_x[hist_k], hist_y[hist_k] = clk_ms, clk_us, pos:x(), pos:y()
+  hist_len = math.min(hist_len + 1, HIST_N)
+  if GPS_GAIN <= 0.0 then return end
+  local g = gps:primary_sensor()
+  local fix = gps:last_message_time_ms(g)
+  if last_fix ~= nil and fix == last_fix then return end
+  local first = last_fix == nil
+  last_fix = fix
+  if first or gps:status(g) < 3 then return end
+  -- the fix's sample time on the shared clock, as an offset (us) back from now
+  local back_us = (m - fix * 1000):toint() + delay_us
+  local loc = gps:location(g)
+  local sp2 = v:x() * v:x() + v:y() * v:y()
+  if loc == nil or sp2 < GPS_MIN_SPEED * GPS_MIN_SPEED or back_us < 0 then return end
+  local ne = loc:get_vector_from_origin_NEU_cm()
+  if ne == nil then return end
+  -- the two history samples around the sample time
+  local j, newer = hist_k, nil
+  for _ = 1, hist_len do
+    local age = (clk_ms - hist_ms[j]) * 1000 + (clk_us - hist_us[j])
+    if age >= back_us then
+      if newer == nil then return end
+      local age_n = (clk_ms - hist_ms[newer]) * 1000 + (clk_us - hist_us[newer])
+      local f = (age - back_us) / math.max(1, age - age_n)
+      local x = hist_x[j] + f * (hist_x[newer] - hist_x[j])
+      local y = hist_y[j] + f * (hist_y[newer] - hist_y[j])
+      local along = ((ne:x() * 0.01 - x) * v:x() + (ne:y() * 0.01 - y) * v:y()) / sp2
+      phi = phi + GPS_GAIN * (along - phi)
+      n_fix = n_fix + 1
+      logger:write("MSTG", "Phi,Raw,Spd,N", "fffI", phi, along, math.sqrt(sp2), n_fix)
+      return
+    end
+    newer = j
+    j = (j - 2) % HIST_N + 1
+  end
 end
 
 local function schedule(tau)
@@ -108,10 +189,10 @@ local function take_over(t)
   if a == nil or b == nil or pos == nil or v == nil then return false end
   local d = b - a
   local len = d:length()
-  dur_s = (t[6] - t[5]) * 1e-6
+  dur_s = (t[7] - t[5]) * 1e-3 + (t[8] - t[6]) * 1e-6
   if len < 1.0 or dur_s <= 0.0 then return false end
   p_in, d_unit, speed = a, d:scale(1.0 / len), len / dur_s
-  tau0 = now_tau(t)
+  tau0 = now_tau(t) - phi
   local sp, sv = p_in + d_unit:scale(speed * tau0), d_unit:scale(speed)
   e0, e1 = pos - sp, v - sv
   local ea, ra = e0:dot(d_unit), e1:dot(d_unit)
@@ -133,20 +214,22 @@ local function hand_back(t, tau)
   active = false
   vehicle:set_mode(MODE_AUTO)
   mission:set_current_cmd(t[4])
-  log(t[1], 3, tau, 0.0, 0.0)
+  log(t[1], 3, tau, phi, 0.0)
   k = k + 1
 end
 
 local function update()
   local mode = vehicle:get_mode()
-  if epoch_us == nil then
+  if not epoch then
     if mode ~= MODE_AUTO then return update, 1 end
-    epoch_us = now_us()
+    epoch = true
+    last_m, clk_ms, clk_us = micros32(), 0, 0
     log(-1, 0, 0.0, 0.0, 0.0)
     gcs:send_text(6, "mavstealth: time-keeping armed, " .. #TRACKS .. " held segments")
   end
+  gps_reference(tick())
   local t = TRACKS[k]
-  if t == nil then return end
+  if t == nil then return update, RATE_MS end
   if not active then
     if mode ~= MODE_AUTO then return update, RATE_MS end
     local nav = mission:get_current_nav_index()
@@ -173,7 +256,8 @@ local function update()
     local pos = ahrs:get_relative_position_NED_origin()
     log(t[1], 2, tau, pos and (pos - p_in):dot(d_unit) - speed * tau or 0.0, blend_s)
   end
-  local pos, vel = schedule(tau)
+  -- the schedule of the moment the EKF's position stands for: its GPS-referenced time offset
+  local pos, vel = schedule(tau - phi)
   vehicle:set_target_posvel_NED(pos, vel)
   return update, RATE_MS
 end
@@ -183,7 +267,7 @@ return update, 1
 
 
 def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: float = 4.0,
-               accel_max_m_s2: float = 1.5) -> str:
+               accel_max_m_s2: float = 1.5, gps_gain: float = 0.3, gps_min_speed_m_s: float = 3.0) -> str:
     """The Lua script (text) that keeps ``table``'s UAV on its schedule.
 
     Parameters
@@ -195,14 +279,25 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
         Shortest blend from the take-over state onto the schedule (s).
     accel_max_m_s2 : float
         Along-track acceleration the blend may ask for (m/s^2).
+    gps_gain : float
+        Gain per GPS fix of the low-pass filter on the EKF's GPS-referenced time offset, in
+        [0, 1]; 0 turns the GPS reference off (the targets are then the EKF's schedule).
+    gps_min_speed_m_s : float
+        Horizontal speed below which a fix does not update the offset (m/s).
     """
+    if not 0.0 <= gps_gain <= 1.0:
+        raise ValueError(f"gps_gain {gps_gain!r}: must be in [0, 1]")
+    if not gps_min_speed_m_s > 0.0:
+        raise ValueError(f"gps_min_speed_m_s {gps_min_speed_m_s!r}: must be > 0")
     rows = []
     for t in table.tracks:
         t_in, t_out = round(t.t_entry_s * 1e6), round(t.t_exit_s * 1e6)
         if t_out > MAX_TIME_US:
             raise ValueError(f"{table.name} cell {t.cell}: exit at {t.t_exit_s:.1f} s from the start is beyond "
-                             f"the script's 32-bit microsecond clock ({MAX_TIME_US * 1e-6:.0f} s)")
-        rows.append(f"  {{{t.cell}, {t.entry_seq}, {t.exit_seq}, {t.resume_seq}, {t_in}, {t_out}}},")
+                             f"the script's 32-bit millisecond clock ({MAX_TIME_MS * 1e-3:.0f} s)")
+        rows.append(f"  {{{t.cell}, {t.entry_seq}, {t.exit_seq}, {t.resume_seq}, "
+                    f"{t_in // 1000}, {t_in % 1000}, {t_out // 1000}, {t_out % 1000}}},")
     return _TEMPLATE.format(name=table.name, sysid=table.sysid, rows="\n".join(rows),
                             rate_ms=max(1, round(1000.0 / rate_hz)), blend_min_s=f"{blend_min_s:g}",
-                            accel_max=f"{accel_max_m_s2:g}")
+                            accel_max=f"{accel_max_m_s2:g}", gps_gain=f"{gps_gain:g}",
+                            gps_min_speed=f"{gps_min_speed_m_s:g}")

@@ -38,16 +38,34 @@ PARAM_FILE_NAME = "mavstealth.parm"
 MAV_TYPE_GCS = 6
 
 
-# The GPS lag the EKF assumes must be the one SITL simulates (SIM_GPS1_LAG_MS, default 100 ms):
-# the u-blox driver's default differs, and the mismatch times the speed is an along-track error
-# of the EKF's position (measured with the time-keeping: 0.25-0.40 m between two vehicles at
-# 15 m/s with the defaults, ~0.05 m mean with these). A real vehicle needs GPS1_DELAY_MS of its receiver.
+# SITL's GPS and the EKF's use of it (issue 12 item 4, docs/sitl.md "Time-keeping"). Measured with
+# the time-keeping on pairs of SITL x10 vehicles (truth SIM2 against the EKF's POS), one change
+# at a time:
+# - SIM_GPS1_HZ 10 made it worse: SITL's u-blox time of week is floored to 200 ms, so every
+#   second fix repeats it and the driver stamps that fix with its processing time (its 50 Hz
+#   task, a per-boot phase) instead of the arrival time: 23-31 ms between alternate fixes, a
+#   different mean per vehicle. At the default 5 Hz every fix gets the same arrival-based stamp
+#   on every vehicle (GPA.SMS 83.3 ms after the simulated sample on each, within 0.03 ms).
+# - The lag the EKF assumes is the simulated one (GPS1_DELAY_MS = SIM_GPS1_LAG_MS): the u-blox
+#   driver's own default (120 ms) put every vehicle 20 ms (0.3 m) behind.
+# - EK3_POSNE_M_NSE 0.1 / EK3_VELNE_M_NSE 0.05 (defaults 0.5 / 0.3): SITL's GPS is exact to its
+#   1e-7 deg steps (std 5 mm against the truth), and the EKF's wander against the truth fell from
+#   4.5 to 1.8 cm std. These are for a GPS of that quality (RTK on a real vehicle), hence SITL only.
+# What stays: the EKF fuses each fix at its 12.5 ms prediction step, so its position is late or
+# early by a constant 0-13 ms per boot (0-0.2 m at 15 m/s, different on every vehicle); the
+# time-keeping script measures that against the GPS fixes (mavstealth.io.timekeeping_files).
 GPS_TIMING_PARAMS = (
     SitlParam("SIM_GPS1_LAG_MS", 100.0, "the simulated GPS lag, stated (the default)"),
     SitlParam("GPS1_DELAY_MS", 100.0, "the EKF's GPS lag = the simulated one (the driver's default differs)"),
-    SitlParam("SIM_GPS1_HZ", 10.0, "simulated GPS at 10 Hz (default 5)"),
-    SitlParam("GPS1_RATE_MS", 100.0, "GPS updates at 10 Hz"),
+    SitlParam("SIM_GPS1_HZ", 5.0, "simulated GPS at 5 Hz (the default; 10 Hz repeats the time of week)"),
+    SitlParam("GPS1_RATE_MS", 200.0, "GPS updates at 5 Hz (the default), as simulated"),
+    SitlParam("EK3_POSNE_M_NSE", 0.1, "SITL's GPS position is exact to 1e-7 deg (default 0.5 m)"),
+    SitlParam("EK3_VELNE_M_NSE", 0.05, "SITL's GPS velocity is exact (default 0.3 m/s)"),
 )
+
+# TCP 5760/5762/5763 + 10 N and UDP 5501 + 10 N (RC input): what instance N binds on loopback
+INSTANCE_TCP_OFFSETS = (0, 2, 3)
+RC_UDP_BASE = 5501
 
 
 class SitlError(MavstealthError):
@@ -142,6 +160,32 @@ def vehicles_for_count(count: int, home: tuple[float, float, float], sysid_base:
         raise SitlError(f"count {count}: must be >= 1")
     return tuple(SitlVehicle(first_instance + k, sysid_base + k, (*home, 0.0), f"sitl-{k}")
                  for k in range(count))
+
+
+def instance_ports_free(instance: int) -> bool:
+    """Whether every port instance ``instance`` would bind is free on 127.0.0.1 (TCP and UDP)."""
+    import socket
+
+    wanted = [(socket.SOCK_STREAM, BASE_PORT + PORT_STRIDE * instance + k) for k in INSTANCE_TCP_OFFSETS]
+    wanted.append((socket.SOCK_DGRAM, RC_UDP_BASE + PORT_STRIDE * instance))
+    for kind, port in wanted:
+        with socket.socket(socket.AF_INET, kind) as sock:
+            try:
+                sock.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+def free_first_instance(count: int, start: int = 0) -> int:
+    """The first instance number ``N >= start`` such that instances ``N .. N + count - 1`` find
+    all their ports free (another SITL, e.g. another user's, may hold 5760 + 10 k)."""
+    if count < 1:
+        raise SitlError(f"count {count}: must be >= 1")
+    for first in range(start, 100 - count + 1):
+        if all(instance_ports_free(first + k) for k in range(count)):
+            return first
+    raise SitlError(f"no {count} consecutive SITL instance numbers with free ports (TCP 5760 + 10 N) on 127.0.0.1")
 
 
 def find_binary(path: str | os.PathLike | None = None, environ=None) -> Path:

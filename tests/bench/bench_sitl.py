@@ -16,10 +16,14 @@
    vehicle's own ``t = 0`` (the start of the item after the take-off hover hold) and at each
    vehicle's switch to AUTO (the synchronized start), and the entry lateness against the plan.
 
-SITL's truth position (``SIM2`` PN/PE/PD, metres from the instance's ``--home``) is turned into
-latitude/longitude with ArduPilot's own flat-earth offset (``Location::offset``: 1e-7 deg =
-0.011131884502145034 m, longitude scaled by the cosine of the mid latitude) and then into WGS84
-ENU with pymap3d, the frame in which the missions were planned.
+SITL's truth position (``SIM2`` PN/PE/PD, metres from the instance's ``--home``) is read by
+``mavstealth.io.dataflash`` (the one ``.BIN`` reader), turned into latitude/longitude with
+ArduPilot's own flat-earth offset (``Location::offset``, ``dataflash.ned_to_geodetic``) and then
+into WGS84 ENU with pymap3d, the frame in which the missions were planned.
+
+Ports: the SITL instances take the first instance numbers whose ports are all free
+(``sim.sitl.harness.free_first_instance``), the ``sim serve`` vehicles a free UDP range, so the
+bench never talks to somebody else's vehicles on 5760.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -41,14 +46,36 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from mavstealth.mavlink.fleet import Fleet  # noqa: E402
 from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet  # noqa: E402
+from mavstealth.io.dataflash import ned_to_geodetic, read_dataflash  # noqa: E402
 from mavstealth.mavlink.verify import ardupilot_stored_alt_cm  # noqa: E402
-from sim.sitl.harness import ENV_BINARY, SitlFleet, through_cells, vehicles_for_missions  # noqa: E402
+from sim.sitl.harness import ENV_BINARY, SitlFleet, free_first_instance, through_cells, vehicles_for_missions  # noqa: E402
 from sim.sitl.params import SitlParam, mission_params  # noqa: E402
 
-SIM_PORT = 21600
-LATLON_TO_M = 0.011131884502145034  # ArduPilot LOCATION_SCALING_FACTOR: metres per 1e-7 degree
+SIM_PORT_FIRST = 21600  # the sim serve vehicles: the first free UDP range from here
 LOG_PARAMS = (SitlParam("LOG_BITMASK", 4 + 256, "GPS + CMD (MISE); SIM2 is logged regardless"),)
-ARDUCOPTER_AUTO = 3
+
+
+def free_udp_base(count: int, start: int = SIM_PORT_FIRST, stop: int = 30000) -> int:
+    """The first port ``p >= start`` with UDP ``p .. p + count - 1`` free on 127.0.0.1."""
+    for base in range(start, stop - count):
+        socks = []
+        try:
+            for port in range(base, base + count):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(sock)
+                sock.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for sock in socks:
+                sock.close()
+    raise SystemExit(f"no {count} free UDP ports in [{start}, {stop}) on 127.0.0.1")
+
+
+def _pattern(vehicles) -> str:
+    """The fleet pattern of SITL vehicles (consecutive instances): ``tcp:127.0.0.1:{PORT+10*i}``."""
+    return "tcp:127.0.0.1:{%d+10*i}" % vehicles[0].port
 
 
 # --- 1. upload + verify + start ------------------------------------------------------------
@@ -73,12 +100,13 @@ BACKENDS = ("pymavlink", "mavsdk")
 def bench_sim(missions, backend: str) -> list[tuple[str, str]]:
     """Fresh ``sim serve`` vehicles per backend (MAVSDK's native library aborted when it uploaded
     to sim vehicles that pymavlink had just started)."""
+    sim_port = free_udp_base(len(missions))
     proc = subprocess.Popen([sys.executable, "-m", "mavstealth", "sim", "serve", "--count", str(len(missions)),
-                             "--base-port", str(SIM_PORT), "--autopilot", "ardupilot"],
+                             "--base-port", str(sim_port), "--autopilot", "ardupilot"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _say(f"sim serve, {backend}")
-        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{SIM_PORT}+i}}", missions)
+        fleet = Fleet.from_pattern(f"udpout:127.0.0.1:{{{sim_port}+i}}", missions)
         opts = UploadOptions(backend=Backend(backend))
         upload_fleet(missions, fleet, UploadOptions(heartbeat_timeout_s=30.0))  # warm-up: the server is up
         return [(f"sim serve, {backend}: upload + verify", _summary(upload_fleet(missions, fleet, opts))),
@@ -91,9 +119,10 @@ def bench_sim(missions, backend: str) -> list[tuple[str, str]]:
 
 def bench_sitl_upload(missions, workdir: Path, speedup: float, backend: str) -> list[tuple[str, str]]:
     """Fresh instances: upload + verify right after boot, then upload + verify + start."""
-    fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", missions)
+    vehicles = vehicles_for_missions(missions, free_first_instance(len(missions)))
+    fleet_map = Fleet.from_pattern(_pattern(vehicles), missions)
     t0 = time.monotonic()
-    with SitlFleet(vehicles_for_missions(missions), workdir, speedup=speedup,
+    with SitlFleet(vehicles, workdir, speedup=speedup,
                    params=mission_params(missions)) as sitl:
         boot = time.monotonic() - t0
         _say(f"SITL, {backend}")
@@ -114,8 +143,9 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timeout_s: float):
 
     pair = [through_cells(m, cells) for m in missions[:2]]  # a plan's whole missions may exceed SITL's 650 items
     done_seq = pair[0].segments[cells - 1].exit_seq
-    fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", pair)
-    with SitlFleet(vehicles_for_missions(pair), workdir, speedup=speedup,
+    vehicles = vehicles_for_missions(pair, free_first_instance(len(pair)))
+    fleet_map = Fleet.from_pattern(_pattern(vehicles), pair)
+    with SitlFleet(vehicles, workdir, speedup=speedup,
                    params=mission_params(pair) + LOG_PARAMS) as sitl:
         report = upload_fleet(pair, fleet_map, UploadOptions(start=True))
         if not report.ok:
@@ -138,35 +168,23 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timeout_s: float):
     return pair, vehicles, logs, wall, current, done_seq, report.start_spread_s
 
 
-def read_log(path: Path):
-    """(SIM2 time s and N/E/D m arrays, MISE {CNum: first start s}, AUTO switch time s)."""
+def logs_by_sysid(workdir: Path, missions) -> list[Path]:
+    """The newest log of every ``inst*/`` under ``workdir``, in the order of ``missions`` (by MAV_SYSID)."""
     from pymavlink import DFReader
 
-    r = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    t, n, e, d = [], [], [], []
-    mise: dict[int, float] = {}
-    auto_s = None
-    while (m := r.recv_match(type=["SIM2", "MISE", "MODE"])) is not None:
-        kind = m.get_type()
-        if kind == "SIM2":
-            t.append(m.TimeUS)
-            n.append(m.PN)
-            e.append(m.PE)
-            d.append(m.PD)
-        elif kind == "MISE":
-            mise.setdefault(int(m.CNum), m.TimeUS * 1e-6)
-        elif kind == "MODE" and int(m.Mode) == ARDUCOPTER_AUTO and auto_s is None:
-            auto_s = m.TimeUS * 1e-6
-    return np.array(t) * 1e-6, np.column_stack([n, e, d]), mise, auto_s
+    from mavstealth.io.dataflash import find_logs
 
-
-def ned_to_geodetic(ned_m, home):
-    """ArduPilot's Location::offset (flat earth, 1e-7 deg = LATLON_TO_M), in double precision."""
-    lat0_e7, lon0_e7 = home[0] * 1e7, home[1] * 1e7
-    dlat_e7 = ned_m[:, 0] / LATLON_TO_M
-    scale = np.maximum(np.cos(np.radians((lat0_e7 + dlat_e7 / 2) * 1e-7)), 0.01)
-    dlon_e7 = ned_m[:, 1] / LATLON_TO_M / scale
-    return (lat0_e7 + dlat_e7) * 1e-7, (lon0_e7 + dlon_e7) * 1e-7, home[2] - ned_m[:, 2]
+    by_sysid = {}
+    for path in find_logs(workdir):
+        r = DFReader.DFReader_binary(str(path), zero_time_base=False)
+        while (m := r.recv_match(type="PARM")) is not None:
+            if m.Name == "MAV_SYSID":
+                by_sysid[int(m.Value)] = path
+                break
+    missing = [m.name for m in missions if m.sysid not in by_sysid]
+    if missing:
+        raise SystemExit(f"{workdir}: no log with the sysid of {', '.join(missing)}")
+    return [by_sysid[m.sysid] for m in missions]
 
 
 def waypoint_enu(mission, seq, ref):
@@ -203,8 +221,8 @@ def analyse(pair, vehicles, logs, cells: int):
     ref = vehicles[0].home[:3]
     tracks = []
     for v, path in zip(vehicles, logs):
-        t, ned, mise, auto_s = read_log(path)
-        lat, lon, h = ned_to_geodetic(ned, v.home)
+        _sysid, home, t, ned, mise, auto_s = read_dataflash(path)
+        lat, lon, h = ned_to_geodetic(ned, home)
         enu = np.column_stack(pymap3d.geodetic2enu(lat, lon, h, *ref))
         tracks.append((t, enu, mise, auto_s))
     t_zero_seq = pair[0].metadata["waypoint_seqs"][0] + 1  # the item after the take-off hover hold
@@ -298,8 +316,7 @@ def main(argv=None) -> int:
     if args.logs:
         pair = missions[:2]
         vehicles = vehicles_for_missions(pair)
-        logs = [sorted((Path(args.logs) / f"inst{v.instance}" / "logs").glob("*.BIN"))[-1] for v in vehicles]
-        report_flight(analyse(pair, vehicles, logs, args.cells))
+        report_flight(analyse(pair, vehicles, logs_by_sysid(Path(args.logs), pair), args.cells))
         return 0
     rows = []
     for b in BACKENDS:

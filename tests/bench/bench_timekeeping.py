@@ -3,13 +3,16 @@ onboard time-keeping (issue 12 item 4). Run by hand (2 or 3 instances, 2-5 min w
 
     MAVSTEALTH_ARDUCOPTER_SITL=../shared/ardupilot-sitl/arducopter \\
         python tests/bench/bench_timekeeping.py [--missions DIR] [--uavs 2] [--speedup 10] [--cells 3] \\
-            [--mode both|with|without] [--workdir DIR] [--logs DIR]
+            [--mode both|with|without] [--gps-gain 0.3] [--param NAME=VALUE ...] [--workdir DIR] [--logs DIR]
 
 uav-01..N fly their missions, cut after cell CELLS-1 (``sim.sitl.harness.through_cells``), uploaded and started together
 (``upload --start``). With the time-keeping each instance also gets its Lua script
-(``mavstealth.io.timekeeping_files``). Truth is SITL's ``SIM2`` (400 Hz), turned into WGS84 ENU
-as in ``bench_sitl.py``; every vehicle's clock is aligned at its switch to AUTO (the
-synchronized start: SITL instances have no shared clock). The held-segment window of a cell
+(``mavstealth.io.timekeeping_files``). Every instance gets the SITL GPS/EKF parameters
+``sim.sitl.harness.GPS_TIMING_PARAMS`` (``--param`` adds or overrides one, to measure a
+hypothesis) and its own free ports (``free_first_instance``). Truth is SITL's ``SIM2`` (400 Hz),
+read by ``mavstealth.io.dataflash`` and turned into WGS84 ENU; every vehicle's clock is aligned
+at its switch to AUTO (the synchronized start: SITL instances have no shared clock) and, with
+the time-keeping, at its script's epoch (what a shared clock, GPS time on real vehicles, gives). The held-segment window of a cell
 is from the last vehicle's entry to the first vehicle's exit: ``MISE`` item starts without the
 time-keeping, the script's ``MSTK`` entry/exit events with it. The error is the relative
 position of uav-k to uav-01 against the planned one (from the waypoints as ArduPilot stores
@@ -32,37 +35,62 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 os.environ.setdefault("MAVLINK20", "1")
 
-from sim.sitl.params import SitlParam  # noqa: E402
-from bench_sitl import ARDUCOPTER_AUTO, LOG_PARAMS, ned_to_geodetic, waypoint_enu  # noqa: E402
+from bench_sitl import LOG_PARAMS, logs_by_sysid, waypoint_enu  # noqa: E402
 
+from mavstealth.io.dataflash import ARDUCOPTER_AUTO, ned_to_geodetic  # noqa: E402
 from mavstealth.mavlink.fleet import Fleet  # noqa: E402
 from mavstealth.mavlink.upload import UploadOptions, upload_fleet  # noqa: E402
-from sim.sitl.harness import ENV_BINARY, GPS_TIMING_PARAMS, SitlFleet, through_cells, vehicles_for_missions  # noqa: E402
+from sim.sitl.harness import (ENV_BINARY, GPS_TIMING_PARAMS, SitlFleet, free_first_instance,  # noqa: E402
+                              through_cells, vehicles_for_missions)
+from sim.sitl.params import SitlParam  # noqa: E402
 
 TOLERANCE_M = 0.03
-EXTRA_PARAMS = tuple(SitlParam(n, float(v), "bench_timekeeping --param") for n, v in
-                     (kv.split("=") for kv in os.environ.get("MAVSTEALTH_TK_PARAMS", "").split(",") if kv))
+TARGET_SHARE = 0.95
 EV_EPOCH, EV_TAKEOVER, EV_ENTRY, EV_EXIT, EV_ABORT = 0, 1, 2, 3, 4
 
 
-def timekeeping_scripts(missions, vehicles, cells):
+def parse_params(texts) -> tuple[SitlParam, ...]:
+    """``NAME=VALUE`` strings (``--param``, or comma-separated in ``$MAVSTEALTH_TK_PARAMS``)."""
+    out = []
+    for kv in texts:
+        name, sep, value = kv.partition("=")
+        if not sep or not name.strip():
+            raise SystemExit(f"--param {kv!r}: must be NAME=VALUE")
+        out.append(SitlParam(name.strip(), float(value), "bench_timekeeping --param"))
+    return tuple(out)
+
+
+def flight_params(missions, extra=()) -> tuple[SitlParam, ...]:
+    """The missions' parameters, the log's, the SITL GPS/EKF ones, then ``extra`` (a later
+    value of a name replaces an earlier one)."""
+    from mavstealth.missions.autopilot_params import mission_params
+
+    merged: dict[str, SitlParam] = {}
+    for p in tuple(mission_params(missions)) + LOG_PARAMS + GPS_TIMING_PARAMS + tuple(extra):
+        merged.pop(p.name, None)
+        merged[p.name] = p
+    return tuple(merged.values())
+
+
+def timekeeping_scripts(missions, vehicles, cells, gps_gain: float = 0.3):
     from mavstealth.io.timekeeping_files import SCRIPT_NAME, lua_script
     from mavstealth.missions.timekeeping import track_table
 
-    return {v.instance: {SCRIPT_NAME: lua_script(track_table(m, cells=cells))} for m, v in zip(missions, vehicles)}
+    return {v.instance: {SCRIPT_NAME: lua_script(track_table(m, cells=cells), gps_gain=gps_gain)}
+            for m, v in zip(missions, vehicles)}
 
 
-def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, timeout_s: float):
-    """Upload + start, wait until every vehicle started the item after cell CELLS-1's exit."""
+def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, timeout_s: float,
+        extra_params=(), gps_gain: float = 0.3):
+    """Upload + start, wait until every vehicle started the item after cell CELLS-1's exit.
+    The instances get the first free instance numbers (their own ports, never a fixed 5760)."""
     from pymavlink import mavutil
 
-    from mavstealth.missions.autopilot_params import mission_params
-
-    vehicles = vehicles_for_missions(missions)
-    scripts = timekeeping_scripts(missions, vehicles, cells) if timekeeping else None
+    vehicles = vehicles_for_missions(missions, free_first_instance(len(missions)))
+    scripts = timekeeping_scripts(missions, vehicles, cells, gps_gain) if timekeeping else None
     done_seq = missions[0].segments[cells - 1].exit_seq
-    fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{5760+10*i}", missions)
-    with SitlFleet(vehicles, workdir, speedup=speedup, params=tuple(mission_params(missions)) + LOG_PARAMS + GPS_TIMING_PARAMS + EXTRA_PARAMS,
+    fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{%d+10*i}" % vehicles[0].port, missions)
+    with SitlFleet(vehicles, workdir, speedup=speedup, params=flight_params(missions, extra_params),
                    scripts=scripts) as sitl:
         report = upload_fleet(missions, fleet_map, UploadOptions(start=True))
         if not report.ok:
@@ -91,26 +119,26 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, 
 
 
 def read_log(path: Path):
-    """SIM2 (t s, NED m), MISE {seq: first start s}, AUTO switch s, MSTK [(t s, cell, ev, tau, err, blend)],
-    and POS, the EKF's position (t s, lat deg, lon deg, alt m AMSL; 10 Hz)."""
+    """SIM2 (t s, NED m), home, MISE {seq: first start s}, AUTO switch s (``mavstealth.io.dataflash``),
+    and the script's and the EKF's records: MSTK [(t s, cell, ev, tau, err, blend)],
+    MSTG [(t s, phi s, raw s, speed m/s)] and POS, the EKF's position (t s, lat deg, lon deg,
+    alt m AMSL; 10 Hz)."""
     from pymavlink import DFReader
 
+    from mavstealth.io.dataflash import read_dataflash
+
+    _sysid, home, t, ned, mise, auto_s = read_dataflash(path)
     r = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    t, ned, mise, auto_s, mstk, pos = [], [], {}, None, [], []
-    while (m := r.recv_match(type=["SIM2", "MISE", "MODE", "MSTK", "POS"])) is not None:
+    mstk, mstg, pos = [], [], []
+    while (m := r.recv_match(type=["MSTK", "MSTG", "POS"])) is not None:
         kind = m.get_type()
         if kind == "POS":
             pos.append((m.TimeUS * 1e-6, m.Lat, m.Lng, m.Alt))
-        elif kind == "SIM2":
-            t.append(m.TimeUS)
-            ned.append((m.PN, m.PE, m.PD))
-        elif kind == "MISE":
-            mise.setdefault(int(m.CNum), m.TimeUS * 1e-6)
-        elif kind == "MODE" and int(m.Mode) == ARDUCOPTER_AUTO and auto_s is None:
-            auto_s = m.TimeUS * 1e-6
         elif kind == "MSTK":
             mstk.append((m.TimeUS * 1e-6, int(m.Cell), int(m.Ev), float(m.Tau), float(m.Err), float(m.Blend)))
-    return np.array(t) * 1e-6, np.array(ned), mise, auto_s, mstk, np.array(pos)
+        else:
+            mstg.append((m.TimeUS * 1e-6, float(m.Phi), float(m.Raw), float(m.Spd)))
+    return t, ned, home, mise, auto_s, mstk, np.array(mstg).reshape(-1, 4), np.array(pos).reshape(-1, 4)
 
 
 def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str = "auto"):
@@ -125,7 +153,7 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
     ref = vehicles[0].home[:3]
     tracks = []
     for v, path in zip(vehicles, logs):
-        t, ned, mise, auto_s, mstk, ekf = read_log(path)
+        t, ned, home, mise, auto_s, mstk, mstg, ekf = read_log(path)
         if auto_s is None:
             raise SystemExit(f"{path}: no switch to AUTO")
         epoch = [s for s, _c, e, *_ in mstk if e == EV_EPOCH]
@@ -134,12 +162,14 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
             if not epoch:
                 raise SystemExit(f"{path}: no time-keeping epoch (MSTK event 0)")
             auto_s = epoch[0]
-        lat, lon, h = ned_to_geodetic(ned, v.home)
+        lat, lon, h = ned_to_geodetic(ned, home)
         enu = np.column_stack(pymap3d.geodetic2enu(lat, lon, h, *ref))
         ekf_enu = (np.column_stack(pymap3d.geodetic2enu(ekf[:, 1], ekf[:, 2], ekf[:, 3], *ref)) if len(ekf)
                    else np.zeros((0, 3)))
-        tracks.append(dict(ekf_t=(ekf[:, 0] - auto_s) if len(ekf) else np.zeros(0), ekf_enu=ekf_enu,t=t - auto_s, enu=enu, mise={k: s - auto_s for k, s in mise.items()},
+        tracks.append(dict(ekf_t=(ekf[:, 0] - auto_s) if len(ekf) else np.zeros(0), ekf_enu=ekf_enu, t=t - auto_s,
+                           enu=enu, mise={k: s - auto_s for k, s in mise.items()},
                            mstk=[(s - auto_s, *rest) for s, *rest in mstk], auto_s=auto_s,
+                           mstg_t=mstg[:, 0] - auto_s, mstg_phi=mstg[:, 1],
                            epoch_after_auto_s=(epoch[0] - switch_s) if epoch else None))
     rows = []
     for k in range(cells):
@@ -186,7 +216,13 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
             truth = np.column_stack([np.interp(tr["ekf_t"][w], tr["t"], tr["enu"][:, a]) for a in range(3)])
             along = (tr["ekf_enu"][w] - truth) @ u
             ekf_bias.append((float(along.mean()), float(along.std())))
-        rows.append((k, dict(span=(lo, hi), per_uav=per_uav, ekf_bias=ekf_bias)))
+        phis = []  # the script's GPS-referenced EKF time offset in the window (mean s), or None
+        for tr in tracks:
+            w = (tr["mstg_t"] >= lo) & (tr["mstg_t"] <= hi)
+            phis.append(float(tr["mstg_phi"][w].mean()) if w.sum() else None)
+        seg = missions[0].segments[k]
+        speed = float(np.linalg.norm(leg)) / max(1e-9, seg.t_exit_s - seg.t_entry_s)
+        rows.append((k, dict(span=(lo, hi), per_uav=per_uav, ekf_bias=ekf_bias, phi=phis, speed=speed)))
     return rows, tracks
 
 
@@ -208,8 +244,18 @@ def report(label, rows, tracks, missions, timekeeping: bool, align: str = "auto"
               f"cell {k}: " + ", ".join(f"{m.name} {b[0]:+.3f} +- {b[1]:.3f}" if b else f"{m.name} -"
                                         for m, b in zip(missions, r["ekf_bias"]))
               for k, r in rows if r is not None))
-    share = float((np.concatenate(pooled) <= TOLERANCE_M).mean()) if pooled else 0.0
-    print(f"     all held-segment samples within {1e3 * TOLERANCE_M:.0f} mm: {100 * share:.1f}%")
+    if any(p is not None for _k, r in rows if r is not None for p in r["phi"]):
+        print("     the scripts' GPS-referenced EKF time offset phi (MSTG), mean ms per cell: " + "; ".join(
+            f"cell {k}: " + ", ".join(f"{m.name} {1e3 * f:+.2f}" if f is not None else f"{m.name} -"
+                                      for m, f in zip(missions, r["phi"]))
+            for k, r in rows if r is not None))
+    allm = np.concatenate(pooled) if pooled else np.zeros(0)
+    share = float((allm <= TOLERANCE_M).mean()) if pooled else 0.0
+    if pooled:
+        print(f"     all held-segment samples: mean {allm.mean():.4f} m, p95 {np.percentile(allm, 95):.4f} m, "
+              f"max {allm.max():.4f} m; within {1e3 * TOLERANCE_M:.0f} mm: {100 * share:.1f}%")
+    for line in verdict(rows, tracks, missions, share, timekeeping, align):
+        print(f"     {line}")
     if timekeeping:
         print("     script events (s from AUTO): epoch - AUTO switch ms; take-over tau s, along error m, blend s; "
               "entry along error m")
@@ -228,6 +274,35 @@ def report(label, rows, tracks, missions, timekeeping: bool, align: str = "auto"
     return share
 
 
+def verdict(rows, tracks, missions, share: float, timekeeping: bool, align: str) -> list[str]:
+    """The target's verdict and, when it is missed, the measured obstacle (issue 12 item 4)."""
+    target = f">= {100 * TARGET_SHARE:.0f} % of the held-segment samples within {1e3 * TOLERANCE_M:.0f} mm"
+    if share >= TARGET_SHARE:
+        return [f"TARGET MET: {100 * share:.1f} % ({target})"]
+    out = [f"TARGET NOT MET: {100 * share:.1f} % ({target}); obstacle, as measured in this flight:"]
+    for k, r in rows:
+        if r is None:
+            continue
+        biases = [b[0] for b in r["ekf_bias"] if b is not None]
+        if len(biases) >= 2:
+            spread = max(biases) - min(biases)
+            out.append(f"  cell {k}: the vehicles' EKF positions are off the truth along track by "
+                       f"{min(biases):+.3f} .. {max(biases):+.3f} m: {spread:.3f} m apart, "
+                       f"{1e3 * spread / r['speed']:.1f} ms at {r['speed']:.1f} m/s"
+                       + ("" if any(f is not None for f in r["phi"]) else
+                          " (no GPS reference in the script: the EKF fuses each fix at its own 12.5 ms step)"))
+    if timekeeping and align == "auto":
+        lags = [tr["epoch_after_auto_s"] for tr in tracks if tr["epoch_after_auto_s"] is not None]
+        if len(lags) >= 2:
+            spread = max(lags) - min(lags)
+            speed = max((r["speed"] for _k, r in rows if r is not None), default=15.0)
+            out.append(f"  the scripts read their epoch {1e3 * min(lags):.1f} .. {1e3 * max(lags):.1f} ms after the switch "
+                       f"to AUTO (SITL's scripting thread; no shared clock in SITL): {1e3 * spread:.1f} ms, "
+                       f"{spread * speed:.3f} m at {speed:.1f} m/s; aligned at the epochs this is gone "
+                       "(a shared clock, GPS time on real vehicles)")
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--missions", help="plan directory (default: `mavstealth run ... --no-sim` into the workdir)")
@@ -236,6 +311,10 @@ def main(argv=None) -> int:
     ap.add_argument("--cells", type=int, default=3, help="fly through cells 0..CELLS-1 (default 3)")
     ap.add_argument("--mode", choices=("both", "with", "without"), default="both")
     ap.add_argument("--timeout", type=float, default=480.0, help="wall seconds per flight (default 480)")
+    ap.add_argument("--gps-gain", type=float, default=0.3,
+                    help="the script's GPS reference gain per fix (default 0.3; 0: off, the EKF's schedule)")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="one more SITL parameter (after the harness's; repeatable; also $MAVSTEALTH_TK_PARAMS, comma-separated)")
     ap.add_argument("--workdir", help="keep the SITL working directories here (default: a temp dir)")
     ap.add_argument("--logs", metavar="DIR", help="only analyse an earlier run's logs (its with/ or without/ dir)")
     args = ap.parse_args(argv)
@@ -260,16 +339,19 @@ def main(argv=None) -> int:
     if args.logs:
         tk = "without" not in Path(args.logs).name
         vehicles = vehicles_for_missions(missions)
-        logs = [sorted((Path(args.logs) / f"inst{v.instance}" / "logs").glob("*.BIN"))[-1] for v in vehicles]
+        logs = logs_by_sysid(Path(args.logs), missions)
         for align in ("auto", "epoch") if tk else ("auto",):
             rows, tracks = analyse(missions, vehicles, logs, args.cells, tk, align)
             report("with time-keeping" if tk else "without time-keeping", rows, tracks, missions, tk, align)
         return 0
+    extra = parse_params([kv for kv in os.environ.get("MAVSTEALTH_TK_PARAMS", "").split(",") if kv] + args.param)
+    if extra:
+        print("extra SITL parameters: " + ", ".join(p.line() for p in extra))
     modes = {"both": (False, True), "with": (True,), "without": (False,)}[args.mode]
     for tk in modes:
         name = "with" if tk else "without"
         vehicles, logs, wall, current, done_seq, spread, texts = fly(missions, work / name, args.speedup, args.cells,
-                                                                    tk, args.timeout)
+                                                                    tk, args.timeout, extra, args.gps_gain)
         reached = "reached" if min(current) >= done_seq else f"NOT reached (items {current})"
         print(f"\n{name} time-keeping: item {done_seq} {reached} in {wall:.0f} s wall; start spread "
               f"{1e3 * (spread or 0):.1f} ms wall; logs in {work / name}")
