@@ -566,6 +566,7 @@ def _laid_out_legs(scenario: Scenario, opts: "MissionOptions", chord_end_m, head
     return legs
 
 
+BALANCE_SPREADS_M = (0.0, 200.0, 800.0)  # a balanced change is ordered toward the radars this far along the track
 CHANGE_PRICE_STEP_RAD = 0.1  # sampling of the laid-out change when paths are compared (the flown one: the fine step)
 
 
@@ -577,6 +578,7 @@ def _laid_out_price(scenario: Scenario, opts: "MissionOptions", chords: "_Chords
         return ex.pd_expected if kind is PdKind.EXPECTED else ex.pd_ideal
 
     price.point = chords.b[k] - 0.5 * scenario.swarm.cruise_speed_m_s * opts.settle_s * chords.dirs[k]
+    price.head = chords.dirs[k]
     return price
 
 
@@ -629,21 +631,41 @@ def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, ste
     base = price(path)
     if base <= held_max:
         return path
-    est = estimate_peak((path[0], path[-1]), getattr(price, "point", boundary), scenario)
+    point = np.asarray(getattr(price, "point", boundary), dtype=float)
+    along = getattr(price, "head", None)
     best, best_pd = path, base
-    # the straight change (no expanded intermediate: its scaled formations are not nulled), then leg by leg
-    for legs in ((path[0], path[-1]), path):
-        balanced = [legs[0]]
-        for a, b in zip(legs[:-1], legs[1:]):
-            leg = balanced_configurations(a, b, est.dirs, sw.wavelength_m, sw.min_separation_m, margin_m, steps)
-            if leg is None:
+    # the straight change (no expanded intermediate: its scaled formations are not nulled), then leg
+    # by leg; ordered toward the radars at the move (a balanced change flies for tens of seconds, so
+    # also toward their directions spread along the track) and, where that brings it down to the
+    # held cells, with twice the steps; until one is seen no more than the held cells (the shipped path's 13->14: 0.080 -> 0.041 expected with 32
+    # steps; the 45 S copy's 9->10: 0.43 -> 0.041 with directions over +-200 m and 32 steps)
+    tries = [(n_steps, spread) for n_steps in (steps, 2 * steps) for spread in BALANCE_SPREADS_M
+             if along is not None or spread == 0.0]
+    best_took = sum(_gentle_end(path, scenario.vehicle, sw.cruise_speed_m_s)[1])  # s
+    for n_steps, spread in tries:
+        if n_steps > steps and math.ceil(len(path[0]) / n_steps) == math.ceil(len(path[0]) / steps):
+            continue  # as many UAVs per step as before
+        points = [point] if spread == 0.0 else [point + d * along for d in np.linspace(-spread, spread, 5)]
+        dirs = np.concatenate([estimate_peak((path[0], path[-1]), p, scenario).dirs for p in points])
+        found = None
+        for legs in ((path[0], path[-1]), path):
+            balanced = [legs[0]]
+            for a, b in zip(legs[:-1], legs[1:]):
+                leg = balanced_configurations(a, b, dirs, sw.wavelength_m, sw.min_separation_m, margin_m, n_steps)
+                if leg is None:
+                    break
+                balanced += leg[1:]
+            else:
+                found = tuple(balanced)
                 break
-            balanced += leg[1:]
-        else:
-            pd = price(balanced)
-            if pd < best_pd:
-                best, best_pd = tuple(balanced), pd
-        if best is not path:
+        if found is None:
+            continue
+        took = sum(_gentle_end(found, scenario.vehicle, sw.cruise_speed_m_s)[1])
+        # beyond the first order, a longer change only where that brings it down to the held cells
+        if (pd := price(found)) < best_pd and ((n_steps, spread) == tries[0] or pd <= held_max
+                                               or took <= best_took * (1 + 1e-9)):
+            best, best_pd, best_took = found, pd, took
+        if best_pd <= held_max:
             break
     if detours and best_pd > held_max:
         # blocked or still seen: parking layers and the lifted change (exposure.lifted_configurations),

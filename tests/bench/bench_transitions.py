@@ -31,6 +31,11 @@ under each strategy, side by side:
   together back: a rigid translation, ``|AF|`` unchanged) ordered toward the radars 1.5 km
   either side and priced along the track; the least seen (``change_detours = True``; built).
 
+``schedule`` (the default since the formation schedule, :mod:`mavstealth.missions.schedule`):
+each path cell flies the planner's formation or the path's continuation, chosen with the
+changes; printed on its own lines (its held cells have their own figures). The other columns are
+built with ``formation_schedule = False`` (the planner's formations).
+
 Rows: the changes seen by a radar (ideal Pd); the last lines give per strategy the largest change,
 how many exceed the plan's largest held cell (ideal), how many exceed 0.5, the same two under
 the expected RCS (the tolerance's floor, against the held cells' expected figure), the time
@@ -142,15 +147,17 @@ def main() -> int:
     held_max = max(c.pd_stealth for c in plan.cells)
     t0 = time.perf_counter()
     built = {}
+    sched = build.build_missions(plan, scenario)  # the default: the formation schedule, balanced changes
+    t_sched = time.perf_counter() - t0
     for label, kw in (("linear", dict(change_path="linear")), ("slow x3", dict(change_path="linear", change_slowdown=3.0)),
                       ("balanced", dict(change_path="balanced", change_detours=False)),
                       ("bal+place", dict(change_path="balanced", change_detours=False, change_lead_max_m=2000.0)),
                       ("detours", dict(change_path="balanced", change_detours=True)),
                       ("det+place", dict(change_path="balanced", change_detours=True, change_lead_max_m=2000.0))):
         t = time.perf_counter()
-        rep = build.build_missions(plan, scenario, **kw)
+        rep = build.build_missions(plan, scenario, formation_schedule=False, **kw)
         built[label] = (rep.cell_changes, time.perf_counter() - t, rep.item_counts)
-    opts = build.MissionOptions(change_path="linear")
+    opts = build.MissionOptions(change_path="linear", formation_schedule=False)
     held, moves = _track(plan, scenario, opts)
     expand, place = [], []
     for k, (configs, _times) in enumerate(moves.transitions):
@@ -208,6 +215,19 @@ def main() -> int:
     print(f"{'change time s':>14} " + " ".join(f"{sum(c.duration_s for c in columns[s]):>9.0f}" for s in columns))
     print(f"{'items/UAV':>14} " + " ".join(f"{items[s] if s in items else -1:>9d}" for s in columns))
     print(f"{'build s':>14} " + " ".join(f"{built[s][1] if s in built else float('nan'):>9.2f}" for s in columns))
+    # the formation schedule (missions.schedule, the default): other formations, so other held figures
+    flown, ch = sched.plan, sched.cell_changes
+    for kind, held_of, pd_of in (("ideal", lambda c: c.pd_stealth, lambda c: c.pd_ideal),
+                                 ("expected", lambda c: c.pd_stealth_expected, lambda c: c.pd_expected)):
+        h = max(held_of(c) for c in flown.cells)
+        worst = max(ch, key=pd_of)
+        print(f"schedule ({kind}): held cells max {h:.4g} (planner's formations {max(held_of(c) for c in plan.cells):.4g}), "
+              f"changes max {pd_of(worst):.4g} ({worst.label}), {sum(pd_of(c) > h for c in ch)} above the held max, "
+              f"{sum(pd_of(c) > 0.5 for c in ch)} above 0.5; flight max {max(h, pd_of(worst)):.4g}")
+    print(f"schedule: {sched.schedule.sources.count('planner')} of {len(flown.cells)} cells keep the planner's formation, "
+          f"{sum(c.duration_s for c in ch):.0f} s in changes, {max(sched.item_counts)} items/UAV, "
+          f"{sched.change_steps} balanced steps; built in {t_sched:.2f} s (schedule {sched.schedule.seconds:.2f} s, "
+          f"{sched.schedule.changes_priced} changes priced)")
     return 0
 
 

@@ -26,6 +26,9 @@ decoded waypoints (exit of cell k to entry of cell k + 1, the UAVs on straight E
 common schedule, sampled densely in phase) goes through ``truth.transition``; the table prints,
 per change, the Pd that plan.json's ``changes`` record promises (the planner-side geometry of
 ``missions.exposure``) next to the true one, and the path maxima with and without the changes.
+The last columns compare the whole flight (held segments and changes): the true max against the
+printed one (plan.json ``changes.flight_max_pd``, the plan's Pd kind), the issue's target being
+a ratio of at most 1.25.
 """
 
 from __future__ import annotations
@@ -173,7 +176,12 @@ def report_changes(plan: dict, scenario, rows: list[dict], changes: list[dict]) 
           f"{sum(c['true'] > held for c in changes)} above the true held max {held:.4g}, "
           f"{sum(c['true'] > 0.5 for c in changes)} above 0.5; true cumulative with the changes {cum:.4g} "
           f"(plan {rec.get('cumulative_pd', float('nan')):.4g})")
-    return {"change_plan": rec.get("max_pd", float("nan")), "change_true": worst}
+    printed = rec.get("flight_max_pd", max(rec.get("max_pd", 0.0), plan["metrics"]["max_pd"]))
+    flight = max(held, worst)
+    print(f"flight (held segments and changes): true max {flight:.4g}, printed max {printed:.4g} "
+          f"(plan.json changes.flight_max_pd), ratio {flight / printed if printed > 0 else float('inf'):.3g}")
+    return {"change_plan": rec.get("max_pd", float("nan")), "change_true": worst, "flight_true": flight,
+            "flight_printed": printed}
 
 
 def report(label: str, plan_name: str, scenario, plan, rows, cells: str) -> dict:
@@ -232,11 +240,12 @@ def main() -> int:
             summaries.append((label, plan_name, s, time.perf_counter() - t0))
     print(f"\nindependent truth (k = {args.k_factor:g}, grid {args.grid_deg:g} deg): path max Pd")
     print(f"{'case':>22} {'plan':>9} {'printed':>9} {'true box':>9} {'true track':>10} {'incoh':>9} {'exact':>9} "
-          f"{'ratio':>7} {'chg plan':>9} {'chg true':>9} {'s':>5}")
+          f"{'ratio':>7} {'chg plan':>9} {'chg true':>9} {'flt print':>9} {'flt true':>9} {'ratio':>6} {'s':>5}")
     for label, plan_name, s, dt in summaries:
         print(f"{label:>22} {plan_name:>9} {s['plan']:>9.4g} {s['box']:>9.4g} {s['track']:>10.4g} {s['incoh']:>9.4g} "
               f"{s['exact']:>9.4g} {s['box'] / s['plan'] if s['plan'] > 0 else float('inf'):>7.3g} "
-              f"{s['change_plan']:>9.4g} {s['change_true']:>9.4g} {dt:>5.1f}")
+              f"{s['change_plan']:>9.4g} {s['change_true']:>9.4g} {s['flight_printed']:>9.4g} {s['flight_true']:>9.4g} "
+              f"{s['flight_true'] / s['flight_printed'] if s['flight_printed'] > 0 else float('inf'):>6.3g} {dt:>5.1f}")
     return 0
 
 
