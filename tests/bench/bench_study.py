@@ -1,0 +1,139 @@
+"""Study benchmark (issue 14; run by hand, long):
+
+    python tests/bench/bench_study.py [--overhead 6] [--trade] [--layouts 40] [--out DIR]
+
+Side by side in one run, each through the command line (``mavstealth study``, cold: ``--no-cache``),
+the load average printed beside every figure:
+
+* ``--overhead N``: the per-task cost of the Dask path against a direct call: the same N tasks
+  (the shipped scenario on a 10 km grid) evaluated here one after the other, then on a warmed-up
+  one-worker LocalCluster; overhead = (Dask wall - direct wall) / N as a share of the median task;
+* ``--trade``: the trade study, 4 bands x 4 tolerances x 10 random layouts (160 plans), plotted
+  (``DIR/trade``), with the tolerance at which each band's stealth advantage disappears;
+* ``--layouts N``: the N-layout Table 2 study on 2 local workers, then on 1 (``DIR/table2-w2``,
+  ``DIR/table2-w1``): wall times, their ratio and the two tables (equal but for seconds and worker).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from mavstealth.cli.main import main as cli  # noqa: E402
+from mavstealth.io.scenario_file import read_scenario  # noqa: E402
+
+SHIPPED = ROOT / "missions" / "paper-six-radars.toml"
+TRADE = ["--sweep", "swarm.freq_hz=1.5e8,4.5e8,1e9,3e9", "--sweep", "swarm.tolerance_m=0.005,0.03,0.1,0.5",
+         "--random-layouts", "10", "--no-scenario-layout"]
+
+
+def load() -> str:
+    return "load {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
+def say(text: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S', time.gmtime())} UTC, {load()}] {text}", flush=True)
+
+
+def timed_cli(args: list[str]) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    code = cli([str(a) for a in args])
+    return code, time.perf_counter() - t0
+
+
+def overhead(n: int) -> None:
+    from mavstealth.cluster.engine import study_client
+    from mavstealth.cluster.worker import run_task
+    from mavstealth.planning.cost_map import SynthesisSettings
+    from mavstealth.planning.study import evaluate_task, study_tasks
+
+    base = read_scenario(SHIPPED)
+    coarse = replace(base, region=replace(base.region, cell_size_km=10.0),
+                     start=replace(base.start, x_km=5.0, y_km=5.0), goal=replace(base.goal, x_km=195.0, y_km=195.0))
+    settings = SynthesisSettings()
+    tasks = study_tasks(coarse, random_count=n, seed=3, scenario_layout=False, settings=settings)
+    say(f"overhead: {n} tasks (shipped scenario, 10 km grid), direct calls in this process")
+    direct = []
+    t0 = time.perf_counter()
+    for t in tasks:
+        t1 = time.perf_counter()
+        evaluate_task(t, settings=settings)
+        direct.append(time.perf_counter() - t1)
+    direct_wall = time.perf_counter() - t0
+    say(f"direct: {direct_wall:.2f} s, median task {statistics.median(direct):.2f} s")
+    with study_client(workers=1) as client:
+        t1 = time.perf_counter()
+        client.submit(run_task, tasks[0], settings, None, False, key="warm-up", pure=False).result()
+        warm = time.perf_counter() - t1
+        t0 = time.perf_counter()
+        futures = [client.submit(run_task, t, settings, None, False, key=f"o-{t.task_id}", pure=False) for t in tasks]
+        results = client.gather(futures)
+        dask_wall = time.perf_counter() - t0
+    inside = [r.seconds for r in results]
+    per_task = (dask_wall - direct_wall) / n
+    say(f"Dask (1 worker, warmed up in {warm:.1f} s): {dask_wall:.2f} s, median task on the worker "
+        f"{statistics.median(inside):.2f} s; overhead per task {per_task * 1e3:+.0f} ms = "
+        f"{100 * per_task / statistics.median(direct):+.2f} % of the median task (target < 5 %); "
+        f"submit-to-result minus the worker's own time: "
+        f"{1e3 * (dask_wall - sum(inside)) / n:+.0f} ms per task")
+
+
+def trade(out: Path) -> None:
+    d = out / "trade"
+    args = ["study", SHIPPED, *TRADE, "--no-cache", "--out", d]
+    say("trade study: mavstealth " + " ".join(str(a) for a in args))
+    code, wall = timed_cli(args)
+    say(f"trade study: exit {code}, {wall:.0f} s = {wall / 60:.1f} min wall for 160 plans (target <= 25 min)")
+
+
+def table2(out: Path, layouts: int) -> None:
+    from mavstealth.cluster.results import read_table
+
+    walls = {}
+    for workers in (2, 1):
+        d = out / f"table2-w{workers}"
+        args = ["study", SHIPPED, "--random-layouts", layouts, "--no-cache", "--no-png", "--workers", workers,
+                "--out", d]
+        say(f"Table 2 on {workers} worker(s): mavstealth " + " ".join(str(a) for a in args))
+        code, walls[workers] = timed_cli(args)
+        say(f"Table 2 on {workers} worker(s): exit {code}, {walls[workers]:.0f} s = {walls[workers] / 60:.2f} min "
+            f"(target on 2 workers <= 4 min)")
+    say(f"1 worker / 2 workers: {walls[1] / walls[2]:.2f}x (target >= 1.8x)")
+    a, b = read_table(out / "table2-w2"), read_table(out / "table2-w1")
+    drop = ("seconds", "worker")
+    same = len(a) == len(b) and all({k: v for k, v in x.items() if k not in drop} ==
+                                    {k: v for k, v in y.items() if k not in drop} for x, y in zip(a, b))
+    say(f"tables on 1 and 2 workers {'equal' if same else 'DIFFER'} ({len(a)} rows)")
+    secs = sorted({r["task"]: r["seconds"] for r in a}.values())
+    say(f"task seconds on 2 workers: median {statistics.median(secs):.1f}, min {secs[0]:.1f}, max {secs[-1]:.1f}, "
+        f"sum {sum(secs):.0f}")
+
+
+def run() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--overhead", type=int, default=0, metavar="N")
+    ap.add_argument("--trade", action="store_true")
+    ap.add_argument("--layouts", type=int, default=0, metavar="N")
+    ap.add_argument("--out", default="bench-study", metavar="DIR")
+    args = ap.parse_args()
+    out = Path(args.out)
+    say(f"cores: {os.cpu_count()}")
+    if args.overhead:
+        overhead(args.overhead)
+    if args.trade:
+        trade(out)
+    if args.layouts:
+        table2(out, args.layouts)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run())
