@@ -127,3 +127,16 @@ def test_plan_changes_state_the_flight_max():
     assert rec.flight_max_pd == 0.3 and rec.to_dict()["flight_max_pd"] == 0.3
     low = PlanChanges("balanced", (), max_pd=0.01, held_max_pd=0.1, cumulative_pd=0.2)
     assert low.to_dict()["flight_max_pd"] == 0.1
+
+
+def test_run_summary_states_the_flight_max(both_reports):
+    """The run summary's row: the changes in the plan's Pd kind, and the flight's max beside the held one."""
+    from mavstealth.cli.mission_report import change_summary
+
+    report = both_reports[1]
+    held = max(c.pd_stealth for c in report.plan.cells)  # no metrics: ideal
+    worst = max(c.pd_ideal for c in report.cell_changes)
+    text = change_summary(report, report.plan)
+    assert f"max Pd {worst:.3g} ideal" in text and f"held segments' max Pd {held:.3g}" in text
+    assert f"flight max Pd {max(worst, held):.3g} (held and changes)" in text
+    assert f"{report.schedule.sources.count('planner')} of 3 cells the planner's" in text
