@@ -115,10 +115,11 @@ def sweep_table(rows) -> Table:
     from mavstealth.planning.study import point_summary
 
     summary = point_summary(rows)
-    t = Table(title="Study: max Pd over the layouts per point (median \\[q1, q3])")
-    for col in ("point", "layouts", "stealth max Pd", "baseline max Pd", "stealth km", "baseline km",
-                "detection range (stealth / incoherent)"):
-        t.add_column(col, justify="left" if col == "point" else "right")
+    t = Table(title="Study: max Pd over the layouts per point (median \\[q1, q3]); range: detection range of "
+                    "the stealth path's worst expected RCS / the incoherent swarm's (median)")
+    t.add_column("point", overflow="fold", min_width=18)
+    for col in ("layouts", "stealth max Pd", "baseline max Pd", "stealth km", "baseline km", "range"):
+        t.add_column(col, justify="right")
     by_point: dict[int, dict[str, dict]] = {}
     for s in summary:
         by_point.setdefault(s["point"], {})[s["mode"]] = s
@@ -126,12 +127,21 @@ def sweep_table(rows) -> Table:
         st, bl = modes.get("stealth"), modes.get("baseline")
         if st is None or bl is None:
             continue
-        t.add_row(escape(st["point_label"]), str(st["layouts"]),
+        t.add_row(escape(_short(st["point_label"])), str(st["layouts"]),
                   f"{_pd(st['max_pd_median'])} \\[{_pd(st['max_pd_q1'])}, {_pd(st['max_pd_q3'])}]",
                   f"{_pd(bl['max_pd_median'])} \\[{_pd(bl['max_pd_q1'])}, {_pd(bl['max_pd_q3'])}]",
                   f"{st['mean_length_km']:.1f}", f"{bl['mean_length_km']:.1f}",
                   "" if st["range_ratio_median"] != st["range_ratio_median"] else f"{st['range_ratio_median']:.2f}")
     return t
+
+
+def _short(label: str) -> str:
+    """``swarm.freq_hz=1e+09, swarm.tolerance_m=0.005`` -> ``freq_hz=1e+09 tolerance_m=0.005``."""
+    out = []
+    for part in label.split(", "):
+        path, sep, value = part.partition("=")
+        out.append(path.rsplit(".", 1)[-1] + sep + value)
+    return " ".join(out)
 
 
 def headline_lines(rows) -> list[str]:
