@@ -28,7 +28,7 @@ picks per cell the candidate that minimizes the largest Pd over the held cells a
 and among those the cumulative Pd (``1 - prod (1 - P)`` over both).
 
 The held figures here repeat the planner's cell evaluation (``planning.cost_map``, which the
-layers keep out of reach of the missions); ``tests/test_schedule_changes.py`` checks that the
+layers keep out of reach of the missions); ``tests/test_formation_schedule_changes.py`` checks that the
 planner's formations are priced here exactly as in the plan.
 """
 
@@ -98,7 +98,7 @@ class Schedule:
     ``plan``: the cells with the chosen formations and their figures, metrics recomputed;
     ``sources`` per cell (:data:`SOURCES`); ``max_pd`` / ``cumulative_pd``: the dynamic
     programme's objective in the plan's Pd kind (held cells and the changes as ``change_cost``
-    priced them); ``planner_max_pd``: the same with the planner's formations everywhere.
+    priced them); ``planner_max_pd``: the held cells' largest Pd with the planner's formations.
     """
 
     plan: Plan
@@ -263,10 +263,10 @@ def schedule_formations(plan: Plan, scenario: Scenario, change_cost: ChangeCost,
     ----------
     change_cost : callable(k, a, a_bits, b, b_bits, balanced, held_max) -> float
         The Pd (the plan's kind) of the change from formation ``a`` in cell ``k`` to ``b`` in cell
-        ``k + 1`` (offsets (N, 3) and phase bits (N,) in slot order); ``balanced``: as the missions fly a change seen
-        more than ``held_max`` (first every change is priced with ``balanced`` False; the changes
-        a chosen schedule keeps above its held cells are repriced with True, and the choice made
-        again).
+        ``k + 1`` (offsets (N, 3) and phase bits (N,) in slot order); ``balanced``: as the
+        missions fly a change seen more than ``held_max`` (first every change is priced with
+        ``balanced`` False; the changes a chosen schedule keeps above its held cells are repriced
+        with True, and the choice made again, up to three times).
     iterations : int
         L-BFGS iterations of each continuation cell.
     backward : bool
@@ -317,7 +317,7 @@ def schedule_formations(plan: Plan, scenario: Scenario, change_cost: ChangeCost,
         priced += len(todo)
     bottleneck, _ = _dp(held, edges, None)
     total, choice = _dp(held, edges, bottleneck * (1 + 1e-9) + 1e-15)
-    planner_max = max([float(h[0]) for h in held] + [float(e[0, 0]) for e in edges])
+    planner_max = max(float(h[0]) for h in held)
     flown = flown_plan(plan, scenario, [cands[k][j] for k, j in enumerate(choice)])
     return Schedule(plan=flown, sources=tuple(cands[k][j].source for k, j in enumerate(choice)),
                     max_pd=bottleneck, cumulative_pd=float(-np.expm1(-total)), planner_max_pd=planner_max,

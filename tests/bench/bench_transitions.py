@@ -1,7 +1,8 @@
 """Benchmark: what lowers the Pd of formation changes (issue 11, item 5), python tests/bench/bench_transitions.py.
 
-On the shipped scenario's stealth plan (``mavstealth plan``/``run`` output, ``--run DIR``; made
-with ``mavstealth run SCENARIO --out DIR --no-sim`` when missing), every formation change
+On the shipped scenario's stealth plan as the planner makes it (``planning.planner.plan_scenario``
+with the formation cache; or ``--run DIR``'s plan.json, which since the formation schedule carries
+the formations as flown, not the planner's), every formation change
 between two cells is priced by ``missions.exposure`` (planner-side true geometry: WGS84, 4/3
 refraction, horizon, threat range; ideal |AF|^2 along the moving positions, densely sampled),
 under each strategy, side by side:
@@ -58,7 +59,6 @@ largest change stays at Pd 1 (15->16, 31->32), 6 of 39 above 0.0305.
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -136,13 +136,18 @@ def _legs(path, start_en, heading, scenario, settle_s: float) -> list[Leg]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", type=Path, default=SCENARIO)
-    ap.add_argument("--run", type=Path, default=Path("/tmp/bench_transitions/shipped"))
+    ap.add_argument("--run", type=Path, help="a run directory whose plan.json to take (default: plan the scenario)")
     args = ap.parse_args()
-    if not (args.run / "plan.json").exists():
-        subprocess.run([sys.executable, "-m", "mavstealth", "run", str(args.scenario), "--out", str(args.run),
-                        "--no-sim"], check=True, capture_output=True)
-    plan = read_plan(args.run / "plan.json")
-    scenario = parse_scenario_toml(plan.scenario_toml)
+    if args.run is not None:
+        plan = read_plan(args.run / "plan.json")
+        scenario = parse_scenario_toml(plan.scenario_toml)
+    else:
+        from mavstealth.io.cellmap_cache import DiskCellMapCache
+        from mavstealth.io.scenario_file import read_scenario
+        from mavstealth.planning.planner import plan_scenario
+
+        scenario = read_scenario(args.scenario)
+        plan = plan_scenario(scenario, cache=DiskCellMapCache()).stealth
     names = [r.name for r in scenario.radars]
     held_max = max(c.pd_stealth for c in plan.cells)
     t0 = time.perf_counter()
