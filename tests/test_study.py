@@ -362,3 +362,13 @@ def test_advantage_by_band_finds_where_it_disappears():
     (band,) = study_mod.advantage_by_band(rows)
     assert band["disappears_at_m"] == 0.1 and band["advantage"][0] == pytest.approx(0.8)
     assert study_mod.advantage_by_band(rows[:4])[0]["disappears_at_m"] is None
+
+
+def test_changes_priced_on_request(cli, tiny, tmp_path):
+    r = cli("study", tiny, "--changes", "--out", tmp_path / "c", "--no-cache", "--threads", "--workers", "1",
+            "--no-png")
+    assert r.returncode == 0, r.stderr
+    stealth, baseline = table(tmp_path / "c")
+    assert stealth["pd_source"] == "held+changes" and 0.0 <= stealth["change_max_pd"] <= 1.0
+    assert stealth["cumulative_pd_with_changes"] >= stealth["cumulative_pd"] - 1e-12
+    assert baseline["pd_source"] == "held" and math.isnan(baseline["change_max_pd"])

@@ -63,8 +63,14 @@ def wait_for_workers(address: str, n: int, timeout_s: float = 40.0) -> None:
 
 
 @pytest.fixture
-def loopback_cluster(tmp_path):
-    """``tcp://127.0.0.1:PORT`` of a scheduler with two single-threaded workers (stopped after)."""
+def loopback_cluster(cluster_processes):
+    return cluster_processes[0]
+
+
+@pytest.fixture
+def cluster_processes(tmp_path):
+    """``(tcp://127.0.0.1:PORT, [scheduler, worker w0, worker w1] Popen)``: a scheduler with two
+    single-threaded workers (stopped after, by PID)."""
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False", PYTHONPATH=os.pathsep.join(sys.path))
@@ -88,12 +94,11 @@ def loopback_cluster(tmp_path):
         wait_for_workers(address, 2)
         hosts = listening_hosts([p.pid for p in procs])
         assert hosts == {"127.0.0.1"}, hosts  # loopback only
-        yield address
+        yield address, procs
     finally:
-        for p in reversed(procs):  # ours only, by PID
+        for p in procs[1:] + procs[:1]:  # ours only, by PID: the workers first, then the scheduler
             if p.poll() is None:
                 os.kill(p.pid, signal.SIGTERM)
-        for p in procs:
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -118,3 +123,33 @@ def test_dask_scheduler_and_two_workers_give_the_local_table(cli, tmp_path, loop
     # each worker kept its own formation-map cache
     caches = sorted(p.name for p in tmp_path.glob("cache-*") if any(p.glob("*.npz")))
     assert caches and set(caches) <= {"cache-w0", "cache-w1"}
+
+
+@pytest.mark.slow
+def test_a_lost_workers_task_is_rerun_by_dask(tmp_path, cluster_processes):
+    from mavstealth.cluster.engine import study_client
+    from mavstealth.cluster.results import TaskStore
+    from mavstealth.cluster.runner import dask_runner
+    from mavstealth.io.scenario_file import parse_scenario_toml
+    from mavstealth.planning.study import run_study
+    from mavstealth.planning.sweep import parse_sweep
+
+    address, procs = cluster_processes
+    killed = []
+
+    def kill_w0_after_the_first_result(p):
+        if p.done >= 1 and not killed:
+            os.kill(procs[1].pid, signal.SIGKILL)  # our worker w0, by PID
+            killed.append(p.done)
+
+    scenario = parse_scenario_toml(TINY)
+    sweep = parse_sweep(["swarm.tolerance_m=0.005,0.1"])
+    runner = dask_runner(lambda: study_client(address), TaskStore(tmp_path / "lost"), cache_dir=None,
+                         use_cache=False, progress=kill_w0_after_the_first_result)
+    study = run_study(scenario, random_count=3, seed=2, sweep=sweep, run_tasks=runner)
+    assert killed and procs[1].wait(timeout=10) == -signal.SIGKILL
+    assert all(r.ok for r in study.results) and len(study.results) == 8
+    workers = [r.worker for r in study.results]
+    assert workers.count("w0") <= killed[0] + 1 and "w1" in workers  # w0 finished at most what it had
+    local = run_study(scenario, random_count=3, seed=2, sweep=sweep)  # in this process
+    same_rows(study.rows(), local.rows())
