@@ -16,7 +16,8 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   exit waypoint (both read from the vehicle's own mission: ``mission:get_item``, converted with
   ``Location:get_vector_from_origin_NEU_cm`` as AUTO does), plus a quintic blend from the
   vehicle's state at the take-over to the schedule (along-track error and its rate to zero,
-  smooth in acceleration);
+  smooth in acceleration), ending ``entry_margin_s`` before the entry when its acceleration
+  stays within 1.25 ``accel_max_m_s2`` (else later, within ``accel_max_m_s2``);
 - at the exit time it switches back to AUTO and sets the current item to the one after the
   exit; a mode change by anyone else ends the time-keeping;
 - every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
@@ -53,6 +54,7 @@ local TRACKS = {{
 local MODE_AUTO, MODE_GUIDED = 3, 4
 local RATE_MS = {rate_ms}
 local BLEND_MIN_S, ACCEL_MAX = {blend_min_s}, {accel_max}
+local ENTRY_MARGIN_S = {entry_margin_s}
 local GPS_GAIN, GPS_MIN_SPEED = {gps_gain}, {gps_min_speed}
 local HIST_N = 64
 
@@ -183,6 +185,17 @@ local function schedule(tau)
   return pos, vel
 end
 
+local function peak_accel(ea, ra, bl)  -- the blend's largest along-track acceleration (m/s^2)
+  local peak = 0.0
+  for i = 0, 20 do
+    local r = i / 20.0
+    local r2 = r * r
+    local a = ea * (-60.0 * r + 180.0 * r2 - 120.0 * r2 * r) / (bl * bl) + ra * (-36.0 * r + 96.0 * r2 - 60.0 * r2 * r) / bl
+    peak = math.max(peak, math.abs(a))
+  end
+  return peak
+end
+
 local function take_over(t)
   local a, b = item_ned_m(t[2]), item_ned_m(t[3])
   local pos, v = ahrs:get_relative_position_NED_origin(), ahrs:get_velocity_NED()
@@ -203,6 +216,11 @@ local function take_over(t)
     bl = math.max(BLEND_MIN_S, 2.0 * ea / -ra, 1.5 * -ra / ACCEL_MAX)
   else
     bl = math.max(BLEND_MIN_S, math.sqrt(6.0 * math.abs(ea) / ACCEL_MAX), 2.0 * math.abs(ra) / ACCEL_MAX)
+  end
+  -- on the schedule ENTRY_MARGIN_S before the entry, if the acceleration allows it
+  local to_entry = -tau0 - ENTRY_MARGIN_S
+  if bl > to_entry and to_entry >= BLEND_MIN_S and peak_accel(ea, ra, to_entry) <= 1.25 * ACCEL_MAX then
+    bl = to_entry
   end
   blend_s = bl
   if not vehicle:set_mode(MODE_GUIDED) then return false end
@@ -267,7 +285,8 @@ return update, 1
 
 
 def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: float = 4.0,
-               accel_max_m_s2: float = 1.5, gps_gain: float = 0.3, gps_min_speed_m_s: float = 3.0) -> str:
+               accel_max_m_s2: float = 1.5, gps_gain: float = 0.3, gps_min_speed_m_s: float = 3.0,
+               entry_margin_s: float = 1.0) -> str:
     """The Lua script (text) that keeps ``table``'s UAV on its schedule.
 
     Parameters
@@ -278,7 +297,10 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
     blend_min_s : float
         Shortest blend from the take-over state onto the schedule (s).
     accel_max_m_s2 : float
-        Along-track acceleration the blend may ask for (m/s^2).
+        Along-track acceleration the blend may ask for (m/s^2); a blend shortened to end
+        ``entry_margin_s`` before the entry may ask for 1.25 times this.
+    entry_margin_s : float
+        The blend ends this long before the scheduled entry when the acceleration allows (s).
     gps_gain : float
         Gain per GPS fix of the low-pass filter on the EKF's GPS-referenced time offset, in
         [0, 1]; 0 turns the GPS reference off (the targets are then the EKF's schedule).
@@ -299,5 +321,5 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
                     f"{t_in // 1000}, {t_in % 1000}, {t_out // 1000}, {t_out % 1000}}},")
     return _TEMPLATE.format(name=table.name, sysid=table.sysid, rows="\n".join(rows),
                             rate_ms=max(1, round(1000.0 / rate_hz)), blend_min_s=f"{blend_min_s:g}",
-                            accel_max=f"{accel_max_m_s2:g}", gps_gain=f"{gps_gain:g}",
+                            accel_max=f"{accel_max_m_s2:g}", entry_margin_s=f"{entry_margin_s:g}", gps_gain=f"{gps_gain:g}",
                             gps_min_speed=f"{gps_min_speed_m_s:g}")

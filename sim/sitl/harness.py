@@ -51,6 +51,9 @@ MAV_TYPE_GCS = 6
 # - EK3_POSNE_M_NSE 0.1 / EK3_VELNE_M_NSE 0.05 (defaults 0.5 / 0.3): SITL's GPS is exact to its
 #   1e-7 deg steps (std 5 mm against the truth), and the EKF's wander against the truth fell from
 #   4.5 to 1.8 cm std. These are for a GPS of that quality (RTK on a real vehicle), hence SITL only.
+# - GUID_TIMEOUT 10 (default 3): GUIDED carries the last position target on at its velocity until
+#   the timeout, then stops. On a loaded 2-core host at x10 the scripting thread went silent for
+#   6.2 s of sim time once (0.6 s wall): the vehicle braked to 11 m/s and ran 12 m off the schedule.
 # What stays: the EKF fuses each fix at its 12.5 ms prediction step, so its position is late or
 # early by a constant 0-13 ms per boot (0-0.2 m at 15 m/s, different on every vehicle); the
 # time-keeping script measures that against the GPS fixes (mavstealth.io.timekeeping_files).
@@ -61,6 +64,8 @@ GPS_TIMING_PARAMS = (
     SitlParam("GPS1_RATE_MS", 200.0, "GPS updates at 5 Hz (the default), as simulated"),
     SitlParam("EK3_POSNE_M_NSE", 0.1, "SITL's GPS position is exact to 1e-7 deg (default 0.5 m)"),
     SitlParam("EK3_VELNE_M_NSE", 0.05, "SITL's GPS velocity is exact (default 0.3 m/s)"),
+    SitlParam("GUID_TIMEOUT", 10.0, "GUIDED keeps the time-keeping's last target for 10 s (default 3): "
+                                    "on a loaded host SITL's scripting thread can starve for seconds of sim time"),
 )
 
 # TCP 5760/5762/5763 + 10 N and UDP 5501 + 10 N (RC input): what instance N binds on loopback

@@ -216,13 +216,15 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
             truth = np.column_stack([np.interp(tr["ekf_t"][w], tr["t"], tr["enu"][:, a]) for a in range(3)])
             along = (tr["ekf_enu"][w] - truth) @ u
             ekf_bias.append((float(along.mean()), float(along.std())))
-        phis = []  # the script's GPS-referenced EKF time offset in the window (mean s), or None
-        for tr in tracks:
+        phis, silences = [], []  # the script's GPS-referenced EKF time offset in the window (mean s),
+        for tr in tracks:        # and its longest silence (s between its MSTG records, one per fix)
             w = (tr["mstg_t"] >= lo) & (tr["mstg_t"] <= hi)
             phis.append(float(tr["mstg_phi"][w].mean()) if w.sum() else None)
+            silences.append(float(np.diff(tr["mstg_t"][w]).max()) if w.sum() > 1 else None)
         seg = missions[0].segments[k]
         speed = float(np.linalg.norm(leg)) / max(1e-9, seg.t_exit_s - seg.t_entry_s)
-        rows.append((k, dict(span=(lo, hi), per_uav=per_uav, ekf_bias=ekf_bias, phi=phis, speed=speed)))
+        rows.append((k, dict(span=(lo, hi), per_uav=per_uav, ekf_bias=ekf_bias, phi=phis, silence=silences,
+                             speed=speed)))
     return rows, tracks
 
 
@@ -291,6 +293,11 @@ def verdict(rows, tracks, missions, share: float, timekeeping: bool, align: str)
                        f"{1e3 * spread / r['speed']:.1f} ms at {r['speed']:.1f} m/s"
                        + ("" if any(f is not None for f in r["phi"]) else
                           " (no GPS reference in the script: the EKF fuses each fix at its own 12.5 ms step)"))
+        silent = [(m.name, g) for m, g in zip(missions, r.get("silence") or ()) if g is not None and g > 1.0]
+        if silent:
+            out.append(f"  cell {k}: the script went silent (SITL's scripting thread starved on this host) for "
+                       + ", ".join(f"{g:.1f} s ({name})" for name, g in silent)
+                       + ": GUIDED carries its last target on for GUID_TIMEOUT, then brakes")
     if timekeeping and align == "auto":
         lags = [tr["epoch_after_auto_s"] for tr in tracks if tr["epoch_after_auto_s"] is not None]
         if len(lags) >= 2:

@@ -41,7 +41,7 @@ def test_check_flown_on_sitl_logs(tmp_path, shipped_scenario_path, cli):
     from mavstealth.mavlink.fleet import Fleet
     from mavstealth.mavlink.upload import UploadOptions, upload_fleet
     from mavstealth.missions.autopilot_params import mission_params
-    from sim.sitl.harness import SitlFleet, vehicles_for_missions
+    from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
 
     job = tmp_path / "job"
     r = cli("run", shipped_scenario_path, "--out", job, "--no-sim", "--no-progress")
@@ -55,7 +55,7 @@ def test_check_flown_on_sitl_logs(tmp_path, shipped_scenario_path, cli):
 
     missions = [cut(m) for m in full]
     entry_s = max(m.segments[0].t_entry_s for m in missions)
-    with SitlFleet(vehicles_for_missions(missions, INSTANCE), tmp_path / "sitl", speedup=SPEEDUP,
+    with SitlFleet(vehicles_for_missions(missions, free_first_instance(len(missions), INSTANCE)), tmp_path / "sitl", speedup=SPEEDUP,
                    params=mission_params(missions)) as sitl:
         pattern = "tcp:127.0.0.1:{%d+10*i}" % sitl.vehicles[0].port
         report = upload_fleet(missions, Fleet.from_pattern(pattern, missions), UploadOptions(start=True))

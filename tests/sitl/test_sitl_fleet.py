@@ -38,10 +38,13 @@ def missions(tmp_path_factory, shipped_scenario_path):
     return read_mission_dir(out)[:UAVS]
 
 
-def _fleet(missions, workdir, first_instance=0):
-    from sim.sitl.harness import SitlFleet, vehicles_for_missions
+def _fleet(missions, workdir, first_instance=None):
+    """Instances from ``first_instance``, default the first ones whose ports are free."""
+    from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
     from sim.sitl.params import mission_params
 
+    if first_instance is None:
+        first_instance = free_first_instance(len(missions))
     return SitlFleet(vehicles_for_missions(missions, first_instance), workdir, speedup=SPEEDUP,
                      params=mission_params(missions))
 
@@ -85,7 +88,8 @@ def fleet(missions, tmp_path_factory):
 
 def test_sitl_instances_have_the_missions_sysids_and_pads(missions, fleet):
     assert [sp.vehicle.sysid for sp in fleet.running] == [m.sysid for m in missions]
-    assert [sp.vehicle.port for sp in fleet.running] == [5760, 5770, 5780]
+    first = fleet.running[0].vehicle.port
+    assert [sp.vehicle.port for sp in fleet.running] == [first, first + 10, first + 20]
     for sp, m in zip(fleet.running, missions):
         takeoff = next(it for it in m.items if it.command == 22)
         assert sp.vehicle.home[:2] == (takeoff.x / 1e7, takeoff.y / 1e7)

@@ -2,7 +2,7 @@
 
 uav-01 and uav-02 of the shipped main job, cut after cell 0 (``through_cells``), each with its
 Lua script (``mavstealth.io.timekeeping_files``) in its instance's ``scripts/``; truth from the
-``SIM2`` log at 400 Hz, clocks aligned at the switch to AUTO. Skipped unless
+``SIM2`` log at 400 Hz, clocks aligned at each script's epoch (a shared clock). Skipped unless
 ``$MAVSTEALTH_ARDUCOPTER_SITL`` names the binary. Two instances at speedup 10, about 1.5 min.
 """
 
@@ -24,15 +24,17 @@ pytestmark = [
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 SPEEDUP = 10.0
-# measured (docs/sitl.md, "Time-keeping"), clocks aligned at each script's epoch: mean 0.05 m,
-# p95 0.13 m, 10-34 % of the samples within 30 mm run to run (without the time-keeping:
-# 0.52-0.71 m, 0 %).
-# The 30 mm target is not reached: see docs/sitl.md for the obstacle. On a loaded CI machine the
-# Lua thread is starved (a full-suite run measured mean 0.20 m, p95 0.32 m), so the bounds sit
-# between that and the error without the time-keeping: they prove the schedule is kept, not lambda/10.
-MAX_MEAN_M = 0.30
-MAX_P95_M = 0.45
-MIN_WITHIN_30MM = 0.0
+# measured (tests/bench/bench_timekeeping.py, x10, SITL GPS/EKF parameters of the harness, the
+# script's GPS reference on), clocks aligned at each script's epoch: cell 0 mean 0.013 m, p95
+# 0.028 m, 96 % of the samples within 30 mm (without the GPS reference 0.02-0.22 m mean, without
+# the time-keeping 0.5-0.7 m, 0 %). On a loaded CI machine the Lua thread is starved (an earlier
+# full-suite run measured mean 0.20 m), so the bounds sit well above the unloaded figure and far
+# below the error without the time-keeping: they prove that the schedule is kept on the GPS
+# reference, the bench measures lambda/10.
+MAX_MEAN_M = 0.10
+MAX_P95_M = 0.25
+MIN_WITHIN_30MM = 0.2
+MAX_PHI_S = 0.2  # the EKF's GPS-referenced time offset: tens of ms (SITL stamps fixes 17 ms early)
 
 
 @pytest.fixture(scope="module")
@@ -59,5 +61,6 @@ def test_two_vehicles_hold_the_formation_on_the_shared_schedule_in_a_held_segmen
     assert all(ev[:4] == [bench.EV_EPOCH, bench.EV_TAKEOVER, bench.EV_ENTRY, bench.EV_EXIT] for ev in events), events
     (p,) = r["per_uav"]
     assert p["n"] > 1000
+    assert all(f is not None and abs(f) < MAX_PHI_S for f in r["phi"]), r["phi"]  # the GPS reference ran
     figures = {a: b for a, b in p.items() if a != "mags"}
     assert p["mean"] <= MAX_MEAN_M and p["p95"] <= MAX_P95_M and p["within"] >= MIN_WITHIN_30MM, figures
