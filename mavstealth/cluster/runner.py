@@ -7,17 +7,19 @@
 arrives, so a killed study loses only the tasks that were running. A task that raises on the
 worker (not a planning error, which the task returns as its ``error``) is recorded failed with
 its exception; a lost worker's tasks are rescheduled by Dask itself (its ``allowed-failures``).
+:func:`local_runner` runs a single-plan study in this process instead, its map on a process pool
+(one Dask worker would plan it on one core), with the same files and the same resume.
 """
 
 from __future__ import annotations
 
 import contextlib
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, ContextManager, Iterator, Sequence
 
 from mavstealth.cluster.results import TaskStore
-from mavstealth.cluster.worker import run_task
+from mavstealth.cluster.worker import price_changes, run_task
 from mavstealth.planning.cost_map import SynthesisSettings
 from mavstealth.planning.study import StudyTask, TaskResult, TaskRunner
 
@@ -41,10 +43,9 @@ def _running(client, keys: set[str]) -> int:
     return sum(1 for ks in processing.values() for k in ks if k in keys)
 
 
-def dask_runner(client_factory: Callable[[], ContextManager], store: TaskStore, *, cache_dir: str | None,
-                use_cache: bool, retry_failed: bool = False, progress: Callable[[Progress], None] | None = None,
-                poll_s: float = 0.2) -> TaskRunner:
-    """A task runner on the client that ``client_factory()`` opens (only when a task is left to run)."""
+def _resumable(store: TaskStore, execute, retry_failed: bool, progress) -> TaskRunner:
+    """Read the finished tasks back from ``store``; ``execute(todo, settings, counts, report)``
+    yields the others' results, which are stored here as they arrive."""
 
     def run(tasks: Sequence[StudyTask], settings: SynthesisSettings) -> Iterator[TaskResult]:
         counts = {"done": 0, "failed": 0, "reused": 0}
@@ -65,13 +66,48 @@ def dask_runner(client_factory: Callable[[], ContextManager], store: TaskStore, 
         report()
         if not todo:
             return
-        with client_factory() as client:
-            yield from _submit(client, todo, settings, store, cache_dir, use_cache, counts, report, poll_s)
+        with contextlib.closing(execute(todo, settings, report)) as results:  # closed (cluster, pool) on a crash
+            for result in results:
+                store.save(result)
+                counts["done" if result.ok else "failed"] += 1
+                report()
+                yield result
 
     return run
 
 
-def _submit(client, todo, settings, store, cache_dir, use_cache, counts, report, poll_s) -> Iterator[TaskResult]:
+def dask_runner(client_factory: Callable[[], ContextManager], store: TaskStore, *, cache_dir: str | None,
+                use_cache: bool, retry_failed: bool = False, progress: Callable[[Progress], None] | None = None,
+                poll_s: float = 0.2) -> TaskRunner:
+    """A task runner on the client that ``client_factory()`` opens (only when a task is left to run)."""
+
+    def execute(todo, settings, report):
+        with client_factory() as client:
+            yield from _submit(client, todo, settings, cache_dir, use_cache, report, poll_s)
+
+    return _resumable(store, execute, retry_failed, progress)
+
+
+def local_runner(store: TaskStore, *, parallel_map_factory: Callable[[], ContextManager], cache=None,
+                 retry_failed: bool = False, progress: Callable[[Progress], None] | None = None,
+                 on_outcome=None) -> TaskRunner:
+    """A task runner in this process, one task after the other, each plan's formation map on the
+    pool ``parallel_map_factory()`` opens (for a study of a single plan, which one Dask worker
+    would run on one core); same files, same resume as :func:`dask_runner`."""
+    from mavstealth.planning.study import evaluate_task
+
+    def execute(todo, settings, report):
+        with parallel_map_factory() as parallel_map:
+            for t in todo:
+                report(1)
+                result = evaluate_task(t, settings=settings, cache=cache, parallel_map=parallel_map,
+                                       price_changes=price_changes, on_outcome=on_outcome)
+                yield replace(result, worker="local", rows=tuple(r | {"worker": "local"} for r in result.rows))
+
+    return _resumable(store, execute, retry_failed, progress)
+
+
+def _submit(client, todo, settings, cache_dir, use_cache, report, poll_s) -> Iterator[TaskResult]:
     from distributed import as_completed
 
     futures = {}
@@ -100,10 +136,8 @@ def _submit(client, todo, settings, store, cache_dir, use_cache, counts, report,
                 else:
                     exc = fut.exception()
                     result = TaskResult(task.task_id, (), f"{type(exc).__name__}: {exc}")
-                store.save(result)
-                counts["done" if result.ok else "failed"] += 1
-                report(_running(client, pending))
                 yield result
+                report(_running(client, pending))
     finally:
         with contextlib.suppress(Exception):
             client.cancel([f for f, _ in futures.values() if f.key in pending])

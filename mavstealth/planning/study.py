@@ -212,18 +212,22 @@ def _mode_row(task: StudyTask, plan: Plan, mode: str, change: tuple[float, float
 
 def evaluate_task(task: StudyTask, *, settings: SynthesisSettings = SynthesisSettings(),
                   cache: CellMapCache | None = None, parallel_map: ParallelMap | None = None,
-                  price_changes: ChangePricer | None = None) -> TaskResult:
+                  price_changes: ChangePricer | None = None,
+                  on_outcome: Callable[[StudyTask, PlanOutcome], None] | None = None) -> TaskResult:
     """Plan the task's scenario (both modes) and return its rows; a planning or mission error
     (:class:`~mavstealth.model.errors.MavstealthError`) is returned as the task's ``error``.
 
     Pure and seeded: the colony seed is the task's (default the scenario's ``planner.seed``),
     the formations the scenario's ``formation.seed``; only ``seconds`` depends on the machine.
-    ``price_changes`` prices the stealth plan's formation changes when the task asks for it.
+    ``price_changes`` prices the stealth plan's formation changes when the task asks for it;
+    ``on_outcome(task, outcome)`` receives the plans (e.g. to draw the map of the scenario layout).
     """
     t0 = time.perf_counter()
     try:
         out = plan_scenario(task.scenario, settings=settings, cache=cache, parallel_map=parallel_map,
                             seed=task.colony_seed)
+        if on_outcome is not None:
+            on_outcome(task, out)
         change = None
         if task.price_changes:
             if price_changes is None:

@@ -219,7 +219,14 @@ def run(args: argparse.Namespace) -> int:
 
     from mavstealth.cluster.engine import study_client
     from mavstealth.cluster.results import TaskStore, manifest, write_table
-    from mavstealth.cluster.runner import dask_runner
+    from mavstealth.cluster.runner import dask_runner, local_runner
+
+    single_plan = args.scheduler is None and args.random_layouts == 0 and len(sweep.points()) == 1
+    kept = {}  # the scenario layout's plans, for map.png
+
+    def keep(task, outcome) -> None:
+        if task.point_index == 0 and task.layout == 0:
+            kept["outcome"] = outcome
 
     with _progress_bar(console) as progress:
         bar = progress.add_task("tasks", total=None, done=0, failed=0, running=0)
@@ -228,11 +235,17 @@ def run(args: argparse.Namespace) -> int:
             progress.update(bar, completed=p.done + p.failed, total=p.total, done=p.done, failed=p.failed,
                             running=p.running)
 
-        runner = dask_runner(
-            lambda: study_client(args.scheduler, args.workers, processes=not args.threads), TaskStore(out),
-            cache_dir=None if cache is None or args.cache is None else str(args.cache), use_cache=cache is not None,
-            retry_failed=args.retry_failed, progress=on_progress,
-        )
+        if single_plan:  # one plan: here, its formation map on every core (as before Dask)
+            engine = {"scheduler": "this process", "workers": args.workers, "processes": True}
+            runner = local_runner(TaskStore(out), parallel_map_factory=lambda: process_map(args.workers),
+                                  cache=cache, retry_failed=args.retry_failed, progress=on_progress,
+                                  on_outcome=keep)
+        else:
+            runner = dask_runner(
+                lambda: study_client(args.scheduler, args.workers, processes=not args.threads), TaskStore(out),
+                cache_dir=None if cache is None or args.cache is None else str(args.cache),
+                use_cache=cache is not None, retry_failed=args.retry_failed, progress=on_progress,
+            )
         study = study_mod.run_study(
             scenario, random_count=args.random_layouts, seed=layout_seed, sweep=sweep, power=power,
             scenario_layout=not args.no_scenario_layout, price_changes=args.changes, run_tasks=runner,
@@ -250,7 +263,7 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(out / "study.json", json.dumps(_finite(study.to_dict()), indent=1, allow_nan=False) + "\n")
     console.print(f"wrote {out / 'manifest.json'}, {out / 'study.json'}")
     if not args.no_png:
-        _draw(console, study, rows, scenario, cache, args, out)
+        _draw(console, study, rows, scenario, cache, args, out, kept.get("outcome"))
     console.print(f"study time {study.seconds:.1f} s ({len(study.tasks)} tasks, {len(study.failures())} failed)")
     return 1 if study.failures() else 0
 
@@ -265,7 +278,7 @@ def _finite(value):
     return value
 
 
-def _draw(console: Console, study, rows, scenario, cache, args, out) -> None:
+def _draw(console: Console, study, rows, scenario, cache, args, out, outcome=None) -> None:
     from mavstealth.cli.plots import study_plots
 
     for path in study_plots.draw_study(rows, study.to_dict(), out):
@@ -274,7 +287,8 @@ def _draw(console: Console, study, rows, scenario, cache, args, out) -> None:
         from mavstealth.cli.plots.map_plot import draw_map
         from mavstealth.planning.planner import plan_scenario
 
-        with process_map(args.workers) as parallel_map:  # the worker's cache makes this a warm start
-            outcome = plan_scenario(scenario, cache=cache, parallel_map=parallel_map)
+        if outcome is None:  # planned on a worker: again here (the worker's cache makes it a warm start)
+            with process_map(args.workers) as parallel_map:
+                outcome = plan_scenario(scenario, cache=cache, parallel_map=parallel_map)
         path = draw_map(outcome, out / "map.png", title=f"{scenario.name}: stealth vs baseline (Fig. 4)")
         console.print(f"wrote {path}")
