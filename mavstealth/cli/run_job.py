@@ -244,19 +244,22 @@ class RunJob:
         out.files["plan"] = str(write_plan(self.options.out_dir / PLAN_FILE_NAME, plan))
         if baseline is not None:
             out.files["baseline plan"] = str(write_plan(self.options.out_dir / BASELINE_PLAN_FILE_NAME, baseline))
-        self.log_plan(plan, baseline, result)
-        out.times.plan_s = time.perf_counter() - t0
+        out.times.plan_s = time.perf_counter() - t0  # the plan is logged with the missions, as flown
         self.say(LogLevel.INFO, f"plan: {len(plan.cells)} cells in {out.times.plan_s:.1f} s")
 
     def stage_missions(self) -> None:
         out = self.outcome
         t0 = time.perf_counter()
         task = self.progress.add("missions (one per UAV, synchronized, collision-checked)", total=None)
-        report = write_missions_for_plan(self.options.out_dir, out.plan, self.scenario, autopilot=self.options.autopilot)
+        try:
+            report = write_missions_for_plan(self.options.out_dir, out.plan, self.scenario,
+                                             autopilot=self.options.autopilot)
+            if report.plan is not None:  # the formations as flown (missions.schedule): what the sim checks
+                out.plan = report.plan
+        finally:  # the plan as flown, or the planner's when no missions could be built
+            self.log_plan(out.plan, out.baseline, out.planning)
         self.progress.done(task)
         out.mission_report = report
-        if report.plan is not None:  # the formations as flown (missions.schedule): what the sim checks
-            out.plan = report.plan
         out.files["missions"] = str(self.options.out_dir / "missions")
         self.log_missions(report.missions)
         self.say(LogLevel.INFO, (
