@@ -65,6 +65,8 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
             f"{sum(c.pd_ideal > 0.5 for c in between)} above 0.5; forming and landing max Pd "
             f"{max((c.pd_ideal for c in ends), default=0.0):.4g}"
         )
+        if getattr(report, "plan", None) is not None:
+            console.print(f"formation changes in the plan's Pd: {change_summary(report, report.plan)}")
     console.print(
         f"min separation over the flight: {report.min_separation_planned_m:.3f} m planned, "
         f"{report.min_separation_decoded_m:.3f} m after int32 encoding ({report.closest_text}; "
