@@ -109,7 +109,8 @@ class StudyTask:
 
     @property
     def label(self) -> str:
-        return "scenario layout" if self.layout == 0 else f"layout {self.layout}"
+        """The scenario's name for its own layout, ``layout i`` for random layout ``i`` (as ``study.json``)."""
+        return self.scenario.name if self.layout == 0 else f"layout {self.layout}"
 
 
 @dataclass(frozen=True)
