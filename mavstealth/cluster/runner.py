@@ -111,7 +111,9 @@ def _submit(client, todo, settings, cache_dir, use_cache, report, poll_s) -> Ite
     from distributed import as_completed
 
     futures = {}
-    for t in todo:
+    # Dask starts tasks in submission order: the highest bands first, they take longest (more
+    # wavelengths across the formation box), so the study does not end on one long task.
+    for t in sorted(todo, key=lambda t: -t.scenario.swarm.freq_hz):
         fut = client.submit(run_task, t, settings, cache_dir, use_cache, key=f"mavstealth-study-{t.task_id}",
                             pure=False)
         futures[fut.key] = (fut, t)
