@@ -92,6 +92,33 @@ def trade(out: Path) -> None:
     say("trade study: mavstealth " + " ".join(str(a) for a in args))
     code, wall = timed_cli(args)
     say(f"trade study: exit {code}, {wall:.0f} s = {wall / 60:.1f} min wall for 160 plans (target <= 25 min)")
+    print(trade_markdown(d), flush=True)
+
+
+def trade_markdown(d: Path) -> str:
+    """The trade study's table (markdown): per band and tolerance, over the layouts."""
+    from mavstealth.cluster.results import read_table
+    from mavstealth.planning.study import advantage_by_band, point_summary
+
+    rows = read_table(d)
+    summary = {(s["freq_hz"], s["tolerance_m"], s["mode"]): s for s in point_summary(rows)}
+    lines = ["| band | tolerance | stealth max Pd, median [IQR] | baseline max Pd | advantage | "
+             "detection range (stealth / incoherent) | stealth km | baseline km |", "|---|---|---|---|---|---|---|---|"]
+    bands = advantage_by_band(rows)
+    for band in bands:
+        f = band["freq_hz"]
+        for t, adv in zip(band["tolerances_m"], band["advantage"]):
+            st, bl = summary[(f, t, "stealth")], summary[(f, t, "baseline")]
+            lines.append(f"| {f / 1e6:g} MHz | {1e3 * t:g} mm | {st['max_pd_median']:.3f} [{st['max_pd_q1']:.3f}, "
+                         f"{st['max_pd_q3']:.3f}] | {bl['max_pd_median']:.3f} | {adv:+.3f} | "
+                         f"{st['range_ratio_median']:.2f} | {st['mean_length_km']:.1f} | {bl['mean_length_km']:.1f} |")
+    lines.append("")
+    for band in bands:
+        gone = band["disappears_at_m"]
+        lines.append(f"* {band['freq_hz'] / 1e6:g} MHz: advantage "
+                     + (f"gone from {1e3 * gone:g} mm on" if gone is not None
+                        else f"still there at {1e3 * band['tolerances_m'][-1]:g} mm"))
+    return "\n".join(lines)
 
 
 def table2(out: Path, layouts: int) -> None:
@@ -104,13 +131,15 @@ def table2(out: Path, layouts: int) -> None:
                 "--out", d]
         say(f"Table 2 on {workers} worker(s): mavstealth " + " ".join(str(a) for a in args))
         code, walls[workers] = timed_cli(args)
-        say(f"Table 2 on {workers} worker(s): exit {code}, {walls[workers]:.0f} s = {walls[workers] / 60:.2f} min "
-            f"(target on 2 workers <= 4 min)")
+        say(f"Table 2 on {workers} worker(s): exit {code}, {walls[workers]:.0f} s = {walls[workers] / 60:.2f} min"
+            + (" (target <= 4 min)" if workers == 2 else ""))
     say(f"1 worker / 2 workers: {walls[1] / walls[2]:.2f}x (target >= 1.8x)")
     a, b = read_table(out / "table2-w2"), read_table(out / "table2-w1")
-    drop = ("seconds", "worker")
-    same = len(a) == len(b) and all({k: v for k, v in x.items() if k not in drop} ==
-                                    {k: v for k, v in y.items() if k not in drop} for x, y in zip(a, b))
+
+    def figures(row):  # NaN (figures that do not apply) compared as equal
+        return {k: ("nan" if v != v else v) for k, v in row.items() if k not in ("seconds", "worker")}
+
+    same = len(a) == len(b) and all(figures(x) == figures(y) for x, y in zip(a, b))
     say(f"tables on 1 and 2 workers {'equal' if same else 'DIFFER'} ({len(a)} rows)")
     secs = sorted({r["task"]: r["seconds"] for r in a}.values())
     say(f"task seconds on 2 workers: median {statistics.median(secs):.1f}, min {secs[0]:.1f}, max {secs[-1]:.1f}, "
