@@ -961,6 +961,9 @@ def velocity_step_response(tau_s: float, kp_per_s: float, ki_per_s2: float):
     return g
 
 
+FORGET_E_FOLDS = 40.0  # a velocity step older than this many time constants of the slowest mode is left out
+
+
 def tracking_residual_m(stops: list[_Stop], arrival: np.ndarray, departure: np.ndarray, tau_s: float,
                         kp_per_s: float, ki_per_s2: float, horizon_s: float = 40.0, step_s: float = 0.05) -> float:
     """Worst formation error the tracking adds in a held segment, metres (linear loop, no disturbance).
@@ -974,6 +977,9 @@ def tracking_residual_m(stops: list[_Stop], arrival: np.ndarray, departure: np.n
     if len(stops) < 2:
         return 0.0
     g = velocity_step_response(tau_s, kp_per_s, ki_per_s2)
+    slowest = float(np.abs(np.linalg.eigvals(np.array(
+        [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-ki_per_s2 / tau_s, -kp_per_s / tau_s, -1.0 / tau_s]])).real).min())
+    forget_s = FORGET_E_FOLDS / slowest if slowest > 0 else math.inf  # a step's response is e^-40 of it by then
     offs = np.array([s.offsets for s in stops])  # (M, N, 3)
     rel = offs - offs.mean(axis=1, keepdims=True)
     dur = arrival[1:] - departure[:-1]
@@ -993,7 +999,7 @@ def tracking_residual_m(stops: list[_Stop], arrival: np.ndarray, departure: np.n
         t = np.arange(t0, min(t1, t0 + horizon_s), step_s)
         if not t.size:
             continue
-        before = times < t[-1]
+        before = (times < t[-1]) & (times > t0 - forget_s)  # older steps have died out
         e = np.einsum("ts,snk->tnk", g(t[:, None] - times[before][None, :]), jumps[before])
         worst = max(worst, float(np.linalg.norm(e, axis=-1).max()))
     return worst

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,6 +33,15 @@ from mavstealth.missions.trajectory import transition_time_s
 from mavstealth.model.plan import ChangePd, Plan, PlanChanges
 from mavstealth.model.scenario import Scenario
 from mavstealth.physics import detection, geometry, scattering
+
+class _Rows(NamedTuple):
+    """The fields of a :class:`~mavstealth.physics.geometry.Look` a change's pricing reads, for some rows."""
+
+    az_rad: np.ndarray
+    el_rad: np.ndarray
+    range_m: np.ndarray
+    visible: np.ndarray
+
 
 PHASE_STEP_RAD = 0.1  # largest relative two-way phase step of a UAV between samples
 MAX_STEPS_PER_UAV = 2  # a balanced change that needs more steps than this times N gives up
@@ -124,18 +134,25 @@ def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change
     t0 = 0.0
     total = 0
     constant = np.array([detection.radar_constant(r, lam) for r in radars])
-    for leg in legs:
-        ends = np.stack([leg.ref_start_m, leg.ref_end_m])
-        look_ends = geometry.look_plan(ends[:, None, 0], ends[:, None, 1], ends[:, None, 2], rxyz[:, 0], rxyz[:, 1],
-                                       rxyz[:, 2], origin_lat_deg=o.lat_deg, origin_lon_deg=o.lon_deg,
-                                       origin_h_m=o.alt_m, model=prop.model, k_factor=prop.k_factor)
-        n_s = _leg_samples(leg, k2, float(look_ends.range_m.min()), phase_step_rad)
-        total += n_s
-        s = np.linspace(0.0, 1.0, n_s)
-        ref = leg.ref_start_m + s[:, None] * (leg.ref_end_m - leg.ref_start_m)  # (S, 3)
-        look = geometry.look_plan(ref[:, None, 0], ref[:, None, 1], ref[:, None, 2], rxyz[:, 0], rxyz[:, 1],
+
+    def look_at(points):  # (P, 3) plan-plane points -> look toward every radar, (P, R)
+        return geometry.look_plan(points[:, None, 0], points[:, None, 1], points[:, None, 2], rxyz[:, 0], rxyz[:, 1],
                                   rxyz[:, 2], origin_lat_deg=o.lat_deg, origin_lon_deg=o.lon_deg, origin_h_m=o.alt_m,
-                                  model=prop.model, k_factor=prop.k_factor)  # (S, R)
+                                  model=prop.model, k_factor=prop.k_factor)
+
+    # every leg's ends in one call, then every leg's samples in one call (a quarter of the generation
+    # time of a 40-cell path; the same figures to the geometry's bisection tolerance, which counts its
+    # steps over the whole array)
+    ends_range = look_at(np.array([p for leg in legs for p in (leg.ref_start_m, leg.ref_end_m)], dtype=float)
+                         .reshape(-1, 3)).range_m.reshape(len(legs), -1) if legs else np.zeros((0, 1))
+    counts = [_leg_samples(leg, k2, float(r.min()), phase_step_rad) for leg, r in zip(legs, ends_range)]
+    fractions = [np.linspace(0.0, 1.0, n) for n in counts]
+    points = [leg.ref_start_m + f[:, None] * (leg.ref_end_m - leg.ref_start_m) for leg, f in zip(legs, fractions)]
+    look_all = look_at(np.concatenate(points)) if legs else None
+    edges = np.cumsum([0] + counts)
+    for leg, n_s, s, a, b in zip(legs, counts, fractions, edges[:-1], edges[1:]):
+        total += n_s
+        look = _Rows(*(getattr(look_all, f)[a:b] for f in _Rows._fields))  # (S, R)
         seen = look.visible & (look.range_m <= threat_m)
         cols = np.flatnonzero(seen.any(axis=0))
         if cols.size:
