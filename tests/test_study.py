@@ -372,3 +372,24 @@ def test_changes_priced_on_request(cli, tiny, tmp_path):
     assert stealth["pd_source"] == "held+changes" and 0.0 <= stealth["change_max_pd"] <= 1.0
     assert stealth["cumulative_pd_with_changes"] >= stealth["cumulative_pd"] - 1e-12
     assert baseline["pd_source"] == "held" and math.isnan(baseline["change_max_pd"])
+
+
+def test_task_files_round_trip_and_a_broken_one_is_rerun(tmp_path):
+    from mavstealth.cluster.results import TaskStore, read_table, write_table
+    from mavstealth.planning.study import TaskResult
+
+    store = TaskStore(tmp_path)
+    rows = ({"task": "t1", "mode": "stealth", "max_pd": 0.25, "change_max_pd": math.nan, "pd_source": "held"},
+            {"task": "t1", "mode": "baseline", "max_pd": 0.5, "change_max_pd": math.nan, "pd_source": "held"})
+    store.save(TaskResult("t1", rows, "", 1.5, "w0"))
+    back = store.load("t1")
+    assert back.ok and back.worker == "w0" and back.seconds == 1.5
+    same_rows(list(back.rows), list(rows))
+    store.save(TaskResult("t2", (), "MissionError: too many items", 0.1))
+    assert store.load("t2").error == "MissionError: too many items"
+    store.path("t3").write_text('{"task": "t3", "rows": [')  # killed while writing by hand: not ours, a miss
+    assert store.load("t3") is None and store.load("missing") is None
+    store.path("t4").write_text(store.path("t1").read_text())  # another task's file: a miss
+    assert store.load("t4") is None
+    write_table(list(rows), tmp_path)
+    same_rows(read_table(tmp_path), list(rows))
