@@ -247,7 +247,7 @@ local function update()
   end
   gps_reference(tick())
   local t = TRACKS[k]
-  if t == nil then return update, RATE_MS end
+  if t == nil then return end  -- every held segment done: the script ends
   if not active then
     if mode ~= MODE_AUTO then return update, RATE_MS end
     local nav = mission:get_current_nav_index()

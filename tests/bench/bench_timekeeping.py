@@ -285,6 +285,11 @@ def verdict(rows, tracks, missions, share: float, timekeeping: bool, align: str)
     for k, r in rows:
         if r is None:
             continue
+        if not timekeeping:
+            out.append(f"  cell {k}: no time-keeping, the navigator's own schedule (AUTO): along track "
+                       + ", ".join(f"{p['uav']} {p['along_mean']:+.3f} m ({p['along_mean'] / r['speed']:+.3f} s)"
+                                   for p in r["per_uav"]) + " relative to uav-01")
+            continue
         biases = [b[0] for b in r["ekf_bias"] if b is not None]
         if len(biases) >= 2:
             spread = max(biases) - min(biases)
