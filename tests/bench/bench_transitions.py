@@ -43,17 +43,18 @@ the expected RCS (the tolerance's floor, against the held cells' expected figure
 spent in changes, the mission items per UAV and the missions' build time. A what-if that finds
 no separation-safe path keeps the ``balanced`` figure (counted as "no safe path").
 
-Measured (shipped scenario, held cells max Pd 0.0305 ideal / 0.149 expected; one run, 2 shared
-cores under load, so the build times are ~3x an idle machine's), changes above the held max
-(ideal): linear 10, slow x3 10, expand 32, place 6, balanced 6, bal+place 6, park 6, capt 6,
-synth 6, detours 6, det+place 6; above 0.5: 7 / 7 / 31 / 5 / 4 / 4 / 4 / 4 / 4 / 4 / 4; time in
-changes 486 / 833 / 646 / 486 / 901 / 1068 / 901 / 901 / 952 / 1373 / 1440 s; items per UAV
-370 (linear) / 768 (balanced) / 692 (detours). No safe path: park 5 of 6, capt 5, synth 5
-(the synthesized intermediates need 9-65x expansion from either end). Per change (balanced ->
-best other): 7->8 1 -> 0.945 (detours), 0.717 (det+place); 8->9 0.084 (park/capt: same;
-synth 0.28); 15->16 1 everywhere; 18->19 0.073 -> 0.036 (park, capt); 23->24 0.991 -> 0.588
-(detours); 31->32 1 everywhere. The target (no change above the held max) is not met: the
-largest change stays at Pd 1 (15->16, 31->32), 6 of 39 above 0.0305.
+Measured at 06:05 on commit 0f18b3a (shipped scenario, planner's formations: held cells max Pd
+0.0305 ideal / 0.149 expected; 2 shared cores, load 1.7, 73 s): changes above the held max
+(ideal): linear 10, slow x3 10, expand 32, place 6, balanced 8, bal+place 8, park 8, capt 8,
+synth 8, detours 8, det+place 8; above 0.5: 7 / 7 / 31 / 5 / 4 / 4 / 4 / 4 / 5 / 4 / 4; under the
+expected RCS 5 above the held max for every balanced variant; largest change Pd 1 everywhere
+(7->8, 15->16, 23->24, 31->32: the planner's chunk boundaries, unrelated formations metres
+apart). Balanced: 596 items per UAV, 724 s in changes, built in 5.7 s. The formation schedule
+(the default): held cells max 0.000343 ideal / 0.0448 expected, changes max 0.0112 ideal /
+0.0414 expected (13->14), none above 0.5; under the expected RCS (the plan's Pd) no change above
+the held max, the flight's max is the held one (0.0448); in ideal terms 13 changes exceed the
+held cells' 0.000343. 8 of 40 cells keep the planner's formation, 444 items per UAV, 553 s in
+changes, built in 2.9 s (schedule 2.4 s).
 """
 
 from __future__ import annotations
