@@ -17,6 +17,10 @@ Timeline (the same for every UAV; docs/missions.md has the full description):
 4. after the last cell: the change into the landing grid at cruise, slowing down to a hover
    over the landing pads at the swarm altitude, ``NAV_LAND`` (or ``NAV_RETURN_TO_LAUNCH``).
 
+Which formation each cell flies is chosen first (:mod:`mavstealth.missions.schedule`, the
+default for a stealth plan): the planner's, or the path's continuation where the changes between
+the planner's formations would be seen; ``MissionReport.plan`` is the plan as flown.
+
 Each phase either keeps one formation (every UAV gets the same command, so speed changes and
 turns are flown identically by identical vehicles) or changes the formation at constant
 cruise velocity slowly enough for the tracking to stay linear (``trajectory``), which is what
@@ -94,8 +98,9 @@ class ChangePath(enum.Enum):
     """How the UAVs move in a formation change (``missions.exposure``)."""
 
     LINEAR = "linear"  # all at once, straight synchronized moves (separation module)
-    BALANCED = "balanced"  # where the linear change would be seen more than the held cells: a few UAVs
-    # at a time, ordered to keep the array factor toward the radars small (exposure.balanced_configurations)
+    BALANCED = "balanced"  # where the linear change, laid out as flown, would be seen more than the held
+    # cells (the plan's Pd kind): a few UAVs at a time, ordered to keep the array factor toward the radars
+    # small (exposure.balanced_configurations)
 
 
 class StopKind(enum.Enum):
