@@ -140,3 +140,13 @@ def test_run_summary_states_the_flight_max(both_reports):
     assert f"max Pd {worst:.3g} ideal" in text and f"held segments' max Pd {held:.3g}" in text
     assert f"flight max Pd {max(worst, held):.3g} (held and changes)" in text
     assert f"{report.schedule.sources.count('planner')} of 3 cells the planner's" in text
+
+
+def test_balanced_change_seen_only_off_its_middle(shipped_scenario):
+    """A change that a radar sees along its track but not where its move is flown (nothing to
+    order toward there) is still built (it raised on an empty set of directions)."""
+    from missions_support import make_plan
+
+    plan = make_plan(shipped_scenario, "EEED", seed=0)
+    report = build.build_missions(plan, shipped_scenario)
+    assert len(report.cell_changes) == 4

@@ -652,6 +652,8 @@ def _balanced(plan: Plan, scenario: Scenario, k: int, path, margin_m: float, ste
             continue  # as many UAVs per step as before
         points = [point] if spread == 0.0 else [point + d * along for d in np.linspace(-spread, spread, 5)]
         dirs = np.concatenate([estimate_peak((path[0], path[-1]), p, scenario).dirs for p in points])
+        if not len(dirs):
+            continue  # no radar sees these points (it sees the change elsewhere along the track)
         found = None
         for legs in ((path[0], path[-1]), path):
             balanced = [legs[0]]
