@@ -150,3 +150,42 @@ def test_balanced_change_seen_only_off_its_middle(shipped_scenario):
     plan = make_plan(shipped_scenario, "EEED", seed=0)
     report = build.build_missions(plan, shipped_scenario)
     assert len(report.cell_changes) == 4
+
+
+def test_flown_metrics_in_the_plans_expected_pd(unrelated_plan, shipped_scenario):
+    """A plan planned with the expected RCS (the default): the schedule chooses in that kind and
+    the flown plan's metrics are its cells' figures; the plan.json record states the flight max."""
+    from dataclasses import replace
+
+    from mavstealth.missions.exposure import plan_changes
+    from mavstealth.model.plan import CostWeights, GridShape, PathPd, PlanMetrics, RadarPd
+
+    sc = shipped_scenario
+    names = [r.name for r in sc.radars]
+    pd = PathPd(1.0, 1.0, 1.0)
+    metrics = PlanMetrics(
+        mode="stealth", planned_with="expected", length_km=15.0, straight_line_km=15.0, cells=3, max_pd=1.0,
+        mean_pd=1.0, cumulative_pd=1.0, pd={k: pd for k in ("ideal", "expected", "baseline")},
+        pd_per_radar={n: RadarPd(1.0, 1.0) for n in names}, cost=1.0, optimum_cost=1.0, aco_gap=0.0,
+        optimum_length_km=15.0, optimum_max_pd=1.0, aco_seconds=0.0, dijkstra_seconds=0.0,
+        weights=CostWeights(0.5, 0.5, 5.0), grid=GridShape(40, 40, 5.0), cell_status_on_path={"synthesized": 3},
+        worst_peak_suppression_db=0.0, tightest_required_tolerance_m=None, tolerance_m=sc.swarm.tolerance_m)
+    cells = tuple(replace(c, pd_per_radar=tuple(float(x) for x in schedule.held_figures(
+        sc, schedule.path_spans(unrelated_plan, sc), k, c.offsets_m, c.phase_bits).pd_expected))
+        for k, c in enumerate(unrelated_plan.cells))
+    plan = replace(unrelated_plan, cells=cells, metrics=metrics)
+    without = build.build_missions(plan, sc, formation_schedule=False)
+    report = build.build_missions(plan, sc)
+    flown = report.plan
+    m = flown.metrics
+    held = [c.pd_stealth_expected for c in flown.cells]
+    assert m.max_pd == max(held) and m.pd["expected"].max_pd == max(held)
+    assert m.pd["ideal"].max_pd == max(c.pd_stealth for c in flown.cells)
+    assert m.mean_pd == pytest.approx(np.mean(held), rel=4 * np.spacing(1.0))
+    for r, name in enumerate(names):
+        assert m.pd_per_radar[name].max_pd == max(c.pd_per_radar[r] for c in flown.cells)
+    rec = plan_changes(flown, sc, report.changes, report.change_path)
+    assert rec.held_max_pd == max(held)
+    assert rec.max_pd == max(c.pd_expected for c in report.cell_changes)
+    before = plan_changes(plan, sc, without.changes, without.change_path)
+    assert rec.flight_max_pd < 0.5 * before.flight_max_pd
