@@ -573,13 +573,15 @@ def _laid_out_legs(scenario: Scenario, opts: "MissionOptions", chord_end_m, head
 
 BALANCE_SPREADS_M = (0.0, 200.0, 800.0)  # a balanced change is ordered toward the radars this far along the track
 CHANGE_PRICE_STEP_RAD = 0.1  # sampling of the laid-out change when paths are compared (the flown one: the fine step)
+SCREEN_STEP_RAD = 0.3  # the schedule's first look at a change (coarser: a sampled peak, so no higher than the fine one)
 
 
-def _laid_out_price(scenario: Scenario, opts: "MissionOptions", chords: "_Chords", k: int, bits, kind: PdKind):
+def _laid_out_price(scenario: Scenario, opts: "MissionOptions", chords: "_Chords", k: int, bits, kind: PdKind,
+                    phase_step_rad: float = CHANGE_PRICE_STEP_RAD):
     """Pd (``kind``) of change k along a configuration path, laid out as flown (:func:`_laid_out_legs`)."""
     def price(path) -> float:
         ex = change_exposure(_laid_out_legs(scenario, opts, chords.b[k], chords.dirs[k], path, bits), scenario,
-                             phase_step_rad=CHANGE_PRICE_STEP_RAD)
+                             phase_step_rad=phase_step_rad)
         return ex.pd_expected if kind is PdKind.EXPECTED else ex.pd_ideal
 
     price.point = chords.b[k] - 0.5 * scenario.swarm.cruise_speed_m_s * opts.settle_s * chords.dirs[k]
@@ -591,7 +593,8 @@ def _change_cost(plan: Plan, scenario: Scenario, opts: "MissionOptions"):
     """The schedule's ``change_cost`` (:func:`mavstealth.missions.schedule.schedule_formations`):
     the change from formation ``a`` in cell k to ``b`` in cell k + 1 assigned and separated as
     :func:`_assign_slots` does, balanced when asked (as the missions balance it), laid out and
-    priced as flown; 1 where no separation-safe change exists."""
+    priced as flown (``fine`` False: sampled at :data:`SCREEN_STEP_RAD`); 1 where no
+    separation-safe change exists."""
     sw = scenario.swarm
     margin = opts.separation_margin_m
     margin = float(max(2.0 * sw.tolerance_m, sw.separation_margin_m) if margin is None else margin)
@@ -599,14 +602,15 @@ def _change_cost(plan: Plan, scenario: Scenario, opts: "MissionOptions"):
     kind = plan_kind(plan)
     n = plan.uav_count
 
-    def cost(k: int, a, a_bits, b, b_bits, balanced: bool, held_max: float) -> float:
+    def cost(k: int, a, a_bits, b, b_bits, balanced: bool, held_max: float, fine: bool = True) -> float:
         try:
             tr = plan_transition(a, b, sw.min_separation_m, max_expansion=opts.max_expansion, margin_m=margin)
         except MissionError:
             return 1.0
         bits = np.zeros((2, n))  # phase bits: the larger power of both counts (missions.exposure)
         bits[0], bits[1] = a_bits, np.asarray(b_bits)[tr.perm]
-        price = _laid_out_price(scenario, opts, chords, k, bits, kind)
+        price = _laid_out_price(scenario, opts, chords, k, bits, kind,
+                                CHANGE_PRICE_STEP_RAD if fine else SCREEN_STEP_RAD)
         if balanced and opts.change_path is ChangePath.BALANCED:
             path = _balanced(plan, scenario, k, tr.configurations, margin, opts.change_steps, False, price=price,
                              held_max=held_max)

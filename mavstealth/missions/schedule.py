@@ -56,9 +56,9 @@ ALTITUDE_STEP_M = 0.01
 #: L-BFGS iterations of each continuation cell (the planner's warm cells get 40).
 ITERATIONS = 200
 SOURCES = ("planner", "forward", "backward")
-_REPRICE_ROUNDS = 3
+_REPRICE_ROUNDS = 12
 
-ChangeCost = Callable[[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool, float], float]
+ChangeCost = Callable[..., float]  # (k, a, a_bits, b, b_bits, balanced, held_max, fine=True) -> Pd
 
 
 @dataclass(frozen=True)
@@ -261,12 +261,14 @@ def schedule_formations(plan: Plan, scenario: Scenario, change_cost: ChangeCost,
 
     Parameters
     ----------
-    change_cost : callable(k, a, a_bits, b, b_bits, balanced, held_max) -> float
+    change_cost : callable(k, a, a_bits, b, b_bits, balanced, held_max, fine=True) -> float
         The Pd (the plan's kind) of the change from formation ``a`` in cell ``k`` to ``b`` in cell
         ``k + 1`` (offsets (N, 3) and phase bits (N,) in slot order); ``balanced``: as the
-        missions fly a change seen more than ``held_max`` (first every change is priced with
-        ``balanced`` False; the changes a chosen schedule keeps above its held cells are repriced
-        with True, and the choice made again, up to three times).
+        missions fly a change seen more than ``held_max``; ``fine`` False: a quicker screening,
+        sampled more coarsely (a sampled peak: no higher than the fine figure). Every change is
+        first screened; the changes of a chosen schedule are then priced finely, those it keeps
+        above its held cells balanced, and the choice made again, until its changes are all
+        priced so (at most 12 rounds).
     iterations : int
         L-BFGS iterations of each continuation cell.
     backward : bool
@@ -296,25 +298,31 @@ def schedule_formations(plan: Plan, scenario: Scenario, change_cost: ChangeCost,
         return c.figures.pd(kind)
 
     held = [np.array([held_pd(k, c) for c in row]) for k, row in enumerate(cands)]
-    edges = [np.array([[change_cost(k, a.offsets_m, a.phase_bits, b.offsets_m, b.phase_bits, False, 0.0)
+    edges = [np.array([[change_cost(k, a.offsets_m, a.phase_bits, b.offsets_m, b.phase_bits, False, 0.0, fine=False)
                         for b in cands[k + 1]]
                        for a in cands[k]]) for k in range(len(cands) - 1)]
     priced = sum(e.size for e in edges)
+    fine: set[tuple[int, int, int]] = set()
     repriced: set[tuple[int, int, int]] = set()
     for _ in range(_REPRICE_ROUNDS):
         bottleneck, _ = _dp(held, edges, None)
         _, choice = _dp(held, edges, bottleneck * (1 + 1e-9) + 1e-15)
         held_max = max(float(held[k][j]) for k, j in enumerate(choice))
-        todo = [(k, choice[k], choice[k + 1]) for k in range(len(edges))
-                if edges[k][choice[k], choice[k + 1]] > held_max and (k, choice[k], choice[k + 1]) not in repriced]
-        if not todo:
+        chosen = [(k, choice[k], choice[k + 1]) for k in range(len(edges))]
+        screened = [e for e in chosen if e not in fine]
+        todo = [e for e in chosen if e in fine and e not in repriced and edges[e[0]][e[1], e[2]] > held_max]
+        if not screened and not todo:
             break
-        for k, i, j in todo:
+        for k, i, j in screened:  # the chosen changes priced finely
+            fine.add((k, i, j))
+            a, b = cands[k][i], cands[k + 1][j]
+            edges[k][i, j] = change_cost(k, a.offsets_m, a.phase_bits, b.offsets_m, b.phase_bits, False, 0.0)
+        for k, i, j in todo:  # and balanced where still seen more than the held cells
             repriced.add((k, i, j))
             a, b = cands[k][i], cands[k + 1][j]
             p = change_cost(k, a.offsets_m, a.phase_bits, b.offsets_m, b.phase_bits, True, held_max)
             edges[k][i, j] = min(edges[k][i, j], p)
-        priced += len(todo)
+        priced += len(screened) + len(todo)
     bottleneck, _ = _dp(held, edges, None)
     total, choice = _dp(held, edges, bottleneck * (1 + 1e-9) + 1e-15)
     planner_max = max(float(h[0]) for h in held)
