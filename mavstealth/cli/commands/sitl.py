@@ -16,11 +16,12 @@ from mavstealth.cli.commands import COMMANDS
 from mavstealth.cli.options import finite_float, int_in
 
 # what the time-keeping achieved on this SITL build (tests/bench/bench_timekeeping.py, docs/sitl.md)
-TIMEKEEPING_NOTE = ("Measured on this SITL build (x10, cells 0-2, 3 vehicles): relative error mean 0.05 m, "
-                    "p95 0.13 m, 31 % of held-segment samples within 30 mm (without: 0.5-0.7 m, 0 %): the "
-                    "lambda/10 target (>= 95 % within 30 mm) is NOT reached; obstacle: each vehicle's EKF position "
-                    "is biased along track by 0.2-0.5 m at 15 m/s (likely GPS time-stamping), and SITL instances "
-                    "have no shared clock (docs/sitl.md, Time-keeping). "
+TIMEKEEPING_NOTE = ("Measured on this SITL build (x5, cells 0-2, the harness's SITL GPS/EKF parameters, clocks "
+                    "aligned at each script's epoch, i.e. a shared clock): relative error mean 7 mm, p95 17 mm, "
+                    "99.6 % of held-segment samples within 30 mm for 2 vehicles; 3 vehicles mean 8 mm, p95 21 mm, "
+                    "98.0 % (without the time-keeping: 10-11 m, 0 %). Aligned at the switch to AUTO instead, the "
+                    "scripts read their epoch 1-140 ms late (SITL has no shared clock): 0.1-2 m. At x10 on a loaded "
+                    "host the scripting thread can starve for seconds (tests/bench/bench_timekeeping.py names it). "
                     "The schedule's lateness budget (NavigatorDelays) is calibrated for this build.")
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
 HOME_ALT_RANGE_M = (-1000.0, 10000.0)  # AMSL: below the Dead Sea shore to above Everest
@@ -153,7 +154,7 @@ def _timekeeping_scripts(missions, vehicles) -> tuple[dict, set[str]]:
         if fits < len(table.tracks):  # the script's clock is 32-bit microseconds
             table = track_table(m, cells=fits)
             tk_notes.add(f"time-keeping for the first {fits} held segments only: the script's 32-bit "
-                         f"microsecond clock ends {MAX_TIME_US * 1e-6:.0f} s after the start")
+                         f"millisecond clock ends {MAX_TIME_US * 1e-6:.0f} s after the start")
         scripts[v.instance] = {SCRIPT_NAME: lua_script(table)}
     return scripts, tk_notes
 
