@@ -129,16 +129,26 @@ def read_log(path: Path):
 
     _sysid, home, t, ned, mise, auto_s = read_dataflash(path)
     r = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    mstk, mstg, pos = [], [], []
-    while (m := r.recv_match(type=["MSTK", "MSTG", "POS"])) is not None:
+    mstk, mstg, pos, gps, sms = [], [], [], [], {}
+    delay_ms = 0.0
+    while (m := r.recv_match(type=["MSTK", "MSTG", "POS", "GPS", "GPA", "PARM"])) is not None:
         kind = m.get_type()
-        if kind == "POS":
+        if kind == "GPS":
+            gps.append((m.TimeUS, m.Lat, m.Lng, m.Alt))
+        elif kind == "GPA":
+            sms[m.TimeUS] = m.SMS * 1e-3  # the fix's time stamp, the EKF's (last_message_time_ms)
+        elif kind == "PARM":
+            if m.Name == "GPS1_DELAY_MS":
+                delay_ms = float(m.Value)
+        elif kind == "POS":
             pos.append((m.TimeUS * 1e-6, m.Lat, m.Lng, m.Alt))
         elif kind == "MSTK":
             mstk.append((m.TimeUS * 1e-6, int(m.Cell), int(m.Ev), float(m.Tau), float(m.Err), float(m.Blend)))
         else:
             mstg.append((m.TimeUS * 1e-6, float(m.Phi), float(m.Raw), float(m.Spd)))
-    return t, ned, home, mise, auto_s, mstk, np.array(mstg).reshape(-1, 4), np.array(pos).reshape(-1, 4)
+    # GPS fixes: (stamp less GPS1_DELAY_MS s, lat deg, lon deg, alt m), GPS and GPA share a TimeUS
+    fixes = np.array([(sms[tu] - 1e-3 * delay_ms, la, lo, al) for tu, la, lo, al in gps if tu in sms]).reshape(-1, 4)
+    return t, ned, home, mise, auto_s, mstk, np.array(mstg).reshape(-1, 4), np.array(pos).reshape(-1, 4), fixes
 
 
 def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str = "auto"):
@@ -153,7 +163,7 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
     ref = vehicles[0].home[:3]
     tracks = []
     for v, path in zip(vehicles, logs):
-        t, ned, home, mise, auto_s, mstk, mstg, ekf = read_log(path)
+        t, ned, home, mise, auto_s, mstk, mstg, ekf, fixes = read_log(path)
         if auto_s is None:
             raise SystemExit(f"{path}: no switch to AUTO")
         epoch = [s for s, _c, e, *_ in mstk if e == EV_EPOCH]
@@ -169,7 +179,9 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
         tracks.append(dict(ekf_t=(ekf[:, 0] - auto_s) if len(ekf) else np.zeros(0), ekf_enu=ekf_enu, t=t - auto_s,
                            enu=enu, mise={k: s - auto_s for k, s in mise.items()},
                            mstk=[(s - auto_s, *rest) for s, *rest in mstk], auto_s=auto_s,
-                           mstg_t=mstg[:, 0] - auto_s, mstg_phi=mstg[:, 1],
+                           mstg_t=mstg[:, 0] - auto_s, mstg_phi=mstg[:, 1], fix_t=fixes[:, 0] - auto_s,
+                           fix_enu=(np.column_stack(pymap3d.geodetic2enu(fixes[:, 1], fixes[:, 2], fixes[:, 3], *ref))
+                                    if len(fixes) else np.zeros((0, 3))),
                            epoch_after_auto_s=(epoch[0] - switch_s) if epoch else None))
     rows = []
     for k in range(cells):
@@ -216,6 +228,15 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
             truth = np.column_stack([np.interp(tr["ekf_t"][w], tr["t"], tr["enu"][:, a]) for a in range(3)])
             along = (tr["ekf_enu"][w] - truth) @ u
             ekf_bias.append((float(along.mean()), float(along.std())))
+        gps_lag = []  # the GPS fix minus the truth at its stamp less GPS1_DELAY_MS, along track (mean ms, std ms)
+        for tr in tracks:
+            w = (tr["fix_t"] >= lo) & (tr["fix_t"] <= hi)
+            if w.sum() < 10:
+                gps_lag.append(None)
+                continue
+            truth = np.column_stack([np.interp(tr["fix_t"][w], tr["t"], tr["enu"][:, a]) for a in range(3)])
+            along = (tr["fix_enu"][w] - truth) @ u
+            gps_lag.append((float(along.mean()), float(along.std())))
         phis, silences = [], []  # the script's GPS-referenced EKF time offset in the window (mean s),
         for tr in tracks:        # and its longest silence (s between its MSTG records, one per fix)
             w = (tr["mstg_t"] >= lo) & (tr["mstg_t"] <= hi)
@@ -223,7 +244,7 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
             silences.append(float(np.diff(tr["mstg_t"][w]).max()) if w.sum() > 1 else None)
         seg = missions[0].segments[k]
         speed = float(np.linalg.norm(leg)) / max(1e-9, seg.t_exit_s - seg.t_entry_s)
-        rows.append((k, dict(span=(lo, hi), per_uav=per_uav, ekf_bias=ekf_bias, phi=phis, silence=silences,
+        rows.append((k, dict(span=(lo, hi), per_uav=per_uav, ekf_bias=ekf_bias, gps_lag=gps_lag, phi=phis, silence=silences,
                              speed=speed)))
     return rows, tracks
 
@@ -245,6 +266,11 @@ def report(label, rows, tracks, missions, timekeeping: bool, align: str = "auto"
           "mean +- std m per cell: " + "; ".join(
               f"cell {k}: " + ", ".join(f"{m.name} {b[0]:+.3f} +- {b[1]:.3f}" if b else f"{m.name} -"
                                         for m, b in zip(missions, r["ekf_bias"]))
+              for k, r in rows if r is not None))
+    print("     the GPS fixes minus the truth at (their stamp - GPS1_DELAY_MS), along track, as time at the held speed, "
+          "mean +- std ms per cell: " + "; ".join(
+              f"cell {k}: " + ", ".join(f"{m.name} {1e3 * g[0] / r['speed']:+.2f} +- {1e3 * g[1] / r['speed']:.2f}"
+                                        if g else f"{m.name} -" for m, g in zip(missions, r["gps_lag"]))
               for k, r in rows if r is not None))
     if any(p is not None for _k, r in rows if r is not None for p in r["phi"]):
         print("     the scripts' GPS-referenced EKF time offset phi (MSTG), mean ms per cell: " + "; ".join(
@@ -290,6 +316,10 @@ def verdict(rows, tracks, missions, share: float, timekeeping: bool, align: str)
                        + ", ".join(f"{p['uav']} {p['along_mean']:+.3f} m ({p['along_mean'] / r['speed']:+.3f} s)"
                                    for p in r["per_uav"]) + " relative to uav-01")
             continue
+        lags = [g[0] / r["speed"] for g in r["gps_lag"] if g is not None]
+        if len(lags) >= 2 and max(lags) - min(lags) > 1e-3:
+            out.append(f"  cell {k}: the GPS fixes' time stamps differ between the vehicles by "
+                       f"{1e3 * (max(lags) - min(lags)):.1f} ms ({(max(lags) - min(lags)) * r['speed']:.3f} m)")
         biases = [b[0] for b in r["ekf_bias"] if b is not None]
         if len(biases) >= 2:
             spread = max(biases) - min(biases)
