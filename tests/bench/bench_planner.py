@@ -1,7 +1,8 @@
 """Planner benchmark (run by hand: ``python tests/bench/bench_planner.py [--layouts 40] [--skip-scaling]``).
 
 Prints, for the shipped scenario: the whole plan (both modes, every formation synthesis) cold
-and warm, Table 1, the ant colony's gap to Dijkstra over 10 seeds, the planning time against
+and warm, Table 1 (the planner's plan, and the stealth plan as its missions fly it: the formation
+schedule of :mod:`mavstealth.missions.schedule`, with its formation changes), the ant colony's gap to Dijkstra over 10 seeds, the planning time against
 the grid size (20x20, 40x40, 80x80 cells), and with ``--layouts N`` the N-layout study time.
 """
 
@@ -23,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from mavstealth.cli.process_pool import process_map  # noqa: E402
+from mavstealth.missions.build import build_missions  # noqa: E402
 from mavstealth.io.cellmap_cache import DiskCellMapCache  # noqa: E402
 from mavstealth.planning import colony as aco  # noqa: E402
 from mavstealth.planning.planner import cost_graph, plan_scenario, search  # noqa: E402
@@ -74,7 +76,20 @@ def main() -> int:
         t.add_row(plan.mode, f"{m['length_km']:.1f}", f"{m['max_pd']:.4f}", f"{m['mean_pd']:.4f}",
                   f"{m['cumulative_pd']:.4f}", f"{m['pd'][other]['max_pd']:.4f}" if plan.mode == "stealth" else "",
                   *(str(x) for x in paper[plan.mode]))
+    # The missions fly the formation schedule (missions.schedule): the plan as flown, its changes priced.
+    t_build = time.perf_counter()
+    report = build_missions(cold.stealth, scenario)
+    t_build = time.perf_counter() - t_build
+    m = report.plan.metrics if report.plan is not None else cold.stealth.metrics
+    kind = getattr(m["planned_with"], "value", m["planned_with"])
+    changes = [getattr(c, f"pd_{kind}") for c in report.cell_changes]
+    other = "expected" if kind == "ideal" else "ideal"
+    t.add_row("stealth as flown", f"{m['length_km']:.1f}", f"{m['max_pd']:.4f}", f"{m['mean_pd']:.4f}",
+              f"{m['cumulative_pd']:.4f}", f"{m['pd'][other]['max_pd']:.4f}", "", "", "")
     console.print(t)
+    console.print(f"stealth as flown (formation schedule, missions built in {t_build:.1f} s): held max Pd "
+                  f"{m['max_pd']:.4f} ({kind}); {len(changes)} changes, largest {max(changes, default=0.0):.4f}, "
+                  f"{sum(p > m['max_pd'] for p in changes)} above the held max")
     s_len = cold.stealth.metrics["length_km"]
     console.print(f"stealth length vs straight line 282.8 km: {100 * (s_len / 282.8 - 1):+.2f} %; "
                   f"vs this scenario's start-goal line {cold.stealth.metrics['straight_line_km']:.1f} km: "
