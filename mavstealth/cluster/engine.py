@@ -17,12 +17,25 @@ from typing import Iterator
 from mavstealth.model.errors import MavstealthError
 
 LOOPBACK_HTTP = "127.0.0.1:0"
-#: Dask's nannies give their workers ``MALLOC_TRIM_THRESHOLD_=65536`` (to hand memory back), which
-#: also switches off glibc's dynamic mmap threshold: numpy's large temporaries are then mapped and
-#: unmapped on every operation. Measured on a plan of the shipped scenario (10 km grid): 13-17 CPU s
-#: per task on such a worker against 11-13 s in a plain process; without it 12.6-13.7 s.
-#: ``dask worker`` users set ``DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_=None``.
-WORKER_ENVIRON = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+#: The local workers' Dask settings: a plan is one long task of many short numpy calls, and what
+#: wakes a worker's other threads costs it dearly. Measured on a plan of the shipped scenario
+#: (10 km grid, quiet machine): 5.9 s direct, 8.6 s on a default worker (+45 %), 11.2 against
+#: 10.8 s (+4 %) with these:
+#:
+#: * the statistical profiler off (it samples the running task's stack every 10 ms), the
+#:   event-loop tick at 1 s (20 ms), the system and memory monitors at 5 s and 1 s;
+#: * no ``MALLOC_TRIM_THRESHOLD_=65536`` from the nanny: it switches off glibc's dynamic mmap
+#:   threshold, so numpy's large temporaries are mapped and unmapped on every operation.
+#:
+#: ``dask worker`` users set the same through the environment (README): e.g.
+#: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``.
+WORKER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
 _ADDRESS = re.compile(r"^(tcp|tls)://[A-Za-z0-9_.\-\[\]:]+:\d{1,5}$")
 
 
@@ -66,7 +79,7 @@ def study_client(scheduler: str | None = None, workers: int | None = None, *, pr
     # transport. The scheduler and the workers always serve HTTP (health, metrics; the dashboard
     # needs bokeh): on 127.0.0.1 at a free port, never the machine's other addresses or 8787.
     where = {"host": "127.0.0.1"} if processes else {}
-    with dask.config.set(WORKER_ENVIRON), LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, dashboard_address=LOOPBACK_HTTP,
+    with dask.config.set(WORKER_CONFIG), LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, dashboard_address=LOOPBACK_HTTP,
                       worker_dashboard_address=LOOPBACK_HTTP, silence_logs=logging.ERROR, **where) as cluster, \
             Client(cluster) as client:
         yield client

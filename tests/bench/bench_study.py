@@ -5,9 +5,9 @@
 Side by side in one run, each through the command line (``mavstealth study``, cold: ``--no-cache``),
 the load average printed beside every figure:
 
-* ``--overhead N``: the per-task cost of the Dask path against a direct call: the same N tasks
-  (the shipped scenario on a 10 km grid) evaluated here one after the other, then on a warmed-up
-  one-worker LocalCluster; overhead = (Dask wall - direct wall) / N as a share of the median task;
+* ``--overhead N``: the per-task cost of the Dask path against a direct call: N tasks (the
+  shipped scenario on a 10 km grid), each evaluated here and then submitted to a warmed-up
+  one-worker LocalCluster, in turn; the median of (Dask submit-to-result / direct - 1);
 * ``--trade``: the trade study, 4 bands x 4 tolerances x 10 random layouts (160 plans), plotted
   (``DIR/trade``), with the tolerance at which each band's stealth advantage disappears;
 * ``--layouts N``: the N-layout Table 2 study on 2 local workers, then on 1 (``DIR/table2-w2``,
@@ -50,6 +50,8 @@ def timed_cli(args: list[str]) -> tuple[int, float]:
 
 
 def overhead(n: int) -> None:
+    """Each task directly here, then submitted to a warmed-up one-worker LocalCluster, in turn
+    (so that the load of the shared machine drifts alike over both)."""
     from mavstealth.cluster.engine import study_client
     from mavstealth.cluster.worker import run_task
     from mavstealth.planning.cost_map import SynthesisSettings
@@ -60,30 +62,28 @@ def overhead(n: int) -> None:
                      start=replace(base.start, x_km=5.0, y_km=5.0), goal=replace(base.goal, x_km=195.0, y_km=195.0))
     settings = SynthesisSettings()
     tasks = study_tasks(coarse, random_count=n, seed=3, scenario_layout=False, settings=settings)
-    say(f"overhead: {n} tasks (shipped scenario, 10 km grid), direct calls in this process")
-    direct = []
-    t0 = time.perf_counter()
-    for t in tasks:
-        t1 = time.perf_counter()
-        evaluate_task(t, settings=settings)
-        direct.append(time.perf_counter() - t1)
-    direct_wall = time.perf_counter() - t0
-    say(f"direct: {direct_wall:.2f} s, median task {statistics.median(direct):.2f} s")
+    say(f"overhead: {n} tasks (shipped scenario, 10 km grid), each a direct call here, then on a 1-worker "
+        f"LocalCluster (submit to result)")
+    direct, via, inside = [], [], []
     with study_client(workers=1) as client:
         t1 = time.perf_counter()
         client.submit(run_task, tasks[0], settings, None, False, key="warm-up", pure=False).result()
-        warm = time.perf_counter() - t1
-        t0 = time.perf_counter()
-        futures = [client.submit(run_task, t, settings, None, False, key=f"o-{t.task_id}", pure=False) for t in tasks]
-        results = client.gather(futures)
-        dask_wall = time.perf_counter() - t0
-    inside = [r.seconds for r in results]
-    per_task = (dask_wall - direct_wall) / n
-    say(f"Dask (1 worker, warmed up in {warm:.1f} s): {dask_wall:.2f} s, median task on the worker "
-        f"{statistics.median(inside):.2f} s; overhead per task {per_task * 1e3:+.0f} ms = "
-        f"{100 * per_task / statistics.median(direct):+.2f} % of the median task (target < 5 %); "
-        f"submit-to-result minus the worker's own time: "
-        f"{1e3 * (dask_wall - sum(inside)) / n:+.0f} ms per task")
+        say(f"worker warmed up (imports, one task) in {time.perf_counter() - t1:.1f} s")
+        for i, t in enumerate(tasks):
+            t1 = time.perf_counter()
+            evaluate_task(t, settings=settings)
+            direct.append(time.perf_counter() - t1)
+            t1 = time.perf_counter()
+            r = client.submit(run_task, t, settings, None, False, key=f"o-{t.task_id}", pure=False).result()
+            via.append(time.perf_counter() - t1)
+            inside.append(r.seconds)
+            say(f"task {i + 1}: direct {direct[-1]:.2f} s, Dask {via[-1]:.2f} s (on the worker {r.seconds:.2f} s)")
+    ratio = [v / d - 1 for v, d in zip(via, direct)]
+    transport = [v - w for v, w in zip(via, inside)]
+    say(f"per-task overhead of the Dask path: median {100 * statistics.median(ratio):+.2f} % of the direct call "
+        f"(per task {', '.join(f'{100 * x:+.1f}' for x in ratio)} %; target < 5 %); submit-to-result minus the "
+        f"worker's own time: median {1e3 * statistics.median(transport):.0f} ms per task; median task "
+        f"{statistics.median(direct):.2f} s direct")
 
 
 def trade(out: Path) -> None:
