@@ -73,7 +73,11 @@ def cluster_processes(tmp_path):
     single-threaded workers (stopped after, by PID)."""
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
-    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False", PYTHONPATH=os.pathsep.join(sys.path))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path),
+               # the worker settings the README gives dask worker users (mavstealth.cluster.engine.WORKER_CONFIG)
+               DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False", DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL="1s",
+               DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__INTERVAL="5s",
+               DASK_DISTRIBUTED__WORKER__MEMORY__MONITOR_INTERVAL="1s")
     logs = tmp_path / "dask-logs"
     logs.mkdir()
     procs = []
