@@ -370,7 +370,7 @@ def test_changes_priced_on_request(cli, tiny, tmp_path):
     assert r.returncode == 0, r.stderr
     stealth, baseline = table(tmp_path / "c")
     assert stealth["pd_source"] == "held+changes" and 0.0 <= stealth["change_max_pd"] <= 1.0
-    assert stealth["cumulative_pd_with_changes"] >= stealth["cumulative_pd"] - 1e-12
+    assert 0.0 <= stealth["cumulative_pd_with_changes"] <= 1.0 and 0.0 <= stealth["held_max_pd_flown"] <= 1.0
     assert baseline["pd_source"] == "held" and math.isnan(baseline["change_max_pd"])
 
 

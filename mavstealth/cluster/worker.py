@@ -41,14 +41,15 @@ def cache_for(cache_dir: str | None, use_cache: bool, worker: str) -> DiskCellMa
     return DiskCellMapCache(cache_dir.replace("{worker}", safe_file_name(worker, "worker")))
 
 
-def price_changes(plan: Plan, scenario: Scenario) -> tuple[float, float]:
-    """Max Pd over the plan's formation changes and the cumulative Pd of its cells and changes."""
+def price_changes(plan: Plan, scenario: Scenario) -> tuple[float, float, float]:
+    """Max Pd over the plan's formation changes, the cumulative Pd of its cells and changes and
+    the held cells' max Pd, of the plan as its missions fly it."""
     from mavstealth.missions.build import build_missions
     from mavstealth.missions.exposure import plan_changes
 
     report = build_missions(plan, scenario)
     pc = plan_changes(report.plan or plan, scenario, report.changes, report.change_path)  # as flown (missions.schedule)
-    return float(pc.max_pd), float(pc.cumulative_pd)
+    return float(pc.max_pd), float(pc.cumulative_pd), float(pc.held_max_pd)
 
 
 def run_task(task: StudyTask, settings: SynthesisSettings, cache_dir: str | None, use_cache: bool) -> TaskResult:

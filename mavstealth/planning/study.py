@@ -83,12 +83,14 @@ PD_KINDS = ("ideal", "expected", "baseline")
 
 #: What a task's rows say about formation changes (column ``pd_source``).
 HELD_ONLY = "held"  # the held segments' figures; formation changes not priced
-WITH_CHANGES = "held+changes"  # the changes priced too (``change_max_pd``, ``cumulative_pd_with_changes``)
+WITH_CHANGES = "held+changes"  # the changes priced too (``change_max_pd``, ``cumulative_pd_with_changes``,
+#                                ``held_max_pd_flown``: of the plan as its missions fly it)
 
-#: ``price_changes(plan, scenario) -> (max Pd over the changes, cumulative Pd of cells and changes)``:
-#: the missions stage's pricing of the stealth plan's formation changes (given by the edge, which
-#: may import :mod:`mavstealth.missions`; the planning core does not).
-ChangePricer = Callable[[Plan, Scenario], tuple[float, float]]
+#: ``price_changes(plan, scenario) -> (max Pd over the changes, cumulative Pd of cells and changes,
+#: max Pd of the held cells)``, all of the plan as its missions fly it (the missions stage may
+#: reschedule formations): the missions stage's pricing of the stealth plan's formation changes
+#: (given by the edge, which may import :mod:`mavstealth.missions`; the planning core does not).
+ChangePricer = Callable[[Plan, Scenario], tuple[float, float, float]]
 
 
 @dataclass(frozen=True)
@@ -179,7 +181,7 @@ def study_tasks(scenario: Scenario, *, random_count: int = 0, seed: int | None =
     return tuple(tasks)
 
 
-def _mode_row(task: StudyTask, plan: Plan, mode: str, change: tuple[float, float] | None) -> dict[str, Any]:
+def _mode_row(task: StudyTask, plan: Plan, mode: str, change: tuple[float, float, float] | None) -> dict[str, Any]:
     m: PlanMetrics = plan.metrics
     sc = task.scenario
     row: dict[str, Any] = {"task": task.task_id, "point": task.point_index, "point_label": task.point.label}
@@ -208,6 +210,7 @@ def _mode_row(task: StudyTask, plan: Plan, mode: str, change: tuple[float, float
     row["pd_source"] = WITH_CHANGES if change is not None else HELD_ONLY
     row["change_max_pd"] = float(change[0]) if change is not None else math.nan
     row["cumulative_pd_with_changes"] = float(change[1]) if change is not None else math.nan
+    row["held_max_pd_flown"] = float(change[2]) if change is not None else math.nan
     return row
 
 
