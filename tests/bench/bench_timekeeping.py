@@ -1,8 +1,9 @@
 """Benchmark: the formation in the held segments on ArduCopter SITL, with and without the
-onboard time-keeping (issue 12 item 4). Run by hand (2 or 3 instances, 2-5 min wall each flight):
+onboard time-keeping (issue 12 item 4). Run by hand (2 or 3 instances, 2-5 min wall each flight;
+at x5 through 3 cells 4.5 min, so run ``--mode with`` and ``--mode without`` separately):
 
     MAVSTEALTH_ARDUCOPTER_SITL=../shared/ardupilot-sitl/arducopter \\
-        python tests/bench/bench_timekeeping.py [--missions DIR] [--uavs 2] [--speedup 10] [--cells 3] \\
+        python tests/bench/bench_timekeeping.py [--missions DIR] [--uavs 2] [--speedup 5] [--cells 3] \\
             [--mode both|with|without] [--gps-gain 0.3] [--param NAME=VALUE ...] [--workdir DIR] [--logs DIR]
 
 uav-01..N fly their missions, cut after cell CELLS-1 (``sim.sitl.harness.through_cells``), uploaded and started together
@@ -17,6 +18,14 @@ is from the last vehicle's entry to the first vehicle's exit: ``MISE`` item star
 time-keeping, the script's ``MSTK`` entry/exit events with it. The error is the relative
 position of uav-k to uav-01 against the planned one (from the waypoints as ArduPilot stores
 them): per cell and pair, mean / 95th percentile / max, and the share of samples <= 30 mm.
+Then the diagnosis per vehicle: its EKF position against the truth, its GPS fixes against the
+truth at their stamp, the script's GPS-referenced EKF time offset ``phi`` and its silences, and
+a verdict that names what kept the target from being met, as measured.
+
+Measured 06:00-06:35 (x5, cells 0-2 of the shipped plan of 05:30, aligned at the scripts' epochs):
+2 vehicles mean 7 mm / p95 17 mm / 99.6 % within 30 mm, 3 vehicles 8 mm / 21 mm / 98.0 %;
+without the time-keeping 10-11 m, 0 %. At x10 on a loaded 2-core host 93-96 %: the scripting
+thread starves (``silent`` in the verdict).
 """
 
 from __future__ import annotations
@@ -349,7 +358,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--missions", help="plan directory (default: `mavstealth run ... --no-sim` into the workdir)")
     ap.add_argument("--uavs", type=int, default=2, help="uav-01..N (default 2, at most 3)")
-    ap.add_argument("--speedup", type=float, default=10.0, help="SITL speed-up (default 10)")
+    ap.add_argument("--speedup", type=float, default=5.0, help="SITL speed-up (default 5; x10 starves the Lua thread on 2 loaded cores)")
     ap.add_argument("--cells", type=int, default=3, help="fly through cells 0..CELLS-1 (default 3)")
     ap.add_argument("--mode", choices=("both", "with", "without"), default="both")
     ap.add_argument("--timeout", type=float, default=480.0, help="wall seconds per flight (default 480)")
