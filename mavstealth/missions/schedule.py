@@ -68,7 +68,8 @@ class HeldFigures:
     ``pd_ideal`` / ``pd_expected`` (R,) per radar (0 where it does not see the cell),
     ``peak_rel_db`` / ``mean_rel_db`` (R,) the worst / mean ``|AF|^2/N`` over each radar's
     sectors (nan: not visible), ``overall_mean_rel_db`` over all sectors, and the total tolerance
-    (ball radius, m) that keeps that mean within 1 dB.
+    (ball radius, m) that keeps that mean within 1 dB. ``expected_peak_rel_db`` (R,): the peak
+    under the total positioning error, as ``pd_expected`` is taken from (nan: not visible).
     """
 
     pd_ideal: np.ndarray
@@ -77,6 +78,7 @@ class HeldFigures:
     mean_rel_db: np.ndarray
     overall_mean_rel_db: float
     required_tolerance_m: float
+    expected_peak_rel_db: np.ndarray | None = None
 
     def pd(self, kind: PdKind) -> float:
         """Combined Pd over the radars, ideal or expected."""
@@ -166,7 +168,7 @@ def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m,
     vis = np.flatnonzero(spans.visible[c])
     nan = np.full(n_r, np.nan)
     if not vis.size:
-        return HeldFigures(np.zeros(n_r), np.zeros(n_r), nan, nan.copy(), math.nan, math.inf)
+        return HeldFigures(np.zeros(n_r), np.zeros(n_r), nan, nan.copy(), math.nan, math.inf, nan.copy())
     sectors, groups = _sectors(spans, c, vis)
     bounds = formation.sector_bounds(offsets_m, sw.wavelength_m, phase_bits, sectors, box_m,
                                      oversample=EVALUATE_OVERSAMPLE, refine=formation.PEAK_REFINE_STARTS)
@@ -183,16 +185,18 @@ def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m,
     sigma = sw.uav_count * sw.uav_rcs_m2
     el = np.maximum(np.abs(np.nan_to_num(spans.el_min_rad[c])), np.abs(np.nan_to_num(spans.el_max_rad[c])))
     pd_i, pd_e = np.zeros(n_r), np.zeros(n_r)
+    peak_e_db = nan.copy()
     det = scenario.detection
     for r in vis:
         rel = 10 ** (peak_db[r] / 10)
         rel_e = scattering.expected_power(rel * sw.uav_count, sw.uav_count, planning_los_std_m(scenario, el[r]),
                                           sw.wavelength_m) / sw.uav_count
+        peak_e_db[r] = float(to_db(rel_e))
         for out, x in ((pd_i, rel), (pd_e, rel_e)):
             out[r] = float(detection.pd_radar(scenario.radars[r], sw.wavelength_m, spans.range_min_m[c, r], sigma * x,
                                               det.model, det.albersheim_low_snr))
     return HeldFigures(pd_i, pd_e, peak_db, mean_db, float(to_db(overall)),
-                       float(scattering.tolerance_from_los_std(req_los)))
+                       float(scattering.tolerance_from_los_std(req_los)), peak_e_db)
 
 
 def continuation(plan: Plan, scenario: Scenario, spans: threat.ThreatMap, *, backward: bool = False,
@@ -361,6 +365,9 @@ def _cell(cell: PlannedCell, c: Candidate, scenario: Scenario, kind: PdKind) -> 
         suppression_db=worst_mean, expected_suppression_db=expected_db(worst_mean),
         required_tolerance_m=f.required_tolerance_m, peak_suppression_db=worst_peak,
         expected_peak_suppression_db=expected_db(worst_peak), required_flight_tolerance_m=flight_tol,
+        peak_db_per_radar=tuple(float(x) for x in f.peak_rel_db),
+        expected_peak_db_per_radar=(() if f.expected_peak_rel_db is None
+                                    else tuple(float(x) for x in f.expected_peak_rel_db)),
     )
 
 

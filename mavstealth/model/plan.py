@@ -298,6 +298,10 @@ class PlannedCell:
     is carried (0: the encoding alone is too much). ``margin_az_deg`` / ``margin_el_deg``: the
     largest angular margin the cell's threat sectors are padded by over the radars that see it
     (:mod:`mavstealth.physics.threat`, "Robust sectors"; nan: not recorded).
+    ``peak_db_per_radar`` / ``expected_peak_db_per_radar`` (R,): the worst ``|AF|^2/N`` (dB)
+    over each scenario radar's padded sector, ideal and under the total positioning error, as
+    the cell's Pd per radar is taken from (nan: the radar does not see the cell; ``()``: not
+    recorded, a plan written before them).
     """
 
     ix: int
@@ -318,6 +322,8 @@ class PlannedCell:
     required_flight_tolerance_m: float = math.nan  # required_tolerance_m less the encoding (nan: not recorded)
     margin_az_deg: float = math.nan  # threat sector padding, azimuth (nan: not recorded)
     margin_el_deg: float = math.nan  # threat sector padding, elevation (nan: not recorded)
+    peak_db_per_radar: tuple[float, ...] = ()  # ideal, one per scenario radar (nan: unseen; (): not recorded)
+    expected_peak_db_per_radar: tuple[float, ...] = ()  # the same under the total positioning error
 
     def __post_init__(self):
         offsets = np.array(self.offsets_m, dtype=float)
@@ -441,9 +447,12 @@ def _cell_to_dict(c: PlannedCell) -> dict[str, Any]:
         "peak_suppression_db": c.peak_suppression_db,
         "expected_peak_suppression_db": _json_num(c.expected_peak_suppression_db),
     } | ({} if math.isnan(c.required_flight_tolerance_m) else {  # not recorded: left out
-        "required_flight_tolerance_m": _json_num(c.required_flight_tolerance_m)}) | {  # inf: null
+        "required_flight_tolerance_m": _json_num(c.required_flight_tolerance_m)}) | ({  # inf: null
         k: v for k, v in (("margin_az_deg", c.margin_az_deg), ("margin_el_deg", c.margin_el_deg))
-        if not math.isnan(v)}  # not recorded: left out
+        if not math.isnan(v)}) | {  # not recorded: left out
+        k: [_json_num(x) for x in v] for k, v in (("peak_db_per_radar", c.peak_db_per_radar),
+                                                 ("expected_peak_db_per_radar", c.expected_peak_db_per_radar))
+        if v}  # per radar, null: unseen; not recorded: left out
 
 
 def _json_num(x: float) -> float | None:
@@ -472,6 +481,8 @@ def _cell_from_dict(d: dict[str, Any]) -> PlannedCell:
         required_flight_tolerance_m=_flight_tol(d),
         margin_az_deg=_num(d.get("margin_az_deg")),
         margin_el_deg=_num(d.get("margin_el_deg")),
+        peak_db_per_radar=tuple(_num(x) for x in d.get("peak_db_per_radar", ())),
+        expected_peak_db_per_radar=tuple(_num(x) for x in d.get("expected_peak_db_per_radar", ())),
     )
 
 

@@ -306,6 +306,7 @@ def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.nda
     sw = scenario.swarm
     flight_tol = cellcost.flight_tolerance_m(fig.required_tolerance_m, scenario)
     margin_az_deg, margin_el_deg = threat.margins_deg()
+    peak_i, peak_e = radar_peak_db(scenario, threat, path, fig.peak_rel_db)
     cells = []
     for j, node in enumerate(path):
         ix, iy = grid.cell(int(node))
@@ -334,8 +335,26 @@ def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.nda
             required_flight_tolerance_m=float(flight_tol[j]),
             margin_az_deg=float(margin_az_deg[node]),
             margin_el_deg=float(margin_el_deg[node]),
+            peak_db_per_radar=tuple(float(x) for x in peak_i[j]),
+            expected_peak_db_per_radar=tuple(float(x) for x in peak_e[j]),
         ))
     return cells
+
+
+def radar_peak_db(scenario, threat, path, peak_rel_db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per path cell and radar (P, R), the worst ``|AF|^2/N`` (dB) the cell's Pd is taken from, ideal
+    and expected under the total positioning error (LOS std at the radar's elevation, as
+    :func:`mavstealth.planning.cost_map.pd_per_radar`'s callers take it); nan where the radar does not
+    see the cell. A visible radar without a figure (a saturated cell) counts as the incoherent swarm
+    (0 dB), as in the cost."""
+    vis = threat.visible[path]
+    ideal = np.where(vis, np.nan_to_num(peak_rel_db, nan=0.0), np.nan)
+    el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
+    sw = scenario.swarm
+    rel_e = cellcost.expected_rel_los(10 ** (np.nan_to_num(ideal, nan=0.0) / 10), sw.uav_count,
+                                      cellcost.planning_los_std_m(scenario, el), sw.wavelength_m)
+    expected = np.where(vis, 10 * np.log10(np.maximum(rel_e, 1e-30)), np.nan)
+    return ideal, expected
 
 
 def _plan_metrics(scenario, grid, cmap: CellMap, found: Search, mode: PlanMode, planned_with: PdKind,

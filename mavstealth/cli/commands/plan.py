@@ -3,7 +3,8 @@
 Writes ``DIR/plan.json`` (the stealth plan: cell path, one formation per cell, per-cell Pd in
 both modes, metrics, ant colony gap), ``DIR/plan-baseline.json`` (the baseline plan, same
 format) and ``DIR/map.png`` (Fig. 4-like), then prints a summary table, the stealth cells
-(ideal and expected Pd, the tolerance the ideal nulls need) and the error budget.
+(ideal and expected Pd, the tolerance the ideal nulls need), the error budget, the missions and
+the detection range the formations, as flown, take from each radar.
 """
 
 from __future__ import annotations
@@ -202,5 +203,9 @@ def run(args: argparse.Namespace) -> int:
     print_summary(console, outcome, files)
     from mavstealth.io.mission_files import write_missions_for_plan  # per-UAV missions (docs/missions.md)
 
-    print_mission_report(write_missions_for_plan(out, outcome.stealth, scenario), out, console)
+    report = write_missions_for_plan(out, outcome.stealth, scenario)
+    print_mission_report(report, out, console)
+    from mavstealth.cli.range_table import range_table
+
+    console.print(range_table(report.plan if report.plan is not None else outcome.stealth, scenario))
     return 0

@@ -229,6 +229,10 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
     for name, path in outcome.files.items():
         table.add_row(name, path)
     console.print(table)
+    if outcome.plan is not None:  # the plan as flown (missions.schedule) once the missions are built
+        from mavstealth.cli.range_table import range_table
+
+        console.print(range_table(outcome.plan, scenario))
     console.print(f"next: mavstealth review {log_path} --plot {log_path.parent / 'plots'}")
 
 
