@@ -157,4 +157,4 @@ def test_run_prints_the_range_table(small_path, tmp_path, cli):
 def test_plan_prints_the_range_table(small_path, tmp_path, cli):
     res = cli("plan", small_path, "--out", tmp_path / "out", "--no-png")
     assert res.returncode == 0, res.stderr
-    assert "detection range the formations take from each radar (stealth, as flown)" in res.stdout
+    assert "detection range the formations take from each radar" in res.stdout and "plain km" in res.stdout
