@@ -2,7 +2,8 @@
 
 Prints, for the shipped scenario: the whole plan (both modes, every formation synthesis) cold
 and warm, Table 1 (the planner's plan, and the stealth plan as its missions fly it: the formation
-schedule of :mod:`mavstealth.missions.schedule`, with its formation changes), the ant colony's gap to Dijkstra over 10 seeds, the planning time against
+schedule of :mod:`mavstealth.missions.schedule`, with its formation changes) and the detection range
+the formations as flown take from each radar (:mod:`mavstealth.planning.range_report`), the ant colony's gap to Dijkstra over 10 seeds, the planning time against
 the grid size (20x20, 40x40, 80x80 cells), and with ``--layouts N`` the N-layout study time.
 """
 
@@ -24,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from mavstealth.cli.process_pool import process_map  # noqa: E402
+from mavstealth.cli.range_table import range_table  # noqa: E402
 from mavstealth.missions.build import build_missions  # noqa: E402
 from mavstealth.io.cellmap_cache import DiskCellMapCache  # noqa: E402
 from mavstealth.planning import colony as aco  # noqa: E402
@@ -90,6 +92,8 @@ def main() -> int:
     console.print(f"stealth as flown (formation schedule, missions built in {t_build:.1f} s): held max Pd "
                   f"{m['max_pd']:.4f} ({kind}); {len(changes)} changes, largest {max(changes, default=0.0):.4f}, "
                   f"{sum(p > m['max_pd'] for p in changes)} above the held max")
+    # What stealth honestly remains: the detection range the formations, as flown, take from each radar.
+    console.print(range_table(report.plan if report.plan is not None else cold.stealth, scenario))
     s_len = cold.stealth.metrics["length_km"]
     console.print(f"stealth length vs straight line 282.8 km: {100 * (s_len / 282.8 - 1):+.2f} %; "
                   f"vs this scenario's start-goal line {cold.stealth.metrics['straight_line_km']:.1f} km: "
