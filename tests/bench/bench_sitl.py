@@ -102,7 +102,9 @@ def bench_sim(missions, backend: str) -> list[tuple[str, str]]:
     to sim vehicles that pymavlink had just started)."""
     sim_port = free_udp_base(len(missions))
     proc = subprocess.Popen([sys.executable, "-m", "mavstealth", "sim", "serve", "--count", str(len(missions)),
-                             "--base-port", str(sim_port), "--autopilot", "ardupilot"],
+                             "--base-port", str(sim_port), "--autopilot", "ardupilot",
+                             # the scenario's vehicle limits, which the upload's flight-parameter check reads
+                             "--scenario", str(HERE.parents[1] / "missions" / "paper-six-radars.toml")],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _say(f"sim serve, {backend}")
