@@ -8,7 +8,8 @@ import pytest
 
 from mavstealth.io.timekeeping_files import MAX_TIME_US, lua_script
 from mavstealth.missions.build import build_missions
-from mavstealth.missions.timekeeping import (HeldTrack, NavigatorDelays, TimekeepingError, track_table)
+from mavstealth.missions.timekeeping import (MS_PER_WEEK, GpsEpoch, HeldTrack, NavigatorDelays, TimekeepingError,
+                                            gps_epoch, start_wait_ms, track_table)
 from mavstealth.model.mission_item import Autopilot
 
 from missions_support import make_plan
@@ -121,3 +122,57 @@ def test_through_cells_cuts_after_the_last_cell_and_keeps_a_valid_mission(missio
     assert track_table(cut).tracks == track_table(m, cells=2).tracks
     with pytest.raises(SitlError, match="cells 0"):
         through_cells(m, 0)
+
+
+# --- the GPS epoch -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("ms, expected", [
+    (283_684_800, (2449, 283_686_000)),   # + 1 s = ...5800 -> the next even second
+    (283_685_000, (2449, 283_686_000)),   # + 1 s lands on a boundary: that boundary
+    (283_685_001, (2449, 283_688_000)),
+    (0, (2449, 2000)),
+    (MS_PER_WEEK - 1001, (2450, 0)),      # the week rolls over
+    (MS_PER_WEEK - 1, (2450, 2000)),
+])
+def test_gps_epoch_is_the_next_whole_period_at_least_the_lead_after_auto(ms, expected):
+    assert gps_epoch(2449, ms) == expected
+    week, e = gps_epoch(2449, ms)
+    lead = (week - 2449) * MS_PER_WEEK + e - ms
+    assert isinstance(e, int) and e % 2000 == 0 and 1000 <= lead < 3000
+
+
+def test_gps_epoch_other_period_and_lead_and_its_schedule_time():
+    rule = GpsEpoch(period_s=5, lead_s=3)
+    assert gps_epoch(10, 7_000, rule) == (10, 10_000)
+    assert gps_epoch(10, 7_001, rule) == (10, 15_000)
+    assert rule.schedule_ms == 5500 and GpsEpoch().schedule_ms == 2000
+    for bad in (0, 61, 1.5):
+        with pytest.raises(TimekeepingError):
+            GpsEpoch(period_s=bad)
+    with pytest.raises(TimekeepingError):
+        gps_epoch(2449, MS_PER_WEEK)
+
+
+@pytest.mark.parametrize("ms", range(0, 4000, 10))
+def test_start_wait_keeps_every_vehicle_inside_one_period(ms):
+    spread = 150
+    wait = start_wait_ms(ms, spread)
+    assert 0 <= wait < 2000
+    first, last = gps_epoch(2449, ms + wait), gps_epoch(2449, ms + wait + spread)
+    assert first == last  # no vehicle of the spread picks another boundary
+    if wait == 0:
+        return
+    assert start_wait_ms(ms + wait, spread) == 0
+
+
+def test_script_epoch_logic_is_in_the_text_and_off_by_default(missions):
+    table = track_table(missions[0])
+    default = lua_script(table)
+    assert "local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = 0, 1000, 0, 0" in default
+    text = lua_script(table, gps_epoch=GpsEpoch(period_s=4, lead_s=2))
+    assert "local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = 1, 4000, 2000, 4000" in text
+    for needle in ("gps:time_week(g)", "gps:time_week_ms(g)", "gps:last_message_time_ms(g)",
+                   "((now_ms + EPOCH_M_MS + EPOCH_N_MS - 1) // EPOCH_N_MS) * EPOCH_N_MS",
+                   'logger:write("MSTE"', "epoch at the AUTO switch"):
+        assert needle in text, needle
+    assert text.replace("1, 4000, 2000, 4000", "0, 1000, 0, 0") == default

@@ -8,8 +8,24 @@ and needs ``SCR_ENABLE 1`` and a reboot.
 
 What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/docs.lua``):
 
-- the epoch of the shared clock is the vehicle's first switch to AUTO (the synchronized start,
-  ``MISSION_START`` to every vehicle at once), read from ``micros()`` at 1 kHz;
+- the epoch of the shared clock is, by default, the vehicle's first switch to AUTO (the
+  synchronized start, ``MISSION_START`` to every vehicle at once), read from ``micros()`` at
+  1 kHz: each script sees AUTO 1-140 ms late and the start reaches the vehicles 0.3-8.8 ms
+  apart, which is 15-2000 mm at 15 m/s. With ``gps_epoch``
+  (:class:`~mavstealth.missions.timekeeping.GpsEpoch`) it is a GPS time instead, the same on
+  every vehicle: when the script sees AUTO it reads GPS time (the last fix's
+  ``gps:time_week_ms`` plus ``millis()`` since its ``gps:last_message_time_ms``: GPS time and
+  the boot clock differ by a constant, so this is exact to the ms, and a receiver's lag is the
+  same for the whole fleet), takes the next whole ``period_s`` boundary at least ``lead_s``
+  ahead (:func:`~mavstealth.missions.timekeeping.gps_epoch`, the same rule in integers) and
+  sets its clock so that the schedule reads ``GpsEpoch.schedule_ms`` there; logged as ``MSTE``
+  (GPS week, epoch ms of week, its boot ms, lead s, GPS ms of week when AUTO was seen). Why
+  derived rather than given by the ground station (``SCR_USERn``): nothing has to be written
+  to the vehicles seconds before the start, a float32 parameter cannot hold ms of week, and
+  the rule needs no link; its one hazard, vehicles on either side of a boundary, is excluded
+  by ``lead_s`` >> the start spread plus the AUTO lateness and by the ground side sending
+  ``MISSION_START`` clear of a boundary (:func:`~mavstealth.missions.timekeeping.start_wait_ms`).
+  Without a 3D fix the script falls back to the AUTO epoch and says so (STATUSTEXT);
 - when AUTO starts the settle leg of a held segment (current nav index = entry seq) it
   switches to GUIDED and sends, at 100 Hz, position and velocity targets
   (``vehicle:set_target_posvel_NED``) on the straight schedule from the entry waypoint to the
@@ -39,7 +55,7 @@ microseconds; the table's times are integer ms + us, turned into seconds only as
 
 from __future__ import annotations
 
-from mavstealth.missions.timekeeping import TimekeepingTable
+from mavstealth.missions.timekeeping import GpsEpoch, TimekeepingTable
 
 SCRIPT_NAME = "mavstealth_timekeeping.lua"
 MAX_TIME_MS = 2**31 - 1
@@ -57,6 +73,10 @@ local BLEND_MIN_S, ACCEL_MAX = {blend_min_s}, {accel_max}
 local ENTRY_MARGIN_S = {entry_margin_s}
 local GPS_GAIN, GPS_MIN_SPEED = {gps_gain}, {gps_min_speed}
 local HIST_N = 64
+-- the epoch: 0 the switch to AUTO; 1 GPS time, the next whole EPOCH_N_MS boundary at least
+-- EPOCH_M_MS after the switch, standing for schedule time EPOCH_T_MS (see timekeeping_files.py)
+local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = {epoch_gps}, {epoch_n_ms}, {epoch_m_ms}, {epoch_t_ms}
+local MS_PER_WEEK = 604800000
 
 local epoch = false
 local k = 1
@@ -236,13 +256,40 @@ local function hand_back(t, tau)
   k = k + 1
 end
 
+local function gps_epoch()
+  -- the GPS epoch: GPS time now = the last fix's time of week + millis() since its arrival
+  -- (GPS time and millis() are one clock apart by a constant per boot); the epoch boundary E,
+  -- its boot time in ms, and the shared clock set so that it reads EPOCH_T_MS at E.
+  -- Returns false (no 3D fix, no GPS week) to fall back to the AUTO epoch.
+  local g = gps:primary_sensor()
+  local week = gps:time_week(g)
+  if gps:status(g) < 3 or week == nil or week == 0 then return false end
+  local m = micros32()
+  local lmt = gps:last_message_time_ms(g)
+  local tow = gps:time_week_ms(g):toint()
+  local now_ms = tow + (millis() - lmt):toint()
+  local e = ((now_ms + EPOCH_M_MS + EPOCH_N_MS - 1) // EPOCH_N_MS) * EPOCH_N_MS
+  local boot_e = lmt + (e - tow)  -- the epoch's boot time (ms, uint32)
+  local rel_us = (m - boot_e * 1000):toint() + EPOCH_T_MS * 1000  -- schedule time now (us)
+  local q = rel_us // 1000
+  last_m, clk_ms, clk_us = m, q, rel_us - q * 1000
+  local ew, ems = week, e
+  if ems >= MS_PER_WEEK then ew, ems = week + 1, ems - MS_PER_WEEK end
+  logger:write("MSTE", "Wk,EMs,BMs,Lead,Now", "HIIfI", ew, ems, boot_e:toint(), (e - now_ms) * 1e-3, now_ms)
+  return true
+end
+
 local function update()
   local mode = vehicle:get_mode()
   if not epoch then
     if mode ~= MODE_AUTO then return update, 1 end
     epoch = true
-    last_m, clk_ms, clk_us = micros32(), 0, 0
-    log(-1, 0, 0.0, 0.0, 0.0)
+    if not (EPOCH_GPS == 1 and gps_epoch()) then
+      if EPOCH_GPS == 1 then gcs:send_text(4, "mavstealth: no GPS time, epoch at the AUTO switch") end
+      last_m, clk_ms, clk_us = micros32(), 0, 0
+    end
+    tick()
+    log(-1, 0, since(0, 0), 0.0, 0.0)  -- the schedule time at this record (0: the AUTO epoch)
     gcs:send_text(6, "mavstealth: time-keeping armed, " .. #TRACKS .. " held segments")
   end
   gps_reference(tick())
@@ -286,7 +333,7 @@ return update, 1
 
 def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: float = 4.0,
                accel_max_m_s2: float = 1.5, gps_gain: float = 0.3, gps_min_speed_m_s: float = 3.0,
-               entry_margin_s: float = 1.0) -> str:
+               entry_margin_s: float = 1.0, gps_epoch: GpsEpoch | None = None) -> str:
     """The Lua script (text) that keeps ``table``'s UAV on its schedule.
 
     Parameters
@@ -306,6 +353,11 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
         [0, 1]; 0 turns the GPS reference off (the targets are then the EKF's schedule).
     gps_min_speed_m_s : float
         Horizontal speed below which a fix does not update the offset (m/s).
+    gps_epoch : GpsEpoch, optional
+        Take the epoch from GPS time (:class:`~mavstealth.missions.timekeeping.GpsEpoch`: the
+        next whole ``period_s`` GPS boundary at least ``lead_s`` after the switch to AUTO); the
+        script falls back to the switch (with a STATUSTEXT) when it has no 3D fix. ``None``
+        (default): the epoch is the switch to AUTO, as before.
     """
     if not 0.0 <= gps_gain <= 1.0:
         raise ValueError(f"gps_gain {gps_gain!r}: must be in [0, 1]")
@@ -322,4 +374,7 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
     return _TEMPLATE.format(name=table.name, sysid=table.sysid, rows="\n".join(rows),
                             rate_ms=max(1, round(1000.0 / rate_hz)), blend_min_s=f"{blend_min_s:g}",
                             accel_max=f"{accel_max_m_s2:g}", entry_margin_s=f"{entry_margin_s:g}", gps_gain=f"{gps_gain:g}",
-                            gps_min_speed=f"{gps_min_speed_m_s:g}")
+                            gps_min_speed=f"{gps_min_speed_m_s:g}", epoch_gps=int(gps_epoch is not None),
+                            epoch_n_ms=1000 * (gps_epoch.period_s if gps_epoch else 1),
+                            epoch_m_ms=1000 * (gps_epoch.lead_s if gps_epoch else 0),
+                            epoch_t_ms=gps_epoch.schedule_ms if gps_epoch else 0)

@@ -141,3 +141,66 @@ def track_table(mission: Mission, delays: NavigatorDelays | None = None, cells: 
                                 t_exit_s=t0 + seg.t_exit_s + delay))
         previous_exit = j_exit
     return TimekeepingTable(name=mission.name, sysid=mission.sysid, tracks=tuple(tracks), delays=delays)
+
+
+MS_PER_WEEK = 604_800_000
+
+
+@dataclass(frozen=True)
+class GpsEpoch:
+    """The fleet's common epoch: the next whole ``period_s`` GPS boundary at least ``lead_s``
+    after the vehicle sees the switch to AUTO, standing for schedule time ``t = lead_s +
+    period_s / 2`` (the expected lead; every vehicle that picks the same boundary has the same
+    schedule, off the navigator's by at most ``period_s / 2``, which the settle-leg blend takes).
+
+    Why derived, not given: every vehicle applies the same rule to its own GPS time, so nothing
+    has to be sent before ``MISSION_START`` (a ground-set epoch would need ``SCR_USERn``
+    parameters written within seconds of the start, and a float32 cannot hold ms of week), and
+    a vehicle without the script ignores it. The price is the boundary: two vehicles whose
+    ``AUTO + lead_s`` fall on either side of one pick epochs ``period_s`` apart, so ``lead_s``
+    must exceed the start spread plus the scripts' lateness in seeing AUTO (measured 1-140 ms
+    and 0.3-8.8 ms; 1 s leaves a wide margin) and the ground side must send ``MISSION_START``
+    so that ``AUTO + lead_s`` is away from a boundary (:func:`start_wait_ms`).
+    """
+
+    period_s: int = 2
+    lead_s: int = 1
+
+    def __post_init__(self):
+        for name in ("period_s", "lead_s"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or not 1 <= value <= 60:
+                raise TimekeepingError(f"{name} = {value!r}: must be a whole number of seconds in 1..60")
+
+    @property
+    def schedule_ms(self) -> int:
+        """Schedule time (ms from the nominal start) that the epoch stands for."""
+        return 1000 * self.lead_s + 500 * self.period_s
+
+
+def gps_epoch(week: int, ms_of_week: int, epoch: GpsEpoch | None = None) -> tuple[int, int]:
+    """The epoch (GPS week, ms of week) that a script seeing AUTO at ``(week, ms_of_week)``
+    takes: the first multiple of ``period_s`` at or after ``ms_of_week + lead_s`` (exact
+    integers; the week rolls over at 604 800 000 ms). The same rule as the Lua script's."""
+    epoch = GpsEpoch() if epoch is None else epoch
+    if not (isinstance(week, int) and isinstance(ms_of_week, int) and week >= 0 and 0 <= ms_of_week < MS_PER_WEEK):
+        raise TimekeepingError(f"GPS time week {week!r} ms {ms_of_week!r}: must be integers, 0 <= ms < {MS_PER_WEEK}")
+    n = 1000 * epoch.period_s
+    e = -(-(ms_of_week + 1000 * epoch.lead_s) // n) * n
+    if e >= MS_PER_WEEK:
+        return week + 1, e - MS_PER_WEEK
+    return week, e
+
+
+def start_wait_ms(ms_of_week: int, spread_ms: int, epoch: GpsEpoch | None = None) -> int:
+    """How long (ms) the ground side waits before ``MISSION_START``, sent at GPS ``ms_of_week``,
+    so that every vehicle's ``AUTO + lead_s`` within ``[0, spread_ms]`` after it falls inside
+    one period, at least ``spread_ms`` clear of either boundary (0: send now). Exact integers."""
+    epoch = GpsEpoch() if epoch is None else epoch
+    n = 1000 * epoch.period_s
+    if not (0 <= spread_ms and 3 * spread_ms < n):
+        raise TimekeepingError(f"spread {spread_ms} ms: must be >= 0 and below a third of the {n} ms period")
+    phase = (ms_of_week + 1000 * epoch.lead_s) % n
+    if spread_ms <= phase <= n - 2 * spread_ms:
+        return 0
+    return (spread_ms - phase) % n

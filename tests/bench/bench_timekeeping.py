@@ -81,22 +81,22 @@ def flight_params(missions, extra=()) -> tuple[SitlParam, ...]:
     return tuple(merged.values())
 
 
-def timekeeping_scripts(missions, vehicles, cells, gps_gain: float = 0.3):
+def timekeeping_scripts(missions, vehicles, cells, gps_gain: float = 0.3, gps_epoch=None):
     from mavstealth.io.timekeeping_files import SCRIPT_NAME, lua_script
     from mavstealth.missions.timekeeping import track_table
 
-    return {v.instance: {SCRIPT_NAME: lua_script(track_table(m, cells=cells), gps_gain=gps_gain)}
+    return {v.instance: {SCRIPT_NAME: lua_script(track_table(m, cells=cells), gps_gain=gps_gain, gps_epoch=gps_epoch)}
             for m, v in zip(missions, vehicles)}
 
 
 def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, timeout_s: float,
-        extra_params=(), gps_gain: float = 0.3):
+        extra_params=(), gps_gain: float = 0.3, gps_epoch=None):
     """Upload + start, wait until every vehicle started the item after cell CELLS-1's exit.
     The instances get the first free instance numbers (their own ports, never a fixed 5760)."""
     from pymavlink import mavutil
 
     vehicles = vehicles_for_missions(missions, free_first_instance(len(missions)))
-    scripts = timekeeping_scripts(missions, vehicles, cells, gps_gain) if timekeeping else None
+    scripts = timekeeping_scripts(missions, vehicles, cells, gps_gain, gps_epoch) if timekeeping else None
     done_seq = missions[0].segments[cells - 1].exit_seq
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{%d+10*i}" % vehicles[0].port, missions)
     with SitlFleet(vehicles, workdir, speedup=speedup, params=flight_params(missions, extra_params),
@@ -138,12 +138,17 @@ def read_log(path: Path):
 
     _sysid, home, t, ned, mise, auto_s = read_dataflash(path)
     r = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    mstk, mstg, pos, gps, sms = [], [], [], [], {}
+    mstk, mstg, pos, gps, sms, gms = [], [], [], [], {}, {}
     delay_ms = 0.0
-    while (m := r.recv_match(type=["MSTK", "MSTG", "POS", "GPS", "GPA", "PARM"])) is not None:
+    mste = []
+    while (m := r.recv_match(type=["MSTK", "MSTG", "MSTE", "POS", "GPS", "GPA", "PARM"])) is not None:
         kind = m.get_type()
         if kind == "GPS":
             gps.append((m.TimeUS, m.Lat, m.Lng, m.Alt))
+            gms[m.TimeUS] = (int(m.GWk), int(m.GMS))
+        elif kind == "MSTE":
+            mste.append(dict(t=m.TimeUS * 1e-6, week=int(m.Wk), ems=int(m.EMs), boot_ms=int(m.BMs),
+                             lead_s=float(m.Lead), now_ms=int(m.Now)))
         elif kind == "GPA":
             sms[m.TimeUS] = m.SMS * 1e-3  # the fix's time stamp, the EKF's (last_message_time_ms)
         elif kind == "PARM":
@@ -157,6 +162,9 @@ def read_log(path: Path):
             mstg.append((m.TimeUS * 1e-6, float(m.Phi), float(m.Raw), float(m.Spd)))
     # GPS fixes: (stamp less GPS1_DELAY_MS s, lat deg, lon deg, alt m), GPS and GPA share a TimeUS
     fixes = np.array([(sms[tu] - 1e-3 * delay_ms, la, lo, al) for tu, la, lo, al in gps if tu in sms]).reshape(-1, 4)
+    # each fix's GPS time of week less its arrival (boot ms): constant per boot in SITL
+    gps_minus_boot = sorted({gms[tu][1] - int(round(sms[tu] * 1e3)) for tu in gms if tu in sms})
+    read_log.extra = dict(mste=mste, gps_minus_boot_ms=gps_minus_boot)
     return t, ned, home, mise, auto_s, mstk, np.array(mstg).reshape(-1, 4), np.array(pos).reshape(-1, 4), fixes
 
 
@@ -173,9 +181,12 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
     tracks = []
     for v, path in zip(vehicles, logs):
         t, ned, home, mise, auto_s, mstk, mstg, ekf, fixes = read_log(path)
+        extra = read_log.extra
         if auto_s is None:
             raise SystemExit(f"{path}: no switch to AUTO")
-        epoch = [s for s, _c, e, *_ in mstk if e == EV_EPOCH]
+        # the schedule's t = 0 on the vehicle's boot clock: the epoch event's time less the
+        # schedule time it logged (0 for the AUTO epoch; with the GPS epoch, E less its schedule time)
+        epoch = [s - tau for s, _c, e, tau, *_ in mstk if e == EV_EPOCH]
         switch_s = auto_s
         if align == "epoch":
             if not epoch:
@@ -191,7 +202,8 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
                            mstg_t=mstg[:, 0] - auto_s, mstg_phi=mstg[:, 1], fix_t=fixes[:, 0] - auto_s,
                            fix_enu=(np.column_stack(pymap3d.geodetic2enu(fixes[:, 1], fixes[:, 2], fixes[:, 3], *ref))
                                     if len(fixes) else np.zeros((0, 3))),
-                           epoch_after_auto_s=(epoch[0] - switch_s) if epoch else None))
+                           epoch_after_auto_s=(epoch[0] - switch_s) if epoch else None,
+                           mste=extra["mste"], gps_minus_boot_ms=extra["gps_minus_boot_ms"]))
     rows = []
     for k in range(cells):
         spans = []
@@ -299,7 +311,11 @@ def report(label, rows, tracks, missions, timekeeping: bool, align: str = "auto"
         for m, tr in zip(missions, tracks):
             ev = tr["mstk"]
             lag = tr["epoch_after_auto_s"]
-            parts = [f"epoch {1e3 * lag:.1f} ms after AUTO" if lag is not None else "no epoch"]
+            parts = [f"schedule t=0 {1e3 * lag:.1f} ms after AUTO" if lag is not None else "no epoch"]
+            for e in tr["mste"]:
+                off = tr["gps_minus_boot_ms"]
+                parts.append(f"GPS epoch week {e['week']} {e['ems']} ms ({e['lead_s']:.3f} s after AUTO seen, "
+                             f"boot {e['boot_ms']} ms; fixes' GPS - boot ms {off[:3]})")
             for s, c, e, tau, err, bl in ev:
                 if e == EV_TAKEOVER:
                     parts.append(f"c{c} take-over tau {tau:+.2f} err {err:+.2f} blend {bl:.1f}")
@@ -364,6 +380,8 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=480.0, help="wall seconds per flight (default 480)")
     ap.add_argument("--gps-gain", type=float, default=0.3,
                     help="the script's GPS reference gain per fix (default 0.3; 0: off, the EKF's schedule)")
+    ap.add_argument("--epoch", choices=("auto", "gps"), default="auto",
+                    help="the scripts' epoch: the switch to AUTO (default) or GPS time (GpsEpoch: next 2 s boundary >= 1 s on)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="one more SITL parameter (after the harness's; repeatable; also $MAVSTEALTH_TK_PARAMS, comma-separated)")
     ap.add_argument("--workdir", help="keep the SITL working directories here (default: a temp dir)")
@@ -401,8 +419,11 @@ def main(argv=None) -> int:
     modes = {"both": (False, True), "with": (True,), "without": (False,)}[args.mode]
     for tk in modes:
         name = "with" if tk else "without"
-        vehicles, logs, wall, current, done_seq, spread, texts = fly(missions, work / name, args.speedup, args.cells,
-                                                                    tk, args.timeout, extra, args.gps_gain)
+        from mavstealth.missions.timekeeping import GpsEpoch
+
+        vehicles, logs, wall, current, done_seq, spread, texts = fly(
+            missions, work / name, args.speedup, args.cells, tk, args.timeout, extra, args.gps_gain,
+            GpsEpoch() if args.epoch == "gps" else None)
         reached = "reached" if min(current) >= done_seq else f"NOT reached (items {current})"
         print(f"\n{name} time-keeping: item {done_seq} {reached} in {wall:.0f} s wall; start spread "
               f"{1e3 * (spread or 0):.1f} ms wall; logs in {work / name}")

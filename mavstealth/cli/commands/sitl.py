@@ -57,6 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="give every instance the onboard time-keeping Lua script of its mission (scripts/, "
                    "SCR_ENABLE 1): the held segments are flown in GUIDED on the fleet's shared schedule "
                    "(docs/sitl.md, Time-keeping); needs --missions")
+    s.add_argument("--gps-epoch", action="store_true",
+                   help="with --timekeeping: the scripts start their schedule at a common GPS time (the next "
+                   "whole 2 s GPS boundary at least 1 s after AUTO) instead of each at its own switch to AUTO; "
+                   "SITL instances' GPS clocks are not shared, so this is for comparison")
     s.add_argument("--duration", type=finite_float(0.0, MAX_DURATION_S, low_open=True), default=None,
                    help="stop after this many wall seconds")
     s.set_defaults(func=run_serve)
@@ -118,6 +122,8 @@ def _serve_inputs(args: argparse.Namespace):
     tk_notes: set[str] = set()
     if args.timekeeping and not args.missions:
         raise MavstealthError("--timekeeping needs --missions (the script is generated from each mission)")
+    if getattr(args, "gps_epoch", False) and not args.timekeeping:
+        raise MavstealthError("--gps-epoch needs --timekeeping (it sets the scripts' epoch)")
     if args.missions:
         from mavstealth.io.mission_files import read_mission_dir
 
@@ -131,17 +137,17 @@ def _serve_inputs(args: argparse.Namespace):
         if args.timekeeping:
             from sim.sitl.harness import GPS_TIMING_PARAMS
 
-            scripts, tk_notes = _timekeeping_scripts(missions, vehicles)
+            scripts, tk_notes = _timekeeping_scripts(missions, vehicles, getattr(args, "gps_epoch", False))
             params = tuple(params) + GPS_TIMING_PARAMS
     else:
         vehicles = vehicles_for_count(args.count or 1, home, args.sysid_base)
     return binary, vehicles, params, scripts, tk_notes
 
 
-def _timekeeping_scripts(missions, vehicles) -> tuple[dict, set[str]]:
+def _timekeeping_scripts(missions, vehicles, gps_epoch: bool = False) -> tuple[dict, set[str]]:
     """Per instance, its time-keeping script; and the notes on segments the script's clock cannot reach."""
     from mavstealth.io.timekeeping_files import MAX_TIME_US, SCRIPT_NAME, lua_script
-    from mavstealth.missions.timekeeping import TimekeepingError, track_table
+    from mavstealth.missions.timekeeping import GpsEpoch, TimekeepingError, track_table
 
     scripts = {}
     tk_notes: set[str] = set()
@@ -155,7 +161,7 @@ def _timekeeping_scripts(missions, vehicles) -> tuple[dict, set[str]]:
             table = track_table(m, cells=fits)
             tk_notes.add(f"time-keeping for the first {fits} held segments only: the script's 32-bit "
                          f"millisecond clock ends {MAX_TIME_US * 1e-6:.0f} s after the start")
-        scripts[v.instance] = {SCRIPT_NAME: lua_script(table)}
+        scripts[v.instance] = {SCRIPT_NAME: lua_script(table, gps_epoch=GpsEpoch() if gps_epoch else None)}
     return scripts, tk_notes
 
 
