@@ -176,3 +176,34 @@ def test_script_epoch_logic_is_in_the_text_and_off_by_default(missions):
                    'logger:write("MSTE"', "epoch at the AUTO switch"):
         assert needle in text, needle
     assert text.replace("1, 4000, 2000, 4000", "0, 1000, 0, 0") == default
+
+
+def test_gps_time_from_unix_ms_exact():
+    from mavstealth.missions.timekeeping import gps_time_from_unix_ms
+
+    assert gps_time_from_unix_ms(315_964_800_000, leap_s=0) == (0, 0)
+    # 2017-01-01T00:00:00Z: GPS week 1930, 0 d 00:00:18 of ... (Sunday 2017-01-01): 18 s of week 1930
+    assert gps_time_from_unix_ms(1_483_228_800_000) == (1930, 18_000)
+    assert gps_time_from_unix_ms(1_483_228_800_123) == (1930, 18_123)
+    with pytest.raises(TimekeepingError):
+        gps_time_from_unix_ms(0)
+
+
+def test_mission_start_waits_until_clear_of_a_gps_boundary(monkeypatch):
+    """The upload's barrier action (pymavlink backend): no epoch, no action; with one, it sleeps
+    until this host's clock as GPS time keeps AUTO + lead at least the guard from a boundary."""
+    from mavstealth.mavlink.upload import pymavlink_backend as pb
+    from mavstealth.missions.timekeeping import GPS_UNIX_OFFSET_MS, GPS_LEAP_S
+
+    assert pb._clear_of_gps_boundary(None) is None
+    slept = []
+    monkeypatch.setattr(pb.time, "sleep", lambda s: slept.append(s))
+    action = pb._clear_of_gps_boundary(GpsEpoch())
+    for ms in (0, 990, 1000 - pb.START_GUARD_MS + 1, 2_000_000 - 1):
+        now_ns = (GPS_UNIX_OFFSET_MS - 1000 * GPS_LEAP_S + 2449 * MS_PER_WEEK + ms) * 1_000_000
+        monkeypatch.setattr(pb.time, "time_ns", lambda now_ns=now_ns: now_ns)
+        slept.clear()
+        action()
+        (s,) = slept
+        phase = (ms + round(s * 1e3) + 1000) % 2000
+        assert pb.START_GUARD_MS <= phase <= 2000 - 2 * pb.START_GUARD_MS, (ms, s)

@@ -204,3 +204,15 @@ def start_wait_ms(ms_of_week: int, spread_ms: int, epoch: GpsEpoch | None = None
     if spread_ms <= phase <= n - 2 * spread_ms:
         return 0
     return (spread_ms - phase) % n
+
+
+GPS_UNIX_OFFSET_MS = 315_964_800_000  # 1980-01-06T00:00:00Z in UNIX ms
+GPS_LEAP_S = 18  # GPS - UTC since 2017-01-01 (no leap second announced since)
+
+
+def gps_time_from_unix_ms(unix_ms: int, leap_s: int = GPS_LEAP_S) -> tuple[int, int]:
+    """GPS (week, ms of week) of a UTC instant given as integer UNIX milliseconds (exact)."""
+    g = unix_ms - GPS_UNIX_OFFSET_MS + 1000 * leap_s
+    if not isinstance(unix_ms, int) or g < 0:
+        raise TimekeepingError(f"unix_ms {unix_ms!r}: must be an integer after the GPS epoch")
+    return g // MS_PER_WEEK, g % MS_PER_WEEK

@@ -101,7 +101,7 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, 
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{%d+10*i}" % vehicles[0].port, missions)
     with SitlFleet(vehicles, workdir, speedup=speedup, params=flight_params(missions, extra_params),
                    scripts=scripts) as sitl:
-        report = upload_fleet(missions, fleet_map, UploadOptions(start=True))
+        report = upload_fleet(missions, fleet_map, UploadOptions(start=True, start_epoch=gps_epoch))
         if not report.ok:
             raise SystemExit(f"fly: start failed: {[r.error for r in report.results]}")
         t0 = time.monotonic()

@@ -38,6 +38,7 @@ from mavstealth.mavlink.params import same_value
 from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
                                              UploadReport, VehicleResult)
 from mavstealth.missions.autopilot_params import READ_PARAMS, check_limits, mission_limits
+from mavstealth.missions.timekeeping import gps_time_from_unix_ms, start_wait_ms
 from mavstealth.mavlink.verify import VerifyMode, compare
 
 MAV_CMD_DO_SET_MODE = 176
@@ -381,6 +382,21 @@ def _arm(w: _Work, options: UploadOptions, deadline_s: float) -> float:
             time.sleep(ARM_RETRY_S)
 
 
+START_GUARD_MS = 300  # host clock vs GPS time + start spread + the scripts' lateness in seeing AUTO
+
+
+def _clear_of_gps_boundary(epoch):
+    """With a GPS epoch: the barrier action that delays MISSION_START (< one period) until this
+    host's clock, read as GPS time, keeps every vehicle's AUTO + lead clear of a boundary."""
+    if epoch is None:
+        return None
+
+    def wait() -> None:
+        _week, ms = gps_time_from_unix_ms(time.time_ns() // 1_000_000)
+        time.sleep(start_wait_ms(ms, START_GUARD_MS, epoch) * 1e-3)
+    return wait
+
+
 def _start_vehicle(w: _Work, options: UploadOptions, ready: threading.Barrier,
                    barrier: threading.Barrier, progress) -> None:
     """Wait for readiness (all vehicles), arm, wait for every vehicle, then MISSION_START."""
@@ -474,7 +490,8 @@ def _start_all(works, todo, options, progress) -> float | None:
             if w.result.error is None:
                 w.result = replace(w.result, error=f"not started: {bad} failed", error_type="StartAborted")
         return None
-    ready, barrier = threading.Barrier(len(todo)), threading.Barrier(len(todo))
+    ready = threading.Barrier(len(todo))
+    barrier = threading.Barrier(len(todo), action=_clear_of_gps_boundary(options.start_epoch))
     _run_threads(todo, lambda w: _start_vehicle(w, options, ready, barrier, progress))
     for w in todo:
         _report(progress, w.mission.name, Phase.DONE if w.result.ok else Phase.FAILED)

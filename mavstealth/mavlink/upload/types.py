@@ -15,6 +15,7 @@ from mavstealth.mavlink.fleet import Fleet, FleetEntry
 from mavstealth.mavlink.link import SigningKey
 from mavstealth.mavlink.protocol import ProtocolTiming
 from mavstealth.mavlink.verify import VerifyMode
+from mavstealth.missions.timekeeping import GpsEpoch
 from mavstealth.model.frame_record import FrameSink
 from mavstealth.model.mission_item import Mission
 
@@ -95,6 +96,12 @@ class UploadOptions:
         vehicle's GLOBAL_POSITION_INT asked for at ``record_hz`` (SET_MESSAGE_INTERVAL), so
         the flight's telemetry goes into the frame log (``mavstealth check --flown``).
     record_hz : float
+    start_epoch : GpsEpoch, optional
+        With ``start`` (pymavlink backend): the vehicles' time-keeping scripts take their epoch
+        from GPS time by this rule; ``MISSION_START`` then waits (< one period) until this host's
+        clock, as GPS time, puts every vehicle's ``AUTO + lead_s`` clear of a boundary
+        (:func:`~mavstealth.missions.timekeeping.start_wait_ms`, guard ``START_GUARD_MS``; the host
+        clock must be NTP-synchronized). Vehicles without the script ignore it.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -114,6 +121,7 @@ class UploadOptions:
     set_params: tuple[tuple[str, float], ...] = ()
     record_s: float = 0.0
     record_hz: float = 10.0
+    start_epoch: GpsEpoch | None = None
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
