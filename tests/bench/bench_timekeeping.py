@@ -26,6 +26,13 @@ Measured 06:00-06:35 (x5, cells 0-2 of the shipped plan of 05:30, aligned at the
 2 vehicles mean 7 mm / p95 17 mm / 99.6 % within 30 mm, 3 vehicles 8 mm / 21 mm / 98.0 %;
 without the time-keeping 10-11 m, 0 %. At x10 on a loaded 2-core host 93-96 %: the scripting
 thread starves (``silent`` in the verdict).
+
+With the GPS epoch (``--epoch gps``, ``GpsEpoch``: next whole 2 s GPS boundary >= 1 s after AUTO),
+06:55-07:00, x5, 2 vehicles, cells 0-2: aligned at the GPS epoch (each schedule's t = 0) mean
+8.7 mm / p95 19.8 mm / max 64 mm, 98.6 % within 30 mm (cells 97.9 / 99.1 / 98.6 %); aligned at
+AUTO 8.60 m, 0 %: SITL's GPS time is each instance's launch second (``start_time_UTC``) plus its
+own simulated time, so the two GPS clocks (GPS - boot 284007837 / 284008837 ms) are not one
+clock and the common boundary fell 1.80 / 2.39 s after each vehicle saw AUTO (573 ms apart).
 """
 
 from __future__ import annotations
@@ -363,8 +370,9 @@ def verdict(rows, tracks, missions, share: float, timekeeping: bool, align: str)
         if len(lags) >= 2:
             spread = max(lags) - min(lags)
             speed = max((r["speed"] for _k, r in rows if r is not None), default=15.0)
-            out.append(f"  the scripts read their epoch {1e3 * min(lags):.1f} .. {1e3 * max(lags):.1f} ms after the switch "
-                       f"to AUTO (SITL's scripting thread; no shared clock in SITL): {1e3 * spread:.1f} ms, "
+            out.append(f"  the scripts' schedule t = 0 is {1e3 * min(lags):.1f} .. {1e3 * max(lags):.1f} ms after the switch "
+                       f"to AUTO (SITL's scripting thread, or each instance's own GPS clock with the GPS epoch; "
+                       f"no shared clock in SITL): {1e3 * spread:.1f} ms, "
                        f"{spread * speed:.3f} m at {speed:.1f} m/s; aligned at the epochs this is gone "
                        "(a shared clock, GPS time on real vehicles)")
     return out
