@@ -80,6 +80,7 @@ def _json(edit):
     (["--endpoint", "udpout:127.0.0.1:{" + NESTED + "}"], "nested"),
     (["--endpoint", "udpout:127.0.0.1:{99999999*99999999*99999999*99999999}"], "beyond"),
     (["--endpoint", "udpbcast:127.255.255.255:14550", "--backend", "mavsdk"], "MAVSDK"),
+    (["--gps-epoch"], "--gps-epoch needs --start"),
 ])
 def test_upload_bad_options_are_one_error(cli, plan_dir, args, needle):
     assert_one_error(cli("upload", plan_dir, "--no-progress", *args), needle)
@@ -424,6 +425,7 @@ def test_run_start_and_record_are_checked_before_planning(cli, tmp_path, monkeyp
     (["--timeout", "3"], "--timeout"),  # were silently ignored (MAVSDK keeps its own)
     (["--item-timeout", "1"], "--item-timeout"),
     (["--retries", "9"], "--retries"),
+    (["--start", "--gps-epoch"], "--gps-epoch"),
 ])
 def test_upload_mavsdk_refuses_what_only_pymavlink_does(cli, plan_dir, tmp_path, monkeypatch, udp_socket, args, option):
     import mavstealth.mavlink.upload.mavsdk_backend as mavsdk_backend
@@ -453,3 +455,22 @@ def test_upload_mavsdk_notes_what_it_did_not_do():
     assert all(any("MAVLink frames not logged" in n for n in notes) for notes in (first, second))
     assert any("previous mission not restored" in n for n in first)
     assert not any("restored" in n for n in second)
+
+
+def test_upload_gps_epoch_reaches_the_start(cli, plan_dir, monkeypatch, udp_socket):
+    """``--start --gps-epoch`` hands the time-keeping's GpsEpoch to the backend's start barrier."""
+    import mavstealth.mavlink.upload as upload
+    from mavstealth.missions.timekeeping import GpsEpoch
+
+    seen = []
+
+    def capture(missions, fleet, options, *a, **k):
+        seen.append(options)
+        raise KeyboardInterrupt  # stop before any traffic: only the options matter here
+
+    monkeypatch.setattr(upload, "upload_fleet", capture)
+    port = udp_socket().getsockname()[1]
+    for extra, epoch in (([], None), (["--gps-epoch"], GpsEpoch())):
+        cli("upload", plan_dir, "--no-progress", "--uav", "uav-01", "--endpoint", f"udpout:127.0.0.1:{port}",
+            "--start", *extra)
+        assert seen[-1].start_epoch == epoch

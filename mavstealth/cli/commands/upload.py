@@ -42,6 +42,11 @@ def register(subparsers) -> None:
                    help="protocol implementation (default pymavlink)")
     p.add_argument("--start", action="store_true",
                    help="after every vehicle verified: arm all, then MISSION_START to all together")
+    p.add_argument("--gps-epoch", action="store_true",
+                   help="with --start, for missions flown with the onboard time-keeping's GPS epoch "
+                        "(`sitl serve --timekeeping --gps-epoch`): send MISSION_START so that every "
+                        "vehicle's AUTO + 1 s falls at least 300 ms from a whole 2 s GPS boundary "
+                        "(waits < 2 s; needs an NTP-synced host clock)")
     key = p.add_mutually_exclusive_group()
     key.add_argument("--signing-key", metavar="PASSPHRASE",
                      help="MAVLink 2 signing with SHA-256(PASSPHRASE) as the key")
@@ -97,6 +102,8 @@ def _missions_and_fleet(args):
     from mavstealth.io.mission_files import read_mission_dir
     from mavstealth.mavlink.fleet import Fleet
 
+    if args.gps_epoch and not args.start:
+        raise LinkError("--gps-epoch needs --start (it times the MISSION_START)")
     if args.record and not (args.start and args.log):
         raise LinkError("--record needs --start and --log RUN.mcap (the telemetry goes into the log)")
     for option, path in (("--json", args.json), ("--log", args.log)):  # before any upload
@@ -130,6 +137,7 @@ _PYMAVLINK_ONLY = (
     ("set_params", "--set-params", "MAVSDK's binding writes no parameters here"),
     ("record", "--record", "MAVSDK's binding hands no MAVLink frames to the log"),
     ("sysid_from_heartbeat", "--sysid-from-heartbeat", "MAVSDK picks systems by sysid"),
+    ("gps_epoch", "--gps-epoch", "MAVSDK's start cannot be held for a GPS boundary here"),
     ("signing_key", "--signing-key", "MAVSDK's binding exposes no MAVLink 2 signing"),
     ("signing_key_file", "--signing-key-file", "MAVSDK's binding exposes no MAVLink 2 signing"),
     ("timeout", "--timeout", "MAVSDK keeps its own timeouts, 0.5 s x 5"),
@@ -195,8 +203,15 @@ def _upload_options(args, all_missions, key, timing, verify_mode, log):
                          param_check=ParamCheck(args.param_check or ("off" if args.backend == "mavsdk" else "auto")),
                          set_params=_set_params(all_missions) if args.set_params else (),
                          record_s=args.record, record_hz=args.record_hz,
+                         start_epoch=_gps_epoch() if args.gps_epoch else None,
                          signing_key=key, frame_sink=log.frame_sink() if log else None,
                          gcs_sysid=args.gcs_sysid)
+
+
+def _gps_epoch():
+    from mavstealth.missions.timekeeping import GpsEpoch
+
+    return GpsEpoch()
 
 
 def _upload(args, missions, fleet, options, log):
