@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -50,27 +49,10 @@ from mavstealth.io.dataflash import ned_to_geodetic, read_dataflash  # noqa: E40
 from mavstealth.mavlink.verify import ardupilot_stored_alt_cm  # noqa: E402
 from sim.sitl.harness import ENV_BINARY, SitlFleet, free_first_instance, through_cells, vehicles_for_missions  # noqa: E402
 from sim.sitl.params import SitlParam, mission_params  # noqa: E402
+from sim_serve_helpers import unused_port_block  # noqa: E402 (tests/: the sim serve vehicles' free UDP range)
 
-SIM_PORT_FIRST = 21600  # the sim serve vehicles: the first free UDP range from here
 LOG_PARAMS = (SitlParam("LOG_BITMASK", 4 + 256, "GPS + CMD (MISE); SIM2 is logged regardless"),)
 
-
-def free_udp_base(count: int, start: int = SIM_PORT_FIRST, stop: int = 30000) -> int:
-    """The first port ``p >= start`` with UDP ``p .. p + count - 1`` free on 127.0.0.1."""
-    for base in range(start, stop - count):
-        socks = []
-        try:
-            for port in range(base, base + count):
-                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(sock)
-                sock.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for sock in socks:
-                sock.close()
-    raise SystemExit(f"no {count} free UDP ports in [{start}, {stop}) on 127.0.0.1")
 
 
 def _pattern(vehicles) -> str:
@@ -100,7 +82,7 @@ BACKENDS = ("pymavlink", "mavsdk")
 def bench_sim(missions, backend: str) -> list[tuple[str, str]]:
     """Fresh ``sim serve`` vehicles per backend (MAVSDK's native library aborted when it uploaded
     to sim vehicles that pymavlink had just started)."""
-    sim_port = free_udp_base(len(missions))
+    sim_port = unused_port_block(len(missions))
     proc = subprocess.Popen([sys.executable, "-m", "mavstealth", "sim", "serve", "--count", str(len(missions)),
                              "--base-port", str(sim_port), "--autopilot", "ardupilot",
                              # the scenario's vehicle limits, which the upload's flight-parameter check reads
