@@ -152,7 +152,8 @@ def test_evaluate_agrees_with_power_pattern():
     b = fm.random_formation(SMALL, rng, 1.0)
     bits = rng.integers(0, 2, size=10)
     res = evaluate(SMALL, b, bits, SMALL_SECTORS, oversample=3.0)
-    dirs, w, idx = fm.sector_samples(SMALL_SECTORS, LAM, SMALL.box_m, 3.0)
+    # the grid follows the formation's own extent where it is smaller than the box (sector_bounds)
+    dirs, w, idx = fm.sector_samples(SMALL_SECTORS, LAM, np.minimum(SMALL.box_m, np.ptp(b, axis=0)), 3.0)
     rel = scattering.power_pattern(b, dirs, LAM, bits) / 10
     # two sectors weighted by solid angle: 20 deg and 4 deg wide, same elevation span
     means = [float(w[idx == i] @ rel[idx == i]) for i in range(2)]

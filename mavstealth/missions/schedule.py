@@ -222,7 +222,7 @@ def continuation(plan: Plan, scenario: Scenario, spans: threat.ThreatMap, *, bac
             continue
         sectors = [_quantized(s, q) for s in _sectors(spans, k, cell.radars)[0]]
         try:
-            res = formation.synthesize(spec, sectors, request, rng=np.random.default_rng([fc.seed, k, int(backward)]),
+            res = formation.search_formation(spec, sectors, request, rng=np.random.default_rng([fc.seed, k, int(backward)]),
                                        warm_start=prev[0], warm_bits=prev[1])
         except SynthesisError:
             prev = None

@@ -123,7 +123,7 @@ class CellMap:
     pd_expected: np.ndarray
     pd_baseline: np.ndarray
     seconds: float  # wall time spent building the map (synthesis + evaluation)
-    synthesis_seconds: float  # CPU seconds inside synthesize() summed over cells
+    synthesis_seconds: float  # seconds inside formation.search_formation() summed over cells
     from_cache: bool
     cache_key: str  # the cache's key of the map ("" without a cache)
 
@@ -329,47 +329,71 @@ def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversamp
     whole sphere (the cell cost needs the sectors only). ``los_std_m``: the LOS std the
     expected figure is taken under (None: the spec's tolerance ball alone).
     """
+    return sector_figures_many(spec, [(offsets_m, phase_bits, sectors, groups)], oversample, refine=refine,
+                               los_std_m=los_std_m)[0]
+
+
+def sector_figures_many(spec: FormationSpec, items, oversample: float | None = None, *,
+                        refine: int = formation.PEAK_REFINE_STARTS, los_std_m: float | None = None):
+    """:func:`sector_figures` of many ``(offsets_m, phase_bits, sectors, groups)`` at once (the
+    same figures; one peak ascent for all, :func:`mavstealth.physics.formation.sector_bounds_many`)."""
     n = spec.uav_count
     oversample = SynthesisSettings().evaluate_oversample if oversample is None else oversample
-    bounds = formation.sector_bounds(offsets_m, spec.wavelength_m, phase_bits, sectors, spec.box_m,
-                                     oversample=oversample, refine=refine)
-    overall = bounds.overall_mean_rel
+    all_bounds = formation.sector_bounds_many([(b, bits, secs) for b, bits, secs, _ in items], spec.wavelength_m,
+                                              spec.box_m, oversample=oversample, refine=refine)
     los = float(scattering.los_std_from_tolerance(spec.tolerance_m)) if los_std_m is None else float(los_std_m)
-    expected = float(expected_rel_los(overall, n, los, spec.wavelength_m))
-    req_los = float(scattering.los_std_for_loss(overall, spec.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
     to_db = lambda x: 10.0 * np.log10(np.maximum(x, 1e-30))  # noqa: E731
-    return (per_radar(to_db(bounds.peak_rel), groups), per_radar(to_db(bounds.mean_rel), groups),
-            float(to_db(overall)), float(to_db(expected)), float(scattering.tolerance_from_los_std(req_los)))
+    out = []
+    for bounds, (_, _, _, groups) in zip(all_bounds, items):
+        overall = bounds.overall_mean_rel
+        expected = float(expected_rel_los(overall, n, los, spec.wavelength_m))
+        req_los = float(scattering.los_std_for_loss(overall, spec.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
+        out.append((per_radar(to_db(bounds.peak_rel), groups), per_radar(to_db(bounds.mean_rel), groups),
+                    float(to_db(overall)), float(to_db(expected)), float(scattering.tolerance_from_los_std(req_los))))
+    return out
+
+
+def _evaluate_many(job: _RowJob, found) -> list[_CellOut]:
+    """The :class:`_CellOut` of every ``(cell, offsets, bits, synthesized, seconds)`` in ``found``:
+    one batched evaluation of the cells that have sectors."""
+    ev = job.evaluation
+    measured = [f for f in found if f[0].eval_sectors]
+    figures = iter(sector_figures_many(job.spec, [(o, b, c.eval_sectors, c.groups) for c, o, b, _, _ in measured],
+                                       ev.oversample, refine=ev.refine, los_std_m=ev.los_std_m)) if measured else iter(())
+    out = []
+    for cell, offsets, bits, synthesized, seconds in found:
+        if not cell.eval_sectors:
+            out.append(_CellOut(cell.cell, offsets, bits, synthesized, (), (), math.nan, math.nan, math.inf, seconds))
+            continue
+        peak, mean, overall, expected, req = next(figures)
+        out.append(_CellOut(cell.cell, np.asarray(offsets), np.asarray(bits, dtype=np.int8), synthesized, peak, mean,
+                            overall, expected, req, seconds))
+    return out
 
 
 def _evaluate(job: _RowJob, cell: _CellJob, offsets, bits, synthesized, seconds) -> _CellOut:
-    if not cell.eval_sectors:
-        return _CellOut(cell.cell, offsets, bits, synthesized, (), (), math.nan, math.nan, math.inf, seconds)
-    ev = job.evaluation
-    peak, mean, overall, expected, req = sector_figures(job.spec, offsets, bits, cell.eval_sectors, ev.oversample,
-                                                        refine=ev.refine, los_std_m=ev.los_std_m, groups=cell.groups)
-    return _CellOut(cell.cell, np.asarray(offsets), np.asarray(bits, dtype=np.int8), synthesized, peak, mean,
-                    overall, expected, req, seconds)
+    return _evaluate_many(job, [(cell, offsets, bits, synthesized, seconds)])[0]
 
 
 def _run_row(job: _RowJob) -> list[_CellOut]:
-    """Synthesize and evaluate a chunk of cells in order, each warm-starting from the last one."""
+    """Synthesize a chunk of cells in order, each warm-starting from the last one; then evaluate
+    them all at once."""
     rng = np.random.default_rng([job.seed, job.row])
-    out = []
+    found = []
     prev: tuple[np.ndarray, np.ndarray] | None = job.warm
     default_bits = np.zeros(job.spec.uav_count, dtype=np.int8)
     for cell in job.cells:
         if not cell.synth_sectors:
-            out.append(_evaluate(job, cell, job.default_offsets, default_bits, False, 0.0))
+            found.append((cell, job.default_offsets, default_bits, False, 0.0))
             continue
         warm = prev is not None
-        res = formation.synthesize(
+        res = formation.search_formation(
             job.spec, cell.synth_sectors, job.warm_request if warm else job.request, rng=rng,
             warm_start=prev[0] if warm else None, warm_bits=prev[1] if warm else None,
         )
         prev = (res.offsets_m, res.phase_bits)
-        out.append(_evaluate(job, cell, res.offsets_m, res.phase_bits, True, res.seconds))
-    return out
+        found.append((cell, res.offsets_m, res.phase_bits, True, res.seconds))
+    return _evaluate_many(job, found)
 
 
 # ---- the map -------------------------------------------------------------------------------------

@@ -25,7 +25,7 @@ pool); ``progress`` callbacks are the only way out.
 
 Modules: :mod:`.spec` (sectors, the formation spec), :mod:`.objective` (the sector objective
 and its analytic gradient), :mod:`.placement` (initial formations, separation repair, zenith
-alignment), :mod:`.synthesis` (multistart L-BFGS, :class:`SynthesisRequest`, :func:`synthesize`),
+alignment), :mod:`.synthesis` (multistart L-BFGS, :class:`SynthesisRequest`, :func:`synthesize`, :func:`search_formation`),
 :mod:`.ga` (the paper's GA) and :mod:`.evaluation` (sector samples, peak search, sector bounds,
 :func:`evaluate`).
 """
@@ -41,6 +41,7 @@ from mavstealth.physics.formation.evaluation import (
     evaluate,
     peak_search,
     sector_bounds,
+    sector_bounds_many,
     sector_directions,
     sector_samples,
 )
@@ -49,9 +50,11 @@ from mavstealth.physics.formation.placement import align_zenith, compact_formati
 from mavstealth.physics.formation.spec import FormationSpec, ProgressFn, Sector
 from mavstealth.physics.formation.synthesis import (
     ZENITH_FREE_EL_RAD,
+    FoundFormation,
     SynthesisRequest,
     _zenith_allowed,
     lbfgs_box,
+    search_formation,
     synthesize,
 )
 
@@ -62,12 +65,15 @@ __all__ = [
     "Objective",
     "SynthesisRequest",
     "synthesize",
+    "search_formation",
+    "FoundFormation",
     "evaluate",
     "sector_directions",
     "sector_samples",
     "peak_search",
     "SectorBounds",
     "sector_bounds",
+    "sector_bounds_many",
     "random_formation",
     "compact_formation",
     "repair_separation",

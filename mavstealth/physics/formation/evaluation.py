@@ -188,15 +188,28 @@ def _hemisphere_grid(budget: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _power_grad_angles(b: np.ndarray, signs: np.ndarray, k2: float, az: np.ndarray, el: np.ndarray):
-    """``|AF|^2`` and its gradient in (az, el) at K directions at once: (K,), (K,), (K,)."""
+    """``|AF|^2`` and its gradient in (az, el) at K directions at once: (K,), (K,), (K,).
+
+    ``b`` (N, 3) and ``signs`` (N,) are one formation; ``b`` (K, N, 3) and ``signs`` (K, N)
+    one formation per direction (many formations refined together).
+    """
     ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
-    r = np.stack([ce * ca, ce * sa, se], axis=-1)
-    dr_da = np.stack([-ce * sa, ce * ca, np.zeros_like(az)], axis=-1)
-    dr_de = np.stack([-se * ca, -se * sa, ce], axis=-1)
-    ar, ai, c, s = scattering.array_factor_parts(k2 * (r @ b.T), signs, uav_axis=-1)  # phases (K, N)
+    if b.ndim == 2:
+        bx, by, bz = b[:, 0], b[:, 1], b[:, 2]
+        phase = np.outer(ce * ca, bx) + np.outer(ce * sa, by) + np.outer(se, bz)  # r . b_n, (K, N)
+        d_az = np.outer(-ce * sa, bx) + np.outer(ce * ca, by)  # dr/daz . b_n
+        d_el = np.outer(-se * ca, bx) + np.outer(-se * sa, by) + np.outer(ce, bz)  # dr/del . b_n
+        ar, ai, c, s = scattering.array_factor_parts(k2 * phase, signs, uav_axis=-1)
+    else:
+        bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+        phase = (ce * ca)[:, None] * bx + (ce * sa)[:, None] * by + se[:, None] * bz
+        d_az = (-ce * sa)[:, None] * bx + (ce * ca)[:, None] * by
+        d_el = (-se * ca)[:, None] * bx + (-se * sa)[:, None] * by + ce[:, None] * bz
+        c, s = np.cos(k2 * phase), np.sin(k2 * phase)
+        ar, ai = (c * signs).sum(axis=1), (s * signs).sum(axis=1)
     dph = 2.0 * signs * (c * ai[:, None] - s * ar[:, None])  # d|A|^2 / d phi_kn
-    g_az = (dph * (k2 * (dr_da @ b.T))).sum(axis=1)
-    g_el = (dph * (k2 * (dr_de @ b.T))).sum(axis=1)
+    g_az = k2 * (dph * d_az).sum(axis=1)
+    g_el = k2 * (dph * d_el).sum(axis=1)
     return ar * ar + ai * ai, g_az, g_el
 
 
@@ -298,10 +311,16 @@ def _grid_local_maxima(rel: np.ndarray, count: int) -> np.ndarray:
 
 
 def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, steps: int):
-    """Projected adaptive gradient ascent of ``|AF|^2``, every start in its own (az, el) box."""
+    """Projected adaptive gradient ascent of ``|AF|^2``, every start in its own (az, el) box.
+
+    ``b`` / ``signs``: one formation, or one per start (:func:`_power_grad_angles`). A start
+    stops once its own step is converged (``STEP_CONVERGED_RAD``), so each start's result does
+    not depend on which others are refined with it.
+    """
     p, ga, ge = _power_grad_angles(b, signs, k2, az, el)
     for _ in range(steps):
-        if not step.max() > STEP_CONVERGED_RAD:
+        live = step > STEP_CONVERGED_RAD
+        if not live.any():
             break
         ce = np.maximum(np.cos(el), 1e-3)
         ta, te = ga / ce, ge  # the gradient in the sphere's metric ds^2 = cos^2 e da^2 + de^2
@@ -309,7 +328,7 @@ def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, ste
         ta = np.where(((az >= hi_az) & (ta > 0)) | ((az <= lo_az) & (ta < 0)), 0.0, ta)
         te = np.where(((el >= hi_el) & (te > 0)) | ((el <= lo_el) & (te < 0)), 0.0, te)
         norm = np.sqrt(ta * ta + te * te)
-        moving = norm > 0
+        moving = live & (norm > 0)
         norm = np.where(moving, norm, 1.0)
         az_new = np.clip(az + step * ta / norm / ce, lo_az, hi_az)
         el_new = np.clip(el + step * te / norm, lo_el, hi_el)
@@ -320,7 +339,7 @@ def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, ste
         p = np.where(better, p_new, p)
         ga = np.where(better, ga_new, ga)
         ge = np.where(better, ge_new, ge)
-        step = np.where(better, step * 1.5, step * 0.4)
+        step = np.where(better, step * 1.5, np.where(live, step * 0.4, step))
     return p, az, el
 
 
@@ -347,7 +366,10 @@ def sector_bounds(offsets_m, wavelength_m: float, phase_bits, sectors, box_m, *,
     phase_bits : (N,) array of {0, 1} or None
     sectors : Sector or sequence of Sector
     box_m : (3,) sequence
-        The formation box the grid's density follows (:func:`sector_samples`).
+        The formation box. The grid's density (:func:`sector_samples`) follows the smaller of it
+        and the formation's own extent per axis: ``|AF|^2``'s highest frequencies are set by the
+        largest pair distances, which the extent bounds as the box does (a compact formation
+        has broader lobes: a coarser grid samples it as finely in Nyquist terms).
     oversample : float
         Density of the grid relative to the Nyquist step of ``|AF|^2`` (default 3, twice the
         optimizer's default).
@@ -356,12 +378,65 @@ def sector_bounds(offsets_m, wavelength_m: float, phase_bits, sectors, box_m, *,
     steps : int
         Ascent steps per start.
     """
+    return sector_bounds_many([(offsets_m, phase_bits, sectors)], wavelength_m, box_m, oversample=oversample,
+                              refine=refine, steps=steps)[0]
+
+
+def sector_bounds_many(items, wavelength_m: float, box_m, *, oversample: float = EVALUATE_OVERSAMPLE,
+                       refine: int = PEAK_REFINE_STARTS, steps: int = PEAK_REFINE_STEPS) -> list[SectorBounds]:
+    """:func:`sector_bounds` of many ``(offsets_m, phase_bits, sectors)`` at once (same figures,
+    as each start's ascent is its own): every formation's grid, then one ascent of all their
+    starts together, which spares the per-step overhead of many small ascents (a cost map
+    evaluates a thousand cells)."""
+    k2 = 4.0 * math.pi / wavelength_m
+    grids = [_sector_grid(b, bits, sectors, wavelength_m, box_m, oversample, refine) for b, bits, sectors in items]
+    starts = [(g, t) for g in grids for t in g.starts]
+    if starts:
+        n = grids[0].offsets.shape[0]
+        b = np.empty((len(starts), n, 3))
+        signs = np.empty((len(starts), n))
+        lo_az, hi_az, lo_el, hi_el, az0, el0, step0 = (np.empty(len(starts)) for _ in range(7))
+        for m, (g, (i, a, e, st)) in enumerate(starts):
+            sec = g.sectors[i]
+            b[m], signs[m] = g.offsets, g.signs
+            lo_az[m], hi_az[m], lo_el[m], hi_el[m] = sec.az_min_rad, sec.az_max_rad, sec.el_min_rad, sec.el_max_rad
+            az0[m], el0[m], step0[m] = a, e, st
+        if len(grids) == 1:  # one formation: the cheaper outer products
+            b, signs = grids[0].offsets, grids[0].signs
+        p, a, e = _refine_in_boxes(b, signs, k2, az0, el0, lo_az, hi_az, lo_el, hi_el, step0, steps)
+        for m, (g, (i, _, _, _)) in enumerate(starts):
+            pm = p[m] / n
+            if pm > g.peak[i]:
+                g.peak[i], g.peak_az[i], g.peak_el[i] = pm, a[m], e[m]
+    out = []
+    for g in grids:
+        omega = _overall_weights(np.ones(len(g.sectors)), np.arange(len(g.sectors)), g.sectors)
+        out.append(SectorBounds(g.peak, g.peak_az, g.peak_el, g.mean, float(omega @ g.mean)))
+    return out
+
+
+@dataclass
+class _SectorGrid:
+    """One formation's sector grids: their maxima and means, and the starts of the ascent."""
+
+    offsets: np.ndarray
+    signs: np.ndarray
+    sectors: tuple
+    peak: np.ndarray
+    peak_az: np.ndarray
+    peak_el: np.ndarray
+    mean: np.ndarray
+    starts: list  # (sector, az, el, step)
+
+
+def _sector_grid(offsets_m, phase_bits, sectors, wavelength_m: float, box_m, oversample: float,
+                 refine: int) -> _SectorGrid:
     sectors = _as_sectors(sectors)
     b = np.asarray(offsets_m, dtype=float)
     n = b.shape[0]
     signs = np.ones(n) if phase_bits is None else 1.0 - 2.0 * np.asarray(phase_bits, dtype=float)
-    k2 = 4.0 * math.pi / wavelength_m
-    axes = _sector_axes(sectors, wavelength_m, box_m, oversample)
+    extent_m = np.minimum(np.asarray(box_m, dtype=float), np.ptp(b, axis=0))
+    axes = _sector_axes(sectors, wavelength_m, extent_m, oversample)
     k = len(sectors)
     peak = np.empty(k)
     peak_az = np.empty(k)
@@ -398,20 +473,7 @@ def sector_bounds(offsets_m, wavelength_m: float, phase_bits, sectors, box_m, *,
                 peak[i], peak_az[i], peak_el[i] = cp[j], ca[j], ce_[j]
             for j in idx:
                 starts.append((i, float(ca[j]), float(ce_[j]), step))
-    if starts:
-        sec = np.array([t[0] for t in starts])
-        lo_az = np.array([sectors[i].az_min_rad for i in sec])
-        hi_az = np.array([sectors[i].az_max_rad for i in sec])
-        lo_el = np.array([sectors[i].el_min_rad for i in sec])
-        hi_el = np.array([sectors[i].el_max_rad for i in sec])
-        p, a, e = _refine_in_boxes(b, signs, k2, np.array([t[1] for t in starts]), np.array([t[2] for t in starts]),
-                                   lo_az, hi_az, lo_el, hi_el, np.array([t[3] for t in starts]), steps)
-        p = p / n
-        for m in range(sec.size):
-            if p[m] > peak[sec[m]]:
-                peak[sec[m]], peak_az[sec[m]], peak_el[sec[m]] = p[m], a[m], e[m]
-    omega = _overall_weights(np.ones(k), np.arange(k), sectors)
-    return SectorBounds(peak, peak_az, peak_el, mean, float(omega @ mean))
+    return _SectorGrid(b, signs, sectors, peak, peak_az, peak_el, mean, starts)
 
 
 def _db(x: float) -> float:

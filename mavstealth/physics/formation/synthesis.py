@@ -259,11 +259,23 @@ class SynthesisRequest:
         return self.iterations if self.polish_iterations is None else int(self.polish_iterations)
 
 
+@dataclass(frozen=True)
+class FoundFormation:
+    """What :func:`search_formation` found: offsets (N, 3), phase bits (N,) int8, the search's
+    wall seconds and objective evaluations (no figures: :func:`evaluate` measures them)."""
+
+    offsets_m: np.ndarray
+    phase_bits: np.ndarray
+    seconds: float
+    evaluations: int
+
+
 def synthesize(spec: FormationSpec, sectors, request: SynthesisRequest | None = None, *,
                rng: np.random.Generator, warm_start: np.ndarray | None = None,
                warm_bits: np.ndarray | None = None, progress: ProgressFn | None = None,
                **options) -> FormationResult:
-    """Find offsets (and phase bits) that minimize the swarm's RCS over the threat sectors.
+    """Find offsets (and phase bits) that minimize the swarm's RCS over the threat sectors, and
+    measure them (:func:`search_formation`, then :func:`evaluate`).
 
     Parameters
     ----------
@@ -289,6 +301,24 @@ def synthesize(spec: FormationSpec, sectors, request: SynthesisRequest | None = 
     FormationResult
         Figures from :func:`evaluate` on sector samples twice as dense as the optimizer's.
     """
+    req = request if request is not None else SynthesisRequest()
+    if options:
+        req = replace(req, **options)
+    found = search_formation(spec, sectors, req, rng=rng, warm_start=warm_start, warm_bits=warm_bits,
+                             progress=progress)
+    return evaluate(spec, found.offsets_m, found.phase_bits, _as_sectors(sectors), oversample=2.0 * req.oversample,
+                    method=req.method.value, seconds=found.seconds, evaluations=found.evaluations,
+                    peak_budget=req.peak_budget)
+
+
+def search_formation(spec: FormationSpec, sectors, request: SynthesisRequest | None = None, *,
+                     rng: np.random.Generator, warm_start: np.ndarray | None = None,
+                     warm_bits: np.ndarray | None = None, progress: ProgressFn | None = None,
+                     **options) -> FoundFormation:
+    """The search of :func:`synthesize` without its figures (same arguments, same formation for
+    the same ``rng``): for callers that measure the formation on sectors of their own (the cost
+    map evaluates every cell on its exact sectors), which saves the whole-sphere peak search
+    and the sector bounds :func:`evaluate` would spend."""
     t0 = time.perf_counter()
     sectors = _as_sectors(sectors)
     req = request if request is not None else SynthesisRequest()
@@ -317,9 +347,7 @@ def synthesize(spec: FormationSpec, sectors, request: SynthesisRequest | None = 
     if _min_sep(b) < spec.min_separation_m:
         raise SynthesisError("internal: synthesized formation violates the minimum separation")
     bits = (signs < 0).astype(np.int8)
-    return evaluate(spec, b, bits, sectors, oversample=2.0 * req.oversample, method=req.method.value,
-                    seconds=time.perf_counter() - t0, evaluations=evaluations + final.evaluations + report.evaluations,
-                    peak_budget=req.peak_budget)
+    return FoundFormation(b, bits, time.perf_counter() - t0, evaluations + final.evaluations + report.evaluations)
 
 
 def _warm_start(spec: FormationSpec, warm_start, warm_bits) -> tuple[np.ndarray | None, np.ndarray]:
