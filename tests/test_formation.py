@@ -158,14 +158,17 @@ def test_evaluate_agrees_with_power_pattern():
     # two sectors weighted by solid angle: 20 deg and 4 deg wide, same elevation span
     means = [float(w[idx == i] @ rel[idx == i]) for i in range(2)]
     want = (20 * means[0] + 4 * means[1]) / 24
-    assert res.sector_mean_rel_db == pytest.approx(10 * math.log10(want), abs=1e-9)
+    # the grid runs on float32 phases reduced to [-pi, pi] (evaluation._cos_sin): each term's
+    # phase is off by at most pi float32 spacings, |AF|^2 relatively by 2 n pi eps32 at most
+    tol_db = 10 / math.log(10) * 2 * 10 * math.pi * float(np.finfo(np.float32).eps)
+    assert res.sector_mean_rel_db == pytest.approx(10 * math.log10(want), abs=tol_db)
     for i in range(2):
-        assert res.per_sector_mean_rel_db[i] == pytest.approx(10 * math.log10(means[i]), abs=1e-9)
+        assert res.per_sector_mean_rel_db[i] == pytest.approx(10 * math.log10(means[i]), abs=tol_db)
         # the peak is refined from the grid's best local maxima (tests/test_formation_bound.py): never below them
-        assert res.per_sector_peak_rel_db[i] >= 10 * math.log10(rel[idx == i].max()) - 1e-9
+        assert res.per_sector_peak_rel_db[i] >= 10 * math.log10(rel[idx == i].max()) - tol_db
     assert res.min_separation_m == pytest.approx(float(scattering.min_separation_m(b)))
     peak = 10 * 10 ** (res.peak_rel_db / 10)
-    assert res.sector_mean_S == pytest.approx(want * 10 / peak, rel=1e-9)
+    assert res.sector_mean_S == pytest.approx(want * 10 / peak, rel=tol_db * math.log(10) / 10)
     # the found peak is real (it is |AF|^2 in the direction reported)
     r = scattering.directions(*res.peak_direction)
     assert scattering.power_pattern(b, r[None], LAM, bits)[0] == pytest.approx(peak, rel=1e-9)

@@ -22,6 +22,10 @@ REQUIRED_TOLERANCE_LOSS_DB = 1.0
 # dense grid in each sector are polished by projected gradient ascent inside the sector box.
 PEAK_REFINE_STARTS = 24
 PEAK_REFINE_STEPS = 15
+# Only local maxima within this factor of the sector's best sample are polished: on a grid twice
+# the Nyquist density a lobe's best sample is within ~1.4 dB of its top (cos^2(pi/8) per axis
+# for the narrowest lobes), so a start 6 dB down cannot overtake the best one.
+PEAK_REFINE_FLOOR = 0.25
 STEP_CONVERGED_RAD = 1e-7  # the ascent stops once every step is this small (0.02 arcsec)
 
 
@@ -187,26 +191,69 @@ def _hemisphere_grid(budget: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(az_list), np.concatenate(el_list)
 
 
-def _power_grad_angles(b: np.ndarray, signs: np.ndarray, k2: float, az: np.ndarray, el: np.ndarray):
-    """``|AF|^2`` and its gradient in (az, el) at K directions at once: (K,), (K,), (K,).
+_TWO_PI = 2.0 * math.pi
 
-    ``b`` (N, 3) and ``signs`` (N,) are one formation; ``b`` (K, N, 3) and ``signs`` (K, N)
-    one formation per direction (many formations refined together).
-    """
-    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
+
+def _cos_sin(phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``cos`` and ``sin`` of float64 phases at float32 speed (~20x here): reduced to
+    [-pi, pi] in float64 first, so the error is ~1e-7 rad whatever the phase's size."""
+    r = (phase - _TWO_PI * np.round(phase * (1.0 / _TWO_PI))).astype(np.float32)
+    return np.cos(r).astype(float), np.sin(r).astype(float)
+
+
+def _axes_of(b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The x, y, z offsets of one formation (N, 3) as (1, N) rows, or of one per direction
+    (K, N, 3) as (K, N) arrays, contiguous."""
+    b = np.asarray(b, dtype=float)
     if b.ndim == 2:
-        bx, by, bz = b[:, 0], b[:, 1], b[:, 2]
-        phase = np.outer(ce * ca, bx) + np.outer(ce * sa, by) + np.outer(se, bz)  # r . b_n, (K, N)
-        d_az = np.outer(-ce * sa, bx) + np.outer(ce * ca, by)  # dr/daz . b_n
-        d_el = np.outer(-se * ca, bx) + np.outer(-se * sa, by) + np.outer(ce, bz)  # dr/del . b_n
-        ar, ai, c, s = scattering.array_factor_parts(k2 * phase, signs, uav_axis=-1)
-    else:
-        bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-        phase = (ce * ca)[:, None] * bx + (ce * sa)[:, None] * by + se[:, None] * bz
-        d_az = (-ce * sa)[:, None] * bx + (ce * ca)[:, None] * by
-        d_el = (-se * ca)[:, None] * bx + (-se * sa)[:, None] * by + ce[:, None] * bz
-        c, s = np.cos(k2 * phase), np.sin(k2 * phase)
-        ar, ai = (c * signs).sum(axis=1), (s * signs).sum(axis=1)
+        b = b[None]
+    return tuple(np.ascontiguousarray(b[..., i]) for i in range(3))
+
+
+def _projections(axes, az: np.ndarray, el: np.ndarray):
+    """``r . b_n``, ``dr/daz . b_n``, ``dr/del . b_n`` (K, N) for K directions (``axes``: :func:`_axes_of`)."""
+    ce, se, ca, sa = np.cos(el), np.sin(el), np.cos(az), np.sin(az)
+    bx, by, bz = axes
+    r = (ce * ca)[:, None] * bx + (ce * sa)[:, None] * by + se[:, None] * bz
+    d_az = (-ce * sa)[:, None] * bx + (ce * ca)[:, None] * by
+    d_el = (-se * ca)[:, None] * bx + (-se * sa)[:, None] * by + ce[:, None] * bz
+    return r, d_az, d_el
+
+
+def _power_grid(b: np.ndarray, signs: np.ndarray, k2: float, az: np.ndarray, el: np.ndarray) -> np.ndarray:
+    """``|AF|^2`` (M,) of one formation at M directions on :func:`_cos_sin`'s phases (relative
+    error ~1e-7 N / |AF|): the sector grids, in chunks that stay in cache."""
+    out = np.empty(az.shape[0])
+    chunk = max(1, 65536 // max(b.shape[0], 1))
+    for i in range(0, az.shape[0], chunk):
+        ce = np.cos(el[i:i + chunk])
+        r = np.stack([ce * np.cos(az[i:i + chunk]), ce * np.sin(az[i:i + chunk]), np.sin(el[i:i + chunk])], axis=-1)
+        c, s = _cos_sin(k2 * (r @ b.T))
+        ar, ai = c @ signs, s @ signs
+        out[i:i + chunk] = ar * ar + ai * ai
+    return out
+
+
+def _power_exact(axes, signs: np.ndarray, k2: float, az: np.ndarray, el: np.ndarray) -> np.ndarray:
+    """``|AF|^2`` (K,) at K directions in float64 (the figure reported after an ascent)."""
+    ce = np.cos(el)
+    bx, by, bz = axes
+    phase = k2 * ((ce * np.cos(az))[:, None] * bx + (ce * np.sin(az))[:, None] * by + np.sin(el)[:, None] * bz)
+    ar, ai = (np.cos(phase) * signs).sum(axis=1), (np.sin(phase) * signs).sum(axis=1)
+    return ar * ar + ai * ai
+
+
+def _power_grad_angles(axes, signs: np.ndarray, k2: float, az: np.ndarray, el: np.ndarray):
+    """``|AF|^2`` and its gradient in (az, el) at K directions at once: (K,), (K,), (K,), on
+    :func:`_cos_sin`'s phases (an ascent's guide; :func:`_power_exact` for the figure).
+
+    ``axes`` (:func:`_axes_of`) and ``signs`` (N,) are one formation, or ``signs`` (K, N) and
+    ``axes`` one formation per direction (many formations refined together). Every row is
+    computed alike either way, so a direction's figures do not depend on the others.
+    """
+    r, d_az, d_el = _projections(axes, az, el)
+    c, s = _cos_sin(k2 * r)
+    ar, ai = (c * signs).sum(axis=1), (s * signs).sum(axis=1)
     dph = 2.0 * signs * (c * ai[:, None] - s * ar[:, None])  # d|A|^2 / d phi_kn
     g_az = k2 * (dph * d_az).sum(axis=1)
     g_el = k2 * (dph * d_el).sum(axis=1)
@@ -248,7 +295,8 @@ def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, 
     a = np.concatenate([az[top], [0.0]])
     e = np.concatenate([el[top], [math.pi / 2 - 1e-6]])
     # adaptive gradient ascent, all candidates at once; the step is in radians of direction
-    p, ga, ge = _power_grad_angles(b, signs, k2, a, e)
+    axes = _axes_of(b)
+    p, ga, ge = _power_grad_angles(axes, signs, k2, a, e)
     step = np.full(a.shape, 0.2 / (k2 * max(float(np.abs(b).max()), 1e-9)))
     for _ in range(steps):
         ce = np.maximum(np.cos(e), 1e-3)
@@ -256,7 +304,7 @@ def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, 
         norm = np.sqrt(ta * ta + te * te) + 1e-300
         a_new = a + step * ta / norm / ce
         e_new = np.clip(e + step * te / norm, -math.pi / 2, math.pi / 2)
-        p_new, ga_new, ge_new = _power_grad_angles(b, signs, k2, a_new, e_new)
+        p_new, ga_new, ge_new = _power_grad_angles(axes, signs, k2, a_new, e_new)
         better = p_new > p
         a = np.where(better, a_new, a)
         e = np.where(better, e_new, e)
@@ -264,6 +312,7 @@ def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, 
         ga = np.where(better, ga_new, ga)
         ge = np.where(better, ge_new, ge)
         step = np.where(better, step * 1.5, step * 0.4)
+    p = _power_exact(axes, signs, k2, a, e)
     best_grid = int(np.argmax(power))
     i = int(np.argmax(p))
     if power[best_grid] > p[i]:
@@ -297,7 +346,8 @@ class SectorBounds:
 
 def _grid_local_maxima(rel: np.ndarray, count: int) -> np.ndarray:
     """Flat indices of the ``count`` largest local maxima (8 neighbours, ties kept) of a 2D grid."""
-    padded = np.pad(rel, 1, constant_values=-np.inf)
+    padded = np.full((rel.shape[0] + 2, rel.shape[1] + 2), -np.inf)
+    padded[1:-1, 1:-1] = rel
     centre = padded[1:-1, 1:-1]
     is_max = np.ones(rel.shape, dtype=bool)
     for da in (-1, 0, 1):
@@ -310,14 +360,25 @@ def _grid_local_maxima(rel: np.ndarray, count: int) -> np.ndarray:
     return cand
 
 
+def _line_local_maxima(values: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the ``count`` largest local maxima (2 neighbours, ties kept) of a 1D array."""
+    padded = np.concatenate([[-np.inf], values, [-np.inf]])
+    cand = np.flatnonzero((values >= padded[:-2]) & (values >= padded[2:]))
+    if cand.size > count:
+        cand = cand[np.argpartition(values[cand], -count)[-count:]]
+    return cand
+
+
 def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, steps: int):
     """Projected adaptive gradient ascent of ``|AF|^2``, every start in its own (az, el) box.
 
     ``b`` / ``signs``: one formation, or one per start (:func:`_power_grad_angles`). A start
     stops once its own step is converged (``STEP_CONVERGED_RAD``), so each start's result does
-    not depend on which others are refined with it.
+    not depend on which others are refined with it. The ascent runs on :func:`_cos_sin`'s
+    float32 phases; the returned power is exact (float64) at the points reached.
     """
-    p, ga, ge = _power_grad_angles(b, signs, k2, az, el)
+    axes = _axes_of(b)
+    p, ga, ge = _power_grad_angles(axes, signs, k2, az, el)
     for _ in range(steps):
         live = step > STEP_CONVERGED_RAD
         if not live.any():
@@ -332,7 +393,7 @@ def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, ste
         norm = np.where(moving, norm, 1.0)
         az_new = np.clip(az + step * ta / norm / ce, lo_az, hi_az)
         el_new = np.clip(el + step * te / norm, lo_el, hi_el)
-        p_new, ga_new, ge_new = _power_grad_angles(b, signs, k2, az_new, el_new)
+        p_new, ga_new, ge_new = _power_grad_angles(axes, signs, k2, az_new, el_new)
         better = moving & (p_new > p)
         az = np.where(better, az_new, az)
         el = np.where(better, el_new, el)
@@ -340,7 +401,7 @@ def _refine_in_boxes(b, signs, k2, az, el, lo_az, hi_az, lo_el, hi_el, step, ste
         ga = np.where(better, ga_new, ga)
         ge = np.where(better, ge_new, ge)
         step = np.where(better, step * 1.5, np.where(live, step * 0.4, step))
-    return p, az, el
+    return _power_exact(axes, signs, k2, az, el), az, el
 
 
 def _edges(az: np.ndarray, el: np.ndarray, s) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -401,8 +462,9 @@ def sector_bounds_many(items, wavelength_m: float, box_m, *, oversample: float =
             b[m], signs[m] = g.offsets, g.signs
             lo_az[m], hi_az[m], lo_el[m], hi_el[m] = sec.az_min_rad, sec.az_max_rad, sec.el_min_rad, sec.el_max_rad
             az0[m], el0[m], step0[m] = a, e, st
-        if len(grids) == 1:  # one formation: the cheaper outer products
-            b, signs = grids[0].offsets, grids[0].signs
+        first = grids[0]
+        if all(np.array_equal(g.offsets, first.offsets) and np.array_equal(g.signs, first.signs) for g in grids):
+            b, signs = first.offsets, first.signs  # one formation (a map's default): (1, N) rows
         p, a, e = _refine_in_boxes(b, signs, k2, az0, el0, lo_az, hi_az, lo_el, hi_el, step0, steps)
         for m, (g, (i, _, _, _)) in enumerate(starts):
             pm = p[m] / n
@@ -410,6 +472,8 @@ def sector_bounds_many(items, wavelength_m: float, box_m, *, oversample: float =
                 g.peak[i], g.peak_az[i], g.peak_el[i] = pm, a[m], e[m]
     out = []
     for g in grids:
+        # the grid ran on float32 phases: every reported peak is |AF|^2 (float64) where it is
+        g.peak[:] = _power_exact(_axes_of(g.offsets), g.signs, k2, g.peak_az, g.peak_el) / g.offsets.shape[0]
         omega = _overall_weights(np.ones(len(g.sectors)), np.arange(len(g.sectors)), g.sectors)
         out.append(SectorBounds(g.peak, g.peak_az, g.peak_el, g.mean, float(omega @ g.mean)))
     return out
@@ -443,36 +507,45 @@ def _sector_grid(offsets_m, phase_bits, sectors, wavelength_m: float, box_m, ove
     peak_el = np.empty(k)
     mean = np.empty(k)
     starts: list[tuple[int, float, float, float]] = []  # (sector, az, el, step)
-    for i, ((az, el), s) in enumerate(zip(axes, sectors)):
+    # every sector's grid and (when refined) its edges, as one list of directions: one pattern call
+    layout = []  # per sector: (grid shape, step, [(az, el) of the grid, then of each edge])
+    for (az, el), sec in zip(axes, sectors):
         azg, elg = np.meshgrid(az, el, indexing="ij")
-        rel = scattering.power_pattern(b, scattering.directions(azg, elg).reshape(-1, 3), wavelength_m,
-                                       phase_bits).reshape(azg.shape) / n
-        w = np.cos(elg)
-        mean[i] = float((w * rel).sum() / w.sum())
-        j = int(np.argmax(rel))
-        peak[i], peak_az[i], peak_el[i] = rel.reshape(-1)[j], azg.reshape(-1)[j], elg.reshape(-1)[j]
-        d_az = (s.az_max_rad - s.az_min_rad) / az.size
-        d_el = (s.el_max_rad - s.el_min_rad) / el.size
+        d_az = (sec.az_max_rad - sec.az_min_rad) / az.size
+        d_el = (sec.el_max_rad - sec.el_min_rad) / el.size
         step = 0.5 * max(d_az * math.cos(float(el.mean())), d_el)
+        parts = [(azg.reshape(-1), elg.reshape(-1))]
         if refine > 0 and step > 0:
-            # candidates: the grid's local maxima and those along the box's edges (a midpoint
-            # grid stays half a step inside, where a lobe rising out of the sector peaks)
-            cand_a, cand_e, cand_p = [azg.reshape(-1)], [elg.reshape(-1)], [rel.reshape(-1)]
+            # the box's edges too: a midpoint grid stays half a step inside, where a lobe rising
+            # out of the sector peaks
+            parts += _edges(az, el, sec)
+        layout.append((azg.shape, step, parts))
+    all_az = np.concatenate([a for _, _, parts in layout for a, _ in parts])
+    all_el = np.concatenate([e for _, _, parts in layout for _, e in parts])
+    power = _power_grid(b, signs, 4.0 * math.pi / wavelength_m, all_az, all_el) / n
+    at = 0
+    for i, (shape, step, parts) in enumerate(layout):
+        size = sum(a.size for a, _ in parts)
+        cand_a, cand_e, cand_p = all_az[at:at + size], all_el[at:at + size], power[at:at + size]
+        at += size
+        m = shape[0] * shape[1]
+        rel = cand_p[:m].reshape(shape)
+        w = np.cos(cand_e[:m].reshape(shape))
+        mean[i] = float((w * rel).sum() / w.sum())
+        j = int(np.argmax(cand_p))  # the grid's and its edges' best point
+        peak[i], peak_az[i], peak_el[i] = cand_p[j], cand_a[j], cand_e[j]
+        if len(parts) > 1:
+            # starts: the best local maxima of the grid and of each edge
             keep = [_grid_local_maxima(rel, refine)]
-            for ea, ee in _edges(az, el, s):
-                pe = scattering.power_pattern(b, scattering.directions(ea, ee), wavelength_m, phase_bits) / n
-                keep.append(sum(x.size for x in cand_p) + _grid_local_maxima(pe[:, None], refine))
-                cand_a.append(ea)
-                cand_e.append(ee)
-                cand_p.append(pe)
-            ca, ce_, cp = np.concatenate(cand_a), np.concatenate(cand_e), np.concatenate(cand_p)
+            edge_at = m
+            for ea, _ in parts[1:]:
+                keep.append(edge_at + _line_local_maxima(cand_p[edge_at:edge_at + ea.size], refine))
+                edge_at += ea.size
             idx = np.concatenate(keep)
-            idx = idx[np.argsort(-cp[idx], kind="stable")[:refine]]
-            j = int(np.argmax(cp))
-            if cp[j] > peak[i]:
-                peak[i], peak_az[i], peak_el[i] = cp[j], ca[j], ce_[j]
+            idx = idx[np.argsort(-cand_p[idx], kind="stable")[:refine]]
+            idx = idx[cand_p[idx] >= PEAK_REFINE_FLOOR * cand_p[j]]
             for j in idx:
-                starts.append((i, float(ca[j]), float(ce_[j]), step))
+                starts.append((i, float(cand_a[j]), float(cand_e[j]), step))
     return _SectorGrid(b, signs, sectors, peak, peak_az, peak_el, mean, starts)
 
 
