@@ -15,7 +15,7 @@ from mavstealth.physics import formation as fm
 from mavstealth.physics import scattering
 from mavstealth.cli.main import main as cli_main
 from mavstealth.model.errors import ScenarioError, SynthesisError
-from mavstealth.physics.formation import FormationSpec, Sector, evaluate, synthesize
+from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest, evaluate, synthesize
 from mavstealth.io.scenario_file import read_scenario
 from mavstealth.model.scenario import FormationMethod
 from paths import SHIPPED_SCENARIO
@@ -147,6 +147,36 @@ def test_azimuth_wraps_through_east():
 # ---- evaluate ------------------------------------------------------------------------------------
 
 
+def test_sector_bounds_of_many_formations_at_once_are_each_ones_own():
+    """The batched ascent (the cost map's chunks) gives every formation exactly its own figures:
+    mixed formations, a repeated one, zero spans in azimuth, elevation or both, no phase bits."""
+    rng = np.random.default_rng(1)
+    sectors = [Sector.from_deg(0, 20, 0, 1), Sector.from_deg(40, 44, 0, 1), Sector.from_deg(100, 100, 0, 5),
+               Sector.from_deg(200, 230, 3, 3), Sector.from_deg(300, 300, 2, 2)]
+    forms = [(fm.random_formation(SMALL, rng, 1.0), rng.integers(0, 2, size=10)) for _ in range(2)]
+    forms.append((fm.random_formation(SMALL, rng, 0.5), None))
+    items = [(b, bits, sectors[i:]) for i, (b, bits) in enumerate(forms)] + [(forms[0][0], forms[0][1], sectors)]
+    for batch in (items, items[:1] + items[-1:]):  # mixed, and one formation twice (its own path)
+        many = fm.sector_bounds_many(batch, LAM, SMALL.box_m)
+        for got, (b, bits, secs) in zip(many, batch):
+            one = fm.sector_bounds(b, LAM, bits, secs, SMALL.box_m)
+            for name in ("peak_rel", "peak_az_rad", "peak_el_rad", "mean_rel"):
+                assert np.array_equal(getattr(got, name), getattr(one, name)), name
+            assert got.overall_mean_rel == one.overall_mean_rel
+    assert fm.sector_bounds_many([], LAM, SMALL.box_m) == []
+
+
+def test_search_formation_is_synthesize_without_its_figures():
+    args = dict(starts=2, iterations=20)
+    found = fm.search_formation(SMALL, SMALL_SECTORS, rng=np.random.default_rng(4), **args)
+    res = synthesize(SMALL, SMALL_SECTORS, rng=np.random.default_rng(4), **args)
+    assert np.array_equal(found.offsets_m, res.offsets_m) and np.array_equal(found.phase_bits, res.phase_bits)
+    again = evaluate(SMALL, found.offsets_m, found.phase_bits, SMALL_SECTORS, oversample=2.0 * fm.DEFAULT_OVERSAMPLE,
+                     peak_budget=SynthesisRequest().peak_budget)
+    assert again.per_sector_peak_rel_db == res.per_sector_peak_rel_db
+    assert again.sector_mean_rel_db == res.sector_mean_rel_db
+
+
 def test_evaluate_agrees_with_power_pattern():
     rng = np.random.default_rng(2)
     b = fm.random_formation(SMALL, rng, 1.0)
@@ -159,7 +189,8 @@ def test_evaluate_agrees_with_power_pattern():
     means = [float(w[idx == i] @ rel[idx == i]) for i in range(2)]
     want = (20 * means[0] + 4 * means[1]) / 24
     # the grid runs on float32 phases reduced to [-pi, pi] (evaluation._cos_sin): each term's
-    # phase is off by at most pi float32 spacings, |AF|^2 relatively by 2 n pi eps32 at most
+    # phase is off by about half a float32 spacing at pi (~1.2e-7 rad), |AF|^2 by ~2 n x that /
+    # |AF|; the sector means here (|AF|^2/N ~ 1) stay within 2 n pi eps32 relatively
     tol_db = 10 / math.log(10) * 2 * 10 * math.pi * float(np.finfo(np.float32).eps)
     assert res.sector_mean_rel_db == pytest.approx(10 * math.log10(want), abs=tol_db)
     for i in range(2):

@@ -53,11 +53,14 @@ CASES = [
     ("cell spans 3 GHz", FormationSpec(uav_count=16, wavelength_m=LAM_1GHZ / 3, box_m=(20.0, 20.0, 6.0),
                                        min_separation_m=2.0, phase_bits=True, tolerance_m=LAM_1GHZ / 30),
      (Sector.from_deg(120, 124, -0.3, -0.25), Sector.from_deg(300, 302, -0.12, -0.1))),
+    # a wide elevation span: the long lobes of a flat formation (formations() adds one)
+    ("wide elevation 1 GHz", SHIPPED_SPEC, (Sector.from_deg(261, 266, 0.0, 7.5),)),
 ]
 
 
 def formations(spec, sectors, seed):
-    """Synthesized on the cost map's own samples (oversample 1) and at the default, plus a random one."""
+    """Synthesized on the cost map's own samples (oversample 1) and at the default, plus a random
+    one and a flat one (its grid in elevation is the coarsest: sector_bounds' EXTENT_FLOOR)."""
     rng = np.random.default_rng(seed)
     out = []
     for oversample in (SynthesisSettings().oversample, fm.DEFAULT_OVERSAMPLE):
@@ -65,6 +68,9 @@ def formations(spec, sectors, seed):
         res = fm.synthesize(spec, sectors, req, rng=rng)
         out.append((res.offsets_m, res.phase_bits))
     out.append((fm.random_formation(spec, rng, 0.5), np.zeros(spec.uav_count, dtype=np.int8)))
+    flat = fm.random_formation(spec, rng, 1.0)
+    flat[:, 2] = 0.0
+    out.append((flat, np.zeros(spec.uav_count, dtype=np.int8)))
     return out
 
 

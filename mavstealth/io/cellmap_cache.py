@@ -24,7 +24,9 @@ import numpy as np
 from mavstealth.io.atomic import atomic_write_bytes
 from mavstealth.planning.cost_map import MapInputs
 
-CACHE_FORMAT_VERSION = 1
+#: 2: the figures of a map are measured on grids at each formation's own extent, on float32
+#: phases (mavstealth.physics.formation.sector_bounds): maps of version 1 are recomputed.
+CACHE_FORMAT_VERSION = 2
 
 
 def default_cache_dir() -> Path:

@@ -222,8 +222,8 @@ def continuation(plan: Plan, scenario: Scenario, spans: threat.ThreatMap, *, bac
             continue
         sectors = [_quantized(s, q) for s in _sectors(spans, k, cell.radars)[0]]
         try:
-            res = formation.search_formation(spec, sectors, request, rng=np.random.default_rng([fc.seed, k, int(backward)]),
-                                       warm_start=prev[0], warm_bits=prev[1])
+            res = formation.search_formation(spec, sectors, request, warm_start=prev[0], warm_bits=prev[1],
+                                             rng=np.random.default_rng([fc.seed, k, int(backward)]))
         except SynthesisError:
             prev = None
             continue

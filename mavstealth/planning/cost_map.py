@@ -359,7 +359,7 @@ def _evaluate_many(job: _RowJob, found) -> list[_CellOut]:
     ev = job.evaluation
     measured = [f for f in found if f[0].eval_sectors]
     figures = iter(sector_figures_many(job.spec, [(o, b, c.eval_sectors, c.groups) for c, o, b, _, _ in measured],
-                                       ev.oversample, refine=ev.refine, los_std_m=ev.los_std_m)) if measured else iter(())
+                                       ev.oversample, refine=ev.refine, los_std_m=ev.los_std_m))
     out = []
     for cell, offsets, bits, synthesized, seconds in found:
         if not cell.eval_sectors:

@@ -6,8 +6,9 @@ Side by side in one run, each through the command line (``mavstealth study``, co
 the load average printed beside every figure:
 
 * ``--overhead N``: the per-task cost of the Dask path against a direct call: N tasks (the
-  shipped scenario on a 10 km grid), each evaluated here and then submitted to a warmed-up
-  one-worker LocalCluster, in turn; the median of (Dask submit-to-result / direct - 1);
+  shipped scenario on a 10 km grid), each evaluated here (single-threaded BLAS, as on a
+  worker) and then submitted to a warmed-up one-worker LocalCluster, in turn; the median of
+  (Dask submit-to-result / direct - 1);
 * ``--trade``: the trade study, 4 bands x 4 tolerances x 10 random layouts (160 plans), plotted
   (``DIR/trade``), with the tolerance at which each band's stealth advantage disappears;
 * ``--layouts N``: the N-layout Table 2 study on 2 local workers, then on 1 (``DIR/table2-w2``,
@@ -23,6 +24,11 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+
+# The direct calls of --overhead run in this process: give it a Dask worker's single-threaded
+# BLAS (the nanny sets OMP/MKL/OPENBLAS_NUM_THREADS=1), else the comparison is of thread counts.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))

@@ -9,7 +9,7 @@ import numpy as np
 
 from mavstealth.model.errors import SynthesisError
 from mavstealth.physics import scattering
-from mavstealth.physics.formation.spec import FormationSpec, _as_sectors, _min_sep
+from mavstealth.physics.formation.spec import FormationSpec, Sector, _as_sectors, _min_sep
 
 # Oversampling of the sector grids relative to the Nyquist step of |AF|^2 (see sector_samples):
 # the optimizer's samples, and the twice denser ones on which every reported figure is measured
@@ -22,10 +22,16 @@ REQUIRED_TOLERANCE_LOSS_DB = 1.0
 # dense grid in each sector are polished by projected gradient ascent inside the sector box.
 PEAK_REFINE_STARTS = 24
 PEAK_REFINE_STEPS = 15
-# Only local maxima within this factor of the sector's best sample are polished: on a grid twice
-# the Nyquist density a lobe's best sample is within ~1.4 dB of its top (cos^2(pi/8) per axis
-# for the narrowest lobes), so a start 6 dB down cannot overtake the best one.
+# Only local maxima within this factor of the sector's best sample are polished: on a grid
+# ``oversample`` times the Nyquist density the narrowest lobes (cos^2-shaped) keep a sample within
+# cos^2(pi / (4 oversample)) per axis of their top (1.4 dB over both axes at 2, exactly this
+# factor at 1), so for oversample >= 1 a start 6 dB down does not overtake the best one (a
+# heuristic bound: tests/test_formation_bound.py checks the result against a brute-force grid).
 PEAK_REFINE_FLOOR = 0.25
+# The sector grids follow the formation's own extent per axis, but never below this share of the
+# box: the lobes of a flat (or thin) formation are long and narrow, and from too coarse a grid
+# the ascent does not reach their tops within PEAK_REFINE_STEPS.
+EXTENT_FLOOR = 0.5
 STEP_CONVERGED_RAD = 1e-7  # the ascent stops once every step is this small (0.02 arcsec)
 
 
@@ -314,9 +320,10 @@ def peak_search(offsets_m: np.ndarray, wavelength_m: float, phase_bits=None, *, 
         step = np.where(better, step * 1.5, step * 0.4)
     p = _power_exact(axes, signs, k2, a, e)
     best_grid = int(np.argmax(power))
+    grid_best = float(_power_exact(axes, signs, k2, az[best_grid:best_grid + 1], el[best_grid:best_grid + 1])[0])
     i = int(np.argmax(p))
-    if power[best_grid] > p[i]:
-        return float(power[best_grid]), float(az[best_grid]), float(el[best_grid])
+    if grid_best > p[i]:  # both float64 where they lie (the grid ran on float32)
+        return grid_best, float(az[best_grid]), float(el[best_grid])
     return float(p[i]), float(a[i] % (2 * math.pi)), float(e[i])
 
 
@@ -427,10 +434,10 @@ def sector_bounds(offsets_m, wavelength_m: float, phase_bits, sectors, box_m, *,
     phase_bits : (N,) array of {0, 1} or None
     sectors : Sector or sequence of Sector
     box_m : (3,) sequence
-        The formation box. The grid's density (:func:`sector_samples`) follows the smaller of it
-        and the formation's own extent per axis: ``|AF|^2``'s highest frequencies are set by the
-        largest pair distances, which the extent bounds as the box does (a compact formation
-        has broader lobes: a coarser grid samples it as finely in Nyquist terms).
+        The formation box. The grid's density (:func:`sector_samples`) follows the formation's
+        own extent per axis, at least ``EXTENT_FLOOR`` of the box: ``|AF|^2``'s highest
+        frequencies are set by the largest pair distances, which the extent bounds (a compact
+        formation has broader lobes: a coarser grid samples it as finely in Nyquist terms).
     oversample : float
         Density of the grid relative to the Nyquist step of ``|AF|^2`` (default 3, twice the
         optimizer's default).
@@ -443,31 +450,39 @@ def sector_bounds(offsets_m, wavelength_m: float, phase_bits, sectors, box_m, *,
                               refine=refine, steps=steps)[0]
 
 
+#: Starts per ascent of :func:`sector_bounds_many` (memory: ~16 arrays of starts x N floats).
+ASCENT_BATCH = 8192
+
+
 def sector_bounds_many(items, wavelength_m: float, box_m, *, oversample: float = EVALUATE_OVERSAMPLE,
                        refine: int = PEAK_REFINE_STARTS, steps: int = PEAK_REFINE_STEPS) -> list[SectorBounds]:
-    """:func:`sector_bounds` of many ``(offsets_m, phase_bits, sectors)`` at once (same figures,
-    as each start's ascent is its own): every formation's grid, then one ascent of all their
-    starts together, which spares the per-step overhead of many small ascents (a cost map
-    evaluates a thousand cells)."""
+    """:func:`sector_bounds` of many ``(offsets_m, phase_bits, sectors)`` of the same N at once
+    (the same figures, as each start's ascent is its own): every formation's grid, then one
+    ascent of all their starts together (in batches of :data:`ASCENT_BATCH`), which spares the
+    per-step overhead of many small ascents (a cost map evaluates a thousand cells)."""
     k2 = 4.0 * math.pi / wavelength_m
     grids = [_sector_grid(b, bits, sectors, wavelength_m, box_m, oversample, refine) for b, bits, sectors in items]
+    if len({g.offsets.shape[0] for g in grids}) > 1:
+        raise SynthesisError("sector_bounds_many: every formation must have the same number of UAVs")
     starts = [(g, t) for g in grids for t in g.starts]
-    if starts:
-        n = grids[0].offsets.shape[0]
-        b = np.empty((len(starts), n, 3))
-        signs = np.empty((len(starts), n))
-        lo_az, hi_az, lo_el, hi_el, az0, el0, step0 = (np.empty(len(starts)) for _ in range(7))
-        for m, (g, (i, a, e, st)) in enumerate(starts):
-            sec = g.sectors[i]
-            b[m], signs[m] = g.offsets, g.signs
-            lo_az[m], hi_az[m], lo_el[m], hi_el[m] = sec.az_min_rad, sec.az_max_rad, sec.el_min_rad, sec.el_max_rad
-            az0[m], el0[m], step0[m] = a, e, st
-        first = grids[0]
-        if all(np.array_equal(g.offsets, first.offsets) and np.array_equal(g.signs, first.signs) for g in grids):
-            b, signs = first.offsets, first.signs  # one formation (a map's default): (1, N) rows
+    first = grids[0] if grids else None
+    one_formation = all(np.array_equal(g.offsets, first.offsets) and np.array_equal(g.signs, first.signs)
+                        for g in grids)
+    for lo in range(0, len(starts), ASCENT_BATCH):
+        batch = starts[lo:lo + ASCENT_BATCH]
+        k = len(batch)
+        sec = [g.sectors[i] for g, (i, _, _, _) in batch]
+        lo_az, hi_az, lo_el, hi_el = (np.array([getattr(x, f) for x in sec]) for f in
+                                      ("az_min_rad", "az_max_rad", "el_min_rad", "el_max_rad"))
+        az0, el0, step0 = (np.array([t[c] for _, t in batch]) for c in (1, 2, 3))
+        if one_formation:  # a map's default formation everywhere: (1, N) rows
+            b, signs = first.offsets, first.signs
+        else:
+            b = np.stack([g.offsets for g, _ in batch]) if k else np.empty((0, 1, 3))
+            signs = np.stack([g.signs for g, _ in batch])
         p, a, e = _refine_in_boxes(b, signs, k2, az0, el0, lo_az, hi_az, lo_el, hi_el, step0, steps)
-        for m, (g, (i, _, _, _)) in enumerate(starts):
-            pm = p[m] / n
+        for m, (g, (i, _, _, _)) in enumerate(batch):
+            pm = p[m] / g.offsets.shape[0]
             if pm > g.peak[i]:
                 g.peak[i], g.peak_az[i], g.peak_el[i] = pm, a[m], e[m]
     out = []
@@ -481,39 +496,46 @@ def sector_bounds_many(items, wavelength_m: float, box_m, *, oversample: float =
 
 @dataclass
 class _SectorGrid:
-    """One formation's sector grids: their maxima and means, and the starts of the ascent."""
+    """One formation's sector grids (scratch of :func:`sector_bounds_many`, whose ascent raises
+    ``peak`` in place): per sector the best sample and its direction, the solid-angle mean, and
+    the starts of the ascent ``(sector index, az, el, first step)``."""
 
-    offsets: np.ndarray
-    signs: np.ndarray
-    sectors: tuple
+    offsets: np.ndarray  # (N, 3)
+    signs: np.ndarray  # (N,)
+    sectors: tuple[Sector, ...]
     peak: np.ndarray
     peak_az: np.ndarray
     peak_el: np.ndarray
     mean: np.ndarray
-    starts: list  # (sector, az, el, step)
+    starts: list[tuple[int, float, float, float]]
 
 
 def _sector_grid(offsets_m, phase_bits, sectors, wavelength_m: float, box_m, oversample: float,
                  refine: int) -> _SectorGrid:
+    """The grids of one formation's sectors (see :func:`sector_bounds`): one pattern call for all
+    of them and their edges, their means and best samples, and the ascent's starts."""
     sectors = _as_sectors(sectors)
     b = np.asarray(offsets_m, dtype=float)
     n = b.shape[0]
     signs = np.ones(n) if phase_bits is None else 1.0 - 2.0 * np.asarray(phase_bits, dtype=float)
-    extent_m = np.minimum(np.asarray(box_m, dtype=float), np.ptp(b, axis=0))
+    extent_m = np.maximum(np.ptp(b, axis=0), EXTENT_FLOOR * np.asarray(box_m, dtype=float))
     axes = _sector_axes(sectors, wavelength_m, extent_m, oversample)
     k = len(sectors)
     peak = np.empty(k)
     peak_az = np.empty(k)
     peak_el = np.empty(k)
     mean = np.empty(k)
-    starts: list[tuple[int, float, float, float]] = []  # (sector, az, el, step)
+    starts: list[tuple[int, float, float, float]] = []
     # every sector's grid and (when refined) its edges, as one list of directions: one pattern call
     layout = []  # per sector: (grid shape, step, [(az, el) of the grid, then of each edge])
     for (az, el), sec in zip(axes, sectors):
         azg, elg = np.meshgrid(az, el, indexing="ij")
         d_az = (sec.az_max_rad - sec.az_min_rad) / az.size
         d_el = (sec.el_max_rad - sec.el_min_rad) / el.size
-        step = 0.5 * max(d_az * math.cos(float(el.mean())), d_el)
+        # the finer axis sets the first step (lobes of flat formations are long in elevation): the
+        # ascent grows it by 1.5 per success
+        spacings = [d for d in (d_az * math.cos(float(el.mean())), d_el) if d > 0]
+        step = 0.5 * min(spacings) if spacings else 0.0
         parts = [(azg.reshape(-1), elg.reshape(-1))]
         if refine > 0 and step > 0:
             # the box's edges too: a midpoint grid stays half a step inside, where a lobe rising
@@ -532,8 +554,8 @@ def _sector_grid(offsets_m, phase_bits, sectors, wavelength_m: float, box_m, ove
         rel = cand_p[:m].reshape(shape)
         w = np.cos(cand_e[:m].reshape(shape))
         mean[i] = float((w * rel).sum() / w.sum())
-        j = int(np.argmax(cand_p))  # the grid's and its edges' best point
-        peak[i], peak_az[i], peak_el[i] = cand_p[j], cand_a[j], cand_e[j]
+        best = int(np.argmax(cand_p))  # the grid's and its edges' best sample
+        peak[i], peak_az[i], peak_el[i] = cand_p[best], cand_a[best], cand_e[best]
         if len(parts) > 1:
             # starts: the best local maxima of the grid and of each edge
             keep = [_grid_local_maxima(rel, refine)]
@@ -543,9 +565,8 @@ def _sector_grid(offsets_m, phase_bits, sectors, wavelength_m: float, box_m, ove
                 edge_at += ea.size
             idx = np.concatenate(keep)
             idx = idx[np.argsort(-cand_p[idx], kind="stable")[:refine]]
-            idx = idx[cand_p[idx] >= PEAK_REFINE_FLOOR * cand_p[j]]
-            for j in idx:
-                starts.append((i, float(cand_a[j]), float(cand_e[j]), step))
+            idx = idx[cand_p[idx] >= PEAK_REFINE_FLOOR * cand_p[best]]
+            starts += [(i, float(cand_a[x]), float(cand_e[x]), step) for x in idx]
     return _SectorGrid(b, signs, sectors, peak, peak_az, peak_el, mean, starts)
 
 
