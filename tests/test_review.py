@@ -358,3 +358,25 @@ def test_formation_more_visible_than_baseline(full, pd_stealth, pd_baseline, fla
     assert bool(hit) == flagged
     if flagged:
         assert f"worst cell 1 (1, 1): Pd {pd_stealth:.3g} against {pd_baseline:.3g} baseline" in hit[0]
+
+
+@pytest.mark.parametrize("x, text", [
+    (-0.0, "0"),  # the Pd of a cell no radar sees
+    (0.0, "0"),
+    (0, "0"),
+    (-1.5e-4, "-1.50e-04"),
+    (-30.83, "-30.83"),
+    (0.04603, "0.04603"),
+    (None, "-"),
+])
+def test_fmt_prints_negative_zero_without_the_minus(x, text):
+    from mavstealth.runlog.review import _fmt
+
+    assert _fmt(x) == text
+
+
+@pytest.mark.parametrize("pd, text", [(-0.0, "0.0000"), (0.0, "0.0000"), (-1e-9, "0.0000"), (0.04603, "0.0460")])
+def test_plan_cell_table_pd_without_the_minus(pd, text):
+    from mavstealth.cli.commands.plan import _pd
+
+    assert _pd(pd) == text

@@ -769,7 +769,9 @@ def _fmt(x: Any) -> str:
     if isinstance(x, float):
         if not math.isfinite(x):
             return str(x)
-        if x != 0 and (abs(x) < 1e-3 or abs(x) >= 1e6):
+        if x == 0:
+            return "0"  # also -0.0 (e.g. the Pd of a cell no radar sees)
+        if (abs(x) < 1e-3 or abs(x) >= 1e6):
             return f"{x:.2e}"
         return f"{x:.4g}"
     return str(x)

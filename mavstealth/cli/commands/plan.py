@@ -119,7 +119,7 @@ def cell_table(outcome) -> Table:
                 "flight mm", "margin az/el deg"):
         t.add_column(col, justify="right")
     for k, c in enumerate(plan.cells):
-        t.add_row(str(k), f"{c.ix},{c.iy}", f"{max(c.pd_stealth, 0.0):.4f}", f"{max(c.pd_stealth_expected, 0.0):.4f}",
+        t.add_row(str(k), f"{c.ix},{c.iy}", _pd(c.pd_stealth), _pd(c.pd_stealth_expected),
                   f"{c.peak_suppression_db:+.1f}", f"{c.expected_peak_suppression_db:+.1f}",
                   _mm(c.required_tolerance_m), _mm(c.required_flight_tolerance_m), _margins(c))
     t.caption = ("peak: worst |AF|^2/N over the cell's radar spans (bound); nulls need: the total positioning "
@@ -128,6 +128,11 @@ def cell_table(outcome) -> Table:
                  "refraction range, radar position and mast height uncertainty and heading error (largest over "
                  "its radars)")
     return t
+
+
+def _pd(pd: float) -> str:
+    """A Pd clipped at 0, without the sign of a -0.0 (the Pd of a cell no radar sees)."""
+    return f"{max(pd, 0.0) + 0.0:.4f}"
 
 
 def _margins(c) -> str:
