@@ -51,8 +51,7 @@ from mavstealth.physics.threat import ThreatMap
 from mavstealth.planning import planner
 from mavstealth.runlog import messages as msg
 from mavstealth.runlog.foxglove import LogLevel
-from mavstealth.runlog.messages import (Geodetic, LogMessage, PlanFigures, RadarSpan, SimLogRates, SimSummary,
-                                        UploadResult)
+from mavstealth.runlog.messages import Geodetic, LogMessage, PlanFigures, RadarSpan, SimLogRates, UploadResult
 from mavstealth.runlog.writer import RunLog
 from sim.core.checks import CHUNK_STEPS, CheckReport, run_check
 from sim.core.disturbance import DisturbanceConfig
@@ -197,7 +196,7 @@ class RunJob:
             return out
 
         self._record(build)
-        self._record(lambda now: [msg.sim_summary_message(_sim_summary(report), now)])
+        self._record(lambda now: [msg.sim_summary_message(msg.check_summary(report), now)])
 
     def log_upload(self, report: UploadReport, target: str) -> None:
         """Per-vehicle upload results and the summary (with every MAVLink frame of the upload counted)."""
@@ -595,23 +594,6 @@ class SimLogObserver:
             return self._stream.add(t, positions, sep, np.stack([i, j], axis=-1), err, cell)
 
         self._job._record(build)
-
-
-def _sim_summary(r: CheckReport) -> SimSummary:
-    d = r.to_dict(max_violations=0)
-    return SimSummary(passed=bool(d["passed"]), tolerance_ok=bool(r.formation_ok), separation_ok=bool(r.separation_ok),
-                      tolerance_m=float(r.tolerance_m), max_error_m=float(r.max_error_m),
-                      rms_error_m=_rms_over_cells(r), required_separation_m=float(r.required_separation_m),
-                      min_separation_m=float(r.min_separation_m), violations=len(r.violations),
-                      duration_s=float(r.t_end_s), pd_planned_max=d.get("max_pd_planned"),
-                      pd_achieved_max=d.get("max_pd_achieved"), exit_status=int(r.status),
-                      settings={"rate_hz": r.rate_hz, "disturbance": r.disturbance, "seed": r.seed,
-                                "completed": r.completed, "wall_s": r.wall_s, "steps": r.steps})
-
-
-def _rms_over_cells(r: CheckReport) -> float:
-    vals = [c.rms_m for c in r.cells if c.rms_error_m and math.isfinite(c.rms_m)]
-    return float(np.sqrt(np.mean(np.square(vals)))) if vals else float("nan")
 
 
 # --------------------------------------------------------------------------------------------
