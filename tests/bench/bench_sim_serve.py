@@ -1,6 +1,7 @@
 """Benchmark of ``mavstealth sim serve``: CPU of the server, achieved time factor, upload rate.
 
-Run by hand: ``python tests/bench/bench_sim_serve.py`` (ports 20800-20899, loopback only).
+Run by hand: ``python tests/bench/bench_sim_serve.py`` (ports 20800-20899, loopback only;
+``--help`` for the knobs: base port, vehicles, seconds measured, waypoints, time factors, upload sizes).
 
 1. CPU of the serving process (one ``mavstealth sim serve`` subprocess, measured from
    /proc/PID/stat) for 31 vehicles, each heard by a pymavlink ground station: idle on the
@@ -13,6 +14,7 @@ Run by hand: ``python tests/bench/bench_sim_serve.py`` (ports 20800-20899, loopb
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import subprocess
@@ -31,6 +33,10 @@ from sim_serve_helpers import HOME, Client  # noqa: E402
 
 BASE_PORT = 20800
 N_VEHICLES = 31
+WAYPOINTS = 20
+MEASURE_S = 5.0
+TIME_FACTORS = (1.0, 10.0, 50.0)
+UPLOAD_ITEMS = (10, 100, 1000)
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
@@ -39,7 +45,7 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
-def long_mission(i: int, waypoints: int = 20) -> Mission:
+def long_mission(i: int, waypoints: int = WAYPOINTS) -> Mission:
     """Take-off, 10 m/s, ``waypoints`` legs of ~110 m in a lane per vehicle, land."""
     lat0, lon0 = round(HOME[0] * 1e7), round(HOME[1] * 1e7) + 300 * i
     items = [MissionItem(seq=0, command=MavCmd.NAV_TAKEOFF, current=1, x=lat0, y=lon0, z=30.0),
@@ -52,15 +58,16 @@ def long_mission(i: int, waypoints: int = 20) -> Mission:
                    home_lat_deg=HOME[0], home_lon_deg=HOME[1] + 300e-7 * i, home_alt_m=HOME[2])
 
 
-def serve(tmp: Path, time_factor: float, missions_dir: Path | None) -> subprocess.Popen:
-    args = [sys.executable, "-m", "mavstealth", "sim", "serve", "--base-port", str(BASE_PORT),
+def serve(tmp: Path, time_factor: float, missions_dir: Path | None, *, base_port: int = BASE_PORT,
+          vehicles: int = N_VEHICLES) -> subprocess.Popen:
+    args = [sys.executable, "-m", "mavstealth", "sim", "serve", "--base-port", str(base_port),
             "--time-factor", str(time_factor), "--autopilot", "px4"]
-    args += ["--missions", str(missions_dir)] if missions_dir else ["--count", str(N_VEHICLES)]
+    args += ["--missions", str(missions_dir)] if missions_dir else ["--count", str(vehicles)]
     env = dict(os.environ, COLUMNS="200")
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
 
 
-def measure(proc, clients, fly: bool, seconds: float = 5.0) -> tuple[float, float, int]:
+def measure(proc, clients, fly: bool, seconds: float = MEASURE_S) -> tuple[float, float, int]:
     """(CPU fraction of one core, wall seconds measured, MISSION_ITEM_REACHED seen)."""
     for i, c in enumerate(clients):
         assert c.wait_heartbeat(i + 1, 20.0), f"vehicle {i + 1} silent"
@@ -86,15 +93,15 @@ def measure(proc, clients, fly: bool, seconds: float = 5.0) -> tuple[float, floa
     return cpu, wall, reached
 
 
-def upload_rate(n_items: int) -> float:
+def upload_rate(n_items: int, *, base_port: int = BASE_PORT) -> float:
     from sim.mavlink.serve import FleetOptions, build_server
 
-    server = build_server(FleetOptions(count=1, base_port=BASE_PORT + 60, home=HOME), fly=False)
+    server = build_server(FleetOptions(count=1, base_port=base_port + 60, home=HOME), fly=False)
     items = tuple(MissionItem(seq=k, command=MavCmd.NAV_WAYPOINT, current=int(k == 0), param2=1.0,
                               x=round(HOME[0] * 1e7) + 100 * k, y=round(HOME[1] * 1e7), z=30.0)
                   for k in range(n_items))
     with server:
-        c = Client(BASE_PORT + 60)
+        c = Client(base_port + 60)
         c.wait_heartbeat(1)
         t0 = time.perf_counter()
         ack = c.upload(1, items)
@@ -105,24 +112,37 @@ def upload_rate(n_items: int) -> float:
     return n_items / dt
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     import tempfile
 
     from mavstealth.io.mission_files import write_mission_dir
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--base-port", type=int, default=BASE_PORT,
+                    help=f"first UDP port of the served vehicles; the upload case uses base + 60 (default {BASE_PORT})")
+    ap.add_argument("--vehicles", type=int, default=N_VEHICLES, help=f"served vehicles (default {N_VEHICLES})")
+    ap.add_argument("--seconds", type=float, default=MEASURE_S,
+                    help=f"wall seconds each CPU case is measured over (default {MEASURE_S:g})")
+    ap.add_argument("--waypoints", type=int, default=WAYPOINTS,
+                    help=f"waypoints of each vehicle's mission (default {WAYPOINTS})")
+    ap.add_argument("--time-factors", type=float, nargs="+", default=list(TIME_FACTORS), metavar="X",
+                    help=f"time factors of the flying cases (default {' '.join(f'{x:g}' for x in TIME_FACTORS)})")
+    ap.add_argument("--upload-items", type=int, nargs="+", default=list(UPLOAD_ITEMS), metavar="N",
+                    help=f"mission sizes of the upload case (default {' '.join(map(str, UPLOAD_ITEMS))})")
+    args = ap.parse_args(argv)
 
     console = Console()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        write_mission_dir(tmp, [long_mission(i) for i in range(N_VEHICLES)])
-        for label, factor, mdir, fly in [("idle, on the ground", 1.0, None, False),
-                                         ("flying, time factor 1", 1.0, tmp, True),
-                                         ("flying, time factor 10", 10.0, tmp, True),
-                                         ("flying, time factor 50", 50.0, tmp, True)]:
-            proc = serve(tmp, factor, mdir)
+        write_mission_dir(tmp, [long_mission(i, args.waypoints) for i in range(args.vehicles)])
+        cases = [("idle, on the ground", 1.0, None, False)]
+        cases += [(f"flying, time factor {x:g}", x, tmp, True) for x in args.time_factors]
+        for label, factor, mdir, fly in cases:
+            proc = serve(tmp, factor, mdir, base_port=args.base_port, vehicles=args.vehicles)
             try:
-                clients = [Client(BASE_PORT + i) for i in range(N_VEHICLES)]
-                cpu, wall, reached = measure(proc, clients, fly)
+                clients = [Client(args.base_port + i) for i in range(args.vehicles)]
+                cpu, wall, reached = measure(proc, clients, fly, args.seconds)
                 for c in clients:
                     c.close()
             finally:
@@ -130,7 +150,7 @@ def main() -> None:
                 out, _ = proc.communicate(timeout=20)
             m = re.search(r"\(x([0-9.]+)\)", out)
             rows.append((label, f"{cpu * 100:.1f} %", m.group(1) if m else "?", str(reached), f"{wall:.1f} s"))
-    table = Table(title=f"mavstealth sim serve: {N_VEHICLES} vehicles, 4 Hz position, 1 Hz heartbeat, one GCS each")
+    table = Table(title=f"mavstealth sim serve: {args.vehicles} vehicles, 4 Hz position, 1 Hz heartbeat, one GCS each")
     for col in ("case", "server CPU (one core)", "achieved time factor", "items reached", "measured over"):
         table.add_column(col)
     for r in rows:
@@ -140,8 +160,8 @@ def main() -> None:
     table = Table(title="upload to one served vehicle (pymavlink client, loopback)")
     for col in ("items", "items/s", "time"):
         table.add_column(col)
-    for n in (10, 100, 1000):
-        rate = upload_rate(n)
+    for n in args.upload_items:
+        rate = upload_rate(n, base_port=args.base_port)
         table.add_row(str(n), f"{rate:.0f}", f"{n / rate * 1000:.0f} ms")
     console.print(table)
 
