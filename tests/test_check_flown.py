@@ -37,8 +37,10 @@ def flight():
     return missions, plan, report, result
 
 
-def write_flown_log(path, missions, result, offset_m=None, seed=0):
-    """The sim's flight as recorded telemetry (``offset_m``: (uav, t0, t1, (3,) ENU) added)."""
+def write_flown_log(path, missions, result, offset_m=None, seed=0, speedup=1.0, system_time=False):
+    """The sim's flight as recorded telemetry (``offset_m``: (uav, t0, t1, (3,) ENU) added), the
+    vehicles' clocks ``speedup`` times as fast as the ground station's (SITL's --speedup), with
+    SYSTEM_TIME (UTC on the vehicles' clocks) once a second when ``system_time``."""
     rng = np.random.default_rng(seed)
     t, p = result.recorder.t_s, result.recorder.positions_m.copy()  # (M,), (3, N, M)
     if offset_m is not None:
@@ -50,14 +52,18 @@ def write_flown_log(path, missions, result, offset_m=None, seed=0):
     with RunLog(path) as log:
         for i, m in enumerate(missions):
             for k in range(len(t)):
-                recv_ns = T0_NS + int(t[k] * 1e9) + int(rng.uniform(0, 0.02) * 1e9) + 5_000_000
+                recv_ns = T0_NS + int(t[k] / speedup * 1e9) + int(rng.uniform(0, 0.02) * 1e9) + 5_000_000
                 log.log_frame(FrameRecord(recv_ns, Direction.RECEIVED, m.name, "GLOBAL_POSITION_INT", 33, m.sysid, 1,
                                           b"", {"time_boot_ms": int(round(t[k] * 1000)) + 7000,
                                                 "lat": int(round(lat[i, k] * 1e7)), "lon": int(round(lon[i, k] * 1e7)),
                                                 "alt": int(round(h[i, k] * 1000)), "relative_alt": 0}))
+                if system_time and k % 10 == 0:
+                    log.log_frame(FrameRecord(recv_ns, Direction.RECEIVED, m.name, "SYSTEM_TIME", 2, m.sysid, 1, b"",
+                                              {"time_unix_usec": int((F.EPOCH.timestamp() + t[k]) * 1e6),
+                                               "time_boot_ms": int(round(t[k] * 1000)) + 7000}))
             for e in result.events:
                 if e.kind is EventKind.REACHED and e.vehicle == i:
-                    log.log_frame(FrameRecord(T0_NS + int(e.t_s * 1e9) + 5_000_000, Direction.RECEIVED, m.name,
+                    log.log_frame(FrameRecord(T0_NS + int(e.t_s / speedup * 1e9) + 5_000_000, Direction.RECEIVED, m.name,
                                               "MISSION_ITEM_REACHED", 46, m.sysid, 1, b"", {"seq": e.seq}))
         log.set_outcome(RunStatus.OK, 0)
     return path
@@ -188,6 +194,30 @@ def test_review_of_a_flown_log_names_the_violation(flight, tmp_path, cli):
     assert any(a.startswith("flown: formation tolerance violated") for a in review["anomalies"])
     assert review["flown"]["first_violations"][0].startswith("tolerance violation, cell 0, UAV 2")
     assert not review["flown"]["cells"][0]["tolerance_ok"] and review["flown"]["cells"][1]["tolerance_ok"]
+
+
+@pytest.mark.parametrize("system_time", [False, True])  # the log's clock: the ground station's, the vehicles'
+def test_review_of_a_sped_up_flown_log_tells_vehicle_and_wall_time(flight, tmp_path, cli, system_time):
+    """At a x5 speedup (SITL's --speedup 5) the vehicles' own clocks run five times as fast as the
+    ground station's: the review says both spans ("300 s of vehicle time, 60 s wall"), not one
+    of them as "N s flown"."""
+    import json
+
+    from test_sim_checks import _plan_dir
+
+    missions, plan, _, result = flight
+    d = _plan_dir(tmp_path / "job", missions, plan)
+    log = write_flown_log(d / "run.mcap", missions, result, speedup=5.0, system_time=system_time)
+    flown = flown_from_run_log(log)
+    per_s = (flown.vehicle_s_per_s, flown.wall_s_per_s)
+    assert per_s == pytest.approx((1.0, 0.2) if system_time else (5.0, 1.0), rel=1e-3)
+    f = json.loads(cli("review", log, "--json").stdout)["flown"]
+    vehicle_s, wall_s, duration_s = f["vehicle_s"], f["wall_s"], f["summary"]["duration_s"]
+    assert (vehicle_s if system_time else wall_s) == duration_s  # the log's own clock
+    assert vehicle_s == pytest.approx(5.0 * wall_s, rel=1e-3) and vehicle_s > 100.0
+    r = cli("review", log, env={"COLUMNS": "200"})
+    assert f"Flown {vehicle_s:.0f} s of vehicle time, {wall_s:.0f} s wall; max formation error" in r.stdout, r.stdout
+    assert "s flown;" not in r.stdout
 
 
 def test_review_plan_without_recorded_positions_is_one_error(tmp_path, cli):

@@ -380,3 +380,15 @@ def test_plan_cell_table_pd_without_the_minus(pd, text):
     from mavstealth.cli.commands.plan import _pd
 
     assert _pd(pd) == text
+
+
+@pytest.mark.parametrize("sim, text", [
+    ({"vehicle_s": 300.4, "wall_s": 60.0}, "300 s of vehicle time, 60 s wall"),  # a flown log at x5
+    ({"vehicle_s": 300.0, "wall_s": None}, "300 s of vehicle time"),
+    ({"vehicle_s": None, "wall_s": 60.0}, "60 s wall"),
+    ({}, "60 s flown"),  # the sim's own flight (its time is the vehicles')
+])
+def test_flown_span_names_its_clock(sim, text):
+    from mavstealth.runlog.review import _flown_span
+
+    assert _flown_span(sim, 60.0) == text

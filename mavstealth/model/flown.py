@@ -9,6 +9,7 @@ where it came from.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,10 +50,17 @@ class FlownVehicle:
 
 @dataclass(frozen=True)
 class FlownLog:
-    """The vehicles of one flight and where the log came from (``source``, for reports)."""
+    """The vehicles of one flight and where the log came from (``source``, for reports).
+
+    ``vehicle_s_per_s`` and ``wall_s_per_s`` turn a span of the log's clock into the vehicles'
+    own time (their boot clocks, which run fast under SITL's ``--speedup`` or a sim time factor)
+    and into the ground station's wall time; NaN when the log does not tell.
+    """
 
     vehicles: tuple[FlownVehicle, ...]
     source: str = ""
+    vehicle_s_per_s: float = math.nan
+    wall_s_per_s: float = math.nan
 
     def vehicle(self, name: str) -> FlownVehicle:
         for v in self.vehicles:

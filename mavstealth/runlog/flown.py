@@ -16,6 +16,9 @@ never by its receive time: link jitter would become along-track error (1 ms at 1
   to the least-delayed frame. Independent vehicle clocks are then aligned only to the link's
   delay spread, which the report's formation error includes.
 
+The log's clock is thus the vehicles' own (UTC) or the ground station's (receive line); the fitted
+slopes give the other, so a span can be told in both (``FlownLog.vehicle_s_per_s``/``wall_s_per_s``).
+
 A reached item carries no time of its own: its receive time goes onto the vehicle's boot clock
 through the fitted line, then onto the common clock. Repeated positions (the same
 ``time_boot_ms``) are dropped.
@@ -71,11 +74,13 @@ def flown_from_contents(contents, path: str | Path) -> FlownLog:
                           "record them with `mavstealth upload --start --log RUN.mcap --record S`")
     use_utc = all(f[3] for f in found)
     vehicles = []
+    rates = []
     for name, pos, reached, utc in found:
         recv, boot = pos[:, 0], pos[:, 1]
         rate = 1.0
         if len(boot) > 2 and np.ptp(boot) > 0:
             rate = float(np.polyfit(boot, recv, 1)[0])  # ground s per vehicle s
+            rates.append(rate)
         shift = float(np.min(recv - rate * boot))  # recv = rate * boot + shift for the least-delayed frame
         if use_utc:
             offset = float(np.median(utc))
@@ -89,4 +94,7 @@ def flown_from_contents(contents, path: str | Path) -> FlownLog:
         keep = order[np.concatenate([[True], np.diff(boot[order]) > 0])]
         events = tuple(sorted((float(to_common((t - shift) / rate)), seq) for t, seq in reached))
         vehicles.append(FlownVehicle(name, to_common(boot[keep]), pos[keep, 2], pos[keep, 3], pos[keep, 4], events))
-    return FlownLog(tuple(vehicles), source=str(path))
+    wall_per_vehicle = float(np.mean(rates)) if rates else float("nan")
+    if use_utc:
+        return FlownLog(tuple(vehicles), source=str(path), vehicle_s_per_s=1.0, wall_s_per_s=wall_per_vehicle)
+    return FlownLog(tuple(vehicles), source=str(path), vehicle_s_per_s=1.0 / wall_per_vehicle, wall_s_per_s=1.0)

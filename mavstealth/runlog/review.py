@@ -541,7 +541,7 @@ def flown_section(report: Any, *, plan_dir: str) -> tuple[dict[str, Any], list[s
     stats = report.stats or {}
     out.update(source=str(stats.get("flown_source", "")), plan_dir=plan_dir, vehicles=list(stats.get("vehicles", [])),
                subset=bool(stats.get("subset")), completed=bool(report.completed), samples=int(stats.get("samples", 0)),
-               sample_hz=float(report.rate_hz))
+               sample_hz=float(report.rate_hz), vehicle_s=stats.get("vehicle_s"), wall_s=stats.get("wall_s"))
     if not report.completed:
         anomalies.append("the flown log ends before every vehicle left its last held segment (a partial flight)")
     if out["subset"]:
@@ -699,7 +699,7 @@ def _render_sim(review: dict[str, Any], console: Any, max_cells: int, *, key: st
     if not sim:
         return
     s = sim.get("summary") or {}
-    console.print(f"[bold]{label}[/bold] {s.get('duration_s', 0):.0f} s flown; max formation error "
+    console.print(f"[bold]{label}[/bold] {_flown_span(sim, s.get('duration_s', 0))}; max formation error "
                   f"{_mm(s.get('max_error_m'))} (tolerance {_mm(s.get('tolerance_m'))}); min separation "
                   f"{_fmt(s.get('min_separation_m'))} m (required {_fmt(s.get('required_separation_m'))} m); "
                   f"{s.get('violations', sim.get('violations_logged', 0))} violations; max Pd planned "
@@ -715,6 +715,17 @@ def _render_sim(review: dict[str, Any], console: Any, max_cells: int, *, key: st
                           _fmt(r.get("pd_planned_expected")), _fmt(r.get("pd_achieved")), _fmt(r.get("pd_baseline")),
                           _mm(r.get("max_error_m")), "yes" if r.get("tolerance_ok") else "[red]NO[/red]")
         console.print(table)
+
+
+def _flown_span(sim: dict[str, Any], duration_s: float) -> str:
+    """How long was flown: a flown log's span in the vehicles' own time and in wall time when the
+    log tells them (``300 s of vehicle time, 60 s wall`` at a x5 speedup), else ``N s flown``."""
+    parts = []
+    if sim.get("vehicle_s") is not None:
+        parts.append(f"{sim['vehicle_s']:.0f} s of vehicle time")
+    if sim.get("wall_s") is not None:
+        parts.append(f"{sim['wall_s']:.0f} s wall")
+    return ", ".join(parts) or f"{duration_s:.0f} s flown"
 
 
 def _render_upload(review: dict[str, Any], console: Any, max_cells: int) -> None:

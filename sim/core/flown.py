@@ -81,7 +81,9 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
     Returns
     -------
     report : CheckReport
-        ``disturbance`` names the log; ``t_end_s`` is the length of the common grid.
+        ``disturbance`` names the log; ``t_end_s`` is the length of the common grid (s, the log's
+        clock); ``stats["vehicle_s"]``/``stats["wall_s"]`` that length in the vehicles' own time
+        and in the ground station's wall time (None when the log does not tell).
     formation, separation : the monitors (for the figure).
     """
     if not sample_hz > 0:
@@ -117,6 +119,11 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
     separation.finish()
     cells = formation.cell_checks(cell_separation(formation, t, p),
                                   achieved_stealth(formation, scenario, t, p, enu_to_geodetic))
+    t_end_s = float(t[-1]) if len(t) else 0.0
+
+    def span_s(per_s: float) -> float | None:
+        return t_end_s * per_s if math.isfinite(per_s) else None
+
     reached = {(e.vehicle, e.seq) for e in events}
     completed = all((i, m.segments[-1].exit_seq) in reached for i, m in enumerate(missions) if m.segments)
     violations = sorted(formation.violations + _located(separation.violations, cells),
@@ -124,10 +131,10 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
     report = CheckReport(
         scenario=scenario.name, tolerance_m=scenario.swarm.tolerance_m,
         required_separation_m=scenario.swarm.min_separation_m, disturbance=f"flown: {flown.source}", seed=None,
-        rate_hz=sample_hz, completed=completed, t_end_s=float(t[-1]) if len(t) else 0.0, wall_s=0.0,
+        rate_hz=sample_hz, completed=completed, t_end_s=t_end_s, wall_s=0.0,
         steps=len(t), min_separation_m=separation.min_m, min_separation_t_s=separation.t_min_s,
         min_separation_pair=separation.pair, cells=cells, violations=violations,
         events={"reached": len(events)},
         stats={"flown_source": flown.source, "samples": len(t), "vehicles": [m.name for m in missions],
-               "subset": subset})
+               "subset": subset, "vehicle_s": span_s(flown.vehicle_s_per_s), "wall_s": span_s(flown.wall_s_per_s)})
     return report, formation, separation
