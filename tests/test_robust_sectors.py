@@ -147,9 +147,9 @@ def _displaced(cx, cy, dx, dy, rz, rho, theta, dh):
 
 
 def _inside_az(az, lo, hi):
-    if az < lo - TOL:
-        az += 2 * math.pi
-    return lo - TOL <= az <= hi + TOL
+    """Azimuth ``az`` (any turn) inside the span ``[lo, hi]`` (``hi - lo <= 2 pi``), within TOL: a
+    full-circle span holds every azimuth, also one past 2 pi (a heading error added to ~2 pi)."""
+    return (az - lo + TOL) % (2 * math.pi) - TOL <= hi - lo + TOL
 
 
 @settings(max_examples=120, deadline=None)
