@@ -8,7 +8,8 @@ import time
 import pytest
 
 from mavstealth.model.mission_item import Autopilot, MavCmd, Mission, MissionItem
-from sim.sitl.harness import ENV_BINARY, SitlError, SitlFleet, SitlVehicle, find_binary, vehicles_for_missions
+from sim.sitl.harness import (ENV_BINARY, SitlError, SitlFleet, SitlVehicle, find_binary, instance_ports_free,
+                              vehicles_for_missions)
 from sim.sitl.params import lean_angle_for_speed_deg, mission_params
 
 
@@ -77,7 +78,9 @@ def test_vehicles_for_missions_use_sysid_and_pad():
 def test_a_vehicle_that_never_answers_is_stopped_by_pid(tmp_path):
     """SIGTERM ignored: the harness reports the boot timeout with the log and SIGKILLs it."""
     binary = _fake_sitl(tmp_path, "trap '' TERM\necho booting forever\nexec sleep 30\n")
-    fleet = SitlFleet([SitlVehicle(7, 1, (35.0, -117.0, 700.0, 0.0), "uav-01")], tmp_path / "run",
+    # an instance whose ports nothing holds (a real SITL there would answer: "no HEARTBEAT", not "no server")
+    inst = next(i for i in range(7, 100) if instance_ports_free(i))
+    fleet = SitlFleet([SitlVehicle(inst, 1, (35.0, -117.0, 700.0, 0.0), "uav-01")], tmp_path / "run",
                       binary=binary, boot_timeout_s=1.0, stop_timeout_s=0.5)
     t0 = time.monotonic()
     with pytest.raises(SitlError, match="(?s)no MAVLink server.*booting forever") as info:
@@ -87,7 +90,7 @@ def test_a_vehicle_that_never_answers_is_stopped_by_pid(tmp_path):
     pid = int(str(info.value).split("pid ")[1].split(")")[0])
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
-    assert (tmp_path / "run" / "inst7" / "mavstealth.parm").read_text().splitlines()[1] == "MAV_SYSID 1"
+    assert (tmp_path / "run" / f"inst{inst}" / "mavstealth.parm").read_text().splitlines()[1] == "MAV_SYSID 1"
 
 
 def test_a_vehicle_that_exits_is_reported(tmp_path):
