@@ -105,6 +105,8 @@ DAMAGES = {
     "ix-negative": _json(lambda d: d["cells"][0].__setitem__("ix", -5)),  # was accepted
     "iy-outside": _json(lambda d: d["cells"][1].__setitem__("iy", 10_000)),
     "mode-foo": _json(lambda d: d.__setitem__("mode", "foo")),
+    "phase-bits-128": _json(lambda d: d["cells"][0].__setitem__("phase_bits", 128)),  # was an OverflowError
+    "phase-bits-2": _json(lambda d: d["cells"][0].__setitem__("phase_bits", [2] * len(d["cells"][0]["phase_bits"]))),
 }
 
 

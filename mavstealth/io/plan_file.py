@@ -74,7 +74,7 @@ def read_plan(path: str | Path) -> Plan:
         return plan_from_dict(data)
     except ValueError as exc:
         raise PlanFileError(f"{target}: {exc}") from exc
-    except (TypeError, KeyError, IndexError, AttributeError, RecursionError) as exc:
+    except (TypeError, KeyError, IndexError, AttributeError, RecursionError, OverflowError) as exc:
         # a damaged file (flipped bits, a list where a table belongs): name the file, not a traceback
         what = f"missing field {exc}" if isinstance(exc, KeyError) else (str(exc) or type(exc).__name__)
         raise PlanFileError(f"{target}: not a valid plan: {what}") from None

@@ -460,6 +460,14 @@ def _json_num(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+def _phase_bits(value) -> np.ndarray:
+    """A cell's phase bits (N,) int8; ``ValueError`` unless a list of 0 and 1 (a damaged file)."""
+    bits = np.array(value, dtype=object)
+    if bits.ndim != 1 or not all(b in (0, 1) and not isinstance(b, str) for b in bits.tolist()):
+        raise ValueError(f"phase_bits = {str(value)[:60]}: must be a list of 0 and 1")
+    return bits.astype(np.int8)
+
+
 def _cell_from_dict(d: dict[str, Any]) -> PlannedCell:
     tol = d.get("required_tolerance_m")
     return PlannedCell(
@@ -467,7 +475,7 @@ def _cell_from_dict(d: dict[str, Any]) -> PlannedCell:
         iy=int(d["iy"]),
         center_m=(float(d["center_m"][0]), float(d["center_m"][1])),
         offsets_m=np.array(d["offsets_m"], dtype=float),
-        phase_bits=np.array(d["phase_bits"], dtype=np.int8),
+        phase_bits=_phase_bits(d["phase_bits"]),
         pd_stealth=float(d["pd_stealth"]),
         pd_stealth_expected=float(d["pd_stealth_expected"]),
         pd_baseline=float(d["pd_baseline"]),
