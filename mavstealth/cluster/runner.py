@@ -133,10 +133,11 @@ def _submit(client, todo, settings, cache_dir, use_cache, report, poll_s) -> Ite
             for fut in batch:
                 _, task = futures[fut.key]
                 pending.discard(fut.key)
-                if fut.status == "finished":
+                try:
+                    # a finished task whose result sat on a worker that died since is recomputed by
+                    # Dask: result() waits for it (its status is no longer "finished" meanwhile)
                     result = fut.result()
-                else:
-                    exc = fut.exception()
+                except Exception as exc:  # the task's own error, or Dask gave up on it (KilledWorker)
                     result = TaskResult(task.task_id, (), f"{type(exc).__name__}: {exc}")
                 yield result
                 report(_running(client, pending))
