@@ -18,7 +18,7 @@ def exact_snr_db(pd, pfa, pulses=1):
     return brentq(lambda x: float(d.pd_marcum(10 ** (x / 10), pfa, pulses)) - pd, -20, 40, xtol=1e-10)
 
 
-# DESIGN.md section 2: SNR dB -> (Albersheim Pd, exact Pd), Pfa = 1e-6, N = 1.
+# docs/design.md section 3: SNR dB -> (Albersheim Pd, exact Pd), Pfa = 1e-6, N = 1.
 DESIGN_TABLE = [
     (0, 0.0232, 0.00012),
     (5, 0.0439, 0.0046),

@@ -145,7 +145,7 @@ def test_equivalent_earth_elevation_closed_forms(k, d_km, h1, h2):
 
 
 def test_forty_km_look_down_angles_of_the_design_notes():
-    """DESIGN.md: at 40 km, swarm 100 m over a 10 m mast, -0.31 deg straight, -0.27 deg at 4/3."""
+    """docs/design.md section 3: at 40 km, swarm 100 m over a 10 m mast, -0.31 deg straight, -0.27 deg at 4/3."""
     lat, lon = 35.0, -117.0
     rlat, rlon, _ = _place(lat, lon, 0.0, 90.0, 40e3, 710.0)
     straight = geometry.look_geodetic(lat, lon, 800.0, rlat, rlon, 710.0, k_factor=1.0, surface_h_m=700.0)

@@ -1,4 +1,4 @@
-"""Swarm scattering (eq. 1-5) and the positioning-error model (DESIGN.md section 2)."""
+"""Swarm scattering (eq. 1-5) and the positioning-error model (docs/design.md section 3)."""
 
 from __future__ import annotations
 

@@ -32,7 +32,7 @@ def as_wire(items):
 
 
 def as_ardupilot(items):
-    """What ArduCopter 4.x returns (DESIGN.md section 4): home in 0, non-INT frames, ..."""
+    """What ArduCopter 4.x returns (docs/design.md section 5): home in 0, non-INT frames, ..."""
     out = []
     for i in as_wire(items):
         position = i.command in (16, 21, 22)

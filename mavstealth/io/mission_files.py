@@ -3,7 +3,7 @@
 One set per UAV in ``DIR/missions/``: ``uav-01.plan``, ``uav-01.waypoints``, ``uav-01.json``
 ... plus ``index.json`` (the list of UAVs and the generation figures). Formats:
 
-* ``.plan`` (DESIGN.md section 5): JSON ``fileType "Plan"``, ``version 1``, ``mission.version
+* ``.plan`` (docs/design.md section 6): JSON ``fileType "Plan"``, ``version 1``, ``mission.version
   2``, ``firmwareType`` 3 (ArduPilot) or 12 (PX4), ``vehicleType`` 2, ``plannedHomePosition
   [lat, lon, amsl]``, ``SimpleItem`` items with ``params [p1..p4, lat_deg, lon_deg, alt]``.
   For ArduPilot the home item (seq 0) is not an item of the file but its planned home

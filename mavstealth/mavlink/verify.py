@@ -5,7 +5,7 @@ Two flavours of comparison (:class:`VerifyMode`):
 ``EXACT`` (the built-in sim, PX4): every field of every item equal, floats compared at the
 float32 precision they crossed the wire with (NaN equals NaN).
 
-``ARDUPILOT`` (what a real ArduCopter does to a mission, DESIGN.md section 4): item 0 is home
+``ARDUPILOT`` (what a real ArduCopter does to a mission, docs/design.md section 5): item 0 is home
 and is overwritten, so only its presence is checked; frames come back as their non-INT numbers
 (6 -> 3, 11 -> 10, 5 -> 0) and non-position commands report frame 0; NAV_WAYPOINT keeps only
 param1 (stored as whole seconds) and returns params 2-4 as 0; autocontinue always comes back 1.

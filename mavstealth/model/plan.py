@@ -314,7 +314,7 @@ class PlannedCell:
     pd_baseline: float
     pd_per_radar: tuple[float, ...] = ()  # stealth (planned mode), one per scenario radar
     suppression_db: float = 0.0  # worst sector mean |AF|^2/N over the cell's radars, dB
-    expected_suppression_db: float = 0.0  # the same under the total positioning error (DESIGN.md section 2)
+    expected_suppression_db: float = 0.0  # the same under the total positioning error (docs/design.md section 3)
     required_tolerance_m: float = float("inf")  # ball radius that keeps it within 1 dB
     radars: tuple[int, ...] = ()  # indices of the radars synthesized against in this cell
     peak_suppression_db: float = 0.0  # worst |AF|^2/N over every radar's whole span, dB (what the cost uses)

@@ -1,6 +1,6 @@
 """Where each radar is seen from the swarm: look direction, range and visibility.
 
-This module owns every radar-to-swarm direction (DESIGN.md section 2, "Geometry: the radars
+This module owns every radar-to-swarm direction (docs/design.md section 3, "Geometry: the radars
 are where the flown swarm sees them"); nothing else computes one.
 
 Frames

@@ -149,7 +149,7 @@ def peak_power(offsets_m, wavelength_m, phase_bits=None, n_az=360, n_el=181):
     return power_pattern(offsets_m, dirs, wavelength_m, phase_bits).max(axis=-1)
 
 
-# ---- positioning error (DESIGN.md section 2) ------------------------------------------------------
+# ---- positioning error (docs/design.md section 3) ------------------------------------------------------
 
 
 def los_std_from_tolerance(tolerance_m):

@@ -12,7 +12,7 @@ the threat spans padded for what is not known exactly (:mod:`mavstealth.physics.
 mixed, image: :func:`radar_sectors`), all synthesized against, and its figure is the worst band's.
 ``plan_rcs = "expected"`` (the default) uses the expected RCS under the total positioning
 error instead, ``E|AF|^2 = q |AF_0|^2 + N (1 - q)``, ``q = exp(-(2k s)^2)``, with the LOS std
-``s`` of the tolerance ball (``tolerance / sqrt(5)``, DESIGN.md section 2) and of the
+``s`` of the tolerance ball (``tolerance / sqrt(5)``, docs/design.md section 3) and of the
 waypoint encoding (:func:`planning_los_std_m`) together; both figures are always computed.
 
 Baseline (the paper's "non-stealth"): every UAV a constant RCS, the swarm incoherent,

@@ -1,7 +1,7 @@
 """An independent truth for the stealth a swarm presents: positions in, Pd per radar out.
 
 What the radars see of UAVs at given WGS84 positions, computed without the planner's threat or
-geometry code (DESIGN.md section 2, STYLE.md 14): only pymap3d, the array factor kernel
+geometry code (docs/design.md section 3): only pymap3d, the array factor kernel
 (:func:`mavstealth.physics.scattering.power_pattern`) and the radar equation
 (:mod:`mavstealth.physics.detection`). It is built on purpose from other constructions than
 :mod:`mavstealth.physics.geometry`, so that the two can disagree:

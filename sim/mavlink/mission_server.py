@@ -92,7 +92,7 @@ class MissionServerConfig:
         Answer a download's ``MISSION_REQUEST`` with the float ``MISSION_ITEM`` instead of
         ``MISSION_ITEM_INT``. Off by default: float lat/lon moves waypoints (qgroundcontrol#4172).
     no_space_after_boot_s : float
-        ArduPilot quirk (DESIGN.md section 4): refuse uploads with ``MAV_MISSION_NO_SPACE`` for
+        ArduPilot quirk (docs/design.md section 5): refuse uploads with ``MAV_MISSION_NO_SPACE`` for
         this long after boot. 0 (default) = off.
     replace_home_item : bool
         ArduPilot quirk: item 0 of a committed upload is replaced by the home position

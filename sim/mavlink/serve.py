@@ -252,7 +252,7 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
     if ports is not None and len(ports) != count:
         raise ValueError(f"ports: {len(ports)} given for {count} vehicles")
     if options.emulate_ardupilot:
-        # what a real ArduCopter's mission store does (DESIGN.md section 4), but still atomic
+        # what a real ArduCopter's mission store does (docs/design.md section 5), but still atomic
         mission_config = MissionServerConfig(request_style=RequestStyle.LEGACY, no_space_after_boot_s=2.0,
                                              replace_home_item=True)
     else:

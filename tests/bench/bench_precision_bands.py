@@ -2,7 +2,7 @@
 
     python tests/bench/bench_precision_bands.py [--suppression-db -15] [--loss-db 1]
 
-From the floor of DESIGN.md section 2, ``E|AF|^2 = exp(-s_phi^2) |AF_0|^2 + N (1 - exp(-s_phi^2))``,
+From the floor of docs/design.md section 3, ``E|AF|^2 = exp(-s_phi^2) |AF_0|^2 + N (1 - exp(-s_phi^2))``,
 ``s_phi = 2 k s`` (``mavstealth.physics.scattering.expected_power`` / ``los_std_for_loss``), for a
 formation planned at ``--suppression-db`` relative to incoherent: the line-of-sight std ``s`` that
 keeps the expected suppression within ``--loss-db`` of it (and the ball radius ``a = sqrt(5) s``

@@ -44,7 +44,7 @@ class FormationResult:
     sectors; the maximum comes from :func:`peak_search` (a lower bound of the true maximum, so
     ``S`` errs on the high side). ``expected_rel_db`` is the sector mean under a positioning
     error uniform in a ball of radius ``tolerance_m`` (line-of-sight std ``tolerance / sqrt 5``,
-    DESIGN.md section 2); ``required_tolerance_m`` the ball radius that keeps the expected
+    docs/design.md section 3); ``required_tolerance_m`` the ball radius that keeps the expected
     sector mean within 1 dB of the planned one (``inf`` when any error is tolerable).
     ``per_sector_peak_rel_db`` / ``per_sector_mean_rel_db`` come from :func:`sector_bounds`
     (a dense grid with local peak refinement, never the optimizer's own samples).
