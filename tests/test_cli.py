@@ -21,3 +21,22 @@ def test_an_output_path_that_is_a_file_is_one_error_line(tmp_path, cli, args):
     assert r.stderr.count("error:") == 1 and str(blocker) in r.stderr and "Traceback" not in r.stderr
     assert blocker.read_text() == "keep me\n"
     assert "colony" not in r.stderr and "synthesiz" not in r.stdout  # refused before any work
+
+
+def test_piped_output_gets_wide_tables_and_a_users_columns_win(monkeypatch):
+    """rich cuts tables at 80 columns when stdout is not a terminal ("24.6/31…"): while a
+    command runs, an unset COLUMNS reads as PIPED_COLUMNS; a user's own COLUMNS is kept."""
+    import os
+
+    from rich.console import Console
+
+    import mavstealth.cli.main as cli_main
+
+    widths = []
+    monkeypatch.setattr(cli_main, "_main", lambda argv: widths.append(Console().width) or 0)
+    monkeypatch.delenv("COLUMNS", raising=False)
+    assert cli_main.main(["detect"]) == 0
+    assert widths == [cli_main.PIPED_COLUMNS] and "COLUMNS" not in os.environ
+    monkeypatch.setenv("COLUMNS", "100")
+    assert cli_main.main(["detect"]) == 0
+    assert widths[-1] == 100 and os.environ["COLUMNS"] == "100"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from mavstealth import __version__
@@ -44,8 +45,24 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+# Width of rich's tables when stdout is not a terminal (a pipe, a file, CI): rich would cut them
+# at 80 columns ("24.6/31…"); a user's COLUMNS wins.
+PIPED_COLUMNS = 160
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    piped = "COLUMNS" not in os.environ and not sys.stdout.isatty()
+    if piped:
+        os.environ["COLUMNS"] = str(PIPED_COLUMNS)
+    try:
+        return _main(argv)
+    finally:
+        if piped:
+            os.environ.pop("COLUMNS", None)
+
+
+def _main(argv: list[str]) -> int:
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
