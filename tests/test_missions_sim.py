@@ -6,10 +6,10 @@ import pytest
 
 from mavstealth.missions.build import build_missions
 from mavstealth.io.scenario_file import read_scenario
+from sim.core import checks
 
 from missions_support import SCENARIO_PATH, make_plan
 
-checks = pytest.importorskip("sim.core.checks")
 
 
 @pytest.mark.parametrize("moves, seed", [("ED", 4), ("NDE", 4)])

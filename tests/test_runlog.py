@@ -9,6 +9,7 @@ import json
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 
 from mavstealth.runlog import foxglove
@@ -377,12 +379,12 @@ CHILD = textwrap.dedent("""
     for i in range({lines}):
         log.log(foxglove.LogLevel.INFO, "line %d" % i)
     from mavstealth.runlog import schemas as rs
-    from mavstealth.runlog.review import read_run_log
+    from mavstealth.runlog.review import RunLogError, read_run_log
 
     def on_disk():  # the background flush (flush_interval_s) wrote the chunk
         try:
             return len(read_run_log({path!r}).topic(rs.LOG)) == {lines}
-        except Exception:
+        except RunLogError:  # nothing readable yet (not even the magic bytes)
             return False
 
     deadline = time.monotonic() + 30.0
@@ -411,7 +413,7 @@ def test_sigkill_mid_run_leaves_a_readable_file(tmp_path):
         try:
             for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
                 got.append(channel.topic)
-        except Exception:  # the file ends without a footer
+        except (McapError, struct.error):  # the file ends without a footer, maybe mid-record
             pass
     assert got.count(rs.LOG) == 300 and got.count(rs.MISSIONS_PREFIX + "uav-05") == 1
     contents = read_run_log(path)
@@ -478,7 +480,7 @@ def test_sigkill_mid_sim_keeps_the_sim_up_to_a_flush_interval_before(tmp_path):
         try:
             for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
                 times.setdefault(channel.topic, []).append(message.log_time)
-        except Exception:  # the file ends without a footer
+        except (McapError, struct.error):  # the file ends without a footer, maybe mid-record
             pass
     assert rs.PLAN_SUMMARY in times and rs.SIM_SUMMARY not in times  # killed in the sim stage
     fixes = times.get(rs.SIM_FIX_PREFIX + "uav-01", [])

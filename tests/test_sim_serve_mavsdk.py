@@ -13,7 +13,6 @@ from sim.mavlink.serve import FleetOptions, SimServer, build_server
 from sim_serve_helpers import HOME, flight_mission, position_seqs, square_mission, unused_ports
 from waits import wait_until
 
-mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
