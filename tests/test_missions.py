@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mavstealth.model.errors import MissionError
-from mavstealth.physics.geodesy import decode_deg_e7, local_delta_enu, local_enu_to_geodetic, reference_to_geodetic
+from mavstealth.physics.geodesy import decode_deg_e7, local_delta_enu, reference_to_geodetic
 from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, validate_items
 from mavstealth.missions.build import FinalAction, build_missions
 from mavstealth.io.scenario_file import parse_scenario_toml

@@ -8,7 +8,6 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")
 
-import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st

@@ -22,7 +22,7 @@ from paths import SHIPPED_SCENARIO  # noqa: E402
 from mavstealth.io.scenario_file import read_scenario  # noqa: E402
 from sim.core.checks import run_check  # noqa: E402
 from sim.core.executor import EventKind  # noqa: E402
-from sim.core.navigator import (ArduCopterParams, NavLeg, Navigator, SCurve, chain_trajectory,  # noqa: E402
+from sim.core.navigator import (ArduCopterParams, NavLeg, Navigator, chain_trajectory,  # noqa: E402
                                 lean_limited_speed_m_s, plan_leg)
 from sim.core.params import VehicleParams  # noqa: E402
 from sim.core.runner import run_missions  # noqa: E402

@@ -6,9 +6,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
 
-import numpy as np
 import pytest
 
 from mavstealth.io.scenario_file import parse_scenario_toml, read_scenario
@@ -16,7 +14,7 @@ from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.model.scenario import Scenario
 from mavstealth.physics import detection
 from mavstealth.planning import study as study_mod
-from mavstealth.planning.sweep import (PowerPolicy, Sweep, SweepPoint, apply_point, check_sweep, parse_sweep,
+from mavstealth.planning.sweep import (PowerPolicy, SweepPoint, apply_point, check_sweep, parse_sweep,
                                        scenario_tables)
 from paths import SHIPPED_SCENARIO
 

@@ -38,8 +38,8 @@ def listening_hosts(pids) -> set[str]:
             if target.startswith("socket:["):
                 inodes.add(target[8:-1])
     hosts = set()
-    for table, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
-        for line in Path(table).read_text().splitlines()[1:]:
+    for proc_table, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        for line in Path(proc_table).read_text().splitlines()[1:]:
             f = line.split()
             if f[3] == "0A" and f[9] in inodes:  # LISTEN
                 raw = bytes.fromhex(f[1].split(":")[0])

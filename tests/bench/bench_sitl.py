@@ -107,7 +107,7 @@ def bench_sitl_upload(missions, workdir: Path, speedup: float, backend: str) -> 
     fleet_map = Fleet.from_pattern(_pattern(vehicles), missions)
     t0 = time.monotonic()
     with SitlFleet(vehicles, workdir, speedup=speedup,
-                   params=mission_params(missions)) as sitl:
+                   params=mission_params(missions)):
         boot = time.monotonic() - t0
         _say(f"SITL, {backend}")
         verify = upload_fleet(missions, fleet_map, UploadOptions(backend=Backend(backend)))

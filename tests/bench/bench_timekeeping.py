@@ -53,7 +53,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from bench_sitl import LOG_PARAMS, logs_by_sysid, waypoint_enu  # noqa: E402
 
-from mavstealth.io.dataflash import ARDUCOPTER_AUTO, ned_to_geodetic  # noqa: E402
+from mavstealth.io.dataflash import ned_to_geodetic  # noqa: E402
 from mavstealth.mavlink.fleet import Fleet  # noqa: E402
 from mavstealth.mavlink.upload import UploadOptions, upload_fleet  # noqa: E402
 from sim.sitl.harness import (ENV_BINARY, GPS_TIMING_PARAMS, SitlFleet, free_first_instance,  # noqa: E402

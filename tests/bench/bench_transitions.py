@@ -75,7 +75,6 @@ from mavstealth.missions import build  # noqa: E402
 from mavstealth.missions.assignment import bottleneck_assignment, min_square_assignment  # noqa: E402
 from mavstealth.missions.exposure import Leg, balanced_configurations, change_exposure, estimate_peak  # noqa: E402
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest, synthesize  # noqa: E402
-from mavstealth.missions.trajectory import transition_time_s  # noqa: E402
 
 SCENARIO = ROOT / "missions" / "paper-six-radars.toml"
 SHIFTS_KM = (-3.0, -2.0, -1.0, 1.0, 2.0, 3.0)

@@ -32,7 +32,6 @@ from faultproxy import FaultProxy, Faults, Route  # noqa: E402
 from mavstealth.mavlink.fleet import Fleet  # noqa: E402
 from mavstealth.mavlink.protocol import ProtocolTiming  # noqa: E402
 from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet  # noqa: E402
-from mavstealth.mavlink.verify import compare  # noqa: E402
 from mavstealth.model.mission_item import Autopilot  # noqa: E402
 from upload_helpers import make_mission  # noqa: E402
 

@@ -37,7 +37,7 @@ LATE_S = 45.0  # the default missions reach cell 0 this much late on SITL (docs/
 def test_check_flown_on_sitl_logs(tmp_path, shipped_scenario_path, cli):
     import dataclasses
 
-    from mavstealth.io.mission_files import read_mission_dir, write_mission_dir
+    from mavstealth.io.mission_files import read_mission_dir
     from mavstealth.mavlink.fleet import Fleet
     from mavstealth.mavlink.upload import UploadOptions, upload_fleet
     from mavstealth.missions.autopilot_params import mission_params

@@ -31,13 +31,10 @@ alignment), :mod:`.synthesis` (multistart L-BFGS, :class:`SynthesisRequest`, :fu
 """
 
 from mavstealth.physics.formation.evaluation import (
-    DEFAULT_OVERSAMPLE,
-    EVALUATE_OVERSAMPLE,
     REQUIRED_TOLERANCE_LOSS_DB,
     PEAK_REFINE_STARTS,
     FormationResult,
     SectorBounds,
-    _hemisphere_grid,
     evaluate,
     peak_search,
     sector_bounds,
@@ -47,36 +44,36 @@ from mavstealth.physics.formation.evaluation import (
 )
 from mavstealth.physics.formation.objective import Objective
 from mavstealth.physics.formation.placement import align_zenith, compact_formation, random_formation, repair_separation
-from mavstealth.physics.formation.spec import FormationSpec, ProgressFn, Sector
+from mavstealth.physics.formation.spec import FormationSpec, Sector
 from mavstealth.physics.formation.synthesis import (
-    ZENITH_FREE_EL_RAD,
     FoundFormation,
     SynthesisRequest,
-    _zenith_allowed,
     lbfgs_box,
     search_formation,
     synthesize,
 )
 
 __all__ = [
-    "Sector",
-    "FormationSpec",
     "FormationResult",
-    "Objective",
-    "SynthesisRequest",
-    "synthesize",
-    "search_formation",
+    "FormationSpec",
     "FoundFormation",
-    "evaluate",
-    "sector_directions",
-    "sector_samples",
-    "peak_search",
+    "Objective",
+    "PEAK_REFINE_STARTS",
+    "REQUIRED_TOLERANCE_LOSS_DB",
+    "Sector",
     "SectorBounds",
+    "SynthesisRequest",
+    "align_zenith",
+    "compact_formation",
+    "evaluate",
+    "lbfgs_box",
+    "peak_search",
+    "random_formation",
+    "repair_separation",
+    "search_formation",
     "sector_bounds",
     "sector_bounds_many",
-    "random_formation",
-    "compact_formation",
-    "repair_separation",
-    "align_zenith",
-    "lbfgs_box",
+    "sector_directions",
+    "sector_samples",
+    "synthesize",
 ]
