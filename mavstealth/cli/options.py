@@ -14,6 +14,10 @@ from mavstealth.io.atomic import check_output_dir
 from mavstealth.model.errors import MissionFileError
 
 
+# More worker processes than this is a typo, not a machine (each one holds a formation map).
+MAX_WORKERS = 256
+
+
 def add_planning_arguments(p: argparse.ArgumentParser,
                            seed_help: str = "ant colony seed (default: the scenario's planner.seed)") -> None:
     """Arguments shared by ``plan`` and ``study``."""
@@ -21,7 +25,7 @@ def add_planning_arguments(p: argparse.ArgumentParser,
     p.add_argument("--seed", type=int_at_least(0), help=seed_help)
     p.add_argument("--cache", metavar="DIR", help="formation map cache (default ~/.cache/mavstealth/cellmaps)")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the formation map cache")
-    p.add_argument("--workers", type=int_at_least(1), help="synthesis processes (default: every core)")
+    p.add_argument("--workers", type=int_in(1, MAX_WORKERS), help=f"synthesis processes, 1-{MAX_WORKERS} (default: every core)")
 
 
 def int_at_least(low: int):

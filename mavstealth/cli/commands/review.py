@@ -10,7 +10,7 @@ from pathlib import Path
 from rich.console import Console
 
 from mavstealth.cli.commands import COMMANDS
-from mavstealth.cli.options import finite_float
+from mavstealth.cli.options import finite_float, int_at_least
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(default: the log's directory, when it holds plan.json)")
     p.add_argument("--flown-hz", type=finite_float(0.0, 1000.0, low_open=True), default=10.0, metavar="HZ",
                    help="the common time grid the recorded positions are resampled onto (default 10 Hz)")
-    p.add_argument("--cell", type=int, metavar="K",
+    p.add_argument("--cell", type=int_at_least(0), metavar="K",
                    help="cell (index along the path) whose pattern --plot draws (default: the most threatened)")
     p.set_defaults(func=run)
 
@@ -41,6 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mavstealth.runlog.review import build_review, read_run_log, render_review
 
+    if args.cell is not None and not args.plot:
+        print(f"mavstealth review: error: --cell {args.cell}: only with --plot (it picks the cell whose "
+              "pattern the plots draw)", file=sys.stderr)
+        return 2
     contents = read_run_log(args.run_log)
     flown, note = _flown_check(args, contents)
     review = build_review(contents, flown=flown)
