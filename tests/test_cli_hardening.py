@@ -476,3 +476,17 @@ def test_upload_gps_epoch_reaches_the_start(cli, plan_dir, monkeypatch, udp_sock
         cli("upload", plan_dir, "--no-progress", "--uav", "uav-01", "--endpoint", f"udpout:127.0.0.1:{port}",
             "--start", *extra)
         assert seen[-1].start_epoch == epoch
+
+
+@pytest.mark.parametrize("command", ["plan", "study"])
+def test_workers_beyond_any_machine_are_one_error(cli, tmp_path, command):
+    """``--workers 100000`` was accepted silently (each worker holds a formation map)."""
+    assert_one_error(cli(command, SHIPPED_SCENARIO, "--out", tmp_path / "o", "--workers", "100000"),
+                     "--workers", "100000", "<= 256")
+
+
+def test_review_cell_without_plot_is_one_error(cli, tmp_path):
+    """``--cell`` only picks the cell the plots draw: alone it was silently ignored."""
+    log = tmp_path / "missing.mcap"
+    assert_one_error(cli("review", log, "--cell", "99999"), "--cell 99999", "--plot")
+    assert_one_error(cli("review", log, "--plot", tmp_path / "p", "--cell", "-1"), "--cell", "-1")
