@@ -490,3 +490,10 @@ def test_review_cell_without_plot_is_one_error(cli, tmp_path):
     log = tmp_path / "missing.mcap"
     assert_one_error(cli("review", log, "--cell", "99999"), "--cell 99999", "--plot")
     assert_one_error(cli("review", log, "--plot", tmp_path / "p", "--cell", "-1"), "--cell", "-1")
+
+
+@pytest.mark.parametrize("param, needle", [("WP_SPD=1e308", "allowed <= 50"), ("WP_JERK=1e-9", "allowed >= 1")])
+def test_check_absurd_autopilot_param_is_one_error(cli, plan_dir, param, needle):
+    """A finite but absurd navigator parameter gave no output and no exit within 60 s."""
+    assert_one_error(cli("check", plan_dir, "--navigator", "arducopter", "--autopilot-param", param),
+                     "--autopilot-param", needle)

@@ -132,6 +132,11 @@ def test_params_validate_and_read_autopilot_names():
         VehicleParams(navigator="px4")
     with pytest.raises(ValueError, match="wp_jerk_m_s3 = -1"):
         ArduCopterParams(wp_jerk_m_s3=-1)
+    # finite but absurd values gave a check that never ended (WP_SPD=1e308, WP_ACC=1e-9)
+    with pytest.raises(ValueError, match=r"wp_speed_m_s = 1e\+308: allowed <= 50"):
+        ArduCopterParams.from_autopilot({"WP_SPD": 1e308})
+    with pytest.raises(ValueError, match=r"wp_accel_m_s2 = 1e-09: allowed >= 0.5"):
+        ArduCopterParams.from_autopilot({"WP_ACC": 1e-9})
     ap = ArduCopterParams.from_autopilot({"ATC_ANGLE_MAX": 45, "WP_SPD_UP": 5, "SOMETHING_ELSE": 3})
     assert (ap.angle_max_deg, ap.wp_speed_up_m_s, ap.wp_accel_m_s2) == (45.0, 5.0, 2.5)
 

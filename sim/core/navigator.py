@@ -137,6 +137,25 @@ class ArduCopterParams:
                                  f"{'>= 0' if zero_ok else '> 0'}")
         if not 0 < self.angle_max_deg < 80:
             raise ValueError(f"ArduCopterParams.angle_max_deg = {self.angle_max_deg!r}: allowed 0 < angle < 80")
+        for name, high in self.UPPER_BOUNDS.items():
+            if getattr(self, name) > high:  # a finite 1e308 m/s leg never ends in the sim's step loop
+                raise ValueError(f"ArduCopterParams.{name} = {getattr(self, name)!r}: allowed <= {high:g}")
+        for name, low in self.LOWER_BOUNDS.items():
+            if getattr(self, name) < low:  # 1e-9 m/s^2: legs of years, a check that never ends
+                raise ValueError(f"ArduCopterParams.{name} = {getattr(self, name)!r}: allowed >= {low:g}")
+
+    # Upper bounds, generous against ArduCopter's documented ranges (WP_SPD <= 20 m/s, WP_ACC <= 10,
+    # WP_JERK <= 20, ATC_INPUT_TC <= 1 s, ...), so that no value a vehicle could hold is refused
+    UPPER_BOUNDS = {"wp_speed_m_s": 50.0, "wp_speed_up_m_s": 25.0, "wp_speed_dn_m_s": 25.0,
+                    "wp_accel_m_s2": 30.0, "wp_accel_z_m_s2": 30.0, "wp_accel_corner_m_s2": 30.0,
+                    "wp_jerk_m_s3": 100.0, "wp_radius_m": 100.0, "input_tc_s": 5.0,
+                    "leg_start_delay_s": 60.0, "accel_lag_s": 10.0, "takeoff_jerk_m_s3": 200.0,
+                    "takeoff_delay_s": 60.0}
+    # Lower bounds: ArduCopter's documented minimums (WP_ACC, WP_ACC_Z 0.5 m/s^2, WP_JERK 1 m/s^3;
+    # speeds 0.1 m/s, PSC_JERK_D 5 m/s^3 halved)
+    LOWER_BOUNDS = {"wp_speed_m_s": 0.1, "wp_speed_up_m_s": 0.1, "wp_speed_dn_m_s": 0.1,
+                    "wp_accel_m_s2": 0.5, "wp_accel_z_m_s2": 0.5, "wp_jerk_m_s3": 1.0,
+                    "takeoff_jerk_m_s3": 2.5}
 
     # ArduCopter's parameter names, for :meth:`from_autopilot`
     NAMES = {"WP_SPD": "wp_speed_m_s", "WP_SPD_UP": "wp_speed_up_m_s", "WP_SPD_DN": "wp_speed_dn_m_s",
