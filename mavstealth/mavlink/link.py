@@ -201,6 +201,9 @@ class VehicleChannel:
         self._armed_s = 0.0  # when the driver of the active transfer wakes on its own (monotonic)
         self.statustexts: collections.deque = collections.deque(maxlen=64)  # (time_s, severity, text)
         self.sys_status = None  # the latest SYS_STATUS (pre-arm health), if the vehicle sends one
+        # the vehicle's own clock: (our monotonic receive time, time_boot_ms) of its latest
+        # time-stamped messages (SYSTEM_TIME, GLOBAL_POSITION_INT, ATTITUDE, ...)
+        self.clock: collections.deque = collections.deque(maxlen=256)
 
     def _deliver(self, msg, now_s: float) -> None:
         """Called by the link's reader thread: replies go out from here, with no thread hop."""
@@ -213,6 +216,9 @@ class VehicleChannel:
                 self.first_heartbeat_s = now_s
             self._heartbeat_event.set()
             return
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None:
+            self.clock.append((now_s, boot_ms))
         if msg.get_type() == "STATUSTEXT":  # the vehicle's reasons (e.g. why it refuses to arm)
             self.statustexts.append((now_s, msg.severity, msg.text))
         elif msg.get_type() == "SYS_STATUS":
@@ -268,6 +274,16 @@ class VehicleChannel:
 
     def send(self, msg) -> None:
         self.link.send(msg, self.name)
+
+    def boot_ms_after(self, host_s: float) -> int | None:
+        """The vehicle clock (``time_boot_ms``) of its first time-stamped message received after
+        our monotonic ``host_s``; None if none came since. (Should the first one have left the
+        kept history, the oldest kept is later still: a later reading, never an earlier one.)"""
+        return next((ms for t, ms in list(self.clock) if t > host_s), None)
+
+    def boot_ms_now(self) -> int | None:
+        """The vehicle clock of its latest time-stamped message (None: it sent none)."""
+        return self.clock[-1][1] if self.clock else None
 
     def run(self, transfer, on_progress=None):
         """Drive a sans-IO transfer to its end; returns it, or raises its error.

@@ -12,6 +12,10 @@ The same shape as the mission transfers of :mod:`mavstealth.mavlink.protocol` (`
   answers (the value the vehicle now holds); names without an answer after the retries are
   a :class:`~mavstealth.model.errors.MissionTimeout`.
 
+A vehicle that answers PARAM_ERROR (ArduPilot 4.7+: the name does not exist) settles that name
+at once: it is in ``missing`` and in ``refused`` (name -> ``MAV_PARAM_ERROR`` code) and is not
+asked again, so a read of an absent name costs no timeout.
+
 Values are float32 on the wire (``MAV_PARAM_TYPE_REAL32``); :func:`same_value` compares a
 read-back with what was meant at that resolution.
 """
@@ -52,6 +56,7 @@ class _ParamExchange:
         self.max_retries = retries
         self.values: dict[str, float] = {}
         self.types: dict[str, int] = {}
+        self.refused: dict[str, int] = {}  # PARAM_ERROR (MAVLink 2.1, ArduPilot 4.7+): name -> MAV_PARAM_ERROR
         self.done = False
         self.error: Exception | None = None
         self.deadline_s: float | None = None
@@ -66,6 +71,11 @@ class _ParamExchange:
     @property
     def missing(self) -> tuple[str, ...]:
         return tuple(n for n in self.names if n not in self.values)
+
+    @property
+    def _unsettled(self) -> tuple[str, ...]:
+        """Names neither answered nor refused by PARAM_ERROR: the ones worth asking again."""
+        return tuple(n for n in self.names if n not in self.values and n not in self.refused)
 
     @property
     def progress(self) -> tuple[int, int]:
@@ -87,17 +97,26 @@ class _ParamExchange:
         return True
 
     def handle(self, msg, now_s: float) -> list:
-        if self.finished or msg.get_type() != "PARAM_VALUE":
+        kind = msg.get_type()
+        if self.finished or kind not in ("PARAM_VALUE", "PARAM_ERROR"):
             return []
         if msg.get_srcSystem() != self.ids.target_system:
             self.ignored += 1
             return []
         name = _param_id(msg)
-        if name not in self.names or not self._accept(msg, name):
+        if name not in self.names:
             return []
-        self.values[name] = float(msg.param_value)
-        self.types[name] = int(msg.param_type)
-        if not self.missing:
+        if kind == "PARAM_ERROR":
+            if getattr(msg, "target_system", 0) not in (0, self.ids.own_system):
+                self.ignored += 1
+                return []
+            self.refused[name] = int(msg.error)
+        elif not self._accept(msg, name):
+            return []
+        else:
+            self.values[name] = float(msg.param_value)
+            self.types[name] = int(msg.param_type)
+        if not self._unsettled:
             self.done = True
             self.deadline_s = None
         else:
@@ -116,7 +135,7 @@ class _ParamExchange:
             return []
         self.retries += 1
         self.deadline_s = now_s + self.timeout_s
-        return self._requests(self.missing)
+        return self._requests(self._unsettled)
 
 
 class ParamRead(_ParamExchange):

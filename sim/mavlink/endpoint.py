@@ -100,8 +100,14 @@ class MavCommand(enum.IntEnum):
 
 
 ARM_FORCE_MAGIC = 21196
+# ArduCopter's arming behaviour, served (and obeyed) by the ArduPilot-flavoured vehicles unless
+# the configured parameters say otherwise: the motors are held ARMING_DELAY_SEC after arming
+# (ArduCopter/config.h: 2 s; the 4.8 SITL has it built in, not as a parameter), and an armed
+# vehicle left on the ground disarms after DISARM_DELAY s (ArduCopter's default 10; the sim's 0,
+# off, so a vehicle armed by hand stays armed).
+ARDUPILOT_ARMING_PARAMS = {"ARMING_DELAY_SEC": 2.0, "DISARM_DELAY": 0.0}
 _UNSET = -1e9  # stands for a NaN/inf command parameter
-MSG_ID = {"HEARTBEAT": 0, "SYS_STATUS": 1, "GLOBAL_POSITION_INT": 33, "MISSION_CURRENT": 42,
+MSG_ID = {"HEARTBEAT": 0, "SYS_STATUS": 1, "SYSTEM_TIME": 2, "GLOBAL_POSITION_INT": 33, "MISSION_CURRENT": 42,
           "AUTOPILOT_VERSION": 148, "EXTENDED_SYS_STATE": 245, "HOME_POSITION": 242}
 STREAMED = ("HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_CURRENT", "EXTENDED_SYS_STATE")
 MIN_STREAM_RATE_HZ = 0.01  # SET_MESSAGE_INTERVAL and configured rates are clamped to this range
@@ -261,10 +267,17 @@ class MavlinkVehicle:
         home = (round(config.home_lat_deg * 1e7), round(config.home_lon_deg * 1e7), config.home_alt_m)
         self.missions = MissionServer(config.system_id, config.component_id, config.mission, items,
                                       boot_s=time.monotonic(), home=home)
-        self.params = ParamServer(config.system_id, config.component_id,
-                                  config.parameters or vehicle_parameters(VehicleParams(), config.system_id))
+        values = dict(config.parameters or vehicle_parameters(VehicleParams(), config.system_id))
+        if config.autopilot is Autopilot.ARDUPILOT:  # ArduCopter's arming behaviour (see _in_arming_delay)
+            for name, value in ARDUPILOT_ARMING_PARAMS.items():
+                values.setdefault(name, value)
+        self.params = ParamServer(config.system_id, config.component_id, values,
+                                  param_errors=config.autopilot is Autopilot.ARDUPILOT)
         self.flight_errors: list[str] = []
         self.armed = False
+        self._armed_clock_s: float | None = None  # the vehicle clock at the ARM (arming delay)
+        self._idle_since_s: float | None = None  # armed on the ground, not flying (auto-disarm)
+        self._held_start: tuple | None = None  # a start held back by the arming delay: ("run",) or ("restart", seq)
         self.mode = FlightMode.HOLD
         self.stats = VehicleStats()
         self.reached: list[int] = []
@@ -446,8 +459,68 @@ class MavlinkVehicle:
         self._sync_flight()
 
     def _sync_flight(self) -> None:
-        if self.flight is not None:
-            self.flight.set_running(self.mission_running)
+        if self.flight is None:
+            return
+        if self.mission_running and self._in_arming_delay():
+            self._held_start = self._held_start or ("run",)
+            return
+        if not self.mission_running:
+            self._held_start = None
+        self.flight.set_running(self.mission_running)
+
+    # ------------------------------------------------------------------ arming (ArduCopter's)
+    def _clock_s(self) -> float:
+        """The vehicle's clock (the flight model's sim time; without one, wall time since boot)."""
+        s = self._state() if self.flight is not None else None
+        if s is not None and s.time_s is not None:
+            return s.time_s
+        return time.monotonic() - self._boot_s
+
+    def _param(self, name: str) -> float:
+        return self.params.values.get(name, 0.0)
+
+    def _in_arming_delay(self) -> bool:
+        """ArduCopter holds the motors for ARMING_DELAY_SEC after arming: a mission started
+        before then begins only when it has passed."""
+        delay_s = self._param("ARMING_DELAY_SEC")
+        return (self.armed and delay_s > 0 and self._armed_clock_s is not None
+                and self._clock_s() < self._armed_clock_s + delay_s)
+
+    def _restart(self, seq: int | None) -> None:
+        if self._in_arming_delay():
+            self._held_start = ("restart", seq)
+            return
+        self._held_start = None
+        self.flight.restart(seq)
+
+    def _disarm(self) -> None:
+        self.armed = False
+        self._armed_clock_s = self._idle_since_s = None
+        self._held_start = None
+        self._sync_flight()
+
+    def _arming_step(self) -> None:
+        """Release a start the arming delay held; disarm after DISARM_DELAY armed on the ground
+        without flying (ArduCopter's auto-disarm; 0 switches it off, the sim's default)."""
+        if not self.armed or self.flight is None:
+            return
+        if self._held_start is not None and not self._in_arming_delay():
+            held, self._held_start = self._held_start, None
+            if self.mission_running:
+                if held[0] == "restart":
+                    self.flight.restart(held[1])
+                else:
+                    self.flight.set_running(True)
+        flying = self.mission_running and self._held_start is None
+        now_s = self._clock_s()
+        if flying or not self._state().landed:
+            self._idle_since_s = None
+            return
+        if self._idle_since_s is None:
+            self._idle_since_s = now_s
+        disarm_s = self._param("DISARM_DELAY")
+        if disarm_s > 0 and now_s - self._idle_since_s >= disarm_s:
+            self._disarm()
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg) -> None:
@@ -472,15 +545,17 @@ class MavlinkVehicle:
     def _command_result(self, cmd: int, p: list, msg) -> MavResult:
         if cmd == MavCommand.COMPONENT_ARM_DISARM:
             if p[0] == 1:
-                self.armed = True
+                if not self.armed:  # ArduPilot accepts an ARM while armed, and keeps its arming time
+                    self.armed = True
+                    self._armed_clock_s = self._clock_s()
+                    self._idle_since_s = self._armed_clock_s
                 self._sync_flight()
                 return MavResult.ACCEPTED
             if p[0] == 0:
                 state = self._state()
                 if not state.landed and int(p[1]) != ARM_FORCE_MAGIC:
                     return MavResult.DENIED
-                self.armed = False
-                self._sync_flight()
+                self._disarm()
                 return MavResult.ACCEPTED
             return MavResult.DENIED
         if cmd == MavCommand.DO_SET_MODE:
@@ -497,7 +572,7 @@ class MavlinkVehicle:
                 self._set_current(first)
             self.mode = FlightMode.MISSION
             if self.flight is not None and self.armed:
-                self.flight.restart(first if 0 < first < len(self.missions.mission) else None)
+                self._restart(first if 0 < first < len(self.missions.mission) else None)
             return MavResult.ACCEPTED
         if cmd == MavCommand.DO_SET_MISSION_CURRENT:
             seq = int(p[0])
@@ -534,7 +609,7 @@ class MavlinkVehicle:
         if self.flight is not None:
             self.flight.set_current(seq)
             if self.mission_running:
-                self.flight.restart(seq)
+                self._restart(seq)
         if announce:
             self._send_mission_current()
 
@@ -580,13 +655,13 @@ class MavlinkVehicle:
         """Report what the flight did since the last call (the owner advanced the model)."""
         if self.flight is None:
             return
+        self._arming_step()
         for kind, seq in self.flight.pop_events():
             if kind is FlightEvent.REACHED:
                 self.reached.append(seq)
                 self.send("MISSION_ITEM_REACHED", seq=seq)
             elif kind is FlightEvent.LANDED:
-                self.armed = False  # autopilots disarm after landing
-                self._sync_flight()
+                self._disarm()  # autopilots disarm after landing
             elif kind is FlightEvent.COMPLETE:
                 self._send_mission_current()
         seq = self.flight.current_seq()
@@ -652,6 +727,11 @@ class MavlinkVehicle:
             self.send("HOME_POSITION", latitude=round(cfg.home_lat_deg * 1e7), longitude=round(cfg.home_lon_deg * 1e7),
                       altitude=round(cfg.home_alt_m * 1000), x=0.0, y=0.0, z=0.0, q=[1.0, 0.0, 0.0, 0.0],
                       approach_x=0.0, approach_y=0.0, approach_z=0.0, time_usec=self._boot_us())
+        elif msg_id == MSG_ID["SYSTEM_TIME"]:
+            s = self._state() if self.flight is not None else None
+            unix_s = s.unix_s if s is not None and s.unix_s is not None else 0.0
+            self.send("SYSTEM_TIME", time_unix_usec=int(round(unix_s * 1e6)),
+                      time_boot_ms=int(round(self._clock_s() * 1000)) & 0xFFFFFFFF)
         elif msg_id == MSG_ID["SYS_STATUS"]:
             self.send("SYS_STATUS", onboard_control_sensors_present=0, onboard_control_sensors_enabled=0,
                       onboard_control_sensors_health=0, load=0, voltage_battery=16000, current_battery=-1,

@@ -13,7 +13,8 @@ answers, consistently with how it flies:
   inverted); the rest ArduCopter's defaults.
 
 :class:`ParamServer` answers as ArduPilot does: a PARAM_VALUE per known name (unknown names are
-not answered), PARAM_SET of a known name stores the float32 value and answers it. A value set
+not answered; with ``param_errors``, as ArduPilot 4.7+, answered with PARAM_ERROR
+DOES_NOT_EXIST), PARAM_SET of a known name stores the float32 value and answers it. A value set
 is what later reads return; the flight model keeps flying with its ``VehicleParams``.
 """
 
@@ -26,6 +27,7 @@ from sim.core.navigator import ArduCopterParams, Navigator
 from sim.core.params import VehicleParams
 
 MAV_PARAM_TYPE_REAL32 = 9
+MAV_PARAM_ERROR_DOES_NOT_EXIST = 1
 
 
 def _lean_angle_deg(speed_m_s: float) -> float:
@@ -56,8 +58,9 @@ def _f32(v: float) -> float:
 class ParamServer:
     """One vehicle's parameter table; :meth:`handle` returns the ``(message, fields)`` to send."""
 
-    def __init__(self, system_id: int, component_id: int, values: dict[str, float]):
+    def __init__(self, system_id: int, component_id: int, values: dict[str, float], param_errors: bool = False):
         self.system_id = system_id
+        self.param_errors = param_errors  # answer PARAM_ERROR to unknown names (ArduPilot 4.7+)
         self.component_id = component_id
         self.values = {k: _f32(v) for k, v in values.items()}
         self.names = list(self.values)
@@ -66,6 +69,11 @@ class ParamServer:
         return "PARAM_VALUE", dict(param_id=name.encode("ascii"), param_value=self.values[name],
                                    param_type=MAV_PARAM_TYPE_REAL32, param_count=len(self.names),
                                    param_index=self.names.index(name))
+
+    def _error(self, msg, name: str) -> tuple[str, dict]:
+        return "PARAM_ERROR", dict(target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent(),
+                                   param_id=name.encode("ascii"), param_index=-1,
+                                   error=MAV_PARAM_ERROR_DOES_NOT_EXIST)
 
     def handle(self, msg) -> list[tuple[str, dict]]:
         if msg.target_system != self.system_id or msg.target_component not in (0, self.component_id):
@@ -77,7 +85,9 @@ class ParamServer:
         if kind == "PARAM_REQUEST_READ":
             if msg.param_index >= 0:
                 return [self._value(self.names[msg.param_index])] if msg.param_index < len(self.names) else []
-            return [self._value(name)] if name in self.values else []
+            if name in self.values:
+                return [self._value(name)]
+            return [self._error(msg, name)] if self.param_errors else []
         if kind == "PARAM_SET" and name in self.values:
             self.values[name] = _f32(msg.param_value)
             return [self._value(name)]

@@ -35,6 +35,9 @@ from mavstealth.mavlink.link import HeartbeatInfo, Link, VehicleChannel
 from mavstealth.model.mission_item import Mission
 from mavstealth.mavlink.protocol import NO_SPACE, TRANSIENT_RESULTS, MissionClear, MissionDownload, MissionUpload
 from mavstealth.mavlink.params import same_value
+from mavstealth.mavlink.protocol import mavlink
+from mavstealth.mavlink.upload.start_gate import (ARDUCOPTER_ARMING_DELAY_S, ARMING_DELAY_PARAM, ArmState,
+                                                  GateAction, arming_delay_s, gate_verdict)
 from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
                                              UploadReport, VehicleResult)
 from mavstealth.missions.autopilot_params import READ_PARAMS, check_limits, mission_limits
@@ -56,6 +59,15 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID = 33
 RECORD_POLL_S = 0.25
 AUTO_SYSID_SETTLE_S = 1.2  # sysid = "auto": listen one heartbeat period more for a second autopilot
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_REQUEST_MESSAGE = 512
+ARDUCOPTER_LAND = 9
+HEARTBEAT_ID = 0
+SYSTEM_TIME_ID = 2
+GATE_POLL_S = 0.1  # the start gate asks every vehicle for SYSTEM_TIME this often
+CLOCK_WAIT_S = 1.0  # no time_boot_ms this long after the ARM: the gate times that vehicle on our clock
+RECHECK_WAIT_S = 0.5  # just before MISSION_START: wait this long at most for the fresh heartbeats
+GATE_SLACK_S = 2.0  # the gate's deadline: the ready timeout + the arming delay + guard + this
 RECORD_MIN_S = 5.0  # a vehicle still disarmed this long after the start is not "landed again"
 
 
@@ -76,6 +88,13 @@ class _Work:
     start_ack_s: float | None = None
     params: tuple = ()
     params_set: bool | None = None
+    arming_delay_s: float = 0.0
+    armed_host_s: float | None = None  # our monotonic time just after the accepted ARM
+    armed_boot_ms: int | None = None  # the vehicle's clock just after it (start_gate)
+    host_clock: bool = False  # the vehicle sends no time_boot_ms: the gate times it on ours
+    rearms: int = 0
+    start_accepted: bool = False
+    stood_down: str | None = None
     link: Link | None = None  # with sysid = "auto": the channel is made once the heartbeat says the ids
 
 
@@ -397,46 +416,6 @@ def _clear_of_gps_boundary(epoch):
     return wait
 
 
-def _start_vehicle(w: _Work, options: UploadOptions, ready: threading.Barrier,
-                   barrier: threading.Barrier, progress) -> None:
-    """Wait for readiness (all vehicles), arm, wait for every vehicle, then MISSION_START."""
-    ch, name, timing = w.channel, w.mission.name, options.timing
-    deadline_s = time.monotonic() + options.ready_timeout_s
-    _report(progress, name, Phase.ARM)
-    if _wait_ready(ch, deadline_s) is False:
-        w.notes.append(f"pre-arm checks still failing after {options.ready_timeout_s:g} s")
-    try:
-        ready.wait()
-    except threading.BrokenBarrierError:
-        pass
-    try:
-        armed_s = _arm(w, options, deadline_s)
-    except LinkError as exc:
-        barrier.abort()
-        w.result = replace(w.result, started=False, notes=tuple(w.notes), **_error_fields(exc))
-        return
-    try:
-        barrier.wait()
-    except threading.BrokenBarrierError:
-        w.result = replace(w.result, started=False,
-                           error="not started: another vehicle failed to arm", error_type="StartAborted")
-        return
-    try:
-        hb = ch.heartbeat
-        if hb is not None and hb.time_s > armed_s and not hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
-            w.notes.append("disarmed itself while the others armed: armed again")
-            _arm(w, options, time.monotonic() + timing.ack_timeout_s)
-        _report(progress, name, Phase.START)
-        start = ch.command(MAV_CMD_MISSION_START, (0, 0), timing.ack_timeout_s, timing.retries,
-                           "MISSION_START")
-        w.start_ack_s = time.monotonic()
-        w.retries += start.retries
-        w.result = replace(w.result, started=True, retries=w.retries,
-                           seconds=time.monotonic() - w.t0, notes=tuple(w.notes))
-    except LinkError as exc:
-        w.result = replace(w.result, started=False, notes=tuple(w.notes), **_error_fields(exc))
-
-
 def upload_fleet_pymavlink(pairs: Sequence[tuple[Mission, FleetEntry]], options: UploadOptions,
                            progress: ProgressCallback | None = None) -> UploadReport:
     """Same contract as :func:`mavstealth.mavlink.upload.upload_fleet` (pairs of mission, fleet entry)."""
@@ -470,33 +449,216 @@ def upload_fleet_pymavlink(pairs: Sequence[tuple[Mission, FleetEntry]], options:
                     len(w.mission.items) if w.result.ok else 0, len(w.mission.items))
 
         _run_threads(todo, worker)
-        spread = None
+        spread, brought_down, gate_wait_s = None, (), None
         if options.start:
-            spread = _start_all(works, todo, options, progress)
+            spread, brought_down, gate_wait_s = _start_all(works, todo, options, progress)
             if options.record_s > 0 and all(w.result.started for w in works):
                 _record(todo, options, progress)
     finally:
         for link in links.values():
             link.close()
     return UploadReport(Backend.PYMAVLINK.value, tuple(w.result for w in works),
-                        time.monotonic() - t0, options.start, spread)
+                        time.monotonic() - t0, options.start, spread, brought_down, gate_wait_s)
 
 
-def _start_all(works, todo, options, progress) -> float | None:
+def _prepare_start(w: _Work, options: UploadOptions, ready: threading.Barrier, deadline_s: float,
+                   progress) -> None:
+    """Read the vehicle's arming delay, wait for readiness (all vehicles), then ARM.
+
+    Sets ``w.armed_host_s``; on failure ``w.result`` names the error (and the fleet is not started).
+    """
+    ch, name, timing = w.channel, w.mission.name, options.timing
+    _report(progress, name, Phase.ARM)
+    ardupilot = w.heartbeat is not None and w.heartbeat.is_ardupilot
+    try:
+        read = ch.read_params((ARMING_DELAY_PARAM,), timing.ack_timeout_s, 0)
+        w.retries += read.retries
+        value = read.values.get(ARMING_DELAY_PARAM)
+    except LinkError:
+        value = None
+    try:
+        w.arming_delay_s, how = arming_delay_s(value, ardupilot)
+    except ValueError as exc:
+        w.arming_delay_s, how = ARDUCOPTER_ARMING_DELAY_S, f"{exc}; {ARDUCOPTER_ARMING_DELAY_S:g} s assumed"
+    w.notes.append(f"start gate: {how}")
+    if _wait_ready(ch, deadline_s) is False:
+        w.notes.append(f"pre-arm checks still failing after {options.ready_timeout_s:g} s")
+    try:
+        ready.wait()
+    except threading.BrokenBarrierError:
+        pass
+    hold_s = dict(options.arm_delay_s).get(name, 0.0)
+    if hold_s > 0:
+        w.notes.append(f"ARM held back {hold_s:g} s (arm_delay_s)")
+        time.sleep(hold_s)
+    try:
+        w.armed_host_s = _arm(w, options, deadline_s)
+    except LinkError as exc:
+        w.result = replace(w.result, started=False, notes=tuple(w.notes), **_error_fields(exc))
+
+
+def _request_message(ch: VehicleChannel, msg_id: int) -> None:
+    """REQUEST_MESSAGE, not waited for (its COMMAND_ACK is ignored; the message itself is the answer)."""
+    ch.send(mavlink.MAVLink_command_long_message(ch.sysid, ch.compid, MAV_CMD_REQUEST_MESSAGE, 0,
+                                                 msg_id, 0, 0, 0, 0, 0, 0))
+
+
+def _disarmed_since_arm(w: _Work) -> bool:
+    hb = w.channel.heartbeat
+    return hb is not None and hb.time_s > w.armed_host_s and not hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def _arm_state(w: _Work, now_s: float) -> ArmState:
+    """The vehicle at the gate, on its own clock; without any ``time_boot_ms`` from it for
+    CLOCK_WAIT_S after the ARM, on this host's (noted)."""
+    ch = w.channel
+    if w.armed_boot_ms is None:
+        w.armed_boot_ms = ch.boot_ms_after(w.armed_host_s)
+    now_ms = ch.boot_ms_now()
+    if w.armed_boot_ms is None and now_s - w.armed_host_s > CLOCK_WAIT_S and now_ms is None:
+        if not w.host_clock:
+            w.host_clock = True
+            w.notes.append("start gate: the vehicle sends no time_boot_ms (SYSTEM_TIME): its arming delay "
+                           "is timed on this host's clock")
+    if w.host_clock:
+        return ArmState(w.arming_delay_s, int(w.armed_host_s * 1e3), int(now_s * 1e3), _disarmed_since_arm(w))
+    return ArmState(w.arming_delay_s, w.armed_boot_ms, now_ms, _disarmed_since_arm(w))
+
+
+def _recheck_armed(todo, options: UploadOptions) -> list[_Work]:
+    """Just before MISSION_START: a fresh HEARTBEAT from every vehicle (asked for; the latest
+    one where none comes within RECHECK_WAIT_S); returns those it shows disarmed."""
+    t0 = time.monotonic()
+    for w in todo:
+        _request_message(w.channel, HEARTBEAT_ID)
+    while time.monotonic() - t0 < RECHECK_WAIT_S:
+        if all(w.channel.heartbeat is not None and w.channel.heartbeat.time_s > t0 for w in todo):
+            break
+        time.sleep(0.01)
+    return [w for w in todo if _disarmed_since_arm(w)]
+
+
+def _gate(todo, options: UploadOptions, deadline_s: float) -> str | None:
+    """Wait until every vehicle has been armed for its arming delay plus the guard, on its own
+    clock, re-arming any that disarmed itself (the fleet then waits again). Returns None when
+    the fleet may start now, else why it cannot."""
+    while True:
+        for w in todo:
+            _request_message(w.channel, SYSTEM_TIME_ID)
+        time.sleep(GATE_POLL_S)
+        now = time.monotonic()
+        verdict = gate_verdict([_arm_state(w, now) for w in todo], options.start_guard_s)
+        if verdict.action is GateAction.START:
+            epoch_wait = _clear_of_gps_boundary(options.start_epoch)
+            if epoch_wait is not None:
+                epoch_wait()
+            if not _recheck_armed(todo, options):
+                return None
+            continue  # the next verdict re-arms it
+        if verdict.action is GateAction.REARM:
+            for k in verdict.rearm:
+                w = todo[k]
+                w.rearms += 1
+                w.notes.append("disarmed itself at the start gate: armed again, and the fleet waits again")
+                try:
+                    w.armed_host_s = _arm(w, options, max(deadline_s, time.monotonic() + options.timing.ack_timeout_s))
+                except LinkError as exc:
+                    w.result = replace(w.result, **_error_fields(exc))
+                    return f"{w.mission.name} could not be armed again"
+                w.armed_boot_ms = None
+            continue
+        if now > deadline_s:
+            late = [w.mission.name for w, s in zip(todo, (_arm_state(w, now) for w in todo))
+                    if s.armed_for_s is None or s.armed_for_s < s.arming_delay_s + options.start_guard_s]
+            return (f"the start gate did not open within the ready timeout of {options.ready_timeout_s:g} s "
+                    f"(not armed long enough: {', '.join(late) or 'none'})")
+
+
+def _send_start(w: _Work, options: UploadOptions, barrier: threading.Barrier, progress) -> None:
+    ch, timing = w.channel, options.timing
+    try:
+        barrier.wait()
+    except threading.BrokenBarrierError:
+        return
+    _report(progress, w.mission.name, Phase.START)
+    try:
+        start = ch.command(MAV_CMD_MISSION_START, (0, 0), timing.ack_timeout_s, timing.retries, "MISSION_START")
+    except LinkError as exc:
+        w.result = replace(w.result, **_error_fields(exc))
+        return
+    w.start_ack_s = time.monotonic()
+    w.retries += start.retries
+    w.start_accepted = True
+
+
+def _stand_down(todo, options: UploadOptions, why: str) -> None:
+    """The fleet cannot start: a vehicle that accepted MISSION_START is sent LAND (ArduPilot:
+    mode LAND; others MAV_CMD_NAV_LAND here), one that is armed is disarmed; none stays started."""
+    timing = options.timing
+
+    def one(w: _Work) -> None:
+        ch = w.channel
+        hb = ch.heartbeat
+        armed = w.armed_host_s is not None or (hb is not None and hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        try:
+            if w.start_accepted:
+                if w.heartbeat is not None and w.heartbeat.is_ardupilot:
+                    ch.command(MAV_CMD_DO_SET_MODE, (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_LAND),
+                               timing.ack_timeout_s, timing.retries, "DO_SET_MODE LAND")
+                else:
+                    ch.command(MAV_CMD_NAV_LAND, (0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan")),
+                               timing.ack_timeout_s, timing.retries, "NAV_LAND")
+                w.stood_down = "landing"
+            elif armed:
+                ch.command(MAV_CMD_COMPONENT_ARM_DISARM, (0,), timing.ack_timeout_s, timing.retries, "DISARM")
+                w.stood_down = "disarmed"
+        except LinkError as exc:
+            w.stood_down = f"{'LAND' if w.start_accepted else 'disarm'} failed: {exc}"
+
+    _run_threads(todo, one)
+    for w in todo:
+        error = {} if w.result.error is not None else {
+            "error": (f"started, then brought down (LAND): {why}" if w.start_accepted else f"not started: {why}"),
+            "error_type": "StartAborted"}
+        w.result = replace(w.result, started=False, notes=tuple(w.notes), stood_down=w.stood_down, **error)
+
+
+def _start_all(works, todo, options, progress) -> tuple[float | None, tuple[str, ...], float | None]:
+    """Arm every vehicle, wait at the start gate, MISSION_START all together (or stand all down).
+
+    Returns (start spread s, the vehicles brought down, host seconds from the last ARM to the start)."""
     if not all(w.result.ok for w in works):
         bad = ", ".join(w.mission.name for w in works if not w.result.ok)
         for w in works:
             w.result = replace(w.result, started=False)
             if w.result.error is None:
                 w.result = replace(w.result, error=f"not started: {bad} failed", error_type="StartAborted")
-        return None
+        return None, (), None
+    deadline_s = time.monotonic() + options.ready_timeout_s
     ready = threading.Barrier(len(todo))
-    barrier = threading.Barrier(len(todo), action=_clear_of_gps_boundary(options.start_epoch))
-    _run_threads(todo, lambda w: _start_vehicle(w, options, ready, barrier, progress))
+    _run_threads(todo, lambda w: _prepare_start(w, options, ready, deadline_s, progress))
+    failed = [w.mission.name for w in todo if w.result.error is not None]
+    if failed:
+        _stand_down(todo, options, f"{', '.join(failed)} failed to arm")
+        return None, (), None
+    gate_deadline_s = deadline_s + max(w.arming_delay_s for w in todo) + options.start_guard_s + GATE_SLACK_S
+    why = _gate(todo, options, gate_deadline_s)
+    gate_wait_s = time.monotonic() - max(w.armed_host_s for w in todo)
+    if why is not None:
+        _stand_down(todo, options, why)
+        return None, (), None
+    barrier = threading.Barrier(len(todo))
+    _run_threads(todo, lambda w: _send_start(w, options, barrier, progress))
+    refused = [w.mission.name for w in todo if not w.start_accepted]
+    if refused:
+        _stand_down(todo, options, f"{', '.join(refused)} refused MISSION_START")
+        return None, tuple(w.mission.name for w in todo if w.start_accepted), gate_wait_s
     for w in todo:
-        _report(progress, w.mission.name, Phase.DONE if w.result.ok else Phase.FAILED)
-    times = [w.start_ack_s for w in todo if w.start_ack_s is not None]
-    return (max(times) - min(times)) if len(times) == len(todo) and times else None
+        w.result = replace(w.result, started=True, retries=w.retries, seconds=time.monotonic() - w.t0,
+                           notes=tuple(w.notes), arming_delay_s=w.arming_delay_s)
+        _report(progress, w.mission.name, Phase.DONE)
+    times = [w.start_ack_s for w in todo]
+    return max(times) - min(times), (), gate_wait_s
 
 
 def _record(works, options: UploadOptions, progress) -> None:

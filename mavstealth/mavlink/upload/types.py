@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 from mavstealth.mavlink.fleet import Fleet, FleetEntry
 from mavstealth.mavlink.link import SigningKey
 from mavstealth.mavlink.protocol import ProtocolTiming
+from mavstealth.mavlink.upload.start_gate import START_GUARD_S
 from mavstealth.mavlink.verify import VerifyMode
 from mavstealth.missions.timekeeping import GpsEpoch
 from mavstealth.model.frame_record import FrameSink
@@ -102,6 +103,12 @@ class UploadOptions:
         clock, as GPS time, puts every vehicle's ``AUTO + lead_s`` clear of a boundary
         (:func:`~mavstealth.missions.timekeeping.start_wait_ms`, guard ``START_GUARD_MS``; the host
         clock must be NTP-synchronized). Vehicles without the script ignore it.
+    start_guard_s : float
+        With ``start``: MISSION_START waits until every vehicle has been armed for its arming
+        delay plus this long, on its own clock (:mod:`~mavstealth.mavlink.upload.start_gate`).
+    arm_delay_s : tuple of (vehicle name, seconds)
+        Test hook: hold these vehicles' ARM back this long after the others' (a late ARM, as
+        after a refusal); the start gate must still start the fleet together.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -122,6 +129,8 @@ class UploadOptions:
     record_s: float = 0.0
     record_hz: float = 10.0
     start_epoch: GpsEpoch | None = None
+    start_guard_s: float = START_GUARD_S
+    arm_delay_s: tuple[tuple[str, float], ...] = ()
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -136,6 +145,11 @@ class UploadOptions:
             raise ValueError(f"record_s = {self.record_s}, record_hz = {self.record_hz}: must be >= 0 and > 0")
         if not self.ready_timeout_s >= 0:
             raise ValueError(f"ready_timeout_s = {self.ready_timeout_s}: must be >= 0")
+        if not 0 <= self.start_guard_s <= 10:
+            raise ValueError(f"start_guard_s = {self.start_guard_s}: must be in [0, 10] s")
+        for name, delay_s in self.arm_delay_s:
+            if not 0 <= delay_s <= 600:
+                raise ValueError(f"arm_delay_s[{name!r}] = {delay_s}: must be in [0, 600] s")
 
 
 @dataclass(frozen=True)
@@ -164,6 +178,8 @@ class VehicleResult:
     restored: bool | None = None  # after a failed verify: the previous mission put back (None: not tried)
     params: tuple[tuple[str, float], ...] = ()  # the flight parameters read before the upload
     params_set: bool | None = None  # with set_params: written and read back equal (None: not asked)
+    arming_delay_s: float | None = None  # with start: the arming delay the start gate waited for
+    stood_down: str | None = None  # a fleet not started: "disarmed", "landing" (LAND accepted), or what failed
 
     @property
     def ok(self) -> bool:
@@ -178,6 +194,8 @@ class UploadReport:
     seconds: float
     start_requested: bool = False
     start_spread_s: float | None = None
+    brought_down: tuple[str, ...] = ()  # vehicles that had started and were sent LAND when the fleet could not start
+    gate_wait_s: float | None = None  # host seconds from the last accepted ARM to MISSION_START
 
     @property
     def ok(self) -> bool:
@@ -199,6 +217,8 @@ class UploadReport:
             "retries": sum(r.retries or 0 for r in self.results),
             "start_requested": self.start_requested,
             "start_spread_s": self.start_spread_s,
+            "brought_down": list(self.brought_down),
+            "gate_wait_s": None if self.gate_wait_s is None else round(self.gate_wait_s, 3),
             "vehicles": [{**asdict(r), "ok": r.ok, "seconds": round(r.seconds, 3),
                           "mismatches": list(r.mismatches), "notes": list(r.notes),
                           "params": dict(r.params)}
