@@ -58,12 +58,15 @@ class FlightMode(enum.Enum):
     HOLD = "hold"  # ArduCopter LOITER, PX4 AUTO.LOITER
     GUIDED = "guided"  # ArduCopter GUIDED (holds position: no guided targets)
     MISSION = "mission"  # ArduCopter AUTO, PX4 AUTO.MISSION
+    LAND = "land"  # ArduCopter LAND, PX4 AUTO.LAND: down where it is, then disarmed (the mission is kept)
 
 
 # ArduCopter custom_mode numbers
-_ARDU_MODES = {FlightMode.MANUAL: 0, FlightMode.MISSION: 3, FlightMode.GUIDED: 4, FlightMode.HOLD: 5}
+_ARDU_MODES = {FlightMode.MANUAL: 0, FlightMode.MISSION: 3, FlightMode.GUIDED: 4, FlightMode.HOLD: 5,
+               FlightMode.LAND: 9}
 # PX4 (main_mode, sub_mode): custom_mode = main << 16 | sub << 24
-_PX4_MODES = {FlightMode.MANUAL: (1, 0), FlightMode.HOLD: (4, 3), FlightMode.MISSION: (4, 4)}
+_PX4_MODES = {FlightMode.MANUAL: (1, 0), FlightMode.HOLD: (4, 3), FlightMode.MISSION: (4, 4),
+              FlightMode.LAND: (4, 6)}
 
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT = {Autopilot.ARDUPILOT: 3, Autopilot.PX4: 12}
@@ -156,6 +159,9 @@ class Flight(Protocol):
 
     def restart(self, first_seq: int | None) -> None:
         """MISSION_START: run from ``first_seq`` (None: the current item)."""
+
+    def land_here(self) -> None:
+        """LAND: descend where it is and land (a LANDED event follows)."""
 
     def pop_events(self) -> list[tuple[FlightEvent, int]]:
         """(event, seq) since the last call."""
@@ -558,6 +564,9 @@ class MavlinkVehicle:
                 self._disarm()
                 return MavResult.ACCEPTED
             return MavResult.DENIED
+        if cmd == MavCommand.NAV_LAND:  # land here (lat/lon NaN); landing elsewhere is not modelled
+            self._set_mode(FlightMode.LAND)
+            return MavResult.ACCEPTED
         if cmd == MavCommand.DO_SET_MODE:
             mode = self._mode_from_command(p)
             if mode is None:
@@ -616,6 +625,11 @@ class MavlinkVehicle:
     def _set_mode(self, mode: FlightMode) -> None:
         self.mode = mode
         self._sync_flight()
+        if mode is FlightMode.LAND and self.armed:
+            if self.flight is None or self._state().landed:
+                self._disarm()
+            else:
+                self.flight.land_here()
 
     def _mode_from_command(self, p) -> FlightMode | None:
         if not int(p[0]) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -662,6 +676,8 @@ class MavlinkVehicle:
                 self.send("MISSION_ITEM_REACHED", seq=seq)
             elif kind is FlightEvent.LANDED:
                 self._disarm()  # autopilots disarm after landing
+                if self.mode is FlightMode.LAND:  # the flight flew the LAND: it gets the mission back
+                    self._load_flight(tuple(self.missions.mission))
             elif kind is FlightEvent.COMPLETE:
                 self._send_mission_current()
         seq = self.flight.current_seq()

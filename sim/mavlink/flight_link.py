@@ -17,7 +17,7 @@ import numpy as np
 import pymap3d
 
 from mavstealth.model.errors import MissionError
-from mavstealth.model.mission_item import Autopilot, MissionItem
+from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, MissionItem
 
 from sim.core.executor import EventKind, MissionEvent, VehicleMode
 from sim.mavlink.endpoint import FlightEvent, FlightState
@@ -166,6 +166,18 @@ class VehicleFlight:
         self._finished = False
         self._jump = False
         self._sim.start(self.index, first_seq=first_seq)
+
+    def land_here(self) -> None:
+        """ArduCopter LAND / PX4 AUTO.LAND: a NAV_LAND where the vehicle is, flown now (the
+        endpoint loads its stored mission again once it landed)."""
+        lat, lon, _alt, _vel = self.fleet.geodetic()
+        item = MissionItem(seq=0, command=MavCmd.NAV_LAND, frame=MavFrame.GLOBAL_RELATIVE_ALT_INT, current=1,
+                           x=round(float(lat[self.index]) * 1e7), y=round(float(lon[self.index]) * 1e7), z=0.0)
+        self._sim.load_mission(self.index, (item,), Autopilot.PX4)
+        self.fleet.touched()
+        self._has_mission = True
+        self._finished = False
+        self._sim.start(self.index)
 
     def pop_events(self) -> list[tuple[FlightEvent, int]]:
         events = self.fleet._events.pop(self.index, [])
