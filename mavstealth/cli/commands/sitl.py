@@ -20,7 +20,8 @@ TIMEKEEPING_NOTE = ("Measured on this SITL build (x5, cells 0-2, the harness's S
                     "aligned at each script's epoch, i.e. a shared clock): relative error mean 7 mm, p95 17 mm, "
                     "99.6 % of held-segment samples within 30 mm for 2 vehicles; 3 vehicles mean 8 mm, p95 21 mm, "
                     "98.0 % (without the time-keeping: 10-11 m, 0 %). Aligned at the switch to AUTO instead, the "
-                    "scripts read their epoch 1-140 ms late (SITL has no shared clock): 0.1-2 m. At x10 on a loaded "
+                    "scripts read their epoch 1-140 ms late (SITL instances share no clock unless --shared-clock): 0.1-2 m. "
+                    "With --shared-clock and --gps-epoch, on one common GPS-time axis: 3 vehicles 98.3 %. At x10 on a loaded "
                     "host the scripting thread can starve for seconds (tests/bench/bench_timekeeping.py names it). "
                     "The schedule's lateness budget (NavigatorDelays) is calibrated for this build.")
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
@@ -60,7 +61,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--gps-epoch", action="store_true",
                    help="with --timekeeping: the scripts start their schedule at a common GPS time (the next "
                    "whole 2 s GPS boundary at least 1 s after AUTO) instead of each at its own switch to AUTO; "
-                   "SITL instances' GPS clocks are not shared, so this is for comparison")
+                   "without --shared-clock the SITL instances' GPS clocks are not one, so this is for comparison")
+    s.add_argument("--shared-clock", action="store_true",
+                   help="one clock for the fleet: every instance gets the same --start-time (GPS time = it + "
+                   "simulated time) and the instances' simulated times are kept aligned while they run "
+                   "(TIMESYNC on TCP 5762+10N, SIM_SPEEDUP; sim.sitl.clock, docs/sitl.md)")
     s.add_argument("--duration", type=finite_float(0.0, MAX_DURATION_S, low_open=True), default=None,
                    help="stop after this many wall seconds")
     s.set_defaults(func=run_serve)
@@ -91,11 +96,22 @@ def run_serve(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     status = 0
     t0 = time.monotonic()
+    shared = getattr(args, "shared_clock", False)
     try:
+        from contextlib import nullcontext
+
+        from sim.sitl.clock import FleetClock, shared_start_time_unix_s
+
+        start_s = shared_start_time_unix_s() if shared else None
         fleet = SitlFleet(vehicles, workdir, binary=binary, speedup=args.speedup, params=params,
-                           scripts=scripts)
-        with fleet:
+                           scripts=scripts, start_time_unix_s=start_s)
+        with fleet, (FleetClock([v.instance for v in vehicles], args.speedup, start_time_unix_s=start_s)
+                     if shared else nullcontext()) as clock:
             _print_fleet(console, fleet, vehicles, args, workdir, params, scripts, tk_notes)
+            if clock is not None:
+                aligned = clock.wait_aligned(0.02, timeout_s=120.0)
+                console.print(f"  shared clock: --start-time {start_s} on every instance; simulated times within "
+                              f"{1e3 * aligned.spread_s:.1f} ms of each other, kept so while they run")
             status = _watch(console, fleet, stop, None if args.duration is None else t0 + args.duration)
     finally:
         for sig, handler in previous.items():

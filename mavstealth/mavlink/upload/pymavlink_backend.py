@@ -404,16 +404,29 @@ def _arm(w: _Work, options: UploadOptions, deadline_s: float) -> float:
 START_GUARD_MS = 300  # host clock vs GPS time + start spread + the scripts' lateness in seeing AUTO
 
 
-def _clear_of_gps_boundary(epoch):
+def _clear_of_gps_boundary(epoch, clock_unix_ms=None):
     """With a GPS epoch: the barrier action that delays MISSION_START (< one period) until this
-    host's clock, read as GPS time, keeps every vehicle's AUTO + lead clear of a boundary."""
+    host's clock, read as GPS time, keeps every vehicle's AUTO + lead clear of a boundary.
+
+    ``clock_unix_ms``: the fleet's GPS clock instead of the host's (a SITL fleet's runs at its
+    speed-up), re-read in steps of at most 20 ms wall until the boundary is clear."""
     if epoch is None:
         return None
+    if clock_unix_ms is None:
+        def wait() -> None:
+            _week, ms = gps_time_from_unix_ms(time.time_ns() // 1_000_000)
+            time.sleep(start_wait_ms(ms, START_GUARD_MS, epoch) * 1e-3)
+        return wait
 
-    def wait() -> None:
-        _week, ms = gps_time_from_unix_ms(time.time_ns() // 1_000_000)
-        time.sleep(start_wait_ms(ms, START_GUARD_MS, epoch) * 1e-3)
-    return wait
+    def wait_fleet() -> None:
+        deadline = time.monotonic() + epoch.period_s  # one period of GPS time at x1, less when faster
+        while time.monotonic() < deadline:
+            _week, ms = gps_time_from_unix_ms(int(clock_unix_ms()))
+            left_ms = start_wait_ms(ms, START_GUARD_MS, epoch)
+            if left_ms == 0:
+                return
+            time.sleep(min(left_ms * 1e-3, 0.02))
+    return wait_fleet
 
 
 def upload_fleet_pymavlink(pairs: Sequence[tuple[Mission, FleetEntry]], options: UploadOptions,
@@ -549,7 +562,7 @@ def _gate(todo, options: UploadOptions, deadline_s: float) -> str | None:
         now = time.monotonic()
         verdict = gate_verdict([_arm_state(w, now) for w in todo], options.start_guard_s)
         if verdict.action is GateAction.START:
-            epoch_wait = _clear_of_gps_boundary(options.start_epoch)
+            epoch_wait = _clear_of_gps_boundary(options.start_epoch, options.start_clock_unix_ms)
             if epoch_wait is not None:
                 epoch_wait()
             if not _recheck_armed(todo, options):

@@ -109,6 +109,10 @@ class UploadOptions:
     arm_delay_s : tuple of (vehicle name, seconds)
         Test hook: hold these vehicles' ARM back this long after the others' (a late ARM, as
         after a refusal); the start gate must still start the fleet together.
+    start_clock_unix_ms : callable, optional
+        With ``start_epoch``: the fleet's GPS clock as UNIX ms, read instead of this host's
+        clock by that hold (a SITL fleet's clock runs at its speed-up:
+        ``sim.sitl.clock.FleetClock.gps_unix_ms``). Default: the host clock.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -131,6 +135,7 @@ class UploadOptions:
     start_epoch: GpsEpoch | None = None
     start_guard_s: float = START_GUARD_S
     arm_delay_s: tuple[tuple[str, float], ...] = ()
+    start_clock_unix_ms: Callable[[], int] | None = None
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -150,6 +155,8 @@ class UploadOptions:
         for name, delay_s in self.arm_delay_s:
             if not 0 <= delay_s <= 600:
                 raise ValueError(f"arm_delay_s[{name!r}] = {delay_s}: must be in [0, 600] s")
+        if self.start_clock_unix_ms is not None and not callable(self.start_clock_unix_ms):
+            raise ValueError(f"start_clock_unix_ms = {self.start_clock_unix_ms!r}: must be a function returning UNIX ms")
 
 
 @dataclass(frozen=True)
