@@ -84,5 +84,16 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
         f"+ expected tracking {1e3 * report.tracking_error_m:.1f} mm "
         f"<= tolerance {1e3 * report.tolerance_m:.1f} mm ({report.tolerance_source})"
     )
+    margins, abort = getattr(report, "margins", None), getattr(report, "abort", None)
+    if margins is not None:
+        console.print(f"skew/lag margins before a pair falls under {margins.min_separation_m:g} m (worst): "
+                      f"{margins.worst_text()}")
+    if abort is not None:
+        blocked = sum(int(w.blocked.sum()) for w in abort.windows)
+        console.print(
+            f"abort plan: {abort.uav_count} layers {abort.layers_m[0]:.1f}-{abort.layers_m[-1]:.1f} m above home, "
+            f"{abort.layer_spacing_m:g} m apart, above the formation's top {abort.band_top_m:.1f} m; single escapes: "
+            f"{blocked} of {abort.uav_count * len(abort.windows)} (UAV, window) without a free exit"
+            + (" (their escape is the swarm abort)" if blocked else ""))
     if out_dir is not None:
-        console.print(f"wrote {out_dir / 'missions'} ({3 * len(ms)} files + index.json) in {report.generation_s:.2f} s")
+        console.print(f"wrote {out_dir / 'missions'} ({3 * len(ms)} files + index.json{' + abort.json' if abort is not None else ''}) in {report.generation_s:.2f} s")

@@ -36,6 +36,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mavstealth.io.atomic import atomic_directory
 from mavstealth.model.errors import MissionFileError
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem, MissionType
@@ -415,7 +417,7 @@ def read_mission_json(path: str | Path) -> Mission:
 
 
 def write_mission_dir(out_dir: str | Path, missions, *, summary: dict[str, Any] | None = None,
-                      cruise_speed_m_s: float = 15.0) -> Path:
+                      cruise_speed_m_s: float = 15.0, abort_plan=None) -> Path:
     """Write ``OUT_DIR/missions/`` atomically (all files or none); returns that directory.
 
     Parameters
@@ -427,6 +429,8 @@ def write_mission_dir(out_dir: str | Path, missions, *, summary: dict[str, Any] 
         Figures stored in ``index.json`` next to the list of UAVs (JSON-serializable).
     cruise_speed_m_s : float
         ``cruiseSpeed`` of the ``.plan`` files (QGroundControl's default speed).
+    abort_plan : AbortPlan, optional
+        Written as ``abort.json`` in the same atomic directory (``io.abort_files``).
     """
     missions = tuple(missions)
     if not missions:
@@ -447,6 +451,10 @@ def write_mission_dir(out_dir: str | Path, missions, *, summary: dict[str, Any] 
             "summary": summary or {},
         }
         (tmp / "index.json").write_text(json.dumps(index, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+        if abort_plan is not None:
+            from mavstealth.io.abort_files import ABORT_FILE_NAME, abort_plan_json_text
+
+            (tmp / ABORT_FILE_NAME).write_text(abort_plan_json_text(abort_plan), encoding="utf-8")
     return target
 
 
@@ -492,6 +500,18 @@ def read_mission_dir(path: str | Path) -> tuple[Mission, ...]:
 # ---- from a plan to files ------------------------------------------------------------------
 
 
+def margins_summary(margins) -> dict[str, Any]:
+    """The worst skew and lag margins (``missions.margins.Margins``), JSON-ready."""
+    lag, skew = margins.worst_lag, margins.worst_skew
+    return {
+        "worst_lag_s": lag.min_lag_s, "worst_lag_m": float(np.min(lag.lag_m)), "worst_lag_uav": int(np.argmin(lag.lag_s)),
+        "worst_lag_window": lag.window.label, "worst_skew_s": skew.min_skew_s,
+        "worst_skew_uav": int(np.argmin(skew.skew_s)), "worst_skew_window": skew.window.label,
+        "windows": [{"label": w.window.label, "min_lag_s": w.min_lag_s, "min_skew_s": w.min_skew_s}
+                    for w in margins.windows],
+    }
+
+
 def report_summary(report) -> dict[str, Any]:
     """The JSON-serializable figures of a :class:`~mavstealth.missions.build.MissionReport`."""
     return {
@@ -518,7 +538,7 @@ def report_summary(report) -> dict[str, Any]:
              "closest_m": t.closest_m}
             for t in report.transitions
         ],
-    } | ({} if not report.changes else {
+    } | ({} if report.margins is None else {"margins": margins_summary(report.margins)}) | ({} if not report.changes else {
         "change_path": report.change_path,
         "changes": [  # missions.exposure: the forming, every change between two cells, the landing
             {"label": c.label, "from_cell": c.from_cell, "to_cell": c.to_cell, "duration_s": c.duration_s,
@@ -543,10 +563,12 @@ def write_missions_for_plan(out_dir: str | Path, plan, scenario, autopilot: Auto
     """
     from mavstealth.missions.build import build_missions
 
-    report = build_missions(plan, scenario, autopilot=autopilot, **options)
+    from mavstealth.missions.contingency import add_contingency
+
+    report = add_contingency(build_missions(plan, scenario, autopilot=autopilot, **options), scenario)
     plan = report.plan if report.plan is not None else plan  # as flown (missions.schedule)
     write_mission_dir(out_dir, report.missions, summary=report_summary(report),
-                      cruise_speed_m_s=scenario.swarm.cruise_speed_m_s)
+                      cruise_speed_m_s=scenario.swarm.cruise_speed_m_s, abort_plan=report.abort)
     if report.changes or report.schedule is not None:  # as flown, with the changes priced (plan.json "changes")
         from dataclasses import replace
 

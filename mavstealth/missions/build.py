@@ -166,6 +166,8 @@ class MissionReport:
     change_steps: int = 0  # steps of a balanced change, after fitting max_items
     plan: Plan | None = None  # the plan as flown: the formations the schedule chose (None: the given plan)
     schedule: Schedule | None = None  # how they were chosen (None: the plan's own formations)
+    margins: object | None = None  # missions.margins.Margins (missions.contingency.add_contingency)
+    abort: object | None = None  # model.abort_plan.AbortPlan (missions.contingency.add_contingency)
 
     @property
     def max_leg_spread_s(self) -> float:

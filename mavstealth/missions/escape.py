@@ -1,0 +1,129 @@
+"""The planned escape of every UAV, and the swarm abort (:mod:`mavstealth.model.abort_plan`).
+
+Layers: ``layer_spacing_m = min_separation_m + LAYER_MARGIN_M`` apart, the lowest one spacing
+above the highest point any UAV is planned to fly (``band_top_m``): a UAV on its layer is at
+least one spacing above every UAV still in the formation, whatever the formation does.
+
+Single escape of UAV ``i`` in a window: in the formation's frame (positions relative to the
+centroid, the other UAVs where the plan has them at several moments of the window) ``i`` first
+moves level by ``lateral`` and then climbs until it is one spacing above the highest other UAV.
+Candidates: straight up, then level moves of ``LATERAL_STEPS_M`` in ``LATERAL_DIRECTIONS``
+directions; the shortest whose exact closest approach to every other UAV
+(:func:`mavstealth.missions.separation.pair_approaches`, synchronized straight moves with the
+others standing still in that frame) keeps the minimum separation wins; if none does, the one
+with the largest clearance is written and marked ``blocked`` (the swarm abort is then its escape).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from mavstealth.missions.planned_track import PlannedTrack, WindowKind
+from mavstealth.missions.separation import pair_approaches
+from mavstealth.missions.trajectory import SPEED_MARGIN, linear_step_m_s
+from mavstealth.model.abort_plan import AbortPlan, EscapeWindow
+from mavstealth.model.scenario import Scenario
+
+LAYER_MARGIN_M = 0.5  # layers are min_separation + this apart
+LATERAL_STEPS_M = (1.5, 3.0, 4.5, 6.0, 9.0)
+LATERAL_DIRECTIONS = 8
+CHANGE_SAMPLES = 7  # moments of a formation change the exits are checked at
+DESCENT_GAP_S = 2.0  # swarm abort: one layer starts its descent this long after the one below
+
+
+def _candidates() -> np.ndarray:
+    """Level moves tried before the climb, (C, 3) (the first is none)."""
+    ang = 2 * np.pi * np.arange(LATERAL_DIRECTIONS) / LATERAL_DIRECTIONS
+    out = [np.zeros(3)]
+    for r in LATERAL_STEPS_M:
+        out.extend(np.column_stack([r * np.cos(ang), r * np.sin(ang), np.zeros_like(ang)]))
+    return np.array(out)
+
+
+def exit_clearance_m(configs_m: np.ndarray, i: int, lateral_m: np.ndarray, climb_above_m: float) -> np.ndarray:
+    """Closest approach of UAV ``i``'s exit to every other UAV, per candidate.
+
+    Parameters
+    ----------
+    configs_m : (S, N, 3)
+        The formation (relative positions) at S moments; the others stand still in each.
+    i : int
+    lateral_m : (C, 3)
+        Level moves before the climb.
+    climb_above_m : float
+        The climb ends this far above the highest other UAV of each configuration.
+
+    Returns
+    -------
+    (C,) metres: the smallest over the moments, both legs and every other UAV.
+    """
+    s, n = configs_m.shape[:2]
+    others = np.delete(np.arange(n), i)
+    top = configs_m[:, others, 2].max(axis=1)  # (S,)
+    start = np.broadcast_to(configs_m[:, None, i], (s, len(lateral_m), 3))
+    level = start + lateral_m[None]
+    climbed = level.copy()
+    climbed[..., 2] = np.maximum(level[..., 2], top[:, None] + climb_above_m)
+    j = configs_m[:, None, others]  # (S, 1, N-1, 3): standing still
+    j = np.broadcast_to(j, (s, len(lateral_m), len(others), 3))
+
+    def legs(a_i, b_i):  # UAV i moving a -> b, UAV j still: the pair as a two-UAV synchronized move
+        a = np.stack([np.broadcast_to(a_i[:, :, None], j.shape), j], axis=-2)
+        b = np.stack([np.broadcast_to(b_i[:, :, None], j.shape), j], axis=-2)
+        return pair_approaches(a, b)[0][..., 0]  # (S, C, N-1)
+
+    return np.minimum(legs(start, level).min(axis=(0, 2)), legs(level, climbed).min(axis=(0, 2)))
+
+
+def _window_configs(track: PlannedTrack, t0_s: float, t1_s: float, kind: WindowKind) -> np.ndarray:
+    t = np.array([0.5 * (t0_s + t1_s)]) if kind is WindowKind.HELD else np.linspace(t0_s, t1_s, CHANGE_SAMPLES)
+    return track.local_configs(t)
+
+
+def plan_abort(track: PlannedTrack, scenario: Scenario, sysids: Sequence[int], pads_deg: np.ndarray,
+               bound_s: Sequence[float] = ()) -> AbortPlan:
+    """The abort plan of a set of missions (module docstring).
+
+    Parameters
+    ----------
+    track : PlannedTrack
+        The missions' planned track.
+    scenario : Scenario
+        Minimum separation and the vehicle's limits.
+    sysids : sequence of int
+        MAVLink system id of every UAV.
+    pads_deg : (N, 2)
+        Launch pads, WGS84 lat/lon degrees.
+    bound_s : sequence of float, optional
+        Per UAV: the margin past which it leaves (``missions.margins``).
+    """
+    sw, veh = scenario.swarm, scenario.vehicle
+    d_min = sw.min_separation_m
+    spacing = d_min + LAYER_MARGIN_M
+    n = track.uav_count
+    band_top = float(track.alt_m.max())
+    layers = tuple(band_top + spacing * (k + 1) for k in range(n))
+    cands = _candidates()
+    windows = []
+    for w in track.windows:
+        configs = _window_configs(track, w.t0_s, w.t1_s, w.kind)
+        lateral = np.zeros((n, 2))
+        clearance = np.zeros(n)
+        blocked = np.zeros(n, dtype=bool)
+        for i in range(n):
+            cl = exit_clearance_m(configs, i, cands, spacing)
+            ok = np.flatnonzero(cl >= d_min)
+            k = int(ok[0]) if ok.size else int(np.argmax(cl))
+            lateral[i], clearance[i], blocked[i] = cands[k, :2], cl[k], not ok.size
+        windows.append(EscapeWindow(w.label, w.t0_s, w.t1_s, lateral, clearance, blocked))
+    return AbortPlan(
+        min_separation_m=d_min, layer_spacing_m=spacing, band_top_m=band_top, layers_m=layers,
+        pads_deg=np.asarray(pads_deg, dtype=float), sysids=tuple(int(s) for s in sysids),
+        home_alt_m=float(track.origin[2]), brake_accel_m_s2=veh.max_accel_m_s2,
+        climb_speed_m_s=SPEED_MARGIN * veh.max_vertical_speed_m_s, lateral_speed_m_s=linear_step_m_s(veh),
+        transit_speed_m_s=SPEED_MARGIN * veh.max_horizontal_speed_m_s,
+        descent_speed_m_s=0.5 * SPEED_MARGIN * veh.max_vertical_speed_m_s, descent_gap_s=DESCENT_GAP_S,
+        windows=tuple(windows), bound_s=tuple(float(b) for b in bound_s),
+    )
