@@ -39,7 +39,7 @@ def abort_plan_to_dict(plan: AbortPlan) -> dict[str, Any]:
                   "pad_lat_deg": float(plan.pads_deg[i, 0]), "pad_lon_deg": float(plan.pads_deg[i, 1]),
                   "layer_m": plan.layers_m[i], "bound_s": plan.bound_s[i] if plan.bound_s else None}
                  for i in range(plan.uav_count)],
-        "windows": [{"label": w.label, "t0_s": w.t0_s, "t1_s": w.t1_s,
+        "windows": [{"label": w.label, "kind": w.kind, "t0_s": w.t0_s, "t1_s": w.t1_s,
                      "lateral_m": np.round(w.lateral_m, 6).tolist(), "clearance_m": np.round(w.clearance_m, 6).tolist(),
                      "blocked": [int(i) for i in np.flatnonzero(w.blocked)]}
                     for w in plan.windows],
@@ -104,7 +104,7 @@ def abort_plan_from_dict(d: Any, path: str = "<abort plan>") -> AbortPlan:
                 raise ValueError(f"blocked {idx}: UAV indices must be in [0, {n - 1}]")
             blocked[idx] = True
             windows.append(EscapeWindow(str(_field(w, "label", where)), _num(w, "t0_s", where), _num(w, "t1_s", where),
-                                        lateral, clearance, blocked))
+                                        lateral, clearance, blocked, str(w.get("kind", "held"))))
         except (TypeError, ValueError) as exc:
             raise MissionFileError(f"{where}: {exc}") from None
     try:

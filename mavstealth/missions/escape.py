@@ -10,7 +10,8 @@ moves level by ``lateral`` and then climbs until it is one spacing above the hig
 Candidates: straight up, then level moves of ``LATERAL_STEPS_M`` in ``LATERAL_DIRECTIONS``
 directions; the shortest whose exact closest approach to every other UAV
 (:func:`mavstealth.missions.separation.pair_approaches`, synchronized straight moves with the
-others standing still in that frame) keeps the minimum separation wins; if none does, the one
+others standing still in that frame) keeps the minimum separation plus the swarm's
+``separation_margin_m`` (room for the flight's tracking errors, as the formations) wins; if none does, the one
 with the largest clearance is written and marked ``blocked`` (the swarm abort is then its escape).
 """
 
@@ -114,10 +115,10 @@ def plan_abort(track: PlannedTrack, scenario: Scenario, sysids: Sequence[int], p
         blocked = np.zeros(n, dtype=bool)
         for i in range(n):
             cl = exit_clearance_m(configs, i, cands, spacing)
-            ok = np.flatnonzero(cl >= d_min)
+            ok = np.flatnonzero(cl >= d_min + sw.separation_margin_m)
             k = int(ok[0]) if ok.size else int(np.argmax(cl))
             lateral[i], clearance[i], blocked[i] = cands[k, :2], cl[k], not ok.size
-        windows.append(EscapeWindow(w.label, w.t0_s, w.t1_s, lateral, clearance, blocked))
+        windows.append(EscapeWindow(w.label, w.t0_s, w.t1_s, lateral, clearance, blocked, w.kind.value))
     return AbortPlan(
         min_separation_m=d_min, layer_spacing_m=spacing, band_top_m=band_top, layers_m=layers,
         pads_deg=np.asarray(pads_deg, dtype=float), sysids=tuple(int(s) for s in sysids),

@@ -6,7 +6,8 @@ the sim's sweep (:mod:`sim.core.contingency`) and by ``mavstealth abort``. Two p
 * **swarm abort** (every UAV at once): BRAKE to a stop at ``brake_accel_m_s2``; climb, all in one
   synchronized vertical move, to the altitude layers ``layers_m``, the lowest UAV to the lowest
   layer and so on (the vertical order is kept, so no pair closes during the climb); fly level to
-  over the own launch pad; descend onto it, lowest layer first, ``descent_gap_s`` apart;
+  over the own launch pad; once every UAV is over its pad, descend onto it, lowest layer first,
+  ``descent_gap_s`` apart;
 * **single escape** (one UAV while the others fly on): keep the formation's velocity and move in
   the formation's frame by the window's ``lateral_m`` (a free column), climb to the UAV's own
   layer ``layers_m[uav]`` (above everything the formation ever flies), then BRAKE, fly level to
@@ -40,8 +41,11 @@ class EscapeWindow:
     lateral_m: np.ndarray
     clearance_m: np.ndarray
     blocked: np.ndarray
+    kind: str = "held"  # "held" (one formation) or "change" (a formation change, the forming, the landing)
 
     def __post_init__(self):
+        if self.kind not in ("held", "change"):
+            raise ValueError(f"{self.label}: kind = {self.kind!r}: must be 'held' or 'change'")
         lat = np.asarray(self.lateral_m, dtype=float)
         if lat.ndim != 2 or lat.shape[1] != 2 or not np.isfinite(lat).all():
             raise ValueError(f"{self.label}: lateral_m must be finite (N, 2) east/north metres, got shape {lat.shape}")
