@@ -221,6 +221,12 @@ class FormationMonitor:
         self.series_t: list[np.ndarray] = []
         self.series_err: list[np.ndarray] = []
         self.series_cell: list[np.ndarray] = []
+        self.keep = np.ones(self.n, dtype=bool)  # UAVs still in the formation (``drop``)
+
+    def drop(self, i: int) -> None:
+        """UAV ``i`` has left the formation (an injected failure, its escape): from now on the
+        windows and the formation error are those of the others."""
+        self.keep[i] = False
 
     # -------------------------------------------------------------------- events
     def _events(self, events: Sequence[MissionEvent]) -> None:
@@ -236,9 +242,9 @@ class FormationMonitor:
 
     def window(self, c: int) -> tuple[float, float]:
         """(open, close) of cell c so far: open = last entry, close = first exit (nan/inf if unknown)."""
-        ent = self.entry[c]
+        ent = self.entry[c][self.keep]
         t_open = float(ent.max()) if not np.isnan(ent).any() else math.nan
-        ex = self.exit[c]
+        ex = self.exit[c][self.keep]
         t_close = float(np.nanmin(ex)) if not np.isnan(ex).all() else math.inf
         return t_open, t_close
 
@@ -258,7 +264,8 @@ class FormationMonitor:
     def errors(self, c: int, p: np.ndarray) -> np.ndarray:
         """Formation error vectors (3, N, m) of positions ``p`` (3, N, m) against cell ``c``."""
         m = p.shape[-1]
-        centroid = p.mean(axis=1)  # (3, m)
+        keep = self.keep
+        centroid = p[:, keep].mean(axis=1)  # (3, m)
         starts = np.arange(0, m, CHUNK_STEPS)
         mids = np.minimum(starts + CHUNK_STEPS // 2, m - 1)
         lat, lon, _ = self.enu_to_geodetic(centroid[:, mids].T)
@@ -268,7 +275,11 @@ class FormationMonitor:
         for rot, a in zip(rots, starts):
             b = min(m, a + CHUNK_STEPS)
             out[..., a:b] = (rot @ rel[..., a:b].reshape(3, -1)).reshape(3, -1, b - a)
-        out -= self.planned_rel[c][:, :, None]
+        planned = self.planned_rel[c]
+        if not keep.all():  # the formation of the UAVs still in it, about its own centroid
+            planned = planned - planned[:, keep].mean(axis=1, keepdims=True)
+        out -= planned[:, :, None]
+        out[:, ~keep] = 0.0
         return out
 
     def _accumulate(self, c: int, t: np.ndarray, p: np.ndarray) -> None:
@@ -629,7 +640,7 @@ def _located(separations: Sequence[Violation], cells: Sequence[CellCheck]) -> li
 def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, disturbance=None,
               seed: int | None = None, rate_hz: float = 50.0, params=None, record_hz: float = 2.0,
               epoch_utc=None, max_time_s: float | None = None, progress=None,
-              observe=None) -> tuple[CheckReport, object]:
+              observe=None, actions=()) -> tuple[CheckReport, object]:
     """Fly ``missions`` (one per UAV, all started at t = 0) and check them against ``plan``.
 
     Parameters
@@ -649,6 +660,11 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
         ``observe(formation, recorder)`` with this flight's :class:`FormationMonitor` and
         ``Recorder``, before it starts, returns more ``BlockObserver``s: they see the state at
         t = 0 and every committed block, after the monitors (e.g. a log written as the sim runs).
+    actions : sequence of (t_s, callable)
+        ``action(sim, formation)`` on the :class:`FleetSim` and the :class:`FormationMonitor`
+        once the sim's time reaches ``t_s`` (failure
+        injection, ``sim.core.injection``); an action at ``t_s <= 0`` runs before the start and
+        may return the vehicles that are *not* started at t = 0.
 
     Returns
     -------
@@ -674,9 +690,18 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     p0 = sim.state.position_m.T[:, :, None].copy()
     for obs in (formation, separation, recorder, *extra):
         obs.on_block(0, np.zeros(1), p0, [])
-    sim.start()
+    held_back: set[int] = set()
+    for t_a, act in sorted(actions, key=lambda a: a[0]):
+        if t_a <= 0:
+            held_back |= set(act(sim, formation) or ())
+    sim.start([i for i in range(len(missions)) if i not in held_back])
     t0 = time.perf_counter()
-    completed = sim.run(max_time_s, [recorder, formation, separation, *extra], progress)
+    observers = [recorder, formation, separation, *extra]
+    for t_a, act in sorted(actions, key=lambda a: a[0]):
+        if t_a > 0:
+            sim.run(t_a, observers, progress)
+            act(sim, formation)
+    completed = sim.run(max_time_s, observers, progress)
     wall = time.perf_counter() - t0
     formation.finish()
     separation.finish()

@@ -62,6 +62,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--png", metavar="PATH", help="figure path (default DIR/check.png)")
     p.add_argument("--no-png", action="store_true", help="do not draw the figure")
     p.add_argument("--max-rows", type=int_at_least(0), default=80, help="cells shown in the table (default 80)")
+    from mavstealth.cli import contingency_report
+
+    contingency_report.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -226,20 +229,61 @@ def run(args: argparse.Namespace) -> int:
     console = Console()
     if args.flown:
         return _check_flown(args, plan, scenario, missions, console, json_path, png_path)
+    from mavstealth.cli import contingency_report as off_nominal
+
+    injections = off_nominal.injections_from_args(args, len(missions))
+    abort = off_nominal.read_abort(directory, args.abort_sweep or any(i.kind.value == "gps" for i in injections))
     planned = max(max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions)
+    from sim.core.injection import actions as injected
+    from sim.core.runner import Recorder
+
+    acts = [a for inj in injections for a in injected(inj, abort, escape=not args.no_escape)]
+    sweep_rec = Recorder(args.rate_hz, min(off_nominal.SWEEP_HZ, args.rate_hz))
     with Progress(TextColumn("flying {task.fields[n]} UAVs"), BarColumn(), TextColumn("{task.completed:.0f} s sim"),
                   TimeElapsedColumn(), console=console, transient=True) as bar:
         task = bar.add_task("sim", total=max(planned, 1.0), n=len(missions))
         report, result = run_check(plan, scenario, missions, disturbance=disturbance, seed=args.seed,
                                    rate_hz=args.rate_hz, epoch_utc=epoch, params=_sim_params(scenario, autopilot),
-                                   progress=lambda t: bar.update(task, completed=t))
+                                   progress=lambda t: bar.update(task, completed=t),
+                                   observe=lambda formation, recorder: [sweep_rec], actions=acts,
+                                   max_time_s=planned + 900.0 if injections else None)
     print_report(report, console, args.max_rows)
-    atomic_write_text(json_path, json.dumps(report.to_dict(), indent=1) + "\n")
+    doc = report.to_dict()
+    status = int(report.status)
+    if injections:
+        doc |= off_nominal.print_injection(console, injections, report, sweep_rec, result.extra["formation"], scenario,
+                                           missions, _enu_to_geodetic(scenario), not args.no_escape, abort)
+    if args.abort_sweep:
+        import numpy as np
+
+        from sim.core.contingency import FlownTrack, abort_sweep
+
+        o = scenario.origin
+        sweep = abort_sweep(FlownTrack.from_recorder(sweep_rec, (o.lat_deg, o.lon_deg, o.alt_m)), abort, end_s=planned,
+                            rng=np.random.default_rng(args.seed), count=args.abort_moments)
+        doc |= off_nominal.print_sweep(console, sweep)
+        if not sweep.ok and status == 0:
+            status = 1
+    atomic_write_text(json_path, json.dumps(doc, indent=1) + "\n")
     console.print(f"wrote {json_path}")
     if png_path is not None:
         plot_report(report, result.extra["formation"], result.extra["separation"], png_path)
         console.print(f"wrote {png_path}")
-    return int(report.status)
+    return status
+
+
+def _enu_to_geodetic(scenario):
+    """The sim's ENU (at the scenario origin) -> geodetic, as its executor converts."""
+    import numpy as np
+    import pymap3d
+
+    o = scenario.origin
+
+    def convert(enu_m):
+        p = np.asarray(enu_m, dtype=float)
+        return pymap3d.enu2geodetic(p[..., 0], p[..., 1], p[..., 2], o.lat_deg, o.lon_deg, o.alt_m)
+
+    return convert
 
 
 def _check_flown(args, plan, scenario, missions, console, json_path, png_path) -> int:
