@@ -464,8 +464,7 @@ def read_mission_dir(path: str | Path) -> tuple[Mission, ...]:
 
     The ``.plan`` and ``.waypoints`` of each UAV are read too and must hold the same items.
     """
-    path = Path(path)
-    folder = path / "missions" if (path / "missions").is_dir() else path
+    folder = mission_dir_folder(path)
     files = sorted(folder.glob("uav-*.json"))
     if not files:
         raise MissionFileError(f"{folder}: no uav-*.json mission files")
@@ -487,6 +486,81 @@ def read_mission_dir(path: str | Path) -> tuple[Mission, ...]:
         missions.append(m)
     missions.sort(key=lambda m: m.uav)
     return tuple(missions)
+
+
+def mission_dir_folder(path: str | Path) -> Path:
+    """The folder of ``uav-*.json`` files: ``PATH/missions`` when it exists, else ``PATH``."""
+    path = Path(path)
+    return path / "missions" if (path / "missions").is_dir() else path
+
+
+def check_mission_dir(path: str | Path, missions) -> None:
+    """Refuse a damaged or mismatched mission directory before anything goes to a vehicle.
+
+    :func:`read_mission_dir` reads each UAV's files and checks them against each other; this
+    checks the directory as :func:`write_mission_dir` leaves it, so that an edited, truncated
+    or half-deleted directory is refused before the network (``mavstealth upload``):
+
+    * ``index.json`` exists, is ``format "mavstealth-missions"`` version 1, and lists exactly
+      the UAVs of the ``uav-*.json`` files, each with the same sysid and item count;
+    * every ``uav-*.json`` has the keys the writer always writes (``segments``, ``slots``,
+      ``leg_times_s``, ``home``, ``metadata``);
+    * no two missions share a sysid (the MAVProxy#422 class of mix-up);
+    * a mission built by the missions stage (its metadata lists ``waypoint_cells``) has one
+      held segment per planned cell, each between NAV_WAYPOINT items of the mission.
+
+    Raises :class:`~mavstealth.model.errors.MissionFileError` naming the file and the field.
+    """
+    folder = mission_dir_folder(path)
+    index_path = folder / "index.json"
+    if not index_path.is_file():
+        raise MissionFileError(f"{index_path}: missing: a mission directory as `mavstealth missions` writes it "
+                               "has an index.json next to the uav-*.json files (refused before any upload)")
+    try:
+        index = json.loads(_read_text(index_path))
+    except json.JSONDecodeError as exc:
+        raise MissionFileError(f"{index_path}: line {exc.lineno}: not valid JSON ({exc.msg})") from exc
+    _need(isinstance(index, dict) and index.get("format") == "mavstealth-missions", str(index_path), "format",
+          "must be 'mavstealth-missions'")
+    _need(index.get("version") == 1, str(index_path), "version", f"{index.get('version')!r}: this reader reads version 1")
+    uavs = index.get("uavs")
+    _need(isinstance(uavs, list) and all(isinstance(u, dict) for u in uavs), str(index_path), "uavs",
+          "must be a list of objects with name, sysid, items")
+    listed = {u.get("name"): u for u in uavs}
+    by_name = {m.name: m for m in missions}
+    missing = sorted(set(listed) - set(by_name), key=str)
+    extra = sorted(set(by_name) - set(listed))
+    if missing:
+        raise MissionFileError(f"{index_path}: uavs lists {', '.join(map(str, missing))}, which has no uav-*.json in {folder}")
+    if extra:
+        raise MissionFileError(f"{index_path}: uavs does not list {', '.join(extra)} (its uav-*.json is in {folder})")
+    seen: dict[int, str] = {}
+    for m in missions:
+        f = folder / f"{m.name}.json"
+        entry = listed[m.name]
+        if entry.get("sysid") != m.sysid:
+            raise MissionFileError(f"{f}: sysid = {m.sysid}, but {index_path} lists {m.name} with sysid "
+                                   f"{entry.get('sysid')!r}")
+        if entry.get("items") != len(m.items):
+            raise MissionFileError(f"{f}: {len(m.items)} items, but {index_path} lists {m.name} with "
+                                   f"{entry.get('items')!r}")
+        if m.sysid in seen:
+            raise MissionFileError(f"{f}: sysid = {m.sysid} is also {seen[m.sysid]}'s: each vehicle needs its own")
+        seen[m.sysid] = m.name
+        raw = json.loads(_read_text(f))
+        for key in ("segments", "slots", "leg_times_s", "home", "metadata"):
+            _need(key in raw, str(f), key, "missing (the mission writer always writes it)")
+        cells = m.metadata.get("waypoint_cells")
+        if isinstance(cells, list):
+            planned = sorted({c for c in cells if isinstance(c, int) and c >= 0})
+            have = sorted(s.cell for s in m.segments)
+            _need(have == planned, str(f), "segments",
+                  f"{len(m.segments)} held segment(s) for cells {have}, the mission's waypoints plan cells {planned}")
+        for k, s in enumerate(m.segments):
+            for name in ("entry_seq", "exit_seq"):
+                seq = getattr(s, name)
+                _need(0 <= seq < len(m.items) and int(m.items[seq].command) == int(MavCmd.NAV_WAYPOINT), str(f),
+                      f"segments[{k}].{name}", f"{seq}: must be the seq of a NAV_WAYPOINT item of the mission")
 
 
 # ---- from a plan to files ------------------------------------------------------------------

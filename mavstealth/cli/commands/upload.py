@@ -99,7 +99,7 @@ def run(args) -> int:
 def _missions_and_fleet(args):
     """The missions to upload, all the directory's missions and the fleet, checked before any upload."""
     from mavstealth.io.atomic import check_output_file
-    from mavstealth.io.mission_files import read_mission_dir
+    from mavstealth.io.mission_files import check_mission_dir, read_mission_dir
     from mavstealth.mavlink.fleet import Fleet
 
     if args.gps_epoch and not args.start:
@@ -110,6 +110,7 @@ def _missions_and_fleet(args):
         if path is not None:
             check_output_file(path, option)
     missions = all_missions = read_mission_dir(args.dir)
+    check_mission_dir(args.dir, all_missions)  # a damaged or edited directory: refused before any packet
     if args.uav:
         names = {m.name for m in missions}
         unknown = sorted(set(args.uav) - names)

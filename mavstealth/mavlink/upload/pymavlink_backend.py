@@ -239,9 +239,10 @@ def _flight_params(w: _Work, options: UploadOptions, progress) -> dict | None:
             w.params_set = False
         return _error_fields(exc)
     w.params = tuple((k, read.values[k]) for k in READ_PARAMS if k in read.values)
-    if not read.values:
-        w.notes.append(f"flight parameters not checked: no answer to PARAM_REQUEST_READ of {', '.join(READ_PARAMS)}")
-        return None
+    if not read.values:  # fail closed: a vehicle whose limits cannot be read is not flown unchecked
+        return {"error": f"{name}: flight parameters not read: no answer to PARAM_REQUEST_READ of "
+                         f"{', '.join(READ_PARAMS)} (nothing uploaded; --param-check off uploads unchecked)",
+                "error_type": "ParamsNotRead"}
     refusals = check_limits(name, read.values, mission_limits([w.mission]))
     if refusals:
         return {"error": "; ".join(refusals), "error_type": "VehicleLimits"}

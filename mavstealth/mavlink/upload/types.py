@@ -85,8 +85,8 @@ class UploadOptions:
         depend on (:data:`~mavstealth.missions.autopilot_params.READ_PARAMS`) from every
         ArduPilot vehicle and refuse a mission its limits cannot fly
         (:func:`~mavstealth.missions.autopilot_params.check_limits`: the parameter, its value
-        and what the mission needs). A vehicle that answers none of them is uploaded unchecked,
-        with a note.
+        and what the mission needs). A vehicle that answers none of them is refused
+        (fail closed: ``error_type`` ``ParamsNotRead``, nothing uploaded); ``OFF`` skips the read.
     set_params : tuple of (name, value), optional
         Write these (PARAM_SET) before the check and verify them by read-back (pymavlink
         backend, ArduPilot vehicles); e.g. :func:`~mavstealth.missions.autopilot_params.mission_params`.
