@@ -38,6 +38,7 @@ from typing import Any
 
 from mavstealth.io.atomic import atomic_directory
 from mavstealth.model.errors import MissionFileError
+from mavstealth.model.geofence import Geofence
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem, MissionType
 
 MISSION_FORMAT = "mavstealth-mission"
@@ -141,9 +142,39 @@ def plan_file_dict(mission: Mission, cruise_speed_m_s: float = 15.0, hover_speed
             "plannedHomePosition": planned_home,
             "items": items,
         },
-        "geoFence": {"version": 2, "circles": [], "polygons": []},
+        "geoFence": geofence_dict(mission.fence),
         "rallyPoints": {"version": 2, "points": []},
     }
+
+
+def geofence_dict(fence: Geofence | None) -> dict[str, Any]:
+    """QGroundControl's ``geoFence`` (version 2): the fence as one inclusion polygon of [lat, lon] degrees.
+
+    The altitudes are not part of QGroundControl's format; they are ``FENCE_ALT_MAX`` /
+    ``FENCE_ALT_MIN`` (the mission JSON's ``fence``).
+    """
+    polygons = [] if fence is None else [{"inclusion": True, "version": 1,
+                                          "polygon": [[_deg(lat), _deg(lon)] for lat, lon in fence.vertices_e7]}]
+    return {"version": 2, "circles": [], "polygons": polygons}
+
+
+def parse_geofence_polygon(doc: Any, path: str = "<plan>") -> tuple[tuple[int, int], ...] | None:
+    """The one inclusion polygon of a ``.plan`` document's ``geoFence`` (deg*1e7), None when it has none."""
+    fence = doc.get("geoFence") if isinstance(doc, dict) else None
+    _need(isinstance(fence, dict) and fence.get("version") == 2, path, "geoFence", "must be an object with version 2")
+    polygons = fence.get("polygons", [])
+    _need(isinstance(polygons, list) and len(polygons) <= 1, path, "geoFence.polygons",
+          "must be a list of at most one polygon (the mission's inclusion fence)")
+    _need(not fence.get("circles"), path, "geoFence.circles", "must be empty (the fence is one polygon)")
+    if not polygons:
+        return None
+    poly = polygons[0]
+    _need(isinstance(poly, dict) and poly.get("inclusion") is True, path, "geoFence.polygons[0].inclusion", "must be true")
+    pts = poly.get("polygon")
+    _need(isinstance(pts, list) and len(pts) >= 3 and all(isinstance(p, list) and len(p) == 2 for p in pts), path,
+          "geoFence.polygons[0].polygon", "must be a list of at least 3 [lat, lon] pairs")
+    return tuple((_e7(_number(a, path, "geoFence.polygons[0].polygon")), _e7(_number(b, path, "geoFence.polygons[0].polygon")))
+                 for a, b in pts)
 
 
 def plan_file_text(mission: Mission, **kw) -> str:
@@ -326,6 +357,7 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
             for s in mission.segments
         ],
         "metadata": mission.metadata,
+        "fence": None if mission.fence is None else mission.fence.to_dict(),
         "items": [
             {"seq": it.seq, "command": int(it.command), "frame": int(it.frame), "current": it.current,
              "autocontinue": it.autocontinue, "params": [_num(p) for p in it.params],
@@ -384,6 +416,7 @@ def mission_from_dict(d: Any, path: str = "<mission>") -> Mission:
             raise MissionFileError(f"{path}: segments[{k}]: {exc!r}") from exc
     metadata = d.get("metadata", {})
     _need(isinstance(metadata, dict), path, "metadata", "must be an object")
+    fence = _fence_from_dict(d.get("fence"), path)
     try:
         return Mission(
             uav=d["uav"], sysid=d["sysid"], autopilot=autopilot, items=tuple(items), compid=d["compid"],
@@ -394,7 +427,25 @@ def mission_from_dict(d: Any, path: str = "<mission>") -> Mission:
             slots=tuple(int(s) for s in d.get("slots", [])),
             segments=tuple(segments),
             metadata=metadata,
+            fence=fence,
         )
+    except ValueError as exc:
+        raise MissionFileError(f"{path}: {exc}") from exc
+
+
+def _fence_from_dict(f: Any, path: str) -> Geofence | None:
+    if f is None:
+        return None
+    _need(isinstance(f, dict), path, "fence", "must be an object (vertices_e7, alt_max_m, alt_min_m, buffer_m, margin_m) or null")
+    verts = f.get("vertices_e7")
+    _need(isinstance(verts, list) and all(isinstance(v, list) and len(v) == 2 and all(isinstance(c, int) and not isinstance(c, bool) for c in v)
+                                          for v in verts), path, "fence.vertices_e7", "must be a list of [lat, lon] int deg*1e7 pairs")
+    try:
+        return Geofence(tuple((v[0], v[1]) for v in verts),
+                        alt_max_m=_number(f.get("alt_max_m"), path, "fence.alt_max_m"),
+                        alt_min_m=_number(f.get("alt_min_m"), path, "fence.alt_min_m"),
+                        buffer_m=_number(f.get("buffer_m"), path, "fence.buffer_m"),
+                        margin_m=_number(f.get("margin_m", 2.0), path, "fence.margin_m"))
     except ValueError as exc:
         raise MissionFileError(f"{path}: {exc}") from exc
 
@@ -480,6 +531,12 @@ def read_mission_dir(path: str | Path) -> tuple[Mission, ...]:
         diff = _first_difference(m.items, plan_items)
         if diff:
             raise MissionFileError(f"{plan_path}: differs from {f.name}: {diff}")
+        plan_fence = parse_geofence_polygon(json.loads(_read_text(plan_path)), str(plan_path))
+        json_fence = None if m.fence is None else m.fence.vertices_e7
+        if plan_fence != json_fence:
+            raise MissionFileError(f"{plan_path}: geoFence differs from {f.name}'s fence "
+                                   f"({'no polygon' if plan_fence is None else f'{len(plan_fence)} vertices'} against "
+                                   f"{'none' if json_fence is None else f'{len(json_fence)} vertices'}, or moved)")
         diff = _first_difference(m.items, read_waypoints_file(wp_path, m.autopilot))
         if diff:
             raise MissionFileError(f"{wp_path}: differs from {f.name}: {diff}")

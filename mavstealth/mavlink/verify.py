@@ -165,3 +165,32 @@ def _compare_ardupilot(a: MissionItem, b: MissionItem) -> list[Mismatch]:
         if not _same_float(va, vb):
             out.append(Mismatch(a.seq, name, getattr(a, name), vb))
     return out
+
+
+# Fence vertices: MAV_FRAME_GLOBAL and its _INT spelling mean the same for a vertex.
+_GLOBAL_FRAMES = (0, 5)
+
+
+def compare_fence(sent, received) -> list[Mismatch]:
+    """Differences between fence items sent and read back (MISSION_TYPE_FENCE), by meaning.
+
+    Whatever the autopilot: the count, each item's command, its vertex count (param1, exact:
+    a small integer), its latitude and longitude exactly at deg*1e7, and a global frame (0 or
+    5: ArduPilot reports a vertex in either). Altitude, current, autocontinue and params 2-4
+    mean nothing for a polygon vertex and are not compared.
+    """
+    sent, received = tuple(sent), tuple(received)
+    out: list[Mismatch] = []
+    if len(sent) != len(received):
+        out.append(Mismatch(-1, "count", len(sent), len(received)))
+    for a, b in zip(sent, received):
+        if int(a.command) != int(b.command):
+            out.append(Mismatch(a.seq, "command", int(a.command), int(b.command)))
+        if not _same_float(a.param1, b.param1):
+            out.append(Mismatch(a.seq, "param1", a.param1, b.param1, "the polygon's vertex count"))
+        for name in ("x", "y"):
+            if getattr(a, name) != getattr(b, name):
+                out.append(Mismatch(a.seq, name, getattr(a, name), getattr(b, name)))
+        if int(b.frame) not in _GLOBAL_FRAMES:
+            out.append(Mismatch(a.seq, "frame", int(a.frame), int(b.frame), "a global frame, 0 or 5"))
+    return out

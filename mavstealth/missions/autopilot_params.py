@@ -206,3 +206,183 @@ def check_limits(vehicle: str, values: Mapping[str, float], limits: Iterable[Lim
             out.append(f"{vehicle}: {lim.name} = {have:g} m/s caps the {kind}, the mission needs "
                        f"{lim.what} ({lim.where})")
     return out
+
+
+# ---- geofence and failsafes ------------------------------------------------------------------
+#
+# ArduCopter 4.8's own values (read from the SITL, shared/ardupilot-sitl) of the parameters below:
+# no action on a low battery, land in place on an EKF failure, RTL on an RC loss, no fence.
+ARDUCOPTER_SAFETY_DEFAULTS = {
+    "FENCE_ENABLE": 0.0, "FENCE_TYPE": 7.0, "FENCE_ACTION": 1.0, "FENCE_ALT_MAX": 100.0, "FENCE_ALT_MIN": -10.0,
+    "FENCE_MARGIN": 2.0, "FS_EKF_ACTION": 1.0, "FS_GCS_ENABLE": 0.0, "FS_THR_ENABLE": 1.0, "FS_OPTIONS": 16.0,
+    "BATT_FS_LOW_ACT": 0.0, "BATT_FS_CRT_ACT": 0.0, "BATT_CAPACITY": 3300.0,
+}
+FENCE_TYPE_ALT_MAX, FENCE_TYPE_CIRCLE, FENCE_TYPE_POLYGON, FENCE_TYPE_ALT_MIN = 1, 2, 4, 8
+FS_OPTIONS_CONTINUE_AUTO_RC = 1  # bit 0: continue if in Auto on RC failsafe
+FS_OPTIONS_CONTINUE_AUTO_GCS = 2  # bit 1: continue if in Auto on GCS failsafe
+FS_OPTIONS_CONTINUE_LANDING = 8  # bit 3: continue if landing on any failsafe
+FS_OPTIONS_DEFAULT = 16  # bit 4 (ArduCopter's default): continue in pilot-controlled modes on GCS failsafe
+
+
+@dataclass(frozen=True)
+class Failsafe:
+    """One failsafe's choice for a vehicle flying inside the formation.
+
+    ``parameter`` = ``value`` is what ``upload --set-params`` writes; ``allowed`` the values
+    ``--param-check`` accepts (anything else would fly the vehicle through the formation, as
+    ``refused`` says); ``action`` ArduCopter's name of the value, ``why`` the reason.
+    """
+
+    failsafe: str
+    parameter: str
+    value: float
+    action: str
+    why: str
+    allowed: tuple[float, ...]
+    refused: str
+
+    def to_dict(self) -> dict:
+        return {"failsafe": self.failsafe, "parameter": self.parameter, "value": self.value,
+                "action": self.action, "why": self.why, "allowed": list(self.allowed), "refused": self.refused}
+
+
+# FS_OPTIONS: continue the mission in AUTO on an RC or GCS failsafe and keep landing when landing.
+SWARM_FS_OPTIONS = float(FS_OPTIONS_DEFAULT | FS_OPTIONS_CONTINUE_AUTO_RC | FS_OPTIONS_CONTINUE_AUTO_GCS
+                         | FS_OPTIONS_CONTINUE_LANDING)
+
+FAILSAFES = (
+    Failsafe("GCS link", "FS_GCS_ENABLE", 0.0, "disabled: the mission goes on",
+             "the missions are autonomous and time-synchronized: a vehicle that loses the ground station keeps "
+             "its slot; any action would take it out of the moving formation",
+             (0.0, 1.0, 3.0, 4.0, 5.0, 6.0, 7.0),
+             "any action other than 0 needs FS_OPTIONS bit 1 (continue in Auto): without it 1 RTL, 3-4 SmartRTL, "
+             "5 Land, 6 DO_LAND_START/RTL and 7 Brake leave the slot while the others fly on (RTL climbs to "
+             "RTL_ALT and flies straight home through them)"),
+    Failsafe("RC / throttle", "FS_THR_ENABLE", 1.0, "RTL, but continue the mission in AUTO (FS_OPTIONS bit 0)",
+             "in AUTO the vehicle keeps its slot (FS_OPTIONS continues the mission); a vehicle flown by hand "
+             "outside the swarm's mission still gets ArduCopter's RTL",
+             (0.0, 1.0, 3.0, 4.0, 5.0, 6.0, 7.0), "any action other than 0 needs FS_OPTIONS bit 0 (continue in "
+                                                   "Auto): without it RTL climbs and flies home through the formation"),
+    Failsafe("failsafe options", "FS_OPTIONS", SWARM_FS_OPTIONS,
+             "continue in Auto on RC (bit 0) and GCS (bit 1) failsafes, continue a landing (bit 3), ArduCopter's "
+             "default bit 4",
+             "the failsafes above continue the mission instead of leaving the slot; a vehicle landing on its own "
+             "pad keeps landing there instead of climbing back into the traffic",
+             (), "checked with FS_THR_ENABLE and FS_GCS_ENABLE"),
+    Failsafe("EKF / GPS", "FS_EKF_ACTION", 2.0, "AltHold",
+             "without a position estimate the vehicle cannot keep its slot; AltHold keeps its altitude layer "
+             "(drifting with the wind at its own height) instead of descending through the vehicles below it",
+             (2.0,), "1 Land and 3 Land-even-in-Stabilize descend straight down through the formation's lower layers"),
+    Failsafe("battery low", "BATT_FS_LOW_ACT", 0.0, "none: warn and go on",
+             "`upload --start` refuses a mission the battery cannot fly with its reserve, so the low level comes "
+             "after the landing; a vehicle that reaches it earlier warns the ground station (the operator's "
+             "answer is the swarm-wide abort) instead of leaving its slot alone",
+             (0.0,), "1 Land descends through the layers below, 2/3/6 RTL climb and fly home through the "
+                     "formation, 4 SmartRTL retraces the path the formation follows, 5 Terminate falls, "
+                     "7 Brake stops in the path of the vehicles behind"),
+    Failsafe("battery critical", "BATT_FS_CRT_ACT", 1.0, "Land",
+             "a vehicle at critical charge cannot finish: a controlled descent is less bad than a fall; no value "
+             "keeps it clear of the layers below, so the low-battery warning before it is where the abort starts",
+             (0.0, 1.0, 7.0), "2/3/6 RTL climb to RTL_ALT and fly home through the formation, 4 SmartRTL retraces "
+                              "the formation's path, 5 Terminate falls through it"),
+    Failsafe("fence", "FENCE_ACTION", 4.0, "Brake or Land",
+             "outside the fence a vehicle is at least the fence buffer from every planned position: stopping "
+             "(or landing) there keeps it away from the formation",
+             (2.0, 4.0), "0 only reports (the vehicle keeps leaving), 1 RTL, 3 SmartRTL/RTL and 5 SmartRTL/Land "
+                         "fly back across the corridor the formation flies"),
+)
+
+
+def failsafe_table() -> list[dict]:
+    """The failsafe choices as JSON-ready rows (the mission JSON's ``metadata.failsafes``)."""
+    return [f.to_dict() for f in FAILSAFES]
+
+
+def fence_params(fence) -> tuple[SitlParam, ...]:
+    """The FENCE_* parameters of a :class:`~mavstealth.model.geofence.Geofence`."""
+    kinds = FENCE_TYPE_ALT_MAX | FENCE_TYPE_POLYGON
+    return (
+        SitlParam("FENCE_ENABLE", 1.0, "the missions' geofence (MISSION_TYPE_FENCE) is enforced"),
+        SitlParam("FENCE_TYPE", float(kinds), "ceiling (1) + polygon (4); no circle (2: its radius would cut a "
+                                              "km mission), no floor (8: it would act on the final descent)"),
+        SitlParam("FENCE_ACTION", 4.0, "Brake or Land (see the failsafe table)"),
+        SitlParam("FENCE_ALT_MAX", float(fence.alt_max_m), "ceiling above the highest planned altitude"),
+        SitlParam("FENCE_ALT_MIN", float(fence.alt_min_m), "floor below the lowest formation altitude (written; "
+                                                           "FENCE_TYPE leaves it off)"),
+        SitlParam("FENCE_MARGIN", float(fence.margin_m), "distance the autopilot keeps inside the fence"),
+    )
+
+
+def safety_params(missions) -> tuple[SitlParam, ...]:
+    """What ``upload --set-params`` writes beyond :func:`mission_params`: the fleet's fence
+    parameters (when the missions carry a fence) and the failsafes of :data:`FAILSAFES`."""
+    missions = tuple(missions)
+    out = list(fence_params(missions[0].fence)) if missions and missions[0].fence is not None else []
+    out += [SitlParam(f.parameter, f.value, f"{f.failsafe}: {f.action}") for f in FAILSAFES
+            if f.parameter != "FENCE_ACTION"]  # with a fence, fence_params wrote it
+    return tuple(out)
+
+
+SAFETY_READ_PARAMS = ("FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_ALT_MAX", "FENCE_ALT_MIN",
+                      "FENCE_MARGIN", "FS_EKF_ACTION", "FS_GCS_ENABLE", "FS_THR_ENABLE", "FS_OPTIONS",
+                      "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT", "BATT_CAPACITY")
+
+
+def _highest_planned_alt_m(mission: Mission) -> float:
+    return max((float(it.z) for it in mission.items if int(it.frame) in (3, 6)), default=0.0)
+
+
+def check_safety(vehicle: str, values: Mapping[str, float], mission: Mission) -> list[str]:
+    """The refusals of a vehicle whose fence or failsafe parameters would fly it through the formation.
+
+    Fence (when ``mission.fence`` is set): ``FENCE_ENABLE`` 1, ``FENCE_TYPE`` with the ceiling and
+    polygon bits, ``FENCE_ALT_MAX`` above the highest planned altitude plus ``FENCE_MARGIN``,
+    ``FENCE_ACTION`` in the table's allowed values. Failsafes (when the mission carries the table,
+    ``metadata["failsafes"]``): each of :data:`FAILSAFES` in its allowed values, with the
+    FS_OPTIONS "continue in Auto" bit that an RC or GCS action needs. A parameter the vehicle did
+    not answer is a refusal too (fail closed).
+    """
+    out: list[str] = []
+
+    def have(name: str) -> float | None:
+        if name not in values:
+            out.append(f"{vehicle}: {name} not read: cannot check the vehicle's fence and failsafes")
+            return None
+        return float(values[name])
+
+    by_name = {f.parameter: f for f in FAILSAFES}
+    if mission.fence is not None:
+        enable, kinds, alt_max, margin = (have(n) for n in ("FENCE_ENABLE", "FENCE_TYPE", "FENCE_ALT_MAX", "FENCE_MARGIN"))
+        if enable is not None and enable != 1.0:
+            out.append(f"{vehicle}: FENCE_ENABLE = {enable:g}: the mission's geofence needs 1")
+        if kinds is not None and (int(kinds) & (FENCE_TYPE_ALT_MAX | FENCE_TYPE_POLYGON)) != (FENCE_TYPE_ALT_MAX | FENCE_TYPE_POLYGON):
+            out.append(f"{vehicle}: FENCE_TYPE = {kinds:g}: needs the ceiling (1) and polygon (4) bits")
+        if kinds is not None and int(kinds) & FENCE_TYPE_CIRCLE:
+            out.append(f"{vehicle}: FENCE_TYPE = {kinds:g}: the circle bit (2) would breach at FENCE_RADIUS, "
+                       "not at the mission's polygon")
+        top = _highest_planned_alt_m(mission)
+        if alt_max is not None and margin is not None and alt_max < top + margin:
+            out.append(f"{vehicle}: FENCE_ALT_MAX = {alt_max:g} m: the mission climbs to {top:.1f} m, which with "
+                       f"FENCE_MARGIN {margin:g} m breaches its own ceiling")
+    if mission.metadata.get("failsafes") is None:
+        checked = ("FENCE_ACTION",) if mission.fence is not None else ()
+    else:
+        checked = tuple(f.parameter for f in FAILSAFES if f.allowed and (f.parameter != "FENCE_ACTION" or mission.fence is not None))
+    options = None
+    for name in checked:
+        f = by_name[name]
+        v = have(name)
+        if v is None or v in f.allowed:
+            continue
+        out.append(f"{vehicle}: {name} = {v:g} would fly it through the formation on a {f.failsafe} failsafe "
+                   f"({f.refused}); the missions want {f.value:g} ({f.action})")
+    if mission.metadata.get("failsafes") is not None:
+        options = have("FS_OPTIONS")
+        for name, bit, what in (("FS_THR_ENABLE", FS_OPTIONS_CONTINUE_AUTO_RC, "RC"),
+                                ("FS_GCS_ENABLE", FS_OPTIONS_CONTINUE_AUTO_GCS, "GCS")):
+            v = values.get(name)
+            if v is not None and v != 0.0 and options is not None and not int(options) & bit:
+                out.append(f"{vehicle}: {name} = {v:g} without FS_OPTIONS bit {bit.bit_length() - 1} (continue in "
+                           f"Auto; FS_OPTIONS = {options:g}): an {what} loss takes it out of its slot (RTL climbs "
+                           "and flies home through the formation)")
+    return out

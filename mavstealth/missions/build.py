@@ -46,6 +46,7 @@ import datetime as dt
 import enum
 import math
 import time
+import dataclasses
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -64,6 +65,8 @@ from mavstealth.physics.geodesy import (
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem
 from mavstealth.model.plan import PdKind, Plan, PlanMode
 from mavstealth.model.scenario import Scenario
+from mavstealth.missions.autopilot_params import failsafe_table
+from mavstealth.missions.fence import DEFAULT_BUFFER_M, fence_for_missions
 from mavstealth.missions.exposure import (ChangeExposure, Leg, balanced_configurations, change_exposure, estimate_peak,
                                           estimate_track, lifted_configurations)
 from mavstealth.missions.schedule import ITERATIONS as SCHEDULE_ITERATIONS
@@ -318,6 +321,10 @@ class MissionOptions:
         "Only 650 items are supported"; small-FRAM boards hold about as many). Balanced changes
         cost items: while a mission is longer, the changes are rebuilt with a quarter fewer
         steps, down to one; a mission still longer is refused. None: no limit.
+    fence_buffer_m : float or None
+        Every mission carries the fleet's geofence (:func:`mavstealth.missions.fence.fence_for_missions`):
+        the hull of every planned position plus this buffer (m), a ceiling 15 m above the highest
+        planned altitude and a floor 10 m below the lowest formation altitude. None: no fence.
     """
 
     autopilot: Autopilot | str = Autopilot.ARDUPILOT
@@ -341,6 +348,7 @@ class MissionOptions:
     formation_schedule: bool = True
     schedule_iterations: int = SCHEDULE_ITERATIONS
     max_items: int | None = MAX_ITEMS_DEFAULT
+    fence_buffer_m: float | None = DEFAULT_BUFFER_M
 
     def __post_init__(self):
         object.__setattr__(self, "autopilot", Autopilot(self.autopilot))
@@ -423,6 +431,9 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
     changes = _change_exposures(plan, scenario, stops, moves.slots) if opts.evaluate_changes else ()
     flight = _Flight(stops, enc, commanded, realized, arrival, departure, moves.slots)
     missions = [_uav_mission(i, plan, scenario, opts, flight) for i in range(plan.uav_count)]
+    fence = None if opts.fence_buffer_m is None else fence_for_missions(missions, buffer_m=opts.fence_buffer_m)
+    table = failsafe_table()  # one fence for the fleet and the failsafes chosen for it, on every vehicle
+    missions = [dataclasses.replace(m, fence=fence, metadata={**m.metadata, "failsafes": table}) for m in missions]
     ground_min = moves.spacing_m  # take-off and landing are vertical over pads this far apart
     return MissionReport(
         missions=tuple(missions),

@@ -120,7 +120,8 @@ class Mission:
     ``leg_times_s`` are the planned durations of the legs between consecutive waypoints after
     the synchronized start; ``slots`` the formation slot the UAV flies in each planned cell
     (``slots[k]`` is the slot in ``plan.cells[k]``); ``segments`` the held segments, one per
-    planned cell, with times from the synchronized start.
+    planned cell, with times from the synchronized start; ``fence`` the fleet's geofence
+    (:class:`~mavstealth.model.geofence.Geofence`, uploaded on MISSION_TYPE_FENCE), or None.
     """
 
     uav: int  # 0-based UAV index
@@ -135,6 +136,7 @@ class Mission:
     slots: tuple[int, ...] = ()
     segments: tuple[HeldSegment, ...] = ()
     metadata: dict = field(default_factory=dict, compare=False, hash=False)
+    fence: object | None = None  # the fleet's mavstealth.model.geofence.Geofence (None: no fence)
 
     def __post_init__(self):
         validate_items(self.items)

@@ -44,11 +44,12 @@ from mavstealth.model.frame_record import Direction, FrameRecord, FrameSink  # n
 from mavstealth.model.mission_item import Autopilot, MissionItem  # noqa: E402
 
 from sim.mavlink.mission_server import (  # noqa: E402
-    CurrentSet, MissionCleared, MissionCommitted, MissionServer, MissionServerConfig, Send,
+    CurrentSet, FenceCommitted, MissionCleared, MissionCommitted, MissionServer, MissionServerConfig, Send,
 )
 from mavstealth.mavlink.signing import SignatureCheck, SignatureVerifier, SigningState  # noqa: E402
 from sim.core.params import VehicleParams  # noqa: E402
 from sim.mavlink.param_server import ParamServer, vehicle_parameters  # noqa: E402
+from mavstealth.model.geofence import Geofence  # noqa: E402
 
 
 class FlightMode(enum.Enum):
@@ -264,6 +265,8 @@ class MavlinkVehicle:
         self.params = ParamServer(config.system_id, config.component_id,
                                   config.parameters or vehicle_parameters(VehicleParams(), config.system_id))
         self.flight_errors: list[str] = []
+        self.fence_breaches: list[tuple[float, str]] = []  # (flight time s or nan, what), see _check_fence
+        self._fence_breached = False
         self.armed = False
         self.mode = FlightMode.HOLD
         self.stats = VehicleStats()
@@ -430,6 +433,8 @@ class MavlinkVehicle:
             elif isinstance(out, MissionCleared):
                 self.reached.clear()
                 self._load_flight(())
+            elif isinstance(out, FenceCommitted):
+                self._fence_breached = False
             elif isinstance(out, CurrentSet):
                 self._set_current(out.seq, announce=False)
 
@@ -593,6 +598,38 @@ class MavlinkVehicle:
         if seq != self.missions.current_seq:
             self.missions.current_seq = seq
             self._send_mission_current()
+        self._check_fence()
+
+    def _check_fence(self) -> None:
+        """ArduCopter's fence, as its parameters say: with ``FENCE_ENABLE`` 1 and a stored inclusion
+        polygon, a vehicle flying its mission outside the polygon (``FENCE_TYPE`` bit 4) or above
+        ``FENCE_ALT_MAX`` (bit 1) breaches; ``FENCE_ACTION`` 0 only reports (STATUSTEXT), any
+        other action stops the mission where the vehicle is (HOLD: ArduCopter's 4 "Brake or
+        Land" brakes; the sim has no separate RTL or LAND mode, so 1-3 and 5 hold as well, and
+        the breach record says which action was asked for)."""
+        fence = self.missions.fence
+        values = self.params.values
+        if not fence or not self.mission_running or values.get("FENCE_ENABLE", 0.0) != 1.0 or self._fence_breached:
+            return
+        state = self.flight.state()
+        kinds = int(values.get("FENCE_TYPE", 0.0))
+        what = ""
+        polygon = [it for it in fence if it.command == 5001]
+        if kinds & 4 and len(polygon) >= 3:
+            inside = Geofence.from_items(polygon, alt_max_m=1.0, alt_min_m=0.0).contains(state.lat_deg, state.lon_deg)
+            if not inside:
+                what = "polygon"
+        if kinds & 1 and state.alt_rel_m > values.get("FENCE_ALT_MAX", float("inf")):
+            what = what or f"ceiling {values['FENCE_ALT_MAX']:g} m"
+        if not what:
+            return
+        self._fence_breached = True
+        action = int(values.get("FENCE_ACTION", 0.0))
+        self.fence_breaches.append((float("nan") if state.time_s is None else state.time_s,
+                                    f"{what} breached, FENCE_ACTION {action}"))
+        self.send("STATUSTEXT", severity=2, text=f"Fence Breach: {what}".encode()[:50])
+        if action != 0:
+            self._set_mode(FlightMode.HOLD)
 
     def _state(self) -> FlightState:
         if self.flight is not None:

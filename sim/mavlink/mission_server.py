@@ -153,6 +153,14 @@ class MissionCleared:
 
 
 @dataclass(frozen=True)
+class FenceCommitted:
+    """A complete, valid MISSION_TYPE_FENCE upload (or a clear: no items) replaced the fence."""
+
+    items: tuple[MissionItem, ...]
+    peer: Peer
+
+
+@dataclass(frozen=True)
 class CurrentSet:
     """A client set the current mission item (``MISSION_SET_CURRENT``)."""
 
@@ -169,7 +177,7 @@ class UploadFailed:
     peer: Peer
 
 
-Output = Send | MissionCommitted | MissionCleared | CurrentSet | UploadFailed
+Output = Send | MissionCommitted | MissionCleared | FenceCommitted | CurrentSet | UploadFailed
 
 
 class ItemRejected(Exception):
@@ -233,6 +241,27 @@ def check_item(item: MissionItem) -> None:
             raise ItemRejected(MissionResult.INVALID_PARAM7, f"item {item.seq}: altitude {item.z} must be finite")
 
 
+FENCE_VERTEX_COMMANDS = frozenset({5001, 5002})  # MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION / _EXCLUSION
+
+
+def check_fence_item(item: MissionItem) -> None:
+    """Raise :class:`ItemRejected` unless ``item`` is a polygon vertex the sim stores and enforces.
+
+    Inclusion or exclusion vertex (5001/5002) in a global frame (0 or 5), ``param1`` the
+    polygon's vertex count (an integer >= 3), lat/lon within range.
+    """
+    if item.command not in FENCE_VERTEX_COMMANDS:
+        raise ItemRejected(MissionResult.UNSUPPORTED,
+                           f"fence item {item.seq}: command {item.command} not a polygon vertex (5001, 5002)")
+    if item.frame not in (MavFrame.GLOBAL, MavFrame.GLOBAL_INT):
+        raise ItemRejected(MissionResult.UNSUPPORTED_FRAME, f"fence item {item.seq}: frame {item.frame} not 0 or 5")
+    if not (math.isfinite(item.param1) and item.param1 >= 3 and int(item.param1) == item.param1):
+        raise ItemRejected(MissionResult.INVALID_PARAM1,
+                           f"fence item {item.seq}: vertex count {item.param1} must be an integer >= 3")
+    if not (-900_000_000 <= item.x <= 900_000_000 and -1_800_000_000 <= item.y <= 1_800_000_000):
+        raise ItemRejected(MissionResult.INVALID_PARAM5_X, f"fence item {item.seq}: lat/lon out of range")
+
+
 def item_to_fields(item: MissionItem, target: Peer) -> dict[str, Any]:
     """Arguments of ``mission_item_int_encode`` for ``item`` sent to ``target``."""
     return dict(target_system=target.system, target_component=target.component, seq=item.seq,
@@ -274,6 +303,7 @@ class _Upload:
 class _Download:
     items: tuple[MissionItem, ...]
     last_rx_s: float
+    mission_type: int = MissionType.MISSION
 
 
 @dataclass
@@ -310,6 +340,7 @@ class MissionServer:
         self.boot_s = boot_s
         self.home = home
         self._mission: tuple[MissionItem, ...] = tuple(items)
+        self._fence: tuple[MissionItem, ...] = ()  # MISSION_TYPE_FENCE, stored and served back
         self._current_seq = 0
         self._upload: _Upload | None = None
         self._downloads: dict[Peer, _Download] = {}
@@ -323,6 +354,14 @@ class MissionServer:
     def mission(self) -> tuple[MissionItem, ...]:
         """The committed mission (never a partial upload)."""
         return self._mission
+
+    @property
+    def fence(self) -> tuple[MissionItem, ...]:
+        """The committed fence items (MISSION_TYPE_FENCE), empty when none."""
+        return self._fence
+
+    def _stored(self, mission_type: int) -> tuple[MissionItem, ...] | None:
+        return {int(MissionType.MISSION): self._mission, int(MissionType.FENCE): self._fence}.get(int(mission_type))
 
     @property
     def current_seq(self) -> int:
@@ -405,7 +444,7 @@ class MissionServer:
         up = self._upload
         if up is not None and up.peer != peer:
             return [self._ack(peer, MissionResult.DENIED, mission_type)]
-        if mission_type != MissionType.MISSION:
+        if mission_type not in (MissionType.MISSION, MissionType.FENCE):
             return [self._ack(peer, MissionResult.UNSUPPORTED, mission_type)]
         if count > self.config.max_items:
             return [self._ack(peer, MissionResult.NO_SPACE, mission_type)]
@@ -446,7 +485,7 @@ class MissionServer:
                 raise ItemRejected(MissionResult.INVALID,
                                    f"item {seq}: mission_type {item.mission_type} differs from the "
                                    f"count's {up.mission_type}")
-            check_item(item)
+            check_fence_item(item) if up.mission_type == MissionType.FENCE else check_item(item)
         except ItemRejected as exc:
             return self._fail(exc.result, exc.reason)
         up.items.append(item)
@@ -465,6 +504,11 @@ class MissionServer:
     def _commit(self, up: _Upload, now_s: float) -> list[Output]:
         self._upload = None
         items = list(up.items)
+        if up.mission_type == MissionType.FENCE:
+            self._fence = tuple(items)
+            self._committed = _Committed(up.peer, up.count, up.mission_type, now_s)
+            self.uploads_accepted += 1
+            return [self._ack(up.peer, MissionResult.ACCEPTED, up.mission_type), FenceCommitted(self._fence, up.peer)]
         if items and self.config.replace_home_item and self.home is not None:
             lat_e7, lon_e7, alt_m = self.home
             items[0] = MissionItem(seq=0, command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL,
@@ -484,24 +528,25 @@ class MissionServer:
     # ------------------------------------------------------------------ download
     def _on_request_list(self, msg, peer: Peer, now_s: float) -> list[Output]:
         mission_type = int(getattr(msg, "mission_type", 0))
-        if mission_type != MissionType.MISSION:
-            # No fences or rally points on this vehicle: an empty list.
+        stored = self._stored(mission_type)
+        if stored is None:
+            # No rally points on this vehicle: an empty list.
             return [Send("MISSION_COUNT", dict(target_system=peer.system, target_component=peer.component,
                                                count=0, mission_type=mission_type), peer)]
-        self._downloads[peer] = _Download(self._mission, now_s)
+        self._downloads[peer] = _Download(stored, now_s, mission_type)
         return [Send("MISSION_COUNT", dict(target_system=peer.system, target_component=peer.component,
-                                           count=len(self._mission), mission_type=mission_type), peer)]
+                                           count=len(stored), mission_type=mission_type), peer)]
 
     def _on_request(self, msg, peer: Peer, now_s: float) -> list[Output]:
         seq = int(msg.seq)
         mission_type = int(getattr(msg, "mission_type", 0))
         down = self._downloads.get(peer)
-        if down is not None:
+        if down is not None and down.mission_type == mission_type:
             down.last_rx_s = now_s
             items = down.items
         else:
-            items = self._mission
-        if mission_type != MissionType.MISSION or not 0 <= seq < len(items):
+            items = self._stored(mission_type) or ()
+        if self._stored(mission_type) is None or not 0 <= seq < len(items):
             return [self._ack(peer, MissionResult.INVALID_SEQUENCE, mission_type)]
         item = items[seq]
         fields = item_to_fields(item, peer)
@@ -525,8 +570,15 @@ class MissionServer:
     # ------------------------------------------------------------------ other
     def _on_clear_all(self, msg, peer: Peer, now_s: float) -> list[Output]:
         mission_type = int(getattr(msg, "mission_type", 0))
+        if mission_type == MissionType.FENCE and (self._upload is None or self._upload.peer == peer):
+            if self._upload is not None:
+                self._fail(MissionResult.OPERATION_CANCELLED, "MISSION_CLEAR_ALL during upload")
+            self._fence = ()
+            return [self._ack(peer, MissionResult.ACCEPTED, mission_type), FenceCommitted((), peer)]
         if mission_type not in (MissionType.MISSION, MAV_MISSION_TYPE_ALL):
             return [self._ack(peer, MissionResult.ACCEPTED, mission_type)]  # nothing stored
+        if mission_type == MAV_MISSION_TYPE_ALL:
+            self._fence = ()
         out: list[Output] = []
         if self._upload is not None:
             if self._upload.peer != peer:  # not another client's to cancel (or to clear under it)

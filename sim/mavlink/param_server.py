@@ -10,7 +10,10 @@ answers, consistently with how it flies:
   ``descent_speed_m_s``, ``WP_ACC`` = ``max_accel_m_s2``, ``WP_RADIUS_M`` =
   ``acceptance_radius_m``, ``ATC_ANGLE_MAX`` = the lean angle whose speed cap is
   ``max_horizontal_speed_m_s`` (:func:`mavstealth.missions.autopilot_params.speed_cap_m_s`
-  inverted); the rest ArduCopter's defaults.
+  inverted); the rest ArduCopter's defaults;
+* the fence, failsafe and battery parameters with ArduCopter 4.8's defaults
+  (:data:`~mavstealth.missions.autopilot_params.ARDUCOPTER_SAFETY_DEFAULTS`): FENCE_ENABLE etc. are
+  what the vehicle's fence enforcement (:meth:`sim.mavlink.endpoint.MavlinkVehicle._check_fence`) reads.
 
 :class:`ParamServer` answers as ArduPilot does: a PARAM_VALUE per known name (unknown names are
 not answered), PARAM_SET of a known name stores the float32 value and answers it. A value set
@@ -21,7 +24,7 @@ from __future__ import annotations
 
 import struct
 
-from mavstealth.missions.autopilot_params import speed_cap_m_s
+from mavstealth.missions.autopilot_params import ARDUCOPTER_SAFETY_DEFAULTS, speed_cap_m_s
 from sim.core.navigator import ArduCopterParams, Navigator
 from sim.core.params import VehicleParams
 
@@ -44,6 +47,7 @@ def vehicle_parameters(params: VehicleParams, system_id: int | None = None) -> d
                       WP_SPD_DN=params.descent_speed_m_s, WP_ACC=params.max_accel_m_s2,
                       WP_RADIUS_M=params.acceptance_radius_m,
                       ATC_ANGLE_MAX=_lean_angle_deg(params.max_horizontal_speed_m_s))
+    values.update(ARDUCOPTER_SAFETY_DEFAULTS)  # fence, failsafes, battery: ArduCopter's defaults until set
     if system_id is not None:
         values["MAV_SYSID"] = float(system_id)
     return {k: _f32(v) for k, v in values.items()}

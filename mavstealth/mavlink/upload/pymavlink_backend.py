@@ -37,9 +37,10 @@ from mavstealth.mavlink.protocol import NO_SPACE, TRANSIENT_RESULTS, MissionClea
 from mavstealth.mavlink.params import same_value
 from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
                                              UploadReport, VehicleResult)
-from mavstealth.missions.autopilot_params import READ_PARAMS, check_limits, mission_limits
+from mavstealth.missions.autopilot_params import READ_PARAMS, SAFETY_READ_PARAMS, check_limits, check_safety, mission_limits
 from mavstealth.missions.timekeeping import gps_time_from_unix_ms, start_wait_ms
-from mavstealth.mavlink.verify import VerifyMode, compare
+from mavstealth.mavlink.verify import VerifyMode, compare, compare_fence
+from mavstealth.model.mission_item import MissionType
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_MISSION_START = 300
@@ -76,6 +77,7 @@ class _Work:
     start_ack_s: float | None = None
     params: tuple = ()
     params_set: bool | None = None
+    fence_items: int | None = None  # the geofence's vertices, uploaded (and verified with a verify)
     link: Link | None = None  # with sysid = "auto": the channel is made once the heartbeat says the ids
 
 
@@ -102,7 +104,7 @@ def _finish(w: _Work, **kw) -> VehicleResult:
                          connection=str(w.entry.connection), items=len(w.mission.items),
                          retries=w.retries, attempts=w.attempts,
                          seconds=time.monotonic() - w.t0, autopilot=_autopilot_name(hb),
-                         notes=tuple(w.notes), params=w.params, params_set=w.params_set)
+                         notes=tuple(w.notes), params=w.params, params_set=w.params_set, fence_items=w.fence_items)
     return replace(base, **kw)
 
 
@@ -186,12 +188,16 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
                            "came; the read-back decides")
         if not options.verify:
             if not ack_lost:
-                return _finish(w, uploaded=True)
+                failed = _fence(w, options, mode, None, no_space_until, progress)
+                return _finish(w, uploaded=True, **(failed or {}))
             if attempt < options.attempts:
                 continue
             return _finish(w, **_error_fields(failure))
         verdict = _read_back(w, options, mode, on_progress)
         if verdict is True:
+            failed = _fence(w, options, mode, previous, no_space_until, progress)
+            if failed is not None:
+                return _finish(w, uploaded=True, verified=False, verify_mode=mode.value, **failed)
             return _finish(w, uploaded=True, verified=True, verify_mode=mode.value)
         if not ack_lost:  # accepted, yet the read-back failed or differs: report, do not retry
             restored = _restore(w, options, mode, previous, no_space_until, progress)
@@ -232,21 +238,96 @@ def _flight_params(w: _Work, options: UploadOptions, progress) -> dict | None:
             w.notes.append("set " + ", ".join(f"{k} = {v:g}" for k, v in wanted.items()) + " (read back equal)")
         if options.param_check is ParamCheck.OFF:
             return None
-        read = ch.read_params(READ_PARAMS, timing.ack_timeout_s, 1)
+        read = ch.read_params(READ_PARAMS + SAFETY_READ_PARAMS, timing.ack_timeout_s, 1)
         w.retries += read.retries
     except LinkError as exc:
         if options.set_params and w.params_set is None:
             w.params_set = False
         return _error_fields(exc)
-    w.params = tuple((k, read.values[k]) for k in READ_PARAMS if k in read.values)
+    w.params = tuple((k, read.values[k]) for k in READ_PARAMS + SAFETY_READ_PARAMS if k in read.values)
     if not read.values:  # fail closed: a vehicle whose limits cannot be read is not flown unchecked
         return {"error": f"{name}: flight parameters not read: no answer to PARAM_REQUEST_READ of "
                          f"{', '.join(READ_PARAMS)} (nothing uploaded; --param-check off uploads unchecked)",
                 "error_type": "ParamsNotRead"}
-    refusals = check_limits(name, read.values, mission_limits([w.mission]))
+    refusals = check_limits(name, read.values, mission_limits([w.mission])) + check_safety(name, read.values, w.mission)
     if refusals:
         return {"error": "; ".join(refusals), "error_type": "VehicleLimits"}
     return None
+
+
+def _fence(w: _Work, options: UploadOptions, mode: VerifyMode, previous_mission, no_space_until, progress) -> dict | None:
+    """Upload the mission's geofence on MISSION_TYPE_FENCE, read it back and compare it
+    (:func:`~mavstealth.mavlink.verify.compare_fence`). None when done (or no fence); else the
+    result's error fields, after the vehicle's previous fence and mission were put back."""
+    fence = w.mission.fence
+    if fence is None or not options.fence:
+        return None
+    ch, name, timing = w.channel, w.mission.name, options.timing
+    items = fence.items()
+    _report(progress, name, Phase.FENCE, 0, len(items))
+    previous = None
+    if options.verify and options.restore_on_failure:
+        down = MissionDownload(ch.ids, name, timing, MissionType.FENCE)
+        try:
+            ch.run(down)
+            previous = down.items
+        except LinkError as exc:
+            w.notes.append(f"previous fence not read ({exc}): it could not be restored after a failed verify")
+        finally:
+            w.retries += down.retries
+    failure: Exception | None = None
+    for _attempt in range(options.attempts):
+        up = MissionUpload(items, ch.ids, name, timing, no_space_until)
+        try:
+            ch.run(up)
+            failure = None
+        except (MissionTimeout, MissionRejected) as exc:
+            failure = exc
+        finally:
+            w.retries += up.retries
+        if failure is None or not (isinstance(failure, MissionTimeout) or failure.code in TRANSIENT_RESULTS):
+            break
+    if failure is None and options.verify:
+        down = MissionDownload(ch.ids, name, timing, MissionType.FENCE)
+        try:
+            ch.run(down)
+            mismatches = compare_fence(items, down.items)
+            if mismatches:
+                failure = MissionMismatch(name, [f"fence {m}" for m in mismatches])
+        except LinkError as exc:
+            failure = exc
+        finally:
+            w.retries += down.retries
+    if failure is None:
+        w.fence_items = len(items)
+        w.notes.append(f"geofence uploaded ({len(items)} vertices, ceiling {fence.alt_max_m:g} m)"
+                       + (" and read back equal" if options.verify else ""))
+        return None
+    fields = _error_fields(failure)
+    fields["error"] = f"{name}: geofence: {failure}"
+    if previous is not None:
+        _restore_fence(w, options, previous, no_space_until)
+        fields.update(_restore(w, options, mode, previous_mission, no_space_until, progress))
+    return fields
+
+
+def _restore_fence(w: _Work, options: UploadOptions, previous, no_space_until) -> None:
+    """Put the vehicle's previous fence back (clear it when it had none) and read it back; noted."""
+    ch, name = w.channel, w.mission.name
+    try:
+        for transfer in ((MissionUpload(previous, ch.ids, name, options.timing, no_space_until) if previous
+                          else MissionClear(ch.ids, name, options.timing, MissionType.FENCE)),
+                         MissionDownload(ch.ids, name, options.timing, MissionType.FENCE)):
+            try:
+                ch.run(transfer)
+            finally:
+                w.retries += transfer.retries
+    except LinkError as exc:
+        w.notes.append(f"previous fence NOT restored: {exc}")
+        return
+    same = not compare_fence(previous, transfer.items)
+    w.notes.append(f"previous fence ({len(previous)} items) " + ("restored (read back equal)" if same else
+                                                                 "NOT restored: its read-back differs"))
 
 
 def _backup(w: _Work, options: UploadOptions, progress):

@@ -37,6 +37,7 @@ class Phase(enum.Enum):
     HEARTBEAT = "heartbeat"
     PARAMS = "params"  # reading (and with set_params writing) the flight parameters
     UPLOAD = "upload"
+    FENCE = "fence"  # the mission's geofence on MISSION_TYPE_FENCE (backup, upload, read-back)
     VERIFY = "verify"
     BACKUP = "backup"  # reading the vehicle's mission before the upload
     RESTORE = "restore"  # putting it back after a failed verify
@@ -102,6 +103,10 @@ class UploadOptions:
         clock, as GPS time, puts every vehicle's ``AUTO + lead_s`` clear of a boundary
         (:func:`~mavstealth.missions.timekeeping.start_wait_ms`, guard ``START_GUARD_MS``; the host
         clock must be NTP-synchronized). Vehicles without the script ignore it.
+    fence : bool
+        After the mission verified, upload each mission's geofence (``Mission.fence``) on
+        MISSION_TYPE_FENCE and read it back (pymavlink: with rollback of the previous fence and
+        mission when it differs; MAVSDK: its geofence plugin). A mission without a fence uploads none.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -122,6 +127,7 @@ class UploadOptions:
     record_s: float = 0.0
     record_hz: float = 10.0
     start_epoch: GpsEpoch | None = None
+    fence: bool = True
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -164,6 +170,7 @@ class VehicleResult:
     restored: bool | None = None  # after a failed verify: the previous mission put back (None: not tried)
     params: tuple[tuple[str, float], ...] = ()  # the flight parameters read before the upload
     params_set: bool | None = None  # with set_params: written and read back equal (None: not asked)
+    fence_items: int | None = None  # geofence vertices uploaded (and read back equal with a verify); None: none
 
     @property
     def ok(self) -> bool:
