@@ -219,8 +219,11 @@ def test_count_limits_and_types():
                                 mission_type=0), 0.0)
     assert ack.fields["type"] == MissionResult.NO_SPACE
     (ack,) = server.handle(_msg(gcs, "MISSION_COUNT", target_system=VEHICLE, target_component=1, count=2,
-                                mission_type=1), 0.0)
-    assert ack.fields["type"] == MissionResult.UNSUPPORTED and ack.fields["mission_type"] == 1
+                                mission_type=2), 0.0)
+    assert ack.fields["type"] == MissionResult.UNSUPPORTED and ack.fields["mission_type"] == 2  # no rally points
+    (request,) = server.handle(_msg(gcs, "MISSION_COUNT", target_system=VEHICLE, target_component=1, count=3,
+                                    mission_type=1), 0.0)
+    assert request.msg_name == "MISSION_REQUEST_INT" and request.fields["mission_type"] == 1  # fences are stored
     (count,) = server.handle(_msg(gcs, "MISSION_REQUEST_LIST", target_system=VEHICLE, target_component=1,
                                   mission_type=2), 0.0)
     assert count.fields["count"] == 0  # no rally points
