@@ -202,3 +202,18 @@ def test_failed_fence_verify_restores_previous_fence_and_mission(built):
     assert not r.ok and r.verified is False and "geofence" in r.error and "item 2 y" in r.error
     assert r.restored is True
     assert any("previous fence (" in n and "restored" in n for n in r.notes)
+
+
+def test_fence_uploaded_and_verified_through_mavsdk_geofence_plugin(built):
+    from mavstealth.mavlink.upload import Backend, ParamCheck, UploadOptions, upload_fleet
+
+    _d, missions = built
+    with sim_vehicles(missions) as server:
+        report = upload_fleet(missions, fleet_for(missions, server.ports),
+                              UploadOptions(backend=Backend.MAVSDK, param_check=ParamCheck.OFF))
+        stored = [v.missions.fence for v in server.vehicles]
+    assert report.ok, [r.error for r in report.failed]
+    for m, fence_items, r in zip(missions, stored, report.results):
+        assert [(it.command, it.x, it.y) for it in fence_items] == [
+            (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, a, b) for a, b in m.fence.vertices_e7]
+        assert r.fence_items == len(m.fence.vertices_e7) and any("geofence plugin" in n for n in r.notes)

@@ -173,6 +173,35 @@ async def _arm_when_ready(system, action, options, notes: list[str], deadline_s:
         collector.cancel()
 
 
+async def _fence(system, mission, options, notes: list[str], report) -> dict | None:
+    """The mission's geofence through MAVSDK's geofence plugin (``upload_geofence``, then
+    ``download_geofence`` compared vertex by vertex at deg*1e7). None when done or no fence;
+    else the result's error fields. No rollback (MAVSDK backend)."""
+    fence = mission.fence
+    if fence is None or not options.fence:
+        return None
+    from mavsdk.asyncio.plugins.geofence import FenceType, GeofenceAsync, GeofenceData, GeofenceError, Point, Polygon
+
+    plugin = GeofenceAsync(system)
+    report(Phase.FENCE, 0, len(fence.vertices_e7))
+    polygon = Polygon([Point(lat * 1e-7, lon * 1e-7) for lat, lon in fence.vertices_e7], FenceType.INCLUSION)
+    try:
+        await plugin.upload_geofence(GeofenceData([polygon], []))
+        if options.verify:
+            back = await plugin.download_geofence()
+    except GeofenceError as exc:
+        return {"error": f"{mission.name}: MAVSDK geofence: {exc.result.name}", "error_type": "GeofenceError"}
+    if options.verify:
+        got = [[(round(p.latitude_deg * 1e7), round(p.longitude_deg * 1e7)) for p in poly.points]
+               for poly in back.polygons]
+        if got != [list(fence.vertices_e7)]:
+            return {"error": f"{mission.name}: geofence read back differs ({[len(g) for g in got]} vertices "
+                             f"against {len(fence.vertices_e7)}, or moved)", "error_type": "MissionMismatch"}
+    notes.append(f"geofence uploaded ({len(fence.vertices_e7)} vertices, ceiling {fence.alt_max_m:g} m)"
+                 + (" and read back equal" if options.verify else "") + " through MAVSDK's geofence plugin")
+    return None
+
+
 async def _vehicle(system, mission, entry, options, progress, t0, start_gate, armed, n_total):
     from mavsdk.asyncio.autopilot import Autopilot as SdkAutopilot
     from mavsdk.asyncio.plugins import mission_raw as raw
@@ -253,6 +282,13 @@ async def _vehicle(system, mission, entry, options, progress, t0, start_gate, ar
                           error_type="MissionMismatch",
                           mismatches=tuple(str(m) for m in mismatches)), None
         verified = True
+    fence_error = await _fence(system, mission, options, notes, report)
+    if fence_error is not None:
+        if start_gate is not None:
+            start_gate.set()
+        return finish(attempts=attempts, uploaded=True, verified=False, **fence_error), None
+    if mission.fence is not None and options.fence:
+        base["fence_items"] = len(mission.fence.vertices_e7)
     if start_gate is None:
         return finish(attempts=attempts, uploaded=True, verified=verified), None
     try:
