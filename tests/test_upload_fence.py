@@ -19,8 +19,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from paths import SHIPPED_SCENARIO  # noqa: E402
 from upload_helpers import fleet_for, sim_vehicles  # noqa: E402
 
-from mavstealth.missions.autopilot_params import (FAILSAFES, check_safety, mission_params,  # noqa: E402
-                                                  safety_params)
+from mavstealth.missions.autopilot_params import FAILSAFES, check_safety, flight_params, mission_params  # noqa: E402
 from mavstealth.model.geofence import MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION  # noqa: E402
 from mavstealth.model.mission_item import MissionType  # noqa: E402
 
@@ -42,7 +41,7 @@ def built(tmp_path_factory):
 
 
 def _wanted(missions):
-    return tuple((p.name, p.value) for p in mission_params(missions) + safety_params(missions))
+    return tuple((p.name, p.value) for p in mission_params(missions))
 
 
 def test_every_planned_position_is_inside_the_fence_with_its_buffer(built):
@@ -137,7 +136,7 @@ def test_defaults_are_refused_naming_each_failsafe(built):
     from mavstealth.mavlink.upload import UploadOptions, upload_fleet
 
     _d, missions = built
-    flight = tuple((p.name, p.value) for p in mission_params(missions))  # the flight limits only
+    flight = tuple((p.name, p.value) for p in flight_params(missions))  # the flight limits only
     with sim_vehicles(missions[:1]) as server:
         report = upload_fleet(missions[:1], fleet_for(missions[:1], server.ports), UploadOptions(set_params=flight))
         assert not server.vehicles[0].missions.mission  # nothing uploaded

@@ -2,7 +2,8 @@
 
 Two uses of the same derivation:
 
-* :func:`mission_params`: the values to *give* a vehicle (the fleet-wide worst case, with
+* :func:`mission_params`: the values to *give* a vehicle (:func:`flight_params`, and
+  :func:`safety_params`: the fence and the failsafes chosen for a swarm, :data:`FAILSAFES`) (the fleet-wide worst case, with
   margins, rounded up), each with its reason; ``mavstealth sitl serve`` writes them into the
   SITL parameter file, ``mavstealth upload --set-params`` sends them with PARAM_SET;
 * :func:`mission_limits` and :func:`check_limits`: what a vehicle's *current* values must
@@ -128,6 +129,14 @@ def _steepest(missions) -> tuple[float, str, float, str]:
 
 
 def mission_params(missions) -> tuple[SitlParam, ...]:
+    """Every parameter ``missions`` need, fleet-wide: :func:`flight_params` and :func:`safety_params`
+    (the fence and the failsafes chosen for a swarm). ``sitl serve`` boots its instances with
+    them, ``upload --set-params`` writes them."""
+    missions = tuple(missions)
+    return flight_params(missions) + safety_params(missions)
+
+
+def flight_params(missions) -> tuple[SitlParam, ...]:
     """The flight parameters (beyond ``MAV_SYSID``) that ``missions`` need, fleet-wide.
 
     - ``ATC_ANGLE_MAX`` (deg): the lean angle that reaches the fastest ``DO_CHANGE_SPEED``
@@ -314,7 +323,7 @@ def fence_params(fence) -> tuple[SitlParam, ...]:
 
 
 def safety_params(missions) -> tuple[SitlParam, ...]:
-    """What ``upload --set-params`` writes beyond :func:`mission_params`: the fleet's fence
+    """What ``upload --set-params`` writes beyond :func:`flight_params`: the fleet's fence
     parameters (when the missions carry a fence) and the failsafes of :data:`FAILSAFES`."""
     missions = tuple(missions)
     out = list(fence_params(missions[0].fence)) if missions and missions[0].fence is not None else []

@@ -104,7 +104,14 @@ class Swarm:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """Multirotor limits shared by mission generation and the built-in sim."""
+    """Multirotor limits shared by mission generation and the built-in sim.
+
+    Endurance (optional, ``[vehicle]`` of the scenario file): either ``endurance_min``, the
+    flight time on a full battery, or the battery (``battery_capacity_mah`` at
+    ``battery_voltage_v``) and the power drawn in flight (``hover_power_w``); with neither the
+    missions' duration is not checked. ``battery_reserve_fraction`` of the battery must be left
+    at the landing (ArduCopter's ``BATT_LOW_MAH`` level).
+    """
 
     max_horizontal_speed_m_s: float = 20.0
     max_vertical_speed_m_s: float = 5.0
@@ -112,6 +119,31 @@ class Vehicle:
     velocity_time_constant_s: float = 0.3
     acceptance_radius_m: float = 1.0
     takeoff_altitude_m: float = 20.0
+    endurance_min: float | None = None
+    battery_capacity_mah: float | None = None
+    battery_voltage_v: float | None = None
+    hover_power_w: float | None = None
+    battery_reserve_fraction: float = 0.2
+
+    @property
+    def endurance_s(self) -> float | None:
+        """Flight time on a full battery (s), from ``endurance_min`` or the battery; None: not stated."""
+        if self.endurance_min is not None:
+            return self.endurance_min * 60.0
+        if self.battery_capacity_mah is None:
+            return None
+        return battery_endurance_s(self.battery_capacity_mah, self.battery_voltage_v, self.hover_power_w)
+
+    @property
+    def usable_s(self) -> float | None:
+        """Flight time before the reserve (s): what a mission may last; None: not stated."""
+        e = self.endurance_s
+        return None if e is None else e * (1.0 - self.battery_reserve_fraction)
+
+
+def battery_endurance_s(capacity_mah: float, voltage_v: float, power_w: float) -> float:
+    """Seconds a battery of ``capacity_mah`` at ``voltage_v`` supplies ``power_w`` (energy / power)."""
+    return capacity_mah * 1e-3 * voltage_v * 3600.0 / power_w
 
 
 @dataclass(frozen=True)
@@ -419,7 +451,30 @@ def _vehicle(r: _Reader) -> dict[str, Any]:
         velocity_time_constant_s=r.number("velocity_time_constant_s", d.velocity_time_constant_s, gt=0),
         acceptance_radius_m=r.number("acceptance_radius_m", d.acceptance_radius_m, gt=0),
         takeoff_altitude_m=r.number("takeoff_altitude_m", d.takeoff_altitude_m, gt=0),
+        **_endurance(r),
     )
+
+
+def _endurance(r: _Reader) -> dict[str, Any]:
+    """``endurance_min``, or all three of ``battery_capacity_mah``, ``battery_voltage_v``,
+    ``hover_power_w``, or none; and ``battery_reserve_fraction``."""
+    out: dict[str, Any] = {}
+    if "endurance_min" in r.data:
+        out["endurance_min"] = r.number("endurance_min", gt=0, le=24 * 60)
+    battery = ("battery_capacity_mah", "battery_voltage_v", "hover_power_w")
+    given = [k for k in battery if k in r.data]
+    if given and "endurance_min" in out:
+        r.fail(given[0], r.data[given[0]], "give endurance_min or the battery (battery_capacity_mah, "
+                                           "battery_voltage_v, hover_power_w), not both")
+    if given:
+        missing = [k for k in battery if k not in r.data]
+        if missing:
+            r.fail(missing[0], None, f"is required with {given[0]} (the battery needs {', '.join(battery)})")
+        out["battery_capacity_mah"] = r.number("battery_capacity_mah", gt=0)
+        out["battery_voltage_v"] = r.number("battery_voltage_v", gt=0, le=100)
+        out["hover_power_w"] = r.number("hover_power_w", gt=0)
+    out["battery_reserve_fraction"] = r.number("battery_reserve_fraction", 0.2, ge=0, lt=1)
+    return out
 
 
 def _radar(r: _Reader, index: int) -> dict[str, Any]:

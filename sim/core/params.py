@@ -17,11 +17,15 @@ from mavstealth.model.scenario import Vehicle
 from sim.core.navigator import ArduCopterParams, Navigator
 
 
+_OPTIONAL_ENDURANCE = ("endurance_min", "battery_capacity_mah", "battery_voltage_v", "hover_power_w")
+
+
 @dataclass(frozen=True)
 class VehicleParams(Vehicle):
     """Multirotor limits, autopilot defaults and controller gains (SI units).
 
-    The first six fields are :class:`~mavstealth.model.scenario.Vehicle`'s.
+    The first fields are :class:`~mavstealth.model.scenario.Vehicle`'s (the endurance ones may be
+    None: the scenario states no endurance; ``battery_reserve_fraction`` in [0, 1)).
 
     Attributes
     ----------
@@ -97,6 +101,10 @@ class VehicleParams(Vehicle):
                 continue
             value = getattr(self, f.name)
             if f.name == "integral_gain_per_s2" and isinstance(value, (int, float)) and value == 0:
+                continue
+            if f.name in _OPTIONAL_ENDURANCE and value is None:
+                continue  # the scenario states no endurance
+            if f.name == "battery_reserve_fraction" and isinstance(value, (int, float)) and 0 <= value < 1:
                 continue
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"VehicleParams.{f.name} = {value!r}: must be a finite number > 0")

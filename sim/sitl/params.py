@@ -12,12 +12,6 @@ from __future__ import annotations
 
 from mavstealth.missions.autopilot_params import (  # noqa: F401  (re-exported)
     DEFAULT_ANGLE_MAX_DEG, DEFAULT_WP_SPD_DN_M_S, DEFAULT_WP_SPD_UP_M_S, MAX_ANGLE_MAX_DEG,
-    OBSERVED_SPEED_AT_ANGLE, VERTICAL_MARGIN, SitlParam, lean_angle_for_speed_deg, safety_params,
+    OBSERVED_SPEED_AT_ANGLE, VERTICAL_MARGIN, SitlParam, flight_params, lean_angle_for_speed_deg, mission_params,
+    safety_params,
 )
-from mavstealth.missions.autopilot_params import mission_params as flight_params
-
-
-def mission_params(missions) -> tuple[SitlParam, ...]:
-    """The flight parameters of ``missions`` and their fence and failsafe parameters."""
-    missions = tuple(missions)
-    return flight_params(missions) + safety_params(missions)

@@ -45,11 +45,11 @@ def missions():
 def test_fence_and_failsafes_on_three_arducopters(missions, tmp_path):
     from mavstealth.mavlink.fleet import Fleet
     from mavstealth.mavlink.upload import UploadOptions, upload_fleet
-    from mavstealth.missions.autopilot_params import mission_params, safety_params
+    from mavstealth.missions.autopilot_params import flight_params, mission_params
     from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
 
-    flight = mission_params(missions)
-    wanted = tuple((p.name, p.value) for p in flight + safety_params(missions))
+    flight = flight_params(missions)
+    wanted = tuple((p.name, p.value) for p in mission_params(missions))
     vehicles = vehicles_for_missions(missions, free_first_instance(UAVS, INSTANCE))
     with SitlFleet(vehicles, tmp_path, speedup=5.0, params=flight) as sitl:
         fleet = Fleet.from_pattern("tcp:127.0.0.1:{%d+10*i}" % sitl.vehicles[0].port, missions)

@@ -55,11 +55,11 @@ def _first_items(m, n):
 def test_defaults_refused_then_set_params_verified(mission, tmp_path):
     from mavstealth.mavlink.fleet import Fleet
     from mavstealth.mavlink.upload import UploadOptions, upload_fleet
-    from mavstealth.missions.autopilot_params import READ_PARAMS, SAFETY_READ_PARAMS, mission_params, safety_params
+    from mavstealth.missions.autopilot_params import READ_PARAMS, SAFETY_READ_PARAMS, mission_params
     from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
 
     mission = mission[:1]
-    wanted = tuple((p.name, p.value) for p in mission_params(mission) + safety_params(mission))
+    wanted = tuple((p.name, p.value) for p in mission_params(mission))
     with SitlFleet(vehicles_for_missions(mission, free_first_instance(len(mission), INSTANCE)), tmp_path, speedup=5.0) as sitl:
         fleet = Fleet.from_pattern(sitl.vehicles[0].endpoint, mission)
         (refused,) = upload_fleet(mission, fleet, UploadOptions()).results
@@ -82,12 +82,12 @@ def test_two_vehicles_that_both_say_sysid_1(mission, tmp_path):
 
     from mavstealth.mavlink.fleet import Fleet
     from mavstealth.mavlink.upload import UploadOptions, upload_fleet
-    from mavstealth.missions.autopilot_params import mission_params, safety_params
+    from mavstealth.missions.autopilot_params import mission_params
     from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
 
     assert [m.sysid for m in mission] == [1, 2]
     vehicles = [dataclasses.replace(v, sysid=1) for v in vehicles_for_missions(mission, free_first_instance(len(mission), INSTANCE))]
-    wanted = tuple((p.name, p.value) for p in mission_params(mission) + safety_params(mission))
+    wanted = tuple((p.name, p.value) for p in mission_params(mission))
     with SitlFleet(vehicles, tmp_path, speedup=5.0) as sitl:
         pattern = "tcp:127.0.0.1:{%d+10*i}" % sitl.vehicles[0].port
         fleet = Fleet.from_pattern(pattern, mission)

@@ -290,9 +290,9 @@ def _write_outputs(args, report, fleet, log) -> None:
 
 def _set_params(missions) -> tuple[tuple[str, float], ...]:
     """The fleet-wide flight parameters of ``missions`` (:func:`~mavstealth.missions.autopilot_params.mission_params`)."""
-    from mavstealth.missions.autopilot_params import mission_params, safety_params
+    from mavstealth.missions.autopilot_params import mission_params
 
-    return tuple((p.name, p.value) for p in mission_params(missions) + safety_params(missions))
+    return tuple((p.name, p.value) for p in mission_params(missions))
 
 
 def _run_with_progress(missions, fleet, options, console, show: bool):
