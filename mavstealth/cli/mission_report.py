@@ -48,6 +48,9 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
         f"flight {report.duration_s / 60:.1f} min after the synchronized start, {len(report.leg_times_s)} legs; "
         f"leg timing spread across UAVs: max {1e3 * report.max_leg_spread_s:.3f} ms"
     )
+    endurance = getattr(report, "endurance", None)
+    if endurance is not None:
+        console.print(("" if endurance.ok is not False else "[red]") + endurance.text())
     if longest is not None:
         console.print(
             f"transitions: {len(report.transitions)} ({', '.join(f'{v} {k}' for k, v in sorted(res.items()))}); "

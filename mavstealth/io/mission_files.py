@@ -631,6 +631,7 @@ def report_summary(report) -> dict[str, Any]:
         "item_counts": list(report.item_counts),
         "legs": len(report.leg_times_s),
         "duration_s": report.duration_s,
+        "endurance": None if getattr(report, "endurance", None) is None else report.endurance.to_dict(),
         "max_leg_spread_s": report.max_leg_spread_s,
         "min_separation_planned_m": report.min_separation_planned_m,
         "min_separation_decoded_m": report.min_separation_decoded_m,

@@ -66,6 +66,7 @@ from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFra
 from mavstealth.model.plan import PdKind, Plan, PlanMode
 from mavstealth.model.scenario import Scenario
 from mavstealth.missions.autopilot_params import failsafe_table
+from mavstealth.missions.endurance import Endurance, fleet_endurance, flight_time_s
 from mavstealth.missions.fence import DEFAULT_BUFFER_M, fence_for_missions
 from mavstealth.missions.exposure import (ChangeExposure, Leg, balanced_configurations, change_exposure, estimate_peak,
                                           estimate_track, lifted_configurations)
@@ -169,6 +170,7 @@ class MissionReport:
     change_steps: int = 0  # steps of a balanced change, after fitting max_items
     plan: Plan | None = None  # the plan as flown: the formations the schedule chose (None: the given plan)
     schedule: Schedule | None = None  # how they were chosen (None: the plan's own formations)
+    endurance: Endurance | None = None  # the longest take-off-to-landing flight against the battery
 
     @property
     def max_leg_spread_s(self) -> float:
@@ -434,6 +436,11 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
     fence = None if opts.fence_buffer_m is None else fence_for_missions(missions, buffer_m=opts.fence_buffer_m)
     table = failsafe_table()  # one fence for the fleet and the failsafes chosen for it, on every vehicle
     missions = [dataclasses.replace(m, fence=fence, metadata={**m.metadata, "failsafes": table}) for m in missions]
+    veh = scenario.vehicle
+    missions = [dataclasses.replace(m, metadata={**m.metadata, "endurance": {
+        "flight_s": flight_time_s(m, veh), "endurance_s": veh.endurance_s, "usable_s": veh.usable_s,
+        "reserve_fraction": veh.battery_reserve_fraction, "battery_capacity_mah": veh.battery_capacity_mah,
+        "battery_voltage_v": veh.battery_voltage_v, "hover_power_w": veh.hover_power_w}}) for m in missions]
     ground_min = moves.spacing_m  # take-off and landing are vertical over pads this far apart
     return MissionReport(
         missions=tuple(missions),
@@ -459,6 +466,7 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
         changes=changes,
         change_path=opts.change_path.value,
         change_steps=int(opts.change_steps) if opts.change_path is ChangePath.BALANCED else 0,
+        endurance=fleet_endurance(missions, veh),
     )
 
 

@@ -111,6 +111,8 @@ def _missions_and_fleet(args):
             check_output_file(path, option)
     missions = all_missions = read_mission_dir(args.dir)
     check_mission_dir(args.dir, all_missions)  # a damaged or edited directory: refused before any packet
+    if args.start:
+        _check_endurance(all_missions)
     if args.uav:
         names = {m.name for m in missions}
         unknown = sorted(set(args.uav) - names)
@@ -130,6 +132,22 @@ def _missions_and_fleet(args):
         for entry in fleet.entries:
             entry.connection.mavsdk_url  # noqa: B018 (a FleetError for pymavlink-only connections, up front)
     return missions, all_missions, fleet
+
+
+def _check_endurance(missions) -> None:
+    """With ``--start``: refuse, before any packet, a fleet whose longest flight outlasts the battery
+    the scenario states (the missions' ``metadata["endurance"]``) minus its reserve."""
+    too_long = []
+    for m in missions:
+        e = m.metadata.get("endurance") or {}
+        if e.get("usable_s") is not None and float(e["flight_s"]) > float(e["usable_s"]):
+            too_long.append(f"{m.name}: the mission flies {float(e['flight_s']) / 60:.1f} min from take-off to "
+                            f"landing, the battery gives {float(e['usable_s']) / 60:.1f} min before its "
+                            f"{100 * float(e['reserve_fraction']):.0f} % reserve ({float(e['endurance_s']) / 60:.1f} min "
+                            "of endurance)")
+    if too_long:
+        raise LinkError("--start refused: " + "; ".join(too_long[:3])
+                        + (f"; and {len(too_long) - 3} more" if len(too_long) > 3 else ""))
 
 
 # What the pymavlink backend does and the MAVSDK backend cannot: asked for with --backend mavsdk,

@@ -38,6 +38,7 @@ from mavstealth.mavlink.params import same_value
 from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, ProgressCallback, UploadOptions,
                                              UploadReport, VehicleResult)
 from mavstealth.missions.autopilot_params import READ_PARAMS, SAFETY_READ_PARAMS, check_limits, check_safety, mission_limits
+from mavstealth.missions.endurance import vehicle_usable_s
 from mavstealth.missions.timekeeping import gps_time_from_unix_ms, start_wait_ms
 from mavstealth.mavlink.verify import VerifyMode, compare, compare_fence
 from mavstealth.model.mission_item import MissionType
@@ -250,6 +251,8 @@ def _flight_params(w: _Work, options: UploadOptions, progress) -> dict | None:
                          f"{', '.join(READ_PARAMS)} (nothing uploaded; --param-check off uploads unchecked)",
                 "error_type": "ParamsNotRead"}
     refusals = check_limits(name, read.values, mission_limits([w.mission])) + check_safety(name, read.values, w.mission)
+    if options.start:
+        refusals += _endurance_refusals(name, w.mission, read.values.get("BATT_CAPACITY"))
     if refusals:
         return {"error": "; ".join(refusals), "error_type": "VehicleLimits"}
     return None
@@ -328,6 +331,19 @@ def _restore_fence(w: _Work, options: UploadOptions, previous, no_space_until) -
     same = not compare_fence(previous, transfer.items)
     w.notes.append(f"previous fence ({len(previous)} items) " + ("restored (read back equal)" if same else
                                                                  "NOT restored: its read-back differs"))
+
+
+def _endurance_refusals(name: str, mission: Mission, batt_capacity_mah: float | None) -> list[str]:
+    """With a start: the mission's take-off-to-landing time against the battery, the vehicle's own
+    ``BATT_CAPACITY`` where it has one (:func:`~mavstealth.missions.endurance.vehicle_usable_s`)."""
+    e = mission.metadata.get("endurance") or {}
+    if "flight_s" not in e:
+        return []
+    usable, where = vehicle_usable_s(e, batt_capacity_mah)
+    if usable is None or float(e["flight_s"]) <= usable:
+        return []
+    return [f"{name}: the mission flies {float(e['flight_s']) / 60:.1f} min from take-off to landing, the battery "
+            f"gives {usable / 60:.1f} min ({where})"]
 
 
 def _backup(w: _Work, options: UploadOptions, progress):
