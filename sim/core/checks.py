@@ -43,6 +43,7 @@ from mavstealth.model.scenario import Scenario
 from sim.core import truth
 from sim.core.disturbance import DisturbanceConfig
 from sim.core.executor import EventKind, MissionEvent
+from sim.core.guards import BatteryGuard, FenceGuard
 from sim.core.params import VehicleParams
 from sim.core.runner import ExitStatus, FleetSim, Recorder, RunResult
 
@@ -525,6 +526,17 @@ class CheckReport:
     violations: list[Violation]
     events: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    fence: dict | None = None  # sim.core.guards.FenceGuard.summary(): breaches (None: no fence)
+    battery: dict | None = None  # sim.core.guards.BatteryGuard.summary() (None: no endurance stated)
+
+    @property
+    def fence_ok(self) -> bool:
+        return not (self.fence and self.fence["breaches"])
+
+    @property
+    def battery_ok(self) -> bool:
+        """No low or critical battery failsafe during the flight."""
+        return not (self.battery and self.battery["events"])
 
     @property
     def formation_ok(self) -> bool:
@@ -554,7 +566,8 @@ class CheckReport:
     def status(self) -> int:
         if not self.completed:
             return ExitStatus.INCOMPLETE
-        return ExitStatus.OK if self.formation_ok and self.separation_ok else ExitStatus.VIOLATION
+        ok = self.formation_ok and self.separation_ok and self.fence_ok and self.battery_ok
+        return ExitStatus.OK if ok else ExitStatus.VIOLATION
 
     def to_dict(self, max_violations: int = 2000) -> dict:
         def clean(x):
@@ -610,6 +623,10 @@ class CheckReport:
             "cells": cells,
             "events": self.events,
             "stats": self.stats,
+            "fence_ok": self.fence_ok,
+            "fence": self.fence,
+            "battery_ok": self.battery_ok,
+            "battery": self.battery,
         })
 
 
@@ -624,6 +641,20 @@ def _located(separations: Sequence[Violation], cells: Sequence[CellCheck]) -> li
                 break
         out.append(dataclasses.replace(v, detail=f"{v.detail}, {where}"))
     return out
+
+
+def _guards(scenario: Scenario, missions: Sequence[Mission], sim: FleetSim, rate_hz: float) -> list:
+    """The fence (the missions carry one) and the battery (the scenario states its endurance), with
+    the guards' default actions: the ones the missions stage's failsafe table chooses (FENCE_ACTION 4,
+    BATT_FS_LOW_ACT 0, BATT_FS_CRT_ACT 1; a test pins them equal)."""
+    guards: list = []
+    if missions and missions[0].fence is not None:
+        home_h = [h for _lat, _lon, h in sim.executor.home_geodetic]
+        guards.append(FenceGuard(missions[0].fence, sim.executor.enu_to_geodetic, home_h, rate_hz=rate_hz))
+    v = scenario.vehicle
+    if v.endurance_s is not None:
+        guards.append(BatteryGuard(len(missions), v.endurance_s, v.battery_reserve_fraction))
+    return guards
 
 
 def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, disturbance=None,
@@ -674,9 +705,10 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
     p0 = sim.state.position_m.T[:, :, None].copy()
     for obs in (formation, separation, recorder, *extra):
         obs.on_block(0, np.zeros(1), p0, [])
+    guards = _guards(scenario, missions, sim, rate_hz)
     sim.start()
     t0 = time.perf_counter()
-    completed = sim.run(max_time_s, [recorder, formation, separation, *extra], progress)
+    completed = sim.run(max_time_s, [recorder, formation, separation, *extra], progress, guards=guards)
     wall = time.perf_counter() - t0
     formation.finish()
     separation.finish()
@@ -695,6 +727,8 @@ def run_check(plan: Plan, scenario: Scenario, missions: Sequence[Mission], *, di
         min_separation_m=separation.min_m, min_separation_t_s=separation.t_min_s,
         min_separation_pair=separation.pair, cells=cells, violations=violations, events=events,
         stats=dict(sim.stats),
+        fence=next((g.summary() for g in guards if isinstance(g, FenceGuard)), None),
+        battery=next((g.summary() for g in guards if isinstance(g, BatteryGuard)), None),
     )
     result = RunResult(completed=completed, t_end_s=sim.t_s, events=list(sim.executor.events), recorder=recorder,
                        stats=dict(sim.stats), wall_s=wall, steps=sim.k,

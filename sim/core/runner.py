@@ -240,11 +240,21 @@ class FleetSim:
         return n_commit
 
     def run(self, max_time_s: float, observers: Sequence[BlockObserver] = (),
-            progress: Callable[[float], None] | None = None) -> bool:
-        """Step until every started mission is done or ``max_time_s``; True if all finished."""
+            progress: Callable[[float], None] | None = None, guards: Sequence = ()) -> bool:
+        """Step until every started mission is done or ``max_time_s``; True if all finished.
+
+        ``guards`` (:mod:`sim.core.guards`: the fence, the battery) see every block like the
+        observers and, at most every ``guard.max_chunk_s``, act on the vehicles (``apply``).
+        """
         max_k = int(round(max_time_s / self.dt_s))
+        chunk = LINEAR_BLOCK_STEPS * 4
+        if guards:
+            chunk = max(1, min(chunk, int(round(min(g.max_chunk_s for g in guards) / self.dt_s))))
+        observers = [*observers, *guards]
         while not self.executor.done() and self.k < max_k:
-            self.step(min(LINEAR_BLOCK_STEPS * 4, max_k - self.k), observers)
+            self.step(min(chunk, max_k - self.k), observers)
+            for g in guards:
+                g.apply(self)
             if progress is not None:
                 progress(self.t_s)
         return self.executor.done()
