@@ -216,3 +216,54 @@ def test_fence_uploaded_and_verified_through_mavsdk_geofence_plugin(built):
         assert [(it.command, it.x, it.y) for it in fence_items] == [
             (MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, a, b) for a, b in m.fence.vertices_e7]
         assert r.fence_items == len(m.fence.vertices_e7) and any("geofence plugin" in n for n in r.notes)
+
+
+def test_sim_serve_vehicle_enforces_its_fence():
+    """`sim serve`'s vehicle flies north out of a 40 m fence it was sent over MAVLink: it reports
+    the breach (STATUSTEXT) and brakes (LOITER) outside the polygon, short of its next waypoint."""
+    import math
+    import time
+
+    from mavstealth.model.geofence import Geofence
+    from mavstealth.model.mission_item import Autopilot
+    from sim.mavlink.serve import FleetOptions, build_server
+
+    from sim_serve_helpers import HOME, Client, flight_mission
+    from waits import wait_sim_time
+
+    lat0, lon0 = round(HOME[0] * 1e7), round(HOME[1] * 1e7)
+    d_lat, d_lon = 3600, 5300  # ~40 m either way
+    fence = Geofence(((lat0 - d_lat, lon0 - d_lon), (lat0 - d_lat, lon0 + d_lon), (lat0 + d_lat, lon0 + d_lon),
+                      (lat0 + d_lat, lon0 - d_lon)), alt_max_m=50.0, alt_min_m=0.0, buffer_m=0.0)
+    server = build_server(FleetOptions(count=1, sysid_base=44, autopilot=Autopilot.ARDUPILOT, time_factor=20.0,
+                                       home=HOME, telemetry_hz=10.0), ports=[0])
+    vehicle = server.vehicles[0]
+    with server:
+        c = Client(server.ports[0])
+        assert c.wait_heartbeat(44)
+        assert c.upload(44, flight_mission(Autopilot.ARDUPILOT, legs=4)).type == 0
+        items = fence.items()
+        c.mav.mission_count_send(44, 1, len(items), MissionType.FENCE)
+        while True:
+            m = c.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 2.0, where=lambda m: c.for_me(m, 44))
+            assert m is not None
+            if m.get_type() == "MISSION_ACK":
+                assert m.type == 0 and m.mission_type == MissionType.FENCE
+                break
+            c.send_item(44, items[m.seq])
+        for name, value in (("FENCE_ENABLE", 1.0), ("FENCE_TYPE", 5.0), ("FENCE_ACTION", 4.0)):
+            c.mav.param_set_send(44, 1, name.encode(), value, 9)
+            assert c.recv(["PARAM_VALUE"], 2.0, where=lambda m, n=name: m.param_id == n).param_value == value
+        assert c.command(44, 400, 1).result == 0
+        assert c.command(44, 176, 1, 3).result == 0  # AUTO
+        breach = c.recv(["STATUSTEXT"], 10.0, where=lambda m: "Fence" in m.text)
+        assert breach is not None and "polygon" in breach.text
+        wait_sim_time(server, 3.0)  # braked to a stop
+        a = vehicle.flight.state()
+        wait_sim_time(server, 5.0)
+        b = vehicle.flight.state()
+    north_m = (b.lat_deg - HOME[0]) * 111_132.0
+    assert 40.0 < north_m < 70.0, north_m  # out of the fence, short of the 3rd waypoint (~90 m north)
+    assert math.hypot((b.lat_deg - a.lat_deg) * 111e3, (b.lon_deg - a.lon_deg) * 75e3) < 0.5  # holding
+    assert vehicle.fence_breaches and "FENCE_ACTION 4" in vehicle.fence_breaches[0][1]
+    assert not b.landed and b.alt_rel_m > 5

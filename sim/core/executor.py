@@ -339,8 +339,18 @@ class FleetExecutor:
         self._pending[i] = None
         self._set_timeline(i, tl)
 
-    def pause(self, i: int, t_s: float) -> None:
-        """Hold the reference where it is (not running); :meth:`resume` continues the mission."""
+    def pause(self, i: int, t_s: float, position_m=None) -> None:
+        """Hold the reference where it is (not running); :meth:`resume` continues the mission.
+
+        A vehicle ``WAITING`` for an item (its reference already there) brakes where it is,
+        ``position_m`` (ArduCopter's BRAKE/LOITER); it has no continuation then: starting again
+        flies from there to the current item (:meth:`start`).
+        """
+        if self.mode[i] is VehicleMode.WAITING and position_m is not None:
+            self._pending[i] = None
+            self.mode[i] = VehicleMode.PAUSED
+            self._set_timeline(i, self._hold_timeline(np.asarray(position_m, dtype=float), t_s, int(self._wait_seq[i]), final=0))
+            return
         if self.mode[i] is not VehicleMode.RUNNING:
             return
         tl = self._tl[i]

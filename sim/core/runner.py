@@ -117,7 +117,8 @@ class FleetSim:
         self.executor.set_current(i, seq)
 
     def pause(self, i: int) -> None:
-        self.executor.pause(i, self.t_s)
+        """Hold: a running vehicle holds its reference, one waiting for an item brakes where it is."""
+        self.executor.pause(i, self.t_s, self.state.position_m[i])
 
     def resume(self, i: int) -> None:
         self.executor.resume(i, self.t_s)

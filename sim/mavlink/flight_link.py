@@ -143,7 +143,7 @@ class VehicleFlight:
             return
         mode = self._sim.mode(self.index)
         if not running:
-            if mode is VehicleMode.RUNNING:
+            if mode in (VehicleMode.RUNNING, VehicleMode.WAITING):
                 self._sim.pause(self.index)
             return
         if mode is VehicleMode.PAUSED and not self._jump:
