@@ -7,7 +7,13 @@ cos(pi/sides)`` along ``sides`` directions: the circumscribed polygon of the buf
 every point within ``buffer_m`` of a planned position (and of the hull) is inside the fence.
 The hull is taken in the local ENU frame of the first UAV's home (``local_delta_enu``) and
 mapped back with the same frame; over the kilometres of a flyable scenario the frame's
-distortion is millimetres. A convex hull is a superset of the corridor: a winding path gets
+distortion is millimetres. An edge that is straight in that frame is not straight in latitude and
+longitude, where the autopilot (and :meth:`~mavstealth.model.geofence.Geofence.contains`) draws
+it: over a 200 km edge the two part by hundreds of metres. So the fence is checked the way it
+will be enforced: every planned position moved ``buffer_m`` along each of the ``sides``
+directions (in its own local frame) must be inside; if one is not, the hull is grown 1.5 times
+more and tried again (``buffer_m`` stays the promise: at least that much room; a 200 km corridor
+gets more). A convex hull is a superset of the corridor: a winding path gets
 more room than its corridor (a non-convex corridor fence is not built).
 
 Altitudes (metres above home, as ``FENCE_ALT_MAX`` / ``FENCE_ALT_MIN``): the ceiling is the
@@ -30,6 +36,7 @@ DEFAULT_BUFFER_M = 30.0
 DEFAULT_CEILING_MARGIN_M = 15.0
 DEFAULT_FLOOR_MARGIN_M = 10.0
 BUFFER_SIDES = 8
+GROW_TRIES = 12  # the hull's growth is raised 1.5x until the fence holds every probe (1.5^11 = 86x)
 _RELATIVE_FRAMES = (int(MavFrame.GLOBAL_RELATIVE_ALT), int(MavFrame.GLOBAL_RELATIVE_ALT_INT))
 
 
@@ -116,14 +123,31 @@ def fence_for_missions(missions, buffer_m: float = DEFAULT_BUFFER_M,
     en = local_delta_enu(lat, lon, 0.0, lat0, lon0, 0.0)[:, :2]
     core = _hull(en)
     angles = 2 * np.pi * (np.arange(sides) + 0.5) / sides
-    ring = (buffer_m / math.cos(math.pi / sides)) * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    grown = _hull((core[:, None, :] + ring[None, :, :]).reshape(-1, 2))
-    if len(grown) > MAX_FENCE_VERTICES:
-        raise ValueError(f"fence: the corridor's hull has {len(grown)} vertices, more than {MAX_FENCE_VERTICES}")
-    glat, glon, _h = local_enu_to_geodetic(np.column_stack([grown, np.zeros(len(grown))]), lat0, lon0, 0.0)
-    vlat = encode_deg_e7(glat, "fence latitude")
-    vlon = encode_deg_e7(glon, "fence longitude")
+    unit = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    # Every planned position moved buffer_m each way, in its own local frame: these must be inside.
+    probe_lat, probe_lon = _probes(lat, lon, buffer_m, unit)
     ceiling = float(np.nanmax(alt)) + ceiling_margin_m
     floor = max(0.0, min(min(_formation_altitudes(m)) for m in missions) - floor_margin_m)
-    return Geofence(tuple((int(a), int(b)) for a, b in zip(vlat, vlon)), alt_max_m=round(ceiling, 2),
-                    alt_min_m=round(floor, 2), buffer_m=float(buffer_m), margin_m=float(margin_m))
+    grow_m = buffer_m
+    for _ in range(GROW_TRIES):
+        ring = (grow_m / math.cos(math.pi / sides)) * unit
+        grown = _hull((core[:, None, :] + ring[None, :, :]).reshape(-1, 2))
+        if len(grown) > MAX_FENCE_VERTICES:
+            raise ValueError(f"fence: the corridor's hull has {len(grown)} vertices, more than {MAX_FENCE_VERTICES}")
+        glat, glon, _h = local_enu_to_geodetic(np.column_stack([grown, np.zeros(len(grown))]), lat0, lon0, 0.0)
+        fence = Geofence(tuple((int(a), int(b)) for a, b in zip(encode_deg_e7(glat, "fence latitude"),
+                                                                 encode_deg_e7(glon, "fence longitude"))),
+                         alt_max_m=round(ceiling, 2), alt_min_m=round(floor, 2), buffer_m=float(buffer_m),
+                         margin_m=float(margin_m))
+        if fence.contains_all(probe_lat, probe_lon):
+            return fence
+        grow_m *= 1.5
+    raise ValueError(f"fence: no polygon within {GROW_TRIES} tries holds every planned position with {buffer_m:g} m around it")
+
+
+def _probes(lat, lon, buffer_m: float, unit: np.ndarray):
+    """Each position moved ``buffer_m`` along each of ``unit``'s directions, in its own local ENU frame."""
+    off = np.zeros((len(lat), len(unit), 3))
+    off[..., :2] = buffer_m * unit[None, :, :]
+    plat, plon, _h = local_enu_to_geodetic(off, lat[:, None], lon[:, None], 0.0)
+    return np.concatenate([lat, plat.ravel()]), np.concatenate([lon, plon.ravel()])

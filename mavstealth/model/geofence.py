@@ -77,6 +77,24 @@ class Geofence:
         return {"vertices_e7": [list(v) for v in self.vertices_e7], "alt_max_m": self.alt_max_m,
                 "alt_min_m": self.alt_min_m, "buffer_m": self.buffer_m, "margin_m": self.margin_m}
 
+    def contains_all(self, lat_deg, lon_deg) -> bool:
+        """Whether every point (sequences of degrees) is inside (:meth:`contains`, vectorized)."""
+        import numpy as np
+
+        scale = math.cos(math.radians(self.vertices_e7[0][0] * 1e-7))
+        px = np.array([v[1] * 1e-7 * scale for v in self.vertices_e7])
+        py = np.array([v[0] * 1e-7 for v in self.vertices_e7])
+        x, y = np.asarray(lon_deg, dtype=float) * scale, np.asarray(lat_deg, dtype=float)
+        inside = np.zeros(x.shape, dtype=bool)
+        j = len(px) - 1
+        for i in range(len(px)):
+            crosses = (py[i] > y) != (py[j] > y)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x_at = px[i] + (y - py[i]) * (px[j] - px[i]) / (py[j] - py[i])
+            inside ^= crosses & (x < x_at)
+            j = i
+        return bool(inside.all())
+
     def contains(self, lat_deg: float, lon_deg: float) -> bool:
         """Whether the point is inside the polygon (even-odd rule).
 
