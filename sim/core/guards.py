@@ -5,7 +5,7 @@ Two guards, each a :class:`~sim.core.runner.BlockObserver` that also acts: :clas
 change a vehicle's mode, as ArduCopter's failsafes do.
 
 * :class:`FenceGuard`: the mission's inclusion polygon and ceiling (``Mission.fence``), checked
-  on the true positions every ``sample_s``, in geodetic coordinates (the executor's own
+  on the true positions every ``sample_s`` (1 s), in geodetic coordinates (the executor's own
   ``enu_to_geodetic``, so the curvature of a 200 km flight does not fake a breach), with the
   altitude above each vehicle's home. A breach is recorded (time, vehicle, what); with an
   action other than report-only (``FENCE_ACTION`` 0) the vehicle brakes and holds where it is
@@ -86,7 +86,7 @@ class FenceGuard:
     max_chunk_s = 1.0
 
     def __init__(self, fence, enu_to_geodetic, home_h_m, action: int = FENCE_BRAKE_OR_LAND,
-                 sample_s: float = 0.2, rate_hz: float = 50.0):
+                 sample_s: float = 1.0, rate_hz: float = 50.0):
         self.fence = fence
         self.enu_to_geodetic = enu_to_geodetic
         self.home_h_m = np.asarray(home_h_m, dtype=float)
@@ -153,7 +153,7 @@ class BatteryGuard:
         ``BATT_FS_LOW_ACT`` / ``BATT_FS_CRT_ACT``.
     """
 
-    max_chunk_s = 1.0
+    max_chunk_s = 5.0  # the drain and its failsafes: a few seconds late at most
 
     def __init__(self, n: int, endurance_s: float, reserve_fraction: float, low_action: int = BATT_NONE,
                  critical_action: int = BATT_LAND):
