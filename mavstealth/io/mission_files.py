@@ -40,6 +40,7 @@ import numpy as np
 
 from mavstealth.io.atomic import atomic_directory
 from mavstealth.model.errors import MissionFileError
+from mavstealth.model.geofence import Geofence
 from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFrame, Mission, MissionItem, MissionType
 
 MISSION_FORMAT = "mavstealth-mission"
@@ -143,9 +144,39 @@ def plan_file_dict(mission: Mission, cruise_speed_m_s: float = 15.0, hover_speed
             "plannedHomePosition": planned_home,
             "items": items,
         },
-        "geoFence": {"version": 2, "circles": [], "polygons": []},
+        "geoFence": geofence_dict(mission.fence),
         "rallyPoints": {"version": 2, "points": []},
     }
+
+
+def geofence_dict(fence: Geofence | None) -> dict[str, Any]:
+    """QGroundControl's ``geoFence`` (version 2): the fence as one inclusion polygon of [lat, lon] degrees.
+
+    The altitudes are not part of QGroundControl's format; they are ``FENCE_ALT_MAX`` /
+    ``FENCE_ALT_MIN`` (the mission JSON's ``fence``).
+    """
+    polygons = [] if fence is None else [{"inclusion": True, "version": 1,
+                                          "polygon": [[_deg(lat), _deg(lon)] for lat, lon in fence.vertices_e7]}]
+    return {"version": 2, "circles": [], "polygons": polygons}
+
+
+def parse_geofence_polygon(doc: Any, path: str = "<plan>") -> tuple[tuple[int, int], ...] | None:
+    """The one inclusion polygon of a ``.plan`` document's ``geoFence`` (deg*1e7), None when it has none."""
+    fence = doc.get("geoFence") if isinstance(doc, dict) else None
+    _need(isinstance(fence, dict) and fence.get("version") == 2, path, "geoFence", "must be an object with version 2")
+    polygons = fence.get("polygons", [])
+    _need(isinstance(polygons, list) and len(polygons) <= 1, path, "geoFence.polygons",
+          "must be a list of at most one polygon (the mission's inclusion fence)")
+    _need(not fence.get("circles"), path, "geoFence.circles", "must be empty (the fence is one polygon)")
+    if not polygons:
+        return None
+    poly = polygons[0]
+    _need(isinstance(poly, dict) and poly.get("inclusion") is True, path, "geoFence.polygons[0].inclusion", "must be true")
+    pts = poly.get("polygon")
+    _need(isinstance(pts, list) and len(pts) >= 3 and all(isinstance(p, list) and len(p) == 2 for p in pts), path,
+          "geoFence.polygons[0].polygon", "must be a list of at least 3 [lat, lon] pairs")
+    return tuple((_e7(_number(a, path, "geoFence.polygons[0].polygon")), _e7(_number(b, path, "geoFence.polygons[0].polygon")))
+                 for a, b in pts)
 
 
 def plan_file_text(mission: Mission, **kw) -> str:
@@ -328,6 +359,7 @@ def mission_to_dict(mission: Mission) -> dict[str, Any]:
             for s in mission.segments
         ],
         "metadata": mission.metadata,
+        "fence": None if mission.fence is None else mission.fence.to_dict(),
         "items": [
             {"seq": it.seq, "command": int(it.command), "frame": int(it.frame), "current": it.current,
              "autocontinue": it.autocontinue, "params": [_num(p) for p in it.params],
@@ -386,6 +418,7 @@ def mission_from_dict(d: Any, path: str = "<mission>") -> Mission:
             raise MissionFileError(f"{path}: segments[{k}]: {exc!r}") from exc
     metadata = d.get("metadata", {})
     _need(isinstance(metadata, dict), path, "metadata", "must be an object")
+    fence = _fence_from_dict(d.get("fence"), path)
     try:
         return Mission(
             uav=d["uav"], sysid=d["sysid"], autopilot=autopilot, items=tuple(items), compid=d["compid"],
@@ -396,7 +429,25 @@ def mission_from_dict(d: Any, path: str = "<mission>") -> Mission:
             slots=tuple(int(s) for s in d.get("slots", [])),
             segments=tuple(segments),
             metadata=metadata,
+            fence=fence,
         )
+    except ValueError as exc:
+        raise MissionFileError(f"{path}: {exc}") from exc
+
+
+def _fence_from_dict(f: Any, path: str) -> Geofence | None:
+    if f is None:
+        return None
+    _need(isinstance(f, dict), path, "fence", "must be an object (vertices_e7, alt_max_m, alt_min_m, buffer_m, margin_m) or null")
+    verts = f.get("vertices_e7")
+    _need(isinstance(verts, list) and all(isinstance(v, list) and len(v) == 2 and all(isinstance(c, int) and not isinstance(c, bool) for c in v)
+                                          for v in verts), path, "fence.vertices_e7", "must be a list of [lat, lon] int deg*1e7 pairs")
+    try:
+        return Geofence(tuple((v[0], v[1]) for v in verts),
+                        alt_max_m=_number(f.get("alt_max_m"), path, "fence.alt_max_m"),
+                        alt_min_m=_number(f.get("alt_min_m"), path, "fence.alt_min_m"),
+                        buffer_m=_number(f.get("buffer_m"), path, "fence.buffer_m"),
+                        margin_m=_number(f.get("margin_m", 2.0), path, "fence.margin_m"))
     except ValueError as exc:
         raise MissionFileError(f"{path}: {exc}") from exc
 
@@ -472,8 +523,7 @@ def read_mission_dir(path: str | Path) -> tuple[Mission, ...]:
 
     The ``.plan`` and ``.waypoints`` of each UAV are read too and must hold the same items.
     """
-    path = Path(path)
-    folder = path / "missions" if (path / "missions").is_dir() else path
+    folder = mission_dir_folder(path)
     files = sorted(folder.glob("uav-*.json"))
     if not files:
         raise MissionFileError(f"{folder}: no uav-*.json mission files")
@@ -489,12 +539,93 @@ def read_mission_dir(path: str | Path) -> tuple[Mission, ...]:
         diff = _first_difference(m.items, plan_items)
         if diff:
             raise MissionFileError(f"{plan_path}: differs from {f.name}: {diff}")
+        plan_fence = parse_geofence_polygon(json.loads(_read_text(plan_path)), str(plan_path))
+        json_fence = None if m.fence is None else m.fence.vertices_e7
+        if plan_fence != json_fence:
+            raise MissionFileError(f"{plan_path}: geoFence differs from {f.name}'s fence "
+                                   f"({'no polygon' if plan_fence is None else f'{len(plan_fence)} vertices'} against "
+                                   f"{'none' if json_fence is None else f'{len(json_fence)} vertices'}, or moved)")
         diff = _first_difference(m.items, read_waypoints_file(wp_path, m.autopilot))
         if diff:
             raise MissionFileError(f"{wp_path}: differs from {f.name}: {diff}")
         missions.append(m)
     missions.sort(key=lambda m: m.uav)
     return tuple(missions)
+
+
+def mission_dir_folder(path: str | Path) -> Path:
+    """The folder of ``uav-*.json`` files: ``PATH/missions`` when it exists, else ``PATH``."""
+    path = Path(path)
+    return path / "missions" if (path / "missions").is_dir() else path
+
+
+def check_mission_dir(path: str | Path, missions) -> None:
+    """Refuse a damaged or mismatched mission directory before anything goes to a vehicle.
+
+    :func:`read_mission_dir` reads each UAV's files and checks them against each other; this
+    checks the directory as :func:`write_mission_dir` leaves it, so that an edited, truncated
+    or half-deleted directory is refused before the network (``mavstealth upload``):
+
+    * ``index.json`` exists, is ``format "mavstealth-missions"`` version 1, and lists exactly
+      the UAVs of the ``uav-*.json`` files, each with the same sysid and item count;
+    * every ``uav-*.json`` has the keys the writer always writes (``segments``, ``slots``,
+      ``leg_times_s``, ``home``, ``metadata``);
+    * no two missions share a sysid (the MAVProxy#422 class of mix-up);
+    * a mission built by the missions stage (its metadata lists ``waypoint_cells``) has one
+      held segment per planned cell, each between NAV_WAYPOINT items of the mission.
+
+    Raises :class:`~mavstealth.model.errors.MissionFileError` naming the file and the field.
+    """
+    folder = mission_dir_folder(path)
+    index_path = folder / "index.json"
+    if not index_path.is_file():
+        raise MissionFileError(f"{index_path}: missing: a mission directory as `mavstealth missions` writes it "
+                               "has an index.json next to the uav-*.json files (refused before any upload)")
+    try:
+        index = json.loads(_read_text(index_path))
+    except json.JSONDecodeError as exc:
+        raise MissionFileError(f"{index_path}: line {exc.lineno}: not valid JSON ({exc.msg})") from exc
+    _need(isinstance(index, dict) and index.get("format") == "mavstealth-missions", str(index_path), "format",
+          "must be 'mavstealth-missions'")
+    _need(index.get("version") == 1, str(index_path), "version", f"{index.get('version')!r}: this reader reads version 1")
+    uavs = index.get("uavs")
+    _need(isinstance(uavs, list) and all(isinstance(u, dict) for u in uavs), str(index_path), "uavs",
+          "must be a list of objects with name, sysid, items")
+    listed = {u.get("name"): u for u in uavs}
+    by_name = {m.name: m for m in missions}
+    missing = sorted(set(listed) - set(by_name), key=str)
+    extra = sorted(set(by_name) - set(listed))
+    if missing:
+        raise MissionFileError(f"{index_path}: uavs lists {', '.join(map(str, missing))}, which has no uav-*.json in {folder}")
+    if extra:
+        raise MissionFileError(f"{index_path}: uavs does not list {', '.join(extra)} (its uav-*.json is in {folder})")
+    seen: dict[int, str] = {}
+    for m in missions:
+        f = folder / f"{m.name}.json"
+        entry = listed[m.name]
+        if entry.get("sysid") != m.sysid:
+            raise MissionFileError(f"{f}: sysid = {m.sysid}, but {index_path} lists {m.name} with sysid "
+                                   f"{entry.get('sysid')!r}")
+        if entry.get("items") != len(m.items):
+            raise MissionFileError(f"{f}: {len(m.items)} items, but {index_path} lists {m.name} with "
+                                   f"{entry.get('items')!r}")
+        if m.sysid in seen:
+            raise MissionFileError(f"{f}: sysid = {m.sysid} is also {seen[m.sysid]}'s: each vehicle needs its own")
+        seen[m.sysid] = m.name
+        raw = json.loads(_read_text(f))
+        for key in ("segments", "slots", "leg_times_s", "home", "metadata"):
+            _need(key in raw, str(f), key, "missing (the mission writer always writes it)")
+        cells = m.metadata.get("waypoint_cells")
+        if isinstance(cells, list):
+            planned = sorted({c for c in cells if isinstance(c, int) and c >= 0})
+            have = sorted(s.cell for s in m.segments)
+            _need(have == planned, str(f), "segments",
+                  f"{len(m.segments)} held segment(s) for cells {have}, the mission's waypoints plan cells {planned}")
+        for k, s in enumerate(m.segments):
+            for name in ("entry_seq", "exit_seq"):
+                seq = getattr(s, name)
+                _need(0 <= seq < len(m.items) and int(m.items[seq].command) == int(MavCmd.NAV_WAYPOINT), str(f),
+                      f"segments[{k}].{name}", f"{seq}: must be the seq of a NAV_WAYPOINT item of the mission")
 
 
 # ---- from a plan to files ------------------------------------------------------------------
@@ -520,6 +651,7 @@ def report_summary(report) -> dict[str, Any]:
         "item_counts": list(report.item_counts),
         "legs": len(report.leg_times_s),
         "duration_s": report.duration_s,
+        "endurance": None if getattr(report, "endurance", None) is None else report.endurance.to_dict(),
         "max_leg_spread_s": report.max_leg_spread_s,
         "min_separation_planned_m": report.min_separation_planned_m,
         "min_separation_decoded_m": report.min_separation_decoded_m,

@@ -55,7 +55,7 @@ def _first_items(m, n):
 def test_defaults_refused_then_set_params_verified(mission, tmp_path):
     from mavstealth.mavlink.fleet import Fleet
     from mavstealth.mavlink.upload import UploadOptions, upload_fleet
-    from mavstealth.missions.autopilot_params import READ_PARAMS, mission_params
+    from mavstealth.missions.autopilot_params import READ_PARAMS, SAFETY_READ_PARAMS, mission_params
     from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
 
     mission = mission[:1]
@@ -68,7 +68,7 @@ def test_defaults_refused_then_set_params_verified(mission, tmp_path):
     assert re.search(r"uav-01: ATC_ANGLE_MAX = 30 deg caps the speed near 10\.4 m/s, the mission commands "
                      r"15\.\d m/s \(uav-01 item \d+\)", refused.error), refused.error
     assert "WP_SPD_UP = 2.5 m/s caps the climb" in refused.error
-    assert set(dict(refused.params)) == set(READ_PARAMS), refused.params  # 4.8's names, all answered
+    assert set(dict(refused.params)) == set(READ_PARAMS + SAFETY_READ_PARAMS), refused.params  # 4.8's names, all answered
     assert fixed.ok and fixed.verified and fixed.params_set, (fixed.error, fixed.notes)
     got = dict(fixed.params)
     for name, value in wanted:

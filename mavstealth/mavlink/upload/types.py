@@ -38,6 +38,7 @@ class Phase(enum.Enum):
     HEARTBEAT = "heartbeat"
     PARAMS = "params"  # reading (and with set_params writing) the flight parameters
     UPLOAD = "upload"
+    FENCE = "fence"  # the mission's geofence on MISSION_TYPE_FENCE (backup, upload, read-back)
     VERIFY = "verify"
     BACKUP = "backup"  # reading the vehicle's mission before the upload
     RESTORE = "restore"  # putting it back after a failed verify
@@ -86,8 +87,8 @@ class UploadOptions:
         depend on (:data:`~mavstealth.missions.autopilot_params.READ_PARAMS`) from every
         ArduPilot vehicle and refuse a mission its limits cannot fly
         (:func:`~mavstealth.missions.autopilot_params.check_limits`: the parameter, its value
-        and what the mission needs). A vehicle that answers none of them is uploaded unchecked,
-        with a note.
+        and what the mission needs). A vehicle that answers none of them is refused
+        (fail closed: ``error_type`` ``ParamsNotRead``, nothing uploaded); ``OFF`` skips the read.
     set_params : tuple of (name, value), optional
         Write these (PARAM_SET) before the check and verify them by read-back (pymavlink
         backend, ArduPilot vehicles); e.g. :func:`~mavstealth.missions.autopilot_params.mission_params`.
@@ -113,6 +114,10 @@ class UploadOptions:
         With ``start_epoch``: the fleet's GPS clock as UNIX ms, read instead of this host's
         clock by that hold (a SITL fleet's clock runs at its speed-up:
         ``sim.sitl.clock.FleetClock.gps_unix_ms``). Default: the host clock.
+    fence : bool
+        After the mission verified, upload each mission's geofence (``Mission.fence``) on
+        MISSION_TYPE_FENCE and read it back (pymavlink: with rollback of the previous fence and
+        mission when it differs; MAVSDK: its geofence plugin). A mission without a fence uploads none.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -136,6 +141,7 @@ class UploadOptions:
     start_guard_s: float = START_GUARD_S
     arm_delay_s: tuple[tuple[str, float], ...] = ()
     start_clock_unix_ms: Callable[[], int] | None = None
+    fence: bool = True
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -187,6 +193,7 @@ class VehicleResult:
     params_set: bool | None = None  # with set_params: written and read back equal (None: not asked)
     arming_delay_s: float | None = None  # with start: the arming delay the start gate waited for
     stood_down: str | None = None  # a fleet not started: "disarmed", "landing" (LAND accepted), or what failed
+    fence_items: int | None = None  # geofence vertices uploaded (and read back equal with a verify); None: none
 
     @property
     def ok(self) -> bool:
