@@ -10,6 +10,8 @@ with pymavlink's ``DFReader``:
   1e-7 deg = 0.011131884502145034 m, longitude scaled by the cosine of the mid latitude), the
   frame in which the vehicle flew its mission items, in double precision;
 * reached items: item ``s`` is reached when the next item starts (``MISE`` CNum ``s + 1``);
+* held segments flown by the time-keeping: its ``MSTK`` records (cell, event), and the flight
+  modes (``MODE``), so GUIDED segments are known;
 * vehicle: the log's ``MAV_SYSID`` (``PARM``), matched to the missions' sysids by the caller;
 * clock: each instance has its own simulated clock (they start at different wall times and run
   at ``--speedup``), so the logs are aligned at each vehicle's switch to AUTO (``MODE`` 3),
@@ -23,15 +25,18 @@ from pathlib import Path
 import numpy as np
 
 from mavstealth.model.errors import MissionFileError
-from mavstealth.model.flown import FlownLog, FlownVehicle
+from mavstealth.model.flown import COPTER_MODES, HELD_EVENTS, FlownLog, FlownVehicle
 
 LATLON_TO_M = 0.011131884502145034  # ArduPilot: metres per 1e-7 degree of latitude
 ARDUCOPTER_AUTO = 3
 DECIMATE = 4  # 400 Hz SIM2 -> 100 Hz
 
 
-def read_dataflash(path: str | Path):
-    """``(sysid, home (lat, lon, alt), t_s, ned (M, 3), mise {CNum: first start s}, auto_s)`` of one log."""
+def read_dataflash(path: str | Path, *, events: list | None = None):
+    """``(sysid, home (lat, lon, alt), t_s, ned (M, 3), mise {CNum: first start s}, auto_s)`` of one log.
+
+    ``events``, when given, is filled with ``("held", t_s, cell, event)`` of every ``MSTK`` record
+    and ``("mode", t_s, name)`` of every ``MODE`` record, in log order."""
     from pymavlink import DFReader
 
     try:
@@ -42,7 +47,8 @@ def read_dataflash(path: str | Path):
     mise: dict[int, float] = {}
     auto_s = sysid = home = None
     sim_first = None
-    while (m := r.recv_match(type=["SIM2", "SIM", "MISE", "MODE", "PARM"])) is not None:
+    kinds = ["SIM2", "SIM", "MISE", "MODE", "PARM"] + (["MSTK"] if events is not None else [])
+    while (m := r.recv_match(type=kinds)) is not None:
         kind = m.get_type()
         if kind == "SIM2":
             t.append(m.TimeUS)
@@ -53,8 +59,14 @@ def read_dataflash(path: str | Path):
             sim_first = (float(m.Lat), float(m.Lng), float(m.Alt))
         elif kind == "MISE":
             mise.setdefault(int(m.CNum), m.TimeUS * 1e-6)
-        elif kind == "MODE" and int(m.Mode) == ARDUCOPTER_AUTO and auto_s is None:
-            auto_s = m.TimeUS * 1e-6
+        elif kind == "MODE":
+            if int(m.Mode) == ARDUCOPTER_AUTO and auto_s is None:
+                auto_s = m.TimeUS * 1e-6
+            if events is not None:
+                events.append(("mode", m.TimeUS * 1e-6, COPTER_MODES.get(int(m.Mode), str(int(m.Mode)))))
+        elif kind == "MSTK":
+            if 0 <= int(m.Ev) < len(HELD_EVENTS):
+                events.append(("held", m.TimeUS * 1e-6, int(m.Cell), HELD_EVENTS[int(m.Ev)]))
         elif kind == "PARM" and m.Name == "MAV_SYSID" and sysid is None:
             sysid = int(m.Value)
     if not t or home is None:
@@ -91,7 +103,8 @@ def flown_from_dataflash(paths, missions) -> FlownLog:
         by_sysid.setdefault(m.sysid, []).append(m.name)
     vehicles = []
     for path in paths:
-        sysid, home, t, ned, mise, auto_s = read_dataflash(path)
+        extra: list = []
+        sysid, home, t, ned, mise, auto_s = read_dataflash(path, events=extra)
         names = by_sysid.get(sysid, [])
         if len(names) != 1:
             raise MissionFileError(f"{path}: MAV_SYSID {sysid} names {len(names)} missions "
@@ -101,5 +114,8 @@ def flown_from_dataflash(paths, missions) -> FlownLog:
         keep = np.nonzero(np.concatenate([[True], np.diff(t) > 0]))[0][::DECIMATE]
         lat, lon, alt = ned_to_geodetic(ned[keep], home)
         reached = tuple(sorted((mise[s + 1] - auto_s, s) for s in mise if s + 1 in mise))
-        vehicles.append(FlownVehicle(names[0], t[keep] - auto_s, lat, lon, alt, reached))
-    return FlownLog(tuple(vehicles), source=", ".join(str(p) for p in paths))
+        held = tuple((e[1] - auto_s, e[2], e[3]) for e in extra if e[0] == "held")
+        modes = tuple((e[1] - auto_s, e[2]) for e in extra if e[0] == "mode")
+        vehicles.append(FlownVehicle(names[0], t[keep] - auto_s, lat, lon, alt, reached, held, modes))
+    return FlownLog(tuple(vehicles), source=", ".join(str(p) for p in paths),
+                    clock="each vehicle's switch to AUTO (SITL dataflash clocks are independent)")

@@ -37,7 +37,9 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
 - at the exit time it switches back to AUTO and sets the current item to the one after the
   exit; a mode change by anyone else ends the time-keeping;
 - every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
-  2 entry / 3 exit / 4 abort, schedule time s, along-track error m (at the exit: phi s), blend time s);
+  2 entry / 3 exit / 4 abort, schedule time s, along-track error m (at the exit: phi s), blend time s)
+  and sent to the ground station as ``NAMED_VALUE_FLOAT`` named ``MSTK<event>`` with the cell as
+  its value, stamped with the vehicle's ``time_boot_ms`` (so a run log knows the held windows);
 - the GPS reference: the script keeps the EKF's position of the last ~0.6 s and, at every new
   GPS fix, compares the fix with the EKF's position at the fix's sample time (its
   ``last_message_time_ms`` less ``GPS1_DELAY_MS``). The difference along the velocity, divided
@@ -94,6 +96,8 @@ local delay_us = math.floor((param:get("GPS1_DELAY_MS") or param:get("GPS_DELAY_
 
 local function log(cell, ev, tau, err, bl)
   logger:write("MSTK", "Cell,Ev,Tau,Err,Blend", "bBfff", cell, ev, tau, err, bl)
+  -- the same event to the ground station: NAMED_VALUE_FLOAT "MSTK<ev>" = cell, at its time_boot_ms
+  gcs:send_named_float("MSTK" .. ev, cell)
 end
 
 local function vec(x, y, z)

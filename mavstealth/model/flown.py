@@ -2,9 +2,11 @@
 
 :class:`FlownLog` is what ``mavstealth check DIR --flown RUN.mcap`` checks
 (:func:`sim.core.flown.check_flown`): per vehicle its reported positions (WGS84) at times on the
-recording ground station's clock, and the times its mission items were reached. The readers
-(``mavstealth.runlog.flown``: the run log's MAVLink frames) build it; the check does not know
-where it came from.
+recording ground station's clock, the times its mission items were reached, what its onboard
+time-keeping reported about the held segments it flew (in GUIDED, where no mission item is
+reached) and its flight-mode changes. The readers (``mavstealth.runlog.flown``: the run log's
+MAVLink frames; ``mavstealth.io.dataflash``: SITL's ``.BIN`` logs) build it; the check does not
+know where it came from.
 """
 
 from __future__ import annotations
@@ -13,6 +15,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+# the time-keeping script's MSTK events (mavstealth.io.timekeeping_files), by their number
+HELD_EVENTS = ("epoch", "takeover", "entry", "exit", "abort")
+# ArduCopter custom_mode numbers of the modes the review names
+COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
+                16: "POSHOLD", 17: "BRAKE"}
 
 
 @dataclass(frozen=True)
@@ -30,6 +38,12 @@ class FlownVehicle:
         do not depend on a common offset).
     reached : tuple of (t_s, seq)
         When each mission item was reached (MISSION_ITEM_REACHED), in time order.
+    held : tuple of (t_s, cell, event)
+        The onboard time-keeping's own events (``MSTK``: from the ``.BIN`` or forwarded as
+        NAMED_VALUE_FLOAT ``MSTK<ev>``), ``event`` one of :data:`HELD_EVENTS`, in time order.
+    modes : tuple of (t_s, mode)
+        Flight-mode changes (ArduCopter ``custom_mode`` names such as ``AUTO``, ``GUIDED``; the
+        number as text when unknown), the first entry the mode at the start of the log.
     """
 
     name: str
@@ -38,6 +52,8 @@ class FlownVehicle:
     lon_deg: np.ndarray
     alt_m: np.ndarray
     reached: tuple[tuple[float, int], ...] = ()
+    held: tuple[tuple[float, int, str], ...] = ()
+    modes: tuple[tuple[float, str], ...] = ()
 
     def __post_init__(self):
         n = len(self.t_s)
@@ -46,6 +62,9 @@ class FlownVehicle:
                 raise ValueError(f"{self.name}: {field} has {len(getattr(self, field))} samples, t_s {n}")
         if n > 1 and not np.all(np.diff(self.t_s) > 0):
             raise ValueError(f"{self.name}: t_s must increase")
+        for _t, _cell, ev in self.held:
+            if ev not in HELD_EVENTS:
+                raise ValueError(f"{self.name}: held event {ev!r}: must be one of {', '.join(HELD_EVENTS)}")
 
 
 @dataclass(frozen=True)
@@ -61,6 +80,7 @@ class FlownLog:
     source: str = ""
     vehicle_s_per_s: float = math.nan
     wall_s_per_s: float = math.nan
+    clock: str = ""  # what the common time axis is, for reports ("the vehicles' UTC (SYSTEM_TIME)" ...)
 
     def vehicle(self, name: str) -> FlownVehicle:
         for v in self.vehicles:

@@ -542,6 +542,26 @@ def flown_section(report: Any, *, plan_dir: str) -> tuple[dict[str, Any], list[s
     out.update(source=str(stats.get("flown_source", "")), plan_dir=plan_dir, vehicles=list(stats.get("vehicles", [])),
                subset=bool(stats.get("subset")), completed=bool(report.completed), samples=int(stats.get("samples", 0)),
                sample_hz=float(report.rate_hz), vehicle_s=stats.get("vehicle_s"), wall_s=stats.get("wall_s"))
+    fl = stats.get("flown") or {}
+    if fl:
+        out["clock"] = fl.get("clock")
+        out["aligned_by"] = fl.get("aligned")
+        out["time_shift_s"] = fl.get("time_shift_s", {})
+        out["modes"] = fl.get("modes", {})
+        out["verdicts"] = {"tolerance": fl.get("tolerance"), "separation": fl.get("separation")}
+        by_cell = {c.cell: c for c in report.cells}
+        rows = []
+        for row in fl.get("cells", []):
+            c = by_cell.get(row["cell"])
+            rows.append({**row, "min_separation_m": None if c is None or not math.isfinite(c.min_separation_m)
+                         else c.min_separation_m,
+                         "pd_planned": None if c is None else c.pd_planned,
+                         "pd_achieved": None if c is None or math.isnan(c.pd_achieved_max) else c.pd_achieved_max,
+                         "t_open_s": None if c is None else c.t_open_s, "t_close_s": None if c is None else c.t_close_s})
+        out["held"] = rows
+        for row in rows:
+            if row["verdict"] == "fail":
+                anomalies.append(f"cell {row['cell']}: {row['reason']}")
     if not report.completed:
         anomalies.append("the flown log ends before every vehicle left its last held segment (a partial flight)")
     if out["subset"]:
@@ -585,11 +605,19 @@ def _verdicts(review: dict[str, Any]) -> dict[str, str]:
     planned = [r for r in formation if r.get("radars")]
     results = upload.get("vehicles") or []
     flown = (review.get("flown") or {}).get("summary")
+    measured = (review.get("flown") or {}).get("verdicts") or {}
+
+    def flown_verdict(key: str, ok_key: str) -> str:
+        v = measured.get(key)
+        if v is None:  # a check without per-cell verdicts (an older report)
+            return verdict(flown.get(ok_key))
+        return {"pass": "pass", "fail": "FAIL"}.get(v["verdict"], "unknown")
+
     return {
         "tolerance": verdict(sim.get("tolerance_ok")),
         "separation": verdict(sim.get("separation_ok")),
-        **({"flown_tolerance": verdict(flown.get("tolerance_ok")),
-            "flown_separation": verdict(flown.get("separation_ok"))} if flown else {}),
+        **({"flown_tolerance": flown_verdict("tolerance", "tolerance_ok"),
+            "flown_separation": flown_verdict("separation", "separation_ok")} if flown else {}),
         "planned_tolerance": "unknown" if not planned else (
             "sufficient" if all(r.get("tolerance_sufficient") for r in planned)
             else f"too loose in {sum(not r.get('tolerance_sufficient') for r in planned)} of {len(planned)} threatened cells"),
@@ -692,6 +720,7 @@ def _render_flown(review: dict[str, Any], console: Any, max_cells: int) -> None:
                       f"against {flown.get('plan_dir')} (positions resampled at {flown.get('sample_hz', 0):g} Hz; "
                       f"completed: {flown.get('completed')})")
         _render_sim(review, console, max_cells, key="flown", label="Flown")
+        _render_held(flown, console, max_cells)
 
 
 def _render_sim(review: dict[str, Any], console: Any, max_cells: int, *, key: str = "sim", label: str = "Sim") -> None:
@@ -713,8 +742,63 @@ def _render_sim(review: dict[str, Any], console: Any, max_cells: int, *, key: st
         for r in _pick_rows(sim["cells"], max_cells, key="pd_achieved"):
             table.add_row(str(r["k"]), f"{r['ix']},{r['iy']}", _fmt(r.get("pd_planned")),
                           _fmt(r.get("pd_planned_expected")), _fmt(r.get("pd_achieved")), _fmt(r.get("pd_baseline")),
-                          _mm(r.get("max_error_m")), "yes" if r.get("tolerance_ok") else "[red]NO[/red]")
+                          _mm(r.get("max_error_m")),
+                          "-" if r.get("max_error_m") is None else "yes" if r.get("tolerance_ok") else "[red]NO[/red]")
         console.print(table)
+
+
+def _pct(x: Any) -> str:
+    return "-" if x is None else f"{100.0 * x:.1f} %"
+
+
+def _render_held(flown: dict[str, Any], console: Any, max_cells: int) -> None:
+    """Per cell of a flown log: the window's source, the formation error on the common clock and
+    per-vehicle aligned side by side (worst pair), the min separation, Pd, the verdict and why."""
+    rows = flown.get("held") or []
+    if not rows:
+        return
+    shifts = ", ".join(f"{k} {v * 1e3:+.1f} ms" for k, v in (flown.get("time_shift_s") or {}).items())
+    console.print(f"[bold]Held windows[/bold] formation error on [bold]common[/bold] = {flown.get('clock')}; "
+                  f"[bold]aligned[/bold] = {flown.get('aligned_by')} ({shifts}). Verdicts use the common clock.")
+    for name, spans in (flown.get("modes") or {}).items():
+        guided = [s for s in spans if s["mode"] == "GUIDED"]
+        if guided:
+            console.print(f"  {name}: {len(guided)} GUIDED span(s) (the time-keeping's held segments), "
+                          f"{sum(s['t_end_s'] - s['t_start_s'] for s in guided):.0f} s")
+    shown = [r for r in rows if r.get("common") or r["verdict"] != "unknown" or r.get("window_source")]
+    hidden = [r["cell"] for r in rows if r not in shown]
+    table = _table("Flown held windows per cell (common clock | per-vehicle aligned)")
+    for col in ("k", "window from", "verdict", "max err", "pair p95", "within", "max err al.", "pair p95 al.",
+                "within al.", "worst pair", "min sep m", "Pd planned", "Pd achieved", "reason"):
+        table.add_column(col, justify="right" if col not in ("window from", "reason", "verdict") else "left",
+                         overflow="fold")
+    for r in shown[:max_cells]:
+        c, a = r.get("common") or {}, r.get("aligned") or {}
+        cp, ap = (c.get("pairs") or [{}])[0], (a.get("pairs") or [{}])[0]
+        colour = {"pass": "green", "fail": "red"}.get(r["verdict"])
+        table.add_row(str(r["cell"]), "+".join(r.get("window_source") or []) or "-",
+                      f"[{colour}]{r['verdict']}[/{colour}]" if colour else r["verdict"],
+                      _mm(c.get("max_m")), _mm(cp.get("p95_m")), _pct(c.get("within")),
+                      _mm(a.get("max_m")), _mm(ap.get("p95_m")), _pct(a.get("within")),
+                      "-" if not cp else f"{cp['pair'][0]}-{cp['pair'][1]}", _fmt(r.get("min_separation_m")),
+                      _fmt(r.get("pd_planned")), _fmt(r.get("pd_achieved")), r.get("reason", ""))
+    console.print(table)
+    if hidden:
+        console.print(f"  cells {_ranges(hidden)}: unknown, not flown within the log")
+    for key, v in (flown.get("verdicts") or {}).items():
+        if v:
+            console.print(f"  flown {key}: {_color(v['verdict'] if v['verdict'] != 'fail' else 'FAIL')} ({v['reason']})")
+
+
+def _ranges(ks: list[int]) -> str:
+    out, start = [], None
+    for i, k in enumerate(ks):
+        if start is None:
+            start = k
+        if i + 1 == len(ks) or ks[i + 1] != k + 1:
+            out.append(str(start) if start == k else f"{start}-{k}")
+            start = None
+    return ", ".join(out)
 
 
 def _flown_span(sim: dict[str, Any], duration_s: float) -> str:

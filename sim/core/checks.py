@@ -525,6 +525,8 @@ class CheckReport:
     violations: list[Violation]
     events: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    # a flown log's own status (sim.core.flown): a measured violation fails even a partial flight
+    status_override: int | None = None
 
     @property
     def formation_ok(self) -> bool:
@@ -552,6 +554,8 @@ class CheckReport:
 
     @property
     def status(self) -> int:
+        if self.status_override is not None:
+            return ExitStatus(self.status_override)
         if not self.completed:
             return ExitStatus.INCOMPLETE
         return ExitStatus.OK if self.formation_ok and self.separation_ok else ExitStatus.VIOLATION

@@ -129,7 +129,18 @@ def print_report(report, console: Console, max_rows: int = 80) -> None:
                 f"{v.size_m:.3f} m" if math.isfinite(v.size_m) else "")
             console.print(f"  {v.kind:10s} {where:9s} {who:8s} t {v.t_start_s:9.2f}-{v.t_end_s:9.2f} s "
                           f"max {size} at {v.t_max_s:.2f} s {v.detail}")
-    verdict = "PASS" if report.status == 0 else "FAIL"
+    fl = report.stats.get("flown") if report.disturbance.startswith("flown: ") else None
+    if fl:
+        from mavstealth.runlog.review import _render_held, flown_section
+
+        section, _ = flown_section(report, plan_dir="")
+        _render_held(section, console, max_rows)
+        tol, sep = fl["tolerance"], fl["separation"]
+        verdict = {0: "PASS", 1: "FAIL", 3: "UNKNOWN"}.get(int(report.status), "FAIL")
+        console.print(f"[bold]{verdict}[/bold] (exit status {int(report.status)}): formation {tol['verdict']} "
+                      f"({tol['reason']}); separation {sep['verdict']} ({sep['reason']})")
+        return
+    verdict = "PASS" if report.status == 0 else ("INCOMPLETE" if report.status == 3 else "FAIL")
     console.print(f"[bold]{verdict}[/bold]: formation {'ok' if report.formation_ok else 'violated'}, "
                   f"separation {'ok' if report.separation_ok else 'violated'}")
 
@@ -247,15 +258,20 @@ def _check_flown(args, plan, scenario, missions, console, json_path, png_path) -
     from sim.core.flown import check_flown
 
     if len(args.flown) == 1 and str(args.flown[0]).endswith(".mcap"):
-        from mavstealth.runlog.flown import flown_from_run_log
+        from mavstealth.runlog.flown import flown_from_contents
+        from mavstealth.runlog.review import read_run_log
 
-        flown = flown_from_run_log(args.flown[0])
+        contents = read_run_log(args.flown[0])
+        flown = flown_from_contents(contents, args.flown[0])
+        aligned = flown_from_contents(contents, args.flown[0], clock="vehicle")
     else:
+        aligned = None
         from mavstealth.io.dataflash import find_logs, flown_from_dataflash
 
         flown = flown_from_dataflash([log for p in args.flown for log in find_logs(p)], missions)
     try:
-        report, formation, separation = check_flown(plan, scenario, missions, flown, sample_hz=args.flown_hz)
+        report, formation, separation = check_flown(plan, scenario, missions, flown, sample_hz=args.flown_hz,
+                                                    aligned=aligned)
     except (KeyError, ValueError) as exc:
         raise MissionFileError(f"--flown {args.flown}: {exc.args[0] if exc.args else exc}") from None
     print_report(report, console, args.max_rows)

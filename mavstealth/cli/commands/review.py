@@ -103,7 +103,8 @@ def _flown_check(args: argparse.Namespace, contents):
     plan, scenario, missions = read_plan_dir(plan_dir)
     try:
         report, _, _ = check_flown(plan, scenario, missions, flown_from_contents(contents, args.run_log),
-                                   sample_hz=args.flown_hz)
+                                   sample_hz=args.flown_hz,
+                                   aligned=flown_from_contents(contents, args.run_log, clock="vehicle"))
     except (KeyError, ValueError) as exc:
         why = exc.args[0] if exc.args else exc
         if explicit:

@@ -53,6 +53,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--home", metavar="LAT,LON,ALT", help="home of instances without a mission, degrees "
                    "and metres AMSL (default ArduPilot's CMAC)")
     s.add_argument("--sysid-base", type=int_in(1, 255), default=1, help="sysid of the first instance without a mission")
+    s.add_argument("--instance-base", type=int_in(0, 99), default=0, metavar="N",
+                   help="instance number of the first vehicle (default 0): vehicle k is instance N + k and "
+                   "serves MAVLink on tcp:127.0.0.1:5760+10(N+k), so fleets can run side by side; upload "
+                   "with --endpoint 'tcp:127.0.0.1:{5760+10*(N+i)}' (N written out)")
     s.add_argument("--timekeeping", action="store_true",
                    help="give every instance the onboard time-keeping Lua script of its mission (scripts/, "
                    "SCR_ENABLE 1): the held segments are flown in GUIDED on the fleet's shared schedule "
@@ -114,6 +118,9 @@ def _serve_inputs(args: argparse.Namespace):
     if not args.speedup > 0:
         raise MavstealthError(f"--speedup {args.speedup}: must be > 0")
     home = _parse_home(args.home)  # every option before the binary is looked for
+    if args.count is not None and args.instance_base + args.count - 1 > 99:
+        raise MavstealthError(f"--instance-base {args.instance_base} with --count {args.count}: instance numbers "
+                              "beyond 99 (TCP 5760 + 10 N must stay below 6760)")
     if not args.missions and (args.count or 1) + args.sysid_base - 1 > 255:
         raise MavstealthError(f"--sysid-base {args.sysid_base} with --count {args.count or 1}: sysids beyond 255")
     binary = find_binary(args.binary)  # before any work: a clear error when it is missing
@@ -132,7 +139,7 @@ def _serve_inputs(args: argparse.Namespace):
             if args.count > len(missions):
                 raise MavstealthError(f"--count {args.count}: {args.missions} has only {len(missions)} missions")
             missions = missions[:args.count]
-        vehicles = vehicles_for_missions(missions)
+        vehicles = vehicles_for_missions(missions, first_instance=args.instance_base)
         params = mission_params(missions)
         if args.timekeeping:
             from sim.sitl.harness import GPS_TIMING_PARAMS
@@ -140,7 +147,7 @@ def _serve_inputs(args: argparse.Namespace):
             scripts, tk_notes = _timekeeping_scripts(missions, vehicles, getattr(args, "gps_epoch", False))
             params = tuple(params) + GPS_TIMING_PARAMS
     else:
-        vehicles = vehicles_for_count(args.count or 1, home, args.sysid_base)
+        vehicles = vehicles_for_count(args.count or 1, home, args.sysid_base, first_instance=args.instance_base)
     return binary, vehicles, params, scripts, tk_notes
 
 
