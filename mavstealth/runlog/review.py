@@ -549,6 +549,7 @@ def flown_section(report: Any, *, plan_dir: str) -> tuple[dict[str, Any], list[s
         out["time_shift_s"] = fl.get("time_shift_s", {})
         out["modes"] = fl.get("modes", {})
         out["verdicts"] = {"tolerance": fl.get("tolerance"), "separation": fl.get("separation")}
+        out["verdict_axis"] = fl.get("verdict_axis", "common")
         by_cell = {c.cell: c for c in report.cells}
         rows = []
         for row in fl.get("cells", []):
@@ -759,7 +760,9 @@ def _render_held(flown: dict[str, Any], console: Any, max_cells: int) -> None:
         return
     shifts = ", ".join(f"{k} {v * 1e3:+.1f} ms" for k, v in (flown.get("time_shift_s") or {}).items())
     console.print(f"[bold]Held windows[/bold] formation error on [bold]common[/bold] = {flown.get('clock')}; "
-                  f"[bold]aligned[/bold] = {flown.get('aligned_by')} ({shifts}). Verdicts use the common clock.")
+                  f"[bold]aligned[/bold] = {flown.get('aligned_by')} ({shifts}). The verdicts use the "
+                  + ("common clock." if flown.get("verdict_axis", "common") == "common" else
+                     "aligned figure: the vehicles share no clock in this log."))
     for name, spans in (flown.get("modes") or {}).items():
         guided = [s for s in spans if s["mode"] == "GUIDED"]
         if guided:
@@ -767,22 +770,23 @@ def _render_held(flown: dict[str, Any], console: Any, max_cells: int) -> None:
                           f"{sum(s['t_end_s'] - s['t_start_s'] for s in guided):.0f} s")
     shown = [r for r in rows if r.get("common") or r["verdict"] != "unknown" or r.get("window_source")]
     hidden = [r["cell"] for r in rows if r not in shown]
-    table = _table("Flown held windows per cell (common clock | per-vehicle aligned)")
-    for col in ("k", "window from", "verdict", "max err", "pair p95", "within", "max err al.", "pair p95 al.",
-                "within al.", "worst pair", "min sep m", "Pd planned", "Pd achieved", "reason"):
-        table.add_column(col, justify="right" if col not in ("window from", "reason", "verdict") else "left",
-                         overflow="fold")
+    table = _table("Flown held windows per cell: formation error on the common clock | aligned")
+    for col in ("k", "window from", "verdict", "max", "within", "max al.", "within al.", "worst pair p95 al.",
+                "min sep m", "Pd plan", "Pd flown"):
+        table.add_column(col, justify="left" if col in ("window from", "verdict") else "right")
     for r in shown[:max_cells]:
         c, a = r.get("common") or {}, r.get("aligned") or {}
-        cp, ap = (c.get("pairs") or [{}])[0], (a.get("pairs") or [{}])[0]
+        ap = (a.get("pairs") or [{}])[0]
         colour = {"pass": "green", "fail": "red"}.get(r["verdict"])
+        verdict = r["verdict"]
         table.add_row(str(r["cell"]), "+".join(r.get("window_source") or []) or "-",
-                      f"[{colour}]{r['verdict']}[/{colour}]" if colour else r["verdict"],
-                      _mm(c.get("max_m")), _mm(cp.get("p95_m")), _pct(c.get("within")),
-                      _mm(a.get("max_m")), _mm(ap.get("p95_m")), _pct(a.get("within")),
-                      "-" if not cp else f"{cp['pair'][0]}-{cp['pair'][1]}", _fmt(r.get("min_separation_m")),
-                      _fmt(r.get("pd_planned")), _fmt(r.get("pd_achieved")), r.get("reason", ""))
+                      f"[{colour}]{verdict}[/{colour}]" if colour else verdict,
+                      _mm(c.get("max_m")), _pct(c.get("within")), _mm(a.get("max_m")), _pct(a.get("within")),
+                      "-" if not ap else f"{_mm(ap['p95_m'])} ({ap['pair'][0]}-{ap['pair'][1]})",
+                      _fmt(r.get("min_separation_m")), _fmt(r.get("pd_planned")), _fmt(r.get("pd_achieved")))
     console.print(table)
+    for r in shown[:max_cells]:
+        console.print(f"  cell {r['cell']}: {r['verdict']}, {r.get('reason', '')}")
     if hidden:
         console.print(f"  cells {_ranges(hidden)}: unknown, not flown within the log")
     for key, v in (flown.get("verdicts") or {}).items():

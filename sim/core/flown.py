@@ -22,7 +22,9 @@ formation really flew, as far as the log's clock is shared); beside it, the same
 after one constant time shift per vehicle (:func:`vehicle_time_shifts`: the median along-track
 lead of each vehicle over all held windows, divided by the formation's speed), which takes out a
 clock offset between independent vehicle clocks (SITL instances, or the receive-time line through
-each vehicle's link) and any constant schedule offset. The review labels both; the verdicts use the common clock.
+each vehicle's link) and any constant schedule offset. The review labels both. The verdicts use
+the common clock when the vehicles share one (their UTC, SYSTEM_TIME), else the aligned figure
+(the receive-time line of a link is not a clock the formation flew by), and say which.
 
 Verdicts (:func:`cell_verdicts`): each cell is ``pass`` or ``fail`` only where its window was
 measured (``fail`` also where every vehicle flew past the cell without a common window), else
@@ -245,44 +247,47 @@ def axis_figures(formation: FormationMonitor, t_s: np.ndarray, p: np.ndarray, to
     return out
 
 
-def cell_verdicts(formation: FormationMonitor, tolerance_m: float, t_end_s: float,
-                  names: Sequence[str]) -> list[dict]:
-    """Per cell ``{"verdict": pass|fail|unknown, "reason": ...}`` (after ``formation.finish()``).
+def cell_verdicts(formation: FormationMonitor, figures: Sequence[dict | None], tolerance_m: float, t_end_s: float,
+                  names: Sequence[str], axis: str = "common") -> list[dict]:
+    """Per cell ``{"verdict": pass|fail|unknown, "reason": ..., "axis": ...}`` (after ``formation.finish()``).
 
-    ``pass``/``fail``: the window was measured to its close, the max error against the
-    tolerance; ``fail`` also when an error above the tolerance was measured in a window the log
-    ends in, or when every vehicle flew past the cell (its exit) without a common window.
-    ``unknown``: nothing measured (some vehicle's entry is not in the log) or a window the log
-    ends in without an error above the tolerance so far."""
+    ``figures`` are :func:`axis_figures` of the time axis the verdict is taken on (``axis``
+    names it). ``pass``/``fail``: the window was measured to its close, its max error against
+    the tolerance (the sim's rule; the share within is given beside); ``fail`` also when an
+    error above the tolerance was measured in a window the log ends in, or when every vehicle
+    flew past the cell (its exit) without a common window. ``unknown``: nothing measured (some
+    vehicle's entry is not in the log) or a window the log ends in, within the tolerance so far."""
+    tol_mm = tolerance_m * 1e3
     out = []
     for c in range(formation.n_cells):
-        t_open, t_close = formation.windows[c]
-        count = int(formation._count[c])
-        max_m = float(formation._max[c].max()) if count else math.nan
-        if count and t_close is not None:
-            ok = max_m <= tolerance_m
-            out.append({"verdict": "pass" if ok else "fail",
-                        "reason": f"max error {max_m * 1e3:.1f} mm {'<=' if ok else '>'} {tolerance_m * 1e3:.1f} mm"})
-        elif count:
-            if max_m > tolerance_m:
-                out.append({"verdict": "fail", "reason": f"max error {max_m * 1e3:.1f} mm > {tolerance_m * 1e3:.1f} mm "
-                                                         "before the log ends inside the window"})
+        _t_open, t_close = formation.windows[c]
+        f = figures[c]
+        if f is not None:
+            max_m, within = f["max_m"], f["within"]
+            what = f"max error {max_m * 1e3:.1f} mm {{}} {tol_mm:.1f} mm ({within * 100:.1f} % of samples within)"
+            if t_close is not None:
+                ok = max_m <= tolerance_m
+                out.append({"verdict": "pass" if ok else "fail", "reason": what.format("<=" if ok else ">"), "axis": axis})
+            elif max_m > tolerance_m:
+                out.append({"verdict": "fail", "reason": what.format(">") + " before the log ends inside the window",
+                            "axis": axis})
             else:
-                out.append({"verdict": "unknown", "reason": f"the log ends inside the window (max {max_m * 1e3:.1f} mm "
-                                                            "so far)"})
+                out.append({"verdict": "unknown", "reason": "the log ends inside the window (" + what.format("<=")
+                            + " so far)", "axis": axis})
+            continue
+        ent, ex = formation.entry[c], formation.exit[c]
+        missing = [names[i] for i in np.nonzero(np.isnan(ent))[0]]
+        if not np.isnan(ex).any() and not missing:
+            v = {"verdict": "fail", "reason": "no common held window: a vehicle left before the last one entered"}
+        elif not np.isnan(ex).any():
+            v = {"verdict": "fail", "reason": f"no common held window: {', '.join(missing[:8])} passed the exit "
+                                              "without reaching the entry"}
+        elif len(missing) == len(names):
+            v = {"verdict": "unknown", "reason": f"not flown within the log ({t_end_s:.0f} s)"}
         else:
-            ent, ex = formation.entry[c], formation.exit[c]
-            missing = [names[i] for i in np.nonzero(np.isnan(ent))[0]]
-            if not np.isnan(ex).any() and not missing:
-                out.append({"verdict": "fail", "reason": "no common held window: a vehicle left before the last one entered"})
-            elif not np.isnan(ex).any():
-                out.append({"verdict": "fail", "reason": f"no common held window: {', '.join(missing[:8])} passed "
-                                                         "the exit without reaching the entry"})
-            elif len(missing) == len(names):
-                out.append({"verdict": "unknown", "reason": f"not flown within the log ({t_end_s:.0f} s)"})
-            else:
-                out.append({"verdict": "unknown", "reason": f"{', '.join(missing[:8])} did not reach the entry "
-                                                            f"within the log ({t_end_s:.0f} s)"})
+            v = {"verdict": "unknown", "reason": f"{', '.join(missing[:8])} did not reach the entry within the log "
+                                                 f"({t_end_s:.0f} s)"}
+        out.append({**v, "axis": axis})
     return out
 
 
@@ -388,7 +393,10 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
         shifts = vehicle_time_shifts(formation, missions, t, p, origin)
         aligned_figures = axis_figures(formation, t, shifted_positions(t, p, shifts), tol)
         aligned_by = SHIFT_TEXT
-    verdicts = cell_verdicts(formation, tol, t_end_s, names)
+    # the verdicts on the common clock when the vehicles share one (UTC), else on the aligned axis
+    shared = flown.clock.startswith("the vehicles' UTC") or not flown.clock
+    verdicts = (cell_verdicts(formation, common, tol, t_end_s, names, "common") if shared else
+                cell_verdicts(formation, aligned_figures, tol, t_end_s, names, "aligned"))
     modes = {v.name: _mode_spans(v, t0) for v in tracks}
     per_cell = [{"cell": c, "window_source": window_sources[c], "common": common[c], "aligned": aligned_figures[c],
                  **verdicts[c]} for c in range(formation.n_cells)]
@@ -406,6 +414,7 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
         "aligned": aligned_by,
         "time_shift_s": {nm: float(dt) for nm, dt in zip(names, shifts)},
         "cells": per_cell,
+        "verdict_axis": "common" if shared else "aligned",
         "tolerance": overall_verdict(verdicts, "the tolerance"),
         "separation": sep_verdict,
         "modes": modes,
@@ -416,7 +425,8 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
     measured = [v for v in formation.violations if not (v.kind == "window" and v.cell in unknown)]
     violations = sorted(measured + _located(separation.violations, cells),
                         key=lambda v: (v.t_start_s, v.cell, v.uav))
-    failed = bool(violations)
+    cell_failed = any(v["verdict"] == "fail" for v in verdicts)
+    failed = cell_failed or sep_verdict["verdict"] == "fail"
     status = ExitStatus.VIOLATION if failed else (ExitStatus.OK if completed else ExitStatus.INCOMPLETE)
     report = CheckReport(
         scenario=scenario.name, tolerance_m=scenario.swarm.tolerance_m,
