@@ -208,7 +208,7 @@ def test_foxglove_messages_valid_against_the_vendored_official_schema(full_run):
 def test_topics_present(full_run):
     path, _ = full_run
     _, by_topic, _, _ = _read_official(path)
-    expected = set(rs.TOPIC_SCHEMAS)
+    expected = {t for t in rs.TOPIC_SCHEMAS if not t.startswith("/flown/")}  # (a recorded flight's)
     expected |= {rs.MISSIONS_PREFIX + f"uav-{u + 1:02d}" for u in range(fx.N_UAV)}
     expected |= {rs.SIM_FIX_PREFIX + f"uav-{u + 1:02d}" for u in range(fx.N_UAV)}
     expected |= {rs.MAVLINK_PREFIX + f"uav-{t + 1:02d}" for t in range(fx.FRAME_THREADS)}

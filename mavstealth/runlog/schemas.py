@@ -45,6 +45,14 @@ SIM_SEPARATION = "/sim/separation"
 SIM_VIOLATIONS = "/sim/violations"
 SIM_CELLS = "/sim/cells"
 SIM_SUMMARY = "/sim/summary"
+# a recorded flight (upload --start --log --record), decoded from the telemetry (runlog.flown_track)
+FLOWN_FIX_PREFIX = "/flown/fix/"  # + vehicle name: foxglove.LocationFix
+FLOWN_SWARM = "/flown/swarm"  # foxglove.SceneUpdate: the vehicles about their centroid (frame "swarm")
+FLOWN_TF = "/flown/tf"  # foxglove.FrameTransform world -> swarm
+FLOWN_SEPARATION = "/flown/separation"
+FLOWN_CELLS = "/flown/cells"  # the check of the recorded flight, per cell (at the end of the recording)
+FLOWN_VIOLATIONS = "/flown/violations"
+FLOWN_SUMMARY = "/flown/summary"
 MAVLINK_PREFIX = "/mavlink/"  # + vehicle name: every frame sent or received
 UPLOAD_RESULTS = "/upload/results"
 UPLOAD_SUMMARY = "/upload/summary"
@@ -377,12 +385,19 @@ TOPIC_SCHEMAS: dict[str, str] = {
     SIM_VIOLATIONS: "mavstealth.Violation",
     SIM_CELLS: "mavstealth.CellCheck",
     SIM_SUMMARY: "mavstealth.SimSummary",
+    FLOWN_SWARM: "foxglove.SceneUpdate",
+    FLOWN_TF: "foxglove.FrameTransform",
+    FLOWN_SEPARATION: "mavstealth.Separation",
+    FLOWN_CELLS: "mavstealth.CellCheck",
+    FLOWN_VIOLATIONS: "mavstealth.Violation",
+    FLOWN_SUMMARY: "mavstealth.SimSummary",
     UPLOAD_RESULTS: "mavstealth.UploadResult",
     UPLOAD_SUMMARY: "mavstealth.UploadSummary",
 }
 TOPIC_PREFIX_SCHEMAS: dict[str, str] = {
     MISSIONS_PREFIX: "mavstealth.Mission",
     SIM_FIX_PREFIX: "foxglove.LocationFix",
+    FLOWN_FIX_PREFIX: "foxglove.LocationFix",
     MAVLINK_PREFIX: "mavstealth.MavlinkFrame",
 }
 

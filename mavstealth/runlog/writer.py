@@ -103,10 +103,12 @@ class RunLog:
         # MAVLink frames queue here and are written by the background thread: a link's hot
         # path never waits for the writer's lock (held while a chunk is compressed).
         self._frames: collections.deque[FrameRecord] = collections.deque()
+        self._frame_observers: list[Callable[[FrameRecord], Iterable[LogMessage]]] = []
         self.start_time_ns: int | None = None
         self.message_count = 0
         self.frame_count = 0
         self.dropped_frames = 0
+        self.observer_errors = 0
         self.status: RunStatus | None = None
         self.exit_code: int | None = None
         self._failure: RunLogError | None = None  # the file system refused a write
@@ -264,13 +266,29 @@ class RunLog:
                 return
 
     def _drain_frames(self) -> None:
-        """Write every queued frame (caller holds the lock)."""
+        """Write every queued frame and what the frame observers make of it (caller holds the lock)."""
         while self._frames:
             rec = self._frames.popleft()
             try:
                 self.log_frame(rec)
             except Exception:
                 self.dropped_frames += 1
+                continue
+            self._observe(rec)
+
+    def _observe(self, rec: FrameRecord) -> None:
+        for observe in self._frame_observers:
+            try:
+                self.write_messages(observe(rec))
+            except Exception:  # a decoder's fault must not cost the frames
+                with self._lock:
+                    self.observer_errors += 1
+
+    def add_frame_observer(self, observe: Callable[[FrameRecord], Iterable[LogMessage]]) -> None:
+        """Also write ``observe(frame)``'s messages for every MAVLink frame, as the frames are
+        written (the background thread, every 0.2 s; e.g. ``runlog.flown_track.FlownTrackStream.on_frame``)."""
+        with self._lock:
+            self._frame_observers.append(observe)
 
     @property
     def closed(self) -> bool:
@@ -379,6 +397,8 @@ class RunLog:
                 except Exception:
                     with self._lock:
                         self.dropped_frames += 1
+                    return
+                self._observe(rec)
 
             return sink
 

@@ -419,6 +419,7 @@ def check_flown(plan: Plan, scenario: Scenario, missions: Sequence[Mission], flo
         "separation": sep_verdict,
         "modes": modes,
         "reported_events": len(reported),
+        "t0_s": float(t0),  # t = 0 of the report on the log's clock (UTC or receive time: epoch seconds)
     }
     # a cell without a measurement is unknown, not a violation: its "no common window" goes
     unknown = {c for c, v in enumerate(verdicts) if v["verdict"] == "unknown"}

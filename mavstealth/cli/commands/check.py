@@ -3,7 +3,9 @@
 Reads ``DIR/plan.json`` and ``DIR/missions``, flies all UAVs together (``sim.core.checks.run_check``),
 prints a per-cell table (formation error against the tolerance, separation, planned vs
 achieved Pd), writes ``DIR/check.json`` and ``DIR/check.png`` and exits 1 when the formation
-tolerance or the separation is violated (3 when a mission did not finish).
+tolerance or the separation is violated (3 when a mission did not finish). ``--flown LOG``
+checks a recorded flight instead (``sim.core.flown.check_flown``): verdicts per cell, exit 0 /
+1 / 3 for pass / a measured violation / not everything measured.
 """
 
 from __future__ import annotations
@@ -34,7 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "together), check each UAV's formation error in every held cell segment against the scenario's "
         "tolerance (lambda/10 by default), the minimum separation at every step, and the Pd achieved "
         "from the simulated positions next to the planned one. Writes DIR/check.json and DIR/check.png. "
-        "Exit status: 0 pass, 1 tolerance or separation violated, 2 bad input, 3 a mission did not finish.",
+        "Exit status: 0 pass, 1 tolerance or separation violated, 2 bad input, 3 a mission did not finish. "
+        "With --flown: each cell's verdict is pass, fail or unknown with its reason (unknown: not flown within "
+        "the log, or the log ends inside its window); 0 every cell measured and passed, 1 a measured violation "
+        "(a cell over the tolerance, a separation below the minimum), 3 nothing failed but not everything was "
+        "measured (a partial flight), 2 bad input.",
     )
     p.add_argument("dir", metavar="DIR", help="plan directory: plan.json and missions/")
     add_disturbance_arguments(p)
@@ -55,7 +61,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="check a flown log instead of flying the sim, with the same monitors, truth and report: "
                    "a run log RUN.mcap (`upload --start --log RUN.mcap --record S`), or ArduPilot SITL dataflash "
                    "logs (.BIN, repeatable, or a `sitl serve` working directory: SIM2 truth, vehicles by "
-                   "MAV_SYSID, clocks aligned at the switch to AUTO)")
+                   "MAV_SYSID, clocks aligned at the switch to AUTO). Held windows from the time-keeping's own "
+                   "events (MSTK), else MISSION_ITEM_REACHED, else the track crossing the entry/exit waypoints; the "
+                   "formation error on the common clock and per-vehicle aligned, per cell and pair")
     p.add_argument("--flown-hz", type=finite_float(0.0, MAX_RATE_HZ, low_open=True), default=10.0,
                    help="with --flown: the common time grid the positions are resampled onto (default 10 Hz)")
     p.add_argument("--json", metavar="PATH", help="report path (default DIR/check.json)")

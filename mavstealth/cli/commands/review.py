@@ -23,7 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "telemetry (`run --upload ... --record S`, `upload --start --log RUN.mcap --record S`) is also checked "
         "as a flown log against its plan (formation error against the tolerance, separation, achieved Pd, as "
         "`check --flown`): the plan of --plan DIR, or of the log's own directory. A truncated or damaged file "
-        "gets an error line and a review of whatever could be read (exit status 2).",
+        "gets an error line and a review of whatever could be read (exit status 2). Every verdict is pass, FAIL or "
+        "unknown (no measurement behind it: e.g. cells a partial flight did not reach); a flown log's verdicts come "
+        "per cell with their reason. Exit status: 0 the review was printed (whatever its verdicts: `check DIR "
+        "--flown RUN.mcap` exits by them), 2 a damaged or truncated file or bad input.",
     )
     p.add_argument("run_log", metavar="RUN.mcap", help="the run log")
     p.add_argument("--plot", metavar="DIR", help="write PNG figures into DIR")

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import sys
 import threading
+from pathlib import Path
 
 from mavstealth.io.atomic import atomic_write_text
-from mavstealth.model.errors import LinkError
+from mavstealth.model.errors import LinkError, MavstealthError
 from mavstealth.cli.commands import COMMANDS
 from mavstealth.cli.options import finite_float, int_in
 
@@ -189,7 +190,50 @@ def _open_log(args, missions):
     log = RunLog(args.log).open()
     log.write_run_metadata(command="upload", argv=sys.argv)
     log.write_messages(mission_messages(missions, log.now_ns()))
+    if args.record:  # the flight's Foxglove channels, decoded from the telemetry as it arrives
+        from mavstealth.runlog.flown_track import stream_for_missions
+
+        plan = _plan_of(args.dir)
+        log.add_frame_observer(stream_for_missions(missions, plan[1] if plan else None).on_frame)
     return log
+
+
+def _plan_of(directory):
+    """``(plan, scenario, missions)`` of a plan directory, or None when ``directory`` is only missions."""
+    from mavstealth.io.plan_dir import read_plan_dir
+
+    if not (Path(directory) / "plan.json").is_file():
+        return None
+    try:
+        return read_plan_dir(directory)
+    except MavstealthError:
+        return None
+
+
+def _write_flown_check(args, log) -> None:
+    """The recorded flight's check (as ``check --flown``) on ``/flown/cells``, ``/flown/violations``,
+    ``/flown/summary``, from the log written so far; a flight that cannot be checked gets a log line."""
+    from mavstealth.runlog.flown import flown_from_contents
+    from mavstealth.runlog.flown_track import flown_check_messages
+    from mavstealth.runlog.foxglove import LogLevel
+    from mavstealth.runlog.review import read_run_log
+    from sim.core.flown import check_flown
+
+    plan = _plan_of(args.dir)
+    if plan is None:
+        log.log(LogLevel.INFO, f"flown: {args.dir} holds no plan.json: the recorded flight is not checked "
+                               f"(`mavstealth check DIR --flown {args.log}`)")
+        return
+    log.flush()
+    try:
+        contents = read_run_log(args.log)
+        report, _, _ = check_flown(*plan, flown_from_contents(contents, args.log),
+                                   aligned=flown_from_contents(contents, args.log, clock="vehicle"))
+    except (MavstealthError, KeyError, ValueError) as exc:
+        log.log(LogLevel.WARNING, f"flown: the recorded flight was not checked: {exc}")
+        return
+    epoch_ns = int(round(report.stats["flown"]["t0_s"] * 1e9))  # the common clock is UTC or receive time
+    log.write_messages(flown_check_messages(report, epoch_ns=epoch_ns, time_ns=log.now_ns()))
 
 
 def _upload_options(args, all_missions, key, timing, verify_mode, log):
@@ -279,6 +323,8 @@ def _write_outputs(args, report, fleet, log) -> None:
         from mavstealth.runlog.messages import UploadResult, upload_messages
         from mavstealth.runlog.writer import RunStatus
         frames = log.write_queued_frames()
+        if args.record and report.ok:
+            _write_flown_check(args, log)
         log.write_messages(upload_messages([UploadResult(r.vehicle, r.connection, r.sysid, r.items, r.retries or 0,
                                                          r.seconds, bool(r.verified), r.ok, r.error or "")
                                             for r in report.results],
