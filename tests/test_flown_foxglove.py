@@ -64,7 +64,8 @@ def test_a_recorded_flight_has_the_foxglove_channels_of_the_sim_log(tmp_path, cl
     for n in names:
         fixes = by_topic[rs.FLOWN_FIX_PREFIX + n]
         assert len(fixes) > 50 and all(m["frame_id"] == n for _, m in fixes)
-    for topic in (rs.FLOWN_TF, rs.FLOWN_SWARM, rs.FLOWN_SEPARATION, rs.FLOWN_CELLS, rs.FLOWN_SUMMARY):
+    for topic in (rs.FLOWN_TF, rs.FLOWN_SWARM, rs.FLOWN_SEPARATION, rs.FLOWN_FORMATION, rs.FLOWN_CELLS,
+                  rs.FLOWN_SUMMARY):
         assert by_topic.get(topic), (topic, sorted(by_topic))
     # every Foxglove channel registers the official file verbatim; every message validates against it
     files = {p.stem: p.read_bytes() for p in VENDORED.glob("*.json")}
@@ -83,7 +84,7 @@ def test_a_recorded_flight_has_the_foxglove_channels_of_the_sim_log(tmp_path, cl
             v = jsonschema.Draft7Validator(json.loads(schemas[topic].data))
             for _, m in msgs[:200]:
                 v.validate(m)
-    assert seen == {"foxglove.LocationFix", "foxglove.FrameTransform", "foxglove.SceneUpdate"}
+    assert seen >= {"foxglove.LocationFix", "foxglove.FrameTransform", "foxglove.SceneUpdate"}
     # decoded as the telemetry arrived: the fixes sit at the receive times of the positions they carry
     frames = [(t, m["fields"]) for t, m in by_topic["/mavlink/" + names[0]]
               if m["msg_name"] == "GLOBAL_POSITION_INT" and m["direction"] == "received"]
@@ -93,6 +94,14 @@ def test_a_recorded_flight_has_the_foxglove_channels_of_the_sim_log(tmp_path, cl
     # the formation: one sphere per vehicle about the centroid the transform places
     last_scene = by_topic[rs.FLOWN_SWARM][-1][1]
     assert len(last_scene["entities"][0]["spheres"]) == len(missions)
+    # the formation as it flew, in the held windows of both cells: error per vehicle and pair
+    formation = [m for _, m in by_topic[rs.FLOWN_FORMATION]]
+    assert {m["cell"] for m in formation} == set(range(len(plan.cells)))
+    assert all(len(m["pair_error_m"]) == len(names) * (len(names) - 1) // 2 for m in formation)
+    # (the picture as received: each vehicle's latest fix moved on by its velocity to the newest
+    # frame's time; the receive jitter times the time factor 8 is in it, decimetres, the check is
+    # the measurement)
+    assert all(m["max_m"] < 5.0 and m["behind"] in names for m in formation), [m["max_m"] for m in formation]
     # the per-cell check of the whole recorded flight: the sim's verdict on these missions
     cells = [m for _, m in by_topic[rs.FLOWN_CELLS]]
     assert [c["k"] for c in cells] == list(range(len(plan.cells)))

@@ -50,6 +50,8 @@ FLOWN_FIX_PREFIX = "/flown/fix/"  # + vehicle name: foxglove.LocationFix
 FLOWN_SWARM = "/flown/swarm"  # foxglove.SceneUpdate: the vehicles about their centroid (frame "swarm")
 FLOWN_TF = "/flown/tf"  # foxglove.FrameTransform world -> swarm
 FLOWN_SEPARATION = "/flown/separation"
+FLOWN_FORMATION = "/flown/formation"  # mavstealth.FlownFormation: per-vehicle and per-pair error in a held window
+FLOWN_LOG = "/flown/log"  # foxglove.Log: alerts (tolerance, separation, the vehicles' warnings, mode changes)
 FLOWN_CELLS = "/flown/cells"  # the check of the recorded flight, per cell (at the end of the recording)
 FLOWN_VIOLATIONS = "/flown/violations"
 FLOWN_SUMMARY = "/flown/summary"
@@ -274,6 +276,24 @@ SEPARATION_SCHEMA = _obj("mavstealth.Separation", "Smallest 3D distance between 
     "ok": _bool("min_m >= required_m"),
 })
 
+FLOWN_FORMATION_SCHEMA = _obj("mavstealth.FlownFormation",
+                              "A recorded flight's formation in a held window, from the latest telemetry of each "
+                              "vehicle brought to one instant by its reported velocity (the picture, not the check)", {
+    "timestamp": _time(),
+    "cell": _int("Planned cell being held (index along the path)"),
+    "vehicles": _arr({"type": "string"}, "Vehicle names, in the order of the arrays"),
+    "error_m": _nums("Per-vehicle formation error about the centroid against the planned offsets, m"),
+    "along_m": _nums("Per-vehicle along-track part of it (positive: ahead of its slot), m"),
+    "pairs": _arr(_ints("Two vehicle indices") | {"minItems": 2, "maxItems": 2}, "Every pair (i, j), i < j"),
+    "pair_error_m": _nums("Per pair, |(p_j - p_i) - (planned_j - planned_i)|, m"),
+    "max_m": _num("Largest per-vehicle error, m"),
+    "worst_pair": _ints("The pair with the largest error") | {"minItems": 2, "maxItems": 2},
+    "worst_pair_m": _num("Its error, m"),
+    "tolerance_m": _num("Tolerance (lambda/10 by default), m: draw it as the limit line"),
+    "behind": {"type": "string", "description": "The vehicle furthest behind its slot (most negative along_m)"},
+    "behind_m": _num("Its along-track error, m"),
+})
+
 VIOLATION_SCHEMA = _obj("mavstealth.Violation", "A tolerance or separation violation found by the sim", {
     "timestamp": _time(),
     "t_s": _num("Sim time, s"),
@@ -364,6 +384,7 @@ MAVSTEALTH_SCHEMAS: dict[str, dict[str, Any]] = {
         PLAN_SUMMARY_SCHEMA, RADARS_SCHEMA, DETECTION_MAP_SCHEMA, PLANNED_CELL_SCHEMA, CONVERGENCE_SCHEMA,
         MISSION_SCHEMA, FORMATION_ERROR_SCHEMA, SEPARATION_SCHEMA, VIOLATION_SCHEMA, CELL_CHECK_SCHEMA,
         SIM_SUMMARY_SCHEMA, MAVLINK_FRAME_SCHEMA, UPLOAD_RESULT_SCHEMA, UPLOAD_SUMMARY_SCHEMA,
+        FLOWN_FORMATION_SCHEMA,
     )
 }
 
@@ -388,6 +409,8 @@ TOPIC_SCHEMAS: dict[str, str] = {
     FLOWN_SWARM: "foxglove.SceneUpdate",
     FLOWN_TF: "foxglove.FrameTransform",
     FLOWN_SEPARATION: "mavstealth.Separation",
+    FLOWN_FORMATION: "mavstealth.FlownFormation",
+    FLOWN_LOG: "foxglove.Log",
     FLOWN_CELLS: "mavstealth.CellCheck",
     FLOWN_VIOLATIONS: "mavstealth.Violation",
     FLOWN_SUMMARY: "mavstealth.SimSummary",

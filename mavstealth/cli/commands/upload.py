@@ -194,7 +194,7 @@ def _open_log(args, missions):
         from mavstealth.runlog.flown_track import stream_for_missions
 
         plan = _plan_of(args.dir)
-        log.add_frame_observer(stream_for_missions(missions, plan[1] if plan else None).on_frame)
+        log.add_frame_observer(stream_for_missions(missions, *(plan[1::-1] if plan else ())).on_frame)
     return log
 
 
