@@ -548,6 +548,8 @@ class CheckReport:
     def battery_ok(self) -> bool:
         """No low or critical battery failsafe during the flight."""
         return not (self.battery and self.battery["events"])
+    # a flown log's own status (sim.core.flown): a measured violation fails even a partial flight
+    status_override: int | None = None
 
     @property
     def formation_ok(self) -> bool:
@@ -575,6 +577,8 @@ class CheckReport:
 
     @property
     def status(self) -> int:
+        if self.status_override is not None:
+            return ExitStatus(self.status_override)
         if not self.completed:
             return ExitStatus.INCOMPLETE
         ok = self.formation_ok and self.separation_ok and self.fence_ok and self.battery_ok

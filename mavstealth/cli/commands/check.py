@@ -3,7 +3,9 @@
 Reads ``DIR/plan.json`` and ``DIR/missions``, flies all UAVs together (``sim.core.checks.run_check``),
 prints a per-cell table (formation error against the tolerance, separation, planned vs
 achieved Pd), writes ``DIR/check.json`` and ``DIR/check.png`` and exits 1 when the formation
-tolerance or the separation is violated (3 when a mission did not finish).
+tolerance or the separation is violated (3 when a mission did not finish). ``--flown LOG``
+checks a recorded flight instead (``sim.core.flown.check_flown``): verdicts per cell, exit 0 /
+1 / 3 for pass / a measured violation / not everything measured.
 """
 
 from __future__ import annotations
@@ -34,7 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "together), check each UAV's formation error in every held cell segment against the scenario's "
         "tolerance (lambda/10 by default), the minimum separation at every step, and the Pd achieved "
         "from the simulated positions next to the planned one. Writes DIR/check.json and DIR/check.png. "
-        "Exit status: 0 pass, 1 tolerance or separation violated, 2 bad input, 3 a mission did not finish.",
+        "Exit status: 0 pass, 1 tolerance or separation violated, 2 bad input, 3 a mission did not finish. "
+        "With --flown: each cell's verdict is pass, fail or unknown with its reason (unknown: not flown within "
+        "the log, or the log ends inside its window); 0 every cell measured and passed, 1 a measured violation "
+        "(a cell over the tolerance, a separation below the minimum), 3 nothing failed but not everything was "
+        "measured (a partial flight), 2 bad input.",
     )
     p.add_argument("dir", metavar="DIR", help="plan directory: plan.json and missions/")
     add_disturbance_arguments(p)
@@ -55,7 +61,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="check a flown log instead of flying the sim, with the same monitors, truth and report: "
                    "a run log RUN.mcap (`upload --start --log RUN.mcap --record S`), or ArduPilot SITL dataflash "
                    "logs (.BIN, repeatable, or a `sitl serve` working directory: SIM2 truth, vehicles by "
-                   "MAV_SYSID, clocks aligned at the switch to AUTO)")
+                   "MAV_SYSID, clocks aligned at the switch to AUTO). Held windows from the time-keeping's own "
+                   "events (MSTK), else MISSION_ITEM_REACHED, else the track crossing the entry/exit waypoints; the "
+                   "formation error on the common clock and per-vehicle aligned, per cell and pair")
     p.add_argument("--flown-hz", type=finite_float(0.0, MAX_RATE_HZ, low_open=True), default=10.0,
                    help="with --flown: the common time grid the positions are resampled onto (default 10 Hz)")
     p.add_argument("--json", metavar="PATH", help="report path (default DIR/check.json)")
@@ -132,7 +140,18 @@ def print_report(report, console: Console, max_rows: int = 80) -> None:
                 f"{v.size_m:.3f} m" if math.isfinite(v.size_m) else "")
             console.print(f"  {v.kind:10s} {where:9s} {who:8s} t {v.t_start_s:9.2f}-{v.t_end_s:9.2f} s "
                           f"max {size} at {v.t_max_s:.2f} s {v.detail}")
-    verdict = "PASS" if report.status == 0 else "FAIL"
+    fl = report.stats.get("flown") if report.disturbance.startswith("flown: ") else None
+    if fl:
+        from mavstealth.runlog.review import _render_held, flown_section
+
+        section, _ = flown_section(report, plan_dir="")
+        _render_held(section, console, max_rows)
+        tol, sep = fl["tolerance"], fl["separation"]
+        verdict = {0: "PASS", 1: "FAIL", 3: "UNKNOWN"}.get(int(report.status), "FAIL")
+        console.print(f"[bold]{verdict}[/bold] (exit status {int(report.status)}): formation {tol['verdict']} "
+                      f"({tol['reason']}); separation {sep['verdict']} ({sep['reason']})")
+        return
+    verdict = "PASS" if report.status == 0 else ("INCOMPLETE" if report.status == 3 else "FAIL")
     console.print(f"[bold]{verdict}[/bold]: formation {'ok' if report.formation_ok else 'violated'}, "
                   f"separation {'ok' if report.separation_ok else 'violated'}")
 
@@ -291,15 +310,20 @@ def _check_flown(args, plan, scenario, missions, console, json_path, png_path) -
     from sim.core.flown import check_flown
 
     if len(args.flown) == 1 and str(args.flown[0]).endswith(".mcap"):
-        from mavstealth.runlog.flown import flown_from_run_log
+        from mavstealth.runlog.flown import flown_from_contents
+        from mavstealth.runlog.review import read_run_log
 
-        flown = flown_from_run_log(args.flown[0])
+        contents = read_run_log(args.flown[0])
+        flown = flown_from_contents(contents, args.flown[0])
+        aligned = flown_from_contents(contents, args.flown[0], clock="vehicle")
     else:
+        aligned = None
         from mavstealth.io.dataflash import find_logs, flown_from_dataflash
 
         flown = flown_from_dataflash([log for p in args.flown for log in find_logs(p)], missions)
     try:
-        report, formation, separation = check_flown(plan, scenario, missions, flown, sample_hz=args.flown_hz)
+        report, formation, separation = check_flown(plan, scenario, missions, flown, sample_hz=args.flown_hz,
+                                                    aligned=aligned)
     except (KeyError, ValueError) as exc:
         raise MissionFileError(f"--flown {args.flown}: {exc.args[0] if exc.args else exc}") from None
     print_report(report, console, args.max_rows)
