@@ -21,11 +21,10 @@ def change_summary(report, plan) -> str:
     text = (f"{len(between)} between cells, max Pd {worst:.3g} {kind} ({max(c.pd_ideal for c in between):.3g} ideal), "
             f"{sum(p > held for p in pd)} above the held segments' max Pd {held:.3g}; flight max Pd "
             f"{max(worst, held):.3g} (held and changes)")
-    schedule = getattr(report, "schedule", None)
+    schedule = plan.schedule  # recorded by the schedule (also in a plan read back from plan.json)
     if schedule is not None:
-        kept = sum(s == "planner" for s in schedule.sources)
-        text += (f"; formations: {kept} of {len(schedule.sources)} cells the planner's, the rest its "
-                 f"continuation along the path")
+        text += (f"; formations: {schedule.planner_cells} of {len(schedule.sources)} cells the planner's, the rest "
+                 f"its continuation along the path")
     return text
 
 

@@ -531,11 +531,14 @@ def report_summary(report) -> dict[str, Any]:
 
 
 def write_missions_for_plan(out_dir: str | Path, plan, scenario, autopilot: Autopilot | str = Autopilot.ARDUPILOT,
-                            **options):
+                            *, write_plan_file: bool = True, **options):
     """Build the missions of ``plan`` and write ``OUT_DIR/missions/`` atomically.
 
     ``options`` go to :func:`mavstealth.missions.build.build_missions` (``sysid_base``,
     ``allow_precision_m``, ``final``, ...). Nothing is written if generation fails.
+    ``write_plan_file``: also write ``OUT_DIR/plan.json`` as flown (the chosen formations, the
+    schedule and the changes priced), as ``plan`` and ``run`` do once; ``mavstealth missions``
+    passes False: it never rewrites the plan it was given.
 
     Returns
     -------
@@ -547,12 +550,15 @@ def write_missions_for_plan(out_dir: str | Path, plan, scenario, autopilot: Auto
     plan = report.plan if report.plan is not None else plan  # as flown (missions.schedule)
     write_mission_dir(out_dir, report.missions, summary=report_summary(report),
                       cruise_speed_m_s=scenario.swarm.cruise_speed_m_s)
-    if report.changes or report.schedule is not None:  # as flown, with the changes priced (plan.json "changes")
-        from dataclasses import replace
+    from dataclasses import replace
 
+    from mavstealth.missions.exposure import plan_changes
+
+    # the plan as flown carries the changes of these missions, priced (plan.json "changes")
+    changes = plan_changes(plan, scenario, report.changes, report.change_path) if report.changes else None
+    report = replace(report, plan=replace(plan, changes=changes))
+    if write_plan_file and (report.changes or report.schedule is not None):
         from mavstealth.io.plan_file import PLAN_FILE_NAME, write_plan
-        from mavstealth.missions.exposure import plan_changes
 
-        changes = plan_changes(plan, scenario, report.changes, report.change_path) if report.changes else None
-        write_plan(Path(out_dir) / PLAN_FILE_NAME, replace(plan, changes=changes))
+        write_plan(Path(out_dir) / PLAN_FILE_NAME, report.plan if report.plan is not None else plan)
     return report

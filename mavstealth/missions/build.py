@@ -394,8 +394,12 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
 
 
 def _schedule(plan: Plan, scenario: Scenario, opts: MissionOptions) -> Schedule | None:
-    """The formation schedule of a stealth plan with synthesized cells (None: nothing to choose)."""
+    """The formation schedule of a stealth plan with synthesized cells (None: nothing to choose, or
+    chosen already: a plan carrying ``plan.schedule`` is flown as it is, so that its missions rebuilt
+    from plan.json are those built when it was planned)."""
     if plan is None or plan.mode is not PlanMode.STEALTH or len(plan.cells) < 2 or not any(c.radars for c in plan.cells):
+        return None
+    if plan.schedule is not None:
         return None
     _check_inputs(plan, scenario, opts)
     return schedule_formations(plan, scenario, _change_cost(plan, scenario, opts), iterations=opts.schedule_iterations)

@@ -42,7 +42,7 @@ from typing import Callable
 import numpy as np
 
 from mavstealth.model.errors import SynthesisError
-from mavstealth.model.plan import PathPd, Plan, PlannedCell, PlanMetrics, PdKind, RadarPd
+from mavstealth.model.plan import PathPd, Plan, PlannedCell, PlanMetrics, PlanSchedule, PdKind, RadarPd
 from mavstealth.model.scenario import FormationMethod, Scenario
 from mavstealth.physics import detection, formation, geodesy, scattering, threat
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
@@ -330,9 +330,11 @@ def schedule_formations(plan: Plan, scenario: Scenario, change_cost: ChangeCost,
     bottleneck, _ = _dp(held, edges, None)
     total, choice = _dp(held, edges, bottleneck * (1 + 1e-9) + 1e-15)
     planner_max = max(float(h[0]) for h in held)
-    flown = flown_plan(plan, scenario, [cands[k][j] for k, j in enumerate(choice)])
-    return Schedule(plan=flown, sources=tuple(cands[k][j].source for k, j in enumerate(choice)),
-                    max_pd=bottleneck, cumulative_pd=float(-np.expm1(-total)), planner_max_pd=planner_max,
+    sources = tuple(cands[k][j].source for k, j in enumerate(choice))
+    cumulative = float(-np.expm1(-total))
+    flown = replace(flown_plan(plan, scenario, [cands[k][j] for k, j in enumerate(choice)]),
+                    schedule=PlanSchedule(sources, planner_max, float(bottleneck), cumulative))
+    return Schedule(plan=flown, sources=sources, max_pd=bottleneck, cumulative_pd=cumulative, planner_max_pd=planner_max,
                     candidates=sum(len(r) for r in cands), changes_priced=priced,
                     seconds=time.perf_counter() - t0)
 

@@ -400,6 +400,39 @@ class PlanChanges:
 
 
 @dataclass(frozen=True)
+class PlanSchedule:
+    """Which formation flies in each cell, once ``missions.schedule`` has chosen them.
+
+    ``sources`` per cell (``planner``, ``forward``, ``backward``: ``missions.schedule.SOURCES``);
+    ``planner_max_pd`` the held cells' largest Pd with the planner's own formations; ``max_pd`` /
+    ``cumulative_pd`` the schedule's objective (held cells and changes as it priced them), in the
+    plan's Pd kind. A plan carrying it is flown as it is: its cells already hold the chosen
+    formations, and scheduling them again would choose among other candidates (issue 21: a second
+    ``mavstealth missions`` printed "31 of 40 cells the planner's" where the first had 23).
+    ``plan.json``: the optional ``"schedule"`` object (absent: the cells hold what they were
+    planned with and nothing was chosen).
+    """
+
+    sources: tuple[str, ...]
+    planner_max_pd: float
+    max_pd: float
+    cumulative_pd: float
+
+    @property
+    def planner_cells(self) -> int:
+        return sum(s == "planner" for s in self.sources)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"sources": list(self.sources), "planner_max_pd": self.planner_max_pd, "max_pd": self.max_pd,
+                "cumulative_pd": self.cumulative_pd}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "PlanSchedule":
+        return cls(tuple(str(s) for s in d["sources"]), _num(d["planner_max_pd"]), _num(d["max_pd"]),
+                   _num(d["cumulative_pd"]))
+
+
+@dataclass(frozen=True)
 class Plan:
     """A planned swarm trajectory.
 
@@ -416,6 +449,7 @@ class Plan:
     metrics: PlanMetrics | None = None
     convergence: tuple[float, ...] = ()  # ant colony best cost per iteration
     changes: PlanChanges | None = None  # the missions' formation changes, once they are laid out
+    schedule: PlanSchedule | None = None  # how the cells' formations were chosen (None: as planned)
 
     def __post_init__(self):
         try:
@@ -434,7 +468,8 @@ def _cell_to_dict(c: PlannedCell) -> dict[str, Any]:
         "ix": c.ix,
         "iy": c.iy,
         "center_m": list(c.center_m),
-        "offsets_m": c.offsets_m.round(6).tolist(),
+        "offsets_m": c.offsets_m.tolist(),  # full float64 (repr reads back exactly): the missions rebuilt
+        # from the file are those built from the plan in memory (rounded to 1 um they were not)
         "phase_bits": c.phase_bits.tolist(),
         "pd_stealth": c.pd_stealth,
         "pd_stealth_expected": c.pd_stealth_expected,
@@ -512,7 +547,8 @@ def plan_to_dict(plan: Plan) -> dict[str, Any]:
         "convergence": list(plan.convergence),
         "cells": [_cell_to_dict(c) for c in plan.cells],
         "scenario_toml": plan.scenario_toml,
-    } | ({} if plan.changes is None else {"changes": plan.changes.to_dict()})
+    } | ({} if plan.changes is None else {"changes": plan.changes.to_dict()}) | (
+        {} if plan.schedule is None else {"schedule": plan.schedule.to_dict()})
 
 
 def plan_from_dict(d: dict[str, Any]) -> Plan:
@@ -526,6 +562,9 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
         if not cells:
             raise ValueError("cells: a plan needs at least one cell")
         metrics = d.get("metrics") or None
+        schedule = None if d.get("schedule") is None else PlanSchedule.from_dict(d["schedule"])
+        if schedule is not None and len(schedule.sources) != len(cells):
+            raise ValueError(f"schedule.sources: {len(schedule.sources)} entries for {len(cells)} cells (one per cell)")
         return Plan(
             scenario_name=str(d["scenario_name"]),
             scenario_toml=str(d["scenario_toml"]),
@@ -534,6 +573,7 @@ def plan_from_dict(d: dict[str, Any]) -> Plan:
             metrics=None if metrics is None else PlanMetrics.from_dict(metrics),
             convergence=tuple(float(x) for x in d.get("convergence", ())),
             changes=None if d.get("changes") is None else PlanChanges.from_dict(d["changes"]),
+            schedule=schedule,
         )
     except (KeyError, TypeError, IndexError) as exc:
         raise ValueError(f"malformed plan: {exc!r}") from exc

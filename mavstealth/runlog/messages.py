@@ -30,6 +30,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from mavstealth import __version__
+from mavstealth.model.figures import named_figures
 from mavstealth.model.frame_record import FrameRecord
 from mavstealth.model.mission_item import Mission
 from mavstealth.model.plan import Plan, PlannedCell
@@ -353,6 +354,7 @@ def _plan_summary(plan: Plan, paths: Sequence[Plan], scenario: Scenario, time_ns
         "tolerance_m": float(scenario.swarm.tolerance_m),
         "required_tolerance_m": min(required) if required else None,
         "metrics": jsonable(plan.metrics),
+        "figures": named_figures(plan).to_dict(),  # the named figures every command prints
         "paths": [{
             "mode": p.mode,
             "cells": [[int(c.ix), int(c.iy)] for c in p.cells],

@@ -391,6 +391,7 @@ def _plan_section(c: RunLogContents, anomalies: list[str]) -> dict[str, Any]:
         "tolerance_m": s.get("tolerance_m"),
         "required_tolerance_m": s.get("required_tolerance_m"),
         "metrics": s.get("metrics", {}),
+        "figures": s.get("figures"),
         "metrics_table": metrics_table(s.get("metrics", {}),
                                        {p.get("mode"): p.get("metrics") or {} for p in s.get("paths", [])}),
         "paths": [{"mode": p.get("mode"), "length_km": p.get("length_km"), "cells": len(p.get("cells", []))}
@@ -650,6 +651,13 @@ def _render_plan(review: dict[str, Any], console: Any, max_cells: int) -> None:
         table.add_row(metric, *[_fmt(row.get(m)) for m in modes])
     if modes:
         console.print(table)
+    if plan.get("figures"):  # the named figures, as `plan`, `run` and `check` print them
+        from mavstealth.model.figures import NamedFigures, figures_text
+
+        try:
+            console.print(figures_text(NamedFigures.from_dict(plan["figures"])))
+        except (KeyError, TypeError):
+            console.print("  named figures: not readable in this log (another version's record)")
     for p in plan.get("paths", []):
         console.print(f"  {p['mode']} path: {p['cells']} cells, {_fmt(p['length_km'])} km through the cell centres")
     conv = plan.get("convergence", {})

@@ -123,6 +123,8 @@ PLAN_SUMMARY_SCHEMA = _obj("mavstealth.PlanSummary", "What was planned: the path
     "tolerance_m": _num("Configured positioning tolerance (ball radius), m"),
     "required_tolerance_m": _num_or_null("Tightest tolerance any planned cell needs to keep its suppression within 1 dB, m"),
     "metrics": _FREE_OBJECT | {"description": "Plan.metrics verbatim: path metrics in both modes, ACO gap"},
+    "figures": _FREE_OBJECT | {"description": "The named Pd figures (mavstealth.model.figures.NamedFigures): ideal, "
+                               "expected, flight max, cumulative, baseline"},
     "paths": _arr(_obj("mavstealth.PlannedPath", "A planned cell path", {
         "mode": _str("Cost the path was planned with"),
         "cells": _arr(_ints("ix, iy") | {"minItems": 2, "maxItems": 2}, "Cells in flight order"),
@@ -131,7 +133,7 @@ PLAN_SUMMARY_SCHEMA = _obj("mavstealth.PlanSummary", "What was planned: the path
     }), "The logged plan first, then any alternative plans (e.g. the baseline)"),
     "start_km": _nums("Start point x, y, km") | {"minItems": 2, "maxItems": 2},
     "goal_km": _nums("Goal point x, y, km") | {"minItems": 2, "maxItems": 2},
-})
+}, optional=("figures",))  # absent in logs written before it
 
 RADARS_SCHEMA = _obj("mavstealth.Radars", "The scenario's radars", {
     "timestamp": _time(),

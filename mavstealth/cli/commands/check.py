@@ -224,6 +224,9 @@ def run(args: argparse.Namespace) -> int:
     if epoch.tzinfo is None:
         epoch = epoch.replace(tzinfo=dt.timezone.utc)
     console = Console()
+    from mavstealth.model.figures import figures_text
+
+    console.print(figures_text(plan))  # the plan's named figures, as `plan` and `run` print them
     if args.flown:
         return _check_flown(args, plan, scenario, missions, console, json_path, png_path)
     planned = max(max(m.metadata.get("arrival_s", [0.0]) or [0.0]) for m in missions)

@@ -60,9 +60,30 @@ def run(args: argparse.Namespace) -> int:
     from mavstealth.io.plan_file import check_plan_cells
 
     check_plan_cells(plan, scenario, plan_dir / "plan.json")
+    # plan.json holds the formations that fly (chosen by the schedule when `plan` / `run` wrote it,
+    # plan.schedule): they are flown as they are and the file is never rewritten (issue 21)
     report = write_missions_for_plan(
         plan_dir, plan, scenario, autopilot=args.autopilot, sysid_base=args.sysid_base,
-        allow_precision_m=args.allow_precision_m, final=args.final,
+        allow_precision_m=args.allow_precision_m, final=args.final, write_plan_file=False,
+        formation_schedule=False,
     )
     print_mission_report(report, plan_dir)
+    from mavstealth.model.figures import figures_text
+
+    print(figures_text(report.plan))
+    print(record_agreement(plan, report))
     return 0
+
+
+def record_agreement(plan, report) -> str:
+    """One line: whether the rebuilt missions' changes are those plan.json records."""
+    rebuilt = report.plan.changes if report.plan is not None else None
+    if rebuilt is None:
+        return "formation changes: none priced"
+    if plan.changes is None:
+        return ("formation changes: plan.json records none (written before they were priced, or by the planner "
+                "alone): the figures above are these missions'")
+    if rebuilt.to_dict() == plan.changes.to_dict():
+        return "formation changes: exactly as plan.json records them (the missions `plan` / `run` built)"
+    return (f"formation changes: flight max Pd {rebuilt.flight_max_pd:.4g} here, {plan.changes.flight_max_pd:.4g} "
+            "in plan.json (built with other mission options, or by another version): plan.json is left as it is")

@@ -90,7 +90,8 @@ def summary_table(outcome) -> Table:
         t.add_column(col, justify=just)
     ps, pb = PAPER_TABLE1["stealth"], PAPER_TABLE1["baseline"]
     t.add_row("length (km)", f"{s.length_km:.1f}", f"{b.length_km:.1f}", f"{ps['length_km']}", f"{pb['length_km']}")
-    t.add_row(f"max Pd (planned: {s.planned_with} / baseline)", f"{s.max_pd:.4f}", f"{b.max_pd:.4f}",
+    t.add_row(f"max Pd, planner's formations, held cells ({s.planned_with} / baseline)", f"{s.max_pd:.4f}",
+              f"{b.max_pd:.4f}",
               f"{ps['max_pd']}", f"{pb['max_pd']}")
     t.add_row("mean Pd", f"{s.mean_pd:.4f}", f"{b.mean_pd:.4f}", f"{ps['mean_pd']}", f"{pb['mean_pd']}")
     t.add_row("cumulative 1-prod(1-P)", f"{s.cumulative_pd:.4f}", f"{b.cumulative_pd:.4f}", "", "")
@@ -213,4 +214,7 @@ def run(args: argparse.Namespace) -> int:
     from mavstealth.cli.range_table import range_table
 
     console.print(range_table(report.plan if report.plan is not None else outcome.stealth, scenario))
+    from mavstealth.model.figures import figures_text
+
+    console.print(figures_text(report.plan if report.plan is not None else outcome.stealth))
     return 0

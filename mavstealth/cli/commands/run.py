@@ -191,8 +191,10 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
             continue
         m = plan.metrics or {}
         figures = [f"{len(plan.cells)} cells"]
-        for key, label, fmt in (("length_km", "", "{:.1f} km"), ("max_pd", "max Pd ", "{:.3g}"),
-                                ("mean_pd", "mean Pd ", "{:.3g}"), ("cumulative_pd", "cumulative Pd ", "{:.3g}"),
+        kind = m.get("planned_with", "")
+        for key, label, fmt in (("length_km", "", "{:.1f} km"), ("max_pd", f"held max Pd ({kind}) ", "{:.3g}"),
+                                ("mean_pd", "mean Pd ", "{:.3g}"),
+                                ("cumulative_pd", "held cumulative Pd ", "{:.3g}"),
                                 ("aco_gap", "colony gap ", "{:.2%}")):
             v = m.get(key)
             if isinstance(v, (int, float)) and not isinstance(v, bool):
@@ -229,6 +231,10 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
     for name, path in outcome.files.items():
         table.add_row(name, path)
     console.print(table)
+    if outcome.plan is not None:  # the named figures, as every command prints them
+        from mavstealth.model.figures import figures_text
+
+        console.print(figures_text(outcome.plan))
     if outcome.plan is not None:  # the plan as flown (missions.schedule) once the missions are built
         from mavstealth.cli.range_table import range_table
 
