@@ -55,6 +55,15 @@ class NamedFigures:
         return cls(**out)
 
 
+def _field(x: Any, key: str, default: Any = math.nan) -> Any:
+    """``x.key`` or ``x[key]`` (metrics are a :class:`PlanMetrics` or, in older callers, a plain mapping)."""
+    if x is None:
+        return default
+    if isinstance(x, Mapping):
+        return x.get(key, default)
+    return getattr(x, key, default)
+
+
 def named_figures(plan: Plan) -> NamedFigures:
     """The figures of ``plan`` as its file records them (see the module docstring)."""
     m = plan.metrics
@@ -62,11 +71,13 @@ def named_figures(plan: Plan) -> NamedFigures:
     if plan.mode is PlanMode.BASELINE:
         kind = PdKind.BASELINE
     else:
-        kind = PdKind.IDEAL if m is None else (PdKind.IDEAL if m.planned_with is PdKind.BASELINE else m.planned_with)
+        kind = PdKind(str(_field(m, "planned_with", PdKind.IDEAL)))
+        kind = PdKind.IDEAL if kind is PdKind.BASELINE else kind
+    pd = _field(m, "pd", None) or {}
 
     def held(k: PdKind) -> float:
-        if m is not None and str(k) in m.pd:
-            return float(m.pd[k].max_pd)
+        if str(k) in pd:
+            return float(_field(pd[str(k)], "max_pd"))
         return max(c.pd_stealth_expected if k is PdKind.EXPECTED else c.pd_baseline if k is PdKind.BASELINE
                    else c.pd_stealth for c in cells)
 
@@ -76,12 +87,11 @@ def named_figures(plan: Plan) -> NamedFigures:
     if ch is not None:
         cumulative, with_changes = float(ch.cumulative_pd), True
     else:
-        cumulative = float(m.cumulative_pd) if m is not None else math.nan
-        with_changes = False
+        cumulative, with_changes = float(_field(m, "cumulative_pd")), False
     if plan.mode is PlanMode.BASELINE:
         baseline = own
     else:
-        baseline = float(m.other.max_pd) if m is not None and m.other is not None else math.nan
+        baseline = float(_field(_field(m, "other", None), "max_pd"))
     n_changes = sum(1 for c in ch.changes if c.from_cell >= 0 and c.to_cell >= 0) if ch is not None else 0
     return NamedFigures(mode=str(plan.mode), planned_with=str(kind), as_flown=plan.schedule is not None,
                         ideal_max_pd=held(PdKind.IDEAL), expected_max_pd=held(PdKind.EXPECTED),
