@@ -95,6 +95,7 @@ class RunOptions:
     seed: int | None = None
     autopilot: Autopilot = Autopilot.ARDUPILOT
     sim: bool = True
+    allow_precision_m: float | None = None  # the missions' explicit precision override (--allow-precision-m)
     sim_rate_hz: float = 50.0
     disturbance: DisturbanceConfig | None = None  # None: off
     sim_base_port: int = 14550
@@ -252,7 +253,8 @@ class RunJob:
         task = self.progress.add("missions (one per UAV, synchronized, collision-checked)", total=None)
         try:
             report = write_missions_for_plan(self.options.out_dir, out.plan, self.scenario,
-                                             autopilot=self.options.autopilot)
+                                             autopilot=self.options.autopilot,
+                                             allow_precision_m=self.options.allow_precision_m)
             if report.plan is not None:  # the formations as flown (missions.schedule): what the sim checks
                 out.plan = report.plan
         finally:  # the plan as flown, or the planner's when no missions could be built

@@ -48,7 +48,7 @@ def price_changes(plan: Plan, scenario: Scenario) -> tuple[float, float, float]:
     from mavstealth.missions.exposure import plan_changes
 
     report = build_missions(plan, scenario)
-    pc = plan_changes(report.plan or plan, scenario, report.changes, report.change_path)  # as flown (missions.schedule)
+    pc = plan_changes(report.plan or plan, scenario, report.changes, report.change_path, report.held_encoded_pd)  # as flown (missions.schedule)
     return float(pc.max_pd), float(pc.cumulative_pd), float(pc.held_max_pd)
 
 

@@ -555,7 +555,8 @@ def write_missions_for_plan(out_dir: str | Path, plan, scenario, autopilot: Auto
     from mavstealth.missions.exposure import plan_changes
 
     # the plan as flown carries the changes of these missions, priced (plan.json "changes")
-    changes = plan_changes(plan, scenario, report.changes, report.change_path) if report.changes else None
+    changes = (plan_changes(plan, scenario, report.changes, report.change_path, report.held_encoded_pd)
+               if report.changes else None)
     report = replace(report, plan=replace(plan, changes=changes))
     if write_plan_file and (report.changes or report.schedule is not None):
         from mavstealth.io.plan_file import PLAN_FILE_NAME, write_plan

@@ -67,7 +67,7 @@ from mavstealth.model.scenario import Scenario
 from mavstealth.missions.exposure import (ChangeExposure, Leg, balanced_configurations, change_exposure, estimate_peak,
                                           estimate_track, lifted_configurations)
 from mavstealth.missions.schedule import ITERATIONS as SCHEDULE_ITERATIONS
-from mavstealth.missions.schedule import Schedule, plan_kind, schedule_formations
+from mavstealth.missions.schedule import Schedule, encoded_held_pd, plan_kind, schedule_formations
 from mavstealth.missions.separation import (
     SEPARATION_SLACK_M,
     Resolution,
@@ -166,6 +166,7 @@ class MissionReport:
     change_steps: int = 0  # steps of a balanced change, after fitting max_items
     plan: Plan | None = None  # the plan as flown: the formations the schedule chose (None: the given plan)
     schedule: Schedule | None = None  # how they were chosen (None: the plan's own formations)
+    held_encoded_pd: tuple[float, ...] = ()  # per cell, its held segment as the waypoints encode it (schedule.encoded_held_pd)
 
     @property
     def max_leg_spread_s(self) -> float:
@@ -424,7 +425,10 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
     spread = realized.max(axis=1) - realized.min(axis=1)
     planned_min, planned_where, decoded_min = _check_separation(stops, enc, sw.min_separation_m, precision.err_abs_m)
     arrival, departure = _timeline(stops, leg_t)
-    changes = _change_exposures(plan, scenario, stops, moves.slots) if opts.evaluate_changes else ()
+    decoded = _decoded_offsets(enc)  # what the vehicles are told to fly, in each stop's local frame
+    changes = _change_exposures(plan, scenario, stops, moves.slots, decoded) if opts.evaluate_changes else ()
+    held_encoded = (_held_encoded(plan, scenario, stops, moves.slots, decoded)
+                    if opts.evaluate_changes and plan.mode is PlanMode.STEALTH else ())
     flight = _Flight(stops, enc, commanded, realized, arrival, departure, moves.slots)
     missions = [_uav_mission(i, plan, scenario, opts, flight) for i in range(plan.uav_count)]
     ground_min = moves.spacing_m  # take-off and landing are vertical over pads this far apart
@@ -450,6 +454,7 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
         formation_min_separation_m=formation_closest,
         required_separation_m=sw.min_separation_m,
         changes=changes,
+        held_encoded_pd=held_encoded,
         change_path=opts.change_path.value,
         change_steps=int(opts.change_steps) if opts.change_path is ChangePath.BALANCED else 0,
     )
@@ -1073,9 +1078,29 @@ def _check_separation(stops: list[_Stop], enc: _Encoded, d_min: float, err_abs_m
     return planned_min, planned_where, decoded_min
 
 
-def _change_exposures(plan: Plan, scenario: Scenario, stops: list[_Stop], slots: list) -> tuple[ChangeExposure, ...]:
+def _decoded_offsets(enc: "_Encoded") -> np.ndarray:
+    """(M, N, 3): every stop's decoded positions (int32 deg*1e7, the kept altitude) in the stop's local ENU."""
+    return local_delta_enu(enc.lat_q, enc.lon_q, enc.h_q, enc.ref_lat[:, None], enc.ref_lon[:, None],
+                           enc.ref_h[:, None])
+
+
+def _held_encoded(plan: Plan, scenario: Scenario, stops: list[_Stop], slots: list, decoded: np.ndarray):
+    """Per cell, the held segment's Pd with the decoded formations (entry, middle, exit)."""
+    entry = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.ENTRY}
+    exit_ = {s.cell: j for j, s in enumerate(stops) if s.kind is StopKind.EXIT}
+    ends = [(decoded[entry[k]], 0.5 * (decoded[entry[k]] + decoded[exit_[k]]), decoded[exit_[k]])
+            for k in range(len(plan.cells))]
+    bits = [np.asarray(c.phase_bits)[np.asarray(slots[k])] for k, c in enumerate(plan.cells)]
+    return encoded_held_pd(plan, scenario, ends, bits)
+
+
+def _change_exposures(plan: Plan, scenario: Scenario, stops: list[_Stop], slots: list,
+                      decoded: np.ndarray | None = None) -> tuple[ChangeExposure, ...]:
     """Everything flown outside the held segments, as the radars see it: the forming (start to
-    cell 0's entry), each change (exit of cell k to entry of cell k + 1), the landing."""
+    cell 0's entry), each change (exit of cell k to entry of cell k + 1), the landing; with the
+    decoded offsets (``decoded`` (M, N, 3), :func:`_decoded_offsets`) where given, the planned ones
+    otherwise (the vehicles fly the decoded ones: at 3 GHz their changes were seen 4x more)."""
+    offsets = [s.offsets for s in stops] if decoded is None else list(decoded)
     n = plan.uav_count
     bits = [np.asarray(c.phase_bits)[np.asarray(slots[k])] for k, c in enumerate(plan.cells)]
     pads = np.zeros(n, dtype=np.int8)
@@ -1086,7 +1111,7 @@ def _change_exposures(plan: Plan, scenario: Scenario, stops: list[_Stop], slots:
     def legs(j0: int, j1: int, b0, b1) -> list[Leg]:
         both = np.stack([b0, b1])
         return [Leg(np.array([*stops[j - 1].ref_en, stops[j - 1].ref_h]), np.array([*stops[j].ref_en, stops[j].ref_h]),
-                    stops[j - 1].offsets, stops[j].offsets, stops[j].duration_s, both) for j in range(j0 + 1, j1 + 1)]
+                    offsets[j - 1], offsets[j], stops[j].duration_s, both) for j in range(j0 + 1, j1 + 1)]
 
     out = [change_exposure(legs(0, entry[0], pads, bits[0]), scenario, label=f"forming {_cell_label(plan, 0)}",
                            from_cell=-1, to_cell=0)]

@@ -169,7 +169,11 @@ def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change
                 power[sl] = (af.real**2 + af.imag**2).max(axis=0)
             power = np.where(seen[:, cols], power, 0.0)
             peak_rel = max(peak_rel, float(power.max()) / sw.uav_count)
-            expected = np.where(seen[:, cols], scattering.expected_power(power, sw.uav_count, los_std, lam), 0.0)
+            # the expected power under the tolerance, never below the ideal one: above N (a lobe) the
+            # expectation is lower than the power flown exactly, which the decoded waypoints may well
+            # be (issue 21: the truth of such a change exceeded its expected figure)
+            expected = np.where(seen[:, cols], np.maximum(
+                power, scattering.expected_power(power, sw.uav_count, los_std, lam)), 0.0)
             with np.errstate(divide="ignore"):
                 r4 = np.where(seen[:, cols], look.range_m[:, cols], np.inf) ** 4
             snr_i = constant[cols] * sw.uav_rcs_m2 * power / r4
@@ -462,8 +466,12 @@ def estimate_track(configurations, boundary_m, heading, scenario: Scenario, phas
     return change_exposure(legs, scenario, phase_step_rad=phase_step_rad).pd_ideal
 
 
-def plan_changes(plan: Plan, scenario: Scenario, changes, path: str) -> PlanChanges:
-    """The plan.json record of the missions' changes (:class:`~mavstealth.model.plan.PlanChanges`)."""
+def plan_changes(plan: Plan, scenario: Scenario, changes, path: str, held_encoded=()) -> PlanChanges:
+    """The plan.json record of the missions' changes (:class:`~mavstealth.model.plan.PlanChanges`).
+
+    ``held_encoded`` (per cell, optional): the held segments' Pd as the waypoints encode them
+    (:func:`mavstealth.missions.schedule.encoded_held_pd`); the held figures are the larger of
+    those and the cells' own."""
     expected = plan.metrics is not None and plan.metrics.planned_with == "expected"
     radar_names = [r.name for r in scenario.radars]
     records = tuple(ChangePd(c.from_cell, c.to_cell, c.duration_s, c.pd_ideal, c.pd_expected,
@@ -472,6 +480,8 @@ def plan_changes(plan: Plan, scenario: Scenario, changes, path: str) -> PlanChan
     held = np.array([c.pd_stealth_expected if expected else c.pd_stealth for c in plan.cells])
     if plan.mode == "baseline":
         held = np.array([c.pd_baseline for c in plan.cells])
+    elif len(held_encoded) == len(held):
+        held = np.maximum(held, np.asarray(held_encoded, dtype=float))
     pd = np.array([c.pd_expected if expected else c.pd_ideal for c in changes])
     between = [p for p, c in zip(pd, changes) if c.is_cell_change]
     return PlanChanges(path=path, changes=records, max_pd=float(max(between, default=0.0)),

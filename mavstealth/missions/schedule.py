@@ -160,8 +160,13 @@ def planning_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
     return np.hypot(tol, encoding_los_std_m(scenario, el_rad))
 
 
-def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m, phase_bits) -> HeldFigures:
-    """The figures of formation ``offsets_m`` / ``phase_bits`` held in path cell ``c`` (see the module docstring)."""
+def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m, phase_bits, *,
+                 los_std_m: float | None = None) -> HeldFigures:
+    """The figures of formation ``offsets_m`` / ``phase_bits`` held in path cell ``c`` (see the module docstring).
+
+    ``los_std_m``: the positioning error's LOS std the expected figures are taken under (default
+    :func:`planning_los_std_m`: the tolerance and the waypoint encoding; the tolerance alone for a
+    formation already as encoded, :func:`encoded_held_pd`)."""
     sw = scenario.swarm
     box_m = FormationSpec.from_swarm(sw).box_m
     n_r = spans.shape[1]
@@ -189,8 +194,8 @@ def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m,
     det = scenario.detection
     for r in vis:
         rel = 10 ** (peak_db[r] / 10)
-        rel_e = scattering.expected_power(rel * sw.uav_count, sw.uav_count, planning_los_std_m(scenario, el[r]),
-                                          sw.wavelength_m) / sw.uav_count
+        los = planning_los_std_m(scenario, el[r]) if los_std_m is None else los_std_m
+        rel_e = scattering.expected_power(rel * sw.uav_count, sw.uav_count, los, sw.wavelength_m) / sw.uav_count
         peak_e_db[r] = float(to_db(rel_e))
         for out, x in ((pd_i, rel), (pd_e, rel_e)):
             out[r] = float(detection.pd_radar(scenario.radars[r], sw.wavelength_m, spans.range_min_m[c, r], sigma * x,
@@ -402,3 +407,34 @@ def flown_plan(plan: Plan, scenario: Scenario, chosen: list[Candidate]) -> Plan:
         pd_per_radar=pd_per_radar, worst_peak_suppression_db=max(c.peak_suppression_db for c in cells),
         tightest_required_tolerance_m=tightest if math.isfinite(tightest) else None)
     return replace(plan, cells=cells, metrics=metrics)
+
+
+def encoded_held_pd(plan: Plan, scenario: Scenario, formations, phase_bits) -> tuple[float, ...]:
+    """Per path cell, the Pd (the plan's kind) of its held segment as the waypoints encode it (issue 21).
+
+    The planner prices a cell's formation as planned, the waypoint encoding carried as a random
+    error in the expected figure; the vehicles fly the *decoded* offsets, a fixed realization of
+    it, and the largest ``|AF|^2`` of a realization over a sector exceeds the expectation's
+    mean (at 3 GHz the decoded formations were seen 4.9x more than the cells' expected figure by
+    ``tests/bench/bench_truth.py``). Here each cell's decoded formations (``formations[k]``: the
+    entry, the middle and the exit of its held segment, (N, 3) each in UAV order, local ENU at the
+    reference; ``phase_bits[k]`` (N,) in UAV order) are bounded over the cell's padded sectors as
+    the planner bounds them; the expected figure takes the tolerance alone (the encoding is in
+    the positions), and per radar the larger of the ideal and the expected Pd counts (the flight
+    may as well hold the decoded offsets exactly). Cells no radar sees: 0.
+    """
+    kind = plan_kind(plan)
+    spans = path_spans(plan, scenario)
+    los = float(scattering.los_std_from_tolerance(scenario.swarm.tolerance_m))
+    out = []
+    for k, (ends, bits) in enumerate(zip(formations, phase_bits)):
+        if not spans.visible[k].any():
+            out.append(0.0)
+            continue
+        per_radar = np.zeros(spans.shape[1])
+        for f in ends:
+            fig = held_figures(scenario, spans, k, np.asarray(f, dtype=float), np.asarray(bits), los_std_m=los)
+            per_radar = np.maximum(per_radar, fig.pd_ideal if kind is PdKind.IDEAL
+                                   else np.maximum(fig.pd_ideal, fig.pd_expected))
+        out.append(float(detection.combine(per_radar)))
+    return tuple(out)

@@ -71,6 +71,9 @@ def run(args: argparse.Namespace) -> int:
     from mavstealth.model.figures import figures_text
 
     print(figures_text(report.plan))
+    if plan.schedule is None and str(plan.mode) == "stealth":
+        print("formations: as plan.json holds them (it records no schedule; `mavstealth plan` and `run` choose "
+              "them along the path and record it)")
     print(record_agreement(plan, report))
     return 0
 

@@ -41,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="mission flavour (default ardupilot: item 0 is home)")
     p.add_argument("--no-sim", action="store_true", help="skip the sim check")
+    p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
+                   help="missions: accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance "
+                   "explicitly, as `mavstealth missions --allow-precision-m`)")
     p.add_argument("--sim-rate-hz", type=float, default=50.0, help="sim rate (default 50 Hz)")
     add_disturbance_arguments(p)  # the same --disturbance, --wind, --gnss-* as `mavstealth check`
     p.add_argument("--sim-base-port", type=int, default=14550,
@@ -110,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     out_dir = check_output_dir(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
-                         sim=not args.no_sim, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
+                         sim=not args.no_sim, allow_precision_m=args.allow_precision_m, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
                          sim_base_port=args.sim_base_port, backend=args.backend, start=args.start,
                          record_s=args.record, record_hz=args.record_hz,
                          log_rates=SimLogRates(track_period_s=args.log_period_s, fix_period_s=2 * args.log_period_s,
