@@ -8,13 +8,14 @@ true directions and every formation change along its decoded legs. The test fail
 printed figure (plan.json ``changes.flight_max_pd``, what ``run`` prints as the flight max) is
 below the truth / 1.25, or the printed held max below the true held max / 1.25.
 
-The CI cases are small (a few tens of seconds each on the shared 2-core machine, the formation
-map cached after the first); the heavy ones (64 UAVs, 3 GHz) are in ``tests/bench/bench_truth.py``
-(``--variant n64``), with the figures it printed in docs/missions.md.
+The CI case is the one that failed (3 GHz, about 45 s with a cold formation-map cache on the
+shared 2-core machine); the others (62 N, 34 S, 12 and 64 UAVs, 150 MHz) run in
+``tests/bench/bench_truth.py``, with the figures it printed in docs/missions.md.
 """
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -29,25 +30,31 @@ import bench_truth  # noqa: E402  (the truth tool: sim.core.truth on the decoded
 TARGET_RATIO = 1.25
 
 
-def _run(toml: Path, out: Path, *extra: str) -> None:
+def _run(toml: Path, out: Path, *extra: str, env: dict[str, str] | None = None) -> None:
     done = subprocess.run([sys.executable, "-m", "mavstealth", "run", str(toml), "--out", str(out), "--no-sim",
-                           "--no-progress", *extra], capture_output=True, text=True, timeout=600)
+                           "--no-progress", *extra], capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", ["lat-34", "n12"])
-def test_printed_flight_max_bounds_the_truth(variant, tmp_path):
+def test_printed_flight_max_bounds_the_truth_at_3_ghz(tmp_path):
+    """3 GHz (the 31-UAV shipped scenario, precision relaxed to 20 mm as the issue ran it): the case
+    whose planned cells' own figures fell below the truth (held 0.00101 printed, 0.00466 true;
+    changes 0.00065 printed, 0.0027 true, before the held segments and the changes were priced with
+    the decoded waypoints)."""
+    variant = "f3GHz"
     toml = tmp_path / f"{variant}.toml"
     toml.write_text(bench_truth.variant_scenario(SHIPPED_SCENARIO.read_text(), **bench_truth.VARIANTS[variant]))
-    _run(toml, tmp_path / "run")
+    env = os.environ | {"XDG_CACHE_HOME": str(tmp_path / "cache")}  # cold: the figures of a first run
+    _run(toml, tmp_path / "run", "--allow-precision-m", str(bench_truth.ALLOW_PRECISION_M[variant]), env=env)
     scenario, plan, rows, changes = bench_truth.evaluate(tmp_path / "run", "stealth", 0.005, bench_truth.truth.STANDARD_K)
     rec = plan["changes"]
     true_held = max(r["box"] for r in rows)
     true_change = max(c["true"] for c in changes)
-    printed_held = rec["held_max_pd"]
-    printed = rec["flight_max_pd"]
-    assert printed >= max(true_held, true_change) / TARGET_RATIO, (variant, printed, true_held, true_change)
-    assert printed_held >= true_held / TARGET_RATIO, (variant, printed_held, true_held)
-    for c in changes:  # every change, not only the largest: each printed one bounds its truth
-        assert c["plan"] >= c["true"] / TARGET_RATIO or c["true"] <= printed / TARGET_RATIO, (variant, c)
+    planned_cells = max(c["pd_stealth_expected"] for c in plan["cells"])
+    # the test can fail: the cells' figures as planned (the decoded waypoints not priced) do not bound it
+    assert planned_cells < true_held / TARGET_RATIO, (planned_cells, true_held)
+    assert rec["flight_max_pd"] >= max(true_held, true_change) / TARGET_RATIO, (rec, true_held, true_change)
+    assert rec["held_max_pd"] >= true_held / TARGET_RATIO, (rec["held_max_pd"], true_held)
+    for c in changes:  # each change's printed figure bounds its own truth
+        assert c["plan"] >= c["true"] / TARGET_RATIO, c

@@ -63,12 +63,50 @@ def _mavstealth(*args: str) -> None:
 
 def moved_scenario(text: str, lat_deg: float) -> str:
     """The scenario text with ``[origin] lat_deg`` replaced (everything else verbatim)."""
-    head, sep, rest = text.partition("[origin]")
-    rest, n = re.subn(r"(?m)^lat_deg\s*=.*$", f"lat_deg = {lat_deg!r}", rest, count=1)
+    return variant_scenario(text, lat_deg=lat_deg)
+
+
+def _replace_key(text: str, table: str, key: str, value: str) -> str:
+    head, sep, rest = text.partition(f"[{table}]")
+    body, nxt, tail = rest.partition("\n[")
+    body, n = re.subn(rf"(?m)^{key}\s*=.*$", f"{key} = {value}", body, count=1)
     if not sep or n != 1:
-        raise SystemExit("scenario has no [origin] lat_deg line to move")
-    name_fixed = re.sub(r'(?m)^name\s*=\s*"([^"]*)"', lambda m: f'name = "{m.group(1)}-lat{lat_deg:g}"', head, count=1)
-    return name_fixed + sep + rest
+        raise SystemExit(f"scenario has no [{table}] {key} line to change")
+    return head + sep + body + nxt + tail
+
+
+def variant_scenario(text: str, *, lat_deg: float | None = None, uav_count: int | None = None,
+                     freq_hz: float | None = None) -> str:
+    """The scenario text with the origin's latitude, the swarm's size or its frequency replaced
+    (everything else verbatim; the name says what changed)."""
+    tags = []
+    if lat_deg is not None:
+        text = _replace_key(text, "origin", "lat_deg", repr(float(lat_deg)))
+        tags.append(f"lat{lat_deg:g}")
+    if uav_count is not None:
+        text = _replace_key(text, "swarm", "uav_count", str(int(uav_count)))
+        tags.append(f"n{int(uav_count)}")
+    if freq_hz is not None:
+        text = _replace_key(text, "swarm", "freq_hz", f"{float(freq_hz):.6g}")
+        tags.append(f"f{float(freq_hz) / 1e6:g}MHz")
+    if tags:
+        text = re.sub(r'(?m)^name\s*=\s*"([^"]*)"', lambda m: f'name = "{m.group(1)}-{"-".join(tags)}"', text,
+                      count=1)
+    return text
+
+
+#: The generated variants (issue 21): two latitudes north and south, 12 and 64 UAVs, 150 MHz and
+#: 3 GHz (the 3 GHz swarm's precision budget relaxed explicitly, as the issue ran it).
+VARIANTS = {
+    "lat62": dict(lat_deg=62.0),
+    "lat-34": dict(lat_deg=-34.0),
+    "n12": dict(uav_count=12),
+    "n64": dict(uav_count=64),
+    "f150MHz": dict(freq_hz=150e6),
+    "f3GHz": dict(freq_hz=3e9),
+    "n12-f3GHz": dict(uav_count=12, freq_hz=3e9),  # the CI case of tests/test_truth_bound.py
+}
+ALLOW_PRECISION_M = {"f3GHz": 0.02, "n12-f3GHz": 0.02}
 
 
 def prepare(run_dir: Path) -> None:
@@ -207,12 +245,16 @@ def main() -> int:
     ap.add_argument("--scenario", type=Path, default=SCENARIO)
     ap.add_argument("--run", type=Path, help="existing run directory of the scenario (plan.json, missions/)")
     ap.add_argument("--work", type=Path, default=Path("/tmp/bench_truth"), help="where the plans are made")
-    ap.add_argument("--lat", type=float, action="append", help="latitude copies (default 62 and -45)")
+    ap.add_argument("--lat", type=float, action="append", help="latitude copies (besides --variant)")
+    ap.add_argument("--variant", choices=sorted(VARIANTS) + ["all", "none"], action="append",
+                    help="generated variants (default: all; 'none': only the shipped scenario and --lat)")
+    ap.add_argument("--no-baseline", action="store_true", help="the stealth plans only")
     ap.add_argument("--grid-deg", type=float, default=0.005)
     ap.add_argument("--k-factor", type=float, default=truth.STANDARD_K)
     ap.add_argument("--cells", choices=("top", "all"), default="top")
     args = ap.parse_args()
-    lats = [62.0, -45.0] if args.lat is None else args.lat
+    chosen = args.variant or ["all"]
+    names = sorted(VARIANTS) if "all" in chosen else [v for v in chosen if v != "none"]
     text = args.scenario.read_text()
     cases = []
     run0 = args.run
@@ -221,18 +263,24 @@ def main() -> int:
         if not (run0 / "plan.json").exists():
             _mavstealth("run", str(args.scenario), "--out", str(run0), "--no-sim")
     cases.append(("shipped", run0))
-    for lat in lats:
-        d = args.work / f"lat{lat:g}"
+    generated = [(name, VARIANTS[name]) for name in names] + [(f"lat{lat:g}", dict(lat_deg=lat))
+                                                             for lat in args.lat or []]
+    for name, change in generated:
+        d = args.work / name
         if not (d / "plan.json").exists():
             d.mkdir(parents=True, exist_ok=True)
-            toml = d.parent / f"scenario-lat{lat:g}.toml"
-            toml.write_text(moved_scenario(text, lat))
-            _mavstealth("run", str(toml), "--out", str(d), "--no-sim")
-        cases.append((f"origin at {lat:g} deg", d))
+            toml = d.parent / f"scenario-{name}.toml"
+            toml.write_text(variant_scenario(text, **change))
+            extra = ["--allow-precision-m", str(ALLOW_PRECISION_M[name])] if name in ALLOW_PRECISION_M else []
+            t0 = time.perf_counter()
+            _mavstealth("run", str(toml), "--out", str(d), "--no-sim", *extra)
+            print(f"{name}: planned and missions built in {time.perf_counter() - t0:.1f} s", flush=True)
+        cases.append((name, d))
     summaries = []
     for label, run_dir in cases:
-        prepare(run_dir)
-        for plan_name in ("stealth", "baseline"):
+        if not args.no_baseline:
+            prepare(run_dir)
+        for plan_name in ("stealth",) if args.no_baseline else ("stealth", "baseline"):
             t0 = time.perf_counter()
             scenario, plan, rows, changes = evaluate(run_dir, plan_name, args.grid_deg, args.k_factor)
             s = report(f"{label} ({scenario.origin.lat_deg:g} N)", plan_name, scenario, plan, rows, args.cells)
