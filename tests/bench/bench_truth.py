@@ -1,6 +1,7 @@
 """Benchmark: the independent truth of a plan's stealth (issue 11), python tests/bench/bench_truth.py.
 
-For the shipped scenario and copies of it moved to other latitudes (default 62 N and 45 S):
+For the shipped scenario and the variants generated from it (``VARIANTS``: 62 N, 34 S, 12 and
+64 UAVs, 150 MHz, 3 GHz; ``--variant NAME``, ``--lat DEG`` for more latitudes):
 plan it (``mavstealth run SCENARIO --out DIR --no-sim``, or take ``--run DIR``), build the
 baseline plan's missions too (``mavstealth missions``), then read back what the vehicles are
 told to fly: every UAV's ``.plan`` file (QGroundControl JSON, lat/lon at deg*1e7, altitudes
@@ -218,8 +219,10 @@ def report_changes(plan: dict, scenario, rows: list[dict], changes: list[dict]) 
     flight = max(held, worst)
     print(f"flight (held segments and changes): true max {flight:.4g}, printed max {printed:.4g} "
           f"(plan.json changes.flight_max_pd), ratio {flight / printed if printed > 0 else float('inf'):.3g}")
+    print(f"held segments: true max {held:.4g}, printed max {rec.get('held_max_pd', float('nan')):.4g} "
+          f"(plan.json changes.held_max_pd: the cells as the waypoints encode them)")
     return {"change_plan": rec.get("max_pd", float("nan")), "change_true": worst, "flight_true": flight,
-            "flight_printed": printed}
+            "flight_printed": printed, "held_printed": rec.get("held_max_pd", float("nan"))}
 
 
 def report(label: str, plan_name: str, scenario, plan, rows, cells: str) -> dict:
@@ -288,10 +291,12 @@ def main() -> int:
             summaries.append((label, plan_name, s, time.perf_counter() - t0))
     print(f"\nindependent truth (k = {args.k_factor:g}, grid {args.grid_deg:g} deg): path max Pd")
     print(f"{'case':>22} {'plan':>9} {'printed':>9} {'true box':>9} {'true track':>10} {'incoh':>9} {'exact':>9} "
-          f"{'ratio':>7} {'chg plan':>9} {'chg true':>9} {'flt print':>9} {'flt true':>9} {'ratio':>6} {'s':>5}")
+          f"{'ratio':>7} {'held prt':>9} {'chg plan':>9} {'chg true':>9} {'flt print':>9} {'flt true':>9} {'ratio':>6} "
+          f"{'s':>5}")
     for label, plan_name, s, dt in summaries:
         print(f"{label:>22} {plan_name:>9} {s['plan']:>9.4g} {s['box']:>9.4g} {s['track']:>10.4g} {s['incoh']:>9.4g} "
               f"{s['exact']:>9.4g} {s['box'] / s['plan'] if s['plan'] > 0 else float('inf'):>7.3g} "
+              f"{s['held_printed']:>9.4g} "
               f"{s['change_plan']:>9.4g} {s['change_true']:>9.4g} {s['flight_printed']:>9.4g} {s['flight_true']:>9.4g} "
               f"{s['flight_true'] / s['flight_printed'] if s['flight_printed'] > 0 else float('inf'):>6.3g} {dt:>5.1f}")
     return 0
