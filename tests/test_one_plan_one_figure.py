@@ -29,7 +29,7 @@ from mavstealth.model.plan import PlanSchedule, plan_from_dict, plan_to_dict
 from paths import SHIPPED_SCENARIO
 from test_run import SMALL
 
-WIDE = {"COLUMNS": "400"}  # rich prints the figures line unwrapped
+WIDE = {"COLUMNS": "2000"}  # rich prints the figures line unwrapped
 
 
 def _cli(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
@@ -83,10 +83,11 @@ def test_a_scheduled_plan_is_flown_as_it_is():
 
 
 def test_named_figures_round_trip_and_name_each_figure():
-    f = NamedFigures("stealth", "expected", True, 0.0015, 0.0553, 0.0553, 0.677, True, 39, 0.342, 0.848)
+    f = NamedFigures("stealth", "expected", True, 0.0015, 0.0553, 0.1003, 0.677, True, 39, 0.342, 0.848, 0.1003)
     assert NamedFigures.from_dict(json.loads(json.dumps(f.to_dict()))) == f
     text = figures_text(f)
-    for words in ("as flown", "expected RCS", "ideal max 0.0015", "expected max 0.0553", "flight max 0.0553",
+    for words in ("as flown", "expected RCS", "ideal max 0.0015", "expected max 0.0553", "flight max 0.1003",
+                  "held max as encoded 0.1003",
                   "39 changes", "cumulative 0.677", "baseline max 0.342"):
         assert words in text, words
     unpriced = NamedFigures("stealth", "ideal", False, 0.1, 0.2, float("nan"), 0.3, False, 0, 0.4, 0.5)
@@ -108,6 +109,9 @@ def test_missions_reproduce_run_and_every_command_prints_the_same_figures(tmp_pa
     assert figures_text(plan) == re.sub(r"\s+", " ", line)
     f = named_figures(plan)
     assert f.flight_max_pd == plan.changes.flight_max_pd and f.as_flown
+    assert f.baseline_max_pd == plan.metrics.other.max_pd and f.cumulative_pd == plan.changes.cumulative_pd
+    assert f.ideal_max_pd == plan.metrics.pd["ideal"].max_pd and f.expected_max_pd == plan.metrics.pd["expected"].max_pd
+    assert f"baseline max {plan.metrics.other.max_pd:.4g}" in line and f.held_encoded_max_pd == plan.changes.held_max_pd
     for _ in range(2):  # and again: the rebuilt plan must not drift
         m = _cli("missions", out)
         assert (out / "plan.json").read_bytes() == plan_bytes  # never rewritten

@@ -7,6 +7,8 @@ cannot be read as another (``plan`` printed "max Pd 0.1037", the planner's forma
 
 * ``ideal``: the held cells' largest Pd with the formations flown perfectly;
 * ``expected``: the same under the total positioning error (tolerance and waypoint encoding);
+* ``held max as encoded``: the held segments with the decoded waypoints (``changes.held_max_pd``,
+  at least the cells' own figure);
 * ``flight max``: the held cells and the formation changes between them together, in the Pd
   kind the plan was planned with (``plan.json`` ``changes.flight_max_pd``);
 * ``cumulative``: ``1 - prod (1 - P)`` over the held cells and the changes (the held cells alone
@@ -39,6 +41,7 @@ class NamedFigures:
     changes: int
     baseline_max_pd: float  # the baseline plan's own path
     incoherent_max_pd: float  # the incoherent swarm on this path
+    held_encoded_max_pd: float = math.nan  # the held segments as the waypoints encode them (changes.held_max_pd)
 
 
     def to_dict(self) -> dict[str, Any]:
@@ -50,7 +53,7 @@ class NamedFigures:
         """Inverse of :meth:`to_dict` (a record missing a field raises ``KeyError``)."""
         out = {}
         for f in fields(cls):
-            v = d[f.name]
+            v = d.get(f.name) if f.name == "held_encoded_max_pd" else d[f.name]  # (added later: absent is nan)
             out[f.name] = math.nan if v is None else v
         return cls(**out)
 
@@ -59,9 +62,11 @@ def _field(x: Any, key: str, default: Any = math.nan) -> Any:
     """``x.key`` or ``x[key]`` (metrics are a :class:`PlanMetrics` or, in older callers, a plain mapping)."""
     if x is None:
         return default
+    if hasattr(x, key):  # PlanMetrics, PathPd, ModeSummary (PlanMetrics is also a Mapping of its JSON keys)
+        return getattr(x, key)
     if isinstance(x, Mapping):
         return x.get(key, default)
-    return getattr(x, key, default)
+    return default
 
 
 def named_figures(plan: Plan) -> NamedFigures:
@@ -91,12 +96,16 @@ def named_figures(plan: Plan) -> NamedFigures:
     if plan.mode is PlanMode.BASELINE:
         baseline = own
     else:
-        baseline = float(_field(_field(m, "other", None), "max_pd"))
+        other = _field(m, "other", None)
+        if other is None and isinstance(m, Mapping):  # a plain plan.json mapping
+            other = m.get("baseline_summary")
+        baseline = float(_field(other, "max_pd"))
     n_changes = sum(1 for c in ch.changes if c.from_cell >= 0 and c.to_cell >= 0) if ch is not None else 0
     return NamedFigures(mode=str(plan.mode), planned_with=str(kind), as_flown=plan.schedule is not None,
                         ideal_max_pd=held(PdKind.IDEAL), expected_max_pd=held(PdKind.EXPECTED),
                         flight_max_pd=flight, cumulative_pd=cumulative, cumulative_with_changes=with_changes,
-                        changes=n_changes, baseline_max_pd=baseline, incoherent_max_pd=held(PdKind.BASELINE))
+                        changes=n_changes, baseline_max_pd=baseline, incoherent_max_pd=held(PdKind.BASELINE),
+                        held_encoded_max_pd=float(ch.held_max_pd) if ch is not None else math.nan)
 
 
 def _pd(x: float) -> str:
@@ -111,6 +120,8 @@ def figures_text(plan: Plan | NamedFigures) -> str:
     parts = [f"ideal max {_pd(f.ideal_max_pd)} (held cells)", f"expected max {_pd(f.expected_max_pd)} (held cells)"]
     if f.mode == "baseline":
         parts = [f"baseline max {_pd(f.incoherent_max_pd)} (incoherent swarm, held cells)"]
+    if f.mode != "baseline" and not math.isnan(f.held_encoded_max_pd):
+        parts.append(f"held max as encoded {_pd(f.held_encoded_max_pd)} (the decoded waypoints, {f.planned_with})")
     parts.append(f"flight max {_pd(f.flight_max_pd)} (held cells and {f.changes} changes, {f.planned_with})"
                  if not math.isnan(f.flight_max_pd) else "flight max not priced (no missions built)")
     parts.append(f"cumulative {_pd(f.cumulative_pd)} ("
