@@ -44,7 +44,7 @@ def test_held_leg_is_the_static_formation(scenario):
     o, rx = scenario.origin, np.array([r.position_m for r in scenario.radars])
     look = geometry.look_plan(here[0], here[1], here[2], rx[:, 0], rx[:, 1], rx[:, 2], origin_lat_deg=o.lat_deg,
                               origin_lon_deg=o.lon_deg, origin_h_m=o.alt_m, k_factor=scenario.propagation.k_factor)
-    seen = look.visible & (look.range_m <= scenario.planner.threat_range_km * 1e3)
+    seen = look.visible  # every radar above the horizon (issue 21: not only those within the threat range)
     pd = np.zeros(len(rx))
     for r in np.flatnonzero(seen):
         p = scattering.power_pattern(a, scattering.directions(look.az_rad[r], look.el_rad[r])[None],
@@ -52,6 +52,23 @@ def test_held_leg_is_the_static_formation(scenario):
         pd[r] = detection.pd_radar(scenario.radars[r], scenario.swarm.wavelength_m, look.range_m[r],
                                    scenario.swarm.uav_rcs_m2 * p, scenario.detection.model)
     assert ex.pd_ideal == pytest.approx(float(detection.combine(pd)), rel=1e-9)
+
+
+def test_expected_figure_of_a_change_is_never_below_the_ideal(scenario):
+    """A coherent lobe (every UAV in phase toward the radar: |AF|^2 = N^2 > N) is lowered by the
+    expectation under the tolerance, q N^2 + N (1 - q); the printed expected figure keeps the ideal
+    one, which a fleet holding its waypoints shows (the truth tool flies them exactly)."""
+    n = 9
+    a = np.zeros((n, 3))  # every UAV at the reference: in phase toward every direction (no separation here)
+    here = _near_r1(scenario, km=45.0)
+    ex = change_exposure([Leg(here, here, a, a, 1.0, np.zeros(n))], scenario)
+    sw = scenario.swarm  # |AF|^2 = n^2, relative to the scenario's swarm of sw.uav_count
+    assert ex.peak_rel_db == pytest.approx(10 * np.log10(n * n / sw.uav_count), abs=1e-9)
+    q_floor = scattering.expected_power(float(n * n), sw.uav_count,
+                                        float(scattering.los_std_from_tolerance(sw.tolerance_m)), sw.wavelength_m)
+    assert q_floor < 0.9 * n * n  # the expectation alone would print it lower
+    assert 0.0 < ex.pd_ideal < 0.99  # not saturated: a lower power would print a lower Pd
+    assert ex.pd_expected == ex.pd_ideal
 
 
 def test_truth_agrees_on_a_move(scenario):

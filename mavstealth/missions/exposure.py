@@ -8,13 +8,14 @@ relative phases ``2k (b_i - a_i) . r`` wind by hundreds of radians.
 
 Evaluated here along the moving positions, in the planner-side true geometry
 (:func:`mavstealth.physics.geometry.look_plan`: WGS84, the scenario's refraction, the radar
-horizon, the planner's threat range): every leg is sampled so that no UAV's relative two-way
+horizon; every radar above it, whatever the planner's threat range): every leg is sampled so that no UAV's relative two-way
 phase toward any radar moves by more than :data:`PHASE_STEP_RAD` between samples (and the
 direction by as much through the reference's own motion), ``|AF|^2`` toward each radar's
 direction at every sample. Per radar, the largest SNR over the change gives its Pd (Pd is
 monotonic in SNR); the radars combine as ``1 - prod (1 - P_r)``, as for a held segment. The
 expected figure puts the positioning tolerance's floor on every sample
-(:func:`mavstealth.physics.scattering.expected_power`).
+(:func:`mavstealth.physics.scattering.expected_power`), never below the ideal power (a lobe
+above ``N`` is lowered by the expectation, not by a fleet that holds its waypoints).
 
 A change is counted once, like a held cell: the plan's cumulative Pd with the changes is
 ``1 - prod_cells (1 - P_cell) prod_changes (1 - P_change)``.
@@ -125,7 +126,6 @@ def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change
     lam = sw.wavelength_m
     k2 = 4.0 * np.pi / lam
     los_std = float(scattering.los_std_from_tolerance(sw.tolerance_m))
-    threat_m = scenario.planner.threat_range_km * 1e3
     n_r = len(radars)
     snr_ideal = np.zeros(n_r)
     snr_expected = np.zeros(n_r)
@@ -153,7 +153,9 @@ def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change
     for leg, n_s, s, a, b in zip(legs, counts, fractions, edges[:-1], edges[1:]):
         total += n_s
         look = _Rows(*(getattr(look_all, f)[a:b] for f in _Rows._fields))  # (S, R)
-        seen = look.visible & (look.range_m <= threat_m)
+        # every radar above the horizon: a lobe is up to N times the incoherent swarm, so a radar past the
+        # planner's threat range (chosen for the incoherent swarm) may well see a change (issue 21)
+        seen = look.visible
         cols = np.flatnonzero(seen.any(axis=0))
         if cols.size:
             bits = np.atleast_2d(np.asarray(leg.phase_bits, dtype=float))
