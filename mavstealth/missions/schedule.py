@@ -187,21 +187,27 @@ def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m,
     mean_db[vis] = [float(np.max(to_db(bounds.mean_rel)[a:b])) for a, b in zip(edges[:-1], edges[1:])]
     overall = float(bounds.overall_mean_rel)
     req_los = float(scattering.los_std_for_loss(overall, sw.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
-    sigma = sw.uav_count * sw.uav_rcs_m2
     el = np.maximum(np.abs(np.nan_to_num(spans.el_min_rad[c])), np.abs(np.nan_to_num(spans.el_max_rad[c])))
     pd_i, pd_e = np.zeros(n_r), np.zeros(n_r)
     peak_e_db = nan.copy()
-    det = scenario.detection
     for r in vis:
-        rel = 10 ** (peak_db[r] / 10)
         los = planning_los_std_m(scenario, el[r]) if los_std_m is None else los_std_m
-        rel_e = scattering.expected_power(rel * sw.uav_count, sw.uav_count, los, sw.wavelength_m) / sw.uav_count
-        peak_e_db[r] = float(to_db(rel_e))
-        for out, x in ((pd_i, rel), (pd_e, rel_e)):
-            out[r] = float(detection.pd_radar(scenario.radars[r], sw.wavelength_m, spans.range_min_m[c, r], sigma * x,
-                                              det.model, det.albersheim_low_snr))
+        pd_i[r], pd_e[r], peak_e_db[r] = _pd_of_peak(scenario, spans, c, int(r), float(peak_db[r]), los)
     return HeldFigures(pd_i, pd_e, peak_db, mean_db, float(to_db(overall)),
                        float(scattering.tolerance_from_los_std(req_los)), peak_e_db)
+
+
+def _pd_of_peak(scenario: Scenario, spans: threat.ThreatMap, c: int, r: int, peak_db: float,
+                los_std_m: float) -> tuple[float, float, float]:
+    """Radar r's ideal and expected Pd in path cell c from the peak ``|AF|^2/N`` (dB), at the cell's
+    closest range; and the expected peak (dB)."""
+    sw, det = scenario.swarm, scenario.detection
+    rel = 10 ** (peak_db / 10)
+    rel_e = float(scattering.expected_power(rel * sw.uav_count, sw.uav_count, los_std_m, sw.wavelength_m)) / sw.uav_count
+    sigma = sw.uav_count * sw.uav_rcs_m2
+    pd_i, pd_e = (float(detection.pd_radar(scenario.radars[r], sw.wavelength_m, spans.range_min_m[c, r], sigma * x,
+                                           det.model, det.albersheim_low_snr)) for x in (rel, rel_e))
+    return pd_i, pd_e, 10.0 * math.log10(max(rel_e, 1e-30))
 
 
 def continuation(plan: Plan, scenario: Scenario, spans: threat.ThreatMap, *, backward: bool = False,
@@ -425,16 +431,28 @@ def encoded_held_pd(plan: Plan, scenario: Scenario, formations, phase_bits) -> t
     """
     kind = plan_kind(plan)
     spans = path_spans(plan, scenario)
-    los = float(scattering.los_std_from_tolerance(scenario.swarm.tolerance_m))
-    out = []
+    sw = scenario.swarm
+    box_m = FormationSpec.from_swarm(sw).box_m
+    los = float(scattering.los_std_from_tolerance(sw.tolerance_m))
+    items, owners = [], []
     for k, (ends, bits) in enumerate(zip(formations, phase_bits)):
-        if not spans.visible[k].any():
-            out.append(0.0)
-            continue
+        vis = np.flatnonzero(spans.visible[k])
+        if vis.size:
+            sectors, groups = _sectors(spans, k, vis)
+            for f in ends:
+                items.append((np.asarray(f, dtype=float), np.asarray(bits), sectors))
+                owners.append((k, vis, np.cumsum([0] + groups)))
+    bounds = formation.sector_bounds_many(items, sw.wavelength_m, box_m, oversample=EVALUATE_OVERSAMPLE,
+                                          refine=formation.PEAK_REFINE_STARTS) if items else []
+    peak = np.full((len(plan.cells), spans.shape[1]), -np.inf)  # dB, the largest over each cell's formations
+    for (k, vis, edges), b in zip(owners, bounds):
+        db = 10.0 * np.log10(np.maximum(b.peak_rel, 1e-30))
+        peak[k, vis] = np.maximum(peak[k, vis], [float(np.max(db[a:e])) for a, e in zip(edges[:-1], edges[1:])])
+    out = []
+    for k in range(len(plan.cells)):
         per_radar = np.zeros(spans.shape[1])
-        for f in ends:
-            fig = held_figures(scenario, spans, k, np.asarray(f, dtype=float), np.asarray(bits), los_std_m=los)
-            per_radar = np.maximum(per_radar, fig.pd_ideal if kind is PdKind.IDEAL
-                                   else np.maximum(fig.pd_ideal, fig.pd_expected))
+        for r in np.flatnonzero(np.isfinite(peak[k])):
+            pd_i, pd_e, _ = _pd_of_peak(scenario, spans, k, int(r), float(peak[k, r]), los)
+            per_radar[r] = pd_i if kind is PdKind.IDEAL else max(pd_i, pd_e)
         out.append(float(detection.combine(per_radar)))
     return tuple(out)
