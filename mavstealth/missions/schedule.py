@@ -42,7 +42,7 @@ from typing import Callable
 import numpy as np
 
 from mavstealth.model.errors import SynthesisError
-from mavstealth.model.plan import PathPd, Plan, PlannedCell, PlanMetrics, PdKind, RadarPd
+from mavstealth.model.plan import PathPd, Plan, PlannedCell, PlanMetrics, PlanSchedule, PdKind, RadarPd
 from mavstealth.model.scenario import FormationMethod, Scenario
 from mavstealth.physics import detection, formation, geodesy, scattering, threat
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
@@ -160,8 +160,13 @@ def planning_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
     return np.hypot(tol, encoding_los_std_m(scenario, el_rad))
 
 
-def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m, phase_bits) -> HeldFigures:
-    """The figures of formation ``offsets_m`` / ``phase_bits`` held in path cell ``c`` (see the module docstring)."""
+def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m, phase_bits, *,
+                 los_std_m: float | None = None) -> HeldFigures:
+    """The figures of formation ``offsets_m`` / ``phase_bits`` held in path cell ``c`` (see the module docstring).
+
+    ``los_std_m``: the positioning error's LOS std the expected figures are taken under (default
+    :func:`planning_los_std_m`: the tolerance and the waypoint encoding; the tolerance alone for a
+    formation already as encoded, :func:`encoded_held_pd`)."""
     sw = scenario.swarm
     box_m = FormationSpec.from_swarm(sw).box_m
     n_r = spans.shape[1]
@@ -182,21 +187,27 @@ def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m,
     mean_db[vis] = [float(np.max(to_db(bounds.mean_rel)[a:b])) for a, b in zip(edges[:-1], edges[1:])]
     overall = float(bounds.overall_mean_rel)
     req_los = float(scattering.los_std_for_loss(overall, sw.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
-    sigma = sw.uav_count * sw.uav_rcs_m2
     el = np.maximum(np.abs(np.nan_to_num(spans.el_min_rad[c])), np.abs(np.nan_to_num(spans.el_max_rad[c])))
     pd_i, pd_e = np.zeros(n_r), np.zeros(n_r)
     peak_e_db = nan.copy()
-    det = scenario.detection
     for r in vis:
-        rel = 10 ** (peak_db[r] / 10)
-        rel_e = scattering.expected_power(rel * sw.uav_count, sw.uav_count, planning_los_std_m(scenario, el[r]),
-                                          sw.wavelength_m) / sw.uav_count
-        peak_e_db[r] = float(to_db(rel_e))
-        for out, x in ((pd_i, rel), (pd_e, rel_e)):
-            out[r] = float(detection.pd_radar(scenario.radars[r], sw.wavelength_m, spans.range_min_m[c, r], sigma * x,
-                                              det.model, det.albersheim_low_snr))
+        los = planning_los_std_m(scenario, el[r]) if los_std_m is None else los_std_m
+        pd_i[r], pd_e[r], peak_e_db[r] = _pd_of_peak(scenario, spans, c, int(r), float(peak_db[r]), los)
     return HeldFigures(pd_i, pd_e, peak_db, mean_db, float(to_db(overall)),
                        float(scattering.tolerance_from_los_std(req_los)), peak_e_db)
+
+
+def _pd_of_peak(scenario: Scenario, spans: threat.ThreatMap, c: int, r: int, peak_db: float,
+                los_std_m: float) -> tuple[float, float, float]:
+    """Radar r's ideal and expected Pd in path cell c from the peak ``|AF|^2/N`` (dB), at the cell's
+    closest range; and the expected peak (dB)."""
+    sw, det = scenario.swarm, scenario.detection
+    rel = 10 ** (peak_db / 10)
+    rel_e = float(scattering.expected_power(rel * sw.uav_count, sw.uav_count, los_std_m, sw.wavelength_m)) / sw.uav_count
+    sigma = sw.uav_count * sw.uav_rcs_m2
+    pd_i, pd_e = (float(detection.pd_radar(scenario.radars[r], sw.wavelength_m, spans.range_min_m[c, r], sigma * x,
+                                           det.model, det.albersheim_low_snr)) for x in (rel, rel_e))
+    return pd_i, pd_e, 10.0 * math.log10(max(rel_e, 1e-30))
 
 
 def continuation(plan: Plan, scenario: Scenario, spans: threat.ThreatMap, *, backward: bool = False,
@@ -330,9 +341,11 @@ def schedule_formations(plan: Plan, scenario: Scenario, change_cost: ChangeCost,
     bottleneck, _ = _dp(held, edges, None)
     total, choice = _dp(held, edges, bottleneck * (1 + 1e-9) + 1e-15)
     planner_max = max(float(h[0]) for h in held)
-    flown = flown_plan(plan, scenario, [cands[k][j] for k, j in enumerate(choice)])
-    return Schedule(plan=flown, sources=tuple(cands[k][j].source for k, j in enumerate(choice)),
-                    max_pd=bottleneck, cumulative_pd=float(-np.expm1(-total)), planner_max_pd=planner_max,
+    sources = tuple(cands[k][j].source for k, j in enumerate(choice))
+    cumulative = float(-np.expm1(-total))
+    flown = replace(flown_plan(plan, scenario, [cands[k][j] for k, j in enumerate(choice)]),
+                    schedule=PlanSchedule(sources, planner_max, float(bottleneck), cumulative))
+    return Schedule(plan=flown, sources=sources, max_pd=bottleneck, cumulative_pd=cumulative, planner_max_pd=planner_max,
                     candidates=sum(len(r) for r in cands), changes_priced=priced,
                     seconds=time.perf_counter() - t0)
 
@@ -400,3 +413,46 @@ def flown_plan(plan: Plan, scenario: Scenario, chosen: list[Candidate]) -> Plan:
         pd_per_radar=pd_per_radar, worst_peak_suppression_db=max(c.peak_suppression_db for c in cells),
         tightest_required_tolerance_m=tightest if math.isfinite(tightest) else None)
     return replace(plan, cells=cells, metrics=metrics)
+
+
+def encoded_held_pd(plan: Plan, scenario: Scenario, formations, phase_bits) -> tuple[float, ...]:
+    """Per path cell, the Pd (the plan's kind) of its held segment as the waypoints encode it (issue 21).
+
+    The planner prices a cell's formation as planned, the waypoint encoding carried as a random
+    error in the expected figure; the vehicles fly the *decoded* offsets, a fixed realization of
+    it, and the largest ``|AF|^2`` of a realization over a sector exceeds the expectation's
+    mean (at 3 GHz the decoded formations were seen 4.9x more than the cells' expected figure by
+    ``tests/bench/bench_truth.py``). Here each cell's decoded formations (``formations[k]``: the
+    entry, the middle and the exit of its held segment, (N, 3) each in UAV order, local ENU at the
+    reference; ``phase_bits[k]`` (N,) in UAV order) are bounded over the cell's padded sectors as
+    the planner bounds them; the expected figure takes the tolerance alone (the encoding is in
+    the positions), and per radar the larger of the ideal and the expected Pd counts (the flight
+    may as well hold the decoded offsets exactly). Cells no radar sees: 0.
+    """
+    kind = plan_kind(plan)
+    spans = path_spans(plan, scenario)
+    sw = scenario.swarm
+    box_m = FormationSpec.from_swarm(sw).box_m
+    los = float(scattering.los_std_from_tolerance(sw.tolerance_m))
+    items, owners = [], []
+    for k, (ends, bits) in enumerate(zip(formations, phase_bits)):
+        vis = np.flatnonzero(spans.visible[k])
+        if vis.size:
+            sectors, groups = _sectors(spans, k, vis)
+            for f in ends:
+                items.append((np.asarray(f, dtype=float), np.asarray(bits), sectors))
+                owners.append((k, vis, np.cumsum([0] + groups)))
+    bounds = formation.sector_bounds_many(items, sw.wavelength_m, box_m, oversample=EVALUATE_OVERSAMPLE,
+                                          refine=formation.PEAK_REFINE_STARTS) if items else []
+    peak = np.full((len(plan.cells), spans.shape[1]), -np.inf)  # dB, the largest over each cell's formations
+    for (k, vis, edges), b in zip(owners, bounds):
+        db = 10.0 * np.log10(np.maximum(b.peak_rel, 1e-30))
+        peak[k, vis] = np.maximum(peak[k, vis], [float(np.max(db[a:e])) for a, e in zip(edges[:-1], edges[1:])])
+    out = []
+    for k in range(len(plan.cells)):
+        per_radar = np.zeros(spans.shape[1])
+        for r in np.flatnonzero(np.isfinite(peak[k])):
+            pd_i, pd_e, _ = _pd_of_peak(scenario, spans, k, int(r), float(peak[k, r]), los)
+            per_radar[r] = pd_i if kind is PdKind.IDEAL else max(pd_i, pd_e)
+        out.append(float(detection.combine(per_radar)))
+    return tuple(out)

@@ -17,6 +17,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from mavstealth.cli.commands import COMMANDS
+from mavstealth.cli.options import finite_float
 from mavstealth.cli.mission_report import print_mission_report
 from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
 from mavstealth.cli.process_pool import process_map
@@ -41,6 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_planning_arguments(p)
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created; plan.json is replaced)")
     p.add_argument("--no-png", action="store_true", help="do not draw DIR/map.png")
+    p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
+                   help="missions: accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance "
+                   "explicitly, as `mavstealth missions --allow-precision-m`)")
     p.set_defaults(func=run)
 
 
@@ -90,7 +94,8 @@ def summary_table(outcome) -> Table:
         t.add_column(col, justify=just)
     ps, pb = PAPER_TABLE1["stealth"], PAPER_TABLE1["baseline"]
     t.add_row("length (km)", f"{s.length_km:.1f}", f"{b.length_km:.1f}", f"{ps['length_km']}", f"{pb['length_km']}")
-    t.add_row(f"max Pd (planned: {s.planned_with} / baseline)", f"{s.max_pd:.4f}", f"{b.max_pd:.4f}",
+    t.add_row(f"max Pd, planner's formations, held cells ({s.planned_with} / baseline)", f"{s.max_pd:.4f}",
+              f"{b.max_pd:.4f}",
               f"{ps['max_pd']}", f"{pb['max_pd']}")
     t.add_row("mean Pd", f"{s.mean_pd:.4f}", f"{b.mean_pd:.4f}", f"{ps['mean_pd']}", f"{pb['mean_pd']}")
     t.add_row("cumulative 1-prod(1-P)", f"{s.cumulative_pd:.4f}", f"{b.cumulative_pd:.4f}", "", "")
@@ -208,9 +213,12 @@ def run(args: argparse.Namespace) -> int:
     print_summary(console, outcome, files)
     from mavstealth.io.mission_files import write_missions_for_plan  # per-UAV missions (docs/missions.md)
 
-    report = write_missions_for_plan(out, outcome.stealth, scenario)
+    report = write_missions_for_plan(out, outcome.stealth, scenario, allow_precision_m=args.allow_precision_m)
     print_mission_report(report, out, console)
     from mavstealth.cli.range_table import range_table
 
     console.print(range_table(report.plan if report.plan is not None else outcome.stealth, scenario))
+    from mavstealth.model.figures import figures_text
+
+    console.print(figures_text(report.plan if report.plan is not None else outcome.stealth))
     return 0
