@@ -12,6 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavstealth.physics import formation as fm
+from mavstealth.physics.formation import evaluation as fm_evaluation
+from mavstealth.physics.formation import synthesis as fm_synthesis
 from mavstealth.physics import scattering
 from mavstealth.cli.main import main as cli_main
 from mavstealth.model.errors import ScenarioError, SynthesisError
@@ -171,7 +173,7 @@ def test_search_formation_is_synthesize_without_its_figures():
     found = fm.search_formation(SMALL, SMALL_SECTORS, rng=np.random.default_rng(4), **args)
     res = synthesize(SMALL, SMALL_SECTORS, rng=np.random.default_rng(4), **args)
     assert np.array_equal(found.offsets_m, res.offsets_m) and np.array_equal(found.phase_bits, res.phase_bits)
-    again = evaluate(SMALL, found.offsets_m, found.phase_bits, SMALL_SECTORS, oversample=2.0 * fm.DEFAULT_OVERSAMPLE,
+    again = evaluate(SMALL, found.offsets_m, found.phase_bits, SMALL_SECTORS, oversample=2.0 * fm_evaluation.DEFAULT_OVERSAMPLE,
                      peak_budget=SynthesisRequest().peak_budget)
     assert again.per_sector_peak_rel_db == res.per_sector_peak_rel_db
     assert again.sector_mean_rel_db == res.sector_mean_rel_db
@@ -227,7 +229,7 @@ def test_peak_search_matches_a_dense_grid():
         b = rng.uniform(-0.6, 0.6, size=(6, 3))
         bits = rng.integers(0, 2, size=6)
         peak, az, el = fm.peak_search(b, LAM, bits)
-        a, e = fm._hemisphere_grid(400_000)
+        a, e = fm_evaluation._hemisphere_grid(400_000)
         dense = scattering.power_pattern(b, scattering.directions(a, e), LAM, bits).max()
         assert peak >= dense * (1 - 1e-4)
         assert peak <= 36 + 1e-9
@@ -279,10 +281,10 @@ def test_zenith_alignment_makes_the_peak_n_squared():
     assert math.degrees(res.peak_direction[1]) == pytest.approx(90.0, abs=0.01)
     assert res.sector_mean_S == pytest.approx(res.sector_mean_rel / 10, rel=1e-6)
     # a sector near the zenith, or a box thinner than lambda/2, switches it off
-    assert fm._zenith_allowed(SMALL, SMALL_SECTORS)
-    assert not fm._zenith_allowed(SMALL, [Sector.from_deg(0, 30, 80, 85)])
+    assert fm_synthesis._zenith_allowed(SMALL, SMALL_SECTORS)
+    assert not fm_synthesis._zenith_allowed(SMALL, [Sector.from_deg(0, 30, 80, 85)])
     flat = FormationSpec(10, LAM, (6.0, 6.0, 0.1), 1.0, False, 0.03)
-    assert not fm._zenith_allowed(flat, SMALL_SECTORS)
+    assert not fm_synthesis._zenith_allowed(flat, SMALL_SECTORS)
     high = synthesize(SMALL, [Sector.from_deg(0, 30, 80, 85)], starts=1, iterations=20, zenith=True,
                       rng=np.random.default_rng(0))
     assert_valid(SMALL, high)

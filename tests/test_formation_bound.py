@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from mavstealth.physics import formation as fm
+from mavstealth.physics.formation import evaluation as fm_evaluation
 from mavstealth.physics import scattering
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
 from mavstealth.planning import cost_map
@@ -63,7 +64,7 @@ def formations(spec, sectors, seed):
     one and a flat one (its grid in elevation is the coarsest: sector_bounds' EXTENT_FLOOR)."""
     rng = np.random.default_rng(seed)
     out = []
-    for oversample in (SynthesisSettings().oversample, fm.DEFAULT_OVERSAMPLE):
+    for oversample in (SynthesisSettings().oversample, fm_evaluation.DEFAULT_OVERSAMPLE):
         req = SynthesisRequest(starts=1, iterations=60, objective=fm.Objective.PEAK, oversample=oversample, peak_budget=64)
         res = fm.synthesize(spec, sectors, req, rng=rng)
         out.append((res.offsets_m, res.phase_bits))
