@@ -128,7 +128,7 @@ def print_injection(console: Console, injections, report, recorder, monitor, sce
         else:
             reaction = {FailKind.STOP: "hovers where it stopped", FailKind.LAND: "lands where it is",
                         FailKind.RTL: "flies ArduCopter's RTL (climb to RTL_ALT, straight home, land)",
-                        FailKind.GPS: f"drifts, then its EKF/GPS failsafe: its planned escape",
+                        FailKind.GPS: "drifts, then its EKF/GPS failsafe: its planned escape",
                         FailKind.LINK: "link failsafe 'continue': flies its mission on"}[inj.kind]
         gone = stealth_without(monitor, scenario, t, p, enu_to_geodetic, i)
         cells = [c for c, (t0, t1) in enumerate(monitor.windows) if t1 is not None and t1 > after]
