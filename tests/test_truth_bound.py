@@ -56,5 +56,7 @@ def test_printed_flight_max_bounds_the_truth_at_3_ghz(tmp_path):
     assert planned_cells < true_held / TARGET_RATIO, (planned_cells, true_held)
     assert rec["flight_max_pd"] >= max(true_held, true_change) / TARGET_RATIO, (rec, true_held, true_change)
     assert rec["held_max_pd"] >= true_held / TARGET_RATIO, (rec["held_max_pd"], true_held)
+    for r in rows:  # each held segment's printed figure bounds its own truth
+        assert r["printed"] >= r["box"] / TARGET_RATIO, r
     for c in changes:  # each change's printed figure bounds its own truth
         assert c["plan"] >= c["true"] / TARGET_RATIO, c

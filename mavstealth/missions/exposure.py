@@ -487,5 +487,6 @@ def plan_changes(plan: Plan, scenario: Scenario, changes, path: str, held_encode
     pd = np.array([c.pd_expected if expected else c.pd_ideal for c in changes])
     between = [p for p, c in zip(pd, changes) if c.is_cell_change]
     return PlanChanges(path=path, changes=records, max_pd=float(max(between, default=0.0)),
-                       held_max_pd=float(held.max()), cumulative_pd=cumulative_pd(held, pd))
+                       held_max_pd=float(held.max()), cumulative_pd=cumulative_pd(held, pd),
+                       held_pd=tuple(float(x) for x in held))
 

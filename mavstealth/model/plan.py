@@ -373,8 +373,9 @@ class PlanChanges:
     (``metrics.planned_with``; ideal for a plan without metrics): ``max_pd`` the largest change
     between two cells, ``held_max_pd`` the largest held cell, :attr:`flight_max_pd` the larger
     of both (the whole flight's), ``cumulative_pd`` ``1 - prod (1 - P)`` over the held cells and
-    every change. ``plan.json``: the optional ``"changes"`` object (absent in plans written
-    before it, which read back as ``None``).
+    every change; ``held_pd`` per cell the held figure counted (the larger of the cell's own and its
+    held segment as the waypoints encode them; absent in older plans). ``plan.json``: the optional
+    ``"changes"`` object (absent in plans written before it, which read back as ``None``).
     """
 
     path: str
@@ -382,6 +383,7 @@ class PlanChanges:
     max_pd: float
     held_max_pd: float
     cumulative_pd: float
+    held_pd: tuple[float, ...] = ()  # per cell, the held figure counted (as encoded; () not recorded)
 
     @property
     def flight_max_pd(self) -> float:
@@ -391,12 +393,13 @@ class PlanChanges:
     def to_dict(self) -> dict[str, Any]:
         return {"path": self.path, "max_pd": self.max_pd, "held_max_pd": self.held_max_pd,
                 "flight_max_pd": self.flight_max_pd, "cumulative_pd": self.cumulative_pd,
-                "changes": [c.to_dict() for c in self.changes]}
+                "changes": [c.to_dict() for c in self.changes]} | (
+                    {"held_pd": list(self.held_pd)} if self.held_pd else {})
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "PlanChanges":
         return cls(str(d["path"]), tuple(ChangePd.from_dict(c) for c in d["changes"]), _num(d["max_pd"]),
-                   _num(d["held_max_pd"]), _num(d["cumulative_pd"]))
+                   _num(d["held_max_pd"]), _num(d["cumulative_pd"]), tuple(_num(x) for x in d.get("held_pd", ())))
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,8 @@ prints per cell the Pd that plan.json promises next to the true one:
 
 * ``plan``: the cell's combined Pd in plan.json (``pd_stealth`` for the stealth plan,
   ``pd_baseline`` for the baseline plan, which is priced with the incoherent swarm);
+* ``printed``: the held figure plan.json counts for the cell (``changes.held_pd``, the plan's Pd
+  kind: the larger of the cell's own and its held segment as the waypoints encode it);
 * ``box``: the true bound over the rectangle of true directions along the segment;
 * ``track``: the true Pd along the flown track (each point toward its own true direction);
 * ``incoh``: the incoherent swarm (N UAV RCS) at the true ranges, horizon included;
@@ -172,7 +174,10 @@ def evaluate(run_dir: Path, plan_name: str, grid_deg: float, k_factor: float):
                                           scenario.detection.model, scenario.detection.albersheim_low_snr))
                  if t.visible[i] else 0.0 for i, r in enumerate(scenario.radars)]
         planned = cell["pd_stealth"] if plan_name == "stealth" else cell["pd_baseline"]
-        rows.append(dict(k=k, ix=cell["ix"], iy=cell["iy"], plan=planned, box=t.pd_box_combined,
+        held_pd = (plan.get("changes") or {}).get("held_pd") or []
+        rows.append(dict(k=k, ix=cell["ix"], iy=cell["iy"], plan=planned,
+                         printed=held_pd[k] if len(held_pd) == len(plan["cells"]) else float("nan"),
+                         box=t.pd_box_combined,
                          track=t.pd_track_combined, incoh=float(detection.combine(np.array(incoh))),
                          exact=exact.pd_box_combined,
                          worst=int(np.argmax(t.pd_box)) if t.visible.any() else -1,
@@ -229,15 +234,19 @@ def report(label: str, plan_name: str, scenario, plan, rows, cells: str) -> dict
     names = [r.name for r in scenario.radars]
     show = rows if cells == "all" else sorted(rows, key=lambda r: -r["box"])[:12]
     print(f"\n{label}: {plan_name} plan, {len(rows)} cells, printed max Pd {plan['metrics']['max_pd']:.4g}")
-    print(f"{'cell':>4} {'ix,iy':>7} {'plan':>9} {'box':>9} {'track':>9} {'incoh':>9} {'exact':>9}  "
+    print(f"{'cell':>4} {'ix,iy':>7} {'plan':>9} {'printed':>9} {'box':>9} {'track':>9} {'incoh':>9} {'exact':>9}  "
           "worst radar (az deg, el deg)")
     for r in sorted(show, key=lambda r: r["k"]):
         w = r["worst"]
         where = (f"{names[w]} ({r['az'][w][0]:.2f}..{r['az'][w][1]:.2f}, {r['el'][w][0]:.3f}..{r['el'][w][1]:.3f})"
                  if w >= 0 else "-")
-        print(f"{r['k']:>4} {r['ix']:>3},{r['iy']:<3} {r['plan']:>9.4g} {r['box']:>9.4g} {r['track']:>9.4g} "
+        print(f"{r['k']:>4} {r['ix']:>3},{r['iy']:<3} {r['plan']:>9.4g} {r['printed']:>9.4g} {r['box']:>9.4g} {r['track']:>9.4g} "
               f"{r['incoh']:>9.4g} {r['exact']:>9.4g}  {where}")
     summary = {key: max(r[key] for r in rows) for key in ("plan", "box", "track", "incoh", "exact")}
+    worst = max(rows, key=lambda r: r["box"] / r["printed"] if r["printed"] > 0 else 0.0)
+    print(f"held segments whose true box exceeds the printed figure: "
+          f"{sum(r['box'] > r['printed'] for r in rows)} of {len(rows)} (worst ratio "
+          f"{worst['box'] / worst['printed'] if worst['printed'] > 0 else float('nan'):.3g}, cell {worst['k']})")
     print(f"path max: plan {summary['plan']:.4g}, true box {summary['box']:.4g}, true track {summary['track']:.4g}, "
           f"incoherent {summary['incoh']:.4g}, exact layout {summary['exact']:.4g}")
     return summary
