@@ -16,10 +16,13 @@ def change_summary(report, plan) -> str:
     expected = metrics is not None and str(metrics.planned_with) == "expected"
     kind = "expected" if expected else "ideal"
     held = max((c.pd_stealth_expected if expected else c.pd_stealth) for c in plan.cells)
+    encoded = ""
+    if plan.changes is not None:  # the held segments as the waypoints encode them (missions.schedule)
+        held, encoded = max(held, plan.changes.held_max_pd), " as encoded"
     pd = [c.pd_expected if expected else c.pd_ideal for c in between]
     worst = max(pd, default=0.0)
     text = (f"{len(between)} between cells, max Pd {worst:.3g} {kind} ({max(c.pd_ideal for c in between):.3g} ideal), "
-            f"{sum(p > held for p in pd)} above the held segments' max Pd {held:.3g}; flight max Pd "
+            f"{sum(p > held for p in pd)} above the held segments' max Pd{encoded} {held:.3g}; flight max Pd "
             f"{max(worst, held):.3g} (held and changes)")
     schedule = plan.schedule  # recorded by the schedule (also in a plan read back from plan.json)
     if schedule is not None:
