@@ -182,12 +182,15 @@ def evaluate(run_dir: Path, plan_name: str, grid_deg: float, k_factor: float):
                          exact=exact.pd_box_combined,
                          worst=int(np.argmax(t.pd_box)) if t.visible.any() else -1,
                          az=t.az_span_deg, el=t.el_span_deg))
-    return scenario, plan, rows, evaluate_changes(plan, scenario, radar_llh, uavs, k_factor)
+    index = plan_dir / "missions" / "index.json"  # the missions' own record (`missions` leaves plan.json as it is)
+    built = json.loads(index.read_text()).get("changes", []) if index.is_file() else []
+    return scenario, plan, rows, evaluate_changes(plan, scenario, radar_llh, uavs, k_factor, built)
 
 
-def evaluate_changes(plan: dict, scenario, radar_llh, uavs, k_factor: float) -> list[dict]:
-    """Every change between two cells through its decoded waypoints (``truth.transition``)."""
-    recorded = {(c["from_cell"], c["to_cell"]): c for c in (plan.get("changes") or {}).get("changes", [])}
+def evaluate_changes(plan: dict, scenario, radar_llh, uavs, k_factor: float, built=()) -> list[dict]:
+    """Every change between two cells through its decoded waypoints (``truth.transition``); the
+    printed figure from plan.json's ``changes``, else from the missions' ``index.json`` (``built``)."""
+    recorded = {(c["from_cell"], c["to_cell"]): c for c in (plan.get("changes") or {}).get("changes", []) or built}
     kind = "pd_expected" if plan["metrics"].get("planned_with") == "expected" else "pd_ideal"
     out = []
     for k in range(len(plan["cells"]) - 1):
