@@ -105,6 +105,8 @@ def test_serve_upload_and_stop(sig, tmp_path):
     (["--time-factor", "0"], "time_factor = 0.0"),
 ])
 def test_bad_arguments(capsys, argv, message):
+    if "--base-port" not in argv:  # not the default 14550, which another program may hold
+        argv = [*argv, "--base-port", str(unused_port_block(1))]
     assert main(["sim", "serve", *argv, "--duration", "0"]) == 2
     assert message in capsys.readouterr().err
 
