@@ -12,7 +12,8 @@ Two perturbations of one UAV ``i``, everyone else on its planned track ``p_j(t)`
 The margin of UAV ``i`` in a window (a held segment or a formation change) is the largest
 perturbation for which every pair ``(i, j)`` keeps at least ``min(d_min, its planned minimum in
 the window)``, found on a grid up to :data:`MAX_LAG_S` of the window's speed (or
-:data:`MAX_SKEW_S`) and refined by bisection to :data:`RESOLUTION_S`. A pair that the plan already
+:data:`MAX_SKEW_S`), :data:`GRID_STEP_M` apart at the most (a lagging UAV that would pass through a
+neighbour cannot skip it), and refined by bisection to :data:`RESOLUTION_S`. A pair that the plan already
 flies at the minimum (formations are synthesized on it) therefore allows only the motion that
 opens it: a margin can be 0 where a neighbour sits behind on the track. Distances come from the
 one separation kernel (:func:`mavstealth.physics.separation.closest_pairs`), sampled: every
@@ -30,12 +31,15 @@ import numpy as np
 from mavstealth.missions.planned_track import PlannedTrack, Window, WindowKind
 from mavstealth.physics.separation import closest_pairs
 
-MAX_SKEW_S = 3.0  # margins are searched up to this skew ...
-MAX_LAG_S = 3.0  # ... and this lag, in seconds of the window's speed (reported as ">=" when not reached)
+MAX_SKEW_S = 2.0  # margins are searched up to this skew ...
+MAX_LAG_S = 2.0  # ... and this lag, in seconds of the window's speed (reported as ">=" when not reached)
 RESOLUTION_S = 0.005  # bisection stops at this (5 ms: 7.5 cm at 15 m/s)
 CHANGE_STEP_S = 0.2  # time step of the sampled check in a formation change
 EDGE_STEP_S = 0.1  # ... and near the ends of a held segment
-GRID_FRACTIONS = (0.0, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)  # x the search limit
+GRID_FRACTIONS = (0.0, 0.002, 0.005, 0.01, 0.02)  # x the search limit, then steps of GRID_STEP_M at the most
+# grid step: a lagging UAV that passes through a neighbour's 3 m sphere between two grid points
+# grazes it by less than 3 - sqrt(3^2 - 0.5^2) = 4 cm
+GRID_STEP_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -147,10 +151,12 @@ def _pair_distances(q_m: np.ndarray, p_m: np.ndarray, rows: np.ndarray | None = 
     return d
 
 
-def _search(ok, limit: float, n: int, resolution: float) -> tuple[np.ndarray, np.ndarray]:
+def _search(ok, limit: float, n: int, resolution: float, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Largest perturbation per UAV, true from 0 up to it: ``ok(x (R,), rows (R,)) -> (passed (R,),
-    closing (R,))`` checks UAVs ``rows`` at perturbations ``x``."""
-    grid = np.array(GRID_FRACTIONS) * limit
+    closing (R,))`` checks UAVs ``rows`` at perturbations ``x``. The grid is fine near 0 and then
+    ``step`` apart (a pair can close and open again: it must not fall between two grid points)."""
+    head = np.array(GRID_FRACTIONS) * limit
+    grid = np.unique(np.concatenate([head, np.arange(head[-1], limit, step), [limit]]))
     good = np.zeros(n)
     bad = np.full(n, np.inf)
     closing = np.full(n, -1)
@@ -177,10 +183,13 @@ def window_margins(track: PlannedTrack, w: Window, min_separation_m: float) -> W
     """The margins of every UAV in window ``w`` (module docstring)."""
     n = track.uav_count
     t = _samples(track, w, MAX_SKEW_S)
+    if w.t1_s >= track.t_s[-1]:  # the last window: a late UAV is still arriving while the others hover
+        t = np.concatenate([t, np.arange(w.t1_s, w.t1_s + MAX_SKEW_S + CHANGE_STEP_S, CHANGE_STEP_S)])
     p = track.positions_m(t)  # (T, N, 3)
     nominal = _pair_distances(p, p).min(axis=0)  # (N, N) planned minimum of each pair in the window
     need = np.minimum(min_separation_m, nominal) - 1e-9
-    u = track.track_direction(t)  # (T, 3)
+    eps = 1e-6 * max(w.t1_s - w.t0_s, 1e-3)  # at the window's ends, the direction of the legs inside it
+    u = track.track_direction(np.clip(t, w.t0_s + eps, w.t1_s - eps))  # (T, 3)
     v = track.velocities_m_s(t).mean(axis=1)
     speed = float(np.linalg.norm(v, axis=-1).max()) if len(t) else 0.0
 
@@ -199,10 +208,11 @@ def window_margins(track: PlannedTrack, w: Window, min_separation_m: float) -> W
         q[:, rows] = p[:, rows] - lag_m[None, :, None] * u[:, None, :]
         return check(q, rows)
 
-    skew_s, closing = _search(ok_skew, MAX_SKEW_S, n, RESOLUTION_S)
+    rel_speed = max(float(np.linalg.norm(track.velocities_m_s(t), axis=-1).max()), 1.0)  # a skew moves a UAV this fast
+    skew_s, closing = _search(ok_skew, MAX_SKEW_S, n, RESOLUTION_S, GRID_STEP_M / rel_speed)
     if speed > 1e-6:
         lag_limit_m = MAX_LAG_S * speed
-        lag_m, _ = _search(ok_lag, lag_limit_m, n, RESOLUTION_S * speed)
+        lag_m, _ = _search(ok_lag, lag_limit_m, n, RESOLUTION_S * speed, GRID_STEP_M)
         lag_s = lag_m / speed
     else:  # a hover: no track to lag along
         lag_limit_m = 0.0

@@ -45,7 +45,7 @@ class PlannedTrack:
 
     ``t_s`` (K,) breakpoint times (non-decreasing: a hold is two breakpoints at one position),
     ``p_m`` (K, N, 3) positions in the ENU frame at ``origin`` (metres), ``windows`` in time order,
-    ``pads_m`` (N, 3) the launch pads at ground level, ``end_s`` the arrival over the landing pads.
+    ``pads_m`` (N, 3) the launch pads at ground level, ``end_s`` the arrival over the landing pads (the landing window runs on to the end of the hover there).
     The origin's ENU frame keeps distances; for directions (up, along track) far from the origin
     use :meth:`local_configs`.
     """
@@ -170,7 +170,7 @@ def planned_track(missions: Sequence[Mission], origin: tuple[float, float, float
         lat = decode_deg_e7(np.array([m.items[_takeoff_index(m)].x]))
         lon = decode_deg_e7(np.array([m.items[_takeoff_index(m)].y]))
         pads.append(local_delta_enu(lat, lon, np.array([float(m.home_alt_m)]), lat0, lon0, alt0)[0])
-    windows = _windows(missions[0], float(arrival[-1]))
+    windows = _windows(missions[0], float(departure[-1]))  # the landing window ends with the hover before NAV_LAND
     return PlannedTrack(t, pk, windows, np.array(pads), float(arrival[-1]), (lat0, lon0, alt0), ak)
 
 

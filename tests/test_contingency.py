@@ -1,0 +1,260 @@
+"""Skew/lag margins, the abort plan, the abort sweep and failure injection in ``check``.
+
+The margins are checked against an independent scan of the decoded mission items (pymap3d to a
+local frame, plain numpy distances); the escape and the abort are flown by the sim (its own
+flight, its own frame); injections run the whole ``check`` command.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pymap3d
+import pytest
+
+from missions_support import make_plan
+from paths import SHIPPED_SCENARIO
+
+from mavstealth.io.abort_files import ABORT_FILE_NAME, abort_plan_from_dict, abort_plan_to_dict, read_abort_plan
+from mavstealth.io.mission_files import read_mission_dir, write_missions_for_plan
+from mavstealth.io.plan_file import PLAN_FILE_NAME, write_plan
+from mavstealth.io.scenario_file import parse_scenario_toml
+from mavstealth.model.errors import MissionFileError
+
+N_UAV = 8
+
+
+@pytest.fixture(scope="module")
+def job(tmp_path_factory):
+    """A plan directory: 8 UAVs, six cells of random formations, missions with margins and abort plan."""
+    text = SHIPPED_SCENARIO.read_text(encoding="utf-8").replace("uav_count = 31", f"uav_count = {N_UAV}")
+    scenario = parse_scenario_toml(text, source=str(SHIPPED_SCENARIO))
+    plan = make_plan(scenario, moves="EDNE", seed=3)
+    from dataclasses import replace
+
+    plan = replace(plan, scenario_toml=text)
+    out = tmp_path_factory.mktemp("job")
+    write_plan(out / PLAN_FILE_NAME, plan)
+    report = write_missions_for_plan(out, plan, scenario)
+    return out, scenario, report
+
+
+def _copy(job_dir: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "job"
+    shutil.copytree(job_dir, dst)
+    return dst
+
+
+def _local_entry_configs(missions, seq_of, origin):
+    """Decoded positions of every UAV at the item ``seq_of(m)``, local ENU at their centroid (N, 3)."""
+    lat = np.array([next(it for it in m.items if it.seq == seq_of(m)).x * 1e-7 for m in missions])
+    lon = np.array([next(it for it in m.items if it.seq == seq_of(m)).y * 1e-7 for m in missions])
+    h = origin[2] + np.array([next(it for it in m.items if it.seq == seq_of(m)).z for m in missions])
+    e, n, u = pymap3d.geodetic2enu(lat, lon, h, lat.mean(), lon.mean(), h.mean())
+    return np.column_stack([e, n, u])
+
+
+def test_held_lag_margin_matches_an_independent_scan(job):
+    """In a held segment the geometry is rigid: UAV i displaced by L back along the track must keep
+    every pair with it at min(3 m, its planned distance); the margin is where the first one closes."""
+    out, scenario, report = job
+    missions = read_mission_dir(out)
+    origin = (scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_m)
+    d_min = scenario.swarm.min_separation_m
+    checked = 0
+    for seg_index in range(len(missions[0].segments)):
+        entry = _local_entry_configs(missions, lambda m: m.segments[seg_index].entry_seq, origin)
+        exit_ = _local_entry_configs(missions, lambda m: m.segments[seg_index].exit_seq, origin)
+        # track direction: the centroid's motion, in the frame at the entry centroid
+        lat = np.array([[next(it for it in m.items if it.seq == s).x * 1e-7 for m in missions]
+                        for s in (missions[0].segments[seg_index].entry_seq, missions[0].segments[seg_index].exit_seq)])
+        lon = np.array([[next(it for it in m.items if it.seq == s).y * 1e-7 for m in missions]
+                        for s in (missions[0].segments[seg_index].entry_seq, missions[0].segments[seg_index].exit_seq)])
+        e, n, u = pymap3d.geodetic2enu(lat[1].mean(), lon[1].mean(), origin[2] + 100.0, lat[0].mean(), lon[0].mean(),
+                                       origin[2] + 100.0)
+        track = np.array([e, n, u]) / np.linalg.norm([e, n, u])
+        assert np.allclose(entry - entry.mean(0), exit_ - exit_.mean(0), atol=0.02)  # rigid while held
+        window = next(w for w in report.margins.windows if w.window.label == f"cell {seg_index} held")
+        for i in range(N_UAV):
+            others = np.delete(np.arange(N_UAV), i)
+            r = entry[i] - entry[others]
+            need = np.minimum(d_min, np.linalg.norm(r, axis=1))
+            lags = np.arange(0.0, window.lag_limit_m + 1e-3, 0.002)
+
+            def closest(lag):  # (L, N-1) distances to the others with UAV i ``lag`` metres back
+                return np.linalg.norm(r[None] - np.atleast_1d(lag)[:, None, None] * track[None, None], axis=-1)
+
+            below = closest(lags[lags <= window.lag_m[i]]) - need[None]
+            # up to the margin no pair with UAV i closes (2 cm: the decoding and the sampled window;
+            # a graze between grid points is under 4 cm)
+            assert below.min() >= -0.04, (seg_index, i, below.min())
+            if window.lag_m[i] < window.lag_limit_m - 1e-6:  # and just past it one does
+                past = closest(window.lag_m[i] + 0.005 * window.speed_m_s + 0.02) - need[None]
+                assert past.min() < 0.02, (seg_index, i, past.min())
+            checked += 1
+    assert checked == N_UAV * len(missions[0].segments)
+
+
+def test_margins_are_written_into_every_mission_and_the_index(job):
+    out, _scenario, report = job
+    index = json.loads((out / "missions" / "index.json").read_text())
+    worst = index["summary"]["margins"]
+    assert worst["worst_skew_s"] == pytest.approx(report.margins.worst_skew.min_skew_s)
+    for m in read_mission_dir(out):
+        margins = m.metadata["margins"]
+        assert len(margins["windows"]) == len(report.margins.windows)
+        assert margins["bound_s"] == pytest.approx(report.margins.uav_bound_s(m.uav))
+        kinds = {w["kind"] for w in margins["windows"]}
+        assert kinds == {"held", "change"}
+        assert all(w["skew_s"] >= 0 for w in margins["windows"])
+
+
+def test_missions_command_prints_the_worst_margins(job, cli, tmp_path):
+    d = _copy(job[0], tmp_path)
+    res = cli("missions", d)
+    assert res.returncode == 0, res.stderr
+    text = " ".join(res.stdout.split())
+    assert re.search(r"skew/lag margins before a pair falls under 3 m \(worst\): lag \d+ ms", text)
+    assert "abort plan: 8 layers" in text
+    assert (d / "missions" / ABORT_FILE_NAME).is_file()
+
+
+def test_abort_plan_round_trips_and_names_bad_fields(job, tmp_path):
+    out, _scenario, report = job
+    plan = read_abort_plan(out)
+    again = abort_plan_from_dict(json.loads(json.dumps(abort_plan_to_dict(plan))))
+    assert again.layers_m == plan.layers_m and again.sysids == plan.sysids
+    assert np.array_equal(again.pads_deg, plan.pads_deg)
+    assert all(np.array_equal(a.lateral_m, b.lateral_m) and np.array_equal(a.blocked, b.blocked)
+               for a, b in zip(again.windows, plan.windows))
+    assert np.diff(plan.layers_m).min() >= report.abort.min_separation_m
+    assert plan.layers_m[0] - plan.band_top_m >= plan.layer_spacing_m - 1e-9
+    doc = abort_plan_to_dict(plan)
+    for path, value, needle in ((("layer_spacing_m",), -1.0, "layer_spacing_m"), (("uavs", 2, "sysid"), 300, "uavs[2]"),
+                                (("windows", 1, "lateral_m"), [[1.0]], "windows[1]"),
+                                (("layers_m",), [100.0 + 0.5 * k for k in range(N_UAV)], "layers_m"),
+                                (("version",), 9, "version")):
+        bad = json.loads(json.dumps(doc))
+        target = bad
+        for key in path[:-1]:
+            target = target[key]
+        target[path[-1]] = value
+        with pytest.raises(MissionFileError, match=re.escape(needle)):
+            abort_plan_from_dict(bad, "abort.json")
+
+
+def test_check_abort_sweep_passes_and_reports_every_moment(job, cli, tmp_path):
+    d = _copy(job[0], tmp_path)
+    res = cli("check", d, "--no-png", "--max-rows", "0", "--abort-sweep")
+    assert res.returncode == 0, res.stdout
+    text = " ".join(res.stdout.split())
+    assert "abort sweep" in text and "PASS: abort sweep" in text
+    doc = json.loads((d / "check.json").read_text())["abort_sweep"]
+    changes = sum(1 for w in read_abort_plan(d).windows if w.kind == "change")
+    assert doc["ok"] and doc["moments"] >= 100 + 2 * changes  # 100 random + start/middle/end of the changes
+    assert min(o["min_m"] for o in doc["swarm"]) >= 3.0
+    assert doc["single_worst"]["min_m"] >= 3.0
+
+
+def test_check_abort_sweep_names_the_moment_of_a_violation(job, cli, tmp_path):
+    """Every pad moved onto one spot: the descents collide, and the sweep says when and which phase."""
+    d = _copy(job[0], tmp_path)
+    path = d / "missions" / ABORT_FILE_NAME
+    doc = json.loads(path.read_text())
+    for u in doc["uavs"]:
+        u["pad_lat_deg"], u["pad_lon_deg"] = doc["uavs"][0]["pad_lat_deg"], doc["uavs"][0]["pad_lon_deg"]
+    path.write_text(json.dumps(doc))
+    res = cli("check", d, "--no-png", "--max-rows", "0", "--abort-sweep", "--abort-moments", "5")
+    assert res.returncode == 1
+    text = " ".join(res.stdout.split())
+    assert re.search(r"aborts under 3 m", text)
+    assert re.search(r"t = +\d+\.\d+ s \((random|start of|middle of|end of)[^)]*\): swarm abort: 0\.000 m in descent", text)
+    assert "FAIL: abort sweep" in text
+
+
+def _bound(d: Path, uav: int) -> float:
+    return read_abort_plan(d).bound_s[uav]
+
+
+def test_check_lag_past_the_margin_is_caught_without_escape_and_escapes_with_it(job, cli, tmp_path):
+    d = _copy(job[0], tmp_path)
+    report = job[2]
+    w = next(w for w in report.margins.windows if w.window.label == "cell 1 held")
+    uav = int(np.argmin(w.lag_s))
+    t_lag = 0.5 * (w.window.t0_s + w.window.t1_s)
+    spec = f"uav-{uav + 1:02d}@{t_lag:.1f}:4.0"
+    caught = cli("check", d, "--no-png", "--max-rows", "0", "--lag", spec, "--no-escape")
+    assert caught.returncode == 1
+    text = " ".join(caught.stdout.split())
+    assert "separation violated" in text and "(escape off)" in text
+    doc = json.loads((d / "check.json").read_text())
+    inj = doc["injections"][0]
+    assert inj["closest_to_it_m"] < 3.0
+    left = cli("check", d, "--no-png", "--max-rows", "0", "--lag", spec)
+    text = " ".join(left.stdout.split())
+    assert "leaves by its planned escape" in text
+    inj = json.loads((d / "check.json").read_text())["injections"][0]
+    assert inj["closest_to_it_m"] >= 3.0, inj
+    assert inj["closest_others_m"] >= 3.0
+    assert "separation ok" in text
+    assert _bound(d, uav) < 4.0
+
+
+def test_check_skew_within_the_margin_flies_on(job, cli, tmp_path):
+    """Half the tightest UAV's margin: it flies on late and no pair closes under 3 m.
+
+    (A skew near a margin of seconds is not flown safely in the sim: at the slow-down into the
+    landing grid the late UAV's controller overshoots by metres more than the planned, rigid
+    kinematics the margins assume; docs/missions.md.)"""
+    d = _copy(job[0], tmp_path)
+    bounds = read_abort_plan(d).bound_s
+    uav = int(np.argmin(bounds))
+    res = cli("check", d, "--no-png", "--max-rows", "0", "--skew", f"uav-{uav + 1:02d}:{0.5 * bounds[uav]:.4f}")
+    text = " ".join(res.stdout.split())
+    assert "within its margin" in text and "separation ok" in text
+
+
+@pytest.mark.parametrize("kind", ["land", "rtl", "gps", "link", "stop"])
+def test_check_fail_reports_pairs_still_flying_and_the_stealth_without_it(job, cli, tmp_path, kind):
+    d = _copy(job[0], tmp_path)
+    report = job[2]
+    w = next(w for w in report.margins.windows if w.window.label == "cell 1 held")
+    t = 0.5 * (w.window.t0_s + w.window.t1_s)
+    res = cli("check", d, "--no-png", "--max-rows", "0", "--fail", f"uav-03@{t:.1f}:{kind}")
+    text = " ".join(res.stdout.split())
+    assert f"uav-03: {kind} at t = " in text and "the others fly their missions on" in text
+    assert "stealth with uav-03 gone" in text
+    inj = json.loads((d / "check.json").read_text())["injections"][0]
+    assert inj["kind"] == kind and len(inj["pair_min_m"]) == N_UAV
+    assert set(inj["pd_without"]) >= {"2", "3"}  # the cells held after the failure
+    if kind == "stop":
+        assert res.returncode == 3  # it never finishes its mission
+    else:
+        assert res.returncode in (0, 1)
+    if kind in ("gps", "link"):
+        assert inj["closest_to_it_m"] >= 3.0, inj  # its escape, or its mission flown on
+
+
+def test_check_injection_specs_are_validated(job, cli):
+    d = job[0]
+    for args, needle in ((("--lag", "uav-07@10"), "expected UAV@T:S"), (("--lag", "uav-99@10:1"), "uav-01 ... uav-08"),
+                         (("--skew", "uav-02:-1"), "must be finite and >= 0"),
+                         (("--fail", "uav-02@5:explode"), "stop, rtl, land, gps, link"),
+                         (("--skew", "uav-02:0"), "must be a finite number of seconds > 0")):
+        res = cli("check", d, "--no-png", *args)
+        assert res.returncode == 2, (args, res.stdout)
+        assert needle in " ".join((res.stderr + res.stdout).split()), (args, res.stderr)
+
+
+def test_check_fail_gps_needs_the_abort_plan(job, cli, tmp_path):
+    d = _copy(job[0], tmp_path)
+    (d / "missions" / ABORT_FILE_NAME).unlink()
+    res = cli("check", d, "--no-png", "--fail", "uav-02@300:gps")
+    assert res.returncode == 2
+    assert "no abort plan" in " ".join(res.stderr.split())
+    assert math.isfinite(300.0)
