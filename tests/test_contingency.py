@@ -258,3 +258,30 @@ def test_check_fail_gps_needs_the_abort_plan(job, cli, tmp_path):
     assert res.returncode == 2
     assert "no abort plan" in " ".join(res.stderr.split())
     assert math.isfinite(300.0)
+
+
+def test_timekeeping_script_takes_its_abort_bound_from_the_margins(job):
+    """The Lua script states the UAV's bound (its smallest margin), its layer and its level move per
+    held cell; without an abort plan the bound is 0 (off) and the script is as before."""
+    from mavstealth.io.timekeeping_files import escape_spec, lua_script
+    from mavstealth.missions.timekeeping import track_table
+
+    out, _scenario, report = job
+    missions = read_mission_dir(out)
+    plan = read_abort_plan(out)
+    for m in missions[:3]:
+        text = lua_script(track_table(m), escape=escape_spec(plan, m.uav))
+        got = re.search(r"local BOUND_S, LAYER_M, CLIMB_M_S, LATERAL_M_S = ([\d.]+), ([\d.]+), ([\d.]+), ([\d.]+)", text)
+        assert float(got[1]) == pytest.approx(report.margins.uav_bound_s(m.uav), abs=5e-5)
+        assert float(got[2]) == pytest.approx(plan.layers_m[m.uav], abs=5e-4)
+        rows = dict((int(c), (float(e), float(n))) for c, e, n in
+                    re.findall(r"^  \[(\d+)\] = \{(-?[\d.]+), (-?[\d.]+)\}", text, re.M))
+        held = [w for w in plan.windows if w.kind == "held"]
+        assert len(rows) == len(held)
+        for w in held:
+            cell = int(w.label.split()[1])
+            assert rows[cell] == pytest.approx(tuple(w.lateral_m[m.uav]), abs=5e-4)
+        assert "vehicle:set_mode(MODE_RTL)" in text and "degraded()" in text
+        assert text.count("{") == text.count("}") and text.count("(") == text.count(")")
+    off = lua_script(track_table(missions[0]))
+    assert "local BOUND_S, LAYER_M, CLIMB_M_S, LATERAL_M_S = 0.0000" in off

@@ -50,10 +50,13 @@ def report(request, plan, scenario):
     return build_missions(plan, scenario, autopilot=request.param)
 
 
+_WRITTEN: dict = {}  # mission directory -> the report write_missions_for_plan returned for it
+
+
 @pytest.fixture(scope="module")
 def mission_dir(report, plan, scenario, tmp_path_factory):
     d = tmp_path_factory.mktemp(f"plan-{report.missions[0].autopilot.value}")
-    write_missions_for_plan(d, plan, scenario, autopilot=report.missions[0].autopilot)
+    _WRITTEN[d] = write_missions_for_plan(d, plan, scenario, autopilot=report.missions[0].autopilot)
     return d
 
 
@@ -62,10 +65,12 @@ def mission_dir(report, plan, scenario, tmp_path_factory):
 
 def test_dir_round_trip_exact(report, mission_dir):
     names = sorted(p.name for p in (mission_dir / "missions").iterdir())
-    assert len(names) == 3 * 31 + 1 and "index.json" in names and "uav-01.plan" in names
+    assert len(names) == 3 * 31 + 2 and "index.json" in names and "uav-01.plan" in names and "abort.json" in names
     back = read_mission_dir(mission_dir)
     assert back == report.missions
-    for a, b in zip(back, report.missions):  # fields excluded from == too
+    written = _WRITTEN[mission_dir]  # the same missions, with the margins in their metadata
+    assert all("margins" in m.metadata and "margins" not in r.metadata for m, r in zip(written.missions, report.missions))
+    for a, b in zip(back, written.missions):  # fields excluded from == too
         assert a.metadata == b.metadata and a.segments == b.segments and a.slots == b.slots
     index = json.loads((mission_dir / "missions" / "index.json").read_text())
     assert [u["sysid"] for u in index["uavs"]] == [m.sysid for m in report.missions]

@@ -38,6 +38,12 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   exit; a mode change by anyone else ends the time-keeping;
 - every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
   2 entry / 3 exit / 4 abort, schedule time s, along-track error m (at the exit: phi s), blend time s);
+- the abort bound (``escape``, from the missions' margins and abort plan): in a held segment,
+  a UAV more than ``bound_s`` behind its schedule, or whose GPS fix drops below 3D or whose EKF
+  reports unhealthy, leaves by its planned escape: it keeps the schedule's velocity while it
+  moves by the segment's ``lateral_m`` and climbs to its own layer ``layer_m`` (above everything
+  the formation flies), then switches to RTL, which at that height flies level to its launch
+  pad and lands there (``MSTK`` event 5, a STATUSTEXT); without ``escape`` the bound is off;
 - the GPS reference: the script keeps the EKF's position of the last ~0.6 s and, at every new
   GPS fix, compares the fix with the EKF's position at the fix's sample time (its
   ``last_message_time_ms`` less ``GPS1_DELAY_MS``). The difference along the velocity, divided
@@ -55,9 +61,47 @@ microseconds; the table's times are integer ms + us, turned into seconds only as
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 from mavstealth.missions.timekeeping import GpsEpoch, TimekeepingTable
 
 SCRIPT_NAME = "mavstealth_timekeeping.lua"
+
+
+@dataclass(frozen=True)
+class EscapeSpec:
+    """One UAV's onboard abort bound and escape: ``bound_s`` behind the schedule, ``layer_m``
+    above home, climb and level-move speeds (m/s), the level move per held cell (east, north m)."""
+
+    bound_s: float
+    layer_m: float
+    climb_m_s: float
+    lateral_m_s: float
+    lateral_m: dict
+
+    def __post_init__(self):
+        for name in ("bound_s", "layer_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"escape {name} = {v!r}: must be finite and >= 0")
+        for name in ("climb_m_s", "lateral_m_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"escape {name} = {v!r}: must be finite and > 0")
+
+
+def escape_spec(abort_plan, uav: int, cells_of_windows=None) -> EscapeSpec:
+    """UAV ``uav``'s :class:`EscapeSpec` from an abort plan (``mavstealth.model.abort_plan``):
+    its bound (the smallest of its lag/skew margins), its layer and its level move in each held
+    cell's window (windows labelled ``cell K held``)."""
+    lateral = {}
+    for w in abort_plan.windows:
+        if w.kind == "held" and w.label.startswith("cell ") and w.label.endswith(" held"):
+            lateral[int(w.label.split()[1])] = (float(w.lateral_m[uav, 0]), float(w.lateral_m[uav, 1]))
+    bound = abort_plan.bound_s[uav] if abort_plan.bound_s else 0.0
+    return EscapeSpec(float(bound), float(abort_plan.layers_m[uav]), abort_plan.climb_speed_m_s,
+                      abort_plan.lateral_speed_m_s, lateral)
 MAX_TIME_MS = 2**31 - 1
 MAX_TIME_US = MAX_TIME_MS * 1000  # the script's clock: 32-bit milliseconds + microseconds
 
@@ -77,6 +121,14 @@ local HIST_N = 64
 -- EPOCH_M_MS after the switch, standing for schedule time EPOCH_T_MS (see timekeeping_files.py)
 local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = {epoch_gps}, {epoch_n_ms}, {epoch_m_ms}, {epoch_t_ms}
 local MS_PER_WEEK = 604800000
+-- the abort bound (s behind the schedule; 0: off) and the planned escape: climb to LAYER_M above
+-- home after a level move per cell (east, north m), then RTL (see timekeeping_files.py)
+local BOUND_S, LAYER_M, CLIMB_M_S, LATERAL_M_S = {bound_s}, {layer_m}, {climb_m_s}, {lateral_m_s}
+local ESCAPE = {{
+{escape_rows}
+}}
+local MODE_RTL = 6
+local escaping, esc_p0, esc_v, esc_lat, esc_t, esc_dz = false, nil, nil, nil, 0.0, 0.0
 
 local epoch = false
 local k = 1
@@ -279,8 +331,55 @@ local function gps_epoch()
   return true
 end
 
+local function degraded()
+  local g = gps:primary_sensor()
+  return gps:status(g) < 3 or not ahrs:healthy()
+end
+
+local function start_escape(t, tau, err)
+  -- leave by the planned escape: keep the schedule's velocity, move level, climb to the layer
+  local pos = ahrs:get_relative_position_NED_origin()
+  local home = ahrs:get_relative_position_NED_home()
+  if pos == nil or home == nil then return end
+  escaping, esc_p0, esc_v, esc_t = true, pos, d_unit:scale(speed), 0.0
+  local lat = ESCAPE[t[1]] or {{0.0, 0.0}}
+  esc_lat = vec(lat[2], lat[1], 0.0)  -- NED: north, east
+  esc_dz = math.max(LAYER_M + home:z(), 0.0)  -- metres to climb (home:z() is minus the height)
+  active = false
+  log(t[1], 5, tau, err, 0.0)
+  gcs:send_text(2, "mavstealth: past the abort bound, leaving by the planned escape")
+end
+
+local function escape_step()
+  esc_t = esc_t + RATE_MS * 1e-3
+  local t_lat = esc_lat:length() / LATERAL_M_S
+  local f = 1.0
+  if t_lat > 0.0 then f = math.min(esc_t / t_lat, 1.0) end
+  local up = math.min(math.max(esc_t - t_lat, 0.0) * CLIMB_M_S, esc_dz)
+  local pos = esc_p0 + esc_v:scale(esc_t) + esc_lat:scale(f) + vec(0.0, 0.0, -up)
+  local vel = esc_v:copy()
+  if f < 1.0 then vel = vel + esc_lat:scale(1.0 / t_lat) end
+  if up < esc_dz and esc_t > t_lat then vel = vel + vec(0.0, 0.0, -CLIMB_M_S) end
+  if up >= esc_dz then
+    escaping = false
+    vehicle:set_mode(MODE_RTL)  -- at its layer: RTL keeps the height, flies to the pad, lands
+    return
+  end
+  vehicle:set_target_posvel_NED(pos, vel)
+end
+
 local function update()
   local mode = vehicle:get_mode()
+  if escaping then
+    if mode ~= MODE_GUIDED then  -- taken over by someone else: the escape is theirs now
+      escaping = false
+      gcs:send_text(4, "mavstealth: escape ended by a mode change")
+      return
+    end
+    escape_step()
+    if escaping then return update, RATE_MS end
+    return
+  end
   if not epoch then
     if mode ~= MODE_AUTO then return update, 1 end
     epoch = true
@@ -316,6 +415,14 @@ local function update()
     hand_back(t, tau)
     return update, RATE_MS
   end
+  if BOUND_S > 0.0 and tau >= 0.0 then
+    local now = ahrs:get_relative_position_NED_origin()
+    local err = now and (now - p_in):dot(d_unit) - speed * (tau - phi) or 0.0
+    if -err > BOUND_S * speed or degraded() then
+      start_escape(t, tau, err)
+      return update, RATE_MS
+    end
+  end
   if tau >= 0.0 and not entered then
     entered = true
     local pos = ahrs:get_relative_position_NED_origin()
@@ -333,7 +440,7 @@ return update, 1
 
 def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: float = 4.0,
                accel_max_m_s2: float = 1.5, gps_gain: float = 0.3, gps_min_speed_m_s: float = 3.0,
-               entry_margin_s: float = 1.0, gps_epoch: GpsEpoch | None = None) -> str:
+               entry_margin_s: float = 1.0, gps_epoch: GpsEpoch | None = None, escape=None) -> str:
     """The Lua script (text) that keeps ``table``'s UAV on its schedule.
 
     Parameters
@@ -358,6 +465,8 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
         next whole ``period_s`` GPS boundary at least ``lead_s`` after the switch to AUTO); the
         script falls back to the switch (with a STATUSTEXT) when it has no 3D fix. ``None``
         (default): the epoch is the switch to AUTO, as before.
+    escape : EscapeSpec, optional
+        The abort bound and the planned escape of this UAV (:func:`escape_spec`); None: no bound.
     """
     if not 0.0 <= gps_gain <= 1.0:
         raise ValueError(f"gps_gain {gps_gain!r}: must be in [0, 1]")
@@ -371,7 +480,11 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
                              f"the script's 32-bit millisecond clock ({MAX_TIME_MS * 1e-3:.0f} s)")
         rows.append(f"  {{{t.cell}, {t.entry_seq}, {t.exit_seq}, {t.resume_seq}, "
                     f"{t_in // 1000}, {t_in % 1000}, {t_out // 1000}, {t_out % 1000}}},")
+    esc = escape if escape is not None else EscapeSpec(0.0, 0.0, 1.0, 1.0, {})
+    escape_rows = ",\n".join(f"  [{cell}] = {{{e:.3f}, {n:.3f}}}" for cell, (e, n) in sorted(esc.lateral_m.items()))
     return _TEMPLATE.format(name=table.name, sysid=table.sysid, rows="\n".join(rows),
+                            bound_s=f"{esc.bound_s:.4f}", layer_m=f"{esc.layer_m:.3f}", climb_m_s=f"{esc.climb_m_s:g}",
+                            lateral_m_s=f"{esc.lateral_m_s:g}", escape_rows=escape_rows,
                             rate_ms=max(1, round(1000.0 / rate_hz)), blend_min_s=f"{blend_min_s:g}",
                             accel_max=f"{accel_max_m_s2:g}", entry_margin_s=f"{entry_margin_s:g}", gps_gain=f"{gps_gain:g}",
                             gps_min_speed=f"{gps_min_speed_m_s:g}", epoch_gps=int(gps_epoch is not None),

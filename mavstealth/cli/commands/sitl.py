@@ -137,16 +137,31 @@ def _serve_inputs(args: argparse.Namespace):
         if args.timekeeping:
             from sim.sitl.harness import GPS_TIMING_PARAMS
 
-            scripts, tk_notes = _timekeeping_scripts(missions, vehicles, getattr(args, "gps_epoch", False))
+            scripts, tk_notes = _timekeeping_scripts(missions, vehicles, getattr(args, "gps_epoch", False),
+                                                     _abort_plan_of(args.missions))
             params = tuple(params) + GPS_TIMING_PARAMS
     else:
         vehicles = vehicles_for_count(args.count or 1, home, args.sysid_base)
     return binary, vehicles, params, scripts, tk_notes
 
 
-def _timekeeping_scripts(missions, vehicles, gps_epoch: bool = False) -> tuple[dict, set[str]]:
-    """Per instance, its time-keeping script; and the notes on segments the script's clock cannot reach."""
-    from mavstealth.io.timekeeping_files import MAX_TIME_US, SCRIPT_NAME, lua_script
+def _abort_plan_of(missions_dir):
+    """The abort plan next to the missions (``missions/abort.json``), or None when there is none."""
+    from pathlib import Path
+
+    from mavstealth.io.abort_files import ABORT_FILE_NAME, read_abort_plan
+
+    p = Path(missions_dir)
+    for candidate in (p / ABORT_FILE_NAME, p / "missions" / ABORT_FILE_NAME):
+        if candidate.is_file():
+            return read_abort_plan(candidate)
+    return None
+
+
+def _timekeeping_scripts(missions, vehicles, gps_epoch: bool = False, abort_plan=None) -> tuple[dict, set[str]]:
+    """Per instance, its time-keeping script (with its abort bound and escape when the missions have
+    an abort plan); and the notes on segments the script's clock cannot reach."""
+    from mavstealth.io.timekeeping_files import MAX_TIME_US, SCRIPT_NAME, escape_spec, lua_script
     from mavstealth.missions.timekeeping import GpsEpoch, TimekeepingError, track_table
 
     scripts = {}
@@ -161,7 +176,9 @@ def _timekeeping_scripts(missions, vehicles, gps_epoch: bool = False) -> tuple[d
             table = track_table(m, cells=fits)
             tk_notes.add(f"time-keeping for the first {fits} held segments only: the script's 32-bit "
                          f"millisecond clock ends {MAX_TIME_US * 1e-6:.0f} s after the start")
-        scripts[v.instance] = {SCRIPT_NAME: lua_script(table, gps_epoch=GpsEpoch() if gps_epoch else None)}
+        escape = escape_spec(abort_plan, m.uav) if abort_plan is not None and m.uav < abort_plan.uav_count else None
+        scripts[v.instance] = {SCRIPT_NAME: lua_script(table, gps_epoch=GpsEpoch() if gps_epoch else None,
+                                                       escape=escape)}
     return scripts, tk_notes
 
 
