@@ -285,3 +285,100 @@ def test_timekeeping_script_takes_its_abort_bound_from_the_margins(job):
         assert text.count("{") == text.count("}") and text.count("(") == text.count(")")
     off = lua_script(track_table(missions[0]))
     assert "local BOUND_S, LAYER_M, CLIMB_M_S, LATERAL_M_S = 0.0000" in off
+
+
+@pytest.mark.slow
+def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_path):
+    """`mavstealth abort` against `sim serve` vehicles flying the missions (real UDP on loopback,
+    pymavlink on both ends): every vehicle stops, climbs to its own layer, lands on its own pad,
+    and no pair comes within 3 m (sampled from the sim's truth at ~0.05 s of sim time)."""
+    import threading
+    import time
+
+    from mavstealth.mavlink.fleet import Fleet
+    from mavstealth.mavlink.upload import ParamCheck, UploadOptions, upload_fleet
+    from sim.mavlink.serve import FleetOptions, build_server
+
+    d = _copy(job[0], tmp_path)
+    scenario = job[1]
+    missions = list(read_mission_dir(d))
+    plan = read_abort_plan(d)
+    o = scenario.origin
+    server = build_server(FleetOptions(time_factor=10.0, home=(o.lat_deg, o.lon_deg, o.alt_m), telemetry_hz=4.0),
+                          missions=missions, ports=[0] * len(missions))
+    with server:
+        fleet_file = tmp_path / "fleet.toml"
+        fleet_file.write_text("".join(f'[[vehicle]]\nuav = "{m.name}"\nconnection = "udpout:127.0.0.1:{port}"\n'
+                                      for m, port in zip(missions, server.ports)))
+        fleet = Fleet.from_file(fleet_file, missions)
+        started = upload_fleet(missions, fleet, UploadOptions(start=True, param_check=ParamCheck.OFF))
+        assert all(r.started for r in started.results), [r.error for r in started.results]
+        sim = server.flight.sim
+        cell0 = missions[0].segments[0]
+        while sim.t_s < cell0.t_entry_s + 30.0:  # in cell 0's held segment (sim time runs ~14 s ahead)
+            time.sleep(0.05)
+        t_abort = sim.t_s
+        samples: list[np.ndarray] = []
+        sample_t: list[float] = []
+        stop = threading.Event()
+
+        def sample():
+            while not stop.is_set():
+                samples.append(sim.state.position_m.copy())
+                sample_t.append(sim.t_s)
+                time.sleep(0.005)
+
+        watcher = threading.Thread(target=sample, daemon=True)
+        watcher.start()
+        res = cli("abort", d, "--fleet", fleet_file, "--hold", "loiter")
+        assert res.returncode == 0, res.stdout + res.stderr
+        text = " ".join(res.stdout.split())
+        assert "abort started on 8 vehicles" in text
+        landed_at = {}
+        deadline = time.monotonic() + 150.0
+        while time.monotonic() < deadline and len(landed_at) < len(missions):
+            for i in range(len(missions)):
+                if i not in landed_at and sim.landed(i):
+                    landed_at[i] = sim.t_s
+            time.sleep(0.01)
+        stop.set()
+        watcher.join()
+        final = sim.state.position_m.copy()
+    assert len(landed_at) == len(missions), f"landed: {sorted(landed_at)} after {sim.t_s - t_abort:.0f} s"
+    p = np.array(samples)  # (S, N, 3) ENU of the sim
+    gaps = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1) + np.eye(len(missions))[None] * 1e9
+    assert gaps.min() >= 3.0, f"closest pair {gaps.min():.3f} m"
+    pads = np.array([[m.home_lat_deg, m.home_lon_deg] for m in missions])
+    at = sim.executor.geodetic_to_enu(pads[:, 0], pads[:, 1], np.full(len(pads), o.alt_m))  # the sim's own frame
+    assert np.hypot(final[:, 0] - at[:, 0], final[:, 1] - at[:, 1]).max() < 2.0  # each on its own pad
+    t = np.array(sample_t[:len(p)])
+    speed = np.linalg.norm(np.diff(p[:, :, :2], axis=0), axis=-1) / np.maximum(np.diff(t), 1e-9)[:, None]
+    layer = np.array([np.median(p[1:, i, 2][speed[:, i] > 5.0]) for i in range(len(missions))])  # level flight
+    order = np.argsort(layer)
+    assert np.diff(layer[order]).min() >= plan.layer_spacing_m - 0.5  # one layer each, 3.5 m apart
+
+
+def test_swarm_abort_missions_keep_the_vertical_order_and_stagger_the_descents(job):
+    """From any positions: layers by altitude rank, one climb time for all, holds over the pads
+    that end lowest layer first, descent_gap_s apart; NAV_LAND on the own pad."""
+    from mavstealth.missions.escape import swarm_abort_missions
+    from mavstealth.model.mission_item import Autopilot, MavCmd
+
+    plan = read_abort_plan(job[0])
+    rng = np.random.default_rng(5)
+    lat = plan.pads_deg[:, 0] + rng.uniform(0.01, 0.02, N_UAV)
+    lon = plan.pads_deg[:, 1] + rng.uniform(0.01, 0.02, N_UAV)
+    alt = rng.uniform(90.0, 110.0, N_UAV)
+    missions = swarm_abort_missions(plan, lat, lon, alt, Autopilot.ARDUPILOT)
+    layer = np.array([m.metadata["layer_m"] for m in missions])
+    assert np.array_equal(np.argsort(layer), np.argsort(alt))  # the vertical order is kept
+    assert np.allclose(np.sort(layer), plan.layers_m)
+    climb = [next(it for it in m.items if it.command == MavCmd.DO_CHANGE_SPEED) for m in missions]
+    t_climb = np.abs(layer - alt) / np.array([c.param2 for c in climb])
+    assert np.ptp(t_climb) <= 1e-5 * t_climb.max() + 1e-6  # one synchronized leg (float32 speeds)
+    ends = np.array([m.metadata["transit_s"] + m.metadata["hold_s"] for m in missions])
+    order = np.argsort(layer)
+    assert np.allclose(np.diff(ends[order]), plan.descent_gap_s)
+    for m, (plat, plon) in zip(missions, plan.pads_deg):
+        land = m.items[-1]
+        assert land.command == MavCmd.NAV_LAND and (land.x, land.y) == (round(plat * 1e7), round(plon * 1e7))

@@ -17,6 +17,7 @@ with the largest clearance is written and marked ``blocked`` (the swarm abort is
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -25,6 +26,8 @@ from mavstealth.missions.planned_track import PlannedTrack, WindowKind
 from mavstealth.missions.separation import pair_approaches
 from mavstealth.missions.trajectory import SPEED_MARGIN, linear_step_m_s
 from mavstealth.model.abort_plan import AbortPlan, EscapeWindow
+from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, Mission, MissionItem
+from mavstealth.physics.geodesy import encode_deg_e7, local_delta_enu
 from mavstealth.model.scenario import Scenario
 
 LAYER_MARGIN_M = 0.5  # layers are min_separation + this apart
@@ -128,3 +131,68 @@ def plan_abort(track: PlannedTrack, scenario: Scenario, sysids: Sequence[int], p
         descent_speed_m_s=0.5 * SPEED_MARGIN * veh.max_vertical_speed_m_s, descent_gap_s=DESCENT_GAP_S,
         windows=tuple(windows), bound_s=tuple(float(b) for b in bound_s),
     )
+
+
+def swarm_abort_missions(plan: AbortPlan, lat_deg, lon_deg, alt_m, autopilot, *, home_alt_m: float | None = None,
+                         sysid_of=None):
+    """The swarm abort from where the UAVs are now, as one mission per UAV (after a BRAKE/hold).
+
+    Parameters
+    ----------
+    plan : AbortPlan
+    lat_deg, lon_deg, alt_m : (N,) arrays
+        Where every UAV holds now (WGS84 degrees; altitude above home, metres).
+    autopilot : Autopilot
+        Mission flavour (ArduPilot: item 0 is a home placeholder).
+    home_alt_m : float, optional
+        AMSL of the home placeholder (default the plan's).
+    sysid_of : callable, optional
+        ``sysid_of(i)``: the system id of UAV ``i`` (default the plan's).
+
+    Every mission: the climb to the UAV's layer by altitude rank (one synchronized vertical leg:
+    each UAV's climb speed set so that all take the same time, so the vertical order is kept),
+    level flight to over its pad at the transit speed, a hold there until every UAV has arrived
+    plus ``descent_gap_s`` per layer below its own, NAV_LAND on the pad.
+    """
+    lat, lon, alt = (np.asarray(a, dtype=float) for a in (lat_deg, lon_deg, alt_m))
+    n = plan.uav_count
+    if not (lat.shape == lon.shape == alt.shape == (n,)):
+        raise ValueError(f"swarm abort: positions of shape {lat.shape}, {lon.shape}, {alt.shape} for {n} UAVs")
+    autopilot = Autopilot(autopilot)
+    ranks = plan.layer_ranks(alt)
+    layer = np.asarray(plan.layers_m)[ranks]
+    dz = layer - alt
+    t_climb = max(float(np.abs(dz).max()) / plan.climb_speed_m_s, 1.0)
+    pads = plan.pads_deg
+    h0 = plan.home_alt_m if home_alt_m is None else float(home_alt_m)
+    d = local_delta_enu(pads[:, 0], pads[:, 1], np.full(n, h0), lat, lon, np.full(n, h0))
+    t_transit = np.hypot(d[:, 0], d[:, 1]) / plan.transit_speed_m_s
+    arrive = float(t_transit.max())
+    px, py = encode_deg_e7(pads[:, 0], "latitude"), encode_deg_e7(pads[:, 1], "longitude")
+    x, y = encode_deg_e7(lat, "latitude"), encode_deg_e7(lon, "longitude")
+    missions = []
+    for i in range(n):
+        items = []
+
+        def add(**kw):
+            items.append(MissionItem(seq=len(items), **kw))
+
+        if autopilot is Autopilot.ARDUPILOT:
+            add(command=MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_INT, x=int(px[i]), y=int(py[i]), z=float(h0))
+        climb = max(abs(float(dz[i])) / t_climb, 0.05)
+        add(command=MavCmd.DO_CHANGE_SPEED, frame=MavFrame.MISSION, current=1,
+            param1=2.0 if dz[i] >= 0 else 3.0, param2=float(np.float32(climb)), param3=-1.0)
+        add(command=MavCmd.NAV_WAYPOINT, param1=0.0, x=int(x[i]), y=int(y[i]), z=float(np.float32(layer[i])))
+        add(command=MavCmd.DO_CHANGE_SPEED, frame=MavFrame.MISSION, param1=1.0,
+            param2=float(np.float32(plan.transit_speed_m_s)), param3=-1.0)
+        hold = arrive - float(t_transit[i]) + plan.descent_gap_s * int(ranks[i]) + 1.0
+        add(command=MavCmd.NAV_WAYPOINT, param1=float(np.float32(math.ceil(hold))), x=int(px[i]), y=int(py[i]),
+            z=float(np.float32(layer[i])))
+        add(command=MavCmd.NAV_LAND, x=int(px[i]), y=int(py[i]), z=0.0)
+        sysid = plan.sysids[i] if sysid_of is None else int(sysid_of(i))
+        missions.append(Mission(uav=i, sysid=sysid, autopilot=autopilot, items=tuple(items),
+                                home_lat_deg=float(pads[i, 0]), home_lon_deg=float(pads[i, 1]), home_alt_m=h0,
+                                metadata={"abort": "swarm abort (missions.escape.swarm_abort_missions)",
+                                          "layer_m": float(layer[i]), "climb_s": t_climb,
+                                          "transit_s": float(t_transit[i]), "hold_s": hold}))
+    return missions

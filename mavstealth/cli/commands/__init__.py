@@ -17,6 +17,7 @@ COMMANDS: dict[str, str] = {
     "check": "fly DIR's missions in the built-in multirotor sim; check tolerance, separation, stealth",
     "sim": "built-in multirotor sim: serve vehicles as MAVLink endpoints",
     "upload": "upload the missions of a plan to MAVLink vehicles, verify by read-back",
+    "abort": "swarm-wide abort: stop every vehicle, climb to its own layer, fly to its pad, land in order",
     "sitl": "ArduCopter SITL in the loop: serve real autopilots on loopback",
     "review": "review a run log (run.mcap): plan, formations, sim verdicts, uploads, anomalies",
 }
