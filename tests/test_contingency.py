@@ -382,3 +382,30 @@ def test_swarm_abort_missions_keep_the_vertical_order_and_stagger_the_descents(j
     for m, (plat, plon) in zip(missions, plan.pads_deg):
         land = m.items[-1]
         assert land.command == MavCmd.NAV_LAND and (land.x, land.y) == (round(plat * 1e7), round(plon * 1e7))
+
+
+def test_ctrl_c_during_upload_start_prints_the_exact_abort_command(job, cli, tmp_path, monkeypatch):
+    """Ctrl-C in `upload --start`: the abort command is printed, and it is one the CLI runs (here
+    against vehicles that are not there: it names each one it could not stop)."""
+    import shlex
+
+    from mavstealth.cli.commands import upload
+
+    d = _copy(job[0], tmp_path)
+
+    def interrupted(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(upload, "_run_with_progress", interrupted)
+    endpoint = "udpout:127.0.0.1:{9+i}"
+    res = cli("upload", d, "--start", "--endpoint", endpoint)
+    assert res.returncode != 0
+    assert "To bring them all home:" in " ".join(res.stderr.split())
+    lines = [x for x in res.stderr.splitlines() if x.startswith("mavstealth abort ")]
+    assert len(lines) == 1, res.stderr
+    argv = shlex.split(lines[0])
+    assert argv[:3] == ["mavstealth", "abort", str(d)] and argv[3:] == ["--endpoint", endpoint]
+    res = cli(*argv[1:], "--timeout-s", "0.02")
+    assert res.returncode == 2  # a link error: the vehicles that could not be stopped are named
+    text = " ".join((res.stderr + res.stdout).split())
+    assert "uav-01: not held" in text and "DO_SET_MODE LOITER timed out" in text

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 import threading
+from pathlib import Path
 
 from mavstealth.io.atomic import atomic_write_text
 from mavstealth.model.errors import LinkError
@@ -79,6 +80,9 @@ def register(subparsers) -> None:
                    help="with --start and --log: keep recording the vehicles' telemetry (GLOBAL_POSITION_INT, "
                         "MISSION_ITEM_REACHED) into the log for S seconds after the start, or until all landed; "
                         "then `mavstealth check DIR --flown RUN.mcap`")
+    p.add_argument("--abort-on-interrupt", action="store_true",
+                   help="with --start: on Ctrl-C run the swarm abort (`mavstealth abort`, DIR/missions/abort.json); "
+                   "without it Ctrl-C prints the exact abort command")
     p.add_argument("--record-hz", type=finite_float(0.0, 50.0, low_open=True), default=10.0, metavar="HZ",
                    help="with --record: GLOBAL_POSITION_INT rate asked of each vehicle (default 10 Hz)")
     p.add_argument("--no-progress", action="store_true", help="no live progress display")
@@ -223,6 +227,8 @@ def _upload(args, missions, fleet, options, log):
         report = _run_with_progress(missions, fleet, options, err, show=not args.no_progress)
         return _mavsdk_notes(report, options) if args.backend == "mavsdk" else report
     except BaseException as exc:
+        if isinstance(exc, KeyboardInterrupt) and args.start:
+            _offer_abort(args, err)
         if log is not None:
             from mavstealth.runlog.writer import RunStatus
             status = RunStatus.INTERRUPTED if isinstance(exc, KeyboardInterrupt) else RunStatus.ERROR
@@ -233,6 +239,23 @@ def _upload(args, missions, fleet, options, log):
             if isinstance(exc, MavsdkError):  # e.g. BIND_ERROR: udpin: on a port in use
                 raise LinkError(f"MAVSDK: {exc} ({fleet.source})") from None
         raise
+
+
+def _offer_abort(args, err) -> None:
+    """Ctrl-C while the fleet may be flying: the exact abort command, and with ``--abort-on-interrupt`` the abort."""
+    from mavstealth.cli.abort_run import abort_command_line, run_abort
+
+    line = abort_command_line(args.dir, endpoint=args.endpoint, fleet=args.fleet, sysid=args.sysid, compid=args.compid)
+    if not getattr(args, "abort_on_interrupt", False):
+        err.print("[bold yellow]interrupted: the vehicles fly on.[/bold yellow] To bring them all home:")
+        err.print(line, soft_wrap=True, markup=False, highlight=False)  # one line, to copy
+        return
+    err.print(f"[bold yellow]interrupted: aborting the fleet[/bold yellow] ({line})")
+    try:
+        run_abort(Path(args.dir), fleet_file=args.fleet, endpoint=args.endpoint, sysid=args.sysid,
+                  compid=args.compid, console=err)
+    except Exception as exc:  # the interrupt is still reported; the command line stays valid
+        err.print(f"[red]abort failed: {exc}[/red]; run: {line}")
 
 
 def _mavsdk_notes(report, options):
