@@ -266,6 +266,8 @@ class RunJob:
             f"leg spread {report.max_leg_spread_s * 1e3:.2f} ms, min separation "
             f"{report.min_separation_decoded_m:.2f} m, encoding error {report.encoding_error_rel_m * 1e3:.1f} mm "
             f"(tolerance {report.tolerance_m * 1e3:.1f} mm)"))
+        if report.margins is not None:
+            self.say(LogLevel.INFO, f"skew/lag margins (worst): {report.margins.worst_text()}")
         out.times.missions_s = time.perf_counter() - t0
 
     def stage_sim(self) -> None:

@@ -16,8 +16,8 @@ the window)``, found on a grid up to :data:`MAX_LAG_S` of the window's speed (or
 neighbour cannot skip it), and refined by bisection to :data:`RESOLUTION_S`. A pair that the plan already
 flies at the minimum (formations are synthesized on it) therefore allows only the motion that
 opens it: a margin can be 0 where a neighbour sits behind on the track. Distances come from the
-one separation kernel (:func:`mavstealth.physics.separation.closest_pairs`), sampled: every
-:data:`CHANGE_STEP_S` in a change, densely only where a skew reaches across the ends of a held
+one separation module (:func:`mavstealth.physics.separation.cross_distances_m`), sampled: every
+:data:`CHANGE_STEP_S` in a change (:data:`SPEED_CHANGE_STEP_S` where the swarm changes speed), densely only where a skew reaches across the ends of a held
 segment (inside it the geometry is constant).
 """
 
@@ -29,12 +29,14 @@ from typing import Sequence
 import numpy as np
 
 from mavstealth.missions.planned_track import PlannedTrack, Window, WindowKind
-from mavstealth.physics.separation import closest_pairs
+from mavstealth.physics.separation import cross_distances_m
 
 MAX_SKEW_S = 2.0  # margins are searched up to this skew ...
 MAX_LAG_S = 2.0  # ... and this lag, in seconds of the window's speed (reported as ">=" when not reached)
 RESOLUTION_S = 0.005  # bisection stops at this (5 ms: 7.5 cm at 15 m/s)
-CHANGE_STEP_S = 0.2  # time step of the sampled check in a formation change
+CHANGE_STEP_S = 0.5  # time step of the sampled check in a formation change at one speed (relative motion
+# <= a tau = 0.9 m/s: a minimum between samples is missed by < 1 cm) ...
+SPEED_CHANGE_STEP_S = 0.1  # ... and where the swarm changes speed (a late UAV closes at up to the speed step)
 EDGE_STEP_S = 0.1  # ... and near the ends of a held segment
 GRID_FRACTIONS = (0.0, 0.002, 0.005, 0.01, 0.02)  # x the search limit, then steps of GRID_STEP_M at the most
 # grid step: a lagging UAV that passes through a neighbour's 3 m sphere between two grid points
@@ -128,7 +130,10 @@ def _samples(track: PlannedTrack, w: Window, reach_s: float) -> np.ndarray:
     """Sample times of a window: every change step in a change; the ends plus a dense strip of
     ``reach_s`` after the entry of a held segment (where a late UAV is still in the change before)."""
     if w.kind is WindowKind.CHANGE:
-        n = max(2, int(np.ceil((w.t1_s - w.t0_s) / CHANGE_STEP_S)) + 1)
+        probe = np.linspace(w.t0_s, w.t1_s, 64)
+        v = np.linalg.norm(track.velocities_m_s(probe).mean(axis=1), axis=-1)
+        step = SPEED_CHANGE_STEP_S if np.ptp(v) > 1.0 else CHANGE_STEP_S
+        n = max(2, int(np.ceil((w.t1_s - w.t0_s) / step)) + 1)
         t = np.linspace(w.t0_s, w.t1_s, n)
     else:
         edge = np.arange(w.t0_s, min(w.t1_s, w.t0_s + reach_s + EDGE_STEP_S), EDGE_STEP_S)
@@ -138,15 +143,11 @@ def _samples(track: PlannedTrack, w: Window, reach_s: float) -> np.ndarray:
 
 def _pair_distances(q_m: np.ndarray, p_m: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
     """Distance of each perturbed UAV ``q[:, i]`` (``i`` in ``rows``, default all) to every other
-    planned UAV ``p[:, j]``: (T, R, N). Built as two-point sets for the separation kernel; a UAV's
-    distance to itself is ``inf``.
+    planned UAV ``p[:, j]``: (T, R, N), from the separation kernel; a UAV's distance to itself is ``inf``.
     """
-    t, n = p_m.shape[:2]
+    n = p_m.shape[1]
     rows = np.arange(n) if rows is None else np.asarray(rows)
-    sets = np.empty((t, len(rows), n, 2, 3))
-    sets[..., 0, :] = q_m[:, rows, None, :]
-    sets[..., 1, :] = p_m[:, None, :, :]
-    d = closest_pairs(sets)[0]
+    d = cross_distances_m(q_m[:, rows], p_m)
     d[:, np.arange(len(rows)), rows] = np.inf
     return d
 

@@ -51,3 +51,14 @@ def closest_pairs(points_m, chunk_pairs: int = CHUNK_PAIRS):
 def min_separation_m(points_m):
     """Smallest distance between two points of each set, (..., N, 3) -> (...) (``inf`` if N < 2)."""
     return closest_pairs(points_m)[0]
+
+
+def cross_distances_m(a_m, b_m):
+    """Distance of every point of ``a`` to every point of ``b``: (..., A, 3), (..., B, 3) -> (..., A, B).
+
+    The two-set form of :func:`closest_pairs` (e.g. one perturbed UAV against the planned others).
+    """
+    a = np.asarray(a_m, dtype=float)
+    b = np.asarray(b_m, dtype=float)
+    diff = a[..., :, None, :] - b[..., None, :, :]
+    return np.sqrt(np.einsum("...k,...k->...", diff, diff))

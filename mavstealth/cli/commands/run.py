@@ -208,6 +208,8 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
             from mavstealth.cli.mission_report import change_summary
 
             table.add_row("formation changes", change_summary(mr, outcome.plan))
+        if mr.margins is not None:  # missions.margins: how late one UAV may be before a pair closes
+            table.add_row("skew/lag margins", mr.margins.worst_text())
     c = outcome.check
     if c is not None:
         d = c.to_dict(max_violations=0)
