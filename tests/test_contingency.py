@@ -409,3 +409,30 @@ def test_ctrl_c_during_upload_start_prints_the_exact_abort_command(job, cli, tmp
     assert res.returncode == 2  # a link error: the vehicles that could not be stopped are named
     text = " ".join((res.stderr + res.stdout).split())
     assert "uav-01: not held" in text and "DO_SET_MODE LOITER timed out" in text
+
+
+def test_cross_distances_match_scipy():
+    from scipy.spatial.distance import cdist
+
+    from mavstealth.physics.separation import cross_distances_m
+
+    rng = np.random.default_rng(2)
+    a, b = rng.normal(size=(4, 7, 3)) * 50, rng.normal(size=(4, 5, 3)) * 50
+    got = cross_distances_m(a, b)
+    want = np.stack([cdist(x, y) for x, y in zip(a, b)])
+    assert np.allclose(got, want, rtol=4 * np.finfo(float).eps, atol=0)
+
+
+def test_timekeeping_script_compiles_as_lua_with_and_without_the_escape(job):
+    """Lua 5.4 (lupa) loads both scripts: the escape code is valid Lua, inert without an abort plan."""
+    lupa = pytest.importorskip("lupa")
+    from mavstealth.io.timekeeping_files import escape_spec, lua_script
+    from mavstealth.missions.timekeeping import track_table
+
+    out = job[0]
+    missions = read_mission_dir(out)
+    plan = read_abort_plan(out)
+    load = lupa.LuaRuntime().eval("function(s) local f, e = load(s); if f then return 'ok' end; return e end")
+    for m in missions[:2]:
+        for esc in (None, escape_spec(plan, m.uav)):
+            assert load(lua_script(track_table(m), escape=esc)) == "ok"
