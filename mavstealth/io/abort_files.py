@@ -28,7 +28,7 @@ def abort_plan_to_dict(plan: AbortPlan) -> dict[str, Any]:
         "format": ABORT_FORMAT,
         "version": ABORT_FORMAT_VERSION,
         "procedure": {
-            "swarm": "BRAKE all; one synchronized climb to layers_m by altitude rank (lowest to lowest); level to "
+            "swarm": "formation brake (relative velocities stopped first, the common one decelerated alike); one synchronized climb to layers_m by altitude rank (lowest to lowest); level to "
                      "over the own pad; descend, lowest layer first, descent_gap_s apart",
             "single": "keep the formation's velocity, move lateral_m (formation frame), climb to layers_m[uav]; then "
                       "BRAKE, level to over the own pad, descend",

@@ -3,7 +3,10 @@
 Written by the missions stage (:mod:`mavstealth.missions.escape`) next to the missions, read by
 the sim's sweep (:mod:`sim.core.contingency`) and by ``mavstealth abort``. Two procedures:
 
-* **swarm abort** (every UAV at once): BRAKE to a stop at ``brake_accel_m_s2``; climb, all in one
+* **swarm abort** (every UAV at once): the formation brake to a stop (the UAVs' relative
+  velocities stopped first, the common velocity decelerated at ``brake_accel_m_s2`` for all
+  alike, so the formation is kept; each UAV braking on its own from inside a formation change
+  closes pairs, ``sim.core.contingency``); climb, all in one
   synchronized vertical move, to the altitude layers ``layers_m``, the lowest UAV to the lowest
   layer and so on (the vertical order is kept, so no pair closes during the climb); fly level to
   over the own launch pad; once every UAV is over its pad, descend onto it, lowest layer first,

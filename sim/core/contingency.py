@@ -6,7 +6,9 @@ Nothing of the planner's geometry is reused: positions come from the flight, the
 moment is the local ENU at the swarm's centroid (``pymap3d``), distances from the separation
 kernel (:func:`mavstealth.physics.separation.closest_pairs`) on sampled kinematics:
 
-* **BRAKE**: every UAV decelerates at ``brake_accel_m_s2`` along its velocity to a stop;
+* **BRAKE**: the formation brake (the UAVs' relative velocities stopped first, the common
+  velocity decelerated at ``brake_accel_m_s2`` for all alike; ``brake="vehicle"``: each UAV on
+  its own along its velocity, as ArduCopter's BRAKE mode);
 * **climb**: one synchronized straight vertical move to the layers by altitude rank;
 * **level flight** to over the pads at the layers: every pair is at least its layers' height
   difference apart (each UAV flies level), the figure reported for that phase;
@@ -103,6 +105,25 @@ class AbortOutcome:
     duration_s: float = 0.0
 
 
+def _formation_brake(p0, v0, accel):
+    """The swarm's BRAKE that keeps the formation: every UAV's velocity split into the common part
+    (the mean) and its own relative part; the relative parts stop first, each at ``accel`` (a
+    formation change's relative speeds are < 1 m/s: a few tenths of a second, ~0.1 m), the common
+    part decelerates at ``accel`` for all alike. (S, N, 3) positions and the stop time."""
+    common = v0.mean(axis=0)
+    rel = v0 - common
+    t_rel = np.linalg.norm(rel, axis=-1) / accel  # (N,)
+    t_common = float(np.linalg.norm(common)) / accel
+    t_stop = max(t_common, float(t_rel.max()) if len(t_rel) else 0.0)
+    tau = np.arange(0.0, t_stop + DT_S, DT_S)
+    tc = np.minimum(tau, t_common)[:, None, None]
+    tr = np.minimum(tau[:, None], t_rel[None, :])[..., None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shrink_c = np.where(t_common > 0, tc - 0.5 * tc ** 2 / max(t_common, 1e-12), 0.0)
+        shrink_r = np.where(t_rel[None, :, None] > 0, tr - 0.5 * tr ** 2 / np.maximum(t_rel, 1e-12)[None, :, None], 0.0)
+    return p0[None] + common[None, None] * shrink_c + rel[None] * shrink_r, t_stop
+
+
 def _brake(p0, v0, accel):
     """Positions (S, N, 3) of every UAV braking at ``accel`` from (p0, v0), and the stop time."""
     speed = np.linalg.norm(v0, axis=-1)
@@ -121,12 +142,16 @@ def _velocity(track: FlownTrack, local: _Local, t_s: float) -> tuple[np.ndarray,
     return p[1], (p[2] - p[0]) / (2 * h), alt[1]
 
 
-def swarm_abort(track: FlownTrack, plan: AbortPlan, t_s: float, label: str = "") -> AbortOutcome:
-    """Every UAV aborts at ``t_s`` (module docstring)."""
+def swarm_abort(track: FlownTrack, plan: AbortPlan, t_s: float, label: str = "", *,
+                brake: str = "formation") -> AbortOutcome:
+    """Every UAV aborts at ``t_s`` (module docstring). ``brake``: "formation" (the common velocity
+    decelerated alike, the relative velocities stopped first: :func:`_formation_brake`) or
+    "vehicle" (each UAV on its own at ``brake_accel_m_s2`` along its velocity: ArduCopter's BRAKE
+    mode, which inside a formation change lets the UAVs' different stopping distances close pairs)."""
     c = track.at([t_s])[0].mean(axis=0)
     local = _Local(track.origin, c, plan.home_alt_m)
     p0, v0, alt0 = _velocity(track, local, t_s)
-    brake_p, t_brake = _brake(p0, v0, plan.brake_accel_m_s2)
+    brake_p, t_brake = (_formation_brake if brake == "formation" else _brake)(p0, v0, plan.brake_accel_m_s2)
     d_brake, bi, bj = closest_pairs(brake_p)
     k = int(np.argmin(d_brake))
     stop = brake_p[-1]
@@ -239,10 +264,12 @@ class SweepReport:
 
 
 def abort_sweep(track: FlownTrack, plan: AbortPlan, *, end_s: float, rng: np.random.Generator,
-                count: int = RANDOM_MOMENTS, single: bool = True) -> SweepReport:
+                count: int = RANDOM_MOMENTS, single: bool = True, brake: str = "formation") -> SweepReport:
     """Fly the swarm abort, and every UAV's single escape, from every sweep moment."""
+    if brake not in ("formation", "vehicle"):
+        raise ValueError(f"brake {brake!r}: must be 'formation' or 'vehicle'")
     moments = sweep_moments(plan, end_s, rng, count)
-    swarm = tuple(swarm_abort(track, plan, t, label) for t, label in moments)
+    swarm = tuple(swarm_abort(track, plan, t, label, brake=brake) for t, label in moments)
     singles = []
     blocked = 0
     if single:

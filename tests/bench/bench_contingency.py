@@ -75,6 +75,13 @@ def main() -> int:
     for v in sweep.violations[:10]:
         print(f"    t = {v.t_s:.1f} s ({v.label}) {'swarm' if v.uav < 0 else f'uav-{v.uav + 1:02d}'}: "
               f"{v.min_m:.3f} m in {v.phase}")
+    t0 = time.perf_counter()
+    own = abort_sweep(FlownTrack.from_recorder(rec, (o.lat_deg, o.lon_deg, o.alt_m)), a, end_s=report.duration_s,
+                      rng=np.random.default_rng(0), count=moments, single=False, brake="vehicle")
+    w = own.worst(own.swarm)
+    print(f"the same swarm aborts with each UAV braking on its own (ArduCopter BRAKE) [{time.perf_counter() - t0:.1f} s]: "
+          f"min {w.min_m:.3f} m ({w.phase}, t = {w.t_s:.0f} s, {w.label}); {len(own.violations)} of {len(own.swarm)} "
+          f"moments under {own.min_separation_m:g} m")
     return 0
 
 

@@ -228,6 +228,8 @@ def run(args: argparse.Namespace) -> int:
         epoch = epoch.replace(tzinfo=dt.timezone.utc)
     console = Console()
     if args.flown:
+        if args.lag or args.skew or args.fail or args.abort_sweep:
+            raise MissionFileError("--lag, --skew, --fail and --abort-sweep fly the sim: not with --flown")
         return _check_flown(args, plan, scenario, missions, console, json_path, png_path)
     from mavstealth.cli import contingency_report as off_nominal
 
