@@ -33,7 +33,7 @@ from mavstealth.model.scenario import Scenario
 LAYER_MARGIN_M = 0.5  # layers are min_separation + this apart
 LATERAL_STEPS_M = (1.5, 3.0, 4.5, 6.0, 9.0)
 LATERAL_DIRECTIONS = 8
-CHANGE_SAMPLES = 7  # moments of a formation change the exits are checked at
+CHANGE_SAMPLES = 25  # moments of a formation change the exits are checked at (about one a second)
 DESCENT_GAP_S = 2.0  # swarm abort: one layer starts its descent this long after the one below
 
 
