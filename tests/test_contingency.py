@@ -425,7 +425,7 @@ def test_cross_distances_match_scipy():
 
 def test_timekeeping_script_compiles_as_lua_with_and_without_the_escape(job):
     """Lua 5.4 (lupa) loads both scripts: the escape code is valid Lua, inert without an abort plan."""
-    lupa = pytest.importorskip("lupa")
+    import lupa
     from mavstealth.io.timekeeping_files import escape_spec, lua_script
     from mavstealth.missions.timekeeping import track_table
 
