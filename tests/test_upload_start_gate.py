@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from mavstealth.mavlink.upload import UploadOptions, upload_fleet
+from mavstealth.mavlink.upload import Backend, UploadOptions, upload_fleet
 from mavstealth.mavlink.upload.start_gate import (ARDUCOPTER_ARMING_DELAY_S, ArmState, GateAction,
                                                   arming_delay_s, boot_ms_since, gate_verdict)
 from mavstealth.model.mission_item import Autopilot
@@ -25,6 +25,7 @@ from upload_helpers import fleet_for
 from waits import wait_until
 
 GUARD_S = 0.5
+BACKENDS = pytest.mark.parametrize("backend", [Backend.PYMAVLINK, Backend.MAVSDK], ids=lambda b: b.value)
 
 
 # --------------------------------------------------------------------------- the decision
@@ -164,10 +165,11 @@ def _start(server, missions, **options):
     return report, watcher
 
 
-def test_one_arm_held_back_still_takes_off_together(served):
+@BACKENDS
+def test_one_arm_held_back_still_takes_off_together(served, backend):
     """uav-03's ARM 1.5 s after the others': without the gate it would leave 1.5 s late."""
     server, missions = served
-    report, watcher = _start(server, missions, arm_delay_s=(("uav-03", 1.5),))
+    report, watcher = _start(server, missions, backend=backend, arm_delay_s=(("uav-03", 1.5),))
     assert report.ok and all(r.started for r in report.results), [r.error for r in report.results]
     assert all(r.arming_delay_s == 2.0 for r in report.results)
     assert all(any("ARMING_DELAY_SEC = 2 s (read from the vehicle)" in n for n in r.notes) for r in report.results)
@@ -204,10 +206,11 @@ def test_sim_vehicle_holds_its_motors_for_the_arming_delay(served):
     assert first is not None and (first - armed_ms) * 1e-3 >= ARDUCOPTER_ARMING_DELAY_S, (first, armed_ms)
 
 
-def test_vehicle_that_disarms_itself_is_armed_again_and_the_fleet_waits_again(served):
+@BACKENDS
+def test_vehicle_that_disarms_itself_is_armed_again_and_the_fleet_waits_again(served, backend):
     server, missions = served
     server.vehicles[0].params.values["DISARM_DELAY"] = 3.0  # disarms 3 s after its ARM, on the ground
-    report, watcher = _start(server, missions, arm_delay_s=(("uav-03", 1.5),))
+    report, watcher = _start(server, missions, backend=backend, arm_delay_s=(("uav-03", 1.5),))
     assert report.ok and all(r.started for r in report.results), [r.error for r in report.results]
     first = report.results[0]
     assert any("disarmed itself at the start gate" in n for n in first.notes), first.notes
@@ -216,10 +219,11 @@ def test_vehicle_that_disarms_itself_is_armed_again_and_the_fleet_waits_again(se
     assert max(takeoff_s) - min(takeoff_s) < 0.2, takeoff_s
 
 
-def test_fleet_that_cannot_start_within_the_ready_timeout_starts_none_and_disarms(served):
+@BACKENDS
+def test_fleet_that_cannot_start_within_the_ready_timeout_starts_none_and_disarms(served, backend):
     server, missions = served
     server.vehicles[0].params.values["DISARM_DELAY"] = 1.0  # never armed the 2.5 s the gate needs
-    report, _watcher = _start(server, missions, ready_timeout_s=1.0)
+    report, _watcher = _start(server, missions, backend=backend, ready_timeout_s=1.0)
     assert not report.ok and report.brought_down == ()
     assert [r.started for r in report.results] == [False] * 3
     assert all(r.stood_down == "disarmed" for r in report.results), [r.stood_down for r in report.results]
@@ -228,7 +232,8 @@ def test_fleet_that_cannot_start_within_the_ready_timeout_starts_none_and_disarm
     assert not any(v.armed or v.mission_running for v in server.vehicles)
 
 
-def test_vehicle_refusing_mission_start_brings_the_started_ones_down(served):
+@BACKENDS
+def test_vehicle_refusing_mission_start_brings_the_started_ones_down(served, backend):
     """uav-03 loses its mission at the gate and refuses MISSION_START: the two that accepted it
     are sent LAND (and disarm on landing), and the report names them."""
     server, missions = served
@@ -243,7 +248,7 @@ def test_vehicle_refusing_mission_start_brings_the_started_ones_down(served):
     try:
         assert c.wait_heartbeat(missions[2].sysid)
         t.start()
-        report, _watcher = _start(server, missions)
+        report, _watcher = _start(server, missions, backend=backend)
         t.join(5)
     finally:
         c.close()
@@ -252,5 +257,28 @@ def test_vehicle_refusing_mission_start_brings_the_started_ones_down(served):
     r1, r2, r3 = report.results
     assert r1.stood_down == r2.stood_down == "landing" and r3.stood_down == "disarmed"
     assert "brought down (LAND)" in r1.error and "uav-03 refused MISSION_START" in r1.error
-    assert "MISSION_START refused" in r3.error
+    assert "refused" in r3.error
     wait_until(lambda: not any(v.armed for v in server.vehicles), 10.0, "every vehicle disarmed (landed)")
+
+
+def test_cli_names_the_vehicles_it_disarmed_when_the_fleet_cannot_start(served, tmp_path, capsys):
+    from mavstealth.cli.main import main as cli_main
+    from mavstealth.io.mission_files import write_mission_dir
+
+    server, missions = served
+    server.vehicles[1].params.values["DISARM_DELAY"] = 1.0
+    write_mission_dir(tmp_path / "plan", missions)
+    fleet = tmp_path / "fleet.toml"
+    fleet.write_text("".join(f'[[vehicle]]\nuav = "{m.name}"\nconnection = "udpout:127.0.0.1:{p}"\n'
+                             for m, p in zip(missions, server.ports)))
+    out = tmp_path / "result.json"
+    rc = cli_main(["upload", str(tmp_path / "plan"), "--fleet", str(fleet), "--start", "--ready-timeout", "1",
+                   "--param-check", "off", "--json", str(out), "--no-progress"])
+    text = capsys.readouterr().out
+    assert rc == 1
+    assert "disarmed, not started: uav-01, uav-02, uav-03" in text, text
+    assert "start gate did not open" in text and "uav-02" in text
+    import json
+
+    doc = json.loads(out.read_text())
+    assert doc["brought_down"] == [] and [v["stood_down"] for v in doc["vehicles"]] == ["disarmed"] * 3

@@ -262,7 +262,20 @@ def _print_report(args, report) -> None:
                f"{report.seconds:.2f} s ({args.backend})")
     if report.start_spread_s is not None:
         summary += f"; MISSION_START acknowledged within {report.start_spread_s * 1000:.0f} ms of each other"
+        if report.gate_wait_s is not None:
+            delays = sorted({r.arming_delay_s for r in report.results if r.arming_delay_s is not None})
+            summary += (f", {report.gate_wait_s:.1f} s after the last ARM (start gate: arming delay "
+                        f"{'/'.join(f'{d:g}' for d in delays)} s + guard, on each vehicle's clock)")
     out.print(summary)
+    if report.brought_down:
+        out.print(f"[red]brought down (LAND): {', '.join(report.brought_down)}[/red]: they had accepted "
+                  "MISSION_START when the fleet could not start")
+    disarmed = [r.vehicle for r in report.results if r.stood_down == "disarmed"]
+    if disarmed:
+        out.print(f"disarmed, not started: {', '.join(disarmed)}")
+    for r in report.results:
+        if r.stood_down not in (None, "disarmed", "landing"):
+            out.print(f"[red]{r.vehicle}[/red]: {r.stood_down}")
     for r in report.failed:
         out.print(f"[red]{r.vehicle}[/red]: {r.error}")
         if r.restored is not None:

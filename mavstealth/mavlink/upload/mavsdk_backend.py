@@ -4,11 +4,18 @@ One ``Mavsdk`` instance holds every connection whose system ids do not collide (
 told apart by system id, which MAVSDK checks itself; several behind one router work the same
 way), one coroutine per vehicle: wait for the
 vehicle, ``upload_mission``, ``download_mission``, compare with :mod:`mavstealth.mavlink.verify`; with
-``start``: ``ActionAsync.arm`` on all (refusals retried for up to ``ready_timeout_s``, the
-vehicle's STATUSTEXTs reported), then ``start_mission`` on all together; a vehicle that armed
-before its EKF was ready may refuse the mission mode, and is then armed and started again until
-the timeout (late, so not synchronized: noted). ArduPilot's NO_SPACE right
-after boot (MAVSDK: TOO_MANY_MISSION_ITEMS) is retried after a second.
+``start``: ``ParamAsync.get_param_float("ARMING_DELAY_SEC")``, ``ActionAsync.arm`` on all
+(refusals retried for up to ``ready_timeout_s``, the vehicle's STATUSTEXTs reported), then the
+start gate of :mod:`.start_gate`, as in the pymavlink backend: each vehicle's clock from the
+SYSTEM_TIME it is asked for (``mavlink_direct``: REQUEST_MESSAGE out, SYSTEM_TIME in), its
+ARMED state from ``telemetry.armed()``; a vehicle that disarmed itself is armed again and the
+fleet waits again; then ``start_mission`` on all together. If the gate does not open in time,
+or any vehicle refuses ``start_mission``, none is started: the armed are disarmed
+(``action.disarm``), the started sent ``action.land`` and named in ``brought_down``. One limit
+against the pymavlink backend: MAVSDK exposes no way to ask for a fresh HEARTBEAT just before
+the start, so the armed re-check is the latest ``telemetry.armed()`` (at most one heartbeat
+period old). ArduPilot's NO_SPACE right after boot (MAVSDK: TOO_MANY_MISSION_ITEMS) is retried
+after a second.
 
 MAVSDK does its own timeouts and retries (0.5 s x 5 per message) and reports neither the count
 of retries nor frames, so ``retries`` is ``None`` and ``frame_sink`` is not served; the Python
@@ -23,6 +30,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 from mavstealth.model.errors import LinkError
 from mavstealth.model.mission_item import MissionItem
+from mavstealth.mavlink.upload.start_gate import (ARDUCOPTER_ARMING_DELAY_S, ARMING_DELAY_PARAM, ArmState,
+                                                  GateAction, arming_delay_s, gate_verdict)
 from mavstealth.mavlink.upload.types import Phase, UploadReport, VehicleResult
 from mavstealth.mavlink.verify import VerifyMode, compare
 
@@ -51,8 +60,9 @@ def upload_fleet_mavsdk(pairs, options, progress=None):
         raise LinkError("the mavsdk backend cannot sign: MAVSDK's Python binding exposes no MAVLink 2 "
                         "signing; use --backend pymavlink with --signing-key")
     t0 = time.monotonic()
-    results, spread = asyncio.run(_main(pairs, options, progress, t0))
-    return UploadReport("mavsdk", tuple(results), time.monotonic() - t0, options.start, spread)
+    results, spread, brought_down, gate_wait_s = asyncio.run(_main(pairs, options, progress, t0))
+    return UploadReport("mavsdk", tuple(results), time.monotonic() - t0, options.start, spread, brought_down,
+                        gate_wait_s)
 
 
 async def _main(pairs, options, progress, t0):
@@ -92,10 +102,9 @@ async def _main(pairs, options, progress, t0):
                 progress(mission.name, Phase.HEARTBEAT, 0, len(mission.items))
         found = await asyncio.gather(*[_discover(g["mavsdk"], g["sysids"], options.heartbeat_timeout_s)
                                        for g in groups])
-        start_gate = asyncio.Event() if options.start else None
-        armed: list = []
-        tasks = [_vehicle(found[group_of[e.connection]].get(e.sysid), m, e, options, progress, t0,
-                          start_gate, armed, len(pairs)) for m, e in pairs]
+        start = _SdkStart([m.name for m, _ in pairs], options) if options.start else None
+        tasks = [_vehicle(found[group_of[e.connection]].get(e.sysid), m, e, options, progress, t0, start)
+                 for m, e in pairs]
         outcomes = await asyncio.gather(*tasks)
     finally:
         for group in groups:
@@ -105,7 +114,7 @@ async def _main(pairs, options, progress, t0):
     results = [r for r, _ in outcomes]
     times = [t for _, t in outcomes if t is not None]
     spread = (max(times) - min(times)) if options.start and len(times) == len(pairs) else None
-    return results, spread
+    return results, spread, (start.brought_down if start else ()), (start.gate_wait_s if start else None)
 
 
 async def _discover(mavsdk, wanted: set[int], timeout_s: float) -> dict:
@@ -173,7 +182,216 @@ async def _arm_when_ready(system, action, options, notes: list[str], deadline_s:
         collector.cancel()
 
 
-async def _vehicle(system, mission, entry, options, progress, t0, start_gate, armed, n_total):
+GATE_POLL_S = 0.1
+CLOCK_WAIT_S = 1.0
+GATE_SLACK_S = 2.0
+MAV_CMD_REQUEST_MESSAGE = 512
+SYSTEM_TIME_ID = 2
+ARDUCOPTER_GUIDED = 4
+
+
+class _SdkVehicle:
+    """One vehicle at the MAVSDK start gate: its clock from SYSTEM_TIME (``mavlink_direct``) and
+    its ARMED state from ``telemetry.armed()``, each with our monotonic receive time."""
+
+    def __init__(self, name, system, entry, action, notes, arming_delay_s):
+        self.name, self.system, self.entry, self.action, self.notes = name, system, entry, action, notes
+        self.arming_delay_s = arming_delay_s
+        self.armed_host_s: float | None = None
+        self.armed_boot_ms: int | None = None
+        self.host_clock = False
+        self.clock: list[tuple[float, int]] = []
+        self.armed: list[tuple[float, bool]] = []
+        self.start_ok: bool | None = None
+        self.stood_down: str | None = None
+        self._tasks: list = []
+
+    async def listen(self) -> None:
+        import json
+
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        self.direct = MavlinkDirectAsync(self.system)
+
+        async def clock():
+            async for msg in self.direct.subscribe_message("SYSTEM_TIME"):
+                if msg.system_id == self.entry.sysid:
+                    self.clock.append((time.monotonic(), int(json.loads(msg.fields_json)["time_boot_ms"])))
+
+        async def armed():
+            async for value in TelemetryAsync(self.system).subscribe_armed():
+                self.armed.append((time.monotonic(), bool(value)))
+
+        self._tasks = [asyncio.create_task(clock()), asyncio.create_task(armed())]
+
+    def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+
+    async def request_clock(self, gcs) -> None:
+        import json
+
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
+
+        fields = {"target_system": self.entry.sysid, "target_component": self.entry.compid,
+                  "command": MAV_CMD_REQUEST_MESSAGE, "confirmation": 0, "param1": SYSTEM_TIME_ID,
+                  "param2": 0, "param3": 0, "param4": 0, "param5": 0, "param6": 0, "param7": 0}
+        try:
+            await self.direct.send_message(MavlinkMessage("COMMAND_LONG", gcs[0], gcs[1], self.entry.sysid,
+                                                          self.entry.compid, json.dumps(fields)))
+        except Exception:  # the clock then stays unread: the host clock is the fallback
+            pass
+
+    def disarmed_since_arm(self) -> bool:
+        after = [a for t, a in self.armed if t > self.armed_host_s]
+        return bool(after) and not after[-1]
+
+    def state(self, now_s: float) -> ArmState:
+        if self.armed_boot_ms is None:
+            self.armed_boot_ms = next((ms for t, ms in self.clock if t > self.armed_host_s), None)
+        now_ms = self.clock[-1][1] if self.clock else None
+        if self.armed_boot_ms is None and now_ms is None and now_s - self.armed_host_s > CLOCK_WAIT_S:
+            if not self.host_clock:
+                self.host_clock = True
+                self.notes.append("start gate: no SYSTEM_TIME from the vehicle: its arming delay is timed "
+                                  "on this host's clock")
+        if self.host_clock:
+            return ArmState(self.arming_delay_s, int(self.armed_host_s * 1e3), int(now_s * 1e3),
+                            self.disarmed_since_arm())
+        return ArmState(self.arming_delay_s, self.armed_boot_ms, now_ms, self.disarmed_since_arm())
+
+
+async def _read_arming_delay(system, ardupilot: bool) -> tuple[float, str]:
+    """ARMING_DELAY_SEC by MAVSDK's param plugin, asked of ArduPilot vehicles only.
+
+    MAVSDK retries a name the vehicle does not answer (PX4 stays silent) for seconds, and a call
+    still pending when the instance is destroyed never returns (it held ``asyncio.run``'s
+    executor shutdown forever), so the call is awaited to its end and never cut short; PX4 and
+    other autopilots are not asked (no arming delay: :func:`.start_gate.arming_delay_s`)."""
+    from mavsdk.asyncio.plugins.param import ParamAsync
+
+    value = None
+    if ardupilot:
+        try:
+            value = await ParamAsync(system).get_param_float(ARMING_DELAY_PARAM)
+        except Exception:
+            value = None
+    try:
+        return arming_delay_s(value, ardupilot)
+    except ValueError as exc:
+        return ARDUCOPTER_ARMING_DELAY_S, f"{exc}; {ARDUCOPTER_ARMING_DELAY_S:g} s assumed"
+
+
+async def _sdk_gate(gates, options, deadline_s: float) -> str | None:
+    """The start gate over MAVSDK (see :mod:`.start_gate`): None when the fleet may start now."""
+    gcs = (options.gcs_sysid, options.gcs_compid)
+    while True:
+        await asyncio.gather(*[g.request_clock(gcs) for g in gates])
+        await asyncio.sleep(GATE_POLL_S)
+        now = time.monotonic()
+        verdict = gate_verdict([g.state(now) for g in gates], options.start_guard_s)
+        if verdict.action is GateAction.START:
+            return None  # telemetry.armed() follows every HEARTBEAT: no fresher state to ask for
+        if verdict.action is GateAction.REARM:
+            for k in verdict.rearm:
+                g = gates[k]
+                g.notes.append("disarmed itself at the start gate: armed again, and the fleet waits again")
+                try:
+                    await g.action.arm()
+                except Exception as exc:
+                    return f"{g.name} could not be armed again: {exc}"
+                g.armed_host_s, g.armed_boot_ms = time.monotonic(), None
+            continue
+        if now > deadline_s:
+            late = [g.name for g in gates if (s := g.state(now)).armed_for_s is None
+                    or s.armed_for_s < s.arming_delay_s + options.start_guard_s]
+            return (f"the start gate did not open within the ready timeout of {options.ready_timeout_s:g} s "
+                    f"(not armed long enough: {', '.join(late) or 'none'})")
+
+
+async def _stand_down_one(g) -> None:
+    try:
+        if g.start_ok:
+            await g.action.land()
+            g.stood_down = "landing"
+        elif g.armed_host_s is not None:
+            await g.action.disarm()
+            g.stood_down = "disarmed"
+    except Exception as exc:
+        g.stood_down = f"{'LAND' if g.start_ok else 'disarm'} failed: {exc}"
+
+
+class _SdkStart:
+    """The fleet's start over MAVSDK: every vehicle arrives armed (or failed); the last one to
+    arrive runs the gate, the starts and, if the fleet cannot start, the stand-down."""
+
+    def __init__(self, names, options):
+        self.names, self.n_total, self.options = list(names), len(names), options
+        self.gates: list[_SdkVehicle] = []
+        self.failed: list[str] = []
+        self.done = asyncio.Event()
+        self.why: str | None = None
+        self.start_times: dict[str, float] = {}
+        self.brought_down: tuple[str, ...] = ()
+        self.gate_wait_s: float | None = None
+        self.deadline_s = 0.0
+        self._task = None
+
+    @property
+    def aborted(self) -> bool:
+        return bool(self.failed)
+
+    def fail(self, name: str) -> None:
+        self.failed.append(name)
+        self._maybe_run()
+
+    async def arrive(self, gate: _SdkVehicle, deadline_s: float) -> None:
+        self.gates.append(gate)
+        self.deadline_s = max(self.deadline_s, deadline_s)
+        self._maybe_run()
+        await self.done.wait()
+
+    def _maybe_run(self) -> None:
+        if self._task is None and len(self.gates) + len(self.failed) == self.n_total:
+            self._task = asyncio.get_running_loop().create_task(self._run())
+
+    async def _start_one(self, g: _SdkVehicle) -> None:
+        from mavsdk.asyncio.plugins import mission_raw as raw
+
+        try:
+            await raw.MissionRawAsync(g.system).start_mission()
+        except Exception as exc:
+            g.start_ok = False
+            g.notes.append(f"start_mission refused: {exc}")
+            return
+        g.start_ok = True
+        self.start_times[g.name] = time.monotonic()
+
+    async def _run(self) -> None:
+        try:
+            if self.failed:
+                self.why = f"{', '.join(self.failed)} failed"
+            else:
+                margin = max(g.arming_delay_s for g in self.gates) + self.options.start_guard_s + GATE_SLACK_S
+                self.why = await _sdk_gate(self.gates, self.options, self.deadline_s + margin)
+                if self.why is None:
+                    self.gate_wait_s = time.monotonic() - max(g.armed_host_s for g in self.gates)
+                    await asyncio.gather(*[self._start_one(g) for g in self.gates])
+                    refused = [g.name for g in self.gates if not g.start_ok]
+                    if refused:
+                        self.why = f"{', '.join(refused)} refused MISSION_START"
+                        self.brought_down = tuple(n for n in self.names if any(g.name == n and g.start_ok
+                                                                                for g in self.gates))
+            if self.why is not None:
+                await asyncio.gather(*[_stand_down_one(g) for g in self.gates])
+        finally:
+            for g in self.gates:
+                g.close()
+            self.done.set()
+
+
+async def _vehicle(system, mission, entry, options, progress, t0, start):
     from mavsdk.asyncio.autopilot import Autopilot as SdkAutopilot
     from mavsdk.asyncio.plugins import mission_raw as raw
     from mavsdk.asyncio.plugins.action import ActionAsync
@@ -194,8 +412,8 @@ async def _vehicle(system, mission, entry, options, progress, t0, start_gate, ar
         return res
 
     if system is None:
-        if start_gate is not None:
-            start_gate.set()
+        if start is not None:
+            start.fail(name)
         return finish(error=f"{name}: MAVSDK found no autopilot with sysid {entry.sysid} on "
                             f"{entry.connection.mavsdk_url} within {options.heartbeat_timeout_s:g} s",
                       error_type="MissionTimeout"), None
@@ -223,8 +441,8 @@ async def _vehicle(system, mission, entry, options, progress, t0, start_gate, ar
             if no_space:
                 await asyncio.sleep(NO_SPACE_RETRY_S)
     if error is not None:
-        if start_gate is not None:
-            start_gate.set()
+        if start is not None:
+            start.fail(name)
         return finish(attempts=attempts, error=f"{name}: MAVSDK upload_mission failed: {error.result.name}",
                       error_type="MissionRawError"), None
     verified = None
@@ -239,58 +457,54 @@ async def _vehicle(system, mission, entry, options, progress, t0, start_gate, ar
                 error = exc
                 notes.append(f"download {exc.result.name}")
         if down is None:
-            if start_gate is not None:
-                start_gate.set()
+            if start is not None:
+                start.fail(name)
             return finish(attempts=attempts, uploaded=True, verified=False,
                           error=f"{name}: MAVSDK download_mission failed: {error.result.name}",
                           error_type="MissionRawError"), None
         mismatches = compare(items, [_from_mavsdk(it) for it in down], mode)
         if mismatches:
-            if start_gate is not None:
-                start_gate.set()
+            if start is not None:
+                start.fail(name)
             return finish(attempts=attempts, uploaded=True, verified=False,
                           error=f"{name}: read-back differs in {len(mismatches)} place(s)",
                           error_type="MissionMismatch",
                           mismatches=tuple(str(m) for m in mismatches)), None
         verified = True
-    if start_gate is None:
+    if start is None:
         return finish(attempts=attempts, uploaded=True, verified=verified), None
+    done = dict(attempts=attempts, uploaded=True, verified=verified)
+    if start.aborted:
+        start.fail(name)
+        return finish(**done, started=False, error=f"not started: {', '.join(start.failed[:-1])} failed",
+                      error_type="StartAborted"), None
+    report(Phase.ARM)
+    action = ActionAsync(system)
+    deadline_s = time.monotonic() + options.ready_timeout_s
+    delay_s, how = await _read_arming_delay(system, ap == SdkAutopilot.ARDUPILOT)
+    notes.append(f"start gate: {how}")
+    gate = _SdkVehicle(name, system, entry, action, notes, delay_s)
+    await gate.listen()
+    hold_s = dict(options.arm_delay_s).get(name, 0.0)
     try:
-        report(Phase.ARM)
-        action = ActionAsync(system)
-        deadline_s = time.monotonic() + options.ready_timeout_s
+        if hold_s > 0:
+            notes.append(f"ARM held back {hold_s:g} s (arm_delay_s)")
+            await asyncio.sleep(hold_s)
         await _arm_when_ready(system, action, options, notes, deadline_s)
     except Exception as exc:  # ActionError carries the result
-        start_gate.set()
-        return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
-                      error=f"{name}: arm failed: {exc}", error_type=type(exc).__name__), None
-    armed.append(name)
-    if len(armed) == n_total:
-        start_gate.set()
-    await start_gate.wait()
-    if len(armed) != n_total:
-        return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
-                      error="not started: another vehicle failed", error_type="StartAborted"), None
+        gate.close()
+        start.fail(name)
+        return finish(**done, started=False, error=f"{name}: arm failed: {exc}", error_type=type(exc).__name__), None
+    gate.armed_host_s = time.monotonic()
+    await start.arrive(gate, deadline_s)
     report(Phase.START)
-    refused = 0
-    while True:
-        try:
-            await plugin.start_mission()
-            break
-        except raw.MissionRawError as exc:
-            refused += 1
-            if time.monotonic() + ARM_RETRY_S > deadline_s:
-                return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
-                              error=f"{name}: start_mission failed: {exc.result.name}"
-                              + (f" ({refused} attempts)" if refused > 1 else ""),
-                              error_type="MissionRawError"), None
-        await asyncio.sleep(ARM_RETRY_S)
-        try:
-            await _arm_when_ready(system, action, options, notes, deadline_s)
-        except Exception as exc:
-            return finish(attempts=attempts, uploaded=True, verified=verified, started=False,
-                          error=f"{name}: arm failed: {exc}", error_type=type(exc).__name__), None
-    if refused:
-        notes.append(f"start_mission refused {refused} time(s) (vehicle not ready): started late, "
-                     "not synchronized with the others")
-    return finish(attempts=attempts, uploaded=True, verified=verified, started=True), time.monotonic()
+    if start.why is None:
+        return finish(**done, started=True, arming_delay_s=delay_s), start.start_times[name]
+    if gate.start_ok:
+        error = f"started, then brought down (LAND): {start.why}"
+    elif gate.start_ok is False:
+        error = f"{name}: start_mission refused; not started: {start.why}"
+    else:
+        error = f"not started: {start.why}"
+    return finish(**done, started=False, error=error, error_type="StartAborted", stood_down=gate.stood_down,
+                  arming_delay_s=delay_s), None

@@ -10,16 +10,25 @@ arm and a MISSION_START sent to all vehicles together) and returns an :class:`Up
 (:mod:`mavstealth.mavlink.upload.mavsdk_backend`).
 
 Synchronized start: the missions begin with the first leg after take-off at a common time
-only if every vehicle gets MISSION_START at the same moment. Every vehicle first waits until it
+only if every vehicle's motors run from the same moment. Every vehicle first waits until it
 is ready to arm (its SYS_STATUS pre-arm health bit: ArduPilot's home, EKF and sensor checks;
 right after boot that takes ArduCopter 30-40 s), up to ``ready_timeout_s``, and none arms before
-all are ready (an armed vehicle left on the ground disarms itself). All vehicles are then
-armed (an ArduPilot vehicle in GUIDED, where it may arm); a refused ARM is retried until the
-timeout and its STATUSTEXT reasons ("PreArm: ...", "Arm: ...") are reported. A barrier then
-releases every worker at once and
-each sends MISSION_START (which switches to the mission mode: ArduCopter AUTO, PX4
-AUTO.MISSION); the spread of the COMMAND_ACK times is reported as ``start_spread_s``. A fleet in
-which any vehicle failed is not started at all: a partial swarm cannot hold a formation.
+all are ready. Each vehicle's arming delay is read (``ARMING_DELAY_SEC`` by PARAM_REQUEST_READ;
+ArduCopter's built-in 2 s when the parameter does not exist, 0 for other autopilots). All
+vehicles are then armed (an ArduPilot vehicle in GUIDED, where it may arm); a refused ARM is
+retried until the timeout and its STATUSTEXT reasons ("PreArm: ...", "Arm: ...") are reported.
+The start gate (:mod:`.start_gate`) then asks every vehicle for SYSTEM_TIME every 0.1 s and waits
+until each has been armed for its arming delay plus ``start_guard_s`` on its own clock; a
+vehicle whose heartbeat says it disarmed itself is armed again and the whole fleet waits again.
+Just before the start a fresh HEARTBEAT is asked of every vehicle and must still say armed.
+A barrier then releases every worker at once and each sends MISSION_START (which switches to
+the mission mode: ArduCopter AUTO, PX4 AUTO.MISSION); the spread of the COMMAND_ACK times is
+reported as ``start_spread_s``. A fleet in which any vehicle failed is not started at all: a
+partial swarm cannot hold a formation. If the gate does not open within the ready timeout
+(plus the largest arming delay, the guard and 2 s), or a vehicle refuses MISSION_START, the
+armed vehicles are disarmed and those that accepted MISSION_START are sent LAND (ArduPilot:
+mode LAND; others MAV_CMD_NAV_LAND); ``UploadReport.brought_down`` names them and every
+result's ``stood_down`` says what was done.
 """
 
 from __future__ import annotations
