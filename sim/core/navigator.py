@@ -107,8 +107,13 @@ class ArduCopterParams:
     takeoff_jerk_m_s3 : float
         ``PSC_JERK_D``: jerk limit of the take-off climb.
     takeoff_delay_s : float
-        From the start of a ``NAV_TAKEOFF`` on the ground to the climb (motor spool-up; fitted to
-        SITL: a 20 m take-off completes 11.6-11.7 s after the switch to AUTO).
+        From the start of a ``NAV_TAKEOFF`` on the ground to the climb (motor spool-up), once
+        ArduCopter's 2 s arming delay has passed, as the upload's start gate ensures. Fitted to
+        SITL (``tests/bench/bench_start_gate.py``, three vehicles x5, the gate on): through 0.5 m
+        1.76-1.93 s and within 0.5 m of a 20 m take-off 8.67-8.86 s after MISSION_START; the sim
+        with 0.8 s: 2.22 s and 8.70 s. (The earlier 2.2 s was fitted when MISSION_START came right
+        after the ARM, so it held ArduCopter's arming delay too: 20 m reached 11.6-11.7 s after
+        AUTO.)
     """
 
     wp_speed_m_s: float = 10.0
@@ -124,7 +129,7 @@ class ArduCopterParams:
     leg_start_delay_s: float = 0.55
     accel_lag_s: float = 0.4
     takeoff_jerk_m_s3: float = 5.0
-    takeoff_delay_s: float = 2.2
+    takeoff_delay_s: float = 0.8
 
     def __post_init__(self):
         for f in fields(self):

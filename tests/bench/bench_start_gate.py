@@ -44,6 +44,7 @@ os.environ.setdefault("MAVLINK20", "1")
 TAKEOFF_CLIMB_M = 0.5
 TAKEOFF_DONE_M = 0.5  # the take-off ends within this of its altitude
 POSITION_HZ = 20.0  # of vehicle time
+CHECK_HEIGHTS_M = (1.0, 2.0, 5.0)  # the spread is also shown at these heights (EKF noise matters less there)
 ENVELOPE_S = 1.0  # host seconds each side: the clock map's latency envelope
 SERIAL1_OFFSET = 2  # TCP 5762 + 10 N
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
@@ -201,22 +202,24 @@ def analyse(missions, tracks, start_host_s: float, speedup: float, window_s: flo
     Host seconds become vehicle seconds by each vehicle's own rate around its take-off (boot ms
     per host s over +-5 s there), the window's end by the slowest vehicle's mean rate."""
     axes, latency = zip(*(clock_map(rows) for rows in tracks))
-    climb, done, rates = [], [], []
+    climb, done, rates, higher = [], [], [], []
     for rows, on_axis, m in zip(tracks, axes, missions):
         boot = np.array([r[1] for r in rows], dtype=float)
         rel_m = np.array([r[5] for r in rows], dtype=float) * 1e-3
-        pad_m = float(np.min(rel_m[:20]))  # on the ground before the start
+        pad_m = float(np.median(rel_m[on_axis < start_host_s]))  # on the ground before the start
         c, d = takeoff_times(on_axis, rel_m - pad_m, _takeoff_alt_m(m))
+        higher.append([_crossing(on_axis, rel_m - pad_m, h) for h in CHECK_HEIGHTS_M])
         near = np.abs(on_axis - c) < 5.0
         rate = float(np.polyfit(on_axis[near], boot[near], 1)[0]) * 1e-3  # vehicle s per host s
         rates.append(rate)
         climb.append((c - start_host_s) * rate)
         done.append((d - start_host_s) * rate)
     takeoff_host = [start_host_s + c / r for c, r in zip(climb, rates)]
+    spread_at = [float(np.ptp([h[k] for h in higher])) * float(np.mean(rates)) for k in range(len(CHECK_HEIGHTS_M))]
     mean_rate = [float(np.polyfit(ax, [r[1] for r in rows], 1)[0]) * 1e-3 for ax, rows in zip(axes, tracks)]
     sep_m, when, pair = min_separation(tracks, axes, start_host_s, start_host_s + window_s / min(mean_rate),
                                        1.0 / (POSITION_HZ * speedup))
-    return {"climb_s": climb, "done_s": done, "spread_s": float(np.ptp(takeoff_host)) * float(np.mean(rates)),
+    return {"climb_s": climb, "spread_at_s": dict(zip(CHECK_HEIGHTS_M, spread_at)), "done_s": done, "spread_s": float(np.ptp(takeoff_host)) * float(np.mean(rates)),
             "min_sep_m": sep_m, "min_sep_at_s": (when - start_host_s) * float(np.mean(mean_rate)),
             "pair": (missions[pair[0]].name, missions[pair[1]].name),
             "latency_p50_ms": [float(np.median(x)) * 1e3 for x in latency],
@@ -252,6 +255,7 @@ def _print(label, report, res) -> None:
           f"over the clock map p50 {', '.join(f'{x:.1f}' for x in res['latency_p50_ms'])} / p99 "
           f"{', '.join(f'{x:.1f}' for x in res['latency_p99_ms'])} ms host; {res['vehicle_s_per_host_s']:.3f} "
           "vehicle s per host s")
+    print("  spread at " + ", ".join(f"{h:g} m {v * 1e3:.0f} ms" for h, v in res["spread_at_s"].items()))
 
 
 def main(argv=None) -> int:
@@ -265,6 +269,7 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=float, default=150.0, help="vehicle seconds from the start")
     ap.add_argument("--first-instance", type=int, default=10)
     ap.add_argument("--no-gate-too", action="store_true")
+    ap.add_argument("--save", type=Path, help="write each flight's telemetry rows here (JSON)")
     args = ap.parse_args(argv)
     from mavstealth.io.mission_files import read_mission_dir
     from sim.sitl.harness import through_cells
@@ -285,6 +290,12 @@ def main(argv=None) -> int:
             if not report.ok:
                 print([(r.vehicle, r.error) for r in report.results])
                 return 1
+            if args.save is not None:
+                import json
+
+                args.save.mkdir(parents=True, exist_ok=True)
+                (args.save / f"{'gate' if gate else 'nogate'}.json").write_text(json.dumps(
+                    {"start_host_s": start, "tracks": tracks}))
             _print("start gate on" if gate else "start gate off (MISSION_START right after the last ARM)", report,
                    analyse(missions, tracks, start, args.speedup, args.window))
     sim = sim_takeoff(missions)
