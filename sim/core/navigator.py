@@ -109,11 +109,11 @@ class ArduCopterParams:
     takeoff_delay_s : float
         From the start of a ``NAV_TAKEOFF`` on the ground to the climb (motor spool-up), once
         ArduCopter's 2 s arming delay has passed, as the upload's start gate ensures. Fitted to
-        SITL (``tests/bench/bench_start_gate.py``, three vehicles x5, the gate on): through 0.5 m
-        1.76-1.93 s and within 0.5 m of a 20 m take-off 8.67-8.86 s after MISSION_START; the sim
-        with 0.8 s: 2.22 s and 8.70 s. (The earlier 2.2 s was fitted when MISSION_START came right
-        after the ARM, so it held ArduCopter's arming delay too: 20 m reached 11.6-11.7 s after
-        AUTO.)
+        SITL's truth (``tests/bench/bench_start_gate.py``: ``SIM2``, three vehicles x5, the gate
+        on): a 20 m take-off is within 0.5 m of its altitude 9.04-9.06 s after MISSION_START
+        (through 0.5 m at 1.93 s); the sim with 1.1 s: 9.00 s (0.5 m at 2.52 s: its climb is
+        0.6 s quicker than SITL's). The earlier 2.2 s was fitted when MISSION_START came right
+        after the ARM, so it held ArduCopter's arming delay too (20 m reached 11.6-11.7 s after AUTO).
     """
 
     wp_speed_m_s: float = 10.0
@@ -129,7 +129,7 @@ class ArduCopterParams:
     leg_start_delay_s: float = 0.55
     accel_lag_s: float = 0.4
     takeoff_jerk_m_s3: float = 5.0
-    takeoff_delay_s: float = 0.8
+    takeoff_delay_s: float = 1.1
 
     def __post_init__(self):
         for f in fields(self):

@@ -97,7 +97,8 @@ def fly(missions, workdir, speedup: float, held_back: str, arm_delay_vehicle_s: 
         gate: bool = True, first_instance: int = 10):
     """Boot one SITL instance per mission, start them (``held_back``'s ARM late), record.
 
-    Returns (UploadReport, telemetry rows per vehicle, host time of MISSION_START)."""
+    Returns (UploadReport, telemetry rows per vehicle, host time of MISSION_START, the
+    instances' dataflash logs, one per vehicle)."""
     from mavstealth.mavlink.fleet import Fleet
     from mavstealth.mavlink.upload import Phase, UploadOptions, upload_fleet
     from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
@@ -129,8 +130,9 @@ def fly(missions, workdir, speedup: float, held_back: str, arm_delay_vehicle_s: 
         finally:
             for r in readers:
                 r.close()
+        logs = [fleet.logs(v)[-1] if fleet.logs(v) else None for v in fleet.vehicles]
     start_host_s = float(np.mean(starts[-len(missions):])) if starts else float("nan")
-    return report, [r.rows for r in readers], start_host_s
+    return report, [r.rows for r in readers], start_host_s, logs
 
 
 def clock_map(rows, window_s: float = ENVELOPE_S):
@@ -227,6 +229,51 @@ def analyse(missions, tracks, start_host_s: float, speedup: float, window_s: flo
             "vehicle_s_per_host_s": float(np.mean(mean_rate))}
 
 
+def analyse_logs(missions, logs, window_s: float) -> dict:
+    """The same figures from the instances' own dataflash logs: ``SIM2`` (the simulator's truth,
+    400 Hz) on each vehicle's clock, read by :mod:`mavstealth.io.dataflash`, with every vehicle's
+    ``t = 0`` at its switch to AUTO (``MODE`` 3), i.e. at its receipt of MISSION_START.
+
+    Each instance simulates in its own time, so equal times since AUTO are equal moments of the
+    flight wherever the host's scheduling stretched an instance; what this axis cannot see is
+    how far apart MISSION_START reached the instances (the report's ``start_spread_s`` in host
+    time, times the speedup in vehicle time), which is added to the take-off spread here."""
+    import pymap3d
+
+    from mavstealth.io.dataflash import ned_to_geodetic, read_dataflash
+
+    per = []
+    for m, path in zip(missions, logs):
+        sysid, home, t_s, ned, _mise, auto_s = read_dataflash(path)
+        if sysid != m.sysid or auto_s is None:
+            raise ValueError(f"{path}: sysid {sysid} (want {m.sysid}), AUTO at {auto_s}")
+        rel = t_s - auto_s
+        up = -ned[:, 2]
+        ground = float(np.median(up[(rel > -2.0) & (rel < 0.0)]))
+        after = rel >= 0.0
+        climb, done = takeoff_times(rel[after], up[after] - ground, _takeoff_alt_m(m))
+        lat, lon, alt = ned_to_geodetic(ned, home)
+        per.append((rel, lat, lon, alt, climb, done))
+    lat0, lon0, alt0 = per[0][1][0], per[0][2][0], per[0][3][0]
+    grid = np.arange(0.0, window_s, 0.01)
+    enu = []
+    for rel, lat, lon, alt, _c, _d in per:
+        if rel[-1] < window_s:
+            raise ValueError(f"a log ends {rel[-1]:.1f} s after AUTO, before the window of {window_s:g} s")
+        e, n, u = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, alt0)
+        enu.append(np.stack([np.interp(grid, rel, c) for c in (e, n, u)], axis=1))
+    best = (np.inf, 0.0, (0, 0))
+    for i in range(len(enu)):
+        for j in range(i + 1, len(enu)):
+            d = np.linalg.norm(enu[i] - enu[j], axis=1)
+            k = int(np.argmin(d))
+            if d[k] < best[0]:
+                best = (float(d[k]), float(grid[k]), (i, j))
+    climb = [p[4] for p in per]
+    return {"climb_s": climb, "done_s": [p[5] for p in per], "spread_s": float(np.ptp(climb)),
+            "min_sep_m": best[0], "min_sep_at_s": best[1], "pair": (missions[best[2][0]].name, missions[best[2][1]].name)}
+
+
 def sim_takeoff(missions) -> list[tuple[float, float]]:
     """The built-in sim (``arducopter`` navigator, the SITL instances' parameters), all started
     at t = 0: (climb through 0.5 m, take-off end) per vehicle, s."""
@@ -285,7 +332,7 @@ def main(argv=None) -> int:
                 return 1
         missions = [through_cells(m, 1) for m in read_mission_dir(src)[:args.uavs]]
         for gate in (True, False) if args.no_gate_too else (True,):
-            report, tracks, start = fly(missions, Path(tmp) / ("gate" if gate else "nogate"), args.speedup,
+            report, tracks, start, logs = fly(missions, Path(tmp) / ("gate" if gate else "nogate"), args.speedup,
                                         args.held_back, args.arm_delay, args.window, gate, args.first_instance)
             if not report.ok:
                 print([(r.vehicle, r.error) for r in report.results])
@@ -296,8 +343,15 @@ def main(argv=None) -> int:
                 args.save.mkdir(parents=True, exist_ok=True)
                 (args.save / f"{'gate' if gate else 'nogate'}.json").write_text(json.dumps(
                     {"start_host_s": start, "tracks": tracks}))
-            _print("start gate on" if gate else "start gate off (MISSION_START right after the last ARM)", report,
+            label = "start gate on" if gate else "start gate off (MISSION_START right after the last ARM)"
+            _print(label + ", telemetry on this host's axis", report,
                    analyse(missions, tracks, start, args.speedup, args.window))
+            res = analyse_logs(missions, logs, args.window)
+            print(f"  dataflash truth, aligned at each AUTO: take-off {', '.join(f'{x:.3f}' for x in res['climb_s'])} s, "
+                  f"done {', '.join(f'{x:.2f}' for x in res['done_s'])} s, spread {res['spread_s'] * 1e3:.0f} ms "
+                  f"(+ MISSION_START spread {report.start_spread_s * args.speedup * 1e3:.0f} ms of vehicle time); "
+                  f"min separation {res['min_sep_m']:.3f} m ({res['pair'][0]}-{res['pair'][1]}, "
+                  f"{res['min_sep_at_s']:.1f} s)")
     sim = sim_takeoff(missions)
     print("\nbuilt-in sim (arducopter navigator, the same parameters), started together:")
     for m, (c, d) in zip(missions, sim):

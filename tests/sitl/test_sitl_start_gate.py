@@ -6,22 +6,25 @@ at speedup 5. uav-03's ARM is held back 1.5 s of vehicle time (``UploadOptions.a
 (ArduCopter holds the motors for 2 s after each ARM and MISSION_START came right after uav-03's),
 about 20 m behind at cruise (issue 19).
 
-The telemetry analysis here is its own, not the upload's: a second MAVLink link to each
-instance (SERIAL1, TCP 5762 + 10 N) reads GLOBAL_POSITION_INT at 20 Hz of vehicle time,
-converts it to ENU with pymap3d about uav-01's pad, and takes each vehicle's take-off as the
-first climb through 0.5 m above its pad (interpolated between samples).
+The analysis here is its own, not the upload's (``tests/bench/bench_start_gate.py``): each
+instance's dataflash log (``SIM2``, the simulator's truth at 400 Hz, read by
+``mavstealth.io.dataflash``, converted to ENU with pymap3d about uav-01's pad), take-off = the
+first climb through 0.5 m above the pad (interpolated).
 
-One time axis: the instances have independent clocks (each ``time_boot_ms`` counts from its own
-boot; a shared SITL clock is another part of issue 19). At speedup 1 this host's receive time
-would be a fair common axis (loopback latency is milliseconds); at speedup 5 it is the same
-axis, read through a map per vehicle (``bench_start_gate.clock_map``: a least-squares line
-``host_s = a + b * time_boot_ms`` plus the rolling minimum of its residuals over +-1 s, since
-latency only delays a receipt; an instance that falls behind on a loaded host bends the line and
-the envelope follows). Each vehicle's events and positions are compared on that axis; durations
-become vehicle seconds by the vehicle's own rate around its take-off. 150 s of vehicle time
-(30 s wall at x5) covers take-off, staging, the run-up and the first formation's entry; the
-whole test takes about 90 s wall, a third of it planning the shipped job. The analysis is
-``tests/bench/bench_start_gate.py``'s (which also flies the old start and the built-in sim). Skipped unless
+One time axis: the instances have independent clocks (a shared SITL clock is another part of
+issue 19). At speedup 1 this host's receive time would be a fair common axis (loopback latency
+is milliseconds); at speedup 5 on a loaded 2-core host it is not (a second GCS link reading
+GLOBAL_POSITION_INT saw median receipt delays of 5 ms unloaded and 56-122 ms at load average
+13, i.e. up to 0.6 s of vehicle time). Each instance simulates in its own time, though, so
+every vehicle's log is put on the axis "vehicle seconds since its switch to AUTO", i.e. since it
+received MISSION_START; equal times there are equal moments of the flight however the host
+stretched an instance. What that axis does not see is how far apart MISSION_START reached the
+instances: the upload's COMMAND_ACK spread (host ms) times the speedup, which is added to the
+take-off spread before it is compared with the bound. 150 s of vehicle time (30 s wall at x5)
+covers take-off, staging, the run-up and the first formation's entry; the test takes about
+90-170 s wall (a third of it planning the shipped job; longer on a loaded host). The telemetry
+link's own figures are printed beside for comparison.
+Skipped unless
 ``$MAVSTEALTH_ARDUCOPTER_SITL`` names the binary; every instance is stopped by its PID.
 """
 
@@ -49,7 +52,6 @@ ARM_HELD_VEHICLE_S = 1.5
 WINDOW_VEHICLE_S = 150.0
 MAX_TAKEOFF_SPREAD_S = 0.2
 MIN_SEPARATION_M = 3.0
-MAX_LATENCY_P50_MS = 30.0  # host ms over the clock map: the common axis is good to well under the spread bound
 FIRST_INSTANCE = 10  # search free instances from here: the other SITL files try 0.. first, so this one can run beside them
 
 
@@ -68,17 +70,23 @@ def test_held_back_arm_still_takes_off_together_and_keeps_separation(missions, t
     sys.path.insert(0, str(BENCH))
     import bench_start_gate as bench
 
-    report, tracks, start_host_s = bench.fly(missions, tmp_path, SPEEDUP, HELD_BACK, ARM_HELD_VEHICLE_S,
-                                             WINDOW_VEHICLE_S, first_instance=FIRST_INSTANCE)
+    report, tracks, start_host_s, logs = bench.fly(missions, tmp_path, SPEEDUP, HELD_BACK, ARM_HELD_VEHICLE_S,
+                                                   WINDOW_VEHICLE_S, first_instance=FIRST_INSTANCE)
     assert report.ok and all(r.started for r in report.results), [(r.vehicle, r.error) for r in report.results]
-    res = bench.analyse(missions, tracks, start_host_s, SPEEDUP, WINDOW_VEHICLE_S)
-    print(f"gate wait {report.gate_wait_s:.2f} s host, MISSION_START spread {report.start_spread_s * 1e3:.1f} ms "
-          f"host; take-off {[round(x, 2) for x in res['climb_s']]} s after MISSION_START, spread "
-          f"{res['spread_s'] * 1e3:.0f} ms; min separation {res['min_sep_m']:.3f} m {res['pair']} at "
-          f"{res['min_sep_at_s']:.1f} s; latency p50 {[round(x, 1) for x in res['latency_p50_ms']]} ms")
+    res = bench.analyse_logs(missions, logs, WINDOW_VEHICLE_S)
+    arrival_s = report.start_spread_s * SPEEDUP  # MISSION_START's spread in vehicle time
+    spread_s = res["spread_s"] + arrival_s
+    try:
+        seen = bench.analyse(missions, tracks, start_host_s, SPEEDUP, WINDOW_VEHICLE_S)
+        link = (f"; on the telemetry link: spread {seen['spread_s'] * 1e3:.0f} ms, median receipt delay "
+                f"{max(seen['latency_p50_ms']):.0f} ms host")
+    except ValueError as exc:
+        link = f"; telemetry link: {exc}"
+    print(f"gate wait {report.gate_wait_s:.2f} s host; take-off {[round(x, 3) for x in res['climb_s']]} s after "
+          f"AUTO, spread {res['spread_s'] * 1e3:.0f} ms + MISSION_START {arrival_s * 1e3:.0f} ms; min separation "
+          f"{res['min_sep_m']:.3f} m {res['pair']} at {res['min_sep_at_s']:.1f} s" + link)
     held = next(r for r in report.results if r.vehicle == HELD_BACK)
     assert any("held back" in n for n in held.notes), held.notes
     assert all(r.arming_delay_s == 2.0 for r in report.results), [r.arming_delay_s for r in report.results]
-    assert max(res["latency_p50_ms"]) < MAX_LATENCY_P50_MS, res["latency_p50_ms"]
-    assert res["spread_s"] < MAX_TAKEOFF_SPREAD_S, res
+    assert spread_s < MAX_TAKEOFF_SPREAD_S, res
     assert res["min_sep_m"] >= MIN_SEPARATION_M, res
