@@ -54,8 +54,9 @@ GLOBAL_POSITION_INT_ID = 33
 class Telemetry(threading.Thread):
     """GLOBAL_POSITION_INT of one instance on its SERIAL1, with our receive time."""
 
-    def __init__(self, port: int, sysid: int):
+    def __init__(self, port: int, sysid: int, rate_hz: float = POSITION_HZ):
         super().__init__(daemon=True, name=f"telemetry {port}")
+        self.rate_hz = rate_hz
         from pymavlink import mavutil
 
         self.sysid = sysid
@@ -68,7 +69,7 @@ class Telemetry(threading.Thread):
         while not self.stop.is_set():
             if not self.rows and time.monotonic() - asked > 2.0:  # until it streams
                 self.conn.mav.command_long_send(self.sysid, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                GLOBAL_POSITION_INT_ID, 1e6 / POSITION_HZ, 0, 0, 0, 0, 0)
+                                                GLOBAL_POSITION_INT_ID, 1e6 / self.rate_hz, 0, 0, 0, 0, 0)
                 asked = time.monotonic()
             msg = self.conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=0.2)
             if msg is not None and msg.get_srcSystem() == self.sysid:
@@ -94,8 +95,10 @@ def _gate_off():
 
 
 def fly(missions, workdir, speedup: float, held_back: str, arm_delay_vehicle_s: float, window_s: float,
-        gate: bool = True, first_instance: int = 10):
-    """Boot one SITL instance per mission, start them (``held_back``'s ARM late), record.
+        gate: bool = True, first_instance: int = 10, position_hz: float = POSITION_HZ):
+    """Boot one SITL instance per mission, start them (``held_back``'s ARM late), record
+    GLOBAL_POSITION_INT at ``position_hz`` (vehicle time) until every vehicle's clock passed
+    the window.
 
     Returns (UploadReport, telemetry rows per vehicle, host time of MISSION_START, the
     instances' dataflash logs, one per vehicle)."""
@@ -112,7 +115,7 @@ def fly(missions, workdir, speedup: float, held_back: str, arm_delay_vehicle_s: 
             starts.append(time.monotonic())
 
     with SitlFleet(vehicles, workdir, speedup=speedup, params=mission_params(missions)) as fleet:
-        readers = [Telemetry(v.port + SERIAL1_OFFSET, v.sysid) for v in fleet.vehicles]
+        readers = [Telemetry(v.port + SERIAL1_OFFSET, v.sysid, position_hz) for v in fleet.vehicles]
         for r in readers:
             r.start()
         try:

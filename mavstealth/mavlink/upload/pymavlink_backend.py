@@ -534,7 +534,7 @@ def _arm_state(w: _Work, now_s: float) -> ArmState:
     return ArmState(w.arming_delay_s, w.armed_boot_ms, now_ms, _disarmed_since_arm(w))
 
 
-def _recheck_armed(todo, options: UploadOptions) -> list[_Work]:
+def _recheck_armed(todo) -> list[_Work]:
     """Just before MISSION_START: a fresh HEARTBEAT from every vehicle (asked for; the latest
     one where none comes within RECHECK_WAIT_S); returns those it shows disarmed."""
     t0 = time.monotonic()
@@ -561,7 +561,7 @@ def _gate(todo, options: UploadOptions, deadline_s: float) -> str | None:
             epoch_wait = _clear_of_gps_boundary(options.start_epoch)
             if epoch_wait is not None:
                 epoch_wait()
-            if not _recheck_armed(todo, options):
+            if not _recheck_armed(todo):
                 return None
             continue  # the next verdict re-arms it
         if verdict.action is GateAction.REARM:
@@ -600,7 +600,7 @@ def _send_start(w: _Work, options: UploadOptions, barrier: threading.Barrier, pr
     w.start_accepted = True
 
 
-def _stand_down(todo, options: UploadOptions, why: str) -> None:
+def _stand_down(todo, options: UploadOptions, why: str, progress=None) -> None:
     """The fleet cannot start: a vehicle that accepted MISSION_START is sent LAND (ArduPilot:
     mode LAND; others MAV_CMD_NAV_LAND here), one that is armed is disarmed; none stays started."""
     timing = options.timing
@@ -630,6 +630,7 @@ def _stand_down(todo, options: UploadOptions, why: str) -> None:
             "error": (f"started, then brought down (LAND): {why}" if w.start_accepted else f"not started: {why}"),
             "error_type": "StartAborted"}
         w.result = replace(w.result, started=False, notes=tuple(w.notes), stood_down=w.stood_down, **error)
+        _report(progress, w.mission.name, Phase.FAILED)
 
 
 def _start_all(works, todo, options, progress) -> tuple[float | None, tuple[str, ...], float | None]:
@@ -648,19 +649,19 @@ def _start_all(works, todo, options, progress) -> tuple[float | None, tuple[str,
     _run_threads(todo, lambda w: _prepare_start(w, options, ready, deadline_s, progress))
     failed = [w.mission.name for w in todo if w.result.error is not None]
     if failed:
-        _stand_down(todo, options, f"{', '.join(failed)} failed to arm")
+        _stand_down(todo, options, f"{', '.join(failed)} failed to arm", progress)
         return None, (), None
     gate_deadline_s = deadline_s + max(w.arming_delay_s for w in todo) + options.start_guard_s + GATE_SLACK_S
     why = _gate(todo, options, gate_deadline_s)
     gate_wait_s = time.monotonic() - max(w.armed_host_s for w in todo)
     if why is not None:
-        _stand_down(todo, options, why)
+        _stand_down(todo, options, why, progress)
         return None, (), None
     barrier = threading.Barrier(len(todo))
     _run_threads(todo, lambda w: _send_start(w, options, barrier, progress))
     refused = [w.mission.name for w in todo if not w.start_accepted]
     if refused:
-        _stand_down(todo, options, f"{', '.join(refused)} refused MISSION_START")
+        _stand_down(todo, options, f"{', '.join(refused)} refused MISSION_START", progress)
         return None, tuple(w.mission.name for w in todo if w.start_accepted), gate_wait_s
     for w in todo:
         w.result = replace(w.result, started=True, retries=w.retries, seconds=time.monotonic() - w.t0,
