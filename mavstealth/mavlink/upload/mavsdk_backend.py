@@ -187,6 +187,10 @@ CLOCK_WAIT_S = 1.0
 GATE_SLACK_S = 2.0
 MAV_CMD_REQUEST_MESSAGE = 512
 SYSTEM_TIME_ID = 2
+SYS_STATUS_ID = 1
+MAV_CMD_DO_SET_MODE = 176
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
 ARDUCOPTER_GUIDED = 4
 
 
@@ -201,6 +205,7 @@ class _SdkVehicle:
         self.armed_boot_ms: int | None = None
         self.host_clock = False
         self.clock: list[tuple[float, int]] = []
+        self.prearm: bool | None = None  # SYS_STATUS pre-arm health (None: not reported)
         self.armed: list[tuple[float, bool]] = []
         self.start_ok: bool | None = None
         self.stood_down: str | None = None
@@ -223,20 +228,44 @@ class _SdkVehicle:
             async for value in TelemetryAsync(self.system).subscribe_armed():
                 self.armed.append((time.monotonic(), bool(value)))
 
-        self._tasks = [asyncio.create_task(clock()), asyncio.create_task(armed())]
+        async def status():
+            async for msg in self.direct.subscribe_message("SYS_STATUS"):
+                if msg.system_id == self.entry.sysid:
+                    f = json.loads(msg.fields_json)
+                    if int(f.get("onboard_control_sensors_present", 0)) & MAV_SYS_STATUS_PREARM_CHECK:
+                        self.prearm = bool(int(f.get("onboard_control_sensors_health", 0)) & MAV_SYS_STATUS_PREARM_CHECK)
+
+        self._tasks = [asyncio.create_task(clock()), asyncio.create_task(armed()), asyncio.create_task(status())]
+
+    async def wait_ready(self, deadline_s: float, gcs) -> bool | None:
+        """Until SYS_STATUS says the pre-arm checks pass (ArduPilot: home, EKF, sensors), as the
+        pymavlink backend waits: ArduCopter accepts an ARM a little earlier than it accepts AUTO.
+        None for a vehicle that reports no pre-arm state within 2 s (SYS_STATUS is asked for)."""
+        t0 = time.monotonic()
+        while True:
+            await self.request_clock(gcs, SYS_STATUS_ID)
+            if self.prearm or (self.prearm is None and time.monotonic() - t0 > 2.0):
+                return self.prearm
+            if time.monotonic() >= deadline_s:
+                return False
+            await asyncio.sleep(0.2)
 
     def close(self) -> None:
         for t in self._tasks:
             t.cancel()
 
-    async def request_clock(self, gcs) -> None:
+    async def request_clock(self, gcs, msg_id: int = 2) -> None:
+        await self.command(gcs, MAV_CMD_REQUEST_MESSAGE, msg_id)
+
+    async def command(self, gcs, command: int, p1: float = 0, p2: float = 0) -> None:
+        """A COMMAND_LONG through ``mavlink_direct``, not waited for."""
         import json
 
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
 
         fields = {"target_system": self.entry.sysid, "target_component": self.entry.compid,
-                  "command": MAV_CMD_REQUEST_MESSAGE, "confirmation": 0, "param1": SYSTEM_TIME_ID,
-                  "param2": 0, "param3": 0, "param4": 0, "param5": 0, "param6": 0, "param7": 0}
+                  "command": command, "confirmation": 0, "param1": p1,
+                  "param2": p2, "param3": 0, "param4": 0, "param5": 0, "param6": 0, "param7": 0}
         try:
             await self.direct.send_message(MavlinkMessage("COMMAND_LONG", gcs[0], gcs[1], self.entry.sysid,
                                                           self.entry.compid, json.dumps(fields)))
@@ -374,15 +403,28 @@ class _SdkStart:
                 self.why = f"{', '.join(self.failed)} failed"
             else:
                 margin = max(g.arming_delay_s for g in self.gates) + self.options.start_guard_s + GATE_SLACK_S
-                self.why = await _sdk_gate(self.gates, self.options, self.deadline_s + margin)
-                if self.why is None:
+                deadline_s = self.deadline_s + margin
+                while True:
+                    self.why = await _sdk_gate(self.gates, self.options, deadline_s)
+                    if self.why is not None:
+                        break
                     self.gate_wait_s = time.monotonic() - max(g.armed_host_s for g in self.gates)
                     await asyncio.gather(*[self._start_one(g) for g in self.gates])
                     refused = [g.name for g in self.gates if not g.start_ok]
-                    if refused:
-                        self.why = f"{', '.join(refused)} refused MISSION_START"
-                        self.brought_down = tuple(n for n in self.names if any(g.name == n and g.start_ok
-                                                                                for g in self.gates))
+                    if not refused:
+                        break
+                    if len(refused) == len(self.gates) and time.monotonic() + ARM_RETRY_S < deadline_s:
+                        # none started (ArduCopter refuses AUTO until its EKF is ready): safe to try again
+                        for g in self.gates:
+                            g.start_ok = None
+                            g.notes.append("start_mission refused by every vehicle: the fleet waits at the gate "
+                                           "and tries again")
+                        await asyncio.sleep(ARM_RETRY_S)
+                        continue
+                    self.why = f"{', '.join(refused)} refused MISSION_START"
+                    self.brought_down = tuple(n for n in self.names if any(g.name == n and g.start_ok
+                                                                            for g in self.gates))
+                    break
             if self.why is not None:
                 await asyncio.gather(*[_stand_down_one(g) for g in self.gates])
         finally:
@@ -485,6 +527,12 @@ async def _vehicle(system, mission, entry, options, progress, t0, start):
     notes.append(f"start gate: {how}")
     gate = _SdkVehicle(name, system, entry, action, notes, delay_s)
     await gate.listen()
+    gcs = (options.gcs_sysid, options.gcs_compid)
+    if await gate.wait_ready(deadline_s, gcs) is False:
+        notes.append(f"pre-arm checks still failing after {options.ready_timeout_s:g} s")
+    if ap == SdkAutopilot.ARDUPILOT:  # GUIDED, where ArduCopter may arm and stays ready for AUTO (as pymavlink)
+        await gate.command(gcs, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_GUIDED)
+        await asyncio.sleep(0.2)
     hold_s = dict(options.arm_delay_s).get(name, 0.0)
     try:
         if hold_s > 0:

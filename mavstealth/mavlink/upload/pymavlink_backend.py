@@ -103,6 +103,7 @@ class _Work:
     host_clock: bool = False  # the vehicle sends no time_boot_ms: the gate times it on ours
     rearms: int = 0
     start_accepted: bool = False
+    start_refusal: Exception | None = None
     stood_down: str | None = None
     link: Link | None = None  # with sysid = "auto": the channel is made once the heartbeat says the ids
 
@@ -593,11 +594,16 @@ def _send_start(w: _Work, options: UploadOptions, barrier: threading.Barrier, pr
     try:
         start = ch.command(MAV_CMD_MISSION_START, (0, 0), timing.ack_timeout_s, timing.retries, "MISSION_START")
     except LinkError as exc:
+        w.start_refusal = exc
         w.result = replace(w.result, **_error_fields(exc))
         return
     w.start_ack_s = time.monotonic()
     w.retries += start.retries
     w.start_accepted = True
+
+
+def _refusal(w: _Work) -> Exception | None:
+    return w.start_refusal
 
 
 def _stand_down(todo, options: UploadOptions, why: str, progress=None) -> None:
@@ -652,14 +658,25 @@ def _start_all(works, todo, options, progress) -> tuple[float | None, tuple[str,
         _stand_down(todo, options, f"{', '.join(failed)} failed to arm", progress)
         return None, (), None
     gate_deadline_s = deadline_s + max(w.arming_delay_s for w in todo) + options.start_guard_s + GATE_SLACK_S
-    why = _gate(todo, options, gate_deadline_s)
-    gate_wait_s = time.monotonic() - max(w.armed_host_s for w in todo)
-    if why is not None:
-        _stand_down(todo, options, why, progress)
-        return None, (), None
-    barrier = threading.Barrier(len(todo))
-    _run_threads(todo, lambda w: _send_start(w, options, barrier, progress))
-    refused = [w.mission.name for w in todo if not w.start_accepted]
+    while True:
+        why = _gate(todo, options, gate_deadline_s)
+        gate_wait_s = time.monotonic() - max(w.armed_host_s for w in todo)
+        if why is not None:
+            _stand_down(todo, options, why, progress)
+            return None, (), None
+        barrier = threading.Barrier(len(todo))
+        _run_threads(todo, lambda w: _send_start(w, options, barrier, progress))
+        refused = [w.mission.name for w in todo if not w.start_accepted]
+        if (len(refused) == len(todo) and time.monotonic() + ARM_RETRY_S < gate_deadline_s
+                and all(not isinstance(_refusal(w), MissionTimeout) for w in todo)):
+            # none started (ArduCopter refuses AUTO until its EKF is ready): safe to try again
+            for w in todo:
+                w.notes.append(f"MISSION_START refused by every vehicle ({w.result.error}): the fleet waits "
+                               "at the gate and tries again")
+                w.result = replace(w.result, error=None, error_type=None)
+            time.sleep(ARM_RETRY_S)
+            continue
+        break
     if refused:
         _stand_down(todo, options, f"{', '.join(refused)} refused MISSION_START", progress)
         return None, tuple(w.mission.name for w in todo if w.start_accepted), gate_wait_s
