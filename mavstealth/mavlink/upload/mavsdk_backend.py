@@ -4,13 +4,15 @@ One ``Mavsdk`` instance holds every connection whose system ids do not collide (
 told apart by system id, which MAVSDK checks itself; several behind one router work the same
 way), one coroutine per vehicle: wait for the
 vehicle, ``upload_mission``, ``download_mission``, compare with :mod:`mavstealth.mavlink.verify`; with
-``start``: ``ParamAsync.get_param_float("ARMING_DELAY_SEC")``, ``ActionAsync.arm`` on all
+``start``: ``ParamAsync.get_param_float("ARMING_DELAY_SEC")``, the SYS_STATUS pre-arm bit
+(``mavlink_direct``), GUIDED for ArduPilot, ``ActionAsync.arm`` on all
 (refusals retried for up to ``ready_timeout_s``, the vehicle's STATUSTEXTs reported), then the
 start gate of :mod:`.start_gate`, as in the pymavlink backend: each vehicle's clock from the
 SYSTEM_TIME it is asked for (``mavlink_direct``: REQUEST_MESSAGE out, SYSTEM_TIME in), its
 ARMED state from ``telemetry.armed()``; a vehicle that disarmed itself is armed again and the
-fleet waits again; then ``start_mission`` on all together. If the gate does not open in time,
-or any vehicle refuses ``start_mission``, none is started: the armed are disarmed
+fleet waits again; then ``start_mission`` on all together (refused by all: back to the gate,
+retried). If the gate does not open in time, or some vehicles refuse ``start_mission`` while
+others accept it, none is left started: the armed are disarmed
 (``action.disarm``), the started sent ``action.land`` and named in ``brought_down``. One limit
 against the pymavlink backend: MAVSDK exposes no way to ask for a fresh HEARTBEAT just before
 the start, so the armed re-check is the latest ``telemetry.armed()`` (at most one heartbeat
