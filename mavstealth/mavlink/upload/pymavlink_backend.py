@@ -10,16 +10,25 @@ arm and a MISSION_START sent to all vehicles together) and returns an :class:`Up
 (:mod:`mavstealth.mavlink.upload.mavsdk_backend`).
 
 Synchronized start: the missions begin with the first leg after take-off at a common time
-only if every vehicle gets MISSION_START at the same moment. Every vehicle first waits until it
+only if every vehicle's motors run from the same moment. Every vehicle first waits until it
 is ready to arm (its SYS_STATUS pre-arm health bit: ArduPilot's home, EKF and sensor checks;
 right after boot that takes ArduCopter 30-40 s), up to ``ready_timeout_s``, and none arms before
-all are ready (an armed vehicle left on the ground disarms itself). All vehicles are then
-armed (an ArduPilot vehicle in GUIDED, where it may arm); a refused ARM is retried until the
-timeout and its STATUSTEXT reasons ("PreArm: ...", "Arm: ...") are reported. A barrier then
-releases every worker at once and
-each sends MISSION_START (which switches to the mission mode: ArduCopter AUTO, PX4
-AUTO.MISSION); the spread of the COMMAND_ACK times is reported as ``start_spread_s``. A fleet in
-which any vehicle failed is not started at all: a partial swarm cannot hold a formation.
+all are ready. Each vehicle's arming delay is read (``ARMING_DELAY_SEC`` by PARAM_REQUEST_READ;
+ArduCopter's built-in 2 s when the parameter does not exist, 0 for other autopilots). All
+vehicles are then armed (an ArduPilot vehicle in GUIDED, where it may arm); a refused ARM is
+retried until the timeout and its STATUSTEXT reasons ("PreArm: ...", "Arm: ...") are reported.
+The start gate (:mod:`.start_gate`) then asks every vehicle for SYSTEM_TIME every 0.1 s and waits
+until each has been armed for its arming delay plus ``start_guard_s`` on its own clock; a
+vehicle whose heartbeat says it disarmed itself is armed again and the whole fleet waits again.
+Just before the start a fresh HEARTBEAT is asked of every vehicle and must still say armed.
+A barrier then releases every worker at once and each sends MISSION_START (which switches to
+the mission mode: ArduCopter AUTO, PX4 AUTO.MISSION); the spread of the COMMAND_ACK times is
+reported as ``start_spread_s``. A fleet in which any vehicle failed is not started at all: a
+partial swarm cannot hold a formation. If the gate does not open within the ready timeout
+(plus the largest arming delay, the guard and 2 s), or a vehicle refuses MISSION_START, the
+armed vehicles are disarmed and those that accepted MISSION_START are sent LAND (ArduPilot:
+mode LAND; others MAV_CMD_NAV_LAND); ``UploadReport.brought_down`` names them and every
+result's ``stood_down`` says what was done.
 """
 
 from __future__ import annotations
@@ -96,6 +105,7 @@ class _Work:
     host_clock: bool = False  # the vehicle sends no time_boot_ms: the gate times it on ours
     rearms: int = 0
     start_accepted: bool = False
+    start_refusal: Exception | None = None
     stood_down: str | None = None
     fence_items: int | None = None  # the geofence's vertices, uploaded (and verified with a verify)
     link: Link | None = None  # with sysid = "auto": the channel is made once the heartbeat says the ids
@@ -636,7 +646,7 @@ def _arm_state(w: _Work, now_s: float) -> ArmState:
     return ArmState(w.arming_delay_s, w.armed_boot_ms, now_ms, _disarmed_since_arm(w))
 
 
-def _recheck_armed(todo, options: UploadOptions) -> list[_Work]:
+def _recheck_armed(todo) -> list[_Work]:
     """Just before MISSION_START: a fresh HEARTBEAT from every vehicle (asked for; the latest
     one where none comes within RECHECK_WAIT_S); returns those it shows disarmed."""
     t0 = time.monotonic()
@@ -663,7 +673,7 @@ def _gate(todo, options: UploadOptions, deadline_s: float) -> str | None:
             epoch_wait = _clear_of_gps_boundary(options.start_epoch, options.start_clock_unix_ms)
             if epoch_wait is not None:
                 epoch_wait()
-            if not _recheck_armed(todo, options):
+            if not _recheck_armed(todo):
                 return None
             continue  # the next verdict re-arms it
         if verdict.action is GateAction.REARM:
@@ -695,6 +705,7 @@ def _send_start(w: _Work, options: UploadOptions, barrier: threading.Barrier, pr
     try:
         start = ch.command(MAV_CMD_MISSION_START, (0, 0), timing.ack_timeout_s, timing.retries, "MISSION_START")
     except LinkError as exc:
+        w.start_refusal = exc
         w.result = replace(w.result, **_error_fields(exc))
         return
     w.start_ack_s = time.monotonic()
@@ -702,7 +713,11 @@ def _send_start(w: _Work, options: UploadOptions, barrier: threading.Barrier, pr
     w.start_accepted = True
 
 
-def _stand_down(todo, options: UploadOptions, why: str) -> None:
+def _refusal(w: _Work) -> Exception | None:
+    return w.start_refusal
+
+
+def _stand_down(todo, options: UploadOptions, why: str, progress=None) -> None:
     """The fleet cannot start: a vehicle that accepted MISSION_START is sent LAND (ArduPilot:
     mode LAND; others MAV_CMD_NAV_LAND here), one that is armed is disarmed; none stays started."""
     timing = options.timing
@@ -732,6 +747,7 @@ def _stand_down(todo, options: UploadOptions, why: str) -> None:
             "error": (f"started, then brought down (LAND): {why}" if w.start_accepted else f"not started: {why}"),
             "error_type": "StartAborted"}
         w.result = replace(w.result, started=False, notes=tuple(w.notes), stood_down=w.stood_down, **error)
+        _report(progress, w.mission.name, Phase.FAILED)
 
 
 def _start_all(works, todo, options, progress) -> tuple[float | None, tuple[str, ...], float | None]:
@@ -750,19 +766,30 @@ def _start_all(works, todo, options, progress) -> tuple[float | None, tuple[str,
     _run_threads(todo, lambda w: _prepare_start(w, options, ready, deadline_s, progress))
     failed = [w.mission.name for w in todo if w.result.error is not None]
     if failed:
-        _stand_down(todo, options, f"{', '.join(failed)} failed to arm")
+        _stand_down(todo, options, f"{', '.join(failed)} failed to arm", progress)
         return None, (), None
     gate_deadline_s = deadline_s + max(w.arming_delay_s for w in todo) + options.start_guard_s + GATE_SLACK_S
-    why = _gate(todo, options, gate_deadline_s)
-    gate_wait_s = time.monotonic() - max(w.armed_host_s for w in todo)
-    if why is not None:
-        _stand_down(todo, options, why)
-        return None, (), None
-    barrier = threading.Barrier(len(todo))
-    _run_threads(todo, lambda w: _send_start(w, options, barrier, progress))
-    refused = [w.mission.name for w in todo if not w.start_accepted]
+    while True:
+        why = _gate(todo, options, gate_deadline_s)
+        gate_wait_s = time.monotonic() - max(w.armed_host_s for w in todo)
+        if why is not None:
+            _stand_down(todo, options, why, progress)
+            return None, (), None
+        barrier = threading.Barrier(len(todo))
+        _run_threads(todo, lambda w: _send_start(w, options, barrier, progress))
+        refused = [w.mission.name for w in todo if not w.start_accepted]
+        if (len(refused) == len(todo) and time.monotonic() + ARM_RETRY_S < gate_deadline_s
+                and all(not isinstance(_refusal(w), MissionTimeout) for w in todo)):
+            # none started (ArduCopter refuses AUTO until its EKF is ready): safe to try again
+            for w in todo:
+                w.notes.append(f"MISSION_START refused by every vehicle ({w.result.error}): the fleet waits "
+                               "at the gate and tries again")
+                w.result = replace(w.result, error=None, error_type=None)
+            time.sleep(ARM_RETRY_S)
+            continue
+        break
     if refused:
-        _stand_down(todo, options, f"{', '.join(refused)} refused MISSION_START")
+        _stand_down(todo, options, f"{', '.join(refused)} refused MISSION_START", progress)
         return None, tuple(w.mission.name for w in todo if w.start_accepted), gate_wait_s
     for w in todo:
         w.result = replace(w.result, started=True, retries=w.retries, seconds=time.monotonic() - w.t0,
