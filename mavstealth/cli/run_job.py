@@ -371,13 +371,18 @@ def _check_sim_ports(base_port: int, count: int) -> None:
 
 def start_sim_vehicles(missions, base_port: int, params: VehicleParams | None = None):
     """Fresh sim vehicles (empty missions) on ``127.0.0.1:base_port + i``, one per mission, running;
-    their flight parameters (PARAM_REQUEST_READ) are those of ``params`` (the scenario's vehicle)."""
+    their flight parameters (PARAM_REQUEST_READ) are those of ``params`` (the scenario's vehicle),
+    their fence and failsafe parameters the missions' (``safety_params``), as ``sitl serve`` boots
+    its instances for the missions."""
+    from mavstealth.missions.autopilot_params import safety_params
+
     _check_sim_ports(base_port, len(missions))
     params = params if params is not None else VehicleParams()
+    safety = {p.name: p.value for p in safety_params(missions)}
     vehicles = [MavlinkVehicle(VehicleConfig(system_id=m.sysid, port=base_port + i, component_id=m.compid,
                                              autopilot=m.autopilot, home_lat_deg=m.home_lat_deg,
                                              home_lon_deg=m.home_lon_deg, home_alt_m=m.home_alt_m, name=m.name,
-                                             parameters=vehicle_parameters(params, m.sysid)))
+                                             parameters={**vehicle_parameters(params, m.sysid), **safety}))
                 for i, m in enumerate(missions)]
     try:
         return SimServer(vehicles).start()

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mavstealth.model.mission_item import Autopilot, Mission
+from mavstealth.missions.autopilot_params import safety_params
 
 from sim.mavlink.flight_link import FleetFlight, origin_of
 from sim.mavlink.endpoint import MavlinkVehicle, VehicleConfig
@@ -243,6 +244,9 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
     ``ports``: the UDP port of each vehicle instead of ``options.base_port + i``; 0 binds a
     free port the OS picks (read back with :attr:`SimServer.ports` after ``start()``).
 
+    Vehicles started for ``missions`` answer the missions' fence and failsafe parameters
+    (:func:`~mavstealth.missions.autopilot_params.safety_params`), the others ArduCopter's defaults.
+
     With ``fly`` the vehicles fly their missions in one :class:`FleetFlight` (vehicle
     parameters ``params``, the sim core's defaults when None) at ``rate_hz``. Sim time 0 is
     ``epoch_utc`` (default: now), so a ``NAV_DELAY`` to a UTC time of day waits for the wall
@@ -259,6 +263,8 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
         mission_config = MissionServerConfig(request_style=RequestStyle(options.request_style))
     configs = []
     seen_sysids: dict[int, int] = {}
+    # vehicles started for missions get their fence and failsafe parameters, as `sitl serve` boots them
+    safety = {p.name: p.value for p in safety_params(missions)} if missions else {}
     for i in range(count):
         mission = missions[i] if missions else None
         sysid = mission.sysid if mission else options.sysid_base + i
@@ -278,7 +284,7 @@ def build_server(options: FleetOptions, missions: list[Mission] | None = None,
                            if options.signing_state_dir is not None and options.signing_key else None),
             mission=mission_config, home_lat_deg=home[0], home_lon_deg=home[1], home_alt_m=home[2],
             name=mission.name if mission else f"uav-{i + 1:02d}",
-            parameters=vehicle_parameters(params or VehicleParams(), sysid))
+            parameters={**vehicle_parameters(params or VehicleParams(), sysid), **safety})
         configs.append(config)
     flight = None
     if fly:
