@@ -124,8 +124,10 @@ def test_vehicle_batt_capacity_refuses_the_start(short_job):
     assert ok.ok, ok.error
 
 
+@pytest.mark.slow
 def test_flyable_scenario_plans_builds_and_checks(cli, tmp_path):
-    """The second shipped scenario, from take-off to landing, through `mavstealth run` with the sim check."""
+    """The second shipped scenario, from take-off to landing, through `mavstealth run` with the sim check
+    (about 33 CPU-s with a cold formation cache: 1 min 50 s wall at load 11 on the shared machine, 15 s warm)."""
     out = tmp_path / "fly"
     t0 = time.monotonic()
     r = cli("run", FLYABLE, "--out", out, "--no-progress")
