@@ -267,3 +267,20 @@ def test_sim_serve_vehicle_enforces_its_fence():
     assert math.hypot((b.lat_deg - a.lat_deg) * 111e3, (b.lon_deg - a.lon_deg) * 75e3) < 0.5  # holding
     assert vehicle.fence_breaches and "FENCE_ACTION 4" in vehicle.fence_breaches[0][1]
     assert not b.landed and b.alt_rel_m > 5
+
+
+def test_cli_no_fence_uploads_the_mission_alone(built, tmp_path):
+    from mavstealth.cli.main import main
+
+    d, missions = built
+    with sim_vehicles(missions) as server:
+        fleet = tmp_path / "fleet.toml"
+        fleet.write_text("".join(f'[[vehicle]]\nuav = "{m.name}"\nconnection = "udpout:127.0.0.1:{p}"\n'
+                                 for m, p in zip(missions, server.ports)))
+        common = [str(d), "--fleet", str(fleet), "--no-progress", "--set-params"]
+        assert main(["upload", *common, "--no-fence", "--json", str(tmp_path / "a.json")]) == 0
+        assert all(v.missions.mission and not v.missions.fence for v in server.vehicles)
+        assert main(["upload", *common, "--json", str(tmp_path / "b.json")]) == 0
+        assert all(len(v.missions.fence) == len(missions[0].fence.vertices_e7) for v in server.vehicles)
+    assert [v["fence_items"] for v in json.loads((tmp_path / "a.json").read_text())["vehicles"]] == [None] * 3
+    assert {v["fence_items"] for v in json.loads((tmp_path / "b.json").read_text())["vehicles"]} == {len(missions[0].fence.vertices_e7)}

@@ -60,6 +60,8 @@ def register(subparsers) -> None:
     p.add_argument("--set-params", action="store_true",
                    help="write the flight parameters the missions need (PARAM_SET, as `sitl serve` "
                         "derives them) before the check, verified by read-back")
+    p.add_argument("--no-fence", action="store_true",
+                   help="do not upload the missions' geofence (MISSION_TYPE_FENCE; uploaded and verified by default)")
     p.add_argument("--timeout", type=_seconds, default=None, metavar="S",
                    help="reply timeout (default 1.5 s; pymavlink backend, MAVSDK keeps its own)")
     p.add_argument("--item-timeout", type=_seconds, default=None, metavar="S",
@@ -222,7 +224,7 @@ def _upload_options(args, all_missions, key, timing, verify_mode, log):
                          param_check=ParamCheck(args.param_check or ("off" if args.backend == "mavsdk" else "auto")),
                          set_params=_set_params(all_missions) if args.set_params else (),
                          record_s=args.record, record_hz=args.record_hz,
-                         start_epoch=_gps_epoch() if args.gps_epoch else None,
+                         start_epoch=_gps_epoch() if args.gps_epoch else None, fence=not args.no_fence,
                          signing_key=key, frame_sink=log.frame_sink() if log else None,
                          gcs_sysid=args.gcs_sysid)
 
