@@ -222,7 +222,6 @@ def test_sim_serve_vehicle_enforces_its_fence():
     """`sim serve`'s vehicle flies north out of a 40 m fence it was sent over MAVLink: it reports
     the breach (STATUSTEXT) and brakes (LOITER) outside the polygon, short of its next waypoint."""
     import math
-    import time
 
     from mavstealth.model.geofence import Geofence
     from mavstealth.model.mission_item import Autopilot
