@@ -650,7 +650,9 @@ def _guards(scenario: Scenario, missions: Sequence[Mission], sim: FleetSim, rate
     guards: list = []
     if missions and missions[0].fence is not None:
         home_h = [h for _lat, _lon, h in sim.executor.home_geodetic]
-        guards.append(FenceGuard(missions[0].fence, sim.executor.enu_to_geodetic, home_h, rate_hz=rate_hz))
+        guards.append(FenceGuard(missions[0].fence, sim.executor.enu_to_geodetic, home_h, rate_hz=rate_hz,
+                                 max_speed_m_s=sim.params.max_horizontal_speed_m_s,
+                                 max_climb_m_s=sim.params.max_vertical_speed_m_s))
     v = scenario.vehicle
     if v.endurance_s is not None:
         guards.append(BatteryGuard(len(missions), v.endurance_s, v.battery_reserve_fraction))

@@ -1,8 +1,11 @@
 """What the autopilot does on its own in flight: the geofence and the battery (the built-in sim's side).
 
 Two guards, each a :class:`~sim.core.runner.BlockObserver` that also acts: :class:`FleetSim.run`
-(``guards=``) advances at most ``max_chunk_s`` between two calls of :meth:`apply`, which may
-change a vehicle's mode, as ArduCopter's failsafes do.
+(``guards=``) advances at most ``chunk_s()`` between two calls of :meth:`apply`, which may
+change a vehicle's mode, as ArduCopter's failsafes do. ``chunk_s`` is the time no vehicle can
+reach the guard's limit in (the fence: the closest vehicle's distance to the polygon's edge or the
+ceiling at the airframe's speed limits; the battery: the time to the next failsafe level), within
+[1 s, 30 s]: a guard costs the sim little while every vehicle is far from its limits.
 
 * :class:`FenceGuard`: the mission's inclusion polygon and ceiling (``Mission.fence``), checked
   on the true positions every ``sample_s`` (1 s), in geodetic coordinates (the executor's own
@@ -28,6 +31,7 @@ import numpy as np
 from mavstealth.model.mission_item import Autopilot, MavCmd, MissionItem
 
 FENCE_REPORT_ONLY, FENCE_ALWAYS_LAND, FENCE_BRAKE_OR_LAND = 0, 2, 4
+MIN_CHUNK_S, MAX_CHUNK_S = 1.0, 30.0
 BATT_NONE, BATT_LAND, BATT_BRAKE_OR_LAND = 0, 1, 7
 
 
@@ -83,10 +87,9 @@ class FenceGuard:
         Check every ``sample_s`` of sim time, at the sim's rate.
     """
 
-    max_chunk_s = 1.0
-
     def __init__(self, fence, enu_to_geodetic, home_h_m, action: int = FENCE_BRAKE_OR_LAND,
-                 sample_s: float = 1.0, rate_hz: float = 50.0):
+                 sample_s: float = 1.0, rate_hz: float = 50.0, max_speed_m_s: float = 20.0,
+                 max_climb_m_s: float = 5.0):
         self.fence = fence
         self.enu_to_geodetic = enu_to_geodetic
         self.home_h_m = np.asarray(home_h_m, dtype=float)
@@ -99,6 +102,21 @@ class FenceGuard:
         self.breached: set[int] = set()
         self._to_act: list[int] = []
         self.max_alt_m = np.full(len(self.home_h_m), -np.inf)
+        self.max_speed_m_s, self.max_climb_m_s = float(max_speed_m_s), float(max_climb_m_s)
+        self._reach_s = 0.0  # the soonest any vehicle could reach the fence, from the last sample
+
+    def chunk_s(self) -> float:
+        return min(MAX_CHUNK_S, max(MIN_CHUNK_S, self._reach_s))
+
+    def _clearance(self, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+        """Distance (m, approximately: degrees at 111.32 km) of each point to the polygon's edges."""
+        x, y = lon * self._scale, lat
+        ax, ay = self._px, self._py
+        bx, by = np.roll(ax, -1), np.roll(ay, -1)
+        dx, dy = bx - ax, by - ay
+        t = np.clip(((x[:, None] - ax) * dx + (y[:, None] - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+        d = np.hypot(x[:, None] - (ax + t * dx), y[:, None] - (ay + t * dy))
+        return d.min(axis=1) * 111_320.0
 
     def on_block(self, k_first, t_s, p, events) -> None:
         k = k_first + np.arange(len(t_s))
@@ -112,6 +130,10 @@ class FenceGuard:
         inside = _inside(self._px, self._py, lon * self._scale, lat)
         above = alt > self.fence.alt_max_m
         bad = ~inside | above
+        last_in = inside[:, -1] & ~above[:, -1]
+        side = np.where(last_in, self._clearance(lat[:, -1], lon[:, -1]), 0.0) / self.max_speed_m_s
+        up = np.maximum(self.fence.alt_max_m - alt[:, -1], 0.0) / self.max_climb_m_s
+        self._reach_s = float(np.min(np.minimum(side, up)))
         for i in np.flatnonzero(bad.any(axis=1)):
             if int(i) in self.breached:
                 continue
@@ -153,8 +175,6 @@ class BatteryGuard:
         ``BATT_FS_LOW_ACT`` / ``BATT_FS_CRT_ACT``.
     """
 
-    max_chunk_s = 5.0  # the drain and its failsafes: a few seconds late at most
-
     def __init__(self, n: int, endurance_s: float, reserve_fraction: float, low_action: int = BATT_NONE,
                  critical_action: int = BATT_LAND):
         if not (endurance_s > 0 and 0 <= reserve_fraction < 1):
@@ -167,6 +187,12 @@ class BatteryGuard:
         self.events: list[GuardEvent] = []
         self._state = np.zeros(n, dtype=int)  # 0 ok, 1 low, 2 critical
         self._last_t = 0.0
+
+    def chunk_s(self) -> float:
+        """Time to the next failsafe level of any vehicle still above it."""
+        left = 1.0 - self.flown_s / self.endurance_s
+        to_go = np.where(self._state == 0, left - self.low, np.where(self._state == 1, left - self.critical, np.inf))
+        return min(MAX_CHUNK_S, max(MIN_CHUNK_S, float(np.min(to_go)) * self.endurance_s))
 
     def remaining(self) -> np.ndarray:
         """Fraction of the battery left, per vehicle."""

@@ -245,14 +245,14 @@ class FleetSim:
         """Step until every started mission is done or ``max_time_s``; True if all finished.
 
         ``guards`` (:mod:`sim.core.guards`: the fence, the battery) see every block like the
-        observers and, at most every ``guard.max_chunk_s``, act on the vehicles (``apply``).
+        observers and, at most every ``guard.chunk_s()`` seconds, act on the vehicles (``apply``).
         """
         max_k = int(round(max_time_s / self.dt_s))
-        chunk = LINEAR_BLOCK_STEPS * 4
-        if guards:
-            chunk = max(1, min(chunk, int(round(min(g.max_chunk_s for g in guards) / self.dt_s))))
         observers = [*observers, *guards]
         while not self.executor.done() and self.k < max_k:
+            chunk = LINEAR_BLOCK_STEPS * 4
+            if guards:
+                chunk = max(1, min(chunk, int(round(min(g.chunk_s() for g in guards) / self.dt_s))))
             self.step(min(chunk, max_k - self.k), observers)
             for g in guards:
                 g.apply(self)
