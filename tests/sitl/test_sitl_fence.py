@@ -5,7 +5,7 @@ and fence defaults are what the upload finds: it refuses each vehicle before any
 naming FS_EKF_ACTION, FENCE_ENABLE and the RC failsafe. With ``set_params`` (the flight
 parameters and :func:`~mavstealth.missions.autopilot_params.safety_params`) every parameter
 reads back equal, the mission and its MISSION_TYPE_FENCE polygon are accepted and read back
-equal on 3/3, and all three arm and start with the fence enabled (ArduCopter's pre-arm fence
+equal on 3/3 (through MAVSDK's geofence plugin as well, before), and all three arm and start with the fence enabled (ArduCopter's pre-arm fence
 check passes: the polygon is valid and the pad inside it).
 
 Skipped unless ``$MAVSTEALTH_ARDUCOPTER_SITL`` names the SITL binary. Instances from 50
@@ -44,7 +44,7 @@ def missions():
 
 def test_fence_and_failsafes_on_three_arducopters(missions, tmp_path):
     from mavstealth.mavlink.fleet import Fleet
-    from mavstealth.mavlink.upload import UploadOptions, upload_fleet
+    from mavstealth.mavlink.upload import Backend, ParamCheck, UploadOptions, upload_fleet
     from mavstealth.missions.autopilot_params import flight_params, mission_params
     from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
 
@@ -54,14 +54,17 @@ def test_fence_and_failsafes_on_three_arducopters(missions, tmp_path):
     with SitlFleet(vehicles, tmp_path, speedup=5.0, params=flight) as sitl:
         fleet = Fleet.from_pattern("tcp:127.0.0.1:{%d+10*i}" % sitl.vehicles[0].port, missions)
         refused = upload_fleet(missions, fleet, UploadOptions())
+        sdk = upload_fleet(missions, fleet, UploadOptions(backend=Backend.MAVSDK, param_check=ParamCheck.OFF))
         done = upload_fleet(missions, fleet, UploadOptions(set_params=wanted, start=True, ready_timeout_s=60.0))
     for r in refused.results:
         assert r.error_type == "VehicleLimits" and not r.uploaded, r
         for needle in ("FS_EKF_ACTION = 1 would fly it through the formation", "FENCE_ENABLE = 0",
                        "FS_THR_ENABLE = 1 without FS_OPTIONS bit 0"):
             assert needle in r.error, r.error
-    assert done.ok, [(r.vehicle, r.error, r.notes) for r in done.results]
     fence_n = len(missions[0].fence.vertices_e7)
+    assert sdk.ok, [(r.vehicle, r.error, r.notes) for r in sdk.results]  # MAVSDK's geofence plugin, read back equal
+    assert all(r.fence_items == fence_n and any("geofence plugin" in n for n in r.notes) for r in sdk.results)
+    assert done.ok, [(r.vehicle, r.error, r.notes) for r in done.results]
     for r in done.results:
         assert r.verified and r.params_set and r.started and r.fence_items == fence_n, r
         got = dict(r.params)
