@@ -129,9 +129,25 @@ def print_report(report, console: Console, max_rows: int = 80) -> None:
                 f"{v.size_m:.3f} m" if math.isfinite(v.size_m) else "")
             console.print(f"  {v.kind:10s} {where:9s} {who:8s} t {v.t_start_s:9.2f}-{v.t_end_s:9.2f} s "
                           f"max {size} at {v.t_max_s:.2f} s {v.detail}")
+    fence, battery = getattr(report, "fence", None), getattr(report, "battery", None)
+    if fence:
+        console.print(f"fence: {fence['vertices']} vertices, ceiling {fence['alt_max_m']:g} m, highest flown "
+                      f"{fence['highest_m']:.1f} m, {len(fence['breaches'])} breach(es)"
+                      + "".join(f"; UAV {b['vehicle'] + 1} at {b['t_s']:.1f} s: {b['detail']}" for b in fence["breaches"][:5]))
+    if battery:
+        console.print(f"battery: {battery['endurance_s'] / 60:.1f} min, lowest left "
+                      f"{100 * battery['min_remaining_fraction']:.0f} % (reserve {100 * battery['reserve_fraction']:.0f} %), "
+                      f"{len(battery['events'])} failsafe event(s)"
+                      + "".join(f"; UAV {e['vehicle'] + 1} at {e['t_s']:.0f} s: {e['kind']} ({e['detail']})"
+                                for e in battery["events"][:5]))
     verdict = "PASS" if report.status == 0 else "FAIL"
+    extra = ""
+    if fence:
+        extra += f", fence {'ok' if report.fence_ok else 'breached'}"
+    if battery:
+        extra += f", battery {'ok' if report.battery_ok else 'failsafe'}"
     console.print(f"[bold]{verdict}[/bold]: formation {'ok' if report.formation_ok else 'violated'}, "
-                  f"separation {'ok' if report.separation_ok else 'violated'}")
+                  f"separation {'ok' if report.separation_ok else 'violated'}{extra}")
 
 
 def plot_report(report, formation, separation, path: Path) -> None:
