@@ -8,8 +8,9 @@ DIR from ``mavstealth run missions/flyable-5km.toml --out DIR --no-sim``. The fi
 missions go to freshly booted SITL instances (their parameters: ``mission_params``, the flight
 limits, the fence and the failsafes), are uploaded with their fence, verified, armed and started
 together (``upload_fleet(start=True, record_s=...)``), and recorded until every vehicle disarmed
-after its landing. Prints per vehicle: started, landed (disarmed again), flight time (armed to
-disarmed, at the SITL's speedup: sim seconds), the highest relative altitude seen against the
+after its landing. Prints per vehicle: started, landed (disarmed again), flight time (airborne,
+above 0.5 m, on the vehicle's own clock: GLOBAL_POSITION_INT time_boot_ms; and armed time in
+wall seconds), the highest relative altitude seen against the
 fence's ceiling, any fence breach or failsafe STATUSTEXT, and the battery the SITL's own model
 reports at the end (BATTERY_STATUS / SYS_STATUS remaining, when it sends one).
 """
@@ -69,9 +70,13 @@ def main() -> int:
         texts = sorted({f.fields.get("text", "") for f in mine if f.msg_name == "STATUSTEXT"
                         and any(w in f.fields.get("text", "") for w in ("Fence Breach", "ailsafe", "Battery", "EKF failsafe"))})
         batt = [f.fields.get("battery_remaining") for f in mine if f.msg_name == "SYS_STATUS"]
-        flown = ((disarmed_after[0] - armed[0]) * 1e-9 * args.speedup) if armed and disarmed_after else None
+        airborne = [f.fields["time_boot_ms"] for f in mine if f.msg_name == "GLOBAL_POSITION_INT"
+                    and f.fields["relative_alt"] > 500]  # above 0.5 m, on the vehicle's own clock
+        flown = (airborne[-1] - airborne[0]) * 1e-3 if len(airborne) > 1 else None
+        wall_armed = ((disarmed_after[0] - armed[0]) * 1e-9) if armed and disarmed_after else None
         print(f"  {m.name}: landed {bool(disarmed_after)}, flight {'-' if flown is None else f'{flown / 60:.1f} min'} "
-              f"(planned {m.metadata['endurance']['flight_s'] / 60:.1f}), highest {max(alts, default=0):.1f} m "
+              f"(planned {m.metadata['endurance']['flight_s'] / 60:.1f}; airborne on the vehicle's clock, "
+              f"armed {'-' if wall_armed is None else f'{wall_armed:.0f}'} s wall), highest {max(alts, default=0):.1f} m "
               f"(fence ceiling {m.fence.alt_max_m:g} m), battery at the end {batt[-1] if batt else '-'} %, "
               f"texts: {texts or 'none'}")
     return 0 if report.ok else 1
