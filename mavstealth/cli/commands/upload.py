@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 from mavstealth.io.atomic import atomic_write_text
@@ -82,6 +83,12 @@ def register(subparsers) -> None:
                         "then `mavstealth check DIR --flown RUN.mcap`")
     p.add_argument("--record-hz", type=finite_float(0.0, 50.0, low_open=True), default=10.0, metavar="HZ",
                    help="with --record: GLOBAL_POSITION_INT rate asked of each vehicle (default 10 Hz)")
+    p.add_argument("--live", nargs="?", const="", default=None, metavar="HOST:PORT",
+                   help="with --start and --record: serve the flight live over the Foxglove WebSocket protocol "
+                        "(foxglove-sdk) on HOST:PORT (default 127.0.0.1:8765; port 0: a free one, printed): each "
+                        "vehicle's position, the formation, the per-vehicle and per-pair formation error against "
+                        "the tolerance in the held windows, the separation, the vehicle furthest behind its slot, "
+                        "alerts as foxglove.Log (the /flown/* channels of docs/flown.md)")
     p.add_argument("--no-progress", action="store_true", help="no live progress display")
     p.set_defaults(func=run)
 
@@ -89,12 +96,39 @@ def register(subparsers) -> None:
 def run(args) -> int:
     missions, all_missions, fleet = _missions_and_fleet(args)
     key, timing, verify_mode = _link_settings(args)
-    log = _open_log(args, missions)
-    options = _upload_options(args, all_missions, key, timing, verify_mode, log)
-    report = _upload(args, missions, fleet, options, log)
-    _print_report(args, report)
-    _write_outputs(args, report, fleet, log)
+    live = _open_live(args)
+    try:
+        stream = _flight_stream(args, missions) if (args.record or live is not None) else None
+        log = _open_log(args, missions, stream, live)
+        options = _upload_options(args, all_missions, key, timing, verify_mode, log)
+        if log is None and live is not None:  # no log: the frames feed the live view directly
+            options = replace(options, frame_sink=lambda rec: live.publish(stream.on_frame(rec)))
+        report = _upload(args, missions, fleet, options, log)
+        _print_report(args, report)
+        _write_outputs(args, report, fleet, log)
+    finally:
+        if live is not None:
+            live.close()
     return 0 if report.ok else 1
+
+
+def _open_live(args):
+    """The ``--live`` server (None without it), its URL on stderr."""
+    if args.live is None:
+        return None
+    from mavstealth.runlog.live import LiveServer, parse_live_address
+
+    live = LiveServer(*parse_live_address(args.live))
+    print(f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
+    return live
+
+
+def _flight_stream(args, missions):
+    """The flight's ``/flown/*`` messages from its telemetry (with the plan when DIR holds one)."""
+    from mavstealth.runlog.flown_track import stream_for_missions
+
+    plan = _plan_of(args.dir)
+    return stream_for_missions(missions, *(plan[1::-1] if plan else ()))
 
 
 def _missions_and_fleet(args):
@@ -105,8 +139,15 @@ def _missions_and_fleet(args):
 
     if args.gps_epoch and not args.start:
         raise LinkError("--gps-epoch needs --start (it times the MISSION_START)")
-    if args.record and not (args.start and args.log):
-        raise LinkError("--record needs --start and --log RUN.mcap (the telemetry goes into the log)")
+    if args.record and not (args.start and (args.log or args.live is not None)):
+        raise LinkError("--record needs --start and --log RUN.mcap or --live (the telemetry goes into the log "
+                        "or the live view)")
+    if args.live is not None and not (args.start and args.record):
+        raise LinkError("--live needs --start and --record S (the links stay open for S seconds of flight)")
+    if args.live is not None:
+        from mavstealth.runlog.live import parse_live_address
+
+        parse_live_address(args.live)  # a bad address before any upload
     for option, path in (("--json", args.json), ("--log", args.log)):  # before any upload
         if path is not None:
             check_output_file(path, option)
@@ -180,8 +221,9 @@ def _link_settings(args):
     return key, timing, verify_mode
 
 
-def _open_log(args, missions):
-    """The ``--log`` run log, opened with the run's metadata and missions (None without ``--log``)."""
+def _open_log(args, missions, stream=None, live=None):
+    """The ``--log`` run log, opened with the run's metadata and missions (None without ``--log``);
+    the flight's Foxglove channels (``stream``) go into it, and to ``live``, as the frames arrive."""
     if not args.log:
         return None
     from mavstealth.runlog.messages import mission_messages
@@ -190,11 +232,14 @@ def _open_log(args, missions):
     log = RunLog(args.log).open()
     log.write_run_metadata(command="upload", argv=sys.argv)
     log.write_messages(mission_messages(missions, log.now_ns()))
-    if args.record:  # the flight's Foxglove channels, decoded from the telemetry as it arrives
-        from mavstealth.runlog.flown_track import stream_for_missions
+    if stream is not None:
+        def observe(rec):
+            messages = stream.on_frame(rec)
+            if live is not None and messages:
+                live.publish(messages)
+            return messages
 
-        plan = _plan_of(args.dir)
-        log.add_frame_observer(stream_for_missions(missions, *(plan[1::-1] if plan else ())).on_frame)
+        log.add_frame_observer(observe)
     return log
 
 
