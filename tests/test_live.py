@@ -114,9 +114,16 @@ def test_live_flight_to_an_independent_websocket_client(tmp_path, node_client, c
                 if p is not None and p.poll() is None:
                     p.terminate()
                     p.wait(10)
+    _check_live(client, client_out, client_err, want, names)
+    assert proc.returncode == 0, out[-2000:] + "".join(err_lines)[-2000:]
+    assert (d / "flown.mcap").stat().st_size > 0
+
+
+def _check_live(client, client_out: str, client_err: str, want: list[str], names: list[str]) -> None:
+    """What the independent client saw: the advertised channels with the official schemas, every
+    message valid against them, the formation per vehicle and pair, the scene."""
     counts = next((json.loads(line)["counts"] for line in reversed(client_out.splitlines()) if '"counts"' in line), {})
     assert client.returncode == 0, json.dumps(counts) + client_err[-2000:]
-    assert proc.returncode == 0, out[-2000:] + "".join(err_lines)[-2000:]
     events = [json.loads(line) for line in client_out.splitlines() if line.strip()]
     assert not [e for e in events if "error" in e], [e for e in events if "error" in e]
     info = next(e["serverInfo"] for e in events if "serverInfo" in e)
@@ -140,8 +147,75 @@ def test_live_flight_to_an_independent_websocket_client(tmp_path, node_client, c
     assert all(len(got.get(t, [])) >= 2 for t in want), {t: len(got.get(t, [])) for t in want}
     for n in names:
         assert all(m["frame_id"] == n for m in got[rs.FLOWN_FIX_PREFIX + n])
-    formation = got[rs.FLOWN_FORMATION]
+    formation = got.get(rs.FLOWN_FORMATION, [])
     assert all(m["vehicles"] == names and m["tolerance_m"] == SC.swarm.tolerance_m and m["behind"] in names
                and len(m["pair_error_m"]) == 6 for m in formation)
     assert all(len(m["entities"][0]["spheres"]) == len(names) for m in got[rs.FLOWN_SWARM])
-    assert (d / "flown.mcap").stat().st_size > 0
+
+
+
+def _free_udp_base(count: int) -> int:
+    """A first port of ``count`` consecutive free UDP ports on 127.0.0.1 (from the OS's ephemeral choice)."""
+    import socket
+
+    for _ in range(50):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            base = s.getsockname()[1]
+        if base + count > 65535:
+            continue
+        socks = []
+        try:
+            for p in range(base, base + count):
+                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(t)
+                t.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for t in socks:
+                t.close()
+    raise RuntimeError(f"no {count} consecutive free UDP ports")
+
+
+def test_sim_serve_live_to_an_independent_websocket_client(tmp_path, node_client, console_script, cli):
+    """`sim serve --missions DIR --live`: the served vehicles' own frames feed the view; the flight
+    is started by `upload --start --record` (in this process, without --live). The CLI's sim serve
+    starts its clock now, not at the fixture's epoch, so the missions' timed start waits and only
+    the climb is flown in these 20 s: the held windows are the upload test's."""
+    from test_sim_checks import _plan_dir
+
+    missions, plan = F.build(n=4)
+    names = [m.name for m in missions]
+    d = _plan_dir(tmp_path / "job", missions, plan)
+    scenario = tmp_path / "scenario.toml"  # the vehicles' limits
+    scenario.write_text(F.SCENARIO_TOML.format(n=len(missions)), encoding="utf-8")
+    base = _free_udp_base(len(missions))
+    record_s = 20.0
+    want = [rs.FLOWN_FIX_PREFIX + n for n in names] + [rs.FLOWN_TF, rs.FLOWN_SWARM, rs.FLOWN_SEPARATION]
+    err_lines: list[str] = []
+    serve = subprocess.Popen(console_script + ["sim", "serve", "--missions", str(d), "--scenario", str(scenario),
+                                               "--base-port", str(base), "--time-factor", f"{TIME_FACTOR:g}",
+                                               "--live", "127.0.0.1:0", "--duration", f"{record_s + 60:.0f}"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, "COLUMNS": "200"})
+    client = None
+    try:
+        url = _wait_line(serve.stderr, "live: ws://", 60.0, err_lines).split()[1]
+        client = subprocess.Popen(["node", str(node_client / "client.js"), url, f"{record_s + 20:.0f}", "2", *want],
+                                  cwd=node_client, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        r = cli("upload", d, "--endpoint", f"udpout:127.0.0.1:{{{base}+i}}", "--start", "--record",
+                f"{record_s:.0f}", "--record-hz", "50", "--log", tmp_path / "flown.mcap", "--no-progress")
+        assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+        try:
+            client_out, client_err = client.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            client.terminate()
+            client_out, client_err = client.communicate(timeout=10)
+    finally:
+        for p in (serve, client):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.wait(15)
+    _check_live(client, client_out, client_err, want, names)

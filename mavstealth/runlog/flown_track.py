@@ -108,6 +108,12 @@ class FlownTrackStream:
         self._mode: dict[str, str] = {}
         self.alerts = 0
 
+    def topics(self) -> list[str]:
+        """Every topic this stream can write (a live server advertises them up front)."""
+        out = [rs.FLOWN_FIX_PREFIX + n for n in self.names] + [rs.FLOWN_TF, rs.FLOWN_SWARM, rs.FLOWN_SEPARATION,
+                                                               rs.FLOWN_LOG]
+        return out + ([rs.FLOWN_FORMATION] if self._segments is not None else [])
+
     def on_frame(self, rec: FrameRecord) -> list[LogMessage]:
         """The messages one frame gives (most give none)."""
         if rec.direction.value != "received" or rec.vehicle not in self.names:

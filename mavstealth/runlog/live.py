@@ -85,6 +85,13 @@ class LiveServer:
             self._channels[topic] = ch
         return ch
 
+    def advertise(self, topics: Iterable[str]) -> None:
+        """Create the channels of ``topics`` now, before clients connect: a channel created while a
+        client was connecting has been seen missing at that client (foxglove-sdk 0.30.3)."""
+        with self._lock:
+            for topic in topics:
+                self._channel(topic)
+
     def publish(self, messages: Iterable[LogMessage]) -> None:
         """Send run log messages to every subscribed client (thread-safe; never blocks on a client)."""
         with self._lock:

@@ -13,6 +13,7 @@ from rich.table import Table
 from mavstealth.model.errors import MavstealthError
 from mavstealth.model.mission_item import Autopilot
 from mavstealth.cli.commands import COMMANDS
+from mavstealth.cli.live_view import add_live_argument, check_live_address, flight_stream, live_sink, open_live
 from mavstealth.cli.options import finite_float, int_in
 
 MAX_TELEMETRY_HZ = 50.0  # GLOBAL_POSITION_INT per vehicle; more floods the GCS
@@ -75,6 +76,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--duration", type=finite_float(0.0), default=None,
                    help="stop after this many wall seconds")
     s.add_argument("--log", metavar="FILE.mcap", help="log every MAVLink frame sent or received to this MCAP file")
+    add_live_argument(s, "with --missions (a plan directory gives the formation error): ")
     s.set_defaults(func=run_serve)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -162,6 +164,27 @@ def run_serve(args: argparse.Namespace) -> int:
             raise
         raise MavstealthError(str(exc)) from exc
     _check_ports_free(options.host, options.base_port, len(missions) if missions else options.count)
+    if args.live is not None and not missions:
+        raise MavstealthError("--live needs --missions DIR (the vehicles of the formation)")
+    check_live_address(args.live)
+    live = open_live(args.live)
+    try:
+        return _serve_logged(args, options, missions, key, scenario, live)
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _serve_logged(args, options, missions, key, scenario, live) -> int:
+    """Serve, with the ``--log`` run log and the ``--live`` view (the vehicles' own frames feed both)."""
+    stream = None
+    if live is not None:
+        stream = flight_stream(missions, args.missions, scenario)
+        live.advertise(stream.topics())
+
+    def sink(then=None):
+        return then if live is None else live_sink(stream, live, vehicle_side=True, then=then)
+
     if args.log:
         from mavstealth.runlog.messages import mission_messages
         from mavstealth.runlog.writer import RunLog
@@ -169,11 +192,11 @@ def run_serve(args: argparse.Namespace) -> int:
         with RunLog(args.log) as log:
             log.write_run_metadata(command="sim serve", argv=list(sys.argv))
             log.write_messages(mission_messages(missions or (), log.now_ns()))
-            status = _serve(args, options, missions, key, log.frame_sink(), scenario)
+            status = _serve(args, options, missions, key, sink(log.frame_sink()), scenario)
             console = Console()
             console.print(f"logged {log.frame_count} MAVLink frames to {args.log}")
             return status
-    return _serve(args, options, missions, key, None, scenario)
+    return _serve(args, options, missions, key, sink(), scenario)
 
 
 def _serve(args, options, missions, key, frame_sink, scenario) -> int:

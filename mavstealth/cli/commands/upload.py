@@ -15,6 +15,7 @@ from pathlib import Path
 from mavstealth.io.atomic import atomic_write_text
 from mavstealth.model.errors import LinkError, MavstealthError
 from mavstealth.cli.commands import COMMANDS
+from mavstealth.cli.live_view import add_live_argument, check_live_address, flight_stream, live_sink, open_live, plan_of
 from mavstealth.cli.options import finite_float, int_in
 
 DEFAULT_ENDPOINT = "udpout:127.0.0.1:{14550+i}"
@@ -83,12 +84,7 @@ def register(subparsers) -> None:
                         "then `mavstealth check DIR --flown RUN.mcap`")
     p.add_argument("--record-hz", type=finite_float(0.0, 50.0, low_open=True), default=10.0, metavar="HZ",
                    help="with --record: GLOBAL_POSITION_INT rate asked of each vehicle (default 10 Hz)")
-    p.add_argument("--live", nargs="?", const="", default=None, metavar="HOST:PORT",
-                   help="with --start and --record: serve the flight live over the Foxglove WebSocket protocol "
-                        "(foxglove-sdk) on HOST:PORT (default 127.0.0.1:8765; port 0: a free one, printed): each "
-                        "vehicle's position, the formation, the per-vehicle and per-pair formation error against "
-                        "the tolerance in the held windows, the separation, the vehicle furthest behind its slot, "
-                        "alerts as foxglove.Log (the /flown/* channels of docs/flown.md)")
+    add_live_argument(p, "with --start and --record: ")
     p.add_argument("--no-progress", action="store_true", help="no live progress display")
     p.set_defaults(func=run)
 
@@ -96,13 +92,15 @@ def register(subparsers) -> None:
 def run(args) -> int:
     missions, all_missions, fleet = _missions_and_fleet(args)
     key, timing, verify_mode = _link_settings(args)
-    live = _open_live(args)
+    live = open_live(args.live)
     try:
-        stream = _flight_stream(args, missions) if (args.record or live is not None) else None
+        stream = flight_stream(missions, args.dir) if (args.record or live is not None) else None
+        if live is not None:
+            live.advertise(stream.topics())
         log = _open_log(args, missions, stream, live)
         options = _upload_options(args, all_missions, key, timing, verify_mode, log)
         if log is None and live is not None:  # no log: the frames feed the live view directly
-            options = replace(options, frame_sink=lambda rec: live.publish(stream.on_frame(rec)))
+            options = replace(options, frame_sink=live_sink(stream, live))
         report = _upload(args, missions, fleet, options, log)
         _print_report(args, report)
         _write_outputs(args, report, fleet, log)
@@ -110,25 +108,6 @@ def run(args) -> int:
         if live is not None:
             live.close()
     return 0 if report.ok else 1
-
-
-def _open_live(args):
-    """The ``--live`` server (None without it), its URL on stderr."""
-    if args.live is None:
-        return None
-    from mavstealth.runlog.live import LiveServer, parse_live_address
-
-    live = LiveServer(*parse_live_address(args.live))
-    print(f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
-    return live
-
-
-def _flight_stream(args, missions):
-    """The flight's ``/flown/*`` messages from its telemetry (with the plan when DIR holds one)."""
-    from mavstealth.runlog.flown_track import stream_for_missions
-
-    plan = _plan_of(args.dir)
-    return stream_for_missions(missions, *(plan[1::-1] if plan else ()))
 
 
 def _missions_and_fleet(args):
@@ -144,10 +123,7 @@ def _missions_and_fleet(args):
                         "or the live view)")
     if args.live is not None and not (args.start and args.record):
         raise LinkError("--live needs --start and --record S (the links stay open for S seconds of flight)")
-    if args.live is not None:
-        from mavstealth.runlog.live import parse_live_address
-
-        parse_live_address(args.live)  # a bad address before any upload
+    check_live_address(args.live)  # a bad address before any upload
     for option, path in (("--json", args.json), ("--log", args.log)):  # before any upload
         if path is not None:
             check_output_file(path, option)
@@ -243,18 +219,6 @@ def _open_log(args, missions, stream=None, live=None):
     return log
 
 
-def _plan_of(directory):
-    """``(plan, scenario, missions)`` of a plan directory, or None when ``directory`` is only missions."""
-    from mavstealth.io.plan_dir import read_plan_dir
-
-    if not (Path(directory) / "plan.json").is_file():
-        return None
-    try:
-        return read_plan_dir(directory)
-    except MavstealthError:
-        return None
-
-
 def _write_flown_check(args, log) -> None:
     """The recorded flight's check (as ``check --flown``) on ``/flown/cells``, ``/flown/violations``,
     ``/flown/summary``, from the log written so far; a flight that cannot be checked gets a log line."""
@@ -264,7 +228,7 @@ def _write_flown_check(args, log) -> None:
     from mavstealth.runlog.review import read_run_log
     from sim.core.flown import check_flown
 
-    plan = _plan_of(args.dir)
+    plan = plan_of(args.dir)
     if plan is None:
         log.log(LogLevel.INFO, f"flown: {args.dir} holds no plan.json: the recorded flight is not checked "
                                f"(`mavstealth check DIR --flown {args.log}`)")
