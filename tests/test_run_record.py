@@ -62,6 +62,9 @@ def test_run_records_the_started_flight_into_its_log(tmp_path, cli):
         started = max(k for k, f in enumerate(frames) if f["direction"] == "sent" and f["msg_name"] == "COMMAND_LONG")
         positions = [f for f in frames[started:] if f["direction"] == "received" and f["msg_name"] == "GLOBAL_POSITION_INT"]
         assert len(positions) >= 10, (m.name, len(positions))  # was: no --start/--record, nothing after the upload
+        fixes = contents.topic(rs.FLOWN_FIX_PREFIX + m.name)  # the flight drawn in Foxglove, as it arrived
+        assert len(fixes) >= 5 and all(f["frame_id"] == m.name for f in fixes), len(fixes)
+    assert contents.schemas[rs.FLOWN_TF] == "foxglove.FrameTransform" and contents.topic(rs.FLOWN_SWARM)
     r = cli("review", out / "run.mcap", "--json")
     assert r.returncode == 0, r.stderr
     review = json.loads(r.stdout)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -102,6 +103,7 @@ class RunOptions:
     start: bool = False  # after the upload: arm and start every vehicle together
     record_s: float = 0.0  # with start: the vehicles' telemetry into the log for this long (or until landed)
     record_hz: float = 10.0
+    live: str | None = None  # with record_s: serve the flight over the Foxglove WebSocket protocol here (HOST:PORT)
     upload_timeout_s: float = 120.0
     log_rates: SimLogRates = SimLogRates()
 
@@ -303,6 +305,31 @@ class RunJob:
                  f"{report.min_separation_m:.2f} m, {len(report.violations)} violations, "
                  f"{report.t_end_s:.0f} s flown in {report.wall_s:.1f} s")
 
+    def _flight_channels(self, missions):
+        """The recorded flight's ``/flown/*`` channels into the run log as its frames arrive
+        (``runlog.flown_track``), and to the ``--live`` server, which is returned (or None)."""
+        from mavstealth.runlog.flown_track import stream_for_missions
+
+        stream = stream_for_missions(missions, self.scenario, self.outcome.plan)
+        live = None
+        if self.options.live is not None:
+            from mavstealth.runlog.live import LiveServer, parse_live_address
+
+            live = LiveServer(*parse_live_address(self.options.live))
+            live.advertise(stream.topics())
+            self.say(LogLevel.INFO, f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)")
+            print(f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
+
+        def observe(rec):
+            messages = stream.on_frame(rec)
+            if live is not None and messages:
+                live.publish(messages)
+            return messages
+
+        if self._log is not None:
+            self._log.add_frame_observer(observe)
+        return live
+
     def stage_upload(self) -> None:
         out = self.outcome
         o = self.options
@@ -313,6 +340,7 @@ class RunJob:
         if o.upload == SIM_UPLOAD:
             server = start_sim_vehicles(missions, o.sim_base_port, VehicleParams.from_scenario(self.scenario))
         sink = self._log.frame_sink() if self._log is not None else None
+        live = self._flight_channels(missions) if o.record_s > 0 else None
         options = UploadOptions(backend=Backend(o.backend), frame_sink=sink, start=o.start, record_s=o.record_s,
                                 record_hz=o.record_hz)
         task = self.progress.add(f"upload to {target}", total=len(missions))
@@ -328,6 +356,8 @@ class RunJob:
         finally:
             if server is not None:
                 server.stop()
+            if live is not None:
+                live.close()
                 server.join()
         self.progress.done(task)
         out.upload = report

@@ -13,6 +13,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from mavstealth.cli.live_view import add_live_argument, check_live_address
 from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args, finite_float
 from mavstealth.cli.commands import COMMANDS
 
@@ -54,6 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "SYSTEM_TIME) into DIR/run.mcap for S seconds after the start, or until every vehicle landed; "
                    "`mavstealth review DIR/run.mcap` then checks the flight against the plan as the sim's "
                    "(pymavlink backend)")
+    add_live_argument(p, "with --start and --record: ")
     p.add_argument("--record-hz", type=finite_float(0.0, 50.0, low_open=True), default=10.0, metavar="HZ",
                    help="with --record: GLOBAL_POSITION_INT rate asked of each vehicle (default 10 Hz)")
     p.add_argument("--log-period-s", type=float, default=5.0,
@@ -112,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
                          sim=not args.no_sim, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
                          sim_base_port=args.sim_base_port, backend=args.backend, start=args.start,
-                         record_s=args.record, record_hz=args.record_hz,
+                         record_s=args.record, record_hz=args.record_hz, live=args.live,
                          log_rates=SimLogRates(track_period_s=args.log_period_s, fix_period_s=2 * args.log_period_s,
                                                scene_period_s=6 * args.log_period_s))
     console = Console()
@@ -151,6 +153,9 @@ def _check_start_and_record(args: argparse.Namespace) -> None:
     if args.start and args.upload == "sim":
         raise MavstealthError("--start with --upload sim: the vehicles started for the upload do not fly; serve "
                               "flying ones with `mavstealth sim serve` and give their endpoints to --upload")
+    if args.live is not None and not args.record:
+        raise MavstealthError("--live needs --start and --record S (the flight the vehicles fly, served live)")
+    check_live_address(args.live)
     if args.record and not args.start:
         raise MavstealthError("--record needs --start (the telemetry of the started flight goes into the log)")
     if args.record and args.backend == "mavsdk":
