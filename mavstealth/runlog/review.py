@@ -544,6 +544,13 @@ def flown_section(report: Any, *, plan_dir: str) -> tuple[dict[str, Any], list[s
                sample_hz=float(report.rate_hz), vehicle_s=stats.get("vehicle_s"), wall_s=stats.get("wall_s"))
     fl = stats.get("flown") or {}
     if fl:
+        # the per-cell verdicts below say it, on the axis they were taken on (the summary's
+        # "violated" is the common clock's, which is not a clock the vehicles share in every log)
+        if fl.get("verdict_axis") == "aligned":
+            tol = fl.get("tolerance") or {}
+            anomalies[:] = [a for a in anomalies if not a.startswith("formation tolerance violated")]
+            if tol.get("verdict") == "fail":
+                anomalies.insert(0, f"formation tolerance violated (per-vehicle aligned): {tol.get('reason')}")
         out["clock"] = fl.get("clock")
         out["aligned_by"] = fl.get("aligned")
         out["time_shift_s"] = fl.get("time_shift_s", {})
