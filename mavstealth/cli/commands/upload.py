@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import sys
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 from mavstealth.io.atomic import atomic_write_text
 from mavstealth.model.errors import LinkError, MavstealthError
 from mavstealth.cli.commands import COMMANDS
+from mavstealth.cli.live_view import add_live_argument, check_live_address, flight_stream, live_sink, open_live, plan_of
 from mavstealth.cli.options import finite_float, int_in
 
 DEFAULT_ENDPOINT = "udpout:127.0.0.1:{14550+i}"
@@ -87,6 +89,7 @@ def register(subparsers) -> None:
                    "without it Ctrl-C prints the exact abort command")
     p.add_argument("--record-hz", type=finite_float(0.0, 50.0, low_open=True), default=10.0, metavar="HZ",
                    help="with --record: GLOBAL_POSITION_INT rate asked of each vehicle (default 10 Hz)")
+    add_live_argument(p, "with --start and --record: ")
     p.add_argument("--no-progress", action="store_true", help="no live progress display")
     p.set_defaults(func=run)
 
@@ -94,11 +97,21 @@ def register(subparsers) -> None:
 def run(args) -> int:
     missions, all_missions, fleet = _missions_and_fleet(args)
     key, timing, verify_mode = _link_settings(args)
-    log = _open_log(args, missions)
-    options = _upload_options(args, all_missions, key, timing, verify_mode, log)
-    report = _upload(args, missions, fleet, options, log)
-    _print_report(args, report)
-    _write_outputs(args, report, fleet, log)
+    live = open_live(args.live)
+    try:
+        stream = flight_stream(missions, args.dir) if (args.record or live is not None) else None
+        if live is not None:
+            live.advertise(stream.topics())
+        log = _open_log(args, missions, stream, live)
+        options = _upload_options(args, all_missions, key, timing, verify_mode, log)
+        if log is None and live is not None:  # no log: the frames feed the live view directly
+            options = replace(options, frame_sink=live_sink(stream, live))
+        report = _upload(args, missions, fleet, options, log)
+        _print_report(args, report)
+        _write_outputs(args, report, fleet, log)
+    finally:
+        if live is not None:
+            live.close()
     return 0 if report.ok else 1
 
 
@@ -110,8 +123,12 @@ def _missions_and_fleet(args):
 
     if args.gps_epoch and not args.start:
         raise LinkError("--gps-epoch needs --start (it times the MISSION_START)")
-    if args.record and not (args.start and args.log):
-        raise LinkError("--record needs --start and --log RUN.mcap (the telemetry goes into the log)")
+    if args.record and not (args.start and (args.log or args.live is not None)):
+        raise LinkError("--record needs --start and --log RUN.mcap or --live (the telemetry goes into the log "
+                        "or the live view)")
+    if args.live is not None and not (args.start and args.record):
+        raise LinkError("--live needs --start and --record S (the links stay open for S seconds of flight)")
+    check_live_address(args.live)  # a bad address before any upload
     for option, path in (("--json", args.json), ("--log", args.log)):  # before any upload
         if path is not None:
             check_output_file(path, option)
@@ -204,8 +221,9 @@ def _link_settings(args):
     return key, timing, verify_mode
 
 
-def _open_log(args, missions):
-    """The ``--log`` run log, opened with the run's metadata and missions (None without ``--log``)."""
+def _open_log(args, missions, stream=None, live=None):
+    """The ``--log`` run log, opened with the run's metadata and missions (None without ``--log``);
+    the flight's Foxglove channels (``stream``) go into it, and to ``live``, as the frames arrive."""
     if not args.log:
         return None
     from mavstealth.runlog.messages import mission_messages
@@ -214,24 +232,15 @@ def _open_log(args, missions):
     log = RunLog(args.log).open()
     log.write_run_metadata(command="upload", argv=sys.argv)
     log.write_messages(mission_messages(missions, log.now_ns()))
-    if args.record:  # the flight's Foxglove channels, decoded from the telemetry as it arrives
-        from mavstealth.runlog.flown_track import stream_for_missions
+    if stream is not None:
+        def observe(rec):
+            messages = stream.on_frame(rec)
+            if live is not None and messages:
+                live.publish(messages)
+            return messages
 
-        plan = _plan_of(args.dir)
-        log.add_frame_observer(stream_for_missions(missions, *(plan[1::-1] if plan else ())).on_frame)
+        log.add_frame_observer(observe)
     return log
-
-
-def _plan_of(directory):
-    """``(plan, scenario, missions)`` of a plan directory, or None when ``directory`` is only missions."""
-    from mavstealth.io.plan_dir import read_plan_dir
-
-    if not (Path(directory) / "plan.json").is_file():
-        return None
-    try:
-        return read_plan_dir(directory)
-    except MavstealthError:
-        return None
 
 
 def _write_flown_check(args, log) -> None:
@@ -243,7 +252,7 @@ def _write_flown_check(args, log) -> None:
     from mavstealth.runlog.review import read_run_log
     from sim.core.flown import check_flown
 
-    plan = _plan_of(args.dir)
+    plan = plan_of(args.dir)
     if plan is None:
         log.log(LogLevel.INFO, f"flown: {args.dir} holds no plan.json: the recorded flight is not checked "
                                f"(`mavstealth check DIR --flown {args.log}`)")
