@@ -40,3 +40,12 @@ def test_piped_output_gets_wide_tables_and_a_users_columns_win(monkeypatch):
     monkeypatch.setenv("COLUMNS", "100")
     assert cli_main.main(["detect"]) == 0
     assert widths[-1] == 100 and os.environ["COLUMNS"] == "100"
+
+
+@pytest.mark.parametrize("option", ["--sysid-base", "--allow-precision-m"])
+def test_an_option_given_double_dash_as_its_value_is_one_error(cli, tmp_path, option):
+    """argparse hands ``--opt=--`` to the command as an empty list, past the option's type
+    (hypothesis found a TypeError in the missions stage)."""
+    r = cli("missions", tmp_path, f"{option}=--")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == f"mavstealth missions: error: {option} '--': not a value"

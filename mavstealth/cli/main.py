@@ -63,6 +63,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
+    for arg in argv:
+        if arg == "--":
+            break
+        # argparse drops a value of "--" given as --opt=-- and hands the command an empty list,
+        # past the option's type check (a TypeError deep inside instead of an error line)
+        if arg.startswith("--") and arg.partition("=")[2] == "--":
+            prog = " ".join(["mavstealth", *filter(None, [_chosen_command(argv)])])
+            print(f"{prog}: error: {arg.partition('=')[0]} '--': not a value", file=sys.stderr)
+            return 2
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
