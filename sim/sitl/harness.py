@@ -300,13 +300,18 @@ class SitlFleet:
         Lua scripts per instance number: ``{instance: {file name: text}}``, written into the
         instance's ``scripts/`` directory before it boots, with ``SCR_ENABLE 1`` in its
         parameter file (the time-keeping of ``mavstealth.io.timekeeping_files``).
+    start_time_unix_s : int, optional
+        ``--start-time`` for every instance (whole UNIX seconds): SITL's GPS time is this plus
+        the instance's simulated time, so the fleet shares one GPS clock (``sim.sitl.clock``,
+        which also aligns the instances' simulated times). Default: each instance its own
+        launch second.
 
     Use as a context manager: the instances run inside the ``with`` block.
     """
 
     def __init__(self, vehicles, workdir, *, binary=None, speedup: float = 1.0, params=(),
                  boot_timeout_s: float = 90.0, stop_timeout_s: float = 10.0, model: str = "+",
-                 wipe: bool = True, scripts=None):
+                 wipe: bool = True, scripts=None, start_time_unix_s: int | None = None):
         self.vehicles = tuple(vehicles)
         if not self.vehicles:
             raise SitlError("no vehicles to start")
@@ -327,6 +332,11 @@ class SitlFleet:
         unknown = set(self.scripts) - {v.instance for v in self.vehicles}
         if unknown:
             raise SitlError(f"scripts for instances {sorted(unknown)}: no such vehicle")
+        if start_time_unix_s is not None and not (
+                isinstance(start_time_unix_s, int) and 315_964_800 <= start_time_unix_s < 2**31):
+            raise SitlError(f"start_time_unix_s {start_time_unix_s!r}: must be whole UNIX seconds after the "
+                            "GPS epoch (1980-01-06, 315964800) and below 2**31 (SITL reads it with atoi)")
+        self.start_time_unix_s = start_time_unix_s
         self.running: list[SitlProcess] = []
 
     # --- life cycle ------------------------------------------------------------------------
@@ -370,6 +380,8 @@ class SitlFleet:
                 "--home", v.home_arg, "-I", str(v.instance)]
         if self.wipe:
             argv.append("-w")
+        if self.start_time_unix_s is not None:
+            argv += ["--start-time", str(self.start_time_unix_s)]
         env = dict(os.environ)
         env["LD_PRELOAD"] = " ".join(p for p in (str(here / PRELOAD_NAME), env.get("LD_PRELOAD", "")) if p)
         log = open(wd / "sitl.log", "wb")
