@@ -207,3 +207,22 @@ def test_mission_start_waits_until_clear_of_a_gps_boundary(monkeypatch):
         (s,) = slept
         phase = (ms + round(s * 1e3) + 1000) % 2000
         assert pb.START_GUARD_MS <= phase <= 2000 - 2 * pb.START_GUARD_MS, (ms, s)
+
+
+@pytest.mark.parametrize("start_ms", [0, 990, 1000 - 300 + 1, 1_999_999, 1_700])
+def test_mission_start_hold_reads_a_fleet_clock_that_runs_at_its_speedup(monkeypatch, start_ms):
+    """With a fleet clock (a SITL fleet's GPS time at x5), the hold re-reads that clock while it
+    waits and returns as soon as AUTO + lead is clear of a boundary on it, not on the host's."""
+    from mavstealth.mavlink.upload import pymavlink_backend as pb
+    from mavstealth.missions.timekeeping import GPS_UNIX_OFFSET_MS, GPS_LEAP_S
+
+    speedup = 5.0
+    wall = [0.0]
+    monkeypatch.setattr(pb.time, "sleep", lambda s: wall.__setitem__(0, wall[0] + s))
+    monkeypatch.setattr(pb.time, "monotonic", lambda: wall[0])
+    base = GPS_UNIX_OFFSET_MS - 1000 * GPS_LEAP_S + 2449 * MS_PER_WEEK + start_ms
+    fleet_ms = lambda: int(base + 1000 * speedup * wall[0])  # noqa: E731
+    pb._clear_of_gps_boundary(GpsEpoch(), fleet_ms)()
+    phase = (fleet_ms() - base + start_ms + 1000) % 2000
+    assert pb.START_GUARD_MS <= phase <= 2000 - 2 * pb.START_GUARD_MS, (start_ms, wall[0])
+    assert wall[0] <= 2.0 / speedup + 0.02  # at most one period of the fleet's clock, plus one step

@@ -385,16 +385,29 @@ def _arm(w: _Work, options: UploadOptions, deadline_s: float) -> float:
 START_GUARD_MS = 300  # host clock vs GPS time + start spread + the scripts' lateness in seeing AUTO
 
 
-def _clear_of_gps_boundary(epoch):
+def _clear_of_gps_boundary(epoch, clock_unix_ms=None):
     """With a GPS epoch: the barrier action that delays MISSION_START (< one period) until this
-    host's clock, read as GPS time, keeps every vehicle's AUTO + lead clear of a boundary."""
+    host's clock, read as GPS time, keeps every vehicle's AUTO + lead clear of a boundary.
+
+    ``clock_unix_ms``: the fleet's GPS clock instead of the host's (a SITL fleet's runs at its
+    speed-up), re-read in steps of at most 20 ms wall until the boundary is clear."""
     if epoch is None:
         return None
+    if clock_unix_ms is None:
+        def wait() -> None:
+            _week, ms = gps_time_from_unix_ms(time.time_ns() // 1_000_000)
+            time.sleep(start_wait_ms(ms, START_GUARD_MS, epoch) * 1e-3)
+        return wait
 
-    def wait() -> None:
-        _week, ms = gps_time_from_unix_ms(time.time_ns() // 1_000_000)
-        time.sleep(start_wait_ms(ms, START_GUARD_MS, epoch) * 1e-3)
-    return wait
+    def wait_fleet() -> None:
+        deadline = time.monotonic() + epoch.period_s  # one period of GPS time at x1, less when faster
+        while time.monotonic() < deadline:
+            _week, ms = gps_time_from_unix_ms(int(clock_unix_ms()))
+            left_ms = start_wait_ms(ms, START_GUARD_MS, epoch)
+            if left_ms == 0:
+                return
+            time.sleep(min(left_ms * 1e-3, 0.02))
+    return wait_fleet
 
 
 def _start_vehicle(w: _Work, options: UploadOptions, ready: threading.Barrier,
@@ -491,7 +504,7 @@ def _start_all(works, todo, options, progress) -> float | None:
                 w.result = replace(w.result, error=f"not started: {bad} failed", error_type="StartAborted")
         return None
     ready = threading.Barrier(len(todo))
-    barrier = threading.Barrier(len(todo), action=_clear_of_gps_boundary(options.start_epoch))
+    barrier = threading.Barrier(len(todo), action=_clear_of_gps_boundary(options.start_epoch, options.start_clock_unix_ms))
     _run_threads(todo, lambda w: _start_vehicle(w, options, ready, barrier, progress))
     for w in todo:
         _report(progress, w.mission.name, Phase.DONE if w.result.ok else Phase.FAILED)

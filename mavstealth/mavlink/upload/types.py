@@ -102,6 +102,10 @@ class UploadOptions:
         clock, as GPS time, puts every vehicle's ``AUTO + lead_s`` clear of a boundary
         (:func:`~mavstealth.missions.timekeeping.start_wait_ms`, guard ``START_GUARD_MS``; the host
         clock must be NTP-synchronized). Vehicles without the script ignore it.
+    start_clock_unix_ms : callable, optional
+        With ``start_epoch``: the fleet's GPS clock as UNIX ms, read instead of this host's
+        clock by that hold (a SITL fleet's clock runs at its speed-up:
+        ``sim.sitl.clock.FleetClock.gps_unix_ms``). Default: the host clock.
     signing_key : SigningKey, optional
     frame_sink : callable, optional
         Receives every frame sent/received (pymavlink backend).
@@ -122,6 +126,7 @@ class UploadOptions:
     record_s: float = 0.0
     record_hz: float = 10.0
     start_epoch: GpsEpoch | None = None
+    start_clock_unix_ms: Callable[[], int] | None = None
     signing_key: SigningKey | None = None
     frame_sink: FrameSink | None = None
     gcs_sysid: int = 255
@@ -136,6 +141,8 @@ class UploadOptions:
             raise ValueError(f"record_s = {self.record_s}, record_hz = {self.record_hz}: must be >= 0 and > 0")
         if not self.ready_timeout_s >= 0:
             raise ValueError(f"ready_timeout_s = {self.ready_timeout_s}: must be >= 0")
+        if self.start_clock_unix_ms is not None and not callable(self.start_clock_unix_ms):
+            raise ValueError(f"start_clock_unix_ms = {self.start_clock_unix_ms!r}: must be a function returning UNIX ms")
 
 
 @dataclass(frozen=True)
