@@ -97,18 +97,36 @@ def timekeeping_scripts(missions, vehicles, cells, gps_gain: float = 0.3, gps_ep
 
 
 def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, timeout_s: float,
-        extra_params=(), gps_gain: float = 0.3, gps_epoch=None):
+        extra_params=(), gps_gain: float = 0.3, gps_epoch=None, shared_clock: bool = False, first_instance: int = 0):
     """Upload + start, wait until every vehicle started the item after cell CELLS-1's exit.
-    The instances get the first free instance numbers (their own ports, never a fixed 5760)."""
+    The instances get the first free instance numbers from ``first_instance`` (their own ports,
+    never a fixed 5760). ``shared_clock``: one ``--start-time`` and the fleet clock
+    (``sim.sitl.clock``), the start hold reading the fleet's GPS clock."""
+    from contextlib import nullcontext
+
     from pymavlink import mavutil
 
-    vehicles = vehicles_for_missions(missions, free_first_instance(len(missions)))
+    from sim.sitl.clock import FleetClock, shared_start_time_unix_s
+
+    vehicles = vehicles_for_missions(missions, free_first_instance(len(missions), first_instance))
     scripts = timekeeping_scripts(missions, vehicles, cells, gps_gain, gps_epoch) if timekeeping else None
     done_seq = missions[0].segments[cells - 1].exit_seq
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{%d+10*i}" % vehicles[0].port, missions)
+    start_s = shared_start_time_unix_s() if shared_clock else None
+    fly.clock = None
     with SitlFleet(vehicles, workdir, speedup=speedup, params=flight_params(missions, extra_params),
-                   scripts=scripts) as sitl:
-        report = upload_fleet(missions, fleet_map, UploadOptions(start=True, start_epoch=gps_epoch))
+                   scripts=scripts, start_time_unix_s=start_s) as sitl, \
+            (FleetClock([v.instance for v in vehicles], speedup, start_time_unix_s=start_s)
+             if shared_clock else nullcontext()) as clock:
+        if clock is not None:
+            fly.clock = clock
+            t_align = time.monotonic()
+            clock.wait_aligned(0.02, timeout_s=120.0)
+            print(f"fleet clock: {len(vehicles)} instances within 20 ms of simulated time after "
+                  f"{time.monotonic() - t_align:.1f} s wall (start time {start_s})")
+        report = upload_fleet(missions, fleet_map, UploadOptions(
+            start=True, start_epoch=gps_epoch, start_clock_unix_ms=clock.gps_unix_ms if clock is not None else None))
+        fly.t_start = time.monotonic()
         if not report.ok:
             raise SystemExit(f"fly: start failed: {[r.error for r in report.results]}")
         t0 = time.monotonic()
@@ -170,8 +188,10 @@ def read_log(path: Path):
     # GPS fixes: (stamp less GPS1_DELAY_MS s, lat deg, lon deg, alt m), GPS and GPA share a TimeUS
     fixes = np.array([(sms[tu] - 1e-3 * delay_ms, la, lo, al) for tu, la, lo, al in gps if tu in sms]).reshape(-1, 4)
     # each fix's GPS time of week less its arrival (boot ms): constant per boot in SITL
-    gps_minus_boot = sorted({gms[tu][1] - int(round(sms[tu] * 1e3)) for tu in gms if tu in sms})
-    read_log.extra = dict(mste=mste, gps_minus_boot_ms=gps_minus_boot)
+    per_fix = [gms[tu][1] - int(round(sms[tu] * 1e3)) for tu in gms if tu in sms]
+    gps_minus_boot = sorted(set(per_fix))
+    read_log.extra = dict(mste=mste, gps_minus_boot_ms=gps_minus_boot,
+                          gps_minus_boot_median_ms=float(np.median(per_fix)) if per_fix else None)
     return t, ned, home, mise, auto_s, mstk, np.array(mstg).reshape(-1, 4), np.array(pos).reshape(-1, 4), fixes
 
 
@@ -180,12 +200,17 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
 
     ``align``: each vehicle's clock starts at its switch to AUTO (``"auto"``, the MODE log
     message) or at the script's epoch (``"epoch"``, its MSTK event 0: the shared clock the
-    script plays against, read by the script some ms after the switch).
+    script plays against, read by the script some ms after the switch), or ``"common"``: every
+    sample on its vehicle's GPS time (boot time + the vehicle's GPS - boot offset, read from its
+    own GPS fixes), all measured from ONE instant, uav-01's schedule t = 0: no per-vehicle
+    re-alignment (with the shared clock the GPS - boot offsets are equal, so this is each
+    log's boot clock less one common constant).
     """
     import pymap3d
 
     ref = vehicles[0].home[:3]
     tracks = []
+    origin_gps_ms = None
     for v, path in zip(vehicles, logs):
         t, ned, home, mise, auto_s, mstk, mstg, ekf, fixes = read_log(path)
         extra = read_log.extra
@@ -199,6 +224,15 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
             if not epoch:
                 raise SystemExit(f"{path}: no time-keeping epoch (MSTK event 0)")
             auto_s = epoch[0]
+        elif align == "common":
+            gmb = extra["gps_minus_boot_median_ms"]
+            if gmb is None:
+                raise SystemExit(f"{path}: no GPS fixes with a time stamp (GPS + GPA)")
+            if origin_gps_ms is None:  # uav-01 defines the one origin
+                if not epoch:
+                    raise SystemExit(f"{path}: no time-keeping epoch (MSTK event 0)")
+                origin_gps_ms = 1e3 * epoch[0] + gmb
+            auto_s = (origin_gps_ms - gmb) * 1e-3
         lat, lon, h = ned_to_geodetic(ned, home)
         enu = np.column_stack(pymap3d.geodetic2enu(lat, lon, h, *ref))
         ekf_enu = (np.column_stack(pymap3d.geodetic2enu(ekf[:, 1], ekf[:, 2], ekf[:, 3], *ref)) if len(ekf)
@@ -210,7 +244,8 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
                            fix_enu=(np.column_stack(pymap3d.geodetic2enu(fixes[:, 1], fixes[:, 2], fixes[:, 3], *ref))
                                     if len(fixes) else np.zeros((0, 3))),
                            epoch_after_auto_s=(epoch[0] - switch_s) if epoch else None,
-                           mste=extra["mste"], gps_minus_boot_ms=extra["gps_minus_boot_ms"]))
+                           mste=extra["mste"], gps_minus_boot_ms=extra["gps_minus_boot_ms"],
+                           gps_minus_boot_median_ms=extra["gps_minus_boot_median_ms"]))
     rows = []
     for k in range(cells):
         spans = []
@@ -278,7 +313,8 @@ def analyse(missions, vehicles, logs, cells: int, timekeeping: bool, align: str 
 
 
 def report(label, rows, tracks, missions, timekeeping: bool, align: str = "auto") -> float:
-    where = "each vehicle's switch to AUTO" if align == "auto" else "each script's epoch"
+    where = {"auto": "each vehicle's switch to AUTO", "epoch": "each script's epoch (per vehicle)",
+             "common": "ONE common GPS-time axis (no per-vehicle alignment)"}[align]
     print(f"\n  {label}: relative error to uav-01 in the held segments (SIM2 truth), clocks aligned at {where}")
     print("     cell  uav     window s        samples  mean m   p95 m    max m   along mean m  <=30mm")
     pooled = []
@@ -394,9 +430,14 @@ def main(argv=None) -> int:
                     help="one more SITL parameter (after the harness's; repeatable; also $MAVSTEALTH_TK_PARAMS, comma-separated)")
     ap.add_argument("--workdir", help="keep the SITL working directories here (default: a temp dir)")
     ap.add_argument("--logs", metavar="DIR", help="only analyse an earlier run's logs (its with/ or without/ dir)")
+    ap.add_argument("--shared-clock", action="store_true",
+                    help="one clock for the fleet (sim.sitl.clock): a common --start-time and the instances' simulated "
+                    "times aligned; with --epoch gps the formation is then measured on one common GPS-time axis")
+    ap.add_argument("--first-instance", type=int, default=0, metavar="N",
+                    help="take free SITL instance numbers from N on (default 0)")
     args = ap.parse_args(argv)
-    if not 2 <= args.uavs <= 3:
-        raise SystemExit("--uavs must be 2 or 3")
+    if not 2 <= args.uavs <= 10:
+        raise SystemExit("--uavs must be in 2..10")
     if not os.environ.get(ENV_BINARY) and not args.logs:
         raise SystemExit(f"set {ENV_BINARY} to the ArduCopter SITL binary")
     from mavstealth.io.mission_files import read_mission_dir
@@ -417,9 +458,11 @@ def main(argv=None) -> int:
         tk = "without" not in Path(args.logs).name
         vehicles = vehicles_for_missions(missions)
         logs = logs_by_sysid(Path(args.logs), missions)
-        for align in ("auto", "epoch") if tk else ("auto",):
+        shares = {}
+        for align in ("auto", "epoch", "common") if tk else ("auto",):
             rows, tracks = analyse(missions, vehicles, logs, args.cells, tk, align)
-            report("with time-keeping" if tk else "without time-keeping", rows, tracks, missions, tk, align)
+            shares[align] = report("with time-keeping" if tk else "without time-keeping", rows, tracks, missions, tk, align)
+        print_axes(shares, tracks, missions)
         return 0
     extra = parse_params([kv for kv in os.environ.get("MAVSTEALTH_TK_PARAMS", "").split(",") if kv] + args.param)
     if extra:
@@ -431,16 +474,40 @@ def main(argv=None) -> int:
 
         vehicles, logs, wall, current, done_seq, spread, texts = fly(
             missions, work / name, args.speedup, args.cells, tk, args.timeout, extra, args.gps_gain,
-            GpsEpoch() if args.epoch == "gps" else None)
+            GpsEpoch() if args.epoch == "gps" else None, args.shared_clock, args.first_instance)
         reached = "reached" if min(current) >= done_seq else f"NOT reached (items {current})"
         print(f"\n{name} time-keeping: item {done_seq} {reached} in {wall:.0f} s wall; start spread "
               f"{1e3 * (spread or 0):.1f} ms wall; logs in {work / name}")
         for t in texts:
             print(f"     {t}")
-        for align in ("auto", "epoch") if tk else ("auto",):
+        if fly.clock is not None:
+            c = fly.clock
+            for label, since in (("boot to the end", float("-inf")), ("start to the end", fly.t_start)):
+                st = c.spread_stats(since)
+                if st.get("n"):
+                    print(f"fleet clock, {label}: simulated-time spread between the instances at matched wall instants "
+                          f"median {1e3 * st['median_s']:.1f} ms, p95 {1e3 * st['p95_s']:.1f} ms, max {1e3 * st['max_s']:.1f} ms "
+                          f"({st['n']} rounds, TIMESYNC round trip median {1e3 * st['rtt_median_s']:.1f} ms wall, "
+                          f"{c.param_sets} SIM_SPEEDUP changes)")
+        shares = {}
+        for align in ("auto", "epoch", "common") if tk else ("auto",):
             rows, tracks = analyse(missions, vehicles, logs, args.cells, tk, align)
-            report(f"{name} time-keeping", rows, tracks, missions, tk, align)
+            shares[align] = report(f"{name} time-keeping", rows, tracks, missions, tk, align)
+        if tk:
+            print_axes(shares, tracks, missions)
     return 0
+
+
+def print_axes(shares: dict, tracks, missions) -> None:
+    """The common-axis figure beside the per-vehicle one, and whether the clocks were one."""
+    gmb = [tr["gps_minus_boot_median_ms"] for tr in tracks]
+    if None not in gmb:
+        print("\n  GPS - boot clock offset per vehicle (from its own GPS fixes), ms: "
+              + ", ".join(f"{m.name} {g:.1f}" for m, g in zip(missions, gmb))
+              + f"; spread {max(gmb) - min(gmb):.1f} ms (0 with the shared clock; whole seconds or more without)")
+    if "common" in shares:
+        print(f"  SUMMARY within {1e3 * TOLERANCE_M:.0f} mm: common GPS-time axis {100 * shares['common']:.1f} % | "
+              f"per-vehicle epoch {100 * shares['epoch']:.1f} % | per-vehicle AUTO {100 * shares['auto']:.1f} %")
 
 
 if __name__ == "__main__":

@@ -60,7 +60,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--gps-epoch", action="store_true",
                    help="with --timekeeping: the scripts start their schedule at a common GPS time (the next "
                    "whole 2 s GPS boundary at least 1 s after AUTO) instead of each at its own switch to AUTO; "
-                   "SITL instances' GPS clocks are not shared, so this is for comparison")
+                   "without --shared-clock the SITL instances' GPS clocks are not one, so this is for comparison")
+    s.add_argument("--shared-clock", action="store_true",
+                   help="one clock for the fleet: every instance gets the same --start-time (GPS time = it + "
+                   "simulated time) and the instances' simulated times are kept aligned while they run "
+                   "(TIMESYNC on TCP 5762+10N, SIM_SPEEDUP; sim.sitl.clock, docs/sitl.md)")
     s.add_argument("--duration", type=finite_float(0.0, MAX_DURATION_S, low_open=True), default=None,
                    help="stop after this many wall seconds")
     s.set_defaults(func=run_serve)
@@ -91,11 +95,22 @@ def run_serve(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     status = 0
     t0 = time.monotonic()
+    shared = getattr(args, "shared_clock", False)
     try:
+        from contextlib import nullcontext
+
+        from sim.sitl.clock import FleetClock, shared_start_time_unix_s
+
+        start_s = shared_start_time_unix_s() if shared else None
         fleet = SitlFleet(vehicles, workdir, binary=binary, speedup=args.speedup, params=params,
-                           scripts=scripts)
-        with fleet:
+                           scripts=scripts, start_time_unix_s=start_s)
+        with fleet, (FleetClock([v.instance for v in vehicles], args.speedup, start_time_unix_s=start_s)
+                     if shared else nullcontext()) as clock:
             _print_fleet(console, fleet, vehicles, args, workdir, params, scripts, tk_notes)
+            if clock is not None:
+                aligned = clock.wait_aligned(0.02, timeout_s=120.0)
+                console.print(f"  shared clock: --start-time {start_s} on every instance; simulated times within "
+                              f"{1e3 * aligned.spread_s:.1f} ms of each other, kept so while they run")
             status = _watch(console, fleet, stop, None if args.duration is None else t0 + args.duration)
     finally:
         for sig, handler in previous.items():
