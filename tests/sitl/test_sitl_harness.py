@@ -128,3 +128,26 @@ def test_sitl_serve_timekeeping_needs_missions(cli, tmp_path):
     binary = _fake_sitl(tmp_path, "exit 0\n")
     r = cli("sitl", "serve", "--timekeeping", env={ENV_BINARY: str(binary)})
     assert r.returncode != 0 and "--timekeeping needs --missions" in r.stderr, r
+
+
+def test_a_common_start_time_goes_to_every_instance(tmp_path):
+    """``start_time_unix_s``: ``--start-time N`` on every instance's command line (SITL's GPS
+    time is N plus its simulated time); whole UNIX seconds after the GPS epoch only."""
+    binary = _fake_sitl(tmp_path, 'echo "$@" > argv.txt\necho bad option >&2\nexit 3\n')
+    vehicles = [SitlVehicle(7, 1, (35.0, -117.0, 700.0, 0.0)), SitlVehicle(8, 2, (35.0, -117.0, 700.0, 0.0))]
+    for k in (7, 8):
+        fleet = SitlFleet([vehicles[k - 7]], tmp_path / "run", binary=binary, start_time_unix_s=1_798_000_000)
+        with pytest.raises(SitlError, match="exited"):
+            fleet.start()
+        argv = (tmp_path / "run" / f"inst{k}" / "argv.txt").read_text().split()
+        assert argv[argv.index("--start-time") + 1] == "1798000000"
+    for bad in (1.5e9, 0, 315_964_799, 2**31, "1798000000"):
+        with pytest.raises(SitlError, match="start_time_unix_s"):
+            SitlFleet(vehicles, tmp_path / "run", binary=binary, start_time_unix_s=bad)
+
+
+def test_without_a_start_time_the_instance_takes_its_launch_second(tmp_path):
+    binary = _fake_sitl(tmp_path, 'echo "$@" > argv.txt\nexit 3\n')
+    with pytest.raises(SitlError):
+        SitlFleet([SitlVehicle(7, 1, (35.0, -117.0, 700.0, 0.0))], tmp_path / "run", binary=binary).start()
+    assert "--start-time" not in (tmp_path / "run" / "inst7" / "argv.txt").read_text()
