@@ -152,7 +152,20 @@ def fly(missions, workdir: Path, speedup: float, cells: int, timekeeping: bool, 
     return vehicles, logs, wall, current, done_seq, report.start_spread_s, sorted(texts)
 
 
+_LOGS: dict = {}
+
+
 def read_log(path: Path):
+    """:func:`read_log_uncached`, once per log (``analyse`` runs once per axis)."""
+    key = str(path)
+    if key not in _LOGS:
+        out = read_log_uncached(path)
+        _LOGS[key] = (out, read_log_uncached.extra)
+    out, read_log.extra = _LOGS[key]
+    return out
+
+
+def read_log_uncached(path: Path):
     """SIM2 (t s, NED m), home, MISE {seq: first start s}, AUTO switch s (``mavstealth.io.dataflash``),
     and the script's and the EKF's records: MSTK [(t s, cell, ev, tau, err, blend)],
     MSTG [(t s, phi s, raw s, speed m/s)] and POS, the EKF's position (t s, lat deg, lon deg,
@@ -190,7 +203,7 @@ def read_log(path: Path):
     # each fix's GPS time of week less its arrival (boot ms): constant per boot in SITL
     per_fix = [gms[tu][1] - int(round(sms[tu] * 1e3)) for tu in gms if tu in sms]
     gps_minus_boot = sorted(set(per_fix))
-    read_log.extra = dict(mste=mste, gps_minus_boot_ms=gps_minus_boot,
+    read_log_uncached.extra = dict(mste=mste, gps_minus_boot_ms=gps_minus_boot,
                           gps_minus_boot_median_ms=float(np.median(per_fix)) if per_fix else None)
     return t, ned, home, mise, auto_s, mstk, np.array(mstg).reshape(-1, 4), np.array(pos).reshape(-1, 4), fixes
 
