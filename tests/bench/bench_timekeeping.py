@@ -4,7 +4,8 @@ at x5 through 3 cells 4.5 min, so run ``--mode with`` and ``--mode without`` sep
 
     MAVSTEALTH_ARDUCOPTER_SITL=../shared/ardupilot-sitl/arducopter \\
         python tests/bench/bench_timekeeping.py [--missions DIR] [--uavs 2] [--speedup 5] [--cells 3] \\
-            [--mode both|with|without] [--gps-gain 0.3] [--param NAME=VALUE ...] [--workdir DIR] [--logs DIR]
+            [--mode both|with|without] [--gps-gain 0.3] [--param NAME=VALUE ...] [--workdir DIR] [--logs DIR] \\
+            [--epoch auto|gps] [--shared-clock] [--first-instance N]
 
 uav-01..N fly their missions, cut after cell CELLS-1 (``sim.sitl.harness.through_cells``), uploaded and started together
 (``upload --start``). With the time-keeping each instance also gets its Lua script
@@ -33,6 +34,14 @@ With the GPS epoch (``--epoch gps``, ``GpsEpoch``: next whole 2 s GPS boundary >
 AUTO 8.60 m, 0 %: SITL's GPS time is each instance's launch second (``start_time_UTC``) plus its
 own simulated time, so the two GPS clocks (GPS - boot 284007837 / 284008837 ms) are not one
 clock and the common boundary fell 1.80 / 2.39 s after each vehicle saw AUTO (573 ms apart).
+
+With one clock for the fleet (``--shared-clock``, ``sim.sitl.clock``: one ``--start-time``, the
+instances' simulated times aligned, the start hold on the fleet's GPS clock) the formation is
+also measured on ONE common GPS-time axis (every sample at its vehicle's GPS time, all from
+uav-01's schedule t = 0, no per-vehicle alignment), printed beside the per-vehicle axes
+(``SUMMARY``). 2026-12-25, x5, ``--epoch gps --shared-clock``, cells 0-2, shared 2-core host:
+3 vehicles 98.3 % within 30 mm on the common axis (per-vehicle epoch 98.3 %, AUTO 7.7 %),
+5 vehicles 97.7 % (96.9 %, 0.0 %); every vehicle's GPS - boot offset equal to 0.0 ms.
 """
 
 from __future__ import annotations
