@@ -504,6 +504,14 @@ def main(argv=None) -> int:
             print(f"     {t}")
         if fly.clock is not None:
             c = fly.clock
+            with open(work / name / "clock.csv", "w") as f:  # every round: wall s, then each instance's sim s
+                f.write("wall_s," + ",".join(m.name for m in missions) + "\n")
+                for smp in c.samples:
+                    f.write(f"{smp.wall_s:.4f}," + ",".join(f"{x:.4f}" for x in smp.sim_s) + "\n")
+            near = [smp for smp in c.samples if abs(smp.wall_s - fly.t_start) < 1.0]
+            if near:
+                print(f"fleet clock within 1 s wall of the start's end: spread {1e3 * min(x.spread_s for x in near):.1f}"
+                      f"-{1e3 * max(x.spread_s for x in near):.1f} ms of simulated time")
             for label, since in (("boot to the end", float("-inf")), ("start to the end", fly.t_start)):
                 st = c.spread_stats(since)
                 if st.get("n"):
