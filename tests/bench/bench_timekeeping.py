@@ -508,6 +508,10 @@ def main(argv=None) -> int:
                 f.write("wall_s," + ",".join(m.name for m in missions) + "\n")
                 for smp in c.samples:
                     f.write(f"{smp.wall_s:.4f}," + ",".join(f"{x:.4f}" for x in smp.sim_s) + "\n")
+            after = [smp for smp in c.samples if smp.wall_s >= fly.t_start]
+            if len(after) > 1:
+                print(f"fleet pace after the start: {(min(after[-1].sim_s) - min(after[0].sim_s)) / (after[-1].wall_s - after[0].wall_s):.2f}"
+                      f" simulated s per wall s (asked x{c.speedup:g}; the laggard's pace)")
             near = [smp for smp in c.samples if abs(smp.wall_s - fly.t_start) < 1.0]
             if near:
                 print(f"fleet clock within 1 s wall of the start's end: spread {1e3 * min(x.spread_s for x in near):.1f}"
