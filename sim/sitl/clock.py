@@ -15,10 +15,12 @@ The fleet clock removes both:
   at equal simulated instants every instance reads the same GPS time;
 - :class:`FleetClock` measures every instance's simulated time against the host's monotonic
   clock (``TIMESYNC`` round trips on the instance's second MAVLink port, TCP 5762 + 10 N, so
-  the ground station keeps 5760) and slows the instances that are ahead (``SIM_SPEEDUP`` at
-  run time, read by ``Aircraft::update``) until every instance is at the laggard's simulated
-  time; it keeps doing so while the fleet flies, so the fleet's simulated instants also agree
-  in wall time (what the ground station's ``MISSION_START`` and telemetry see).
+  the ground station keeps 5760) and steers each instance's ``SIM_SPEEDUP`` (read at run time
+  by ``Aircraft::update``) onto the laggard's simulated time: proportional-integral, so when the
+  host starves one instance by a steady share the others are slowed to its pace without a
+  standing offset, and the least held-back instance runs at the asked speed-up. It keeps doing
+  so while the fleet flies, so the fleet's simulated instants also agree in wall time (what the
+  ground station's ``MISSION_START`` and telemetry see).
 
 No instance can be made faster than the host lets it run, so the fleet runs at the pace of its
 slowest instance. The alignment error is the TIMESYNC round trip (1-7 ms wall on a loaded
@@ -40,6 +42,7 @@ os.environ.setdefault("MAVLINK20", "1")
 AUX_TCP_OFFSET = 2  # SERIAL1: TCP 5762 + 10 N, MAVLink, does not hold the vehicle's boot
 SPEEDUP_PARAM = b"SIM_SPEEDUP"
 MAV_PARAM_TYPE_REAL32 = 9
+ENGAGE_SPREAD_S = 0.03  # the integral part starts once every instance is this close
 
 
 @dataclass(frozen=True)
@@ -93,30 +96,42 @@ class FleetClock:
     period_s : float
         Wall seconds between measurement rounds.
     settle_s : float
-        Wall time constant of the correction: an instance ``e`` simulated seconds ahead runs at
-        ``speedup * (1 - e / (speedup * settle_s))``, at least ``min_factor * speedup``.
-    min_factor : float
+        Wall time constant of the correction: an instance ``e`` simulated seconds ahead of the
+        laggard runs at ``speedup * (1 - (e + I / integral_s) / (speedup * settle_s))``,
+        ``I`` the integral of ``e`` over wall time from the first round with every instance
+        within 30 ms, or with the spread not 10 % smaller than 2 s before (so the catch-up of
+        seconds after the boots does not wind it up), within ``[min_factor, max_factor]``.
+    integral_s : float
+        Integral time (default 4 x settle_s: critically damped).
+    min_factor, max_factor : float
     steer : bool
         ``False``: measure only (the drift of free-running instances).
     connect_timeout_s : float
     """
 
     def __init__(self, instances, speedup: float, *, start_time_unix_s: int | None = None,
-                 period_s: float = 0.2, settle_s: float = 1.0, min_factor: float = 0.05, steer: bool = True,
+                 period_s: float = 0.2, settle_s: float = 0.5, integral_s: float | None = None,
+                 min_factor: float = 0.05, max_factor: float = 1.0, steer: bool = True,
                  connect_timeout_s: float = 20.0):
         self.instances = tuple(int(i) for i in instances)
         if not self.instances:
             raise SitlError("FleetClock: no instances")
         if not speedup > 0:
             raise SitlError(f"FleetClock: speedup {speedup!r} must be > 0")
-        if not (period_s > 0 and settle_s > 0 and 0 < min_factor <= 1):
-            raise SitlError(f"FleetClock: period_s {period_s!r} and settle_s {settle_s!r} must be > 0, "
-                            f"min_factor {min_factor!r} in (0, 1]")
+        integral_s = 4.0 * settle_s if integral_s is None else integral_s
+        if not (period_s > 0 and settle_s > 0 and integral_s > 0 and 0 < min_factor <= 1 <= max_factor <= 10):
+            raise SitlError(f"FleetClock: period_s {period_s!r}, settle_s {settle_s!r}, integral_s {integral_s!r} "
+                            f"must be > 0, min_factor {min_factor!r} in (0, 1], max_factor {max_factor!r} in [1, 10]")
         self.speedup = float(speedup)
         self.start_time_unix_s = start_time_unix_s
         self.period_s = float(period_s)
         self.settle_s = float(settle_s)
+        self.integral_s = float(integral_s)
         self.min_factor = float(min_factor)
+        self.max_factor = float(max_factor)
+        self._integral = [0.0] * len(self.instances)
+        self._last_wall: float | None = None
+        self._engaged = False
         self.steer = steer
         self.connect_timeout_s = float(connect_timeout_s)
         self.samples: list[ClockSample] = []
@@ -217,12 +232,25 @@ class FleetClock:
             self.error = f"{type(exc).__name__}: {exc}"
 
     def _steer(self, sample: ClockSample) -> None:
+        dt = 0.0 if self._last_wall is None else min(1.0, sample.wall_s - self._last_wall)
+        self._last_wall = sample.wall_s
+        if not self._engaged:
+            # the integral starts once the instances are close, or once the proportional part
+            # stopped closing the spread (a starved instance: a standing offset)
+            old = [x for x in self.samples if x.wall_s <= sample.wall_s - 2.0]
+            self._engaged = sample.spread_s < ENGAGE_SPREAD_S or bool(old) and sample.spread_s > 0.9 * old[-1].spread_s
         laggard = min(sample.sim_s)
         for k, s in enumerate(sample.sim_s):
             ahead = s - laggard
-            factor = max(self.min_factor, 1.0 - ahead / (self.speedup * self.settle_s))
-            if abs(factor - self._factor[k]) > 1e-3 or (factor == 1.0 and self._factor[k] != 1.0):
+            u = (ahead + self._integral[k] / self.integral_s) / (self.speedup * self.settle_s)
+            factor = min(self.max_factor, max(self.min_factor, 1.0 - u))
+            saturated = (factor == self.min_factor and ahead > 0) or (factor == self.max_factor and ahead < 0)
+            if self._engaged and not saturated:  # no wind-up in the catch-up after the boots
+                self._integral[k] += ahead * dt
+            if abs(factor - self._factor[k]) > 1e-3:
                 self._set_factor(k, factor)
+        low = min(self._integral)  # the least held back runs free: the fleet as fast as its slowest allows
+        self._integral = [i - low for i in self._integral]
 
     # --- what the harness and the benches ask ----------------------------------------------
     def latest(self) -> ClockSample | None:
