@@ -129,7 +129,8 @@ def test_instances_seconds_apart_are_brought_to_one_simulated_time(fakes):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("paces, max_rates, fleet_pace", [
-    ([1.0, 0.8, 1.0], None, (3.8, 4.2)),  # starved by a steady share: 4x at the asked 5x
+    # starved by a steady share: sped up, the others slowed (the mean factor stays 1: 4.62x)
+    ([1.0, 0.8, 1.0], None, (4.2, 5.0)),
     ([1.0, 1.0, 1.0], [1e9, 4.0, 1e9], (3.8, 4.2)),  # cannot run faster than 4x: the others slowed to it
 ])
 def test_a_starved_instance_keeps_no_standing_offset(fakes, paces, max_rates, fleet_pace):
@@ -165,3 +166,30 @@ def test_bad_settings_and_a_missing_instance_are_errors(fakes):
         FleetClock([n], 5.0, connect_timeout_s=0.3).start()
     with pytest.raises(SitlError, match="no common --start-time"):
         FleetClock([n], 5.0).gps_unix_ms()
+
+
+@pytest.mark.slow
+def test_when_another_instance_becomes_the_starved_one_the_fleet_follows_it(fakes):
+    """The starved instance changes: the one that was slowed, now behind, is not held back by
+    what it was told before; the spread settles again and the fleet keeps the new laggard's pace."""
+    fs = fakes([5.0, 5.0, 5.0], paces=[1.0, 0.8, 1.0])
+    with FleetClock([f.n for f in fs], 5.0, period_s=0.1) as clock:
+        clock.wait_aligned(0.02, timeout_s=15.0)
+        time.sleep(2.0)
+        fs[1].pace, fs[2].pace = 1.0, 0.8  # (read at the next SIM_SPEEDUP change or sample)
+        fs[1]._set_speedup(fs[1].speedup)
+        fs[2]._set_speedup(fs[2].speedup)
+        time.sleep(1.0)  # the clock's last rounds are after the switch
+        clock.wait_aligned(0.02, timeout_s=15.0)
+        time.sleep(3.0)
+        t0 = time.monotonic()
+        s0 = fs[2].sim_s(t0)
+        worst = 0.0
+        while time.monotonic() - t0 < 2.0:
+            now = time.monotonic()
+            sims = [f.sim_s(now) for f in fs]
+            worst = max(worst, max(sims) - min(sims))
+            time.sleep(0.05)
+        pace = (fs[2].sim_s() - s0) / (time.monotonic() - t0)
+    assert worst <= 0.03, worst
+    assert 4.2 <= pace <= 5.0, pace  # as before the switch: not dragged below by the old laggard

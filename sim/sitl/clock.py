@@ -111,7 +111,7 @@ class FleetClock:
 
     def __init__(self, instances, speedup: float, *, start_time_unix_s: int | None = None,
                  period_s: float = 0.2, settle_s: float = 0.5, integral_s: float | None = None,
-                 min_factor: float = 0.05, max_factor: float = 1.0, steer: bool = True,
+                 min_factor: float = 0.05, max_factor: float = 1.5, steer: bool = True,
                  connect_timeout_s: float = 20.0):
         self.instances = tuple(int(i) for i in instances)
         if not self.instances:
@@ -239,9 +239,9 @@ class FleetClock:
             # stopped closing the spread (a starved instance: a standing offset)
             old = [x for x in self.samples if x.wall_s <= sample.wall_s - 2.0]
             self._engaged = sample.spread_s < ENGAGE_SPREAD_S or bool(old) and sample.spread_s > 0.9 * old[-1].spread_s
-        laggard = min(sample.sim_s)
+        mean = sum(sample.sim_s) / len(sample.sim_s)
         for k, s in enumerate(sample.sim_s):
-            ahead = s - laggard
+            ahead = s - mean
             u = (ahead + self._integral[k] / self.integral_s) / (self.speedup * self.settle_s)
             factor = min(self.max_factor, max(self.min_factor, 1.0 - u))
             saturated = (factor == self.min_factor and ahead > 0) or (factor == self.max_factor and ahead < 0)
@@ -249,8 +249,6 @@ class FleetClock:
                 self._integral[k] += ahead * dt
             if abs(factor - self._factor[k]) > 1e-3:
                 self._set_factor(k, factor)
-        low = min(self._integral)  # the least held back runs free: the fleet as fast as its slowest allows
-        self._integral = [i - low for i in self._integral]
 
     # --- what the harness and the benches ask ----------------------------------------------
     def latest(self) -> ClockSample | None:
