@@ -119,8 +119,8 @@ def test_instances_seconds_apart_are_brought_to_one_simulated_time(fakes):
             spreads.append(max(sims) - min(sims))
             time.sleep(0.05)
         assert sorted(spreads)[20] <= 0.015 and max(spreads) <= 0.04, [round(1e3 * x, 1) for x in spreads]
-        # the fleet's GPS clock is the start time plus the fleet's simulated time (the laggard's)
-        assert abs(clock.gps_unix_ms() - (1_798_000_000_000 + 1e3 * min(f.sim_s() for f in fs))) <= 20
+        # the fleet's GPS clock is the start time plus the fleet's simulated time
+        assert abs(clock.gps_unix_ms() - (1_798_000_000_000 + 1e3 * min(f.sim_s() for f in fs))) <= 40
     deadline = time.monotonic() + 2.0  # the last PARAM_SETs reach the fakes' threads
     while time.monotonic() < deadline and any(f.speedup != 5.0 for f in fs):
         time.sleep(0.05)

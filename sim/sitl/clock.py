@@ -16,14 +16,15 @@ The fleet clock removes both:
 - :class:`FleetClock` measures every instance's simulated time against the host's monotonic
   clock (``TIMESYNC`` round trips on the instance's second MAVLink port, TCP 5762 + 10 N, so
   the ground station keeps 5760) and steers each instance's ``SIM_SPEEDUP`` (read at run time
-  by ``Aircraft::update``) onto the laggard's simulated time: proportional-integral, so when the
-  host starves one instance by a steady share the others are slowed to its pace without a
-  standing offset, and the least held-back instance runs at the asked speed-up. It keeps doing
-  so while the fleet flies, so the fleet's simulated instants also agree in wall time (what the
-  ground station's ``MISSION_START`` and telemetry see).
+  by ``Aircraft::update``) onto the fleet's mean simulated time, proportional-integral: an
+  instance that the host starves by a steady share is asked for more (up to 1.5x the speed-up)
+  and the others for less, without a standing offset; one that cannot run faster holds the
+  others back to its pace. It keeps doing so while the fleet flies, so the fleet's simulated
+  instants also agree in wall time (what the ground station's ``MISSION_START`` and telemetry
+  see).
 
-No instance can be made faster than the host lets it run, so the fleet runs at the pace of its
-slowest instance. The alignment error is the TIMESYNC round trip (1-7 ms wall on a loaded
+No instance can run faster than the host lets it, so the fleet runs at most at the pace its
+slowest instance can keep. The alignment error is the TIMESYNC round trip (1-7 ms wall on a loaded
 2-core host) times the speed-up, a few ms of simulated time at x5; see docs/sitl.md.
 """
 
@@ -90,14 +91,14 @@ class FleetClock:
     instances : sequence of int
         The instances' ``-I`` numbers (their second MAVLink port is TCP 5762 + 10 N).
     speedup : float
-        The fleet's ``--speedup``: the pace of the laggard and the ceiling of every instance.
+        The fleet's ``--speedup``: the mean pace asked of the instances.
     start_time_unix_s : int, optional
         The fleet's common ``--start-time``; :meth:`gps_unix_ms` needs it.
     period_s : float
         Wall seconds between measurement rounds.
     settle_s : float
         Wall time constant of the correction: an instance ``e`` simulated seconds ahead of the
-        laggard runs at ``speedup * (1 - (e + I / integral_s) / (speedup * settle_s))``,
+        fleet's mean runs at ``speedup * (1 - (e + I / integral_s) / (speedup * settle_s))``,
         ``I`` the integral of ``e`` over wall time from the first round with every instance
         within 30 ms, or with the spread not 10 % smaller than 2 s before (so the catch-up of
         seconds after the boots does not wind it up), within ``[min_factor, max_factor]``.
@@ -274,11 +275,11 @@ class FleetClock:
                         + (f" (spread {1e3 * last.spread_s:.1f} ms)" if last else " (no TIMESYNC replies)"))
 
     def fleet_sim_s(self) -> float:
-        """The fleet's simulated time now (the laggard's, extrapolated from the last round)."""
+        """The fleet's simulated time now (the instances' mean, extrapolated from the last round)."""
         last = self.latest()
         if last is None:
             raise SitlError("FleetClock: not measured yet")
-        return min(last.sim_s) + self.speedup * (time.monotonic() - last.wall_s)
+        return sum(last.sim_s) / len(last.sim_s) + self.speedup * (time.monotonic() - last.wall_s)
 
     def gps_unix_ms(self) -> int:
         """The fleet's GPS clock now, as UNIX ms (``--start-time`` plus the fleet's simulated
