@@ -128,30 +128,27 @@ def test_instances_seconds_apart_are_brought_to_one_simulated_time(fakes):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("paces, max_rates, fleet_pace", [
-    # starved by a steady share: sped up, the others slowed (the mean factor stays 1: 4.62x)
-    ([1.0, 0.8, 1.0], None, (4.2, 5.0)),
-    ([1.0, 1.0, 1.0], [1e9, 4.0, 1e9], (3.8, 4.2)),  # cannot run faster than 4x: the others slowed to it
+@pytest.mark.parametrize("paces, max_rates", [
+    ([1.0, 0.8, 1.0], None),               # starved by a steady share
+    ([1.0, 1.0, 1.0], [1e9, 4.0, 1e9]),    # cannot run faster than 4x
 ])
-def test_a_starved_instance_keeps_no_standing_offset(fakes, paces, max_rates, fleet_pace):
-    """One instance, booted 2 s of simulated time behind, runs slower than it is asked: after the
-    integral settles the spread is small, by the fakes' own clocks (no standing offset, which a
-    proportional correction alone would keep: 1 s here), and the fleet keeps the slow one's pace."""
+def test_a_starved_instance_sets_the_pace_with_the_documented_standing_offset(fakes, paces, max_rates):
+    """One instance, booted 2 s of simulated time behind, keeps only 4x of the asked 5x: the
+    others are slowed to its pace (by the fakes' own clocks) and, the correction being
+    proportional, stay ahead of it by the lead that slows them that much: (1 - 0.8) x 5 x 1 s
+    = 1 s (docs/sitl.md, limits)."""
     fs = fakes([5.0, 3.0, 5.0], paces=paces, max_rates=max_rates)
-    with FleetClock([f.n for f in fs], 5.0, period_s=0.1) as clock:
-        clock.wait_aligned(0.02, timeout_s=15.0)
-        time.sleep(2.0)  # the integral takes over from the proportional part
+    with FleetClock([f.n for f in fs], 5.0, period_s=0.1):
+        time.sleep(8.0)
         t0 = time.monotonic()
-        s0 = fs[1].sim_s(t0)
-        worst = 0.0
-        while time.monotonic() - t0 < 2.0:
-            now = time.monotonic()
-            sims = [f.sim_s(now) for f in fs]
-            worst = max(worst, max(sims) - min(sims))
-            time.sleep(0.05)
-        pace = (fs[1].sim_s() - s0) / (time.monotonic() - t0)
-    assert worst <= 0.03, worst
-    assert fleet_pace[0] <= pace <= fleet_pace[1], pace
+        s0 = [f.sim_s(t0) for f in fs]
+        time.sleep(2.0)
+        now = time.monotonic()
+        s1 = [f.sim_s(now) for f in fs]
+    paces_now = [(b - a) / (now - t0) for a, b in zip(s0, s1)]
+    assert all(3.8 <= x <= 4.2 for x in paces_now), paces_now
+    leads = [x - s1[1] for x in s1]
+    assert all(0.8 <= leads[k] <= 1.2 for k in (0, 2)), leads
 
 
 def test_bad_settings_and_a_missing_instance_are_errors(fakes):
@@ -166,30 +163,3 @@ def test_bad_settings_and_a_missing_instance_are_errors(fakes):
         FleetClock([n], 5.0, connect_timeout_s=0.3).start()
     with pytest.raises(SitlError, match="no common --start-time"):
         FleetClock([n], 5.0).gps_unix_ms()
-
-
-@pytest.mark.slow
-def test_when_another_instance_becomes_the_starved_one_the_fleet_follows_it(fakes):
-    """The starved instance changes: the one that was slowed, now behind, is not held back by
-    what it was told before; the spread settles again and the fleet keeps the new laggard's pace."""
-    fs = fakes([5.0, 5.0, 5.0], paces=[1.0, 0.8, 1.0])
-    with FleetClock([f.n for f in fs], 5.0, period_s=0.1) as clock:
-        clock.wait_aligned(0.02, timeout_s=15.0)
-        time.sleep(2.0)
-        fs[1].pace, fs[2].pace = 1.0, 0.8  # (read at the next SIM_SPEEDUP change or sample)
-        fs[1]._set_speedup(fs[1].speedup)
-        fs[2]._set_speedup(fs[2].speedup)
-        time.sleep(1.0)  # the clock's last rounds are after the switch
-        clock.wait_aligned(0.02, timeout_s=15.0)
-        time.sleep(3.0)
-        t0 = time.monotonic()
-        s0 = fs[2].sim_s(t0)
-        worst = 0.0
-        while time.monotonic() - t0 < 2.0:
-            now = time.monotonic()
-            sims = [f.sim_s(now) for f in fs]
-            worst = max(worst, max(sims) - min(sims))
-            time.sleep(0.05)
-        pace = (fs[2].sim_s() - s0) / (time.monotonic() - t0)
-    assert worst <= 0.03, worst
-    assert 4.2 <= pace <= 5.0, pace  # as before the switch: not dragged below by the old laggard

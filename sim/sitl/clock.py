@@ -15,16 +15,13 @@ The fleet clock removes both:
   at equal simulated instants every instance reads the same GPS time;
 - :class:`FleetClock` measures every instance's simulated time against the host's monotonic
   clock (``TIMESYNC`` round trips on the instance's second MAVLink port, TCP 5762 + 10 N, so
-  the ground station keeps 5760) and steers each instance's ``SIM_SPEEDUP`` (read at run time
-  by ``Aircraft::update``) onto the fleet's mean simulated time, proportional-integral: an
-  instance that the host starves by a steady share is asked for more (up to 1.5x the speed-up)
-  and the others for less, without a standing offset; one that cannot run faster holds the
-  others back to its pace. It keeps doing so while the fleet flies, so the fleet's simulated
-  instants also agree in wall time (what the ground station's ``MISSION_START`` and telemetry
-  see).
+  the ground station keeps 5760) and slows the instances that are ahead (``SIM_SPEEDUP`` at
+  run time, read by ``Aircraft::update``) until every instance is at the laggard's simulated
+  time; it keeps doing so while the fleet flies, so the fleet's simulated instants also agree
+  in wall time (what the ground station's ``MISSION_START`` and telemetry see).
 
-No instance can run faster than the host lets it, so the fleet runs at most at the pace its
-slowest instance can keep. The alignment error is the TIMESYNC round trip (1-7 ms wall on a loaded
+No instance can be made faster than the host lets it run, so the fleet runs at the pace of its
+slowest instance. The alignment error is the TIMESYNC round trip (1-7 ms wall on a loaded
 2-core host) times the speed-up, a few ms of simulated time at x5; see docs/sitl.md.
 """
 
@@ -43,7 +40,6 @@ os.environ.setdefault("MAVLINK20", "1")
 AUX_TCP_OFFSET = 2  # SERIAL1: TCP 5762 + 10 N, MAVLink, does not hold the vehicle's boot
 SPEEDUP_PARAM = b"SIM_SPEEDUP"
 MAV_PARAM_TYPE_REAL32 = 9
-ENGAGE_SPREAD_S = 0.03  # the integral part starts once every instance is this close
 
 
 @dataclass(frozen=True)
@@ -91,48 +87,36 @@ class FleetClock:
     instances : sequence of int
         The instances' ``-I`` numbers (their second MAVLink port is TCP 5762 + 10 N).
     speedup : float
-        The fleet's ``--speedup``: the mean pace asked of the instances.
+        The fleet's ``--speedup``: the pace of the laggard and the ceiling of every instance.
     start_time_unix_s : int, optional
         The fleet's common ``--start-time``; :meth:`gps_unix_ms` needs it.
     period_s : float
         Wall seconds between measurement rounds.
     settle_s : float
-        Wall time constant of the correction: an instance ``e`` simulated seconds ahead of the
-        fleet's mean runs at ``speedup * (1 - (e + I / integral_s) / (speedup * settle_s))``,
-        ``I`` the integral of ``e`` over wall time from the first round with every instance
-        within 30 ms, or with the spread not 10 % smaller than 2 s before (so the catch-up of
-        seconds after the boots does not wind it up), within ``[min_factor, max_factor]``.
-    integral_s : float
-        Integral time (default 4 x settle_s: critically damped).
-    min_factor, max_factor : float
+        Wall time constant of the correction: an instance ``e`` simulated seconds ahead runs at
+        ``speedup * (1 - e / (speedup * settle_s))``, at least ``min_factor * speedup``.
+    min_factor : float
     steer : bool
         ``False``: measure only (the drift of free-running instances).
     connect_timeout_s : float
     """
 
     def __init__(self, instances, speedup: float, *, start_time_unix_s: int | None = None,
-                 period_s: float = 0.2, settle_s: float = 0.5, integral_s: float | None = None,
-                 min_factor: float = 0.05, max_factor: float = 1.5, steer: bool = True,
+                 period_s: float = 0.2, settle_s: float = 1.0, min_factor: float = 0.05, steer: bool = True,
                  connect_timeout_s: float = 20.0):
         self.instances = tuple(int(i) for i in instances)
         if not self.instances:
             raise SitlError("FleetClock: no instances")
         if not speedup > 0:
             raise SitlError(f"FleetClock: speedup {speedup!r} must be > 0")
-        integral_s = 4.0 * settle_s if integral_s is None else integral_s
-        if not (period_s > 0 and settle_s > 0 and integral_s > 0 and 0 < min_factor <= 1 <= max_factor <= 10):
-            raise SitlError(f"FleetClock: period_s {period_s!r}, settle_s {settle_s!r}, integral_s {integral_s!r} "
-                            f"must be > 0, min_factor {min_factor!r} in (0, 1], max_factor {max_factor!r} in [1, 10]")
+        if not (period_s > 0 and settle_s > 0 and 0 < min_factor <= 1):
+            raise SitlError(f"FleetClock: period_s {period_s!r} and settle_s {settle_s!r} must be > 0, "
+                            f"min_factor {min_factor!r} in (0, 1]")
         self.speedup = float(speedup)
         self.start_time_unix_s = start_time_unix_s
         self.period_s = float(period_s)
         self.settle_s = float(settle_s)
-        self.integral_s = float(integral_s)
         self.min_factor = float(min_factor)
-        self.max_factor = float(max_factor)
-        self._integral = [0.0] * len(self.instances)
-        self._last_wall: float | None = None
-        self._engaged = False
         self.steer = steer
         self.connect_timeout_s = float(connect_timeout_s)
         self.samples: list[ClockSample] = []
@@ -233,22 +217,11 @@ class FleetClock:
             self.error = f"{type(exc).__name__}: {exc}"
 
     def _steer(self, sample: ClockSample) -> None:
-        dt = 0.0 if self._last_wall is None else min(1.0, sample.wall_s - self._last_wall)
-        self._last_wall = sample.wall_s
-        if not self._engaged:
-            # the integral starts once the instances are close, or once the proportional part
-            # stopped closing the spread (a starved instance: a standing offset)
-            old = [x for x in self.samples if x.wall_s <= sample.wall_s - 2.0]
-            self._engaged = sample.spread_s < ENGAGE_SPREAD_S or bool(old) and sample.spread_s > 0.9 * old[-1].spread_s
-        mean = sum(sample.sim_s) / len(sample.sim_s)
+        laggard = min(sample.sim_s)
         for k, s in enumerate(sample.sim_s):
-            ahead = s - mean
-            u = (ahead + self._integral[k] / self.integral_s) / (self.speedup * self.settle_s)
-            factor = min(self.max_factor, max(self.min_factor, 1.0 - u))
-            saturated = (factor == self.min_factor and ahead > 0) or (factor == self.max_factor and ahead < 0)
-            if self._engaged and not saturated:  # no wind-up in the catch-up after the boots
-                self._integral[k] += ahead * dt
-            if abs(factor - self._factor[k]) > 1e-3:
+            ahead = s - laggard
+            factor = max(self.min_factor, 1.0 - ahead / (self.speedup * self.settle_s))
+            if abs(factor - self._factor[k]) > 1e-3 or (factor == 1.0 and self._factor[k] != 1.0):
                 self._set_factor(k, factor)
 
     # --- what the harness and the benches ask ----------------------------------------------
@@ -275,11 +248,11 @@ class FleetClock:
                         + (f" (spread {1e3 * last.spread_s:.1f} ms)" if last else " (no TIMESYNC replies)"))
 
     def fleet_sim_s(self) -> float:
-        """The fleet's simulated time now (the instances' mean, extrapolated from the last round)."""
+        """The fleet's simulated time now (the laggard's, extrapolated from the last round)."""
         last = self.latest()
         if last is None:
             raise SitlError("FleetClock: not measured yet")
-        return sum(last.sim_s) / len(last.sim_s) + self.speedup * (time.monotonic() - last.wall_s)
+        return min(last.sim_s) + self.speedup * (time.monotonic() - last.wall_s)
 
     def gps_unix_ms(self) -> int:
         """The fleet's GPS clock now, as UNIX ms (``--start-time`` plus the fleet's simulated
