@@ -151,3 +151,14 @@ def test_without_a_start_time_the_instance_takes_its_launch_second(tmp_path):
     with pytest.raises(SitlError):
         SitlFleet([SitlVehicle(7, 1, (35.0, -117.0, 700.0, 0.0))], tmp_path / "run", binary=binary).start()
     assert "--start-time" not in (tmp_path / "run" / "inst7" / "argv.txt").read_text()
+
+
+def test_sitl_serve_first_instance_and_shared_clock_reach_the_binary(cli, tmp_path):
+    """``--first-instance 7 --shared-clock``: the instance is ``-I 7`` with a ``--start-time``."""
+    binary = _fake_sitl(tmp_path, 'echo "$@" > argv.txt\necho bad option >&2\nexit 3\n')
+    r = cli("sitl", "serve", "--count", "1", "--first-instance", "7", "--shared-clock",
+            "--workdir", str(tmp_path / "run"), env={ENV_BINARY: str(binary)})
+    assert r.returncode != 0 and "instance 7" in r.stderr, r
+    argv = (tmp_path / "run" / "inst7" / "argv.txt").read_text().split()
+    assert argv[argv.index("-I") + 1] == "7" and int(argv[argv.index("--start-time") + 1]) > 1_700_000_000
+    assert "--first-instance" in cli("sitl", "serve", "--first-instance", "100", env={ENV_BINARY: str(binary)}).stderr

@@ -66,6 +66,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="one clock for the fleet: every instance gets the same --start-time (GPS time = it + "
                    "simulated time) and the instances' simulated times are kept aligned while they run "
                    "(TIMESYNC on TCP 5762+10N, SIM_SPEEDUP; sim.sitl.clock, docs/sitl.md)")
+    s.add_argument("--first-instance", type=int_in(0, 99), default=0, metavar="N",
+                   help="instance number of the first vehicle (default 0; ports 5760+10N on; "
+                   "upload with --endpoint 'tcp:127.0.0.1:{5760+10*N+10*i}')")
     s.add_argument("--duration", type=finite_float(0.0, MAX_DURATION_S, low_open=True), default=None,
                    help="stop after this many wall seconds")
     s.set_defaults(func=run_serve)
@@ -148,7 +151,7 @@ def _serve_inputs(args: argparse.Namespace):
             if args.count > len(missions):
                 raise MavstealthError(f"--count {args.count}: {args.missions} has only {len(missions)} missions")
             missions = missions[:args.count]
-        vehicles = vehicles_for_missions(missions)
+        vehicles = vehicles_for_missions(missions, getattr(args, "first_instance", 0))
         params = mission_params(missions)
         if args.timekeeping:
             from sim.sitl.harness import GPS_TIMING_PARAMS
@@ -156,7 +159,7 @@ def _serve_inputs(args: argparse.Namespace):
             scripts, tk_notes = _timekeeping_scripts(missions, vehicles, getattr(args, "gps_epoch", False))
             params = tuple(params) + GPS_TIMING_PARAMS
     else:
-        vehicles = vehicles_for_count(args.count or 1, home, args.sysid_base)
+        vehicles = vehicles_for_count(args.count or 1, home, args.sysid_base, getattr(args, "first_instance", 0))
     return binary, vehicles, params, scripts, tk_notes
 
 
