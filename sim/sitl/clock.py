@@ -22,7 +22,9 @@ The fleet clock removes both:
 
 No instance can be made faster than the host lets it run, so the fleet runs at the pace of its
 slowest instance. The alignment error is the TIMESYNC round trip (1-7 ms wall on a loaded
-2-core host) times the speed-up, a few ms of simulated time at x5; see docs/sitl.md.
+2-core host) times the speed-up, plus, while the host starves one instance by a steady share,
+the lead the proportional correction needs to slow the others as much (share x speed-up x
+``settle_s``); measured in flight: median 11-57 ms, see docs/sitl.md.
 """
 
 from __future__ import annotations
