@@ -40,8 +40,8 @@ instances' simulated times aligned, the start hold on the fleet's GPS clock) the
 also measured on ONE common GPS-time axis (every sample at its vehicle's GPS time, all from
 uav-01's schedule t = 0, no per-vehicle alignment), printed beside the per-vehicle axes
 (``SUMMARY``). 2026-12-25, x5, ``--epoch gps --shared-clock``, cells 0-2, shared 2-core host:
-3 vehicles 98.3 / 94.9 % within 30 mm on the common axis in two flights (per-vehicle epoch the
-same, AUTO 7.7 / 0.0 %),
+3 vehicles 98.3 / 94.9 / 98.9 % within 30 mm on the common axis in three flights (per-vehicle
+epoch the same, AUTO 0-8 %),
 5 vehicles 97.7 / 94.2 / 90.7 % in three flights (load average 7-9, 7-9, 9-14), 6 and 8 vehicles
 85.5 / 91.2 % (load 10-17); every vehicle's GPS - boot offset equal to 0.0 ms. Without
 ``--shared-clock`` (3 vehicles) 49.2 % on the common axis: one vehicle took the GPS boundary 2 s

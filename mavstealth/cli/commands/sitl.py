@@ -21,8 +21,8 @@ TIMEKEEPING_NOTE = ("Measured on this SITL build (x5, cells 0-2, the harness's S
                     "99.6 % of held-segment samples within 30 mm for 2 vehicles; 3 vehicles mean 8 mm, p95 21 mm, "
                     "98.0 % (without the time-keeping: 10-11 m, 0 %). Aligned at the switch to AUTO instead, the "
                     "scripts read their epoch 1-140 ms late (SITL instances share no clock unless --shared-clock): 0.1-2 m. "
-                    "With --shared-clock and --gps-epoch, on one common GPS-time axis: 3 vehicles 94.9-98.3 %, 5 vehicles "
-                    "90.7-97.7 % (two and three flights; the host's load decides). At x10 on a loaded "
+                    "With --shared-clock and --gps-epoch, on one common GPS-time axis: 3 vehicles 94.9-98.9 %, 5 vehicles "
+                    "90.7-97.7 % (three flights each; the host's load decides). At x10 on a loaded "
                     "host the scripting thread can starve for seconds (tests/bench/bench_timekeeping.py names it). "
                     "The schedule's lateness budget (NavigatorDelays) is calibrated for this build.")
 DEFAULT_HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot's usual SITL home (CMAC)
