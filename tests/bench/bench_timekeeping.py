@@ -40,8 +40,12 @@ instances' simulated times aligned, the start hold on the fleet's GPS clock) the
 also measured on ONE common GPS-time axis (every sample at its vehicle's GPS time, all from
 uav-01's schedule t = 0, no per-vehicle alignment), printed beside the per-vehicle axes
 (``SUMMARY``). 2026-12-25, x5, ``--epoch gps --shared-clock``, cells 0-2, shared 2-core host:
-3 vehicles 98.3 % within 30 mm on the common axis (per-vehicle epoch 98.3 %, AUTO 7.7 %),
-5 vehicles 97.7 % (96.9 %, 0.0 %); every vehicle's GPS - boot offset equal to 0.0 ms.
+3 vehicles 98.3 / 94.9 / 98.9 % within 30 mm on the common axis in three flights (per-vehicle
+epoch the same, AUTO 0-8 %),
+5 vehicles 97.7 / 94.2 / 90.7 % in three flights (load average 7-9, 7-9, 9-14), 6 and 8 vehicles
+85.5 / 91.2 % (load 10-17); every vehicle's GPS - boot offset equal to 0.0 ms. Without
+``--shared-clock`` (3 vehicles) 49.2 % on the common axis: one vehicle took the GPS boundary 2 s
+before the others (its clock seconds behind at the same wall instant), 98.0 % per vehicle.
 """
 
 from __future__ import annotations
@@ -508,6 +512,10 @@ def main(argv=None) -> int:
                 f.write("wall_s," + ",".join(m.name for m in missions) + "\n")
                 for smp in c.samples:
                     f.write(f"{smp.wall_s:.4f}," + ",".join(f"{x:.4f}" for x in smp.sim_s) + "\n")
+            after = [smp for smp in c.samples if smp.wall_s >= fly.t_start]
+            if len(after) > 1:
+                print(f"fleet pace after the start: {(min(after[-1].sim_s) - min(after[0].sim_s)) / (after[-1].wall_s - after[0].wall_s):.2f}"
+                      f" simulated s per wall s (asked x{c.speedup:g}; the laggard's pace)")
             near = [smp for smp in c.samples if abs(smp.wall_s - fly.t_start) < 1.0]
             if near:
                 print(f"fleet clock within 1 s wall of the start's end: spread {1e3 * min(x.spread_s for x in near):.1f}"
