@@ -9,7 +9,7 @@ centroid, the other UAVs where the plan has them at several moments of the windo
 moves level by ``lateral`` and then climbs until it is one spacing above the highest other UAV.
 Candidates: straight up, then level moves of ``LATERAL_STEPS_M`` in ``LATERAL_DIRECTIONS``
 directions; the shortest whose exact closest approach to every other UAV
-(:func:`mavstealth.missions.separation.pair_approaches`, synchronized straight moves with the
+(:func:`mavstealth.missions.separation.still_approaches`, synchronized straight moves with the
 others standing still in that frame) keeps the minimum separation plus the swarm's
 ``separation_margin_m`` (room for the flight's tracking errors, as the formations) wins; if none does, the one
 with the largest clearance is written and marked ``blocked`` (the swarm abort is then its escape).
@@ -23,7 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from mavstealth.missions.planned_track import PlannedTrack, WindowKind
-from mavstealth.missions.separation import pair_approaches
+from mavstealth.missions.separation import still_approaches
 from mavstealth.missions.trajectory import SPEED_MARGIN, linear_step_m_s
 from mavstealth.model.abort_plan import AbortPlan, EscapeWindow
 from mavstealth.model.mission_item import Autopilot, MavCmd, MavFrame, Mission, MissionItem
@@ -71,12 +71,9 @@ def exit_clearance_m(configs_m: np.ndarray, i: int, lateral_m: np.ndarray, climb
     climbed = level.copy()
     climbed[..., 2] = np.maximum(level[..., 2], top[:, None] + climb_above_m)
     j = configs_m[:, None, others]  # (S, 1, N-1, 3): standing still
-    j = np.broadcast_to(j, (s, len(lateral_m), len(others), 3))
 
-    def legs(a_i, b_i):  # UAV i moving a -> b, UAV j still: the pair as a two-UAV synchronized move
-        a = np.stack([np.broadcast_to(a_i[:, :, None], j.shape), j], axis=-2)
-        b = np.stack([np.broadcast_to(b_i[:, :, None], j.shape), j], axis=-2)
-        return pair_approaches(a, b)[0][..., 0]  # (S, C, N-1)
+    def legs(a_i, b_i):  # UAV i moving a -> b, every other UAV standing still: (S, C, N-1)
+        return still_approaches(a_i[:, :, None], b_i[:, :, None], j)
 
     return np.minimum(legs(start, level).min(axis=(0, 2)), legs(level, climbed).min(axis=(0, 2)))
 
@@ -110,6 +107,8 @@ def plan_abort(track: PlannedTrack, scenario: Scenario, sysids: Sequence[int], p
     band_top = float(track.alt_m.max())
     layers = tuple(band_top + spacing * (k + 1) for k in range(n))
     cands = _candidates()
+    rings = [(0, 1)] + [(1 + LATERAL_DIRECTIONS * s, 1 + LATERAL_DIRECTIONS * (s + 1))
+                        for s in range(len(LATERAL_STEPS_M))]
     windows = []
     for w in track.windows:
         configs = _window_configs(track, w.t0_s, w.t1_s, w.kind)
@@ -117,9 +116,16 @@ def plan_abort(track: PlannedTrack, scenario: Scenario, sysids: Sequence[int], p
         clearance = np.zeros(n)
         blocked = np.zeros(n, dtype=bool)
         for i in range(n):
-            cl = exit_clearance_m(configs, i, cands, spacing)
-            ok = np.flatnonzero(cl >= d_min + sw.separation_margin_m)
-            k = int(ok[0]) if ok.size else int(np.argmax(cl))
+            # the candidates ring by ring (none, then each step's directions), up to the first
+            # ring that holds one that keeps the separation: the shortest, as over all of them
+            parts = []
+            for r0, r1 in rings:
+                parts.append(exit_clearance_m(configs, i, cands[r0:r1], spacing))
+                ok = np.flatnonzero(parts[-1] >= d_min + sw.separation_margin_m)
+                if ok.size:
+                    break
+            cl = np.concatenate(parts)
+            k = r0 + int(ok[0]) if ok.size else int(np.argmax(cl))
             lateral[i], clearance[i], blocked[i] = cands[k, :2], cl[k], not ok.size
         windows.append(EscapeWindow(w.label, w.t0_s, w.t1_s, lateral, clearance, blocked, w.kind.value))
     return AbortPlan(

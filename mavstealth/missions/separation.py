@@ -118,13 +118,25 @@ def pair_approaches(a_m: np.ndarray, b_m: np.ndarray):
     b = np.asarray(b_m, dtype=float)
     iu, ju = _pairs(a.shape[-2])
     r0 = a[..., iu, :] - a[..., ju, :]
-    dr = (b[..., iu, :] - b[..., ju, :]) - r0
+    dist, s = _closest(r0, (b[..., iu, :] - b[..., ju, :]) - r0)
+    return dist, s, iu, ju
+
+
+def still_approaches(a_m: np.ndarray, b_m: np.ndarray, still_m: np.ndarray) -> np.ndarray:
+    """Closest approach of a UAV moving straight ``a_m -> b_m`` to UAVs standing at ``still_m``
+    (broadcast against each other, (..., 3)): :func:`pair_approaches` for those pairs, without
+    laying them out as two-UAV moves."""
+    r0 = a_m - still_m
+    return _closest(r0, (b_m - still_m) - r0)[0]
+
+
+def _closest(r0: np.ndarray, dr: np.ndarray):
+    """Distance and fraction of the closest point of relative moves ``r0 -> r0 + dr`` (..., 3)."""
     dd = np.einsum("...j,...j->...", dr, dr)
     with np.errstate(invalid="ignore", divide="ignore"):
         s = np.where(dd > 0, -np.einsum("...j,...j->...", r0, dr) / dd, 0.0)
     s = np.clip(s, 0.0, 1.0)
-    dist = np.linalg.norm(r0 + s[..., None] * dr, axis=-1)
-    return dist, s, iu, ju
+    return np.linalg.norm(r0 + s[..., None] * dr, axis=-1), s
 
 
 def required_expansion(a_m: np.ndarray, b_m: np.ndarray, min_separation_m: float, margin_m: float = 0.0):
