@@ -42,9 +42,10 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   its value, stamped with the vehicle's ``time_boot_ms`` (so a run log knows the held windows);
 - the abort bound (``escape``, from the missions' margins and abort plan): in a held segment,
   a UAV more than ``bound_s`` behind its schedule, or whose GPS fix drops below 3D or whose EKF
-  reports unhealthy, leaves by its planned escape (the bound is armed once the UAV is within it
-  in the segment, because the blend brings the whole fleet in alike, 0.5-0.9 m behind at the
-  entry on SITL; a UAV still outside it ``SETTLE_S`` = 10 s after the entry leaves too): it keeps the schedule's velocity while it
+  reports unhealthy, leaves by its planned escape (the lag bound holds from ``SETTLE_S`` = 10 s
+  after the entry on, for ``LATE_HOLD_S`` = 0.5 s late: the blend brings the whole fleet in
+  alike, 0.5-0.9 m behind at the entry on SITL, and the schedule takes that out in the first
+  seconds; a GPS or EKF fault at once): it keeps the schedule's velocity while it
   moves by the segment's ``lateral_m`` and climbs to its own layer ``layer_m`` (above everything
   the formation flies), then switches to RTL, which at that height flies level to its launch
   pad and lands there (``MSTK`` event 5, a STATUSTEXT); without ``escape`` the bound is off;
@@ -140,11 +141,12 @@ local active = false
 local p_in, d_unit, speed, dur_s = nil, nil, 0.0, 0.0
 local tau0, blend_s, e0, e1 = 0.0, 0.0, nil, nil
 local entered = false
--- the bound is armed once the UAV is within it in the segment: the blend brings every UAV of the
--- fleet in alike (0.5-0.9 m behind at the entry on SITL, taken out in the segment), which is no
--- lag against its neighbours; a UAV not within it SETTLE_S after the entry leaves all the same
-local SETTLE_S = 10.0
-local bound_armed = false
+-- the lag bound holds from SETTLE_S after the entry on: the blend brings every UAV of the fleet
+-- in alike (0.5-0.9 m behind at the entry on SITL) and the schedule takes it out in the first
+-- seconds, crossing zero on the way, which is no lag against the neighbours; past it, a UAV late
+-- by more than the bound for LATE_HOLD_S leaves (a GPS or EKF fault at once)
+local SETTLE_S, LATE_HOLD_S = 10.0, 0.5
+local late_since = nil
 -- the shared clock: ms and us since the epoch, advanced by micros() differences (no 32-bit wrap)
 local last_m, clk_ms, clk_us = nil, 0, 0
 -- the GPS reference: the EKF position history and its time offset phi (s) against the GPS fixes
@@ -412,7 +414,7 @@ local function update()
       log(t[1], 4, 0.0, 0.0, 0.0)
       k = k + 1
     elseif nav == t[2] and take_over(t) then
-      active, entered, bound_armed = true, false, false
+      active, entered, late_since = true, false, nil
     end
     return update, RATE_MS
   end
@@ -429,9 +431,12 @@ local function update()
   if BOUND_S > 0.0 and tau >= 0.0 then
     local now = ahrs:get_relative_position_NED_origin()
     local err = now and (now - p_in):dot(d_unit) - speed * (tau - phi) or 0.0
-    local late = -err > BOUND_S * speed
-    if not bound_armed and not late then bound_armed = true end
-    if degraded() or (late and (bound_armed or tau > SETTLE_S)) then
+    if -err > BOUND_S * speed and tau >= SETTLE_S then
+      late_since = late_since or tau
+    else
+      late_since = nil
+    end
+    if degraded() or (late_since and tau - late_since >= LATE_HOLD_S) then
       start_escape(t, tau, err)
       return update, RATE_MS
     end
