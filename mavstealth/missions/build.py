@@ -328,8 +328,11 @@ class MissionOptions:
         steps, down to one; a mission still longer is refused. None: no limit.
     fence_buffer_m : float or None
         Every mission carries the fleet's geofence (:func:`mavstealth.missions.fence.fence_for_missions`):
-        the hull of every planned position plus this buffer (m), a ceiling 15 m above the highest
-        planned altitude and a floor 10 m below the lowest formation altitude. None: no fence.
+        the hull of every planned position plus this buffer (m), at least the vehicle's stopping
+        distance from its top speed plus ``FENCE_STOP_MARGIN_M`` (an overshooting vehicle stays
+        inside), a ceiling 15 m above the highest planned altitude (raised over the abort's
+        layers by :func:`mavstealth.missions.contingency.add_contingency`) and a floor 10 m below
+        the lowest formation altitude. None: no fence.
     """
 
     autopilot: Autopilot | str = Autopilot.ARDUPILOT
@@ -443,7 +446,8 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
                     if opts.evaluate_changes and plan.mode is PlanMode.STEALTH else ())
     flight = _Flight(stops, enc, commanded, realized, arrival, departure, moves.slots)
     missions = [_uav_mission(i, plan, scenario, opts, flight) for i in range(plan.uav_count)]
-    fence = None if opts.fence_buffer_m is None else fence_for_missions(missions, buffer_m=opts.fence_buffer_m)
+    fence = None if opts.fence_buffer_m is None else fence_for_missions(
+        missions, buffer_m=max(opts.fence_buffer_m, _stopping_distance_m(scenario) + FENCE_STOP_MARGIN_M))
     table = failsafe_table()  # one fence for the fleet and the failsafes chosen for it, on every vehicle
     missions = [dataclasses.replace(m, fence=fence, metadata={**m.metadata, "failsafes": table}) for m in missions]
     veh = scenario.vehicle
@@ -1235,3 +1239,14 @@ def _uav_mission(i: int, plan: Plan, scenario: Scenario, opts: MissionOptions, f
         leg_times_s=tuple(float(t) for t in flight.realized[:, i]), slots=uav_slots, segments=segments,
         metadata=metadata,
     )
+
+
+# The fence lies beyond where any vehicle can stop from its top speed, plus this: a vehicle that
+# overshoots a waypoint (the abort's level leg to its pad, braking at 15 m/s) stays inside it.
+FENCE_STOP_MARGIN_M = 10.0
+
+
+def _stopping_distance_m(scenario: Scenario) -> float:
+    """``v^2 / (2 a)`` at the vehicle's top horizontal speed and acceleration (m)."""
+    v = scenario.vehicle
+    return v.max_horizontal_speed_m_s ** 2 / (2.0 * v.max_accel_m_s2)
