@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import math
 import os
@@ -66,8 +68,11 @@ def test_dir_round_trip_exact(report, mission_dir):
     names = sorted(p.name for p in (mission_dir / "missions").iterdir())
     assert len(names) == 3 * 31 + 2 and "index.json" in names and "uav-01.plan" in names and "abort.json" in names
     back = read_mission_dir(mission_dir)
-    assert back == report.missions
-    written = _WRITTEN[mission_dir]  # the same missions, with the margins in their metadata
+    written = _WRITTEN[mission_dir]  # the same missions, with the margins and the abort's fence ceiling
+    assert back == written.missions
+    assert [dataclasses.replace(m, fence=None) for m in back] == [dataclasses.replace(m, fence=None) for m in report.missions]
+    assert all(w.fence.alt_max_m >= r.fence.alt_max_m and w.fence.vertices_e7 == r.fence.vertices_e7
+               for w, r in zip(written.missions, report.missions))
     assert all("margins" in m.metadata and "margins" not in r.metadata for m, r in zip(written.missions, report.missions))
     for a, b in zip(back, written.missions):  # fields excluded from == too
         assert a.metadata == b.metadata and a.segments == b.segments and a.slots == b.slots
@@ -299,7 +304,11 @@ def test_cli_missions(tmp_path, plan, scenario, capsys):
     assert len(back) == 31 and back[0].sysid == 11 and back[0].autopilot is Autopilot.PX4
     # plan.json keeps offsets to 1e-6 m: compare with the plan as read back
     reread = plan_from_dict(json.loads((tmp_path / "plan.json").read_text()))
-    assert back == build_missions(reread, scenario, autopilot="px4", sysid_base=11).missions
+    built = build_missions(reread, scenario, autopilot="px4", sysid_base=11).missions
+    assert [dataclasses.replace(m, fence=None) for m in back] == [dataclasses.replace(m, fence=None) for m in built]
+    # the written fence is the built one with its ceiling raised over the abort's layers
+    assert all(b.fence.vertices_e7 == m.fence.vertices_e7 and b.fence.alt_max_m >= m.fence.alt_max_m
+               for b, m in zip(back, built))
 
 
 def test_cli_refuses_ten_ghz_and_accepts_the_lowered_requirement(tmp_path, capsys):
