@@ -300,9 +300,6 @@ def test_timekeeping_script_takes_its_abort_bound_from_the_margins(job):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "open safety bug found when the abort met the start gate, the fence and the sim vehicles' new "
-    "modes: on sim serve the abort's closest pair is 2.36 m (< 3 m); it passed before the merge"))
 def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_path):
     """`mavstealth abort` against `sim serve` vehicles flying the missions (real UDP on loopback,
     pymavlink on both ends): every vehicle stops, climbs to its own layer, lands on its own pad,
