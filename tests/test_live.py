@@ -25,6 +25,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 import sim_fixtures as F  # noqa: E402
+from sim_serve_helpers import unused_port_block  # noqa: E402
 
 from mavstealth.runlog import foxglove  # noqa: E402
 from mavstealth.runlog import schemas as rs  # noqa: E402
@@ -153,31 +154,6 @@ def _check_live(client, client_out: str, client_err: str, want: list[str], names
 
 
 
-def _free_udp_base(count: int) -> int:
-    """A first port of ``count`` consecutive free UDP ports on 127.0.0.1 (from the OS's ephemeral choice)."""
-    import socket
-
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + count > 65535:
-            continue
-        socks = []
-        try:
-            for p in range(base, base + count):
-                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(t)
-                t.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for t in socks:
-                t.close()
-    raise RuntimeError(f"no {count} consecutive free UDP ports")
-
-
 def test_sim_serve_live_to_an_independent_websocket_client(tmp_path, node_client, console_script, cli):
     """`sim serve --missions DIR --live`: the served vehicles' own frames feed the view; the flight
     is started by `upload --start --record` (in this process, without --live). The CLI's sim serve
@@ -190,7 +166,7 @@ def test_sim_serve_live_to_an_independent_websocket_client(tmp_path, node_client
     d = _plan_dir(tmp_path / "job", missions, plan)
     scenario = tmp_path / "scenario.toml"  # the vehicles' limits
     scenario.write_text(F.SCENARIO_TOML.format(n=len(missions)), encoding="utf-8")
-    base = _free_udp_base(len(missions))
+    base = unused_port_block(len(missions))
     record_s = 20.0
     want = [rs.FLOWN_FIX_PREFIX + n for n in names] + [rs.FLOWN_TF, rs.FLOWN_SWARM, rs.FLOWN_SEPARATION]
     err_lines: list[str] = []
