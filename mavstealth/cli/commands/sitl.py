@@ -13,6 +13,7 @@ from rich.table import Table
 
 from mavstealth.model.errors import MavstealthError
 from mavstealth.cli.commands import COMMANDS
+from mavstealth.cli.live_view import add_live_argument, check_live_address, flight_stream, live_sink, open_live
 from mavstealth.cli.options import finite_float, int_in
 
 # what the time-keeping achieved on this SITL build (tests/bench/bench_timekeeping.py, docs/sitl.md)
@@ -73,6 +74,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(TIMESYNC on TCP 5762+10N, SIM_SPEEDUP; sim.sitl.clock, docs/sitl.md)")
     s.add_argument("--duration", type=finite_float(0.0, MAX_DURATION_S, low_open=True), default=None,
                    help="stop after this many wall seconds")
+    add_live_argument(s, "with --missions (a plan directory gives the formation error), read from every "
+                      "instance's SERIAL2 (TCP 5763 + 10 N) while a ground station flies them on SERIAL0: ")
     s.set_defaults(func=run_serve)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -92,9 +95,19 @@ def _parse_home(text: str | None) -> tuple[float, float, float]:
 
 
 def run_serve(args: argparse.Namespace) -> int:
-    from sim.sitl.harness import SitlFleet
+    binary, vehicles, params, scripts, tk_notes, missions = _serve_inputs(args)
+    live = open_live(args.live)
+    try:
+        return _serve(args, binary, vehicles, params, scripts, tk_notes, missions, live)
+    finally:
+        if live is not None:
+            live.close()
 
-    binary, vehicles, params, scripts, tk_notes = _serve_inputs(args)
+
+def _serve(args, binary, vehicles, params, scripts, tk_notes, missions, live) -> int:
+    from sim.sitl.harness import SitlFleet
+    from sim.sitl.telemetry import FleetTelemetry
+
     workdir = args.workdir or tempfile.mkdtemp(prefix="mavstealth-sitl-")
     console = Console()
     stop = threading.Event()
@@ -117,7 +130,18 @@ def run_serve(args: argparse.Namespace) -> int:
                 aligned = clock.wait_aligned(0.02, timeout_s=120.0)
                 console.print(f"  shared clock: --start-time {start_s} on every instance; simulated times within "
                               f"{1e3 * aligned.spread_s:.1f} ms of each other, kept so while they run")
-            status = _watch(console, fleet, stop, None if args.duration is None else t0 + args.duration)
+            telemetry = None
+            if live is not None:
+                stream = flight_stream(missions, args.missions)
+                live.advertise(stream.topics())
+                telemetry = FleetTelemetry(vehicles, live_sink(stream, live))
+                telemetry.start()
+            try:
+                status = _watch(console, fleet, stop, None if args.duration is None else t0 + args.duration)
+            finally:
+                if telemetry is not None:
+                    telemetry.stop()
+                    _print_live(console, telemetry, stream, live)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -140,9 +164,13 @@ def _serve_inputs(args: argparse.Namespace):
                               "beyond 99 (TCP 5760 + 10 N must stay below 6760)")
     if not args.missions and (args.count or 1) + args.sysid_base - 1 > 255:
         raise MavstealthError(f"--sysid-base {args.sysid_base} with --count {args.count or 1}: sysids beyond 255")
+    if getattr(args, "live", None) is not None and not args.missions:
+        raise MavstealthError("--live needs --missions DIR (the vehicles of the formation)")
+    check_live_address(getattr(args, "live", None))
     binary = find_binary(args.binary)  # before any work: a clear error when it is missing
     params = ()
     scripts = None
+    missions = ()
     tk_notes: set[str] = set()
     if args.timekeeping and not args.missions:
         raise MavstealthError("--timekeeping needs --missions (the script is generated from each mission)")
@@ -166,7 +194,7 @@ def _serve_inputs(args: argparse.Namespace):
             params = tuple(params) + GPS_TIMING_PARAMS
     else:
         vehicles = vehicles_for_count(args.count or 1, home, args.sysid_base, first_instance=args.instance_base)
-    return binary, vehicles, params, scripts, tk_notes
+    return binary, vehicles, params, scripts, tk_notes, missions
 
 
 def _abort_plan_of(missions_dir):
@@ -225,6 +253,15 @@ def _print_fleet(console, fleet, vehicles, args, workdir, params, scripts, tk_no
         for note in sorted(tk_notes):
             console.print(f"  {note}")
     console.print("Ctrl-C to stop.")
+
+
+def _print_live(console, telemetry, stream, live) -> None:
+    """What the live view read and served, and any vehicle whose telemetry port failed."""
+    frames = ", ".join(f"{name} {n}" for name, n in telemetry.frames.items())
+    console.print(f"live: frames read (SERIAL2) {frames}; {live.published} messages served "
+                  f"({stream.fixes} fixes, {stream.scenes} formation updates, {stream.alerts} alerts)")
+    for name, error in telemetry.errors.items():
+        console.print(f"[red]live: {name}: {error}[/red]")
 
 
 def _watch(console, fleet, stop: threading.Event, deadline: float | None) -> int:
