@@ -8,6 +8,8 @@
   the few end-to-end smoke tests that run it as a user does, in a subprocess).
 - ``udp_socket``: a loopback UDP socket bound to port 0 (a free port the OS picks), closed at
   the end of the test; ``sock.getsockname()[1]`` is its port.
+- ``node_client``: tests/live_client (``@foxglove/ws-protocol`` under node) npm-installed once per
+  session (skipped without node and npm); tests/live_helpers.py runs it and checks what it saw.
 - ``sim_server``: starts a :class:`sim.mavlink.serve.SimServer` over the given vehicles (port 0
   binds read back with ``server.ports``) and stops it at the end of the test.
 
@@ -100,6 +102,19 @@ def console_script() -> list[str]:
     found = str(path) if path.is_file() else shutil.which("mavstealth")
     assert found, "the mavstealth console script is not installed (pip install -e '.[test]')"
     return [found]
+
+
+@pytest.fixture(scope="session")
+def node_client(tmp_path_factory) -> Path:
+    """A directory with tests/live_client and its node_modules (npm install, pinned versions): the
+    independent Foxglove WebSocket client of the live-view tests (tests/live_helpers.py)."""
+    from live_helpers import install_node_client
+
+    d = tmp_path_factory.mktemp("live_client")
+    why = install_node_client(d)
+    if why:
+        pytest.skip(why)
+    return d
 
 
 @pytest.fixture

@@ -46,13 +46,14 @@ def _enc(enu):
 
 
 def build(n: int = 5, speed_m_s: float = 10.0, held_m=(600.0, 500.0), transition_m: float = 300.0,
-          runin_m: float = 200.0, settle_m: float = 150.0, seed: int = 0, speed_factor=None):
+          runin_m: float = 200.0, settle_m: float = 150.0, seed: int = 0, speed_factor=None, box=(12.0, 12.0, 4.0)):
     """Missions, plan and offsets for ``n`` UAVs.
 
     ``speed_factor``: optional ``(uav, leg_name, factor)`` that makes one UAV's leg faster or
     slower (an unsynchronized mission); leg names: runin, held0, transition, settle, held1.
+    ``box``: the formation's extent (m; 31 UAVs need more than the default to keep 3 m apart).
     """
-    f0, f1 = formations(n, seed)
+    f0, f1 = formations(n, seed, box)
     east = np.array([1.0, 0.0, 0.0])
     up = np.array([0.0, 0.0, 1.0])
     start = np.zeros(3)

@@ -12,67 +12,26 @@ tolerance, the vehicle furthest behind, and the log written beside it as usual.
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
-import jsonschema
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 import sim_fixtures as F  # noqa: E402
+from live_helpers import check_live, finish_client, start_client, wait_line  # noqa: E402
 from sim_serve_helpers import unused_port_block  # noqa: E402
 
-from mavstealth.runlog import foxglove  # noqa: E402
 from mavstealth.runlog import schemas as rs  # noqa: E402
 from sim.core.params import VehicleParams  # noqa: E402
 from sim.mavlink.serve import FleetOptions, build_server  # noqa: E402
 
 SC = F.scenario()
 TIME_FACTOR = 8.0
-CLIENT = Path(__file__).parent / "live_client"
-VENDORED = Path(foxglove.__file__).parent / "foxglove_schemas"
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="session")
-def node_client(tmp_path_factory) -> Path:
-    """A directory with tests/live_client and its node_modules (npm install, pinned versions)."""
-    if not (shutil.which("node") and shutil.which("npm")):
-        pytest.skip("node and npm are needed for the independent WebSocket client")
-    d = tmp_path_factory.mktemp("live_client")
-    for f in ("client.js", "package.json"):
-        shutil.copy(CLIENT / f, d / f)
-    r = subprocess.run(["npm", "install", "--no-audit", "--no-fund", "--silent"], cwd=d, capture_output=True,
-                       text=True, timeout=300)
-    if r.returncode != 0:
-        pytest.skip(f"npm install of the client failed: {r.stderr[-500:]}")
-    return d
-
-
-def _wait_line(stream, prefix: str, timeout_s: float, lines: list[str]) -> str:
-    """The first line of ``stream`` starting with ``prefix`` (read in a thread; every line kept)."""
-    found: list[str] = []
-    done = threading.Event()
-
-    def read():
-        for line in stream:
-            lines.append(line)
-            if not found and line.startswith(prefix):
-                found.append(line)
-                done.set()
-        done.set()
-
-    threading.Thread(target=read, daemon=True).start()
-    done.wait(timeout_s)
-    if not found:
-        raise AssertionError(f"no line starting {prefix!r} within {timeout_s} s: {''.join(lines)[-2000:]}")
-    return found[0]
 
 
 def test_live_flight_to_an_independent_websocket_client(tmp_path, node_client, console_script):
@@ -99,16 +58,11 @@ def test_live_flight_to_an_independent_websocket_client(tmp_path, node_client, c
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 env={**os.environ, "COLUMNS": "200"})
         try:
-            url = _wait_line(proc.stderr, "live: ws://", 60.0, err_lines).split()[1]
+            url = wait_line(proc.stderr, "live: ws://", 60.0, err_lines).split()[1]
             assert url.startswith("ws://127.0.0.1:") and not url.endswith(":0")
-            client = subprocess.Popen(["node", str(node_client / "client.js"), url, f"{record_s:.0f}", "2", *want],
-                                      cwd=node_client, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            client = start_client(node_client, url, record_s, 2, want)
             out, _ = proc.communicate(timeout=record_s + 60)  # the flight, until every vehicle landed
-            try:
-                client_out, client_err = client.communicate(timeout=5)
-            except subprocess.TimeoutExpired:  # the flight is over: what the client has is all it gets
-                client.terminate()
-                client_out, client_err = client.communicate(timeout=10)
+            client_out, client_err = finish_client(client, 5)
         finally:
             for p in (proc, locals().get("client")):
                 if p is not None and p.poll() is None:
@@ -120,38 +74,14 @@ def test_live_flight_to_an_independent_websocket_client(tmp_path, node_client, c
 
 
 def _check_live(client, client_out: str, client_err: str, want: list[str], names: list[str]) -> None:
-    """What the independent client saw: the advertised channels with the official schemas, every
-    message valid against them, the formation per vehicle and pair, the scene."""
-    counts = next((json.loads(line)["counts"] for line in reversed(client_out.splitlines()) if '"counts"' in line), {})
-    assert client.returncode == 0, json.dumps(counts) + client_err[-2000:]
-    events = [json.loads(line) for line in client_out.splitlines() if line.strip()]
-    assert not [e for e in events if "error" in e], [e for e in events if "error" in e]
-    info = next(e["serverInfo"] for e in events if "serverInfo" in e)
-    assert info["metadata"]["fg-library"].startswith("foxglove-sdk-python")
-    channels = {c["topic"]: c for e in events if "advertise" in e for c in e["advertise"]}
-    assert set(want) <= set(channels), sorted(channels)
-    files = {p.stem: p.read_text() for p in VENDORED.glob("*.json")}
-    validators = {}
-    for topic, c in channels.items():
-        assert c["encoding"] == "json" and c["schemaEncoding"] == "jsonschema", c
-        assert c["schemaName"] == rs.schema_for_topic(topic)
-        if c["schemaName"].startswith("foxglove."):  # the official file, byte for byte
-            assert c["schema"] == files[c["schemaName"].split(".", 1)[1]], topic
-        validators[topic] = jsonschema.Draft7Validator(json.loads(c["schema"]))
-    got: dict[str, list] = {}
-    for e in events:
-        if "message" in e:
-            m = json.loads(e["message"]["data"])
-            validators[e["message"]["topic"]].validate(m)
-            got.setdefault(e["message"]["topic"], []).append(m)
-    assert all(len(got.get(t, [])) >= 2 for t in want), {t: len(got.get(t, [])) for t in want}
+    """The channels and schemas (live_helpers.check_live), the formation per vehicle and pair, the scene."""
+    _channels, got = check_live(client, client_out, client_err, want)
     for n in names:
         assert all(m["frame_id"] == n for m in got[rs.FLOWN_FIX_PREFIX + n])
     formation = got.get(rs.FLOWN_FORMATION, [])
     assert all(m["vehicles"] == names and m["tolerance_m"] == SC.swarm.tolerance_m and m["behind"] in names
                and len(m["pair_error_m"]) == 6 for m in formation)
     assert all(len(m["entities"][0]["spheres"]) == len(names) for m in got[rs.FLOWN_SWARM])
-
 
 
 def test_sim_serve_live_to_an_independent_websocket_client(tmp_path, node_client, console_script, cli):
@@ -177,17 +107,12 @@ def test_sim_serve_live_to_an_independent_websocket_client(tmp_path, node_client
                              env={**os.environ, "COLUMNS": "200"})
     client = None
     try:
-        url = _wait_line(serve.stderr, "live: ws://", 60.0, err_lines).split()[1]
-        client = subprocess.Popen(["node", str(node_client / "client.js"), url, f"{record_s + 20:.0f}", "2", *want],
-                                  cwd=node_client, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        url = wait_line(serve.stderr, "live: ws://", 60.0, err_lines).split()[1]
+        client = start_client(node_client, url, record_s + 20, 2, want)
         r = cli("upload", d, "--endpoint", f"udpout:127.0.0.1:{{{base}+i}}", "--start", "--record",
                 f"{record_s:.0f}", "--record-hz", "50", "--log", tmp_path / "flown.mcap", "--no-progress")
         assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-        try:
-            client_out, client_err = client.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            client.terminate()
-            client_out, client_err = client.communicate(timeout=10)
+        client_out, client_err = finish_client(client, 20)
     finally:
         for p in (serve, client):
             if p is not None and p.poll() is None:

@@ -10,7 +10,7 @@ has, so that Foxglove's Map and 3D panels draw the real flight:
 * ``/flown/tf``: ``foxglove.FrameTransform`` ``world`` -> ``swarm`` at the centroid of the latest
   positions (``world`` = the plan plane of the scenario origin, as ``/plan/scene``);
 * ``/flown/swarm``: ``foxglove.SceneUpdate``, the vehicles as spheres about the centroid;
-* ``/flown/separation``: the smallest distance between two vehicles' latest positions;
+* ``/flown/separation``: the smallest distance between two vehicles, at one instant (below);
 * ``/flown/formation`` (with the plan): in a held window (every vehicle entered the cell's
   segment, none left it: the time-keeping's ``MSTK2``/``MSTK3`` or the items reached), each
   vehicle's and each pair's formation error against the planned offsets, in the local level
@@ -24,9 +24,9 @@ recording, :func:`flown_check_messages` adds the check of the whole recorded fli
 as ``check --flown``): ``/flown/cells`` (``mavstealth.CellCheck``), ``/flown/violations``,
 ``/flown/summary``.
 
-Positions are the vehicles' own (int32 deg*1e7, mm). The scene uses the latest position of each
-vehicle as it is; the formation error brings each to the newest frame's receive time with the
-velocity it reported (GLOBAL_POSITION_INT vx, vy, vz; times its clock's rate against the wall
+Positions are the vehicles' own (int32 deg*1e7, mm). The scene, the separation and the formation
+error bring each vehicle's latest position to the newest frame's receive time with the velocity it
+reported (GLOBAL_POSITION_INT vx, vy, vz; times its clock's rate against the wall
 clock, estimated from ``time_boot_ms``), so the receive times' jitter is in it, times that rate
 (SITL at x5: 1 ms of jitter is 75 mm at 15 m/s): the
 picture of the flight as it happens, while the review's check is the measurement.
@@ -155,6 +155,9 @@ class FlownTrackStream:
     def _formation(self, t: int) -> list[LogMessage]:
         lat, lon, alt = (np.array([self._latest[n][k] for n in self.names]) for k in range(3))
         enu = np.asarray(self.geo.from_geodetic(lat, lon, alt), dtype=float).reshape(len(self.names), 3)
+        for k, name in enumerate(self.names):  # each to the newest frame's time, by its velocity: at x10
+            t_rx, vel = self._state[name]        # a quarter-second-old position is 25 m behind
+            enu[k] += vel * (t - t_rx) * 1e-9
         centroid = enu.mean(axis=0)
         rel = enu - centroid
         d = np.sqrt(((enu[:, None, :] - enu[None, :, :]) ** 2).sum(axis=2))

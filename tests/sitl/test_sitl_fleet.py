@@ -8,6 +8,7 @@ at speedup 5; every instance is stopped by its PID when its fixture ends. About 
 from __future__ import annotations
 
 import os
+import re
 import time
 
 import pytest
@@ -28,14 +29,21 @@ MISSION_CURRENT_ID = 42
 
 
 @pytest.fixture(scope="module")
-def missions(tmp_path_factory, shipped_scenario_path):
-    """The first three missions of the shipped main job (`mavstealth run ... --no-sim`)."""
+def job(tmp_path_factory, shipped_scenario_path):
+    """The shipped main job (`mavstealth run ... --no-sim`): plan.json and missions/."""
     from mavstealth.cli.main import main
-    from mavstealth.io.mission_files import read_mission_dir
 
     out = tmp_path_factory.mktemp("plan") / "job"
     assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return read_mission_dir(out)[:UAVS]
+    return out
+
+
+@pytest.fixture(scope="module")
+def missions(job):
+    """The first three missions of the shipped main job."""
+    from mavstealth.io.mission_files import read_mission_dir
+
+    return read_mission_dir(job)[:UAVS]
 
 
 def _fleet(missions, workdir, first_instance=None):
@@ -73,17 +81,39 @@ def test_sitl_serve_prints_endpoints_and_sysids_and_stops(cli, missions, tmp_pat
 
     write_mission_dir(tmp_path / "m", missions[:2])
     r = cli("sitl", "serve", "--count", "2", "--missions", tmp_path / "m", "--speedup", SPEEDUP,
-            "--duration", "2", "--workdir", tmp_path / "run")
+            "--duration", "2", "--workdir", tmp_path / "run", "--live", "127.0.0.1:0", env={"COLUMNS": "300"})
     assert r.returncode == 0, r.stderr
     for port, m in ((5760, missions[0]), (5770, missions[1])):
         assert f"tcp:127.0.0.1:{port}" in r.stdout and m.name in r.stdout
     assert "ATC_ANGLE_MAX" in r.stdout and "stopped 2 instance(s)" in r.stdout
+    # --live: served on a free port, each instance's SERIAL2 read (its heartbeats in these 2 s)
+    assert re.search(r"^live: ws://127\.0\.0\.1:[1-9][0-9]* ", r.stderr, re.M), r.stderr
+    read = re.search(r"live: frames read \(SERIAL2\) (\S+) (\d+), (\S+) (\d+);", r.stdout)
+    assert read and [read[1], read[3]] == [m.name for m in missions[:2]], r.stdout
+    assert int(read[2]) > 0 and int(read[4]) > 0, r.stdout
 
 
 @pytest.fixture(scope="module")
 def fleet(missions, tmp_path_factory):
     with _fleet(missions, tmp_path_factory.mktemp("sitl")) as f:
         yield f
+
+
+@pytest.fixture(scope="module")
+def started(job, missions, fleet):
+    """The fleet uploaded and started (once for the module), its telemetry read on every
+    instance's SERIAL2 from before the start into the live view (`sitl serve --live`'s pieces:
+    FleetTelemetry, the /flown/* stream of the plan, a LiveServer on a free port)."""
+    from mavstealth.cli.live_view import flight_stream, live_sink
+    from mavstealth.runlog.live import LiveServer
+    from sim.sitl.telemetry import FleetTelemetry
+
+    stream = flight_stream(missions, job)
+    with LiveServer("127.0.0.1", 0) as live:
+        live.advertise(stream.topics())
+        with FleetTelemetry(fleet.vehicles, live_sink(stream, live)) as telemetry:
+            report = _upload(missions, fleet, start=True)
+            yield report, live, stream, telemetry
 
 
 def test_sitl_instances_have_the_missions_sysids_and_pads(missions, fleet):
@@ -112,10 +142,10 @@ def test_upload_default_verify_passes_on_arducopter_with_mavsdk(missions, fleet)
     assert [r.verified for r in report.results] == [True] * UAVS, [r.error for r in report.results]
 
 
-def test_start_waits_for_readiness_and_flies_items_in_order(missions, fleet):
+def test_start_waits_for_readiness_and_flies_items_in_order(missions, fleet, started):
     from pymavlink import mavutil
 
-    report = _upload(missions, fleet, start=True)
+    report = started[0]
     assert report.ok and all(r.started for r in report.results), [r.error for r in report.results]
     assert report.start_spread_s is not None and report.start_spread_s < 0.1
     conns = [mavutil.mavlink_connection(v.endpoint, source_system=254, retries=3) for v in fleet.vehicles]
@@ -143,3 +173,34 @@ def test_start_waits_for_readiness_and_flies_items_in_order(missions, fleet):
     for sp in fleet.running:
         assert sp.process.poll() is None
 
+
+
+def test_the_flight_served_live_to_an_independent_websocket_client(missions, fleet, started, node_client,
+                                                                   shipped_scenario):
+    """The started fleet (still flying) through `sitl serve --live`'s pieces to ``@foxglove/ws-protocol``'s
+    client under node: every channel with its official schema, each vehicle airborne, and the
+    formation error of cell 0 (entered by MISSION_ITEM_REACHED of its entry item, read on SERIAL2)
+    per pair against the scenario's tolerance (lambda/10), the vehicle furthest behind."""
+    from live_helpers import check_live, finish_client, start_client
+
+    from mavstealth.runlog import schemas as rs
+
+    _report, live, _stream, telemetry = started
+    names = [m.name for m in missions]
+    want = [rs.FLOWN_FIX_PREFIX + n for n in names] + [rs.FLOWN_TF, rs.FLOWN_SWARM, rs.FLOWN_SEPARATION,
+                                                       rs.FLOWN_FORMATION]
+    client = start_client(node_client, live.url, 50, 2, want)  # cell 0: ~120 s of sim time after the start
+    client_out, client_err = finish_client(client, 60)
+    assert not telemetry.errors, telemetry.errors
+    _channels, got = check_live(client, client_out, client_err, want)
+    for m in missions:
+        fixes = got[rs.FLOWN_FIX_PREFIX + m.name]
+        assert all(f["frame_id"] == m.name for f in fixes)
+        assert fixes[-1]["altitude"] > m.home_alt_m + 50.0, (m.name, fixes[-1])  # at the formation's altitude
+    for f in got[rs.FLOWN_FORMATION]:
+        assert f["vehicles"] == names and f["cell"] == 0 and f["tolerance_m"] == shipped_scenario.swarm.tolerance_m
+        assert f["pairs"] == [[0, 1], [0, 2], [1, 2]] and f["worst_pair_m"] == max(f["pair_error_m"])
+        assert f["behind"] in names and f["behind_m"] == min(f["along_m"])
+    assert all(s["min_m"] > 1.0 for s in got[rs.FLOWN_SEPARATION])
+    for sp in fleet.running:
+        assert sp.process.poll() is None
