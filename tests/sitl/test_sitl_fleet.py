@@ -76,14 +76,17 @@ def test_start_before_ready_names_the_vehicles_reasons(missions, tmp_path):
 
 
 def test_sitl_serve_prints_endpoints_and_sysids_and_stops(cli, missions, tmp_path):
-    """The documented command, for a few seconds (before the module's fleet starts: ports 5760..)."""
+    """The documented command, for a few seconds (before the module's fleet starts), on the first
+    free instance numbers."""
     from mavstealth.io.mission_files import write_mission_dir
+    from sim.sitl.harness import free_first_instance
 
     write_mission_dir(tmp_path / "m", missions[:2])
-    r = cli("sitl", "serve", "--count", "2", "--missions", tmp_path / "m", "--speedup", SPEEDUP,
-            "--duration", "2", "--workdir", tmp_path / "run", "--live", "127.0.0.1:0", env={"COLUMNS": "300"})
+    first = free_first_instance(2)
+    r = cli("sitl", "serve", "--count", "2", "--missions", tmp_path / "m", "--speedup", SPEEDUP, "--instance-base",
+            first, "--duration", "2", "--workdir", tmp_path / "run", "--live", "127.0.0.1:0", env={"COLUMNS": "300"})
     assert r.returncode == 0, r.stderr
-    for port, m in ((5760, missions[0]), (5770, missions[1])):
+    for port, m in ((5760 + 10 * first, missions[0]), (5770 + 10 * first, missions[1])):
         assert f"tcp:127.0.0.1:{port}" in r.stdout and m.name in r.stdout
     assert "ATC_ANGLE_MAX" in r.stdout and "stopped 2 instance(s)" in r.stdout
     # --live: served on a free port, each instance's SERIAL2 read (its heartbeats in these 2 s)
