@@ -130,6 +130,16 @@ def test_sitl_serve_timekeeping_needs_missions(cli, tmp_path):
     assert r.returncode != 0 and "--timekeeping needs --missions" in r.stderr, r
 
 
+def test_sitl_serve_live_needs_missions_and_a_good_address_before_any_instance(cli, tmp_path):
+    binary = _fake_sitl(tmp_path, "echo started > started\nexit 0\n")
+    r = cli("sitl", "serve", "--count", "1", "--live", env={ENV_BINARY: str(binary)})
+    assert r.returncode == 2 and "--live needs --missions" in r.stderr, r
+    (tmp_path / "m").mkdir()
+    r = cli("sitl", "serve", "--missions", tmp_path / "m", "--live", "127.0.0.1:70000", env={ENV_BINARY: str(binary)})
+    assert r.returncode == 2 and "--live '127.0.0.1:70000'" in r.stderr and "[0, 65535]" in r.stderr, r
+    assert not list(tmp_path.rglob("started"))
+
+
 def test_a_common_start_time_goes_to_every_instance(tmp_path):
     """``start_time_unix_s``: ``--start-time N`` on every instance's command line (SITL's GPS
     time is N plus its simulated time); whole UNIX seconds after the GPS epoch only."""
