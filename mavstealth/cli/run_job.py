@@ -21,7 +21,6 @@ here with the physics and sim modules that own them.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import sys
@@ -29,7 +28,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Any, Callable, Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -684,20 +683,3 @@ class RichProgress(Progress):
         t = self._p.tasks[task]
         total = t.total if t.total is not None else 1.0
         self._p.update(task, completed=total, total=total)
-
-
-def outcome_summary(outcome: RunOutcome) -> dict[str, Any]:
-    """JSON-ready closing summary of a run."""
-    d: dict[str, Any] = {"files": dict(outcome.files), "times_s": dataclasses.asdict(outcome.times),
-                         "exit_code": outcome.exit_code}
-    if outcome.plan is not None:
-        d["plan"] = {"mode": outcome.plan.mode, "cells": len(outcome.plan.cells), "metrics": outcome.plan.metrics}
-    if outcome.check is not None:
-        c = outcome.check.to_dict(max_violations=0)
-        d["sim"] = {k: c.get(k) for k in ("passed", "formation_ok", "separation_ok", "max_formation_error_m",
-                                          "tolerance_m", "min_separation_m", "required_separation_m",
-                                          "violation_count", "max_pd_planned", "max_pd_achieved", "t_end_s", "wall_s")}
-    if outcome.upload is not None:
-        d["upload"] = {"ok": outcome.upload.ok, "vehicles": len(outcome.upload.results),
-                       "failed": [r.vehicle for r in outcome.upload.failed], "seconds": outcome.upload.seconds}
-    return d

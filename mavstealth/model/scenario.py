@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 from mavstealth.model.errors import ScenarioError
@@ -604,8 +604,3 @@ def _cell_index(p: PointKm, reg: Region) -> tuple[int, int]:
     nx = max(1, math.ceil(reg.width_km / reg.cell_size_km - 1e-9))
     ny = max(1, math.ceil(reg.height_km / reg.cell_size_km - 1e-9))
     return (min(int(p.x_km // reg.cell_size_km), nx - 1), min(int(p.y_km // reg.cell_size_km), ny - 1))
-
-
-def scenario_fields(cls: type) -> list[str]:
-    """Field names of a scenario dataclass, in order (for docs and tests)."""
-    return [f.name for f in fields(cls)]

@@ -36,10 +36,6 @@ def db(x):
     return 10.0 * np.log10(x)
 
 
-def undb(x_db):
-    return 10.0 ** (np.asarray(x_db, dtype=float) / 10.0)
-
-
 def radar_constant(radar: Radar, wavelength_m: float) -> float:
     """``P_t G^2 lambda^2 / ((4 pi)^3 k T_e B F L)`` in m^2 (eq. 6 without ``sigma / R^4``).
 

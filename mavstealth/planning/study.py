@@ -404,12 +404,6 @@ def fmt_pd(x: float) -> str:
     return f"{x:.4f}" if x >= 1e-3 or x == 0 else f"{x:.2e}"
 
 
-def straight_line_gap(length_km: float) -> float:
-    """Relative difference to the paper's straight line (282.8 km)."""
-    return length_km / PAPER_STRAIGHT_LINE_KM - 1.0
-
-
-
 # ---- summaries of a study's rows (the table, read back from any source) ----------------------------
 
 #: A stealth advantage counts while the median over layouts of ``baseline max Pd - stealth max Pd``

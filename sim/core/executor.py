@@ -302,9 +302,6 @@ class FleetExecutor:
             self._pending[i] = None
             self._set_timeline(i, self._hold_timeline(pos, t_s, 0, final=0))
 
-    def has_mission(self, i: int) -> bool:
-        return self._missions[i] is not None and bool(self._missions[i].items)
-
     def _first_index(self, i: int) -> int:
         m = self._missions[i]
         if m is None or not m.items:

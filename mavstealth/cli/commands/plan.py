@@ -22,12 +22,8 @@ from mavstealth.cli.mission_report import print_mission_report
 from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
 from mavstealth.cli.process_pool import process_map
 from mavstealth.model.plan import PdKind
+from mavstealth.planning.study import PAPER_TABLE1
 
-
-PAPER_TABLE1 = {
-    "stealth": {"length_km": 262.4, "max_pd": 0.012, "mean_pd": 0.0008},
-    "baseline": {"length_km": 303.8, "max_pd": 0.23, "mean_pd": 0.0711},
-}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
