@@ -21,6 +21,35 @@ import jsonschema
 CLIENT = Path(__file__).parent / "live_client"
 
 
+def replay_flown(flight: Path, plan_tarball: Path, workdir: Path):
+    """A recorded flight's logged MAVLink frames, in log-time order, through the
+    :class:`~mavstealth.runlog.flown_track.FlownTrackStream` that the recorder and every live server
+    publish: ``(advertised topics, [(log ns, topic, message)...])``."""
+    import base64
+    import tarfile
+
+    from mavstealth.io.plan_dir import read_plan_dir
+    from mavstealth.model.frame_record import Direction, FrameRecord
+    from mavstealth.runlog import schemas as rs
+    from mavstealth.runlog.flown_track import stream_for_missions
+    from mavstealth.runlog.review import read_run_log
+
+    with tarfile.open(plan_tarball) as tar:
+        tar.extractall(workdir, filter="data")
+    plan, scenario, missions = read_plan_dir(workdir)
+    contents = read_run_log(flight)
+    frames = sorted(((t, m) for topic in contents.raw if topic.startswith(rs.MAVLINK_PREFIX)
+                     for t, m in contents.timed(topic)), key=lambda tm: tm[0])
+    flown = {m["vehicle"] for _t, m in frames} & {m.name for m in missions}
+    stream = stream_for_missions([m for m in missions if m.name in flown], scenario, plan)
+    out = []
+    for t, m in frames:
+        rec = FrameRecord(int(t), Direction(m["direction"]), m["vehicle"], m["msg_name"], m["msg_id"],
+                          m["src_system"], m["src_component"], base64.b64decode(m["raw_base64"]), m["fields"])
+        out.extend((msg.log_time_ns, msg.topic, msg.data) for msg in stream.on_frame(rec))
+    return stream.topics(), out
+
+
 def install_node_client(d: Path) -> str | None:
     """tests/live_client with its node_modules in ``d``; None, or why it cannot be had."""
     if not (shutil.which("node") and shutil.which("npm")):

@@ -12,16 +12,16 @@ scene is in, and the Log panel's topic a ``foxglove.Log``.
 
 from __future__ import annotations
 
-import base64
 import json
-import tarfile
+import sys
 from pathlib import Path
 
 import pytest
 
-from mavstealth.model.frame_record import Direction, FrameRecord
-from mavstealth.runlog import schemas as rs
-from mavstealth.runlog.review import read_run_log
+sys.path.insert(0, str(Path(__file__).parent))
+from live_helpers import replay_flown  # noqa: E402
+
+from mavstealth.runlog import schemas as rs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = ROOT / "docs" / "foxglove-layout.json"
@@ -39,25 +39,11 @@ def layout() -> dict:
 @pytest.fixture(scope="module")
 def published(tmp_path_factory):
     """``(advertised topics, {topic: [messages]})`` of the recorded SITL flight through the stream."""
-    from mavstealth.io.plan_dir import read_plan_dir
-    from mavstealth.runlog.flown_track import stream_for_missions
-
-    d = tmp_path_factory.mktemp("plan")
-    with tarfile.open(PLAN) as tar:
-        tar.extractall(d, filter="data")
-    plan, scenario, missions = read_plan_dir(d)
-    contents = read_run_log(FLIGHT)
-    frames = sorted(((t, m) for topic in contents.raw if topic.startswith(rs.MAVLINK_PREFIX)
-                     for t, m in contents.timed(topic)), key=lambda tm: tm[0])
-    flown = {m["vehicle"] for _t, m in frames} & {m.name for m in missions}
-    stream = stream_for_missions([m for m in missions if m.name in flown], scenario, plan)
+    advertised, messages = replay_flown(FLIGHT, PLAN, tmp_path_factory.mktemp("plan"))
     out: dict[str, list] = {}
-    for t, m in frames:
-        rec = FrameRecord(int(t), Direction(m["direction"]), m["vehicle"], m["msg_name"], m["msg_id"],
-                          m["src_system"], m["src_component"], base64.b64decode(m["raw_base64"]), m["fields"])
-        for msg in stream.on_frame(rec):
-            out.setdefault(msg.topic, []).append(msg.data)
-    return stream.topics(), out
+    for _t, topic, data in messages:
+        out.setdefault(topic, []).append(data)
+    return advertised, out
 
 
 def _leaves(node):
