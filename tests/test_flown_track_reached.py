@@ -5,7 +5,8 @@ waypoint followed by a DO item (verified at once) is reported as the DO item. On
 shipped missions' waypoints 2, 4, ..., 18 (cell 0's entry) come as 3, 5, ..., 19
 (tests/data/sitl_timekeeping_3uav.mcap: 1, 3, ..., 17, then 21 after the GUIDED segment). The
 ``/flown/formation`` window must open on 19 as it does on 18 (the built-in sim's exact index),
-and close on the exit's or any later index. Frames are built and parsed with pymavlink.
+and close on the exit's or any later index; a lost MISSION_ITEM_REACHED is made up by the streamed
+MISSION_CURRENT. Frames are built and parsed with pymavlink.
 """
 
 from __future__ import annotations
@@ -33,9 +34,9 @@ def _frame(mav, msg, name: str, t_ns: int) -> FrameRecord:
                        parsed.get_srcComponent(), bytes(raw), parsed.to_dict())
 
 
-def _flight(reported: dict[str, int]):
-    """Two vehicles at their planned slots of cell 0, then each item of ``reported`` (name -> reached
-    seq) sent by both; the topics of what the stream published after each step."""
+def _flight(reported: dict[str, int], kind: str = "MISSION_ITEM_REACHED"):
+    """Two vehicles at their planned slots of cell 0, then each item of ``reported`` (name -> seq of
+    ``kind``) sent by both; the topics of what the stream published after each step."""
     missions, plan = F.build(n=2)
     stream = stream_for_missions(missions, F.scenario(), plan)
     macs = [mavlink.MAVLink(None, srcSystem=m.sysid, srcComponent=1) for m in missions]
@@ -44,7 +45,9 @@ def _flight(reported: dict[str, int]):
     entry = [m.items[m.segments[0].entry_seq] for m in missions]
     for step, seq in reported.items():
         for mav, m, item in zip(macs, missions, entry):
-            stream.on_frame(_frame(mav, mavlink.MAVLink_mission_item_reached_message(seq), m.name, t))
+            msg = (mavlink.MAVLink_mission_item_reached_message(seq) if kind == "MISSION_ITEM_REACHED"
+                   else mavlink.MAVLink_mission_current_message(seq))
+            stream.on_frame(_frame(mav, msg, m.name, t))
         got = []
         for k in range(3):  # positions at the entry waypoints, 1 s apart (the scene's rate)
             t += 1_000_000_000
@@ -67,3 +70,16 @@ def test_the_window_opens_on_the_entry_or_the_item_reported_for_it(offset):
     assert rs.FLOWN_SEPARATION in by["before"] and rs.FLOWN_FORMATION not in by["before"]
     assert by["entry"].count(rs.FLOWN_FORMATION) >= 2
     assert rs.FLOWN_FORMATION not in by["exit"]
+
+
+def test_a_lost_reached_item_is_made_up_by_the_streamed_mission_current():
+    """MISSION_ITEM_REACHED is sent once; when it is lost, MISSION_CURRENT (streamed) past the entry
+    opens the window, and past the exit closes it; current = the entry itself is not yet reached."""
+    missions, _plan = F.build(n=2)
+    seg = missions[0].segments[0]
+    _missions, steps = _flight({"heading to the entry": seg.entry_seq, "past it": seg.entry_seq + 1,
+                                "past the exit": seg.exit_seq + 1}, kind="MISSION_CURRENT")
+    by = dict(steps)
+    assert rs.FLOWN_FORMATION not in by["heading to the entry"]
+    assert by["past it"].count(rs.FLOWN_FORMATION) >= 2
+    assert rs.FLOWN_FORMATION not in by["past the exit"]

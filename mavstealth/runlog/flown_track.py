@@ -13,7 +13,7 @@ has, so that Foxglove's Map and 3D panels draw the real flight:
 * ``/flown/separation``: the smallest distance between two vehicles, at one instant (below);
 * ``/flown/formation`` (with the plan): in a held window (every vehicle entered the cell's
   segment, none left it: the time-keeping's ``MSTK2``/``MSTK3`` or the items reached, an item
-  counting as reached once a later one is), each
+  counting as reached once a later one is reached or current), each
   vehicle's and each pair's formation error against the planned offsets, in the local level
   frame at the centroid, and the vehicle furthest behind its slot;
 * ``/flown/log`` (``foxglove.Log``): alerts, a vehicle over the tolerance in a window, the
@@ -199,11 +199,13 @@ class FlownTrackStream:
                 self._entered[i].add(cell)
             elif name in ("MSTK3", "MSTK4"):
                 self._left[i].add(cell)
-        elif kind == "MISSION_ITEM_REACHED" and self._segments is not None:
+        elif kind in ("MISSION_ITEM_REACHED", "MISSION_CURRENT") and self._segments is not None:
             # an item counts as reached once it or any later one is (the missions run straight through):
             # ArduCopter keeps one reached index per link and sends it deferred, so a waypoint followed by
-            # a DO item (verified at once) is reported as the DO item (4.8 SITL: 1, 3, 5, ... for 2, 4, ...)
-            seq = int(f.get("seq", -1))
+            # a DO item (verified at once) is reported as the DO item (4.8 SITL: 1, 3, 5, ... for 2, 4, ...);
+            # MISSION_CURRENT (streamed) says every item before the current one was reached, so a lost
+            # MISSION_ITEM_REACHED (sent once) opens the window a stream period late instead of never
+            seq = int(f.get("seq", -1)) - (kind == "MISSION_CURRENT")
             for c, seg in self._segments[i].items():
                 if seq >= seg.entry_seq:
                     self._entered[i].add(c)

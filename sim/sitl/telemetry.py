@@ -4,8 +4,8 @@ Each ArduCopter instance ``-I N`` serves MAVLink on three TCP ports: SERIAL0 (57
 ground station's (``upload``), SERIAL1 (5762 + 10 N) the shared clock's (:mod:`sim.sitl.clock`),
 and SERIAL2 (5763 + 10 N) is read here. ArduPilot sends HEARTBEAT, STATUSTEXT, the time-keeping
 script's NAMED_VALUE_FLOAT and MISSION_ITEM_REACHED on every MAVLink port; the positions
-(GLOBAL_POSITION_INT) only at the rates asked on that port, so :class:`FleetTelemetry` asks for
-them there (MAV_CMD_SET_MESSAGE_INTERVAL, at a rate of the vehicle's own clock: SITL's
+(GLOBAL_POSITION_INT) and MISSION_CURRENT only at the rates asked on that port, so
+:class:`FleetTelemetry` asks for them there (MAV_CMD_SET_MESSAGE_INTERVAL, at a rate of the vehicle's own clock: SITL's
 ``--speedup`` multiplies it on the wall clock) and asks again every few seconds, in case a
 request was lost at boot.
 
@@ -32,6 +32,8 @@ READER_SYSID = 254
 READER_COMPID = 191
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 GLOBAL_POSITION_INT_ID = 33
+MISSION_CURRENT_ID = 42
+MISSION_CURRENT_HZ = 1.0  # the held windows' fallback when a MISSION_ITEM_REACHED is lost
 REQUEST_PERIOD_S = 5.0  # ask for the positions again this often (wall)
 CONNECT_TIMEOUT_S = 30.0
 
@@ -101,8 +103,8 @@ class FleetTelemetry:
         return None
 
     def _request(self, conn, v) -> None:
-        conn.mav.command_long_send(v.sysid, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, GLOBAL_POSITION_INT_ID,
-                                   1e6 / self.position_hz, 0, 0, 0, 0, 0)
+        for msg_id, hz in ((GLOBAL_POSITION_INT_ID, self.position_hz), (MISSION_CURRENT_ID, MISSION_CURRENT_HZ)):
+            conn.mav.command_long_send(v.sysid, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
 
     def _read(self, v) -> None:
         conn = self._connect(v)
