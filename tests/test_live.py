@@ -68,8 +68,8 @@ def test_live_flight_to_an_independent_websocket_client(tmp_path, node_client, c
                 if p is not None and p.poll() is None:
                     p.terminate()
                     p.wait(10)
+    assert proc.returncode == 0, out[-2000:] + "".join(err_lines)[-2000:]  # the flight first: did it start?
     _check_live(client, client_out, client_err, want, names)
-    assert proc.returncode == 0, out[-2000:] + "".join(err_lines)[-2000:]
     assert (d / "flown.mcap").stat().st_size > 0
 
 

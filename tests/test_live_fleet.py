@@ -87,7 +87,7 @@ def test_31_vehicles_live_to_an_independent_websocket_client(tmp_path, node_clie
         upload = subprocess.Popen(console_script + [
             "upload", str(d), "--endpoint", f"udpout:127.0.0.1:{{{base}+i}}", "--start", "--record", f"{WAIT_S:.0f}",
             "--record-hz", "10", "--log", str(tmp_path / "flown.mcap"), "--no-progress",
-            "--verify", "none", "--no-fence", "--param-check", "off"],  # the upload is not what is tested
+            "--verify", "none", "--no-fence", "--param-check", "off", "--timeout", "3"],  # not what is tested
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         client_out, client_err = finish_client(client, WAIT_S + 5)  # done once every topic has 3 messages
     finally:
@@ -95,8 +95,12 @@ def test_31_vehicles_live_to_an_independent_websocket_client(tmp_path, node_clie
             if p is not None and p.poll() is None:
                 p.terminate()
                 p.wait(15)
+    upload_out = upload.communicate(timeout=10)[0] if upload is not None else ""
     print(f"31-vehicle live flight: the client had every topic {time.monotonic() - t0:.1f} s after sim serve started")
-    _channels, got = check_live(client, client_out, client_err, want, min_count=3)
+    try:
+        _channels, got = check_live(client, client_out, client_err, want, min_count=3)
+    except AssertionError as exc:  # what the upload said: did the flight start?
+        raise AssertionError(f"{exc}\nupload (exit {upload.returncode}): {upload_out[-3000:]}") from None
     for n in names:  # every vehicle, at its own frame
         assert all(m["frame_id"] == n for m in got[rs.FLOWN_FIX_PREFIX + n])
     assert all(len(m["entities"][0]["spheres"]) == UAVS for m in got[rs.FLOWN_SWARM])
