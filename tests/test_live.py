@@ -12,6 +12,7 @@ tolerance, the vehicle furthest behind, and the log written beside it as usual.
 
 from __future__ import annotations
 
+import datetime as dt
 import os
 import subprocess
 import sys
@@ -30,6 +31,10 @@ from sim.mavlink.serve import FleetOptions, build_server  # noqa: E402
 
 SC = F.scenario()
 TIME_FACTOR = 8.0
+# the sim clock starts this much before the fixture's epoch: the UTC timed start is then 150 s of sim
+# time (19 s wall) away, not 90 s (11 s), for the upload process to start, verify and arm on a loaded
+# host; a vehicle at the NAV_DELAY after its time of day waits for the next day (as ArduPilot)
+EARLY_EPOCH_S = 60.0
 
 pytestmark = pytest.mark.slow
 
@@ -41,9 +46,9 @@ def test_live_flight_to_an_independent_websocket_client(tmp_path, node_client, c
     names = [m.name for m in missions]
     d = _plan_dir(tmp_path / "job", missions, plan)
     server = build_server(FleetOptions(count=len(missions), time_factor=TIME_FACTOR, telemetry_hz=4.0),
-                          missions=missions, params=VehicleParams.from_scenario(SC), epoch_utc=F.EPOCH,
-                          ports=[0] * len(missions))
-    planned_s = max(m.metadata.get("arrival_s", [0.0])[-1] for m in missions)
+                          missions=missions, params=VehicleParams.from_scenario(SC),
+                          epoch_utc=F.EPOCH - dt.timedelta(seconds=EARLY_EPOCH_S), ports=[0] * len(missions))
+    planned_s = EARLY_EPOCH_S + max(m.metadata.get("arrival_s", [0.0])[-1] for m in missions)
     record_s = 3 * planned_s / TIME_FACTOR + 60.0
     want = [rs.FLOWN_FIX_PREFIX + n for n in names] + [rs.FLOWN_TF, rs.FLOWN_SWARM, rs.FLOWN_SEPARATION,
                                                        rs.FLOWN_FORMATION]

@@ -3,23 +3,22 @@
 31 built-in sim vehicles (``mavstealth sim serve``, its own process, time factor 10) fly the
 hand-built missions of tests/sim_fixtures.py (cells 0 and 1 held), started by ``upload --start
 --record`` (its own process, stopped with the others once the client has what it waits for); ``@foxglove/ws-protocol``'s client under node (tests/live_client/)
-subscribes to every channel the view advertises. The missions' UTC NAV_DELAY is moved to a time
-of day a little after now (the CLI's sim clock is the wall clock's UTC, times the time factor), so
-that the held windows come within the short flight window.
+subscribes to every channel the view advertises. The missions' UTC NAV_DELAY is made a 0 s delay
+(the formation flat, so the climbs are equal), so that the held windows come as soon as the
+upload of 31 is done, however long that takes on a loaded host.
 
 Checked, from what the client decoded with the schemas the server advertised (the official
 Foxglove files verbatim): all 31 vehicles' LocationFix; the formation message per pair (465 pairs)
 against lambda/10 of the scenario's carrier, its worst pair and the vehicle furthest behind
 (smallest along-track error) as the message's own arrays say; the min separation against the
 planned formation's, within the largest pair error at that instant; and the alerts as
-``foxglove.Log``, one of them for uav-05, made to fly its run-in 5 % fast (about 10 m ahead of its
+``foxglove.Log``, one of them for uav-05, made to fly its run-in 10 % fast (about 18 m ahead of its
 slot in cell 0).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import datetime as dt
 import itertools
 import os
 import subprocess
@@ -42,19 +41,20 @@ pytestmark = pytest.mark.slow
 
 UAVS = 31
 TIME_FACTOR = 10.0
-SYNC_AFTER_S = 120.0  # sim seconds from now to the timed start (a vehicle up later goes on at once)
 WAIT_S = 90.0  # wall, at most: the upload, the climb, the run-in and cell 0 held (6 s at x10)
-EARLY = (4, "runin", 1.05)  # uav-05 flies the run-in 5 % fast: ~10 m ahead of its slot in cell 0
+EARLY = (4, "runin", 1.10)  # uav-05 flies the run-in 10 % fast: ~18 m ahead of its slot in cell 0
 SPEED_OF_LIGHT_M_S = 299_792_458.0
 FREQ_HZ = 1.0e9  # tests/sim_fixtures.SCENARIO_TOML's carrier
 
 
-def _timed_start_at(missions, when: dt.datetime):
-    """The missions with their UTC NAV_DELAY (param1 = -1, param2..4 hour, minute, second) at ``when``."""
+def _no_timed_start(missions):
+    """The missions with their UTC NAV_DELAY made a 0 s delay: a time of day already past when a
+    vehicle reaches it is tomorrow's (the sim, as ArduPilot), and the upload of 31 on a loaded host
+    can take longer than any short timed start. The start gate's simultaneous take-off and the
+    flat formation's equal climbs keep them together instead (within the start spread)."""
     out = []
     for m in missions:
-        items = tuple(dataclasses.replace(it, param2=float(when.hour), param3=float(when.minute),
-                                          param4=float(when.second))
+        items = tuple(dataclasses.replace(it, param1=0.0, param2=0.0, param3=0.0, param4=0.0)
                       if it.command == MavCmd.NAV_DELAY and it.param1 == -1.0 else it for it in m.items)
         out.append(dataclasses.replace(m, items=items))
     return out
@@ -63,10 +63,9 @@ def _timed_start_at(missions, when: dt.datetime):
 def test_31_vehicles_live_to_an_independent_websocket_client(tmp_path, node_client, console_script):
     from test_sim_checks import _plan_dir
 
-    missions, plan = F.build(n=UAVS, box=(30.0, 30.0, 4.0), speed_factor=EARLY)
+    missions, plan = F.build(n=UAVS, box=(30.0, 30.0, 0.0), speed_factor=EARLY)
     names = [m.name for m in missions]
-    when = dt.datetime.now(dt.timezone.utc) + dt.timedelta(seconds=SYNC_AFTER_S)  # sim time of day, x TIME_FACTOR
-    missions = _timed_start_at(missions, when)
+    missions = _no_timed_start(missions)
     d = _plan_dir(tmp_path / "job", missions, plan)
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(F.SCENARIO_TOML.format(n=UAVS), encoding="utf-8")
@@ -136,4 +135,4 @@ def test_31_vehicles_live_to_an_independent_websocket_client(tmp_path, node_clie
     early = names[EARLY[0]]  # the fast run-in: alerted, ahead (never the one behind)
     assert any(m["message"].startswith(f"cell 0: {early} ") for m in logs), [m["message"] for m in logs]
     assert all(m["behind"] != early for m in formation)
-    assert max(m["along_m"][EARLY[0]] for m in formation) > 5.0
+    assert max(m["along_m"][EARLY[0]] for m in formation) > 10.0
