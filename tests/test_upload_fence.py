@@ -155,6 +155,9 @@ def test_defaults_are_refused_naming_each_failsafe(built):
     ("FENCE_TYPE", 7.0, "the circle bit (2)"),
     ("FENCE_ALT_MAX", 50.0, "FENCE_ALT_MAX = 50 m"),
     ("FS_OPTIONS", 16.0, "FS_THR_ENABLE = 1 without FS_OPTIONS bit 0"),
+    # the earlier swarm value (27): the time-keeping's held segments are flown in GUIDED, where an RC
+    # loss without bit 2 was an RTL on SITL (tests/sitl/test_sitl_failures.py)
+    ("FS_OPTIONS", 27.0, "FS_THR_ENABLE = 1 without FS_OPTIONS bit 2 (continue in Guided"),
 ])
 def test_check_safety_refuses_each_dangerous_value(built, name, value, needle):
     _d, missions = built

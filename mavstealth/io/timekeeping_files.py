@@ -42,10 +42,13 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   its value, stamped with the vehicle's ``time_boot_ms`` (so a run log knows the held windows);
 - the abort bound (``escape``, from the missions' margins and abort plan): in a held segment,
   a UAV more than ``bound_s`` behind its schedule, or whose GPS fix drops below 3D or whose EKF
-  reports unhealthy, leaves by its planned escape (the lag bound holds from ``SETTLE_S`` = 10 s
-  after the entry on, for ``LATE_HOLD_S`` = 0.5 s late: the blend brings the whole fleet in
-  alike, 0.5-0.9 m behind at the entry on SITL, and the schedule takes that out in the first
-  seconds; a GPS or EKF fault at once): it keeps the schedule's velocity while it
+  reports unhealthy, leaves by its planned escape (late for ``LATE_HOLD_S`` = 0.5 s; for the first
+  ``SETTLE_S`` = 10 s after the entry the bound is widened by the UAV's own lag at the entry:
+  the blend brings the whole fleet in alike, 0.5-0.9 m behind on SITL, and the schedule takes that
+  out in the first seconds; a GPS or EKF fault at once). If the EKF failsafe then switches the
+  vehicle to AltHold without a position, the script holds the throttle channel at mid-stick
+  (an RC override, renewed every 100 ms) while AltHold lasts: AltHold's climb rate is the
+  throttle stick, which rests at the bottom on an unflown transmitter (SITL: a 2.5 m/s descent): it keeps the schedule's velocity while it
   moves by the segment's ``lateral_m`` and climbs to its own layer ``layer_m`` (above everything
   the formation flies), then switches to RTL, which at that height flies level to its launch
   pad and lands there (``MSTK`` event 5, a STATUSTEXT); without ``escape`` the bound is off;
@@ -132,8 +135,15 @@ local BOUND_S, LAYER_M, CLIMB_M_S, LATERAL_M_S = {bound_s}, {layer_m}, {climb_m_
 local ESCAPE = {{
 {escape_rows}
 }}
-local MODE_RTL = 6
+local MODE_RTL, MODE_ALT_HOLD = 6, 2
 local escaping, esc_p0, esc_v, esc_lat, esc_t, esc_dz = false, nil, nil, nil, 0.0, 0.0
+-- AltHold without a position (the EKF failsafe, FS_EKF_ACTION 2): the throttle stick sets the climb
+-- rate, and an unflown transmitter rests at the bottom (SITL: 1000 us), a full-rate descent through
+-- the layers below; the script holds the throttle channel at mid-stick (zero climb) while it lasts
+local THR_CH = math.floor(param:get("RCMAP_THROTTLE") or 3)
+local THR_MID = math.floor(((param:get("RC" .. THR_CH .. "_MIN") or 1000) + (param:get("RC" .. THR_CH .. "_MAX") or 2000)) / 2)
+local holding = false
+local HOLD_MS = 100
 
 local epoch = false
 local k = 1
@@ -141,12 +151,15 @@ local active = false
 local p_in, d_unit, speed, dur_s = nil, nil, 0.0, 0.0
 local tau0, blend_s, e0, e1 = 0.0, 0.0, nil, nil
 local entered = false
--- the lag bound holds from SETTLE_S after the entry on: the blend brings every UAV of the fleet
--- in alike (0.5-0.9 m behind at the entry on SITL) and the schedule takes it out in the first
--- seconds, crossing zero on the way, which is no lag against the neighbours; past it, a UAV late
--- by more than the bound for LATE_HOLD_S leaves (a GPS or EKF fault at once)
+-- the lag bound: the blend brings every UAV of the fleet in alike (0.5-0.9 m behind at the entry
+-- on SITL) and the schedule takes it out in the first seconds, crossing zero on the way, which is
+-- no lag against the neighbours; so for SETTLE_S after the entry a UAV may be late by the bound
+-- plus its own lag at the entry, and from then on by the bound alone. A UAV late by more for
+-- LATE_HOLD_S leaves (a GPS or EKF fault at once). (No bound at all before SETTLE_S let a UAV held
+-- back by a head wind fall 33 m behind, past its neighbour, before it left: docs/sitl.md.)
 local SETTLE_S, LATE_HOLD_S = 10.0, 0.5
 local late_since = nil
+local entry_lag = nil
 -- the shared clock: ms and us since the epoch, advanced by micros() differences (no 32-bit wrap)
 local last_m, clk_ms, clk_us = nil, 0, 0
 -- the GPS reference: the EKF position history and its time offset phi (s) against the GPS fixes
@@ -349,6 +362,25 @@ local function degraded()
   return gps:status(g) < 3 or not ahrs:healthy()
 end
 
+local function hold_height()
+  -- in AltHold from the EKF failsafe: the throttle at mid-stick while the mode lasts (overrides
+  -- time out after RC_OVERRIDE_TIME, 3 s by default: renewed every HOLD_MS)
+  if vehicle:get_mode() ~= MODE_ALT_HOLD then
+    holding = false
+    rc:get_channel(THR_CH):set_override(0)  -- 0: back to the radio
+    gcs:send_text(4, "mavstealth: AltHold left, throttle back to the radio")
+    return false
+  end
+  rc:get_channel(THR_CH):set_override(THR_MID)
+  return true
+end
+
+local function start_holding()
+  holding = true
+  gcs:send_text(2, "mavstealth: AltHold without a position: holding the height (throttle at mid-stick)")
+  hold_height()
+end
+
 local function start_escape(t, tau, err)
   -- leave by the planned escape: keep the schedule's velocity, move level, climb to the layer
   local pos = ahrs:get_relative_position_NED_origin()
@@ -383,9 +415,17 @@ end
 
 local function update()
   local mode = vehicle:get_mode()
+  if holding then
+    if hold_height() then return update, HOLD_MS end
+    return
+  end
   if escaping then
     if mode ~= MODE_GUIDED then  -- taken over by someone else: the escape is theirs now
       escaping = false
+      if mode == MODE_ALT_HOLD and degraded() then  -- the EKF failsafe: keep the height reached
+        start_holding()
+        return update, HOLD_MS
+      end
       gcs:send_text(4, "mavstealth: escape ended by a mode change")
       return
     end
@@ -414,13 +454,17 @@ local function update()
       log(t[1], 4, 0.0, 0.0, 0.0)
       k = k + 1
     elseif nav == t[2] and take_over(t) then
-      active, entered, late_since = true, false, nil
+      active, entered, late_since, entry_lag = true, false, nil, nil
     end
     return update, RATE_MS
   end
   local tau = now_tau(t)
   if mode ~= MODE_GUIDED then
     log(t[1], 4, tau, 0.0, 0.0)
+    if mode == MODE_ALT_HOLD and degraded() then
+      start_holding()
+      return update, HOLD_MS
+    end
     gcs:send_text(4, "mavstealth: time-keeping ended by a mode change")
     return
   end
@@ -431,7 +475,10 @@ local function update()
   if BOUND_S > 0.0 and tau >= 0.0 then
     local now = ahrs:get_relative_position_NED_origin()
     local err = now and (now - p_in):dot(d_unit) - speed * (tau - phi) or 0.0
-    if -err > BOUND_S * speed and tau >= SETTLE_S then
+    if entry_lag == nil then entry_lag = math.max(-err, 0.0) end
+    local allowed = BOUND_S * speed
+    if tau < SETTLE_S then allowed = allowed + entry_lag end
+    if -err > allowed then
       late_since = late_since or tau
     else
       late_since = nil

@@ -229,6 +229,7 @@ ARDUCOPTER_SAFETY_DEFAULTS = {
 FENCE_TYPE_ALT_MAX, FENCE_TYPE_CIRCLE, FENCE_TYPE_POLYGON, FENCE_TYPE_ALT_MIN = 1, 2, 4, 8
 FS_OPTIONS_CONTINUE_AUTO_RC = 1  # bit 0: continue if in Auto on RC failsafe
 FS_OPTIONS_CONTINUE_AUTO_GCS = 2  # bit 1: continue if in Auto on GCS failsafe
+FS_OPTIONS_CONTINUE_GUIDED_RC = 4  # bit 2: continue if in Guided on RC failsafe
 FS_OPTIONS_CONTINUE_LANDING = 8  # bit 3: continue if landing on any failsafe
 FS_OPTIONS_DEFAULT = 16  # bit 4 (ArduCopter's default): continue in pilot-controlled modes on GCS failsafe
 
@@ -255,9 +256,11 @@ class Failsafe:
                 "action": self.action, "why": self.why, "allowed": list(self.allowed), "refused": self.refused}
 
 
-# FS_OPTIONS: continue the mission in AUTO on an RC or GCS failsafe and keep landing when landing.
-SWARM_FS_OPTIONS = float(FS_OPTIONS_DEFAULT | FS_OPTIONS_CONTINUE_AUTO_RC | FS_OPTIONS_CONTINUE_AUTO_GCS
-                         | FS_OPTIONS_CONTINUE_LANDING)
+# FS_OPTIONS: continue the mission in AUTO on an RC or GCS failsafe, and in GUIDED on an RC failsafe
+# (the time-keeping flies every held segment in GUIDED: on SITL an RC loss there was an RTL out of
+# the slot, tests/sitl/test_sitl_failures.py), and keep landing when landing.
+SWARM_FS_OPTIONS = float(FS_OPTIONS_DEFAULT | FS_OPTIONS_CONTINUE_AUTO_RC | FS_OPTIONS_CONTINUE_GUIDED_RC
+                         | FS_OPTIONS_CONTINUE_AUTO_GCS | FS_OPTIONS_CONTINUE_LANDING)
 
 FAILSAFES = (
     Failsafe("GCS link", "FS_GCS_ENABLE", 0.0, "disabled: the mission goes on",
@@ -273,8 +276,8 @@ FAILSAFES = (
              (0.0, 1.0, 3.0, 4.0, 5.0, 6.0, 7.0), "any action other than 0 needs FS_OPTIONS bit 0 (continue in "
                                                    "Auto): without it RTL climbs and flies home through the formation"),
     Failsafe("failsafe options", "FS_OPTIONS", SWARM_FS_OPTIONS,
-             "continue in Auto on RC (bit 0) and GCS (bit 1) failsafes, continue a landing (bit 3), ArduCopter's "
-             "default bit 4",
+             "continue in Auto on RC (bit 0) and GCS (bit 1) failsafes, in Guided on an RC failsafe (bit 2: the "
+             "time-keeping's held segments), continue a landing (bit 3), ArduCopter's default bit 4",
              "the failsafes above continue the mission instead of leaving the slot; a vehicle landing on its own "
              "pad keeps landing there instead of climbing back into the traffic",
              (), "checked with FS_THR_ENABLE and FS_GCS_ENABLE"),
@@ -387,11 +390,13 @@ def check_safety(vehicle: str, values: Mapping[str, float], mission: Mission) ->
                    f"({f.refused}); the missions want {f.value:g} ({f.action})")
     if mission.metadata.get("failsafes") is not None:
         options = have("FS_OPTIONS")
-        for name, bit, what in (("FS_THR_ENABLE", FS_OPTIONS_CONTINUE_AUTO_RC, "RC"),
-                                ("FS_GCS_ENABLE", FS_OPTIONS_CONTINUE_AUTO_GCS, "GCS")):
+        for name, bit, what, where in (("FS_THR_ENABLE", FS_OPTIONS_CONTINUE_AUTO_RC, "RC", "Auto"),
+                                       ("FS_THR_ENABLE", FS_OPTIONS_CONTINUE_GUIDED_RC, "RC",
+                                        "Guided, as the time-keeping flies the held segments"),
+                                       ("FS_GCS_ENABLE", FS_OPTIONS_CONTINUE_AUTO_GCS, "GCS", "Auto")):
             v = values.get(name)
             if v is not None and v != 0.0 and options is not None and not int(options) & bit:
                 out.append(f"{vehicle}: {name} = {v:g} without FS_OPTIONS bit {bit.bit_length() - 1} (continue in "
-                           f"Auto; FS_OPTIONS = {options:g}): an {what} loss takes it out of its slot (RTL climbs "
+                           f"{where}; FS_OPTIONS = {options:g}): an {what} loss takes it out of its slot (RTL climbs "
                            "and flies home through the formation)")
     return out
