@@ -253,6 +253,37 @@ def fly(missions, abort_plan, fault: Fault, workdir: Path, speedup: float = 10.0
     return flight
 
 
+def _records(reader, name: str, columns, step: int = 1) -> list[tuple]:
+    """Every ``step``-th record of type ``name`` as tuples of ``columns`` (scaled, strings decoded),
+    unpacked straight from the log at the offsets pymavlink's index holds: SIM2 at 400 Hz read
+    through ``recv_match`` took 1.5 s a log, this 0.3 s."""
+    import struct
+
+    tid = reader.name_to_id.get(name)
+    if tid is None:
+        return []
+    fmt = reader.formats[tid]
+    unpack = struct.Struct(fmt.msg_struct).unpack_from
+    idx = [fmt.columns.index(c) for c in columns]
+    mults = [fmt.msg_mults[i] if fmt.msg_mults else None for i in idx]
+    out = []
+    size = struct.calcsize(fmt.msg_struct)
+    for off in reader.offsets[tid][::step]:
+        if off + 3 + size > len(reader.data_map):  # the last record of a log cut at the stop
+            break
+        row = unpack(reader.data_map, off + 3)
+        vals = []
+        for i, mult in zip(idx, mults):
+            v = row[i]
+            if isinstance(v, bytes):
+                v = v.rstrip(b"\0").decode("utf-8", "replace")
+            elif mult is not None:
+                v = v * mult
+            vals.append(v)
+        out.append(tuple(vals))
+    return out
+
+
 def read_truth(path: Path):
     """One SITL log: SIM2 truth (t boot s, NED m from home; decimated to TRUTH_HZ), home (lat, lon,
     alt), GPS - boot offset s, and the events: modes [(t, name)], MSTK [(t, cell, event, tau, err)],
@@ -260,42 +291,25 @@ def read_truth(path: Path):
     from pymavlink import DFReader
 
     r = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    t, ned, modes, mstk, msgs, errs = [], [], [], [], [], []
-    sim_first = home = None
-    gps_ms, gpa_ms = {}, {}
-    kinds = ["SIM2", "SIM", "MODE", "MSTK", "MSG", "ERR", "GPS", "GPA"]
-    while (m := r.recv_match(type=kinds)) is not None:
-        kind = m.get_type()
-        if kind == "SIM2":
-            t.append(m.TimeUS)
-            ned.append((m.PN, m.PE, m.PD))
-            if home is None and sim_first is not None:
-                home = (sim_first[0], sim_first[1], sim_first[2] + m.PD)
-        elif kind == "SIM":
-            if sim_first is None:
-                sim_first = (float(m.Lat), float(m.Lng), float(m.Alt))
-        elif kind == "GPS":
-            if int(m.Status) >= 3:
-                gps_ms[m.TimeUS] = (int(m.GWk), int(m.GMS))
-        elif kind == "GPA":
-            gpa_ms[m.TimeUS] = int(m.SMS)
-        elif kind == "MODE":
-            modes.append((m.TimeUS * 1e-6, COPTER_MODES.get(int(m.Mode), str(int(m.Mode)))))
-        elif kind == "MSTK":
-            mstk.append((m.TimeUS * 1e-6, int(m.Cell), MSTK_EVENTS.get(int(m.Ev), str(int(m.Ev))),
-                         float(m.Tau), float(m.Err)))
-        elif kind == "MSG":
-            msgs.append((m.TimeUS * 1e-6, m.Message))
-        elif kind == "ERR":
-            errs.append((m.TimeUS * 1e-6, int(m.Subsys), int(m.ECode)))
-    if not t or home is None:
+    sim2 = _records(r, "SIM2", ("TimeUS", "PN", "PE", "PD"), max(1, int(round(400.0 / TRUTH_HZ))))
+    sim = _records(r, "SIM", ("TimeUS", "Lat", "Lng", "Alt"))
+    if not sim2 or not sim:
         raise SystemExit(f"{path}: no SIM/SIM2 records")
-    offsets = [week * 604_800_000 + ms - gpa_ms[tu] for tu, (week, ms) in gps_ms.items() if tu in gpa_ms]
-    t = np.array(t) * 1e-6
+    # home: the first SIM record's position (the --home the instance started with) less SIM2's PD then
+    home = (float(sim[0][1]), float(sim[0][2]), float(sim[0][3]) + float(sim2[0][3]))
+    gps = {tu: (int(wk), int(ms)) for tu, st, wk, ms in _records(r, "GPS", ("TimeUS", "Status", "GWk", "GMS"))
+           if int(st) >= 3}
+    gpa = {tu: int(sms) for tu, sms in _records(r, "GPA", ("TimeUS", "SMS"))}
+    offsets = [week * 604_800_000 + ms - gpa[tu] for tu, (week, ms) in gps.items() if tu in gpa]
+    modes = [(tu * 1e-6, COPTER_MODES.get(int(m), str(int(m)))) for tu, m in _records(r, "MODE", ("TimeUS", "Mode"))]
+    mstk = [(tu * 1e-6, int(c), MSTK_EVENTS.get(int(e), str(int(e))), float(tau), float(err))
+            for tu, c, e, tau, err in _records(r, "MSTK", ("TimeUS", "Cell", "Ev", "Tau", "Err"))]
+    msgs = [(tu * 1e-6, text) for tu, text in _records(r, "MSG", ("TimeUS", "Message"))]
+    errs = [(tu * 1e-6, int(a), int(b)) for tu, a, b in _records(r, "ERR", ("TimeUS", "Subsys", "ECode"))]
+    a = np.array(sim2, dtype=float)
+    t = a[:, 0] * 1e-6
     keep = np.nonzero(np.concatenate([[True], np.diff(t) > 0]))[0]
-    step = max(1, int(round(400.0 / TRUTH_HZ)))
-    keep = keep[::step]
-    return dict(t=t[keep], ned=np.array(ned)[keep], home=home,
+    return dict(t=t[keep], ned=a[keep, 1:4], home=home,
                 gps_minus_boot_s=float(np.median(offsets)) * 1e-3 if offsets else None,
                 modes=modes, mstk=mstk, msgs=msgs, errs=errs)
 
