@@ -18,6 +18,10 @@ from paths import ROOT, SHIPPED_SCENARIO  # noqa: E402
 from mavstealth.model.errors import ScenarioError  # noqa: E402
 
 FLYABLE = ROOT / "missions" / "flyable-5km.toml"
+# measured (tests/bench/bench_sitl_flyable.py --uavs 3 --speedup 10, 2026-12-25, shared host): the flyable
+# scenario's uav-01..03 on ArduCopter SITL from take-off to landing, without the time-keeping, flew
+# 16.6-16.7 min against the planned 14.7 min (flight_time_s): the navigator's own lateness
+SITL_FLOWN_MIN, SITL_PLANNED_MIN = 16.6, 14.7
 
 
 def _scenario_text(vehicle_extra: str) -> str:
@@ -88,6 +92,20 @@ def test_flight_time_matches_the_built_in_sim(short_job):
     assert report.endurance.ok is False and "DOES NOT FIT" in report.endurance.text()
 
 
+def test_arducopter_lateness_counts_against_the_battery(short_job):
+    """ArduPilot missions carry the time-keeping's lateness budget on top of the planned flight; a
+    PX4 mission none."""
+    from mavstealth.missions.endurance import autopilot_late_s
+    from mavstealth.model.mission_item import Autopilot
+
+    _d, report, _scenario = short_job
+    for m in report.missions:
+        e = m.metadata["endurance"]
+        assert e["autopilot_late_s"] > 0 and e["flight_s"] == e["planned_flight_s"] + e["autopilot_late_s"]
+        assert autopilot_late_s(dataclasses.replace(m, autopilot=Autopilot.PX4)) == 0.0
+    assert report.endurance.late_s > 0 and "ArduCopter's lateness" in report.endurance.text()
+
+
 def test_upload_start_refused_before_any_datagram_naming_both_figures(cli, short_job, udp_socket):
     d, report, _scenario = short_job
     peer = udp_socket()
@@ -136,6 +154,8 @@ def test_flyable_scenario_plans_builds_and_checks(cli, tmp_path):
     assert check["passed"] and check["completed"] and check["min_separation_m"] >= 3.0
     summary = json.loads((out / "missions" / "index.json").read_text())["summary"]
     assert summary["endurance"]["ok"] is True and summary["endurance"]["flight_s"] < 0.8 * 25 * 60
+    flight, late = summary["endurance"]["flight_s"], summary["endurance"]["late_s"]
+    assert flight >= (flight - late) * SITL_FLOWN_MIN / SITL_PLANNED_MIN  # at least what SITL flew longer
     m = json.loads((out / "missions" / "uav-01.json").read_text())
     assert m["fence"] is not None and len(m["metadata"]["failsafes"]) == 7
     print(f"flyable-5km: run {time.monotonic() - t0:.1f} s, flight {summary['endurance']['flight_s'] / 60:.1f} min, "

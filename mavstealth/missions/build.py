@@ -66,7 +66,7 @@ from mavstealth.model.mission_item import Autopilot, HeldSegment, MavCmd, MavFra
 from mavstealth.model.plan import PdKind, Plan, PlanMode
 from mavstealth.model.scenario import Scenario
 from mavstealth.missions.autopilot_params import failsafe_table
-from mavstealth.missions.endurance import Endurance, fleet_endurance, flight_time_s
+from mavstealth.missions.endurance import Endurance, autopilot_late_s, fleet_endurance, flight_time_s
 from mavstealth.missions.fence import DEFAULT_BUFFER_M, fence_for_missions
 from mavstealth.missions.exposure import (ChangeExposure, Leg, balanced_configurations, change_exposure, estimate_peak,
                                           estimate_track, lifted_configurations)
@@ -452,7 +452,8 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
     missions = [dataclasses.replace(m, fence=fence, metadata={**m.metadata, "failsafes": table}) for m in missions]
     veh = scenario.vehicle
     missions = [dataclasses.replace(m, metadata={**m.metadata, "endurance": {
-        "flight_s": flight_time_s(m, veh), "endurance_s": veh.endurance_s, "usable_s": veh.usable_s,
+        "flight_s": flight_time_s(m, veh) + autopilot_late_s(m), "planned_flight_s": flight_time_s(m, veh),
+        "autopilot_late_s": autopilot_late_s(m), "endurance_s": veh.endurance_s, "usable_s": veh.usable_s,
         "reserve_fraction": veh.battery_reserve_fraction, "battery_capacity_mah": veh.battery_capacity_mah,
         "battery_voltage_v": veh.battery_voltage_v, "hover_power_w": veh.hover_power_w}}) for m in missions]
     ground_min = moves.spacing_m  # take-off and landing are vertical over pads this far apart

@@ -11,6 +11,15 @@ carry is the take-off before it and the landing after the last formation waypoin
   vertical limit, at most 1.5 m/s: ``LAND_SPEED_HIGH``) down to 10 m, then 0.5 m/s
   (``LAND_SPEED``), as ArduCopter and the built-in sim land.
 
+ArduCopter flies the missions longer than planned: its navigator slows down at every waypoint
+and brakes at the end of every formation change. On SITL (``tests/bench/bench_sitl_flyable.py``,
+the flyable scenario's uav-01..03 from take-off to landing, x10) they flew 16.6-16.7 min against
+14.7 planned (+13 %), without the time-keeping; with it every held segment is flown at the
+schedule's time, the planned one plus the fleet's lateness budget
+(:class:`~mavstealth.missions.timekeeping.NavigatorDelays`), 3.5 min (+24 %) at the last exit
+there. :func:`autopilot_late_s` is that budget for ArduPilot missions (the longer of the two), and
+:func:`fleet_endurance` counts it against the battery (``flight_s`` = planned + late).
+
 The battery: :attr:`~mavstealth.model.scenario.Vehicle.endurance_s` (the scenario's
 ``endurance_min``, or its battery's energy over the power drawn in flight), of which
 ``battery_reserve_fraction`` must be left at the landing. The flight is timed at the power
@@ -22,7 +31,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mavstealth.model.mission_item import MavCmd, Mission
+from mavstealth.model.mission_item import Autopilot, MavCmd, Mission
 from mavstealth.model.scenario import Vehicle, battery_endurance_s
 
 LAND_FINAL_ALT_M = 10.0
@@ -50,6 +59,22 @@ def flight_time_s(mission: Mission, vehicle: Vehicle) -> float:
     return climb_s + hold_s + float(arrival[-1]) + land_s
 
 
+def autopilot_late_s(mission: Mission) -> float:
+    """Seconds ``mission`` flies longer than planned on its autopilot (module docstring): for an
+    ArduPilot mission with held segments the time-keeping's lateness budget at the last exit, else 0."""
+    from mavstealth.missions.timekeeping import TimekeepingError, track_table
+
+    if mission.autopilot is not Autopilot.ARDUPILOT or not mission.segments:
+        return 0.0
+    try:
+        table = track_table(mission)
+    except TimekeepingError:
+        return 0.0
+    last = table.tracks[-1]
+    planned = next(s for s in mission.segments if s.cell == last.cell)
+    return max(0.0, float(last.t_exit_s - planned.t_exit_s))
+
+
 @dataclass(frozen=True)
 class Endurance:
     """The fleet's longest flight against the battery.
@@ -64,6 +89,7 @@ class Endurance:
     endurance_s: float | None
     usable_s: float | None
     reserve_fraction: float
+    late_s: float = 0.0  # of flight_s: the autopilot's lateness (autopilot_late_s)
 
     @property
     def ok(self) -> bool | None:
@@ -72,7 +98,8 @@ class Endurance:
 
     def text(self) -> str:
         """One line: the duration against the endurance."""
-        flight = f"mission {self.flight_s / 60:.1f} min from take-off to landing ({self.uav})"
+        late = f", {self.late_s / 60:.1f} min of it ArduCopter's lateness" if self.late_s > 0 else ""
+        flight = f"mission {self.flight_s / 60:.1f} min from take-off to landing ({self.uav}{late})"
         if self.usable_s is None:
             return flight + "; endurance not stated in the scenario ([vehicle] endurance_min or battery_*)"
         verdict = "fits" if self.ok else "DOES NOT FIT"
@@ -82,14 +109,15 @@ class Endurance:
 
     def to_dict(self) -> dict:
         return {"flight_s": self.flight_s, "uav": self.uav, "endurance_s": self.endurance_s,
-                "usable_s": self.usable_s, "reserve_fraction": self.reserve_fraction, "ok": self.ok}
+                "usable_s": self.usable_s, "reserve_fraction": self.reserve_fraction, "late_s": self.late_s,
+                "ok": self.ok}
 
 
 def fleet_endurance(missions, vehicle: Vehicle) -> Endurance:
     """The longest flight of ``missions`` against ``vehicle``'s battery."""
-    times = [(flight_time_s(m, vehicle), m.name) for m in missions]
-    flight, uav = max(times)
-    return Endurance(flight, uav, vehicle.endurance_s, vehicle.usable_s, vehicle.battery_reserve_fraction)
+    times = [(flight_time_s(m, vehicle) + autopilot_late_s(m), m.name, autopilot_late_s(m)) for m in missions]
+    flight, uav, late = max(times)
+    return Endurance(flight, uav, vehicle.endurance_s, vehicle.usable_s, vehicle.battery_reserve_fraction, late)
 
 
 def vehicle_usable_s(metadata_endurance: dict, batt_capacity_mah: float | None) -> tuple[float | None, str]:
