@@ -8,8 +8,9 @@ above uav-01) inside the held segment. The flights and the analysis are
 asserts on the dataflash truth that every pair still flying stays >= 3.0 m apart from the
 injection on (uav-02's pairs to the end of the flight, the other pair to the end of the held
 segment: after it the two fly the plan's formation change, the nominal flight), and what uav-02 did (its modes, its script's events, its height). One plan per
-module (~20 s), one flight per test (~30-55 s wall at x10: boot, clock alignment 5-30 s, upload,
-~130 s of vehicle time to the fault, 25-42 s after it). Skipped unless ``$MAVSTEALTH_ARDUCOPTER_SITL`` names
+module (~20 s), one flight per test (32-58 s wall at x10 at load average 8-9, 42-73 s at 12-14: boot 1 s,
+the shared clock's alignment 6-49 s, upload 3-4 s, ~130 s of vehicle time to the fault and 25-30 s
+after it, 15-21 s; the module 212-240 s). Skipped unless ``$MAVSTEALTH_ARDUCOPTER_SITL`` names
 the binary; every instance is stopped by its PID.
 """
 
