@@ -294,7 +294,9 @@ FAILSAFES = (
                      "7 Brake stops in the path of the vehicles behind"),
     Failsafe("battery critical", "BATT_FS_CRT_ACT", 1.0, "Land",
              "a vehicle at critical charge cannot finish: a controlled descent is less bad than a fall; no value "
-             "keeps it clear of the layers below, so the low-battery warning before it is where the abort starts",
+             "keeps it clear of the layers below, so the low-battery warning before it is where the abort starts; "
+             "it fires only with the pack's BATT_CRT_VOLT or BATT_CRT_MAH set (ArduCopter's default 0 for both "
+             "leaves it off: on SITL it never fired until BATT_CRT_VOLT was set)",
              (0.0, 1.0, 7.0), "2/3/6 RTL climb to RTL_ALT and fly home through the formation, 4 SmartRTL retraces "
                               "the formation's path, 5 Terminate falls through it"),
     Failsafe("fence", "FENCE_ACTION", 4.0, "Brake or Land",
