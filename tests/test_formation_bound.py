@@ -132,7 +132,7 @@ def test_the_planned_cells_report_the_bound():
     cm, th = o.cell_map, o.threat
     lam = s.swarm.wavelength_m
     synthesized = np.isin(cm.status, (CellStatus.SYNTHESIZED, CellStatus.REUSED))
-    path = o.searches["stealth"].path
+    path = o.searches["stealth"].flown_path
     checked = 0
     for c in path[synthesized[path]]:
         for r in np.flatnonzero(th.visible[c]):

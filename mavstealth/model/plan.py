@@ -34,6 +34,13 @@ class PdKind(enum.StrEnum):
     BASELINE = "baseline"  # the incoherent swarm
 
 
+class PathSource(enum.StrEnum):
+    """Which search's path a plan flies (``metrics.flown_path``)."""
+
+    COLONY = "colony"  # the ant colony's (the paper's planner)
+    OPTIMUM = "optimum"  # Dijkstra's exact optimum of eq. (15), where the colony missed it
+
+
 def _num(value: Any) -> float:
     """A figure read back from plan.json (``null`` was a non-finite float: nan)."""
     return math.nan if value is None else float(value)
@@ -156,7 +163,10 @@ class PlanMetrics(Mapping):
 
     ``max_pd`` / ``mean_pd`` / ``cumulative_pd`` are the path's figures in ``planned_with``;
     ``pd`` has them in every :class:`PdKind`, ``pd_per_radar`` per radar name. ``cost`` is the
-    colony's eq. (15) cost, ``optimum_cost`` Dijkstra's, ``aco_gap`` the fraction between.
+    colony's eq. (15) cost, ``optimum_cost`` Dijkstra's, ``aco_gap`` the fraction between;
+    ``flown_path`` says whose path the plan (its cells and every path figure) is, and
+    ``colony_length_km`` / ``colony_max_pd`` / ``optimum_length_km`` / ``optimum_max_pd`` give
+    both paths' length and max Pd (``planned_with``) whichever flies.
     ``other`` summarizes the other mode's plan (``plan.json``: ``"<other mode>_summary"``);
     ``seconds`` times the planner's stages, ``error_budget`` the positioning error the expected
     figures are taken under. :meth:`to_dict` is the ``plan.json`` object; the metrics also read
@@ -189,8 +199,17 @@ class PlanMetrics(Mapping):
     other: ModeSummary | None = None
     seconds: Mapping[str, float] | None = None
     error_budget: ErrorBudget | None = None  # None: a plan written before it was recorded
+    flown_path: PathSource = PathSource.COLONY  # a plan written before the choice: the colony's
+    colony_length_km: float | None = None  # None: a plan written before it was recorded
+    colony_max_pd: float | None = None
+
+    @property
+    def flown_cost(self) -> float:
+        """The eq. (15) cost of the path the plan flies."""
+        return self.optimum_cost if self.flown_path is PathSource.OPTIMUM else self.cost
 
     def __post_init__(self):
+        object.__setattr__(self, "flown_path", PathSource(self.flown_path))
         object.__setattr__(self, "mode", PlanMode(self.mode))
         object.__setattr__(self, "planned_with", PdKind(self.planned_with))
 
@@ -220,6 +239,9 @@ class PlanMetrics(Mapping):
             "aco_gap": self.aco_gap,
             "optimum_length_km": self.optimum_length_km,
             "optimum_max_pd": self.optimum_max_pd,
+            "flown_path": self.flown_path,
+            "colony_length_km": self.colony_length_km,
+            "colony_max_pd": self.colony_max_pd,
             "aco_seconds": self.aco_seconds,
             "dijkstra_seconds": self.dijkstra_seconds,
             "normalization": self.weights.to_dict(),
@@ -271,6 +293,9 @@ class PlanMetrics(Mapping):
             other=None if other is None else ModeSummary.from_dict(other),
             seconds=None if d.get("seconds") is None else {str(k): _num(v) for k, v in d["seconds"].items()},
             error_budget=None if d.get("error_budget") is None else ErrorBudget.from_dict(d["error_budget"]),
+            flown_path=PathSource(d.get("flown_path", PathSource.COLONY)),
+            colony_length_km=None if d.get("colony_length_km") is None else float(d["colony_length_km"]),
+            colony_max_pd=None if d.get("colony_max_pd") is None else float(d["colony_max_pd"]),
         )
 
     # The plan.json mapping, read-only (for consumers that take metrics as JSON-shaped data).

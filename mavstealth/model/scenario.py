@@ -41,6 +41,13 @@ class PlanRcs(enum.Enum):
     EXPECTED = "expected"  # its expected RCS under the tolerance and the waypoint encoding (default)
 
 
+class PathChoice(enum.Enum):
+    """Which of the two searches' paths a plan flies (both are always reported)."""
+
+    BEST = "best"  # the cheaper eq. (15) cost of the colony's and Dijkstra's (default)
+    COLONY = "colony"  # the ant colony's, as the paper does (reproduction)
+
+
 class FormationMethod(enum.Enum):
     LBFGS = "lbfgs"  # multistart L-BFGS-B with analytic gradient (default)
     GA = "ga"  # the paper's genetic algorithm (300 generations)
@@ -191,6 +198,7 @@ class Planner:
     pheromone_weight: float = 1.0
     heuristic_weight: float = 3.0
     seed: int = 1
+    path: PathChoice = PathChoice.BEST  # which search's path flies
 
 
 @dataclass(frozen=True)
@@ -509,6 +517,7 @@ def _planner(r: _Reader) -> dict[str, Any]:
         pheromone_weight=r.number("pheromone_weight", d.pheromone_weight, ge=0),
         heuristic_weight=r.number("heuristic_weight", d.heuristic_weight, ge=0),
         seed=r.integer("seed", d.seed, ge=0),
+        path=r.choice("path", PathChoice, d.path),
     )
     if unit is not None:
         r.data["length_unit_km"] = unit

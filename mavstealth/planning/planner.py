@@ -4,6 +4,9 @@
 ant colony settings: *stealth* (one synthesized formation per cell, cell Pd from its worst-case
 RCS toward each radar) and *baseline* (the incoherent swarm, the paper's "non-stealth"). Each
 run also solves the problem exactly with Dijkstra and reports the colony's optimality gap.
+The plan flies the cheaper of the two paths (the optimum whenever the colony misses it), or
+the colony's with ``planner.path = "colony"`` (the paper's planner, for reproduction); each plan
+says which (``metrics.flown_path``) and reports both paths' cost, length and max Pd.
 
 Everything a user can get wrong is checked by :func:`validate` before any synthesis starts.
 """
@@ -23,9 +26,9 @@ from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, Para
 from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.physics.formation import FormationSpec
 from mavstealth.planning.grid import GraphCost, Grid, cell_of_point, cells_along, grid_from_scenario
-from mavstealth.model.plan import (CostWeights, ErrorBudget, GridShape, PathPd, PdKind, Plan, PlanMetrics,
-                                   PlanMode, PlannedCell, RadarPd)
-from mavstealth.model.scenario import PlanRcs, Scenario
+from mavstealth.model.plan import (CostWeights, ErrorBudget, GridShape, PathPd, PathSource, PdKind, Plan,
+                                   PlanMetrics, PlanMode, PlannedCell, RadarPd)
+from mavstealth.model.scenario import PathChoice, PlanRcs, Scenario
 from mavstealth.physics.threat import ThreatMap, threat_map
 
 STEALTH = PlanMode.STEALTH
@@ -37,9 +40,14 @@ PAPER_STRAIGHT_LINE_KM = 282.8
 ProgressFn = Callable[[str, int, int], None]  # (stage, done, total)
 
 
+#: The colony's path counts as the optimum's equal within this relative eq. (15) cost: the two
+#: searches sum the same cell terms in different orders (a few ulps of the ~10-100 cost).
+SAME_COST_REL = 1e-12
+
+
 @dataclass(frozen=True)
 class Search:
-    """The colony's path, the exact optimum and the gap between their eq. (15) costs."""
+    """The colony's path, the exact optimum, the gap between their eq. (15) costs and which flies."""
 
     path: np.ndarray
     cost: float
@@ -48,11 +56,24 @@ class Search:
     history: np.ndarray
     aco_seconds: float
     dijkstra_seconds: float
+    flown: PathSource = PathSource.COLONY
 
     @property
     def gap(self) -> float:
         """``(C_aco - C_opt) / C_opt`` (>= 0)."""
         return self.cost / self.optimum_cost - 1.0
+
+    @property
+    def flown_path(self) -> np.ndarray:
+        """The node ids of the path the plan flies."""
+        return self.optimum_path if self.flown is PathSource.OPTIMUM else self.path
+
+    def choose(self, choice: PathChoice) -> "Search":
+        """``BEST``: the optimum's path when the colony's costs more (by more than
+        :data:`SAME_COST_REL`), else the colony's; ``COLONY``: always the colony's."""
+        missed = self.cost > self.optimum_cost * (1.0 + SAME_COST_REL)
+        flown = PathSource.OPTIMUM if choice is PathChoice.BEST and missed else PathSource.COLONY
+        return replace(self, flown=flown)
 
 
 @dataclass(frozen=True)
@@ -177,7 +198,7 @@ def plan_scenario(
         graph = cost_graph(scenario, grid, cmap.combined(which))
         searches[mode] = search(graph, colony, seed,
                                 (lambda i, c, m=mode: progress(f"colony {m}", i + 1, colony.iterations))
-                                if progress else None)
+                                if progress else None).choose(scenario.planner.path)
     t_search = time.perf_counter()
     spec = FormationSpec.from_swarm(scenario.swarm)
     default = cellcost.default_formation(spec, scenario.formation.seed)
@@ -240,8 +261,8 @@ class _PathFigures:
 
 def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanMode, planned_with: PdKind,
                default_offsets: np.ndarray) -> Plan:
-    """The :class:`Plan` of one mode along the colony's path, with its metrics."""
-    path = found.path
+    """The :class:`Plan` of one mode along the path it flies (``found.flown_path``), with its metrics."""
+    path = found.flown_path
     if mode == STEALTH:
         fig = _stealth_path_figures(cmap, path)
     else:
@@ -361,7 +382,7 @@ def _plan_metrics(scenario, grid, cmap: CellMap, found: Search, mode: PlanMode, 
                   fig: _PathFigures, pd_b: np.ndarray, planned: np.ndarray, cells: list[PlannedCell],
                   los: float) -> PlanMetrics:
     """The path's :class:`PlanMetrics`; ``los`` is the planning LOS std (m)."""
-    path = found.path
+    path = found.flown_path
     sw = scenario.swarm
     names = [r.name for r in scenario.radars]
     cell_pd = {k: detection.combine(v, axis=1)
@@ -389,6 +410,9 @@ def _plan_metrics(scenario, grid, cmap: CellMap, found: Search, mode: PlanMode, 
         aco_gap=found.gap,
         optimum_length_km=grid.path_length_km(found.optimum_path),
         optimum_max_pd=float(cmap.combined(planned_with)[found.optimum_path].max()),
+        flown_path=found.flown,
+        colony_length_km=grid.path_length_km(found.path),
+        colony_max_pd=float(cmap.combined(planned_with)[found.path].max()),
         aco_seconds=found.aco_seconds,
         dijkstra_seconds=found.dijkstra_seconds,
         weights=CostWeights(scenario.planner.alpha, scenario.planner.beta, scenario.length_unit_km),

@@ -44,7 +44,8 @@ PAPER_TABLE2 = {
 }
 PAPER_STRAIGHT_LINE_KM = 282.8
 
-METRIC_KEYS = ("length_km", "max_pd", "mean_pd", "cumulative_pd", "cells", "aco_gap")
+#: Per mode: the flown path's figures, then the colony's and the optimum's eq. (15) cost and the gap.
+METRIC_KEYS = ("length_km", "max_pd", "mean_pd", "cumulative_pd", "cells", "cost", "optimum_cost", "aco_gap")
 
 
 def random_layouts(scenario: Scenario, count: int, rng: np.random.Generator,
@@ -191,6 +192,7 @@ def _mode_row(task: StudyTask, plan: Plan, mode: str, change: tuple[float, float
                tx_power_w=sc.radars[0].tx_power_w, detection_model=sc.detection.model.value)
     row.update({k: float(getattr(m, k)) if k != "cells" else int(m.cells) for k in METRIC_KEYS})
     row["optimum_length_km"] = float(m.optimum_length_km)
+    row["flown_path"] = str(m.flown_path)
     for kind in PD_KINDS:
         p = m.pd.get(kind)
         for fig in ("max_pd", "mean_pd", "cumulative_pd"):
@@ -260,7 +262,7 @@ class StudyRow:
 
 def _study_row(task: StudyTask, result: TaskResult) -> StudyRow:
     def pick(row: dict[str, Any]) -> dict[str, Any]:
-        return {k: row[k] for k in METRIC_KEYS} | {"pd": {kind: {f: row[f"{f}_{kind}"] for f in
+        return {k: row[k] for k in METRIC_KEYS} | {"flown_path": row["flown_path"]} | {"pd": {kind: {f: row[f"{f}_{kind}"] for f in
                                                                  ("max_pd", "mean_pd", "cumulative_pd")}
                                                           for kind in PD_KINDS}}
 
@@ -316,6 +318,10 @@ class Study:
         return {mode: {k: float(np.median([getattr(r, mode)[k] for r in layouts])) for k in METRIC_KEYS}
                 for mode in MODES}
 
+    def optimum_flown_counts(self) -> dict[str, int]:
+        """Per mode, in how many random layouts the plan flies the optimum (the colony missed it)."""
+        return {mode: sum(getattr(r, mode)["flown_path"] == "optimum" for r in self.layouts) for mode in MODES}
+
     def direction_counts(self) -> dict[str, int]:
         """In how many layouts stealth was shorter, and had the lower max Pd."""
         layouts = self.layouts
@@ -336,6 +342,7 @@ class Study:
             "table2_median": self.table2_medians(),
             "paper_table2": PAPER_TABLE2,
             "direction": self.direction_counts() if self.layouts else {},
+            "optimum_flown": self.optimum_flown_counts() if self.layouts else {},
             "seed": self.seed,
             "seconds": self.seconds,
             "failed": [{"task": r.task_id, "error": r.error} for r in self.failures()],
@@ -437,7 +444,9 @@ def point_summary(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     "freq_hz": rs[0]["freq_hz"], "tolerance_m": rs[0]["tolerance_m"],
                     "mean_length_km": float(np.mean([r["length_km"] for r in rs])),
                     "max_pd_q1": q1, "max_pd_median": med, "max_pd_q3": q3,
-                    "range_ratio_median": _quartiles(r["range_ratio"] for r in rs)[1]})
+                    "range_ratio_median": _quartiles(r["range_ratio"] for r in rs)[1],
+                    "aco_gap_median": _quartiles(r["aco_gap"] for r in rs)[1],
+                    "optimum_flown": sum(r.get("flown_path") == "optimum" for r in rs)})
     return out
 
 

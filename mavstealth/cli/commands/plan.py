@@ -108,8 +108,16 @@ def summary_table(outcome) -> Table:
     t.add_row("eq. (15) cost: colony / Dijkstra", f"{s.cost:.4f} / {s.optimum_cost:.4f}",
               f"{b.cost:.4f} / {b.optimum_cost:.4f}", "", "")
     t.add_row("colony gap vs optimum", f"{100 * s.aco_gap:.3f} %", f"{100 * b.aco_gap:.3f} %", "", "")
+    t.add_row("path flown (planner.path)", _flown(s), _flown(b), "colony", "colony")
     t.add_row("worst peak |AF|^2/N on path (dB)", f"{s.worst_peak_suppression_db:+.1f}", "", "", "")
     return t
+
+
+def _flown(m) -> str:
+    """Whose path a plan flies, and the other path's length and max Pd when they differ."""
+    if m.flown_path == "optimum":
+        return f"optimum (colony's {m.colony_length_km:.1f} km, max Pd {m.colony_max_pd:.4f})"
+    return "colony (= optimum)" if m.aco_gap <= 1e-12 else "colony (planner.path)"
 
 
 def _mm(x: float) -> str:

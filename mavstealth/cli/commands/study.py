@@ -82,15 +82,19 @@ def table1(study) -> Table:
     from mavstealth.planning.study import PAPER_TABLE1
 
     t = Table(title="Table 1: trajectory planning results (scenario layout)")
-    for col in ("", "length (km)", "max Pd", "mean Pd", "cumulative Pd", "cells", "ACO gap"):
-        t.add_column(col, justify="left" if not col else "right")
+    for col in ("", "flies", "length (km)", "max Pd", "mean Pd", "cumulative Pd", "cells", "colony cost",
+                "optimum cost", "ACO gap"):
+        t.add_column(col, justify="left" if col in ("", "flies") else "right")
     for mode, label in (("stealth", "cooperative stealth"), ("baseline", "non-stealth")):
         m = getattr(study.table1, mode)
-        t.add_row(label, f"{m['length_km']:.1f}", _pd(m["max_pd"]), _pd(m["mean_pd"]), _pd(m["cumulative_pd"]),
-                  str(m["cells"]), f"{100 * m['aco_gap']:.2f} %")
+        t.add_row(label, m["flown_path"], f"{m['length_km']:.1f}", _pd(m["max_pd"]), _pd(m["mean_pd"]),
+                  _pd(m["cumulative_pd"]), str(m["cells"]), f"{m['cost']:.4f}", f"{m['optimum_cost']:.4f}",
+                  f"{100 * m['aco_gap']:.2f} %")
         p = PAPER_TABLE1[mode]
-        t.add_row(f"  paper {label}", f"{p['length_km']}", f"{p['max_pd']}", f"{p['mean_pd']}", "", "", "",
-                  style="dim")
+        t.add_row(f"  paper {label}", "colony", f"{p['length_km']}", f"{p['max_pd']}", f"{p['mean_pd']}", "", "", "",
+                  "", "", style="dim")
+    t.caption = ("flies: whose path the figures are (the cheaper eq. (15) cost of the colony's and the exact "
+                 "optimum's by default; planner.path = \"colony\": the colony's, as the paper)")
     return t
 
 
@@ -99,14 +103,20 @@ def table2(study) -> Table:
 
     means, medians = study.table2_means(), study.table2_medians()
     t = Table(title=f"Table 2: statistics over {len(study.layouts)} random layouts (seed {study.seed})")
-    for col in ("", "mean length (km)", "mean max Pd", "median max Pd", "mean Pd", "mean ACO gap"):
+    flown = study.optimum_flown_counts()
+    n = len(study.layouts)
+    for col in ("", "mean length (km)", "mean max Pd", "median max Pd", "mean Pd", "mean colony cost",
+                "mean optimum cost", "mean ACO gap", "optimum flown"):
         t.add_column(col, justify="left" if not col else "right")
     for mode, label in (("stealth", "cooperative stealth"), ("baseline", "non-stealth")):
         m, md = means[mode], medians[mode]
         t.add_row(label, f"{m['length_km']:.1f}", _pd(m["max_pd"]), _pd(md["max_pd"]), _pd(m["mean_pd"]),
-                  f"{100 * m['aco_gap']:.2f} %")
+                  f"{m['cost']:.4f}", f"{m['optimum_cost']:.4f}", f"{100 * m['aco_gap']:.2f} %",
+                  f"{flown[mode]}/{n}")
         p = PAPER_TABLE2[mode]
-        t.add_row(f"  paper {label}", f"{p['length_km']}", f"{p['max_pd']}", "", "", "", style="dim")
+        t.add_row(f"  paper {label}", f"{p['length_km']}", f"{p['max_pd']}", "", "", "", "", "", "", style="dim")
+    t.caption = ("length and Pd: of the path each layout's plan flies; optimum flown: layouts where the colony "
+                 "missed the exact optimum and the plan flies the optimum (planner.path = \"best\")")
     return t
 
 
@@ -118,7 +128,8 @@ def sweep_table(rows) -> Table:
     t = Table(title="Study: max Pd over the layouts per point (median \\[q1, q3]); range: detection range of "
                     "the stealth path's worst expected RCS / the incoherent swarm's (median)")
     t.add_column("point", overflow="fold", min_width=18)
-    for col in ("layouts", "stealth max Pd", "baseline max Pd", "stealth km", "baseline km", "range"):
+    for col in ("layouts", "stealth max Pd", "baseline max Pd", "stealth km", "baseline km", "range",
+                "ACO gap s/b", "optimum flown s/b"):
         t.add_column(col, justify="right")
     by_point: dict[int, dict[str, dict]] = {}
     for s in summary:
@@ -131,7 +142,9 @@ def sweep_table(rows) -> Table:
                   f"{_pd(st['max_pd_median'])} \\[{_pd(st['max_pd_q1'])}, {_pd(st['max_pd_q3'])}]",
                   f"{_pd(bl['max_pd_median'])} \\[{_pd(bl['max_pd_q1'])}, {_pd(bl['max_pd_q3'])}]",
                   f"{st['mean_length_km']:.1f}", f"{bl['mean_length_km']:.1f}",
-                  "" if st["range_ratio_median"] != st["range_ratio_median"] else f"{st['range_ratio_median']:.2f}")
+                  "" if st["range_ratio_median"] != st["range_ratio_median"] else f"{st['range_ratio_median']:.2f}",
+                  f"{100 * st['aco_gap_median']:.2f}/{100 * bl['aco_gap_median']:.2f} %",
+                  f"{st['optimum_flown']}/{bl['optimum_flown']}")
     return t
 
 
