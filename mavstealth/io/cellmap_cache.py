@@ -26,7 +26,9 @@ from mavstealth.planning.cost_map import MapInputs
 
 #: 2: the figures of a map are measured on grids at each formation's own extent, on float32
 #: phases (mavstealth.physics.formation.sector_bounds): maps of version 1 are recomputed.
-CACHE_FORMAT_VERSION = 2
+#: 3: the lazy pruning searches the map with the incoherent fallback (issue 21), so a map decides
+#: other cells to synthesize: maps of version 2 are recomputed.
+CACHE_FORMAT_VERSION = 3
 
 
 def default_cache_dir() -> Path:

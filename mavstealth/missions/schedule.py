@@ -372,7 +372,7 @@ def _cell(cell: PlannedCell, c: Candidate, scenario: Scenario, kind: PdKind) -> 
     left = math.sqrt(max(req_los * req_los - enc * enc, 0.0))
     flight_tol = math.inf if math.isinf(f.required_tolerance_m) else float(scattering.tolerance_from_los_std(left))
     return replace(
-        cell, offsets_m=c.offsets_m, phase_bits=c.phase_bits,
+        cell, offsets_m=c.offsets_m, phase_bits=c.phase_bits, fallback="",  # a formation of its own again
         pd_stealth=float(detection.combine(f.pd_ideal)), pd_stealth_expected=float(detection.combine(f.pd_expected)),
         pd_per_radar=tuple(float(x) for x in (f.pd_expected if kind is PdKind.EXPECTED else f.pd_ideal)),
         suppression_db=worst_mean, expected_suppression_db=expected_db(worst_mean),

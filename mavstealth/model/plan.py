@@ -349,6 +349,9 @@ class PlannedCell:
     margin_el_deg: float = math.nan  # threat sector padding, elevation (nan: not recorded)
     peak_db_per_radar: tuple[float, ...] = ()  # ideal, one per scenario radar (nan: unseen; (): not recorded)
     expected_peak_db_per_radar: tuple[float, ...] = ()  # the same under the total positioning error
+    # Why the cell flies as the incoherent swarm (the formation it replaced is seen more, issue 21);
+    # "": it flies its formation.
+    fallback: str = ""
 
     def __post_init__(self):
         offsets = np.array(self.offsets_m, dtype=float)
@@ -515,7 +518,7 @@ def _cell_to_dict(c: PlannedCell) -> dict[str, Any]:
         if not math.isnan(v)}) | {  # not recorded: left out
         k: [_json_num(x) for x in v] for k, v in (("peak_db_per_radar", c.peak_db_per_radar),
                                                  ("expected_peak_db_per_radar", c.expected_peak_db_per_radar))
-        if v}  # per radar, null: unseen; not recorded: left out
+        if v} | ({"fallback": c.fallback} if c.fallback else {})  # per radar, null: unseen; not recorded: left out
 
 
 def _json_num(x: float) -> float | None:
@@ -554,6 +557,7 @@ def _cell_from_dict(d: dict[str, Any]) -> PlannedCell:
         margin_el_deg=_num(d.get("margin_el_deg")),
         peak_db_per_radar=tuple(_num(x) for x in d.get("peak_db_per_radar", ())),
         expected_peak_db_per_radar=tuple(_num(x) for x in d.get("expected_peak_db_per_radar", ())),
+        fallback=str(d.get("fallback", "")),
     )
 
 

@@ -18,6 +18,16 @@ waypoint encoding (:func:`planning_los_std_m`) together; both figures are always
 Baseline (the paper's "non-stealth"): every UAV a constant RCS, the swarm incoherent,
 ``sigma = N sigma_e``, seen at the cell's closest range.
 
+Formations that hurt (issue 21): where no formation the map has for a cell (synthesized or
+default) is seen less than the incoherent swarm there (its planned Pd above the incoherent
+swarm's by more than :data:`FALLBACK_MIN_PD_EXCESS`; wide threat sectors close to a radar, where
+a formation's worst direction over the sector is +4..+8 dB over ``N sigma_e``), the cell falls
+back to the incoherent swarm: it flies as the baseline swarm does (the default formation, no
+phase bits) and is costed as the baseline is (``N sigma_e``), status
+:attr:`CellStatus.INCOHERENT_BETTER`; ``fallback_peak_db`` / ``fallback_pd`` keep the figures of
+the formation it replaced (the plan says where and why). The lazy pruning searches the map with
+the fallback applied, so it stays exact.
+
 Work avoided, in this order:
 
 * blocked cells (radar sites) and cells no radar sees (beyond ``planner.threat_range_km``)
@@ -55,7 +65,7 @@ from mavstealth.physics import detection, formation, geodesy, scattering
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
 from mavstealth.planning.grid import Grid
 from mavstealth.model.plan import PdKind
-from mavstealth.model.scenario import FormationConfig, Scenario
+from mavstealth.model.scenario import FormationConfig, PlanRcs, Scenario
 from mavstealth.physics.threat import ThreatMap
 
 
@@ -70,6 +80,13 @@ class CellStatus(enum.IntEnum):
     REUSED = 5  # same quantized sectors as an earlier cell: its formation
     PRUNED = 6  # cannot lie on an optimal path whatever its formation: default formation
     DEFAULT_BETTER = 7  # synthesized, but the default formation has the lower Pd there
+    INCOHERENT_BETTER = 8  # every formation is seen more than the incoherent swarm: flies as it does
+    #                       (pruned cells that fall back keep PRUNED; CellMap.fallback_pd marks them all)
+
+
+#: A cell falls back to the incoherent swarm when its formation's planned Pd exceeds the
+#: incoherent swarm's by more than this (absolute; below it both are negligible).
+FALLBACK_MIN_PD_EXCESS = 1e-4
 
 
 @dataclass(frozen=True)
@@ -122,6 +139,8 @@ class CellMap:
     pd_ideal: np.ndarray
     pd_expected: np.ndarray
     pd_baseline: np.ndarray
+    fallback_peak_db: np.ndarray  # (C, R) the replaced formation's peak_rel_db where INCOHERENT_BETTER, else nan
+    fallback_pd: np.ndarray  # (C,) the replaced formation's combined planned Pd there, else nan
     seconds: float  # wall time spent building the map (synthesis + evaluation)
     synthesis_seconds: float  # seconds inside formation.search_formation() summed over cells
     from_cache: bool
@@ -590,15 +609,36 @@ def _cell_map(scenario: Scenario, threat: ThreatMap, cached: Mapping[str, np.nda
         cached[k] for k in ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean",
                             "required_tolerance", "synthesis_seconds")
     )
-    synthesized_radars = relevant & np.isin(status, (CellStatus.SYNTHESIZED, CellStatus.REUSED))[:, None]
     pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
     for pd in (pd_i, pd_e, base):
         pd[blocked] = 1.0
+    # formations that hurt: the incoherent swarm where every formation is seen more (module docstring)
+    which = PdKind.EXPECTED if scenario.detection.plan_rcs is PlanRcs.EXPECTED else PdKind.IDEAL
+    formation_pd = detection.combine(pd_e if which is PdKind.EXPECTED else pd_i, axis=1)
+    fall = hurts(formation_pd, detection.combine(base, axis=1)) & ~blocked
+    fallback_peak_db = np.full_like(peak_db, np.nan)
+    fallback_pd = np.full(len(status), np.nan)
+    if fall.any():
+        fallback_peak_db[fall] = peak_db[fall]
+        fallback_pd[fall] = formation_pd[fall]
+        offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol = (
+            a.copy() for a in (offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol))
+        offsets[fall] = default_formation(FormationSpec.from_swarm(scenario.swarm), scenario.formation.seed)
+        bits[fall] = 0
+        seen = fall[:, None] & threat.visible
+        peak_db[seen] = mean_db[seen] = 0.0  # |AF|^2/N = 1: the incoherent swarm
+        sector_mean[fall] = expected_mean[fall] = 0.0
+        req_tol[fall] = np.inf
+        pd_i[fall] = pd_e[fall] = base[fall]
+        # (a pruned cell keeps its status: it was never synthesized, and lies on no optimal path)
+        status[fall & (status != CellStatus.PRUNED)] = CellStatus.INCOHERENT_BETTER
+    synthesized_radars = relevant & np.isin(status, (CellStatus.SYNTHESIZED, CellStatus.REUSED))[:, None]
     return CellMap(
         offsets_m=offsets, phase_bits=bits, status=status, visible=threat.visible,
         synthesized_radars=synthesized_radars, peak_rel_db=peak_db, mean_rel_db=mean_db,
         sector_mean_rel_db=sector_mean, expected_sector_mean_rel_db=expected_mean,
         required_tolerance_m=req_tol, pd_ideal=pd_i, pd_expected=pd_e, pd_baseline=base,
+        fallback_peak_db=fallback_peak_db, fallback_pd=fallback_pd,
         seconds=time.perf_counter() - t0, synthesis_seconds=float(np.nansum(synth_s)),
         from_cache=from_cache, cache_key=cache_key,
     )
@@ -612,6 +652,8 @@ def _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sector
     default_out = runner.run({c: _CellJob(c, (), ev) for c, ev in eval_sectors.items()})
     arrays = _assemble(default_out, threat.visible, n_cells, n_radars, spec, default)
     default_pd = _planned_pd(scenario, threat, arrays["peak_db"], pruning.which if pruning else PdKind.IDEAL)
+    incoherent_pd = detection.combine(baseline_pd(scenario, threat), axis=1)
+    incoherent_pd[blocked] = 1.0
     synthesized: dict[int, _CellOut] = {}
 
     def synthesize(cells) -> None:
@@ -639,7 +681,7 @@ def _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sector
         unknown_mask[list(candidates)] = True
         nbr, _ = grid.neighbours()
         for _ in range(settings.lazy_rounds):
-            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd, incoherent_pd)
             unknown_mask[list(synthesized)] = False
             lb = np.where(unknown_mask, 0.0, current["pd_planned"])
             lb[blocked] = 1.0
@@ -655,7 +697,7 @@ def _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sector
             synthesize(candidates & batch)
         else:
             # Out of rounds: the corridor bound finishes the job (still exact).
-            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd)
+            current = _merge(arrays, synthesized, threat, scenario, pruning.which, default_pd, incoherent_pd)
             unknown_mask[list(synthesized)] = False
             lb = np.where(unknown_mask, 0.0, current["pd_planned"])
             lb[blocked] = 1.0
@@ -702,8 +744,11 @@ class _Rows:
     el_max_rad: np.ndarray
 
 
-def _merge(default_arrays, synthesized: dict[int, "_CellOut"], threat, scenario, which, default_pd):
-    """The default map with each synthesized cell's formation where it has the lower planned Pd."""
+def _merge(default_arrays, synthesized: dict[int, "_CellOut"], threat, scenario, which, default_pd,
+           incoherent_pd: np.ndarray | None = None):
+    """The default map with each synthesized cell's formation where it has the lower planned Pd;
+    ``pd_planned`` is the lower of that and ``incoherent_pd`` (the fallback, see the module
+    docstring) when given."""
     out = {k: v.copy() for k, v in default_arrays.items()}
     n_cells = threat.shape[0]
     out["chose_default"] = np.zeros(n_cells, dtype=bool)
@@ -719,7 +764,15 @@ def _merge(default_arrays, synthesized: dict[int, "_CellOut"], threat, scenario,
         out["synthesis_seconds"][cells] = cand["synthesis_seconds"][cells]
         out["chose_default"][cells[~take]] = True
     out["pd_planned"] = _planned_pd(scenario, threat, out["peak_db"], which)
+    if incoherent_pd is not None:
+        out["pd_planned"] = np.where(hurts(out["pd_planned"], incoherent_pd), incoherent_pd, out["pd_planned"])
     return out
+
+
+def hurts(formation_pd: np.ndarray, incoherent_pd: np.ndarray) -> np.ndarray:
+    """Where a formation's combined Pd exceeds the incoherent swarm's by more than
+    :data:`FALLBACK_MIN_PD_EXCESS` (the cells that fall back to the incoherent swarm)."""
+    return np.asarray(formation_pd) > np.asarray(incoherent_pd) + FALLBACK_MIN_PD_EXCESS
 
 
 def _corridor(grid: Grid, pruning: Pruning, pd_now: np.ndarray, pd_lower: np.ndarray) -> set[int]:

@@ -270,7 +270,8 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
     pd_b = cmap.pd_baseline[path]
     planned = {"ideal": fig.pd_ideal, "expected": fig.pd_expected, "baseline": pd_b}[planned_with]
     los = float(cellcost.planning_los_std_m(scenario))
-    cells = _planned_cells(scenario, grid, threat, path, fig, pd_b, planned, los)
+    cells = _planned_cells(scenario, grid, threat, path, fig, pd_b, planned, los,
+                           cmap if mode == STEALTH else None, planned_with)
     metrics = _plan_metrics(scenario, grid, cmap, found, mode, planned_with, fig, pd_b, planned, cells, los)
     return Plan(
         scenario_name=scenario.name,
@@ -321,8 +322,10 @@ def _baseline_path_figures(scenario, threat, cmap: CellMap, path, default_offset
 
 
 def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.ndarray, planned: np.ndarray,
-                   los: float) -> list[PlannedCell]:
-    """One :class:`PlannedCell` per cell of the path; ``los`` is the planning LOS std (m)."""
+                   los: float, cmap: CellMap | None = None, planned_with: PdKind = PdKind.EXPECTED
+                   ) -> list[PlannedCell]:
+    """One :class:`PlannedCell` per cell of the path; ``los`` is the planning LOS std (m); ``cmap``
+    (the stealth plan's) says which cells fall back to the incoherent swarm, and why."""
     centers = grid.centers_km()
     sw = scenario.swarm
     flight_tol = cellcost.flight_tolerance_m(fig.required_tolerance_m, scenario)
@@ -358,8 +361,21 @@ def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.nda
             margin_el_deg=float(margin_el_deg[node]),
             peak_db_per_radar=tuple(float(x) for x in peak_i[j]),
             expected_peak_db_per_radar=tuple(float(x) for x in peak_e[j]),
+            fallback=fallback_reason(scenario, cmap, int(node), str(planned_with)) if cmap is not None else "",
         ))
     return cells
+
+
+def fallback_reason(scenario, cmap: CellMap, node: int, planned_kind: str) -> str:
+    """Why cell ``node`` flies as the incoherent swarm ("" when it flies its formation): the radar
+    toward which the replaced formation's worst |AF|^2/N was highest, by how much, and both Pd."""
+    if not np.isfinite(cmap.fallback_pd[node]):
+        return ""
+    peak = cmap.fallback_peak_db[node]
+    r = int(np.nanargmax(np.where(np.isfinite(peak), peak, -np.inf)))
+    return (f"the formation is seen {peak[r]:+.1f} dB over the incoherent swarm toward "
+            f"{scenario.radars[r].name} (Pd {cmap.fallback_pd[node]:.3g} {planned_kind} against "
+            f"{float(detection.combine(cmap.pd_baseline[node])):.3g} incoherent): flies as the incoherent swarm")
 
 
 def radar_peak_db(scenario, threat, path, peak_rel_db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
