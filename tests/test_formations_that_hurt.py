@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mavstealth.cli.commands.plan import fallback_text
+from mavstealth.model.figures import fallback_text
 from mavstealth.io.scenario_file import parse_scenario_toml
 from mavstealth.planning import cost_map
 from mavstealth.planning.cost_map import FALLBACK_MIN_PD_EXCESS, CellStatus

@@ -130,3 +130,15 @@ def figures_text(plan: Plan | NamedFigures) -> str:
         parts.append(f"baseline max {_pd(f.baseline_max_pd)} (the baseline plan's own path; the incoherent swarm on "
                      f"this path {_pd(f.incoherent_max_pd)})")
     return head + "; ".join(parts)
+
+
+def fallback_text(plan: Plan) -> str:
+    """Where and why the plan's cells fly as the incoherent swarm (issue 21: formations that hurt);
+    "" when every cell flies its formation."""
+    cells = [(k, c) for k, c in enumerate(plan.cells) if c.fallback]
+    if not cells:
+        return ""
+    lines = [f"formations that hurt: {len(cells)} of {len(plan.cells)} cells fly as the incoherent swarm "
+             "(the baseline's formation, costed as the baseline), where every formation of the map is seen more:"]
+    lines += [f"  cell {k} ({c.ix}, {c.iy}): {c.fallback}" for k, c in cells]
+    return "\n".join(lines)

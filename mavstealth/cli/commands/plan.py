@@ -192,21 +192,11 @@ def error_budget_text(outcome) -> str:
     return text
 
 
-def fallback_text(plan) -> str:
-    """Where and why the plan's cells fly as the incoherent swarm (issue 21: formations that hurt);
-    "" when every cell flies its formation."""
-    cells = [(k, c) for k, c in enumerate(plan.cells) if c.fallback]
-    if not cells:
-        return ""
-    lines = [f"formations that hurt: {len(cells)} of {len(plan.cells)} cells fly as the incoherent swarm "
-             "(the baseline's formation, costed as the baseline), where every formation of the map is seen more:"]
-    lines += [f"  cell {k} ({c.ix}, {c.iy}): {c.fallback}" for k, c in cells]
-    return "\n".join(lines)
-
-
 def print_summary(console: Console, outcome, files: dict[str, Path]) -> None:
     console.print(summary_table(outcome))
     console.print(cell_table(outcome))
+    from mavstealth.model.figures import fallback_text
+
     if text := fallback_text(outcome.stealth):
         console.print(text, markup=False, highlight=False)
     console.print(margin_text(outcome))

@@ -245,7 +245,7 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
         from mavstealth.model.figures import figures_text
 
         console.print(figures_text(outcome.plan))
-        from mavstealth.cli.commands.plan import fallback_text
+        from mavstealth.model.figures import fallback_text
 
         if text := fallback_text(outcome.plan):  # formations that hurt: where and why (issue 21)
             console.print(text, markup=False, highlight=False)
