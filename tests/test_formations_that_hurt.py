@@ -1,5 +1,5 @@
 """Formations that hurt (issue 21 part 3): where every formation the map has for a cell is seen
-more than the incoherent swarm, the cell falls back to the incoherent swarm, and the plan says
+more than the incoherent swarm, the cell is costed as the incoherent swarm, and the plan says
 where and why.
 
 Generated cases: the small 40 km scenario of test_planner at 1 GHz and at 3 GHz (radars close to
@@ -14,7 +14,6 @@ from scipy import stats
 
 from mavstealth.model.figures import fallback_text
 from mavstealth.io.scenario_file import parse_scenario_toml
-from mavstealth.planning import cost_map
 from mavstealth.planning.cost_map import FALLBACK_MIN_PD_EXCESS, CellStatus
 from mavstealth.planning.dijkstra import shortest_path
 from mavstealth.planning.planner import cost_graph, plan_scenario
@@ -47,10 +46,8 @@ def test_no_cell_is_costed_above_the_incoherent_swarm(case):
     assert not np.any(cm.status[~fell] == CellStatus.INCOHERENT_BETTER)
     # ... and now no cell of the map is costed above the incoherent swarm by more than it
     assert np.all(planned <= incoherent + FALLBACK_MIN_PD_EXCESS)
-    # the fallback cells fly the baseline's formation with no phase bits, and need no precision
-    default = cost_map.default_formation(cost_map.FormationSpec.from_swarm(s.swarm), s.formation.seed)
-    assert np.array_equal(cm.offsets_m[fell], np.broadcast_to(default, cm.offsets_m[fell].shape))
-    assert not cm.phase_bits[fell].any() and np.all(np.isinf(cm.required_tolerance_m[fell]))
+    # the fallback cells keep their formation and its figures (no fixed layout flies the incoherent figure)
+    assert np.array_equal(cm.fallback_peak_db[fell], cm.peak_rel_db[fell], equal_nan=True)
     # Pd of N sigma_e at the closest range: eq. (6) and Marcum's Q1 (one pulse, non-fluctuating),
     # written out here: SNR = P G^2 lambda^2 sigma / ((4 pi)^3 k T B F L R^4), Pd = Q1(sqrt(2 SNR), sqrt(-2 ln Pfa))
     sw = s.swarm
@@ -73,12 +70,14 @@ def test_the_plan_says_where_and_why(case):
     assert all(out.cell_map.status[n] == CellStatus.INCOHERENT_BETTER for n in nodes)
     assert plan.metrics.cell_status_on_path["incoherent_better"] == len(fell)
     for (k, c), n in zip(fell, nodes):
-        # the cell's figures are the incoherent swarm's; its reason names the worst radar and both Pd
+        # the cell's Pd are the incoherent swarm's, its formation's peak the map's; its reason names
+        # the worst radar and both Pd
         assert c.pd_stealth_expected == c.pd_baseline == c.pd_stealth
+        assert c.peak_suppression_db == pytest.approx(float(np.nanmax(out.cell_map.peak_rel_db[n])), abs=0)
         peak = out.cell_map.fallback_peak_db[n]
         r = int(np.nanargmax(peak))
         m = re.fullmatch(r"the formation is seen \+(\d+\.\d) dB over the incoherent swarm toward (R\d) "
-                         r"\(Pd (\S+) expected against (\S+) incoherent\): flies as the incoherent swarm", c.fallback)
+                         r"\(Pd (\S+) expected against (\S+) incoherent\): costed as the incoherent swarm", c.fallback)
         assert m, c.fallback
         assert (float(m[1]), m[2]) == (round(float(peak[r]), 1), s.radars[r].name)
         assert float(m[3]) > float(m[4])

@@ -311,12 +311,7 @@ def test_cell_map_nulls_every_band_and_reports_the_worst():
     settings_ = SynthesisSettings(cold_iterations=30, warm_iterations=10)
     cm = build_cell_map(s, grid, threat, settings_)
     split = [(c, r) for c, r in zip(*np.nonzero(threat.visible)) if len(threat.elevation_bands(c, r)) > 1]
-    # cells whose every formation is seen more than the incoherent swarm fly as it does (issue 21):
-    # their figure is the incoherent swarm's 0 dB, not a formation's bound
-    fell = np.isfinite(cm.fallback_pd)
-    assert all(cm.peak_rel_db[c, r] == 0.0 for c, r in split if fell[c])
-    split = [(c, r) for c, r in split if not fell[c]]
-    assert len(split) >= 4
+    assert len(split) >= 5
     lam = s.swarm.wavelength_m
     for c, r in split[:6]:
         sectors = radar_sectors(threat, int(c), int(r))

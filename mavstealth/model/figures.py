@@ -133,12 +133,13 @@ def figures_text(plan: Plan | NamedFigures) -> str:
 
 
 def fallback_text(plan: Plan) -> str:
-    """Where and why the plan's cells fly as the incoherent swarm (issue 21: formations that hurt);
-    "" when every cell flies its formation."""
+    """Where and why the plan's cells are costed as the incoherent swarm (issue 21: formations that
+    hurt); "" when every cell is costed as its formation."""
     cells = [(k, c) for k, c in enumerate(plan.cells) if c.fallback]
     if not cells:
         return ""
-    lines = [f"formations that hurt: {len(cells)} of {len(plan.cells)} cells fly as the incoherent swarm "
-             "(the baseline's formation, costed as the baseline), where every formation of the map is seen more:"]
+    lines = [f"formations that hurt: {len(cells)} of {len(plan.cells)} cells costed as the incoherent swarm (as the "
+             "baseline is), where every formation of the map is seen more; they keep their formation, priced as "
+             "flown by the missions:"]
     lines += [f"  cell {k} ({c.ix}, {c.iy}): {c.fallback}" for k, c in cells]
     return "\n".join(lines)

@@ -349,8 +349,8 @@ class PlannedCell:
     margin_el_deg: float = math.nan  # threat sector padding, elevation (nan: not recorded)
     peak_db_per_radar: tuple[float, ...] = ()  # ideal, one per scenario radar (nan: unseen; (): not recorded)
     expected_peak_db_per_radar: tuple[float, ...] = ()  # the same under the total positioning error
-    # Why the cell flies as the incoherent swarm (the formation it replaced is seen more, issue 21);
-    # "": it flies its formation.
+    # Why the cell is costed as the incoherent swarm (its formation is seen more, issue 21); "": as
+    # its formation. Its Pd figures are then the incoherent swarm's, its formation the map's.
     fallback: str = ""
 
     def __post_init__(self):

@@ -22,11 +22,13 @@ Formations that hurt (issue 21): where no formation the map has for a cell (synt
 default) is seen less than the incoherent swarm there (its planned Pd above the incoherent
 swarm's by more than :data:`FALLBACK_MIN_PD_EXCESS`; wide threat sectors close to a radar, where
 a formation's worst direction over the sector is +4..+8 dB over ``N sigma_e``), the cell falls
-back to the incoherent swarm: it flies as the baseline swarm does (the default formation, no
-phase bits) and is costed as the baseline is (``N sigma_e``), status
-:attr:`CellStatus.INCOHERENT_BETTER`; ``fallback_peak_db`` / ``fallback_pd`` keep the figures of
-the formation it replaced (the plan says where and why). The lazy pruning searches the map with
-the fallback applied, so it stays exact.
+back to the incoherent swarm's cost: costed as the baseline is (``N sigma_e``, status
+:attr:`CellStatus.INCOHERENT_BETTER`), so the search never prices a cell above a plain swarm.
+It keeps the map's formation and its figures (``peak_rel_db``; no fixed layout flies the
+incoherent figure, the mean of ``|AF|^2`` over geometry); ``fallback_pd`` / ``fallback_peak_db``
+keep the formation's own Pd and peaks (the plan says where and why; the missions price the
+cell's held segment as flown). The lazy pruning searches the map with the fallback applied, so
+it stays exact.
 
 Work avoided, in this order:
 
@@ -80,7 +82,7 @@ class CellStatus(enum.IntEnum):
     REUSED = 5  # same quantized sectors as an earlier cell: its formation
     PRUNED = 6  # cannot lie on an optimal path whatever its formation: default formation
     DEFAULT_BETTER = 7  # synthesized, but the default formation has the lower Pd there
-    INCOHERENT_BETTER = 8  # every formation is seen more than the incoherent swarm: flies as it does
+    INCOHERENT_BETTER = 8  # every formation is seen more than the incoherent swarm: costed as it
     #                       (pruned cells that fall back keep PRUNED; CellMap.fallback_pd marks them all)
 
 
@@ -139,8 +141,8 @@ class CellMap:
     pd_ideal: np.ndarray
     pd_expected: np.ndarray
     pd_baseline: np.ndarray
-    fallback_peak_db: np.ndarray  # (C, R) the replaced formation's peak_rel_db where INCOHERENT_BETTER, else nan
-    fallback_pd: np.ndarray  # (C,) the replaced formation's combined planned Pd there, else nan
+    fallback_peak_db: np.ndarray  # (C, R) the formation's peak_rel_db where costed as the incoherent swarm, else nan
+    fallback_pd: np.ndarray  # (C,) the formation's own combined planned Pd there, else nan
     seconds: float  # wall time spent building the map (synthesis + evaluation)
     synthesis_seconds: float  # seconds inside formation.search_formation() summed over cells
     from_cache: bool
@@ -621,14 +623,9 @@ def _cell_map(scenario: Scenario, threat: ThreatMap, cached: Mapping[str, np.nda
     if fall.any():
         fallback_peak_db[fall] = peak_db[fall]
         fallback_pd[fall] = formation_pd[fall]
-        offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol = (
-            a.copy() for a in (offsets, bits, peak_db, mean_db, sector_mean, expected_mean, req_tol))
-        offsets[fall] = default_formation(FormationSpec.from_swarm(scenario.swarm), scenario.formation.seed)
-        bits[fall] = 0
-        seen = fall[:, None] & threat.visible
-        peak_db[seen] = mean_db[seen] = 0.0  # |AF|^2/N = 1: the incoherent swarm
-        sector_mean[fall] = expected_mean[fall] = 0.0
-        req_tol[fall] = np.inf
+        # the cell keeps the map's formation (no fixed layout flies the incoherent figure, the mean of
+        # |AF|^2 over geometry: the default one was seen 0.51 as encoded at 3 GHz where the formation
+        # was 0.005) and is costed as the incoherent swarm; the missions price it as flown
         pd_i[fall] = pd_e[fall] = base[fall]
         # (a pruned cell keeps its status: it was never synthesized, and lies on no optimal path)
         status[fall & (status != CellStatus.PRUNED)] = CellStatus.INCOHERENT_BETTER

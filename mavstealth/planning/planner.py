@@ -367,15 +367,15 @@ def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.nda
 
 
 def fallback_reason(scenario, cmap: CellMap, node: int, planned_kind: str) -> str:
-    """Why cell ``node`` flies as the incoherent swarm ("" when it flies its formation): the radar
-    toward which the replaced formation's worst |AF|^2/N was highest, by how much, and both Pd."""
+    """Why cell ``node`` is costed as the incoherent swarm ("" when as its formation): the radar
+    toward which the formation's worst |AF|^2/N is highest, by how much, and both Pd."""
     if not np.isfinite(cmap.fallback_pd[node]):
         return ""
     peak = cmap.fallback_peak_db[node]
     r = int(np.nanargmax(np.where(np.isfinite(peak), peak, -np.inf)))
     return (f"the formation is seen {peak[r]:+.1f} dB over the incoherent swarm toward "
             f"{scenario.radars[r].name} (Pd {cmap.fallback_pd[node]:.3g} {planned_kind} against "
-            f"{float(detection.combine(cmap.pd_baseline[node])):.3g} incoherent): flies as the incoherent swarm")
+            f"{float(detection.combine(cmap.pd_baseline[node])):.3g} incoherent): costed as the incoherent swarm")
 
 
 def radar_peak_db(scenario, threat, path, peak_rel_db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
