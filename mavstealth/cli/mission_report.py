@@ -102,3 +102,12 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
             + (" (their escape is the swarm abort)" if blocked else ""))
     if out_dir is not None:
         console.print(f"wrote {out_dir / 'missions'} ({3 * len(ms)} files + index.json{' + abort.json' if abort is not None else ''}) in {report.generation_s:.2f} s")
+
+
+def flight_error_text(plan, scenario) -> str:
+    """The Pd under the measured flight error (:mod:`mavstealth.physics.flight_error`), one line."""
+    import numpy as np
+
+    from mavstealth.physics.flight_error import path_pd_under_error
+
+    return path_pd_under_error(scenario, plan.cells, rng=np.random.default_rng(0)).text()

@@ -154,6 +154,21 @@ def worst_directions(offsets_m: np.ndarray, phase_bits: np.ndarray, spans: Threa
     return out
 
 
+def relative_power(offsets_m: np.ndarray, phase_bits: np.ndarray, direction: np.ndarray, errors_m: np.ndarray,
+                   wavelength_m: float) -> np.ndarray:
+    """``|AF|^2 / N`` (...) toward the unit vector ``direction`` of the formation ``offsets_m``
+    (N, 3) with phase bits (N,), each UAV displaced by ``errors_m`` (..., N, 3) (eqs. 3 and 5,
+    two-way phase ``2k (r_n + e_n) . u``); only the errors along the line of sight matter."""
+    d = np.asarray(direction, dtype=float)
+    k2 = 4.0 * math.pi / wavelength_m
+    signs = 1.0 - 2.0 * np.asarray(phase_bits, dtype=float)
+    e_los = np.asarray(errors_m) @ d.astype(np.asarray(errors_m).dtype)
+    phase = k2 * (np.asarray(offsets_m, dtype=float) @ d + e_los.astype(float))
+    re = (np.cos(phase) * signs).sum(axis=-1)
+    im = (np.sin(phase) * signs).sum(axis=-1)
+    return (re * re + im * im) / len(signs)
+
+
 def cell_spans(scenario: Scenario, cells: Sequence[PlannedCell]) -> ThreatMap:
     """The threat spans (padded) of a plan's cells, one row each, on the scenario's grid."""
     reg = scenario.region
@@ -179,7 +194,6 @@ def path_pd_under_error(scenario: Scenario, cells: Sequence[PlannedCell], model:
     lam, n = sw.wavelength_m, sw.uav_count
     offsets = np.array([c.offsets_m for c in cells])
     bits = np.array([c.phase_bits for c in cells])
-    signs = 1.0 - 2.0 * bits  # exp(j pi C_n), eq. (5)
     worst = worst_directions(offsets, bits, spans, lam)
     dwell = dwell_s(np.array([c.center_m for c in cells]), sw.cruise_speed_m_s)
     n_scans = np.maximum(1, np.rint(dwell / scan_s)).astype(int)
@@ -189,7 +203,6 @@ def path_pd_under_error(scenario: Scenario, cells: Sequence[PlannedCell], model:
     if model.encoding:
         dn, de = geodesy.deg_e7_step_m(scenario.origin.lat_deg)
         step = np.array([de, dn, ALTITUDE_STEP_M])
-    k2 = 4.0 * np.pi / lam  # two-way
     det = scenario.detection
     rcs_n = n * sw.uav_rcs_m2
     tables = {}  # per (Pfa, pulses): Pd on a 0.01 dB SNR grid (interpolated)
@@ -228,10 +241,8 @@ def path_pd_under_error(scenario: Scenario, cells: Sequence[PlannedCell], model:
         for r in np.flatnonzero(spans.visible[p]):
             d = worst[p, r]
             rng_m = float(spans.range_min_m[p, r])
-            phase = k2 * (offsets[p] @ d + (errs @ d.astype(np.float32)).astype(float))  # (draws, s, N)
-            rel = (np.square((np.cos(phase) * signs[p]).sum(axis=-1))
-                   + np.square((np.sin(phase) * signs[p]).sum(axis=-1))) / n
-            rel0 = abs(complex((np.exp(1j * k2 * (offsets[p] @ d)) * signs[p]).sum())) ** 2 / n
+            rel = relative_power(offsets[p], bits[p], d, errs, lam)  # (draws, s)
+            rel0 = float(relative_power(offsets[p], bits[p], d, np.zeros((1, n, 3)), lam)[0])
             los = math.sqrt(sigma ** 2 + float(np.sum((step * d) ** 2)) / 12.0)
             rel_e = float(scattering.expected_power(rel0 * n, n, los, lam)) / n
             pd_r = pd_of(int(r), rng_m, rel)

@@ -29,6 +29,7 @@ import numpy as np
 from mavstealth.model.errors import MavstealthError, PlanningError, ScenarioError
 from mavstealth.model.plan import Plan, PlanMetrics
 from mavstealth.model.scenario import Radar, Scenario
+from mavstealth.physics import flight_error
 from mavstealth.planning.cost_map import CellMapCache, ParallelMap, SynthesisSettings
 from mavstealth.planning.planner import PlanOutcome, plan_scenario, validate
 from mavstealth.planning.sweep import PowerPolicy, Sweep, SweepPoint, check_sweep
@@ -80,6 +81,8 @@ def random_layouts(scenario: Scenario, count: int, rng: np.random.Generator,
 
 
 MODES = ("stealth", "baseline")
+#: The stealth rows' Pd under the measured flight error (``flight_error_<key>``, issue 21 part 6).
+FLIGHT_ERROR_KEYS = ("path_max_median", "path_max_p95", "cumulative_median", "cumulative_p95")
 PD_KINDS = ("ideal", "expected", "baseline")
 
 #: What a task's rows say about formation changes (column ``pd_source``).
@@ -209,6 +212,11 @@ def _mode_row(task: StudyTask, plan: Plan, mode: str, change: tuple[float, float
         row["worst_peak_suppression_db"] = 0.0
         row["worst_expected_peak_db"] = 0.0
         row["range_ratio"] = 1.0
+    # the Pd under the measured flight error (mavstealth.physics.flight_error): the stealth plan's
+    # formations flown with SITL's error, scanned; the baseline is priced incoherent (nan here)
+    fe_pd = flight_error.path_pd_under_error(sc, plan.cells, rng=np.random.default_rng(0)) if mode == "stealth" else None
+    for key in FLIGHT_ERROR_KEYS:
+        row[f"flight_error_{key}"] = float(getattr(fe_pd, key)) if fe_pd is not None else math.nan
     row["pd_source"] = WITH_CHANGES if change is not None else HELD_ONLY
     row["change_max_pd"] = float(change[0]) if change is not None else math.nan
     row["cumulative_pd_with_changes"] = float(change[1]) if change is not None else math.nan
@@ -446,6 +454,9 @@ def point_summary(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     "max_pd_q1": q1, "max_pd_median": med, "max_pd_q3": q3,
                     "range_ratio_median": _quartiles(r["range_ratio"] for r in rs)[1],
                     "aco_gap_median": _quartiles(r["aco_gap"] for r in rs)[1],
+                    "flight_error_max_median": _quartiles(r.get("flight_error_path_max_median", math.nan)
+                                                          for r in rs)[1],
+                    "flight_error_max_p95": _quartiles(r.get("flight_error_path_max_p95", math.nan) for r in rs)[1],
                     "optimum_flown": sum(r.get("flown_path") == "optimum" for r in rs)})
     return out
 

@@ -233,4 +233,8 @@ def run(args: argparse.Namespace) -> int:
     from mavstealth.model.figures import figures_text
 
     console.print(figures_text(report.plan if report.plan is not None else outcome.stealth))
+    from mavstealth.cli.mission_report import flight_error_text
+
+    console.print(flight_error_text(report.plan if report.plan is not None else outcome.stealth, scenario))
     return 0
+

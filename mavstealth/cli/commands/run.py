@@ -249,6 +249,10 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
 
         if text := fallback_text(outcome.plan):  # formations that hurt: where and why (issue 21)
             console.print(text, markup=False, highlight=False)
+        if outcome.plan.mode == "stealth":  # the Pd under the measured flight error (issue 21)
+            from mavstealth.cli.mission_report import flight_error_text
+
+            console.print(flight_error_text(outcome.plan, scenario))
     if outcome.plan is not None:  # the plan as flown (missions.schedule) once the missions are built
         from mavstealth.cli.range_table import range_table
 

@@ -126,10 +126,12 @@ def sweep_table(rows) -> Table:
 
     summary = point_summary(rows)
     t = Table(title="Study: max Pd over the layouts per point (median \\[q1, q3]); range: detection range of "
-                    "the stealth path's worst expected RCS / the incoherent swarm's (median)")
+                    "the stealth path's worst expected RCS / the incoherent swarm's (median); flight error: the "
+                    "stealth path max Pd under SITL's flight error, median / p95 of its Monte Carlo (median over "
+                    "layouts)")
     t.add_column("point", overflow="fold", min_width=18)
     for col in ("layouts", "stealth max Pd", "baseline max Pd", "stealth km", "baseline km", "range",
-                "ACO gap s/b", "optimum flown s/b"):
+                "ACO gap s/b", "optimum flown s/b", "stealth max Pd, flight error"):
         t.add_column(col, justify="right")
     by_point: dict[int, dict[str, dict]] = {}
     for s in summary:
@@ -144,7 +146,8 @@ def sweep_table(rows) -> Table:
                   f"{st['mean_length_km']:.1f}", f"{bl['mean_length_km']:.1f}",
                   "" if st["range_ratio_median"] != st["range_ratio_median"] else f"{st['range_ratio_median']:.2f}",
                   f"{100 * st['aco_gap_median']:.2f}/{100 * bl['aco_gap_median']:.2f} %",
-                  f"{st['optimum_flown']}/{bl['optimum_flown']}")
+                  f"{st['optimum_flown']}/{bl['optimum_flown']}",
+                  f"{_pd(st['flight_error_max_median'])} / {_pd(st['flight_error_max_p95'])}")
     return t
 
 
