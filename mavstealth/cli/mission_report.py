@@ -50,6 +50,14 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
         f"flight {report.duration_s / 60:.1f} min after the synchronized start, {len(report.leg_times_s)} legs; "
         f"leg timing spread across UAVs: max {1e3 * report.max_leg_spread_s:.3f} ms"
     )
+    merge_m = getattr(report, "speed_merge_m", None)
+    if merge_m is not None:
+        console.print(
+            f"item budget: {report.speed_items_left_out} DO_CHANGE_SPEED items left out over the fleet (a leg flown at "
+            f"the speed in force where that moves its arrival by <= {1e3 * merge_m:g} mm; worst "
+            f"{1e3 * report.speed_merge_worst_m:.2f} mm, counted in the precision budget); most items per UAV "
+            f"{max(report.item_counts)}"
+        )
     endurance = getattr(report, "endurance", None)
     if endurance is not None:
         console.print(("" if endurance.ok is not False else "[red]") + endurance.text())

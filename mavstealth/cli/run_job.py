@@ -97,6 +97,7 @@ class RunOptions:
     autopilot: Autopilot = Autopilot.ARDUPILOT
     sim: bool = True
     allow_precision_m: float | None = None  # the missions' explicit precision override (--allow-precision-m)
+    max_items: int | None = None  # most mission items per UAV (--max-items; None: the build's default)
     sim_rate_hz: float = 50.0
     disturbance: DisturbanceConfig | None = None  # None: off
     sim_base_port: int = 14550
@@ -256,7 +257,9 @@ class RunJob:
         try:
             report = write_missions_for_plan(self.options.out_dir, out.plan, self.scenario,
                                              autopilot=self.options.autopilot,
-                                             allow_precision_m=self.options.allow_precision_m)
+                                             allow_precision_m=self.options.allow_precision_m,
+                                             **({} if self.options.max_items is None
+                                                else {"max_items": self.options.max_items}))
             if report.plan is not None:  # the formations as flown (missions.schedule): what the sim checks
                 out.plan = report.plan
         finally:  # the plan as flown, or the planner's when no missions could be built

@@ -649,6 +649,9 @@ def report_summary(report) -> dict[str, Any]:
         "uav_count": len(report.missions),
         "autopilot": report.missions[0].autopilot.value,
         "item_counts": list(report.item_counts),
+        "speed_merge_m": getattr(report, "speed_merge_m", None),  # None: every leg has its own DO_CHANGE_SPEED
+        "speed_merge_worst_m": getattr(report, "speed_merge_worst_m", 0.0),
+        "speed_items_left_out": getattr(report, "speed_items_left_out", 0),
         "legs": len(report.leg_times_s),
         "duration_s": report.duration_s,
         "endurance": None if getattr(report, "endurance", None) is None else report.endurance.to_dict(),

@@ -98,10 +98,12 @@ def _waypoint_legs(mission: Mission):
     items = mission.items
     if not seqs or len(mission.leg_times_s) != len(seqs) - 1 or max(seqs) >= len(items):
         return
-    for j, leg_s in enumerate(mission.leg_times_s):
+    v = float("nan")  # the speed in force: the last DO_CHANGE_SPEED before the leg's waypoint (merged speeds
+    for j, leg_s in enumerate(mission.leg_times_s):  # leave a leg without its own, missions.build)
         a, b = items[seqs[j]], items[seqs[j + 1]]
-        speed = items[seqs[j + 1] - 1]
-        v = speed.param2 if int(speed.command) == int(MavCmd.DO_CHANGE_SPEED) else float("nan")
+        for it in items[seqs[j] + 1:seqs[j + 1]]:
+            if int(it.command) == int(MavCmd.DO_CHANGE_SPEED):
+                v = float(it.param2)
         yield b.z - a.z, float(leg_s), v
 
 

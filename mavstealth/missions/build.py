@@ -174,6 +174,9 @@ class MissionReport:
     abort: object | None = None  # model.abort_plan.AbortPlan (missions.contingency.add_contingency)
     endurance: Endurance | None = None  # the longest take-off-to-landing flight against the battery
     held_encoded_pd: tuple[float, ...] = ()  # per cell, its held segment as the waypoints encode it (schedule.encoded_held_pd)
+    speed_merge_m: float | None = None  # the bound of a left-out DO_CHANGE_SPEED (None: every leg has its own), m
+    speed_merge_worst_m: float = 0.0  # the largest arrival error a left-out one causes, along the track, m
+    speed_items_left_out: int = 0  # DO_CHANGE_SPEED items left out over all UAVs
 
     @property
     def max_leg_spread_s(self) -> float:
@@ -251,6 +254,7 @@ def _check_plan(plan: Plan, scenario: Scenario) -> float:
 
 
 MAX_ITEMS_DEFAULT = 650  # mission items ArduCopter SITL 4.8 stores ("Only 650 items are supported")
+SPEED_MERGE_M = 0.005  # a left-out DO_CHANGE_SPEED moves an arrival by at most this along the track, m
 
 
 @dataclass(frozen=True)
@@ -325,7 +329,18 @@ class MissionOptions:
         Most mission items per UAV (:data:`MAX_ITEMS_DEFAULT`: what ArduCopter SITL 4.8 stores,
         "Only 650 items are supported"; small-FRAM boards hold about as many). Balanced changes
         cost items: while a mission is longer, the changes are rebuilt with a quarter fewer
-        steps, down to one; a mission still longer is refused. None: no limit.
+        steps, down to one; then (``merge_speeds`` None) again from ``change_steps`` with the
+        speed commands merged; a mission still longer is refused. None: no limit.
+    merge_speeds : bool or None
+        Leave out a UAV's ``DO_CHANGE_SPEED`` where flying the leg at the speed already in force
+        moves its arrival at the leg's end by at most ``speed_merge_m`` along its track (the
+        next kept command aims at the planned time again, so the error never accumulates).
+        Never after a held segment's exit (the onboard time-keeping hands back to AUTO there,
+        which resets the speed) nor on the first timed leg. None (default): only when the
+        missions would not fit ``max_items`` otherwise; True: always; False: never.
+    speed_merge_m : float
+        The bound of a merged speed (m, default 5 mm): added to the precision budget (an
+        along-track error of every UAV in the held segments) and to the decoded separation check.
     fence_buffer_m : float or None
         Every mission carries the fleet's geofence (:func:`mavstealth.missions.fence.fence_for_missions`):
         the hull of every planned position plus this buffer (m), at least the vehicle's stopping
@@ -356,6 +371,8 @@ class MissionOptions:
     formation_schedule: bool = True
     schedule_iterations: int = SCHEDULE_ITERATIONS
     max_items: int | None = MAX_ITEMS_DEFAULT
+    merge_speeds: bool | None = None
+    speed_merge_m: float = SPEED_MERGE_M
     fence_buffer_m: float | None = DEFAULT_BUFFER_M
 
     def __post_init__(self):
@@ -367,6 +384,10 @@ class MissionOptions:
             raise ValueError(f"change_steps = {self.change_steps!r}: must be >= 1")
         if self.max_items is not None and int(self.max_items) < 2:
             raise ValueError(f"max_items = {self.max_items!r}: must be >= 2 or None")
+        if self.merge_speeds not in (None, True, False):
+            raise ValueError(f"merge_speeds = {self.merge_speeds!r}: must be True, False or None (when needed)")
+        if not (0.0 <= self.speed_merge_m < 1.0):
+            raise ValueError(f"speed_merge_m = {self.speed_merge_m!r}: must be in [0, 1) m")
         object.__setattr__(self, "final", FinalAction(self.final))
 
 
@@ -396,15 +417,24 @@ def build_missions(plan: Plan, scenario: Scenario, options: MissionOptions | Non
         opts = replace(opts, **keywords)
     schedule = _schedule(plan, scenario, opts) if opts.formation_schedule else None
     plan = plan if schedule is None else schedule.plan
+    first = opts
+    if opts.merge_speeds is None:  # unchanged missions wherever they fit without merging
+        opts = replace(opts, merge_speeds=False)
     shorter = math.inf
+    tried: list[str] = []
     while True:
         report = _build(plan, scenario, opts)
         longest = max(report.item_counts)
         if opts.max_items is None or longest <= opts.max_items:
             return replace(report, generation_s=time.perf_counter() - t_start, plan=plan, schedule=schedule)
+        tried.append(f"{longest} with {report.change_steps} steps{' merged' if opts.merge_speeds else ''}")
         if opts.change_path is not ChangePath.BALANCED or opts.change_steps <= 1 or longest >= shorter:
+            if first.merge_speeds is None and not opts.merge_speeds:  # again, the speed commands merged
+                opts, shorter = replace(first, merge_speeds=True), math.inf
+                continue
             raise MissionError(f"{longest} mission items per UAV, more than max_items = {opts.max_items} "
-                               f"(the autopilot's mission storage): fewer cells or a coarser grid")
+                               f"(the autopilot's mission storage; tried {', '.join(tried)}): fewer cells, "
+                               f"a coarser grid, a larger speed_merge_m or an autopilot that stores more")
         shorter = longest  # fewer steps must shorten the missions, or no change is balanced
         opts = replace(opts, change_steps=max(1, int(opts.change_steps) * 3 // 4))
 
@@ -435,8 +465,9 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
     enc = _encode(stops, scenario, sw.cruise_speed_m_s, opts.autopilot)
     tracking_m = tracking_residual_m(stops, *_timeline(stops, np.array([s.duration_s for s in stops[1:]])),
                                      scenario.vehicle.velocity_time_constant_s, *opts.tracking_gains)
-    precision = _precision_budget(enc, sw, opts.allow_precision_m, tracking_m)
-    leg_t, commanded, realized = _synchronized_speeds(stops, enc, scenario.vehicle)
+    merge_m = float(opts.speed_merge_m) if opts.merge_speeds else None
+    precision = _precision_budget(enc, sw, opts.allow_precision_m, tracking_m, merge_m or 0.0)
+    leg_t, commanded, realized, speed_items, merged_m = _synchronized_speeds(stops, enc, scenario.vehicle, merge_m)
     spread = realized.max(axis=1) - realized.min(axis=1)
     planned_min, planned_where, decoded_min = _check_separation(stops, enc, sw.min_separation_m, precision.err_abs_m)
     arrival, departure = _timeline(stops, leg_t)
@@ -444,7 +475,7 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
     changes = _change_exposures(plan, scenario, stops, moves.slots, decoded) if opts.evaluate_changes else ()
     held_encoded = (_held_encoded(plan, scenario, stops, moves.slots, decoded)
                     if opts.evaluate_changes and plan.mode is PlanMode.STEALTH else ())
-    flight = _Flight(stops, enc, commanded, realized, arrival, departure, moves.slots)
+    flight = _Flight(stops, enc, commanded, realized, arrival, departure, moves.slots, speed_items)
     missions = [_uav_mission(i, plan, scenario, opts, flight) for i in range(plan.uav_count)]
     fence = None if opts.fence_buffer_m is None else fence_for_missions(
         missions, buffer_m=max(opts.fence_buffer_m, _stopping_distance_m(scenario) + FENCE_STOP_MARGIN_M))
@@ -482,6 +513,9 @@ def _build(plan: Plan, scenario: Scenario, opts: MissionOptions) -> MissionRepor
         change_path=opts.change_path.value,
         change_steps=int(opts.change_steps) if opts.change_path is ChangePath.BALANCED else 0,
         endurance=fleet_endurance(missions, veh),
+        speed_merge_m=merge_m,
+        speed_merge_worst_m=merged_m,
+        speed_items_left_out=int(speed_items.size - np.count_nonzero(speed_items)),
     )
 
 
@@ -884,8 +918,15 @@ def _reference_stops(scenario: Scenario, opts: MissionOptions, moves: _Moves, ce
         if k == n_cells - 1:
             break
         configs, times = moves.transitions[k]
-        ref.change(configs, times, held.heads[k], StopKind.ENTRY, k + 1, k,
-                   extra_settle_s=held.leads_m[k] / v if held.leads_m else 0.0)
+        extra_s = held.leads_m[k] / v if held.leads_m else 0.0
+        if opts.merge_speeds and all(np.array_equal(c, configs[0]) for c in configs[1:]):
+            # no UAV moves: the change's legs and the settle leg are one straight leg at cruise, the same
+            # reference in the same time (exact; two waypoints and their speed commands fewer)
+            duration_s = sum(times) + settle_s + extra_s
+            ref.leg(ref.last.ref_en + v * duration_s * held.heads[k], h_alt, configs[-1], StopKind.ENTRY, k + 1,
+                    duration_s)
+        else:
+            ref.change(configs, times, held.heads[k], StopKind.ENTRY, k + 1, k, extra_settle_s=extra_s)
         ref.last.ref_en = held.entries[k + 1].copy()
     # form the landing grid at cruise, slow down in it, hover; NAV_LAND then descends
     # vertically over pads 2 x d_min apart, safe whether or not the vehicles land in step
@@ -952,9 +993,11 @@ class _Precision:
     tolerance_source: str
 
 
-def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None, tracking_m: float = 0.0) -> _Precision:
+def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None, tracking_m: float = 0.0,
+                      merge_m: float = 0.0) -> _Precision:
     """Decoded positions in each stop's local frame vs the planned offsets, plus the expected
-    tracking error ``tracking_m``, against the tolerance."""
+    tracking error ``tracking_m`` and the bound of merged speed commands ``merge_m`` (an along-track
+    error of each UAV), against the tolerance."""
     dec_local = local_delta_enu(enc.lat_q, enc.lon_q, enc.h_q, enc.ref_lat[:, None], enc.ref_lon[:, None],
                                 enc.ref_h[:, None])
     err = dec_local - enc.offs
@@ -969,6 +1012,7 @@ def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None, tracki
         )
     else:
         tol, tol_source = float(allow_precision_m), "allow_precision_m (lowered explicitly)"
+    tracking_m = tracking_m + merge_m  # both move a UAV against its neighbours in the held segments
     if err_rel + tracking_m > tol:
         holds_m = math.ceil((err_rel + tracking_m) * 1e4) / 1e4  # rounded up to 0.1 mm: a value that passes
         raise MissionError(
@@ -976,7 +1020,8 @@ def _precision_budget(enc: _Encoded, sw, allow_precision_m: float | None, tracki
             f"waypoints by up to {1e3 * err_rel:.1f} mm relative to the "
             f"formation (worst over {err.shape[0] * err.shape[1]} waypoints; {1e3 * err_abs:.1f} mm absolute, bound "
             f"{1e3 * bound:.1f} mm at this latitude) and the flight is expected to add {1e3 * tracking_m:.1f} mm of "
-            f"tracking error in the held segments (the position loop's response to the formation changes): "
+            f"tracking error in the held segments (the position loop's response to the formation changes"
+            f"{f', and {1e3 * merge_m:.1f} mm of merged speed commands' if merge_m else ''}): "
             f"{1e3 * (err_rel + tracking_m):.1f} mm, more than the positioning tolerance {1e3 * tol:.1f} mm "
             f"({tol_source}); the sim check would fail. The encoding can hold a tolerance of {1e3 * holds_m:.1f} mm "
             f"or more with that tracking: raise swarm.tolerance_wavelengths, settle longer after each change "
@@ -1050,12 +1095,20 @@ def tracking_residual_m(stops: list[_Stop], arrival: np.ndarray, departure: np.n
     return worst
 
 
-def _synchronized_speeds(stops: list[_Stop], enc: _Encoded, veh):
+def _synchronized_speeds(stops: list[_Stop], enc: _Encoded, veh, merge_m: float | None = None):
     """Ground speeds from the decoded positions, aimed at the planned arrival times (so float32
     rounding never accumulates).
 
-    Returns the planned leg durations (M-1,) s, the commanded float32 speeds (M-1, N) m/s and
-    the realized leg durations (M-1, N) s.
+    With ``merge_m`` a UAV keeps the speed in force on a leg (no ``DO_CHANGE_SPEED``) where that
+    moves its arrival by at most ``merge_m`` along its track: at constant speed its along-track
+    error is linear in time over the leg, so it stays within the larger of the two ends' errors,
+    both <= ``merge_m``; the next command aims at the planned arrival again. Every leg after an
+    exit (where the time-keeping hands back to AUTO, which restarts at ``WPNAV_SPEED``) and the
+    first leg keep their command.
+
+    Returns the planned leg durations (M-1,) s, the speeds in force (M-1, N) m/s (float32), the
+    realized leg durations (M-1, N) s, which legs carry a ``DO_CHANGE_SPEED`` (M-1, N) bool, and
+    the largest arrival error of a merged leg, m.
     """
     d_leg = local_delta_enu(enc.lat_q[1:], enc.lon_q[1:], enc.h_q[1:], enc.lat_q[:-1], enc.lon_q[:-1],
                             enc.h_q[:-1])  # (M-1, N, 3)
@@ -1064,11 +1117,16 @@ def _synchronized_speeds(stops: list[_Stop], enc: _Encoded, veh):
     arrival_plan = np.zeros(len(stops))
     for j in range(1, len(stops)):
         arrival_plan[j] = arrival_plan[j - 1] + stops[j - 1].hold_s * (j > 1) + leg_t[j - 1]
-    depart = np.zeros(dist_h.shape[1])
-    commanded = np.zeros_like(dist_h)
-    for j in range(dist_h.shape[0]):
-        commanded[j] = (dist_h[j] / (arrival_plan[j + 1] - depart)).astype(np.float32).astype(float)
-        depart = depart + dist_h[j] / commanded[j] + stops[j + 1].hold_s
+    if merge_m is not None:
+        commanded, items, worst_m = _merged_speeds(stops, dist_h, arrival_plan, merge_m)
+        depart = None
+    else:
+        items, worst_m = np.ones(dist_h.shape, dtype=bool), 0.0
+        depart = np.zeros(dist_h.shape[1])
+        commanded = np.zeros_like(dist_h)
+        for j in range(dist_h.shape[0]):
+            commanded[j] = (dist_h[j] / (arrival_plan[j + 1] - depart)).astype(np.float32).astype(float)
+            depart = depart + dist_h[j] / commanded[j] + stops[j + 1].hold_s
     speed = commanded
     worst = np.unravel_index(np.argmin(speed), speed.shape)
     if speed[worst] < MIN_GROUND_SPEED_M_S:
@@ -1079,7 +1137,62 @@ def _synchronized_speeds(stops: list[_Stop], enc: _Encoded, veh):
             f"leg {w[0]} of {_uav(int(w[1]))}: ground speed {speed[w]:.3f} m/s exceeds "
             f"vehicle.max_horizontal_speed_m_s = {veh.max_horizontal_speed_m_s:g}"
         )
-    return leg_t, commanded, dist_h / commanded
+    return leg_t, commanded, dist_h / commanded, items, worst_m
+
+
+def _merged_speeds(stops: list[_Stop], dist_h: np.ndarray, arrival_plan: np.ndarray, merge_m: float):
+    """Per UAV, runs of consecutive legs flown at one speed: speeds in force (M-1, N), which legs carry
+    a ``DO_CHANGE_SPEED`` (M-1, N) and the largest arrival error, m (see :func:`_synchronized_speeds`).
+
+    A run from leg ``j`` (departing at ``t0``) through leg ``k`` is flown at one speed ``v``; the UAV
+    reaches waypoint ``m`` of the run at ``t0 + D_m / v + H_m`` (``D_m`` the decoded horizontal
+    distance from the run's start, ``H_m`` the holds passed), ``|(t0 + H_m - A_m) v + D_m| <= merge_m``
+    for every planned arrival ``A_m``: ``v`` in ``[(D_m - merge_m) / tau_m, (D_m + merge_m) / tau_m]``
+    with ``tau_m = A_m - t0 - H_m``. A run grows greedily while these intervals intersect; its speed
+    aims at the run's last arrival, clipped into the intersection, as float32.
+    """
+    n_legs, n_uav = dist_h.shape
+    holds = np.array([s.hold_s for s in stops])
+    breaks = [j == 0 or stops[j].kind is StopKind.EXIT for j in range(n_legs)]  # a fresh command here
+    commanded = np.zeros_like(dist_h)
+    items = np.zeros(dist_h.shape, dtype=bool)
+    worst_m = 0.0
+    for i in range(n_uav):
+        d = dist_h[:, i].tolist()
+        depart = 0.0  # departure from the run's first waypoint
+        j = 0
+        while j < n_legs:
+            lo, hi, dist, held, k = 0.0, math.inf, 0.0, 0.0, j
+            v = math.nan
+            while k < n_legs and (k == j or not breaks[k]):
+                dist_k = dist + d[k]
+                tau = arrival_plan[k + 1] - depart - held
+                lo_k, hi_k = max(lo, (dist_k - merge_m) / tau), min(hi, (dist_k + merge_m) / tau)
+                aim = _f32(min(max(dist_k / tau, lo_k), hi_k))
+                fits = lo_k <= hi_k and all(abs((depart + h - a) * aim + dd) <= merge_m
+                                            for dd, h, a in _run_ends(d, holds, arrival_plan, j, k))
+                if k > j and not fits:
+                    break
+                lo, hi, dist, held, v = lo_k, hi_k, dist_k, held + holds[k + 1], aim
+                k += 1
+            if k == j + 1:  # a run of one leg: exactly on time, as without merging
+                v = _f32(d[j] / (arrival_plan[j + 1] - depart))
+            items[j, i] = True
+            commanded[j:k, i] = v
+            for dd, h, a in _run_ends(d, holds, arrival_plan, j, k - 1):
+                worst_m = max(worst_m, abs((depart + h - a) * v + dd)) if k > j + 1 else worst_m
+            depart = depart + dist / v + held
+            j = k
+    return commanded, items, worst_m
+
+
+def _run_ends(d, holds, arrival_plan, j: int, k: int):
+    """(distance from the run's start, holds passed, planned arrival) at the end of legs j..k."""
+    dist, held = 0.0, 0.0
+    for m in range(j, k + 1):
+        dist += d[m]
+        yield dist, held, arrival_plan[m + 1]
+        held += holds[m + 1]
 
 
 def _check_separation(stops: list[_Stop], enc: _Encoded, d_min: float, err_abs_m: float):
@@ -1172,6 +1285,7 @@ class _Flight:
     arrival: np.ndarray  # (M,) s
     departure: np.ndarray  # (M,) s
     slots: list  # per cell: slots[k][i] is UAV i's slot
+    speed_items: np.ndarray  # (M-1, N) bool: the leg has its own DO_CHANGE_SPEED
 
 
 def _append(items: list[MissionItem], **fields) -> None:
@@ -1201,12 +1315,15 @@ def _uav_mission(i: int, plan: Plan, scenario: Scenario, opts: MissionOptions, f
         _append(items, command=MavCmd.NAV_DELAY, frame=MavFrame.MISSION, param1=-1.0, param2=float(start_utc.hour),
                 param3=float(start_utc.minute), param4=float(start_utc.second))
     xs, ys, zs, vs = x[:, i].tolist(), y[:, i].tolist(), z[:, i].tolist(), flight.commanded[:, i].tolist()
+    own = flight.speed_items[:, i].tolist()
     seq = len(items)
     for j in range(1, len(stops)):  # positional MissionItem fields: the hot loop of generation
-        items.append(MissionItem(seq, speed_cmd, mission_frame, 0, 1, ground, vs[j - 1], -1.0, 0.0, 0, 0, 0.0))
-        items.append(MissionItem(seq + 1, wp_cmd, rel_frame, 0, 1, holds[j], acc_r, 0.0, 0.0, xs[j], ys[j], zs[j]))
-        seqs.append(seq + 1)
-        seq += 2
+        if own[j - 1]:
+            items.append(MissionItem(seq, speed_cmd, mission_frame, 0, 1, ground, vs[j - 1], -1.0, 0.0, 0, 0, 0.0))
+            seq += 1
+        items.append(MissionItem(seq, wp_cmd, rel_frame, 0, 1, holds[j], acc_r, 0.0, 0.0, xs[j], ys[j], zs[j]))
+        seqs.append(seq)
+        seq += 1
     if opts.final is FinalAction.LAND:
         _append(items, command=MavCmd.NAV_LAND, x=int(x[-1, i]), y=int(y[-1, i]), z=0.0)
     else:

@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance explicitly)")
     p.add_argument("--final", choices=["land", "rtl"], default="land", help="end of every mission (default land)")
+    p.add_argument("--max-items", type=int_in(2, 65535), default=None, metavar="N",
+                   help="most mission items per UAV (default 650, what ArduCopter 4.8 SITL stores; a vehicle's "
+                   "NO_SPACE refusal says its own: 'Only N items are supported')")
     p.set_defaults(func=run)
 
 
@@ -65,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     report = write_missions_for_plan(
         plan_dir, plan, scenario, autopilot=args.autopilot, sysid_base=args.sysid_base,
         allow_precision_m=args.allow_precision_m, final=args.final, write_plan_file=False,
-        formation_schedule=False,
+        formation_schedule=False, **max_items_option(args),
     )
     print_mission_report(report, plan_dir)
     from mavstealth.model.figures import figures_text
@@ -76,6 +79,12 @@ def run(args: argparse.Namespace) -> int:
               "them along the path and record it)")
     print(record_agreement(plan, report))
     return 0
+
+
+def max_items_option(args: argparse.Namespace) -> dict:
+    """``max_items`` for build_missions from ``--max-items`` (absent: the build's default)."""
+    n = getattr(args, "max_items", None)
+    return {} if n is None else {"max_items": int(n)}
 
 
 def record_agreement(plan, report) -> str:

@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from mavstealth.cli.live_view import add_live_argument, check_live_address
-from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args, finite_float
+from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args, finite_float, int_in
 from mavstealth.cli.commands import COMMANDS
 
 
@@ -42,6 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="mission flavour (default ardupilot: item 0 is home)")
     p.add_argument("--no-sim", action="store_true", help="skip the sim check")
+    p.add_argument("--max-items", type=int_in(2, 65535), default=None, metavar="N",
+                   help="most mission items per UAV (default 650, what ArduCopter 4.8 SITL stores; a vehicle's "
+                   "NO_SPACE refusal says its own: 'Only N items are supported')")
     p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="missions: accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance "
                    "explicitly, as `mavstealth missions --allow-precision-m`)")
@@ -115,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     out_dir = check_output_dir(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
-                         sim=not args.no_sim, allow_precision_m=args.allow_precision_m, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
+                         sim=not args.no_sim, allow_precision_m=args.allow_precision_m, max_items=args.max_items, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
                          sim_base_port=args.sim_base_port, backend=args.backend, start=args.start,
                          record_s=args.record, record_hz=args.record_hz, live=args.live,
                          log_rates=SimLogRates(track_period_s=args.log_period_s, fix_period_s=2 * args.log_period_s,

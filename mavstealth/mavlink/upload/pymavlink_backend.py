@@ -212,6 +212,10 @@ def _transfer_vehicle(w: _Work, options: UploadOptions, progress) -> VehicleResu
                     if ts >= w.t0 and t.startswith("Only ") and "items" in t]
             if getattr(failure, "code", None) == NO_SPACE and said:
                 fields["error"] += f"; the vehicle says: {said[-1]}"
+                stores = [int(w) for w in said[-1].split() if w.isdigit()]
+                if stores:  # the vehicle's own storage: the build's item budget (missions.build max_items)
+                    fields["error"] += (f" (build the missions for it: `mavstealth missions PLAN_DIR --max-items "
+                                        f"{stores[0]}`)")
             return _finish(w, verify_mode=mode.value, **fields)
         if ack_lost:
             w.notes.append(f"attempt {attempt}: every item sent but the final MISSION_ACK never "
