@@ -144,3 +144,16 @@ def disturbance_from_args(args: argparse.Namespace):
         time_s = args.gnss_time_s if args.gnss_time_s is not None else sensor.time_s
         sensor = SensorConfig(std_m=std, vertical_std_m=vertical, time_s=time_s)
     return DisturbanceConfig(wind=wind, sensor=sensor)
+
+
+def add_max_items_argument(p: argparse.ArgumentParser) -> None:
+    """``--max-items N``: the missions' item budget (``missions.build`` ``max_items``)."""
+    p.add_argument("--max-items", type=int_in(2, 65535), default=None, metavar="N",
+                   help="most mission items per UAV (default 650, what ArduCopter 4.8 SITL stores; a vehicle's "
+                   "NO_SPACE refusal says its own: 'Only N items are supported')")
+
+
+def max_items_option(args: argparse.Namespace) -> dict:
+    """``max_items`` for build_missions from ``--max-items`` (absent: the build's default)."""
+    n = getattr(args, "max_items", None)
+    return {} if n is None else {"max_items": int(n)}

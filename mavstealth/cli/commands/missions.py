@@ -8,7 +8,7 @@ from pathlib import Path
 
 from mavstealth.cli.commands import COMMANDS
 from mavstealth.cli.mission_report import print_mission_report
-from mavstealth.cli.options import finite_float, int_in
+from mavstealth.cli.options import add_max_items_argument, finite_float, int_in, max_items_option
 from mavstealth.model.errors import MissionFileError
 from mavstealth.model.mission_item import Autopilot
 
@@ -29,9 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance explicitly)")
     p.add_argument("--final", choices=["land", "rtl"], default="land", help="end of every mission (default land)")
-    p.add_argument("--max-items", type=int_in(2, 65535), default=None, metavar="N",
-                   help="most mission items per UAV (default 650, what ArduCopter 4.8 SITL stores; a vehicle's "
-                   "NO_SPACE refusal says its own: 'Only N items are supported')")
+    add_max_items_argument(p)
     p.set_defaults(func=run)
 
 
@@ -79,12 +77,6 @@ def run(args: argparse.Namespace) -> int:
               "them along the path and record it)")
     print(record_agreement(plan, report))
     return 0
-
-
-def max_items_option(args: argparse.Namespace) -> dict:
-    """``max_items`` for build_missions from ``--max-items`` (absent: the build's default)."""
-    n = getattr(args, "max_items", None)
-    return {} if n is None else {"max_items": int(n)}
 
 
 def record_agreement(plan, report) -> str:

@@ -17,7 +17,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from mavstealth.cli.commands import COMMANDS
-from mavstealth.cli.options import finite_float, int_in
+from mavstealth.cli.options import add_max_items_argument, finite_float
 from mavstealth.cli.mission_report import print_mission_report
 from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
 from mavstealth.cli.process_pool import process_map
@@ -42,9 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_planning_arguments(p)
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created; plan.json is replaced)")
     p.add_argument("--no-png", action="store_true", help="do not draw DIR/map.png")
-    p.add_argument("--max-items", type=int_in(2, 65535), default=None, metavar="N",
-                   help="most mission items per UAV (default 650, what ArduCopter 4.8 SITL stores; a vehicle's "
-                   "NO_SPACE refusal says its own: 'Only N items are supported')")
+    add_max_items_argument(p)
     p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="missions: accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance "
                    "explicitly, as `mavstealth missions --allow-precision-m`)")
@@ -216,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
     print_summary(console, outcome, files)
     from mavstealth.io.mission_files import write_missions_for_plan  # per-UAV missions (docs/missions.md)
 
-    from mavstealth.cli.commands.missions import max_items_option
+    from mavstealth.cli.options import max_items_option
 
     report = write_missions_for_plan(out, outcome.stealth, scenario, allow_precision_m=args.allow_precision_m,
                                      **max_items_option(args))

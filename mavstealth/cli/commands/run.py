@@ -14,7 +14,8 @@ from rich.console import Console
 from rich.table import Table
 
 from mavstealth.cli.live_view import add_live_argument, check_live_address
-from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args, finite_float, int_in
+from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args, finite_float
+from mavstealth.cli.options import add_max_items_argument
 from mavstealth.cli.commands import COMMANDS
 
 
@@ -42,9 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="mission flavour (default ardupilot: item 0 is home)")
     p.add_argument("--no-sim", action="store_true", help="skip the sim check")
-    p.add_argument("--max-items", type=int_in(2, 65535), default=None, metavar="N",
-                   help="most mission items per UAV (default 650, what ArduCopter 4.8 SITL stores; a vehicle's "
-                   "NO_SPACE refusal says its own: 'Only N items are supported')")
+    add_max_items_argument(p)
     p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="missions: accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance "
                    "explicitly, as `mavstealth missions --allow-precision-m`)")
