@@ -95,7 +95,8 @@ def print_mission_report(report, out_dir: Path | None = None, console: Console |
         f"precision budget: worst round-trip error {1e3 * report.encoding_error_rel_m:.1f} mm relative to the "
         f"formation ({1e3 * report.encoding_error_abs_m:.1f} mm absolute, bound {1e3 * report.encoding_bound_m:.1f} mm) "
         f"+ expected tracking {1e3 * report.tracking_error_m:.1f} mm "
-        f"<= tolerance {1e3 * report.tolerance_m:.1f} mm ({report.tolerance_source})"
+        + (f"+ merged speed commands {1e3 * report.speed_merge_m:g} mm " if getattr(report, "speed_merge_m", None) else "")
+        + f"<= tolerance {1e3 * report.tolerance_m:.1f} mm ({report.tolerance_source})"
     )
     margins, abort = getattr(report, "margins", None), getattr(report, "abort", None)
     if margins is not None:

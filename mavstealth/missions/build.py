@@ -254,7 +254,7 @@ def _check_plan(plan: Plan, scenario: Scenario) -> float:
 
 
 MAX_ITEMS_DEFAULT = 650  # mission items ArduCopter SITL 4.8 stores ("Only 650 items are supported")
-SPEED_MERGE_M = 0.005  # a left-out DO_CHANGE_SPEED moves an arrival by at most this along the track, m
+SPEED_MERGE_M = 0.001  # a left-out DO_CHANGE_SPEED moves an arrival by at most this along the track, m
 
 
 @dataclass(frozen=True)
@@ -339,7 +339,7 @@ class MissionOptions:
         which resets the speed) nor on the first timed leg. None (default): only when the
         missions would not fit ``max_items`` otherwise; True: always; False: never.
     speed_merge_m : float
-        The bound of a merged speed (m, default 5 mm): added to the precision budget (an
+        The bound of a merged speed (m, default 1 mm): added to the precision budget (an
         along-track error of every UAV in the held segments) and to the decoded separation check.
     fence_buffer_m : float or None
         Every mission carries the fleet's geofence (:func:`mavstealth.missions.fence.fence_for_missions`):

@@ -516,7 +516,12 @@ async def _vehicle(system, mission, entry, options, progress, t0, start):
     if error is not None:
         if start is not None:
             start.fail(name)
-        return finish(attempts=attempts, error=f"{name}: MAVSDK upload_mission failed: {error.result.name}",
+        hint = ""
+        if error.result.name == "TOO_MANY_MISSION_ITEMS":  # MAVSDK does not pass on how many the vehicle stores
+            hint = (f" ({len(items)} items, more than the vehicle stores: build the missions within its storage, "
+                    f"`mavstealth missions PLAN_DIR --max-items N`; ArduCopter 4.8 SITL stores 650, and the pymavlink "
+                    f"backend quotes the vehicle's own figure)")
+        return finish(attempts=attempts, error=f"{name}: MAVSDK upload_mission failed: {error.result.name}{hint}",
                       error_type="MissionRawError"), None
     verified = None
     if options.verify:
