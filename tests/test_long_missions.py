@@ -144,3 +144,11 @@ def test_long_missions_fly_in_the_sim(plan, scenario, within_budget):
     assert len(check.cells) == len(plan.cells)
     assert not [e for e in result.events if e.kind.value == "waiting"]
     assert check.max_error_m <= scenario.swarm.tolerance_m
+
+
+@pytest.mark.parametrize("command", ["missions", "plan", "run"])
+def test_max_items_option_is_validated(cli, tmp_path, command, shipped_scenario_path):
+    first = tmp_path if command == "missions" else shipped_scenario_path
+    extra = () if command == "missions" else ("--out", tmp_path / "out")
+    r = cli(command, first, *extra, "--max-items", "1")
+    assert r.returncode == 2 and "--max-items" in r.stderr, r.stderr
