@@ -301,9 +301,13 @@ def test_timekeeping_script_takes_its_abort_bound_from_the_margins(job):
 
 @pytest.mark.slow
 def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_path):
-    """`mavstealth abort` against `sim serve` vehicles flying the missions (real UDP on loopback,
-    pymavlink on both ends): every vehicle stops, climbs to its own layer, lands on its own pad,
-    and no pair comes within 3 m (sampled from the sim's truth at ~0.05 s of sim time)."""
+    """`mavstealth abort` against `sim serve` vehicles in the middle of the forming (the UAVs
+    moving apart from their pads into cell 0's slots, relative speeds of metres a second; real
+    UDP on loopback, pymavlink on both ends): every vehicle takes GUIDED and the formation brake,
+    climbs to its own layer, lands on its own pad, and no pair comes within 3 m from the abort's
+    first message on (the sim's truth sampled every ~5 ms wall). The command runs in this process,
+    beside the server's thread: its bursts share the GIL with the flight (the timing a loaded host
+    gives; its targets are timed on the vehicles' clock, so a late burst moves no one)."""
     import threading
     import time
 
@@ -315,6 +319,7 @@ def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_pat
     scenario = job[1]
     missions = list(read_mission_dir(d))
     plan = read_abort_plan(d)
+    forming = next(w for w in plan.windows if w.label == "forming cell 0")
     o = scenario.origin
     server = build_server(FleetOptions(time_factor=10.0, home=(o.lat_deg, o.lon_deg, o.alt_m), telemetry_hz=4.0),
                           missions=missions, ports=[0] * len(missions))
@@ -326,26 +331,31 @@ def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_pat
         started = upload_fleet(missions, fleet, UploadOptions(start=True, param_check=ParamCheck.OFF))
         assert all(r.started for r in started.results), [r.error for r in started.results]
         sim = server.flight.sim
-        cell0 = missions[0].segments[0]
-        while sim.t_s < cell0.t_entry_s + 30.0:  # in cell 0's held segment (sim time runs ~14 s ahead)
-            time.sleep(0.05)
-        t_abort = sim.t_s
+        seg = missions[0].segments[0]
+        tl = sim.executor._tl[0]  # uav-01's reference reaches cell 0's entry at t1 (sim time)
+        offset = float(tl.t1[int(np.flatnonzero(tl.seq == seg.entry_seq)[0])]) - seg.t_entry_s
+        while sim.t_s < offset + 0.5 * (forming.t0_s + forming.t1_s):
+            time.sleep(0.005)
         samples: list[np.ndarray] = []
         sample_t: list[float] = []
+        first: list[float] = []
         stop = threading.Event()
 
         def sample():
             while not stop.is_set():
                 samples.append(sim.state.position_m.copy())
                 sample_t.append(sim.t_s)
+                if not first and any(v.mode.value != "mission" for v in server.vehicles):
+                    first.append(sim.t_s)
                 time.sleep(0.005)
 
         watcher = threading.Thread(target=sample, daemon=True)
         watcher.start()
-        res = cli("abort", d, "--fleet", fleet_file, "--hold", "loiter")
+        res = cli("abort", d, "--fleet", fleet_file)
         assert res.returncode == 0, res.stdout + res.stderr
         text = " ".join(res.stdout.split())
         assert "abort started on 8 vehicles" in text
+        assert text.count(": GUIDED") == len(missions), text  # every one braked with the formation
         landed_at = {}
         deadline = time.monotonic() + 150.0
         while time.monotonic() < deadline and len(landed_at) < len(missions):
@@ -356,14 +366,18 @@ def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_pat
         stop.set()
         watcher.join()
         final = sim.state.position_m.copy()
-    assert len(landed_at) == len(missions), f"landed: {sorted(landed_at)} after {sim.t_s - t_abort:.0f} s"
-    p = np.array(samples)  # (S, N, 3) ENU of the sim
+    assert len(landed_at) == len(missions), f"landed: {sorted(landed_at)}"
+    t = np.array(sample_t)
+    p = np.array(samples[:len(t)])
+    p, t = p[t >= first[0]], t[t >= first[0]]
     gaps = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1) + np.eye(len(missions))[None] * 1e9
-    assert gaps.min() >= 3.0, f"closest pair {gaps.min():.3f} m"
+    k = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+    assert gaps.min() >= 3.0, (f"closest pair {gaps.min():.3f} m (uav {k[1] + 1}-{k[2] + 1}) "
+                               f"{t[k[0]] - first[0]:.1f} s after the first message, sent at mission t "
+                               f"{first[0] - offset:.1f} s")
     pads = np.array([[m.home_lat_deg, m.home_lon_deg] for m in missions])
     at = sim.executor.geodetic_to_enu(pads[:, 0], pads[:, 1], np.full(len(pads), o.alt_m))  # the sim's own frame
     assert np.hypot(final[:, 0] - at[:, 0], final[:, 1] - at[:, 1]).max() < 2.0  # each on its own pad
-    t = np.array(sample_t[:len(p)])
     speed = np.linalg.norm(np.diff(p[:, :, :2], axis=0), axis=-1) / np.maximum(np.diff(t), 1e-9)[:, None]
     layer = np.array([np.median(p[1:, i, 2][speed[:, i] > 5.0]) for i in range(len(missions))])  # level flight
     order = np.argsort(layer)

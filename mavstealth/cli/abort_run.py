@@ -27,14 +27,14 @@ def abort_command_line(directory, endpoint: str | None = None, fleet: str | None
 
 
 def run_abort(directory: Path, *, fleet_file=None, endpoint=None, sysid: str = "{sysid}", compid: int = 1,
-              hold: str = "brake", timeout_s: float = 1.0, dry_run: bool = False, console=None) -> int:
+              hold: str = "formation", timeout_s: float = 1.0, dry_run: bool = False, console=None) -> int:
     """Stop the fleet flying ``directory``'s missions and start the swarm abort (``mavstealth abort``)."""
     from mavstealth.io.abort_files import read_abort_plan
     from mavstealth.io.mission_files import read_mission_dir
-    from mavstealth.mavlink.abort import hold_fleet, positions_of
+    from mavstealth.mavlink.abort import brake_fleet, hold_fleet, positions_of
     from mavstealth.mavlink.fleet import Fleet
-    from mavstealth.mavlink.upload import ParamCheck, UploadOptions, upload_fleet
-    from mavstealth.missions.escape import swarm_abort_missions
+
+    # (the missions and the upload are imported after the stop: scipy alone is 1.5 s of imports)
 
     missions = read_mission_dir(directory)
     plan = read_abort_plan(directory)
@@ -46,12 +46,18 @@ def run_abort(directory: Path, *, fleet_file=None, endpoint=None, sysid: str = "
         fleet = Fleet.from_pattern(endpoint or DEFAULT_ENDPOINT, missions, sysid_pattern=sysid, compid=compid)
     console = console or Console()
     names = [m.name for m in missions]
-    held = hold_fleet(fleet, names, hold=hold, timeout_s=timeout_s)
+    if hold == "formation":
+        held = brake_fleet(fleet, names, accel_m_s2=plan.brake_accel_m_s2, plan=plan, timeout_s=timeout_s)
+    else:
+        held = hold_fleet(fleet, names, hold=hold, timeout_s=timeout_s)
     for h in held:
         state = f"[green]{h.mode}[/green]" if h.mode else "[red]not held[/red]"
         where = (f" at {h.position[0]:.7f}, {h.position[1]:.7f}, {h.position[2]:.1f} m" if h.position else "")
         console.print(f"{h.vehicle}: {state}{where}" + (f" ({h.error})" if h.error else ""))
     lat, lon, alt = positions_of(held)
+    from mavstealth.mavlink.upload import ParamCheck, UploadOptions, upload_fleet
+    from mavstealth.missions.escape import swarm_abort_missions
+
     entries = {e.vehicle: e for e in fleet.entries}
     aborts = swarm_abort_missions(plan, lat, lon, alt, missions[0].autopilot,
                                   sysid_of=lambda i: entries[names[i]].sysid)

@@ -1,8 +1,17 @@
 """The swarm abort over MAVLink: stop every vehicle now, then fly the abort plan's missions.
 
-1. **Hold**: ``MAV_CMD_DO_SET_MODE`` to every vehicle at once, ArduCopter BRAKE (17); a vehicle
-   that refuses it (the sim's vehicles, PX4) gets LOITER / hold. Every vehicle stops where it
-   is, the formation with it.
+1. **Formation brake** (:func:`brake_fleet`, the default): every vehicle's ``GLOBAL_POSITION_INT``
+   (position, velocity, ``time_boot_ms``), all of them carried to one instant of the vehicles'
+   clock; GUIDED (4) to every vehicle, each followed at once by its first target; then
+   ``SET_POSITION_TARGET_GLOBAL_INT`` position + velocity + acceleration targets streamed to
+   every vehicle at ``rate_hz`` along one common deceleration profile
+   (:class:`mavstealth.physics.formation_brake.FormationBrake`, the profile the sim's sweep flies),
+   timed on the vehicles' clock (their ``time_boot_ms`` carried forward at its measured rate). A
+   vehicle that receives a burst late flies the previous target's parabola meanwhile, which is
+   the same profile, so the stream's jitter moves no vehicle against the others. A vehicle that
+   refuses GUIDED gets BRAKE, then LOITER (braking on its own). **Hold** (:func:`hold_fleet`,
+   ``--hold brake|loiter``): ArduCopter BRAKE (17) or LOITER (5) to every vehicle at once, each
+   stopping on its own.
 2. **Where**: each vehicle's ``GLOBAL_POSITION_INT`` (asked for with ``MAV_CMD_REQUEST_MESSAGE``).
 3. **Missions**: :func:`mavstealth.missions.escape.swarm_abort_missions` from those positions
    (the climb to the layers by altitude rank in one synchronized leg, level flight to the pads,
@@ -12,7 +21,9 @@
 
 from __future__ import annotations
 
+import math
 import threading
+import time
 
 from dataclasses import dataclass, field
 
@@ -21,11 +32,16 @@ import numpy as np
 from mavstealth.mavlink.fleet import Fleet
 from mavstealth.mavlink.link import Link
 from mavstealth.model.errors import LinkError, MissionTimeout
+from mavstealth.physics.formation_brake import FormationBrake, SynchronizedClimb
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_REQUEST_MESSAGE = 512
 MODE_FLAG_CUSTOM = 1
-ARDUCOPTER_BRAKE, ARDUCOPTER_LOITER = 17, 5
+ARDUCOPTER_BRAKE, ARDUCOPTER_LOITER, ARDUCOPTER_GUIDED = 17, 5, 4
+FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+TARGET_IGNORE_YAW = 0b110000000000  # type_mask: position, velocity and acceleration used; yaw, yaw rate not
+BRAKE_RATE_HZ = 20.0  # the formation brake's targets, per wall second
+BRAKE_SETTLE_S = 1.0  # vehicle seconds the stop targets are still sent after the profile's end
 GLOBAL_POSITION_INT_ID = 33
 
 
@@ -177,3 +193,222 @@ def positions_of(held: list[HoldResult]) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 
+
+
+def _open_channels(fleet: Fleet, names, results: dict, gcs_sysid: int, gcs_compid: int, signing_key):
+    """One link per connection of ``fleet``, one channel per vehicle; a link that does not open
+    is that vehicle's error in ``results``."""
+    links: dict = {}
+    channels = []
+    for name in names:
+        entry = next(e for e in fleet.entries if e.vehicle == name)
+        link = links.get(entry.connection)
+        if link is None:
+            link = Link(entry.connection, gcs_sysid=gcs_sysid, gcs_compid=gcs_compid, signing_key=signing_key)
+            try:
+                link.open()
+            except LinkError as exc:
+                results[name] = HoldResult(name, error=str(exc))
+                continue
+            links[entry.connection] = link
+        channels.append((name, link.channel(entry.sysid, entry.compid, name)))
+    return links, channels
+
+
+def _fresh_positions(channels, timeout_s: float, retries: int) -> dict:
+    """Every channel's first GLOBAL_POSITION_INT received after now (REQUEST_MESSAGE to all,
+    resent every ``timeout_s``): name -> (receive time, message); the silent ones left out."""
+    from pymavlink.dialects.v20 import all as mavlink
+
+    t0 = time.monotonic()
+    got: dict = {}
+    for attempt in range(retries + 1):
+        for name, ch in channels:
+            if name not in got:
+                ch.send(mavlink.MAVLink_command_long_message(ch.ids.target_system, ch.ids.target_component,
+                                                             MAV_CMD_REQUEST_MESSAGE, attempt, GLOBAL_POSITION_INT_ID,
+                                                             0, 0, 0, 0, 0, 0))
+        until = time.monotonic() + timeout_s
+        while time.monotonic() < until and len(got) < len(channels):
+            for name, ch in channels:
+                if name not in got and ch.position is not None and ch.position[0] > t0:
+                    got[name] = ch.position
+            time.sleep(0.002)
+        if len(got) == len(channels):
+            break
+    return got
+
+
+def clock_rate(channels, min_span_s: float = 0.2) -> float:
+    """Vehicle seconds per wall second (the sim's time factor, SITL's speed-up), the median over
+    the vehicles of their ``time_boot_ms`` against our receive times; 1 without the history."""
+    rates = []
+    for _name, ch in channels:
+        hist = list(ch.clock)
+        if len(hist) >= 2 and hist[-1][0] - hist[0][0] >= min_span_s:
+            rates.append((hist[-1][1] - hist[0][1]) * 1e-3 / (hist[-1][0] - hist[0][0]))
+    rates = [r for r in rates if r > 0]
+    return float(np.median(rates)) if rates else 1.0
+
+
+@dataclass
+class BrakeStart:
+    """Where the formation brake starts: the vehicles' state carried to one instant ``boot0_s`` of
+    their clock, in the local ENU frame at ``origin`` (lat, lon, 0 m above home)."""
+
+    names: list
+    origin: tuple[float, float]
+    boot0_s: float
+    p_m: np.ndarray
+    v_m_s: np.ndarray
+
+
+def brake_start(samples: dict, names) -> BrakeStart:
+    """:class:`BrakeStart` from GLOBAL_POSITION_INT samples (name -> (receive time, message)): each
+    vehicle's position moved on by its velocity to the latest ``time_boot_ms`` of them all (one
+    clock for the fleet: the sim's, SITL's with ``--shared-clock``)."""
+    import pymap3d
+
+    names = [n for n in names if n in samples]
+    msgs = [samples[n][1] for n in names]
+    lat = np.array([m.lat for m in msgs]) * 1e-7
+    lon = np.array([m.lon for m in msgs]) * 1e-7
+    alt = np.array([m.relative_alt for m in msgs]) * 1e-3
+    boot = np.array([m.time_boot_ms for m in msgs]) * 1e-3
+    v = np.array([[m.vy, m.vx, -m.vz] for m in msgs], dtype=float) * 1e-2  # ENU from NED cm/s
+    lat0, lon0 = float(lat.mean()), float(lon.mean())
+    e, n, u = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, 0.0)
+    p = np.stack([e, n, u], axis=-1) + v * (boot.max() - boot)[:, None]
+    return BrakeStart(names, (lat0, lon0), float(boot.max()), p, v)
+
+
+def target_messages(start: BrakeStart, channels: dict, p, v, a) -> list:
+    """SET_POSITION_TARGET_GLOBAL_INT of every vehicle of ``start`` from local ENU (N, 3) targets."""
+    import pymap3d
+    from pymavlink.dialects.v20 import all as mavlink
+
+    lat, lon, h = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], *start.origin, 0.0)
+    out = []
+    for k, name in enumerate(start.names):
+        ch = channels[name]
+        out.append((name, mavlink.MAVLink_set_position_target_global_int_message(
+            0, ch.ids.target_system, ch.ids.target_component, FRAME_GLOBAL_RELATIVE_ALT_INT, TARGET_IGNORE_YAW,
+            int(round(float(lat[k]) * 1e7)), int(round(float(lon[k]) * 1e7)), float(h[k]),
+            float(v[k, 1]), float(v[k, 0]), float(-v[k, 2]), float(a[k, 1]), float(a[k, 0]), float(-a[k, 2]),
+            0.0, 0.0)))
+    return out
+
+
+def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s: float = 1.0, retries: int = 5,
+                rate_hz: float = BRAKE_RATE_HZ, settle_s: float = BRAKE_SETTLE_S, gcs_sysid: int = 255,
+                gcs_compid: int = 190, signing_key=None) -> list[HoldResult]:
+    """Step 1 (the formation brake, module docstring) and step 2 on every vehicle of ``fleet``.
+
+    With the abort ``plan`` (:class:`mavstealth.model.abort_plan.AbortPlan`) the climb to the layers
+    (by altitude rank at the stop) is streamed the same way after the brake
+    (:class:`mavstealth.physics.formation_brake.SynchronizedClimb`): the vehicles hold on their
+    layers, and the abort missions' first leg is already flown (their start skew then only
+    shifts level flights on separate layers and descents over separate pads)."""
+    import pymap3d
+
+    if not (math.isfinite(accel_m_s2) and accel_m_s2 > 0):
+        raise ValueError(f"accel_m_s2 = {accel_m_s2!r}: must be a finite number > 0")
+    results: dict[str, HoldResult] = {}
+    links, channel_list = _open_channels(fleet, names, results, gcs_sysid, gcs_compid, signing_key)
+    channels = dict(channel_list)
+    try:
+        samples = _fresh_positions(channel_list, timeout_s, retries)
+        if not samples:  # nothing to brake together: every vehicle on its own
+            for link in links.values():
+                link.close()
+            links = {}
+            return hold_fleet(fleet, names, hold="BRAKE", timeout_s=timeout_s, retries=retries,
+                              gcs_sysid=gcs_sysid, gcs_compid=gcs_compid, signing_key=signing_key)
+        for name, _ch in channel_list:
+            if name not in samples:
+                results[name] = HoldResult(name, error="no GLOBAL_POSITION_INT: not braked")
+        rate = clock_rate(channel_list)
+        start = brake_start(samples, [n for n, _ in channel_list])
+        brake = FormationBrake(start.p_m, start.v_m_s, accel_m_s2)
+
+        def vehicle_now_s() -> float:  # the fleet's clock now: its latest stamps carried on at `rate`
+            now = time.monotonic()
+            est = [ch.clock[-1][1] * 1e-3 + rate * (now - ch.clock[-1][0]) for n, ch in channel_list
+                   if n in samples and ch.clock]
+            return float(np.median(est)) if est else start.boot0_s
+
+        def send_targets(profile, tau):
+            p, v, a = (x[0] for x in profile.state([tau]))
+            for name, msg in target_messages(start, channels, p, v, a):
+                if results.get(name) is None or results[name].mode in ("", "GUIDED"):
+                    channels[name].send(msg)
+
+        def stream(profile, t0_s, t_end_s):
+            """Targets of ``profile`` every 1/rate_hz wall, on the vehicles' clock from ``t0_s``."""
+            period = 1.0 / rate_hz
+            next_s = time.monotonic()
+            tau = 0.0
+            while tau < t_end_s + settle_s:
+                next_s += period
+                time.sleep(max(0.0, next_s - time.monotonic()))
+                tau = max(0.0, vehicle_now_s() - t0_s)
+                send_targets(profile, tau)
+
+        # GUIDED and the first target back to back, vehicle by vehicle
+        tau = max(0.0, vehicle_now_s() - start.boot0_s)
+        first = dict(target_messages(start, channels, *(x[0] for x in brake.state([tau]))))
+        for name in start.names:
+            ch = channels[name]
+            ch.send(_set_mode_msg(ch, ARDUCOPTER_GUIDED))
+            ch.send(first[name])
+        modes = [("GUIDED", ARDUCOPTER_GUIDED), ("BRAKE", ARDUCOPTER_BRAKE), ("LOITER", ARDUCOPTER_LOITER)]
+        threads = []
+        for name, ch in channel_list:
+            results.setdefault(name, HoldResult(name))
+            if name not in samples:
+                modes_here = modes[1:]
+                ch.send(_set_mode_msg(ch, ARDUCOPTER_BRAKE))
+            else:
+                modes_here = modes
+
+            def confirm(ch=ch, name=name, modes_here=modes_here):
+                out = results[name]
+                for mode, number in modes_here:
+                    try:
+                        ch.command(MAV_CMD_DO_SET_MODE, (MODE_FLAG_CUSTOM, number), timeout_s, retries,
+                                   f"DO_SET_MODE {mode}")
+                        out.mode = mode
+                        return
+                    except LinkError as exc:
+                        out.notes.append(f"{mode} refused: {exc}")
+                    except Exception as exc:  # one vehicle's bug must not leave the others flying
+                        out.notes.append(f"{mode}: {type(exc).__name__}: {exc}")
+                out.error = "; ".join(out.notes) or "no mode accepted"
+
+            t = threading.Thread(target=confirm, name=f"abort {name}", daemon=True)
+            t.start()
+            threads.append(t)
+        stream(brake, start.boot0_s, brake.t_stop_s)
+        for t in threads:
+            t.join()
+        guided = [k for k, n in enumerate(start.names) if results[n].mode == "GUIDED"]
+        if plan is not None and len(guided) == len(start.names) == plan.uav_count:
+            stop = brake.state([brake.t_stop_s])[0][0]
+            _lat, _lon, alt = pymap3d.enu2geodetic(stop[:, 0], stop[:, 1], stop[:, 2], *start.origin, 0.0)
+            layer = np.asarray(plan.layers_m)[plan.layer_ranks(alt)]
+            climb = SynchronizedClimb(stop, layer - np.asarray(alt), plan.climb_speed_m_s)
+            stream(climb, vehicle_now_s(), climb.duration_s)
+            for n in start.names:
+                results[n].notes.append(f"climbed to its layer in {climb.duration_s:.1f} s")
+        for name, ch in channel_list:
+            out = results[name]
+            if not out.mode:
+                continue
+            try:
+                out.position = ch.run(PositionRead(ch.ids, name, timeout_s, retries)).position
+            except LinkError as exc:
+                out.error = f"position: {exc}"
+    finally:
+        for link in links.values():
+            link.close()
+    return [results[n] for n in names]

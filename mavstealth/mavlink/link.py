@@ -201,6 +201,7 @@ class VehicleChannel:
         self._armed_s = 0.0  # when the driver of the active transfer wakes on its own (monotonic)
         self.statustexts: collections.deque = collections.deque(maxlen=64)  # (time_s, severity, text)
         self.sys_status = None  # the latest SYS_STATUS (pre-arm health), if the vehicle sends one
+        self.position = None  # (our monotonic receive time, the latest GLOBAL_POSITION_INT)
         # the vehicle's own clock: (our monotonic receive time, time_boot_ms) of its latest
         # time-stamped messages (SYSTEM_TIME, GLOBAL_POSITION_INT, ATTITUDE, ...)
         self.clock: collections.deque = collections.deque(maxlen=256)
@@ -223,6 +224,8 @@ class VehicleChannel:
             self.statustexts.append((now_s, msg.severity, msg.text))
         elif msg.get_type() == "SYS_STATUS":
             self.sys_status = msg
+        elif msg.get_type() == "GLOBAL_POSITION_INT":
+            self.position = (now_s, msg)  # the latest, with our monotonic receive time
         with self._lock:
             transfer = self._active
             if transfer is None or transfer.finished:

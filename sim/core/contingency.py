@@ -6,9 +6,10 @@ Nothing of the planner's geometry is reused: positions come from the flight, the
 moment is the local ENU at the swarm's centroid (``pymap3d``), distances from the separation
 kernel (:func:`mavstealth.physics.separation.closest_pairs`) on sampled kinematics:
 
-* **BRAKE**: the formation brake (the UAVs' relative velocities stopped first, the common
-  velocity decelerated at ``brake_accel_m_s2`` for all alike; ``brake="vehicle"``: each UAV on
-  its own along its velocity, as ArduCopter's BRAKE mode);
+* **BRAKE**: the formation brake (:mod:`mavstealth.physics.formation_brake`: the common velocity
+  and every UAV's relative velocity decelerated at ``brake_accel_m_s2``; the profile
+  ``mavstealth abort`` streams as GUIDED targets); ``brake="vehicle"``: each UAV on its own along
+  its velocity, as ArduCopter's BRAKE mode (``mavstealth abort --hold brake``);
 * **climb**: one synchronized straight vertical move to the layers by altitude rank;
 * **level flight** to over the pads at the layers: every pair is at least its layers' height
   difference apart (each UAV flies level), the figure reported for that phase;
@@ -31,6 +32,7 @@ import numpy as np
 import pymap3d
 
 from mavstealth.model.abort_plan import AbortPlan
+from mavstealth.physics.formation_brake import FormationBrake
 from mavstealth.physics.separation import closest_pairs
 
 DT_S = 0.1  # kinematics sampled at this step
@@ -106,22 +108,10 @@ class AbortOutcome:
 
 
 def _formation_brake(p0, v0, accel):
-    """The swarm's BRAKE that keeps the formation: every UAV's velocity split into the common part
-    (the mean) and its own relative part; the relative parts stop first, each at ``accel`` (a
-    formation change's relative speeds are < 1 m/s: a few tenths of a second, ~0.1 m), the common
-    part decelerates at ``accel`` for all alike. (S, N, 3) positions and the stop time."""
-    common = v0.mean(axis=0)
-    rel = v0 - common
-    t_rel = np.linalg.norm(rel, axis=-1) / accel  # (N,)
-    t_common = float(np.linalg.norm(common)) / accel
-    t_stop = max(t_common, float(t_rel.max()) if len(t_rel) else 0.0)
-    tau = np.arange(0.0, t_stop + DT_S, DT_S)
-    tc = np.minimum(tau, t_common)[:, None, None]
-    tr = np.minimum(tau[:, None], t_rel[None, :])[..., None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        shrink_c = np.where(t_common > 0, tc - 0.5 * tc ** 2 / max(t_common, 1e-12), 0.0)
-        shrink_r = np.where(t_rel[None, :, None] > 0, tr - 0.5 * tr ** 2 / np.maximum(t_rel, 1e-12)[None, :, None], 0.0)
-    return p0[None] + common[None, None] * shrink_c + rel[None] * shrink_r, t_stop
+    """The swarm's formation brake (:class:`mavstealth.physics.formation_brake.FormationBrake`, the
+    profile ``mavstealth abort`` streams to the vehicles): (S, N, 3) positions and the stop time."""
+    brake = FormationBrake(p0, v0, accel)
+    return brake.sample(DT_S), brake.t_stop_s
 
 
 def _brake(p0, v0, accel):

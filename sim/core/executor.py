@@ -65,6 +65,7 @@ DEFAULT_EPOCH_UTC = _dt.datetime(2026, 1, 1, 12, 0, 0, tzinfo=_dt.timezone.utc)
 _RELATIVE_FRAMES = {MavFrame.GLOBAL_RELATIVE_ALT, MavFrame.GLOBAL_RELATIVE_ALT_INT, 10, 11}
 _ABSOLUTE_FRAMES = {MavFrame.GLOBAL, MavFrame.GLOBAL_INT}
 _TIME_EPS_S = 1e-9
+GUIDED_STEP_S = 0.1  # a GUIDED target's curved reference in chords this long
 
 
 class EventKind(enum.Enum):
@@ -365,6 +366,38 @@ class FleetExecutor:
         self._pending[i] = (rest, 0, t_s)
         self.mode[i] = VehicleMode.PAUSED
         self._set_timeline(i, self._hold_timeline(pos, t_s, int(tl.seq[j]), final=0))
+
+    def guided(self, i: int, t_s: float, position_m, velocity_m_s, accel_m_s2, horizon_s: float = 3.0) -> None:
+        """A GUIDED position target with its velocity and acceleration (ArduCopter's
+        SET_POSITION_TARGET with all three): the reference runs ``p + v tau + a tau^2 / 2`` from
+        ``t_s`` (chords ``GUIDED_STEP_S`` long) until the velocity reaches zero along ``v`` (a
+        brake's end) or for ``horizon_s``, then holds. The vehicle is held (PAUSED: a mission
+        started later flies from where it is); its mission's continuation is dropped."""
+        p, v, a = (np.asarray(x, dtype=float).reshape(3) for x in (position_m, velocity_m_s, accel_m_s2))
+        vv, aa = float(v @ v), float(a @ a)
+        t_end = horizon_s
+        if aa > 0 and float(v @ a) < 0:  # decelerating: until at rest along v
+            t_end = min(t_end, -float(v @ a) / aa)
+        elif aa == 0 and vv == 0:
+            t_end = 0.0
+        steps = int(math.ceil(t_end / GUIDED_STEP_S - 1e-9)) if t_end > 0 else 0
+        tau = np.linspace(0.0, t_end, steps + 1) if steps else np.array([0.0])
+        pts = p[None] + v[None] * tau[:, None] + 0.5 * a[None] * tau[:, None] ** 2
+        n = len(pts)
+        dur = np.append(np.diff(tau), math.inf)
+        vel = np.zeros((n, 3))
+        if n > 1:
+            vel[:-1] = np.diff(pts, axis=0) / np.diff(tau)[:, None]
+        t0 = t_s + np.concatenate([[0.0], np.cumsum(np.diff(tau))]) if n > 1 else np.array([t_s])
+        seq = int(self._tl[i].seq[-1]) if len(self._tl[i]) else int(self._cur_seq[i])
+        tl = _Timeline(
+            t0=t0, t1=np.append(t0[1:], math.inf), dur=dur, p0=pts.copy(), p1=np.vstack([pts[1:], pts[-1:]]),
+            vel=vel, seq=np.full(n, seq), reached=np.full(n, -1), check=np.zeros(n, dtype=int),
+            radius=np.zeros(n), utc_period=np.zeros(n), utc_tod=np.zeros(n), final=0,
+        )
+        self.mode[i] = VehicleMode.PAUSED
+        self._pending[i] = None
+        self._set_timeline(i, tl)
 
     def resume(self, i: int, t_s: float) -> None:
         if self.mode[i] is not VehicleMode.PAUSED or self._pending[i] is None:

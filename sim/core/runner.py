@@ -123,6 +123,11 @@ class FleetSim:
     def resume(self, i: int) -> None:
         self.executor.resume(i, self.t_s)
 
+    def guided(self, i: int, position_m, velocity_m_s, accel_m_s2) -> None:
+        """A GUIDED position/velocity/acceleration target for flying vehicle ``i``, now
+        (:meth:`sim.core.executor.FleetExecutor.guided`)."""
+        self.executor.guided(i, self.t_s, position_m, velocity_m_s, accel_m_s2)
+
     # ------------------------------------------------------------------ queries
     def position_enu(self, i: int) -> np.ndarray:
         return self.state.position_m[i].copy()

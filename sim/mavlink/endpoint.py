@@ -57,7 +57,7 @@ class FlightMode(enum.Enum):
 
     MANUAL = "manual"  # ArduCopter STABILIZE, PX4 MANUAL
     HOLD = "hold"  # ArduCopter LOITER, PX4 AUTO.LOITER
-    GUIDED = "guided"  # ArduCopter GUIDED (holds position: no guided targets)
+    GUIDED = "guided"  # ArduCopter GUIDED: holds, and flies SET_POSITION_TARGET_GLOBAL_INT targets
     MISSION = "mission"  # ArduCopter AUTO, PX4 AUTO.MISSION
     LAND = "land"  # ArduCopter LAND, PX4 AUTO.LAND: down where it is, then disarmed (the mission is kept)
 
@@ -433,6 +433,8 @@ class MavlinkVehicle:
         elif name.startswith("PARAM_"):
             for reply, fields in self.params.handle(msg):
                 self._send(reply, fields)
+        elif name == "SET_POSITION_TARGET_GLOBAL_INT":
+            self._on_position_target(msg)
         elif name == "SET_MODE":
             if msg.target_system == self.config.system_id:
                 mode = self._mode_from_custom(msg.custom_mode)
@@ -478,6 +480,26 @@ class MavlinkVehicle:
         if not self.mission_running:
             self._held_start = None
         self.flight.set_running(self.mission_running)
+
+    def _on_position_target(self, msg) -> None:
+        """ArduCopter GUIDED: a SET_POSITION_TARGET_GLOBAL_INT with a position (frame 5 AMSL or 6
+        above home), and the velocity and acceleration it carries (the bits of ``type_mask`` that
+        ignore them: zero), flown from now. Ignored outside GUIDED, on the ground, or without a
+        position (as ArduCopter ignores targets outside GUIDED)."""
+        if msg.target_system != self.config.system_id or msg.target_component not in (0, self.config.component_id):
+            return
+        if self.mode is not FlightMode.GUIDED or not self.armed or self.flight is None:
+            return
+        guided = getattr(self.flight, "guided_target", None)
+        mask = int(msg.type_mask)
+        if guided is None or mask & 0b111 or msg.coordinate_frame not in (5, 6):
+            return
+        alt = float(msg.alt) - (self.config.home_alt_m if msg.coordinate_frame == 5 else 0.0)
+        vel = (0.0, 0.0, 0.0) if mask & 0b111000 else (msg.vx, msg.vy, msg.vz)
+        acc = (0.0, 0.0, 0.0) if mask & 0b111000000 else (msg.afx, msg.afy, msg.afz)
+        values = (msg.lat_int * 1e-7, msg.lon_int * 1e-7, alt, *vel, *acc)
+        if all(math.isfinite(v) for v in values):
+            guided(msg.lat_int * 1e-7, msg.lon_int * 1e-7, alt, vel, acc)
 
     # ------------------------------------------------------------------ arming (ArduCopter's)
     def _clock_s(self) -> float:

@@ -179,6 +179,25 @@ class VehicleFlight:
         self._finished = False
         self._sim.start(self.index)
 
+    def guided_target(self, lat_deg: float, lon_deg: float, alt_rel_m: float, vel_ned_m_s, acc_ned_m_s2) -> bool:
+        """SET_POSITION_TARGET_GLOBAL_INT in GUIDED: position (above home), NED velocity and
+        acceleration, flown from now (False: on the ground, nothing to follow)."""
+        i = self.index
+        if self._sim.executor.mode[i] in (VehicleMode.IDLE, VehicleMode.LANDED):
+            return False
+        exe = self._sim.executor
+        p = exe.geodetic_to_enu(lat_deg, lon_deg, exe.home_geodetic[i][2] + alt_rel_m)
+
+        def to_enu(ned):  # NED at the target -> the sim's ENU at its origin
+            n, e, d = (float(x) for x in ned)
+            u, v, w = pymap3d.enu2uvw(e, n, -d, lat_deg, lon_deg)
+            return np.array(pymap3d.uvw2enu(u, v, w, exe.origin[0], exe.origin[1]), dtype=float)
+
+        self._sim.guided(i, np.asarray(p, dtype=float).reshape(3), to_enu(vel_ned_m_s), to_enu(acc_ned_m_s2))
+        self.fleet.touched()
+        self._finished = False
+        return True
+
     def pop_events(self) -> list[tuple[FlightEvent, int]]:
         events = self.fleet._events.pop(self.index, [])
         out = []
