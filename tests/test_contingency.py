@@ -462,3 +462,99 @@ def test_timekeeping_script_compiles_as_lua_with_and_without_the_escape(job):
     for m in missions[:2]:
         for esc in (None, escape_spec(plan, m.uav)):
             assert load(lua_script(track_table(m), escape=esc)) == "ok"
+
+
+def _serve_job(missions, scenario):
+    from sim.mavlink.serve import FleetOptions, build_server
+
+    o = scenario.origin
+    return build_server(FleetOptions(time_factor=10.0, home=(o.lat_deg, o.lon_deg, o.alt_m), telemetry_hz=4.0),
+                        missions=missions, ports=[0] * len(missions))
+
+
+def _sigint_when_flying(cmd, sim, n, timeout_s=90.0):
+    """Run ``cmd``, SIGINT it once all ``n`` vehicles of ``sim`` fly their missions; (rc, stdout, stderr)."""
+    import signal
+    import subprocess
+    import time
+
+    from sim.core.executor import VehicleMode
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and proc.poll() is None:
+            if all(sim.mode(i) in (VehicleMode.RUNNING, VehicleMode.WAITING) for i in range(n)):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the command ended before the fleet flew: " + proc.stderr.read()[-2000:]
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, out, err
+
+
+@pytest.mark.slow
+def test_sigint_during_upload_start_record_offers_the_abort_of_the_flying_fleet(job, tmp_path, console_script):
+    """A real SIGINT to `mavstealth upload --start --record` (its own process) while the sim
+    fleet flies: exit 130 and, on stderr, the one-line abort command for this directory and fleet
+    file, which the CLI parses as such."""
+    import shlex
+
+    d = _copy(job[0], tmp_path)
+    missions = list(read_mission_dir(d))
+    server = _serve_job(missions, job[1])
+    with server:
+        fleet_file = tmp_path / "fleet.toml"
+        fleet_file.write_text("".join(f'[[vehicle]]\nuav = "{m.name}"\nconnection = "udpout:127.0.0.1:{port}"\n'
+                                      for m, port in zip(missions, server.ports)))
+        rc, _out, err = _sigint_when_flying([*console_script, "upload", str(d), "--fleet", str(fleet_file), "--start",
+                                             "--record", "120", "--log", str(tmp_path / "run.mcap"), "--param-check", "off",
+                                             "--no-progress"],
+                                            server.flight.sim, len(missions))
+    assert rc == 130, err[-2000:]
+    assert "To bring them all home:" in " ".join(err.split())
+    lines = [x for x in err.splitlines() if x.startswith("mavstealth abort ")]
+    assert len(lines) == 1, err[-2000:]
+    assert shlex.split(lines[0])[1:] == ["abort", str(d), "--fleet", str(fleet_file)]
+
+
+def test_sigint_during_run_upload_start_offers_the_abort(tmp_path):
+    """A real SIGINT to `mavstealth run --upload PATTERN --start` (its own process, the job
+    replaced by a wait so that no planning runs: the interrupt arrives where the fleet would be
+    flying): exit 130 and the one-line abort command for the run's output directory."""
+    import shlex
+    import signal
+    import subprocess
+    import sys
+
+    script = ("import sys, time\n"
+              "from mavstealth.cli import run_job\n"
+              "def execute(self):\n"
+              "    print('EXECUTING', flush=True)\n"
+              "    time.sleep(60)\n"
+              "run_job.RunJob.execute = execute\n"
+              "from mavstealth.cli.main import main\n"
+              "sys.exit(main(sys.argv[1:]))\n")
+    out_dir = tmp_path / "out"
+    pattern = "udpout:127.0.0.1:{15000+i}"
+    proc = subprocess.Popen([sys.executable, "-c", script, "run", str(SHIPPED_SCENARIO), "--out", str(out_dir),
+                             "--no-sim", "--no-progress", "--upload", pattern, "--start"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "EXECUTING", proc.stderr.read()[-2000:]
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err[-2000:]
+    assert "To bring them all home:" in " ".join(err.split())
+    lines = [x for x in err.splitlines() if x.startswith("mavstealth abort ")]
+    assert len(lines) == 1, err[-2000:]
+    assert shlex.split(lines[0])[1:] == ["abort", str(out_dir), "--endpoint", pattern]

@@ -139,12 +139,25 @@ def run(args: argparse.Namespace) -> int:
             raise
         except KeyboardInterrupt:
             log.set_outcome(RunStatus.INTERRUPTED, 130)
+            if args.start and args.upload is not None:
+                _offer_abort(args, out_dir, err_console)
             raise
         code = outcome.exit_code
         log.set_outcome(RunStatus.OK if code == 0 else RunStatus.FAILED, code)
         log.log(LogLevel.INFO if code == 0 else LogLevel.WARNING, f"run finished with exit status {code}")
     print_summary(console, scenario, outcome, log_path, log)
     return code
+
+
+def _offer_abort(args: argparse.Namespace, out_dir, err) -> None:
+    """Ctrl-C in ``run --upload ... --start``: the vehicles may be flying: the exact abort command
+    (``mavstealth abort OUT``, the missions and abort plan the run wrote), as ``upload --start``."""
+    from mavstealth.cli.abort_run import abort_command_line
+
+    fleet = args.upload if Path(args.upload).is_file() else None
+    line = abort_command_line(out_dir, endpoint=None if fleet else args.upload, fleet=fleet)
+    err.print("[bold yellow]interrupted: started vehicles fly on.[/bold yellow] To bring them all home:")
+    err.print(line, soft_wrap=True, markup=False, highlight=False)  # one line, to copy
 
 
 def _check_start_and_record(args: argparse.Namespace) -> None:
