@@ -42,6 +42,8 @@ FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 TARGET_IGNORE_YAW = 0b110000000000  # type_mask: position, velocity and acceleration used; yaw, yaw rate not
 BRAKE_RATE_HZ = 20.0  # the formation brake's targets, per wall second
 BRAKE_SETTLE_S = 1.0  # vehicle seconds the stop targets are still sent after the profile's end
+CLOCK_CARRY_S = 0.3  # wall seconds a vehicle's latest clock stamp is carried forward at most
+CLOCK_SPAN_S = 0.3  # wall seconds of clock history (at most 1 s waited for) before the rate is measured
 GLOBAL_POSITION_INT_ID = 33
 
 
@@ -239,6 +241,12 @@ def _fresh_positions(channels, timeout_s: float, retries: int) -> dict:
     return got
 
 
+def clock_span_s(channels) -> float:
+    """Wall seconds of the vehicles' clock history (all channels pooled)."""
+    hist = [t for _n, ch in channels for t, _ms in list(ch.clock)]
+    return max(hist) - min(hist) if hist else 0.0
+
+
 def clock_rate(channels, min_span_s: float = 0.2) -> float:
     """Vehicle seconds per wall second (the sim's time factor, SITL's speed-up), the median over
     the vehicles of their ``time_boot_ms`` against our receive times; 1 without the history."""
@@ -248,7 +256,14 @@ def clock_rate(channels, min_span_s: float = 0.2) -> float:
         if len(hist) >= 2 and hist[-1][0] - hist[0][0] >= min_span_s:
             rates.append((hist[-1][1] - hist[0][1]) * 1e-3 / (hist[-1][0] - hist[0][0]))
     rates = [r for r in rates if r > 0]
-    return float(np.median(rates)) if rates else 1.0
+    if rates:
+        return float(np.median(rates))
+    pooled = np.array([(t, ms * 1e-3) for _n, ch in channels for t, ms in list(ch.clock)])  # one fleet clock
+    if len(pooled) >= 3 and np.ptp(pooled[:, 0]) >= min_span_s:
+        slope = float(np.polyfit(pooled[:, 0] - pooled[0, 0], pooled[:, 1], 1)[0])
+        if slope > 0:
+            return slope
+    return 1.0
 
 
 @dataclass
@@ -327,13 +342,19 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
         for name, _ch in channel_list:
             if name not in samples:
                 results[name] = HoldResult(name, error="no GLOBAL_POSITION_INT: not braked")
+        t_wait = time.monotonic() + 1.0  # a clock history to measure the vehicles' rate from
+        while time.monotonic() < t_wait and clock_span_s(channel_list) < CLOCK_SPAN_S:
+            time.sleep(0.01)
         rate = clock_rate(channel_list)
         start = brake_start(samples, [n for n, _ in channel_list])
         brake = FormationBrake(start.p_m, start.v_m_s, accel_m_s2)
 
-        def vehicle_now_s() -> float:  # the fleet's clock now: its latest stamps carried on at `rate`
+        def vehicle_now_s() -> float:
+            """The fleet's clock now: its latest stamps carried on at ``rate`` for at most
+            ``CLOCK_CARRY_S`` of wall (a starved sim or link slows the vehicles' clock as well:
+            the estimate waits rather than running ahead of them)."""
             now = time.monotonic()
-            est = [ch.clock[-1][1] * 1e-3 + rate * (now - ch.clock[-1][0]) for n, ch in channel_list
+            est = [ch.clock[-1][1] * 1e-3 + rate * min(now - ch.clock[-1][0], CLOCK_CARRY_S) for n, ch in channel_list
                    if n in samples and ch.clock]
             return float(np.median(est)) if est else start.boot0_s
 
@@ -400,9 +421,19 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
             stream(climb, vehicle_now_s(), climb.duration_s)
             for n in start.names:
                 results[n].notes.append(f"climbed to its layer in {climb.duration_s:.1f} s")
+        t_end = time.monotonic()
         for name, ch in channel_list:
             out = results[name]
             if not out.mode:
+                continue
+            got = ch.position
+            deadline = t_end + 2.0 * timeout_s
+            while (got is None or got[0] <= t_end) and time.monotonic() < deadline:  # the stream's next one
+                time.sleep(0.01)
+                got = ch.position
+            if got is not None and got[0] > t_end:
+                m = got[1]
+                out.position = (m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3)
                 continue
             try:
                 out.position = ch.run(PositionRead(ch.ids, name, timeout_s, retries)).position
