@@ -558,3 +558,24 @@ def test_sigint_during_run_upload_start_offers_the_abort(tmp_path):
     lines = [x for x in err.splitlines() if x.startswith("mavstealth abort ")]
     assert len(lines) == 1, err[-2000:]
     assert shlex.split(lines[0])[1:] == ["abort", str(out_dir), "--endpoint", pattern]
+
+
+def test_abort_of_a_partial_fleet_takes_the_lowest_layers_and_its_own_pads(job, cli, tmp_path):
+    """`abort --uav`: the plan restricted to those UAVs (their pads and sysids, the lowest layers,
+    their exits); an unknown name is refused naming it, before any traffic."""
+    from mavstealth.missions.escape import swarm_abort_missions
+    from mavstealth.model.mission_item import Autopilot
+
+    plan = read_abort_plan(job[0])
+    sub = plan.subset([5, 1, 6])
+    assert sub.uav_count == 3 and sub.layers_m == plan.layers_m[:3]
+    assert np.array_equal(sub.pads_deg, plan.pads_deg[[5, 1, 6]]) and sub.sysids == tuple(plan.sysids[i] for i in (5, 1, 6))
+    assert all(np.array_equal(w.blocked, v.blocked[[5, 1, 6]]) for w, v in zip(sub.windows, plan.windows))
+    aborts = swarm_abort_missions(sub, sub.pads_deg[:, 0] + 1e-3, sub.pads_deg[:, 1], np.array([100.0, 90.0, 95.0]),
+                                  Autopilot.ARDUPILOT)
+    assert [m.metadata["layer_m"] for m in aborts] == [sub.layers_m[2], sub.layers_m[0], sub.layers_m[1]]
+    for bad in ([], [1, 1], [N_UAV]):
+        with pytest.raises(ValueError, match="subset"):
+            plan.subset(bad)
+    res = cli("abort", job[0], "--uav", "uav-01", "--uav", "uav-99", "--endpoint", "udpout:127.0.0.1:{9+i}")
+    assert res.returncode == 2 and "--uav uav-99: not in" in " ".join(res.stderr.split())

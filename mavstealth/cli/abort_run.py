@@ -27,8 +27,10 @@ def abort_command_line(directory, endpoint: str | None = None, fleet: str | None
 
 
 def run_abort(directory: Path, *, fleet_file=None, endpoint=None, sysid: str = "{sysid}", compid: int = 1,
-              hold: str = "formation", timeout_s: float = 1.0, dry_run: bool = False, console=None) -> int:
-    """Stop the fleet flying ``directory``'s missions and start the swarm abort (``mavstealth abort``)."""
+              hold: str = "formation", timeout_s: float = 1.0, dry_run: bool = False, console=None,
+              uavs=()) -> int:
+    """Stop the fleet flying ``directory``'s missions and start the swarm abort (``mavstealth abort``);
+    ``uavs``: the names of a partial fleet flying alone (``--uav``; the plan's subset for them)."""
     from mavstealth.io.abort_files import read_abort_plan
     from mavstealth.io.mission_files import read_mission_dir
     from mavstealth.mavlink.abort import brake_fleet, hold_fleet, positions_of
@@ -40,6 +42,14 @@ def run_abort(directory: Path, *, fleet_file=None, endpoint=None, sysid: str = "
     plan = read_abort_plan(directory)
     if plan.uav_count != len(missions):
         raise MissionFileError(f"{directory}: abort plan for {plan.uav_count} UAVs, {len(missions)} missions")
+    if uavs:
+        known = [m.name for m in missions]
+        unknown = [u for u in uavs if u not in known]
+        if unknown:
+            raise MissionFileError(f"--uav {', '.join(unknown)}: not in {directory}/missions ({known[0]}..{known[-1]})")
+        idx = [known.index(u) for u in dict.fromkeys(uavs)]
+        missions = [missions[i] for i in idx]
+        plan = plan.subset(idx)
     if fleet_file is not None:
         fleet = Fleet.from_file(fleet_file, missions)
     else:

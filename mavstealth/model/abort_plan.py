@@ -24,7 +24,7 @@ metres above home (the origin's height); pads are WGS84 degrees.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -107,6 +107,19 @@ class AbortPlan:
     @property
     def uav_count(self) -> int:
         return len(self.layers_m)
+
+    def subset(self, uavs) -> "AbortPlan":
+        """The plan for the UAVs ``uavs`` (0-based, in that order) flying alone (a partial fleet):
+        their pads, sysids, exits and bounds; the lowest ``len(uavs)`` layers (the swarm abort
+        ranks them by altitude among these UAVs)."""
+        idx = [int(i) for i in uavs]
+        if not idx or len(set(idx)) != len(idx) or not all(0 <= i < self.uav_count for i in idx):
+            raise ValueError(f"abort plan subset {idx}: distinct UAV indices in 0..{self.uav_count - 1} needed")
+        windows = tuple(EscapeWindow(w.label, w.t0_s, w.t1_s, w.lateral_m[idx], w.clearance_m[idx], w.blocked[idx],
+                                     w.kind) for w in self.windows)
+        return replace(self, layers_m=self.layers_m[:len(idx)], pads_deg=self.pads_deg[idx],
+                       sysids=tuple(self.sysids[i] for i in idx), windows=windows,
+                       bound_s=tuple(self.bound_s[i] for i in idx) if self.bound_s else ())
 
     def layer_ranks(self, altitudes_m) -> np.ndarray:
         """Swarm abort: the layer index of every UAV from its altitude now (lowest -> layer 0; ties by UAV)."""

@@ -40,6 +40,9 @@ def register(subparsers) -> None:
                    "that refuses GUIDED gets BRAKE, then LOITER), or each vehicle on its own: ArduCopter BRAKE (a "
                    "vehicle that refuses it gets LOITER) or LOITER. Braking on its own, a vehicle inside a formation "
                    "change can close on a neighbour (docs/missions.md)")
+    p.add_argument("--uav", action="append", default=[], metavar="NAME",
+                   help="abort only these UAVs (repeatable; a partial fleet flying alone, as `upload --uav`): the "
+                   "lowest layers, by altitude rank among them, and their own pads")
     p.add_argument("--dry-run", action="store_true", help="print the abort missions from the vehicles' positions "
                    "after the hold, do not upload them (the vehicles stay in their hold mode)")
     p.set_defaults(func=run)
@@ -47,4 +50,5 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     return run_abort(Path(args.dir), fleet_file=args.fleet, endpoint=args.endpoint, sysid=args.sysid,
-                     compid=args.compid, hold=args.hold, timeout_s=args.timeout_s, dry_run=args.dry_run)
+                     compid=args.compid, hold=args.hold, timeout_s=args.timeout_s, dry_run=args.dry_run,
+                     uavs=args.uav)
