@@ -1,11 +1,14 @@
 """The formation brake: every UAV stopped together, the formation kept (the swarm abort's first phase).
 
 Every UAV's velocity ``v_i`` is split into the common part ``c`` (the mean over the swarm) and its
-own relative part ``r_i = v_i - c``. Both decelerate at the same ``accel_m_s2`` along their own
-directions, each to zero: the relative parts (< 1 m/s in a formation change) stop in a few tenths
-of a second, the common part in ``|c| / accel``. At ``tau`` seconds after the start
+own relative part ``r_i = v_i - c``. First the relative parts decelerate at ``accel_m_s2`` along
+their own directions, each to zero (< 1 m/s in a formation change: a few tenths of a second, by
+``T_r = max |r_i| / accel``) while the common part flies on; then the common part decelerates at
+``accel_m_s2`` to rest (``t_c = |c| / accel``), so no UAV is ever asked for more than
+``accel_m_s2``. At ``tau`` seconds after the start
 
-    p_i(tau) = p_i + c s(tau; t_c) + r_i s(tau; t_r,i),   s(tau; T) = min(tau, T) - min(tau, T)^2 / (2 T)
+    p_i(tau) = p_i + c (min(tau, T_r) + s(tau - T_r; t_c)) + r_i s(tau; t_r,i),
+    s(tau; T) = min(tau, T) - min(tau, T)^2 / (2 T) for tau >= 0 (0 before)
 
 (``T = |v| / accel``: constant deceleration to rest), so the UAVs' positions relative to one
 another move only by their relative parts (at most ``|r_i|^2 / (2 accel)``, ~0.1 m), where each
@@ -62,9 +65,14 @@ class FormationBrake:
         return np.linalg.norm(self.relative_m_s, axis=-1) / self.accel_m_s2
 
     @property
-    def t_stop_s(self) -> float:
+    def t_relative_stop_s(self) -> float:
+        """When the last relative velocity is stopped (the common deceleration begins)."""
         tr = self.t_relative_s
-        return max(self.t_common_s, float(tr.max()) if tr.size else 0.0)
+        return float(tr.max()) if tr.size else 0.0
+
+    @property
+    def t_stop_s(self) -> float:
+        return self.t_relative_stop_s + self.t_common_s
 
     def state(self, tau_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions, velocities and accelerations at ``tau_s`` (S,) after the start: (S, N, 3) each
@@ -72,7 +80,10 @@ class FormationBrake:
         tau = np.maximum(np.asarray(tau_s, dtype=float).reshape(-1), 0.0)
         c, r, a = self.common_m_s, self.relative_m_s, self.accel_m_s2
         t_c, t_r = self.t_common_s, self.t_relative_s  # (), (N,)
-        sc = np.minimum(tau, t_c)[:, None, None]  # (S, 1, 1)
+        t_first = self.t_relative_stop_s
+        cruise = np.minimum(tau, t_first)[:, None, None]  # the common part flies on meanwhile
+        tau_c = np.maximum(tau - t_first, 0.0)
+        sc = np.minimum(tau_c, t_c)[:, None, None]  # (S, 1, 1)
         sr = np.minimum(tau[:, None], t_r[None, :])[..., None]  # (S, N, 1)
         with np.errstate(invalid="ignore", divide="ignore"):
             fc = np.where(t_c > 0, sc - 0.5 * sc ** 2 / max(t_c, 1e-300), 0.0)
@@ -80,8 +91,8 @@ class FormationBrake:
             uc = c / max(float(np.linalg.norm(c)), 1e-300)
             nr = np.linalg.norm(r, axis=-1, keepdims=True)
             ur = np.where(nr > 0, r / np.where(nr > 0, nr, 1.0), 0.0)
-        p = self.p0_m[None] + c[None, None] * fc + r[None] * fr
-        on_c = (tau < t_c)[:, None, None]
+        p = self.p0_m[None] + c[None, None] * (cruise + fc) + r[None] * fr
+        on_c = ((tau >= t_first) & (tau_c < t_c))[:, None, None]
         on_r = (tau[:, None] < t_r[None, :])[..., None]
         v = c[None, None] * (1.0 - sc / max(t_c, 1e-300)) * (t_c > 0) \
             + r[None] * np.where(t_r[None, :, None] > 0, 1.0 - sr / np.maximum(t_r, 1e-300)[None, :, None], 0.0)

@@ -6,8 +6,8 @@ Nothing of the planner's geometry is reused: positions come from the flight, the
 moment is the local ENU at the swarm's centroid (``pymap3d``), distances from the separation
 kernel (:func:`mavstealth.physics.separation.closest_pairs`) on sampled kinematics:
 
-* **BRAKE**: the formation brake (:mod:`mavstealth.physics.formation_brake`: the common velocity
-  and every UAV's relative velocity decelerated at ``brake_accel_m_s2``; the profile
+* **BRAKE**: the formation brake (:mod:`mavstealth.physics.formation_brake`: every UAV's relative
+  velocity stopped first, then the common velocity, each at ``brake_accel_m_s2``; the profile
   ``mavstealth abort`` streams as GUIDED targets); ``brake="vehicle"``: each UAV on its own along
   its velocity, as ArduCopter's BRAKE mode (``mavstealth abort --hold brake``);
 * **climb**: one synchronized straight vertical move to the layers by altitude rank;
