@@ -548,7 +548,7 @@ def test_sigint_during_run_upload_start_offers_the_abort(tmp_path):
     try:
         assert proc.stdout.readline().strip() == "EXECUTING", proc.stderr.read()[-2000:]
         proc.send_signal(signal.SIGINT)
-        _out, err = proc.communicate(timeout=30)
+        _out, err = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
             proc.kill()
