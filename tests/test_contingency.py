@@ -301,9 +301,13 @@ def test_timekeeping_script_takes_its_abort_bound_from_the_margins(job):
 
 @pytest.mark.slow
 def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_path):
-    """`mavstealth abort` against `sim serve` vehicles flying the missions (real UDP on loopback,
-    pymavlink on both ends): every vehicle stops, climbs to its own layer, lands on its own pad,
-    and no pair comes within 3 m (sampled from the sim's truth at ~0.05 s of sim time)."""
+    """`mavstealth abort` against `sim serve` vehicles in the middle of the forming (the UAVs
+    moving apart from their pads into cell 0's slots, relative speeds of metres a second; real
+    UDP on loopback, pymavlink on both ends): every vehicle takes GUIDED and the formation brake,
+    climbs to its own layer, lands on its own pad, and no pair comes within 3 m from the abort's
+    first message on (the sim's truth sampled every ~5 ms wall). The command runs in this process,
+    beside the server's thread: its bursts share the GIL with the flight (the timing a loaded host
+    gives; its targets are timed on the vehicles' clock, so a late burst moves no one)."""
     import threading
     import time
 
@@ -315,6 +319,7 @@ def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_pat
     scenario = job[1]
     missions = list(read_mission_dir(d))
     plan = read_abort_plan(d)
+    forming = next(w for w in plan.windows if w.label == "forming cell 0")
     o = scenario.origin
     server = build_server(FleetOptions(time_factor=10.0, home=(o.lat_deg, o.lon_deg, o.alt_m), telemetry_hz=4.0),
                           missions=missions, ports=[0] * len(missions))
@@ -326,26 +331,31 @@ def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_pat
         started = upload_fleet(missions, fleet, UploadOptions(start=True, param_check=ParamCheck.OFF))
         assert all(r.started for r in started.results), [r.error for r in started.results]
         sim = server.flight.sim
-        cell0 = missions[0].segments[0]
-        while sim.t_s < cell0.t_entry_s + 30.0:  # in cell 0's held segment (sim time runs ~14 s ahead)
-            time.sleep(0.05)
-        t_abort = sim.t_s
+        seg = missions[0].segments[0]
+        tl = sim.executor._tl[0]  # uav-01's reference reaches cell 0's entry at t1 (sim time)
+        offset = float(tl.t1[int(np.flatnonzero(tl.seq == seg.entry_seq)[0])]) - seg.t_entry_s
+        while sim.t_s < offset + 0.5 * (forming.t0_s + forming.t1_s):
+            time.sleep(0.005)
         samples: list[np.ndarray] = []
         sample_t: list[float] = []
+        first: list[float] = []
         stop = threading.Event()
 
         def sample():
             while not stop.is_set():
                 samples.append(sim.state.position_m.copy())
                 sample_t.append(sim.t_s)
+                if not first and any(v.mode.value != "mission" for v in server.vehicles):
+                    first.append(sim.t_s)
                 time.sleep(0.005)
 
         watcher = threading.Thread(target=sample, daemon=True)
         watcher.start()
-        res = cli("abort", d, "--fleet", fleet_file, "--hold", "loiter")
+        res = cli("abort", d, "--fleet", fleet_file)
         assert res.returncode == 0, res.stdout + res.stderr
         text = " ".join(res.stdout.split())
         assert "abort started on 8 vehicles" in text
+        assert text.count(": GUIDED") == len(missions), text  # every one braked with the formation
         landed_at = {}
         deadline = time.monotonic() + 150.0
         while time.monotonic() < deadline and len(landed_at) < len(missions):
@@ -356,14 +366,18 @@ def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_pat
         stop.set()
         watcher.join()
         final = sim.state.position_m.copy()
-    assert len(landed_at) == len(missions), f"landed: {sorted(landed_at)} after {sim.t_s - t_abort:.0f} s"
-    p = np.array(samples)  # (S, N, 3) ENU of the sim
+    assert len(landed_at) == len(missions), f"landed: {sorted(landed_at)}"
+    t = np.array(sample_t)
+    p = np.array(samples[:len(t)])
+    p, t = p[t >= first[0]], t[t >= first[0]]
     gaps = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1) + np.eye(len(missions))[None] * 1e9
-    assert gaps.min() >= 3.0, f"closest pair {gaps.min():.3f} m"
+    k = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+    assert gaps.min() >= 3.0, (f"closest pair {gaps.min():.3f} m (uav {k[1] + 1}-{k[2] + 1}) "
+                               f"{t[k[0]] - first[0]:.1f} s after the first message, sent at mission t "
+                               f"{first[0] - offset:.1f} s")
     pads = np.array([[m.home_lat_deg, m.home_lon_deg] for m in missions])
     at = sim.executor.geodetic_to_enu(pads[:, 0], pads[:, 1], np.full(len(pads), o.alt_m))  # the sim's own frame
     assert np.hypot(final[:, 0] - at[:, 0], final[:, 1] - at[:, 1]).max() < 2.0  # each on its own pad
-    t = np.array(sample_t[:len(p)])
     speed = np.linalg.norm(np.diff(p[:, :, :2], axis=0), axis=-1) / np.maximum(np.diff(t), 1e-9)[:, None]
     layer = np.array([np.median(p[1:, i, 2][speed[:, i] > 5.0]) for i in range(len(missions))])  # level flight
     order = np.argsort(layer)
@@ -448,3 +462,120 @@ def test_timekeeping_script_compiles_as_lua_with_and_without_the_escape(job):
     for m in missions[:2]:
         for esc in (None, escape_spec(plan, m.uav)):
             assert load(lua_script(track_table(m), escape=esc)) == "ok"
+
+
+def _serve_job(missions, scenario):
+    from sim.mavlink.serve import FleetOptions, build_server
+
+    o = scenario.origin
+    return build_server(FleetOptions(time_factor=10.0, home=(o.lat_deg, o.lon_deg, o.alt_m), telemetry_hz=4.0),
+                        missions=missions, ports=[0] * len(missions))
+
+
+def _sigint_when_flying(cmd, sim, n, timeout_s=90.0):
+    """Run ``cmd``, SIGINT it once all ``n`` vehicles of ``sim`` fly their missions; (rc, stdout, stderr)."""
+    import signal
+    import subprocess
+    import time
+
+    from sim.core.executor import VehicleMode
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and proc.poll() is None:
+            if all(sim.mode(i) in (VehicleMode.RUNNING, VehicleMode.WAITING) for i in range(n)):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the command ended before the fleet flew: " + proc.stderr.read()[-2000:]
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, out, err
+
+
+@pytest.mark.slow
+def test_sigint_during_upload_start_record_offers_the_abort_of_the_flying_fleet(job, tmp_path, console_script):
+    """A real SIGINT to `mavstealth upload --start --record` (its own process) while the sim
+    fleet flies: exit 130 and, on stderr, the one-line abort command for this directory and fleet
+    file, which the CLI parses as such."""
+    import shlex
+
+    d = _copy(job[0], tmp_path)
+    missions = list(read_mission_dir(d))
+    server = _serve_job(missions, job[1])
+    with server:
+        fleet_file = tmp_path / "fleet.toml"
+        fleet_file.write_text("".join(f'[[vehicle]]\nuav = "{m.name}"\nconnection = "udpout:127.0.0.1:{port}"\n'
+                                      for m, port in zip(missions, server.ports)))
+        rc, _out, err = _sigint_when_flying([*console_script, "upload", str(d), "--fleet", str(fleet_file), "--start",
+                                             "--record", "120", "--log", str(tmp_path / "run.mcap"), "--param-check", "off",
+                                             "--no-progress"],
+                                            server.flight.sim, len(missions))
+    assert rc == 130, err[-2000:]
+    assert "To bring them all home:" in " ".join(err.split())
+    lines = [x for x in err.splitlines() if x.startswith("mavstealth abort ")]
+    assert len(lines) == 1, err[-2000:]
+    assert shlex.split(lines[0])[1:] == ["abort", str(d), "--fleet", str(fleet_file)]
+
+
+def test_sigint_during_run_upload_start_offers_the_abort(tmp_path):
+    """A real SIGINT to `mavstealth run --upload PATTERN --start` (its own process, the job
+    replaced by a wait so that no planning runs: the interrupt arrives where the fleet would be
+    flying): exit 130 and the one-line abort command for the run's output directory."""
+    import shlex
+    import signal
+    import subprocess
+    import sys
+
+    script = ("import sys, time\n"
+              "from mavstealth.cli import run_job\n"
+              "def execute(self):\n"
+              "    print('EXECUTING', flush=True)\n"
+              "    time.sleep(60)\n"
+              "run_job.RunJob.execute = execute\n"
+              "from mavstealth.cli.main import main\n"
+              "sys.exit(main(sys.argv[1:]))\n")
+    out_dir = tmp_path / "out"
+    pattern = "udpout:127.0.0.1:{15000+i}"
+    proc = subprocess.Popen([sys.executable, "-c", script, "run", str(SHIPPED_SCENARIO), "--out", str(out_dir),
+                             "--no-sim", "--no-progress", "--upload", pattern, "--start"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "EXECUTING", proc.stderr.read()[-2000:]
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err[-2000:]
+    assert "To bring them all home:" in " ".join(err.split())
+    lines = [x for x in err.splitlines() if x.startswith("mavstealth abort ")]
+    assert len(lines) == 1, err[-2000:]
+    assert shlex.split(lines[0])[1:] == ["abort", str(out_dir), "--endpoint", pattern]
+
+
+def test_abort_of_a_partial_fleet_takes_the_lowest_layers_and_its_own_pads(job, cli, tmp_path):
+    """`abort --uav`: the plan restricted to those UAVs (their pads and sysids, the lowest layers,
+    their exits); an unknown name is refused naming it, before any traffic."""
+    from mavstealth.missions.escape import swarm_abort_missions
+    from mavstealth.model.mission_item import Autopilot
+
+    plan = read_abort_plan(job[0])
+    sub = plan.subset([5, 1, 6])
+    assert sub.uav_count == 3 and sub.layers_m == plan.layers_m[:3]
+    assert np.array_equal(sub.pads_deg, plan.pads_deg[[5, 1, 6]]) and sub.sysids == tuple(plan.sysids[i] for i in (5, 1, 6))
+    assert all(np.array_equal(w.blocked, v.blocked[[5, 1, 6]]) for w, v in zip(sub.windows, plan.windows))
+    aborts = swarm_abort_missions(sub, sub.pads_deg[:, 0] + 1e-3, sub.pads_deg[:, 1], np.array([100.0, 90.0, 95.0]),
+                                  Autopilot.ARDUPILOT)
+    assert [m.metadata["layer_m"] for m in aborts] == [sub.layers_m[2], sub.layers_m[0], sub.layers_m[1]]
+    for bad in ([], [1, 1], [N_UAV]):
+        with pytest.raises(ValueError, match="subset"):
+            plan.subset(bad)
+    res = cli("abort", job[0], "--uav", "uav-01", "--uav", "uav-99", "--endpoint", "udpout:127.0.0.1:{9+i}")
+    assert res.returncode == 2 and "--uav uav-99: not in" in " ".join(res.stderr.split())

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from mavstealth.cli.commands import COMMANDS
 from mavstealth.cli.mission_report import print_mission_report
-from mavstealth.cli.options import finite_float, int_in
+from mavstealth.cli.options import add_max_items_argument, finite_float, int_in, max_items_option
 from mavstealth.model.errors import MissionFileError
 from mavstealth.model.mission_item import Autopilot
 
@@ -29,6 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance explicitly)")
     p.add_argument("--final", choices=["land", "rtl"], default="land", help="end of every mission (default land)")
+    add_max_items_argument(p)
     p.set_defaults(func=run)
 
 
@@ -65,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     report = write_missions_for_plan(
         plan_dir, plan, scenario, autopilot=args.autopilot, sysid_base=args.sysid_base,
         allow_precision_m=args.allow_precision_m, final=args.final, write_plan_file=False,
-        formation_schedule=False,
+        formation_schedule=False, **max_items_option(args),
     )
     print_mission_report(report, plan_dir)
     from mavstealth.model.figures import figures_text

@@ -17,7 +17,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from mavstealth.cli.commands import COMMANDS
-from mavstealth.cli.options import finite_float
+from mavstealth.cli.options import add_max_items_argument, finite_float
 from mavstealth.cli.mission_report import print_mission_report
 from mavstealth.cli.options import add_planning_arguments, cellmap_cache_from_args
 from mavstealth.cli.process_pool import process_map
@@ -38,6 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_planning_arguments(p)
     p.add_argument("--out", metavar="DIR", required=True, help="output directory (created; plan.json is replaced)")
     p.add_argument("--no-png", action="store_true", help="do not draw DIR/map.png")
+    add_max_items_argument(p)
     p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="missions: accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance "
                    "explicitly, as `mavstealth missions --allow-precision-m`)")
@@ -104,8 +105,16 @@ def summary_table(outcome) -> Table:
     t.add_row("eq. (15) cost: colony / Dijkstra", f"{s.cost:.4f} / {s.optimum_cost:.4f}",
               f"{b.cost:.4f} / {b.optimum_cost:.4f}", "", "")
     t.add_row("colony gap vs optimum", f"{100 * s.aco_gap:.3f} %", f"{100 * b.aco_gap:.3f} %", "", "")
+    t.add_row("path flown (planner.path)", _flown(s), _flown(b), "colony", "colony")
     t.add_row("worst peak |AF|^2/N on path (dB)", f"{s.worst_peak_suppression_db:+.1f}", "", "", "")
     return t
+
+
+def _flown(m) -> str:
+    """Whose path a plan flies, and the other path's length and max Pd when they differ."""
+    if m.flown_path == "optimum":
+        return f"optimum (colony's {m.colony_length_km:.1f} km, max Pd {m.colony_max_pd:.4f})"
+    return "colony (= optimum)" if m.aco_gap <= 1e-12 else "colony (planner.path)"
 
 
 def _mm(x: float) -> str:
@@ -183,6 +192,10 @@ def error_budget_text(outcome) -> str:
 def print_summary(console: Console, outcome, files: dict[str, Path]) -> None:
     console.print(summary_table(outcome))
     console.print(cell_table(outcome))
+    from mavstealth.model.figures import fallback_text
+
+    if text := fallback_text(outcome.stealth):
+        console.print(text, markup=False, highlight=False)
     console.print(margin_text(outcome))
     console.print(error_budget_text(outcome))
     cm = outcome.cell_map
@@ -209,7 +222,10 @@ def run(args: argparse.Namespace) -> int:
     print_summary(console, outcome, files)
     from mavstealth.io.mission_files import write_missions_for_plan  # per-UAV missions (docs/missions.md)
 
-    report = write_missions_for_plan(out, outcome.stealth, scenario, allow_precision_m=args.allow_precision_m)
+    from mavstealth.cli.options import max_items_option
+
+    report = write_missions_for_plan(out, outcome.stealth, scenario, allow_precision_m=args.allow_precision_m,
+                                     **max_items_option(args))
     print_mission_report(report, out, console)
     from mavstealth.cli.range_table import range_table
 
@@ -217,4 +233,8 @@ def run(args: argparse.Namespace) -> int:
     from mavstealth.model.figures import figures_text
 
     console.print(figures_text(report.plan if report.plan is not None else outcome.stealth))
+    from mavstealth.cli.mission_report import flight_error_text
+
+    console.print(flight_error_text(report.plan if report.plan is not None else outcome.stealth, scenario))
     return 0
+

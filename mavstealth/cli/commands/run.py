@@ -15,6 +15,7 @@ from rich.table import Table
 
 from mavstealth.cli.live_view import add_live_argument, check_live_address
 from mavstealth.cli.options import MAX_SIM_RATE_HZ, add_disturbance_arguments, disturbance_from_args, finite_float
+from mavstealth.cli.options import add_max_items_argument
 from mavstealth.cli.commands import COMMANDS
 
 
@@ -42,6 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--autopilot", choices=["ardupilot", "px4"], default="ardupilot",
                    help="mission flavour (default ardupilot: item 0 is home)")
     p.add_argument("--no-sim", action="store_true", help="skip the sim check")
+    add_max_items_argument(p)
     p.add_argument("--allow-precision-m", type=finite_float(0.0), metavar="M",
                    help="missions: accept int32 deg*1e7 encoding errors up to M metres (lowers the tolerance "
                    "explicitly, as `mavstealth missions --allow-precision-m`)")
@@ -115,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     out_dir = check_output_dir(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     options = RunOptions(out_dir=out_dir, upload=args.upload, seed=args.seed, autopilot=Autopilot(args.autopilot),
-                         sim=not args.no_sim, allow_precision_m=args.allow_precision_m, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
+                         sim=not args.no_sim, allow_precision_m=args.allow_precision_m, max_items=args.max_items, sim_rate_hz=args.sim_rate_hz, disturbance=disturbance,
                          sim_base_port=args.sim_base_port, backend=args.backend, start=args.start,
                          record_s=args.record, record_hz=args.record_hz, live=args.live,
                          log_rates=SimLogRates(track_period_s=args.log_period_s, fix_period_s=2 * args.log_period_s,
@@ -139,12 +141,25 @@ def run(args: argparse.Namespace) -> int:
             raise
         except KeyboardInterrupt:
             log.set_outcome(RunStatus.INTERRUPTED, 130)
+            if args.start and args.upload is not None:
+                _offer_abort(args, out_dir, err_console)
             raise
         code = outcome.exit_code
         log.set_outcome(RunStatus.OK if code == 0 else RunStatus.FAILED, code)
         log.log(LogLevel.INFO if code == 0 else LogLevel.WARNING, f"run finished with exit status {code}")
     print_summary(console, scenario, outcome, log_path, log)
     return code
+
+
+def _offer_abort(args: argparse.Namespace, out_dir, err) -> None:
+    """Ctrl-C in ``run --upload ... --start``: the vehicles may be flying: the exact abort command
+    (``mavstealth abort OUT``, the missions and abort plan the run wrote), as ``upload --start``."""
+    from mavstealth.cli.abort_run import abort_command_line
+
+    fleet = args.upload if Path(args.upload).is_file() else None
+    line = abort_command_line(out_dir, endpoint=None if fleet else args.upload, fleet=fleet)
+    err.print("[bold yellow]interrupted: started vehicles fly on.[/bold yellow] To bring them all home:")
+    err.print(line, soft_wrap=True, markup=False, highlight=False)  # one line, to copy
 
 
 def _check_start_and_record(args: argparse.Namespace) -> None:
@@ -245,6 +260,14 @@ def print_summary(console: Console, scenario, outcome, log_path: Path, log) -> N
         from mavstealth.model.figures import figures_text
 
         console.print(figures_text(outcome.plan))
+        from mavstealth.model.figures import fallback_text
+
+        if text := fallback_text(outcome.plan):  # formations that hurt: where and why (issue 21)
+            console.print(text, markup=False, highlight=False)
+        if outcome.plan.mode == "stealth":  # the Pd under the measured flight error (issue 21)
+            from mavstealth.cli.mission_report import flight_error_text
+
+            console.print(flight_error_text(outcome.plan, scenario))
     if outcome.plan is not None:  # the plan as flown (missions.schedule) once the missions are built
         from mavstealth.cli.range_table import range_table
 
