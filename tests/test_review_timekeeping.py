@@ -59,7 +59,7 @@ def test_the_fixture_is_small():
 
 
 def test_held_windows_come_from_the_time_keeping_and_guided_spans(checked):
-    contents, _plan, _sc, _missions, report = checked
+    contents, _plan, _sc, missions, report = checked
     fl = report.stats["flown"]
     cells = fl["cells"]
     assert [c["window_source"] for c in cells[:3]] == [["time-keeping"]] * 3
@@ -68,9 +68,16 @@ def test_held_windows_come_from_the_time_keeping_and_guided_spans(checked):
     for name, spans in fl["modes"].items():
         guided = [s for s in spans if s["mode"] == "GUIDED" and s["t_end_s"] - s["t_start_s"] > 5]
         assert len(guided) == 3, (name, spans)
-    # no MISSION_ITEM_REACHED for any entry or exit item (seq 18/20, 26/28, 34/36)
-    reached = {seq for v in flown_from_contents(contents, FIXTURE).vehicles for _t, seq in v.reached}
-    assert not reached & {18, 20, 26, 28, 34, 36}, sorted(reached)
+    # ArduCopter reports a waypoint followed by a DO item as the DO item (17 for 16, ...), and in
+    # GUIDED no held entry is reported at all: the review's reached rule (the item or a DO item up to
+    # the next NAV item) counts the run-in's waypoints and never the entries 18, 26, 34
+    from sim.core.flown import _reached_times
+
+    reported = {seq for v in flown_from_contents(contents, FIXTURE).vehicles for _t, seq in v.reached}
+    assert not reported & {18, 26, 34} and 17 in reported, sorted(reported)
+    for m, v in zip(missions, flown_from_contents(contents, FIXTURE).vehicles):
+        counted = _reached_times(m, v.reached, 0.0)
+        assert 16 in counted and not counted.keys() & {18, 26, 34}, sorted(counted)
 
 
 def test_per_cell_verdicts_are_measured_or_unknown_with_a_reason(checked):
@@ -99,8 +106,8 @@ def test_per_cell_verdicts_are_measured_or_unknown_with_a_reason(checked):
 
 
 def test_the_track_gives_the_same_windows_without_the_scripts_events(checked):
-    """The geometric fallback (a track crossing the entry and exit waypoints) against the
-    time-keeping's own events: the scripts enter on schedule, so the two agree to a sample."""
+    """The fallbacks (the item reported reached, the track crossing the entry and exit waypoints)
+    against the time-keeping's own events: the scripts enter on schedule, so they agree to a sample."""
     from sim.core.flown import check_flown
 
     contents, plan, scenario, missions, report = checked
@@ -109,7 +116,11 @@ def test_the_track_gives_the_same_windows_without_the_scripts_events(checked):
         for topic, items in contents.raw.items()})
     bare, _, _ = check_flown(plan, scenario, missions, flown_from_contents(bare_contents, FIXTURE))
     cells = bare.stats["flown"]["cells"]
-    assert [c["window_source"] for c in cells[:3]] == [["track"]] * 3
+    # without the scripts' events: the exits from the reported DO item after them (AUTO resumes
+    # there), everything else from the track crossing the waypoints
+    assert all(c["window_source"] and set(c["window_source"]) <= {"reached", "track"} for c in cells[:3]), \
+        [c["window_source"] for c in cells[:3]]
+    assert all("track" in c["window_source"] for c in cells[:3])
     speedup_s = 1 / 5.0  # the log's clock runs at wall time, the vehicles at x5
     for a, b in zip(bare.cells[:2], report.cells[:2]):
         assert a.t_open_s == pytest.approx(b.t_open_s, abs=2 * speedup_s)

@@ -59,6 +59,9 @@ from sim.core.checks import (CheckReport, FormationMonitor, SeparationMonitor, _
 from sim.core.executor import EventKind, MissionEvent
 from sim.core.runner import ExitStatus
 
+#: MAVLink's NAV commands occupy ids 16-95 (common.xml MAV_CMD_NAV_LAST); DO and CONDITION items lie above.
+MAV_CMD_NAV_LAST = 95
+
 BLOCK_SAMPLES = 256
 
 
@@ -90,6 +93,28 @@ def flown_positions(flown: FlownLog, missions: Sequence[Mission], origin, sample
 CROSSING_LATERAL_M = 10.0  # a track crossing a waypoint's line farther than this from it is not that waypoint
 SHIFT_TEXT = "one constant time shift per vehicle (median along-track lead in the held windows / speed)"
 TIME_SHIFT_ROUNDS = 3  # fits of the per-vehicle time shifts (the centroid moves with them)
+
+
+def _reached_times(m: Mission, reports, t0_s: float) -> dict[int, float]:
+    """First time each item counts as reached, from ``(t, seq)`` MISSION_ITEM_REACHED reports.
+
+    An item counts as reached when it, or one of the non-NAV items that follow it before the next
+    NAV item, is reported: ArduCopter keeps one reached index per link and sends it deferred, so a
+    waypoint followed by a DO item (verified at once) is reported as the DO item (4.8 SITL reports
+    19 for the waypoint 18). A report past the next NAV item says nothing about when this one was
+    passed: the track crossing decides there.
+    """
+    first: dict[int, float] = {}
+    for t, seq in sorted(reports):
+        first.setdefault(int(seq), t - t0_s)
+    out: dict[int, float] = {}
+    nav = [k for k, it in enumerate(m.items) if int(it.command) <= MAV_CMD_NAV_LAST]
+    for j, k in enumerate(nav):
+        end = nav[j + 1] if j + 1 < len(nav) else len(m.items)
+        times = [first[s] for s in range(k, end) if s in first]
+        if times:
+            out[k] = min(times)
+    return out
 
 
 def _waypoint_en(m: Mission, seq: int, origin) -> np.ndarray:
@@ -134,7 +159,7 @@ def held_events(missions: Sequence[Mission], tracks, t_s: np.ndarray, p: np.ndar
     events = []
     for i, (m, v) in enumerate(zip(missions, tracks)):
         tk = {(cell, ev): t - t0_s for t, cell, ev in sorted(v.held, reverse=True)}  # the first of each
-        reached = {seq: t - t0_s for t, seq in sorted(v.reached, reverse=True)}
+        reached = _reached_times(m, v.reached, t0_s)
         en = p[:2, i, :]
         k = 0
         for seg in m.segments:
