@@ -10,7 +10,7 @@ import pytest
 
 from mavstealth.missions import build, schedule
 from mavstealth.model.plan import ChangePd, Plan, PlanChanges, PlannedCell
-from mavstealth.physics import formation
+from mavstealth.physics import formation, precision
 from mavstealth.physics.formation import FormationSpec, SynthesisRequest
 from mavstealth.physics.threat import threat_map
 from mavstealth.planning import cost_map, planner
@@ -30,7 +30,7 @@ def _spans_and_cells(sc):
 def _synthesized(sc, spans, k: int, seed: int):
     """A formation of path cell k synthesized from a cold start (as the planner's chunks begin)."""
     radars = np.flatnonzero(spans.visible[k])
-    sectors = [schedule._quantized(s, math.radians(schedule.QUANTUM_DEG)) for s in schedule._sectors(spans, k, radars)[0]]
+    sectors = [precision.quantized_sector(s, math.radians(schedule.QUANTUM_DEG)) for s in schedule._sectors(spans, k, radars)[0]]
     res = formation.synthesize(FormationSpec.from_swarm(sc.swarm), sectors,
                                SynthesisRequest(starts=1, iterations=100, objective=formation.Objective.PEAK),
                                rng=np.random.default_rng(seed))
@@ -53,7 +53,7 @@ def test_held_figures_are_the_planners(shipped_scenario):
         sectors, groups = cost_map.cell_sectors(full, node, vis)
         peak, mean, _, _, req = cost_map.sector_figures(spec, offsets, bits, sectors, settings.evaluate_oversample,
                                                         refine=settings.peak_refine,
-                                                        los_std_m=float(cost_map.planning_los_std_m(sc)),
+                                                        los_std_m=float(precision.planning_los_std_m(sc)),
                                                         groups=groups)
         peak_db = np.full(full.shape[1], np.nan)
         peak_db[vis] = peak

@@ -44,15 +44,13 @@ import numpy as np
 from mavstealth.model.errors import SynthesisError
 from mavstealth.model.plan import PathPd, Plan, PlannedCell, PlanMetrics, PlanSchedule, PdKind, RadarPd
 from mavstealth.model.scenario import FormationMethod, Scenario
-from mavstealth.physics import detection, formation, geodesy, scattering, threat
+from mavstealth.physics import detection, formation, precision, scattering, threat
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
 
 #: Sector grid of the held figures, times the Nyquist density (``planning.cost_map.SynthesisSettings.evaluate_oversample``).
 EVALUATE_OVERSAMPLE = 2.0
 #: Synthesized sectors are rounded outward to this (``SynthesisSettings.quantum_deg``).
 QUANTUM_DEG = 0.05
-#: Altitude step the autopilot keeps (``planning.cost_map.ALTITUDE_STEP_M``: ArduPilot's whole centimetres).
-ALTITUDE_STEP_M = 0.01
 #: L-BFGS iterations of each continuation cell (the planner's warm cells get 40).
 ITERATIONS = 200
 SOURCES = ("planner", "forward", "backward")
@@ -138,35 +136,13 @@ def _sectors(spans: threat.ThreatMap, c: int, radars) -> tuple[list[Sector], lis
     return out, groups
 
 
-def _quantized(s: Sector, q: float) -> Sector:
-    az0 = math.floor(s.az_min_rad / q + 1e-9) * q
-    az1 = math.ceil(s.az_max_rad / q - 1e-9) * q
-    az1 = min(az1, az0 + 2 * math.pi)
-    el0 = max(-math.pi / 2, math.floor(s.el_min_rad / q + 1e-9) * q)
-    el1 = min(math.pi / 2, math.ceil(s.el_max_rad / q - 1e-9) * q)
-    return Sector(az0, az1, el0, el1)
-
-
-def encoding_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
-    """LOS std of the waypoint encoding at the origin's latitude (``planning.cost_map.encoding_los_std_m``)."""
-    dn, de = geodesy.deg_e7_step_m(scenario.origin.lat_deg)
-    el = np.asarray(el_rad, dtype=float)
-    return np.hypot(max(dn, de) * np.cos(el), ALTITUDE_STEP_M * np.sin(el)) / math.sqrt(12.0)
-
-
-def planning_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
-    """LOS std of the tolerance ball and the waypoint encoding together (``planning.cost_map``)."""
-    tol = float(scattering.los_std_from_tolerance(scenario.swarm.tolerance_m))
-    return np.hypot(tol, encoding_los_std_m(scenario, el_rad))
-
-
 def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m, phase_bits, *,
                  los_std_m: float | None = None) -> HeldFigures:
     """The figures of formation ``offsets_m`` / ``phase_bits`` held in path cell ``c`` (see the module docstring).
 
     ``los_std_m``: the positioning error's LOS std the expected figures are taken under (default
-    :func:`planning_los_std_m`: the tolerance and the waypoint encoding; the tolerance alone for a
-    formation already as encoded, :func:`encoded_held_pd`)."""
+    :func:`mavstealth.physics.precision.planning_los_std_m`: the tolerance and the waypoint encoding;
+    the tolerance alone for a formation already as encoded, :func:`encoded_held_pd`)."""
     sw = scenario.swarm
     box_m = FormationSpec.from_swarm(sw).box_m
     n_r = spans.shape[1]
@@ -191,7 +167,7 @@ def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m,
     pd_i, pd_e = np.zeros(n_r), np.zeros(n_r)
     peak_e_db = nan.copy()
     for r in vis:
-        los = planning_los_std_m(scenario, el[r]) if los_std_m is None else los_std_m
+        los = precision.planning_los_std_m(scenario, el[r]) if los_std_m is None else los_std_m
         pd_i[r], pd_e[r], peak_e_db[r] = _pd_of_peak(scenario, spans, c, int(r), float(peak_db[r]), los)
     return HeldFigures(pd_i, pd_e, peak_db, mean_db, float(to_db(overall)),
                        float(scattering.tolerance_from_los_std(req_los)), peak_e_db)
@@ -231,7 +207,7 @@ def continuation(plan: Plan, scenario: Scenario, spans: threat.ThreatMap, *, bac
         if prev is None:
             prev = (cell.offsets_m, cell.phase_bits)
             continue
-        sectors = [_quantized(s, q) for s in _sectors(spans, k, cell.radars)[0]]
+        sectors = [precision.quantized_sector(s, q) for s in _sectors(spans, k, cell.radars)[0]]
         try:
             res = formation.search_formation(spec, sectors, request, warm_start=prev[0], warm_bits=prev[1],
                                              rng=np.random.default_rng([fc.seed, k, int(backward)]))
@@ -356,7 +332,7 @@ def _cell(cell: PlannedCell, c: Candidate, scenario: Scenario, kind: PdKind) -> 
         return cell
     sw = scenario.swarm
     f = c.figures
-    los = float(planning_los_std_m(scenario))
+    los = float(precision.planning_los_std_m(scenario))
 
     def expected_db(db: float) -> float:
         rel = 10 ** (db / 10)
@@ -367,7 +343,7 @@ def _cell(cell: PlannedCell, c: Candidate, scenario: Scenario, kind: PdKind) -> 
     worst_mean = float(np.nanmax(f.mean_rel_db)) if finite.any() else 0.0
     worst_peak = float(np.nanmax(f.peak_rel_db)) if np.isfinite(f.peak_rel_db).any() else 0.0
     req_los = scattering.los_std_from_tolerance(f.required_tolerance_m)
-    enc = float(encoding_los_std_m(scenario))
+    enc = float(precision.encoding_los_std_m(scenario.origin.lat_deg))
     req_los = float(req_los)
     left = math.sqrt(max(req_los * req_los - enc * enc, 0.0))
     flight_tol = math.inf if math.isinf(f.required_tolerance_m) else float(scattering.tolerance_from_los_std(left))

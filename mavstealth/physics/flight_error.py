@@ -42,7 +42,7 @@ import numpy as np
 
 from mavstealth.model.plan import PlannedCell
 from mavstealth.model.scenario import Scenario
-from mavstealth.physics import detection, geodesy, scattering, threat
+from mavstealth.physics import detection, geodesy, precision, scattering, threat
 from mavstealth.physics.threat import ThreatMap
 
 #: p95 of the length of a 3-D standard normal vector (Maxwell): ``sqrt(chi2(3).ppf(0.95))``.
@@ -50,8 +50,6 @@ MAXWELL_P95 = 2.7954834829151074
 #: Draws of the Monte Carlo and the radars' scan period (s) by default (module docstring).
 DEFAULT_DRAWS = 100
 DEFAULT_SCAN_S = 10.0
-#: ArduPilot keeps whole centimetres of altitude.
-ALTITUDE_STEP_M = 0.01
 #: The worst direction of a cell's ideal formation toward a radar is taken on this az x el grid.
 WORST_GRID = (64, 5)
 #: Pd is interpolated on this grid of single-pulse SNR (dB), 0.01 dB apart (Pd moves by < 0.003
@@ -202,7 +200,7 @@ def path_pd_under_error(scenario: Scenario, cells: Sequence[PlannedCell], model:
     step = np.zeros(3)
     if model.encoding:
         dn, de = geodesy.deg_e7_step_m(scenario.origin.lat_deg)
-        step = np.array([de, dn, ALTITUDE_STEP_M])
+        step = np.array([de, dn, precision.ALTITUDE_STEP_M])
     det = scenario.detection
     rcs_n = n * sw.uav_rcs_m2
     tables = {}  # per (Pfa, pulses): Pd on a 0.01 dB SNR grid (interpolated)

@@ -13,7 +13,8 @@ mixed, image: :func:`radar_sectors`), all synthesized against, and its figure is
 ``plan_rcs = "expected"`` (the default) uses the expected RCS under the total positioning
 error instead, ``E|AF|^2 = q |AF_0|^2 + N (1 - q)``, ``q = exp(-(2k s)^2)``, with the LOS std
 ``s`` of the tolerance ball (``tolerance / sqrt(5)``, docs/design.md section 3) and of the
-waypoint encoding (:func:`planning_los_std_m`) together; both figures are always computed.
+waypoint encoding (:func:`mavstealth.physics.precision.planning_los_std_m`) together; both figures
+are always computed.
 
 Baseline (the paper's "non-stealth"): every UAV a constant RCS, the swarm incoherent,
 ``sigma = N sigma_e``, seen at the cell's closest range.
@@ -63,7 +64,7 @@ from typing import Callable, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from mavstealth.physics import detection, formation, geodesy, scattering
+from mavstealth.physics import detection, formation, precision, scattering
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
 from mavstealth.planning.grid import Grid
 from mavstealth.model.plan import PdKind
@@ -193,18 +194,6 @@ def per_radar(values_db, groups: tuple[int, ...]) -> tuple[float, ...]:
     return tuple(float(np.max(values_db[a:b])) for a, b in zip(edges[:-1], edges[1:]))
 
 
-def _quantized(sector: Sector, quantum_rad: float) -> Sector:
-    """The sector rounded outward to multiples of ``quantum_rad`` (a superset of it)."""
-    half_pi = math.pi / 2
-    az0 = math.floor(sector.az_min_rad / quantum_rad + 1e-9) * quantum_rad
-    az1 = math.ceil(sector.az_max_rad / quantum_rad - 1e-9) * quantum_rad
-    if az1 - az0 > 2 * math.pi:
-        az1 = az0 + 2 * math.pi
-    el0 = max(-half_pi, math.floor(sector.el_min_rad / quantum_rad + 1e-9) * quantum_rad)
-    el1 = min(half_pi, math.ceil(sector.el_max_rad / quantum_rad - 1e-9) * quantum_rad)
-    return Sector(az0, az1, el0, el1)
-
-
 def _sector_key(sectors: list[Sector], quantum_rad: float) -> tuple:
     return tuple(sorted(
         (round(s.az_min_rad / quantum_rad), round(s.az_max_rad / quantum_rad),
@@ -245,39 +234,11 @@ def expected_rel_los(rel_ideal, uav_count: int, los_std_m, wavelength_m: float) 
     return scattering.expected_power(np.asarray(rel_ideal) * uav_count, uav_count, los_std_m, wavelength_m) / uav_count
 
 
-#: Altitude step the autopilot keeps: ArduPilot's whole centimetres (the coarser autopilot).
-ALTITUDE_STEP_M = 0.01
-
-
-def encoding_los_std_m(lat_deg: float, el_rad=0.0) -> np.ndarray:
-    """LOS std of the waypoint encoding of each UAV, metres (broadcast over ``el_rad``).
-
-    ``MISSION_ITEM_INT`` rounds latitude and longitude to 1e-7 deg and ArduPilot keeps whole
-    centimetres of altitude: each UAV is moved by an error uniform over one step per axis
-    (std ``step / sqrt 12``), independent across UAVs. Along a line of sight at elevation
-    ``e`` that is at most ``hypot(max(step_n, step_e) cos e, 1 cm sin e) / sqrt 12`` (3.2 mm
-    toward the horizon at 35 deg latitude, the larger horizontal step in any azimuth).
-    """
-    dn, de = geodesy.deg_e7_step_m(lat_deg)
-    el = np.asarray(el_rad, dtype=float)
-    return np.hypot(max(dn, de) * np.cos(el), ALTITUDE_STEP_M * np.sin(el)) / math.sqrt(12.0)
-
-
-def planning_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
-    """LOS std of the total positioning error the expected RCS is planned with, metres.
-
-    The tolerance ball (``tolerance / sqrt 5``) and the encoding of the decoded waypoints
-    (:func:`encoding_los_std_m` at the origin's latitude), independent: in quadrature.
-    """
-    tol = float(scattering.los_std_from_tolerance(scenario.swarm.tolerance_m))
-    return np.hypot(tol, encoding_los_std_m(scenario.origin.lat_deg, el_rad))
-
-
 def flight_tolerance_m(required_tolerance_m, scenario: Scenario) -> np.ndarray:
     """Ball radius left for flight when a total ``required_tolerance_m`` (ball radius) must also
     carry the waypoint encoding; 0 where the encoding alone exceeds it, inf stays inf."""
     req = scattering.los_std_from_tolerance(required_tolerance_m)
-    enc = float(encoding_los_std_m(scenario.origin.lat_deg))
+    enc = float(precision.encoding_los_std_m(scenario.origin.lat_deg))
     with np.errstate(invalid="ignore"):
         left = np.sqrt(np.maximum(req * req - enc * enc, 0.0))
     return scattering.tolerance_from_los_std(np.where(np.isinf(req), np.inf, left))
@@ -569,7 +530,7 @@ def _map_sectors(threat: ThreatMap, status: np.ndarray, relevant: np.ndarray, qu
         eval_sectors[c], eval_groups[c] = cell_sectors(threat, c, vis)
         rel = np.flatnonzero(relevant[c])
         if rel.size:
-            synth = tuple(_quantized(x, quantum) for x in cell_sectors(threat, c, rel)[0])
+            synth = tuple(precision.quantized_sector(x, quantum) for x in cell_sectors(threat, c, rel)[0])
             key = _sector_key(list(synth), quantum)
             if key in owner:
                 reuse[c] = owner[key]
@@ -717,7 +678,7 @@ def _pd_pair(scenario, threat, peak_db):
     rel = np.where(threat.visible, 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
     pd_i = pd_per_radar(scenario, threat.range_min_m, sigma * rel, threat.visible)
     el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad)), np.abs(np.nan_to_num(threat.el_max_rad)))
-    rel_e = expected_rel_los(rel, sw.uav_count, planning_los_std_m(scenario, el), sw.wavelength_m)
+    rel_e = expected_rel_los(rel, sw.uav_count, precision.planning_los_std_m(scenario, el), sw.wavelength_m)
     pd_e = pd_per_radar(scenario, threat.range_min_m, sigma * rel_e, threat.visible)
     return pd_i, pd_e
 
@@ -805,7 +766,7 @@ class _Runner:
             spec=spec, request=request, warm_request=replace(request, starts=1, iterations=settings.warm_iterations),
             seed=fc.seed, default_offsets=default,
             evaluation=_Evaluation(settings.evaluate_oversample, settings.peak_refine,
-                                   float(planning_los_std_m(scenario))),
+                                   float(precision.planning_los_std_m(scenario))),
         )
 
     def run(self, jobs: dict[int, "_CellJob"]) -> dict[int, "_CellOut"]:

@@ -21,7 +21,7 @@ from typing import Callable
 import numpy as np
 
 from mavstealth.planning import colony as aco, cost_map as cellcost, dijkstra as reference
-from mavstealth.physics import detection, scattering
+from mavstealth.physics import detection, precision, scattering
 from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.physics.formation import FormationSpec
@@ -269,7 +269,7 @@ def build_plan(scenario, grid, threat, cmap: CellMap, found: Search, mode: PlanM
         fig = _baseline_path_figures(scenario, threat, cmap, path, default_offsets)
     pd_b = cmap.pd_baseline[path]
     planned = {"ideal": fig.pd_ideal, "expected": fig.pd_expected, "baseline": pd_b}[planned_with]
-    los = float(cellcost.planning_los_std_m(scenario))
+    los = float(precision.planning_los_std_m(scenario))
     cells = _planned_cells(scenario, grid, threat, path, fig, pd_b, planned, los,
                            cmap if mode == STEALTH else None, planned_with)
     metrics = _plan_metrics(scenario, grid, cmap, found, mode, planned_with, fig, pd_b, planned, cells, los)
@@ -313,7 +313,7 @@ def _baseline_path_figures(scenario, threat, cmap: CellMap, path, default_offset
     vis = threat.visible[path]
     pd_i = cellcost.pd_per_radar(scenario, rng_m, sigma * rel, vis)
     el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
-    rel_e = cellcost.expected_rel_los(rel, sw.uav_count, cellcost.planning_los_std_m(scenario, el), sw.wavelength_m)
+    rel_e = cellcost.expected_rel_los(rel, sw.uav_count, precision.planning_los_std_m(scenario, el), sw.wavelength_m)
     pd_e = cellcost.pd_per_radar(scenario, rng_m, sigma * rel_e, vis)
     return _PathFigures(
         offsets_m=offsets, phase_bits=bits, peak_rel_db=peak_db, mean_rel_db=mean_db,
@@ -389,7 +389,7 @@ def radar_peak_db(scenario, threat, path, peak_rel_db: np.ndarray) -> tuple[np.n
     el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
     sw = scenario.swarm
     rel_e = cellcost.expected_rel_los(10 ** (np.nan_to_num(ideal, nan=0.0) / 10), sw.uav_count,
-                                      cellcost.planning_los_std_m(scenario, el), sw.wavelength_m)
+                                      precision.planning_los_std_m(scenario, el), sw.wavelength_m)
     expected = np.where(vis, 10 * np.log10(np.maximum(rel_e, 1e-30)), np.nan)
     return ideal, expected
 
@@ -441,7 +441,7 @@ def _plan_metrics(scenario, grid, cmap: CellMap, found: Search, mode: PlanMode, 
         error_budget=ErrorBudget(
             tolerance_m=sw.tolerance_m,
             tolerance_los_std_m=float(scattering.los_std_from_tolerance(sw.tolerance_m)),
-            encoding_los_std_m=float(cellcost.encoding_los_std_m(scenario.origin.lat_deg)),
+            encoding_los_std_m=float(precision.encoding_los_std_m(scenario.origin.lat_deg)),
             total_los_std_m=los,
         ),
     )
@@ -459,7 +459,7 @@ def _fixed_formation_figures(scenario, spec, offsets, threat: ThreatMap, path, c
             continue
         sectors, groups = cellcost.cell_sectors(threat, int(node), vis)
         p, m, _, _, tol = cellcost.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().evaluate_oversample,
-                                                  los_std_m=float(cellcost.planning_los_std_m(scenario)), groups=groups)
+                                                  los_std_m=float(precision.planning_los_std_m(scenario)), groups=groups)
         peak[j, vis] = p
         mean[j, vis] = m
         req[j] = tol
