@@ -24,7 +24,7 @@ from mavstealth.runlog import messages as msg
 from mavstealth.runlog import schemas as rs
 from mavstealth.runlog.messages import Geodetic, SimLogRates, SimSummary, UploadResult
 from mavstealth.runlog.writer import RunLog, RunStatus
-from sim.core.checks import CellCheck, Violation
+from mavstealth.model.check_result import CellCheck, Violation
 
 from paths import SHIPPED_SCENARIO as SCENARIO_PATH
 

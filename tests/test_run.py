@@ -288,7 +288,7 @@ def test_bad_input(scenario_file, tmp_path, cli, args, message):
      ("window", (), 0.0, 0.03, "window violation, cell 3: no common held window: a UAV left early")),
 ])
 def test_sim_violations_as_logged(kind, cell, uavs, size_m, detail, expected):
-    from sim.core.checks import Violation
+    from mavstealth.model.check_result import Violation
 
     from mavstealth.runlog.messages import violation_messages
 

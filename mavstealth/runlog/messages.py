@@ -39,7 +39,7 @@ from mavstealth.physics.geodesy import geodetic_to_reference, reference_to_geode
 from mavstealth.runlog import foxglove
 from mavstealth.runlog import schemas as rs
 from mavstealth.runlog.foxglove import LogLevel
-from sim.core.checks import CellCheck, Violation
+from mavstealth.model.check_result import CellCheck, Violation
 
 DEPENDENCIES = ("numpy", "scipy", "pymap3d", "rich", "matplotlib", "pymavlink", "mavsdk", "mcap", "zstandard")
 

@@ -36,7 +36,7 @@ from rich.table import Table
 
 from mavstealth.runlog import schemas as rs
 from mavstealth.model.errors import RunLogError
-from sim.core.checks import PD_EXCESS_ABS, pd_exceeds
+from mavstealth.model.check_result import PD_EXCESS_ABS, pd_exceeds
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
