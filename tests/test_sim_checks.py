@@ -20,7 +20,8 @@ from paths import SHIPPED_SCENARIO  # noqa: E402
 
 from mavstealth.physics import detection, scattering  # noqa: E402
 from mavstealth.model.plan import plan_to_dict  # noqa: E402
-from sim.core.checks import FormationMonitor, min_pair_distance, run_check  # noqa: E402
+from mavstealth.physics.separation import min_pair_distance  # noqa: E402
+from sim.core.checks import FormationMonitor, run_check  # noqa: E402
 from sim.core.disturbance import MODERATE  # noqa: E402
 from sim.core.executor import FleetExecutor  # noqa: E402
 from sim.core.params import VehicleParams  # noqa: E402

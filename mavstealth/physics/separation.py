@@ -1,16 +1,21 @@
 """Minimum pairwise separation of point sets: the one kernel for formations and flown positions.
 
 A formation's closest slot pair, the closest pair of a swarm at every time step, a fine
-sampling of synchronized moves: all are :func:`closest_pairs` over a batch of point sets.
+sampling of synchronized moves: all are :func:`closest_pairs` over a batch of point sets; the
+closest pair of a long time series (the sim's separation monitor) is :func:`min_pair_distance`.
 (The exact closest approach *during* straight moves is ``mavstealth.missions.separation``.)
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # Pair distances computed at once (memory ~ 4 x 8 bytes each); larger batches go in chunks.
 CHUNK_PAIRS = 2_000_000
+#: Steps of a time series pruned together by :func:`min_pair_distance`.
+CHUNK_STEPS = 64
 
 
 def closest_pairs(points_m, chunk_pairs: int = CHUNK_PAIRS):
@@ -62,3 +67,47 @@ def cross_distances_m(a_m, b_m):
     b = np.asarray(b_m, dtype=float)
     diff = a[..., :, None, :] - b[..., None, :, :]
     return np.sqrt(np.einsum("...k,...k->...", diff, diff))
+
+
+def min_pair_distance(p: np.ndarray, chunk_steps: int = CHUNK_STEPS) -> tuple[float, int, int, int]:
+    """Exact smallest distance between two of N points over m steps, with pruning.
+
+    The time-series form of :func:`closest_pairs` (a swarm's flown positions): pairs are pruned per
+    chunk of ``chunk_steps`` steps with a lower bound (distance at the chunk start minus the
+    largest relative moves), so the minimum is exact without computing all pairs at every step.
+
+    Parameters
+    ----------
+    p : (3, N, m) array
+        Positions, metres (axis, point, step).
+    chunk_steps : int
+
+    Returns
+    -------
+    distance_m, i, j, step
+    """
+    _, n, m = p.shape
+    if n < 2 or m == 0:
+        return math.inf, -1, -1, -1
+    iu, ju = np.triu_indices(n, 1)
+    best = (math.inf, -1, -1, -1)
+    for a in range(0, m, chunk_steps):
+        b = min(m, a + chunk_steps)
+        q = p[..., a:b]
+        c = q.mean(axis=1, keepdims=True)
+        rel = q - c
+        drift = np.sqrt(((rel - rel[..., :1]) ** 2).sum(axis=0)).max(axis=1)  # (N,)
+        d0v = q[:, iu, 0] - q[:, ju, 0]
+        d0 = np.sqrt((d0v * d0v).sum(axis=0))
+        lower = d0 - drift[iu] - drift[ju]
+        upper = min(float(d0.min()), best[0])
+        cand = np.nonzero(lower <= upper)[0]
+        if cand.size == 0:
+            continue
+        dv = q[:, iu[cand], :] - q[:, ju[cand], :]
+        dist = np.sqrt((dv * dv).sum(axis=0))  # (pairs, steps)
+        flat = int(np.argmin(dist))
+        pi, s = divmod(flat, dist.shape[1])
+        if dist[pi, s] < best[0]:
+            best = (float(dist[pi, s]), int(iu[cand[pi]]), int(ju[cand[pi]]), a + s)
+    return best

@@ -11,8 +11,9 @@ UAV's slot. Max and RMS per UAV per cell; every stretch above the tolerance is a
 another leaves) is a violation of the whole cell.
 
 Separation. The smallest 3D distance between any two UAVs at every step of the flight
-(transitions, take-off and landing included). Pairs are pruned per 64-step chunk with a
-lower bound (distance at the chunk start minus the largest relative moves), so the minimum is
+(transitions, take-off and landing included), from
+:func:`mavstealth.physics.separation.min_pair_distance`: pairs are pruned per 64-step chunk with
+a lower bound (distance at the chunk start minus the largest relative moves), so the minimum is
 exact without computing all pairs at every step.
 
 Achieved stealth. The truth, not the planner's geometry (:mod:`sim.core.truth`, pymap3d only):
@@ -36,6 +37,7 @@ import numpy as np
 import pymap3d
 
 from mavstealth.physics import scattering
+from mavstealth.physics.separation import min_pair_distance
 from mavstealth.model.check_result import CellCheck, CellStealth, Violation, pd_exceeds
 from mavstealth.model.mission_item import Mission
 from mavstealth.model.plan import Plan
@@ -282,44 +284,6 @@ class FormationMonitor:
         return np.concatenate(self.series_t), np.concatenate(self.series_err), np.concatenate(self.series_cell)
 
 
-def min_pair_distance(p: np.ndarray) -> tuple[float, int, int, int]:
-    """Exact smallest distance between two of N points over m steps, with pruning.
-
-    Parameters
-    ----------
-    p : (3, N, m) array
-
-    Returns
-    -------
-    distance_m, i, j, step
-    """
-    _, n, m = p.shape
-    if n < 2 or m == 0:
-        return math.inf, -1, -1, -1
-    iu, ju = np.triu_indices(n, 1)
-    best = (math.inf, -1, -1, -1)
-    for a in range(0, m, CHUNK_STEPS):
-        b = min(m, a + CHUNK_STEPS)
-        q = p[..., a:b]
-        c = q.mean(axis=1, keepdims=True)
-        rel = q - c
-        drift = np.sqrt(((rel - rel[..., :1]) ** 2).sum(axis=0)).max(axis=1)  # (N,)
-        d0v = q[:, iu, 0] - q[:, ju, 0]
-        d0 = np.sqrt((d0v * d0v).sum(axis=0))
-        lower = d0 - drift[iu] - drift[ju]
-        upper = min(float(d0.min()), best[0])
-        cand = np.nonzero(lower <= upper)[0]
-        if cand.size == 0:
-            continue
-        dv = q[:, iu[cand], :] - q[:, ju[cand], :]
-        dist = np.sqrt((dv * dv).sum(axis=0))  # (pairs, steps)
-        flat = int(np.argmin(dist))
-        pi, s = divmod(flat, dist.shape[1])
-        if dist[pi, s] < best[0]:
-            best = (float(dist[pi, s]), int(iu[cand[pi]]), int(ju[cand[pi]]), a + s)
-    return best
-
-
 class SeparationMonitor:
     """Minimum 3D distance between any two UAVs at every step (a ``BlockObserver``)."""
 
@@ -334,7 +298,7 @@ class SeparationMonitor:
         self.block_min: list[float] = []
 
     def on_block(self, k_first, t_s, p, events) -> None:
-        d, i, j, s = min_pair_distance(p)
+        d, i, j, s = min_pair_distance(p, CHUNK_STEPS)
         if not math.isfinite(d):
             return
         self.block_t.append(float(t_s[s]))
@@ -368,7 +332,7 @@ def cell_separation(monitor: FormationMonitor, t_s: np.ndarray, p: np.ndarray) -
     out = []
     for t_open_s, t_close_s in monitor.windows:
         sel = None if t_open_s is None or t_close_s is None else (t_s >= t_open_s) & (t_s < t_close_s)
-        out.append(min_pair_distance(p[..., sel])[0] if sel is not None and sel.any() else math.inf)
+        out.append(min_pair_distance(p[..., sel], CHUNK_STEPS)[0] if sel is not None and sel.any() else math.inf)
     return out
 
 
