@@ -267,18 +267,6 @@ def _ecef(lat_deg, lon_deg, h_m):
     return np.asarray(x, dtype=float), np.asarray(y, dtype=float), np.asarray(z, dtype=float)
 
 
-def ecef_delta_to_enu(dx, dy, dz, lat_deg, lon_deg):
-    """Rotate ECEF difference vectors into the local ENU frame at ``(lat, lon)``: (e, n, u)."""
-    phi = np.radians(np.asarray(lat_deg, dtype=float))
-    lam = np.radians(np.asarray(lon_deg, dtype=float))
-    sp, cp, sl, cl = np.sin(phi), np.cos(phi), np.sin(lam), np.cos(lam)
-    t = cl * dx + sl * dy
-    e = -sl * dx + cl * dy
-    n = -sp * t + cp * dz
-    u = cp * t + sp * dz
-    return e, n, u
-
-
 def look_geodetic(lat_deg, lon_deg, h_m, radar_lat_deg, radar_lon_deg, radar_h_m, *,
                   k_factor: float = STANDARD_K_FACTOR, surface_h_m: float = 0.0, image: bool = False) -> Look:
     """Radars seen from swarm points given on WGS84 (all arguments broadcast together).
@@ -306,7 +294,7 @@ def look_geodetic(lat_deg, lon_deg, h_m, radar_lat_deg, radar_lon_deg, radar_h_m
         raise ValueError(f"k_factor = {k_factor!r}: must be a finite number > 0")
     xs, ys, zs = _ecef(lat_deg, lon_deg, h_m)
     xr, yr, zr = _ecef(radar_lat_deg, radar_lon_deg, radar_h_m)
-    e, n, u = ecef_delta_to_enu(xr - xs, yr - ys, zr - zs, lat_deg, lon_deg)
+    e, n, u = pymap3d.uvw2enu(xr - xs, yr - ys, zr - zs, lat_deg, lon_deg)  # the ECEF difference in ENU
     rho = np.hypot(e, n)
     slant = np.sqrt(rho**2 + u**2)
     az = np.mod(np.arctan2(n, e), TWO_PI)

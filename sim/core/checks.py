@@ -55,16 +55,12 @@ SERIES_HZ = 5.0
 
 
 def enu_rotation(lat_deg, lon_deg) -> np.ndarray:
-    """Rows east, north, up of the local level frame at (lat, lon), in ECEF: (..., 3, 3)."""
-    la = np.radians(lat_deg)
-    lo = np.radians(lon_deg)
-    sl, cl, so, co = np.sin(la), np.cos(la), np.sin(lo), np.cos(lo)
-    z = np.zeros_like(la)
-    return np.stack([
-        np.stack([-so, co, z], axis=-1),
-        np.stack([-sl * co, -sl * so, cl], axis=-1),
-        np.stack([cl * co, cl * so, sl], axis=-1),
-    ], axis=-2)
+    """Rows east, north, up of the local level frame at (lat, lon), in ECEF: (..., 3, 3).
+
+    ``pymap3d.uvw2enu`` of the ECEF unit vectors (its rotation, as a matrix to apply per chunk)."""
+    lat = np.asarray(lat_deg, dtype=float)[..., None]
+    lon = np.asarray(lon_deg, dtype=float)[..., None]
+    return np.stack(pymap3d.uvw2enu(*np.eye(3), lat, lon), axis=-2)
 
 
 class FormationMonitor:
