@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavstealth.planning import cost_map as cellcost
+from mavstealth.planning import cost_map
 from mavstealth.planning.cost_map import CellStatus, Pruning, SynthesisSettings
 from mavstealth.cli.main import main
 from mavstealth.model.errors import PlanFileError, PlanningError, ScenarioError
@@ -123,7 +123,7 @@ def test_cell_costs_follow_the_detection_model(outcome):
         assert cm.pd_baseline[c, r] == pytest.approx(base)
     # the expected RCS under lambda/10 sits between the ideal one and incoherent
     rel = 10 ** (cm.peak_rel_db[c] / 10)
-    exp = cellcost.expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m)
+    exp = cost_map.expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m)
     assert np.all((exp - np.minimum(rel, 1)) >= -1e-12) and np.all(exp <= np.maximum(rel, 1) + 1e-12)
     assert np.all(cm.pd_ideal[outcome.grid.blocked.reshape(-1)] == 1.0)
 
@@ -149,7 +149,7 @@ def test_corridor_keeps_every_optimal_path_cell(seed, frac):
     done = rng.random(g.size) < frac
     pr = Pruning("ideal", 0.5, 0.5, 5.0)
     now = np.where(done, true, default)
-    corridor = cellcost._corridor(g, pr, now, np.where(done, true, 0.0))
+    corridor = cost_map._corridor(g, pr, now, np.where(done, true, 0.0))
     optimum = shortest_path(GraphCost.build(g, true, 0.5, 0.5, 5.0)).path
     assert set(int(c) for c in optimum) <= corridor | set(np.flatnonzero(done))
 

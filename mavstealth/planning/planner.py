@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from mavstealth.planning import colony as aco, cost_map as cellcost, dijkstra as reference
+from mavstealth.planning import colony, cost_map, dijkstra
 from mavstealth.physics import detection, precision, scattering
 from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
@@ -153,7 +153,7 @@ def plan_scenario(
     cache: CellMapCache | None = None,
     parallel_map: ParallelMap | None = None,
     seed: int | None = None,
-    colony: aco.ColonyParams | None = None,
+    colony_params: colony.ColonyParams | None = None,
     progress: ProgressFn | None = None,
     full_map: bool = False,
 ) -> PlanOutcome:
@@ -171,7 +171,7 @@ def plan_scenario(
         None: one after the other.
     seed : int, optional
         Ant colony seed (default ``scenario.planner.seed``).
-    colony : ColonyParams, optional
+    colony_params : ColonyParams, optional
         Ant colony settings (default from ``scenario.planner``).
     progress : callable(stage, done, total), optional
         Stages ``"formations"``, ``"colony stealth"``, ``"colony baseline"``.
@@ -184,24 +184,24 @@ def plan_scenario(
     threat = threat_map(grid, scenario)
     t_threat = time.perf_counter()
     planned_with = PdKind.EXPECTED if scenario.detection.plan_rcs is PlanRcs.EXPECTED else PdKind.IDEAL
-    pruning = None if full_map else cellcost.Pruning(
+    pruning = None if full_map else cost_map.Pruning(
         planned_with, scenario.planner.alpha, scenario.planner.beta, scenario.length_unit_km)
-    cmap = cellcost.build_cell_map(
+    cmap = cost_map.build_cell_map(
         scenario, grid, threat, settings, pruning=pruning, cache=cache, parallel_map=parallel_map,
         progress=(lambda d, n: progress("formations", d, n)) if progress else None,
     )
     t_map = time.perf_counter()
-    colony = colony or aco.ColonyParams.from_planner(scenario.planner)
+    params = colony_params or colony.ColonyParams.from_planner(scenario.planner)
     seed = scenario.planner.seed if seed is None else seed
     searches = {}
     for mode, which in ((STEALTH, planned_with), (BASELINE, PdKind.BASELINE)):
         graph = cost_graph(scenario, grid, cmap.combined(which))
-        searches[mode] = search(graph, colony, seed,
-                                (lambda i, c, m=mode: progress(f"colony {m}", i + 1, colony.iterations))
+        searches[mode] = search(graph, params, seed,
+                                (lambda i, c, m=mode: progress(f"colony {m}", i + 1, params.iterations))
                                 if progress else None).choose(scenario.planner.path)
     t_search = time.perf_counter()
     spec = FormationSpec.from_swarm(scenario.swarm)
-    default = cellcost.default_formation(spec, scenario.formation.seed)
+    default = cost_map.default_formation(spec, scenario.formation.seed)
     seconds = {
         "threat": t_threat - t0,
         "formations": t_map - t_threat,
@@ -222,12 +222,12 @@ def cost_graph(scenario: Scenario, grid: Grid, pd_cell: np.ndarray) -> GraphCost
     return GraphCost.build(grid, pd_cell, p.alpha, p.beta, scenario.length_unit_km)
 
 
-def search(graph: GraphCost, colony: aco.ColonyParams, seed: int, progress=None) -> Search:
+def search(graph: GraphCost, params: colony.ColonyParams, seed: int, progress=None) -> Search:
     """Ant colony (the plan's path) and Dijkstra (the optimum) on the same graph."""
     t0 = time.perf_counter()
-    exact = reference.shortest_path(graph)
+    exact = dijkstra.shortest_path(graph)
     t1 = time.perf_counter()
-    res = aco.run(graph, colony, np.random.default_rng(seed), progress)
+    res = colony.run(graph, params, np.random.default_rng(seed), progress)
     return Search(path=res.path, cost=res.cost, optimum_path=exact.path, optimum_cost=exact.cost,
                   history=res.history, aco_seconds=res.seconds, dijkstra_seconds=t1 - t0)
 
@@ -311,10 +311,10 @@ def _baseline_path_figures(scenario, threat, cmap: CellMap, path, default_offset
     sigma = sw.uav_count * sw.uav_rcs_m2
     rng_m = threat.range_min_m[path]
     vis = threat.visible[path]
-    pd_i = cellcost.pd_per_radar(scenario, rng_m, sigma * rel, vis)
+    pd_i = cost_map.pd_per_radar(scenario, rng_m, sigma * rel, vis)
     el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
-    rel_e = cellcost.expected_rel_los(rel, sw.uav_count, precision.planning_los_std_m(scenario, el), sw.wavelength_m)
-    pd_e = cellcost.pd_per_radar(scenario, rng_m, sigma * rel_e, vis)
+    rel_e = cost_map.expected_rel_los(rel, sw.uav_count, precision.planning_los_std_m(scenario, el), sw.wavelength_m)
+    pd_e = cost_map.pd_per_radar(scenario, rng_m, sigma * rel_e, vis)
     return _PathFigures(
         offsets_m=offsets, phase_bits=bits, peak_rel_db=peak_db, mean_rel_db=mean_db,
         pd_ideal=pd_i, pd_expected=pd_e, required_tolerance_m=req, synthesized_radars=np.zeros_like(vis),
@@ -328,7 +328,7 @@ def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.nda
     (the stealth plan's) says which cells fall back to the incoherent swarm, and why."""
     centers = grid.centers_km()
     sw = scenario.swarm
-    flight_tol = cellcost.flight_tolerance_m(fig.required_tolerance_m, scenario)
+    flight_tol = cost_map.flight_tolerance_m(fig.required_tolerance_m, scenario)
     margin_az_deg, margin_el_deg = threat.margins_deg()
     peak_i, peak_e = radar_peak_db(scenario, threat, path, fig.peak_rel_db)
     cells = []
@@ -338,9 +338,9 @@ def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.nda
         mean_db, peak_db = fig.mean_rel_db[j], fig.peak_rel_db[j]
         worst_mean = float(np.nanmax(mean_db)) if vis.any() and np.isfinite(mean_db).any() else 0.0
         worst_peak = float(np.nanmax(peak_db)) if vis.any() and np.isfinite(peak_db).any() else 0.0
-        expected_mean = 10 * math.log10(float(cellcost.expected_rel_los(
+        expected_mean = 10 * math.log10(float(cost_map.expected_rel_los(
             10 ** (worst_mean / 10), sw.uav_count, los, sw.wavelength_m)))
-        expected_peak = 10 * math.log10(float(cellcost.expected_rel_los(
+        expected_peak = 10 * math.log10(float(cost_map.expected_rel_los(
             10 ** (worst_peak / 10), sw.uav_count, los, sw.wavelength_m)))
         cells.append(PlannedCell(
             ix=int(ix), iy=int(iy),
@@ -388,7 +388,7 @@ def radar_peak_db(scenario, threat, path, peak_rel_db: np.ndarray) -> tuple[np.n
     ideal = np.where(vis, np.nan_to_num(peak_rel_db, nan=0.0), np.nan)
     el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
     sw = scenario.swarm
-    rel_e = cellcost.expected_rel_los(10 ** (np.nan_to_num(ideal, nan=0.0) / 10), sw.uav_count,
+    rel_e = cost_map.expected_rel_los(10 ** (np.nan_to_num(ideal, nan=0.0) / 10), sw.uav_count,
                                       precision.planning_los_std_m(scenario, el), sw.wavelength_m)
     expected = np.where(vis, 10 * np.log10(np.maximum(rel_e, 1e-30)), np.nan)
     return ideal, expected
@@ -457,8 +457,8 @@ def _fixed_formation_figures(scenario, spec, offsets, threat: ThreatMap, path, c
         vis = np.flatnonzero(threat.visible[node])
         if not vis.size or cmap.status[node] == CellStatus.SATURATED:
             continue
-        sectors, groups = cellcost.cell_sectors(threat, int(node), vis)
-        p, m, _, _, tol = cellcost.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().evaluate_oversample,
+        sectors, groups = cost_map.cell_sectors(threat, int(node), vis)
+        p, m, _, _, tol = cost_map.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().evaluate_oversample,
                                                   los_std_m=float(precision.planning_los_std_m(scenario)), groups=groups)
         peak[j, vis] = p
         mean[j, vis] = m

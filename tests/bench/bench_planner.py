@@ -28,7 +28,7 @@ from mavstealth.cli.process_pool import process_map  # noqa: E402
 from mavstealth.cli.range_table import range_table  # noqa: E402
 from mavstealth.missions.build import build_missions  # noqa: E402
 from mavstealth.io.cellmap_cache import DiskCellMapCache  # noqa: E402
-from mavstealth.planning import colony as aco  # noqa: E402
+from mavstealth.planning import colony  # noqa: E402
 from mavstealth.planning.planner import cost_graph, plan_scenario, search  # noqa: E402
 from mavstealth.io.scenario_file import read_scenario  # noqa: E402
 from mavstealth.planning.study import run_study  # noqa: E402
@@ -102,10 +102,10 @@ def main() -> int:
     t = Table(title=f"ant colony vs Dijkstra, {args.seeds} seeds (shipped scenario)")
     for c in ("mode", "median gap %", "max gap %", "seeds at optimum", "median colony s"):
         t.add_column(c, justify="right")
-    colony = aco.ColonyParams.from_planner(scenario.planner)
+    params = colony.ColonyParams.from_planner(scenario.planner)
     for mode, which in (("stealth", cold.stealth.metrics["planned_with"]), ("baseline", "baseline")):
         graph = cost_graph(scenario, cold.grid, cold.cell_map.combined(which))
-        runs = [search(graph, colony, seed) for seed in range(args.seeds)]
+        runs = [search(graph, params, seed) for seed in range(args.seeds)]
         gaps = np.array([r.gap for r in runs]) * 100
         t.add_row(mode, f"{np.median(gaps):.3f}", f"{gaps.max():.3f}", f"{int((gaps < 1e-9).sum())}/{args.seeds}",
                   f"{np.median([r.aco_seconds for r in runs]):.2f}")
