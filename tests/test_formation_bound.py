@@ -2,7 +2,7 @@
 
 The reference is a brute-force grid of 0.005 deg over each sector box, edges included: a
 reported peak (``formation.sector_bounds``, ``formation.evaluate``, the cell cost of
-``cost_map.sector_figures`` and the plan's cells) is never more than 0.1 dB under it. The hard
+``cell_figures.sector_figures`` and the plan's cells) is never more than 0.1 dB under it. The hard
 case is a formation synthesized on coarse samples: its nulls sit on them, its lobes between.
 """
 
@@ -17,6 +17,7 @@ from mavstealth.physics import formation as fm
 from mavstealth.physics.formation import evaluation as fm_evaluation
 from mavstealth.physics import scattering
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
+from mavstealth.physics import cell_figures
 from mavstealth.planning import cost_map
 from mavstealth.planning.cost_map import CellStatus, SynthesisSettings
 
@@ -113,7 +114,7 @@ def test_evaluate_and_the_cell_cost_report_the_bound(case):
     spec, sectors, forms, brute = case
     for (b, bits), want in zip(forms, brute):
         res = fm.evaluate(spec, b, bits, sectors)
-        peak_db, _mean, _overall, _exp, _req = cost_map.sector_figures(spec, b, bits, sectors)
+        peak_db, _mean, _overall, _exp, _req = cell_figures.sector_figures(spec, b, bits, sectors)
         for k in range(len(sectors)):
             assert under_db(10 ** (res.per_sector_peak_rel_db[k] / 10), want[k]) <= MARGIN_DB
             assert under_db(10 ** (peak_db[k] / 10), want[k]) <= MARGIN_DB

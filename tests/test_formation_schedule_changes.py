@@ -10,10 +10,10 @@ import pytest
 
 from mavstealth.missions import build, schedule
 from mavstealth.model.plan import ChangePd, Plan, PlanChanges, PlannedCell
-from mavstealth.physics import formation, precision
+from mavstealth.physics import cell_figures, formation, precision
 from mavstealth.physics.formation import FormationSpec, SynthesisRequest
 from mavstealth.physics.threat import threat_map
-from mavstealth.planning import cost_map, planner
+from mavstealth.planning import planner
 
 PATH = ((9, 9), (10, 10), (11, 11))  # R1 and R2 see these cells of the shipped scenario
 
@@ -30,7 +30,7 @@ def _spans_and_cells(sc):
 def _synthesized(sc, spans, k: int, seed: int):
     """A formation of path cell k synthesized from a cold start (as the planner's chunks begin)."""
     radars = np.flatnonzero(spans.visible[k])
-    sectors = [precision.quantized_sector(s, math.radians(schedule.QUANTUM_DEG)) for s in schedule._sectors(spans, k, radars)[0]]
+    sectors = [precision.quantized_sector(s, math.radians(schedule.QUANTUM_DEG)) for s in cell_figures.cell_sectors(spans, k, radars)[0]]
     res = formation.synthesize(FormationSpec.from_swarm(sc.swarm), sectors,
                                SynthesisRequest(starts=1, iterations=100, objective=formation.Objective.PEAK),
                                rng=np.random.default_rng(seed))
@@ -38,34 +38,34 @@ def _synthesized(sc, spans, k: int, seed: int):
 
 
 def test_held_figures_are_the_planners(shipped_scenario):
-    """A formation is priced in a path cell exactly as the planner prices it in its grid cell."""
+    """A path cell's spans are its grid cell's, so a formation is priced in a path cell (the
+    shared cell evaluator on the path spans) exactly as the planner prices it in its grid cell."""
     sc = shipped_scenario
     spans, plan = _spans_and_cells(sc)
     grid = planner.validate(sc)
     full = threat_map(grid, sc)
     spec = FormationSpec.from_swarm(sc.swarm)
-    settings = cost_map.SynthesisSettings()
     for k, (ix, iy) in enumerate(PATH):
-        offsets, bits, _ = _synthesized(sc, spans, k, seed=k)
         node = iy * grid.nx + ix
         vis = np.flatnonzero(full.visible[node])
         assert vis.size and np.array_equal(vis, np.flatnonzero(spans.visible[k]))
-        sectors, groups = cost_map.cell_sectors(full, node, vis)
-        peak, mean, _, _, req = cost_map.sector_figures(spec, offsets, bits, sectors, settings.evaluate_oversample,
-                                                        refine=settings.peak_refine,
-                                                        los_std_m=float(precision.planning_los_std_m(sc)),
-                                                        groups=groups)
+        (grid_sectors, grid_groups), (path_sectors, path_groups) = (
+            cell_figures.cell_sectors(full, node, vis), cell_figures.cell_sectors(spans, k, vis))
+        assert grid_groups == path_groups
+        def bounds(sectors):
+            return np.array([(x.az_min_rad, x.az_max_rad, x.el_min_rad, x.el_max_rad) for x in sectors])
+        np.testing.assert_allclose(bounds(path_sectors), bounds(grid_sectors), rtol=0, atol=4 * np.spacing(2 * np.pi))
+        for field in ("range_min_m", "el_min_rad", "el_max_rad"):
+            np.testing.assert_allclose(getattr(spans, field)[k, vis], getattr(full, field)[node, vis], rtol=4 * np.spacing(1.0))
+        offsets, bits, _ = _synthesized(sc, spans, k, seed=k)
+        peak, *_ = cell_figures.sector_figures(spec, offsets, bits, grid_sectors, groups=grid_groups)
         peak_db = np.full(full.shape[1], np.nan)
         peak_db[vis] = peak
-        rows = cost_map._Rows(full.range_min_m[[node]], full.visible[[node]], full.el_min_rad[[node]],
-                              full.el_max_rad[[node]])
-        pd_i, pd_e = cost_map._pd_pair(sc, rows, peak_db[None])
+        pd_i, pd_e, _ = cell_figures.held_pd(sc, cell_figures.CellRows.of(full, [node]), peak_db[None])
         fig = schedule.held_figures(sc, spans, k, offsets, bits)
         tol = 4 * np.spacing(1.0)
         np.testing.assert_allclose(fig.pd_ideal, pd_i[0], rtol=0, atol=tol)
         np.testing.assert_allclose(fig.pd_expected, pd_e[0], rtol=0, atol=tol)
-        np.testing.assert_allclose(fig.peak_rel_db[vis], peak, rtol=0, atol=64 * np.spacing(100.0))
-        assert fig.required_tolerance_m == pytest.approx(req, rel=64 * np.spacing(1.0))
         assert fig.pd_expected.max() > fig.pd_ideal.max() > 0
 
 

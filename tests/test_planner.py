@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from mavstealth.physics import cell_figures
 from mavstealth.planning import cost_map
 from mavstealth.planning.cost_map import CellStatus, Pruning, SynthesisSettings
 from mavstealth.cli.main import main
@@ -123,7 +124,7 @@ def test_cell_costs_follow_the_detection_model(outcome):
         assert cm.pd_baseline[c, r] == pytest.approx(base)
     # the expected RCS under lambda/10 sits between the ideal one and incoherent
     rel = 10 ** (cm.peak_rel_db[c] / 10)
-    exp = cost_map.expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m)
+    exp = cell_figures.expected_rel(rel, sw.uav_count, sw.tolerance_m, sw.wavelength_m)
     assert np.all((exp - np.minimum(rel, 1)) >= -1e-12) and np.all(exp <= np.maximum(rel, 1) + 1e-12)
     assert np.all(cm.pd_ideal[outcome.grid.blocked.reshape(-1)] == 1.0)
 

@@ -237,10 +237,10 @@ def test_elevation_bands_are_direct_mixed_and_image_merged(direct, image, bands)
 
 def test_cost_map_synthesizes_and_evaluates_every_band():
     from mavstealth.physics.formation import FormationSpec, random_formation
-    from mavstealth.planning import cost_map
+    from mavstealth.physics import cell_figures
 
     t = _threat((-0.010, -0.008), (-0.030, -0.028))
-    sectors, groups = cost_map.cell_sectors(t, 0, [0])
+    sectors, groups = cell_figures.cell_sectors(t, 0, [0])
     assert groups == (3,)
     np.testing.assert_allclose([(s.el_min_rad, s.el_max_rad) for s in sectors],
                                [(-0.030, -0.028), (-0.020, -0.018), (-0.010, -0.008)], atol=1e-15)
@@ -249,8 +249,8 @@ def test_cost_map_synthesizes_and_evaluates_every_band():
                          tolerance_m=0.03)
     offsets = random_formation(spec, np.random.default_rng(3))
     bits = np.zeros(8, dtype=np.int8)
-    each = cost_map.sector_figures(spec, offsets, bits, sectors)
-    grouped = cost_map.sector_figures(spec, offsets, bits, sectors, groups=groups)
+    each = cell_figures.sector_figures(spec, offsets, bits, sectors)
+    grouped = cell_figures.sector_figures(spec, offsets, bits, sectors, groups=groups)
     assert grouped[0] == (max(each[0]),) and grouped[1] == (max(each[1]),)
     assert grouped[2:] == each[2:]
 
@@ -302,7 +302,8 @@ def test_cell_map_nulls_every_band_and_reports_the_worst():
     from mavstealth.io.scenario_file import parse_scenario_toml
     from mavstealth.physics import formation
     from mavstealth.physics.threat import threat_map
-    from mavstealth.planning.cost_map import SynthesisSettings, build_cell_map, radar_sectors
+    from mavstealth.physics.cell_figures import radar_sectors
+    from mavstealth.planning.cost_map import SynthesisSettings, build_cell_map
     from mavstealth.planning.grid import grid_from_scenario
 
     s = parse_scenario_toml(SMALL_REFLECTING, source="small.toml")

@@ -27,9 +27,9 @@ prices it with :mod:`mavstealth.missions.exposure`). A dynamic programme over th
 picks per cell the candidate that minimizes the largest Pd over the held cells and the changes,
 and among those the cumulative Pd (``1 - prod (1 - P)`` over both).
 
-The held figures here repeat the planner's cell evaluation (``planning.cost_map``, which the
-layers keep out of reach of the missions); ``tests/test_formation_schedule_changes.py`` checks that the
-planner's formations are priced here exactly as in the plan.
+The held figures are the planner's own cell evaluation (:mod:`mavstealth.physics.cell_figures`) on
+the path cells' spans; ``tests/test_formation_schedule_changes.py`` checks that those spans are the
+planner's grid spans, so that the planner's formations are priced here as in the plan.
 """
 
 from __future__ import annotations
@@ -42,13 +42,11 @@ from typing import Callable
 import numpy as np
 
 from mavstealth.model.errors import SynthesisError
-from mavstealth.model.plan import PathPd, Plan, PlannedCell, PlanMetrics, PlanSchedule, PdKind, RadarPd
+from mavstealth.model.plan import Plan, PlannedCell, PlanMetrics, PlanSchedule, PdKind, RadarPd
 from mavstealth.model.scenario import FormationMethod, Scenario
-from mavstealth.physics import detection, formation, precision, scattering, threat
-from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
+from mavstealth.physics import cell_figures, detection, formation, precision, scattering, threat
+from mavstealth.physics.formation import FormationSpec, SynthesisRequest
 
-#: Sector grid of the held figures, times the Nyquist density (``planning.cost_map.SynthesisSettings.evaluate_oversample``).
-EVALUATE_OVERSAMPLE = 2.0
 #: Synthesized sectors are rounded outward to this (``SynthesisSettings.quantum_deg``).
 QUANTUM_DEG = 0.05
 #: L-BFGS iterations of each continuation cell (the planner's warm cells get 40).
@@ -127,15 +125,6 @@ def path_spans(plan: Plan, scenario: Scenario) -> threat.ThreatMap:
     return threat.scenario_spans(scenario, x0, np.minimum(x0 + c, reg.width_km), y0, np.minimum(y0 + c, reg.height_km))
 
 
-def _sectors(spans: threat.ThreatMap, c: int, radars) -> tuple[list[Sector], list[int]]:
-    out, groups = [], []
-    for r in radars:
-        bands = spans.elevation_bands(c, int(r))
-        out += [Sector(float(spans.az_min_rad[c, r]), float(spans.az_max_rad[c, r]), lo, hi) for lo, hi in bands]
-        groups.append(len(bands))
-    return out, groups
-
-
 def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m, phase_bits, *,
                  los_std_m: float | None = None) -> HeldFigures:
     """The figures of formation ``offsets_m`` / ``phase_bits`` held in path cell ``c`` (see the module docstring).
@@ -144,46 +133,19 @@ def held_figures(scenario: Scenario, spans: threat.ThreatMap, c: int, offsets_m,
     :func:`mavstealth.physics.precision.planning_los_std_m`: the tolerance and the waypoint encoding;
     the tolerance alone for a formation already as encoded, :func:`encoded_held_pd`)."""
     sw = scenario.swarm
-    box_m = FormationSpec.from_swarm(sw).box_m
     n_r = spans.shape[1]
     vis = np.flatnonzero(spans.visible[c])
     nan = np.full(n_r, np.nan)
     if not vis.size:
         return HeldFigures(np.zeros(n_r), np.zeros(n_r), nan, nan.copy(), math.nan, math.inf, nan.copy())
-    sectors, groups = _sectors(spans, c, vis)
-    bounds = formation.sector_bounds(offsets_m, sw.wavelength_m, phase_bits, sectors, box_m,
-                                     oversample=EVALUATE_OVERSAMPLE, refine=formation.PEAK_REFINE_STARTS)
-    edges = np.cumsum([0] + groups)
-
-    def to_db(x):
-        return 10.0 * np.log10(np.maximum(x, 1e-30))
-
+    sectors, groups = cell_figures.cell_sectors(spans, c, vis)
+    peak, mean, overall_db, _, required_m = cell_figures.sector_figures(
+        FormationSpec.from_swarm(sw), offsets_m, phase_bits, sectors, groups=groups)
     peak_db, mean_db = nan.copy(), nan.copy()
-    peak_db[vis] = [float(np.max(to_db(bounds.peak_rel)[a:b])) for a, b in zip(edges[:-1], edges[1:])]
-    mean_db[vis] = [float(np.max(to_db(bounds.mean_rel)[a:b])) for a, b in zip(edges[:-1], edges[1:])]
-    overall = float(bounds.overall_mean_rel)
-    req_los = float(scattering.los_std_for_loss(overall, sw.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
-    el = np.maximum(np.abs(np.nan_to_num(spans.el_min_rad[c])), np.abs(np.nan_to_num(spans.el_max_rad[c])))
-    pd_i, pd_e = np.zeros(n_r), np.zeros(n_r)
-    peak_e_db = nan.copy()
-    for r in vis:
-        los = precision.planning_los_std_m(scenario, el[r]) if los_std_m is None else los_std_m
-        pd_i[r], pd_e[r], peak_e_db[r] = _pd_of_peak(scenario, spans, c, int(r), float(peak_db[r]), los)
-    return HeldFigures(pd_i, pd_e, peak_db, mean_db, float(to_db(overall)),
-                       float(scattering.tolerance_from_los_std(req_los)), peak_e_db)
-
-
-def _pd_of_peak(scenario: Scenario, spans: threat.ThreatMap, c: int, r: int, peak_db: float,
-                los_std_m: float) -> tuple[float, float, float]:
-    """Radar r's ideal and expected Pd in path cell c from the peak ``|AF|^2/N`` (dB), at the cell's
-    closest range; and the expected peak (dB)."""
-    sw, det = scenario.swarm, scenario.detection
-    rel = 10 ** (peak_db / 10)
-    rel_e = float(scattering.expected_power(rel * sw.uav_count, sw.uav_count, los_std_m, sw.wavelength_m)) / sw.uav_count
-    sigma = sw.uav_count * sw.uav_rcs_m2
-    pd_i, pd_e = (float(detection.pd_radar(scenario.radars[r], sw.wavelength_m, spans.range_min_m[c, r], sigma * x,
-                                           det.model, det.albersheim_low_snr)) for x in (rel, rel_e))
-    return pd_i, pd_e, 10.0 * math.log10(max(rel_e, 1e-30))
+    peak_db[vis], mean_db[vis] = peak, mean
+    pd_i, pd_e, rel_e = cell_figures.held_pd(scenario, cell_figures.CellRows.of(spans, [c]), peak_db[None], los_std_m)
+    peak_e_db = np.where(spans.visible[c], 10.0 * np.log10(np.maximum(rel_e[0], 1e-30)), np.nan)
+    return HeldFigures(pd_i[0], pd_e[0], peak_db, mean_db, overall_db, required_m, peak_e_db)
 
 
 def continuation(plan: Plan, scenario: Scenario, spans: threat.ThreatMap, *, backward: bool = False,
@@ -207,7 +169,7 @@ def continuation(plan: Plan, scenario: Scenario, spans: threat.ThreatMap, *, bac
         if prev is None:
             prev = (cell.offsets_m, cell.phase_bits)
             continue
-        sectors = [precision.quantized_sector(s, q) for s in _sectors(spans, k, cell.radars)[0]]
+        sectors = [precision.quantized_sector(s, q) for s in cell_figures.cell_sectors(spans, k, cell.radars)[0]]
         try:
             res = formation.search_formation(spec, sectors, request, warm_start=prev[0], warm_bits=prev[1],
                                              rng=np.random.default_rng([fc.seed, k, int(backward)]))
@@ -335,18 +297,12 @@ def _cell(cell: PlannedCell, c: Candidate, scenario: Scenario, kind: PdKind) -> 
     los = float(precision.planning_los_std_m(scenario))
 
     def expected_db(db: float) -> float:
-        rel = 10 ** (db / 10)
-        return 10 * math.log10(float(scattering.expected_power(rel * sw.uav_count, sw.uav_count, los, sw.wavelength_m)
-                                     / sw.uav_count))
+        return 10 * math.log10(float(cell_figures.expected_rel_los(10 ** (db / 10), sw.uav_count, los, sw.wavelength_m)))
 
     finite = np.isfinite(f.mean_rel_db)
     worst_mean = float(np.nanmax(f.mean_rel_db)) if finite.any() else 0.0
     worst_peak = float(np.nanmax(f.peak_rel_db)) if np.isfinite(f.peak_rel_db).any() else 0.0
-    req_los = scattering.los_std_from_tolerance(f.required_tolerance_m)
-    enc = float(precision.encoding_los_std_m(scenario.origin.lat_deg))
-    req_los = float(req_los)
-    left = math.sqrt(max(req_los * req_los - enc * enc, 0.0))
-    flight_tol = math.inf if math.isinf(f.required_tolerance_m) else float(scattering.tolerance_from_los_std(left))
+    flight_tol = float(precision.flight_tolerance_m(f.required_tolerance_m, scenario))
     return replace(
         cell, offsets_m=c.offsets_m, phase_bits=c.phase_bits, fallback="",  # a formation of its own again
         pd_stealth=float(detection.combine(f.pd_ideal)), pd_stealth_expected=float(detection.combine(f.pd_expected)),
@@ -360,11 +316,6 @@ def _cell(cell: PlannedCell, c: Candidate, scenario: Scenario, kind: PdKind) -> 
     )
 
 
-def _path_pd(pd) -> PathPd:
-    pd = np.asarray(pd, dtype=float)
-    return PathPd(float(pd.max()), float(pd.mean()), float(detection.combine(pd, axis=0)))
-
-
 def flown_plan(plan: Plan, scenario: Scenario, chosen: list[Candidate]) -> Plan:
     """``plan`` with each cell flown by its chosen candidate, the stealth metrics recomputed."""
     kind = plan_kind(plan)
@@ -375,8 +326,8 @@ def flown_plan(plan: Plan, scenario: Scenario, chosen: list[Candidate]) -> Plan:
     if m is None:
         return replace(plan, cells=cells)
     pd = dict(m.pd)
-    pd["ideal"] = _path_pd([c.pd_stealth for c in cells])
-    pd["expected"] = _path_pd([c.pd_stealth_expected for c in cells])
+    pd["ideal"] = cell_figures.path_pd_figures([c.pd_stealth for c in cells])
+    pd["expected"] = cell_figures.path_pd_figures([c.pd_stealth_expected for c in cells])
     main = pd[str(m.planned_with)]
     per = np.array([c.pd_per_radar for c in cells]) if all(c.pd_per_radar for c in cells) else None
     names = list(m.pd_per_radar)
@@ -408,27 +359,19 @@ def encoded_held_pd(plan: Plan, scenario: Scenario, formations, phase_bits) -> t
     kind = plan_kind(plan)
     spans = path_spans(plan, scenario)
     sw = scenario.swarm
-    box_m = FormationSpec.from_swarm(sw).box_m
     los = float(scattering.los_std_from_tolerance(sw.tolerance_m))
     items, owners = [], []
     for k, (ends, bits) in enumerate(zip(formations, phase_bits)):
         vis = np.flatnonzero(spans.visible[k])
         if vis.size:
-            sectors, groups = _sectors(spans, k, vis)
+            sectors, groups = cell_figures.cell_sectors(spans, k, vis)
             for f in ends:
-                items.append((np.asarray(f, dtype=float), np.asarray(bits), sectors))
-                owners.append((k, vis, np.cumsum([0] + groups)))
-    bounds = formation.sector_bounds_many(items, sw.wavelength_m, box_m, oversample=EVALUATE_OVERSAMPLE,
-                                          refine=formation.PEAK_REFINE_STARTS) if items else []
-    peak = np.full((len(plan.cells), spans.shape[1]), -np.inf)  # dB, the largest over each cell's formations
-    for (k, vis, edges), b in zip(owners, bounds):
-        db = 10.0 * np.log10(np.maximum(b.peak_rel, 1e-30))
-        peak[k, vis] = np.maximum(peak[k, vis], [float(np.max(db[a:e])) for a, e in zip(edges[:-1], edges[1:])])
-    out = []
-    for k in range(len(plan.cells)):
-        per_radar = np.zeros(spans.shape[1])
-        for r in np.flatnonzero(np.isfinite(peak[k])):
-            pd_i, pd_e, _ = _pd_of_peak(scenario, spans, k, int(r), float(peak[k, r]), los)
-            per_radar[r] = pd_i if kind is PdKind.IDEAL else max(pd_i, pd_e)
-        out.append(float(detection.combine(per_radar)))
-    return tuple(out)
+                items.append((np.asarray(f, dtype=float), np.asarray(bits), sectors, groups))
+                owners.append((k, vis))
+    figures = cell_figures.sector_figures_many(FormationSpec.from_swarm(sw), items) if items else []
+    peak = np.full((len(plan.cells), spans.shape[1]), np.nan)  # dB, the largest over each cell's formations
+    for (k, vis), fig in zip(owners, figures):
+        peak[k, vis] = np.fmax(peak[k, vis], fig[0])
+    pd_i, pd_e, _ = cell_figures.held_pd(scenario, spans, peak, los)
+    per_radar = np.where(np.isfinite(peak), pd_i if kind is PdKind.IDEAL else np.maximum(pd_i, pd_e), 0.0)
+    return tuple(float(detection.combine(p)) for p in per_radar)

@@ -8,7 +8,8 @@ both need and the layers keep apart:
 * :func:`encoding_los_std_m`: the LOS std of the waypoint encoding (``MISSION_ITEM_INT``'s
   1e-7 deg and the whole centimetres);
 * :func:`planning_los_std_m`: the tolerance ball and the encoding together, in quadrature
-  (docs/design.md section 3: ``tolerance / sqrt 5`` for the ball).
+  (docs/design.md section 3: ``tolerance / sqrt 5`` for the ball);
+* :func:`flight_tolerance_m`: what a total tolerance leaves for flight once the encoding is carried.
 """
 
 from __future__ import annotations
@@ -59,3 +60,13 @@ def planning_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
     """
     tol = float(scattering.los_std_from_tolerance(scenario.swarm.tolerance_m))
     return np.hypot(tol, encoding_los_std_m(scenario.origin.lat_deg, el_rad))
+
+
+def flight_tolerance_m(required_tolerance_m, scenario: Scenario) -> np.ndarray:
+    """Ball radius left for flight when a total ``required_tolerance_m`` (ball radius) must also
+    carry the waypoint encoding; 0 where the encoding alone exceeds it, inf stays inf."""
+    req = scattering.los_std_from_tolerance(required_tolerance_m)
+    enc = float(encoding_los_std_m(scenario.origin.lat_deg))
+    with np.errstate(invalid="ignore"):
+        left = np.sqrt(np.maximum(req * req - enc * enc, 0.0))
+    return scattering.tolerance_from_los_std(np.where(np.isinf(req), np.inf, left))

@@ -9,7 +9,7 @@ worst direction is a bound over the span from a dense evaluation with local peak
 the optimizer's own samples: a synthesized formation puts its nulls on those. The sectors are
 the threat spans padded for what is not known exactly (:mod:`mavstealth.physics.threat`,
 "Robust sectors"); with ground reflection a radar has one sector per elevation band (direct,
-mixed, image: :func:`radar_sectors`), all synthesized against, and its figure is the worst band's.
+mixed, image: :func:`mavstealth.physics.cell_figures.radar_sectors`), all synthesized against, and its figure is the worst band's.
 ``plan_rcs = "expected"`` (the default) uses the expected RCS under the total positioning
 error instead, ``E|AF|^2 = q |AF_0|^2 + N (1 - q)``, ``q = exp(-(2k s)^2)``, with the LOS std
 ``s`` of the tolerance ball (``tolerance / sqrt(5)``, docs/design.md section 3) and of the
@@ -64,7 +64,7 @@ from typing import Callable, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from mavstealth.physics import detection, formation, precision, scattering
+from mavstealth.physics import cell_figures, detection, formation, precision
 from mavstealth.physics.formation import FormationSpec, Sector, SynthesisRequest
 from mavstealth.planning.grid import Grid
 from mavstealth.model.plan import PdKind
@@ -116,7 +116,7 @@ class SynthesisSettings:
     lazy_dilate: bool = True  # pruning: also synthesize the unknown path cells' neighbours each round
     best_suppression_db: float = -30.0
     peak_budget: int = 64
-    evaluate_oversample: float = 2.0  # refined: within 0.01 dB of 3x on the shipped map, 2.9x cheaper
+    evaluate_oversample: float = cell_figures.CELL_OVERSAMPLE  # refined: within 0.01 dB of 3x on the shipped map
     peak_refine: int = formation.PEAK_REFINE_STARTS
 
 
@@ -172,28 +172,6 @@ def sector_of(threat: ThreatMap, c: int, r: int) -> Sector:
     )
 
 
-def radar_sectors(threat: ThreatMap, c: int, r: int) -> tuple[Sector, ...]:
-    """The formation sectors the nulls toward radar ``r`` must cover from cell ``c``: one per
-    elevation band (:meth:`ThreatMap.elevation_bands`: the direct span alone, or with ground
-    reflection also the mixed and image directions), each over the radar's azimuth span."""
-    az0, az1 = float(threat.az_min_rad[c, r]), float(threat.az_max_rad[c, r])
-    return tuple(Sector(az0, az1, lo, hi) for lo, hi in threat.elevation_bands(c, r))
-
-
-def cell_sectors(threat: ThreatMap, c: int, radars) -> tuple[tuple[Sector, ...], tuple[int, ...]]:
-    """Every sector of ``radars`` seen from cell ``c``, in order, and how many belong to each radar."""
-    per = [radar_sectors(threat, c, int(r)) for r in radars]
-    return tuple(x for p in per for x in p), tuple(len(p) for p in per)
-
-
-def per_radar(values_db, groups: tuple[int, ...]) -> tuple[float, ...]:
-    """The largest of each radar's consecutive sector figures (``groups`` sectors each)."""
-    if not groups or all(g == 1 for g in groups):
-        return tuple(float(v) for v in values_db)
-    edges = np.cumsum((0,) + tuple(groups))
-    return tuple(float(np.max(values_db[a:b])) for a, b in zip(edges[:-1], edges[1:]))
-
-
 def _sector_key(sectors: list[Sector], quantum_rad: float) -> tuple:
     return tuple(sorted(
         (round(s.az_min_rad / quantum_rad), round(s.az_max_rad / quantum_rad),
@@ -204,44 +182,11 @@ def _sector_key(sectors: list[Sector], quantum_rad: float) -> tuple:
 # ---- per radar Pd ---------------------------------------------------------------------------------
 
 
-def pd_per_radar(scenario: Scenario, range_m: np.ndarray, rcs_m2: np.ndarray, visible: np.ndarray) -> np.ndarray:
-    """Pd (C, R) of every radar against ``rcs_m2`` (C, R) at ``range_m`` (C, R); 0 where not visible."""
-    lam = scenario.swarm.wavelength_m
-    det = scenario.detection
-    out = np.zeros(range_m.shape)
-    for r, radar in enumerate(scenario.radars):
-        v = visible[:, r]
-        if v.any():
-            out[v, r] = detection.pd_radar(radar, lam, range_m[v, r], rcs_m2[v, r], det.model, det.albersheim_low_snr)
-    return out
-
-
 def baseline_pd(scenario: Scenario, threat: ThreatMap) -> np.ndarray:
     """Baseline Pd (C, R): incoherent swarm ``N sigma_e`` at each cell's closest range."""
     sw = scenario.swarm
     rcs = np.full(threat.shape, sw.uav_count * sw.uav_rcs_m2)
-    return pd_per_radar(scenario, threat.range_min_m, rcs, threat.visible)
-
-
-def expected_rel(rel_ideal, uav_count: int, tolerance_m: float, wavelength_m: float) -> np.ndarray:
-    """Expected ``|AF|^2/N`` under the positioning tolerance (LOS std = tolerance / sqrt 5)."""
-    los = scattering.los_std_from_tolerance(tolerance_m)
-    return expected_rel_los(rel_ideal, uav_count, los, wavelength_m)
-
-
-def expected_rel_los(rel_ideal, uav_count: int, los_std_m, wavelength_m: float) -> np.ndarray:
-    """Expected ``|AF|^2/N`` under independent LOS errors of std ``los_std_m`` (broadcast)."""
-    return scattering.expected_power(np.asarray(rel_ideal) * uav_count, uav_count, los_std_m, wavelength_m) / uav_count
-
-
-def flight_tolerance_m(required_tolerance_m, scenario: Scenario) -> np.ndarray:
-    """Ball radius left for flight when a total ``required_tolerance_m`` (ball radius) must also
-    carry the waypoint encoding; 0 where the encoding alone exceeds it, inf stays inf."""
-    req = scattering.los_std_from_tolerance(required_tolerance_m)
-    enc = float(precision.encoding_los_std_m(scenario.origin.lat_deg))
-    with np.errstate(invalid="ignore"):
-        left = np.sqrt(np.maximum(req * req - enc * enc, 0.0))
-    return scattering.tolerance_from_los_std(np.where(np.isinf(req), np.inf, left))
+    return cell_figures.pd_per_radar(scenario, threat.range_min_m, rcs, threat.visible)
 
 
 def default_formation(spec: FormationSpec, seed: int) -> np.ndarray:
@@ -296,51 +241,12 @@ class _Evaluation:
     los_std_m: float
 
 
-def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversample: float | None = None,
-                   *, refine: int = formation.PEAK_REFINE_STARTS, los_std_m: float | None = None,
-                   groups: tuple[int, ...] = ()):
-    """Per-sector peak and mean ``|AF|^2/N`` (dB), the overall sector mean (dB), its expected
-    value under the positioning error (dB) and the total tolerance keeping it within 1 dB (m).
-    With ``groups`` (sectors per radar, :func:`cell_sectors`) the peaks and means are per radar,
-    the largest over its sectors.
-
-    The peaks are bounds over each sector (:func:`mavstealth.physics.formation.sector_bounds`:
-    a grid ``oversample`` times the Nyquist density, default ``SynthesisSettings().evaluate_oversample``,
-    ``refine`` local maxima polished), the
-    same figures as :func:`mavstealth.physics.formation.evaluate` without its search of the
-    whole sphere (the cell cost needs the sectors only). ``los_std_m``: the LOS std the
-    expected figure is taken under (None: the spec's tolerance ball alone).
-    """
-    return sector_figures_many(spec, [(offsets_m, phase_bits, sectors, groups)], oversample, refine=refine,
-                               los_std_m=los_std_m)[0]
-
-
-def sector_figures_many(spec: FormationSpec, items, oversample: float | None = None, *,
-                        refine: int = formation.PEAK_REFINE_STARTS, los_std_m: float | None = None):
-    """:func:`sector_figures` of many ``(offsets_m, phase_bits, sectors, groups)`` at once (the
-    same figures; one peak ascent for all, :func:`mavstealth.physics.formation.sector_bounds_many`)."""
-    n = spec.uav_count
-    oversample = SynthesisSettings().evaluate_oversample if oversample is None else oversample
-    all_bounds = formation.sector_bounds_many([(b, bits, secs) for b, bits, secs, _ in items], spec.wavelength_m,
-                                              spec.box_m, oversample=oversample, refine=refine)
-    los = float(scattering.los_std_from_tolerance(spec.tolerance_m)) if los_std_m is None else float(los_std_m)
-    to_db = lambda x: 10.0 * np.log10(np.maximum(x, 1e-30))  # noqa: E731
-    out = []
-    for bounds, (_, _, _, groups) in zip(all_bounds, items):
-        overall = bounds.overall_mean_rel
-        expected = float(expected_rel_los(overall, n, los, spec.wavelength_m))
-        req_los = float(scattering.los_std_for_loss(overall, spec.wavelength_m, formation.REQUIRED_TOLERANCE_LOSS_DB))
-        out.append((per_radar(to_db(bounds.peak_rel), groups), per_radar(to_db(bounds.mean_rel), groups),
-                    float(to_db(overall)), float(to_db(expected)), float(scattering.tolerance_from_los_std(req_los))))
-    return out
-
-
 def _evaluate_many(job: _RowJob, found) -> list[_CellOut]:
     """The :class:`_CellOut` of every ``(cell, offsets, bits, synthesized, seconds)`` in ``found``:
     one batched evaluation of the cells that have sectors."""
     ev = job.evaluation
     measured = [f for f in found if f[0].eval_sectors]
-    figures = iter(sector_figures_many(job.spec, [(o, b, c.eval_sectors, c.groups) for c, o, b, _, _ in measured],
+    figures = iter(cell_figures.sector_figures_many(job.spec, [(o, b, c.eval_sectors, c.groups) for c, o, b, _, _ in measured],
                                        ev.oversample, refine=ev.refine, los_std_m=ev.los_std_m))
     out = []
     for cell, offsets, bits, synthesized, seconds in found:
@@ -496,9 +402,9 @@ def _relevance(scenario: Scenario, threat: ThreatMap, settings: SynthesisSetting
     sw = scenario.swarm
     sigma = sw.uav_count * sw.uav_rcs_m2
     bright = np.full(threat.shape, sigma * 10 ** (settings.relevance_margin_db / 10))
-    relevant = pd_per_radar(scenario, threat.range_min_m, bright, threat.visible) >= settings.pd_negligible
+    relevant = cell_figures.pd_per_radar(scenario, threat.range_min_m, bright, threat.visible) >= settings.pd_negligible
     dim = np.full(threat.shape, sigma * 10 ** (settings.best_suppression_db / 10))
-    saturated = (pd_per_radar(scenario, threat.range_min_m, dim, threat.visible) >= 1.0 - 1e-9).any(axis=1)
+    saturated = (cell_figures.pd_per_radar(scenario, threat.range_min_m, dim, threat.visible) >= 1.0 - 1e-9).any(axis=1)
     relevant &= ~blocked[:, None] & ~saturated[:, None]
     return relevant, saturated
 
@@ -527,10 +433,10 @@ def _map_sectors(threat: ThreatMap, status: np.ndarray, relevant: np.ndarray, qu
         if status[c] in (CellStatus.BLOCKED, CellStatus.SATURATED):
             continue  # a saturated cell is detected whatever it flies: not worth sampling
         vis = np.flatnonzero(threat.visible[c])
-        eval_sectors[c], eval_groups[c] = cell_sectors(threat, c, vis)
+        eval_sectors[c], eval_groups[c] = cell_figures.cell_sectors(threat, c, vis)
         rel = np.flatnonzero(relevant[c])
         if rel.size:
-            synth = tuple(precision.quantized_sector(x, quantum) for x in cell_sectors(threat, c, rel)[0])
+            synth = tuple(precision.quantized_sector(x, quantum) for x in cell_figures.cell_sectors(threat, c, rel)[0])
             key = _sector_key(list(synth), quantum)
             if key in owner:
                 reuse[c] = owner[key]
@@ -572,7 +478,7 @@ def _cell_map(scenario: Scenario, threat: ThreatMap, cached: Mapping[str, np.nda
         cached[k] for k in ("offsets", "bits", "peak_db", "mean_db", "sector_mean", "expected_mean",
                             "required_tolerance", "synthesis_seconds")
     )
-    pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
+    pd_i, pd_e, _ = cell_figures.held_pd(scenario, threat, peak_db)
     for pd in (pd_i, pd_e, base):
         pd[blocked] = 1.0
     # formations that hurt: the incoherent swarm where every formation is seen more (module docstring)
@@ -671,35 +577,12 @@ def _build_arrays(runner, scenario, grid, threat, pruning, settings, eval_sector
     return arrays
 
 
-def _pd_pair(scenario, threat, peak_db):
-    """Per radar Pd (C, R), ideal and expected, of formations with worst-case ``peak_db``."""
-    sw = scenario.swarm
-    sigma = sw.uav_count * sw.uav_rcs_m2
-    rel = np.where(threat.visible, 10 ** (np.nan_to_num(peak_db, nan=0.0) / 10), 0.0)
-    pd_i = pd_per_radar(scenario, threat.range_min_m, sigma * rel, threat.visible)
-    el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad)), np.abs(np.nan_to_num(threat.el_max_rad)))
-    rel_e = expected_rel_los(rel, sw.uav_count, precision.planning_los_std_m(scenario, el), sw.wavelength_m)
-    pd_e = pd_per_radar(scenario, threat.range_min_m, sigma * rel_e, threat.visible)
-    return pd_i, pd_e
-
-
 def _planned_pd(scenario, threat, peak_db, which: PdKind, cells=None) -> np.ndarray:
     """Combined planned Pd of the cells (all, or the subset ``cells`` that ``peak_db`` rows hold)."""
     if cells is not None:
-        threat = _Rows(threat.range_min_m[cells], threat.visible[cells], threat.el_min_rad[cells],
-                       threat.el_max_rad[cells])
-    pd_i, pd_e = _pd_pair(scenario, threat, peak_db)
+        threat = cell_figures.CellRows.of(threat, cells)
+    pd_i, pd_e, _ = cell_figures.held_pd(scenario, threat, peak_db)
     return detection.combine(pd_i if which == PdKind.IDEAL else pd_e, axis=1)
-
-
-@dataclass(frozen=True)
-class _Rows:
-    """The ThreatMap fields the Pd needs, for a subset of cells."""
-
-    range_min_m: np.ndarray
-    visible: np.ndarray
-    el_min_rad: np.ndarray
-    el_max_rad: np.ndarray
 
 
 def _merge(default_arrays, synthesized: dict[int, "_CellOut"], threat, scenario, which, default_pd,

@@ -21,12 +21,12 @@ from typing import Callable
 import numpy as np
 
 from mavstealth.planning import colony, cost_map, dijkstra
-from mavstealth.physics import detection, precision, scattering
+from mavstealth.physics import cell_figures, detection, precision, scattering
 from mavstealth.planning.cost_map import CellMap, CellMapCache, CellStatus, ParallelMap, SynthesisSettings
 from mavstealth.model.errors import PlanningError, ScenarioError
 from mavstealth.physics.formation import FormationSpec
 from mavstealth.planning.grid import GraphCost, Grid, cell_of_point, cells_along, grid_from_scenario
-from mavstealth.model.plan import (CostWeights, ErrorBudget, GridShape, PathPd, PathSource, PdKind, Plan,
+from mavstealth.model.plan import (CostWeights, ErrorBudget, GridShape, PathSource, PdKind, Plan,
                                    PlanMetrics, PlanMode, PlannedCell, RadarPd)
 from mavstealth.model.scenario import PathChoice, PlanRcs, Scenario
 from mavstealth.physics.threat import ThreatMap, threat_map
@@ -235,12 +235,6 @@ def search(graph: GraphCost, params: colony.ColonyParams, seed: int, progress=No
 # ---- metrics and plans ------------------------------------------------------------------------------
 
 
-def path_pd_figures(pd_cells: np.ndarray) -> PathPd:
-    """Max, mean and cumulative ``1 - prod(1 - P_i)`` of the per-cell Pd along a path."""
-    pd = np.asarray(pd_cells, dtype=float)
-    return PathPd(float(pd.max()), float(pd.mean()), float(detection.combine(pd, axis=0)))
-
-
 def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
@@ -311,10 +305,10 @@ def _baseline_path_figures(scenario, threat, cmap: CellMap, path, default_offset
     sigma = sw.uav_count * sw.uav_rcs_m2
     rng_m = threat.range_min_m[path]
     vis = threat.visible[path]
-    pd_i = cost_map.pd_per_radar(scenario, rng_m, sigma * rel, vis)
+    pd_i = cell_figures.pd_per_radar(scenario, rng_m, sigma * rel, vis)
     el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
-    rel_e = cost_map.expected_rel_los(rel, sw.uav_count, precision.planning_los_std_m(scenario, el), sw.wavelength_m)
-    pd_e = cost_map.pd_per_radar(scenario, rng_m, sigma * rel_e, vis)
+    rel_e = cell_figures.expected_rel_los(rel, sw.uav_count, precision.planning_los_std_m(scenario, el), sw.wavelength_m)
+    pd_e = cell_figures.pd_per_radar(scenario, rng_m, sigma * rel_e, vis)
     return _PathFigures(
         offsets_m=offsets, phase_bits=bits, peak_rel_db=peak_db, mean_rel_db=mean_db,
         pd_ideal=pd_i, pd_expected=pd_e, required_tolerance_m=req, synthesized_radars=np.zeros_like(vis),
@@ -328,7 +322,7 @@ def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.nda
     (the stealth plan's) says which cells fall back to the incoherent swarm, and why."""
     centers = grid.centers_km()
     sw = scenario.swarm
-    flight_tol = cost_map.flight_tolerance_m(fig.required_tolerance_m, scenario)
+    flight_tol = precision.flight_tolerance_m(fig.required_tolerance_m, scenario)
     margin_az_deg, margin_el_deg = threat.margins_deg()
     peak_i, peak_e = radar_peak_db(scenario, threat, path, fig.peak_rel_db)
     cells = []
@@ -338,9 +332,9 @@ def _planned_cells(scenario, grid, threat, path, fig: _PathFigures, pd_b: np.nda
         mean_db, peak_db = fig.mean_rel_db[j], fig.peak_rel_db[j]
         worst_mean = float(np.nanmax(mean_db)) if vis.any() and np.isfinite(mean_db).any() else 0.0
         worst_peak = float(np.nanmax(peak_db)) if vis.any() and np.isfinite(peak_db).any() else 0.0
-        expected_mean = 10 * math.log10(float(cost_map.expected_rel_los(
+        expected_mean = 10 * math.log10(float(cell_figures.expected_rel_los(
             10 ** (worst_mean / 10), sw.uav_count, los, sw.wavelength_m)))
-        expected_peak = 10 * math.log10(float(cost_map.expected_rel_los(
+        expected_peak = 10 * math.log10(float(cell_figures.expected_rel_los(
             10 ** (worst_peak / 10), sw.uav_count, los, sw.wavelength_m)))
         cells.append(PlannedCell(
             ix=int(ix), iy=int(iy),
@@ -381,14 +375,14 @@ def fallback_reason(scenario, cmap: CellMap, node: int, planned_kind: str) -> st
 def radar_peak_db(scenario, threat, path, peak_rel_db: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per path cell and radar (P, R), the worst ``|AF|^2/N`` (dB) the cell's Pd is taken from, ideal
     and expected under the total positioning error (LOS std at the radar's elevation, as
-    :func:`mavstealth.planning.cost_map.pd_per_radar`'s callers take it); nan where the radar does not
+    :func:`mavstealth.physics.cell_figures.held_pd`'s callers take it); nan where the radar does not
     see the cell. A visible radar without a figure (a saturated cell) counts as the incoherent swarm
     (0 dB), as in the cost."""
     vis = threat.visible[path]
     ideal = np.where(vis, np.nan_to_num(peak_rel_db, nan=0.0), np.nan)
     el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad[path])), np.abs(np.nan_to_num(threat.el_max_rad[path])))
     sw = scenario.swarm
-    rel_e = cost_map.expected_rel_los(10 ** (np.nan_to_num(ideal, nan=0.0) / 10), sw.uav_count,
+    rel_e = cell_figures.expected_rel_los(10 ** (np.nan_to_num(ideal, nan=0.0) / 10), sw.uav_count,
                                       precision.planning_los_std_m(scenario, el), sw.wavelength_m)
     expected = np.where(vis, 10 * np.log10(np.maximum(rel_e, 1e-30)), np.nan)
     return ideal, expected
@@ -403,7 +397,7 @@ def _plan_metrics(scenario, grid, cmap: CellMap, found: Search, mode: PlanMode, 
     names = [r.name for r in scenario.radars]
     cell_pd = {k: detection.combine(v, axis=1)
                for k, v in (("ideal", fig.pd_ideal), ("expected", fig.pd_expected), ("baseline", pd_b))}
-    figures = path_pd_figures(cell_pd[planned_with])
+    figures = cell_figures.path_pd_figures(cell_pd[planned_with])
     start = np.array([scenario.start.x_km, scenario.start.y_km])
     goal = np.array([scenario.goal.x_km, scenario.goal.y_km])
     statuses = cmap.status[path]
@@ -416,7 +410,7 @@ def _plan_metrics(scenario, grid, cmap: CellMap, found: Search, mode: PlanMode, 
         max_pd=figures.max_pd,
         mean_pd=figures.mean_pd,
         cumulative_pd=figures.cumulative_pd,
-        pd={k: path_pd_figures(v) for k, v in cell_pd.items()},
+        pd={k: cell_figures.path_pd_figures(v) for k, v in cell_pd.items()},
         pd_per_radar={
             names[r]: RadarPd(float(planned[:, r].max()), float(detection.combine(planned[:, r])))
             for r in range(len(names))
@@ -457,8 +451,8 @@ def _fixed_formation_figures(scenario, spec, offsets, threat: ThreatMap, path, c
         vis = np.flatnonzero(threat.visible[node])
         if not vis.size or cmap.status[node] == CellStatus.SATURATED:
             continue
-        sectors, groups = cost_map.cell_sectors(threat, int(node), vis)
-        p, m, _, _, tol = cost_map.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().evaluate_oversample,
+        sectors, groups = cell_figures.cell_sectors(threat, int(node), vis)
+        p, m, _, _, tol = cell_figures.sector_figures(spec, offsets, bits, sectors, SynthesisSettings().evaluate_oversample,
                                                   los_std_m=float(precision.planning_los_std_m(scenario)), groups=groups)
         peak[j, vis] = p
         mean[j, vis] = m
