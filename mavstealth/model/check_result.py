@@ -18,7 +18,7 @@ PD_EXCESS_ABS = 0.01
 PD_EXCESS_REL = 2.0
 
 
-def pd_exceeds(achieved, planned) -> bool:
+def pd_exceeds(achieved: float, planned: float) -> bool:
     """Whether an achieved Pd exceeds the planned one (:data:`PD_EXCESS_ABS`, :data:`PD_EXCESS_REL`)."""
     return achieved > planned + PD_EXCESS_ABS and achieved > PD_EXCESS_REL * planned
 
@@ -64,7 +64,7 @@ class Violation:
         """The (first) UAV involved, -1 for none."""
         return self.uavs[0] if self.uavs else -1
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, object]:
         """The ``check.json`` entry (format version 1)."""
         return {"kind": self.kind, "cell": self.cell, "uav": self.uav, "t_start_s": self.t_start_s,
                 "t_end_s": self.t_end_s, "t_max_s": self.t_max_s, "size_m": self.size_m, "detail": self.detail}

@@ -18,8 +18,10 @@ cell flown with the planner's formation carries the plan's own figures:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Iterable, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from mavstealth.model.plan import PathPd
 from mavstealth.model.scenario import Scenario
@@ -31,6 +33,10 @@ from mavstealth.physics.threat import ThreatMap
 #: 0.01 dB of 3x on the shipped map, 2.9x cheaper; ``planning.cost_map.SynthesisSettings``).
 CELL_OVERSAMPLE = 2.0
 
+#: :func:`sector_figures`: per radar peak and mean ``|AF|^2/N`` (dB), the overall sector mean (dB),
+#: its expected value (dB) and the total tolerance (m) that keeps it within 1 dB.
+CellFigures = tuple[tuple[float, ...], tuple[float, ...], float, float, float]
+
 
 def radar_sectors(threat: ThreatMap, c: int, r: int) -> tuple[Sector, ...]:
     """The formation sectors the nulls toward radar ``r`` must cover from cell ``c``: one per
@@ -40,13 +46,13 @@ def radar_sectors(threat: ThreatMap, c: int, r: int) -> tuple[Sector, ...]:
     return tuple(Sector(az0, az1, lo, hi) for lo, hi in threat.elevation_bands(c, r))
 
 
-def cell_sectors(threat: ThreatMap, c: int, radars) -> tuple[tuple[Sector, ...], tuple[int, ...]]:
+def cell_sectors(threat: ThreatMap, c: int, radars: Iterable[int]) -> tuple[tuple[Sector, ...], tuple[int, ...]]:
     """Every sector of ``radars`` seen from cell ``c``, in order, and how many belong to each radar."""
     per = [radar_sectors(threat, c, int(r)) for r in radars]
     return tuple(x for p in per for x in p), tuple(len(p) for p in per)
 
 
-def per_radar(values_db, groups: tuple[int, ...]) -> tuple[float, ...]:
+def per_radar(values_db: np.ndarray, groups: Sequence[int]) -> tuple[float, ...]:
     """The largest of each radar's consecutive sector figures (``groups`` sectors each)."""
     if not groups or all(g == 1 for g in groups):
         return tuple(float(v) for v in values_db)
@@ -54,9 +60,9 @@ def per_radar(values_db, groups: tuple[int, ...]) -> tuple[float, ...]:
     return tuple(float(np.max(values_db[a:b])) for a, b in zip(edges[:-1], edges[1:]))
 
 
-def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversample: float | None = None,
-                   *, refine: int = formation.PEAK_REFINE_STARTS, los_std_m: float | None = None,
-                   groups: tuple[int, ...] = ()):
+def sector_figures(spec: FormationSpec, offsets_m: npt.ArrayLike, phase_bits: npt.ArrayLike, sectors: Sequence[Sector],
+                   oversample: float | None = None, *, refine: int = formation.PEAK_REFINE_STARTS,
+                   los_std_m: float | None = None, groups: Sequence[int] = ()) -> CellFigures:
     """Per-sector peak and mean ``|AF|^2/N`` (dB), the overall sector mean (dB), its expected
     value under the positioning error (dB) and the total tolerance keeping it within 1 dB (m).
     With ``groups`` (sectors per radar, :func:`cell_sectors`) the peaks and means are per radar,
@@ -73,8 +79,9 @@ def sector_figures(spec: FormationSpec, offsets_m, phase_bits, sectors, oversamp
                                los_std_m=los_std_m)[0]
 
 
-def sector_figures_many(spec: FormationSpec, items, oversample: float | None = None, *,
-                        refine: int = formation.PEAK_REFINE_STARTS, los_std_m: float | None = None):
+def sector_figures_many(spec: FormationSpec, items: Sequence[tuple[npt.ArrayLike, npt.ArrayLike, Sequence[Sector], Sequence[int]]],
+                        oversample: float | None = None, *, refine: int = formation.PEAK_REFINE_STARTS,
+                        los_std_m: float | None = None) -> list[CellFigures]:
     """:func:`sector_figures` of many ``(offsets_m, phase_bits, sectors, groups)`` at once (the
     same figures; one peak ascent for all, :func:`mavstealth.physics.formation.sector_bounds_many`)."""
     n = spec.uav_count
@@ -82,7 +89,10 @@ def sector_figures_many(spec: FormationSpec, items, oversample: float | None = N
     all_bounds = formation.sector_bounds_many([(b, bits, secs) for b, bits, secs, _ in items], spec.wavelength_m,
                                               spec.box_m, oversample=oversample, refine=refine)
     los = float(scattering.los_std_from_tolerance(spec.tolerance_m)) if los_std_m is None else float(los_std_m)
-    to_db = lambda x: 10.0 * np.log10(np.maximum(x, 1e-30))  # noqa: E731
+
+    def to_db(x: npt.ArrayLike) -> np.ndarray:
+        return 10.0 * np.log10(np.maximum(x, 1e-30))
+
     out = []
     for bounds, (_, _, _, groups) in zip(all_bounds, items):
         overall = bounds.overall_mean_rel
@@ -105,13 +115,13 @@ def pd_per_radar(scenario: Scenario, range_m: np.ndarray, rcs_m2: np.ndarray, vi
     return out
 
 
-def expected_rel(rel_ideal, uav_count: int, tolerance_m: float, wavelength_m: float) -> np.ndarray:
+def expected_rel(rel_ideal: npt.ArrayLike, uav_count: int, tolerance_m: float, wavelength_m: float) -> np.ndarray:
     """Expected ``|AF|^2/N`` under the positioning tolerance (LOS std = tolerance / sqrt 5)."""
     los = scattering.los_std_from_tolerance(tolerance_m)
     return expected_rel_los(rel_ideal, uav_count, los, wavelength_m)
 
 
-def expected_rel_los(rel_ideal, uav_count: int, los_std_m, wavelength_m: float) -> np.ndarray:
+def expected_rel_los(rel_ideal: npt.ArrayLike, uav_count: int, los_std_m: npt.ArrayLike, wavelength_m: float) -> np.ndarray:
     """Expected ``|AF|^2/N`` under independent LOS errors of std ``los_std_m`` (broadcast)."""
     return scattering.expected_power(np.asarray(rel_ideal) * uav_count, uav_count, los_std_m, wavelength_m) / uav_count
 
@@ -127,12 +137,13 @@ class CellRows:
     el_max_rad: np.ndarray
 
     @classmethod
-    def of(cls, threat, cells) -> "CellRows":
+    def of(cls, threat: ThreatMap | CellRows, cells: np.ndarray | list[int]) -> CellRows:
         """Rows ``cells`` (an index array) of ``threat``."""
         return cls(threat.range_min_m[cells], threat.visible[cells], threat.el_min_rad[cells], threat.el_max_rad[cells])
 
 
-def held_pd(scenario: Scenario, threat, peak_db, los_std_m: float | None = None):
+def held_pd(scenario: Scenario, threat: ThreatMap | CellRows, peak_db: npt.ArrayLike,
+            los_std_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per radar Pd (C, R), ideal and expected, of formations with worst-case ``peak_db`` (C, R,
     dB rel. incoherent; nan taken as 0 dB) at the cells' closest range; and the expected
     ``|AF|^2/N`` (C, R) they are taken from (0 where a radar does not see the cell).
@@ -147,13 +158,15 @@ def held_pd(scenario: Scenario, threat, peak_db, los_std_m: float | None = None)
     pd_i = pd_per_radar(scenario, threat.range_min_m, sigma * rel, threat.visible)
     if los_std_m is None:
         el = np.maximum(np.abs(np.nan_to_num(threat.el_min_rad)), np.abs(np.nan_to_num(threat.el_max_rad)))
-        los_std_m = precision.planning_los_std_m(scenario, el)
-    rel_e = expected_rel_los(rel, sw.uav_count, los_std_m, sw.wavelength_m)
+        los: npt.ArrayLike = precision.planning_los_std_m(scenario, el)
+    else:
+        los = los_std_m
+    rel_e = expected_rel_los(rel, sw.uav_count, los, sw.wavelength_m)
     pd_e = pd_per_radar(scenario, threat.range_min_m, sigma * rel_e, threat.visible)
     return pd_i, pd_e, rel_e
 
 
-def path_pd_figures(pd_cells) -> PathPd:
+def path_pd_figures(pd_cells: npt.ArrayLike) -> PathPd:
     """Max, mean and cumulative ``1 - prod(1 - P_i)`` of the per-cell Pd along a path."""
     pd = np.asarray(pd_cells, dtype=float)
     return PathPd(float(pd.max()), float(pd.mean()), float(detection.combine(pd, axis=0)))

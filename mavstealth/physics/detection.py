@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 from scipy import special, stats
 
 from mavstealth.model.scenario import AlbersheimLowSnr, DetectionModel, Radar
@@ -189,7 +190,7 @@ def pd_radar(radar: Radar, wavelength_m: float, range_m, rcs_m2, model=Detection
     return pd_model(snr(radar, wavelength_m, range_m, rcs_m2), radar.pfa, radar.pulses, model, low_snr)
 
 
-def combine(pd_per_radar, axis=0):
+def combine(pd_per_radar: npt.ArrayLike, axis: int | None = 0) -> np.ndarray:
     """Probability that at least one radar detects: ``1 - prod_r (1 - P_r)``."""
     pd = np.asarray(pd_per_radar, dtype=float)
     return -np.expm1(np.sum(np.log1p(-np.clip(pd, 0.0, 1.0 - 1e-16)), axis=axis))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from mavstealth.model.scenario import Scenario
 from mavstealth.physics import geodesy, scattering
@@ -38,7 +39,7 @@ def quantized_sector(sector: Sector, quantum_rad: float) -> Sector:
     return Sector(az0, az1, el0, el1)
 
 
-def encoding_los_std_m(lat_deg: float, el_rad=0.0) -> np.ndarray:
+def encoding_los_std_m(lat_deg: float, el_rad: npt.ArrayLike = 0.0) -> np.ndarray:
     """LOS std of the waypoint encoding of each UAV, metres (broadcast over ``el_rad``).
 
     ``MISSION_ITEM_INT`` rounds latitude and longitude to 1e-7 deg and ArduPilot keeps whole
@@ -52,7 +53,7 @@ def encoding_los_std_m(lat_deg: float, el_rad=0.0) -> np.ndarray:
     return np.hypot(max(dn, de) * np.cos(el), ALTITUDE_STEP_M * np.sin(el)) / math.sqrt(12.0)
 
 
-def planning_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
+def planning_los_std_m(scenario: Scenario, el_rad: npt.ArrayLike = 0.0) -> np.ndarray:
     """LOS std of the total positioning error the expected RCS is planned with, metres.
 
     The tolerance ball (``tolerance / sqrt 5``) and the encoding of the decoded waypoints
@@ -62,7 +63,7 @@ def planning_los_std_m(scenario: Scenario, el_rad=0.0) -> np.ndarray:
     return np.hypot(tol, encoding_los_std_m(scenario.origin.lat_deg, el_rad))
 
 
-def flight_tolerance_m(required_tolerance_m, scenario: Scenario) -> np.ndarray:
+def flight_tolerance_m(required_tolerance_m: npt.ArrayLike, scenario: Scenario) -> np.ndarray:
     """Ball radius left for flight when a total ``required_tolerance_m`` (ball radius) must also
     carry the waypoint encoding; 0 where the encoding alone exceeds it, inf stays inf."""
     req = scattering.los_std_from_tolerance(required_tolerance_m)

@@ -16,6 +16,7 @@ Two normalizations, not to be mixed up:
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from mavstealth.physics import separation as _separation
 
@@ -152,7 +153,7 @@ def peak_power(offsets_m, wavelength_m, phase_bits=None, n_az=360, n_el=181):
 # ---- positioning error (docs/design.md section 3) ------------------------------------------------------
 
 
-def los_std_from_tolerance(tolerance_m):
+def los_std_from_tolerance(tolerance_m: npt.ArrayLike) -> np.ndarray:
     """Line-of-sight std of an error uniform in a ball of radius ``tolerance_m``: ``a / sqrt(5)``.
 
     A point uniform in a ball of radius ``a`` has per-axis variance ``a^2 / 5``; the paper's
@@ -161,11 +162,12 @@ def los_std_from_tolerance(tolerance_m):
     return np.asarray(tolerance_m, dtype=float) / np.sqrt(5.0)
 
 
-def tolerance_from_los_std(los_std_m):
+def tolerance_from_los_std(los_std_m: npt.ArrayLike) -> np.ndarray:
     return np.asarray(los_std_m, dtype=float) * np.sqrt(5.0)
 
 
-def expected_power(power_ideal, uav_count, los_std_m, wavelength_m):
+def expected_power(power_ideal: npt.ArrayLike, uav_count: float, los_std_m: npt.ArrayLike,
+                   wavelength_m: float) -> np.ndarray:
     """Expected ``|AF|^2`` under independent Gaussian LOS errors of std ``los_std_m``.
 
     ``E|AF|^2 = exp(-s_phi^2) |AF_0|^2 + N (1 - exp(-s_phi^2))``, ``s_phi = 2 k s`` (two-way).
@@ -176,7 +178,7 @@ def expected_power(power_ideal, uav_count, los_std_m, wavelength_m):
     return q * np.asarray(power_ideal, dtype=float) + uav_count * (1.0 - q)
 
 
-def los_std_for_loss(rel_ideal, wavelength_m, loss_db=1.0):
+def los_std_for_loss(rel_ideal: npt.ArrayLike, wavelength_m: float, loss_db: float = 1.0) -> np.ndarray:
     """Largest LOS std (m) that keeps the expected suppression within ``loss_db`` of ``rel_ideal``.
 
     ``rel_ideal`` is ``|AF_0|^2 / N`` (linear). Solves

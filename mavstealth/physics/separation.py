@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 # Pair distances computed at once (memory ~ 4 x 8 bytes each); larger batches go in chunks.
 CHUNK_PAIRS = 2_000_000
@@ -18,7 +19,7 @@ CHUNK_PAIRS = 2_000_000
 CHUNK_STEPS = 64
 
 
-def closest_pairs(points_m, chunk_pairs: int = CHUNK_PAIRS):
+def closest_pairs(points_m: npt.ArrayLike, chunk_pairs: int = CHUNK_PAIRS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Smallest distance between two points of each set, and which two.
 
     Parameters
@@ -53,12 +54,12 @@ def closest_pairs(points_m, chunk_pairs: int = CHUNK_PAIRS):
     return dist.reshape(batch)[()], iu[pair].reshape(batch)[()], ju[pair].reshape(batch)[()]
 
 
-def min_separation_m(points_m):
+def min_separation_m(points_m: npt.ArrayLike) -> np.ndarray:
     """Smallest distance between two points of each set, (..., N, 3) -> (...) (``inf`` if N < 2)."""
     return closest_pairs(points_m)[0]
 
 
-def cross_distances_m(a_m, b_m):
+def cross_distances_m(a_m: npt.ArrayLike, b_m: npt.ArrayLike) -> np.ndarray:
     """Distance of every point of ``a`` to every point of ``b``: (..., A, 3), (..., B, 3) -> (..., A, B).
 
     The two-set form of :func:`closest_pairs` (e.g. one perturbed UAV against the planned others).
