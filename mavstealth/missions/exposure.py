@@ -158,14 +158,14 @@ def change_exposure(legs: list[Leg], scenario: Scenario, *, label: str = "change
         seen = look.visible
         cols = np.flatnonzero(seen.any(axis=0))
         if cols.size:
-            bits = np.atleast_2d(np.asarray(leg.phase_bits, dtype=float))[:, None, None, :]  # (B, 1, 1, N)
+            bits = np.atleast_2d(np.asarray(leg.phase_bits, dtype=float))  # (B, N)
             dirs = scattering.directions(look.az_rad[:, cols], look.el_rad[:, cols])  # (S, Rv, 3)
             d_off = leg.offsets_end_m - leg.offsets_start_m
             power = np.zeros((n_s, cols.size))
             for i in range(0, n_s, _CHUNK):
                 sl = slice(i, i + _CHUNK)
                 off = leg.offsets_start_m[None] + s[sl, None, None] * d_off[None]  # (C, N, 3)
-                af = scattering.array_factor_along(off[:, None], dirs[sl], lam, bits)  # (B, C, Rv)
+                af = scattering.array_factor_sets(off, dirs[sl], lam, bits)  # (B, C, Rv)
                 power[sl] = (af.real**2 + af.imag**2).max(axis=0)
             power = np.where(seen[:, cols], power, 0.0)
             peak_rel = max(peak_rel, float(power.max()) / sw.uav_count)

@@ -83,6 +83,30 @@ def array_factor_along(offsets_m, dirs, wavelength_m, phase_bits=None):
     return terms.sum(axis=-1)
 
 
+def array_factor_sets(offsets_m, dirs, wavelength_m, phase_bits_sets):
+    """Complex array factor of formations toward their own directions, under several phase-bit sets.
+
+    Parameters
+    ----------
+    offsets_m : (..., N, 3) array
+        UAV offsets, metres (e.g. one moving formation per time sample).
+    dirs : (..., M, 3) array
+        Unit directions per formation (e.g. toward each radar at that sample).
+    wavelength_m : float
+    phase_bits_sets : (B, N) array of {0, 1}
+        The phase bits ``C_n`` (eq. 5) of each of B sets (e.g. the two ends of a change).
+
+    Returns
+    -------
+    (B, ..., M) complex array
+    """
+    k2 = 4.0 * np.pi / wavelength_m
+    terms = np.exp(1j * k2 * np.einsum("...nx,...mx->...nm", np.asarray(offsets_m, dtype=float),
+                                       np.asarray(dirs, dtype=float)))  # eq. (3), two-way
+    signs = 1.0 - 2.0 * np.atleast_2d(np.asarray(phase_bits_sets, dtype=float))  # eq. (5)
+    return np.einsum("bn,...nm->b...m", signs, terms)
+
+
 def array_factor_parts(phase, signs, uav_axis: int = -2):
     """Real and imaginary parts of ``AF = sum_n s_n exp(j phi_n)`` from given two-way phases.
 
