@@ -107,10 +107,11 @@ def test_the_planner_and_the_schedule_fill_the_per_radar_peaks(scenario_small):
             ideal, expected = np.array(c.peak_db_per_radar)[seen], np.array(c.expected_peak_db_per_radar)[seen]
             assert np.all(expected >= np.minimum(ideal, 0.0) - 1e-12)
             assert np.all(expected <= np.maximum(ideal, 0.0) + 1e-12)
-            sw = scenario_small.swarm  # the cell's planned (expected) Pd is taken from these peaks
-            for r in np.flatnonzero(seen):
+            sw = scenario_small.swarm  # the cell's planned (expected) Pd is taken from these peaks, or from
+            for r in np.flatnonzero(seen):  # the incoherent swarm's N sigma where the formation is seen more
+                rel_db = 0.0 if c.fallback else c.expected_peak_db_per_radar[r]
                 pd = detection.pd_radar(scenario_small.radars[r], sw.wavelength_m, out.threat.range_min_m[node, r],
-                                        sw.uav_count * sw.uav_rcs_m2 * 10 ** (c.expected_peak_db_per_radar[r] / 10))
+                                        sw.uav_count * sw.uav_rcs_m2 * 10 ** (rel_db / 10))
                 assert float(pd) == pytest.approx(c.pd_per_radar[r], rel=1e-9, abs=1e-15)
     spans = schedule.path_spans(plan, scenario_small)
     for k, c in enumerate(plan.cells):
