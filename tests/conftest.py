@@ -2,6 +2,10 @@
 
 - ``shipped_scenario_path`` / ``shipped_scenario``: the shipped scenario file and its
   :class:`~mavstealth.model.scenario.Scenario`, read once per session.
+- ``shipped_job`` / ``shipped_missions``: the shipped main job's directory (``mavstealth run
+  SHIPPED --out DIR --no-sim``) and its missions, planned once per session (once per pytest-xdist
+  worker that asks for them; each worker has its own temporary directory). Read it, never write
+  into it: copy it first (``shutil.copytree``).
 - ``cli``: runs ``mavstealth.cli.main.main(argv)`` in this process and returns its exit status
   and captured output, as a subprocess would (argparse's ``SystemExit`` is the exit status).
 - ``console_script``: the argv prefix of the installed ``mavstealth`` console entry point (for
@@ -13,6 +17,11 @@
 
 Marker ``slow`` (declared in pyproject.toml): end-to-end runs, real-time socket flights and
 long loss simulations; ``python -m pytest -m "not slow"`` is the quick loop.
+
+pytest-xdist (``-n`` in pyproject.toml's addopts, ``--dist loadgroup``): the tests marked ``sitl``
+and the modules in :data:`SITL_PORT_MODULES` (they bind SITL's instance ports) all go to one
+worker, the ``sitl`` group, so no two SITL fleets fly at once; ``-p no:xdist`` or ``-n 0`` runs
+everything in one process.
 
 Hypothesis profile ``deterministic`` (``--hypothesis-profile=deterministic``): the same examples
 on every run (derandomized, no example database), for bisecting or comparing two runs.
@@ -35,6 +44,15 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported anywhere
 from paths import SHIPPED_SCENARIO  # noqa: E402
 
 LOOPBACK = "127.0.0.1"
+
+SITL_PORT_MODULES = frozenset({"test_sitl_clock_servo.py"})  # fake SITL instances on 5760 + 10 N
+
+
+def pytest_collection_modifyitems(config, items):
+    """The SITL tests (and the fakes on SITL's ports) to one xdist worker: one fleet at a time."""
+    for item in items:
+        if item.get_closest_marker("sitl") or item.path.name in SITL_PORT_MODULES:
+            item.add_marker(pytest.mark.xdist_group("sitl"))
 
 @pytest.fixture(autouse=True, scope="session")
 def _private_state_home(tmp_path_factory):
@@ -62,6 +80,24 @@ def shipped_scenario(shipped_scenario_path):
     from mavstealth.io.scenario_file import read_scenario
 
     return read_scenario(shipped_scenario_path)
+
+
+@pytest.fixture(scope="session")
+def shipped_job(tmp_path_factory, shipped_scenario_path) -> Path:
+    """The shipped main job's directory, planned once (about 20 s): plan.json, missions/, ..."""
+    from mavstealth.cli.main import main
+
+    out = tmp_path_factory.mktemp("shipped-job") / "job"
+    assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def shipped_missions(shipped_job):
+    """The shipped main job's missions (``read_mission_dir(shipped_job)``, a tuple, by UAV)."""
+    from mavstealth.io.mission_files import read_mission_dir
+
+    return read_mission_dir(shipped_job)
 
 
 @dataclass(frozen=True)

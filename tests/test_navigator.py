@@ -192,16 +192,6 @@ def test_cli_check_navigator_option(tmp_path, cli):
 
 
 @pytest.fixture(scope="module")
-def shipped_job(tmp_path_factory):
-    """The shipped job's plan directory (planned here, ~20 s)."""
-    from mavstealth.cli.main import main as cli_main
-
-    out = tmp_path_factory.mktemp("shipped") / "job"
-    assert cli_main(["run", str(SHIPPED_SCENARIO), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return out
-
-
-@pytest.fixture(scope="module")
 def shipped_pair(shipped_job):
     """uav-01 and uav-02 of the shipped job."""
     from mavstealth.io.mission_files import read_mission_dir

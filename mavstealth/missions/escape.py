@@ -63,19 +63,32 @@ def exit_clearance_m(configs_m: np.ndarray, i: int, lateral_m: np.ndarray, climb
     -------
     (C,) metres: the smallest over the moments, both legs and every other UAV.
     """
-    s, n = configs_m.shape[:2]
-    others = np.delete(np.arange(n), i)
-    top = configs_m[:, others, 2].max(axis=1)  # (S,)
-    start = np.broadcast_to(configs_m[:, None, i], (s, len(lateral_m), 3))
-    level = start + lateral_m[None]
+    return exit_clearances_m(configs_m, np.array([i]), lateral_m, climb_above_m)[0]
+
+
+def exit_clearances_m(configs_m: np.ndarray, rows: np.ndarray, lateral_m: np.ndarray, climb_above_m: float) -> np.ndarray:
+    """:func:`exit_clearance_m` of the UAVs ``rows`` (R,) at once: (R, C) metres.
+
+    Every (moment, UAV, candidate, other UAV) is the same arithmetic as one UAV's alone (the
+    pair of a UAV with itself is left out as ``inf``), so the figures do not depend on ``rows``.
+    """
+    configs = np.asarray(configs_m, dtype=float)
+    rows = np.asarray(rows, dtype=int)
+    n = configs.shape[1]
+    self_pair = rows[:, None] == np.arange(n)[None, :]  # (R, N)
+    z = configs[:, :, 2]  # (S, N)
+    top = np.where(self_pair[None], -np.inf, z[:, None, :]).max(axis=2)  # (S, R): highest other UAV
+    start = np.broadcast_to(configs[:, rows, None], (configs.shape[0], len(rows), len(lateral_m), 3))
+    level = start + lateral_m[None, None]
     climbed = level.copy()
-    climbed[..., 2] = np.maximum(level[..., 2], top[:, None] + climb_above_m)
-    j = configs_m[:, None, others]  # (S, 1, N-1, 3): standing still
+    climbed[..., 2] = np.maximum(level[..., 2], top[:, :, None] + climb_above_m)
+    j = configs[:, None, None, :]  # (S, 1, 1, N, 3): standing still
 
-    def legs(a_i, b_i):  # UAV i moving a -> b, every other UAV standing still: (S, C, N-1)
-        return still_approaches(a_i[:, :, None], b_i[:, :, None], j)
+    def legs(a_i, b_i):  # UAV i moving a -> b, every other UAV standing still: (R, C) over moments and others
+        d = still_approaches(a_i[:, :, :, None], b_i[:, :, :, None], j)  # (S, R, C, N)
+        return np.where(self_pair[None, :, None, :], np.inf, d).min(axis=(0, 3))
 
-    return np.minimum(legs(start, level).min(axis=(0, 2)), legs(level, climbed).min(axis=(0, 2)))
+    return np.minimum(legs(start, level), legs(level, climbed))
 
 
 def _window_configs(track: PlannedTrack, t0_s: float, t1_s: float, kind: WindowKind) -> np.ndarray:
@@ -115,18 +128,24 @@ def plan_abort(track: PlannedTrack, scenario: Scenario, sysids: Sequence[int], p
         lateral = np.zeros((n, 2))
         clearance = np.zeros(n)
         blocked = np.zeros(n, dtype=bool)
-        for i in range(n):
-            # the candidates ring by ring (none, then each step's directions), up to the first
-            # ring that holds one that keeps the separation: the shortest, as over all of them
-            parts = []
-            for r0, r1 in rings:
-                parts.append(exit_clearance_m(configs, i, cands[r0:r1], spacing))
-                ok = np.flatnonzero(parts[-1] >= d_min + sw.separation_margin_m)
-                if ok.size:
-                    break
-            cl = np.concatenate(parts)
-            k = r0 + int(ok[0]) if ok.size else int(np.argmax(cl))
-            lateral[i], clearance[i], blocked[i] = cands[k, :2], cl[k], not ok.size
+        cl = np.full((n, len(cands)), np.nan)
+        pending = np.arange(n)
+        # the candidates ring by ring (none, then each step's directions), every UAV still without
+        # one at once, up to the first ring that holds one that keeps the separation: the
+        # shortest, as over all of them
+        for r0, r1 in rings:
+            cl[pending, r0:r1] = exit_clearances_m(configs, pending, cands[r0:r1], spacing)
+            ok = cl[pending, r0:r1] >= d_min + sw.separation_margin_m
+            done = ok.any(axis=1)
+            k = r0 + np.argmax(ok[done], axis=1)  # the first that keeps it
+            rows = pending[done]
+            lateral[rows], clearance[rows] = cands[k, :2], cl[rows, k]
+            pending = pending[~done]
+            if not pending.size:
+                break
+        if pending.size:  # none keeps it: the one with the largest clearance, blocked
+            k = np.argmax(cl[pending], axis=1)
+            lateral[pending], clearance[pending], blocked[pending] = cands[k, :2], cl[pending, k], True
         windows.append(EscapeWindow(w.label, w.t0_s, w.t1_s, lateral, clearance, blocked, w.kind.value))
     return AbortPlan(
         min_separation_m=d_min, layer_spacing_m=spacing, band_top_m=band_top, layers_m=layers,

@@ -201,7 +201,7 @@ def window_margins(track: PlannedTrack, w: Window, min_separation_m: float) -> W
 
     def ok_skew(tau, rows):
         q = np.zeros_like(p)
-        q[:, rows] = track.positions_m(t[:, None] - tau[None, :])[:, np.arange(len(rows)), rows, :]
+        q[:, rows] = track.uav_positions_m(t[:, None] - tau[None, :], rows)
         return check(q, rows)
 
     def ok_lag(lag_m, rows):

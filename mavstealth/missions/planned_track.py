@@ -75,6 +75,21 @@ class PlannedTrack:
         p = self.p_m[idx] + s * (self.p_m[idx + 1] - self.p_m[idx])
         return p.reshape(t.shape + p.shape[1:])
 
+    def uav_positions_m(self, t_s, uavs) -> np.ndarray:
+        """Planned position of UAV ``uavs[r]`` at times ``t_s[..., r]``: (..., R), (R,) -> (..., R, 3)
+        (:meth:`positions_m`'s interpolation, for one UAV per column instead of all of them)."""
+        t = np.asarray(t_s, dtype=float)
+        u = np.broadcast_to(np.asarray(uavs, dtype=int), t.shape).reshape(-1)
+        flat = t.reshape(-1)
+        idx = np.searchsorted(self.t_s, flat, side="right") - 1
+        idx = np.clip(idx, 0, len(self.t_s) - 2)
+        t0, t1 = self.t_s[idx], self.t_s[idx + 1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.where(t1 > t0, (flat - t0) / (t1 - t0), 1.0)
+        s = np.clip(s, 0.0, 1.0)[:, None]
+        p = self.p_m[idx, u] + s * (self.p_m[idx + 1, u] - self.p_m[idx, u])
+        return p.reshape(t.shape + (3,))
+
     def local_configs(self, t_s) -> np.ndarray:
         """The formation at times ``t_s`` (S,): positions relative to the centroid in the local ENU
         frame at the centroid (its own up and north), (S, N, 3) metres."""

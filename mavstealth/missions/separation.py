@@ -125,9 +125,20 @@ def pair_approaches(a_m: np.ndarray, b_m: np.ndarray):
 def still_approaches(a_m: np.ndarray, b_m: np.ndarray, still_m: np.ndarray) -> np.ndarray:
     """Closest approach of a UAV moving straight ``a_m -> b_m`` to UAVs standing at ``still_m``
     (broadcast against each other, (..., 3)): :func:`pair_approaches` for those pairs, without
-    laying them out as two-UAV moves."""
-    r0 = a_m - still_m
-    return _closest(r0, (b_m - still_m) - r0)[0]
+    laying them out as two-UAV moves.
+
+    Component by component (no (..., 3) arrays: the broadcast of a few moving UAVs against many
+    standing ones stays one array per axis), in the order of :func:`_closest`'s ``einsum``
+    (x + z, then + y) and ``norm`` ((x + y) + z), so the figures are :func:`_closest`'s."""
+    a, b, c = (np.asarray(v, dtype=float) for v in (a_m, b_m, still_m))
+    r0x, r0y, r0z = (a[..., k] - c[..., k] for k in range(3))
+    dx, dy, dz = ((b[..., k] - c[..., k]) - r for k, r in zip(range(3), (r0x, r0y, r0z)))
+    dd = (dx * dx + dz * dz) + dy * dy
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(dd > 0, -((r0x * dx + r0z * dz) + r0y * dy) / dd, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    ex, ey, ez = r0x + s * dx, r0y + s * dy, r0z + s * dz
+    return np.sqrt((ex * ex + ey * ey) + ez * ez)
 
 
 def _closest(r0: np.ndarray, dr: np.ndarray):

@@ -60,5 +60,7 @@ def cross_distances_m(a_m, b_m):
     """
     a = np.asarray(a_m, dtype=float)
     b = np.asarray(b_m, dtype=float)
-    diff = a[..., :, None, :] - b[..., None, :, :]
-    return np.sqrt(np.einsum("...k,...k->...", diff, diff))
+    # component by component (one (..., A, B) array per axis, not (..., A, B, 3)), summed in the
+    # order numpy's einsum "...k,...k->..." takes over three: (x + z) + y
+    dx, dy, dz = (a[..., :, None, k] - b[..., None, :, k] for k in range(3))
+    return np.sqrt((dx * dx + dz * dz) + dy * dy)

@@ -34,8 +34,9 @@ INTO_CELL_S = 25.0
 LATE_S = 45.0  # the default missions reach cell 0 this much late on SITL (docs/sitl.md: +32 s)
 
 
-def test_check_flown_on_sitl_logs(tmp_path, shipped_scenario_path, cli):
+def test_check_flown_on_sitl_logs(tmp_path, shipped_job, cli):
     import dataclasses
+    import shutil
 
     from mavstealth.io.mission_files import read_mission_dir
     from mavstealth.mavlink.fleet import Fleet
@@ -44,8 +45,7 @@ def test_check_flown_on_sitl_logs(tmp_path, shipped_scenario_path, cli):
     from sim.sitl.harness import SitlFleet, free_first_instance, vehicles_for_missions
 
     job = tmp_path / "job"
-    r = cli("run", shipped_scenario_path, "--out", job, "--no-sim", "--no-progress")
-    assert r.returncode == 0, r.stderr
+    shutil.copytree(shipped_job, job)  # `mavstealth run SHIPPED --out job --no-sim`, planned once (conftest)
     full = read_mission_dir(job)[:2]
 
     def cut(m):

@@ -28,14 +28,9 @@ MISSION_CURRENT_ID = 42
 
 
 @pytest.fixture(scope="module")
-def missions(tmp_path_factory, shipped_scenario_path):
-    """The first three missions of the shipped main job (`mavstealth run ... --no-sim`)."""
-    from mavstealth.cli.main import main
-    from mavstealth.io.mission_files import read_mission_dir
-
-    out = tmp_path_factory.mktemp("plan") / "job"
-    assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return read_mission_dir(out)[:UAVS]
+def missions(shipped_missions):
+    """The first three missions of the shipped main job (`mavstealth run ... --no-sim`, planned once: conftest)."""
+    return shipped_missions[:UAVS]
 
 
 def _fleet(missions, workdir, first_instance=None):

@@ -34,13 +34,8 @@ FIT_ITEMS = 400
 
 
 @pytest.fixture(scope="module")
-def mission(tmp_path_factory, shipped_scenario_path):
-    from mavstealth.cli.main import main
-    from mavstealth.io.mission_files import read_mission_dir
-
-    out = tmp_path_factory.mktemp("plan") / "job"
-    assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return tuple(_first_items(m, FIT_ITEMS) for m in read_mission_dir(out)[:2])
+def mission(shipped_missions):
+    return tuple(_first_items(m, FIT_ITEMS) for m in shipped_missions[:2])
 
 
 def _first_items(m, n):

@@ -58,14 +58,10 @@ FIRST_INSTANCE = 10  # search free instances from here: the other SITL files try
 
 
 @pytest.fixture(scope="module")
-def missions(tmp_path_factory, shipped_scenario_path):
-    from mavstealth.cli.main import main
-    from mavstealth.io.mission_files import read_mission_dir
+def missions(shipped_missions):
     from sim.sitl.harness import through_cells
 
-    out = tmp_path_factory.mktemp("plan") / "job"
-    assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return [through_cells(m, 1) for m in read_mission_dir(out)[:UAVS]]
+    return [through_cells(m, 1) for m in shipped_missions[:UAVS]]
 
 
 def test_held_back_arm_still_takes_off_together_and_keeps_separation(missions, tmp_path):

@@ -39,14 +39,10 @@ MAX_PHI_S = 0.2  # the EKF's GPS-referenced time offset: tens of ms (SITL stamps
 
 
 @pytest.fixture(scope="module")
-def missions(tmp_path_factory, shipped_scenario_path):
-    from mavstealth.cli.main import main
-    from mavstealth.io.mission_files import read_mission_dir
+def missions(shipped_missions):
     from sim.sitl.harness import through_cells
 
-    out = tmp_path_factory.mktemp("plan") / "job"
-    assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return [through_cells(m, 1) for m in read_mission_dir(out)[:2]]
+    return [through_cells(m, 1) for m in shipped_missions[:2]]
 
 
 def test_two_vehicles_hold_the_formation_on_the_shared_schedule_in_a_held_segment(missions, tmp_path):
