@@ -6,6 +6,8 @@
   SHIPPED --out DIR --no-sim``) and its missions, planned once per session (once per pytest-xdist
   worker that asks for them; each worker has its own temporary directory). Read it, never write
   into it: copy it first (``shutil.copytree``).
+- ``small_plan_dir``: a 3-cell plan of the shipped scenario with its missions, built once per
+  session (the same rule).
 - ``cli``: runs ``mavstealth.cli.main.main(argv)`` in this process and returns its exit status
   and captured output, as a subprocess would (argparse's ``SystemExit`` is the exit status).
 - ``console_script``: the argv prefix of the installed ``mavstealth`` console entry point (for
@@ -20,8 +22,8 @@ long loss simulations; ``python -m pytest -m "not slow"`` is the quick loop.
 
 pytest-xdist (``-n`` in pyproject.toml's addopts, ``--dist loadgroup``): the tests marked ``sitl``
 and the modules in :data:`SITL_PORT_MODULES` (they bind SITL's instance ports) all go to one
-worker, the ``sitl`` group, so no two SITL fleets fly at once; ``-p no:xdist`` or ``-n 0`` runs
-everything in one process.
+worker, the ``sitl`` group, so no two SITL fleets fly at once; every other module is a group of
+its own (as ``--dist loadfile``); ``-p no:xdist`` or ``-n 0`` runs everything in one process.
 
 Hypothesis profile ``deterministic`` (``--hypothesis-profile=deterministic``): the same examples
 on every run (derandomized, no example database), for bisecting or comparing two runs.
@@ -49,10 +51,14 @@ SITL_PORT_MODULES = frozenset({"test_sitl_clock_servo.py"})  # fake SITL instanc
 
 
 def pytest_collection_modifyitems(config, items):
-    """The SITL tests (and the fakes on SITL's ports) to one xdist worker: one fleet at a time."""
+    """xdist groups: the SITL tests (and the fakes on SITL's ports) to one worker, one fleet at a
+    time; every other module's tests to one worker each (its module fixtures built once, not once
+    per worker that runs some of its tests)."""
     for item in items:
-        if item.get_closest_marker("sitl") or item.path.name in SITL_PORT_MODULES:
-            item.add_marker(pytest.mark.xdist_group("sitl"))
+        if item.get_closest_marker("xdist_group"):
+            continue
+        sitl = item.get_closest_marker("sitl") or item.path.name in SITL_PORT_MODULES
+        item.add_marker(pytest.mark.xdist_group("sitl" if sitl else item.path.stem))
 
 @pytest.fixture(autouse=True, scope="session")
 def _private_state_home(tmp_path_factory):
@@ -90,6 +96,22 @@ def shipped_job(tmp_path_factory, shipped_scenario_path) -> Path:
     out = tmp_path_factory.mktemp("shipped-job") / "job"
     assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def small_plan_dir(tmp_path_factory, shipped_scenario) -> Path:
+    """A small plan of the shipped scenario (3 cells, ``make_plan(scenario, "ED")``) with its
+    missions: plan.json and missions/, built once per session. Read it, never write into it."""
+    from missions_support import make_plan
+
+    from mavstealth.io.mission_files import write_missions_for_plan
+    from mavstealth.io.plan_file import write_plan
+
+    plan = make_plan(shipped_scenario, "ED")
+    d = tmp_path_factory.mktemp("small-plan")
+    write_plan(d / "plan.json", plan)
+    write_missions_for_plan(d, plan, shipped_scenario)
+    return d
 
 
 @pytest.fixture(scope="session")

@@ -103,19 +103,9 @@ def free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def plan_dir(tmp_path_factory) -> Path:
-    from missions_support import make_plan
-
-    from mavstealth.io.mission_files import write_missions_for_plan
-    from mavstealth.io.plan_file import write_plan
-    from mavstealth.io.scenario_file import read_scenario
-
-    scenario = read_scenario(SHIPPED_SCENARIO)
-    plan = make_plan(scenario, "ED")
-    d = tmp_path_factory.mktemp("fuzzplan")
-    write_plan(d / "plan.json", plan)
-    write_missions_for_plan(d, plan, scenario)
-    return d
+def plan_dir(small_plan_dir) -> Path:
+    """A small plan (3 cells) with its missions: plan.json and missions/ (conftest, built once)."""
+    return small_plan_dir
 
 
 @pytest.fixture(scope="module")
