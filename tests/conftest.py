@@ -3,9 +3,9 @@
 - ``shipped_scenario_path`` / ``shipped_scenario``: the shipped scenario file and its
   :class:`~mavstealth.model.scenario.Scenario`, read once per session.
 - ``shipped_job`` / ``shipped_missions``: the shipped main job's directory (``mavstealth run
-  SHIPPED --out DIR --no-sim``) and its missions, planned once per session (once per pytest-xdist
-  worker that asks for them; each worker has its own temporary directory). Read it, never write
-  into it: copy it first (``shutil.copytree``).
+  SHIPPED --out DIR --no-sim``) and its missions, planned once per run: by the first
+  pytest-xdist worker that asks, in the run's temporary directory, the others wait for it and
+  read it. Read it, never write into it: copy it first (``shutil.copytree``).
 - ``small_plan_dir``: a 3-cell plan of the shipped scenario with its missions, built once per
   session (the same rule).
 - ``cli``: runs ``mavstealth.cli.main.main(argv)`` in this process and returns its exit status
@@ -88,14 +88,35 @@ def shipped_scenario(shipped_scenario_path):
     return read_scenario(shipped_scenario_path)
 
 
+def _built_once(tmp_path_factory, name: str, build) -> Path:
+    """``ROOT/name``, made by ``build(dir)`` by the first worker that asks and read by the others:
+    ROOT is this run's temporary directory, shared by the pytest-xdist workers of the run (each
+    worker's own is below it); one at a time under an exclusive lock on ``ROOT/name.lock``."""
+    import fcntl
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    done = root / name
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.is_dir():
+            work = root / f"{name}.building"
+            shutil.rmtree(work, ignore_errors=True)
+            work.mkdir()
+            build(work)
+            work.rename(done)
+    return done
+
+
 @pytest.fixture(scope="session")
 def shipped_job(tmp_path_factory, shipped_scenario_path) -> Path:
     """The shipped main job's directory, planned once (about 20 s): plan.json, missions/, ..."""
     from mavstealth.cli.main import main
 
-    out = tmp_path_factory.mktemp("shipped-job") / "job"
-    assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return out
+    def build(d: Path) -> None:
+        assert main(["run", str(shipped_scenario_path), "--out", str(d / "job"), "--no-sim", "--no-progress"]) == 0
+
+    return _built_once(tmp_path_factory, "shipped-job", build) / "job"
 
 
 @pytest.fixture(scope="session")
@@ -107,11 +128,12 @@ def small_plan_dir(tmp_path_factory, shipped_scenario) -> Path:
     from mavstealth.io.mission_files import write_missions_for_plan
     from mavstealth.io.plan_file import write_plan
 
-    plan = make_plan(shipped_scenario, "ED")
-    d = tmp_path_factory.mktemp("small-plan")
-    write_plan(d / "plan.json", plan)
-    write_missions_for_plan(d, plan, shipped_scenario)
-    return d
+    def build(d: Path) -> None:
+        plan = make_plan(shipped_scenario, "ED")
+        write_plan(d / "plan.json", plan)
+        write_missions_for_plan(d, plan, shipped_scenario)
+
+    return _built_once(tmp_path_factory, "small-plan", build)
 
 
 @pytest.fixture(scope="session")
