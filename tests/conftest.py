@@ -23,7 +23,7 @@ long loss simulations; ``python -m pytest -m "not slow"`` is the quick loop.
 pytest-xdist (``-n`` in pyproject.toml's addopts, ``--dist loadgroup``): the tests marked ``sitl``
 and the modules in :data:`SITL_PORT_MODULES` (they bind SITL's instance ports) all go to one
 worker, the ``sitl`` group, so no two SITL fleets fly at once; every other module is a group of
-its own (as ``--dist loadfile``); ``-p no:xdist`` or ``-n 0`` runs everything in one process.
+its own (as ``--dist loadfile``); ``-n 0`` runs everything in one process.
 
 Hypothesis profile ``deterministic`` (``--hypothesis-profile=deterministic``): the same examples
 on every run (derandomized, no example database), for bisecting or comparing two runs.
