@@ -2,6 +2,12 @@
 
 - ``shipped_scenario_path`` / ``shipped_scenario``: the shipped scenario file and its
   :class:`~mavstealth.model.scenario.Scenario`, read once per session.
+- ``shipped_job`` / ``shipped_missions``: the shipped main job's directory (``mavstealth run
+  SHIPPED --out DIR --no-sim``) and its missions, planned once per run: by the first
+  pytest-xdist worker that asks, in the run's temporary directory, the others wait for it and
+  read it. Read it, never write into it: copy it first (``shutil.copytree``).
+- ``small_plan_dir``: a 3-cell plan of the shipped scenario with its missions, built once per
+  session (the same rule).
 - ``cli``: runs ``mavstealth.cli.main.main(argv)`` in this process and returns its exit status
   and captured output, as a subprocess would (argparse's ``SystemExit`` is the exit status).
 - ``console_script``: the argv prefix of the installed ``mavstealth`` console entry point (for
@@ -15,6 +21,11 @@
 
 Marker ``slow`` (declared in pyproject.toml): end-to-end runs, real-time socket flights and
 long loss simulations; ``python -m pytest -m "not slow"`` is the quick loop.
+
+pytest-xdist (``-n`` in pyproject.toml's addopts, ``--dist loadgroup``): the tests marked ``sitl``
+and the modules in :data:`SITL_PORT_MODULES` (they bind SITL's instance ports) all go to one
+worker, the ``sitl`` group, so no two SITL fleets fly at once; every other module is a group of
+its own (as ``--dist loadfile``); ``-n 0`` runs everything in one process.
 
 Hypothesis profile ``deterministic`` (``--hypothesis-profile=deterministic``): the same examples
 on every run (derandomized, no example database), for bisecting or comparing two runs.
@@ -37,6 +48,19 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported anywhere
 from paths import SHIPPED_SCENARIO  # noqa: E402
 
 LOOPBACK = "127.0.0.1"
+
+SITL_PORT_MODULES = frozenset({"test_sitl_clock_servo.py"})  # fake SITL instances on 5760 + 10 N
+
+
+def pytest_collection_modifyitems(config, items):
+    """xdist groups: the SITL tests (and the fakes on SITL's ports) to one worker, one fleet at a
+    time; every other module's tests to one worker each (its module fixtures built once, not once
+    per worker that runs some of its tests)."""
+    for item in items:
+        if item.get_closest_marker("xdist_group"):
+            continue
+        sitl = item.get_closest_marker("sitl") or item.path.name in SITL_PORT_MODULES
+        item.add_marker(pytest.mark.xdist_group("sitl" if sitl else item.path.stem))
 
 @pytest.fixture(autouse=True, scope="session")
 def _private_state_home(tmp_path_factory):
@@ -64,6 +88,62 @@ def shipped_scenario(shipped_scenario_path):
     from mavstealth.io.scenario_file import read_scenario
 
     return read_scenario(shipped_scenario_path)
+
+
+def _built_once(tmp_path_factory, name: str, build) -> Path:
+    """``ROOT/name``, made by ``build(dir)`` by the first worker that asks and read by the others:
+    ROOT is this run's temporary directory, shared by the pytest-xdist workers of the run (each
+    worker's own is below it); one at a time under an exclusive lock on ``ROOT/name.lock``."""
+    import fcntl
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    done = root / name
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.is_dir():
+            work = root / f"{name}.building"
+            shutil.rmtree(work, ignore_errors=True)
+            work.mkdir()
+            build(work)
+            work.rename(done)
+    return done
+
+
+@pytest.fixture(scope="session")
+def shipped_job(tmp_path_factory, shipped_scenario_path) -> Path:
+    """The shipped main job's directory, planned once (about 20 s): plan.json, missions/, ..."""
+    from mavstealth.cli.main import main
+
+    def build(d: Path) -> None:
+        assert main(["run", str(shipped_scenario_path), "--out", str(d / "job"), "--no-sim", "--no-progress"]) == 0
+
+    return _built_once(tmp_path_factory, "shipped-job", build) / "job"
+
+
+@pytest.fixture(scope="session")
+def small_plan_dir(tmp_path_factory, shipped_scenario) -> Path:
+    """A small plan of the shipped scenario (3 cells, ``make_plan(scenario, "ED")``) with its
+    missions: plan.json and missions/, built once per session. Read it, never write into it."""
+    from missions_support import make_plan
+
+    from mavstealth.io.mission_files import write_missions_for_plan
+    from mavstealth.io.plan_file import write_plan
+
+    def build(d: Path) -> None:
+        plan = make_plan(shipped_scenario, "ED")
+        write_plan(d / "plan.json", plan)
+        write_missions_for_plan(d, plan, shipped_scenario)
+
+    return _built_once(tmp_path_factory, "small-plan", build)
+
+
+@pytest.fixture(scope="session")
+def shipped_missions(shipped_job):
+    """The shipped main job's missions (``read_mission_dir(shipped_job)``, a tuple, by UAV)."""
+    from mavstealth.io.mission_files import read_mission_dir
+
+    return read_mission_dir(shipped_job)
 
 
 @dataclass(frozen=True)

@@ -29,21 +29,15 @@ MISSION_CURRENT_ID = 42
 
 
 @pytest.fixture(scope="module")
-def job(tmp_path_factory, shipped_scenario_path):
-    """The shipped main job (`mavstealth run ... --no-sim`): plan.json and missions/."""
-    from mavstealth.cli.main import main
-
-    out = tmp_path_factory.mktemp("plan") / "job"
-    assert main(["run", str(shipped_scenario_path), "--out", str(out), "--no-sim", "--no-progress"]) == 0
-    return out
+def job(shipped_job):
+    """The shipped main job (`mavstealth run ... --no-sim`, planned once: conftest): read only."""
+    return shipped_job
 
 
 @pytest.fixture(scope="module")
-def missions(job):
+def missions(shipped_missions):
     """The first three missions of the shipped main job."""
-    from mavstealth.io.mission_files import read_mission_dir
-
-    return read_mission_dir(job)[:UAVS]
+    return shipped_missions[:UAVS]
 
 
 def _fleet(missions, workdir, first_instance=None):
