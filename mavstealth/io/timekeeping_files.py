@@ -35,7 +35,9 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   smooth in acceleration), ending ``entry_margin_s`` before the entry when its acceleration
   stays within 1.25 ``accel_max_m_s2`` (else later, within ``accel_max_m_s2``);
 - at the exit time it switches back to AUTO and sets the current item to the one after the
-  exit; a mode change by anyone else ends the time-keeping;
+  exit; a mode change by anyone else ends the time-keeping, and so does GUIDED commanded again
+  while in GUIDED (``mavstealth abort``'s brake: no mode change, only the mode's reason,
+  ``vehicle:get_control_mode_reason()``, differs from the one the script's own GUIDED left);
 - every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
   2 entry / 3 exit / 4 abort, schedule time s, along-track error m (at the exit: phi s), blend time s)
   and sent to the ground station as ``NAMED_VALUE_FLOAT`` named ``MSTK<event>`` with the cell as
@@ -143,6 +145,9 @@ local escaping, esc_p0, esc_v, esc_lat, esc_t, esc_dz = false, nil, nil, nil, 0.
 local THR_CH = math.floor(param:get("RCMAP_THROTTLE") or 3)
 local THR_MID = math.floor(((param:get("RC" .. THR_CH .. "_MIN") or 1000) + (param:get("RC" .. THR_CH .. "_MAX") or 2000)) / 2)
 local holding = false
+-- the mode's reason when this script set GUIDED: a ground station's GUIDED while already in GUIDED
+-- (``mavstealth abort``) changes no mode, only the reason, and must end the script's targets
+local own_reason = nil
 local HOLD_MS = 100
 
 local epoch = false
@@ -322,6 +327,7 @@ local function take_over(t)
   end
   blend_s = bl
   if not vehicle:set_mode(MODE_GUIDED) then return false end
+  own_reason = vehicle:get_control_mode_reason()
   log(t[1], 1, tau0, ea, bl)
   return true
 end
@@ -413,6 +419,11 @@ local function escape_step()
   vehicle:set_target_posvel_NED(pos, vel)
 end
 
+local function taken_over(mode)
+  -- another mode, or GUIDED commanded again by someone else (its reason changed)
+  return mode ~= MODE_GUIDED or vehicle:get_control_mode_reason() ~= own_reason
+end
+
 local function update()
   local mode = vehicle:get_mode()
   if holding then
@@ -420,7 +431,7 @@ local function update()
     return
   end
   if escaping then
-    if mode ~= MODE_GUIDED then  -- taken over by someone else: the escape is theirs now
+    if taken_over(mode) then  -- taken over by someone else: the escape is theirs now
       escaping = false
       if mode == MODE_ALT_HOLD and degraded() then  -- the EKF failsafe: keep the height reached
         start_holding()
@@ -459,7 +470,7 @@ local function update()
     return update, RATE_MS
   end
   local tau = now_tau(t)
-  if mode ~= MODE_GUIDED then
+  if taken_over(mode) then
     log(t[1], 4, tau, 0.0, 0.0)
     if mode == MODE_ALT_HOLD and degraded() then
       start_holding()
