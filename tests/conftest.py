@@ -25,7 +25,12 @@ long loss simulations; ``python -m pytest -m "not slow"`` is the quick loop.
 pytest-xdist (``-n`` in pyproject.toml's addopts, ``--dist loadgroup``): the tests marked ``sitl``
 and the modules in :data:`SITL_PORT_MODULES` (they bind SITL's instance ports) all go to one
 worker, the ``sitl`` group, so no two SITL fleets fly at once; every other module is a group of
-its own (as ``--dist loadfile``); ``-n 0`` runs everything in one process.
+its own (as ``--dist loadfile``); ``-n 0`` runs everything in one process. As root, a worker runs
+the tests that fly (SITL, :data:`FLIGHT_MODULES`) at niceness 0 and the others at
+:data:`COMPUTE_NICENESS`, so that a CPU-bound test never starves a flight on the other worker.
+
+Marker ``bench`` (declared in pyproject.toml, deselected by its addopts): flights longer than a
+test should be, run by hand (``python -m pytest -m bench``) and documented in docs/benchmarks.md.
 
 Hypothesis profile ``deterministic`` (``--hypothesis-profile=deterministic``): the same examples
 on every run (derandomized, no example database), for bisecting or comparing two runs.
@@ -51,6 +56,22 @@ LOOPBACK = "127.0.0.1"
 
 SITL_PORT_MODULES = frozenset({"test_sitl_clock_servo.py"})  # fake SITL instances on 5760 + 10 N
 
+#: Modules whose tests fly vehicles against the wall clock (sim vehicles over UDP, live views):
+#: like the SITL tests they run at normal priority, and every other test yields the CPU to them.
+FLIGHT_MODULES = frozenset({
+    "test_live.py", "test_live_fleet.py", "test_record_flown.py", "test_flown_foxglove.py", "test_upload_fence.py",
+    "test_contingency.py", "test_run_record.py", "test_sim_serve_flight.py", "test_sim_serve_mavsdk.py",
+    "test_upload_start_gate.py", "test_upload_sim.py",
+})
+
+#: Niceness of the tests that fly nothing while a worker beside them may fly: on a 2-core host a
+#: CPU-bound test next to a flight starves the flight's vehicles and its ground station.
+COMPUTE_NICENESS = 10
+
+
+def _flies(item) -> bool:
+    return bool(item.get_closest_marker("sitl")) or item.path.name in SITL_PORT_MODULES | FLIGHT_MODULES
+
 
 def pytest_collection_modifyitems(config, items):
     """xdist groups: the SITL tests (and the fakes on SITL's ports) to one worker, one fleet at a
@@ -61,6 +82,14 @@ def pytest_collection_modifyitems(config, items):
             continue
         sitl = item.get_closest_marker("sitl") or item.path.name in SITL_PORT_MODULES
         item.add_marker(pytest.mark.xdist_group("sitl" if sitl else item.path.stem))
+
+
+def pytest_runtest_setup(item):
+    """Under pytest-xdist, as root (who may lower a niceness again): a test that flies runs, and
+    starts its vehicles, at niceness 0, any other at :data:`COMPUTE_NICENESS`."""
+    if not os.environ.get("PYTEST_XDIST_WORKER") or os.geteuid() != 0:
+        return
+    os.setpriority(os.PRIO_PROCESS, 0, 0 if _flies(item) else COMPUTE_NICENESS)
 
 @pytest.fixture(autouse=True, scope="session")
 def _private_state_home(tmp_path_factory):
