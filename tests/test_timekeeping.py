@@ -169,7 +169,7 @@ def test_script_epoch_logic_is_in_the_text_and_off_by_default(missions):
     table = track_table(missions[0])
     default = lua_script(table)
     assert "local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = 0, 1000, 0, 0" in default
-    text = lua_script(table, gps_epoch=GpsEpoch(period_s=4, lead_s=2))
+    text = lua_script(table, gps_epoch=GpsEpoch(period_s=4, lead_s=2), start_gate=False)
     assert "local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = 1, 4000, 2000, 4000" in text
     for needle in ("gps:time_week(g)", "gps:time_week_ms(g)", "gps:last_message_time_ms(g)",
                    "((now_ms + EPOCH_M_MS + EPOCH_N_MS - 1) // EPOCH_N_MS) * EPOCH_N_MS",
@@ -226,3 +226,40 @@ def test_mission_start_hold_reads_a_fleet_clock_that_runs_at_its_speedup(monkeyp
     phase = (fleet_ms() - base + start_ms + 1000) % 2000
     assert pb.START_GUARD_MS <= phase <= 2000 - 2 * pb.START_GUARD_MS, (start_ms, wall[0])
     assert wall[0] <= 2.0 / speedup + 0.02  # at most one period of the fleet's clock, plus one step
+
+
+def test_start_gate_is_on_with_the_gps_epoch_and_its_epoch_is_schedule_time_zero(missions):
+    """With the GPS epoch the script gates the start by default: the epoch is then the fleet's
+    take-off (schedule time 0), not the expected lead after the AUTO switch; without GPS epoch
+    there is no gate, and a gate without it is refused."""
+    table = track_table(missions[0])
+    gated = lua_script(table, gps_epoch=GpsEpoch(period_s=10, lead_s=1))
+    assert "local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = 1, 10000, 1000, 0" in gated
+    assert "local START_GATE = 1" in gated and "local START_GATE = 0" in lua_script(table)
+    assert "local START_GATE = 0" in lua_script(table, gps_epoch=GpsEpoch(), start_gate=False)
+    for needle in ("vehicle:set_mode(MODE_GUIDED)", "vehicle:set_mode(MODE_AUTO)", "arming:disarm()",
+                   "start_phase_ms = (now_ms + EPOCH_M_MS) % EPOCH_N_MS"):
+        assert needle in gated, needle
+    with pytest.raises(ValueError, match="start_gate needs gps_epoch"):
+        lua_script(table, start_gate=True)
+
+
+@pytest.mark.parametrize("period_s, lead_s", [(2, 1), (10, 1), (5, 3)])
+def test_start_aim_puts_auto_plus_lead_in_the_middle_quarter(period_s, lead_s):
+    """The ground side's aim (exact integers, every ms phase of the period): after the wait, AUTO +
+    lead is in the middle quarter of the period; a vehicle skewed by less than period/8 from it is
+    inside the gate's middle half (accepted) and takes the same boundary as the ground aimed at."""
+    from mavstealth.missions.timekeeping import start_aim_wait_ms
+
+    epoch = GpsEpoch(period_s=period_s, lead_s=lead_s)
+    n = 1000 * period_s
+    base = 2 * 604_800_000 // 7  # an arbitrary ms of week, far from the roll-over
+    for ms in range(base, base + n):
+        wait = start_aim_wait_ms(ms, epoch)
+        assert 0 <= wait < n
+        phase = (ms + wait + 1000 * lead_s) % n
+        assert n // 2 - n // 8 <= phase <= n // 2 + n // 8, (ms, wait)
+        assert start_aim_wait_ms(ms + wait, epoch) == 0
+        for skew in (-(n // 8), n // 8):
+            assert n // 4 <= phase + skew <= 3 * n // 4
+            assert gps_epoch(2449, ms + wait + skew, epoch) == gps_epoch(2449, ms + wait, epoch)

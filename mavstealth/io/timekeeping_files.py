@@ -37,7 +37,9 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
 - at the exit time it switches back to AUTO and sets the current item to the one after the
   exit; a mode change by anyone else ends the time-keeping;
 - every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
-  2 entry / 3 exit / 4 abort, schedule time s, along-track error m (at the exit: phi s), blend time s)
+  2 entry / 3 exit / 4 abort / 5 escape / 6 start (the start gate's switch back to AUTO) / 7 start
+  refused, schedule time s, along-track error m (at the exit: phi s; at a refusal: the start's phase
+  in the epoch period, s), blend time s)
   and sent to the ground station as ``NAMED_VALUE_FLOAT`` named ``MSTK<event>`` with the cell as
   its value, stamped with the vehicle's ``time_boot_ms`` (so a run log knows the held windows);
 - the abort bound (``escape``, from the missions' margins and abort plan): in a held segment,
@@ -128,6 +130,16 @@ local HIST_N = 64
 -- the epoch: 0 the switch to AUTO; 1 GPS time, the next whole EPOCH_N_MS boundary at least
 -- EPOCH_M_MS after the switch, standing for schedule time EPOCH_T_MS (see timekeeping_files.py)
 local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = {epoch_gps}, {epoch_n_ms}, {epoch_m_ms}, {epoch_t_ms}
+-- the start gate (with the GPS epoch): the vehicle seen in AUTO on the ground waits in GUIDED until
+-- the epoch E (schedule time 0) and takes off in AUTO there, so every vehicle of the fleet starts at
+-- one GPS instant whatever the spread of MISSION_START's arrival (see timekeeping_files.py)
+-- and refuses (disarms on its pad) when its AUTO + lead fell outside the middle half of the period,
+-- where the ground side aims it (start_aim_wait_ms): its start is then skewed against the fleet's by
+-- more than a quarter period, and it could have taken another epoch than the others
+local START_GATE = {start_gate}
+local gating = false
+local start_phase_ms = nil
+local MODE_LAND = 9
 local MS_PER_WEEK = 604800000
 -- the abort bound (s behind the schedule; 0: off) and the planned escape: climb to LAYER_M above
 -- home after a level move per cell (east, north m), then RTL (see timekeeping_files.py)
@@ -347,6 +359,7 @@ local function gps_epoch()
   local tow = gps:time_week_ms(g):toint()
   local now_ms = tow + (millis() - lmt):toint()
   local e = ((now_ms + EPOCH_M_MS + EPOCH_N_MS - 1) // EPOCH_N_MS) * EPOCH_N_MS
+  start_phase_ms = (now_ms + EPOCH_M_MS) % EPOCH_N_MS
   local boot_e = lmt + (e - tow)  -- the epoch's boot time (ms, uint32)
   local rel_us = (m - boot_e * 1000):toint() + EPOCH_T_MS * 1000  -- schedule time now (us)
   local q = rel_us // 1000
@@ -433,16 +446,51 @@ local function update()
     if escaping then return update, RATE_MS end
     return
   end
+  if gating then
+    tick()
+    if mode ~= MODE_GUIDED then  -- someone else's mode change: the gate is theirs
+      gating = false
+      gcs:send_text(4, "mavstealth: start gate ended by a mode change")
+    elseif since(0, 0) >= 0.0 then  -- the epoch: take off, the whole fleet at this GPS instant
+      gating = false
+      if not vehicle:set_mode(MODE_AUTO) then
+        gcs:send_text(2, "mavstealth: start gate: AUTO refused, the vehicle stays on the ground")
+        return
+      end
+      log(-1, 6, since(0, 0), 0.0, 0.0)
+      return update, 1
+    else
+      return update, 1
+    end
+  end
   if not epoch then
     if mode ~= MODE_AUTO then return update, 1 end
     epoch = true
-    if not (EPOCH_GPS == 1 and gps_epoch()) then
+    local gps_ok = EPOCH_GPS == 1 and gps_epoch()
+    if not gps_ok then
       if EPOCH_GPS == 1 then gcs:send_text(4, "mavstealth: no GPS time, epoch at the AUTO switch") end
       last_m, clk_ms, clk_us = micros32(), 0, 0
     end
     tick()
     log(-1, 0, since(0, 0), 0.0, 0.0)  -- the schedule time at this record (0: the AUTO epoch)
     gcs:send_text(6, "mavstealth: time-keeping armed, " .. #TRACKS .. " held segments")
+    if gps_ok and START_GATE == 1 and (start_phase_ms < EPOCH_N_MS // 4 or start_phase_ms > 3 * EPOCH_N_MS // 4) then
+      -- a skewed start: refuse it, on the pad (the others may have taken another epoch)
+      log(-1, 7, since(0, 0), start_phase_ms * 1e-3, 0.0)
+      if not arming:disarm() then vehicle:set_mode(MODE_LAND) end
+      gcs:send_text(2, string.format("mavstealth: start refused: AUTO + lead at %d ms of the %d ms period, "
+                                     .. "outside %d..%d: skewed against the fleet", start_phase_ms, EPOCH_N_MS,
+                                     EPOCH_N_MS // 4, 3 * EPOCH_N_MS // 4))
+      return
+    end
+    if gps_ok and START_GATE == 1 and since(0, 0) < 0.0 then
+      -- on the ground in AUTO (the take-off not begun): wait for the epoch in GUIDED
+      if vehicle:set_mode(MODE_GUIDED) then
+        gating = true
+        return update, 1
+      end
+      gcs:send_text(4, "mavstealth: start gate: GUIDED refused, starting at once")
+    end
   end
   gps_reference(tick())
   local t = TRACKS[k]
@@ -505,7 +553,8 @@ return update, 1
 
 def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: float = 4.0,
                accel_max_m_s2: float = 1.5, gps_gain: float = 0.3, gps_min_speed_m_s: float = 3.0,
-               entry_margin_s: float = 1.0, gps_epoch: GpsEpoch | None = None, escape=None) -> str:
+               entry_margin_s: float = 1.0, gps_epoch: GpsEpoch | None = None, escape=None,
+               start_gate: bool | None = None) -> str:
     """The Lua script (text) that keeps ``table``'s UAV on its schedule.
 
     Parameters
@@ -532,7 +581,17 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
         (default): the epoch is the switch to AUTO, as before.
     escape : EscapeSpec, optional
         The abort bound and the planned escape of this UAV (:func:`escape_spec`); None: no bound.
+    start_gate : bool, optional
+        With ``gps_epoch`` (the default then): the vehicle that the script sees switched to AUTO
+        waits in GUIDED, armed on its pad, until the epoch and switches back to AUTO there, which
+        is then schedule time 0; the fleet takes off at one GPS instant (1 ms: the script's rate
+        before the epoch) whatever the spread of MISSION_START's arrival. Without a GPS fix the
+        script starts at once on the AUTO epoch. ``False``: the AUTO switch is the start and the
+        epoch stands for ``GpsEpoch.schedule_ms`` (the expected lead).
     """
+    gate = gps_epoch is not None if start_gate is None else bool(start_gate)
+    if gate and gps_epoch is None:
+        raise ValueError("start_gate needs gps_epoch (it waits for the GPS epoch)")
     if not 0.0 <= gps_gain <= 1.0:
         raise ValueError(f"gps_gain {gps_gain!r}: must be in [0, 1]")
     if not gps_min_speed_m_s > 0.0:
@@ -555,4 +614,5 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
                             gps_min_speed=f"{gps_min_speed_m_s:g}", epoch_gps=int(gps_epoch is not None),
                             epoch_n_ms=1000 * (gps_epoch.period_s if gps_epoch else 1),
                             epoch_m_ms=1000 * (gps_epoch.lead_s if gps_epoch else 0),
-                            epoch_t_ms=gps_epoch.schedule_ms if gps_epoch else 0)
+                            epoch_t_ms=(0 if gate else gps_epoch.schedule_ms) if gps_epoch else 0,
+                            start_gate=int(gate))

@@ -206,6 +206,23 @@ def start_wait_ms(ms_of_week: int, spread_ms: int, epoch: GpsEpoch | None = None
     return (spread_ms - phase) % n
 
 
+def start_aim_wait_ms(ms_of_week: int, epoch: GpsEpoch | None = None) -> int:
+    """How long (ms) the ground side waits before ``MISSION_START``, sent at GPS ``ms_of_week``,
+    so that ``AUTO + lead_s`` falls in the middle quarter of the period (0: it does now; else the
+    wait to the middle). The time-keeping's start gate refuses a vehicle whose own ``AUTO +
+    lead_s`` is outside the middle half: its start is then more than ``period_s / 8`` off the
+    ground's aim, skewed against the fleet. Exact integers; the aimed phases are also clear of a
+    boundary by ``period_s * 3 / 8`` (:func:`start_wait_ms`'s guarantee with that spread)."""
+    epoch = GpsEpoch() if epoch is None else epoch
+    if not (isinstance(ms_of_week, int) and 0 <= ms_of_week < MS_PER_WEEK):
+        raise TimekeepingError(f"ms_of_week {ms_of_week!r}: must be an integer, 0 <= ms < {MS_PER_WEEK}")
+    n = 1000 * epoch.period_s
+    phase = (ms_of_week + 1000 * epoch.lead_s) % n
+    if n // 2 - n // 8 <= phase <= n // 2 + n // 8:
+        return 0
+    return (n // 2 - phase) % n
+
+
 GPS_UNIX_OFFSET_MS = 315_964_800_000  # 1980-01-06T00:00:00Z in UNIX ms
 GPS_LEAP_S = 18  # GPS - UTC since 2017-01-01 (no leap second announced since)
 

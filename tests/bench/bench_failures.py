@@ -62,10 +62,14 @@ CELLS = 2  # flown through cell 1: the others are still in the plan (the change,
 VICTIM = 1  # uav-02: between uav-01 and uav-03 along the track, 3.1 m above uav-01
 FLYING_ABOVE_PAD_M = 1.0
 TRUTH_HZ = 50.0
+# the GPS epoch's period: the start gate takes every vehicle off at the epoch, and refuses one whose
+# AUTO + lead fell outside the middle half of the period (skewed by more than a quarter of it, 2.5 s;
+# the shared clock let the start split by 1.8-2.9 s at load 11-14, which a 2 s period aliases)
+EPOCH_PERIOD_S = 10
 ALIGN_TOLERANCE_S = 0.05  # simulated seconds between instances before the start (20 ms timed out at load 9)
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
                 17: "BRAKE", 21: "SMART_RTL"}
-MSTK_EVENTS = {0: "epoch", 1: "take-over", 2: "entry", 3: "exit", 4: "ended", 5: "escape"}
+MSTK_EVENTS = {0: "epoch", 1: "take-over", 2: "entry", 3: "exit", 4: "ended", 5: "escape", 6: "start"}
 # a pack's voltage levels (BATT_LOW_VOLT is ArduCopter's default 10.5 V for the SITL's 3S pack;
 # BATT_CRT_VOLT is 0 = off by default: the critical failsafe then never fires)
 BATT_CRT_VOLT_V = 10.0
@@ -177,7 +181,7 @@ def fly(missions, abort_plan, fault: Fault, workdir: Path, speedup: float = 10.0
 
     t_wall = time.monotonic()
     phases = {}
-    epoch = GpsEpoch()
+    epoch = GpsEpoch(period_s=EPOCH_PERIOD_S)
     vehicles = vehicles_for_missions(missions, free_first_instance(len(missions), first_instance))
     start_s = shared_start_time_unix_s()
     fleet_map = Fleet.from_pattern("tcp:127.0.0.1:{%d+10*i}" % vehicles[0].port, missions)
@@ -362,10 +366,25 @@ def analyse(missions, logs, victim: int = VICTIM, injected_boot_s: float | None 
                 if sel.any():
                     k = int(np.argmin(np.where(sel, d, np.inf)))
                     after[(i, j)] = (float(d[k]), float(grid[k] - inj))
+    # the nominal flight, before any fault: every pair from the take-off to the end of cell 0's held
+    # segment (the victim's pairs to the injection if it comes first), s after the first AUTO
+    autos = [next((ts + x["gps_minus_boot_s"] for ts, m in x["modes"] if m == "AUTO"), None) for x in tr]
+    t_auto = min((a for a in autos if a is not None), default=float(lo))
+    nominal = {}
+    for i in range(n):
+        for j in range(i + 1, n):
+            end = min(exits[i], exits[j])
+            if inj is not None and victim in (i, j):
+                end = min(end, inj)
+            sel = (grid <= end) & flying[:, i] & flying[:, j]
+            d = np.linalg.norm(pos[:, i] - pos[:, j], axis=1)
+            if sel.any():
+                k = int(np.argmin(np.where(sel, d, np.inf)))
+                nominal[(i, j)] = (float(d[k]), float(grid[k] - t_auto))
     rel = (lambda ts: ts + off - inj) if inj is not None else (lambda ts: ts)
     vi = np.arange(len(grid)) if inj is None else np.flatnonzero(grid >= inj)
     return dict(
-        pairs=pairs, after=after, t_axis=(float(lo), float(hi)),
+        pairs=pairs, after=after, nominal=nominal, t_axis=(float(lo), float(hi)),
         modes=[(rel(ts), m) for ts, m in v["modes"]],
         mstk=[(rel(ts), c, e, tau, err) for ts, c, e, tau, err in v["mstk"]],
         msgs=[(rel(ts), s) for ts, s in v["msgs"]],
@@ -378,6 +397,9 @@ def analyse(missions, logs, victim: int = VICTIM, injected_boot_s: float | None 
         gps_minus_boot_s=[x["gps_minus_boot_s"] for x in tr],
         # each vehicle's switch to AUTO (the start) on the common axis, s after the first one's
         auto_s=_auto_spread([next((ts + x["gps_minus_boot_s"] for ts, m in x["modes"] if m == "AUTO"), None)
+                             for x in tr]),
+        # the start gate's take-off (its script's start event) on the common axis, s after the first one's
+        gate_s=_auto_spread([next((ts + x["gps_minus_boot_s"] for ts, _c, e, *_ in x["mstk"] if e == "start"), None)
                              for x in tr]),
     )
 
@@ -396,6 +418,9 @@ def summary(name: str, flight: Flight, res: dict, missions) -> str:
     for (i, j), (d, _t) in sorted(res["pairs"].items()):
         a = res["after"].get((i, j))
         lines.append(f"    {names[i]}/{names[j]}: {d:.3f} m; after: " + ("-" if a is None else f"{a[0]:.3f} m at +{a[1]:.1f} s"))
+    lines.append("  the nominal flight (take-off to the end of cell 0, the victim's pairs to the injection): "
+                 + ", ".join(f"{names[i]}/{names[j]} {d:.3f} m at {t:.1f} s after AUTO"
+                             for (i, j), (d, t) in sorted(res["nominal"].items())))
     lines.append(f"  {names[VICTIM]} modes (s after the injection): "
                  + ", ".join(f"{m} {t:+.1f}" for t, m in res["modes"] if t > -60))
     lines.append("  its time-keeping: " + ", ".join(f"{e} cell {c} {t:+.1f} s (tau {tau:.1f}, err {err:+.2f} m)"
@@ -405,8 +430,11 @@ def summary(name: str, flight: Flight, res: dict, missions) -> str:
                  f"min {res['victim_height'][0]:.1f} / max {res['victim_height'][1]:.1f} m, "
                  f"flying at the end {res['victim_flying_at_end']}")
     lines.append(f"  switch to AUTO on the common axis (s after the first): {res['auto_s']}, MISSION_START "
-                 f"acknowledged within {flight.start_spread_s * 1e3:.0f} ms host")
+                 f"acknowledged within {flight.start_spread_s * 1e3:.0f} ms host; the start gate's take-off "
+                 f"(s after the first): {res['gate_s']}")
     lines.append(f"  the others' modes: {res['others_modes']}, time-keeping {res['others_mstk']}")
+    scripts = [f"{v}: {s}" for v, s in flight.texts if s.startswith(("mavstealth", "Lua", "Scripting"))]
+    lines.append("  the scripts' messages (live): " + "; ".join(scripts[:12]))
     return "\n".join(lines)
 
 

@@ -35,6 +35,8 @@ sys.path.insert(0, str(BENCH))
 SPEEDUP = 10.0
 MIN_SEPARATION_M = 3.0
 FIRST_INSTANCE = 40  # search free instances from here (the other SITL files start lower)
+NOMINAL_EVENTS = ["epoch", "start", "take-over", "entry", "exit"]  # the time-keeping's events through cell 0
+GATE_SPREAD_S = 0.02  # the start gate's take-offs on the GPS axis: the script's 1 ms rate plus the log's
 
 
 @pytest.fixture(scope="module")
@@ -61,10 +63,20 @@ def _separated(res):
     assert not short, f"pairs under {MIN_SEPARATION_M} m after the injection (m, s after it): {short}"
 
 
+def _nominal_separated(res):
+    """The nominal flight, before any fault: every pair >= 3.0 m on the truth from the take-off to
+    the end of cell 0's held segment (the victim's pairs to the injection), and the fleet took off
+    at one GPS instant (the start gate)."""
+    assert len(res["nominal"]) == 3, res["nominal"]
+    short = {k: v for k, v in res["nominal"].items() if v[0] < MIN_SEPARATION_M}
+    assert not short, f"pairs under {MIN_SEPARATION_M} m in the nominal flight (m, s after AUTO): {short}"
+    assert res["gate_s"] is not None and max(res["gate_s"]) <= GATE_SPREAD_S, res["gate_s"]
+
+
 def _others_flew_on(res):
     for modes, events in zip(res["others_modes"], res["others_mstk"]):
         assert set(modes) <= {"GUIDED", "AUTO"}, modes
-        assert events[:4] == ["epoch", "take-over", "entry", "exit"], events
+        assert events[:5] == NOMINAL_EVENTS, events
 
 
 def _events(res, name):
@@ -73,6 +85,7 @@ def _events(res, name):
 
 def test_gps_loss_escapes_and_holds_its_height(planned, tmp_path):
     res, plan = _fly(planned, "gps", tmp_path, 25.0)
+    _nominal_separated(res)
     _separated(res)
     _others_flew_on(res)
     escape = _events(res, "escape")
@@ -86,6 +99,7 @@ def test_gps_loss_escapes_and_holds_its_height(planned, tmp_path):
 
 def test_low_battery_warns_then_lands(planned, tmp_path):
     res, plan = _fly(planned, "battery", tmp_path, 28.0)
+    _nominal_separated(res)
     _separated(res)
     _others_flew_on(res)
     texts = [(t, s) for t, s in res["msgs"] if t > 0]
@@ -100,15 +114,17 @@ def test_low_battery_warns_then_lands(planned, tmp_path):
 
 def test_link_loss_flies_on(planned, tmp_path):
     res, plan = _fly(planned, "link", tmp_path, 25.0)
+    _nominal_separated(res)
     _separated(res)
     _others_flew_on(res)
     victim_modes = [m for t, m in res["modes"] if t > 0]
     assert set(victim_modes) <= {"GUIDED", "AUTO"}, res["modes"]  # no RTL, no Land
-    assert [e for _t, _c, e, *_ in res["mstk"]][:4] == ["epoch", "take-over", "entry", "exit"], res["mstk"]
+    assert [e for _t, _c, e, *_ in res["mstk"]][:5] == NOMINAL_EVENTS, res["mstk"]
 
 
 def test_held_back_past_its_bound_escapes(planned, tmp_path):
     res, plan = _fly(planned, "held-back", tmp_path, 30.0)
+    _nominal_separated(res)
     _separated(res)
     _others_flew_on(res)
     escape = _events(res, "escape")

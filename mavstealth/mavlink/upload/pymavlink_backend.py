@@ -51,7 +51,7 @@ from mavstealth.mavlink.upload.types import (Backend, ParamCheck, Phase, Progres
                                              UploadReport, VehicleResult)
 from mavstealth.missions.autopilot_params import READ_PARAMS, SAFETY_READ_PARAMS, check_limits, check_safety, mission_limits
 from mavstealth.missions.endurance import vehicle_usable_s
-from mavstealth.missions.timekeeping import gps_time_from_unix_ms, start_wait_ms
+from mavstealth.missions.timekeeping import gps_time_from_unix_ms, start_aim_wait_ms
 from mavstealth.mavlink.verify import VerifyMode, compare, compare_fence
 from mavstealth.model.mission_item import MissionType
 
@@ -514,7 +514,9 @@ START_GUARD_MS = 300  # host clock vs GPS time + start spread + the scripts' lat
 
 def _clear_of_gps_boundary(epoch, clock_unix_ms=None):
     """With a GPS epoch: the barrier action that delays MISSION_START (< one period) until this
-    host's clock, read as GPS time, keeps every vehicle's AUTO + lead clear of a boundary.
+    host's clock, read as GPS time, puts every vehicle's AUTO + lead in the middle quarter of the
+    period (:func:`~mavstealth.missions.timekeeping.start_aim_wait_ms`): clear of a boundary by
+    3/8 of it, where the time-keeping's start gate expects it (it refuses outside the middle half).
 
     ``clock_unix_ms``: the fleet's GPS clock instead of the host's (a SITL fleet's runs at its
     speed-up), re-read in steps of at most 20 ms wall until the boundary is clear."""
@@ -523,14 +525,14 @@ def _clear_of_gps_boundary(epoch, clock_unix_ms=None):
     if clock_unix_ms is None:
         def wait() -> None:
             _week, ms = gps_time_from_unix_ms(time.time_ns() // 1_000_000)
-            time.sleep(start_wait_ms(ms, START_GUARD_MS, epoch) * 1e-3)
+            time.sleep(start_aim_wait_ms(ms, epoch) * 1e-3)
         return wait
 
     def wait_fleet() -> None:
         deadline = time.monotonic() + epoch.period_s  # one period of GPS time at x1, less when faster
         while time.monotonic() < deadline:
             _week, ms = gps_time_from_unix_ms(int(clock_unix_ms()))
-            left_ms = start_wait_ms(ms, START_GUARD_MS, epoch)
+            left_ms = start_aim_wait_ms(ms, epoch)
             if left_ms == 0:
                 return
             time.sleep(min(left_ms * 1e-3, 0.02))
