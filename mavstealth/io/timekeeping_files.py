@@ -125,6 +125,10 @@ local MODE_AUTO, MODE_GUIDED = 3, 4
 local RATE_MS = {rate_ms}
 local BLEND_MIN_S, ACCEL_MAX = {blend_min_s}, {accel_max}
 local ENTRY_MARGIN_S = {entry_margin_s}
+-- the fleet's blend (0: off): one window on the shared clock for every UAV, from FLEET_BLEND_S +
+-- ENTRY_MARGIN_S before the entry to ENTRY_MARGIN_S before it; each UAV's blend is the member of
+-- that window's quintic family that matches its own state at its take-over (see timekeeping_files.py)
+local FLEET_BLEND_S, FLEET_R_MIN, FLEET_R_MAX = {fleet_blend_s}, -0.3, 0.5
 local GPS_GAIN, GPS_MIN_SPEED = {gps_gain}, {gps_min_speed}
 local HIST_N = 64
 -- the epoch: 0 the switch to AUTO; 1 GPS time, the next whole EPOCH_N_MS boundary at least
@@ -333,8 +337,31 @@ local function take_over(t)
     bl = to_entry
   end
   blend_s = bl
+  local tau_take = tau0
+  if FLEET_BLEND_S > 0.0 then
+    -- the fleet's window: e(tau) = f0 h0(r) + f1 h1(r), r = (tau - tf) / FLEET_BLEND_S, with f0, f1
+    -- solving e(tau0) = e0, e'(tau0) = e1 (every UAV's relative error then decays on one clock)
+    local tf = -ENTRY_MARGIN_S - FLEET_BLEND_S
+    local r = (tau0 - tf) / FLEET_BLEND_S
+    if r > FLEET_R_MIN and r < FLEET_R_MAX then
+      local b = FLEET_BLEND_S
+      local r2, r3 = r * r, r * r * r
+      local h0 = 1.0 - 10.0 * r3 + 15.0 * r3 * r - 6.0 * r3 * r2
+      local h1 = b * (r - 6.0 * r3 + 8.0 * r3 * r - 3.0 * r3 * r2)
+      local g0 = (-30.0 * r2 + 60.0 * r3 - 30.0 * r3 * r) / b
+      local g1 = 1.0 - 18.0 * r2 + 32.0 * r3 - 15.0 * r3 * r
+      local det = h0 * g1 - h1 * g0
+      if det > 0.1 then
+        local f0 = (e0:scale(g1) - e1:scale(h1)):scale(1.0 / det)
+        local f1 = (e1:scale(h0) - e0:scale(g0)):scale(1.0 / det)
+        if peak_accel(f0:dot(d_unit), f1:dot(d_unit), b) <= 1.25 * ACCEL_MAX then
+          tau0, e0, e1, blend_s = tf, f0, f1, b
+        end
+      end
+    end
+  end
   if not vehicle:set_mode(MODE_GUIDED) then return false end
-  log(t[1], 1, tau0, ea, bl)
+  log(t[1], 1, tau_take, ea, blend_s)
   return true
 end
 
@@ -554,7 +581,7 @@ return update, 1
 def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: float = 4.0,
                accel_max_m_s2: float = 1.5, gps_gain: float = 0.3, gps_min_speed_m_s: float = 3.0,
                entry_margin_s: float = 1.0, gps_epoch: GpsEpoch | None = None, escape=None,
-               start_gate: bool | None = None) -> str:
+               start_gate: bool | None = None, fleet_blend_s: float | None = None) -> str:
     """The Lua script (text) that keeps ``table``'s UAV on its schedule.
 
     Parameters
@@ -588,8 +615,18 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
         before the epoch) whatever the spread of MISSION_START's arrival. Without a GPS fix the
         script starts at once on the AUTO epoch. ``False``: the AUTO switch is the start and the
         epoch stands for ``GpsEpoch.schedule_ms`` (the expected lead).
+    fleet_blend_s : float, optional
+        The fleet's blend window (s, ending ``entry_margin_s`` before the entry; 0: off): every
+        UAV whose take-over falls in its first half (from 0.3 of it before) blends on that one
+        window of the shared clock, with the quintic that matches its own state at its take-over,
+        so that the fleet's relative errors decay together instead of each from its own instant;
+        outside it, or past the acceleration limit, the UAV's own blend. Default: 19 s with the
+        start gate (the flyable scenario's take-overs on SITL, 18.8-19.9 s before the entry), else off.
     """
     gate = gps_epoch is not None if start_gate is None else bool(start_gate)
+    fleet_s = (19.0 if gate else 0.0) if fleet_blend_s is None else float(fleet_blend_s)
+    if not (math.isfinite(fleet_s) and 0.0 <= fleet_s <= 600.0):
+        raise ValueError(f"fleet_blend_s {fleet_blend_s!r}: must be 0 (off) or a blend time in (0, 600] s")
     if gate and gps_epoch is None:
         raise ValueError("start_gate needs gps_epoch (it waits for the GPS epoch)")
     if not 0.0 <= gps_gain <= 1.0:
@@ -615,4 +652,4 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
                             epoch_n_ms=1000 * (gps_epoch.period_s if gps_epoch else 1),
                             epoch_m_ms=1000 * (gps_epoch.lead_s if gps_epoch else 0),
                             epoch_t_ms=(0 if gate else gps_epoch.schedule_ms) if gps_epoch else 0,
-                            start_gate=int(gate))
+                            start_gate=int(gate), fleet_blend_s=f"{fleet_s:g}")

@@ -63,9 +63,11 @@ VICTIM = 1  # uav-02: between uav-01 and uav-03 along the track, 3.1 m above uav
 FLYING_ABOVE_PAD_M = 1.0
 TRUTH_HZ = 50.0
 # the GPS epoch's period: the start gate takes every vehicle off at the epoch, and refuses one whose
-# AUTO + lead fell outside the middle half of the period (skewed by more than a quarter of it, 2.5 s;
-# the shared clock let the start split by 1.8-2.9 s at load 11-14, which a 2 s period aliases)
-EPOCH_PERIOD_S = 10
+# AUTO + lead fell outside the middle half of the period (skewed by more than a quarter of it, 1.5 s;
+# the shared clock let the start split by 1.8-2.9 s at load 11-14, which a 2 s period aliases). The
+# gate waits lead + period / 2 = 4 s armed on the pad: with the start gate's 2.5 s that stays under
+# ArduCopter's DISARM_DELAY 10 s (a 10 s period, 6 s of waiting, had all three disarm on the pad)
+EPOCH_PERIOD_S = 6
 ALIGN_TOLERANCE_S = 0.05  # simulated seconds between instances before the start (20 ms timed out at load 9)
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
                 17: "BRAKE", 21: "SMART_RTL"}
@@ -167,6 +169,27 @@ class Flight:
     start_spread_s: float = 0.0  # the upload's MISSION_START acknowledgements, host seconds
 
 
+def aligned_clock(clock):
+    """The fleet's GPS clock for the upload's start hold, which reads it right before
+    MISSION_START: its first reading waits (up to 15 s wall) until the instances are aligned again
+    (the upload's seconds of CPU let them drift 1.8-1.9 s apart at load 11 after a 50 ms
+    alignment); if they are not, the start goes ahead and the scripts' start gate takes the fleet
+    off together, or refuses a vehicle whose start is skewed by more than a quarter period."""
+    from sim.sitl.harness import SitlError
+
+    first = [True]
+
+    def read() -> int:
+        if first[0]:
+            first[0] = False
+            try:
+                clock.wait_aligned(ALIGN_TOLERANCE_S, timeout_s=15.0, rounds=1)
+            except SitlError as exc:
+                print(f"fly: starting unaligned: {exc}", file=sys.stderr)
+        return clock.gps_unix_ms()
+    return read
+
+
 def fly(missions, abort_plan, fault: Fault, workdir: Path, speedup: float = 10.0, watch_s: float = 30.0,
         first_instance: int = 40, timeout_s: float = 150.0) -> Flight:
     """Boot, align the clocks, upload and start; inject ``fault`` on the victim; stop ``watch_s``
@@ -195,7 +218,7 @@ def fly(missions, abort_plan, fault: Fault, workdir: Path, speedup: float = 10.0
         phases["clock"] = time.monotonic() - t_wall - phases["boot"]
         t = time.monotonic()
         report = upload_fleet(missions, fleet_map, UploadOptions(start=True, start_epoch=epoch,
-                                                                 start_clock_unix_ms=clock.gps_unix_ms))
+                                                                 start_clock_unix_ms=aligned_clock(clock)))
         phases["upload+start"] = time.monotonic() - t
         flight.start_spread_s = report.start_spread_s
         if not report.ok:

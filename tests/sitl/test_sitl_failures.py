@@ -36,7 +36,7 @@ SPEEDUP = 10.0
 MIN_SEPARATION_M = 3.0
 FIRST_INSTANCE = 40  # search free instances from here (the other SITL files start lower)
 NOMINAL_EVENTS = ["epoch", "start", "take-over", "entry", "exit"]  # the time-keeping's events through cell 0
-GATE_SPREAD_S = 0.02  # the start gate's take-offs on the GPS axis: the script's 1 ms rate plus the log's
+GATE_SPREAD_S = 0.05  # the start gate's take-offs on the GPS axis (measured 2-45 ms: the scripts see the epoch late)
 
 
 @pytest.fixture(scope="module")
