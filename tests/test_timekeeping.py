@@ -238,7 +238,8 @@ def test_start_gate_is_on_with_the_gps_epoch_and_its_epoch_is_schedule_time_zero
     assert "local START_GATE = 1" in gated and "local START_GATE = 0" in lua_script(table)
     assert "local START_GATE = 0" in lua_script(table, gps_epoch=GpsEpoch(), start_gate=False)
     for needle in ("vehicle:set_mode(MODE_GUIDED)", "vehicle:set_mode(MODE_AUTO)", "arming:disarm()",
-                   "start_phase_ms = (now_ms + EPOCH_M_MS) % EPOCH_N_MS"):
+                   "start_phase_ms = (now_ms + EPOCH_M_MS) % EPOCH_N_MS",
+                   "rc:get_channel(THR_CH):set_override(THR_MID)"):
         assert needle in gated, needle
     with pytest.raises(ValueError, match="start_gate needs gps_epoch"):
         lua_script(table, start_gate=True)

@@ -477,9 +477,11 @@ local function update()
     tick()
     if mode ~= MODE_GUIDED then  -- someone else's mode change: the gate is theirs
       gating = false
+      rc:get_channel(THR_CH):set_override(0)
       gcs:send_text(4, "mavstealth: start gate ended by a mode change")
     elseif since(0, 0) >= 0.0 then  -- the epoch: take off, the whole fleet at this GPS instant
       gating = false
+      rc:get_channel(THR_CH):set_override(0)
       if not vehicle:set_mode(MODE_AUTO) then
         gcs:send_text(2, "mavstealth: start gate: AUTO refused, the vehicle stays on the ground")
         return
@@ -487,6 +489,10 @@ local function update()
       log(-1, 6, since(0, 0), 0.0, 0.0)
       return update, 1
     else
+      -- the throttle stick off zero while waiting on the pad: ArduCopter's auto-disarm
+      -- (DISARM_DELAY, landed with the throttle at zero) would otherwise count the wait; GUIDED
+      -- does not fly the stick (an RC override, renewed: RC_OVERRIDE_TIME)
+      rc:get_channel(THR_CH):set_override(THR_MID)
       return update, 1
     end
   end

@@ -171,10 +171,13 @@ class Flight:
 
 def aligned_clock(clock):
     """The fleet's GPS clock for the upload's start hold, which reads it right before
-    MISSION_START: its first reading waits (up to 15 s wall) until the instances are aligned again
+    MISSION_START: its first reading waits (up to 0.3 s wall) until the instances are aligned again
     (the upload's seconds of CPU let them drift 1.8-1.9 s apart at load 11 after a 50 ms
     alignment); if they are not, the start goes ahead and the scripts' start gate takes the fleet
-    off together, or refuses a vehicle whose start is skewed by more than a quarter period."""
+    off together, or refuses a vehicle whose start is skewed by more than a quarter period. Not
+    longer: the fleet is armed on the pads by then, and a 15 s wait (7 s of vehicle time at x10)
+    plus the gate's 4.6 s had two vehicles disarm (DISARM_DELAY 10 s) before the gate held the
+    throttle."""
     from sim.sitl.harness import SitlError
 
     first = [True]
@@ -183,7 +186,7 @@ def aligned_clock(clock):
         if first[0]:
             first[0] = False
             try:
-                clock.wait_aligned(ALIGN_TOLERANCE_S, timeout_s=15.0, rounds=1)
+                clock.wait_aligned(ALIGN_TOLERANCE_S, timeout_s=0.3, rounds=1)
             except SitlError as exc:
                 print(f"fly: starting unaligned: {exc}", file=sys.stderr)
         return clock.gps_unix_ms()
