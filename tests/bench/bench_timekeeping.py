@@ -105,7 +105,10 @@ def timekeeping_scripts(missions, vehicles, cells, gps_gain: float = 0.3, gps_ep
     from mavstealth.io.timekeeping_files import SCRIPT_NAME, lua_script
     from mavstealth.missions.timekeeping import track_table
 
-    return {v.instance: {SCRIPT_NAME: lua_script(track_table(m, cells=cells), gps_gain=gps_gain, gps_epoch=gps_epoch)}
+    # start_gate=False: this bench measures the time-keeping from the AUTO switch (its analysis
+    # puts t = 0 there), not the gated start of bench_failures
+    return {v.instance: {SCRIPT_NAME: lua_script(track_table(m, cells=cells), gps_gain=gps_gain, gps_epoch=gps_epoch,
+                                                 start_gate=False)}
             for m, v in zip(missions, vehicles)}
 
 
