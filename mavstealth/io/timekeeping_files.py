@@ -26,6 +26,14 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   by ``lead_s`` >> the start spread plus the AUTO lateness and by the ground side sending
   ``MISSION_START`` clear of a boundary (:func:`~mavstealth.missions.timekeeping.start_wait_ms`).
   Without a 3D fix the script falls back to the AUTO epoch and says so (STATUSTEXT);
+- the start gate (with the GPS epoch, by default): the vehicle seen in AUTO on its pad switches
+  to GUIDED, holds the throttle channel off zero (ArduCopter's auto-disarm counts a landed wait
+  at zero throttle) and switches back to AUTO at the epoch E, schedule time 0: the fleet takes
+  off at one GPS instant whatever the spread of MISSION_START's arrival (``MSTK`` event 6). A
+  vehicle whose AUTO + lead falls outside the middle half of the period, where the ground side
+  aims it (:func:`~mavstealth.missions.timekeeping.start_aim_wait_ms`), refuses: its start is
+  skewed by more than a quarter period and it could take another epoch than the fleet; it
+  disarms on the pad (LAND if refused) and says so (``MSTK`` event 7);
 - when AUTO starts the settle leg of a held segment (current nav index = entry seq) it
   switches to GUIDED and sends, at 100 Hz, position and velocity targets
   (``vehicle:set_target_posvel_NED``) on the straight schedule from the entry waypoint to the
@@ -33,7 +41,12 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   ``Location:get_vector_from_origin_NEU_cm`` as AUTO does), plus a quintic blend from the
   vehicle's state at the take-over to the schedule (along-track error and its rate to zero,
   smooth in acceleration), ending ``entry_margin_s`` before the entry when its acceleration
-  stays within 1.25 ``accel_max_m_s2`` (else later, within ``accel_max_m_s2``);
+  stays within 1.25 ``accel_max_m_s2`` (else later, within ``accel_max_m_s2``); with the fleet's
+  blend (``fleet_blend_s``, by default with the start gate) a UAV taking over near the start of
+  one common window of the shared clock blends on that window instead, with the quintic of the
+  window's family that matches its own state at its take-over (so the fleet's relative errors
+  decay on one clock; blends each from its own take-over instant undershot the plan's gap of a
+  pair by 0.4 m on SITL, docs/sitl.md);
 - at the exit time it switches back to AUTO and sets the current item to the one after the
   exit; a mode change by anyone else ends the time-keeping;
 - every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
