@@ -1,6 +1,7 @@
-"""The time-keeping script's blends run in a real Lua interpreter (lupa) against stand-ins of the
-ArduPilot bindings it calls: the fleet's blend (one window on the shared clock) against each UAV's
-own (issue 19: the settle-leg close pass of the flyable scenario on SITL, docs/sitl.md).
+"""The time-keeping script's blends and start gate run in a real Lua interpreter (lupa) against
+stand-ins of the ArduPilot bindings it calls: the fleet's blend (one window on the shared clock)
+against each UAV's own (issue 19: the settle-leg close pass of the flyable scenario on SITL,
+docs/sitl.md), and the start gate (take-off at the GPS epoch; a skewed start refused).
 
 Two UAVs fly toward their held segments along north, 3.4 m apart in the plan; they reach the
 settle leg at 3.8 m/s, ahead of their schedules (10 m/s) by the take-overs measured on SITL
@@ -31,6 +32,7 @@ U32.__index = U32
 local function u32(v) return setmetatable({v = v % 4294967296}, U32) end
 U32.__sub = function(a, b) return u32((type(a) == "table" and a.v or a) - (type(b) == "table" and b.v or b)) end
 U32.__add = function(a, b) return u32((type(a) == "table" and a.v or a) + (type(b) == "table" and b.v or b)) end
+U32.__mul = function(a, b) return u32((type(a) == "table" and a.v or a) * (type(b) == "table" and b.v or b)) end
 function U32:toint() local v = self.v; if v >= 2147483648 then v = v - 4294967296 end; return math.floor(v) end
 NOW_US = 0
 function micros() return u32(NOW_US) end
@@ -72,8 +74,16 @@ ahrs = {get_relative_position_NED_origin = function() return POS end, get_veloci
 param = {get = function() return nil end}
 logger = {write = function() end}
 gcs = {send_named_float = function() end, send_text = function() end}
-gps = {primary_sensor = function() return 0 end, status = function() return 3 end}
-arming = {disarm = function() return true end}
+-- GPS time of week (ms) = TOW0 + millis(); a fix every 200 ms
+TOW0 = 0
+gps = {primary_sensor = function() return 0 end, status = function() return 3 end,
+       time_week = function() return 2449 end,
+       last_message_time_ms = function() return u32((NOW_US // 1000) // 200 * 200) end,
+       time_week_ms = function() return u32(TOW0 + (NOW_US // 1000) // 200 * 200) end}
+DISARMED = false
+arming = {disarm = function() DISARMED = true; return true end}
+OVERRIDE = nil
+rc = {get_channel = function(_, ch) return {set_override = function(_, v) OVERRIDE = {ch, v} end} end}
 """
 
 
@@ -142,3 +152,57 @@ def test_fleet_blend_closes_the_gap_monotonically_onto_the_plan():
     assert abs(gap[-1] - 3.4) < 0.05
     steps = [b - a for a, b in zip(gap, gap[1:])]
     assert max(steps) <= 1e-9, max(steps)  # it only closes, from the take-overs on
+
+
+def _gate(phase_ms: int, period_s: int = 6):
+    """One UAV seen in AUTO when its AUTO + lead is at ``phase_ms`` of the epoch period: its mode,
+    throttle override and disarm at each ms from then to 1 ms past its epoch; None where the
+    script has ended."""
+    from mavstealth.missions.timekeeping import GpsEpoch
+
+    epoch = GpsEpoch(period_s=period_s, lead_s=1)
+    rt = lupa.LuaRuntime()
+    rt.execute(f"ENTRY_SEQ, EXIT_SEQ = {ENTRY_SEQ}, {EXIT_SEQ}")
+    rt.execute(BINDINGS)
+    g = rt.globals()
+    g.set_track(0.0, 0.0, SPEED_M_S * DUR_S)
+    n = 1000 * period_s
+    start_ms = 10_000  # millis() at the AUTO switch, on a fix (the script reads GPS time from it)
+    g.TOW0 = 123 * n + phase_ms - 1000 - start_ms  # so that (tow + lead) % n == phase_ms at the switch
+    g.NOW_US = 1000 * start_ms
+    script = lua_script(_table(), gps_gain=0.0, gps_epoch=epoch)
+    update = rt.execute(script.replace("return update, 1\n", "return update\n"))
+    states = []
+    wait_ms = 1000 + (n - phase_ms)  # lead, then to the boundary
+    for k in range(wait_ms + 2):
+        g.NOW_US = 1000 * (start_ms + k)
+        if update is None:
+            states.append(None)
+            continue
+        update = update()
+        ov = g.OVERRIDE
+        states.append((g.MODE, None if ov is None else ov[2], g.DISARMED))
+    return states, wait_ms
+
+
+def test_start_gate_takes_off_at_the_epoch():
+    states, wait_ms = _gate(3000)  # the ground's aim: the middle of the 6 s period
+    assert states[0] == (4, None, False)  # GUIDED at once
+    # from the next call the throttle off zero (mid-stick of RC3 1000..2000) while it waits
+    assert all(st == (4, 1500, False) for st in states[1:wait_ms]), states[wait_ms - 1]
+    # at the epoch (the first update at or after it): AUTO, the throttle back to the radio
+    assert states[wait_ms] == (3, 0, False), states[wait_ms - 2:wait_ms + 2]
+
+
+@pytest.mark.parametrize("phase_ms", [1499, 4501, 200, 5900])
+def test_start_gate_refuses_a_skewed_start(phase_ms):
+    states, _ = _gate(phase_ms)  # outside the middle half (1500..4500 ms of 6000)
+    assert states[0] == (3, None, True)  # disarmed on the pad, never sent to GUIDED
+    assert all(st is None for st in states[1:])  # and the script has ended
+
+
+@pytest.mark.parametrize("phase_ms", [1500, 4500])
+def test_start_gate_accepts_the_edges_of_the_middle_half(phase_ms):
+    states, wait_ms = _gate(phase_ms)
+    assert states[0][0] == 4 and not states[0][2]
+    assert states[wait_ms][0] == 3
