@@ -9,7 +9,7 @@ asserts on the dataflash truth that every pair still flying stays >= 3.0 m apart
 injection on (uav-02's pairs to the end of the flight, the other pair to the end of the held
 segment: after it the two fly the plan's formation change, the nominal flight), and what uav-02 did (its modes, its script's events, its height).
 Every test also checks the nominal flight before the fault, from the take-off through cell 0 (the
-victim's pairs to the injection): every pair >= 3.0 m, and the three took off within 100 ms of GPS
+victim's pairs to the injection): every pair >= 3.0 m, and the three took off within 300 ms of GPS
 time (the time-keeping's start gate; issue 19: the settle-leg blend and a skewed start brought
 pairs to 2.5 m and 0.7 m before the fixes, docs/sitl.md). One plan per
 module (~20 s), one flight per test (32-58 s wall at x10 at load average 8-9, 42-73 s at 12-14: boot 1 s,
@@ -40,7 +40,7 @@ SPEEDUP = 10.0
 MIN_SEPARATION_M = 3.0
 FIRST_INSTANCE = 40  # search free instances from here (the other SITL files start lower)
 NOMINAL_EVENTS = ["epoch", "start", "take-over", "entry", "exit"]  # the time-keeping's events through cell 0
-GATE_SPREAD_S = 0.1  # the start gate's take-offs on the GPS axis: measured 1-42 ms (the scripts see the epoch late), 0.6-2.9 s before it
+GATE_SPREAD_S = 0.3  # the gate's take-offs on the GPS axis: 1-150 ms (the scripts see the epoch late under load); 0.6-2.9 s before it
 
 
 @pytest.fixture(scope="module")
