@@ -68,7 +68,10 @@ TRUTH_HZ = 50.0
 # gate waits lead + period / 2 = 4 s armed on the pad: with the start gate's 2.5 s that stays under
 # ArduCopter's DISARM_DELAY 10 s (a 10 s period, 6 s of waiting, had all three disarm on the pad)
 EPOCH_PERIOD_S = 6
-ALIGN_TOLERANCE_S = 0.05  # simulated seconds between instances before the start (20 ms timed out at load 9)
+# simulated seconds between instances before the start (20 ms timed out at load 9; 50 ms took 5-55 s
+# of wall at load 6-11): the start gate takes the fleet off at one GPS instant from a start spread
+# up to a quarter of the epoch period (1.5 s), so the alignment only keeps the start well inside it
+ALIGN_TOLERANCE_S = 0.3
 COPTER_MODES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
                 17: "BRAKE", 21: "SMART_RTL"}
 MSTK_EVENTS = {0: "epoch", 1: "take-over", 2: "entry", 3: "exit", 4: "ended", 5: "escape", 6: "start"}

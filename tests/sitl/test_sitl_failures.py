@@ -13,7 +13,7 @@ victim's pairs to the injection): every pair >= 3.0 m, and the three took off wi
 time (the time-keeping's start gate; issue 19: the settle-leg blend and a skewed start brought
 pairs to 2.5 m and 0.7 m before the fixes, docs/sitl.md). One plan per
 module (~20 s), one flight per test (32-58 s wall at x10 at load average 8-9, 42-73 s at 12-14: boot 1 s,
-the shared clock's alignment 6-49 s, upload 3-4 s, ~130 s of vehicle time to the fault and 25-30 s
+the shared clock's alignment 6-49 s (3-4 s since it aligns to 0.3 s: the start gate; the module 111 s), upload 3-4 s, ~130 s of vehicle time to the fault and 25-30 s
 after it, 15-21 s; the module 212-240 s). Skipped unless ``$MAVSTEALTH_ARDUCOPTER_SITL`` names
 the binary; every instance is stopped by its PID.
 """

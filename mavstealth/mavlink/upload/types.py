@@ -101,9 +101,10 @@ class UploadOptions:
     start_epoch : GpsEpoch, optional
         With ``start`` (pymavlink backend): the vehicles' time-keeping scripts take their epoch
         from GPS time by this rule; ``MISSION_START`` then waits (< one period) until this host's
-        clock, as GPS time, puts every vehicle's ``AUTO + lead_s`` clear of a boundary
-        (:func:`~mavstealth.missions.timekeeping.start_wait_ms`, guard ``START_GUARD_MS``; the host
-        clock must be NTP-synchronized). Vehicles without the script ignore it.
+        clock, as GPS time, puts every vehicle's ``AUTO + lead_s`` in the middle quarter of the
+        period (:func:`~mavstealth.missions.timekeeping.start_aim_wait_ms`; the host clock must be
+        NTP-synchronized), where the scripts' start gate expects it: a script seeing it outside
+        the middle half refuses the start (disarms). Vehicles without the script ignore it.
     start_guard_s : float
         With ``start``: MISSION_START waits until every vehicle has been armed for its arming
         delay plus this long, on its own clock (:mod:`~mavstealth.mavlink.upload.start_gate`).
