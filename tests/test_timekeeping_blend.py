@@ -66,7 +66,9 @@ end
 mission = {get_item = function(_, seq) return ITEMS[seq] end,
            get_current_nav_index = function() return NAV end, set_current_cmd = function() end}
 MODE, NAV = 3, 1
-vehicle = {get_mode = function() return MODE end, set_mode = function(_, m) MODE = m; return true end,
+-- a mode set by the script has ArduCopter's reason SCRIPTING (ModeReason 20)
+vehicle = {get_mode = function() return MODE end, set_mode = function(_, m) MODE = m; REASON = 20; return true end,
+           get_control_mode_reason = function() return REASON end,
            set_target_posvel_NED = function(_, p, v) TARGET = {p:x(), p:y(), v:x()} end}
 POS, VEL = mk(0, 0, -60), mk(0, 0, 0)
 ahrs = {get_relative_position_NED_origin = function() return POS end, get_velocity_NED = function() return VEL end,
