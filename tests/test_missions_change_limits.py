@@ -58,7 +58,7 @@ def test_missions_fit_the_item_budget_by_fewer_change_steps(monkeypatch):
     tried = []
 
     def fake_build(plan, scenario, opts):
-        tried.append(opts.change_steps)
+        tried.append(opts.change_steps if not opts.merge_speeds else (opts.change_steps, "merged"))
         items = 300 + 25 * opts.change_steps if opts.change_path is build.ChangePath.BALANCED else 300
         return replace(REPORT, item_counts=(items, items), change_steps=opts.change_steps)
 
@@ -70,11 +70,12 @@ def test_missions_fit_the_item_budget_by_fewer_change_steps(monkeypatch):
     tried.clear()
     with pytest.raises(MissionError, match="more than max_items = 200"):
         build.build_missions(None, None, max_items=200)
-    assert tried == [16, 12, 9, 6, 4, 3, 2, 1]
+    steps = [16, 12, 9, 6, 4, 3, 2, 1]  # every step count, then again with the speed commands merged
+    assert tried == steps + [(k, "merged") for k in steps]
     tried.clear()
     with pytest.raises(MissionError, match="more than max_items = 200"):
         build.build_missions(None, None, max_items=200, change_path="linear")
-    assert tried == [16]
+    assert tried == [16, (16, "merged")]
 
 
 def _report():

@@ -310,7 +310,7 @@ def test_a_planner_frame_rotated_by_one_degree_fails_the_achieved_stealth(monkey
 
     sc = parse_scenario_toml(_NULL_TOML, source="rotated-frame")
     f = _null_formation(rotation_deg)
-    monkeypatch.setattr(F, "formations", lambda n, seed=0, **kw: [f, f])
+    monkeypatch.setattr(F, "formations", lambda n, seed=0, *args, **kw: [f, f])
     missions, plan = F.build(n=4)
     plan = dataclasses.replace(plan, cells=tuple(dataclasses.replace(c, pd_stealth=0.1, pd_stealth_expected=0.1)
                                                  for c in plan.cells))
