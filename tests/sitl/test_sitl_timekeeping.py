@@ -82,8 +82,11 @@ def test_two_vehicles_take_their_epoch_from_gps_time(missions, tmp_path):
     from mavstealth.missions.timekeeping import GpsEpoch, gps_epoch
 
     rule = GpsEpoch()
+    # the fleet clock (as the README's SITL flow): the ground aims MISSION_START at the middle of
+    # the epoch period on the fleet's GPS time; on the host's clock at x10 that wait is up to 20 s
+    # of vehicle time, past ArduCopter's 10 s auto-disarm on the pad
     vehicles, logs, wall, current, done_seq, _spread, texts = bench.fly(missions, tmp_path, SPEEDUP, 1, True, 240.0,
-                                                                        gps_epoch=rule)
+                                                                        gps_epoch=rule, shared_clock=True)
     assert min(current) >= done_seq, (current, done_seq, texts)
     rows, tracks = bench.analyse(missions, vehicles, logs, 1, True, "epoch")
     for tr in tracks:
