@@ -125,3 +125,38 @@ def test_clear_in_flight_holds():
         assert not b.landed and b.alt_rel_m > 5
         assert _distance_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg) < 0.5
         assert vehicle.missions.mission == ()
+
+
+def test_a_command_acts_at_the_sim_time_it_arrived():
+    """A datagram acts at the sim time it arrived, within half a flight step: the flights are
+    advanced to its arrival before it is handled. Five vehicles armed in mission mode (PX4: the
+    arm starts the mission) one by one at random moments of the server's idle wait (at x1: up to
+    ``wake_s`` = 50 ms of wall between two advances); each one's reference starts no earlier
+    than the sim time of the moment the arm was sent (before: at the last advance, up to 50 ms
+    early, so the vehicles of one MISSION_START burst handled either side of an advance flew
+    their whole missions that much apart: 1.5 m at 15 m/s and x2)."""
+    import random
+
+    n, step_s = 5, 0.02
+    server = build_server(FleetOptions(count=n, sysid_base=50, autopilot=Autopilot.PX4, time_factor=1.0,
+                                       home=HOME, telemetry_hz=1.0), ports=[0] * n)
+    items = flight_mission(Autopilot.PX4, legs=1)
+    rng = random.Random(7)
+    with server:
+        clients = [Client(port) for port in server.ports]
+        for k, c in enumerate(clients):
+            c.wait_heartbeat(50 + k)
+            assert c.upload(50 + k, items).type == 0
+            assert c.command(50 + k, 300).result == 0  # MISSION_START disarmed: mission mode only
+        start_s = min(time.monotonic() - server.wall_time_s for _ in range(300) if not time.sleep(0.001))
+        exe = server.flight.sim.executor
+        late_s = []
+        for k, c in enumerate(clients):
+            time.sleep(rng.uniform(0.2, 0.4))  # a random phase of the server's idle wait
+            sent_sim_s = time.monotonic() - start_s  # x1; start_s is at or after the loop's start
+            assert c.command(50 + k, 400, 1).result == 0
+            late_s.append(float(exe._tl[k].t0[0]) - sent_sim_s)  # the started reference's first time
+        for c in clients:
+            c.close()
+    assert min(late_s) >= -0.5 * step_s - 1e-3, [f"{1e3 * x:+.1f} ms" for x in late_s]
+    assert max(late_s) < 0.5, late_s  # handled, not lost (an upper bound loose enough for a loaded host)

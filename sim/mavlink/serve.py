@@ -175,20 +175,34 @@ class SimServer:
                 if now_s >= next_due[id(vehicle)]:
                     next_due[id(vehicle)] = vehicle.tick(now_s)
                 wake_s = min(wake_s, next_due[id(vehicle)])
-            debt_s += now_s - last_s
-            last_s = now_s
-            steps = min(int(debt_s / wall_per_step_s), timing.max_steps_per_tick)
-            if steps:
-                debt_s -= steps * wall_per_step_s
-                debt_s = min(debt_s, wall_per_step_s * timing.max_steps_per_tick)
-                self._step_flights(steps)
+            debt_s, last_s = self._catch_up(debt_s, last_s, now_s, wall_per_step_s)
             if self.flight is not None:
                 wake_s = min(wake_s, now_s + max(timing.wake_s, wall_per_step_s - debt_s))
-            for key, _ in sel.select(max(0.0, wake_s - time.monotonic())):
+            ready = sel.select(max(0.0, wake_s - time.monotonic()))
+            if ready:  # the flights to now first: a datagram acts at the sim time it arrived (within a step)
+                debt_s, last_s = self._catch_up(debt_s, last_s, time.monotonic(), wall_per_step_s)
+            for key, _ in ready:
                 if key.data is None:
                     return
                 if key.data.on_readable(time.monotonic()):
                     next_due[id(key.data)] = 0.0  # re-plan its deadlines (an upload may have started)
+
+    def _catch_up(self, debt_s: float, last_s: float, now_s: float, wall_per_step_s: float) -> tuple[float, float]:
+        """The flights advanced by the wall time since ``last_s`` (plus the ``debt_s`` left over)
+        in whole steps, to the nearest one: the new (debt, last); the debt stays within half a
+        step either way. Run before the datagrams are handled, so a command acts at the sim time it
+        arrived, within half a step: otherwise a MISSION_START or GUIDED target that arrived
+        ``wake_s`` after the last advance would start that much early (``wake_s * time_factor``:
+        100 ms at x2, 1.5 m at 15 m/s), and the vehicles of one burst handled either side of an
+        advance would be set apart by it (for a whole flight, for a start)."""
+        timing = self.timing
+        debt_s += now_s - last_s
+        steps = min(int(math.floor(debt_s / wall_per_step_s + 0.5)), timing.max_steps_per_tick)
+        if steps:
+            debt_s -= steps * wall_per_step_s
+            debt_s = min(debt_s, wall_per_step_s * timing.max_steps_per_tick)
+            self._step_flights(steps)
+        return debt_s, now_s
 
     def _step_flights(self, steps: int) -> None:
         dt_s = steps * self.timing.step_s

@@ -154,7 +154,8 @@ def fly_and_abort(job: Path, moment: str, *, time_factor: float, hold: str, land
     t_cmd = first_command[0] if first_command else t[-1]
     out["command_mission_s"] = float(t_cmd - offset)
     if os.environ.get("BENCH_ABORT_DUMP"):
-        np.savez(f"{os.environ['BENCH_ABORT_DUMP']}-{moment.replace(':', '')}.npz", p=p, t=t)
+        np.savez(f"{os.environ['BENCH_ABORT_DUMP']}-{moment.replace(':', '')}.npz", p=p, t=t, t_cmd=t_cmd,
+                 offset=offset)
     keep = np.concatenate([[True], np.diff(t) > 0])  # one sample per sim step
     p, t = p[keep], t[keep]
     before = t < t_cmd  # still flying the missions: the command's first message not there yet
