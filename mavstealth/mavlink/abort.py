@@ -278,10 +278,12 @@ class BrakeStart:
     v_m_s: np.ndarray
 
 
-def brake_start(samples: dict, names) -> BrakeStart:
+def brake_start(samples: dict, names, boot_s: float | None = None) -> BrakeStart:
     """:class:`BrakeStart` from GLOBAL_POSITION_INT samples (name -> (receive time, message)): each
-    vehicle's position moved on by its velocity to the latest ``time_boot_ms`` of them all (one
-    clock for the fleet: the sim's, SITL's with ``--shared-clock``)."""
+    vehicle's position moved on by its velocity to ``boot_s`` of the vehicles' clock (default: the
+    latest ``time_boot_ms`` of them all; one clock for the fleet: the sim's, SITL's with
+    ``--shared-clock``): the vehicles fly on meanwhile, so the brake must start where they are
+    when its first targets reach them, not where they were sampled."""
     import pymap3d
 
     names = [n for n in names if n in samples]
@@ -293,18 +295,20 @@ def brake_start(samples: dict, names) -> BrakeStart:
     v = np.array([[m.vy, m.vx, -m.vz] for m in msgs], dtype=float) * 1e-2  # ENU from NED cm/s
     lat0, lon0 = float(lat.mean()), float(lon.mean())
     e, n, u = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, 0.0)
-    p = np.stack([e, n, u], axis=-1) + v * (boot.max() - boot)[:, None]
-    return BrakeStart(names, (lat0, lon0), float(boot.max()), p, v)
+    boot0 = float(boot.max()) if boot_s is None else max(float(boot_s), float(boot.max()))
+    p = np.stack([e, n, u], axis=-1) + v * (boot0 - boot)[:, None]
+    return BrakeStart(names, (lat0, lon0), boot0, p, v)
 
 
-def target_messages(start: BrakeStart, channels: dict, p, v, a) -> list:
-    """SET_POSITION_TARGET_GLOBAL_INT of every vehicle of ``start`` from local ENU (N, 3) targets."""
+def target_messages(start: BrakeStart, channels: dict, p, v, a, names=None) -> list:
+    """SET_POSITION_TARGET_GLOBAL_INT of every vehicle of ``start`` (or of ``names``, in that order)
+    from local ENU (N, 3) targets."""
     import pymap3d
     from pymavlink.dialects.v20 import all as mavlink
 
     lat, lon, h = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], *start.origin, 0.0)
     out = []
-    for k, name in enumerate(start.names):
+    for k, name in enumerate(start.names if names is None else names):
         ch = channels[name]
         out.append((name, mavlink.MAVLink_set_position_target_global_int_message(
             0, ch.ids.target_system, ch.ids.target_component, FRAME_GLOBAL_RELATIVE_ALT_INT, TARGET_IGNORE_YAW,
@@ -332,6 +336,9 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
     links, channel_list = _open_channels(fleet, names, results, gcs_sysid, gcs_compid, signing_key)
     channels = dict(channel_list)
     try:
+        t_wait = time.monotonic() + 1.0  # a clock history to measure the vehicles' rate from, first:
+        while time.monotonic() < t_wait and clock_span_s(channel_list) < CLOCK_SPAN_S:  # the positions
+            time.sleep(0.01)  # are then read just before the brake (carried a round trip, not the wait)
         samples = _fresh_positions(channel_list, timeout_s, retries)
         if not samples:  # nothing to brake together: every vehicle on its own
             for link in links.values():
@@ -342,27 +349,33 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
         for name, _ch in channel_list:
             if name not in samples:
                 results[name] = HoldResult(name, error="no GLOBAL_POSITION_INT: not braked")
-        t_wait = time.monotonic() + 1.0  # a clock history to measure the vehicles' rate from
-        while time.monotonic() < t_wait and clock_span_s(channel_list) < CLOCK_SPAN_S:
-            time.sleep(0.01)
         rate = clock_rate(channel_list)
-        start = brake_start(samples, [n for n, _ in channel_list])
-        brake = FormationBrake(start.p_m, start.v_m_s, accel_m_s2)
 
-        def vehicle_now_s() -> float:
+        def vehicle_now_s(default_s: float = 0.0) -> float:
             """The fleet's clock now: its latest stamps carried on at ``rate`` for at most
             ``CLOCK_CARRY_S`` of wall (a starved sim or link slows the vehicles' clock as well:
             the estimate waits rather than running ahead of them)."""
             now = time.monotonic()
             est = [ch.clock[-1][1] * 1e-3 + rate * min(now - ch.clock[-1][0], CLOCK_CARRY_S) for n, ch in channel_list
                    if n in samples and ch.clock]
-            return float(np.median(est)) if est else start.boot0_s
+            return float(np.median(est)) if est else default_s
+
+        # the brake starts now, where the vehicles are now (they flew on since sampled): a profile
+        # started at the samples would put the first target behind every vehicle by a t^2 / 2
+        # (metres after the clock wait) and saturate them all, each from its own first target
+        start = brake_start(samples, [n for n, _ in channel_list], vehicle_now_s())
+        brake = FormationBrake(start.p_m, start.v_m_s, accel_m_s2)
 
         def send_targets(profile, tau):
-            p, v, a = (x[0] for x in profile.state([tau]))
-            for name, msg in target_messages(start, channels, p, v, a):
+            """One burst: each vehicle's target for the moment it is sent (a burst takes
+            milliseconds of wall, tens on a loaded host: the last target of one profile moment
+            would put its vehicle ``v dt`` behind the first one's)."""
+            w0 = time.monotonic()
+            for k, name in enumerate(start.names):
                 if results.get(name) is None or results[name].mode in ("", "GUIDED"):
-                    channels[name].send(msg)
+                    tau_k = tau + rate * (time.monotonic() - w0)
+                    p, v, a = (x[0, k:k + 1] for x in profile.state([tau_k]))
+                    channels[name].send(target_messages(start, channels, p, v, a, [name])[0][1])
 
         def stream(profile, t0_s, t_end_s):
             """Targets of ``profile`` every 1/rate_hz wall, on the vehicles' clock from ``t0_s``."""
@@ -372,11 +385,11 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
             while tau < t_end_s + settle_s:
                 next_s += period
                 time.sleep(max(0.0, next_s - time.monotonic()))
-                tau = max(0.0, vehicle_now_s() - t0_s)
+                tau = max(0.0, vehicle_now_s(start.boot0_s) - t0_s)
                 send_targets(profile, tau)
 
         # GUIDED and the first target back to back, vehicle by vehicle
-        tau = max(0.0, vehicle_now_s() - start.boot0_s)
+        tau = max(0.0, vehicle_now_s(start.boot0_s) - start.boot0_s)
         first = dict(target_messages(start, channels, *(x[0] for x in brake.state([tau]))))
         for name in start.names:
             ch = channels[name]
@@ -418,7 +431,7 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
             _lat, _lon, alt = pymap3d.enu2geodetic(stop[:, 0], stop[:, 1], stop[:, 2], *start.origin, 0.0)
             layer = np.asarray(plan.layers_m)[plan.layer_ranks(alt)]
             climb = SynchronizedClimb(stop, layer - np.asarray(alt), plan.climb_speed_m_s)
-            stream(climb, vehicle_now_s(), climb.duration_s)
+            stream(climb, vehicle_now_s(start.boot0_s), climb.duration_s)
             for n in start.names:
                 results[n].notes.append(f"climbed to its layer in {climb.duration_s:.1f} s")
         t_end = time.monotonic()
