@@ -40,11 +40,22 @@ MODE_FLAG_CUSTOM = 1
 ARDUCOPTER_BRAKE, ARDUCOPTER_LOITER, ARDUCOPTER_GUIDED = 17, 5, 4
 FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 TARGET_IGNORE_YAW = 0b110000000000  # type_mask: position, velocity and acceleration used; yaw, yaw rate not
-BRAKE_RATE_HZ = 20.0  # the formation brake's targets, per wall second
+BRAKE_RATE_HZ = 20.0  # the formation brake's targets, per vehicle second (ArduCopter drops their
+# acceleration, so between two targets its own target runs on at constant velocity: at SITL x10 a
+# 20 Hz wall stream was 2 Hz of vehicle time and the vehicles flew 5-7 m behind the profile)
+BRAKE_RATE_MAX_HZ = 50.0  # per wall second at most (a sped-up sim or SITL: the host's share)
 BRAKE_SETTLE_S = 1.0  # vehicle seconds the stop targets are still sent after the profile's end
 CLOCK_CARRY_S = 0.3  # wall seconds a vehicle's latest clock stamp is carried forward at most
 CLOCK_SPAN_S = 0.3  # wall seconds of clock history (at most 1 s waited for) before the rate is measured
 GLOBAL_POSITION_INT_ID = 33
+# ArduCopter GUIDED takes SET_POSITION_TARGET_GLOBAL_INT position + velocity only (its handler calls
+# set_pos_vel: the acceleration is dropped) and shapes its own path to them within WP_ACC (m/s^2;
+# WPNAV_ACCEL cm/s^2 before 4.8): a brake asked for at or above that limit is flown late, by how
+# late each vehicle's target arrives (on SITL at x10, 3 m/s^2 against 2.5: 14-16 m past the
+# profile, two vehicles 3.4 m apart closed to 1.6 m). The flown deceleration is kept to this share
+# of the lowest limit the vehicles report, the rest left to their position loops.
+GUIDED_ACCEL_SHARE = 0.8
+WP_ACC_PARAMS = (("WP_ACC", 1.0), ("WPNAV_ACCEL", 0.01))  # name, m/s^2 per unit
 
 
 class PositionRead:
@@ -278,12 +289,13 @@ class BrakeStart:
     v_m_s: np.ndarray
 
 
-def brake_start(samples: dict, names, boot_s: float | None = None) -> BrakeStart:
+def brake_start(samples: dict, names, boot_now_s: float | None = None) -> BrakeStart:
     """:class:`BrakeStart` from GLOBAL_POSITION_INT samples (name -> (receive time, message)): each
-    vehicle's position moved on by its velocity to ``boot_s`` of the vehicles' clock (default: the
-    latest ``time_boot_ms`` of them all; one clock for the fleet: the sim's, SITL's with
-    ``--shared-clock``): the vehicles fly on meanwhile, so the brake must start where they are
-    when its first targets reach them, not where they were sampled."""
+    vehicle's position moved on by its velocity to the latest ``time_boot_ms`` of them all (one
+    clock for the fleet: the sim's, SITL's with ``--shared-clock``), or to ``boot_now_s`` (the
+    fleet's clock when the brake starts) when that is later: the profile must begin where the
+    vehicles are when its first target goes out, not where they were sampled (they fly on
+    meanwhile; on SITL at x10 the wait for the clock's rate alone was 3 vehicle seconds)."""
     import pymap3d
 
     names = [n for n in names if n in samples]
@@ -295,20 +307,19 @@ def brake_start(samples: dict, names, boot_s: float | None = None) -> BrakeStart
     v = np.array([[m.vy, m.vx, -m.vz] for m in msgs], dtype=float) * 1e-2  # ENU from NED cm/s
     lat0, lon0 = float(lat.mean()), float(lon.mean())
     e, n, u = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, 0.0)
-    boot0 = float(boot.max()) if boot_s is None else max(float(boot_s), float(boot.max()))
+    boot0 = float(boot.max()) if boot_now_s is None else max(float(boot.max()), float(boot_now_s))
     p = np.stack([e, n, u], axis=-1) + v * (boot0 - boot)[:, None]
     return BrakeStart(names, (lat0, lon0), boot0, p, v)
 
 
-def target_messages(start: BrakeStart, channels: dict, p, v, a, names=None) -> list:
-    """SET_POSITION_TARGET_GLOBAL_INT of every vehicle of ``start`` (or of ``names``, in that order)
-    from local ENU (N, 3) targets."""
+def target_messages(start: BrakeStart, channels: dict, p, v, a) -> list:
+    """SET_POSITION_TARGET_GLOBAL_INT of every vehicle of ``start`` from local ENU (N, 3) targets."""
     import pymap3d
     from pymavlink.dialects.v20 import all as mavlink
 
     lat, lon, h = pymap3d.enu2geodetic(p[:, 0], p[:, 1], p[:, 2], *start.origin, 0.0)
     out = []
-    for k, name in enumerate(start.names if names is None else names):
+    for k, name in enumerate(start.names):
         ch = channels[name]
         out.append((name, mavlink.MAVLink_set_position_target_global_int_message(
             0, ch.ids.target_system, ch.ids.target_component, FRAME_GLOBAL_RELATIVE_ALT_INT, TARGET_IGNORE_YAW,
@@ -316,6 +327,32 @@ def target_messages(start: BrakeStart, channels: dict, p, v, a, names=None) -> l
             float(v[k, 1]), float(v[k, 0]), float(-v[k, 2]), float(a[k, 1]), float(a[k, 0]), float(-a[k, 2]),
             0.0, 0.0)))
     return out
+
+
+def guided_accel_limit_m_s2(channels, timeout_s: float) -> float | None:
+    """The lowest horizontal acceleration limit (m/s^2, ``WP_ACC_PARAMS``) of the vehicles of
+    ``channels``, read in parallel (one PARAM_REQUEST_READ round trip; ``timeout_s`` at most, no
+    retry: the fleet is still flying); None when none answered."""
+    found: dict = {}
+
+    def read(name, ch):
+        try:
+            got = ch.read_params([n for n, _k in WP_ACC_PARAMS], timeout_s, 0).values
+        except LinkError:
+            return
+        except Exception:  # noqa: BLE001 - a vehicle's bad answer must not stop the abort
+            return
+        for pname, scale in WP_ACC_PARAMS:
+            if pname in got and math.isfinite(float(got[pname])) and float(got[pname]) > 0:
+                found[name] = float(got[pname]) * scale
+                return
+
+    threads = [threading.Thread(target=read, args=(n, ch), daemon=True) for n, ch in channels]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout_s + 0.5)
+    return min(found.values()) if found else None
 
 
 def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s: float = 1.0, retries: int = 5,
@@ -337,8 +374,16 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
     channels = dict(channel_list)
     try:
         t_wait = time.monotonic() + 1.0  # a clock history to measure the vehicles' rate from, first:
-        while time.monotonic() < t_wait and clock_span_s(channel_list) < CLOCK_SPAN_S:  # the positions
-            time.sleep(0.01)  # are then read just before the brake (carried a round trip, not the wait)
+        while time.monotonic() < t_wait and clock_span_s(channel_list) < CLOCK_SPAN_S:  # then the
+            time.sleep(0.01)  # samples are fresh when the brake starts
+        rate = clock_rate(channel_list)
+        limit = guided_accel_limit_m_s2(channel_list, min(timeout_s, 0.5))
+        if limit is not None and GUIDED_ACCEL_SHARE * limit < accel_m_s2:
+            for n, _ch in channel_list:
+                results.setdefault(n, HoldResult(n)).notes.append(
+                    f"brake at {GUIDED_ACCEL_SHARE * limit:.2f} m/s^2 ({GUIDED_ACCEL_SHARE:g} of WP_ACC "
+                    f"{limit:.2f}), not the plan's {accel_m_s2:.2f}")
+            accel_m_s2 = GUIDED_ACCEL_SHARE * limit
         samples = _fresh_positions(channel_list, timeout_s, retries)
         if not samples:  # nothing to brake together: every vehicle on its own
             for link in links.values():
@@ -349,48 +394,48 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
         for name, _ch in channel_list:
             if name not in samples:
                 results[name] = HoldResult(name, error="no GLOBAL_POSITION_INT: not braked")
-        rate = clock_rate(channel_list)
+        start = brake_start(samples, [n for n, _ in channel_list])
 
-        def vehicle_now_s(default_s: float = 0.0) -> float:
+        def vehicle_now_s() -> float:
             """The fleet's clock now: its latest stamps carried on at ``rate`` for at most
             ``CLOCK_CARRY_S`` of wall (a starved sim or link slows the vehicles' clock as well:
             the estimate waits rather than running ahead of them)."""
             now = time.monotonic()
             est = [ch.clock[-1][1] * 1e-3 + rate * min(now - ch.clock[-1][0], CLOCK_CARRY_S) for n, ch in channel_list
                    if n in samples and ch.clock]
-            return float(np.median(est)) if est else default_s
-
-        # the brake starts now, where the vehicles are now (they flew on since sampled): a profile
-        # started at the samples would put the first target behind every vehicle by a t^2 / 2
-        # (metres after the clock wait) and saturate them all, each from its own first target
-        start = brake_start(samples, [n for n, _ in channel_list], vehicle_now_s())
-        brake = FormationBrake(start.p_m, start.v_m_s, accel_m_s2)
+            return float(np.median(est)) if est else start.boot0_s
 
         def send_targets(profile, tau):
-            """One burst: each vehicle's target for the moment it is sent (a burst takes
-            milliseconds of wall, tens on a loaded host: the last target of one profile moment
-            would put its vehicle ``v dt`` behind the first one's)."""
-            w0 = time.monotonic()
-            for k, name in enumerate(start.names):
+            p, v, a = (x[0] for x in profile.state([tau]))
+            for name, msg in target_messages(start, channels, p, v, a):
                 if results.get(name) is None or results[name].mode in ("", "GUIDED"):
-                    tau_k = tau + rate * (time.monotonic() - w0)
-                    p, v, a = (x[0, k:k + 1] for x in profile.state([tau_k]))
-                    channels[name].send(target_messages(start, channels, p, v, a, [name])[0][1])
+                    channels[name].send(msg)
 
-        def stream(profile, t0_s, t_end_s):
-            """Targets of ``profile`` every 1/rate_hz wall, on the vehicles' clock from ``t0_s``."""
-            period = 1.0 / rate_hz
+        def stream(profile, t0_s, t_end_s, what):
+            """Targets of ``profile`` ``rate_hz`` per vehicle second (``BRAKE_RATE_MAX_HZ`` per wall
+            second at most), on the vehicles' clock from ``t0_s``; at
+            most twice the profile's wall time plus ``2 timeout_s`` (a vehicles' clock that stops,
+            a silent link, would hold ``tau`` still for ever): then its end state once, noted."""
+            period = 1.0 / min(rate_hz * max(rate, 1.0), BRAKE_RATE_MAX_HZ)
             next_s = time.monotonic()
+            deadline_s = next_s + 2.0 * (t_end_s + settle_s) / rate + 2.0 * timeout_s
             tau = 0.0
             while tau < t_end_s + settle_s:
                 next_s += period
                 time.sleep(max(0.0, next_s - time.monotonic()))
-                tau = max(0.0, vehicle_now_s(start.boot0_s) - t0_s)
+                if time.monotonic() > deadline_s:
+                    send_targets(profile, t_end_s)
+                    for n in start.names:
+                        results[n].notes.append(f"{what}: the vehicles' clock stalled at {tau:.1f} of "
+                                                f"{t_end_s:.1f} s; sent its end state")
+                    return
+                tau = max(0.0, vehicle_now_s() - t0_s)
                 send_targets(profile, tau)
 
-        # GUIDED and the first target back to back, vehicle by vehicle
-        tau = max(0.0, vehicle_now_s(start.boot0_s) - start.boot0_s)
-        first = dict(target_messages(start, channels, *(x[0] for x in brake.state([tau]))))
+        # the profile from the fleet's clock now; GUIDED and the first target back to back
+        start = brake_start(samples, start.names, vehicle_now_s())
+        brake = FormationBrake(start.p_m, start.v_m_s, accel_m_s2)
+        first = dict(target_messages(start, channels, *(x[0] for x in brake.state([0.0]))))
         for name in start.names:
             ch = channels[name]
             ch.send(_set_mode_msg(ch, ARDUCOPTER_GUIDED))
@@ -422,7 +467,7 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
             t = threading.Thread(target=confirm, name=f"abort {name}", daemon=True)
             t.start()
             threads.append(t)
-        stream(brake, start.boot0_s, brake.t_stop_s)
+        stream(brake, start.boot0_s, brake.t_stop_s, "brake")
         for t in threads:
             t.join()
         guided = [k for k, n in enumerate(start.names) if results[n].mode == "GUIDED"]
@@ -431,7 +476,7 @@ def brake_fleet(fleet: Fleet, names, *, accel_m_s2: float, plan=None, timeout_s:
             _lat, _lon, alt = pymap3d.enu2geodetic(stop[:, 0], stop[:, 1], stop[:, 2], *start.origin, 0.0)
             layer = np.asarray(plan.layers_m)[plan.layer_ranks(alt)]
             climb = SynchronizedClimb(stop, layer - np.asarray(alt), plan.climb_speed_m_s)
-            stream(climb, vehicle_now_s(start.boot0_s), climb.duration_s)
+            stream(climb, vehicle_now_s(), climb.duration_s, "climb")
             for n in start.names:
                 results[n].notes.append(f"climbed to its layer in {climb.duration_s:.1f} s")
         t_end = time.monotonic()
