@@ -26,6 +26,14 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   by ``lead_s`` >> the start spread plus the AUTO lateness and by the ground side sending
   ``MISSION_START`` clear of a boundary (:func:`~mavstealth.missions.timekeeping.start_wait_ms`).
   Without a 3D fix the script falls back to the AUTO epoch and says so (STATUSTEXT);
+- the start gate (with the GPS epoch, by default): the vehicle seen in AUTO on its pad switches
+  to GUIDED, holds the throttle channel off zero (ArduCopter's auto-disarm counts a landed wait
+  at zero throttle) and switches back to AUTO at the epoch E, schedule time 0: the fleet takes
+  off at one GPS instant whatever the spread of MISSION_START's arrival (``MSTK`` event 6). A
+  vehicle whose AUTO + lead falls outside the middle half of the period, where the ground side
+  aims it (:func:`~mavstealth.missions.timekeeping.start_aim_wait_ms`), refuses: its start is
+  skewed by more than a quarter period and it could take another epoch than the fleet; it
+  disarms on the pad (LAND if refused) and says so (``MSTK`` event 7);
 - when AUTO starts the settle leg of a held segment (current nav index = entry seq) it
   switches to GUIDED and sends, at 100 Hz, position and velocity targets
   (``vehicle:set_target_posvel_NED``) on the straight schedule from the entry waypoint to the
@@ -33,11 +41,20 @@ What the script does (ArduCopter, Lua bindings of ``libraries/AP_Scripting/docs/
   ``Location:get_vector_from_origin_NEU_cm`` as AUTO does), plus a quintic blend from the
   vehicle's state at the take-over to the schedule (along-track error and its rate to zero,
   smooth in acceleration), ending ``entry_margin_s`` before the entry when its acceleration
-  stays within 1.25 ``accel_max_m_s2`` (else later, within ``accel_max_m_s2``);
+  stays within 1.25 ``accel_max_m_s2`` (else later, within ``accel_max_m_s2``); with the fleet's
+  blend (``fleet_blend_s``, by default with the start gate) a UAV taking over near the start of
+  one common window of the shared clock blends on that window instead, with the quintic of the
+  window's family that matches its own state at its take-over (so the fleet's relative errors
+  decay on one clock; blends each from its own take-over instant undershot the plan's gap of a
+  pair by 0.4 m on SITL, docs/sitl.md);
 - at the exit time it switches back to AUTO and sets the current item to the one after the
-  exit; a mode change by anyone else ends the time-keeping;
+  exit; a mode change by anyone else ends the time-keeping, and so does GUIDED commanded again
+  while in GUIDED (``mavstealth abort``'s brake: no mode change, only the mode's reason,
+  ``vehicle:get_control_mode_reason()``, differs from the one the script's own GUIDED left);
 - every event is logged to the dataflash as ``MSTK`` (cell, event 0 epoch / 1 take-over /
-  2 entry / 3 exit / 4 abort, schedule time s, along-track error m (at the exit: phi s), blend time s)
+  2 entry / 3 exit / 4 abort / 5 escape / 6 start (the start gate's switch back to AUTO) / 7 start
+  refused, schedule time s, along-track error m (at the exit: phi s; at a refusal: the start's phase
+  in the epoch period, s), blend time s)
   and sent to the ground station as ``NAMED_VALUE_FLOAT`` named ``MSTK<event>`` with the cell as
   its value, stamped with the vehicle's ``time_boot_ms`` (so a run log knows the held windows);
 - the abort bound (``escape``, from the missions' margins and abort plan): in a held segment,
@@ -123,11 +140,25 @@ local MODE_AUTO, MODE_GUIDED = 3, 4
 local RATE_MS = {rate_ms}
 local BLEND_MIN_S, ACCEL_MAX = {blend_min_s}, {accel_max}
 local ENTRY_MARGIN_S = {entry_margin_s}
+-- the fleet's blend (0: off): one window on the shared clock for every UAV, from FLEET_BLEND_S +
+-- ENTRY_MARGIN_S before the entry to ENTRY_MARGIN_S before it; each UAV's blend is the member of
+-- that window's quintic family that matches its own state at its take-over (see timekeeping_files.py)
+local FLEET_BLEND_S, FLEET_R_MIN, FLEET_R_MAX = {fleet_blend_s}, -0.3, 0.5
 local GPS_GAIN, GPS_MIN_SPEED = {gps_gain}, {gps_min_speed}
 local HIST_N = 64
 -- the epoch: 0 the switch to AUTO; 1 GPS time, the next whole EPOCH_N_MS boundary at least
 -- EPOCH_M_MS after the switch, standing for schedule time EPOCH_T_MS (see timekeeping_files.py)
 local EPOCH_GPS, EPOCH_N_MS, EPOCH_M_MS, EPOCH_T_MS = {epoch_gps}, {epoch_n_ms}, {epoch_m_ms}, {epoch_t_ms}
+-- the start gate (with the GPS epoch): the vehicle seen in AUTO on the ground waits in GUIDED until
+-- the epoch E (schedule time 0) and takes off in AUTO there, so every vehicle of the fleet starts at
+-- one GPS instant whatever the spread of MISSION_START's arrival (see timekeeping_files.py)
+-- and refuses (disarms on its pad) when its AUTO + lead fell outside the middle half of the period,
+-- where the ground side aims it (start_aim_wait_ms): its start is then skewed against the fleet's by
+-- more than a quarter period, and it could have taken another epoch than the others
+local START_GATE = {start_gate}
+local gating = false
+local start_phase_ms = nil
+local MODE_LAND = 9
 local MS_PER_WEEK = 604800000
 -- the abort bound (s behind the schedule; 0: off) and the planned escape: climb to LAYER_M above
 -- home after a level move per cell (east, north m), then RTL (see timekeeping_files.py)
@@ -143,6 +174,9 @@ local escaping, esc_p0, esc_v, esc_lat, esc_t, esc_dz = false, nil, nil, nil, 0.
 local THR_CH = math.floor(param:get("RCMAP_THROTTLE") or 3)
 local THR_MID = math.floor(((param:get("RC" .. THR_CH .. "_MIN") or 1000) + (param:get("RC" .. THR_CH .. "_MAX") or 2000)) / 2)
 local holding = false
+-- the mode's reason when this script set GUIDED: a ground station's GUIDED while already in GUIDED
+-- (``mavstealth abort``) changes no mode, only the reason, and must end the script's targets
+local own_reason = nil
 local HOLD_MS = 100
 
 local epoch = false
@@ -321,8 +355,32 @@ local function take_over(t)
     bl = to_entry
   end
   blend_s = bl
+  local tau_take = tau0
+  if FLEET_BLEND_S > 0.0 then
+    -- the fleet's window: e(tau) = f0 h0(r) + f1 h1(r), r = (tau - tf) / FLEET_BLEND_S, with f0, f1
+    -- solving e(tau0) = e0, e'(tau0) = e1 (every UAV's relative error then decays on one clock)
+    local tf = -ENTRY_MARGIN_S - FLEET_BLEND_S
+    local r = (tau0 - tf) / FLEET_BLEND_S
+    if r > FLEET_R_MIN and r < FLEET_R_MAX then
+      local b = FLEET_BLEND_S
+      local r2, r3 = r * r, r * r * r
+      local h0 = 1.0 - 10.0 * r3 + 15.0 * r3 * r - 6.0 * r3 * r2
+      local h1 = b * (r - 6.0 * r3 + 8.0 * r3 * r - 3.0 * r3 * r2)
+      local g0 = (-30.0 * r2 + 60.0 * r3 - 30.0 * r3 * r) / b
+      local g1 = 1.0 - 18.0 * r2 + 32.0 * r3 - 15.0 * r3 * r
+      local det = h0 * g1 - h1 * g0
+      if det > 0.1 then
+        local f0 = (e0:scale(g1) - e1:scale(h1)):scale(1.0 / det)
+        local f1 = (e1:scale(h0) - e0:scale(g0)):scale(1.0 / det)
+        if peak_accel(f0:dot(d_unit), f1:dot(d_unit), b) <= 1.25 * ACCEL_MAX then
+          tau0, e0, e1, blend_s = tf, f0, f1, b
+        end
+      end
+    end
+  end
   if not vehicle:set_mode(MODE_GUIDED) then return false end
-  log(t[1], 1, tau0, ea, bl)
+  own_reason = vehicle:get_control_mode_reason()
+  log(t[1], 1, tau_take, ea, blend_s)
   return true
 end
 
@@ -347,6 +405,7 @@ local function gps_epoch()
   local tow = gps:time_week_ms(g):toint()
   local now_ms = tow + (millis() - lmt):toint()
   local e = ((now_ms + EPOCH_M_MS + EPOCH_N_MS - 1) // EPOCH_N_MS) * EPOCH_N_MS
+  start_phase_ms = (now_ms + EPOCH_M_MS) % EPOCH_N_MS
   local boot_e = lmt + (e - tow)  -- the epoch's boot time (ms, uint32)
   local rel_us = (m - boot_e * 1000):toint() + EPOCH_T_MS * 1000  -- schedule time now (us)
   local q = rel_us // 1000
@@ -413,6 +472,11 @@ local function escape_step()
   vehicle:set_target_posvel_NED(pos, vel)
 end
 
+local function taken_over(mode)
+  -- another mode, or GUIDED commanded again by someone else (its reason changed)
+  return mode ~= MODE_GUIDED or vehicle:get_control_mode_reason() ~= own_reason
+end
+
 local function update()
   local mode = vehicle:get_mode()
   if holding then
@@ -420,7 +484,7 @@ local function update()
     return
   end
   if escaping then
-    if mode ~= MODE_GUIDED then  -- taken over by someone else: the escape is theirs now
+    if taken_over(mode) then  -- taken over by someone else: the escape is theirs now
       escaping = false
       if mode == MODE_ALT_HOLD and degraded() then  -- the EKF failsafe: keep the height reached
         start_holding()
@@ -433,16 +497,57 @@ local function update()
     if escaping then return update, RATE_MS end
     return
   end
+  if gating then
+    tick()
+    if mode ~= MODE_GUIDED then  -- someone else's mode change: the gate is theirs
+      gating = false
+      rc:get_channel(THR_CH):set_override(0)
+      gcs:send_text(4, "mavstealth: start gate ended by a mode change")
+    elseif since(0, 0) >= 0.0 then  -- the epoch: take off, the whole fleet at this GPS instant
+      gating = false
+      rc:get_channel(THR_CH):set_override(0)
+      if not vehicle:set_mode(MODE_AUTO) then
+        gcs:send_text(2, "mavstealth: start gate: AUTO refused, the vehicle stays on the ground")
+        return
+      end
+      log(-1, 6, since(0, 0), 0.0, 0.0)
+      return update, 1
+    else
+      -- the throttle stick off zero while waiting on the pad: ArduCopter's auto-disarm
+      -- (DISARM_DELAY, landed with the throttle at zero) would otherwise count the wait; GUIDED
+      -- does not fly the stick (an RC override, renewed: RC_OVERRIDE_TIME)
+      rc:get_channel(THR_CH):set_override(THR_MID)
+      return update, 1
+    end
+  end
   if not epoch then
     if mode ~= MODE_AUTO then return update, 1 end
     epoch = true
-    if not (EPOCH_GPS == 1 and gps_epoch()) then
+    local gps_ok = EPOCH_GPS == 1 and gps_epoch()
+    if not gps_ok then
       if EPOCH_GPS == 1 then gcs:send_text(4, "mavstealth: no GPS time, epoch at the AUTO switch") end
       last_m, clk_ms, clk_us = micros32(), 0, 0
     end
     tick()
     log(-1, 0, since(0, 0), 0.0, 0.0)  -- the schedule time at this record (0: the AUTO epoch)
     gcs:send_text(6, "mavstealth: time-keeping armed, " .. #TRACKS .. " held segments")
+    if gps_ok and START_GATE == 1 and (start_phase_ms < EPOCH_N_MS // 4 or start_phase_ms > 3 * EPOCH_N_MS // 4) then
+      -- a skewed start: refuse it, on the pad (the others may have taken another epoch)
+      log(-1, 7, since(0, 0), start_phase_ms * 1e-3, 0.0)
+      if not arming:disarm() then vehicle:set_mode(MODE_LAND) end
+      gcs:send_text(2, string.format("mavstealth: start refused: AUTO + lead at %d ms of the %d ms period, "
+                                     .. "outside %d..%d: skewed against the fleet", start_phase_ms, EPOCH_N_MS,
+                                     EPOCH_N_MS // 4, 3 * EPOCH_N_MS // 4))
+      return
+    end
+    if gps_ok and START_GATE == 1 and since(0, 0) < 0.0 then
+      -- on the ground in AUTO (the take-off not begun): wait for the epoch in GUIDED
+      if vehicle:set_mode(MODE_GUIDED) then
+        gating = true
+        return update, 1
+      end
+      gcs:send_text(4, "mavstealth: start gate: GUIDED refused, starting at once")
+    end
   end
   gps_reference(tick())
   local t = TRACKS[k]
@@ -459,7 +564,7 @@ local function update()
     return update, RATE_MS
   end
   local tau = now_tau(t)
-  if mode ~= MODE_GUIDED then
+  if taken_over(mode) then
     log(t[1], 4, tau, 0.0, 0.0)
     if mode == MODE_ALT_HOLD and degraded() then
       start_holding()
@@ -505,7 +610,8 @@ return update, 1
 
 def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: float = 4.0,
                accel_max_m_s2: float = 1.5, gps_gain: float = 0.3, gps_min_speed_m_s: float = 3.0,
-               entry_margin_s: float = 1.0, gps_epoch: GpsEpoch | None = None, escape=None) -> str:
+               entry_margin_s: float = 1.0, gps_epoch: GpsEpoch | None = None, escape=None,
+               start_gate: bool | None = None, fleet_blend_s: float | None = None) -> str:
     """The Lua script (text) that keeps ``table``'s UAV on its schedule.
 
     Parameters
@@ -532,7 +638,27 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
         (default): the epoch is the switch to AUTO, as before.
     escape : EscapeSpec, optional
         The abort bound and the planned escape of this UAV (:func:`escape_spec`); None: no bound.
+    start_gate : bool, optional
+        With ``gps_epoch`` (the default then): the vehicle that the script sees switched to AUTO
+        waits in GUIDED, armed on its pad, until the epoch and switches back to AUTO there, which
+        is then schedule time 0; the fleet takes off at one GPS instant (1 ms: the script's rate
+        before the epoch) whatever the spread of MISSION_START's arrival. Without a GPS fix the
+        script starts at once on the AUTO epoch. ``False``: the AUTO switch is the start and the
+        epoch stands for ``GpsEpoch.schedule_ms`` (the expected lead).
+    fleet_blend_s : float, optional
+        The fleet's blend window (s, ending ``entry_margin_s`` before the entry; 0: off): every
+        UAV whose take-over falls in its first half (from 0.3 of it before) blends on that one
+        window of the shared clock, with the quintic that matches its own state at its take-over,
+        so that the fleet's relative errors decay together instead of each from its own instant;
+        outside it, or past the acceleration limit, the UAV's own blend. Default: 19 s with the
+        start gate (the flyable scenario's take-overs on SITL, 18.8-19.9 s before the entry), else off.
     """
+    gate = gps_epoch is not None if start_gate is None else bool(start_gate)
+    fleet_s = (19.0 if gate else 0.0) if fleet_blend_s is None else float(fleet_blend_s)
+    if not (math.isfinite(fleet_s) and 0.0 <= fleet_s <= 600.0):
+        raise ValueError(f"fleet_blend_s {fleet_blend_s!r}: must be 0 (off) or a blend time in (0, 600] s")
+    if gate and gps_epoch is None:
+        raise ValueError("start_gate needs gps_epoch (it waits for the GPS epoch)")
     if not 0.0 <= gps_gain <= 1.0:
         raise ValueError(f"gps_gain {gps_gain!r}: must be in [0, 1]")
     if not gps_min_speed_m_s > 0.0:
@@ -555,4 +681,5 @@ def lua_script(table: TimekeepingTable, *, rate_hz: float = 100.0, blend_min_s: 
                             gps_min_speed=f"{gps_min_speed_m_s:g}", epoch_gps=int(gps_epoch is not None),
                             epoch_n_ms=1000 * (gps_epoch.period_s if gps_epoch else 1),
                             epoch_m_ms=1000 * (gps_epoch.lead_s if gps_epoch else 0),
-                            epoch_t_ms=gps_epoch.schedule_ms if gps_epoch else 0)
+                            epoch_t_ms=(0 if gate else gps_epoch.schedule_ms) if gps_epoch else 0,
+                            start_gate=int(gate), fleet_blend_s=f"{fleet_s:g}")

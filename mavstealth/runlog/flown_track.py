@@ -10,9 +10,10 @@ has, so that Foxglove's Map and 3D panels draw the real flight:
 * ``/flown/tf``: ``foxglove.FrameTransform`` ``world`` -> ``swarm`` at the centroid of the latest
   positions (``world`` = the plan plane of the scenario origin, as ``/plan/scene``);
 * ``/flown/swarm``: ``foxglove.SceneUpdate``, the vehicles as spheres about the centroid;
-* ``/flown/separation``: the smallest distance between two vehicles' latest positions;
+* ``/flown/separation``: the smallest distance between two vehicles, at one instant (below);
 * ``/flown/formation`` (with the plan): in a held window (every vehicle entered the cell's
-  segment, none left it: the time-keeping's ``MSTK2``/``MSTK3`` or the items reached), each
+  segment, none left it: the time-keeping's ``MSTK2``/``MSTK3`` or the items reached, an item
+  counting as reached once a later one is reached or current), each
   vehicle's and each pair's formation error against the planned offsets, in the local level
   frame at the centroid, and the vehicle furthest behind its slot;
 * ``/flown/log`` (``foxglove.Log``): alerts, a vehicle over the tolerance in a window, the
@@ -24,9 +25,9 @@ recording, :func:`flown_check_messages` adds the check of the whole recorded fli
 as ``check --flown``): ``/flown/cells`` (``mavstealth.CellCheck``), ``/flown/violations``,
 ``/flown/summary``.
 
-Positions are the vehicles' own (int32 deg*1e7, mm). The scene uses the latest position of each
-vehicle as it is; the formation error brings each to the newest frame's receive time with the
-velocity it reported (GLOBAL_POSITION_INT vx, vy, vz; times its clock's rate against the wall
+Positions are the vehicles' own (int32 deg*1e7, mm). The scene, the separation and the formation
+error bring each vehicle's latest position to the newest frame's receive time with the velocity it
+reported (GLOBAL_POSITION_INT vx, vy, vz; times its clock's rate against the wall
 clock, estimated from ``time_boot_ms``), so the receive times' jitter is in it, times that rate
 (SITL at x5: 1 ms of jitter is 75 mm at 15 m/s): the
 picture of the flight as it happens, while the review's check is the measurement.
@@ -155,6 +156,9 @@ class FlownTrackStream:
     def _formation(self, t: int) -> list[LogMessage]:
         lat, lon, alt = (np.array([self._latest[n][k] for n in self.names]) for k in range(3))
         enu = np.asarray(self.geo.from_geodetic(lat, lon, alt), dtype=float).reshape(len(self.names), 3)
+        for k, name in enumerate(self.names):  # each to the newest frame's time, by its velocity: at x10
+            t_rx, vel = self._state[name]        # a quarter-second-old position is 25 m behind
+            enu[k] += vel * (t - t_rx) * 1e-9
         centroid = enu.mean(axis=0)
         rel = enu - centroid
         d = np.sqrt(((enu[:, None, :] - enu[None, :, :]) ** 2).sum(axis=2))
@@ -195,12 +199,17 @@ class FlownTrackStream:
                 self._entered[i].add(cell)
             elif name in ("MSTK3", "MSTK4"):
                 self._left[i].add(cell)
-        elif kind == "MISSION_ITEM_REACHED" and self._segments is not None:
-            seq = int(f.get("seq", -1))
+        elif kind in ("MISSION_ITEM_REACHED", "MISSION_CURRENT") and self._segments is not None:
+            # an item counts as reached once it or any later one is (the missions run straight through):
+            # ArduCopter keeps one reached index per link and sends it deferred, so a waypoint followed by
+            # a DO item (verified at once) is reported as the DO item (4.8 SITL: 1, 3, 5, ... for 2, 4, ...);
+            # MISSION_CURRENT (streamed) says every item before the current one was reached, so a lost
+            # MISSION_ITEM_REACHED (sent once) opens the window a stream period late instead of never
+            seq = int(f.get("seq", -1)) - (kind == "MISSION_CURRENT")
             for c, seg in self._segments[i].items():
-                if seq == seg.entry_seq:
+                if seq >= seg.entry_seq:
                     self._entered[i].add(c)
-                elif seq == seg.exit_seq:
+                if seq >= seg.exit_seq:
                     self._left[i].add(c)
         elif kind == "STATUSTEXT" and int(f.get("severity", 7)) <= MAV_SEVERITY_WARNING:
             return [self._alert(t, LogLevel.WARNING, f"{rec.vehicle}: {f.get('text', '')}")]

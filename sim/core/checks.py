@@ -11,8 +11,9 @@ UAV's slot. Max and RMS per UAV per cell; every stretch above the tolerance is a
 another leaves) is a violation of the whole cell.
 
 Separation. The smallest 3D distance between any two UAVs at every step of the flight
-(transitions, take-off and landing included). Pairs are pruned per 64-step chunk with a
-lower bound (distance at the chunk start minus the largest relative moves), so the minimum is
+(transitions, take-off and landing included), from
+:func:`mavstealth.physics.separation.min_pair_distance`: pairs are pruned per 64-step chunk with
+a lower bound (distance at the chunk start minus the largest relative moves), so the minimum is
 exact without computing all pairs at every step.
 
 Achieved stealth. The truth, not the planner's geometry (:mod:`sim.core.truth`, pymap3d only):
@@ -36,6 +37,8 @@ import numpy as np
 import pymap3d
 
 from mavstealth.physics import scattering
+from mavstealth.physics.separation import min_pair_distance
+from mavstealth.model.check_result import CellCheck, CellStealth, Violation, pd_exceeds
 from mavstealth.model.mission_item import Mission
 from mavstealth.model.plan import Plan
 from mavstealth.model.scenario import Scenario
@@ -49,124 +52,15 @@ from sim.core.runner import ExitStatus, FleetSim, Recorder, RunResult
 
 CHUNK_STEPS = 64
 SERIES_HZ = 5.0
-# A planned Pd is "exceeded" when the achieved one is this much above it (absolute) and this
-# factor above it (relative): Pd values of 1e-6 against 2e-6 are not an anomaly.
-PD_EXCESS_ABS = 0.01
-PD_EXCESS_REL = 2.0
-
-
-def pd_exceeds(achieved, planned) -> bool:
-    """Whether an achieved Pd exceeds the planned one (:data:`PD_EXCESS_ABS`, :data:`PD_EXCESS_REL`)."""
-    return achieved > planned + PD_EXCESS_ABS and achieved > PD_EXCESS_REL * planned
 
 
 def enu_rotation(lat_deg, lon_deg) -> np.ndarray:
-    """Rows east, north, up of the local level frame at (lat, lon), in ECEF: (..., 3, 3)."""
-    la = np.radians(lat_deg)
-    lo = np.radians(lon_deg)
-    sl, cl, so, co = np.sin(la), np.cos(la), np.sin(lo), np.cos(lo)
-    z = np.zeros_like(la)
-    return np.stack([
-        np.stack([-so, co, z], axis=-1),
-        np.stack([-sl * co, -sl * so, cl], axis=-1),
-        np.stack([cl * co, cl * so, sl], axis=-1),
-    ], axis=-2)
+    """Rows east, north, up of the local level frame at (lat, lon), in ECEF: (..., 3, 3).
 
-
-@dataclass(frozen=True)
-class Violation:
-    """One stretch of a UAV outside the tolerance, a separation breach, or a cell without a window.
-
-    The one violation record of a check: ``check.json``, the ``check`` command and the run log
-    (``/sim/violations``) all read it.
-
-    Parameters
-    ----------
-    kind : str
-        ``"formation"`` (a UAV above the tolerance), ``"separation"`` (two UAVs closer than the
-        required separation) or ``"window"`` (no common held window in a cell).
-    cell : int
-        Plan cell index; -1 for a separation breach (it may happen outside every cell).
-    uavs : tuple of int
-        UAV indices (0-based): ``(i,)`` for formation, the pair ``(i, j)``, ``i < j``, for
-        separation, ``()`` for a window.
-    t_start_s, t_end_s, t_max_s : float
-        The stretch and the time of its worst step, s from the start.
-    size_m : float
-        Worst formation error or smallest distance, m (``inf`` for a window).
-    limit_m : float
-        The tolerance (formation, window) or the required separation, m.
-    detail : str
-    """
-
-    kind: str
-    cell: int
-    uavs: tuple[int, ...]
-    t_start_s: float
-    t_end_s: float
-    t_max_s: float
-    size_m: float
-    limit_m: float
-    detail: str = ""
-
-    @property
-    def uav(self) -> int:
-        """The (first) UAV involved, -1 for none."""
-        return self.uavs[0] if self.uavs else -1
-
-    def to_dict(self) -> dict:
-        """The ``check.json`` entry (format version 1)."""
-        return {"kind": self.kind, "cell": self.cell, "uav": self.uav, "t_start_s": self.t_start_s,
-                "t_end_s": self.t_end_s, "t_max_s": self.t_max_s, "size_m": self.size_m, "detail": self.detail}
-
-
-@dataclass(frozen=True)
-class CellStealth:
-    """The stealth achieved in one cell's held window (NaN where the window never opened)."""
-
-    pd_ideal_track_max: float = float("nan")  # the planned formation on the flown track
-    pd_achieved_max: float = float("nan")
-    pd_achieved_mean: float = float("nan")
-    rel_incoherent_db_max: float = float("nan")  # worst |AF|^2/N over radars and samples, flown
-
-
-@dataclass(frozen=True)
-class CellCheck:
-    """Planned against achieved in one plan cell, built once the flight is over.
-
-    The one per-cell record of a check: ``check.json``, the ``check`` command and the run log
-    (``/sim/cells``) all read it. Errors in metres, times in seconds from the start of the run;
-    ``max_error_m`` and ``rms_error_m`` per UAV, empty when the window never opened.
-    """
-
-    cell: int
-    ix: int
-    iy: int
-    t_open_s: float | None = None
-    t_close_s: float | None = None
-    planned_duration_s: float = 0.0
-    entry_spread_s: float = 0.0
-    max_error_m: tuple[float, ...] = ()
-    rms_error_m: tuple[float, ...] = ()
-    steps: int = 0
-    violation_steps: int = 0
-    settle_s: float = 0.0  # from the window's opening to its last step above the tolerance
-    min_separation_m: float = math.inf
-    pd_planned: float = float("nan")
-    pd_planned_expected: float = float("nan")
-    pd_baseline: float = float("nan")
-    pd_ideal_track_max: float = float("nan")
-    pd_achieved_max: float = float("nan")
-    pd_achieved_mean: float = float("nan")
-    rel_incoherent_db_max: float = float("nan")  # worst |AF|^2/N over radars and samples, flown
-
-    @property
-    def max_m(self) -> float:
-        return max(self.max_error_m) if self.max_error_m else float("nan")
-
-    @property
-    def rms_m(self) -> float:
-        return float(np.sqrt(np.mean(np.square(self.rms_error_m)))) if self.rms_error_m else float("nan")
+    ``pymap3d.uvw2enu`` of the ECEF unit vectors (its rotation, as a matrix to apply per chunk)."""
+    lat = np.asarray(lat_deg, dtype=float)[..., None]
+    lon = np.asarray(lon_deg, dtype=float)[..., None]
+    return np.stack(pymap3d.uvw2enu(*np.eye(3), lat, lon), axis=-2)
 
 
 class FormationMonitor:
@@ -386,44 +280,6 @@ class FormationMonitor:
         return np.concatenate(self.series_t), np.concatenate(self.series_err), np.concatenate(self.series_cell)
 
 
-def min_pair_distance(p: np.ndarray) -> tuple[float, int, int, int]:
-    """Exact smallest distance between two of N points over m steps, with pruning.
-
-    Parameters
-    ----------
-    p : (3, N, m) array
-
-    Returns
-    -------
-    distance_m, i, j, step
-    """
-    _, n, m = p.shape
-    if n < 2 or m == 0:
-        return math.inf, -1, -1, -1
-    iu, ju = np.triu_indices(n, 1)
-    best = (math.inf, -1, -1, -1)
-    for a in range(0, m, CHUNK_STEPS):
-        b = min(m, a + CHUNK_STEPS)
-        q = p[..., a:b]
-        c = q.mean(axis=1, keepdims=True)
-        rel = q - c
-        drift = np.sqrt(((rel - rel[..., :1]) ** 2).sum(axis=0)).max(axis=1)  # (N,)
-        d0v = q[:, iu, 0] - q[:, ju, 0]
-        d0 = np.sqrt((d0v * d0v).sum(axis=0))
-        lower = d0 - drift[iu] - drift[ju]
-        upper = min(float(d0.min()), best[0])
-        cand = np.nonzero(lower <= upper)[0]
-        if cand.size == 0:
-            continue
-        dv = q[:, iu[cand], :] - q[:, ju[cand], :]
-        dist = np.sqrt((dv * dv).sum(axis=0))  # (pairs, steps)
-        flat = int(np.argmin(dist))
-        pi, s = divmod(flat, dist.shape[1])
-        if dist[pi, s] < best[0]:
-            best = (float(dist[pi, s]), int(iu[cand[pi]]), int(ju[cand[pi]]), a + s)
-    return best
-
-
 class SeparationMonitor:
     """Minimum 3D distance between any two UAVs at every step (a ``BlockObserver``)."""
 
@@ -438,7 +294,7 @@ class SeparationMonitor:
         self.block_min: list[float] = []
 
     def on_block(self, k_first, t_s, p, events) -> None:
-        d, i, j, s = min_pair_distance(p)
+        d, i, j, s = min_pair_distance(p, CHUNK_STEPS)
         if not math.isfinite(d):
             return
         self.block_t.append(float(t_s[s]))
@@ -472,7 +328,7 @@ def cell_separation(monitor: FormationMonitor, t_s: np.ndarray, p: np.ndarray) -
     out = []
     for t_open_s, t_close_s in monitor.windows:
         sel = None if t_open_s is None or t_close_s is None else (t_s >= t_open_s) & (t_s < t_close_s)
-        out.append(min_pair_distance(p[..., sel])[0] if sel is not None and sel.any() else math.inf)
+        out.append(min_pair_distance(p[..., sel], CHUNK_STEPS)[0] if sel is not None and sel.any() else math.inf)
     return out
 
 
