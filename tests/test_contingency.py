@@ -378,8 +378,10 @@ def test_abort_command_brings_a_flying_sim_fleet_home_over_udp(job, cli, tmp_pat
     pads = np.array([[m.home_lat_deg, m.home_lon_deg] for m in missions])
     at = sim.executor.geodetic_to_enu(pads[:, 0], pads[:, 1], np.full(len(pads), o.alt_m))  # the sim's own frame
     assert np.hypot(final[:, 0] - at[:, 0], final[:, 1] - at[:, 1]).max() < 2.0  # each on its own pad
-    speed = np.linalg.norm(np.diff(p[:, :, :2], axis=0), axis=-1) / np.maximum(np.diff(t), 1e-9)[:, None]
-    layer = np.array([np.median(p[1:, i, 2][speed[:, i] > 5.0]) for i in range(len(missions))])  # level flight
+    # each vehicle's highest point from the abort on is its layer: the formation flies below the band's
+    # top, every layer lies above it, and a vehicle leaves its layer only downwards (its descent)
+    layer = p[:, :, 2].max(axis=0)
+    assert layer.min() > plan.band_top_m, (layer, plan.band_top_m)
     order = np.argsort(layer)
     assert np.diff(layer[order]).min() >= plan.layer_spacing_m - 0.5  # one layer each, 3.5 m apart
 
