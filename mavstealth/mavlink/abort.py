@@ -159,22 +159,9 @@ def hold_fleet(fleet: Fleet, names, *, hold: str = "BRAKE", timeout_s: float = 1
         modes = modes[1:]
     elif hold.upper() != "BRAKE":
         raise ValueError(f"hold {hold!r}: must be BRAKE or LOITER")
-    links: dict = {}
     results: dict[str, HoldResult] = {}
-    channels = []
+    links, channels = _open_channels(fleet, names, results, gcs_sysid, gcs_compid, signing_key)
     try:
-        for name in names:
-            entry = next(e for e in fleet.entries if e.vehicle == name)
-            link = links.get(entry.connection)
-            if link is None:
-                link = Link(entry.connection, gcs_sysid=gcs_sysid, gcs_compid=gcs_compid, signing_key=signing_key)
-                try:
-                    link.open()
-                except LinkError as exc:
-                    results[name] = HoldResult(name, error=str(exc))
-                    continue
-                links[entry.connection] = link
-            channels.append((name, link.channel(entry.sysid, entry.compid, name)))
         for _name, ch in channels:  # all at once
             ch.send(_set_mode_msg(ch, modes[0][1]))
         threads = []
@@ -203,9 +190,6 @@ def positions_of(held: list[HoldResult]) -> tuple[np.ndarray, np.ndarray, np.nda
         raise LinkError("abort: " + "; ".join(f"{h.vehicle}: {h.error}" for h in missing))
     p = np.array([h.position for h in held])
     return p[:, 0], p[:, 1], p[:, 2]
-
-
-
 
 
 def _open_channels(fleet: Fleet, names, results: dict, gcs_sysid: int, gcs_compid: int, signing_key):
