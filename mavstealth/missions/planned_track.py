@@ -62,16 +62,21 @@ class PlannedTrack:
     def uav_count(self) -> int:
         return self.p_m.shape[1]
 
-    def positions_m(self, t_s) -> np.ndarray:
-        """Planned positions at times ``t_s`` (...,) -> (..., N, 3) (clamped to the track's ends)."""
-        t = np.asarray(t_s, dtype=float)
-        flat = t.reshape(-1)
+    def _segment(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The track segment of each time in ``flat`` and the fraction along it, in [0, 1]."""
         idx = np.searchsorted(self.t_s, flat, side="right") - 1
         idx = np.clip(idx, 0, len(self.t_s) - 2)
         t0, t1 = self.t_s[idx], self.t_s[idx + 1]
         with np.errstate(invalid="ignore", divide="ignore"):
             s = np.where(t1 > t0, (flat - t0) / (t1 - t0), 1.0)
-        s = np.clip(s, 0.0, 1.0)[:, None, None]
+        return idx, np.clip(s, 0.0, 1.0)
+
+    def positions_m(self, t_s) -> np.ndarray:
+        """Planned positions at times ``t_s`` (...,) -> (..., N, 3) (clamped to the track's ends)."""
+        t = np.asarray(t_s, dtype=float)
+        flat = t.reshape(-1)
+        idx, s = self._segment(flat)
+        s = s[:, None, None]
         p = self.p_m[idx] + s * (self.p_m[idx + 1] - self.p_m[idx])
         return p.reshape(t.shape + p.shape[1:])
 
@@ -81,12 +86,8 @@ class PlannedTrack:
         t = np.asarray(t_s, dtype=float)
         u = np.broadcast_to(np.asarray(uavs, dtype=int), t.shape).reshape(-1)
         flat = t.reshape(-1)
-        idx = np.searchsorted(self.t_s, flat, side="right") - 1
-        idx = np.clip(idx, 0, len(self.t_s) - 2)
-        t0, t1 = self.t_s[idx], self.t_s[idx + 1]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            s = np.where(t1 > t0, (flat - t0) / (t1 - t0), 1.0)
-        s = np.clip(s, 0.0, 1.0)[:, None]
+        idx, s = self._segment(flat)
+        s = s[:, None]
         p = self.p_m[idx, u] + s * (self.p_m[idx + 1, u] - self.p_m[idx, u])
         return p.reshape(t.shape + (3,))
 
